@@ -1,0 +1,1 @@
+//! PJRT layer (placeholder until the FFI lands).

@@ -1,0 +1,2 @@
+//! `moderate`: moderate actor-critic methods and their baselines, each update step one XLA computation.
+pub mod cli;
