@@ -13,6 +13,11 @@ pub struct Cli {
 enum Command {
     /// Benchmarks that print one JSON line of figures.
     Bench,
+    /// Inspect, replay and benchmark environments.
+    Env {
+        #[command(subcommand)]
+        command: crate::env_cmd::EnvCommand,
+    },
 }
 
 /// Entry point of the binary: parse, run, map errors to an exit code.
@@ -30,5 +35,6 @@ pub fn main() -> std::process::ExitCode {
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Bench => Ok(()),
+        Command::Env { command } => crate::env_cmd::run(command),
     }
 }

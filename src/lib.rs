@@ -1,2 +1,3 @@
 //! `moderate`: moderate actor-critic methods and their baselines, each update step one XLA computation.
 pub mod cli;
+pub mod env_cmd;
