@@ -1,7 +1,25 @@
 //! `graphs`: a JAX-style functional array library that compiles to XLA through PJRT.
+//!
+//! The pipeline is a chain of verbs, one module each:
+//! trace (`graph`, `ops`) -> differentiate (`grad`) -> lower (`lower`) -> compile and run
+//! (`jit`, `pjrt`). Parameters are pure trees (`tree`), networks and composites are in `nn`,
+//! Adam and Polyak averaging in `optim`, the functional PRNG in `random`.
+//!
+//! Glossary (JAX's vocabulary): an *aval* is a tensor's dtype and shape; an *eqn* is one
+//! primitive applied to variables; a *var* names a value of the graph; the *primal* is a value
+//! of the forward pass and its *cotangent* (`ct`) the gradient of the loss with respect to it;
+//! to *lower* is to translate the graph into StableHLO text.
 #![deny(missing_docs)]
 
 pub mod aval;
+pub mod graph;
+pub mod grad;
+pub mod jit;
+pub mod lower;
+pub mod ops;
 pub mod pjrt;
+pub mod prims;
 
 pub use aval::{Aval, DType};
+pub use graph::{Graph, Tensor};
+pub use grad::grad;

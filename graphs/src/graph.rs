@@ -1,0 +1,236 @@
+//! The IR and the tracer: a `Graph` records equations (`Eqn`: a primitive applied to variables)
+//! as user code calls ops on symbolic `Tensor`s. Shape and dtype rules run at record time; the
+//! first violation is kept in the graph and returned by `Graph::finish`, so user code can chain
+//! operators freely and still get an error (never a panic) that names the op and the shapes.
+//!
+//! Next: `prims/` (the rules of each primitive), `grad.rs` (reverse mode), `lower.rs` (StableHLO).
+
+use crate::aval::{Aval, DType};
+use crate::prims::Prim;
+use std::cell::RefCell;
+use std::fmt;
+use std::rc::Rc;
+
+/// A variable of the graph: an index into its table of abstract values.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct Var(pub usize);
+
+/// One equation: `outs = prim(ins)`.
+#[derive(Clone, Debug)]
+pub struct Eqn {
+    /// The primitive with its static parameters.
+    pub prim: Prim,
+    /// Input variables.
+    pub ins: Vec<Var>,
+    /// Output variables.
+    pub outs: Vec<Var>,
+}
+
+#[derive(Default)]
+pub(crate) struct GraphData {
+    pub avals: Vec<Aval>,
+    pub eqns: Vec<Eqn>,
+    pub inputs: Vec<Var>,
+    pub error: Option<String>,
+}
+
+/// A graph under construction. Cloning shares it (the tensors of one trace all point to it).
+#[derive(Clone, Default)]
+pub struct Graph {
+    pub(crate) data: Rc<RefCell<GraphData>>,
+}
+
+/// A symbolic tensor: a variable of a graph plus its abstract value.
+#[derive(Clone)]
+pub struct Tensor {
+    pub(crate) graph: Graph,
+    pub(crate) var: Var,
+    pub(crate) aval: Aval,
+}
+
+impl Graph {
+    /// A new, empty graph.
+    pub fn new() -> Graph {
+        Graph::default()
+    }
+
+    /// Declare a new input of the graph (a function parameter).
+    pub fn input(&self, dtype: DType, shape: &[usize]) -> Tensor {
+        let aval = Aval::new(dtype, shape);
+        let var = self.new_var(aval.clone());
+        self.data.borrow_mut().inputs.push(var);
+        Tensor { graph: self.clone(), var, aval }
+    }
+
+    /// Declare an input with the given abstract value.
+    pub fn input_aval(&self, aval: &Aval) -> Tensor {
+        self.input(aval.dtype, &aval.shape)
+    }
+
+    fn new_var(&self, aval: Aval) -> Var {
+        let mut d = self.data.borrow_mut();
+        d.avals.push(aval);
+        Var(d.avals.len() - 1)
+    }
+
+    /// The abstract value of a variable.
+    pub fn aval(&self, v: Var) -> Aval {
+        self.data.borrow().avals[v.0].clone()
+    }
+
+    /// The input variables in declaration order.
+    pub fn inputs(&self) -> Vec<Var> {
+        self.data.borrow().inputs.clone()
+    }
+
+    /// A copy of the recorded equations.
+    pub fn eqns(&self) -> Vec<Eqn> {
+        self.data.borrow().eqns.clone()
+    }
+
+    /// Number of equations recorded so far.
+    pub fn len(&self) -> usize {
+        self.data.borrow().eqns.len()
+    }
+
+    /// True when no equation has been recorded.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Record an error (the first one wins: later ones are usually its consequences).
+    pub fn fail(&self, msg: String) {
+        let mut d = self.data.borrow_mut();
+        if d.error.is_none() {
+            d.error = Some(msg);
+        }
+    }
+
+    /// The first error recorded while tracing, if any.
+    pub fn error(&self) -> Option<String> {
+        self.data.borrow().error.clone()
+    }
+
+    /// Ok when tracing recorded no error; otherwise the first error.
+    pub fn finish(&self) -> anyhow::Result<()> {
+        match self.error() {
+            None => Ok(()),
+            Some(e) => Err(anyhow::anyhow!("{e}")),
+        }
+    }
+
+    /// Apply a primitive: check its shape rule, record the equation, return the outputs.
+    /// On a rule violation the error is recorded and placeholder outputs are returned.
+    pub fn bind(&self, prim: Prim, ins: &[&Tensor]) -> Vec<Tensor> {
+        for t in ins {
+            if !Rc::ptr_eq(&t.graph.data, &self.data) {
+                self.fail(format!("{}: an input belongs to another graph (mixing traces)", prim.name()));
+                return vec![self.placeholder(ins)];
+            }
+        }
+        let in_avals: Vec<Aval> = ins.iter().map(|t| t.aval.clone()).collect();
+        let out_avals = match prim.shape(&in_avals) {
+            Ok(a) => a,
+            Err(msg) => {
+                let shapes: Vec<String> = in_avals.iter().map(|a| a.to_string()).collect();
+                self.fail(format!("{}: {} (inputs: {})", prim.name(), msg, shapes.join(", ")));
+                let n = prim.num_outputs();
+                return (0..n).map(|_| self.placeholder(ins)).collect();
+            }
+        };
+        let outs: Vec<Tensor> = out_avals
+            .into_iter()
+            .map(|aval| Tensor { graph: self.clone(), var: self.new_var(aval.clone()), aval })
+            .collect();
+        self.data.borrow_mut().eqns.push(Eqn {
+            prim,
+            ins: ins.iter().map(|t| t.var).collect(),
+            outs: outs.iter().map(|t| t.var).collect(),
+        });
+        outs
+    }
+
+    /// Apply a single-output primitive.
+    pub fn bind1(&self, prim: Prim, ins: &[&Tensor]) -> Tensor {
+        self.bind(prim, ins).remove(0)
+    }
+
+    fn placeholder(&self, ins: &[&Tensor]) -> Tensor {
+        let aval = ins.first().map(|t| t.aval.clone()).unwrap_or(Aval::new(DType::F32, &[]));
+        Tensor { graph: self.clone(), var: self.new_var(aval.clone()), aval }
+    }
+
+    /// Structural validation: every equation's inputs are defined before use and its outputs
+    /// match its shape rule. Runs in tests and before lowering in debug builds.
+    pub fn check(&self) -> Result<(), String> {
+        let d = self.data.borrow();
+        let mut defined = vec![false; d.avals.len()];
+        for v in &d.inputs {
+            defined[v.0] = true;
+        }
+        for (i, e) in d.eqns.iter().enumerate() {
+            for v in &e.ins {
+                if !defined[v.0] {
+                    return Err(format!("eqn {i} ({}) uses %{} before its definition", e.prim.name(), v.0));
+                }
+            }
+            let ins: Vec<Aval> = e.ins.iter().map(|v| d.avals[v.0].clone()).collect();
+            let outs = e.prim.shape(&ins).map_err(|m| format!("eqn {i} ({}): {m}", e.prim.name()))?;
+            for (o, a) in e.outs.iter().zip(&outs) {
+                if &d.avals[o.0] != a {
+                    return Err(format!("eqn {i} ({}): output %{} recorded as {} but its rule gives {a}", e.prim.name(), o.0, d.avals[o.0]));
+                }
+                defined[o.0] = true;
+            }
+        }
+        Ok(())
+    }
+}
+
+impl fmt::Display for Graph {
+    /// Jaxpr-like text: `{ lambda %0:f32[2,3] . %1:f32[2,3] = exp %0 ... }`.
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let d = self.data.borrow();
+        let ins: Vec<String> = d.inputs.iter().map(|v| format!("%{}:{}", v.0, d.avals[v.0])).collect();
+        writeln!(f, "{{ lambda {} .", ins.join(", "))?;
+        for e in &d.eqns {
+            let outs: Vec<String> = e.outs.iter().map(|v| format!("%{}:{}", v.0, d.avals[v.0])).collect();
+            let ins: Vec<String> = e.ins.iter().map(|v| format!("%{}", v.0)).collect();
+            writeln!(f, "  {} = {:?} {}", outs.join(", "), e.prim, ins.join(" "))?;
+        }
+        write!(f, "}}")
+    }
+}
+
+impl Tensor {
+    /// The abstract value (dtype and shape).
+    pub fn aval(&self) -> &Aval {
+        &self.aval
+    }
+    /// The shape.
+    pub fn shape(&self) -> &[usize] {
+        &self.aval.shape
+    }
+    /// The dtype.
+    pub fn dtype(&self) -> DType {
+        self.aval.dtype
+    }
+    /// Number of axes.
+    pub fn rank(&self) -> usize {
+        self.aval.shape.len()
+    }
+    /// The graph this tensor belongs to.
+    pub fn graph(&self) -> &Graph {
+        &self.graph
+    }
+    /// The variable this tensor names.
+    pub fn var(&self) -> Var {
+        self.var
+    }
+}
+
+impl fmt::Debug for Tensor {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "Tensor(%{}: {})", self.var.0, self.aval)
+    }
+}

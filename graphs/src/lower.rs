@@ -1,0 +1,122 @@
+//! Lowering: a traced graph plus chosen outputs becomes one StableHLO module (MLIR text) with a
+//! public `@main`. Only equations the outputs depend on are emitted. Donated inputs carry
+//! `tf.aliasing_output = k`, so XLA writes output k into the input's buffer (no copy).
+
+use crate::aval::Aval;
+use crate::graph::{Graph, Tensor, Var};
+use crate::prims::Prim;
+use std::collections::{HashMap, HashSet};
+use std::fmt::Write;
+
+/// Collects the body lines of `@main` and hands out fresh SSA names.
+pub struct Emitter {
+    body: String,
+    next_tmp: usize,
+    rename: Option<String>,
+}
+
+impl Emitter {
+    fn new() -> Emitter {
+        Emitter { body: String::new(), next_tmp: 0, rename: None }
+    }
+    /// Append one line of the function body.
+    pub fn line(&mut self, s: &str) {
+        self.body.push_str("    ");
+        self.body.push_str(s);
+        self.body.push('\n');
+    }
+    /// A fresh SSA name for a temporary.
+    pub fn tmp(&mut self) -> String {
+        self.next_tmp += 1;
+        format!("%t{}", self.next_tmp)
+    }
+    /// Make the current equation's output another name for `name` (identity primitives).
+    pub fn alias_output(&mut self, name: &str) {
+        self.rename = Some(name.to_string());
+    }
+}
+
+/// The equations needed to compute `outputs`, in recording order.
+fn live_eqns(graph: &Graph, outputs: &[Var]) -> Vec<usize> {
+    let d = graph.data.borrow();
+    let mut producer: HashMap<Var, usize> = HashMap::new();
+    for (i, e) in d.eqns.iter().enumerate() {
+        for o in &e.outs {
+            producer.insert(*o, i);
+        }
+    }
+    let mut needed: HashSet<usize> = HashSet::new();
+    let mut stack: Vec<Var> = outputs.to_vec();
+    while let Some(v) = stack.pop() {
+        if let Some(&i) = producer.get(&v) {
+            if needed.insert(i) {
+                stack.extend(d.eqns[i].ins.iter().copied());
+            }
+        }
+    }
+    let mut order: Vec<usize> = needed.into_iter().collect();
+    order.sort_unstable();
+    order
+}
+
+/// Lower `graph` with the given outputs. `aliases` pairs (input index, output index): the
+/// input is donated and its buffer becomes that output (their avals must be equal).
+pub fn lower_module(graph: &Graph, outputs: &[Tensor], aliases: &[(usize, usize)]) -> anyhow::Result<String> {
+    graph.finish()?;
+    #[cfg(debug_assertions)]
+    graph.check().map_err(|e| anyhow::anyhow!("internal IR error: {e}"))?;
+    let inputs = graph.inputs();
+    let out_vars: Vec<Var> = outputs.iter().map(|t| t.var()).collect();
+    for t in outputs {
+        if !std::rc::Rc::ptr_eq(&t.graph().data, &graph.data) {
+            anyhow::bail!("lower: an output belongs to another graph");
+        }
+    }
+    for &(i, o) in aliases {
+        let (ia, oa) = (
+            inputs.get(i).map(|v| graph.aval(*v)),
+            outputs.get(o).map(|t| t.aval().clone()),
+        );
+        match (ia, oa) {
+            (Some(a), Some(b)) if a == b => {}
+            (a, b) => anyhow::bail!("lower: cannot alias input {i} ({a:?}) to output {o} ({b:?}): avals must exist and match"),
+        }
+    }
+    let mut names: HashMap<Var, String> = HashMap::new();
+    let mut args = vec![];
+    for (i, v) in inputs.iter().enumerate() {
+        let name = format!("%a{i}");
+        let aval = graph.aval(*v);
+        match aliases.iter().find(|(ii, _)| *ii == i) {
+            Some((_, o)) => args.push(format!("{name}: {} {{tf.aliasing_output = {o} : i32}}", aval.mlir())),
+            None => args.push(format!("{name}: {}", aval.mlir())),
+        }
+        names.insert(*v, name);
+    }
+    let mut em = Emitter::new();
+    let eqns = graph.eqns();
+    for i in live_eqns(graph, &out_vars) {
+        let e = &eqns[i];
+        let in_names: Vec<String> = e.ins.iter().map(|v| names[v].clone()).collect();
+        let in_avals: Vec<Aval> = e.ins.iter().map(|v| graph.aval(*v)).collect();
+        let out = format!("%v{}", e.outs[0].0);
+        let out_aval = graph.aval(e.outs[0]);
+        if e.prim == Prim::StopGradient {
+            em.alias_output(&in_names[0]);
+        } else {
+            e.prim.lower(&mut em, &in_names, &in_avals, &out, &out_aval);
+        }
+        let name = em.rename.take().unwrap_or(out);
+        names.insert(e.outs[0], name);
+    }
+    let ret_names: Vec<String> = out_vars.iter().map(|v| names[v].clone()).collect();
+    let ret_types: Vec<String> = outputs.iter().map(|t| t.aval().mlir()).collect();
+    let mut m = String::new();
+    writeln!(m, "module @moderate {{").unwrap();
+    writeln!(m, "  func.func public @main({}) -> ({}) {{", args.join(", "), ret_types.join(", ")).unwrap();
+    m.push_str(&em.body);
+    writeln!(m, "    return {} : {}", ret_names.join(", "), ret_types.join(", ")).unwrap();
+    writeln!(m, "  }}").unwrap();
+    writeln!(m, "}}").unwrap();
+    Ok(m)
+}

@@ -1,0 +1,106 @@
+//! dot_general: batched tensor contraction (every matmul of the project, with the seed axis as
+//! a batch axis). Shape rule, VJP (autodiff-rules.md, "dot_general") and lowering.
+
+use crate::aval::Aval;
+use crate::graph::Tensor;
+use crate::lower::Emitter;
+
+fn free_axes(rank: usize, batch: &[usize], contract: &[usize]) -> Vec<usize> {
+    (0..rank).filter(|a| !batch.contains(a) && !contract.contains(a)).collect()
+}
+
+/// Batch and contracting axes pair up with equal sizes; output = batch, lhs free, rhs free.
+pub fn dot_general_shape(ins: &[Aval], lb: &[usize], rb: &[usize], lc: &[usize], rc: &[usize]) -> Result<Aval, String> {
+    if ins.len() != 2 {
+        return Err(format!("expects 2 inputs, got {}", ins.len()));
+    }
+    let (l, r) = (&ins[0], &ins[1]);
+    if l.dtype != r.dtype || !(l.dtype.is_float() || l.dtype.is_int()) {
+        return Err(format!("operands need one numeric dtype, got {} and {}", l.dtype, r.dtype));
+    }
+    if lb.len() != rb.len() || lc.len() != rc.len() {
+        return Err(format!("batch dims {lb:?} x {rb:?} or contracting dims {lc:?} x {rc:?} do not pair up"));
+    }
+    let check_axes = |rank: usize, b: &[usize], c: &[usize], side: &str| -> Result<(), String> {
+        let mut seen = vec![false; rank];
+        for &a in b.iter().chain(c) {
+            if a >= rank || std::mem::replace(&mut seen[a], true) {
+                return Err(format!("{side} axes {b:?} + {c:?} must be distinct and < rank {rank}"));
+            }
+        }
+        Ok(())
+    };
+    check_axes(l.rank(), lb, lc, "lhs")?;
+    check_axes(r.rank(), rb, rc, "rhs")?;
+    for (&a, &b) in lb.iter().zip(rb).chain(lc.iter().zip(rc)) {
+        if l.shape[a] != r.shape[b] {
+            return Err(format!("lhs axis {a} (size {}) and rhs axis {b} (size {}) differ", l.shape[a], r.shape[b]));
+        }
+    }
+    let mut shape: Vec<usize> = lb.iter().map(|&a| l.shape[a]).collect();
+    shape.extend(free_axes(l.rank(), lb, lc).iter().map(|&a| l.shape[a]));
+    shape.extend(free_axes(r.rank(), rb, rc).iter().map(|&a| r.shape[a]));
+    Ok(Aval::new(l.dtype, &shape))
+}
+
+/// Transpose `t`, whose axis j is axis src[j] of the target layout, into the target layout.
+fn into_layout(t: Tensor, src: &[usize]) -> Tensor {
+    let mut perm = vec![0; src.len()];
+    for (j, &s) in src.iter().enumerate() {
+        perm[s] = j;
+    }
+    if perm.iter().enumerate().all(|(i, &p)| i == p) {
+        t
+    } else {
+        t.transpose(&perm)
+    }
+}
+
+/// ct_l = ct . r over r's free axes, batched; ct_r = ct . l over l's free axes; each then
+/// transposed into its operand's axis order.
+pub fn dot_general_vjp(ins: &[Tensor], ct: &Tensor, lb: &[usize], rb: &[usize], lc: &[usize], rc: &[usize]) -> Vec<Option<Tensor>> {
+    let (l, r) = (&ins[0], &ins[1]);
+    let nb = lb.len();
+    let lfree = free_axes(l.rank(), lb, lc);
+    let rfree = free_axes(r.rank(), rb, rc);
+    let (nl, nr) = (lfree.len(), rfree.len());
+    let ct_batch: Vec<usize> = (0..nb).collect();
+
+    // ct_l: result axes = batch, l-free, then r's contracted axes in r's own order.
+    let ct_rfree: Vec<usize> = (nb + nl..nb + nl + nr).collect();
+    let dl = ct.dot_general(r, &ct_batch, rb, &ct_rfree, &rfree);
+    let mut rc_sorted: Vec<(usize, usize)> = rc.iter().copied().zip(lc.iter().copied()).collect();
+    rc_sorted.sort();
+    let mut src_l: Vec<usize> = lb.to_vec();
+    src_l.extend(&lfree);
+    src_l.extend(rc_sorted.iter().map(|&(_, la)| la));
+    let dl = into_layout(dl, &src_l);
+
+    // ct_r: result axes = batch, r-free, then l's contracted axes in l's own order.
+    let ct_lfree: Vec<usize> = (nb..nb + nl).collect();
+    let dr = ct.dot_general(l, &ct_batch, lb, &ct_lfree, &lfree);
+    let mut lc_sorted: Vec<(usize, usize)> = lc.iter().copied().zip(rc.iter().copied()).collect();
+    lc_sorted.sort();
+    let mut src_r: Vec<usize> = rb.to_vec();
+    src_r.extend(&rfree);
+    src_r.extend(lc_sorted.iter().map(|&(_, ra)| ra));
+    let dr = into_layout(dr, &src_r);
+    vec![Some(dl), Some(dr)]
+}
+
+/// `stablehlo.dot_general %l, %r, batching_dims = [..] x [..], contracting_dims = [..] x [..]`
+#[allow(clippy::too_many_arguments)]
+pub fn dot_general_lower(em: &mut Emitter, ins: &[String], in_avals: &[Aval], out: &str, out_aval: &Aval, lb: &[usize], rb: &[usize], lc: &[usize], rc: &[usize]) {
+    let l = |v: &[usize]| v.iter().map(|a| a.to_string()).collect::<Vec<_>>().join(", ");
+    let batch = if lb.is_empty() { String::new() } else { format!("batching_dims = [{}] x [{}], ", l(lb), l(rb)) };
+    em.line(&format!(
+        "{out} = stablehlo.dot_general {}, {}, {batch}contracting_dims = [{}] x [{}] : ({}, {}) -> {}",
+        ins[0],
+        ins[1],
+        l(lc),
+        l(rc),
+        in_avals[0].mlir(),
+        in_avals[1].mlir(),
+        out_aval.mlir()
+    ));
+}
