@@ -253,3 +253,27 @@ fn donation_benchmark_runs() {
     let us = graphs::pjrt::bench_donated_chain(p2(), 8, 50).unwrap();
     assert!(us > 0.0 && us.is_finite());
 }
+
+/// The 150-buffer figure of pjrt-stablehlo.md §2 (77 µs P1, 94 µs P2 in the C driver), on both
+/// plugins. Slow-ish and timing-only, so ignored: `cargo test -p graphs --test pjrt -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn report_donation_benchmark_150() {
+    for (name, c) in [("P2", p2()), ("P1", p1())] {
+        let us = graphs::pjrt::bench_donated_chain(c, 150, 2000).unwrap();
+        println!("bench_donated_chain 150 x f32[4], {name} API {:?}: {us:.1} µs/call", c.api_version());
+    }
+}
+
+/// Prints the error texts, for reading them: `-- --ignored --nocapture show_errors`.
+#[test]
+#[ignore]
+fn show_errors() {
+    let c = p2();
+    println!("{:#}", Client::load(std::path::Path::new("/nonexistent/plugin.so")).unwrap_err());
+    println!("{:#}", Client::load(std::path::Path::new("/bin/ls")).unwrap_err());
+    println!("{:#}", c.compile("module @m { bad", &[], &[], &[]).unwrap_err());
+    let exe = c.compile(&donated_chain_mlir(1), &[f32a(&[4])], &[f32a(&[4])], &[0]).unwrap();
+    let x = c.buffer(&[0f32; 4], &[2, 2]).unwrap();
+    println!("{:#}", exe.execute(vec![Arg::Donated(x)]).unwrap_err());
+}
