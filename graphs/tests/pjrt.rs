@@ -277,3 +277,23 @@ fn show_errors() {
     let x = c.buffer(&[0f32; 4], &[2, 2]).unwrap();
     println!("{:#}", exe.execute(vec![Arg::Donated(x)]).unwrap_err());
 }
+
+#[test]
+fn handles_are_send_and_sync_and_usable_across_threads() {
+    fn assert_send_sync<T: Send + Sync>() {}
+    assert_send_sync::<Client>();
+    assert_send_sync::<DeviceBuffer>();
+    assert_send_sync::<graphs::pjrt::Executable>();
+    let c = p2().clone();
+    let exe = std::sync::Arc::new(c.compile(&donated_chain_mlir(1), &[f32a(&[4])], &[f32a(&[4])], &[]).unwrap());
+    let x = std::sync::Arc::new(c.buffer(&[2.0f32; 4], &[4]).unwrap());
+    let threads: Vec<_> = (0..4)
+        .map(|_| {
+            let (exe, x) = (exe.clone(), x.clone());
+            std::thread::spawn(move || exe.execute_borrowed(&[&x]).unwrap()[0].to_host::<f32>().unwrap())
+        })
+        .collect();
+    for t in threads {
+        assert_eq!(t.join().unwrap(), vec![2.0 * 0.999; 4]);
+    }
+}

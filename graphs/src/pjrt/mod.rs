@@ -439,6 +439,7 @@ impl Client {
             inputs: inputs.to_vec(),
             outputs: outputs.to_vec(),
             donated: donated.to_vec(),
+            is_donated: (0..inputs.len()).map(|i| donated_sorted.contains(&i)).collect(),
             non_donated,
         };
         exe.check_outputs()?;
@@ -633,6 +634,9 @@ pub struct Executable {
     inputs: Vec<Aval>,
     outputs: Vec<Aval>,
     donated: Vec<usize>,
+    /// `is_donated[i]` iff `i` is in `donated`: a lookup table, since `execute` checks every
+    /// input on every call and `contains` would be quadratic (150 inputs in the benchmark).
+    is_donated: Vec<bool>,
     /// Every input not in `donated`, sent as `non_donatable_input_indices` so that a borrowed
     /// buffer survives even if the MLIR text aliases it by mistake (that option wins over the
     /// attributes, doc §2).
@@ -746,7 +750,7 @@ impl Executable {
             bail!("executable takes {} inputs, but {} were given", self.inputs.len(), args.len());
         }
         for (i, (arg, want)) in args.iter().zip(&self.inputs).enumerate() {
-            let donated = self.donated.contains(&i);
+            let donated = self.is_donated[i];
             match arg {
                 Arg::Borrowed(_) if donated => {
                     bail!("input {i} is donated (tf.aliasing_output) and must be passed as Arg::Donated, not Arg::Borrowed")
