@@ -1,0 +1,95 @@
+//! The seeded random stream behind reset noise: xoshiro256++ seeded through SplitMix64.
+//!
+//! Gymnasium draws reset noise from numpy's `Generator(PCG64)`; bit-matching that stream is
+//! deliberately not a goal (issue 3): parity is checked from recorded states, and what must match
+//! is the *distribution* and the *draw order* (qpos noise first, then qvel noise). Uniform draws
+//! use numpy's formula `low + (high - low) * u` with `u` a 53-bit double in [0, 1); normal draws
+//! use Box–Muller (one normal per pair of uniforms, so the stream stays simple to reason about).
+//! Next: `numpy.rs` (numpy-exact arithmetic), `lib.rs` (where resets are seeded).
+
+/// A small, fast, seedable generator (xoshiro256++, Blackman & Vigna 2019).
+#[derive(Clone, Debug)]
+pub struct Rng {
+    s: [u64; 4],
+}
+
+impl Rng {
+    /// A generator whose whole stream is a function of `seed`.
+    pub fn new(seed: u64) -> Rng {
+        // SplitMix64 expands the seed: recommended by the xoshiro authors so that nearby seeds
+        // (0, 1, 2, ...) give unrelated streams.
+        let mut x = seed;
+        let mut next = || {
+            x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = x;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            z ^ (z >> 31)
+        };
+        Rng { s: [next(), next(), next(), next()] }
+    }
+
+    /// The next 64 random bits.
+    pub fn next_u64(&mut self) -> u64 {
+        let s = &mut self.s;
+        let result = s[0].wrapping_add(s[3]).rotate_left(23).wrapping_add(s[0]);
+        let t = s[1] << 17;
+        s[2] ^= s[0];
+        s[3] ^= s[1];
+        s[1] ^= s[2];
+        s[0] ^= s[3];
+        s[2] ^= t;
+        s[3] = s[3].rotate_left(45);
+        result
+    }
+
+    /// A double uniform in [0, 1) with 53 random bits (numpy's `random()` construction).
+    pub fn next_f64(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+    }
+
+    /// One draw of U(low, high), computed as numpy's `Generator.uniform` does.
+    pub fn uniform(&mut self, low: f64, high: f64) -> f64 {
+        low + (high - low) * self.next_f64()
+    }
+
+    /// One standard normal draw (Box–Muller, cosine branch).
+    pub fn standard_normal(&mut self) -> f64 {
+        // 1 - u lies in (0, 1], so the logarithm is finite.
+        let u1 = 1.0 - self.next_f64();
+        let u2 = self.next_f64();
+        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn same_seed_same_stream_and_different_seeds_differ() {
+        let (mut a, mut b, mut c) = (Rng::new(7), Rng::new(7), Rng::new(8));
+        let xa: Vec<u64> = (0..8).map(|_| a.next_u64()).collect();
+        let xb: Vec<u64> = (0..8).map(|_| b.next_u64()).collect();
+        let xc: Vec<u64> = (0..8).map(|_| c.next_u64()).collect();
+        assert_eq!(xa, xb);
+        assert_ne!(xa, xc);
+    }
+
+    #[test]
+    fn uniform_and_normal_moments() {
+        let mut r = Rng::new(1);
+        let n = 200_000;
+        let u: Vec<f64> = (0..n).map(|_| r.uniform(-2.0, 4.0)).collect();
+        assert!(u.iter().all(|&x| (-2.0..4.0).contains(&x)));
+        let mean = u.iter().sum::<f64>() / n as f64;
+        let var = u.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64;
+        assert!((mean - 1.0).abs() < 0.02, "{mean}");
+        assert!((var - 3.0).abs() < 0.03, "{var}"); // (b-a)^2/12 = 3
+        let z: Vec<f64> = (0..n).map(|_| r.standard_normal()).collect();
+        let mean = z.iter().sum::<f64>() / n as f64;
+        let var = z.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64;
+        assert!(mean.abs() < 0.01, "{mean}");
+        assert!((var - 1.0).abs() < 0.02, "{var}");
+    }
+}
