@@ -16,10 +16,15 @@ pub mod graph;
 pub mod grad;
 pub mod jit;
 pub mod lower;
+pub mod nn;
 pub mod ops;
+pub mod optim;
 pub mod pjrt;
 pub mod prims;
+pub mod random;
+pub mod tree;
 
 pub use aval::{Aval, DType};
 pub use graph::{Graph, Tensor};
 pub use grad::grad;
+pub use tree::Tree;
