@@ -29,6 +29,13 @@ fn angle_normalize(x: f64) -> f64 {
     remainder(x + PI, 2.0 * PI) - PI
 }
 
+/// `x ** 2` for a numpy float64 scalar: numpy calls libm's `pow(x, 2.0)`, which is not always
+/// the correctly rounded `x * x` (about 1 in 1,000 arguments differ by an ulp). `black_box`
+/// keeps LLVM from rewriting `pow(x, 2.0)` into `x * x`.
+fn sq(x: f64) -> f64 {
+    x.powf(std::hint::black_box(2.0))
+}
+
 impl Pendulum {
     pub fn new(o: &mut OptionReader) -> Result<Pendulum> {
         Ok(Pendulum {
@@ -77,7 +84,7 @@ impl Task for Pendulum {
     fn step(&mut self, action: &[f64]) -> (Vec<f64>, f64, bool, Info) {
         let (th, thdot, g) = (self.th, self.thdot, self.g);
         let u = clip(action[0], -MAX_TORQUE, MAX_TORQUE);
-        let costs = { let a = angle_normalize(th); a * a + 0.1 * (thdot * thdot) + 0.001 * (u * u) };
+        let costs = sq(angle_normalize(th)) + 0.1 * sq(thdot) + 0.001 * sq(u);
         let newthdot = thdot + (3.0 * g / (2.0 * L) * th.sin() + 3.0 / (M * L * L) * u) * DT;
         let newthdot = clip(newthdot, -MAX_SPEED, MAX_SPEED);
         self.th = th + newthdot * DT;
