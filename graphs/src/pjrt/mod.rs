@@ -88,7 +88,7 @@ fn take_error(api: &ffi::PJRT_Api, err: *mut ffi::PJRT_Error, func: &str) -> Res
         if let Some(f) = api.Error_Message {
             f(&mut m as *mut _ as *mut c_void);
             if !m.message.is_null() {
-                let bytes = std::slice::from_raw_parts(m.message as *const u8, m.message_size);
+                let bytes = plugin_slice(m.message as *const u8, m.message_size);
                 msg = String::from_utf8_lossy(bytes).into_owned();
             }
         }
@@ -319,6 +319,11 @@ impl Client {
     /// Opens `plugin`, initialises it (once per process), and creates a client on its first
     /// addressable device.
     pub fn load(plugin: &Path) -> Result<Client> {
+        // The plugins log INFO lines (create options, ...) to stderr through absl/TSL logging;
+        // level 1 keeps warnings and errors. Only set when the user has not chosen a level.
+        if std::env::var_os("TF_CPP_MIN_LOG_LEVEL").is_none() {
+            std::env::set_var("TF_CPP_MIN_LOG_LEVEL", "1");
+        }
         let api = open_plugin(plugin)?;
         let version = (api.pjrt_api_version.major_version, api.pjrt_api_version.minor_version);
 
@@ -716,7 +721,7 @@ impl Executable {
         et.executable = guard.1;
         if call!(api, Executable_OutputElementTypes, &mut et).is_ok() && et.num_output_types == no.num_outputs {
             // SAFETY: `num_output_types` entries owned by the executable, alive while `guard` is.
-            let types = unsafe { std::slice::from_raw_parts(et.output_types, et.num_output_types) };
+            let types = unsafe { plugin_slice(et.output_types, et.num_output_types) };
             for (i, (&t, want)) in types.iter().zip(&self.outputs).enumerate() {
                 if dtype_of(t) != Some(want.dtype) {
                     bail!("output {i}: `outputs` says {want}, but the program returns PJRT element type {t}");
@@ -727,9 +732,9 @@ impl Executable {
         od.executable = guard.1;
         if call!(api, Executable_OutputDimensions, &mut od).is_ok() && od.num_outputs == no.num_outputs {
             // SAFETY: `dim_sizes` has num_outputs entries and `dims` their sum, owned by the executable.
-            let sizes = unsafe { std::slice::from_raw_parts(od.dim_sizes, od.num_outputs) };
+            let sizes = unsafe { plugin_slice(od.dim_sizes, od.num_outputs) };
             let total: usize = sizes.iter().sum();
-            let dims = unsafe { std::slice::from_raw_parts(od.dims, total) };
+            let dims = unsafe { plugin_slice(od.dims, total) };
             let mut at = 0;
             for (i, (&n, want)) in sizes.iter().zip(&self.outputs).enumerate() {
                 let got: Vec<usize> = dims[at..at + n].iter().map(|&d| d as usize).collect();
@@ -820,5 +825,18 @@ impl Executable {
             bail!("execute returned {} of {} outputs", bufs.len(), self.outputs.len());
         }
         Ok(bufs)
+    }
+}
+
+/// A slice over plugin-owned memory. Plugins return a null pointer for empty arrays (e.g. the
+/// dims of an all-scalar output list), which `from_raw_parts` must never see.
+///
+/// # Safety
+/// When `len > 0`, `ptr` must point to `len` initialised values that outlive the slice.
+unsafe fn plugin_slice<'a, T>(ptr: *const T, len: usize) -> &'a [T] {
+    if len == 0 || ptr.is_null() {
+        &[]
+    } else {
+        std::slice::from_raw_parts(ptr, len)
     }
 }

@@ -1,0 +1,253 @@
+//! End-to-end checks of the library as a trainer uses it: PRNG, MLP + Adam fitting a
+//! regression, Adam and Polyak against hand computation, donated state over many steps, the
+//! seed axis, and trace-time errors.
+
+mod common;
+use common::{client, run, Host};
+use graphs::nn::{mlp, mlp_init};
+use graphs::optim::{polyak, Adam};
+use graphs::pjrt::{Arg, DeviceBuffer};
+use graphs::random::{self, key_words, threefry2x32_host};
+use graphs::{grad, DType, Graph, Tensor, Tree};
+
+fn key_host(seed: u64) -> Host {
+    let w = key_words(seed);
+    Host::new(DType::U32, &[2], vec![w[0] as f64, w[1] as f64])
+}
+
+#[test]
+fn threefry_on_device_matches_the_host_reference() {
+    let c = client();
+    let n = 64;
+    let out = run(&c, &[key_host(42)], |_, k| vec![random::bits(&k[0], &[n])]);
+    let want: Vec<f64> = (0..n as u32).map(|i| threefry2x32_host(key_words(42), [i, 0])[0] as f64).collect();
+    assert_eq!(out[0].data, want);
+}
+
+#[test]
+fn uniform_and_normal_have_the_right_moments_and_split_keys_differ() {
+    let c = client();
+    let n = 100_000;
+    let out = run(&c, &[key_host(7)], |_, k| {
+        vec![random::uniform(&random::split_at(&k[0], 2, 0), &[n], DType::F32), random::normal(&random::split_at(&k[0], 2, 1), &[n], DType::F32)]
+    });
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let var = |v: &[f64]| {
+        let m = mean(v);
+        v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / v.len() as f64
+    };
+    let (u, z) = (&out[0].data, &out[1].data);
+    assert!(u.iter().all(|&x| (0.0..1.0).contains(&x)));
+    // Standard errors: uniform mean 0.0009, normal mean 0.0032; bounds at about 5 sigma.
+    assert!((mean(u) - 0.5).abs() < 0.005, "uniform mean {}", mean(u));
+    assert!((var(u) - 1.0 / 12.0).abs() < 0.002, "uniform var {}", var(u));
+    assert!(mean(z).abs() < 0.016, "normal mean {}", mean(z));
+    assert!((var(z) - 1.0).abs() < 0.03, "normal var {}", var(z));
+    let frac_2sigma = z.iter().filter(|x| x.abs() > 2.0).count() as f64 / n as f64;
+    assert!((frac_2sigma - 0.0455).abs() < 0.005, "P(|z| > 2) = {frac_2sigma}");
+}
+
+#[test]
+fn a_batch_of_keys_draws_what_each_key_draws_alone() {
+    let c = client();
+    let keys = Host::new(DType::U32, &[3, 2], (0..3u64).flat_map(|s| key_words(s + 10)).map(|w| w as f64).collect());
+    let batched = run(&c, &[keys], |_, k| vec![random::normal(&k[0], &[5], DType::F64)]).remove(0);
+    for s in 0..3 {
+        let alone = run(&c, &[key_host(s + 10)], |_, k| vec![random::normal(&k[0], &[5], DType::F64)]).remove(0);
+        assert_eq!(&batched.data[s as usize * 5..(s as usize + 1) * 5], &alone.data[..]);
+    }
+}
+
+/// Flatten trees of tensors into one output list, remembering the names.
+fn flat(t: &Tree<Tensor>) -> (Vec<String>, Vec<Tensor>) {
+    t.clone().flatten()
+}
+
+#[test]
+fn adam_and_polyak_match_hand_computation_for_two_steps() {
+    let c = client();
+    let p0 = Host::new(DType::F64, &[2], vec![1.0, -2.0]);
+    let out = run(&c, &[p0], |g, x| {
+        // loss = sum(p^2): grad = 2p. Two Adam steps with lr 0.1, then Polyak tau 0.5 toward 0.
+        let adam = Adam::new(0.1);
+        let mut p = Tree::new();
+        p.insert("w", x[0].clone());
+        let mut m = p.map(|_, t| g.zeros(t.dtype(), t.shape()));
+        let mut v = m.clone();
+        let mut t = g.scalar(0.0, DType::F64);
+        for _ in 0..2 {
+            let loss = p.get("w").unwrap().square().sum_all();
+            let gw = grad(&loss, &[p.get("w").unwrap()]).remove(0);
+            let mut gr = Tree::new();
+            gr.insert("w", gw);
+            let (p2, m2, v2, t2) = adam.step(&p, &gr, &m, &v, &t).unwrap();
+            (p, m, v, t) = (p2, m2, v2, t2);
+        }
+        let zeros = p.map(|_, t| g.zeros(t.dtype(), t.shape()));
+        let avg = polyak(&zeros, &p, 0.5).unwrap();
+        vec![p.get("w").unwrap().clone(), avg.get("w").unwrap().clone()]
+    });
+    // By hand, per element, PyTorch's formulas in f64.
+    let (b1, b2, eps, lr) = (0.9f64, 0.999f64, 1e-8, 0.1);
+    for (i, &p_init) in [1.0f64, -2.0].iter().enumerate() {
+        let (mut p, mut m, mut v) = (p_init, 0.0, 0.0);
+        for t in 1..=2 {
+            let g = 2.0 * p;
+            m = b1 * m + (1.0 - b1) * g;
+            v = b2 * v + (1.0 - b2) * g * g;
+            let bc1 = 1.0 - b1.powi(t);
+            let bc2 = 1.0 - b2.powi(t);
+            p -= (lr / bc1) * m / (v.sqrt() / bc2.sqrt() + eps);
+        }
+        assert!((out[0].data[i] - p).abs() < 1e-12, "adam: {} vs {p}", out[0].data[i]);
+        assert!((out[1].data[i] - 0.5 * p).abs() < 1e-12, "polyak: {} vs {}", out[1].data[i], 0.5 * p);
+    }
+    // The first step of Adam moves each weight by about lr against its gradient's sign.
+    assert!((out[0].data[0] - (1.0 - 0.2)).abs() < 0.01);
+}
+
+/// A trainer in miniature: an MLP fitted with Adam, the whole state donated every step.
+#[test]
+fn mlp_with_adam_fits_a_regression_and_donated_state_does_not_leak() {
+    let c = client();
+    let (n, sizes) = (128usize, [1usize, 32, 32, 1]);
+    // Initial parameters from a compiled init program.
+    let g = Graph::new();
+    let key = g.input(DType::U32, &[2]);
+    let init = mlp_init(&key, &sizes, DType::F32);
+    let (names, init_outs) = flat(&init);
+    let init_exe = graphs::jit::compile(&c, &g, &init_outs, &[]).unwrap();
+    let kbuf = key_host(3).to_device(&c);
+    let params: Vec<DeviceBuffer> = init_exe.execute_borrowed(&[&kbuf]).unwrap();
+    let np = params.len();
+
+    // Step program: inputs = params, m, v, t, x, y; outputs = params', m', v', t', loss.
+    let g = Graph::new();
+    let avals: Vec<_> = params.iter().map(|b| b.aval().clone()).collect();
+    let tree = |g: &Graph| Tree::unflatten(names.clone(), avals.iter().map(|a| g.input_aval(a)).collect()).unwrap();
+    let p = tree(&g);
+    let m = tree(&g);
+    let v = tree(&g);
+    let t = g.input(DType::F32, &[]);
+    let x = g.input(DType::F32, &[n, 1]);
+    let y = g.input(DType::F32, &[n, 1]);
+    let loss = (mlp(&p, &x) - &y).square().mean_all();
+    let leaves: Vec<&Tensor> = p.values().collect();
+    let grads = Tree::unflatten(names.clone(), grad(&loss, &leaves)).unwrap();
+    let (p2, m2, v2, t2) = Adam::new(3e-3).step(&p, &grads, &m, &v, &t).unwrap();
+    let mut outs: Vec<Tensor> = vec![];
+    for tr in [&p2, &m2, &v2] {
+        outs.extend(flat(tr).1);
+    }
+    outs.push(t2);
+    outs.push(loss);
+    let n_state = 3 * np + 1;
+    let aliases: Vec<(usize, usize)> = (0..n_state).map(|i| (i, i)).collect();
+    let step = graphs::jit::compile(&c, &g, &outs, &aliases).unwrap();
+
+    let xs: Vec<f32> = (0..n).map(|i| -2.0 + 4.0 * i as f32 / (n - 1) as f32).collect();
+    let ys: Vec<f32> = xs.iter().map(|x| x.sin() + 0.3 * x).collect();
+    let xb = c.buffer(&xs, &[n, 1]).unwrap();
+    let yb = c.buffer(&ys, &[n, 1]).unwrap();
+    let mut state: Vec<DeviceBuffer> = params;
+    for b in state.clone_zeros(&c) {
+        state.push(b);
+    }
+    state.push(c.buffer(&[0.0f32], &[]).unwrap());
+
+    let mut first = None;
+    let mut last = 0.0;
+    let mut live_after_first = 0;
+    for i in 0..1000 {
+        let mut args: Vec<Arg> = state.into_iter().map(Arg::Donated).collect();
+        args.push(Arg::Borrowed(&xb));
+        args.push(Arg::Borrowed(&yb));
+        let mut out = step.execute(args).unwrap();
+        let l = out.pop().unwrap().to_host::<f32>().unwrap()[0];
+        first.get_or_insert(l);
+        last = l;
+        state = out;
+        if i == 0 {
+            live_after_first = c.live_buffers();
+        }
+        assert_eq!(c.live_buffers(), live_after_first, "step {i}: live buffers grew");
+    }
+    let first = first.unwrap();
+    assert!(last < first / 100.0, "loss {first} -> {last}: less than a 100x drop");
+}
+
+/// Zeros like each buffer, twice (Adam's m and v), uploaded from the host.
+trait CloneZeros {
+    fn clone_zeros(&self, c: &graphs::pjrt::Client) -> Vec<DeviceBuffer>;
+}
+impl CloneZeros for Vec<DeviceBuffer> {
+    fn clone_zeros(&self, c: &graphs::pjrt::Client) -> Vec<DeviceBuffer> {
+        let mut out = vec![];
+        for _ in 0..2 {
+            for b in self {
+                out.push(c.buffer(&vec![0.0f32; b.aval().numel()], &b.aval().shape).unwrap());
+            }
+        }
+        out
+    }
+}
+
+#[test]
+fn seed_axis_runs_independent_networks_in_one_program() {
+    let c = client();
+    let keys = Host::new(DType::U32, &[3, 2], (0..3u64).flat_map(key_words).map(|w| w as f64).collect());
+    let x = Host::new(DType::F64, &[3, 4, 2], (0..24).map(|i| (i as f64 * 0.37).sin()).collect());
+    let batched = run(&c, &[keys, x.clone()], |_, a| vec![mlp(&mlp_init(&a[0], &[2, 8, 1], DType::F64), &a[1])]).remove(0);
+    for s in 0..3u64 {
+        let xs = Host::new(DType::F64, &[4, 2], x.data[s as usize * 8..(s as usize + 1) * 8].to_vec());
+        let alone = run(&c, &[key_host(s), xs], |_, a| vec![mlp(&mlp_init(&a[0], &[2, 8, 1], DType::F64), &a[1])]).remove(0);
+        let got = &batched.data[s as usize * 4..(s as usize + 1) * 4];
+        for (a, b) in got.iter().zip(&alone.data) {
+            assert!((a - b).abs() < 1e-12, "seed {s}: {a} vs {b}");
+        }
+    }
+}
+
+#[test]
+fn pytorch_default_init_bounds() {
+    let c = client();
+    let out = run(&c, &[key_host(1)], |_, k| {
+        let p = mlp_init(&k[0], &[16, 64], DType::F32);
+        vec![p.get("l0.w").unwrap().clone(), p.get("l0.b").unwrap().clone()]
+    });
+    for h in &out {
+        let max = h.data.iter().fold(0.0f64, |a, &x| a.max(x.abs()));
+        assert!(max <= 0.25 && max > 0.2, "U(-1/sqrt(16), 1/sqrt(16)) max |x| = {max}");
+    }
+}
+
+#[test]
+fn trace_time_errors_name_the_op_and_the_shapes() {
+    let g = Graph::new();
+    let a = g.input(DType::F32, &[2, 3]);
+    let b = g.input(DType::F32, &[4, 5]);
+    let _ = (&a + &b).exp();
+    let err = g.finish().unwrap_err().to_string();
+    assert!(err.contains("add") && err.contains("[2, 3]") && err.contains("[4, 5]"), "{err}");
+
+    let g = Graph::new();
+    let a = g.input(DType::F32, &[2, 3]);
+    let b = g.input(DType::F32, &[4, 5]);
+    let _ = a.matmul(&b);
+    let err = g.finish().unwrap_err().to_string();
+    assert!(err.contains("dot_general") && err.contains("f32[2, 3]") && err.contains("f32[4, 5]"), "{err}");
+
+    let g = Graph::new();
+    let a = g.input(DType::I32, &[3]);
+    let _ = a.exp();
+    let err = g.finish().unwrap_err().to_string();
+    assert!(err.contains("exp") && err.contains("float"), "{err}");
+
+    // Lowering refuses a graph with an error instead of emitting bad text.
+    let c = client();
+    let g = Graph::new();
+    let a = g.input(DType::F32, &[2]);
+    let bad = a.reshape(&[3]);
+    let err = graphs::jit::compile(&c, &g, &[bad], &[]).unwrap_err().to_string();
+    assert!(err.contains("reshape") && err.contains("[3]"), "{err}");
+}
