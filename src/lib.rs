@@ -1,3 +1,8 @@
 //! `moderate`: moderate actor-critic methods and their baselines, each update step one XLA computation.
 pub mod cli;
 pub mod env_cmd;
+pub mod checkpoint;
+pub mod config;
+pub mod metrics;
+pub mod replay;
+pub mod bench;

@@ -1,0 +1,850 @@
+//! Training configuration: the algorithm names, every hyperparameter as a typed field with the
+//! paper's default, the TOML / JSON forms written to the run directory and checkpoints, the clap
+//! flags that override single fields, and validation before any env or compile work starts.
+//!
+//! Load order (STYLE.md §7, ripgrep's lowargs -> hiargs): [`default_config`]`(algo, env)` ->
+//! TOML file (`--config FILE`, any subset of fields) -> flags ([`ConfigOverrides`]) ->
+//! [`TrainConfig::validate`]. [`resolve`] does all four.
+//!
+//! Defaults: the paper's Appendix C tables ("Hyperparameters") and ../shared/docs/DESIGN.md §4;
+//! where the paper is silent, Stable-Baselines3 / sb3-contrib 2.x with the RL Zoo MuJoCo settings
+//! the paper's experiments ran. Each field's doc comment names its source, and the same comment
+//! is the `--flag`'s help text: [`TrainConfig`] and [`ConfigOverrides`] are generated from one
+//! field list by `train_config!`, so they cannot drift apart.
+//!
+//! Not here: environment ids are checked by the `envs` crate, shapes by the agents; the network
+//! code reads these fields in `agents/`. Next to read: `replay.rs` (uses `buffer_size`,
+//! `batch_size`).
+
+use std::fmt;
+use std::path::Path;
+use std::str::FromStr;
+
+use anyhow::{anyhow, bail, Context, Result};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+// ---------------------------------------------------------------------------------------------
+// Algorithms
+// ---------------------------------------------------------------------------------------------
+
+/// The nine algorithms of the paper, under the paper's names (`--algo`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, clap::ValueEnum)]
+pub enum Algo {
+    /// DDPG: one critic, deterministic actor.
+    #[value(name = "ddpg")]
+    Ddpg,
+    /// DDPG(min-Q): DDPG with two critics and the min of their targets.
+    #[value(name = "ddpg-minq")]
+    DdpgMinQ,
+    /// MPG: DDPG's single critic plus a protester and the moderate target.
+    #[value(name = "mpg")]
+    Mpg,
+    /// TD3: two critics, target policy smoothing, delayed actor updates.
+    #[value(name = "td3")]
+    Td3,
+    /// MPG-SD: TD3's smoothing and delay with one critic plus a protester.
+    #[value(name = "mpg-sd")]
+    MpgSd,
+    /// SAC(min-Q): two critics, tanh-Gaussian actor, tuned temperature.
+    #[value(name = "sac")]
+    Sac,
+    /// MAC: SAC with one critic plus a protester.
+    #[value(name = "mac")]
+    Mac,
+    /// TQC: two distributional critics, truncated pooled atoms.
+    #[value(name = "tqc")]
+    Tqc,
+    /// MQC: TQC plus a protester.
+    #[value(name = "mqc")]
+    Mqc,
+}
+
+/// The base algorithm an [`Algo`] is built on (one agent file each in `agents/`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Family {
+    /// DDPG, DDPG(min-Q), MPG: deterministic actor, no smoothing, no delay.
+    Ddpg,
+    /// TD3, MPG-SD: deterministic actor, target smoothing, delayed updates.
+    Td3,
+    /// SAC, MAC: stochastic actor, entropy temperature.
+    Sac,
+    /// TQC, MQC: SAC's actor with distributional critics.
+    Tqc,
+}
+
+impl Algo {
+    /// Every algorithm, in the paper's table order.
+    pub const ALL: [Algo; 9] = [
+        Algo::Ddpg,
+        Algo::DdpgMinQ,
+        Algo::Mpg,
+        Algo::Td3,
+        Algo::MpgSd,
+        Algo::Sac,
+        Algo::Mac,
+        Algo::Tqc,
+        Algo::Mqc,
+    ];
+
+    /// The CLI / paper name (`ddpg-minq`, `mpg-sd`, ...).
+    pub fn name(self) -> &'static str {
+        match self {
+            Algo::Ddpg => "ddpg",
+            Algo::DdpgMinQ => "ddpg-minq",
+            Algo::Mpg => "mpg",
+            Algo::Td3 => "td3",
+            Algo::MpgSd => "mpg-sd",
+            Algo::Sac => "sac",
+            Algo::Mac => "mac",
+            Algo::Tqc => "tqc",
+            Algo::Mqc => "mqc",
+        }
+    }
+
+    /// True for the paper's moderate variants (MPG, MPG-SD, MAC, MQC): they add a protester
+    /// V_psi and the moderate target to their base algorithm.
+    pub fn is_moderate(self) -> bool {
+        matches!(self, Algo::Mpg | Algo::MpgSd | Algo::Mac | Algo::Mqc)
+    }
+
+    /// The base algorithm family (selects the agent file).
+    pub fn family(self) -> Family {
+        match self {
+            Algo::Ddpg | Algo::DdpgMinQ | Algo::Mpg => Family::Ddpg,
+            Algo::Td3 | Algo::MpgSd => Family::Td3,
+            Algo::Sac | Algo::Mac => Family::Sac,
+            Algo::Tqc | Algo::Mqc => Family::Tqc,
+        }
+    }
+
+    /// The baseline a moderate variant is compared against in the paper (MPG -> DDPG, MPG-SD ->
+    /// TD3, MAC -> SAC, MQC -> TQC); a baseline maps to itself.
+    pub fn baseline(self) -> Algo {
+        match self {
+            Algo::Mpg => Algo::Ddpg,
+            Algo::MpgSd => Algo::Td3,
+            Algo::Mac => Algo::Sac,
+            Algo::Mqc => Algo::Tqc,
+            other => other,
+        }
+    }
+
+    /// True for the deterministic-actor families (DDPG, TD3): exploration by action noise,
+    /// no temperature.
+    pub fn is_deterministic(self) -> bool {
+        matches!(self.family(), Family::Ddpg | Family::Td3)
+    }
+
+    /// True for the entropy-regularised families (SAC, TQC): they tune alpha.
+    pub fn uses_entropy(self) -> bool {
+        !self.is_deterministic()
+    }
+
+    /// True for the distributional families (TQC, MQC): quantile critics.
+    pub fn is_distributional(self) -> bool {
+        self.family() == Family::Tqc
+    }
+
+    fn known_names() -> String {
+        Algo::ALL.iter().map(|a| a.name()).collect::<Vec<_>>().join(", ")
+    }
+}
+
+impl fmt::Display for Algo {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Algo {
+    type Err = anyhow::Error;
+
+    fn from_str(s: &str) -> Result<Algo> {
+        Algo::ALL
+            .into_iter()
+            .find(|a| a.name().eq_ignore_ascii_case(s.trim()))
+            .ok_or_else(|| anyhow!("unknown algorithm `{s}`; known: {}", Algo::known_names()))
+    }
+}
+
+// Serialised by name, so config.toml reads `algo = "mpg-sd"` and a bad name gets FromStr's
+// message listing the known ones.
+impl Serialize for Algo {
+    fn serialize<S: Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        s.serialize_str(self.name())
+    }
+}
+
+impl<'de> Deserialize<'de> for Algo {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> std::result::Result<Algo, D::Error> {
+        let s = String::deserialize(d)?;
+        s.parse().map_err(serde::de::Error::custom)
+    }
+}
+
+/// True when `env` names the Humanoid task (any version: `Humanoid-v4`, `Humanoid-v5`), not
+/// HumanoidStandup. The paper gives Humanoid its own step budget and DDPG-family learning rate.
+pub fn is_humanoid(env: &str) -> bool {
+    env.split("-v").next() == Some("Humanoid")
+}
+
+// ---------------------------------------------------------------------------------------------
+// Flag value types
+// ---------------------------------------------------------------------------------------------
+
+/// The value of `--target-entropy` / `target_entropy` in a config file: a number, or `auto`
+/// for the SAC heuristic -dim(A).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TargetEntropy(pub Option<f64>);
+
+impl FromStr for TargetEntropy {
+    type Err = String;
+
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        if s.trim().eq_ignore_ascii_case("auto") {
+            return Ok(TargetEntropy(None));
+        }
+        s.trim()
+            .parse::<f64>()
+            .map(|v| TargetEntropy(Some(v)))
+            .map_err(|_| format!("`{s}` is neither a number nor `auto`"))
+    }
+}
+
+impl From<TargetEntropy> for Option<f64> {
+    fn from(t: TargetEntropy) -> Option<f64> {
+        t.0
+    }
+}
+
+impl<'de> Deserialize<'de> for TargetEntropy {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        struct V;
+        impl serde::de::Visitor<'_> for V {
+            type Value = TargetEntropy;
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str("a number or \"auto\"")
+            }
+            fn visit_f64<E: serde::de::Error>(self, v: f64) -> std::result::Result<Self::Value, E> {
+                Ok(TargetEntropy(Some(v)))
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> std::result::Result<Self::Value, E> {
+                Ok(TargetEntropy(Some(v as f64)))
+            }
+            fn visit_u64<E: serde::de::Error>(self, v: u64) -> std::result::Result<Self::Value, E> {
+                Ok(TargetEntropy(Some(v as f64)))
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> std::result::Result<Self::Value, E> {
+                v.parse().map_err(E::custom)
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
+/// Parses a count as written by people: `1000000`, `1_000_000` or `1e6` (must be a whole
+/// number).
+fn parse_count(s: &str) -> std::result::Result<u64, String> {
+    let t = s.trim().replace('_', "");
+    if let Ok(v) = t.parse::<u64>() {
+        return Ok(v);
+    }
+    match t.parse::<f64>() {
+        Ok(v) if v >= 0.0 && v.fract() == 0.0 && v < 2f64.powi(63) => Ok(v as u64),
+        _ => Err(format!("`{s}` is not a non-negative whole number")),
+    }
+}
+
+fn parse_usize(s: &str) -> std::result::Result<usize, String> {
+    parse_count(s).and_then(|v| usize::try_from(v).map_err(|e| e.to_string()))
+}
+
+// ---------------------------------------------------------------------------------------------
+// The field list: TrainConfig and ConfigOverrides from one source
+// ---------------------------------------------------------------------------------------------
+
+/// Expands one field list into [`TrainConfig`] (every field required, serde, deny unknown keys)
+/// and [`ConfigOverrides`] (every field an `Option`, clap flag and partial TOML), sharing the
+/// doc comments, plus `ConfigOverrides::apply`. Each entry is
+/// `doc; name: FieldType => FlagType [extra clap arg attributes]`.
+macro_rules! train_config {
+    ($(
+        $(#[doc = $doc:literal])*
+        $name:ident : $ty:ty => $flag:ty [$($arg:tt)*]
+    ),* $(,)?) => {
+        /// Every hyperparameter and run setting of one training run. Built by
+        /// [`default_config`], overridden by a TOML file and flags ([`resolve`]), checked by
+        /// [`TrainConfig::validate`], written to `config.toml` in the run directory and as JSON
+        /// into checkpoint metadata. Unknown keys in a TOML or JSON form are errors.
+        #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+        #[serde(deny_unknown_fields)]
+        pub struct TrainConfig {
+            $( $(#[doc = $doc])* pub $name: $ty, )*
+        }
+
+        /// One optional flag per [`TrainConfig`] field (kebab-case: `--learning-starts`,
+        /// `--actor-hidden 64,64`), with the field's doc as help. The same struct parses a
+        /// partial TOML config file: any subset of fields, unknown keys rejected.
+        #[derive(Clone, Debug, Default, PartialEq, clap::Args, Deserialize)]
+        #[serde(deny_unknown_fields)]
+        pub struct ConfigOverrides {
+            $( $(#[doc = $doc])* #[arg(long, $($arg)*)] pub $name: Option<$flag>, )*
+        }
+
+        impl ConfigOverrides {
+            /// Writes every field that is set into `cfg`; unset fields keep `cfg`'s value.
+            pub fn apply(&self, cfg: &mut TrainConfig) {
+                $( if let Some(v) = &self.$name { cfg.$name = v.clone().into(); } )*
+            }
+        }
+
+        /// The field names of [`TrainConfig`], in declaration order (the TOML keys).
+        pub const FIELD_NAMES: &[&str] = &[$(stringify!($name)),*];
+    };
+}
+
+train_config! {
+    /// Algorithm, by its paper name (`ddpg`, `ddpg-minq`, `mpg`, `td3`, `mpg-sd`, `sac`, `mac`,
+    /// `tqc`, `mqc`). Selects every per-algorithm default below.
+    algo: Algo => Algo [],
+    /// Environment id, e.g. `Hopper-v4` (checked by the `envs` crate). `Humanoid-*` changes the
+    /// defaults of `steps` and the DDPG-family learning rates (paper, Appendix C).
+    env: String => String [],
+    /// Seeds of the independent agents trained side by side in one process (`--seeds 0,1,2` or
+    /// `--seed 3`); seed k of a multi-seed run follows the single-seed run with seed k. Default
+    /// `[0]`; the paper reports 5 seeds.
+    seeds: Vec<u64> => Vec<u64> [alias = "seed", value_delimiter = ','],
+    /// Environment steps per seed. Paper: 1e6, 2e6 for Humanoid-v4. Accepts `1e6`.
+    steps: u64 => u64 [value_parser = parse_count],
+    /// Discount factor gamma. Paper: 0.99.
+    gamma: f64 => f64 [],
+    /// Polyak (soft target update) rate tau, target <- tau * online + (1 - tau) * target.
+    /// Paper (its eta): 0.005.
+    tau: f64 => f64 [],
+    /// Actor Adam learning rate lambda_pi. Paper: 3e-4 for SAC/MAC/TQC/MQC; 1e-3 for
+    /// DDPG/DDPG(min-Q)/MPG/TD3/MPG-SD, 3e-4 on Humanoid-v4 (paper's table; RL Zoo keeps 1e-3
+    /// there — we follow the paper).
+    actor_lr: f64 => f64 [],
+    /// Critic Adam learning rate lambda_Q; same defaults as `actor_lr` (paper uses one rate).
+    critic_lr: f64 => f64 [],
+    /// Protester (expectile value net V_psi) Adam learning rate lambda_V; paper: the same rate as
+    /// the critic. Used by the moderate variants only.
+    protester_lr: f64 => f64 [],
+    /// Adam learning rate of log(alpha) (SAC/TQC families). SB3 uses the policy's learning rate
+    /// for the entropy optimiser: 3e-4. Unused by the deterministic actors.
+    alpha_lr: f64 => f64 [],
+    /// Transitions per seed per gradient step. Paper: 256.
+    batch_size: usize => usize [value_parser = parse_usize],
+    /// Replay capacity per seed, in transitions (a ring: the oldest are overwritten). Paper: 1e6.
+    buffer_size: usize => usize [value_parser = parse_usize],
+    /// Env steps of uniform random actions before the first update (SB3: training starts once
+    /// num_timesteps > learning_starts). RL Zoo MuJoCo: 10000. Must be >= batch_size.
+    learning_starts: u64 => u64 [value_parser = parse_count],
+    /// Cautious weight omega of the moderate target (1-omega) Q_targ + omega V_psi. Paper: 0.2
+    /// (MPG, MPG-SD), 0.13 (MAC), 0.01 (MQC); 0 for the baselines (unused there).
+    omega: f64 => f64 [],
+    /// Expectile level of the protester's loss (the paper's tau; named `expectile` here because
+    /// `tau` is Polyak). Paper: 0.01. Used by the moderate variants only.
+    expectile: f64 => f64 [],
+    /// Number of critics N. Paper: 1 (DDPG, MPG, MPG-SD, MAC), 2 (DDPG(min-Q), TD3, SAC, TQC,
+    /// MQC). Targets take the min over critics (TQC/MQC pool their atoms instead).
+    n_critics: usize => usize [value_parser = parse_usize],
+    /// Atoms M per distributional critic (TQC/MQC). Paper: 25. Unused elsewhere.
+    n_quantiles: usize => usize [value_parser = parse_usize],
+    /// Top atoms dropped per critic from the pooled sorted target atoms (TQC/MQC; sb3-contrib's
+    /// name). Paper: 2 (k = 23 kept of 25); RL Zoo drops 5 on Hopper.
+    top_quantiles_to_drop_per_net: usize => usize [value_parser = parse_usize],
+    /// Critic updates per actor and target update d. Paper: 2 for TD3 and MPG-SD, 1 otherwise.
+    policy_delay: usize => usize [value_parser = parse_usize],
+    /// Std of the target policy smoothing noise, in the normalised action space [-1, 1]. Paper:
+    /// 0.2 for TD3 and MPG-SD; 0 (off) for DDPG, DDPG(min-Q), MPG and the SAC/TQC families.
+    target_policy_noise: f64 => f64 [],
+    /// Clip of the target smoothing noise, clip(N(0, s^2), -c, c). Paper: 0.5 for TD3 and
+    /// MPG-SD; 0 where smoothing is off (as SB3's DDPG sets it).
+    target_noise_clip: f64 => f64 [],
+    /// Std of the Gaussian exploration noise N(0, sigma^2) added in the normalised action space
+    /// by the deterministic actors (also during warm-up, as SB3 does). Paper: 0.1; 0 for the
+    /// SAC/TQC families (unused: their policy is stochastic).
+    action_noise: f64 => f64 [],
+    /// Actor hidden layer widths (`--actor-hidden 64,64`). Paper: [400, 300] for the DDPG/TD3
+    /// families, [256, 256] for SAC/TQC. ReLU between layers.
+    actor_hidden: Vec<usize> => Vec<usize> [value_delimiter = ','],
+    /// Critic (and protester: it has the critic's sizes, our choice — the paper is silent)
+    /// hidden layer widths. Paper: as `actor_hidden`.
+    critic_hidden: Vec<usize> => Vec<usize> [value_delimiter = ','],
+    /// Target entropy of the temperature loss (SAC/TQC families); absent / `auto` = -dim(A),
+    /// SB3's "auto" heuristic. Unused by the deterministic actors.
+    target_entropy: Option<f64> => TargetEntropy [allow_hyphen_values = true],
+    /// Initial temperature alpha (SAC/TQC families; SB3 "auto_1.0"). Default 1.0.
+    initial_alpha: f64 => f64 [],
+    /// Env steps between update phases (SB3 train_freq). RL Zoo MuJoCo: 1.
+    train_freq: usize => usize [value_parser = parse_usize],
+    /// Gradient steps per update phase (SB3 gradient_steps). RL Zoo MuJoCo: 1.
+    gradient_steps: usize => usize [value_parser = parse_usize],
+    /// Env steps between evaluations; 0 = only the final one. Paper setup: 25000.
+    eval_every: u64 => u64 [value_parser = parse_count],
+    /// Episodes per evaluation, deterministic policy on a separate env. Paper: 5.
+    eval_episodes: usize => usize [value_parser = parse_usize],
+    /// Env steps between checkpoints; 0 = only at the end (and on Ctrl-C). Our default: 100000.
+    checkpoint_every: u64 => u64 [value_parser = parse_count],
+    /// Env steps between rows of training metrics (losses, speeds). Our default: 1000.
+    log_every: u64 => u64 [value_parser = parse_count],
+}
+
+// ---------------------------------------------------------------------------------------------
+// Defaults
+// ---------------------------------------------------------------------------------------------
+
+/// The paper's configuration of `algo` on `env` (Appendix C, DESIGN.md §4).
+pub fn default_config(algo: Algo, env: &str) -> TrainConfig {
+    let humanoid = is_humanoid(env);
+    let deterministic = algo.is_deterministic();
+    // Paper: 1e-3 for the deterministic actors except Humanoid (3e-4); 3e-4 for SAC/TQC.
+    let lr = if deterministic && !humanoid { 1e-3 } else { 3e-4 };
+    let hidden = if deterministic { vec![400, 300] } else { vec![256, 256] };
+    let smoothing = algo.family() == Family::Td3;
+    TrainConfig {
+        algo,
+        env: env.to_string(),
+        seeds: vec![0],
+        steps: if humanoid { 2_000_000 } else { 1_000_000 },
+        gamma: 0.99,
+        tau: 0.005,
+        actor_lr: lr,
+        critic_lr: lr,
+        protester_lr: lr,
+        alpha_lr: 3e-4,
+        batch_size: 256,
+        buffer_size: 1_000_000,
+        learning_starts: 10_000,
+        omega: match algo {
+            Algo::Mpg | Algo::MpgSd => 0.2,
+            Algo::Mac => 0.13,
+            Algo::Mqc => 0.01,
+            _ => 0.0,
+        },
+        expectile: 0.01,
+        n_critics: match algo {
+            Algo::Ddpg | Algo::Mpg | Algo::MpgSd | Algo::Mac => 1,
+            Algo::DdpgMinQ | Algo::Td3 | Algo::Sac | Algo::Tqc | Algo::Mqc => 2,
+        },
+        n_quantiles: 25,
+        top_quantiles_to_drop_per_net: 2,
+        policy_delay: if smoothing { 2 } else { 1 },
+        target_policy_noise: if smoothing { 0.2 } else { 0.0 },
+        target_noise_clip: if smoothing { 0.5 } else { 0.0 },
+        action_noise: if deterministic { 0.1 } else { 0.0 },
+        actor_hidden: hidden.clone(),
+        critic_hidden: hidden,
+        target_entropy: None,
+        initial_alpha: 1.0,
+        train_freq: 1,
+        gradient_steps: 1,
+        eval_every: 25_000,
+        eval_episodes: 5,
+        checkpoint_every: 100_000,
+        log_every: 1_000,
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Load order
+// ---------------------------------------------------------------------------------------------
+
+/// Reads a partial config file (any subset of [`TrainConfig`]'s keys). An unknown key or a
+/// value of the wrong type is an error naming the file, the key and its line.
+pub fn read_config_file(path: &Path) -> Result<ConfigOverrides> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read config file {}", path.display()))?;
+    toml::from_str(&text).map_err(|e| anyhow!("config file {}: {e}", path.display()))
+}
+
+/// The effective configuration: `default_config(algo, env)` -> the TOML file -> the flags,
+/// then [`TrainConfig::validate`]. `algo` and `env` come from the flags, else from the file;
+/// missing from both is an error.
+pub fn resolve(file: Option<&Path>, flags: &ConfigOverrides) -> Result<TrainConfig> {
+    let from_file = match file {
+        Some(path) => read_config_file(path)?,
+        None => ConfigOverrides::default(),
+    };
+    let algo = flags.algo.or(from_file.algo).ok_or_else(|| {
+        anyhow!("no algorithm given: pass --algo (one of {})", Algo::known_names())
+    })?;
+    let env = flags
+        .env
+        .clone()
+        .or_else(|| from_file.env.clone())
+        .ok_or_else(|| anyhow!("no environment given: pass --env (e.g. Hopper-v4)"))?;
+    let mut cfg = default_config(algo, &env);
+    from_file.apply(&mut cfg);
+    flags.apply(&mut cfg);
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Validation and serialised forms
+// ---------------------------------------------------------------------------------------------
+
+impl TrainConfig {
+    /// Checks every field's range and the relations between fields; the error names the field
+    /// and its value. Called before any env or compile work.
+    pub fn validate(&self) -> Result<()> {
+        fn finite(name: &str, v: f64) -> Result<()> {
+            if !v.is_finite() {
+                bail!("{name} = {v} is not a finite number");
+            }
+            Ok(())
+        }
+        fn positive(name: &str, v: f64) -> Result<()> {
+            finite(name, v)?;
+            if v <= 0.0 {
+                bail!("{name} = {v} must be > 0");
+            }
+            Ok(())
+        }
+        fn non_negative(name: &str, v: f64) -> Result<()> {
+            finite(name, v)?;
+            if v < 0.0 {
+                bail!("{name} = {v} must be >= 0");
+            }
+            Ok(())
+        }
+        fn at_least_one(name: &str, v: u64) -> Result<()> {
+            if v < 1 {
+                bail!("{name} = {v} must be >= 1");
+            }
+            Ok(())
+        }
+        fn hidden(name: &str, sizes: &[usize]) -> Result<()> {
+            if sizes.is_empty() {
+                bail!("{name} = [] must list at least one hidden layer width");
+            }
+            if sizes.contains(&0) {
+                bail!("{name} = {sizes:?} has a layer of width 0");
+            }
+            Ok(())
+        }
+
+        if self.env.trim().is_empty() {
+            bail!("env is empty");
+        }
+        if self.seeds.is_empty() {
+            bail!("seeds = [] must list at least one seed");
+        }
+        for (i, s) in self.seeds.iter().enumerate() {
+            if self.seeds[..i].contains(s) {
+                bail!("seeds = {:?} lists seed {s} twice", self.seeds);
+            }
+            // TOML integers are i64: a larger seed could not be written to config.toml.
+            if *s > i64::MAX as u64 {
+                bail!("seed {s} is larger than {}", i64::MAX);
+            }
+        }
+        at_least_one("steps", self.steps)?;
+        finite("gamma", self.gamma)?;
+        if !(0.0..1.0).contains(&self.gamma) {
+            bail!("gamma = {} is outside [0, 1)", self.gamma);
+        }
+        finite("tau", self.tau)?;
+        if !(self.tau > 0.0 && self.tau <= 1.0) {
+            bail!("tau = {} (Polyak rate) is outside (0, 1]", self.tau);
+        }
+        positive("actor_lr", self.actor_lr)?;
+        positive("critic_lr", self.critic_lr)?;
+        positive("protester_lr", self.protester_lr)?;
+        positive("alpha_lr", self.alpha_lr)?;
+        at_least_one("batch_size", self.batch_size as u64)?;
+        at_least_one("buffer_size", self.buffer_size as u64)?;
+        if self.batch_size > self.buffer_size {
+            bail!(
+                "batch_size = {} is larger than buffer_size = {}",
+                self.batch_size,
+                self.buffer_size
+            );
+        }
+        // The first update samples from a buffer holding about learning_starts transitions.
+        if self.learning_starts < self.batch_size as u64 {
+            bail!(
+                "learning_starts = {} is smaller than batch_size = {}: the first batch would be \
+                 larger than the buffer's fill",
+                self.learning_starts,
+                self.batch_size
+            );
+        }
+        finite("omega", self.omega)?;
+        if !(0.0..=1.0).contains(&self.omega) {
+            bail!("omega = {} is outside [0, 1]", self.omega);
+        }
+        finite("expectile", self.expectile)?;
+        if !(self.expectile > 0.0 && self.expectile < 1.0) {
+            bail!("expectile = {} is outside (0, 1)", self.expectile);
+        }
+        at_least_one("n_critics", self.n_critics as u64)?;
+        at_least_one("n_quantiles", self.n_quantiles as u64)?;
+        if self.top_quantiles_to_drop_per_net >= self.n_quantiles {
+            bail!(
+                "top_quantiles_to_drop_per_net = {} leaves no atom of n_quantiles = {}",
+                self.top_quantiles_to_drop_per_net,
+                self.n_quantiles
+            );
+        }
+        at_least_one("policy_delay", self.policy_delay as u64)?;
+        non_negative("target_policy_noise", self.target_policy_noise)?;
+        non_negative("target_noise_clip", self.target_noise_clip)?;
+        non_negative("action_noise", self.action_noise)?;
+        hidden("actor_hidden", &self.actor_hidden)?;
+        hidden("critic_hidden", &self.critic_hidden)?;
+        if let Some(h) = self.target_entropy {
+            finite("target_entropy", h)?;
+        }
+        positive("initial_alpha", self.initial_alpha)?;
+        at_least_one("train_freq", self.train_freq as u64)?;
+        at_least_one("gradient_steps", self.gradient_steps as u64)?;
+        at_least_one("eval_episodes", self.eval_episodes as u64)?;
+        at_least_one("log_every", self.log_every)?;
+        Ok(())
+    }
+
+    /// The target entropy for an action space of `action_dim` dimensions: the configured value,
+    /// or -dim(A) (SB3 "auto").
+    pub fn target_entropy_for(&self, action_dim: usize) -> f64 {
+        self.target_entropy.unwrap_or(-(action_dim as f64))
+    }
+
+    /// The TOML text written to `config.toml` in the run directory (every field).
+    pub fn to_toml_string(&self) -> Result<String> {
+        toml::to_string(self).context("serialising the config to TOML")
+    }
+
+    /// Parses a full config (as written by [`TrainConfig::to_toml_string`]); unknown or
+    /// missing keys are errors.
+    pub fn from_toml_str(text: &str) -> Result<TrainConfig> {
+        toml::from_str(text).map_err(|e| anyhow!("config TOML: {e}"))
+    }
+
+    /// One-line JSON, for checkpoint metadata. Floats round-trip exactly (serde_json
+    /// float_roundtrip).
+    pub fn to_json(&self) -> String {
+        serde_json::to_string(self).expect("a TrainConfig always serialises to JSON")
+    }
+
+    /// Parses [`TrainConfig::to_json`]'s output; unknown or missing keys are errors.
+    pub fn from_json(text: &str) -> Result<TrainConfig> {
+        serde_json::from_str(text).map_err(|e| anyhow!("config JSON: {e}"))
+    }
+
+    /// Writes `config.toml` into `dir`.
+    pub fn write_toml(&self, dir: &Path) -> Result<()> {
+        let path = dir.join("config.toml");
+        std::fs::write(&path, self.to_toml_string()?)
+            .with_context(|| format!("cannot write {}", path.display()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct TestCli {
+        #[arg(long)]
+        config: Option<std::path::PathBuf>,
+        #[command(flatten)]
+        overrides: ConfigOverrides,
+    }
+
+    fn parse_flags(args: &[&str]) -> ConfigOverrides {
+        let mut v = vec!["test"];
+        v.extend_from_slice(args);
+        TestCli::try_parse_from(v).unwrap().overrides
+    }
+
+    #[test]
+    fn algo_names_round_trip() {
+        for a in Algo::ALL {
+            assert_eq!(a.name().parse::<Algo>().unwrap(), a);
+            assert_eq!(a.to_string(), a.name());
+            // clap's name equals ours.
+            use clap::ValueEnum;
+            assert_eq!(a.to_possible_value().unwrap().get_name(), a.name());
+        }
+        let err = "sac2".parse::<Algo>().unwrap_err().to_string();
+        assert!(err.contains("sac2") && err.contains("ddpg-minq") && err.contains("mqc"), "{err}");
+    }
+
+    #[test]
+    fn algo_properties() {
+        let moderate: Vec<_> = Algo::ALL.into_iter().filter(|a| a.is_moderate()).collect();
+        assert_eq!(moderate, [Algo::Mpg, Algo::MpgSd, Algo::Mac, Algo::Mqc]);
+        assert_eq!(Algo::MpgSd.family(), Family::Td3);
+        assert_eq!(Algo::DdpgMinQ.family(), Family::Ddpg);
+        assert_eq!(Algo::Mqc.baseline(), Algo::Tqc);
+        assert!(Algo::Mac.uses_entropy() && !Algo::Mpg.uses_entropy());
+    }
+
+    #[test]
+    fn paper_defaults() {
+        let c = default_config(Algo::Mac, "Hopper-v4");
+        assert_eq!((c.omega, c.expectile, c.n_critics), (0.13, 0.01, 1));
+        assert_eq!(c.actor_hidden, vec![256, 256]);
+        assert_eq!((c.actor_lr, c.critic_lr, c.protester_lr), (3e-4, 3e-4, 3e-4));
+        assert_eq!((c.batch_size, c.buffer_size, c.learning_starts), (256, 1_000_000, 10_000));
+        assert_eq!((c.gamma, c.tau, c.steps), (0.99, 0.005, 1_000_000));
+
+        let c = default_config(Algo::MpgSd, "Walker2d-v4");
+        assert_eq!((c.omega, c.n_critics, c.policy_delay), (0.2, 1, 2));
+        assert_eq!((c.target_policy_noise, c.target_noise_clip, c.action_noise), (0.2, 0.5, 0.1));
+        assert_eq!(c.critic_hidden, vec![400, 300]);
+        assert_eq!(c.actor_lr, 1e-3);
+
+        let c = default_config(Algo::Mqc, "Ant-v4");
+        assert_eq!((c.omega, c.n_critics, c.n_quantiles, c.top_quantiles_to_drop_per_net), (0.01, 2, 25, 2));
+        let c = default_config(Algo::DdpgMinQ, "Ant-v4");
+        assert_eq!((c.n_critics, c.policy_delay, c.target_noise_clip), (2, 1, 0.0));
+        for a in Algo::ALL {
+            default_config(a, "Hopper-v4").validate().unwrap();
+            default_config(a, "Humanoid-v4").validate().unwrap();
+        }
+    }
+
+    #[test]
+    fn humanoid_rule() {
+        let c = default_config(Algo::Td3, "Humanoid-v4");
+        assert_eq!((c.steps, c.actor_lr, c.critic_lr), (2_000_000, 3e-4, 3e-4));
+        let c = default_config(Algo::Sac, "Humanoid-v4");
+        assert_eq!((c.steps, c.actor_lr), (2_000_000, 3e-4));
+        let c = default_config(Algo::Td3, "HumanoidStandup-v4");
+        assert_eq!((c.steps, c.actor_lr), (1_000_000, 1e-3));
+    }
+
+    #[test]
+    fn validate_names_field_and_value() {
+        let base = default_config(Algo::Mpg, "Hopper-v4");
+        let cases: Vec<(Box<dyn Fn(&mut TrainConfig)>, &str)> = vec![
+            (Box::new(|c| c.omega = 1.5), "omega = 1.5"),
+            (Box::new(|c| c.omega = -0.1), "omega = -0.1"),
+            (Box::new(|c| c.expectile = 1.0), "expectile = 1"),
+            (Box::new(|c| c.expectile = 0.0), "expectile = 0"),
+            (Box::new(|c| c.gamma = 1.0), "gamma = 1"),
+            (Box::new(|c| c.tau = 0.0), "tau = 0"),
+            (Box::new(|c| c.batch_size = 0), "batch_size = 0"),
+            (Box::new(|c| { c.buffer_size = 100; c.learning_starts = 1000 }), "buffer_size = 100"),
+            (Box::new(|c| c.learning_starts = 10), "learning_starts = 10"),
+            (Box::new(|c| c.actor_hidden = vec![64, 0]), "actor_hidden = [64, 0]"),
+            (Box::new(|c| c.critic_hidden = vec![]), "critic_hidden = []"),
+            (Box::new(|c| c.n_quantiles = 0), "n_quantiles = 0"),
+            (Box::new(|c| c.top_quantiles_to_drop_per_net = 25), "top_quantiles_to_drop_per_net = 25"),
+            (Box::new(|c| c.policy_delay = 0), "policy_delay = 0"),
+            (Box::new(|c| c.actor_lr = f64::NAN), "actor_lr = NaN"),
+            (Box::new(|c| c.seeds = vec![1, 1]), "seed 1 twice"),
+            (Box::new(|c| c.initial_alpha = 0.0), "initial_alpha = 0"),
+        ];
+        for (edit, needle) in cases {
+            let mut c = base.clone();
+            edit(&mut c);
+            let err = c.validate().unwrap_err().to_string();
+            assert!(err.contains(needle), "expected `{needle}` in `{err}`");
+        }
+    }
+
+    #[test]
+    fn toml_and_json_round_trip() {
+        for a in Algo::ALL {
+            let mut c = default_config(a, "Hopper-v4");
+            c.target_entropy = if a == Algo::Sac { Some(-2.5) } else { None };
+            c.actor_lr = 0.1 + 0.2; // not exactly representable in short decimal
+            let toml = c.to_toml_string().unwrap();
+            assert_eq!(TrainConfig::from_toml_str(&toml).unwrap(), c, "{toml}");
+            assert_eq!(TrainConfig::from_json(&c.to_json()).unwrap(), c);
+        }
+    }
+
+    #[test]
+    fn toml_unknown_key_is_named() {
+        let mut toml = default_config(Algo::Sac, "Hopper-v4").to_toml_string().unwrap();
+        toml.push_str("omgea = 0.3\n");
+        let err = TrainConfig::from_toml_str(&toml).unwrap_err().to_string();
+        assert!(err.contains("omgea"), "{err}");
+    }
+
+    #[test]
+    fn load_order_defaults_file_flags() {
+        let dir = std::env::temp_dir().join(format!("moderate-config-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("mac_hopper.toml");
+        std::fs::write(
+            &path,
+            "algo = \"mac\"\nenv = \"Hopper-v4\"\nomega = 0.3\nbatch_size = 128\n\
+             target_entropy = \"auto\"\nactor_hidden = [64, 64]\n",
+        )
+        .unwrap();
+        let flags = parse_flags(&["--omega", "0.4", "--learning-starts", "1e4", "--seeds", "0,1,2"]);
+        let c = resolve(Some(&path), &flags).unwrap();
+        assert_eq!(c.algo, Algo::Mac);
+        assert_eq!(c.omega, 0.4); // flag beats file
+        assert_eq!(c.batch_size, 128); // file beats default
+        assert_eq!(c.actor_hidden, vec![64, 64]);
+        assert_eq!(c.critic_hidden, vec![256, 256]); // default
+        assert_eq!(c.learning_starts, 10_000);
+        assert_eq!(c.seeds, vec![0, 1, 2]);
+
+        // A flag's algo wins over the file's, and re-derives the defaults.
+        let flags = parse_flags(&["--algo", "tqc", "--env", "Ant-v4"]);
+        let c = resolve(Some(&path), &flags).unwrap();
+        assert_eq!((c.algo, c.env.as_str(), c.omega), (Algo::Tqc, "Ant-v4", 0.3));
+
+        std::fs::write(&path, "algo = \"mac\"\nenv = \"Hopper-v4\"\nbatch_sise = 1\n").unwrap();
+        let err = format!("{:#}", resolve(Some(&path), &ConfigOverrides::default()).unwrap_err());
+        assert!(err.contains("batch_sise") && err.contains("mac_hopper.toml"), "{err}");
+
+        std::fs::write(&path, "algo = \"moderate\"\n").unwrap();
+        let err = format!("{:#}", resolve(Some(&path), &ConfigOverrides::default()).unwrap_err());
+        assert!(err.contains("moderate") && err.contains("mpg-sd"), "{err}");
+
+        // A config.toml written by a run is itself a valid --config file.
+        let full = default_config(Algo::Td3, "Hopper-v4");
+        std::fs::write(&path, full.to_toml_string().unwrap()).unwrap();
+        assert_eq!(resolve(Some(&path), &ConfigOverrides::default()).unwrap(), full);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn flags_parse() {
+        let f = parse_flags(&[
+            "--algo", "ddpg-minq", "--env", "Humanoid-v4", "--seed", "7", "--target-entropy", "-3",
+            "--steps", "2e6", "--critic-hidden", "64,32", "--top-quantiles-to-drop-per-net", "5",
+        ]);
+        assert_eq!(f.algo, Some(Algo::DdpgMinQ));
+        assert_eq!(f.seeds, Some(vec![7]));
+        assert_eq!(f.target_entropy, Some(TargetEntropy(Some(-3.0))));
+        assert_eq!(f.steps, Some(2_000_000));
+        assert_eq!(f.critic_hidden, Some(vec![64, 32]));
+        let c = resolve(None, &f).unwrap();
+        assert_eq!((c.actor_lr, c.target_entropy), (3e-4, Some(-3.0)));
+
+        let mut v = vec!["test", "--algo", "sac3"];
+        let err = TestCli::try_parse_from(v.clone()).err().unwrap().to_string();
+        assert!(err.contains("ddpg-minq"), "{err}");
+        v[2] = "mac";
+        v.extend(["--env", "Hopper-v4", "--omega", "2"]);
+        let f = TestCli::try_parse_from(v).unwrap().overrides;
+        let err = resolve(None, &f).unwrap_err().to_string();
+        assert!(err.contains("omega = 2"), "{err}");
+        let err = resolve(None, &ConfigOverrides::default()).unwrap_err().to_string();
+        assert!(err.contains("--algo"), "{err}");
+    }
+
+    #[test]
+    fn every_field_has_a_flag() {
+        use clap::CommandFactory;
+        let cmd = TestCli::command();
+        for name in FIELD_NAMES {
+            let long = name.replace('_', "-");
+            let arg = cmd.get_arguments().find(|a| a.get_long() == Some(&long));
+            let arg = arg.unwrap_or_else(|| panic!("no flag --{long}"));
+            assert!(arg.get_help().is_some(), "--{long} has no help");
+        }
+    }
+}

@@ -1,0 +1,1 @@
+//! Run-directory metric writers (in progress).

@@ -1,0 +1,1 @@
+//! Host replay buffer (in progress).
