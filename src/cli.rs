@@ -12,11 +12,24 @@ pub struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Benchmarks that print one JSON line of figures.
-    Bench,
+    Bench {
+        #[command(subcommand)]
+        command: BenchCommand,
+    },
     /// Inspect, replay and benchmark environments.
     Env {
         #[command(subcommand)]
         command: crate::env_cmd::EnvCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// The array library: donated-call overhead and a SAC-sized update against its matmuls.
+    Graphs {
+        /// Timed calls per measurement (three measurements, best kept).
+        #[arg(long, default_value_t = 100)]
+        iters: usize,
     },
 }
 
@@ -34,7 +47,13 @@ pub fn main() -> std::process::ExitCode {
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
-        Command::Bench => Ok(()),
+        Command::Bench { command } => match command {
+            BenchCommand::Graphs { iters } => {
+                let client = graphs::pjrt::Client::cpu()?;
+                println!("{}", crate::bench::bench_graphs(&client, iters)?);
+                Ok(())
+            }
+        },
         Command::Env { command } => crate::env_cmd::run(command),
     }
 }

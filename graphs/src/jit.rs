@@ -77,3 +77,71 @@ impl Jit {
         self.cache.len()
     }
 }
+
+/// A compiled state-transition program: `(state, extra inputs) -> (state', extra outputs)`.
+/// Every state leaf is donated and aliased to its updated self, so a step updates the state's
+/// device buffers in place and the state never crosses to the host. A trainer's update step
+/// and an init program (no state in, state out: use `Executable` directly) are built on this.
+pub struct StepProgram {
+    exe: Executable,
+    names: Vec<String>,
+    state_avals: Vec<Aval>,
+    extra_out: usize,
+}
+
+impl StepProgram {
+    /// Trace `f` over a state of the given avals plus `extra` inputs, and compile it. The
+    /// state tree `f` returns must have exactly the input state's names and avals.
+    pub fn build(
+        client: &Client,
+        state: &crate::tree::Tree<Aval>,
+        extra: &[Aval],
+        f: impl FnOnce(&Graph, crate::tree::Tree<Tensor>, Vec<Tensor>) -> (crate::tree::Tree<Tensor>, Vec<Tensor>),
+    ) -> anyhow::Result<StepProgram> {
+        let g = Graph::new();
+        let st = state.map(|_, a| g.input_aval(a));
+        let ex: Vec<Tensor> = extra.iter().map(|a| g.input_aval(a)).collect();
+        let (st2, ex_out) = f(&g, st, ex);
+        g.finish()?;
+        let mismatch = st2.len() != state.len()
+            || st2.iter().zip(state.iter()).any(|((n2, t), (n, a))| n2 != n || t.aval() != a);
+        if mismatch {
+            let want: Vec<String> = state.iter().map(|(n, a)| format!("{n}:{a}")).collect();
+            let got: Vec<String> = st2.iter().map(|(n, t)| format!("{n}:{}", t.aval())).collect();
+            anyhow::bail!("step program: the returned state differs from the input state\n  in:  {}\n  out: {}", want.join(", "), got.join(", "));
+        }
+        let (names, mut outs) = st2.flatten();
+        let n = outs.len();
+        let extra_out = ex_out.len();
+        outs.extend(ex_out);
+        let aliases: Vec<(usize, usize)> = (0..n).map(|i| (i, i)).collect();
+        let exe = compile(client, &g, &outs, &aliases)?;
+        Ok(StepProgram { exe, names, state_avals: state.values().cloned().collect(), extra_out })
+    }
+
+    /// Run one step: the state is consumed (donated) and the updated state returned.
+    pub fn run(&self, state: crate::tree::Tree<DeviceBuffer>, extra: &[&DeviceBuffer]) -> anyhow::Result<(crate::tree::Tree<DeviceBuffer>, Vec<DeviceBuffer>)> {
+        let (names, bufs) = state.flatten();
+        anyhow::ensure!(names == self.names, "step program: state names differ from those it was compiled for");
+        let mut args: Vec<Arg> = bufs.into_iter().map(Arg::Donated).collect();
+        args.extend(extra.iter().map(|b| Arg::Borrowed(b)));
+        let mut outs = self.exe.execute(args)?;
+        let extra_outs = outs.split_off(outs.len() - self.extra_out);
+        Ok((crate::tree::Tree::unflatten(self.names.clone(), outs)?, extra_outs))
+    }
+
+    /// The state's leaf names and avals, in order.
+    pub fn state_avals(&self) -> crate::tree::Tree<Aval> {
+        crate::tree::Tree::from_pairs(self.names.iter().cloned().zip(self.state_avals.iter().cloned()))
+    }
+}
+
+/// Trace, compile and run once a program that builds a tree (an init program): inputs are
+/// borrowed, the tree's leaves come back as device buffers under their names.
+pub fn run_tree(client: &Client, inputs: &[&DeviceBuffer], f: impl FnOnce(&Graph, Vec<Tensor>) -> crate::tree::Tree<Tensor>) -> anyhow::Result<crate::tree::Tree<DeviceBuffer>> {
+    let g = Graph::new();
+    let ins: Vec<Tensor> = inputs.iter().map(|b| g.input_aval(b.aval())).collect();
+    let (names, outs) = f(&g, ins).flatten();
+    let exe = compile(client, &g, &outs, &[])?;
+    crate::tree::Tree::unflatten(names, exe.execute_borrowed(inputs)?)
+}

@@ -36,7 +36,11 @@ impl Emitter {
     }
 }
 
-/// The equations needed to compute `outputs`, in recording order.
+/// The indices of the equations needed to compute `outputs`, in recording order.
+pub fn live_eqn_indices(graph: &Graph, outputs: &[Tensor]) -> Vec<usize> {
+    live_eqns(graph, &outputs.iter().map(|t| t.var()).collect::<Vec<_>>())
+}
+
 fn live_eqns(graph: &Graph, outputs: &[Var]) -> Vec<usize> {
     let d = graph.data.borrow();
     let mut producer: HashMap<Var, usize> = HashMap::new();

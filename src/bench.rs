@@ -1,0 +1,166 @@
+//! `moderate bench ...`: benchmarks that print one JSON line of figures. Timings are ratios
+//! against a baseline measured in the same process, because this machine is shared and noisy.
+
+use anyhow::Result;
+use graphs::nn::{mlp, mlp_init};
+use graphs::optim::{polyak, Adam};
+use graphs::pjrt::{Client, DeviceBuffer};
+use graphs::{grad, Aval, DType, Graph, Tensor, Tree};
+use std::time::Instant;
+
+/// Mean seconds per call of `f` over `iters` calls after `warmup` calls.
+pub fn time_per_call(warmup: usize, iters: usize, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
+    for _ in 0..warmup {
+        f()?;
+    }
+    let t = Instant::now();
+    for _ in 0..iters {
+        f()?;
+    }
+    Ok(t.elapsed().as_secs_f64() / iters as f64)
+}
+
+/// A SAC-shaped update (two critics and a tanh-Gaussian actor, hidden [256, 256]): forward,
+/// backward and Adam for all three networks plus the Polyak update of the critic targets,
+/// as one traced function of (state, batch). Shapes are SAC's on Hopper: obs 17, act 6.
+fn sac_shaped_update(g: &Graph, state: Tree<Tensor>, batch: Vec<Tensor>, act_dim: usize) -> (Tree<Tensor>, Vec<Tensor>) {
+    let (obs, action, reward, next_obs, noise) = (&batch[0], &batch[1], &batch[2], &batch[3], &batch[4]);
+    let net = |name: &str| state.subtree(name);
+    let policy = |p: &Tree<Tensor>, o: &Tensor, eps: &Tensor| {
+        let out = mlp(p, o);
+        let mu = out.slice_axis(2, 0, act_dim);
+        let log_std = out.slice_axis(2, act_dim, 2 * act_dim).clamp(-20.0, 2.0);
+        let u = &mu + &(log_std.exp() * eps);
+        let a = u.tanh();
+        let logp = (eps.square() * -0.5 - &log_std - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum(&[2])
+            - (1.0 - a.square() + 1e-6).log().sum(&[2]);
+        (a, logp)
+    };
+    let q = |p: &Tree<Tensor>, o: &Tensor, a: &Tensor| mlp(p, &g.concatenate(&[o, a], 2)).sum(&[2]);
+    let (a_next, logp_next) = policy(&net("actor"), next_obs, noise);
+    let q_next = q(&net("target_q1"), next_obs, &a_next).minimum(&q(&net("target_q2"), next_obs, &a_next));
+    let target = (reward + &((q_next - &(logp_next * 0.2)) * 0.99)).stop_gradient();
+    let critic_loss = ((q(&net("q1"), obs, action) - &target).square().mean(&[1])
+        + (q(&net("q2"), obs, action) - &target).square().mean(&[1]))
+    .sum_all()
+        * 0.5;
+    let (a_pi, logp_pi) = policy(&net("actor"), obs, noise);
+    let q_pi = q(&net("q1"), obs, &a_pi).minimum(&q(&net("q2"), obs, &a_pi));
+    let actor_loss = (logp_pi * 0.2 - q_pi).mean(&[1]).sum_all();
+    let mut new = Tree::new();
+    let adam = Adam::new(3e-4);
+    for (loss, nets) in [(&critic_loss, vec!["q1", "q2"]), (&actor_loss, vec!["actor"])] {
+        for n in nets {
+            let p = net(n);
+            let leaves: Vec<&Tensor> = p.values().collect();
+            let gr = Tree::unflatten(p.names().map(String::from).collect(), grad(loss, &leaves)).expect("same names");
+            let (p2, m2, v2, t2) = adam.step(&p, &gr, &net(&format!("opt_{n}.m")), &net(&format!("opt_{n}.v")), state.get(&format!("opt_{n}.t")).expect("count")).expect("same trees");
+            new.merge(p2.prefixed(n)).expect("distinct");
+            new.merge(m2.prefixed(&format!("opt_{n}.m"))).expect("distinct");
+            new.merge(v2.prefixed(&format!("opt_{n}.v"))).expect("distinct");
+            new.insert(format!("opt_{n}.t"), t2);
+        }
+    }
+    for n in ["q1", "q2"] {
+        let t = polyak(&net(&format!("target_{n}")), &net(n), 0.005).expect("same trees");
+        new.merge(t.prefixed(&format!("target_{n}"))).expect("distinct");
+    }
+    (new, vec![critic_loss, actor_loss])
+}
+
+/// Figures of `moderate bench graphs`: donation overhead and a SAC-sized update against its
+/// matmuls alone, all in this process.
+pub fn bench_graphs(client: &Client, iters: usize) -> Result<serde_json::Value> {
+    let overhead_us = graphs::pjrt::bench::bench_donated_chain(client, 150, 2000)?;
+    let (s, b, obs, act, hidden) = (1usize, 256usize, 17usize, 6usize, [256usize, 256]);
+    let key = client.buffer(&[0u32, 1], &[2])?;
+    let state = graphs::jit::run_tree(client, &[&key], |g, k| {
+        let mut t = Tree::new();
+        let keys = graphs::random::split(&k[0], 4);
+        let key_i = |i: usize| keys.slice_axis(0, i, i + 1).reshape(&[1, 2]).broadcast_in_dim(&[s, 2], &[0, 1]);
+        let actor = mlp_init(&key_i(0), &[obs, hidden[0], hidden[1], 2 * act], DType::F32);
+        let q1 = mlp_init(&key_i(1), &[obs + act, hidden[0], hidden[1], 1], DType::F32);
+        let q2 = mlp_init(&key_i(2), &[obs + act, hidden[0], hidden[1], 1], DType::F32);
+        for (n, p) in [("actor", &actor), ("q1", &q1), ("q2", &q2)] {
+            t.merge(p.map(|_, x| g.zeros(x.dtype(), x.shape())).prefixed(&format!("opt_{n}.m"))).unwrap();
+            t.merge(p.map(|_, x| g.zeros(x.dtype(), x.shape())).prefixed(&format!("opt_{n}.v"))).unwrap();
+            t.insert(format!("opt_{n}.t"), g.scalar(0.0, DType::F32));
+        }
+        t.merge(q1.clone().prefixed("target_q1")).unwrap();
+        t.merge(q2.clone().prefixed("target_q2")).unwrap();
+        t.merge(actor.prefixed("actor")).unwrap();
+        t.merge(q1.prefixed("q1")).unwrap();
+        t.merge(q2.prefixed("q2")).unwrap();
+        t
+    })?;
+    let batch_avals = [
+        Aval::new(DType::F32, &[s, b, obs]),
+        Aval::new(DType::F32, &[s, b, act]),
+        Aval::new(DType::F32, &[s, b]),
+        Aval::new(DType::F32, &[s, b, obs]),
+        Aval::new(DType::F32, &[s, b, act]),
+    ];
+    let state_avals = state.map(|_, d| d.aval().clone());
+    let t0 = Instant::now();
+    let step = graphs::jit::StepProgram::build(client, &state_avals, &batch_avals, |g, st, bt| sac_shaped_update(g, st, bt, act))?;
+    let compile_s = t0.elapsed().as_secs_f64();
+    let batch: Vec<DeviceBuffer> = batch_avals.iter().map(|a| filled(client, a, 0.1)).collect::<Result<_>>()?;
+    let brefs: Vec<&DeviceBuffer> = batch.iter().collect();
+
+    // The matmuls of the same program, alone, on resident inputs.
+    let g = Graph::new();
+    let st = state_avals.map(|_, a| g.input_aval(a));
+    let bt: Vec<Tensor> = batch_avals.iter().map(|a| g.input_aval(a)).collect();
+    let (st2, extra) = sac_shaped_update(&g, st, bt, act);
+    let mut outs: Vec<Tensor> = st2.values().cloned().collect();
+    outs.extend(extra);
+    let flops = graphs::cost::dot_flops(&g, &outs);
+    let (mg, mouts) = graphs::cost::matmuls_only(&g, &outs);
+    let n_matmuls = mouts.len();
+    let mexe = graphs::jit::compile(client, &mg, &mouts, &[])?;
+    let minputs: Vec<DeviceBuffer> = mg.inputs().iter().map(|v| filled(client, &mg.aval(*v), 0.01)).collect::<Result<_>>()?;
+    let mrefs: Vec<&DeviceBuffer> = minputs.iter().collect();
+
+    let mut cur = Some(state);
+    let mut update = || -> Result<()> {
+        let (s2, _) = step.run(cur.take().expect("state present"), &brefs)?;
+        cur = Some(s2);
+        Ok(())
+    };
+    let mut matmuls = || -> Result<()> { mexe.execute_borrowed(&mrefs).map(|_| ()) };
+    // Interleave the two measurements so that machine noise hits both alike.
+    let (mut tu, mut tm) = (f64::MAX, f64::MAX);
+    for _ in 0..3 {
+        tu = tu.min(time_per_call(5, iters, &mut update)?);
+        tm = tm.min(time_per_call(5, iters, &mut matmuls)?);
+    }
+    Ok(serde_json::json!({
+        "bench": "graphs",
+        "plugin": client.plugin_path().file_name().map(|n| n.to_string_lossy().to_string()),
+        "pjrt_api": format!("{}.{}", client.api_version().0, client.api_version().1),
+        "donated_chain_150xf32[4]_us_per_call": round(overhead_us, 1),
+        "sac_update_ms": round(tu * 1e3, 3),
+        "sac_update_matmuls_alone_ms": round(tm * 1e3, 3),
+        "update_over_matmuls": round(tu / tm, 3),
+        "matmuls": n_matmuls,
+        "update_gflop": round(flops / 1e9, 4),
+        "update_gflops_per_s": round(flops / tu / 1e9, 1),
+        "matmuls_gflops_per_s": round(flops / tm / 1e9, 1),
+        "update_compile_s": round(compile_s, 3),
+    }))
+}
+
+fn round(x: f64, digits: i32) -> f64 {
+    let p = 10f64.powi(digits);
+    (x * p).round() / p
+}
+
+/// A device buffer of the given aval filled with a small constant pattern.
+fn filled(client: &Client, a: &Aval, scale: f32) -> Result<DeviceBuffer> {
+    let n = a.numel();
+    match a.dtype {
+        DType::F32 => client.buffer(&(0..n).map(|i| scale * ((i % 7) as f32 - 3.0)).collect::<Vec<_>>(), &a.shape),
+        DType::U32 => client.buffer(&(0..n).map(|i| i as u32).collect::<Vec<_>>(), &a.shape),
+        _ => anyhow::bail!("bench: no filler for {a}"),
+    }
+}
