@@ -1,1 +1,636 @@
-//! Host replay buffer (in progress).
+//! Host replay: one f32 ring buffer per seed, uniform sampling with replacement from a seeded,
+//! checkpointable RNG, and [`MultiReplay`], which gathers the [S, B, ...] batch of all seeds
+//! into one contiguous buffer per field so the trainer makes one host-to-device copy per field.
+//!
+//! Conventions (Stable-Baselines3 `ReplayBuffer`, optimize_memory_usage = False): transitions
+//! are stored raw (no normalisation); `next_obs` is the true successor, also at an episode end
+//! (the trainer stores the final observation, not the reset one); `terminated` is 1.0 only for
+//! a true terminal state, never for a time-limit truncation; indices are drawn uniformly from
+//! [0, len) with replacement, `len` growing to `capacity` and then staying there while `pos`
+//! wraps and overwrites the oldest transition.
+//!
+//! Memory: capacity x (2 obs_dim + action_dim + 2) f32 per seed, e.g. 1e6 x (2*11 + 3 + 2) x 4 B
+//! = 108 MB for Hopper-v4, 3.1 GB for Humanoid-v4 (obs 376, action 17). The arrays are allocated
+//! up front as zeroed memory; the allocator maps fresh zero pages that the OS commits only when
+//! written, so resident memory grows with the fill (no reallocation, no copying), and a short
+//! run with the default capacity costs only what it stores.
+//!
+//! Not here: what goes in (the host loop in `train`), device copies (the agents). Next to read:
+//! `checkpoint.rs` (the tensors [`MultiReplay::to_tensors`] produces).
+
+use anyhow::{bail, Context, Result};
+
+use crate::checkpoint::{Checkpoint, HostTensor};
+
+// ---------------------------------------------------------------------------------------------
+// RNG
+// ---------------------------------------------------------------------------------------------
+
+/// xoshiro256++ (Blackman & Vigna), seeded through splitmix64. Its whole state is four u64s
+/// ([`Rng::state`] / [`Rng::from_state`]), so a checkpoint restores the exact stream.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Rng {
+    s: [u64; 4],
+}
+
+fn splitmix64(x: &mut u64) -> u64 {
+    *x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    let mut z = *x;
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+impl Rng {
+    /// A generator seeded from one u64 (splitmix64 expansion, as the xoshiro authors advise).
+    pub fn seed_from_u64(seed: u64) -> Rng {
+        let mut x = seed;
+        Rng { s: [splitmix64(&mut x), splitmix64(&mut x), splitmix64(&mut x), splitmix64(&mut x)] }
+    }
+
+    /// An independent stream for (`seed`, `stream`): e.g. replay sampling, warm-up actions and
+    /// evaluation resets of one seed each get their own stream, so changing how many draws one
+    /// consumer makes never shifts another's.
+    pub fn from_stream(seed: u64, stream: u64) -> Rng {
+        let mut x = stream;
+        Rng::seed_from_u64(seed ^ splitmix64(&mut x))
+    }
+
+    /// The full state, for checkpoints.
+    pub fn state(&self) -> [u64; 4] {
+        self.s
+    }
+
+    /// Restores a state from [`Rng::state`]; the all-zero state (a fixed point) is an error.
+    pub fn from_state(s: [u64; 4]) -> Result<Rng> {
+        if s == [0; 4] {
+            bail!("the all-zero xoshiro256++ state is invalid");
+        }
+        Ok(Rng { s })
+    }
+
+    /// The next 64 random bits.
+    pub fn next_u64(&mut self) -> u64 {
+        let s = &mut self.s;
+        let result = (s[0].wrapping_add(s[3])).rotate_left(23).wrapping_add(s[0]);
+        let t = s[1] << 17;
+        s[2] ^= s[0];
+        s[3] ^= s[1];
+        s[1] ^= s[2];
+        s[0] ^= s[3];
+        s[2] ^= t;
+        s[3] = s[3].rotate_left(45);
+        result
+    }
+
+    /// Uniform integer in [0, n), without modulo bias (Lemire's multiply-and-reject). `n > 0`.
+    pub fn below(&mut self, n: u64) -> u64 {
+        assert!(n > 0, "Rng::below(0)");
+        let mut m = (self.next_u64() as u128) * (n as u128);
+        if (m as u64) < n {
+            let threshold = n.wrapping_neg() % n;
+            while (m as u64) < threshold {
+                m = (self.next_u64() as u128) * (n as u128);
+            }
+        }
+        (m >> 64) as u64
+    }
+
+    /// Uniform float in [0, 1) with 53 random bits.
+    pub fn next_f64(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+    }
+
+    /// Uniform float in [lo, hi).
+    pub fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * self.next_f64()
+    }
+
+    /// A standard normal draw (Box-Muller; two uniforms per draw, nothing cached, so the state
+    /// stays four words).
+    pub fn standard_normal(&mut self) -> f64 {
+        let u1 = 1.0 - self.next_f64(); // (0, 1]: ln is finite
+        let u2 = self.next_f64();
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// One seed's ring buffer
+// ---------------------------------------------------------------------------------------------
+
+/// Transitions of one seed: structure of arrays, row i of each field is transition i.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ReplayBuffer {
+    capacity: usize,
+    obs_dim: usize,
+    action_dim: usize,
+    /// Next row to write.
+    pos: usize,
+    /// Rows holding data: grows to `capacity`, then stays.
+    len: usize,
+    obs: Vec<f32>,      // [capacity, obs_dim]
+    action: Vec<f32>,   // [capacity, action_dim]
+    reward: Vec<f32>,   // [capacity]
+    next_obs: Vec<f32>, // [capacity, obs_dim]
+    terminated: Vec<f32>, // [capacity], 1.0 = true terminal
+}
+
+/// Bytes one transition takes: (2 obs_dim + action_dim + 2) f32.
+pub fn bytes_per_transition(obs_dim: usize, action_dim: usize) -> usize {
+    (2 * obs_dim + action_dim + 2) * std::mem::size_of::<f32>()
+}
+
+impl ReplayBuffer {
+    /// An empty buffer of `capacity` transitions (see the module doc for memory).
+    pub fn new(capacity: usize, obs_dim: usize, action_dim: usize) -> ReplayBuffer {
+        assert!(capacity > 0, "replay capacity must be > 0");
+        ReplayBuffer {
+            capacity,
+            obs_dim,
+            action_dim,
+            pos: 0,
+            len: 0,
+            obs: vec![0.0; capacity * obs_dim],
+            action: vec![0.0; capacity * action_dim],
+            reward: vec![0.0; capacity],
+            next_obs: vec![0.0; capacity * obs_dim],
+            terminated: vec![0.0; capacity],
+        }
+    }
+
+    /// Stores one transition, overwriting the oldest when full. Panics on a wrong slice length
+    /// (a caller bug).
+    pub fn push(&mut self, obs: &[f32], action: &[f32], reward: f32, next_obs: &[f32], terminated: bool) {
+        let (o, a, i) = (self.obs_dim, self.action_dim, self.pos);
+        assert_eq!(obs.len(), o, "obs length");
+        assert_eq!(action.len(), a, "action length");
+        assert_eq!(next_obs.len(), o, "next_obs length");
+        self.obs[i * o..(i + 1) * o].copy_from_slice(obs);
+        self.action[i * a..(i + 1) * a].copy_from_slice(action);
+        self.reward[i] = reward;
+        self.next_obs[i * o..(i + 1) * o].copy_from_slice(next_obs);
+        self.terminated[i] = if terminated { 1.0 } else { 0.0 };
+        self.pos = (i + 1) % self.capacity;
+        self.len = (self.len + 1).min(self.capacity);
+    }
+
+    /// Transitions stored.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// True before the first push.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Maximum transitions held.
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+
+    /// The row the next push writes.
+    pub fn pos(&self) -> usize {
+        self.pos
+    }
+
+    /// Observation width.
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+
+    /// Action width.
+    pub fn action_dim(&self) -> usize {
+        self.action_dim
+    }
+
+    /// Draws `out.len()` indices uniformly from [0, len) with replacement (SB3
+    /// `np.random.randint(0, upper_bound, size=batch_size)`). Panics when empty.
+    pub fn sample_indices(&self, rng: &mut Rng, out: &mut [usize]) {
+        assert!(self.len > 0, "sampling from an empty replay buffer");
+        for i in out.iter_mut() {
+            *i = rng.below(self.len as u64) as usize;
+        }
+    }
+
+    /// Copies the rows `indices` into the batch slices: obs and next_obs [B, obs_dim], action
+    /// [B, action_dim], reward and terminated [B].
+    pub fn gather(&self, indices: &[usize], out: BatchSlot<'_>) {
+        let (o, a, b) = (self.obs_dim, self.action_dim, indices.len());
+        assert!(out.obs.len() == b * o && out.next_obs.len() == b * o, "obs slot size");
+        assert!(out.action.len() == b * a && out.reward.len() == b && out.terminated.len() == b, "slot size");
+        for (j, &i) in indices.iter().enumerate() {
+            debug_assert!(i < self.len);
+            out.obs[j * o..(j + 1) * o].copy_from_slice(&self.obs[i * o..(i + 1) * o]);
+            out.next_obs[j * o..(j + 1) * o].copy_from_slice(&self.next_obs[i * o..(i + 1) * o]);
+            out.action[j * a..(j + 1) * a].copy_from_slice(&self.action[i * a..(i + 1) * a]);
+            out.reward[j] = self.reward[i];
+            out.terminated[j] = self.terminated[i];
+        }
+    }
+
+    /// The filled part as checkpoint tensors under `prefix` (`{prefix}.obs` [len, obs_dim], ...,
+    /// `{prefix}.pos_len_capacity` u64 [3]), borrowing the data: nothing is copied. Rows are in
+    /// storage order, so a full buffer is written whole and `pos` says where the ring resumes.
+    pub fn to_tensors(&self, prefix: &str) -> Vec<(String, HostTensor<'_>)> {
+        let (n, o, a) = (self.len, self.obs_dim, self.action_dim);
+        vec![
+            (format!("{prefix}.obs"), HostTensor::borrowed(vec![n, o], &self.obs[..n * o])),
+            (format!("{prefix}.action"), HostTensor::borrowed(vec![n, a], &self.action[..n * a])),
+            (format!("{prefix}.reward"), HostTensor::borrowed(vec![n], &self.reward[..n])),
+            (format!("{prefix}.next_obs"), HostTensor::borrowed(vec![n, o], &self.next_obs[..n * o])),
+            (format!("{prefix}.terminated"), HostTensor::borrowed(vec![n], &self.terminated[..n])),
+            (
+                format!("{prefix}.pos_len_capacity"),
+                HostTensor::from_slice(vec![3], &[self.pos as u64, n as u64, self.capacity as u64]),
+            ),
+        ]
+    }
+
+    /// Rebuilds a buffer from [`ReplayBuffer::to_tensors`]'s tensors, taking them out of `ckpt`
+    /// one at a time so each is freed once copied. Errors name the tensor and what is wrong
+    /// (another capacity or width than this run's, an inconsistent position).
+    pub fn from_tensors(
+        ckpt: &mut Checkpoint<'_>,
+        prefix: &str,
+        capacity: usize,
+        obs_dim: usize,
+        action_dim: usize,
+    ) -> Result<ReplayBuffer> {
+        let meta = ckpt.take(&format!("{prefix}.pos_len_capacity"))?.to_vec::<u64>()
+            .with_context(|| format!("tensor `{prefix}.pos_len_capacity`"))?;
+        let [pos, len, cap] = <[u64; 3]>::try_from(meta.as_slice())
+            .map_err(|_| anyhow::anyhow!("tensor `{prefix}.pos_len_capacity` must hold 3 values"))?
+            .map(|v| v as usize);
+        if cap != capacity {
+            bail!("replay `{prefix}` has capacity {cap}, this run's buffer_size is {capacity}");
+        }
+        if len > cap || pos >= cap || (len < cap && pos != len) {
+            bail!("replay `{prefix}`: pos {pos}, len {len} are inconsistent with capacity {cap}");
+        }
+        let mut buf = ReplayBuffer::new(capacity, obs_dim, action_dim);
+        buf.pos = pos;
+        buf.len = len;
+        let fields: [(&str, usize, &mut Vec<f32>); 5] = [
+            ("obs", obs_dim, &mut buf.obs),
+            ("action", action_dim, &mut buf.action),
+            ("reward", 0, &mut buf.reward),
+            ("next_obs", obs_dim, &mut buf.next_obs),
+            ("terminated", 0, &mut buf.terminated),
+        ];
+        for (field, width, dst) in fields {
+            let name = format!("{prefix}.{field}");
+            let t = ckpt.take(&name)?;
+            let want = if width == 0 { vec![len] } else { vec![len, width] };
+            if t.shape != want {
+                bail!("tensor `{name}` has shape {:?}, this run expects {want:?}", t.shape);
+            }
+            t.copy_to(&mut dst[..t.numel()]).with_context(|| format!("tensor `{name}`"))?;
+        }
+        Ok(buf)
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Batches and the multi-seed replay
+// ---------------------------------------------------------------------------------------------
+
+/// One seed's part of a [`Batch`]: mutable views of B rows of each field.
+pub struct BatchSlot<'a> {
+    /// [B, obs_dim]
+    pub obs: &'a mut [f32],
+    /// [B, action_dim]
+    pub action: &'a mut [f32],
+    /// [B]
+    pub reward: &'a mut [f32],
+    /// [B, obs_dim]
+    pub next_obs: &'a mut [f32],
+    /// [B], 1.0 = terminal
+    pub terminated: &'a mut [f32],
+}
+
+/// A sampled batch for S seeds, one contiguous row-major f32 buffer per field, reused across
+/// steps (allocated once by [`Batch::new`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Batch {
+    /// S
+    pub seeds: usize,
+    /// B
+    pub batch_size: usize,
+    /// Observation width.
+    pub obs_dim: usize,
+    /// Action width.
+    pub action_dim: usize,
+    /// [S, B, obs_dim]
+    pub obs: Vec<f32>,
+    /// [S, B, action_dim]
+    pub action: Vec<f32>,
+    /// [S, B]
+    pub reward: Vec<f32>,
+    /// [S, B, obs_dim]
+    pub next_obs: Vec<f32>,
+    /// [S, B], 1.0 = terminal
+    pub terminated: Vec<f32>,
+}
+
+impl Batch {
+    /// A zeroed batch of the given sizes.
+    pub fn new(seeds: usize, batch_size: usize, obs_dim: usize, action_dim: usize) -> Batch {
+        let sb = seeds * batch_size;
+        Batch {
+            seeds,
+            batch_size,
+            obs_dim,
+            action_dim,
+            obs: vec![0.0; sb * obs_dim],
+            action: vec![0.0; sb * action_dim],
+            reward: vec![0.0; sb],
+            next_obs: vec![0.0; sb * obs_dim],
+            terminated: vec![0.0; sb],
+        }
+    }
+
+    /// Seed `k`'s rows.
+    pub fn slot(&mut self, k: usize) -> BatchSlot<'_> {
+        let (b, o, a) = (self.batch_size, self.obs_dim, self.action_dim);
+        BatchSlot {
+            obs: &mut self.obs[k * b * o..(k + 1) * b * o],
+            action: &mut self.action[k * b * a..(k + 1) * b * a],
+            reward: &mut self.reward[k * b..(k + 1) * b],
+            next_obs: &mut self.next_obs[k * b * o..(k + 1) * b * o],
+            terminated: &mut self.terminated[k * b..(k + 1) * b],
+        }
+    }
+}
+
+/// The stream id of replay sampling in [`Rng::from_stream`] ("replay").
+pub const REPLAY_STREAM: u64 = 0x7265_706c_6179;
+
+/// S independent replay buffers, one per seed, each with its own sampling RNG seeded from the
+/// seed alone: seed k samples the same indices whether it trains alone or beside others.
+#[derive(Clone, Debug)]
+pub struct MultiReplay {
+    buffers: Vec<ReplayBuffer>,
+    rngs: Vec<Rng>,
+    /// Scratch for one seed's sampled indices (reused; not state).
+    indices: Vec<usize>,
+}
+
+impl PartialEq for MultiReplay {
+    /// Equal stored transitions, positions and RNG states (the scratch is ignored).
+    fn eq(&self, other: &Self) -> bool {
+        self.buffers == other.buffers && self.rngs == other.rngs
+    }
+}
+
+impl MultiReplay {
+    /// Empty buffers for `seeds` (each `capacity` transitions).
+    pub fn new(seeds: &[u64], capacity: usize, obs_dim: usize, action_dim: usize) -> MultiReplay {
+        MultiReplay {
+            buffers: seeds.iter().map(|_| ReplayBuffer::new(capacity, obs_dim, action_dim)).collect(),
+            rngs: seeds.iter().map(|&s| Rng::from_stream(s, REPLAY_STREAM)).collect(),
+            indices: Vec::new(),
+        }
+    }
+
+    /// Number of seeds S.
+    pub fn seeds(&self) -> usize {
+        self.buffers.len()
+    }
+
+    /// Seed `k`'s buffer.
+    pub fn buffer(&self, k: usize) -> &ReplayBuffer {
+        &self.buffers[k]
+    }
+
+    /// Seed `k`'s sampling RNG.
+    pub fn rng(&self, k: usize) -> &Rng {
+        &self.rngs[k]
+    }
+
+    /// Stores one transition of seed `k`.
+    pub fn push(&mut self, k: usize, obs: &[f32], action: &[f32], reward: f32, next_obs: &[f32], terminated: bool) {
+        self.buffers[k].push(obs, action, reward, next_obs, terminated);
+    }
+
+    /// Samples `batch.batch_size` transitions per seed (uniform, with replacement, from each
+    /// seed's own RNG) into `batch`, seed k at rows [k B, (k+1) B).
+    pub fn sample(&mut self, batch: &mut Batch) {
+        assert_eq!(batch.seeds, self.buffers.len(), "batch seeds");
+        self.indices.resize(batch.batch_size, 0);
+        for (k, (buf, rng)) in self.buffers.iter().zip(&mut self.rngs).enumerate() {
+            assert!(batch.obs_dim == buf.obs_dim && batch.action_dim == buf.action_dim, "batch widths");
+            buf.sample_indices(rng, &mut self.indices);
+            buf.gather(&self.indices, batch.slot(k));
+        }
+    }
+
+    /// Every buffer and RNG state as checkpoint tensors: `replay.{k}.*` (borrowed, see
+    /// [`ReplayBuffer::to_tensors`]) and `replay.{k}.rng` (u64 [4]).
+    pub fn to_tensors(&self) -> Vec<(String, HostTensor<'_>)> {
+        let mut out = Vec::new();
+        for (k, (buf, rng)) in self.buffers.iter().zip(&self.rngs).enumerate() {
+            out.extend(buf.to_tensors(&format!("replay.{k}")));
+            out.push((format!("replay.{k}.rng"), HostTensor::from_slice(vec![4], &rng.state())));
+        }
+        out
+    }
+
+    /// Restores what [`MultiReplay::to_tensors`] wrote, for `seeds` seeds of this run's sizes,
+    /// removing the tensors from `ckpt` as it goes.
+    pub fn from_tensors(
+        ckpt: &mut Checkpoint<'_>,
+        seeds: usize,
+        capacity: usize,
+        obs_dim: usize,
+        action_dim: usize,
+    ) -> Result<MultiReplay> {
+        let mut buffers = Vec::with_capacity(seeds);
+        let mut rngs = Vec::with_capacity(seeds);
+        for k in 0..seeds {
+            let prefix = format!("replay.{k}");
+            buffers.push(ReplayBuffer::from_tensors(ckpt, &prefix, capacity, obs_dim, action_dim)?);
+            let state = ckpt.take(&format!("{prefix}.rng"))?.to_vec::<u64>()?;
+            let state = <[u64; 4]>::try_from(state.as_slice())
+                .map_err(|_| anyhow::anyhow!("tensor `{prefix}.rng` must hold 4 values"))?;
+            rngs.push(Rng::from_state(state).with_context(|| format!("tensor `{prefix}.rng`"))?);
+        }
+        if ckpt.tensors.contains_key(&format!("replay.{seeds}.obs")) {
+            bail!("checkpoint has replay buffers for more than {seeds} seeds");
+        }
+        Ok(MultiReplay { buffers, rngs, indices: Vec::new() })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn transition(i: usize) -> ([f32; 3], [f32; 2], f32, [f32; 3], bool) {
+        let x = i as f32;
+        ([x, x + 0.1, x + 0.2], [-x, x * 2.0], x * 10.0, [x + 1.0, x + 1.1, x + 1.2], i % 7 == 0)
+    }
+
+    fn push(buf: &mut ReplayBuffer, i: usize) {
+        let (o, a, r, n, d) = transition(i);
+        buf.push(&o, &a, r, &n, d);
+    }
+
+    #[test]
+    fn rng_reference_values_and_state_round_trip() {
+        // xoshiro256++ from state [1, 2, 3, 4]: first outputs of the reference C code.
+        let mut r = Rng::from_state([1, 2, 3, 4]).unwrap();
+        let first: Vec<u64> = (0..3).map(|_| r.next_u64()).collect();
+        assert_eq!(first, [41943041, 58720359, 3588806011781223]);
+
+        let mut a = Rng::seed_from_u64(42);
+        for _ in 0..10 {
+            a.next_u64();
+        }
+        let mut b = Rng::from_state(a.state()).unwrap();
+        for _ in 0..100 {
+            assert_eq!(a.next_u64(), b.next_u64());
+        }
+        assert!(Rng::from_state([0; 4]).is_err());
+        assert_ne!(Rng::from_stream(1, 2).state(), Rng::from_stream(1, 3).state());
+    }
+
+    #[test]
+    fn rng_below_is_uniform_and_bounded() {
+        let mut r = Rng::seed_from_u64(7);
+        let mut counts = [0usize; 10];
+        for _ in 0..100_000 {
+            counts[r.below(10) as usize] += 1;
+        }
+        for c in counts {
+            assert!((9_500..10_500).contains(&c), "{counts:?}");
+        }
+        assert_eq!(r.below(1), 0);
+        let n: Vec<f64> = (0..20_000).map(|_| r.standard_normal()).collect();
+        let mean = n.iter().sum::<f64>() / n.len() as f64;
+        let var = n.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n.len() as f64;
+        assert!(mean.abs() < 0.03 && (var - 1.0).abs() < 0.05, "{mean} {var}");
+    }
+
+    #[test]
+    fn ring_wraps_around() {
+        let mut buf = ReplayBuffer::new(4, 3, 2);
+        assert!(buf.is_empty());
+        for i in 0..3 {
+            push(&mut buf, i);
+        }
+        assert_eq!((buf.len(), buf.pos()), (3, 3));
+        for i in 3..6 {
+            push(&mut buf, i);
+        }
+        // Rows now hold transitions 4, 5, 2, 3.
+        assert_eq!((buf.len(), buf.pos()), (4, 2));
+        let mut batch = Batch::new(1, 4, 3, 2);
+        buf.gather(&[0, 1, 2, 3], batch.slot(0));
+        assert_eq!(batch.reward, vec![40.0, 50.0, 20.0, 30.0]);
+        assert_eq!(batch.obs[..3], [4.0, 4.1, 4.2]);
+        assert_eq!(batch.next_obs[3..6], [6.0, 6.1, 6.2]);
+        assert_eq!(batch.action[4..6], [-2.0, 4.0]);
+        assert_eq!(batch.terminated, vec![0.0, 0.0, 0.0, 0.0]);
+        push(&mut buf, 7); // terminal, goes to row 2
+        buf.gather(&[2], Batch::new(1, 1, 3, 2).slot(0));
+        assert_eq!(buf.terminated[2], 1.0);
+    }
+
+    #[test]
+    fn sampling_stays_within_fill() {
+        let mut buf = ReplayBuffer::new(1000, 3, 2);
+        for i in 0..10 {
+            push(&mut buf, i);
+        }
+        let mut rng = Rng::seed_from_u64(0);
+        let mut idx = vec![0; 5000];
+        buf.sample_indices(&mut rng, &mut idx);
+        assert!(idx.iter().all(|&i| i < 10));
+        assert!((0..10).all(|v| idx.contains(&v)), "with replacement over the whole fill");
+    }
+
+    #[test]
+    fn multi_seed_matches_single_seed() {
+        let mut multi = MultiReplay::new(&[3, 5], 50, 3, 2);
+        let mut single = MultiReplay::new(&[5], 50, 3, 2);
+        for i in 0..80 {
+            multi.push(0, &[0.0; 3], &[0.0; 2], -1.0, &[0.0; 3], false);
+            let (o, a, r, n, d) = transition(i);
+            multi.push(1, &o, &a, r, &n, d);
+            single.push(0, &o, &a, r, &n, d);
+        }
+        let mut bm = Batch::new(2, 16, 3, 2);
+        let mut bs = Batch::new(1, 16, 3, 2);
+        for _ in 0..5 {
+            multi.sample(&mut bm);
+            single.sample(&mut bs);
+            assert_eq!(bm.obs[16 * 3..], bs.obs[..]);
+            assert_eq!(bm.action[16 * 2..], bs.action[..]);
+            assert_eq!(bm.reward[16..], bs.reward[..]);
+            assert_eq!(bm.next_obs[16 * 3..], bs.next_obs[..]);
+            assert_eq!(bm.terminated[16..], bs.terminated[..]);
+            assert!(bm.reward[..16].iter().all(|&r| r == -1.0));
+        }
+    }
+
+    #[test]
+    fn checkpoint_round_trip_continues_identically() {
+        for pushes in [0usize, 7, 23] {
+            let mut a = MultiReplay::new(&[0, 1], 10, 3, 2);
+            for i in 0..pushes {
+                let (o, act, r, n, d) = transition(i);
+                a.push(i % 2, &o, &act, r, &n, d);
+            }
+            let mut batch = Batch::new(2, 4, 3, 2);
+            if pushes > 2 {
+                a.sample(&mut batch); // advance the RNGs
+            }
+            let mut ckpt = Checkpoint::default();
+            for (name, t) in a.to_tensors() {
+                ckpt.insert(name, t);
+            }
+            let bytes = ckpt.to_bytes().unwrap();
+            let mut loaded = Checkpoint::from_bytes(&bytes).unwrap();
+            let mut b = MultiReplay::from_tensors(&mut loaded, 2, 10, 3, 2).unwrap();
+            assert!(loaded.tensors.is_empty(), "every replay tensor consumed");
+            assert_eq!(b.buffers.iter().map(|x| (x.len, x.pos)).collect::<Vec<_>>(),
+                       a.buffers.iter().map(|x| (x.len, x.pos)).collect::<Vec<_>>());
+            for i in 100..113 {
+                let (o, act, r, n, d) = transition(i);
+                a.push(i % 2, &o, &act, r, &n, d);
+                b.push(i % 2, &o, &act, r, &n, d);
+            }
+            assert_eq!(a, b, "after {pushes} pushes");
+            let mut batch_b = batch.clone();
+            a.sample(&mut batch);
+            b.sample(&mut batch_b);
+            assert_eq!(batch, batch_b);
+        }
+    }
+
+    #[test]
+    fn checkpoint_mismatch_is_refused() {
+        let mut a = MultiReplay::new(&[0], 10, 3, 2);
+        a.push(0, &[1.0; 3], &[1.0; 2], 1.0, &[1.0; 3], false);
+        let bytes = {
+            let mut c = Checkpoint::default();
+            a.to_tensors().into_iter().for_each(|(n, t)| c.insert(n, t));
+            c.to_bytes().unwrap()
+        };
+        let load = || Checkpoint::from_bytes(&bytes).unwrap();
+        let err = MultiReplay::from_tensors(&mut load(), 1, 20, 3, 2).unwrap_err().to_string();
+        assert!(err.contains("capacity 10") && err.contains("buffer_size is 20"), "{err}");
+        let err = MultiReplay::from_tensors(&mut load(), 1, 10, 4, 2).unwrap_err().to_string();
+        assert!(err.contains("replay.0.obs") && err.contains("[1, 4]"), "{err}");
+        let err = MultiReplay::from_tensors(&mut load(), 2, 10, 3, 2).unwrap_err().to_string();
+        assert!(err.contains("replay.1.pos_len_capacity"), "{err}");
+    }
+
+    #[test]
+    fn bytes_per_transition_documented() {
+        assert_eq!(bytes_per_transition(11, 3), 108);
+        assert_eq!(bytes_per_transition(376, 17), 3084);
+    }
+}
