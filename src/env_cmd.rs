@@ -228,17 +228,19 @@ fn bench(only: Option<&str>, steps: usize, gym_python: Option<&Path>) -> Result<
         }
         None => envs::ids().to_vec(),
     };
-    let gym = match gym_python {
-        Some(python) => Some(bench_gym(python, &ids, steps)?),
-        None => None,
-    };
     println!("{:<16} {:>14} {:>14} {:>14} {:>8}", "env", "rust 1 thread", "rust S=2", "gymnasium", "ratio");
     for id in ids {
+        // Gymnasium is measured right before Rust, task by task, so both see the same machine
+        // load (on a shared machine the rates drift by tens of percent over a minute).
+        let gym = match gym_python {
+            Some(python) => bench_gym(python, &[id], steps)?.get(id).copied(),
+            None => None,
+        };
         let mut env = envs::make(id, &Options::new())?;
         let single = bench_single(&mut env, steps)?;
         let vector = bench_vector(id, steps)?;
-        let (g, ratio) = match gym.as_ref().and_then(|g| g.get(id)) {
-            Some(&g) => (format!("{g:.0}"), format!("{:.1}x", single / g)),
+        let (g, ratio) = match gym {
+            Some(g) => (format!("{g:.0}"), format!("{:.1}x", single / g)),
             None => ("-".to_string(), "-".to_string()),
         };
         println!("{id:<16} {single:>14.0} {vector:>14.0} {g:>14} {ratio:>8}");
