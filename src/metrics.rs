@@ -1,1 +1,387 @@
-//! Run-directory metric writers (in progress).
+//! Run-directory logs: `metrics.csv` + `metrics.jsonl` (training rows) and `evaluations.csv`
+//! (evaluation rows), with fixed, named columns.
+//!
+//! Every row is written with one `write` call straight to the file (no user-space buffer), so
+//! what a crash leaves is at most one partial last line, which [`RunLog::resume`] drops.
+//! Resuming from a checkpoint taken at step T keeps exactly the rows with `step <= T` (the host
+//! loop logs step T's rows before it checkpoints step T) and appends from there, so an
+//! interrupted-and-resumed run leaves the same files as an uninterrupted one, up to the timing
+//! columns (`updates_per_s`, `env_steps_per_s`), which measure the machine, not the run.
+//!
+//! Column names follow CleanRL's namespacing for losses (`losses/critic_loss`); an empty CSV cell
+//! (a key absent from the JSON line) means "not measured in this row": episode rows carry the
+//! episode's return and length, periodic rows the losses and speeds.
+//!
+//! Not here: when rows are written (the host loop), the progress bar. Next to read: `config.rs`
+//! (`config.toml` in the same directory).
+
+use std::fmt::Write as _;
+use std::fs::{File, OpenOptions};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::{anyhow, bail, Context, Result};
+
+/// The columns of `metrics.csv`, in order; also the keys of `metrics.jsonl`.
+pub const METRIC_COLUMNS: [&str; 13] = [
+    "step",
+    "seed",
+    "episode_return",
+    "episode_length",
+    "losses/critic_loss",
+    "losses/actor_loss",
+    "losses/protester_loss",
+    "losses/alpha_loss",
+    "alpha",
+    "mean_target_q",
+    "mean_protester_v",
+    "updates_per_s",
+    "env_steps_per_s",
+];
+
+/// The columns of `evaluations.csv`, in order.
+pub const EVAL_COLUMNS: [&str; 5] = ["step", "seed", "mean_return", "std_return", "episodes"];
+
+/// One row of `metrics.csv`: `step` and `seed` always, the rest where measured.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct MetricsRow {
+    /// Env steps of this seed so far.
+    pub step: u64,
+    /// The seed (its value, not its index).
+    pub seed: u64,
+    /// Undiscounted return of the episode that ended at `step`.
+    pub episode_return: Option<f64>,
+    /// Length of that episode in env steps.
+    pub episode_length: Option<u64>,
+    /// Critic loss of the last update (per-algorithm scaling, see the agent's doc).
+    pub critic_loss: Option<f64>,
+    /// Actor loss of the last actor update.
+    pub actor_loss: Option<f64>,
+    /// Protester expectile loss (moderate variants).
+    pub protester_loss: Option<f64>,
+    /// Temperature loss (SAC/TQC families).
+    pub alpha_loss: Option<f64>,
+    /// Temperature alpha (SAC/TQC families).
+    pub alpha: Option<f64>,
+    /// Batch mean of the critic's TD target.
+    pub mean_target_q: Option<f64>,
+    /// Batch mean of V_psi(s) (moderate variants).
+    pub mean_protester_v: Option<f64>,
+    /// Gradient updates per wall-clock second since the previous row.
+    pub updates_per_s: Option<f64>,
+    /// Env steps (this seed) per wall-clock second since the previous row.
+    pub env_steps_per_s: Option<f64>,
+}
+
+impl MetricsRow {
+    /// The cells after `step` and `seed`, in [`METRIC_COLUMNS`] order.
+    fn values(&self) -> [Option<f64>; 11] {
+        [
+            self.episode_return,
+            self.episode_length.map(|v| v as f64),
+            self.critic_loss,
+            self.actor_loss,
+            self.protester_loss,
+            self.alpha_loss,
+            self.alpha,
+            self.mean_target_q,
+            self.mean_protester_v,
+            self.updates_per_s,
+            self.env_steps_per_s,
+        ]
+    }
+}
+
+/// One row of `evaluations.csv`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EvalRow {
+    /// Env steps of this seed when evaluated.
+    pub step: u64,
+    /// The seed.
+    pub seed: u64,
+    /// Mean undiscounted return over the episodes (deterministic policy).
+    pub mean_return: f64,
+    /// Population standard deviation of those returns.
+    pub std_return: f64,
+    /// Number of episodes.
+    pub episodes: usize,
+}
+
+/// Shortest text that parses back to the same f64 (Rust's `Display`); empty for `None`.
+fn cell(out: &mut String, v: Option<f64>) {
+    if let Some(v) = v {
+        let _ = write!(out, "{v}");
+    }
+}
+
+/// An append-only line file whose lines each start with a step.
+struct LineLog {
+    path: PathBuf,
+    file: File,
+}
+
+impl LineLog {
+    /// Creates (or empties) `path` and writes `header` (no header for JSONL: pass None).
+    fn create(path: PathBuf, header: Option<&str>) -> Result<LineLog> {
+        let mut file = File::create(&path).with_context(|| format!("cannot create {}", path.display()))?;
+        if let Some(h) = header {
+            file.write_all(format!("{h}\n").as_bytes())?;
+        }
+        Ok(LineLog { path, file })
+    }
+
+    /// Keeps the header and the complete lines whose step (from `step_of`) is <= `step`,
+    /// replacing the file atomically, then opens it for appending. A missing file starts fresh.
+    fn resume(
+        path: PathBuf,
+        header: Option<&str>,
+        step: u64,
+        step_of: impl Fn(&str) -> Option<u64>,
+    ) -> Result<LineLog> {
+        let text = match std::fs::read_to_string(&path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return LineLog::create(path, header),
+            Err(e) => return Err(e).with_context(|| format!("cannot read {}", path.display())),
+        };
+        // Only newline-terminated lines are complete: a crash may leave a partial last one.
+        let complete = match text.rfind('\n') {
+            Some(i) => &text[..=i],
+            None => "",
+        };
+        let mut lines = complete.lines();
+        let mut kept = String::with_capacity(complete.len());
+        if let Some(h) = header {
+            match lines.next() {
+                Some(first) if first == h => kept.push_str(&format!("{h}\n")),
+                Some(first) => bail!(
+                    "{} has the columns `{first}`; this build writes `{h}`: resume it with the build that wrote it",
+                    path.display()
+                ),
+                None => kept.push_str(&format!("{h}\n")),
+            }
+        }
+        for (n, line) in lines.enumerate() {
+            if line.is_empty() {
+                continue;
+            }
+            let s = step_of(line).ok_or_else(|| {
+                anyhow!("{} line {}: no step in `{line}`", path.display(), n + 1 + header.is_some() as usize)
+            })?;
+            if s <= step {
+                kept.push_str(line);
+                kept.push('\n');
+            }
+        }
+        let tmp = path.with_extension("resume.tmp");
+        std::fs::write(&tmp, &kept).with_context(|| format!("cannot write {}", tmp.display()))?;
+        std::fs::rename(&tmp, &path).with_context(|| format!("cannot replace {}", path.display()))?;
+        let file = OpenOptions::new().append(true).open(&path)?;
+        Ok(LineLog { path, file })
+    }
+
+    /// Appends one line (the text must end in a newline) in a single write.
+    fn append(&mut self, line: &str) -> Result<()> {
+        self.file
+            .write_all(line.as_bytes())
+            .and_then(|_| self.file.flush())
+            .with_context(|| format!("cannot append to {}", self.path.display()))
+    }
+}
+
+fn csv_step(line: &str) -> Option<u64> {
+    line.split(',').next()?.parse().ok()
+}
+
+fn json_step(line: &str) -> Option<u64> {
+    serde_json::from_str::<serde_json::Value>(line).ok()?.get("step")?.as_u64()
+}
+
+/// The three log files of a run directory.
+pub struct RunLog {
+    metrics_csv: LineLog,
+    metrics_jsonl: LineLog,
+    evaluations: LineLog,
+}
+
+impl RunLog {
+    /// File names inside the run directory.
+    pub const METRICS_CSV: &'static str = "metrics.csv";
+    /// See [`RunLog::METRICS_CSV`].
+    pub const METRICS_JSONL: &'static str = "metrics.jsonl";
+    /// See [`RunLog::METRICS_CSV`].
+    pub const EVALUATIONS_CSV: &'static str = "evaluations.csv";
+
+    /// Starts fresh logs in `dir` (created if needed), replacing any existing ones.
+    pub fn create(dir: &Path) -> Result<RunLog> {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        Ok(RunLog {
+            metrics_csv: LineLog::create(dir.join(Self::METRICS_CSV), Some(&METRIC_COLUMNS.join(",")))?,
+            metrics_jsonl: LineLog::create(dir.join(Self::METRICS_JSONL), None)?,
+            evaluations: LineLog::create(dir.join(Self::EVALUATIONS_CSV), Some(&EVAL_COLUMNS.join(",")))?,
+        })
+    }
+
+    /// Reopens the logs of `dir` for a run resumed from a checkpoint at `step`: rows with a
+    /// larger step (written after that checkpoint) and any partial last line are removed, and
+    /// new rows are appended. A file with other columns is an error.
+    pub fn resume(dir: &Path, step: u64) -> Result<RunLog> {
+        Ok(RunLog {
+            metrics_csv: LineLog::resume(dir.join(Self::METRICS_CSV), Some(&METRIC_COLUMNS.join(",")), step, csv_step)?,
+            metrics_jsonl: LineLog::resume(dir.join(Self::METRICS_JSONL), None, step, json_step)?,
+            evaluations: LineLog::resume(dir.join(Self::EVALUATIONS_CSV), Some(&EVAL_COLUMNS.join(",")), step, csv_step)?,
+        })
+    }
+
+    /// Appends a training row to `metrics.csv` and `metrics.jsonl`.
+    pub fn log(&mut self, row: &MetricsRow) -> Result<()> {
+        let values = row.values();
+        let mut csv = format!("{},{}", row.step, row.seed);
+        let mut json = serde_json::Map::new();
+        json.insert("step".into(), row.step.into());
+        json.insert("seed".into(), row.seed.into());
+        for (name, v) in METRIC_COLUMNS[2..].iter().zip(values) {
+            csv.push(',');
+            cell(&mut csv, v);
+            if let Some(v) = v {
+                // JSON has no NaN or infinity: serde_json writes them as null.
+                let value = if *name == "episode_length" { (v as u64).into() } else { v.into() };
+                json.insert((*name).into(), value);
+            }
+        }
+        csv.push('\n');
+        let mut json = serde_json::to_string(&json)?;
+        json.push('\n');
+        self.metrics_csv.append(&csv)?;
+        self.metrics_jsonl.append(&json)
+    }
+
+    /// Appends an evaluation row to `evaluations.csv`.
+    pub fn log_eval(&mut self, row: &EvalRow) -> Result<()> {
+        let mut csv = format!("{},{},", row.step, row.seed);
+        cell(&mut csv, Some(row.mean_return));
+        csv.push(',');
+        cell(&mut csv, Some(row.std_return));
+        let _ = writeln!(csv, ",{}", row.episodes);
+        self.evaluations.append(&csv)
+    }
+}
+
+/// Mean and population standard deviation of `returns` (for [`EvalRow`]); (NaN, NaN) when
+/// empty.
+pub fn mean_std(returns: &[f64]) -> (f64, f64) {
+    let n = returns.len() as f64;
+    let mean = returns.iter().sum::<f64>() / n;
+    let var = returns.iter().map(|r| (r - mean) * (r - mean)).sum::<f64>() / n;
+    (mean, var.sqrt())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tmpdir(tag: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("moderate-metrics-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        d
+    }
+
+    fn episode(step: u64, seed: u64) -> MetricsRow {
+        MetricsRow { step, seed, episode_return: Some(step as f64 * 0.1), episode_length: Some(step), ..Default::default() }
+    }
+
+    fn losses(step: u64) -> MetricsRow {
+        MetricsRow {
+            step,
+            seed: 0,
+            critic_loss: Some(0.1 + 0.2),
+            actor_loss: Some(-3.5),
+            protester_loss: Some(f64::NAN),
+            alpha: Some(1e-7),
+            updates_per_s: Some(123.0),
+            ..Default::default()
+        }
+    }
+
+    /// A run that logs episodes and losses every 10 steps and evaluates every 20.
+    fn write_steps(log: &mut RunLog, from: u64, to: u64) {
+        for step in (from..=to).filter(|s| s % 10 == 0) {
+            log.log(&episode(step, 0)).unwrap();
+            log.log(&losses(step)).unwrap();
+            if step % 20 == 0 {
+                log.log_eval(&EvalRow { step, seed: 0, mean_return: step as f64, std_return: 0.5, episodes: 5 }).unwrap();
+            }
+        }
+    }
+
+    fn read_all(dir: &Path) -> [String; 3] {
+        [RunLog::METRICS_CSV, RunLog::METRICS_JSONL, RunLog::EVALUATIONS_CSV]
+            .map(|f| std::fs::read_to_string(dir.join(f)).unwrap())
+    }
+
+    #[test]
+    fn rows_have_fixed_columns() {
+        let dir = tmpdir("rows");
+        let mut log = RunLog::create(&dir).unwrap();
+        log.log(&episode(1000, 3)).unwrap();
+        log.log(&losses(1000)).unwrap();
+        log.log_eval(&EvalRow { step: 1000, seed: 3, mean_return: -12.25, std_return: 1.5, episodes: 5 }).unwrap();
+        let [csv, jsonl, eval] = read_all(&dir);
+        let lines: Vec<&str> = csv.lines().collect();
+        assert_eq!(lines[0], "step,seed,episode_return,episode_length,losses/critic_loss,losses/actor_loss,losses/protester_loss,losses/alpha_loss,alpha,mean_target_q,mean_protester_v,updates_per_s,env_steps_per_s");
+        assert_eq!(lines[1], "1000,3,100,1000,,,,,,,,,");
+        assert_eq!(lines[2], "1000,0,,,0.30000000000000004,-3.5,NaN,,0.0000001,,,123,");
+        assert!(lines.iter().all(|l| l.split(',').count() == METRIC_COLUMNS.len()));
+        let j: Vec<serde_json::Value> = jsonl.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+        assert_eq!(j[0]["episode_length"], 1000);
+        assert_eq!(j[1]["losses/critic_loss"].as_f64(), Some(0.1 + 0.2));
+        assert!(j[1]["losses/protester_loss"].is_null());
+        assert!(j[1].get("losses/alpha_loss").is_none());
+        assert_eq!(eval, "step,seed,mean_return,std_return,episodes\n1000,3,-12.25,1.5,5\n");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn resume_reproduces_an_uninterrupted_run() {
+        let full = tmpdir("full");
+        let mut log = RunLog::create(&full).unwrap();
+        write_steps(&mut log, 0, 100);
+        drop(log);
+
+        let cut = tmpdir("cut");
+        let mut log = RunLog::create(&cut).unwrap();
+        write_steps(&mut log, 0, 70); // ran past the checkpoint at 50, then died
+        drop(log);
+        // ... mid-write: partial last lines.
+        for f in [RunLog::METRICS_CSV, RunLog::METRICS_JSONL, RunLog::EVALUATIONS_CSV] {
+            OpenOptions::new().append(true).open(cut.join(f)).unwrap().write_all(b"80,0,1.").unwrap();
+        }
+        let mut log = RunLog::resume(&cut, 50).unwrap();
+        write_steps(&mut log, 51, 100);
+        drop(log);
+        assert_eq!(read_all(&cut), read_all(&full));
+        std::fs::remove_dir_all(&full).unwrap();
+        std::fs::remove_dir_all(&cut).unwrap();
+    }
+
+    #[test]
+    fn resume_without_files_starts_fresh_and_wrong_columns_error() {
+        let dir = tmpdir("fresh");
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut log = RunLog::resume(&dir, 10).unwrap();
+        log.log(&episode(20, 0)).unwrap();
+        assert!(read_all(&dir)[0].starts_with("step,seed,"));
+        std::fs::write(dir.join(RunLog::METRICS_CSV), "step,seed,return\n1,0,2\n").unwrap();
+        let err = RunLog::resume(&dir, 10).err().unwrap().to_string();
+        assert!(err.contains("metrics.csv") && err.contains("step,seed,return"), "{err}");
+        std::fs::write(dir.join(RunLog::METRICS_CSV), format!("{}\nabc,0\n", METRIC_COLUMNS.join(","))).unwrap();
+        let err = RunLog::resume(&dir, 10).err().unwrap().to_string();
+        assert!(err.contains("line 2"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn mean_std_population() {
+        assert_eq!(mean_std(&[1.0, 3.0]), (2.0, 1.0));
+        assert_eq!(mean_std(&[5.0]), (5.0, 0.0));
+    }
+}
