@@ -65,10 +65,24 @@ pub fn run(cmd: EnvCommand) -> Result<()> {
             Ok(())
         }
         EnvCommand::Info { id, opts } => info(&id, &envs::parse_options(&opts)?),
-        EnvCommand::Replay { env, init, actions, out, opts } => {
-            replay(&env, &envs::parse_options(&opts)?, &init, &actions, out.as_deref())
-        }
-        EnvCommand::Bench { env, steps, gym_python } => bench(env.as_deref(), steps, gym_python.as_deref()),
+        EnvCommand::Replay {
+            env,
+            init,
+            actions,
+            out,
+            opts,
+        } => replay(
+            &env,
+            &envs::parse_options(&opts)?,
+            &init,
+            &actions,
+            out.as_deref(),
+        ),
+        EnvCommand::Bench {
+            env,
+            steps,
+            gym_python,
+        } => bench(env.as_deref(), steps, gym_python.as_deref()),
     }
 }
 
@@ -85,14 +99,28 @@ fn info(id: &str, options: &Options) -> Result<()> {
     let env = envs::make(id, options)?;
     let (o, a) = (env.observation_space(), env.action_space());
     println!("id: {}", env.id());
-    println!("observation: shape {:?}, low {}, high {}", o.shape, bounds(&o.low), bounds(&o.high));
-    println!("action: shape {:?}, low {}, high {}", a.shape, bounds(&a.low), bounds(&a.high));
+    println!(
+        "observation: shape {:?}, low {}, high {}",
+        o.shape,
+        bounds(&o.low),
+        bounds(&o.high)
+    );
+    println!(
+        "action: shape {:?}, low {}, high {}",
+        a.shape,
+        bounds(&a.low),
+        bounds(&a.high)
+    );
     println!("dt: {:?}", env.dt());
     println!("frame_skip: {}", env.frame_skip());
     println!("max_episode_steps: {}", env.max_episode_steps());
     println!("options (effective; Gymnasium's defaults unless given):");
     for (name, value) in env.options() {
-        let given = if options.contains_key(name) { "  (given)" } else { "" };
+        let given = if options.contains_key(name) {
+            "  (given)"
+        } else {
+            ""
+        };
         println!("  {name} = {value}{given}");
     }
     if id != "Pendulum-v1" {
@@ -106,27 +134,43 @@ fn info(id: &str, options: &Options) -> Result<()> {
 }
 
 fn read_json(path: &Path, what: &str) -> Result<serde_json::Value> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("could not read {what} file {}", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("{what} file {} is not valid JSON", path.display()))
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("could not read {what} file {}", path.display()))?;
+    serde_json::from_str(&text)
+        .with_context(|| format!("{what} file {} is not valid JSON", path.display()))
 }
 
 fn float_list(v: &serde_json::Value, what: &str) -> Result<Vec<f64>> {
-    let Some(items) = v.as_array() else { bail!("{what} is not a list of numbers") };
+    let Some(items) = v.as_array() else {
+        bail!("{what} is not a list of numbers")
+    };
     items
         .iter()
         .enumerate()
-        .map(|(i, x)| x.as_f64().with_context(|| format!("{what}[{i}] is not a number: {x}")))
+        .map(|(i, x)| {
+            x.as_f64()
+                .with_context(|| format!("{what}[{i}] is not a number: {x}"))
+        })
         .collect()
 }
 
-fn replay(id: &str, options: &Options, init: &Path, actions: &Path, out: Option<&Path>) -> Result<()> {
+fn replay(
+    id: &str,
+    options: &Options,
+    init: &Path,
+    actions: &Path,
+    out: Option<&Path>,
+) -> Result<()> {
     let mut env = envs::make(id, options)?;
     let state = read_json(init, "init")?;
     let qpos = float_list(&state["qpos"], &format!("{}: qpos", init.display()))?;
     let qvel = float_list(&state["qvel"], &format!("{}: qvel", init.display()))?;
     let actions_doc = read_json(actions, "actions")?;
     let Some(list) = actions_doc.as_array() else {
-        bail!("actions file {} must hold a list of action lists", actions.display());
+        bail!(
+            "actions file {} must hold a list of action lists",
+            actions.display()
+        );
     };
     let actions: Vec<Vec<f64>> = list
         .iter()
@@ -136,12 +180,15 @@ fn replay(id: &str, options: &Options, init: &Path, actions: &Path, out: Option<
     env.set_state(&qpos, &qvel)?;
     let mut sink: Box<dyn Write> = match out {
         Some(path) => Box::new(std::io::BufWriter::new(
-            std::fs::File::create(path).with_context(|| format!("could not create {}", path.display()))?,
+            std::fs::File::create(path)
+                .with_context(|| format!("could not create {}", path.display()))?,
         )),
         None => Box::new(std::io::BufWriter::new(std::io::stdout().lock())),
     };
     for (t, action) in actions.iter().enumerate() {
-        let step = env.step(action).with_context(|| format!("action {t} of {}", actions.len()))?;
+        let step = env
+            .step(action)
+            .with_context(|| format!("action {t} of {}", actions.len()))?;
         // serde_json prints shortest round-trip floats (ryu), so each line parses back exactly.
         let line = serde_json::json!({
             "obs": step.obs,
@@ -162,7 +209,10 @@ fn replay(id: &str, options: &Options, init: &Path, actions: &Path, out: Option<
 /// Steps/s of one env over `steps` random-action steps, resetting at episode ends.
 fn bench_single(env: &mut Box<dyn Env + Send>, steps: usize) -> Result<f64> {
     let mut rng = envs::rng::Rng::new(0);
-    let (low, high) = (env.action_space().low.clone(), env.action_space().high.clone());
+    let (low, high) = (
+        env.action_space().low.clone(),
+        env.action_space().high.clone(),
+    );
     let mut action = vec![0.0; low.len()];
     env.reset(0);
     let start = Instant::now();
@@ -183,18 +233,31 @@ fn bench_vector(id: &str, steps: usize) -> Result<f64> {
     let mut venv = envs::VecEnv::new(id, &Options::new(), &[0, 1], 2)?;
     venv.reset();
     let mut rng = envs::rng::Rng::new(0);
-    let (low, high) = (venv.action_space().low.clone(), venv.action_space().high.clone());
+    let (low, high) = (
+        venv.action_space().low.clone(),
+        venv.action_space().high.clone(),
+    );
     let start = Instant::now();
     for _ in 0..steps {
-        let actions: Vec<Vec<f64>> =
-            (0..2).map(|_| low.iter().zip(&high).map(|(l, h)| rng.uniform(*l, *h)).collect()).collect();
+        let actions: Vec<Vec<f64>> = (0..2)
+            .map(|_| {
+                low.iter()
+                    .zip(&high)
+                    .map(|(l, h)| rng.uniform(*l, *h))
+                    .collect()
+            })
+            .collect();
         venv.step(&actions)?;
     }
     Ok((2 * steps) as f64 / start.elapsed().as_secs_f64())
 }
 
 /// Gymnasium's steps/s per id, from scripts/gym_bench.py run by `python`.
-fn bench_gym(python: &Path, ids: &[&str], steps: usize) -> Result<std::collections::BTreeMap<String, f64>> {
+fn bench_gym(
+    python: &Path,
+    ids: &[&str],
+    steps: usize,
+) -> Result<std::collections::BTreeMap<String, f64>> {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/gym_bench.py");
     let output = std::process::Command::new(python)
         .arg(&script)
@@ -214,8 +277,12 @@ fn bench_gym(python: &Path, ids: &[&str], steps: usize) -> Result<std::collectio
     }
     let mut rates = std::collections::BTreeMap::new();
     for line in String::from_utf8_lossy(&output.stdout).lines() {
-        let v: serde_json::Value = serde_json::from_str(line).with_context(|| format!("gym_bench.py printed {line:?}"))?;
-        rates.insert(v["id"].as_str().unwrap_or_default().to_string(), v["steps_per_s"].as_f64().unwrap_or(f64::NAN));
+        let v: serde_json::Value =
+            serde_json::from_str(line).with_context(|| format!("gym_bench.py printed {line:?}"))?;
+        rates.insert(
+            v["id"].as_str().unwrap_or_default().to_string(),
+            v["steps_per_s"].as_f64().unwrap_or(f64::NAN),
+        );
     }
     Ok(rates)
 }
@@ -228,7 +295,10 @@ fn bench(only: Option<&str>, steps: usize, gym_python: Option<&Path>) -> Result<
         }
         None => envs::ids().to_vec(),
     };
-    println!("{:<16} {:>14} {:>14} {:>14} {:>8}", "env", "rust 1 thread", "rust S=2", "gymnasium", "ratio");
+    println!(
+        "{:<16} {:>14} {:>14} {:>14} {:>8}",
+        "env", "rust 1 thread", "rust S=2", "gymnasium", "ratio"
+    );
     for id in ids {
         // Gymnasium is measured right before Rust, task by task, so both see the same machine
         // load (on a shared machine the rates drift by tens of percent over a minute).
@@ -245,6 +315,8 @@ fn bench(only: Option<&str>, steps: usize, gym_python: Option<&Path>) -> Result<
         };
         println!("{id:<16} {single:>14.0} {vector:>14.0} {g:>14} {ratio:>8}");
     }
-    println!("(env steps/s with uniform random actions; S=2 is the aggregate of 2 envs on 2 threads)");
+    println!(
+        "(env steps/s with uniform random actions; S=2 is the aggregate of 2 envs on 2 threads)"
+    );
     Ok(())
 }

@@ -32,7 +32,14 @@ fn list_prints_every_gymnasium_id() {
     let o = moderate(&dir, &["env", "list"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let ids: Vec<String> = stdout(&o).lines().map(str::to_string).collect();
-    for id in ["Hopper-v4", "Walker2d-v5", "HalfCheetah-v4", "Ant-v5", "Humanoid-v4", "Pendulum-v1"] {
+    for id in [
+        "Hopper-v4",
+        "Walker2d-v5",
+        "HalfCheetah-v4",
+        "Ant-v5",
+        "Humanoid-v4",
+        "Pendulum-v1",
+    ] {
         assert!(ids.iter().any(|l| l == id), "{id} missing from {ids:?}");
     }
     assert_eq!(ids.len(), 11);
@@ -44,13 +51,26 @@ fn info_shows_spaces_dt_and_defaults_without_littering_the_cwd() {
     let o = moderate(&dir, &["env", "info", "HalfCheetah-v4"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let text = stdout(&o);
-    for want in ["observation: shape [17]", "action: shape [6]", "dt: 0.05", "frame_skip: 5", "ctrl_cost_weight = 0.1"] {
+    for want in [
+        "observation: shape [17]",
+        "action: shape [6]",
+        "dt: 0.05",
+        "frame_skip: 5",
+        "ctrl_cost_weight = 0.1",
+    ] {
         assert!(text.contains(want), "{want:?} not in\n{text}");
     }
     // half_cheetah.xml's deprecation warning goes through the log handler, not into a file.
     assert!(!dir.join("MUJOCO_LOG.TXT").exists());
-    let o = moderate(&dir, &["env", "info", "Ant-v4", "--opt", "use_contact_forces=true"]);
-    assert!(stdout(&o).contains("observation: shape [111]"), "{}", stdout(&o));
+    let o = moderate(
+        &dir,
+        &["env", "info", "Ant-v4", "--opt", "use_contact_forces=true"],
+    );
+    assert!(
+        stdout(&o).contains("observation: shape [111]"),
+        "{}",
+        stdout(&o)
+    );
 }
 
 #[test]
@@ -58,7 +78,11 @@ fn unknown_id_fails_listing_the_known_ones() {
     let dir = scratch("unknown");
     let o = moderate(&dir, &["env", "info", "Hopper-v3"]);
     assert!(!o.status.success());
-    assert!(stderr(&o).contains("known ids: Hopper-v4"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("known ids: Hopper-v4"),
+        "{}",
+        stderr(&o)
+    );
 }
 
 /// The replay writes the same numbers as the library, in floats that parse back exactly.
@@ -67,13 +91,34 @@ fn replay_matches_the_library_and_stops_after_termination() {
     let dir = scratch("replay");
     let qpos = [0.0, 1.25, 0.0, 0.0, 0.0, 0.0];
     let qvel = [0.0, 0.0, 0.0, 0.0, 0.0, 0.1];
-    std::fs::write(dir.join("init.json"), serde_json::json!({"qpos": qpos, "qvel": qvel}).to_string()).unwrap();
+    std::fs::write(
+        dir.join("init.json"),
+        serde_json::json!({"qpos": qpos, "qvel": qvel}).to_string(),
+    )
+    .unwrap();
     // Full-range actions topple the hopper well within 400 steps.
-    let actions: Vec<Vec<f64>> = (0..400).map(|t| vec![1.0, -1.0, if t % 2 == 0 { 1.0 } else { -0.3 }]).collect();
-    std::fs::write(dir.join("actions.json"), serde_json::to_string(&actions).unwrap()).unwrap();
+    let actions: Vec<Vec<f64>> = (0..400)
+        .map(|t| vec![1.0, -1.0, if t % 2 == 0 { 1.0 } else { -0.3 }])
+        .collect();
+    std::fs::write(
+        dir.join("actions.json"),
+        serde_json::to_string(&actions).unwrap(),
+    )
+    .unwrap();
     let o = moderate(
         &dir,
-        &["env", "replay", "--env", "Hopper-v4", "--init", "init.json", "--actions", "actions.json", "--out", "out.jsonl"],
+        &[
+            "env",
+            "replay",
+            "--env",
+            "Hopper-v4",
+            "--init",
+            "init.json",
+            "--actions",
+            "actions.json",
+            "--out",
+            "out.jsonl",
+        ],
     );
     assert!(o.status.success(), "{}", stderr(&o));
     let lines: Vec<serde_json::Value> = std::fs::read_to_string(dir.join("out.jsonl"))
@@ -88,10 +133,23 @@ fn replay_matches_the_library_and_stops_after_termination() {
     env.set_state(&qpos, &qvel).unwrap();
     for (t, line) in lines.iter().enumerate() {
         let step = env.step(&actions[t]).unwrap();
-        let obs: Vec<f64> = line["obs"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+        let obs: Vec<f64> = line["obs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
         assert_eq!(obs, step.obs, "step {t}");
-        assert_eq!(line["reward"].as_f64().unwrap().to_bits(), step.reward.to_bits(), "step {t}");
-        assert_eq!(line["info"]["x_velocity"].as_f64().unwrap(), step.info["x_velocity"], "step {t}");
+        assert_eq!(
+            line["reward"].as_f64().unwrap().to_bits(),
+            step.reward.to_bits(),
+            "step {t}"
+        );
+        assert_eq!(
+            line["info"]["x_velocity"].as_f64().unwrap(),
+            step.info["x_velocity"],
+            "step {t}"
+        );
         assert_eq!(line["truncated"], false);
     }
 }
@@ -99,20 +157,46 @@ fn replay_matches_the_library_and_stops_after_termination() {
 #[test]
 fn replay_bad_inputs_name_the_problem() {
     let dir = scratch("bad");
-    std::fs::write(dir.join("init.json"), r#"{"qpos": [0, 1.25, 0, 0, 0, 0], "qvel": [0, 0, 0, 0, 0, 0]}"#).unwrap();
+    std::fs::write(
+        dir.join("init.json"),
+        r#"{"qpos": [0, 1.25, 0, 0, 0, 0], "qvel": [0, 0, 0, 0, 0, 0]}"#,
+    )
+    .unwrap();
     std::fs::write(dir.join("short.json"), "[[0.1, 0.2, 0.3], [1.0, 1.0]]").unwrap();
     let args = |actions: &'static str| {
-        ["env", "replay", "--env", "Hopper-v4", "--init", "init.json", "--actions", actions]
+        [
+            "env",
+            "replay",
+            "--env",
+            "Hopper-v4",
+            "--init",
+            "init.json",
+            "--actions",
+            actions,
+        ]
     };
     let o = moderate(&dir, &args("short.json"));
     assert!(!o.status.success());
-    assert!(stderr(&o).contains("action 1") && stderr(&o).contains("Hopper-v4"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("action 1") && stderr(&o).contains("Hopper-v4"),
+        "{}",
+        stderr(&o)
+    );
     let o = moderate(&dir, &args("missing.json"));
     assert!(stderr(&o).contains("missing.json"), "{}", stderr(&o));
     std::fs::write(dir.join("bad_init.json"), r#"{"qpos": [0, 1], "qvel": []}"#).unwrap();
     let o = moderate(
         &dir,
-        &["env", "replay", "--env", "Hopper-v4", "--init", "bad_init.json", "--actions", "short.json"],
+        &[
+            "env",
+            "replay",
+            "--env",
+            "Hopper-v4",
+            "--init",
+            "bad_init.json",
+            "--actions",
+            "short.json",
+        ],
     );
     assert!(!o.status.success());
     assert!(stderr(&o).contains("6 qpos"), "{}", stderr(&o));
@@ -121,7 +205,14 @@ fn replay_bad_inputs_name_the_problem() {
 #[test]
 fn bench_runs_for_one_env() {
     let dir = scratch("bench");
-    let o = moderate(&dir, &["env", "bench", "--env", "Pendulum-v1", "--steps", "200"]);
+    let o = moderate(
+        &dir,
+        &["env", "bench", "--env", "Pendulum-v1", "--steps", "200"],
+    );
     assert!(o.status.success(), "{}", stderr(&o));
-    assert!(stdout(&o).lines().any(|l| l.starts_with("Pendulum-v1")), "{}", stdout(&o));
+    assert!(
+        stdout(&o).lines().any(|l| l.starts_with("Pendulum-v1")),
+        "{}",
+        stdout(&o)
+    );
 }

@@ -24,7 +24,9 @@ pub fn deps_dir() -> PathBuf {
 
 /// The path of one of Gymnasium's model XMLs inside the unpacked gymnasium wheel.
 pub fn asset_path(xml: &str) -> PathBuf {
-    deps_dir().join("gymnasium/gymnasium/envs/mujoco/assets").join(xml)
+    deps_dir()
+        .join("gymnasium/gymnasium/envs/mujoco/assets")
+        .join(xml)
 }
 
 /// MuJoCo messages (warnings at load or step time) kept for `mujoco_messages`; the oldest are
@@ -40,7 +42,10 @@ static LOG_HANDLER: Once = Once::new();
 /// `MODERATE_MUJOCO_LOG=stderr`, or always for an error (MuJoCo exits the process after one).
 fn log_handler(message: &MjLogMessage) {
     // mujoco-rs enables every topic, so MuJoCo also sends info messages (compile timings).
-    if matches!(message.level(), MjtLogLevel::mjLOG_DEBUG | MjtLogLevel::mjLOG_INFO) {
+    if matches!(
+        message.level(),
+        MjtLogLevel::mjLOG_DEBUG | MjtLogLevel::mjLOG_INFO
+    ) {
         return;
     }
     let text = format!("{:?}: {}", message.level(), message.subject());
@@ -62,7 +67,10 @@ fn log_handler(message: &MjLogMessage) {
 
 /// The MuJoCo log messages seen so far in this process (oldest first, at most 256).
 pub fn mujoco_messages() -> Vec<String> {
-    MESSAGES.lock().map(|m| m.iter().cloned().collect()).unwrap_or_default()
+    MESSAGES
+        .lock()
+        .map(|m| m.iter().cloned().collect())
+        .unwrap_or_default()
 }
 
 fn install_log_handler() {
@@ -111,8 +119,15 @@ pub fn mujoco_version() -> i32 {
 
 /// Names of MuJoCo's warning counters (`mjtWarning`, in order), as reported in step info with
 /// the prefix `mujoco_warning_`.
-pub const WARNING_NAMES: [&str; 7] =
-    ["inertia", "contactfull", "cnstrfull", "badqpos", "badqvel", "badqacc", "badctrl"];
+pub const WARNING_NAMES: [&str; 7] = [
+    "inertia",
+    "contactfull",
+    "cnstrfull",
+    "badqpos",
+    "badqvel",
+    "badqacc",
+    "badctrl",
+];
 
 /// One MuJoCo simulation as Gymnasium's `MujocoEnv` drives it.
 pub struct Sim {
@@ -135,7 +150,15 @@ impl Sim {
         let init_qpos = data.qpos().to_vec();
         let init_qvel = data.qvel().to_vec();
         let warnings_seen = data.warning().iter().map(|w| w.number).collect();
-        Ok(Sim { model, data, frame_skip, init_qpos, init_qvel, warnings_seen, xml })
+        Ok(Sim {
+            model,
+            data,
+            frame_skip,
+            init_qpos,
+            init_qvel,
+            warnings_seen,
+            xml,
+        })
     }
 
     pub fn nq(&self) -> usize {

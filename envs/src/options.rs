@@ -76,7 +76,11 @@ pub struct OptionReader<'a> {
 
 impl<'a> OptionReader<'a> {
     pub fn new(id: &'a str, given: &Options) -> Self {
-        OptionReader { id, given: given.clone(), effective: Vec::new() }
+        OptionReader {
+            id,
+            given: given.clone(),
+            effective: Vec::new(),
+        }
     }
 
     fn take(&mut self, name: &str, default: OptValue) -> Result<OptValue> {
@@ -84,9 +88,14 @@ impl<'a> OptionReader<'a> {
         let same_kind = std::mem::discriminant(&value) == std::mem::discriminant(&default);
         // A bare number for a bool option is accepted as Python would (0 false, else true).
         let value = match (value, default) {
-            (OptValue::Num(x), OptValue::Bool(_)) if x == 0.0 || x == 1.0 => OptValue::Bool(x != 0.0),
+            (OptValue::Num(x), OptValue::Bool(_)) if x == 0.0 || x == 1.0 => {
+                OptValue::Bool(x != 0.0)
+            }
             _ if same_kind => value,
-            _ => bail!("{}: option {name} expects a value like {default}, got {value}", self.id),
+            _ => bail!(
+                "{}: option {name} expects a value like {default}, got {value}",
+                self.id
+            ),
         };
         self.effective.push((name.to_string(), value));
         Ok(value)
@@ -117,7 +126,11 @@ impl<'a> OptionReader<'a> {
     pub fn finish(self) -> Result<Vec<(String, OptValue)>> {
         if let Some(name) = self.given.keys().next() {
             let known: Vec<&str> = self.effective.iter().map(|(n, _)| n.as_str()).collect();
-            bail!("{}: unknown option {name:?}; known options: {}", self.id, known.join(", "));
+            bail!(
+                "{}: unknown option {name:?}; known options: {}",
+                self.id,
+                known.join(", ")
+            );
         }
         Ok(self.effective)
     }
@@ -131,8 +144,14 @@ mod tests {
     fn parse_values_and_pairs() {
         assert_eq!(OptValue::parse("true").unwrap(), OptValue::Bool(true));
         assert_eq!(OptValue::parse("1e-3").unwrap(), OptValue::Num(1e-3));
-        assert_eq!(OptValue::parse("0.2,inf").unwrap(), OptValue::Range(0.2, f64::INFINITY));
-        assert_eq!(OptValue::parse("(-1, 1)").unwrap(), OptValue::Range(-1.0, 1.0));
+        assert_eq!(
+            OptValue::parse("0.2,inf").unwrap(),
+            OptValue::Range(0.2, f64::INFINITY)
+        );
+        assert_eq!(
+            OptValue::parse("(-1, 1)").unwrap(),
+            OptValue::Range(-1.0, 1.0)
+        );
         assert!(OptValue::parse("abc").is_err());
         assert!(parse_options(&["x"]).is_err());
         let o = parse_options(&["ctrl_cost_weight=0.5"]).unwrap();
@@ -152,7 +171,10 @@ mod tests {
         let mut r = OptionReader::new("T-v0", &given);
         r.num("a", 1.0).unwrap();
         let err = r.finish().unwrap_err().to_string();
-        assert!(err.contains("nope") && err.contains("known options: a"), "{err}");
+        assert!(
+            err.contains("nope") && err.contains("known options: a"),
+            "{err}"
+        );
 
         let given = parse_options(&["a=0,1"]).unwrap();
         let mut r = OptionReader::new("T-v0", &given);

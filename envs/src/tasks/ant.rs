@@ -32,17 +32,30 @@ pub struct Ant {
 impl Ant {
     pub fn new(v: Version, o: &mut OptionReader) -> Result<Ant> {
         let frame_skip = super::frame_skip(v, o, 5)?;
-        let forward_reward_weight = if v == Version::V5 { o.num("forward_reward_weight", 1.0)? } else { 1.0 };
+        let forward_reward_weight = if v == Version::V5 {
+            o.num("forward_reward_weight", 1.0)?
+        } else {
+            1.0
+        };
         let ctrl_cost_weight = o.num("ctrl_cost_weight", 0.5)?;
-        let use_contact_forces = if v == Version::V4 { o.flag("use_contact_forces", false)? } else { true };
+        let use_contact_forces = if v == Version::V4 {
+            o.flag("use_contact_forces", false)?
+        } else {
+            true
+        };
         let contact_cost_weight = o.num("contact_cost_weight", 5e-4)?;
         let healthy_reward = o.num("healthy_reward", 1.0)?;
-        let main_body = if v == Version::V5 { o.num("main_body", 1.0)? } else { 1.0 };
+        let main_body = if v == Version::V5 {
+            o.num("main_body", 1.0)?
+        } else {
+            1.0
+        };
         let terminate_when_unhealthy = o.flag("terminate_when_unhealthy", true)?;
         let healthy_z_range = o.range("healthy_z_range", 0.2, 1.0)?;
         let contact_force_range = o.range("contact_force_range", -1.0, 1.0)?;
         let reset_noise_scale = o.num("reset_noise_scale", 0.1)?;
-        let exclude_current_positions = o.flag("exclude_current_positions_from_observation", true)?;
+        let exclude_current_positions =
+            o.flag("exclude_current_positions_from_observation", true)?;
         let include_cfrc_ext = match v {
             Version::V4 => use_contact_forces,
             Version::V5 => o.flag("include_cfrc_ext_in_observation", true)?,
@@ -73,7 +86,11 @@ impl Ant {
     /// cfrc_ext of bodies `from..`, clipped to contact_force_range, row-major.
     fn contact_forces(&self, from: usize) -> Vec<f64> {
         let (lo, hi) = self.contact_force_range;
-        self.sim.data.cfrc_ext()[from..].iter().flatten().map(|&f| clip(f, lo, hi)).collect()
+        self.sim.data.cfrc_ext()[from..]
+            .iter()
+            .flatten()
+            .map(|&f| clip(f, lo, hi))
+            .collect()
     }
 
     fn obs(&self) -> Vec<f64> {
@@ -98,10 +115,15 @@ impl Ant {
 
 impl Task for Ant {
     fn observation_space(&self) -> Space {
-        let mut n = self.sim.nq() + self.sim.nv() - if self.exclude_current_positions { 2 } else { 0 };
+        let mut n =
+            self.sim.nq() + self.sim.nv() - if self.exclude_current_positions { 2 } else { 0 };
         if self.include_cfrc_ext {
             let nbody = self.sim.data.xpos().len();
-            n += 6 * if self.v == Version::V4 { nbody } else { nbody - 1 };
+            n += 6 * if self.v == Version::V4 {
+                nbody
+            } else {
+                nbody - 1
+            };
         }
         super::unbounded(n)
     }
@@ -118,7 +140,8 @@ impl Task for Ant {
         let s = self.reset_noise_scale;
         let qpos = super::uniform_noise(rng, &self.sim.init_qpos, s);
         let qvel = super::normal_noise(rng, &self.sim.init_qvel, s);
-        self.set_state(&qpos, &qvel).expect("noise has the model's sizes")
+        self.set_state(&qpos, &qvel)
+            .expect("noise has the model's sizes")
     }
     fn set_state(&mut self, qpos: &[f64], qvel: &[f64]) -> Result<Vec<f64>> {
         self.sim.reset_to(qpos, qvel)?;
@@ -135,7 +158,12 @@ impl Task for Ant {
         let (x_velocity, y_velocity) = ((after[0] - before[0]) / dt, (after[1] - before[1]) / dt);
         let forward_reward = x_velocity * self.forward_reward_weight;
         let healthy = self.is_healthy();
-        let survive = survive_reward(self.v, healthy, self.terminate_when_unhealthy, self.healthy_reward);
+        let survive = survive_reward(
+            self.v,
+            healthy,
+            self.terminate_when_unhealthy,
+            self.healthy_reward,
+        );
         let ctrl_cost = self.ctrl_cost_weight * sum_sq(action);
         let contact_cost = self.contact_cost_weight * sum_sq(&self.contact_forces(0));
         let rewards = forward_reward + survive;

@@ -25,14 +25,20 @@ impl HalfCheetah {
             forward_reward_weight: o.num("forward_reward_weight", 1.0)?,
             ctrl_cost_weight: o.num("ctrl_cost_weight", 0.1)?,
             reset_noise_scale: o.num("reset_noise_scale", 0.1)?,
-            exclude_current_positions: o.flag("exclude_current_positions_from_observation", true)?,
+            exclude_current_positions: o
+                .flag("exclude_current_positions_from_observation", true)?,
             sim: Sim::new("half_cheetah.xml", frame_skip)?,
         })
     }
 
     fn obs(&self) -> Vec<f64> {
         let mut obs = Vec::with_capacity(18);
-        super::qpos_qvel_obs(&self.sim, self.exclude_current_positions as usize, None, &mut obs);
+        super::qpos_qvel_obs(
+            &self.sim,
+            self.exclude_current_positions as usize,
+            None,
+            &mut obs,
+        );
         obs
     }
 }
@@ -54,7 +60,8 @@ impl Task for HalfCheetah {
         let s = self.reset_noise_scale;
         let qpos = super::uniform_noise(rng, &self.sim.init_qpos, s);
         let qvel = super::normal_noise(rng, &self.sim.init_qvel, s);
-        self.set_state(&qpos, &qvel).expect("noise has the model's sizes")
+        self.set_state(&qpos, &qvel)
+            .expect("noise has the model's sizes")
     }
     fn set_state(&mut self, qpos: &[f64], qvel: &[f64]) -> Result<Vec<f64>> {
         self.sim.reset_to(qpos, qvel)?;
@@ -74,7 +81,11 @@ impl Task for HalfCheetah {
         let mut info = Info::new();
         info.insert("x_position".into(), x_after);
         info.insert("x_velocity".into(), x_velocity);
-        let forward_name = if self.v == Version::V4 { "reward_run" } else { "reward_forward" };
+        let forward_name = if self.v == Version::V4 {
+            "reward_run"
+        } else {
+            "reward_forward"
+        };
         info.insert(forward_name.into(), forward_reward);
         info.insert("reward_ctrl".into(), -ctrl_cost);
         self.sim.report_warnings(&mut info);

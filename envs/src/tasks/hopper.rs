@@ -34,14 +34,20 @@ impl Hopper {
             healthy_z_range: o.range("healthy_z_range", 0.7, f64::INFINITY)?,
             healthy_angle_range: o.range("healthy_angle_range", -0.2, 0.2)?,
             reset_noise_scale: o.num("reset_noise_scale", 5e-3)?,
-            exclude_current_positions: o.flag("exclude_current_positions_from_observation", true)?,
+            exclude_current_positions: o
+                .flag("exclude_current_positions_from_observation", true)?,
             sim: Sim::new("hopper.xml", frame_skip)?,
         })
     }
 
     fn obs(&self) -> Vec<f64> {
         let mut obs = Vec::with_capacity(12);
-        super::qpos_qvel_obs(&self.sim, self.exclude_current_positions as usize, Some(10.0), &mut obs);
+        super::qpos_qvel_obs(
+            &self.sim,
+            self.exclude_current_positions as usize,
+            Some(10.0),
+            &mut obs,
+        );
         obs
     }
 
@@ -75,7 +81,8 @@ impl Task for Hopper {
         let s = self.reset_noise_scale;
         let qpos = super::uniform_noise(rng, &self.sim.init_qpos, s);
         let qvel = super::uniform_noise(rng, &self.sim.init_qvel, s);
-        self.set_state(&qpos, &qvel).expect("noise has the model's sizes")
+        self.set_state(&qpos, &qvel)
+            .expect("noise has the model's sizes")
     }
     fn set_state(&mut self, qpos: &[f64], qvel: &[f64]) -> Result<Vec<f64>> {
         self.sim.reset_to(qpos, qvel)?;
@@ -92,7 +99,12 @@ impl Task for Hopper {
         let ctrl_cost = self.ctrl_cost_weight * crate::numpy::sum_sq(action);
         let forward_reward = self.forward_reward_weight * x_velocity;
         let healthy = self.is_healthy();
-        let survive = survive_reward(self.v, healthy, self.terminate_when_unhealthy, self.healthy_reward);
+        let survive = survive_reward(
+            self.v,
+            healthy,
+            self.terminate_when_unhealthy,
+            self.healthy_reward,
+        );
         let reward = (forward_reward + survive) - ctrl_cost;
         let terminated = !healthy && self.terminate_when_unhealthy;
         let mut info = Info::new();

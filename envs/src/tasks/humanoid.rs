@@ -33,17 +33,29 @@ impl Humanoid {
         let v5 = v == Version::V5;
         let forward_reward_weight = o.num("forward_reward_weight", 1.25)?;
         let ctrl_cost_weight = o.num("ctrl_cost_weight", 0.1)?;
-        let contact_cost_weight = if v5 { o.num("contact_cost_weight", 5e-7)? } else { 0.0 };
-        let contact_cost_range =
-            if v5 { o.range("contact_cost_range", f64::NEG_INFINITY, 10.0)? } else { (0.0, 0.0) };
+        let contact_cost_weight = if v5 {
+            o.num("contact_cost_weight", 5e-7)?
+        } else {
+            0.0
+        };
+        let contact_cost_range = if v5 {
+            o.range("contact_cost_range", f64::NEG_INFINITY, 10.0)?
+        } else {
+            (0.0, 0.0)
+        };
         let healthy_reward = o.num("healthy_reward", 5.0)?;
         let terminate_when_unhealthy = o.flag("terminate_when_unhealthy", true)?;
         let healthy_z_range = o.range("healthy_z_range", 1.0, 2.0)?;
         let reset_noise_scale = o.num("reset_noise_scale", 1e-2)?;
-        let exclude_current_positions = o.flag("exclude_current_positions_from_observation", true)?;
+        let exclude_current_positions =
+            o.flag("exclude_current_positions_from_observation", true)?;
         let mut include = [true; 4];
         if v5 {
-            for (flag, name) in include.iter_mut().zip(["cinert", "cvel", "qfrc_actuator", "cfrc_ext"]) {
+            for (flag, name) in
+                include
+                    .iter_mut()
+                    .zip(["cinert", "cvel", "qfrc_actuator", "cfrc_ext"])
+            {
                 *flag = o.flag(&format!("include_{name}_in_observation"), true)?;
             }
         }
@@ -84,7 +96,11 @@ impl Humanoid {
         let skip = if self.exclude_current_positions { 2 } else { 0 };
         super::qpos_qvel_obs(&self.sim, skip, None, &mut obs);
         // v4 keeps the world body (row 0) and the free joint's 6 dofs; v5 drops them.
-        let (body0, dof0) = if self.v == Version::V4 { (0, 0) } else { (1, 6) };
+        let (body0, dof0) = if self.v == Version::V4 {
+            (0, 0)
+        } else {
+            (1, 6)
+        };
         if self.include[0] {
             super::rows(d.cinert(), body0, &mut obs);
         }
@@ -111,9 +127,18 @@ impl Task for Humanoid {
         let nbody = self.sim.data.xpos().len();
         let nv = self.sim.nv();
         let mut n = self.sim.nq() + nv - if self.exclude_current_positions { 2 } else { 0 };
-        let (bodies, dofs) = if self.v == Version::V4 { (nbody, nv) } else { (nbody - 1, nv - 6) };
+        let (bodies, dofs) = if self.v == Version::V4 {
+            (nbody, nv)
+        } else {
+            (nbody - 1, nv - 6)
+        };
         let sizes = [10 * bodies, 6 * bodies, dofs, 6 * bodies];
-        n += sizes.iter().zip(self.include).filter(|(_, on)| *on).map(|(s, _)| s).sum::<usize>();
+        n += sizes
+            .iter()
+            .zip(self.include)
+            .filter(|(_, on)| *on)
+            .map(|(s, _)| s)
+            .sum::<usize>();
         super::unbounded(n)
     }
     fn action_space(&self) -> Space {
@@ -129,7 +154,8 @@ impl Task for Humanoid {
         let s = self.reset_noise_scale;
         let qpos = super::uniform_noise(rng, &self.sim.init_qpos, s);
         let qvel = super::uniform_noise(rng, &self.sim.init_qvel, s);
-        self.set_state(&qpos, &qvel).expect("noise has the model's sizes")
+        self.set_state(&qpos, &qvel)
+            .expect("noise has the model's sizes")
     }
     fn set_state(&mut self, qpos: &[f64], qvel: &[f64]) -> Result<Vec<f64>> {
         self.sim.reset_to(qpos, qvel)?;
@@ -148,7 +174,12 @@ impl Task for Humanoid {
         let ctrl_cost = self.ctrl_cost_weight * sum_sq(self.sim.data.ctrl());
         let forward_reward = self.forward_reward_weight * x_velocity;
         let healthy = self.is_healthy();
-        let survive = survive_reward(self.v, healthy, self.terminate_when_unhealthy, self.healthy_reward);
+        let survive = survive_reward(
+            self.v,
+            healthy,
+            self.terminate_when_unhealthy,
+            self.healthy_reward,
+        );
         let rewards = forward_reward + survive;
         let terminated = !healthy && self.terminate_when_unhealthy;
         let mut info = Info::new();

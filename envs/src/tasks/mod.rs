@@ -31,7 +31,11 @@ pub const IDS: &[&str] = &[
 
 pub fn build(id: &str, o: &mut OptionReader) -> Result<Box<dyn Task>> {
     let (family, version) = id.split_once("-v").expect("ids have a version");
-    let v = if version == "4" { Version::V4 } else { Version::V5 };
+    let v = if version == "4" {
+        Version::V4
+    } else {
+        Version::V5
+    };
     Ok(match family {
         "Hopper" => Box::new(hopper::Hopper::new(v, o)?),
         "Walker2d" => Box::new(walker2d::Walker2d::new(v, o)?),
@@ -51,7 +55,12 @@ pub enum Version {
 
 /// The healthy (survive) reward. v4: `float(is_healthy or terminate_when_unhealthy) * reward`,
 /// so it is paid on the terminating step too; v5: `is_healthy * reward`.
-pub fn survive_reward(v: Version, healthy: bool, terminate_when_unhealthy: bool, reward: f64) -> f64 {
+pub fn survive_reward(
+    v: Version,
+    healthy: bool,
+    terminate_when_unhealthy: bool,
+    reward: f64,
+) -> f64 {
     let paid = match v {
         Version::V4 => healthy || terminate_when_unhealthy,
         Version::V5 => healthy,
@@ -73,12 +82,16 @@ pub fn frame_skip(v: Version, o: &mut OptionReader, default: usize) -> Result<us
 
 /// `init + U(-scale, scale)` per element, in element order (numpy's `uniform(size=n)`).
 pub fn uniform_noise(rng: &mut Rng, init: &[f64], scale: f64) -> Vec<f64> {
-    init.iter().map(|&x| x + rng.uniform(-scale, scale)).collect()
+    init.iter()
+        .map(|&x| x + rng.uniform(-scale, scale))
+        .collect()
 }
 
 /// `init + scale * N(0, 1)` per element (numpy's `scale * standard_normal(n)`).
 pub fn normal_noise(rng: &mut Rng, init: &[f64], scale: f64) -> Vec<f64> {
-    init.iter().map(|&x| x + scale * rng.standard_normal()).collect()
+    init.iter()
+        .map(|&x| x + scale * rng.standard_normal())
+        .collect()
 }
 
 pub fn sim_state(sim: &Sim) -> (Vec<f64>, Vec<f64>) {
@@ -99,7 +112,12 @@ pub fn unbounded(n: usize) -> Space {
 pub fn qpos_qvel_obs(sim: &Sim, skip: usize, clip: Option<f64>, obs: &mut Vec<f64>) {
     obs.extend_from_slice(&sim.data.qpos()[skip..]);
     match clip {
-        Some(c) => obs.extend(sim.data.qvel().iter().map(|&v| crate::numpy::clip(v, -c, c))),
+        Some(c) => obs.extend(
+            sim.data
+                .qvel()
+                .iter()
+                .map(|&v| crate::numpy::clip(v, -c, c)),
+        ),
         None => obs.extend_from_slice(sim.data.qvel()),
     }
 }

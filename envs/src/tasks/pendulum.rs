@@ -48,7 +48,10 @@ impl Pendulum {
     }
 
     fn obs(&self) -> Vec<f64> {
-        [self.th.cos(), self.th.sin(), self.thdot].iter().map(|&x| x as f32 as f64).collect()
+        [self.th.cos(), self.th.sin(), self.thdot]
+            .iter()
+            .map(|&x| x as f32 as f64)
+            .collect()
     }
 }
 
@@ -73,7 +76,11 @@ impl Task for Pendulum {
     }
     fn set_state(&mut self, qpos: &[f64], qvel: &[f64]) -> Result<Vec<f64>> {
         if qpos.len() != 1 || qvel.len() != 1 {
-            bail!("a Pendulum state is qpos = [theta], qvel = [theta_dot], got {} and {} values", qpos.len(), qvel.len());
+            bail!(
+                "a Pendulum state is qpos = [theta], qvel = [theta_dot], got {} and {} values",
+                qpos.len(),
+                qvel.len()
+            );
         }
         (self.th, self.thdot) = (qpos[0], qvel[0]);
         Ok(self.obs())

@@ -24,7 +24,11 @@ pub struct Walker2d {
 impl Walker2d {
     pub fn new(v: Version, o: &mut OptionReader) -> Result<Walker2d> {
         let frame_skip = super::frame_skip(v, o, 4)?;
-        let xml = if v == Version::V4 { "walker2d.xml" } else { "walker2d_v5.xml" };
+        let xml = if v == Version::V4 {
+            "walker2d.xml"
+        } else {
+            "walker2d_v5.xml"
+        };
         Ok(Walker2d {
             v,
             forward_reward_weight: o.num("forward_reward_weight", 1.0)?,
@@ -34,14 +38,20 @@ impl Walker2d {
             healthy_z_range: o.range("healthy_z_range", 0.8, 2.0)?,
             healthy_angle_range: o.range("healthy_angle_range", -1.0, 1.0)?,
             reset_noise_scale: o.num("reset_noise_scale", 5e-3)?,
-            exclude_current_positions: o.flag("exclude_current_positions_from_observation", true)?,
+            exclude_current_positions: o
+                .flag("exclude_current_positions_from_observation", true)?,
             sim: Sim::new(xml, frame_skip)?,
         })
     }
 
     fn obs(&self) -> Vec<f64> {
         let mut obs = Vec::with_capacity(18);
-        super::qpos_qvel_obs(&self.sim, self.exclude_current_positions as usize, Some(10.0), &mut obs);
+        super::qpos_qvel_obs(
+            &self.sim,
+            self.exclude_current_positions as usize,
+            Some(10.0),
+            &mut obs,
+        );
         obs
     }
 
@@ -72,7 +82,8 @@ impl Task for Walker2d {
         let s = self.reset_noise_scale;
         let qpos = super::uniform_noise(rng, &self.sim.init_qpos, s);
         let qvel = super::uniform_noise(rng, &self.sim.init_qvel, s);
-        self.set_state(&qpos, &qvel).expect("noise has the model's sizes")
+        self.set_state(&qpos, &qvel)
+            .expect("noise has the model's sizes")
     }
     fn set_state(&mut self, qpos: &[f64], qvel: &[f64]) -> Result<Vec<f64>> {
         self.sim.reset_to(qpos, qvel)?;
@@ -89,7 +100,12 @@ impl Task for Walker2d {
         let ctrl_cost = self.ctrl_cost_weight * crate::numpy::sum_sq(action);
         let forward_reward = self.forward_reward_weight * x_velocity;
         let healthy = self.is_healthy();
-        let survive = survive_reward(self.v, healthy, self.terminate_when_unhealthy, self.healthy_reward);
+        let survive = survive_reward(
+            self.v,
+            healthy,
+            self.terminate_when_unhealthy,
+            self.healthy_reward,
+        );
         let reward = (forward_reward + survive) - ctrl_cost;
         let terminated = !healthy && self.terminate_when_unhealthy;
         let mut info = Info::new();
