@@ -1,0 +1,130 @@
+//! Pieces every agent shares: network builders (SB3's architectures), the tanh-squashed
+//! Gaussian, per-network Adam state in the state tree, and small tree helpers. Everything
+//! carries the leading seed axis S: weights `[S, in, out]`, activations `[S, B, features]`.
+
+use graphs::nn::{dense, linear_init, mlp, mlp_init};
+use graphs::optim::{polyak, Adam};
+use graphs::random;
+use graphs::{grad, DType, Graph, Tensor, Tree};
+
+/// `[in, h1, ..., out]`.
+pub fn sizes(input: usize, hidden: &[usize], output: usize) -> Vec<usize> {
+    let mut s = vec![input];
+    s.extend_from_slice(hidden);
+    s.push(output);
+    s
+}
+
+/// `n` independent keys `[S, 2]` from one key `[S, 2]`.
+pub fn split_keys(key: &Tensor, n: usize) -> Vec<Tensor> {
+    (0..n).map(|i| random::split_at(key, n, i)).collect()
+}
+
+// ---- networks
+
+/// SB3's deterministic actor (TD3Policy's Actor): MLP with ReLU, tanh on the output.
+pub fn deterministic_actor(p: &Tree<Tensor>, obs: &Tensor) -> Tensor {
+    mlp(p, obs).tanh()
+}
+
+/// SB3's SAC actor: a ReLU trunk (`trunk.l{i}`, ReLU after every layer) and two linear heads
+/// `mu` and `log_std` on it.
+pub fn gaussian_actor_init(key: &Tensor, obs: usize, hidden: &[usize], act: usize) -> Tree<Tensor> {
+    let k = split_keys(key, 3);
+    let mut t = mlp_init(&k[0], &sizes(obs, &hidden[..hidden.len() - 1], hidden[hidden.len() - 1]), DType::F32).prefixed("trunk");
+    let last = hidden[hidden.len() - 1];
+    t.merge(linear_init(&k[1], last, act, DType::F32).prefixed("mu")).expect("distinct");
+    t.merge(linear_init(&k[2], last, act, DType::F32).prefixed("log_std")).expect("distinct");
+    t
+}
+
+/// Mean and log-std (clamped to [-20, 2], SB3's LOG_STD_MIN/MAX) of the pre-squash Gaussian.
+pub fn gaussian_actor(p: &Tree<Tensor>, obs: &Tensor) -> (Tensor, Tensor) {
+    let h = mlp(&p.subtree("trunk"), obs).relu();
+    let head = |n: &str| dense(&h, p.get(&format!("{n}.w")).expect("head"), p.get(&format!("{n}.b")).expect("head"));
+    (head("mu"), head("log_std").clamp(-20.0, 2.0))
+}
+
+/// Reparameterised sample a = tanh(mu + std * eps) and its log-probability under the
+/// tanh-squashed Gaussian (SB3's SquashedDiagGaussianDistribution): the Gaussian log-density
+/// summed over action dims minus sum log(1 - tanh(u)^2 + 1e-6). Shapes `[S, B, act]` -> `[S, B]`.
+pub fn squashed_sample(mu: &Tensor, log_std: &Tensor, eps: &Tensor) -> (Tensor, Tensor) {
+    let u = mu + &(log_std.exp() * eps);
+    let a = u.tanh();
+    let last = a.rank() - 1;
+    let gauss = (eps.square() * -0.5 - log_std - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum(&[last]);
+    let correction = (1.0 - a.square() + 1e-6).log().sum(&[last]);
+    (a, gauss - correction)
+}
+
+/// A critic on concat(obs, action): `[S, B, obs]`, `[S, B, act]` -> `[S, B, outputs]`.
+pub fn critic(p: &Tree<Tensor>, obs: &Tensor, action: &Tensor) -> Tensor {
+    let g = obs.graph();
+    mlp(p, &g.concatenate(&[obs, action], 2))
+}
+
+/// Drop the last axis of size 1: `[S, B, 1]` -> `[S, B]`.
+pub fn squeeze_last(x: &Tensor) -> Tensor {
+    let mut s = x.shape().to_vec();
+    s.pop();
+    x.reshape(&s)
+}
+
+// ---- state: networks and their Adam moments live under fixed names
+
+/// Adam state of a network: `opt.<name>.m.*`, `opt.<name>.v.*` (zeros), `opt.<name>.t` (0).
+pub fn adam_init(g: &Graph, name: &str, params: &Tree<Tensor>) -> Tree<Tensor> {
+    let mut t = params.map(|_, p| g.zeros(p.dtype(), p.shape())).prefixed(&format!("opt.{name}.m"));
+    t.merge(params.map(|_, p| g.zeros(p.dtype(), p.shape())).prefixed(&format!("opt.{name}.v"))).expect("distinct");
+    t.insert(format!("opt.{name}.t"), g.scalar(0.0, DType::F32));
+    t
+}
+
+/// Add a network and its Adam state to a state tree.
+pub fn add_net(state: &mut Tree<Tensor>, g: &Graph, name: &str, params: Tree<Tensor>) {
+    state.merge(adam_init(g, name, &params)).expect("distinct names");
+    state.merge(params.prefixed(name)).expect("distinct names");
+}
+
+/// Gradients of `loss` with respect to every leaf of `params`, under the same names.
+pub fn grads(loss: &Tensor, params: &Tree<Tensor>) -> Tree<Tensor> {
+    let leaves: Vec<&Tensor> = params.values().collect();
+    Tree::unflatten(params.names().map(String::from).collect(), grad(loss, &leaves)).expect("same names")
+}
+
+/// One Adam step of network `name` on `loss`, read from `state` and written into `next`.
+pub fn adam_update(state: &Tree<Tensor>, next: &mut Tree<Tensor>, name: &str, loss: &Tensor, lr: f64) {
+    let params = state.subtree(name);
+    let g = grads(loss, &params);
+    let m = state.subtree(&format!("opt.{name}.m"));
+    let v = state.subtree(&format!("opt.{name}.v"));
+    let t = state.get(&format!("opt.{name}.t")).expect("adam count");
+    let (p2, m2, v2, t2) = Adam::new(lr).step(&params, &g, &m, &v, t).expect("same structure");
+    overwrite(next, p2.prefixed(name));
+    overwrite(next, m2.prefixed(&format!("opt.{name}.m")));
+    overwrite(next, v2.prefixed(&format!("opt.{name}.v")));
+    next.insert(format!("opt.{name}.t"), t2);
+}
+
+/// Polyak-average `target` toward `online` in `next`, reading both from `source`.
+pub fn polyak_update(source: &Tree<Tensor>, next: &mut Tree<Tensor>, target: &str, online: &str, tau: f64) {
+    let t = polyak(&source.subtree(target), &source.subtree(online), tau).expect("target mirrors online");
+    overwrite(next, t.prefixed(target));
+}
+
+/// Replace leaves of `tree` by those of `with` (same names).
+pub fn overwrite(tree: &mut Tree<Tensor>, with: Tree<Tensor>) {
+    for (n, t) in with.into_pairs() {
+        tree.insert(n, t);
+    }
+}
+
+/// Per-seed mean over every axis but the first: `[S, ...]` -> `[S]`.
+pub fn seed_mean(x: &Tensor) -> Tensor {
+    x.mean(&(1..x.rank()).collect::<Vec<_>>())
+}
+
+/// A `[S]` vector of a scalar broadcast over seeds (for metrics that are one number).
+pub fn per_seed(x: &Tensor, seeds: usize) -> Tensor {
+    x.broadcast_to(&[seeds])
+}

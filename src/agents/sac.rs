@@ -1,0 +1,204 @@
+//! SAC(min-Q) and MAC (paper: SAC with one critic plus the protester and the moderate target).
+//!
+//! Conventions, matched to stable-baselines3 2.x `SAC.train` (one gradient step):
+//! 1. sample (a_pi, log pi) once from the current actor at s; alpha_old = exp(log_alpha);
+//! 2. temperature: step log_alpha on -(log_alpha * (log pi + target_entropy).detach()).mean()
+//!    with its own Adam (lr `alpha_lr`), alpha starting at `initial_alpha`;
+//! 3. target with alpha_old and a FRESH sample a' ~ pi(.|s') from the online actor (SAC has no
+//!    actor target): y = r + gamma (1 - terminated) (min_i Q_targ_i(s', a') - alpha_old log pi(a'|s'));
+//!    MAC: min_i Q_targ_i is replaced by (1 - omega) Q_targ(s', a') + omega V_psi(s');
+//! 4. critic loss 0.5 * sum over critics of the MSE to y (SB3's scaling), Adam;
+//! 5. actor loss mean(alpha_old log pi(a_pi|s) - min_i Q_i(s, a_pi)) with the ALREADY-UPDATED
+//!    critics (MAC: its single critic), Adam;
+//! 6. Polyak update of the critic targets every step.
+//! MAC's protester (moderate.rs) is updated in the same step on Q(s, a) from the critic before
+//! step 4. The actor is SB3's: ReLU trunk, linear mu and log-std heads, log-std clamped to
+//! [-20, 2], tanh squashing with the 1e-6 correction; evaluation acts with tanh(mu).
+
+use super::common::*;
+use super::moderate::{self, Moderate};
+use super::{Agent, Batch, Dims};
+use crate::config::TrainConfig;
+use graphs::nn::mlp_init;
+use graphs::random;
+use graphs::{DType, Graph, Tensor, Tree};
+
+// ---- CONFIG
+
+/// SAC(min-Q) or MAC, fixed by the config.
+pub struct Sac {
+    dims: Dims,
+    gamma: f64,
+    tau: f64,
+    actor_lr: f64,
+    critic_lr: f64,
+    alpha_lr: f64,
+    n_critics: usize,
+    actor_hidden: Vec<usize>,
+    critic_hidden: Vec<usize>,
+    target_entropy: f64,
+    initial_alpha: f64,
+    moderate: Option<Moderate>,
+}
+
+impl Sac {
+    /// From a validated config.
+    pub fn new(cfg: &TrainConfig, dims: Dims) -> Sac {
+        Sac {
+            dims,
+            gamma: cfg.gamma,
+            tau: cfg.tau,
+            actor_lr: cfg.actor_lr,
+            critic_lr: cfg.critic_lr,
+            alpha_lr: cfg.alpha_lr,
+            n_critics: cfg.n_critics,
+            actor_hidden: cfg.actor_hidden.clone(),
+            critic_hidden: cfg.critic_hidden.clone(),
+            target_entropy: cfg.target_entropy_for(dims.act),
+            initial_alpha: cfg.initial_alpha,
+            moderate: cfg.algo.is_moderate().then_some(Moderate { omega: cfg.omega, expectile: cfg.expectile, lr: cfg.protester_lr }),
+        }
+    }
+
+    fn q_name(i: usize) -> String {
+        format!("critic.q{i}")
+    }
+    fn target_name(i: usize) -> String {
+        format!("critic_target.q{i}")
+    }
+
+    // ---- NETWORKS
+
+    /// Q_i(s, a) of critic `prefix`: `[S, B]`.
+    fn q(&self, state: &Tree<Tensor>, prefix: &str, obs: &Tensor, action: &Tensor) -> Tensor {
+        squeeze_last(&critic(&state.subtree(prefix), obs, action))
+    }
+
+    /// Min over this agent's critics under `prefix_of(i)`.
+    fn min_q(&self, state: &Tree<Tensor>, prefix_of: fn(usize) -> String, obs: &Tensor, action: &Tensor) -> Tensor {
+        let mut q = self.q(state, &prefix_of(0), obs, action);
+        for i in 1..self.n_critics {
+            q = q.minimum(&self.q(state, &prefix_of(i), obs, action));
+        }
+        q
+    }
+
+    /// A reparameterised action sample and its log-prob at `obs`, noise from `key`.
+    fn sample(&self, actor: &Tree<Tensor>, obs: &Tensor, key: &Tensor) -> (Tensor, Tensor) {
+        let (mu, log_std) = gaussian_actor(actor, obs);
+        let eps = random::normal(key, &mu.shape()[1..], DType::F32);
+        squashed_sample(&mu, &log_std, &eps)
+    }
+}
+
+impl Agent for Sac {
+    fn init(&self, g: &Graph, key: &Tensor) -> Tree<Tensor> {
+        let d = self.dims;
+        let k = split_keys(key, self.n_critics + 3);
+        let mut state = Tree::new();
+        add_net(&mut state, g, "actor", gaussian_actor_init(&k[0], d.obs, &self.actor_hidden, d.act));
+        for i in 0..self.n_critics {
+            let q = mlp_init(&k[1 + i], &sizes(d.obs + d.act, &self.critic_hidden, 1), DType::F32);
+            state.merge(q.clone().prefixed(&Self::target_name(i))).expect("distinct");
+            add_net(&mut state, g, &Self::q_name(i), q);
+        }
+        let log_alpha = g.full(self.initial_alpha.ln(), DType::F32, &[d.seeds]);
+        add_net(&mut state, g, "log_alpha", Tree::from_pairs([("value".to_string(), log_alpha)]));
+        if self.moderate.is_some() {
+            moderate::init_protester(&mut state, g, &k[self.n_critics + 1], d.obs, &self.critic_hidden);
+        }
+        state.insert("rng", k[self.n_critics + 2].clone());
+        state
+    }
+
+    fn act(&self, actor: &Tree<Tensor>, obs: &Tensor, key: &Tensor, deterministic: bool) -> Tensor {
+        // ---- ACT: obs [S, obs] as a batch of one per seed.
+        let o = obs.expand_dims(1);
+        let (mu, log_std) = gaussian_actor(actor, &o);
+        let a = if deterministic {
+            mu.tanh()
+        } else {
+            let eps = random::normal(key, &mu.shape()[1..], DType::F32);
+            squashed_sample(&mu, &log_std, &eps).0
+        };
+        squeeze_axis1(&a)
+    }
+
+    fn update(&self, _g: &Graph, state: &Tree<Tensor>, b: &Batch, _policy_step: bool) -> (Tree<Tensor>, Tree<Tensor>) {
+        let s = self.dims.seeds;
+        let mut next = state.clone();
+        let mut metrics = Tree::new();
+        let k = split_keys(state.get("rng").expect("rng"), 3);
+        next.insert("rng", k[0].clone());
+        let actor = state.subtree("actor");
+
+        // ---- TEMPERATURE: one sample at s, used by the temperature and the actor.
+        let (a_pi, logp_pi) = self.sample(&actor, &b.obs, &k[1]);
+        let log_alpha = state.get("log_alpha.value").expect("log_alpha");
+        let alpha = log_alpha.exp().stop_gradient(); // [S], alpha_old
+        let alpha_b = alpha.expand_dims(1); // [S, 1] against [S, B]
+        let entropy_term = (&logp_pi + self.target_entropy).stop_gradient();
+        let alpha_loss = seed_mean(&(-(log_alpha.expand_dims(1) * &entropy_term)));
+        adam_update(state, &mut next, "log_alpha", &alpha_loss.sum_all(), self.alpha_lr);
+
+        // ---- TARGET
+        let (a_next, logp_next) = self.sample(&actor, &b.next_obs, &k[2]);
+        let q_next = match &self.moderate {
+            None => self.min_q(state, Self::target_name, &b.next_obs, &a_next),
+            Some(m) => {
+                let v_next = moderate::protester_value(state, &b.next_obs);
+                moderate::moderate_mix(&self.q(state, &Self::target_name(0), &b.next_obs, &a_next), &v_next, m.omega)
+            }
+        };
+        let soft_q_next = &q_next - &(&alpha_b * &logp_next);
+        let not_done = 1.0 - &b.terminated;
+        let y = (&b.reward + &(not_done * soft_q_next * self.gamma)).stop_gradient(); // [S, B]
+
+        // ---- CRITIC LOSS: 0.5 * sum of per-critic MSEs (per seed), summed over seeds.
+        let mut critic_loss = None::<Tensor>;
+        let mut q_data = vec![];
+        for i in 0..self.n_critics {
+            let q = self.q(state, &Self::q_name(i), &b.obs, &b.action);
+            let mse = seed_mean(&(&q - &y).square());
+            critic_loss = Some(match critic_loss {
+                None => mse,
+                Some(l) => l + mse,
+            });
+            q_data.push(q);
+        }
+        let critic_loss = critic_loss.expect("at least one critic") * 0.5;
+        if let Some(m) = &self.moderate {
+            let (v_loss, v_mean) = moderate::update_protester(state, &mut next, &b.obs, &q_data[0], m);
+            metrics.insert("protester_loss", v_loss);
+            metrics.insert("mean_protester_v", v_mean);
+        }
+        for i in 0..self.n_critics {
+            adam_update(state, &mut next, &Self::q_name(i), &critic_loss.sum_all(), self.critic_lr);
+        }
+
+        // ---- ACTOR LOSS: with the updated critics and alpha_old.
+        let q_pi = self.min_q(&next, Self::q_name, &b.obs, &a_pi);
+        let actor_loss = seed_mean(&(&(&alpha_b * &logp_pi) - &q_pi));
+        adam_update(state, &mut next, "actor", &actor_loss.sum_all(), self.actor_lr);
+
+        // ---- UPDATE: Polyak of the critic targets, every step.
+        for i in 0..self.n_critics {
+            polyak_update(&next.clone(), &mut next, &Self::target_name(i), &Self::q_name(i), self.tau);
+        }
+        metrics.insert("critic_loss", critic_loss);
+        metrics.insert("actor_loss", actor_loss);
+        metrics.insert("alpha_loss", alpha_loss);
+        metrics.insert("alpha", alpha);
+        metrics.insert("mean_target_q", seed_mean(&y));
+        metrics.insert("entropy", seed_mean(&(-&logp_pi)).stop_gradient());
+        let _ = s;
+        (next, metrics)
+    }
+}
+
+/// `[S, 1, act]` -> `[S, act]`.
+pub fn squeeze_axis1(x: &Tensor) -> Tensor {
+    let mut s = x.shape().to_vec();
+    s.remove(1);
+    x.reshape(&s)
+}

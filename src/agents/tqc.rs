@@ -1,0 +1,207 @@
+//! TQC and MQC (paper: TQC plus the protester, each kept target atom moderated).
+//!
+//! Conventions, matched to sb3-contrib 2.x `TQC.train` (one gradient step):
+//! 1. temperature exactly as SAC (`sac.rs`): one sample (a_pi, log pi) at s, alpha_old, its loss;
+//! 2. target: a' ~ pi(.|s') from the online actor; the N target critics' M atoms at (s', a')
+//!    are pooled, sorted ascending, and the top `top_quantiles_to_drop_per_net * N` dropped
+//!    (k N kept); each kept atom y_i = r + gamma (1 - terminated) (z_(i) - alpha_old log pi(a'|s'))
+//!    (MQC: z_(i) -> (1 - omega) z_(i) + omega V_psi(s'));
+//! 3. critic loss: the quantile Huber loss (kappa 1) averaged over batch, critics, atoms and
+//!    kept targets: delta = y_j - z_m, huber = |delta| - 0.5 if |delta| > 1 else 0.5 delta^2,
+//!    weight |tau_m - 1{delta < 0}| with tau_m = (m + 0.5) / M on the current atoms; Adam;
+//! 4. actor loss mean(alpha_old log pi - mean over all atoms of the UPDATED critics at a_pi);
+//! 5. Polyak of the critic targets every step.
+//! MQC's protester reads Q(s, a) = min over all atoms of all current critics, before step 3.
+//! The sort sees only target atoms, which carry no gradient (the sort primitive refuses one).
+
+use super::common::*;
+use super::moderate::{self, Moderate};
+use super::{Agent, Batch, Dims};
+use crate::config::TrainConfig;
+use graphs::nn::mlp_init;
+use graphs::random;
+use graphs::{DType, Graph, Tensor, Tree};
+
+// ---- CONFIG
+
+/// TQC or MQC, fixed by the config.
+pub struct Tqc {
+    dims: Dims,
+    gamma: f64,
+    tau: f64,
+    actor_lr: f64,
+    critic_lr: f64,
+    alpha_lr: f64,
+    n_critics: usize,
+    n_quantiles: usize,
+    drop_per_net: usize,
+    actor_hidden: Vec<usize>,
+    critic_hidden: Vec<usize>,
+    target_entropy: f64,
+    initial_alpha: f64,
+    moderate: Option<Moderate>,
+}
+
+impl Tqc {
+    /// From a validated config.
+    pub fn new(cfg: &TrainConfig, dims: Dims) -> Tqc {
+        Tqc {
+            dims,
+            gamma: cfg.gamma,
+            tau: cfg.tau,
+            actor_lr: cfg.actor_lr,
+            critic_lr: cfg.critic_lr,
+            alpha_lr: cfg.alpha_lr,
+            n_critics: cfg.n_critics,
+            n_quantiles: cfg.n_quantiles,
+            drop_per_net: cfg.top_quantiles_to_drop_per_net,
+            actor_hidden: cfg.actor_hidden.clone(),
+            critic_hidden: cfg.critic_hidden.clone(),
+            target_entropy: cfg.target_entropy_for(dims.act),
+            initial_alpha: cfg.initial_alpha,
+            moderate: cfg.algo.is_moderate().then_some(Moderate { omega: cfg.omega, expectile: cfg.expectile, lr: cfg.protester_lr }),
+        }
+    }
+
+    fn q_name(i: usize) -> String {
+        format!("critic.q{i}")
+    }
+    fn target_name(i: usize) -> String {
+        format!("critic_target.q{i}")
+    }
+
+    // ---- NETWORKS
+
+    /// Atoms of every critic under `prefix_of(i)`: `[S, B, N, M]`.
+    fn atoms(&self, state: &Tree<Tensor>, prefix_of: fn(usize) -> String, obs: &Tensor, action: &Tensor) -> Tensor {
+        let g = obs.graph();
+        let per: Vec<Tensor> = (0..self.n_critics).map(|i| critic(&state.subtree(&prefix_of(i)), obs, action).expand_dims(2)).collect();
+        let refs: Vec<&Tensor> = per.iter().collect();
+        g.concatenate(&refs, 2)
+    }
+
+    fn sample(&self, actor: &Tree<Tensor>, obs: &Tensor, key: &Tensor) -> (Tensor, Tensor) {
+        let (mu, log_std) = gaussian_actor(actor, obs);
+        let eps = random::normal(key, &mu.shape()[1..], DType::F32);
+        squashed_sample(&mu, &log_std, &eps)
+    }
+}
+
+/// Pool `[S, B, N, M]` atoms, sort ascending, keep the lowest `kept`: `[S, B, kept]`.
+pub fn truncated_atoms(atoms: &Tensor, kept: usize) -> Tensor {
+    let s = atoms.shape();
+    let pooled = atoms.reshape(&[s[0], s[1], s[2] * s[3]]);
+    pooled.sort(2).slice_axis(2, 0, kept)
+}
+
+/// Quantile Huber loss (kappa 1) of current atoms `[S, B, N, M]` against targets `[S, B, K]`,
+/// the mean over B, N, M and K per seed: `[S]`.
+pub fn quantile_huber_loss(current: &Tensor, target: &Tensor) -> Tensor {
+    let (s, b, n, m) = (current.shape()[0], current.shape()[1], current.shape()[2], current.shape()[3]);
+    let k = target.shape()[2];
+    let full = [s, b, n, m, k];
+    let delta = target.broadcast_in_dim(&full, &[0, 1, 4]) - current.broadcast_in_dim(&full, &[0, 1, 2, 3]);
+    let abs = delta.abs();
+    let huber = abs.gt(&abs.lit(1.0)).select(&(&abs - 0.5), &(delta.square() * 0.5));
+    let g = current.graph();
+    let tau = (g.iota(DType::F32, &[m], 0) + 0.5) / m as f64;
+    let tau = tau.broadcast_in_dim(&full, &[3]);
+    let below = delta.lt(&delta.lit(0.0)).select(&delta.lit(1.0), &delta.lit(0.0)).stop_gradient();
+    seed_mean(&((tau - below).abs() * huber))
+}
+
+impl Agent for Tqc {
+    fn init(&self, g: &Graph, key: &Tensor) -> Tree<Tensor> {
+        let d = self.dims;
+        let k = split_keys(key, self.n_critics + 3);
+        let mut state = Tree::new();
+        add_net(&mut state, g, "actor", gaussian_actor_init(&k[0], d.obs, &self.actor_hidden, d.act));
+        for i in 0..self.n_critics {
+            let q = mlp_init(&k[1 + i], &sizes(d.obs + d.act, &self.critic_hidden, self.n_quantiles), DType::F32);
+            state.merge(q.clone().prefixed(&Self::target_name(i))).expect("distinct");
+            add_net(&mut state, g, &Self::q_name(i), q);
+        }
+        let log_alpha = g.full(self.initial_alpha.ln(), DType::F32, &[d.seeds]);
+        add_net(&mut state, g, "log_alpha", Tree::from_pairs([("value".to_string(), log_alpha)]));
+        if self.moderate.is_some() {
+            moderate::init_protester(&mut state, g, &k[self.n_critics + 1], d.obs, &self.critic_hidden);
+        }
+        state.insert("rng", k[self.n_critics + 2].clone());
+        state
+    }
+
+    fn act(&self, actor: &Tree<Tensor>, obs: &Tensor, key: &Tensor, deterministic: bool) -> Tensor {
+        // ---- ACT: as SAC.
+        let o = obs.expand_dims(1);
+        let (mu, log_std) = gaussian_actor(actor, &o);
+        let a = if deterministic {
+            mu.tanh()
+        } else {
+            let eps = random::normal(key, &mu.shape()[1..], DType::F32);
+            squashed_sample(&mu, &log_std, &eps).0
+        };
+        super::sac::squeeze_axis1(&a)
+    }
+
+    fn update(&self, _g: &Graph, state: &Tree<Tensor>, b: &Batch, _policy_step: bool) -> (Tree<Tensor>, Tree<Tensor>) {
+        let mut next = state.clone();
+        let mut metrics = Tree::new();
+        let k = split_keys(state.get("rng").expect("rng"), 3);
+        next.insert("rng", k[0].clone());
+        let actor = state.subtree("actor");
+
+        // ---- TEMPERATURE
+        let (a_pi, logp_pi) = self.sample(&actor, &b.obs, &k[1]);
+        let log_alpha = state.get("log_alpha.value").expect("log_alpha");
+        let alpha = log_alpha.exp().stop_gradient();
+        let alpha_b = alpha.expand_dims(1);
+        let entropy_term = (&logp_pi + self.target_entropy).stop_gradient();
+        let alpha_loss = seed_mean(&(-(log_alpha.expand_dims(1) * &entropy_term)));
+        adam_update(state, &mut next, "log_alpha", &alpha_loss.sum_all(), self.alpha_lr);
+
+        // ---- TARGET: truncated pooled atoms, [S, B, K].
+        let (a_next, logp_next) = self.sample(&actor, &b.next_obs, &k[2]);
+        let kept = self.n_critics * (self.n_quantiles - self.drop_per_net);
+        let z = truncated_atoms(&self.atoms(state, Self::target_name, &b.next_obs, &a_next).stop_gradient(), kept);
+        let z = match &self.moderate {
+            None => z,
+            Some(m) => {
+                let v_next = moderate::protester_value(state, &b.next_obs).expand_dims(2);
+                moderate::moderate_mix(&z, &v_next, m.omega)
+            }
+        };
+        let soft = z - &(&alpha_b * &logp_next).expand_dims(2);
+        let not_done = (1.0 - &b.terminated).expand_dims(2);
+        let y = (b.reward.expand_dims(2) + not_done * soft * self.gamma).stop_gradient(); // [S, B, K]
+
+        // ---- CRITIC LOSS
+        let current = self.atoms(state, Self::q_name, &b.obs, &b.action); // [S, B, N, M]
+        let critic_loss = quantile_huber_loss(&current, &y);
+        if let Some(m) = &self.moderate {
+            let q_min = current.min_over(&[2, 3]); // [S, B]
+            let (v_loss, v_mean) = moderate::update_protester(state, &mut next, &b.obs, &q_min, m);
+            metrics.insert("protester_loss", v_loss);
+            metrics.insert("mean_protester_v", v_mean);
+        }
+        for i in 0..self.n_critics {
+            adam_update(state, &mut next, &Self::q_name(i), &critic_loss.sum_all(), self.critic_lr);
+        }
+
+        // ---- ACTOR LOSS: mean over all atoms of the updated critics.
+        let q_pi = self.atoms(&next, Self::q_name, &b.obs, &a_pi).mean(&[2, 3]);
+        let actor_loss = seed_mean(&(&(&alpha_b * &logp_pi) - &q_pi));
+        adam_update(state, &mut next, "actor", &actor_loss.sum_all(), self.actor_lr);
+
+        // ---- UPDATE
+        for i in 0..self.n_critics {
+            polyak_update(&next.clone(), &mut next, &Self::target_name(i), &Self::q_name(i), self.tau);
+        }
+        metrics.insert("critic_loss", critic_loss);
+        metrics.insert("actor_loss", actor_loss);
+        metrics.insert("alpha_loss", alpha_loss);
+        metrics.insert("alpha", alpha);
+        metrics.insert("mean_target_q", seed_mean(&y));
+        metrics.insert("entropy", seed_mean(&(-&logp_pi)).stop_gradient());
+        (next, metrics)
+    }
+}
