@@ -206,16 +206,32 @@ impl<'a> HostTensor<'a> {
         let bytes = bytes.into();
         let want = shape.iter().product::<usize>() * dtype.size();
         if bytes.len() != want {
-            bail!("{} bytes given for a {dtype} tensor of shape {shape:?} ({want} bytes)", bytes.len());
+            bail!(
+                "{} bytes given for a {dtype} tensor of shape {shape:?} ({want} bytes)",
+                bytes.len()
+            );
         }
-        Ok(HostTensor { dtype, shape, bytes })
+        Ok(HostTensor {
+            dtype,
+            shape,
+            bytes,
+        })
     }
 
     /// A tensor viewing `data` (no copy on little-endian hosts). Panics when `data.len()` is
     /// not the shape's element count: that is a bug in the caller.
     pub fn borrowed<T: Element>(shape: Vec<usize>, data: &'a [T]) -> Self {
-        assert_eq!(shape.iter().product::<usize>(), data.len(), "shape {shape:?} vs {} elements", data.len());
-        HostTensor { dtype: T::DTYPE, shape, bytes: as_le_bytes(data) }
+        assert_eq!(
+            shape.iter().product::<usize>(),
+            data.len(),
+            "shape {shape:?} vs {} elements",
+            data.len()
+        );
+        HostTensor {
+            dtype: T::DTYPE,
+            shape,
+            bytes: as_le_bytes(data),
+        }
     }
 
     /// A tensor owning a copy of `data`. Panics like [`HostTensor::borrowed`].
@@ -235,7 +251,11 @@ impl<'a> HostTensor<'a> {
 
     /// Detaches from any borrowed buffer.
     pub fn into_owned(self) -> HostTensor<'static> {
-        HostTensor { dtype: self.dtype, shape: self.shape, bytes: Cow::Owned(self.bytes.into_owned()) }
+        HostTensor {
+            dtype: self.dtype,
+            shape: self.shape,
+            bytes: Cow::Owned(self.bytes.into_owned()),
+        }
     }
 
     /// The elements as `T`; errors when the dtype is not `T`'s.
@@ -251,7 +271,12 @@ impl<'a> HostTensor<'a> {
             bail!("tensor is {}, not {}", self.dtype, T::DTYPE);
         }
         if out.len() != self.numel() {
-            bail!("tensor of shape {:?} has {} elements, destination {}", self.shape, self.numel(), out.len());
+            bail!(
+                "tensor of shape {:?} has {} elements, destination {}",
+                self.shape,
+                self.numel(),
+                out.len()
+            );
         }
         let w = self.dtype.size();
         for (x, b) in out.iter_mut().zip(self.bytes.chunks_exact(w)) {
@@ -284,8 +309,12 @@ fn mix64(mut z: u64) -> u64 {
 /// xor-multiply-rotate over 32-byte chunks). Each step is a bijection of its lane, so a change
 /// confined to one chunk always changes the hash; this guards against corruption, not attack.
 fn hash_bytes(data: &[u8]) -> u64 {
-    const K: [u64; 4] =
-        [0x9E37_79B9_7F4A_7C15, 0xC2B2_AE3D_27D4_EB4F, 0x1656_67B1_9E37_79F9, 0xD6E8_FEB8_6659_FD93];
+    const K: [u64; 4] = [
+        0x9E37_79B9_7F4A_7C15,
+        0xC2B2_AE3D_27D4_EB4F,
+        0x1656_67B1_9E37_79F9,
+        0xD6E8_FEB8_6659_FD93,
+    ];
     let mut lanes = K;
     let chunks = data.chunks_exact(32);
     let tail = chunks.remainder();
@@ -316,11 +345,18 @@ fn content_hash<'a>(
     for (name, t) in tensors {
         feed(name.as_bytes());
         feed(t.dtype.safetensors_name().as_bytes());
-        let dims: Vec<u8> = t.shape.iter().flat_map(|d| (*d as u64).to_le_bytes()).collect();
+        let dims: Vec<u8> = t
+            .shape
+            .iter()
+            .flat_map(|d| (*d as u64).to_le_bytes())
+            .collect();
         feed(&dims);
         feed(&t.bytes);
     }
-    for (k, v) in metadata.iter().filter(|(k, _)| k.as_str() != meta::CHECKSUM) {
+    for (k, v) in metadata
+        .iter()
+        .filter(|(k, _)| k.as_str() != meta::CHECKSUM)
+    {
         feed(k.as_bytes());
         feed(v.as_bytes());
     }
@@ -359,7 +395,11 @@ impl<'a> Checkpoint<'a> {
         metadata.insert(meta::STEP.into(), step.to_string());
         metadata.insert(meta::CRATE_VERSION.into(), env!("CARGO_PKG_VERSION").into());
         metadata.insert(meta::FORMAT_VERSION.into(), FORMAT_VERSION.into());
-        Checkpoint { tensors: BTreeMap::new(), metadata, source: None }
+        Checkpoint {
+            tensors: BTreeMap::new(),
+            metadata,
+            source: None,
+        }
     }
 
     fn origin(&self) -> String {
@@ -376,13 +416,17 @@ impl<'a> Checkpoint<'a> {
 
     /// The tensor `name`; the error names it and the file.
     pub fn get(&self, name: &str) -> Result<&HostTensor<'a>> {
-        self.tensors.get(name).ok_or_else(|| anyhow!("{} has no tensor `{name}`", self.origin()))
+        self.tensors
+            .get(name)
+            .ok_or_else(|| anyhow!("{} has no tensor `{name}`", self.origin()))
     }
 
     /// Removes and returns the tensor `name` (so a loader can free each buffer after use).
     pub fn take(&mut self, name: &str) -> Result<HostTensor<'a>> {
         let origin = self.origin();
-        self.tensors.remove(name).ok_or_else(|| anyhow!("{origin} has no tensor `{name}`"))
+        self.tensors
+            .remove(name)
+            .ok_or_else(|| anyhow!("{origin} has no tensor `{name}`"))
     }
 
     /// A metadata value; the error names the key and the file.
@@ -395,13 +439,16 @@ impl<'a> Checkpoint<'a> {
 
     /// The algorithm recorded in the metadata.
     pub fn algo(&self) -> Result<Algo> {
-        self.meta(meta::ALGO)?.parse().with_context(|| self.origin())
+        self.meta(meta::ALGO)?
+            .parse()
+            .with_context(|| self.origin())
     }
 
     /// The env steps per seed recorded in the metadata.
     pub fn step(&self) -> Result<u64> {
         let s = self.meta(meta::STEP)?;
-        s.parse().map_err(|_| anyhow!("{}: metadata step = `{s}` is not a number", self.origin()))
+        s.parse()
+            .map_err(|_| anyhow!("{}: metadata step = `{s}` is not a number", self.origin()))
     }
 
     /// The training config recorded in the metadata.
@@ -421,7 +468,10 @@ impl<'a> Checkpoint<'a> {
     fn write_to(&self, w: &mut impl Write) -> Result<()> {
         let mut metadata = self.metadata.clone();
         if metadata.contains_key(meta::FORMAT_VERSION) {
-            metadata.insert(meta::CHECKSUM.into(), content_hash(&self.tensors, &metadata));
+            metadata.insert(
+                meta::CHECKSUM.into(),
+                content_hash(&self.tensors, &metadata),
+            );
         }
         let mut order: Vec<(&String, &HostTensor)> = self.tensors.iter().collect();
         order.sort_by(|(na, a), (nb, b)| b.dtype.size().cmp(&a.dtype.size()).then(na.cmp(nb)));
@@ -434,7 +484,12 @@ impl<'a> Checkpoint<'a> {
         for (name, t) in &order {
             let want = t.numel() * t.dtype.size();
             if t.bytes.len() != want {
-                bail!("tensor `{name}`: {} bytes for {} {:?} ({want} expected)", t.bytes.len(), t.dtype, t.shape);
+                bail!(
+                    "tensor `{name}`: {} bytes for {} {:?} ({want} expected)",
+                    t.bytes.len(),
+                    t.dtype,
+                    t.shape
+                );
             }
             header.insert(
                 (*name).clone(),
@@ -467,9 +522,14 @@ impl<'a> Checkpoint<'a> {
         let file_name = path
             .file_name()
             .ok_or_else(|| anyhow!("checkpoint path {} has no file name", path.display()))?;
-        let tmp = dir.join(format!(".{}.tmp{}", file_name.to_string_lossy(), std::process::id()));
+        let tmp = dir.join(format!(
+            ".{}.tmp{}",
+            file_name.to_string_lossy(),
+            std::process::id()
+        ));
         let result = (|| -> Result<()> {
-            let file = File::create(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
+            let file =
+                File::create(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
             let mut w = BufWriter::with_capacity(1 << 20, file);
             self.write_to(&mut w)?;
             let file = w.into_inner().map_err(|e| e.into_error())?;
@@ -497,13 +557,17 @@ impl<'a> Checkpoint<'a> {
     pub fn load(path: &Path) -> Result<Checkpoint<'static>> {
         let name = format!("checkpoint {}", path.display());
         let file = File::open(path).with_context(|| format!("cannot open {name}"))?;
-        let len = file.metadata().with_context(|| format!("cannot stat {name}"))?.len();
+        let len = file
+            .metadata()
+            .with_context(|| format!("cannot stat {name}"))?
+            .len();
         if len < 8 {
             bail!("{name} is truncated: {len} bytes, a safetensors file has at least 8");
         }
         // SAFETY: the map is only read while `file` is open. Checkpoints are replaced by rename,
         // never rewritten in place, so the mapped inode does not change under us.
-        let map = unsafe { memmap2::Mmap::map(&file) }.with_context(|| format!("cannot map {name}"))?;
+        let map =
+            unsafe { memmap2::Mmap::map(&file) }.with_context(|| format!("cannot map {name}"))?;
         let mut ckpt = Checkpoint::parse(&map).map_err(|e| anyhow!("{name} {e}"))?;
         ckpt.source = Some(path.to_path_buf());
         Ok(ckpt)
@@ -521,13 +585,20 @@ impl<'a> Checkpoint<'a> {
         let mut tensors = BTreeMap::new();
         for (tname, view) in st.tensors() {
             let dtype = DType::from_safetensors(view.dtype()).ok_or_else(|| {
-                anyhow!("has tensor `{tname}` of dtype {:?}, which this crate does not store", view.dtype())
+                anyhow!(
+                    "has tensor `{tname}` of dtype {:?}, which this crate does not store",
+                    view.dtype()
+                )
             })?;
             let t = HostTensor::new(dtype, view.shape().to_vec(), view.data().to_vec())?;
             tensors.insert(tname, t);
         }
-        let metadata: BTreeMap<String, String> =
-            header.metadata().clone().unwrap_or_default().into_iter().collect();
+        let metadata: BTreeMap<String, String> = header
+            .metadata()
+            .clone()
+            .unwrap_or_default()
+            .into_iter()
+            .collect();
         if let Some(version) = metadata.get(meta::FORMAT_VERSION) {
             if version != FORMAT_VERSION {
                 bail!("has format_version {version}; this build reads {FORMAT_VERSION}");
@@ -544,7 +615,11 @@ impl<'a> Checkpoint<'a> {
                 bail!("is corrupt: checksum {computed} of its contents differs from the stored {stored}");
             }
         }
-        Ok(Checkpoint { tensors, metadata, source: None })
+        Ok(Checkpoint {
+            tensors,
+            metadata,
+            source: None,
+        })
     }
 
     /// Checks that this checkpoint belongs to a run of `algo` on `env` whose state has exactly
@@ -562,7 +637,9 @@ impl<'a> Checkpoint<'a> {
         match self.metadata.get(meta::ALGO) {
             Some(a) if a == algo.name() => {}
             Some(a) => diffs.push(format!("algo: checkpoint has `{a}`, this run is `{algo}`")),
-            None => diffs.push(format!("algo: checkpoint records none, this run is `{algo}`")),
+            None => diffs.push(format!(
+                "algo: checkpoint records none, this run is `{algo}`"
+            )),
         }
         match self.metadata.get(meta::ENV) {
             Some(e) if e == env => {}
@@ -574,10 +651,16 @@ impl<'a> Checkpoint<'a> {
                 None => diffs.push(format!("tensor `{name}` ({dtype} {shape:?}) is missing")),
                 Some(t) => {
                     if t.dtype != *dtype {
-                        diffs.push(format!("tensor `{name}`: dtype {} in checkpoint, expected {dtype}", t.dtype));
+                        diffs.push(format!(
+                            "tensor `{name}`: dtype {} in checkpoint, expected {dtype}",
+                            t.dtype
+                        ));
                     }
                     if t.shape != *shape {
-                        diffs.push(format!("tensor `{name}`: shape {:?} in checkpoint, expected {shape:?}", t.shape));
+                        diffs.push(format!(
+                            "tensor `{name}`: shape {:?} in checkpoint, expected {shape:?}",
+                            t.shape
+                        ));
                     }
                 }
             }
@@ -587,7 +670,11 @@ impl<'a> Checkpoint<'a> {
         }
         const SHOWN: usize = 20;
         let more = diffs.len().saturating_sub(SHOWN);
-        let mut msg = format!("{} does not match this run:\n  {}", self.origin(), diffs[..diffs.len().min(SHOWN)].join("\n  "));
+        let mut msg = format!(
+            "{} does not match this run:\n  {}",
+            self.origin(),
+            diffs[..diffs.len().min(SHOWN)].join("\n  ")
+        );
         if more > 0 {
             msg.push_str(&format!("\n  ... and {more} more"));
         }
@@ -598,7 +685,9 @@ impl<'a> Checkpoint<'a> {
 /// A safetensors error in words (after "checkpoint FILE ").
 fn describe(e: SafeTensorError, bytes: &[u8]) -> anyhow::Error {
     let len = bytes.len();
-    let declared = bytes.get(..8).map(|b| u64::from_le_bytes(b.try_into().unwrap()));
+    let declared = bytes
+        .get(..8)
+        .map(|b| u64::from_le_bytes(b.try_into().unwrap()));
     match e {
         SafeTensorError::HeaderTooSmall => anyhow!("is truncated: {len} bytes"),
         SafeTensorError::InvalidHeaderLength | SafeTensorError::HeaderTooLarge => anyhow!(
@@ -637,7 +726,10 @@ mod tests {
         let mut c = Checkpoint::new(&cfg, 12_345);
         let w: Vec<f32> = (0..12).map(|i| i as f32 * 0.5 - 1.0).collect();
         c.insert("actor.l0.w", HostTensor::from_slice(vec![3, 4], &w));
-        c.insert("actor.l0.b", HostTensor::from_slice(vec![4], &[0.1f32, -0.2, f32::MIN_POSITIVE, 1e30]));
+        c.insert(
+            "actor.l0.b",
+            HostTensor::from_slice(vec![4], &[0.1f32, -0.2, f32::MIN_POSITIVE, 1e30]),
+        );
         c.insert("key", HostTensor::from_slice(vec![2], &[7u32, u32::MAX]));
         c.insert("counters.update", HostTensor::scalar(99u64));
         c.insert("log_alpha", HostTensor::scalar(-0.25f64));
@@ -657,10 +749,25 @@ mod tests {
         assert_eq!(back.tensors, c.tensors);
         assert_eq!(back.step().unwrap(), 12_345);
         assert_eq!(back.algo().unwrap(), Algo::Mac);
-        assert_eq!(back.config().unwrap(), default_config(Algo::Mac, "Hopper-v4"));
-        assert_eq!(back.meta(meta::CRATE_VERSION).unwrap(), env!("CARGO_PKG_VERSION"));
-        assert_eq!(back.get("counters.update").unwrap().to_scalar::<u64>().unwrap(), 99);
-        assert_eq!(back.get("actor.l0.b").unwrap().to_vec::<f32>().unwrap()[3], 1e30);
+        assert_eq!(
+            back.config().unwrap(),
+            default_config(Algo::Mac, "Hopper-v4")
+        );
+        assert_eq!(
+            back.meta(meta::CRATE_VERSION).unwrap(),
+            env!("CARGO_PKG_VERSION")
+        );
+        assert_eq!(
+            back.get("counters.update")
+                .unwrap()
+                .to_scalar::<u64>()
+                .unwrap(),
+            99
+        );
+        assert_eq!(
+            back.get("actor.l0.b").unwrap().to_vec::<f32>().unwrap()[3],
+            1e30
+        );
         assert!(back.get("actor.l0.b").unwrap().to_vec::<f64>().is_err());
         // Deterministic bytes: same content, same file.
         assert_eq!(std::fs::read(&path).unwrap(), c.to_bytes().unwrap());
@@ -691,7 +798,10 @@ mod tests {
         let mut c = Checkpoint::default();
         c.insert("replay.0.obs", t);
         let back = Checkpoint::from_bytes(&c.to_bytes().unwrap()).unwrap();
-        assert_eq!(back.get("replay.0.obs").unwrap().to_vec::<f32>().unwrap(), data);
+        assert_eq!(
+            back.get("replay.0.obs").unwrap().to_vec::<f32>().unwrap(),
+            data
+        );
     }
 
     #[test]
@@ -706,7 +816,10 @@ mod tests {
         bytes.extend((-2.0f32).to_le_bytes());
         bytes.extend(42u64.to_le_bytes());
         let c = Checkpoint::from_bytes(&bytes).unwrap();
-        assert_eq!(c.get("w").unwrap().to_vec::<f32>().unwrap(), vec![1.5, -2.0]);
+        assert_eq!(
+            c.get("w").unwrap().to_vec::<f32>().unwrap(),
+            vec![1.5, -2.0]
+        );
         assert_eq!(c.get("n").unwrap().to_scalar::<u64>().unwrap(), 42);
         assert_eq!(c.metadata["format"], "pt");
     }
@@ -726,7 +839,10 @@ mod tests {
         want.resize(8 + padded, b' ');
         want.extend(1.0f32.to_le_bytes());
         want.extend([1u8, 2]);
-        assert_eq!(String::from_utf8_lossy(&bytes), String::from_utf8_lossy(&want));
+        assert_eq!(
+            String::from_utf8_lossy(&bytes),
+            String::from_utf8_lossy(&want)
+        );
     }
 
     #[test]
@@ -737,14 +853,20 @@ mod tests {
         for cut in [0, 5, 8, 40, bytes.len() - 1] {
             std::fs::write(&path, &bytes[..cut]).unwrap();
             let err = format!("{:#}", Checkpoint::load(&path).unwrap_err());
-            assert!(err.contains("c.safetensors") && err.contains("truncated"), "cut {cut}: {err}");
+            assert!(
+                err.contains("c.safetensors") && err.contains("truncated"),
+                "cut {cut}: {err}"
+            );
         }
         let mut longer = bytes.clone();
         longer.push(0);
         std::fs::write(&path, &longer).unwrap();
         let err = format!("{:#}", Checkpoint::load(&path).unwrap_err());
         assert!(err.contains("trailing"), "{err}");
-        let err = format!("{:#}", Checkpoint::load(&dir.join("none.safetensors")).unwrap_err());
+        let err = format!(
+            "{:#}",
+            Checkpoint::load(&dir.join("none.safetensors")).unwrap_err()
+        );
         assert!(err.contains("none.safetensors"), "{err}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
@@ -762,7 +884,10 @@ mod tests {
                 let mut bad = bytes.clone();
                 bad[pos] ^= bit;
                 if let Ok(c) = Checkpoint::from_bytes(&bad) {
-                    panic!("flip of bit {bit:#x} at byte {pos} accepted: {:?}", c.metadata.keys());
+                    panic!(
+                        "flip of bit {bit:#x} at byte {pos} accepted: {:?}",
+                        c.metadata.keys()
+                    );
                 }
             }
         }
@@ -774,12 +899,16 @@ mod tests {
         let mut expected = BTreeMap::new();
         expected.insert("actor.l0.w".to_string(), (DType::F32, vec![3, 4]));
         expected.insert("key".to_string(), (DType::U32, vec![2]));
-        c.check_compatible(Algo::Mac, "Hopper-v4", &expected).unwrap();
+        c.check_compatible(Algo::Mac, "Hopper-v4", &expected)
+            .unwrap();
 
         expected.insert("actor.l0.w".to_string(), (DType::F32, vec![3, 5]));
         expected.insert("key".to_string(), (DType::U64, vec![2]));
         expected.insert("protester.l0.w".to_string(), (DType::F32, vec![11, 256]));
-        let err = c.check_compatible(Algo::Sac, "Walker2d-v4", &expected).unwrap_err().to_string();
+        let err = c
+            .check_compatible(Algo::Sac, "Walker2d-v4", &expected)
+            .unwrap_err()
+            .to_string();
         for needle in [
             "algo: checkpoint has `mac`, this run is `sac`",
             "env: checkpoint has `Hopper-v4`, this run is `Walker2d-v4`",
@@ -806,7 +935,11 @@ mod tests {
         FAIL_BEFORE_RENAME.with(|f| f.set(false));
         assert!(format!("{err:#}").contains("latest.safetensors"), "{err:#}");
         assert_eq!(std::fs::read(&path).unwrap(), before);
-        assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 1, "temporary file left behind");
+        assert_eq!(
+            std::fs::read_dir(&dir).unwrap().count(),
+            1,
+            "temporary file left behind"
+        );
 
         // A tensor whose bytes do not match its shape fails before anything is renamed.
         let mut broken = sample();
@@ -816,7 +949,15 @@ mod tests {
 
         // A successful write replaces it.
         new.save_atomic(&path).unwrap();
-        assert_eq!(Checkpoint::load(&path).unwrap().get("actor.l0.b").unwrap().to_vec::<f32>().unwrap(), vec![9.0; 4]);
+        assert_eq!(
+            Checkpoint::load(&path)
+                .unwrap()
+                .get("actor.l0.b")
+                .unwrap()
+                .to_vec::<f32>()
+                .unwrap(),
+            vec![9.0; 4]
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
@@ -824,7 +965,9 @@ mod tests {
     fn new_format_version_is_refused() {
         let mut c = sample();
         c.metadata.insert(meta::FORMAT_VERSION.into(), "2".into());
-        let err = Checkpoint::from_bytes(&c.to_bytes().unwrap()).unwrap_err().to_string();
+        let err = Checkpoint::from_bytes(&c.to_bytes().unwrap())
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("format_version 2"), "{err}");
     }
 }

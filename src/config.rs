@@ -146,7 +146,11 @@ impl Algo {
     }
 
     fn known_names() -> String {
-        Algo::ALL.iter().map(|a| a.name()).collect::<Vec<_>>().join(", ")
+        Algo::ALL
+            .iter()
+            .map(|a| a.name())
+            .collect::<Vec<_>>()
+            .join(", ")
     }
 }
 
@@ -234,7 +238,10 @@ impl<'de> Deserialize<'de> for TargetEntropy {
             fn visit_u64<E: serde::de::Error>(self, v: u64) -> std::result::Result<Self::Value, E> {
                 Ok(TargetEntropy(Some(v as f64)))
             }
-            fn visit_str<E: serde::de::Error>(self, v: &str) -> std::result::Result<Self::Value, E> {
+            fn visit_str<E: serde::de::Error>(
+                self,
+                v: &str,
+            ) -> std::result::Result<Self::Value, E> {
                 v.parse().map_err(E::custom)
             }
         }
@@ -400,8 +407,16 @@ pub fn default_config(algo: Algo, env: &str) -> TrainConfig {
     let humanoid = is_humanoid(env);
     let deterministic = algo.is_deterministic();
     // Paper: 1e-3 for the deterministic actors except Humanoid (3e-4); 3e-4 for SAC/TQC.
-    let lr = if deterministic && !humanoid { 1e-3 } else { 3e-4 };
-    let hidden = if deterministic { vec![400, 300] } else { vec![256, 256] };
+    let lr = if deterministic && !humanoid {
+        1e-3
+    } else {
+        3e-4
+    };
+    let hidden = if deterministic {
+        vec![400, 300]
+    } else {
+        vec![256, 256]
+    };
     let smoothing = algo.family() == Family::Td3;
     TrainConfig {
         algo,
@@ -468,7 +483,10 @@ pub fn resolve(file: Option<&Path>, flags: &ConfigOverrides) -> Result<TrainConf
         None => ConfigOverrides::default(),
     };
     let algo = flags.algo.or(from_file.algo).ok_or_else(|| {
-        anyhow!("no algorithm given: pass --algo (one of {})", Algo::known_names())
+        anyhow!(
+            "no algorithm given: pass --algo (one of {})",
+            Algo::known_names()
+        )
     })?;
     let env = flags
         .env
@@ -671,7 +689,10 @@ mod tests {
             assert_eq!(a.to_possible_value().unwrap().get_name(), a.name());
         }
         let err = "sac2".parse::<Algo>().unwrap_err().to_string();
-        assert!(err.contains("sac2") && err.contains("ddpg-minq") && err.contains("mqc"), "{err}");
+        assert!(
+            err.contains("sac2") && err.contains("ddpg-minq") && err.contains("mqc"),
+            "{err}"
+        );
     }
 
     #[test]
@@ -689,20 +710,40 @@ mod tests {
         let c = default_config(Algo::Mac, "Hopper-v4");
         assert_eq!((c.omega, c.expectile, c.n_critics), (0.13, 0.01, 1));
         assert_eq!(c.actor_hidden, vec![256, 256]);
-        assert_eq!((c.actor_lr, c.critic_lr, c.protester_lr), (3e-4, 3e-4, 3e-4));
-        assert_eq!((c.batch_size, c.buffer_size, c.learning_starts), (256, 1_000_000, 10_000));
+        assert_eq!(
+            (c.actor_lr, c.critic_lr, c.protester_lr),
+            (3e-4, 3e-4, 3e-4)
+        );
+        assert_eq!(
+            (c.batch_size, c.buffer_size, c.learning_starts),
+            (256, 1_000_000, 10_000)
+        );
         assert_eq!((c.gamma, c.tau, c.steps), (0.99, 0.005, 1_000_000));
 
         let c = default_config(Algo::MpgSd, "Walker2d-v4");
         assert_eq!((c.omega, c.n_critics, c.policy_delay), (0.2, 1, 2));
-        assert_eq!((c.target_policy_noise, c.target_noise_clip, c.action_noise), (0.2, 0.5, 0.1));
+        assert_eq!(
+            (c.target_policy_noise, c.target_noise_clip, c.action_noise),
+            (0.2, 0.5, 0.1)
+        );
         assert_eq!(c.critic_hidden, vec![400, 300]);
         assert_eq!(c.actor_lr, 1e-3);
 
         let c = default_config(Algo::Mqc, "Ant-v4");
-        assert_eq!((c.omega, c.n_critics, c.n_quantiles, c.top_quantiles_to_drop_per_net), (0.01, 2, 25, 2));
+        assert_eq!(
+            (
+                c.omega,
+                c.n_critics,
+                c.n_quantiles,
+                c.top_quantiles_to_drop_per_net
+            ),
+            (0.01, 2, 25, 2)
+        );
         let c = default_config(Algo::DdpgMinQ, "Ant-v4");
-        assert_eq!((c.n_critics, c.policy_delay, c.target_noise_clip), (2, 1, 0.0));
+        assert_eq!(
+            (c.n_critics, c.policy_delay, c.target_noise_clip),
+            (2, 1, 0.0)
+        );
         for a in Algo::ALL {
             default_config(a, "Hopper-v4").validate().unwrap();
             default_config(a, "Humanoid-v4").validate().unwrap();
@@ -730,12 +771,24 @@ mod tests {
             (Box::new(|c| c.gamma = 1.0), "gamma = 1"),
             (Box::new(|c| c.tau = 0.0), "tau = 0"),
             (Box::new(|c| c.batch_size = 0), "batch_size = 0"),
-            (Box::new(|c| { c.buffer_size = 100; c.learning_starts = 1000 }), "buffer_size = 100"),
+            (
+                Box::new(|c| {
+                    c.buffer_size = 100;
+                    c.learning_starts = 1000
+                }),
+                "buffer_size = 100",
+            ),
             (Box::new(|c| c.learning_starts = 10), "learning_starts = 10"),
-            (Box::new(|c| c.actor_hidden = vec![64, 0]), "actor_hidden = [64, 0]"),
+            (
+                Box::new(|c| c.actor_hidden = vec![64, 0]),
+                "actor_hidden = [64, 0]",
+            ),
             (Box::new(|c| c.critic_hidden = vec![]), "critic_hidden = []"),
             (Box::new(|c| c.n_quantiles = 0), "n_quantiles = 0"),
-            (Box::new(|c| c.top_quantiles_to_drop_per_net = 25), "top_quantiles_to_drop_per_net = 25"),
+            (
+                Box::new(|c| c.top_quantiles_to_drop_per_net = 25),
+                "top_quantiles_to_drop_per_net = 25",
+            ),
             (Box::new(|c| c.policy_delay = 0), "policy_delay = 0"),
             (Box::new(|c| c.actor_lr = f64::NAN), "actor_lr = NaN"),
             (Box::new(|c| c.seeds = vec![1, 1]), "seed 1 twice"),
@@ -763,7 +816,9 @@ mod tests {
 
     #[test]
     fn toml_unknown_key_is_named() {
-        let mut toml = default_config(Algo::Sac, "Hopper-v4").to_toml_string().unwrap();
+        let mut toml = default_config(Algo::Sac, "Hopper-v4")
+            .to_toml_string()
+            .unwrap();
         toml.push_str("omgea = 0.3\n");
         let err = TrainConfig::from_toml_str(&toml).unwrap_err().to_string();
         assert!(err.contains("omgea"), "{err}");
@@ -780,7 +835,14 @@ mod tests {
              target_entropy = \"auto\"\nactor_hidden = [64, 64]\n",
         )
         .unwrap();
-        let flags = parse_flags(&["--omega", "0.4", "--learning-starts", "1e4", "--seeds", "0,1,2"]);
+        let flags = parse_flags(&[
+            "--omega",
+            "0.4",
+            "--learning-starts",
+            "1e4",
+            "--seeds",
+            "0,1,2",
+        ]);
         let c = resolve(Some(&path), &flags).unwrap();
         assert_eq!(c.algo, Algo::Mac);
         assert_eq!(c.omega, 0.4); // flag beats file
@@ -793,28 +855,59 @@ mod tests {
         // A flag's algo wins over the file's, and re-derives the defaults.
         let flags = parse_flags(&["--algo", "tqc", "--env", "Ant-v4"]);
         let c = resolve(Some(&path), &flags).unwrap();
-        assert_eq!((c.algo, c.env.as_str(), c.omega), (Algo::Tqc, "Ant-v4", 0.3));
+        assert_eq!(
+            (c.algo, c.env.as_str(), c.omega),
+            (Algo::Tqc, "Ant-v4", 0.3)
+        );
 
-        std::fs::write(&path, "algo = \"mac\"\nenv = \"Hopper-v4\"\nbatch_sise = 1\n").unwrap();
-        let err = format!("{:#}", resolve(Some(&path), &ConfigOverrides::default()).unwrap_err());
-        assert!(err.contains("batch_sise") && err.contains("mac_hopper.toml"), "{err}");
+        std::fs::write(
+            &path,
+            "algo = \"mac\"\nenv = \"Hopper-v4\"\nbatch_sise = 1\n",
+        )
+        .unwrap();
+        let err = format!(
+            "{:#}",
+            resolve(Some(&path), &ConfigOverrides::default()).unwrap_err()
+        );
+        assert!(
+            err.contains("batch_sise") && err.contains("mac_hopper.toml"),
+            "{err}"
+        );
 
         std::fs::write(&path, "algo = \"moderate\"\n").unwrap();
-        let err = format!("{:#}", resolve(Some(&path), &ConfigOverrides::default()).unwrap_err());
+        let err = format!(
+            "{:#}",
+            resolve(Some(&path), &ConfigOverrides::default()).unwrap_err()
+        );
         assert!(err.contains("moderate") && err.contains("mpg-sd"), "{err}");
 
         // A config.toml written by a run is itself a valid --config file.
         let full = default_config(Algo::Td3, "Hopper-v4");
         std::fs::write(&path, full.to_toml_string().unwrap()).unwrap();
-        assert_eq!(resolve(Some(&path), &ConfigOverrides::default()).unwrap(), full);
+        assert_eq!(
+            resolve(Some(&path), &ConfigOverrides::default()).unwrap(),
+            full
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
     fn flags_parse() {
         let f = parse_flags(&[
-            "--algo", "ddpg-minq", "--env", "Humanoid-v4", "--seed", "7", "--target-entropy", "-3",
-            "--steps", "2e6", "--critic-hidden", "64,32", "--top-quantiles-to-drop-per-net", "5",
+            "--algo",
+            "ddpg-minq",
+            "--env",
+            "Humanoid-v4",
+            "--seed",
+            "7",
+            "--target-entropy",
+            "-3",
+            "--steps",
+            "2e6",
+            "--critic-hidden",
+            "64,32",
+            "--top-quantiles-to-drop-per-net",
+            "5",
         ]);
         assert_eq!(f.algo, Some(Algo::DdpgMinQ));
         assert_eq!(f.seeds, Some(vec![7]));
@@ -825,14 +918,19 @@ mod tests {
         assert_eq!((c.actor_lr, c.target_entropy), (3e-4, Some(-3.0)));
 
         let mut v = vec!["test", "--algo", "sac3"];
-        let err = TestCli::try_parse_from(v.clone()).err().unwrap().to_string();
+        let err = TestCli::try_parse_from(v.clone())
+            .err()
+            .unwrap()
+            .to_string();
         assert!(err.contains("ddpg-minq"), "{err}");
         v[2] = "mac";
         v.extend(["--env", "Hopper-v4", "--omega", "2"]);
         let f = TestCli::try_parse_from(v).unwrap().overrides;
         let err = resolve(None, &f).unwrap_err().to_string();
         assert!(err.contains("omega = 2"), "{err}");
-        let err = resolve(None, &ConfigOverrides::default()).unwrap_err().to_string();
+        let err = resolve(None, &ConfigOverrides::default())
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("--algo"), "{err}");
     }
 

@@ -123,7 +123,8 @@ struct LineLog {
 impl LineLog {
     /// Creates (or empties) `path` and writes `header` (no header for JSONL: pass None).
     fn create(path: PathBuf, header: Option<&str>) -> Result<LineLog> {
-        let mut file = File::create(&path).with_context(|| format!("cannot create {}", path.display()))?;
+        let mut file =
+            File::create(&path).with_context(|| format!("cannot create {}", path.display()))?;
         if let Some(h) = header {
             file.write_all(format!("{h}\n").as_bytes())?;
         }
@@ -140,7 +141,9 @@ impl LineLog {
     ) -> Result<LineLog> {
         let text = match std::fs::read_to_string(&path) {
             Ok(t) => t,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return LineLog::create(path, header),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                return LineLog::create(path, header)
+            }
             Err(e) => return Err(e).with_context(|| format!("cannot read {}", path.display())),
         };
         // Only newline-terminated lines are complete: a crash may leave a partial last one.
@@ -165,7 +168,11 @@ impl LineLog {
                 continue;
             }
             let s = step_of(line).ok_or_else(|| {
-                anyhow!("{} line {}: no step in `{line}`", path.display(), n + 1 + header.is_some() as usize)
+                anyhow!(
+                    "{} line {}: no step in `{line}`",
+                    path.display(),
+                    n + 1 + header.is_some() as usize
+                )
             })?;
             if s <= step {
                 kept.push_str(line);
@@ -174,7 +181,8 @@ impl LineLog {
         }
         let tmp = path.with_extension("resume.tmp");
         std::fs::write(&tmp, &kept).with_context(|| format!("cannot write {}", tmp.display()))?;
-        std::fs::rename(&tmp, &path).with_context(|| format!("cannot replace {}", path.display()))?;
+        std::fs::rename(&tmp, &path)
+            .with_context(|| format!("cannot replace {}", path.display()))?;
         let file = OpenOptions::new().append(true).open(&path)?;
         Ok(LineLog { path, file })
     }
@@ -193,7 +201,10 @@ fn csv_step(line: &str) -> Option<u64> {
 }
 
 fn json_step(line: &str) -> Option<u64> {
-    serde_json::from_str::<serde_json::Value>(line).ok()?.get("step")?.as_u64()
+    serde_json::from_str::<serde_json::Value>(line)
+        .ok()?
+        .get("step")?
+        .as_u64()
 }
 
 /// The three log files of a run directory.
@@ -215,9 +226,15 @@ impl RunLog {
     pub fn create(dir: &Path) -> Result<RunLog> {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
         Ok(RunLog {
-            metrics_csv: LineLog::create(dir.join(Self::METRICS_CSV), Some(&METRIC_COLUMNS.join(",")))?,
+            metrics_csv: LineLog::create(
+                dir.join(Self::METRICS_CSV),
+                Some(&METRIC_COLUMNS.join(",")),
+            )?,
             metrics_jsonl: LineLog::create(dir.join(Self::METRICS_JSONL), None)?,
-            evaluations: LineLog::create(dir.join(Self::EVALUATIONS_CSV), Some(&EVAL_COLUMNS.join(",")))?,
+            evaluations: LineLog::create(
+                dir.join(Self::EVALUATIONS_CSV),
+                Some(&EVAL_COLUMNS.join(",")),
+            )?,
         })
     }
 
@@ -226,9 +243,19 @@ impl RunLog {
     /// new rows are appended. A file with other columns is an error.
     pub fn resume(dir: &Path, step: u64) -> Result<RunLog> {
         Ok(RunLog {
-            metrics_csv: LineLog::resume(dir.join(Self::METRICS_CSV), Some(&METRIC_COLUMNS.join(",")), step, csv_step)?,
+            metrics_csv: LineLog::resume(
+                dir.join(Self::METRICS_CSV),
+                Some(&METRIC_COLUMNS.join(",")),
+                step,
+                csv_step,
+            )?,
             metrics_jsonl: LineLog::resume(dir.join(Self::METRICS_JSONL), None, step, json_step)?,
-            evaluations: LineLog::resume(dir.join(Self::EVALUATIONS_CSV), Some(&EVAL_COLUMNS.join(",")), step, csv_step)?,
+            evaluations: LineLog::resume(
+                dir.join(Self::EVALUATIONS_CSV),
+                Some(&EVAL_COLUMNS.join(",")),
+                step,
+                csv_step,
+            )?,
         })
     }
 
@@ -244,7 +271,11 @@ impl RunLog {
             cell(&mut csv, v);
             if let Some(v) = v {
                 // JSON has no NaN or infinity: serde_json writes them as null.
-                let value = if *name == "episode_length" { (v as u64).into() } else { v.into() };
+                let value = if *name == "episode_length" {
+                    (v as u64).into()
+                } else {
+                    v.into()
+                };
                 json.insert((*name).into(), value);
             }
         }
@@ -286,7 +317,13 @@ mod tests {
     }
 
     fn episode(step: u64, seed: u64) -> MetricsRow {
-        MetricsRow { step, seed, episode_return: Some(step as f64 * 0.1), episode_length: Some(step), ..Default::default() }
+        MetricsRow {
+            step,
+            seed,
+            episode_return: Some(step as f64 * 0.1),
+            episode_length: Some(step),
+            ..Default::default()
+        }
     }
 
     fn losses(step: u64) -> MetricsRow {
@@ -308,14 +345,25 @@ mod tests {
             log.log(&episode(step, 0)).unwrap();
             log.log(&losses(step)).unwrap();
             if step % 20 == 0 {
-                log.log_eval(&EvalRow { step, seed: 0, mean_return: step as f64, std_return: 0.5, episodes: 5 }).unwrap();
+                log.log_eval(&EvalRow {
+                    step,
+                    seed: 0,
+                    mean_return: step as f64,
+                    std_return: 0.5,
+                    episodes: 5,
+                })
+                .unwrap();
             }
         }
     }
 
     fn read_all(dir: &Path) -> [String; 3] {
-        [RunLog::METRICS_CSV, RunLog::METRICS_JSONL, RunLog::EVALUATIONS_CSV]
-            .map(|f| std::fs::read_to_string(dir.join(f)).unwrap())
+        [
+            RunLog::METRICS_CSV,
+            RunLog::METRICS_JSONL,
+            RunLog::EVALUATIONS_CSV,
+        ]
+        .map(|f| std::fs::read_to_string(dir.join(f)).unwrap())
     }
 
     #[test]
@@ -324,19 +372,37 @@ mod tests {
         let mut log = RunLog::create(&dir).unwrap();
         log.log(&episode(1000, 3)).unwrap();
         log.log(&losses(1000)).unwrap();
-        log.log_eval(&EvalRow { step: 1000, seed: 3, mean_return: -12.25, std_return: 1.5, episodes: 5 }).unwrap();
+        log.log_eval(&EvalRow {
+            step: 1000,
+            seed: 3,
+            mean_return: -12.25,
+            std_return: 1.5,
+            episodes: 5,
+        })
+        .unwrap();
         let [csv, jsonl, eval] = read_all(&dir);
         let lines: Vec<&str> = csv.lines().collect();
         assert_eq!(lines[0], "step,seed,episode_return,episode_length,losses/critic_loss,losses/actor_loss,losses/protester_loss,losses/alpha_loss,alpha,mean_target_q,mean_protester_v,updates_per_s,env_steps_per_s");
         assert_eq!(lines[1], "1000,3,100,1000,,,,,,,,,");
-        assert_eq!(lines[2], "1000,0,,,0.30000000000000004,-3.5,NaN,,0.0000001,,,123,");
-        assert!(lines.iter().all(|l| l.split(',').count() == METRIC_COLUMNS.len()));
-        let j: Vec<serde_json::Value> = jsonl.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+        assert_eq!(
+            lines[2],
+            "1000,0,,,0.30000000000000004,-3.5,NaN,,0.0000001,,,123,"
+        );
+        assert!(lines
+            .iter()
+            .all(|l| l.split(',').count() == METRIC_COLUMNS.len()));
+        let j: Vec<serde_json::Value> = jsonl
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
         assert_eq!(j[0]["episode_length"], 1000);
         assert_eq!(j[1]["losses/critic_loss"].as_f64(), Some(0.1 + 0.2));
         assert!(j[1]["losses/protester_loss"].is_null());
         assert!(j[1].get("losses/alpha_loss").is_none());
-        assert_eq!(eval, "step,seed,mean_return,std_return,episodes\n1000,3,-12.25,1.5,5\n");
+        assert_eq!(
+            eval,
+            "step,seed,mean_return,std_return,episodes\n1000,3,-12.25,1.5,5\n"
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
@@ -352,8 +418,17 @@ mod tests {
         write_steps(&mut log, 0, 70); // ran past the checkpoint at 50, then died
         drop(log);
         // ... mid-write: partial last lines.
-        for f in [RunLog::METRICS_CSV, RunLog::METRICS_JSONL, RunLog::EVALUATIONS_CSV] {
-            OpenOptions::new().append(true).open(cut.join(f)).unwrap().write_all(b"80,0,1.").unwrap();
+        for f in [
+            RunLog::METRICS_CSV,
+            RunLog::METRICS_JSONL,
+            RunLog::EVALUATIONS_CSV,
+        ] {
+            OpenOptions::new()
+                .append(true)
+                .open(cut.join(f))
+                .unwrap()
+                .write_all(b"80,0,1.")
+                .unwrap();
         }
         let mut log = RunLog::resume(&cut, 50).unwrap();
         write_steps(&mut log, 51, 100);
@@ -372,8 +447,15 @@ mod tests {
         assert!(read_all(&dir)[0].starts_with("step,seed,"));
         std::fs::write(dir.join(RunLog::METRICS_CSV), "step,seed,return\n1,0,2\n").unwrap();
         let err = RunLog::resume(&dir, 10).err().unwrap().to_string();
-        assert!(err.contains("metrics.csv") && err.contains("step,seed,return"), "{err}");
-        std::fs::write(dir.join(RunLog::METRICS_CSV), format!("{}\nabc,0\n", METRIC_COLUMNS.join(","))).unwrap();
+        assert!(
+            err.contains("metrics.csv") && err.contains("step,seed,return"),
+            "{err}"
+        );
+        std::fs::write(
+            dir.join(RunLog::METRICS_CSV),
+            format!("{}\nabc,0\n", METRIC_COLUMNS.join(",")),
+        )
+        .unwrap();
         let err = RunLog::resume(&dir, 10).err().unwrap().to_string();
         assert!(err.contains("line 2"), "{err}");
         std::fs::remove_dir_all(&dir).unwrap();
