@@ -21,7 +21,7 @@
 //!     inside the physics, and `ctrl_cost` uses the action as passed).
 //!   - [`Env::set_state`]`(qpos, qvel)` starts an episode from a given state (mj_resetData,
 //!     write, mj_forward — what Gymnasium's reset does after drawing the noise). This is how the
-//!     parity fixtures are replayed. For Pendulum qpos = [θ], qvel = [θ̇].
+//!     parity fixtures are replayed. For Pendulum `qpos = [θ]`, `qvel = [θ̇]`.
 //! * [`VecEnv`] steps S envs (one seed each) on a thread pool, with autoreset in the style of
 //!   Gymnasium's `AutoresetMode.SAME_STEP`: an env whose episode ended in this step is reset
 //!   within the step; [`Step::obs`] stays the *true* final observation (the trainer's next_obs)
@@ -34,6 +34,13 @@
 //! *equal*, not close. Gymnasium's action space is float32 (Humanoid's ±0.4 is
 //! ±0.4000000059604645 in [`Env::action_space`]); an agent that passes float32 actions to
 //! Gymnasium gets float32-rounded control costs there, so compare with f64 actions.
+//!
+//! # Speed
+//! `moderate env bench --gym-python PY` prints env steps/s next to Gymnasium's. A MuJoCo env
+//! step here costs MuJoCo's own time plus about a microsecond (no Python), so the speed-up over
+//! Gymnasium is bounded by how much of Gymnasium's step is Python: about 2x for Hopper, less for
+//! Humanoid, whose physics dominates; Pendulum (no physics) is about 100x. For envs as cheap as
+//! Pendulum, [`VecEnv`] with one thread beats a pool (a pool round trip costs more than a step).
 //!
 //! Files: `mujoco.rs` (the only MuJoCo FFI: loading, log handler, the MujocoEnv step),
 //! `tasks/` (one file per task family, v4 and v5 side by side), `vector.rs`, `options.rs`,
