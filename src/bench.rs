@@ -164,3 +164,25 @@ fn filled(client: &Client, a: &Aval, scale: f32) -> Result<DeviceBuffer> {
         _ => anyhow::bail!("bench: no filler for {a}"),
     }
 }
+
+/// Flags of `moderate bench train`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct TrainBenchArgs {
+    /// Algorithm.
+    #[arg(long, default_value = "sac")]
+    pub algo: crate::config::Algo,
+    /// Environment id.
+    #[arg(long, default_value = "Hopper-v4")]
+    pub env: String,
+    /// Seeds trained side by side (`--seeds 0,1,2,3,4`).
+    #[arg(long, value_delimiter = ',', default_value = "0")]
+    pub seeds: Vec<u64>,
+    /// Timed update steps (each with one env step per seed).
+    #[arg(long, default_value_t = 300)]
+    pub updates: usize,
+}
+
+/// Figures of `moderate bench train`.
+pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
+    anyhow::bail!("bench train for {} on {} with seeds {:?}: not built yet", args.algo, args.env, args.seeds)
+}

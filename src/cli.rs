@@ -1,5 +1,13 @@
-//! Command-line interface (clap derive).
-use clap::{Parser, Subcommand};
+//! Command-line interface (clap derive): `moderate train | eval | export | bench | env`.
+//! Flags of `train` mirror the config fields one to one (`config.rs`); this file only parses,
+//! dispatches and prints.
+
+use crate::config::{resolve, ConfigOverrides};
+use crate::train::{Trainer, INTERRUPTED};
+use anyhow::{Context, Result};
+use clap::{Args, Parser, Subcommand};
+use std::path::PathBuf;
+use std::sync::atomic::Ordering;
 
 /// moderate: deep-RL actor-critic agents on MuJoCo, every update step compiled by XLA.
 #[derive(Parser)]
@@ -11,6 +19,32 @@ pub struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Train one algorithm on one env for one or more seeds (one process, one compiled step).
+    Train(TrainArgs),
+    /// Evaluate a checkpoint's deterministic policy; the last line printed is JSON.
+    Eval {
+        /// A checkpoint file (RUN_DIR/checkpoints/latest.safetensors).
+        #[arg(long)]
+        checkpoint: PathBuf,
+        /// Episodes to run.
+        #[arg(long, default_value_t = 10)]
+        episodes: usize,
+        /// Which of the run's seeds to evaluate (default: its first).
+        #[arg(long)]
+        seed: Option<u64>,
+    },
+    /// Write one seed's actor alone as safetensors (layout in the README).
+    Export {
+        /// A checkpoint file.
+        #[arg(long)]
+        checkpoint: PathBuf,
+        /// Output file.
+        #[arg(long)]
+        out: PathBuf,
+        /// Which of the run's seeds to export (default: its first).
+        #[arg(long)]
+        seed: Option<u64>,
+    },
     /// Benchmarks that print one JSON line of figures.
     Bench {
         #[command(subcommand)]
@@ -23,6 +57,24 @@ enum Command {
     },
 }
 
+#[derive(Args)]
+struct TrainArgs {
+    /// Run directory (default: runs/<algo>_<env>_<unix time>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// A TOML file setting any subset of the config fields (unknown keys are errors).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Continue the run in this directory from its latest checkpoint (`--steps` may extend it).
+    #[arg(long, conflicts_with_all = ["out", "config"])]
+    resume: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+    #[command(flatten)]
+    overrides: ConfigOverrides,
+}
+
 #[derive(Subcommand)]
 enum BenchCommand {
     /// The array library: donated-call overhead and a SAC-sized update against its matmuls.
@@ -31,6 +83,8 @@ enum BenchCommand {
         #[arg(long, default_value_t = 100)]
         iters: usize,
     },
+    /// The training loop: updates/s, env steps/s, compile time, peak RSS, fraction of roofline.
+    Train(crate::bench::TrainBenchArgs),
 }
 
 /// Entry point of the binary: parse, run, map errors to an exit code.
@@ -45,15 +99,56 @@ pub fn main() -> std::process::ExitCode {
     }
 }
 
-fn run(cli: Cli) -> anyhow::Result<()> {
+fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Train(args) => train(args),
+        Command::Eval { checkpoint, episodes, seed } => {
+            let (mean, std, returns) = crate::export::evaluate_checkpoint(&checkpoint, episodes, seed)?;
+            for (i, r) in returns.iter().enumerate() {
+                println!("episode {i}: return {r:.3}");
+            }
+            println!("{}", serde_json::json!({"mean_return": mean, "std_return": std, "episodes": episodes}));
+            Ok(())
+        }
+        Command::Export { checkpoint, out, seed } => {
+            let actor = crate::export::load_actor(&checkpoint, seed)?;
+            crate::export::export(&actor, &out)?;
+            println!("wrote the actor of seed {} ({} tensors) to {}", actor.seed, actor.tensors.len(), out.display());
+            Ok(())
+        }
         Command::Bench { command } => match command {
             BenchCommand::Graphs { iters } => {
                 let client = graphs::pjrt::Client::cpu()?;
                 println!("{}", crate::bench::bench_graphs(&client, iters)?);
                 Ok(())
             }
+            BenchCommand::Train(args) => {
+                println!("{}", crate::bench::bench_train(&args)?);
+                Ok(())
+            }
         },
         Command::Env { command } => crate::env_cmd::run(command),
     }
+}
+
+fn train(args: TrainArgs) -> Result<()> {
+    let mut trainer = match &args.resume {
+        Some(dir) => Trainer::resume(dir, args.overrides.steps)?,
+        None => {
+            let cfg = resolve(args.config.as_deref(), &args.overrides)?;
+            let dir = args.out.clone().unwrap_or_else(|| {
+                let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+                PathBuf::from("runs").join(format!("{}_{}_{t}", cfg.algo.name(), cfg.env))
+            });
+            Trainer::new(cfg, &dir)?
+        }
+    };
+    trainer.progress_bar = !args.quiet;
+    ctrlc::set_handler(|| INTERRUPTED.store(true, Ordering::Relaxed)).context("cannot install the Ctrl-C handler")?;
+    let summary = trainer.run()?;
+    if summary.interrupted {
+        eprintln!("interrupted at step {}: checkpoint written; continue with --resume", summary.steps);
+    }
+    println!("{}", serde_json::to_string(&summary)?);
+    Ok(())
 }

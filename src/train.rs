@@ -1,0 +1,602 @@
+//! The one host training loop, shared by all nine algorithms (SB3's off-policy loop):
+//! act (uniform random before `learning_starts`, then the compiled actor plus noise), step the S
+//! envs, store transitions, and once `step > learning_starts` run `gradient_steps` compiled
+//! updates every `train_freq` steps; log, evaluate and checkpoint on schedule.
+//!
+//! Determinism: every random stream of seed k derives from seed k alone — network init, the
+//! update key, replay sampling, exploration, and the reset seed of every episode (episode i of
+//! seed k resets with `episode_seed(k, i)`, a fresh seeded reset per episode instead of one
+//! seeded stream: the same distributions, and it makes an episode replayable). So seed k of a
+//! multi-seed run follows the single-seed run of seed k up to float reassociation, and a
+//! resumed run continues exactly: the checkpoint holds the device state, the replay, the host
+//! RNG states and the current episode's actions, from which each env's state is rebuilt by
+//! replaying them from the episode's seeded reset (and checked against the stored observation).
+//!
+//! Not here: the algorithms (`agents/`), the file formats (`checkpoint.rs`, `metrics.rs`),
+//! the replay (`replay.rs`). Next to read: `agents/mod.rs`.
+
+use crate::agents::{make_agent, Agent, Batch as GraphBatch, Dims};
+use crate::checkpoint::{Checkpoint, HostTensor};
+use crate::config::TrainConfig;
+use crate::metrics::{mean_std, EvalRow, MetricsRow, RunLog};
+use crate::replay::{Batch, MultiReplay, Rng};
+use anyhow::{bail, Context, Result};
+use envs::{Env, Space};
+use graphs::jit::{run_tree, StepProgram};
+use graphs::pjrt::{Client, DeviceBuffer, Executable};
+use graphs::random::{key_words, threefry2x32_host};
+use graphs::{Aval, DType, Graph, Tree};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+/// Set by the Ctrl-C handler; the loop checkpoints and stops at the next step.
+pub static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+
+const STREAM_ACTIONS: u64 = 0x6163_7469_6f6e; // "action"
+const KIND_TRAIN: u64 = 1;
+const KIND_EVAL: u64 = 2;
+
+/// SplitMix64: a seeded mixer for deriving independent seeds from (seed, kind, index).
+fn splitmix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// The reset seed of episode `index` of `kind` (train / eval) for `seed`.
+pub fn episode_seed(seed: u64, kind: u64, index: u64) -> u64 {
+    splitmix(seed ^ splitmix((kind << 56) ^ index))
+}
+
+/// Key words `[S, 2]` for a device program, one row per seed, from (seed, purpose, counter).
+fn keys(seeds: &[u64], purpose: u32, counter: u64) -> Vec<u32> {
+    seeds
+        .iter()
+        .flat_map(|&s| threefry2x32_host(key_words(s), [counter as u32, (counter >> 32) as u32 ^ purpose]))
+        .collect()
+}
+
+/// Normalised action in [-1, 1] -> the env's bounds (SB3's `unscale_action`).
+pub fn unscale(a: &[f32], space: &Space) -> Vec<f64> {
+    a.iter().enumerate().map(|(i, &x)| space.low[i] + 0.5 * (x as f64 + 1.0) * (space.high[i] - space.low[i])).collect()
+}
+
+fn to_f32(v: &[f64]) -> Vec<f32> {
+    v.iter().map(|&x| x as f32).collect()
+}
+
+/// The compiled programs of one agent.
+pub struct Programs {
+    /// The full update (critic, protester, actor, temperature, targets).
+    pub update: StepProgram,
+    /// The critic-only variant for delayed actor updates (TD3, MPG-SD).
+    pub update_critic: Option<StepProgram>,
+    /// Names of the update's metric outputs, per variant.
+    pub metric_names: (Vec<String>, Vec<String>),
+    /// Acting with exploration (stochastic policies sample; deterministic ones add host noise).
+    pub act: Executable,
+    /// Acting deterministically (evaluation): tanh(mu) or the deterministic actor.
+    pub act_det: Executable,
+    /// The initial state's names and avals.
+    pub state_avals: Tree<Aval>,
+    /// Seconds spent tracing and compiling.
+    pub compile_s: f64,
+}
+
+/// Trace and compile the init, update and act programs; returns them and the initial state.
+pub fn build_programs(client: &Client, agent: &dyn Agent, dims: Dims, seeds: &[u64]) -> Result<(Programs, Tree<DeviceBuffer>)> {
+    let t0 = Instant::now();
+    let init_key = client.buffer(&keys(seeds, 0x696e_6974, 0), &[dims.seeds, 2])?;
+    let state = run_tree(client, &[&init_key], |g, k| agent.init(g, &k[0])).context("compiling the init program")?;
+    let state_avals = state.map(|_, b| b.aval().clone());
+    let (s, b) = (dims.seeds, dims.batch);
+    let batch_avals = [
+        Aval::new(DType::F32, &[s, b, dims.obs]),
+        Aval::new(DType::F32, &[s, b, dims.act]),
+        Aval::new(DType::F32, &[s, b]),
+        Aval::new(DType::F32, &[s, b, dims.obs]),
+        Aval::new(DType::F32, &[s, b]),
+    ];
+    let build = |policy_step: bool| -> Result<(StepProgram, Vec<String>)> {
+        let mut names = vec![];
+        let prog = StepProgram::build(client, &state_avals, &batch_avals, |g, st, bt| {
+            let batch = GraphBatch { obs: bt[0].clone(), action: bt[1].clone(), reward: bt[2].clone(), next_obs: bt[3].clone(), terminated: bt[4].clone() };
+            let (next, metrics) = agent.update(g, &st, &batch, policy_step);
+            let (n, m) = metrics.flatten();
+            names = n;
+            (next, m)
+        })
+        .with_context(|| format!("compiling the update program (policy_step = {policy_step})"))?;
+        Ok((prog, names))
+    };
+    let (update, full_names) = build(true)?;
+    let (update_critic, critic_names) = if agent.policy_delay() > 1 {
+        let (p, n) = build(false)?;
+        (Some(p), n)
+    } else {
+        (None, vec![])
+    };
+    let act_program = |deterministic: bool| -> Result<Executable> {
+        let g = Graph::new();
+        let actor = state_avals.subtree("actor").map(|_, a| g.input_aval(a));
+        let obs = g.input(DType::F32, &[s, dims.obs]);
+        let key = g.input(DType::U32, &[s, 2]);
+        let a = agent.act(&actor, &obs, &key, deterministic);
+        graphs::jit::compile(client, &g, &[a], &[]).context("compiling the act program")
+    };
+    let act = act_program(false)?;
+    let act_det = act_program(true)?;
+    let programs = Programs { update, update_critic, metric_names: (full_names, critic_names), act, act_det, state_avals, compile_s: t0.elapsed().as_secs_f64() };
+    Ok((programs, state))
+}
+
+/// Borrowed actor buffers of a state, in the act program's input order.
+fn actor_buffers(state: &Tree<DeviceBuffer>) -> Vec<&DeviceBuffer> {
+    state.iter().filter(|(n, _)| n.starts_with("actor.")).map(|(_, b)| b).collect()
+}
+
+/// Run an act program: actions `[S][act]` in [-1, 1].
+pub fn act(client: &Client, exe: &Executable, state: &Tree<DeviceBuffer>, obs: &[Vec<f64>], key: &[u32]) -> Result<Vec<Vec<f32>>> {
+    let s = obs.len();
+    let flat: Vec<f32> = obs.iter().flat_map(|o| o.iter().map(|&x| x as f32)).collect();
+    let obs_buf = client.buffer(&flat, &[s, obs[0].len()])?;
+    let key_buf = client.buffer(key, &[s, 2])?;
+    let mut args = actor_buffers(state);
+    args.push(&obs_buf);
+    args.push(&key_buf);
+    let out = exe.execute_borrowed(&args)?.remove(0).to_host::<f32>()?;
+    let n = out.len() / s;
+    Ok(out.chunks(n).map(|c| c.to_vec()).collect())
+}
+
+/// Where a run stands; everything a checkpoint must hold besides the device state and replay.
+struct Progress {
+    step: u64,
+    n_updates: u64,
+    evals_done: u64,
+    episode_index: Vec<u64>,
+    episode_return: Vec<f64>,
+    episode_length: Vec<u64>,
+    episode_actions: Vec<Vec<f32>>,
+    action_rng: Vec<Rng>,
+}
+
+/// A training session: programs, state, envs, replay and logs of one run directory.
+pub struct Trainer {
+    cfg: TrainConfig,
+    client: Client,
+    dims: Dims,
+    programs: Programs,
+    state: Option<Tree<DeviceBuffer>>,
+    envs: Vec<Box<dyn Env + Send>>,
+    eval_envs: Vec<Box<dyn Env + Send>>,
+    space: Space,
+    replay: MultiReplay,
+    batch: Batch,
+    obs: Vec<Vec<f64>>,
+    p: Progress,
+    last_metrics: BTreeMap<String, DeviceBuffer>,
+    log: RunLog,
+    dir: PathBuf,
+    compiles_at_start: usize,
+    /// Show a progress bar (a TTY and not quiet).
+    pub progress_bar: bool,
+}
+
+/// What a finished (or interrupted) run reports.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Summary {
+    /// Env steps per seed done.
+    pub steps: u64,
+    /// Gradient updates done.
+    pub updates: u64,
+    /// The final evaluation per seed: (seed, mean return, std return).
+    pub final_eval: Vec<(u64, f64, f64)>,
+    /// True when stopped by Ctrl-C before `steps`.
+    pub interrupted: bool,
+    /// XLA compilations (all at start-up).
+    pub compiles: usize,
+    /// Seconds to trace and compile.
+    pub compile_s: f64,
+}
+
+impl Trainer {
+    /// A new run in `dir` (created; it must not hold a run already).
+    pub fn new(cfg: TrainConfig, dir: &Path) -> Result<Trainer> {
+        cfg.validate()?;
+        envs::make(&cfg.env, &envs::Options::default())?;
+        if dir.join("config.toml").exists() {
+            bail!("{} already holds a run (config.toml exists): resume it with --resume {}, or choose another --out", dir.display(), dir.display());
+        }
+        std::fs::create_dir_all(dir.join("checkpoints")).with_context(|| format!("cannot create run directory {}", dir.display()))?;
+        cfg.write_toml(dir)?;
+        let log = RunLog::create(dir)?;
+        Trainer::assemble(cfg, dir, log, None)
+    }
+
+    /// Continue the run in `dir` from its latest checkpoint; `steps` may extend the run.
+    pub fn resume(dir: &Path, steps: Option<u64>) -> Result<Trainer> {
+        let path = dir.join("checkpoints").join("latest.safetensors");
+        let mut ck = Checkpoint::load(&path).with_context(|| format!("cannot resume {}", dir.display()))?;
+        let mut cfg = ck.config()?;
+        if let Some(s) = steps {
+            cfg.steps = s;
+        }
+        cfg.validate()?;
+        let step = ck.step()?;
+        let log = RunLog::resume(dir, step)?;
+        let mut t = Trainer::assemble(cfg, dir, log, Some(&mut ck))?;
+        t.restore(&mut ck)?;
+        Ok(t)
+    }
+
+    fn assemble(cfg: TrainConfig, dir: &Path, log: RunLog, ck: Option<&mut Checkpoint<'_>>) -> Result<Trainer> {
+        let options = envs::Options::default();
+        let envs: Vec<Box<dyn Env + Send>> = cfg.seeds.iter().map(|_| envs::make(&cfg.env, &options)).collect::<Result<_>>()?;
+        let eval_envs: Vec<Box<dyn Env + Send>> = cfg.seeds.iter().map(|_| envs::make(&cfg.env, &options)).collect::<Result<_>>()?;
+        let space = envs[0].action_space().clone();
+        let dims = Dims { seeds: cfg.seeds.len(), obs: envs[0].observation_space().size(), act: space.size(), batch: cfg.batch_size };
+        let client = Client::cpu()?;
+        let agent = make_agent(&cfg, dims);
+        let (programs, state) = build_programs(&client, agent.as_ref(), dims, &cfg.seeds)?;
+        let replay = match ck {
+            Some(ck) => MultiReplay::from_tensors(ck, dims.seeds, cfg.buffer_size, dims.obs, dims.act)?,
+            None => MultiReplay::new(&cfg.seeds, cfg.buffer_size, dims.obs, dims.act),
+        };
+        let batch = Batch::new(dims.seeds, cfg.batch_size, dims.obs, dims.act);
+        let s = dims.seeds;
+        let p = Progress {
+            step: 0,
+            n_updates: 0,
+            evals_done: 0,
+            episode_index: vec![0; s],
+            episode_return: vec![0.0; s],
+            episode_length: vec![0; s],
+            episode_actions: vec![vec![]; s],
+            action_rng: cfg.seeds.iter().map(|&k| Rng::from_stream(k, STREAM_ACTIONS)).collect(),
+        };
+        let mut t = Trainer {
+            cfg,
+            client,
+            dims,
+            programs,
+            state: Some(state),
+            envs,
+            eval_envs,
+            space,
+            replay,
+            batch,
+            obs: vec![],
+            p,
+            last_metrics: BTreeMap::new(),
+            log,
+            dir: dir.to_path_buf(),
+            compiles_at_start: graphs::jit::compile_count(),
+            progress_bar: true,
+        };
+        t.obs = (0..s).map(|k| t.envs[k].reset(episode_seed(t.cfg.seeds[k], KIND_TRAIN, 0))).collect();
+        Ok(t)
+    }
+
+    /// The resolved configuration.
+    pub fn config(&self) -> &TrainConfig {
+        &self.cfg
+    }
+
+    /// Env steps per seed done so far.
+    pub fn step(&self) -> u64 {
+        self.p.step
+    }
+
+    /// The device state (for tests and export).
+    pub fn state(&self) -> &Tree<DeviceBuffer> {
+        self.state.as_ref().expect("state is present between steps")
+    }
+
+    /// The PJRT client.
+    pub fn client(&self) -> &Client {
+        &self.client
+    }
+
+    /// The compiled programs.
+    pub fn programs(&self) -> &Programs {
+        &self.programs
+    }
+
+    // ---- one env step for every seed
+
+    fn select_actions(&mut self) -> Result<Vec<Vec<f32>>> {
+        let s = self.dims.seeds;
+        let warmup = self.p.step < self.cfg.learning_starts;
+        let deterministic_actor = self.cfg.algo.is_deterministic();
+        let mut actions: Vec<Vec<f32>> = if warmup {
+            (0..s).map(|k| (0..self.dims.act).map(|_| self.p.action_rng[k].uniform(-1.0, 1.0) as f32).collect()).collect()
+        } else {
+            let key = keys(&self.cfg.seeds, 0x6163_7400, self.p.step);
+            act(&self.client, &self.programs.act, self.state(), &self.obs, &key)?
+        };
+        // SB3 adds the deterministic actors' exploration noise also to warm-up actions, then clips.
+        if deterministic_actor && self.cfg.action_noise > 0.0 {
+            for (k, a) in actions.iter_mut().enumerate() {
+                for x in a.iter_mut() {
+                    let n = self.p.action_rng[k].standard_normal() * self.cfg.action_noise;
+                    *x = (*x as f64 + n).clamp(-1.0, 1.0) as f32;
+                }
+            }
+        }
+        Ok(actions)
+    }
+
+    fn env_step(&mut self) -> Result<()> {
+        let actions = self.select_actions()?;
+        for k in 0..self.dims.seeds {
+            let st = self.envs[k].step(&unscale(&actions[k], &self.space))?;
+            let obs = to_f32(&self.obs[k]);
+            self.replay.push(k, &obs, &actions[k], st.reward as f32, &to_f32(&st.obs), st.terminated);
+            self.p.episode_return[k] += st.reward;
+            self.p.episode_length[k] += 1;
+            self.p.episode_actions[k].extend_from_slice(&actions[k]);
+            if st.terminated || st.truncated {
+                self.log.log(&MetricsRow {
+                    step: self.p.step + 1,
+                    seed: self.cfg.seeds[k],
+                    episode_return: Some(self.p.episode_return[k]),
+                    episode_length: Some(self.p.episode_length[k]),
+                    ..Default::default()
+                })?;
+                self.p.episode_index[k] += 1;
+                self.p.episode_return[k] = 0.0;
+                self.p.episode_length[k] = 0;
+                self.p.episode_actions[k].clear();
+                self.obs[k] = self.envs[k].reset(episode_seed(self.cfg.seeds[k], KIND_TRAIN, self.p.episode_index[k]));
+            } else {
+                self.obs[k] = st.obs;
+            }
+        }
+        self.p.step += 1;
+        Ok(())
+    }
+
+    /// One compiled gradient step for all seeds.
+    pub fn update(&mut self) -> Result<()> {
+        self.replay.sample(&mut self.batch);
+        let (s, b, o, a) = (self.dims.seeds, self.dims.batch, self.dims.obs, self.dims.act);
+        let bufs = [
+            self.client.buffer(&self.batch.obs, &[s, b, o])?,
+            self.client.buffer(&self.batch.action, &[s, b, a])?,
+            self.client.buffer(&self.batch.reward, &[s, b])?,
+            self.client.buffer(&self.batch.next_obs, &[s, b, o])?,
+            self.client.buffer(&self.batch.terminated, &[s, b])?,
+        ];
+        let refs: Vec<&DeviceBuffer> = bufs.iter().collect();
+        self.p.n_updates += 1;
+        let policy_step = self.p.n_updates % self.programs.update_critic.as_ref().map_or(1, |_| self.cfg.policy_delay as u64) == 0;
+        let (prog, names) = match (&self.programs.update_critic, policy_step) {
+            (Some(p), false) => (p, &self.programs.metric_names.1),
+            _ => (&self.programs.update, &self.programs.metric_names.0),
+        };
+        let state = self.state.take().expect("state present");
+        let (state, metrics) = prog.run(state, &refs)?;
+        self.state = Some(state);
+        for (n, m) in names.iter().zip(metrics) {
+            self.last_metrics.insert(n.clone(), m);
+        }
+        Ok(())
+    }
+
+    fn metric(&self, name: &str) -> Result<Option<Vec<f32>>> {
+        match self.last_metrics.get(name) {
+            Some(b) => Ok(Some(b.to_host::<f32>()?)),
+            None => Ok(None),
+        }
+    }
+
+    fn log_training(&mut self, updates_per_s: f64, steps_per_s: f64) -> Result<()> {
+        let get = |t: &Trainer, n: &str| t.metric(n);
+        let critic = get(self, "critic_loss")?;
+        let actor = get(self, "actor_loss")?;
+        let prot = get(self, "protester_loss")?;
+        let aloss = get(self, "alpha_loss")?;
+        let alpha = get(self, "alpha")?;
+        let tq = get(self, "mean_target_q")?;
+        let v = get(self, "mean_protester_v")?;
+        for k in 0..self.dims.seeds {
+            let at = |m: &Option<Vec<f32>>| m.as_ref().map(|v| v[k] as f64);
+            self.log.log(&MetricsRow {
+                step: self.p.step,
+                seed: self.cfg.seeds[k],
+                critic_loss: at(&critic),
+                actor_loss: at(&actor),
+                protester_loss: at(&prot),
+                alpha_loss: at(&aloss),
+                alpha: at(&alpha),
+                mean_target_q: at(&tq),
+                mean_protester_v: at(&v),
+                updates_per_s: Some(updates_per_s),
+                env_steps_per_s: Some(steps_per_s),
+                ..Default::default()
+            })?;
+        }
+        for (name, m) in [("critic_loss", &critic), ("actor_loss", &actor), ("protester_loss", &prot)] {
+            if let Some(v) = m {
+                if let Some(k) = v.iter().position(|x| !x.is_finite()) {
+                    bail!("{name} of seed {} is {} at step {}: training diverged", self.cfg.seeds[k], v[k], self.p.step);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Evaluate every seed's deterministic policy over `episodes` episodes on its own env.
+    pub fn evaluate(&mut self, episodes: usize) -> Result<Vec<(f64, f64)>> {
+        let s = self.dims.seeds;
+        let mut returns: Vec<Vec<f64>> = vec![vec![]; s];
+        let mut current = vec![0.0; s];
+        let base = self.p.evals_done * episodes as u64;
+        let mut obs: Vec<Vec<f64>> = (0..s).map(|k| self.eval_envs[k].reset(episode_seed(self.cfg.seeds[k], KIND_EVAL, base))).collect();
+        let zero_key = vec![0u32; 2 * s];
+        while returns.iter().any(|r| r.len() < episodes) {
+            let actions = act(&self.client, &self.programs.act_det, self.state(), &obs, &zero_key)?;
+            for k in 0..s {
+                if returns[k].len() >= episodes {
+                    continue;
+                }
+                let st = self.eval_envs[k].step(&unscale(&actions[k], &self.space))?;
+                current[k] += st.reward;
+                if st.terminated || st.truncated {
+                    returns[k].push(current[k]);
+                    current[k] = 0.0;
+                    if returns[k].len() < episodes {
+                        let i = base + returns[k].len() as u64;
+                        obs[k] = self.eval_envs[k].reset(episode_seed(self.cfg.seeds[k], KIND_EVAL, i));
+                    }
+                } else {
+                    obs[k] = st.obs;
+                }
+            }
+        }
+        self.p.evals_done += 1;
+        let mut out = vec![];
+        for k in 0..s {
+            let (m, sd) = mean_std(&returns[k]);
+            self.log.log_eval(&EvalRow { step: self.p.step, seed: self.cfg.seeds[k], mean_return: m, std_return: sd, episodes })?;
+            out.push((m, sd));
+        }
+        Ok(out)
+    }
+
+    /// Train until `cfg.steps` (or Ctrl-C), evaluating and checkpointing on schedule.
+    pub fn run(&mut self) -> Result<Summary> {
+        let total = self.cfg.steps;
+        let bar = if self.progress_bar { indicatif::ProgressBar::new(total) } else { indicatif::ProgressBar::hidden() };
+        bar.set_style(indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps {msg}").expect("valid template"));
+        bar.set_position(self.p.step);
+        let mut last = (Instant::now(), self.p.step, self.p.n_updates);
+        let mut interrupted = false;
+        while self.p.step < total {
+            if INTERRUPTED.load(Ordering::Relaxed) {
+                interrupted = true;
+                break;
+            }
+            self.env_step()?;
+            let t = self.p.step;
+            if t > self.cfg.learning_starts && t % self.cfg.train_freq as u64 == 0 {
+                for _ in 0..self.cfg.gradient_steps {
+                    self.update()?;
+                }
+            }
+            if self.cfg.log_every > 0 && t % self.cfg.log_every == 0 && self.p.n_updates > 0 {
+                let dt = last.0.elapsed().as_secs_f64().max(1e-9);
+                let (ups, sps) = ((self.p.n_updates - last.2) as f64 / dt, (t - last.1) as f64 / dt);
+                self.log_training(ups, sps)?;
+                bar.set_message(format!("| {sps:.0} steps/s {ups:.0} updates/s"));
+                last = (Instant::now(), t, self.p.n_updates);
+            }
+            if self.cfg.eval_every > 0 && t % self.cfg.eval_every == 0 && t < total {
+                let r = self.evaluate(self.cfg.eval_episodes)?;
+                let shown: Vec<String> = r.iter().map(|(m, _)| format!("{m:.1}")).collect();
+                bar.set_message(format!("| eval {}", shown.join(" ")));
+            }
+            if self.cfg.checkpoint_every > 0 && t % self.cfg.checkpoint_every == 0 && t < total {
+                self.save_checkpoint()?;
+            }
+            bar.set_position(t);
+        }
+        bar.finish_and_clear();
+        let final_eval = if interrupted {
+            vec![]
+        } else {
+            let r = self.evaluate(self.cfg.eval_episodes)?;
+            self.cfg.seeds.iter().zip(r).map(|(&s, (m, sd))| (s, m, sd)).collect()
+        };
+        self.save_checkpoint()?;
+        let compiles = graphs::jit::compile_count() - self.compiles_at_start;
+        let summary = Summary { steps: self.p.step, updates: self.p.n_updates, final_eval, interrupted, compiles, compile_s: self.programs.compile_s };
+        let text = serde_json::to_string_pretty(&summary)?;
+        std::fs::write(self.dir.join("summary.json"), text).with_context(|| format!("cannot write {}", self.dir.join("summary.json").display()))?;
+        Ok(summary)
+    }
+
+    // ---- checkpoints
+
+    /// The checkpoint of the current state (device state, replay, host progress).
+    pub fn checkpoint(&self) -> Result<Checkpoint<'_>> {
+        let mut ck = Checkpoint::new(&self.cfg, self.p.step);
+        for (name, buf) in self.state().iter() {
+            let a = buf.aval();
+            ck.insert(format!("state.{name}"), HostTensor::new(a.dtype.into(), a.shape.clone(), buf.to_host_bytes()?)?);
+        }
+        for (name, t) in self.replay.to_tensors() {
+            ck.insert(name, t);
+        }
+        let s = self.dims.seeds;
+        ck.insert("trainer.step", HostTensor::scalar(self.p.step));
+        ck.insert("trainer.n_updates", HostTensor::scalar(self.p.n_updates));
+        ck.insert("trainer.evals_done", HostTensor::scalar(self.p.evals_done));
+        ck.insert("trainer.episode_index", HostTensor::from_slice(vec![s], &self.p.episode_index));
+        ck.insert("trainer.episode_return", HostTensor::from_slice(vec![s], &self.p.episode_return));
+        ck.insert("trainer.episode_length", HostTensor::from_slice(vec![s], &self.p.episode_length));
+        let rng: Vec<u64> = self.p.action_rng.iter().flat_map(|r| r.state()).collect();
+        ck.insert("trainer.action_rng", HostTensor::from_slice(vec![s, 4], &rng));
+        for k in 0..s {
+            let a = &self.p.episode_actions[k];
+            ck.insert(format!("trainer.episode_actions.{k}"), HostTensor::from_slice(vec![a.len() / self.dims.act, self.dims.act], a));
+        }
+        Ok(ck)
+    }
+
+    /// Write `checkpoints/latest.safetensors` atomically.
+    pub fn save_checkpoint(&self) -> Result<PathBuf> {
+        let path = self.dir.join("checkpoints").join("latest.safetensors");
+        self.checkpoint()?.save_atomic(&path)?;
+        Ok(path)
+    }
+
+    fn restore(&mut self, ck: &mut Checkpoint<'_>) -> Result<()> {
+        let expected: BTreeMap<String, (crate::checkpoint::DType, Vec<usize>)> =
+            self.programs.state_avals.iter().map(|(n, a)| (format!("state.{n}"), (a.dtype.into(), a.shape.clone()))).collect();
+        ck.check_compatible(self.cfg.algo, &self.cfg.env, &expected)?;
+        let mut state = Tree::new();
+        for (name, a) in self.programs.state_avals.iter() {
+            let t = ck.take(&format!("state.{name}"))?;
+            state.insert(name, self.client.buffer_from_bytes(a, &t.bytes)?);
+        }
+        self.state = Some(state);
+        let s = self.dims.seeds;
+        self.p.step = ck.take("trainer.step")?.to_scalar()?;
+        self.p.n_updates = ck.take("trainer.n_updates")?.to_scalar()?;
+        self.p.evals_done = ck.take("trainer.evals_done")?.to_scalar()?;
+        self.p.episode_index = ck.take("trainer.episode_index")?.to_vec()?;
+        self.p.episode_return = ck.take("trainer.episode_return")?.to_vec()?;
+        self.p.episode_length = ck.take("trainer.episode_length")?.to_vec()?;
+        let rng: Vec<u64> = ck.take("trainer.action_rng")?.to_vec()?;
+        anyhow::ensure!(self.p.episode_index.len() == s && rng.len() == 4 * s, "checkpoint trainer state is for another number of seeds");
+        self.p.action_rng = rng.chunks(4).map(|c| Rng::from_state([c[0], c[1], c[2], c[3]])).collect::<Result<_>>()?;
+        for k in 0..s {
+            let actions: Vec<f32> = ck.take(&format!("trainer.episode_actions.{k}"))?.to_vec()?;
+            // Rebuild the env mid-episode: its seeded reset, then the episode's actions.
+            let seed = self.cfg.seeds[k];
+            let mut obs = self.envs[k].reset(episode_seed(seed, KIND_TRAIN, self.p.episode_index[k]));
+            for a in actions.chunks(self.dims.act) {
+                obs = self.envs[k].step(&unscale(a, &self.space))?.obs;
+            }
+            if !actions.is_empty() {
+                let buf = self.replay.buffer(k);
+                let last = (buf.pos() + buf.capacity() - 1) % buf.capacity();
+                let o = self.dims.obs;
+                let tensors = buf.to_tensors("r");
+                let next_obs: Vec<f32> = tensors.iter().find(|(n, _)| n == "r.next_obs").expect("replay has next_obs").1.to_vec()?;
+                let stored = &next_obs[last * o..(last + 1) * o];
+                if to_f32(&obs) != stored {
+                    bail!("seed {seed}: replaying the current episode does not reproduce the stored observation (the env or its version differs from the run's)");
+                }
+            }
+            self.obs[k] = obs;
+            self.p.episode_actions[k] = actions;
+        }
+        Ok(())
+    }
+}
