@@ -222,6 +222,15 @@ impl Trainer {
         let path = dir.join("checkpoints").join("latest.safetensors");
         let mut ck = Checkpoint::load(&path).with_context(|| format!("cannot resume {}", dir.display()))?;
         let mut cfg = ck.config()?;
+        let run_cfg_path = dir.join("config.toml");
+        let text = std::fs::read_to_string(&run_cfg_path).with_context(|| format!("cannot resume {}: no {}", dir.display(), run_cfg_path.display()))?;
+        let run_cfg = TrainConfig::from_toml_str(&text).with_context(|| format!("{}", run_cfg_path.display()))?;
+        if (run_cfg.algo, &run_cfg.env, &run_cfg.seeds) != (cfg.algo, &cfg.env, &cfg.seeds) {
+            bail!(
+                "{} is a checkpoint of {} on {} with seeds {:?}, but {} describes {} on {} with seeds {:?}",
+                path.display(), cfg.algo, cfg.env, cfg.seeds, run_cfg_path.display(), run_cfg.algo, run_cfg.env, run_cfg.seeds
+            );
+        }
         if let Some(s) = steps {
             cfg.steps = s;
         }
@@ -468,16 +477,24 @@ impl Trainer {
         Ok(out)
     }
 
-    /// Train until `cfg.steps` (or Ctrl-C), evaluating and checkpointing on schedule.
+    /// Train until `cfg.steps` (or Ctrl-C), evaluating and checkpointing on schedule, then
+    /// evaluate a last time and checkpoint.
     pub fn run(&mut self) -> Result<Summary> {
+        self.run_until(self.cfg.steps)
+    }
+
+    /// Train until env step `stop` per seed. Stopping before `cfg.steps` behaves as Ctrl-C:
+    /// a checkpoint, no final evaluation, so a resumed run continues as if never stopped.
+    pub fn run_until(&mut self, stop: u64) -> Result<Summary> {
         let total = self.cfg.steps;
+        let stop = stop.min(total);
         let bar = if self.progress_bar { indicatif::ProgressBar::new(total) } else { indicatif::ProgressBar::hidden() };
         bar.set_style(indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps {msg}").expect("valid template"));
         bar.set_position(self.p.step);
         let mut last = (Instant::now(), self.p.step, self.p.n_updates);
         let mut interrupted = false;
         while self.p.step < total {
-            if INTERRUPTED.load(Ordering::Relaxed) {
+            if INTERRUPTED.load(Ordering::Relaxed) || self.p.step >= stop {
                 interrupted = true;
                 break;
             }

@@ -1,5 +1,5 @@
 //! Compile and run: trace a function once per input signature, lower it, compile it with the
-//! PJRT client, and cache the executable by signature. Compiles are counted process-wide so the
+//! PJRT client, and cache the executable by signature. Compiles are counted per thread so the
 //! training loop can log (and tests can assert) that nothing compiles after start-up.
 
 use crate::aval::Aval;
@@ -7,14 +7,18 @@ use crate::graph::{Graph, Tensor};
 use crate::lower::lower_module;
 use crate::pjrt::{Arg, Client, DeviceBuffer, Executable};
 use std::collections::HashMap;
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::cell::Cell;
 use std::sync::Arc;
 
-static COMPILES: AtomicUsize = AtomicUsize::new(0);
+thread_local! {
+    // Per thread, so that a trainer counts its own compiles while other threads (tests,
+    // other trainers) compile theirs.
+    static COMPILES: Cell<usize> = const { Cell::new(0) };
+}
 
-/// Number of XLA compilations this process has done through `compile`.
+/// Number of XLA compilations the calling thread has done through `compile`.
 pub fn compile_count() -> usize {
-    COMPILES.load(Ordering::Relaxed)
+    COMPILES.with(|c| c.get())
 }
 
 /// Lower `outputs` of `graph` and compile them. `aliases` pairs (input, output) for donation.
@@ -24,7 +28,7 @@ pub fn compile(client: &Client, graph: &Graph, outputs: &[Tensor], aliases: &[(u
     let outs: Vec<Aval> = outputs.iter().map(|t| t.aval().clone()).collect();
     let donated: Vec<usize> = aliases.iter().map(|(i, _)| *i).collect();
     let exe = client.compile(&mlir, &inputs, &outs, &donated)?;
-    COMPILES.fetch_add(1, Ordering::Relaxed);
+    COMPILES.with(|c| c.set(c.get() + 1));
     Ok(exe)
 }
 

@@ -1,0 +1,163 @@
+//! The training loop end to end: every algorithm on Hopper-v4 (finite losses, checkpoint,
+//! resume, export), bitwise determinism, resume equals uninterrupted, and seed k of a
+//! multi-seed run against the single-seed run of seed k. Small networks keep it fast; the
+//! algorithms' math is checked in `agents_math.rs`, their learning in `learning.rs`.
+
+use moderate::config::{default_config, Algo, TrainConfig};
+use moderate::export::{forward, load_actor};
+use moderate::train::{act, Trainer};
+use std::path::Path;
+
+fn small(algo: Algo, env: &str, steps: u64) -> TrainConfig {
+    let mut c = default_config(algo, env);
+    c.steps = steps;
+    c.learning_starts = 300;
+    c.batch_size = 32;
+    c.buffer_size = 5000;
+    c.actor_hidden = vec![32, 32];
+    c.critic_hidden = vec![32, 32];
+    c.eval_every = 0;
+    c.eval_episodes = 1;
+    c.log_every = 100;
+    c.checkpoint_every = 0;
+    c
+}
+
+/// The metrics files without the wall-clock columns (the only ones allowed to differ).
+fn deterministic_metrics(dir: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
+    text.lines()
+        .map(|l| {
+            let cells: Vec<&str> = l.split(',').collect();
+            cells[..cells.len() - 2].join(",")
+        })
+        .collect()
+}
+
+fn state_bytes(t: &Trainer) -> Vec<(String, Vec<u8>)> {
+    t.state().iter().map(|(n, b)| (n.to_string(), b.to_host_bytes().unwrap())).collect()
+}
+
+#[test]
+fn every_algorithm_trains_on_hopper_and_its_checkpoint_and_export_round_trip() {
+    for algo in Algo::ALL {
+        let dir = tempfile::tempdir().unwrap();
+        let mut t = Trainer::new(small(algo, "Hopper-v4", 1000), dir.path()).unwrap();
+        t.progress_bar = false;
+        let summary = t.run().unwrap_or_else(|e| panic!("{algo}: {e:#}"));
+        assert_eq!(summary.steps, 1000);
+        assert_eq!(summary.updates, 700, "{algo}: one update per step after learning_starts");
+        assert_eq!(summary.compiles, 0, "{algo}: nothing compiles inside the loop");
+        // Every logged loss is finite, and the algorithm-specific ones are present.
+        let text = std::fs::read_to_string(dir.path().join("metrics.csv")).unwrap();
+        let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+        let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+        let rows: Vec<Vec<&str>> = text.lines().skip(1).map(|l| l.split(',').collect()).filter(|r: &Vec<&str>| !r[col("losses/critic_loss")].is_empty()).collect();
+        assert!(!rows.is_empty(), "{algo}: no training rows");
+        let mut names = vec!["losses/critic_loss", "losses/actor_loss", "mean_target_q"];
+        if algo.is_moderate() {
+            names.extend(["losses/protester_loss", "mean_protester_v"]);
+        }
+        if algo.uses_entropy() {
+            names.extend(["losses/alpha_loss", "alpha"]);
+        }
+        for r in &rows {
+            for n in &names {
+                let v: f64 = r[col(n)].parse().unwrap_or_else(|_| panic!("{algo}: {n} missing in a row"));
+                assert!(v.is_finite(), "{algo}: {n} = {v}");
+            }
+        }
+        // Resume loads the same state bitwise.
+        let before = state_bytes(&t);
+        drop(t);
+        let t2 = Trainer::resume(dir.path(), None).unwrap();
+        assert_eq!(state_bytes(&t2), before, "{algo}: resumed state differs");
+        // The exported forward pass in plain Rust equals the compiled deterministic actor.
+        let ck = dir.path().join("checkpoints/latest.safetensors");
+        let actor = load_actor(&ck, None).unwrap();
+        let out = dir.path().join("actor.safetensors");
+        moderate::export::export(&actor, &out).unwrap();
+        let reloaded = moderate::checkpoint::Checkpoint::load(&out).unwrap();
+        assert_eq!(reloaded.tensors.len(), actor.tensors.len());
+        let obs: Vec<Vec<f64>> = vec![(0..11).map(|i| (i as f64 * 0.3).sin()).collect()];
+        let compiled = act(t2.client(), &t2.programs().act_det, t2.state(), &obs, &[0, 0]).unwrap();
+        let plain = forward(&actor, &obs[0]);
+        for (a, b) in compiled[0].iter().zip(&plain) {
+            assert!((a - b).abs() < 1e-5, "{algo}: compiled {a} vs exported forward {b}");
+        }
+    }
+}
+
+#[test]
+fn same_seed_twice_gives_identical_runs_and_resume_equals_uninterrupted() {
+    for algo in [Algo::Td3, Algo::Mac] {
+        let cfg = small(algo, "Hopper-v4", 900);
+        let a = tempfile::tempdir().unwrap();
+        let b = tempfile::tempdir().unwrap();
+        let c = tempfile::tempdir().unwrap();
+        let mut ta = Trainer::new(cfg.clone(), a.path()).unwrap();
+        ta.run().unwrap();
+        let mut tb = Trainer::new(cfg.clone(), b.path()).unwrap();
+        tb.run().unwrap();
+        assert_eq!(state_bytes(&ta), state_bytes(&tb), "{algo}: same seed, different parameters");
+        assert_eq!(deterministic_metrics(a.path()), deterministic_metrics(b.path()), "{algo}: same seed, different metrics");
+
+        // Interrupted mid-episode at step 555, resumed in a fresh process state.
+        let mut tc = Trainer::new(cfg.clone(), c.path()).unwrap();
+        let s = tc.run_until(555).unwrap();
+        assert!(s.interrupted);
+        drop(tc);
+        let mut tc = Trainer::resume(c.path(), None).unwrap();
+        assert_eq!(tc.step(), 555);
+        tc.run().unwrap();
+        assert_eq!(state_bytes(&tc), state_bytes(&ta), "{algo}: resumed run's parameters differ");
+        assert_eq!(deterministic_metrics(c.path()), deterministic_metrics(a.path()), "{algo}: resumed run's metrics differ");
+        assert_eq!(
+            std::fs::read_to_string(c.path().join("evaluations.csv")).unwrap(),
+            std::fs::read_to_string(a.path().join("evaluations.csv")).unwrap()
+        );
+    }
+}
+
+#[test]
+fn seed_k_of_a_multi_seed_run_follows_the_single_seed_run() {
+    for algo in [Algo::Sac, Algo::MpgSd] {
+        let mut multi = small(algo, "Hopper-v4", 400);
+        multi.seeds = vec![3, 7];
+        let mut single = multi.clone();
+        single.seeds = vec![7];
+        let (dm, ds) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        let mut tm = Trainer::new(multi, dm.path()).unwrap();
+        tm.run().unwrap();
+        let mut ts = Trainer::new(single, ds.path()).unwrap();
+        ts.run().unwrap();
+        // Episode rows (returns, lengths) of seed 7 are identical: same env stream, same actions
+        // up to float reassociation in the batched matmuls.
+        let rows = |dir: &Path| -> Vec<String> {
+            std::fs::read_to_string(dir.join("metrics.csv")).unwrap().lines().filter(|l| l.split(',').nth(1) == Some("7") && l.split(',').nth(3).is_some_and(|c| !c.is_empty())).map(|l| l.split(',').take(4).collect::<Vec<_>>().join(",")).collect()
+        };
+        let (rm, rs) = (rows(dm.path()), rows(ds.path()));
+        assert!(!rs.is_empty());
+        let close = |a: &str, b: &str| {
+            let (x, y): (Vec<&str>, Vec<&str>) = (a.split(',').collect(), b.split(',').collect());
+            x[0] == y[0] && x[3] == y[3] && (x[2].parse::<f64>().unwrap() - y[2].parse::<f64>().unwrap()).abs() < 1e-3 * y[2].parse::<f64>().unwrap().abs().max(1.0)
+        };
+        assert_eq!(rm.len(), rs.len(), "{algo}: episode count of seed 7");
+        for (a, b) in rm.iter().zip(&rs) {
+            assert!(close(a, b), "{algo}: {a} vs {b}");
+        }
+        // Parameters of seed 7 (row 1 of the multi-seed state) after 100 updates.
+        for (name, bm) in tm.state().iter() {
+            let bs = ts.state().get(name).unwrap();
+            if bm.aval().dtype != graphs::DType::F32 || bm.aval().rank() == 0 {
+                continue;
+            }
+            let vm = bm.to_host::<f32>().unwrap();
+            let vs = bs.to_host::<f32>().unwrap();
+            let per = vs.len();
+            for (i, (x, y)) in vm[per..2 * per].iter().zip(&vs).enumerate() {
+                assert!((x - y).abs() <= 1e-4 * y.abs().max(1e-2), "{algo}: {name}[{i}]: multi-seed {x} vs single-seed {y}");
+            }
+        }
+    }
+}
