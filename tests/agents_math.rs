@@ -1,0 +1,740 @@
+//! The agents' math, compiled and run on the CPU PJRT plugin, against hand computation in plain
+//! Rust f64 on tiny batches (S = 1 or 2 seeds, B = 4, Pendulum's sizes obs 3, act 1, hidden [8]):
+//! - `moderate::expectile_loss` (both branches, expectile 0.01 and 0.3, per seed);
+//! - the moderate target inside real updates: MPG (deterministic target action), MAC (sampled
+//!   target action, its noise reproduced from the state's key) and MQC (per kept atom), with the
+//!   protester's expectile loss; SAC(min-Q) and TQC targets for the baselines;
+//! - `tqc::truncated_atoms` and `tqc::quantile_huber_loss`;
+//! - `common::squashed_sample` (tanh-squashed Gaussian log-prob with the 1e-6 correction),
+//!   `common::gaussian_actor`'s log-std clamp, SAC's temperature loss and its first Adam step;
+//! - Polyak averaging of every target leaf after a TD3 / DDPG actor step;
+//! - TD3's delay: the critic-only variant leaves the actor and every target untouched.
+//!
+//! The expected values never call the agents' graph code: networks are re-run on the host from
+//! the parameters read back from the initial state. Only the Gaussian noise eps is taken from
+//! the graph (`random::normal` on the key the update splits from its state), since the noise
+//! stream is not what is tested here.
+
+use graphs::pjrt::{Client, DeviceBuffer};
+use graphs::random::{self, key_words, threefry2x32_host};
+use graphs::{Aval, DType, Graph, Tensor, Tree};
+use moderate::agents::common::{gaussian_actor, split_keys, squashed_sample};
+use moderate::agents::moderate::{expectile_loss, moderate_mix};
+use moderate::agents::tqc::{quantile_huber_loss, truncated_atoms};
+use moderate::agents::{sac::Sac, td3::Td3, tqc::Tqc, Agent, Batch, Dims};
+use moderate::config::{default_config, Algo, TrainConfig};
+
+// ---------------------------------------------------------------------------------------------
+// Harness: host arrays, compile + run a traced graph, init + update an agent
+// ---------------------------------------------------------------------------------------------
+
+/// A host tensor, values held as f64 (exact for f32 and u32).
+#[derive(Clone, Debug, PartialEq)]
+struct Host {
+    dtype: DType,
+    shape: Vec<usize>,
+    data: Vec<f64>,
+}
+
+impl Host {
+    fn f32(shape: &[usize], data: Vec<f64>) -> Host {
+        assert_eq!(shape.iter().product::<usize>(), data.len());
+        Host { dtype: DType::F32, shape: shape.to_vec(), data }
+    }
+    fn aval(&self) -> Aval {
+        Aval::new(self.dtype, &self.shape)
+    }
+    fn to_device(&self, c: &Client) -> DeviceBuffer {
+        let d = &self.data;
+        match self.dtype {
+            DType::F32 => c.buffer(&d.iter().map(|&x| x as f32).collect::<Vec<_>>(), &self.shape),
+            DType::U32 => c.buffer(&d.iter().map(|&x| x as u32).collect::<Vec<_>>(), &self.shape),
+            other => panic!("test harness: dtype {other} not used"),
+        }
+        .unwrap()
+    }
+    fn from_device(b: &DeviceBuffer) -> Host {
+        let a = b.aval().clone();
+        let data = match a.dtype {
+            DType::F32 => b.to_host::<f32>().unwrap().into_iter().map(f64::from).collect(),
+            DType::U32 => b.to_host::<u32>().unwrap().into_iter().map(f64::from).collect(),
+            other => panic!("test harness: dtype {other} not used"),
+        };
+        Host { dtype: a.dtype, shape: a.shape, data }
+    }
+    /// The scalar (or `[S]` entry) at seed `s`.
+    fn at(&self, s: usize) -> f64 {
+        self.data[s]
+    }
+}
+
+fn client() -> Client {
+    Client::cpu().expect("the CPU PJRT plugin loads (run scripts/setup)")
+}
+
+/// Trace `f` over inputs shaped like `inputs`, compile, run, return the outputs.
+fn run(c: &Client, inputs: &[Host], f: impl FnOnce(&Graph, &[Tensor]) -> Vec<Tensor>) -> Vec<Host> {
+    let g = Graph::new();
+    let ins: Vec<Tensor> = inputs.iter().map(|h| g.input_aval(&h.aval())).collect();
+    let outs = f(&g, &ins);
+    g.finish().expect("the traced graph is well formed");
+    let exe = graphs::jit::compile(c, &g, &outs, &[]).expect("compiles");
+    let bufs: Vec<DeviceBuffer> = inputs.iter().map(|h| h.to_device(c)).collect();
+    let refs: Vec<&DeviceBuffer> = bufs.iter().collect();
+    exe.execute_borrowed(&refs).expect("runs").iter().map(Host::from_device).collect()
+}
+
+/// An init key `[S, 2]` (any fixed words per seed).
+fn key_host(seeds: &[u64]) -> Host {
+    let words: Vec<f64> = seeds.iter().flat_map(|&s| threefry2x32_host(key_words(s), [7, 0x696e])).map(f64::from).collect();
+    Host { dtype: DType::U32, shape: vec![seeds.len(), 2], data: words }
+}
+
+/// The agent's initial state, read back to the host.
+fn init_state(c: &Client, agent: &dyn Agent, seeds: &[u64]) -> Tree<Host> {
+    let key = key_host(seeds);
+    let g = Graph::new();
+    let k = g.input_aval(&key.aval());
+    let (names, outs) = agent.init(&g, &k).flatten();
+    g.finish().expect("init traces");
+    let exe = graphs::jit::compile(c, &g, &outs, &[]).expect("init compiles");
+    let kb = key.to_device(c);
+    let res = exe.execute_borrowed(&[&kb]).expect("init runs");
+    Tree::unflatten(names, res.iter().map(Host::from_device).collect()).unwrap()
+}
+
+/// A batch on the host: obs `[S, B, obs]`, action `[S, B, act]`, reward `[S, B]`,
+/// next_obs `[S, B, obs]`, terminated `[S, B]`.
+struct HostBatch {
+    obs: Host,
+    action: Host,
+    reward: Host,
+    next_obs: Host,
+    terminated: Host,
+}
+
+/// A small deterministic generator (xorshift) for test inputs.
+struct Rng(u64);
+impl Rng {
+    fn next_f64(&mut self) -> f64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        (self.0 >> 11) as f64 / (1u64 << 53) as f64
+    }
+    fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * self.next_f64()
+    }
+    fn vec(&mut self, n: usize, lo: f64, hi: f64) -> Vec<f64> {
+        (0..n).map(|_| self.uniform(lo, hi)).collect()
+    }
+}
+
+/// A hand-made batch; one transition per seed terminates (index 1), the rest bootstrap.
+fn make_batch(d: Dims, seed: u64) -> HostBatch {
+    let mut r = Rng(0x9E37_79B9_7F4A_7C15 ^ seed);
+    let (s, b) = (d.seeds, d.batch);
+    let term: Vec<f64> = (0..s * b).map(|i| if i % b == 1 { 1.0 } else { 0.0 }).collect();
+    HostBatch {
+        obs: Host::f32(&[s, b, d.obs], r.vec(s * b * d.obs, -1.0, 1.0)),
+        action: Host::f32(&[s, b, d.act], r.vec(s * b * d.act, -1.0, 1.0)),
+        reward: Host::f32(&[s, b], r.vec(s * b, -2.0, 2.0)),
+        next_obs: Host::f32(&[s, b, d.obs], r.vec(s * b * d.obs, -1.0, 1.0)),
+        terminated: Host::f32(&[s, b], term),
+    }
+}
+
+/// Trace `agent.update` over this state and batch (nothing donated), run it once: the next
+/// state and the metrics, on the host.
+fn run_update(c: &Client, agent: &dyn Agent, state: &Tree<Host>, b: &HostBatch, policy_step: bool) -> (Tree<Host>, Tree<Host>) {
+    let g = Graph::new();
+    let st = state.map(|_, h| g.input_aval(&h.aval()));
+    let hb = [&b.obs, &b.action, &b.reward, &b.next_obs, &b.terminated];
+    let bt: Vec<Tensor> = hb.iter().map(|h| g.input_aval(&h.aval())).collect();
+    let batch = Batch { obs: bt[0].clone(), action: bt[1].clone(), reward: bt[2].clone(), next_obs: bt[3].clone(), terminated: bt[4].clone() };
+    let (next, metrics) = agent.update(&g, &st, &batch, policy_step);
+    g.finish().expect("update traces");
+    let (sn, mut outs) = next.flatten();
+    let (mn, mo) = metrics.flatten();
+    let n_state = outs.len();
+    outs.extend(mo);
+    let exe = graphs::jit::compile(c, &g, &outs, &[]).expect("update compiles");
+    let mut bufs: Vec<DeviceBuffer> = state.values().map(|h| h.to_device(c)).collect();
+    bufs.extend(hb.iter().map(|h| h.to_device(c)));
+    let refs: Vec<&DeviceBuffer> = bufs.iter().collect();
+    let mut res: Vec<Host> = exe.execute_borrowed(&refs).expect("update runs").iter().map(Host::from_device).collect();
+    let m = res.split_off(n_state);
+    (Tree::unflatten(sn, res).unwrap(), Tree::unflatten(mn, m).unwrap())
+}
+
+/// Standard normal noise `[S, B, act]` exactly as an update draws it: key i of the 3-way
+/// split of the state's `rng` (SAC / TQC: 1 at s, 2 at s').
+fn update_noise(c: &Client, state: &Tree<Host>, d: Dims, i: usize) -> Host {
+    let key = state.get("rng").unwrap().clone();
+    run(c, &[key], |_, k| vec![random::normal(&split_keys(&k[0], 3)[i], &[d.batch, d.act], DType::F32)]).remove(0)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Host reference networks (f64), parameters `w` [S, in, out] row-major, `b` [S, out]
+// ---------------------------------------------------------------------------------------------
+
+/// y_j = sum_i x_i w[s, i, j] + b[s, j].
+fn dense_host(p: &Tree<Host>, prefix: &str, s: usize, x: &[f64]) -> Vec<f64> {
+    let w = p.get(&format!("{prefix}.w")).unwrap_or_else(|| panic!("no {prefix}.w"));
+    let b = p.get(&format!("{prefix}.b")).unwrap();
+    let (n_in, n_out) = (w.shape[1], w.shape[2]);
+    assert_eq!(x.len(), n_in, "{prefix}: input size");
+    (0..n_out).map(|j| b.data[s * n_out + j] + (0..n_in).map(|i| x[i] * w.data[(s * n_in + i) * n_out + j]).sum::<f64>()).collect()
+}
+
+/// SB3 MLP: ReLU after every layer but the last (`{prefix}.l{i}`).
+fn mlp_host(p: &Tree<Host>, prefix: &str, s: usize, x: &[f64]) -> Vec<f64> {
+    let depth = (0..).take_while(|i| p.get(&format!("{prefix}.l{i}.w")).is_some()).count();
+    assert!(depth > 0, "no MLP under {prefix}");
+    let mut h = x.to_vec();
+    for i in 0..depth {
+        h = dense_host(p, &format!("{prefix}.l{i}"), s, &h);
+        if i + 1 < depth {
+            h.iter_mut().for_each(|v| *v = v.max(0.0));
+        }
+    }
+    h
+}
+
+/// Row `i` of seed `s` of a `[S, B, F]` host tensor.
+fn row(h: &Host, s: usize, i: usize) -> Vec<f64> {
+    let (b, f) = (h.shape[1], h.shape[2]);
+    h.data[(s * b + i) * f..(s * b + i + 1) * f].to_vec()
+}
+
+/// Element `i` of seed `s` of a `[S, B]` host tensor.
+fn el(h: &Host, s: usize, i: usize) -> f64 {
+    h.data[s * h.shape[1] + i]
+}
+
+/// Q(s, a) of the critic under `prefix`: MLP on concat(s, a), all outputs (1 or M atoms).
+fn critic_host(p: &Tree<Host>, prefix: &str, s: usize, obs: &[f64], act: &[f64]) -> Vec<f64> {
+    let x: Vec<f64> = obs.iter().chain(act).copied().collect();
+    mlp_host(p, prefix, s, &x)
+}
+
+/// SB3's deterministic actor: tanh(MLP(s)).
+fn det_actor_host(p: &Tree<Host>, prefix: &str, s: usize, obs: &[f64]) -> Vec<f64> {
+    mlp_host(p, prefix, s, obs).iter().map(|v| v.tanh()).collect()
+}
+
+/// SB3's SAC actor: trunk with ReLU after every layer, linear mu and log-std heads, log-std
+/// clamped to [-20, 2].
+fn gauss_actor_host(p: &Tree<Host>, s: usize, obs: &[f64]) -> (Vec<f64>, Vec<f64>) {
+    let h: Vec<f64> = mlp_host(p, "actor.trunk", s, obs).iter().map(|v| v.max(0.0)).collect();
+    let mu = dense_host(p, "actor.mu", s, &h);
+    let ls = dense_host(p, "actor.log_std", s, &h).iter().map(|v| v.clamp(-20.0, 2.0)).collect();
+    (mu, ls)
+}
+
+/// Closed form of the tanh-squashed diagonal Gaussian at u = mu + exp(log_std) eps:
+/// a = tanh(u), log pi(a) = sum_j [ -0.5 ((u_j - mu_j) / sigma_j)^2 - log sigma_j - 0.5 log(2 pi) ]
+///                          - sum_j log(1 - tanh(u_j)^2 + 1e-6).
+fn squashed_host(mu: &[f64], log_std: &[f64], eps: &[f64]) -> (Vec<f64>, f64) {
+    let mut a = vec![];
+    let mut logp = 0.0;
+    for j in 0..mu.len() {
+        let sigma = log_std[j].exp();
+        let u = mu[j] + sigma * eps[j];
+        let z = (u - mu[j]) / sigma;
+        logp += -0.5 * z * z - sigma.ln() - 0.5 * (2.0 * std::f64::consts::PI).ln();
+        logp -= (1.0 - u.tanh().powi(2) + 1e-6).ln();
+        a.push(u.tanh());
+    }
+    (a, logp)
+}
+
+/// Host expectile loss: mean over i of w_i (y_i - x_i)^2, w = tau if y >= x else 1 - tau.
+fn expectile_host(y: &[f64], x: &[f64], tau: f64) -> f64 {
+    y.iter().zip(x).map(|(y, x)| if y >= x { tau } else { 1.0 - tau } * (y - x).powi(2)).sum::<f64>() / y.len() as f64
+}
+
+/// Host quantile Huber loss (kappa 1) of current atoms `cur[n][m]` against targets `tgt[k]`
+/// for one transition: sum over n, m, k of |tau_m - 1{delta < 0}| huber(delta), delta =
+/// tgt_k - cur_nm, tau_m = (m + 0.5) / M, huber = 0.5 delta^2 if |delta| <= 1 else |delta| - 0.5.
+/// (The caller divides by the count for the mean.)
+fn qhuber_sum_host(cur: &[Vec<f64>], tgt: &[f64]) -> f64 {
+    let mut total = 0.0;
+    for atoms in cur {
+        let m_count = atoms.len() as f64;
+        for (m, &z) in atoms.iter().enumerate() {
+            let tau = (m as f64 + 0.5) / m_count;
+            for &t in tgt {
+                let d = t - z;
+                let h = if d.abs() > 1.0 { d.abs() - 0.5 } else { 0.5 * d * d };
+                total += (tau - if d < 0.0 { 1.0 } else { 0.0 }).abs() * h;
+            }
+        }
+    }
+    total
+}
+
+/// |got - want| <= atol + rtol |want|, with a message.
+fn close(what: &str, got: f64, want: f64, rtol: f64, atol: f64) {
+    assert!((got - want).abs() <= atol + rtol * want.abs(), "{what}: got {got}, want {want} (diff {:e})", got - want);
+}
+
+/// f32 tolerance for values computed through a few small layers.
+fn close32(what: &str, got: f64, want: f64) {
+    close(what, got, want, 1e-5, 1e-6);
+}
+
+fn metric<'a>(m: &'a Tree<Host>, name: &str) -> &'a Host {
+    m.get(name).unwrap_or_else(|| panic!("metric {name} missing (have: {:?})", m.names().collect::<Vec<_>>()))
+}
+
+/// The tiny config of `algo` on Pendulum (obs 3, act 1): hidden [8], seeds as given.
+fn tiny_config(algo: Algo, seeds: &[u64]) -> (TrainConfig, Dims) {
+    let mut cfg = default_config(algo, "Pendulum-v1");
+    cfg.actor_hidden = vec![8];
+    cfg.critic_hidden = vec![8];
+    cfg.seeds = seeds.to_vec();
+    cfg.batch_size = 4;
+    (cfg, Dims { seeds: seeds.len(), obs: 3, act: 1, batch: 4 })
+}
+
+// ---------------------------------------------------------------------------------------------
+// 1. expectile loss
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn expectile_loss_both_branches_per_seed() {
+    let c = client();
+    // Seed 0: y >= x at i = 0, 2 (incl. the tie y == x, weight tau, value 0); y < x at i = 1, 3.
+    // Seed 1: all y >= x but one.
+    let y = vec![1.5, -0.5, 0.25, 2.0, 0.5, 1.0, -1.0, 3.0];
+    let x = vec![0.5, 1.0, 0.25, 2.75, -0.5, 0.0, -2.0, 4.0];
+    for tau in [0.01, 0.3] {
+        let out = run(&c, &[Host::f32(&[2, 4], y.clone()), Host::f32(&[2, 4], x.clone())], |_, i| vec![expectile_loss(&i[0], &i[1], tau)]);
+        assert_eq!(out[0].shape, vec![2]);
+        for s in 0..2 {
+            // l_tau(y, x) = tau (y - x)^2 if y >= x, else (1 - tau) (y - x)^2, batch mean.
+            let want = expectile_host(&y[s * 4..s * 4 + 4], &x[s * 4..s * 4 + 4], tau);
+            close32(&format!("expectile {tau} seed {s}"), out[0].at(s), want);
+        }
+    }
+    // Seed 0 at tau 0.01 written out: (0.01 * 1 + 0.99 * 2.25 + 0 + 0.99 * 0.5625) / 4.
+    let out = run(&c, &[Host::f32(&[2, 4], y.clone()), Host::f32(&[2, 4], x.clone())], |_, i| vec![expectile_loss(&i[0], &i[1], 0.01)]);
+    close32("expectile written out", out[0].at(0), (0.01 + 0.99 * 2.25 + 0.99 * 0.5625) / 4.0);
+}
+
+#[test]
+fn moderate_mix_is_convex_combination() {
+    let c = client();
+    let q = vec![1.0, -2.0, 3.5, 0.25];
+    let v = vec![0.5, 1.0, -1.5, 0.25];
+    for omega in [0.0, 0.13, 0.2, 1.0] {
+        let out = run(&c, &[Host::f32(&[1, 4], q.clone()), Host::f32(&[1, 4], v.clone())], |_, i| vec![moderate_mix(&i[0], &i[1], omega)]);
+        for j in 0..4 {
+            // (1 - omega) q + omega v
+            close32(&format!("mix omega {omega} [{j}]"), out[0].data[j], (1.0 - omega) * q[j] + omega * v[j]);
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// 2. the moderate target inside real updates
+// ---------------------------------------------------------------------------------------------
+
+/// MPG (DDPG preset: 1 critic, no smoothing):
+/// y = r + gamma (1 - d) [(1 - omega) Q_targ(s', pi_targ(s')) + omega V_psi(s')], checked via
+/// `mean_target_q` (batch mean of y) and `critic_loss` = mean (Q(s, a) - y)^2; the protester's
+/// expectile loss of V_psi(s) against Q(s, a) (critic before its update) via `protester_loss`.
+#[test]
+fn mpg_moderate_target_in_update() {
+    let c = client();
+    let seeds = [0, 1];
+    let (cfg, d) = tiny_config(Algo::Mpg, &seeds);
+    assert_eq!((cfg.n_critics, cfg.omega, cfg.target_policy_noise, cfg.expectile), (1, 0.2, 0.0, 0.01));
+    let agent = Td3::new(&cfg, d);
+    let state = init_state(&c, &agent, &seeds);
+    let b = make_batch(d, 11);
+    let (_, m) = run_update(&c, &agent, &state, &b, true);
+    for s in 0..d.seeds {
+        let (mut y_sum, mut mse, mut q_sa, mut v_s, mut v_sum) = (0.0, 0.0, vec![], vec![], 0.0);
+        for i in 0..d.batch {
+            let s2 = row(&b.next_obs, s, i);
+            let a2 = det_actor_host(&state, "actor_target", s, &s2);
+            let q_t = critic_host(&state, "critic_target.q0", s, &s2, &a2)[0];
+            let v_next = mlp_host(&state, "protester", s, &s2)[0];
+            let y = el(&b.reward, s, i) + cfg.gamma * (1.0 - el(&b.terminated, s, i)) * ((1.0 - cfg.omega) * q_t + cfg.omega * v_next);
+            y_sum += y;
+            let q = critic_host(&state, "critic.q0", s, &row(&b.obs, s, i), &row(&b.action, s, i))[0];
+            mse += (q - y).powi(2);
+            q_sa.push(q);
+            let v = mlp_host(&state, "protester", s, &row(&b.obs, s, i))[0];
+            v_s.push(v);
+            v_sum += v;
+        }
+        let n = d.batch as f64;
+        close32(&format!("MPG mean_target_q seed {s}"), metric(&m, "mean_target_q").at(s), y_sum / n);
+        close32(&format!("MPG critic_loss seed {s}"), metric(&m, "critic_loss").at(s), mse / n);
+        close32(&format!("MPG protester_loss seed {s}"), metric(&m, "protester_loss").at(s), expectile_host(&q_sa, &v_s, cfg.expectile));
+        close32(&format!("MPG mean_protester_v seed {s}"), metric(&m, "mean_protester_v").at(s), v_sum / n);
+    }
+}
+
+/// The SAC-family target on the host: y_i = r + gamma (1 - d) (Qmix(s', a') - alpha log pi(a'|s')),
+/// a' = tanh(mu(s') + sigma(s') eps') with eps' the update's own noise at s'. `qmix` gets the
+/// target critics' outputs at (s', a') and V_psi(s') (NaN without a protester).
+fn sac_targets_host(state: &Tree<Host>, b: &HostBatch, eps2: &Host, s: usize, cfg: &TrainConfig, alpha: f64, qmix: &dyn Fn(&[f64], f64) -> f64) -> Vec<f64> {
+    (0..b.obs.shape[1])
+        .map(|i| {
+            let s2 = row(&b.next_obs, s, i);
+            let (mu, ls) = gauss_actor_host(state, s, &s2);
+            let (a2, logp2) = squashed_host(&mu, &ls, &row(eps2, s, i));
+            let qs: Vec<f64> = (0..cfg.n_critics).map(|k| critic_host(state, &format!("critic_target.q{k}"), s, &s2, &a2)[0]).collect();
+            let v = if state.get("protester.l0.w").is_some() { mlp_host(state, "protester", s, &s2)[0] } else { f64::NAN };
+            el(&b.reward, s, i) + cfg.gamma * (1.0 - el(&b.terminated, s, i)) * (qmix(&qs, v) - alpha * logp2)
+        })
+        .collect()
+}
+
+/// SAC(min-Q) and MAC: `mean_target_q`, `critic_loss` (0.5 * sum over critics of the MSE),
+/// MAC's `protester_loss`, with the target action sampled from the update's own noise.
+fn check_sac_family_target(algo: Algo, omega: Option<f64>) {
+    let c = client();
+    let seeds = [3, 4];
+    let (mut cfg, d) = tiny_config(algo, &seeds);
+    cfg.initial_alpha = 0.5;
+    if let Some(w) = omega {
+        cfg.omega = w;
+    }
+    let agent = Sac::new(&cfg, d);
+    let state = init_state(&c, &agent, &seeds);
+    let b = make_batch(d, 5);
+    let (_, m) = run_update(&c, &agent, &state, &b, true);
+    let eps2 = update_noise(&c, &state, d, 2);
+    let moderate = algo == Algo::Mac;
+    let w = cfg.omega;
+    // SAC(min-Q): min_i Q_targ_i; MAC: (1 - omega) Q_targ + omega V_psi(s').
+    let qmix = |qs: &[f64], v: f64| if moderate { (1.0 - w) * qs[0] + w * v } else { qs.iter().copied().fold(f64::INFINITY, f64::min) };
+    for s in 0..d.seeds {
+        let y = sac_targets_host(&state, &b, &eps2, s, &cfg, 0.5, &qmix);
+        let n = d.batch as f64;
+        close32(&format!("{algo:?} omega {w} mean_target_q seed {s}"), metric(&m, "mean_target_q").at(s), y.iter().sum::<f64>() / n);
+        let mut loss = 0.0;
+        let mut q0 = vec![];
+        for k in 0..cfg.n_critics {
+            let q: Vec<f64> = (0..d.batch).map(|i| critic_host(&state, &format!("critic.q{k}"), s, &row(&b.obs, s, i), &row(&b.action, s, i))[0]).collect();
+            loss += q.iter().zip(&y).map(|(q, y)| (q - y).powi(2)).sum::<f64>() / n;
+            if k == 0 {
+                q0 = q;
+            }
+        }
+        close32(&format!("{algo:?} critic_loss seed {s}"), metric(&m, "critic_loss").at(s), 0.5 * loss);
+        if moderate {
+            let v: Vec<f64> = (0..d.batch).map(|i| mlp_host(&state, "protester", s, &row(&b.obs, s, i))[0]).collect();
+            close32(&format!("MAC protester_loss seed {s}"), metric(&m, "protester_loss").at(s), expectile_host(&q0, &v, cfg.expectile));
+        }
+    }
+}
+
+#[test]
+fn sac_min_q_target_in_update() {
+    check_sac_family_target(Algo::Sac, None);
+}
+
+#[test]
+fn mac_moderate_target_in_update() {
+    // The default omega 0.13, and the two ends: omega = 0 is SAC's target with one critic,
+    // omega = 1 ignores Q_targ (the host mix then has no Q term at all).
+    check_sac_family_target(Algo::Mac, None);
+    check_sac_family_target(Algo::Mac, Some(0.0));
+    check_sac_family_target(Algo::Mac, Some(1.0));
+}
+
+/// TQC and MQC: each kept atom y_k = r + gamma (1 - d) (mix(z_(k)) - alpha log pi(a'|s')), z_(k)
+/// the k-th smallest of the N M pooled target atoms at (s', a'), k < N (M - drop); MQC's mix is
+/// (1 - omega) z + omega V_psi(s'). `mean_target_q` = mean over batch and kept atoms;
+/// `critic_loss` = the quantile Huber loss of the current atoms at (s, a) against them;
+/// MQC's protester reads Q(s, a) = min over all current atoms.
+fn check_tqc_family(algo: Algo) {
+    let c = client();
+    let seeds = [2];
+    let (mut cfg, d) = tiny_config(algo, &seeds);
+    cfg.n_quantiles = 5;
+    cfg.top_quantiles_to_drop_per_net = 2;
+    cfg.initial_alpha = 0.7;
+    let agent = Tqc::new(&cfg, d);
+    let state = init_state(&c, &agent, &seeds);
+    let b = make_batch(d, 9);
+    let (_, m) = run_update(&c, &agent, &state, &b, true);
+    let eps2 = update_noise(&c, &state, d, 2);
+    let kept = cfg.n_critics * (cfg.n_quantiles - cfg.top_quantiles_to_drop_per_net);
+    assert_eq!(kept, 6);
+    let moderate = algo == Algo::Mqc;
+    let s = 0;
+    let (mut y_sum, mut loss_sum, mut q_min, mut v) = (0.0, 0.0, vec![], vec![]);
+    for i in 0..d.batch {
+        let s2 = row(&b.next_obs, s, i);
+        let (mu, ls) = gauss_actor_host(&state, s, &s2);
+        let (a2, logp2) = squashed_host(&mu, &ls, &row(&eps2, s, i));
+        let mut pooled: Vec<f64> = (0..cfg.n_critics).flat_map(|k| critic_host(&state, &format!("critic_target.q{k}"), s, &s2, &a2)).collect();
+        pooled.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        let v_next = if moderate { mlp_host(&state, "protester", s, &s2)[0] } else { 0.0 };
+        let y: Vec<f64> = pooled[..kept]
+            .iter()
+            .map(|&z| {
+                let z = if moderate { (1.0 - cfg.omega) * z + cfg.omega * v_next } else { z };
+                el(&b.reward, s, i) + cfg.gamma * (1.0 - el(&b.terminated, s, i)) * (z - 0.7 * logp2)
+            })
+            .collect();
+        y_sum += y.iter().sum::<f64>();
+        let cur: Vec<Vec<f64>> = (0..cfg.n_critics).map(|k| critic_host(&state, &format!("critic.q{k}"), s, &row(&b.obs, s, i), &row(&b.action, s, i))).collect();
+        loss_sum += qhuber_sum_host(&cur, &y);
+        q_min.push(cur.iter().flatten().copied().fold(f64::INFINITY, f64::min));
+        if moderate {
+            v.push(mlp_host(&state, "protester", s, &row(&b.obs, s, i))[0]);
+        }
+    }
+    let n = d.batch as f64;
+    close32(&format!("{algo:?} mean_target_q"), metric(&m, "mean_target_q").at(s), y_sum / (n * kept as f64));
+    let count = n * (cfg.n_critics * cfg.n_quantiles * kept) as f64;
+    close32(&format!("{algo:?} critic_loss"), metric(&m, "critic_loss").at(s), loss_sum / count);
+    if moderate {
+        close32("MQC protester_loss", metric(&m, "protester_loss").at(s), expectile_host(&q_min, &v, cfg.expectile));
+    }
+}
+
+#[test]
+fn tqc_truncated_target_in_update() {
+    check_tqc_family(Algo::Tqc);
+}
+
+#[test]
+fn mqc_moderate_atoms_in_update() {
+    check_tqc_family(Algo::Mqc);
+}
+
+// ---------------------------------------------------------------------------------------------
+// 3. TQC truncation and quantile Huber loss
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn truncated_atoms_pool_sort_keep_lowest() {
+    let c = client();
+    // [S=1, B=2, N=2, M=3]; pooled per transition: 6 atoms, keep the lowest 4, ascending.
+    let atoms = vec![
+        3.0, -1.0, 0.5, /* critic 1 */ 2.0, 7.0, -4.0, // transition 0
+        0.0, 0.0, 1.0, /* critic 1 */ -0.5, 9.0, 0.25, // transition 1 (a tie)
+    ];
+    let out = run(&c, &[Host::f32(&[1, 2, 2, 3], atoms.clone())], |_, i| vec![truncated_atoms(&i[0], 4)]);
+    assert_eq!(out[0].shape, vec![1, 2, 4]);
+    assert_eq!(out[0].data, vec![-4.0, -1.0, 0.5, 2.0, -0.5, 0.0, 0.0, 0.25]);
+}
+
+#[test]
+fn quantile_huber_loss_against_hand() {
+    let c = client();
+    let (s_n, b_n, n_n, m_n, k_n) = (2, 2, 2, 3, 4);
+    let mut r = Rng(42);
+    // Spread wide enough that both Huber branches and both weight signs occur.
+    let cur = r.vec(s_n * b_n * n_n * m_n, -2.0, 2.0);
+    let tgt = r.vec(s_n * b_n * k_n, -2.0, 2.0);
+    let out = run(&c, &[Host::f32(&[s_n, b_n, n_n, m_n], cur.clone()), Host::f32(&[s_n, b_n, k_n], tgt.clone())], |_, i| vec![quantile_huber_loss(&i[0], &i[1])]);
+    assert_eq!(out[0].shape, vec![s_n]);
+    let (mut small, mut large) = (0, 0);
+    for s in 0..s_n {
+        let mut total = 0.0;
+        for bi in 0..b_n {
+            let atoms: Vec<Vec<f64>> = (0..n_n).map(|n| cur[((s * b_n + bi) * n_n + n) * m_n..][..m_n].to_vec()).collect();
+            let t = &tgt[(s * b_n + bi) * k_n..][..k_n];
+            for a in atoms.iter().flatten() {
+                for &tk in t {
+                    if (tk - a).abs() > 1.0 { large += 1 } else { small += 1 }
+                }
+            }
+            total += qhuber_sum_host(&atoms, t);
+        }
+        // Mean over batch, critics, atoms and targets.
+        close32(&format!("quantile huber seed {s}"), out[0].at(s), total / (b_n * n_n * m_n * k_n) as f64);
+    }
+    assert!(small > 0 && large > 0, "both Huber branches exercised ({small} small, {large} large)");
+    // One term written out: M = 1 (tau = 0.5), one target: delta = 3 - 0.5 = 2.5 > 1, huber
+    // 2.0, weight 0.5 -> 1.0; delta = 0.2 - 0.5 = -0.3, huber 0.045, weight |0.5 - 1| -> 0.0225.
+    let out = run(&c, &[Host::f32(&[1, 2, 1, 1], vec![0.5, 0.5]), Host::f32(&[1, 2, 1], vec![3.0, 0.2])], |_, i| vec![quantile_huber_loss(&i[0], &i[1])]);
+    close32("quantile huber written out", out[0].at(0), (1.0 + 0.0225) / 2.0);
+}
+
+// ---------------------------------------------------------------------------------------------
+// 4. SAC log-prob, log-std clamp, temperature loss and its first Adam step
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn squashed_sample_log_prob_closed_form() {
+    let c = client();
+    // [S=2, B=2, act=2]; log-stds from -1.5 to 0.8, |u| up to ~2 (tanh(u)^2 near 0.93).
+    let mu = vec![0.1, -0.4, 1.2, 0.0, -0.9, 0.3, 0.05, -1.1];
+    let ls = vec![-0.5, 0.2, -1.5, 0.8, 0.0, -0.3, 0.4, -1.0];
+    let eps = vec![0.7, -1.3, 0.2, 1.1, -0.6, 2.0, -1.8, 0.4];
+    let h = |v: &Vec<f64>| Host::f32(&[2, 2, 2], v.clone());
+    let out = run(&c, &[h(&mu), h(&ls), h(&eps)], |_, i| {
+        let (a, logp) = squashed_sample(&i[0], &i[1], &i[2]);
+        vec![a, logp]
+    });
+    assert_eq!(out[1].shape, vec![2, 2]);
+    for r in 0..4 {
+        let (a, logp) = squashed_host(&mu[2 * r..2 * r + 2], &ls[2 * r..2 * r + 2], &eps[2 * r..2 * r + 2]);
+        close32(&format!("a[{r}][0]"), out[0].data[2 * r], a[0]);
+        close32(&format!("a[{r}][1]"), out[0].data[2 * r + 1], a[1]);
+        close32(&format!("logp[{r}]"), out[1].data[r], logp);
+    }
+}
+
+#[test]
+fn gaussian_actor_clamps_log_std() {
+    let c = client();
+    // Trunk l0: identity-ish 1 -> 2 (w = [1, -1], b = 0), heads read the ReLU'd trunk.
+    // x = 3: h = relu([3, -3]) = [3, 0]; log_std = 3 w0 + b: w0 = 1, b = 0 -> 3 (clamped to 2);
+    // x = -3: h = [0, 3]; log_std = 3 w1 + b: w1 = -10 -> -30 (clamped to -20); mu = h . [0.5, 2] + 0.1.
+    let mut p: Tree<Host> = Tree::new();
+    p.insert("trunk.l0.w", Host::f32(&[1, 1, 2], vec![1.0, -1.0]));
+    p.insert("trunk.l0.b", Host::f32(&[1, 2], vec![0.0, 0.0]));
+    p.insert("mu.w", Host::f32(&[1, 2, 1], vec![0.5, 2.0]));
+    p.insert("mu.b", Host::f32(&[1, 1], vec![0.1]));
+    p.insert("log_std.w", Host::f32(&[1, 2, 1], vec![1.0, -10.0]));
+    p.insert("log_std.b", Host::f32(&[1, 1], vec![0.0]));
+    let names: Vec<String> = p.names().map(String::from).collect();
+    let mut inputs: Vec<Host> = p.values().cloned().collect();
+    inputs.push(Host::f32(&[1, 2, 1], vec![3.0, -3.0]));
+    let out = run(&c, &inputs, |_, i| {
+        let n = names.len();
+        let params = Tree::unflatten(names.clone(), i[..n].to_vec()).unwrap();
+        let (mu, ls) = gaussian_actor(&params, &i[n]);
+        vec![mu, ls]
+    });
+    close32("mu[0]", out[0].data[0], 1.6);
+    close32("mu[1]", out[0].data[1], 6.1);
+    assert_eq!(out[1].data, vec![2.0, -20.0]);
+}
+
+/// SAC's temperature: alpha_loss = -mean(log_alpha (log pi(a_pi|s) + target_entropy)) with the
+/// update's own sample at s; `alpha` = exp(log_alpha) before the step; `entropy` = -mean log pi;
+/// then one Adam step from zero moments: m = 0.1 g, v = 0.001 g^2, the bias corrections 0.1
+/// and 0.001 cancel, so log_alpha' = log_alpha - lr g / (|g| + 1e-8) with
+/// g = d alpha_loss / d log_alpha = -mean(log pi + target_entropy).
+#[test]
+fn sac_temperature_loss_and_first_step() {
+    let c = client();
+    let seeds = [0, 7];
+    for algo in [Algo::Sac, Algo::Tqc] {
+        let (mut cfg, d) = tiny_config(algo, &seeds);
+        cfg.initial_alpha = 0.5;
+        cfg.n_quantiles = 5;
+        let agent: Box<dyn Agent> = if algo == Algo::Sac { Box::new(Sac::new(&cfg, d)) } else { Box::new(Tqc::new(&cfg, d)) };
+        let state = init_state(&c, agent.as_ref(), &seeds);
+        let b = make_batch(d, 3);
+        let (next, m) = run_update(&c, agent.as_ref(), &state, &b, true);
+        let eps1 = update_noise(&c, &state, d, 1);
+        let te = -(d.act as f64); // SB3's default target entropy -dim(A)
+        for s in 0..d.seeds {
+            let log_alpha = state.get("log_alpha.value").unwrap().at(s);
+            close32("initial log_alpha", log_alpha, 0.5f64.ln());
+            let logp: Vec<f64> = (0..d.batch)
+                .map(|i| {
+                    let (mu, ls) = gauss_actor_host(&state, s, &row(&b.obs, s, i));
+                    squashed_host(&mu, &ls, &row(&eps1, s, i)).1
+                })
+                .collect();
+            let mean_term = logp.iter().map(|l| l + te).sum::<f64>() / d.batch as f64;
+            close32(&format!("{algo:?} alpha seed {s}"), metric(&m, "alpha").at(s), 0.5);
+            close32(&format!("{algo:?} alpha_loss seed {s}"), metric(&m, "alpha_loss").at(s), -log_alpha * mean_term);
+            close32(&format!("{algo:?} entropy seed {s}"), metric(&m, "entropy").at(s), -logp.iter().sum::<f64>() / d.batch as f64);
+            let g = -mean_term;
+            let want = log_alpha - cfg.alpha_lr * g / (g.abs() + 1e-8);
+            let got = next.get("log_alpha.value").unwrap().at(s);
+            // |step| = lr = 3e-4, its sign opposite to g; f32 resolves log_alpha to ~6e-8.
+            close(&format!("{algo:?} log_alpha after one step seed {s}"), got, want, 0.0, 2e-7);
+            assert!((got - log_alpha).signum() == -g.signum());
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// 5. Polyak averaging after an actor step
+// ---------------------------------------------------------------------------------------------
+
+/// After an update with the actor step: every leaf of every target (critic targets, actor
+/// target) = (1 - tau) target_old + tau online_new, online_new read from the updated state. The
+/// targets are first moved away from the online nets (target_old = 0.5 online + 0.01), so a
+/// Polyak toward the old online nets, a swapped tau or a skipped leaf all show.
+#[test]
+fn polyak_after_actor_step() {
+    let c = client();
+    for algo in [Algo::Ddpg, Algo::Td3, Algo::Sac] {
+        let seeds = [5, 6];
+        let (mut cfg, d) = tiny_config(algo, &seeds);
+        cfg.tau = 0.3;
+        let agent: Box<dyn Agent> = if algo == Algo::Sac { Box::new(Sac::new(&cfg, d)) } else { Box::new(Td3::new(&cfg, d)) };
+        let mut state = init_state(&c, agent.as_ref(), &seeds);
+        let targets: Vec<String> = state.names().filter(|n| n.starts_with("critic_target.") || n.starts_with("actor_target.")).map(String::from).collect();
+        assert_eq!(targets.len(), cfg.n_critics * 4 + if algo == Algo::Sac { 0 } else { 4 }, "{algo:?}: target leaves");
+        for t in &targets {
+            let online = state.get(&online_name(t)).unwrap().clone();
+            state.insert(t.clone(), Host { data: online.data.iter().map(|v| 0.5 * v + 0.01).collect(), ..online });
+        }
+        let b = make_batch(d, 21);
+        let (next, _) = run_update(&c, agent.as_ref(), &state, &b, true);
+        let mut moved = 0.0f64;
+        for t in &targets {
+            let (old, new, online_new, online_old) = (state.get(t).unwrap(), next.get(t).unwrap(), next.get(&online_name(t)).unwrap(), state.get(&online_name(t)).unwrap());
+            for j in 0..old.data.len() {
+                let want = (1.0 - cfg.tau) * old.data[j] + cfg.tau * online_new.data[j];
+                close32(&format!("{algo:?} {t}[{j}]"), new.data[j], want);
+                moved = moved.max((online_new.data[j] - online_old.data[j]).abs());
+            }
+        }
+        assert!(moved > 1e-4, "{algo:?}: the online nets moved in the step ({moved})");
+    }
+}
+
+/// `critic_target.q0.l0.w` -> `critic.q0.l0.w`; `actor_target.l0.w` -> `actor.l0.w`.
+fn online_name(target: &str) -> String {
+    target.replacen("critic_target.", "critic.", 1).replacen("actor_target.", "actor.", 1)
+}
+
+// ---------------------------------------------------------------------------------------------
+// 6. TD3's delayed actor
+// ---------------------------------------------------------------------------------------------
+
+/// TD3 (delay 2): the critic-only variant (`policy_step = false`) updates the critics and their
+/// Adam state, advances `n_updates`, and leaves the actor, its Adam state, the actor target and
+/// the critic targets bit for bit; the full variant moves all of them.
+#[test]
+fn td3_critic_only_variant_leaves_actor_and_targets() {
+    let c = client();
+    let seeds = [0];
+    for algo in [Algo::Td3, Algo::MpgSd] {
+        let (cfg, d) = tiny_config(algo, &seeds);
+        assert_eq!(cfg.policy_delay, 2);
+        let agent = Td3::new(&cfg, d);
+        assert_eq!(agent.policy_delay(), 2);
+        let state = init_state(&c, &agent, &seeds);
+        let b = make_batch(d, 1);
+        let (next, m) = run_update(&c, &agent, &state, &b, false);
+        assert!(m.get("actor_loss").is_none(), "{algo:?}: no actor loss on a critic-only step");
+        assert_eq!(next.get("n_updates").unwrap().data, vec![1.0]);
+        let frozen = |n: &str| n.starts_with("actor.") || n.starts_with("actor_target.") || n.starts_with("critic_target.") || n.starts_with("opt.actor.");
+        for (n, h) in state.iter() {
+            let after = next.get(n).unwrap();
+            if frozen(n) {
+                assert_eq!(after, h, "{algo:?}: {n} changed on a critic-only step");
+            } else if n.starts_with("critic.") || n == "opt.critic.q0.t" || (algo == Algo::MpgSd && n.starts_with("protester.")) {
+                assert_ne!(after, h, "{algo:?}: {n} did not change");
+            }
+        }
+        // Full variant from the same state: actor, actor target and critic targets move.
+        let (next, m) = run_update(&c, &agent, &state, &b, true);
+        assert!(m.get("actor_loss").is_some());
+        assert_eq!(next.get("n_updates").unwrap().data, vec![1.0]);
+        for p in ["actor.l0.w", "actor_target.l0.w", "critic_target.q0.l0.w", "opt.actor.t"] {
+            assert_ne!(next.get(p).unwrap(), state.get(p).unwrap(), "{algo:?}: {p} did not move on an actor step");
+        }
+    }
+}
