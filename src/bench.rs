@@ -182,7 +182,107 @@ pub struct TrainBenchArgs {
     pub updates: usize,
 }
 
-/// Figures of `moderate bench train`.
+/// Peak resident memory of this process in MiB (Linux: VmHWM), if readable.
+fn peak_rss_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
+/// Figures of `moderate bench train`: the whole training loop (env steps, replay sampling,
+/// uploads, the compiled update) timed over `updates` steps after a warm-up, next to the
+/// matmuls of one update run alone on resident inputs in the same process (the roofline).
 pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
-    anyhow::bail!("bench train for {} on {} with seeds {:?}: not built yet", args.algo, args.env, args.seeds)
+    use crate::agents::{make_agent, Batch as GraphBatch, Dims};
+    let mut cfg = crate::config::default_config(args.algo, &args.env);
+    cfg.seeds = args.seeds.clone();
+    cfg.learning_starts = cfg.batch_size as u64;
+    cfg.buffer_size = 50_000;
+    cfg.eval_every = 0;
+    cfg.eval_episodes = 1;
+    cfg.checkpoint_every = 0;
+    cfg.log_every = 0;
+    let warmup = 20u64;
+    cfg.steps = cfg.learning_starts + warmup + args.updates as u64;
+    let dir = tempfile_dir()?;
+    let t0 = Instant::now();
+    let mut trainer = crate::train::Trainer::new(cfg.clone(), &dir)?;
+    trainer.progress_bar = false;
+    let compile_s = trainer.programs().compile_s;
+    trainer.run_until(cfg.learning_starts + 1)?;
+    let first_update_s = t0.elapsed().as_secs_f64();
+    trainer.run_until(cfg.learning_starts + warmup)?;
+    let t = Instant::now();
+    trainer.run_until(cfg.steps)?;
+    let wall = t.elapsed().as_secs_f64();
+    let updates_per_s = args.updates as f64 / wall;
+    let s = cfg.seeds.len();
+
+    // FLOPs and the matmuls-alone roofline of the full update, traced again (not compiled).
+    let env = envs::make(&cfg.env, &envs::Options::default())?;
+    let dims = Dims { seeds: s, obs: env.observation_space().size(), act: env.action_space().size(), batch: cfg.batch_size };
+    let agent = make_agent(&cfg, dims);
+    let g = Graph::new();
+    let state = trainer.programs().state_avals.map(|_, a| g.input_aval(a));
+    let b = dims.batch;
+    let batch = GraphBatch {
+        obs: g.input(DType::F32, &[s, b, dims.obs]),
+        action: g.input(DType::F32, &[s, b, dims.act]),
+        reward: g.input(DType::F32, &[s, b]),
+        next_obs: g.input(DType::F32, &[s, b, dims.obs]),
+        terminated: g.input(DType::F32, &[s, b]),
+    };
+    let (next, metrics) = agent.update(&g, &state, &batch, true);
+    let mut outs: Vec<Tensor> = next.values().cloned().collect();
+    outs.extend(metrics.values().cloned());
+    let mut flops = graphs::cost::dot_flops(&g, &outs);
+    if agent.policy_delay() > 1 {
+        // Average over the delay cycle: the actor's matmuls run once per `policy_delay` updates.
+        let (next_c, metrics_c) = agent.update(&g, &state, &batch, false);
+        let mut outs_c: Vec<Tensor> = next_c.values().cloned().collect();
+        outs_c.extend(metrics_c.values().cloned());
+        let fc = graphs::cost::dot_flops(&g, &outs_c);
+        let d = agent.policy_delay() as f64;
+        flops = (flops + (d - 1.0) * fc) / d;
+    }
+    let client = trainer.client();
+    let (mg, mouts) = graphs::cost::matmuls_only(&g, &outs);
+    let mflops = graphs::cost::dot_flops(&mg, &mouts);
+    let mexe = graphs::jit::compile(client, &mg, &mouts, &[])?;
+    let minputs: Vec<DeviceBuffer> = mg.inputs().iter().map(|v| filled(client, &mg.aval(*v), 0.01)).collect::<Result<_>>()?;
+    let mrefs: Vec<&DeviceBuffer> = minputs.iter().collect();
+    let mut tm = f64::MAX;
+    for _ in 0..3 {
+        tm = tm.min(time_per_call(3, 30, || mexe.execute_borrowed(&mrefs).map(|_| ()))?);
+    }
+    let matmul_gflops = mflops / tm / 1e9;
+    let achieved_gflops = flops * updates_per_s / 1e9;
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(serde_json::json!({
+        "bench": "train",
+        "algo": cfg.algo.name(),
+        "env": cfg.env,
+        "seeds": s,
+        "updates": args.updates,
+        "updates_per_s": round(updates_per_s, 1),
+        "env_steps_per_s": round(updates_per_s, 1),
+        "seed_steps_per_s": round(updates_per_s * s as f64, 1),
+        "compile_s": round(compile_s, 3),
+        "seconds_to_first_update": round(first_update_s, 3),
+        "peak_rss_mib": peak_rss_mib().map(|m| round(m, 1)),
+        "update_gflop": round(flops / 1e9, 4),
+        "matmul_gflops_per_s": round(matmul_gflops, 1),
+        "achieved_gflops_per_s": round(achieved_gflops, 1),
+        "fraction_of_roofline": round(achieved_gflops / matmul_gflops, 3),
+        "plugin": client.plugin_path().file_name().map(|n| n.to_string_lossy().to_string()),
+    }))
+}
+
+/// A fresh scratch run directory under the system temp dir.
+fn tempfile_dir() -> Result<std::path::PathBuf> {
+    let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
+    let dir = std::env::temp_dir().join(format!("moderate-bench-{}-{t}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    Ok(dir)
 }

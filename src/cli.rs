@@ -133,7 +133,14 @@ fn run(cli: Cli) -> Result<()> {
 
 fn train(args: TrainArgs) -> Result<()> {
     let mut trainer = match &args.resume {
-        Some(dir) => Trainer::resume(dir, args.overrides.steps)?,
+        Some(dir) => {
+            let mut others = args.overrides.clone();
+            others.steps = None;
+            if others != ConfigOverrides::default() {
+                anyhow::bail!("--resume continues a run with the config it was started with: only --steps may be given with it (remove the other config flags)");
+            }
+            Trainer::resume(dir, args.overrides.steps)?
+        }
         None => {
             let cfg = resolve(args.config.as_deref(), &args.overrides)?;
             let dir = args.out.clone().unwrap_or_else(|| {

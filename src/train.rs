@@ -197,7 +197,8 @@ pub struct Summary {
     pub final_eval: Vec<(u64, f64, f64)>,
     /// True when stopped by Ctrl-C before `steps`.
     pub interrupted: bool,
-    /// XLA compilations (all at start-up).
+    /// XLA compilations after start-up, inside the loop: 0 (every program compiles before the
+    /// first step; a non-zero count is a bug).
     pub compiles: usize,
     /// Seconds to trace and compile.
     pub compile_s: f64,
