@@ -6,6 +6,7 @@
 //!   protester's expectile loss; SAC(min-Q) and TQC targets for the baselines;
 //! - `tqc::truncated_atoms` and `tqc::quantile_huber_loss`;
 //! - `common::squashed_sample` (tanh-squashed Gaussian log-prob with the 1e-6 correction),
+//!   also at saturation (tanh(u) = 1 in f32, where only the 1e-6 keeps it finite),
 //!   `common::gaussian_actor`'s log-std clamp, SAC's temperature loss and its first Adam step;
 //! - Polyak averaging of every target leaf after a TD3 / DDPG actor step;
 //! - TD3's delay: the critic-only variant leaves the actor and every target untouched.
@@ -587,6 +588,24 @@ fn squashed_sample_log_prob_closed_form() {
     }
 }
 
+/// Saturation: u = 20 gives tanh(u) = 1 in f32, so 1 - a^2 = 0 and the correction is
+/// exactly -log(1e-6) = +13.8155 (without the 1e-6 the log-prob would be +inf). One dim,
+/// mu = 20, log_std = 0, eps = 0: log pi = -0.5 log(2 pi) - log(1e-6) = 12.8966 (SB3's value).
+/// XLA's simplifier reassociates `(1 - a^2) + 1e-6` into `(1 + 1e-6) - a^2`, and 1 + 1e-6
+/// rounds in f32 to 1 + 2^-20, so the effective epsilon is 2^-20 = 9.537e-7 and the log-prob
+/// comes out 12.9440 (log(1e-6 / 2^-20) = 0.047 per saturated dim too high).
+#[test]
+#[ignore = "bug: squashed_sample's 1e-6 is reassociated by XLA into (1 + 1e-6) - a^2 = 2^-20 at a = 1 (src/agents/common.rs, squashed_sample: write (1 - a^2).max(0) + 1e-6)"]
+fn squashed_sample_saturated_correction_is_1e_6() {
+    let c = client();
+    let out = run(&c, &[Host::f32(&[1, 1, 1], vec![20.0]), Host::f32(&[1, 1, 1], vec![0.0]), Host::f32(&[1, 1, 1], vec![0.0])], |_, i| {
+        let (a, logp) = squashed_sample(&i[0], &i[1], &i[2]);
+        vec![a, logp]
+    });
+    assert_eq!(out[0].data, vec![1.0]);
+    close("saturated logp", out[1].data[0], -0.5 * (2.0 * std::f64::consts::PI).ln() - 1e-6f32.ln() as f64, 1e-5, 1e-5);
+}
+
 #[test]
 fn gaussian_actor_clamps_log_std() {
     let c = client();
@@ -738,3 +757,4 @@ fn td3_critic_only_variant_leaves_actor_and_targets() {
         }
     }
 }
+
