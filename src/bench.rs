@@ -202,7 +202,7 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
     cfg.eval_every = 0;
     cfg.eval_episodes = 1;
     cfg.checkpoint_every = 0;
-    cfg.log_every = 0;
+    cfg.log_every = 1_000_000_000;
     let warmup = 20u64;
     cfg.steps = cfg.learning_starts + warmup + args.updates as u64;
     let dir = tempfile_dir()?;

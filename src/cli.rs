@@ -20,6 +20,7 @@ pub struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Train one algorithm on one env for one or more seeds (one process, one compiled step).
+    #[command(allow_negative_numbers = true)]
     Train(TrainArgs),
     /// Evaluate a checkpoint's deterministic policy; the last line printed is JSON.
     Eval {

@@ -89,8 +89,28 @@ pub fn dot_general_vjp(ins: &[Tensor], ct: &Tensor, lb: &[usize], rb: &[usize], 
 }
 
 /// `stablehlo.dot_general %l, %r, batching_dims = [..] x [..], contracting_dims = [..] x [..]`
+/// Batch axes of size 1 (a single seed) are dropped around a plain dot_general: XLA:CPU sends
+/// a batched dot through its batch-matmul path, measurably slower than one GEMM.
 #[allow(clippy::too_many_arguments)]
 pub fn dot_general_lower(em: &mut Emitter, ins: &[String], in_avals: &[Aval], out: &str, out_aval: &Aval, lb: &[usize], rb: &[usize], lc: &[usize], rc: &[usize]) {
+    if !lb.is_empty() && lb.iter().all(|&a| in_avals[0].shape[a] == 1) {
+        let squeeze = |em: &mut Emitter, name: &str, a: &Aval, drop: &[usize]| -> (String, Aval) {
+            let shape: Vec<usize> = (0..a.rank()).filter(|i| !drop.contains(i)).map(|i| a.shape[i]).collect();
+            let sq = Aval::new(a.dtype, &shape);
+            let t = em.tmp();
+            em.line(&format!("{t} = stablehlo.reshape {name} : ({}) -> {}", a.mlir(), sq.mlir()));
+            (t, sq)
+        };
+        let shift = |axes: &[usize], drop: &[usize]| -> Vec<usize> { axes.iter().map(|&a| a - drop.iter().filter(|&&d| d < a).count()).collect() };
+        let (l2, la) = squeeze(em, &ins[0], &in_avals[0], lb);
+        let (r2, ra) = squeeze(em, &ins[1], &in_avals[1], rb);
+        let flat_shape: Vec<usize> = out_aval.shape[lb.len()..].to_vec();
+        let flat = Aval::new(out_aval.dtype, &flat_shape);
+        let t = em.tmp();
+        dot_general_lower(em, &[l2, r2], &[la, ra], &t, &flat, &[], &[], &shift(lc, lb), &shift(rc, rb));
+        em.line(&format!("{out} = stablehlo.reshape {t} : ({}) -> {}", flat.mlir(), out_aval.mlir()));
+        return;
+    }
     let l = |v: &[usize]| v.iter().map(|a| a.to_string()).collect::<Vec<_>>().join(", ");
     let batch = if lb.is_empty() { String::new() } else { format!("batching_dims = [{}] x [{}], ", l(lb), l(rb)) };
     em.line(&format!(

@@ -1,0 +1,120 @@
+//! The `moderate` binary on bad input: every mistake is a clear error naming what is wrong,
+//! given before any work (no run directory is created), never a panic. Plus eval/export on a
+//! real (tiny) run, and refusals of corrupt or mismatched checkpoints.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn moderate(args: &[&str], cwd: &Path) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_moderate")).args(args).current_dir(cwd).output().expect("the binary runs")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).to_string()
+}
+
+/// Fails with a message containing every `needle`, and leaves `cwd` empty.
+fn refused(args: &[&str], needles: &[&str]) {
+    let dir = tempfile::tempdir().unwrap();
+    let o = moderate(args, dir.path());
+    let err = stderr(&o);
+    assert!(!o.status.success(), "{args:?} succeeded");
+    assert!(!err.contains("panicked"), "{args:?} panicked: {err}");
+    for n in needles {
+        assert!(err.contains(n), "{args:?}: error does not mention `{n}`:\n{err}");
+    }
+    let left: Vec<_> = std::fs::read_dir(dir.path()).unwrap().collect();
+    assert!(left.is_empty(), "{args:?} left files behind: {left:?}");
+}
+
+#[test]
+fn bad_training_input_is_refused_before_any_work() {
+    refused(&["train", "--algo", "sacc", "--env", "Hopper-v4"], &["sacc", "mpg-sd"]);
+    refused(&["train", "--algo", "sac", "--env", "Hoper-v4"], &["Hoper-v4", "Hopper-v4"]);
+    refused(&["train", "--algo", "mac", "--env", "Hopper-v4", "--omega", "1.5"], &["omega", "1.5"]);
+    refused(&["train", "--algo", "mac", "--env", "Hopper-v4", "--omega", "-0.1"], &["omega"]);
+    refused(&["train", "--algo", "mac", "--env", "Hopper-v4", "--expectile", "1"], &["expectile"]);
+    refused(&["train", "--algo", "mac", "--env", "Hopper-v4", "--expectile", "0"], &["expectile"]);
+    refused(&["train", "--algo", "sac", "--env", "Hopper-v4", "--batch-size", "512", "--learning-starts", "100"], &["batch_size", "learning_starts"]);
+    refused(&["train", "--algo", "sac", "--env", "Hopper-v4", "--batch-size", "512", "--buffer-size", "100"], &["batch_size"]);
+    refused(&["train", "--env", "Hopper-v4"], &["--algo"]);
+}
+
+#[test]
+fn a_config_file_with_an_unknown_key_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("bad.toml");
+    std::fs::write(&cfg, "algo = \"mac\"\nenv = \"Hopper-v4\"\nomegaa = 0.3\n").unwrap();
+    let o = moderate(&["train", "--config", cfg.to_str().unwrap(), "--out", dir.path().join("run").to_str().unwrap()], dir.path());
+    let err = stderr(&o);
+    assert!(!o.status.success());
+    assert!(err.contains("omegaa") && err.contains("bad.toml"), "{err}");
+    assert!(!dir.path().join("run").exists());
+}
+
+#[test]
+fn eval_export_and_checkpoint_refusals_on_a_tiny_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let run_s = run.to_str().unwrap();
+    let small = ["--steps", "300", "--learning-starts", "200", "--batch-size", "16", "--buffer-size", "1000", "--actor-hidden", "8", "--critic-hidden", "8", "--eval-episodes", "1", "--quiet"];
+    let mut args = vec!["train", "--algo", "td3", "--env", "Pendulum-v1", "--out", run_s];
+    args.extend(small);
+    let o = moderate(&args, dir.path());
+    assert!(o.status.success(), "{}", stderr(&o));
+    for f in ["config.toml", "metrics.csv", "metrics.jsonl", "evaluations.csv", "summary.json", "checkpoints/latest.safetensors"] {
+        assert!(run.join(f).exists(), "run directory lacks {f}");
+    }
+    // A second train into the same directory is refused (it would mix two runs).
+    let o = moderate(&args, dir.path());
+    assert!(!o.status.success() && stderr(&o).contains("already holds a run"), "{}", stderr(&o));
+
+    let ck = run.join("checkpoints/latest.safetensors");
+    let ck_s = ck.to_str().unwrap();
+    let o = moderate(&["eval", "--checkpoint", ck_s, "--episodes", "2"], dir.path());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    let last: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    assert_eq!(last["episodes"], 2);
+    assert!(last["mean_return"].as_f64().unwrap().is_finite());
+    let o = moderate(&["eval", "--checkpoint", ck_s, "--seed", "9"], dir.path());
+    assert!(!o.status.success() && stderr(&o).contains("seed 9"), "{}", stderr(&o));
+
+    let actor = dir.path().join("actor.safetensors");
+    let o = moderate(&["export", "--checkpoint", ck_s, "--out", actor.to_str().unwrap()], dir.path());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let a = moderate::checkpoint::Checkpoint::load(&actor).unwrap();
+    assert_eq!(a.tensors["l0.w"].shape, vec![3, 8]);
+    assert_eq!(a.metadata["kind"], "deterministic");
+
+    // A corrupt checkpoint is refused by name, for eval and for resume.
+    let mut bytes = std::fs::read(&ck).unwrap();
+    let n = bytes.len();
+    bytes[n - 10] ^= 0x40;
+    let bad = dir.path().join("bad.safetensors");
+    std::fs::write(&bad, &bytes).unwrap();
+    let o = moderate(&["eval", "--checkpoint", bad.to_str().unwrap()], dir.path());
+    assert!(!o.status.success() && stderr(&o).contains("bad.safetensors"), "{}", stderr(&o));
+    let truncated = dir.path().join("truncated.safetensors");
+    std::fs::write(&truncated, &bytes[..n / 2]).unwrap();
+    let o = moderate(&["eval", "--checkpoint", truncated.to_str().unwrap()], dir.path());
+    assert!(!o.status.success() && stderr(&o).contains("truncated"), "{}", stderr(&o));
+
+    // A checkpoint of another algorithm placed in this run is refused, naming both.
+    let other = dir.path().join("other");
+    let mut args = vec!["train", "--algo", "sac", "--env", "Pendulum-v1", "--out", other.to_str().unwrap()];
+    args.extend(small);
+    assert!(moderate(&args, dir.path()).status.success());
+    std::fs::copy(other.join("checkpoints/latest.safetensors"), &ck).unwrap();
+    let o = moderate(&["train", "--resume", run_s, "--steps", "400"], dir.path());
+    let err = stderr(&o);
+    assert!(!o.status.success() && err.contains("sac") && err.contains("td3"), "{err}");
+    // Resume takes no other config flags.
+    let o = moderate(&["train", "--resume", other.to_str().unwrap(), "--omega", "0.5"], dir.path());
+    assert!(!o.status.success() && stderr(&o).contains("only --steps"), "{}", stderr(&o));
+    // Extending a finished run continues it.
+    let o = moderate(&["train", "--resume", other.to_str().unwrap(), "--steps", "400", "--quiet"], dir.path());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(other.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(s["steps"], 400);
+}
