@@ -595,7 +595,7 @@ fn squashed_sample_log_prob_closed_form() {
 /// rounds in f32 to 1 + 2^-20, so the effective epsilon is 2^-20 = 9.537e-7 and the log-prob
 /// comes out 12.9440 (log(1e-6 / 2^-20) = 0.047 per saturated dim too high).
 #[test]
-#[ignore = "bug: squashed_sample's 1e-6 is reassociated by XLA into (1 + 1e-6) - a^2 = 2^-20 at a = 1 (src/agents/common.rs, squashed_sample: write (1 - a^2).max(0) + 1e-6)"]
+
 fn squashed_sample_saturated_correction_is_1e_6() {
     let c = client();
     let out = run(&c, &[Host::f32(&[1, 1, 1], vec![20.0]), Host::f32(&[1, 1, 1], vec![0.0]), Host::f32(&[1, 1, 1], vec![0.0])], |_, i| {

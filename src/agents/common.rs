@@ -53,7 +53,9 @@ pub fn squashed_sample(mu: &Tensor, log_std: &Tensor, eps: &Tensor) -> (Tensor, 
     let a = u.tanh();
     let last = a.rank() - 1;
     let gauss = (eps.square() * -0.5 - log_std - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum(&[last]);
-    let correction = (1.0 - a.square() + 1e-6).log().sum(&[last]);
+    // The max is a no-op (tanh^2 <= 1) that keeps XLA from regrouping (1 - a^2) + 1e-6 as
+    // (1 + 1e-6) - a^2, which in f32 turns the epsilon into 2^-20 (found in agents_math.rs).
+    let correction = ((1.0 - a.square()).maximum(&a.lit(0.0)) + 1e-6).log().sum(&[last]);
     (a, gauss - correction)
 }
 
