@@ -342,8 +342,17 @@ impl Trainer {
 
     fn env_step(&mut self) -> Result<()> {
         let actions = self.select_actions()?;
-        for k in 0..self.dims.seeds {
-            let st = self.envs[k].step(&unscale(&actions[k], &self.space))?;
+        // The S envs step in parallel (each owns its state, so the results do not depend on
+        // the schedule); everything that touches shared state below runs in seed order.
+        let space = &self.space;
+        let steps: Vec<Result<envs::Step>> = if self.dims.seeds > 1 {
+            use rayon::prelude::*;
+            self.envs.par_iter_mut().zip(&actions).map(|(env, a)| env.step(&unscale(a, space))).collect()
+        } else {
+            vec![self.envs[0].step(&unscale(&actions[0], space))]
+        };
+        for (k, st) in steps.into_iter().enumerate() {
+            let st = st?;
             let obs = to_f32(&self.obs[k]);
             self.replay.push(k, &obs, &actions[k], st.reward as f32, &to_f32(&st.obs), st.terminated);
             self.p.episode_return[k] += st.reward;
