@@ -218,6 +218,12 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
     let wall = t.elapsed().as_secs_f64();
     let updates_per_s = args.updates as f64 / wall;
     let s = cfg.seeds.len();
+    // The loop's parts alone: the compiled update (sampling + upload included) and acting.
+    let n_parts = (args.updates / 3).max(10);
+    let update_ms = time_per_call(2, n_parts, || trainer.update())? * 1e3;
+    let obs = vec![vec![0.1; trainer.programs().state_avals.get("actor.trunk.l0.w").or(trainer.programs().state_avals.get("actor.l0.w")).map_or(1, |a| a.shape[1])]; s];
+    let key = vec![0u32; 2 * s];
+    let act_ms = time_per_call(2, n_parts, || crate::train::act(trainer.client(), &trainer.programs().act, trainer.state(), &obs, &key).map(|_| ()))? * 1e3;
 
     // FLOPs and the matmuls-alone roofline of the full update, traced again (not compiled).
     let env = envs::make(&cfg.env, &envs::Options::default())?;
@@ -268,6 +274,9 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
         "updates_per_s": round(updates_per_s, 1),
         "env_steps_per_s": round(updates_per_s, 1),
         "seed_steps_per_s": round(updates_per_s * s as f64, 1),
+        "loop_step_ms": round(1e3 / updates_per_s, 3),
+        "update_ms": round(update_ms, 3),
+        "act_ms": round(act_ms, 3),
         "compile_s": round(compile_s, 3),
         "seconds_to_first_update": round(first_update_s, 3),
         "peak_rss_mib": peak_rss_mib().map(|m| round(m, 1)),
