@@ -182,6 +182,7 @@ pub struct Trainer {
     log: RunLog,
     dir: PathBuf,
     compiles_at_start: usize,
+    last_returns: Vec<Option<f64>>,
     /// Show a progress bar (a TTY and not quiet).
     pub progress_bar: bool,
 }
@@ -285,6 +286,7 @@ impl Trainer {
             log,
             dir: dir.to_path_buf(),
             compiles_at_start: graphs::jit::compile_count(),
+            last_returns: vec![None; s],
             progress_bar: true,
         };
         t.obs = (0..s).map(|k| t.envs[k].reset(episode_seed(t.cfg.seeds[k], KIND_TRAIN, 0))).collect();
@@ -366,6 +368,7 @@ impl Trainer {
                     episode_length: Some(self.p.episode_length[k]),
                     ..Default::default()
                 })?;
+                self.last_returns[k] = Some(self.p.episode_return[k]);
                 self.p.episode_index[k] += 1;
                 self.p.episode_return[k] = 0.0;
                 self.p.episode_length[k] = 0;
@@ -519,7 +522,8 @@ impl Trainer {
                 let dt = last.0.elapsed().as_secs_f64().max(1e-9);
                 let (ups, sps) = ((self.p.n_updates - last.2) as f64 / dt, (t - last.1) as f64 / dt);
                 self.log_training(ups, sps)?;
-                bar.set_message(format!("| {sps:.0} steps/s {ups:.0} updates/s"));
+                let last_returns: Vec<String> = self.last_returns.iter().map(|r| r.map_or("-".into(), |r| format!("{r:.0}"))).collect();
+                bar.set_message(format!("| {sps:.0} steps/s {ups:.0} updates/s | last returns {}", last_returns.join(" ")));
                 last = (Instant::now(), t, self.p.n_updates);
             }
             if self.cfg.eval_every > 0 && t % self.cfg.eval_every == 0 && t < total {

@@ -42,11 +42,13 @@ fn state_bytes(t: &Trainer) -> Vec<(String, Vec<u8>)> {
 fn every_algorithm_trains_on_hopper_and_its_checkpoint_and_export_round_trip() {
     for algo in Algo::ALL {
         let dir = tempfile::tempdir().unwrap();
-        let mut t = Trainer::new(small(algo, "Hopper-v4", 1000), dir.path()).unwrap();
+        let mut c = small(algo, "Hopper-v4", 2000);
+        c.learning_starts = 1000;
+        let mut t = Trainer::new(c, dir.path()).unwrap();
         t.progress_bar = false;
         let summary = t.run().unwrap_or_else(|e| panic!("{algo}: {e:#}"));
-        assert_eq!(summary.steps, 1000);
-        assert_eq!(summary.updates, 700, "{algo}: one update per step after learning_starts");
+        assert_eq!(summary.steps, 2000);
+        assert_eq!(summary.updates, 1000, "{algo}: one update per step after learning_starts");
         assert_eq!(summary.compiles, 0, "{algo}: nothing compiles inside the loop");
         // Every logged loss is finite, and the algorithm-specific ones are present.
         let text = std::fs::read_to_string(dir.path().join("metrics.csv")).unwrap();

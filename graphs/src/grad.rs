@@ -58,3 +58,11 @@ pub fn grad(loss: &Tensor, wrt: &[&Tensor]) -> Vec<Tensor> {
         })
         .collect()
 }
+
+/// The loss and its gradient with respect to every leaf of a parameter tree (same names).
+pub fn value_and_grad(loss: &Tensor, params: &crate::tree::Tree<Tensor>) -> (Tensor, crate::tree::Tree<Tensor>) {
+    let leaves: Vec<&Tensor> = params.values().collect();
+    let grads = grad(loss, &leaves);
+    let names: Vec<String> = params.names().map(String::from).collect();
+    (loss.clone(), crate::tree::Tree::unflatten(names, grads).expect("one gradient per leaf"))
+}

@@ -27,5 +27,5 @@ pub mod tree;
 
 pub use aval::{Aval, DType};
 pub use graph::{Graph, Tensor};
-pub use grad::grad;
+pub use grad::{grad, value_and_grad};
 pub use tree::Tree;

@@ -251,3 +251,46 @@ fn trace_time_errors_name_the_op_and_the_shapes() {
     let err = graphs::jit::compile(&c, &g, &[bad], &[]).unwrap_err().to_string();
     assert!(err.contains("reshape") && err.contains("[3]"), "{err}");
 }
+
+#[test]
+fn jit_compiles_once_per_signature() {
+    use graphs::pjrt::Arg;
+    let c = client();
+    let mut f = graphs::jit::Jit::new("double", vec![], |_, x| vec![&x[0] * 2.0]);
+    let a = c.buffer(&[1.0f32, 2.0], &[2]).unwrap();
+    let b = c.buffer(&[3.0f32, 4.0, 5.0], &[3]).unwrap();
+    for _ in 0..3 {
+        let out = f.call(&c, vec![Arg::Borrowed(&a)]).unwrap();
+        assert_eq!(out[0].to_host::<f32>().unwrap(), [2.0, 4.0]);
+    }
+    assert_eq!(f.cached(), 1);
+    let out = f.call(&c, vec![Arg::Borrowed(&b)]).unwrap();
+    assert_eq!(out[0].to_host::<f32>().unwrap(), [6.0, 8.0, 10.0]);
+    assert_eq!(f.cached(), 2);
+}
+
+#[test]
+fn composites_match_their_closed_forms_and_value_and_grad_names_leaves() {
+    let c = client();
+    let xs = vec![-30.0, -1.5, -0.2, 0.0, 0.7, 2.5, 40.0];
+    let x = Host::new(DType::F64, &[7], xs.clone());
+    let out = run(&c, &[x], |_, t| {
+        let x = &t[0];
+        let mut p = Tree::new();
+        p.insert("x", x.clone());
+        let (_, g) = graphs::value_and_grad(&x.softplus().sum_all(), &p);
+        vec![x.softplus(), graphs::nn::huber(x, 1.0), graphs::nn::logsumexp(&x.reshape(&[1, 7]), 1), x.mean_all(), g.get("x").unwrap().clone()]
+    });
+    for (i, &v) in xs.iter().enumerate() {
+        let softplus = if v > 0.0 { v + (-v).exp().ln_1p() } else { v.exp().ln_1p() };
+        assert!((out[0].data[i] - softplus).abs() < 1e-12, "softplus({v})");
+        let huber = if v.abs() <= 1.0 { 0.5 * v * v } else { v.abs() - 0.5 };
+        assert!((out[1].data[i] - huber).abs() < 1e-12, "huber({v})");
+        // d softplus / dx = logistic(x)
+        assert!((out[4].data[i] - 1.0 / (1.0 + (-v).exp())).abs() < 1e-12, "softplus'({v})");
+    }
+    let m = xs.iter().cloned().fold(f64::MIN, f64::max);
+    let lse = m + xs.iter().map(|v| (v - m).exp()).sum::<f64>().ln();
+    assert!((out[2].data[0] - lse).abs() < 1e-12);
+    assert!((out[3].data[0] - xs.iter().sum::<f64>() / 7.0).abs() < 1e-12);
+}

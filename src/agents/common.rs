@@ -5,7 +5,7 @@
 use graphs::nn::{dense, linear_init, mlp, mlp_init};
 use graphs::optim::{polyak, Adam};
 use graphs::random;
-use graphs::{grad, DType, Graph, Tensor, Tree};
+use graphs::{DType, Graph, Tensor, Tree};
 
 /// `[in, h1, ..., out]`.
 pub fn sizes(input: usize, hidden: &[usize], output: usize) -> Vec<usize> {
@@ -90,8 +90,7 @@ pub fn add_net(state: &mut Tree<Tensor>, g: &Graph, name: &str, params: Tree<Ten
 
 /// Gradients of `loss` with respect to every leaf of `params`, under the same names.
 pub fn grads(loss: &Tensor, params: &Tree<Tensor>) -> Tree<Tensor> {
-    let leaves: Vec<&Tensor> = params.values().collect();
-    Tree::unflatten(params.names().map(String::from).collect(), grad(loss, &leaves)).expect("same names")
+    graphs::value_and_grad(loss, params).1
 }
 
 /// One Adam step of network `name` on `loss`, read from `state` and written into `next`.
