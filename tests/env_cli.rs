@@ -26,6 +26,11 @@ fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).to_string()
 }
 
+/// Fails showing the whole text unless it contains `want`.
+fn assert_contains(text: &str, want: &str) {
+    assert!(text.contains(want), "{want:?} not in\n{text}");
+}
+
 #[test]
 fn list_prints_every_gymnasium_id() {
     let dir = scratch("list");
@@ -58,7 +63,7 @@ fn info_shows_spaces_dt_and_defaults_without_littering_the_cwd() {
         "frame_skip: 5",
         "ctrl_cost_weight = 0.1",
     ] {
-        assert!(text.contains(want), "{want:?} not in\n{text}");
+        assert_contains(&text, want);
     }
     // half_cheetah.xml's deprecation warning goes through the log handler, not into a file.
     assert!(!dir.join("MUJOCO_LOG.TXT").exists());
@@ -66,11 +71,7 @@ fn info_shows_spaces_dt_and_defaults_without_littering_the_cwd() {
         &dir,
         &["env", "info", "Ant-v4", "--opt", "use_contact_forces=true"],
     );
-    assert!(
-        stdout(&o).contains("observation: shape [111]"),
-        "{}",
-        stdout(&o)
-    );
+    assert_contains(&stdout(&o), "observation: shape [111]");
 }
 
 #[test]
@@ -78,11 +79,7 @@ fn unknown_id_fails_listing_the_known_ones() {
     let dir = scratch("unknown");
     let o = moderate(&dir, &["env", "info", "Hopper-v3"]);
     assert!(!o.status.success());
-    assert!(
-        stderr(&o).contains("known ids: Hopper-v4"),
-        "{}",
-        stderr(&o)
-    );
+    assert_contains(&stderr(&o), "known ids: Hopper-v4");
 }
 
 /// The replay writes the same numbers as the library, in floats that parse back exactly.
@@ -163,43 +160,23 @@ fn replay_bad_inputs_name_the_problem() {
     )
     .unwrap();
     std::fs::write(dir.join("short.json"), "[[0.1, 0.2, 0.3], [1.0, 1.0]]").unwrap();
-    let args = |actions: &'static str| {
-        [
-            "env",
-            "replay",
-            "--env",
-            "Hopper-v4",
-            "--init",
-            "init.json",
-            "--actions",
-            actions,
-        ]
+    let replay = |init: &str, actions: &str| {
+        let args = ["env", "replay", "--env", "Hopper-v4"];
+        moderate(
+            &dir,
+            &[&args[..], &["--init", init, "--actions", actions]].concat(),
+        )
     };
-    let o = moderate(&dir, &args("short.json"));
+    let o = replay("init.json", "short.json");
     assert!(!o.status.success());
-    assert!(
-        stderr(&o).contains("action 1") && stderr(&o).contains("Hopper-v4"),
-        "{}",
-        stderr(&o)
-    );
-    let o = moderate(&dir, &args("missing.json"));
-    assert!(stderr(&o).contains("missing.json"), "{}", stderr(&o));
+    assert_contains(&stderr(&o), "action 1");
+    assert_contains(&stderr(&o), "Hopper-v4");
+    let o = replay("init.json", "missing.json");
+    assert_contains(&stderr(&o), "missing.json");
     std::fs::write(dir.join("bad_init.json"), r#"{"qpos": [0, 1], "qvel": []}"#).unwrap();
-    let o = moderate(
-        &dir,
-        &[
-            "env",
-            "replay",
-            "--env",
-            "Hopper-v4",
-            "--init",
-            "bad_init.json",
-            "--actions",
-            "short.json",
-        ],
-    );
+    let o = replay("bad_init.json", "short.json");
     assert!(!o.status.success());
-    assert!(stderr(&o).contains("6 qpos"), "{}", stderr(&o));
+    assert_contains(&stderr(&o), "6 qpos");
 }
 
 #[test]

@@ -4,11 +4,12 @@
 //! Reward: forward + survive − ctrl cost − contact cost (v4: only with use_contact_forces; v5:
 //! always). Velocity from the torso (v5: main_body) xpos. Healthy: all finite and z in range
 //! *inclusive*. Reset noise: qpos uniform (quaternion not renormalised), qvel normal.
-use super::{survive_reward, Version};
+use super::common::{insert_xy, qpos_qvel_obs, step_xy, unbounded, MujocoTask, Noise, Survive};
+use super::Version;
 use crate::mujoco::Sim;
-use crate::numpy::{clip, norm2, sum_sq};
+use crate::numpy::{clip, sum_sq};
 use crate::options::OptionReader;
-use crate::{Info, Space, Task};
+use crate::{Info, Space};
 use anyhow::{bail, Result};
 
 pub struct Ant {
@@ -20,9 +21,8 @@ pub struct Ant {
     use_contact_forces: bool,
     include_cfrc_ext: bool,
     contact_cost_weight: f64,
-    healthy_reward: f64,
+    survive: Survive,
     main_body: usize,
-    terminate_when_unhealthy: bool,
     healthy_z_range: (f64, f64),
     contact_force_range: (f64, f64),
     reset_noise_scale: f64,
@@ -73,9 +73,12 @@ impl Ant {
             use_contact_forces,
             include_cfrc_ext,
             contact_cost_weight,
-            healthy_reward,
+            survive: Survive {
+                v,
+                healthy_reward,
+                terminate_when_unhealthy,
+            },
             main_body: main_body as usize,
-            terminate_when_unhealthy,
             healthy_z_range,
             contact_force_range,
             reset_noise_scale,
@@ -93,18 +96,6 @@ impl Ant {
             .collect()
     }
 
-    fn obs(&self) -> Vec<f64> {
-        let mut obs = Vec::with_capacity(113);
-        let skip = if self.exclude_current_positions { 2 } else { 0 };
-        super::qpos_qvel_obs(&self.sim, skip, None, &mut obs);
-        if self.include_cfrc_ext {
-            // v4 keeps the world body's (all-zero) row, v5 drops it.
-            let from = if self.v == Version::V4 { 0 } else { 1 };
-            obs.extend(self.contact_forces(from));
-        }
-        obs
-    }
-
     fn is_healthy(&self) -> bool {
         let (qpos, qvel) = (self.sim.data.qpos(), self.sim.data.qvel());
         let finite = qpos.iter().chain(qvel).all(|x| x.is_finite());
@@ -113,7 +104,17 @@ impl Ant {
     }
 }
 
-impl Task for Ant {
+impl MujocoTask for Ant {
+    const QVEL_NOISE: Noise = Noise::Normal;
+    fn sim(&self) -> &Sim {
+        &self.sim
+    }
+    fn sim_mut(&mut self) -> &mut Sim {
+        &mut self.sim
+    }
+    fn reset_noise_scale(&self) -> f64 {
+        self.reset_noise_scale
+    }
     fn observation_space(&self) -> Space {
         let mut n =
             self.sim.nq() + self.sim.nv() - if self.exclude_current_positions { 2 } else { 0 };
@@ -125,49 +126,31 @@ impl Task for Ant {
                 nbody - 1
             };
         }
-        super::unbounded(n)
+        unbounded(n)
     }
-    fn action_space(&self) -> Space {
-        super::action_space(&self.sim)
-    }
-    fn dt(&self) -> f64 {
-        self.sim.dt()
-    }
-    fn frame_skip(&self) -> usize {
-        self.sim.frame_skip
-    }
-    fn reset_model(&mut self, rng: &mut crate::rng::Rng) -> Vec<f64> {
-        let s = self.reset_noise_scale;
-        let qpos = super::uniform_noise(rng, &self.sim.init_qpos, s);
-        let qvel = super::normal_noise(rng, &self.sim.init_qvel, s);
-        self.set_state(&qpos, &qvel)
-            .expect("noise has the model's sizes")
-    }
-    fn set_state(&mut self, qpos: &[f64], qvel: &[f64]) -> Result<Vec<f64>> {
-        self.sim.reset_to(qpos, qvel)?;
-        Ok(self.obs())
-    }
-    fn state(&self) -> (Vec<f64>, Vec<f64>) {
-        super::sim_state(&self.sim)
+    fn obs(&self) -> Vec<f64> {
+        let mut obs = Vec::with_capacity(113);
+        let skip = if self.exclude_current_positions { 2 } else { 0 };
+        qpos_qvel_obs(&self.sim, skip, None, &mut obs);
+        if self.include_cfrc_ext {
+            // v4 keeps the world body's (all-zero) row, v5 drops it.
+            let from = if self.v == Version::V4 { 0 } else { 1 };
+            obs.extend(self.contact_forces(from));
+        }
+        obs
     }
     fn step(&mut self, action: &[f64]) -> (Vec<f64>, f64, bool, Info) {
-        let before = self.sim.data.xpos()[self.main_body];
-        self.sim.do_simulation(action);
-        let after = self.sim.data.xpos()[self.main_body];
-        let dt = self.sim.dt();
-        let (x_velocity, y_velocity) = ((after[0] - before[0]) / dt, (after[1] - before[1]) / dt);
+        let main_body = self.main_body;
+        let (after, (x_velocity, y_velocity)) = step_xy(&mut self.sim, action, |sim| {
+            let p = sim.data.xpos()[main_body];
+            (p[0], p[1])
+        });
         let forward_reward = x_velocity * self.forward_reward_weight;
         let healthy = self.is_healthy();
-        let survive = survive_reward(
-            self.v,
-            healthy,
-            self.terminate_when_unhealthy,
-            self.healthy_reward,
-        );
+        let (survive, terminated) = self.survive.terms(healthy);
         let ctrl_cost = self.ctrl_cost_weight * sum_sq(action);
         let contact_cost = self.contact_cost_weight * sum_sq(&self.contact_forces(0));
         let rewards = forward_reward + survive;
-        let terminated = !healthy && self.terminate_when_unhealthy;
         let mut info = Info::new();
         info.insert("reward_forward".into(), forward_reward);
         info.insert("reward_survive".into(), survive);
@@ -175,9 +158,7 @@ impl Task for Ant {
         info.insert("y_velocity".into(), y_velocity);
         let reward = match self.v {
             Version::V4 => {
-                info.insert("x_position".into(), after[0]);
-                info.insert("y_position".into(), after[1]);
-                info.insert("distance_from_origin".into(), norm2(after[0], after[1]));
+                insert_xy(&mut info, after);
                 info.insert("forward_reward".into(), forward_reward);
                 if self.use_contact_forces {
                     // Gymnasium v4 overwrites reward_ctrl with the contact cost here (a quirk).
@@ -190,15 +171,12 @@ impl Task for Ant {
             }
             Version::V5 => {
                 let qpos = self.sim.data.qpos();
-                info.insert("x_position".into(), qpos[0]);
-                info.insert("y_position".into(), qpos[1]);
-                info.insert("distance_from_origin".into(), norm2(qpos[0], qpos[1]));
+                insert_xy(&mut info, (qpos[0], qpos[1]));
                 info.insert("reward_ctrl".into(), -ctrl_cost);
                 info.insert("reward_contact".into(), -contact_cost);
                 rewards - (ctrl_cost + contact_cost)
             }
         };
-        self.sim.report_warnings(&mut info);
         (self.obs(), reward, terminated, info)
     }
 }

@@ -2,10 +2,12 @@
 //! `half_cheetah_v4.py`/`half_cheetah_v5.py`. Obs: qpos[1:] then qvel, unclipped.
 //! Reward: forward − ctrl cost; never terminates (only the TimeLimit ends an episode).
 //! Reset noise: qpos uniform, qvel *normal* (scale · N(0, 1)).
+use super::common::{qpos_qvel_obs, step_x, unbounded, MujocoTask, Noise};
 use super::Version;
 use crate::mujoco::Sim;
+use crate::numpy::sum_sq;
 use crate::options::OptionReader;
-use crate::{Info, Space, Task};
+use crate::{Info, Space};
 use anyhow::Result;
 
 pub struct HalfCheetah {
@@ -30,52 +32,31 @@ impl HalfCheetah {
             sim: Sim::new("half_cheetah.xml", frame_skip)?,
         })
     }
-
-    fn obs(&self) -> Vec<f64> {
-        let mut obs = Vec::with_capacity(18);
-        super::qpos_qvel_obs(
-            &self.sim,
-            self.exclude_current_positions as usize,
-            None,
-            &mut obs,
-        );
-        obs
-    }
 }
 
-impl Task for HalfCheetah {
+impl MujocoTask for HalfCheetah {
+    const QVEL_NOISE: Noise = Noise::Normal;
+    fn sim(&self) -> &Sim {
+        &self.sim
+    }
+    fn sim_mut(&mut self) -> &mut Sim {
+        &mut self.sim
+    }
+    fn reset_noise_scale(&self) -> f64 {
+        self.reset_noise_scale
+    }
     fn observation_space(&self) -> Space {
-        super::unbounded(self.sim.nq() + self.sim.nv() - self.exclude_current_positions as usize)
+        unbounded(self.sim.nq() + self.sim.nv() - self.exclude_current_positions as usize)
     }
-    fn action_space(&self) -> Space {
-        super::action_space(&self.sim)
-    }
-    fn dt(&self) -> f64 {
-        self.sim.dt()
-    }
-    fn frame_skip(&self) -> usize {
-        self.sim.frame_skip
-    }
-    fn reset_model(&mut self, rng: &mut crate::rng::Rng) -> Vec<f64> {
-        let s = self.reset_noise_scale;
-        let qpos = super::uniform_noise(rng, &self.sim.init_qpos, s);
-        let qvel = super::normal_noise(rng, &self.sim.init_qvel, s);
-        self.set_state(&qpos, &qvel)
-            .expect("noise has the model's sizes")
-    }
-    fn set_state(&mut self, qpos: &[f64], qvel: &[f64]) -> Result<Vec<f64>> {
-        self.sim.reset_to(qpos, qvel)?;
-        Ok(self.obs())
-    }
-    fn state(&self) -> (Vec<f64>, Vec<f64>) {
-        super::sim_state(&self.sim)
+    fn obs(&self) -> Vec<f64> {
+        let mut obs = Vec::with_capacity(18);
+        let skip = self.exclude_current_positions as usize;
+        qpos_qvel_obs(&self.sim, skip, None, &mut obs);
+        obs
     }
     fn step(&mut self, action: &[f64]) -> (Vec<f64>, f64, bool, Info) {
-        let x_before = self.sim.data.qpos()[0];
-        self.sim.do_simulation(action);
-        let x_after = self.sim.data.qpos()[0];
-        let x_velocity = (x_after - x_before) / self.sim.dt();
-        let ctrl_cost = self.ctrl_cost_weight * crate::numpy::sum_sq(action);
+        let (x_after, x_velocity) = step_x(&mut self.sim, action);
+        let ctrl_cost = self.ctrl_cost_weight * sum_sq(action);
         let forward_reward = self.forward_reward_weight * x_velocity;
         let reward = forward_reward - ctrl_cost;
         let mut info = Info::new();
@@ -88,7 +69,6 @@ impl Task for HalfCheetah {
         };
         info.insert(forward_name.into(), forward_reward);
         info.insert("reward_ctrl".into(), -ctrl_cost);
-        self.sim.report_warnings(&mut info);
         (self.obs(), reward, false, info)
     }
 }

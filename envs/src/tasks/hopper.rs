@@ -1,19 +1,17 @@
 //! Hopper-v4 and Hopper-v5 (hopper.xml, frame_skip 4): Gymnasium's `hopper_v4.py`/`hopper_v5.py`.
-//! Obs: qpos[1:] then qvel clipped to ±10. Reward: forward + survive − ctrl cost.
+//! Obs: qpos[1:] then qvel clipped to ±10. Reward: forward + survive − ctrl cost (shared with
+//! Walker2d: `common::PlanarReward`). Reset noise: qpos and qvel uniform.
 //! Healthy: qpos[2:] and qvel strictly inside the state range, z and angle strictly in range.
-use super::{survive_reward, Version};
+use super::common::{qpos_qvel_obs, step_x, unbounded, MujocoTask, Noise, PlanarReward};
+use super::Version;
 use crate::mujoco::Sim;
 use crate::options::OptionReader;
-use crate::{Info, Space, Task};
+use crate::{Info, Space};
 use anyhow::Result;
 
 pub struct Hopper {
-    v: Version,
     sim: Sim,
-    forward_reward_weight: f64,
-    ctrl_cost_weight: f64,
-    healthy_reward: f64,
-    terminate_when_unhealthy: bool,
+    reward: PlanarReward,
     healthy_state_range: (f64, f64),
     healthy_z_range: (f64, f64),
     healthy_angle_range: (f64, f64),
@@ -25,11 +23,7 @@ impl Hopper {
     pub fn new(v: Version, o: &mut OptionReader) -> Result<Hopper> {
         let frame_skip = super::frame_skip(v, o, 4)?;
         Ok(Hopper {
-            v,
-            forward_reward_weight: o.num("forward_reward_weight", 1.0)?,
-            ctrl_cost_weight: o.num("ctrl_cost_weight", 1e-3)?,
-            healthy_reward: o.num("healthy_reward", 1.0)?,
-            terminate_when_unhealthy: o.flag("terminate_when_unhealthy", true)?,
+            reward: PlanarReward::read(v, o)?,
             healthy_state_range: o.range("healthy_state_range", -100.0, 100.0)?,
             healthy_z_range: o.range("healthy_z_range", 0.7, f64::INFINITY)?,
             healthy_angle_range: o.range("healthy_angle_range", -0.2, 0.2)?,
@@ -38,17 +32,6 @@ impl Hopper {
                 .flag("exclude_current_positions_from_observation", true)?,
             sim: Sim::new("hopper.xml", frame_skip)?,
         })
-    }
-
-    fn obs(&self) -> Vec<f64> {
-        let mut obs = Vec::with_capacity(12);
-        super::qpos_qvel_obs(
-            &self.sim,
-            self.exclude_current_positions as usize,
-            Some(10.0),
-            &mut obs,
-        );
-        obs
     }
 
     fn is_healthy(&self) -> bool {
@@ -64,60 +47,30 @@ impl Hopper {
     }
 }
 
-impl Task for Hopper {
+impl MujocoTask for Hopper {
+    const QVEL_NOISE: Noise = Noise::Uniform;
+    fn sim(&self) -> &Sim {
+        &self.sim
+    }
+    fn sim_mut(&mut self) -> &mut Sim {
+        &mut self.sim
+    }
+    fn reset_noise_scale(&self) -> f64 {
+        self.reset_noise_scale
+    }
     fn observation_space(&self) -> Space {
-        super::unbounded(self.sim.nq() + self.sim.nv() - self.exclude_current_positions as usize)
+        unbounded(self.sim.nq() + self.sim.nv() - self.exclude_current_positions as usize)
     }
-    fn action_space(&self) -> Space {
-        super::action_space(&self.sim)
-    }
-    fn dt(&self) -> f64 {
-        self.sim.dt()
-    }
-    fn frame_skip(&self) -> usize {
-        self.sim.frame_skip
-    }
-    fn reset_model(&mut self, rng: &mut crate::rng::Rng) -> Vec<f64> {
-        let s = self.reset_noise_scale;
-        let qpos = super::uniform_noise(rng, &self.sim.init_qpos, s);
-        let qvel = super::uniform_noise(rng, &self.sim.init_qvel, s);
-        self.set_state(&qpos, &qvel)
-            .expect("noise has the model's sizes")
-    }
-    fn set_state(&mut self, qpos: &[f64], qvel: &[f64]) -> Result<Vec<f64>> {
-        self.sim.reset_to(qpos, qvel)?;
-        Ok(self.obs())
-    }
-    fn state(&self) -> (Vec<f64>, Vec<f64>) {
-        super::sim_state(&self.sim)
+    fn obs(&self) -> Vec<f64> {
+        let mut obs = Vec::with_capacity(12);
+        let skip = self.exclude_current_positions as usize;
+        qpos_qvel_obs(&self.sim, skip, Some(10.0), &mut obs);
+        obs
     }
     fn step(&mut self, action: &[f64]) -> (Vec<f64>, f64, bool, Info) {
-        let x_before = self.sim.data.qpos()[0];
-        self.sim.do_simulation(action);
-        let x_after = self.sim.data.qpos()[0];
-        let x_velocity = (x_after - x_before) / self.sim.dt();
-        let ctrl_cost = self.ctrl_cost_weight * crate::numpy::sum_sq(action);
-        let forward_reward = self.forward_reward_weight * x_velocity;
+        let x = step_x(&mut self.sim, action);
         let healthy = self.is_healthy();
-        let survive = survive_reward(
-            self.v,
-            healthy,
-            self.terminate_when_unhealthy,
-            self.healthy_reward,
-        );
-        let reward = (forward_reward + survive) - ctrl_cost;
-        let terminated = !healthy && self.terminate_when_unhealthy;
-        let mut info = Info::new();
-        info.insert("x_position".into(), x_after);
-        info.insert("x_velocity".into(), x_velocity);
-        if self.v == Version::V5 {
-            let z = self.sim.data.qpos()[1] - self.sim.init_qpos[1];
-            info.insert("z_distance_from_origin".into(), z);
-            info.insert("reward_forward".into(), forward_reward);
-            info.insert("reward_ctrl".into(), -ctrl_cost);
-            info.insert("reward_survive".into(), survive);
-        }
-        self.sim.report_warnings(&mut info);
+        let (reward, terminated, info) = self.reward.terms(&self.sim, action, x, healthy);
         (self.obs(), reward, terminated, info)
     }
 }

@@ -3,11 +3,14 @@
 //! v4 includes every body's rows and all dofs, v5 drops the world body and the free-joint dofs
 //! and can leave each block out. Velocity: finite difference of the mass-weighted COM.
 //! Reward: 1.25·x_velocity + survive − 0.1·Σctrl² (− v5: min(5e-7·Σcfrc_ext², 10)).
-use super::{survive_reward, Version};
+use super::common::{
+    insert_xy, qpos_qvel_obs, rows, step_xy, unbounded, MujocoTask, Noise, Survive,
+};
+use super::Version;
 use crate::mujoco::Sim;
-use crate::numpy::{clip, norm2, sum, sum_sq};
+use crate::numpy::{clip, sum, sum_sq};
 use crate::options::OptionReader;
-use crate::{Info, Space, Task};
+use crate::{Info, Space};
 use anyhow::Result;
 
 pub struct Humanoid {
@@ -17,8 +20,7 @@ pub struct Humanoid {
     ctrl_cost_weight: f64,
     contact_cost_weight: f64,
     contact_cost_range: (f64, f64),
-    healthy_reward: f64,
-    terminate_when_unhealthy: bool,
+    survive: Survive,
     healthy_z_range: (f64, f64),
     reset_noise_scale: f64,
     exclude_current_positions: bool,
@@ -68,8 +70,11 @@ impl Humanoid {
             ctrl_cost_weight,
             contact_cost_weight,
             contact_cost_range,
-            healthy_reward,
-            terminate_when_unhealthy,
+            survive: Survive {
+                v,
+                healthy_reward,
+                terminate_when_unhealthy,
+            },
             healthy_z_range,
             reset_noise_scale,
             exclude_current_positions,
@@ -78,51 +83,35 @@ impl Humanoid {
         })
     }
 
-    /// `np.einsum('b,bj->j', body_mass, xipos) / body_mass.sum()`, x and y. einsum accumulates
-    /// over bodies in order (checked against numpy), unlike `np.sum`'s pairwise order.
-    fn mass_center(&self) -> (f64, f64) {
-        let mass = self.sim.model.body_mass();
-        let (mut x, mut y) = (0.0, 0.0);
-        for (m, p) in mass.iter().zip(self.sim.data.xipos()) {
-            x += m * p[0];
-            y += m * p[1];
-        }
-        (x / self.total_mass, y / self.total_mass)
-    }
-
-    fn obs(&self) -> Vec<f64> {
-        let d = &self.sim.data;
-        let mut obs = Vec::with_capacity(378);
-        let skip = if self.exclude_current_positions { 2 } else { 0 };
-        super::qpos_qvel_obs(&self.sim, skip, None, &mut obs);
-        // v4 keeps the world body (row 0) and the free joint's 6 dofs; v5 drops them.
-        let (body0, dof0) = if self.v == Version::V4 {
-            (0, 0)
-        } else {
-            (1, 6)
-        };
-        if self.include[0] {
-            super::rows(d.cinert(), body0, &mut obs);
-        }
-        if self.include[1] {
-            super::rows(d.cvel(), body0, &mut obs);
-        }
-        if self.include[2] {
-            obs.extend_from_slice(&d.qfrc_actuator()[dof0..]);
-        }
-        if self.include[3] {
-            super::rows(d.cfrc_ext(), body0, &mut obs);
-        }
-        obs
-    }
-
     fn is_healthy(&self) -> bool {
         let z = self.sim.data.qpos()[2];
         self.healthy_z_range.0 < z && z < self.healthy_z_range.1
     }
 }
 
-impl Task for Humanoid {
+/// `np.einsum('b,bj->j', body_mass, xipos) / body_mass.sum()`, x and y. einsum accumulates
+/// over bodies in order (checked against numpy), unlike `np.sum`'s pairwise order.
+fn mass_center(sim: &Sim, total_mass: f64) -> (f64, f64) {
+    let mass = sim.model.body_mass();
+    let (mut x, mut y) = (0.0, 0.0);
+    for (m, p) in mass.iter().zip(sim.data.xipos()) {
+        x += m * p[0];
+        y += m * p[1];
+    }
+    (x / total_mass, y / total_mass)
+}
+
+impl MujocoTask for Humanoid {
+    const QVEL_NOISE: Noise = Noise::Uniform;
+    fn sim(&self) -> &Sim {
+        &self.sim
+    }
+    fn sim_mut(&mut self) -> &mut Sim {
+        &mut self.sim
+    }
+    fn reset_noise_scale(&self) -> f64 {
+        self.reset_noise_scale
+    }
     fn observation_space(&self) -> Space {
         let nbody = self.sim.data.xpos().len();
         let nv = self.sim.nv();
@@ -139,49 +128,43 @@ impl Task for Humanoid {
             .filter(|(_, on)| *on)
             .map(|(s, _)| s)
             .sum::<usize>();
-        super::unbounded(n)
+        unbounded(n)
     }
-    fn action_space(&self) -> Space {
-        super::action_space(&self.sim)
-    }
-    fn dt(&self) -> f64 {
-        self.sim.dt()
-    }
-    fn frame_skip(&self) -> usize {
-        self.sim.frame_skip
-    }
-    fn reset_model(&mut self, rng: &mut crate::rng::Rng) -> Vec<f64> {
-        let s = self.reset_noise_scale;
-        let qpos = super::uniform_noise(rng, &self.sim.init_qpos, s);
-        let qvel = super::uniform_noise(rng, &self.sim.init_qvel, s);
-        self.set_state(&qpos, &qvel)
-            .expect("noise has the model's sizes")
-    }
-    fn set_state(&mut self, qpos: &[f64], qvel: &[f64]) -> Result<Vec<f64>> {
-        self.sim.reset_to(qpos, qvel)?;
-        Ok(self.obs())
-    }
-    fn state(&self) -> (Vec<f64>, Vec<f64>) {
-        super::sim_state(&self.sim)
+    fn obs(&self) -> Vec<f64> {
+        let d = &self.sim.data;
+        let mut obs = Vec::with_capacity(378);
+        let skip = if self.exclude_current_positions { 2 } else { 0 };
+        qpos_qvel_obs(&self.sim, skip, None, &mut obs);
+        // v4 keeps the world body (row 0) and the free joint's 6 dofs; v5 drops them.
+        let (body0, dof0) = if self.v == Version::V4 {
+            (0, 0)
+        } else {
+            (1, 6)
+        };
+        if self.include[0] {
+            rows(d.cinert(), body0, &mut obs);
+        }
+        if self.include[1] {
+            rows(d.cvel(), body0, &mut obs);
+        }
+        if self.include[2] {
+            obs.extend_from_slice(&d.qfrc_actuator()[dof0..]);
+        }
+        if self.include[3] {
+            rows(d.cfrc_ext(), body0, &mut obs);
+        }
+        obs
     }
     fn step(&mut self, action: &[f64]) -> (Vec<f64>, f64, bool, Info) {
-        let before = self.mass_center();
-        self.sim.do_simulation(action);
-        let after = self.mass_center();
-        let dt = self.sim.dt();
-        let (x_velocity, y_velocity) = ((after.0 - before.0) / dt, (after.1 - before.1) / dt);
+        let total_mass = self.total_mass;
+        let (after, (x_velocity, y_velocity)) =
+            step_xy(&mut self.sim, action, |sim| mass_center(sim, total_mass));
         // Humanoid squares data.ctrl, not the action (the same f64 values here).
         let ctrl_cost = self.ctrl_cost_weight * sum_sq(self.sim.data.ctrl());
         let forward_reward = self.forward_reward_weight * x_velocity;
         let healthy = self.is_healthy();
-        let survive = survive_reward(
-            self.v,
-            healthy,
-            self.terminate_when_unhealthy,
-            self.healthy_reward,
-        );
+        let (survive, terminated) = self.survive.terms(healthy);
         let rewards = forward_reward + survive;
-        let terminated = !healthy && self.terminate_when_unhealthy;
         let mut info = Info::new();
         info.insert("x_velocity".into(), x_velocity);
         info.insert("y_velocity".into(), y_velocity);
@@ -190,9 +173,7 @@ impl Task for Humanoid {
                 info.insert("reward_linvel".into(), forward_reward);
                 info.insert("reward_quadctrl".into(), -ctrl_cost);
                 info.insert("reward_alive".into(), survive);
-                info.insert("x_position".into(), after.0);
-                info.insert("y_position".into(), after.1);
-                info.insert("distance_from_origin".into(), norm2(after.0, after.1));
+                insert_xy(&mut info, after);
                 info.insert("forward_reward".into(), forward_reward);
                 rewards - ctrl_cost
             }
@@ -202,9 +183,7 @@ impl Task for Humanoid {
                 let contact_cost = clip(self.contact_cost_weight * sum_sq(&forces), lo, hi);
                 let d = &self.sim.data;
                 let qpos = d.qpos();
-                info.insert("x_position".into(), qpos[0]);
-                info.insert("y_position".into(), qpos[1]);
-                info.insert("distance_from_origin".into(), norm2(qpos[0], qpos[1]));
+                insert_xy(&mut info, (qpos[0], qpos[1]));
                 for (i, l) in d.ten_length().iter().enumerate() {
                     info.insert(format!("tendon_length[{i}]"), *l);
                 }
@@ -218,7 +197,6 @@ impl Task for Humanoid {
                 rewards - (ctrl_cost + contact_cost)
             }
         };
-        self.sim.report_warnings(&mut info);
         (self.obs(), reward, terminated, info)
     }
 }
