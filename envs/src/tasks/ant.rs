@@ -4,7 +4,9 @@
 //! Reward: forward + survive − ctrl cost − contact cost (v4: only with use_contact_forces; v5:
 //! always). Velocity from the torso (v5: main_body) xpos. Healthy: all finite and z in range
 //! *inclusive*. Reset noise: qpos uniform (quaternion not renormalised), qvel normal.
-use super::common::{insert_xy, qpos_qvel_obs, step_xy, unbounded, MujocoTask, Noise, Survive};
+use super::common::{
+    insert_xy, qpos_qvel_obs, sim_accessors, step_xy, unbounded, MujocoTask, Noise, Survive,
+};
 use super::Version;
 use crate::mujoco::Sim;
 use crate::numpy::{clip, sum_sq};
@@ -106,15 +108,7 @@ impl Ant {
 
 impl MujocoTask for Ant {
     const QVEL_NOISE: Noise = Noise::Normal;
-    fn sim(&self) -> &Sim {
-        &self.sim
-    }
-    fn sim_mut(&mut self) -> &mut Sim {
-        &mut self.sim
-    }
-    fn reset_noise_scale(&self) -> f64 {
-        self.reset_noise_scale
-    }
+    sim_accessors!();
     fn observation_space(&self) -> Space {
         let mut n =
             self.sim.nq() + self.sim.nv() - if self.exclude_current_positions { 2 } else { 0 };

@@ -16,7 +16,8 @@ use crate::rng::Rng;
 use crate::{Info, Space, Task};
 use anyhow::Result;
 
-/// A MuJoCo task: the parts that differ per task. The `Task` impl comes from the blanket impl.
+/// A MuJoCo task: the parts that differ per task. The `Task` impl comes from the blanket impl;
+/// the accessors from [`sim_accessors`].
 pub trait MujocoTask: Send {
     /// The qvel reset distribution; qpos noise is always uniform.
     const QVEL_NOISE: Noise;
@@ -28,6 +29,23 @@ pub trait MujocoTask: Send {
     /// Gymnasium's `step` without the MuJoCo warning counts (added by the `Task` impl).
     fn step(&mut self, action: &[f64]) -> (Vec<f64>, f64, bool, Info);
 }
+
+/// The [`MujocoTask`] accessors of a task struct with fields `sim: Sim` and
+/// `reset_noise_scale: f64` (every MuJoCo task here), written once.
+macro_rules! sim_accessors {
+    () => {
+        fn sim(&self) -> &Sim {
+            &self.sim
+        }
+        fn sim_mut(&mut self) -> &mut Sim {
+            &mut self.sim
+        }
+        fn reset_noise_scale(&self) -> f64 {
+            self.reset_noise_scale
+        }
+    };
+}
+pub(super) use sim_accessors;
 
 /// Reset noise of qvel: `U(-scale, scale)` or `scale · N(0, 1)`, added to init_qvel.
 pub enum Noise {

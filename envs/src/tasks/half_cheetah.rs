@@ -2,7 +2,7 @@
 //! `half_cheetah_v4.py`/`half_cheetah_v5.py`. Obs: qpos[1:] then qvel, unclipped.
 //! Reward: forward − ctrl cost; never terminates (only the TimeLimit ends an episode).
 //! Reset noise: qpos uniform, qvel *normal* (scale · N(0, 1)).
-use super::common::{qpos_qvel_obs, step_x, unbounded, MujocoTask, Noise};
+use super::common::{qpos_qvel_obs, sim_accessors, step_x, unbounded, MujocoTask, Noise};
 use super::Version;
 use crate::mujoco::Sim;
 use crate::numpy::sum_sq;
@@ -36,15 +36,7 @@ impl HalfCheetah {
 
 impl MujocoTask for HalfCheetah {
     const QVEL_NOISE: Noise = Noise::Normal;
-    fn sim(&self) -> &Sim {
-        &self.sim
-    }
-    fn sim_mut(&mut self) -> &mut Sim {
-        &mut self.sim
-    }
-    fn reset_noise_scale(&self) -> f64 {
-        self.reset_noise_scale
-    }
+    sim_accessors!();
     fn observation_space(&self) -> Space {
         unbounded(self.sim.nq() + self.sim.nv() - self.exclude_current_positions as usize)
     }

@@ -2,7 +2,9 @@
 //! Obs: qpos[1:] then qvel clipped to ±10. Reward: forward + survive − ctrl cost (shared with
 //! Walker2d: `common::PlanarReward`). Reset noise: qpos and qvel uniform.
 //! Healthy: qpos[2:] and qvel strictly inside the state range, z and angle strictly in range.
-use super::common::{qpos_qvel_obs, step_x, unbounded, MujocoTask, Noise, PlanarReward};
+use super::common::{
+    qpos_qvel_obs, sim_accessors, step_x, unbounded, MujocoTask, Noise, PlanarReward,
+};
 use super::Version;
 use crate::mujoco::Sim;
 use crate::options::OptionReader;
@@ -49,15 +51,7 @@ impl Hopper {
 
 impl MujocoTask for Hopper {
     const QVEL_NOISE: Noise = Noise::Uniform;
-    fn sim(&self) -> &Sim {
-        &self.sim
-    }
-    fn sim_mut(&mut self) -> &mut Sim {
-        &mut self.sim
-    }
-    fn reset_noise_scale(&self) -> f64 {
-        self.reset_noise_scale
-    }
+    sim_accessors!();
     fn observation_space(&self) -> Space {
         unbounded(self.sim.nq() + self.sim.nv() - self.exclude_current_positions as usize)
     }

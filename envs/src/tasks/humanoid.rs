@@ -4,7 +4,7 @@
 //! and can leave each block out. Velocity: finite difference of the mass-weighted COM.
 //! Reward: 1.25·x_velocity + survive − 0.1·Σctrl² (− v5: min(5e-7·Σcfrc_ext², 10)).
 use super::common::{
-    insert_xy, qpos_qvel_obs, rows, step_xy, unbounded, MujocoTask, Noise, Survive,
+    insert_xy, qpos_qvel_obs, rows, sim_accessors, step_xy, unbounded, MujocoTask, Noise, Survive,
 };
 use super::Version;
 use crate::mujoco::Sim;
@@ -103,15 +103,7 @@ fn mass_center(sim: &Sim, total_mass: f64) -> (f64, f64) {
 
 impl MujocoTask for Humanoid {
     const QVEL_NOISE: Noise = Noise::Uniform;
-    fn sim(&self) -> &Sim {
-        &self.sim
-    }
-    fn sim_mut(&mut self) -> &mut Sim {
-        &mut self.sim
-    }
-    fn reset_noise_scale(&self) -> f64 {
-        self.reset_noise_scale
-    }
+    sim_accessors!();
     fn observation_space(&self) -> Space {
         let nbody = self.sim.data.xpos().len();
         let nv = self.sim.nv();
