@@ -129,3 +129,84 @@ pub fn seed_mean(x: &Tensor) -> Tensor {
 pub fn per_seed(x: &Tensor, seeds: usize) -> Tensor {
     x.broadcast_to(&[seeds])
 }
+
+// ---- the stochastic actors' pieces shared by SAC/MAC and TQC/MQC
+
+/// A reparameterised action sample and its log-prob from the Gaussian actor at `obs`
+/// (`[S, B, obs]`), noise from `key` (`[S, 2]`).
+pub fn gaussian_policy_sample(actor: &Tree<Tensor>, obs: &Tensor, key: &Tensor) -> (Tensor, Tensor) {
+    let (mu, log_std) = gaussian_actor(actor, obs);
+    let eps = random::normal(key, &mu.shape()[1..], DType::F32);
+    squashed_sample(&mu, &log_std, &eps)
+}
+
+/// Acting with the Gaussian actor: `[S, obs]` -> `[S, act]`; a sample, or tanh(mu) when
+/// deterministic (SB3's evaluation).
+pub fn gaussian_policy_act(actor: &Tree<Tensor>, obs: &Tensor, key: &Tensor, deterministic: bool) -> Tensor {
+    let o = obs.expand_dims(1);
+    let a = if deterministic { gaussian_actor(actor, &o).0.tanh() } else { gaussian_policy_sample(actor, &o, key).0 };
+    squeeze_axis1(&a)
+}
+
+/// `[S, 1, act]` -> `[S, act]`.
+pub fn squeeze_axis1(x: &Tensor) -> Tensor {
+    let mut s = x.shape().to_vec();
+    s.remove(1);
+    x.reshape(&s)
+}
+
+/// log(alpha) as a one-leaf network `log_alpha.value` `[S]` with its own Adam state.
+pub fn add_log_alpha(state: &mut Tree<Tensor>, g: &Graph, initial_alpha: f64, seeds: usize) {
+    let log_alpha = g.full(initial_alpha.ln(), DType::F32, &[seeds]);
+    add_net(state, g, "log_alpha", Tree::from_pairs([("value".to_string(), log_alpha)]));
+}
+
+/// SB3's temperature step: alpha_old = exp(log_alpha) (no gradient), then one Adam step of
+/// log_alpha on -(log_alpha * (log pi + target_entropy).detach()).mean(). `logp_pi` is
+/// `[S, B]`. Returns (alpha_old `[S]`, the loss `[S]`).
+pub fn temperature_update(state: &Tree<Tensor>, next: &mut Tree<Tensor>, logp_pi: &Tensor, target_entropy: f64, lr: f64) -> (Tensor, Tensor) {
+    let log_alpha = state.get("log_alpha.value").expect("log_alpha");
+    let alpha = log_alpha.exp().stop_gradient();
+    let entropy_term = (logp_pi + target_entropy).stop_gradient();
+    let loss = seed_mean(&(-(log_alpha.expand_dims(1) * &entropy_term)));
+    adam_update(state, next, "log_alpha", &loss.sum_all(), lr);
+    (alpha, loss)
+}
+
+// ---- critics under fixed names
+
+/// Name of critic i's subtree (`critic.q{i}`).
+pub fn critic_name(i: usize) -> String {
+    format!("critic.q{i}")
+}
+
+/// Name of critic i's target copy (`critic_target.q{i}`).
+pub fn critic_target_name(i: usize) -> String {
+    format!("critic_target.q{i}")
+}
+
+/// Add `keys.len()` critics on concat(obs, action) with `outputs` outputs each (1, or the
+/// atoms of a distributional critic), their Adam states and target copies equal to them.
+pub fn add_critics(state: &mut Tree<Tensor>, g: &Graph, keys: &[Tensor], input: usize, hidden: &[usize], outputs: usize) {
+    for (i, k) in keys.iter().enumerate() {
+        let q = mlp_init(k, &sizes(input, hidden, outputs), DType::F32);
+        state.merge(q.clone().prefixed(&critic_target_name(i))).expect("distinct");
+        add_net(state, g, &critic_name(i), q);
+    }
+}
+
+/// The initial state of the stochastic-actor agents (SAC/MAC, TQC/MQC): actor, critics with
+/// targets, log-alpha, the protester when moderate, the update key.
+#[allow(clippy::too_many_arguments)]
+pub fn init_stochastic(g: &Graph, key: &Tensor, obs: usize, act: usize, actor_hidden: &[usize], critic_hidden: &[usize], n_critics: usize, critic_outputs: usize, initial_alpha: f64, moderate: bool) -> Tree<Tensor> {
+    let k = split_keys(key, n_critics + 3);
+    let mut state = Tree::new();
+    add_net(&mut state, g, "actor", gaussian_actor_init(&k[0], obs, actor_hidden, act));
+    add_critics(&mut state, g, &k[1..1 + n_critics], obs + act, critic_hidden, critic_outputs);
+    add_log_alpha(&mut state, g, initial_alpha, k[0].shape()[0]);
+    if moderate {
+        super::moderate::init_protester(&mut state, g, &k[n_critics + 1], obs, critic_hidden);
+    }
+    state.insert("rng", k[n_critics + 2].clone());
+    state
+}

@@ -19,9 +19,7 @@ use super::common::*;
 use super::moderate::{self, Moderate};
 use super::{Agent, Batch, Dims};
 use crate::config::TrainConfig;
-use graphs::nn::mlp_init;
-use graphs::random;
-use graphs::{DType, Graph, Tensor, Tree};
+use graphs::{Graph, Tensor, Tree};
 
 // ---- CONFIG
 
@@ -60,12 +58,6 @@ impl Sac {
         }
     }
 
-    fn q_name(i: usize) -> String {
-        format!("critic.q{i}")
-    }
-    fn target_name(i: usize) -> String {
-        format!("critic_target.q{i}")
-    }
 
     // ---- NETWORKS
 
@@ -83,45 +75,17 @@ impl Sac {
         q
     }
 
-    /// A reparameterised action sample and its log-prob at `obs`, noise from `key`.
-    fn sample(&self, actor: &Tree<Tensor>, obs: &Tensor, key: &Tensor) -> (Tensor, Tensor) {
-        let (mu, log_std) = gaussian_actor(actor, obs);
-        let eps = random::normal(key, &mu.shape()[1..], DType::F32);
-        squashed_sample(&mu, &log_std, &eps)
-    }
 }
 
 impl Agent for Sac {
     fn init(&self, g: &Graph, key: &Tensor) -> Tree<Tensor> {
         let d = self.dims;
-        let k = split_keys(key, self.n_critics + 3);
-        let mut state = Tree::new();
-        add_net(&mut state, g, "actor", gaussian_actor_init(&k[0], d.obs, &self.actor_hidden, d.act));
-        for i in 0..self.n_critics {
-            let q = mlp_init(&k[1 + i], &sizes(d.obs + d.act, &self.critic_hidden, 1), DType::F32);
-            state.merge(q.clone().prefixed(&Self::target_name(i))).expect("distinct");
-            add_net(&mut state, g, &Self::q_name(i), q);
-        }
-        let log_alpha = g.full(self.initial_alpha.ln(), DType::F32, &[d.seeds]);
-        add_net(&mut state, g, "log_alpha", Tree::from_pairs([("value".to_string(), log_alpha)]));
-        if self.moderate.is_some() {
-            moderate::init_protester(&mut state, g, &k[self.n_critics + 1], d.obs, &self.critic_hidden);
-        }
-        state.insert("rng", k[self.n_critics + 2].clone());
-        state
+        init_stochastic(g, key, d.obs, d.act, &self.actor_hidden, &self.critic_hidden, self.n_critics, 1, self.initial_alpha, self.moderate.is_some())
     }
 
     fn act(&self, actor: &Tree<Tensor>, obs: &Tensor, key: &Tensor, deterministic: bool) -> Tensor {
         // ---- ACT: obs [S, obs] as a batch of one per seed.
-        let o = obs.expand_dims(1);
-        let (mu, log_std) = gaussian_actor(actor, &o);
-        let a = if deterministic {
-            mu.tanh()
-        } else {
-            let eps = random::normal(key, &mu.shape()[1..], DType::F32);
-            squashed_sample(&mu, &log_std, &eps).0
-        };
-        squeeze_axis1(&a)
+        gaussian_policy_act(actor, obs, key, deterministic)
     }
 
     fn update(&self, _g: &Graph, state: &Tree<Tensor>, b: &Batch, _policy_step: bool) -> (Tree<Tensor>, Tree<Tensor>) {
@@ -133,21 +97,17 @@ impl Agent for Sac {
         let actor = state.subtree("actor");
 
         // ---- TEMPERATURE: one sample at s, used by the temperature and the actor.
-        let (a_pi, logp_pi) = self.sample(&actor, &b.obs, &k[1]);
-        let log_alpha = state.get("log_alpha.value").expect("log_alpha");
-        let alpha = log_alpha.exp().stop_gradient(); // [S], alpha_old
+        let (a_pi, logp_pi) = gaussian_policy_sample(&actor, &b.obs, &k[1]);
+        let (alpha, alpha_loss) = temperature_update(state, &mut next, &logp_pi, self.target_entropy, self.alpha_lr);
         let alpha_b = alpha.expand_dims(1); // [S, 1] against [S, B]
-        let entropy_term = (&logp_pi + self.target_entropy).stop_gradient();
-        let alpha_loss = seed_mean(&(-(log_alpha.expand_dims(1) * &entropy_term)));
-        adam_update(state, &mut next, "log_alpha", &alpha_loss.sum_all(), self.alpha_lr);
 
         // ---- TARGET
-        let (a_next, logp_next) = self.sample(&actor, &b.next_obs, &k[2]);
+        let (a_next, logp_next) = gaussian_policy_sample(&actor, &b.next_obs, &k[2]);
         let q_next = match &self.moderate {
-            None => self.min_q(state, Self::target_name, &b.next_obs, &a_next),
+            None => self.min_q(state, critic_target_name, &b.next_obs, &a_next),
             Some(m) => {
                 let v_next = moderate::protester_value(state, &b.next_obs);
-                moderate::moderate_mix(&self.q(state, &Self::target_name(0), &b.next_obs, &a_next), &v_next, m.omega)
+                moderate::moderate_mix(&self.q(state, &critic_target_name(0), &b.next_obs, &a_next), &v_next, m.omega)
             }
         };
         let soft_q_next = &q_next - &(&alpha_b * &logp_next);
@@ -158,7 +118,7 @@ impl Agent for Sac {
         let mut critic_loss = None::<Tensor>;
         let mut q_data = vec![];
         for i in 0..self.n_critics {
-            let q = self.q(state, &Self::q_name(i), &b.obs, &b.action);
+            let q = self.q(state, &critic_name(i), &b.obs, &b.action);
             let mse = seed_mean(&(&q - &y).square());
             critic_loss = Some(match critic_loss {
                 None => mse,
@@ -173,17 +133,17 @@ impl Agent for Sac {
             metrics.insert("mean_protester_v", v_mean);
         }
         for i in 0..self.n_critics {
-            adam_update(state, &mut next, &Self::q_name(i), &critic_loss.sum_all(), self.critic_lr);
+            adam_update(state, &mut next, &critic_name(i), &critic_loss.sum_all(), self.critic_lr);
         }
 
         // ---- ACTOR LOSS: with the updated critics and alpha_old.
-        let q_pi = self.min_q(&next, Self::q_name, &b.obs, &a_pi);
+        let q_pi = self.min_q(&next, critic_name, &b.obs, &a_pi);
         let actor_loss = seed_mean(&(&(&alpha_b * &logp_pi) - &q_pi));
         adam_update(state, &mut next, "actor", &actor_loss.sum_all(), self.actor_lr);
 
         // ---- UPDATE: Polyak of the critic targets, every step.
         for i in 0..self.n_critics {
-            polyak_update(&next.clone(), &mut next, &Self::target_name(i), &Self::q_name(i), self.tau);
+            polyak_update(&next.clone(), &mut next, &critic_target_name(i), &critic_name(i), self.tau);
         }
         metrics.insert("critic_loss", critic_loss);
         metrics.insert("actor_loss", actor_loss);
@@ -196,9 +156,3 @@ impl Agent for Sac {
     }
 }
 
-/// `[S, 1, act]` -> `[S, act]`.
-pub fn squeeze_axis1(x: &Tensor) -> Tensor {
-    let mut s = x.shape().to_vec();
-    s.remove(1);
-    x.reshape(&s)
-}

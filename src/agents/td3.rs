@@ -59,12 +59,6 @@ impl Td3 {
         }
     }
 
-    fn q_name(i: usize) -> String {
-        format!("critic.q{i}")
-    }
-    fn target_name(i: usize) -> String {
-        format!("critic_target.q{i}")
-    }
 
     // ---- NETWORKS
 
@@ -81,11 +75,7 @@ impl Agent for Td3 {
         let actor = mlp_init(&k[0], &sizes(d.obs, &self.actor_hidden, d.act), DType::F32);
         state.merge(actor.clone().prefixed("actor_target")).expect("distinct");
         add_net(&mut state, g, "actor", actor);
-        for i in 0..self.n_critics {
-            let q = mlp_init(&k[1 + i], &sizes(d.obs + d.act, &self.critic_hidden, 1), DType::F32);
-            state.merge(q.clone().prefixed(&Self::target_name(i))).expect("distinct");
-            add_net(&mut state, g, &Self::q_name(i), q);
-        }
+        add_critics(&mut state, g, &k[1..1 + self.n_critics], d.obs + d.act, &self.critic_hidden, 1);
         if self.moderate.is_some() {
             moderate::init_protester(&mut state, g, &k[self.n_critics + 1], d.obs, &self.critic_hidden);
         }
@@ -96,7 +86,7 @@ impl Agent for Td3 {
 
     fn act(&self, actor: &Tree<Tensor>, obs: &Tensor, _key: &Tensor, _deterministic: bool) -> Tensor {
         // ---- ACT: the deterministic action; the loop adds exploration noise on the host.
-        super::sac::squeeze_axis1(&deterministic_actor(actor, &obs.expand_dims(1)))
+        squeeze_axis1(&deterministic_actor(actor, &obs.expand_dims(1)))
     }
 
     fn policy_delay(&self) -> usize {
@@ -118,15 +108,15 @@ impl Agent for Td3 {
         }
         let q_next = match &self.moderate {
             None => {
-                let mut q = self.q(state, &Self::target_name(0), &b.next_obs, &a_next);
+                let mut q = self.q(state, &critic_target_name(0), &b.next_obs, &a_next);
                 for i in 1..self.n_critics {
-                    q = q.minimum(&self.q(state, &Self::target_name(i), &b.next_obs, &a_next));
+                    q = q.minimum(&self.q(state, &critic_target_name(i), &b.next_obs, &a_next));
                 }
                 q
             }
             Some(m) => {
                 let v_next = moderate::protester_value(state, &b.next_obs);
-                moderate::moderate_mix(&self.q(state, &Self::target_name(0), &b.next_obs, &a_next), &v_next, m.omega)
+                moderate::moderate_mix(&self.q(state, &critic_target_name(0), &b.next_obs, &a_next), &v_next, m.omega)
             }
         };
         let not_done = 1.0 - &b.terminated;
@@ -136,7 +126,7 @@ impl Agent for Td3 {
         let mut critic_loss = None::<Tensor>;
         let mut q_data = vec![];
         for i in 0..self.n_critics {
-            let q = self.q(state, &Self::q_name(i), &b.obs, &b.action);
+            let q = self.q(state, &critic_name(i), &b.obs, &b.action);
             let mse = seed_mean(&(&q - &y).square());
             critic_loss = Some(match critic_loss {
                 None => mse,
@@ -151,16 +141,16 @@ impl Agent for Td3 {
             metrics.insert("mean_protester_v", v_mean);
         }
         for i in 0..self.n_critics {
-            adam_update(state, &mut next, &Self::q_name(i), &critic_loss.sum_all(), self.critic_lr);
+            adam_update(state, &mut next, &critic_name(i), &critic_loss.sum_all(), self.critic_lr);
         }
 
         // ---- ACTOR LOSS (delayed): critic 1 after this step's update, then all targets.
         if policy_step {
             let a_pi = deterministic_actor(&state.subtree("actor"), &b.obs);
-            let actor_loss = seed_mean(&(-self.q(&next, &Self::q_name(0), &b.obs, &a_pi)));
+            let actor_loss = seed_mean(&(-self.q(&next, &critic_name(0), &b.obs, &a_pi)));
             adam_update(state, &mut next, "actor", &actor_loss.sum_all(), self.actor_lr);
             for i in 0..self.n_critics {
-                polyak_update(&next.clone(), &mut next, &Self::target_name(i), &Self::q_name(i), self.tau);
+                polyak_update(&next.clone(), &mut next, &critic_target_name(i), &critic_name(i), self.tau);
             }
             polyak_update(&next.clone(), &mut next, "actor_target", "actor", self.tau);
             metrics.insert("actor_loss", actor_loss);

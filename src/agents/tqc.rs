@@ -18,8 +18,6 @@ use super::common::*;
 use super::moderate::{self, Moderate};
 use super::{Agent, Batch, Dims};
 use crate::config::TrainConfig;
-use graphs::nn::mlp_init;
-use graphs::random;
 use graphs::{DType, Graph, Tensor, Tree};
 
 // ---- CONFIG
@@ -63,12 +61,6 @@ impl Tqc {
         }
     }
 
-    fn q_name(i: usize) -> String {
-        format!("critic.q{i}")
-    }
-    fn target_name(i: usize) -> String {
-        format!("critic_target.q{i}")
-    }
 
     // ---- NETWORKS
 
@@ -80,11 +72,6 @@ impl Tqc {
         g.concatenate(&refs, 2)
     }
 
-    fn sample(&self, actor: &Tree<Tensor>, obs: &Tensor, key: &Tensor) -> (Tensor, Tensor) {
-        let (mu, log_std) = gaussian_actor(actor, obs);
-        let eps = random::normal(key, &mu.shape()[1..], DType::F32);
-        squashed_sample(&mu, &log_std, &eps)
-    }
 }
 
 /// Pool `[S, B, N, M]` atoms, sort ascending, keep the lowest `kept`: `[S, B, kept]`.
@@ -113,34 +100,12 @@ pub fn quantile_huber_loss(current: &Tensor, target: &Tensor) -> Tensor {
 impl Agent for Tqc {
     fn init(&self, g: &Graph, key: &Tensor) -> Tree<Tensor> {
         let d = self.dims;
-        let k = split_keys(key, self.n_critics + 3);
-        let mut state = Tree::new();
-        add_net(&mut state, g, "actor", gaussian_actor_init(&k[0], d.obs, &self.actor_hidden, d.act));
-        for i in 0..self.n_critics {
-            let q = mlp_init(&k[1 + i], &sizes(d.obs + d.act, &self.critic_hidden, self.n_quantiles), DType::F32);
-            state.merge(q.clone().prefixed(&Self::target_name(i))).expect("distinct");
-            add_net(&mut state, g, &Self::q_name(i), q);
-        }
-        let log_alpha = g.full(self.initial_alpha.ln(), DType::F32, &[d.seeds]);
-        add_net(&mut state, g, "log_alpha", Tree::from_pairs([("value".to_string(), log_alpha)]));
-        if self.moderate.is_some() {
-            moderate::init_protester(&mut state, g, &k[self.n_critics + 1], d.obs, &self.critic_hidden);
-        }
-        state.insert("rng", k[self.n_critics + 2].clone());
-        state
+        init_stochastic(g, key, d.obs, d.act, &self.actor_hidden, &self.critic_hidden, self.n_critics, self.n_quantiles, self.initial_alpha, self.moderate.is_some())
     }
 
     fn act(&self, actor: &Tree<Tensor>, obs: &Tensor, key: &Tensor, deterministic: bool) -> Tensor {
         // ---- ACT: as SAC.
-        let o = obs.expand_dims(1);
-        let (mu, log_std) = gaussian_actor(actor, &o);
-        let a = if deterministic {
-            mu.tanh()
-        } else {
-            let eps = random::normal(key, &mu.shape()[1..], DType::F32);
-            squashed_sample(&mu, &log_std, &eps).0
-        };
-        super::sac::squeeze_axis1(&a)
+        gaussian_policy_act(actor, obs, key, deterministic)
     }
 
     fn update(&self, _g: &Graph, state: &Tree<Tensor>, b: &Batch, _policy_step: bool) -> (Tree<Tensor>, Tree<Tensor>) {
@@ -150,19 +115,15 @@ impl Agent for Tqc {
         next.insert("rng", k[0].clone());
         let actor = state.subtree("actor");
 
-        // ---- TEMPERATURE
-        let (a_pi, logp_pi) = self.sample(&actor, &b.obs, &k[1]);
-        let log_alpha = state.get("log_alpha.value").expect("log_alpha");
-        let alpha = log_alpha.exp().stop_gradient();
-        let alpha_b = alpha.expand_dims(1);
-        let entropy_term = (&logp_pi + self.target_entropy).stop_gradient();
-        let alpha_loss = seed_mean(&(-(log_alpha.expand_dims(1) * &entropy_term)));
-        adam_update(state, &mut next, "log_alpha", &alpha_loss.sum_all(), self.alpha_lr);
+        // ---- TEMPERATURE: as SAC (common.rs).
+        let (a_pi, logp_pi) = gaussian_policy_sample(&actor, &b.obs, &k[1]);
+        let (alpha, alpha_loss) = temperature_update(state, &mut next, &logp_pi, self.target_entropy, self.alpha_lr);
+        let alpha_b = alpha.expand_dims(1); // [S, 1] against [S, B]
 
         // ---- TARGET: truncated pooled atoms, [S, B, K].
-        let (a_next, logp_next) = self.sample(&actor, &b.next_obs, &k[2]);
+        let (a_next, logp_next) = gaussian_policy_sample(&actor, &b.next_obs, &k[2]);
         let kept = self.n_critics * (self.n_quantiles - self.drop_per_net);
-        let z = truncated_atoms(&self.atoms(state, Self::target_name, &b.next_obs, &a_next).stop_gradient(), kept);
+        let z = truncated_atoms(&self.atoms(state, critic_target_name, &b.next_obs, &a_next).stop_gradient(), kept);
         let z = match &self.moderate {
             None => z,
             Some(m) => {
@@ -175,7 +136,7 @@ impl Agent for Tqc {
         let y = (b.reward.expand_dims(2) + not_done * soft * self.gamma).stop_gradient(); // [S, B, K]
 
         // ---- CRITIC LOSS
-        let current = self.atoms(state, Self::q_name, &b.obs, &b.action); // [S, B, N, M]
+        let current = self.atoms(state, critic_name, &b.obs, &b.action); // [S, B, N, M]
         let critic_loss = quantile_huber_loss(&current, &y);
         if let Some(m) = &self.moderate {
             let q_min = current.min_over(&[2, 3]); // [S, B]
@@ -184,17 +145,17 @@ impl Agent for Tqc {
             metrics.insert("mean_protester_v", v_mean);
         }
         for i in 0..self.n_critics {
-            adam_update(state, &mut next, &Self::q_name(i), &critic_loss.sum_all(), self.critic_lr);
+            adam_update(state, &mut next, &critic_name(i), &critic_loss.sum_all(), self.critic_lr);
         }
 
         // ---- ACTOR LOSS: mean over all atoms of the updated critics.
-        let q_pi = self.atoms(&next, Self::q_name, &b.obs, &a_pi).mean(&[2, 3]);
+        let q_pi = self.atoms(&next, critic_name, &b.obs, &a_pi).mean(&[2, 3]);
         let actor_loss = seed_mean(&(&(&alpha_b * &logp_pi) - &q_pi));
         adam_update(state, &mut next, "actor", &actor_loss.sum_all(), self.actor_lr);
 
         // ---- UPDATE
         for i in 0..self.n_critics {
-            polyak_update(&next.clone(), &mut next, &Self::target_name(i), &Self::q_name(i), self.tau);
+            polyak_update(&next.clone(), &mut next, &critic_target_name(i), &critic_name(i), self.tau);
         }
         metrics.insert("critic_loss", critic_loss);
         metrics.insert("actor_loss", actor_loss);
