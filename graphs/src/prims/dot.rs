@@ -76,14 +76,16 @@ pub fn dot_general_vjp(ins: &[Tensor], ct: &Tensor, lb: &[usize], rb: &[usize], 
     src_l.extend(rc_sorted.iter().map(|&(_, la)| la));
     let dl = into_layout(dl, &src_l);
 
-    // ct_r: result axes = batch, r-free, then l's contracted axes in l's own order.
+    // ct_r, written as l . ct: result axes = batch, then l's contracted axes in l's own order
+    // (as the r axes they pair with), then r's free axes. For a weight [S, in, out] that is
+    // already its layout, so no transpose is emitted (ct . l would give [S, out, in]).
     let ct_lfree: Vec<usize> = (nb..nb + nl).collect();
-    let dr = ct.dot_general(l, &ct_batch, lb, &ct_lfree, &lfree);
+    let dr = l.dot_general(ct, lb, &ct_batch, &lfree, &ct_lfree);
     let mut lc_sorted: Vec<(usize, usize)> = lc.iter().copied().zip(rc.iter().copied()).collect();
     lc_sorted.sort();
     let mut src_r: Vec<usize> = rb.to_vec();
-    src_r.extend(&rfree);
     src_r.extend(lc_sorted.iter().map(|&(_, ra)| ra));
+    src_r.extend(&rfree);
     let dr = into_layout(dr, &src_r);
     vec![Some(dl), Some(dr)]
 }
