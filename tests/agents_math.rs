@@ -21,7 +21,7 @@ use graphs::random::{self, key_words, threefry2x32_host};
 use graphs::{Aval, DType, Graph, Tensor, Tree};
 use moderate::agents::common::{gaussian_actor, split_keys, squashed_sample};
 use moderate::agents::moderate::{expectile_loss, moderate_mix};
-use moderate::agents::tqc::{quantile_huber_loss, truncated_atoms};
+use moderate::agents::tqc::{self, quantile_huber_loss, truncated_atoms};
 use moderate::agents::{sac::Sac, td3::Td3, tqc::Tqc, Agent, Batch, Dims};
 use moderate::config::{default_config, Algo, TrainConfig};
 
@@ -528,6 +528,36 @@ fn truncated_atoms_pool_sort_keep_lowest() {
     let out = run(&c, &[Host::f32(&[1, 2, 2, 3], atoms.clone())], |_, i| vec![truncated_atoms(&i[0], 4)]);
     assert_eq!(out[0].shape, vec![1, 2, 4]);
     assert_eq!(out[0].data, vec![-4.0, -1.0, 0.5, 2.0, -0.5, 0.0, 0.0, 0.25]);
+}
+
+#[test]
+fn truncation_mask_keeps_the_sorted_truncation_set_and_the_masked_loss_equals_it() {
+    let c = client();
+    // [S=1, B=2, N=2, M=3] pooled to 6 atoms per transition; drop the 2 largest (a tie at the
+    // top of transition 1 must drop exactly one of the equal values per round).
+    let atoms = vec![
+        3.0, -1.0, 0.5, 2.0, 7.0, -4.0, // transition 0
+        0.0, 9.0, 1.0, -0.5, 9.0, 0.25, // transition 1
+    ];
+    let out = run(&c, &[Host::f32(&[1, 2, 6], atoms.clone())], |_, i| vec![tqc::truncation_mask(&i[0], 2)]);
+    assert_eq!(out[0].data, vec![0.0, 1.0, 1.0, 1.0, 0.0, 1.0, 1.0, 0.0, 1.0, 1.0, 0.0, 1.0]);
+    // On random atoms, the masked loss over all pooled targets equals the loss over the sorted,
+    // truncated targets.
+    let mut r = 0.37f64;
+    let mut next = || {
+        r = (r * 9301.0 + 49297.0) % 233280.0;
+        r / 233280.0 * 4.0 - 2.0
+    };
+    let cur: Vec<f64> = (0..2 * 3 * 2 * 5).map(|_| next()).collect();
+    let tgt: Vec<f64> = (0..2 * 3 * 10).map(|_| next()).collect();
+    let out = run(&c, &[Host::f32(&[2, 3, 2, 5], cur), Host::f32(&[2, 3, 2, 5], tgt)], |_, i| {
+        let pooled = i[1].reshape(&[2, 3, 10]);
+        let mask = tqc::truncation_mask(&pooled, 3);
+        vec![tqc::quantile_huber_loss_masked(&i[0], &pooled, &mask, 7), quantile_huber_loss(&i[0], &truncated_atoms(&i[1], 7))]
+    });
+    for (a, b) in out[0].data.iter().zip(&out[1].data) {
+        assert!((a - b).abs() < 1e-5 * b.abs().max(1.0), "masked {a} vs sorted {b}");
+    }
 }
 
 #[test]

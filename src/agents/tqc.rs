@@ -3,7 +3,8 @@
 //! Conventions, matched to sb3-contrib 2.x `TQC.train` (one gradient step):
 //! 1. temperature exactly as SAC (`sac.rs`): one sample (a_pi, log pi) at s, alpha_old, its loss;
 //! 2. target: a' ~ pi(.|s') from the online actor; the N target critics' M atoms at (s', a')
-//!    are pooled, sorted ascending, and the top `top_quantiles_to_drop_per_net * N` dropped
+//!    are pooled and the top `top_quantiles_to_drop_per_net * N` dropped (sb3-contrib sorts
+//!    and slices; we mask the same set out, `truncation_mask`, since the loss ignores order)
 //!    (k N kept); each kept atom y_i = r + gamma (1 - terminated) (z_(i) - alpha_old log pi(a'|s'))
 //!    (MQC: z_(i) -> (1 - omega) z_(i) + omega V_psi(s'));
 //! 3. critic loss: the quantile Huber loss (kappa 1) averaged over batch, critics, atoms and
@@ -12,7 +13,7 @@
 //! 4. actor loss mean(alpha_old log pi - mean over all atoms of the UPDATED critics at a_pi);
 //! 5. Polyak of the critic targets every step.
 //! MQC's protester reads Q(s, a) = min over all atoms of all current critics, before step 3.
-//! The sort sees only target atoms, which carry no gradient (the sort primitive refuses one).
+//! Truncation sees only target atoms, which carry no gradient.
 
 use super::common::*;
 use super::moderate::{self, Moderate};
@@ -81,9 +82,37 @@ pub fn truncated_atoms(atoms: &Tensor, kept: usize) -> Tensor {
     pooled.sort(2).slice_axis(2, 0, kept)
 }
 
+/// A mask `[S, B, P]` over pooled atoms `[S, B, P]`: 1 for the kept, 0 for the `dropped`
+/// largest of each row — the set `truncated_atoms` keeps, found without sorting. The update uses
+/// this: XLA:CPU's comparator sort costs about 0.4 ms on [256, 50] (a tenth of an update), and
+/// the loss is a mean over targets, so their order is irrelevant. Each round drops one atom, the
+/// first index among equal maxima, so ties drop exactly as many atoms as the sort would.
+pub fn truncation_mask(pooled: &Tensor, dropped: usize) -> Tensor {
+    let g = pooled.graph();
+    let (s, b, p) = (pooled.shape()[0], pooled.shape()[1], pooled.shape()[2]);
+    let idx = g.iota(DType::F32, &[s, b, p], 2);
+    let mut mask = g.full(1.0, DType::F32, &[s, b, p]);
+    let pooled = pooled.stop_gradient();
+    for _ in 0..dropped {
+        let kept = mask.gt(&mask.lit(0.0));
+        let live = kept.select(&pooled, &pooled.lit(f64::NEG_INFINITY));
+        let top = live.max_over(&[2]).broadcast_in_dim(&[s, b, p], &[0, 1]);
+        let at_top = live.eq(&top).and(&kept);
+        let first = at_top.select(&idx, &idx.lit(p as f64)).min_over(&[2]).broadcast_in_dim(&[s, b, p], &[0, 1]);
+        mask = idx.eq(&first).select(&mask.lit(0.0), &mask);
+    }
+    mask
+}
+
 /// Quantile Huber loss (kappa 1) of current atoms `[S, B, N, M]` against targets `[S, B, K]`,
 /// the mean over B, N, M and K per seed: `[S]`.
 pub fn quantile_huber_loss(current: &Tensor, target: &Tensor) -> Tensor {
+    let mask = target.graph().full(1.0, DType::F32, target.shape());
+    quantile_huber_loss_masked(current, target, &mask, target.shape()[2])
+}
+
+/// The same over the targets where `mask` (`[S, B, K]`, 0 or 1) is 1, `kept` of them per row.
+pub fn quantile_huber_loss_masked(current: &Tensor, target: &Tensor, mask: &Tensor, kept: usize) -> Tensor {
     let (s, b, n, m) = (current.shape()[0], current.shape()[1], current.shape()[2], current.shape()[3]);
     let k = target.shape()[2];
     let full = [s, b, n, m, k];
@@ -94,7 +123,8 @@ pub fn quantile_huber_loss(current: &Tensor, target: &Tensor) -> Tensor {
     let tau = (g.iota(DType::F32, &[m], 0) + 0.5) / m as f64;
     let tau = tau.broadcast_in_dim(&full, &[3]);
     let below = delta.lt(&delta.lit(0.0)).select(&delta.lit(1.0), &delta.lit(0.0)).stop_gradient();
-    seed_mean(&((tau - below).abs() * huber))
+    let weight = mask.broadcast_in_dim(&full, &[0, 1, 4]);
+    ((tau - below).abs() * huber * weight).sum(&[1, 2, 3, 4]) / (b * n * m * kept) as f64
 }
 
 impl Agent for Tqc {
@@ -120,10 +150,13 @@ impl Agent for Tqc {
         let (alpha, alpha_loss) = temperature_update(state, &mut next, &logp_pi, self.target_entropy, self.alpha_lr);
         let alpha_b = alpha.expand_dims(1); // [S, 1] against [S, B]
 
-        // ---- TARGET: truncated pooled atoms, [S, B, K].
+        // ---- TARGET: pooled atoms [S, B, N M] and the mask of the kept k N.
         let (a_next, logp_next) = gaussian_policy_sample(&actor, &b.next_obs, &k[2]);
         let kept = self.n_critics * (self.n_quantiles - self.drop_per_net);
-        let z = truncated_atoms(&self.atoms(state, critic_target_name, &b.next_obs, &a_next).stop_gradient(), kept);
+        let atoms = self.atoms(state, critic_target_name, &b.next_obs, &a_next).stop_gradient();
+        let sh = atoms.shape().to_vec();
+        let z = atoms.reshape(&[sh[0], sh[1], sh[2] * sh[3]]); // pooled, [S, B, N M]
+        let keep = truncation_mask(&z, self.n_critics * self.drop_per_net);
         let z = match &self.moderate {
             None => z,
             Some(m) => {
@@ -133,11 +166,11 @@ impl Agent for Tqc {
         };
         let soft = z - &(&alpha_b * &logp_next).expand_dims(2);
         let not_done = (1.0 - &b.terminated).expand_dims(2);
-        let y = (b.reward.expand_dims(2) + not_done * soft * self.gamma).stop_gradient(); // [S, B, K]
+        let y = (b.reward.expand_dims(2) + not_done * soft * self.gamma).stop_gradient(); // [S, B, N M]
 
         // ---- CRITIC LOSS
         let current = self.atoms(state, critic_name, &b.obs, &b.action); // [S, B, N, M]
-        let critic_loss = quantile_huber_loss(&current, &y);
+        let critic_loss = quantile_huber_loss_masked(&current, &y, &keep, kept);
         if let Some(m) = &self.moderate {
             let q_min = current.min_over(&[2, 3]); // [S, B]
             let (v_loss, v_mean) = moderate::update_protester(state, &mut next, &b.obs, &q_min, m);
@@ -161,7 +194,7 @@ impl Agent for Tqc {
         metrics.insert("actor_loss", actor_loss);
         metrics.insert("alpha_loss", alpha_loss);
         metrics.insert("alpha", alpha);
-        metrics.insert("mean_target_q", seed_mean(&y));
+        metrics.insert("mean_target_q", (&y * &keep).sum(&[1, 2]) / (y.shape()[1] * kept) as f64);
         metrics.insert("entropy", seed_mean(&(-&logp_pi)).stop_gradient());
         (next, metrics)
     }
