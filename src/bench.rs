@@ -226,7 +226,7 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
     let act_ms = time_per_call(2, n_parts, || crate::train::act(trainer.client(), &trainer.programs().act, trainer.state(), &obs, &key).map(|_| ()))? * 1e3;
 
     // FLOPs and the matmuls-alone roofline of the full update, traced again (not compiled).
-    let env = envs::make(&cfg.env, &envs::Options::default())?;
+    let env = envs::make(&cfg.env, &envs::parse_options(&cfg.env_options)?)?;
     let dims = Dims { seeds: s, obs: env.observation_space().size(), act: env.action_space().size(), batch: cfg.batch_size };
     let agent = make_agent(&cfg, dims);
     let g = Graph::new();

@@ -318,6 +318,10 @@ train_config! {
     /// Environment id, e.g. `Hopper-v4` (checked by the `envs` crate). `Humanoid-*` changes the
     /// defaults of `steps` and the DDPG-family learning rates (paper, Appendix C).
     env: String => String [],
+    /// Gymnasium constructor options of the environment as `key=value`
+    /// (`--env-options ctrl_cost_weight=0.1,terminate_when_unhealthy=false`; the known keys and
+    /// defaults: `moderate env info ID`). Default: none, i.e. Gymnasium's defaults (the paper's).
+    env_options: Vec<String> => Vec<String> [value_delimiter = ','],
     /// Seeds of the independent agents trained side by side in one process (`--seeds 0,1,2` or
     /// `--seed 3`); seed k of a multi-seed run follows the single-seed run with seed k. Default
     /// `[0]`; the paper reports 5 seeds.
@@ -422,6 +426,7 @@ pub fn default_config(algo: Algo, env: &str) -> TrainConfig {
     TrainConfig {
         algo,
         env: env.to_string(),
+        env_options: vec![],
         seeds: vec![0],
         steps: if humanoid { 2_000_000 } else { 1_000_000 },
         gamma: 0.99,

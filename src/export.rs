@@ -87,7 +87,7 @@ pub fn forward(actor: &Actor, obs: &[f64]) -> Vec<f32> {
 
 /// Write the actor as a standalone safetensors file (layout in this module's doc).
 pub fn export(actor: &Actor, out: &Path) -> Result<()> {
-    let probe = envs::make(&actor.cfg.env, &envs::Options::default())?;
+    let probe = envs::make(&actor.cfg.env, &envs::parse_options(&actor.cfg.env_options)?)?;
     let space = probe.action_space();
     let mut ck = Checkpoint::new(&actor.cfg, 0);
     ck.metadata.clear();
@@ -117,7 +117,7 @@ pub fn evaluate_checkpoint(path: &Path, episodes: usize, seed: Option<u64>) -> R
     }
     let actor = load_actor(path, seed)?;
     let cfg = &actor.cfg;
-    let mut env = envs::make(&cfg.env, &envs::Options::default())?;
+    let mut env = envs::make(&cfg.env, &envs::parse_options(&cfg.env_options)?)?;
     let space = env.action_space().clone();
     let dims = Dims { seeds: 1, obs: env.observation_space().size(), act: space.size(), batch: cfg.batch_size };
     let agent = make_agent(cfg, dims);

@@ -209,7 +209,7 @@ impl Trainer {
     /// A new run in `dir` (created; it must not hold a run already).
     pub fn new(cfg: TrainConfig, dir: &Path) -> Result<Trainer> {
         cfg.validate()?;
-        envs::make(&cfg.env, &envs::Options::default())?;
+        envs::make(&cfg.env, &envs::parse_options(&cfg.env_options)?)?;
         if dir.join("config.toml").exists() {
             bail!("{} already holds a run (config.toml exists): resume it with --resume {}, or choose another --out", dir.display(), dir.display());
         }
@@ -245,7 +245,7 @@ impl Trainer {
     }
 
     fn assemble(cfg: TrainConfig, dir: &Path, log: RunLog, ck: Option<&mut Checkpoint<'_>>) -> Result<Trainer> {
-        let options = envs::Options::default();
+        let options = envs::parse_options(&cfg.env_options)?;
         let envs: Vec<Box<dyn Env + Send>> = cfg.seeds.iter().map(|_| envs::make(&cfg.env, &options)).collect::<Result<_>>()?;
         let eval_envs: Vec<Box<dyn Env + Send>> = cfg.seeds.iter().map(|_| envs::make(&cfg.env, &options)).collect::<Result<_>>()?;
         let space = envs[0].action_space().clone();

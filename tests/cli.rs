@@ -38,6 +38,7 @@ fn bad_training_input_is_refused_before_any_work() {
     refused(&["train", "--algo", "sac", "--env", "Hopper-v4", "--batch-size", "512", "--learning-starts", "100"], &["batch_size", "learning_starts"]);
     refused(&["train", "--algo", "sac", "--env", "Hopper-v4", "--batch-size", "512", "--buffer-size", "100"], &["batch_size"]);
     refused(&["train", "--env", "Hopper-v4"], &["--algo"]);
+    refused(&["train", "--algo", "sac", "--env", "Hopper-v4", "--env-options", "ctrl_cost_weigth=0.1"], &["ctrl_cost_weigth"]);
 }
 
 #[test]
