@@ -182,6 +182,7 @@ pub struct Trainer {
     log: RunLog,
     dir: PathBuf,
     compiles_at_start: usize,
+    startup_compiles: usize,
     last_returns: Vec<Option<f64>>,
     /// Show a progress bar (a TTY and not quiet).
     pub progress_bar: bool,
@@ -201,7 +202,9 @@ pub struct Summary {
     /// XLA compilations after start-up, inside the loop: 0 (every program compiles before the
     /// first step; a non-zero count is a bug).
     pub compiles: usize,
-    /// Seconds to trace and compile.
+    /// Programs compiled at start-up (init, update variants, act variants).
+    pub startup_compiles: usize,
+    /// Seconds to trace and compile them.
     pub compile_s: f64,
 }
 
@@ -252,7 +255,9 @@ impl Trainer {
         let dims = Dims { seeds: cfg.seeds.len(), obs: envs[0].observation_space().size(), act: space.size(), batch: cfg.batch_size };
         let client = Client::cpu()?;
         let agent = make_agent(&cfg, dims);
+        let compiles_before = graphs::jit::compile_count();
         let (programs, state) = build_programs(&client, agent.as_ref(), dims, &cfg.seeds)?;
+        let startup_compiles = graphs::jit::compile_count() - compiles_before;
         let replay = match ck {
             Some(ck) => MultiReplay::from_tensors(ck, dims.seeds, cfg.buffer_size, dims.obs, dims.act)?,
             None => MultiReplay::new(&cfg.seeds, cfg.buffer_size, dims.obs, dims.act),
@@ -286,6 +291,7 @@ impl Trainer {
             log,
             dir: dir.to_path_buf(),
             compiles_at_start: graphs::jit::compile_count(),
+            startup_compiles,
             last_returns: vec![None; s],
             progress_bar: true,
         };
@@ -501,6 +507,12 @@ impl Trainer {
     pub fn run_until(&mut self, stop: u64) -> Result<Summary> {
         let total = self.cfg.steps;
         let stop = stop.min(total);
+        if self.progress_bar {
+            eprintln!(
+                "{} on {} ({} seed(s)): {} programs compiled in {:.2} s",
+                self.cfg.algo, self.cfg.env, self.dims.seeds, self.startup_compiles, self.programs.compile_s
+            );
+        }
         let bar = if self.progress_bar { indicatif::ProgressBar::new(total) } else { indicatif::ProgressBar::hidden() };
         bar.set_style(indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps {msg}").expect("valid template"));
         bar.set_position(self.p.step);
@@ -545,7 +557,10 @@ impl Trainer {
         };
         self.save_checkpoint()?;
         let compiles = graphs::jit::compile_count() - self.compiles_at_start;
-        let summary = Summary { steps: self.p.step, updates: self.p.n_updates, final_eval, interrupted, compiles, compile_s: self.programs.compile_s };
+        let summary = Summary { steps: self.p.step, updates: self.p.n_updates, final_eval, interrupted, compiles, startup_compiles: self.startup_compiles, compile_s: self.programs.compile_s };
+        if compiles > 0 {
+            eprintln!("warning: {compiles} XLA compilations happened inside the training loop");
+        }
         let text = serde_json::to_string_pretty(&summary)?;
         std::fs::write(self.dir.join("summary.json"), text).with_context(|| format!("cannot write {}", self.dir.join("summary.json").display()))?;
         Ok(summary)

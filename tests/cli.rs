@@ -119,3 +119,42 @@ fn eval_export_and_checkpoint_refusals_on_a_tiny_run() {
     let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(other.join("summary.json")).unwrap()).unwrap();
     assert_eq!(s["steps"], 400);
 }
+
+#[test]
+fn ctrl_c_writes_a_checkpoint_and_the_run_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_moderate"))
+        .args(["train", "--algo", "sac", "--env", "Pendulum-v1", "--steps", "1000000", "--learning-starts", "100", "--batch-size", "16"])
+        .args(["--buffer-size", "5000", "--actor-hidden", "8", "--critic-hidden", "8", "--log-every", "50", "--quiet", "--out"])
+        .arg(&run)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Wait until it is training (training rows appear), then interrupt it as Ctrl-C does.
+    let t0 = std::time::Instant::now();
+    loop {
+        let rows = std::fs::read_to_string(run.join("metrics.csv")).unwrap_or_default();
+        if rows.lines().filter(|l| l.split(',').nth(4).is_some_and(|c| !c.is_empty())).count() >= 2 {
+            break;
+        }
+        assert!(t0.elapsed().as_secs() < 120, "training did not start");
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    let status = Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    assert!(status.success());
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "exit after Ctrl-C: {err}");
+    assert!(err.contains("interrupted at step"), "{err}");
+    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["interrupted"], true);
+    let stopped = summary["steps"].as_u64().unwrap();
+    assert!(stopped > 100 && stopped < 1_000_000);
+    let o = moderate(&["train", "--resume", run.to_str().unwrap(), "--steps", &(stopped + 50).to_string(), "--quiet"], dir.path());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["steps"].as_u64().unwrap(), stopped + 50);
+    assert_eq!(summary["interrupted"], false);
+}
