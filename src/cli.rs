@@ -21,7 +21,7 @@ pub struct Cli {
 enum Command {
     /// Train one algorithm on one env for one or more seeds (one process, one compiled step).
     #[command(allow_negative_numbers = true)]
-    Train(TrainArgs),
+    Train(Box<TrainArgs>),
     /// Evaluate a checkpoint's deterministic policy; the last line printed is JSON.
     Eval {
         /// A checkpoint file (RUN_DIR/checkpoints/latest.safetensors).
@@ -102,7 +102,7 @@ pub fn main() -> std::process::ExitCode {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Train(args) => train(args),
+        Command::Train(args) => train(*args),
         Command::Eval { checkpoint, episodes, seed } => {
             let (mean, std, returns) = crate::export::evaluate_checkpoint(&checkpoint, episodes, seed)?;
             for (i, r) in returns.iter().enumerate() {

@@ -7,6 +7,7 @@
 //!   tanh on the output;
 //! - stochastic actors (SAC, MAC, TQC, MQC): `trunk.l{i}.w/b` (ReLU after EVERY trunk layer),
 //!   heads `mu.w/b` and `log_std.w/b`; the deterministic action is tanh(h @ mu.w + mu.b).
+//!
 //! The action in [-1, 1] maps to the env's bounds as low + (a + 1) / 2 (high - low); metadata
 //! holds `kind`, `algo`, `env`, `seed`, `action_low`, `action_high` (JSON lists).
 

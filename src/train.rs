@@ -401,7 +401,7 @@ impl Trainer {
         ];
         let refs: Vec<&DeviceBuffer> = bufs.iter().collect();
         self.p.n_updates += 1;
-        let policy_step = self.p.n_updates % self.programs.update_critic.as_ref().map_or(1, |_| self.cfg.policy_delay as u64) == 0;
+        let policy_step = self.p.n_updates.is_multiple_of(self.programs.update_critic.as_ref().map_or(1, |_| self.cfg.policy_delay as u64));
         let (prog, names) = match (&self.programs.update_critic, policy_step) {
             (Some(p), false) => (p, &self.programs.metric_names.1),
             _ => (&self.programs.update, &self.programs.metric_names.0),
@@ -488,9 +488,9 @@ impl Trainer {
         }
         self.p.evals_done += 1;
         let mut out = vec![];
-        for k in 0..s {
-            let (m, sd) = mean_std(&returns[k]);
-            self.log.log_eval(&EvalRow { step: self.p.step, seed: self.cfg.seeds[k], mean_return: m, std_return: sd, episodes })?;
+        for (r, &seed) in returns.iter().zip(&self.cfg.seeds) {
+            let (m, sd) = mean_std(r);
+            self.log.log_eval(&EvalRow { step: self.p.step, seed, mean_return: m, std_return: sd, episodes })?;
             out.push((m, sd));
         }
         Ok(out)
@@ -525,12 +525,12 @@ impl Trainer {
             }
             self.env_step()?;
             let t = self.p.step;
-            if t > self.cfg.learning_starts && t % self.cfg.train_freq as u64 == 0 {
+            if t > self.cfg.learning_starts && t.is_multiple_of(self.cfg.train_freq as u64) {
                 for _ in 0..self.cfg.gradient_steps {
                     self.update()?;
                 }
             }
-            if self.cfg.log_every > 0 && t % self.cfg.log_every == 0 && self.p.n_updates > 0 {
+            if self.cfg.log_every > 0 && t.is_multiple_of(self.cfg.log_every) && self.p.n_updates > 0 {
                 let dt = last.0.elapsed().as_secs_f64().max(1e-9);
                 let (ups, sps) = ((self.p.n_updates - last.2) as f64 / dt, (t - last.1) as f64 / dt);
                 self.log_training(ups, sps)?;
@@ -538,12 +538,12 @@ impl Trainer {
                 bar.set_message(format!("| {sps:.0} steps/s {ups:.0} updates/s | last returns {}", last_returns.join(" ")));
                 last = (Instant::now(), t, self.p.n_updates);
             }
-            if self.cfg.eval_every > 0 && t % self.cfg.eval_every == 0 && t < total {
+            if self.cfg.eval_every > 0 && t.is_multiple_of(self.cfg.eval_every) && t < total {
                 let r = self.evaluate(self.cfg.eval_episodes)?;
                 let shown: Vec<String> = r.iter().map(|(m, _)| format!("{m:.1}")).collect();
                 bar.set_message(format!("| eval {}", shown.join(" ")));
             }
-            if self.cfg.checkpoint_every > 0 && t % self.cfg.checkpoint_every == 0 && t < total {
+            if self.cfg.checkpoint_every > 0 && t.is_multiple_of(self.cfg.checkpoint_every) && t < total {
                 self.save_checkpoint()?;
             }
             bar.set_position(t);

@@ -124,7 +124,7 @@ fn eval_export_and_checkpoint_refusals_on_a_tiny_run() {
 fn ctrl_c_writes_a_checkpoint_and_the_run_resumes() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_moderate"))
+    let child = Command::new(env!("CARGO_BIN_EXE_moderate"))
         .args(["train", "--algo", "sac", "--env", "Pendulum-v1", "--steps", "1000000", "--learning-starts", "100", "--batch-size", "16"])
         .args(["--buffer-size", "5000", "--actor-hidden", "8", "--critic-hidden", "8", "--log-every", "50", "--quiet", "--out"])
         .arg(&run)

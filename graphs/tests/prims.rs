@@ -242,7 +242,7 @@ fn every_comparison_direction() {
 fn stop_gradient_blocks_and_sort_refuses_gradients() {
     let c = client();
     let x = Host::new(DType::F64, &[3], vec![1.0, -2.0, 3.0]);
-    let out = run(&c, &[x.clone()], |_, x| {
+    let out = run(&c, std::slice::from_ref(&x), |_, x| {
         let loss = (x[0].stop_gradient() * &x[0]).sum_all();
         grad(&loss, &[&x[0]])
     });

@@ -11,6 +11,7 @@
 //! 5. actor loss mean(alpha_old log pi(a_pi|s) - min_i Q_i(s, a_pi)) with the ALREADY-UPDATED
 //!    critics (MAC: its single critic), Adam;
 //! 6. Polyak update of the critic targets every step.
+//!
 //! MAC's protester (moderate.rs) is updated in the same step on Q(s, a) from the critic before
 //! step 4. The actor is SB3's: ReLU trunk, linear mu and log-std heads, log-std clamped to
 //! [-20, 2], tanh squashing with the 1e-6 correction; evaluation acts with tanh(mu).

@@ -11,6 +11,7 @@
 //! 3. critic loss = sum over critics of their MSEs (no 0.5), Adam;
 //! 4. on actor steps: actor loss -mean Q_1(s, pi(s)) with critic 1 AFTER this step's update,
 //!    Adam; then Polyak of the critic targets AND the actor target.
+//!
 //! The protester (moderate.rs) is updated every step, delayed or not. The actor is SB3's:
 //! ReLU MLP with a tanh output; exploration noise is added by the loop in the normalised space.
 

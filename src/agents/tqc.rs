@@ -12,6 +12,7 @@
 //!    weight |tau_m - 1{delta < 0}| with tau_m = (m + 0.5) / M on the current atoms; Adam;
 //! 4. actor loss mean(alpha_old log pi - mean over all atoms of the UPDATED critics at a_pi);
 //! 5. Polyak of the critic targets every step.
+//!
 //! MQC's protester reads Q(s, a) = min over all atoms of all current critics, before step 3.
 //! Truncation sees only target atoms, which carry no gradient.
 

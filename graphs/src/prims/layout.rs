@@ -143,6 +143,7 @@ pub fn slice_vjp(ins: &[Tensor], ct: &Tensor, start: &[usize], _limit: &[usize],
     vec![Some(ct.pad(0.0, &low, &high, &interior))]
 }
 /// `stablehlo.slice %x [a:b:s, ...] : (A) -> B`
+#[allow(clippy::too_many_arguments)]
 pub fn slice_lower(em: &mut Emitter, ins: &[String], in_avals: &[Aval], out: &str, out_aval: &Aval, start: &[usize], limit: &[usize], stride: &[usize]) {
     let ranges: Vec<String> = (0..start.len())
         .map(|a| if stride[a] == 1 { format!("{}:{}", start[a], limit[a]) } else { format!("{}:{}:{}", start[a], limit[a], stride[a]) })
@@ -184,6 +185,7 @@ pub fn pad_vjp(ins: &[Tensor], ct: &Tensor, low: &[usize], _high: &[usize], inte
     vec![Some(dx), Some(dv)]
 }
 /// `stablehlo.pad %x, %v, low = [..], high = [..], interior = [..] : (A, S) -> B`
+#[allow(clippy::too_many_arguments)]
 pub fn pad_lower(em: &mut Emitter, ins: &[String], in_avals: &[Aval], out: &str, out_aval: &Aval, low: &[usize], high: &[usize], interior: &[usize]) {
     em.line(&format!(
         "{out} = stablehlo.pad {}, {}, low = [{}], high = [{}], interior = [{}] : ({}, {}) -> {}",
