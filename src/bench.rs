@@ -68,11 +68,10 @@ fn sac_shaped_update(g: &Graph, state: Tree<Tensor>, batch: Vec<Tensor>, act_dim
     (new, vec![critic_loss, actor_loss])
 }
 
-/// Figures of `moderate bench graphs`: donation overhead and a SAC-sized update against its
-/// matmuls alone, all in this process.
-pub fn bench_graphs(client: &Client, iters: usize) -> Result<serde_json::Value> {
-    let overhead_us = graphs::pjrt::bench::bench_donated_chain(client, 150, 2000)?;
-    let (s, b, obs, act, hidden) = (1usize, 256usize, 17usize, 6usize, [256usize, 256]);
+/// The SAC-shaped update for `s` seeds compiled with the given XLA options, its initial state,
+/// and its batch avals (obs, action, reward, next_obs, noise).
+pub fn sac_shaped_program(client: &Client, s: usize, options: &[(&str, bool)]) -> Result<(graphs::jit::StepProgram, Tree<DeviceBuffer>, Vec<Aval>)> {
+    let (b, obs, act, hidden) = (256usize, 17usize, 6usize, [256usize, 256]);
     let key = client.buffer(&[0u32, 1], &[2])?;
     let state = graphs::jit::run_tree(client, &[&key], |g, k| {
         let mut t = Tree::new();
@@ -93,7 +92,7 @@ pub fn bench_graphs(client: &Client, iters: usize) -> Result<serde_json::Value> 
         t.merge(q2.prefixed("q2")).unwrap();
         t
     })?;
-    let batch_avals = [
+    let batch_avals = vec![
         Aval::new(DType::F32, &[s, b, obs]),
         Aval::new(DType::F32, &[s, b, act]),
         Aval::new(DType::F32, &[s, b]),
@@ -101,9 +100,62 @@ pub fn bench_graphs(client: &Client, iters: usize) -> Result<serde_json::Value> 
         Aval::new(DType::F32, &[s, b, act]),
     ];
     let state_avals = state.map(|_, d| d.aval().clone());
+    let step = graphs::jit::StepProgram::build_with(client, &state_avals, &batch_avals, options, |g, st, bt| sac_shaped_update(g, st, bt, act))?;
+    Ok((step, state, batch_avals))
+}
+
+/// Experiment: seeds as one batched program on all cores against seed groups, each a
+/// single-threaded program on its own thread. Returns (ms per update of `s` seeds batched,
+/// ms per update of the same seeds as `groups` concurrent groups).
+pub fn bench_seed_groups(client: &Client, s: usize, groups: usize, iters: usize) -> Result<(f64, f64)> {
+    let (step, state, avals) = sac_shaped_program(client, s, &[])?;
+    let batch: Vec<DeviceBuffer> = avals.iter().map(|a| filled(client, a, 0.1)).collect::<Result<_>>()?;
+    let refs: Vec<&DeviceBuffer> = batch.iter().collect();
+    let mut cur = Some(state);
+    let batched = time_per_call(5, iters, || {
+        let (s2, _) = step.run(cur.take().expect("state"), &refs)?;
+        cur = Some(s2);
+        Ok(())
+    })?;
+    let per = s / groups;
+    let mut progs = vec![];
+    for _ in 0..groups {
+        let (p, st, avals) = sac_shaped_program(client, per, &[("xla_cpu_multi_thread_eigen", false)])?;
+        let batch: Vec<DeviceBuffer> = avals.iter().map(|a| filled(client, a, 0.1)).collect::<Result<_>>()?;
+        progs.push((p, Some(st), batch));
+    }
+    let grouped = time_per_call(5, iters, || {
+        std::thread::scope(|sc| -> Result<()> {
+            let handles: Vec<_> = progs
+                .iter_mut()
+                .map(|(p, st, batch)| {
+                    sc.spawn(move || -> Result<()> {
+                        let refs: Vec<&DeviceBuffer> = batch.iter().collect();
+                        let (s2, _) = p.run(st.take().expect("state"), &refs)?;
+                        *st = Some(s2);
+                        Ok(())
+                    })
+                })
+                .collect();
+            for h in handles {
+                h.join().expect("group thread")?;
+            }
+            Ok(())
+        })
+    })?;
+    Ok((batched * 1e3, grouped * 1e3))
+}
+
+/// Figures of `moderate bench graphs`: donation overhead and a SAC-sized update against its
+/// matmuls alone, all in this process.
+pub fn bench_graphs(client: &Client, iters: usize) -> Result<serde_json::Value> {
+    let overhead_us = graphs::pjrt::bench::bench_donated_chain(client, 150, 2000)?;
+    let s = 1usize;
     let t0 = Instant::now();
-    let step = graphs::jit::StepProgram::build(client, &state_avals, &batch_avals, |g, st, bt| sac_shaped_update(g, st, bt, act))?;
+    let (step, state, batch_avals) = sac_shaped_program(client, s, &[])?;
     let compile_s = t0.elapsed().as_secs_f64();
+    let state_avals = state.map(|_, d| d.aval().clone());
+    let act = 6usize;
     let batch: Vec<DeviceBuffer> = batch_avals.iter().map(|a| filled(client, a, 0.1)).collect::<Result<_>>()?;
     let brefs: Vec<&DeviceBuffer> = batch.iter().collect();
 

@@ -86,6 +86,19 @@ enum BenchCommand {
     },
     /// The training loop: updates/s, env steps/s, compile time, peak RSS, fraction of roofline.
     Train(crate::bench::TrainBenchArgs),
+    /// Experiment: S seeds as one batched update on all cores against G seed groups, each a
+    /// single-threaded update on its own thread (SAC-sized synthetic update).
+    SeedGroups {
+        /// Seeds S.
+        #[arg(long, default_value_t = 4)]
+        seeds: usize,
+        /// Groups G (S must be a multiple of G).
+        #[arg(long, default_value_t = 2)]
+        groups: usize,
+        /// Timed updates per variant.
+        #[arg(long, default_value_t = 50)]
+        iters: usize,
+    },
 }
 
 /// Entry point of the binary: parse, run, map errors to an exit code.
@@ -121,6 +134,20 @@ fn run(cli: Cli) -> Result<()> {
             BenchCommand::Graphs { iters } => {
                 let client = graphs::pjrt::Client::cpu()?;
                 println!("{}", crate::bench::bench_graphs(&client, iters)?);
+                Ok(())
+            }
+            BenchCommand::SeedGroups { seeds, groups, iters } => {
+                anyhow::ensure!(groups >= 1 && seeds % groups == 0, "--seeds {seeds} must be a positive multiple of --groups {groups}");
+                let client = graphs::pjrt::Client::cpu()?;
+                let (one, _) = crate::bench::bench_seed_groups(&client, 1, 1, iters)?;
+                let (batched, grouped) = crate::bench::bench_seed_groups(&client, seeds, groups, iters)?;
+                println!(
+                    "{}",
+                    serde_json::json!({"bench": "seed_groups", "seeds": seeds, "groups": groups,
+                        "s1_update_ms": one, "batched_update_ms": batched, "grouped_update_ms": grouped,
+                        "batched_seed_updates_per_s_over_s1": (seeds as f64 / batched) / (1.0 / one),
+                        "grouped_seed_updates_per_s_over_s1": (seeds as f64 / grouped) / (1.0 / one)})
+                );
                 Ok(())
             }
             BenchCommand::Train(args) => {

@@ -23,11 +23,16 @@ pub fn compile_count() -> usize {
 
 /// Lower `outputs` of `graph` and compile them. `aliases` pairs (input, output) for donation.
 pub fn compile(client: &Client, graph: &Graph, outputs: &[Tensor], aliases: &[(usize, usize)]) -> anyhow::Result<Executable> {
+    compile_with(client, graph, outputs, aliases, &[])
+}
+
+/// [`compile`] with per-executable boolean XLA options (see `Client::compile_with`).
+pub fn compile_with(client: &Client, graph: &Graph, outputs: &[Tensor], aliases: &[(usize, usize)], bool_options: &[(&str, bool)]) -> anyhow::Result<Executable> {
     let mlir = lower_module(graph, outputs, aliases)?;
     let inputs: Vec<Aval> = graph.inputs().iter().map(|v| graph.aval(*v)).collect();
     let outs: Vec<Aval> = outputs.iter().map(|t| t.aval().clone()).collect();
     let donated: Vec<usize> = aliases.iter().map(|(i, _)| *i).collect();
-    let exe = client.compile(&mlir, &inputs, &outs, &donated)?;
+    let exe = client.compile_with(&mlir, &inputs, &outs, &donated, bool_options)?;
     COMPILES.with(|c| c.set(c.get() + 1));
     Ok(exe)
 }
@@ -102,6 +107,17 @@ impl StepProgram {
         extra: &[Aval],
         f: impl FnOnce(&Graph, crate::tree::Tree<Tensor>, Vec<Tensor>) -> (crate::tree::Tree<Tensor>, Vec<Tensor>),
     ) -> anyhow::Result<StepProgram> {
+        StepProgram::build_with(client, state, extra, &[], f)
+    }
+
+    /// [`StepProgram::build`] with per-executable boolean XLA options.
+    pub fn build_with(
+        client: &Client,
+        state: &crate::tree::Tree<Aval>,
+        extra: &[Aval],
+        bool_options: &[(&str, bool)],
+        f: impl FnOnce(&Graph, crate::tree::Tree<Tensor>, Vec<Tensor>) -> (crate::tree::Tree<Tensor>, Vec<Tensor>),
+    ) -> anyhow::Result<StepProgram> {
         let g = Graph::new();
         let st = state.map(|_, a| g.input_aval(a));
         let ex: Vec<Tensor> = extra.iter().map(|a| g.input_aval(a)).collect();
@@ -119,7 +135,7 @@ impl StepProgram {
         let extra_out = ex_out.len();
         outs.extend(ex_out);
         let aliases: Vec<(usize, usize)> = (0..n).map(|i| (i, i)).collect();
-        let exe = compile(client, &g, &outs, &aliases)?;
+        let exe = compile_with(client, &g, &outs, &aliases, bool_options)?;
         Ok(StepProgram { exe, names, state_avals: state.values().cloned().collect(), extra_out })
     }
 

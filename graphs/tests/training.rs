@@ -294,3 +294,20 @@ fn composites_match_their_closed_forms_and_value_and_grad_names_leaves() {
     assert!((out[2].data[0] - lse).abs() < 1e-12);
     assert!((out[3].data[0] - xs.iter().sum::<f64>() / 7.0).abs() < 1e-12);
 }
+
+#[test]
+fn per_executable_xla_options_work_and_an_unknown_one_is_a_clean_error() {
+    let c = client();
+    let g = Graph::new();
+    let x = g.input(DType::F32, &[64, 64]);
+    let y = x.matmul(&x).tanh();
+    let plain = graphs::jit::compile(&c, &g, &[y.clone()], &[]).unwrap();
+    let single = graphs::jit::compile_with(&c, &g, &[y.clone()], &[], &[("xla_cpu_multi_thread_eigen", false)]).unwrap();
+    let data: Vec<f32> = (0..64 * 64).map(|i| ((i % 13) as f32 - 6.0) * 0.01).collect();
+    let b = c.buffer(&data, &[64, 64]).unwrap();
+    let a1 = plain.execute_borrowed(&[&b]).unwrap()[0].to_host::<f32>().unwrap();
+    let a2 = single.execute_borrowed(&[&b]).unwrap()[0].to_host::<f32>().unwrap();
+    assert_eq!(a1, a2);
+    let err = graphs::jit::compile_with(&c, &g, &[y], &[], &[("xla_bogus_option", true)]).unwrap_err().to_string();
+    assert!(err.contains("xla_bogus_option"), "{err}");
+}

@@ -415,6 +415,25 @@ impl Client {
     /// as [`Arg::Donated`]. The output count (and, where the plugin reports them, output dtypes
     /// and shapes) is checked against `outputs` here.
     pub fn compile(&self, mlir: &str, inputs: &[Aval], outputs: &[Aval], donated: &[usize]) -> Result<Executable> {
+        self.compile_with(mlir, inputs, outputs, donated, &[])
+    }
+
+    /// [`Client::compile`] with per-executable XLA debug options (boolean ones, e.g.
+    /// `("xla_cpu_multi_thread_eigen", false)`). They travel in CompileOptionsProto's
+    /// `env_option_overrides` (field 7), where an unknown name is a clean error, unlike
+    /// `XLA_FLAGS`, which aborts the process on one (pjrt-stablehlo.md §3, §7).
+    pub fn compile_with(&self, mlir: &str, inputs: &[Aval], outputs: &[Aval], donated: &[usize], bool_options: &[(&str, bool)]) -> Result<Executable> {
+        let mut options = COMPILE_OPTIONS.to_vec();
+        for (name, value) in bool_options {
+            // map entry { 1: name, 2: OptionOverrideProto { 2: bool } }
+            let mut entry = vec![0x0a];
+            push_varint(&mut entry, name.len() as u64);
+            entry.extend_from_slice(name.as_bytes());
+            entry.extend_from_slice(&[0x12, 0x02, 0x10, *value as u8]);
+            options.push(0x3a);
+            push_varint(&mut options, entry.len() as u64);
+            options.extend(entry);
+        }
         let mut donated_sorted = donated.to_vec();
         donated_sorted.sort_unstable();
         donated_sorted.dedup();
@@ -433,8 +452,8 @@ impl Client {
         let mut ca = ffi::PJRT_Client_Compile_Args::new();
         ca.client = self.inner.client;
         ca.program = &prog;
-        ca.compile_options = COMPILE_OPTIONS.as_ptr() as *const _;
-        ca.compile_options_size = COMPILE_OPTIONS.len();
+        ca.compile_options = options.as_ptr() as *const _;
+        ca.compile_options_size = options.len();
         call!(api, Client_Compile, &mut ca)?;
         let non_donated = (0..inputs.len()).filter(|i| !donated_sorted.contains(i)).map(|i| i as i64).collect();
         // Owned from here, so every error path below destroys it.
@@ -839,4 +858,13 @@ unsafe fn plugin_slice<'a, T>(ptr: *const T, len: usize) -> &'a [T] {
     } else {
         std::slice::from_raw_parts(ptr, len)
     }
+}
+
+/// Protocol-buffer varint encoding.
+fn push_varint(out: &mut Vec<u8>, mut v: u64) {
+    while v >= 0x80 {
+        out.push((v as u8) | 0x80);
+        v >>= 7;
+    }
+    out.push(v as u8);
 }
