@@ -2,8 +2,8 @@
 """Record Gymnasium trajectories as small JSON parity fixtures for the Rust envs crate.
 
 Run in a venv (outside the repo) holding gymnasium==1.4.0, mujoco==3.17.0 and numpy, e.g.
-    python3 -m venv /tmp/gymvenv && /tmp/gymvenv/bin/pip install "gymnasium[mujoco]==1.4.0" mujoco==3.17.0 numpy
-    /tmp/gymvenv/bin/python scripts/gym_fixtures.py          # writes tests/fixtures/gym/*.json
+    python3 -m venv .gym-venv && .gym-venv/bin/pip install "gymnasium[mujoco]==1.4.0" mujoco==3.17.0 numpy
+    .gym-venv/bin/python scripts/gym_fixtures.py          # writes tests/fixtures/gym/*.json
 For every task id (and a few constructor-option variants) it records episodes: the reset state
 (qpos, qvel) and observation, then per step the float64 action, obs, reward, terminated,
 truncated and info. Actions are float64 (not action_space.sample(), which is float32) and reach
