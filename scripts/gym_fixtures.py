@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Record Gymnasium trajectories as small JSON parity fixtures for the Rust envs crate.
 
-Run in a venv (outside the repo) holding gymnasium==1.4.0, mujoco==3.17.0 and numpy, e.g.
+Run in a venv (git-ignored `.gym-venv/`, or any other) holding gymnasium==1.4.0, mujoco==3.17.0 and numpy, e.g.
     python3 -m venv .gym-venv && .gym-venv/bin/pip install "gymnasium[mujoco]==1.4.0" mujoco==3.17.0 numpy
     .gym-venv/bin/python scripts/gym_fixtures.py          # writes tests/fixtures/gym/*.json
 For every task id (and a few constructor-option variants) it records episodes: the reset state
