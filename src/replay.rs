@@ -26,101 +26,8 @@ use crate::checkpoint::{Checkpoint, HostTensor};
 // RNG
 // ---------------------------------------------------------------------------------------------
 
-/// xoshiro256++ (Blackman & Vigna), seeded through splitmix64. Its whole state is four u64s
-/// ([`Rng::state`] / [`Rng::from_state`]), so a checkpoint restores the exact stream.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct Rng {
-    s: [u64; 4],
-}
-
-fn splitmix64(x: &mut u64) -> u64 {
-    *x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    let mut z = *x;
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
-impl Rng {
-    /// A generator seeded from one u64 (splitmix64 expansion, as the xoshiro authors advise).
-    pub fn seed_from_u64(seed: u64) -> Rng {
-        let mut x = seed;
-        Rng {
-            s: [
-                splitmix64(&mut x),
-                splitmix64(&mut x),
-                splitmix64(&mut x),
-                splitmix64(&mut x),
-            ],
-        }
-    }
-
-    /// An independent stream for (`seed`, `stream`): e.g. replay sampling, warm-up actions and
-    /// evaluation resets of one seed each get their own stream, so changing how many draws one
-    /// consumer makes never shifts another's.
-    pub fn from_stream(seed: u64, stream: u64) -> Rng {
-        let mut x = stream;
-        Rng::seed_from_u64(seed ^ splitmix64(&mut x))
-    }
-
-    /// The full state, for checkpoints.
-    pub fn state(&self) -> [u64; 4] {
-        self.s
-    }
-
-    /// Restores a state from [`Rng::state`]; the all-zero state (a fixed point) is an error.
-    pub fn from_state(s: [u64; 4]) -> Result<Rng> {
-        if s == [0; 4] {
-            bail!("the all-zero xoshiro256++ state is invalid");
-        }
-        Ok(Rng { s })
-    }
-
-    /// The next 64 random bits.
-    pub fn next_u64(&mut self) -> u64 {
-        let s = &mut self.s;
-        let result = (s[0].wrapping_add(s[3])).rotate_left(23).wrapping_add(s[0]);
-        let t = s[1] << 17;
-        s[2] ^= s[0];
-        s[3] ^= s[1];
-        s[1] ^= s[2];
-        s[0] ^= s[3];
-        s[2] ^= t;
-        s[3] = s[3].rotate_left(45);
-        result
-    }
-
-    /// Uniform integer in [0, n), without modulo bias (Lemire's multiply-and-reject). `n > 0`.
-    pub fn below(&mut self, n: u64) -> u64 {
-        assert!(n > 0, "Rng::below(0)");
-        let mut m = (self.next_u64() as u128) * (n as u128);
-        if (m as u64) < n {
-            let threshold = n.wrapping_neg() % n;
-            while (m as u64) < threshold {
-                m = (self.next_u64() as u128) * (n as u128);
-            }
-        }
-        (m >> 64) as u64
-    }
-
-    /// Uniform float in [0, 1) with 53 random bits.
-    pub fn next_f64(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
-    }
-
-    /// Uniform float in [lo, hi).
-    pub fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * self.next_f64()
-    }
-
-    /// A standard normal draw (Box-Muller; two uniforms per draw, nothing cached, so the state
-    /// stays four words).
-    pub fn standard_normal(&mut self) -> f64 {
-        let u1 = 1.0 - self.next_f64(); // (0, 1]: ln is finite
-        let u2 = self.next_f64();
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-    }
-}
+/// The replay's sampling generator: the envs crate's xoshiro256++ (checkpointable state).
+pub use envs::rng::Rng;
 
 // ---------------------------------------------------------------------------------------------
 // One seed's ring buffer
@@ -561,7 +468,7 @@ mod tests {
         let first: Vec<u64> = (0..3).map(|_| r.next_u64()).collect();
         assert_eq!(first, [41943041, 58720359, 3588806011781223]);
 
-        let mut a = Rng::seed_from_u64(42);
+        let mut a = Rng::new(42);
         for _ in 0..10 {
             a.next_u64();
         }
@@ -578,7 +485,7 @@ mod tests {
 
     #[test]
     fn rng_below_is_uniform_and_bounded() {
-        let mut r = Rng::seed_from_u64(7);
+        let mut r = Rng::new(7);
         let mut counts = [0usize; 10];
         for _ in 0..100_000 {
             counts[r.below(10) as usize] += 1;
@@ -627,7 +534,7 @@ mod tests {
         for i in 0..10 {
             push(&mut buf, i);
         }
-        let mut rng = Rng::seed_from_u64(0);
+        let mut rng = Rng::new(0);
         let mut idx = vec![0; 5000];
         buf.sample_indices(&mut rng, &mut idx);
         assert!(idx.iter().all(|&i| i < 10));

@@ -7,8 +7,10 @@
 //! use Box–Muller (one normal per pair of uniforms, so the stream stays simple to reason about).
 //! Next: `numpy.rs` (numpy-exact arithmetic), `lib.rs` (where resets are seeded).
 
-/// A small, fast, seedable generator (xoshiro256++, Blackman & Vigna 2019).
-#[derive(Clone, Debug)]
+/// A small, fast, seedable generator (xoshiro256++, Blackman & Vigna 2019). Its whole state is
+/// four u64s ([`Rng::state`] / [`Rng::from_state`]), so a checkpoint restores the exact stream;
+/// the trainer's replay sampling and exploration use it too.
+#[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Rng {
     s: [u64; 4],
 }
@@ -29,6 +31,40 @@ impl Rng {
         Rng {
             s: [next(), next(), next(), next()],
         }
+    }
+
+    /// An independent stream for (`seed`, `stream`): one seed's consumers (replay sampling,
+    /// exploration, ...) each get their own, so changing how many draws one makes never shifts
+    /// another's.
+    pub fn from_stream(seed: u64, stream: u64) -> Rng {
+        let mixed = Rng::new(stream);
+        Rng::new(seed ^ mixed.s[0])
+    }
+
+    /// The full state, for checkpoints.
+    pub fn state(&self) -> [u64; 4] {
+        self.s
+    }
+
+    /// Restores a state from [`Rng::state`]; the all-zero state (a fixed point) is an error.
+    pub fn from_state(s: [u64; 4]) -> anyhow::Result<Rng> {
+        if s == [0; 4] {
+            anyhow::bail!("the all-zero xoshiro256++ state is invalid");
+        }
+        Ok(Rng { s })
+    }
+
+    /// Uniform integer in [0, n), without modulo bias (Lemire's multiply-and-reject). `n > 0`.
+    pub fn below(&mut self, n: u64) -> u64 {
+        assert!(n > 0, "Rng::below(0)");
+        let mut m = (self.next_u64() as u128) * (n as u128);
+        if (m as u64) < n {
+            let threshold = n.wrapping_neg() % n;
+            while (m as u64) < threshold {
+                m = (self.next_u64() as u128) * (n as u128);
+            }
+        }
+        (m >> 64) as u64
     }
 
     /// The next 64 random bits.
