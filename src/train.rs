@@ -38,17 +38,10 @@ const STREAM_ACTIONS: u64 = 0x6163_7469_6f6e; // "action"
 const KIND_TRAIN: u64 = 1;
 const KIND_EVAL: u64 = 2;
 
-/// SplitMix64: a seeded mixer for deriving independent seeds from (seed, kind, index).
-fn splitmix(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
-/// The reset seed of episode `index` of `kind` (train / eval) for `seed`.
+/// The reset seed of episode `index` of `kind` (train / eval) for `seed`: a draw of its own
+/// stream, so episodes of one seed and of different seeds get unrelated resets.
 pub fn episode_seed(seed: u64, kind: u64, index: u64) -> u64 {
-    splitmix(seed ^ splitmix((kind << 56) ^ index))
+    Rng::from_stream(seed, (kind << 56) ^ index).next_u64()
 }
 
 /// Key words `[S, 2]` for a device program, one row per seed, from (seed, purpose, counter).
