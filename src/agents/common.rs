@@ -41,8 +41,17 @@ pub fn gaussian_actor_init(key: &Tensor, obs: usize, hidden: &[usize], act: usiz
 /// Mean and log-std (clamped to [-20, 2], SB3's LOG_STD_MIN/MAX) of the pre-squash Gaussian.
 pub fn gaussian_actor(p: &Tree<Tensor>, obs: &Tensor) -> (Tensor, Tensor) {
     let h = mlp(&p.subtree("trunk"), obs).relu();
-    let head = |n: &str| dense(&h, p.get(&format!("{n}.w")).expect("head"), p.get(&format!("{n}.b")).expect("head"));
-    (head("mu"), head("log_std").clamp(-20.0, 2.0))
+    // The two heads run as one matmul on their concatenated weights: fewer small GEMMs in the
+    // forward and backward passes; the parameters stay two named layers.
+    let g = obs.graph();
+    let leaf = |n: &str| p.get(n).expect("gaussian actor head");
+    let last_w = leaf("mu.w").rank() - 1;
+    let w = g.concatenate(&[leaf("mu.w"), leaf("log_std.w")], last_w);
+    let b = g.concatenate(&[leaf("mu.b"), leaf("log_std.b")], leaf("mu.b").rank() - 1);
+    let out = dense(&h, &w, &b);
+    let act = leaf("mu.b").shape()[leaf("mu.b").rank() - 1];
+    let last = out.rank() - 1;
+    (out.slice_axis(last, 0, act), out.slice_axis(last, act, 2 * act).clamp(-20.0, 2.0))
 }
 
 /// Reparameterised sample a = tanh(mu + std * eps) and its log-probability under the
