@@ -134,10 +134,6 @@ pub fn seed_mean(x: &Tensor) -> Tensor {
     x.mean(&(1..x.rank()).collect::<Vec<_>>())
 }
 
-/// A `[S]` vector of a scalar broadcast over seeds (for metrics that are one number).
-pub fn per_seed(x: &Tensor, seeds: usize) -> Tensor {
-    x.broadcast_to(&[seeds])
-}
 
 // ---- the stochastic actors' pieces shared by SAC/MAC and TQC/MQC
 

@@ -22,7 +22,7 @@ pub mod sac;
 pub mod td3;
 pub mod tqc;
 
-use crate::config::{Algo, Family, TrainConfig};
+use crate::config::{Family, TrainConfig};
 use graphs::{Graph, Tensor, Tree};
 
 /// Sizes every graph of an agent is traced for.
@@ -77,7 +77,3 @@ pub fn make_agent(cfg: &TrainConfig, dims: Dims) -> Box<dyn Agent> {
     }
 }
 
-/// True for the algorithms whose update has a protester.
-pub fn has_protester(algo: Algo) -> bool {
-    algo.is_moderate()
-}

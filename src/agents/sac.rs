@@ -90,7 +90,6 @@ impl Agent for Sac {
     }
 
     fn update(&self, _g: &Graph, state: &Tree<Tensor>, b: &Batch, _policy_step: bool) -> (Tree<Tensor>, Tree<Tensor>) {
-        let s = self.dims.seeds;
         let mut next = state.clone();
         let mut metrics = Tree::new();
         let k = split_keys(state.get("rng").expect("rng"), 3);
@@ -152,7 +151,6 @@ impl Agent for Sac {
         metrics.insert("alpha", alpha);
         metrics.insert("mean_target_q", seed_mean(&y));
         metrics.insert("entropy", seed_mean(&(-&logp_pi)).stop_gradient());
-        let _ = s;
         (next, metrics)
     }
 }
