@@ -74,6 +74,24 @@ pub fn critic(p: &Tree<Tensor>, obs: &Tensor, action: &Tensor) -> Tensor {
     mlp(p, &g.concatenate(&[obs, action], 2))
 }
 
+/// Q(s, a) of the scalar critic named `name`: `[S, B]`.
+pub fn q_value(state: &Tree<Tensor>, name: &str, obs: &Tensor, action: &Tensor) -> Tensor {
+    squeeze_last(&critic(&state.subtree(name), obs, action))
+}
+
+/// The min over critics `name_of(0..n)` of Q(s, a): `[S, B]` (the min-Q target, TD3 / SAC).
+pub fn min_q_value(state: &Tree<Tensor>, name_of: fn(usize) -> String, n: usize, obs: &Tensor, action: &Tensor) -> Tensor {
+    (1..n).fold(q_value(state, &name_of(0), obs, action), |q, i| q.minimum(&q_value(state, &name_of(i), obs, action)))
+}
+
+/// The critics' Q(s, a) on the batch (`[S, B]` each) and the sum over critics of their
+/// per-seed MSEs to the target y (`[S]`): SB3's TD3 loss as is, SAC's times 0.5.
+pub fn critic_mse_sum(state: &Tree<Tensor>, n: usize, obs: &Tensor, action: &Tensor, y: &Tensor) -> (Vec<Tensor>, Tensor) {
+    let qs: Vec<Tensor> = (0..n).map(|i| q_value(state, &critic_name(i), obs, action)).collect();
+    let loss = qs.iter().map(|q| seed_mean(&(q - y).square())).reduce(|a, b| a + b).expect("at least one critic");
+    (qs, loss)
+}
+
 /// Drop the last axis of size 1: `[S, B, 1]` -> `[S, B]`.
 pub fn squeeze_last(x: &Tensor) -> Tensor {
     let mut s = x.shape().to_vec();

@@ -58,25 +58,9 @@ impl Sac {
             moderate: cfg.algo.is_moderate().then_some(Moderate { omega: cfg.omega, expectile: cfg.expectile, lr: cfg.protester_lr }),
         }
     }
-
-
-    // ---- NETWORKS
-
-    /// Q_i(s, a) of critic `prefix`: `[S, B]`.
-    fn q(&self, state: &Tree<Tensor>, prefix: &str, obs: &Tensor, action: &Tensor) -> Tensor {
-        squeeze_last(&critic(&state.subtree(prefix), obs, action))
-    }
-
-    /// Min over this agent's critics under `prefix_of(i)`.
-    fn min_q(&self, state: &Tree<Tensor>, prefix_of: fn(usize) -> String, obs: &Tensor, action: &Tensor) -> Tensor {
-        let mut q = self.q(state, &prefix_of(0), obs, action);
-        for i in 1..self.n_critics {
-            q = q.minimum(&self.q(state, &prefix_of(i), obs, action));
-        }
-        q
-    }
-
 }
+
+// ---- NETWORKS: critics and the Gaussian actor come from common.rs.
 
 impl Agent for Sac {
     fn init(&self, g: &Graph, key: &Tensor) -> Tree<Tensor> {
@@ -104,10 +88,10 @@ impl Agent for Sac {
         // ---- TARGET
         let (a_next, logp_next) = gaussian_policy_sample(&actor, &b.next_obs, &k[2]);
         let q_next = match &self.moderate {
-            None => self.min_q(state, critic_target_name, &b.next_obs, &a_next),
+            None => min_q_value(state, critic_target_name, self.n_critics, &b.next_obs, &a_next),
             Some(m) => {
                 let v_next = moderate::protester_value(state, &b.next_obs);
-                moderate::moderate_mix(&self.q(state, &critic_target_name(0), &b.next_obs, &a_next), &v_next, m.omega)
+                moderate::moderate_mix(&q_value(state, &critic_target_name(0), &b.next_obs, &a_next), &v_next, m.omega)
             }
         };
         let soft_q_next = &q_next - &(&alpha_b * &logp_next);
@@ -115,18 +99,8 @@ impl Agent for Sac {
         let y = (&b.reward + &(not_done * soft_q_next * self.gamma)).stop_gradient(); // [S, B]
 
         // ---- CRITIC LOSS: 0.5 * sum of per-critic MSEs (per seed), summed over seeds.
-        let mut critic_loss = None::<Tensor>;
-        let mut q_data = vec![];
-        for i in 0..self.n_critics {
-            let q = self.q(state, &critic_name(i), &b.obs, &b.action);
-            let mse = seed_mean(&(&q - &y).square());
-            critic_loss = Some(match critic_loss {
-                None => mse,
-                Some(l) => l + mse,
-            });
-            q_data.push(q);
-        }
-        let critic_loss = critic_loss.expect("at least one critic") * 0.5;
+        let (q_data, mse_sum) = critic_mse_sum(state, self.n_critics, &b.obs, &b.action, &y);
+        let critic_loss = mse_sum * 0.5;
         if let Some(m) = &self.moderate {
             let (v_loss, v_mean) = moderate::update_protester(state, &mut next, &b.obs, &q_data[0], m);
             metrics.insert("protester_loss", v_loss);
@@ -137,7 +111,7 @@ impl Agent for Sac {
         }
 
         // ---- ACTOR LOSS: with the updated critics and alpha_old.
-        let q_pi = self.min_q(&next, critic_name, &b.obs, &a_pi);
+        let q_pi = min_q_value(&next, critic_name, self.n_critics, &b.obs, &a_pi);
         let actor_loss = seed_mean(&(&(&alpha_b * &logp_pi) - &q_pi));
         adam_update(state, &mut next, "actor", &actor_loss.sum_all(), self.actor_lr);
 

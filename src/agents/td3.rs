@@ -59,14 +59,9 @@ impl Td3 {
             moderate: cfg.algo.is_moderate().then_some(Moderate { omega: cfg.omega, expectile: cfg.expectile, lr: cfg.protester_lr }),
         }
     }
-
-
-    // ---- NETWORKS
-
-    fn q(&self, state: &Tree<Tensor>, prefix: &str, obs: &Tensor, action: &Tensor) -> Tensor {
-        squeeze_last(&critic(&state.subtree(prefix), obs, action))
-    }
 }
+
+// ---- NETWORKS: the deterministic actor and the critics come from common.rs.
 
 impl Agent for Td3 {
     fn init(&self, g: &Graph, key: &Tensor) -> Tree<Tensor> {
@@ -108,34 +103,17 @@ impl Agent for Td3 {
             a_next = (a_next + noise.clamp(-self.target_noise_clip, self.target_noise_clip)).clamp(-1.0, 1.0);
         }
         let q_next = match &self.moderate {
-            None => {
-                let mut q = self.q(state, &critic_target_name(0), &b.next_obs, &a_next);
-                for i in 1..self.n_critics {
-                    q = q.minimum(&self.q(state, &critic_target_name(i), &b.next_obs, &a_next));
-                }
-                q
-            }
+            None => min_q_value(state, critic_target_name, self.n_critics, &b.next_obs, &a_next),
             Some(m) => {
                 let v_next = moderate::protester_value(state, &b.next_obs);
-                moderate::moderate_mix(&self.q(state, &critic_target_name(0), &b.next_obs, &a_next), &v_next, m.omega)
+                moderate::moderate_mix(&q_value(state, &critic_target_name(0), &b.next_obs, &a_next), &v_next, m.omega)
             }
         };
         let not_done = 1.0 - &b.terminated;
         let y = (&b.reward + &(not_done * q_next * self.gamma)).stop_gradient(); // [S, B]
 
         // ---- CRITIC LOSS: sum of per-critic MSEs (per seed), summed over seeds.
-        let mut critic_loss = None::<Tensor>;
-        let mut q_data = vec![];
-        for i in 0..self.n_critics {
-            let q = self.q(state, &critic_name(i), &b.obs, &b.action);
-            let mse = seed_mean(&(&q - &y).square());
-            critic_loss = Some(match critic_loss {
-                None => mse,
-                Some(l) => l + mse,
-            });
-            q_data.push(q);
-        }
-        let critic_loss = critic_loss.expect("at least one critic");
+        let (q_data, critic_loss) = critic_mse_sum(state, self.n_critics, &b.obs, &b.action, &y);
         if let Some(m) = &self.moderate {
             let (v_loss, v_mean) = moderate::update_protester(state, &mut next, &b.obs, &q_data[0], m);
             metrics.insert("protester_loss", v_loss);
@@ -148,7 +126,7 @@ impl Agent for Td3 {
         // ---- ACTOR LOSS (delayed): critic 1 after this step's update, then all targets.
         if policy_step {
             let a_pi = deterministic_actor(&state.subtree("actor"), &b.obs);
-            let actor_loss = seed_mean(&(-self.q(&next, &critic_name(0), &b.obs, &a_pi)));
+            let actor_loss = seed_mean(&(-q_value(&next, &critic_name(0), &b.obs, &a_pi)));
             adam_update(state, &mut next, "actor", &actor_loss.sum_all(), self.actor_lr);
             for i in 0..self.n_critics {
                 polyak_update(&next.clone(), &mut next, &critic_target_name(i), &critic_name(i), self.tau);
