@@ -53,11 +53,12 @@ pub fn moderate_mix(q_next: &Tensor, v_next: &Tensor, omega: f64) -> Tensor {
 }
 
 /// One protester step: the expectile loss of V_psi(s) against Q(s, a) (given, `[S, B]`, taken
-/// without gradient), Adam on the protester, written into `next`. Returns the per-seed loss
-/// `[S]` and the mean protester value `[S]`.
-pub fn update_protester(state: &Tree<Tensor>, next: &mut Tree<Tensor>, obs: &Tensor, q_sa: &Tensor, m: &Moderate) -> (Tensor, Tensor) {
+/// without gradient), Adam on the protester, written into `next`; the per-seed loss and mean
+/// protester value (`[S]`) go into `metrics` as `protester_loss` and `mean_protester_v`.
+pub fn update_protester(state: &Tree<Tensor>, next: &mut Tree<Tensor>, metrics: &mut Tree<Tensor>, obs: &Tensor, q_sa: &Tensor, m: &Moderate) {
     let v = protester_value(state, obs);
     let loss = expectile_loss(&q_sa.stop_gradient(), &v, m.expectile);
     adam_update(state, next, PROTESTER, &loss.sum_all(), m.lr);
-    (loss, seed_mean(&v))
+    metrics.insert("protester_loss", loss);
+    metrics.insert("mean_protester_v", seed_mean(&v));
 }

@@ -102,9 +102,7 @@ impl Agent for Sac {
         let (q_data, mse_sum) = critic_mse_sum(state, self.n_critics, &b.obs, &b.action, &y);
         let critic_loss = mse_sum * 0.5;
         if let Some(m) = &self.moderate {
-            let (v_loss, v_mean) = moderate::update_protester(state, &mut next, &b.obs, &q_data[0], m);
-            metrics.insert("protester_loss", v_loss);
-            metrics.insert("mean_protester_v", v_mean);
+            moderate::update_protester(state, &mut next, &mut metrics, &b.obs, &q_data[0], m);
         }
         for i in 0..self.n_critics {
             adam_update(state, &mut next, &critic_name(i), &critic_loss.sum_all(), self.critic_lr);

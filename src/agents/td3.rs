@@ -115,9 +115,7 @@ impl Agent for Td3 {
         // ---- CRITIC LOSS: sum of per-critic MSEs (per seed), summed over seeds.
         let (q_data, critic_loss) = critic_mse_sum(state, self.n_critics, &b.obs, &b.action, &y);
         if let Some(m) = &self.moderate {
-            let (v_loss, v_mean) = moderate::update_protester(state, &mut next, &b.obs, &q_data[0], m);
-            metrics.insert("protester_loss", v_loss);
-            metrics.insert("mean_protester_v", v_mean);
+            moderate::update_protester(state, &mut next, &mut metrics, &b.obs, &q_data[0], m);
         }
         for i in 0..self.n_critics {
             adam_update(state, &mut next, &critic_name(i), &critic_loss.sum_all(), self.critic_lr);

@@ -174,9 +174,7 @@ impl Agent for Tqc {
         let critic_loss = quantile_huber_loss_masked(&current, &y, &keep, kept);
         if let Some(m) = &self.moderate {
             let q_min = current.min_over(&[2, 3]); // [S, B]
-            let (v_loss, v_mean) = moderate::update_protester(state, &mut next, &b.obs, &q_min, m);
-            metrics.insert("protester_loss", v_loss);
-            metrics.insert("mean_protester_v", v_mean);
+            moderate::update_protester(state, &mut next, &mut metrics, &b.obs, &q_min, m);
         }
         for i in 0..self.n_critics {
             adam_update(state, &mut next, &critic_name(i), &critic_loss.sum_all(), self.critic_lr);
