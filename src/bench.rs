@@ -1,11 +1,12 @@
 //! `moderate bench ...`: benchmarks that print one JSON line of figures. Timings are ratios
 //! against a baseline measured in the same process, because this machine is shared and noisy.
 
+use crate::agents::{make_agent, Agent, AgentState, Dims};
+use crate::config::{default_config, Algo};
+use crate::train::{act, build_programs, Programs};
 use anyhow::Result;
-use graphs::nn::{mlp, mlp_init};
-use graphs::optim::{polyak, Adam};
-use graphs::pjrt::{Client, DeviceBuffer};
-use graphs::{grad, Aval, DType, Graph, Tensor, Tree};
+use graphs::pjrt::{Client, DeviceBuffer, Executable};
+use graphs::{Aval, DType, Graph, Tensor};
 use std::time::Instant;
 
 /// Mean seconds per call of `f` over `iters` calls after `warmup` calls.
@@ -20,123 +21,87 @@ pub fn time_per_call(warmup: usize, iters: usize, mut f: impl FnMut() -> Result<
     Ok(t.elapsed().as_secs_f64() / iters as f64)
 }
 
-/// A SAC-shaped update (two critics and a tanh-Gaussian actor, hidden [256, 256]): forward,
-/// backward and Adam for all three networks plus the Polyak update of the critic targets,
-/// as one traced function of (state, batch). Shapes are SAC's on Hopper: obs 17, act 6.
-fn sac_shaped_update(g: &Graph, state: Tree<Tensor>, batch: Vec<Tensor>, act_dim: usize) -> (Tree<Tensor>, Vec<Tensor>) {
-    let (obs, action, reward, next_obs, noise) = (&batch[0], &batch[1], &batch[2], &batch[3], &batch[4]);
-    let net = |name: &str| state.subtree(name);
-    let policy = |p: &Tree<Tensor>, o: &Tensor, eps: &Tensor| {
-        let out = mlp(p, o);
-        let mu = out.slice_axis(2, 0, act_dim);
-        let log_std = out.slice_axis(2, act_dim, 2 * act_dim).clamp(-20.0, 2.0);
-        let u = &mu + &(log_std.exp() * eps);
-        let a = u.tanh();
-        let logp = (eps.square() * -0.5 - &log_std - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum(&[2])
-            - (1.0 - a.square() + 1e-6).log().sum(&[2]);
-        (a, logp)
-    };
-    let q = |p: &Tree<Tensor>, o: &Tensor, a: &Tensor| mlp(p, &g.concatenate(&[o, a], 2)).sum(&[2]);
-    let (a_next, logp_next) = policy(&net("actor"), next_obs, noise);
-    let q_next = q(&net("target_q1"), next_obs, &a_next).minimum(&q(&net("target_q2"), next_obs, &a_next));
-    let target = (reward + &((q_next - &(logp_next * 0.2)) * 0.99)).stop_gradient();
-    let critic_loss = ((q(&net("q1"), obs, action) - &target).square().mean(&[1])
-        + (q(&net("q2"), obs, action) - &target).square().mean(&[1]))
-    .sum_all()
-        * 0.5;
-    let (a_pi, logp_pi) = policy(&net("actor"), obs, noise);
-    let q_pi = q(&net("q1"), obs, &a_pi).minimum(&q(&net("q2"), obs, &a_pi));
-    let actor_loss = (logp_pi * 0.2 - q_pi).mean(&[1]).sum_all();
-    let mut new = Tree::new();
-    let adam = Adam::new(3e-4);
-    for (loss, nets) in [(&critic_loss, vec!["q1", "q2"]), (&actor_loss, vec!["actor"])] {
-        for n in nets {
-            let p = net(n);
-            let leaves: Vec<&Tensor> = p.values().collect();
-            let gr = Tree::unflatten(p.names().map(String::from).collect(), grad(loss, &leaves)).expect("same names");
-            let (p2, m2, v2, t2) = adam.step(&p, &gr, &net(&format!("opt_{n}.m")), &net(&format!("opt_{n}.v")), state.get(&format!("opt_{n}.t")).expect("count")).expect("same trees");
-            new.merge(p2.prefixed(n)).expect("distinct");
-            new.merge(m2.prefixed(&format!("opt_{n}.m"))).expect("distinct");
-            new.merge(v2.prefixed(&format!("opt_{n}.v"))).expect("distinct");
-            new.insert(format!("opt_{n}.t"), t2);
-        }
-    }
-    for n in ["q1", "q2"] {
-        let t = polyak(&net(&format!("target_{n}")), &net(n), 0.005).expect("same trees");
-        new.merge(t.prefixed(&format!("target_{n}"))).expect("distinct");
-    }
-    (new, vec![critic_loss, actor_loss])
+/// The real SAC agent (paper defaults: two critics and a tanh-Gaussian actor, hidden
+/// [256, 256], batch 256) at HalfCheetah-v4's sizes (obs 17, act 6) for `s` seeds: its compiled
+/// programs (the update with the given XLA options), initial state, and a filled batch.
+fn sac_programs(client: &Client, s: usize, options: &[(&str, bool)]) -> Result<(Box<dyn Agent>, Programs, AgentState<DeviceBuffer>, Vec<DeviceBuffer>)> {
+    let mut cfg = default_config(Algo::Sac, "HalfCheetah-v4");
+    cfg.seeds = (0..s as u64).collect();
+    let dims = Dims { seeds: s, obs: 17, act: 6, batch: cfg.batch_size };
+    let agent = make_agent(&cfg, dims);
+    let (programs, state) = build_programs(client, agent.as_ref(), dims, &cfg.seeds, options)?;
+    let batch = programs.batch_avals.clone().into_vec().iter().map(|a| filled(client, a, 0.1)).collect::<Result<_>>()?;
+    Ok((agent, programs, state, batch))
 }
 
-/// The SAC-shaped update for `s` seeds compiled with the given XLA options, its initial state,
-/// and its batch avals (obs, action, reward, next_obs, noise).
-pub fn sac_shaped_program(client: &Client, s: usize, options: &[(&str, bool)]) -> Result<(graphs::jit::StepProgram, Tree<DeviceBuffer>, Vec<Aval>)> {
-    let (b, obs, act, hidden) = (256usize, 17usize, 6usize, [256usize, 256]);
-    let key = client.buffer(&[0u32, 1], &[2])?;
-    let state = graphs::jit::run_tree(client, &[&key], |g, k| {
-        let mut t = Tree::new();
-        let keys = graphs::random::split(&k[0], 4);
-        let key_i = |i: usize| keys.slice_axis(0, i, i + 1).reshape(&[1, 2]).broadcast_in_dim(&[s, 2], &[0, 1]);
-        let actor = mlp_init(&key_i(0), &[obs, hidden[0], hidden[1], 2 * act], DType::F32);
-        let q1 = mlp_init(&key_i(1), &[obs + act, hidden[0], hidden[1], 1], DType::F32);
-        let q2 = mlp_init(&key_i(2), &[obs + act, hidden[0], hidden[1], 1], DType::F32);
-        for (n, p) in [("actor", &actor), ("q1", &q1), ("q2", &q2)] {
-            t.merge(p.map(|_, x| g.zeros(x.dtype(), x.shape())).prefixed(&format!("opt_{n}.m"))).unwrap();
-            t.merge(p.map(|_, x| g.zeros(x.dtype(), x.shape())).prefixed(&format!("opt_{n}.v"))).unwrap();
-            t.insert(format!("opt_{n}.t"), g.scalar(0.0, DType::F32));
+/// One update of `programs` on `batch`, advancing `state` in place.
+fn run_update(programs: &Programs, state: &mut Option<AgentState<DeviceBuffer>>, batch: &[DeviceBuffer]) -> Result<()> {
+    let refs: Vec<&DeviceBuffer> = batch.iter().collect();
+    let tree = state.take().expect("state present").into_tree();
+    let (tree, _) = programs.update.program.run(tree, &refs)?;
+    *state = Some(AgentState::from_tree(tree, &programs.layout)?);
+    Ok(())
+}
+
+/// The FLOPs of one update of `agent` (averaged over the delay cycle for TD3 / MPG-SD) and its
+/// dense matmuls compiled alone, each on resident inputs of its own: the roofline the update is
+/// measured against. Traced again from the programs' avals; nothing of it runs in the loop.
+struct Roofline {
+    /// FLOPs of one update, averaged over the delay cycle.
+    flops: f64,
+    /// FLOPs of the matmuls-alone program (the full update's matmuls).
+    matmul_flops: f64,
+    matmuls: usize,
+    exe: Executable,
+    inputs: Vec<DeviceBuffer>,
+}
+
+impl Roofline {
+    fn of(client: &Client, agent: &dyn Agent, programs: &Programs) -> Result<Roofline> {
+        let g = Graph::new();
+        let state = AgentState::from_tree(programs.state_avals.map(|_, a| g.input_aval(a)), &programs.layout)?;
+        let batch = programs.batch_avals.map(|a| g.input_aval(a));
+        let outputs = |policy_step: bool| -> Vec<Tensor> {
+            let (next, metrics) = agent.update(&state, &batch, policy_step);
+            next.into_tree().values().cloned().chain(metrics.into_vec().into_iter().flatten()).collect()
+        };
+        let outs = outputs(true);
+        let matmul_flops = graphs::cost::dot_flops(&g, &outs);
+        let mut flops = matmul_flops;
+        if agent.policy_delay() > 1 {
+            // The actor's matmuls run once per `policy_delay` updates.
+            let d = agent.policy_delay() as f64;
+            flops = (flops + (d - 1.0) * graphs::cost::dot_flops(&g, &outputs(false))) / d;
         }
-        t.merge(q1.clone().prefixed("target_q1")).unwrap();
-        t.merge(q2.clone().prefixed("target_q2")).unwrap();
-        t.merge(actor.prefixed("actor")).unwrap();
-        t.merge(q1.prefixed("q1")).unwrap();
-        t.merge(q2.prefixed("q2")).unwrap();
-        t
-    })?;
-    let batch_avals = vec![
-        Aval::new(DType::F32, &[s, b, obs]),
-        Aval::new(DType::F32, &[s, b, act]),
-        Aval::new(DType::F32, &[s, b]),
-        Aval::new(DType::F32, &[s, b, obs]),
-        Aval::new(DType::F32, &[s, b, act]),
-    ];
-    let state_avals = state.map(|_, d| d.aval().clone());
-    let step = graphs::jit::StepProgram::build_with(client, &state_avals, &batch_avals, options, |g, st, bt| sac_shaped_update(g, st, bt, act))?;
-    Ok((step, state, batch_avals))
+        let (mg, mouts) = graphs::cost::matmuls_only(&g, &outs);
+        let exe = graphs::jit::compile(client, &mg, &mouts, &[])?;
+        let inputs = mg.inputs().iter().map(|v| filled(client, &mg.aval(*v), 0.01)).collect::<Result<_>>()?;
+        Ok(Roofline { flops, matmul_flops, matmuls: mouts.len(), exe, inputs })
+    }
+
+    /// Seconds per call of the matmuls alone.
+    fn time(&self, iters: usize) -> Result<f64> {
+        let refs: Vec<&DeviceBuffer> = self.inputs.iter().collect();
+        time_per_call(3, iters, || self.exe.execute_borrowed(&refs).map(|_| ()))
+    }
 }
 
 /// Experiment: seeds as one batched program on all cores against seed groups, each a
 /// single-threaded program on its own thread. Returns (ms per update of `s` seeds batched,
 /// ms per update of the same seeds as `groups` concurrent groups).
 pub fn bench_seed_groups(client: &Client, s: usize, groups: usize, iters: usize) -> Result<(f64, f64)> {
-    let (step, state, avals) = sac_shaped_program(client, s, &[])?;
-    let batch: Vec<DeviceBuffer> = avals.iter().map(|a| filled(client, a, 0.1)).collect::<Result<_>>()?;
-    let refs: Vec<&DeviceBuffer> = batch.iter().collect();
+    let (_, programs, state, batch) = sac_programs(client, s, &[])?;
     let mut cur = Some(state);
-    let batched = time_per_call(5, iters, || {
-        let (s2, _) = step.run(cur.take().expect("state"), &refs)?;
-        cur = Some(s2);
-        Ok(())
-    })?;
+    let batched = time_per_call(5, iters, || run_update(&programs, &mut cur, &batch))?;
     let per = s / groups;
     let mut progs = vec![];
     for _ in 0..groups {
-        let (p, st, avals) = sac_shaped_program(client, per, &[("xla_cpu_multi_thread_eigen", false)])?;
-        let batch: Vec<DeviceBuffer> = avals.iter().map(|a| filled(client, a, 0.1)).collect::<Result<_>>()?;
+        let (_, p, st, batch) = sac_programs(client, per, &[("xla_cpu_multi_thread_eigen", false)])?;
         progs.push((p, Some(st), batch));
     }
     let grouped = time_per_call(5, iters, || {
         std::thread::scope(|sc| -> Result<()> {
-            let handles: Vec<_> = progs
-                .iter_mut()
-                .map(|(p, st, batch)| {
-                    sc.spawn(move || -> Result<()> {
-                        let refs: Vec<&DeviceBuffer> = batch.iter().collect();
-                        let (s2, _) = p.run(st.take().expect("state"), &refs)?;
-                        *st = Some(s2);
-                        Ok(())
-                    })
-                })
-                .collect();
+            let handles: Vec<_> = progs.iter_mut().map(|(p, st, batch)| sc.spawn(move || run_update(p, st, batch))).collect();
             for h in handles {
                 h.join().expect("group thread")?;
             }
@@ -146,46 +111,22 @@ pub fn bench_seed_groups(client: &Client, s: usize, groups: usize, iters: usize)
     Ok((batched * 1e3, grouped * 1e3))
 }
 
-/// Figures of `moderate bench graphs`: donation overhead and a SAC-sized update against its
+/// Figures of `moderate bench graphs`: donation overhead, and the real SAC update against its
 /// matmuls alone, all in this process.
 pub fn bench_graphs(client: &Client, iters: usize) -> Result<serde_json::Value> {
     let overhead_us = graphs::pjrt::bench::bench_donated_chain(client, 150, 2000)?;
-    let s = 1usize;
     let t0 = Instant::now();
-    let (step, state, batch_avals) = sac_shaped_program(client, s, &[])?;
+    let (agent, programs, state, batch) = sac_programs(client, 1, &[])?;
     let compile_s = t0.elapsed().as_secs_f64();
-    let state_avals = state.map(|_, d| d.aval().clone());
-    let act = 6usize;
-    let batch: Vec<DeviceBuffer> = batch_avals.iter().map(|a| filled(client, a, 0.1)).collect::<Result<_>>()?;
-    let brefs: Vec<&DeviceBuffer> = batch.iter().collect();
-
-    // The matmuls of the same program, alone, on resident inputs.
-    let g = Graph::new();
-    let st = state_avals.map(|_, a| g.input_aval(a));
-    let bt: Vec<Tensor> = batch_avals.iter().map(|a| g.input_aval(a)).collect();
-    let (st2, extra) = sac_shaped_update(&g, st, bt, act);
-    let mut outs: Vec<Tensor> = st2.values().cloned().collect();
-    outs.extend(extra);
-    let flops = graphs::cost::dot_flops(&g, &outs);
-    let (mg, mouts) = graphs::cost::matmuls_only(&g, &outs);
-    let n_matmuls = mouts.len();
-    let mexe = graphs::jit::compile(client, &mg, &mouts, &[])?;
-    let minputs: Vec<DeviceBuffer> = mg.inputs().iter().map(|v| filled(client, &mg.aval(*v), 0.01)).collect::<Result<_>>()?;
-    let mrefs: Vec<&DeviceBuffer> = minputs.iter().collect();
-
+    let roofline = Roofline::of(client, agent.as_ref(), &programs)?;
     let mut cur = Some(state);
-    let mut update = || -> Result<()> {
-        let (s2, _) = step.run(cur.take().expect("state present"), &brefs)?;
-        cur = Some(s2);
-        Ok(())
-    };
-    let mut matmuls = || -> Result<()> { mexe.execute_borrowed(&mrefs).map(|_| ()) };
     // Interleave the two measurements so that machine noise hits both alike.
     let (mut tu, mut tm) = (f64::MAX, f64::MAX);
     for _ in 0..3 {
-        tu = tu.min(time_per_call(5, iters, &mut update)?);
-        tm = tm.min(time_per_call(5, iters, &mut matmuls)?);
+        tu = tu.min(time_per_call(5, iters, || run_update(&programs, &mut cur, &batch))?);
+        tm = tm.min(roofline.time(iters)?);
     }
+    let flops = roofline.flops;
     Ok(serde_json::json!({
         "bench": "graphs",
         "plugin": client.plugin_path().file_name().map(|n| n.to_string_lossy().to_string()),
@@ -194,11 +135,11 @@ pub fn bench_graphs(client: &Client, iters: usize) -> Result<serde_json::Value> 
         "sac_update_ms": round(tu * 1e3, 3),
         "sac_update_matmuls_alone_ms": round(tm * 1e3, 3),
         "update_over_matmuls": round(tu / tm, 3),
-        "matmuls": n_matmuls,
+        "matmuls": roofline.matmuls,
         "update_gflop": round(flops / 1e9, 4),
         "update_gflops_per_s": round(flops / tu / 1e9, 1),
-        "matmuls_gflops_per_s": round(flops / tm / 1e9, 1),
-        "update_compile_s": round(compile_s, 3),
+        "matmuls_gflops_per_s": round(roofline.matmul_flops / tm / 1e9, 1),
+        "programs_compile_s": round(compile_s, 3),
     }))
 }
 
@@ -246,8 +187,7 @@ fn peak_rss_mib() -> Option<f64> {
 /// uploads, the compiled update) timed over `updates` steps after a warm-up, next to the
 /// matmuls of one update run alone on resident inputs in the same process (the roofline).
 pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
-    use crate::agents::{make_agent, Batch as GraphBatch, Dims};
-    let mut cfg = crate::config::default_config(args.algo, &args.env);
+    let mut cfg = default_config(args.algo, &args.env);
     cfg.seeds = args.seeds.clone();
     cfg.learning_starts = cfg.batch_size as u64;
     cfg.buffer_size = 50_000;
@@ -273,48 +213,23 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
     // The loop's parts alone: the compiled update (sampling + upload included) and acting.
     let n_parts = (args.updates / 3).max(10);
     let update_ms = time_per_call(2, n_parts, || trainer.update())? * 1e3;
-    let obs = vec![vec![0.1; trainer.programs().state_avals.get("actor.trunk.l0.w").or(trainer.programs().state_avals.get("actor.l0.w")).map_or(1, |a| a.shape[1])]; s];
+    let obs_dim = trainer.programs().batch_avals.obs.shape[2];
+    let obs = vec![vec![0.1; obs_dim]; s];
     let key = vec![0u32; 2 * s];
-    let act_ms = time_per_call(2, n_parts, || crate::train::act(trainer.client(), &trainer.programs().act, trainer.state(), &obs, &key).map(|_| ()))? * 1e3;
+    let act_ms = time_per_call(2, n_parts, || act(trainer.client(), &trainer.programs().act, &trainer.state().actor.params, &obs, &key).map(|_| ()))? * 1e3;
 
-    // FLOPs and the matmuls-alone roofline of the full update, traced again (not compiled).
+    // FLOPs and the matmuls-alone roofline of the same agent's update.
     let env = envs::make(&cfg.env, &envs::parse_options(&cfg.env_options)?)?;
     let dims = Dims { seeds: s, obs: env.observation_space().size(), act: env.action_space().size(), batch: cfg.batch_size };
     let agent = make_agent(&cfg, dims);
-    let g = Graph::new();
-    let state = trainer.programs().state_avals.map(|_, a| g.input_aval(a));
-    let b = dims.batch;
-    let batch = GraphBatch {
-        obs: g.input(DType::F32, &[s, b, dims.obs]),
-        action: g.input(DType::F32, &[s, b, dims.act]),
-        reward: g.input(DType::F32, &[s, b]),
-        next_obs: g.input(DType::F32, &[s, b, dims.obs]),
-        terminated: g.input(DType::F32, &[s, b]),
-    };
-    let (next, metrics) = agent.update(&g, &state, &batch, true);
-    let mut outs: Vec<Tensor> = next.values().cloned().collect();
-    outs.extend(metrics.values().cloned());
-    let mut flops = graphs::cost::dot_flops(&g, &outs);
-    if agent.policy_delay() > 1 {
-        // Average over the delay cycle: the actor's matmuls run once per `policy_delay` updates.
-        let (next_c, metrics_c) = agent.update(&g, &state, &batch, false);
-        let mut outs_c: Vec<Tensor> = next_c.values().cloned().collect();
-        outs_c.extend(metrics_c.values().cloned());
-        let fc = graphs::cost::dot_flops(&g, &outs_c);
-        let d = agent.policy_delay() as f64;
-        flops = (flops + (d - 1.0) * fc) / d;
-    }
     let client = trainer.client();
-    let (mg, mouts) = graphs::cost::matmuls_only(&g, &outs);
-    let mflops = graphs::cost::dot_flops(&mg, &mouts);
-    let mexe = graphs::jit::compile(client, &mg, &mouts, &[])?;
-    let minputs: Vec<DeviceBuffer> = mg.inputs().iter().map(|v| filled(client, &mg.aval(*v), 0.01)).collect::<Result<_>>()?;
-    let mrefs: Vec<&DeviceBuffer> = minputs.iter().collect();
+    let roofline = Roofline::of(client, agent.as_ref(), trainer.programs())?;
     let mut tm = f64::MAX;
     for _ in 0..3 {
-        tm = tm.min(time_per_call(3, 30, || mexe.execute_borrowed(&mrefs).map(|_| ()))?);
+        tm = tm.min(roofline.time(30)?);
     }
-    let matmul_gflops = mflops / tm / 1e9;
+    let flops = roofline.flops;
+    let matmul_gflops = roofline.matmul_flops / tm / 1e9;
     let achieved_gflops = flops * updates_per_s / 1e9;
     let _ = std::fs::remove_dir_all(&dir);
     Ok(serde_json::json!({

@@ -14,11 +14,12 @@
 use crate::agents::{make_agent, Dims};
 use crate::checkpoint::{Checkpoint, HostTensor};
 use crate::config::TrainConfig;
+use crate::eval::{episode_seed, run_episodes, EpisodeKind};
 use crate::metrics::mean_std;
-use crate::train::{act, episode_seed, unscale};
+use crate::train::{act, compile_act};
 use anyhow::{bail, Context, Result};
 use graphs::pjrt::{Client, DeviceBuffer};
-use graphs::{Aval, DType, Graph, Tree};
+use graphs::Tree;
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -58,34 +59,6 @@ pub fn load_actor(path: &Path, seed: Option<u64>) -> Result<Actor> {
     Ok(Actor { cfg, seed, tensors })
 }
 
-/// The exported forward pass in plain Rust (no XLA): the deterministic action in [-1, 1].
-pub fn forward(actor: &Actor, obs: &[f64]) -> Vec<f32> {
-    let layer = |x: &[f32], name: &str| -> Vec<f32> {
-        let (ws, w) = &actor.tensors[&format!("{name}.w")];
-        let (_, b) = &actor.tensors[&format!("{name}.b")];
-        let (n_in, n_out) = (ws[0], ws[1]);
-        (0..n_out).map(|j| (0..n_in).fold(b[j], |acc, i| acc + x[i] * w[i * n_out + j])).collect()
-    };
-    let relu = |v: Vec<f32>| v.into_iter().map(|x| x.max(0.0)).collect::<Vec<_>>();
-    let mut h: Vec<f32> = obs.iter().map(|&x| x as f32).collect();
-    if actor.cfg.algo.is_deterministic() {
-        let n = (0..).take_while(|i| actor.tensors.contains_key(&format!("l{i}.w"))).count();
-        for i in 0..n {
-            h = layer(&h, &format!("l{i}"));
-            if i + 1 < n {
-                h = relu(h);
-            }
-        }
-        h.into_iter().map(f32::tanh).collect()
-    } else {
-        let n = (0..).take_while(|i| actor.tensors.contains_key(&format!("trunk.l{i}.w"))).count();
-        for i in 0..n {
-            h = relu(layer(&h, &format!("trunk.l{i}")));
-        }
-        layer(&h, "mu").into_iter().map(f32::tanh).collect()
-    }
-}
-
 /// Write the actor as a standalone safetensors file (layout in this module's doc).
 pub fn export(actor: &Actor, out: &Path) -> Result<()> {
     let probe = envs::make(&actor.cfg.env, &envs::parse_options(&actor.cfg.env_options)?)?;
@@ -109,51 +82,30 @@ pub fn export(actor: &Actor, out: &Path) -> Result<()> {
     ck.save_atomic(out)
 }
 
-/// Evaluate one seed's deterministic policy from a checkpoint: (mean, std) over `episodes`.
-/// Episodes reset with seeds derived from `seed` apart from those of training and of the
-/// periodic evaluations.
+/// Evaluate one seed's deterministic policy from a checkpoint: (mean, std, returns) over
+/// `episodes`. Episodes reset with seeds of their own kind ([`EpisodeKind::CheckpointEval`]),
+/// apart from those of training and of the periodic evaluations.
 pub fn evaluate_checkpoint(path: &Path, episodes: usize, seed: Option<u64>) -> Result<(f64, f64, Vec<f64>)> {
     if episodes == 0 {
         bail!("--episodes must be at least 1");
     }
     let actor = load_actor(path, seed)?;
     let cfg = &actor.cfg;
-    let mut env = envs::make(&cfg.env, &envs::parse_options(&cfg.env_options)?)?;
+    let env = envs::make(&cfg.env, &envs::parse_options(&cfg.env_options)?)?;
     let space = env.action_space().clone();
     let dims = Dims { seeds: 1, obs: env.observation_space().size(), act: space.size(), batch: cfg.batch_size };
     let agent = make_agent(cfg, dims);
     let client = Client::cpu()?;
-    let mut state: Tree<DeviceBuffer> = Tree::new();
+    let mut params: Tree<DeviceBuffer> = Tree::new();
     for (name, (shape, data)) in &actor.tensors {
-        let mut s = vec![1];
-        s.extend(shape);
-        state.insert(format!("actor.{name}"), client.buffer(data, &s)?);
+        let with_seed_axis: Vec<usize> = std::iter::once(1).chain(shape.iter().copied()).collect();
+        params.insert(name.clone(), client.buffer(data, &with_seed_axis)?);
     }
-    let g = Graph::new();
-    let params = Tree::from_pairs(actor.tensors.iter().map(|(n, (shape, _))| {
-        let mut s = vec![1];
-        s.extend(shape);
-        (n.clone(), g.input_aval(&Aval::new(DType::F32, &s)))
-    }));
-    let obs_in = g.input(DType::F32, &[1, dims.obs]);
-    let key_in = g.input(DType::U32, &[1, 2]);
-    let a = agent.act(&params, &obs_in, &key_in, true);
-    let exe = graphs::jit::compile(&client, &g, &[a], &[])?;
-    let mut returns = vec![];
-    for e in 0..episodes {
-        let mut obs = env.reset(episode_seed(actor.seed, 3, e as u64));
-        let mut total = 0.0;
-        loop {
-            let a = act(&client, &exe, &state, &[obs.clone()], &[0, 0])?;
-            let st = env.step(&unscale(&a[0], &space))?;
-            total += st.reward;
-            if st.terminated || st.truncated {
-                break;
-            }
-            obs = st.obs;
-        }
-        returns.push(total);
-    }
+    let avals = params.map(|_, b| b.aval().clone());
+    let exe = compile_act(&client, agent.as_ref(), &avals, 1, dims.obs, true)?;
+    let reset_seed = |_, i| episode_seed(actor.seed, EpisodeKind::CheckpointEval, i);
+    let mut envs = [env];
+    let returns = run_episodes(&mut envs, &space, episodes, reset_seed, |obs| act(&client, &exe, &params, obs, &[0, 0]))?.remove(0);
     let (m, s) = mean_std(&returns);
     Ok((m, s, returns))
 }

@@ -7,5 +7,6 @@ pub mod metrics;
 pub mod replay;
 pub mod agents;
 pub mod bench;
+pub mod eval;
 pub mod export;
 pub mod train;

@@ -8,7 +8,8 @@
 //! interrupted-and-resumed run leaves the same files as an uninterrupted one, up to the timing
 //! columns (`updates_per_s`, `env_steps_per_s`), which measure the machine, not the run.
 //!
-//! Column names follow CleanRL's namespacing for losses (`losses/critic_loss`); an empty CSV cell
+//! Column names follow CleanRL's namespacing (`charts/` episodes, `losses/`, `train/` other
+//! update metrics, `perf/` speeds), all from one list ([`UpdateMetrics`]); an empty CSV cell
 //! (a key absent from the JSON line) means "not measured in this row": episode rows carry the
 //! episode's return and length, periodic rows the losses and speeds.
 //!
@@ -22,22 +23,76 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{anyhow, bail, Context, Result};
 
-/// The columns of `metrics.csv`, in order; also the keys of `metrics.jsonl`.
-pub const METRIC_COLUMNS: [&str; 13] = [
-    "step",
-    "seed",
-    "episode_return",
-    "episode_length",
-    "losses/critic_loss",
-    "losses/actor_loss",
-    "losses/protester_loss",
-    "losses/alpha_loss",
-    "alpha",
-    "mean_target_q",
-    "mean_protester_v",
-    "updates_per_s",
-    "env_steps_per_s",
-];
+/// Declares [`UpdateMetrics`] from one list: field, column name and doc. The agents fill the
+/// struct in their traced update, the trainer packs it into one device vector and reads it back
+/// with one copy, and the log writes it: one definition, so no metric can be computed and not
+/// logged, or logged under two names.
+macro_rules! update_metrics {
+    ($($(#[doc = $doc:literal])+ $field:ident => $column:literal,)+) => {
+        /// What one compiled update reports for every seed: `[S]` vectors while traced, one
+        /// seed's values on the host. `None` where the algorithm (or, for TD3's delayed steps,
+        /// the update variant) does not compute the metric.
+        #[derive(Clone, Debug, PartialEq)]
+        pub struct UpdateMetrics<T> {
+            $($(#[doc = $doc])+ pub $field: Option<T>,)+
+        }
+
+        impl<T> Default for UpdateMetrics<T> {
+            fn default() -> Self {
+                UpdateMetrics { $($field: None,)+ }
+            }
+        }
+
+        impl<T> UpdateMetrics<T> {
+            /// The column of each field, in field order.
+            pub const COLUMNS: &'static [&'static str] = &[$($column),+];
+
+            /// The fields in [`UpdateMetrics::COLUMNS`] order.
+            pub fn into_vec(self) -> Vec<Option<T>> {
+                vec![$(self.$field),+]
+            }
+
+            /// The inverse of [`UpdateMetrics::into_vec`].
+            pub fn from_vec(values: Vec<Option<T>>) -> Self {
+                let mut it = values.into_iter();
+                UpdateMetrics { $($field: it.next().flatten(),)+ }
+            }
+        }
+    };
+}
+
+update_metrics! {
+    /// Critic loss (each agent's scaling: see its doc).
+    critic_loss => "losses/critic_loss",
+    /// Actor loss of the last actor update.
+    actor_loss => "losses/actor_loss",
+    /// Protester expectile loss (moderate variants).
+    protester_loss => "losses/protester_loss",
+    /// Temperature loss (SAC/TQC families).
+    alpha_loss => "losses/alpha_loss",
+    /// Temperature alpha before this step's update (SAC/TQC families).
+    alpha => "train/alpha",
+    /// Batch mean of -log pi(a|s) of the actor's sample (SAC/TQC families).
+    entropy => "train/entropy",
+    /// Batch mean of the critic's TD target (over kept atoms for TQC/MQC).
+    mean_target_q => "train/mean_target_q",
+    /// Batch mean of V_psi(s) (moderate variants).
+    mean_protester_v => "train/mean_protester_v",
+}
+
+/// Columns of `metrics.csv` before and after the update metrics.
+const EPISODE_COLUMNS: [&str; 2] = ["charts/episodic_return", "charts/episodic_length"];
+const PERF_COLUMNS: [&str; 2] = ["perf/updates_per_s", "perf/env_steps_per_s"];
+
+/// The columns of `metrics.csv`, in order; also the keys of `metrics.jsonl`. The two wall-clock
+/// columns come last.
+pub fn metric_columns() -> Vec<&'static str> {
+    let mut c = vec!["step", "seed"];
+    c.extend(EPISODE_COLUMNS);
+    c.extend(UpdateMetrics::<f64>::COLUMNS);
+    c.extend(PERF_COLUMNS);
+    c
+}
 
 /// The columns of `evaluations.csv`, in order.
 pub const EVAL_COLUMNS: [&str; 5] = ["step", "seed", "mean_return", "std_return", "episodes"];
@@ -53,20 +108,8 @@ pub struct MetricsRow {
     pub episode_return: Option<f64>,
     /// Length of that episode in env steps.
     pub episode_length: Option<u64>,
-    /// Critic loss of the last update (per-algorithm scaling, see the agent's doc).
-    pub critic_loss: Option<f64>,
-    /// Actor loss of the last actor update.
-    pub actor_loss: Option<f64>,
-    /// Protester expectile loss (moderate variants).
-    pub protester_loss: Option<f64>,
-    /// Temperature loss (SAC/TQC families).
-    pub alpha_loss: Option<f64>,
-    /// Temperature alpha (SAC/TQC families).
-    pub alpha: Option<f64>,
-    /// Batch mean of the critic's TD target.
-    pub mean_target_q: Option<f64>,
-    /// Batch mean of V_psi(s) (moderate variants).
-    pub mean_protester_v: Option<f64>,
+    /// The last update's metrics.
+    pub update: UpdateMetrics<f64>,
     /// Gradient updates per wall-clock second since the previous row.
     pub updates_per_s: Option<f64>,
     /// Env steps (this seed) per wall-clock second since the previous row.
@@ -74,21 +117,12 @@ pub struct MetricsRow {
 }
 
 impl MetricsRow {
-    /// The cells after `step` and `seed`, in [`METRIC_COLUMNS`] order.
-    fn values(&self) -> [Option<f64>; 11] {
-        [
-            self.episode_return,
-            self.episode_length.map(|v| v as f64),
-            self.critic_loss,
-            self.actor_loss,
-            self.protester_loss,
-            self.alpha_loss,
-            self.alpha,
-            self.mean_target_q,
-            self.mean_protester_v,
-            self.updates_per_s,
-            self.env_steps_per_s,
-        ]
+    /// The cells after `step` and `seed`, in [`metric_columns`] order.
+    fn values(&self) -> Vec<Option<f64>> {
+        let mut v = vec![self.episode_return, self.episode_length.map(|v| v as f64)];
+        v.extend(self.update.clone().into_vec());
+        v.extend([self.updates_per_s, self.env_steps_per_s]);
+        v
     }
 }
 
@@ -228,7 +262,7 @@ impl RunLog {
         Ok(RunLog {
             metrics_csv: LineLog::create(
                 dir.join(Self::METRICS_CSV),
-                Some(&METRIC_COLUMNS.join(",")),
+                Some(&metric_columns().join(",")),
             )?,
             metrics_jsonl: LineLog::create(dir.join(Self::METRICS_JSONL), None)?,
             evaluations: LineLog::create(
@@ -245,7 +279,7 @@ impl RunLog {
         Ok(RunLog {
             metrics_csv: LineLog::resume(
                 dir.join(Self::METRICS_CSV),
-                Some(&METRIC_COLUMNS.join(",")),
+                Some(&metric_columns().join(",")),
                 step,
                 csv_step,
             )?,
@@ -266,12 +300,12 @@ impl RunLog {
         let mut json = serde_json::Map::new();
         json.insert("step".into(), row.step.into());
         json.insert("seed".into(), row.seed.into());
-        for (name, v) in METRIC_COLUMNS[2..].iter().zip(values) {
+        for (name, v) in metric_columns()[2..].iter().zip(values) {
             csv.push(',');
             cell(&mut csv, v);
             if let Some(v) = v {
                 // JSON has no NaN or infinity: serde_json writes them as null.
-                let value = if *name == "episode_length" {
+                let value = if *name == EPISODE_COLUMNS[1] {
                     (v as u64).into()
                 } else {
                     v.into()
@@ -330,10 +364,13 @@ mod tests {
         MetricsRow {
             step,
             seed: 0,
-            critic_loss: Some(0.1 + 0.2),
-            actor_loss: Some(-3.5),
-            protester_loss: Some(f64::NAN),
-            alpha: Some(1e-7),
+            update: UpdateMetrics {
+                critic_loss: Some(0.1 + 0.2),
+                actor_loss: Some(-3.5),
+                protester_loss: Some(f64::NAN),
+                alpha: Some(1e-7),
+                ..Default::default()
+            },
             updates_per_s: Some(123.0),
             ..Default::default()
         }
@@ -382,20 +419,20 @@ mod tests {
         .unwrap();
         let [csv, jsonl, eval] = read_all(&dir);
         let lines: Vec<&str> = csv.lines().collect();
-        assert_eq!(lines[0], "step,seed,episode_return,episode_length,losses/critic_loss,losses/actor_loss,losses/protester_loss,losses/alpha_loss,alpha,mean_target_q,mean_protester_v,updates_per_s,env_steps_per_s");
-        assert_eq!(lines[1], "1000,3,100,1000,,,,,,,,,");
+        assert_eq!(lines[0], "step,seed,charts/episodic_return,charts/episodic_length,losses/critic_loss,losses/actor_loss,losses/protester_loss,losses/alpha_loss,train/alpha,train/entropy,train/mean_target_q,train/mean_protester_v,perf/updates_per_s,perf/env_steps_per_s");
+        assert_eq!(lines[1], "1000,3,100,1000,,,,,,,,,,");
         assert_eq!(
             lines[2],
-            "1000,0,,,0.30000000000000004,-3.5,NaN,,0.0000001,,,123,"
+            "1000,0,,,0.30000000000000004,-3.5,NaN,,0.0000001,,,,123,"
         );
         assert!(lines
             .iter()
-            .all(|l| l.split(',').count() == METRIC_COLUMNS.len()));
+            .all(|l| l.split(',').count() == metric_columns().len()));
         let j: Vec<serde_json::Value> = jsonl
             .lines()
             .map(|l| serde_json::from_str(l).unwrap())
             .collect();
-        assert_eq!(j[0]["episode_length"], 1000);
+        assert_eq!(j[0]["charts/episodic_length"], 1000);
         assert_eq!(j[1]["losses/critic_loss"].as_f64(), Some(0.1 + 0.2));
         assert!(j[1]["losses/protester_loss"].is_null());
         assert!(j[1].get("losses/alpha_loss").is_none());
@@ -453,7 +490,7 @@ mod tests {
         );
         std::fs::write(
             dir.join(RunLog::METRICS_CSV),
-            format!("{}\nabc,0\n", METRIC_COLUMNS.join(",")),
+            format!("{}\nabc,0\n", metric_columns().join(",")),
         )
         .unwrap();
         let err = RunLog::resume(&dir, 10).err().unwrap().to_string();

@@ -20,6 +20,7 @@
 
 use anyhow::{bail, Context, Result};
 
+use crate::agents::Batch;
 use crate::checkpoint::{Checkpoint, HostTensor};
 
 // ---------------------------------------------------------------------------------------------
@@ -157,6 +158,15 @@ impl ReplayBuffer {
         }
     }
 
+    /// The next observation of the transition stored last, if any.
+    pub fn last_next_obs(&self) -> Option<&[f32]> {
+        if self.len == 0 {
+            return None;
+        }
+        let last = (self.pos + self.capacity - 1) % self.capacity;
+        Some(&self.next_obs[last * self.obs_dim..(last + 1) * self.obs_dim])
+    }
+
     /// The filled part as checkpoint tensors under `prefix` (`{prefix}.obs` [len, obs_dim], ...,
     /// `{prefix}.pos_len_capacity` u64 [3]), borrowing the data: nothing is copied. Rows are in
     /// storage order, so a full buffer is written whole and `pos` says where the ring resumes.
@@ -248,7 +258,7 @@ impl ReplayBuffer {
 // Batches and the multi-seed replay
 // ---------------------------------------------------------------------------------------------
 
-/// One seed's part of a [`Batch`]: mutable views of B rows of each field.
+/// One seed's part of a host [`Batch`]: mutable views of B rows of each field.
 pub struct BatchSlot<'a> {
     /// [B, obs_dim]
     pub obs: &'a mut [f32],
@@ -262,57 +272,18 @@ pub struct BatchSlot<'a> {
     pub terminated: &'a mut [f32],
 }
 
-/// A sampled batch for S seeds, one contiguous row-major f32 buffer per field, reused across
-/// steps (allocated once by [`Batch::new`]).
-#[derive(Clone, Debug, PartialEq)]
-pub struct Batch {
-    /// S
-    pub seeds: usize,
-    /// B
-    pub batch_size: usize,
-    /// Observation width.
-    pub obs_dim: usize,
-    /// Action width.
-    pub action_dim: usize,
-    /// [S, B, obs_dim]
-    pub obs: Vec<f32>,
-    /// [S, B, action_dim]
-    pub action: Vec<f32>,
-    /// [S, B]
-    pub reward: Vec<f32>,
-    /// [S, B, obs_dim]
-    pub next_obs: Vec<f32>,
-    /// [S, B], 1.0 = terminal
-    pub terminated: Vec<f32>,
-}
-
-impl Batch {
-    /// A zeroed batch of the given sizes.
-    pub fn new(seeds: usize, batch_size: usize, obs_dim: usize, action_dim: usize) -> Batch {
-        let sb = seeds * batch_size;
-        Batch {
-            seeds,
-            batch_size,
-            obs_dim,
-            action_dim,
-            obs: vec![0.0; sb * obs_dim],
-            action: vec![0.0; sb * action_dim],
-            reward: vec![0.0; sb],
-            next_obs: vec![0.0; sb * obs_dim],
-            terminated: vec![0.0; sb],
-        }
+/// Seed `k`'s rows of a host batch `[S, B, ...]` of `seeds` seeds.
+fn slot(batch: &mut Batch<Vec<f32>>, seeds: usize, k: usize) -> BatchSlot<'_> {
+    fn rows(v: &mut [f32], seeds: usize, k: usize) -> &mut [f32] {
+        let n = v.len() / seeds;
+        &mut v[k * n..(k + 1) * n]
     }
-
-    /// Seed `k`'s rows.
-    pub fn slot(&mut self, k: usize) -> BatchSlot<'_> {
-        let (b, o, a) = (self.batch_size, self.obs_dim, self.action_dim);
-        BatchSlot {
-            obs: &mut self.obs[k * b * o..(k + 1) * b * o],
-            action: &mut self.action[k * b * a..(k + 1) * b * a],
-            reward: &mut self.reward[k * b..(k + 1) * b],
-            next_obs: &mut self.next_obs[k * b * o..(k + 1) * b * o],
-            terminated: &mut self.terminated[k * b..(k + 1) * b],
-        }
+    BatchSlot {
+        obs: rows(&mut batch.obs, seeds, k),
+        action: rows(&mut batch.action, seeds, k),
+        reward: rows(&mut batch.reward, seeds, k),
+        next_obs: rows(&mut batch.next_obs, seeds, k),
+        terminated: rows(&mut batch.terminated, seeds, k),
     }
 }
 
@@ -380,18 +351,16 @@ impl MultiReplay {
         self.buffers[k].push(obs, action, reward, next_obs, terminated);
     }
 
-    /// Samples `batch.batch_size` transitions per seed (uniform, with replacement, from each
-    /// seed's own RNG) into `batch`, seed k at rows [k B, (k+1) B).
-    pub fn sample(&mut self, batch: &mut Batch) {
-        assert_eq!(batch.seeds, self.buffers.len(), "batch seeds");
-        self.indices.resize(batch.batch_size, 0);
+    /// Samples B transitions per seed (uniform, with replacement, from each seed's own RNG)
+    /// into `batch` (`[S, B, ...]`, B from its size), seed k at rows [k B, (k+1) B).
+    pub fn sample(&mut self, batch: &mut Batch<Vec<f32>>) {
+        let seeds = self.buffers.len();
+        let batch_size = batch.reward.len() / seeds;
+        assert_eq!(batch.reward.len(), seeds * batch_size, "batch seeds");
+        self.indices.resize(batch_size, 0);
         for (k, (buf, rng)) in self.buffers.iter().zip(&mut self.rngs).enumerate() {
-            assert!(
-                batch.obs_dim == buf.obs_dim && batch.action_dim == buf.action_dim,
-                "batch widths"
-            );
             buf.sample_indices(rng, &mut self.indices);
-            buf.gather(&self.indices, batch.slot(k));
+            buf.gather(&self.indices, slot(batch, seeds, k));
         }
     }
 
@@ -503,6 +472,11 @@ mod tests {
         );
     }
 
+    /// A zeroed batch of obs width 3 and action width 2.
+    fn host_batch(seeds: usize, batch: usize) -> Batch<Vec<f32>> {
+        Batch::zeros(crate::agents::Dims { seeds, obs: 3, act: 2, batch })
+    }
+
     #[test]
     fn ring_wraps_around() {
         let mut buf = ReplayBuffer::new(4, 3, 2);
@@ -516,15 +490,15 @@ mod tests {
         }
         // Rows now hold transitions 4, 5, 2, 3.
         assert_eq!((buf.len(), buf.pos()), (4, 2));
-        let mut batch = Batch::new(1, 4, 3, 2);
-        buf.gather(&[0, 1, 2, 3], batch.slot(0));
+        let mut batch = host_batch(1, 4);
+        buf.gather(&[0, 1, 2, 3], slot(&mut batch, 1, 0));
         assert_eq!(batch.reward, vec![40.0, 50.0, 20.0, 30.0]);
         assert_eq!(batch.obs[..3], [4.0, 4.1, 4.2]);
         assert_eq!(batch.next_obs[3..6], [6.0, 6.1, 6.2]);
         assert_eq!(batch.action[4..6], [-2.0, 4.0]);
         assert_eq!(batch.terminated, vec![0.0, 0.0, 0.0, 0.0]);
         push(&mut buf, 7); // terminal, goes to row 2
-        buf.gather(&[2], Batch::new(1, 1, 3, 2).slot(0));
+        buf.gather(&[2], slot(&mut host_batch(1, 1), 1, 0));
         assert_eq!(buf.terminated[2], 1.0);
     }
 
@@ -554,8 +528,8 @@ mod tests {
             multi.push(1, &o, &a, r, &n, d);
             single.push(0, &o, &a, r, &n, d);
         }
-        let mut bm = Batch::new(2, 16, 3, 2);
-        let mut bs = Batch::new(1, 16, 3, 2);
+        let mut bm = host_batch(2, 16);
+        let mut bs = host_batch(1, 16);
         for _ in 0..5 {
             multi.sample(&mut bm);
             single.sample(&mut bs);
@@ -576,7 +550,7 @@ mod tests {
                 let (o, act, r, n, d) = transition(i);
                 a.push(i % 2, &o, &act, r, &n, d);
             }
-            let mut batch = Batch::new(2, 4, 3, 2);
+            let mut batch = host_batch(2, 4);
             if pushes > 2 {
                 a.sample(&mut batch); // advance the RNGs
             }

@@ -15,17 +15,18 @@
 //! Not here: the algorithms (`agents/`), the file formats (`checkpoint.rs`, `metrics.rs`),
 //! the replay (`replay.rs`). Next to read: `agents/mod.rs`.
 
-use crate::agents::{make_agent, Agent, Batch as GraphBatch, Dims};
+use crate::agents::{make_agent, Agent, AgentState, Batch, Dims, Layout, UpdateMetrics};
 use crate::checkpoint::{Checkpoint, HostTensor};
 use crate::config::TrainConfig;
+use crate::eval::{episode_seed, run_episodes, unscale, EpisodeKind};
 use crate::metrics::{mean_std, EvalRow, MetricsRow, RunLog};
-use crate::replay::{Batch, MultiReplay, Rng};
+use crate::replay::{MultiReplay, Rng};
 use anyhow::{bail, Context, Result};
-use envs::{Env, Space};
+use envs::{Env, Space, VecEnv};
 use graphs::jit::{run_tree, StepProgram};
 use graphs::pjrt::{Client, DeviceBuffer, Executable};
 use graphs::random::{key_words, threefry2x32_host};
-use graphs::{Aval, DType, Graph, Tree};
+use graphs::{Aval, DType, Graph, Tensor, Tree};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -35,14 +36,6 @@ use std::time::Instant;
 pub static INTERRUPTED: AtomicBool = AtomicBool::new(false);
 
 const STREAM_ACTIONS: u64 = 0x6163_7469_6f6e; // "action"
-const KIND_TRAIN: u64 = 1;
-const KIND_EVAL: u64 = 2;
-
-/// The reset seed of episode `index` of `kind` (train / eval) for `seed`: a draw of its own
-/// stream, so episodes of one seed and of different seeds get unrelated resets.
-pub fn episode_seed(seed: u64, kind: u64, index: u64) -> u64 {
-    Rng::from_stream(seed, (kind << 56) ^ index).next_u64()
-}
 
 /// Key words `[S, 2]` for a device program, one row per seed, from (seed, purpose, counter).
 fn keys(seeds: &[u64], purpose: u32, counter: u64) -> Vec<u32> {
@@ -52,92 +45,94 @@ fn keys(seeds: &[u64], purpose: u32, counter: u64) -> Vec<u32> {
         .collect()
 }
 
-/// Normalised action in [-1, 1] -> the env's bounds (SB3's `unscale_action`).
-pub fn unscale(a: &[f32], space: &Space) -> Vec<f64> {
-    a.iter().enumerate().map(|(i, &x)| space.low[i] + 0.5 * (x as f64 + 1.0) * (space.high[i] - space.low[i])).collect()
-}
-
 fn to_f32(v: &[f64]) -> Vec<f32> {
     v.iter().map(|&x| x as f32).collect()
+}
+
+/// One compiled variant of the update and which [`UpdateMetrics`] fields its packed metrics
+/// output `[n, S]` holds, in field order.
+pub struct UpdateProgram {
+    /// `(state, batch) -> (state', metrics [n, S])`.
+    pub program: StepProgram,
+    /// `present[j]`: field j of [`UpdateMetrics::into_vec`] is a row of the output.
+    pub present: Vec<bool>,
 }
 
 /// The compiled programs of one agent.
 pub struct Programs {
     /// The full update (critic, protester, actor, temperature, targets).
-    pub update: StepProgram,
+    pub update: UpdateProgram,
     /// The critic-only variant for delayed actor updates (TD3, MPG-SD).
-    pub update_critic: Option<StepProgram>,
-    /// Names of the update's metric outputs, per variant.
-    pub metric_names: (Vec<String>, Vec<String>),
+    pub update_critic: Option<UpdateProgram>,
     /// Acting with exploration (stochastic policies sample; deterministic ones add host noise).
     pub act: Executable,
     /// Acting deterministically (evaluation): tanh(mu) or the deterministic actor.
     pub act_det: Executable,
-    /// The initial state's names and avals.
+    /// Which networks the state has.
+    pub layout: Layout,
+    /// The state's names and avals (the checkpoint's `state.*` tensors).
     pub state_avals: Tree<Aval>,
+    /// The batch's avals, host arrays uploaded in this shape.
+    pub batch_avals: Batch<Aval>,
     /// Seconds spent tracing and compiling.
     pub compile_s: f64,
 }
 
+/// Compile the update variant `policy_step` of `agent` with per-executable XLA `options`.
+fn compile_update(client: &Client, agent: &dyn Agent, state_avals: &Tree<Aval>, batch_avals: &Batch<Aval>, policy_step: bool, options: &[(&str, bool)]) -> Result<UpdateProgram> {
+    let layout = agent.layout();
+    let mut present = vec![];
+    let program = StepProgram::build_with(client, state_avals, &batch_avals.clone().into_vec(), options, |g, st, bt| {
+        let state = AgentState::from_tree(st, &layout).expect("the state avals were checked against the layout");
+        let batch = Batch::from_vec(bt).expect("five batch inputs");
+        let (next, metrics) = agent.update(&state, &batch, policy_step);
+        let fields = metrics.into_vec();
+        present = fields.iter().map(Option::is_some).collect();
+        let rows: Vec<Tensor> = fields.into_iter().flatten().map(|m| m.expand_dims(0)).collect();
+        let refs: Vec<&Tensor> = rows.iter().collect();
+        (next.into_tree(), vec![g.concatenate(&refs, 0)])
+    })
+    .with_context(|| format!("compiling the update program (policy_step = {policy_step})"))?;
+    Ok(UpdateProgram { program, present })
+}
+
+/// Compile an act program of `agent` for `seeds` observations of width `obs`, reading the actor
+/// parameters of these avals: `(actor, obs [S, obs], key [S, 2]) -> action [S, act]`.
+pub fn compile_act(client: &Client, agent: &dyn Agent, actor_avals: &Tree<Aval>, seeds: usize, obs: usize, deterministic: bool) -> Result<Executable> {
+    let g = Graph::new();
+    let actor = actor_avals.map(|_, a| g.input_aval(a));
+    let obs = g.input(DType::F32, &[seeds, obs]);
+    let key = g.input(DType::U32, &[seeds, 2]);
+    let a = agent.act(&actor, &obs, &key, deterministic);
+    graphs::jit::compile(client, &g, &[a], &[]).context("compiling the act program")
+}
+
 /// Trace and compile the init, update and act programs; returns them and the initial state.
-pub fn build_programs(client: &Client, agent: &dyn Agent, dims: Dims, seeds: &[u64]) -> Result<(Programs, Tree<DeviceBuffer>)> {
+/// `options` are per-executable XLA options of the update programs.
+pub fn build_programs(client: &Client, agent: &dyn Agent, dims: Dims, seeds: &[u64], options: &[(&str, bool)]) -> Result<(Programs, AgentState<DeviceBuffer>)> {
     let t0 = Instant::now();
+    let layout = agent.layout();
     let init_key = client.buffer(&keys(seeds, 0x696e_6974, 0), &[dims.seeds, 2])?;
-    let state = run_tree(client, &[&init_key], |g, k| agent.init(g, &k[0])).context("compiling the init program")?;
+    let state = run_tree(client, &[&init_key], |_, k| agent.init(&k[0]).into_tree()).context("compiling the init program")?;
     let state_avals = state.map(|_, b| b.aval().clone());
-    let (s, b) = (dims.seeds, dims.batch);
-    let batch_avals = [
-        Aval::new(DType::F32, &[s, b, dims.obs]),
-        Aval::new(DType::F32, &[s, b, dims.act]),
-        Aval::new(DType::F32, &[s, b]),
-        Aval::new(DType::F32, &[s, b, dims.obs]),
-        Aval::new(DType::F32, &[s, b]),
-    ];
-    let build = |policy_step: bool| -> Result<(StepProgram, Vec<String>)> {
-        let mut names = vec![];
-        let prog = StepProgram::build(client, &state_avals, &batch_avals, |g, st, bt| {
-            let batch = GraphBatch { obs: bt[0].clone(), action: bt[1].clone(), reward: bt[2].clone(), next_obs: bt[3].clone(), terminated: bt[4].clone() };
-            let (next, metrics) = agent.update(g, &st, &batch, policy_step);
-            let (n, m) = metrics.flatten();
-            names = n;
-            (next, m)
-        })
-        .with_context(|| format!("compiling the update program (policy_step = {policy_step})"))?;
-        Ok((prog, names))
-    };
-    let (update, full_names) = build(true)?;
-    let (update_critic, critic_names) = if agent.policy_delay() > 1 {
-        let (p, n) = build(false)?;
-        (Some(p), n)
-    } else {
-        (None, vec![])
-    };
-    let act_program = |deterministic: bool| -> Result<Executable> {
-        let g = Graph::new();
-        let actor = state_avals.subtree("actor").map(|_, a| g.input_aval(a));
-        let obs = g.input(DType::F32, &[s, dims.obs]);
-        let key = g.input(DType::U32, &[s, 2]);
-        let a = agent.act(&actor, &obs, &key, deterministic);
-        graphs::jit::compile(client, &g, &[a], &[]).context("compiling the act program")
-    };
-    let act = act_program(false)?;
-    let act_det = act_program(true)?;
-    let programs = Programs { update, update_critic, metric_names: (full_names, critic_names), act, act_det, state_avals, compile_s: t0.elapsed().as_secs_f64() };
+    let state = AgentState::from_tree(state, &layout)?;
+    let batch_avals = Batch::avals(dims);
+    let update = compile_update(client, agent, &state_avals, &batch_avals, true, options)?;
+    let update_critic = (agent.policy_delay() > 1).then(|| compile_update(client, agent, &state_avals, &batch_avals, false, options)).transpose()?;
+    let actor_avals = state.actor.params.map(|_, b| b.aval().clone());
+    let act = compile_act(client, agent, &actor_avals, dims.seeds, dims.obs, false)?;
+    let act_det = compile_act(client, agent, &actor_avals, dims.seeds, dims.obs, true)?;
+    let programs = Programs { update, update_critic, act, act_det, layout, state_avals, batch_avals, compile_s: t0.elapsed().as_secs_f64() };
     Ok((programs, state))
 }
 
-/// Borrowed actor buffers of a state, in the act program's input order.
-fn actor_buffers(state: &Tree<DeviceBuffer>) -> Vec<&DeviceBuffer> {
-    state.iter().filter(|(n, _)| n.starts_with("actor.")).map(|(_, b)| b).collect()
-}
-
-/// Run an act program: actions `[S][act]` in [-1, 1].
-pub fn act(client: &Client, exe: &Executable, state: &Tree<DeviceBuffer>, obs: &[Vec<f64>], key: &[u32]) -> Result<Vec<Vec<f32>>> {
+/// Run an act program on borrowed actor buffers: actions `[S][act]` in [-1, 1].
+pub fn act(client: &Client, exe: &Executable, actor: &Tree<DeviceBuffer>, obs: &[Vec<f64>], key: &[u32]) -> Result<Vec<Vec<f32>>> {
     let s = obs.len();
     let flat: Vec<f32> = obs.iter().flat_map(|o| o.iter().map(|&x| x as f32)).collect();
     let obs_buf = client.buffer(&flat, &[s, obs[0].len()])?;
     let key_buf = client.buffer(key, &[s, 2])?;
-    let mut args = actor_buffers(state);
+    let mut args: Vec<&DeviceBuffer> = actor.values().collect();
     args.push(&obs_buf);
     args.push(&key_buf);
     let out = exe.execute_borrowed(&args)?.remove(0).to_host::<f32>()?;
@@ -157,21 +152,29 @@ struct Progress {
     action_rng: Vec<Rng>,
 }
 
+/// The packed metrics of the last run of an update variant, still on the device.
+struct LastMetrics {
+    /// The update (1-based count) that produced them.
+    update: u64,
+    packed: DeviceBuffer,
+}
+
 /// A training session: programs, state, envs, replay and logs of one run directory.
 pub struct Trainer {
     cfg: TrainConfig,
     client: Client,
     dims: Dims,
     programs: Programs,
-    state: Option<Tree<DeviceBuffer>>,
-    envs: Vec<Box<dyn Env + Send>>,
+    state: Option<AgentState<DeviceBuffer>>,
+    envs: VecEnv,
     eval_envs: Vec<Box<dyn Env + Send>>,
     space: Space,
     replay: MultiReplay,
-    batch: Batch,
+    batch: Batch<Vec<f32>>,
     obs: Vec<Vec<f64>>,
     p: Progress,
-    last_metrics: BTreeMap<String, DeviceBuffer>,
+    /// The packed metrics of the last full update and of the last critic-only one.
+    last_metrics: [Option<LastMetrics>; 2],
     log: RunLog,
     dir: PathBuf,
     compiles_at_start: usize,
@@ -242,20 +245,23 @@ impl Trainer {
 
     fn assemble(cfg: TrainConfig, dir: &Path, log: RunLog, ck: Option<&mut Checkpoint<'_>>) -> Result<Trainer> {
         let options = envs::parse_options(&cfg.env_options)?;
-        let envs: Vec<Box<dyn Env + Send>> = cfg.seeds.iter().map(|_| envs::make(&cfg.env, &options)).collect::<Result<_>>()?;
+        // The S envs step in parallel (each owns its state, so the results do not depend on the
+        // schedule), on at most one thread per core.
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let envs = VecEnv::new(&cfg.env, &options, &cfg.seeds, cfg.seeds.len().min(cores))?;
         let eval_envs: Vec<Box<dyn Env + Send>> = cfg.seeds.iter().map(|_| envs::make(&cfg.env, &options)).collect::<Result<_>>()?;
-        let space = envs[0].action_space().clone();
-        let dims = Dims { seeds: cfg.seeds.len(), obs: envs[0].observation_space().size(), act: space.size(), batch: cfg.batch_size };
+        let space = envs.action_space().clone();
+        let dims = Dims { seeds: cfg.seeds.len(), obs: envs.observation_space().size(), act: space.size(), batch: cfg.batch_size };
         let client = Client::cpu()?;
         let agent = make_agent(&cfg, dims);
         let compiles_before = graphs::jit::compile_count();
-        let (programs, state) = build_programs(&client, agent.as_ref(), dims, &cfg.seeds)?;
+        let (programs, state) = build_programs(&client, agent.as_ref(), dims, &cfg.seeds, &[])?;
         let startup_compiles = graphs::jit::compile_count() - compiles_before;
         let replay = match ck {
             Some(ck) => MultiReplay::from_tensors(ck, dims.seeds, cfg.buffer_size, dims.obs, dims.act)?,
             None => MultiReplay::new(&cfg.seeds, cfg.buffer_size, dims.obs, dims.act),
         };
-        let batch = Batch::new(dims.seeds, cfg.batch_size, dims.obs, dims.act);
+        let batch = Batch::zeros(dims);
         let s = dims.seeds;
         let p = Progress {
             step: 0,
@@ -280,7 +286,7 @@ impl Trainer {
             batch,
             obs: vec![],
             p,
-            last_metrics: BTreeMap::new(),
+            last_metrics: [None, None],
             log,
             dir: dir.to_path_buf(),
             compiles_at_start: graphs::jit::compile_count(),
@@ -288,7 +294,7 @@ impl Trainer {
             last_returns: vec![None; s],
             progress_bar: true,
         };
-        t.obs = (0..s).map(|k| t.envs[k].reset(episode_seed(t.cfg.seeds[k], KIND_TRAIN, 0))).collect();
+        t.obs = (0..s).map(|k| t.envs.envs_mut()[k].reset(episode_seed(t.cfg.seeds[k], EpisodeKind::Train, 0))).collect();
         Ok(t)
     }
 
@@ -303,7 +309,7 @@ impl Trainer {
     }
 
     /// The device state (for tests and export).
-    pub fn state(&self) -> &Tree<DeviceBuffer> {
+    pub fn state(&self) -> &AgentState<DeviceBuffer> {
         self.state.as_ref().expect("state is present between steps")
     }
 
@@ -327,7 +333,7 @@ impl Trainer {
             (0..s).map(|k| (0..self.dims.act).map(|_| self.p.action_rng[k].uniform(-1.0, 1.0) as f32).collect()).collect()
         } else {
             let key = keys(&self.cfg.seeds, 0x6163_7400, self.p.step);
-            act(&self.client, &self.programs.act, self.state(), &self.obs, &key)?
+            act(&self.client, &self.programs.act, &self.state().actor.params, &self.obs, &key)?
         };
         // SB3 adds the deterministic actors' exploration noise also to warm-up actions, then clips.
         if deterministic_actor && self.cfg.action_noise > 0.0 {
@@ -343,17 +349,10 @@ impl Trainer {
 
     fn env_step(&mut self) -> Result<()> {
         let actions = self.select_actions()?;
-        // The S envs step in parallel (each owns its state, so the results do not depend on
-        // the schedule); everything that touches shared state below runs in seed order.
-        let space = &self.space;
-        let steps: Vec<Result<envs::Step>> = if self.dims.seeds > 1 {
-            use rayon::prelude::*;
-            self.envs.par_iter_mut().zip(&actions).map(|(env, a)| env.step(&unscale(a, space))).collect()
-        } else {
-            vec![self.envs[0].step(&unscale(&actions[0], space))]
-        };
+        let unscaled: Vec<Vec<f64>> = actions.iter().map(|a| unscale(a, &self.space)).collect();
+        let steps = self.envs.step_each(&unscaled)?;
+        // Everything that touches shared state runs in seed order.
         for (k, st) in steps.into_iter().enumerate() {
-            let st = st?;
             let obs = to_f32(&self.obs[k]);
             self.replay.push(k, &obs, &actions[k], st.reward as f32, &to_f32(&st.obs), st.terminated);
             self.p.episode_return[k] += st.reward;
@@ -372,7 +371,7 @@ impl Trainer {
                 self.p.episode_return[k] = 0.0;
                 self.p.episode_length[k] = 0;
                 self.p.episode_actions[k].clear();
-                self.obs[k] = self.envs[k].reset(episode_seed(self.cfg.seeds[k], KIND_TRAIN, self.p.episode_index[k]));
+                self.obs[k] = self.envs.envs_mut()[k].reset(episode_seed(self.cfg.seeds[k], EpisodeKind::Train, self.p.episode_index[k]));
             } else {
                 self.obs[k] = st.obs;
             }
@@ -384,67 +383,59 @@ impl Trainer {
     /// One compiled gradient step for all seeds.
     pub fn update(&mut self) -> Result<()> {
         self.replay.sample(&mut self.batch);
-        let (s, b, o, a) = (self.dims.seeds, self.dims.batch, self.dims.obs, self.dims.act);
-        let bufs = [
-            self.client.buffer(&self.batch.obs, &[s, b, o])?,
-            self.client.buffer(&self.batch.action, &[s, b, a])?,
-            self.client.buffer(&self.batch.reward, &[s, b])?,
-            self.client.buffer(&self.batch.next_obs, &[s, b, o])?,
-            self.client.buffer(&self.batch.terminated, &[s, b])?,
-        ];
+        let uploads = self.batch.zip(&self.programs.batch_avals).map(|(host, aval)| self.client.buffer(host, &aval.shape));
+        let bufs: Vec<DeviceBuffer> = uploads.into_vec().into_iter().collect::<Result<_>>()?;
         let refs: Vec<&DeviceBuffer> = bufs.iter().collect();
         self.p.n_updates += 1;
-        let policy_step = self.p.n_updates.is_multiple_of(self.programs.update_critic.as_ref().map_or(1, |_| self.cfg.policy_delay as u64));
-        let (prog, names) = match (&self.programs.update_critic, policy_step) {
-            (Some(p), false) => (p, &self.programs.metric_names.1),
-            _ => (&self.programs.update, &self.programs.metric_names.0),
+        let (variant, prog) = match &self.programs.update_critic {
+            Some(p) if !self.p.n_updates.is_multiple_of(self.cfg.policy_delay as u64) => (1, p),
+            _ => (0, &self.programs.update),
         };
-        let state = self.state.take().expect("state present");
-        let (state, metrics) = prog.run(state, &refs)?;
-        self.state = Some(state);
-        for (n, m) in names.iter().zip(metrics) {
-            self.last_metrics.insert(n.clone(), m);
-        }
+        let state = self.state.take().expect("state present").into_tree();
+        let (state, mut outs) = prog.program.run(state, &refs)?;
+        self.state = Some(AgentState::from_tree(state, &self.programs.layout)?);
+        let packed = outs.pop().expect("the update returns its metrics");
+        self.last_metrics[variant] = Some(LastMetrics { update: self.p.n_updates, packed });
         Ok(())
     }
 
-    fn metric(&self, name: &str) -> Result<Option<Vec<f32>>> {
-        match self.last_metrics.get(name) {
-            Some(b) => Ok(Some(b.to_host::<f32>()?)),
-            None => Ok(None),
+    /// Each seed's metrics of the last update, read with one device-to-host copy per update
+    /// variant: for TD3 / MPG-SD the actor loss comes from the last full update, and the
+    /// fields a later critic-only update computed override the older ones.
+    fn last_update_metrics(&self) -> Result<Vec<UpdateMetrics<f64>>> {
+        let s = self.dims.seeds;
+        let mut fields: Vec<Vec<Option<f64>>> = vec![vec![None; UpdateMetrics::<f64>::COLUMNS.len()]; s];
+        let variants = [Some(&self.programs.update), self.programs.update_critic.as_ref()];
+        let mut ran: Vec<(&LastMetrics, &UpdateProgram)> = self.last_metrics.iter().zip(variants).filter_map(|(m, p)| Some((m.as_ref()?, p?))).collect();
+        ran.sort_by_key(|(m, _)| m.update);
+        for (m, prog) in ran {
+            let host = m.packed.to_host::<f32>()?; // [rows, S]
+            let columns = prog.present.iter().enumerate().filter(|(_, p)| **p).map(|(j, _)| j);
+            for (row, j) in columns.enumerate() {
+                for (k, seed_fields) in fields.iter_mut().enumerate() {
+                    seed_fields[j] = Some(host[row * s + k] as f64);
+                }
+            }
         }
+        Ok(fields.into_iter().map(UpdateMetrics::from_vec).collect())
     }
 
     fn log_training(&mut self, updates_per_s: f64, steps_per_s: f64) -> Result<()> {
-        let get = |t: &Trainer, n: &str| t.metric(n);
-        let critic = get(self, "critic_loss")?;
-        let actor = get(self, "actor_loss")?;
-        let prot = get(self, "protester_loss")?;
-        let aloss = get(self, "alpha_loss")?;
-        let alpha = get(self, "alpha")?;
-        let tq = get(self, "mean_target_q")?;
-        let v = get(self, "mean_protester_v")?;
-        for k in 0..self.dims.seeds {
-            let at = |m: &Option<Vec<f32>>| m.as_ref().map(|v| v[k] as f64);
+        let per_seed = self.last_update_metrics()?;
+        for (k, update) in per_seed.iter().enumerate() {
             self.log.log(&MetricsRow {
                 step: self.p.step,
                 seed: self.cfg.seeds[k],
-                critic_loss: at(&critic),
-                actor_loss: at(&actor),
-                protester_loss: at(&prot),
-                alpha_loss: at(&aloss),
-                alpha: at(&alpha),
-                mean_target_q: at(&tq),
-                mean_protester_v: at(&v),
+                update: update.clone(),
                 updates_per_s: Some(updates_per_s),
                 env_steps_per_s: Some(steps_per_s),
                 ..Default::default()
             })?;
         }
-        for (name, m) in [("critic_loss", &critic), ("actor_loss", &actor), ("protester_loss", &prot)] {
-            if let Some(v) = m {
-                if let Some(k) = v.iter().position(|x| !x.is_finite()) {
-                    bail!("{name} of seed {} is {} at step {}: training diverged", self.cfg.seeds[k], v[k], self.p.step);
+        for (k, m) in per_seed.iter().enumerate() {
+            for (name, v) in [("critic_loss", m.critic_loss), ("actor_loss", m.actor_loss), ("protester_loss", m.protester_loss)] {
+                if let Some(v) = v.filter(|v| !v.is_finite()) {
+                    bail!("{name} of seed {} is {v} at step {}: training diverged", self.cfg.seeds[k], self.p.step);
                 }
             }
         }
@@ -453,32 +444,13 @@ impl Trainer {
 
     /// Evaluate every seed's deterministic policy over `episodes` episodes on its own env.
     pub fn evaluate(&mut self, episodes: usize) -> Result<Vec<(f64, f64)>> {
-        let s = self.dims.seeds;
-        let mut returns: Vec<Vec<f64>> = vec![vec![]; s];
-        let mut current = vec![0.0; s];
         let base = self.p.evals_done * episodes as u64;
-        let mut obs: Vec<Vec<f64>> = (0..s).map(|k| self.eval_envs[k].reset(episode_seed(self.cfg.seeds[k], KIND_EVAL, base))).collect();
-        let zero_key = vec![0u32; 2 * s];
-        while returns.iter().any(|r| r.len() < episodes) {
-            let actions = act(&self.client, &self.programs.act_det, self.state(), &obs, &zero_key)?;
-            for k in 0..s {
-                if returns[k].len() >= episodes {
-                    continue;
-                }
-                let st = self.eval_envs[k].step(&unscale(&actions[k], &self.space))?;
-                current[k] += st.reward;
-                if st.terminated || st.truncated {
-                    returns[k].push(current[k]);
-                    current[k] = 0.0;
-                    if returns[k].len() < episodes {
-                        let i = base + returns[k].len() as u64;
-                        obs[k] = self.eval_envs[k].reset(episode_seed(self.cfg.seeds[k], KIND_EVAL, i));
-                    }
-                } else {
-                    obs[k] = st.obs;
-                }
-            }
-        }
+        let seeds = &self.cfg.seeds;
+        let reset_seed = |k: usize, i: u64| episode_seed(seeds[k], EpisodeKind::Eval, base + i);
+        let actor = &self.state.as_ref().expect("state is present between steps").actor.params;
+        let zero_key = vec![0u32; 2 * self.dims.seeds];
+        let (client, exe) = (&self.client, &self.programs.act_det);
+        let returns = run_episodes(&mut self.eval_envs, &self.space, episodes, reset_seed, |obs| act(client, exe, actor, obs, &zero_key))?;
         self.p.evals_done += 1;
         let mut out = vec![];
         for (r, &seed) in returns.iter().zip(&self.cfg.seeds) {
@@ -603,7 +575,7 @@ impl Trainer {
             let t = ck.take(&format!("state.{name}"))?;
             state.insert(name, self.client.buffer_from_bytes(a, &t.bytes)?);
         }
-        self.state = Some(state);
+        self.state = Some(AgentState::from_tree(state, &self.programs.layout)?);
         let s = self.dims.seeds;
         self.p.step = ck.take("trainer.step")?.to_scalar()?;
         self.p.n_updates = ck.take("trainer.n_updates")?.to_scalar()?;
@@ -618,18 +590,13 @@ impl Trainer {
             let actions: Vec<f32> = ck.take(&format!("trainer.episode_actions.{k}"))?.to_vec()?;
             // Rebuild the env mid-episode: its seeded reset, then the episode's actions.
             let seed = self.cfg.seeds[k];
-            let mut obs = self.envs[k].reset(episode_seed(seed, KIND_TRAIN, self.p.episode_index[k]));
+            let env = &mut self.envs.envs_mut()[k];
+            let mut obs = env.reset(episode_seed(seed, EpisodeKind::Train, self.p.episode_index[k]));
             for a in actions.chunks(self.dims.act) {
-                obs = self.envs[k].step(&unscale(a, &self.space))?.obs;
+                obs = env.step(&unscale(a, &self.space))?.obs;
             }
             if !actions.is_empty() {
-                let buf = self.replay.buffer(k);
-                let last = (buf.pos() + buf.capacity() - 1) % buf.capacity();
-                let o = self.dims.obs;
-                let tensors = buf.to_tensors("r");
-                let next_obs: Vec<f32> = tensors.iter().find(|(n, _)| n == "r.next_obs").expect("replay has next_obs").1.to_vec()?;
-                let stored = &next_obs[last * o..(last + 1) * o];
-                if to_f32(&obs) != stored {
+                if self.replay.buffer(k).last_next_obs() != Some(&to_f32(&obs)[..]) {
                     bail!("seed {seed}: replaying the current episode does not reproduce the stored observation (the env or its version differs from the run's)");
                 }
             }

@@ -4,7 +4,9 @@
 //! - the moderate target inside real updates: MPG (deterministic target action), MAC (sampled
 //!   target action, its noise reproduced from the state's key) and MQC (per kept atom), with the
 //!   protester's expectile loss; SAC(min-Q) and TQC targets for the baselines;
-//! - `tqc::truncated_atoms` and `tqc::quantile_huber_loss`;
+//! - the sort-and-slice truncation of sb3-contrib and the unmasked quantile Huber loss (reference
+//!   forms defined here), and `tqc::truncation_mask` / `tqc::quantile_huber_loss_masked` against
+//!   them;
 //! - `common::squashed_sample` (tanh-squashed Gaussian log-prob with the 1e-6 correction),
 //!   also at saturation (tanh(u) = 1 in f32, where only the 1e-6 keeps it finite),
 //!   `common::gaussian_actor`'s log-std clamp, SAC's temperature loss and its first Adam step;
@@ -21,8 +23,8 @@ use graphs::random::{self, key_words, threefry2x32_host};
 use graphs::{Aval, DType, Graph, Tensor, Tree};
 use moderate::agents::common::{gaussian_actor, split_keys, squashed_sample};
 use moderate::agents::moderate::{expectile_loss, moderate_mix};
-use moderate::agents::tqc::{self, quantile_huber_loss, truncated_atoms};
-use moderate::agents::{sac::Sac, td3::Td3, tqc::Tqc, Agent, Batch, Dims};
+use moderate::agents::tqc::{self, quantile_huber_loss_masked};
+use moderate::agents::{sac::Sac, td3::Td3, tqc::Tqc, Agent, AgentState, Batch, Dims, UpdateMetrics};
 use moderate::config::{default_config, Algo, TrainConfig};
 
 // ---------------------------------------------------------------------------------------------
@@ -96,7 +98,7 @@ fn init_state(c: &Client, agent: &dyn Agent, seeds: &[u64]) -> Tree<Host> {
     let key = key_host(seeds);
     let g = Graph::new();
     let k = g.input_aval(&key.aval());
-    let (names, outs) = agent.init(&g, &k).flatten();
+    let (names, outs) = agent.init(&k).into_tree().flatten();
     g.finish().expect("init traces");
     let exe = graphs::jit::compile(c, &g, &outs, &[]).expect("init compiles");
     let kb = key.to_device(c);
@@ -152,11 +154,14 @@ fn run_update(c: &Client, agent: &dyn Agent, state: &Tree<Host>, b: &HostBatch, 
     let st = state.map(|_, h| g.input_aval(&h.aval()));
     let hb = [&b.obs, &b.action, &b.reward, &b.next_obs, &b.terminated];
     let bt: Vec<Tensor> = hb.iter().map(|h| g.input_aval(&h.aval())).collect();
-    let batch = Batch { obs: bt[0].clone(), action: bt[1].clone(), reward: bt[2].clone(), next_obs: bt[3].clone(), terminated: bt[4].clone() };
-    let (next, metrics) = agent.update(&g, &st, &batch, policy_step);
+    let batch = Batch::from_vec(bt).unwrap();
+    let st = AgentState::from_tree(st, &agent.layout()).unwrap();
+    let (next, metrics) = agent.update(&st, &batch, policy_step);
     g.finish().expect("update traces");
-    let (sn, mut outs) = next.flatten();
-    let (mn, mo) = metrics.flatten();
+    let (sn, mut outs) = next.into_tree().flatten();
+    // Metrics under their column names without the namespace (`losses/critic_loss` -> `critic_loss`).
+    let named = UpdateMetrics::<Tensor>::COLUMNS.iter().map(|c| c.rsplit('/').next().unwrap().to_string()).zip(metrics.into_vec());
+    let (mn, mo): (Vec<String>, Vec<Tensor>) = named.filter_map(|(n, m)| Some((n, m?))).unzip();
     let n_state = outs.len();
     outs.extend(mo);
     let exe = graphs::jit::compile(c, &g, &outs, &[]).expect("update compiles");
@@ -173,6 +178,20 @@ fn run_update(c: &Client, agent: &dyn Agent, state: &Tree<Host>, b: &HostBatch, 
 fn update_noise(c: &Client, state: &Tree<Host>, d: Dims, i: usize) -> Host {
     let key = state.get("rng").unwrap().clone();
     run(c, &[key], |_, k| vec![random::normal(&split_keys(&k[0], 3)[i], &[d.batch, d.act], DType::F32)]).remove(0)
+}
+
+/// sb3-contrib's truncation, the reference for `tqc::truncation_mask`: pool `[S, B, N, M]`
+/// atoms, sort ascending, keep the lowest `kept`: `[S, B, kept]`.
+fn truncated_atoms(atoms: &Tensor, kept: usize) -> Tensor {
+    let s = atoms.shape();
+    let pooled = atoms.reshape(&[s[0], s[1], s[2] * s[3]]);
+    pooled.sort(2).slice_axis(2, 0, kept)
+}
+
+/// The quantile Huber loss over every target (an all-ones mask).
+fn quantile_huber_loss(current: &Tensor, target: &Tensor) -> Tensor {
+    let mask = target.graph().full(1.0, DType::F32, target.shape());
+    quantile_huber_loss_masked(current, target, &mask, target.shape()[2])
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -553,7 +572,7 @@ fn truncation_mask_keeps_the_sorted_truncation_set_and_the_masked_loss_equals_it
     let out = run(&c, &[Host::f32(&[2, 3, 2, 5], cur), Host::f32(&[2, 3, 2, 5], tgt)], |_, i| {
         let pooled = i[1].reshape(&[2, 3, 10]);
         let mask = tqc::truncation_mask(&pooled, 3);
-        vec![tqc::quantile_huber_loss_masked(&i[0], &pooled, &mask, 7), quantile_huber_loss(&i[0], &truncated_atoms(&i[1], 7))]
+        vec![quantile_huber_loss_masked(&i[0], &pooled, &mask, 7), quantile_huber_loss(&i[0], &truncated_atoms(&i[1], 7))]
     });
     for (a, b) in out[0].data.iter().zip(&out[1].data) {
         assert!((a - b).abs() < 1e-5 * b.abs().max(1.0), "masked {a} vs sorted {b}");
@@ -752,8 +771,9 @@ fn online_name(target: &str) -> String {
 // 6. TD3's delayed actor
 // ---------------------------------------------------------------------------------------------
 
-/// TD3 (delay 2): the critic-only variant (`policy_step = false`) updates the critics and their
-/// Adam state, advances `n_updates`, and leaves the actor, its Adam state, the actor target and
+/// TD3 (delay 2; the update counter that picks the variant is the host's): the critic-only
+/// variant (`policy_step = false`) updates the critics and their
+/// Adam state and leaves the actor, its Adam state, the actor target and
 /// the critic targets bit for bit; the full variant moves all of them.
 #[test]
 fn td3_critic_only_variant_leaves_actor_and_targets() {
@@ -768,7 +788,6 @@ fn td3_critic_only_variant_leaves_actor_and_targets() {
         let b = make_batch(d, 1);
         let (next, m) = run_update(&c, &agent, &state, &b, false);
         assert!(m.get("actor_loss").is_none(), "{algo:?}: no actor loss on a critic-only step");
-        assert_eq!(next.get("n_updates").unwrap().data, vec![1.0]);
         let frozen = |n: &str| n.starts_with("actor.") || n.starts_with("actor_target.") || n.starts_with("critic_target.") || n.starts_with("opt.actor.");
         for (n, h) in state.iter() {
             let after = next.get(n).unwrap();
@@ -781,7 +800,6 @@ fn td3_critic_only_variant_leaves_actor_and_targets() {
         // Full variant from the same state: actor, actor target and critic targets move.
         let (next, m) = run_update(&c, &agent, &state, &b, true);
         assert!(m.get("actor_loss").is_some());
-        assert_eq!(next.get("n_updates").unwrap().data, vec![1.0]);
         for p in ["actor.l0.w", "actor_target.l0.w", "critic_target.q0.l0.w", "opt.actor.t"] {
             assert_ne!(next.get(p).unwrap(), state.get(p).unwrap(), "{algo:?}: {p} did not move on an actor step");
         }

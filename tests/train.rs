@@ -4,7 +4,7 @@
 //! algorithms' math is checked in `agents_math.rs`, their learning in `learning.rs`.
 
 use moderate::config::{default_config, Algo, TrainConfig};
-use moderate::export::{forward, load_actor};
+use moderate::export::{load_actor, Actor};
 use moderate::train::{act, Trainer};
 use std::path::Path;
 
@@ -34,6 +34,35 @@ fn deterministic_metrics(dir: &Path) -> Vec<String> {
         .collect()
 }
 
+/// The exported actor's forward pass in plain Rust, from the README's description of the file
+/// (an independent reference: no XLA, no agent code): the deterministic action in [-1, 1].
+fn forward(actor: &Actor, obs: &[f64]) -> Vec<f32> {
+    let layer = |x: &[f32], name: &str| -> Vec<f32> {
+        let (ws, w) = &actor.tensors[&format!("{name}.w")];
+        let (_, b) = &actor.tensors[&format!("{name}.b")];
+        let (n_in, n_out) = (ws[0], ws[1]);
+        (0..n_out).map(|j| (0..n_in).fold(b[j], |acc, i| acc + x[i] * w[i * n_out + j])).collect()
+    };
+    let relu = |v: Vec<f32>| v.into_iter().map(|x| x.max(0.0)).collect::<Vec<_>>();
+    let count = |prefix: &str| (0..).take_while(|i| actor.tensors.contains_key(&format!("{prefix}l{i}.w"))).count();
+    let mut h: Vec<f32> = obs.iter().map(|&x| x as f32).collect();
+    if actor.cfg.algo.is_deterministic() {
+        let n = count("");
+        for i in 0..n {
+            h = layer(&h, &format!("l{i}"));
+            if i + 1 < n {
+                h = relu(h);
+            }
+        }
+        h.into_iter().map(f32::tanh).collect()
+    } else {
+        for i in 0..count("trunk.") {
+            h = relu(layer(&h, &format!("trunk.l{i}")));
+        }
+        layer(&h, "mu").into_iter().map(f32::tanh).collect()
+    }
+}
+
 fn state_bytes(t: &Trainer) -> Vec<(String, Vec<u8>)> {
     t.state().iter().map(|(n, b)| (n.to_string(), b.to_host_bytes().unwrap())).collect()
 }
@@ -56,12 +85,12 @@ fn every_algorithm_trains_on_hopper_and_its_checkpoint_and_export_round_trip() {
         let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
         let rows: Vec<Vec<&str>> = text.lines().skip(1).map(|l| l.split(',').collect()).filter(|r: &Vec<&str>| !r[col("losses/critic_loss")].is_empty()).collect();
         assert!(!rows.is_empty(), "{algo}: no training rows");
-        let mut names = vec!["losses/critic_loss", "losses/actor_loss", "mean_target_q"];
+        let mut names = vec!["losses/critic_loss", "losses/actor_loss", "train/mean_target_q"];
         if algo.is_moderate() {
-            names.extend(["losses/protester_loss", "mean_protester_v"]);
+            names.extend(["losses/protester_loss", "train/mean_protester_v"]);
         }
         if algo.uses_entropy() {
-            names.extend(["losses/alpha_loss", "alpha"]);
+            names.extend(["losses/alpha_loss", "train/alpha", "train/entropy"]);
         }
         for r in &rows {
             for n in &names {
@@ -82,7 +111,7 @@ fn every_algorithm_trains_on_hopper_and_its_checkpoint_and_export_round_trip() {
         let reloaded = moderate::checkpoint::Checkpoint::load(&out).unwrap();
         assert_eq!(reloaded.tensors.len(), actor.tensors.len());
         let obs: Vec<Vec<f64>> = vec![(0..11).map(|i| (i as f64 * 0.3).sin()).collect()];
-        let compiled = act(t2.client(), &t2.programs().act_det, t2.state(), &obs, &[0, 0]).unwrap();
+        let compiled = act(t2.client(), &t2.programs().act_det, &t2.state().actor.params, &obs, &[0, 0]).unwrap();
         let plain = forward(&actor, &obs[0]);
         for (a, b) in compiled[0].iter().zip(&plain) {
             assert!((a - b).abs() < 1e-5, "{algo}: compiled {a} vs exported forward {b}");
@@ -150,7 +179,7 @@ fn seed_k_of_a_multi_seed_run_follows_the_single_seed_run() {
         }
         // Parameters of seed 7 (row 1 of the multi-seed state) after 100 updates.
         for (name, bm) in tm.state().iter() {
-            let bs = ts.state().get(name).unwrap();
+            let bs = ts.state().get(&name).unwrap();
             if bm.aval().dtype != graphs::DType::F32 || bm.aval().rank() == 0 {
                 continue;
             }

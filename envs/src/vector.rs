@@ -86,14 +86,7 @@ impl VecEnv {
 
     /// Step every env with its action (`actions[i]` for env i), autoresetting ended episodes.
     pub fn step(&mut self, actions: &[Vec<f64>]) -> Result<VecStep> {
-        if actions.len() != self.envs.len() {
-            bail!(
-                "{}: {} actions for {} envs",
-                self.envs[0].id(),
-                actions.len(),
-                self.envs.len()
-            );
-        }
+        self.check_actions(actions)?;
         let results = self.run(|i, env| -> Result<(Step, Option<Vec<f64>>)> {
             let step = env
                 .step(&actions[i])
@@ -107,6 +100,28 @@ impl VecEnv {
             .into_iter()
             .unzip();
         Ok(VecStep { steps, reset_obs })
+    }
+
+    /// Step every env with its action and leave ended episodes as they are: the caller restarts
+    /// them (the trainer resets each episode with a seed of its own, so that an episode can be
+    /// replayed on resume, where `step` continues the generator's stream).
+    pub fn step_each(&mut self, actions: &[Vec<f64>]) -> Result<Vec<Step>> {
+        self.check_actions(actions)?;
+        self.run(|i, env| env.step(&actions[i]).with_context(|| format!("vector env {i}")))
+            .into_iter()
+            .collect()
+    }
+
+    fn check_actions(&self, actions: &[Vec<f64>]) -> Result<()> {
+        if actions.len() != self.envs.len() {
+            bail!(
+                "{}: {} actions for {} envs",
+                self.envs[0].id(),
+                actions.len(),
+                self.envs.len()
+            );
+        }
+        Ok(())
     }
 
     /// Apply `f(i, env_i)` to every env, on the pool when there is one; results in env order.

@@ -79,3 +79,32 @@ fn wrong_action_count_and_bad_action_are_errors() {
     );
     assert!(VecEnv::new("Hopper-v5", &Options::new(), &[], 1).is_err());
 }
+
+#[test]
+fn step_each_steps_in_parallel_and_leaves_resets_to_the_caller() {
+    // Two threads, seeded resets chosen by the caller: each env must follow a lone env that is
+    // reset with the same seeds, and an ended episode is not restarted by step_each.
+    let seeds = [3, 4];
+    let mut venv = VecEnv::new("Hopper-v4", &Options::new(), &seeds, 2).unwrap();
+    let mut lone: Vec<_> = seeds.iter().map(|_| make("Hopper-v4", &Options::new()).unwrap()).collect();
+    for (i, &s) in seeds.iter().enumerate() {
+        assert_eq!(venv.envs_mut()[i].reset(s), lone[i].reset(s));
+    }
+    let high = venv.action_space().high.clone();
+    let mut rng = envs::rng::Rng::new(5);
+    let mut ended = 0;
+    for t in 0..300u64 {
+        let a = actions(&mut rng, seeds.len(), &high);
+        let steps = venv.step_each(&a).unwrap();
+        for (i, st) in steps.iter().enumerate() {
+            assert_eq!(*st, lone[i].step(&a[i]).unwrap(), "env {i} step {t}");
+            if st.terminated || st.truncated {
+                ended += 1;
+                let seed = 100 + t;
+                assert_eq!(venv.envs_mut()[i].reset(seed), lone[i].reset(seed));
+            }
+        }
+    }
+    assert!(ended > 0, "random Hopper actions should end some episodes in 300 steps");
+    assert!(venv.step_each(&[vec![0.0; 3]]).is_err());
+}

@@ -1,11 +1,13 @@
 //! Pieces every agent shares: network builders (SB3's architectures), the tanh-squashed
-//! Gaussian, per-network Adam state in the state tree, and small tree helpers. Everything
+//! Gaussian, Adam and Polyak steps on the typed state (`state.rs`), and small shape helpers. Everything
 //! carries the leading seed axis S: weights `[S, in, out]`, activations `[S, B, features]`.
 
+use super::state::{AdamState, AgentState, Net};
+use super::Dims;
 use graphs::nn::{dense, linear_init, mlp, mlp_init};
 use graphs::optim::{polyak, Adam};
 use graphs::random;
-use graphs::{DType, Graph, Tensor, Tree};
+use graphs::{DType, Tensor, Tree};
 
 /// `[in, h1, ..., out]`.
 pub fn sizes(input: usize, hidden: &[usize], output: usize) -> Vec<usize> {
@@ -44,6 +46,7 @@ pub fn gaussian_actor(p: &Tree<Tensor>, obs: &Tensor) -> (Tensor, Tensor) {
     // The two heads run as one matmul on their concatenated weights: fewer small GEMMs in the
     // forward and backward passes; the parameters stay two named layers.
     let g = obs.graph();
+    // `Layout` checks these heads when the state is assembled, before anything is traced.
     let leaf = |n: &str| p.get(n).expect("gaussian actor head");
     let last_w = leaf("mu.w").rank() - 1;
     let w = g.concatenate(&[leaf("mu.w"), leaf("log_std.w")], last_w);
@@ -74,20 +77,20 @@ pub fn critic(p: &Tree<Tensor>, obs: &Tensor, action: &Tensor) -> Tensor {
     mlp(p, &g.concatenate(&[obs, action], 2))
 }
 
-/// Q(s, a) of the scalar critic named `name`: `[S, B]`.
-pub fn q_value(state: &Tree<Tensor>, name: &str, obs: &Tensor, action: &Tensor) -> Tensor {
-    squeeze_last(&critic(&state.subtree(name), obs, action))
+/// Q(s, a) of a scalar critic: `[S, B]`.
+pub fn q_value(critic_params: &Tree<Tensor>, obs: &Tensor, action: &Tensor) -> Tensor {
+    squeeze_last(&critic(critic_params, obs, action))
 }
 
-/// The min over critics `name_of(0..n)` of Q(s, a): `[S, B]` (the min-Q target, TD3 / SAC).
-pub fn min_q_value(state: &Tree<Tensor>, name_of: fn(usize) -> String, n: usize, obs: &Tensor, action: &Tensor) -> Tensor {
-    (1..n).fold(q_value(state, &name_of(0), obs, action), |q, i| q.minimum(&q_value(state, &name_of(i), obs, action)))
+/// The min over critics of Q(s, a): `[S, B]` (the min-Q target, TD3 / SAC).
+pub fn min_q_value<'a>(critics: impl IntoIterator<Item = &'a Tree<Tensor>>, obs: &Tensor, action: &Tensor) -> Tensor {
+    critics.into_iter().map(|c| q_value(c, obs, action)).reduce(|q, x| q.minimum(&x)).expect("at least one critic")
 }
 
 /// The critics' Q(s, a) on the batch (`[S, B]` each) and the sum over critics of their
 /// per-seed MSEs to the target y (`[S]`): SB3's TD3 loss as is, SAC's times 0.5.
-pub fn critic_mse_sum(state: &Tree<Tensor>, n: usize, obs: &Tensor, action: &Tensor, y: &Tensor) -> (Vec<Tensor>, Tensor) {
-    let qs: Vec<Tensor> = (0..n).map(|i| q_value(state, &critic_name(i), obs, action)).collect();
+pub fn critic_mse_sum(critics: &[Net<Tensor>], obs: &Tensor, action: &Tensor, y: &Tensor) -> (Vec<Tensor>, Tensor) {
+    let qs: Vec<Tensor> = critics.iter().map(|c| q_value(&c.params, obs, action)).collect();
     let loss = qs.iter().map(|q| seed_mean(&(q - y).square())).reduce(|a, b| a + b).expect("at least one critic");
     (qs, loss)
 }
@@ -99,59 +102,50 @@ pub fn squeeze_last(x: &Tensor) -> Tensor {
     x.reshape(&s)
 }
 
-// ---- state: networks and their Adam moments live under fixed names
-
-/// Adam state of a network: `opt.<name>.m.*`, `opt.<name>.v.*` (zeros), `opt.<name>.t` (0).
-pub fn adam_init(g: &Graph, name: &str, params: &Tree<Tensor>) -> Tree<Tensor> {
-    let mut t = params.map(|_, p| g.zeros(p.dtype(), p.shape())).prefixed(&format!("opt.{name}.m"));
-    t.merge(params.map(|_, p| g.zeros(p.dtype(), p.shape())).prefixed(&format!("opt.{name}.v"))).expect("distinct");
-    t.insert(format!("opt.{name}.t"), g.scalar(0.0, DType::F32));
-    t
-}
-
-/// Add a network and its Adam state to a state tree.
-pub fn add_net(state: &mut Tree<Tensor>, g: &Graph, name: &str, params: Tree<Tensor>) {
-    state.merge(adam_init(g, name, &params)).expect("distinct names");
-    state.merge(params.prefixed(name)).expect("distinct names");
-}
-
-/// Gradients of `loss` with respect to every leaf of `params`, under the same names.
-pub fn grads(loss: &Tensor, params: &Tree<Tensor>) -> Tree<Tensor> {
-    graphs::value_and_grad(loss, params).1
-}
-
-/// One Adam step of network `name` on `loss`, read from `state` and written into `next`.
-pub fn adam_update(state: &Tree<Tensor>, next: &mut Tree<Tensor>, name: &str, loss: &Tensor, lr: f64) {
-    let params = state.subtree(name);
-    let g = grads(loss, &params);
-    let m = state.subtree(&format!("opt.{name}.m"));
-    let v = state.subtree(&format!("opt.{name}.v"));
-    let t = state.get(&format!("opt.{name}.t")).expect("adam count");
-    let (p2, m2, v2, t2) = Adam::new(lr).step(&params, &g, &m, &v, t).expect("same structure");
-    overwrite(next, p2.prefixed(name));
-    overwrite(next, m2.prefixed(&format!("opt.{name}.m")));
-    overwrite(next, v2.prefixed(&format!("opt.{name}.v")));
-    next.insert(format!("opt.{name}.t"), t2);
-}
-
-/// Polyak-average `target` toward `online` in `next`, reading both from `source`.
-pub fn polyak_update(source: &Tree<Tensor>, next: &mut Tree<Tensor>, target: &str, online: &str, tau: f64) {
-    let t = polyak(&source.subtree(target), &source.subtree(online), tau).expect("target mirrors online");
-    overwrite(next, t.prefixed(target));
-}
-
-/// Replace leaves of `tree` by those of `with` (same names).
-pub fn overwrite(tree: &mut Tree<Tensor>, with: Tree<Tensor>) {
-    for (n, t) in with.into_pairs() {
-        tree.insert(n, t);
-    }
-}
-
 /// Per-seed mean over every axis but the first: `[S, ...]` -> `[S]`.
 pub fn seed_mean(x: &Tensor) -> Tensor {
     x.mean(&(1..x.rank()).collect::<Vec<_>>())
 }
 
+/// `[S, 1, act]` -> `[S, act]`.
+pub fn squeeze_axis1(x: &Tensor) -> Tensor {
+    let mut s = x.shape().to_vec();
+    s.remove(1);
+    x.reshape(&s)
+}
+
+// ---- training a network: Adam and Polyak on the typed state
+
+/// A network with fresh Adam state (zero moments, count 0).
+pub fn new_net(params: Tree<Tensor>) -> Net<Tensor> {
+    let g = params.values().next().expect("a network has parameters").graph().clone();
+    let zeros = || params.map(|_, p| g.zeros(p.dtype(), p.shape()));
+    let adam = AdamState { m: zeros(), v: zeros(), t: g.scalar(0.0, DType::F32) };
+    Net { params, adam }
+}
+
+/// One Adam step of `net` on the gradient of `loss` with respect to its parameters.
+pub fn adam_step(net: &Net<Tensor>, loss: &Tensor, lr: f64) -> Net<Tensor> {
+    let grads = graphs::value_and_grad(loss, &net.params).1;
+    let (params, m, v, t) = Adam::new(lr).step(&net.params, &grads, &net.adam.m, &net.adam.v, &net.adam.t).expect("gradients mirror the parameters");
+    Net { params, adam: AdamState { m, v, t } }
+}
+
+/// Polyak-average a target copy toward its online network.
+pub fn polyak_toward(target: &Tree<Tensor>, online: &Tree<Tensor>, tau: f64) -> Tree<Tensor> {
+    polyak(target, online, tau).expect("a target mirrors its online network")
+}
+
+/// `n` critics on concat(obs, action) with `outputs` outputs each (1, or the atoms of a
+/// distributional critic), and their target copies equal to them.
+pub fn init_critics(keys: &[Tensor], input: usize, hidden: &[usize], outputs: usize) -> (Vec<Net<Tensor>>, Vec<Tree<Tensor>>) {
+    keys.iter()
+        .map(|k| {
+            let q = mlp_init(k, &sizes(input, hidden, outputs), DType::F32);
+            (new_net(q.clone()), q)
+        })
+        .unzip()
+}
 
 // ---- the stochastic actors' pieces shared by SAC/MAC and TQC/MQC
 
@@ -171,65 +165,42 @@ pub fn gaussian_policy_act(actor: &Tree<Tensor>, obs: &Tensor, key: &Tensor, det
     squeeze_axis1(&a)
 }
 
-/// `[S, 1, act]` -> `[S, act]`.
-pub fn squeeze_axis1(x: &Tensor) -> Tensor {
-    let mut s = x.shape().to_vec();
-    s.remove(1);
-    x.reshape(&s)
+/// alpha_old = exp(log_alpha), without gradient: the temperature every loss of a step uses
+/// (SB3 reads it before stepping log_alpha). `[S]`.
+pub fn current_alpha(log_alpha: &Net<Tensor>) -> Tensor {
+    log_alpha_value(log_alpha).exp().stop_gradient()
 }
 
-/// log(alpha) as a one-leaf network `log_alpha.value` `[S]` with its own Adam state.
-pub fn add_log_alpha(state: &mut Tree<Tensor>, g: &Graph, initial_alpha: f64, seeds: usize) {
-    let log_alpha = g.full(initial_alpha.ln(), DType::F32, &[seeds]);
-    add_net(state, g, "log_alpha", Tree::from_pairs([("value".to_string(), log_alpha)]));
-}
-
-/// SB3's temperature step: alpha_old = exp(log_alpha) (no gradient), then one Adam step of
-/// log_alpha on -(log_alpha * (log pi + target_entropy).detach()).mean(). `logp_pi` is
-/// `[S, B]`. Returns (alpha_old `[S]`, the loss `[S]`).
-pub fn temperature_update(state: &Tree<Tensor>, next: &mut Tree<Tensor>, logp_pi: &Tensor, target_entropy: f64, lr: f64) -> (Tensor, Tensor) {
-    let log_alpha = state.get("log_alpha.value").expect("log_alpha");
-    let alpha = log_alpha.exp().stop_gradient();
+/// SB3's temperature step: one Adam step of log_alpha on
+/// -(log_alpha * (log pi + target_entropy).detach()).mean(). `logp_pi` is `[S, B]`. Returns
+/// the stepped log-alpha and the loss `[S]`.
+pub fn temperature_step(log_alpha: &Net<Tensor>, logp_pi: &Tensor, target_entropy: f64, lr: f64) -> (Net<Tensor>, Tensor) {
     let entropy_term = (logp_pi + target_entropy).stop_gradient();
-    let loss = seed_mean(&(-(log_alpha.expand_dims(1) * &entropy_term)));
-    adam_update(state, next, "log_alpha", &loss.sum_all(), lr);
-    (alpha, loss)
+    let loss = seed_mean(&(-(log_alpha_value(log_alpha).expand_dims(1) * &entropy_term)));
+    (adam_step(log_alpha, &loss.sum_all(), lr), loss)
 }
 
-// ---- critics under fixed names
-
-/// Name of critic i's subtree (`critic.q{i}`).
-pub fn critic_name(i: usize) -> String {
-    format!("critic.q{i}")
+fn log_alpha_value(log_alpha: &Net<Tensor>) -> &Tensor {
+    log_alpha.params.get(LOG_ALPHA_LEAF).expect("AgentState::from_tree checks log_alpha.value")
 }
 
-/// Name of critic i's target copy (`critic_target.q{i}`).
-pub fn critic_target_name(i: usize) -> String {
-    format!("critic_target.q{i}")
-}
-
-/// Add `keys.len()` critics on concat(obs, action) with `outputs` outputs each (1, or the
-/// atoms of a distributional critic), their Adam states and target copies equal to them.
-pub fn add_critics(state: &mut Tree<Tensor>, g: &Graph, keys: &[Tensor], input: usize, hidden: &[usize], outputs: usize) {
-    for (i, k) in keys.iter().enumerate() {
-        let q = mlp_init(k, &sizes(input, hidden, outputs), DType::F32);
-        state.merge(q.clone().prefixed(&critic_target_name(i))).expect("distinct");
-        add_net(state, g, &critic_name(i), q);
-    }
-}
+/// The leaf of the one-leaf log-alpha network.
+pub const LOG_ALPHA_LEAF: &str = "value";
 
 /// The initial state of the stochastic-actor agents (SAC/MAC, TQC/MQC): actor, critics with
 /// targets, log-alpha, the protester when moderate, the update key.
-#[allow(clippy::too_many_arguments)]
-pub fn init_stochastic(g: &Graph, key: &Tensor, obs: usize, act: usize, actor_hidden: &[usize], critic_hidden: &[usize], n_critics: usize, critic_outputs: usize, initial_alpha: f64, moderate: bool) -> Tree<Tensor> {
+pub fn init_stochastic(key: &Tensor, dims: Dims, actor_hidden: &[usize], critic_hidden: &[usize], n_critics: usize, critic_outputs: usize, initial_alpha: f64, moderate: bool) -> AgentState<Tensor> {
+    let g = key.graph();
     let k = split_keys(key, n_critics + 3);
-    let mut state = Tree::new();
-    add_net(&mut state, g, "actor", gaussian_actor_init(&k[0], obs, actor_hidden, act));
-    add_critics(&mut state, g, &k[1..1 + n_critics], obs + act, critic_hidden, critic_outputs);
-    add_log_alpha(&mut state, g, initial_alpha, k[0].shape()[0]);
-    if moderate {
-        super::moderate::init_protester(&mut state, g, &k[n_critics + 1], obs, critic_hidden);
+    let (critics, critic_targets) = init_critics(&k[1..1 + n_critics], dims.obs + dims.act, critic_hidden, critic_outputs);
+    let log_alpha = g.full(initial_alpha.ln(), DType::F32, &[dims.seeds]);
+    AgentState {
+        actor: new_net(gaussian_actor_init(&k[0], dims.obs, actor_hidden, dims.act)),
+        actor_target: None,
+        critics,
+        critic_targets,
+        protester: moderate.then(|| super::moderate::init_protester(&k[n_critics + 1], dims.obs, critic_hidden)),
+        log_alpha: Some(new_net(Tree::from_pairs([(LOG_ALPHA_LEAF.to_string(), log_alpha)]))),
+        rng: k[n_critics + 2].clone(),
     }
-    state.insert("rng", k[n_critics + 2].clone());
-    state
 }

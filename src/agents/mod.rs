@@ -2,11 +2,12 @@
 //! (CONFIG, NETWORKS, ACT, TARGET, CRITIC LOSS, ACTOR LOSS, TEMPERATURE, UPDATE):
 //! `ddpg.rs` (DDPG, DDPG(min-Q), MPG), `td3.rs` (TD3, MPG-SD), `sac.rs` (SAC(min-Q), MAC) and
 //! `tqc.rs` (TQC, MQC). `moderate.rs` holds the protester, the expectile loss and the moderate
-//! target, shared by MPG, MPG-SD, MAC and MQC. `common.rs` has the networks and state helpers.
+//! target, shared by MPG, MPG-SD, MAC and MQC. `common.rs` has the networks and state helpers,
+//! `state.rs` the state's schema.
 //!
 //! An agent supplies pure traced functions; it never owns a loop (that is `train.rs`):
-//! - `init(key) -> state`: every network, target copy, Adam moment and count, log-alpha, the
-//!   update PRNG key and the update counter, as one tree with a leading seed axis S.
+//! - `init(key) -> state`: every network, target copy, Adam moment and count, log-alpha and
+//!   the update PRNG key, as one [`AgentState`] with a leading seed axis S.
 //! - `update(state, batch, policy_step) -> (state', metrics)`: one whole gradient step,
 //!   compiled into ONE XLA computation whose state buffers are donated.
 //! - `act(actor, obs, key, deterministic) -> action` in the normalised space [-1, 1].
@@ -19,11 +20,14 @@ pub mod common;
 pub mod ddpg;
 pub mod moderate;
 pub mod sac;
+pub mod state;
 pub mod td3;
 pub mod tqc;
 
 use crate::config::{Family, TrainConfig};
-use graphs::{Graph, Tensor, Tree};
+pub use crate::metrics::UpdateMetrics;
+use graphs::{Aval, DType, Tensor, Tree};
+pub use state::{AgentState, Layout};
 
 /// Sizes every graph of an agent is traced for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -38,28 +42,80 @@ pub struct Dims {
     pub batch: usize,
 }
 
-/// One batch of transitions per seed, actions in the normalised space.
-pub struct Batch {
+/// One batch of transitions per seed, actions in the normalised space, generic over the leaf:
+/// host arrays (the replay fills `Batch<Vec<f32>>`), avals (the compile signature), device
+/// buffers (uploaded), symbolic tensors (the traced update).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Batch<T> {
     /// [S, B, obs]
-    pub obs: Tensor,
+    pub obs: T,
     /// [S, B, act], in [-1, 1]
-    pub action: Tensor,
+    pub action: T,
     /// [S, B]
-    pub reward: Tensor,
+    pub reward: T,
     /// [S, B, obs]: the true next observation (also at an episode's end)
-    pub next_obs: Tensor,
+    pub next_obs: T,
     /// [S, B]: 1 where the episode terminated (a time-limit truncation is NOT terminal)
-    pub terminated: Tensor,
+    pub terminated: T,
+}
+
+impl<T> Batch<T> {
+    /// The same fields with `f` applied to each.
+    pub fn map<U>(&self, mut f: impl FnMut(&T) -> U) -> Batch<U> {
+        Batch { obs: f(&self.obs), action: f(&self.action), reward: f(&self.reward), next_obs: f(&self.next_obs), terminated: f(&self.terminated) }
+    }
+
+    /// Pair the fields of two batches.
+    pub fn zip<'a, U>(&'a self, other: &'a Batch<U>) -> Batch<(&'a T, &'a U)> {
+        Batch {
+            obs: (&self.obs, &other.obs),
+            action: (&self.action, &other.action),
+            reward: (&self.reward, &other.reward),
+            next_obs: (&self.next_obs, &other.next_obs),
+            terminated: (&self.terminated, &other.terminated),
+        }
+    }
+
+    /// The fields in declaration order (a compiled update's extra inputs).
+    pub fn into_vec(self) -> Vec<T> {
+        vec![self.obs, self.action, self.reward, self.next_obs, self.terminated]
+    }
+
+    /// The inverse of [`Batch::into_vec`].
+    pub fn from_vec(fields: Vec<T>) -> anyhow::Result<Batch<T>> {
+        let Ok([obs, action, reward, next_obs, terminated]) = <[T; 5]>::try_from(fields) else {
+            anyhow::bail!("a batch has 5 fields");
+        };
+        Ok(Batch { obs, action, reward, next_obs, terminated })
+    }
+}
+
+impl Batch<Aval> {
+    /// The f32 shapes of a batch of these sizes.
+    pub fn avals(d: Dims) -> Batch<Aval> {
+        let (s, b) = (d.seeds, d.batch);
+        let f32 = |shape: &[usize]| Aval::new(DType::F32, shape);
+        Batch { obs: f32(&[s, b, d.obs]), action: f32(&[s, b, d.act]), reward: f32(&[s, b]), next_obs: f32(&[s, b, d.obs]), terminated: f32(&[s, b]) }
+    }
+}
+
+impl Batch<Vec<f32>> {
+    /// A zeroed host batch of these sizes.
+    pub fn zeros(d: Dims) -> Batch<Vec<f32>> {
+        Batch::avals(d).map(|a| vec![0.0; a.numel()])
+    }
 }
 
 /// The functions an algorithm supplies to the training loop.
 pub trait Agent {
+    /// The parts of this agent's state.
+    fn layout(&self) -> Layout;
     /// The whole initial state from a key `[S, 2]`.
-    fn init(&self, g: &Graph, key: &Tensor) -> Tree<Tensor>;
-    /// One gradient step. Metrics are `[S]` vectors named like `critic_loss`.
-    fn update(&self, g: &Graph, state: &Tree<Tensor>, batch: &Batch, policy_step: bool) -> (Tree<Tensor>, Tree<Tensor>);
-    /// Actions `[S, act]` in [-1, 1] from the actor's parameters (the `actor.` subtree with the
-    /// prefix stripped), observations `[S, obs]` and a key `[S, 2]`.
+    fn init(&self, key: &Tensor) -> AgentState<Tensor>;
+    /// One gradient step: the next state and the step's metrics (`[S]` each).
+    fn update(&self, state: &AgentState<Tensor>, batch: &Batch<Tensor>, policy_step: bool) -> (AgentState<Tensor>, UpdateMetrics<Tensor>);
+    /// Actions `[S, act]` in [-1, 1] from the actor's parameters, observations `[S, obs]` and
+    /// a key `[S, 2]`.
     fn act(&self, actor: &Tree<Tensor>, obs: &Tensor, key: &Tensor, deterministic: bool) -> Tensor;
     /// Critic updates per actor update (1 but for TD3 and MPG-SD).
     fn policy_delay(&self) -> usize {
@@ -76,4 +132,3 @@ pub fn make_agent(cfg: &TrainConfig, dims: Dims) -> Box<dyn Agent> {
         Family::Tqc => Box::new(tqc::Tqc::new(cfg, dims)),
     }
 }
-

@@ -9,12 +9,11 @@
 //!   this step's critic update (same batch), and V_psi(s') in this step's target is the online
 //!   protester BEFORE its own update of this step, without gradient.
 
-use super::common::{adam_update, add_net, seed_mean, sizes, squeeze_last};
+use super::common::{adam_step, min_q_value, new_net, q_value, seed_mean, sizes, squeeze_last};
+use super::state::{AgentState, Net};
+use crate::config::TrainConfig;
 use graphs::nn::{mlp, mlp_init};
-use graphs::{DType, Graph, Tensor, Tree};
-
-/// Name of the protester's subtree in an agent's state.
-pub const PROTESTER: &str = "protester";
+use graphs::{DType, Tensor, Tree};
 
 /// Settings of the moderate target.
 #[derive(Clone, Copy, Debug)]
@@ -27,14 +26,27 @@ pub struct Moderate {
     pub lr: f64,
 }
 
-/// Add a fresh protester (and its Adam state) to an agent's initial state.
-pub fn init_protester(state: &mut Tree<Tensor>, g: &Graph, key: &Tensor, obs: usize, hidden: &[usize]) {
-    add_net(state, g, PROTESTER, mlp_init(key, &sizes(obs, hidden, 1), DType::F32));
+impl Moderate {
+    /// The moderate target's settings for a moderate variant; `None` for a baseline.
+    pub fn of(cfg: &TrainConfig) -> Option<Moderate> {
+        cfg.algo.is_moderate().then_some(Moderate { omega: cfg.omega, expectile: cfg.expectile, lr: cfg.protester_lr })
+    }
+}
+
+/// A fresh protester with its Adam state: an MLP on the state alone, scalar output.
+pub fn init_protester(key: &Tensor, obs: usize, hidden: &[usize]) -> Net<Tensor> {
+    new_net(mlp_init(key, &sizes(obs, hidden, 1), DType::F32))
 }
 
 /// V_psi(s): `[S, B, obs]` -> `[S, B]`.
-pub fn protester_value(state: &Tree<Tensor>, obs: &Tensor) -> Tensor {
-    squeeze_last(&mlp(&state.subtree(PROTESTER), obs))
+pub fn protester_value(protester: &Tree<Tensor>, obs: &Tensor) -> Tensor {
+    squeeze_last(&mlp(protester, obs))
+}
+
+/// The protester of a moderate variant's state: `Layout` puts one in exactly when the config
+/// (and so `Moderate::of`) makes the algorithm moderate.
+fn protester_of(state: &AgentState<Tensor>) -> &Net<Tensor> {
+    state.protester.as_ref().expect("a moderate variant's layout has a protester")
 }
 
 /// The expectile loss (paper, eq. expectile_loss) of a value x against samples y, per seed:
@@ -52,13 +64,31 @@ pub fn moderate_mix(q_next: &Tensor, v_next: &Tensor, omega: f64) -> Tensor {
     q_next * (1.0 - omega) + v_next * omega
 }
 
+/// The bootstrap value at (s', a') of the scalar-critic families (DDPG, TD3, SAC): the min over
+/// the target critics, or for their moderate variants (one critic) the moderate mix of the
+/// target critic and the online protester (paper, eq. moderate_target / mac_target). `[S, B]`.
+pub fn next_q(state: &AgentState<Tensor>, moderate: Option<&Moderate>, next_obs: &Tensor, a_next: &Tensor) -> Tensor {
+    match moderate {
+        None => min_q_value(&state.critic_targets, next_obs, a_next),
+        Some(m) => {
+            let v_next = protester_value(&protester_of(state).params, next_obs);
+            moderate_mix(&q_value(&state.critic_targets[0], next_obs, a_next), &v_next, m.omega)
+        }
+    }
+}
+
+/// V_psi(s') of the protester in `state`, for the distributional target (MQC).
+pub fn next_protester_value(state: &AgentState<Tensor>, next_obs: &Tensor) -> Tensor {
+    protester_value(&protester_of(state).params, next_obs)
+}
+
 /// One protester step: the expectile loss of V_psi(s) against Q(s, a) (given, `[S, B]`, taken
-/// without gradient), Adam on the protester, written into `next`; the per-seed loss and mean
-/// protester value (`[S]`) go into `metrics` as `protester_loss` and `mean_protester_v`.
-pub fn update_protester(state: &Tree<Tensor>, next: &mut Tree<Tensor>, metrics: &mut Tree<Tensor>, obs: &Tensor, q_sa: &Tensor, m: &Moderate) {
-    let v = protester_value(state, obs);
+/// without gradient) and Adam on the protester of `state`, written into `next`. Returns the
+/// per-seed loss and mean protester value (`[S]`).
+pub fn update_protester(state: &AgentState<Tensor>, next: &mut AgentState<Tensor>, obs: &Tensor, q_sa: &Tensor, m: &Moderate) -> (Tensor, Tensor) {
+    let protester = protester_of(state);
+    let v = protester_value(&protester.params, obs);
     let loss = expectile_loss(&q_sa.stop_gradient(), &v, m.expectile);
-    adam_update(state, next, PROTESTER, &loss.sum_all(), m.lr);
-    metrics.insert("protester_loss", loss);
-    metrics.insert("mean_protester_v", seed_mean(&v));
+    next.protester = Some(adam_step(protester, &loss.sum_all(), m.lr));
+    (loss, seed_mean(&v))
 }

@@ -18,21 +18,22 @@
 
 use super::common::*;
 use super::moderate::{self, Moderate};
-use super::{Agent, Batch, Dims};
+use super::state::{AgentState, Layout};
+use super::{Agent, Batch, Dims, UpdateMetrics};
 use crate::config::TrainConfig;
-use graphs::{DType, Graph, Tensor, Tree};
+use graphs::{DType, Tensor, Tree};
 
 // ---- CONFIG
 
 /// TQC or MQC, fixed by the config.
 pub struct Tqc {
     dims: Dims,
+    layout: Layout,
     gamma: f64,
     tau: f64,
     actor_lr: f64,
     critic_lr: f64,
     alpha_lr: f64,
-    n_critics: usize,
     n_quantiles: usize,
     drop_per_net: usize,
     actor_hidden: Vec<usize>,
@@ -47,44 +48,33 @@ impl Tqc {
     pub fn new(cfg: &TrainConfig, dims: Dims) -> Tqc {
         Tqc {
             dims,
+            layout: Layout::of(cfg),
             gamma: cfg.gamma,
             tau: cfg.tau,
             actor_lr: cfg.actor_lr,
             critic_lr: cfg.critic_lr,
             alpha_lr: cfg.alpha_lr,
-            n_critics: cfg.n_critics,
             n_quantiles: cfg.n_quantiles,
             drop_per_net: cfg.top_quantiles_to_drop_per_net,
             actor_hidden: cfg.actor_hidden.clone(),
             critic_hidden: cfg.critic_hidden.clone(),
             target_entropy: cfg.target_entropy_for(dims.act),
             initial_alpha: cfg.initial_alpha,
-            moderate: cfg.algo.is_moderate().then_some(Moderate { omega: cfg.omega, expectile: cfg.expectile, lr: cfg.protester_lr }),
+            moderate: Moderate::of(cfg),
         }
     }
-
-
-    // ---- NETWORKS
-
-    /// Atoms of every critic under `prefix_of(i)`: `[S, B, N, M]`.
-    fn atoms(&self, state: &Tree<Tensor>, prefix_of: fn(usize) -> String, obs: &Tensor, action: &Tensor) -> Tensor {
-        let g = obs.graph();
-        let per: Vec<Tensor> = (0..self.n_critics).map(|i| critic(&state.subtree(&prefix_of(i)), obs, action).expand_dims(2)).collect();
-        let refs: Vec<&Tensor> = per.iter().collect();
-        g.concatenate(&refs, 2)
-    }
-
 }
 
-/// Pool `[S, B, N, M]` atoms, sort ascending, keep the lowest `kept`: `[S, B, kept]`.
-pub fn truncated_atoms(atoms: &Tensor, kept: usize) -> Tensor {
-    let s = atoms.shape();
-    let pooled = atoms.reshape(&[s[0], s[1], s[2] * s[3]]);
-    pooled.sort(2).slice_axis(2, 0, kept)
+/// Atoms of every critic: `[S, B, N, M]`.
+fn atoms<'a>(critics: impl IntoIterator<Item = &'a Tree<Tensor>>, obs: &Tensor, action: &Tensor) -> Tensor {
+    let per: Vec<Tensor> = critics.into_iter().map(|c| critic(c, obs, action).expand_dims(2)).collect();
+    let refs: Vec<&Tensor> = per.iter().collect();
+    obs.graph().concatenate(&refs, 2)
 }
 
 /// A mask `[S, B, P]` over pooled atoms `[S, B, P]`: 1 for the kept, 0 for the `dropped`
-/// largest of each row — the set `truncated_atoms` keeps, found without sorting. The update uses
+/// largest of each row — the set that sb3-contrib's sort-and-slice keeps (its reference form is
+/// in tests/agents_math.rs), found without sorting. The update uses
 /// this: XLA:CPU's comparator sort costs about 0.4 ms on [256, 50] (a tenth of an update), and
 /// the loss is a mean over targets, so their order is irrelevant. Each round drops one atom, the
 /// first index among equal maxima, so ties drop exactly as many atoms as the sort would.
@@ -105,14 +95,9 @@ pub fn truncation_mask(pooled: &Tensor, dropped: usize) -> Tensor {
     mask
 }
 
-/// Quantile Huber loss (kappa 1) of current atoms `[S, B, N, M]` against targets `[S, B, K]`,
-/// the mean over B, N, M and K per seed: `[S]`.
-pub fn quantile_huber_loss(current: &Tensor, target: &Tensor) -> Tensor {
-    let mask = target.graph().full(1.0, DType::F32, target.shape());
-    quantile_huber_loss_masked(current, target, &mask, target.shape()[2])
-}
-
-/// The same over the targets where `mask` (`[S, B, K]`, 0 or 1) is 1, `kept` of them per row.
+/// Quantile Huber loss (kappa 1) of current atoms `[S, B, N, M]` against targets `[S, B, K]`
+/// over the targets where `mask` (`[S, B, K]`, 0 or 1) is 1, `kept` of them per row: the mean
+/// over B, N, M and the kept targets, per seed: `[S]`.
 pub fn quantile_huber_loss_masked(current: &Tensor, target: &Tensor, mask: &Tensor, kept: usize) -> Tensor {
     let (s, b, n, m) = (current.shape()[0], current.shape()[1], current.shape()[2], current.shape()[3]);
     let k = target.shape()[2];
@@ -129,72 +114,77 @@ pub fn quantile_huber_loss_masked(current: &Tensor, target: &Tensor, mask: &Tens
 }
 
 impl Agent for Tqc {
-    fn init(&self, g: &Graph, key: &Tensor) -> Tree<Tensor> {
-        let d = self.dims;
-        init_stochastic(g, key, d.obs, d.act, &self.actor_hidden, &self.critic_hidden, self.n_critics, self.n_quantiles, self.initial_alpha, self.moderate.is_some())
+    fn layout(&self) -> Layout {
+        self.layout
     }
 
+    // ---- NETWORKS: the Gaussian actor of common.rs, N critics of M atoms, log-alpha, the
+    // protester.
+
+    fn init(&self, key: &Tensor) -> AgentState<Tensor> {
+        init_stochastic(key, self.dims, &self.actor_hidden, &self.critic_hidden, self.layout.n_critics, self.n_quantiles, self.initial_alpha, self.moderate.is_some())
+    }
+
+    // ---- ACT: as SAC.
+
     fn act(&self, actor: &Tree<Tensor>, obs: &Tensor, key: &Tensor, deterministic: bool) -> Tensor {
-        // ---- ACT: as SAC.
         gaussian_policy_act(actor, obs, key, deterministic)
     }
 
-    fn update(&self, _g: &Graph, state: &Tree<Tensor>, b: &Batch, _policy_step: bool) -> (Tree<Tensor>, Tree<Tensor>) {
+    fn update(&self, state: &AgentState<Tensor>, b: &Batch<Tensor>, _policy_step: bool) -> (AgentState<Tensor>, UpdateMetrics<Tensor>) {
         let mut next = state.clone();
-        let mut metrics = Tree::new();
-        let k = split_keys(state.get("rng").expect("rng"), 3);
-        next.insert("rng", k[0].clone());
-        let actor = state.subtree("actor");
-
-        // ---- TEMPERATURE: as SAC (common.rs).
-        let (a_pi, logp_pi) = gaussian_policy_sample(&actor, &b.obs, &k[1]);
-        let (alpha, alpha_loss) = temperature_update(state, &mut next, &logp_pi, self.target_entropy, self.alpha_lr);
+        let mut metrics = UpdateMetrics::default();
+        let k = split_keys(&state.rng, 3);
+        next.rng = k[0].clone();
+        let log_alpha = state.log_alpha.as_ref().expect("a stochastic actor's layout has log_alpha");
+        let alpha = current_alpha(log_alpha); // alpha_old, [S]
         let alpha_b = alpha.expand_dims(1); // [S, 1] against [S, B]
+        let n_critics = self.layout.n_critics;
 
         // ---- TARGET: pooled atoms [S, B, N M] and the mask of the kept k N.
-        let (a_next, logp_next) = gaussian_policy_sample(&actor, &b.next_obs, &k[2]);
-        let kept = self.n_critics * (self.n_quantiles - self.drop_per_net);
-        let atoms = self.atoms(state, critic_target_name, &b.next_obs, &a_next).stop_gradient();
-        let sh = atoms.shape().to_vec();
-        let z = atoms.reshape(&[sh[0], sh[1], sh[2] * sh[3]]); // pooled, [S, B, N M]
-        let keep = truncation_mask(&z, self.n_critics * self.drop_per_net);
+        let (a_next, logp_next) = gaussian_policy_sample(&state.actor.params, &b.next_obs, &k[2]);
+        let kept = n_critics * (self.n_quantiles - self.drop_per_net);
+        let target_atoms = atoms(&state.critic_targets, &b.next_obs, &a_next).stop_gradient();
+        let sh = target_atoms.shape().to_vec();
+        let z = target_atoms.reshape(&[sh[0], sh[1], sh[2] * sh[3]]); // pooled, [S, B, N M]
+        let keep = truncation_mask(&z, n_critics * self.drop_per_net);
         let z = match &self.moderate {
             None => z,
-            Some(m) => {
-                let v_next = moderate::protester_value(state, &b.next_obs).expand_dims(2);
-                moderate::moderate_mix(&z, &v_next, m.omega)
-            }
+            Some(m) => moderate::moderate_mix(&z, &moderate::next_protester_value(state, &b.next_obs).expand_dims(2), m.omega),
         };
         let soft = z - &(&alpha_b * &logp_next).expand_dims(2);
         let not_done = (1.0 - &b.terminated).expand_dims(2);
         let y = (b.reward.expand_dims(2) + not_done * soft * self.gamma).stop_gradient(); // [S, B, N M]
 
         // ---- CRITIC LOSS
-        let current = self.atoms(state, critic_name, &b.obs, &b.action); // [S, B, N, M]
+        let current = atoms(state.critics.iter().map(|c| &c.params), &b.obs, &b.action); // [S, B, N, M]
         let critic_loss = quantile_huber_loss_masked(&current, &y, &keep, kept);
         if let Some(m) = &self.moderate {
             let q_min = current.min_over(&[2, 3]); // [S, B]
-            moderate::update_protester(state, &mut next, &mut metrics, &b.obs, &q_min, m);
+            let (loss, mean_v) = moderate::update_protester(state, &mut next, &b.obs, &q_min, m);
+            (metrics.protester_loss, metrics.mean_protester_v) = (Some(loss), Some(mean_v));
         }
-        for i in 0..self.n_critics {
-            adam_update(state, &mut next, &critic_name(i), &critic_loss.sum_all(), self.critic_lr);
-        }
+        next.critics = state.critics.iter().map(|c| adam_step(c, &critic_loss.sum_all(), self.critic_lr)).collect();
 
-        // ---- ACTOR LOSS: mean over all atoms of the updated critics.
-        let q_pi = self.atoms(&next, critic_name, &b.obs, &a_pi).mean(&[2, 3]);
+        // ---- ACTOR LOSS: one sample at s (also the temperature's); the mean over all atoms of
+        // the updated critics.
+        let (a_pi, logp_pi) = gaussian_policy_sample(&state.actor.params, &b.obs, &k[1]);
+        let q_pi = atoms(next.critics.iter().map(|c| &c.params), &b.obs, &a_pi).mean(&[2, 3]);
         let actor_loss = seed_mean(&(&(&alpha_b * &logp_pi) - &q_pi));
-        adam_update(state, &mut next, "actor", &actor_loss.sum_all(), self.actor_lr);
+        next.actor = adam_step(&state.actor, &actor_loss.sum_all(), self.actor_lr);
 
-        // ---- UPDATE
-        for i in 0..self.n_critics {
-            polyak_update(&next.clone(), &mut next, &critic_target_name(i), &critic_name(i), self.tau);
-        }
-        metrics.insert("critic_loss", critic_loss);
-        metrics.insert("actor_loss", actor_loss);
-        metrics.insert("alpha_loss", alpha_loss);
-        metrics.insert("alpha", alpha);
-        metrics.insert("mean_target_q", (&y * &keep).sum(&[1, 2]) / (y.shape()[1] * kept) as f64);
-        metrics.insert("entropy", seed_mean(&(-&logp_pi)).stop_gradient());
+        // ---- TEMPERATURE: as SAC (common.rs).
+        let (log_alpha_next, alpha_loss) = temperature_step(log_alpha, &logp_pi, self.target_entropy, self.alpha_lr);
+        next.log_alpha = Some(log_alpha_next);
+
+        // ---- UPDATE: Polyak of the critic targets, every step.
+        next.critic_targets = next.critic_targets.iter().zip(&next.critics).map(|(t, c)| polyak_toward(t, &c.params, self.tau)).collect();
+        metrics.critic_loss = Some(critic_loss);
+        metrics.actor_loss = Some(actor_loss);
+        metrics.alpha_loss = Some(alpha_loss);
+        metrics.alpha = Some(alpha);
+        metrics.mean_target_q = Some((&y * &keep).sum(&[1, 2]) / (y.shape()[1] * kept) as f64);
+        metrics.entropy = Some(seed_mean(&(-&logp_pi)).stop_gradient());
         (next, metrics)
     }
 }
