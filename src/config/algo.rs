@@ -1,0 +1,334 @@
+//! The nine algorithms of the paper ([`Algo`], by their paper names), the base family each is
+//! built on, and [`default_config`]: the paper's hyperparameters per algorithm and environment.
+//!
+//! Not here: the fields themselves and their ranges (`mod.rs`, the `train_config!` list), which
+//! `default_config` fills in. Next to read: `agents/mod.rs` (picks the agent file by
+//! [`Family`]).
+
+use std::fmt;
+use std::str::FromStr;
+
+use anyhow::{anyhow, Result};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+use super::TrainConfig;
+
+// ---------------------------------------------------------------------------------------------
+// Algorithms
+// ---------------------------------------------------------------------------------------------
+
+/// The nine algorithms of the paper, under the paper's names (`--algo`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, clap::ValueEnum)]
+pub enum Algo {
+    /// DDPG: one critic, deterministic actor.
+    #[value(name = "ddpg")]
+    Ddpg,
+    /// DDPG(min-Q): DDPG with two critics and the min of their targets.
+    #[value(name = "ddpg-minq")]
+    DdpgMinQ,
+    /// MPG: DDPG's single critic plus a protester and the moderate target.
+    #[value(name = "mpg")]
+    Mpg,
+    /// TD3: two critics, target policy smoothing, delayed actor updates.
+    #[value(name = "td3")]
+    Td3,
+    /// MPG-SD: TD3's smoothing and delay with one critic plus a protester.
+    #[value(name = "mpg-sd")]
+    MpgSd,
+    /// SAC(min-Q): two critics, tanh-Gaussian actor, tuned temperature.
+    #[value(name = "sac")]
+    Sac,
+    /// MAC: SAC with one critic plus a protester.
+    #[value(name = "mac")]
+    Mac,
+    /// TQC: two distributional critics, truncated pooled atoms.
+    #[value(name = "tqc")]
+    Tqc,
+    /// MQC: TQC plus a protester.
+    #[value(name = "mqc")]
+    Mqc,
+}
+
+/// The base algorithm an [`Algo`] is built on (one agent file each in `agents/`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Family {
+    /// DDPG, DDPG(min-Q), MPG: deterministic actor, no smoothing, no delay.
+    Ddpg,
+    /// TD3, MPG-SD: deterministic actor, target smoothing, delayed updates.
+    Td3,
+    /// SAC, MAC: stochastic actor, entropy temperature.
+    Sac,
+    /// TQC, MQC: SAC's actor with distributional critics.
+    Tqc,
+}
+
+impl Algo {
+    /// Every algorithm, in the paper's table order.
+    pub const ALL: [Algo; 9] = [
+        Algo::Ddpg,
+        Algo::DdpgMinQ,
+        Algo::Mpg,
+        Algo::Td3,
+        Algo::MpgSd,
+        Algo::Sac,
+        Algo::Mac,
+        Algo::Tqc,
+        Algo::Mqc,
+    ];
+
+    /// The CLI / paper name (`ddpg-minq`, `mpg-sd`, ...).
+    pub fn name(self) -> &'static str {
+        match self {
+            Algo::Ddpg => "ddpg",
+            Algo::DdpgMinQ => "ddpg-minq",
+            Algo::Mpg => "mpg",
+            Algo::Td3 => "td3",
+            Algo::MpgSd => "mpg-sd",
+            Algo::Sac => "sac",
+            Algo::Mac => "mac",
+            Algo::Tqc => "tqc",
+            Algo::Mqc => "mqc",
+        }
+    }
+
+    /// True for the paper's moderate variants (MPG, MPG-SD, MAC, MQC): they add a protester
+    /// V_psi and the moderate target to their base algorithm.
+    pub fn is_moderate(self) -> bool {
+        matches!(self, Algo::Mpg | Algo::MpgSd | Algo::Mac | Algo::Mqc)
+    }
+
+    /// The base algorithm family (selects the agent file).
+    pub fn family(self) -> Family {
+        match self {
+            Algo::Ddpg | Algo::DdpgMinQ | Algo::Mpg => Family::Ddpg,
+            Algo::Td3 | Algo::MpgSd => Family::Td3,
+            Algo::Sac | Algo::Mac => Family::Sac,
+            Algo::Tqc | Algo::Mqc => Family::Tqc,
+        }
+    }
+
+    /// The baseline a moderate variant is compared against in the paper (MPG -> DDPG, MPG-SD ->
+    /// TD3, MAC -> SAC, MQC -> TQC); a baseline maps to itself.
+    pub fn baseline(self) -> Algo {
+        match self {
+            Algo::Mpg => Algo::Ddpg,
+            Algo::MpgSd => Algo::Td3,
+            Algo::Mac => Algo::Sac,
+            Algo::Mqc => Algo::Tqc,
+            other => other,
+        }
+    }
+
+    /// True for the deterministic-actor families (DDPG, TD3): exploration by action noise,
+    /// no temperature.
+    pub fn is_deterministic(self) -> bool {
+        matches!(self.family(), Family::Ddpg | Family::Td3)
+    }
+
+    /// True for the entropy-regularised families (SAC, TQC): they tune alpha.
+    pub fn uses_entropy(self) -> bool {
+        !self.is_deterministic()
+    }
+
+    /// True for the distributional families (TQC, MQC): quantile critics.
+    pub fn is_distributional(self) -> bool {
+        self.family() == Family::Tqc
+    }
+
+    pub(super) fn known_names() -> String {
+        Algo::ALL
+            .iter()
+            .map(|a| a.name())
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+}
+
+impl fmt::Display for Algo {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Algo {
+    type Err = anyhow::Error;
+
+    fn from_str(s: &str) -> Result<Algo> {
+        Algo::ALL
+            .into_iter()
+            .find(|a| a.name().eq_ignore_ascii_case(s.trim()))
+            .ok_or_else(|| anyhow!("unknown algorithm `{s}`; known: {}", Algo::known_names()))
+    }
+}
+
+// Serialised by name, so config.toml reads `algo = "mpg-sd"` and a bad name gets FromStr's
+// message listing the known ones.
+impl Serialize for Algo {
+    fn serialize<S: Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        s.serialize_str(self.name())
+    }
+}
+
+impl<'de> Deserialize<'de> for Algo {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> std::result::Result<Algo, D::Error> {
+        let s = String::deserialize(d)?;
+        s.parse().map_err(serde::de::Error::custom)
+    }
+}
+
+/// True when `env` names the Humanoid task (any version: `Humanoid-v4`, `Humanoid-v5`), not
+/// HumanoidStandup. The paper gives Humanoid its own step budget and DDPG-family learning rate.
+pub fn is_humanoid(env: &str) -> bool {
+    env.split("-v").next() == Some("Humanoid")
+}
+
+// ---------------------------------------------------------------------------------------------
+// Defaults
+// ---------------------------------------------------------------------------------------------
+
+/// The paper's configuration of `algo` on `env` (Appendix C, DESIGN.md §4).
+pub fn default_config(algo: Algo, env: &str) -> TrainConfig {
+    let humanoid = is_humanoid(env);
+    let deterministic = algo.is_deterministic();
+    // Paper: 1e-3 for the deterministic actors except Humanoid (3e-4); 3e-4 for SAC/TQC.
+    let lr = if deterministic && !humanoid {
+        1e-3
+    } else {
+        3e-4
+    };
+    let hidden = if deterministic {
+        vec![400, 300]
+    } else {
+        vec![256, 256]
+    };
+    let smoothing = algo.family() == Family::Td3;
+    TrainConfig {
+        algo,
+        env: env.to_string(),
+        env_options: vec![],
+        seeds: vec![0],
+        steps: if humanoid { 2_000_000 } else { 1_000_000 },
+        gamma: 0.99,
+        tau: 0.005,
+        actor_lr: lr,
+        critic_lr: lr,
+        protester_lr: lr,
+        alpha_lr: 3e-4,
+        batch_size: 256,
+        buffer_size: 1_000_000,
+        learning_starts: 10_000,
+        omega: match algo {
+            Algo::Mpg | Algo::MpgSd => 0.2,
+            Algo::Mac => 0.13,
+            Algo::Mqc => 0.01,
+            _ => 0.0,
+        },
+        expectile: 0.01,
+        n_critics: match algo {
+            Algo::Ddpg | Algo::Mpg | Algo::MpgSd | Algo::Mac => 1,
+            Algo::DdpgMinQ | Algo::Td3 | Algo::Sac | Algo::Tqc | Algo::Mqc => 2,
+        },
+        n_quantiles: 25,
+        top_quantiles_to_drop_per_net: 2,
+        policy_delay: if smoothing { 2 } else { 1 },
+        target_policy_noise: if smoothing { 0.2 } else { 0.0 },
+        target_noise_clip: if smoothing { 0.5 } else { 0.0 },
+        action_noise: if deterministic { 0.1 } else { 0.0 },
+        actor_hidden: hidden.clone(),
+        critic_hidden: hidden,
+        target_entropy: None,
+        initial_alpha: 1.0,
+        train_freq: 1,
+        gradient_steps: 1,
+        eval_every: 25_000,
+        eval_episodes: 5,
+        checkpoint_every: 100_000,
+        log_every: 1_000,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn algo_names_round_trip() {
+        for a in Algo::ALL {
+            assert_eq!(a.name().parse::<Algo>().unwrap(), a);
+            assert_eq!(a.to_string(), a.name());
+            // clap's name equals ours.
+            use clap::ValueEnum;
+            assert_eq!(a.to_possible_value().unwrap().get_name(), a.name());
+        }
+        let err = "sac2".parse::<Algo>().unwrap_err().to_string();
+        assert!(
+            err.contains("sac2") && err.contains("ddpg-minq") && err.contains("mqc"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn algo_properties() {
+        let moderate: Vec<_> = Algo::ALL.into_iter().filter(|a| a.is_moderate()).collect();
+        assert_eq!(moderate, [Algo::Mpg, Algo::MpgSd, Algo::Mac, Algo::Mqc]);
+        assert_eq!(Algo::MpgSd.family(), Family::Td3);
+        assert_eq!(Algo::DdpgMinQ.family(), Family::Ddpg);
+        assert_eq!(Algo::Mqc.baseline(), Algo::Tqc);
+        assert!(Algo::Mac.uses_entropy() && !Algo::Mpg.uses_entropy());
+    }
+
+    #[test]
+    fn paper_defaults() {
+        let c = default_config(Algo::Mac, "Hopper-v4");
+        assert_eq!((c.omega, c.expectile, c.n_critics), (0.13, 0.01, 1));
+        assert_eq!(c.actor_hidden, vec![256, 256]);
+        assert_eq!(
+            (c.actor_lr, c.critic_lr, c.protester_lr),
+            (3e-4, 3e-4, 3e-4)
+        );
+        assert_eq!(
+            (c.batch_size, c.buffer_size, c.learning_starts),
+            (256, 1_000_000, 10_000)
+        );
+        assert_eq!((c.gamma, c.tau, c.steps), (0.99, 0.005, 1_000_000));
+
+        let c = default_config(Algo::MpgSd, "Walker2d-v4");
+        assert_eq!((c.omega, c.n_critics, c.policy_delay), (0.2, 1, 2));
+        assert_eq!(
+            (c.target_policy_noise, c.target_noise_clip, c.action_noise),
+            (0.2, 0.5, 0.1)
+        );
+        assert_eq!(c.critic_hidden, vec![400, 300]);
+        assert_eq!(c.actor_lr, 1e-3);
+
+        let c = default_config(Algo::Mqc, "Ant-v4");
+        assert_eq!(
+            (
+                c.omega,
+                c.n_critics,
+                c.n_quantiles,
+                c.top_quantiles_to_drop_per_net
+            ),
+            (0.01, 2, 25, 2)
+        );
+        let c = default_config(Algo::DdpgMinQ, "Ant-v4");
+        assert_eq!(
+            (c.n_critics, c.policy_delay, c.target_noise_clip),
+            (2, 1, 0.0)
+        );
+        for a in Algo::ALL {
+            default_config(a, "Hopper-v4").validate().unwrap();
+            default_config(a, "Humanoid-v4").validate().unwrap();
+        }
+    }
+
+    #[test]
+    fn humanoid_rule() {
+        let c = default_config(Algo::Td3, "Humanoid-v4");
+        assert_eq!((c.steps, c.actor_lr, c.critic_lr), (2_000_000, 3e-4, 3e-4));
+        let c = default_config(Algo::Sac, "Humanoid-v4");
+        assert_eq!((c.steps, c.actor_lr), (2_000_000, 3e-4));
+        let c = default_config(Algo::Td3, "HumanoidStandup-v4");
+        assert_eq!((c.steps, c.actor_lr), (1_000_000, 1e-3));
+    }
+}
