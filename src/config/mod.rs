@@ -20,6 +20,7 @@
 //! `batch_size`).
 
 mod algo;
+mod check;
 mod value;
 
 use std::path::Path;
@@ -28,6 +29,10 @@ use anyhow::{anyhow, bail, Context, Result};
 use serde::{Deserialize, Serialize};
 
 pub use algo::{default_config, is_humanoid, Algo, Family};
+use check::{
+    above, at_least, closed, closed_open, finite, open, open_closed, optional, AnyValue, Check,
+    NonBlank, Seeds, Widths,
+};
 pub use value::TargetEntropy;
 use value::{parse_count, parse_usize};
 
@@ -37,12 +42,14 @@ use value::{parse_count, parse_usize};
 
 /// Expands one field list into [`TrainConfig`] (every field required, serde, deny unknown keys)
 /// and [`ConfigOverrides`] (every field an `Option`, clap flag and partial TOML), sharing the
-/// doc comments, plus `ConfigOverrides::apply`. Each entry is
-/// `doc; name: FieldType => FlagType [extra clap arg attributes]`.
+/// doc comments, plus `ConfigOverrides::apply` and the per-field half of
+/// [`TrainConfig::validate`]. Each entry is
+/// `doc; name: FieldType => FlagType [extra clap arg attributes] in rule`, the rule one of
+/// `check.rs`'s (`closed(0.0, 1.0)`, `at_least(1)`, `Widths`, ..., `AnyValue`).
 macro_rules! train_config {
     ($(
         $(#[doc = $doc:literal])*
-        $name:ident : $ty:ty => $flag:ty [$($arg:tt)*]
+        $name:ident : $ty:ty => $flag:ty [$($arg:tt)*] in $rule:expr
     ),* $(,)?) => {
         /// Every hyperparameter and run setting of one training run. Built by
         /// [`default_config`], overridden by a TOML file and flags ([`resolve`]), checked by
@@ -73,99 +80,126 @@ macro_rules! train_config {
 
         /// The field names of [`TrainConfig`], in declaration order (the TOML keys).
         pub const FIELD_NAMES: &[&str] = &[$(stringify!($name)),*];
+
+        impl TrainConfig {
+            /// Each field against its declared rule, in field order; the first failure wins.
+            fn check_fields(&self) -> Result<()> {
+                $( Check::<$ty>::check(&$rule, stringify!($name), &self.$name)?; )*
+                Ok(())
+            }
+
+            /// Copies of `self` with one field set just outside its rule, each with the error
+            /// that rule gives for the value: `(field, config, error)`.
+            #[cfg(test)]
+            fn each_field_just_outside(&self) -> Vec<(&'static str, TrainConfig, String)> {
+                let mut out = Vec::new();
+                $({
+                    let rule = $rule;
+                    for v in Check::<$ty>::just_outside(&rule) {
+                        let own = Check::<$ty>::check(&rule, stringify!($name), &v)
+                            .expect_err(concat!(stringify!($name), ": its rule accepts this"))
+                            .to_string();
+                        let mut c = self.clone();
+                        c.$name = v;
+                        out.push((stringify!($name), c, own));
+                    }
+                })*
+                out
+            }
+        }
     };
 }
 
 train_config! {
     /// Algorithm, by its paper name (`ddpg`, `ddpg-minq`, `mpg`, `td3`, `mpg-sd`, `sac`, `mac`,
     /// `tqc`, `mqc`). Selects every per-algorithm default below.
-    algo: Algo => Algo [],
+    algo: Algo => Algo [] in AnyValue,
     /// Environment id, e.g. `Hopper-v4` (checked by the `envs` crate). `Humanoid-*` changes the
     /// defaults of `steps` and the DDPG-family learning rates (paper, Appendix C).
-    env: String => String [],
+    env: String => String [] in NonBlank,
     /// Gymnasium constructor options of the environment as `key=value`
     /// (`--env-options ctrl_cost_weight=0.1,terminate_when_unhealthy=false`; the known keys and
     /// defaults: `moderate env info ID`). Default: none, i.e. Gymnasium's defaults (the paper's).
-    env_options: Vec<String> => Vec<String> [value_delimiter = ','],
+    env_options: Vec<String> => Vec<String> [value_delimiter = ','] in AnyValue,
     /// Seeds of the independent agents trained side by side in one process (`--seeds 0,1,2` or
     /// `--seed 3`); seed k of a multi-seed run follows the single-seed run with seed k. Default
     /// `[0]`; the paper reports 5 seeds.
-    seeds: Vec<u64> => Vec<u64> [alias = "seed", value_delimiter = ','],
+    seeds: Vec<u64> => Vec<u64> [alias = "seed", value_delimiter = ','] in Seeds,
     /// Environment steps per seed. Paper: 1e6, 2e6 for Humanoid-v4. Accepts `1e6`.
-    steps: u64 => u64 [value_parser = parse_count],
+    steps: u64 => u64 [value_parser = parse_count] in at_least(1),
     /// Discount factor gamma. Paper: 0.99.
-    gamma: f64 => f64 [],
+    gamma: f64 => f64 [] in closed_open(0.0, 1.0),
     /// Polyak (soft target update) rate tau, target <- tau * online + (1 - tau) * target.
     /// Paper (its eta): 0.005.
-    tau: f64 => f64 [],
+    tau: f64 => f64 [] in open_closed(0.0, 1.0).labelled("Polyak rate"),
     /// Actor Adam learning rate lambda_pi. Paper: 3e-4 for SAC/MAC/TQC/MQC; 1e-3 for
     /// DDPG/DDPG(min-Q)/MPG/TD3/MPG-SD, 3e-4 on Humanoid-v4 (paper's table; RL Zoo keeps 1e-3
     /// there — we follow the paper).
-    actor_lr: f64 => f64 [],
+    actor_lr: f64 => f64 [] in above(0.0),
     /// Critic Adam learning rate lambda_Q; same defaults as `actor_lr` (paper uses one rate).
-    critic_lr: f64 => f64 [],
+    critic_lr: f64 => f64 [] in above(0.0),
     /// Protester (expectile value net V_psi) Adam learning rate lambda_V; paper: the same rate as
     /// the critic. Used by the moderate variants only.
-    protester_lr: f64 => f64 [],
+    protester_lr: f64 => f64 [] in above(0.0),
     /// Adam learning rate of log(alpha) (SAC/TQC families). SB3 uses the policy's learning rate
     /// for the entropy optimiser: 3e-4. Unused by the deterministic actors.
-    alpha_lr: f64 => f64 [],
+    alpha_lr: f64 => f64 [] in above(0.0),
     /// Transitions per seed per gradient step. Paper: 256.
-    batch_size: usize => usize [value_parser = parse_usize],
+    batch_size: usize => usize [value_parser = parse_usize] in at_least(1),
     /// Replay capacity per seed, in transitions (a ring: the oldest are overwritten). Paper: 1e6.
-    buffer_size: usize => usize [value_parser = parse_usize],
+    buffer_size: usize => usize [value_parser = parse_usize] in at_least(1),
     /// Env steps of uniform random actions before the first update (SB3: training starts once
     /// num_timesteps > learning_starts). RL Zoo MuJoCo: 10000. Must be >= batch_size.
-    learning_starts: u64 => u64 [value_parser = parse_count],
+    learning_starts: u64 => u64 [value_parser = parse_count] in AnyValue,
     /// Cautious weight omega of the moderate target (1-omega) Q_targ + omega V_psi. Paper: 0.2
     /// (MPG, MPG-SD), 0.13 (MAC), 0.01 (MQC); 0 for the baselines (unused there).
-    omega: f64 => f64 [],
+    omega: f64 => f64 [] in closed(0.0, 1.0),
     /// Expectile level of the protester's loss (the paper's tau; named `expectile` here because
     /// `tau` is Polyak). Paper: 0.01. Used by the moderate variants only.
-    expectile: f64 => f64 [],
+    expectile: f64 => f64 [] in open(0.0, 1.0),
     /// Number of critics N. Paper: 1 (DDPG, MPG, MPG-SD, MAC), 2 (DDPG(min-Q), TD3, SAC, TQC,
     /// MQC). Targets take the min over critics (TQC/MQC pool their atoms instead).
-    n_critics: usize => usize [value_parser = parse_usize],
+    n_critics: usize => usize [value_parser = parse_usize] in at_least(1),
     /// Atoms M per distributional critic (TQC/MQC). Paper: 25. Unused elsewhere.
-    n_quantiles: usize => usize [value_parser = parse_usize],
+    n_quantiles: usize => usize [value_parser = parse_usize] in at_least(1),
     /// Top atoms dropped per critic from the pooled sorted target atoms (TQC/MQC; sb3-contrib's
     /// name). Paper: 2 (k = 23 kept of 25); RL Zoo drops 5 on Hopper.
-    top_quantiles_to_drop_per_net: usize => usize [value_parser = parse_usize],
+    top_quantiles_to_drop_per_net: usize => usize [value_parser = parse_usize] in AnyValue,
     /// Critic updates per actor and target update d. Paper: 2 for TD3 and MPG-SD, 1 otherwise.
-    policy_delay: usize => usize [value_parser = parse_usize],
+    policy_delay: usize => usize [value_parser = parse_usize] in at_least(1),
     /// Std of the target policy smoothing noise, in the normalised action space [-1, 1]. Paper:
     /// 0.2 for TD3 and MPG-SD; 0 (off) for DDPG, DDPG(min-Q), MPG and the SAC/TQC families.
-    target_policy_noise: f64 => f64 [],
+    target_policy_noise: f64 => f64 [] in at_least(0.0),
     /// Clip of the target smoothing noise, clip(N(0, s^2), -c, c). Paper: 0.5 for TD3 and
     /// MPG-SD; 0 where smoothing is off (as SB3's DDPG sets it).
-    target_noise_clip: f64 => f64 [],
+    target_noise_clip: f64 => f64 [] in at_least(0.0),
     /// Std of the Gaussian exploration noise N(0, sigma^2) added in the normalised action space
     /// by the deterministic actors (also during warm-up, as SB3 does). Paper: 0.1; 0 for the
     /// SAC/TQC families (unused: their policy is stochastic).
-    action_noise: f64 => f64 [],
+    action_noise: f64 => f64 [] in at_least(0.0),
     /// Actor hidden layer widths (`--actor-hidden 64,64`). Paper: [400, 300] for the DDPG/TD3
     /// families, [256, 256] for SAC/TQC. ReLU between layers.
-    actor_hidden: Vec<usize> => Vec<usize> [value_delimiter = ','],
+    actor_hidden: Vec<usize> => Vec<usize> [value_delimiter = ','] in Widths,
     /// Critic (and protester: it has the critic's sizes, our choice — the paper is silent)
     /// hidden layer widths. Paper: as `actor_hidden`.
-    critic_hidden: Vec<usize> => Vec<usize> [value_delimiter = ','],
+    critic_hidden: Vec<usize> => Vec<usize> [value_delimiter = ','] in Widths,
     /// Target entropy of the temperature loss (SAC/TQC families); absent / `auto` = -dim(A),
     /// SB3's "auto" heuristic. Unused by the deterministic actors.
-    target_entropy: Option<f64> => TargetEntropy [allow_hyphen_values = true],
+    target_entropy: Option<f64> => TargetEntropy [allow_hyphen_values = true] in optional(finite()),
     /// Initial temperature alpha (SAC/TQC families; SB3 "auto_1.0"). Default 1.0.
-    initial_alpha: f64 => f64 [],
+    initial_alpha: f64 => f64 [] in above(0.0),
     /// Env steps between update phases (SB3 train_freq). RL Zoo MuJoCo: 1.
-    train_freq: usize => usize [value_parser = parse_usize],
+    train_freq: usize => usize [value_parser = parse_usize] in at_least(1),
     /// Gradient steps per update phase (SB3 gradient_steps). RL Zoo MuJoCo: 1.
-    gradient_steps: usize => usize [value_parser = parse_usize],
+    gradient_steps: usize => usize [value_parser = parse_usize] in at_least(1),
     /// Env steps between evaluations; 0 = only the final one. Paper setup: 25000.
-    eval_every: u64 => u64 [value_parser = parse_count],
+    eval_every: u64 => u64 [value_parser = parse_count] in AnyValue,
     /// Episodes per evaluation, deterministic policy on a separate env. Paper: 5.
-    eval_episodes: usize => usize [value_parser = parse_usize],
+    eval_episodes: usize => usize [value_parser = parse_usize] in at_least(1),
     /// Env steps between checkpoints; 0 = only at the end (and on Ctrl-C). Our default: 100000.
-    checkpoint_every: u64 => u64 [value_parser = parse_count],
+    checkpoint_every: u64 => u64 [value_parser = parse_count] in AnyValue,
     /// Env steps between rows of training metrics (losses, speeds). Our default: 1000.
-    log_every: u64 => u64 [value_parser = parse_count],
+    log_every: u64 => u64 [value_parser = parse_count] in at_least(1),
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -211,75 +245,11 @@ pub fn resolve(file: Option<&Path>, flags: &ConfigOverrides) -> Result<TrainConf
 // ---------------------------------------------------------------------------------------------
 
 impl TrainConfig {
-    /// Checks every field's range and the relations between fields; the error names the field
-    /// and its value. Called before any env or compile work.
+    /// Checks every field against the rule its entry in the field list declares, then the
+    /// relations between fields; the error names the field and its value. Called before any
+    /// env or compile work.
     pub fn validate(&self) -> Result<()> {
-        fn finite(name: &str, v: f64) -> Result<()> {
-            if !v.is_finite() {
-                bail!("{name} = {v} is not a finite number");
-            }
-            Ok(())
-        }
-        fn positive(name: &str, v: f64) -> Result<()> {
-            finite(name, v)?;
-            if v <= 0.0 {
-                bail!("{name} = {v} must be > 0");
-            }
-            Ok(())
-        }
-        fn non_negative(name: &str, v: f64) -> Result<()> {
-            finite(name, v)?;
-            if v < 0.0 {
-                bail!("{name} = {v} must be >= 0");
-            }
-            Ok(())
-        }
-        fn at_least_one(name: &str, v: u64) -> Result<()> {
-            if v < 1 {
-                bail!("{name} = {v} must be >= 1");
-            }
-            Ok(())
-        }
-        fn hidden(name: &str, sizes: &[usize]) -> Result<()> {
-            if sizes.is_empty() {
-                bail!("{name} = [] must list at least one hidden layer width");
-            }
-            if sizes.contains(&0) {
-                bail!("{name} = {sizes:?} has a layer of width 0");
-            }
-            Ok(())
-        }
-
-        if self.env.trim().is_empty() {
-            bail!("env is empty");
-        }
-        if self.seeds.is_empty() {
-            bail!("seeds = [] must list at least one seed");
-        }
-        for (i, s) in self.seeds.iter().enumerate() {
-            if self.seeds[..i].contains(s) {
-                bail!("seeds = {:?} lists seed {s} twice", self.seeds);
-            }
-            // TOML integers are i64: a larger seed could not be written to config.toml.
-            if *s > i64::MAX as u64 {
-                bail!("seed {s} is larger than {}", i64::MAX);
-            }
-        }
-        at_least_one("steps", self.steps)?;
-        finite("gamma", self.gamma)?;
-        if !(0.0..1.0).contains(&self.gamma) {
-            bail!("gamma = {} is outside [0, 1)", self.gamma);
-        }
-        finite("tau", self.tau)?;
-        if !(self.tau > 0.0 && self.tau <= 1.0) {
-            bail!("tau = {} (Polyak rate) is outside (0, 1]", self.tau);
-        }
-        positive("actor_lr", self.actor_lr)?;
-        positive("critic_lr", self.critic_lr)?;
-        positive("protester_lr", self.protester_lr)?;
-        positive("alpha_lr", self.alpha_lr)?;
-        at_least_one("batch_size", self.batch_size as u64)?;
-        at_least_one("buffer_size", self.buffer_size as u64)?;
+        self.check_fields()?;
         if self.batch_size > self.buffer_size {
             bail!(
                 "batch_size = {} is larger than buffer_size = {}",
@@ -296,16 +266,6 @@ impl TrainConfig {
                 self.batch_size
             );
         }
-        finite("omega", self.omega)?;
-        if !(0.0..=1.0).contains(&self.omega) {
-            bail!("omega = {} is outside [0, 1]", self.omega);
-        }
-        finite("expectile", self.expectile)?;
-        if !(self.expectile > 0.0 && self.expectile < 1.0) {
-            bail!("expectile = {} is outside (0, 1)", self.expectile);
-        }
-        at_least_one("n_critics", self.n_critics as u64)?;
-        at_least_one("n_quantiles", self.n_quantiles as u64)?;
         if self.top_quantiles_to_drop_per_net >= self.n_quantiles {
             bail!(
                 "top_quantiles_to_drop_per_net = {} leaves no atom of n_quantiles = {}",
@@ -313,20 +273,6 @@ impl TrainConfig {
                 self.n_quantiles
             );
         }
-        at_least_one("policy_delay", self.policy_delay as u64)?;
-        non_negative("target_policy_noise", self.target_policy_noise)?;
-        non_negative("target_noise_clip", self.target_noise_clip)?;
-        non_negative("action_noise", self.action_noise)?;
-        hidden("actor_hidden", &self.actor_hidden)?;
-        hidden("critic_hidden", &self.critic_hidden)?;
-        if let Some(h) = self.target_entropy {
-            finite("target_entropy", h)?;
-        }
-        positive("initial_alpha", self.initial_alpha)?;
-        at_least_one("train_freq", self.train_freq as u64)?;
-        at_least_one("gradient_steps", self.gradient_steps as u64)?;
-        at_least_one("eval_episodes", self.eval_episodes as u64)?;
-        at_least_one("log_every", self.log_every)?;
         Ok(())
     }
 
@@ -424,6 +370,19 @@ mod tests {
             edit(&mut c);
             let err = c.validate().unwrap_err().to_string();
             assert!(err.contains(needle), "expected `{needle}` in `{err}`");
+        }
+    }
+
+    #[test]
+    fn every_declared_range_rejects_a_value_just_outside_it() {
+        for algo in Algo::ALL {
+            let cases = default_config(algo, "Hopper-v4").each_field_just_outside();
+            assert!(!cases.is_empty());
+            for (name, c, own) in cases {
+                // The field's own rule must be what refuses it, not a relation to another field.
+                let err = c.validate().expect_err(name).to_string();
+                assert_eq!(err, own, "{name}");
+            }
         }
     }
 
