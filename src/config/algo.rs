@@ -17,36 +17,49 @@ use super::TrainConfig;
 // Algorithms
 // ---------------------------------------------------------------------------------------------
 
-/// The nine algorithms of the paper, under the paper's names (`--algo`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, clap::ValueEnum)]
-pub enum Algo {
+/// Declares [`Algo`] from one list of `Variant = "paper-name"`, so the enum, clap's value
+/// names, [`Algo::ALL`] and [`Algo::name`] cannot disagree.
+macro_rules! algos {
+    ($( $(#[doc = $doc:literal])* $variant:ident = $name:literal, )*) => {
+        /// The nine algorithms of the paper, under the paper's names (`--algo`).
+        #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, clap::ValueEnum)]
+        pub enum Algo {
+            $( $(#[doc = $doc])* #[value(name = $name)] $variant, )*
+        }
+
+        impl Algo {
+            /// Every algorithm, in the paper's table order.
+            pub const ALL: [Algo; [$($name),*].len()] = [$(Algo::$variant),*];
+
+            /// The CLI / paper name (`ddpg-minq`, `mpg-sd`, ...).
+            pub fn name(self) -> &'static str {
+                match self {
+                    $( Algo::$variant => $name, )*
+                }
+            }
+        }
+    };
+}
+
+algos! {
     /// DDPG: one critic, deterministic actor.
-    #[value(name = "ddpg")]
-    Ddpg,
+    Ddpg = "ddpg",
     /// DDPG(min-Q): DDPG with two critics and the min of their targets.
-    #[value(name = "ddpg-minq")]
-    DdpgMinQ,
+    DdpgMinQ = "ddpg-minq",
     /// MPG: DDPG's single critic plus a protester and the moderate target.
-    #[value(name = "mpg")]
-    Mpg,
+    Mpg = "mpg",
     /// TD3: two critics, target policy smoothing, delayed actor updates.
-    #[value(name = "td3")]
-    Td3,
+    Td3 = "td3",
     /// MPG-SD: TD3's smoothing and delay with one critic plus a protester.
-    #[value(name = "mpg-sd")]
-    MpgSd,
+    MpgSd = "mpg-sd",
     /// SAC(min-Q): two critics, tanh-Gaussian actor, tuned temperature.
-    #[value(name = "sac")]
-    Sac,
+    Sac = "sac",
     /// MAC: SAC with one critic plus a protester.
-    #[value(name = "mac")]
-    Mac,
+    Mac = "mac",
     /// TQC: two distributional critics, truncated pooled atoms.
-    #[value(name = "tqc")]
-    Tqc,
+    Tqc = "tqc",
     /// MQC: TQC plus a protester.
-    #[value(name = "mqc")]
-    Mqc,
+    Mqc = "mqc",
 }
 
 /// The base algorithm an [`Algo`] is built on (one agent file each in `agents/`).
@@ -63,38 +76,10 @@ pub enum Family {
 }
 
 impl Algo {
-    /// Every algorithm, in the paper's table order.
-    pub const ALL: [Algo; 9] = [
-        Algo::Ddpg,
-        Algo::DdpgMinQ,
-        Algo::Mpg,
-        Algo::Td3,
-        Algo::MpgSd,
-        Algo::Sac,
-        Algo::Mac,
-        Algo::Tqc,
-        Algo::Mqc,
-    ];
-
-    /// The CLI / paper name (`ddpg-minq`, `mpg-sd`, ...).
-    pub fn name(self) -> &'static str {
-        match self {
-            Algo::Ddpg => "ddpg",
-            Algo::DdpgMinQ => "ddpg-minq",
-            Algo::Mpg => "mpg",
-            Algo::Td3 => "td3",
-            Algo::MpgSd => "mpg-sd",
-            Algo::Sac => "sac",
-            Algo::Mac => "mac",
-            Algo::Tqc => "tqc",
-            Algo::Mqc => "mqc",
-        }
-    }
-
     /// True for the paper's moderate variants (MPG, MPG-SD, MAC, MQC): they add a protester
     /// V_psi and the moderate target to their base algorithm.
     pub fn is_moderate(self) -> bool {
-        matches!(self, Algo::Mpg | Algo::MpgSd | Algo::Mac | Algo::Mqc)
+        self.baseline() != self
     }
 
     /// The base algorithm family (selects the agent file).
