@@ -9,11 +9,14 @@
 //! Defaults: the paper's Appendix C tables ("Hyperparameters") and ../shared/docs/DESIGN.md §4;
 //! where the paper is silent, Stable-Baselines3 / sb3-contrib 2.x with the RL Zoo MuJoCo settings
 //! the paper's experiments ran. Each field's doc comment names its source, and the same comment
-//! is the `--flag`'s help text: [`TrainConfig`] and [`ConfigOverrides`] are generated from one
-//! field list by `train_config!`, so they cannot drift apart.
+//! is the `--flag`'s help text: [`TrainConfig`], [`ConfigOverrides`] and the per-field checks
+//! of [`TrainConfig::validate`] are generated from one field list by `train_config!`, so they
+//! cannot drift apart.
 //!
-//! Here: the field list, the load order and the serialised forms. `algo.rs`: [`Algo`], its
-//! family and [`default_config`]. `value.rs`: how values are written (`1e6`, `auto`).
+//! Here: the field list (type, flag, doc and range rule of each field), the load order, the
+//! checks that relate two fields and the serialised forms. `algo.rs`: [`Algo`], its family and
+//! [`default_config`]. `check.rs`: the rules the list names (`closed(0.0, 1.0)`, `at_least(1)`,
+//! `Widths`, ...). `value.rs`: how values are written (`1e6`, `auto`).
 //!
 //! Not here: environment ids are checked by the `envs` crate, shapes by the agents; the network
 //! code reads these fields in `agents/`. Next to read: `replay.rs` (uses `buffer_size`,
@@ -37,7 +40,7 @@ pub use value::TargetEntropy;
 use value::{parse_count, parse_usize};
 
 // ---------------------------------------------------------------------------------------------
-// The field list: TrainConfig and ConfigOverrides from one source
+// The field list: TrainConfig, its flags and its rules from one source
 // ---------------------------------------------------------------------------------------------
 
 /// Expands one field list into [`TrainConfig`] (every field required, serde, deny unknown keys)

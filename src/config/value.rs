@@ -1,8 +1,8 @@
 //! How people write config values on the command line and in TOML: `--target-entropy auto`
 //! ([`TargetEntropy`]) and counts such as `1e6` or `1_000_000` ([`parse_count`]).
 //!
-//! Not here: whether a value is in range (`mod.rs`, `TrainConfig::validate`). Next to read:
-//! `mod.rs` (the field list names these parsers per flag).
+//! Not here: whether a value is in range (`check.rs`). Next to read: `mod.rs` (the field list
+//! names these parsers per flag).
 
 use std::fmt;
 use std::str::FromStr;
