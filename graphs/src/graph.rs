@@ -1,5 +1,5 @@
-//! The IR and the tracer: a `Graph` records equations (`Eqn`: a primitive applied to variables)
-//! as user code calls ops on symbolic `Tensor`s. Shape and dtype rules run at record time; the
+//! The IR and the tracer: a `Graph` records equations (`Eqn`: a primitive applied to variables,
+//! giving one new variable) as user code calls ops on symbolic `Tensor`s. Shape and dtype rules run at record time; the
 //! first violation is kept in the graph and returned by `Graph::finish`, so user code can chain
 //! operators freely and still get an error (never a panic) that names the op and the shapes.
 //!
@@ -15,15 +15,23 @@ use std::rc::Rc;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub struct Var(pub usize);
 
-/// One equation: `outs = prim(ins)`.
+/// One equation: `out = prim(ins)`. Every primitive has exactly one output.
 #[derive(Clone, Debug)]
 pub struct Eqn {
     /// The primitive with its static parameters.
     pub prim: Prim,
     /// Input variables.
     pub ins: Vec<Var>,
-    /// Output variables.
-    pub outs: Vec<Var>,
+    /// The output variable, as a one-element array: `cost.rs` still reads `outs[0]` and is
+    /// being moved out of this crate by another change; read it through [`Eqn::out`].
+    pub outs: [Var; 1],
+}
+
+impl Eqn {
+    /// The output variable.
+    pub fn out(&self) -> Var {
+        self.outs[0]
+    }
 }
 
 #[derive(Default)]
@@ -119,40 +127,30 @@ impl Graph {
         }
     }
 
-    /// Apply a primitive: check its shape rule, record the equation, return the outputs.
-    /// On a rule violation the error is recorded and placeholder outputs are returned.
-    pub fn bind(&self, prim: Prim, ins: &[&Tensor]) -> Vec<Tensor> {
-        for t in ins {
-            if !Rc::ptr_eq(&t.graph.data, &self.data) {
-                self.fail(format!("{}: an input belongs to another graph (mixing traces)", prim.name()));
-                return vec![self.placeholder(ins)];
-            }
+    /// Apply a primitive: check its shape rule, record the equation, return the output.
+    /// On a rule violation the error is recorded and a placeholder output is returned.
+    pub fn bind(&self, prim: Prim, ins: &[&Tensor]) -> Tensor {
+        if ins.iter().any(|t| !Rc::ptr_eq(&t.graph.data, &self.data)) {
+            self.fail(format!("{}: an input belongs to another graph (mixing traces)", prim.name()));
+            return self.placeholder(ins);
         }
         let in_avals: Vec<Aval> = ins.iter().map(|t| t.aval.clone()).collect();
-        let out_avals = match prim.shape(&in_avals) {
+        let aval = match prim.shape(&in_avals) {
             Ok(a) => a,
             Err(msg) => {
                 let shapes: Vec<String> = in_avals.iter().map(|a| a.to_string()).collect();
                 self.fail(format!("{}: {} (inputs: {})", prim.name(), msg, shapes.join(", ")));
-                let n = prim.num_outputs();
-                return (0..n).map(|_| self.placeholder(ins)).collect();
+                return self.placeholder(ins);
             }
         };
-        let outs: Vec<Tensor> = out_avals
-            .into_iter()
-            .map(|aval| Tensor { graph: self.clone(), var: self.new_var(aval.clone()), aval })
-            .collect();
-        self.data.borrow_mut().eqns.push(Eqn {
-            prim,
-            ins: ins.iter().map(|t| t.var).collect(),
-            outs: outs.iter().map(|t| t.var).collect(),
-        });
-        outs
+        let out = Tensor { graph: self.clone(), var: self.new_var(aval.clone()), aval };
+        self.data.borrow_mut().eqns.push(Eqn { prim, ins: ins.iter().map(|t| t.var).collect(), outs: [out.var] });
+        out
     }
 
-    /// Apply a single-output primitive.
+    /// The same as [`Graph::bind`]; `cost.rs` still calls it by this name (see [`Eqn::outs`]).
     pub fn bind1(&self, prim: Prim, ins: &[&Tensor]) -> Tensor {
-        self.bind(prim, ins).remove(0)
+        self.bind(prim, ins)
     }
 
     fn placeholder(&self, ins: &[&Tensor]) -> Tensor {
@@ -175,13 +173,12 @@ impl Graph {
                 }
             }
             let ins: Vec<Aval> = e.ins.iter().map(|v| d.avals[v.0].clone()).collect();
-            let outs = e.prim.shape(&ins).map_err(|m| format!("eqn {i} ({}): {m}", e.prim.name()))?;
-            for (o, a) in e.outs.iter().zip(&outs) {
-                if &d.avals[o.0] != a {
-                    return Err(format!("eqn {i} ({}): output %{} recorded as {} but its rule gives {a}", e.prim.name(), o.0, d.avals[o.0]));
-                }
-                defined[o.0] = true;
+            let want = e.prim.shape(&ins).map_err(|m| format!("eqn {i} ({}): {m}", e.prim.name()))?;
+            let o = e.out();
+            if d.avals[o.0] != want {
+                return Err(format!("eqn {i} ({}): output %{} recorded as {} but its rule gives {want}", e.prim.name(), o.0, d.avals[o.0]));
             }
+            defined[o.0] = true;
         }
         Ok(())
     }
@@ -194,9 +191,9 @@ impl fmt::Display for Graph {
         let ins: Vec<String> = d.inputs.iter().map(|v| format!("%{}:{}", v.0, d.avals[v.0])).collect();
         writeln!(f, "{{ lambda {} .", ins.join(", "))?;
         for e in &d.eqns {
-            let outs: Vec<String> = e.outs.iter().map(|v| format!("%{}:{}", v.0, d.avals[v.0])).collect();
+            let o = e.out();
             let ins: Vec<String> = e.ins.iter().map(|v| format!("%{}", v.0)).collect();
-            writeln!(f, "  {} = {:?} {}", outs.join(", "), e.prim, ins.join(" "))?;
+            writeln!(f, "  %{}:{} = {:?} {}", o.0, d.avals[o.0], e.prim, ins.join(" "))?;
         }
         write!(f, "}}")
     }

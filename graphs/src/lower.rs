@@ -43,12 +43,7 @@ pub fn live_eqn_indices(graph: &Graph, outputs: &[Tensor]) -> Vec<usize> {
 
 fn live_eqns(graph: &Graph, outputs: &[Var]) -> Vec<usize> {
     let d = graph.data.borrow();
-    let mut producer: HashMap<Var, usize> = HashMap::new();
-    for (i, e) in d.eqns.iter().enumerate() {
-        for o in &e.outs {
-            producer.insert(*o, i);
-        }
-    }
+    let producer: HashMap<Var, usize> = d.eqns.iter().enumerate().map(|(i, e)| (e.out(), i)).collect();
     let mut needed: HashSet<usize> = HashSet::new();
     let mut stack: Vec<Var> = outputs.to_vec();
     while let Some(v) = stack.pop() {
@@ -103,15 +98,14 @@ pub fn lower_module(graph: &Graph, outputs: &[Tensor], aliases: &[(usize, usize)
         let e = &eqns[i];
         let in_names: Vec<String> = e.ins.iter().map(|v| names[v].clone()).collect();
         let in_avals: Vec<Aval> = e.ins.iter().map(|v| graph.aval(*v)).collect();
-        let out = format!("%v{}", e.outs[0].0);
-        let out_aval = graph.aval(e.outs[0]);
+        let out = format!("%v{}", e.out().0);
         if e.prim == Prim::StopGradient {
             em.alias_output(&in_names[0]);
         } else {
-            e.prim.lower(&mut em, &in_names, &in_avals, &out, &out_aval);
+            e.prim.lower(&mut em, &in_names, &in_avals, &out, &graph.aval(e.out()));
         }
         let name = em.rename.take().unwrap_or(out);
-        names.insert(e.outs[0], name);
+        names.insert(e.out(), name);
     }
     let ret_names: Vec<String> = out_vars.iter().map(|v| names[v].clone()).collect();
     let ret_types: Vec<String> = outputs.iter().map(|t| t.aval().mlir()).collect();

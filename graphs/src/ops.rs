@@ -14,12 +14,12 @@ impl Graph {
             DType::Bool => Scalar::B(value != 0.0),
             _ => Scalar::I(value as i64),
         };
-        self.bind1(Prim::Constant { dtype, value }, &[])
+        self.bind(Prim::Constant { dtype, value }, &[])
     }
 
     /// A scalar integer constant (exact for all 64-bit values).
     pub fn scalar_int(&self, value: i64, dtype: DType) -> Tensor {
-        self.bind1(Prim::Constant { dtype, value: Scalar::I(value) }, &[])
+        self.bind(Prim::Constant { dtype, value: Scalar::I(value) }, &[])
     }
 
     /// A tensor filled with one value.
@@ -34,12 +34,12 @@ impl Graph {
 
     /// 0, 1, 2, ... along `axis` of `shape`.
     pub fn iota(&self, dtype: DType, shape: &[usize], axis: usize) -> Tensor {
-        self.bind1(Prim::Iota { dtype, shape: shape.to_vec(), axis }, &[])
+        self.bind(Prim::Iota { dtype, shape: shape.to_vec(), axis }, &[])
     }
 
     /// Join tensors along an axis.
     pub fn concatenate(&self, parts: &[&Tensor], axis: usize) -> Tensor {
-        self.bind1(Prim::Concatenate { axis }, parts)
+        self.bind(Prim::Concatenate { axis }, parts)
     }
 }
 
@@ -63,19 +63,19 @@ pub fn broadcast_shapes(a: &[usize], b: &[usize]) -> Option<Vec<usize>> {
 
 impl Tensor {
     fn unary(&self, prim: Prim) -> Tensor {
-        self.graph.bind1(prim, &[self])
+        self.graph.bind(prim, &[self])
     }
 
     /// Apply a binary primitive after numpy-style broadcasting of both operands.
     fn binary(&self, prim: Prim, other: &Tensor) -> Tensor {
         if self.shape() == other.shape() {
-            return self.graph.bind1(prim, &[self, other]);
+            return self.graph.bind(prim, &[self, other]);
         }
         match broadcast_shapes(self.shape(), other.shape()) {
             Some(shape) => {
                 let a = self.broadcast_to(&shape);
                 let b = other.broadcast_to(&shape);
-                self.graph.bind1(prim, &[&a, &b])
+                self.graph.bind(prim, &[&a, &b])
             }
             None => {
                 self.graph.fail(format!(
@@ -180,7 +180,7 @@ impl Tensor {
                 let p = self.broadcast_to(&s);
                 let a = on_true.broadcast_to(&s);
                 let b = on_false.broadcast_to(&s);
-                self.graph.bind1(Prim::Select, &[&p, &a, &b])
+                self.graph.bind(Prim::Select, &[&p, &a, &b])
             }
             None => {
                 self.graph.fail(format!(
@@ -198,14 +198,14 @@ impl Tensor {
     pub fn clamp(&self, lo: f64, hi: f64) -> Tensor {
         let lo = self.lit(lo).broadcast_to(self.shape());
         let hi = self.lit(hi).broadcast_to(self.shape());
-        self.graph.bind1(Prim::Clamp, &[&lo, self, &hi])
+        self.graph.bind(Prim::Clamp, &[&lo, self, &hi])
     }
 
     /// Clamp into [lo, hi] with tensor bounds (broadcasting to self's shape).
     pub fn clamp_t(&self, lo: &Tensor, hi: &Tensor) -> Tensor {
         let lo = lo.broadcast_to(self.shape());
         let hi = hi.broadcast_to(self.shape());
-        self.graph.bind1(Prim::Clamp, &[&lo, self, &hi])
+        self.graph.bind(Prim::Clamp, &[&lo, self, &hi])
     }
 
     /// Same elements in a new shape (row-major).
@@ -242,7 +242,7 @@ impl Tensor {
     /// Pad with a scalar value.
     pub fn pad(&self, value: f64, low: &[usize], high: &[usize], interior: &[usize]) -> Tensor {
         let v = self.lit(value);
-        self.graph.bind1(Prim::Pad { low: low.to_vec(), high: high.to_vec(), interior: interior.to_vec() }, &[self, &v])
+        self.graph.bind(Prim::Pad { low: low.to_vec(), high: high.to_vec(), interior: interior.to_vec() }, &[self, &v])
     }
 
     /// Sum over axes (removed).
@@ -264,7 +264,7 @@ impl Tensor {
 
     /// `stablehlo.dot_general`.
     pub fn dot_general(&self, rhs: &Tensor, lhs_batch: &[usize], rhs_batch: &[usize], lhs_contract: &[usize], rhs_contract: &[usize]) -> Tensor {
-        self.graph.bind1(
+        self.graph.bind(
             Prim::DotGeneral {
                 lhs_batch: lhs_batch.to_vec(),
                 rhs_batch: rhs_batch.to_vec(),
@@ -305,11 +305,11 @@ impl Tensor {
     }
     /// Rows at i32 indices: self [N, ...], idx [K] -> [K, ...].
     pub fn gather_rows(&self, idx: &Tensor) -> Tensor {
-        self.graph.bind1(Prim::GatherRows, &[self, idx])
+        self.graph.bind(Prim::GatherRows, &[self, idx])
     }
     /// Scatter-add rows of self ([K, ...]) at idx ([K]) into zeros of [rows, ...].
     pub fn scatter_add_rows(&self, idx: &Tensor, rows: usize) -> Tensor {
-        self.graph.bind1(Prim::ScatterAddRows { rows }, &[self, idx])
+        self.graph.bind(Prim::ScatterAddRows { rows }, &[self, idx])
     }
 }
 

@@ -264,47 +264,42 @@ impl Prim {
         }
     }
 
-    /// Number of outputs (every primitive here has one).
-    pub fn num_outputs(&self) -> usize {
-        1
-    }
-
-    /// The shape/dtype rule: output avals from input avals, or a message saying what is wrong.
-    pub fn shape(&self, ins: &[Aval]) -> Result<Vec<Aval>, String> {
+    /// The shape/dtype rule: the output aval from the input avals, or a message saying what is
+    /// wrong.
+    pub fn shape(&self, ins: &[Aval]) -> Result<Aval, String> {
         use elementwise as e;
-        let out = match self {
-            Prim::Neg | Prim::Abs => e::unary_shape(ins, e::Kind::Numeric)?,
+        match self {
+            Prim::Neg | Prim::Abs => e::unary_shape(ins, e::Kind::Numeric),
             Prim::Exp | Prim::Log | Prim::Log1p | Prim::Tanh | Prim::Logistic | Prim::Sqrt | Prim::Rsqrt | Prim::Cos | Prim::Sin => {
-                e::unary_shape(ins, e::Kind::Float)?
+                e::unary_shape(ins, e::Kind::Float)
             }
-            Prim::Not => e::unary_shape(ins, e::Kind::Logical)?,
-            Prim::Add | Prim::Sub | Prim::Mul | Prim::Div | Prim::Max | Prim::Min => e::binary_shape(ins, e::Kind::Numeric)?,
-            Prim::Pow => e::binary_shape(ins, e::Kind::Float)?,
-            Prim::And | Prim::Or | Prim::Xor => e::binary_shape(ins, e::Kind::Logical)?,
-            Prim::ShiftLeft | Prim::ShiftRightLogical => e::binary_shape(ins, e::Kind::Int)?,
-            Prim::Compare(_) => e::compare_shape(ins)?,
-            Prim::Select => e::select_shape(ins)?,
-            Prim::Clamp => e::clamp_shape(ins)?,
-            Prim::BroadcastInDim { shape, dims } => layout::broadcast_in_dim_shape(ins, shape, dims)?,
-            Prim::Reshape { shape } => layout::reshape_shape(ins, shape)?,
-            Prim::Transpose { perm } => layout::transpose_shape(ins, perm)?,
-            Prim::Slice { start, limit, stride } => layout::slice_shape(ins, start, limit, stride)?,
-            Prim::Pad { low, high, interior } => layout::pad_shape(ins, low, high, interior)?,
-            Prim::Concatenate { axis } => layout::concatenate_shape(ins, *axis)?,
-            Prim::ReduceSum { axes } | Prim::ReduceMax { axes } | Prim::ReduceMin { axes } => reduce::reduce_shape(ins, axes)?,
+            Prim::Not => e::unary_shape(ins, e::Kind::Logical),
+            Prim::Add | Prim::Sub | Prim::Mul | Prim::Div | Prim::Max | Prim::Min => e::binary_shape(ins, e::Kind::Numeric),
+            Prim::Pow => e::binary_shape(ins, e::Kind::Float),
+            Prim::And | Prim::Or | Prim::Xor => e::binary_shape(ins, e::Kind::Logical),
+            Prim::ShiftLeft | Prim::ShiftRightLogical => e::binary_shape(ins, e::Kind::Int),
+            Prim::Compare(_) => e::compare_shape(ins),
+            Prim::Select => e::select_shape(ins),
+            Prim::Clamp => e::clamp_shape(ins),
+            Prim::BroadcastInDim { shape, dims } => layout::broadcast_in_dim_shape(ins, shape, dims),
+            Prim::Reshape { shape } => layout::reshape_shape(ins, shape),
+            Prim::Transpose { perm } => layout::transpose_shape(ins, perm),
+            Prim::Slice { start, limit, stride } => layout::slice_shape(ins, start, limit, stride),
+            Prim::Pad { low, high, interior } => layout::pad_shape(ins, low, high, interior),
+            Prim::Concatenate { axis } => layout::concatenate_shape(ins, *axis),
+            Prim::ReduceSum { axes } | Prim::ReduceMax { axes } | Prim::ReduceMin { axes } => reduce::reduce_shape(ins, axes),
             Prim::DotGeneral { lhs_batch, rhs_batch, lhs_contract, rhs_contract } => {
-                dot::dot_general_shape(ins, lhs_batch, rhs_batch, lhs_contract, rhs_contract)?
+                dot::dot_general_shape(ins, lhs_batch, rhs_batch, lhs_contract, rhs_contract)
             }
-            Prim::Constant { dtype, value } => misc::constant_shape(ins, *dtype, value)?,
-            Prim::Iota { dtype, shape, axis } => misc::iota_shape(ins, *dtype, shape, *axis)?,
-            Prim::Convert { dtype } => misc::convert_shape(ins, *dtype)?,
-            Prim::BitcastConvert { dtype } => misc::bitcast_convert_shape(ins, *dtype)?,
-            Prim::Sort { axis } => misc::sort_shape(ins, *axis)?,
-            Prim::GatherRows => misc::gather_rows_shape(ins)?,
-            Prim::ScatterAddRows { rows } => misc::scatter_add_rows_shape(ins, *rows)?,
-            Prim::StopGradient => e::unary_shape(ins, e::Kind::Any)?,
-        };
-        Ok(vec![out])
+            Prim::Constant { dtype, value } => misc::constant_shape(ins, *dtype, value),
+            Prim::Iota { dtype, shape, axis } => misc::iota_shape(ins, *dtype, shape, *axis),
+            Prim::Convert { dtype } => misc::convert_shape(ins, *dtype),
+            Prim::BitcastConvert { dtype } => misc::bitcast_convert_shape(ins, *dtype),
+            Prim::Sort { axis } => misc::sort_shape(ins, *axis),
+            Prim::GatherRows => misc::gather_rows_shape(ins),
+            Prim::ScatterAddRows { rows } => misc::scatter_add_rows_shape(ins, *rows),
+            Prim::StopGradient => e::unary_shape(ins, e::Kind::Any),
+        }
     }
 
     /// The reverse-mode rule: cotangents of the inputs (None = symbolic zero) from the inputs,
