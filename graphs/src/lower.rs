@@ -4,7 +4,6 @@
 
 use crate::aval::Aval;
 use crate::graph::{Graph, Tensor, Var};
-use crate::prims::Prim;
 use std::collections::{HashMap, HashSet};
 use std::fmt::Write;
 
@@ -99,11 +98,7 @@ pub fn lower_module(graph: &Graph, outputs: &[Tensor], aliases: &[(usize, usize)
         let in_names: Vec<String> = e.ins.iter().map(|v| names[v].clone()).collect();
         let in_avals: Vec<Aval> = e.ins.iter().map(|v| graph.aval(*v)).collect();
         let out = format!("%v{}", e.out().0);
-        if e.prim == Prim::StopGradient {
-            em.alias_output(&in_names[0]);
-        } else {
-            e.prim.lower(&mut em, &in_names, &in_avals, &out, &graph.aval(e.out()));
-        }
+        e.prim.lower(&mut em, &in_names, &in_avals, &out, &graph.aval(e.out()));
         let name = em.rename.take().unwrap_or(out);
         names.insert(e.out(), name);
     }
