@@ -152,11 +152,15 @@ fn rows() -> Vec<Row> {
     ]
 }
 
+/// `Prim::NAMES` comes from the macro that declares `Prim`, so a new variant lands in it and this
+/// fails until the variant has a row; a row naming no primitive (a typo) fails too.
 #[test]
 fn every_prim_has_a_row() {
     let names: std::collections::BTreeSet<&str> = rows().iter().map(|r| r.name).collect();
-    let missing: Vec<&str> = graphs::prims::all_prim_names().into_iter().filter(|n| !names.contains(n)).collect();
+    let missing: Vec<&str> = Prim::NAMES.iter().copied().filter(|n| !names.contains(n)).collect();
     assert!(missing.is_empty(), "primitives without a test row: {missing:?}");
+    let unknown: Vec<&str> = names.iter().copied().filter(|n| !Prim::NAMES.contains(n)).collect();
+    assert!(unknown.is_empty(), "rows naming no primitive: {unknown:?}");
 }
 
 #[test]

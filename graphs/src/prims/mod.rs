@@ -1,7 +1,8 @@
 //! The closed set of primitives. `Prim` is one enum; `shape`, `vjp` and `lower` are exhaustive
 //! matches that forward to the family files, where each primitive's three rules sit side by side
 //! (`<prim>_shape`, `<prim>_vjp`, `<prim>_lower`). A new variant does not compile until it has all
-//! three. Composites (softplus, mean, huber, ...) are not primitives: they live in `nn.rs`.
+//! three, and it appears in `Prim::NAMES`, so the test table fails until it has a row there.
+//! Composites (softplus, mean, huber, ...) are not primitives: they live in `nn.rs`.
 
 pub mod dot;
 pub mod elementwise;
@@ -41,65 +42,91 @@ pub enum Scalar {
     B(bool),
 }
 
-/// A primitive with its static parameters.
-#[derive(Clone, Debug, PartialEq)]
-pub enum Prim {
+/// Declares `Prim` and, from the same list, `Prim::name` and `Prim::NAMES`. Writing the names in
+/// the declaration is what lets the test table (`graphs/tests/prims.rs`) see every variant: a
+/// hand-kept list of variants would compile fine with a new one missing from it.
+macro_rules! prims {
+    ($(
+        $(#[$doc:meta])*
+        $variant:ident $(($($tuple:ty),*))? $({ $($(#[$field_doc:meta])* $field:ident: $field_ty:ty),* $(,)? })? => $name:literal,
+    )*) => {
+        /// A primitive with its static parameters.
+        #[derive(Clone, Debug, PartialEq)]
+        pub enum Prim {
+            $($(#[$doc])* $variant $(($($tuple),*))? $({ $($(#[$field_doc])* $field: $field_ty),* })?,)*
+        }
+
+        impl Prim {
+            /// The name of every primitive, in declaration order.
+            pub const NAMES: &'static [&'static str] = &[$($name),*];
+
+            /// The name used in errors and in the IR text.
+            pub fn name(&self) -> &'static str {
+                match self {
+                    $(Prim::$variant { .. } => $name,)*
+                }
+            }
+        }
+    };
+}
+
+prims! {
     // --- elementwise, unary (elementwise.rs)
     /// -a
-    Neg,
+    Neg => "neg",
     /// |a|
-    Abs,
+    Abs => "abs",
     /// e^a
-    Exp,
+    Exp => "exp",
     /// ln a
-    Log,
+    Log => "log",
     /// ln(1 + a), accurate near 0
-    Log1p,
+    Log1p => "log1p",
     /// tanh a
-    Tanh,
+    Tanh => "tanh",
     /// 1 / (1 + e^-a)
-    Logistic,
+    Logistic => "logistic",
     /// sqrt a
-    Sqrt,
+    Sqrt => "sqrt",
     /// 1 / sqrt a
-    Rsqrt,
+    Rsqrt => "rsqrt",
     /// cos a (Box-Muller normals)
-    Cos,
+    Cos => "cos",
     /// sin a
-    Sin,
+    Sin => "sin",
     /// logical / bitwise not
-    Not,
+    Not => "not",
     // --- elementwise, binary (equal shapes; broadcasting is explicit)
     /// a + b
-    Add,
+    Add => "add",
     /// a - b
-    Sub,
+    Sub => "sub",
     /// a * b
-    Mul,
+    Mul => "mul",
     /// a / b
-    Div,
+    Div => "div",
     /// max(a, b)
-    Max,
+    Max => "max",
     /// min(a, b)
-    Min,
+    Min => "min",
     /// a^b
-    Pow,
+    Pow => "pow",
     /// logical / bitwise and
-    And,
+    And => "and",
     /// logical / bitwise or
-    Or,
+    Or => "or",
     /// bitwise xor (PRNG)
-    Xor,
+    Xor => "xor",
     /// a << b (PRNG)
-    ShiftLeft,
+    ShiftLeft => "shift_left",
     /// a >> b, logical (PRNG)
-    ShiftRightLogical,
+    ShiftRightLogical => "shift_right_logical",
     /// a (cmp) b -> bool
-    Compare(Cmp),
+    Compare(Cmp) => "compare",
     /// pred ? a : b
-    Select,
+    Select => "select",
     /// min(max(a, lo), hi)
-    Clamp,
+    Clamp => "clamp",
     // --- layout (layout.rs)
     /// Broadcast: operand axis i becomes output axis dims[i].
     BroadcastInDim {
@@ -107,17 +134,17 @@ pub enum Prim {
         shape: Vec<usize>,
         /// Output axis of each operand axis (increasing).
         dims: Vec<usize>,
-    },
+    } => "broadcast_in_dim",
     /// Same elements, new shape (row-major).
     Reshape {
         /// Output shape.
         shape: Vec<usize>,
-    },
+    } => "reshape",
     /// Output axis i is operand axis perm[i].
     Transpose {
         /// The permutation.
         perm: Vec<usize>,
-    },
+    } => "transpose",
     /// Strided slice [start, limit) with stride, per axis.
     Slice {
         /// First index per axis.
@@ -126,7 +153,7 @@ pub enum Prim {
         limit: Vec<usize>,
         /// Stride per axis (>= 1).
         stride: Vec<usize>,
-    },
+    } => "slice",
     /// Pad with a scalar value (second input): low/high edges and interior gaps per axis.
     Pad {
         /// Elements added before each axis.
@@ -135,28 +162,28 @@ pub enum Prim {
         high: Vec<usize>,
         /// Elements added between neighbours on each axis.
         interior: Vec<usize>,
-    },
+    } => "pad",
     /// Join the inputs along an axis.
     Concatenate {
         /// The axis.
         axis: usize,
-    },
+    } => "concatenate",
     // --- reductions (reduce.rs)
     /// Sum over the given axes (removed).
     ReduceSum {
         /// Axes reduced, increasing.
         axes: Vec<usize>,
-    },
+    } => "reduce_sum",
     /// Max over the given axes (removed).
     ReduceMax {
         /// Axes reduced, increasing.
         axes: Vec<usize>,
-    },
+    } => "reduce_max",
     /// Min over the given axes (removed).
     ReduceMin {
         /// Axes reduced, increasing.
         axes: Vec<usize>,
-    },
+    } => "reduce_min",
     // --- contraction (dot.rs)
     /// Batched tensor contraction; output axes are batch, lhs-free, rhs-free.
     DotGeneral {
@@ -168,7 +195,7 @@ pub enum Prim {
         lhs_contract: Vec<usize>,
         /// Contracting axes of the rhs.
         rhs_contract: Vec<usize>,
-    },
+    } => "dot_general",
     // --- everything else (misc.rs)
     /// A scalar constant.
     Constant {
@@ -176,7 +203,7 @@ pub enum Prim {
         dtype: DType,
         /// Its value.
         value: Scalar,
-    },
+    } => "constant",
     /// 0, 1, 2, ... along one axis of the given shape.
     Iota {
         /// Its dtype.
@@ -185,85 +212,34 @@ pub enum Prim {
         shape: Vec<usize>,
         /// The counting axis.
         axis: usize,
-    },
+    } => "iota",
     /// Numeric conversion (float -> int truncates toward zero).
     Convert {
         /// Target dtype.
         dtype: DType,
-    },
+    } => "convert",
     /// Reinterpret the bits as another dtype of the same width (PRNG: u32 -> f32).
     BitcastConvert {
         /// Target dtype.
         dtype: DType,
-    },
+    } => "bitcast_convert",
     /// Ascending sort along one axis (stable, total order). Not differentiable.
     Sort {
         /// The axis.
         axis: usize,
-    },
+    } => "sort",
     /// Rows of x at i32 indices: x [N, ...], idx [K] -> [K, ...].
-    GatherRows,
+    GatherRows => "gather_rows",
     /// Scatter-add rows into zeros: upd [K, ...], idx [K] -> [rows, ...] (VJP of GatherRows).
     ScatterAddRows {
         /// Number of rows of the output.
         rows: usize,
-    },
+    } => "scatter_add_rows",
     /// Identity whose cotangent is zero.
-    StopGradient,
+    StopGradient => "stop_gradient",
 }
 
 impl Prim {
-    /// The name used in errors and in the IR text.
-    pub fn name(&self) -> &'static str {
-        match self {
-            Prim::Neg => "neg",
-            Prim::Abs => "abs",
-            Prim::Exp => "exp",
-            Prim::Log => "log",
-            Prim::Log1p => "log1p",
-            Prim::Tanh => "tanh",
-            Prim::Logistic => "logistic",
-            Prim::Sqrt => "sqrt",
-            Prim::Rsqrt => "rsqrt",
-            Prim::Cos => "cos",
-            Prim::Sin => "sin",
-            Prim::Not => "not",
-            Prim::Add => "add",
-            Prim::Sub => "sub",
-            Prim::Mul => "mul",
-            Prim::Div => "div",
-            Prim::Max => "max",
-            Prim::Min => "min",
-            Prim::Pow => "pow",
-            Prim::And => "and",
-            Prim::Or => "or",
-            Prim::Xor => "xor",
-            Prim::ShiftLeft => "shift_left",
-            Prim::ShiftRightLogical => "shift_right_logical",
-            Prim::Compare(_) => "compare",
-            Prim::Select => "select",
-            Prim::Clamp => "clamp",
-            Prim::BroadcastInDim { .. } => "broadcast_in_dim",
-            Prim::Reshape { .. } => "reshape",
-            Prim::Transpose { .. } => "transpose",
-            Prim::Slice { .. } => "slice",
-            Prim::Pad { .. } => "pad",
-            Prim::Concatenate { .. } => "concatenate",
-            Prim::ReduceSum { .. } => "reduce_sum",
-            Prim::ReduceMax { .. } => "reduce_max",
-            Prim::ReduceMin { .. } => "reduce_min",
-            Prim::DotGeneral { .. } => "dot_general",
-            Prim::Constant { .. } => "constant",
-            Prim::Iota { .. } => "iota",
-            Prim::Convert { .. } => "convert",
-            Prim::BitcastConvert { .. } => "bitcast_convert",
-            Prim::Sort { .. } => "sort",
-            Prim::GatherRows => "gather_rows",
-            Prim::ScatterAddRows { .. } => "scatter_add_rows",
-            Prim::StopGradient => "stop_gradient",
-        }
-    }
-
     /// The shape/dtype rule: the output aval from the input avals, or a message saying what is
     /// wrong.
     pub fn shape(&self, ins: &[Aval]) -> Result<Aval, String> {
@@ -402,39 +378,4 @@ impl Prim {
             Prim::StopGradient => em.alias_output(&ins[0]),
         }
     }
-}
-
-/// One example of every primitive kind, for tests that must cover them all. Adding a variant
-/// to `Prim` without adding it here fails `every_prim_has_a_test_row` in the test suite.
-pub fn all_prim_names() -> Vec<&'static str> {
-    let ex = vec![
-        Prim::Neg, Prim::Abs, Prim::Exp, Prim::Log, Prim::Log1p, Prim::Tanh, Prim::Logistic, Prim::Sqrt,
-        Prim::Rsqrt, Prim::Cos, Prim::Sin, Prim::Not, Prim::Add, Prim::Sub, Prim::Mul, Prim::Div, Prim::Max,
-        Prim::Min, Prim::Pow, Prim::And, Prim::Or, Prim::Xor, Prim::ShiftLeft, Prim::ShiftRightLogical,
-        Prim::Compare(Cmp::Lt), Prim::Select, Prim::Clamp,
-        Prim::BroadcastInDim { shape: vec![], dims: vec![] }, Prim::Reshape { shape: vec![] },
-        Prim::Transpose { perm: vec![] }, Prim::Slice { start: vec![], limit: vec![], stride: vec![] },
-        Prim::Pad { low: vec![], high: vec![], interior: vec![] }, Prim::Concatenate { axis: 0 },
-        Prim::ReduceSum { axes: vec![] }, Prim::ReduceMax { axes: vec![] }, Prim::ReduceMin { axes: vec![] },
-        Prim::DotGeneral { lhs_batch: vec![], rhs_batch: vec![], lhs_contract: vec![], rhs_contract: vec![] },
-        Prim::Constant { dtype: DType::F32, value: Scalar::F(0.0) },
-        Prim::Iota { dtype: DType::I32, shape: vec![], axis: 0 }, Prim::Convert { dtype: DType::F32 },
-        Prim::BitcastConvert { dtype: DType::F32 }, Prim::Sort { axis: 0 }, Prim::GatherRows,
-        Prim::ScatterAddRows { rows: 0 }, Prim::StopGradient,
-    ];
-    // The exhaustive match makes this function stop compiling when a variant is added.
-    for p in &ex {
-        match p {
-            Prim::Neg | Prim::Abs | Prim::Exp | Prim::Log | Prim::Log1p | Prim::Tanh | Prim::Logistic | Prim::Sqrt
-            | Prim::Rsqrt | Prim::Cos | Prim::Sin | Prim::Not | Prim::Add | Prim::Sub | Prim::Mul | Prim::Div
-            | Prim::Max | Prim::Min | Prim::Pow | Prim::And | Prim::Or | Prim::Xor | Prim::ShiftLeft
-            | Prim::ShiftRightLogical | Prim::Compare(_) | Prim::Select | Prim::Clamp | Prim::BroadcastInDim { .. }
-            | Prim::Reshape { .. } | Prim::Transpose { .. } | Prim::Slice { .. } | Prim::Pad { .. }
-            | Prim::Concatenate { .. } | Prim::ReduceSum { .. } | Prim::ReduceMax { .. } | Prim::ReduceMin { .. }
-            | Prim::DotGeneral { .. } | Prim::Constant { .. } | Prim::Iota { .. } | Prim::Convert { .. }
-            | Prim::BitcastConvert { .. } | Prim::Sort { .. } | Prim::GatherRows | Prim::ScatterAddRows { .. }
-            | Prim::StopGradient => {}
-        }
-    }
-    ex.iter().map(|p| p.name()).collect()
 }
