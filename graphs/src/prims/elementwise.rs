@@ -1,10 +1,13 @@
-//! Elementwise primitives: shape rules, VJPs (autodiff-rules.md, "Elementwise") and lowerings.
+//! Elementwise primitives, each with its shape rule, VJP (autodiff-rules.md, "Elementwise") and
+//! lowering together; the same-shape unary and binary ops share their shape rule and lowering.
 //! Binary primitives see equal shapes: broadcasting is made explicit by `ops.rs`.
 
 use super::Cmp;
 use crate::aval::{Aval, DType};
 use crate::graph::Tensor;
 use crate::lower::Emitter;
+
+// ---- shared by the family: dtype classes, and the same-shape unary and binary rules
 
 /// Which dtypes an elementwise primitive accepts.
 #[derive(Clone, Copy)]
@@ -48,8 +51,6 @@ fn arity(ins: &[Aval], n: usize) -> Result<(), String> {
     Ok(())
 }
 
-// ---- shape rules
-
 /// Same aval out; dtype restricted by `kind`.
 pub fn unary_shape(ins: &[Aval], kind: Kind) -> Result<Aval, String> {
     arity(ins, 1)?;
@@ -68,34 +69,18 @@ pub fn binary_shape(ins: &[Aval], kind: Kind) -> Result<Aval, String> {
     unary_shape(&ins[..1], kind)
 }
 
-/// Equal avals in, bool of the same shape out.
-pub fn compare_shape(ins: &[Aval]) -> Result<Aval, String> {
-    let a = binary_shape(ins, Kind::Any)?;
-    Ok(Aval::new(DType::Bool, &a.shape))
+/// `%o = stablehlo.<op> %a : T`
+pub fn unary_lower(em: &mut Emitter, op: &str, ins: &[String], out: &str, out_aval: &Aval) {
+    em.line(&format!("{out} = stablehlo.{op} {} : {}", ins[0], out_aval.mlir()));
 }
 
-/// bool pred and two equal avals of its shape.
-pub fn select_shape(ins: &[Aval]) -> Result<Aval, String> {
-    arity(ins, 3)?;
-    if ins[0].dtype != DType::Bool {
-        return Err(format!("predicate must be bool, got {}", ins[0].dtype));
-    }
-    if ins[1] != ins[2] || ins[0].shape != ins[1].shape {
-        return Err(format!("predicate and branches must have one shape: {}, {}, {}", ins[0], ins[1], ins[2]));
-    }
-    Ok(ins[1].clone())
+/// `%o = stablehlo.<op> %a, %b : T`
+pub fn binary_lower(em: &mut Emitter, op: &str, ins: &[String], out: &str, out_aval: &Aval) {
+    em.line(&format!("{out} = stablehlo.{op} {}, {} : {}", ins[0], ins[1], out_aval.mlir()));
 }
 
-/// (lo, x, hi) of one aval.
-pub fn clamp_shape(ins: &[Aval]) -> Result<Aval, String> {
-    arity(ins, 3)?;
-    if ins[0] != ins[1] || ins[2] != ins[1] {
-        return Err(format!("lo, x and hi must have one aval: {}, {}, {}", ins[0], ins[1], ins[2]));
-    }
-    unary_shape(&ins[1..2], Kind::Numeric)
-}
-
-// ---- VJP rules (ct = cotangent of the output)
+// ---- neg abs exp log log1p tanh logistic sqrt rsqrt cos sin not: `unary_shape` and
+// `unary_lower`, so only the VJPs differ (not has none)
 
 /// d(-a) = -ct
 pub fn neg_vjp(ct: &Tensor) -> Vec<Option<Tensor>> {
@@ -144,6 +129,10 @@ pub fn cos_vjp(ins: &[Tensor], ct: &Tensor) -> Vec<Option<Tensor>> {
 pub fn sin_vjp(ins: &[Tensor], ct: &Tensor) -> Vec<Option<Tensor>> {
     vec![Some(ct * ins[0].cos())]
 }
+
+// ---- add sub mul div max min pow and the bitwise ops: `binary_shape` and `binary_lower`, so
+// only the VJPs differ (min is max_vjp with Lt; the bitwise ops have none)
+
 /// d(a + b) = (ct, ct)
 pub fn add_vjp(ct: &Tensor) -> Vec<Option<Tensor>> {
     vec![Some(ct.clone()), Some(ct.clone())]
@@ -184,30 +173,15 @@ pub fn pow_vjp(ins: &[Tensor], out: &Tensor, ct: &Tensor) -> Vec<Option<Tensor>>
     let db = pos.select(&(ct * out * safe_a.log()), &zero);
     vec![Some(da), Some(db)]
 }
-/// select(p, a, b): (none, select(p, ct, 0), select(p, 0, ct))
-pub fn select_vjp(ins: &[Tensor], ct: &Tensor) -> Vec<Option<Tensor>> {
-    let zero = ct.lit(0.0);
-    vec![None, Some(ins[0].select(ct, &zero)), Some(ins[0].select(&zero, ct))]
-}
-/// clamp(lo, x, hi): x gets ct where lo <= x <= hi (ties count as inside, so a value sitting
-/// exactly on a bound still learns); lo gets ct where x < lo; hi where x > hi.
-pub fn clamp_vjp(ins: &[Tensor], ct: &Tensor) -> Vec<Option<Tensor>> {
-    let (lo, x, hi) = (&ins[0], &ins[1], &ins[2]);
-    let zero = ct.lit(0.0);
-    let inside = x.ge(lo).and(&x.le(hi));
-    vec![Some(x.lt(lo).select(ct, &zero)), Some(inside.select(ct, &zero)), Some(x.gt(hi).select(ct, &zero))]
+
+// ---- compare
+
+/// Equal avals in, bool of the same shape out.
+pub fn compare_shape(ins: &[Aval]) -> Result<Aval, String> {
+    let a = binary_shape(ins, Kind::Any)?;
+    Ok(Aval::new(DType::Bool, &a.shape))
 }
 
-// ---- lowerings
-
-/// `%o = stablehlo.<op> %a : T`
-pub fn unary_lower(em: &mut Emitter, op: &str, ins: &[String], out: &str, out_aval: &Aval) {
-    em.line(&format!("{out} = stablehlo.{op} {} : {}", ins[0], out_aval.mlir()));
-}
-/// `%o = stablehlo.<op> %a, %b : T`
-pub fn binary_lower(em: &mut Emitter, op: &str, ins: &[String], out: &str, out_aval: &Aval) {
-    em.line(&format!("{out} = stablehlo.{op} {}, {} : {}", ins[0], ins[1], out_aval.mlir()));
-}
 /// `stablehlo.compare DIR, %a, %b, TYPE : (T, T) -> Tbool`
 pub fn compare_lower(em: &mut Emitter, c: Cmp, ins: &[String], in_avals: &[Aval], out: &str, out_aval: &Aval) {
     let dir = match c {
@@ -226,13 +200,55 @@ pub fn compare_lower(em: &mut Emitter, c: Cmp, ins: &[String], in_avals: &[Aval]
     let t = in_avals[0].mlir();
     em.line(&format!("{out} = stablehlo.compare {dir}, {}, {}, {ty} : ({t}, {t}) -> {}", ins[0], ins[1], out_aval.mlir()));
 }
+
+// ---- select
+
+/// bool pred and two equal avals of its shape.
+pub fn select_shape(ins: &[Aval]) -> Result<Aval, String> {
+    arity(ins, 3)?;
+    if ins[0].dtype != DType::Bool {
+        return Err(format!("predicate must be bool, got {}", ins[0].dtype));
+    }
+    if ins[1] != ins[2] || ins[0].shape != ins[1].shape {
+        return Err(format!("predicate and branches must have one shape: {}, {}, {}", ins[0], ins[1], ins[2]));
+    }
+    Ok(ins[1].clone())
+}
+
+/// select(p, a, b): (none, select(p, ct, 0), select(p, 0, ct))
+pub fn select_vjp(ins: &[Tensor], ct: &Tensor) -> Vec<Option<Tensor>> {
+    let zero = ct.lit(0.0);
+    vec![None, Some(ins[0].select(ct, &zero)), Some(ins[0].select(&zero, ct))]
+}
+
 /// `stablehlo.select %p, %a, %b : (Tp, T, T) -> T`
 pub fn select_lower(em: &mut Emitter, ins: &[String], in_avals: &[Aval], out: &str, out_aval: &Aval) {
     let t = out_aval.mlir();
     em.line(&format!("{out} = stablehlo.select {}, {}, {} : ({}, {t}, {t}) -> {t}", ins[0], ins[1], ins[2], in_avals[0].mlir()));
 }
+
+// ---- clamp
+
+/// (lo, x, hi) of one aval.
+pub fn clamp_shape(ins: &[Aval]) -> Result<Aval, String> {
+    arity(ins, 3)?;
+    if ins[0] != ins[1] || ins[2] != ins[1] {
+        return Err(format!("lo, x and hi must have one aval: {}, {}, {}", ins[0], ins[1], ins[2]));
+    }
+    unary_shape(&ins[1..2], Kind::Numeric)
+}
+
+/// clamp(lo, x, hi): x gets ct where lo <= x <= hi (ties count as inside, so a value sitting
+/// exactly on a bound still learns); lo gets ct where x < lo; hi where x > hi.
+pub fn clamp_vjp(ins: &[Tensor], ct: &Tensor) -> Vec<Option<Tensor>> {
+    let (lo, x, hi) = (&ins[0], &ins[1], &ins[2]);
+    let zero = ct.lit(0.0);
+    let inside = x.ge(lo).and(&x.le(hi));
+    vec![Some(x.lt(lo).select(ct, &zero)), Some(inside.select(ct, &zero)), Some(x.gt(hi).select(ct, &zero))]
+}
+
 /// `stablehlo.clamp %lo, %x, %hi : (T, T, T) -> T`
-pub fn clamp_lower(em: &mut Emitter, ins: &[String], _in_avals: &[Aval], out: &str, out_aval: &Aval) {
+pub fn clamp_lower(em: &mut Emitter, ins: &[String], out: &str, out_aval: &Aval) {
     let t = out_aval.mlir();
     em.line(&format!("{out} = stablehlo.clamp {}, {}, {} : ({t}, {t}, {t}) -> {t}", ins[0], ins[1], ins[2]));
 }

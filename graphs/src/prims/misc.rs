@@ -1,5 +1,6 @@
 //! Everything that is not elementwise, layout, reduction or contraction: constants, iota,
-//! conversions, sort, row gather and its transpose scatter-add. Rules side by side.
+//! conversions, sort, row gather and its transpose scatter-add, stop_gradient. Rules side by
+//! side (stop_gradient's shape rule is elementwise `unary_shape`, and its VJP is no cotangent).
 
 use super::Scalar;
 use crate::aval::{Aval, DType};
@@ -180,4 +181,12 @@ pub fn scatter_add_rows_lower(em: &mut Emitter, ins: &[String], in_avals: &[Aval
         "}}) {{scatter_dimension_numbers = #stablehlo.scatter<update_window_dims = [{}], inserted_window_dims = [0], scatter_dims_to_operand_dims = [0], index_vector_dim = 1>, indices_are_sorted = false, unique_indices = false}} : ({}, tensor<{k}x1xi32>, {}) -> {}",
         window.join(", "), out_aval.mlir(), u.mlir(), out_aval.mlir()
     ));
+}
+
+// ---- stop_gradient
+
+/// No op is emitted: the output is another name for the input. Its only effect is on autodiff,
+/// which the VJP (no cotangent) and `grad`'s activity pass already give.
+pub fn stop_gradient_lower(em: &mut Emitter, ins: &[String]) {
+    em.alias_output(&ins[0]);
 }

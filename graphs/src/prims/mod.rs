@@ -355,7 +355,7 @@ impl Prim {
             Prim::ShiftRightLogical => e::binary_lower(em, "shift_right_logical", ins, out, out_aval),
             Prim::Compare(c) => e::compare_lower(em, *c, ins, in_avals, out, out_aval),
             Prim::Select => e::select_lower(em, ins, in_avals, out, out_aval),
-            Prim::Clamp => e::clamp_lower(em, ins, in_avals, out, out_aval),
+            Prim::Clamp => e::clamp_lower(em, ins, out, out_aval),
             Prim::BroadcastInDim { dims, .. } => layout::broadcast_in_dim_lower(em, ins, in_avals, out, out_aval, dims),
             Prim::Reshape { .. } => layout::reshape_lower(em, ins, in_avals, out, out_aval),
             Prim::Transpose { perm } => layout::transpose_lower(em, ins, in_avals, out, out_aval, perm),
@@ -375,7 +375,7 @@ impl Prim {
             Prim::Sort { axis } => misc::sort_lower(em, ins, in_avals, out, out_aval, *axis),
             Prim::GatherRows => misc::gather_rows_lower(em, ins, in_avals, out, out_aval),
             Prim::ScatterAddRows { .. } => misc::scatter_add_rows_lower(em, ins, in_avals, out, out_aval),
-            Prim::StopGradient => em.alias_output(&ins[0]),
+            Prim::StopGradient => misc::stop_gradient_lower(em, ins),
         }
     }
 }
