@@ -1,7 +1,7 @@
 //! Integration tests of `graphs::pjrt` on the CPU plugins that `scripts/setup` installs:
 //! P2 (lammps-jax, API 0.115, the default) and P1 (xla_cpu_pjrt, API 0.81). Covers host/device
 //! roundtrips, compiled numbers, donation without leaks, and every error the layer promises to
-//! turn into an `Err` instead of a crash. The layer itself is `graphs/src/pjrt/mod.rs`.
+//! turn into an `Err` instead of a crash. The layer itself is `graphs/src/pjrt/`.
 
 use std::path::PathBuf;
 use std::sync::OnceLock;

@@ -2,7 +2,7 @@
 //! (`.deps/xla-cpu-pjrt/xla_plugins/xla_cpu_pjrt/include/pjrt_c_api.h`). Only the argument
 //! structs this layer calls are declared; the vtable is declared whole so that its size and every
 //! function's offset match the header (the vtable is append-only, so a newer plugin's table is a
-//! superset). No logic lives here: the safe wrappers are in `mod.rs`.
+//! superset). No logic lives here: the safe wrappers are its sibling modules (see `mod.rs`).
 //!
 //! Every `*_Args` struct is passed with `struct_size = size_of::<Self>()`, i.e. the 0.81
 //! `*_STRUCT_SIZE`. Plugins accept any size at least as large as what they need, and the 0.115
