@@ -80,11 +80,6 @@ impl Jit {
         let exe = self.executable(client, &sig)?;
         exe.execute(args)
     }
-
-    /// Number of signatures compiled so far.
-    pub fn cached(&self) -> usize {
-        self.cache.len()
-    }
 }
 
 /// A compiled state-transition program: `(state, extra inputs) -> (state', extra outputs)`.
@@ -94,7 +89,6 @@ impl Jit {
 pub struct StepProgram {
     exe: Executable,
     names: Vec<String>,
-    state_avals: Vec<Aval>,
     extra_out: usize,
 }
 
@@ -136,7 +130,7 @@ impl StepProgram {
         outs.extend(ex_out);
         let aliases: Vec<(usize, usize)> = (0..n).map(|i| (i, i)).collect();
         let exe = compile_with(client, &g, &outs, &aliases, bool_options)?;
-        Ok(StepProgram { exe, names, state_avals: state.values().cloned().collect(), extra_out })
+        Ok(StepProgram { exe, names, extra_out })
     }
 
     /// Run one step: the state is consumed (donated) and the updated state returned.
@@ -148,11 +142,6 @@ impl StepProgram {
         let mut outs = self.exe.execute(args)?;
         let extra_outs = outs.split_off(outs.len() - self.extra_out);
         Ok((crate::tree::Tree::unflatten(self.names.clone(), outs)?, extra_outs))
-    }
-
-    /// The state's leaf names and avals, in order.
-    pub fn state_avals(&self) -> crate::tree::Tree<Aval> {
-        crate::tree::Tree::from_pairs(self.names.iter().cloned().zip(self.state_avals.iter().cloned()))
     }
 }
 

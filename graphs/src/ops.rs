@@ -44,7 +44,7 @@ impl Graph {
 }
 
 /// The numpy broadcast of two shapes, or None when they are incompatible.
-pub fn broadcast_shapes(a: &[usize], b: &[usize]) -> Option<Vec<usize>> {
+fn broadcast_shapes(a: &[usize], b: &[usize]) -> Option<Vec<usize>> {
     let n = a.len().max(b.len());
     let mut out = vec![0; n];
     for i in 0..n {
@@ -169,8 +169,6 @@ impl Tensor {
     pub fn ge(&self, o: &Tensor) -> Tensor { self.compare(Cmp::Ge, o) }
     /// self == o
     pub fn eq(&self, o: &Tensor) -> Tensor { self.compare(Cmp::Eq, o) }
-    /// self != o
-    pub fn ne(&self, o: &Tensor) -> Tensor { self.compare(Cmp::Ne, o) }
 
     /// `self ? on_true : on_false` with self a bool tensor (all three broadcast together).
     pub fn select(&self, on_true: &Tensor, on_false: &Tensor) -> Tensor {

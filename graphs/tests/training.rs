@@ -259,14 +259,15 @@ fn jit_compiles_once_per_signature() {
     let mut f = graphs::jit::Jit::new("double", vec![], |_, x| vec![&x[0] * 2.0]);
     let a = c.buffer(&[1.0f32, 2.0], &[2]).unwrap();
     let b = c.buffer(&[3.0f32, 4.0, 5.0], &[3]).unwrap();
+    let before = graphs::jit::compile_count();
     for _ in 0..3 {
         let out = f.call(&c, vec![Arg::Borrowed(&a)]).unwrap();
         assert_eq!(out[0].to_host::<f32>().unwrap(), [2.0, 4.0]);
     }
-    assert_eq!(f.cached(), 1);
+    assert_eq!(graphs::jit::compile_count() - before, 1);
     let out = f.call(&c, vec![Arg::Borrowed(&b)]).unwrap();
     assert_eq!(out[0].to_host::<f32>().unwrap(), [6.0, 8.0, 10.0]);
-    assert_eq!(f.cached(), 2);
+    assert_eq!(graphs::jit::compile_count() - before, 2);
 }
 
 #[test]

@@ -106,21 +106,6 @@ impl Executable {
         Ok(exe)
     }
 
-    /// Avals of the inputs, in parameter order.
-    pub fn inputs(&self) -> &[Aval] {
-        &self.inputs
-    }
-
-    /// Avals of the outputs, in result order.
-    pub fn outputs(&self) -> &[Aval] {
-        &self.outputs
-    }
-
-    /// Input indices that must be passed as [`Arg::Donated`].
-    pub fn donated(&self) -> &[usize] {
-        &self.donated
-    }
-
     /// Checks `outputs` against what the compiled program returns.
     fn check_outputs(&self) -> Result<()> {
         let api = self.inner.api;
@@ -166,9 +151,9 @@ impl Executable {
         Ok(())
     }
 
-    /// Runs the program. Every index in [`Executable::donated`] must get [`Arg::Donated`], every
+    /// Runs the program. Every input donated at compile time must get [`Arg::Donated`], every
     /// other one [`Arg::Borrowed`]; count, dtype and shape of every input are checked against
-    /// [`Executable::inputs`] before the plugin is called (it checks only byte sizes).
+    /// the avals it was compiled for before the plugin is called (it checks only byte sizes).
     pub fn execute(&self, args: Vec<Arg<'_>>) -> Result<Vec<DeviceBuffer>> {
         if args.len() != self.inputs.len() {
             bail!("executable takes {} inputs, but {} were given", self.inputs.len(), args.len());
