@@ -86,7 +86,7 @@ pub fn mlp_init(key: &Tensor, sizes: &[usize], dtype: DType) -> Tree<Tensor> {
 }
 
 /// Number of dense layers of an MLP parameter tree.
-pub fn mlp_depth(params: &Tree<Tensor>) -> usize {
+fn mlp_depth(params: &Tree<Tensor>) -> usize {
     (0..).take_while(|i| params.get(&format!("l{i}.w")).is_some()).count()
 }
 

@@ -40,7 +40,7 @@ fn rotl(x: &Tensor, r: u32) -> Tensor {
 }
 
 /// Threefry-2x32-20 on u32 tensors of one shape.
-pub fn threefry2x32(k0: &Tensor, k1: &Tensor, c0: &Tensor, c1: &Tensor) -> (Tensor, Tensor) {
+fn threefry2x32(k0: &Tensor, k1: &Tensor, c0: &Tensor, c1: &Tensor) -> (Tensor, Tensor) {
     let g = k0.graph();
     let parity = g.scalar_int(PARITY as i64, DType::U32);
     let ks = [k0.clone(), k1.clone(), k0.xor(k1).xor(&parity)];

@@ -73,8 +73,8 @@ impl fmt::Debug for Client {
 }
 
 impl Client {
-    /// The CPU client: the plugin named by `MODERATE_PJRT_PLUGIN` if set, else
-    /// [`Client::default_plugin_path`].
+    /// The CPU client: the plugin named by `MODERATE_PJRT_PLUGIN` if set, else the CPU plugin
+    /// that `scripts/setup` unpacks under `$MODERATE_DEPS_DIR` (default: the workspace's `.deps`).
     pub fn cpu() -> Result<Client> {
         match std::env::var_os("MODERATE_PJRT_PLUGIN") {
             Some(p) if !p.is_empty() => Client::load(Path::new(&p)),
@@ -84,7 +84,7 @@ impl Client {
 
     /// `$MODERATE_DEPS_DIR` (else the workspace's `.deps`) joined with the lammps-jax CPU plugin
     /// path that `scripts/setup` unpacks.
-    pub fn default_plugin_path() -> PathBuf {
+    fn default_plugin_path() -> PathBuf {
         let deps = match std::env::var_os("MODERATE_DEPS_DIR") {
             Some(d) if !d.is_empty() => PathBuf::from(d),
             _ => PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../.deps")),

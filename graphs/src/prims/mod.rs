@@ -4,11 +4,11 @@
 //! three, and it appears in `Prim::NAMES`, so the test table fails until it has a row there.
 //! Composites (softplus, mean, huber, ...) are not primitives: they live in `nn.rs`.
 
-pub mod dot;
-pub mod elementwise;
-pub mod layout;
-pub mod misc;
-pub mod reduce;
+mod dot;
+mod elementwise;
+mod layout;
+mod misc;
+mod reduce;
 
 use crate::aval::{Aval, DType};
 use crate::graph::Tensor;
