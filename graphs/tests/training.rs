@@ -302,8 +302,8 @@ fn per_executable_xla_options_work_and_an_unknown_one_is_a_clean_error() {
     let g = Graph::new();
     let x = g.input(DType::F32, &[64, 64]);
     let y = x.matmul(&x).tanh();
-    let plain = graphs::jit::compile(&c, &g, &[y.clone()], &[]).unwrap();
-    let single = graphs::jit::compile_with(&c, &g, &[y.clone()], &[], &[("xla_cpu_multi_thread_eigen", false)]).unwrap();
+    let plain = graphs::jit::compile(&c, &g, std::slice::from_ref(&y), &[]).unwrap();
+    let single = graphs::jit::compile_with(&c, &g, std::slice::from_ref(&y), &[], &[("xla_cpu_multi_thread_eigen", false)]).unwrap();
     let data: Vec<f32> = (0..64 * 64).map(|i| ((i % 13) as f32 - 6.0) * 0.01).collect();
     let b = c.buffer(&data, &[64, 64]).unwrap();
     let a1 = plain.execute_borrowed(&[&b]).unwrap()[0].to_host::<f32>().unwrap();
