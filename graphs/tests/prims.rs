@@ -123,7 +123,7 @@ fn rows() -> Vec<Row> {
         row("transpose", vec![f64s(&[2, 3, 4], Gen::Normal)], |_, x| x[0].transpose(&[2, 0, 1]), |h| build(&[4, 2, 3], |i| at(&h[0], &[i[1], i[2], i[0]])), true),
         row("slice", vec![f64s(&[4, 5], Gen::Normal)], |_, x| x[0].slice(&[1, 0], &[4, 5], &[2, 2]), |h| build(&[2, 3], |i| at(&h[0], &[1 + 2 * i[0], 2 * i[1]])), true),
         row("pad", vec![f64s(&[2, 3], Gen::Normal), f64s(&[], Gen::Normal)],
-            |g, x| g.bind1(Prim::Pad { low: vec![1, 0], high: vec![0, 2], interior: vec![1, 1] }, &[&x[0], &x[1]]),
+            |g, x| g.bind(Prim::Pad { low: vec![1, 0], high: vec![0, 2], interior: vec![1, 1] }, &[&x[0], &x[1]]),
             |h| build(&[4, 7], |i| if i[0] >= 1 && (i[0] - 1) % 2 == 0 && i[1] % 2 == 0 && i[1] / 2 < 3 { at(&h[0], &[(i[0] - 1) / 2, i[1] / 2]) } else { h[1].data[0] }), true),
         row("concatenate", vec![f64s(&[2, 3], Gen::Normal), f64s(&[1, 3], Gen::Normal)], |g, x| g.concatenate(&[&x[0], &x[1]], 0),
             |h| { let mut d = h[0].data.clone(); d.extend(&h[1].data); d }, true),
@@ -140,7 +140,7 @@ fn rows() -> Vec<Row> {
         row("constant", vec![], |g, _| g.scalar(2.5, DType::F64), |_| vec![2.5], false),
         row("iota", vec![], |g, _| g.iota(DType::I32, &[2, 3], 1), |_| build(&[2, 3], |i| i[1] as f64), false),
         row("convert", vec![(DType::I32, s23(), Gen::Int(-50, 50))], |_, x| x[0].convert(DType::F64), |h| h[0].data.clone(), false),
-        row("convert", vec![f64s(&s23(), Gen::Normal)], |g, x| g.bind1(Prim::Convert { dtype: DType::F64 }, &[&x[0]]), |h| h[0].data.clone(), true),
+        row("convert", vec![f64s(&s23(), Gen::Normal)], |g, x| g.bind(Prim::Convert { dtype: DType::F64 }, &[&x[0]]), |h| h[0].data.clone(), true),
         row("bitcast_convert", vec![(DType::U32, s23(), Gen::FloatBits)], |_, x| x[0].bitcast(DType::F32), |h| map1(h, |b| f32::from_bits(b as u32) as f64), false),
         row("sort", vec![f64s(&[3, 5], Gen::Normal)], |_, x| x[0].sort(1),
             |h| (0..3).flat_map(|i| { let mut r: Vec<f64> = (0..5).map(|k| at(&h[0], &[i, k])).collect(); r.sort_by(f64::total_cmp); r }).collect(), false),
@@ -152,11 +152,15 @@ fn rows() -> Vec<Row> {
     ]
 }
 
+/// `Prim::NAMES` comes from the macro that declares `Prim`, so a new variant lands in it and this
+/// fails until the variant has a row; a row naming no primitive (a typo) fails too.
 #[test]
 fn every_prim_has_a_row() {
     let names: std::collections::BTreeSet<&str> = rows().iter().map(|r| r.name).collect();
-    let missing: Vec<&str> = graphs::prims::all_prim_names().into_iter().filter(|n| !names.contains(n)).collect();
+    let missing: Vec<&str> = Prim::NAMES.iter().copied().filter(|n| !names.contains(n)).collect();
     assert!(missing.is_empty(), "primitives without a test row: {missing:?}");
+    let unknown: Vec<&str> = names.iter().copied().filter(|n| !Prim::NAMES.contains(n)).collect();
+    assert!(unknown.is_empty(), "rows naming no primitive: {unknown:?}");
 }
 
 #[test]

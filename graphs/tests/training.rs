@@ -259,14 +259,15 @@ fn jit_compiles_once_per_signature() {
     let mut f = graphs::jit::Jit::new("double", vec![], |_, x| vec![&x[0] * 2.0]);
     let a = c.buffer(&[1.0f32, 2.0], &[2]).unwrap();
     let b = c.buffer(&[3.0f32, 4.0, 5.0], &[3]).unwrap();
+    let before = graphs::jit::compile_count();
     for _ in 0..3 {
         let out = f.call(&c, vec![Arg::Borrowed(&a)]).unwrap();
         assert_eq!(out[0].to_host::<f32>().unwrap(), [2.0, 4.0]);
     }
-    assert_eq!(f.cached(), 1);
+    assert_eq!(graphs::jit::compile_count() - before, 1);
     let out = f.call(&c, vec![Arg::Borrowed(&b)]).unwrap();
     assert_eq!(out[0].to_host::<f32>().unwrap(), [6.0, 8.0, 10.0]);
-    assert_eq!(f.cached(), 2);
+    assert_eq!(graphs::jit::compile_count() - before, 2);
 }
 
 #[test]
@@ -301,8 +302,8 @@ fn per_executable_xla_options_work_and_an_unknown_one_is_a_clean_error() {
     let g = Graph::new();
     let x = g.input(DType::F32, &[64, 64]);
     let y = x.matmul(&x).tanh();
-    let plain = graphs::jit::compile(&c, &g, &[y.clone()], &[]).unwrap();
-    let single = graphs::jit::compile_with(&c, &g, &[y.clone()], &[], &[("xla_cpu_multi_thread_eigen", false)]).unwrap();
+    let plain = graphs::jit::compile(&c, &g, std::slice::from_ref(&y), &[]).unwrap();
+    let single = graphs::jit::compile_with(&c, &g, std::slice::from_ref(&y), &[], &[("xla_cpu_multi_thread_eigen", false)]).unwrap();
     let data: Vec<f32> = (0..64 * 64).map(|i| ((i % 13) as f32 - 6.0) * 0.01).collect();
     let b = c.buffer(&data, &[64, 64]).unwrap();
     let a1 = plain.execute_borrowed(&[&b]).unwrap()[0].to_host::<f32>().unwrap();
