@@ -20,15 +20,15 @@ pub fn grad(loss: &Tensor, wrt: &[&Tensor]) -> Vec<Tensor> {
     let mut active: HashSet<Var> = wrt.iter().map(|t| t.var()).collect();
     for e in &eqns {
         let blocks = matches!(e.prim, Prim::StopGradient | Prim::Compare(_));
-        if !blocks && e.ins.iter().any(|v| active.contains(v)) && g.aval(e.out()).dtype.is_float() {
-            active.insert(e.out());
+        if !blocks && e.ins.iter().any(|v| active.contains(v)) && g.aval(e.out).dtype.is_float() {
+            active.insert(e.out);
         }
     }
     let tensor = |v: Var| Tensor { graph: g.clone(), var: v, aval: g.aval(v) };
     let mut cts: HashMap<Var, Tensor> = HashMap::new();
     cts.insert(loss.var(), loss.lit(1.0));
     for e in eqns.iter().rev() {
-        let out = e.out();
+        let out = e.out;
         if !active.contains(&out) {
             continue;
         }

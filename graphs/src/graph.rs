@@ -22,16 +22,8 @@ pub struct Eqn {
     pub prim: Prim,
     /// Input variables.
     pub ins: Vec<Var>,
-    /// The output variable, as a one-element array: `cost.rs` still reads `outs[0]` and is
-    /// being moved out of this crate by another change; read it through [`Eqn::out`].
-    pub outs: [Var; 1],
-}
-
-impl Eqn {
     /// The output variable.
-    pub fn out(&self) -> Var {
-        self.outs[0]
-    }
+    pub out: Var,
 }
 
 #[derive(Default)]
@@ -144,13 +136,8 @@ impl Graph {
             }
         };
         let out = Tensor { graph: self.clone(), var: self.new_var(aval.clone()), aval };
-        self.data.borrow_mut().eqns.push(Eqn { prim, ins: ins.iter().map(|t| t.var).collect(), outs: [out.var] });
+        self.data.borrow_mut().eqns.push(Eqn { prim, ins: ins.iter().map(|t| t.var).collect(), out: out.var });
         out
-    }
-
-    /// The same as [`Graph::bind`]; `cost.rs` still calls it by this name (see [`Eqn::outs`]).
-    pub fn bind1(&self, prim: Prim, ins: &[&Tensor]) -> Tensor {
-        self.bind(prim, ins)
     }
 
     fn placeholder(&self, ins: &[&Tensor]) -> Tensor {
@@ -174,7 +161,7 @@ impl Graph {
             }
             let ins: Vec<Aval> = e.ins.iter().map(|v| d.avals[v.0].clone()).collect();
             let want = e.prim.shape(&ins).map_err(|m| format!("eqn {i} ({}): {m}", e.prim.name()))?;
-            let o = e.out();
+            let o = e.out;
             if d.avals[o.0] != want {
                 return Err(format!("eqn {i} ({}): output %{} recorded as {} but its rule gives {want}", e.prim.name(), o.0, d.avals[o.0]));
             }
@@ -191,7 +178,7 @@ impl fmt::Display for Graph {
         let ins: Vec<String> = d.inputs.iter().map(|v| format!("%{}:{}", v.0, d.avals[v.0])).collect();
         writeln!(f, "{{ lambda {} .", ins.join(", "))?;
         for e in &d.eqns {
-            let o = e.out();
+            let o = e.out;
             let ins: Vec<String> = e.ins.iter().map(|v| format!("%{}", v.0)).collect();
             writeln!(f, "  %{}:{} = {:?} {}", o.0, d.avals[o.0], e.prim, ins.join(" "))?;
         }

@@ -12,7 +12,6 @@
 #![deny(missing_docs)]
 
 pub mod aval;
-pub mod cost;
 pub mod graph;
 pub mod grad;
 pub mod jit;

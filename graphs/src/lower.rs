@@ -42,7 +42,7 @@ pub fn live_eqn_indices(graph: &Graph, outputs: &[Tensor]) -> Vec<usize> {
 
 fn live_eqns(graph: &Graph, outputs: &[Var]) -> Vec<usize> {
     let d = graph.data.borrow();
-    let producer: HashMap<Var, usize> = d.eqns.iter().enumerate().map(|(i, e)| (e.out(), i)).collect();
+    let producer: HashMap<Var, usize> = d.eqns.iter().enumerate().map(|(i, e)| (e.out, i)).collect();
     let mut needed: HashSet<usize> = HashSet::new();
     let mut stack: Vec<Var> = outputs.to_vec();
     while let Some(v) = stack.pop() {
@@ -97,10 +97,10 @@ pub fn lower_module(graph: &Graph, outputs: &[Tensor], aliases: &[(usize, usize)
         let e = &eqns[i];
         let in_names: Vec<String> = e.ins.iter().map(|v| names[v].clone()).collect();
         let in_avals: Vec<Aval> = e.ins.iter().map(|v| graph.aval(*v)).collect();
-        let out = format!("%v{}", e.out().0);
-        e.prim.lower(&mut em, &in_names, &in_avals, &out, &graph.aval(e.out()));
+        let out = format!("%v{}", e.out.0);
+        e.prim.lower(&mut em, &in_names, &in_avals, &out, &graph.aval(e.out));
         let name = em.rename.take().unwrap_or(out);
-        names.insert(e.out(), name);
+        names.insert(e.out, name);
     }
     let ret_names: Vec<String> = out_vars.iter().map(|v| names[v].clone()).collect();
     let ret_types: Vec<String> = outputs.iter().map(|t| t.aval().mlir()).collect();

@@ -6,8 +6,30 @@
 use std::path::PathBuf;
 use std::sync::OnceLock;
 
-use graphs::pjrt::{bench::donated_chain_mlir, Arg, Client, DeviceBuffer};
+use graphs::pjrt::{Arg, Client, DeviceBuffer};
 use graphs::{Aval, DType};
+use std::fmt::Write as _;
+
+/// StableHLO text of `main(in_0..in_{n-1}: f32[4]) -> (in_k * 0.999)_k`, every input carrying
+/// `tf.aliasing_output = k`, so output k reuses input k's memory (pjrt-stablehlo.md §2): written
+/// by hand, so these tests exercise the PJRT layer without the tracer.
+fn donated_chain_mlir(n_buffers: usize) -> String {
+    let t = "tensor<4xf32>";
+    let mut s = String::from("module @donated_chain {\n  func.func public @main(");
+    for k in 0..n_buffers {
+        let sep = if k == 0 { "" } else { ", " };
+        write!(s, "{sep}%a{k}: {t} {{tf.aliasing_output = {k} : i32}}").unwrap();
+    }
+    s.push_str(") -> (");
+    s.push_str(&vec![t; n_buffers].join(", "));
+    writeln!(s, ") {{\n    %c = stablehlo.constant dense<0.999> : {t}").unwrap();
+    for k in 0..n_buffers {
+        writeln!(s, "    %o{k} = stablehlo.multiply %a{k}, %c : {t}").unwrap();
+    }
+    let outs: Vec<String> = (0..n_buffers).map(|k| format!("%o{k}")).collect();
+    writeln!(s, "    return {} : {}\n  }}\n}}", outs.join(", "), vec![t; n_buffers].join(", ")).unwrap();
+    s
+}
 
 /// One client per plugin for the whole test binary (creation costs a few ms, not more, but
 /// sharing also exercises `Sync`).
@@ -246,23 +268,6 @@ fn mlir_syntax_error_carries_plugin_message() {
     assert!(e.contains("PJRT_Client_Compile"), "{e}");
     assert!(e.contains("bogus_op"), "{e}");
     assert!(e.contains("code 2") || e.contains("code 3"), "{e}");
-}
-
-#[test]
-fn donation_benchmark_runs() {
-    let us = graphs::pjrt::bench_donated_chain(p2(), 8, 50).unwrap();
-    assert!(us > 0.0 && us.is_finite());
-}
-
-/// The 150-buffer figure of pjrt-stablehlo.md §2 (77 µs P1, 94 µs P2 in the C driver), on both
-/// plugins. Slow-ish and timing-only, so ignored: `cargo test -p graphs --test pjrt -- --ignored --nocapture`.
-#[test]
-#[ignore]
-fn report_donation_benchmark_150() {
-    for (name, c) in [("P2", p2()), ("P1", p1())] {
-        let us = graphs::pjrt::bench_donated_chain(c, 150, 2000).unwrap();
-        println!("bench_donated_chain 150 x f32[4], {name} API {:?}: {us:.1} µs/call", c.api_version());
-    }
 }
 
 /// Prints the error texts, for reading them: `-- --ignored --nocapture show_errors`.

@@ -4,8 +4,8 @@
 //! What lives here: the safe owners of every plugin object, one module each ([`Client`] in
 //! `client.rs`, [`DeviceBuffer`] in `buffer.rs`, [`Executable`] in `executable.rs`), plugin
 //! loading (`plugin.rs`), the error conversion (`call.rs`), and the input checks that the plugin
-//! does not do. What does not: the raw C declarations (`ffi.rs`, read it next) and the donation
-//! benchmark (`bench.rs`). Lowering to StableHLO text is the tracer's job, not this module's.
+//! does not do. What does not: the raw C declarations (`ffi.rs`, read it next), benchmarks (the
+//! `moderate bench` command's `src/bench/`). Lowering to StableHLO text is the tracer's job.
 //!
 //! Facts these files rely on come from `shared/docs/pjrt-stablehlo.md` (the "doc") and the 0.81
 //! `pjrt_c_api.h` (the "header"):
@@ -15,7 +15,6 @@
 //! * a donated input stays a valid handle that must still be destroyed (doc §7.4);
 //! * unknown `XLA_FLAGS` abort the process, so this layer never sets or forwards them (doc §7.1).
 
-pub mod bench;
 mod buffer;
 mod call;
 mod client;
@@ -23,7 +22,6 @@ mod executable;
 mod ffi;
 mod plugin;
 
-pub use bench::bench_donated_chain;
 pub use buffer::{DeviceBuffer, Element};
 pub use client::Client;
 pub use executable::{Arg, Executable};

@@ -1,5 +1,10 @@
 //! `moderate bench ...`: benchmarks that print one JSON line of figures. Timings are ratios
 //! against a baseline measured in the same process, because this machine is shared and noisy.
+//! They run the real agents' compiled programs; `cost.rs` counts their FLOPs and builds the
+//! matmuls-alone roofline, `donation.rs` measures the per-call overhead of donated buffers.
+
+pub mod cost;
+pub mod donation;
 
 use crate::agents::{make_agent, Agent, AgentState, Dims};
 use crate::config::{default_config, Algo};
@@ -66,14 +71,14 @@ impl Roofline {
             next.into_tree().values().cloned().chain(metrics.into_vec().into_iter().flatten()).collect()
         };
         let outs = outputs(true);
-        let matmul_flops = graphs::cost::dot_flops(&g, &outs);
+        let matmul_flops = cost::dot_flops(&g, &outs);
         let mut flops = matmul_flops;
         if agent.policy_delay() > 1 {
             // The actor's matmuls run once per `policy_delay` updates.
             let d = agent.policy_delay() as f64;
-            flops = (flops + (d - 1.0) * graphs::cost::dot_flops(&g, &outputs(false))) / d;
+            flops = (flops + (d - 1.0) * cost::dot_flops(&g, &outputs(false))) / d;
         }
-        let (mg, mouts) = graphs::cost::matmuls_only(&g, &outs);
+        let (mg, mouts) = cost::matmuls_only(&g, &outs);
         let exe = graphs::jit::compile(client, &mg, &mouts, &[])?;
         let inputs = mg.inputs().iter().map(|v| filled(client, &mg.aval(*v), 0.01)).collect::<Result<_>>()?;
         Ok(Roofline { flops, matmul_flops, matmuls: mouts.len(), exe, inputs })
@@ -114,7 +119,7 @@ pub fn bench_seed_groups(client: &Client, s: usize, groups: usize, iters: usize)
 /// Figures of `moderate bench graphs`: donation overhead, and the real SAC update against its
 /// matmuls alone, all in this process.
 pub fn bench_graphs(client: &Client, iters: usize) -> Result<serde_json::Value> {
-    let overhead_us = graphs::pjrt::bench::bench_donated_chain(client, 150, 2000)?;
+    let overhead_us = donation::bench_donated_chain(client, 150, 2000)?;
     let t0 = Instant::now();
     let (agent, programs, state, batch) = sac_programs(client, 1, &[])?;
     let compile_s = t0.elapsed().as_secs_f64();
