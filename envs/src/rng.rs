@@ -7,6 +7,17 @@
 //! use Box–Muller (one normal per pair of uniforms, so the stream stays simple to reason about).
 //! Next: `numpy.rs` (numpy-exact arithmetic), `lib.rs` (where resets are seeded).
 
+/// SplitMix64's increment (2^64 / golden ratio, odd).
+pub const SPLITMIX64_GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;
+
+/// SplitMix64's output function (Steele, Lea & Flood 2014): a bijection of u64 with full
+/// avalanche. Public because the checkpoint checksum mixes with it too.
+pub fn splitmix64_mix(mut z: u64) -> u64 {
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
 /// A small, fast, seedable generator (xoshiro256++, Blackman & Vigna 2019). Its whole state is
 /// four u64s ([`Rng::state`] / [`Rng::from_state`]), so a checkpoint restores the exact stream;
 /// the trainer's replay sampling and exploration use it too.
@@ -22,11 +33,8 @@ impl Rng {
         // (0, 1, 2, ...) give unrelated streams.
         let mut x = seed;
         let mut next = || {
-            x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = x;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^ (z >> 31)
+            x = x.wrapping_add(SPLITMIX64_GAMMA);
+            splitmix64_mix(x)
         };
         Rng {
             s: [next(), next(), next(), next()],
