@@ -601,7 +601,7 @@ impl Trainer {
         let mut state = Tree::new();
         for (name, a) in self.programs.state_avals.iter() {
             let t = ck.take(&format!("state.{name}"))?;
-            state.insert(name, self.client.buffer_from_bytes(a, &t.bytes)?);
+            state.insert(name, self.client.buffer_from_bytes(a, t.bytes()?)?);
         }
         self.state = Some(state);
         let s = self.dims.seeds;

@@ -1,0 +1,292 @@
+use super::*;
+use crate::config::default_config;
+
+fn tmpdir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("moderate-ckpt-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn sample() -> Checkpoint<'static> {
+    let cfg = default_config(Algo::Mac, "Hopper-v4");
+    let mut c = Checkpoint::new(&cfg, 12_345);
+    let w: Vec<f32> = (0..12).map(|i| i as f32 * 0.5 - 1.0).collect();
+    c.insert("actor.l0.w", HostTensor::from_slice(vec![3, 4], &w));
+    c.insert("actor.l0.b", HostTensor::from_slice(vec![4], &[0.1f32, -0.2, f32::MIN_POSITIVE, 1e30]));
+    c.insert("key", HostTensor::from_slice(vec![2], &[7u32, u32::MAX]));
+    c.insert("counters.update", HostTensor::scalar(99u64));
+    c.insert("log_alpha", HostTensor::scalar(-0.25f64));
+    c.insert("mask", HostTensor::from_slice(vec![3], &[true, false, true]));
+    c.insert("idx", HostTensor::from_slice(vec![1, 2], &[-3i32, 4]));
+    c.insert("empty", HostTensor::from_slice::<f32>(vec![0, 5], &[]));
+    c
+}
+
+#[test]
+fn round_trip_file_and_bytes() {
+    let dir = tmpdir("rt");
+    let path = dir.join("ckpt.safetensors");
+    let c = sample();
+    c.save_atomic(&path).unwrap();
+    let back = Checkpoint::load(&path).unwrap();
+    assert_eq!(back.tensors, c.tensors);
+    assert_eq!(back.step().unwrap(), 12_345);
+    assert_eq!(back.algo().unwrap(), Algo::Mac);
+    assert_eq!(back.config().unwrap(), default_config(Algo::Mac, "Hopper-v4"));
+    assert_eq!(back.meta(meta::CRATE_VERSION).unwrap(), env!("CARGO_PKG_VERSION"));
+    assert_eq!(back.get("counters.update").unwrap().to_scalar::<u64>().unwrap(), 99);
+    assert_eq!(back.get("actor.l0.b").unwrap().to_vec::<f32>().unwrap()[3], 1e30);
+    assert!(back.get("actor.l0.b").unwrap().to_vec::<f64>().is_err());
+    // Deterministic bytes: same content, same file.
+    assert_eq!(std::fs::read(&path).unwrap(), c.to_bytes().unwrap());
+    assert_eq!(sample().to_bytes().unwrap(), c.to_bytes().unwrap());
+    // No temporary file is left behind.
+    assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 1);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn our_bytes_are_valid_safetensors_with_aligned_data() {
+    let bytes = sample().to_bytes().unwrap();
+    let st = SafeTensors::deserialize(&bytes).unwrap();
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    assert_eq!(n % 8, 0);
+    for (name, view) in st.tensors() {
+        let offset = view.data().as_ptr() as usize - bytes.as_ptr() as usize - 8 - n;
+        assert_eq!(offset % view.dtype().size(), 0, "{name} misaligned");
+    }
+    assert_eq!(st.tensor("key").unwrap().dtype(), Dtype::U32);
+}
+
+#[test]
+fn borrowed_tensors_write_without_copy() {
+    let data: Vec<f32> = (0..1000).map(|i| i as f32).collect();
+    let t = HostTensor::borrowed(vec![10, 100], &data);
+    assert!(matches!(t.data, Data::Host(Cow::Borrowed(_))));
+    let mut c = Checkpoint::default();
+    c.insert("replay.0.obs", t);
+    let back = Checkpoint::from_bytes(&c.to_bytes().unwrap()).unwrap();
+    assert_eq!(back.get("replay.0.obs").unwrap().to_vec::<f32>().unwrap(), data);
+}
+
+#[test]
+fn golden_header_parse() {
+    // A file as PyTorch's safetensors writes it: no format_version, so no checksum needed.
+    let header = br#"{"__metadata__":{"format":"pt"},"w":{"dtype":"F32","shape":[2],"data_offsets":[0,8]},"n":{"dtype":"U64","shape":[],"data_offsets":[8,16]}}"#;
+    let mut header = header.to_vec();
+    header.resize(header.len().div_ceil(8) * 8, b' ');
+    let mut bytes = (header.len() as u64).to_le_bytes().to_vec();
+    bytes.extend(&header);
+    bytes.extend(1.5f32.to_le_bytes());
+    bytes.extend((-2.0f32).to_le_bytes());
+    bytes.extend(42u64.to_le_bytes());
+    let c = Checkpoint::from_bytes(&bytes).unwrap();
+    assert_eq!(c.get("w").unwrap().to_vec::<f32>().unwrap(), vec![1.5, -2.0]);
+    assert_eq!(c.get("n").unwrap().to_scalar::<u64>().unwrap(), 42);
+    assert_eq!(c.metadata["format"], "pt");
+}
+
+#[test]
+fn golden_bytes_of_our_writer() {
+    let mut c = Checkpoint::default();
+    c.metadata.insert("a".into(), "b".into());
+    c.insert("x", HostTensor::from_slice(vec![2], &[true, false]));
+    c.insert("y", HostTensor::scalar(1.0f32));
+    let bytes = c.to_bytes().unwrap();
+    let golden_header = r#"{"__metadata__":{"a":"b"},"x":{"data_offsets":[4,6],"dtype":"BOOL","shape":[2]},"y":{"data_offsets":[0,4],"dtype":"F32","shape":[]}}"#;
+    let mut want = Vec::new();
+    let padded = golden_header.len().div_ceil(8) * 8;
+    want.extend((padded as u64).to_le_bytes());
+    want.extend(golden_header.as_bytes());
+    want.resize(8 + padded, b' ');
+    want.extend(1.0f32.to_le_bytes());
+    want.extend([1u8, 0]);
+    assert_eq!(String::from_utf8_lossy(&bytes), String::from_utf8_lossy(&want));
+}
+
+#[test]
+fn truncated_files_are_refused() {
+    let dir = tmpdir("trunc");
+    let path = dir.join("c.safetensors");
+    let bytes = sample().to_bytes().unwrap();
+    for cut in [0, 5, 8, 40, bytes.len() - 1] {
+        std::fs::write(&path, &bytes[..cut]).unwrap();
+        let err = format!("{:#}", Checkpoint::load(&path).unwrap_err());
+        assert!(err.contains("c.safetensors") && err.contains("truncated"), "cut {cut}: {err}");
+    }
+    let mut longer = bytes.clone();
+    longer.push(0);
+    std::fs::write(&path, &longer).unwrap();
+    let err = format!("{:#}", Checkpoint::load(&path).unwrap_err());
+    assert!(err.contains("trailing"), "{err}");
+    let err = format!("{:#}", Checkpoint::load(&dir.join("none.safetensors")).unwrap_err());
+    assert!(err.contains("none.safetensors"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn flipped_bytes_are_refused() {
+    let bytes = sample().to_bytes().unwrap();
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    // Every byte of the header except its padding, and a few data bytes.
+    let header_end = 8 + bytes[8..8 + n].iter().rposition(|b| *b != b' ').unwrap() + 1;
+    let mut positions: Vec<usize> = (0..header_end).collect();
+    positions.extend([8 + n, 8 + n + 17, bytes.len() - 1]);
+    for pos in positions {
+        for bit in [0x01u8, 0x20] {
+            let mut bad = bytes.clone();
+            bad[pos] ^= bit;
+            if let Ok(c) = Checkpoint::from_bytes(&bad) {
+                panic!("flip of bit {bit:#x} at byte {pos} accepted: {:?}", c.metadata.keys());
+            }
+        }
+    }
+}
+
+#[test]
+fn mismatch_messages_name_what_differs() {
+    let c = sample();
+    let mut expected = BTreeMap::new();
+    expected.insert("actor.l0.w".to_string(), (DType::F32, vec![3, 4]));
+    expected.insert("key".to_string(), (DType::U32, vec![2]));
+    c.check_compatible(Algo::Mac, "Hopper-v4", &expected).unwrap();
+
+    expected.insert("actor.l0.w".to_string(), (DType::F32, vec![3, 5]));
+    expected.insert("key".to_string(), (DType::U64, vec![2]));
+    expected.insert("protester.l0.w".to_string(), (DType::F32, vec![11, 256]));
+    let err = c.check_compatible(Algo::Sac, "Walker2d-v4", &expected).unwrap_err().to_string();
+    for needle in [
+        "algo: checkpoint has `mac`, this run is `sac`",
+        "env: checkpoint has `Hopper-v4`, this run is `Walker2d-v4`",
+        "tensor `protester.l0.w` (f32 [11, 256]) is missing",
+        "tensor `actor.l0.w`: shape [3, 4] in checkpoint, expected [3, 5]",
+        "tensor `key`: dtype u32 in checkpoint, expected u64",
+    ] {
+        assert!(err.contains(needle), "`{needle}` not in:\n{err}");
+    }
+}
+
+#[test]
+fn failed_write_leaves_old_file_intact() {
+    let dir = tmpdir("atomic");
+    let path = dir.join("latest.safetensors");
+    let old = sample();
+    old.save_atomic(&path).unwrap();
+    let before = std::fs::read(&path).unwrap();
+
+    let mut new = sample();
+    new.insert("actor.l0.b", HostTensor::from_slice(vec![4], &[9.0f32; 4]));
+    FAIL_BEFORE_RENAME.with(|f| f.set(true));
+    let err = new.save_atomic(&path).unwrap_err();
+    FAIL_BEFORE_RENAME.with(|f| f.set(false));
+    assert!(format!("{err:#}").contains("latest.safetensors"), "{err:#}");
+    assert_eq!(std::fs::read(&path).unwrap(), before);
+    assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 1, "temporary file left behind");
+
+    // A tensor whose bytes do not match its shape fails before anything is renamed.
+    let mut broken = sample();
+    broken.tensors.get_mut("key").unwrap().shape = vec![3];
+    assert!(broken.save_atomic(&path).is_err());
+    assert_eq!(std::fs::read(&path).unwrap(), before);
+
+    // A successful write replaces it.
+    new.save_atomic(&path).unwrap();
+    assert_eq!(Checkpoint::load(&path).unwrap().get("actor.l0.b").unwrap().to_vec::<f32>().unwrap(), vec![9.0; 4]);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn new_format_version_is_refused() {
+    let mut c = sample();
+    c.metadata.insert(meta::FORMAT_VERSION.into(), "2".into());
+    let err = Checkpoint::from_bytes(&c.to_bytes().unwrap()).unwrap_err().to_string();
+    assert!(err.contains("format_version 2"), "{err}");
+}
+
+/// `bytes` as a file at `dir/name`.
+fn file(dir: &Path, name: &str, bytes: &[u8]) -> PathBuf {
+    let path = dir.join(name);
+    std::fs::write(&path, bytes).unwrap();
+    path
+}
+
+/// Safetensors bytes with this JSON header and data.
+fn raw_file(header: &str, data: &[u8]) -> Vec<u8> {
+    let mut header = header.as_bytes().to_vec();
+    header.resize(header.len().div_ceil(8) * 8, b' ');
+    let mut bytes = (header.len() as u64).to_le_bytes().to_vec();
+    bytes.extend(&header);
+    bytes.extend(data);
+    bytes
+}
+
+#[test]
+fn files_written_before_tensor_checksums_load_and_are_checked_in_full() {
+    // Written by this crate before `tensor_checksums` existed (checksum and layout unchanged).
+    let header = r#"{"__metadata__":{"checksum":"f646e92f0d13db76","format_version":"1","step":"7"},"n":{"data_offsets":[0,8],"dtype":"U64","shape":[]},"w":{"data_offsets":[8,16],"dtype":"F32","shape":[2]}}"#;
+    let mut data = 42u64.to_le_bytes().to_vec();
+    data.extend(1.5f32.to_le_bytes());
+    data.extend((-2.0f32).to_le_bytes());
+    let bytes = raw_file(header, &data);
+    let dir = tmpdir("legacy");
+    let c = Checkpoint::load(&file(&dir, "old.safetensors", &bytes)).unwrap();
+    assert_eq!(c.get("w").unwrap().to_vec::<f32>().unwrap(), vec![1.5, -2.0]);
+    assert_eq!(c.step().unwrap(), 7);
+    let mut bad = bytes.clone();
+    *bad.last_mut().unwrap() ^= 1;
+    let path = file(&dir, "bad.safetensors", &bad);
+    let err = format!("{:#}", Checkpoint::load_deferring(&path, |_| true).unwrap_err());
+    assert!(err.contains("bad.safetensors") && err.contains("checksum"), "{err}");
+    // Rewritten now, the same content gains per-tensor hashes and still loads.
+    let again = Checkpoint::from_bytes(&c.to_bytes().unwrap()).unwrap();
+    assert!(again.metadata.contains_key(meta::TENSOR_CHECKSUMS));
+    assert_eq!(again.tensors, c.tensors);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn loaded_tensors_are_views_and_deferred_ones_are_checked_when_read() {
+    let dir = tmpdir("lazy");
+    let mut c = sample();
+    let big: Vec<f32> = (0..10_000).map(|i| i as f32).collect();
+    c.insert("replay.0.obs", HostTensor::borrowed(vec![100, 100], &big));
+    let bytes = c.to_bytes().unwrap();
+    let back = Checkpoint::load(&file(&dir, "c.safetensors", &bytes)).unwrap();
+    assert!(back.tensors.values().all(|t| matches!(t.data, Data::Mapped(_))));
+    assert_eq!(back.tensors, c.tensors);
+
+    // A flipped byte in the deferred tensor: refused by `load`, and by a deferring load only
+    // when that tensor is read.
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let mut bad = bytes.clone();
+    bad[8 + n + 4 * 5_000] ^= 0x10;
+    let path = file(&dir, "bad.safetensors", &bad);
+    let err = format!("{:#}", Checkpoint::load(&path).unwrap_err());
+    assert!(err.contains("bad.safetensors") && err.contains("`replay.0.obs`"), "{err}");
+    let lazy = Checkpoint::load_deferring(&path, |name| name.starts_with("replay.")).unwrap();
+    assert_eq!(lazy.get("actor.l0.w").unwrap().to_vec::<f32>().unwrap().len(), 12);
+    let obs = lazy.get("replay.0.obs").unwrap();
+    for err in
+        [obs.to_vec::<f32>().unwrap_err(), obs.copy_to(&mut vec![0f32; 10_000]).unwrap_err(), obs.bytes().unwrap_err()]
+    {
+        let err = format!("{err:#}");
+        assert!(err.contains("bad.safetensors") && err.contains("`replay.0.obs`"), "{err}");
+    }
+    // A flip in a tensor that is not deferred is refused at load.
+    let err = Checkpoint::load_deferring(&path, |name| name == "actor.l0.w").unwrap_err();
+    assert!(format!("{err:#}").contains("`replay.0.obs`"), "{err:#}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn dtypes_outside_graphs_and_bad_bools_are_refused() {
+    let bytes = raw_file(r#"{"x":{"data_offsets":[0,2],"dtype":"U8","shape":[2]}}"#, &[1, 2]);
+    let err = Checkpoint::from_bytes(&bytes).unwrap_err().to_string();
+    assert!(err.contains("`x`") && err.contains("U8"), "{err}");
+    let bytes = raw_file(r#"{"x":{"data_offsets":[0,2],"dtype":"BOOL","shape":[2]}}"#, &[1, 2]);
+    let c = Checkpoint::from_bytes(&bytes).unwrap();
+    let err = c.get("x").unwrap().to_vec::<bool>().unwrap_err().to_string();
+    assert!(err.contains("0 and 1"), "{err}");
+    assert_eq!(sample().get("mask").unwrap().to_vec::<bool>().unwrap(), vec![true, false, true]);
+}
