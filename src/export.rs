@@ -35,7 +35,9 @@ pub struct Actor {
 
 /// Read seed `seed`'s actor (default: the run's first seed) from a checkpoint file.
 pub fn load_actor(path: &Path, seed: Option<u64>) -> Result<Actor> {
-    let ck = Checkpoint::load(path)?;
+    // The replay is most of the file and is never read here: deferring its check leaves its
+    // pages untouched.
+    let ck = Checkpoint::load_deferring(path, |name| name.starts_with("replay."))?;
     let cfg = ck.config()?;
     let seed = seed.unwrap_or(cfg.seeds[0]);
     let Some(k) = cfg.seeds.iter().position(|&s| s == seed) else {
