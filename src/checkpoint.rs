@@ -10,7 +10,7 @@
 //! Writing ([`Checkpoint::save_atomic`]) goes to a temporary file in the target's directory,
 //! is fsynced and then renamed over the target, so a crash or error never leaves a half-written
 //! checkpoint, and the previous one survives until the new one is complete. We emit the
-//! safetensors bytes ourselves (a 20-line writer, checked against the `safetensors` crate's
+//! safetensors bytes ourselves (a short writer, checked against the `safetensors` crate's
 //! reader in the tests) because the crate's serialiser stores `__metadata__` from a `HashMap`:
 //! its header order, and so the file's bytes, would change from run to run. Ours are a pure
 //! function of the content, so "resume equals uninterrupted" can compare checkpoint files
@@ -22,7 +22,8 @@
 //! `safetensors::SafeTensors::read_metadata` (header JSON, offsets, sizes). Tensors stay views
 //! of the map: data is copied only when a caller converts a tensor ([`HostTensor::to_vec`],
 //! [`HostTensor::copy_to`]; [`HostTensor::bytes`] borrows), and a view hands its pages back to
-//! the kernel once hashed and again when dropped, so resuming holds the replay once, not twice.
+//! the kernel once hashed and again when dropped, so while resuming, the copy in the replay
+//! buffer is the only one resident. ([`Checkpoint::from_bytes`], for bytes in memory, copies.)
 //!
 //! The checksum is a 64-bit hash chained over every name, dtype, shape, metadata entry and one
 //! hash per tensor's data; those per-tensor hashes are stored too (`tensor_checksums`), so the
@@ -33,7 +34,8 @@
 //! same checksum and are checked in full at load. Every refusal names the file and the problem.
 //!
 //! Not here: which tensors a state has (the agents' parameter trees), the replay layout
-//! (`replay.rs`), the run directory (`metrics.rs`). Next to read: `replay.rs`.
+//! (`replay.rs`), the run directory (`metrics.rs`). Next to read: `checkpoint/tensor.rs`
+//! (`HostTensor`'s three kinds of storage), then `replay.rs`.
 
 use std::borrow::Cow;
 use std::collections::BTreeMap;
