@@ -566,7 +566,7 @@ impl Trainer {
         let mut ck = Checkpoint::new(&self.cfg, self.p.step);
         for (name, buf) in self.state().iter() {
             let a = buf.aval();
-            ck.insert(format!("state.{name}"), HostTensor::new(a.dtype.into(), a.shape.clone(), buf.to_host_bytes()?)?);
+            ck.insert(format!("state.{name}"), HostTensor::new(a.dtype, a.shape.clone(), buf.to_host_bytes()?)?);
         }
         for (name, t) in self.replay.to_tensors() {
             ck.insert(name, t);
@@ -596,7 +596,7 @@ impl Trainer {
 
     fn restore(&mut self, ck: &mut Checkpoint<'_>) -> Result<()> {
         let expected: BTreeMap<String, (crate::checkpoint::DType, Vec<usize>)> =
-            self.programs.state_avals.iter().map(|(n, a)| (format!("state.{n}"), (a.dtype.into(), a.shape.clone()))).collect();
+            self.programs.state_avals.iter().map(|(n, a)| (format!("state.{n}"), (a.dtype, a.shape.clone()))).collect();
         ck.check_compatible(self.cfg.algo, &self.cfg.env, &expected)?;
         let mut state = Tree::new();
         for (name, a) in self.programs.state_avals.iter() {
