@@ -33,7 +33,7 @@
 //! them never touches their pages. Files written before `tensor_checksums` existed carry the
 //! same checksum and are checked in full at load. Every refusal names the file and the problem.
 //!
-//! Not here: which tensors a state has (the agents' parameter trees), the replay layout
+//! Not here: which tensors a state has (`agents/state.rs`), the replay layout
 //! (`replay.rs`), the run directory (`metrics.rs`). Next to read: `checkpoint/tensor.rs`
 //! (`HostTensor`'s three kinds of storage), then `replay.rs`.
 

@@ -3,7 +3,7 @@
 //! carries the leading seed axis S: weights `[S, in, out]`, activations `[S, B, features]`.
 
 use super::state::{AdamState, AgentState, Net};
-use super::Dims;
+use super::{Dims, UpdateMetrics};
 use graphs::nn::{dense, linear_init, mlp, mlp_init};
 use graphs::optim::{polyak, Adam};
 use graphs::random;
@@ -171,13 +171,22 @@ pub fn current_alpha(log_alpha: &Net<Tensor>) -> Tensor {
     log_alpha_value(log_alpha).exp().stop_gradient()
 }
 
-/// SB3's temperature step: one Adam step of log_alpha on
-/// -(log_alpha * (log pi + target_entropy).detach()).mean(). `logp_pi` is `[S, B]`. Returns
-/// the stepped log-alpha and the loss `[S]`.
-pub fn temperature_step(log_alpha: &Net<Tensor>, logp_pi: &Tensor, target_entropy: f64, lr: f64) -> (Net<Tensor>, Tensor) {
+/// SB3's temperature step, written into `next`: one Adam step of log_alpha on
+/// -(log_alpha * (log pi + target_entropy).detach()).mean(), `logp_pi` (`[S, B]`) the actor's
+/// sample at s. Records the temperature's metrics: its loss, `alpha` (alpha_old, `[S]`) and the
+/// entropy estimate -mean log pi.
+pub fn temperature_update(next: &mut AgentState<Tensor>, metrics: &mut UpdateMetrics<Tensor>, log_alpha: &Net<Tensor>, alpha: Tensor, logp_pi: &Tensor, target_entropy: f64, lr: f64) {
     let entropy_term = (logp_pi + target_entropy).stop_gradient();
     let loss = seed_mean(&(-(log_alpha_value(log_alpha).expand_dims(1) * &entropy_term)));
-    (adam_step(log_alpha, &loss.sum_all(), lr), loss)
+    next.log_alpha = Some(adam_step(log_alpha, &loss.sum_all(), lr));
+    metrics.alpha_loss = Some(loss);
+    metrics.alpha = Some(alpha);
+    metrics.entropy = Some(seed_mean(&(-logp_pi)).stop_gradient());
+}
+
+/// Polyak-average every critic target in `next` toward its (already updated) critic.
+pub fn polyak_critic_targets(next: &mut AgentState<Tensor>, tau: f64) {
+    next.critic_targets = next.critic_targets.iter().zip(&next.critics).map(|(t, c)| polyak_toward(t, &c.params, tau)).collect();
 }
 
 fn log_alpha_value(log_alpha: &Net<Tensor>) -> &Tensor {

@@ -135,7 +135,7 @@ impl Agent for Td3 {
 
         // ---- UPDATE (delayed): Polyak of every target after an actor step.
         if policy_step {
-            next.critic_targets = next.critic_targets.iter().zip(&next.critics).map(|(t, c)| polyak_toward(t, &c.params, self.tau)).collect();
+            polyak_critic_targets(&mut next, self.tau);
             next.actor_target = Some(polyak_toward(actor_target, &next.actor.params, self.tau));
         }
         metrics.critic_loss = Some(critic_loss);

@@ -174,17 +174,13 @@ impl Agent for Tqc {
         next.actor = adam_step(&state.actor, &actor_loss.sum_all(), self.actor_lr);
 
         // ---- TEMPERATURE: as SAC (common.rs).
-        let (log_alpha_next, alpha_loss) = temperature_step(log_alpha, &logp_pi, self.target_entropy, self.alpha_lr);
-        next.log_alpha = Some(log_alpha_next);
+        temperature_update(&mut next, &mut metrics, log_alpha, alpha, &logp_pi, self.target_entropy, self.alpha_lr);
 
         // ---- UPDATE: Polyak of the critic targets, every step.
-        next.critic_targets = next.critic_targets.iter().zip(&next.critics).map(|(t, c)| polyak_toward(t, &c.params, self.tau)).collect();
+        polyak_critic_targets(&mut next, self.tau);
         metrics.critic_loss = Some(critic_loss);
         metrics.actor_loss = Some(actor_loss);
-        metrics.alpha_loss = Some(alpha_loss);
-        metrics.alpha = Some(alpha);
         metrics.mean_target_q = Some((&y * &keep).sum(&[1, 2]) / (y.shape()[1] * kept) as f64);
-        metrics.entropy = Some(seed_mean(&(-&logp_pi)).stop_gradient());
         (next, metrics)
     }
 }

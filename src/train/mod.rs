@@ -20,7 +20,7 @@ use crate::checkpoint::{Checkpoint, HostTensor};
 use crate::config::TrainConfig;
 use crate::eval::{episode_seed, run_episodes, unscale, EpisodeKind};
 use crate::metrics::{mean_std, EvalRow, MetricsRow, RunLog};
-use crate::replay::{MultiReplay, Rng};
+use crate::replay::MultiReplay;
 use anyhow::{bail, Context, Result};
 use envs::{Env, Space, VecEnv};
 use graphs::jit::{run_tree, StepProgram};
@@ -32,10 +32,11 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
+mod progress;
+use progress::Progress;
+
 /// Set by the Ctrl-C handler; the loop checkpoints and stops at the next step.
 pub static INTERRUPTED: AtomicBool = AtomicBool::new(false);
-
-const STREAM_ACTIONS: u64 = 0x6163_7469_6f6e; // "action"
 
 /// Key words `[S, 2]` for a device program, one row per seed, from (seed, purpose, counter).
 fn keys(seeds: &[u64], purpose: u32, counter: u64) -> Vec<u32> {
@@ -138,18 +139,6 @@ pub fn act(client: &Client, exe: &Executable, actor: &Tree<DeviceBuffer>, obs: &
     let out = exe.execute_borrowed(&args)?.remove(0).to_host::<f32>()?;
     let n = out.len() / s;
     Ok(out.chunks(n).map(|c| c.to_vec()).collect())
-}
-
-/// Where a run stands; everything a checkpoint must hold besides the device state and replay.
-struct Progress {
-    step: u64,
-    n_updates: u64,
-    evals_done: u64,
-    episode_index: Vec<u64>,
-    episode_return: Vec<f64>,
-    episode_length: Vec<u64>,
-    episode_actions: Vec<Vec<f32>>,
-    action_rng: Vec<Rng>,
 }
 
 /// The packed metrics of the last run of an update variant, still on the device.
@@ -263,16 +252,7 @@ impl Trainer {
         };
         let batch = Batch::zeros(dims);
         let s = dims.seeds;
-        let p = Progress {
-            step: 0,
-            n_updates: 0,
-            evals_done: 0,
-            episode_index: vec![0; s],
-            episode_return: vec![0.0; s],
-            episode_length: vec![0; s],
-            episode_actions: vec![vec![]; s],
-            action_rng: cfg.seeds.iter().map(|&k| Rng::from_stream(k, STREAM_ACTIONS)).collect(),
-        };
+        let p = Progress::new(&cfg.seeds);
         let mut t = Trainer {
             cfg,
             client,
@@ -543,18 +523,8 @@ impl Trainer {
         for (name, t) in self.replay.to_tensors() {
             ck.insert(name, t);
         }
-        let s = self.dims.seeds;
-        ck.insert("trainer.step", HostTensor::scalar(self.p.step));
-        ck.insert("trainer.n_updates", HostTensor::scalar(self.p.n_updates));
-        ck.insert("trainer.evals_done", HostTensor::scalar(self.p.evals_done));
-        ck.insert("trainer.episode_index", HostTensor::from_slice(vec![s], &self.p.episode_index));
-        ck.insert("trainer.episode_return", HostTensor::from_slice(vec![s], &self.p.episode_return));
-        ck.insert("trainer.episode_length", HostTensor::from_slice(vec![s], &self.p.episode_length));
-        let rng: Vec<u64> = self.p.action_rng.iter().flat_map(|r| r.state()).collect();
-        ck.insert("trainer.action_rng", HostTensor::from_slice(vec![s, 4], &rng));
-        for k in 0..s {
-            let a = &self.p.episode_actions[k];
-            ck.insert(format!("trainer.episode_actions.{k}"), HostTensor::from_slice(vec![a.len() / self.dims.act, self.dims.act], a));
+        for (name, t) in self.p.to_tensors(self.dims.act) {
+            ck.insert(name, t);
         }
         Ok(ck)
     }
@@ -576,32 +546,21 @@ impl Trainer {
             state.insert(name, self.client.buffer_from_bytes(a, t.bytes()?)?);
         }
         self.state = Some(AgentState::from_tree(state, &self.programs.layout)?);
-        let s = self.dims.seeds;
-        self.p.step = ck.take("trainer.step")?.to_scalar()?;
-        self.p.n_updates = ck.take("trainer.n_updates")?.to_scalar()?;
-        self.p.evals_done = ck.take("trainer.evals_done")?.to_scalar()?;
-        self.p.episode_index = ck.take("trainer.episode_index")?.to_vec()?;
-        self.p.episode_return = ck.take("trainer.episode_return")?.to_vec()?;
-        self.p.episode_length = ck.take("trainer.episode_length")?.to_vec()?;
-        let rng: Vec<u64> = ck.take("trainer.action_rng")?.to_vec()?;
-        anyhow::ensure!(self.p.episode_index.len() == s && rng.len() == 4 * s, "checkpoint trainer state is for another number of seeds");
-        self.p.action_rng = rng.chunks(4).map(|c| Rng::from_state([c[0], c[1], c[2], c[3]])).collect::<Result<_>>()?;
-        for k in 0..s {
-            let actions: Vec<f32> = ck.take(&format!("trainer.episode_actions.{k}"))?.to_vec()?;
+        self.p = Progress::from_checkpoint(ck, self.dims.seeds, self.dims.act)?;
+        for k in 0..self.dims.seeds {
             // Rebuild the env mid-episode: its seeded reset, then the episode's actions.
             let seed = self.cfg.seeds[k];
             let env = &mut self.envs.envs_mut()[k];
             let mut obs = env.reset(episode_seed(seed, EpisodeKind::Train, self.p.episode_index[k]));
-            for a in actions.chunks(self.dims.act) {
+            for a in self.p.episode_actions[k].chunks(self.dims.act) {
                 obs = env.step(&unscale(a, &self.space))?.obs;
             }
-            if !actions.is_empty() {
+            if !self.p.episode_actions[k].is_empty() {
                 if self.replay.buffer(k).last_next_obs() != Some(&to_f32(&obs)[..]) {
                     bail!("seed {seed}: replaying the current episode does not reproduce the stored observation (the env or its version differs from the run's)");
                 }
             }
             self.obs[k] = obs;
-            self.p.episode_actions[k] = actions;
         }
         Ok(())
     }
