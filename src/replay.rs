@@ -76,14 +76,7 @@ impl ReplayBuffer {
 
     /// Stores one transition, overwriting the oldest when full. Panics on a wrong slice length
     /// (a caller bug).
-    pub fn push(
-        &mut self,
-        obs: &[f32],
-        action: &[f32],
-        reward: f32,
-        next_obs: &[f32],
-        terminated: bool,
-    ) {
+    pub fn push(&mut self, obs: &[f32], action: &[f32], reward: f32, next_obs: &[f32], terminated: bool) {
         let (o, a, i) = (self.obs_dim, self.action_dim, self.pos);
         assert_eq!(obs.len(), o, "obs length");
         assert_eq!(action.len(), a, "action length");
@@ -140,14 +133,8 @@ impl ReplayBuffer {
     /// [B, action_dim], reward and terminated [B].
     pub fn gather(&self, indices: &[usize], out: BatchSlot<'_>) {
         let (o, a, b) = (self.obs_dim, self.action_dim, indices.len());
-        assert!(
-            out.obs.len() == b * o && out.next_obs.len() == b * o,
-            "obs slot size"
-        );
-        assert!(
-            out.action.len() == b * a && out.reward.len() == b && out.terminated.len() == b,
-            "slot size"
-        );
+        assert!(out.obs.len() == b * o && out.next_obs.len() == b * o, "obs slot size");
+        assert!(out.action.len() == b * a && out.reward.len() == b && out.terminated.len() == b, "slot size");
         for (j, &i) in indices.iter().enumerate() {
             debug_assert!(i < self.len);
             out.obs[j * o..(j + 1) * o].copy_from_slice(&self.obs[i * o..(i + 1) * o]);
@@ -173,26 +160,11 @@ impl ReplayBuffer {
     pub fn to_tensors(&self, prefix: &str) -> Vec<(String, HostTensor<'_>)> {
         let (n, o, a) = (self.len, self.obs_dim, self.action_dim);
         vec![
-            (
-                format!("{prefix}.obs"),
-                HostTensor::borrowed(vec![n, o], &self.obs[..n * o]),
-            ),
-            (
-                format!("{prefix}.action"),
-                HostTensor::borrowed(vec![n, a], &self.action[..n * a]),
-            ),
-            (
-                format!("{prefix}.reward"),
-                HostTensor::borrowed(vec![n], &self.reward[..n]),
-            ),
-            (
-                format!("{prefix}.next_obs"),
-                HostTensor::borrowed(vec![n, o], &self.next_obs[..n * o]),
-            ),
-            (
-                format!("{prefix}.terminated"),
-                HostTensor::borrowed(vec![n], &self.terminated[..n]),
-            ),
+            (format!("{prefix}.obs"), HostTensor::borrowed(vec![n, o], &self.obs[..n * o])),
+            (format!("{prefix}.action"), HostTensor::borrowed(vec![n, a], &self.action[..n * a])),
+            (format!("{prefix}.reward"), HostTensor::borrowed(vec![n], &self.reward[..n])),
+            (format!("{prefix}.next_obs"), HostTensor::borrowed(vec![n, o], &self.next_obs[..n * o])),
+            (format!("{prefix}.terminated"), HostTensor::borrowed(vec![n], &self.terminated[..n])),
             (
                 format!("{prefix}.pos_len_capacity"),
                 HostTensor::from_slice(vec![3], &[self.pos as u64, n as u64, self.capacity as u64]),
@@ -236,19 +208,11 @@ impl ReplayBuffer {
         for (field, width, dst) in fields {
             let name = format!("{prefix}.{field}");
             let t = ckpt.take(&name)?;
-            let want = if width == 0 {
-                vec![len]
-            } else {
-                vec![len, width]
-            };
+            let want = if width == 0 { vec![len] } else { vec![len, width] };
             if t.shape != want {
-                bail!(
-                    "tensor `{name}` has shape {:?}, this run expects {want:?}",
-                    t.shape
-                );
+                bail!("tensor `{name}` has shape {:?}, this run expects {want:?}", t.shape);
             }
-            t.copy_to(&mut dst[..t.numel()])
-                .with_context(|| format!("tensor `{name}`"))?;
+            t.copy_to(&mut dst[..t.numel()]).with_context(|| format!("tensor `{name}`"))?;
         }
         Ok(buf)
     }
@@ -311,14 +275,8 @@ impl MultiReplay {
     /// Empty buffers for `seeds` (each `capacity` transitions).
     pub fn new(seeds: &[u64], capacity: usize, obs_dim: usize, action_dim: usize) -> MultiReplay {
         MultiReplay {
-            buffers: seeds
-                .iter()
-                .map(|_| ReplayBuffer::new(capacity, obs_dim, action_dim))
-                .collect(),
-            rngs: seeds
-                .iter()
-                .map(|&s| Rng::from_stream(s, REPLAY_STREAM))
-                .collect(),
+            buffers: seeds.iter().map(|_| ReplayBuffer::new(capacity, obs_dim, action_dim)).collect(),
+            rngs: seeds.iter().map(|&s| Rng::from_stream(s, REPLAY_STREAM)).collect(),
             indices: Vec::new(),
         }
     }
@@ -339,15 +297,7 @@ impl MultiReplay {
     }
 
     /// Stores one transition of seed `k`.
-    pub fn push(
-        &mut self,
-        k: usize,
-        obs: &[f32],
-        action: &[f32],
-        reward: f32,
-        next_obs: &[f32],
-        terminated: bool,
-    ) {
+    pub fn push(&mut self, k: usize, obs: &[f32], action: &[f32], reward: f32, next_obs: &[f32], terminated: bool) {
         self.buffers[k].push(obs, action, reward, next_obs, terminated);
     }
 
@@ -370,10 +320,7 @@ impl MultiReplay {
         let mut out = Vec::new();
         for (k, (buf, rng)) in self.buffers.iter().zip(&self.rngs).enumerate() {
             out.extend(buf.to_tensors(&format!("replay.{k}")));
-            out.push((
-                format!("replay.{k}.rng"),
-                HostTensor::from_slice(vec![4], &rng.state()),
-            ));
+            out.push((format!("replay.{k}.rng"), HostTensor::from_slice(vec![4], &rng.state())));
         }
         out
     }
@@ -391,9 +338,7 @@ impl MultiReplay {
         let mut rngs = Vec::with_capacity(seeds);
         for k in 0..seeds {
             let prefix = format!("replay.{k}");
-            buffers.push(ReplayBuffer::from_tensors(
-                ckpt, &prefix, capacity, obs_dim, action_dim,
-            )?);
+            buffers.push(ReplayBuffer::from_tensors(ckpt, &prefix, capacity, obs_dim, action_dim)?);
             let state = ckpt.take(&format!("{prefix}.rng"))?.to_vec::<u64>()?;
             let state = <[u64; 4]>::try_from(state.as_slice())
                 .map_err(|_| anyhow::anyhow!("tensor `{prefix}.rng` must hold 4 values"))?;
@@ -402,11 +347,7 @@ impl MultiReplay {
         if ckpt.tensors.contains_key(&format!("replay.{seeds}.obs")) {
             bail!("checkpoint has replay buffers for more than {seeds} seeds");
         }
-        Ok(MultiReplay {
-            buffers,
-            rngs,
-            indices: Vec::new(),
-        })
+        Ok(MultiReplay { buffers, rngs, indices: Vec::new() })
     }
 }
 
@@ -416,13 +357,7 @@ mod tests {
 
     fn transition(i: usize) -> ([f32; 3], [f32; 2], f32, [f32; 3], bool) {
         let x = i as f32;
-        (
-            [x, x + 0.1, x + 0.2],
-            [-x, x * 2.0],
-            x * 10.0,
-            [x + 1.0, x + 1.1, x + 1.2],
-            i.is_multiple_of(7),
-        )
+        ([x, x + 0.1, x + 0.2], [-x, x * 2.0], x * 10.0, [x + 1.0, x + 1.1, x + 1.2], i.is_multiple_of(7))
     }
 
     fn push(buf: &mut ReplayBuffer, i: usize) {
@@ -446,10 +381,7 @@ mod tests {
             assert_eq!(a.next_u64(), b.next_u64());
         }
         assert!(Rng::from_state([0; 4]).is_err());
-        assert_ne!(
-            Rng::from_stream(1, 2).state(),
-            Rng::from_stream(1, 3).state()
-        );
+        assert_ne!(Rng::from_stream(1, 2).state(), Rng::from_stream(1, 3).state());
     }
 
     #[test]
@@ -466,10 +398,7 @@ mod tests {
         let n: Vec<f64> = (0..20_000).map(|_| r.standard_normal()).collect();
         let mean = n.iter().sum::<f64>() / n.len() as f64;
         let var = n.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n.len() as f64;
-        assert!(
-            mean.abs() < 0.03 && (var - 1.0).abs() < 0.05,
-            "{mean} {var}"
-        );
+        assert!(mean.abs() < 0.03 && (var - 1.0).abs() < 0.05, "{mean} {var}");
     }
 
     /// A zeroed batch of obs width 3 and action width 2.
@@ -512,10 +441,7 @@ mod tests {
         let mut idx = vec![0; 5000];
         buf.sample_indices(&mut rng, &mut idx);
         assert!(idx.iter().all(|&i| i < 10));
-        assert!(
-            (0..10).all(|v| idx.contains(&v)),
-            "with replacement over the whole fill"
-        );
+        assert!((0..10).all(|v| idx.contains(&v)), "with replacement over the whole fill");
     }
 
     #[test]
@@ -589,23 +515,11 @@ mod tests {
             c.to_bytes().unwrap()
         };
         let load = || Checkpoint::from_bytes(&bytes).unwrap();
-        let err = MultiReplay::from_tensors(&mut load(), 1, 20, 3, 2)
-            .unwrap_err()
-            .to_string();
-        assert!(
-            err.contains("capacity 10") && err.contains("buffer_size is 20"),
-            "{err}"
-        );
-        let err = MultiReplay::from_tensors(&mut load(), 1, 10, 4, 2)
-            .unwrap_err()
-            .to_string();
-        assert!(
-            err.contains("replay.0.obs") && err.contains("[1, 4]"),
-            "{err}"
-        );
-        let err = MultiReplay::from_tensors(&mut load(), 2, 10, 3, 2)
-            .unwrap_err()
-            .to_string();
+        let err = MultiReplay::from_tensors(&mut load(), 1, 20, 3, 2).unwrap_err().to_string();
+        assert!(err.contains("capacity 10") && err.contains("buffer_size is 20"), "{err}");
+        let err = MultiReplay::from_tensors(&mut load(), 1, 10, 4, 2).unwrap_err().to_string();
+        assert!(err.contains("replay.0.obs") && err.contains("[1, 4]"), "{err}");
+        let err = MultiReplay::from_tensors(&mut load(), 2, 10, 3, 2).unwrap_err().to_string();
         assert!(err.contains("replay.1.pos_len_capacity"), "{err}");
     }
 
