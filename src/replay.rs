@@ -100,24 +100,9 @@ impl ReplayBuffer {
         self.len == 0
     }
 
-    /// Maximum transitions held.
-    pub fn capacity(&self) -> usize {
-        self.capacity
-    }
-
     /// The row the next push writes.
     pub fn pos(&self) -> usize {
         self.pos
-    }
-
-    /// Observation width.
-    pub fn obs_dim(&self) -> usize {
-        self.obs_dim
-    }
-
-    /// Action width.
-    pub fn action_dim(&self) -> usize {
-        self.action_dim
     }
 
     /// Draws `out.len()` indices uniformly from [0, len) with replacement (SB3
@@ -289,11 +274,6 @@ impl MultiReplay {
     /// Seed `k`'s buffer.
     pub fn buffer(&self, k: usize) -> &ReplayBuffer {
         &self.buffers[k]
-    }
-
-    /// Seed `k`'s sampling RNG.
-    pub fn rng(&self, k: usize) -> &Rng {
-        &self.rngs[k]
     }
 
     /// Stores one transition of seed `k`.

@@ -115,11 +115,6 @@ impl Algo {
         !self.is_deterministic()
     }
 
-    /// True for the distributional families (TQC, MQC): quantile critics.
-    pub fn is_distributional(self) -> bool {
-        self.family() == Family::Tqc
-    }
-
     pub(super) fn known_names() -> String {
         Algo::ALL
             .iter()
