@@ -1,0 +1,303 @@
+//! The harness of `agents_math.rs`: host arrays, compiling and running a traced graph, an
+//! agent's init and one update on the host, and the host reference networks in f64 that the
+//! expected values are computed with (never the agents' graph code).
+#![allow(dead_code)]
+
+use graphs::pjrt::{Client, DeviceBuffer};
+use graphs::random::{self, key_words, threefry2x32_host};
+use graphs::{Aval, DType, Graph, Tensor, Tree};
+use moderate::agents::common::split_keys;
+use moderate::agents::tqc::quantile_huber_loss_masked;
+use moderate::agents::{Agent, AgentState, Batch, Dims, UpdateMetrics};
+use moderate::config::{default_config, Algo, TrainConfig};
+
+// ---------------------------------------------------------------------------------------------
+// Harness: host arrays, compile + run a traced graph, init + update an agent
+// ---------------------------------------------------------------------------------------------
+
+/// A host tensor, values held as f64 (exact for f32 and u32).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Host {
+    pub dtype: DType,
+    pub shape: Vec<usize>,
+    pub data: Vec<f64>,
+}
+
+impl Host {
+    pub fn f32(shape: &[usize], data: Vec<f64>) -> Host {
+        assert_eq!(shape.iter().product::<usize>(), data.len());
+        Host { dtype: DType::F32, shape: shape.to_vec(), data }
+    }
+    pub fn aval(&self) -> Aval {
+        Aval::new(self.dtype, &self.shape)
+    }
+    pub fn to_device(&self, c: &Client) -> DeviceBuffer {
+        let d = &self.data;
+        match self.dtype {
+            DType::F32 => c.buffer(&d.iter().map(|&x| x as f32).collect::<Vec<_>>(), &self.shape),
+            DType::U32 => c.buffer(&d.iter().map(|&x| x as u32).collect::<Vec<_>>(), &self.shape),
+            other => panic!("test harness: dtype {other} not used"),
+        }
+        .unwrap()
+    }
+    pub fn from_device(b: &DeviceBuffer) -> Host {
+        let a = b.aval().clone();
+        let data = match a.dtype {
+            DType::F32 => b.to_host::<f32>().unwrap().into_iter().map(f64::from).collect(),
+            DType::U32 => b.to_host::<u32>().unwrap().into_iter().map(f64::from).collect(),
+            other => panic!("test harness: dtype {other} not used"),
+        };
+        Host { dtype: a.dtype, shape: a.shape, data }
+    }
+    /// The scalar (or `[S]` entry) at seed `s`.
+    pub fn at(&self, s: usize) -> f64 {
+        self.data[s]
+    }
+}
+
+pub fn client() -> Client {
+    Client::cpu().expect("the CPU PJRT plugin loads (run scripts/setup)")
+}
+
+/// Trace `f` over inputs shaped like `inputs`, compile, run, return the outputs.
+pub fn run(c: &Client, inputs: &[Host], f: impl FnOnce(&Graph, &[Tensor]) -> Vec<Tensor>) -> Vec<Host> {
+    let g = Graph::new();
+    let ins: Vec<Tensor> = inputs.iter().map(|h| g.input_aval(&h.aval())).collect();
+    let outs = f(&g, &ins);
+    g.finish().expect("the traced graph is well formed");
+    let exe = graphs::jit::compile(c, &g, &outs, &[]).expect("compiles");
+    let bufs: Vec<DeviceBuffer> = inputs.iter().map(|h| h.to_device(c)).collect();
+    let refs: Vec<&DeviceBuffer> = bufs.iter().collect();
+    exe.execute_borrowed(&refs).expect("runs").iter().map(Host::from_device).collect()
+}
+
+/// An init key `[S, 2]` (any fixed words per seed).
+pub fn key_host(seeds: &[u64]) -> Host {
+    let words: Vec<f64> = seeds.iter().flat_map(|&s| threefry2x32_host(key_words(s), [7, 0x696e])).map(f64::from).collect();
+    Host { dtype: DType::U32, shape: vec![seeds.len(), 2], data: words }
+}
+
+/// The agent's initial state, read back to the host.
+pub fn init_state(c: &Client, agent: &dyn Agent, seeds: &[u64]) -> Tree<Host> {
+    let key = key_host(seeds);
+    let g = Graph::new();
+    let k = g.input_aval(&key.aval());
+    let (names, outs) = agent.init(&k).into_tree().flatten();
+    g.finish().expect("init traces");
+    let exe = graphs::jit::compile(c, &g, &outs, &[]).expect("init compiles");
+    let kb = key.to_device(c);
+    let res = exe.execute_borrowed(&[&kb]).expect("init runs");
+    Tree::unflatten(names, res.iter().map(Host::from_device).collect()).unwrap()
+}
+
+/// A batch on the host: obs `[S, B, obs]`, action `[S, B, act]`, reward `[S, B]`,
+/// next_obs `[S, B, obs]`, terminated `[S, B]`.
+pub struct HostBatch {
+    pub obs: Host,
+    pub action: Host,
+    pub reward: Host,
+    pub next_obs: Host,
+    pub terminated: Host,
+}
+
+/// A small deterministic generator (xorshift) for test inputs.
+pub struct Rng(pub u64);
+impl Rng {
+    pub fn next_f64(&mut self) -> f64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        (self.0 >> 11) as f64 / (1u64 << 53) as f64
+    }
+    pub fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * self.next_f64()
+    }
+    pub fn vec(&mut self, n: usize, lo: f64, hi: f64) -> Vec<f64> {
+        (0..n).map(|_| self.uniform(lo, hi)).collect()
+    }
+}
+
+/// A hand-made batch; one transition per seed terminates (index 1), the rest bootstrap.
+pub fn make_batch(d: Dims, seed: u64) -> HostBatch {
+    let mut r = Rng(0x9E37_79B9_7F4A_7C15 ^ seed);
+    let (s, b) = (d.seeds, d.batch);
+    let term: Vec<f64> = (0..s * b).map(|i| if i % b == 1 { 1.0 } else { 0.0 }).collect();
+    HostBatch {
+        obs: Host::f32(&[s, b, d.obs], r.vec(s * b * d.obs, -1.0, 1.0)),
+        action: Host::f32(&[s, b, d.act], r.vec(s * b * d.act, -1.0, 1.0)),
+        reward: Host::f32(&[s, b], r.vec(s * b, -2.0, 2.0)),
+        next_obs: Host::f32(&[s, b, d.obs], r.vec(s * b * d.obs, -1.0, 1.0)),
+        terminated: Host::f32(&[s, b], term),
+    }
+}
+
+/// Trace `agent.update` over this state and batch (nothing donated), run it once: the next
+/// state and the metrics, on the host.
+pub fn run_update(c: &Client, agent: &dyn Agent, state: &Tree<Host>, b: &HostBatch, policy_step: bool) -> (Tree<Host>, Tree<Host>) {
+    let g = Graph::new();
+    let st = state.map(|_, h| g.input_aval(&h.aval()));
+    let hb = [&b.obs, &b.action, &b.reward, &b.next_obs, &b.terminated];
+    let bt: Vec<Tensor> = hb.iter().map(|h| g.input_aval(&h.aval())).collect();
+    let batch = Batch::from_vec(bt).unwrap();
+    let st = AgentState::from_tree(st, &agent.layout()).unwrap();
+    let (next, metrics) = agent.update(&st, &batch, policy_step);
+    g.finish().expect("update traces");
+    let (sn, mut outs) = next.into_tree().flatten();
+    // Metrics under their column names without the namespace (`losses/critic_loss` -> `critic_loss`).
+    let named = UpdateMetrics::<Tensor>::COLUMNS.iter().map(|c| c.rsplit('/').next().unwrap().to_string()).zip(metrics.into_vec());
+    let (mn, mo): (Vec<String>, Vec<Tensor>) = named.filter_map(|(n, m)| Some((n, m?))).unzip();
+    let n_state = outs.len();
+    outs.extend(mo);
+    let exe = graphs::jit::compile(c, &g, &outs, &[]).expect("update compiles");
+    let mut bufs: Vec<DeviceBuffer> = state.values().map(|h| h.to_device(c)).collect();
+    bufs.extend(hb.iter().map(|h| h.to_device(c)));
+    let refs: Vec<&DeviceBuffer> = bufs.iter().collect();
+    let mut res: Vec<Host> = exe.execute_borrowed(&refs).expect("update runs").iter().map(Host::from_device).collect();
+    let m = res.split_off(n_state);
+    (Tree::unflatten(sn, res).unwrap(), Tree::unflatten(mn, m).unwrap())
+}
+
+/// Standard normal noise `[S, B, act]` exactly as an update draws it: key i of the 3-way
+/// split of the state's `rng` (SAC / TQC: 1 at s, 2 at s').
+pub fn update_noise(c: &Client, state: &Tree<Host>, d: Dims, i: usize) -> Host {
+    let key = state.get("rng").unwrap().clone();
+    run(c, &[key], |_, k| vec![random::normal(&split_keys(&k[0], 3)[i], &[d.batch, d.act], DType::F32)]).remove(0)
+}
+
+/// sb3-contrib's truncation, the reference for `tqc::truncation_mask`: pool `[S, B, N, M]`
+/// atoms, sort ascending, keep the lowest `kept`: `[S, B, kept]`.
+pub fn truncated_atoms(atoms: &Tensor, kept: usize) -> Tensor {
+    let s = atoms.shape();
+    let pooled = atoms.reshape(&[s[0], s[1], s[2] * s[3]]);
+    pooled.sort(2).slice_axis(2, 0, kept)
+}
+
+/// The quantile Huber loss over every target (an all-ones mask).
+pub fn quantile_huber_loss(current: &Tensor, target: &Tensor) -> Tensor {
+    let mask = target.graph().full(1.0, DType::F32, target.shape());
+    quantile_huber_loss_masked(current, target, &mask, target.shape()[2])
+}
+
+// ---------------------------------------------------------------------------------------------
+// Host reference networks (f64), parameters `w` [S, in, out] row-major, `b` [S, out]
+// ---------------------------------------------------------------------------------------------
+
+/// y_j = sum_i x_i w[s, i, j] + b[s, j].
+pub fn dense_host(p: &Tree<Host>, prefix: &str, s: usize, x: &[f64]) -> Vec<f64> {
+    let w = p.get(&format!("{prefix}.w")).unwrap_or_else(|| panic!("no {prefix}.w"));
+    let b = p.get(&format!("{prefix}.b")).unwrap();
+    let (n_in, n_out) = (w.shape[1], w.shape[2]);
+    assert_eq!(x.len(), n_in, "{prefix}: input size");
+    (0..n_out).map(|j| b.data[s * n_out + j] + (0..n_in).map(|i| x[i] * w.data[(s * n_in + i) * n_out + j]).sum::<f64>()).collect()
+}
+
+/// SB3 MLP: ReLU after every layer but the last (`{prefix}.l{i}`).
+pub fn mlp_host(p: &Tree<Host>, prefix: &str, s: usize, x: &[f64]) -> Vec<f64> {
+    let depth = (0..).take_while(|i| p.get(&format!("{prefix}.l{i}.w")).is_some()).count();
+    assert!(depth > 0, "no MLP under {prefix}");
+    let mut h = x.to_vec();
+    for i in 0..depth {
+        h = dense_host(p, &format!("{prefix}.l{i}"), s, &h);
+        if i + 1 < depth {
+            h.iter_mut().for_each(|v| *v = v.max(0.0));
+        }
+    }
+    h
+}
+
+/// Row `i` of seed `s` of a `[S, B, F]` host tensor.
+pub fn row(h: &Host, s: usize, i: usize) -> Vec<f64> {
+    let (b, f) = (h.shape[1], h.shape[2]);
+    h.data[(s * b + i) * f..(s * b + i + 1) * f].to_vec()
+}
+
+/// Element `i` of seed `s` of a `[S, B]` host tensor.
+pub fn el(h: &Host, s: usize, i: usize) -> f64 {
+    h.data[s * h.shape[1] + i]
+}
+
+/// Q(s, a) of the critic under `prefix`: MLP on concat(s, a), all outputs (1 or M atoms).
+pub fn critic_host(p: &Tree<Host>, prefix: &str, s: usize, obs: &[f64], act: &[f64]) -> Vec<f64> {
+    let x: Vec<f64> = obs.iter().chain(act).copied().collect();
+    mlp_host(p, prefix, s, &x)
+}
+
+/// SB3's deterministic actor: tanh(MLP(s)).
+pub fn det_actor_host(p: &Tree<Host>, prefix: &str, s: usize, obs: &[f64]) -> Vec<f64> {
+    mlp_host(p, prefix, s, obs).iter().map(|v| v.tanh()).collect()
+}
+
+/// SB3's SAC actor: trunk with ReLU after every layer, linear mu and log-std heads, log-std
+/// clamped to [-20, 2].
+pub fn gauss_actor_host(p: &Tree<Host>, s: usize, obs: &[f64]) -> (Vec<f64>, Vec<f64>) {
+    let h: Vec<f64> = mlp_host(p, "actor.trunk", s, obs).iter().map(|v| v.max(0.0)).collect();
+    let mu = dense_host(p, "actor.mu", s, &h);
+    let ls = dense_host(p, "actor.log_std", s, &h).iter().map(|v| v.clamp(-20.0, 2.0)).collect();
+    (mu, ls)
+}
+
+/// Closed form of the tanh-squashed diagonal Gaussian at u = mu + exp(log_std) eps:
+/// a = tanh(u), log pi(a) = sum_j [ -0.5 ((u_j - mu_j) / sigma_j)^2 - log sigma_j - 0.5 log(2 pi) ]
+///                          - sum_j log(1 - tanh(u_j)^2 + 1e-6).
+pub fn squashed_host(mu: &[f64], log_std: &[f64], eps: &[f64]) -> (Vec<f64>, f64) {
+    let mut a = vec![];
+    let mut logp = 0.0;
+    for j in 0..mu.len() {
+        let sigma = log_std[j].exp();
+        let u = mu[j] + sigma * eps[j];
+        let z = (u - mu[j]) / sigma;
+        logp += -0.5 * z * z - sigma.ln() - 0.5 * (2.0 * std::f64::consts::PI).ln();
+        logp -= (1.0 - u.tanh().powi(2) + 1e-6).ln();
+        a.push(u.tanh());
+    }
+    (a, logp)
+}
+
+/// Host expectile loss: mean over i of w_i (y_i - x_i)^2, w = tau if y >= x else 1 - tau.
+pub fn expectile_host(y: &[f64], x: &[f64], tau: f64) -> f64 {
+    y.iter().zip(x).map(|(y, x)| if y >= x { tau } else { 1.0 - tau } * (y - x).powi(2)).sum::<f64>() / y.len() as f64
+}
+
+/// Host quantile Huber loss (kappa 1) of current atoms `cur[n][m]` against targets `tgt[k]`
+/// for one transition: sum over n, m, k of |tau_m - 1{delta < 0}| huber(delta), delta =
+/// tgt_k - cur_nm, tau_m = (m + 0.5) / M, huber = 0.5 delta^2 if |delta| <= 1 else |delta| - 0.5.
+/// (The caller divides by the count for the mean.)
+pub fn qhuber_sum_host(cur: &[Vec<f64>], tgt: &[f64]) -> f64 {
+    let mut total = 0.0;
+    for atoms in cur {
+        let m_count = atoms.len() as f64;
+        for (m, &z) in atoms.iter().enumerate() {
+            let tau = (m as f64 + 0.5) / m_count;
+            for &t in tgt {
+                let d = t - z;
+                let h = if d.abs() > 1.0 { d.abs() - 0.5 } else { 0.5 * d * d };
+                total += (tau - if d < 0.0 { 1.0 } else { 0.0 }).abs() * h;
+            }
+        }
+    }
+    total
+}
+
+/// |got - want| <= atol + rtol |want|, with a message.
+pub fn close(what: &str, got: f64, want: f64, rtol: f64, atol: f64) {
+    assert!((got - want).abs() <= atol + rtol * want.abs(), "{what}: got {got}, want {want} (diff {:e})", got - want);
+}
+
+/// f32 tolerance for values computed through a few small layers.
+pub fn close32(what: &str, got: f64, want: f64) {
+    close(what, got, want, 1e-5, 1e-6);
+}
+
+pub fn metric<'a>(m: &'a Tree<Host>, name: &str) -> &'a Host {
+    m.get(name).unwrap_or_else(|| panic!("metric {name} missing (have: {:?})", m.names().collect::<Vec<_>>()))
+}
+
+/// The tiny config of `algo` on Pendulum (obs 3, act 1): hidden [8], seeds as given.
+pub fn tiny_config(algo: Algo, seeds: &[u64]) -> (TrainConfig, Dims) {
+    let mut cfg = default_config(algo, "Pendulum-v1");
+    cfg.actor_hidden = vec![8];
+    cfg.critic_hidden = vec![8];
+    cfg.seeds = seeds.to_vec();
+    cfg.batch_size = 4;
+    (cfg, Dims { seeds: seeds.len(), obs: 3, act: 1, batch: 4 })
+}
