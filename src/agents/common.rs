@@ -2,7 +2,7 @@
 //! Gaussian, Adam and Polyak steps on the typed state (`state.rs`), and small shape helpers. Everything
 //! carries the leading seed axis S: weights `[S, in, out]`, activations `[S, B, features]`.
 
-use super::state::{AdamState, AgentState, Net};
+use super::state::{AdamState, AgentState, Layout, Net};
 use super::{Dims, UpdateMetrics};
 use graphs::nn::{dense, linear_init, mlp, mlp_init};
 use graphs::optim::{polyak, Adam};
@@ -198,8 +198,9 @@ pub const LOG_ALPHA_LEAF: &str = "value";
 
 /// The initial state of the stochastic-actor agents (SAC/MAC, TQC/MQC): actor, critics with
 /// targets, log-alpha, the protester when moderate, the update key.
-pub fn init_stochastic(key: &Tensor, dims: Dims, actor_hidden: &[usize], critic_hidden: &[usize], n_critics: usize, critic_outputs: usize, initial_alpha: f64, moderate: bool) -> AgentState<Tensor> {
+pub fn init_stochastic(key: &Tensor, dims: Dims, layout: Layout, actor_hidden: &[usize], critic_hidden: &[usize], critic_outputs: usize, initial_alpha: f64) -> AgentState<Tensor> {
     let g = key.graph();
+    let n_critics = layout.n_critics;
     let k = split_keys(key, n_critics + 3);
     let (critics, critic_targets) = init_critics(&k[1..1 + n_critics], dims.obs + dims.act, critic_hidden, critic_outputs);
     let log_alpha = g.full(initial_alpha.ln(), DType::F32, &[dims.seeds]);
@@ -208,7 +209,7 @@ pub fn init_stochastic(key: &Tensor, dims: Dims, actor_hidden: &[usize], critic_
         actor_target: None,
         critics,
         critic_targets,
-        protester: moderate.then(|| super::moderate::init_protester(&k[n_critics + 1], dims.obs, critic_hidden)),
+        protester: layout.protester.then(|| super::moderate::init_protester(&k[n_critics + 1], dims.obs, critic_hidden)),
         log_alpha: Some(new_net(Tree::from_pairs([(LOG_ALPHA_LEAF.to_string(), log_alpha)]))),
         rng: k[n_critics + 2].clone(),
     }

@@ -70,7 +70,7 @@ impl Agent for Sac {
     // ---- NETWORKS: the Gaussian actor and the critics of common.rs, log-alpha, the protester.
 
     fn init(&self, key: &Tensor) -> AgentState<Tensor> {
-        init_stochastic(key, self.dims, &self.actor_hidden, &self.critic_hidden, self.layout.n_critics, 1, self.initial_alpha, self.moderate.is_some())
+        init_stochastic(key, self.dims, self.layout, &self.actor_hidden, &self.critic_hidden, 1, self.initial_alpha)
     }
 
     // ---- ACT: obs [S, obs] as a batch of one per seed.

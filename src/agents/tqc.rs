@@ -122,7 +122,7 @@ impl Agent for Tqc {
     // protester.
 
     fn init(&self, key: &Tensor) -> AgentState<Tensor> {
-        init_stochastic(key, self.dims, &self.actor_hidden, &self.critic_hidden, self.layout.n_critics, self.n_quantiles, self.initial_alpha, self.moderate.is_some())
+        init_stochastic(key, self.dims, self.layout, &self.actor_hidden, &self.critic_hidden, self.n_quantiles, self.initial_alpha)
     }
 
     // ---- ACT: as SAC.

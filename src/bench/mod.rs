@@ -26,17 +26,25 @@ pub fn time_per_call(warmup: usize, iters: usize, mut f: impl FnMut() -> Result<
     Ok(t.elapsed().as_secs_f64() / iters as f64)
 }
 
+/// The real SAC agent, its compiled programs, initial state and a filled batch.
+struct SacBench {
+    agent: Box<dyn Agent>,
+    programs: Programs,
+    state: AgentState<DeviceBuffer>,
+    batch: Vec<DeviceBuffer>,
+}
+
 /// The real SAC agent (paper defaults: two critics and a tanh-Gaussian actor, hidden
-/// [256, 256], batch 256) at HalfCheetah-v4's sizes (obs 17, act 6) for `s` seeds: its compiled
-/// programs (the update with the given XLA options), initial state, and a filled batch.
-fn sac_programs(client: &Client, s: usize, options: &[(&str, bool)]) -> Result<(Box<dyn Agent>, Programs, AgentState<DeviceBuffer>, Vec<DeviceBuffer>)> {
+/// [256, 256], batch 256) at HalfCheetah-v4's sizes (obs 17, act 6) for `s` seeds, the update
+/// compiled with the given XLA options.
+fn sac_programs(client: &Client, s: usize, options: &[(&str, bool)]) -> Result<SacBench> {
     let mut cfg = default_config(Algo::Sac, "HalfCheetah-v4");
     cfg.seeds = (0..s as u64).collect();
     let dims = Dims { seeds: s, obs: 17, act: 6, batch: cfg.batch_size };
     let agent = make_agent(&cfg, dims);
     let (programs, state) = build_programs(client, agent.as_ref(), dims, &cfg.seeds, options)?;
     let batch = programs.batch_avals.clone().into_vec().iter().map(|a| filled(client, a, 0.1)).collect::<Result<_>>()?;
-    Ok((agent, programs, state, batch))
+    Ok(SacBench { agent, programs, state, batch })
 }
 
 /// One update of `programs` on `batch`, advancing `state` in place.
@@ -95,14 +103,14 @@ impl Roofline {
 /// single-threaded program on its own thread. Returns (ms per update of `s` seeds batched,
 /// ms per update of the same seeds as `groups` concurrent groups).
 pub fn bench_seed_groups(client: &Client, s: usize, groups: usize, iters: usize) -> Result<(f64, f64)> {
-    let (_, programs, state, batch) = sac_programs(client, s, &[])?;
+    let SacBench { programs, state, batch, .. } = sac_programs(client, s, &[])?;
     let mut cur = Some(state);
     let batched = time_per_call(5, iters, || run_update(&programs, &mut cur, &batch))?;
     let per = s / groups;
     let mut progs = vec![];
     for _ in 0..groups {
-        let (_, p, st, batch) = sac_programs(client, per, &[("xla_cpu_multi_thread_eigen", false)])?;
-        progs.push((p, Some(st), batch));
+        let b = sac_programs(client, per, &[("xla_cpu_multi_thread_eigen", false)])?;
+        progs.push((b.programs, Some(b.state), b.batch));
     }
     let grouped = time_per_call(5, iters, || {
         std::thread::scope(|sc| -> Result<()> {
@@ -121,7 +129,7 @@ pub fn bench_seed_groups(client: &Client, s: usize, groups: usize, iters: usize)
 pub fn bench_graphs(client: &Client, iters: usize) -> Result<serde_json::Value> {
     let overhead_us = donation::bench_donated_chain(client, 150, 2000)?;
     let t0 = Instant::now();
-    let (agent, programs, state, batch) = sac_programs(client, 1, &[])?;
+    let SacBench { agent, programs, state, batch } = sac_programs(client, 1, &[])?;
     let compile_s = t0.elapsed().as_secs_f64();
     let roofline = Roofline::of(client, agent.as_ref(), &programs)?;
     let mut cur = Some(state);
