@@ -27,12 +27,19 @@ impl fmt::Display for OptValue {
 }
 
 impl OptValue {
-    /// Parse `true`/`false`, a number (`inf`, `-inf` allowed), or `low,high`.
+    /// Parse `true`/`false`, a number (`inf`, `-inf` allowed), or `low,high`. NaN is refused
+    /// here: no option has a meaning for it, and past this point it would only surface as a
+    /// NaN observation or reward.
     pub fn parse(text: &str) -> Result<OptValue> {
         let num = |t: &str| -> Result<f64> {
             let t = t.trim();
-            t.parse::<f64>()
-                .map_err(|_| anyhow::anyhow!("{t:?} is not a number (write e.g. 0.5, 1e-3, inf)"))
+            match t.parse::<f64>() {
+                Ok(x) if x.is_nan() => bail!("{t:?} is not a number"),
+                Ok(x) => Ok(x),
+                Err(_) => bail!(
+                    "{t:?} is neither true/false, a number (e.g. 0.5, 1e-3, inf) nor a range low,high"
+                ),
+            }
         };
         match text.trim() {
             "true" | "True" => Ok(OptValue::Bool(true)),
@@ -50,6 +57,17 @@ impl OptValue {
     }
 }
 
+/// The largest magnitude a plain number option may have. The task options are weights,
+/// rewards, initial positions and gravity, whose Gymnasium defaults are all below 10; far
+/// beyond that rewards and observations overflow or lose their precision in the f32 the agents
+/// store, and training only diverges later, far from the cause.
+pub const MAX_MAGNITUDE: f64 = 1e6;
+
+/// The bound of every task's `reset_noise_scale`: Gymnasium's defaults are 5e-3 to 0.1, and a
+/// noise beyond 1 (radians on the hinges, metres on the root) starts the model outside its
+/// joint ranges, where the simulation is not meaningful (1e300 makes every position inf).
+pub const MAX_RESET_NOISE: f64 = 1.0;
+
 /// Options passed to [`crate::make`], by Gymnasium's keyword name.
 pub type Options = BTreeMap<String, OptValue>;
 
@@ -61,8 +79,12 @@ pub fn parse_options<S: AsRef<str>>(pairs: &[S]) -> Result<Options> {
         let Some((key, value)) = pair.split_once('=') else {
             bail!("option {pair:?} is not of the form key=value");
         };
+        let key = key.trim();
         let value = OptValue::parse(value).map_err(|e| anyhow::anyhow!("option {key}: {e}"))?;
-        options.insert(key.trim().to_string(), value);
+        // Which of two values would win is an accident of the order; refuse instead.
+        if let Some(first) = options.insert(key.to_string(), value) {
+            bail!("option {key} is given twice ({first} and {value})");
+        }
     }
     Ok(options)
 }
@@ -101,11 +123,24 @@ impl<'a> OptionReader<'a> {
         Ok(value)
     }
 
+    /// A finite number of magnitude at most [`MAX_MAGNITUDE`].
     pub fn num(&mut self, name: &str, default: f64) -> Result<f64> {
-        match self.take(name, OptValue::Num(default))? {
-            OptValue::Num(x) => Ok(x),
+        self.num_in(name, default, -MAX_MAGNITUDE, MAX_MAGNITUDE)
+    }
+
+    /// A finite number in `[lo, hi]`.
+    pub fn num_in(&mut self, name: &str, default: f64, lo: f64, hi: f64) -> Result<f64> {
+        let x = match self.take(name, OptValue::Num(default))? {
+            OptValue::Num(x) => x,
             _ => unreachable!(),
+        };
+        if !x.is_finite() {
+            bail!("{}: option {name} = {x:?} is not a finite number", self.id);
         }
+        if !(lo..=hi).contains(&x) {
+            bail!("{}: option {name} = {x:?} is outside [{lo:?}, {hi:?}]", self.id);
+        }
+        Ok(x)
     }
 
     pub fn flag(&mut self, name: &str, default: bool) -> Result<bool> {
@@ -115,11 +150,17 @@ impl<'a> OptionReader<'a> {
         }
     }
 
+    /// `(low, high)` with low <= high; the ends may be infinite (Gymnasium's defaults use
+    /// `inf` for "unbounded").
     pub fn range(&mut self, name: &str, low: f64, high: f64) -> Result<(f64, f64)> {
-        match self.take(name, OptValue::Range(low, high))? {
-            OptValue::Range(a, b) => Ok((a, b)),
+        let (a, b) = match self.take(name, OptValue::Range(low, high))? {
+            OptValue::Range(a, b) => (a, b),
             _ => unreachable!(),
+        };
+        if !(a <= b) {
+            bail!("{}: option {name} = ({a:?}, {b:?}) has low > high", self.id);
         }
+        Ok((a, b))
     }
 
     /// Fail on any option the task did not read, listing the ones it knows.
@@ -179,5 +220,33 @@ mod tests {
         let given = parse_options(&["a=0,1"]).unwrap();
         let mut r = OptionReader::new("T-v0", &given);
         assert!(r.num("a", 1.0).is_err());
+    }
+
+    #[test]
+    fn duplicate_keys_nan_and_bad_words_are_refused_by_name() {
+        let err = parse_options(&["a=1", " a=2"]).unwrap_err().to_string();
+        assert!(err.contains("option a is given twice (1.0 and 2.0)"), "{err}");
+        let err = parse_options(&["ctrl_cost_weight=NaN"]).unwrap_err().to_string();
+        assert!(err.contains("ctrl_cost_weight") && err.contains("\"NaN\" is not a number"), "{err}");
+        let err = parse_options(&["terminate_when_unhealthy=flase"]).unwrap_err().to_string();
+        assert!(err.contains("terminate_when_unhealthy") && err.contains("true/false"), "{err}");
+        assert!(parse_options(&["r=(nan,1)"]).is_err());
+    }
+
+    #[test]
+    fn numbers_must_be_finite_and_in_range() {
+        let read = |pair: &str| {
+            let given = parse_options(&[pair]).unwrap();
+            let mut r = OptionReader::new("T-v0", &given);
+            let out = (r.num("a", 1.0), r.num_in("s", 0.1, 0.0, MAX_RESET_NOISE), r.range("z", 0.0, f64::INFINITY));
+            (out.0.map_err(|e| e.to_string()), out.1.map_err(|e| e.to_string()), out.2.map_err(|e| e.to_string()))
+        };
+        assert_eq!(read("a=inf").0.unwrap_err(), "T-v0: option a = inf is not a finite number");
+        assert!(read("a=1e300").0.unwrap_err().contains("option a = 1e300 is outside"));
+        assert_eq!(read("a=-1e6").0.unwrap(), -1e6);
+        assert!(read("s=1e300").1.unwrap_err().contains("option s = 1e300 is outside [0.0, 1.0]"));
+        assert!(read("s=-0.1").1.is_err());
+        assert_eq!(read("z=0.5,inf").2.unwrap(), (0.5, f64::INFINITY));
+        assert!(read("z=2,1").2.unwrap_err().contains("option z = (2.0, 1.0) has low > high"));
     }
 }

@@ -55,7 +55,7 @@ impl Ant {
         let terminate_when_unhealthy = o.flag("terminate_when_unhealthy", true)?;
         let healthy_z_range = o.range("healthy_z_range", 0.2, 1.0)?;
         let contact_force_range = o.range("contact_force_range", -1.0, 1.0)?;
-        let reset_noise_scale = o.num("reset_noise_scale", 0.1)?;
+        let reset_noise_scale = o.num_in("reset_noise_scale", 0.1, 0.0, crate::options::MAX_RESET_NOISE)?;
         let exclude_current_positions =
             o.flag("exclude_current_positions_from_observation", true)?;
         let include_cfrc_ext = match v {

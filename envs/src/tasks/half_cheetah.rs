@@ -26,7 +26,7 @@ impl HalfCheetah {
             v,
             forward_reward_weight: o.num("forward_reward_weight", 1.0)?,
             ctrl_cost_weight: o.num("ctrl_cost_weight", 0.1)?,
-            reset_noise_scale: o.num("reset_noise_scale", 0.1)?,
+            reset_noise_scale: o.num_in("reset_noise_scale", 0.1, 0.0, crate::options::MAX_RESET_NOISE)?,
             exclude_current_positions: o
                 .flag("exclude_current_positions_from_observation", true)?,
             sim: Sim::new("half_cheetah.xml", frame_skip)?,

@@ -29,7 +29,7 @@ impl Hopper {
             healthy_state_range: o.range("healthy_state_range", -100.0, 100.0)?,
             healthy_z_range: o.range("healthy_z_range", 0.7, f64::INFINITY)?,
             healthy_angle_range: o.range("healthy_angle_range", -0.2, 0.2)?,
-            reset_noise_scale: o.num("reset_noise_scale", 5e-3)?,
+            reset_noise_scale: o.num_in("reset_noise_scale", 5e-3, 0.0, crate::options::MAX_RESET_NOISE)?,
             exclude_current_positions: o
                 .flag("exclude_current_positions_from_observation", true)?,
             sim: Sim::new("hopper.xml", frame_skip)?,

@@ -48,7 +48,7 @@ impl Humanoid {
         let healthy_reward = o.num("healthy_reward", 5.0)?;
         let terminate_when_unhealthy = o.flag("terminate_when_unhealthy", true)?;
         let healthy_z_range = o.range("healthy_z_range", 1.0, 2.0)?;
-        let reset_noise_scale = o.num("reset_noise_scale", 1e-2)?;
+        let reset_noise_scale = o.num_in("reset_noise_scale", 1e-2, 0.0, crate::options::MAX_RESET_NOISE)?;
         let exclude_current_positions =
             o.flag("exclude_current_positions_from_observation", true)?;
         let mut include = [true; 4];

@@ -33,7 +33,7 @@ impl Walker2d {
             reward: PlanarReward::read(v, o)?,
             healthy_z_range: o.range("healthy_z_range", 0.8, 2.0)?,
             healthy_angle_range: o.range("healthy_angle_range", -1.0, 1.0)?,
-            reset_noise_scale: o.num("reset_noise_scale", 5e-3)?,
+            reset_noise_scale: o.num_in("reset_noise_scale", 5e-3, 0.0, crate::options::MAX_RESET_NOISE)?,
             exclude_current_positions: o
                 .flag("exclude_current_positions_from_observation", true)?,
             sim: Sim::new(xml, frame_skip)?,
