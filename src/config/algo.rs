@@ -297,8 +297,8 @@ mod tests {
             (2, 1, 0.0)
         );
         for a in Algo::ALL {
-            default_config(a, "Hopper-v4").validate().unwrap();
-            default_config(a, "Humanoid-v4").validate().unwrap();
+            default_config(a, "Hopper-v4").validate_within(None).unwrap();
+            default_config(a, "Humanoid-v4").validate_within(None).unwrap();
         }
     }
 

@@ -24,6 +24,7 @@
 
 mod algo;
 mod check;
+pub mod memory;
 mod value;
 
 use std::path::Path;
@@ -249,9 +250,25 @@ pub fn resolve(file: Option<&Path>, flags: &ConfigOverrides) -> Result<TrainConf
 
 impl TrainConfig {
     /// Checks every field against the rule its entry in the field list declares, then the
-    /// relations between fields; the error names the field and its value. Called before any
-    /// env or compile work.
+    /// relations between fields, then the environment (its id and options, by building it
+    /// once: that gives the observation and action sizes) and the memory the run needs against
+    /// what this machine has ([`memory`]); the error names the field and its value. Called
+    /// before any run directory, env or compile work.
     pub fn validate(&self) -> Result<()> {
+        self.validate_within(memory::available())
+    }
+
+    /// [`TrainConfig::validate`] with `available` bytes of memory (`None`: no limit).
+    pub fn validate_within(&self, available: Option<memory::Available>) -> Result<()> {
+        self.validate_alone()?;
+        let options = envs::parse_options(&self.env_options).context("env_options")?;
+        let env = envs::make(&self.env, &options)?;
+        let (obs, act) = (env.observation_space().size(), env.action_space().size());
+        memory::check(self, obs, act, available)
+    }
+
+    /// The checks that need no environment: each field, then the relations between fields.
+    fn validate_alone(&self) -> Result<()> {
         self.check_fields()?;
         if self.batch_size > self.buffer_size {
             bail!(
