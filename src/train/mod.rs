@@ -51,12 +51,25 @@ fn to_f32(v: &[f64]) -> Vec<f32> {
 }
 
 /// One compiled variant of the update and which [`UpdateMetrics`] fields its packed metrics
-/// output `[n, S]` holds, in field order.
+/// output `[n + 1, S]` holds, in field order; the last row is 1 where every parameter of the
+/// updated networks is finite, else 0.
 pub struct UpdateProgram {
-    /// `(state, batch) -> (state', metrics [n, S])`.
+    /// `(state, batch) -> (state', metrics [n + 1, S])`.
     pub program: StepProgram,
     /// `present[j]`: field j of [`UpdateMetrics::into_vec`] is a row of the output.
     pub present: Vec<bool>,
+}
+
+/// `[S]` f32: 1 where every value of `t` (leading seed axis) is finite, else 0. The comparison
+/// is false for NaN as well as for inf.
+fn all_finite(t: &Tensor) -> Tensor {
+    let ok = t.abs().le(&t.lit(f32::MAX as f64)).convert(DType::F32);
+    let axes: Vec<usize> = (1..t.rank()).collect();
+    if axes.is_empty() {
+        ok
+    } else {
+        ok.min_over(&axes)
+    }
 }
 
 /// The compiled programs of one agent.
@@ -89,7 +102,13 @@ fn compile_update(client: &Client, agent: &dyn Agent, state_avals: &Tree<Aval>, 
         let (next, metrics) = agent.update(&state, &batch, policy_step);
         let fields = metrics.into_vec();
         present = fields.iter().map(Option::is_some).collect();
-        let rows: Vec<Tensor> = fields.into_iter().flatten().map(|m| m.expand_dims(0)).collect();
+        let mut rows: Vec<Tensor> = fields.into_iter().flatten().map(|m| m.expand_dims(0)).collect();
+        // Finite losses can still take a step to inf parameters, whose NaN shows only in the
+        // next update's losses, after the actor has acted on them. The online networks suffice:
+        // targets and Adam moments follow from them.
+        let nets = [Some(&next.actor)].into_iter().chain(next.critics.iter().map(Some)).chain([next.protester.as_ref(), next.log_alpha.as_ref()]);
+        let params_finite = nets.flatten().flat_map(|n| n.params.values()).map(all_finite).reduce(|a, b| a.minimum(&b)).expect("every agent has an actor");
+        rows.push(params_finite.expand_dims(0));
         let refs: Vec<&Tensor> = rows.iter().collect();
         (next.into_tree(), vec![g.concatenate(&refs, 0)])
     })
@@ -313,7 +332,19 @@ impl Trainer {
             (0..s).map(|k| (0..self.dims.act).map(|_| self.p.action_rng[k].uniform(-1.0, 1.0) as f32).collect()).collect()
         } else {
             let key = keys(&self.cfg.seeds, 0x6163_7400, self.p.step);
-            act(&self.client, &self.programs.act, &self.state().actor.params, &self.obs, &key)?
+            let actions = act(&self.client, &self.programs.act, &self.state().actor.params, &self.obs, &key)?;
+            // The parameters are checked after every update, so a non-finite action comes from
+            // the observation: the simulation itself blew up.
+            for (k, a) in actions.iter().enumerate() {
+                if let Some(i) = a.iter().position(|x| !x.is_finite()) {
+                    let obs = if self.obs[k].iter().all(|x| x.is_finite()) { "finite" } else { "non-finite" };
+                    bail!(
+                        "training diverged: {} seed {} at step {}: the actor's action[{i}] = {} is not finite (its observation is {obs})",
+                        self.cfg.algo, self.cfg.seeds[k], self.p.step, a[i]
+                    );
+                }
+            }
+            actions
         };
         // SB3 adds the deterministic actors' exploration noise also to warm-up actions, then clips.
         if deterministic_actor && self.cfg.action_noise > 0.0 {
@@ -375,7 +406,37 @@ impl Trainer {
         let (state, mut outs) = prog.program.run(state, &refs)?;
         self.state = Some(AgentState::from_tree(state, &self.programs.layout)?);
         let packed = outs.pop().expect("the update returns its metrics");
+        // One small copy per update: it waits for the update, which the next step's act waits
+        // for anyway, so a divergence stops the run at the update that caused it, before any
+        // checkpoint or action uses its state.
+        let host = packed.to_host::<f32>()?;
         self.last_metrics[variant] = Some(LastMetrics { update: self.p.n_updates, packed });
+        self.check_finite(&prog.present, &host)
+    }
+
+    /// An error naming the algorithm, the first seed, the step and the metric when an update's
+    /// packed metrics `host` (`[n + 1, S]`, see [`UpdateProgram`]) hold a non-finite value.
+    fn check_finite(&self, present: &[bool], host: &[f32]) -> Result<()> {
+        let s = self.dims.seeds;
+        let columns = present.iter().enumerate().filter(|(_, p)| **p).map(|(j, _)| j);
+        let names = columns.map(|j| UpdateMetrics::<f64>::COLUMNS[j].rsplit('/').next().expect("a column name"));
+        let mut rows: Vec<(String, &[f32])> = names.map(String::from).zip(host.chunks(s)).collect();
+        let params = host.chunks(s).next_back().expect("the parameters' row");
+        rows.push(("parameters".into(), params));
+        for k in 0..s {
+            let bad = rows.iter().find_map(|(name, row)| {
+                let v = row[k];
+                let non_finite = if name == "parameters" { v != 1.0 } else { !v.is_finite() };
+                non_finite.then(|| if name == "parameters" { "some updated network parameters are non-finite (the losses were finite)".to_string() } else { format!("{name} = {v}") })
+            });
+            if let Some(what) = bad {
+                bail!(
+                    "training diverged: {} seed {} at step {} (update {}): {what}. Nothing was checkpointed after this update: \
+                     checkpoints/latest.safetensors, if written, holds the last good state",
+                    self.cfg.algo, self.cfg.seeds[k], self.p.step, self.p.n_updates
+                );
+            }
+        }
         Ok(())
     }
 
@@ -412,13 +473,7 @@ impl Trainer {
                 ..Default::default()
             })?;
         }
-        for (k, m) in per_seed.iter().enumerate() {
-            for (name, v) in [("critic_loss", m.critic_loss), ("actor_loss", m.actor_loss), ("protester_loss", m.protester_loss)] {
-                if let Some(v) = v.filter(|v| !v.is_finite()) {
-                    bail!("{name} of seed {} is {v} at step {}: training diverged", self.cfg.seeds[k], self.p.step);
-                }
-            }
-        }
+        // Non-finite values never get here: `update` checks every update's metrics.
         Ok(())
     }
 
