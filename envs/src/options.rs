@@ -138,7 +138,10 @@ impl<'a> OptionReader<'a> {
             bail!("{}: option {name} = {x:?} is not a finite number", self.id);
         }
         if !(lo..=hi).contains(&x) {
-            bail!("{}: option {name} = {x:?} is outside [{lo:?}, {hi:?}]", self.id);
+            bail!(
+                "{}: option {name} = {x:?} is outside [{lo:?}, {hi:?}]",
+                self.id
+            );
         }
         Ok(x)
     }
@@ -225,11 +228,24 @@ mod tests {
     #[test]
     fn duplicate_keys_nan_and_bad_words_are_refused_by_name() {
         let err = parse_options(&["a=1", " a=2"]).unwrap_err().to_string();
-        assert!(err.contains("option a is given twice (1.0 and 2.0)"), "{err}");
-        let err = parse_options(&["ctrl_cost_weight=NaN"]).unwrap_err().to_string();
-        assert!(err.contains("ctrl_cost_weight") && err.contains("\"NaN\" is not a number"), "{err}");
-        let err = parse_options(&["terminate_when_unhealthy=flase"]).unwrap_err().to_string();
-        assert!(err.contains("terminate_when_unhealthy") && err.contains("true/false"), "{err}");
+        assert!(
+            err.contains("option a is given twice (1.0 and 2.0)"),
+            "{err}"
+        );
+        let err = parse_options(&["ctrl_cost_weight=NaN"])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("ctrl_cost_weight") && err.contains("\"NaN\" is not a number"),
+            "{err}"
+        );
+        let err = parse_options(&["terminate_when_unhealthy=flase"])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("terminate_when_unhealthy") && err.contains("true/false"),
+            "{err}"
+        );
         assert!(parse_options(&["r=(nan,1)"]).is_err());
     }
 
@@ -238,15 +254,35 @@ mod tests {
         let read = |pair: &str| {
             let given = parse_options(&[pair]).unwrap();
             let mut r = OptionReader::new("T-v0", &given);
-            let out = (r.num("a", 1.0), r.num_in("s", 0.1, 0.0, MAX_RESET_NOISE), r.range("z", 0.0, f64::INFINITY));
-            (out.0.map_err(|e| e.to_string()), out.1.map_err(|e| e.to_string()), out.2.map_err(|e| e.to_string()))
+            let out = (
+                r.num("a", 1.0),
+                r.num_in("s", 0.1, 0.0, MAX_RESET_NOISE),
+                r.range("z", 0.0, f64::INFINITY),
+            );
+            (
+                out.0.map_err(|e| e.to_string()),
+                out.1.map_err(|e| e.to_string()),
+                out.2.map_err(|e| e.to_string()),
+            )
         };
-        assert_eq!(read("a=inf").0.unwrap_err(), "T-v0: option a = inf is not a finite number");
-        assert!(read("a=1e300").0.unwrap_err().contains("option a = 1e300 is outside"));
+        assert_eq!(
+            read("a=inf").0.unwrap_err(),
+            "T-v0: option a = inf is not a finite number"
+        );
+        assert!(read("a=1e300")
+            .0
+            .unwrap_err()
+            .contains("option a = 1e300 is outside"));
         assert_eq!(read("a=-1e6").0.unwrap(), -1e6);
-        assert!(read("s=1e300").1.unwrap_err().contains("option s = 1e300 is outside [0.0, 1.0]"));
+        assert!(read("s=1e300")
+            .1
+            .unwrap_err()
+            .contains("option s = 1e300 is outside [0.0, 1.0]"));
         assert!(read("s=-0.1").1.is_err());
         assert_eq!(read("z=0.5,inf").2.unwrap(), (0.5, f64::INFINITY));
-        assert!(read("z=2,1").2.unwrap_err().contains("option z = (2.0, 1.0) has low > high"));
+        assert!(read("z=2,1")
+            .2
+            .unwrap_err()
+            .contains("option z = (2.0, 1.0) has low > high"));
     }
 }

@@ -15,7 +15,7 @@
 //!   actor); log(alpha) and the counters are noise.
 //! - update temporaries (XLA's, a rough factor): one gradient per parameter, `S x 4 x P`, plus
 //!   the activations kept for the backward pass and their gradients,
-//!   `S x batch_size x 4 x 2 x 3 W` per network and pass, counting 3 passes for each critic
+//!   `S x batch_size x 4 x 2 x passes x W` per network, counting 3 passes for each critic
 //!   (target, loss, actor loss) and for the actor (next action, action, its loss), 2 for the
 //!   protester.
 //! - the batch: `S x batch_size x (2 obs + act + 2) x 4`, twice (the host copy and the device's).
