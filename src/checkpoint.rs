@@ -31,7 +31,9 @@
 //! checks every tensor before returning; [`Checkpoint::load_deferring`] leaves the tensors a
 //! caller names (export: the replay) to be checked when first read, so one that never reads
 //! them never touches their pages. Files written before `tensor_checksums` existed carry the
-//! same checksum and are checked in full at load. Every refusal names the file and the problem.
+//! same checksum and are checked in full at load. A file without `format_version` and
+//! `checksum` is refused as a checkpoint; [`Checkpoint::load_any`] reads such plain safetensors
+//! (an exported actor) with the header checks alone. Every refusal names the file and the problem.
 //!
 //! Not here: which tensors a state has (`agents/state.rs`), the replay layout
 //! (`replay.rs`), the run directory (`metrics.rs`). Next to read: `checkpoint/tensor.rs`
@@ -181,12 +183,13 @@ struct Entry {
 
 /// Validates the header of safetensors `bytes` (offsets, sizes, dtypes, format version) without
 /// reading tensor data, then the checksum of a file of ours (one with `format_version` or
-/// `checksum`). Returns each tensor with the hash still to be checked when it is read: `None`
+/// `checksum`; with `strict`, both are required). Returns each tensor with the hash still to be checked when it is read: `None`
 /// unless `defer` selects it and the file stores per-tensor hashes. `hash(entry)` hashes one
 /// tensor's data. Errors are phrased to follow "checkpoint FILE ".
 #[allow(clippy::type_complexity)]
 fn parse(
     bytes: &[u8],
+    strict: bool,
     defer: &dyn Fn(&str) -> bool,
     hash: &dyn Fn(&Entry) -> u64,
 ) -> Result<(BTreeMap<String, (Entry, Option<u64>)>, BTreeMap<String, String>)> {
@@ -200,6 +203,17 @@ fn parse(
         entries.insert(name, entry);
     }
     let metadata: BTreeMap<String, String> = header.metadata().clone().unwrap_or_default().into_iter().collect();
+    if strict {
+        let missing: Vec<&str> =
+            [meta::FORMAT_VERSION, meta::CHECKSUM].into_iter().filter(|k| !metadata.contains_key(*k)).collect();
+        if !missing.is_empty() {
+            bail!(
+                "is not a checkpoint written by moderate: its metadata lacks `{}` (a plain safetensors file, \
+                 such as an exported actor, is not a checkpoint)",
+                missing.join("` and `")
+            );
+        }
+    }
     if let Some(version) = metadata.get(meta::FORMAT_VERSION) {
         if version != FORMAT_VERSION {
             bail!("has format_version {version}; this build reads {FORMAT_VERSION}");
@@ -288,9 +302,11 @@ impl<'a> Checkpoint<'a> {
         }
     }
 
-    /// Adds (or replaces) a tensor.
-    pub fn insert(&mut self, name: impl Into<String>, tensor: HostTensor<'a>) {
-        self.tensors.insert(name.into(), tensor);
+    /// Adds (or replaces) a tensor, which from now on carries `name` in its errors.
+    pub fn insert(&mut self, name: impl Into<String>, mut tensor: HostTensor<'a>) {
+        let name = name.into();
+        tensor.name = Some(name.as_str().into());
+        self.tensors.insert(name, tensor);
     }
 
     /// The tensor `name`; the error names it and the file.
@@ -385,7 +401,12 @@ impl<'a> Checkpoint<'a> {
     /// Writes the checkpoint to `path` atomically: a temporary file in the same directory,
     /// fsync, rename over `path`, fsync of the directory. On any error the temporary file is
     /// removed and an existing `path` is untouched.
+    ///
+    /// A symlink at `path` is followed: its target is replaced and the link stays. A `path`
+    /// that is (or links to) anything but a regular file is refused ([`write_target`]): a rename
+    /// would put a regular file in place of a device, fifo or socket.
     pub fn save_atomic(&self, path: &Path) -> Result<()> {
+        let path = &write_target(path)?;
         let dir = match path.parent() {
             Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
             _ => PathBuf::from("."),
@@ -411,17 +432,17 @@ impl<'a> Checkpoint<'a> {
         if result.is_err() {
             let _ = std::fs::remove_file(&tmp);
         }
-        result.with_context(|| format!("cannot write checkpoint {}", path.display()))
+        result.with_context(|| format!("cannot write {}", path.display()))
     }
 
-    /// Reads a safetensors file and checks every tensor. Refuses, naming the file and the
-    /// problem: a truncated or over-long file, a malformed header, a dtype this crate does not
-    /// store, and (for files written by this crate, which carry `format_version`) a checksum
-    /// mismatch or a newer format. Files from other writers (neither `format_version` nor
-    /// `checksum`) load without a checksum. Tensors are views of the mapped file (see the
-    /// module doc).
+    /// Reads a checkpoint file and checks every tensor. Refuses, naming the file and the
+    /// problem: a path that is not a regular file, a truncated or over-long file, a malformed
+    /// header, a dtype this crate does not store, a file without `format_version` and `checksum`
+    /// (every checkpoint we write has both, so their absence means another writer or a damaged
+    /// header, and nothing could be checked), a checksum mismatch, a newer format. Tensors are
+    /// views of the mapped file (see the module doc).
     pub fn load(path: &Path) -> Result<Checkpoint<'static>> {
-        Checkpoint::load_deferring(path, |_| false)
+        Checkpoint::open(path, true, |_| false)
     }
 
     /// [`Checkpoint::load`], except that the tensors `defer` selects are checked when read
@@ -429,7 +450,33 @@ impl<'a> Checkpoint<'a> {
     /// of a large file touches only their pages. The header and the other tensors are checked
     /// now. A file without per-tensor hashes (written before they existed) is checked in full.
     pub fn load_deferring(path: &Path, defer: impl Fn(&str) -> bool) -> Result<Checkpoint<'static>> {
+        Checkpoint::open(path, true, defer)
+    }
+
+    /// Any safetensors file, e.g. an exported actor (which carries no checksum, see
+    /// `export.rs`): checked in full like a checkpoint when it has our `checksum` or
+    /// `format_version`, otherwise only its header and sizes are.
+    pub fn load_any(path: &Path) -> Result<Checkpoint<'static>> {
+        Checkpoint::open(path, false, |_| false)
+    }
+
+    fn open(path: &Path, strict: bool, defer: impl Fn(&str) -> bool) -> Result<Checkpoint<'static>> {
         let origin = format!("checkpoint {}", path.display());
+        // Before `open`, which on a fifo would block until a writer comes, and because `mmap` of
+        // a directory fails with an unhelpful "No such device".
+        let stat = std::fs::metadata(path).with_context(|| format!("cannot open {origin}"))?;
+        if stat.is_dir() {
+            let inside = path.join("checkpoints").join("latest.safetensors");
+            let hint = if inside.is_file() {
+                format!("did you mean {}?", inside.display())
+            } else {
+                "give a checkpoint file, such as RUN_DIR/checkpoints/latest.safetensors".into()
+            };
+            bail!("{origin} is a directory, not a checkpoint file: {hint}");
+        }
+        if !stat.is_file() {
+            bail!("{origin} is {}, not a regular file", file_kind(&stat.file_type()));
+        }
         let file = File::open(path).with_context(|| format!("cannot open {origin}"))?;
         let len = file.metadata().with_context(|| format!("cannot stat {origin}"))?.len();
         if len < 8 {
@@ -444,27 +491,35 @@ impl<'a> Checkpoint<'a> {
             file.release(e.range.clone());
             h
         };
-        let (entries, metadata) = parse(&file.map, &defer, &hash).map_err(|e| anyhow!("{} {e}", file.origin))?;
+        let (entries, metadata) =
+            parse(&file.map, strict, &defer, &hash).map_err(|e| anyhow!("{} {e}", file.origin))?;
         let tensors = entries
             .into_iter()
             .map(|(name, (e, unchecked))| {
-                let view = View { file: file.clone(), name: name.as_str().into(), range: e.range, unchecked };
-                (name, HostTensor { dtype: e.dtype, shape: e.shape, data: Data::Mapped(view) })
+                let view = View { file: file.clone(), range: e.range, unchecked };
+                let t = HostTensor {
+                    dtype: e.dtype,
+                    shape: e.shape,
+                    data: Data::Mapped(view),
+                    name: Some(name.as_str().into()),
+                };
+                (name, t)
             })
             .collect();
         Ok(Checkpoint { tensors, metadata, source: Some(path.to_path_buf()) })
     }
 
     /// Parses and checks safetensors bytes in full, copying the tensors (the in-memory form of
-    /// [`Checkpoint::load`], for small files and tests).
+    /// [`Checkpoint::load_any`], for small files and tests).
     pub fn from_bytes(bytes: &[u8]) -> Result<Checkpoint<'static>> {
         let hash = |e: &Entry| hash_bytes(&bytes[e.range.clone()]);
-        let (entries, metadata) = parse(bytes, &|_| false, &hash).map_err(|e| anyhow!("checkpoint {e}"))?;
+        let (entries, metadata) = parse(bytes, false, &|_| false, &hash).map_err(|e| anyhow!("checkpoint {e}"))?;
         let tensors = entries
             .into_iter()
             .map(|(name, (e, _))| {
                 let data = Data::Host(Cow::Owned(bytes[e.range].to_vec()));
-                (name, HostTensor { dtype: e.dtype, shape: e.shape, data })
+                let t = HostTensor { dtype: e.dtype, shape: e.shape, data, name: Some(name.as_str().into()) };
+                (name, t)
             })
             .collect();
         Ok(Checkpoint { tensors, metadata, source: None })
@@ -516,6 +571,87 @@ impl<'a> Checkpoint<'a> {
             msg.push_str(&format!("\n  ... and {more} more"));
         }
         Err(anyhow!(msg))
+    }
+}
+
+/// The file that a write meant for `path` replaces: `path` itself when nothing or a regular file
+/// is there, the symlink's final target when `path` is one (so the link survives). Refused,
+/// naming `path`: a directory, fifo, socket or device, directly or through a symlink, and a
+/// symlink to nothing. (What is at `path` can still change between this check and the caller's
+/// rename; the check is against mistakes, not against another process.)
+pub fn write_target(path: &Path) -> Result<PathBuf> {
+    let stat = match std::fs::symlink_metadata(path) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(path.to_path_buf()),
+        Err(e) => return Err(e).with_context(|| format!("cannot stat {}", path.display())),
+        Ok(stat) => stat,
+    };
+    let (target, stat) = if stat.file_type().is_symlink() {
+        let link = std::fs::read_link(path).map(|l| l.display().to_string()).unwrap_or_default();
+        let target = std::fs::canonicalize(path).map_err(|e| match e.kind() {
+            std::io::ErrorKind::NotFound => anyhow!("{} is a symlink to {link}, which does not exist", path.display()),
+            _ => anyhow!("{} is a symlink to {link}, which cannot be resolved: {e}", path.display()),
+        })?;
+        let stat = std::fs::metadata(&target).with_context(|| format!("cannot stat {}", target.display()))?;
+        (target, stat)
+    } else {
+        (path.to_path_buf(), stat)
+    };
+    if !stat.is_file() {
+        let what = file_kind(&stat.file_type());
+        let what =
+            if target != path { format!("a symlink to {}, which is {what}", target.display()) } else { what.into() };
+        bail!("{} is {what}, not a regular file: refusing to replace it", path.display());
+    }
+    Ok(target)
+}
+
+/// Whether `path` is a regular file whose safetensors header marks it as one of our checkpoints
+/// (`format_version` or `checksum` in its metadata). Reads the header only; anything unreadable
+/// or not safetensors is not a checkpoint.
+pub fn is_checkpoint(path: &Path) -> bool {
+    use std::io::Read;
+    // Far above any header we write (a few KB per hundred tensors), so a stray file with a huge
+    // length field is not read into memory.
+    const MAX_HEADER: u64 = 64 << 20;
+    let read = || -> Option<bool> {
+        if !std::fs::metadata(path).ok()?.is_file() {
+            return Some(false);
+        }
+        let mut file = File::open(path).ok()?;
+        let mut n = [0u8; 8];
+        file.read_exact(&mut n).ok()?;
+        let n = u64::from_le_bytes(n);
+        if n > MAX_HEADER {
+            return Some(false);
+        }
+        let mut header = vec![0u8; n as usize];
+        file.read_exact(&mut header).ok()?;
+        let header: serde_json::Value = serde_json::from_slice(&header).ok()?;
+        let meta = header.get("__metadata__")?;
+        Some(meta.get(meta::FORMAT_VERSION).is_some() || meta.get(meta::CHECKSUM).is_some())
+    };
+    read().unwrap_or(false)
+}
+
+/// What a file that is not a regular file is, in words ("a fifo").
+fn file_kind(t: &std::fs::FileType) -> &'static str {
+    use std::os::unix::fs::FileTypeExt;
+    if t.is_dir() {
+        "a directory"
+    } else if t.is_fifo() {
+        "a fifo"
+    } else if t.is_socket() {
+        "a socket"
+    } else if t.is_char_device() {
+        "a character device"
+    } else if t.is_block_device() {
+        "a block device"
+    } else if t.is_symlink() {
+        "a symlink"
+    } else if t.is_file() {
+        "a regular file"
+    } else {
+        "neither a file nor a directory"
     }
 }
 

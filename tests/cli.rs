@@ -84,7 +84,7 @@ fn eval_export_and_checkpoint_refusals_on_a_tiny_run() {
     let actor = dir.path().join("actor.safetensors");
     let o = moderate(&["export", "--checkpoint", ck_s, "--out", actor.to_str().unwrap()], dir.path());
     assert!(o.status.success(), "{}", stderr(&o));
-    let a = moderate::checkpoint::Checkpoint::load(&actor).unwrap();
+    let a = moderate::checkpoint::Checkpoint::load_any(&actor).unwrap();
     assert_eq!(a.tensors["l0.w"].shape, vec![3, 8]);
     assert_eq!(a.metadata["kind"], "deterministic");
 

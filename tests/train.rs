@@ -108,7 +108,7 @@ fn every_algorithm_trains_on_hopper_and_its_checkpoint_and_export_round_trip() {
         let actor = load_actor(&ck, None).unwrap();
         let out = dir.path().join("actor.safetensors");
         moderate::export::export(&actor, &out).unwrap();
-        let reloaded = moderate::checkpoint::Checkpoint::load(&out).unwrap();
+        let reloaded = moderate::checkpoint::Checkpoint::load_any(&out).unwrap();
         assert_eq!(reloaded.tensors.len(), actor.tensors.len());
         let obs: Vec<Vec<f64>> = vec![(0..11).map(|i| (i as f64 * 0.3).sin()).collect()];
         let compiled = act(t2.client(), &t2.programs().act_det, &t2.state().actor.params, &obs, &[0, 0]).unwrap();

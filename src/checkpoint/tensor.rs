@@ -37,6 +37,9 @@ pub struct HostTensor<'a> {
     /// Dimensions, outermost first.
     pub shape: Vec<usize>,
     pub(super) data: Data<'a>,
+    /// The name it has in a checkpoint (set by loading and by [`super::Checkpoint::insert`]),
+    /// for errors.
+    pub(super) name: Option<Arc<str>>,
 }
 
 #[derive(Clone)]
@@ -50,7 +53,6 @@ pub(super) enum Data<'a> {
 #[derive(Clone)]
 pub(super) struct View {
     pub file: Arc<MappedFile>,
-    pub name: Arc<str>,
     pub range: Range<usize>,
     pub unchecked: Option<u64>,
 }
@@ -94,21 +96,21 @@ impl<'a> HostTensor<'a> {
         if bytes.len() != want {
             bail!("{} bytes given for a {dtype} tensor of shape {shape:?} ({want} bytes)", bytes.len());
         }
-        Ok(HostTensor { dtype, shape, data: Data::Host(bytes) })
+        Ok(HostTensor { dtype, shape, data: Data::Host(bytes), name: None })
     }
 
     /// A tensor viewing `data` (no copy). Panics when `data.len()` is not the shape's element
     /// count: that is a bug in the caller.
     pub fn borrowed<T: Element>(shape: Vec<usize>, data: &'a [T]) -> Self {
         assert_eq!(shape.iter().product::<usize>(), data.len(), "shape {shape:?} vs {} elements", data.len());
-        HostTensor { dtype: T::DTYPE, shape, data: Data::Host(Cow::Borrowed(as_bytes(data))) }
+        HostTensor { dtype: T::DTYPE, shape, data: Data::Host(Cow::Borrowed(as_bytes(data))), name: None }
     }
 
     /// A tensor owning a copy of `data`. Panics like [`HostTensor::borrowed`].
     pub fn from_slice<T: Element>(shape: Vec<usize>, data: &[T]) -> HostTensor<'static> {
         let HostTensor { dtype, shape, .. } = HostTensor::borrowed(shape, data);
         let data = Data::Host(Cow::Owned(as_bytes(data).to_vec()));
-        HostTensor { dtype, shape, data }
+        HostTensor { dtype, shape, data, name: None }
     }
 
     /// A rank-0 tensor.
@@ -119,6 +121,15 @@ impl<'a> HostTensor<'a> {
     /// Number of elements.
     pub fn numel(&self) -> usize {
         self.shape.iter().product()
+    }
+
+    /// "checkpoint FILE: tensor `NAME`", as much of it as is known, to begin an error.
+    fn what(&self) -> String {
+        match (&self.data, &self.name) {
+            (Data::Mapped(v), Some(name)) => format!("{}: tensor `{name}`", v.file.origin),
+            (_, Some(name)) => format!("tensor `{name}`"),
+            (_, None) => "tensor".into(),
+        }
     }
 
     /// The bytes as stored, whether or not a deferred tensor's hash has been checked yet.
@@ -136,7 +147,7 @@ impl<'a> HostTensor<'a> {
         if let Data::Mapped(v) = &self.data {
             if let Some(want) = v.unchecked {
                 if hash_bytes(v.raw()) != want {
-                    bail!("{} is corrupt: the data of tensor `{}` does not match its checksum", v.file.origin, v.name);
+                    bail!("{} is corrupt: its data does not match its checksum", self.what());
                 }
             }
         }
@@ -147,20 +158,21 @@ impl<'a> HostTensor<'a> {
     /// is public and may have been changed) and, for bool, that every byte is 0 or 1.
     fn bytes_as<T: Element>(&self, n: usize) -> Result<&[u8]> {
         if self.dtype != T::DTYPE {
-            bail!("tensor is {}, not {}", self.dtype, T::DTYPE);
+            bail!("{} is {}, not {}", self.what(), self.dtype, T::DTYPE);
         }
         if n != self.numel() {
-            bail!("tensor of shape {:?} has {} elements, destination {n}", self.shape, self.numel());
+            bail!("{} of shape {:?} has {} elements, destination {n}", self.what(), self.shape, self.numel());
         }
         let bytes = self.bytes()?;
         ensure!(
             bytes.len() == n * std::mem::size_of::<T>(),
-            "tensor of shape {:?} holds {} bytes",
+            "{} of shape {:?} holds {} bytes",
+            self.what(),
             self.shape,
             bytes.len()
         );
         if T::DTYPE == DType::Bool && bytes.iter().any(|&b| b > 1) {
-            bail!("bool tensor holds a byte other than 0 and 1");
+            bail!("{} (bool) holds a byte other than 0 and 1", self.what());
         }
         Ok(bytes)
     }
@@ -192,7 +204,7 @@ impl<'a> HostTensor<'a> {
     /// The single element of a scalar (or one-element) tensor.
     pub fn to_scalar<T: Element>(&self) -> Result<T> {
         if self.numel() != 1 {
-            bail!("expected one element, tensor has shape {:?}", self.shape);
+            bail!("{} has shape {:?}, expected one element", self.what(), self.shape);
         }
         Ok(self.to_vec::<T>()?[0])
     }
@@ -210,6 +222,7 @@ impl fmt::Debug for HostTensor<'_> {
             Data::Host(_) => "host",
             Data::Mapped(_) => "mapped",
         };
-        write!(f, "HostTensor({} {:?}, {place})", self.dtype, self.shape)
+        let name = self.name.as_deref().unwrap_or("");
+        write!(f, "HostTensor({name} {} {:?}, {place})", self.dtype, self.shape)
     }
 }

@@ -290,3 +290,69 @@ fn dtypes_outside_graphs_and_bad_bools_are_refused() {
     assert!(err.contains("0 and 1"), "{err}");
     assert_eq!(sample().get("mask").unwrap().to_vec::<bool>().unwrap(), vec![true, false, true]);
 }
+
+#[test]
+fn a_file_without_checksum_and_format_version_is_no_checkpoint() {
+    let dir = tmpdir("plain");
+    let mut c = sample();
+    c.metadata.remove(meta::FORMAT_VERSION);
+    let path = file(&dir, "plain.safetensors", &c.to_bytes().unwrap());
+    for err in [Checkpoint::load(&path).unwrap_err(), Checkpoint::load_deferring(&path, |_| true).unwrap_err()] {
+        let err = format!("{err:#}");
+        assert!(err.contains("plain.safetensors") && err.contains("`format_version` and `checksum`"), "{err}");
+    }
+    assert_eq!(Checkpoint::load_any(&path).unwrap().tensors, c.tensors);
+    // The checksum alone is not enough either: the version it was written under is unknown.
+    let mut bytes = sample().to_bytes().unwrap();
+    let at = bytes.windows(16).position(|w| w == b"\"format_version\"").unwrap();
+    bytes[at + 1] = b'F';
+    let path = file(&dir, "renamed.safetensors", &bytes);
+    let err = format!("{:#}", Checkpoint::load(&path).unwrap_err());
+    assert!(err.contains("lacks `format_version`") && !err.contains("`checksum`"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn conversion_errors_name_the_tensor_and_the_file() {
+    let dir = tmpdir("names");
+    let mut c = sample();
+    c.insert("trainer.step", HostTensor::scalar(3.0f64));
+    let path = file(&dir, "c.safetensors", &c.to_bytes().unwrap());
+    let back = Checkpoint::load(&path).unwrap();
+    let err = back.get("trainer.step").unwrap().to_scalar::<u64>().unwrap_err().to_string();
+    assert!(err.contains("c.safetensors") && err.contains("`trainer.step` is f64, not u64"), "{err}");
+    let err = c.get("actor.l0.w").unwrap().to_scalar::<f32>().unwrap_err().to_string();
+    assert!(err.contains("`actor.l0.w`"), "{err}");
+    let err = Checkpoint::from_bytes(&c.to_bytes().unwrap()).unwrap().take("mask").unwrap().to_vec::<u32>();
+    assert!(err.unwrap_err().to_string().contains("`mask`"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn save_atomic_follows_symlinks_and_never_replaces_other_files() {
+    use std::os::unix::fs::FileTypeExt;
+    let dir = tmpdir("targets");
+    let c = sample();
+    let real = dir.join("real.safetensors");
+    let link = dir.join("link.safetensors");
+    std::fs::write(&real, b"old").unwrap();
+    std::os::unix::fs::symlink("real.safetensors", &link).unwrap();
+    c.save_atomic(&link).unwrap();
+    assert!(std::fs::symlink_metadata(&link).unwrap().file_type().is_symlink());
+    assert_eq!(Checkpoint::load(&real).unwrap().tensors, c.tensors);
+    let fifo = dir.join("fifo");
+    assert!(std::process::Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+    let to_fifo = dir.join("to_fifo");
+    std::os::unix::fs::symlink(&fifo, &to_fifo).unwrap();
+    for (path, what) in [(&fifo, "is a fifo"), (&to_fifo, "which is a fifo"), (&dir, "is a directory")] {
+        let err = format!("{:#}", c.save_atomic(path).unwrap_err());
+        assert!(err.contains(&*path.to_string_lossy()) && err.contains(what), "{err}");
+    }
+    assert!(std::fs::symlink_metadata(&fifo).unwrap().file_type().is_fifo());
+    let dangling = dir.join("dangling");
+    std::os::unix::fs::symlink("gone/x.safetensors", &dangling).unwrap();
+    let err = format!("{:#}", c.save_atomic(&dangling).unwrap_err());
+    assert!(err.contains("gone/x.safetensors") && err.contains("does not exist"), "{err}");
+    assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 5, "a temporary file was left");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
