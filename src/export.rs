@@ -10,9 +10,14 @@
 //!
 //! The action in [-1, 1] maps to the env's bounds as low + (a + 1) / 2 (high - low); metadata
 //! holds `kind`, `algo`, `env`, `seed`, `action_low`, `action_high` (JSON lists).
+//!
+//! The file is not a checkpoint: it has no `format_version` and no checksum, on purpose, so
+//! that `eval --checkpoint` and `train --resume` refuse it by name, and so that its metadata is
+//! only what the format above lists for other tools. The output path is checked before writing
+//! ([`check_out`]): an export must never take the place of a checkpoint or of a non-file.
 
 use crate::agents::{make_agent, Dims};
-use crate::checkpoint::{Checkpoint, HostTensor};
+use crate::checkpoint::{is_checkpoint, write_target, Checkpoint, HostTensor};
 use crate::config::TrainConfig;
 use crate::eval::{episode_seed, run_episodes, EpisodeKind};
 use crate::metrics::mean_std;
@@ -21,7 +26,8 @@ use anyhow::{bail, Context, Result};
 use graphs::pjrt::{Client, DeviceBuffer};
 use graphs::Tree;
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::os::unix::fs::MetadataExt;
+use std::path::{Path, PathBuf};
 
 /// One seed's actor from a checkpoint: its config, index among the run's seeds, and the
 /// actor's tensors (seed axis removed) by name without the `actor.` prefix.
@@ -30,6 +36,8 @@ pub struct Actor {
     pub cfg: TrainConfig,
     /// The seed whose actor this is.
     pub seed: u64,
+    /// The checkpoint file it was read from.
+    pub source: PathBuf,
     /// `name -> (shape, data)`.
     pub tensors: BTreeMap<String, (Vec<usize>, Vec<f32>)>,
 }
@@ -47,7 +55,7 @@ pub fn load_actor(path: &Path, seed: Option<u64>) -> Result<Actor> {
     let mut tensors = BTreeMap::new();
     for (name, t) in ck.tensors.iter() {
         let Some(rest) = name.strip_prefix("state.actor.") else { continue };
-        let all: Vec<f32> = t.to_vec().with_context(|| format!("{}: tensor {name}", path.display()))?;
+        let all: Vec<f32> = t.to_vec()?;
         let s = cfg.seeds.len();
         if t.shape.first() != Some(&s) {
             bail!("{}: tensor {name} has shape {:?}, expected a leading seed axis of {s}", path.display(), t.shape);
@@ -58,11 +66,47 @@ pub fn load_actor(path: &Path, seed: Option<u64>) -> Result<Actor> {
     if tensors.is_empty() {
         bail!("{}: no actor tensors (state.actor.*) in this checkpoint", path.display());
     }
-    Ok(Actor { cfg, seed, tensors })
+    Ok(Actor { cfg, seed, source: path.to_path_buf(), tensors })
 }
 
-/// Write the actor as a standalone safetensors file (layout in this module's doc).
+/// The file that exporting to `out` replaces (a symlink's target), after refusing, with `out`
+/// named: what [`write_target`] refuses (a directory, fifo, device, socket, dangling symlink),
+/// the `checkpoint` itself under any name (hard links, `..`), any path in a run's
+/// `checkpoints/` directory, and an existing checkpoint of ours anywhere.
+pub fn check_out(checkpoint: &Path, out: &Path) -> Result<PathBuf> {
+    let target = write_target(out)?;
+    let shown = if target != out {
+        format!("--out {} (a symlink to {})", out.display(), target.display())
+    } else {
+        format!("--out {}", out.display())
+    };
+    if let (Ok(a), Ok(b)) = (std::fs::metadata(&target), std::fs::metadata(checkpoint)) {
+        if (a.dev(), a.ino()) == (b.dev(), b.ino()) {
+            bail!("{shown} is the --checkpoint file {}: exporting would overwrite the run's checkpoint; choose another --out", checkpoint.display());
+        }
+    }
+    let parent = match target.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let parent = std::fs::canonicalize(parent)
+        .with_context(|| format!("{shown}: cannot open its directory {}", parent.display()))?;
+    if parent.file_name().is_some_and(|n| n == "checkpoints") {
+        let run = parent.parent().unwrap_or(Path::new("/"));
+        if run.join("config.toml").exists() || parent.join("latest.safetensors").exists() {
+            bail!("{shown} is inside the checkpoints directory of the run {}, which only training writes; choose a path outside it", run.display());
+        }
+    }
+    if is_checkpoint(&target) {
+        bail!("{shown} is a moderate checkpoint: an export does not replace one (remove it first if it is no longer needed)");
+    }
+    Ok(target)
+}
+
+/// Write the actor as a standalone safetensors file (layout in this module's doc), to `out`
+/// once [`check_out`] allows it.
 pub fn export(actor: &Actor, out: &Path) -> Result<()> {
+    check_out(&actor.source, out)?;
     let probe = envs::make(&actor.cfg.env, &envs::parse_options(&actor.cfg.env_options)?)?;
     let space = probe.action_space();
     let mut ck = Checkpoint::new(&actor.cfg, 0);
@@ -107,7 +151,9 @@ pub fn evaluate_checkpoint(path: &Path, episodes: usize, seed: Option<u64>) -> R
     let exe = compile_act(&client, agent.as_ref(), &avals, 1, dims.obs, true)?;
     let reset_seed = |_, i| episode_seed(actor.seed, EpisodeKind::CheckpointEval, i);
     let mut envs = [env];
-    let returns = run_episodes(&mut envs, &space, episodes, reset_seed, |obs| act(&client, &exe, &params, obs, &[0, 0]))?.remove(0);
+    let returns =
+        run_episodes(&mut envs, &space, episodes, reset_seed, |obs| act(&client, &exe, &params, obs, &[0, 0]))?
+            .remove(0);
     let (m, s) = mean_std(&returns);
     Ok((m, s, returns))
 }
