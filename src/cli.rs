@@ -1,13 +1,47 @@
 //! Command-line interface (clap derive): `moderate train | eval | export | bench | env`.
 //! Flags of `train` mirror the config fields one to one (`config.rs`); this file only parses,
-//! dispatches and prints.
+//! dispatches and prints. Commands print through [`Stdout`], so a reader that goes away early
+//! (`moderate env list | head -1`) ends the process quietly instead of in a panic.
 
 use crate::config::{resolve, ConfigOverrides};
 use crate::train::{Trainer, INTERRUPTED};
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
+use std::io::Write;
 use std::path::PathBuf;
-use std::sync::atomic::Ordering;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// Set when a write to stdout found its reader gone; `main` then exits quietly.
+static STDOUT_CLOSED: AtomicBool = AtomicBool::new(false);
+
+/// The process's stdout for the commands' output (`writeln!(Stdout, ..)?`). `println!` panics
+/// when the reader has closed the pipe (Rust ignores SIGPIPE); this returns the error instead
+/// and notes it, so `main` can tell a closed stdout from a failure. The standard stdout's line
+/// buffering is kept, so the error comes at the line that could not be written.
+pub struct Stdout;
+
+impl Stdout {
+    fn note<T>(r: std::io::Result<T>) -> std::io::Result<T> {
+        if let Err(e) = &r {
+            if e.kind() == std::io::ErrorKind::BrokenPipe {
+                STDOUT_CLOSED.store(true, Ordering::Relaxed);
+            }
+        }
+        r
+    }
+}
+
+impl Write for Stdout {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        Stdout::note(std::io::stdout().write(buf))
+    }
+    fn write_all(&mut self, buf: &[u8]) -> std::io::Result<()> {
+        Stdout::note(std::io::stdout().write_all(buf))
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        Stdout::note(std::io::stdout().flush())
+    }
+}
 
 /// moderate: deep-RL actor-critic agents on MuJoCo, every update step compiled by XLA.
 #[derive(Parser)]
@@ -101,13 +135,16 @@ enum BenchCommand {
     },
 }
 
-/// Entry point of the binary: parse, run, map errors to an exit code.
+/// Entry point of the binary: parse, run, map errors to an exit code. A closed stdout is a
+/// success: the reader asked for no more, and every command prints only after its work.
 pub fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     match run(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(_) if STDOUT_CLOSED.load(Ordering::Relaxed) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            // Not eprintln!: it panics if stderr is closed too.
+            let _ = writeln!(std::io::stderr(), "error: {e:#}");
             std::process::ExitCode::FAILURE
         }
     }
@@ -119,21 +156,22 @@ fn run(cli: Cli) -> Result<()> {
         Command::Eval { checkpoint, episodes, seed } => {
             let (mean, std, returns) = crate::export::evaluate_checkpoint(&checkpoint, episodes, seed)?;
             for (i, r) in returns.iter().enumerate() {
-                println!("episode {i}: return {r:.3}");
+                writeln!(Stdout, "episode {i}: return {r:.3}")?;
             }
-            println!("{}", serde_json::json!({"mean_return": mean, "std_return": std, "episodes": episodes}));
+            writeln!(Stdout, "{}", serde_json::json!({"mean_return": mean, "std_return": std, "episodes": episodes}))?;
             Ok(())
         }
         Command::Export { checkpoint, out, seed } => {
             let actor = crate::export::load_actor(&checkpoint, seed)?;
             crate::export::export(&actor, &out)?;
-            println!("wrote the actor of seed {} ({} tensors) to {}", actor.seed, actor.tensors.len(), out.display());
+            let (seed, n) = (actor.seed, actor.tensors.len());
+            writeln!(Stdout, "wrote the actor of seed {seed} ({n} tensors) to {}", out.display())?;
             Ok(())
         }
         Command::Bench { command } => match command {
             BenchCommand::Graphs { iters } => {
                 let client = graphs::pjrt::Client::cpu()?;
-                println!("{}", crate::bench::bench_graphs(&client, iters)?);
+                writeln!(Stdout, "{}", crate::bench::bench_graphs(&client, iters)?)?;
                 Ok(())
             }
             BenchCommand::SeedGroups { seeds, groups, iters } => {
@@ -141,17 +179,18 @@ fn run(cli: Cli) -> Result<()> {
                 let client = graphs::pjrt::Client::cpu()?;
                 let (one, _) = crate::bench::bench_seed_groups(&client, 1, 1, iters)?;
                 let (batched, grouped) = crate::bench::bench_seed_groups(&client, seeds, groups, iters)?;
-                println!(
+                writeln!(
+                    Stdout,
                     "{}",
                     serde_json::json!({"bench": "seed_groups", "seeds": seeds, "groups": groups,
                         "s1_update_ms": one, "batched_update_ms": batched, "grouped_update_ms": grouped,
                         "batched_seed_updates_per_s_over_s1": (seeds as f64 / batched) / (1.0 / one),
                         "grouped_seed_updates_per_s_over_s1": (seeds as f64 / grouped) / (1.0 / one)})
-                );
+                )?;
                 Ok(())
             }
             BenchCommand::Train(args) => {
-                println!("{}", crate::bench::bench_train(&args)?);
+                writeln!(Stdout, "{}", crate::bench::bench_train(&args)?)?;
                 Ok(())
             }
         },
@@ -184,6 +223,6 @@ fn train(args: TrainArgs) -> Result<()> {
     if summary.interrupted {
         eprintln!("interrupted at step {}: checkpoint written; continue with --resume", summary.steps);
     }
-    println!("{}", serde_json::to_string(&summary)?);
+    writeln!(Stdout, "{}", serde_json::to_string(&summary)?)?;
     Ok(())
 }

@@ -1,6 +1,7 @@
 //! `moderate env ...`: commands for people who debug environments — list the ids, show a task's
 //! spaces and options, replay actions from a given state as exact JSON lines, and benchmark
 //! stepping against Gymnasium. The environments themselves live in the `envs` crate.
+use crate::cli::Stdout;
 use anyhow::{bail, Context, Result};
 use clap::Subcommand;
 use envs::{Env, Options};
@@ -60,29 +61,15 @@ pub fn run(cmd: EnvCommand) -> Result<()> {
     match cmd {
         EnvCommand::List => {
             for id in envs::ids() {
-                println!("{id}");
+                writeln!(Stdout, "{id}")?;
             }
             Ok(())
         }
         EnvCommand::Info { id, opts } => info(&id, &envs::parse_options(&opts)?),
-        EnvCommand::Replay {
-            env,
-            init,
-            actions,
-            out,
-            opts,
-        } => replay(
-            &env,
-            &envs::parse_options(&opts)?,
-            &init,
-            &actions,
-            out.as_deref(),
-        ),
-        EnvCommand::Bench {
-            env,
-            steps,
-            gym_python,
-        } => bench(env.as_deref(), steps, gym_python.as_deref()),
+        EnvCommand::Replay { env, init, actions, out, opts } => {
+            replay(&env, &envs::parse_options(&opts)?, &init, &actions, out.as_deref())
+        }
+        EnvCommand::Bench { env, steps, gym_python } => bench(env.as_deref(), steps, gym_python.as_deref()),
     }
 }
 
@@ -98,79 +85,50 @@ fn bounds(v: &[f64]) -> String {
 fn info(id: &str, options: &Options) -> Result<()> {
     let env = envs::make(id, options)?;
     let (o, a) = (env.observation_space(), env.action_space());
-    println!("id: {}", env.id());
-    println!(
-        "observation: shape {:?}, low {}, high {}",
-        o.shape,
-        bounds(&o.low),
-        bounds(&o.high)
-    );
-    println!(
-        "action: shape {:?}, low {}, high {}",
-        a.shape,
-        bounds(&a.low),
-        bounds(&a.high)
-    );
-    println!("dt: {:?}", env.dt());
-    println!("frame_skip: {}", env.frame_skip());
-    println!("max_episode_steps: {}", env.max_episode_steps());
-    println!("options (effective; Gymnasium's defaults unless given):");
+    writeln!(Stdout, "id: {}", env.id())?;
+    writeln!(Stdout, "observation: shape {:?}, low {}, high {}", o.shape, bounds(&o.low), bounds(&o.high))?;
+    writeln!(Stdout, "action: shape {:?}, low {}, high {}", a.shape, bounds(&a.low), bounds(&a.high))?;
+    writeln!(Stdout, "dt: {:?}", env.dt())?;
+    writeln!(Stdout, "frame_skip: {}", env.frame_skip())?;
+    writeln!(Stdout, "max_episode_steps: {}", env.max_episode_steps())?;
+    writeln!(Stdout, "options (effective; Gymnasium's defaults unless given):")?;
     for (name, value) in env.options() {
-        let given = if options.contains_key(name) {
-            "  (given)"
-        } else {
-            ""
-        };
-        println!("  {name} = {value}{given}");
+        let given = if options.contains_key(name) { "  (given)" } else { "" };
+        writeln!(Stdout, "  {name} = {value}{given}")?;
     }
     if id != "Pendulum-v1" {
         let v = envs::mujoco_version();
-        println!("mujoco: {}.{}.{}", v / 1_000_000, v / 1000 % 1000, v % 1000);
+        writeln!(Stdout, "mujoco: {}.{}.{}", v / 1_000_000, v / 1000 % 1000, v % 1000)?;
         for message in envs::mujoco_messages() {
-            println!("mujoco log: {message}");
+            writeln!(Stdout, "mujoco log: {message}")?;
         }
     }
     Ok(())
 }
 
 fn read_json(path: &Path, what: &str) -> Result<serde_json::Value> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("could not read {what} file {}", path.display()))?;
-    serde_json::from_str(&text)
-        .with_context(|| format!("{what} file {} is not valid JSON", path.display()))
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("could not read {what} file {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{what} file {} is not valid JSON", path.display()))
 }
 
 fn float_list(v: &serde_json::Value, what: &str) -> Result<Vec<f64>> {
-    let Some(items) = v.as_array() else {
-        bail!("{what} is not a list of numbers")
-    };
+    let Some(items) = v.as_array() else { bail!("{what} is not a list of numbers") };
     items
         .iter()
         .enumerate()
-        .map(|(i, x)| {
-            x.as_f64()
-                .with_context(|| format!("{what}[{i}] is not a number: {x}"))
-        })
+        .map(|(i, x)| x.as_f64().with_context(|| format!("{what}[{i}] is not a number: {x}")))
         .collect()
 }
 
-fn replay(
-    id: &str,
-    options: &Options,
-    init: &Path,
-    actions: &Path,
-    out: Option<&Path>,
-) -> Result<()> {
+fn replay(id: &str, options: &Options, init: &Path, actions: &Path, out: Option<&Path>) -> Result<()> {
     let mut env = envs::make(id, options)?;
     let state = read_json(init, "init")?;
     let qpos = float_list(&state["qpos"], &format!("{}: qpos", init.display()))?;
     let qvel = float_list(&state["qvel"], &format!("{}: qvel", init.display()))?;
     let actions_doc = read_json(actions, "actions")?;
     let Some(list) = actions_doc.as_array() else {
-        bail!(
-            "actions file {} must hold a list of action lists",
-            actions.display()
-        );
+        bail!("actions file {} must hold a list of action lists", actions.display());
     };
     let actions: Vec<Vec<f64>> = list
         .iter()
@@ -180,15 +138,12 @@ fn replay(
     env.set_state(&qpos, &qvel)?;
     let mut sink: Box<dyn Write> = match out {
         Some(path) => Box::new(std::io::BufWriter::new(
-            std::fs::File::create(path)
-                .with_context(|| format!("could not create {}", path.display()))?,
+            std::fs::File::create(path).with_context(|| format!("could not create {}", path.display()))?,
         )),
-        None => Box::new(std::io::BufWriter::new(std::io::stdout().lock())),
+        None => Box::new(std::io::BufWriter::new(Stdout)),
     };
     for (t, action) in actions.iter().enumerate() {
-        let step = env
-            .step(action)
-            .with_context(|| format!("action {t} of {}", actions.len()))?;
+        let step = env.step(action).with_context(|| format!("action {t} of {}", actions.len()))?;
         // serde_json prints shortest round-trip floats (ryu), so each line parses back exactly.
         let line = serde_json::json!({
             "obs": step.obs,
@@ -209,10 +164,7 @@ fn replay(
 /// Steps/s of one env over `steps` random-action steps, resetting at episode ends.
 fn bench_single(env: &mut Box<dyn Env + Send>, steps: usize) -> Result<f64> {
     let mut rng = envs::rng::Rng::new(0);
-    let (low, high) = (
-        env.action_space().low.clone(),
-        env.action_space().high.clone(),
-    );
+    let (low, high) = (env.action_space().low.clone(), env.action_space().high.clone());
     let mut action = vec![0.0; low.len()];
     env.reset(0);
     let start = Instant::now();
@@ -233,31 +185,18 @@ fn bench_vector(id: &str, steps: usize) -> Result<f64> {
     let mut venv = envs::VecEnv::new(id, &Options::new(), &[0, 1], 2)?;
     venv.reset();
     let mut rng = envs::rng::Rng::new(0);
-    let (low, high) = (
-        venv.action_space().low.clone(),
-        venv.action_space().high.clone(),
-    );
+    let (low, high) = (venv.action_space().low.clone(), venv.action_space().high.clone());
     let start = Instant::now();
     for _ in 0..steps {
-        let actions: Vec<Vec<f64>> = (0..2)
-            .map(|_| {
-                low.iter()
-                    .zip(&high)
-                    .map(|(l, h)| rng.uniform(*l, *h))
-                    .collect()
-            })
-            .collect();
+        let actions: Vec<Vec<f64>> =
+            (0..2).map(|_| low.iter().zip(&high).map(|(l, h)| rng.uniform(*l, *h)).collect()).collect();
         venv.step(&actions)?;
     }
     Ok((2 * steps) as f64 / start.elapsed().as_secs_f64())
 }
 
 /// Gymnasium's steps/s per id, from scripts/gym_bench.py run by `python`.
-fn bench_gym(
-    python: &Path,
-    ids: &[&str],
-    steps: usize,
-) -> Result<std::collections::BTreeMap<String, f64>> {
+fn bench_gym(python: &Path, ids: &[&str], steps: usize) -> Result<std::collections::BTreeMap<String, f64>> {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/gym_bench.py");
     let output = std::process::Command::new(python)
         .arg(&script)
@@ -279,10 +218,7 @@ fn bench_gym(
     for line in String::from_utf8_lossy(&output.stdout).lines() {
         let v: serde_json::Value =
             serde_json::from_str(line).with_context(|| format!("gym_bench.py printed {line:?}"))?;
-        rates.insert(
-            v["id"].as_str().unwrap_or_default().to_string(),
-            v["steps_per_s"].as_f64().unwrap_or(f64::NAN),
-        );
+        rates.insert(v["id"].as_str().unwrap_or_default().to_string(), v["steps_per_s"].as_f64().unwrap_or(f64::NAN));
     }
     Ok(rates)
 }
@@ -295,10 +231,7 @@ fn bench(only: Option<&str>, steps: usize, gym_python: Option<&Path>) -> Result<
         }
         None => envs::ids().to_vec(),
     };
-    println!(
-        "{:<16} {:>14} {:>14} {:>14} {:>8}",
-        "env", "rust 1 thread", "rust S=2", "gymnasium", "ratio"
-    );
+    writeln!(Stdout, "{:<16} {:>14} {:>14} {:>14} {:>8}", "env", "rust 1 thread", "rust S=2", "gymnasium", "ratio")?;
     for id in ids {
         // Gymnasium is measured right before Rust, task by task, so both see the same machine
         // load (on a shared machine the rates drift by tens of percent over a minute).
@@ -313,10 +246,8 @@ fn bench(only: Option<&str>, steps: usize, gym_python: Option<&Path>) -> Result<
             Some(g) => (format!("{g:.0}"), format!("{:.1}x", single / g)),
             None => ("-".to_string(), "-".to_string()),
         };
-        println!("{id:<16} {single:>14.0} {vector:>14.0} {g:>14} {ratio:>8}");
+        writeln!(Stdout, "{id:<16} {single:>14.0} {vector:>14.0} {g:>14} {ratio:>8}")?;
     }
-    println!(
-        "(env steps/s with uniform random actions; S=2 is the aggregate of 2 envs on 2 threads)"
-    );
+    writeln!(Stdout, "(env steps/s with uniform random actions; S=2 is the aggregate of 2 envs on 2 threads)")?;
     Ok(())
 }
