@@ -123,11 +123,11 @@ train_config! {
     /// Gymnasium constructor options of the environment as `key=value`
     /// (`--env-options ctrl_cost_weight=0.1,terminate_when_unhealthy=false`; the known keys and
     /// defaults: `moderate env info ID`). Default: none, i.e. Gymnasium's defaults (the paper's).
-    env_options: Vec<String> => Vec<String> [value_delimiter = ','] in AnyValue,
+    env_options: Vec<String> => Vec<String> [value_delimiter = ',', action = clap::ArgAction::Set] in AnyValue,
     /// Seeds of the independent agents trained side by side in one process (`--seeds 0,1,2` or
     /// `--seed 3`); seed k of a multi-seed run follows the single-seed run with seed k. Default
     /// `[0]`; the paper reports 5 seeds.
-    seeds: Vec<u64> => Vec<u64> [alias = "seed", value_delimiter = ','] in Seeds,
+    seeds: Vec<u64> => Vec<u64> [alias = "seed", value_delimiter = ',', action = clap::ArgAction::Set] in Seeds,
     /// Environment steps per seed. Paper: 1e6, 2e6 for Humanoid-v4. Accepts `1e6`.
     steps: u64 => u64 [value_parser = parse_count] in at_least(1),
     /// Discount factor gamma. Paper: 0.99.
@@ -182,10 +182,10 @@ train_config! {
     action_noise: f64 => f64 [] in at_least(0.0),
     /// Actor hidden layer widths (`--actor-hidden 64,64`). Paper: [400, 300] for the DDPG/TD3
     /// families, [256, 256] for SAC/TQC. ReLU between layers.
-    actor_hidden: Vec<usize> => Vec<usize> [value_delimiter = ','] in Widths,
+    actor_hidden: Vec<usize> => Vec<usize> [value_delimiter = ',', action = clap::ArgAction::Set] in Widths,
     /// Critic (and protester: it has the critic's sizes, our choice — the paper is silent)
     /// hidden layer widths. Paper: as `actor_hidden`.
-    critic_hidden: Vec<usize> => Vec<usize> [value_delimiter = ','] in Widths,
+    critic_hidden: Vec<usize> => Vec<usize> [value_delimiter = ',', action = clap::ArgAction::Set] in Widths,
     /// Target entropy of the temperature loss (SAC/TQC families); absent / `auto` = -dim(A),
     /// SB3's "auto" heuristic. Unused by the deterministic actors.
     target_entropy: Option<f64> => TargetEntropy [allow_hyphen_values = true] in optional(finite()),
