@@ -100,6 +100,7 @@ impl Client {
         if std::env::var_os("TF_CPP_MIN_LOG_LEVEL").is_none() {
             std::env::set_var("TF_CPP_MIN_LOG_LEVEL", "1");
         }
+        super::xla_flags::check_env(plugin)?;
         let api = open_plugin(plugin)?;
         let version = (api.pjrt_api_version.major_version, api.pjrt_api_version.minor_version);
 

@@ -13,7 +13,9 @@
 //! * an empty CompileOptions blob aborts the process, so the 6-byte blob is always sent (doc §6);
 //! * both plugins check only byte sizes at execute, so dtype and shape are checked here (doc §7.2);
 //! * a donated input stays a valid handle that must still be destroyed (doc §7.4);
-//! * unknown `XLA_FLAGS` abort the process, so this layer never sets or forwards them (doc §7.1).
+//! * unknown `XLA_FLAGS` abort the process, so this layer never sets or forwards them (doc §7.1),
+//!   and refuses an `XLA_FLAGS` in the environment that names a flag the plugin lacks
+//!   (`xla_flags.rs`) before loading the plugin.
 
 mod buffer;
 mod call;
@@ -21,6 +23,7 @@ mod client;
 mod executable;
 mod ffi;
 mod plugin;
+mod xla_flags;
 
 pub use buffer::{DeviceBuffer, Element};
 pub use client::Client;
