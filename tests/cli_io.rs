@@ -1,0 +1,296 @@
+//! The binary's input and output edges: `export --out` never replaces what is not its to
+//! replace, a reader that stops early (`| head`) is not a crash, `XLA_FLAGS` from the
+//! environment is checked before the plugin can abort on it, repeated list flags and files that
+//! are not checkpoints are refused by name.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+fn cmd(args: &[&str], cwd: &Path) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_moderate"));
+    c.args(args).current_dir(cwd).env_remove("XLA_FLAGS");
+    c
+}
+
+fn moderate(args: &[&str], cwd: &Path) -> Output {
+    cmd(args, cwd).output().expect("the binary runs")
+}
+
+/// Runs with stdout a pipe whose reading end is already closed, as after `| head -1` exits.
+fn into_closed_pipe(args: &[&str], cwd: &Path) -> Output {
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    cmd(args, cwd).stdout(writer).stderr(Stdio::piped()).output().expect("the binary runs")
+}
+
+/// Runs, but kills the process after `limit` (an open of a fifo would block forever).
+fn with_deadline(args: &[&str], cwd: &Path, limit: Duration) -> Output {
+    let mut child = cmd(args, cwd).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    let t0 = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if t0.elapsed() > limit {
+            child.kill().unwrap();
+            let o = child.wait_with_output().unwrap();
+            panic!("{args:?} still running after {limit:?}; stderr:\n{}", stderr(&o));
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.wait_with_output().unwrap()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).to_string()
+}
+
+/// Fails with an error that contains every needle, and is no panic.
+fn assert_refused(o: &Output, needles: &[&str]) {
+    let err = stderr(o);
+    assert!(!o.status.success(), "succeeded; stderr:\n{err}");
+    assert!(!err.contains("panicked"), "panicked:\n{err}");
+    for n in needles {
+        assert!(err.contains(n), "error does not mention `{n}`:\n{err}");
+    }
+}
+
+fn mkfifo(path: &Path) {
+    assert!(Command::new("mkfifo").arg(path).status().unwrap().success());
+}
+
+fn is_fifo(path: &Path) -> bool {
+    use std::os::unix::fs::FileTypeExt;
+    std::fs::symlink_metadata(path).unwrap().file_type().is_fifo()
+}
+
+/// One tiny TD3 run shared by the tests, trained with stdout closed; its output is kept.
+struct Run {
+    _dir: tempfile::TempDir,
+    root: PathBuf,
+    train: Output,
+}
+
+impl Run {
+    fn dir(&self) -> PathBuf {
+        self.root.join("run")
+    }
+    fn ck(&self) -> PathBuf {
+        self.dir().join("checkpoints/latest.safetensors")
+    }
+}
+
+fn run() -> &'static Run {
+    static RUN: OnceLock<Run> = OnceLock::new();
+    RUN.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().to_path_buf();
+        let out = root.join("run");
+        let train = into_closed_pipe(
+            &[
+                "train",
+                "--algo",
+                "td3",
+                "--env",
+                "Pendulum-v1",
+                "--steps",
+                "300",
+                "--learning-starts",
+                "200",
+                "--batch-size",
+                "16",
+                "--buffer-size",
+                "1000",
+                "--actor-hidden",
+                "8",
+                "--critic-hidden",
+                "8",
+                "--eval-episodes",
+                "1",
+                "--quiet",
+                "--out",
+                out.to_str().unwrap(),
+            ],
+            &root,
+        );
+        assert!(out.join("checkpoints/latest.safetensors").exists(), "no checkpoint: {}", stderr(&train));
+        Run { _dir: dir, root, train }
+    })
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+// ---------------------------------------------------------------------------------------------
+// Item 1: export --out
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn export_refuses_an_out_that_is_not_a_regular_file() {
+    let r = run();
+    let dir = tempfile::tempdir().unwrap();
+    let fifo = dir.path().join("null");
+    mkfifo(&fifo);
+    let o =
+        with_deadline(&["export", "--checkpoint", s(&r.ck()), "--out", s(&fifo)], dir.path(), Duration::from_secs(60));
+    assert_refused(&o, &[s(&fifo), "fifo"]);
+    assert!(is_fifo(&fifo), "the fifo was replaced");
+    // Through a symlink, the same.
+    let link = dir.path().join("link");
+    std::os::unix::fs::symlink(&fifo, &link).unwrap();
+    let o =
+        with_deadline(&["export", "--checkpoint", s(&r.ck()), "--out", s(&link)], dir.path(), Duration::from_secs(60));
+    assert_refused(&o, &[s(&link), "fifo"]);
+    assert!(is_fifo(&fifo) && std::fs::symlink_metadata(&link).unwrap().file_type().is_symlink());
+    // A directory.
+    let o = moderate(&["export", "--checkpoint", s(&r.ck()), "--out", s(dir.path())], dir.path());
+    assert_refused(&o, &[s(dir.path()), "directory"]);
+    // No temporary file is left anywhere.
+    let names: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert_eq!(names.len(), 2, "{names:?}");
+}
+
+#[test]
+fn export_through_a_symlink_writes_its_target() {
+    let r = run();
+    let dir = tempfile::tempdir().unwrap();
+    let target = dir.path().join("actor.safetensors");
+    std::fs::write(&target, b"old").unwrap();
+    let link = dir.path().join("link.safetensors");
+    std::os::unix::fs::symlink("actor.safetensors", &link).unwrap();
+    let o = moderate(&["export", "--checkpoint", s(&r.ck()), "--out", s(&link)], dir.path());
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(std::fs::symlink_metadata(&link).unwrap().file_type().is_symlink(), "the symlink was replaced");
+    let a = moderate::checkpoint::Checkpoint::load_any(&target).unwrap();
+    assert_eq!(a.metadata["kind"], "deterministic");
+    // A symlink to nothing is refused, naming both.
+    let dangling = dir.path().join("dangling");
+    std::os::unix::fs::symlink("nowhere/actor.safetensors", &dangling).unwrap();
+    let o = moderate(&["export", "--checkpoint", s(&r.ck()), "--out", s(&dangling)], dir.path());
+    assert_refused(&o, &[s(&dangling), "nowhere/actor.safetensors"]);
+}
+
+#[test]
+fn export_never_overwrites_a_checkpoint() {
+    let r = run();
+    let before = std::fs::read(r.ck()).unwrap();
+    let o = moderate(&["export", "--checkpoint", s(&r.ck()), "--out", s(&r.ck())], &r.root);
+    assert_refused(&o, &["latest.safetensors", "--checkpoint"]);
+    // The same file by another name (relative path, hard link).
+    let o = moderate(
+        &["export", "--checkpoint", s(&r.ck()), "--out", "run/checkpoints/../checkpoints/latest.safetensors"],
+        &r.root,
+    );
+    assert_refused(&o, &["latest.safetensors"]);
+    let hard = r.root.join("hard.safetensors");
+    std::fs::hard_link(r.ck(), &hard).unwrap();
+    let o = moderate(&["export", "--checkpoint", s(&r.ck()), "--out", s(&hard)], &r.root);
+    assert_refused(&o, &["hard.safetensors"]);
+    std::fs::remove_file(&hard).unwrap();
+    // A new file in a run's checkpoints/ directory.
+    let beside = r.dir().join("checkpoints/actor.safetensors");
+    let o = moderate(&["export", "--checkpoint", s(&r.ck()), "--out", s(&beside)], &r.root);
+    assert_refused(&o, &["checkpoints", "actor.safetensors"]);
+    assert!(!beside.exists());
+    // A copy of a checkpoint elsewhere.
+    let copy = r.root.join("copy.safetensors");
+    std::fs::copy(r.ck(), &copy).unwrap();
+    let o = moderate(&["export", "--checkpoint", s(&r.ck()), "--out", s(&copy)], &r.root);
+    assert_refused(&o, &["copy.safetensors", "checkpoint"]);
+    assert_eq!(std::fs::read(&copy).unwrap(), before);
+    assert_eq!(std::fs::read(r.ck()).unwrap(), before, "the training checkpoint changed");
+    // The run still resumes.
+    let o = moderate(&["train", "--resume", s(&r.dir()), "--steps", "300", "--quiet"], &r.root);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // An earlier export is replaced.
+    let actor = r.root.join("again.safetensors");
+    for _ in 0..2 {
+        let o = moderate(&["export", "--checkpoint", s(&r.ck()), "--out", s(&actor)], &r.root);
+        assert!(o.status.success(), "{}", stderr(&o));
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Item 10: XLA_FLAGS
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn an_unknown_xla_flag_is_refused_by_name_before_the_plugin_aborts() {
+    let r = run();
+    let ck = r.ck();
+    let eval = ["eval", "--checkpoint", s(&ck), "--episodes", "1"];
+    let o =
+        cmd(&eval, &r.root).env("XLA_FLAGS", "--xla_cpu_enable_fast_math=false --xla_bogus_flag=1").output().unwrap();
+    assert_refused(&o, &["XLA_FLAGS", "--xla_bogus_flag", "unset XLA_FLAGS"]);
+    assert!(!stderr(&o).contains("xla_cpu_enable_fast_math"), "a known flag was named:\n{}", stderr(&o));
+    // Known flags pass.
+    let o = cmd(&eval, &r.root).env("XLA_FLAGS", "--xla_cpu_enable_fast_math=false").output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
+// ---------------------------------------------------------------------------------------------
+// Item 12: a closed stdout
+// ---------------------------------------------------------------------------------------------
+
+/// Exits 0 with nothing on stderr.
+fn assert_quiet(o: &Output, what: &str) {
+    assert!(o.status.success() && o.stderr.is_empty(), "{what}: {:?}\n{}", o.status, stderr(o));
+}
+
+#[test]
+fn a_closed_stdout_ends_each_command_quietly() {
+    let r = run();
+    assert_quiet(&r.train, "train");
+    assert!(r.dir().join("summary.json").exists());
+    assert_quiet(&into_closed_pipe(&["env", "list"], &r.root), "env list");
+    assert_quiet(&into_closed_pipe(&["env", "info", "Hopper-v4"], &r.root), "env info");
+    assert_quiet(&into_closed_pipe(&["eval", "--checkpoint", s(&r.ck()), "--episodes", "1"], &r.root), "eval");
+    let actor = r.root.join("piped.safetensors");
+    assert_quiet(&into_closed_pipe(&["export", "--checkpoint", s(&r.ck()), "--out", s(&actor)], &r.root), "export");
+}
+
+// ---------------------------------------------------------------------------------------------
+// Item 13: repeated list flags, files that are not checkpoints
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn a_list_flag_given_twice_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    // The env is misspelt so that, were the flags accepted, the run would stop right after.
+    let base = ["train", "--algo", "sac", "--env", "Hoper-v4"];
+    for extra in [
+        &["--seed", "1", "--seeds", "2"][..],
+        &["--seeds", "1", "--seeds", "2"],
+        &["--actor-hidden", "8", "--actor-hidden", "8"],
+        &["--critic-hidden", "8", "--critic-hidden", "8"],
+        &["--env-options", "ctrl_cost_weight=0.1", "--env-options", "reset_noise_scale=0.1"],
+    ] {
+        let args: Vec<&str> = base.iter().chain(extra).copied().collect();
+        let o = moderate(&args, dir.path());
+        assert_refused(&o, &[extra[0].trim_end_matches('s'), "multiple times"]);
+    }
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
+}
+
+#[test]
+fn a_directory_fifo_or_exported_actor_is_no_checkpoint() {
+    let r = run();
+    let dir = tempfile::tempdir().unwrap();
+    let o = moderate(&["eval", "--checkpoint", s(&r.dir())], dir.path());
+    assert_refused(&o, &[s(&r.dir()), "is a directory", "checkpoints/latest.safetensors"]);
+    assert!(!stderr(&o).contains("os error 19"), "{}", stderr(&o));
+    let fifo = dir.path().join("fifo");
+    mkfifo(&fifo);
+    let o = with_deadline(
+        &["export", "--checkpoint", s(&fifo), "--out", "a.safetensors"],
+        dir.path(),
+        Duration::from_secs(60),
+    );
+    assert_refused(&o, &[s(&fifo), "fifo"]);
+    // An exported actor is plain safetensors, without the checksum and format version.
+    let actor = dir.path().join("actor.safetensors");
+    let o = moderate(&["export", "--checkpoint", s(&r.ck()), "--out", s(&actor)], dir.path());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = moderate(&["eval", "--checkpoint", s(&actor)], dir.path());
+    assert_refused(&o, &[s(&actor), "format_version", "checksum"]);
+}
