@@ -3,11 +3,11 @@
 //! dispatches and prints.
 
 use crate::config::{resolve, ConfigOverrides};
-use crate::train::{Trainer, INTERRUPTED};
+use crate::train::signals::{self, Interrupted, EXIT_INTERRUPTED};
+use crate::train::Trainer;
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
 use std::path::PathBuf;
-use std::sync::atomic::Ordering;
 
 /// moderate: deep-RL actor-critic agents on MuJoCo, every update step compiled by XLA.
 #[derive(Parser)]
@@ -101,11 +101,17 @@ enum BenchCommand {
     },
 }
 
-/// Entry point of the binary: parse, run, map errors to an exit code.
+/// Entry point of the binary: parse, run, map errors to an exit code: 0 done, 1 error, 2 usage
+/// error, [`EXIT_INTERRUPTED`] (75) stopped by a signal with its state saved (resumable), 130 a
+/// second Ctrl-C.
 pub fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     match run(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) if e.is::<Interrupted>() => {
+            eprintln!("{e}");
+            std::process::ExitCode::from(EXIT_INTERRUPTED)
+        }
         Err(e) => {
             eprintln!("error: {e:#}");
             std::process::ExitCode::FAILURE
@@ -160,6 +166,8 @@ fn run(cli: Cli) -> Result<()> {
 }
 
 fn train(args: TrainArgs) -> Result<()> {
+    // First, so that a signal during start-up (compiling, loading) stops the run cleanly too.
+    signals::install().context("cannot install the SIGINT/SIGTERM/SIGUSR1 handlers")?;
     let mut trainer = match &args.resume {
         Some(dir) => {
             let mut others = args.overrides.clone();
@@ -179,11 +187,20 @@ fn train(args: TrainArgs) -> Result<()> {
         }
     };
     trainer.progress_bar = !args.quiet;
-    ctrlc::set_handler(|| INTERRUPTED.store(true, Ordering::Relaxed)).context("cannot install the Ctrl-C handler")?;
-    let summary = trainer.run()?;
-    if summary.interrupted {
-        eprintln!("interrupted at step {}: checkpoint written; continue with --resume", summary.steps);
+    if trainer.is_finished() {
+        eprintln!(
+            "{} is finished at step {}: nothing to do (extend it with --resume {} --steps N, N > {})",
+            trainer.dir().display(),
+            trainer.step(),
+            trainer.dir().display(),
+            trainer.step()
+        );
     }
+    let summary = trainer.run()?;
     println!("{}", serde_json::to_string(&summary)?);
+    if summary.interrupted {
+        let signal = summary.signal.clone().unwrap_or_else(|| "a signal".into());
+        return Err(Interrupted { signal, step: summary.steps, dir: trainer.dir().to_path_buf() }.into());
+    }
     Ok(())
 }

@@ -213,11 +213,17 @@ impl LineLog {
                 kept.push('\n');
             }
         }
-        let tmp = path.with_extension("resume.tmp");
-        std::fs::write(&tmp, &kept).with_context(|| format!("cannot write {}", tmp.display()))?;
-        std::fs::rename(&tmp, &path)
-            .with_context(|| format!("cannot replace {}", path.display()))?;
-        let file = OpenOptions::new().append(true).open(&path)?;
+        crate::train::rundir::write_atomic(&path, kept.as_bytes())?;
+        LineLog::append_to(path)
+    }
+
+    /// Opens `path` for appending as it is (created empty if missing).
+    fn append_to(path: PathBuf) -> Result<LineLog> {
+        let file = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .with_context(|| format!("cannot open {}", path.display()))?;
         Ok(LineLog { path, file })
     }
 
@@ -291,6 +297,41 @@ impl RunLog {
                 csv_step,
             )?,
         })
+    }
+
+    /// Opens the logs of `dir` for appending without changing them (a finished run resumed
+    /// with nothing to do).
+    pub fn append(dir: &Path) -> Result<RunLog> {
+        Ok(RunLog {
+            metrics_csv: LineLog::append_to(dir.join(Self::METRICS_CSV))?,
+            metrics_jsonl: LineLog::append_to(dir.join(Self::METRICS_JSONL))?,
+            evaluations: LineLog::append_to(dir.join(Self::EVALUATIONS_CSV))?,
+        })
+    }
+
+    /// The rows of `dir`'s `evaluations.csv` (an error names the file and line).
+    pub fn read_evaluations(dir: &Path) -> Result<Vec<EvalRow>> {
+        let path = dir.join(Self::EVALUATIONS_CSV);
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        let mut rows = vec![];
+        for (n, line) in text.lines().enumerate().skip(1) {
+            let c: Vec<&str> = line.split(',').collect();
+            let row = (c.len() == EVAL_COLUMNS.len())
+                .then(|| {
+                    Some(EvalRow {
+                        step: c[0].parse().ok()?,
+                        seed: c[1].parse().ok()?,
+                        mean_return: c[2].parse().ok()?,
+                        std_return: c[3].parse().ok()?,
+                        episodes: c[4].parse().ok()?,
+                    })
+                })
+                .flatten()
+                .ok_or_else(|| anyhow!("{} line {}: not an evaluation row: `{line}`", path.display(), n + 1))?;
+            rows.push(row);
+        }
+        Ok(rows)
     }
 
     /// Appends a training row to `metrics.csv` and `metrics.jsonl`.
@@ -440,6 +481,9 @@ mod tests {
             eval,
             "step,seed,mean_return,std_return,episodes\n1000,3,-12.25,1.5,5\n"
         );
+        let back = RunLog::read_evaluations(&dir).unwrap();
+        assert_eq!(back.len(), 1);
+        assert_eq!((back[0].step, back[0].seed, back[0].mean_return), (1000, 3, -12.25));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

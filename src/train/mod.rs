@@ -12,6 +12,12 @@
 //! RNG states and the current episode's actions, from which each env's state is rebuilt by
 //! replaying them from the episode's seeded reset (and checked against the stored observation).
 //!
+//! A run directory is used by one trainer at a time (`rundir.rs`: the lock, stale temporary
+//! files, atomic writes), and a stop signal ends the loop cleanly (`signals.rs`). Resuming
+//! decides between four cases: no checkpoint yet (the run starts from step 0 with its
+//! `config.toml`), a checkpoint whose config differs from `config.toml` (refused, listing the
+//! fields), a finished run with no larger `steps` (nothing to do), and the ordinary case.
+//!
 //! Not here: the algorithms (`agents/`), the file formats (`checkpoint.rs`, `metrics.rs`),
 //! the replay (`replay.rs`). Next to read: `agents/mod.rs`.
 
@@ -21,7 +27,7 @@ use crate::config::TrainConfig;
 use crate::eval::{episode_seed, run_episodes, unscale, EpisodeKind};
 use crate::metrics::{mean_std, EvalRow, MetricsRow, RunLog};
 use crate::replay::MultiReplay;
-use anyhow::{bail, Context, Result};
+use anyhow::{anyhow, bail, Context, Result};
 use envs::{Env, Space, VecEnv};
 use graphs::jit::{run_tree, StepProgram};
 use graphs::pjrt::{Client, DeviceBuffer, Executable};
@@ -29,14 +35,13 @@ use graphs::random::{key_words, threefry2x32_host};
 use graphs::{Aval, DType, Graph, Tensor, Tree};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 mod progress;
+pub mod rundir;
+pub mod signals;
 use progress::Progress;
-
-/// Set by the Ctrl-C handler; the loop checkpoints and stops at the next step.
-pub static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+use rundir::RunDirLock;
 
 /// Key words `[S, 2]` for a device program, one row per seed, from (seed, purpose, counter).
 fn keys(seeds: &[u64], purpose: u32, counter: u64) -> Vec<u32> {
@@ -169,12 +174,16 @@ pub struct Trainer {
     compiles_at_start: usize,
     startup_compiles: usize,
     last_returns: Vec<Option<f64>>,
+    /// Held while this trainer exists.
+    _lock: RunDirLock,
+    /// Resumed from the run's final checkpoint with no larger `steps`: running changes nothing.
+    finished: bool,
     /// Show a progress bar (a TTY and not quiet).
     pub progress_bar: bool,
 }
 
 /// What a finished (or interrupted) run reports.
-#[derive(Debug, Clone, serde::Serialize)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Summary {
     /// Env steps per seed done.
     pub steps: u64,
@@ -182,8 +191,11 @@ pub struct Summary {
     pub updates: u64,
     /// The final evaluation per seed: (seed, mean return, std return).
     pub final_eval: Vec<(u64, f64, f64)>,
-    /// True when stopped by Ctrl-C before `steps`.
+    /// True when stopped before `steps` (a signal, or [`Trainer::run_until`]).
     pub interrupted: bool,
+    /// The signal that stopped the run (`SIGINT`, `SIGTERM`, `SIGUSR1`), if one did.
+    #[serde(default)]
+    pub signal: Option<String>,
     /// XLA compilations after start-up, inside the loop: 0 (every program compiles before the
     /// first step; a non-zero count is a bug).
     pub compiles: usize,
@@ -194,45 +206,99 @@ pub struct Summary {
 }
 
 impl Trainer {
-    /// A new run in `dir` (created; it must not hold a run already).
+    /// A new run in `dir` (created if missing). Refused when `dir` holds a run already (a
+    /// `config.toml`), holds files a run would overwrite, or is locked by another trainer.
     pub fn new(cfg: TrainConfig, dir: &Path) -> Result<Trainer> {
         cfg.validate()?;
         envs::make(&cfg.env, &envs::parse_options(&cfg.env_options)?)?;
-        if dir.join("config.toml").exists() {
-            bail!("{} already holds a run (config.toml exists): resume it with --resume {}, or choose another --out", dir.display(), dir.display());
-        }
+        // Checked before creating anything, so a refused directory is left as it was, and again
+        // under the lock, against a trainer that started at the same moment.
+        let refuse = || -> Result<()> {
+            if dir.join("config.toml").exists() {
+                bail!("{} already holds a run (config.toml exists): resume it with --resume {}, or choose another --out", dir.display(), dir.display());
+            }
+            if let Some(f) = rundir::existing_output(dir) {
+                bail!("{} holds {f} but no config.toml, so it is not a run directory, and a run would overwrite that file: choose another --out", dir.display());
+            }
+            Ok(())
+        };
+        refuse()?;
         std::fs::create_dir_all(dir.join("checkpoints")).with_context(|| format!("cannot create run directory {}", dir.display()))?;
-        cfg.write_toml(dir)?;
+        let lock = rundir::lock(dir)?;
+        refuse()?;
+        remove_stale_temp_files(dir)?;
+        warn_if_no_updates(&cfg);
+        rundir::write_atomic(&dir.join("config.toml"), cfg.to_toml_string()?.as_bytes())?;
         let log = RunLog::create(dir)?;
-        Trainer::assemble(cfg, dir, log, None)
+        Trainer::assemble(cfg, dir, lock, log, None)
     }
 
-    /// Continue the run in `dir` from its latest checkpoint; `steps` may extend the run.
+    /// Continue the run in `dir` from its latest checkpoint; `steps` may extend the run (and is
+    /// then recorded in `config.toml`). Without a checkpoint (the run stopped before its first
+    /// one) the run starts from step 0 with its `config.toml`. A finished run with no larger
+    /// `steps` gives a trainer whose [`Trainer::run`] changes nothing.
     pub fn resume(dir: &Path, steps: Option<u64>) -> Result<Trainer> {
+        let run_cfg_path = dir.join("config.toml");
+        if !run_cfg_path.is_file() {
+            bail!("cannot resume {}: it holds no run ({} is missing)", dir.display(), run_cfg_path.display());
+        }
+        let lock = rundir::lock(dir)?;
+        remove_stale_temp_files(dir)?;
+        let text = std::fs::read_to_string(&run_cfg_path).with_context(|| format!("cannot resume {}: cannot read {}", dir.display(), run_cfg_path.display()))?;
+        let run_cfg = TrainConfig::from_toml_str(&text).with_context(|| format!("{}", run_cfg_path.display()))?;
+        let write_run_cfg = |cfg: &TrainConfig| rundir::write_atomic(&run_cfg_path, cfg.to_toml_string()?.as_bytes());
         let path = dir.join("checkpoints").join("latest.safetensors");
+        if !path.exists() {
+            let mut cfg = run_cfg.clone();
+            if let Some(s) = steps {
+                cfg.steps = s;
+            }
+            cfg.validate().with_context(|| format!("{}", run_cfg_path.display()))?;
+            eprintln!("{} has no checkpoint yet (it stopped before its first one): starting its run from step 0 with its config.toml", dir.display());
+            warn_if_no_updates(&cfg);
+            if cfg != run_cfg {
+                write_run_cfg(&cfg)?;
+            }
+            let log = RunLog::create(dir)?;
+            return Trainer::assemble(cfg, dir, lock, log, None);
+        }
         let mut ck = Checkpoint::load(&path).with_context(|| format!("cannot resume {}", dir.display()))?;
         let mut cfg = ck.config()?;
-        let run_cfg_path = dir.join("config.toml");
-        let text = std::fs::read_to_string(&run_cfg_path).with_context(|| format!("cannot resume {}: no {}", dir.display(), run_cfg_path.display()))?;
-        let run_cfg = TrainConfig::from_toml_str(&text).with_context(|| format!("{}", run_cfg_path.display()))?;
-        if (run_cfg.algo, &run_cfg.env, &run_cfg.seeds) != (cfg.algo, &cfg.env, &cfg.seeds) {
-            bail!(
-                "{} is a checkpoint of {} on {} with seeds {:?}, but {} describes {} on {} with seeds {:?}",
-                path.display(), cfg.algo, cfg.env, cfg.seeds, run_cfg_path.display(), run_cfg.algo, run_cfg.env, run_cfg.seeds
-            );
+        // `steps` is the one field a run changes: `--resume --steps N` records N in config.toml
+        // before the next checkpoint carries it.
+        let diffs = rundir::config_differences(&cfg, &run_cfg, &["steps"]);
+        if !diffs.is_empty() {
+            bail!("{} does not belong to the run in {}: its config differs from {}:\n  {}", path.display(), dir.display(), run_cfg_path.display(), diffs.join("\n  "));
         }
-        if let Some(s) = steps {
-            cfg.steps = s;
-        }
-        cfg.validate()?;
         let step = ck.step()?;
-        let log = RunLog::resume(dir, step)?;
-        let mut t = Trainer::assemble(cfg, dir, log, Some(&mut ck))?;
+        let was_finished = step >= cfg.steps;
+        let target = steps.unwrap_or(run_cfg.steps);
+        let finished = was_finished && target == step;
+        if target < step || (target == step && !was_finished) {
+            let given = match steps {
+                Some(s) => format!("--steps {s}"),
+                None => format!("steps = {target} in {}", run_cfg_path.display()),
+            };
+            bail!("cannot resume {}: {given} is not above the run's current step {step} (its checkpoint {})", dir.display(), path.display());
+        }
+        cfg.steps = target;
+        cfg.validate()?;
+        let log = if finished {
+            RunLog::append(dir)?
+        } else {
+            warn_if_no_updates(&cfg);
+            if target != run_cfg.steps {
+                write_run_cfg(&cfg)?;
+            }
+            RunLog::resume(dir, step)?
+        };
+        let mut t = Trainer::assemble(cfg, dir, lock, log, Some(&mut ck))?;
         t.restore(&mut ck)?;
+        t.finished = finished;
         Ok(t)
     }
 
-    fn assemble(cfg: TrainConfig, dir: &Path, log: RunLog, ck: Option<&mut Checkpoint<'_>>) -> Result<Trainer> {
+    fn assemble(cfg: TrainConfig, dir: &Path, lock: RunDirLock, log: RunLog, ck: Option<&mut Checkpoint<'_>>) -> Result<Trainer> {
         let options = envs::parse_options(&cfg.env_options)?;
         // The S envs step in parallel (each owns its state, so the results do not depend on the
         // schedule), on at most one thread per core.
@@ -272,6 +338,8 @@ impl Trainer {
             compiles_at_start: graphs::jit::compile_count(),
             startup_compiles,
             last_returns: vec![None; s],
+            _lock: lock,
+            finished: false,
             progress_bar: true,
         };
         t.obs = (0..s).map(|k| t.envs.envs_mut()[k].reset(episode_seed(t.cfg.seeds[k], EpisodeKind::Train, 0))).collect();
@@ -286,6 +354,17 @@ impl Trainer {
     /// Env steps per seed done so far.
     pub fn step(&self) -> u64 {
         self.p.step
+    }
+
+    /// The run directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Resumed from the run's final checkpoint without a larger `steps`: [`Trainer::run`] only
+    /// reports the run's summary.
+    pub fn is_finished(&self) -> bool {
+        self.finished
     }
 
     /// The device state (for tests and export).
@@ -424,14 +503,15 @@ impl Trainer {
 
     /// Evaluate every seed's deterministic policy over `episodes` episodes on its own env.
     pub fn evaluate(&mut self, episodes: usize) -> Result<Vec<(f64, f64)>> {
-        let base = self.p.evals_done * episodes as u64;
+        // From the step, not from a count of evaluations: an evaluation's episodes do not depend
+        // on what ran before it in this process, and there is at most one per step.
+        let base = self.p.step * episodes as u64;
         let seeds = &self.cfg.seeds;
         let reset_seed = |k: usize, i: u64| episode_seed(seeds[k], EpisodeKind::Eval, base + i);
         let actor = &self.state.as_ref().expect("state is present between steps").actor.params;
         let zero_key = vec![0u32; 2 * self.dims.seeds];
         let (client, exe) = (&self.client, &self.programs.act_det);
         let returns = run_episodes(&mut self.eval_envs, &self.space, episodes, reset_seed, |obs| act(client, exe, actor, obs, &zero_key))?;
-        self.p.evals_done += 1;
         let mut out = vec![];
         for (r, &seed) in returns.iter().zip(&self.cfg.seeds) {
             let (m, sd) = mean_std(r);
@@ -441,16 +521,22 @@ impl Trainer {
         Ok(out)
     }
 
-    /// Train until `cfg.steps` (or Ctrl-C), evaluating and checkpointing on schedule, then
-    /// evaluate a last time and checkpoint.
+    /// Train until `cfg.steps` (or a stop signal), evaluating and checkpointing on schedule,
+    /// then evaluate a last time and checkpoint.
     pub fn run(&mut self) -> Result<Summary> {
         self.run_until(self.cfg.steps)
     }
 
-    /// Train until env step `stop` per seed. Stopping before `cfg.steps` behaves as Ctrl-C:
-    /// a checkpoint, no final evaluation, so a resumed run continues as if never stopped.
+    /// Train until env step `stop` per seed. Stopping before `cfg.steps` behaves as a signal:
+    /// a checkpoint (unless no step was taken), no final evaluation, so a resumed run continues
+    /// as if never stopped. On a finished run, returns its summary and writes nothing (but a
+    /// missing `summary.json`, from a kill just after the final checkpoint).
     pub fn run_until(&mut self, stop: u64) -> Result<Summary> {
+        if self.finished {
+            return self.finished_summary();
+        }
         let total = self.cfg.steps;
+        let start = self.p.step;
         let stop = stop.min(total);
         if self.progress_bar {
             eprintln!(
@@ -463,8 +549,10 @@ impl Trainer {
         bar.set_position(self.p.step);
         let mut last = (Instant::now(), self.p.step, self.p.n_updates);
         let mut interrupted = false;
+        let mut signal = None;
         while self.p.step < total {
-            if INTERRUPTED.load(Ordering::Relaxed) || self.p.step >= stop {
+            signal = signals::pending();
+            if signal.is_some() || self.p.step >= stop {
                 interrupted = true;
                 break;
             }
@@ -500,14 +588,54 @@ impl Trainer {
             let r = self.evaluate(self.cfg.eval_episodes)?;
             self.cfg.seeds.iter().zip(r).map(|(&s, (m, sd))| (s, m, sd)).collect()
         };
-        self.save_checkpoint()?;
+        // Stopped before the first step of this session: the checkpoint (if any) already holds
+        // this state, and a run without one resumes from step 0.
+        if !interrupted || self.p.step > start {
+            self.save_checkpoint()?;
+        }
         let compiles = graphs::jit::compile_count() - self.compiles_at_start;
-        let summary = Summary { steps: self.p.step, updates: self.p.n_updates, final_eval, interrupted, compiles, startup_compiles: self.startup_compiles, compile_s: self.programs.compile_s };
+        let summary = Summary {
+            steps: self.p.step,
+            updates: self.p.n_updates,
+            final_eval,
+            interrupted,
+            signal: signal.map(String::from),
+            compiles,
+            startup_compiles: self.startup_compiles,
+            compile_s: self.programs.compile_s,
+        };
         if compiles > 0 {
             eprintln!("warning: {compiles} XLA compilations happened inside the training loop");
         }
-        let text = serde_json::to_string_pretty(&summary)?;
-        std::fs::write(self.dir.join("summary.json"), text).with_context(|| format!("cannot write {}", self.dir.join("summary.json").display()))?;
+        self.write_summary(&summary)?;
+        Ok(summary)
+    }
+
+    fn write_summary(&self, summary: &Summary) -> Result<()> {
+        rundir::write_atomic(&self.dir.join("summary.json"), serde_json::to_string_pretty(summary)?.as_bytes())
+    }
+
+    /// The summary of a finished run: its `summary.json`, or, when a kill came between the
+    /// final checkpoint and that file, one rebuilt from the checkpoint and `evaluations.csv`.
+    fn finished_summary(&self) -> Result<Summary> {
+        let path = self.dir.join("summary.json");
+        if let Some(s) = std::fs::read_to_string(&path).ok().and_then(|t| serde_json::from_str::<Summary>(&t).ok()) {
+            if s.steps == self.p.step && !s.interrupted {
+                return Ok(s);
+            }
+        }
+        let rows = RunLog::read_evaluations(&self.dir)?;
+        let final_eval = self
+            .cfg
+            .seeds
+            .iter()
+            .map(|&seed| {
+                let r = rows.iter().rev().find(|r| r.step == self.p.step && r.seed == seed);
+                r.map(|r| (seed, r.mean_return, r.std_return)).ok_or_else(|| anyhow!("{}: no final evaluation of seed {seed} at step {}", self.dir.join(RunLog::EVALUATIONS_CSV).display(), self.p.step))
+            })
+            .collect::<Result<_>>()?;
+        let summary = Summary { steps: self.p.step, updates: self.p.n_updates, final_eval, interrupted: false, signal: None, compiles: 0, startup_compiles: self.startup_compiles, compile_s: self.programs.compile_s };
+        self.write_summary(&summary)?;
         Ok(summary)
     }
 
@@ -563,5 +691,23 @@ impl Trainer {
             self.obs[k] = obs;
         }
         Ok(())
+    }
+}
+
+/// Removes what a killed writer left in `dir` (under its lock), saying so.
+fn remove_stale_temp_files(dir: &Path) -> Result<()> {
+    for path in rundir::remove_stale_temp_files(dir)? {
+        eprintln!("removed {}, a temporary file left by a process that was killed while writing", path.display());
+    }
+    Ok(())
+}
+
+/// Updates start once `step > learning_starts`: a run no longer than that only collects.
+fn warn_if_no_updates(cfg: &TrainConfig) {
+    if cfg.learning_starts >= cfg.steps {
+        eprintln!(
+            "warning: learning_starts = {} is not below steps = {}: this run makes no gradient updates (its actor stays at its initialisation)",
+            cfg.learning_starts, cfg.steps
+        );
     }
 }

@@ -15,8 +15,6 @@ pub(super) struct Progress {
     pub step: u64,
     /// Gradient updates done (the TD3 delay counts on it).
     pub n_updates: u64,
-    /// Evaluations done (each one's reset seeds follow from it).
-    pub evals_done: u64,
     /// Per seed: the current training episode's index, return and length so far.
     pub episode_index: Vec<u64>,
     pub episode_return: Vec<f64>,
@@ -38,7 +36,6 @@ impl Progress {
         Progress {
             step: 0,
             n_updates: 0,
-            evals_done: 0,
             episode_index: vec![0; s],
             episode_return: vec![0.0; s],
             episode_length: vec![0; s],
@@ -54,7 +51,6 @@ impl Progress {
         let mut out = vec![
             (key("step"), HostTensor::scalar(self.step)),
             (key("n_updates"), HostTensor::scalar(self.n_updates)),
-            (key("evals_done"), HostTensor::scalar(self.evals_done)),
             (key("episode_index"), HostTensor::from_slice(vec![s], &self.episode_index)),
             (key("episode_return"), HostTensor::from_slice(vec![s], &self.episode_return)),
             (key("episode_length"), HostTensor::from_slice(vec![s], &self.episode_length)),
@@ -66,12 +62,12 @@ impl Progress {
         out
     }
 
-    /// The progress [`Progress::to_tensors`] wrote, for `seeds` seeds, taken out of `ck`.
+    /// The progress [`Progress::to_tensors`] wrote, for `seeds` seeds, taken out of `ck`. (Files
+    /// of earlier builds also hold `trainer.evals_done`, which evaluation seeds no longer use.)
     pub fn from_checkpoint(ck: &mut Checkpoint<'_>, seeds: usize, act: usize) -> Result<Progress> {
         let mut take = |field: &str| ck.take(&key(field));
         let step = take("step")?.to_scalar()?;
         let n_updates = take("n_updates")?.to_scalar()?;
-        let evals_done = take("evals_done")?.to_scalar()?;
         let episode_index: Vec<u64> = take("episode_index")?.to_vec()?;
         let episode_return = take("episode_return")?.to_vec()?;
         let episode_length = take("episode_length")?.to_vec()?;
@@ -84,6 +80,6 @@ impl Progress {
             ensure!(t.shape.len() == 2 && t.shape[1] == act, "tensor `{}` has shape {:?}, expected [len, {act}]", key(&format!("episode_actions.{k}")), t.shape);
             episode_actions.push(t.to_vec()?);
         }
-        Ok(Progress { step, n_updates, evals_done, episode_index, episode_return, episode_length, episode_actions, action_rng })
+        Ok(Progress { step, n_updates, episode_index, episode_return, episode_length, episode_actions, action_rng })
     }
 }

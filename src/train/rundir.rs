@@ -1,0 +1,167 @@
+//! The run directory as a resource that one trainer owns: an exclusive lock for the whole of a
+//! `train` or `--resume`, removal of the temporary files a killed writer left, atomic writes of
+//! the small files (`config.toml`, `summary.json`, rewritten logs), and the check that a
+//! checkpoint belongs to the run's `config.toml`.
+//!
+//! The lock is `flock(2)` on `RUN_DIR/.lock` (through `File::try_lock`): the kernel releases it
+//! when the process dies, however it dies, so a stale lock can not outlive its trainer. `eval`
+//! and `export` read checkpoints without it (checkpoints are replaced by rename, never rewritten
+//! in place). Every temporary file is named `.NAME.tmpPID` next to its target, so whoever holds
+//! the lock knows that any such file is a leftover.
+//!
+//! Not here: the log formats (`metrics.rs`), the checkpoint format (`checkpoint.rs`). Next to
+//! read: `signals.rs`.
+
+use crate::config::{TrainConfig, FIELD_NAMES};
+use crate::metrics::RunLog;
+use anyhow::{anyhow, bail, Context, Result};
+use std::fs::{File, OpenOptions, TryLockError};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// The lock file's name inside the run directory.
+pub const LOCK_FILE: &str = ".lock";
+
+/// The files a run writes besides `config.toml`; one of them in a directory without a
+/// `config.toml` means the directory is not ours, and starting a run there would clobber it.
+pub const OUTPUTS: [&str; 5] = [RunLog::METRICS_CSV, RunLog::METRICS_JSONL, RunLog::EVALUATIONS_CSV, "summary.json", "checkpoints/latest.safetensors"];
+
+/// Held for as long as a trainer uses the directory; dropping it (or dying) releases the lock.
+#[derive(Debug)]
+pub struct RunDirLock {
+    _file: File,
+}
+
+/// Takes the exclusive lock of `dir` (which must exist), without waiting: a directory another
+/// process trains is refused, naming that process.
+pub fn lock(dir: &Path) -> Result<RunDirLock> {
+    let path = dir.join(LOCK_FILE);
+    let mut file = OpenOptions::new().read(true).write(true).create(true).truncate(false).open(&path).with_context(|| format!("cannot open the lock file {}", path.display()))?;
+    match file.try_lock() {
+        Ok(()) => {}
+        Err(TryLockError::WouldBlock) => {
+            let holder = std::fs::read_to_string(&path).ok().and_then(|s| s.trim().parse::<u32>().ok()).map_or(String::new(), |pid| format!(" (process {pid})"));
+            bail!(
+                "{} is in use by another trainer{holder}: {} is locked; wait for it to finish or stop it (a directory is trained by one process at a time)",
+                dir.display(),
+                path.display()
+            );
+        }
+        Err(TryLockError::Error(e)) => return Err(e).with_context(|| format!("cannot lock {}", path.display())),
+    }
+    // The holder's pid, only for the message above; the lock itself is the flock.
+    file.set_len(0).and_then(|_| writeln!(file, "{}", std::process::id())).with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(RunDirLock { _file: file })
+}
+
+/// A temporary file of ours: `.NAME.tmpPID` (checkpoints, `atomic_write`), or the
+/// `NAME.resume.tmp` of builds before that naming.
+fn is_temp_name(name: &str) -> bool {
+    let ours = name.starts_with('.') && name.rsplit_once(".tmp").is_some_and(|(_, pid)| !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit()));
+    ours || name.ends_with(".resume.tmp")
+}
+
+/// Removes the temporary files in `dir` and `dir/checkpoints` (call it under the lock: then no
+/// writer is alive to own them). Returns what it removed.
+pub fn remove_stale_temp_files(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut removed = vec![];
+    for d in [dir.to_path_buf(), dir.join("checkpoints")] {
+        let entries = match std::fs::read_dir(&d) {
+            Ok(e) => e,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => continue,
+            Err(e) => return Err(e).with_context(|| format!("cannot list {}", d.display())),
+        };
+        for entry in entries {
+            let entry = entry.with_context(|| format!("cannot list {}", d.display()))?;
+            let is_file = entry.file_type().is_ok_and(|t| t.is_file());
+            if is_file && entry.file_name().to_str().is_some_and(is_temp_name) {
+                let path = entry.path();
+                std::fs::remove_file(&path).with_context(|| format!("cannot remove the stale temporary file {}", path.display()))?;
+                removed.push(path);
+            }
+        }
+    }
+    Ok(removed)
+}
+
+/// Replaces `path` by `bytes` atomically: a temporary file beside it, fsync, rename, fsync of the
+/// directory. A crash leaves the old file or the new one, and at worst a temporary file that
+/// [`remove_stale_temp_files`] removes.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let name = path.file_name().ok_or_else(|| anyhow!("{} has no file name", path.display()))?;
+    let tmp = dir.join(format!(".{}.tmp{}", name.to_string_lossy(), std::process::id()));
+    let result = (|| -> std::io::Result<()> {
+        let mut f = File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)?;
+        File::open(dir)?.sync_all()
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result.with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// The first file of [`OUTPUTS`] that exists in `dir`.
+pub fn existing_output(dir: &Path) -> Option<&'static str> {
+    OUTPUTS.into_iter().find(|f| dir.join(f).exists())
+}
+
+/// Every field (in declaration order) whose value differs between the checkpoint's config and
+/// the run's `config.toml`, except those in `skip`, as `field: checkpoint X, config.toml Y`.
+pub fn config_differences(checkpoint: &TrainConfig, run: &TrainConfig, skip: &[&str]) -> Vec<String> {
+    let (a, b) = (serde_json::to_value(checkpoint), serde_json::to_value(run));
+    let (Ok(serde_json::Value::Object(a)), Ok(serde_json::Value::Object(b))) = (a, b) else {
+        unreachable!("a TrainConfig serialises to a JSON object")
+    };
+    let shown = |v: Option<&serde_json::Value>| v.map_or("(unset)".to_string(), |v| v.to_string());
+    FIELD_NAMES
+        .iter()
+        .filter(|f| !skip.contains(f) && a.get(**f) != b.get(**f))
+        .map(|f| format!("{f}: checkpoint {}, config.toml {}", shown(a.get(*f)), shown(b.get(*f))))
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn temp_names() {
+        for n in [".latest.safetensors.tmp123", ".config.toml.tmp9", "metrics.resume.tmp"] {
+            assert!(is_temp_name(n), "{n}");
+        }
+        for n in ["latest.safetensors", ".lock", "notes.tmp", ".x.tmp", ".x.tmpabc", "metrics.csv"] {
+            assert!(!is_temp_name(n), "{n}");
+        }
+    }
+
+    #[test]
+    fn the_lock_is_exclusive_and_released_on_drop() {
+        let dir = tempfile::tempdir().unwrap();
+        let held = lock(dir.path()).unwrap();
+        let err = lock(dir.path()).unwrap_err().to_string();
+        assert!(err.contains("in use") && err.contains(&format!("process {}", std::process::id())), "{err}");
+        drop(held);
+        lock(dir.path()).unwrap();
+    }
+
+    #[test]
+    fn differences_name_each_field_and_skip_steps() {
+        let a = crate::config::default_config(crate::config::Algo::Sac, "Hopper-v4");
+        let mut b = a.clone();
+        b.steps += 1;
+        assert!(config_differences(&a, &b, &["steps"]).is_empty());
+        b.actor_hidden = vec![64, 64];
+        b.gamma = 0.9;
+        let d = config_differences(&a, &b, &["steps"]);
+        assert_eq!(d.len(), 2, "{d:?}");
+        assert!(d.iter().any(|l| l.starts_with("actor_hidden:") && l.contains("[64,64]")), "{d:?}");
+        assert!(d.iter().any(|l| l.starts_with("gamma:") && l.contains("0.9")), "{d:?}");
+    }
+}
