@@ -146,8 +146,8 @@ fn ctrl_c_writes_a_checkpoint_and_the_run_resumes() {
     assert!(status.success());
     let out = child.wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "exit after Ctrl-C: {err}");
-    assert!(err.contains("interrupted at step"), "{err}");
+    assert_eq!(out.status.code(), Some(75), "exit after Ctrl-C: {err}");
+    assert!(err.contains("interrupted by SIGINT at step"), "{err}");
     let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["interrupted"], true);
     let stopped = summary["steps"].as_u64().unwrap();

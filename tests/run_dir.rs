@@ -238,7 +238,9 @@ fn a_locked_run_directory_is_refused_for_train_and_resume() {
     let root = tempfile::tempdir().unwrap();
     let dir = root.path().join("run");
     std::fs::create_dir_all(&dir).unwrap();
-    let held = moderate::train::rundir::lock(&dir).unwrap();
+    // The documented contract: an flock on RUN_DIR/.lock.
+    let held = std::fs::File::create(dir.join(".lock")).unwrap();
+    held.try_lock().unwrap();
     refused(&output(train_cmd(&dir, 300, &[])), &["in use", ".lock"]);
     assert!(!dir.join("config.toml").exists(), "a refused start wrote into the directory");
     drop(held);
@@ -410,13 +412,13 @@ impl Rng {
 /// Kills a training process with SIGKILL at seeded random moments (during start-up and compile,
 /// between and during checkpoint writes, logs and evaluations), resumes it until it finishes,
 /// and checks that its logs and final checkpoint equal an uninterrupted run's and that no
-/// temporary file remains. Two kinds of kill: at a random delay after the start, and at a random
-/// delay after compilation ended (the trainer's "compiled" line). Should a run finish before
-/// 20 kills, another run takes the remaining ones.
+/// temporary file remains. Three kinds of kill: at a random delay after the start, at a random
+/// delay after compilation ended (the trainer's "compiled" line), and as soon as a checkpoint's
+/// temporary file appears. Should a run finish before 20 kills, another run takes the rest.
 #[test]
 fn sigkill_at_random_moments_loses_and_leaves_nothing() {
     const KILLS: usize = 20;
-    const STEPS: u64 = 6000;
+    const STEPS: u64 = 5000;
     let t0 = Instant::now();
     let root = tempfile::tempdir().unwrap();
     let flags = [("--checkpoint-every", "50"), ("--eval-every", "1000"), ("--buffer-size", "4000")];
@@ -446,16 +448,26 @@ fn sigkill_at_random_moments_loses_and_leaves_nothing() {
             launches += 1;
             let mut child = launch(&dir, &log);
             if kills < KILLS {
-                if rng.below(10) < 3 {
+                let kind = rng.below(20);
+                if kind < 9 {
                     std::thread::sleep(Duration::from_micros(rng.below((1.2e6 * startup_s) as u64)));
                 } else {
                     wait_for("compilation", 120, || child.try_wait().unwrap().is_some() || read(&log).contains("compiled in"));
-                    std::thread::sleep(Duration::from_micros(rng.below(300_000)));
+                    if kind < 12 {
+                        // While a checkpoint is being written: its temporary file exists.
+                        let t = Instant::now();
+                        while t.elapsed() < Duration::from_secs(2) && temp_files(&dir).is_empty() {}
+                    } else {
+                        std::thread::sleep(Duration::from_micros(rng.below(300_000)));
+                    }
                 }
                 if child.try_wait().unwrap().is_none() {
                     child.kill().unwrap();
                     child.wait().unwrap();
                     kills += 1;
+                    let err = read(&log);
+                    cleaned += err.contains("removed ") as usize;
+                    fresh_from_0 += err.contains("no checkpoint yet") as usize;
                     continue;
                 }
             }
