@@ -160,7 +160,7 @@ impl<'a> OptionReader<'a> {
             OptValue::Range(a, b) => (a, b),
             _ => unreachable!(),
         };
-        if !(a <= b) {
+        if a > b || a.is_nan() || b.is_nan() {
             bail!("{}: option {name} = ({a:?}, {b:?}) has low > high", self.id);
         }
         Ok((a, b))

@@ -18,151 +18,35 @@
 //! `config.toml`), a checkpoint whose config differs from `config.toml` (refused, listing the
 //! fields), a finished run with no larger `steps` (nothing to do), and the ordinary case.
 //!
-//! Not here: the algorithms (`agents/`), the file formats (`checkpoint.rs`, `metrics.rs`),
-//! the replay (`replay.rs`). Next to read: `agents/mod.rs`.
+//! Here: the [`Trainer`] and its loop (act, step, update, log, evaluate). Opening a new or
+//! resumed run and the checkpoint round trip are in `open.rs`, the compiled programs in
+//! `programs.rs`, the host progress in `progress.rs`. Not here: the algorithms (`agents/`), the
+//! file formats (`checkpoint.rs`, `metrics.rs`), the replay (`replay.rs`). Next to read:
+//! `agents/mod.rs`.
 
-use crate::agents::{make_agent, Agent, AgentState, Batch, Dims, Layout, UpdateMetrics};
-use crate::checkpoint::{Checkpoint, HostTensor};
+use crate::agents::{AgentState, Batch, Dims, UpdateMetrics};
 use crate::config::TrainConfig;
 use crate::eval::{episode_seed, run_episodes, unscale, EpisodeKind};
 use crate::metrics::{mean_std, EvalRow, MetricsRow, RunLog};
 use crate::replay::MultiReplay;
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{anyhow, bail, Result};
 use envs::{Env, Space, VecEnv};
-use graphs::jit::{run_tree, StepProgram};
-use graphs::pjrt::{Client, DeviceBuffer, Executable};
-use graphs::random::{key_words, threefry2x32_host};
-use graphs::{Aval, DType, Graph, Tensor, Tree};
-use std::collections::BTreeMap;
+use graphs::pjrt::{Client, DeviceBuffer};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+mod open;
+mod programs;
 mod progress;
 pub mod rundir;
 pub mod signals;
+pub use programs::{act, build_programs, compile_act, Programs, UpdateProgram};
+use programs::keys;
 use progress::Progress;
 use rundir::RunDirLock;
 
-/// Key words `[S, 2]` for a device program, one row per seed, from (seed, purpose, counter).
-fn keys(seeds: &[u64], purpose: u32, counter: u64) -> Vec<u32> {
-    seeds
-        .iter()
-        .flat_map(|&s| threefry2x32_host(key_words(s), [counter as u32, (counter >> 32) as u32 ^ purpose]))
-        .collect()
-}
-
-fn to_f32(v: &[f64]) -> Vec<f32> {
+pub(super) fn to_f32(v: &[f64]) -> Vec<f32> {
     v.iter().map(|&x| x as f32).collect()
-}
-
-/// One compiled variant of the update and which [`UpdateMetrics`] fields its packed metrics
-/// output `[n + 1, S]` holds, in field order; the last row is 1 where every parameter of the
-/// updated networks is finite, else 0.
-pub struct UpdateProgram {
-    /// `(state, batch) -> (state', metrics [n + 1, S])`.
-    pub program: StepProgram,
-    /// `present[j]`: field j of [`UpdateMetrics::into_vec`] is a row of the output.
-    pub present: Vec<bool>,
-}
-
-/// `[S]` f32: 1 where every value of `t` (leading seed axis) is finite, else 0. The comparison
-/// is false for NaN as well as for inf.
-fn all_finite(t: &Tensor) -> Tensor {
-    let ok = t.abs().le(&t.lit(f32::MAX as f64)).convert(DType::F32);
-    let axes: Vec<usize> = (1..t.rank()).collect();
-    if axes.is_empty() {
-        ok
-    } else {
-        ok.min_over(&axes)
-    }
-}
-
-/// The compiled programs of one agent.
-pub struct Programs {
-    /// The full update (critic, protester, actor, temperature, targets).
-    pub update: UpdateProgram,
-    /// The critic-only variant for delayed actor updates (TD3, MPG-SD).
-    pub update_critic: Option<UpdateProgram>,
-    /// Acting with exploration (stochastic policies sample; deterministic ones add host noise).
-    pub act: Executable,
-    /// Acting deterministically (evaluation): tanh(mu) or the deterministic actor.
-    pub act_det: Executable,
-    /// Which networks the state has.
-    pub layout: Layout,
-    /// The state's names and avals (the checkpoint's `state.*` tensors).
-    pub state_avals: Tree<Aval>,
-    /// The batch's avals, host arrays uploaded in this shape.
-    pub batch_avals: Batch<Aval>,
-    /// Seconds spent tracing and compiling.
-    pub compile_s: f64,
-}
-
-/// Compile the update variant `policy_step` of `agent` with per-executable XLA `options`.
-fn compile_update(client: &Client, agent: &dyn Agent, state_avals: &Tree<Aval>, batch_avals: &Batch<Aval>, policy_step: bool, options: &[(&str, bool)]) -> Result<UpdateProgram> {
-    let layout = agent.layout();
-    let mut present = vec![];
-    let program = StepProgram::build_with(client, state_avals, &batch_avals.clone().into_vec(), options, |g, st, bt| {
-        let state = AgentState::from_tree(st, &layout).expect("the state avals were checked against the layout");
-        let batch = Batch::from_vec(bt).expect("five batch inputs");
-        let (next, metrics) = agent.update(&state, &batch, policy_step);
-        let fields = metrics.into_vec();
-        present = fields.iter().map(Option::is_some).collect();
-        let mut rows: Vec<Tensor> = fields.into_iter().flatten().map(|m| m.expand_dims(0)).collect();
-        // Finite losses can still take a step to inf parameters, whose NaN shows only in the
-        // next update's losses, after the actor has acted on them. The online networks suffice:
-        // targets and Adam moments follow from them.
-        let nets = [Some(&next.actor)].into_iter().chain(next.critics.iter().map(Some)).chain([next.protester.as_ref(), next.log_alpha.as_ref()]);
-        let params_finite = nets.flatten().flat_map(|n| n.params.values()).map(all_finite).reduce(|a, b| a.minimum(&b)).expect("every agent has an actor");
-        rows.push(params_finite.expand_dims(0));
-        let refs: Vec<&Tensor> = rows.iter().collect();
-        (next.into_tree(), vec![g.concatenate(&refs, 0)])
-    })
-    .with_context(|| format!("compiling the update program (policy_step = {policy_step})"))?;
-    Ok(UpdateProgram { program, present })
-}
-
-/// Compile an act program of `agent` for `seeds` observations of width `obs`, reading the actor
-/// parameters of these avals: `(actor, obs [S, obs], key [S, 2]) -> action [S, act]`.
-pub fn compile_act(client: &Client, agent: &dyn Agent, actor_avals: &Tree<Aval>, seeds: usize, obs: usize, deterministic: bool) -> Result<Executable> {
-    let g = Graph::new();
-    let actor = actor_avals.map(|_, a| g.input_aval(a));
-    let obs = g.input(DType::F32, &[seeds, obs]);
-    let key = g.input(DType::U32, &[seeds, 2]);
-    let a = agent.act(&actor, &obs, &key, deterministic);
-    graphs::jit::compile(client, &g, &[a], &[]).context("compiling the act program")
-}
-
-/// Trace and compile the init, update and act programs; returns them and the initial state.
-/// `options` are per-executable XLA options of the update programs.
-pub fn build_programs(client: &Client, agent: &dyn Agent, dims: Dims, seeds: &[u64], options: &[(&str, bool)]) -> Result<(Programs, AgentState<DeviceBuffer>)> {
-    let t0 = Instant::now();
-    let layout = agent.layout();
-    let init_key = client.buffer(&keys(seeds, 0x696e_6974, 0), &[dims.seeds, 2])?;
-    let state = run_tree(client, &[&init_key], |_, k| agent.init(&k[0]).into_tree()).context("compiling the init program")?;
-    let state_avals = state.map(|_, b| b.aval().clone());
-    let state = AgentState::from_tree(state, &layout)?;
-    let batch_avals = Batch::avals(dims);
-    let update = compile_update(client, agent, &state_avals, &batch_avals, true, options)?;
-    let update_critic = (agent.policy_delay() > 1).then(|| compile_update(client, agent, &state_avals, &batch_avals, false, options)).transpose()?;
-    let actor_avals = state.actor.params.map(|_, b| b.aval().clone());
-    let act = compile_act(client, agent, &actor_avals, dims.seeds, dims.obs, false)?;
-    let act_det = compile_act(client, agent, &actor_avals, dims.seeds, dims.obs, true)?;
-    let programs = Programs { update, update_critic, act, act_det, layout, state_avals, batch_avals, compile_s: t0.elapsed().as_secs_f64() };
-    Ok((programs, state))
-}
-
-/// Run an act program on borrowed actor buffers: actions `[S][act]` in [-1, 1].
-pub fn act(client: &Client, exe: &Executable, actor: &Tree<DeviceBuffer>, obs: &[Vec<f64>], key: &[u32]) -> Result<Vec<Vec<f32>>> {
-    let s = obs.len();
-    let flat: Vec<f32> = obs.iter().flat_map(|o| o.iter().map(|&x| x as f32)).collect();
-    let obs_buf = client.buffer(&flat, &[s, obs[0].len()])?;
-    let key_buf = client.buffer(key, &[s, 2])?;
-    let mut args: Vec<&DeviceBuffer> = actor.values().collect();
-    args.push(&obs_buf);
-    args.push(&key_buf);
-    let out = exe.execute_borrowed(&args)?.remove(0).to_host::<f32>()?;
-    let n = out.len() / s;
-    Ok(out.chunks(n).map(|c| c.to_vec()).collect())
 }
 
 /// The packed metrics of the last run of an update variant, still on the device.
@@ -225,146 +109,6 @@ pub struct Summary {
 }
 
 impl Trainer {
-    /// A new run in `dir` (created if missing). Refused when `dir` holds a run already (a
-    /// `config.toml`), holds files a run would overwrite, or is locked by another trainer.
-    pub fn new(cfg: TrainConfig, dir: &Path) -> Result<Trainer> {
-        cfg.validate()?;
-        envs::make(&cfg.env, &envs::parse_options(&cfg.env_options)?)?;
-        // Checked before creating anything, so a refused directory is left as it was, and again
-        // under the lock, against a trainer that started at the same moment.
-        let refuse = || -> Result<()> {
-            if dir.join("config.toml").exists() {
-                bail!("{} already holds a run (config.toml exists): resume it with --resume {}, or choose another --out", dir.display(), dir.display());
-            }
-            if let Some(f) = rundir::existing_output(dir) {
-                bail!("{} holds {f} but no config.toml, so it is not a run directory, and a run would overwrite that file: choose another --out", dir.display());
-            }
-            Ok(())
-        };
-        refuse()?;
-        std::fs::create_dir_all(dir.join("checkpoints")).with_context(|| format!("cannot create run directory {}", dir.display()))?;
-        let lock = rundir::lock(dir)?;
-        refuse()?;
-        remove_stale_temp_files(dir)?;
-        warn_if_no_updates(&cfg);
-        rundir::write_atomic(&dir.join("config.toml"), cfg.to_toml_string()?.as_bytes())?;
-        let log = RunLog::create(dir)?;
-        Trainer::assemble(cfg, dir, lock, log, None)
-    }
-
-    /// Continue the run in `dir` from its latest checkpoint; `steps` may extend the run (and is
-    /// then recorded in `config.toml`). Without a checkpoint (the run stopped before its first
-    /// one) the run starts from step 0 with its `config.toml`. A finished run with no larger
-    /// `steps` gives a trainer whose [`Trainer::run`] changes nothing.
-    pub fn resume(dir: &Path, steps: Option<u64>) -> Result<Trainer> {
-        let run_cfg_path = dir.join("config.toml");
-        if !run_cfg_path.is_file() {
-            bail!("cannot resume {}: it holds no run ({} is missing)", dir.display(), run_cfg_path.display());
-        }
-        let lock = rundir::lock(dir)?;
-        remove_stale_temp_files(dir)?;
-        let text = std::fs::read_to_string(&run_cfg_path).with_context(|| format!("cannot resume {}: cannot read {}", dir.display(), run_cfg_path.display()))?;
-        let run_cfg = TrainConfig::from_toml_str(&text).with_context(|| format!("{}", run_cfg_path.display()))?;
-        let write_run_cfg = |cfg: &TrainConfig| rundir::write_atomic(&run_cfg_path, cfg.to_toml_string()?.as_bytes());
-        let path = dir.join("checkpoints").join("latest.safetensors");
-        if !path.exists() {
-            let mut cfg = run_cfg.clone();
-            if let Some(s) = steps {
-                cfg.steps = s;
-            }
-            cfg.validate().with_context(|| format!("{}", run_cfg_path.display()))?;
-            eprintln!("{} has no checkpoint yet (it stopped before its first one): starting its run from step 0 with its config.toml", dir.display());
-            warn_if_no_updates(&cfg);
-            if cfg != run_cfg {
-                write_run_cfg(&cfg)?;
-            }
-            let log = RunLog::create(dir)?;
-            return Trainer::assemble(cfg, dir, lock, log, None);
-        }
-        let mut ck = Checkpoint::load(&path).with_context(|| format!("cannot resume {}", dir.display()))?;
-        let mut cfg = ck.config()?;
-        // `steps` is the one field a run changes: `--resume --steps N` records N in config.toml
-        // before the next checkpoint carries it.
-        let diffs = rundir::config_differences(&cfg, &run_cfg, &["steps"]);
-        if !diffs.is_empty() {
-            bail!("{} does not belong to the run in {}: its config differs from {}:\n  {}", path.display(), dir.display(), run_cfg_path.display(), diffs.join("\n  "));
-        }
-        let step = ck.step()?;
-        let was_finished = step >= cfg.steps;
-        let target = steps.unwrap_or(run_cfg.steps);
-        let finished = was_finished && target == step;
-        if target < step || (target == step && !was_finished) {
-            let given = match steps {
-                Some(s) => format!("--steps {s}"),
-                None => format!("steps = {target} in {}", run_cfg_path.display()),
-            };
-            bail!("cannot resume {}: {given} is not above the run's current step {step} (its checkpoint {})", dir.display(), path.display());
-        }
-        cfg.steps = target;
-        cfg.validate()?;
-        let log = if finished {
-            RunLog::append(dir)?
-        } else {
-            warn_if_no_updates(&cfg);
-            if target != run_cfg.steps {
-                write_run_cfg(&cfg)?;
-            }
-            RunLog::resume(dir, step)?
-        };
-        let mut t = Trainer::assemble(cfg, dir, lock, log, Some(&mut ck))?;
-        t.restore(&mut ck)?;
-        t.finished = finished;
-        Ok(t)
-    }
-
-    fn assemble(cfg: TrainConfig, dir: &Path, lock: RunDirLock, log: RunLog, ck: Option<&mut Checkpoint<'_>>) -> Result<Trainer> {
-        let options = envs::parse_options(&cfg.env_options)?;
-        // The S envs step in parallel (each owns its state, so the results do not depend on the
-        // schedule), on at most one thread per core.
-        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-        let envs = VecEnv::new(&cfg.env, &options, &cfg.seeds, cfg.seeds.len().min(cores))?;
-        let eval_envs: Vec<Box<dyn Env + Send>> = cfg.seeds.iter().map(|_| envs::make(&cfg.env, &options)).collect::<Result<_>>()?;
-        let space = envs.action_space().clone();
-        let dims = Dims { seeds: cfg.seeds.len(), obs: envs.observation_space().size(), act: space.size(), batch: cfg.batch_size };
-        let client = Client::cpu()?;
-        let agent = make_agent(&cfg, dims);
-        let compiles_before = graphs::jit::compile_count();
-        let (programs, state) = build_programs(&client, agent.as_ref(), dims, &cfg.seeds, &[])?;
-        let startup_compiles = graphs::jit::compile_count() - compiles_before;
-        let replay = match ck {
-            Some(ck) => MultiReplay::from_tensors(ck, dims.seeds, cfg.buffer_size, dims.obs, dims.act)?,
-            None => MultiReplay::new(&cfg.seeds, cfg.buffer_size, dims.obs, dims.act),
-        };
-        let batch = Batch::zeros(dims);
-        let s = dims.seeds;
-        let p = Progress::new(&cfg.seeds);
-        let mut t = Trainer {
-            cfg,
-            client,
-            dims,
-            programs,
-            state: Some(state),
-            envs,
-            eval_envs,
-            space,
-            replay,
-            batch,
-            obs: vec![],
-            p,
-            last_metrics: [None, None],
-            log,
-            dir: dir.to_path_buf(),
-            compiles_at_start: graphs::jit::compile_count(),
-            startup_compiles,
-            last_returns: vec![None; s],
-            _lock: lock,
-            finished: false,
-            progress_bar: true,
-        };
-        t.obs = (0..s).map(|k| t.envs.envs_mut()[k].reset(episode_seed(t.cfg.seeds[k], EpisodeKind::Train, 0))).collect();
-        Ok(t)
-    }
-
     /// The resolved configuration.
     pub fn config(&self) -> &TrainConfig {
         &self.cfg
@@ -693,76 +437,5 @@ impl Trainer {
         self.write_summary(&summary)?;
         Ok(summary)
     }
-
-    // ---- checkpoints
-
-    /// The checkpoint of the current state (device state, replay, host progress).
-    pub fn checkpoint(&self) -> Result<Checkpoint<'_>> {
-        let mut ck = Checkpoint::new(&self.cfg, self.p.step);
-        for (name, buf) in self.state().iter() {
-            let a = buf.aval();
-            ck.insert(format!("state.{name}"), HostTensor::new(a.dtype, a.shape.clone(), buf.to_host_bytes()?)?);
-        }
-        for (name, t) in self.replay.to_tensors() {
-            ck.insert(name, t);
-        }
-        for (name, t) in self.p.to_tensors(self.dims.act) {
-            ck.insert(name, t);
-        }
-        Ok(ck)
-    }
-
-    /// Write `checkpoints/latest.safetensors` atomically.
-    pub fn save_checkpoint(&self) -> Result<PathBuf> {
-        let path = self.dir.join("checkpoints").join("latest.safetensors");
-        self.checkpoint()?.save_atomic(&path)?;
-        Ok(path)
-    }
-
-    fn restore(&mut self, ck: &mut Checkpoint<'_>) -> Result<()> {
-        let expected: BTreeMap<String, (crate::checkpoint::DType, Vec<usize>)> =
-            self.programs.state_avals.iter().map(|(n, a)| (format!("state.{n}"), (a.dtype, a.shape.clone()))).collect();
-        ck.check_compatible(self.cfg.algo, &self.cfg.env, &expected)?;
-        let mut state = Tree::new();
-        for (name, a) in self.programs.state_avals.iter() {
-            let t = ck.take(&format!("state.{name}"))?;
-            state.insert(name, self.client.buffer_from_bytes(a, t.bytes()?)?);
-        }
-        self.state = Some(AgentState::from_tree(state, &self.programs.layout)?);
-        self.p = Progress::from_checkpoint(ck, self.dims.seeds, self.dims.act)?;
-        for k in 0..self.dims.seeds {
-            // Rebuild the env mid-episode: its seeded reset, then the episode's actions.
-            let seed = self.cfg.seeds[k];
-            let env = &mut self.envs.envs_mut()[k];
-            let mut obs = env.reset(episode_seed(seed, EpisodeKind::Train, self.p.episode_index[k]));
-            for a in self.p.episode_actions[k].chunks(self.dims.act) {
-                obs = env.step(&unscale(a, &self.space))?.obs;
-            }
-            if !self.p.episode_actions[k].is_empty() {
-                if self.replay.buffer(k).last_next_obs() != Some(&to_f32(&obs)[..]) {
-                    bail!("seed {seed}: replaying the current episode does not reproduce the stored observation (the env or its version differs from the run's)");
-                }
-            }
-            self.obs[k] = obs;
-        }
-        Ok(())
-    }
 }
 
-/// Removes what a killed writer left in `dir` (under its lock), saying so.
-fn remove_stale_temp_files(dir: &Path) -> Result<()> {
-    for path in rundir::remove_stale_temp_files(dir)? {
-        eprintln!("removed {}, a temporary file left by a process that was killed while writing", path.display());
-    }
-    Ok(())
-}
-
-/// Updates start once `step > learning_starts`: a run no longer than that only collects.
-fn warn_if_no_updates(cfg: &TrainConfig) {
-    if cfg.learning_starts >= cfg.steps {
-        eprintln!(
-            "warning: learning_starts = {} is not below steps = {}: this run makes no gradient updates (its actor stays at its initialisation)",
-            cfg.learning_starts, cfg.steps
-        );
-    }
-}

@@ -1,0 +1,232 @@
+//! Opening a run: a new one in a fresh directory, or a resumed one from its run directory and
+//! latest checkpoint; writing checkpoints and restoring from them. The run directory's rules
+//! (lock, atomic writes, temporary files) are in `rundir.rs`; the loop itself in `mod.rs`.
+
+use super::progress::Progress;
+use super::rundir::{self, RunDirLock};
+use super::{build_programs, to_f32, Trainer};
+use crate::agents::{make_agent, AgentState, Batch, Dims};
+use crate::checkpoint::{Checkpoint, HostTensor};
+use crate::config::TrainConfig;
+use crate::eval::{episode_seed, unscale, EpisodeKind};
+use crate::metrics::RunLog;
+use crate::replay::MultiReplay;
+use anyhow::{bail, Context, Result};
+use envs::{Env, VecEnv};
+use graphs::pjrt::Client;
+use graphs::Tree;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+impl Trainer {
+    /// A new run in `dir` (created if missing). Refused when `dir` holds a run already (a
+    /// `config.toml`), holds files a run would overwrite, or is locked by another trainer.
+    pub fn new(cfg: TrainConfig, dir: &Path) -> Result<Trainer> {
+        cfg.validate()?;
+        envs::make(&cfg.env, &envs::parse_options(&cfg.env_options)?)?;
+        // Checked before creating anything, so a refused directory is left as it was, and again
+        // under the lock, against a trainer that started at the same moment.
+        let refuse = || -> Result<()> {
+            if dir.join("config.toml").exists() {
+                bail!("{} already holds a run (config.toml exists): resume it with --resume {}, or choose another --out", dir.display(), dir.display());
+            }
+            if let Some(f) = rundir::existing_output(dir) {
+                bail!("{} holds {f} but no config.toml, so it is not a run directory, and a run would overwrite that file: choose another --out", dir.display());
+            }
+            Ok(())
+        };
+        refuse()?;
+        std::fs::create_dir_all(dir.join("checkpoints")).with_context(|| format!("cannot create run directory {}", dir.display()))?;
+        let lock = rundir::lock(dir)?;
+        refuse()?;
+        remove_stale_temp_files(dir)?;
+        warn_if_no_updates(&cfg);
+        rundir::write_atomic(&dir.join("config.toml"), cfg.to_toml_string()?.as_bytes())?;
+        let log = RunLog::create(dir)?;
+        Trainer::assemble(cfg, dir, lock, log, None)
+    }
+
+    /// Continue the run in `dir` from its latest checkpoint; `steps` may extend the run (and is
+    /// then recorded in `config.toml`). Without a checkpoint (the run stopped before its first
+    /// one) the run starts from step 0 with its `config.toml`. A finished run with no larger
+    /// `steps` gives a trainer whose [`Trainer::run`] changes nothing.
+    pub fn resume(dir: &Path, steps: Option<u64>) -> Result<Trainer> {
+        let run_cfg_path = dir.join("config.toml");
+        if !run_cfg_path.is_file() {
+            bail!("cannot resume {}: it holds no run ({} is missing)", dir.display(), run_cfg_path.display());
+        }
+        let lock = rundir::lock(dir)?;
+        remove_stale_temp_files(dir)?;
+        let text = std::fs::read_to_string(&run_cfg_path).with_context(|| format!("cannot resume {}: cannot read {}", dir.display(), run_cfg_path.display()))?;
+        let run_cfg = TrainConfig::from_toml_str(&text).with_context(|| format!("{}", run_cfg_path.display()))?;
+        let write_run_cfg = |cfg: &TrainConfig| rundir::write_atomic(&run_cfg_path, cfg.to_toml_string()?.as_bytes());
+        let path = dir.join("checkpoints").join("latest.safetensors");
+        if !path.exists() {
+            let mut cfg = run_cfg.clone();
+            if let Some(s) = steps {
+                cfg.steps = s;
+            }
+            cfg.validate().with_context(|| format!("{}", run_cfg_path.display()))?;
+            eprintln!("{} has no checkpoint yet (it stopped before its first one): starting its run from step 0 with its config.toml", dir.display());
+            warn_if_no_updates(&cfg);
+            if cfg != run_cfg {
+                write_run_cfg(&cfg)?;
+            }
+            let log = RunLog::create(dir)?;
+            return Trainer::assemble(cfg, dir, lock, log, None);
+        }
+        let mut ck = Checkpoint::load(&path).with_context(|| format!("cannot resume {}", dir.display()))?;
+        let mut cfg = ck.config()?;
+        // `steps` is the one field a run changes: `--resume --steps N` records N in config.toml
+        // before the next checkpoint carries it.
+        let diffs = rundir::config_differences(&cfg, &run_cfg, &["steps"]);
+        if !diffs.is_empty() {
+            bail!("{} does not belong to the run in {}: its config differs from {}:\n  {}", path.display(), dir.display(), run_cfg_path.display(), diffs.join("\n  "));
+        }
+        let step = ck.step()?;
+        let was_finished = step >= cfg.steps;
+        let target = steps.unwrap_or(run_cfg.steps);
+        let finished = was_finished && target == step;
+        if target < step || (target == step && !was_finished) {
+            let given = match steps {
+                Some(s) => format!("--steps {s}"),
+                None => format!("steps = {target} in {}", run_cfg_path.display()),
+            };
+            bail!("cannot resume {}: {given} is not above the run's current step {step} (its checkpoint {})", dir.display(), path.display());
+        }
+        cfg.steps = target;
+        cfg.validate()?;
+        let log = if finished {
+            RunLog::append(dir)?
+        } else {
+            warn_if_no_updates(&cfg);
+            if target != run_cfg.steps {
+                write_run_cfg(&cfg)?;
+            }
+            RunLog::resume(dir, step)?
+        };
+        let mut t = Trainer::assemble(cfg, dir, lock, log, Some(&mut ck))?;
+        t.restore(&mut ck)?;
+        t.finished = finished;
+        Ok(t)
+    }
+
+    fn assemble(cfg: TrainConfig, dir: &Path, lock: RunDirLock, log: RunLog, ck: Option<&mut Checkpoint<'_>>) -> Result<Trainer> {
+        let options = envs::parse_options(&cfg.env_options)?;
+        // The S envs step in parallel (each owns its state, so the results do not depend on the
+        // schedule), on at most one thread per core.
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let envs = VecEnv::new(&cfg.env, &options, &cfg.seeds, cfg.seeds.len().min(cores))?;
+        let eval_envs: Vec<Box<dyn Env + Send>> = cfg.seeds.iter().map(|_| envs::make(&cfg.env, &options)).collect::<Result<_>>()?;
+        let space = envs.action_space().clone();
+        let dims = Dims { seeds: cfg.seeds.len(), obs: envs.observation_space().size(), act: space.size(), batch: cfg.batch_size };
+        let client = Client::cpu()?;
+        let agent = make_agent(&cfg, dims);
+        let compiles_before = graphs::jit::compile_count();
+        let (programs, state) = build_programs(&client, agent.as_ref(), dims, &cfg.seeds, &[])?;
+        let startup_compiles = graphs::jit::compile_count() - compiles_before;
+        let replay = match ck {
+            Some(ck) => MultiReplay::from_tensors(ck, dims.seeds, cfg.buffer_size, dims.obs, dims.act)?,
+            None => MultiReplay::new(&cfg.seeds, cfg.buffer_size, dims.obs, dims.act),
+        };
+        let batch = Batch::zeros(dims);
+        let s = dims.seeds;
+        let p = Progress::new(&cfg.seeds);
+        let mut t = Trainer {
+            cfg,
+            client,
+            dims,
+            programs,
+            state: Some(state),
+            envs,
+            eval_envs,
+            space,
+            replay,
+            batch,
+            obs: vec![],
+            p,
+            last_metrics: [None, None],
+            log,
+            dir: dir.to_path_buf(),
+            compiles_at_start: graphs::jit::compile_count(),
+            startup_compiles,
+            last_returns: vec![None; s],
+            _lock: lock,
+            finished: false,
+            progress_bar: true,
+        };
+        t.obs = (0..s).map(|k| t.envs.envs_mut()[k].reset(episode_seed(t.cfg.seeds[k], EpisodeKind::Train, 0))).collect();
+        Ok(t)
+    }
+
+
+    // ---- checkpoints
+
+    /// The checkpoint of the current state (device state, replay, host progress).
+    pub fn checkpoint(&self) -> Result<Checkpoint<'_>> {
+        let mut ck = Checkpoint::new(&self.cfg, self.p.step);
+        for (name, buf) in self.state().iter() {
+            let a = buf.aval();
+            ck.insert(format!("state.{name}"), HostTensor::new(a.dtype, a.shape.clone(), buf.to_host_bytes()?)?);
+        }
+        for (name, t) in self.replay.to_tensors() {
+            ck.insert(name, t);
+        }
+        for (name, t) in self.p.to_tensors(self.dims.act) {
+            ck.insert(name, t);
+        }
+        Ok(ck)
+    }
+
+    /// Write `checkpoints/latest.safetensors` atomically.
+    pub fn save_checkpoint(&self) -> Result<PathBuf> {
+        let path = self.dir.join("checkpoints").join("latest.safetensors");
+        self.checkpoint()?.save_atomic(&path)?;
+        Ok(path)
+    }
+
+    fn restore(&mut self, ck: &mut Checkpoint<'_>) -> Result<()> {
+        let expected: BTreeMap<String, (crate::checkpoint::DType, Vec<usize>)> =
+            self.programs.state_avals.iter().map(|(n, a)| (format!("state.{n}"), (a.dtype, a.shape.clone()))).collect();
+        ck.check_compatible(self.cfg.algo, &self.cfg.env, &expected)?;
+        let mut state = Tree::new();
+        for (name, a) in self.programs.state_avals.iter() {
+            let t = ck.take(&format!("state.{name}"))?;
+            state.insert(name, self.client.buffer_from_bytes(a, t.bytes()?)?);
+        }
+        self.state = Some(AgentState::from_tree(state, &self.programs.layout)?);
+        self.p = Progress::from_checkpoint(ck, self.dims.seeds, self.dims.act)?;
+        for k in 0..self.dims.seeds {
+            // Rebuild the env mid-episode: its seeded reset, then the episode's actions.
+            let seed = self.cfg.seeds[k];
+            let env = &mut self.envs.envs_mut()[k];
+            let mut obs = env.reset(episode_seed(seed, EpisodeKind::Train, self.p.episode_index[k]));
+            for a in self.p.episode_actions[k].chunks(self.dims.act) {
+                obs = env.step(&unscale(a, &self.space))?.obs;
+            }
+            if !self.p.episode_actions[k].is_empty() && self.replay.buffer(k).last_next_obs() != Some(&to_f32(&obs)[..]) {
+                bail!("seed {seed}: replaying the current episode does not reproduce the stored observation (the env or its version differs from the run's)");
+            }
+            self.obs[k] = obs;
+        }
+        Ok(())
+    }
+}
+
+/// Removes what a killed writer left in `dir` (under its lock), saying so.
+fn remove_stale_temp_files(dir: &Path) -> Result<()> {
+    for path in rundir::remove_stale_temp_files(dir)? {
+        eprintln!("removed {}, a temporary file left by a process that was killed while writing", path.display());
+    }
+    Ok(())
+}
+
+/// Updates start once `step > learning_starts`: a run no longer than that only collects.
+fn warn_if_no_updates(cfg: &TrainConfig) {
+    if cfg.learning_starts >= cfg.steps {
+        eprintln!(
+            "warning: learning_starts = {} is not below steps = {}: this run makes no gradient updates (its actor stays at its initialisation)",
+            cfg.learning_starts, cfg.steps
+        );
+    }
+}

@@ -1,0 +1,130 @@
+//! The compiled programs of one agent: init (run once for the initial state), the update
+//! variants with their packed metrics, and the act programs, plus the calls that run them from
+//! the host. Everything is compiled at start-up; nothing here compiles inside the loop.
+
+use crate::agents::{Agent, AgentState, Batch, Dims, Layout};
+use anyhow::{Context, Result};
+use graphs::jit::{run_tree, StepProgram};
+use graphs::pjrt::{Client, DeviceBuffer, Executable};
+use graphs::random::{key_words, threefry2x32_host};
+use graphs::{Aval, DType, Graph, Tensor, Tree};
+use std::time::Instant;
+
+/// Key words `[S, 2]` for a device program, one row per seed, from (seed, purpose, counter).
+pub(super) fn keys(seeds: &[u64], purpose: u32, counter: u64) -> Vec<u32> {
+    seeds
+        .iter()
+        .flat_map(|&s| threefry2x32_host(key_words(s), [counter as u32, (counter >> 32) as u32 ^ purpose]))
+        .collect()
+}
+
+/// One compiled variant of the update and which [`UpdateMetrics`] fields its packed metrics
+/// output `[n + 1, S]` holds, in field order; the last row is 1 where every parameter of the
+/// updated networks is finite, else 0.
+pub struct UpdateProgram {
+    /// `(state, batch) -> (state', metrics [n + 1, S])`.
+    pub program: StepProgram,
+    /// `present[j]`: field j of [`UpdateMetrics::into_vec`] is a row of the output.
+    pub present: Vec<bool>,
+}
+
+/// `[S]` f32: 1 where every value of `t` (leading seed axis) is finite, else 0. The comparison
+/// is false for NaN as well as for inf.
+fn all_finite(t: &Tensor) -> Tensor {
+    let ok = t.abs().le(&t.lit(f32::MAX as f64)).convert(DType::F32);
+    let axes: Vec<usize> = (1..t.rank()).collect();
+    if axes.is_empty() {
+        ok
+    } else {
+        ok.min_over(&axes)
+    }
+}
+
+/// The compiled programs of one agent.
+pub struct Programs {
+    /// The full update (critic, protester, actor, temperature, targets).
+    pub update: UpdateProgram,
+    /// The critic-only variant for delayed actor updates (TD3, MPG-SD).
+    pub update_critic: Option<UpdateProgram>,
+    /// Acting with exploration (stochastic policies sample; deterministic ones add host noise).
+    pub act: Executable,
+    /// Acting deterministically (evaluation): tanh(mu) or the deterministic actor.
+    pub act_det: Executable,
+    /// Which networks the state has.
+    pub layout: Layout,
+    /// The state's names and avals (the checkpoint's `state.*` tensors).
+    pub state_avals: Tree<Aval>,
+    /// The batch's avals, host arrays uploaded in this shape.
+    pub batch_avals: Batch<Aval>,
+    /// Seconds spent tracing and compiling.
+    pub compile_s: f64,
+}
+
+/// Compile the update variant `policy_step` of `agent` with per-executable XLA `options`.
+fn compile_update(client: &Client, agent: &dyn Agent, state_avals: &Tree<Aval>, batch_avals: &Batch<Aval>, policy_step: bool, options: &[(&str, bool)]) -> Result<UpdateProgram> {
+    let layout = agent.layout();
+    let mut present = vec![];
+    let program = StepProgram::build_with(client, state_avals, &batch_avals.clone().into_vec(), options, |g, st, bt| {
+        let state = AgentState::from_tree(st, &layout).expect("the state avals were checked against the layout");
+        let batch = Batch::from_vec(bt).expect("five batch inputs");
+        let (next, metrics) = agent.update(&state, &batch, policy_step);
+        let fields = metrics.into_vec();
+        present = fields.iter().map(Option::is_some).collect();
+        let mut rows: Vec<Tensor> = fields.into_iter().flatten().map(|m| m.expand_dims(0)).collect();
+        // Finite losses can still take a step to inf parameters, whose NaN shows only in the
+        // next update's losses, after the actor has acted on them. The online networks suffice:
+        // targets and Adam moments follow from them.
+        let nets = [Some(&next.actor)].into_iter().chain(next.critics.iter().map(Some)).chain([next.protester.as_ref(), next.log_alpha.as_ref()]);
+        let params_finite = nets.flatten().flat_map(|n| n.params.values()).map(all_finite).reduce(|a, b| a.minimum(&b)).expect("every agent has an actor");
+        rows.push(params_finite.expand_dims(0));
+        let refs: Vec<&Tensor> = rows.iter().collect();
+        (next.into_tree(), vec![g.concatenate(&refs, 0)])
+    })
+    .with_context(|| format!("compiling the update program (policy_step = {policy_step})"))?;
+    Ok(UpdateProgram { program, present })
+}
+
+/// Compile an act program of `agent` for `seeds` observations of width `obs`, reading the actor
+/// parameters of these avals: `(actor, obs [S, obs], key [S, 2]) -> action [S, act]`.
+pub fn compile_act(client: &Client, agent: &dyn Agent, actor_avals: &Tree<Aval>, seeds: usize, obs: usize, deterministic: bool) -> Result<Executable> {
+    let g = Graph::new();
+    let actor = actor_avals.map(|_, a| g.input_aval(a));
+    let obs = g.input(DType::F32, &[seeds, obs]);
+    let key = g.input(DType::U32, &[seeds, 2]);
+    let a = agent.act(&actor, &obs, &key, deterministic);
+    graphs::jit::compile(client, &g, &[a], &[]).context("compiling the act program")
+}
+
+/// Trace and compile the init, update and act programs; returns them and the initial state.
+/// `options` are per-executable XLA options of the update programs.
+pub fn build_programs(client: &Client, agent: &dyn Agent, dims: Dims, seeds: &[u64], options: &[(&str, bool)]) -> Result<(Programs, AgentState<DeviceBuffer>)> {
+    let t0 = Instant::now();
+    let layout = agent.layout();
+    let init_key = client.buffer(&keys(seeds, 0x696e_6974, 0), &[dims.seeds, 2])?;
+    let state = run_tree(client, &[&init_key], |_, k| agent.init(&k[0]).into_tree()).context("compiling the init program")?;
+    let state_avals = state.map(|_, b| b.aval().clone());
+    let state = AgentState::from_tree(state, &layout)?;
+    let batch_avals = Batch::avals(dims);
+    let update = compile_update(client, agent, &state_avals, &batch_avals, true, options)?;
+    let update_critic = (agent.policy_delay() > 1).then(|| compile_update(client, agent, &state_avals, &batch_avals, false, options)).transpose()?;
+    let actor_avals = state.actor.params.map(|_, b| b.aval().clone());
+    let act = compile_act(client, agent, &actor_avals, dims.seeds, dims.obs, false)?;
+    let act_det = compile_act(client, agent, &actor_avals, dims.seeds, dims.obs, true)?;
+    let programs = Programs { update, update_critic, act, act_det, layout, state_avals, batch_avals, compile_s: t0.elapsed().as_secs_f64() };
+    Ok((programs, state))
+}
+
+/// Run an act program on borrowed actor buffers: actions `[S][act]` in [-1, 1].
+pub fn act(client: &Client, exe: &Executable, actor: &Tree<DeviceBuffer>, obs: &[Vec<f64>], key: &[u32]) -> Result<Vec<Vec<f32>>> {
+    let s = obs.len();
+    let flat: Vec<f32> = obs.iter().flat_map(|o| o.iter().map(|&x| x as f32)).collect();
+    let obs_buf = client.buffer(&flat, &[s, obs[0].len()])?;
+    let key_buf = client.buffer(key, &[s, 2])?;
+    let mut args: Vec<&DeviceBuffer> = actor.values().collect();
+    args.push(&obs_buf);
+    args.push(&key_buf);
+    let out = exe.execute_borrowed(&args)?.remove(0).to_host::<f32>()?;
+    let n = out.len() / s;
+    Ok(out.chunks(n).map(|c| c.to_vec()).collect())
+}
+
