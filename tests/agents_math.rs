@@ -292,10 +292,10 @@ fn truncation_mask_keeps_the_sorted_truncation_set_and_the_masked_loss_equals_it
 fn quantile_huber_loss_against_hand() {
     let c = client();
     let (s_n, b_n, n_n, m_n, k_n) = (2, 2, 2, 3, 4);
-    let mut r = Rng(42);
+    let mut r = Rng::new(42);
     // Spread wide enough that both Huber branches and both weight signs occur.
-    let cur = r.vec(s_n * b_n * n_n * m_n, -2.0, 2.0);
-    let tgt = r.vec(s_n * b_n * k_n, -2.0, 2.0);
+    let cur = uniform_vec(&mut r, s_n * b_n * n_n * m_n, -2.0, 2.0);
+    let tgt = uniform_vec(&mut r, s_n * b_n * k_n, -2.0, 2.0);
     let out = run(&c, &[Host::f32(&[s_n, b_n, n_n, m_n], cur.clone()), Host::f32(&[s_n, b_n, k_n], tgt.clone())], |_, i| vec![quantile_huber_loss(&i[0], &i[1])]);
     assert_eq!(out[0].shape, vec![s_n]);
     let (mut small, mut large) = (0, 0);

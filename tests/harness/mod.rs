@@ -100,33 +100,24 @@ pub struct HostBatch {
     pub terminated: Host,
 }
 
-/// A small deterministic generator (xorshift) for test inputs.
-pub struct Rng(pub u64);
-impl Rng {
-    pub fn next_f64(&mut self) -> f64 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        (self.0 >> 11) as f64 / (1u64 << 53) as f64
-    }
-    pub fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * self.next_f64()
-    }
-    pub fn vec(&mut self, n: usize, lo: f64, hi: f64) -> Vec<f64> {
-        (0..n).map(|_| self.uniform(lo, hi)).collect()
-    }
+/// The test inputs' generator: the envs crate's seeded xoshiro256++.
+pub use envs::rng::Rng;
+
+/// `n` values uniform in [lo, hi).
+pub fn uniform_vec(r: &mut Rng, n: usize, lo: f64, hi: f64) -> Vec<f64> {
+    (0..n).map(|_| r.uniform(lo, hi)).collect()
 }
 
 /// A hand-made batch; one transition per seed terminates (index 1), the rest bootstrap.
 pub fn make_batch(d: Dims, seed: u64) -> HostBatch {
-    let mut r = Rng(0x9E37_79B9_7F4A_7C15 ^ seed);
+    let mut r = Rng::new(0x9E37_79B9_7F4A_7C15 ^ seed);
     let (s, b) = (d.seeds, d.batch);
     let term: Vec<f64> = (0..s * b).map(|i| if i % b == 1 { 1.0 } else { 0.0 }).collect();
     HostBatch {
-        obs: Host::f32(&[s, b, d.obs], r.vec(s * b * d.obs, -1.0, 1.0)),
-        action: Host::f32(&[s, b, d.act], r.vec(s * b * d.act, -1.0, 1.0)),
-        reward: Host::f32(&[s, b], r.vec(s * b, -2.0, 2.0)),
-        next_obs: Host::f32(&[s, b, d.obs], r.vec(s * b * d.obs, -1.0, 1.0)),
+        obs: Host::f32(&[s, b, d.obs], uniform_vec(&mut r, s * b * d.obs, -1.0, 1.0)),
+        action: Host::f32(&[s, b, d.act], uniform_vec(&mut r, s * b * d.act, -1.0, 1.0)),
+        reward: Host::f32(&[s, b], uniform_vec(&mut r, s * b, -2.0, 2.0)),
+        next_obs: Host::f32(&[s, b, d.obs], uniform_vec(&mut r, s * b * d.obs, -1.0, 1.0)),
         terminated: Host::f32(&[s, b], term),
     }
 }
