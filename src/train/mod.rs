@@ -49,11 +49,12 @@ pub(super) fn to_f32(v: &[f64]) -> Vec<f32> {
     v.iter().map(|&x| x as f32).collect()
 }
 
-/// The packed metrics of the last run of an update variant, still on the device.
+/// The packed metrics of the last run of an update variant, as copied to the host after it.
 struct LastMetrics {
     /// The update (1-based count) that produced them.
     update: u64,
-    packed: DeviceBuffer,
+    /// `[rows, S]`, see [`UpdateProgram`].
+    packed: Vec<f32>,
 }
 
 /// A training session: programs, state, envs, replay and logs of one run directory.
@@ -233,8 +234,9 @@ impl Trainer {
         // for anyway, so a divergence stops the run at the update that caused it, before any
         // checkpoint or action uses its state.
         let host = packed.to_host::<f32>()?;
-        self.last_metrics[variant] = Some(LastMetrics { update: self.p.n_updates, packed });
-        self.check_finite(&prog.present, &host)
+        self.check_finite(&prog.present, &host)?;
+        self.last_metrics[variant] = Some(LastMetrics { update: self.p.n_updates, packed: host });
+        Ok(())
     }
 
     /// An error naming the algorithm, the first seed, the step and the metric when an update's
@@ -263,17 +265,17 @@ impl Trainer {
         Ok(())
     }
 
-    /// Each seed's metrics of the last update, read with one device-to-host copy per update
-    /// variant: for TD3 / MPG-SD the actor loss comes from the last full update, and the
-    /// fields a later critic-only update computed override the older ones.
-    fn last_update_metrics(&self) -> Result<Vec<UpdateMetrics<f64>>> {
+    /// Each seed's metrics of the last update, from the host copies `update` already made: for
+    /// TD3 / MPG-SD the actor loss comes from the last full update, and the fields a later
+    /// critic-only update computed override the older ones.
+    fn last_update_metrics(&self) -> Vec<UpdateMetrics<f64>> {
         let s = self.dims.seeds;
         let mut fields: Vec<Vec<Option<f64>>> = vec![vec![None; UpdateMetrics::<f64>::COLUMNS.len()]; s];
         let variants = [Some(&self.programs.update), self.programs.update_critic.as_ref()];
         let mut ran: Vec<(&LastMetrics, &UpdateProgram)> = self.last_metrics.iter().zip(variants).filter_map(|(m, p)| Some((m.as_ref()?, p?))).collect();
         ran.sort_by_key(|(m, _)| m.update);
         for (m, prog) in ran {
-            let host = m.packed.to_host::<f32>()?; // [rows, S]
+            let host = &m.packed;
             let columns = prog.present.iter().enumerate().filter(|(_, p)| **p).map(|(j, _)| j);
             for (row, j) in columns.enumerate() {
                 for (k, seed_fields) in fields.iter_mut().enumerate() {
@@ -281,11 +283,11 @@ impl Trainer {
                 }
             }
         }
-        Ok(fields.into_iter().map(UpdateMetrics::from_vec).collect())
+        fields.into_iter().map(UpdateMetrics::from_vec).collect()
     }
 
     fn log_training(&mut self, updates_per_s: f64, steps_per_s: f64) -> Result<()> {
-        let per_seed = self.last_update_metrics()?;
+        let per_seed = self.last_update_metrics();
         for (k, update) in per_seed.iter().enumerate() {
             self.log.log(&MetricsRow {
                 step: self.p.step,
