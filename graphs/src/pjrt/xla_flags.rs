@@ -157,7 +157,7 @@ mod tests {
 
     #[test]
     fn names_are_the_dashed_tokens() {
-        let names = flag_names(" --xla_a=1\t-xla_b --xla_dump_to='/tmp/a b' value --xla_c=\"x y\" --xla_a=2 --");
+        let names = flag_names(" --xla_a=1\t-xla_b --xla_dump_to='dumps/a b' value --xla_c=\"x y\" --xla_a=2 --");
         assert_eq!(names, ["xla_a", "xla_b", "xla_dump_to", "xla_c", "xla_a"]);
         assert!(flag_names("").is_empty());
     }
