@@ -230,6 +230,10 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
     let obs = vec![vec![0.1; obs_dim]; s];
     let key = vec![0u32; 2 * s];
     let act_ms = time_per_call(2, n_parts, || act(trainer.client(), &trainer.programs().act, &trainer.state().actor.params, &obs, &key).map(|_| ()))? * 1e3;
+    // The host work of the state schema on every update: the named tree to `AgentState` and
+    // back (here on avals, plus a copy of the tree: an upper bound of the loop's cost).
+    let (avals, layout) = (&trainer.programs().state_avals, trainer.programs().layout);
+    let schema_us = time_per_call(10, 1000, || AgentState::from_tree(avals.clone(), &layout).map(|s| drop(s.into_tree())))? * 1e6;
 
     // FLOPs and the matmuls-alone roofline of the same agent's update.
     let env = envs::make(&cfg.env, &envs::parse_options(&cfg.env_options)?)?;
@@ -257,6 +261,7 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
         "loop_step_ms": round(1e3 / updates_per_s, 3),
         "update_ms": round(update_ms, 3),
         "act_ms": round(act_ms, 3),
+        "state_schema_round_trip_us": round(schema_us, 1),
         "compile_s": round(compile_s, 3),
         "seconds_to_first_update": round(first_update_s, 3),
         "peak_rss_mib": peak_rss_mib().map(|m| round(m, 1)),
