@@ -22,8 +22,8 @@ impl Trainer {
     /// A new run in `dir` (created if missing). Refused when `dir` holds a run already (a
     /// `config.toml`), holds files a run would overwrite, or is locked by another trainer.
     pub fn new(cfg: TrainConfig, dir: &Path) -> Result<Trainer> {
+        // Validation also builds the env once (its options and spaces).
         cfg.validate()?;
-        envs::make(&cfg.env, &envs::parse_options(&cfg.env_options)?)?;
         // Checked before creating anything, so a refused directory is left as it was, and again
         // under the lock, against a trainer that started at the same moment.
         let refuse = || -> Result<()> {
