@@ -1,4 +1,4 @@
-//! Command-line interface (clap derive): `moderate train | eval | export | bench | env`.
+//! Command-line interface (clap derive): `moderate train | eval | export | bench | sweep | env`.
 //! Flags of `train` mirror the config fields one to one (`config.rs`); this file only parses,
 //! dispatches and prints. Commands print through [`Stdout`], so a reader that goes away early
 //! (`moderate env list | head -1`) ends the process quietly instead of in a panic.
@@ -86,6 +86,11 @@ enum Command {
         #[command(subcommand)]
         command: BenchCommand,
     },
+    /// The paper's studies as plans of runs, run here or as Slurm job arrays (preemption-safe).
+    Sweep {
+        #[command(subcommand)]
+        command: crate::sweep::SweepCommand,
+    },
     /// Inspect, replay and benchmark environments.
     Env {
         #[command(subcommand)]
@@ -148,6 +153,13 @@ pub fn main() -> std::process::ExitCode {
             let _ = writeln!(std::io::stderr(), "{e}");
             std::process::ExitCode::from(EXIT_INTERRUPTED)
         }
+        Err(e) if e.is::<crate::sweep::ExitCode>() => {
+            let exit = e.downcast_ref::<crate::sweep::ExitCode>().expect("checked");
+            if !exit.message.is_empty() {
+                let _ = writeln!(std::io::stderr(), "{}", exit.message);
+            }
+            std::process::ExitCode::from(exit.code)
+        }
         Err(_) if STDOUT_CLOSED.load(Ordering::Relaxed) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             // Not eprintln!: it panics if stderr is closed too.
@@ -202,6 +214,7 @@ fn run(cli: Cli) -> Result<()> {
             }
         },
         Command::Env { command } => crate::env_cmd::run(command),
+        Command::Sweep { command } => crate::sweep::main(command),
     }
 }
 
@@ -241,7 +254,7 @@ fn train(args: TrainArgs) -> Result<()> {
     let printed = writeln!(Stdout, "{}", serde_json::to_string(&summary)?);
     if summary.interrupted {
         let signal = summary.signal.clone().unwrap_or_else(|| "a signal".into());
-        return Err(Interrupted { signal, step: summary.steps, dir: trainer.dir().to_path_buf() }.into());
+        return Err(Interrupted { signal, step: summary.steps, dir: trainer.dir().to_path_buf(), resume_with: None }.into());
     }
     printed?;
     Ok(())

@@ -9,4 +9,5 @@ pub mod agents;
 pub mod bench;
 pub mod eval;
 pub mod export;
+pub mod sweep;
 pub mod train;

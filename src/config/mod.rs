@@ -38,7 +38,8 @@ use check::{
     NonBlank, Seeds, Widths,
 };
 pub use value::TargetEntropy;
-use value::{parse_count, parse_usize};
+pub use value::parse_count;
+use value::parse_usize;
 
 // ---------------------------------------------------------------------------------------------
 // The field list: TrainConfig, its flags and its rules from one source

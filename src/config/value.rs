@@ -64,7 +64,7 @@ impl<'de> Deserialize<'de> for TargetEntropy {
 
 /// Parses a count as written by people: `1000000`, `1_000_000` or `1e6` (must be a whole
 /// number).
-pub(super) fn parse_count(s: &str) -> std::result::Result<u64, String> {
+pub fn parse_count(s: &str) -> std::result::Result<u64, String> {
     let t = s.trim().replace('_', "");
     if let Ok(v) = t.parse::<u64>() {
         return Ok(v);

@@ -74,11 +74,16 @@ pub struct Interrupted {
     pub step: u64,
     /// The run directory.
     pub dir: std::path::PathBuf,
+    /// The command that continues it, when not `moderate train --resume DIR`.
+    pub resume_with: Option<String>,
 }
 
 impl std::fmt::Display for Interrupted {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "interrupted by {} at step {}: continue with `moderate train --resume {}`", self.signal, self.step, self.dir.display())
+        match &self.resume_with {
+            Some(command) => write!(f, "interrupted by {} at step {}: continue with `{command}`", self.signal, self.step),
+            None => write!(f, "interrupted by {} at step {}: continue with `moderate train --resume {}`", self.signal, self.step, self.dir.display()),
+        }
     }
 }
 

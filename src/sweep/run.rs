@@ -1,0 +1,331 @@
+//! `sweep run` and `sweep status`: what state each run of a plan is in, read from its run
+//! directory alone (so any node, any process, any time sees the same), and running the ones that
+//! are not done in this process, one after another.
+//!
+//! The states: *done* (its checkpoint or `summary.json` reached the planned steps), *running*
+//! (its directory's lock is held: a trainer has it, here or on another node of a shared file
+//! system), *failed* (the last attempt ended in an error: `sweep-failure.json` says which),
+//! *interrupted* (it has a `config.toml` and maybe a checkpoint, and no trainer), *not started*.
+//!
+//! A run stopped by a signal (SIGTERM, SIGUSR1, Ctrl-C) has saved its checkpoint; `sweep run`
+//! then stops too, with exit status 75, and the next `sweep run` resumes it. A run that fails
+//! (an error, or a panic) is recorded in its directory and the next run starts.
+//!
+//! Not here: how a run trains, resumes and saves (`train/`). Next to read: `slurm.rs`.
+
+use super::{text_table, ExitCode, Plan, PlannedRun};
+use crate::checkpoint::Checkpoint;
+use crate::config::TrainConfig;
+use crate::metrics::RunLog;
+use crate::train::rundir::{config_differences, write_atomic, LOCK_FILE};
+use crate::train::signals::{self, Interrupted};
+use crate::train::{Summary, Trainer};
+use anyhow::{anyhow, bail, Context, Result};
+use std::fs::{File, TryLockError};
+use std::io::{Read, Seek, SeekFrom, Write};
+use std::path::{Path, PathBuf};
+
+/// The record of a run's last failed attempt, in its run directory; removed when an attempt
+/// succeeds.
+pub const FAILURE_JSON: &str = "sweep-failure.json";
+
+/// Where a run stands.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RunState {
+    Done,
+    Running,
+    Interrupted,
+    Failed,
+    NotStarted,
+}
+
+impl RunState {
+    pub fn name(self) -> &'static str {
+        match self {
+            RunState::Done => "done",
+            RunState::Running => "running",
+            RunState::Interrupted => "interrupted",
+            RunState::Failed => "failed",
+            RunState::NotStarted => "not started",
+        }
+    }
+}
+
+/// A run's state with its figures.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RunStatus {
+    pub state: RunState,
+    /// Env steps per seed reached: the checkpoint's (what a resume starts from), or for a
+    /// running run the last logged step.
+    pub step: u64,
+    /// The last evaluation: its step and the mean over seeds of the seeds' mean returns.
+    pub last_eval: Option<(u64, f64)>,
+    /// The failure's message, for a failed run.
+    pub error: Option<String>,
+}
+
+/// Whether a trainer holds `dir`'s lock now. A shared lock taken and dropped at once: a
+/// trainer starting in that instant finds the directory in use (and says so).
+fn is_locked(dir: &Path) -> Result<bool> {
+    let path = dir.join(LOCK_FILE);
+    let file = match File::open(&path) {
+        Ok(f) => f,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(false),
+        Err(e) => return Err(e).with_context(|| format!("cannot open {}", path.display())),
+    };
+    match file.try_lock_shared() {
+        Ok(()) => Ok(false),
+        Err(TryLockError::WouldBlock) => Ok(true),
+        Err(TryLockError::Error(e)) => Err(e).with_context(|| format!("cannot test the lock {}", path.display())),
+    }
+}
+
+/// The step of the first column of the last line of `metrics.csv` (read from its tail only).
+fn last_logged_step(dir: &Path) -> Option<u64> {
+    let mut f = File::open(dir.join(RunLog::METRICS_CSV)).ok()?;
+    let len = f.metadata().ok()?.len();
+    f.seek(SeekFrom::Start(len.saturating_sub(4096))).ok()?;
+    let mut tail = String::new();
+    f.read_to_string(&mut tail).ok()?;
+    tail.lines().rev().find_map(|l| l.split(',').next()?.parse().ok())
+}
+
+/// The last evaluation of the run in `dir`, if any.
+fn last_evaluation(dir: &Path) -> Option<(u64, f64)> {
+    let rows = RunLog::read_evaluations(dir).ok()?;
+    let last = rows.iter().map(|r| r.step).max()?;
+    let at: Vec<f64> = rows.iter().filter(|r| r.step == last).map(|r| r.mean_return).collect();
+    Some((last, at.iter().sum::<f64>() / at.len() as f64))
+}
+
+fn read_summary(dir: &Path) -> Option<Summary> {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).ok()?).ok()
+}
+
+/// The state of the run in `dir` planned for `planned` steps, from the directory alone.
+pub fn status_of(dir: &Path, planned: u64) -> Result<RunStatus> {
+    let mut status = RunStatus { state: RunState::NotStarted, step: 0, last_eval: None, error: None };
+    if !dir.is_dir() {
+        return Ok(status);
+    }
+    status.last_eval = last_evaluation(dir);
+    let checkpoint = dir.join("checkpoints").join("latest.safetensors");
+    if checkpoint.is_file() {
+        // The header only: the tensors stay unread.
+        match Checkpoint::load_deferring(&checkpoint, |_| true).and_then(|c| c.step()) {
+            Ok(s) => status.step = s,
+            Err(e) => status.error = Some(format!("its checkpoint is unreadable: {e:#}")),
+        }
+    }
+    let summary_done = read_summary(dir).is_some_and(|s| !s.interrupted && s.steps >= planned);
+    status.state = if is_locked(dir)? {
+        status.step = status.step.max(last_logged_step(dir).unwrap_or(0));
+        RunState::Running
+    } else if status.error.is_none() && (status.step >= planned || summary_done) {
+        status.step = status.step.max(planned);
+        RunState::Done
+    } else if let Some(failure) = read_failure(dir) {
+        status.error = Some(failure);
+        RunState::Failed
+    } else if status.error.is_some() {
+        RunState::Failed
+    } else if dir.join("config.toml").is_file() {
+        RunState::Interrupted
+    } else {
+        RunState::NotStarted
+    };
+    Ok(status)
+}
+
+fn read_failure(dir: &Path) -> Option<String> {
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join(FAILURE_JSON)).ok()?).ok()?;
+    Some(v.get("error")?.as_str()?.to_string())
+}
+
+/// This host's name, for failure records.
+fn hostname() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname").map(|s| s.trim().to_string()).unwrap_or_default()
+}
+
+/// Writes `sweep-failure.json` into `dir` (created if missing): the error, the step reached,
+/// when and where, and the Slurm task if any.
+fn record_failure(dir: &Path, error: &str) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+    let slurm: serde_json::Map<String, serde_json::Value> = ["SLURM_JOB_ID", "SLURM_ARRAY_JOB_ID", "SLURM_ARRAY_TASK_ID", "SLURM_RESTART_COUNT"]
+        .iter()
+        .filter_map(|k| Some((k.to_string(), serde_json::Value::String(std::env::var(k).ok()?))))
+        .collect();
+    let record = serde_json::json!({"error": error, "unix_time": now, "host": hostname(), "pid": std::process::id(), "slurm": slurm});
+    write_atomic(&dir.join(FAILURE_JSON), serde_json::to_string_pretty(&record)?.as_bytes())
+}
+
+/// Trains `run` in `dir` to its planned steps: a new run, or a resumed one whose `config.toml`
+/// must be the plan's (except `steps`).
+fn train_one(dir: &Path, run: &PlannedRun, quiet: bool) -> Result<Summary> {
+    let run_cfg_path = dir.join("config.toml");
+    let mut trainer = if run_cfg_path.is_file() {
+        let text = std::fs::read_to_string(&run_cfg_path).with_context(|| format!("cannot read {}", run_cfg_path.display()))?;
+        let run_cfg = TrainConfig::from_toml_str(&text).with_context(|| format!("{}", run_cfg_path.display()))?;
+        let diffs = config_differences(&run_cfg, &run.config, &["steps"]);
+        if !diffs.is_empty() {
+            let diffs = diffs.join("\n  ").replace("checkpoint ", "run directory ").replace("config.toml ", "plan ");
+            bail!("{} holds another run than row {} of the plan (its config.toml differs):\n  {diffs}", dir.display(), run.index);
+        }
+        Trainer::resume(dir, Some(run.steps))?
+    } else {
+        Trainer::new(run.config.clone(), dir)?
+    };
+    trainer.progress_bar = !quiet;
+    trainer.run()
+}
+
+/// `moderate sweep run PLAN [--index I]`.
+pub fn run_plan(plan_dir: &Path, index: Option<usize>, expect_plan: Option<&str>, quiet: bool) -> Result<()> {
+    signals::install().context("cannot install the SIGINT/SIGTERM/SIGUSR1 handlers")?;
+    let plan = Plan::read(plan_dir)?;
+    if let Some(id) = expect_plan {
+        if id != plan.id {
+            bail!("{} now holds plan {}, not {id}, the plan this task was submitted with (it was replaced): refusing to run its rows; submit the new plan's scripts instead", plan_dir.display(), plan.id);
+        }
+    }
+    let rows: Vec<&PlannedRun> = match index {
+        Some(i) => vec![plan.row(i, plan_dir)?],
+        None => plan.runs.iter().collect(),
+    };
+    let total = plan.runs.len();
+    let resume = match index {
+        Some(i) => format!("moderate sweep run {} --index {i}", plan_dir.display()),
+        None => format!("moderate sweep run {}", plan_dir.display()),
+    };
+    let (mut done, mut ran, mut busy) = (0usize, 0usize, Vec::new());
+    let mut failed: Vec<(usize, String)> = Vec::new();
+    for run in rows {
+        if let Some(signal) = signals::pending() {
+            return Err(Interrupted { signal: signal.into(), step: 0, dir: plan_dir.to_path_buf(), resume_with: Some(resume.clone()) }.into());
+        }
+        let dir = plan.run_dir(plan_dir, run);
+        let status = status_of(&dir, run.steps)?;
+        let head = format!("[{}/{total}] {}", run.index, run.name);
+        match status.state {
+            RunState::Done => {
+                eprintln!("== {head}: done ({} steps), skipped", status.step);
+                done += 1;
+                continue;
+            }
+            RunState::Running if index.is_none() => {
+                eprintln!("== {head}: running in another process, skipped");
+                busy.push(run.index);
+                continue;
+            }
+            RunState::NotStarted => eprintln!("== {head}: starting ({} on {}, seeds {:?}, {} steps) in {}", run.algo, run.env, run.seeds, run.steps, dir.display()),
+            _ => eprintln!("== {head}: resuming at step {} of {} in {}", status.step, run.steps, dir.display()),
+        }
+        let attempt = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| train_one(&dir, run, quiet)));
+        let outcome = match attempt {
+            Ok(r) => r,
+            Err(panic) => {
+                let what = panic.downcast_ref::<String>().cloned().or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string())).unwrap_or_else(|| "a panic".into());
+                Err(anyhow!("panicked: {what}"))
+            }
+        };
+        match outcome {
+            Ok(summary) if summary.interrupted => {
+                let signal = summary.signal.clone().unwrap_or_else(|| "a signal".into());
+                eprintln!("== {head}: stopped by {signal} at step {} with its checkpoint saved", summary.steps);
+                return Err(Interrupted { signal, step: summary.steps, dir, resume_with: Some(resume) }.into());
+            }
+            Ok(summary) => {
+                let _ = std::fs::remove_file(dir.join(FAILURE_JSON));
+                let evals: Vec<String> = summary.final_eval.iter().map(|(s, m, _)| format!("seed {s}: {m:.1}")).collect();
+                eprintln!("== {head}: done at step {} (final evaluation {})", summary.steps, evals.join(", "));
+                done += 1;
+                ran += 1;
+            }
+            Err(e) => {
+                let message = format!("{e:#}");
+                eprintln!("== {head}: FAILED: {message}");
+                if let Err(r) = record_failure(&dir, &message) {
+                    eprintln!("   (and its failure could not be recorded: {r:#})");
+                }
+                failed.push((run.index, message));
+            }
+        }
+    }
+    let mut line = format!("sweep {}: {done} done ({ran} trained now)", plan_dir.display());
+    if !busy.is_empty() {
+        line.push_str(&format!(", {} running elsewhere (rows {busy:?})", busy.len()));
+    }
+    if !failed.is_empty() {
+        line.push_str(&format!(", {} failed (rows {:?}; `moderate sweep status {}` shows why)", failed.len(), failed.iter().map(|f| f.0).collect::<Vec<_>>(), plan_dir.display()));
+    }
+    writeln!(crate::cli::Stdout, "{line}")?;
+    if failed.is_empty() {
+        Ok(())
+    } else {
+        let detail: Vec<String> = failed.iter().map(|(i, m)| format!("row {i}: {m}")).collect();
+        Err(ExitCode { code: 1, message: format!("{} run(s) failed:\n  {}", failed.len(), detail.join("\n  ")) }.into())
+    }
+}
+
+/// The Slurm states of the plan's submitted array tasks, by row index, from `sacct` when it is
+/// there and answers (no accounting database: no states, and no column).
+fn slurm_states(plan_dir: &Path) -> std::collections::BTreeMap<usize, String> {
+    let mut out = std::collections::BTreeMap::new();
+    let Ok(jobs) = std::fs::read_to_string(plan_dir.join(super::slurm::JOBS_TSV)) else { return out };
+    let ids: Vec<&str> = jobs.lines().filter_map(|l| l.split('\t').next()).filter(|id| !id.is_empty() && id.bytes().all(|b| b.is_ascii_digit())).collect();
+    if ids.is_empty() {
+        return out;
+    }
+    let Ok(o) = std::process::Command::new("timeout").args(["10", "sacct", "-n", "-P", "-X", "--format=JobID,State", "-j", &ids.join(",")]).output() else { return out };
+    if !o.status.success() {
+        return out;
+    }
+    for line in String::from_utf8_lossy(&o.stdout).lines() {
+        let Some((job, state)) = line.split_once('|') else { continue };
+        // `12_3` is task 3 of array 12 (= row 3); `12_[4-9%2]` is the pending rest.
+        if let Some(task) = job.split_once('_').and_then(|(_, t)| t.parse::<usize>().ok()) {
+            out.insert(task, state.to_string());
+        }
+    }
+    out
+}
+
+/// `moderate sweep status PLAN`.
+pub fn status(plan_dir: &Path) -> Result<()> {
+    let plan = Plan::read(plan_dir)?;
+    let slurm = slurm_states(plan_dir);
+    let mut rows = Vec::new();
+    let mut counts = std::collections::BTreeMap::<&str, usize>::new();
+    let mut failures = Vec::new();
+    for run in &plan.runs {
+        let dir: PathBuf = plan.run_dir(plan_dir, run);
+        let st = status_of(&dir, run.steps)?;
+        *counts.entry(st.state.name()).or_default() += 1;
+        if let Some(e) = &st.error {
+            failures.push(format!("row {}: {e}", run.index));
+        }
+        let eval = st.last_eval.map_or("-".to_string(), |(s, m)| format!("{m:.1} at {s}"));
+        rows.push([run.index.to_string(), st.state.name().into(), format!("{}/{}", st.step, run.steps), eval, slurm.get(&run.index).cloned().unwrap_or_else(|| "-".into()), run.name.clone()]);
+    }
+    let mut out = crate::cli::Stdout;
+    if slurm.is_empty() {
+        let rows: Vec<[String; 5]> = rows.into_iter().map(|[a, b, c, d, _, f]| [a, b, c, d, f]).collect();
+        write!(out, "{}", text_table(&["index", "state", "steps", "last eval (mean return)", "run"], &rows))?;
+    } else {
+        write!(out, "{}", text_table(&["index", "state", "steps", "last eval (mean return)", "slurm", "run"], &rows))?;
+    }
+    for f in &failures {
+        writeln!(out, "{f}")?;
+    }
+    let summary: Vec<String> = counts.iter().map(|(k, n)| format!("{n} {k}")).collect();
+    writeln!(out, "{} runs: {}", plan.runs.len(), summary.join(", "))?;
+    let done = counts.get("done").copied().unwrap_or(0);
+    if done == plan.runs.len() {
+        Ok(())
+    } else if counts.contains_key("failed") {
+        Err(ExitCode { code: 4, message: String::new() }.into())
+    } else {
+        Err(ExitCode { code: 3, message: String::new() }.into())
+    }
+}

@@ -1,0 +1,340 @@
+//! `sweep slurm`: a plan as Slurm job arrays, one sbatch script per task (env) of the plan, so
+//! that each array asks for the time and memory its runs need. Array task i runs
+//! `moderate sweep run PLAN --index i` (the array indices are the plan's row indices).
+//!
+//! Preemption and time limits: the scripts ask for `--signal=B:USR1@MARGIN` (a warning MARGIN
+//! seconds before the time limit, to the batch shell), `--requeue` and `--open-mode=append`.
+//! The batch shell forwards USR1 and TERM (what preemption and `scancel` send) to the trainer,
+//! which writes its checkpoint atomically and exits with status 75; the script then requeues
+//! its own task (`scontrol requeue JOB_TASK`), which resumes from that checkpoint. Any other
+//! status ends the task with it (0 done, 1 failed: `sweep status` shows the error).
+//!
+//! Requests: `--time` and `--mem` default to figures measured by `scripts/measure-sweep-costs`
+//! (`measured.jsonl`: env steps/s and peak RSS of every algorithm x task with 5 seeds side by
+//! side), scaled to each run as the script's header states.
+//!
+//! Not here: what a task does (`run.rs`). Next to read: `../train/signals.rs`.
+
+use super::{Plan, PlannedRun, PLAN_JSON};
+use crate::config::{default_config, memory, Algo, TrainConfig};
+use anyhow::{anyhow, bail, Context, Result};
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// The submitted jobs of a plan, one line each: job id, script, array indices, unix time.
+pub const JOBS_TSV: &str = "slurm/jobs.tsv";
+
+/// Headroom on measured figures: the cluster's nodes, the evaluations and the checkpoints are
+/// not what was measured.
+const TIME_HEADROOM: f64 = 1.25;
+const MEMORY_HEADROOM: f64 = 1.25;
+
+/// Flags of `moderate sweep slurm`.
+#[derive(clap::Args)]
+pub struct SlurmArgs {
+    /// The plan directory (`sweep plan --out`).
+    pub plan: PathBuf,
+    /// Partition (`#SBATCH --partition`); default: the cluster's default.
+    #[arg(long)]
+    pub partition: Option<String>,
+    /// Time limit of each array task, HH:MM:SS or D-HH:MM:SS (default: the longest estimated
+    /// run of the array). A run longer than this is checkpointed and requeued, so a partition's
+    /// maximum is enough.
+    #[arg(long)]
+    pub time: Option<String>,
+    /// CPUs per task (the measured figures are from 2 cores).
+    #[arg(long, default_value_t = 2)]
+    pub cpus_per_task: usize,
+    /// Memory per task in Slurm's syntax (`16G`, `12000M`); default: the largest estimated
+    /// peak RSS of the array's runs.
+    #[arg(long)]
+    pub mem: Option<String>,
+    /// GPUs per task (`#SBATCH --gpus`); default none.
+    #[arg(long)]
+    pub gpus: Option<usize>,
+    /// At most K tasks of each array at once (`--array=...%K`).
+    #[arg(long)]
+    pub max_parallel: Option<usize>,
+    /// Seconds before the time limit at which Slurm warns the task (USR1) to checkpoint.
+    #[arg(long, default_value_t = 300)]
+    pub signal_margin: u64,
+    /// The moderate binary the tasks run (default: this one).
+    #[arg(long)]
+    pub bin: Option<PathBuf>,
+    /// Submit the scripts with sbatch and print the job ids.
+    #[arg(long)]
+    pub submit: bool,
+}
+
+/// One measured figure set: `moderate bench train` of an algorithm on a task.
+#[derive(Clone, Debug, serde::Deserialize)]
+struct Measured {
+    algo: Algo,
+    env: String,
+    seeds: usize,
+    updates_per_s: f64,
+    peak_rss_mib: f64,
+    compile_s: f64,
+    machine: String,
+}
+
+fn measured() -> Result<Vec<Measured>> {
+    include_str!("measured.jsonl").lines().filter(|l| !l.trim().is_empty()).map(|l| serde_json::from_str(l).map_err(|e| anyhow!("measured.jsonl: {e}: {l}"))).collect()
+}
+
+/// What one run is estimated to need, and the assumption behind it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Request {
+    pub seconds: f64,
+    pub mib: f64,
+    pub basis: String,
+}
+
+/// The time and memory of `run`: the measured loop speed of its algorithm on its task (or, for
+/// a task that was not measured, on the costliest measured one), times its steps, scaled by
+/// its seeds beyond the measured 5, its critics beyond the paper's and its updates per env
+/// step; the measured peak RSS with its own replay buffers in place of the benchmark's.
+fn request(run: &PlannedRun, table: &[Measured]) -> Result<Request> {
+    let cfg = &run.config;
+    let exact = table.iter().find(|m| m.algo == cfg.algo && m.env == cfg.env);
+    let (m, proxy) = match exact {
+        Some(m) => (m, false),
+        None => {
+            let slowest = table.iter().filter(|m| m.algo == cfg.algo).min_by(|a, b| a.updates_per_s.total_cmp(&b.updates_per_s)).ok_or_else(|| anyhow!("no measured figures for {}", cfg.algo))?;
+            (slowest, true)
+        }
+    };
+    let paper = default_config(cfg.algo, &m.env);
+    let seeds = (cfg.seeds.len() as f64 / m.seeds as f64).max(1.0);
+    let critics = (cfg.n_critics as f64 / paper.n_critics as f64).max(1.0);
+    let updates = (cfg.gradient_steps as f64 / cfg.train_freq as f64).max(1.0);
+    let seconds = (cfg.steps as f64 / m.updates_per_s * seeds * critics * updates + m.compile_s) * TIME_HEADROOM;
+
+    let bench = TrainConfig { seeds: (0..m.seeds as u64).collect(), buffer_size: 50_000, ..default_config(cfg.algo, &m.env) };
+    let replay = |c: &TrainConfig, env: &str| -> Result<f64> {
+        let e = envs::make(env, &envs::parse_options(&c.env_options)?)?;
+        let est = memory::estimate(c, e.observation_space().size(), e.action_space().size());
+        Ok(est.replay.unwrap_or(u64::MAX) as f64 / (1024.0 * 1024.0))
+    };
+    let mib = ((m.peak_rss_mib - replay(&bench, &m.env)?).max(0.0) * seeds * critics + replay(cfg, &cfg.env)?) * MEMORY_HEADROOM;
+    let basis = format!(
+        "{}{} on {}: {:.2} steps/s with {} seeds, peak RSS {:.0} MiB ({}){}",
+        if proxy { "no figures for this task; the costliest measured: " } else { "" },
+        m.algo,
+        m.env,
+        m.updates_per_s,
+        m.seeds,
+        m.peak_rss_mib,
+        m.machine,
+        if seeds * critics * updates > 1.0 { format!("; scaled x{:.2} for seeds, critics and updates per step", seeds * critics * updates) } else { String::new() }
+    );
+    Ok(Request { seconds, mib, basis })
+}
+
+/// `D-HH:MM:SS`, rounded up to whole minutes.
+fn slurm_time(seconds: f64) -> String {
+    let minutes = (seconds / 60.0).ceil().max(1.0) as u64;
+    let (d, h, m) = (minutes / 1440, minutes / 60 % 24, minutes % 60);
+    if d > 0 {
+        format!("{d}-{h:02}:{m:02}:00")
+    } else {
+        format!("{h:02}:{m:02}:00")
+    }
+}
+
+/// Seconds of a Slurm time `[D-]HH:MM:SS`, `MM:SS` or `MM`.
+fn parse_slurm_time(text: &str) -> Result<u64> {
+    let bad = || anyhow!("--time {text}: expected HH:MM:SS or D-HH:MM:SS");
+    let (days, rest) = match text.split_once('-') {
+        Some((d, r)) => (d.parse::<u64>().map_err(|_| bad())?, r),
+        None => (0, text),
+    };
+    let parts: Vec<u64> = rest.split(':').map(|p| p.parse::<u64>().map_err(|_| bad())).collect::<Result<_>>()?;
+    let secs = match parts[..] {
+        [h, m, s] => h * 3600 + m * 60 + s,
+        [m, s] => m * 60 + s,
+        [m] => m * 60,
+        _ => return Err(bad()),
+    };
+    Ok(days * 86400 + secs)
+}
+
+/// `0-8,45,50-52`: Slurm's array index list of sorted `indices`.
+fn index_ranges(indices: &[usize]) -> String {
+    let mut out: Vec<String> = Vec::new();
+    let mut i = 0;
+    while i < indices.len() {
+        let mut j = i;
+        while j + 1 < indices.len() && indices[j + 1] == indices[j] + 1 {
+            j += 1;
+        }
+        out.push(if i == j { indices[i].to_string() } else { format!("{}-{}", indices[i], indices[j]) });
+        i = j + 1;
+    }
+    out.join(",")
+}
+
+/// Quotes `s` for bash (single quotes).
+fn sh(s: &str) -> String {
+    format!("'{}'", s.replace('\'', r"'\''"))
+}
+
+/// The sbatch script of one array: `rows` of `plan`, with the requests given or estimated.
+fn script(plan: &Plan, plan_dir: &Path, bin: &Path, env: &str, rows: &[&PlannedRun], args: &SlurmArgs, table: &[Measured]) -> Result<String> {
+    let requests: Vec<Request> = rows.iter().map(|r| request(r, table)).collect::<Result<_>>()?;
+    let longest = requests.iter().map(|r| r.seconds).fold(0.0, f64::max);
+    let largest = requests.iter().map(|r| r.mib).fold(0.0, f64::max);
+    let time = match &args.time {
+        Some(t) => {
+            parse_slurm_time(t)?;
+            t.clone()
+        }
+        None => slurm_time(longest + args.signal_margin as f64),
+    };
+    let limit = parse_slurm_time(&time)?;
+    if args.signal_margin >= limit {
+        bail!("--signal-margin {} is not below the time limit {time}: the warning would come before the task starts", args.signal_margin);
+    }
+    let mem = args.mem.clone().unwrap_or_else(|| format!("{}M", ((largest / 256.0).ceil() * 256.0).max(256.0) as u64));
+    let indices: Vec<usize> = rows.iter().map(|r| r.index).collect();
+    let mut array = index_ranges(&indices);
+    if let Some(k) = args.max_parallel {
+        if k == 0 {
+            bail!("--max-parallel 0: at least one task must run");
+        }
+        array = format!("{array}%{k}");
+    }
+    let logs = plan_dir.join("slurm").join("logs");
+    let mut s = String::new();
+    s.push_str("#!/bin/bash\n");
+    s.push_str(&format!("# moderate sweep: {} runs on {env} of plan {} ({}), as one Slurm job array.\n", rows.len(), plan.id, plan.studies.join(", ")));
+    s.push_str("# Written by `moderate sweep slurm`; array task i runs row i of the plan (`moderate sweep run PLAN --index i`).\n#\n");
+    s.push_str("# Requests and the assumption behind them: the estimate of a run is its steps over the measured\n");
+    s.push_str(&format!("# env steps/s of its algorithm on its task, plus compile time, times {TIME_HEADROOM} headroom; its memory the\n"));
+    s.push_str(&format!("# measured peak RSS with the run's replay buffers in place of the benchmark's, times {MEMORY_HEADROOM}.\n"));
+    for (r, q) in rows.iter().zip(&requests) {
+        s.push_str(&format!("#   row {:>3} {:<10} {}: {} and {:.0} MiB (from {})\n", r.index, r.algo.name(), if r.changes.is_empty() { "paper config".to_string() } else { r.changes.join("; ") }, slurm_time(q.seconds), q.mib, q.basis));
+    }
+    s.push_str(&format!("# --time {time}{}; --mem {mem}{}.\n", if args.time.is_some() { " (given)" } else { " (the longest run, plus the signal margin)" }, if args.mem.is_some() { " (given)" } else { " (the largest run)" }));
+    s.push_str(&format!("# A run that outlasts --time gets USR1 {} s before the limit, checkpoints, exits with status 75 and is\n", args.signal_margin));
+    s.push_str("# requeued by this script; preemption (SIGTERM) does the same. Status 0: done; other: failed (see `moderate sweep status`).\n");
+    s.push_str(&format!("#SBATCH --job-name=moderate-{}\n", env.to_lowercase()));
+    s.push_str(&format!("#SBATCH --array={array}\n"));
+    s.push_str("#SBATCH --requeue\n#SBATCH --open-mode=append\n");
+    s.push_str(&format!("#SBATCH --output={}/%x_%A_%a.out\n", logs.display()));
+    s.push_str(&format!("#SBATCH --signal=B:USR1@{}\n", args.signal_margin));
+    s.push_str(&format!("#SBATCH --time={time}\n#SBATCH --cpus-per-task={}\n#SBATCH --mem={mem}\n", args.cpus_per_task));
+    if let Some(p) = &args.partition {
+        s.push_str(&format!("#SBATCH --partition={p}\n"));
+    }
+    if let Some(g) = args.gpus {
+        s.push_str(&format!("#SBATCH --gpus={g}\n"));
+    }
+    s.push_str(&format!(
+        r#"
+set -u
+plan={plan}
+bin={bin}
+task="${{SLURM_ARRAY_JOB_ID}}_${{SLURM_ARRAY_TASK_ID}}"
+echo "== moderate sweep: task $task (row $SLURM_ARRAY_TASK_ID, restart ${{SLURM_RESTART_COUNT:-0}}) on $(hostname) at $(date -u +%Y-%m-%dT%H:%M:%SZ)"
+"$bin" sweep run "$plan" --index "$SLURM_ARRAY_TASK_ID" --expect-plan {id} --quiet &
+child=$!
+# The time-limit warning (USR1, to this shell only) and SIGTERM go on to the trainer, which
+# saves its checkpoint and exits 75. `wait` returns early on a trapped signal: wait again.
+trap 'kill -USR1 "$child" 2>/dev/null' USR1
+trap 'kill -TERM "$child" 2>/dev/null' TERM
+while kill -0 "$child" 2>/dev/null; do wait "$child"; done
+wait "$child"
+status=$?
+if [ "$status" -eq 75 ]; then
+  echo "== task $task: stopped with its checkpoint saved; requeueing it to resume"
+  scontrol requeue "$task" || echo "== task $task: requeue failed; resubmit it, it resumes from its checkpoint"
+fi
+echo "== task $task: exit status $status at $(date -u +%Y-%m-%dT%H:%M:%SZ)"
+exit "$status"
+"#,
+        plan = sh(&plan_dir.display().to_string()),
+        bin = sh(&bin.display().to_string()),
+        id = plan.id,
+    ));
+    Ok(s)
+}
+
+/// `moderate sweep slurm PLAN ...`.
+pub fn main(args: &SlurmArgs) -> Result<()> {
+    let plan_dir = std::fs::canonicalize(&args.plan).with_context(|| format!("cannot find the plan directory {}", args.plan.display()))?;
+    let plan = Plan::read(&plan_dir)?;
+    if plan.runs.is_empty() {
+        bail!("{} has no runs", plan_dir.join(PLAN_JSON).display());
+    }
+    if args.cpus_per_task == 0 {
+        bail!("--cpus-per-task 0: a task needs at least one CPU");
+    }
+    let bin = match &args.bin {
+        Some(b) => std::fs::canonicalize(b).with_context(|| format!("--bin {}: no such file", b.display()))?,
+        None => std::env::current_exe().context("cannot find this binary's path for the scripts (pass --bin)")?,
+    };
+    let table = measured()?;
+    let mut by_env: BTreeMap<&str, Vec<&PlannedRun>> = BTreeMap::new();
+    for r in &plan.runs {
+        by_env.entry(r.env.as_str()).or_default().push(r);
+    }
+    let slurm_dir = plan_dir.join("slurm");
+    std::fs::create_dir_all(slurm_dir.join("logs")).with_context(|| format!("cannot create {}", slurm_dir.join("logs").display()))?;
+    let mut out = crate::cli::Stdout;
+    let mut scripts = Vec::new();
+    for (env, rows) in &by_env {
+        let path = slurm_dir.join(format!("{env}.sbatch"));
+        crate::train::rundir::write_atomic(&path, script(&plan, &plan_dir, &bin, env, rows, args, &table)?.as_bytes())?;
+        let indices: Vec<usize> = rows.iter().map(|r| r.index).collect();
+        writeln!(out, "wrote {} (array {}: {} runs on {env})", path.display(), index_ranges(&indices), rows.len())?;
+        scripts.push((path, index_ranges(&indices)));
+    }
+    if !args.submit {
+        writeln!(out, "submit with `sbatch SCRIPT` for each, or again with --submit; follow with `moderate sweep status {}`", plan_dir.display())?;
+        return Ok(());
+    }
+    for (path, indices) in scripts {
+        let o = std::process::Command::new("sbatch").arg("--parsable").arg(&path).output().context("cannot run sbatch (is this a Slurm login node? the scripts are written: submit them by hand)")?;
+        if !o.status.success() {
+            bail!("sbatch {} failed ({}): {}", path.display(), o.status, String::from_utf8_lossy(&o.stderr).trim());
+        }
+        let stdout = String::from_utf8_lossy(&o.stdout);
+        let id = stdout.trim().split(';').next().unwrap_or("").to_string();
+        if id.is_empty() || !id.bytes().all(|b| b.is_ascii_digit()) {
+            bail!("sbatch {} printed no job id: {stdout}", path.display());
+        }
+        let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+        let mut jobs = std::fs::OpenOptions::new().create(true).append(true).open(plan_dir.join(JOBS_TSV)).with_context(|| format!("cannot write {}", plan_dir.join(JOBS_TSV).display()))?;
+        writeln!(jobs, "{id}\t{}\t{indices}\t{now}", path.display())?;
+        writeln!(out, "submitted {} as job {id}", path.display())?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn slurm_times_and_index_lists() {
+        assert_eq!(slurm_time(59.0), "00:01:00");
+        assert_eq!(slurm_time(3600.0 * 30.0 + 1.0), "1-06:01:00");
+        assert_eq!(parse_slurm_time("1-06:01:00").unwrap(), 86400 + 6 * 3600 + 60);
+        assert_eq!(parse_slurm_time("02:00").unwrap(), 120);
+        assert!(parse_slurm_time("2h").unwrap_err().to_string().contains("--time 2h"));
+        assert_eq!(index_ranges(&[0, 1, 2, 5, 7, 8]), "0-2,5,7-8");
+        assert_eq!(sh("a'b"), r"'a'\''b'");
+    }
+
+    #[test]
+    fn every_paper_cell_has_measured_figures() {
+        let table = measured().unwrap();
+        for env in super::super::studies::PAPER_TASKS {
+            for algo in Algo::ALL {
+                assert!(table.iter().any(|m| m.algo == algo && m.env == env), "{algo} on {env}");
+            }
+        }
+    }
+}
