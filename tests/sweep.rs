@@ -1,0 +1,173 @@
+//! `moderate sweep` end to end on this machine: plans refused before anything is written, a
+//! sweep that goes on past a failed run, and sweep tasks stopped by SIGTERM or killed with
+//! SIGKILL that resume from their checkpoints and end as the same runs trained uninterrupted.
+//! (Plan contents are tested beside the planner, `src/sweep/mod.rs`; Slurm in `sweep_slurm.rs`.)
+//! Tiny DDPG-family runs on Pendulum-v1 keep every compile short.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+fn moderate() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_moderate"))
+}
+
+/// The small config of every run here, as `--set` flags.
+const SMALL: [&str; 9] = ["learning_starts=200", "batch_size=32", "buffer_size=3000", "actor_hidden=32,32", "critic_hidden=32,32", "eval_every=500", "eval_episodes=1", "log_every=100", "checkpoint_every=500"];
+
+/// `moderate sweep plan table1 --envs Pendulum-v1 --algos ALGOS --seeds 0,1 --steps STEPS` with
+/// the small config, written to `out`.
+fn plan(out: &Path, algos: &str, steps: u64) -> Output {
+    let mut c = moderate();
+    c.args(["sweep", "plan", "table1", "--envs", "Pendulum-v1", "--algos", algos, "--seeds", "0,1", "--steps", &steps.to_string()]);
+    for s in SMALL {
+        c.args(["--set", s]);
+    }
+    c.arg("--out").arg(out);
+    c.output().unwrap()
+}
+
+fn ok(o: &Output) {
+    assert!(o.status.success(), "exit {:?}:\n{}{}", o.status, String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+}
+
+fn text(o: &Output) -> String {
+    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+}
+
+fn sweep(args: &[&str], plan: &Path) -> Output {
+    let mut c = moderate();
+    c.arg("sweep").arg(args[0]).arg(plan).args(&args[1..]);
+    c.output().unwrap()
+}
+
+/// The run directories of a plan, in row order.
+fn run_dirs(plan: &Path) -> Vec<PathBuf> {
+    let manifest: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(plan.join("plan.json")).unwrap()).unwrap();
+    manifest["runs"].as_array().unwrap().iter().map(|r| plan.join("runs").join(r["name"].as_str().unwrap())).collect()
+}
+
+fn last_logged_step(dir: &Path) -> u64 {
+    std::fs::read_to_string(dir.join("metrics.csv")).unwrap_or_default().lines().rev().find_map(|l| l.split(',').next()?.parse().ok()).unwrap_or(0)
+}
+
+fn wait_for(what: &str, timeout_s: u64, mut done: impl FnMut() -> bool) {
+    let t0 = Instant::now();
+    while !done() {
+        assert!(t0.elapsed().as_secs() < timeout_s, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// What must equal between a run and its uninterrupted twin: the final checkpoint's bytes, the
+/// evaluations, and the training metrics without their two wall-clock columns.
+fn outcome(dir: &Path) -> (Vec<u8>, String, Vec<String>) {
+    let metrics = std::fs::read_to_string(dir.join("metrics.csv")).unwrap().lines().map(|l| l.rsplitn(3, ',').nth(2).unwrap().to_string()).collect();
+    (std::fs::read(dir.join("checkpoints/latest.safetensors")).unwrap(), std::fs::read_to_string(dir.join("evaluations.csv")).unwrap(), metrics)
+}
+
+#[test]
+fn bad_plans_are_refused_before_anything_is_written() {
+    let root = tempfile::tempdir().unwrap();
+    let out = root.path().join("plan");
+    let cases: [(&[&str], &str); 6] = [
+        (&["table2"], "unknown study `table2`"),
+        (&["table4", "--algos", "sac"], "the table4 study has no sac"),
+        (&["table1", "--algos", "sac3"], "sac3"),
+        (&["table1", "--envs", "Hopper-v9"], "Hopper-v9"),
+        (&["table1", "--set", "batch_sise=64"], "`batch_sise` is not a config field"),
+        (&["table1", "--envs", "Pendulum-v1", "--set", "batch_size=0"], "batch_size = 0"),
+    ];
+    for (args, needle) in cases {
+        let o = moderate().args(["sweep", "plan"]).args(args).arg("--out").arg(&out).output().unwrap();
+        assert!(!o.status.success() && text(&o).contains(needle), "{args:?}: {}", text(&o));
+        assert!(!out.exists(), "{args:?} wrote {}", out.display());
+    }
+    // A directory that is not a plan is not written into; another plan is only replaced on request.
+    std::fs::create_dir_all(&out).unwrap();
+    std::fs::write(out.join("notes.txt"), "mine").unwrap();
+    let o = plan(&out, "ddpg", 600);
+    assert!(!o.status.success() && text(&o).contains("not a plan directory"), "{}", text(&o));
+    std::fs::remove_file(out.join("notes.txt")).unwrap();
+    ok(&plan(&out, "ddpg", 600));
+    ok(&plan(&out, "ddpg", 600));
+    let o = plan(&out, "ddpg,td3", 600);
+    assert!(!o.status.success() && text(&o).contains("--replace"), "{}", text(&o));
+    // A task submitted with the old plan's id refuses the replaced plan.
+    let old_id = serde_json::from_str::<serde_json::Value>(&std::fs::read_to_string(out.join("plan.json")).unwrap()).unwrap()["id"].as_str().unwrap().to_string();
+    let mut c = moderate();
+    c.args(["sweep", "plan", "table1", "--replace", "--envs", "Pendulum-v1", "--algos", "td3", "--out"]).arg(&out);
+    ok(&c.output().unwrap());
+    let o = sweep(&["run", "--index", "0", "--expect-plan", &old_id], &out);
+    assert!(!o.status.success() && text(&o).contains("was replaced"), "{}", text(&o));
+    let o = sweep(&["run", "--index", "7"], &out);
+    assert!(!o.status.success() && text(&o).contains("--index 7: the plan"), "{}", text(&o));
+}
+
+#[test]
+fn a_failed_run_is_reported_and_the_rest_go_on() {
+    let root = tempfile::tempdir().unwrap();
+    let out = root.path().join("plan");
+    ok(&plan(&out, "ddpg,td3,mpg", 600));
+    let dirs = run_dirs(&out);
+    // Row 1's directory holds someone else's metrics.csv: that run must refuse to overwrite it.
+    std::fs::create_dir_all(&dirs[1]).unwrap();
+    std::fs::write(dirs[1].join("metrics.csv"), "not ours\n").unwrap();
+    let o = sweep(&["run", "--quiet"], &out);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    assert!(text(&o).contains("1 failed (rows [1]"), "{}", text(&o));
+    let status = sweep(&["status"], &out);
+    assert_eq!(status.status.code(), Some(4), "{}", text(&status));
+    let table = text(&status);
+    for (i, state) in [(0, "done"), (1, "failed"), (2, "done")] {
+        let line = table.lines().find(|l| l.starts_with(&format!("{i} "))).unwrap();
+        assert!(line.contains(state) && (state != "done" || line.contains("600/600")), "{table}");
+    }
+    assert!(table.contains("row 1: ") && table.contains("metrics.csv but no config.toml"), "{table}");
+    assert_eq!(std::fs::read_to_string(dirs[1].join("metrics.csv")).unwrap(), "not ours\n");
+    // Fixed by hand, the next sweep trains only that run.
+    std::fs::remove_file(dirs[1].join("metrics.csv")).unwrap();
+    let o = sweep(&["run", "--quiet"], &out);
+    ok(&o);
+    assert!(text(&o).contains("3 done (1 trained now)"), "{}", text(&o));
+    let status = sweep(&["status"], &out);
+    ok(&status);
+    assert!(text(&status).contains("3 runs: 3 done"), "{}", text(&status));
+    assert!(!dirs[1].join("sweep-failure.json").exists());
+}
+
+#[test]
+fn sweep_tasks_stopped_by_sigterm_or_killed_resume_and_match_the_uninterrupted_run() {
+    let root = tempfile::tempdir().unwrap();
+    let steps = 2500;
+    let twin = root.path().join("twin");
+    ok(&plan(&twin, "ddpg", steps));
+    ok(&sweep(&["run", "--quiet"], &twin));
+    let reference = outcome(&run_dirs(&twin)[0]);
+
+    for sig in ["TERM", "KILL"] {
+        let out = root.path().join(sig);
+        ok(&plan(&out, "ddpg", steps));
+        let dir = run_dirs(&out)[0].clone();
+        let mut child = moderate().args(["sweep", "run", "--quiet", "--index", "0"]).arg(&out).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+        wait_for("a checkpoint past step 1000", 120, || dir.join("checkpoints/latest.safetensors").exists() && last_logged_step(&dir) >= 1100);
+        assert!(Command::new("kill").args([&format!("-{sig}"), &child.id().to_string()]).status().unwrap().success());
+        let logged = last_logged_step(&dir);
+        let status = child.wait().unwrap();
+        let status_table = text(&sweep(&["status"], &out));
+        assert!(status_table.contains("interrupted"), "{sig}: {status_table}");
+        if sig == "TERM" {
+            assert_eq!(status.code(), Some(75), "SIGTERM: exit 75 (resumable)");
+        }
+        let o = sweep(&["run", "--index", "0", "--quiet"], &out);
+        ok(&o);
+        let resumed_at: u64 = text(&o).split("resuming at step ").nth(1).and_then(|t| t.split_whitespace().next()?.parse().ok()).unwrap_or_else(|| panic!("{sig}: {}", text(&o)));
+        // At most one checkpoint interval (500 steps) lost; SIGTERM loses nothing.
+        assert!(resumed_at + 500 >= logged, "{sig}: resumed at {resumed_at}, had logged {logged}");
+        if sig == "TERM" {
+            assert!(resumed_at >= logged, "SIGTERM: resumed at {resumed_at}, had logged {logged}");
+        }
+        assert!(outcome(&dir) == reference, "{sig}: the resumed run differs from the uninterrupted one");
+        ok(&sweep(&["status"], &out));
+    }
+}
