@@ -284,6 +284,10 @@ pub fn main(args: &SlurmArgs) -> Result<()> {
     std::fs::create_dir_all(slurm_dir.join("logs")).with_context(|| format!("cannot create {}", slurm_dir.join("logs").display()))?;
     let mut out = crate::cli::Stdout;
     let mut scripts = Vec::new();
+    let mut run_seconds = 0.0;
+    for r in &plan.runs {
+        run_seconds += request(r, &table)?.seconds / TIME_HEADROOM;
+    }
     for (env, rows) in &by_env {
         let path = slurm_dir.join(format!("{env}.sbatch"));
         crate::train::rundir::write_atomic(&path, script(&plan, &plan_dir, &bin, env, rows, args, &table)?.as_bytes())?;
@@ -291,6 +295,8 @@ pub fn main(args: &SlurmArgs) -> Result<()> {
         writeln!(out, "wrote {} (array {}: {} runs on {env})", path.display(), index_ranges(&indices), rows.len())?;
         scripts.push((path, index_ranges(&indices)));
     }
+    let machine = table.first().map_or("", |m| m.machine.as_str());
+    writeln!(out, "estimated cost: {:.0} run-hours at the measured speeds ({machine}), {:.0} core-hours at --cpus-per-task {}; the largest run {}", run_seconds / 3600.0, run_seconds / 3600.0 * args.cpus_per_task as f64, args.cpus_per_task, slurm_time(plan.runs.iter().map(|r| request(r, &table).map(|q| q.seconds / TIME_HEADROOM)).collect::<Result<Vec<_>>>()?.into_iter().fold(0.0, f64::max)))?;
     if !args.submit {
         writeln!(out, "submit with `sbatch SCRIPT` for each, or again with --submit; follow with `moderate sweep status {}`", plan_dir.display())?;
         return Ok(());

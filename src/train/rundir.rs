@@ -32,12 +32,20 @@ pub struct RunDirLock {
     _file: File,
 }
 
-/// Takes the exclusive lock of `dir` (which must exist), without waiting: a directory another
-/// process trains is refused, naming that process.
+/// Takes the exclusive lock of `dir` (which must exist), waiting half a second at most: a
+/// directory another process trains is refused, naming that process.
 pub fn lock(dir: &Path) -> Result<RunDirLock> {
     let path = dir.join(LOCK_FILE);
     let mut file = OpenOptions::new().read(true).write(true).create(true).truncate(false).open(&path).with_context(|| format!("cannot open the lock file {}", path.display()))?;
-    match file.try_lock() {
+    // `sweep status` tests the lock with a shared lock held for an instant: a trainer starting
+    // in that instant tries again for a moment before it calls the directory in use.
+    let mut attempt = file.try_lock();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_millis(500);
+    while matches!(attempt, Err(TryLockError::WouldBlock)) && std::time::Instant::now() < deadline {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        attempt = file.try_lock();
+    }
+    match attempt {
         Ok(()) => {}
         Err(TryLockError::WouldBlock) => {
             let holder = std::fs::read_to_string(&path).ok().and_then(|s| s.trim().parse::<u32>().ok()).map_or(String::new(), |pid| format!(" (process {pid})"));
