@@ -247,11 +247,12 @@ trap 'kill -TERM "$child" 2>/dev/null' TERM
 while kill -0 "$child" 2>/dev/null; do wait "$child"; done
 wait "$child"
 status=$?
-if [ "$status" -eq 75 ]; then
-  echo "== task $task: stopped with its checkpoint saved; requeueing it to resume"
-  scontrol requeue "$task" || echo "== task $task: requeue failed; resubmit it, it resumes from its checkpoint"
-fi
 echo "== task $task: exit status $status at $(date -u +%Y-%m-%dT%H:%M:%SZ)"
+if [ "$status" -eq 75 ]; then
+  # Slurm kills this shell as it requeues the task (its own job id): nothing after this runs.
+  echo "== task $task: stopped with its checkpoint saved; requeueing it to resume"
+  scontrol requeue "$SLURM_JOB_ID" || echo "== task $task: the requeue failed; submit the script again (the run resumes from its checkpoint)"
+fi
 exit "$status"
 "#,
         plan = sh(&plan_dir.display().to_string()),
