@@ -1,0 +1,831 @@
+//! The Slurm harness of the integration tests: a real one-node Slurm cluster (slurmctld,
+//! slurmd and munged from Debian's packages), started by a test and stopped when its guard
+//! drops. A test file includes it with `mod slurm;` and starts a cluster with
+//!
+//! ```ignore
+//! let Some(cluster) = slurm::Cluster::start_or_skip() else { return };
+//! ```
+//!
+//! What lives here: installing the packages when they are missing, the private configuration
+//! under a temp dir (`SLURM_CONF` points there; nothing is written to `/etc/slurm`), a private
+//! munge key and socket, free ports, the daemons' start and their stop by PID, and thin
+//! wrappers over the client commands (sbatch, squeue, scontrol, scancel) that the tests need.
+//! What does not: slurmdbd and sacct (job states come from squeue, which keeps finished jobs
+//! for `MinJobAge` = 600 s), cgroups, anything about `moderate sweep` itself. The smoke tests
+//! of this harness are in `tests/slurm_cluster.rs`.
+//!
+//! Requirements: root, and apt-get when the packages are missing. Where one is missing the
+//! harness fails the test with a message naming it, unless `MODERATE_SKIP_SLURM=1` is set: then
+//! every Slurm test prints that it is skipped and returns early.
+//!
+//! One cluster at a time per test binary: the guard holds a process-wide mutex, so tests that
+//! run on parallel threads take turns. Separate test binaries (or cargo invocations) get
+//! separate dirs, ports and munge keys, so their clusters can coexist on one machine.
+#![allow(dead_code)]
+
+use std::ffi::OsStr;
+use std::fs;
+use std::io::Write;
+use std::net::TcpListener;
+use std::os::unix::fs::PermissionsExt;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::sync::{Mutex, MutexGuard};
+use std::thread::sleep;
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, bail, Context, Result};
+
+/// The Debian packages the cluster is made of.
+const PACKAGES: &[&str] = &["slurmctld", "slurmd", "slurm-client", "munge"];
+/// The programs those packages must provide.
+const PROGRAMS: &[&str] =
+    &["slurmctld", "slurmd", "sbatch", "squeue", "scontrol", "scancel", "sinfo", "munged", "mungekey"];
+/// Directories searched besides `PATH` (root's daemons live in sbin).
+const SYSTEM_DIRS: &[&str] = &["/usr/local/sbin", "/usr/local/bin", "/usr/sbin", "/usr/bin", "/sbin", "/bin"];
+/// The policy file that keeps package postinst scripts from starting the system daemons.
+const POLICY_RC_D: &str = "/usr/sbin/policy-rc.d";
+/// Time limit of one client call (sbatch, squeue, scontrol, scancel, sinfo).
+const CLIENT_TIMEOUT: Duration = Duration::from_secs(30);
+/// How long a daemon gets between TERM and KILL.
+const STOP_GRACE: Duration = Duration::from_secs(30);
+/// The name of the one partition.
+pub const PARTITION: &str = "debug";
+
+/// Job states after which a job (or array task) does not run again by itself.
+pub const TERMINAL_STATES: &[&str] = &[
+    "COMPLETED",
+    "FAILED",
+    "CANCELLED",
+    "TIMEOUT",
+    "NODE_FAIL",
+    "PREEMPTED",
+    "OUT_OF_MEMORY",
+    "BOOT_FAIL",
+    "DEADLINE",
+    "REVOKED",
+];
+
+/// Whether a state (as squeue's `%T` prints it) is in [`TERMINAL_STATES`].
+pub fn is_terminal(state: &str) -> bool {
+    TERMINAL_STATES.contains(&state)
+}
+
+/// One cluster at a time per test binary; held by the [`Cluster`] guard.
+static CLUSTER_LOCK: Mutex<()> = Mutex::new(());
+
+// ---------------------------------------------------------------------------------------------
+// The guard
+// ---------------------------------------------------------------------------------------------
+
+/// A running one-node cluster. Dropping it stops the cluster (also while a test panics).
+pub struct Cluster {
+    /// Paths of the daemons and clients, resolved once.
+    bin: Bins,
+    /// The node's name (the short hostname) and the two ports.
+    node: String,
+    ctld_port: u16,
+    slurmd_port: u16,
+    /// Root of everything this cluster writes; `None` once stopped.
+    dir: Option<tempfile::TempDir>,
+    path: PathBuf,
+    conf: PathBuf,
+    /// Set once `stop` has run, so `Drop` does not run it again.
+    stopped: bool,
+    /// Keep the dir after stopping (a failed start or test), for its logs.
+    keep_dir: bool,
+    /// Last field, so it is released after the dir is gone.
+    _lock: MutexGuard<'static, ()>,
+}
+
+/// The programs, as absolute paths.
+struct Bins {
+    timeout: PathBuf,
+    slurmctld: PathBuf,
+    slurmd: PathBuf,
+    munged: PathBuf,
+    mungekey: PathBuf,
+    /// `PATH` for clients and jobs: the test's own plus the system dirs it lacks.
+    path_var: String,
+}
+
+impl Cluster {
+    /// Starts a cluster, or returns `None` (after saying so loudly on stderr) when
+    /// `MODERATE_SKIP_SLURM=1` is set. Panics, naming what is missing or what failed, when the
+    /// machine cannot run one (not root, packages missing and no apt-get, install failed,
+    /// ports busy, daemons not up in time).
+    pub fn start_or_skip() -> Option<Cluster> {
+        if std::env::var("MODERATE_SKIP_SLURM").as_deref() == Ok("1") {
+            loud(&format!(
+                "MODERATE_SKIP_SLURM=1: SKIPPING this Slurm test ({}); nothing was checked.",
+                std::thread::current().name().unwrap_or("?")
+            ));
+            return None;
+        }
+        let lock = CLUSTER_LOCK.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        if let Err(missing) = prerequisites() {
+            loud(&format!(
+                "the Slurm tests cannot run here: {missing}.\n\
+                 Run them as root on a Debian-like machine with apt-get, or set \
+                 MODERATE_SKIP_SLURM=1 to skip them."
+            ));
+            panic!("Slurm test harness: {missing} (set MODERATE_SKIP_SLURM=1 to skip)");
+        }
+        match Cluster::start(lock) {
+            Ok(cluster) => Some(cluster),
+            Err(e) => {
+                loud(&format!("the Slurm test cluster did not start: {e:#}"));
+                panic!("Slurm test harness: the cluster did not start: {e:#}");
+            }
+        }
+    }
+
+    /// Installs what is missing, writes the configuration and starts munged, slurmctld and
+    /// slurmd, then waits until the node is idle. On error the cluster is stopped (by `Drop`)
+    /// and the error carries the daemons' log tails.
+    fn start(lock: MutexGuard<'static, ()>) -> Result<Cluster> {
+        let t0 = Instant::now();
+        install_if_missing()?;
+        let bin = Bins::resolve()?;
+        let dir = tempfile::Builder::new()
+            .prefix("moderate-slurm-")
+            .tempdir()
+            .context("creating the cluster's temp dir")?;
+        let path = dir.path().to_path_buf();
+        let (ctld_port, slurmd_port) = free_port_pair()?;
+        let mut cluster = Cluster {
+            bin,
+            node: node_name(),
+            ctld_port,
+            slurmd_port,
+            conf: path.join("etc/slurm.conf"),
+            path,
+            dir: Some(dir),
+            stopped: false,
+            keep_dir: false,
+            _lock: lock,
+        };
+        if let Err(e) = cluster.boot() {
+            cluster.keep_dir = true;
+            let tail = cluster.log_tail();
+            return Err(e.context(format!("cluster dir {}\n{tail}", cluster.path.display())));
+        }
+        eprintln!(
+            "[slurm harness] cluster up in {:.1} s: node {} ports {}/{} dir {}",
+            t0.elapsed().as_secs_f64(),
+            cluster.node,
+            ctld_port,
+            slurmd_port,
+            cluster.path.display()
+        );
+        Ok(cluster)
+    }
+
+    fn boot(&mut self) -> Result<()> {
+        let b = self.path.clone();
+        // munged checks that every dir above its socket is o+x; the key's dir stays private.
+        for (sub, mode) in [
+            ("", 0o755),
+            ("munge", 0o755),
+            ("munge/run", 0o755),
+            ("munge/etc", 0o700),
+            ("munge/log", 0o700),
+            ("munge/lib", 0o700),
+            ("etc", 0o755),
+            ("state", 0o700),
+            ("spool", 0o755),
+            ("log", 0o755),
+            ("run", 0o755),
+            ("work", 0o755),
+        ] {
+            let d = b.join(sub);
+            fs::create_dir_all(&d).with_context(|| format!("creating {}", d.display()))?;
+            fs::set_permissions(&d, fs::Permissions::from_mode(mode))?;
+        }
+        let socket = b.join("munge/run/munge.socket");
+        // sun_path holds 107 bytes plus the NUL.
+        if socket.as_os_str().len() > 100 {
+            bail!("munge socket path {} is too long for a Unix socket; set TMPDIR to a shorter dir", socket.display());
+        }
+
+        // munge, with a private key.
+        let key = b.join("munge/etc/munge.key");
+        run_checked(Command::new(&self.bin.mungekey).arg("--create").arg(arg_eq("--keyfile", &key)))?;
+        fs::set_permissions(&key, fs::Permissions::from_mode(0o400))?;
+        run_checked(
+            Command::new(&self.bin.munged)
+                .arg(arg_eq("--key-file", &key))
+                .arg(arg_eq("--socket", &socket))
+                .arg(arg_eq("--pid-file", &self.pid_file("munged")))
+                .arg(arg_eq("--log-file", &b.join("munge/log/munged.log")))
+                .arg(arg_eq("--seed-file", &b.join("munge/lib/munged.seed")))
+                .arg("--origin=127.0.0.1"),
+        )
+        .context("starting munged")?;
+        wait_for(Duration::from_secs(10), "munged's socket", || Ok(socket.exists()))?;
+
+        // slurm.conf, with the hardware of this machine.
+        let hw = self.hardware()?;
+        let real_memory = real_memory_mb()?;
+        let conf = self.conf_text(&socket, &hw, real_memory);
+        fs::write(&self.conf, conf).with_context(|| format!("writing {}", self.conf.display()))?;
+
+        // The daemons (each daemonizes; a config error makes the foreground process fail).
+        for port in [self.ctld_port, self.slurmd_port] {
+            if TcpListener::bind(("0.0.0.0", port)).is_err() {
+                bail!("port {port} is busy; refusing to start (chosen free a moment ago, so retry)");
+            }
+        }
+        run_checked(self.daemon(&self.bin.slurmctld).arg("-c")).context("starting slurmctld")?;
+        run_checked(self.daemon(&self.bin.slurmd).arg("-N").arg(&self.node)).context("starting slurmd")?;
+        let mut last = String::new();
+        wait_for(Duration::from_secs(60), "the node to be idle (sinfo)", || {
+            last = self.run("sinfo", ["-h", "-n", self.node.as_str(), "-o", "%T"]).unwrap_or_else(|e| e.to_string());
+            Ok(last.trim() == "idle")
+        })
+        .with_context(|| format!("last sinfo answer: {}", last.trim()))?;
+        Ok(())
+    }
+
+    /// The slurm.conf of this cluster.
+    fn conf_text(&self, socket: &Path, hw: &str, real_memory: u64) -> String {
+        let b = self.path.display();
+        let node = &self.node;
+        format!(
+            "# Written by moderate's Slurm test harness (tests/slurm/mod.rs).\n\
+             ClusterName=moderate-test\n\
+             SlurmctldHost={node}(127.0.0.1)\n\
+             SlurmctldPort={ctld_port}\n\
+             SlurmdPort={slurmd_port}\n\
+             SlurmUser=root\n\
+             SlurmdUser=root\n\
+             AuthType=auth/munge\n\
+             CredType=cred/munge\n\
+             AuthInfo=socket={socket}\n\
+             StateSaveLocation={b}/state\n\
+             SlurmdSpoolDir={b}/spool\n\
+             SlurmctldPidFile={b}/run/slurmctld.pid\n\
+             SlurmdPidFile={b}/run/slurmd.pid\n\
+             SlurmctldLogFile={b}/log/slurmctld.log\n\
+             SlurmdLogFile={b}/log/slurmd.log\n\
+             SlurmctldDebug=info\n\
+             SlurmdDebug=info\n\
+             ProctrackType=proctrack/linuxproc\n\
+             TaskPlugin=task/none\n\
+             JobAcctGatherType=jobacct_gather/none\n\
+             AccountingStorageType=accounting_storage/none\n\
+             SelectType=select/cons_tres\n\
+             SelectTypeParameters=CR_Core\n\
+             SchedulerType=sched/backfill\n\
+             MpiDefault=none\n\
+             MailProg=/bin/true\n\
+             MinJobAge=600\n\
+             ReturnToService=2\n\
+             KillWait=10\n\
+             JobRequeue=1\n\
+             NodeName={node} NodeAddr=127.0.0.1 {hw} RealMemory={real_memory} State=UNKNOWN\n\
+             PartitionName={PARTITION} Nodes={node} Default=YES MaxTime=INFINITE State=UP\n",
+            ctld_port = self.ctld_port,
+            slurmd_port = self.slurmd_port,
+            socket = socket.display(),
+        )
+    }
+
+    /// `CPUs=.. Boards=.. SocketsPerBoard=.. CoresPerSocket=.. ThreadsPerCore=..` from `slurmd -C`.
+    fn hardware(&self) -> Result<String> {
+        let out = run_checked(&mut Command::new(&self.bin.slurmd).arg("-C"))?;
+        let text = String::from_utf8_lossy(&out.stdout);
+        let wanted = ["CPUs", "Boards", "SocketsPerBoard", "CoresPerSocket", "ThreadsPerCore"];
+        let mut fields = Vec::new();
+        for key in wanted {
+            let value = text
+                .split_whitespace()
+                .find_map(|t| t.strip_prefix(key).and_then(|r| r.strip_prefix('=')))
+                .ok_or_else(|| anyhow!("`slurmd -C` printed no {key}=: {text}"))?;
+            fields.push(format!("{key}={value}"));
+        }
+        Ok(fields.join(" "))
+    }
+
+    /// A daemon command: our SLURM_CONF, cwd in our dir, no inherited SLURM_* variables.
+    fn daemon(&self, program: &Path) -> Command {
+        let mut cmd = Command::new(program);
+        self.configure(&mut cmd);
+        cmd
+    }
+
+    fn configure(&self, cmd: &mut Command) {
+        for (k, _) in std::env::vars_os() {
+            if k.to_string_lossy().starts_with("SLURM_") {
+                cmd.env_remove(k);
+            }
+        }
+        cmd.envs(self.env()).current_dir(self.path.join("work"));
+    }
+
+    fn pid_file(&self, daemon: &str) -> PathBuf {
+        match daemon {
+            "munged" => self.path.join("munge/run/munged.pid"),
+            _ => self.path.join(format!("run/{daemon}.pid")),
+        }
+    }
+
+    // -----------------------------------------------------------------------------------------
+    // What tests use
+    // -----------------------------------------------------------------------------------------
+
+    /// The cluster's temp dir (config, state, logs; `work/` is the cwd of every command).
+    pub fn dir(&self) -> &Path {
+        &self.path
+    }
+
+    /// The path of this cluster's slurm.conf.
+    pub fn conf(&self) -> &Path {
+        &self.conf
+    }
+
+    /// The node's name.
+    pub fn node(&self) -> &str {
+        &self.node
+    }
+
+    /// The environment that points a process at this cluster: `SLURM_CONF`, and `PATH` with the
+    /// system dirs where the Slurm programs live. Inherited `SLURM_*` variables (a test run
+    /// inside a real Slurm job) are not removed by this list; [`Cluster::command`] does that.
+    pub fn env(&self) -> Vec<(String, String)> {
+        vec![
+            ("SLURM_CONF".to_string(), self.conf.display().to_string()),
+            ("PATH".to_string(), self.bin.path_var.clone()),
+        ]
+    }
+
+    /// A command for `program` (sbatch, the moderate binary, ...) with [`Cluster::env`], no
+    /// inherited `SLURM_*` variables, and its cwd in `dir()/work` (so stray `slurm-%j.out`
+    /// files land there). No time limit: the caller owns it.
+    pub fn command(&self, program: impl AsRef<OsStr>) -> Command {
+        let mut cmd = Command::new(program);
+        self.configure(&mut cmd);
+        cmd
+    }
+
+    /// Runs a Slurm client under `timeout` with this cluster's env; its stdout, or an error
+    /// that holds its status, stderr and the daemons' log tails.
+    pub fn run<I, S>(&self, program: &str, args: I) -> Result<String>
+    where
+        I: IntoIterator<Item = S>,
+        S: AsRef<OsStr>,
+    {
+        let mut cmd = Command::new(&self.bin.timeout);
+        cmd.arg("--kill-after=5").arg(format!("{}", CLIENT_TIMEOUT.as_secs())).arg(program).args(args);
+        self.configure(&mut cmd);
+        let shown = format!("{cmd:?}");
+        let out = cmd.stdin(Stdio::null()).output().with_context(|| format!("running {shown}"))?;
+        if !out.status.success() {
+            let why = if out.status.code() == Some(124) { " (timed out)" } else { "" };
+            bail!(
+                "{shown} failed with {}{why}\nstdout: {}\nstderr: {}\n{}",
+                out.status,
+                String::from_utf8_lossy(&out.stdout).trim(),
+                String::from_utf8_lossy(&out.stderr).trim(),
+                self.log_tail()
+            );
+        }
+        Ok(String::from_utf8_lossy(&out.stdout).into_owned())
+    }
+
+    /// Submits a batch script (`sbatch --parsable EXTRA... SCRIPT`); the job id (for an array,
+    /// the array's id).
+    pub fn sbatch(&self, script: &Path, extra_args: &[&str]) -> Result<u64> {
+        let mut args: Vec<&OsStr> = vec![OsStr::new("--parsable")];
+        args.extend(extra_args.iter().map(OsStr::new));
+        args.push(script.as_os_str());
+        parse_job_id(&self.run("sbatch", args)?)
+    }
+
+    /// Submits a one-line command (`sbatch --parsable EXTRA... --wrap CMD`); the job id.
+    pub fn sbatch_wrap(&self, wrap: &str, extra_args: &[&str]) -> Result<u64> {
+        let mut args = vec!["--parsable"];
+        args.extend_from_slice(extra_args);
+        args.extend_from_slice(&["--wrap", wrap]);
+        parse_job_id(&self.run("sbatch", args)?)
+    }
+
+    /// The job's tasks and their states, one row per array task (`12_0`, `12_1`; a plain job
+    /// is `12`), from `squeue -t all -r -h -j ID -o '%i %T'`. A finished job stays listed for
+    /// MinJobAge (600 s). Empty when squeue no longer knows the job.
+    pub fn job_states(&self, job_id: u64) -> Result<Vec<(String, String)>> {
+        let out = self.run("squeue", ["-t", "all", "-r", "-h", "-j", &job_id.to_string(), "-o", "%i %T"])?;
+        let mut rows = Vec::new();
+        for line in out.lines().filter(|l| !l.trim().is_empty()) {
+            let mut it = line.split_whitespace();
+            match (it.next(), it.next(), it.next()) {
+                (Some(id), Some(state), None) => rows.push((id.to_string(), state.to_string())),
+                _ => bail!("unexpected squeue line {line:?} for job {job_id}"),
+            }
+        }
+        rows.sort_by(|a, b| task_order(&a.0).cmp(&task_order(&b.0)));
+        Ok(rows)
+    }
+
+    /// One field of `scontrol show job ID` (`JobState`, `Reason`, `Restarts`, `ExitCode`,
+    /// `BatchFlag`, ...): for an array id, one value per task, in scontrol's order.
+    pub fn job_field(&self, job_or_task_id: &str, field: &str) -> Result<Vec<String>> {
+        let out = self.run("scontrol", ["show", "job", job_or_task_id])?;
+        let prefix = format!("{field}=");
+        Ok(out
+            .split_whitespace()
+            .filter_map(|t| t.strip_prefix(prefix.as_str()))
+            .map(str::to_string)
+            .collect())
+    }
+
+    /// Polls [`Cluster::job_states`] (every 200 ms) until `done(states)` holds; the states then.
+    /// Errors after `timeout` with the last states and the log tails.
+    pub fn wait_until(
+        &self,
+        job_id: u64,
+        timeout: Duration,
+        mut done: impl FnMut(&[(String, String)]) -> bool,
+    ) -> Result<Vec<(String, String)>> {
+        let t0 = Instant::now();
+        loop {
+            let states = self.job_states(job_id)?;
+            if done(&states) {
+                return Ok(states);
+            }
+            if t0.elapsed() > timeout {
+                bail!(
+                    "job {job_id}: condition not met after {:.0} s; last states {states:?}\n{}",
+                    timeout.as_secs_f64(),
+                    self.log_tail()
+                );
+            }
+            sleep(Duration::from_millis(200));
+        }
+    }
+
+    /// Waits until the job is known and every task is in a terminal state
+    /// ([`TERMINAL_STATES`]); the final states.
+    pub fn wait_done(&self, job_id: u64, timeout: Duration) -> Result<Vec<(String, String)>> {
+        self.wait_until(job_id, timeout, |s| !s.is_empty() && s.iter().all(|(_, st)| is_terminal(st)))
+    }
+
+    /// `scontrol requeue ID` (a job, an array, or one task such as `12_0`).
+    pub fn requeue(&self, job_or_task_id: &str) -> Result<()> {
+        self.run("scontrol", ["requeue", job_or_task_id]).map(drop)
+    }
+
+    /// `scancel --signal=SIG [--batch] ID`: with `batch_only`, only the batch shell gets it
+    /// (and not its children); otherwise every step of the job.
+    pub fn signal(&self, job_or_task_id: &str, signal: &str, batch_only: bool) -> Result<()> {
+        let sig = format!("--signal={signal}");
+        let mut args = vec![sig.as_str()];
+        if batch_only {
+            args.push("--batch");
+        }
+        args.push(job_or_task_id);
+        self.run("scancel", args).map(drop)
+    }
+
+    /// `scancel ID`.
+    pub fn cancel(&self, job_or_task_id: &str) -> Result<()> {
+        self.run("scancel", [job_or_task_id]).map(drop)
+    }
+
+    /// The last lines of slurmctld's, slurmd's and munged's logs, for failure messages.
+    pub fn log_tail(&self) -> String {
+        let mut s = String::new();
+        for log in ["log/slurmctld.log", "log/slurmd.log", "munge/log/munged.log"] {
+            let p = self.path.join(log);
+            let text = fs::read_to_string(&p).unwrap_or_else(|e| format!("(unreadable: {e})\n"));
+            let lines: Vec<&str> = text.lines().collect();
+            let from = lines.len().saturating_sub(25);
+            s += &format!("--- last {} lines of {} ---\n", lines.len() - from, p.display());
+            for l in &lines[from..] {
+                s += l;
+                s.push('\n');
+            }
+        }
+        s
+    }
+
+    // -----------------------------------------------------------------------------------------
+    // Stop
+    // -----------------------------------------------------------------------------------------
+
+    /// Cancels all jobs, waits for the queue to drain, then stops slurmd, slurmctld and munged
+    /// by the PIDs in their own pid files (TERM, KILL after 30 s), and last any slurmstepd (or
+    /// job process) whose environment holds our `SLURM_CONF`. Runs once; `Drop` calls it.
+    pub fn stop(&mut self) {
+        if self.stopped {
+            return;
+        }
+        self.stopped = true;
+        let t0 = Instant::now();
+        if self.conf.exists() {
+            match self.run("squeue", ["-h", "-o", "%A"]) {
+                Ok(ids) => {
+                    let ids: Vec<&str> = ids.split_whitespace().collect();
+                    if !ids.is_empty() {
+                        if let Err(e) = self.run("scancel", &ids) {
+                            eprintln!("[slurm harness] scancel failed: {e:#}");
+                        }
+                    }
+                    let drained = wait_for(Duration::from_secs(45), "an empty queue", || {
+                        Ok(self.run("squeue", ["-h", "-o", "%A"])?.trim().is_empty())
+                    });
+                    if let Err(e) = drained {
+                        eprintln!("[slurm harness] {e:#}; stopping the daemons anyway");
+                    }
+                }
+                Err(e) => eprintln!("[slurm harness] squeue failed while stopping: {e:#}"),
+            }
+        }
+        for daemon in ["slurmd", "slurmctld", "munged"] {
+            let pid_file = self.pid_file(daemon);
+            let Some(pid) = read_pid(&pid_file) else { continue };
+            if !stop_pid(pid, daemon) {
+                eprintln!("[slurm harness] {daemon} (pid {pid}) did not stop");
+            }
+        }
+        for pid in our_leftovers(&self.conf) {
+            eprintln!("[slurm harness] killing leftover pid {pid} ({})", comm(pid));
+            stop_pid(pid, "leftover");
+        }
+        eprintln!("[slurm harness] cluster stopped in {:.1} s", t0.elapsed().as_secs_f64());
+        if let Some(dir) = self.dir.take() {
+            if self.keep_dir || std::thread::panicking() {
+                let kept = dir.keep();
+                eprintln!("[slurm harness] test failed: keeping the cluster dir {}", kept.display());
+            }
+        }
+    }
+}
+
+impl Drop for Cluster {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Prerequisites and install
+// ---------------------------------------------------------------------------------------------
+
+/// Root always; apt-get only when a program is missing. The error names what is missing.
+fn prerequisites() -> std::result::Result<(), String> {
+    // SAFETY: geteuid has no preconditions.
+    let euid = unsafe { libc::geteuid() };
+    let mut missing = Vec::new();
+    if euid != 0 {
+        missing.push(format!("root (running as uid {euid}; slurmd must run jobs as root)"));
+    }
+    let absent: Vec<&str> = PROGRAMS.iter().copied().filter(|p| which(p).is_none()).collect();
+    if !absent.is_empty() && which("apt-get").is_none() {
+        missing.push(format!(
+            "apt-get (needed to install {} for the missing {})",
+            PACKAGES.join(" "),
+            absent.join(", ")
+        ));
+    }
+    if which("timeout").is_none() {
+        missing.push("timeout (coreutils)".to_string());
+    }
+    if missing.is_empty() {
+        Ok(())
+    } else {
+        Err(format!("missing {}", missing.join(" and ")))
+    }
+}
+
+/// `apt-get update` + `apt-get install -y --no-install-recommends` the packages when a program
+/// is missing, with a temporary policy-rc.d (`exit 101`) unless one exists already.
+fn install_if_missing() -> Result<()> {
+    let absent: Vec<&str> = PROGRAMS.iter().copied().filter(|p| which(p).is_none()).collect();
+    if absent.is_empty() {
+        return Ok(());
+    }
+    loud(&format!("installing {} (missing: {})", PACKAGES.join(" "), absent.join(", ")));
+    let t0 = Instant::now();
+    let policy = PolicyRcD::install()?;
+    let lock_wait = "DPkg::Lock::Timeout=300";
+    let update = run_checked(
+        Command::new("apt-get").args(["-o", lock_wait, "update"]).env("DEBIAN_FRONTEND", "noninteractive"),
+    );
+    let install = update.and_then(|_| {
+        run_checked(
+            Command::new("apt-get")
+                .args(["-o", lock_wait, "install", "-y", "--no-install-recommends"])
+                .args(PACKAGES)
+                .env("DEBIAN_FRONTEND", "noninteractive"),
+        )
+    });
+    drop(policy);
+    install.context("installing the Slurm packages")?;
+    let still: Vec<&str> = PROGRAMS.iter().copied().filter(|p| which(p).is_none()).collect();
+    if !still.is_empty() {
+        bail!("after installing {}, still missing: {}", PACKAGES.join(" "), still.join(", "));
+    }
+    eprintln!("[slurm harness] installed in {:.1} s", t0.elapsed().as_secs_f64());
+    Ok(())
+}
+
+/// A policy-rc.d created by us, removed on drop; nothing when one existed before.
+struct PolicyRcD(Option<PathBuf>);
+
+impl PolicyRcD {
+    fn install() -> Result<PolicyRcD> {
+        let path = PathBuf::from(POLICY_RC_D);
+        match fs::OpenOptions::new().write(true).create_new(true).open(&path) {
+            Ok(mut f) => {
+                f.write_all(b"#!/bin/sh\n# Temporary, from moderate's Slurm test harness: start no daemons.\nexit 101\n")?;
+                fs::set_permissions(&path, fs::Permissions::from_mode(0o755))?;
+                Ok(PolicyRcD(Some(path)))
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => Ok(PolicyRcD(None)),
+            Err(e) => Err(anyhow!("creating {}: {e}", path.display())),
+        }
+    }
+}
+
+impl Drop for PolicyRcD {
+    fn drop(&mut self) {
+        if let Some(p) = &self.0 {
+            if let Err(e) = fs::remove_file(p) {
+                eprintln!("[slurm harness] could not remove the temporary {}: {e}", p.display());
+            }
+        }
+    }
+}
+
+impl Bins {
+    fn resolve() -> Result<Bins> {
+        let find = |p: &str| which(p).ok_or_else(|| anyhow!("{p} not found in PATH or the system dirs"));
+        let mut dirs: Vec<String> =
+            std::env::var("PATH").unwrap_or_default().split(':').filter(|d| !d.is_empty()).map(String::from).collect();
+        for d in SYSTEM_DIRS {
+            if !dirs.iter().any(|x| x == d) {
+                dirs.push(d.to_string());
+            }
+        }
+        Ok(Bins {
+            timeout: find("timeout")?,
+            slurmctld: find("slurmctld")?,
+            slurmd: find("slurmd")?,
+            munged: find("munged")?,
+            mungekey: find("mungekey")?,
+            path_var: dirs.join(":"),
+        })
+    }
+}
+
+/// The first executable `name` in `PATH` or the system dirs.
+fn which(name: &str) -> Option<PathBuf> {
+    let path = std::env::var("PATH").unwrap_or_default();
+    path.split(':')
+        .filter(|d| !d.is_empty())
+        .chain(SYSTEM_DIRS.iter().copied())
+        .map(|d| Path::new(d).join(name))
+        .find(|p| fs::metadata(p).map(|m| m.is_file() && m.permissions().mode() & 0o111 != 0).unwrap_or(false))
+}
+
+// ---------------------------------------------------------------------------------------------
+// Small helpers
+// ---------------------------------------------------------------------------------------------
+
+/// A banner on stderr that stands out in `cargo test` output.
+fn loud(msg: &str) {
+    let bar = "=".repeat(78);
+    eprintln!("\n{bar}\n[slurm harness] {msg}\n{bar}\n");
+}
+
+fn arg_eq(flag: &str, path: &Path) -> String {
+    format!("{flag}={}", path.display())
+}
+
+/// Runs a command to completion; its output, or an error with its status and stderr.
+fn run_checked(cmd: &mut Command) -> Result<Output> {
+    let shown = format!("{cmd:?}");
+    let out = cmd.stdin(Stdio::null()).output().with_context(|| format!("running {shown}"))?;
+    if !out.status.success() {
+        bail!(
+            "{shown} failed with {}\nstdout: {}\nstderr: {}",
+            out.status,
+            String::from_utf8_lossy(&out.stdout).trim(),
+            String::from_utf8_lossy(&out.stderr).trim()
+        );
+    }
+    Ok(out)
+}
+
+/// Polls `ready` every 100 ms until it holds or `timeout` passes.
+fn wait_for(timeout: Duration, what: &str, mut ready: impl FnMut() -> Result<bool>) -> Result<()> {
+    let t0 = Instant::now();
+    loop {
+        if ready()? {
+            return Ok(());
+        }
+        if t0.elapsed() > timeout {
+            bail!("timed out after {:.0} s waiting for {what}", timeout.as_secs_f64());
+        }
+        sleep(Duration::from_millis(100));
+    }
+}
+
+/// Two distinct free TCP ports (both bound at once, then released).
+fn free_port_pair() -> Result<(u16, u16)> {
+    let a = TcpListener::bind(("0.0.0.0", 0)).context("binding a free port")?;
+    let b = TcpListener::bind(("0.0.0.0", 0)).context("binding a free port")?;
+    Ok((a.local_addr()?.port(), b.local_addr()?.port()))
+}
+
+/// The short hostname, as the node's name (the config maps it to 127.0.0.1, so it needs no DNS).
+fn node_name() -> String {
+    let host = fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default();
+    let short = host.trim().split('.').next().unwrap_or("").to_string();
+    if !short.is_empty() && short.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_') {
+        short
+    } else {
+        "localnode".to_string()
+    }
+}
+
+/// About 90% of MemAvailable, in MB (what the node offers to `--mem` requests).
+fn real_memory_mb() -> Result<u64> {
+    let meminfo = fs::read_to_string("/proc/meminfo").context("reading /proc/meminfo")?;
+    let kb: u64 = meminfo
+        .lines()
+        .find_map(|l| l.strip_prefix("MemAvailable:"))
+        .and_then(|r| r.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .ok_or_else(|| anyhow!("no MemAvailable in /proc/meminfo"))?;
+    Ok((kb / 1024 * 9 / 10).max(1))
+}
+
+fn parse_job_id(out: &str) -> Result<u64> {
+    let first = out.trim().split(';').next().unwrap_or("");
+    first.parse().map_err(|_| anyhow!("sbatch --parsable printed {out:?}, not a job id"))
+}
+
+/// Sort key for `12`, `12_3`, `12_[4-7]`: job, then task as a number.
+fn task_order(id: &str) -> (u64, u64, String) {
+    let (job, task) = id.split_once('_').unwrap_or((id, ""));
+    (job.parse().unwrap_or(u64::MAX), task.parse().unwrap_or(u64::MAX), id.to_string())
+}
+
+fn read_pid(path: &Path) -> Option<i32> {
+    fs::read_to_string(path).ok()?.trim().parse().ok().filter(|&p| p > 1)
+}
+
+fn alive(pid: i32) -> bool {
+    // A zombie still answers kill(0); count it as gone.
+    match fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Ok(stat) => !stat.rsplit(')').next().unwrap_or("").trim_start().starts_with('Z'),
+        Err(_) => false,
+    }
+}
+
+/// TERM, then KILL after [`STOP_GRACE`]; whether it is gone.
+fn stop_pid(pid: i32, what: &str) -> bool {
+    if !alive(pid) {
+        return true;
+    }
+    // SAFETY: kill with a PID we read from our own pid file or matched by environment.
+    unsafe { libc::kill(pid, libc::SIGTERM) };
+    if wait_for(STOP_GRACE, what, || Ok(!alive(pid))).is_ok() {
+        return true;
+    }
+    eprintln!("[slurm harness] {what} (pid {pid}) still alive {} s after TERM: KILL", STOP_GRACE.as_secs());
+    // SAFETY: as above.
+    unsafe { libc::kill(pid, libc::SIGKILL) };
+    wait_for(Duration::from_secs(5), what, || Ok(!alive(pid))).is_ok()
+}
+
+fn comm(pid: i32) -> String {
+    fs::read_to_string(format!("/proc/{pid}/comm")).unwrap_or_default().trim().to_string()
+}
+
+/// Processes that belong to this cluster after its daemons are gone: any slurmstepd, and any
+/// job process (one with `SLURM_JOB_ID`), whose environment holds our `SLURM_CONF`.
+fn our_leftovers(conf: &Path) -> Vec<i32> {
+    let ours = format!("SLURM_CONF={}", conf.display());
+    let me = std::process::id() as i32;
+    let Ok(entries) = fs::read_dir("/proc") else { return Vec::new() };
+    let mut pids = Vec::new();
+    for e in entries.flatten() {
+        let Some(pid) = e.file_name().to_str().and_then(|s| s.parse::<i32>().ok()) else { continue };
+        if pid == me {
+            continue;
+        }
+        let Ok(environ) = fs::read(format!("/proc/{pid}/environ")) else { continue };
+        let vars: Vec<&[u8]> = environ.split(|&b| b == 0).collect();
+        if !vars.iter().any(|v| *v == ours.as_bytes()) {
+            continue;
+        }
+        let is_job = vars.iter().any(|v| v.starts_with(b"SLURM_JOB_ID="));
+        if comm(pid) == "slurmstepd" || is_job {
+            pids.push(pid);
+        }
+    }
+    pids
+}
