@@ -23,6 +23,7 @@
 //! separate dirs, ports and munge keys, so their clusters can coexist on one machine.
 #![allow(dead_code)]
 
+use std::collections::BTreeMap;
 use std::ffi::OsStr;
 use std::fs;
 use std::io::Write;
@@ -49,6 +50,13 @@ const POLICY_RC_D: &str = "/usr/sbin/policy-rc.d";
 const CLIENT_TIMEOUT: Duration = Duration::from_secs(30);
 /// How long a daemon gets between TERM and KILL.
 const STOP_GRACE: Duration = Duration::from_secs(30);
+/// Launch credential lifetime (Slurm's default: 120 s). A requeued job may not start again
+/// before `cred_expire + 1` s have passed (it waits PENDING with Reason=BeginTime), so a short one
+/// keeps requeue tests short. Slurm refuses values under 5.
+pub const CRED_EXPIRE_S: u64 = 10;
+/// Period of the main and backfill scheduler passes (Slurm's defaults: 60 s and 30 s). A
+/// requeued job whose BeginTime has passed starts at the next pass.
+pub const SCHED_INTERVAL_S: u64 = 2;
 /// The name of the one partition.
 pub const PARTITION: &str = "debug";
 
@@ -69,6 +77,21 @@ pub const TERMINAL_STATES: &[&str] = &[
 /// Whether a state (as squeue's `%T` prints it) is in [`TERMINAL_STATES`].
 pub fn is_terminal(state: &str) -> bool {
     TERMINAL_STATES.contains(&state)
+}
+
+/// One job or array task, as `scontrol show job` prints it.
+#[derive(Clone, Debug)]
+pub struct JobRecord {
+    /// `12_0` for an array task (ArrayJobId_ArrayTaskId), else the JobId `12`.
+    pub id: String,
+    pub fields: BTreeMap<String, String>,
+}
+
+impl JobRecord {
+    /// A field's value, or "" when scontrol printed none.
+    pub fn get(&self, key: &str) -> &str {
+        self.fields.get(key).map(String::as_str).unwrap_or("")
+    }
 }
 
 /// One cluster at a time per test binary; held by the [`Cluster`] guard.
@@ -261,7 +284,7 @@ impl Cluster {
              SlurmdUser=root\n\
              AuthType=auth/munge\n\
              CredType=cred/munge\n\
-             AuthInfo=socket={socket}\n\
+             AuthInfo=socket={socket},cred_expire={CRED_EXPIRE_S}\n\
              StateSaveLocation={b}/state\n\
              SlurmdSpoolDir={b}/spool\n\
              SlurmctldPidFile={b}/run/slurmctld.pid\n\
@@ -277,6 +300,7 @@ impl Cluster {
              SelectType=select/cons_tres\n\
              SelectTypeParameters=CR_Core\n\
              SchedulerType=sched/backfill\n\
+             SchedulerParameters=sched_interval={SCHED_INTERVAL_S},bf_interval={SCHED_INTERVAL_S}\n\
              MpiDefault=none\n\
              MailProg=/bin/true\n\
              MinJobAge=600\n\
@@ -427,16 +451,26 @@ impl Cluster {
         Ok(rows)
     }
 
-    /// One field of `scontrol show job ID` (`JobState`, `Reason`, `Restarts`, `ExitCode`,
-    /// `BatchFlag`, ...): for an array id, one value per task, in scontrol's order.
-    pub fn job_field(&self, job_or_task_id: &str, field: &str) -> Result<Vec<String>> {
+    /// `scontrol show job ID`, one record per job or array task, sorted like
+    /// [`Cluster::job_states`]. Its fields (`JobState`, `Reason`, `Restarts`, `ExitCode`,
+    /// `EligibleTime`, `StdOut`, ...) are what `scontrol` prints, values up to the next space.
+    pub fn job_info(&self, job_or_task_id: &str) -> Result<Vec<JobRecord>> {
         let out = self.run("scontrol", ["show", "job", job_or_task_id])?;
-        let prefix = format!("{field}=");
-        Ok(out
-            .split_whitespace()
-            .filter_map(|t| t.strip_prefix(prefix.as_str()))
-            .map(str::to_string)
-            .collect())
+        let mut records: Vec<JobRecord> = Vec::new();
+        for block in out.split("\n\n").filter(|b| !b.trim().is_empty()) {
+            let fields: BTreeMap<String, String> = block
+                .split_whitespace()
+                .filter_map(|t| t.split_once('='))
+                .map(|(k, v)| (k.to_string(), v.to_string()))
+                .collect();
+            let id = match (fields.get("ArrayJobId"), fields.get("ArrayTaskId")) {
+                (Some(job), Some(task)) => format!("{job}_{task}"),
+                _ => fields.get("JobId").cloned().ok_or_else(|| anyhow!("no JobId in {block:?}"))?,
+            };
+            records.push(JobRecord { id, fields });
+        }
+        records.sort_by(|a, b| task_order(&a.id).cmp(&task_order(&b.id)));
+        Ok(records)
     }
 
     /// Polls [`Cluster::job_states`] (every 200 ms) until `done(states)` holds; the states then.
@@ -485,6 +519,14 @@ impl Cluster {
         }
         args.push(job_or_task_id);
         self.run("scancel", args).map(drop)
+    }
+
+    /// PIDs of processes left by this cluster's jobs: any process whose environment holds our
+    /// `SLURM_CONF` and a `SLURM_JOB_ID`, and any slurmstepd of ours. With
+    /// proctrack/linuxproc, a child that a batch script left behind when it exited (say after a
+    /// trap) is no longer tracked by Slurm and lives on; this finds it.
+    pub fn job_processes(&self) -> Vec<i32> {
+        our_leftovers(&self.conf)
     }
 
     /// `scancel ID`.
@@ -693,10 +735,11 @@ fn which(name: &str) -> Option<PathBuf> {
 // Small helpers
 // ---------------------------------------------------------------------------------------------
 
-/// A banner on stderr that stands out in `cargo test` output.
+/// A banner on stderr that stands out in `cargo test` output. Written to the stderr handle
+/// rather than with `eprintln!`, so the test runner's output capture does not hide it.
 fn loud(msg: &str) {
     let bar = "=".repeat(78);
-    eprintln!("\n{bar}\n[slurm harness] {msg}\n{bar}\n");
+    let _ = std::io::stderr().write_all(format!("\n{bar}\n[slurm harness] {msg}\n{bar}\n\n").as_bytes());
 }
 
 fn arg_eq(flag: &str, path: &Path) -> String {
@@ -777,8 +820,9 @@ fn read_pid(path: &Path) -> Option<i32> {
     fs::read_to_string(path).ok()?.trim().parse().ok().filter(|&p| p > 1)
 }
 
-fn alive(pid: i32) -> bool {
-    // A zombie still answers kill(0); count it as gone.
+/// Whether `pid` is a live process. A zombie counts as gone: a daemon's parent is PID 1 here,
+/// which may reap it only later, so `/proc/PID` can outlive the process.
+pub fn process_alive(pid: i32) -> bool {
     match fs::read_to_string(format!("/proc/{pid}/stat")) {
         Ok(stat) => !stat.rsplit(')').next().unwrap_or("").trim_start().starts_with('Z'),
         Err(_) => false,
@@ -787,18 +831,18 @@ fn alive(pid: i32) -> bool {
 
 /// TERM, then KILL after [`STOP_GRACE`]; whether it is gone.
 fn stop_pid(pid: i32, what: &str) -> bool {
-    if !alive(pid) {
+    if !process_alive(pid) {
         return true;
     }
     // SAFETY: kill with a PID we read from our own pid file or matched by environment.
     unsafe { libc::kill(pid, libc::SIGTERM) };
-    if wait_for(STOP_GRACE, what, || Ok(!alive(pid))).is_ok() {
+    if wait_for(STOP_GRACE, what, || Ok(!process_alive(pid))).is_ok() {
         return true;
     }
     eprintln!("[slurm harness] {what} (pid {pid}) still alive {} s after TERM: KILL", STOP_GRACE.as_secs());
     // SAFETY: as above.
     unsafe { libc::kill(pid, libc::SIGKILL) };
-    wait_for(Duration::from_secs(5), what, || Ok(!alive(pid))).is_ok()
+    wait_for(Duration::from_secs(5), what, || Ok(!process_alive(pid))).is_ok()
 }
 
 fn comm(pid: i32) -> String {
