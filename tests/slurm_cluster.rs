@@ -80,10 +80,8 @@ impl Timeline {
     }
 
     fn note(&mut self, cluster: &Cluster, id: &str, states: &[(String, String)]) {
-        let reasons: Vec<String> = cluster
-            .job_info(id)
-            .map(|r| r.iter().map(|j| j.get("Reason").to_string()).collect())
-            .unwrap_or_default();
+        let reasons: Vec<String> =
+            cluster.job_info(id).map(|r| r.iter().map(|j| j.get("Reason").to_string()).collect()).unwrap_or_default();
         let (st, re) = (format!("{states:?}"), reasons.join(","));
         if self.seen.last().map(|(_, s, r)| (s, r)) != Some((&st, &re)) {
             self.seen.push((self.t0.elapsed().as_secs_f64(), st, re));
@@ -249,7 +247,8 @@ fn array_task_requeues_itself_on_exit_75() {
     );
     let dir = cluster.dir().join("work");
     let output = format!("--output={}/exit75_%a.out", dir.display());
-    let id = cluster.sbatch(&script, &["--array=0-1", "--requeue", "--open-mode=append", "--mem=50M", &output]).unwrap();
+    let id =
+        cluster.sbatch(&script, &["--array=0-1", "--requeue", "--open-mode=append", "--mem=50M", &output]).unwrap();
     let mut timeline = Timeline::new();
     let job = id.to_string();
     let states = cluster

@@ -14,6 +14,13 @@
 //! for `MinJobAge` = 600 s), cgroups, anything about `moderate sweep` itself. The smoke tests
 //! of this harness are in `tests/slurm_cluster.rs`.
 //!
+//! Deliberate departures from a production cluster, to keep tests short: `cred_expire` is
+//! 10 s ([`CRED_EXPIRE_S`]; Slurm's default 120 s is also how long a requeued job waits before
+//! it may start again) and the scheduler passes run every 2 s ([`SCHED_INTERVAL_S`]; default
+//! 60 s). With Slurm's defaults a requeued job restarts 2 to 3 minutes after the requeue.
+//! proctrack/linuxproc: a process that a job's script leaves running when the script exits is
+//! no longer tracked; [`Cluster::job_processes`] finds such processes, and stop kills them.
+//!
 //! Requirements: root, and apt-get when the packages are missing. Where one is missing the
 //! harness fails the test with a message naming it, unless `MODERATE_SKIP_SLURM=1` is set: then
 //! every Slurm test prints that it is skipped and returns early.
@@ -170,10 +177,8 @@ impl Cluster {
         let t0 = Instant::now();
         install_if_missing()?;
         let bin = Bins::resolve()?;
-        let dir = tempfile::Builder::new()
-            .prefix("moderate-slurm-")
-            .tempdir()
-            .context("creating the cluster's temp dir")?;
+        let dir =
+            tempfile::Builder::new().prefix("moderate-slurm-").tempdir().context("creating the cluster's temp dir")?;
         let path = dir.path().to_path_buf();
         let (ctld_port, slurmd_port) = free_port_pair()?;
         let mut cluster = Cluster {
@@ -509,8 +514,9 @@ impl Cluster {
         self.run("scontrol", ["requeue", job_or_task_id]).map(drop)
     }
 
-    /// `scancel --signal=SIG [--batch] ID`: with `batch_only`, only the batch shell gets it
-    /// (and not its children); otherwise every step of the job.
+    /// `scancel --signal=SIG [--batch] ID`. With `batch_only`, only the batch shell gets it
+    /// (not its children). Without, scancel signals the job's steps (srun) but NOT the batch
+    /// shell: a plain batch script with no srun gets nothing (seen on 22.05).
     pub fn signal(&self, job_or_task_id: &str, signal: &str, batch_only: bool) -> Result<()> {
         let sig = format!("--signal={signal}");
         let mut args = vec![sig.as_str()];
@@ -651,9 +657,8 @@ fn install_if_missing() -> Result<()> {
     let t0 = Instant::now();
     let policy = PolicyRcD::install()?;
     let lock_wait = "DPkg::Lock::Timeout=300";
-    let update = run_checked(
-        Command::new("apt-get").args(["-o", lock_wait, "update"]).env("DEBIAN_FRONTEND", "noninteractive"),
-    );
+    let update =
+        run_checked(Command::new("apt-get").args(["-o", lock_wait, "update"]).env("DEBIAN_FRONTEND", "noninteractive"));
     let install = update.and_then(|_| {
         run_checked(
             Command::new("apt-get")
@@ -680,7 +685,9 @@ impl PolicyRcD {
         let path = PathBuf::from(POLICY_RC_D);
         match fs::OpenOptions::new().write(true).create_new(true).open(&path) {
             Ok(mut f) => {
-                f.write_all(b"#!/bin/sh\n# Temporary, from moderate's Slurm test harness: start no daemons.\nexit 101\n")?;
+                f.write_all(
+                    b"#!/bin/sh\n# Temporary, from moderate's Slurm test harness: start no daemons.\nexit 101\n",
+                )?;
                 fs::set_permissions(&path, fs::Permissions::from_mode(0o755))?;
                 Ok(PolicyRcD(Some(path)))
             }
