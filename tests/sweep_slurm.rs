@@ -102,7 +102,7 @@ fn a_two_task_array_of_pendulum_runs_completes_and_status_says_done() {
 fn preempted_and_time_warned_tasks_requeue_resume_and_match_the_uninterrupted_runs() {
     let Some(cluster) = slurm::Cluster::start_or_skip() else { return };
     let root = tempfile::tempdir().unwrap();
-    let steps = 3000;
+    let steps = 4000;
     // The same two runs trained here without interruption.
     let twin = root.path().join("twin");
     plan(&twin, "ddpg,td3", steps);
@@ -113,31 +113,43 @@ fn preempted_and_time_warned_tasks_requeue_resume_and_match_the_uninterrupted_ru
     plan(&plan_dir, "ddpg,td3", steps);
     let dirs = run_dirs(&plan_dir);
     let job = submit(&cluster, &plan_dir);
-    let t0 = Instant::now();
-    while !dirs.iter().all(|d| d.join("checkpoints/latest.safetensors").exists() && last_logged_step(d) >= 1100) {
-        assert!(t0.elapsed() < Duration::from_secs(240), "the runs did not get past step 1100: {:?}\n{}\n{}", cluster.job_states(job), task_logs(&plan_dir), cluster.log_tail());
-        std::thread::sleep(Duration::from_millis(50));
-    }
     // Row 0 is preempted (requeued from outside: Slurm sends SIGTERM); row 1 gets the time-limit
-    // warning, USR1 to the batch shell, and requeues itself.
-    let stopped: Vec<u64> = dirs.iter().map(|d| last_logged_step(d)).collect();
-    cluster.requeue(&format!("{job}_0")).unwrap();
-    cluster.signal(&format!("{job}_1"), "USR1", true).unwrap();
+    // warning, USR1 to the batch shell, and requeues itself. Each as soon as its run has a
+    // checkpoint and is past step 1100.
+    let t0 = Instant::now();
+    let mut stopped: Vec<Option<u64>> = vec![None, None];
+    while stopped.iter().any(Option::is_none) {
+        for (i, dir) in dirs.iter().enumerate() {
+            if stopped[i].is_none() && dir.join("checkpoints/latest.safetensors").exists() && last_logged_step(dir) >= 1100 {
+                match i {
+                    0 => cluster.requeue(&format!("{job}_0")).unwrap(),
+                    _ => cluster.signal(&format!("{job}_1"), "USR1", true).unwrap(),
+                }
+                stopped[i] = Some(last_logged_step(dir));
+            }
+        }
+        assert!(t0.elapsed() < Duration::from_secs(240), "the runs did not get past step 1100: {:?}\n{}\n{}", cluster.job_states(job), task_logs(&plan_dir), cluster.log_tail());
+        std::thread::sleep(Duration::from_millis(20));
+    }
     let states = cluster.wait_done(job, Duration::from_secs(400)).unwrap();
     let logs = task_logs(&plan_dir);
     assert!(states.iter().all(|(_, s)| s == "COMPLETED"), "{states:?}\n{logs}\n{}", cluster.log_tail());
     for task in 0..2 {
         let info = cluster.job_info(&format!("{job}_{task}")).unwrap();
-        assert!(info[0].get("Restarts").parse::<u32>().unwrap() >= 1, "task {task} did not restart: {:?}\n{logs}", info[0].fields);
+        // Once each: a task's requeue must not requeue the array's other tasks.
+        assert_eq!(info[0].get("Restarts"), "1", "task {task}: {:?}\n{logs}", info[0].fields);
         assert!(logs.contains(&format!("task {job}_{task} (row {task}, restart 1)")), "task {task}: no second start in the logs:\n{logs}");
         assert!(logs.contains(&format!("[{task}/2]")) && logs.contains("resuming at step"), "{logs}");
     }
     assert!(logs.contains("stopped with its checkpoint saved; requeueing it"), "{logs}");
+    // The warned task requeued itself (the preempted one was requeued by Slurm already).
+    assert!(!logs.contains(&format!("task {job}_1: not requeued")), "{logs}");
     for (i, dir) in dirs.iter().enumerate() {
-        assert!(stopped[i] < steps, "row {i} had finished before it was stopped");
+        assert!(stopped[i].unwrap() < steps - 500, "row {i} was nearly finished when it was stopped");
         assert!(outcome(dir) == reference[i], "row {i}: the requeued run differs from the uninterrupted one\n{logs}");
     }
     let o = status(&cluster, &plan_dir);
     ok(&o);
     assert!(text(&o).contains("2 runs: 2 done"), "{}", text(&o));
+    eprintln!("stopped at steps {stopped:?}; the tasks' logs:\n{logs}");
 }

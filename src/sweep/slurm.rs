@@ -249,9 +249,10 @@ wait "$child"
 status=$?
 echo "== task $task: exit status $status at $(date -u +%Y-%m-%dT%H:%M:%SZ)"
 if [ "$status" -eq 75 ]; then
-  # Slurm kills this shell as it requeues the task (its own job id): nothing after this runs.
+  # Slurm kills this shell as it requeues the task: nothing after this line runs. The task is
+  # named as ARRAY_TASK: an array's last task has the array's own job id, which names them all.
   echo "== task $task: stopped with its checkpoint saved; requeueing it to resume"
-  scontrol requeue "$SLURM_JOB_ID" || echo "== task $task: the requeue failed; submit the script again (the run resumes from its checkpoint)"
+  scontrol requeue "$task" || echo "== task $task: not requeued by this script (fine if Slurm requeued it already, as on preemption; otherwise submit the script again: the run resumes from its checkpoint)"
 fi
 exit "$status"
 "#,
