@@ -9,7 +9,7 @@ use anyhow::Result;
 use envs::{Env, Space};
 
 /// What an episode is for: each kind draws its reset seeds from a stream of its own, so training
-/// episodes, periodic evaluations and `moderate eval` never share a reset.
+/// episodes, periodic evaluations, bias evaluations and `moderate eval` never share a reset.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum EpisodeKind {
     /// Training episodes of the run.
@@ -18,6 +18,8 @@ pub enum EpisodeKind {
     Eval = 2,
     /// `moderate eval` on a checkpoint.
     CheckpointEval = 3,
+    /// The run's bias evaluations (`train/bias.rs`), on an env of their own.
+    Bias = 4,
 }
 
 /// The reset seed of episode `index` of `kind` for `seed`: a draw of its own stream, so episodes

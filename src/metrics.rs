@@ -1,5 +1,6 @@
-//! Run-directory logs: `metrics.csv` + `metrics.jsonl` (training rows) and `evaluations.csv`
-//! (evaluation rows), with fixed, named columns.
+//! Run-directory logs: `metrics.csv` + `metrics.jsonl` (training rows), `evaluations.csv`
+//! (evaluation rows) and `bias.csv` (bias evaluations, `train/bias.rs`), with fixed, named
+//! columns.
 //!
 //! Every row is written with one `write` call straight to the file (no user-space buffer), so
 //! what a crash leaves is at most one partial last line, which [`RunLog::resume`] drops.
@@ -96,6 +97,101 @@ pub fn metric_columns() -> Vec<&'static str> {
 
 /// The columns of `evaluations.csv`, in order.
 pub const EVAL_COLUMNS: [&str; 5] = ["step", "seed", "mean_return", "std_return", "episodes"];
+
+/// The columns of `bias.csv`, in order (the fields of [`BiasRow`]).
+pub const BIAS_COLUMNS: [&str; 13] = [
+    "step",
+    "seed",
+    "episodes",
+    "pairs",
+    "alpha",
+    "mean_q",
+    "mean_q_min",
+    "mean_return",
+    "mean_bias",
+    "std_bias",
+    "mean_abs_bias",
+    "mean_normalised_bias",
+    "std_normalised_bias",
+];
+
+/// One row of `bias.csv`: one seed's bias evaluation (`train/bias.rs` says how each is made).
+/// Over the evaluation's (s_t, a_t) pairs, with G_t their discounted (soft) Monte-Carlo return
+/// and Q_t the critics' estimate: bias_t = Q_t - G_t, normalised bias_t = bias_t / max(|G_t|, 10).
+#[derive(Clone, Debug, PartialEq)]
+pub struct BiasRow {
+    /// Env steps of this seed when evaluated.
+    pub step: u64,
+    /// The seed.
+    pub seed: u64,
+    /// Episodes run.
+    pub episodes: usize,
+    /// (s, a) pairs kept from them.
+    pub pairs: usize,
+    /// The temperature of the soft return (SAC/TQC families); `None` for the deterministic
+    /// actors, whose return has no entropy term.
+    pub alpha: Option<f64>,
+    /// Mean Q_t: the mean over the online critics (over all atoms of all critics for TQC/MQC).
+    pub mean_q: f64,
+    /// Mean of the min over critics of Q(s_t, a_t) (each critic's mean atom for TQC/MQC);
+    /// `None` with one critic.
+    pub mean_q_min: Option<f64>,
+    /// Mean G_t.
+    pub mean_return: f64,
+    /// Mean of bias_t.
+    pub mean_bias: f64,
+    /// Population standard deviation of bias_t.
+    pub std_bias: f64,
+    /// Mean |bias_t|.
+    pub mean_abs_bias: f64,
+    /// Mean of the normalised bias_t.
+    pub mean_normalised_bias: f64,
+    /// Population standard deviation of the normalised bias_t.
+    pub std_normalised_bias: f64,
+}
+
+impl BiasRow {
+    /// The cells after `step` and `seed`, in [`BIAS_COLUMNS`] order.
+    fn values(&self) -> [Option<f64>; 11] {
+        [
+            Some(self.episodes as f64),
+            Some(self.pairs as f64),
+            self.alpha,
+            Some(self.mean_q),
+            self.mean_q_min,
+            Some(self.mean_return),
+            Some(self.mean_bias),
+            Some(self.std_bias),
+            Some(self.mean_abs_bias),
+            Some(self.mean_normalised_bias),
+            Some(self.std_normalised_bias),
+        ]
+    }
+
+    /// The row of one `bias.csv` line (split into cells), or None if it is not one.
+    fn parse(c: &[&str]) -> Option<BiasRow> {
+        if c.len() != BIAS_COLUMNS.len() {
+            return None;
+        }
+        let num = |i: usize| c[i].parse::<f64>().ok();
+        let maybe = |i: usize| if c[i].is_empty() { Some(None) } else { num(i).map(Some) };
+        Some(BiasRow {
+            step: c[0].parse().ok()?,
+            seed: c[1].parse().ok()?,
+            episodes: c[2].parse().ok()?,
+            pairs: c[3].parse().ok()?,
+            alpha: maybe(4)?,
+            mean_q: num(5)?,
+            mean_q_min: maybe(6)?,
+            mean_return: num(7)?,
+            mean_bias: num(8)?,
+            std_bias: num(9)?,
+            mean_abs_bias: num(10)?,
+            mean_normalised_bias: num(11)?,
+            std_normalised_bias: num(12)?,
+        })
+    }
+}
 
 /// One row of `metrics.csv`: `step` and `seed` always, the rest where measured.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -247,11 +343,12 @@ fn json_step(line: &str) -> Option<u64> {
         .as_u64()
 }
 
-/// The three log files of a run directory.
+/// The log files of a run directory.
 pub struct RunLog {
     metrics_csv: LineLog,
     metrics_jsonl: LineLog,
     evaluations: LineLog,
+    bias: LineLog,
 }
 
 impl RunLog {
@@ -261,6 +358,9 @@ impl RunLog {
     pub const METRICS_JSONL: &'static str = "metrics.jsonl";
     /// See [`RunLog::METRICS_CSV`].
     pub const EVALUATIONS_CSV: &'static str = "evaluations.csv";
+    /// See [`RunLog::METRICS_CSV`]. Written with a header by every run, rows only where
+    /// `bias_every` is on.
+    pub const BIAS_CSV: &'static str = "bias.csv";
 
     /// Starts fresh logs in `dir` (created if needed), replacing any existing ones.
     pub fn create(dir: &Path) -> Result<RunLog> {
@@ -275,6 +375,7 @@ impl RunLog {
                 dir.join(Self::EVALUATIONS_CSV),
                 Some(&EVAL_COLUMNS.join(",")),
             )?,
+            bias: LineLog::create(dir.join(Self::BIAS_CSV), Some(&BIAS_COLUMNS.join(",")))?,
         })
     }
 
@@ -296,6 +397,13 @@ impl RunLog {
                 step,
                 csv_step,
             )?,
+            // A run directory of a build before bias evaluations has none: it starts fresh.
+            bias: LineLog::resume(
+                dir.join(Self::BIAS_CSV),
+                Some(&BIAS_COLUMNS.join(",")),
+                step,
+                csv_step,
+            )?,
         })
     }
 
@@ -306,6 +414,10 @@ impl RunLog {
             metrics_csv: LineLog::append_to(dir.join(Self::METRICS_CSV))?,
             metrics_jsonl: LineLog::append_to(dir.join(Self::METRICS_JSONL))?,
             evaluations: LineLog::append_to(dir.join(Self::EVALUATIONS_CSV))?,
+            bias: match dir.join(Self::BIAS_CSV) {
+                path if path.exists() => LineLog::append_to(path)?,
+                path => LineLog::create(path, Some(&BIAS_COLUMNS.join(",")))?,
+            },
         })
     }
 
@@ -332,6 +444,43 @@ impl RunLog {
             rows.push(row);
         }
         Ok(rows)
+    }
+
+    /// The rows of `dir`'s `bias.csv` (an error names the file and line). For `moderate
+    /// report` and the tests.
+    pub fn read_bias(dir: &Path) -> Result<Vec<BiasRow>> {
+        let path = dir.join(Self::BIAS_CSV);
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        let mut lines = text.lines().enumerate();
+        match lines.next() {
+            Some((_, h)) if h == BIAS_COLUMNS.join(",") => {}
+            other => bail!(
+                "{} has the columns `{}`; expected `{}`",
+                path.display(),
+                other.map_or("", |(_, h)| h),
+                BIAS_COLUMNS.join(",")
+            ),
+        }
+        lines
+            .map(|(n, line)| {
+                let cells: Vec<&str> = line.split(',').collect();
+                BiasRow::parse(&cells).ok_or_else(|| {
+                    anyhow!("{} line {}: not a bias row: `{line}`", path.display(), n + 1)
+                })
+            })
+            .collect()
+    }
+
+    /// Appends a bias row to `bias.csv`.
+    pub fn log_bias(&mut self, row: &BiasRow) -> Result<()> {
+        let mut csv = format!("{},{}", row.step, row.seed);
+        for v in row.values() {
+            csv.push(',');
+            cell(&mut csv, v);
+        }
+        csv.push('\n');
+        self.bias.append(&csv)
     }
 
     /// Appends a training row to `metrics.csv` and `metrics.jsonl`.
@@ -431,15 +580,35 @@ mod tests {
                     episodes: 5,
                 })
                 .unwrap();
+                log.log_bias(&bias(step, 0)).unwrap();
             }
         }
     }
 
-    fn read_all(dir: &Path) -> [String; 3] {
+    fn bias(step: u64, seed: u64) -> BiasRow {
+        BiasRow {
+            step,
+            seed,
+            episodes: 3,
+            pairs: 1050,
+            alpha: (seed == 0).then_some(0.1 + 0.2),
+            mean_q: -120.5,
+            mean_q_min: None,
+            mean_return: -130.25,
+            mean_bias: 9.75,
+            std_bias: 2.0,
+            mean_abs_bias: 10.0,
+            mean_normalised_bias: 0.075,
+            std_normalised_bias: 1e-3,
+        }
+    }
+
+    fn read_all(dir: &Path) -> [String; 4] {
         [
             RunLog::METRICS_CSV,
             RunLog::METRICS_JSONL,
             RunLog::EVALUATIONS_CSV,
+            RunLog::BIAS_CSV,
         ]
         .map(|f| std::fs::read_to_string(dir.join(f)).unwrap())
     }
@@ -458,7 +627,18 @@ mod tests {
             episodes: 5,
         })
         .unwrap();
-        let [csv, jsonl, eval] = read_all(&dir);
+        let mut with_min = bias(1000, 3);
+        with_min.mean_q_min = Some(-125.0);
+        log.log_bias(&with_min).unwrap();
+        log.log_bias(&bias(1000, 0)).unwrap();
+        let [csv, jsonl, eval, bias_csv] = read_all(&dir);
+        assert_eq!(
+            bias_csv,
+            "step,seed,episodes,pairs,alpha,mean_q,mean_q_min,mean_return,mean_bias,std_bias,mean_abs_bias,mean_normalised_bias,std_normalised_bias\n\
+             1000,3,3,1050,,-120.5,-125,-130.25,9.75,2,10,0.075,0.001\n\
+             1000,0,3,1050,0.30000000000000004,-120.5,,-130.25,9.75,2,10,0.075,0.001\n"
+        );
+        assert_eq!(RunLog::read_bias(&dir).unwrap(), vec![with_min, bias(1000, 0)]);
         let lines: Vec<&str> = csv.lines().collect();
         assert_eq!(lines[0], "step,seed,charts/episodic_return,charts/episodic_length,losses/critic_loss,losses/actor_loss,losses/protester_loss,losses/alpha_loss,train/alpha,train/entropy,train/mean_target_q,train/mean_protester_v,perf/updates_per_s,perf/env_steps_per_s");
         assert_eq!(lines[1], "1000,3,100,1000,,,,,,,,,,");
@@ -503,6 +683,7 @@ mod tests {
             RunLog::METRICS_CSV,
             RunLog::METRICS_JSONL,
             RunLog::EVALUATIONS_CSV,
+            RunLog::BIAS_CSV,
         ] {
             OpenOptions::new()
                 .append(true)
@@ -539,6 +720,22 @@ mod tests {
         .unwrap();
         let err = RunLog::resume(&dir, 10).err().unwrap().to_string();
         assert!(err.contains("line 2"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn read_bias_names_a_bad_file_and_line() {
+        let dir = tmpdir("bias-bad");
+        std::fs::create_dir_all(&dir).unwrap();
+        let err = RunLog::read_bias(&dir).unwrap_err().to_string();
+        assert!(err.contains("bias.csv"), "{err}");
+        std::fs::write(dir.join(RunLog::BIAS_CSV), "step,seed,bias\n").unwrap();
+        let err = RunLog::read_bias(&dir).unwrap_err().to_string();
+        assert!(err.contains("step,seed,bias"), "{err}");
+        let header = BIAS_COLUMNS.join(",");
+        std::fs::write(dir.join(RunLog::BIAS_CSV), format!("{header}\n1,0,2,3\n")).unwrap();
+        let err = RunLog::read_bias(&dir).unwrap_err().to_string();
+        assert!(err.contains("line 2") && err.contains("1,0,2,3"), "{err}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

@@ -234,6 +234,7 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
     // back (here on avals, plus a copy of the tree: an upper bound of the loop's cost).
     let (avals, layout) = (&trainer.programs().state_avals, trainer.programs().layout);
     let schema_us = time_per_call(10, 1000, || AgentState::from_tree(avals.clone(), &layout).map(|s| drop(s.into_tree())))? * 1e6;
+    let bias = bias_cost(&mut trainer, &cfg, 1e3 / updates_per_s)?;
 
     // FLOPs and the matmuls-alone roofline of the same agent's update.
     let env = envs::make(&cfg.env, &envs::parse_options(&cfg.env_options)?)?;
@@ -262,6 +263,11 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
         "update_ms": round(update_ms, 3),
         "act_ms": round(act_ms, 3),
         "state_schema_round_trip_us": round(schema_us, 1),
+        "bias_eval_ms": round(bias.ms, 1),
+        "bias_eval_env_steps": bias.env_steps,
+        "bias_eval_fraction_at_default_interval": round(bias.fraction, 5),
+        "bias_eval_ms_full_length_episodes_est": round(bias.full_length_ms, 1),
+        "bias_eval_fraction_full_length_est": round(bias.full_length_fraction, 5),
         "compile_s": round(compile_s, 3),
         "seconds_to_first_update": round(first_update_s, 3),
         "peak_rss_mib": peak_rss_mib().map(|m| round(m, 1)),
@@ -271,6 +277,42 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
         "fraction_of_roofline": round(achieved_gflops / matmul_gflops, 3),
         "plugin": client.plugin_path().file_name().map(|n| n.to_string_lossy().to_string()),
     }))
+}
+
+/// The cost of one bias evaluation (`train/bias.rs`) of the trainer's current agent.
+struct BiasCost {
+    /// Best of three timed evaluations, ms.
+    ms: f64,
+    /// Env steps (per seed, the longest) one evaluation ran.
+    env_steps: usize,
+    /// `ms` against the training time between two evaluations at the default `bias_every`:
+    /// bias_every loop steps of `loop_step_ms`.
+    fraction: f64,
+    /// An untrained agent's episodes end early; a trained one's run to the time limit, so an
+    /// evaluation runs ceil(min_pairs / kept per episode) whole episodes. Its cost at this
+    /// evaluation's measured cost per env step (an estimate, not a measurement).
+    full_length_ms: f64,
+    /// `full_length_ms` against the same training time.
+    full_length_fraction: f64,
+}
+
+fn bias_cost(trainer: &mut crate::train::Trainer, cfg: &crate::config::TrainConfig, loop_step_ms: f64) -> Result<BiasCost> {
+    // The first call compiles the bias programs (as start-up compiles): not timed.
+    trainer.evaluate_bias()?;
+    let (mut ms, mut env_steps) = (f64::MAX, 0);
+    for _ in 0..3 {
+        let t = Instant::now();
+        let r = trainer.evaluate_bias()?;
+        ms = ms.min(t.elapsed().as_secs_f64() * 1e3);
+        env_steps = r.iter().map(|e| e.episodes.iter().map(|ep| ep.rewards.len()).sum()).max().unwrap_or(0);
+    }
+    let every = default_config(cfg.algo, &cfg.env).bias_every as f64;
+    let between_ms = every * loop_step_ms;
+    let episode_steps = envs::make(&cfg.env, &envs::parse_options(&cfg.env_options)?)?.max_episode_steps();
+    let kept = cfg.bias_pairs_per_episode.min(episode_steps);
+    let full_steps = cfg.bias_min_pairs.div_ceil(kept) * episode_steps;
+    let full_length_ms = ms / env_steps.max(1) as f64 * full_steps as f64;
+    Ok(BiasCost { ms, env_steps, fraction: ms / between_ms, full_length_ms, full_length_fraction: full_length_ms / between_ms })
 }
 
 /// A fresh scratch run directory under the system temp dir.

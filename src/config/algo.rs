@@ -222,6 +222,9 @@ pub fn default_config(algo: Algo, env: &str) -> TrainConfig {
         gradient_steps: 1,
         eval_every: 25_000,
         eval_episodes: 5,
+        bias_every: 25_000,
+        bias_pairs_per_episode: 350,
+        bias_min_pairs: 1000,
         checkpoint_every: 100_000,
         log_every: 1_000,
     }

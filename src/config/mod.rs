@@ -200,6 +200,17 @@ train_config! {
     eval_every: u64 => u64 [value_parser = parse_count] in AnyValue,
     /// Episodes per evaluation, deterministic policy on a separate env. Paper: 5.
     eval_episodes: usize => usize [value_parser = parse_usize] in at_least(1),
+    /// Env steps between bias evaluations, per seed: the critics' Q(s, a) against the
+    /// discounted Monte-Carlo return of the policy from s (the true overestimation bias, TD3
+    /// paper §4.1; REDQ, Chen et al. 2021), on an env of its own, into `bias.csv`; 0 = off.
+    /// Default 25000, the evaluation interval.
+    bias_every: u64 => u64 [value_parser = parse_count] in AnyValue,
+    /// (s, a) pairs kept from the start of each bias episode: later ones would see a
+    /// time-limit cut of their return; from the first 350 of a 1000-step episode the lost tail
+    /// weighs under gamma^650 (about 0.15% at gamma 0.99). REDQ (Chen et al. 2021): 350.
+    bias_pairs_per_episode: usize => usize [value_parser = parse_usize] in at_least(1),
+    /// Bias episodes run until at least this many pairs per seed. REDQ (Chen et al. 2021): 1000.
+    bias_min_pairs: usize => usize [value_parser = parse_usize] in closed(1, 100_000),
     /// Env steps between checkpoints; 0 = only at the end (and on Ctrl-C). Our default: 100000.
     checkpoint_every: u64 => u64 [value_parser = parse_count] in AnyValue,
     /// Env steps between rows of training metrics (losses, speeds). Our default: 1000.

@@ -20,7 +20,7 @@
 //!
 //! Here: the [`Trainer`] and its loop (act, step, update, log, evaluate). Opening a new or
 //! resumed run and the checkpoint round trip are in `open.rs`, the compiled programs in
-//! `programs.rs`, the host progress in `progress.rs`. Not here: the algorithms (`agents/`), the
+//! `programs.rs`, the host progress in `progress.rs`, the bias evaluations in `bias.rs`. Not here: the algorithms (`agents/`), the
 //! file formats (`checkpoint.rs`, `metrics.rs`), the replay (`replay.rs`). Next to read:
 //! `agents/mod.rs`.
 
@@ -35,12 +35,14 @@ use graphs::pjrt::{Client, DeviceBuffer};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+pub mod bias;
 mod open;
 mod programs;
 mod progress;
 pub mod rundir;
 pub mod signals;
 pub use programs::{act, build_programs, compile_act, Programs, UpdateProgram};
+use bias::BiasPrograms;
 use programs::keys;
 use progress::Progress;
 use rundir::RunDirLock;
@@ -66,6 +68,10 @@ pub struct Trainer {
     state: Option<AgentState<DeviceBuffer>>,
     envs: VecEnv,
     eval_envs: Vec<Box<dyn Env + Send>>,
+    /// One env per seed for the bias evaluations (built when they are on, or on first use).
+    bias_envs: Vec<Box<dyn Env + Send>>,
+    /// The bias evaluations' programs (compiled at start-up when the loop runs them).
+    bias: Option<BiasPrograms>,
     space: Space,
     replay: MultiReplay,
     batch: Batch<Vec<f32>>,
@@ -349,6 +355,9 @@ impl Trainer {
         bar.set_style(indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps {msg}").expect("valid template"));
         bar.set_position(self.p.step);
         let mut last = (Instant::now(), self.p.step, self.p.n_updates);
+        // The bar's last evaluation line: the returns and the bias of the latest of each.
+        let (mut last_eval, mut last_bias) = (None::<String>, None::<String>);
+        let eval_line = |eval: &Option<String>, bias: &Option<String>| [eval, bias].into_iter().flatten().map(|s| format!("| {s}")).collect::<Vec<_>>().join(" ");
         let mut interrupted = false;
         let mut signal = None;
         while self.p.step < total {
@@ -375,7 +384,15 @@ impl Trainer {
             if self.cfg.eval_every > 0 && t.is_multiple_of(self.cfg.eval_every) && t < total {
                 let r = self.evaluate(self.cfg.eval_episodes)?;
                 let shown: Vec<String> = r.iter().map(|(m, _)| format!("{m:.1}")).collect();
-                bar.set_message(format!("| eval {}", shown.join(" ")));
+                last_eval = Some(format!("eval {}", shown.join(" ")));
+                bar.set_message(eval_line(&last_eval, &last_bias));
+            }
+            // Also at the last step (there is no final bias evaluation after the loop).
+            if self.cfg.bias_every > 0 && t.is_multiple_of(self.cfg.bias_every) {
+                let r = self.evaluate_bias()?;
+                let shown: Vec<String> = r.iter().map(|e| format!("{:+.1} ({:+.2})", e.row.mean_bias, e.row.mean_normalised_bias)).collect();
+                last_bias = Some(format!("bias Q-G {}", shown.join(" ")));
+                bar.set_message(eval_line(&last_eval, &last_bias));
             }
             if self.cfg.checkpoint_every > 0 && t.is_multiple_of(self.cfg.checkpoint_every) && t < total {
                 self.save_checkpoint()?;

@@ -124,7 +124,6 @@ impl Trainer {
         let agent = make_agent(&cfg, dims);
         let compiles_before = graphs::jit::compile_count();
         let (programs, state) = build_programs(&client, agent.as_ref(), dims, &cfg.seeds, &[])?;
-        let startup_compiles = graphs::jit::compile_count() - compiles_before;
         let replay = match ck {
             Some(ck) => MultiReplay::from_tensors(ck, dims.seeds, cfg.buffer_size, dims.obs, dims.act)?,
             None => MultiReplay::new(&cfg.seeds, cfg.buffer_size, dims.obs, dims.act),
@@ -140,6 +139,8 @@ impl Trainer {
             state: Some(state),
             envs,
             eval_envs,
+            bias_envs: vec![],
+            bias: None,
             space,
             replay,
             batch,
@@ -148,13 +149,19 @@ impl Trainer {
             last_metrics: [None, None],
             log,
             dir: dir.to_path_buf(),
-            compiles_at_start: graphs::jit::compile_count(),
-            startup_compiles,
+            compiles_at_start: 0,
+            startup_compiles: 0,
             last_returns: vec![None; s],
             _lock: lock,
             finished: false,
             progress_bar: true,
         };
+        // The bias programs compile with the others when the loop will run them (`bias.rs`).
+        if t.cfg.bias_every > 0 && t.cfg.bias_every <= t.cfg.steps {
+            t.prepare_bias()?;
+        }
+        t.startup_compiles = graphs::jit::compile_count() - compiles_before;
+        t.compiles_at_start = graphs::jit::compile_count();
         t.obs = (0..s).map(|k| t.envs.envs_mut()[k].reset(episode_seed(t.cfg.seeds[k], EpisodeKind::Train, 0))).collect();
         Ok(t)
     }

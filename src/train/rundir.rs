@@ -24,7 +24,7 @@ pub const LOCK_FILE: &str = ".lock";
 
 /// The files a run writes besides `config.toml`; one of them in a directory without a
 /// `config.toml` means the directory is not ours, and starting a run there would clobber it.
-pub const OUTPUTS: [&str; 5] = [RunLog::METRICS_CSV, RunLog::METRICS_JSONL, RunLog::EVALUATIONS_CSV, "summary.json", "checkpoints/latest.safetensors"];
+pub const OUTPUTS: [&str; 6] = [RunLog::METRICS_CSV, RunLog::METRICS_JSONL, RunLog::EVALUATIONS_CSV, RunLog::BIAS_CSV, "summary.json", "checkpoints/latest.safetensors"];
 
 /// Held for as long as a trainer uses the directory; dropping it (or dying) releases the lock.
 #[derive(Debug)]
