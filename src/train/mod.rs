@@ -20,9 +20,9 @@
 //!
 //! Here: the [`Trainer`] and its loop (act, step, update, log, evaluate). Opening a new or
 //! resumed run and the checkpoint round trip are in `open.rs`, the compiled programs in
-//! `programs.rs`, the host progress in `progress.rs`, the bias evaluations in `bias.rs`. Not here: the algorithms (`agents/`), the
-//! file formats (`checkpoint.rs`, `metrics.rs`), the replay (`replay.rs`). Next to read:
-//! `agents/mod.rs`.
+//! `programs.rs`, the host progress in `progress.rs`, the bias evaluations in `bias.rs`. Not
+//! here: the algorithms (`agents/`), the file formats (`checkpoint.rs`, `metrics.rs`), the replay
+//! (`replay.rs`). Next to read: `agents/mod.rs`.
 
 use crate::agents::{AgentState, Batch, Dims, UpdateMetrics};
 use crate::config::TrainConfig;
@@ -378,7 +378,7 @@ impl Trainer {
                 let (ups, sps) = ((self.p.n_updates - last.2) as f64 / dt, (t - last.1) as f64 / dt);
                 self.log_training(ups, sps)?;
                 let last_returns: Vec<String> = self.last_returns.iter().map(|r| r.map_or("-".into(), |r| format!("{r:.0}"))).collect();
-                bar.set_message(format!("| {sps:.0} steps/s {ups:.0} updates/s | last returns {}", last_returns.join(" ")));
+                bar.set_message(format!("| {sps:.0} steps/s {ups:.0} updates/s | last returns {} {}", last_returns.join(" "), eval_line(&last_eval, &last_bias)));
                 last = (Instant::now(), t, self.p.n_updates);
             }
             if self.cfg.eval_every > 0 && t.is_multiple_of(self.cfg.eval_every) && t < total {
