@@ -204,7 +204,7 @@ train_config! {
     /// Env steps between bias evaluations, per seed: the critics' Q(s, a) against the
     /// discounted Monte-Carlo return of the policy from s (the true overestimation bias, TD3
     /// paper §4.1; REDQ, Chen et al. 2021), on an env of its own, into `bias.csv`; 0 = off.
-    /// Default 25000, the evaluation interval.
+    /// Default: `eval_every` (25000), also when `eval_every` is changed and this is not.
     bias_every: u64 => u64 [value_parser = parse_count] in AnyValue,
     /// (s, a) pairs kept from the start of each bias episode: later ones would see a
     /// time-limit cut of their return; from the first 350 of a 1000-step episode the lost tail
@@ -252,6 +252,7 @@ pub fn resolve(file: Option<&Path>, flags: &ConfigOverrides) -> Result<TrainConf
     let mut cfg = default_config(algo, &env);
     from_file.apply(&mut cfg);
     flags.apply(&mut cfg);
+    cfg.follow_eval_interval(from_file.bias_every.is_some() || flags.bias_every.is_some());
     cfg.validate()?;
     Ok(cfg)
 }
@@ -306,6 +307,14 @@ impl TrainConfig {
             );
         }
         Ok(())
+    }
+
+    /// `bias_every` defaults to the evaluation interval: unless it was `given`, it follows
+    /// `eval_every` (which the file or flags may have changed).
+    pub fn follow_eval_interval(&mut self, given: bool) {
+        if !given {
+            self.bias_every = self.eval_every;
+        }
     }
 
     /// The target entropy for an action space of `action_dim` dimensions: the configured value,
@@ -548,6 +557,16 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("--algo"), "{err}");
+    }
+
+    #[test]
+    fn bias_every_follows_eval_every_unless_given() {
+        let base = ["--algo", "sac", "--env", "Hopper-v4"];
+        let with = |extra: &[&str]| resolve(None, &parse_flags(&[&base[..], extra].concat())).unwrap();
+        assert_eq!(with(&[]).bias_every, 25_000);
+        assert_eq!(with(&["--eval-every", "5000"]).bias_every, 5000);
+        assert_eq!(with(&["--eval-every", "5000", "--bias-every", "0"]).bias_every, 0);
+        assert_eq!(with(&["--bias-every", "1e5"]).eval_every, 25_000);
     }
 
     #[test]

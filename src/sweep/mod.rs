@@ -310,6 +310,7 @@ pub fn build_plan(args: &PlanArgs, command: String) -> Result<Plan> {
             if let Some(steps) = args.steps {
                 cfg.steps = steps;
             }
+            cfg.follow_eval_interval(cell.settings.iter().chain(&settings).any(|(k, _)| k == "bias_every"));
             cfg.validate_within(None).with_context(|| format!("{}: config", cell.label))?;
             let per_run: Vec<TrainConfig> = if args.split_seeds {
                 seeds.iter().map(|&s| TrainConfig { seeds: vec![s], ..cfg.clone() }).collect()
@@ -529,6 +530,11 @@ mod tests {
             assert_eq!(r.changes, ["batch_size = 128", "critic_hidden = [64,64]"]);
             assert!(r.name.starts_with(&format!("{}_Hopper-v4_batch_size=128_critic_hidden=64,64_s3-4_", r.algo)), "{}", r.name);
         }
+        // The bias interval follows the evaluation interval unless set.
+        let p = plan_of(&["table3", "--set", "eval_every=5000"]).unwrap();
+        assert!(p.runs.iter().all(|r| r.config.bias_every == 5000));
+        let p = plan_of(&["table3", "--set", "eval_every=5000", "--set", "bias_every=0"]).unwrap();
+        assert!(p.runs.iter().all(|r| r.config.bias_every == 0));
         let split = plan_of(&["table1", "--envs", "Hopper-v4", "--split-seeds"]).unwrap();
         assert_eq!(split.runs.len(), 9 * 5);
         assert!(split.runs.iter().all(|r| r.seeds.len() == 1));
@@ -562,7 +568,7 @@ mod tests {
         c.seeds = PAPER_SEEDS.to_vec();
         // Pinned: a change of the hash or of the config's JSON orphans the run directories of
         // existing plans (a new config field does too: say so in its change).
-        assert_eq!(run_name(&c), "mac_Ant-v4_s0-4_54dd411c00c2");
+        assert_eq!(run_name(&c), "mac_Ant-v4_s0-4_e056006e7437");
         // FNV-1a's published 64-bit test vectors.
         assert_eq!((fnv1a(b""), fnv1a(b"a"), fnv1a(b"foobar")), (0xcbf29ce484222325, 0xaf63dc4c8601ec8c, 0x85944171f73967e8));
         c.seeds = vec![0, 2, 5];
