@@ -17,7 +17,7 @@ use super::{text_table, ExitCode, Plan, PlannedRun};
 use crate::checkpoint::Checkpoint;
 use crate::config::TrainConfig;
 use crate::metrics::RunLog;
-use crate::train::rundir::{config_differences, write_atomic, LOCK_FILE};
+use crate::train::rundir::{config_differences, write_atomic, InUse, LOCK_FILE};
 use crate::train::signals::{self, Interrupted};
 use crate::train::{Summary, Trainer};
 use anyhow::{anyhow, bail, Context, Result};
@@ -28,6 +28,9 @@ use std::path::{Path, PathBuf};
 /// The record of a run's last failed attempt, in its run directory; removed when an attempt
 /// succeeds.
 pub const FAILURE_JSON: &str = "sweep-failure.json";
+
+/// How long `sweep run --index` waits for a run that another process holds.
+const LOCK_WAIT: std::time::Duration = std::time::Duration::from_secs(60);
 
 /// Where a run stands.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -218,6 +221,18 @@ pub fn run_plan(plan_dir: &Path, index: Option<usize>, expect_plan: Option<&str>
                 busy.push(run.index);
                 continue;
             }
+            RunState::Running => {
+                // A task restarted while the trainer of its previous allocation still writes its
+                // last checkpoint: wait for it a while, then ask to be tried again later.
+                eprintln!("== {head}: in use by another process; waiting up to {} s for it", LOCK_WAIT.as_secs());
+                let t0 = std::time::Instant::now();
+                while is_locked(&dir)? && t0.elapsed() < LOCK_WAIT && signals::pending().is_none() {
+                    std::thread::sleep(std::time::Duration::from_millis(500));
+                }
+                if is_locked(&dir)? {
+                    return Err(ExitCode { code: signals::EXIT_INTERRUPTED, message: format!("{}: still in use by another process; try again later (status 75: the sbatch script requeues the task)", dir.display()) }.into());
+                }
+            }
             RunState::NotStarted => eprintln!("== {head}: starting ({} on {}, seeds {:?}, {} steps) in {}", run.algo, run.env, run.seeds, run.steps, dir.display()),
             _ => eprintln!("== {head}: resuming at step {} of {} in {}", status.step, run.steps, dir.display()),
         }
@@ -241,6 +256,15 @@ pub fn run_plan(plan_dir: &Path, index: Option<usize>, expect_plan: Option<&str>
                 eprintln!("== {head}: done at step {} (final evaluation {})", summary.steps, evals.join(", "));
                 done += 1;
                 ran += 1;
+            }
+            Err(e) if e.downcast_ref::<InUse>().is_some() => {
+                // Another process took it between the status check and the start: not a
+                // failure of the run.
+                if index.is_some() {
+                    return Err(ExitCode { code: signals::EXIT_INTERRUPTED, message: format!("{e:#}; try again later (status 75: the sbatch script requeues the task)") }.into());
+                }
+                eprintln!("== {head}: running in another process, skipped");
+                busy.push(run.index);
             }
             Err(e) => {
                 let message = format!("{e:#}");

@@ -14,7 +14,7 @@
 
 use crate::config::{TrainConfig, FIELD_NAMES};
 use crate::metrics::RunLog;
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{anyhow, Context, Result};
 use std::fs::{File, OpenOptions, TryLockError};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -25,6 +25,19 @@ pub const LOCK_FILE: &str = ".lock";
 /// The files a run writes besides `config.toml`; one of them in a directory without a
 /// `config.toml` means the directory is not ours, and starting a run there would clobber it.
 pub const OUTPUTS: [&str; 6] = [RunLog::METRICS_CSV, RunLog::METRICS_JSONL, RunLog::EVALUATIONS_CSV, RunLog::BIAS_CSV, "summary.json", "checkpoints/latest.safetensors"];
+
+/// The error of a directory that another trainer holds (`sweep run` skips such a run rather
+/// than calling it failed).
+#[derive(Debug)]
+pub struct InUse(pub String);
+
+impl std::fmt::Display for InUse {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for InUse {}
 
 /// Held for as long as a trainer uses the directory; dropping it (or dying) releases the lock.
 #[derive(Debug)]
@@ -49,11 +62,12 @@ pub fn lock(dir: &Path) -> Result<RunDirLock> {
         Ok(()) => {}
         Err(TryLockError::WouldBlock) => {
             let holder = std::fs::read_to_string(&path).ok().and_then(|s| s.trim().parse::<u32>().ok()).map_or(String::new(), |pid| format!(" (process {pid})"));
-            bail!(
+            return Err(InUse(format!(
                 "{} is in use by another trainer{holder}: {} is locked; wait for it to finish or stop it (a directory is trained by one process at a time)",
                 dir.display(),
                 path.display()
-            );
+            ))
+            .into());
         }
         Err(TryLockError::Error(e)) => return Err(e).with_context(|| format!("cannot lock {}", path.display())),
     }
