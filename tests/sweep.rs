@@ -171,3 +171,22 @@ fn sweep_tasks_stopped_by_sigterm_or_killed_resume_and_match_the_uninterrupted_r
         ok(&sweep(&["status"], &out));
     }
 }
+
+#[test]
+fn two_sweeps_on_one_plan_share_its_runs_without_failures() {
+    let root = tempfile::tempdir().unwrap();
+    let out = root.path().join("plan");
+    ok(&plan(&out, "ddpg,td3,mpg", 600));
+    let spawn = || moderate().args(["sweep", "run", "--quiet"]).arg(&out).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    let (a, b) = (spawn(), spawn());
+    let (a, b) = (a.wait_with_output().unwrap(), b.wait_with_output().unwrap());
+    ok(&a);
+    ok(&b);
+    let both = format!("{}{}", text(&a), text(&b));
+    // Each run was trained by one of them; the other skipped it while it ran, or found it done.
+    assert_eq!(both.matches("starting (").count(), 3, "{both}");
+    for dir in run_dirs(&out) {
+        assert!(!dir.join("sweep-failure.json").exists(), "{}: {both}", dir.display());
+    }
+    ok(&sweep(&["status"], &out));
+}
