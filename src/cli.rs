@@ -65,9 +65,14 @@ enum Command {
         /// Episodes to run.
         #[arg(long, default_value_t = 10)]
         episodes: usize,
-        /// Which of the run's seeds to evaluate (default: its first).
-        #[arg(long)]
-        seed: Option<u64>,
+        /// Which of the run's trained seeds to evaluate (default: its first). `--seed` is the
+        /// older name of this flag, kept as an alias; the environment's seeds are `--env-seed`.
+        #[arg(long, visible_alias = "seed", value_name = "K")]
+        agent_seed: Option<u64>,
+        /// The first episode's reset seed; episode i resets with N + i, so the same N repeats
+        /// the same episodes (default: seeds derived from the agent seed, apart from training's).
+        #[arg(long, value_name = "N")]
+        env_seed: Option<u64>,
     },
     /// Write one seed's actor alone as safetensors (layout in the README).
     Export {
@@ -109,9 +114,13 @@ struct TrainArgs {
     /// Continue the run in this directory from its latest checkpoint (`--steps` may extend it).
     #[arg(long, conflicts_with_all = ["out", "config"])]
     resume: Option<PathBuf>,
-    /// No progress bar.
+    /// No progress bar or lines, and no end-of-run summary on stderr (stdout keeps its JSON line).
     #[arg(long)]
     quiet: bool,
+    /// When stderr is not a terminal (a log file, a Slurm job), a progress line is written every
+    /// `log_every` steps, at most one per this many seconds (0: one every `log_every` steps).
+    #[arg(long, value_name = "SECONDS", default_value_t = crate::train::PROGRESS_EVERY_S, value_parser = parse_seconds)]
+    progress_every: f64,
     #[command(flatten)]
     overrides: ConfigOverrides,
 }
@@ -172,12 +181,14 @@ pub fn main() -> std::process::ExitCode {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Train(args) => train(*args),
-        Command::Eval { checkpoint, episodes, seed } => {
-            let (mean, std, returns) = crate::export::evaluate_checkpoint(&checkpoint, episodes, seed)?;
-            for (i, r) in returns.iter().enumerate() {
-                writeln!(Stdout, "episode {i}: return {r:.3}")?;
+        Command::Eval { checkpoint, episodes, agent_seed, env_seed } => {
+            let e = crate::export::evaluate_checkpoint(&checkpoint, episodes, agent_seed, env_seed)?;
+            for (i, (r, reset)) in e.returns.iter().zip(&e.reset_seeds).enumerate() {
+                writeln!(Stdout, "episode {i} (reset seed {reset}): return {r:.3}")?;
             }
-            writeln!(Stdout, "{}", serde_json::json!({"mean_return": mean, "std_return": std, "episodes": episodes}))?;
+            let json = serde_json::json!({"mean_return": e.mean_return, "std_return": e.std_return, "episodes": episodes,
+                "returns": e.returns, "agent_seed": e.agent_seed, "env_seed": env_seed, "reset_seeds": e.reset_seeds});
+            writeln!(Stdout, "{json}")?;
             Ok(())
         }
         Command::Export { checkpoint, out, seed } => {
@@ -218,7 +229,16 @@ fn run(cli: Cli) -> Result<()> {
     }
 }
 
+/// A non-negative, finite number of seconds.
+fn parse_seconds(s: &str) -> std::result::Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(x) if x.is_finite() && x >= 0.0 => Ok(x),
+        _ => Err(format!("`{s}` is not a number of seconds (a number >= 0, e.g. 30 or 0.5)")),
+    }
+}
+
 fn train(args: TrainArgs) -> Result<()> {
+    let started = std::time::Instant::now();
     // First, so that a signal during start-up (compiling, loading) stops the run cleanly too.
     signals::install().context("cannot install the SIGINT/SIGTERM/SIGUSR1 handlers")?;
     let mut trainer = match &args.resume {
@@ -240,6 +260,7 @@ fn train(args: TrainArgs) -> Result<()> {
         }
     };
     trainer.progress_bar = !args.quiet;
+    trainer.progress_every_s = args.progress_every;
     if trainer.is_finished() {
         eprintln!(
             "{} is finished at step {}: nothing to do (extend it with --resume {} --steps N, N > {})",
@@ -249,7 +270,18 @@ fn train(args: TrainArgs) -> Result<()> {
             trainer.step()
         );
     }
+    let (loop_start, step0, updates0) = (std::time::Instant::now(), trainer.step(), trainer.updates());
     let summary = trainer.run()?;
+    if !args.quiet && !trainer.is_finished() {
+        let session = crate::train::Session {
+            wall_s: started.elapsed().as_secs_f64(),
+            loop_s: loop_start.elapsed().as_secs_f64(),
+            steps: summary.steps - step0,
+            updates: summary.updates - updates0,
+            peak_rss_mib: crate::train::peak_rss_mib(),
+        };
+        let _ = write!(std::io::stderr(), "{}", crate::train::end_of_run(trainer.config(), &summary, &session, trainer.dir()));
+    }
     // An interrupted run's status (75: resumable) matters more than a closed stdout.
     let printed = writeln!(Stdout, "{}", serde_json::to_string(&summary)?);
     if summary.interrupted {

@@ -16,7 +16,7 @@ pub enum EpisodeKind {
     Train = 1,
     /// The run's periodic (and final) evaluations.
     Eval = 2,
-    /// `moderate eval` on a checkpoint.
+    /// `moderate eval` on a checkpoint, without `--env-seed`.
     CheckpointEval = 3,
     /// The run's bias evaluations (`train/bias.rs`), on an env of their own.
     Bias = 4,

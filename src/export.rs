@@ -128,14 +128,31 @@ pub fn export(actor: &Actor, out: &Path) -> Result<()> {
     ck.save_atomic(out)
 }
 
-/// Evaluate one seed's deterministic policy from a checkpoint: (mean, std, returns) over
-/// `episodes`. Episodes reset with seeds of their own kind ([`EpisodeKind::CheckpointEval`]),
-/// apart from those of training and of the periodic evaluations.
-pub fn evaluate_checkpoint(path: &Path, episodes: usize, seed: Option<u64>) -> Result<(f64, f64, Vec<f64>)> {
+/// What `moderate eval` found: one seed's deterministic policy over some episodes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CheckpointEvaluation {
+    /// The trained seed whose actor ran.
+    pub agent_seed: u64,
+    /// Each episode's reset seed.
+    pub reset_seeds: Vec<u64>,
+    /// Each episode's undiscounted return.
+    pub returns: Vec<f64>,
+    /// Mean and (population) standard deviation of the returns.
+    pub mean_return: f64,
+    pub std_return: f64,
+}
+
+/// Evaluate the deterministic policy of trained seed `agent_seed` (default: the run's first)
+/// from a checkpoint over `episodes` episodes. Episode i resets with seed `env_seed + i` when
+/// `env_seed` is given, and otherwise with a seed of its own kind
+/// ([`EpisodeKind::CheckpointEval`]), apart from those of training and of the periodic
+/// evaluations (see [`eval_reset_seeds`]).
+pub fn evaluate_checkpoint(path: &Path, episodes: usize, agent_seed: Option<u64>, env_seed: Option<u64>) -> Result<CheckpointEvaluation> {
     if episodes == 0 {
         bail!("--episodes must be at least 1");
     }
-    let actor = load_actor(path, seed)?;
+    let actor = load_actor(path, agent_seed)?;
+    let reset_seeds = eval_reset_seeds(actor.seed, env_seed, episodes);
     let cfg = &actor.cfg;
     let env = envs::make(&cfg.env, &envs::parse_options(&cfg.env_options)?)?;
     let space = env.action_space().clone();
@@ -149,11 +166,24 @@ pub fn evaluate_checkpoint(path: &Path, episodes: usize, seed: Option<u64>) -> R
     }
     let avals = params.map(|_, b| b.aval().clone());
     let exe = compile_act(&client, agent.as_ref(), &avals, 1, dims.obs, true)?;
-    let reset_seed = |_, i| episode_seed(actor.seed, EpisodeKind::CheckpointEval, i);
+    let reset_seed = |_, i: u64| reset_seeds[i as usize];
     let mut envs = [env];
     let returns =
         run_episodes(&mut envs, &space, episodes, reset_seed, |obs| act(&client, &exe, &params, obs, &[0, 0]))?
             .remove(0);
-    let (m, s) = mean_std(&returns);
-    Ok((m, s, returns))
+    let (mean_return, std_return) = mean_std(&returns);
+    Ok(CheckpointEvaluation { agent_seed: actor.seed, reset_seeds, returns, mean_return, std_return })
+}
+
+/// The reset seeds of `moderate eval`'s `episodes` episodes of trained seed `agent_seed`:
+/// `env_seed, env_seed + 1, ...` (wrapping) when given, so that `--env-seed N` picks the
+/// episodes and episode i of `--env-seed N` is episode 0 of `--env-seed N+i`; otherwise
+/// [`episode_seed`]`(agent_seed, CheckpointEval, i)`, as before `--env-seed` existed.
+pub fn eval_reset_seeds(agent_seed: u64, env_seed: Option<u64>, episodes: usize) -> Vec<u64> {
+    (0..episodes as u64)
+        .map(|i| match env_seed {
+            Some(n) => n.wrapping_add(i),
+            None => episode_seed(agent_seed, EpisodeKind::CheckpointEval, i),
+        })
+        .collect()
 }

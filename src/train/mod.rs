@@ -20,9 +20,9 @@
 //!
 //! Here: the [`Trainer`] and its loop (act, step, update, log, evaluate). Opening a new or
 //! resumed run and the checkpoint round trip are in `open.rs`, the compiled programs in
-//! `programs.rs`, the host progress in `progress.rs`, the bias evaluations in `bias.rs`. Not
-//! here: the algorithms (`agents/`), the file formats (`checkpoint.rs`, `metrics.rs`), the replay
-//! (`replay.rs`). Next to read: `agents/mod.rs`.
+//! `programs.rs`, the host progress in `progress.rs`, the progress bar and lines in `bar.rs`,
+//! the bias evaluations in `bias.rs`. Not here: the algorithms (`agents/`), the file formats
+//! (`checkpoint.rs`, `metrics.rs`), the replay (`replay.rs`). Next to read: `agents/mod.rs`.
 
 use crate::agents::{AgentState, Batch, Dims, UpdateMetrics};
 use crate::config::TrainConfig;
@@ -35,12 +35,14 @@ use graphs::pjrt::{Client, DeviceBuffer};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+mod bar;
 pub mod bias;
 mod open;
 mod programs;
 mod progress;
 pub mod rundir;
 pub mod signals;
+pub use bar::{end_of_run, peak_rss_mib, Session, PROGRESS_EVERY_S};
 pub use programs::{act, build_programs, compile_act, Programs, UpdateProgram};
 use bias::BiasPrograms;
 use programs::keys;
@@ -88,8 +90,10 @@ pub struct Trainer {
     _lock: RunDirLock,
     /// Resumed from the run's final checkpoint with no larger `steps`: running changes nothing.
     finished: bool,
-    /// Show a progress bar (a TTY and not quiet).
+    /// Show progress on stderr: a bar on a terminal, else plain lines (`bar.rs`).
     pub progress_bar: bool,
+    /// The least time between two plain progress lines, seconds ([`PROGRESS_EVERY_S`]).
+    pub progress_every_s: f64,
 }
 
 /// What a finished (or interrupted) run reports.
@@ -124,6 +128,11 @@ impl Trainer {
     /// Env steps per seed done so far.
     pub fn step(&self) -> u64 {
         self.p.step
+    }
+
+    /// Gradient updates done so far.
+    pub fn updates(&self) -> u64 {
+        self.p.n_updates
     }
 
     /// The run directory.
@@ -351,13 +360,9 @@ impl Trainer {
                 self.cfg.algo, self.cfg.env, self.dims.seeds, self.startup_compiles, self.programs.compile_s
             );
         }
-        let bar = if self.progress_bar { indicatif::ProgressBar::new(total) } else { indicatif::ProgressBar::hidden() };
-        bar.set_style(indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps {msg}").expect("valid template"));
-        bar.set_position(self.p.step);
+        let mode = bar::Mode::detect(self.progress_bar, self.progress_every_s);
+        let mut bar = bar::Bar::new(mode, total, self.p.step, self.p.n_updates, self.dims.seeds, self.cfg.log_every);
         let mut last = (Instant::now(), self.p.step, self.p.n_updates);
-        // The bar's last evaluation line: the returns and the bias of the latest of each.
-        let (mut last_eval, mut last_bias) = (None::<String>, None::<String>);
-        let eval_line = |eval: &Option<String>, bias: &Option<String>| [eval, bias].into_iter().flatten().map(|s| format!("| {s}")).collect::<Vec<_>>().join(" ");
         let mut interrupted = false;
         let mut signal = None;
         while self.p.step < total {
@@ -377,29 +382,23 @@ impl Trainer {
                 let dt = last.0.elapsed().as_secs_f64().max(1e-9);
                 let (ups, sps) = ((self.p.n_updates - last.2) as f64 / dt, (t - last.1) as f64 / dt);
                 self.log_training(ups, sps)?;
-                let last_returns: Vec<String> = self.last_returns.iter().map(|r| r.map_or("-".into(), |r| format!("{r:.0}"))).collect();
-                bar.set_message(format!("| {sps:.0} steps/s {ups:.0} updates/s | last returns {} {}", last_returns.join(" "), eval_line(&last_eval, &last_bias)));
                 last = (Instant::now(), t, self.p.n_updates);
             }
             if self.cfg.eval_every > 0 && t.is_multiple_of(self.cfg.eval_every) && t < total {
                 let r = self.evaluate(self.cfg.eval_episodes)?;
-                let shown: Vec<String> = r.iter().map(|(m, _)| format!("{m:.1}")).collect();
-                last_eval = Some(format!("eval {}", shown.join(" ")));
-                bar.set_message(eval_line(&last_eval, &last_bias));
+                bar.eval(t, &r);
             }
             // Also at the last step (there is no final bias evaluation after the loop).
             if self.cfg.bias_every > 0 && t.is_multiple_of(self.cfg.bias_every) {
                 let r = self.evaluate_bias()?;
-                let shown: Vec<String> = r.iter().map(|e| format!("{:+.1} ({:+.2})", e.row.mean_bias, e.row.mean_normalised_bias)).collect();
-                last_bias = Some(format!("bias Q-G {}", shown.join(" ")));
-                bar.set_message(eval_line(&last_eval, &last_bias));
+                bar.bias(t, r.iter().map(|e| (e.row.mean_bias, e.row.mean_normalised_bias)).collect());
             }
             if self.cfg.checkpoint_every > 0 && t.is_multiple_of(self.cfg.checkpoint_every) && t < total {
                 self.save_checkpoint()?;
             }
-            bar.set_position(t);
+            bar.tick(t, self.p.n_updates, &self.last_returns);
         }
-        bar.finish_and_clear();
+        bar.finish();
         let final_eval = if interrupted {
             vec![]
         } else {

@@ -1,0 +1,462 @@
+//! What a run shows while it trains: a progress bar on a terminal, plain periodic lines
+//! otherwise (a log file, a Slurm job's output), nothing with `--quiet`. Both go to stderr, so
+//! stdout keeps only the run's JSON summary.
+//!
+//! Both show the same figures (tqdm's `elapsed<remaining, it/s` plus the run's own): steps done
+//! of the total, elapsed time and ETA, env steps/s and updates/s (smoothed, see [`Rates`]),
+//! each seed's last training-episode return, the last evaluation and the last bias evaluation
+//! per seed. The bar fits the terminal's width ([`fit`]): what does not fit is shortened (the
+//! per-seed lists to their mean) or left out, the least useful first. A plain line is written
+//! every `log_every` steps, at most one per `every_s` seconds ([`PROGRESS_EVERY_S`] unless
+//! `moderate train --progress-every` says otherwise), as `key=value` fields (see [`line`]).
+//!
+//! Not here: what the loop does (`mod.rs`), the metrics files (`metrics.rs`).
+
+use std::io::{IsTerminal, Write};
+use std::time::{Duration, Instant};
+
+/// Default least time between two plain progress lines, in seconds.
+pub const PROGRESS_EVERY_S: f64 = 30.0;
+
+/// Rates are sampled at most this often (seconds).
+const SAMPLE_S: f64 = 1.0;
+/// Time constant of the rates' exponential smoothing (seconds).
+const SMOOTHING_S: f64 = 20.0;
+/// The bar's message is redrawn at most this often.
+const REDRAW: Duration = Duration::from_millis(200);
+/// The bar graphic's widest and narrowest widths (a narrower one is left out).
+const BAR_MAX: usize = 30;
+const BAR_MIN: usize = 8;
+
+/// How progress is shown.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Mode {
+    /// Nothing (`--quiet`, tests, benchmarks).
+    Hidden,
+    /// A redrawn bar on stderr, a terminal.
+    Bar,
+    /// A plain line every `log_every` steps, at least `every_s` seconds apart.
+    Lines { every_s: f64 },
+}
+
+impl Mode {
+    /// The bar when `show` and stderr is a terminal, plain lines when `show` and it is not.
+    pub fn detect(show: bool, every_s: f64) -> Mode {
+        match (show, std::io::stderr().is_terminal()) {
+            (false, _) => Mode::Hidden,
+            (true, true) => Mode::Bar,
+            (true, false) => Mode::Lines { every_s },
+        }
+    }
+}
+
+/// Env steps/s and updates/s, exponentially smoothed over about [`SMOOTHING_S`] seconds and
+/// sampled at most every [`SAMPLE_S`]: the pauses of evaluations and checkpoints count, so the
+/// ETA includes them.
+#[derive(Debug)]
+pub struct Rates {
+    last: (Instant, u64, u64),
+    smoothed: Option<(f64, f64)>,
+}
+
+impl Rates {
+    fn new(now: Instant, step: u64, updates: u64) -> Rates {
+        Rates { last: (now, step, updates), smoothed: None }
+    }
+
+    fn sample(&mut self, now: Instant, step: u64, updates: u64) {
+        let dt = now.duration_since(self.last.0).as_secs_f64();
+        if dt < SAMPLE_S {
+            return;
+        }
+        let current = ((step - self.last.1) as f64 / dt, (updates - self.last.2) as f64 / dt);
+        let a = 1.0 - (-dt / SMOOTHING_S).exp();
+        self.smoothed = Some(match self.smoothed {
+            None => current,
+            Some((s, u)) => (s + a * (current.0 - s), u + a * (current.1 - u)),
+        });
+        self.last = (now, step, updates);
+    }
+
+    /// (env steps/s, updates/s): the smoothed ones, or before the first sample the rates since
+    /// the start (none before any time has passed).
+    fn get(&self, now: Instant, step: u64, updates: u64) -> Option<(f64, f64)> {
+        self.smoothed.or_else(|| {
+            let dt = now.duration_since(self.last.0).as_secs_f64();
+            (dt > 0.0 && step > self.last.1).then(|| ((step - self.last.1) as f64 / dt, (updates - self.last.2) as f64 / dt))
+        })
+    }
+}
+
+/// Everything shown, at one moment.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Snapshot {
+    pub step: u64,
+    pub total: u64,
+    pub elapsed_s: f64,
+    /// None until a rate is known.
+    pub eta_s: Option<f64>,
+    pub steps_per_s: Option<f64>,
+    pub updates_per_s: Option<f64>,
+    /// Per seed, the last finished training episode's return.
+    pub returns: Vec<Option<f64>>,
+    /// The step of the last evaluation and its mean return per seed.
+    pub eval: Option<(u64, Vec<f64>)>,
+    /// The step of the last bias evaluation and its (mean bias, mean normalised bias) per seed.
+    pub bias: Option<(u64, Vec<(f64, f64)>)>,
+}
+
+/// `M:SS` under an hour, `H:MM:SS` from there (tqdm's form).
+pub fn duration(s: f64) -> String {
+    let s = s.max(0.0).round() as u64;
+    let (h, m, s) = (s / 3600, s / 60 % 60, s % 60);
+    if h > 0 {
+        format!("{h}:{m:02}:{s:02}")
+    } else {
+        format!("{m}:{s:02}")
+    }
+}
+
+/// A rate with about three significant digits.
+fn rate(x: f64) -> String {
+    if x >= 100.0 {
+        format!("{x:.0}")
+    } else if x >= 10.0 {
+        format!("{x:.1}")
+    } else {
+        format!("{x:.2}")
+    }
+}
+
+fn mean(xs: impl Iterator<Item = f64>) -> Option<f64> {
+    let (n, sum) = xs.fold((0, 0.0), |(n, s), x| (n + 1, s + x));
+    (n > 0).then(|| sum / n as f64)
+}
+
+/// The plain progress line: `key=value` fields separated by spaces, per-seed values separated
+/// by commas in the run's seed order (`-`: no finished episode yet), `?` for a figure not yet
+/// known, e.g. `progress step=4000/20000 elapsed=12:03 eta=48:10 env_steps_per_s=5.53
+/// updates_per_s=5.53 return=198.6,-  eval_step=3000 eval=198.6,201.0 bias_step=3000
+/// bias=+12.3,+1.0 normalised_bias=+0.05,+0.01`. The eval and bias fields appear once there
+/// has been an evaluation of each kind.
+pub fn line(s: &Snapshot) -> String {
+    let opt = |x: Option<f64>, f: fn(f64) -> String| x.map_or("?".to_string(), f);
+    let list = |xs: &mut dyn Iterator<Item = String>| xs.collect::<Vec<_>>().join(",");
+    let mut out = format!(
+        "progress step={}/{} elapsed={} eta={} env_steps_per_s={} updates_per_s={} return={}",
+        s.step,
+        s.total,
+        duration(s.elapsed_s),
+        opt(s.eta_s, duration),
+        opt(s.steps_per_s, rate),
+        opt(s.updates_per_s, rate),
+        list(&mut s.returns.iter().map(|r| r.map_or("-".into(), |r| format!("{r:.1}"))))
+    );
+    if let Some((step, r)) = &s.eval {
+        out += &format!(" eval_step={step} eval={}", list(&mut r.iter().map(|m| format!("{m:.1}"))));
+    }
+    if let Some((step, b)) = &s.bias {
+        out += &format!(
+            " bias_step={step} bias={} normalised_bias={}",
+            list(&mut b.iter().map(|(m, _)| format!("{m:+.1}"))),
+            list(&mut b.iter().map(|(_, n)| format!("{n:+.2}")))
+        );
+    }
+    out
+}
+
+/// One bar segment's forms, the fullest first; [`fit`] takes the first that fits.
+struct Segment {
+    /// Lower drops first.
+    priority: u8,
+    forms: Vec<String>,
+}
+
+/// The bar's line for a terminal `width` columns wide: never wider (a wrapped line breaks the
+/// redraw), with the steps always shown. Segments are added by priority (time and speeds, then
+/// the evaluation, the returns, the bias); a per-seed list that does not fit is shown as its
+/// mean over the seeds, and the bar graphic takes what is left (up to 30 columns).
+pub fn fit(s: &Snapshot, width: usize) -> String {
+    let n = s.returns.len();
+    let per_seed = |name: &str, xs: Vec<String>, mean: Option<String>| {
+        let mut forms = vec![format!("| {name} {}", xs.join(" "))];
+        if n > 1 {
+            forms.extend(mean.map(|m| format!("| {name} mean {m}")));
+        }
+        forms
+    };
+    let steps = format!("{}/{} steps", s.step, s.total);
+    let eta = s.eta_s.map_or("?".into(), duration);
+    let speeds = match (s.steps_per_s, s.updates_per_s) {
+        (Some(a), Some(b)) => vec![format!("{} steps/s {} updates/s", rate(a), rate(b)), format!("{}/s", rate(a))],
+        _ => vec![],
+    };
+    let mut segments = vec![
+        Segment { priority: 0, forms: vec![format!("[{}<{eta}]", duration(s.elapsed_s)), format!("<{eta}")] },
+        Segment { priority: 1, forms: speeds },
+    ];
+    if s.returns.iter().any(Option::is_some) {
+        let xs = s.returns.iter().map(|r| r.map_or("-".into(), |r| format!("{r:.0}"))).collect();
+        let m = mean(s.returns.iter().flatten().copied()).map(|m| format!("{m:.0}"));
+        segments.push(Segment { priority: 3, forms: per_seed("return", xs, m) });
+    }
+    if let Some((_, r)) = &s.eval {
+        let m = mean(r.iter().copied()).map(|m| format!("{m:.1}"));
+        segments.push(Segment { priority: 2, forms: per_seed("eval", r.iter().map(|m| format!("{m:.1}")).collect(), m) });
+    }
+    if let Some((_, b)) = &s.bias {
+        let xs = b.iter().map(|(m, nb)| format!("{m:+.1} ({nb:+.2})")).collect();
+        let m = mean(b.iter().map(|(m, _)| *m)).zip(mean(b.iter().map(|(_, nb)| *nb))).map(|(m, nb)| format!("{m:+.1} ({nb:+.2})"));
+        segments.push(Segment { priority: 4, forms: per_seed("bias Q-G", xs, m) });
+    }
+    // Choose each segment's form, by priority, within the width left after the steps.
+    let mut chosen: Vec<Option<&str>> = vec![None; segments.len()];
+    let mut used = steps.chars().count();
+    let mut order: Vec<usize> = (0..segments.len()).collect();
+    order.sort_by_key(|&i| segments[i].priority);
+    for i in order {
+        if let Some(f) = segments[i].forms.iter().find(|f| used + 1 + f.chars().count() <= width) {
+            used += 1 + f.chars().count();
+            chosen[i] = Some(f);
+        }
+    }
+    let mut out = String::new();
+    let bar = width.saturating_sub(used + 1).min(BAR_MAX);
+    if bar >= BAR_MIN && s.total > 0 {
+        let done = ((s.step.min(s.total) as f64 / s.total as f64) * bar as f64).round() as usize;
+        out += &format!("{}{} ", "█".repeat(done), "░".repeat(bar - done));
+    }
+    out += &steps;
+    for f in chosen.into_iter().flatten() {
+        out += " ";
+        out += f;
+    }
+    out
+}
+
+/// What the loop calls: it keeps the figures and shows them in the [`Mode`].
+pub struct Bar {
+    mode: Mode,
+    bar: indicatif::ProgressBar,
+    log_every: u64,
+    start: Instant,
+    rates: Rates,
+    snapshot: Snapshot,
+    last_draw: Option<Instant>,
+    last_line: Option<Instant>,
+}
+
+impl Bar {
+    /// At step `step` (with `updates` done) of `total`, for `seeds` seeds; plain lines come at
+    /// multiples of `log_every`.
+    pub fn new(mode: Mode, total: u64, step: u64, updates: u64, seeds: usize, log_every: u64) -> Bar {
+        let bar = if mode == Mode::Bar { indicatif::ProgressBar::new(total) } else { indicatif::ProgressBar::hidden() };
+        bar.set_style(indicatif::ProgressStyle::with_template("{msg}").expect("a valid template"));
+        let start = Instant::now();
+        let snapshot = Snapshot { step, total, returns: vec![None; seeds], ..Default::default() };
+        Bar { mode, bar, log_every, start, rates: Rates::new(start, step, updates), snapshot, last_draw: None, last_line: None }
+    }
+
+    /// After every env step (and the updates, evaluations and checkpoint of that step).
+    pub fn tick(&mut self, step: u64, updates: u64, returns: &[Option<f64>]) {
+        if self.mode == Mode::Hidden {
+            return;
+        }
+        let now = Instant::now();
+        self.rates.sample(now, step, updates);
+        let s = &mut self.snapshot;
+        s.step = step;
+        s.returns.clone_from_slice(returns);
+        match self.mode {
+            Mode::Bar if self.last_draw.is_none_or(|t| now.duration_since(t) >= REDRAW) => self.draw(now, updates),
+            Mode::Lines { every_s } if self.log_every > 0 && step.is_multiple_of(self.log_every) => {
+                if self.last_line.is_none_or(|t| now.duration_since(t).as_secs_f64() >= every_s) {
+                    self.update_figures(now, updates);
+                    // Not eprintln!: it panics when stderr is closed.
+                    let _ = writeln!(std::io::stderr(), "{}", line(&self.snapshot));
+                    self.last_line = Some(now);
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// An evaluation at `step`: each seed's (mean, std) return.
+    pub fn eval(&mut self, step: u64, returns: &[(f64, f64)]) {
+        self.snapshot.eval = Some((step, returns.iter().map(|(m, _)| *m).collect()));
+        self.last_draw = None;
+    }
+
+    /// A bias evaluation at `step`: each seed's (mean bias, mean normalised bias).
+    pub fn bias(&mut self, step: u64, bias: Vec<(f64, f64)>) {
+        self.snapshot.bias = Some((step, bias));
+        self.last_draw = None;
+    }
+
+    /// Removes the bar.
+    pub fn finish(&self) {
+        self.bar.finish_and_clear();
+    }
+
+    fn update_figures(&mut self, now: Instant, updates: u64) {
+        let s = &mut self.snapshot;
+        s.elapsed_s = now.duration_since(self.start).as_secs_f64();
+        let r = self.rates.get(now, s.step, updates);
+        (s.steps_per_s, s.updates_per_s) = (r.map(|r| r.0), r.map(|r| r.1));
+        s.eta_s = s.steps_per_s.filter(|&v| v > 0.0).map(|v| s.total.saturating_sub(s.step) as f64 / v);
+    }
+
+    fn draw(&mut self, now: Instant, updates: u64) {
+        self.update_figures(now, updates);
+        // One column spare: some terminals wrap at the last one.
+        let width = console::Term::stderr().size_checked().map_or(80, |(_, w)| w as usize).saturating_sub(1);
+        self.bar.set_message(fit(&self.snapshot, width));
+        self.bar.set_position(self.snapshot.step);
+        self.last_draw = Some(now);
+    }
+}
+
+/// Figures of one `moderate train` session that [`super::Summary`] does not hold, for
+/// [`end_of_run`].
+#[derive(Clone, Debug, Default)]
+pub struct Session {
+    /// Seconds of the whole command, start-up and compilation included.
+    pub wall_s: f64,
+    /// Seconds of the training loop alone (evaluations and checkpoints included).
+    pub loop_s: f64,
+    /// Env steps per seed and updates this session ran.
+    pub steps: u64,
+    pub updates: u64,
+    /// The process's peak resident memory, MiB (None where `/proc` is missing).
+    pub peak_rss_mib: Option<f64>,
+}
+
+/// The process's peak resident set size (VmHWM), MiB.
+pub fn peak_rss_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let kb: f64 = status.lines().find_map(|l| l.strip_prefix("VmHWM:"))?.split_whitespace().next()?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
+/// The human summary `moderate train` prints on stderr at the end of a run, before the JSON
+/// line on stdout: what ran, the final evaluation per seed, wall time, speeds, peak memory and
+/// where the files are.
+pub fn end_of_run(cfg: &crate::config::TrainConfig, summary: &super::Summary, session: &Session, dir: &std::path::Path) -> String {
+    use crate::metrics::RunLog;
+    let seeds = cfg.seeds.iter().map(u64::to_string).collect::<Vec<_>>().join(",");
+    let stopped = match (&summary.interrupted, &summary.signal) {
+        (false, _) => "finished".to_string(),
+        (true, Some(sig)) => format!("interrupted by {sig}"),
+        (true, None) => "stopped early".to_string(),
+    };
+    let mut out = format!(
+        "{} on {}, seed(s) {seeds}: {stopped} at step {}/{} per seed, {} updates\n",
+        cfg.algo, cfg.env, summary.steps, cfg.steps, summary.updates
+    );
+    if summary.final_eval.is_empty() {
+        out += "  final evaluation: none (the run stopped before its end; resuming it evaluates at the end)\n";
+    } else {
+        let per_seed: Vec<String> = summary.final_eval.iter().map(|(k, m, sd)| format!("seed {k} {m:.1} ± {sd:.1}")).collect();
+        let n = cfg.eval_episodes;
+        out += &format!("  final evaluation ({n} episode{} per seed): {}\n", if n == 1 { "" } else { "s" }, per_seed.join(", "));
+    }
+    let per_s = |n: u64| if session.loop_s > 0.0 { rate(n as f64 / session.loop_s) } else { "?".into() };
+    out += &format!(
+        "  wall time {} (compiling {:.1} s), {} updates/s, {} env steps/s per seed, peak RSS {}\n",
+        duration(session.wall_s),
+        summary.compile_s,
+        per_s(session.updates),
+        per_s(session.steps),
+        session.peak_rss_mib.map_or("?".into(), |m| format!("{m:.0} MiB"))
+    );
+    let names = ["config.toml", RunLog::METRICS_CSV, RunLog::METRICS_JSONL, RunLog::EVALUATIONS_CSV, RunLog::BIAS_CSV, "summary.json"];
+    let files: Vec<&str> = names.into_iter().filter(|f| dir.join(f).is_file()).collect();
+    out += &format!("  files in {}: {}\n", dir.display(), files.join(", "));
+    let ck = dir.join("checkpoints").join("latest.safetensors");
+    if ck.is_file() {
+        out += &format!("  checkpoint {} (moderate eval --checkpoint {})\n", ck.display(), ck.display());
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn snapshot(seeds: usize) -> Snapshot {
+        Snapshot {
+            step: 4826,
+            total: 20000,
+            elapsed_s: 723.0,
+            eta_s: Some(2890.4),
+            steps_per_s: Some(5.53),
+            updates_per_s: Some(5.4),
+            returns: (0..seeds).map(|k| (k > 0).then_some(1000.0 + k as f64)).collect(),
+            eval: Some((4000, (0..seeds).map(|k| 198.6 + k as f64).collect())),
+            bias: Some((4000, (0..seeds).map(|k| (12.3 + k as f64, 0.05)).collect())),
+        }
+    }
+
+    #[test]
+    fn durations_read_as_tqdm_writes_them() {
+        assert_eq!(duration(0.0), "0:00");
+        assert_eq!(duration(59.6), "1:00");
+        assert_eq!(duration(723.0), "12:03");
+        assert_eq!(duration(3600.0 * 25.0 + 61.0), "25:01:01");
+    }
+
+    #[test]
+    fn a_wide_terminal_shows_every_figure_of_every_seed() {
+        let s = snapshot(2);
+        let shown = fit(&s, 200);
+        for part in ["█", "4826/20000 steps", "[12:03<48:10]", "5.53 steps/s 5.40 updates/s", "| return - 1001", "| eval 198.6 199.6", "| bias Q-G +12.3 (+0.05) +13.3 (+0.05)"] {
+            assert!(shown.contains(part), "{part:?} missing from {shown:?}");
+        }
+    }
+
+    #[test]
+    fn the_bar_never_exceeds_the_width_and_always_shows_the_steps() {
+        for seeds in [1, 5, 40] {
+            let s = snapshot(seeds);
+            for width in 16..240 {
+                let shown = fit(&s, width);
+                let len = shown.chars().count();
+                assert!(len <= width, "{len} > {width}: {shown:?}");
+                assert!(shown.contains("4826/20000 steps"), "{shown:?}");
+            }
+        }
+        // Many seeds on an ordinary terminal: the lists become means, the time stays.
+        let shown = fit(&snapshot(40), 100);
+        assert!(shown.contains("[12:03<48:10]") && shown.contains("eval mean 218.1"), "{shown:?}");
+        // The ETA outlasts the speeds, which outlast the evaluation.
+        let narrow = fit(&snapshot(1), 40);
+        assert!(narrow.contains("48:10") && !narrow.contains("eval"), "{narrow:?}");
+    }
+
+    #[test]
+    fn a_plain_line_has_every_field_in_seed_order() {
+        let l = line(&snapshot(2));
+        assert_eq!(
+            l,
+            "progress step=4826/20000 elapsed=12:03 eta=48:10 env_steps_per_s=5.53 updates_per_s=5.40 return=-,1001.0 \
+             eval_step=4000 eval=198.6,199.6 bias_step=4000 bias=+12.3,+13.3 normalised_bias=+0.05,+0.05"
+        );
+        let early = Snapshot { step: 3, total: 10, returns: vec![None], ..Default::default() };
+        assert_eq!(line(&early), "progress step=3/10 elapsed=0:00 eta=? env_steps_per_s=? updates_per_s=? return=-");
+    }
+
+    #[test]
+    fn rates_smooth_towards_the_current_speed() {
+        let t0 = Instant::now();
+        let mut r = Rates::new(t0, 0, 0);
+        assert_eq!(r.get(t0, 0, 0), None);
+        r.sample(t0 + Duration::from_millis(500), 50, 0);
+        assert_eq!(r.get(t0 + Duration::from_secs(1), 100, 50), Some((100.0, 50.0)), "before a sample: since the start");
+        r.sample(t0 + Duration::from_secs(1), 100, 50);
+        assert_eq!(r.get(t0 + Duration::from_secs(1), 100, 50), Some((100.0, 50.0)));
+        // Ten times faster for a second: part of the way there, no further.
+        r.sample(t0 + Duration::from_secs(2), 1100, 550);
+        let (s, u) = r.get(t0 + Duration::from_secs(2), 1100, 550).unwrap();
+        assert!(s > 100.0 && s < 1000.0 && u > 50.0 && u < 500.0, "{s} {u}");
+    }
+}
