@@ -128,6 +128,11 @@ fn rate(x: f64) -> String {
     }
 }
 
+/// Comma-separated.
+fn list(xs: impl Iterator<Item = String>) -> String {
+    xs.collect::<Vec<_>>().join(",")
+}
+
 fn mean(xs: impl Iterator<Item = f64>) -> Option<f64> {
     let (n, sum) = xs.fold((0, 0.0), |(n, s), x| (n + 1, s + x));
     (n > 0).then(|| sum / n as f64)
@@ -141,7 +146,6 @@ fn mean(xs: impl Iterator<Item = f64>) -> Option<f64> {
 /// has been an evaluation of each kind.
 pub fn line(s: &Snapshot) -> String {
     let opt = |x: Option<f64>, f: fn(f64) -> String| x.map_or("?".to_string(), f);
-    let list = |xs: &mut dyn Iterator<Item = String>| xs.collect::<Vec<_>>().join(",");
     let mut out = format!(
         "progress step={}/{} elapsed={} eta={} env_steps_per_s={} updates_per_s={} return={}",
         s.step,
@@ -150,16 +154,16 @@ pub fn line(s: &Snapshot) -> String {
         opt(s.eta_s, duration),
         opt(s.steps_per_s, rate),
         opt(s.updates_per_s, rate),
-        list(&mut s.returns.iter().map(|r| r.map_or("-".into(), |r| format!("{r:.1}"))))
+        list(s.returns.iter().map(|r| r.map_or("-".into(), |r| format!("{r:.1}"))))
     );
     if let Some((step, r)) = &s.eval {
-        out += &format!(" eval_step={step} eval={}", list(&mut r.iter().map(|m| format!("{m:.1}"))));
+        out += &format!(" eval_step={step} eval={}", list(r.iter().map(|m| format!("{m:.1}"))));
     }
     if let Some((step, b)) = &s.bias {
         out += &format!(
             " bias_step={step} bias={} normalised_bias={}",
-            list(&mut b.iter().map(|(m, _)| format!("{m:+.1}"))),
-            list(&mut b.iter().map(|(_, n)| format!("{n:+.2}")))
+            list(b.iter().map(|(m, _)| format!("{m:+.1}"))),
+            list(b.iter().map(|(_, n)| format!("{n:+.2}")))
         );
     }
     out
@@ -217,7 +221,7 @@ pub fn fit(s: &Snapshot, width: usize) -> String {
     for i in order {
         if let Some(f) = segments[i].forms.iter().find(|f| used + 1 + f.chars().count() <= width) {
             used += 1 + f.chars().count();
-            chosen[i] = Some(f);
+            chosen[i] = Some(f.as_str());
         }
     }
     let mut out = String::new();
@@ -267,7 +271,8 @@ impl Bar {
         let s = &mut self.snapshot;
         s.step = step;
         s.returns.clone_from_slice(returns);
-        match self.mode {
+        let mode = self.mode;
+        match mode {
             Mode::Bar if self.last_draw.is_none_or(|t| now.duration_since(t) >= REDRAW) => self.draw(now, updates),
             Mode::Lines { every_s } if self.log_every > 0 && step.is_multiple_of(self.log_every) => {
                 if self.last_line.is_none_or(|t| now.duration_since(t).as_secs_f64() >= every_s) {
@@ -344,7 +349,7 @@ pub fn peak_rss_mib() -> Option<f64> {
 pub fn end_of_run(cfg: &crate::config::TrainConfig, summary: &super::Summary, session: &Session, dir: &std::path::Path) -> String {
     use crate::metrics::RunLog;
     let seeds = cfg.seeds.iter().map(u64::to_string).collect::<Vec<_>>().join(",");
-    let stopped = match (&summary.interrupted, &summary.signal) {
+    let stopped = match (summary.interrupted, &summary.signal) {
         (false, _) => "finished".to_string(),
         (true, Some(sig)) => format!("interrupted by {sig}"),
         (true, None) => "stopped early".to_string(),
