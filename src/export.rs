@@ -137,8 +137,9 @@ pub struct CheckpointEvaluation {
     pub reset_seeds: Vec<u64>,
     /// Each episode's undiscounted return.
     pub returns: Vec<f64>,
-    /// Mean and (population) standard deviation of the returns.
+    /// Mean of the returns.
     pub mean_return: f64,
+    /// Population standard deviation of the returns.
     pub std_return: f64,
 }
 

@@ -329,8 +329,9 @@ pub struct Session {
     pub wall_s: f64,
     /// Seconds of the training loop alone (evaluations and checkpoints included).
     pub loop_s: f64,
-    /// Env steps per seed and updates this session ran.
+    /// Env steps per seed this session ran.
     pub steps: u64,
+    /// Updates this session ran.
     pub updates: u64,
     /// The process's peak resident memory, MiB (None where `/proc` is missing).
     pub peak_rss_mib: Option<f64>,
