@@ -27,6 +27,8 @@ const REDRAW: Duration = Duration::from_millis(200);
 /// The bar graphic's widest and narrowest widths (a narrower one is left out).
 const BAR_MAX: usize = 30;
 const BAR_MIN: usize = 8;
+/// Segments of this priority and lower-ranked ones (see [`fit`]) give way to the bar graphic.
+const BAR_PRIORITY: u8 = 2;
 
 /// How progress is shown.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -177,9 +179,10 @@ struct Segment {
 }
 
 /// The bar's line for a terminal `width` columns wide: never wider (a wrapped line breaks the
-/// redraw), with the steps always shown. Segments are added by priority (time and speeds, then
-/// the evaluation, the returns, the bias); a per-seed list that does not fit is shown as its
-/// mean over the seeds, and the bar graphic takes what is left (up to 30 columns).
+/// redraw), with the steps always shown. Segments are added by priority (time and speeds, the
+/// bar graphic's narrowest 8 columns, then the evaluation, the returns, the bias); a per-seed
+/// list that does not fit is shown as its mean over the seeds, and the bar graphic takes what is
+/// left (up to 30 columns).
 pub fn fit(s: &Snapshot, width: usize) -> String {
     let n = s.returns.len();
     let per_seed = |name: &str, xs: Vec<String>, mean: Option<String>| {
@@ -213,19 +216,27 @@ pub fn fit(s: &Snapshot, width: usize) -> String {
         let m = mean(b.iter().map(|(m, _)| *m)).zip(mean(b.iter().map(|(_, nb)| *nb))).map(|(m, nb)| format!("{m:+.1} ({nb:+.2})"));
         segments.push(Segment { priority: 4, forms: per_seed("bias Q-G", xs, m) });
     }
-    // Choose each segment's form, by priority, within the width left after the steps.
+    // Choose each segment's form, by priority, within the width left after the steps; the bar
+    // graphic's narrowest width is reserved after the time and speeds.
     let mut chosen: Vec<Option<&str>> = vec![None; segments.len()];
     let mut used = steps.chars().count();
     let mut order: Vec<usize> = (0..segments.len()).collect();
     order.sort_by_key(|&i| segments[i].priority);
+    let mut reserved = 0;
     for i in order {
+        if segments[i].priority >= BAR_PRIORITY && reserved == 0 && used + 1 + BAR_MIN <= width {
+            reserved = BAR_MIN + 1;
+            used += reserved;
+        }
         if let Some(f) = segments[i].forms.iter().find(|f| used + 1 + f.chars().count() <= width) {
             used += 1 + f.chars().count();
             chosen[i] = Some(f.as_str());
         }
     }
+    // The bar graphic takes the rest, from its reserved width up to its widest.
+    let text = used - reserved;
+    let bar = width.saturating_sub(text + 1).min(BAR_MAX);
     let mut out = String::new();
-    let bar = width.saturating_sub(used + 1).min(BAR_MAX);
     if bar >= BAR_MIN && s.total > 0 {
         let done = ((s.step.min(s.total) as f64 / s.total as f64) * bar as f64).round() as usize;
         out += &format!("{}{} ", "█".repeat(done), "░".repeat(bar - done));
@@ -437,6 +448,11 @@ mod tests {
         // The ETA outlasts the speeds, which outlast the evaluation.
         let narrow = fit(&snapshot(1), 40);
         assert!(narrow.contains("48:10") && !narrow.contains("eval"), "{narrow:?}");
+        // The bar graphic gives way to the time and speeds only, not to the per-seed lists.
+        let usual = fit(&snapshot(2), 79);
+        assert!(usual.starts_with("████") && usual.contains("updates/s") && !usual.contains("| eval"), "{usual:?}");
+        let wider = fit(&snapshot(2), 100);
+        assert!(wider.starts_with("████") && wider.contains("| eval 198.6 199.6"), "{wider:?}");
     }
 
     #[test]
