@@ -82,9 +82,10 @@ enum Command {
         /// Output file.
         #[arg(long)]
         out: PathBuf,
-        /// Which of the run's seeds to export (default: its first).
-        #[arg(long)]
-        seed: Option<u64>,
+        /// Which of the run's trained seeds to export (default: its first); `--seed` is an
+        /// alias, as in `eval`.
+        #[arg(long, visible_alias = "seed", value_name = "K")]
+        agent_seed: Option<u64>,
     },
     /// Benchmarks that print one JSON line of figures.
     Bench {
@@ -191,8 +192,8 @@ fn run(cli: Cli) -> Result<()> {
             writeln!(Stdout, "{json}")?;
             Ok(())
         }
-        Command::Export { checkpoint, out, seed } => {
-            let actor = crate::export::load_actor(&checkpoint, seed)?;
+        Command::Export { checkpoint, out, agent_seed } => {
+            let actor = crate::export::load_actor(&checkpoint, agent_seed)?;
             crate::export::export(&actor, &out)?;
             let (seed, n) = (actor.seed, actor.tensors.len());
             writeln!(Stdout, "wrote the actor of seed {seed} ({n} tensors) to {}", out.display())?;

@@ -393,16 +393,9 @@ impl Trainer {
 
 /// Runs the sample program on borrowed actor buffers: actions `[S][act]` and log pi `[S]`.
 fn sample_with_log_prob(client: &Client, exe: &Executable, actor: &Tree<DeviceBuffer>, obs: &[Vec<f64>], key: &[u32]) -> Result<(Vec<Vec<f32>>, Vec<f64>)> {
-    let s = obs.len();
-    let flat: Vec<f32> = obs.iter().flat_map(|o| o.iter().map(|&x| x as f32)).collect();
-    let obs_buf = client.buffer(&flat, &[s, obs[0].len()])?;
-    let key_buf = client.buffer(key, &[s, 2])?;
-    let mut args: Vec<&DeviceBuffer> = actor.values().collect();
-    args.push(&obs_buf);
-    args.push(&key_buf);
-    let out = exe.execute_borrowed(&args)?;
+    let out = super::programs::run_on_actor(client, exe, actor, obs, key)?;
     let actions = out[0].to_host::<f32>()?;
-    let n = actions.len() / s;
+    let n = actions.len() / obs.len();
     let log_probs = out[1].to_host::<f32>()?.into_iter().map(f64::from).collect();
     Ok((actions.chunks(n).map(|c| c.to_vec()).collect(), log_probs))
 }

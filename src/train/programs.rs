@@ -116,6 +116,13 @@ pub fn build_programs(client: &Client, agent: &dyn Agent, dims: Dims, seeds: &[u
 
 /// Run an act program on borrowed actor buffers: actions `[S][act]` in [-1, 1].
 pub fn act(client: &Client, exe: &Executable, actor: &Tree<DeviceBuffer>, obs: &[Vec<f64>], key: &[u32]) -> Result<Vec<Vec<f32>>> {
+    let out = run_on_actor(client, exe, actor, obs, key)?.remove(0).to_host::<f32>()?;
+    Ok(out.chunks(out.len() / obs.len()).map(|c| c.to_vec()).collect())
+}
+
+/// Runs a program of (actor params..., obs `[S, obs]`, key `[S, 2]`) on borrowed actor buffers;
+/// its outputs.
+pub(crate) fn run_on_actor(client: &Client, exe: &Executable, actor: &Tree<DeviceBuffer>, obs: &[Vec<f64>], key: &[u32]) -> Result<Vec<DeviceBuffer>> {
     let s = obs.len();
     let flat: Vec<f32> = obs.iter().flat_map(|o| o.iter().map(|&x| x as f32)).collect();
     let obs_buf = client.buffer(&flat, &[s, obs[0].len()])?;
@@ -123,8 +130,6 @@ pub fn act(client: &Client, exe: &Executable, actor: &Tree<DeviceBuffer>, obs: &
     let mut args: Vec<&DeviceBuffer> = actor.values().collect();
     args.push(&obs_buf);
     args.push(&key_buf);
-    let out = exe.execute_borrowed(&args)?.remove(0).to_host::<f32>()?;
-    let n = out.len() / s;
-    Ok(out.chunks(n).map(|c| c.to_vec()).collect())
+    exe.execute_borrowed(&args)
 }
 
