@@ -91,6 +91,9 @@ enum Command {
         #[command(subcommand)]
         command: crate::sweep::SweepCommand,
     },
+    /// The paper's tables and figures from a plan's or run directories' runs, with interval
+    /// estimates, beside the paper's numbers: REPORT_DIR/index.md, report.json, PNG + SVG.
+    Report(crate::report::ReportArgs),
     /// Inspect, replay and benchmark environments.
     Env {
         #[command(subcommand)]
@@ -215,6 +218,7 @@ fn run(cli: Cli) -> Result<()> {
         },
         Command::Env { command } => crate::env_cmd::run(command),
         Command::Sweep { command } => crate::sweep::main(command),
+        Command::Report(args) => crate::report::main(args),
     }
 }
 

@@ -5,6 +5,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod metrics;
 pub mod replay;
+pub mod report;
 pub mod agents;
 pub mod bench;
 pub mod eval;

@@ -113,6 +113,29 @@ pub struct Summary {
     pub startup_compiles: usize,
     /// Seconds to trace and compile them.
     pub compile_s: f64,
+    /// Wall-clock seconds in the training loop, summed over the sessions of a resumed run (a
+    /// session killed without writing its summary is not counted); start-up compiles are
+    /// `compile_s`. `None` in summaries of builds before it was recorded.
+    #[serde(default)]
+    pub wall_s: Option<f64>,
+    /// Peak resident set size of the training process in bytes (`getrusage` max RSS), the
+    /// largest over the sessions of a resumed run; all seeds of a run share one process.
+    #[serde(default)]
+    pub peak_rss_bytes: Option<u64>,
+}
+
+/// Wall time and peak RSS recorded by the run's previous sessions (its `summary.json`).
+fn previous_usage(dir: &Path) -> (f64, u64) {
+    let s = std::fs::read_to_string(dir.join("summary.json")).ok().and_then(|t| serde_json::from_str::<Summary>(&t).ok());
+    s.map_or((0.0, 0), |s| (s.wall_s.unwrap_or(0.0), s.peak_rss_bytes.unwrap_or(0)))
+}
+
+/// This process's peak resident set size in bytes (Linux reports `ru_maxrss` in KiB).
+fn peak_rss_bytes() -> u64 {
+    // SAFETY: getrusage only writes the struct it is given.
+    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+    let ok = unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) } == 0;
+    if ok { u.ru_maxrss.max(0) as u64 * 1024 } else { 0 }
 }
 
 impl Trainer {
@@ -344,6 +367,7 @@ impl Trainer {
         }
         let total = self.cfg.steps;
         let start = self.p.step;
+        let (session_start, (wall_before, rss_before)) = (Instant::now(), previous_usage(&self.dir));
         let stop = stop.min(total);
         if self.progress_bar {
             eprintln!(
@@ -421,6 +445,8 @@ impl Trainer {
             compiles,
             startup_compiles: self.startup_compiles,
             compile_s: self.programs.compile_s,
+            wall_s: Some(wall_before + session_start.elapsed().as_secs_f64()),
+            peak_rss_bytes: Some(rss_before.max(peak_rss_bytes())),
         };
         if compiles > 0 {
             eprintln!("warning: {compiles} XLA compilations happened inside the training loop");
@@ -452,7 +478,7 @@ impl Trainer {
                 r.map(|r| (seed, r.mean_return, r.std_return)).ok_or_else(|| anyhow!("{}: no final evaluation of seed {seed} at step {}", self.dir.join(RunLog::EVALUATIONS_CSV).display(), self.p.step))
             })
             .collect::<Result<_>>()?;
-        let summary = Summary { steps: self.p.step, updates: self.p.n_updates, final_eval, interrupted: false, signal: None, compiles: 0, startup_compiles: self.startup_compiles, compile_s: self.programs.compile_s };
+        let summary = Summary { steps: self.p.step, updates: self.p.n_updates, final_eval, interrupted: false, signal: None, compiles: 0, startup_compiles: self.startup_compiles, compile_s: self.programs.compile_s, wall_s: None, peak_rss_bytes: Some(peak_rss_bytes()) };
         self.write_summary(&summary)?;
         Ok(summary)
     }

@@ -1,0 +1,754 @@
+//! `moderate report`: the paper's tables and figures from run directories, with interval
+//! estimates, side by side with the paper's published numbers. Writes `REPORT_DIR/index.md`
+//! (every table, linking every figure), `report.json` (every number of it) and the figures as
+//! SVG and PNG: learning curves (Fig. 2) per task, as a grid and base-vs-moderate pairs; the
+//! target Q over training, sign-log transformed (Fig. 3); the true bias where runs measured it;
+//! the omega ablation; Tables 1, 3 and 4.
+//!
+//! A run's score is one number per seed: that seed's final evaluation (mean return over its
+//! evaluation episodes). Runs of different lengths on one task are compared at the last
+//! evaluation step all of them reached (each seed's latest evaluation at or before it); the
+//! report says where that is short of the plan. Runs with no evaluation yet are shown as
+//! missing.
+//!
+//! Here: the flags, the analysis and the two text outputs. `runs.rs` reads the inputs,
+//! `stats.rs` holds the statistics, `paper.rs` the paper's numbers, `plots.rs` the figures.
+
+mod paper;
+mod plots;
+mod runs;
+pub mod stats;
+
+use crate::config::Algo;
+use anyhow::{anyhow, Context, Result};
+use plots::{Panel, Series};
+use runs::Run;
+use serde::Serialize;
+use stats::Estimate;
+use std::collections::{BTreeMap, BTreeSet};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// Flags of `moderate report`.
+#[derive(clap::Args, Debug)]
+pub struct ReportArgs {
+    /// A plan directory (`moderate sweep plan --out`), or run directories (or directories
+    /// holding run directories).
+    #[arg(required = true)]
+    pub inputs: Vec<PathBuf>,
+    /// The report directory to write (created; files of an earlier report there are replaced).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Bootstrap resamples of every interval.
+    #[arg(long, default_value_t = 2000)]
+    pub bootstrap_reps: usize,
+    /// Seed of the bootstrap resampling (reported; the same seed gives the same intervals).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Moving-average window (in evaluations) of the learning curves; 1 is none.
+    #[arg(long, default_value_t = 1)]
+    pub smooth: usize,
+}
+
+/// The moderate variants and the base each is compared with.
+const PAIRS: [(Algo, Algo); 4] = [(Algo::Mpg, Algo::Ddpg), (Algo::MpgSd, Algo::Td3), (Algo::Mac, Algo::Sac), (Algo::Mqc, Algo::Tqc)];
+
+/// One algorithm (variant) on one task: the seeds of the runs filling that cell.
+#[derive(Clone, Debug)]
+struct Group {
+    algo: Algo,
+    variant: String,
+    env: String,
+    runs: Vec<usize>,
+}
+
+impl Group {
+    fn label(&self) -> String {
+        if self.variant.is_empty() { self.algo.name().to_string() } else { format!("{}({})", self.algo.name(), self.variant) }
+    }
+
+    /// (seed, evaluations of that seed) over the group's runs.
+    fn seeds<'a>(&self, all: &'a [Run]) -> Vec<(u64, Vec<&'a crate::metrics::EvalRow>)> {
+        let mut out = vec![];
+        for &i in &self.runs {
+            for &s in &all[i].seeds {
+                out.push((s, all[i].evals.iter().filter(|r| r.seed == s).collect()));
+            }
+        }
+        out
+    }
+
+    /// The last step all its seeds reached (None when one has no evaluation).
+    fn last_step(&self, all: &[Run]) -> Option<u64> {
+        self.runs.iter().map(|&i| all[i].last_common_step()).collect::<Option<Vec<_>>>()?.into_iter().min()
+    }
+
+    fn planned_steps(&self, all: &[Run]) -> u64 {
+        self.runs.iter().map(|&i| all[i].steps).max().unwrap_or(0)
+    }
+}
+
+/// The groups of one study, by (env, algo, variant), in the paper's algorithm order.
+fn groups(all: &[Run], study: &str) -> Vec<Group> {
+    let mut map: BTreeMap<(String, Algo, String), Vec<usize>> = BTreeMap::new();
+    for (i, r) in all.iter().enumerate() {
+        for c in r.cells.iter().filter(|c| c.0 == study) {
+            map.entry((c.1.clone(), c.2, c.3.clone())).or_default().push(i);
+        }
+    }
+    let mut out: Vec<Group> = map.into_iter().map(|((env, algo, variant), runs)| Group { algo, variant, env, runs }).collect();
+    out.sort_by(|a, b| (a.algo, variant_key(&a.variant), &a.env).partial_cmp(&(b.algo, variant_key(&b.variant), &b.env)).unwrap_or(std::cmp::Ordering::Equal));
+    out
+}
+
+/// Orders variants `N=1 < N=2 < N=10` and `omega=0.05 < omega=0.2` by their number.
+fn variant_key(v: &str) -> f64 {
+    v.rsplit('=').next().and_then(|n| n.parse().ok()).unwrap_or(f64::NEG_INFINITY)
+}
+
+/// Tasks in the paper's column order, then others by name.
+fn ordered_tasks<'a>(envs: impl Iterator<Item = &'a String>) -> Vec<String> {
+    let set: BTreeSet<&String> = envs.collect();
+    let mut out: Vec<String> = paper::TASKS.iter().filter(|t| set.iter().any(|e| e == t)).map(|t| t.to_string()).collect();
+    out.extend(set.into_iter().filter(|e| !paper::TASKS.contains(&e.as_str())).cloned());
+    out
+}
+
+// ---------------------------------------------------------------------------------------------
+// Score tables (Tables 1 and 4)
+// ---------------------------------------------------------------------------------------------
+
+#[derive(Clone, Debug, Serialize)]
+struct Cell {
+    /// The evaluation step the scores are from.
+    step: u64,
+    seeds: Vec<u64>,
+    /// Each seed's mean evaluation return at `step`, in `seeds` order.
+    scores: Vec<f64>,
+    mean: f64,
+    std: f64,
+    best: bool,
+    paper_mean: Option<f64>,
+    paper_std: Option<f64>,
+    /// mean - paper_mean.
+    diff: Option<f64>,
+}
+
+#[derive(Clone, Debug, Serialize)]
+struct Row {
+    label: String,
+    algo: Algo,
+    /// One per task of the table; None where the cell has no run or no evaluation yet.
+    cells: Vec<Option<Cell>>,
+    /// Mean over its tasks of the means, +- mean of the stds (the paper's Average column).
+    average: Option<(f64, f64)>,
+    average_tasks: usize,
+    paper_average: Option<(f64, f64)>,
+}
+
+#[derive(Clone, Debug, Serialize)]
+struct ScoreTable {
+    tasks: Vec<String>,
+    /// Per task: the step its runs are compared at, and the largest planned.
+    compared_at: Vec<Option<u64>>,
+    planned: Vec<u64>,
+    seeds: Vec<usize>,
+    rows: Vec<Row>,
+}
+
+/// Each seed's score at `step`: its latest evaluation at or before it.
+fn scores_at(g: &Group, all: &[Run], step: u64) -> (Vec<u64>, Vec<f64>) {
+    let mut seeds = vec![];
+    let mut scores = vec![];
+    for (s, rows) in g.seeds(all) {
+        if let Some(r) = rows.iter().filter(|r| r.step <= step).max_by_key(|r| r.step) {
+            seeds.push(s);
+            scores.push(r.mean_return);
+        }
+    }
+    (seeds, scores)
+}
+
+fn score_table(all: &[Run], gs: &[Group], paper_of: impl Fn(&Group) -> Option<(f64, f64)>) -> ScoreTable {
+    let tasks = ordered_tasks(gs.iter().map(|g| &g.env));
+    let compared_at: Vec<Option<u64>> = tasks.iter().map(|t| gs.iter().filter(|g| &g.env == t).filter_map(|g| g.last_step(all)).min()).collect();
+    let planned = tasks.iter().map(|t| gs.iter().filter(|g| &g.env == t).map(|g| g.planned_steps(all)).max().unwrap_or(0)).collect();
+    let mut labels: Vec<(Algo, String)> = vec![];
+    for g in gs {
+        if !labels.iter().any(|l| l.0 == g.algo && l.1 == g.variant) {
+            labels.push((g.algo, g.variant.clone()));
+        }
+    }
+    let mut rows: Vec<Row> = labels
+        .iter()
+        .map(|(algo, variant)| {
+            let cells: Vec<Option<Cell>> = tasks
+                .iter()
+                .zip(&compared_at)
+                .map(|(t, at)| {
+                    let g = gs.iter().find(|g| &g.env == t && g.algo == *algo && &g.variant == variant)?;
+                    let step = (*at)?;
+                    let (seeds, scores) = scores_at(g, all, step);
+                    if scores.is_empty() {
+                        return None;
+                    }
+                    let p = paper_of(g);
+                    let mean = stats::mean(&scores);
+                    Some(Cell { step, seeds, std: stats::std(&scores), mean, scores, best: false, paper_mean: p.map(|p| p.0), paper_std: p.map(|p| p.1), diff: p.map(|p| mean - p.0) })
+                })
+                .collect();
+            let present: Vec<(f64, f64)> = cells.iter().flatten().map(|c| (c.mean, c.std)).collect();
+            let papers: Option<Vec<(f64, f64)>> = cells.iter().map(|c| c.as_ref().and_then(|c| Some((c.paper_mean?, c.paper_std?)))).collect();
+            Row {
+                label: if variant.is_empty() { algo.name().to_string() } else { format!("{algo}({variant})") },
+                algo: *algo,
+                average: (!present.is_empty()).then(|| paper::average(&present)),
+                average_tasks: present.len(),
+                paper_average: papers.filter(|p| !p.is_empty()).map(|p| paper::average(&p)),
+                cells,
+            }
+        })
+        .collect();
+    for t in 0..tasks.len() {
+        let best = rows.iter().filter_map(|r| r.cells[t].as_ref().map(|c| c.mean)).fold(f64::NEG_INFINITY, f64::max);
+        for r in &mut rows {
+            if let Some(c) = r.cells[t].as_mut() {
+                c.best = c.mean == best;
+            }
+        }
+    }
+    let seeds = tasks.iter().map(|t| gs.iter().filter(|g| &g.env == t).map(|g| g.seeds(all).len()).max().unwrap_or(0)).collect();
+    ScoreTable { tasks, compared_at, planned, seeds, rows }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Interval estimates
+// ---------------------------------------------------------------------------------------------
+
+#[derive(Debug, Serialize)]
+struct TaskEstimate {
+    env: String,
+    algo: Algo,
+    runs: usize,
+    iqm: Estimate,
+    mean: Estimate,
+}
+
+#[derive(Debug, Serialize)]
+struct Aggregate {
+    algo: Algo,
+    tasks: Vec<String>,
+    iqm: Estimate,
+    mean: Estimate,
+}
+
+#[derive(Debug, Serialize)]
+struct Improvement {
+    moderate: Algo,
+    base: Algo,
+    tasks: Vec<String>,
+    per_task: Vec<f64>,
+    probability: Estimate,
+}
+
+#[derive(Debug, Serialize)]
+struct Intervals {
+    reps: usize,
+    seed: u64,
+    normalisation: String,
+    /// Per task: (task, reference score or the own range used).
+    references: Vec<(String, String)>,
+    per_task: Vec<TaskEstimate>,
+    aggregate: Vec<Aggregate>,
+    improvement: Vec<Improvement>,
+}
+
+const NORMALISATION: &str = "A score is divided by the task's reference: the mean of the paper's Table 1 over its nine algorithms on that task (1.0 = the paper's average algorithm). A task not in the paper has no reference; its scores are min-max scaled over this report's own Table 1 scores on it (0 = the lowest run, 1 = the highest), so its normalised values compare runs of this report only.";
+
+fn intervals(t: &ScoreTable, reps: usize, seed: u64) -> Intervals {
+    let scores = |row: &Row, k: usize| row.cells[k].as_ref().map(|c| c.scores.clone());
+    let mut references = vec![];
+    let mut norm: Vec<Box<dyn Fn(f64) -> f64>> = vec![];
+    for (k, task) in t.tasks.iter().enumerate() {
+        if let Some(r) = paper::reference(task) {
+            references.push((task.clone(), format!("{r:.2} (paper)")));
+            norm.push(Box::new(move |x| x / r));
+        } else {
+            let all: Vec<f64> = t.rows.iter().filter_map(|r| scores(r, k)).flatten().collect();
+            let (lo, hi) = all.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+            references.push((task.clone(), format!("min-max of this report: {lo:.2} .. {hi:.2}")));
+            norm.push(Box::new(move |x| if hi > lo { (x - lo) / (hi - lo) } else { 0.5 }));
+        }
+    }
+    let mut per_task = vec![];
+    let mut aggregate = vec![];
+    for row in &t.rows {
+        let mut matrix = vec![];
+        let mut tasks = vec![];
+        for (k, task) in t.tasks.iter().enumerate() {
+            let Some(s) = scores(row, k) else { continue };
+            let one = [s.clone()];
+            per_task.push(TaskEstimate { env: task.clone(), algo: row.algo, runs: s.len(), iqm: stats::bootstrap(&one, stats::pooled_iqm, reps, seed), mean: stats::bootstrap(&one, stats::pooled_mean, reps, seed) });
+            matrix.push(s.iter().map(|&x| norm[k](x)).collect::<Vec<_>>());
+            tasks.push(task.clone());
+        }
+        if !matrix.is_empty() {
+            aggregate.push(Aggregate { algo: row.algo, tasks, iqm: stats::bootstrap(&matrix, stats::pooled_iqm, reps, seed), mean: stats::bootstrap(&matrix, stats::pooled_mean, reps, seed) });
+        }
+    }
+    let mut improvement = vec![];
+    for (m, b) in PAIRS {
+        let (Some(rm), Some(rb)) = (t.rows.iter().find(|r| r.algo == m), t.rows.iter().find(|r| r.algo == b)) else { continue };
+        let (mut x, mut y, mut tasks) = (vec![], vec![], vec![]);
+        for (k, task) in t.tasks.iter().enumerate() {
+            if let (Some(a), Some(c)) = (scores(rm, k), scores(rb, k)) {
+                x.push(a);
+                y.push(c);
+                tasks.push(task.clone());
+            }
+        }
+        if !tasks.is_empty() {
+            let per_task = x.iter().zip(&y).map(|(a, c)| stats::prob_improvement_task(a, c)).collect();
+            improvement.push(Improvement { moderate: m, base: b, tasks, per_task, probability: stats::bootstrap_pair(&x, &y, reps, seed) });
+        }
+    }
+    Intervals { reps, seed, normalisation: NORMALISATION.to_string(), references, per_task, aggregate, improvement }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Table 3 and the omega ablation
+// ---------------------------------------------------------------------------------------------
+
+#[derive(Debug, Serialize)]
+struct Resources {
+    algo: Algo,
+    env: String,
+    run: String,
+    seeds: usize,
+    steps: Option<u64>,
+    wall_s: Option<f64>,
+    compile_s: Option<f64>,
+    updates: Option<u64>,
+    updates_per_s: Option<f64>,
+    peak_rss_mb: Option<f64>,
+    paper_time_s: Option<f64>,
+    paper_gpu_mb: Option<f64>,
+}
+
+fn resources(all: &[Run], gs: &[Group]) -> Vec<Resources> {
+    let mut out = vec![];
+    for g in gs {
+        for &i in &g.runs {
+            let r = &all[i];
+            let s = r.summary.as_ref();
+            let wall = s.and_then(|s| s.wall_s);
+            let measured = (!r.updates_per_s.is_empty()).then(|| stats::mean(&r.updates_per_s));
+            let paper = (r.env == "Ant-v4").then(|| paper::table3(r.algo)).flatten();
+            out.push(Resources {
+                algo: r.algo,
+                env: r.env.clone(),
+                run: r.name.clone(),
+                seeds: r.seeds.len(),
+                steps: s.map(|s| s.steps),
+                wall_s: wall,
+                compile_s: s.map(|s| s.compile_s),
+                updates: s.map(|s| s.updates),
+                updates_per_s: match (s, wall) {
+                    (Some(s), Some(w)) if w > 0.0 => Some(s.updates as f64 / w),
+                    _ => measured,
+                },
+                peak_rss_mb: s.and_then(|s| s.peak_rss_bytes).map(|b| b as f64 / (1024.0 * 1024.0)),
+                paper_time_s: paper.map(|p| p.0),
+                paper_gpu_mb: paper.map(|p| p.1),
+            });
+        }
+    }
+    out
+}
+
+#[derive(Debug, Serialize)]
+struct OmegaPoint {
+    env: String,
+    algo: Algo,
+    omega: f64,
+    step: Option<u64>,
+    seeds: usize,
+    mean: Option<f64>,
+    std: Option<f64>,
+}
+
+fn omega_points(all: &[Run], gs: &[Group]) -> Vec<OmegaPoint> {
+    let mut out = vec![];
+    for env in ordered_tasks(gs.iter().map(|g| &g.env)) {
+        let on: Vec<&Group> = gs.iter().filter(|g| g.env == env).collect();
+        let step = on.iter().filter_map(|g| g.last_step(all)).min();
+        for g in on {
+            let (_, scores) = step.map(|s| scores_at(g, all, s)).unwrap_or_default();
+            let some = !scores.is_empty();
+            out.push(OmegaPoint { env: env.clone(), algo: g.algo, omega: variant_key(&g.variant), step, seeds: scores.len(), mean: some.then(|| stats::mean(&scores)), std: some.then(|| stats::std(&scores)) });
+        }
+    }
+    out
+}
+
+// ---------------------------------------------------------------------------------------------
+// Curves
+// ---------------------------------------------------------------------------------------------
+
+/// Mean over seeds and half the std over seeds at each step every seed has a value for.
+fn band(per_seed: &[Vec<(u64, f64)>]) -> Vec<(f64, f64, f64)> {
+    let Some(first) = per_seed.first() else { return vec![] };
+    let mut out = vec![];
+    for &(step, _) in first {
+        let v: Option<Vec<f64>> = per_seed.iter().map(|s| s.iter().find(|p| p.0 == step).map(|p| p.1)).collect();
+        if let Some(v) = v {
+            out.push((step as f64, stats::mean(&v), 0.5 * stats::std(&v)));
+        }
+    }
+    out
+}
+
+/// A trailing moving average of `window` points (of the line and of the band).
+fn smooth(points: Vec<(f64, f64, f64)>, window: usize) -> Vec<(f64, f64, f64)> {
+    if window <= 1 {
+        return points;
+    }
+    (0..points.len())
+        .map(|i| {
+            let w = &points[i.saturating_sub(window - 1)..=i];
+            (points[i].0, stats::mean(&w.iter().map(|p| p.1).collect::<Vec<_>>()), stats::mean(&w.iter().map(|p| p.2).collect::<Vec<_>>()))
+        })
+        .collect()
+}
+
+fn color_of(algo: Algo) -> usize {
+    Algo::ALL.iter().position(|a| *a == algo).unwrap_or(0)
+}
+
+/// The learning curve of a group: mean evaluation return over seeds.
+fn return_curve(g: &Group, all: &[Run], window: usize) -> Series {
+    let per_seed: Vec<Vec<(u64, f64)>> = g.seeds(all).into_iter().map(|(_, rows)| rows.iter().map(|r| (r.step, r.mean_return)).collect()).collect();
+    Series { label: g.label(), color: color_of(g.algo), points: smooth(band(&per_seed), window) }
+}
+
+/// sign(q) ln(1 + |q|): the paper's log transform of the target Q, defined for negative Q too.
+fn sign_log(q: f64) -> f64 {
+    q.signum() * q.abs().ln_1p()
+}
+
+fn target_q_curve(g: &Group, all: &[Run]) -> Series {
+    let mut per_seed = vec![];
+    for &i in &g.runs {
+        for &s in &all[i].seeds {
+            per_seed.push(all[i].target_q.iter().filter(|p| p.1 == s).map(|p| (p.0, sign_log(p.2))).collect());
+        }
+    }
+    Series { label: g.label(), color: color_of(g.algo), points: band(&per_seed) }
+}
+
+fn bias_curve(g: &Group, all: &[Run], normalised: bool) -> Series {
+    let mut per_seed = vec![];
+    for &i in &g.runs {
+        for &s in &all[i].seeds {
+            per_seed.push(all[i].bias.iter().filter(|b| b.seed == s).map(|b| (b.step, if normalised { b.mean_normalised_bias } else { b.mean_bias })).collect());
+        }
+    }
+    Series { label: g.label(), color: color_of(g.algo), points: band(&per_seed) }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The report
+// ---------------------------------------------------------------------------------------------
+
+#[derive(Debug, Serialize)]
+struct RunInfo {
+    name: String,
+    dir: String,
+    algo: Algo,
+    env: String,
+    seeds: Vec<u64>,
+    steps_planned: u64,
+    last_step: Option<u64>,
+    cells: Vec<String>,
+    problems: Vec<String>,
+}
+
+#[derive(Debug, Serialize)]
+struct Figure {
+    title: String,
+    png: String,
+    svg: String,
+}
+
+#[derive(Debug, Serialize)]
+struct Report {
+    inputs: Vec<String>,
+    paper_source: &'static str,
+    runs: Vec<RunInfo>,
+    table1: Option<ScoreTable>,
+    intervals: Option<Intervals>,
+    table3: Vec<Resources>,
+    table4: Option<ScoreTable>,
+    omega: Vec<OmegaPoint>,
+    figures: Vec<Figure>,
+    notes: Vec<String>,
+}
+
+/// `moderate report`.
+pub fn main(args: ReportArgs) -> Result<()> {
+    if args.bootstrap_reps == 0 {
+        anyhow::bail!("--bootstrap-reps 0: an interval needs at least one resample (default 2000)");
+    }
+    let all = runs::load(&args.inputs)?;
+    if all.is_empty() {
+        anyhow::bail!("{}: the plan has no runs", args.inputs[0].display());
+    }
+    let report = build(&args, &all)?;
+    let out = &mut crate::cli::Stdout;
+    use std::io::Write;
+    writeln!(out, "wrote {} ({} runs, {} figures)", args.out.join("index.md").display(), report.runs.len(), report.figures.len())?;
+    for n in &report.notes {
+        writeln!(out, "note: {n}")?;
+    }
+    Ok(())
+}
+
+fn build(args: &ReportArgs, all: &[Run]) -> Result<Report> {
+    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create the report directory {}", args.out.display()))?;
+    let mut notes = vec![];
+    let t1g = groups(all, "table1");
+    let table1 = (!t1g.is_empty()).then(|| score_table(all, &t1g, |g| paper::table1(g.algo, &g.env)));
+    let t4g = groups(all, "table4");
+    let table4 = (!t4g.is_empty()).then(|| score_table(all, &t4g, |g| if g.algo == Algo::Tqc { paper::table4_tqc(variant_key(&g.variant) as usize, &g.env) } else { paper::table1(g.algo, &g.env) }));
+    let intervals = table1.as_ref().filter(|t| t.rows.iter().any(|r| r.cells.iter().any(Option::is_some))).map(|t| intervals(t, args.bootstrap_reps, args.seed));
+    for t in [&table1, &table4].into_iter().flatten() {
+        for (k, task) in t.tasks.iter().enumerate() {
+            match t.compared_at[k] {
+                None => notes.push(format!("{task}: no run has an evaluation yet")),
+                Some(s) if s < t.planned[k] => notes.push(format!("{task}: compared at step {s}, the last evaluation every run reached ({} planned): runs are still in progress or stopped early", t.planned[k])),
+                _ => {}
+            }
+        }
+    }
+    for r in all {
+        for p in &r.problems {
+            notes.push(format!("{} ({} on {}): {p}", r.name, r.algo, r.env));
+        }
+    }
+    // Table 3 lists every Table 1 run (a plan's table3 cells are its Ant-v4 Table 1 runs).
+    let table3 = resources(all, &t1g);
+    let omega = omega_points(all, &groups(all, "omega"));
+    let mut figures = vec![];
+    let mut fig = |stem: &str, title: String, panels: Vec<Panel>, cols: usize| -> Result<()> {
+        plots::figure(&args.out.join(stem), &panels, cols)?;
+        figures.push(Figure { title, png: format!("{stem}.png"), svg: format!("{stem}.svg") });
+        Ok(())
+    };
+    // Learning curves: one per task, a grid, and the base-vs-moderate pairs.
+    let tasks = ordered_tasks(t1g.iter().map(|g| &g.env));
+    let smooth_note = if args.smooth > 1 { format!(", moving average over {} evaluations", args.smooth) } else { String::new() };
+    let curve_panel = |task: &String, keep: &dyn Fn(Algo) -> bool, title: String| Panel {
+        title,
+        x_label: "env steps".into(),
+        y_label: "evaluation return".into(),
+        series: t1g.iter().filter(|g| &g.env == task && keep(g.algo)).map(|g| return_curve(g, all, args.smooth)).collect(),
+    };
+    let mut grid = vec![];
+    for task in &tasks {
+        let p = curve_panel(task, &|_| true, task.clone());
+        fig(&format!("curves/{task}"), format!("Learning curves on {task} (mean over seeds, band = half the std over seeds{smooth_note})"), vec![p.clone()], 1)?;
+        grid.push(p);
+        for (m, b) in PAIRS {
+            if t1g.iter().any(|g| &g.env == task && g.algo == m) && t1g.iter().any(|g| &g.env == task && g.algo == b) {
+                let p = curve_panel(task, &|a| a == m || a == b, format!("{task}: {m} vs {b}"));
+                fig(&format!("pairs/{task}_{m}_vs_{b}"), format!("{m} vs {b} on {task}"), vec![p], 1)?;
+            }
+        }
+    }
+    if grid.len() > 1 {
+        fig("curves/all", "Learning curves, every task".into(), grid, 3)?;
+    }
+    // Overestimation: target Q per task (the bias study's runs, else Table 1's).
+    let bias_g = groups(all, "bias");
+    let q_groups: Vec<&Group> = if bias_g.iter().any(|g| !g.runs.iter().all(|&i| all[i].target_q.is_empty())) { bias_g.iter().collect() } else { t1g.iter().collect() };
+    for task in ordered_tasks(q_groups.iter().map(|g| &g.env)) {
+        let series = q_groups.iter().filter(|g| g.env == task).map(|g| target_q_curve(g, all)).collect();
+        fig(&format!("overestimation/target_q_{task}"), format!("Target Q during training on {task}, sign(q) ln(1+|q|) (mean over seeds, band = half the std)"), vec![Panel { title: format!("{task}: log-transformed target Q"), x_label: "env steps".into(), y_label: "sign(Q) ln(1+|Q|)".into(), series }], 1)?;
+        let with_bias: Vec<&&Group> = q_groups.iter().filter(|g| g.env == task && g.runs.iter().any(|&i| !all[i].bias.is_empty())).collect();
+        if !with_bias.is_empty() {
+            let panel = |normalised: bool| Panel {
+                title: format!("{task}: {}", if normalised { "normalised true bias" } else { "true bias Q - G" }),
+                x_label: "env steps".into(),
+                y_label: if normalised { "(Q - G) / max(|G|, 10)".into() } else { "Q - G".into() },
+                series: with_bias.iter().map(|g| bias_curve(g, all, normalised)).collect(),
+            };
+            fig(&format!("overestimation/true_bias_{task}"), format!("True bias on {task}: Q estimate minus discounted Monte-Carlo return (mean over seeds, band = half the std over seeds)"), vec![panel(false), panel(true)], 2)?;
+        }
+    }
+    // The omega ablation: final score against omega.
+    for task in ordered_tasks(omega.iter().map(|p| &p.env)) {
+        let mut series: Vec<Series> = vec![];
+        for p in omega.iter().filter(|p| p.env == task) {
+            let (Some(m), Some(s)) = (p.mean, p.std) else { continue };
+            match series.iter_mut().find(|s| s.label == p.algo.name()) {
+                Some(line) => line.points.push((p.omega, m, 0.5 * s)),
+                None => series.push(Series { label: p.algo.name().into(), color: color_of(p.algo), points: vec![(p.omega, m, 0.5 * s)] }),
+            }
+        }
+        fig(&format!("omega/{task}"), format!("Final return against omega on {task}"), vec![Panel { title: format!("{task}: omega ablation"), x_label: "omega".into(), y_label: "final evaluation return".into(), series }], 1)?;
+    }
+    let runs = all
+        .iter()
+        .map(|r| RunInfo { name: r.name.clone(), dir: r.dir.display().to_string(), algo: r.algo, env: r.env.clone(), seeds: r.seeds.clone(), steps_planned: r.steps, last_step: r.last_common_step(), cells: r.cells.iter().map(|c| format!("{}:{}/{}{}", c.0, c.1, c.2, if c.3.is_empty() { String::new() } else { format!("/{}", c.3) })).collect(), problems: r.problems.clone() })
+        .collect();
+    let report = Report { inputs: args.inputs.iter().map(|p| p.display().to_string()).collect(), paper_source: paper::SOURCE, runs, table1, intervals, table3, table4, omega, figures, notes };
+    let json = serde_json::to_string_pretty(&report).map_err(|e| anyhow!("report.json: {e}"))?;
+    write(&args.out.join("report.json"), &json)?;
+    write(&args.out.join("index.md"), &markdown(&report, args))?;
+    Ok(report)
+}
+
+fn write(path: &Path, text: &str) -> Result<()> {
+    crate::train::rundir::write_atomic(path, text.as_bytes()).with_context(|| format!("cannot write {}", path.display()))
+}
+
+// ---------------------------------------------------------------------------------------------
+// index.md
+// ---------------------------------------------------------------------------------------------
+
+fn num(v: f64) -> String {
+    format!("{v:.1}")
+}
+
+fn est(e: &Estimate) -> String {
+    format!("{:.3} [{:.3}, {:.3}]", e.value, e.low, e.high)
+}
+
+fn opt(v: Option<f64>, digits: usize) -> String {
+    v.map_or("-".into(), |v| format!("{v:.digits$}"))
+}
+
+fn score_table_md(md: &mut String, t: &ScoreTable) {
+    let budget: Vec<String> = t.tasks.iter().enumerate().map(|(k, task)| format!("{task}: {} of {} planned steps, {} seeds", t.compared_at[k].map_or("no evaluation".into(), |s| s.to_string()), t.planned[k], t.seeds[k])).collect();
+    let _ = writeln!(md, "Budget run: {}.\n", budget.join("; "));
+    let _ = writeln!(md, "Each cell: mean over seeds +- std over seeds of the final evaluation (this report), then the paper's value and the difference (this - paper). **Bold**: best of the table on the task. `missing`: no run, or no evaluation yet.\n");
+    let _ = writeln!(md, "| | {} | Average |", t.tasks.join(" | "));
+    let _ = writeln!(md, "|---|{}---|", "---|".repeat(t.tasks.len()));
+    for r in &t.rows {
+        let cells: Vec<String> = r
+            .cells
+            .iter()
+            .map(|c| match c {
+                None => "missing".into(),
+                Some(c) => {
+                    let own = format!("{} ± {}", num(c.mean), num(c.std));
+                    let own = if c.best { format!("**{own}**") } else { own };
+                    match (c.paper_mean, c.paper_std, c.diff) {
+                        (Some(m), Some(s), Some(d)) => format!("{own}<br>paper {} ± {} ({:+.1})", num(m), num(s), d),
+                        _ => format!("{own}<br>paper: -"),
+                    }
+                }
+            })
+            .collect();
+        let avg = r.average.map_or("-".into(), |(m, s)| format!("{:.2} ± {:.2}{}", m, s, if r.average_tasks < t.tasks.len() { format!(" ({} of {} tasks)", r.average_tasks, t.tasks.len()) } else { String::new() }));
+        let pavg = r.paper_average.map_or(String::new(), |(m, s)| format!("<br>paper {m:.2} ± {s:.2}"));
+        let _ = writeln!(md, "| {} | {} | {avg}{pavg} |", r.label, cells.join(" | "));
+    }
+    md.push('\n');
+}
+
+fn markdown(r: &Report, args: &ReportArgs) -> String {
+    let mut md = String::new();
+    let _ = writeln!(md, "# moderate report\n");
+    let _ = writeln!(md, "Made by `moderate report` from {} ({} runs). The paper's numbers: {}. All numbers are also in [report.json](report.json).\n", r.inputs.join(", "), r.runs.len(), r.paper_source);
+    if !r.notes.is_empty() {
+        let _ = writeln!(md, "## Notes on the data\n");
+        for n in &r.notes {
+            let _ = writeln!(md, "- {n}");
+        }
+        md.push('\n');
+    }
+    let _ = writeln!(md, "## Table 1: final evaluation\n");
+    match &r.table1 {
+        Some(t) => score_table_md(&mut md, t),
+        None => md.push_str("No Table 1 runs in the input.\n\n"),
+    }
+    if let Some(iv) = &r.intervals {
+        let _ = writeln!(md, "## Interval estimates\n");
+        let _ = writeln!(md, "95% stratified-bootstrap percentile intervals: {} resamples from seed {}, runs resampled with replacement within each task. IQM: the mean of the middle 50% of the pooled run x task scores (floor(n/4) trimmed from each end). Probability of improvement P(moderate > base): Mann-Whitney U / (n_x n_y) per task (ties count 1/2), averaged over tasks.\n", iv.reps, iv.seed);
+        let _ = writeln!(md, "Normalisation: {}\n", iv.normalisation);
+        let _ = writeln!(md, "| task | reference |\n|---|---|");
+        for (t, v) in &iv.references {
+            let _ = writeln!(md, "| {t} | {v} |");
+        }
+        let _ = writeln!(md, "\n### Raw scores per task\n\n| task | algo | runs | IQM [95% CI] | mean [95% CI] |\n|---|---|---|---|---|");
+        for e in &iv.per_task {
+            let _ = writeln!(md, "| {} | {} | {} | {} | {} |", e.env, e.algo, e.runs, est(&e.iqm), est(&e.mean));
+        }
+        let _ = writeln!(md, "\n### Normalised scores over tasks\n\n| algo | tasks | IQM [95% CI] | mean [95% CI] |\n|---|---|---|---|");
+        for a in &iv.aggregate {
+            let _ = writeln!(md, "| {} | {} | {} | {} |", a.algo, a.tasks.join(", "), est(&a.iqm), est(&a.mean));
+        }
+        let _ = writeln!(md, "\n### Probability of improvement\n\n| moderate vs base | tasks | per task | P(moderate > base) [95% CI] |\n|---|---|---|---|");
+        for p in &iv.improvement {
+            let per: Vec<String> = p.per_task.iter().map(|v| format!("{v:.2}")).collect();
+            let _ = writeln!(md, "| {} vs {} | {} | {} | {} |", p.moderate, p.base, p.tasks.join(", "), per.join(", "), est(&p.probability));
+        }
+        if iv.improvement.is_empty() {
+            md.push_str("| (no moderate variant with its base on a common task) | | | |\n");
+        }
+        md.push('\n');
+    }
+    let _ = writeln!(md, "## Figures\n");
+    for f in &r.figures {
+        let _ = writeln!(md, "### {}\n\n![{}]({})\n\n[PNG]({}) · [SVG]({})\n", f.title, f.title, f.png, f.png, f.svg);
+    }
+    if r.figures.is_empty() {
+        md.push_str("No figures: no run has data yet.\n\n");
+    }
+    let _ = writeln!(md, "## Table 3: resources\n");
+    let _ = writeln!(md, "Wall time of the training loop (summed over a resumed run's sessions; start-up compilation apart), updates per second (updates / wall time, else the mean of metrics.csv's perf/updates_per_s), peak RSS of the training process (all seeds of a run share one process; CPU memory, where the paper reports GPU memory). The paper's Table 3 is for Ant-v4 on a GPU.\n");
+    let _ = writeln!(md, "| algo | task | run | seeds | steps | wall s | compile s | updates/s | peak RSS MB | paper time s | paper GPU MB |\n|---|---|---|---|---|---|---|---|---|---|---|");
+    for x in &r.table3 {
+        let _ = writeln!(md, "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |", x.algo, x.env, x.run, x.seeds, x.steps.map_or("-".into(), |s| s.to_string()), opt(x.wall_s, 0), opt(x.compile_s, 1), opt(x.updates_per_s, 1), opt(x.peak_rss_mb, 0), opt(x.paper_time_s, 0), opt(x.paper_gpu_mb, 1));
+    }
+    md.push('\n');
+    if let Some(t) = &r.table4 {
+        let _ = writeln!(md, "## Table 4: TQC with N critics against MQC\n");
+        score_table_md(&mut md, t);
+    }
+    if !r.omega.is_empty() {
+        let _ = writeln!(md, "## Omega ablation\n\n| task | algo | omega | step | seeds | mean ± std |\n|---|---|---|---|---|---|");
+        for p in &r.omega {
+            let v = match (p.mean, p.std) {
+                (Some(m), Some(s)) => format!("{} ± {}", num(m), num(s)),
+                _ => "missing".into(),
+            };
+            let _ = writeln!(md, "| {} | {} | {} | {} | {} | {v} |", p.env, p.algo, p.omega, p.step.map_or("-".into(), |s| s.to_string()), p.seeds);
+        }
+        md.push('\n');
+    }
+    let _ = writeln!(md, "## Runs\n\n| run | algo | task | seeds | last step / planned | cells | problems |\n|---|---|---|---|---|---|---|");
+    for x in &r.runs {
+        let seeds: Vec<String> = x.seeds.iter().map(|s| s.to_string()).collect();
+        let _ = writeln!(md, "| {} | {} | {} | {} | {} / {} | {} | {} |", x.name, x.algo, x.env, seeds.join(","), x.last_step.map_or("-".into(), |s| s.to_string()), x.steps_planned, x.cells.join(" "), if x.problems.is_empty() { "-".into() } else { x.problems.join("; ") });
+    }
+    let _ = writeln!(md, "\nMade with `--bootstrap-reps {} --seed {} --smooth {}`.", args.bootstrap_reps, args.seed, args.smooth);
+    md
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bands_use_steps_every_seed_reached_and_smoothing_trails() {
+        let b = band(&[vec![(10, 1.0), (20, 3.0)], vec![(10, 3.0)]]);
+        assert_eq!(b, vec![(10.0, 2.0, 0.5)]);
+        let s = smooth(vec![(1.0, 1.0, 0.0), (2.0, 3.0, 2.0), (3.0, 5.0, 0.0)], 2);
+        assert_eq!(s, vec![(1.0, 1.0, 0.0), (2.0, 2.0, 1.0), (3.0, 4.0, 1.0)]);
+        assert!((sign_log(-(std::f64::consts::E - 1.0)) + 1.0).abs() < 1e-12);
+        assert_eq!(variant_key("N=10"), 10.0);
+        assert_eq!(ordered_tasks(["Pendulum-v1".to_string(), "Hopper-v4".into(), "Ant-v4".into()].iter()), ["Ant-v4", "Hopper-v4", "Pendulum-v1"]);
+    }
+}

@@ -1,0 +1,231 @@
+//! The report's input: the runs of a plan directory (`plan.json`, each run filling the study
+//! cells the plan names) or of run directories given one by one (or found below a directory),
+//! each read as far as it got. A run still in progress, or not started, is read as it is: its
+//! missing files become a `problem` that the report shows, never an error.
+//!
+//! Not here: what the report computes from them (`mod.rs`). Next to read: `mod.rs`.
+
+use crate::config::{default_config, Algo, TrainConfig};
+use crate::metrics::{BiasRow, EvalRow, RunLog};
+use crate::sweep::Plan;
+use crate::train::Summary;
+use anyhow::{anyhow, bail, Result};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// One run directory as read.
+#[derive(Clone, Debug)]
+pub struct Run {
+    pub dir: PathBuf,
+    pub name: String,
+    pub algo: Algo,
+    pub env: String,
+    pub seeds: Vec<u64>,
+    /// Env steps per seed planned.
+    pub steps: u64,
+    /// Study cells it fills: (study, env, algo, variant), e.g. ("table4", "Ant-v4", tqc, "N=3").
+    pub cells: Vec<(String, String, Algo, String)>,
+    pub evals: Vec<EvalRow>,
+    /// (step, seed, batch mean target Q) from `metrics.csv`.
+    pub target_q: Vec<(u64, u64, f64)>,
+    /// `perf/updates_per_s` of `metrics.csv`'s rows.
+    pub updates_per_s: Vec<f64>,
+    pub bias: Vec<BiasRow>,
+    pub summary: Option<Summary>,
+    /// What could not be read (missing directory, no evaluations yet, a damaged file).
+    pub problems: Vec<String>,
+}
+
+impl Run {
+    /// The last evaluation step every seed of this run reached (None without evaluations).
+    pub fn last_common_step(&self) -> Option<u64> {
+        self.seeds.iter().map(|s| self.evals.iter().filter(|r| r.seed == *s).map(|r| r.step).max()).collect::<Option<Vec<u64>>>()?.into_iter().min()
+    }
+}
+
+/// Parses a plan cell label `study:env/algo[/variant][/seed=K]`.
+fn parse_cell(label: &str) -> Option<(String, String, Algo, String)> {
+    let (study, rest) = label.split_once(':')?;
+    let mut parts = rest.split('/');
+    let env = parts.next()?.to_string();
+    let algo: Algo = parts.next()?.parse().ok()?;
+    let variant: Vec<&str> = parts.filter(|p| !p.starts_with("seed=")).collect();
+    Some((study.to_string(), env, algo, variant.join("/")))
+}
+
+/// The cells a run directory outside a plan fills, from its config: the omega study when a
+/// moderate algorithm's omega differs from the paper's, Table 4 for TQC with N != 2 critics,
+/// otherwise Table 1 (and Table 4's N=2 rows for TQC and MQC).
+fn cells_of_config(cfg: &TrainConfig) -> Vec<(String, String, Algo, String)> {
+    let (a, env) = (cfg.algo, cfg.env.clone());
+    let paper = default_config(a, &env);
+    let cell = |study: &str, variant: String| (study.to_string(), env.clone(), a, variant);
+    if a.is_moderate() && cfg.omega != paper.omega {
+        return vec![cell("omega", format!("omega={}", cfg.omega))];
+    }
+    if a == Algo::Tqc && cfg.n_critics != paper.n_critics {
+        return vec![cell("table4", format!("N={}", cfg.n_critics))];
+    }
+    let mut out = vec![cell("table1", String::new())];
+    if matches!(a, Algo::Tqc | Algo::Mqc) {
+        out.push(cell("table4", format!("N={}", cfg.n_critics)));
+    }
+    out
+}
+
+/// The `metrics.csv` columns the report uses; a partial last line (a run being written) and
+/// rows without them are skipped.
+fn read_metrics(dir: &Path) -> Result<(Vec<(u64, u64, f64)>, Vec<f64>)> {
+    let path = dir.join(RunLog::METRICS_CSV);
+    let text = std::fs::read_to_string(&path).map_err(|e| anyhow!("cannot read {}: {e}", path.display()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).ok_or_else(|| anyhow!("{} has no column `{name}`", path.display()));
+    let (step, seed, q, ups) = (col("step")?, col("seed")?, col("train/mean_target_q")?, col("perf/updates_per_s")?);
+    let (mut target_q, mut updates) = (vec![], vec![]);
+    for line in lines {
+        let c: Vec<&str> = line.split(',').collect();
+        if c.len() != header.len() {
+            continue;
+        }
+        if let (Ok(t), Ok(s), Ok(v)) = (c[step].parse::<u64>(), c[seed].parse::<u64>(), c[q].parse::<f64>()) {
+            target_q.push((t, s, v));
+        }
+        if let Ok(v) = c[ups].parse::<f64>() {
+            updates.push(v);
+        }
+    }
+    Ok((target_q, updates))
+}
+
+/// Reads what there is of the run in `dir`.
+fn read_run(dir: PathBuf, name: String, cfg: &TrainConfig, cells: Vec<(String, String, Algo, String)>) -> Run {
+    let mut run = Run { dir: dir.clone(), name, algo: cfg.algo, env: cfg.env.clone(), seeds: cfg.seeds.clone(), steps: cfg.steps, cells, evals: vec![], target_q: vec![], updates_per_s: vec![], bias: vec![], summary: None, problems: vec![] };
+    if !dir.is_dir() {
+        run.problems.push("not started (no run directory)".into());
+        return run;
+    }
+    match RunLog::read_evaluations(&dir) {
+        Ok(rows) if rows.is_empty() => run.problems.push("no evaluations yet".into()),
+        Ok(rows) => run.evals = rows.into_iter().filter(|r| run.seeds.contains(&r.seed)).collect(),
+        Err(e) => run.problems.push(format!("{e:#}")),
+    }
+    match read_metrics(&dir) {
+        Ok((q, u)) => (run.target_q, run.updates_per_s) = (q, u),
+        Err(e) => run.problems.push(format!("{e:#}")),
+    }
+    if dir.join(RunLog::BIAS_CSV).exists() {
+        match RunLog::read_bias(&dir) {
+            Ok(rows) => run.bias = rows,
+            Err(e) => run.problems.push(format!("{e:#}")),
+        }
+    }
+    let summary_path = dir.join("summary.json");
+    if let Ok(text) = std::fs::read_to_string(&summary_path) {
+        match serde_json::from_str::<Summary>(&text) {
+            Ok(s) => run.summary = Some(s),
+            Err(e) => run.problems.push(format!("{}: {e}", summary_path.display())),
+        }
+    }
+    if !run.bias.is_empty() && !run.cells.iter().any(|c| c.0 == "bias") {
+        run.cells.push(("bias".into(), run.env.clone(), run.algo, String::new()));
+    }
+    run
+}
+
+/// The runs of a plan directory, in its row order.
+fn plan_runs(plan_dir: &Path) -> Result<Vec<Run>> {
+    let plan = Plan::read(plan_dir)?;
+    let mut runs = vec![];
+    for r in &plan.runs {
+        let cells = r.cells.iter().map(|c| parse_cell(c).ok_or_else(|| anyhow!("{}: run {} has a cell `{c}` this build cannot read", plan_dir.join("plan.json").display(), r.name))).collect::<Result<Vec<_>>>()?;
+        runs.push(read_run(plan.run_dir(plan_dir, r), r.name.clone(), &r.config, cells));
+    }
+    Ok(runs)
+}
+
+/// Run directories (holding `config.toml`) at or below `dir`, three levels deep at most.
+fn find_run_dirs(dir: &Path, depth: usize, out: &mut Vec<PathBuf>) {
+    if dir.join("config.toml").is_file() {
+        out.push(dir.to_path_buf());
+        return;
+    }
+    if depth == 0 {
+        return;
+    }
+    let Ok(entries) = std::fs::read_dir(dir) else { return };
+    let mut subdirs: Vec<PathBuf> = entries.flatten().map(|e| e.path()).filter(|p| p.is_dir()).collect();
+    subdirs.sort();
+    for d in subdirs {
+        find_run_dirs(&d, depth - 1, out);
+    }
+}
+
+/// The runs the report is made of: one plan directory, or run directories (each given, or
+/// found below a given directory). Errors name the input that is neither.
+pub fn load(inputs: &[PathBuf]) -> Result<Vec<Run>> {
+    if inputs.is_empty() {
+        bail!("no input: give a plan directory (`moderate sweep plan --out`) or run directories");
+    }
+    if inputs.len() == 1 && inputs[0].join(crate::sweep::PLAN_JSON).is_file() {
+        return plan_runs(&inputs[0]);
+    }
+    let mut runs = vec![];
+    for input in inputs {
+        if input.join(crate::sweep::PLAN_JSON).is_file() {
+            bail!("{} is a plan directory: give it alone, not together with other inputs", input.display());
+        }
+        if !input.is_dir() {
+            bail!("{} is not a directory (give a plan directory or run directories)", input.display());
+        }
+        let mut dirs = vec![];
+        find_run_dirs(input, 3, &mut dirs);
+        if dirs.is_empty() {
+            bail!("{} is neither a plan directory (no plan.json) nor a run directory (no config.toml), and no run directory is below it", input.display());
+        }
+        for dir in dirs {
+            let path = dir.join("config.toml");
+            let text = std::fs::read_to_string(&path).map_err(|e| anyhow!("cannot read {}: {e}", path.display()))?;
+            let cfg = TrainConfig::from_toml_str(&text).map_err(|e| anyhow!("{}: {e:#}", path.display()))?;
+            let name = dir.file_name().map_or_else(|| dir.display().to_string(), |n| n.to_string_lossy().into_owned());
+            runs.push(read_run(dir.clone(), name, &cfg, cells_of_config(&cfg)));
+        }
+    }
+    // A seed of one cell in two directories would be counted twice.
+    let mut seen: BTreeMap<(String, String, Algo, String, u64), PathBuf> = BTreeMap::new();
+    for r in &runs {
+        for c in r.cells.iter().filter(|c| c.0 != "bias") {
+            for &s in &r.seeds {
+                if let Some(other) = seen.insert((c.0.clone(), c.1.clone(), c.2, c.3.clone(), s), r.dir.clone()) {
+                    bail!("seed {s} of {} on {} is in two run directories, {} and {}: give one of them", r.algo, r.env, other.display(), r.dir.display());
+                }
+            }
+        }
+    }
+    Ok(runs)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cell_labels_parse() {
+        assert_eq!(parse_cell("table1:Hopper-v4/mac"), Some(("table1".into(), "Hopper-v4".into(), Algo::Mac, String::new())));
+        assert_eq!(parse_cell("table4:Ant-v4/tqc/N=3/seed=2"), Some(("table4".into(), "Ant-v4".into(), Algo::Tqc, "N=3".into())));
+        assert_eq!(parse_cell("omega:Hopper-v4/mpg/omega=0.05").unwrap().3, "omega=0.05");
+        assert_eq!(parse_cell("table1:Hopper-v4/sac3"), None);
+    }
+
+    #[test]
+    fn cells_of_a_run_directory_follow_its_config() {
+        let mut c = default_config(Algo::Tqc, "Hopper-v4");
+        let studies = |c: &TrainConfig| cells_of_config(c).into_iter().map(|c| format!("{}/{}", c.0, c.3)).collect::<Vec<_>>();
+        assert_eq!(studies(&c), ["table1/", "table4/N=2"]);
+        c.n_critics = 5;
+        assert_eq!(studies(&c), ["table4/N=5"]);
+        let mut m = default_config(Algo::Mac, "Hopper-v4");
+        m.omega = 0.05;
+        assert_eq!(studies(&m), ["omega/omega=0.05"]);
+    }
+}
