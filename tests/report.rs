@@ -1,0 +1,200 @@
+//! `moderate report` end to end: a report of real short runs (DDPG and MPG on Pendulum-v1, two
+//! seeds, made here with `moderate sweep`), checked for its links, its figures (PNGs decode at
+//! the size they should and are not blank, SVGs parse) and its numbers (report.json's Table 1
+//! equals the runs' evaluations.csv); then the bad inputs, which end in errors naming them or in
+//! marked gaps, never a panic. (The statistics are tested beside them, `src/report/stats.rs`.)
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn moderate() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_moderate"))
+}
+
+const SMALL: [&str; 10] = ["learning_starts=200", "batch_size=32", "buffer_size=3000", "actor_hidden=32,32", "critic_hidden=32,32", "eval_every=200", "eval_episodes=1", "log_every=100", "checkpoint_every=200", "bias_every=300"];
+
+fn text(o: &Output) -> String {
+    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+}
+
+fn ok(o: &Output) {
+    assert!(o.status.success(), "exit {:?}:\n{}", o.status, text(o));
+}
+
+/// A plan of DDPG and MPG on Pendulum-v1, seeds 0 and 1, `steps` steps, run to the end.
+fn planned_runs(root: &Path, steps: u64) -> PathBuf {
+    let plan = root.join("plan");
+    let mut c = moderate();
+    c.args(["sweep", "plan", "table1", "--envs", "Pendulum-v1", "--algos", "ddpg,mpg", "--seeds", "0,1", "--steps", &steps.to_string()]);
+    for s in SMALL {
+        c.args(["--set", s]);
+    }
+    ok(&c.arg("--out").arg(&plan).output().unwrap());
+    ok(&moderate().args(["sweep", "run"]).arg(&plan).arg("--quiet").output().unwrap());
+    plan
+}
+
+fn report(inputs: &[&Path], out: &Path) -> Output {
+    let mut c = moderate();
+    c.arg("report");
+    for i in inputs {
+        c.arg(i);
+    }
+    c.arg("--out").arg(out).args(["--bootstrap-reps", "300"]).output().unwrap()
+}
+
+/// The local links of a markdown file: `](target)`.
+fn links(md: &str) -> Vec<String> {
+    md.split("](").skip(1).filter_map(|rest| rest.split(')').next()).map(String::from).collect()
+}
+
+/// (width, height, distinct colours) of a PNG.
+fn decode_png(path: &Path) -> (u32, u32, usize) {
+    let dec = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));
+    let mut reader = dec.read_info().unwrap();
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    let px = &buf[..info.buffer_size()];
+    let colours: std::collections::BTreeSet<&[u8]> = px.chunks(info.color_type.samples()).collect();
+    (info.width, info.height, colours.len())
+}
+
+/// `seed -> mean_return` of a run's last evaluation step.
+fn final_evals(run: &Path) -> Vec<(u64, f64)> {
+    let text = std::fs::read_to_string(run.join("evaluations.csv")).unwrap();
+    let rows: Vec<(u64, u64, f64)> = text.lines().skip(1).map(|l| {
+        let c: Vec<&str> = l.split(',').collect();
+        (c[0].parse().unwrap(), c[1].parse().unwrap(), c[2].parse().unwrap())
+    }).collect();
+    let last = rows.iter().map(|r| r.0).max().unwrap();
+    rows.iter().filter(|r| r.0 == last).map(|r| (r.1, r.2)).collect()
+}
+
+#[test]
+fn a_report_of_real_runs_and_its_bad_inputs() {
+    let root = tempfile::tempdir().unwrap();
+    let plan = planned_runs(root.path(), 600);
+    let out = root.path().join("report");
+    let o = report(&[&plan], &out);
+    ok(&o);
+
+    // index.md links only files that exist, among them every figure of report.json.
+    let md = std::fs::read_to_string(out.join("index.md")).unwrap();
+    let linked = links(&md);
+    assert!(linked.iter().any(|l| l == "report.json"), "{md}");
+    for l in &linked {
+        assert!(out.join(l).is_file(), "index.md links {l}, which is missing");
+    }
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let figures = json["figures"].as_array().unwrap();
+    let stems: Vec<&str> = figures.iter().map(|f| f["png"].as_str().unwrap()).collect();
+    for want in ["curves/Pendulum-v1.png", "pairs/Pendulum-v1_mpg_vs_ddpg.png", "overestimation/target_q_Pendulum-v1.png", "overestimation/true_bias_Pendulum-v1.png"] {
+        assert!(stems.contains(&want), "no {want} in {stems:?}");
+    }
+    for f in figures {
+        let (png, svg) = (f["png"].as_str().unwrap(), f["svg"].as_str().unwrap());
+        assert!(linked.iter().any(|l| l == png) && linked.iter().any(|l| l == svg), "{png} not linked");
+        let (w, h, colours) = decode_png(&out.join(png));
+        // One 800 x 520 panel per figure, but the true bias (raw and normalised side by side).
+        let panels = if png.contains("true_bias") { 2 } else { 1 };
+        assert_eq!((w, h), (800 * panels, 520), "{png}");
+        assert!(colours > 20, "{png} looks blank: {colours} colours");
+        let svg_text = std::fs::read_to_string(out.join(svg)).unwrap();
+        let doc = roxmltree::Document::parse(&svg_text).unwrap_or_else(|e| panic!("{svg}: {e}"));
+        assert_eq!(doc.root_element().tag_name().name(), "svg");
+        assert!(doc.descendants().any(|n| n.tag_name().name() == "text" && n.text().is_some_and(|t| t.contains("Pendulum-v1"))), "{svg} has no title text");
+    }
+
+    // Table 1's numbers are the runs' final evaluations.
+    let manifest: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(plan.join("plan.json")).unwrap()).unwrap();
+    let rows = json["table1"]["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    for run in manifest["runs"].as_array().unwrap() {
+        let algo = run["algo"].as_str().unwrap();
+        let evals = final_evals(&plan.join("runs").join(run["name"].as_str().unwrap()));
+        let row = rows.iter().find(|r| r["algo"] == algo).unwrap_or_else(|| panic!("no row {algo}"));
+        let cell = &row["cells"][0];
+        assert_eq!(cell["step"], 600);
+        let scores: Vec<f64> = cell["scores"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        let want: Vec<f64> = evals.iter().map(|e| e.1).collect();
+        assert_eq!(scores, want, "{algo}");
+        let mean = want.iter().sum::<f64>() / 2.0;
+        assert!((cell["mean"].as_f64().unwrap() - mean).abs() < 1e-9);
+        let sd = (want.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / 2.0).sqrt();
+        assert!((cell["std"].as_f64().unwrap() - sd).abs() < 1e-9);
+        assert!(md.contains(&format!("{:.1} ± {:.1}", mean, sd)), "{algo}'s cell not in index.md");
+    }
+    let p = &json["intervals"]["improvement"][0];
+    assert_eq!((p["moderate"].as_str(), p["base"].as_str()), (Some("mpg"), Some("ddpg")));
+    let pr = &p["probability"];
+    assert!(pr["low"].as_f64().unwrap() <= pr["value"].as_f64().unwrap() && pr["value"].as_f64().unwrap() <= pr["high"].as_f64().unwrap());
+    let r3 = &json["table3"][0];
+    assert!(r3["wall_s"].as_f64().unwrap() > 0.0 && r3["peak_rss_mb"].as_f64().unwrap() > 10.0, "{r3}");
+    // The same seed gives the same report.
+    let again = root.path().join("again");
+    ok(&report(&[&plan], &again));
+    assert_eq!(std::fs::read_to_string(again.join("report.json")).unwrap(), std::fs::read_to_string(out.join("report.json")).unwrap());
+
+    // Run directories given one by one make the same Table 1.
+    let dirs: Vec<PathBuf> = manifest["runs"].as_array().unwrap().iter().map(|r| plan.join("runs").join(r["name"].as_str().unwrap())).collect();
+    let by_dir = root.path().join("by-dir");
+    ok(&report(&[&dirs[0], &dirs[1]], &by_dir));
+    let j2: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(by_dir.join("report.json")).unwrap()).unwrap();
+    assert_eq!(j2["table1"], json["table1"]);
+
+    // Partial data: a run cut back to its first evaluations is compared at the step both reached.
+    let cut = root.path().join("cut");
+    copy_dir(&dirs[1], &cut);
+    let evals = std::fs::read_to_string(cut.join("evaluations.csv")).unwrap();
+    let kept: Vec<&str> = evals.lines().filter(|l| !l.starts_with(|c: char| c.is_ascii_digit()) || l.split(',').next().unwrap().parse::<u64>().unwrap() <= 400).collect();
+    std::fs::write(cut.join("evaluations.csv"), kept.join("\n") + "\n").unwrap();
+    std::fs::remove_file(cut.join("summary.json")).unwrap();
+    let partial = root.path().join("partial");
+    let o = report(&[&dirs[0], &cut], &partial);
+    ok(&o);
+    assert!(text(&o).contains("compared at step 400"), "{}", text(&o));
+    let j3: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(partial.join("report.json")).unwrap()).unwrap();
+    assert_eq!(j3["table1"]["rows"][0]["cells"][0]["step"], 400);
+
+    // A run without evaluations is a marked gap; an empty directory, a missing one and a plan
+    // given with a run directory are errors naming them.
+    let bare = root.path().join("bare");
+    copy_dir(&dirs[1], &bare);
+    std::fs::remove_file(bare.join("evaluations.csv")).unwrap();
+    let gap = root.path().join("gap");
+    let o = report(&[&dirs[0], &bare], &gap);
+    ok(&o);
+    let md = std::fs::read_to_string(gap.join("index.md")).unwrap();
+    assert!(md.contains("missing") && md.contains("evaluations.csv"), "{md}");
+    let empty = root.path().join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    let cases: [(Vec<&Path>, String); 3] = [
+        (vec![&empty], format!("{} is neither a plan directory", empty.display())),
+        (vec![Path::new("no-such-dir")], "no-such-dir is not a directory".into()),
+        (vec![&plan, &dirs[0]], format!("{} is a plan directory", plan.display())),
+    ];
+    for (inputs, want) in cases {
+        let o = report(&inputs, &root.path().join("bad"));
+        assert!(!o.status.success() && text(&o).contains(&want) && !text(&o).contains("panicked"), "{want}:\n{}", text(&o));
+    }
+    // Mismatched envs: each task gets its own column and curves, never a mixed cell.
+    let other = root.path().join("other-env");
+    copy_dir(&dirs[1], &other);
+    let cfg = std::fs::read_to_string(other.join("config.toml")).unwrap().replace("\"Pendulum-v1\"", "\"InvertedPendulum-v4\"");
+    std::fs::write(other.join("config.toml"), cfg).unwrap();
+    let mixed = root.path().join("mixed");
+    ok(&report(&[&dirs[0], &other], &mixed));
+    let j4: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(mixed.join("report.json")).unwrap()).unwrap();
+    assert_eq!(j4["table1"]["tasks"].as_array().unwrap().len(), 2);
+    assert!(std::fs::read_to_string(mixed.join("index.md")).unwrap().contains("missing"));
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        if e.path().is_file() {
+            std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+        }
+    }
+}
