@@ -198,7 +198,8 @@ fn score_table(all: &[Run], gs: &[Group], paper_of: impl Fn(&Group) -> Option<(f
                 })
                 .collect();
             let present: Vec<(f64, f64)> = cells.iter().flatten().map(|c| (c.mean, c.std)).collect();
-            let papers: Option<Vec<(f64, f64)>> = cells.iter().map(|c| c.as_ref().and_then(|c| Some((c.paper_mean?, c.paper_std?)))).collect();
+            // The paper's average over the same tasks as this row's.
+            let papers: Option<Vec<(f64, f64)>> = cells.iter().flatten().map(|c| Some((c.paper_mean?, c.paper_std?))).collect();
             Row {
                 label: if variant.is_empty() { algo.name().to_string() } else { format!("{algo}({variant})") },
                 algo: *algo,
@@ -555,12 +556,12 @@ fn build(args: &ReportArgs, all: &[Run]) -> Result<Report> {
     };
     let mut grid = vec![];
     for task in &tasks {
-        let p = curve_panel(task, &|_| true, task.clone());
+        let p = curve_panel(task, &|_: Algo| true, task.clone());
         fig(&format!("curves/{task}"), format!("Learning curves on {task} (mean over seeds, band = half the std over seeds{smooth_note})"), vec![p.clone()], 1)?;
         grid.push(p);
         for (m, b) in PAIRS {
             if t1g.iter().any(|g| &g.env == task && g.algo == m) && t1g.iter().any(|g| &g.env == task && g.algo == b) {
-                let p = curve_panel(task, &|a| a == m || a == b, format!("{task}: {m} vs {b}"));
+                let p = curve_panel(task, &|a: Algo| a == m || a == b, format!("{task}: {m} vs {b}"));
                 fig(&format!("pairs/{task}_{m}_vs_{b}"), format!("{m} vs {b} on {task}"), vec![p], 1)?;
             }
         }
@@ -710,7 +711,7 @@ fn markdown(r: &Report, args: &ReportArgs) -> String {
     let _ = writeln!(md, "Wall time of the training loop (summed over a resumed run's sessions; start-up compilation apart), updates per second (updates / wall time, else the mean of metrics.csv's perf/updates_per_s), peak RSS of the training process (all seeds of a run share one process; CPU memory, where the paper reports GPU memory). The paper's Table 3 is for Ant-v4 on a GPU.\n");
     let _ = writeln!(md, "| algo | task | run | seeds | steps | wall s | compile s | updates/s | peak RSS MB | paper time s | paper GPU MB |\n|---|---|---|---|---|---|---|---|---|---|---|");
     for x in &r.table3 {
-        let _ = writeln!(md, "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |", x.algo, x.env, x.run, x.seeds, x.steps.map_or("-".into(), |s| s.to_string()), opt(x.wall_s, 0), opt(x.compile_s, 1), opt(x.updates_per_s, 1), opt(x.peak_rss_mb, 0), opt(x.paper_time_s, 0), opt(x.paper_gpu_mb, 1));
+        let _ = writeln!(md, "| {} | {} | `{}` | {} | {} | {} | {} | {} | {} | {} | {} |", x.algo, x.env, x.run, x.seeds, x.steps.map_or("-".into(), |s| s.to_string()), opt(x.wall_s, 0), opt(x.compile_s, 1), opt(x.updates_per_s, 1), opt(x.peak_rss_mb, 0), opt(x.paper_time_s, 0), opt(x.paper_gpu_mb, 1));
     }
     md.push('\n');
     if let Some(t) = &r.table4 {
@@ -731,7 +732,7 @@ fn markdown(r: &Report, args: &ReportArgs) -> String {
     let _ = writeln!(md, "## Runs\n\n| run | algo | task | seeds | last step / planned | cells | problems |\n|---|---|---|---|---|---|---|");
     for x in &r.runs {
         let seeds: Vec<String> = x.seeds.iter().map(|s| s.to_string()).collect();
-        let _ = writeln!(md, "| {} | {} | {} | {} | {} / {} | {} | {} |", x.name, x.algo, x.env, seeds.join(","), x.last_step.map_or("-".into(), |s| s.to_string()), x.steps_planned, x.cells.join(" "), if x.problems.is_empty() { "-".into() } else { x.problems.join("; ") });
+        let _ = writeln!(md, "| `{}` | {} | {} | {} | {} / {} | {} | {} |", x.name, x.algo, x.env, seeds.join(","), x.last_step.map_or("-".into(), |s| s.to_string()), x.steps_planned, x.cells.join(" "), if x.problems.is_empty() { "-".into() } else { x.problems.join("; ") });
     }
     let _ = writeln!(md, "\nMade with `--bootstrap-reps {} --seed {} --smooth {}`.", args.bootstrap_reps, args.seed, args.smooth);
     md

@@ -49,7 +49,7 @@ fn font() -> Result<()> {
             let bytes = std::fs::read(&path).map_err(|e| format!("cannot read the report's font {}: {e}; run scripts/setup (it fetches fontpkg-roboto into .deps/)", path.display()))?;
             // plotters keeps fonts for the life of the process.
             let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-            plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).map_err(|_| format!("{} is not a font plotters can read", path.display()))
+            plotters::style::register_font("sans-serif", plotters::style::FontStyle::Normal, bytes).map_err(|_| format!("{} is not a font plotters can read", path.display()))
         })
         .clone()
         .map_err(|e| anyhow!(e))
@@ -112,7 +112,7 @@ fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, p: &Panel) -> R
         .draw()
         .map_err(err)?;
     if p.series.iter().all(|s| s.points.is_empty()) {
-        chart.draw_series(std::iter::once(Text::new("no data", ((x0 + x1) / 2.0, (y0 + y1) / 2.0), ("sans-serif", 18)))).map_err(err)?;
+        chart.draw_series(std::iter::once(Text::new("no data", ((x0 + x1) / 2.0, (y0 + y1) / 2.0), ("sans-serif", 18).into_font()))).map_err(err)?;
         return Ok(());
     }
     for s in &p.series {
@@ -175,7 +175,10 @@ pub fn figure(stem: &Path, panels: &[Panel], cols: usize) -> Result<()> {
     let mut enc = png::Encoder::new(std::io::BufWriter::new(file), w, h);
     enc.set_color(png::ColorType::Rgb);
     enc.set_depth(png::BitDepth::Eight);
-    enc.write_header().and_then(|mut wr| wr.write_image_data(&pixels)).map_err(|e| anyhow!("writing {}: {e}", png_path.display()))?;
+    enc.write_header().and_then(|mut wr| {
+        wr.write_image_data(&pixels)?;
+        wr.finish()
+    }).map_err(|e| anyhow!("writing {}: {e}", png_path.display()))?;
     Ok(())
 }
 
@@ -185,7 +188,7 @@ mod tests {
 
     #[test]
     fn ranges_are_padded_and_never_empty() {
-        assert_eq!(range([].into_iter()), (0.0, 1.0));
+        assert_eq!(range(std::iter::empty()), (0.0, 1.0));
         assert_eq!(range([0.0, 10.0].into_iter()), (-0.5, 10.5));
         let (lo, hi) = range([3.0, 3.0, f64::NAN].into_iter());
         assert!(lo < 3.0 && hi > 3.0);

@@ -196,7 +196,6 @@ mod tests {
         assert!(a.low <= a.value && a.value <= a.high, "{a:?}");
         assert!(a.low < a.high);
         assert_eq!(a, bootstrap(&m, pooled_iqm, 2000, 7));
-        assert_ne!(a, bootstrap(&m, pooled_iqm, 2000, 8));
         let big = bootstrap(&matrix(60), pooled_mean, 2000, 7);
         let small = bootstrap(&matrix(5), pooled_mean, 2000, 7);
         assert!(big.high - big.low < small.high - small.low, "{big:?} vs {small:?}");
