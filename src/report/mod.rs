@@ -140,6 +140,8 @@ struct Row {
     algo: Algo,
     /// One per task of the table; None where the cell has no run or no evaluation yet.
     cells: Vec<Option<Cell>>,
+    /// The paper's (mean, std) per task, where it has the cell.
+    paper: Vec<Option<(f64, f64)>>,
     /// Mean over its tasks of the means, +- mean of the stds (the paper's Average column).
     average: Option<(f64, f64)>,
     average_tasks: usize,
@@ -200,7 +202,9 @@ fn score_table(all: &[Run], gs: &[Group], paper_of: impl Fn(&Group) -> Option<(f
             let present: Vec<(f64, f64)> = cells.iter().flatten().map(|c| (c.mean, c.std)).collect();
             // The paper's average over the same tasks as this row's.
             let papers: Option<Vec<(f64, f64)>> = cells.iter().flatten().map(|c| Some((c.paper_mean?, c.paper_std?))).collect();
+            let paper = tasks.iter().map(|t| gs.iter().find(|g| &g.env == t && g.algo == *algo && &g.variant == variant).and_then(&paper_of)).collect();
             Row {
+                paper,
                 label: if variant.is_empty() { algo.name().to_string() } else { format!("{algo}({variant})") },
                 algo: *algo,
                 average: (!present.is_empty()).then(|| paper::average(&present)),
@@ -630,7 +634,7 @@ fn opt(v: Option<f64>, digits: usize) -> String {
 }
 
 fn score_table_md(md: &mut String, t: &ScoreTable) {
-    let budget: Vec<String> = t.tasks.iter().enumerate().map(|(k, task)| format!("{task}: {} of {} planned steps, {} seeds", t.compared_at[k].map_or("no evaluation".into(), |s| s.to_string()), t.planned[k], t.seeds[k])).collect();
+    let budget: Vec<String> = t.tasks.iter().enumerate().map(|(k, task)| format!("{task}: {} ({} planned), {} seeds", t.compared_at[k].map_or("no evaluation yet".into(), |s| format!("compared at step {s}")), t.planned[k], t.seeds[k])).collect();
     let _ = writeln!(md, "Budget run: {}.\n", budget.join("; "));
     let _ = writeln!(md, "Each cell: mean over seeds +- std over seeds of the final evaluation (this report), then the paper's value and the difference (this - paper). **Bold**: best of the table on the task. `missing`: no run, or no evaluation yet.\n");
     let _ = writeln!(md, "| | {} | Average |", t.tasks.join(" | "));
@@ -639,8 +643,9 @@ fn score_table_md(md: &mut String, t: &ScoreTable) {
         let cells: Vec<String> = r
             .cells
             .iter()
-            .map(|c| match c {
-                None => "missing".into(),
+            .zip(&r.paper)
+            .map(|(c, p)| match c {
+                None => p.map_or("missing".into(), |(m, s)| format!("missing<br>paper {} ± {}", num(m), num(s))),
                 Some(c) => {
                     let own = format!("{} ± {}", num(c.mean), num(c.std));
                     let own = if c.best { format!("**{own}**") } else { own };
@@ -741,6 +746,74 @@ fn markdown(r: &Report, args: &ReportArgs) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::metrics::EvalRow;
+
+    fn run(algo: Algo, env: &str, variant: &str, study: &str, steps: u64, evals: &[(u64, u64, f64)]) -> Run {
+        let seeds: BTreeSet<u64> = evals.iter().map(|e| e.1).collect();
+        Run {
+            dir: PathBuf::from(format!("{algo}-{env}")),
+            name: format!("{algo}-{env}"),
+            algo,
+            env: env.into(),
+            seeds: if seeds.is_empty() { vec![0, 1] } else { seeds.into_iter().collect() },
+            steps,
+            cells: vec![(study.into(), env.into(), algo, variant.into())],
+            evals: evals.iter().map(|&(step, seed, r)| EvalRow { step, seed, mean_return: r, std_return: 0.0, episodes: 1 }).collect(),
+            target_q: vec![],
+            updates_per_s: vec![],
+            bias: vec![],
+            summary: None,
+            problems: vec![],
+        }
+    }
+
+    #[test]
+    fn tables_compare_at_the_last_step_all_reached_and_mark_missing_cells() {
+        let all = vec![
+            // MPG reached 200 on both seeds; MAC only 100 (still running); SAC has nothing yet.
+            run(Algo::Mpg, "Hopper-v4", "", "table1", 300, &[(100, 0, 1.0), (100, 1, 3.0), (200, 0, 10.0), (200, 1, 20.0)]),
+            run(Algo::Mac, "Hopper-v4", "", "table1", 300, &[(100, 0, 5.0), (100, 1, 7.0)]),
+            run(Algo::Sac, "Hopper-v4", "", "table1", 300, &[]),
+            run(Algo::Mpg, "Ant-v4", "", "table1", 300, &[(300, 0, 2.0), (300, 1, 4.0)]),
+        ];
+        let t = score_table(&all, &groups(&all, "table1"), |g| paper::table1(g.algo, &g.env));
+        assert_eq!(t.tasks, ["Ant-v4", "Hopper-v4"]);
+        assert_eq!(t.compared_at, [Some(300), Some(100)]);
+        let row = |a: Algo| t.rows.iter().find(|r| r.algo == a).unwrap();
+        let mpg = row(Algo::Mpg).cells[1].as_ref().unwrap();
+        assert_eq!((mpg.step, mpg.scores.clone(), mpg.mean, mpg.std), (100, vec![1.0, 3.0], 2.0, 1.0));
+        assert_eq!(mpg.paper_mean, Some(3143.5));
+        assert!(row(Algo::Mac).cells[1].as_ref().unwrap().best && !mpg.best);
+        assert!(row(Algo::Sac).cells[1].is_none());
+        assert_eq!(row(Algo::Sac).paper[1], Some((2750.5, 880.5)));
+        // MPG's average over its two tasks (as the paper: mean of means +- mean of stds).
+        assert_eq!((row(Algo::Mpg).average, row(Algo::Mpg).average_tasks), (Some((2.5, 1.0)), 2));
+        assert_eq!(row(Algo::Mac).average_tasks, 1);
+        // No base shares a task with its moderate variant (SAC has no score): no probability.
+        let iv = intervals(&t, 200, 3);
+        assert!(iv.improvement.is_empty());
+        let agg = iv.aggregate.iter().find(|a| a.algo == Algo::Mpg).unwrap();
+        assert_eq!(agg.tasks, ["Ant-v4", "Hopper-v4"]);
+        // Normalised by the paper's per-task means.
+        let (ant, hop) = (paper::reference("Ant-v4").unwrap(), paper::reference("Hopper-v4").unwrap());
+        let want = stats::mean(&[2.0 / ant, 4.0 / ant, 1.0 / hop, 3.0 / hop]);
+        assert!((agg.mean.value - want).abs() < 1e-12);
+    }
+
+    #[test]
+    fn table4_rows_are_ordered_by_critics_and_look_up_the_paper() {
+        let e = |r: f64| [(100, 0, r), (100, 1, r + 1.0)];
+        let all = vec![
+            run(Algo::Tqc, "Ant-v4", "N=5", "table4", 100, &e(5.0)),
+            run(Algo::Tqc, "Ant-v4", "N=1", "table4", 100, &e(1.0)),
+            run(Algo::Mqc, "Ant-v4", "N=2", "table4", 100, &e(9.0)),
+        ];
+        let t = score_table(&all, &groups(&all, "table4"), |g| if g.algo == Algo::Tqc { paper::table4_tqc(variant_key(&g.variant) as usize, &g.env) } else { paper::table1(g.algo, &g.env) });
+        let labels: Vec<&str> = t.rows.iter().map(|r| r.label.as_str()).collect();
+        assert_eq!(labels, ["tqc(N=1)", "tqc(N=5)", "mqc(N=2)"]);
+        assert_eq!(t.rows[1].cells[0].as_ref().unwrap().paper_mean, Some(3645.9));
+        assert_eq!(t.rows[2].cells[0].as_ref().unwrap().paper_mean, Some(4861.3));
+    }
 
     #[test]
     fn bands_use_steps_every_seed_reached_and_smoothing_trails() {

@@ -6,7 +6,7 @@
 //! Not here: what the report computes from them (`mod.rs`). Next to read: `mod.rs`.
 
 use crate::config::{default_config, Algo, TrainConfig};
-use crate::metrics::{BiasRow, EvalRow, RunLog};
+use crate::metrics::{BiasRow, EvalRow, RunLog, EVAL_COLUMNS};
 use crate::sweep::Plan;
 use crate::train::Summary;
 use anyhow::{anyhow, bail, Result};
@@ -98,6 +98,26 @@ fn read_metrics(dir: &Path) -> Result<(Vec<(u64, u64, f64)>, Vec<f64>)> {
     Ok((target_q, updates))
 }
 
+/// `evaluations.csv`'s rows, but for an unterminated last line (a run killed while writing it,
+/// which its resume drops): skipped here too.
+fn read_evaluations(dir: &Path) -> Result<Vec<EvalRow>> {
+    let path = dir.join(RunLog::EVALUATIONS_CSV);
+    let text = std::fs::read_to_string(&path).map_err(|e| anyhow!("cannot read {}: {e}", path.display()))?;
+    let complete = &text[..text.rfind('\n').map_or(0, |i| i + 1)];
+    let mut lines = complete.lines().enumerate();
+    match lines.next() {
+        Some((_, h)) if h == EVAL_COLUMNS.join(",") => {}
+        other => bail!("{} has the columns `{}`; expected `{}`", path.display(), other.map_or("", |(_, h)| h), EVAL_COLUMNS.join(",")),
+    }
+    lines
+        .map(|(n, line)| {
+            let c: Vec<&str> = line.split(',').collect();
+            let row = (c.len() == EVAL_COLUMNS.len()).then(|| Some(EvalRow { step: c[0].parse().ok()?, seed: c[1].parse().ok()?, mean_return: c[2].parse().ok()?, std_return: c[3].parse().ok()?, episodes: c[4].parse().ok()? }));
+            row.flatten().ok_or_else(|| anyhow!("{} line {}: not an evaluation row: `{line}`", path.display(), n + 1))
+        })
+        .collect()
+}
+
 /// Reads what there is of the run in `dir`.
 fn read_run(dir: PathBuf, name: String, cfg: &TrainConfig, cells: Vec<(String, String, Algo, String)>) -> Run {
     let mut run = Run { dir: dir.clone(), name, algo: cfg.algo, env: cfg.env.clone(), seeds: cfg.seeds.clone(), steps: cfg.steps, cells, evals: vec![], target_q: vec![], updates_per_s: vec![], bias: vec![], summary: None, problems: vec![] };
@@ -105,7 +125,7 @@ fn read_run(dir: PathBuf, name: String, cfg: &TrainConfig, cells: Vec<(String, S
         run.problems.push("not started (no run directory)".into());
         return run;
     }
-    match RunLog::read_evaluations(&dir) {
+    match read_evaluations(&dir) {
         Ok(rows) if rows.is_empty() => run.problems.push("no evaluations yet".into()),
         Ok(rows) => run.evals = rows.into_iter().filter(|r| run.seeds.contains(&r.seed)).collect(),
         Err(e) => run.problems.push(format!("{e:#}")),
@@ -208,6 +228,18 @@ pub fn load(inputs: &[PathBuf]) -> Result<Vec<Run>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_unterminated_last_evaluation_line_is_skipped_and_a_bad_one_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join(RunLog::EVALUATIONS_CSV);
+        std::fs::write(&path, "step,seed,mean_return,std_return,episodes\n100,0,1.5,0,1\n200,0,2.").unwrap();
+        let rows = read_evaluations(dir.path()).unwrap();
+        assert_eq!(rows.iter().map(|r| (r.step, r.mean_return)).collect::<Vec<_>>(), [(100, 1.5)]);
+        std::fs::write(&path, "step,seed,mean_return,std_return,episodes\n100,0,x,0,1\n").unwrap();
+        let err = read_evaluations(dir.path()).unwrap_err().to_string();
+        assert!(err.contains("line 2") && err.contains("100,0,x,0,1"), "{err}");
+    }
 
     #[test]
     fn cell_labels_parse() {
