@@ -97,8 +97,28 @@ fn groups(all: &[Run], study: &str) -> Vec<Group> {
         }
     }
     let mut out: Vec<Group> = map.into_iter().map(|((env, algo, variant), runs)| Group { algo, variant, env, runs }).collect();
-    out.sort_by(|a, b| (a.algo, variant_key(&a.variant), &a.env).partial_cmp(&(b.algo, variant_key(&b.variant), &b.env)).unwrap_or(std::cmp::Ordering::Equal));
+    sort_groups(&mut out);
     out
+}
+
+fn sort_groups(gs: &mut [Group]) {
+    gs.sort_by(|a, b| (a.algo, variant_key(&a.variant), &a.env).partial_cmp(&(b.algo, variant_key(&b.variant), &b.env)).unwrap_or(std::cmp::Ordering::Equal));
+}
+
+/// The omega study's groups, plus each moderate algorithm's Table 1 run as the point at its
+/// paper omega where the study has that algorithm on that task but not that point (run
+/// directories given one by one: a plan's omega cells name the shared run themselves).
+fn omega_groups(all: &[Run], t1g: &[Group]) -> Vec<Group> {
+    let mut og = groups(all, "omega");
+    for g in t1g.iter().filter(|g| g.algo.is_moderate()) {
+        let paper = crate::config::default_config(g.algo, &g.env).omega;
+        let same = |o: &&Group| o.env == g.env && o.algo == g.algo;
+        if og.iter().any(|o| same(&o)) && !og.iter().filter(same).any(|o| variant_key(&o.variant) == paper) {
+            og.push(Group { variant: format!("omega={paper}"), ..g.clone() });
+        }
+    }
+    sort_groups(&mut og);
+    og
 }
 
 /// Orders variants `N=1 < N=2 < N=10` and `omega=0.05 < omega=0.2` by their number.
@@ -483,6 +503,8 @@ struct Figure {
     title: String,
     png: String,
     svg: String,
+    /// What is drawn: each panel's lines as (x, y, half band) points.
+    panels: Vec<Panel>,
 }
 
 #[derive(Debug, Serialize)]
@@ -542,11 +564,11 @@ fn build(args: &ReportArgs, all: &[Run]) -> Result<Report> {
     }
     // Table 3 lists every Table 1 run (a plan's table3 cells are its Ant-v4 Table 1 runs).
     let table3 = resources(all, &t1g);
-    let omega = omega_points(all, &groups(all, "omega"));
+    let omega = omega_points(all, &omega_groups(all, &t1g));
     let mut figures = vec![];
     let mut fig = |stem: &str, title: String, panels: Vec<Panel>, cols: usize| -> Result<()> {
         plots::figure(&args.out.join(stem), &panels, cols)?;
-        figures.push(Figure { title, png: format!("{stem}.png"), svg: format!("{stem}.svg") });
+        figures.push(Figure { title, png: format!("{stem}.png"), svg: format!("{stem}.svg"), panels });
         Ok(())
     };
     // Learning curves: one per task, a grid, and the base-vs-moderate pairs.

@@ -23,7 +23,7 @@ pub const PANEL: (u32, u32) = (800, 520);
 const FONT: &str = "fontpkg-roboto/fontpkg_roboto/files/Roboto[wdth,wght].ttf";
 
 /// One line: its points (x, y, half-width of the band; 0 for none).
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, serde::Serialize)]
 pub struct Series {
     pub label: String,
     /// Index into the palette (an algorithm's place in `Algo::ALL`).
@@ -32,7 +32,7 @@ pub struct Series {
 }
 
 /// One chart of a figure.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, serde::Serialize)]
 pub struct Panel {
     pub title: String,
     pub x_label: String,
@@ -78,10 +78,11 @@ fn axis_number(v: f64) -> String {
         format!("{:.1}M", v / 1e6)
     } else if a >= 1e4 {
         format!("{:.0}k", v / 1e3)
-    } else if a >= 100.0 || v == v.round() {
+    } else if a >= 100.0 {
         format!("{v:.0}")
     } else {
-        format!("{v:.2}")
+        let t = format!("{v:.2}");
+        t.trim_end_matches('0').trim_end_matches('.').to_string()
     }
 }
 
@@ -193,6 +194,7 @@ mod tests {
         let (lo, hi) = range([3.0, 3.0, f64::NAN].into_iter());
         assert!(lo < 3.0 && hi > 3.0);
         assert_eq!(axis_number(250_000.0), "250k");
+        assert_eq!((axis_number(-2.0), axis_number(-2.2), axis_number(0.25)), ("-2".into(), "-2.2".into(), "0.25".into()));
         assert_eq!(size(5, 3), (2400, 1040));
     }
 }
