@@ -126,12 +126,15 @@ fn read_run(dir: PathBuf, name: String, cfg: &TrainConfig, cells: Vec<(String, S
         return run;
     }
     match read_evaluations(&dir) {
+        _ if !dir.join(RunLog::EVALUATIONS_CSV).exists() => run.problems.push(format!("no evaluations yet (no {})", RunLog::EVALUATIONS_CSV)),
         Ok(rows) if rows.is_empty() => run.problems.push("no evaluations yet".into()),
         Ok(rows) => run.evals = rows.into_iter().filter(|r| run.seeds.contains(&r.seed)).collect(),
         Err(e) => run.problems.push(format!("{e:#}")),
     }
+    // No metrics.csv yet: no target Q curve (the missing evaluations say the rest).
     match read_metrics(&dir) {
         Ok((q, u)) => (run.target_q, run.updates_per_s) = (q, u),
+        Err(_) if !dir.join(RunLog::METRICS_CSV).exists() => {}
         Err(e) => run.problems.push(format!("{e:#}")),
     }
     if dir.join(RunLog::BIAS_CSV).exists() {
