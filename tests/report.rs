@@ -198,3 +198,23 @@ fn copy_dir(from: &Path, to: &Path) {
         }
     }
 }
+
+/// Table 3's inputs: `summary.json` records the training loop's wall time, summed over the
+/// sessions of a resumed run, and the largest peak RSS of them.
+#[test]
+fn summary_records_wall_time_and_peak_rss_across_a_resume() {
+    let root = tempfile::tempdir().unwrap();
+    let cfg = root.path().join("small.toml");
+    std::fs::write(&cfg, "algo = \"ddpg\"\nenv = \"Pendulum-v1\"\nseeds = [0]\nlearning_starts = 200\nbatch_size = 32\nbuffer_size = 3000\nactor_hidden = [32, 32]\ncritic_hidden = [32, 32]\neval_every = 0\neval_episodes = 1\nbias_every = 0\n").unwrap();
+    let run = root.path().join("run");
+    let usage = || {
+        let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+        (s["wall_s"].as_f64().unwrap(), s["peak_rss_bytes"].as_u64().unwrap())
+    };
+    ok(&moderate().args(["train", "--quiet", "--steps", "400", "--config"]).arg(&cfg).arg("--out").arg(&run).output().unwrap());
+    let (wall1, rss1) = usage();
+    assert!(wall1 > 0.0 && rss1 > 10 << 20, "{wall1} s, {rss1} bytes");
+    ok(&moderate().args(["train", "--quiet", "--steps", "800", "--resume"]).arg(&run).output().unwrap());
+    let (wall2, rss2) = usage();
+    assert!(wall2 > wall1 && rss2 >= rss1, "{wall1} -> {wall2} s, {rss1} -> {rss2} bytes");
+}
