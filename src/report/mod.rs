@@ -11,9 +11,11 @@
 //! report says where that is short of the plan. Runs with no evaluation yet are shown as
 //! missing.
 //!
-//! Here: the flags, the analysis and the two text outputs. `runs.rs` reads the inputs,
-//! `stats.rs` holds the statistics, `paper.rs` the paper's numbers, `plots.rs` the figures.
+//! Here: the flags, the analysis and `report.json`. `runs.rs` reads the inputs, `stats.rs`
+//! holds the statistics, `paper.rs` the paper's numbers, `plots.rs` the figures, `markdown.rs`
+//! `index.md`.
 
+mod markdown;
 mod paper;
 mod plots;
 mod runs;
@@ -26,7 +28,6 @@ use runs::Run;
 use serde::Serialize;
 use stats::Estimate;
 use std::collections::{BTreeMap, BTreeSet};
-use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 /// Flags of `moderate report`.
@@ -631,138 +632,12 @@ fn build(args: &ReportArgs, all: &[Run]) -> Result<Report> {
     let report = Report { inputs: args.inputs.iter().map(|p| p.display().to_string()).collect(), paper_source: paper::SOURCE, runs, table1, intervals, table3, table4, omega, figures, notes };
     let json = serde_json::to_string_pretty(&report).map_err(|e| anyhow!("report.json: {e}"))?;
     write(&args.out.join("report.json"), &json)?;
-    write(&args.out.join("index.md"), &markdown(&report, args))?;
+    write(&args.out.join("index.md"), &markdown::index(&report, args))?;
     Ok(report)
 }
 
 fn write(path: &Path, text: &str) -> Result<()> {
     crate::train::rundir::write_atomic(path, text.as_bytes()).with_context(|| format!("cannot write {}", path.display()))
-}
-
-// ---------------------------------------------------------------------------------------------
-// index.md
-// ---------------------------------------------------------------------------------------------
-
-fn num(v: f64) -> String {
-    format!("{v:.1}")
-}
-
-fn est(e: &Estimate) -> String {
-    format!("{:.3} [{:.3}, {:.3}]", e.value, e.low, e.high)
-}
-
-fn opt(v: Option<f64>, digits: usize) -> String {
-    v.map_or("-".into(), |v| format!("{v:.digits$}"))
-}
-
-fn score_table_md(md: &mut String, t: &ScoreTable) {
-    let budget: Vec<String> = t.tasks.iter().enumerate().map(|(k, task)| format!("{task}: {} ({} planned), {} seeds", t.compared_at[k].map_or("no evaluation yet".into(), |s| format!("compared at step {s}")), t.planned[k], t.seeds[k])).collect();
-    let _ = writeln!(md, "Budget run: {}.\n", budget.join("; "));
-    let _ = writeln!(md, "Each cell: mean over seeds +- std over seeds of the final evaluation (this report), then the paper's value and the difference (this - paper). **Bold**: best of the table on the task. `missing`: no run, or no evaluation yet.\n");
-    let _ = writeln!(md, "| | {} | Average |", t.tasks.join(" | "));
-    let _ = writeln!(md, "|---|{}---|", "---|".repeat(t.tasks.len()));
-    for r in &t.rows {
-        let cells: Vec<String> = r
-            .cells
-            .iter()
-            .zip(&r.paper)
-            .map(|(c, p)| match c {
-                None => p.map_or("missing".into(), |(m, s)| format!("missing<br>paper {} ± {}", num(m), num(s))),
-                Some(c) => {
-                    let own = format!("{} ± {}", num(c.mean), num(c.std));
-                    let own = if c.best { format!("**{own}**") } else { own };
-                    match (c.paper_mean, c.paper_std, c.diff) {
-                        (Some(m), Some(s), Some(d)) => format!("{own}<br>paper {} ± {} ({:+.1})", num(m), num(s), d),
-                        _ => format!("{own}<br>paper: -"),
-                    }
-                }
-            })
-            .collect();
-        let avg = r.average.map_or("-".into(), |(m, s)| format!("{:.2} ± {:.2}{}", m, s, if r.average_tasks < t.tasks.len() { format!(" ({} of {} tasks)", r.average_tasks, t.tasks.len()) } else { String::new() }));
-        let pavg = r.paper_average.map_or(String::new(), |(m, s)| format!("<br>paper {m:.2} ± {s:.2}"));
-        let _ = writeln!(md, "| {} | {} | {avg}{pavg} |", r.label, cells.join(" | "));
-    }
-    md.push('\n');
-}
-
-fn markdown(r: &Report, args: &ReportArgs) -> String {
-    let mut md = String::new();
-    let _ = writeln!(md, "# moderate report\n");
-    let _ = writeln!(md, "Made by `moderate report` from {} ({} runs). The paper's numbers: {}. All numbers are also in [report.json](report.json).\n", r.inputs.join(", "), r.runs.len(), r.paper_source);
-    if !r.notes.is_empty() {
-        let _ = writeln!(md, "## Notes on the data\n");
-        for n in &r.notes {
-            let _ = writeln!(md, "- {n}");
-        }
-        md.push('\n');
-    }
-    let _ = writeln!(md, "## Table 1: final evaluation\n");
-    match &r.table1 {
-        Some(t) => score_table_md(&mut md, t),
-        None => md.push_str("No Table 1 runs in the input.\n\n"),
-    }
-    if let Some(iv) = &r.intervals {
-        let _ = writeln!(md, "## Interval estimates\n");
-        let _ = writeln!(md, "95% stratified-bootstrap percentile intervals: {} resamples from seed {}, runs resampled with replacement within each task. IQM: the mean of the middle 50% of the pooled run x task scores (floor(n/4) trimmed from each end). Probability of improvement P(moderate > base): Mann-Whitney U / (n_x n_y) per task (ties count 1/2), averaged over tasks.\n", iv.reps, iv.seed);
-        let _ = writeln!(md, "Normalisation: {}\n", iv.normalisation);
-        let _ = writeln!(md, "| task | reference |\n|---|---|");
-        for (t, v) in &iv.references {
-            let _ = writeln!(md, "| {t} | {v} |");
-        }
-        let _ = writeln!(md, "\n### Raw scores per task\n\n| task | algo | runs | IQM [95% CI] | mean [95% CI] |\n|---|---|---|---|---|");
-        for e in &iv.per_task {
-            let _ = writeln!(md, "| {} | {} | {} | {} | {} |", e.env, e.algo, e.runs, est(&e.iqm), est(&e.mean));
-        }
-        let _ = writeln!(md, "\n### Normalised scores over tasks\n\n| algo | tasks | IQM [95% CI] | mean [95% CI] |\n|---|---|---|---|");
-        for a in &iv.aggregate {
-            let _ = writeln!(md, "| {} | {} | {} | {} |", a.algo, a.tasks.join(", "), est(&a.iqm), est(&a.mean));
-        }
-        let _ = writeln!(md, "\n### Probability of improvement\n\n| moderate vs base | tasks | per task | P(moderate > base) [95% CI] |\n|---|---|---|---|");
-        for p in &iv.improvement {
-            let per: Vec<String> = p.per_task.iter().map(|v| format!("{v:.2}")).collect();
-            let _ = writeln!(md, "| {} vs {} | {} | {} | {} |", p.moderate, p.base, p.tasks.join(", "), per.join(", "), est(&p.probability));
-        }
-        if iv.improvement.is_empty() {
-            md.push_str("| (no moderate variant with its base on a common task) | | | |\n");
-        }
-        md.push('\n');
-    }
-    let _ = writeln!(md, "## Figures\n");
-    for f in &r.figures {
-        let _ = writeln!(md, "### {}\n\n![{}]({})\n\n[PNG]({}) · [SVG]({})\n", f.title, f.title, f.png, f.png, f.svg);
-    }
-    if r.figures.is_empty() {
-        md.push_str("No figures: no run has data yet.\n\n");
-    }
-    let _ = writeln!(md, "## Table 3: resources\n");
-    let _ = writeln!(md, "Wall time of the training loop (summed over a resumed run's sessions; start-up compilation apart), updates per second (updates / wall time, else the mean of metrics.csv's perf/updates_per_s), peak RSS of the training process (all seeds of a run share one process; CPU memory, where the paper reports GPU memory). The paper's Table 3 is for Ant-v4 on a GPU.\n");
-    let _ = writeln!(md, "| algo | task | run | seeds | steps | wall s | compile s | updates/s | peak RSS MB | paper time s | paper GPU MB |\n|---|---|---|---|---|---|---|---|---|---|---|");
-    for x in &r.table3 {
-        let _ = writeln!(md, "| {} | {} | `{}` | {} | {} | {} | {} | {} | {} | {} | {} |", x.algo, x.env, x.run, x.seeds, x.steps.map_or("-".into(), |s| s.to_string()), opt(x.wall_s, 0), opt(x.compile_s, 1), opt(x.updates_per_s, 1), opt(x.peak_rss_mb, 0), opt(x.paper_time_s, 0), opt(x.paper_gpu_mb, 1));
-    }
-    md.push('\n');
-    if let Some(t) = &r.table4 {
-        let _ = writeln!(md, "## Table 4: TQC with N critics against MQC\n");
-        score_table_md(&mut md, t);
-    }
-    if !r.omega.is_empty() {
-        let _ = writeln!(md, "## Omega ablation\n\n| task | algo | omega | step | seeds | mean ± std |\n|---|---|---|---|---|---|");
-        for p in &r.omega {
-            let v = match (p.mean, p.std) {
-                (Some(m), Some(s)) => format!("{} ± {}", num(m), num(s)),
-                _ => "missing".into(),
-            };
-            let _ = writeln!(md, "| {} | {} | {} | {} | {} | {v} |", p.env, p.algo, p.omega, p.step.map_or("-".into(), |s| s.to_string()), p.seeds);
-        }
-        md.push('\n');
-    }
-    let _ = writeln!(md, "## Runs\n\n| run | algo | task | seeds | last step / planned | cells | problems |\n|---|---|---|---|---|---|---|");
-    for x in &r.runs {
-        let seeds: Vec<String> = x.seeds.iter().map(|s| s.to_string()).collect();
-        let _ = writeln!(md, "| `{}` | {} | {} | {} | {} / {} | {} | {} |", x.name, x.algo, x.env, seeds.join(","), x.last_step.map_or("-".into(), |s| s.to_string()), x.steps_planned, x.cells.join(" "), if x.problems.is_empty() { "-".into() } else { x.problems.join("; ") });
-    }
-    let _ = writeln!(md, "\nMade with `--bootstrap-reps {} --seed {} --smooth {}`.", args.bootstrap_reps, args.seed, args.smooth);
-    md
 }
 
 #[cfg(test)]
