@@ -150,8 +150,8 @@ fn hostname() -> String {
     std::fs::read_to_string("/proc/sys/kernel/hostname").map(|s| s.trim().to_string()).unwrap_or_default()
 }
 
-/// Writes `sweep-failure.json` into `dir` (created if missing): the error, the step reached,
-/// when and where, and the Slurm task if any.
+/// Writes `sweep-failure.json` into `dir` (created if missing): the error, the time, the host,
+/// the process and the Slurm task if any.
 fn record_failure(dir: &Path, error: &str) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
