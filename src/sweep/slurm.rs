@@ -266,6 +266,10 @@ exit "$status"
 /// `moderate sweep slurm PLAN ...`.
 pub fn main(args: &SlurmArgs) -> Result<()> {
     let plan_dir = std::fs::canonicalize(&args.plan).with_context(|| format!("cannot find the plan directory {}", args.plan.display()))?;
+    // `#SBATCH --output=PATH` takes no quoting.
+    if plan_dir.to_string_lossy().chars().any(char::is_whitespace) {
+        bail!("the plan directory {} has white space in its path, which #SBATCH --output cannot take: move or link the plan elsewhere", plan_dir.display());
+    }
     let plan = Plan::read(&plan_dir)?;
     if plan.runs.is_empty() {
         bail!("{} has no runs", plan_dir.join(PLAN_JSON).display());
