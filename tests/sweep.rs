@@ -162,8 +162,10 @@ fn sweep_tasks_stopped_by_sigterm_or_killed_resume_and_match_the_uninterrupted_r
         let o = sweep(&["run", "--index", "0", "--quiet"], &out);
         ok(&o);
         let resumed_at: u64 = text(&o).split("resuming at step ").nth(1).and_then(|t| t.split_whitespace().next()?.parse().ok()).unwrap_or_else(|| panic!("{sig}: {}", text(&o)));
-        // At most one checkpoint interval (500 steps) lost; SIGTERM loses nothing.
-        assert!(resumed_at + 500 >= logged, "{sig}: resumed at {resumed_at}, had logged {logged}");
+        // At most one checkpoint interval (500 steps) lost, counted from the last checkpoint
+        // step the run had reached (a kill during that checkpoint's write keeps the one
+        // before); SIGTERM loses nothing.
+        assert!(resumed_at + 500 >= logged - logged % 500, "{sig}: resumed at {resumed_at}, had logged {logged}");
         if sig == "TERM" {
             assert!(resumed_at >= logged, "SIGTERM: resumed at {resumed_at}, had logged {logged}");
         }
@@ -183,8 +185,9 @@ fn two_sweeps_on_one_plan_share_its_runs_without_failures() {
     ok(&a);
     ok(&b);
     let both = format!("{}{}", text(&a), text(&b));
-    // Each run was trained by one of them; the other skipped it while it ran, or found it done.
-    assert_eq!(both.matches("starting (").count(), 3, "{both}");
+    // Each run was trained to its end by one of them; the other skipped it while it ran (also
+    // after losing the race to start it), or found it done.
+    assert_eq!(both.matches(": done at step 600").count(), 3, "{both}");
     for dir in run_dirs(&out) {
         assert!(!dir.join("sweep-failure.json").exists(), "{}: {both}", dir.display());
     }
