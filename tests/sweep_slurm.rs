@@ -4,52 +4,20 @@
 //! the batch shell, as `--signal=B:USR1@margin` sends it) checkpoints, requeues, resumes and
 //! ends with the same parameters and metrics as the run trained uninterrupted.
 //!
-//! Needs root and apt-get (see the harness); without them these tests fail loudly unless
-//! `MODERATE_SKIP_SLURM=1` is set.
+//! Needs root, and apt-get when the packages are missing (see the harness); without them these
+//! tests fail loudly unless `MODERATE_SKIP_SLURM=1` is set.
 
 mod slurm;
+mod sweep_common;
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::path::Path;
+use std::process::Output;
 use std::time::{Duration, Instant};
+use sweep_common::{last_logged_step, moderate, ok, outcome, run_dirs, text};
 
-fn moderate() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_moderate"))
-}
-
-const SMALL: [&str; 9] = ["learning_starts=200", "batch_size=32", "buffer_size=3000", "actor_hidden=32,32", "critic_hidden=32,32", "eval_every=500", "eval_episodes=1", "log_every=100", "checkpoint_every=500"];
-
-/// A table1 plan of `algos` on Pendulum-v1, seeds 0 and 1, `steps` steps, the small config.
+/// [`sweep_common::plan`], which must succeed.
 fn plan(out: &Path, algos: &str, steps: u64) {
-    let mut c = moderate();
-    c.args(["sweep", "plan", "table1", "--envs", "Pendulum-v1", "--algos", algos, "--seeds", "0,1", "--steps", &steps.to_string()]);
-    for s in SMALL {
-        c.args(["--set", s]);
-    }
-    ok(&c.arg("--out").arg(out).output().unwrap());
-}
-
-fn ok(o: &Output) {
-    assert!(o.status.success(), "exit {:?}:\n{}{}", o.status, String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
-}
-
-fn text(o: &Output) -> String {
-    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
-}
-
-fn run_dirs(plan: &Path) -> Vec<PathBuf> {
-    let manifest: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(plan.join("plan.json")).unwrap()).unwrap();
-    manifest["runs"].as_array().unwrap().iter().map(|r| plan.join("runs").join(r["name"].as_str().unwrap())).collect()
-}
-
-fn last_logged_step(dir: &Path) -> u64 {
-    std::fs::read_to_string(dir.join("metrics.csv")).unwrap_or_default().lines().rev().find_map(|l| l.split(',').next()?.parse().ok()).unwrap_or(0)
-}
-
-/// The final checkpoint's bytes, the evaluations, and the metrics without wall-clock columns.
-fn outcome(dir: &Path) -> (Vec<u8>, String, Vec<String>) {
-    let metrics = std::fs::read_to_string(dir.join("metrics.csv")).unwrap().lines().map(|l| l.rsplitn(3, ',').nth(2).unwrap().to_string()).collect();
-    (std::fs::read(dir.join("checkpoints/latest.safetensors")).unwrap(), std::fs::read_to_string(dir.join("evaluations.csv")).unwrap(), metrics)
+    ok(&sweep_common::plan(out, algos, steps));
 }
 
 /// `moderate sweep slurm PLAN --submit` with small requests, through the cluster's env; the

@@ -188,14 +188,6 @@ pub struct TrainBenchArgs {
     pub updates: usize,
 }
 
-/// Peak resident memory of this process in MiB (Linux: VmHWM), if readable.
-fn peak_rss_mib() -> Option<f64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
-    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb / 1024.0)
-}
-
 /// Figures of `moderate bench train`: the whole training loop (env steps, replay sampling,
 /// uploads, the compiled update) timed over `updates` steps after a warm-up, next to the
 /// matmuls of one update run alone on resident inputs in the same process (the roofline).
@@ -270,7 +262,7 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
         "bias_eval_fraction_full_length_est": round(bias.full_length_fraction, 5),
         "compile_s": round(compile_s, 3),
         "seconds_to_first_update": round(first_update_s, 3),
-        "peak_rss_mib": peak_rss_mib().map(|m| round(m, 1)),
+        "peak_rss_mib": crate::train::peak_rss_mib().map(|m| round(m, 1)),
         "update_gflop": round(flops / 1e9, 4),
         "matmul_gflops_per_s": round(matmul_gflops, 1),
         "achieved_gflops_per_s": round(achieved_gflops, 1),

@@ -257,9 +257,9 @@ pub fn run_plan(plan_dir: &Path, index: Option<usize>, expect_plan: Option<&str>
                 done += 1;
                 ran += 1;
             }
+            // Another process took it between the status check and the start (it holds the
+            // lock, or already finished it): not a failure of the run.
             Err(e) if e.downcast_ref::<InUse>().is_some() || matches!(status_of(&dir, run.steps).map(|s| s.state), Ok(RunState::Running | RunState::Done)) => {
-                // Another process took it between the status check and the start (it holds
-                // the lock, or already finished it): not a failure of the run.
                 if status_of(&dir, run.steps).is_ok_and(|s| s.state == RunState::Done) {
                     eprintln!("== {head}: done by another process");
                     done += 1;

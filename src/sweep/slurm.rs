@@ -181,8 +181,8 @@ fn sh(s: &str) -> String {
 }
 
 /// The sbatch script of one array: `rows` of `plan`, with the requests given or estimated.
-fn script(plan: &Plan, plan_dir: &Path, bin: &Path, env: &str, rows: &[&PlannedRun], args: &SlurmArgs, table: &[Measured]) -> Result<String> {
-    let requests: Vec<Request> = rows.iter().map(|r| request(r, table)).collect::<Result<_>>()?;
+fn script(plan: &Plan, plan_dir: &Path, bin: &Path, env: &str, rows: &[&PlannedRun], args: &SlurmArgs, all_requests: &[Request]) -> Result<String> {
+    let requests: Vec<&Request> = rows.iter().map(|r| &all_requests[r.index]).collect();
     let longest = requests.iter().map(|r| r.seconds).fold(0.0, f64::max);
     let largest = requests.iter().map(|r| r.mib).fold(0.0, f64::max);
     let time = match &args.time {
@@ -290,19 +290,21 @@ pub fn main(args: &SlurmArgs) -> Result<()> {
     std::fs::create_dir_all(slurm_dir.join("logs")).with_context(|| format!("cannot create {}", slurm_dir.join("logs").display()))?;
     let mut out = crate::cli::Stdout;
     let mut scripts = Vec::new();
-    let mut run_seconds = 0.0;
-    for r in &plan.runs {
-        run_seconds += request(r, &table)?.seconds / TIME_HEADROOM;
-    }
+    // By row index (the rows are numbered 0, 1, ... in order: `Plan::read` checks).
+    let requests: Vec<Request> = plan.runs.iter().map(|r| request(r, &table)).collect::<Result<_>>()?;
     for (env, rows) in &by_env {
         let path = slurm_dir.join(format!("{env}.sbatch"));
-        crate::train::rundir::write_atomic(&path, script(&plan, &plan_dir, &bin, env, rows, args, &table)?.as_bytes())?;
+        crate::train::rundir::write_atomic(&path, script(&plan, &plan_dir, &bin, env, rows, args, &requests)?.as_bytes())?;
         let indices: Vec<usize> = rows.iter().map(|r| r.index).collect();
         writeln!(out, "wrote {} (array {}: {} runs on {env})", path.display(), index_ranges(&indices), rows.len())?;
         scripts.push((path, index_ranges(&indices)));
     }
     let machine = table.first().map_or("", |m| m.machine.as_str());
-    writeln!(out, "estimated cost: {:.0} run-hours at the measured speeds ({machine}), {:.0} core-hours at --cpus-per-task {}; the largest run {}", run_seconds / 3600.0, run_seconds / 3600.0 * args.cpus_per_task as f64, args.cpus_per_task, slurm_time(plan.runs.iter().map(|r| request(r, &table).map(|q| q.seconds / TIME_HEADROOM)).collect::<Result<Vec<_>>>()?.into_iter().fold(0.0, f64::max)))?;
+    // The estimates without the requests' headroom.
+    let run_seconds: Vec<f64> = requests.iter().map(|q| q.seconds / TIME_HEADROOM).collect();
+    let hours = run_seconds.iter().sum::<f64>() / 3600.0;
+    let longest = run_seconds.iter().copied().fold(0.0, f64::max);
+    writeln!(out, "estimated cost: {hours:.0} run-hours at the measured speeds ({machine}), {:.0} core-hours at --cpus-per-task {}; the largest run {}", hours * args.cpus_per_task as f64, args.cpus_per_task, slurm_time(longest))?;
     if !args.submit {
         writeln!(out, "submit with `sbatch SCRIPT` for each, or again with --submit; follow with `moderate sweep status {}`", plan_dir.display())?;
         return Ok(());

@@ -348,13 +348,6 @@ pub struct Session {
     pub peak_rss_mib: Option<f64>,
 }
 
-/// The process's peak resident set size (VmHWM), MiB.
-pub fn peak_rss_mib() -> Option<f64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let kb: f64 = status.lines().find_map(|l| l.strip_prefix("VmHWM:"))?.split_whitespace().next()?.parse().ok()?;
-    Some(kb / 1024.0)
-}
-
 /// The human summary `moderate train` prints on stderr at the end of a run, before the JSON
 /// line on stdout: what ran, the final evaluation per seed, wall time, speeds, peak memory and
 /// where the files are.

@@ -42,7 +42,7 @@ mod programs;
 mod progress;
 pub mod rundir;
 pub mod signals;
-pub use bar::{end_of_run, peak_rss_mib, Session, PROGRESS_EVERY_S};
+pub use bar::{end_of_run, Session, PROGRESS_EVERY_S};
 pub use programs::{act, build_programs, compile_act, Programs, UpdateProgram};
 use bias::BiasPrograms;
 use programs::keys;
@@ -134,12 +134,18 @@ fn previous_usage(dir: &Path) -> (f64, u64) {
     s.map_or((0.0, 0), |s| (s.wall_s.unwrap_or(0.0), s.peak_rss_bytes.unwrap_or(0)))
 }
 
-/// This process's peak resident set size in bytes (Linux reports `ru_maxrss` in KiB).
-fn peak_rss_bytes() -> u64 {
+/// This process's peak resident set size in bytes (Linux reports `ru_maxrss` in KiB): the one
+/// reader of it, for `summary.json`, the end-of-run summary and the benchmarks.
+pub fn peak_rss_bytes() -> Option<u64> {
     // SAFETY: getrusage only writes the struct it is given.
     let mut u: libc::rusage = unsafe { std::mem::zeroed() };
     let ok = unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) } == 0;
-    if ok { u.ru_maxrss.max(0) as u64 * 1024 } else { 0 }
+    ok.then(|| u.ru_maxrss.max(0) as u64 * 1024)
+}
+
+/// [`peak_rss_bytes`] in MiB.
+pub fn peak_rss_mib() -> Option<f64> {
+    peak_rss_bytes().map(|b| b as f64 / (1024.0 * 1024.0))
 }
 
 impl Trainer {
@@ -445,7 +451,7 @@ impl Trainer {
             startup_compiles: self.startup_compiles,
             compile_s: self.programs.compile_s,
             wall_s: Some(wall_before + session_start.elapsed().as_secs_f64()),
-            peak_rss_bytes: Some(rss_before.max(peak_rss_bytes())),
+            peak_rss_bytes: peak_rss_bytes().map(|b| b.max(rss_before)),
         };
         if compiles > 0 {
             eprintln!("warning: {compiles} XLA compilations happened inside the training loop");
@@ -477,7 +483,7 @@ impl Trainer {
                 r.map(|r| (seed, r.mean_return, r.std_return)).ok_or_else(|| anyhow!("{}: no final evaluation of seed {seed} at step {}", self.dir.join(RunLog::EVALUATIONS_CSV).display(), self.p.step))
             })
             .collect::<Result<_>>()?;
-        let summary = Summary { steps: self.p.step, updates: self.p.n_updates, final_eval, interrupted: false, signal: None, compiles: 0, startup_compiles: self.startup_compiles, compile_s: self.programs.compile_s, wall_s: None, peak_rss_bytes: Some(peak_rss_bytes()) };
+        let summary = Summary { steps: self.p.step, updates: self.p.n_updates, final_eval, interrupted: false, signal: None, compiles: 0, startup_compiles: self.startup_compiles, compile_s: self.programs.compile_s, wall_s: None, peak_rss_bytes: peak_rss_bytes() };
         self.write_summary(&summary)?;
         Ok(summary)
     }
