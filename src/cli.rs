@@ -177,6 +177,9 @@ enum BenchCommand {
         /// Only these candidates (and the default), by name.
         #[arg(long, value_delimiter = ',')]
         only: Option<Vec<String>>,
+        /// Matmul precisions to measure each candidate at (`f32`, `bf16`).
+        #[arg(long, value_enum, value_delimiter = ',', default_value = "f32,bf16")]
+        precisions: Vec<crate::config::MatmulPrecision>,
     },
     /// The training loop: updates/s, env steps/s, compile time, peak RSS, fraction of roofline.
     Train(crate::bench::TrainBenchArgs),
@@ -293,9 +296,13 @@ fn run(cli: Cli) -> Result<()> {
                 )?;
                 Ok(())
             }
-            BenchCommand::Backends { seeds, iters, only } => {
+            BenchCommand::Backends { seeds, iters, only, precisions } => {
+                if let Some(unknown) = only.iter().flatten().find(|n| !crate::bench::backends::candidates().iter().any(|c| &c.name == *n)) {
+                    let names: Vec<String> = crate::bench::backends::candidates().into_iter().map(|c| c.name).collect();
+                    anyhow::bail!("--only: no backend candidate named {unknown:?} (candidates: {})", names.join(", "));
+                }
                 let client = graphs::pjrt::Client::cpu()?;
-                writeln!(Stdout, "{}", crate::bench::backends::bench_backends(&client, &seeds, iters, only.as_deref())?)?;
+                writeln!(Stdout, "{}", crate::bench::backends::bench_backends(&client, &seeds, iters, only.as_deref(), &precisions)?)?;
                 Ok(())
             }
             BenchCommand::Train(args) => {

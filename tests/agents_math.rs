@@ -13,6 +13,9 @@
 //! - Polyak averaging of every target leaf after a TD3 / DDPG actor step;
 //! - TD3's delay: the critic-only variant leaves the actor and every target untouched.
 //!
+//! The update checks run again with bf16 matmul operands (`*_bf16`, the agents'
+//! `matmul_precision = "bf16"`) at the bf16 tolerances documented in `harness::BF16_RTOL`.
+//!
 //! The expected values never call the agents' graph code: networks are re-run on the host from
 //! the parameters read back from the initial state. Only the Gaussian noise eps is taken from
 //! the graph (`random::normal` on the key the update splits from its state), since the noise
@@ -515,3 +518,37 @@ fn td3_critic_only_variant_leaves_actor_and_targets() {
     }
 }
 
+
+// ---------------------------------------------------------------------------------------------
+// 6. the same updates with bf16 matmul operands
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn mpg_moderate_target_in_update_bf16() {
+    at_bf16(mpg_moderate_target_in_update)
+}
+
+#[test]
+fn sac_min_q_target_in_update_bf16() {
+    at_bf16(sac_min_q_target_in_update)
+}
+
+#[test]
+fn mac_moderate_target_in_update_bf16() {
+    at_bf16(mac_moderate_target_in_update)
+}
+
+#[test]
+fn tqc_truncated_target_in_update_bf16() {
+    at_bf16(tqc_truncated_target_in_update)
+}
+
+#[test]
+fn mqc_moderate_atoms_in_update_bf16() {
+    at_bf16(mqc_moderate_atoms_in_update)
+}
+
+#[test]
+fn sac_temperature_loss_and_first_step_bf16() {
+    at_bf16(sac_temperature_loss_and_first_step)
+}

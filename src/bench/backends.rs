@@ -6,13 +6,23 @@
 //! and not timed.
 //!
 //! The fusion-type options are repeated enums in XLA's DebugOptions; as compile options they
-//! take the flag syntax of `XLA_FLAGS`, a comma list of the enum's names without the
-//! `LIBRARY_FUSION_TYPE_` prefix in lower case (`dot`, `eltwise`, `reduce`, `individual_dot`).
+//! take a comma list of the enum's full names (`LIBRARY_FUSION_TYPE_DOT`); the lower-case flag
+//! spelling of `XLA_FLAGS` (`dot`) is refused as "not a valid enum value".
+//!
+//! Each candidate is measured at both matmul precisions: f32, and bf16 operands with f32
+//! accumulation (`--matmul-precision bf16`: a `dot_general` of bf16 operands with an f32
+//! result). A bf16 candidate is checked against Eigen at bf16 (the backends must agree with
+//! each other at the same precision; how far bf16 moves the state from f32 is reported too) and
+//! timed against the f32 default, the configuration it would replace. Whether a path reaches
+//! AMX shows in its matmuls' GFLOP/s against the f32 FMA peak: above it, something other than
+//! the f32 FMA units did the work.
 
 use super::{round, sac_programs, time_per_call, Roofline, SacBench};
 use crate::agents::AgentState;
+use crate::config::MatmulPrecision;
 use crate::train::Programs;
 use anyhow::Result;
+use graphs::ops::with_matmul_precision;
 use graphs::pjrt::{Client, DeviceBuffer, OptionValue};
 
 /// A named set of XLA options.
@@ -45,7 +55,34 @@ pub fn candidates() -> Vec<Candidate> {
         candidate("ynn_fusion_dot", &[("xla_cpu_experimental_ynn_fusion_type", s("LIBRARY_FUSION_TYPE_DOT"))]),
         candidate("ynn_fusion_individual_dot", &[("xla_cpu_experimental_ynn_fusion_type", s("LIBRARY_FUSION_TYPE_INDIVIDUAL_DOT"))]),
         candidate("ynn_fusion_dot_eltwise", &[("xla_cpu_experimental_ynn_fusion_type", s("LIBRARY_FUSION_TYPE_DOT,LIBRARY_FUSION_TYPE_ELTWISE"))]),
+        // XLA's own codegen capped below the machine's ISA: 512-bit vectors can lower the clock,
+        // so 256-bit code is sometimes faster. (The plugin accepts any string here and only
+        // logs "Unknown CPU ISA", so these names were checked against its list by hand.)
+        candidate("max_isa_avx2", &[("xla_cpu_max_isa", s("AVX2"))]),
+        candidate("max_isa_avx512", &[("xla_cpu_max_isa", s("AVX512"))]),
     ]
+}
+
+/// The f32 FMA peak of this machine's cores: cores x 2 AVX-512 FMA units x 16 lanes x 2 FLOPs
+/// per cycle at the clock `/proc/cpuinfo` reports (an assumption about the core, stated in the
+/// JSON; Xeons with AMX have two 512-bit FMA units per core).
+fn f32_peak_gflops_per_s() -> Option<f64> {
+    let info = std::fs::read_to_string("/proc/cpuinfo").ok()?;
+    let mhz: Vec<f64> = info.lines().filter(|l| l.starts_with("cpu MHz")).filter_map(|l| l.split(':').nth(1)?.trim().parse().ok()).collect();
+    if mhz.is_empty() {
+        return None;
+    }
+    let cores = std::thread::available_parallelism().map_or(mhz.len(), |n| n.get());
+    Some(cores as f64 * 2.0 * 16.0 * 2.0 * mhz.iter().sum::<f64>() / mhz.len() as f64 / 1e3)
+}
+
+/// A candidate's SAC programs and matmul roofline, traced at `precision`.
+fn build(client: &Client, s: usize, precision: MatmulPrecision) -> Result<(SacBench, Roofline)> {
+    with_matmul_precision(precision.into(), || {
+        let b = sac_programs(client, s, &[])?;
+        let r = Roofline::of(client, b.agent.as_ref(), &b.programs)?;
+        Ok((b, r))
+    })
 }
 
 /// The f32 leaves of a state on the host, by name.
@@ -86,25 +123,37 @@ fn difference(a: &Snapshot, b: &Snapshot) -> (f64, String) {
 /// normalised steps turn into relative differences of ~1e-4 in the smallest parameters.
 pub const TOLERANCE: f64 = 1e-2;
 
-/// Figures of `moderate bench backends` at each of `seeds`.
-pub fn bench_backends(client: &Client, seeds: &[usize], iters: usize, only: Option<&[String]>) -> Result<serde_json::Value> {
+/// The relative tolerance of a bf16 candidate against Eigen at bf16, and the largest
+/// difference of Eigen at bf16 from Eigen at f32 that still counts as the same computation.
+/// Rounding the operands to bf16 (8 bits of mantissa) changes each dot by ~4e-3 relative; three
+/// Adam steps from one state carry that into the parameters, so bf16 against f32 is reported,
+/// with this bound only to catch a broken lowering (NaN, a wrong transpose), not to judge it.
+pub const BF16_TOLERANCE: f64 = 0.25;
+
+/// Figures of `moderate bench backends` at each of `seeds` and `precisions`.
+pub fn bench_backends(client: &Client, seeds: &[usize], iters: usize, only: Option<&[String]>, precisions: &[MatmulPrecision]) -> Result<serde_json::Value> {
     let mut rows = vec![];
     for &s in seeds {
-        let SacBench { agent: base_agent, programs: base_programs, state, batch: base_batch } = sac_programs(client, s, &[])?;
-        let (mut base_state, base_after) = three_updates(&base_programs, &base_batch, state)?;
-        let base_roofline = Roofline::of(client, base_agent.as_ref(), &base_programs)?;
+        let (SacBench { programs: base_programs, state, batch: base_batch, .. }, base_roofline) = build(client, s, MatmulPrecision::F32)?;
+        let (mut base_state, f32_after) = three_updates(&base_programs, &base_batch, state)?;
+        for &precision in precisions {
+        let reference = match precision {
+            MatmulPrecision::F32 => f32_after.clone(),
+            MatmulPrecision::Bf16 => {
+                let (b, _) = build(client, s, precision)?;
+                three_updates(&b.programs, &b.batch, b.state)?.1
+            }
+        };
+        let tolerance = if precision == MatmulPrecision::Bf16 { BF16_TOLERANCE } else { TOLERANCE };
         for c in candidates() {
             if c.name != "eigen" && only.is_some_and(|o| !o.contains(&c.name)) {
                 continue;
             }
-            let mut row = serde_json::json!({"seeds": s, "candidate": c.name,
+            let precision_name = if precision == MatmulPrecision::Bf16 { "bf16" } else { "f32" };
+            let mut row = serde_json::json!({"seeds": s, "candidate": c.name, "matmul_precision": precision_name,
                 "options": c.options.iter().map(|(n, v)| format!("{n}={v}")).collect::<Vec<_>>()});
             let cc = client.with_compile_options(c.options.clone());
-            let built = sac_programs(&cc, s, &[]).and_then(|b| {
-                let r = Roofline::of(&cc, b.agent.as_ref(), &b.programs)?;
-                Ok((b, r))
-            });
-            let (SacBench { programs, state, batch, .. }, roofline) = match built {
+            let (SacBench { programs, state, batch, .. }, roofline) = match build(&cc, s, precision) {
                 Ok(x) => x,
                 Err(e) => {
                     row["status"] = "does not compile".into();
@@ -114,9 +163,12 @@ pub fn bench_backends(client: &Client, seeds: &[usize], iters: usize, only: Opti
                 }
             };
             let (mut cur, after) = three_updates(&programs, &batch, state)?;
-            let (diff, leaf) = difference(&after, &base_after);
+            let (diff, leaf) = difference(&after, &reference);
             row["max_relative_difference_after_3_updates"] = round(diff, 8).into();
-            if diff > TOLERANCE {
+            if precision == MatmulPrecision::Bf16 {
+                row["max_relative_difference_from_f32_eigen"] = round(difference(&after, &f32_after).0, 6).into();
+            }
+            if diff > tolerance || (precision == MatmulPrecision::Bf16 && difference(&after, &f32_after).0 > BF16_TOLERANCE) {
                 row["status"] = "wrong results".into();
                 row["worst_leaf"] = leaf.into();
                 rows.push(row);
@@ -138,9 +190,16 @@ pub fn bench_backends(client: &Client, seeds: &[usize], iters: usize, only: Opti
             row["matmuls_gflops_per_s"] = round(roofline.matmul_flops / m_cand / 1e9, 1).into();
             row["eigen_matmuls_gflops_per_s"] = round(base_roofline.matmul_flops / m_base / 1e9, 1).into();
             row["update_gflops_per_s"] = round(roofline.flops / t_cand / 1e9, 1).into();
+            if let Some(peak) = f32_peak_gflops_per_s() {
+                row["matmuls_fraction_of_f32_peak"] = round(roofline.matmul_flops / m_cand / 1e9 / peak, 3).into();
+            }
             rows.push(row);
+        }
         }
     }
     Ok(serde_json::json!({"bench": "backends", "plugin": client.plugin_path().file_name().map(|n| n.to_string_lossy().to_string()),
-        "iters": iters, "tolerance": TOLERANCE, "rows": rows}))
+        "iters": iters, "tolerance": TOLERANCE, "bf16_tolerance": BF16_TOLERANCE,
+        "f32_peak_gflops_per_s": f32_peak_gflops_per_s().map(|p| round(p, 1)),
+        "f32_peak_assumes": "cores x 2 FMA units x 16 f32 lanes x 2 FLOPs x the clock in /proc/cpuinfo",
+        "baseline": "eigen at f32 (the default): every row's eigen_* figures and speedup", "rows": rows}))
 }

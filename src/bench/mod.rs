@@ -168,6 +168,11 @@ fn filled(client: &Client, a: &Aval, scale: f32) -> Result<DeviceBuffer> {
     match a.dtype {
         DType::F32 => client.buffer(&(0..n).map(|i| scale * ((i % 7) as f32 - 3.0)).collect::<Vec<_>>(), &a.shape),
         DType::U32 => client.buffer(&(0..n).map(|i| i as u32).collect::<Vec<_>>(), &a.shape),
+        // bf16 is the top half of an f32's bits (the pattern's values are exact in bf16).
+        DType::BF16 => {
+            let bytes: Vec<u8> = (0..n).flat_map(|i| (((scale * ((i % 7) as f32 - 3.0)).to_bits() >> 16) as u16).to_le_bytes()).collect();
+            client.buffer_from_bytes(a, &bytes)
+        }
         _ => anyhow::bail!("bench: no filler for {a}"),
     }
 }
@@ -238,7 +243,8 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
     let dims = Dims { seeds: s, obs: env.observation_space().size(), act: env.action_space().size(), batch: cfg.batch_size };
     let agent = make_agent(&cfg, dims);
     let client = trainer.client();
-    let roofline = Roofline::of(client, agent.as_ref(), trainer.programs())?;
+    // Traced at the run's precision, so a bf16 run is measured against bf16 matmuls.
+    let roofline = graphs::ops::with_matmul_precision(cfg.matmul_precision.into(), || Roofline::of(client, agent.as_ref(), trainer.programs()))?;
     let mut tm = f64::MAX;
     for _ in 0..3 {
         tm = tm.min(roofline.time(30)?);
@@ -250,6 +256,7 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
     Ok(serde_json::json!({
         "bench": "train",
         "algo": cfg.algo.name(),
+        "matmul_precision": if cfg.matmul_precision.is_f32() { "f32" } else { "bf16" },
         "env": cfg.env,
         "seeds": s,
         "updates": args.updates,

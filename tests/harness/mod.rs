@@ -274,9 +274,43 @@ pub fn close(what: &str, got: f64, want: f64, rtol: f64, atol: f64) {
     assert!((got - want).abs() <= atol + rtol * want.abs(), "{what}: got {got}, want {want} (diff {:e})", got - want);
 }
 
-/// f32 tolerance for values computed through a few small layers.
+/// f32 tolerance for values computed through a few small layers; under [`at_bf16`] the bf16
+/// tolerances instead.
 pub fn close32(what: &str, got: f64, want: f64) {
-    close(what, got, want, 1e-5, 1e-6);
+    if AT_BF16.get() {
+        BF16_WORST.set(BF16_WORST.get().max((got - want).abs() / want.abs().max(1.0)));
+        close(&format!("{what} (bf16 matmuls)"), got, want, BF16_RTOL, BF16_ATOL);
+    } else {
+        close(what, got, want, 1e-5, 1e-6);
+    }
+}
+
+/// Relative tolerance of a value computed through bf16 matmuls against the f64 host reference
+/// on the same (f32) parameters. Rounding both operands to bf16's 8 significant bits moves each
+/// product by up to 2^-8 relative; the sums in a dot average much of that out. Measured on these
+/// tiny networks, the worst value of any check was 6.5e-4 relative (MPG's target): 5e-3 leaves
+/// room for other seeds and is still far below an error of the math itself.
+pub const BF16_RTOL: f64 = 5e-3;
+/// Absolute tolerance for values near zero under bf16 matmuls.
+pub const BF16_ATOL: f64 = 5e-4;
+
+thread_local! {
+    static AT_BF16: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+    static BF16_WORST: std::cell::Cell<f64> = const { std::cell::Cell::new(0.0) };
+}
+
+/// Runs a test body with every matmul it traces at bf16 operand precision (the agents'
+/// `matmul_precision = "bf16"`) and `close32` at the bf16 tolerances. The body must also
+/// differ from the reference by more than f32's tolerance somewhere: otherwise the matmuls were
+/// not rounded and the test would pass vacuously.
+pub fn at_bf16(body: impl FnOnce()) {
+    AT_BF16.set(true);
+    BF16_WORST.set(0.0);
+    graphs::ops::with_matmul_precision(graphs::ops::MatmulPrecision::Bf16, body);
+    AT_BF16.set(false);
+    let worst = BF16_WORST.get();
+    assert!(worst > 1e-5, "under bf16 matmuls every value matched f32's tolerance (worst {worst:e}): bf16 was not in effect");
+    println!("bf16: worst relative difference from the f64 reference {worst:.2e} (tolerance {BF16_RTOL:e})");
 }
 
 pub fn metric<'a>(m: &'a Tree<Host>, name: &str) -> &'a Host {
