@@ -155,6 +155,21 @@ fn a_report_of_real_runs_and_its_bad_inputs() {
     assert!(text(&o).contains("compared at step 400"), "{}", text(&o));
     let j3: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(partial.join("report.json")).unwrap()).unwrap();
     assert_eq!(j3["table1"]["rows"][0]["cells"][0]["step"], 400);
+    assert!(std::fs::read_to_string(partial.join("index.md")).unwrap().contains("compared at step 400, 0.04% of the paper's 1000000 steps"));
+
+    // `--note`: the study's own statement heads index.md and is in report.json; a note file
+    // that cannot be read is an error naming it, before anything is written.
+    let note = root.path().join("note.md");
+    std::fs::write(&note, "A reduced study: 400 steps, *not* the paper's budget.\n").unwrap();
+    let noted = root.path().join("noted");
+    ok(&moderate().arg("report").arg(&dirs[0]).arg("--out").arg(&noted).arg("--note").arg(&note).output().unwrap());
+    let md = std::fs::read_to_string(noted.join("index.md")).unwrap();
+    assert!(md.contains("## About this study\n\nA reduced study: 400 steps, *not* the paper's budget."), "{md}");
+    let jn: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(noted.join("report.json")).unwrap()).unwrap();
+    assert_eq!(jn["note"], "A reduced study: 400 steps, *not* the paper's budget.\n");
+    let unwritten = root.path().join("unwritten");
+    let o = moderate().arg("report").arg(&dirs[0]).arg("--out").arg(&unwritten).arg("--note").arg(root.path().join("no-note.md")).output().unwrap();
+    assert!(!o.status.success() && text(&o).contains("no-note.md: cannot read the note file") && !unwritten.exists(), "{}", text(&o));
 
     // A run without evaluations is a marked gap; an empty directory, a missing one and a plan
     // given with a run directory are errors naming them.

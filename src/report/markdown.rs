@@ -17,8 +17,26 @@ fn opt(v: Option<f64>, digits: usize) -> String {
     v.map_or("-".into(), |v| format!("{v:.digits$}"))
 }
 
+/// `part` as a percentage of `whole`: whole percents, one decimal below 10%, two below 1%.
+fn percent(part: u64, whole: u64) -> String {
+    let p = 100.0 * part as f64 / whole.max(1) as f64;
+    match p {
+        p if p >= 10.0 || p.fract() == 0.0 => format!("{p:.0}%"),
+        p if p >= 1.0 => format!("{p:.1}%"),
+        p => format!("{p:.2}%"),
+    }
+}
+
 fn score_table_md(md: &mut String, t: &ScoreTable) {
-    let budget: Vec<String> = t.tasks.iter().enumerate().map(|(k, task)| format!("{task}: {} ({} planned), {} seeds", t.compared_at[k].map_or("no evaluation yet".into(), |s| format!("compared at step {s}")), t.planned[k], t.seeds[k])).collect();
+    let budget: Vec<String> = t
+        .tasks
+        .iter()
+        .enumerate()
+        .map(|(k, task)| {
+            let at = t.compared_at[k].map_or("no evaluation yet".into(), |s| format!("compared at step {s}, {} of the paper's {} steps", percent(s, t.paper_steps[k]), t.paper_steps[k]));
+            format!("{task}: {at} ({} planned), {} seeds", t.planned[k], t.seeds[k])
+        })
+        .collect();
     let _ = writeln!(md, "Budget run: {}.\n", budget.join("; "));
     let _ = writeln!(md, "Each cell: mean over seeds +- std over seeds of the final evaluation (this report), then the paper's value and the difference (this - paper). **Bold**: best of the table on the task. `missing`: no run, or no evaluation yet.\n");
     let _ = writeln!(md, "| | {} | Average |", t.tasks.join(" | "));
@@ -51,6 +69,9 @@ pub(super) fn index(r: &Report, args: &ReportArgs) -> String {
     let mut md = String::new();
     let _ = writeln!(md, "# moderate report\n");
     let _ = writeln!(md, "Made by `moderate report` from {} ({} runs). The paper's numbers: {}. All numbers are also in [report.json](report.json).\n", r.inputs.join(", "), r.runs.len(), r.paper_source);
+    if let Some(note) = &r.note {
+        let _ = writeln!(md, "## About this study\n\n{}\n", note.trim_end());
+    }
     if !r.notes.is_empty() {
         let _ = writeln!(md, "## Notes on the data\n");
         for n in &r.notes {

@@ -49,6 +49,10 @@ pub struct ReportArgs {
     /// Moving-average window (in evaluations) of the learning curves; 1 is none.
     #[arg(long, default_value_t = 1)]
     pub smooth: usize,
+    /// A Markdown file placed at the top of index.md under "About this study" (and its text in
+    /// report.json): what the study is and what its budget does and does not show.
+    #[arg(long)]
+    pub note: Option<PathBuf>,
 }
 
 /// The moderate variants and the base each is compared with.
@@ -175,6 +179,8 @@ struct ScoreTable {
     /// Per task: the step its runs are compared at, and the largest planned.
     compared_at: Vec<Option<u64>>,
     planned: Vec<u64>,
+    /// Per task: the paper's env steps per seed ([`paper::steps`]).
+    paper_steps: Vec<u64>,
     seeds: Vec<usize>,
     rows: Vec<Row>,
 }
@@ -244,7 +250,8 @@ fn score_table(all: &[Run], gs: &[Group], paper_of: impl Fn(&Group) -> Option<(f
         }
     }
     let seeds = tasks.iter().map(|t| gs.iter().filter(|g| &g.env == t).map(|g| g.seeds(all).len()).max().unwrap_or(0)).collect();
-    ScoreTable { tasks, compared_at, planned, seeds, rows }
+    let paper_steps = tasks.iter().map(|t| paper::steps(t)).collect();
+    ScoreTable { tasks, compared_at, planned, paper_steps, seeds, rows }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -511,6 +518,8 @@ struct Figure {
 #[derive(Debug, Serialize)]
 struct Report {
     inputs: Vec<String>,
+    /// The text of `--note`.
+    note: Option<String>,
     paper_source: &'static str,
     runs: Vec<RunInfo>,
     table1: Option<ScoreTable>,
@@ -527,11 +536,16 @@ pub fn main(args: ReportArgs) -> Result<()> {
     if args.bootstrap_reps == 0 {
         anyhow::bail!("--bootstrap-reps 0: an interval needs at least one resample (default 2000)");
     }
+    // Read before anything is written, so a wrong path leaves no half-made report.
+    let note = match &args.note {
+        Some(p) => Some(std::fs::read_to_string(p).with_context(|| format!("--note {}: cannot read the note file", p.display()))?),
+        None => None,
+    };
     let all = runs::load(&args.inputs)?;
     if all.is_empty() {
         anyhow::bail!("{}: the plan has no runs", args.inputs[0].display());
     }
-    let report = build(&args, &all)?;
+    let report = build(&args, &all, note)?;
     let out = &mut crate::cli::Stdout;
     use std::io::Write;
     writeln!(out, "wrote {} ({} runs, {} figures)", args.out.join("index.md").display(), report.runs.len(), report.figures.len())?;
@@ -541,7 +555,7 @@ pub fn main(args: ReportArgs) -> Result<()> {
     Ok(())
 }
 
-fn build(args: &ReportArgs, all: &[Run]) -> Result<Report> {
+fn build(args: &ReportArgs, all: &[Run], note: Option<String>) -> Result<Report> {
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create the report directory {}", args.out.display()))?;
     let mut notes = vec![];
     let t1g = groups(all, "table1");
@@ -629,7 +643,7 @@ fn build(args: &ReportArgs, all: &[Run]) -> Result<Report> {
         .iter()
         .map(|r| RunInfo { name: r.name.clone(), dir: r.dir.display().to_string(), algo: r.algo, env: r.env.clone(), seeds: r.seeds.clone(), steps_planned: r.steps, last_step: r.last_common_step(), cells: r.cells.iter().map(|c| format!("{}:{}/{}{}", c.0, c.1, c.2, if c.3.is_empty() { String::new() } else { format!("/{}", c.3) })).collect(), problems: r.problems.clone() })
         .collect();
-    let report = Report { inputs: args.inputs.iter().map(|p| p.display().to_string()).collect(), paper_source: paper::SOURCE, runs, table1, intervals, table3, table4, omega, figures, notes };
+    let report = Report { inputs: args.inputs.iter().map(|p| p.display().to_string()).collect(), note, paper_source: paper::SOURCE, runs, table1, intervals, table3, table4, omega, figures, notes };
     let json = serde_json::to_string_pretty(&report).map_err(|e| anyhow!("report.json: {e}"))?;
     write(&args.out.join("report.json"), &json)?;
     write(&args.out.join("index.md"), &markdown::index(&report, args))?;
