@@ -180,6 +180,10 @@ enum BenchCommand {
         /// Matmul precisions to measure each candidate at (`f32`, `bf16`).
         #[arg(long, value_enum, value_delimiter = ',', default_value = "f32,bf16")]
         precisions: Vec<crate::config::MatmulPrecision>,
+        /// Measure every candidate in this process instead of one child process each (a
+        /// candidate that aborts then ends the whole benchmark).
+        #[arg(long)]
+        in_process: bool,
     },
     /// The training loop: updates/s, env steps/s, compile time, peak RSS, fraction of roofline.
     Train(crate::bench::TrainBenchArgs),
@@ -284,22 +288,28 @@ fn run(cli: Cli) -> Result<()> {
             BenchCommand::SeedGroups { seeds, groups, iters } => {
                 anyhow::ensure!(groups >= 1 && seeds % groups == 0, "--seeds {seeds} must be a positive multiple of --groups {groups}");
                 let client = graphs::pjrt::Client::cpu()?;
-                let (one, _) = crate::bench::bench_seed_groups(&client, 1, 1, iters)?;
-                let (batched, grouped) = crate::bench::bench_seed_groups(&client, seeds, groups, iters)?;
+                let (one, ..) = crate::bench::bench_seed_groups(&client, 1, 1, iters)?;
+                let (batched, grouped, in_one, difference) = crate::bench::bench_seed_groups(&client, seeds, groups, iters)?;
                 writeln!(
                     Stdout,
                     "{}",
                     serde_json::json!({"bench": "seed_groups", "seeds": seeds, "groups": groups,
-                        "s1_update_ms": one, "batched_update_ms": batched, "grouped_update_ms": grouped,
+                        "s1_update_ms": one, "batched_update_ms": batched, "grouped_update_ms": grouped, "groups_in_one_program_update_ms": in_one,
+                        "groups_in_one_program_max_relative_difference_after_3_updates": difference,
                         "batched_seed_updates_per_s_over_s1": (seeds as f64 / batched) / (1.0 / one),
-                        "grouped_seed_updates_per_s_over_s1": (seeds as f64 / grouped) / (1.0 / one)})
+                        "grouped_seed_updates_per_s_over_s1": (seeds as f64 / grouped) / (1.0 / one),
+                        "groups_in_one_program_seed_updates_per_s_over_s1": (seeds as f64 / in_one) / (1.0 / one)})
                 )?;
                 Ok(())
             }
-            BenchCommand::Backends { seeds, iters, only, precisions } => {
+            BenchCommand::Backends { seeds, iters, only, precisions, in_process } => {
                 if let Some(unknown) = only.iter().flatten().find(|n| !crate::bench::backends::candidates().iter().any(|c| &c.name == *n)) {
                     let names: Vec<String> = crate::bench::backends::candidates().into_iter().map(|c| c.name).collect();
                     anyhow::bail!("--only: no backend candidate named {unknown:?} (candidates: {})", names.join(", "));
+                }
+                if !in_process {
+                    writeln!(Stdout, "{}", crate::bench::backends::bench_backends_isolated(&seeds, iters, only.as_deref(), &precisions)?)?;
+                    return Ok(());
                 }
                 let client = graphs::pjrt::Client::cpu()?;
                 writeln!(Stdout, "{}", crate::bench::backends::bench_backends(&client, &seeds, iters, only.as_deref(), &precisions)?)?;

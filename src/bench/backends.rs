@@ -11,9 +11,10 @@
 //!
 //! Each candidate is measured at both matmul precisions: f32, and bf16 operands with f32
 //! accumulation (`--matmul-precision bf16`: a `dot_general` of bf16 operands with an f32
-//! result). A bf16 candidate is checked against Eigen at bf16 (the backends must agree with
-//! each other at the same precision; how far bf16 moves the state from f32 is reported too) and
-//! timed against the f32 default, the configuration it would replace. Whether a path reaches
+//! result). A bf16 candidate is checked against Eigen at bf16 with the same tolerance (the
+//! backends must compute the same bf16 products; how far bf16 moves the state from f32 is
+//! reported, not judged: learning parity is the learning tests' job) and timed against the f32
+//! default, the configuration it would replace. Whether a path reaches
 //! AMX shows in its matmuls' GFLOP/s against the f32 FMA peak: above it, something other than
 //! the f32 FMA units did the work.
 
@@ -86,7 +87,7 @@ fn build(client: &Client, s: usize, precision: MatmulPrecision) -> Result<(SacBe
 }
 
 /// The f32 leaves of a state on the host, by name.
-type Snapshot = Vec<(String, Vec<f32>)>;
+pub(super) type Snapshot = Vec<(String, Vec<f32>)>;
 
 /// Three updates from the initial state: the state to go on timing from, and its f32 leaves
 /// for the correctness check.
@@ -106,7 +107,7 @@ fn three_updates(programs: &Programs, batch: &[DeviceBuffer], state: AgentState<
 
 /// The largest relative difference between two snapshots (per leaf: max |a - b| / max(|b|,
 /// 1e-3)), and the leaf where it is; NaN counts as infinitely different.
-fn difference(a: &Snapshot, b: &Snapshot) -> (f64, String) {
+pub(super) fn difference(a: &Snapshot, b: &Snapshot) -> (f64, String) {
     let mut worst = (0.0f64, String::new());
     for ((name, x), (_, y)) in a.iter().zip(b) {
         let scale = y.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-3) as f64;
@@ -123,14 +124,55 @@ fn difference(a: &Snapshot, b: &Snapshot) -> (f64, String) {
 /// normalised steps turn into relative differences of ~1e-4 in the smallest parameters.
 pub const TOLERANCE: f64 = 1e-2;
 
-/// The relative tolerance of a bf16 candidate against Eigen at bf16, and the largest
-/// difference of Eigen at bf16 from Eigen at f32 that still counts as the same computation.
-/// Rounding the operands to bf16 (8 bits of mantissa) changes each dot by ~4e-3 relative; three
-/// Adam steps from one state carry that into the parameters, so bf16 against f32 is reported,
-/// with this bound only to catch a broken lowering (NaN, a wrong transpose), not to judge it.
-pub const BF16_TOLERANCE: f64 = 0.25;
+/// `moderate bench backends`, each candidate at each seed count and precision measured in a
+/// process of its own (this binary with `--in-process`): some of XLA's experimental paths abort
+/// the process when an executable is destroyed (a failed `CHECK` in XLA's object pool), and one
+/// candidate's abort must not lose the others' figures. A child that fails is a row with status
+/// `aborted the process` and the tail of its stderr.
+pub fn bench_backends_isolated(seeds: &[usize], iters: usize, only: Option<&[String]>, precisions: &[MatmulPrecision]) -> Result<serde_json::Value> {
+    let exe = std::env::current_exe()?;
+    let mut rows = vec![];
+    let mut header = serde_json::Value::Null;
+    for &s in seeds {
+        for &precision in precisions {
+            let name = if precision == MatmulPrecision::Bf16 { "bf16" } else { "f32" };
+            for c in candidates() {
+                if c.name != "eigen" && only.is_some_and(|o| !o.contains(&c.name)) {
+                    continue;
+                }
+                let out = std::process::Command::new(&exe)
+                    .args(["bench", "backends", "--in-process", "--seeds", &s.to_string(), "--iters", &iters.to_string(), "--precisions", name, "--only", &c.name])
+                    .stdin(std::process::Stdio::null())
+                    .output()?;
+                let parsed: Option<serde_json::Value> = out.status.success().then(|| serde_json::from_slice(&out.stdout).ok()).flatten();
+                match parsed {
+                    Some(mut j) => {
+                        let mine = j["rows"].as_array().into_iter().flatten().find(|r| r["candidate"] == c.name.as_str()).cloned();
+                        rows.push(mine.unwrap_or_else(|| serde_json::json!({"seeds": s, "candidate": c.name, "matmul_precision": name, "status": "no row"})));
+                        j["rows"] = serde_json::Value::Null;
+                        header = j;
+                    }
+                    None => {
+                        let stderr = String::from_utf8_lossy(&out.stderr);
+                        let tail: Vec<&str> = stderr.lines().filter(|l| !l.trim_start().starts_with('@') && !l.starts_with("WARNING: All log")).collect();
+                        let tail = tail[tail.len().saturating_sub(3)..].join("\n");
+                        rows.push(serde_json::json!({"seeds": s, "candidate": c.name, "matmul_precision": name,
+                            "options": c.options.iter().map(|(n, v)| format!("{n}={v}")).collect::<Vec<_>>(),
+                            "status": "aborted the process", "exit": out.status.to_string(), "error": tail}));
+                    }
+                }
+            }
+        }
+    }
+    if header.is_null() {
+        header = serde_json::json!({"bench": "backends"});
+    }
+    header["rows"] = rows.into();
+    header["isolation"] = "each candidate in its own process".into();
+    Ok(header)
+}
 
-/// Figures of `moderate bench backends` at each of `seeds` and `precisions`.
+/// Figures of `moderate bench backends` at each of `seeds` and `precisions`, in this process.
 pub fn bench_backends(client: &Client, seeds: &[usize], iters: usize, only: Option<&[String]>, precisions: &[MatmulPrecision]) -> Result<serde_json::Value> {
     let mut rows = vec![];
     for &s in seeds {
@@ -144,7 +186,6 @@ pub fn bench_backends(client: &Client, seeds: &[usize], iters: usize, only: Opti
                 three_updates(&b.programs, &b.batch, b.state)?.1
             }
         };
-        let tolerance = if precision == MatmulPrecision::Bf16 { BF16_TOLERANCE } else { TOLERANCE };
         for c in candidates() {
             if c.name != "eigen" && only.is_some_and(|o| !o.contains(&c.name)) {
                 continue;
@@ -168,7 +209,7 @@ pub fn bench_backends(client: &Client, seeds: &[usize], iters: usize, only: Opti
             if precision == MatmulPrecision::Bf16 {
                 row["max_relative_difference_from_f32_eigen"] = round(difference(&after, &f32_after).0, 6).into();
             }
-            if diff > tolerance || (precision == MatmulPrecision::Bf16 && difference(&after, &f32_after).0 > BF16_TOLERANCE) {
+            if diff > TOLERANCE {
                 row["status"] = "wrong results".into();
                 row["worst_leaf"] = leaf.into();
                 rows.push(row);
@@ -198,7 +239,7 @@ pub fn bench_backends(client: &Client, seeds: &[usize], iters: usize, only: Opti
         }
     }
     Ok(serde_json::json!({"bench": "backends", "plugin": client.plugin_path().file_name().map(|n| n.to_string_lossy().to_string()),
-        "iters": iters, "tolerance": TOLERANCE, "bf16_tolerance": BF16_TOLERANCE,
+        "iters": iters, "tolerance": TOLERANCE,
         "f32_peak_gflops_per_s": f32_peak_gflops_per_s().map(|p| round(p, 1)),
         "f32_peak_assumes": "cores x 2 FMA units x 16 f32 lanes x 2 FLOPs x the clock in /proc/cpuinfo",
         "baseline": "eigen at f32 (the default): every row's eigen_* figures and speedup", "rows": rows}))

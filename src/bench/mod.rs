@@ -39,11 +39,16 @@ struct SacBench {
 /// [256, 256], batch 256) at HalfCheetah-v4's sizes (obs 17, act 6) for `s` seeds, the update
 /// compiled with the given XLA options.
 fn sac_programs(client: &Client, s: usize, options: &[(&str, bool)]) -> Result<SacBench> {
+    sac_programs_grouped(client, s, options, 1)
+}
+
+/// [`sac_programs`] with the update split into `groups` seed groups in one program.
+fn sac_programs_grouped(client: &Client, s: usize, options: &[(&str, bool)], groups: usize) -> Result<SacBench> {
     let mut cfg = default_config(Algo::Sac, "HalfCheetah-v4");
     cfg.seeds = (0..s as u64).collect();
     let dims = Dims { seeds: s, obs: 17, act: 6, batch: cfg.batch_size };
     let agent = make_agent(&cfg, dims);
-    let (programs, state) = build_programs(client, agent.as_ref(), dims, &cfg.seeds, options)?;
+    let (programs, state) = build_programs(client, agent.as_ref(), dims, &cfg.seeds, options, groups)?;
     let batch = programs.batch_avals.clone().into_vec().iter().map(|a| filled(client, a, 0.1)).collect::<Result<_>>()?;
     Ok(SacBench { agent, programs, state, batch })
 }
@@ -100,29 +105,45 @@ impl Roofline {
     }
 }
 
-/// Experiment: seeds as one batched program on all cores against seed groups, each a
-/// single-threaded program on its own thread. Returns (ms per update of `s` seeds batched,
-/// ms per update of the same seeds as `groups` concurrent groups).
-pub fn bench_seed_groups(client: &Client, s: usize, groups: usize, iters: usize) -> Result<(f64, f64)> {
+/// Seeds as one batched program on all cores against seed groups: G single-threaded programs
+/// on threads of their own, and the same G groups inside one program (`build_programs`'
+/// `seed_groups`). Returns (ms per update of `s` seeds batched, ms as `groups` threads, ms as
+/// `groups` groups in one program, and the largest relative difference of that program's f32
+/// state after 3 updates from the batched one's).
+pub fn bench_seed_groups(client: &Client, s: usize, groups: usize, iters: usize) -> Result<(f64, f64, f64, f64)> {
     let SacBench { programs, state, batch, .. } = sac_programs(client, s, &[])?;
-    let mut cur = Some(state);
-    let batched = time_per_call(5, iters, || run_update(&programs, &mut cur, &batch))?;
+    let in_one = sac_programs_grouped(client, s, &[], groups)?;
+    let (mut cur, mut cur_one) = (Some(state), Some(in_one.state));
+    let snapshot = |st: &Option<AgentState<DeviceBuffer>>| -> Result<backends::Snapshot> {
+        st.as_ref().expect("state present").iter().filter(|(_, b)| b.aval().dtype == DType::F32).map(|(n, b)| Ok((n.to_string(), b.to_host::<f32>()?))).collect()
+    };
+    for _ in 0..3 {
+        run_update(&programs, &mut cur, &batch)?;
+        run_update(&in_one.programs, &mut cur_one, &in_one.batch)?;
+    }
+    let difference = backends::difference(&snapshot(&cur_one)?, &snapshot(&cur)?).0;
     let per = s / groups;
     let mut progs = vec![];
     for _ in 0..groups {
         let b = sac_programs(client, per, &[("xla_cpu_multi_thread_eigen", false)])?;
         progs.push((b.programs, Some(b.state), b.batch));
     }
-    let grouped = time_per_call(5, iters, || {
-        std::thread::scope(|sc| -> Result<()> {
-            let handles: Vec<_> = progs.iter_mut().map(|(p, st, batch)| sc.spawn(move || run_update(p, st, batch))).collect();
-            for h in handles {
-                h.join().expect("group thread")?;
-            }
-            Ok(())
-        })
-    })?;
-    Ok((batched * 1e3, grouped * 1e3))
+    let (mut batched, mut grouped, mut one) = (f64::MAX, f64::MAX, f64::MAX);
+    // Interleaved rounds, best of each, so that machine noise hits all three alike.
+    for _ in 0..3 {
+        batched = batched.min(time_per_call(3, iters, || run_update(&programs, &mut cur, &batch))?);
+        grouped = grouped.min(time_per_call(3, iters, || {
+            std::thread::scope(|sc| -> Result<()> {
+                let handles: Vec<_> = progs.iter_mut().map(|(p, st, batch)| sc.spawn(move || run_update(p, st, batch))).collect();
+                for h in handles {
+                    h.join().expect("group thread")?;
+                }
+                Ok(())
+            })
+        })?);
+        one = one.min(time_per_call(3, iters, || run_update(&in_one.programs, &mut cur_one, &in_one.batch))?);
+    }
+    Ok((batched * 1e3, grouped * 1e3, one * 1e3, difference))
 }
 
 /// Figures of `moderate bench graphs`: donation overhead, and the real SAC update against its

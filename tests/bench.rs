@@ -1,0 +1,39 @@
+//! `moderate bench backends`: every candidate is measured in a child process of its own and
+//! checked against Eigen at its own precision; bad flags are clear errors.
+
+use std::process::Command;
+
+fn moderate() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_moderate"))
+}
+
+#[test]
+fn backends_measures_each_candidate_at_both_precisions_in_its_own_process() {
+    let o = moderate().args(["bench", "backends", "--seeds", "1", "--iters", "2", "--only", "xnnpack"]).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(j["isolation"], "each candidate in its own process");
+    let rows = j["rows"].as_array().unwrap();
+    let got: Vec<(String, String, String)> = rows.iter().map(|r| (r["candidate"].as_str().unwrap().into(), r["matmul_precision"].as_str().unwrap().into(), r["status"].as_str().unwrap().into())).collect();
+    let want: Vec<(String, String, String)> = [("eigen", "f32"), ("xnnpack", "f32"), ("eigen", "bf16"), ("xnnpack", "bf16")].iter().map(|(c, p)| (c.to_string(), p.to_string(), "ok".to_string())).collect();
+    assert_eq!(got, want);
+    for r in rows {
+        assert!(r["update_ms"].as_f64().unwrap() > 0.0 && r["matmuls_gflops_per_s"].as_f64().unwrap() > 0.0, "{r}");
+        assert!(r["max_relative_difference_after_3_updates"].as_f64().unwrap() <= j["tolerance"].as_f64().unwrap(), "{r}");
+    }
+    // Eigen at f32 is the reference itself; bf16 operands move the state away from f32's, and
+    // the row says by how much.
+    assert_eq!(rows[0]["max_relative_difference_after_3_updates"], 0.0);
+    assert!(rows[2]["max_relative_difference_from_f32_eigen"].as_f64().unwrap() > 1e-4, "{}", rows[2]);
+}
+
+#[test]
+fn backends_and_seed_groups_refuse_bad_flags_by_name() {
+    let o = moderate().args(["bench", "backends", "--only", "cublas"]).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("--only: no backend candidate named \"cublas\"") && err.contains("onednn_fusion_dot"), "{err}");
+    let o = moderate().args(["bench", "backends", "--precisions", "fp8"]).output().unwrap();
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("fp8"));
+    let o = moderate().args(["bench", "seed-groups", "--seeds", "3", "--groups", "2"]).output().unwrap();
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("--seeds 3 must be a positive multiple of --groups 2"));
+}
