@@ -64,9 +64,10 @@ pub fn candidates() -> Vec<Candidate> {
     ]
 }
 
-/// The f32 FMA peak of this machine's cores: cores x 2 AVX-512 FMA units x 16 lanes x 2 FLOPs
+/// The f32 FMA peak of this machine's cores: CPUs x 2 AVX-512 FMA units x 16 lanes x 2 FLOPs
 /// per cycle at the clock `/proc/cpuinfo` reports (an assumption about the core, stated in the
-/// JSON; Xeons with AMX have two 512-bit FMA units per core).
+/// JSON; Xeons with AMX have two 512-bit FMA units per core). Every logical CPU counts as a
+/// core, so with SMT this overstates the peak by the SMT factor.
 fn f32_peak_gflops_per_s() -> Option<f64> {
     let info = std::fs::read_to_string("/proc/cpuinfo").ok()?;
     let mhz: Vec<f64> = info.lines().filter(|l| l.starts_with("cpu MHz")).filter_map(|l| l.split(':').nth(1)?.trim().parse().ok()).collect();
@@ -179,68 +180,68 @@ pub fn bench_backends(client: &Client, seeds: &[usize], iters: usize, only: Opti
         let (SacBench { programs: base_programs, state, batch: base_batch, .. }, base_roofline) = build(client, s, MatmulPrecision::F32)?;
         let (mut base_state, f32_after) = three_updates(&base_programs, &base_batch, state)?;
         for &precision in precisions {
-        let reference = match precision {
-            MatmulPrecision::F32 => f32_after.clone(),
-            MatmulPrecision::Bf16 => {
-                let (b, _) = build(client, s, precision)?;
-                three_updates(&b.programs, &b.batch, b.state)?.1
-            }
-        };
-        for c in candidates() {
-            if c.name != "eigen" && only.is_some_and(|o| !o.contains(&c.name)) {
-                continue;
-            }
-            let precision_name = if precision == MatmulPrecision::Bf16 { "bf16" } else { "f32" };
-            let mut row = serde_json::json!({"seeds": s, "candidate": c.name, "matmul_precision": precision_name,
-                "options": c.options.iter().map(|(n, v)| format!("{n}={v}")).collect::<Vec<_>>()});
-            let cc = client.with_compile_options(c.options.clone());
-            let (SacBench { programs, state, batch, .. }, roofline) = match build(&cc, s, precision) {
-                Ok(x) => x,
-                Err(e) => {
-                    row["status"] = "does not compile".into();
-                    row["error"] = format!("{e:#}").into();
+            let reference = match precision {
+                MatmulPrecision::F32 => f32_after.clone(),
+                MatmulPrecision::Bf16 => {
+                    let (b, _) = build(client, s, precision)?;
+                    three_updates(&b.programs, &b.batch, b.state)?.1
+                }
+            };
+            for c in candidates() {
+                if c.name != "eigen" && only.is_some_and(|o| !o.contains(&c.name)) {
+                    continue;
+                }
+                let precision_name = if precision == MatmulPrecision::Bf16 { "bf16" } else { "f32" };
+                let mut row = serde_json::json!({"seeds": s, "candidate": c.name, "matmul_precision": precision_name,
+                    "options": c.options.iter().map(|(n, v)| format!("{n}={v}")).collect::<Vec<_>>()});
+                let cc = client.with_compile_options(c.options.clone());
+                let (SacBench { programs, state, batch, .. }, roofline) = match build(&cc, s, precision) {
+                    Ok(x) => x,
+                    Err(e) => {
+                        row["status"] = "does not compile".into();
+                        row["error"] = format!("{e:#}").into();
+                        rows.push(row);
+                        continue;
+                    }
+                };
+                let (mut cur, after) = three_updates(&programs, &batch, state)?;
+                let (diff, leaf) = difference(&after, &reference);
+                row["max_relative_difference_after_3_updates"] = round(diff, 8).into();
+                if precision == MatmulPrecision::Bf16 {
+                    row["max_relative_difference_from_f32_eigen"] = round(difference(&after, &f32_after).0, 6).into();
+                }
+                if diff > TOLERANCE {
+                    row["status"] = "wrong results".into();
+                    row["worst_leaf"] = leaf.into();
                     rows.push(row);
                     continue;
                 }
-            };
-            let (mut cur, after) = three_updates(&programs, &batch, state)?;
-            let (diff, leaf) = difference(&after, &reference);
-            row["max_relative_difference_after_3_updates"] = round(diff, 8).into();
-            if precision == MatmulPrecision::Bf16 {
-                row["max_relative_difference_from_f32_eigen"] = round(difference(&after, &f32_after).0, 6).into();
-            }
-            if diff > TOLERANCE {
-                row["status"] = "wrong results".into();
-                row["worst_leaf"] = leaf.into();
+                let (mut t_base, mut t_cand, mut m_base, mut m_cand) = (f64::MAX, f64::MAX, f64::MAX, f64::MAX);
+                for _ in 0..3 {
+                    t_base = t_base.min(time_per_call(3, iters, || super::run_update(&base_programs, &mut base_state, &base_batch))?);
+                    t_cand = t_cand.min(time_per_call(3, iters, || super::run_update(&programs, &mut cur, &batch))?);
+                    m_base = m_base.min(base_roofline.time(iters)?);
+                    m_cand = m_cand.min(roofline.time(iters)?);
+                }
+                row["status"] = "ok".into();
+                row["update_ms"] = round(t_cand * 1e3, 3).into();
+                row["eigen_update_ms"] = round(t_base * 1e3, 3).into();
+                row["update_speedup_over_eigen"] = round(t_base / t_cand, 3).into();
+                row["matmuls_alone_ms"] = round(m_cand * 1e3, 3).into();
+                row["eigen_matmuls_alone_ms"] = round(m_base * 1e3, 3).into();
+                row["matmuls_gflops_per_s"] = round(roofline.matmul_flops / m_cand / 1e9, 1).into();
+                row["eigen_matmuls_gflops_per_s"] = round(base_roofline.matmul_flops / m_base / 1e9, 1).into();
+                row["update_gflops_per_s"] = round(roofline.flops / t_cand / 1e9, 1).into();
+                if let Some(peak) = f32_peak_gflops_per_s() {
+                    row["matmuls_fraction_of_f32_peak"] = round(roofline.matmul_flops / m_cand / 1e9 / peak, 3).into();
+                }
                 rows.push(row);
-                continue;
             }
-            let (mut t_base, mut t_cand, mut m_base, mut m_cand) = (f64::MAX, f64::MAX, f64::MAX, f64::MAX);
-            for _ in 0..3 {
-                t_base = t_base.min(time_per_call(3, iters, || super::run_update(&base_programs, &mut base_state, &base_batch))?);
-                t_cand = t_cand.min(time_per_call(3, iters, || super::run_update(&programs, &mut cur, &batch))?);
-                m_base = m_base.min(base_roofline.time(iters)?);
-                m_cand = m_cand.min(roofline.time(iters)?);
-            }
-            row["status"] = "ok".into();
-            row["update_ms"] = round(t_cand * 1e3, 3).into();
-            row["eigen_update_ms"] = round(t_base * 1e3, 3).into();
-            row["update_speedup_over_eigen"] = round(t_base / t_cand, 3).into();
-            row["matmuls_alone_ms"] = round(m_cand * 1e3, 3).into();
-            row["eigen_matmuls_alone_ms"] = round(m_base * 1e3, 3).into();
-            row["matmuls_gflops_per_s"] = round(roofline.matmul_flops / m_cand / 1e9, 1).into();
-            row["eigen_matmuls_gflops_per_s"] = round(base_roofline.matmul_flops / m_base / 1e9, 1).into();
-            row["update_gflops_per_s"] = round(roofline.flops / t_cand / 1e9, 1).into();
-            if let Some(peak) = f32_peak_gflops_per_s() {
-                row["matmuls_fraction_of_f32_peak"] = round(roofline.matmul_flops / m_cand / 1e9 / peak, 3).into();
-            }
-            rows.push(row);
-        }
         }
     }
     Ok(serde_json::json!({"bench": "backends", "plugin": client.plugin_path().file_name().map(|n| n.to_string_lossy().to_string()),
         "iters": iters, "tolerance": TOLERANCE,
         "f32_peak_gflops_per_s": f32_peak_gflops_per_s().map(|p| round(p, 1)),
-        "f32_peak_assumes": "cores x 2 FMA units x 16 f32 lanes x 2 FLOPs x the clock in /proc/cpuinfo",
+        "f32_peak_assumes": "logical CPUs (as cores, no SMT) x 2 FMA units x 16 f32 lanes x 2 FLOPs x the clock in /proc/cpuinfo",
         "baseline": "eigen at f32 (the default): every row's eigen_* figures and speedup", "rows": rows}))
 }

@@ -79,8 +79,10 @@ fn compile_update(client: &Client, agent: &dyn Agent, state_avals: &Tree<Aval>, 
     let layout = agent.layout();
     let seeds = batch_avals.obs.shape[0];
     let bounds = seed_group_bounds(seeds, groups);
-    if let Some((name, a)) = state_avals.iter().find(|(_, a)| a.shape.first().is_some_and(|&d| d != seeds)) {
-        anyhow::bail!("seed groups: state leaf {name} ({a}) has no leading seed axis of {seeds}");
+    if bounds.len() > 1 {
+        if let Some((name, a)) = state_avals.iter().find(|(_, a)| a.shape.first().is_some_and(|&d| d != seeds)) {
+            anyhow::bail!("seed groups: state leaf {name} ({a}) has no leading seed axis of {seeds}");
+        }
     }
     let mut options = options.to_vec();
     if bounds.len() > 1 && !options.iter().any(|(n, _)| *n == "xla_cpu_multi_thread_eigen") {
