@@ -145,7 +145,7 @@ pub fn export_as(actor: &Actor, out: &Path, format: Format) -> Result<()> {
     let target = check_out(&actor.source, out)?;
     let file = actor_file(actor)?;
     match format {
-        Format::Safetensors => file.save_atomic(out),
+        Format::Safetensors => file.save_atomic(&target),
         Format::Onnx => {
             let policy = Policy::from_bytes(&file.to_bytes()?, &actor.source)?;
             write_atomic(&target, &crate::onnx::policy_model(&policy))
@@ -159,7 +159,7 @@ fn actor_file(actor: &Actor) -> Result<Checkpoint<'static>> {
     let space = probe.action_space();
     let mut ck = Checkpoint::new(&actor.cfg, 0);
     ck.metadata.clear();
-    let kind = if actor.cfg.algo.is_deterministic() { "deterministic" } else { "squashed_gaussian" };
+    let kind = crate::policy::PolicyKind::of(actor.cfg.algo).name();
     for (k, v) in [
         ("kind", kind.to_string()),
         ("algo", actor.cfg.algo.name().to_string()),

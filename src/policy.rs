@@ -30,6 +30,15 @@ pub enum PolicyKind {
 }
 
 impl PolicyKind {
+    /// The actor `algo` trains.
+    pub fn of(algo: Algo) -> PolicyKind {
+        if algo.is_deterministic() {
+            PolicyKind::Deterministic
+        } else {
+            PolicyKind::SquashedGaussian
+        }
+    }
+
     /// The `kind` metadata value.
     pub fn name(self) -> &'static str {
         match self {
@@ -122,7 +131,7 @@ impl Policy {
             other => bail!("{origin}: metadata `kind` is `{other}`, expected `deterministic` or `squashed_gaussian`"),
         };
         let algo: Algo = meta("algo")?.parse().with_context(|| format!("{origin}: metadata `algo`"))?;
-        let expected = if algo.is_deterministic() { PolicyKind::Deterministic } else { PolicyKind::SquashedGaussian };
+        let expected = PolicyKind::of(algo);
         if kind != expected {
             bail!("{origin}: metadata `kind` is `{}`, but {algo}'s actor is `{}`", kind.name(), expected.name());
         }

@@ -136,7 +136,7 @@ pub fn bench_backends_isolated(seeds: &[usize], iters: usize, only: Option<&[Str
     let mut header = serde_json::Value::Null;
     for &s in seeds {
         for &precision in precisions {
-            let name = if precision == MatmulPrecision::Bf16 { "bf16" } else { "f32" };
+            let name = precision.name();
             for c in candidates() {
                 if c.name != "eigen" && only.is_some_and(|o| !o.contains(&c.name)) {
                     continue;
@@ -191,7 +191,7 @@ pub fn bench_backends(client: &Client, seeds: &[usize], iters: usize, only: Opti
                 if c.name != "eigen" && only.is_some_and(|o| !o.contains(&c.name)) {
                     continue;
                 }
-                let precision_name = if precision == MatmulPrecision::Bf16 { "bf16" } else { "f32" };
+                let precision_name = precision.name();
                 let mut row = serde_json::json!({"seeds": s, "candidate": c.name, "matmul_precision": precision_name,
                     "options": c.options.iter().map(|(n, v)| format!("{n}={v}")).collect::<Vec<_>>()});
                 let cc = client.with_compile_options(c.options.clone());

@@ -7,12 +7,13 @@ pub mod backends;
 pub mod cost;
 pub mod donation;
 
-use crate::agents::{make_agent, Agent, AgentState, Dims};
+use crate::agents::{make_agent, Agent, AgentState, Dims, Layout};
 use crate::config::{default_config, Algo};
-use crate::train::{act, build_programs, Programs};
+use crate::train::{act, build_programs, traced_update, Programs};
 use anyhow::Result;
+use graphs::jit::StepProgram;
 use graphs::pjrt::{Client, DeviceBuffer, Executable};
-use graphs::{Aval, DType, Graph, Tensor};
+use graphs::{Aval, DType, Graph, Tensor, Tree};
 use std::time::Instant;
 
 /// Mean seconds per call of `f` over `iters` calls after `warmup` calls.
@@ -39,27 +40,61 @@ struct SacBench {
 /// [256, 256], batch 256) at HalfCheetah-v4's sizes (obs 17, act 6) for `s` seeds, the update
 /// compiled with the given XLA options.
 fn sac_programs(client: &Client, s: usize, options: &[(&str, bool)]) -> Result<SacBench> {
-    sac_programs_grouped(client, s, options, 1)
-}
-
-/// [`sac_programs`] with the update split into `groups` seed groups in one program.
-fn sac_programs_grouped(client: &Client, s: usize, options: &[(&str, bool)], groups: usize) -> Result<SacBench> {
     let mut cfg = default_config(Algo::Sac, "HalfCheetah-v4");
     cfg.seeds = (0..s as u64).collect();
     let dims = Dims { seeds: s, obs: 17, act: 6, batch: cfg.batch_size };
     let agent = make_agent(&cfg, dims);
-    let (programs, state) = build_programs(client, agent.as_ref(), dims, &cfg.seeds, options, groups)?;
+    let (programs, state) = build_programs(client, agent.as_ref(), dims, &cfg.seeds, options)?;
     let batch = programs.batch_avals.clone().into_vec().iter().map(|a| filled(client, a, 0.1)).collect::<Result<_>>()?;
     Ok(SacBench { agent, programs, state, batch })
 }
 
 /// One update of `programs` on `batch`, advancing `state` in place.
 fn run_update(programs: &Programs, state: &mut Option<AgentState<DeviceBuffer>>, batch: &[DeviceBuffer]) -> Result<()> {
+    run_step(&programs.update.program, &programs.layout, state, batch)
+}
+
+/// One call of an update `program` on `batch`, advancing `state` in place.
+fn run_step(program: &StepProgram, layout: &Layout, state: &mut Option<AgentState<DeviceBuffer>>, batch: &[DeviceBuffer]) -> Result<()> {
     let refs: Vec<&DeviceBuffer> = batch.iter().collect();
     let tree = state.take().expect("state present").into_tree();
-    let (tree, _) = programs.update.program.run(tree, &refs)?;
-    *state = Some(AgentState::from_tree(tree, &programs.layout)?);
+    let (tree, _) = program.run(tree, &refs)?;
+    *state = Some(AgentState::from_tree(tree, layout)?);
     Ok(())
+}
+
+/// The full update of `agent` as `groups` seed groups inside one single-threaded program
+/// (`xla_cpu_multi_thread_eigen = false`): each group's update traced on its seeds' rows of the
+/// state and batch, the results concatenated. An experiment of `bench seed-groups`, to see
+/// whether XLA:CPU overlaps independent halves of one program as two threads would. Each seed's
+/// math is unchanged (its noise comes from its own key); rank-0 leaves (Adam's step counts) are
+/// the same for every seed and are taken from the first group.
+fn grouped_update(client: &Client, agent: &dyn Agent, programs: &Programs, groups: usize) -> Result<StepProgram> {
+    let seeds = programs.batch_avals.obs.shape[0];
+    if let Some((name, a)) = programs.state_avals.iter().find(|(_, a)| a.shape.first().is_some_and(|&d| d != seeds)) {
+        anyhow::bail!("seed groups: state leaf {name} ({a}) has no leading seed axis of {seeds}");
+    }
+    let bounds: Vec<(usize, usize)> = (0..groups).map(|k| (k * seeds / groups, (k + 1) * seeds / groups)).collect();
+    let batch_avals = programs.batch_avals.clone().into_vec();
+    StepProgram::build_with(client, &programs.state_avals, &batch_avals, &[("xla_cpu_multi_thread_eigen", false)], |g, st, bt| {
+        let rows_of = |t: &Tensor, (lo, hi): (usize, usize)| if t.rank() == 0 { t.clone() } else { t.slice_axis(0, lo, hi) };
+        let parts: Vec<(Tree<Tensor>, Tensor)> = bounds
+            .iter()
+            .map(|&b| {
+                let (next, metrics, _) = traced_update(g, agent, st.map(|_, t| rows_of(t, b)), bt.iter().map(|t| rows_of(t, b)).collect(), true);
+                (next, metrics)
+            })
+            .collect();
+        let next = parts[0].0.map(|name, first| {
+            if first.rank() == 0 {
+                return first.clone();
+            }
+            let leaves: Vec<&Tensor> = parts.iter().map(|(tree, _)| tree.get(name).expect("every group returns the same leaves")).collect();
+            g.concatenate(&leaves, 0)
+        });
+        let metrics: Vec<&Tensor> = parts.iter().map(|(_, m)| m).collect();
+        (next, vec![g.concatenate(&metrics, 1)])
+    })
 }
 
 /// The FLOPs of one update of `agent` (averaged over the delay cycle for TD3 / MPG-SD) and its
@@ -106,20 +141,20 @@ impl Roofline {
 }
 
 /// Seeds as one batched program on all cores against seed groups: G single-threaded programs
-/// on threads of their own, and the same G groups inside one program (`build_programs`'
-/// `seed_groups`). Returns (ms per update of `s` seeds batched, ms as `groups` threads, ms as
+/// on threads of their own, and the same G groups inside one program ([`grouped_update`]). Returns (ms per update of `s` seeds batched, ms as `groups` threads, ms as
 /// `groups` groups in one program, and the largest relative difference of that program's f32
 /// state after 3 updates from the batched one's).
 pub fn bench_seed_groups(client: &Client, s: usize, groups: usize, iters: usize) -> Result<(f64, f64, f64, f64)> {
-    let SacBench { programs, state, batch, .. } = sac_programs(client, s, &[])?;
-    let in_one = sac_programs_grouped(client, s, &[], groups)?;
-    let (mut cur, mut cur_one) = (Some(state), Some(in_one.state));
+    let SacBench { agent, programs, state, batch } = sac_programs(client, s, &[])?;
+    let in_one = grouped_update(client, agent.as_ref(), &programs, groups)?;
+    // A second initial state (the same seeds give the same one) for the grouped program.
+    let (mut cur, mut cur_one) = (Some(state), Some(sac_programs(client, s, &[])?.state));
     let snapshot = |st: &Option<AgentState<DeviceBuffer>>| -> Result<backends::Snapshot> {
         st.as_ref().expect("state present").iter().filter(|(_, b)| b.aval().dtype == DType::F32).map(|(n, b)| Ok((n.to_string(), b.to_host::<f32>()?))).collect()
     };
     for _ in 0..3 {
         run_update(&programs, &mut cur, &batch)?;
-        run_update(&in_one.programs, &mut cur_one, &in_one.batch)?;
+        run_step(&in_one, &programs.layout, &mut cur_one, &batch)?;
     }
     let difference = backends::difference(&snapshot(&cur_one)?, &snapshot(&cur)?).0;
     let per = s / groups;
@@ -141,7 +176,7 @@ pub fn bench_seed_groups(client: &Client, s: usize, groups: usize, iters: usize)
                 Ok(())
             })
         })?);
-        one = one.min(time_per_call(3, iters, || run_update(&in_one.programs, &mut cur_one, &in_one.batch))?);
+        one = one.min(time_per_call(3, iters, || run_step(&in_one, &programs.layout, &mut cur_one, &batch))?);
     }
     Ok((batched * 1e3, grouped * 1e3, one * 1e3, difference))
 }
@@ -277,7 +312,7 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
     Ok(serde_json::json!({
         "bench": "train",
         "algo": cfg.algo.name(),
-        "matmul_precision": if cfg.matmul_precision.is_f32() { "f32" } else { "bf16" },
+        "matmul_precision": cfg.matmul_precision.name(),
         "env": cfg.env,
         "seeds": s,
         "updates": args.updates,

@@ -162,6 +162,15 @@ pub fn is_humanoid(env: &str) -> bool {
     env.split("-v").next() == Some("Humanoid")
 }
 
+/// The env steps per seed the paper trains for on `env`: 1e6, and 2e6 on Humanoid.
+pub fn paper_steps(env: &str) -> u64 {
+    if is_humanoid(env) {
+        2_000_000
+    } else {
+        1_000_000
+    }
+}
+
 // ---------------------------------------------------------------------------------------------
 // Defaults
 // ---------------------------------------------------------------------------------------------
@@ -187,7 +196,7 @@ pub fn default_config(algo: Algo, env: &str) -> TrainConfig {
         env: env.to_string(),
         env_options: vec![],
         seeds: vec![0],
-        steps: if humanoid { 2_000_000 } else { 1_000_000 },
+        steps: paper_steps(env),
         gamma: 0.99,
         tau: 0.005,
         actor_lr: lr,

@@ -32,7 +32,7 @@ use std::path::Path;
 use anyhow::{anyhow, bail, Context, Result};
 use serde::{Deserialize, Serialize};
 
-pub use algo::{default_config, is_humanoid, Algo, Family};
+pub use algo::{default_config, is_humanoid, paper_steps, Algo, Family};
 use check::{
     above, at_least, closed, closed_open, finite, open, open_closed, optional, AnyValue, Check,
     NonBlank, Seeds, Widths,
@@ -240,6 +240,14 @@ pub enum MatmulPrecision {
 }
 
 impl MatmulPrecision {
+    /// The name in TOML, JSON and the flag.
+    pub fn name(self) -> &'static str {
+        match self {
+            MatmulPrecision::F32 => "f32",
+            MatmulPrecision::Bf16 => "bf16",
+        }
+    }
+
     /// True for the default, which configs leave out.
     pub fn is_f32(&self) -> bool {
         *self == MatmulPrecision::F32

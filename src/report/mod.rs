@@ -179,7 +179,7 @@ struct ScoreTable {
     /// Per task: the step its runs are compared at, and the largest planned.
     compared_at: Vec<Option<u64>>,
     planned: Vec<u64>,
-    /// Per task: the paper's env steps per seed ([`paper::steps`]).
+    /// Per task: the paper's env steps per seed ([`crate::config::paper_steps`]).
     paper_steps: Vec<u64>,
     seeds: Vec<usize>,
     rows: Vec<Row>,
@@ -250,7 +250,7 @@ fn score_table(all: &[Run], gs: &[Group], paper_of: impl Fn(&Group) -> Option<(f
         }
     }
     let seeds = tasks.iter().map(|t| gs.iter().filter(|g| &g.env == t).map(|g| g.seeds(all).len()).max().unwrap_or(0)).collect();
-    let paper_steps = tasks.iter().map(|t| paper::steps(t)).collect();
+    let paper_steps = tasks.iter().map(|t| crate::config::paper_steps(t)).collect();
     ScoreTable { tasks, compared_at, planned, paper_steps, seeds, rows }
 }
 

@@ -80,11 +80,6 @@ pub fn reference(env: &str) -> Option<f64> {
     Some(TABLE1.iter().map(|(_, row)| row[t].0).sum::<f64>() / TABLE1.len() as f64)
 }
 
-/// The env steps per seed the paper trains for on `env` (Section 5: 1e6, 2e6 on Humanoid).
-pub fn steps(env: &str) -> u64 {
-    if env.starts_with("Humanoid") { 2_000_000 } else { 1_000_000 }
-}
-
 /// The paper's "Average" column: mean of the means +- mean of the stds.
 pub fn average(cells: &[(f64, f64)]) -> (f64, f64) {
     let n = cells.len() as f64;

@@ -47,6 +47,7 @@ pub mod rundir;
 pub mod signals;
 pub use bar::{end_of_run, Session, PROGRESS_EVERY_S};
 pub use programs::{act, build_programs, compile_act, Programs, UpdateProgram};
+pub(crate) use programs::traced_update;
 use best::BestActors;
 use bias::BiasPrograms;
 use programs::keys;

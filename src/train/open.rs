@@ -137,7 +137,7 @@ impl Trainer {
         let compiles_before = graphs::jit::compile_count();
         // Every program of the run traces its matmuls at the run's precision.
         let precision = cfg.matmul_precision.into();
-        let (programs, state) = graphs::ops::with_matmul_precision(precision, || build_programs(&client, agent.as_ref(), dims, &cfg.seeds, &[], 1))?;
+        let (programs, state) = graphs::ops::with_matmul_precision(precision, || build_programs(&client, agent.as_ref(), dims, &cfg.seeds, &[]))?;
         let replay = match ck {
             Some(ck) => MultiReplay::from_tensors(ck, dims.seeds, cfg.buffer_size, dims.obs, dims.act)?,
             None => MultiReplay::new(&cfg.seeds, cfg.buffer_size, dims.obs, dims.act),

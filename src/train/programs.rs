@@ -60,70 +60,35 @@ pub struct Programs {
     pub compile_s: f64,
 }
 
-/// The seed ranges `[lo, hi)` of `groups` seed groups of `seeds` seeds, as equal as possible.
-pub fn seed_group_bounds(seeds: usize, groups: usize) -> Vec<(usize, usize)> {
-    let groups = groups.clamp(1, seeds.max(1));
-    (0..groups).map(|k| (k * seeds / groups, (k + 1) * seeds / groups)).collect()
+/// One update of `agent` traced on `st` and `bt` (the state's and the batch's tensors): the
+/// next state, the packed metrics `[n + 1, S]` (the fields present, then the finiteness row),
+/// and which [`UpdateMetrics`] fields are rows of it.
+pub(crate) fn traced_update(g: &Graph, agent: &dyn Agent, st: Tree<Tensor>, bt: Vec<Tensor>, policy_step: bool) -> (Tree<Tensor>, Tensor, Vec<bool>) {
+    let state = AgentState::from_tree(st, &agent.layout()).expect("the state avals were checked against the layout");
+    let batch = Batch::from_vec(bt).expect("five batch inputs");
+    let (next, metrics) = agent.update(&state, &batch, policy_step);
+    let fields = metrics.into_vec();
+    let present = fields.iter().map(Option::is_some).collect();
+    let mut rows: Vec<Tensor> = fields.into_iter().flatten().map(|m| m.expand_dims(0)).collect();
+    // Finite losses can still take a step to inf parameters, whose NaN shows only in the
+    // next update's losses, after the actor has acted on them. The online networks suffice:
+    // targets and Adam moments follow from them.
+    let nets = [Some(&next.actor)].into_iter().chain(next.critics.iter().map(Some)).chain([next.protester.as_ref(), next.log_alpha.as_ref()]);
+    let params_finite = nets.flatten().flat_map(|n| n.params.values()).map(all_finite).reduce(|a, b| a.minimum(&b)).expect("every agent has an actor");
+    rows.push(params_finite.expand_dims(0));
+    let refs: Vec<&Tensor> = rows.iter().collect();
+    (next.into_tree(), g.concatenate(&refs, 0), present)
 }
 
 /// Compile the update variant `policy_step` of `agent` with per-executable XLA `options`.
-///
-/// With `groups` > 1 the program holds one update per seed group, each traced on its seeds'
-/// rows of the state and batch, and concatenates their results: the groups share no data, so
-/// XLA:CPU's executor runs them concurrently, and their matmuls are compiled single-threaded
-/// (`xla_cpu_multi_thread_eigen = false`) so that each group keeps one core busy instead of
-/// every GEMM being split over both. Per-seed math is unchanged (each seed's noise comes from
-/// its own key); rank-0 leaves (Adam's step counts) are the same for every seed and are taken
-/// from the first group.
-fn compile_update(client: &Client, agent: &dyn Agent, state_avals: &Tree<Aval>, batch_avals: &Batch<Aval>, policy_step: bool, options: &[(&str, bool)], groups: usize) -> Result<UpdateProgram> {
-    let layout = agent.layout();
-    let seeds = batch_avals.obs.shape[0];
-    let bounds = seed_group_bounds(seeds, groups);
-    if bounds.len() > 1 {
-        if let Some((name, a)) = state_avals.iter().find(|(_, a)| a.shape.first().is_some_and(|&d| d != seeds)) {
-            anyhow::bail!("seed groups: state leaf {name} ({a}) has no leading seed axis of {seeds}");
-        }
-    }
-    let mut options = options.to_vec();
-    if bounds.len() > 1 && !options.iter().any(|(n, _)| *n == "xla_cpu_multi_thread_eigen") {
-        options.push(("xla_cpu_multi_thread_eigen", false));
-    }
+fn compile_update(client: &Client, agent: &dyn Agent, state_avals: &Tree<Aval>, batch_avals: &Batch<Aval>, policy_step: bool, options: &[(&str, bool)]) -> Result<UpdateProgram> {
     let mut present = vec![];
-    let program = StepProgram::build_with(client, state_avals, &batch_avals.clone().into_vec(), &options, |g, st, bt| {
-        // One group's update on its rows: (next state, packed metrics [n + 1, group seeds]).
-        let mut update_rows = |st: Tree<Tensor>, bt: Vec<Tensor>| {
-            let state = AgentState::from_tree(st, &layout).expect("the state avals were checked against the layout");
-            let batch = Batch::from_vec(bt).expect("five batch inputs");
-            let (next, metrics) = agent.update(&state, &batch, policy_step);
-            let fields = metrics.into_vec();
-            present = fields.iter().map(Option::is_some).collect();
-            let mut rows: Vec<Tensor> = fields.into_iter().flatten().map(|m| m.expand_dims(0)).collect();
-            // Finite losses can still take a step to inf parameters, whose NaN shows only in the
-            // next update's losses, after the actor has acted on them. The online networks
-            // suffice: targets and Adam moments follow from them.
-            let nets = [Some(&next.actor)].into_iter().chain(next.critics.iter().map(Some)).chain([next.protester.as_ref(), next.log_alpha.as_ref()]);
-            let params_finite = nets.flatten().flat_map(|n| n.params.values()).map(all_finite).reduce(|a, b| a.minimum(&b)).expect("every agent has an actor");
-            rows.push(params_finite.expand_dims(0));
-            let refs: Vec<&Tensor> = rows.iter().collect();
-            (next.into_tree(), g.concatenate(&refs, 0))
-        };
-        if bounds.len() == 1 {
-            let (next, metrics) = update_rows(st, bt);
-            return (next, vec![metrics]);
-        }
-        let rows_of = |t: &Tensor, (lo, hi): (usize, usize)| if t.rank() == 0 { t.clone() } else { t.slice_axis(0, lo, hi) };
-        let parts: Vec<(Tree<Tensor>, Tensor)> = bounds.iter().map(|&b| update_rows(st.map(|_, t| rows_of(t, b)), bt.iter().map(|t| rows_of(t, b)).collect())).collect();
-        let next = parts[0].0.map(|name, first| {
-            if first.rank() == 0 {
-                return first.clone();
-            }
-            let leaves: Vec<&Tensor> = parts.iter().map(|(tree, _)| tree.get(name).expect("every group returns the same leaves")).collect();
-            g.concatenate(&leaves, 0)
-        });
-        let metrics: Vec<&Tensor> = parts.iter().map(|(_, m)| m).collect();
-        (next, vec![g.concatenate(&metrics, 1)])
+    let program = StepProgram::build_with(client, state_avals, &batch_avals.clone().into_vec(), options, |g, st, bt| {
+        let (next, metrics, fields) = traced_update(g, agent, st, bt, policy_step);
+        present = fields;
+        (next, vec![metrics])
     })
-    .with_context(|| format!("compiling the update program (policy_step = {policy_step}, {} seed groups)", bounds.len()))?;
+    .with_context(|| format!("compiling the update program (policy_step = {policy_step})"))?;
     Ok(UpdateProgram { program, present })
 }
 
@@ -139,9 +104,8 @@ pub fn compile_act(client: &Client, agent: &dyn Agent, actor_avals: &Tree<Aval>,
 }
 
 /// Trace and compile the init, update and act programs; returns them and the initial state.
-/// `options` are per-executable XLA options of the update programs; `seed_groups` splits the
-/// update into that many concurrent seed groups (1: one batched update; see `compile_update`).
-pub fn build_programs(client: &Client, agent: &dyn Agent, dims: Dims, seeds: &[u64], options: &[(&str, bool)], seed_groups: usize) -> Result<(Programs, AgentState<DeviceBuffer>)> {
+/// `options` are per-executable XLA options of the update programs.
+pub fn build_programs(client: &Client, agent: &dyn Agent, dims: Dims, seeds: &[u64], options: &[(&str, bool)]) -> Result<(Programs, AgentState<DeviceBuffer>)> {
     let t0 = Instant::now();
     let layout = agent.layout();
     let init_key = client.buffer(&keys(seeds, 0x696e_6974, 0), &[dims.seeds, 2])?;
@@ -149,8 +113,8 @@ pub fn build_programs(client: &Client, agent: &dyn Agent, dims: Dims, seeds: &[u
     let state_avals = state.map(|_, b| b.aval().clone());
     let state = AgentState::from_tree(state, &layout)?;
     let batch_avals = Batch::avals(dims);
-    let update = compile_update(client, agent, &state_avals, &batch_avals, true, options, seed_groups)?;
-    let update_critic = (agent.policy_delay() > 1).then(|| compile_update(client, agent, &state_avals, &batch_avals, false, options, seed_groups)).transpose()?;
+    let update = compile_update(client, agent, &state_avals, &batch_avals, true, options)?;
+    let update_critic = (agent.policy_delay() > 1).then(|| compile_update(client, agent, &state_avals, &batch_avals, false, options)).transpose()?;
     let actor_avals = state.actor.params.map(|_, b| b.aval().clone());
     let act = compile_act(client, agent, &actor_avals, dims.seeds, dims.obs, false)?;
     let act_det = compile_act(client, agent, &actor_avals, dims.seeds, dims.obs, true)?;
