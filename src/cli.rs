@@ -316,7 +316,8 @@ fn run(cli: Cli) -> Result<()> {
                 Ok(())
             }
             BenchCommand::Train(args) => {
-                writeln!(Stdout, "{}", crate::bench::bench_train(&args)?)?;
+                let json = if args.variants().len() > 1 { crate::bench::bench_train_compare(&args)? } else { crate::bench::bench_train(&args)? };
+                writeln!(Stdout, "{}", json)?;
                 Ok(())
             }
         },

@@ -55,6 +55,7 @@ fn argmax_evaluations(dir: &Path, seeds: &[u64]) -> Vec<(u64, f64)> {
 fn actor_row(t: &Trainer, k: usize) -> Vec<(String, Vec<f32>)> {
     let s = t.config().seeds.len();
     t.state()
+        .unwrap()
         .actor
         .params
         .iter()

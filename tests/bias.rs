@@ -135,7 +135,7 @@ fn the_compiled_q_program_equals_a_plain_rust_forward_pass_of_the_checkpointed_c
 }
 
 fn state_bytes(t: &Trainer) -> Vec<(String, Vec<u8>)> {
-    t.state().iter().map(|(n, b)| (n.to_string(), b.to_host_bytes().unwrap())).collect()
+    t.state().unwrap().iter().map(|(n, b)| (n.to_string(), b.to_host_bytes().unwrap())).collect()
 }
 
 /// metrics.csv without its two wall-clock columns.

@@ -106,7 +106,7 @@ fn a_divergence_stops_at_its_update_naming_it_and_keeps_the_last_good_checkpoint
         // The checkpoint of step 200 is untouched, finite and resumes.
         let t = Trainer::resume(dir.path(), None).unwrap();
         assert_eq!(t.step(), 200);
-        for (name, b) in t.state().iter() {
+        for (name, b) in t.state().unwrap().iter() {
             if b.aval().dtype == graphs::DType::F32 {
                 assert!(b.to_host::<f32>().unwrap().iter().all(|x| x.is_finite()), "{name}");
             }

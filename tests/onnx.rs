@@ -73,7 +73,7 @@ fn onnx_and_policy_give_the_compiled_actors_actions() {
         let compiled: Vec<Vec<f64>> = obs
             .outer_iter()
             .map(|o| {
-                let a = act(t.client(), &t.programs().act_det, &t.state().actor.params, &[o.to_vec()], &[0, 0]).unwrap();
+                let a = act(t.client(), &t.programs().act_det, &t.state().unwrap().actor.params, &[o.to_vec()], &[0, 0]).unwrap();
                 unscale(&a[0], &space)
             })
             .collect();

@@ -36,7 +36,7 @@ fn deterministic_metrics(dir: &Path) -> Vec<String> {
 }
 
 fn state_bytes(t: &Trainer) -> Vec<(String, Vec<u8>)> {
-    t.state().iter().map(|(n, b)| (n.to_string(), b.to_host_bytes().unwrap())).collect()
+    t.state().unwrap().iter().map(|(n, b)| (n.to_string(), b.to_host_bytes().unwrap())).collect()
 }
 
 #[test]
@@ -84,7 +84,7 @@ fn every_algorithm_trains_on_hopper_and_its_checkpoint_and_export_round_trip() {
         let reloaded = moderate::checkpoint::Checkpoint::load_any(&out).unwrap();
         assert_eq!(reloaded.tensors.len(), actor.tensors.len());
         let obs: Vec<Vec<f64>> = vec![(0..11).map(|i| (i as f64 * 0.3).sin()).collect()];
-        let compiled = act(t2.client(), &t2.programs().act_det, &t2.state().actor.params, &obs, &[0, 0]).unwrap();
+        let compiled = act(t2.client(), &t2.programs().act_det, &t2.state().unwrap().actor.params, &obs, &[0, 0]).unwrap();
         let space = envs::make("Hopper-v4", &Default::default()).unwrap().action_space().clone();
         let policy = Policy::load(&out).unwrap_or_else(|e| panic!("{algo}: {e:#}"));
         let host = policy.act(&obs[0]);
@@ -154,8 +154,8 @@ fn seed_k_of_a_multi_seed_run_follows_the_single_seed_run() {
             assert!(close(a, b), "{algo}: {a} vs {b}");
         }
         // Parameters of seed 7 (row 1 of the multi-seed state) after 100 updates.
-        for (name, bm) in tm.state().iter() {
-            let bs = ts.state().get(&name).unwrap();
+        for (name, bm) in tm.state().unwrap().iter() {
+            let bs = ts.state().unwrap().get(&name).unwrap();
             if bm.aval().dtype != graphs::DType::F32 || bm.aval().rank() == 0 {
                 continue;
             }
@@ -166,5 +166,55 @@ fn seed_k_of_a_multi_seed_run_follows_the_single_seed_run() {
                 assert!((x - y).abs() <= 1e-4 * y.abs().max(1e-2), "{algo}: {name}[{i}]: multi-seed {x} vs single-seed {y}");
             }
         }
+    }
+}
+
+/// Every f32 parameter of `a` within `rel` of `b`'s (relative, with a floor of 1e-2).
+fn assert_states_close(a: &Trainer, b: &Trainer, rel: f32, what: &str) {
+    let (sa, sb) = (a.state().unwrap(), b.state().unwrap());
+    let mut compared = 0;
+    for (name, ba) in sa.iter() {
+        let bb = sb.get(&name).unwrap();
+        assert_eq!(ba.aval(), bb.aval(), "{what}: {name}");
+        if ba.aval().dtype != graphs::DType::F32 {
+            continue;
+        }
+        for (i, (x, y)) in ba.to_host::<f32>().unwrap().iter().zip(bb.to_host::<f32>().unwrap()).enumerate() {
+            assert!((x - y).abs() <= rel * y.abs().max(1e-2), "{what}: {name}[{i}]: {x} vs {y}");
+            compared += 1;
+        }
+    }
+    assert!(compared > 10_000, "{what}: only {compared} values compared");
+}
+
+#[test]
+fn seed_groups_follow_the_batched_run_and_resume_bitwise() {
+    // Three seeds in two groups (one and two seeds): uneven rows, the critic-only variant
+    // (TD3) and the protester and temperature (MAC).
+    for algo in [Algo::Td3, Algo::Mac] {
+        let mut grouped = small(algo, "Hopper-v4", 900);
+        grouped.seeds = vec![0, 1, 2];
+        grouped.seed_groups = 2;
+        let mut batched = grouped.clone();
+        batched.seed_groups = 1;
+        let (dg, db, dr) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        // After 100 updates, as the multi-seed test above: float reassociation grows with them.
+        let mut tg = Trainer::new(grouped.clone(), dg.path()).unwrap();
+        assert_eq!(tg.seed_groups(), 2);
+        tg.run_until(400).unwrap();
+        let mut tb = Trainer::new(batched, db.path()).unwrap();
+        assert_eq!(tb.seed_groups(), 1);
+        tb.run_until(400).unwrap();
+        assert_states_close(&tg, &tb, 1e-4, &format!("{algo}: grouped vs batched after 100 updates"));
+        tg.run().unwrap();
+
+        // A grouped run interrupted mid-episode and resumed continues bitwise.
+        let mut tr = Trainer::new(grouped, dr.path()).unwrap();
+        assert!(tr.run_until(555).unwrap().interrupted);
+        drop(tr);
+        let mut tr = Trainer::resume(dr.path(), None).unwrap();
+        tr.run().unwrap();
+        assert_eq!(state_bytes(&tr), state_bytes(&tg), "{algo}: resumed grouped run's parameters differ");
+        assert_eq!(deterministic_metrics(dr.path()), deterministic_metrics(dg.path()), "{algo}: resumed grouped run's metrics differ");
     }
 }

@@ -9,7 +9,7 @@ pub mod donation;
 
 use crate::agents::{make_agent, Agent, AgentState, Dims, Layout};
 use crate::config::{default_config, Algo};
-use crate::train::{act, build_programs, traced_update, Programs};
+use crate::train::{build_programs, traced_update, Programs};
 use anyhow::Result;
 use graphs::jit::StepProgram;
 use graphs::pjrt::{Client, DeviceBuffer, Executable};
@@ -249,17 +249,31 @@ pub struct TrainBenchArgs {
     #[arg(long, default_value_t = 300)]
     pub updates: usize,
     /// Operand precision of the matmuls (the config field `matmul_precision`).
-    #[arg(long, value_enum, default_value = "f32")]
-    pub matmul_precision: crate::config::MatmulPrecision,
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "f32")]
+    pub matmul_precision: Vec<crate::config::MatmulPrecision>,
+    /// Seed groups (the config field `seed_groups`): 1 = one batched program, 0 = one per
+    /// core, at most one per seed.
+    #[arg(long, value_delimiter = ',', default_value = "0")]
+    pub seed_groups: Vec<usize>,
 }
 
-/// Figures of `moderate bench train`: the whole training loop (env steps, replay sampling,
-/// uploads, the compiled update) timed over `updates` steps after a warm-up, next to the
-/// matmuls of one update run alone on resident inputs in the same process (the roofline).
-pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
+impl TrainBenchArgs {
+    /// Every (matmul precision, seed groups) pair the flags name: several (`--seed-groups 1,2`,
+    /// `--matmul-precision f32,bf16`) make a side-by-side comparison
+    /// ([`bench_train_compare`]).
+    pub fn variants(&self) -> Vec<(crate::config::MatmulPrecision, usize)> {
+        self.matmul_precision.iter().flat_map(|&p| self.seed_groups.iter().map(move |&g| (p, g))).collect()
+    }
+}
+
+/// A trainer of `moderate bench train`'s config with `seed_groups`, in a scratch directory,
+/// run past its first update (compiles) and a warm-up; with its config, directory, compile
+/// seconds and seconds to the first update.
+fn bench_trainer(args: &TrainBenchArgs, (precision, seed_groups): (crate::config::MatmulPrecision, usize)) -> Result<(crate::train::Trainer, crate::config::TrainConfig, std::path::PathBuf, f64, f64)> {
     let mut cfg = default_config(args.algo, &args.env);
     cfg.seeds = args.seeds.clone();
-    cfg.matmul_precision = args.matmul_precision;
+    cfg.matmul_precision = precision;
+    cfg.seed_groups = seed_groups;
     cfg.learning_starts = cfg.batch_size as u64;
     cfg.buffer_size = 50_000;
     cfg.eval_every = 0;
@@ -276,8 +290,78 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
     trainer.run_until(cfg.learning_starts + 1)?;
     let first_update_s = t0.elapsed().as_secs_f64();
     trainer.run_until(cfg.learning_starts + warmup)?;
+    Ok((trainer, cfg, dir, compile_s, first_update_s))
+}
+
+/// `moderate bench train` with several variants ([`TrainBenchArgs::variants`]): one trainer
+/// per variant, the first the baseline, their loop steps
+/// ([`Trainer::train_step`](crate::train::Trainer::train_step): env steps, sampling, uploads,
+/// updates) timed in 5 alternating rounds of `updates / 5` steps each, so that the machine's
+/// noise hits all alike.
+pub fn bench_train_compare(args: &TrainBenchArgs) -> Result<serde_json::Value> {
+    let rounds = 5;
+    let chunk = (args.updates / rounds).max(1) as u64;
+    let mut runs = vec![];
+    for variant in args.variants() {
+        let (trainer, _, dir, compile_s, _) = bench_trainer(&TrainBenchArgs { updates: chunk as usize * rounds, ..args.clone() }, variant)?;
+        runs.push((trainer, dir, compile_s, vec![]));
+    }
+    for _ in 0..rounds {
+        for (trainer, _, _, rates) in runs.iter_mut() {
+            // The loop's steps alone: run_until would also checkpoint when it stops.
+            let t = Instant::now();
+            for _ in 0..chunk {
+                trainer.train_step()?;
+            }
+            rates.push(chunk as f64 / t.elapsed().as_secs_f64());
+        }
+    }
+    let s = args.seeds.len() as f64;
+    let median = |v: &[f64]| {
+        let mut v = v.to_vec();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let first = median(&runs[0].3);
+    let rows: Vec<serde_json::Value> = runs
+        .iter()
+        .map(|(trainer, dir, compile_s, rates)| {
+            let _ = std::fs::remove_dir_all(dir);
+            serde_json::json!({
+                "matmul_precision": trainer.config().matmul_precision.name(),
+                "seed_groups": trainer.seed_groups(),
+                "updates_per_s_median": round(median(rates), 1),
+                "updates_per_s_rounds": rates.iter().map(|r| round(*r, 1)).collect::<Vec<_>>(),
+                "seed_steps_per_s_median": round(median(rates) * s, 1),
+                "median_over_first": round(median(rates) / first, 3),
+                "compile_s": round(*compile_s, 3),
+            })
+        })
+        .collect();
+    Ok(serde_json::json!({
+        "bench": "train_compare",
+        "algo": args.algo.name(),
+        "env": args.env,
+        "seeds": args.seeds.len(),
+        "updates_per_round": chunk,
+        "rounds": rounds,
+        "runs": rows,
+    }))
+}
+
+/// Figures of `moderate bench train`: the whole training loop (env steps, replay sampling,
+/// uploads, the compiled update) timed over `updates` steps after a warm-up, next to the
+/// matmuls of one update run alone on resident inputs in the same process (the roofline).
+pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
+    let [variant] = args.variants()[..] else {
+        anyhow::bail!("bench train: one --seed-groups and one --matmul-precision value, or bench_train_compare for several");
+    };
+    let (mut trainer, cfg, dir, compile_s, first_update_s) = bench_trainer(args, variant)?;
+    // The loop's steps alone: run_until would add the final evaluation and checkpoint.
     let t = Instant::now();
-    trainer.run_until(cfg.steps)?;
+    for _ in 0..args.updates {
+        trainer.train_step()?;
+    }
     let wall = t.elapsed().as_secs_f64();
     let updates_per_s = args.updates as f64 / wall;
     let s = cfg.seeds.len();
@@ -287,7 +371,7 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
     let obs_dim = trainer.programs().batch_avals.obs.shape[2];
     let obs = vec![vec![0.1; obs_dim]; s];
     let key = vec![0u32; 2 * s];
-    let act_ms = time_per_call(2, n_parts, || act(trainer.client(), &trainer.programs().act, &trainer.state().actor.params, &obs, &key).map(|_| ()))? * 1e3;
+    let act_ms = time_per_call(2, n_parts, || trainer.act(&obs, &key).map(|_| ()))? * 1e3;
     // The host work of the state schema on every update: the named tree to `AgentState` and
     // back (here on avals, plus a copy of the tree: an upper bound of the loop's cost).
     let (avals, layout) = (&trainer.programs().state_avals, trainer.programs().layout);
@@ -313,6 +397,7 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
         "bench": "train",
         "algo": cfg.algo.name(),
         "matmul_precision": cfg.matmul_precision.name(),
+        "seed_groups": trainer.seed_groups(),
         "env": cfg.env,
         "seeds": s,
         "updates": args.updates,

@@ -225,6 +225,17 @@ train_config! {
     /// ops stay f32). Default f32. Absent from `config.toml` when f32.
     @serde(default, skip_serializing_if = "MatmulPrecision::is_f32")
     matmul_precision: MatmulPrecision => MatmulPrecision [] in AnyValue,
+    /// Seed groups: the seeds split into this many contiguous groups, each updated by a
+    /// single-threaded program on a thread of its own (`train/groups.rs`), at most one per seed;
+    /// 1 = one batched program for all seeds on all cores; 0 = one group per core, at most one
+    /// per seed (the default). The results agree with the batched program's to float
+    /// reassociation; a run repeats bitwise at the same count. Absent from `config.toml` when 0.
+    @serde(default, skip_serializing_if = "is_zero")
+    seed_groups: usize => usize [value_parser = parse_usize] in AnyValue,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 /// [`TrainConfig::matmul_precision`]'s values (`graphs::ops::MatmulPrecision` on the config
@@ -344,6 +355,9 @@ impl TrainConfig {
                 self.batch_size
             );
         }
+        if self.seed_groups > self.seeds.len() {
+            bail!("seed_groups = {} is more than the {} seed(s) of the run: each group holds at least one seed", self.seed_groups, self.seeds.len());
+        }
         if self.top_quantiles_to_drop_per_net >= self.n_quantiles {
             bail!(
                 "top_quantiles_to_drop_per_net = {} leaves no atom of n_quantiles = {}",
@@ -352,6 +366,15 @@ impl TrainConfig {
             );
         }
         Ok(())
+    }
+
+    /// The seed groups the trainer runs: `seed_groups`, or for 0 one per core (this machine's),
+    /// at most one per seed. 1 means one batched program.
+    pub fn seed_group_count(&self) -> usize {
+        match self.seed_groups {
+            0 => std::thread::available_parallelism().map_or(1, |n| n.get()).min(self.seeds.len()),
+            n => n,
+        }
     }
 
     /// `bias_every` defaults to the evaluation interval: unless it was `given`, it follows
@@ -641,5 +664,25 @@ mod tests {
         assert_eq!(TrainConfig::from_toml_str(&b.to_toml_string().unwrap()).unwrap(), b);
         assert_eq!(parse_flags(&["--matmul-precision", "bf16"]).matmul_precision, Some(MatmulPrecision::Bf16));
         assert!(TestCli::try_parse_from(["test", "--matmul-precision", "f16"]).is_err());
+    }
+
+    #[test]
+    fn seed_groups_are_left_out_at_auto_and_never_more_than_the_seeds() {
+        let mut c = default_config(Algo::Sac, "Hopper-v4");
+        assert_eq!(c.seed_groups, 0);
+        assert!(!c.to_json().contains("seed_groups"));
+        assert_eq!(TrainConfig::from_toml_str(&c.to_toml_string().unwrap()).unwrap(), c);
+        assert_eq!(c.seed_group_count(), 1, "one seed is one group");
+        c.seeds = vec![0, 1, 2];
+        let cores = std::thread::available_parallelism().unwrap().get();
+        assert_eq!(c.seed_group_count(), cores.min(3));
+        c.seed_groups = 3;
+        assert_eq!(c.seed_group_count(), 3);
+        assert!(c.to_toml_string().unwrap().contains("seed_groups = 3"));
+        c.validate_alone().unwrap();
+        c.seed_groups = 4;
+        let e = c.validate_alone().unwrap_err().to_string();
+        assert!(e.contains("seed_groups = 4") && e.contains("3 seed(s)"), "{e}");
+        assert_eq!(parse_flags(&["--seed-groups", "2"]).seed_groups, Some(2));
     }
 }

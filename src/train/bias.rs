@@ -332,7 +332,7 @@ impl Trainer {
         }
         let obs_buf = self.client.buffer(&obs_host, &[s, p, d.obs])?;
         let action_buf = self.client.buffer(&action_host, &[s, p, d.act])?;
-        let state = self.state.as_ref().expect("state is present between steps");
+        let state = self.state()?;
         let mut args: Vec<&DeviceBuffer> = state.critics.iter().flat_map(|c| c.params.values()).collect();
         args.push(&obs_buf);
         args.push(&action_buf);
@@ -348,7 +348,7 @@ impl Trainer {
 
     /// The temperature of every seed, exp(log_alpha) (SAC/TQC families; `None` otherwise).
     fn current_alphas(&self) -> Result<Option<Vec<f64>>> {
-        let Some(log_alpha) = &self.state().log_alpha else { return Ok(None) };
+        let Some(log_alpha) = &self.state()?.log_alpha else { return Ok(None) };
         let leaf = log_alpha.params.get(LOG_ALPHA_LEAF).expect("AgentState::from_tree checks log_alpha.value");
         Ok(Some(leaf.to_host::<f32>()?.into_iter().map(|x| (x as f64).exp()).collect()))
     }
@@ -366,7 +366,7 @@ impl Trainer {
         let episodes = {
             let (client, programs) = (&self.client, &self.programs);
             let bias = self.bias.as_ref().expect("prepared");
-            let actor = &self.state.as_ref().expect("state is present between steps").actor.params;
+            let actor = &super::state_of(&self.state, &self.groups, &self.client, &self.programs)?.actor.params;
             let zero_key = vec![0u32; 2 * seeds.len()];
             let mut policy = |obs: &[Vec<f64>], call: u64| -> Result<(Vec<Vec<f32>>, Vec<f64>)> {
                 match &bias.sample {

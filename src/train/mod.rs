@@ -34,12 +34,14 @@ use crate::tensorboard::{TensorBoard, TB_DIR};
 use anyhow::{anyhow, bail, Result};
 use envs::{Env, Space, VecEnv};
 use graphs::pjrt::{Client, DeviceBuffer};
+use std::cell::OnceCell;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 mod bar;
 pub mod best;
 pub mod bias;
+mod groups;
 mod open;
 mod programs;
 mod progress;
@@ -50,6 +52,7 @@ pub use programs::{act, build_programs, compile_act, Programs, UpdateProgram};
 pub(crate) use programs::traced_update;
 use best::BestActors;
 use bias::BiasPrograms;
+use groups::SeedGroups;
 use programs::keys;
 use progress::Progress;
 use rundir::RunDirLock;
@@ -71,8 +74,14 @@ pub struct Trainer {
     cfg: TrainConfig,
     client: Client,
     dims: Dims,
+    /// The programs of all seeds as one batch: the update's when there are no seed groups, and
+    /// always acting for evaluations.
     programs: Programs,
-    state: Option<AgentState<DeviceBuffer>>,
+    /// The state of all seeds: the one state without seed groups; with them a copy assembled
+    /// from the groups' on first use after an update ([`Trainer::state`]).
+    state: OnceCell<AgentState<DeviceBuffer>>,
+    /// The seed groups (`groups.rs`), when the run has two or more.
+    groups: Option<SeedGroups>,
     envs: VecEnv,
     eval_envs: Vec<Box<dyn Env + Send>>,
     /// One env per seed for the bias evaluations (built when they are on, or on first use).
@@ -137,6 +146,10 @@ pub struct Summary {
     /// largest over the sessions of a resumed run; all seeds of a run share one process.
     #[serde(default)]
     pub peak_rss_bytes: Option<u64>,
+    /// The seed groups this session's updates ran in (`seed_groups`, resolved on this
+    /// machine); `None` in summaries of builds before them.
+    #[serde(default)]
+    pub seed_groups: Option<usize>,
 }
 
 /// Wall time and peak RSS recorded by the run's previous sessions (its `summary.json`).
@@ -186,9 +199,24 @@ impl Trainer {
         self.finished
     }
 
-    /// The device state (for tests and export).
-    pub fn state(&self) -> &AgentState<DeviceBuffer> {
-        self.state.as_ref().expect("state is present between steps")
+    /// The device state of all seeds (evaluation, bias, checkpoints, tests, export); with seed
+    /// groups it is assembled from theirs, once per update.
+    pub fn state(&self) -> Result<&AgentState<DeviceBuffer>> {
+        state_of(&self.state, &self.groups, &self.client, &self.programs)
+    }
+
+    /// The seed groups the updates run in (1: one batched program).
+    pub fn seed_groups(&self) -> usize {
+        self.groups.as_ref().map_or(1, SeedGroups::count)
+    }
+
+    /// Exploration actions `[S][act]` in [-1, 1] of the current actors for the observations
+    /// `obs` (`[S][obs]`), with the key words `key` (`[S, 2]`).
+    pub fn act(&self, obs: &[Vec<f64>], key: &[u32]) -> Result<Vec<Vec<f32>>> {
+        match &self.groups {
+            Some(groups) => groups.act(&self.client, obs, key),
+            None => act(&self.client, &self.programs.act, &self.state()?.actor.params, obs, key),
+        }
     }
 
     /// The PJRT client.
@@ -216,7 +244,7 @@ impl Trainer {
             (0..s).map(|k| (0..self.dims.act).map(|_| self.p.action_rng[k].uniform(-1.0, 1.0) as f32).collect()).collect()
         } else {
             let key = keys(&self.cfg.seeds, 0x6163_7400, self.p.step);
-            let actions = act(&self.client, &self.programs.act, &self.state().actor.params, &self.obs, &key)?;
+            let actions = self.act(&self.obs, &key)?;
             // The parameters are checked after every update, so a non-finite action comes from
             // the observation: the simulation itself blew up.
             for (k, a) in actions.iter().enumerate() {
@@ -275,25 +303,47 @@ impl Trainer {
         Ok(())
     }
 
+    /// One step of the loop without its schedule (logs, evaluations, checkpoints): an env step
+    /// for every seed, then the gradient steps when they are due.
+    pub fn train_step(&mut self) -> Result<()> {
+        self.env_step()?;
+        let t = self.p.step;
+        if t > self.cfg.learning_starts && t.is_multiple_of(self.cfg.train_freq as u64) {
+            for _ in 0..self.cfg.gradient_steps {
+                self.update()?;
+            }
+        }
+        Ok(())
+    }
+
     /// One compiled gradient step for all seeds.
     pub fn update(&mut self) -> Result<()> {
         self.replay.sample(&mut self.batch);
-        let uploads = self.batch.zip(&self.programs.batch_avals).map(|(host, aval)| self.client.buffer(host, &aval.shape));
-        let bufs: Vec<DeviceBuffer> = uploads.into_vec().into_iter().collect::<Result<_>>()?;
-        let refs: Vec<&DeviceBuffer> = bufs.iter().collect();
         self.p.n_updates += 1;
-        let (variant, prog) = match &self.programs.update_critic {
-            Some(p) if !self.p.n_updates.is_multiple_of(self.cfg.policy_delay as u64) => (1, p),
-            _ => (0, &self.programs.update),
+        let critic_only = self.programs.update_critic.is_some() && !self.p.n_updates.is_multiple_of(self.cfg.policy_delay as u64);
+        // One small copy of the metrics per update: it waits for the update, which the next
+        // step's act waits for anyway, so a divergence stops the run at the update that caused
+        // it, before any checkpoint or action uses its state.
+        let host = match &mut self.groups {
+            Some(groups) => {
+                let host = groups.update(&self.client, &self.batch, critic_only)?;
+                // The assembled copy is now stale.
+                self.state.take();
+                host
+            }
+            None => {
+                let uploads = self.batch.zip(&self.programs.batch_avals).map(|(host, aval)| self.client.buffer(host, &aval.shape));
+                let bufs: Vec<DeviceBuffer> = uploads.into_vec().into_iter().collect::<Result<_>>()?;
+                let refs: Vec<&DeviceBuffer> = bufs.iter().collect();
+                let prog = if critic_only { self.programs.update_critic.as_ref().expect("checked above") } else { &self.programs.update };
+                let state = self.state.take().expect("state present").into_tree();
+                let (state, mut outs) = prog.program.run(state, &refs)?;
+                self.state = OnceCell::from(AgentState::from_tree(state, &self.programs.layout)?);
+                outs.pop().expect("the update returns its metrics").to_host::<f32>()?
+            }
         };
-        let state = self.state.take().expect("state present").into_tree();
-        let (state, mut outs) = prog.program.run(state, &refs)?;
-        self.state = Some(AgentState::from_tree(state, &self.programs.layout)?);
-        let packed = outs.pop().expect("the update returns its metrics");
-        // One small copy per update: it waits for the update, which the next step's act waits
-        // for anyway, so a divergence stops the run at the update that caused it, before any
-        // checkpoint or action uses its state.
-        let host = packed.to_host::<f32>()?;
+        let variant = usize::from(critic_only);
+        let prog = if critic_only { self.programs.update_critic.as_ref().expect("checked above") } else { &self.programs.update };
         self.check_finite(&prog.present, &host)?;
         self.last_metrics[variant] = Some(LastMetrics { update: self.p.n_updates, packed: host });
         Ok(())
@@ -370,7 +420,7 @@ impl Trainer {
         let base = self.p.step * episodes as u64;
         let seeds = &self.cfg.seeds;
         let reset_seed = |k: usize, i: u64| episode_seed(seeds[k], EpisodeKind::Eval, base + i);
-        let actor = &self.state.as_ref().expect("state is present between steps").actor.params;
+        let actor = &state_of(&self.state, &self.groups, &self.client, &self.programs)?.actor.params;
         let zero_key = vec![0u32; 2 * self.dims.seeds];
         let (client, exe) = (&self.client, &self.programs.act_det);
         let returns = run_episodes(&mut self.eval_envs, &self.space, episodes, reset_seed, |obs| act(client, exe, actor, obs, &zero_key))?;
@@ -406,8 +456,12 @@ impl Trainer {
         let (session_start, (wall_before, rss_before)) = (Instant::now(), previous_usage(&self.dir));
         let stop = stop.min(total);
         if self.progress_bar {
+            let groups = match self.seed_groups() {
+                1 => String::new(),
+                g => format!(", updated in {g} seed groups"),
+            };
             eprintln!(
-                "{} on {} ({} seed(s)): {} programs compiled in {:.2} s",
+                "{} on {} ({} seed(s){groups}): {} programs compiled in {:.2} s",
                 self.cfg.algo, self.cfg.env, self.dims.seeds, self.startup_compiles, self.programs.compile_s
             );
         }
@@ -422,13 +476,8 @@ impl Trainer {
                 interrupted = true;
                 break;
             }
-            self.env_step()?;
+            self.train_step()?;
             let t = self.p.step;
-            if t > self.cfg.learning_starts && t.is_multiple_of(self.cfg.train_freq as u64) {
-                for _ in 0..self.cfg.gradient_steps {
-                    self.update()?;
-                }
-            }
             if self.cfg.log_every > 0 && t.is_multiple_of(self.cfg.log_every) && self.p.n_updates > 0 {
                 let dt = last.0.elapsed().as_secs_f64().max(1e-9);
                 let (ups, sps) = ((self.p.n_updates - last.2) as f64 / dt, (t - last.1) as f64 / dt);
@@ -473,6 +522,7 @@ impl Trainer {
             compile_s: self.programs.compile_s,
             wall_s: Some(wall_before + session_start.elapsed().as_secs_f64()),
             peak_rss_bytes: peak_rss_bytes().map(|b| b.max(rss_before)),
+            seed_groups: Some(self.seed_groups()),
         };
         if compiles > 0 {
             eprintln!("warning: {compiles} XLA compilations happened inside the training loop");
@@ -520,9 +570,19 @@ impl Trainer {
                 r.map(|r| (seed, r.mean_return, r.std_return)).ok_or_else(|| anyhow!("{}: no final evaluation of seed {seed} at step {}", self.dir.join(RunLog::EVALUATIONS_CSV).display(), self.p.step))
             })
             .collect::<Result<_>>()?;
-        let summary = Summary { steps: self.p.step, updates: self.p.n_updates, final_eval, interrupted: false, signal: None, compiles: 0, startup_compiles: self.startup_compiles, compile_s: self.programs.compile_s, wall_s: None, peak_rss_bytes: peak_rss_bytes() };
+        let summary = Summary { steps: self.p.step, updates: self.p.n_updates, final_eval, interrupted: false, signal: None, compiles: 0, startup_compiles: self.startup_compiles, compile_s: self.programs.compile_s, wall_s: None, peak_rss_bytes: peak_rss_bytes(), seed_groups: None };
         self.write_summary(&summary)?;
         Ok(summary)
     }
 }
 
+/// The state of all seeds (see [`Trainer::state`]), from the trainer's fields so that a caller
+/// may hold it while it borrows others mutably.
+fn state_of<'a>(state: &'a OnceCell<AgentState<DeviceBuffer>>, groups: &Option<SeedGroups>, client: &Client, programs: &Programs) -> Result<&'a AgentState<DeviceBuffer>> {
+    if let Some(s) = state.get() {
+        return Ok(s);
+    }
+    let groups = groups.as_ref().expect("without seed groups the state is present between steps");
+    let assembled = groups.assemble(client, &programs.state_avals)?;
+    Ok(state.get_or_init(|| assembled))
+}

@@ -3,6 +3,7 @@
 //! (lock, atomic writes, temporary files) are in `rundir.rs`; the loop itself in `mod.rs`.
 
 use super::best::{self, BestActors};
+use super::groups::SeedGroups;
 use super::progress::Progress;
 use super::rundir::{self, RunDirLock};
 use super::{build_programs, to_f32, Trainer};
@@ -16,6 +17,7 @@ use anyhow::{bail, Context, Result};
 use envs::{Env, VecEnv};
 use graphs::pjrt::Client;
 use graphs::Tree;
+use std::cell::OnceCell;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -137,7 +139,19 @@ impl Trainer {
         let compiles_before = graphs::jit::compile_count();
         // Every program of the run traces its matmuls at the run's precision.
         let precision = cfg.matmul_precision.into();
-        let (programs, state) = graphs::ops::with_matmul_precision(precision, || build_programs(&client, agent.as_ref(), dims, &cfg.seeds, &[]))?;
+        let group_count = cfg.seed_group_count();
+        let (programs, state, groups) = graphs::ops::with_matmul_precision(precision, || -> Result<_> {
+            let (mut programs, state) = build_programs(&client, agent.as_ref(), dims, &cfg.seeds, &[])?;
+            let t0 = std::time::Instant::now();
+            // The groups start from the batched init program's state, so that G does not
+            // change a run's initialisation.
+            let mut groups = (group_count > 1).then(|| SeedGroups::compile(&client, &cfg, dims, group_count, &programs.state_avals, programs.layout)).transpose()?;
+            if let Some(g) = &mut groups {
+                g.load(&client, &state)?;
+            }
+            programs.compile_s += t0.elapsed().as_secs_f64();
+            Ok((programs, state, groups))
+        })?;
         let replay = match ck {
             Some(ck) => MultiReplay::from_tensors(ck, dims.seeds, cfg.buffer_size, dims.obs, dims.act)?,
             None => MultiReplay::new(&cfg.seeds, cfg.buffer_size, dims.obs, dims.act),
@@ -150,7 +164,8 @@ impl Trainer {
             client,
             dims,
             programs,
-            state: Some(state),
+            state: OnceCell::from(state),
+            groups,
             envs,
             eval_envs,
             bias_envs: vec![],
@@ -189,7 +204,7 @@ impl Trainer {
     /// The checkpoint of the current state (device state, replay, host progress).
     pub fn checkpoint(&self) -> Result<Checkpoint<'_>> {
         let mut ck = Checkpoint::new(&self.cfg, self.p.step);
-        for (name, buf) in self.state().iter() {
+        for (name, buf) in self.state()?.iter() {
             let a = buf.aval();
             ck.insert(format!("state.{name}"), HostTensor::new(a.dtype, a.shape.clone(), buf.to_host_bytes()?)?);
         }
@@ -219,7 +234,11 @@ impl Trainer {
             let t = ck.take(&format!("state.{name}"))?;
             state.insert(name, self.client.buffer_from_bytes(a, t.bytes()?)?);
         }
-        self.state = Some(AgentState::from_tree(state, &self.programs.layout)?);
+        let state = AgentState::from_tree(state, &self.programs.layout)?;
+        if let Some(g) = &mut self.groups {
+            g.load(&self.client, &state)?;
+        }
+        self.state = OnceCell::from(state);
         self.p = Progress::from_checkpoint(ck, self.dims.seeds, self.dims.act)?;
         for k in 0..self.dims.seeds {
             // Rebuild the env mid-episode: its seeded reset, then the episode's actions.

@@ -92,6 +92,14 @@ fn compile_update(client: &Client, agent: &dyn Agent, state_avals: &Tree<Aval>, 
     Ok(UpdateProgram { program, present })
 }
 
+/// Compile the update variants of `agent`: the full update, and the critic-only one where the
+/// actor updates every `policy_delay` > 1 steps.
+pub(super) fn compile_update_variants(client: &Client, agent: &dyn Agent, state_avals: &Tree<Aval>, batch_avals: &Batch<Aval>, options: &[(&str, bool)]) -> Result<(UpdateProgram, Option<UpdateProgram>)> {
+    let update = compile_update(client, agent, state_avals, batch_avals, true, options)?;
+    let update_critic = (agent.policy_delay() > 1).then(|| compile_update(client, agent, state_avals, batch_avals, false, options)).transpose()?;
+    Ok((update, update_critic))
+}
+
 /// Compile an act program of `agent` for `seeds` observations of width `obs`, reading the actor
 /// parameters of these avals: `(actor, obs [S, obs], key [S, 2]) -> action [S, act]`.
 pub fn compile_act(client: &Client, agent: &dyn Agent, actor_avals: &Tree<Aval>, seeds: usize, obs: usize, deterministic: bool) -> Result<Executable> {
@@ -113,8 +121,7 @@ pub fn build_programs(client: &Client, agent: &dyn Agent, dims: Dims, seeds: &[u
     let state_avals = state.map(|_, b| b.aval().clone());
     let state = AgentState::from_tree(state, &layout)?;
     let batch_avals = Batch::avals(dims);
-    let update = compile_update(client, agent, &state_avals, &batch_avals, true, options)?;
-    let update_critic = (agent.policy_delay() > 1).then(|| compile_update(client, agent, &state_avals, &batch_avals, false, options)).transpose()?;
+    let (update, update_critic) = compile_update_variants(client, agent, &state_avals, &batch_avals, options)?;
     let actor_avals = state.actor.params.map(|_, b| b.aval().clone());
     let act = compile_act(client, agent, &actor_avals, dims.seeds, dims.obs, false)?;
     let act_det = compile_act(client, agent, &actor_avals, dims.seeds, dims.obs, true)?;

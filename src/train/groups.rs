@@ -1,0 +1,189 @@
+//! Seed groups: the S seeds of a run split into G contiguous groups, each with update and act
+//! programs of its own, compiled single-threaded (`xla_cpu_multi_thread_eigen = false`), and a
+//! device state of its own; the G updates of a step run on G threads. A batched update of a
+//! few seeds is too small to keep several Eigen threads busy, so G single-threaded programs
+//! side by side use the cores better (`moderate bench seed-groups` and `bench train
+//! --seed-groups`; the README has the figures).
+//!
+//! Each seed's math is the batched program's (its own rows, its own key) up to float
+//! reassociation: a grouped run follows the batched run of the same config to about 1e-6, and
+//! repeats itself bitwise at the same G. The rest of the trainer (evaluation, bias, best actors,
+//! checkpoints) sees the state of all seeds as one tree ([`SeedGroups::assemble`]): the groups'
+//! rows of each leaf concatenated, and the rank-0 leaves (Adam's step counts, equal in every
+//! group) from the first group. A checkpoint therefore does not depend on G, and a run may
+//! resume with another G (not bitwise, then).
+
+use super::programs::{act, compile_act, compile_update_variants, UpdateProgram};
+use crate::agents::{make_agent, AgentState, Batch, Dims, Layout};
+use crate::config::TrainConfig;
+use anyhow::{ensure, Context, Result};
+use graphs::pjrt::{Client, DeviceBuffer, Executable};
+use graphs::{Aval, Tree};
+use std::ops::Range;
+
+/// The per-executable option that makes a group's programs single-threaded.
+const SINGLE_THREADED: &[(&str, bool)] = &[("xla_cpu_multi_thread_eigen", false)];
+
+/// One group: its seeds' rows, its programs and its state.
+struct SeedGroup {
+    /// The group's seeds: rows `rows` of every state leaf, batch input and observation list.
+    rows: Range<usize>,
+    update: UpdateProgram,
+    update_critic: Option<UpdateProgram>,
+    /// Acting with exploration, for the group's seeds.
+    act: Executable,
+    batch_avals: Batch<Aval>,
+    state_avals: Tree<Aval>,
+    layout: Layout,
+    state: Option<AgentState<DeviceBuffer>>,
+}
+
+/// G >= 2 seed groups of one run (module doc). Without them the trainer runs one batched
+/// program set.
+pub(super) struct SeedGroups {
+    groups: Vec<SeedGroup>,
+    layout: Layout,
+    seeds: usize,
+}
+
+/// Rows `lo..hi` of `aval`'s leading (seed) axis; a rank-0 leaf is shared by all rows.
+fn rows_aval(aval: &Aval, rows: &Range<usize>) -> Aval {
+    let mut shape = aval.shape.clone();
+    if let Some(d) = shape.first_mut() {
+        *d = rows.len();
+    }
+    Aval::new(aval.dtype, &shape)
+}
+
+/// The contiguous bounds of `groups` groups of `seeds` seeds, the larger groups last.
+pub(super) fn group_rows(seeds: usize, groups: usize) -> Vec<Range<usize>> {
+    (0..groups).map(|k| k * seeds / groups..(k + 1) * seeds / groups).collect()
+}
+
+impl SeedGroups {
+    /// Compile the update variants and the act program of each of `count` groups of the run's
+    /// seeds (at the calling thread's matmul precision). `state_avals` are the batched state's.
+    pub fn compile(client: &Client, cfg: &TrainConfig, dims: Dims, count: usize, state_avals: &Tree<Aval>, layout: Layout) -> Result<SeedGroups> {
+        ensure!((2..=dims.seeds).contains(&count), "seed_groups = {count}: a run of {} seed(s) has 2 to {} groups", dims.seeds, dims.seeds);
+        if let Some((name, a)) = state_avals.iter().find(|(_, a)| a.shape.first().is_some_and(|&d| d != dims.seeds)) {
+            anyhow::bail!("seed groups: state leaf {name} ({a}) has no leading seed axis of {}", dims.seeds);
+        }
+        let mut groups = vec![];
+        for rows in group_rows(dims.seeds, count) {
+            let group_dims = Dims { seeds: rows.len(), ..dims };
+            let agent = make_agent(cfg, group_dims);
+            let group_avals = state_avals.map(|_, a| rows_aval(a, &rows));
+            let batch_avals = Batch::avals(group_dims);
+            let what = || format!("compiling the programs of seed group {rows:?}");
+            let (update, update_critic) = compile_update_variants(client, agent.as_ref(), &group_avals, &batch_avals, SINGLE_THREADED).with_context(what)?;
+            let actor_avals = group_avals.subtree("actor");
+            let act = compile_act(client, agent.as_ref(), &actor_avals, rows.len(), dims.obs, false).with_context(what)?;
+            groups.push(SeedGroup { rows, update, update_critic, act, batch_avals, state_avals: group_avals, layout, state: None });
+        }
+        Ok(SeedGroups { groups, layout, seeds: dims.seeds })
+    }
+
+    /// The number of groups.
+    pub fn count(&self) -> usize {
+        self.groups.len()
+    }
+
+    /// Gives every group its rows of `state`, the state of all seeds (copied through the host).
+    pub fn load(&mut self, client: &Client, state: &AgentState<DeviceBuffer>) -> Result<()> {
+        let leaves: Vec<(String, Vec<u8>)> = state.iter().map(|(n, b)| Ok((n.to_string(), b.to_host_bytes()?))).collect::<Result<_>>()?;
+        for g in &mut self.groups {
+            let mut tree = Tree::new();
+            for (name, bytes) in &leaves {
+                let aval = g.state_avals.req(name)?;
+                let part = if aval.shape.is_empty() {
+                    &bytes[..]
+                } else {
+                    let row = bytes.len() / self.seeds;
+                    &bytes[g.rows.start * row..g.rows.end * row]
+                };
+                tree.insert(name.as_str(), client.buffer_from_bytes(aval, part)?);
+            }
+            g.state = Some(AgentState::from_tree(tree, &self.layout)?);
+        }
+        Ok(())
+    }
+
+    /// The state of all seeds, as one tree of `state_avals` (the batched state's), assembled
+    /// from the groups' states through the host.
+    pub fn assemble(&self, client: &Client, state_avals: &Tree<Aval>) -> Result<AgentState<DeviceBuffer>> {
+        let mut tree = Tree::new();
+        for (name, aval) in state_avals.iter() {
+            let parts: Vec<&DeviceBuffer> = self.groups.iter().map(|g| g.state().get(name).with_context(|| format!("seed group {:?} has no state leaf {name}", g.rows))).collect::<Result<_>>()?;
+            let bytes = if aval.shape.is_empty() {
+                parts[0].to_host_bytes()?
+            } else {
+                let mut all = Vec::with_capacity(aval.size_bytes());
+                for p in parts {
+                    all.extend(p.to_host_bytes()?);
+                }
+                all
+            };
+            tree.insert(name, client.buffer_from_bytes(aval, &bytes)?);
+        }
+        AgentState::from_tree(tree, &self.layout)
+    }
+
+    /// One update of every group, each on a thread of its own, from the host batch of all
+    /// seeds `batch` (`[S, B, ...]` per field): the packed metrics of all seeds, `[n + 1, S]` as
+    /// the batched program's (see [`UpdateProgram`]). `critic_only` picks the critic-only
+    /// variant (delayed actor updates).
+    pub fn update(&mut self, client: &Client, batch: &Batch<Vec<f32>>, critic_only: bool) -> Result<Vec<f32>> {
+        let s = self.seeds;
+        let per_group: Vec<Result<Vec<f32>>> = std::thread::scope(|scope| {
+            let handles: Vec<_> = self.groups.iter_mut().map(|g| scope.spawn(move || g.update(client, batch, s, critic_only))).collect();
+            handles.into_iter().map(|h| h.join().expect("a seed group's update thread panicked")).collect()
+        });
+        let per_group: Vec<Vec<f32>> = per_group.into_iter().collect::<Result<_>>()?;
+        // Row r of the batched layout is row r of every group, side by side.
+        let rows = per_group[0].len() / self.groups[0].rows.len();
+        let mut packed = Vec::with_capacity(rows * s);
+        for r in 0..rows {
+            for (g, host) in self.groups.iter().zip(&per_group) {
+                let n = g.rows.len();
+                packed.extend_from_slice(&host[r * n..(r + 1) * n]);
+            }
+        }
+        Ok(packed)
+    }
+
+    /// Exploration actions `[S][act]` of all seeds: each group's act program on its rows of
+    /// `obs` and `key` (`[S, 2]` flattened).
+    pub fn act(&self, client: &Client, obs: &[Vec<f64>], key: &[u32]) -> Result<Vec<Vec<f32>>> {
+        let mut actions = Vec::with_capacity(obs.len());
+        for g in &self.groups {
+            let r = &g.rows;
+            actions.extend(act(client, &g.act, &g.state().actor.params, &obs[r.clone()], &key[2 * r.start..2 * r.end])?);
+        }
+        Ok(actions)
+    }
+}
+
+impl SeedGroup {
+    fn state(&self) -> &AgentState<DeviceBuffer> {
+        self.state.as_ref().expect("a seed group's state is loaded before its first use")
+    }
+
+    /// This group's update on its rows of `batch` (of all `seeds`); its packed metrics.
+    fn update(&mut self, client: &Client, batch: &Batch<Vec<f32>>, seeds: usize, critic_only: bool) -> Result<Vec<f32>> {
+        let rows = &self.rows;
+        let uploads = batch.zip(&self.batch_avals).map(|(host, aval)| {
+            let per_seed = host.len() / seeds;
+            client.buffer(&host[rows.start * per_seed..rows.end * per_seed], &aval.shape)
+        });
+        let bufs: Vec<DeviceBuffer> = uploads.into_vec().into_iter().collect::<Result<_>>()?;
+        let refs: Vec<&DeviceBuffer> = bufs.iter().collect();
+        let prog = match (&self.update_critic, critic_only) {
+            (Some(p), true) => p,
+            _ => &self.update,
+        };
+        let state = self.state.take().expect("a seed group's state is loaded before its first update").into_tree();
+        let (state, mut outs) = prog.program.run(state, &refs)?;
+        self.state = Some(AgentState::from_tree(state, &self.layout)?);
+        outs.pop().expect("the update returns its metrics").to_host::<f32>()
+    }
+}
