@@ -195,6 +195,8 @@ fn seed_groups_follow_the_batched_run_and_resume_bitwise() {
         let mut grouped = small(algo, "Hopper-v4", 900);
         grouped.seeds = vec![0, 1, 2];
         grouped.seed_groups = 2;
+        // Bias evaluations (and the final evaluation) read the state assembled from the groups.
+        grouped.bias_every = 450;
         let mut batched = grouped.clone();
         batched.seed_groups = 1;
         let (dg, db, dr) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
@@ -216,5 +218,10 @@ fn seed_groups_follow_the_batched_run_and_resume_bitwise() {
         tr.run().unwrap();
         assert_eq!(state_bytes(&tr), state_bytes(&tg), "{algo}: resumed grouped run's parameters differ");
         assert_eq!(deterministic_metrics(dr.path()), deterministic_metrics(dg.path()), "{algo}: resumed grouped run's metrics differ");
+        for file in ["bias.csv", "evaluations.csv"] {
+            let read = |dir: &Path| std::fs::read_to_string(dir.join(file)).unwrap();
+            assert_eq!(read(dr.path()), read(dg.path()), "{algo}: resumed grouped run's {file} differs");
+            assert!(read(dg.path()).lines().count() > 1, "{algo}: {file} has no rows");
+        }
     }
 }

@@ -253,7 +253,7 @@ pub struct TrainBenchArgs {
     pub matmul_precision: Vec<crate::config::MatmulPrecision>,
     /// Seed groups (the config field `seed_groups`): 1 = one batched program, 0 = one per
     /// core, at most one per seed.
-    #[arg(long, value_delimiter = ',', default_value = "0")]
+    #[arg(long, value_delimiter = ',', default_value = "1")]
     pub seed_groups: Vec<usize>,
 }
 

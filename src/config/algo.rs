@@ -237,7 +237,7 @@ pub fn default_config(algo: Algo, env: &str) -> TrainConfig {
         checkpoint_every: 100_000,
         log_every: 1_000,
         matmul_precision: MatmulPrecision::F32,
-        seed_groups: 0,
+        seed_groups: 1,
     }
 }
 

@@ -225,17 +225,21 @@ train_config! {
     /// ops stay f32). Default f32. Absent from `config.toml` when f32.
     @serde(default, skip_serializing_if = "MatmulPrecision::is_f32")
     matmul_precision: MatmulPrecision => MatmulPrecision [] in AnyValue,
-    /// Seed groups: the seeds split into this many contiguous groups, each updated by a
-    /// single-threaded program on a thread of its own (`train/groups.rs`), at most one per seed;
-    /// 1 = one batched program for all seeds on all cores; 0 = one group per core, at most one
-    /// per seed (the default). The results agree with the batched program's to float
-    /// reassociation; a run repeats bitwise at the same count. Absent from `config.toml` when 0.
-    @serde(default, skip_serializing_if = "is_zero")
+    /// Seed groups: 1 = one batched program for all seeds on all cores (the default); G >= 2 =
+    /// the seeds split into G contiguous groups, each updated by a single-threaded program on a
+    /// thread of its own (`train/groups.rs`), at most one per seed; 0 = one group per core, at
+    /// most one per seed. The results agree with the batched program's to float
+    /// reassociation; a run repeats bitwise at the same count. Absent from `config.toml` when 1.
+    @serde(default = "one_seed_group", skip_serializing_if = "is_one_seed_group")
     seed_groups: usize => usize [value_parser = parse_usize] in AnyValue,
 }
 
-fn is_zero(n: &usize) -> bool {
-    *n == 0
+fn one_seed_group() -> usize {
+    1
+}
+
+fn is_one_seed_group(n: &usize) -> bool {
+    *n == 1
 }
 
 /// [`TrainConfig::matmul_precision`]'s values (`graphs::ops::MatmulPrecision` on the config
@@ -667,12 +671,15 @@ mod tests {
     }
 
     #[test]
-    fn seed_groups_are_left_out_at_auto_and_never_more_than_the_seeds() {
+    fn seed_groups_are_left_out_at_one_and_never_more_than_the_seeds() {
         let mut c = default_config(Algo::Sac, "Hopper-v4");
-        assert_eq!(c.seed_groups, 0);
+        assert_eq!(c.seed_groups, 1);
         assert!(!c.to_json().contains("seed_groups"));
+        // A config.toml written before the field existed is exactly such a file.
         assert_eq!(TrainConfig::from_toml_str(&c.to_toml_string().unwrap()).unwrap(), c);
+        c.seed_groups = 0;
         assert_eq!(c.seed_group_count(), 1, "one seed is one group");
+        assert!(c.to_toml_string().unwrap().contains("seed_groups = 0"));
         c.seeds = vec![0, 1, 2];
         let cores = std::thread::available_parallelism().unwrap().get();
         assert_eq!(c.seed_group_count(), cores.min(3));
