@@ -321,6 +321,7 @@ impl Trainer {
         self.replay.sample(&mut self.batch);
         self.p.n_updates += 1;
         let critic_only = self.programs.update_critic.is_some() && !self.p.n_updates.is_multiple_of(self.cfg.policy_delay as u64);
+        let prog = if critic_only { self.programs.update_critic.as_ref().expect("checked above") } else { &self.programs.update };
         // One small copy of the metrics per update: it waits for the update, which the next
         // step's act waits for anyway, so a divergence stops the run at the update that caused
         // it, before any checkpoint or action uses its state.
@@ -335,17 +336,15 @@ impl Trainer {
                 let uploads = self.batch.zip(&self.programs.batch_avals).map(|(host, aval)| self.client.buffer(host, &aval.shape));
                 let bufs: Vec<DeviceBuffer> = uploads.into_vec().into_iter().collect::<Result<_>>()?;
                 let refs: Vec<&DeviceBuffer> = bufs.iter().collect();
-                let prog = if critic_only { self.programs.update_critic.as_ref().expect("checked above") } else { &self.programs.update };
                 let state = self.state.take().expect("state present").into_tree();
                 let (state, mut outs) = prog.program.run(state, &refs)?;
                 self.state = OnceCell::from(AgentState::from_tree(state, &self.programs.layout)?);
                 outs.pop().expect("the update returns its metrics").to_host::<f32>()?
             }
         };
-        let variant = usize::from(critic_only);
-        let prog = if critic_only { self.programs.update_critic.as_ref().expect("checked above") } else { &self.programs.update };
+        // The groups' programs are the batched ones' per group: the same metric rows.
         self.check_finite(&prog.present, &host)?;
-        self.last_metrics[variant] = Some(LastMetrics { update: self.p.n_updates, packed: host });
+        self.last_metrics[usize::from(critic_only)] = Some(LastMetrics { update: self.p.n_updates, packed: host });
         Ok(())
     }
 
