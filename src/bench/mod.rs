@@ -44,14 +44,15 @@ fn sac_programs(client: &Client, s: usize, options: &[(&str, bool)]) -> Result<S
     cfg.seeds = (0..s as u64).collect();
     let dims = Dims { seeds: s, obs: 17, act: 6, batch: cfg.batch_size };
     let agent = make_agent(&cfg, dims);
-    let (programs, state) = build_programs(client, agent.as_ref(), dims, &cfg.seeds, options)?;
+    let (programs, state) = build_programs(client, agent.as_ref(), dims, &cfg.seeds, true, options)?;
     let batch = programs.batch_avals.clone().into_vec().iter().map(|a| filled(client, a, 0.1)).collect::<Result<_>>()?;
     Ok(SacBench { agent, programs, state, batch })
 }
 
 /// One update of `programs` on `batch`, advancing `state` in place.
 fn run_update(programs: &Programs, state: &mut Option<AgentState<DeviceBuffer>>, batch: &[DeviceBuffer]) -> Result<()> {
-    run_step(&programs.update.program, &programs.layout, state, batch)
+    let updates = programs.updates.as_ref().expect("the benches build the update programs");
+    run_step(&updates.update.program, &programs.layout, state, batch)
 }
 
 /// One call of an update `program` on `batch`, advancing `state` in place.

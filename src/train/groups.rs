@@ -13,7 +13,7 @@
 //! group) from the first group. A checkpoint therefore does not depend on G, and a run may
 //! resume with another G (not bitwise, then).
 
-use super::programs::{act, compile_act, compile_update_variants, UpdateProgram};
+use super::programs::{act, compile_act, compile_update_variants, UpdateVariants};
 use crate::agents::{make_agent, AgentState, Batch, Dims, Layout};
 use crate::config::TrainConfig;
 use anyhow::{ensure, Context, Result};
@@ -28,8 +28,7 @@ const SINGLE_THREADED: &[(&str, bool)] = &[("xla_cpu_multi_thread_eigen", false)
 struct SeedGroup {
     /// The group's seeds: rows `rows` of every state leaf, batch input and observation list.
     rows: Range<usize>,
-    update: UpdateProgram,
-    update_critic: Option<UpdateProgram>,
+    updates: UpdateVariants,
     /// Acting with exploration, for the group's seeds.
     act: Executable,
     batch_avals: Batch<Aval>,
@@ -75,10 +74,10 @@ impl SeedGroups {
             let group_avals = state_avals.map(|_, a| rows_aval(a, &rows));
             let batch_avals = Batch::avals(group_dims);
             let what = || format!("compiling the programs of seed group {rows:?}");
-            let (update, update_critic) = compile_update_variants(client, agent.as_ref(), &group_avals, &batch_avals, SINGLE_THREADED).with_context(what)?;
+            let updates = compile_update_variants(client, agent.as_ref(), &group_avals, &batch_avals, SINGLE_THREADED).with_context(what)?;
             let actor_avals = group_avals.subtree("actor");
             let act = compile_act(client, agent.as_ref(), &actor_avals, rows.len(), dims.obs, false).with_context(what)?;
-            groups.push(SeedGroup { rows, update, update_critic, act, batch_avals, state_avals: group_avals, layout, state: None });
+            groups.push(SeedGroup { rows, updates, act, batch_avals, state_avals: group_avals, layout, state: None });
         }
         Ok(SeedGroups { groups, layout, seeds: dims.seeds })
     }
@@ -86,6 +85,11 @@ impl SeedGroups {
     /// The number of groups.
     pub fn count(&self) -> usize {
         self.groups.len()
+    }
+
+    /// The first group's update variants: every group's have the same variants and metric rows.
+    pub fn variants(&self) -> &UpdateVariants {
+        &self.groups[0].updates
     }
 
     /// Gives every group its rows of `state`, the state of all seeds (copied through the host).
@@ -130,8 +134,8 @@ impl SeedGroups {
 
     /// One update of every group, each on a thread of its own, from the host batch of all
     /// seeds `batch` (`[S, B, ...]` per field): the packed metrics of all seeds, `[n + 1, S]` as
-    /// the batched program's (see [`UpdateProgram`]). `critic_only` picks the critic-only
-    /// variant (delayed actor updates).
+    /// the batched program's (see [`UpdateProgram`](super::UpdateProgram)). `critic_only` picks
+    /// the critic-only variant (delayed actor updates).
     pub fn update(&mut self, client: &Client, batch: &Batch<Vec<f32>>, critic_only: bool) -> Result<Vec<f32>> {
         let s = self.seeds;
         let per_group: Vec<Result<Vec<f32>>> = std::thread::scope(|scope| {
@@ -177,10 +181,7 @@ impl SeedGroup {
         });
         let bufs: Vec<DeviceBuffer> = uploads.into_vec().into_iter().collect::<Result<_>>()?;
         let refs: Vec<&DeviceBuffer> = bufs.iter().collect();
-        let prog = match (&self.update_critic, critic_only) {
-            (Some(p), true) => p,
-            _ => &self.update,
-        };
+        let prog = self.updates.pick(critic_only);
         let state = self.state.take().expect("a seed group's state is loaded before its first update").into_tree();
         let (state, mut outs) = prog.program.run(state, &refs)?;
         self.state = Some(AgentState::from_tree(state, &self.layout)?);

@@ -49,7 +49,7 @@ mod progress;
 pub mod rundir;
 pub mod signals;
 pub use bar::{end_of_run, Session, PROGRESS_EVERY_S};
-pub use programs::{act, build_programs, compile_act, Programs, UpdateProgram};
+pub use programs::{act, build_programs, compile_act, Programs, UpdateProgram, UpdateVariants};
 pub(crate) use programs::traced_update;
 use best::BestActors;
 use bias::BiasPrograms;
@@ -75,8 +75,8 @@ pub struct Trainer {
     cfg: TrainConfig,
     client: Client,
     dims: Dims,
-    /// The programs of all seeds as one batch: the update's when there are no seed groups, and
-    /// always acting for evaluations.
+    /// The programs of all seeds as one batch: init, acting for evaluations, and the updates
+    /// unless the run has seed groups.
     programs: Programs,
     /// The state of all seeds: the one state without seed groups; with them a copy assembled
     /// from the groups' on first use after an update ([`Trainer::state`]).
@@ -321,8 +321,7 @@ impl Trainer {
     pub fn update(&mut self) -> Result<()> {
         self.replay.sample(&mut self.batch);
         self.p.n_updates += 1;
-        let critic_only = self.programs.update_critic.is_some() && !self.p.n_updates.is_multiple_of(self.cfg.policy_delay as u64);
-        let prog = if critic_only { self.programs.update_critic.as_ref().expect("checked above") } else { &self.programs.update };
+        let critic_only = self.update_variants().critic_only(self.p.n_updates, self.cfg.policy_delay);
         // One small copy of the metrics per update: it waits for the update, which the next
         // step's act waits for anyway, so a divergence stops the run at the update that caused
         // it, before any checkpoint or action uses its state.
@@ -337,16 +336,26 @@ impl Trainer {
                 let uploads = self.batch.zip(&self.programs.batch_avals).map(|(host, aval)| self.client.buffer(host, &aval.shape));
                 let bufs: Vec<DeviceBuffer> = uploads.into_vec().into_iter().collect::<Result<_>>()?;
                 let refs: Vec<&DeviceBuffer> = bufs.iter().collect();
+                let prog = self.programs.updates.as_ref().expect("built with the updates when there are no seed groups").pick(critic_only);
                 let state = self.state.take().expect("state present").into_tree();
                 let (state, mut outs) = prog.program.run(state, &refs)?;
                 self.state = OnceCell::from(AgentState::from_tree(state, &self.programs.layout)?);
                 outs.pop().expect("the update returns its metrics").to_host::<f32>()?
             }
         };
-        // The groups' programs are the batched ones' per group: the same metric rows.
-        self.check_finite(&prog.present, &host)?;
+        self.check_finite(&self.update_variants().pick(critic_only).present, &host)?;
         self.last_metrics[usize::from(critic_only)] = Some(LastMetrics { update: self.p.n_updates, packed: host });
         Ok(())
+    }
+
+    /// The update variants that run: the batched ones, or the first seed group's (all groups
+    /// have the same variants and metric rows).
+    fn update_variants(&self) -> &UpdateVariants {
+        match (&self.programs.updates, &self.groups) {
+            (_, Some(groups)) => groups.variants(),
+            (Some(batched), None) => batched,
+            (None, None) => unreachable!("a trainer without seed groups builds the batched updates"),
+        }
     }
 
     /// An error naming the algorithm, the first seed, the step and the metric when an update's
@@ -381,7 +390,8 @@ impl Trainer {
     fn last_update_metrics(&self) -> Vec<UpdateMetrics<f64>> {
         let s = self.dims.seeds;
         let mut fields: Vec<Vec<Option<f64>>> = vec![vec![None; UpdateMetrics::<f64>::COLUMNS.len()]; s];
-        let variants = [Some(&self.programs.update), self.programs.update_critic.as_ref()];
+        let v = self.update_variants();
+        let variants = [Some(&v.update), v.update_critic.as_ref()];
         let mut ran: Vec<(&LastMetrics, &UpdateProgram)> = self.last_metrics.iter().zip(variants).filter_map(|(m, p)| Some((m.as_ref()?, p?))).collect();
         ran.sort_by_key(|(m, _)| m.update);
         for (m, prog) in ran {

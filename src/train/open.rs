@@ -141,7 +141,7 @@ impl Trainer {
         let precision = cfg.matmul_precision.into();
         let group_count = cfg.seed_group_count();
         let (programs, state, groups) = graphs::ops::with_matmul_precision(precision, || -> Result<_> {
-            let (mut programs, state) = build_programs(&client, agent.as_ref(), dims, &cfg.seeds, &[])?;
+            let (mut programs, state) = build_programs(&client, agent.as_ref(), dims, &cfg.seeds, group_count == 1, &[])?;
             let t0 = std::time::Instant::now();
             // The groups start from the batched init program's state, so that G does not
             // change a run's initialisation.

@@ -28,6 +28,31 @@ pub struct UpdateProgram {
     pub present: Vec<bool>,
 }
 
+/// The update variants of one program set: the full update, and the critic-only one where the
+/// actor updates every `policy_delay` > 1 steps (TD3, MPG-SD).
+pub struct UpdateVariants {
+    /// The full update (critic, protester, actor, temperature, targets).
+    pub update: UpdateProgram,
+    /// The critic-only variant for delayed actor updates.
+    pub update_critic: Option<UpdateProgram>,
+}
+
+impl UpdateVariants {
+    /// Whether update `n` (1-based) runs critic-only: all but every `policy_delay`-th, where
+    /// there is a critic-only variant.
+    pub fn critic_only(&self, n: u64, policy_delay: usize) -> bool {
+        self.update_critic.is_some() && !n.is_multiple_of(policy_delay as u64)
+    }
+
+    /// The variant to run.
+    pub fn pick(&self, critic_only: bool) -> &UpdateProgram {
+        match (&self.update_critic, critic_only) {
+            (Some(p), true) => p,
+            _ => &self.update,
+        }
+    }
+}
+
 /// `[S]` f32: 1 where every value of `t` (leading seed axis) is finite, else 0. The comparison
 /// is false for NaN as well as for inf.
 fn all_finite(t: &Tensor) -> Tensor {
@@ -42,10 +67,9 @@ fn all_finite(t: &Tensor) -> Tensor {
 
 /// The compiled programs of one agent.
 pub struct Programs {
-    /// The full update (critic, protester, actor, temperature, targets).
-    pub update: UpdateProgram,
-    /// The critic-only variant for delayed actor updates (TD3, MPG-SD).
-    pub update_critic: Option<UpdateProgram>,
+    /// The update variants for all seeds as one batch; `None` when built without them, for a
+    /// trainer whose seed groups have their own (`groups.rs`).
+    pub updates: Option<UpdateVariants>,
     /// Acting with exploration (stochastic policies sample; deterministic ones add host noise).
     pub act: Executable,
     /// Acting deterministically (evaluation): tanh(mu) or the deterministic actor.
@@ -92,12 +116,11 @@ fn compile_update(client: &Client, agent: &dyn Agent, state_avals: &Tree<Aval>, 
     Ok(UpdateProgram { program, present })
 }
 
-/// Compile the update variants of `agent`: the full update, and the critic-only one where the
-/// actor updates every `policy_delay` > 1 steps.
-pub(super) fn compile_update_variants(client: &Client, agent: &dyn Agent, state_avals: &Tree<Aval>, batch_avals: &Batch<Aval>, options: &[(&str, bool)]) -> Result<(UpdateProgram, Option<UpdateProgram>)> {
+/// Compile the update variants of `agent` with per-executable XLA `options`.
+pub(super) fn compile_update_variants(client: &Client, agent: &dyn Agent, state_avals: &Tree<Aval>, batch_avals: &Batch<Aval>, options: &[(&str, bool)]) -> Result<UpdateVariants> {
     let update = compile_update(client, agent, state_avals, batch_avals, true, options)?;
     let update_critic = (agent.policy_delay() > 1).then(|| compile_update(client, agent, state_avals, batch_avals, false, options)).transpose()?;
-    Ok((update, update_critic))
+    Ok(UpdateVariants { update, update_critic })
 }
 
 /// Compile an act program of `agent` for `seeds` observations of width `obs`, reading the actor
@@ -111,9 +134,9 @@ pub fn compile_act(client: &Client, agent: &dyn Agent, actor_avals: &Tree<Aval>,
     graphs::jit::compile(client, &g, &[a], &[]).context("compiling the act program")
 }
 
-/// Trace and compile the init, update and act programs; returns them and the initial state.
-/// `options` are per-executable XLA options of the update programs.
-pub fn build_programs(client: &Client, agent: &dyn Agent, dims: Dims, seeds: &[u64], options: &[(&str, bool)]) -> Result<(Programs, AgentState<DeviceBuffer>)> {
+/// Trace and compile the init and act programs, and the update programs with the per-executable
+/// XLA `options` unless `updates` is false; returns them and the initial state.
+pub fn build_programs(client: &Client, agent: &dyn Agent, dims: Dims, seeds: &[u64], updates: bool, options: &[(&str, bool)]) -> Result<(Programs, AgentState<DeviceBuffer>)> {
     let t0 = Instant::now();
     let layout = agent.layout();
     let init_key = client.buffer(&keys(seeds, 0x696e_6974, 0), &[dims.seeds, 2])?;
@@ -121,11 +144,11 @@ pub fn build_programs(client: &Client, agent: &dyn Agent, dims: Dims, seeds: &[u
     let state_avals = state.map(|_, b| b.aval().clone());
     let state = AgentState::from_tree(state, &layout)?;
     let batch_avals = Batch::avals(dims);
-    let (update, update_critic) = compile_update_variants(client, agent, &state_avals, &batch_avals, options)?;
+    let updates = updates.then(|| compile_update_variants(client, agent, &state_avals, &batch_avals, options)).transpose()?;
     let actor_avals = state.actor.params.map(|_, b| b.aval().clone());
     let act = compile_act(client, agent, &actor_avals, dims.seeds, dims.obs, false)?;
     let act_det = compile_act(client, agent, &actor_avals, dims.seeds, dims.obs, true)?;
-    let programs = Programs { update, update_critic, act, act_det, layout, state_avals, batch_avals, compile_s: t0.elapsed().as_secs_f64() };
+    let programs = Programs { updates, act, act_det, layout, state_avals, batch_avals, compile_s: t0.elapsed().as_secs_f64() };
     Ok((programs, state))
 }
 
