@@ -1,17 +1,20 @@
-//! Seed groups: the S seeds of a run split into G contiguous groups, each with update and act
-//! programs of its own, compiled single-threaded (`xla_cpu_multi_thread_eigen = false`), and a
-//! device state of its own; the G updates of a step run on G threads. A batched update of a
-//! few seeds is too small to keep several Eigen threads busy, so G single-threaded programs
-//! side by side use the cores better (`moderate bench seed-groups` and `bench train
-//! --seed-groups`; the README has the figures).
+//! Seed groups (`seed_groups` >= 2): the S seeds of a run split into G contiguous groups, each
+//! with update and act programs of its own, compiled single-threaded
+//! (`xla_cpu_multi_thread_eigen = false`), and a device state of its own; the G updates of a
+//! step run on G threads. The groups never wait for each other's GEMM threads, so they keep
+//! their speed when other work takes a core, where the batched program's GEMMs split over the
+//! cores wait for the slower one: 0.97-1.43x the batched loop here at S = 2 to 10 on a loaded
+//! machine, 0.90-1.00x on a quiet one (the README has the figures; `moderate bench train
+//! --seed-groups 1,2`). So the batched program stays the default.
 //!
 //! Each seed's math is the batched program's (its own rows, its own key) up to float
-//! reassociation: a grouped run follows the batched run of the same config to about 1e-6, and
-//! repeats itself bitwise at the same G. The rest of the trainer (evaluation, bias, best actors,
-//! checkpoints) sees the state of all seeds as one tree ([`SeedGroups::assemble`]): the groups'
-//! rows of each leaf concatenated, and the rank-0 leaves (Adam's step counts, equal in every
-//! group) from the first group. A checkpoint therefore does not depend on G, and a run may
-//! resume with another G (not bitwise, then).
+//! reassociation (1.8e-7 after 3 updates; `tests/train.rs` checks 1e-4 after 100), and a grouped
+//! run repeats itself bitwise at the same G. The rest of the trainer (evaluation, bias, best
+//! actors, checkpoints) sees the state of all seeds as one tree ([`SeedGroups::assemble`]): the
+//! groups' rows of each leaf concatenated, and the rank-0 leaves (Adam's step counts, equal in
+//! every group) from the first group. A checkpoint therefore does not depend on G: with
+//! `seed_groups = 0`, a run resumed on a machine with another core count goes on with another
+//! G (not bitwise, then).
 
 use super::programs::{act, compile_act, compile_update_variants, UpdateVariants};
 use crate::agents::{make_agent, AgentState, Batch, Dims, Layout};
@@ -55,7 +58,7 @@ fn rows_aval(aval: &Aval, rows: &Range<usize>) -> Aval {
 }
 
 /// The contiguous bounds of `groups` groups of `seeds` seeds, the larger groups last.
-pub(super) fn group_rows(seeds: usize, groups: usize) -> Vec<Range<usize>> {
+fn group_rows(seeds: usize, groups: usize) -> Vec<Range<usize>> {
     (0..groups).map(|k| k * seeds / groups..(k + 1) * seeds / groups).collect()
 }
 
