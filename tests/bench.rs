@@ -1,5 +1,6 @@
 //! `moderate bench backends`: every candidate is measured in a child process of its own and
-//! checked against Eigen at its own precision; bad flags are clear errors.
+//! checked against Eigen at its own precision; `bench train` compares variants side by side;
+//! bad flags are clear errors.
 
 use std::process::Command;
 
@@ -36,4 +37,25 @@ fn backends_and_seed_groups_refuse_bad_flags_by_name() {
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("fp8"));
     let o = moderate().args(["bench", "seed-groups", "--seeds", "3", "--groups", "2"]).output().unwrap();
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("--seeds 3 must be a positive multiple of --groups 2"));
+}
+
+#[test]
+fn train_compares_precisions_and_seed_groups_side_by_side() {
+    let args = ["bench", "train", "--env", "Pendulum-v1", "--seeds", "0,1", "--updates", "10", "--matmul-precision", "f32,bf16", "--seed-groups", "1,2"];
+    let o = moderate().args(args).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!((j["bench"].as_str(), j["rounds"].as_u64(), j["updates_per_round"].as_u64()), (Some("train_compare"), Some(5), Some(2)));
+    let runs = j["runs"].as_array().unwrap();
+    let got: Vec<(&str, u64)> = runs.iter().map(|r| (r["matmul_precision"].as_str().unwrap(), r["seed_groups"].as_u64().unwrap())).collect();
+    assert_eq!(got, [("f32", 1), ("f32", 2), ("bf16", 1), ("bf16", 2)]);
+    assert_eq!(runs[0]["median_over_first"], 1.0);
+    for r in runs {
+        assert_eq!(r["updates_per_s_rounds"].as_array().unwrap().len(), 5, "{r}");
+        assert!(r["updates_per_s_median"].as_f64().unwrap() > 0.0, "{r}");
+    }
+    // More groups than seeds is refused by the config's rule, by name.
+    let o = moderate().args(["bench", "train", "--env", "Pendulum-v1", "--updates", "10", "--seed-groups", "2"]).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("seed_groups = 2 is more than the 1 seed(s)"), "{err}");
 }

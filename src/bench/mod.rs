@@ -294,6 +294,16 @@ fn bench_trainer(args: &TrainBenchArgs, (precision, seed_groups): (crate::config
     Ok((trainer, cfg, dir, compile_s, first_update_s))
 }
 
+/// Seconds for `n` loop steps of `trainer` without the loop's schedule: `run_until` would add
+/// evaluations, and a checkpoint where it stops.
+fn loop_steps_s(trainer: &mut crate::train::Trainer, n: u64) -> Result<f64> {
+    let t = Instant::now();
+    for _ in 0..n {
+        trainer.train_step()?;
+    }
+    Ok(t.elapsed().as_secs_f64())
+}
+
 /// `moderate bench train` with several variants ([`TrainBenchArgs::variants`]): one trainer
 /// per variant, the first the baseline, their loop steps
 /// ([`Trainer::train_step`](crate::train::Trainer::train_step): env steps, sampling, uploads,
@@ -309,12 +319,7 @@ pub fn bench_train_compare(args: &TrainBenchArgs) -> Result<serde_json::Value> {
     }
     for _ in 0..rounds {
         for (trainer, _, _, rates) in runs.iter_mut() {
-            // The loop's steps alone: run_until would also checkpoint when it stops.
-            let t = Instant::now();
-            for _ in 0..chunk {
-                trainer.train_step()?;
-            }
-            rates.push(chunk as f64 / t.elapsed().as_secs_f64());
+            rates.push(chunk as f64 / loop_steps_s(trainer, chunk)?);
         }
     }
     let s = args.seeds.len() as f64;
@@ -358,12 +363,7 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
         anyhow::bail!("bench train: one --seed-groups and one --matmul-precision value, or bench_train_compare for several");
     };
     let (mut trainer, cfg, dir, compile_s, first_update_s) = bench_trainer(args, variant)?;
-    // The loop's steps alone: run_until would add the final evaluation and checkpoint.
-    let t = Instant::now();
-    for _ in 0..args.updates {
-        trainer.train_step()?;
-    }
-    let wall = t.elapsed().as_secs_f64();
+    let wall = loop_steps_s(&mut trainer, args.updates as u64)?;
     let updates_per_s = args.updates as f64 / wall;
     let s = cfg.seeds.len();
     // The loop's parts alone: the compiled update (sampling + upload included) and acting.
