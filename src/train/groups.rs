@@ -1,11 +1,10 @@
 //! Seed groups (`seed_groups` >= 2): the S seeds of a run split into G contiguous groups, each
 //! with update and act programs of its own, compiled single-threaded
 //! (`xla_cpu_multi_thread_eigen = false`), and a device state of its own; the G updates of a
-//! step run on G threads. The groups never wait for each other's GEMM threads, so they keep
-//! their speed when other work takes a core, where the batched program's GEMMs split over the
-//! cores wait for the slower one: 0.97-1.43x the batched loop here at S = 2 to 10 on a loaded
-//! machine, 0.90-1.00x on a quiet one (the README has the figures; `moderate bench train
-//! --seed-groups 1,2`). So the batched program stays the default.
+//! step run on G threads. The groups never wait for each other's GEMM threads, and they keep
+//! their speed when other work takes a core: 0.97-1.43x the batched loop here at S = 2 to 10
+//! on a loaded machine, 0.90-1.00x on a quiet one (the README has the figures; `moderate bench
+//! train --seed-groups 1,2`). So the batched program stays the default.
 //!
 //! Each seed's math is the batched program's (its own rows, its own key) up to float
 //! reassociation (1.8e-7 after 3 updates; `tests/train.rs` checks 1e-4 after 100), and a grouped
