@@ -43,7 +43,6 @@ struct SeedGroup {
 /// program set.
 pub(super) struct SeedGroups {
     groups: Vec<SeedGroup>,
-    layout: Layout,
     seeds: usize,
 }
 
@@ -81,7 +80,7 @@ impl SeedGroups {
             let act = compile_act(client, agent.as_ref(), &actor_avals, rows.len(), dims.obs, false).with_context(what)?;
             groups.push(SeedGroup { rows, updates, act, batch_avals, state_avals: group_avals, layout, state: None });
         }
-        Ok(SeedGroups { groups, layout, seeds: dims.seeds })
+        Ok(SeedGroups { groups, seeds: dims.seeds })
     }
 
     /// The number of groups.
@@ -109,7 +108,7 @@ impl SeedGroups {
                 };
                 tree.insert(name.as_str(), client.buffer_from_bytes(aval, part)?);
             }
-            g.state = Some(AgentState::from_tree(tree, &self.layout)?);
+            g.state = Some(AgentState::from_tree(tree, &g.layout)?);
         }
         Ok(())
     }
@@ -131,7 +130,7 @@ impl SeedGroups {
             };
             tree.insert(name, client.buffer_from_bytes(aval, &bytes)?);
         }
-        AgentState::from_tree(tree, &self.layout)
+        AgentState::from_tree(tree, &self.groups[0].layout)
     }
 
     /// One update of every group, each on a thread of its own, from the host batch of all
