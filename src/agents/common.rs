@@ -157,6 +157,12 @@ pub fn gaussian_policy_sample(actor: &Tree<Tensor>, obs: &Tensor, key: &Tensor) 
     squashed_sample(&mu, &log_std, &eps)
 }
 
+/// The same sample from given standard normals `eps` (`[S, B, act]`).
+pub fn gaussian_policy_sample_from(actor: &Tree<Tensor>, obs: &Tensor, eps: &Tensor) -> (Tensor, Tensor) {
+    let (mu, log_std) = gaussian_actor(actor, obs);
+    squashed_sample(&mu, &log_std, eps)
+}
+
 /// Acting with the Gaussian actor: `[S, obs]` -> `[S, act]`; a sample, or tanh(mu) when
 /// deterministic (SB3's evaluation).
 pub fn gaussian_policy_act(actor: &Tree<Tensor>, obs: &Tensor, key: &Tensor, deterministic: bool) -> Tensor {

@@ -106,14 +106,55 @@ impl Batch<Vec<f32>> {
     }
 }
 
+/// The standard-normal samples of one update. A training run draws them from the update key in
+/// the state (`FromKey`), so nothing of them crosses the program boundary. A test that compares
+/// one step with another library's passes that library's samples in instead (`Given`), which
+/// keeps the update a pure function of its inputs, as in JAX, without changing what a normal run
+/// compiles.
+#[derive(Clone, Copy, Debug)]
+pub enum Noise<'a> {
+    /// Drawn from the state's update key.
+    FromKey,
+    /// Given as inputs of the traced update.
+    Given(&'a UpdateNoise<Tensor>),
+}
+
+/// Standard-normal samples `[S, B, act]` given to an update (`Noise::Given`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct UpdateNoise<T> {
+    /// At s': TD3's target smoothing (before its scale and clip), SAC's and TQC's a' ~ pi(.|s').
+    pub next_obs: T,
+    /// At s: SAC's and TQC's a_pi ~ pi(.|s), shared by the actor and temperature losses.
+    pub obs: T,
+}
+
+impl Noise<'_> {
+    /// The samples at s': from `key` with per-seed shape `shape` unless given.
+    pub fn at_next_obs(&self, key: &Tensor, shape: &[usize]) -> Tensor {
+        match self {
+            Noise::FromKey => graphs::random::normal(key, shape, DType::F32),
+            Noise::Given(n) => n.next_obs.clone(),
+        }
+    }
+
+    /// The samples at s: from `key` with per-seed shape `shape` unless given.
+    pub fn at_obs(&self, key: &Tensor, shape: &[usize]) -> Tensor {
+        match self {
+            Noise::FromKey => graphs::random::normal(key, shape, DType::F32),
+            Noise::Given(n) => n.obs.clone(),
+        }
+    }
+}
+
 /// The functions an algorithm supplies to the training loop.
 pub trait Agent {
     /// The parts of this agent's state.
     fn layout(&self) -> Layout;
     /// The whole initial state from a key `[S, 2]`.
     fn init(&self, key: &Tensor) -> AgentState<Tensor>;
-    /// One gradient step: the next state and the step's metrics (`[S]` each).
-    fn update(&self, state: &AgentState<Tensor>, batch: &Batch<Tensor>, policy_step: bool) -> (AgentState<Tensor>, UpdateMetrics<Tensor>);
+    /// One gradient step: the next state and the step's metrics (`[S]` each), its random
+    /// samples drawn as `noise` says.
+    fn update(&self, state: &AgentState<Tensor>, batch: &Batch<Tensor>, policy_step: bool, noise: Noise) -> (AgentState<Tensor>, UpdateMetrics<Tensor>);
     /// Actions `[S, act]` in [-1, 1] from the actor's parameters, observations `[S, obs]` and
     /// a key `[S, 2]`.
     fn act(&self, actor: &Tree<Tensor>, obs: &Tensor, key: &Tensor, deterministic: bool) -> Tensor;

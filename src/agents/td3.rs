@@ -19,10 +19,9 @@
 use super::common::*;
 use super::moderate::{self, Moderate};
 use super::state::{AgentState, Layout};
-use super::{Agent, Batch, Dims, UpdateMetrics};
+use super::{Agent, Batch, Dims, Noise, UpdateMetrics};
 use crate::config::TrainConfig;
 use graphs::nn::mlp_init;
-use graphs::random;
 use graphs::{DType, Tensor, Tree};
 
 // ---- CONFIG
@@ -98,7 +97,7 @@ impl Agent for Td3 {
         self.policy_delay
     }
 
-    fn update(&self, state: &AgentState<Tensor>, b: &Batch<Tensor>, policy_step: bool) -> (AgentState<Tensor>, UpdateMetrics<Tensor>) {
+    fn update(&self, state: &AgentState<Tensor>, b: &Batch<Tensor>, policy_step: bool, noise: Noise) -> (AgentState<Tensor>, UpdateMetrics<Tensor>) {
         let mut next = state.clone();
         let mut metrics = UpdateMetrics::default();
         let k = split_keys(&state.rng, 2);
@@ -108,8 +107,8 @@ impl Agent for Td3 {
         // ---- TARGET: smoothed target action in the normalised space.
         let mut a_next = deterministic_actor(actor_target, &b.next_obs);
         if self.target_policy_noise > 0.0 {
-            let noise = random::normal(&k[1], &a_next.shape()[1..], DType::F32) * self.target_policy_noise;
-            a_next = (a_next + noise.clamp(-self.target_noise_clip, self.target_noise_clip)).clamp(-1.0, 1.0);
+            let smoothing = noise.at_next_obs(&k[1], &a_next.shape()[1..]) * self.target_policy_noise;
+            a_next = (a_next + smoothing.clamp(-self.target_noise_clip, self.target_noise_clip)).clamp(-1.0, 1.0);
         }
         let q_next = moderate::next_q(state, self.moderate.as_ref(), &b.next_obs, &a_next);
         let not_done = 1.0 - &b.terminated;

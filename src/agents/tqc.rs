@@ -19,7 +19,7 @@
 use super::common::*;
 use super::moderate::{self, Moderate};
 use super::state::{AgentState, Layout};
-use super::{Agent, Batch, Dims, UpdateMetrics};
+use super::{Agent, Batch, Dims, Noise, UpdateMetrics};
 use crate::config::TrainConfig;
 use graphs::{DType, Tensor, Tree};
 
@@ -131,7 +131,8 @@ impl Agent for Tqc {
         gaussian_policy_act(actor, obs, key, deterministic)
     }
 
-    fn update(&self, state: &AgentState<Tensor>, b: &Batch<Tensor>, _policy_step: bool) -> (AgentState<Tensor>, UpdateMetrics<Tensor>) {
+    fn update(&self, state: &AgentState<Tensor>, b: &Batch<Tensor>, _policy_step: bool, noise: Noise) -> (AgentState<Tensor>, UpdateMetrics<Tensor>) {
+        let sample_shape = [b.obs.shape()[1], self.dims.act];
         let mut next = state.clone();
         let mut metrics = UpdateMetrics::default();
         let k = split_keys(&state.rng, 3);
@@ -142,7 +143,7 @@ impl Agent for Tqc {
         let n_critics = self.layout.n_critics;
 
         // ---- TARGET: pooled atoms [S, B, N M] and the mask of the kept k N.
-        let (a_next, logp_next) = gaussian_policy_sample(&state.actor.params, &b.next_obs, &k[2]);
+        let (a_next, logp_next) = gaussian_policy_sample_from(&state.actor.params, &b.next_obs, &noise.at_next_obs(&k[2], &sample_shape));
         let kept = n_critics * (self.n_quantiles - self.drop_per_net);
         let target_atoms = atoms(&state.critic_targets, &b.next_obs, &a_next).stop_gradient();
         let sh = target_atoms.shape().to_vec();
@@ -168,7 +169,7 @@ impl Agent for Tqc {
 
         // ---- ACTOR LOSS: one sample at s (also the temperature's); the mean over all atoms of
         // the updated critics.
-        let (a_pi, logp_pi) = gaussian_policy_sample(&state.actor.params, &b.obs, &k[1]);
+        let (a_pi, logp_pi) = gaussian_policy_sample_from(&state.actor.params, &b.obs, &noise.at_obs(&k[1], &sample_shape));
         let q_pi = atoms(next.critics.iter().map(|c| &c.params), &b.obs, &a_pi).mean(&[2, 3]);
         let actor_loss = seed_mean(&(&(&alpha_b * &logp_pi) - &q_pi));
         next.actor = adam_step(&state.actor, &actor_loss.sum_all(), self.actor_lr);

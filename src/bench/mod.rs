@@ -7,7 +7,7 @@ pub mod backends;
 pub mod cost;
 pub mod donation;
 
-use crate::agents::{make_agent, Agent, AgentState, Dims, Layout};
+use crate::agents::{make_agent, Agent, AgentState, Dims, Layout, Noise};
 use crate::config::{default_config, Algo};
 use crate::train::{build_programs, traced_update, Programs};
 use anyhow::Result;
@@ -117,7 +117,7 @@ impl Roofline {
         let state = AgentState::from_tree(programs.state_avals.map(|_, a| g.input_aval(a)), &programs.layout)?;
         let batch = programs.batch_avals.map(|a| g.input_aval(a));
         let outputs = |policy_step: bool| -> Vec<Tensor> {
-            let (next, metrics) = agent.update(&state, &batch, policy_step);
+            let (next, metrics) = agent.update(&state, &batch, policy_step, Noise::FromKey);
             next.into_tree().values().cloned().chain(metrics.into_vec().into_iter().flatten()).collect()
         };
         let outs = outputs(true);

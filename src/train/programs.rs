@@ -2,7 +2,7 @@
 //! variants with their packed metrics, and the act programs, plus the calls that run them from
 //! the host. Everything is compiled at start-up; nothing here compiles inside the loop.
 
-use crate::agents::{Agent, AgentState, Batch, Dims, Layout};
+use crate::agents::{Agent, AgentState, Batch, Dims, Layout, Noise};
 use anyhow::{Context, Result};
 use graphs::jit::{run_tree, StepProgram};
 use graphs::pjrt::{Client, DeviceBuffer, Executable};
@@ -90,7 +90,7 @@ pub struct Programs {
 pub(crate) fn traced_update(g: &Graph, agent: &dyn Agent, st: Tree<Tensor>, bt: Vec<Tensor>, policy_step: bool) -> (Tree<Tensor>, Tensor, Vec<bool>) {
     let state = AgentState::from_tree(st, &agent.layout()).expect("the state avals were checked against the layout");
     let batch = Batch::from_vec(bt).expect("five batch inputs");
-    let (next, metrics) = agent.update(&state, &batch, policy_step);
+    let (next, metrics) = agent.update(&state, &batch, policy_step, Noise::FromKey);
     let fields = metrics.into_vec();
     let present = fields.iter().map(Option::is_some).collect();
     let mut rows: Vec<Tensor> = fields.into_iter().flatten().map(|m| m.expand_dims(0)).collect();

@@ -8,7 +8,7 @@ use graphs::random::{self, key_words, threefry2x32_host};
 use graphs::{Aval, DType, Graph, Tensor, Tree};
 use moderate::agents::common::split_keys;
 use moderate::agents::tqc::quantile_huber_loss_masked;
-use moderate::agents::{Agent, AgentState, Batch, Dims, UpdateMetrics};
+use moderate::agents::{Agent, AgentState, Batch, Dims, Noise, UpdateMetrics, UpdateNoise};
 use moderate::config::{default_config, Algo, TrainConfig};
 
 // ---------------------------------------------------------------------------------------------
@@ -125,13 +125,23 @@ pub fn make_batch(d: Dims, seed: u64) -> HostBatch {
 /// Trace `agent.update` over this state and batch (nothing donated), run it once: the next
 /// state and the metrics, on the host.
 pub fn run_update(c: &Client, agent: &dyn Agent, state: &Tree<Host>, b: &HostBatch, policy_step: bool) -> (Tree<Host>, Tree<Host>) {
+    run_update_with(c, agent, state, b, policy_step, None)
+}
+
+/// [`run_update`] with its standard-normal samples given (`[S, B, act]` at s' and at s)
+/// instead of drawn from the state's key.
+pub fn run_update_with(c: &Client, agent: &dyn Agent, state: &Tree<Host>, b: &HostBatch, policy_step: bool, noise: Option<&UpdateNoise<Host>>) -> (Tree<Host>, Tree<Host>) {
     let g = Graph::new();
     let st = state.map(|_, h| g.input_aval(&h.aval()));
-    let hb = [&b.obs, &b.action, &b.reward, &b.next_obs, &b.terminated];
+    let mut hb = vec![&b.obs, &b.action, &b.reward, &b.next_obs, &b.terminated];
     let bt: Vec<Tensor> = hb.iter().map(|h| g.input_aval(&h.aval())).collect();
     let batch = Batch::from_vec(bt).unwrap();
+    let given = noise.map(|n| {
+        hb.extend([&n.next_obs, &n.obs]);
+        UpdateNoise { next_obs: g.input_aval(&n.next_obs.aval()), obs: g.input_aval(&n.obs.aval()) }
+    });
     let st = AgentState::from_tree(st, &agent.layout()).unwrap();
-    let (next, metrics) = agent.update(&st, &batch, policy_step);
+    let (next, metrics) = agent.update(&st, &batch, policy_step, given.as_ref().map_or(Noise::FromKey, Noise::Given));
     g.finish().expect("update traces");
     let (sn, mut outs) = next.into_tree().flatten();
     // Metrics under their column names without the namespace (`losses/critic_loss` -> `critic_loss`).
