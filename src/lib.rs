@@ -1,4 +1,25 @@
 //! `moderate`: moderate actor-critic methods and their baselines, each update step one XLA computation.
+//!
+//! Module map, one line each (reference documentation: `docs/`; one training step across these
+//! modules: `docs/architecture.md`):
+//!
+//! - [`cli`]: the command line (clap): parses every subcommand, dispatches it and prints.
+//! - [`env_cmd`]: `moderate env`: list, inspect, replay and benchmark the `envs` crate's tasks.
+//! - [`checkpoint`]: checkpoint files: named host tensors plus provenance metadata, as safetensors.
+//! - [`config`]: the training config: typed fields with the paper's defaults, load order, validation.
+//! - [`metrics`]: the run's logs: `metrics.csv` / `.jsonl`, `evaluations.csv`, `bias.csv`.
+//! - [`replay`]: per-seed host ring buffers and the `[S, B, ...]` batch of all seeds.
+//! - [`report`]: `moderate report`: the paper's tables and figures from runs, with interval estimates.
+//! - [`agents`]: the nine algorithms (one file per family), the moderate target, the typed state.
+//! - [`bench`]: `moderate bench`: the array library, the training loop, seed groups, XLA:CPU backends.
+//! - [`eval`]: episodes of a fixed policy: reset seeds, the action map, the shared episode runner.
+//! - [`export`]: `moderate eval` and `moderate export`: a trained actor out of a checkpoint.
+//! - [`onnx`]: `moderate export --format onnx`: one seed's deterministic policy as an ONNX model.
+//! - [`policy`]: an exported actor as a plain-Rust policy on the host (`ndarray`, no XLA).
+//! - [`sweep`]: `moderate sweep`: the paper's studies as plans of runs, here or as Slurm job arrays.
+//! - [`tensorboard`]: TensorBoard event files, one directory per seed, fed the CSVs' rows.
+//! - [`train`]: the one host training loop: programs, run directory, resume, seed groups, bias.
+//! - [`video`]: `moderate eval --video`: episodes rendered offscreen into an H.264 MP4.
 pub mod cli;
 pub mod env_cmd;
 pub mod checkpoint;

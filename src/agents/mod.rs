@@ -12,6 +12,12 @@
 //!   compiled into ONE XLA computation whose state buffers are donated.
 //! - `act(actor, obs, key, deterministic) -> action` in the normalised space [-1, 1].
 //!
+//! The conventions each family file lists were read from Stable-Baselines3 / sb3-contrib 2.9.2;
+//! `tests/sb3_parity.rs` holds them to it: one compiled update of DDPG, TD3, SAC and TQC from
+//! SB3's own initial weights, batches and noise (`Noise::Given`) gives SB3's parameters, Adam
+//! moments and losses after each of three steps. The moderate variants add to these updates
+//! only the protester and the target mix (`moderate.rs`), which the paper defines.
+//!
 //! Delayed updates (TD3, MPG-SD) are two compiled variants of `update` (`policy_step` false /
 //! true), chosen on the host from the update counter it mirrors: no wasted actor backward pass
 //! on the steps that skip it, unlike a select inside one program.

@@ -1,7 +1,7 @@
 //! The paper's contribution, written once and shared by MPG, MPG-SD, MAC and MQC: the
 //! protester V_psi(s), its expectile loss, and the moderate target.
 //!
-//! Choices the paper leaves open (ours, documented in DESIGN.md §4):
+//! Choices the paper leaves open (ours, documented in docs/design.md §4):
 //! - the protester is an MLP on the state alone with the critic's hidden sizes, ReLU, a linear
 //!   scalar output, PyTorch-default init, its own Adam at `protester_lr`, no target network;
 //! - it is updated on every gradient step (also in MPG-SD, whose actor is delayed);

@@ -175,7 +175,7 @@ pub fn paper_steps(env: &str) -> u64 {
 // Defaults
 // ---------------------------------------------------------------------------------------------
 
-/// The paper's configuration of `algo` on `env` (Appendix C, DESIGN.md §4).
+/// The paper's configuration of `algo` on `env` (Appendix C, docs/design.md §4).
 pub fn default_config(algo: Algo, env: &str) -> TrainConfig {
     let humanoid = is_humanoid(env);
     let deterministic = algo.is_deterministic();

@@ -2,11 +2,11 @@
 //! paper's default, the TOML / JSON forms written to the run directory and checkpoints, the clap
 //! flags that override single fields, and validation before any env or compile work starts.
 //!
-//! Load order (STYLE.md §7, ripgrep's lowargs -> hiargs): [`default_config`]`(algo, env)` ->
+//! Load order (docs/style.md §7, ripgrep's lowargs -> hiargs): [`default_config`]`(algo, env)` ->
 //! TOML file (`--config FILE`, any subset of fields) -> flags ([`ConfigOverrides`]) ->
 //! [`TrainConfig::validate`]. [`resolve`] does all four.
 //!
-//! Defaults: the paper's Appendix C tables ("Hyperparameters") and ../shared/docs/DESIGN.md §4;
+//! Defaults: the paper's Appendix C tables ("Hyperparameters") and docs/design.md §4;
 //! where the paper is silent, Stable-Baselines3 / sb3-contrib 2.x with the RL Zoo MuJoCo settings
 //! the paper's experiments ran. Each field's doc comment names its source, and the same comment
 //! is the `--flag`'s help text: [`TrainConfig`], [`ConfigOverrides`] and the per-field checks
