@@ -17,6 +17,7 @@ pub mod grad;
 pub mod jit;
 pub mod lower;
 pub mod nn;
+pub mod onednn;
 pub mod ops;
 pub mod optim;
 pub mod pjrt;

@@ -126,6 +126,15 @@ impl fmt::Debug for Client {
     }
 }
 
+/// `$MODERATE_DEPS_DIR`, else the workspace's `.deps`: where `scripts/setup` unpacks the native
+/// pieces (plugins, oneDNN).
+pub fn deps_dir() -> PathBuf {
+    match std::env::var_os("MODERATE_DEPS_DIR") {
+        Some(d) if !d.is_empty() => PathBuf::from(d),
+        _ => PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../.deps")),
+    }
+}
+
 impl Client {
     /// The CPU client: the plugin named by `MODERATE_PJRT_PLUGIN` if set, else the CPU plugin
     /// that `scripts/setup` unpacks under `$MODERATE_DEPS_DIR` (default: the workspace's `.deps`).
@@ -139,11 +148,20 @@ impl Client {
     /// `$MODERATE_DEPS_DIR` (else the workspace's `.deps`) joined with the lammps-jax CPU plugin
     /// path that `scripts/setup` unpacks.
     fn default_plugin_path() -> PathBuf {
-        let deps = match std::env::var_os("MODERATE_DEPS_DIR") {
-            Some(d) if !d.is_empty() => PathBuf::from(d),
-            _ => PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../.deps")),
-        };
-        deps.join(DEFAULT_PLUGIN_REL)
+        deps_dir().join(DEFAULT_PLUGIN_REL)
+    }
+
+    /// Registers the `onednn` dot backend's FFI handlers in this client's plugin (once per
+    /// plugin and process), after checking the backend can run here; the error says why not.
+    pub fn enable_onednn_dots(&self) -> Result<()> {
+        if let Some(why) = crate::onednn::unavailable() {
+            bail!("the onednn dot backend cannot run here: {why}");
+        }
+        for (name, handler) in crate::onednn::handlers() {
+            super::custom_call::register(self.inner.api, name, handler as *const std::ffi::c_void)
+                .with_context(|| format!("registering the FFI handler {name}"))?;
+        }
+        Ok(())
     }
 
     /// Opens `plugin`, initialises it (once per process), and creates a client on its first

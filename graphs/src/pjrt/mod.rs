@@ -20,11 +20,12 @@
 mod buffer;
 mod call;
 mod client;
+mod custom_call;
 mod executable;
 mod ffi;
 mod plugin;
 mod xla_flags;
 
 pub use buffer::{DeviceBuffer, Element};
-pub use client::{Client, OptionValue};
+pub use client::{deps_dir, Client, OptionValue};
 pub use executable::{Arg, Executable};

@@ -4,6 +4,73 @@
 use crate::aval::{Aval, DType};
 use crate::graph::Tensor;
 use crate::lower::Emitter;
+use std::cell::Cell;
+
+/// Which library runs the dots that qualify: XLA's own dot (Eigen on CPU), or oneDNN through a
+/// custom call (`onednn.rs`). Read when a graph is lowered, so it is fixed per compile.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum DotBackend {
+    /// `stablehlo.dot_general`, XLA's own.
+    #[default]
+    Xla,
+    /// A oneDNN matmul in a typed FFI custom call, for the dots of the common matmul forms
+    /// that are large enough to gain; the others stay on XLA's dot.
+    OneDnn,
+}
+
+thread_local! {
+    static DOT_BACKEND: Cell<DotBackend> = const { Cell::new(DotBackend::Xla) };
+}
+
+/// Run `f` (a lowering or a compile) with dots lowered for `backend`; the previous backend is
+/// restored afterwards, also on panic.
+pub fn with_dot_backend<R>(backend: DotBackend, f: impl FnOnce() -> R) -> R {
+    struct Restore(DotBackend);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            DOT_BACKEND.with(|b| b.set(self.0));
+        }
+    }
+    let _restore = Restore(DOT_BACKEND.with(|b| b.replace(backend)));
+    f()
+}
+
+/// The backend dots are lowered for on this thread.
+pub fn dot_backend() -> DotBackend {
+    DOT_BACKEND.with(|b| b.get())
+}
+
+/// Below this contracted size a oneDNN bf16 matmul is slower than XLA's dot (issue 21's
+/// single-thread figures: k = 23 lost, 256 and 400 gained).
+const ONEDNN_MIN_K: usize = 32;
+
+/// The oneDNN form of a dot, if it has one: (transpose A, transpose B).
+fn onednn_form(in_avals: &[Aval], out_aval: &Aval, lb: &[usize], rb: &[usize], lc: &[usize], rc: &[usize]) -> Option<(bool, bool)> {
+    let (a, b) = (&in_avals[0], &in_avals[1]);
+    let r = a.rank();
+    let operands = match a.dtype {
+        DType::F32 => true,
+        DType::BF16 => crate::onednn::bf16_supported(),
+        _ => false,
+    };
+    let dtypes = a.dtype == b.dtype && operands && out_aval.dtype == DType::F32;
+    let batch = match r {
+        2 => lb.is_empty() && rb.is_empty(),
+        3 => lb == [0] && rb == [0],
+        _ => false,
+    };
+    if !dtypes || !batch || b.rank() != r || lc.len() != 1 || rc.len() != 1 {
+        return None;
+    }
+    let last_two = |x: usize| x == r - 2 || x == r - 1;
+    if !last_two(lc[0]) || !last_two(rc[0]) {
+        return None;
+    }
+    let (transpose_a, transpose_b) = (lc[0] == r - 2, rc[0] == r - 1);
+    let k = a.shape[lc[0]];
+    let n = out_aval.shape[r - 1];
+    (k >= ONEDNN_MIN_K && n > 1).then_some((transpose_a, transpose_b))
+}
 
 fn free_axes(rank: usize, batch: &[usize], contract: &[usize]) -> Vec<usize> {
     (0..rank).filter(|a| !batch.contains(a) && !contract.contains(a)).collect()
@@ -122,6 +189,20 @@ pub fn dot_general_lower(em: &mut Emitter, ins: &[String], in_avals: &[Aval], ou
         dot_general_lower(em, &[l2, r2], &[la, ra], &t, &flat, &[], &[], &shift(lc, lb), &shift(rc, rb));
         em.line(&format!("{out} = stablehlo.reshape {t} : ({}) -> {}", flat.mlir(), out_aval.mlir()));
         return;
+    }
+    if dot_backend() == DotBackend::OneDnn {
+        if let Some((ta, tb)) = onednn_form(in_avals, out_aval, lb, rb, lc, rc) {
+            em.line(&format!(
+                "{out} = stablehlo.custom_call @{}({}, {}) {{api_version = 4 : i32}} : ({}, {}) -> {}",
+                crate::onednn::target_name(ta, tb),
+                ins[0],
+                ins[1],
+                in_avals[0].mlir(),
+                in_avals[1].mlir(),
+                out_aval.mlir()
+            ));
+            return;
+        }
     }
     let l = |v: &[usize]| v.iter().map(|a| a.to_string()).collect::<Vec<_>>().join(", ");
     let batch = if lb.is_empty() { String::new() } else { format!("batching_dims = [{}] x [{}], ", l(lb), l(rb)) };

@@ -1,0 +1,102 @@
+//! The `onednn` dot backend against XLA's own dot: the same traced matmuls and their gradients,
+//! lowered once for each backend, agree to f32 accumulation-order noise, for bf16 and f32
+//! operands, with and without the seed axis, in every transpose form the VJPs produce.
+
+mod common;
+use common::{client, run, Host, Rng};
+use graphs::ops::{with_matmul_precision, MatmulPrecision};
+use graphs::prims::{with_dot_backend, DotBackend};
+use graphs::{value_and_grad, DType, Tree};
+
+/// The handlers registered; a missing library is a set-up failure, not a skip.
+fn enable() {
+    client().enable_onednn_dots().unwrap_or_else(|e| panic!("{e:#}"));
+}
+
+fn random(rng: &mut Rng, shape: &[usize]) -> Host {
+    let n = shape.iter().product();
+    Host::new(DType::F32, shape, (0..n).map(|_| rng.uniform(-1.0, 1.0)).collect())
+}
+
+fn max_rel(a: &Host, b: &Host) -> f64 {
+    let scale = b.data.iter().map(|x| x.abs()).fold(0.0, f64::max).max(1e-30);
+    a.data.iter().zip(&b.data).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max) / scale
+}
+
+/// loss = sum(relu(x w1) w2) and its gradients with respect to x, w1 and w2: the forward dot
+/// (NN), and the VJP's NT (d x) and TN (d w) forms.
+fn mlp_and_grads(backend: DotBackend, precision: MatmulPrecision, inputs: &[Host]) -> Vec<Host> {
+    let c = client();
+    with_dot_backend(backend, || {
+        with_matmul_precision(precision, || {
+            run(&c, inputs, |_, t| {
+                let mut params = Tree::new();
+                params.insert("x", t[0].clone());
+                params.insert("w1", t[1].clone());
+                params.insert("w2", t[2].clone());
+                let loss = params.get("x").unwrap().matmul(params.get("w1").unwrap()).relu().matmul(params.get("w2").unwrap()).sum_all();
+                let (value, grads) = value_and_grad(&loss, &params);
+                let mut out = vec![value];
+                out.extend(grads.values().cloned());
+                out
+            })
+        })
+    })
+}
+
+fn check(seeds: Option<usize>, precision: MatmulPrecision) {
+    enable();
+    let mut rng = Rng(7);
+    let lead: Vec<usize> = seeds.into_iter().collect();
+    let shape = |rest: &[usize]| lead.iter().chain(rest).copied().collect::<Vec<_>>();
+    let inputs = [random(&mut rng, &shape(&[64, 96])), random(&mut rng, &shape(&[96, 128])), random(&mut rng, &shape(&[128, 48]))];
+    let xla = mlp_and_grads(DotBackend::Xla, precision, &inputs);
+    let onednn = mlp_and_grads(DotBackend::OneDnn, precision, &inputs);
+    for (i, (o, x)) in onednn.iter().zip(&xla).enumerate() {
+        let err = max_rel(o, x);
+        assert!(err < 1e-5, "seeds {seeds:?} {precision:?}: output {i} differs from XLA's dot by {err:.2e}");
+    }
+}
+
+#[test]
+fn bf16_matmuls_and_their_gradients_equal_xla_dot() {
+    enable();
+    if !graphs::onednn::bf16_supported() {
+        // The lowering keeps bf16 dots on XLA's dot here (checked below); nothing to compare.
+        eprintln!("skipped: oneDNN has no bf16 matmul on this CPU (no AVX-512 BF16 or AMX)");
+        return;
+    }
+    check(Some(3), MatmulPrecision::Bf16);
+    check(None, MatmulPrecision::Bf16);
+    check(Some(1), MatmulPrecision::Bf16);
+}
+
+#[test]
+fn f32_matmuls_and_their_gradients_equal_xla_dot() {
+    check(Some(3), MatmulPrecision::F32);
+    check(None, MatmulPrecision::F32);
+}
+
+#[test]
+fn the_custom_call_is_in_the_lowered_program() {
+    let g = graphs::Graph::new();
+    let x = g.input(DType::F32, &[2, 64, 96]);
+    let w = g.input(DType::F32, &[2, 96, 128]);
+    let y = x.matmul(&w);
+    let text = with_dot_backend(DotBackend::OneDnn, || graphs::lower::lower_module(&g, &[y.clone()], &[])).unwrap();
+    assert!(text.contains("stablehlo.custom_call @moderate_onednn_matmul_nn"), "{text}");
+    // A small contracted size stays on XLA's dot.
+    let g = graphs::Graph::new();
+    let x = g.input(DType::F32, &[2, 64, 11]);
+    let w = g.input(DType::F32, &[2, 11, 128]);
+    let y = x.matmul(&w);
+    let text = with_dot_backend(DotBackend::OneDnn, || graphs::lower::lower_module(&g, &[y], &[])).unwrap();
+    assert!(text.contains("stablehlo.dot_general") && !text.contains("custom_call"), "{text}");
+    // bf16 operands go to oneDNN only where it has a bf16 matmul.
+    let g = graphs::Graph::new();
+    let x = g.input(DType::BF16, &[2, 64, 96]);
+    let w = g.input(DType::BF16, &[2, 96, 128]);
+    let y = x.matmul(&w);
+    let text = with_dot_backend(DotBackend::OneDnn, || graphs::lower::lower_module(&g, &[y], &[])).unwrap();
+    assert_eq!(text.contains("custom_call"), graphs::onednn::bf16_supported(), "{text}");
+}
