@@ -40,7 +40,7 @@ fn learns_at(algo: Algo, precision: MatmulPrecision) {
     let mut evaluations = vec![];
     while t.step() < steps {
         t.train_step().unwrap();
-        if t.step() % EVAL_EVERY == 0 && t.step() > learning_starts {
+        if t.step().is_multiple_of(EVAL_EVERY) && t.step() > learning_starts {
             let (mean, std) = t.evaluate(5).unwrap()[0];
             evaluations.push(format!("{}: {mean:.1}", t.step()));
             if mean >= BAR {

@@ -114,7 +114,7 @@ fn check_against_sb3(algo: Algo, file: &str) {
             if err > worst.0 {
                 worst = (err, format!("step {step} {name}"));
             }
-            if !(err <= RTOL) {
+            if err.is_nan() || err > RTOL {
                 problems.push(format!("step {step} {name}: relative difference {err:.2e}"));
             }
         }
@@ -122,7 +122,7 @@ fn check_against_sb3(algo: Algo, file: &str) {
         for (name, w) in losses.iter() {
             let got = metric(&metrics, name);
             let err = (got.at(0) - w.at(0)).abs() / w.at(0).abs().max(1e-6);
-            if !(err <= RTOL) {
+            if err.is_nan() || err > RTOL {
                 problems.push(format!("step {step} loss {name}: ours {} SB3 {} (relative {err:.2e})", got.at(0), w.at(0)));
             }
         }

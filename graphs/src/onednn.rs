@@ -89,29 +89,29 @@ fn load() -> Result<Dnnl, String> {
         return Err(format!("oneDNN could not be loaded from {} ({why}); run scripts/setup", path.display()));
     }
     macro_rules! sym {
-        ($name:literal) => {{
+        ($name:literal: $t:ty) => {{
             // SAFETY: a symbol of the library just opened.
             let p = unsafe { libc::dlsym(handle, concat!($name, "\0").as_ptr() as *const c_char) };
             if p.is_null() {
                 return Err(format!("{} has no symbol {}", path.display(), $name));
             }
-            // SAFETY: the symbol is the dnnl.h function of this name, whose signature the field declares.
-            unsafe { std::mem::transmute::<*mut c_void, _>(p) }
+            // SAFETY: the symbol is the dnnl.h function of this name, with this signature.
+            unsafe { std::mem::transmute::<*mut c_void, $t>(p) }
         }};
     }
     Ok(Dnnl {
-        engine_create: sym!("dnnl_engine_create"),
-        stream_create: sym!("dnnl_stream_create"),
-        stream_wait: sym!("dnnl_stream_wait"),
-        memory_desc_create_with_strides: sym!("dnnl_memory_desc_create_with_strides"),
-        memory_desc_destroy: sym!("dnnl_memory_desc_destroy"),
-        matmul_primitive_desc_create: sym!("dnnl_matmul_primitive_desc_create"),
-        primitive_desc_query: sym!("dnnl_primitive_desc_query"),
-        primitive_desc_destroy: sym!("dnnl_primitive_desc_destroy"),
-        primitive_create: sym!("dnnl_primitive_create"),
-        primitive_execute: sym!("dnnl_primitive_execute"),
-        memory_create: sym!("dnnl_memory_create"),
-        memory_set_data_handle: sym!("dnnl_memory_set_data_handle"),
+        engine_create: sym!("dnnl_engine_create": unsafe extern "C" fn(*mut Handle, c_int, usize) -> Status),
+        stream_create: sym!("dnnl_stream_create": unsafe extern "C" fn(*mut Handle, Handle, u32) -> Status),
+        stream_wait: sym!("dnnl_stream_wait": unsafe extern "C" fn(Handle) -> Status),
+        memory_desc_create_with_strides: sym!("dnnl_memory_desc_create_with_strides": unsafe extern "C" fn(*mut Handle, c_int, *const i64, c_int, *const i64) -> Status),
+        memory_desc_destroy: sym!("dnnl_memory_desc_destroy": unsafe extern "C" fn(Handle) -> Status),
+        matmul_primitive_desc_create: sym!("dnnl_matmul_primitive_desc_create": unsafe extern "C" fn(*mut Handle, Handle, Handle, Handle, Handle, Handle, Handle) -> Status),
+        primitive_desc_query: sym!("dnnl_primitive_desc_query": unsafe extern "C" fn(Handle, c_int, c_int, *mut c_void) -> Status),
+        primitive_desc_destroy: sym!("dnnl_primitive_desc_destroy": unsafe extern "C" fn(Handle) -> Status),
+        primitive_create: sym!("dnnl_primitive_create": unsafe extern "C" fn(*mut Handle, Handle) -> Status),
+        primitive_execute: sym!("dnnl_primitive_execute": unsafe extern "C" fn(Handle, Handle, c_int, *const ExecArg) -> Status),
+        memory_create: sym!("dnnl_memory_create": unsafe extern "C" fn(*mut Handle, Handle, Handle, *mut c_void) -> Status),
+        memory_set_data_handle: sym!("dnnl_memory_set_data_handle": unsafe extern "C" fn(Handle, *mut c_void) -> Status),
     })
 }
 

@@ -83,7 +83,7 @@ fn the_custom_call_is_in_the_lowered_program() {
     let x = g.input(DType::F32, &[2, 64, 96]);
     let w = g.input(DType::F32, &[2, 96, 128]);
     let y = x.matmul(&w);
-    let text = with_dot_backend(DotBackend::OneDnn, || graphs::lower::lower_module(&g, &[y.clone()], &[])).unwrap();
+    let text = with_dot_backend(DotBackend::OneDnn, || graphs::lower::lower_module(&g, std::slice::from_ref(&y), &[])).unwrap();
     assert!(text.contains("stablehlo.custom_call @moderate_onednn_matmul_nn"), "{text}");
     // A small contracted size stays on XLA's dot.
     let g = graphs::Graph::new();
