@@ -1,7 +1,7 @@
 //! `moderate export --format onnx`: one seed's deterministic policy as an ONNX model, for
-//! runtimes outside this crate (onnxruntime, tract, ...). The protobuf is encoded here by hand
-//! (the wire format is a few rules: varints, length-delimited fields), from a checked
-//! [`Policy`], so the model computes exactly the network [`Policy::act`] does.
+//! runtimes outside this crate (onnxruntime, tract, ...). The protobuf is encoded by `prost` from
+//! the subset of ONNX's `onnx.proto` declared below, from a checked [`Policy`], so the model
+//! computes exactly the network [`Policy::act`] does.
 //!
 //! The model (ONNX IR version 7, opset 13 of the default domain `""`; every op used, MatMul, Add,
 //! Relu, Tanh and Mul, has had its current form since opset 13 or before, so any runtime of
@@ -26,148 +26,191 @@ use crate::policy::{Dense, Policy};
 use ndarray::Array1;
 
 /// The ONNX IR version written: 7, that of ONNX 1.8, the release that brought opset 13.
-pub const IR_VERSION: u64 = 7;
+pub const IR_VERSION: i64 = 7;
 /// The opset of the default domain the model imports.
-pub const OPSET: u64 = 13;
+pub const OPSET: i64 = 13;
 
 /// TensorProto.DataType FLOAT.
-const FLOAT: u64 = 1;
+const FLOAT: i32 = 1;
 
-/// A protobuf message being written: fields appended in order, as bytes.
-#[derive(Default)]
-struct Message(Vec<u8>);
+// The messages of onnx.proto this export writes, with their field numbers there.
 
-impl Message {
-    fn key(&mut self, field: u32, wire_type: u8) {
-        put_varint(&mut self.0, (u64::from(field) << 3) | u64::from(wire_type));
-    }
-    /// An integer field (wire type 0).
-    fn int(&mut self, field: u32, v: u64) -> &mut Self {
-        self.key(field, 0);
-        put_varint(&mut self.0, v);
-        self
-    }
-    /// A bytes, string or sub-message field (wire type 2).
-    fn bytes(&mut self, field: u32, b: &[u8]) -> &mut Self {
-        self.key(field, 2);
-        put_varint(&mut self.0, b.len() as u64);
-        self.0.extend_from_slice(b);
-        self
-    }
-    fn string(&mut self, field: u32, s: &str) -> &mut Self {
-        self.bytes(field, s.as_bytes())
-    }
-    fn message(&mut self, field: u32, m: &Message) -> &mut Self {
-        self.bytes(field, &m.0)
-    }
-    /// A packed repeated integer field (wire type 2 holding varints).
-    fn packed_ints(&mut self, field: u32, vs: &[u64]) -> &mut Self {
-        let mut packed = vec![];
-        for &v in vs {
-            put_varint(&mut packed, v);
-        }
-        self.bytes(field, &packed)
+#[derive(Clone, PartialEq, prost::Message)]
+struct ModelProto {
+    #[prost(int64, tag = "1")]
+    ir_version: i64,
+    #[prost(string, tag = "2")]
+    producer_name: String,
+    #[prost(string, tag = "3")]
+    producer_version: String,
+    #[prost(message, optional, tag = "7")]
+    graph: Option<GraphProto>,
+    #[prost(message, repeated, tag = "8")]
+    opset_import: Vec<OperatorSetIdProto>,
+    #[prost(message, repeated, tag = "14")]
+    metadata_props: Vec<StringStringEntryProto>,
+}
+
+#[derive(Clone, PartialEq, prost::Message)]
+struct OperatorSetIdProto {
+    #[prost(string, tag = "1")]
+    domain: String,
+    #[prost(int64, tag = "2")]
+    version: i64,
+}
+
+#[derive(Clone, PartialEq, prost::Message)]
+struct StringStringEntryProto {
+    #[prost(string, tag = "1")]
+    key: String,
+    #[prost(string, tag = "2")]
+    value: String,
+}
+
+#[derive(Clone, PartialEq, prost::Message)]
+struct GraphProto {
+    #[prost(message, repeated, tag = "1")]
+    node: Vec<NodeProto>,
+    #[prost(string, tag = "2")]
+    name: String,
+    #[prost(message, repeated, tag = "5")]
+    initializer: Vec<TensorProto>,
+    #[prost(message, repeated, tag = "11")]
+    input: Vec<ValueInfoProto>,
+    #[prost(message, repeated, tag = "12")]
+    output: Vec<ValueInfoProto>,
+}
+
+#[derive(Clone, PartialEq, prost::Message)]
+struct NodeProto {
+    #[prost(string, repeated, tag = "1")]
+    input: Vec<String>,
+    #[prost(string, repeated, tag = "2")]
+    output: Vec<String>,
+    #[prost(string, tag = "3")]
+    name: String,
+    #[prost(string, tag = "4")]
+    op_type: String,
+}
+
+#[derive(Clone, PartialEq, prost::Message)]
+struct TensorProto {
+    #[prost(int64, repeated, tag = "1")]
+    dims: Vec<i64>,
+    #[prost(int32, tag = "2")]
+    data_type: i32,
+    #[prost(string, tag = "8")]
+    name: String,
+    #[prost(bytes = "vec", tag = "9")]
+    raw_data: Vec<u8>,
+}
+
+#[derive(Clone, PartialEq, prost::Message)]
+struct ValueInfoProto {
+    #[prost(string, tag = "1")]
+    name: String,
+    #[prost(message, optional, tag = "2")]
+    r#type: Option<TypeProto>,
+}
+
+/// `TypeProto` with its `tensor_type` member (of the `value` oneof).
+#[derive(Clone, PartialEq, prost::Message)]
+struct TypeProto {
+    #[prost(message, optional, tag = "1")]
+    tensor_type: Option<TensorTypeProto>,
+}
+
+/// `TypeProto.Tensor`.
+#[derive(Clone, PartialEq, prost::Message)]
+struct TensorTypeProto {
+    #[prost(int32, tag = "1")]
+    elem_type: i32,
+    #[prost(message, optional, tag = "2")]
+    shape: Option<TensorShapeProto>,
+}
+
+#[derive(Clone, PartialEq, prost::Message)]
+struct TensorShapeProto {
+    #[prost(message, repeated, tag = "1")]
+    dim: Vec<Dimension>,
+}
+
+/// `TensorShapeProto.Dimension`: `dim_value` or `dim_param` (its `value` oneof).
+#[derive(Clone, PartialEq, prost::Message)]
+struct Dimension {
+    #[prost(int64, optional, tag = "1")]
+    dim_value: Option<i64>,
+    #[prost(string, optional, tag = "2")]
+    dim_param: Option<String>,
+}
+
+/// A float32 initializer, data little-endian in `raw_data`.
+fn initializer(name: &str, dims: &[usize], data: impl Iterator<Item = f64>) -> TensorProto {
+    TensorProto {
+        dims: dims.iter().map(|&d| d as i64).collect(),
+        data_type: FLOAT,
+        name: name.into(),
+        raw_data: data.flat_map(|x| (x as f32).to_le_bytes()).collect(),
     }
 }
 
-/// Base-128 varint, least significant group first.
-fn put_varint(out: &mut Vec<u8>, mut v: u64) {
-    while v >= 0x80 {
-        out.push((v as u8 & 0x7f) | 0x80);
-        v >>= 7;
-    }
-    out.push(v as u8);
+/// A node of the default domain, named after its single output.
+fn node(op_type: &str, inputs: &[&str], output: &str) -> NodeProto {
+    NodeProto { input: inputs.iter().map(|i| i.to_string()).collect(), output: vec![output.into()], name: output.into(), op_type: op_type.into() }
 }
 
-/// TensorProto: a float32 initializer, data little-endian in `raw_data`.
-fn initializer(name: &str, dims: &[usize], data: impl Iterator<Item = f64>) -> Message {
-    let raw: Vec<u8> = data.flat_map(|x| (x as f32).to_le_bytes()).collect();
-    let dims: Vec<u64> = dims.iter().map(|&d| d as u64).collect();
-    let mut t = Message::default();
-    // dims = 1, data_type = 2, name = 8, raw_data = 9.
-    t.packed_ints(1, &dims).int(2, FLOAT).string(8, name).bytes(9, &raw);
-    t
-}
-
-/// NodeProto of the default domain, named after its single output.
-fn node(op_type: &str, inputs: &[&str], output: &str) -> Message {
-    let mut n = Message::default();
-    // input = 1, output = 2, name = 3, op_type = 4.
-    for i in inputs {
-        n.string(1, i);
-    }
-    n.string(2, output).string(3, output).string(4, op_type);
-    n
-}
-
-/// ValueInfoProto of a float32 `[batch, width]` tensor.
-fn batch_of(name: &str, width: usize) -> Message {
-    let mut batch = Message::default();
-    batch.string(2, "batch"); // Dimension.dim_param
-    let mut fixed = Message::default();
-    fixed.int(1, width as u64); // Dimension.dim_value
-    let mut shape = Message::default();
-    shape.message(1, &batch).message(1, &fixed); // TensorShapeProto.dim
-    let mut tensor = Message::default();
-    tensor.int(1, FLOAT).message(2, &shape); // TypeProto.Tensor: elem_type, shape
-    let mut ty = Message::default();
-    ty.message(1, &tensor); // TypeProto.tensor_type
-    let mut v = Message::default();
-    v.string(1, name).message(2, &ty);
-    v
+/// A float32 `[batch, width]` tensor, `batch` symbolic.
+fn batch_of(name: &str, width: usize) -> ValueInfoProto {
+    let dim = vec![Dimension { dim_value: None, dim_param: Some("batch".into()) }, Dimension { dim_value: Some(width as i64), dim_param: None }];
+    let tensor_type = TensorTypeProto { elem_type: FLOAT, shape: Some(TensorShapeProto { dim }) };
+    ValueInfoProto { name: name.into(), r#type: Some(TypeProto { tensor_type: Some(tensor_type) }) }
 }
 
 /// The ONNX model of `policy`'s deterministic action (layout in the module doc), as bytes.
 pub fn policy_model(policy: &Policy) -> Vec<u8> {
-    let mut graph = Message::default();
+    let mut graph = GraphProto { name: format!("moderate_{}_{}_seed{}", policy.algo(), policy.env(), policy.seed()), ..Default::default() };
     let (hidden, output) = policy.layers();
     let mut x = "obs".to_string();
-    let dense = |graph: &mut Message, layer: &Dense, x: &str| -> String {
+    let dense = |graph: &mut GraphProto, layer: &Dense, x: &str| -> String {
         let (w, b) = (format!("{}.w", layer.name), format!("{}.b", layer.name));
-        // GraphProto.initializer = 5, node = 1.
-        graph.message(5, &initializer(&w, layer.w.shape(), layer.w.iter().copied()));
-        graph.message(5, &initializer(&b, layer.b.shape(), layer.b.iter().copied()));
+        graph.initializer.push(initializer(&w, layer.w.shape(), layer.w.iter().copied()));
+        graph.initializer.push(initializer(&b, layer.b.shape(), layer.b.iter().copied()));
         let (matmul, linear) = (format!("{}.matmul", layer.name), format!("{}.linear", layer.name));
-        graph.message(1, &node("MatMul", &[x, &w], &matmul));
-        graph.message(1, &node("Add", &[&matmul, &b], &linear));
+        graph.node.push(node("MatMul", &[x, &w], &matmul));
+        graph.node.push(node("Add", &[&matmul, &b], &linear));
         linear
     };
     for layer in hidden {
         let linear = dense(&mut graph, layer, &x);
         x = format!("{}.relu", layer.name);
-        graph.message(1, &node("Relu", &[&linear], &x));
+        graph.node.push(node("Relu", &[&linear], &x));
     }
     let linear = dense(&mut graph, output, &x);
-    graph.message(1, &node("Tanh", &[&linear], "action_normalised"));
+    graph.node.push(node("Tanh", &[&linear], "action_normalised"));
     let (low, high) = (policy.action_low(), policy.action_high());
     let half_range: Array1<f64> = (&high - &low) * 0.5;
     let mid: Array1<f64> = (&high + &low) * 0.5;
-    graph.message(5, &initializer("action_half_range", half_range.shape(), half_range.iter().copied()));
-    graph.message(5, &initializer("action_mid", mid.shape(), mid.iter().copied()));
-    graph.message(1, &node("Mul", &["action_normalised", "action_half_range"], "action_scaled"));
-    graph.message(1, &node("Add", &["action_scaled", "action_mid"], "action"));
-    // name = 2, input = 11, output = 12.
-    graph.string(2, &format!("moderate_{}_{}_seed{}", policy.algo(), policy.env(), policy.seed()));
-    graph.message(11, &batch_of("obs", policy.obs_dim()));
-    graph.message(12, &batch_of("action", policy.act_dim()));
+    graph.initializer.push(initializer("action_half_range", half_range.shape(), half_range.iter().copied()));
+    graph.initializer.push(initializer("action_mid", mid.shape(), mid.iter().copied()));
+    graph.node.push(node("Mul", &["action_normalised", "action_half_range"], "action_scaled"));
+    graph.node.push(node("Add", &["action_scaled", "action_mid"], "action"));
+    graph.input.push(batch_of("obs", policy.obs_dim()));
+    graph.output.push(batch_of("action", policy.act_dim()));
 
-    let mut opset = Message::default();
-    opset.string(1, "").int(2, OPSET); // OperatorSetIdProto: domain, version
-    let mut model = Message::default();
-    // ir_version = 1, producer_name = 2, producer_version = 3, graph = 7, opset_import = 8.
-    model.int(1, IR_VERSION).string(2, "moderate").string(3, env!("CARGO_PKG_VERSION")).message(7, &graph).message(8, &opset);
     let env_options = serde_json::to_string(policy.env_options()).expect("strings serialise");
-    for (key, value) in [
-        ("algo", policy.algo().to_string()),
-        ("env", policy.env().to_string()),
-        ("env_options", env_options),
-        ("seed", policy.seed().to_string()),
-    ] {
-        let mut entry = Message::default();
-        entry.string(1, key).string(2, &value); // StringStringEntryProto
-        model.message(14, &entry); // metadata_props
-    }
-    model.0
+    let metadata_props = [("algo", policy.algo().to_string()), ("env", policy.env().to_string()), ("env_options", env_options), ("seed", policy.seed().to_string())]
+        .into_iter()
+        .map(|(key, value)| StringStringEntryProto { key: key.into(), value })
+        .collect();
+    let model = ModelProto {
+        ir_version: IR_VERSION,
+        producer_name: "moderate".into(),
+        producer_version: env!("CARGO_PKG_VERSION").into(),
+        graph: Some(graph),
+        opset_import: vec![OperatorSetIdProto { domain: String::new(), version: OPSET }],
+        metadata_props,
+    };
+    prost::Message::encode_to_vec(&model)
 }
 
 #[cfg(test)]
@@ -175,24 +218,23 @@ mod tests {
     use super::*;
 
     #[test]
-    fn varints_and_fields_have_the_wire_formats_bytes() {
-        // The protobuf encoding guide's examples: 1 is 01, 150 is 96 01, 300 is ac 02.
-        for (v, want) in [(1u64, &[0x01][..]), (150, &[0x96, 0x01]), (300, &[0xac, 0x02]), (0, &[0x00])] {
-            let mut out = vec![];
-            put_varint(&mut out, v);
-            assert_eq!(out, want, "{v}");
-        }
-        let mut m = Message::default();
-        m.int(1, 150).string(2, "testing").packed_ints(4, &[3, 270]);
-        let want: Vec<u8> = [&[0x08, 0x96, 0x01][..], &[0x12, 0x07], b"testing", &[0x22, 0x03, 0x03, 0x8e, 0x02]].concat();
-        assert_eq!(m.0, want);
+    fn an_initializer_is_little_endian_float32_raw_data() {
+        let t = prost::Message::encode_to_vec(&initializer("w", &[1, 2], [1.0, -2.0].into_iter()));
+        let raw: Vec<u8> = [1.0f32.to_le_bytes(), (-2.0f32).to_le_bytes()].concat();
+        // dims (packed) = [1, 2], data_type = FLOAT, name = "w", raw_data.
+        let want: Vec<u8> = [&[0x0a, 0x02, 0x01, 0x02, 0x10, 0x01, 0x42, 0x01, b'w', 0x4a, 0x08][..], &raw].concat();
+        assert_eq!(t, want);
     }
 
     #[test]
-    fn an_initializer_is_little_endian_float32_raw_data() {
-        let t = initializer("w", &[1, 2], [1.0, -2.0].into_iter());
-        let raw: Vec<u8> = [1.0f32.to_le_bytes(), (-2.0f32).to_le_bytes()].concat();
-        let want: Vec<u8> = [&[0x0a, 0x02, 0x01, 0x02, 0x10, 0x01, 0x42, 0x01, b'w', 0x4a, 0x08][..], &raw].concat();
-        assert_eq!(t.0, want);
+    fn a_symbolic_batch_dimension_is_a_dim_param() {
+        let v = prost::Message::encode_to_vec(&batch_of("obs", 11));
+        // name "obs", type { tensor_type { elem_type FLOAT, shape { dim { dim_param "batch" } dim { dim_value 11 } } } }.
+        let dims = [&[0x0a, 0x07, 0x12, 0x05][..], b"batch", &[0x0a, 0x02, 0x08, 0x0b]].concat();
+        let shape = [&[0x12, dims.len() as u8][..], &dims].concat();
+        let tensor = [&[0x08, 0x01][..], &shape].concat();
+        let ty = [&[0x0a, tensor.len() as u8][..], &tensor].concat();
+        let want = [&[0x0a, 0x03][..], b"obs", &[0x12, ty.len() as u8], &ty].concat();
+        assert_eq!(v, want);
     }
 }

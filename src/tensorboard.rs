@@ -4,11 +4,11 @@
 //! The sink is fed by [`crate::metrics::RunLog`] with the same rows it writes to the CSVs (the
 //! tags are their column names), so the two can not disagree. Everything is against env steps.
 //!
-//! Format (TensorFlow's `TFRecord` of `Event` protobufs, written by hand): each record is
-//! `u64 LE length`, `u32 LE masked CRC32C of those 8 bytes`, the data, `u32 LE masked CRC32C of
-//! the data`, where mask(crc) = ((crc >> 15) | (crc << 17)) + 0xa282ead8. The data is an
-//! `Event`: 1 `wall_time` (double), 2 `step` (int64), 3 `file_version` (string), 5 `summary`
-//! (`Summary`: repeated 1 `Value` {1 `tag` string, 2 `simple_value` float}). The first record of
+//! Format (TensorFlow's `TFRecord` of `Event` protobufs): each record is `u64 LE length`,
+//! `u32 LE masked CRC32C of those 8 bytes`, the data, `u32 LE masked CRC32C of the data`, where
+//! mask(crc) = ((crc >> 15) | (crc << 17)) + 0xa282ead8 (CRC32C from the `crc32c` crate). The
+//! data is an `Event` message, encoded by `prost` from the subset of TensorFlow's `event.proto`
+//! and `summary.proto` declared below. The first record of
 //! every file is the `file_version` event ("brain.Event:2"); every later record is one logged row
 //! (all of the row's measured scalars in one `Summary`, at the row's step), written with one
 //! `write` call as the CSV rows are, so a crash leaves at most a partial last record.
@@ -45,95 +45,56 @@ pub fn seed_dir(tb_dir: &Path, seed: u64) -> PathBuf {
 }
 
 // ---------------------------------------------------------------------------------------------
-// CRC32C (Castagnoli), as the record framing needs
+// The record framing's checksum and the messages
 // ---------------------------------------------------------------------------------------------
-
-/// The byte-at-a-time table of the reflected Castagnoli polynomial 0x82F63B78.
-const CRC32C_TABLE: [u32; 256] = {
-    let mut table = [0u32; 256];
-    let mut i = 0;
-    while i < 256 {
-        let mut crc = i as u32;
-        let mut bit = 0;
-        while bit < 8 {
-            crc = if crc & 1 == 1 { (crc >> 1) ^ 0x82F6_3B78 } else { crc >> 1 };
-            bit += 1;
-        }
-        table[i] = crc;
-        i += 1;
-    }
-    table
-};
-
-/// CRC32C of `bytes`.
-pub fn crc32c(bytes: &[u8]) -> u32 {
-    let mut crc = !0u32;
-    for &b in bytes {
-        crc = CRC32C_TABLE[((crc ^ b as u32) & 0xff) as usize] ^ (crc >> 8);
-    }
-    !crc
-}
 
 /// The masked CRC32C of TFRecord framing (the mask keeps a CRC of data that holds CRCs from
 /// being degenerate).
 pub fn masked_crc32c(bytes: &[u8]) -> u32 {
-    let crc = crc32c(bytes);
+    let crc = crc32c::crc32c(bytes);
     ((crc >> 15) | (crc << 17)).wrapping_add(0xa282_ead8)
 }
 
-// ---------------------------------------------------------------------------------------------
-// Protobuf encoding of `Event`
-// ---------------------------------------------------------------------------------------------
-
-const WIRE_VARINT: u8 = 0;
-const WIRE_FIXED64: u8 = 1;
-const WIRE_LEN: u8 = 2;
-const WIRE_FIXED32: u8 = 5;
-
-fn put_varint(out: &mut Vec<u8>, mut v: u64) {
-    while v >= 0x80 {
-        out.push((v as u8 & 0x7f) | 0x80);
-        v >>= 7;
-    }
-    out.push(v as u8);
+/// TensorFlow's `Event` (event.proto), the fields TensorBoard's scalars read. `file_version`
+/// and `summary` are members of its `what` oneof, which encode as optional fields do.
+#[derive(Clone, PartialEq, prost::Message)]
+struct Event {
+    #[prost(double, tag = "1")]
+    wall_time: f64,
+    #[prost(int64, tag = "2")]
+    step: i64,
+    #[prost(string, optional, tag = "3")]
+    file_version: Option<String>,
+    #[prost(message, optional, tag = "5")]
+    summary: Option<Summary>,
 }
 
-fn put_key(out: &mut Vec<u8>, field: u8, wire: u8) {
-    put_varint(out, ((field as u64) << 3) | wire as u64);
+/// TensorFlow's `Summary` (summary.proto): its values.
+#[derive(Clone, PartialEq, prost::Message)]
+struct Summary {
+    #[prost(message, repeated, tag = "1")]
+    value: Vec<SummaryValue>,
 }
 
-fn put_len(out: &mut Vec<u8>, field: u8, bytes: &[u8]) {
-    put_key(out, field, WIRE_LEN);
-    put_varint(out, bytes.len() as u64);
-    out.extend_from_slice(bytes);
+/// `Summary.Value` with a `simple_value`, a member of its `value` oneof: optional, so that a
+/// scalar of 0 is still written.
+#[derive(Clone, PartialEq, prost::Message)]
+struct SummaryValue {
+    #[prost(string, tag = "1")]
+    tag: String,
+    #[prost(float, optional, tag = "2")]
+    simple_value: Option<f32>,
 }
 
-/// The `Event` of the first record: wall time and `file_version` (step 0, left out).
+/// The `Event` of the first record: wall time and `file_version`.
 fn version_event(wall_time: f64) -> Vec<u8> {
-    let mut e = vec![];
-    put_key(&mut e, 1, WIRE_FIXED64);
-    e.extend_from_slice(&wall_time.to_le_bytes());
-    put_len(&mut e, 3, FILE_VERSION.as_bytes());
-    e
+    prost::Message::encode_to_vec(&Event { wall_time, step: 0, file_version: Some(FILE_VERSION.into()), summary: None })
 }
 
 /// The `Event` of one row: its scalars as `simple_value`s of one `Summary` at `step`.
 fn scalars_event(wall_time: f64, step: u64, scalars: &[(String, f64)]) -> Vec<u8> {
-    let mut summary = vec![];
-    for (tag, v) in scalars {
-        let mut value = vec![];
-        put_len(&mut value, 1, tag.as_bytes());
-        put_key(&mut value, 2, WIRE_FIXED32);
-        value.extend_from_slice(&(*v as f32).to_le_bytes());
-        put_len(&mut summary, 1, &value);
-    }
-    let mut e = vec![];
-    put_key(&mut e, 1, WIRE_FIXED64);
-    e.extend_from_slice(&wall_time.to_le_bytes());
-    put_key(&mut e, 2, WIRE_VARINT);
-    put_varint(&mut e, step);
-    put_len(&mut e, 5, &summary);
-    e
+    let value = scalars.iter().map(|(tag, v)| SummaryValue { tag: tag.clone(), simple_value: Some(*v as f32) }).collect();
+    prost::Message::encode_to_vec(&Event { wall_time, step: step as i64, file_version: None, summary: Some(Summary { value }) })
 }
 
 /// One framed record holding `data`.
@@ -192,42 +153,10 @@ fn records<'a>(path: &Path, bytes: &'a [u8]) -> Result<Vec<Record<'a>>> {
     Ok(out)
 }
 
-fn get_varint(b: &[u8], pos: &mut usize) -> Option<u64> {
-    let mut v = 0u64;
-    for shift in (0..64).step_by(7) {
-        let byte = *b.get(*pos)?;
-        *pos += 1;
-        v |= ((byte & 0x7f) as u64) << shift;
-        if byte < 0x80 {
-            return Some(v);
-        }
-    }
-    None
-}
-
 /// The `step` of an `Event` (0 when absent, as in the `file_version` record), or None if
-/// `data` is not a protobuf message.
+/// `data` is not an `Event`.
 fn event_step(data: &[u8]) -> Option<u64> {
-    let (mut pos, mut step) = (0, 0);
-    while pos < data.len() {
-        let key = get_varint(data, &mut pos)?;
-        let skip = match (key >> 3, (key & 7) as u8) {
-            (2, WIRE_VARINT) => {
-                step = get_varint(data, &mut pos)?;
-                0
-            }
-            (_, WIRE_VARINT) => {
-                get_varint(data, &mut pos)?;
-                0
-            }
-            (_, WIRE_FIXED64) => 8,
-            (_, WIRE_LEN) => usize::try_from(get_varint(data, &mut pos)?).ok()?,
-            (_, WIRE_FIXED32) => 4,
-            _ => return None,
-        };
-        pos = pos.checked_add(skip).filter(|&p| p <= data.len())?;
-    }
-    Some(step)
+    <Event as prost::Message>::decode(data).ok().and_then(|e| u64::try_from(e.step).ok())
 }
 
 /// The event files of one seed's directory, by name (none when it does not exist).
@@ -372,52 +301,28 @@ mod tests {
     use super::*;
 
     #[test]
-    fn crc32c_check_values() {
-        assert_eq!(crc32c(b"123456789"), 0xE306_9283);
-        assert_eq!(crc32c(b""), 0);
-        // RFC 3720 (iSCSI) B.4.
-        assert_eq!(crc32c(&[0u8; 32]), 0x8A91_36AA);
-        assert_eq!(crc32c(&[0xffu8; 32]), 0x62A8_AB43);
-        assert_eq!(crc32c(&(0u8..32).collect::<Vec<_>>()), 0x46DD_794E);
-    }
-
-    #[test]
     fn masked_crc_rotates_and_offsets() {
+        // The check value of CRC32C is crc32c("123456789") = 0xE3069283.
         assert_eq!(masked_crc32c(b"123456789"), 0xC78A_B0E5);
         assert_eq!(masked_crc32c(b""), 0xa282_ead8);
     }
 
     #[test]
-    fn varints() {
-        let enc = |v| {
-            let mut out = vec![];
-            put_varint(&mut out, v);
-            out
-        };
-        assert_eq!(enc(0), [0]);
-        assert_eq!(enc(1), [1]);
-        assert_eq!(enc(127), [0x7f]);
-        assert_eq!(enc(128), [0x80, 0x01]);
-        assert_eq!(enc(300), [0xac, 0x02]);
-        assert_eq!(enc(u64::MAX), [0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0x01]);
-        for v in [0, 1, 300, 1 << 35, u64::MAX] {
-            assert_eq!(get_varint(&enc(v), &mut 0), Some(v));
-        }
-    }
-
-    #[test]
     fn events_have_fixed_bytes() {
-        // tag "a", 1.0f32 at step 5 with wall time 0.
-        let e = scalars_event(0.0, 5, &[("a".into(), 1.0)]);
+        // tag "a", 1.0f32 at step 5 with wall time 0.5; a scalar of 0 is still written.
+        let e = scalars_event(0.5, 5, &[("a".into(), 1.0), ("z".into(), 0.0)]);
         let expected = [
-            &[0x09][..], &[0; 8], &[0x10, 0x05],           // wall_time, step
-            &[0x2a, 0x0a, 0x0a, 0x08, 0x0a, 0x01, b'a'],  // summary { value { tag
-            &[0x15, 0x00, 0x00, 0x80, 0x3f],               // simple_value } }
+            &[0x09][..], &0.5f64.to_le_bytes(), &[0x10, 0x05], // wall_time, step
+            &[0x2a, 0x14],                                      // summary {
+            &[0x0a, 0x08, 0x0a, 0x01, b'a', 0x15, 0x00, 0x00, 0x80, 0x3f], // value { "a", 1.0 }
+            &[0x0a, 0x08, 0x0a, 0x01, b'z', 0x15, 0x00, 0x00, 0x00, 0x00], // value { "z", 0.0 } }
         ]
         .concat();
         assert_eq!(e, expected);
         assert_eq!(event_step(&e), Some(5));
-        assert_eq!(event_step(&version_event(1.5)), Some(0));
+        let v = version_event(1.5);
+        assert_eq!(v, [&[0x09][..], &1.5f64.to_le_bytes(), &[0x1a, 0x0d], FILE_VERSION.as_bytes()].concat());
+        assert_eq!(event_step(&v), Some(0));
         let r = frame(&e);
         assert_eq!(&r[..8], &(e.len() as u64).to_le_bytes());
         assert_eq!(r.len(), e.len() + 16);
