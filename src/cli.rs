@@ -67,8 +67,8 @@ enum Command {
         /// runs on the host without XLA, on the env its metadata names, as its seed.
         #[arg(long, conflicts_with_all = ["checkpoint", "agent_seed", "best"])]
         policy: Option<PathBuf>,
-        /// Episodes to run.
-        #[arg(long, default_value_t = 10)]
+        /// Episodes to run (1 to 10000).
+        #[arg(long, default_value_t = 10, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=10_000))]
         episodes: usize,
         /// Which of the run's trained seeds to evaluate (default: its first). `--seed` is the
         /// older name of this flag, kept as an alias; the environment's seeds are `--env-seed`.

@@ -18,7 +18,8 @@
 //! The file is not a checkpoint: it has no `format_version` and no checksum, on purpose, so
 //! that `eval --checkpoint` and `train --resume` refuse it by name, and so that its metadata is
 //! only what the format above lists for other tools. The output path is checked before writing
-//! ([`check_out`]): an export must never take the place of a checkpoint or of a non-file.
+//! ([`check_out`]): an export must never take the place of a checkpoint, of a run's file or of
+//! a non-file.
 
 use crate::agents::{make_agent, Dims};
 use crate::checkpoint::{is_checkpoint, write_target, Checkpoint, HostTensor};
@@ -27,7 +28,7 @@ use crate::eval::{episode_seed, run_episodes, EpisodeKind};
 use crate::metrics::mean_std;
 use crate::policy::Policy;
 use crate::train::best::{read_record, BestRecord};
-use crate::train::rundir::write_atomic;
+use crate::train::rundir::{run_owning, write_atomic};
 use crate::train::{act, compile_act};
 use anyhow::{anyhow, bail, Context, Result};
 use envs::{Env, Space};
@@ -90,8 +91,10 @@ pub fn load_actor(path: &Path, seed: Option<u64>) -> Result<Actor> {
 
 /// The file that exporting to `out` replaces (a symlink's target), after refusing, with `out`
 /// named: what [`write_target`] refuses (a directory, fifo, device, socket, dangling symlink),
-/// the `checkpoint` itself under any name (hard links, `..`), any path in a run's
-/// `checkpoints/` directory, and an existing checkpoint of ours anywhere.
+/// the `checkpoint` itself under any name (hard links, `..`), a run's own files (its
+/// `config.toml`, logs, `summary.json`, anything in `tb/` or `checkpoints/`; a new file beside
+/// them is fine), any path in a `checkpoints/` directory holding a `latest.safetensors`, and an
+/// existing checkpoint of ours anywhere.
 pub fn check_out(checkpoint: &Path, out: &Path) -> Result<PathBuf> {
     let target = write_target(out)?;
     let shown = if target != out {
@@ -110,6 +113,9 @@ pub fn check_out(checkpoint: &Path, out: &Path) -> Result<PathBuf> {
     };
     let parent = std::fs::canonicalize(parent)
         .with_context(|| format!("{shown}: cannot open its directory {}", parent.display()))?;
+    if let Some(run) = run_owning(&target) {
+        bail!("{shown} is a file of the run in {} (its config.toml, logs, summary.json, tb/ and checkpoints/ are written by training alone); choose another path", run.display());
+    }
     if parent.file_name().is_some_and(|n| n == "checkpoints") {
         let run = parent.parent().unwrap_or(Path::new("/"));
         if run.join("config.toml").exists() || parent.join("latest.safetensors").exists() {

@@ -242,13 +242,17 @@ impl Check<Vec<usize>> for Widths {
     }
 }
 
-/// The seeds of one run: at least one, none twice, each a TOML integer.
+/// The seeds of one run: at least one, at most [`super::MAX_SEEDS`], none twice, each a TOML
+/// integer.
 pub(super) struct Seeds;
 
 impl Check<Vec<u64>> for Seeds {
     fn check(&self, name: &str, seeds: &Vec<u64>) -> Result<()> {
         if seeds.is_empty() {
             bail!("{name} = [] must list at least one seed");
+        }
+        if seeds.len() > super::MAX_SEEDS {
+            bail!("{name} lists {} seeds, more than the {} one run may train", seeds.len(), super::MAX_SEEDS);
         }
         for (i, s) in seeds.iter().enumerate() {
             if seeds[..i].contains(s) {
@@ -264,7 +268,7 @@ impl Check<Vec<u64>> for Seeds {
 
     #[cfg(test)]
     fn just_outside(&self) -> Vec<Vec<u64>> {
-        vec![vec![], vec![3, 3], vec![i64::MAX as u64 + 1]]
+        vec![vec![], vec![3, 3], vec![i64::MAX as u64 + 1], (0..=super::MAX_SEEDS as u64).collect()]
     }
 }
 

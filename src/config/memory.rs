@@ -79,18 +79,42 @@ pub struct Estimate {
     pub critic_temporaries: Bytes,
     /// The whole: the sum of the parts.
     pub total: Bytes,
-    /// The part that is largest, as the field to change: (name, value as written).
+    /// The field to change, (name, value as written): the one whose default saves the most
+    /// (`--n-critics 100000` names n_critics, not the batch its critics' temporaries scale
+    /// with), or for a config at its defaults the field behind the largest part.
     pub field: (&'static str, String),
 }
 
 /// The estimate of `cfg` for an env with observations of `obs` and actions of `act` values.
 pub fn estimate(cfg: &TrainConfig, obs: usize, act: usize) -> Estimate {
+    let p = parts(cfg, obs, act);
+    let total = p.total();
+    let field = blame(cfg, obs, act, total).unwrap_or_else(|| largest_part_field(cfg, &p));
+    Estimate { replay: p.replay, batch: p.batch, state: add(p.actor_state, p.critics_state), actor_temporaries: p.actor_temporaries, critic_temporaries: p.critic_temporaries, total, field }
+}
+
+/// The parts of the estimate, in bytes for all seeds, with the state split by network.
+struct Parts {
+    replay: Bytes,
+    batch: Bytes,
+    actor_state: Bytes,
+    /// Every critic's and the protester's.
+    critics_state: Bytes,
+    actor_temporaries: Bytes,
+    critic_temporaries: Bytes,
+}
+
+impl Parts {
+    fn total(&self) -> Bytes {
+        [self.replay, self.batch, self.actor_state, self.critics_state, self.actor_temporaries, self.critic_temporaries].into_iter().fold(Some(0), add)
+    }
+}
+
+fn parts(cfg: &TrainConfig, obs: usize, act: usize) -> Parts {
     let seeds = cfg.seeds.len() as u64;
     let batch = cfg.batch_size as u64;
     let transition = (obs as u64).checked_mul(2).and_then(|o| o.checked_add(act as u64 + 2)).and_then(|n| n.checked_mul(F32));
     let per_seed = |b: Bytes| mul(b, seeds);
-    let replay = per_seed(mul(transition, cfg.buffer_size as u64));
-    let batch_bytes = per_seed(mul(mul(transition, batch), 2));
     debug_assert_eq!(transition, Some(bytes_per_transition(obs, act) as u64));
 
     let family = cfg.algo.family();
@@ -107,13 +131,51 @@ pub fn estimate(cfg: &TrainConfig, obs: usize, act: usize) -> Estimate {
         critics_state = add(critics_state, s);
         critics_tmp = add(critics_tmp, t);
     }
-    let state = per_seed(add(actor_state, critics_state));
-    let actor_temporaries = per_seed(actor_tmp);
-    let critic_temporaries = per_seed(critics_tmp);
-    let total = [replay, batch_bytes, state, actor_temporaries, critic_temporaries].into_iter().fold(Some(0), add);
+    Parts {
+        replay: per_seed(mul(transition, cfg.buffer_size as u64)),
+        batch: per_seed(mul(mul(transition, batch), 2)),
+        actor_state: per_seed(actor_state),
+        critics_state: per_seed(critics_state),
+        actor_temporaries: per_seed(actor_tmp),
+        critic_temporaries: per_seed(critics_tmp),
+    }
+}
 
-    // Blame the field behind the largest part (an overflowed part is the largest).
-    let key = |b: Bytes| b.map_or(u128::MAX, u128::from);
+/// An overflowed size is larger than any that fits.
+fn key(b: Bytes) -> u128 {
+    b.map_or(u128::MAX, u128::from)
+}
+
+/// The field whose return to its default (`default_config`'s, one seed for `seeds`) shrinks
+/// the total most, as `(name, value as written)`: the field to change. None when no field is
+/// off its default in a way that costs memory.
+fn blame(cfg: &TrainConfig, obs: usize, act: usize, total: Bytes) -> Option<(&'static str, String)> {
+    let paper = super::default_config(cfg.algo, &cfg.env);
+    let widths = |h: &[usize]| format!("{h:?}");
+    let resets: [(&'static str, String, Box<dyn Fn(&mut TrainConfig)>); 7] = [
+        ("buffer_size", cfg.buffer_size.to_string(), Box::new(|c| c.buffer_size = paper.buffer_size)),
+        ("batch_size", cfg.batch_size.to_string(), Box::new(|c| c.batch_size = paper.batch_size)),
+        ("n_critics", cfg.n_critics.to_string(), Box::new(|c| c.n_critics = paper.n_critics)),
+        ("n_quantiles", cfg.n_quantiles.to_string(), Box::new(|c| c.n_quantiles = paper.n_quantiles)),
+        ("actor_hidden", widths(&cfg.actor_hidden), Box::new(|c| c.actor_hidden = paper.actor_hidden.clone())),
+        ("critic_hidden", widths(&cfg.critic_hidden), Box::new(|c| c.critic_hidden = paper.critic_hidden.clone())),
+        ("seeds", format!("{:?}", cfg.seeds), Box::new(|c| c.seeds.truncate(1))),
+    ];
+    let mut best: Option<(u128, &'static str, String)> = None;
+    for (name, value, reset) in resets {
+        let mut c = cfg.clone();
+        reset(&mut c);
+        let saved = key(total).saturating_sub(key(parts(&c, obs, act).total()));
+        if saved > 0 && best.as_ref().is_none_or(|b| saved > b.0) {
+            best = Some((saved, name, value));
+        }
+    }
+    best.map(|(_, name, value)| (name, value))
+}
+
+/// The field behind the largest part (replay, batch, actor state, critics' state, actor and
+/// critic temporaries, in that order), for a config at its defaults that still does not fit.
+fn largest_part_field(cfg: &TrainConfig, p: &Parts) -> (&'static str, String) {
     let widths = |h: &[usize]| format!("{h:?}");
     let temporaries_field = |hidden: &'static str, h: &[usize]| {
         if cfg.batch_size >= h.iter().copied().max().unwrap_or(0) {
@@ -123,15 +185,14 @@ pub fn estimate(cfg: &TrainConfig, obs: usize, act: usize) -> Estimate {
         }
     };
     let parts = [
-        (key(replay), ("buffer_size", cfg.buffer_size.to_string())),
-        (key(batch_bytes), ("batch_size", cfg.batch_size.to_string())),
-        (key(mul(actor_state, seeds)), ("actor_hidden", widths(&cfg.actor_hidden))),
-        (key(mul(critics_state, seeds)), ("critic_hidden", widths(&cfg.critic_hidden))),
-        (key(actor_temporaries), temporaries_field("actor_hidden", &cfg.actor_hidden)),
-        (key(critic_temporaries), temporaries_field("critic_hidden", &cfg.critic_hidden)),
+        (key(p.replay), ("buffer_size", cfg.buffer_size.to_string())),
+        (key(p.batch), ("batch_size", cfg.batch_size.to_string())),
+        (key(p.actor_state), ("actor_hidden", widths(&cfg.actor_hidden))),
+        (key(p.critics_state), ("critic_hidden", widths(&cfg.critic_hidden))),
+        (key(p.actor_temporaries), temporaries_field("actor_hidden", &cfg.actor_hidden)),
+        (key(p.critic_temporaries), temporaries_field("critic_hidden", &cfg.critic_hidden)),
     ];
-    let field = parts.into_iter().max_by_key(|(k, _)| *k).expect("six parts").1;
-    Estimate { replay, batch: batch_bytes, state, actor_temporaries, critic_temporaries, total, field }
+    parts.into_iter().max_by_key(|(k, _)| *k).expect("six parts").1
 }
 
 /// Memory the run may use, and where the figure comes from.
@@ -200,8 +261,8 @@ pub fn show(b: Bytes) -> String {
     }
 }
 
-/// Refuses `cfg` when its estimate exceeds `available`, naming the field behind the largest
-/// part, the bytes needed and the bytes available.
+/// Refuses `cfg` when its estimate exceeds `available`, naming the field to change
+/// ([`Estimate::field`]), the bytes needed and the bytes available.
 pub fn check(cfg: &TrainConfig, obs: usize, act: usize, available: Option<Available>) -> Result<()> {
     let e = estimate(cfg, obs, act);
     let Some(avail) = available else { return Ok(()) };
@@ -277,6 +338,22 @@ mod tests {
         c.batch_size = 100_000_000;
         c.buffer_size = c.batch_size;
         assert_eq!(estimate(&c, 11, 3).field.0, "batch_size");
+    }
+
+    #[test]
+    fn the_field_named_is_the_one_whose_default_saves_the_most() {
+        // 100 critics of the paper's sizes: their temporaries scale with batch_size too, but
+        // batch_size is at its default; n_critics is what makes the run large.
+        let mut c = default_config(Algo::Sac, "Hopper-v4");
+        c.n_critics = 100;
+        let err = check(&c, 11, 3, budget(64 << 20)).unwrap_err().to_string();
+        assert!(err.starts_with("n_critics = 100: this run needs about "), "{err}");
+        // Five seeds of the default sizes that do not fit: the seeds multiply every part.
+        let mut c = default_config(Algo::Sac, "Hopper-v4");
+        c.seeds = vec![0, 1, 2, 3, 4];
+        assert_eq!(estimate(&c, 11, 3).field, ("seeds", "[0, 1, 2, 3, 4]".to_string()));
+        // At its defaults, the largest part's field.
+        assert_eq!(estimate(&default_config(Algo::Sac, "Hopper-v4"), 11, 3).field.0, "buffer_size");
     }
 
     #[test]

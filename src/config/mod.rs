@@ -45,15 +45,37 @@ use value::parse_usize;
 // The field list: TrainConfig, its flags and its rules from one source
 // ---------------------------------------------------------------------------------------------
 
+// Upper bounds of the counts whose cost is time (the memory estimate, `memory.rs`, bounds those
+// whose cost is memory: buffer_size, batch_size, the widths). Each is far above any published
+// setting, and low enough that a typo (an extra 000, a u64::MAX) is an error naming the field
+// instead of a run that never ends or a number config.toml cannot hold (TOML integers are i64).
+
+/// Env steps per seed, and every interval counted in env steps: 1000 times the paper's budget.
+pub const MAX_STEPS: u64 = 1_000_000_000;
+/// Gradient steps per update phase (RL Zoo: 1; REDQ-style update-to-data ratios: 20).
+pub const MAX_GRADIENT_STEPS: usize = 10_000;
+/// Critics per agent: each is a network of its own in the compiled update (paper: 1 or 2; REDQ: 10).
+pub const MAX_CRITICS: usize = 100;
+/// Atoms per distributional critic (paper: 25).
+pub const MAX_QUANTILES: usize = 1000;
+/// Critic updates per actor update (paper: 2).
+pub const MAX_POLICY_DELAY: usize = 1000;
+/// Episodes per evaluation (paper: 5).
+pub const MAX_EVAL_EPISODES: usize = 1000;
+/// Seeds trained side by side in one process (paper: 5).
+pub const MAX_SEEDS: usize = 1000;
+
 /// Expands one field list into [`TrainConfig`] (every field required, serde, deny unknown keys)
 /// and [`ConfigOverrides`] (every field an `Option`, clap flag and partial TOML), sharing the
 /// doc comments, plus `ConfigOverrides::apply` and the per-field half of
 /// [`TrainConfig::validate`]. Each entry is
 /// `doc; [@serde(attributes)] name: FieldType => FlagType [extra clap arg attributes] in rule`,
 /// the rule one of `check.rs`'s (`closed(0.0, 1.0)`, `at_least(1)`, `Widths`, ..., `AnyValue`).
-/// A field added after run directories exist takes `@serde(default, skip_serializing_if = ..)`
-/// so that older `config.toml`s and checkpoints still read, and so that at its default it is
-/// left out of the JSON that names runs (`sweep::run_name`): their directories keep their names.
+/// A field added after run directories exist takes `@serde(default = ..)` with the value that
+/// reproduces what runs before it did (`bias_every`: 0, they had no bias evaluations), so that
+/// older `config.toml`s and checkpoints still read as the runs they were; where that value is
+/// also the new default, `skip_serializing_if` leaves it out of the JSON that names runs
+/// (`sweep::run_name`), so their directories keep their names.
 macro_rules! train_config {
     ($(
         $(#[doc = $doc:literal])*
@@ -128,14 +150,16 @@ train_config! {
     env: String => String [] in NonBlank,
     /// Gymnasium constructor options of the environment as `key=value`
     /// (`--env-options ctrl_cost_weight=0.1,terminate_when_unhealthy=false`; the known keys and
-    /// defaults: `moderate env info ID`). Default: none, i.e. Gymnasium's defaults (the paper's).
+    /// defaults: `moderate env info ID`). Default: none, i.e. Gymnasium's defaults (the paper's),
+    /// also for a config written before the field existed.
+    @serde(default)
     env_options: Vec<String> => Vec<String> [value_delimiter = ',', action = clap::ArgAction::Set] in AnyValue,
     /// Seeds of the independent agents trained side by side in one process (`--seeds 0,1,2` or
     /// `--seed 3`); seed k of a multi-seed run follows the single-seed run with seed k. Default
     /// `[0]`; the paper reports 5 seeds.
     seeds: Vec<u64> => Vec<u64> [alias = "seed", value_delimiter = ',', action = clap::ArgAction::Set] in Seeds,
     /// Environment steps per seed. Paper: 1e6, 2e6 for Humanoid-v4. Accepts `1e6`.
-    steps: u64 => u64 [value_parser = parse_count] in at_least(1),
+    steps: u64 => u64 [value_parser = parse_count] in closed(1, MAX_STEPS),
     /// Discount factor gamma. Paper: 0.99.
     gamma: f64 => f64 [] in closed_open(0.0, 1.0),
     /// Polyak (soft target update) rate tau, target <- tau * online + (1 - tau) * target.
@@ -159,7 +183,7 @@ train_config! {
     buffer_size: usize => usize [value_parser = parse_usize] in at_least(1),
     /// Env steps of uniform random actions before the first update (SB3: training starts once
     /// num_timesteps > learning_starts). RL Zoo MuJoCo: 10000. Must be >= batch_size.
-    learning_starts: u64 => u64 [value_parser = parse_count] in AnyValue,
+    learning_starts: u64 => u64 [value_parser = parse_count] in closed(0, MAX_STEPS),
     /// Cautious weight omega of the moderate target (1-omega) Q_targ + omega V_psi. Paper: 0.2
     /// (MPG, MPG-SD), 0.13 (MAC), 0.01 (MQC); 0 for the baselines (unused there).
     omega: f64 => f64 [] in closed(0.0, 1.0),
@@ -168,14 +192,14 @@ train_config! {
     expectile: f64 => f64 [] in open(0.0, 1.0),
     /// Number of critics N. Paper: 1 (DDPG, MPG, MPG-SD, MAC), 2 (DDPG(min-Q), TD3, SAC, TQC,
     /// MQC). Targets take the min over critics (TQC/MQC pool their atoms instead).
-    n_critics: usize => usize [value_parser = parse_usize] in at_least(1),
+    n_critics: usize => usize [value_parser = parse_usize] in closed(1, MAX_CRITICS),
     /// Atoms M per distributional critic (TQC/MQC). Paper: 25. Unused elsewhere.
-    n_quantiles: usize => usize [value_parser = parse_usize] in at_least(1),
+    n_quantiles: usize => usize [value_parser = parse_usize] in closed(1, MAX_QUANTILES),
     /// Top atoms dropped per critic from the pooled sorted target atoms (TQC/MQC; sb3-contrib's
     /// name). Paper: 2 (k = 23 kept of 25); RL Zoo drops 5 on Hopper.
     top_quantiles_to_drop_per_net: usize => usize [value_parser = parse_usize] in AnyValue,
     /// Critic updates per actor and target update d. Paper: 2 for TD3 and MPG-SD, 1 otherwise.
-    policy_delay: usize => usize [value_parser = parse_usize] in at_least(1),
+    policy_delay: usize => usize [value_parser = parse_usize] in closed(1, MAX_POLICY_DELAY),
     /// Std of the target policy smoothing noise, in the normalised action space [-1, 1]. Paper:
     /// 0.2 for TD3 and MPG-SD; 0 (off) for DDPG, DDPG(min-Q), MPG and the SAC/TQC families.
     target_policy_noise: f64 => f64 [] in at_least(0.0),
@@ -198,28 +222,32 @@ train_config! {
     /// Initial temperature alpha (SAC/TQC families; SB3 "auto_1.0"). Default 1.0.
     initial_alpha: f64 => f64 [] in above(0.0),
     /// Env steps between update phases (SB3 train_freq). RL Zoo MuJoCo: 1.
-    train_freq: usize => usize [value_parser = parse_usize] in at_least(1),
+    train_freq: usize => usize [value_parser = parse_usize] in closed(1, MAX_STEPS as usize),
     /// Gradient steps per update phase (SB3 gradient_steps). RL Zoo MuJoCo: 1.
-    gradient_steps: usize => usize [value_parser = parse_usize] in at_least(1),
+    gradient_steps: usize => usize [value_parser = parse_usize] in closed(1, MAX_GRADIENT_STEPS),
     /// Env steps between evaluations; 0 = only the final one. Paper setup: 25000.
-    eval_every: u64 => u64 [value_parser = parse_count] in AnyValue,
+    eval_every: u64 => u64 [value_parser = parse_count] in closed(0, MAX_STEPS),
     /// Episodes per evaluation, deterministic policy on a separate env. Paper: 5.
-    eval_episodes: usize => usize [value_parser = parse_usize] in at_least(1),
+    eval_episodes: usize => usize [value_parser = parse_usize] in closed(1, MAX_EVAL_EPISODES),
     /// Env steps between bias evaluations, per seed: the critics' Q(s, a) against the
     /// discounted Monte-Carlo return of the policy from s (the true overestimation bias, TD3
     /// paper §4.1; REDQ, Chen et al. 2021), on an env of its own, into `bias.csv`; 0 = off.
-    /// Default: `eval_every` (25000), also when `eval_every` is changed and this is not.
-    bias_every: u64 => u64 [value_parser = parse_count] in AnyValue,
+    /// Default: `eval_every` (25000), also when `eval_every` is changed and this is not. A
+    /// config written before the field existed reads as 0: those runs had no bias evaluations.
+    @serde(default)
+    bias_every: u64 => u64 [value_parser = parse_count] in closed(0, MAX_STEPS),
     /// (s, a) pairs kept from the start of each bias episode: later ones would see a
     /// time-limit cut of their return; from the first 350 of a 1000-step episode the lost tail
     /// weighs under gamma^650 (about 0.15% at gamma 0.99). REDQ (Chen et al. 2021): 350.
-    bias_pairs_per_episode: usize => usize [value_parser = parse_usize] in at_least(1),
+    @serde(default = "redq_pairs_per_episode")
+    bias_pairs_per_episode: usize => usize [value_parser = parse_usize] in closed(1, 100_000),
     /// Bias episodes run until at least this many pairs per seed. REDQ (Chen et al. 2021): 1000.
+    @serde(default = "redq_min_pairs")
     bias_min_pairs: usize => usize [value_parser = parse_usize] in closed(1, 100_000),
     /// Env steps between checkpoints; 0 = only at the end (and on Ctrl-C). Our default: 100000.
-    checkpoint_every: u64 => u64 [value_parser = parse_count] in AnyValue,
+    checkpoint_every: u64 => u64 [value_parser = parse_count] in closed(0, MAX_STEPS),
     /// Env steps between rows of training metrics (losses, speeds). Our default: 1000.
-    log_every: u64 => u64 [value_parser = parse_count] in at_least(1),
+    log_every: u64 => u64 [value_parser = parse_count] in closed(1, MAX_STEPS),
     /// Operand precision of every matmul of the compiled programs: `f32`, or `bf16` (mixed
     /// precision: bf16 operands, f32 accumulation; parameters, Adam state, losses and all other
     /// ops stay f32). Default f32. Absent from `config.toml` when f32.
@@ -236,6 +264,16 @@ train_config! {
 
 fn one_seed_group() -> usize {
     1
+}
+
+// The bias fields' values in a config from before them (070ab52): REDQ's, as `default_config`
+// has them; with `bias_every` absent, hence 0, they are not used.
+fn redq_pairs_per_episode() -> usize {
+    350
+}
+
+fn redq_min_pairs() -> usize {
+    1000
 }
 
 fn is_one_seed_group(n: &usize) -> bool {
@@ -668,6 +706,27 @@ mod tests {
         assert_eq!(TrainConfig::from_toml_str(&b.to_toml_string().unwrap()).unwrap(), b);
         assert_eq!(parse_flags(&["--matmul-precision", "bf16"]).matmul_precision, Some(MatmulPrecision::Bf16));
         assert!(TestCli::try_parse_from(["test", "--matmul-precision", "f16"]).is_err());
+    }
+
+    #[test]
+    fn a_config_of_an_older_layout_reads_with_the_values_its_runs_had() {
+        // config.toml and the checkpoints' JSON before the bias fields (070ab52), and before
+        // env_options (432d09d): those runs had no bias evaluations and Gymnasium's defaults.
+        let c = default_config(Algo::Td3, "Hopper-v4");
+        let added = ["env_options", "bias_every", "bias_pairs_per_episode", "bias_min_pairs"];
+        let toml = c.to_toml_string().unwrap();
+        let old: String = toml.lines().filter(|l| !added.iter().any(|k| l.starts_with(&format!("{k} =")))).map(|l| format!("{l}\n")).collect();
+        let mut json: serde_json::Map<String, serde_json::Value> = serde_json::from_str(&c.to_json()).unwrap();
+        for k in added {
+            json.remove(k);
+        }
+        let mut want = c.clone();
+        want.bias_every = 0;
+        assert_eq!(TrainConfig::from_toml_str(&old).unwrap(), want, "{old}");
+        assert_eq!(TrainConfig::from_json(&serde_json::to_string(&json).unwrap()).unwrap(), want);
+        // A field that was never optional is still required.
+        let err = TrainConfig::from_toml_str(&old.replace("gamma = 0.99\n", "")).unwrap_err().to_string();
+        assert!(err.contains("missing field `gamma`"), "{err}");
     }
 
     #[test]

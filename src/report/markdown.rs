@@ -142,7 +142,9 @@ pub(super) fn index(r: &Report, args: &ReportArgs) -> String {
     let _ = writeln!(md, "## Runs\n\n| run | algo | task | seeds | last step / planned | cells | problems |\n|---|---|---|---|---|---|---|");
     for x in &r.runs {
         let seeds: Vec<String> = x.seeds.iter().map(|s| s.to_string()).collect();
-        let _ = writeln!(md, "| `{}` | {} | {} | {} | {} / {} | {} | {} |", x.name, x.algo, x.env, seeds.join(","), x.last_step.map_or("-".into(), |s| s.to_string()), x.steps_planned, x.cells.join(" "), if x.problems.is_empty() { "-".into() } else { x.problems.join("; ") });
+        let (algo, env) = (x.algo.map_or("?".into(), |a| a.to_string()), x.env.as_deref().unwrap_or("?"));
+        let planned = x.steps_planned.map_or("?".into(), |s| s.to_string());
+        let _ = writeln!(md, "| `{}` | {algo} | {env} | {} | {} / {planned} | {} | {} |", x.name, seeds.join(","), x.last_step.map_or("-".into(), |s| s.to_string()), x.cells.join(" "), if x.problems.is_empty() { "-".into() } else { x.problems.join("; ") });
     }
     let _ = writeln!(md, "\nMade with `--bootstrap-reps {} --seed {} --smooth {}`.", args.bootstrap_reps, args.seed, args.smooth);
     md

@@ -9,7 +9,10 @@
 //! evaluation episodes). Runs of different lengths on one task are compared at the last
 //! evaluation step all of them reached (each seed's latest evaluation at or before it); the
 //! report says where that is short of the plan. Runs with no evaluation yet are shown as
-//! missing.
+//! missing. A score that is not a finite number is left out of every statistic and curve, and a
+//! run whose `config.toml` cannot be read is left out of the report; both are named as problems
+//! (the Runs table, `report.json`, the notes). The report is never written inside a run
+//! directory.
 //!
 //! Here: the flags, the analysis and `report.json`. `runs.rs` reads the inputs, `stats.rs`
 //! holds the statistics, `paper.rs` the paper's numbers, `plots.rs` the figures, `markdown.rs`
@@ -40,8 +43,8 @@ pub struct ReportArgs {
     /// The report directory to write (created; files of an earlier report there are replaced).
     #[arg(long)]
     pub out: PathBuf,
-    /// Bootstrap resamples of every interval.
-    #[arg(long, default_value_t = 2000)]
+    /// Bootstrap resamples of every interval (1 to 1000000).
+    #[arg(long, default_value_t = 2000, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=1_000_000))]
     pub bootstrap_reps: usize,
     /// Seed of the bootstrap resampling (reported; the same seed gives the same intervals).
     #[arg(long, default_value_t = 0)]
@@ -185,12 +188,13 @@ struct ScoreTable {
     rows: Vec<Row>,
 }
 
-/// Each seed's score at `step`: its latest evaluation at or before it.
+/// Each seed's score at `step`: its latest evaluation at or before it. A seed whose score there
+/// is not finite is left out (its run names the problem), not given an earlier step's score.
 fn scores_at(g: &Group, all: &[Run], step: u64) -> (Vec<u64>, Vec<f64>) {
     let mut seeds = vec![];
     let mut scores = vec![];
     for (s, rows) in g.seeds(all) {
-        if let Some(r) = rows.iter().filter(|r| r.step <= step).max_by_key(|r| r.step) {
+        if let Some(r) = rows.iter().filter(|r| r.step <= step).max_by_key(|r| r.step).filter(|r| r.mean_return.is_finite()) {
             seeds.push(s);
             scores.push(r.mean_return);
         }
@@ -309,7 +313,11 @@ fn intervals(t: &ScoreTable, reps: usize, seed: u64) -> Intervals {
         } else {
             let all: Vec<f64> = t.rows.iter().filter_map(|r| scores(r, k)).flatten().collect();
             let (lo, hi) = all.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
-            references.push((task.clone(), format!("min-max of this report: {lo:.2} .. {hi:.2}")));
+            if all.is_empty() {
+                references.push((task.clone(), "none: no run has a score on it".into()));
+            } else {
+                references.push((task.clone(), format!("min-max of this report: {lo:.2} .. {hi:.2}")));
+            }
             norm.push(Box::new(move |x| if hi > lo { (x - lo) / (hi - lo) } else { 0.5 }));
         }
     }
@@ -428,12 +436,13 @@ fn omega_points(all: &[Run], gs: &[Group]) -> Vec<OmegaPoint> {
 // Curves
 // ---------------------------------------------------------------------------------------------
 
-/// Mean over seeds and half the std over seeds at each step every seed has a value for.
+/// Mean over seeds and half the std over seeds at each step every seed has a finite value for
+/// (a non-finite one is a named problem of its run, `runs.rs`).
 fn band(per_seed: &[Vec<(u64, f64)>]) -> Vec<(f64, f64, f64)> {
     let Some(first) = per_seed.first() else { return vec![] };
     let mut out = vec![];
     for &(step, _) in first {
-        let v: Option<Vec<f64>> = per_seed.iter().map(|s| s.iter().find(|p| p.0 == step).map(|p| p.1)).collect();
+        let v: Option<Vec<f64>> = per_seed.iter().map(|s| s.iter().find(|p| p.0 == step).map(|p| p.1).filter(|v| v.is_finite())).collect();
         if let Some(v) = v {
             out.push((step as f64, stats::mean(&v), 0.5 * stats::std(&v)));
         }
@@ -497,10 +506,11 @@ fn bias_curve(g: &Group, all: &[Run], normalised: bool) -> Series {
 struct RunInfo {
     name: String,
     dir: String,
-    algo: Algo,
-    env: String,
+    /// None for a run whose config could not be read (its problem says why).
+    algo: Option<Algo>,
+    env: Option<String>,
     seeds: Vec<u64>,
-    steps_planned: u64,
+    steps_planned: Option<u64>,
     last_step: Option<u64>,
     cells: Vec<String>,
     problems: Vec<String>,
@@ -541,11 +551,21 @@ pub fn main(args: ReportArgs) -> Result<()> {
         Some(p) => Some(std::fs::read_to_string(p).with_context(|| format!("--note {}: cannot read the note file", p.display()))?),
         None => None,
     };
-    let all = runs::load(&args.inputs)?;
-    if all.is_empty() {
-        anyhow::bail!("{}: the plan has no runs", args.inputs[0].display());
+    if let Some(run) = crate::train::rundir::run_dir_containing(&args.out) {
+        anyhow::bail!(
+            "--out {} is inside the run directory {}, whose files only training writes: write the report to a directory outside any run",
+            args.out.display(),
+            run.display()
+        );
     }
-    let report = build(&args, &all, note)?;
+    let (all, unreadable) = runs::load(&args.inputs)?;
+    if all.is_empty() {
+        match unreadable.is_empty() {
+            true => anyhow::bail!("{}: the plan has no runs", args.inputs[0].display()),
+            false => anyhow::bail!("no run could be read: {}", unreadable.iter().map(|u| u.problem.as_str()).collect::<Vec<_>>().join("; ")),
+        }
+    }
+    let report = build(&args, &all, &unreadable, note)?;
     let out = &mut crate::cli::Stdout;
     use std::io::Write;
     writeln!(out, "wrote {} ({} runs, {} figures)", args.out.join("index.md").display(), report.runs.len(), report.figures.len())?;
@@ -555,7 +575,7 @@ pub fn main(args: ReportArgs) -> Result<()> {
     Ok(())
 }
 
-fn build(args: &ReportArgs, all: &[Run], note: Option<String>) -> Result<Report> {
+fn build(args: &ReportArgs, all: &[Run], unreadable: &[runs::Unreadable], note: Option<String>) -> Result<Report> {
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create the report directory {}", args.out.display()))?;
     let mut notes = vec![];
     let t1g = groups(all, "table1");
@@ -576,6 +596,9 @@ fn build(args: &ReportArgs, all: &[Run], note: Option<String>) -> Result<Report>
         for p in &r.problems {
             notes.push(format!("{} ({} on {}): {p}", r.name, r.algo, r.env));
         }
+    }
+    for u in unreadable {
+        notes.push(format!("{}: {}", u.name, u.problem));
     }
     // Table 3 lists every Table 1 run (a plan's table3 cells are its Ant-v4 Table 1 runs).
     let table3 = resources(all, &t1g);
@@ -639,10 +662,11 @@ fn build(args: &ReportArgs, all: &[Run], note: Option<String>) -> Result<Report>
         }
         fig(&format!("omega/{task}"), format!("Final return against omega on {task}"), vec![Panel { title: format!("{task}: omega ablation"), x_label: "omega".into(), y_label: "final evaluation return".into(), series }], 1)?;
     }
-    let runs = all
+    let mut runs: Vec<RunInfo> = all
         .iter()
-        .map(|r| RunInfo { name: r.name.clone(), dir: r.dir.display().to_string(), algo: r.algo, env: r.env.clone(), seeds: r.seeds.clone(), steps_planned: r.steps, last_step: r.last_common_step(), cells: r.cells.iter().map(|c| format!("{}:{}/{}{}", c.0, c.1, c.2, if c.3.is_empty() { String::new() } else { format!("/{}", c.3) })).collect(), problems: r.problems.clone() })
+        .map(|r| RunInfo { name: r.name.clone(), dir: r.dir.display().to_string(), algo: Some(r.algo), env: Some(r.env.clone()), seeds: r.seeds.clone(), steps_planned: Some(r.steps), last_step: r.last_common_step(), cells: r.cells.iter().map(|c| format!("{}:{}/{}{}", c.0, c.1, c.2, if c.3.is_empty() { String::new() } else { format!("/{}", c.3) })).collect(), problems: r.problems.clone() })
         .collect();
+    runs.extend(unreadable.iter().map(|u| RunInfo { name: u.name.clone(), dir: u.dir.display().to_string(), algo: None, env: None, seeds: vec![], steps_planned: None, last_step: None, cells: vec![], problems: vec![u.problem.clone()] }));
     let report = Report { inputs: args.inputs.iter().map(|p| p.display().to_string()).collect(), note, paper_source: paper::SOURCE, runs, table1, intervals, table3, table4, omega, figures, notes };
     let json = serde_json::to_string_pretty(&report).map_err(|e| anyhow!("report.json: {e}"))?;
     write(&args.out.join("report.json"), &json)?;

@@ -1,7 +1,9 @@
 //! The report's input: the runs of a plan directory (`plan.json`, each run filling the study
 //! cells the plan names) or of run directories given one by one (or found below a directory),
 //! each read as far as it got. A run still in progress, or not started, is read as it is: its
-//! missing files become a `problem` that the report shows, never an error.
+//! missing files, a damaged file and a non-finite score become a `problem` that the report
+//! shows, never an error; a run directory whose `config.toml` cannot be read is [`Unreadable`].
+//! Configs from older builds read with the values their runs had (`config/mod.rs`).
 //!
 //! Not here: what the report computes from them (`mod.rs`). Next to read: `mod.rs`.
 
@@ -131,6 +133,7 @@ fn read_run(dir: PathBuf, name: String, cfg: &TrainConfig, cells: Vec<(String, S
         Ok(rows) => run.evals = rows.into_iter().filter(|r| run.seeds.contains(&r.seed)).collect(),
         Err(e) => run.problems.push(format!("{e:#}")),
     }
+    run.problems.extend(non_finite_scores(&run.evals));
     // No metrics.csv yet: no target Q curve (the missing evaluations say the rest).
     match read_metrics(&dir) {
         Ok((q, u)) => (run.target_q, run.updates_per_s) = (q, u),
@@ -154,6 +157,29 @@ fn read_run(dir: PathBuf, name: String, cfg: &TrainConfig, cells: Vec<(String, S
         run.cells.push(("bias".into(), run.env.clone(), run.algo, String::new()));
     }
     run
+}
+
+/// One problem per seed whose evaluations hold a mean return that is not a finite number (a
+/// diverged evaluation, a hand-edited file): such a score stays in `evals`, so that the steps
+/// each seed reached do not change, and is left out of every statistic and curve (`mod.rs`).
+fn non_finite_scores(evals: &[EvalRow]) -> Vec<String> {
+    let mut by_seed: BTreeMap<u64, Vec<String>> = BTreeMap::new();
+    for r in evals.iter().filter(|r| !r.mean_return.is_finite()) {
+        by_seed.entry(r.seed).or_default().push(format!("{} ({})", r.step, r.mean_return));
+    }
+    by_seed
+        .into_iter()
+        .map(|(seed, at)| format!("seed {seed}: the mean evaluation return is not a finite number at step {}: left out of the tables, intervals and curves", at.join(", ")))
+        .collect()
+}
+
+/// A run directory that could not be read at all (its `config.toml` is damaged or unreadable):
+/// the report names it as a problem and goes on with the others.
+#[derive(Clone, Debug)]
+pub struct Unreadable {
+    pub dir: PathBuf,
+    pub name: String,
+    pub problem: String,
 }
 
 /// The runs of a plan directory, in its row order.
@@ -185,15 +211,17 @@ fn find_run_dirs(dir: &Path, depth: usize, out: &mut Vec<PathBuf>) {
 }
 
 /// The runs the report is made of: one plan directory, or run directories (each given, or
-/// found below a given directory). Errors name the input that is neither.
-pub fn load(inputs: &[PathBuf]) -> Result<Vec<Run>> {
+/// found below a given directory), and the run directories whose config could not be read.
+/// Errors name the input that is neither.
+pub fn load(inputs: &[PathBuf]) -> Result<(Vec<Run>, Vec<Unreadable>)> {
     if inputs.is_empty() {
         bail!("no input: give a plan directory (`moderate sweep plan --out`) or run directories");
     }
     if inputs.len() == 1 && inputs[0].join(crate::sweep::PLAN_JSON).is_file() {
-        return plan_runs(&inputs[0]);
+        return Ok((plan_runs(&inputs[0])?, vec![]));
     }
     let mut runs = vec![];
+    let mut unreadable = vec![];
     for input in inputs {
         if input.join(crate::sweep::PLAN_JSON).is_file() {
             bail!("{} is a plan directory: give it alone, not together with other inputs", input.display());
@@ -208,10 +236,14 @@ pub fn load(inputs: &[PathBuf]) -> Result<Vec<Run>> {
         }
         for dir in dirs {
             let path = dir.join("config.toml");
-            let text = std::fs::read_to_string(&path).map_err(|e| anyhow!("cannot read {}: {e}", path.display()))?;
-            let cfg = TrainConfig::from_toml_str(&text).map_err(|e| anyhow!("{}: {e:#}", path.display()))?;
             let name = dir.file_name().map_or_else(|| dir.display().to_string(), |n| n.to_string_lossy().into_owned());
-            runs.push(read_run(dir.clone(), name, &cfg, cells_of_config(&cfg)));
+            let cfg = std::fs::read_to_string(&path)
+                .map_err(|e| anyhow!("cannot read {}: {e}", path.display()))
+                .and_then(|text| TrainConfig::from_toml_str(&text).map_err(|e| anyhow!("{}: {e:#}", path.display())));
+            match cfg {
+                Ok(cfg) => runs.push(read_run(dir.clone(), name, &cfg, cells_of_config(&cfg))),
+                Err(e) => unreadable.push(Unreadable { dir: dir.clone(), name, problem: format!("{e:#}: the run is left out of the report") }),
+            }
         }
     }
     // A seed of one cell in two directories would be counted twice.
@@ -225,7 +257,7 @@ pub fn load(inputs: &[PathBuf]) -> Result<Vec<Run>> {
             }
         }
     }
-    Ok(runs)
+    Ok((runs, unreadable))
 }
 
 #[cfg(test)]
@@ -242,6 +274,15 @@ mod tests {
         std::fs::write(&path, "step,seed,mean_return,std_return,episodes\n100,0,x,0,1\n").unwrap();
         let err = read_evaluations(dir.path()).unwrap_err().to_string();
         assert!(err.contains("line 2") && err.contains("100,0,x,0,1"), "{err}");
+    }
+
+    #[test]
+    fn a_non_finite_score_is_a_problem_of_its_seed_naming_each_step() {
+        let row = |step, seed, mean_return| EvalRow { step, seed, mean_return, std_return: 0.0, episodes: 1 };
+        let evals = [row(100, 0, f64::INFINITY), row(100, 1, 2.0), row(200, 0, 3.0), row(300, 0, f64::NAN)];
+        let p = non_finite_scores(&evals);
+        assert_eq!(p, ["seed 0: the mean evaluation return is not a finite number at step 100 (inf), 300 (NaN): left out of the tables, intervals and curves"]);
+        assert!(non_finite_scores(&evals[1..3]).is_empty());
     }
 
     #[test]

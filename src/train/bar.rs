@@ -3,7 +3,8 @@
 //! stdout keeps only the run's JSON summary.
 //!
 //! Both show the same figures (tqdm's `elapsed<remaining, it/s` plus the run's own): steps done
-//! of the total, elapsed time and ETA, env steps/s and updates/s (smoothed, see [`Rates`]),
+//! of the total, elapsed time and ETA (by phase: warm-up, updates, evaluations; see [`Eta`]),
+//! env steps/s and updates/s (smoothed, see [`Rates`]),
 //! each seed's last training-episode return, the last evaluation and the last bias evaluation
 //! per seed. The bar fits the terminal's width ([`fit`]): what does not fit is shortened (the
 //! per-seed lists to their mean) or left out, the least useful first. A plain line is written
@@ -52,9 +53,9 @@ impl Mode {
     }
 }
 
-/// Env steps/s and updates/s, exponentially smoothed over about [`SMOOTHING_S`] seconds and
-/// sampled at most every [`SAMPLE_S`]: the pauses of evaluations and checkpoints count, so the
-/// ETA includes them.
+/// Env steps/s and updates/s as shown, exponentially smoothed over about [`SMOOTHING_S`]
+/// seconds and sampled at most every [`SAMPLE_S`] (the pauses of evaluations and checkpoints
+/// count). The ETA is [`Eta`]'s, by phase.
 #[derive(Debug)]
 pub struct Rates {
     last: (Instant, u64, u64),
@@ -87,6 +88,143 @@ impl Rates {
             let dt = now.duration_since(self.last.0).as_secs_f64();
             (dt > 0.0 && step > self.last.1).then(|| ((step - self.last.1) as f64 / dt, (updates - self.last.2) as f64 / dt))
         })
+    }
+}
+
+/// What the remaining time depends on besides the rates: where the warm-up ends and when the
+/// evaluations come.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Schedule {
+    pub total: u64,
+    pub learning_starts: u64,
+    /// Every `log_every` steps a plain line may be written.
+    pub log_every: u64,
+    pub eval_every: u64,
+    pub bias_every: u64,
+}
+
+impl Schedule {
+    /// The run's.
+    pub fn of(cfg: &crate::config::TrainConfig) -> Schedule {
+        Schedule { total: cfg.steps, learning_starts: cfg.learning_starts, log_every: cfg.log_every, eval_every: cfg.eval_every, bias_every: cfg.bias_every }
+    }
+}
+
+/// Steps per second of one phase of the run, smoothed as [`Rates`] are, over its own steps only:
+/// the time of the other phase and of evaluations ([`PhaseRate::pause`]) is left out.
+#[derive(Debug, Default)]
+struct PhaseRate {
+    /// The time and step the current sample started at; None outside the phase.
+    origin: Option<(Instant, u64)>,
+    smoothed: Option<f64>,
+}
+
+impl PhaseRate {
+    fn start(&mut self, now: Instant, step: u64) {
+        self.origin = Some((now, step));
+    }
+
+    /// After step `step` of this phase; `last`: the phase ends with it (its partial sample is
+    /// kept however short, so a warm-up of a second still has a rate).
+    fn observe(&mut self, now: Instant, step: u64, last: bool) {
+        let Some((t0, s0)) = self.origin else {
+            self.origin = Some((now, step));
+            return;
+        };
+        let dt = now.duration_since(t0).as_secs_f64();
+        if (dt >= SAMPLE_S || last) && dt > 0.0 && step > s0 {
+            let current = (step - s0) as f64 / dt;
+            let a = 1.0 - (-dt / SMOOTHING_S).exp();
+            self.smoothed = Some(self.smoothed.map_or(current, |r| r + a * (current - r)));
+            self.origin = Some((now, step));
+        }
+        if last {
+            self.origin = None;
+        }
+    }
+
+    /// Leaves `d` (an evaluation) out of the current sample.
+    fn pause(&mut self, d: Duration) {
+        if let Some((t0, _)) = &mut self.origin {
+            *t0 += d;
+        }
+    }
+
+    /// The smoothed rate, or before the first sample the rate of the current one.
+    fn get(&self, now: Instant, step: u64) -> Option<f64> {
+        self.smoothed.or_else(|| {
+            let (t0, s0) = self.origin?;
+            let dt = now.duration_since(t0).as_secs_f64();
+            (dt > 0.0 && step > s0).then(|| (step - s0) as f64 / dt)
+        })
+    }
+}
+
+/// The remaining time of a run, from the phase each remaining step is in: warm-up steps
+/// (random actions, no updates) at the warm-up's rate, steps with updates at theirs, plus the
+/// evaluations and bias evaluations still to come at the duration of the last one of each kind
+/// (none counted before the first). One smoothed rate over the whole run would carry the
+/// warm-up's speed, often ten times the training's, well into the training.
+#[derive(Debug)]
+pub struct Eta {
+    schedule: Schedule,
+    warmup: PhaseRate,
+    training: PhaseRate,
+    eval_s: Option<f64>,
+    bias_s: Option<f64>,
+}
+
+impl Eta {
+    /// At `step` (where this session starts), at time `now`.
+    pub fn new(schedule: Schedule, now: Instant, step: u64) -> Eta {
+        let mut eta = Eta { schedule, warmup: PhaseRate::default(), training: PhaseRate::default(), eval_s: None, bias_s: None };
+        match step < schedule.learning_starts {
+            true => eta.warmup.start(now, step),
+            false => eta.training.start(now, step),
+        }
+        eta
+    }
+
+    /// After env step `step` (and its updates).
+    pub fn tick(&mut self, now: Instant, step: u64) {
+        let ls = self.schedule.learning_starts;
+        if step <= ls {
+            self.warmup.observe(now, step, step == ls);
+            if step == ls {
+                self.training.start(now, step);
+            }
+        } else {
+            self.training.observe(now, step, false);
+        }
+    }
+
+    /// An evaluation (`bias`: a bias evaluation) that took `d`.
+    pub fn evaluated(&mut self, d: Duration, bias: bool) {
+        self.warmup.pause(d);
+        self.training.pause(d);
+        *(if bias { &mut self.bias_s } else { &mut self.eval_s }) = Some(d.as_secs_f64());
+    }
+
+    /// Seconds left after `step`, None while a phase still ahead has no rate yet.
+    pub fn remaining_s(&self, now: Instant, step: u64) -> Option<f64> {
+        let Schedule { total, learning_starts: ls, eval_every, bias_every, .. } = self.schedule;
+        let warmup_left = ls.min(total).saturating_sub(step);
+        let training_left = total.saturating_sub(step.max(ls));
+        let mut s = 0.0;
+        if warmup_left > 0 {
+            s += warmup_left as f64 / self.warmup.get(now, step).filter(|&r| r > 0.0)?;
+        }
+        if training_left > 0 {
+            s += training_left as f64 / self.training.get(now, step).filter(|&r| r > 0.0)?;
+        }
+        // Multiples of `every` in (step, last].
+        let between = |every: u64, last: u64| if every == 0 || last <= step { 0 } else { last / every - step / every };
+        if step < total {
+            // The periodic ones before the end, and the final one.
+            s += self.eval_s.unwrap_or(0.0) * (between(eval_every, total - 1) + 1) as f64;
+        }
+        s += self.bias_s.unwrap_or(0.0) * between(bias_every, total) as f64;
+        Some(s)
     }
 }
 
@@ -256,20 +394,23 @@ pub struct Bar {
     log_every: u64,
     start: Instant,
     rates: Rates,
+    eta: Eta,
     snapshot: Snapshot,
     last_draw: Option<Instant>,
     last_line: Option<Instant>,
 }
 
 impl Bar {
-    /// At step `step` (with `updates` done) of `total`, for `seeds` seeds; plain lines come at
-    /// multiples of `log_every`.
-    pub fn new(mode: Mode, total: u64, step: u64, updates: u64, seeds: usize, log_every: u64) -> Bar {
+    /// At step `step` (with `updates` done) of the run `schedule` describes, for `seeds` seeds;
+    /// plain lines come at multiples of its `log_every`.
+    pub fn new(mode: Mode, schedule: Schedule, step: u64, updates: u64, seeds: usize) -> Bar {
+        let total = schedule.total;
         let bar = if mode == Mode::Bar { indicatif::ProgressBar::new(total) } else { indicatif::ProgressBar::hidden() };
         bar.set_style(indicatif::ProgressStyle::with_template("{msg}").expect("a valid template"));
         let start = Instant::now();
         let snapshot = Snapshot { step, total, returns: vec![None; seeds], ..Default::default() };
-        Bar { mode, bar, log_every, start, rates: Rates::new(start, step, updates), snapshot, last_draw: None, last_line: None }
+        let eta = Eta::new(schedule, start, step);
+        Bar { mode, bar, log_every: schedule.log_every, start, rates: Rates::new(start, step, updates), eta, snapshot, last_draw: None, last_line: None }
     }
 
     /// After every env step (and the updates, evaluations and checkpoint of that step).
@@ -279,6 +420,7 @@ impl Bar {
         }
         let now = Instant::now();
         self.rates.sample(now, step, updates);
+        self.eta.tick(now, step);
         let s = &mut self.snapshot;
         s.step = step;
         s.returns.clone_from_slice(returns);
@@ -297,15 +439,18 @@ impl Bar {
         }
     }
 
-    /// An evaluation at `step`: each seed's (mean, std) return.
-    pub fn eval(&mut self, step: u64, returns: &[(f64, f64)]) {
+    /// An evaluation at `step` that took `took`: each seed's (mean, std) return.
+    pub fn eval(&mut self, step: u64, returns: &[(f64, f64)], took: Duration) {
         self.snapshot.eval = Some((step, returns.iter().map(|(m, _)| *m).collect()));
+        self.eta.evaluated(took, false);
         self.last_draw = None;
     }
 
-    /// A bias evaluation at `step`: each seed's (mean bias, mean normalised bias).
-    pub fn bias(&mut self, step: u64, bias: Vec<(f64, f64)>) {
+    /// A bias evaluation at `step` that took `took`: each seed's (mean bias, mean normalised
+    /// bias).
+    pub fn bias(&mut self, step: u64, bias: Vec<(f64, f64)>, took: Duration) {
         self.snapshot.bias = Some((step, bias));
+        self.eta.evaluated(took, true);
         self.last_draw = None;
     }
 
@@ -319,7 +464,7 @@ impl Bar {
         s.elapsed_s = now.duration_since(self.start).as_secs_f64();
         let r = self.rates.get(now, s.step, updates);
         (s.steps_per_s, s.updates_per_s) = (r.map(|r| r.0), r.map(|r| r.1));
-        s.eta_s = s.steps_per_s.filter(|&v| v > 0.0).map(|v| s.total.saturating_sub(s.step) as f64 / v);
+        s.eta_s = self.eta.remaining_s(now, s.step);
     }
 
     fn draw(&mut self, now: Instant, updates: u64) {
@@ -462,6 +607,61 @@ mod tests {
         );
         let early = Snapshot { step: 3, total: 10, returns: vec![None], ..Default::default() };
         assert_eq!(line(&early), "progress step=3/10 elapsed=0:00 eta=? env_steps_per_s=? updates_per_s=? return=-");
+    }
+
+    /// A run like the issue's: 20000 steps, warm-up to 2000 at 820 steps/s, then 55 steps/s.
+    fn hopper_like(evals: u64) -> (Schedule, impl Fn(u64) -> Duration) {
+        let schedule = Schedule { total: 20_000, learning_starts: 2000, log_every: 1000, eval_every: evals, bias_every: 0 };
+        let at = |step: u64| Duration::from_secs_f64(step.min(2000) as f64 / 820.0 + step.saturating_sub(2000) as f64 / 55.0);
+        (schedule, at)
+    }
+
+    #[test]
+    fn the_eta_counts_each_remaining_step_at_the_rate_of_its_phase() {
+        let (schedule, at) = hopper_like(0);
+        let t0 = Instant::now();
+        let mut eta = Eta::new(schedule, t0, 0);
+        for step in 1..=3333 {
+            eta.tick(t0 + at(step), step);
+            if step == 1000 {
+                // Still warming up: the training's rate is not known yet.
+                assert_eq!(eta.remaining_s(t0 + at(step), step), None);
+            }
+        }
+        // 13 seconds into the training: the rest at 55 steps/s, about 303 s (a rate smoothed
+        // over the whole run still said about 20 s here).
+        let left = eta.remaining_s(t0 + at(3333), 3333).unwrap();
+        let want = (20_000.0 - 3333.0) / 55.0;
+        assert!((left - want).abs() < 0.02 * want, "{left} s left, want {want}");
+        // Resumed inside the warm-up, the two phases add up.
+        let mut eta = Eta::new(schedule, t0, 1000);
+        for step in 1001..=2100 {
+            eta.tick(t0 + at(step) - at(1000), step);
+        }
+        let left = eta.remaining_s(t0 + at(2100) - at(1000), 2100).unwrap();
+        let want = (20_000.0 - 2100.0) / 55.0;
+        assert!((left - want).abs() < 0.02 * want, "{left} s left, want {want}");
+    }
+
+    #[test]
+    fn the_eta_adds_the_evaluations_to_come_and_keeps_them_out_of_the_rates() {
+        let (schedule, at) = hopper_like(5000);
+        let t0 = Instant::now();
+        let mut eta = Eta::new(schedule, t0, 0);
+        let pause = Duration::from_secs(10);
+        for step in 1..=6000 {
+            // One evaluation of 10 s at step 5000: every later step is that much later.
+            let now = t0 + at(step) + if step > 5000 { pause } else { Duration::ZERO };
+            eta.tick(now, step);
+            if step == 5000 {
+                eta.evaluated(pause, false);
+            }
+        }
+        let now = t0 + at(6000) + pause;
+        // Evaluations at 10000 and 15000 and the final one, 10 s each.
+        let want = (20_000.0 - 6000.0) / 55.0 + 3.0 * 10.0;
+        let left = eta.remaining_s(now, 6000).unwrap();
+        assert!((left - want).abs() < 0.02 * want, "{left} s left, want {want}");
     }
 
     #[test]

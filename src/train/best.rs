@@ -166,7 +166,10 @@ pub fn read_record(ck: &Checkpoint<'_>) -> Result<Option<Vec<BestRecord>>> {
 }
 
 /// The best-actors file of the run that `checkpoint` (a file in a run's `checkpoints/`) belongs
-/// to, for `--best`; an error says why there is none.
+/// to, for `--best`; an error says why there is none. The file beside the checkpoint is checked
+/// against it as a resumed checkpoint is against `config.toml`: a config that differs in
+/// anything but `steps` (another run's file copied there) is refused, listing the fields. The
+/// checkpoint given being that file itself, it is checked against the run's `config.toml`.
 pub fn best_actors_beside(checkpoint: &Path) -> Result<PathBuf> {
     let dir = match checkpoint.parent() {
         Some(d) if !d.as_os_str().is_empty() => d,
@@ -174,6 +177,12 @@ pub fn best_actors_beside(checkpoint: &Path) -> Result<PathBuf> {
     };
     let path = dir.join(BEST_ACTORS);
     if checkpoint.file_name().is_some_and(|n| n == BEST_ACTORS) {
+        let run_cfg = dir.parent().map(|run| run.join("config.toml")).filter(|p| p.is_file());
+        if let Some(run_cfg) = run_cfg {
+            let text = std::fs::read_to_string(&run_cfg).with_context(|| format!("--best: cannot read {}", run_cfg.display()))?;
+            let ours = TrainConfig::from_toml_str(&text).with_context(|| format!("--best: {}", run_cfg.display()))?;
+            refuse_foreign(checkpoint, &ours, &run_cfg)?;
+        }
         return Ok(checkpoint.to_path_buf());
     }
     if !path.is_file() {
@@ -183,5 +192,28 @@ pub fn best_actors_beside(checkpoint: &Path) -> Result<PathBuf> {
             checkpoint.display()
         );
     }
+    let ours = config_of(checkpoint).with_context(|| format!("--checkpoint {}", checkpoint.display()))?;
+    refuse_foreign(&path, &ours, checkpoint)?;
     Ok(path)
+}
+
+/// The config in a checkpoint file's metadata, without checking any tensor.
+fn config_of(path: &Path) -> Result<TrainConfig> {
+    Checkpoint::load_deferring(path, |_| true)?.config()
+}
+
+/// Refuses the best-actors file `best` unless its config is `ours` (that of `reference`) but for
+/// `steps`.
+fn refuse_foreign(best: &Path, ours: &TrainConfig, reference: &Path) -> Result<()> {
+    let theirs = config_of(best).with_context(|| format!("--best: {}", best.display()))?;
+    let diffs = crate::train::rundir::named_config_differences(("best actors", &theirs), ("run", ours), &["steps"]);
+    if !diffs.is_empty() {
+        bail!(
+            "--best: {} does not belong to the run of {}: its config differs from the run's:\n  {}\n(another run's file? its best actors would be reported as this run's)",
+            best.display(),
+            reference.display(),
+            diffs.join("\n  ")
+        );
+    }
+    Ok(())
 }

@@ -16,7 +16,10 @@
 //! files, atomic writes), and a stop signal ends the loop cleanly (`signals.rs`). Resuming
 //! decides between four cases: no checkpoint yet (the run starts from step 0 with its
 //! `config.toml`), a checkpoint whose config differs from `config.toml` (refused, listing the
-//! fields), a finished run with no larger `steps` (nothing to do), and the ordinary case.
+//! fields), a finished run with no larger `steps` (nothing to do), and the ordinary case, which
+//! may start inside an update phase: a stop signal is honoured between updates, and the resumed
+//! loop first runs the updates that phase still owes (`updates_due_by`), then its step's
+//! schedule, as the uninterrupted run had them.
 //!
 //! Here: the [`Trainer`] and its loop (act, step, update, log, evaluate). Opening a new or
 //! resumed run and the checkpoint round trip are in `open.rs`, the compiled programs in
@@ -317,6 +320,19 @@ impl Trainer {
         Ok(())
     }
 
+    /// Runs the updates the schedule still owes at the current step ([`updates_due_by`]): its
+    /// whole update phase, or what a stop inside it left. A stop signal is honoured between
+    /// two updates, so a long phase never outlasts it; the signal's name is returned then.
+    fn run_owed_updates(&mut self) -> Result<Option<&'static str>> {
+        while self.p.n_updates < updates_due_by(&self.cfg, self.p.step) {
+            if let Some(signal) = signals::pending() {
+                return Ok(Some(signal));
+            }
+            self.update()?;
+        }
+        Ok(None)
+    }
+
     /// One compiled gradient step for all seeds.
     pub fn update(&mut self) -> Result<()> {
         self.replay.sample(&mut self.batch);
@@ -476,17 +492,31 @@ impl Trainer {
             );
         }
         let mode = bar::Mode::detect(self.progress_bar, self.progress_every_s);
-        let mut bar = bar::Bar::new(mode, total, self.p.step, self.p.n_updates, self.dims.seeds, self.cfg.log_every);
+        let mut bar = bar::Bar::new(mode, bar::Schedule::of(&self.cfg), self.p.step, self.p.n_updates, self.dims.seeds);
+        let updates_at_start = self.p.n_updates;
         let mut last = (Instant::now(), self.p.step, self.p.n_updates);
         let mut interrupted = false;
         let mut signal = None;
-        while self.p.step < total {
+        loop {
+            // A checkpoint written inside an update phase owes the rest of it: that comes
+            // first, then the schedule of its step, as the uninterrupted run had them.
+            let mid_phase = self.p.n_updates < updates_due_by(&self.cfg, self.p.step);
+            if !mid_phase && self.p.step >= total {
+                break;
+            }
             signal = signals::pending();
-            if signal.is_some() || self.p.step >= stop {
+            if signal.is_some() || (!mid_phase && self.p.step >= stop) {
                 interrupted = true;
                 break;
             }
-            self.train_step()?;
+            if !mid_phase {
+                self.env_step()?;
+            }
+            signal = self.run_owed_updates()?;
+            if signal.is_some() {
+                interrupted = true;
+                break;
+            }
             let t = self.p.step;
             if self.cfg.log_every > 0 && t.is_multiple_of(self.cfg.log_every) && self.p.n_updates > 0 {
                 let dt = last.0.elapsed().as_secs_f64().max(1e-9);
@@ -495,13 +525,15 @@ impl Trainer {
                 last = (Instant::now(), t, self.p.n_updates);
             }
             if self.cfg.eval_every > 0 && t.is_multiple_of(self.cfg.eval_every) && t < total {
+                let started = Instant::now();
                 let r = self.evaluate(self.cfg.eval_episodes)?;
-                bar.eval(t, &r);
+                bar.eval(t, &r, started.elapsed());
             }
             // Also at the last step (there is no final bias evaluation after the loop).
             if self.cfg.bias_every > 0 && t.is_multiple_of(self.cfg.bias_every) {
+                let started = Instant::now();
                 let r = self.evaluate_bias()?;
-                bar.bias(t, r.iter().map(|e| (e.row.mean_bias, e.row.mean_normalised_bias)).collect());
+                bar.bias(t, r.iter().map(|e| (e.row.mean_bias, e.row.mean_normalised_bias)).collect(), started.elapsed());
             }
             if self.cfg.checkpoint_every > 0 && t.is_multiple_of(self.cfg.checkpoint_every) && t < total {
                 self.save_checkpoint()?;
@@ -515,9 +547,9 @@ impl Trainer {
             let r = self.evaluate(self.cfg.eval_episodes)?;
             self.cfg.seeds.iter().zip(r).map(|(&s, (m, sd))| (s, m, sd)).collect()
         };
-        // Stopped before the first step of this session: the checkpoint (if any) already holds
-        // this state, and a run without one resumes from step 0.
-        if !interrupted || self.p.step > start {
+        // Stopped before the first step or update of this session: the checkpoint (if any)
+        // already holds this state, and a run without one resumes from step 0.
+        if !interrupted || self.p.step > start || self.p.n_updates > updates_at_start {
             self.save_checkpoint()?;
         }
         let compiles = graphs::jit::compile_count() - self.compiles_at_start;
@@ -584,6 +616,17 @@ impl Trainer {
         self.write_summary(&summary)?;
         Ok(summary)
     }
+}
+
+/// Gradient updates the schedule has run by the end of env step `step`: `gradient_steps` at
+/// every step past `learning_starts` that is a multiple of `train_freq`. A checkpoint holding
+/// fewer was written inside that step's update phase (a stop signal between two updates).
+pub(crate) fn updates_due_by(cfg: &TrainConfig, step: u64) -> u64 {
+    if step <= cfg.learning_starts {
+        return 0;
+    }
+    let f = cfg.train_freq as u64;
+    (step / f - cfg.learning_starts / f) * cfg.gradient_steps as u64
 }
 
 /// The state of all seeds (see [`Trainer::state`]), from the trainer's fields so that a caller

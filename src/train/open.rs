@@ -39,12 +39,29 @@ impl Trainer {
             Ok(())
         };
         refuse()?;
-        std::fs::create_dir_all(dir.join("checkpoints")).with_context(|| format!("cannot create run directory {}", dir.display()))?;
-        let lock = rundir::lock(dir)?;
-        refuse()?;
-        remove_stale_temp_files(dir)?;
+        // Also before anything exists: a config that cannot be written is refused as cleanly.
+        let toml = cfg.to_toml_string()?;
+        let created = Created::before(dir);
+        let started = (|| -> Result<RunDirLock> {
+            std::fs::create_dir_all(dir.join("checkpoints")).with_context(|| format!("cannot create run directory {}", dir.display()))?;
+            let lock = rundir::lock(dir)?;
+            refuse()?;
+            remove_stale_temp_files(dir)?;
+            rundir::write_atomic(&dir.join("config.toml"), toml.as_bytes())?;
+            Ok(lock)
+        })();
+        let lock = match started {
+            Ok(lock) => lock,
+            Err(e) => {
+                // Refused before the run existed (no config.toml): nothing of it is left. But a
+                // directory another trainer holds is that trainer's.
+                if !e.is::<rundir::InUse>() && !dir.join("config.toml").exists() {
+                    created.remove();
+                }
+                return Err(e);
+            }
+        };
         warn_if_no_updates(&cfg);
-        rundir::write_atomic(&dir.join("config.toml"), cfg.to_toml_string()?.as_bytes())?;
         let log = RunLog::create(dir)?;
         Trainer::assemble(cfg, dir, lock, log, None)
     }
@@ -88,10 +105,13 @@ impl Trainer {
             bail!("{} does not belong to the run in {}: its config differs from {}:\n  {}", path.display(), dir.display(), run_cfg_path.display(), diffs.join("\n  "));
         }
         let step = ck.step()?;
-        let was_finished = step >= cfg.steps;
+        // A stop signal inside an update phase checkpoints the step with part of its updates:
+        // the resumed run owes the rest, also at the last step.
+        let mid_phase = Progress::updates_in(&ck)? < super::updates_due_by(&cfg, step);
+        let was_finished = step >= cfg.steps && !mid_phase;
         let target = steps.unwrap_or(run_cfg.steps);
         let finished = was_finished && target == step;
-        if target < step || (target == step && !was_finished) {
+        if target < step || (target == step && !was_finished && !mid_phase) {
             let given = match steps {
                 Some(s) => format!("--steps {s}"),
                 None => format!("steps = {target} in {}", run_cfg_path.display()),
@@ -257,6 +277,37 @@ impl Trainer {
     }
 }
 
+/// What creating a new run directory adds, recorded before it is created, so that a start
+/// refused before its `config.toml` exists removes exactly that: the directories made (the run
+/// directory and missing parents), `checkpoints/`, and a `.lock` that was not there.
+struct Created {
+    dir: PathBuf,
+    /// The missing directories, deepest first.
+    dirs: Vec<PathBuf>,
+    checkpoints: bool,
+    lock: bool,
+}
+
+impl Created {
+    fn before(dir: &Path) -> Created {
+        let dirs = dir.ancestors().take_while(|d| !d.as_os_str().is_empty() && !d.exists()).map(Path::to_path_buf).collect();
+        Created { dir: dir.to_path_buf(), dirs, checkpoints: !dir.join("checkpoints").exists(), lock: !dir.join(rundir::LOCK_FILE).exists() }
+    }
+
+    /// Best effort: `remove_dir` leaves any directory that holds something else.
+    fn remove(&self) {
+        if self.lock {
+            let _ = std::fs::remove_file(self.dir.join(rundir::LOCK_FILE));
+        }
+        if self.checkpoints {
+            let _ = std::fs::remove_dir(self.dir.join("checkpoints"));
+        }
+        for d in &self.dirs {
+            let _ = std::fs::remove_dir(d);
+        }
+    }
+}
+
 /// Removes what a killed writer left in `dir` (under its lock), saying so.
 fn remove_stale_temp_files(dir: &Path) -> Result<()> {
     for path in rundir::remove_stale_temp_files(dir)? {
@@ -282,5 +333,31 @@ fn warn_if_no_updates(cfg: &TrainConfig) {
             "warning: learning_starts = {} is not below steps = {}: this run makes no gradient updates (its actor stays at its initialisation)",
             cfg.learning_starts, cfg.steps
         );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn what_a_refused_start_created_is_removed_and_nothing_else() {
+        let root = tempfile::tempdir().unwrap();
+        let dir = root.path().join("a/b/run");
+        let created = Created::before(&dir);
+        std::fs::create_dir_all(dir.join("checkpoints")).unwrap();
+        drop(rundir::lock(&dir).unwrap());
+        created.remove();
+        assert!(!root.path().join("a").exists());
+        // A directory that was there stays, with what it held.
+        let mine = root.path().join("mine");
+        std::fs::create_dir_all(&mine).unwrap();
+        std::fs::write(mine.join("notes.txt"), "").unwrap();
+        let created = Created::before(&mine);
+        std::fs::create_dir_all(mine.join("checkpoints")).unwrap();
+        drop(rundir::lock(&mine).unwrap());
+        created.remove();
+        let left: Vec<_> = std::fs::read_dir(&mine).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(left, ["notes.txt"]);
     }
 }

@@ -62,6 +62,12 @@ impl Progress {
         out
     }
 
+    /// The gradient updates done by the checkpoint `ck` (its `trainer.n_updates`), read without
+    /// taking anything out of it.
+    pub fn updates_in(ck: &Checkpoint<'_>) -> Result<u64> {
+        ck.get(&key("n_updates"))?.to_scalar()
+    }
+
     /// The progress [`Progress::to_tensors`] wrote, for `seeds` seeds, taken out of `ck`. (Files
     /// of earlier builds also hold `trainer.evals_done`, which evaluation seeds no longer use.)
     pub fn from_checkpoint(ck: &mut Checkpoint<'_>, seeds: usize, act: usize) -> Result<Progress> {

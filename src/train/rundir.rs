@@ -137,6 +137,42 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     result.with_context(|| format!("cannot write {}", path.display()))
 }
 
+/// Whether `dir` is a run directory: it holds `config.toml` and the lock file or an output
+/// (builds before the lock wrote no `.lock`). A `config.toml` alone is some other project's.
+pub fn is_run_dir(dir: &Path) -> bool {
+    dir.join("config.toml").is_file() && (dir.join(LOCK_FILE).exists() || existing_output(dir).is_some())
+}
+
+/// `path` with the part of it that exists resolved (symlinks, `..`), the rest as given.
+fn resolved(path: &Path) -> Option<PathBuf> {
+    let absolute = std::path::absolute(path).ok()?;
+    let existing = absolute.ancestors().find(|a| a.exists())?;
+    let rest = absolute.strip_prefix(existing).ok()?.to_path_buf();
+    Some(std::fs::canonicalize(existing).ok()?.join(rest))
+}
+
+/// The run directory that `path` is, or lies inside, for `report --out`: a report is never
+/// written into a run, where only training writes. `path` need not exist.
+pub fn run_dir_containing(path: &Path) -> Option<PathBuf> {
+    resolved(path)?.ancestors().find(|a| is_run_dir(a)).map(Path::to_path_buf)
+}
+
+/// The run directory whose own file `path` is (`config.toml`, the lock, a log, `summary.json`,
+/// a temporary file, anything under `checkpoints/` or `tb/`), for `export --out`: an export may
+/// go beside a run's files but never in place of one, nor among those training manages.
+pub fn run_owning(path: &Path) -> Option<PathBuf> {
+    let path = resolved(path)?;
+    let run = path.ancestors().find(|a| is_run_dir(a))?;
+    let inside = path.strip_prefix(run).ok()?;
+    let first = inside.components().next().map(|c| c.as_os_str().to_string_lossy().into_owned());
+    let owned = match first.as_deref() {
+        None => true,
+        Some("checkpoints") | Some(TB_DIR) => true,
+        Some(name) => inside.components().count() == 1 && (name == "config.toml" || name == LOCK_FILE || OUTPUTS.contains(&name) || is_temp_name(name)),
+    };
+    owned.then(|| run.to_path_buf())
+}
+
 /// The first file of [`OUTPUTS`] that exists in `dir`.
 pub fn existing_output(dir: &Path) -> Option<&'static str> {
     OUTPUTS.into_iter().find(|f| dir.join(f).exists())
@@ -145,7 +181,12 @@ pub fn existing_output(dir: &Path) -> Option<&'static str> {
 /// Every field (in declaration order) whose value differs between the checkpoint's config and
 /// the run's `config.toml`, except those in `skip`, as `field: checkpoint X, config.toml Y`.
 pub fn config_differences(checkpoint: &TrainConfig, run: &TrainConfig, skip: &[&str]) -> Vec<String> {
-    let (a, b) = (serde_json::to_value(checkpoint), serde_json::to_value(run));
+    named_config_differences(("checkpoint", checkpoint), ("config.toml", run), skip)
+}
+
+/// [`config_differences`] of two configs named as given: `field: NAME_A X, NAME_B Y`.
+pub fn named_config_differences((name_a, a): (&str, &TrainConfig), (name_b, b): (&str, &TrainConfig), skip: &[&str]) -> Vec<String> {
+    let (a, b) = (serde_json::to_value(a), serde_json::to_value(b));
     let (Ok(serde_json::Value::Object(a)), Ok(serde_json::Value::Object(b))) = (a, b) else {
         unreachable!("a TrainConfig serialises to a JSON object")
     };
@@ -153,7 +194,7 @@ pub fn config_differences(checkpoint: &TrainConfig, run: &TrainConfig, skip: &[&
     FIELD_NAMES
         .iter()
         .filter(|f| !skip.contains(f) && a.get(**f) != b.get(**f))
-        .map(|f| format!("{f}: checkpoint {}, config.toml {}", shown(a.get(*f)), shown(b.get(*f))))
+        .map(|f| format!("{f}: {name_a} {}, {name_b} {}", shown(a.get(*f)), shown(b.get(*f))))
         .collect()
 }
 
@@ -182,6 +223,32 @@ mod tests {
         std::fs::write(&kept, b"").unwrap();
         assert_eq!(remove_stale_temp_files(dir.path()).unwrap(), vec![stale.clone()]);
         assert!(!stale.exists() && kept.exists());
+    }
+
+    #[test]
+    fn a_path_inside_a_run_directory_is_found_through_symlinks_and_missing_parts() {
+        let root = tempfile::tempdir().unwrap();
+        let run = std::fs::canonicalize(root.path()).unwrap().join("run");
+        std::fs::create_dir_all(run.join("checkpoints")).unwrap();
+        std::fs::write(run.join("config.toml"), "").unwrap();
+        // A config.toml alone is not a run.
+        assert_eq!(run_dir_containing(&run.join("report")), None);
+        std::fs::write(run.join(LOCK_FILE), "").unwrap();
+        for inside in [run.clone(), run.join("report/a/b"), run.join("checkpoints"), run.join("config.toml"), run.join("checkpoints/../metrics.csv")] {
+            assert_eq!(run_dir_containing(&inside), Some(run.clone()), "{}", inside.display());
+        }
+        let link = root.path().join("link");
+        std::os::unix::fs::symlink(&run, &link).unwrap();
+        assert_eq!(run_dir_containing(&link.join("rep")), Some(run.clone()));
+        assert_eq!(run_dir_containing(&root.path().join("elsewhere/rep")), None);
+        assert_eq!(run_dir_containing(&run.join("../beside")), None);
+        // The run's own files, against a new file beside them.
+        for own in ["config.toml", ".lock", "metrics.csv", "summary.json", ".summary.json.tmp12", "checkpoints/x", "tb/seed_0/y", "bias.csv"] {
+            assert_eq!(run_owning(&link.join(own)), Some(run.clone()), "{own}");
+        }
+        for beside in ["actor.safetensors", "exports/actor.onnx", "../elsewhere.safetensors"] {
+            assert_eq!(run_owning(&run.join(beside)), None, "{beside}");
+        }
     }
 
     #[test]

@@ -1,10 +1,12 @@
 //! Stop requests from outside the process: SIGINT (Ctrl-C), SIGTERM (what schedulers,
 //! `docker stop` and preemption send) and SIGUSR1 (Slurm's `--signal=USR1@SECONDS` warning
 //! before a time limit). The handler only records the first signal; the host loop polls
-//! [`pending`] before every step, so a signal that arrives during start-up (env creation,
-//! compilation, loading a checkpoint) stops the run before its first step. The run then
-//! checkpoints if it advanced, writes `summary.json` with `interrupted: true`, and the CLI exits
-//! with [`EXIT_INTERRUPTED`].
+//! [`pending`] before every step and between the updates of an update phase (however many
+//! `gradient_steps` it has), so a signal that arrives during start-up (env creation,
+//! compilation, loading a checkpoint) stops the run before its first step, and one during a
+//! long phase after the update in progress. The run then checkpoints if it advanced (inside a
+//! phase: with the updates done so far, and the resumed run does the rest of the phase first),
+//! writes `summary.json` with `interrupted: true`, and the CLI exits with [`EXIT_INTERRUPTED`].
 //!
 //! A second SIGINT exits at once with [`EXIT_FORCED`], for a person who does not want to wait
 //! for a compile or an evaluation to end; the last checkpoint stays valid (writes are atomic).

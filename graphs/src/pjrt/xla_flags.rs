@@ -9,19 +9,30 @@
 //! word in the file need not be a flag), so a flag let through may still abort; the check
 //! catches the common case, a misspelt or retired flag, at the cost of one read of the plugin,
 //! made only when `XLA_FLAGS` is set.
+//!
+//! Values abort too (`--xla_cpu_enable_fast_math=notabool` ends in XLA's "Check failed"), so the
+//! value of each flag whose field the descriptor describes is checked as XLA's flag parser
+//! (`tsl/util/command_line_flags.cc`, `SetterForRepeatedEnum`) would read it: a bool is bare or
+//! `true`/`false` (any case) or `1`/`0`; an integer or float must be one, whole; an enum value
+//! is one of the enum's names (any case, its common prefix optional; a repeated enum takes a
+//! comma list, all or none of the items signed `+`/`-`); every other kind needs `=value`. That
+//! is a second read of the plugin, for the descriptor's bytes. Also refused before XLA sees
+//! them: `--flagfile=F`, which XLA does not read (flags from a file come through `XLA_FLAGS=F`
+//! itself, a value not starting with `-`), and an `XLA_FLAGS=F` whose file cannot be read.
 
-use std::collections::HashSet;
+use std::collections::{HashMap, HashSet};
 use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{anyhow, bail, Context, Result};
 
 /// (plugin, XLA_FLAGS) pairs already found clean, so that clients after the first skip the scan.
 static CHECKED: Mutex<Vec<(PathBuf, String)>> = Mutex::new(Vec::new());
 
-/// Refuses an `XLA_FLAGS` (in the environment) that names a flag `plugin` does not know.
-/// A missing plugin passes: loading it reports that.
+/// Refuses an `XLA_FLAGS` (in the environment) on which XLA inside `plugin` would abort: a flag
+/// it does not know, a value its flag cannot take, `--flagfile`, a file of flags that cannot be
+/// read (this module's doc). A missing plugin passes: loading it reports that.
 pub(super) fn check_env(plugin: &Path) -> Result<()> {
     let Some(value) = std::env::var_os("XLA_FLAGS") else { return Ok(()) };
     if !plugin.is_file() {
@@ -32,24 +43,37 @@ pub(super) fn check_env(plugin: &Path) -> Result<()> {
     if checked.iter().any(|(p, v)| p == plugin && *v == value) {
         return Ok(());
     }
-    // XLA takes a value that does not start with '-' as the name of a file holding the flags.
-    let flags = if value.trim_start().starts_with('-') || value.trim().is_empty() {
+    // XLA takes a value that does not start with '-' as the name of a file holding the flags
+    // (the whole value, as getenv gives it), and ends the process when it cannot read it.
+    let flags = if value.trim_start_matches(WHITESPACE).starts_with('-') || value.is_empty() {
         value.clone()
     } else {
-        match std::fs::read_to_string(value.trim()) {
-            Ok(text) => text,
-            // XLA reports an unreadable file itself, without aborting on a flag.
-            Err(_) => return Ok(()),
-        }
+        std::fs::read_to_string(&value).map_err(|e| {
+            anyhow!(
+                "XLA_FLAGS (from the environment) is `{value}`, which XLA reads as the name of a file of flags (it does not \
+                 start with `-`), but that file cannot be read ({e}); XLA would abort the process on it. moderate needs \
+                 no XLA_FLAGS: `unset XLA_FLAGS`, or give the flags themselves"
+            )
+        })?
     };
-    let names = flag_names(&flags);
+    let flags = parse_flags(&flags);
+    if let Some(f) = flags.iter().find(|f| f.name == "flagfile") {
+        bail!(
+            "XLA_FLAGS (from the environment) sets {}: XLA reads no --flagfile (it would abort the process on it as an \
+             unknown flag). To read flags from a file, set XLA_FLAGS to the file's path itself, or `unset XLA_FLAGS`",
+            f.token
+        );
+    }
+    let mut names: Vec<&str> = flags.iter().map(|f| f.name.as_str()).collect();
+    names.sort();
+    names.dedup();
     if names.is_empty() {
         return Ok(());
     }
     let wanted: HashSet<&[u8]> = names.iter().map(|n| n.as_bytes()).collect();
     let found =
         words_in(plugin, &wanted).with_context(|| format!("checking XLA_FLAGS against {}", plugin.display()))?;
-    let unknown: Vec<&str> = names.iter().filter(|n| !found.contains(n.as_bytes())).map(|n| n.as_str()).collect();
+    let unknown: Vec<&str> = names.iter().filter(|n| !found.contains(n.as_bytes())).copied().collect();
     if !unknown.is_empty() {
         let list = unknown.iter().map(|n| format!("--{n}")).collect::<Vec<_>>().join(", ");
         bail!(
@@ -59,35 +83,316 @@ pub(super) fn check_env(plugin: &Path) -> Result<()> {
             plugin.display()
         );
     }
+    let kinds = field_kinds(plugin, &names).with_context(|| format!("checking XLA_FLAGS against {}", plugin.display()))?;
+    for f in &flags {
+        if let Some(kind) = kinds.get(&f.name) {
+            if let Err(expected) = kind.check(f.value.as_deref()) {
+                bail!(
+                    "XLA_FLAGS (from the environment) sets {}, but --{} takes {expected}; XLA would abort the process \
+                     on it. moderate needs no XLA_FLAGS: `unset XLA_FLAGS`, or correct the value",
+                    f.token,
+                    f.name
+                );
+            }
+        }
+    }
     checked.push((plugin.to_path_buf(), value));
     Ok(())
 }
 
-/// The flag names in an XLA_FLAGS value: the tokens (split at whitespace outside quotes) that
-/// start with `-`, without their dashes and `=value`. Other tokens are values XLA's own quoting
-/// may have split differently; they are left to it.
-fn flag_names(flags: &str) -> Vec<String> {
-    let mut tokens = Vec::new();
-    let mut token = String::new();
-    let mut quote = None;
-    for c in flags.chars() {
-        match quote {
-            Some(q) if c == q => quote = None,
-            Some(_) => token.push(c),
-            None if c == '"' || c == '\'' => quote = Some(c),
-            None if c.is_whitespace() => tokens.push(std::mem::take(&mut token)),
-            None => token.push(c),
+/// The whitespace XLA splits flags at (`parse_flags_from_env.cc`'s `kWS`).
+const WHITESPACE: &[char] = &[' ', '\t', '\r', '\n'];
+
+/// One flag of an XLA_FLAGS value as XLA's parser splits it.
+#[derive(Clone, Debug, PartialEq)]
+struct Flag {
+    /// As written, for messages (`--xla_a=1`).
+    token: String,
+    /// Without the dashes and the value.
+    name: String,
+    /// After `=`, quotes removed; None for a bare `--name`.
+    value: Option<String>,
+}
+
+/// The flags of an XLA_FLAGS value, split as `ParseArgvFromString` (`parse_flags_from_env.cc`)
+/// does: each starts with `-` (XLA stops at the first token that does not), its name runs over
+/// `[-_A-Za-z0-9]`, then `="quoted value"` (backslash escapes inside double quotes) or the rest
+/// up to whitespace.
+fn parse_flags(text: &str) -> Vec<Flag> {
+    let chars: Vec<char> = text.chars().collect();
+    let is_ws = |c: char| WHITESPACE.contains(&c);
+    let mut flags = vec![];
+    let mut b = chars.iter().position(|&c| !is_ws(c)).unwrap_or(chars.len());
+    while b < chars.len() && chars[b] == '-' {
+        let mut e = b;
+        while e < chars.len() && (chars[e] == '-' || chars[e] == '_' || chars[e].is_ascii_alphanumeric()) {
+            e += 1;
+        }
+        let dashed: String = chars[b..e].iter().collect();
+        let mut name = dashed.trim_start_matches('-').to_string();
+        let (value, end) = if e + 1 < chars.len() && chars[e] == '=' && (chars[e + 1] == '"' || chars[e + 1] == '\'') {
+            let quote = chars[e + 1];
+            let (mut value, mut i) = (String::new(), e + 2);
+            while i < chars.len() && chars[i] != quote {
+                if quote == '"' && chars[i] == '\\' && i + 1 < chars.len() {
+                    i += 1;
+                }
+                value.push(chars[i]);
+                i += 1;
+            }
+            (Some(value), (i + 1).min(chars.len()))
+        } else {
+            let end = (e..chars.len()).find(|&i| is_ws(chars[i])).unwrap_or(chars.len());
+            let rest: String = chars[e..end].iter().collect();
+            if !rest.is_empty() && !rest.starts_with('=') {
+                // `--xla_a:1` is no flag of XLA's: the whole token is the name it does not know.
+                name.push_str(&rest);
+            }
+            (rest.strip_prefix('=').map(String::from), end)
+        };
+        let token: String = chars[b..end].iter().collect();
+        if !name.is_empty() {
+            flags.push(Flag { token, name, value });
+        }
+        b = (end..chars.len()).find(|&i| !is_ws(chars[i])).unwrap_or(chars.len());
+    }
+    flags
+}
+
+/// What a `DebugOptions` field's flag takes, from the field's descriptor.
+#[derive(Clone, Debug, PartialEq)]
+enum Kind {
+    Bool,
+    /// Signed, of this many bits (unsigned fields are read as 64-bit ones).
+    Int(u32),
+    Float,
+    /// A string, bytes or message (map) field: any `=value`.
+    Text,
+    /// The enum's value names, and whether the field is repeated (a comma list).
+    Enum { names: Vec<String>, repeated: bool },
+    /// A repeated scalar: any `=value`.
+    List,
+}
+
+impl Kind {
+    /// Ok, or what the flag takes instead, in words.
+    fn check(&self, value: Option<&str>) -> std::result::Result<(), String> {
+        let Some(v) = value else {
+            return match self {
+                Kind::Bool => Ok(()),
+                _ => Err(format!("a value (--flag=VALUE): {}", self.takes())),
+            };
+        };
+        let ok = match self {
+            Kind::Bool => v.eq_ignore_ascii_case("true") || v.eq_ignore_ascii_case("false") || v == "1" || v == "0",
+            // sscanf("%d%c") == 1: leading whitespace, a sign, digits, nothing after.
+            Kind::Int(bits) => {
+                let n = v.trim_start_matches(|c: char| c.is_ascii_whitespace());
+                let digits = n.strip_prefix(['+', '-']).unwrap_or(n);
+                !digits.is_empty() && digits.bytes().all(|b| b.is_ascii_digit()) && (*bits == 64 && n.parse::<i64>().is_ok() || n.parse::<i32>().is_ok())
+            }
+            Kind::Float => {
+                let n = v.trim_start_matches(|c: char| c.is_ascii_whitespace());
+                let unsigned = n.strip_prefix(['+', '-']).unwrap_or(n);
+                n.parse::<f64>().is_ok() || unsigned.starts_with("0x") || unsigned.starts_with("0X")
+            }
+            Kind::Text | Kind::List => true,
+            Kind::Enum { names, repeated: false } => enum_value(names, v),
+            Kind::Enum { names, repeated: true } => {
+                let items: Vec<&str> = v.split(',').map(str::trim).filter(|i| !i.is_empty()).collect();
+                let signed = items.iter().filter(|i| i.starts_with(['+', '-'])).count();
+                (signed == 0 || signed == items.len()) && items.iter().all(|i| enum_value(names, i.trim_start_matches(['+', '-'])))
+            }
+        };
+        if ok {
+            Ok(())
+        } else {
+            Err(self.takes())
         }
     }
-    tokens.push(token);
-    let mut names: Vec<String> = tokens
-        .iter()
-        .filter(|t| t.starts_with('-'))
-        .map(|t| t.trim_start_matches('-').split('=').next().unwrap_or("").to_string())
-        .filter(|n| !n.is_empty())
-        .collect();
-    names.dedup();
+
+    fn takes(&self) -> String {
+        match self {
+            Kind::Bool => "true or false (or 1 or 0, or the bare flag for true)".into(),
+            Kind::Int(bits) => format!("a whole number (int{bits})"),
+            Kind::Float => "a number".into(),
+            Kind::Text | Kind::List => "a value".into(),
+            Kind::Enum { names, repeated } => {
+                let list = names.join(", ");
+                match repeated {
+                    false => format!("one of {list}"),
+                    true => format!("a comma-separated list of {list} (all or none of them signed + or -)"),
+                }
+            }
+        }
+    }
+}
+
+/// Whether `v` names a value of the enum: any case, with or without the names' common prefix.
+fn enum_value(names: &[String], v: &str) -> bool {
+    let prefix = common_prefix(names);
+    let v = v.to_ascii_uppercase();
+    names.iter().any(|n| n.to_ascii_uppercase() == v || n.to_ascii_uppercase() == format!("{}{v}", prefix.to_ascii_uppercase()))
+}
+
+/// The longest prefix of every name that ends with `_` (`LIBRARY_FUSION_TYPE_`).
+fn common_prefix(names: &[String]) -> &str {
+    let Some(first) = names.first() else { return "" };
+    let mut len = first.len();
+    for n in &names[1..] {
+        len = len.min(first.bytes().zip(n.bytes()).take_while(|(a, b)| a == b).count());
+    }
+    first[..len].rfind('_').map_or("", |i| &first[..=i])
+}
+
+/// The kinds of the fields named `names` in the plugin's embedded descriptors, where one is
+/// found (and every occurrence agrees); a name without one keeps only the word check.
+fn field_kinds(plugin: &Path, names: &[&str]) -> Result<HashMap<String, Kind>> {
+    // A serialised FieldDescriptorProto: name (field 1), number (3), label (4), type (5),
+    // type_name (6), each as tag byte + value, in field order, as protoc writes them.
+    let patterns: Vec<Vec<u8>> = names.iter().map(|n| length_delimited(1, n.as_bytes())).collect();
+    let found = after_patterns(plugin, &patterns, 256)?;
+    let mut kinds: HashMap<String, Option<Kind>> = HashMap::new();
+    let mut enums: Vec<(String, String, bool)> = vec![];
+    for (name, tails) in names.iter().zip(&found) {
+        for tail in tails {
+            let Some((label, ty, type_name)) = field_descriptor(tail) else { continue };
+            let repeated = label == 3;
+            let kind = match ty {
+                8 if !repeated => Some(Kind::Bool),
+                5 | 15 | 17 | 7 | 13 if !repeated => Some(Kind::Int(32)),
+                3 | 16 | 18 | 6 | 4 if !repeated => Some(Kind::Int(64)),
+                1 | 2 if !repeated => Some(Kind::Float),
+                9 | 12 | 11 => Some(Kind::Text),
+                14 => {
+                    let short = type_name.rsplit('.').next().unwrap_or("").to_string();
+                    enums.push((name.to_string(), short, repeated));
+                    // Filled in below from the enum's own descriptor.
+                    Some(Kind::Enum { names: vec![], repeated })
+                }
+                _ if repeated => Some(Kind::List),
+                _ => None,
+            };
+            let entry = kinds.entry(name.to_string()).or_insert(kind.clone());
+            if *entry != kind {
+                // Two descriptors of that name disagree: no typed check.
+                *entry = None;
+            }
+        }
+    }
+    if !enums.is_empty() {
+        let patterns: Vec<Vec<u8>> = enums.iter().map(|(_, e, _)| length_delimited(1, e.as_bytes())).collect();
+        let found = after_patterns(plugin, &patterns, 4096)?;
+        for ((field, _, repeated), tails) in enums.iter().zip(&found) {
+            let values: Vec<Vec<String>> = tails.iter().map(|t| enum_values(t)).filter(|v| !v.is_empty()).collect();
+            let kind = match values.first() {
+                Some(v) if values.iter().all(|w| w == v) => Some(Kind::Enum { names: v.clone(), repeated: *repeated }),
+                _ => None,
+            };
+            kinds.insert(field.clone(), kind);
+        }
+    }
+    Ok(kinds.into_iter().filter_map(|(n, k)| Some((n, k?))).collect())
+}
+
+/// `tag(field, length-delimited) varint(len) bytes`.
+fn length_delimited(field: u8, bytes: &[u8]) -> Vec<u8> {
+    let mut out = vec![field << 3 | 2];
+    let mut n = bytes.len();
+    loop {
+        let b = (n & 0x7f) as u8;
+        n >>= 7;
+        if n == 0 {
+            out.push(b);
+            break;
+        }
+        out.push(b | 0x80);
+    }
+    out.extend_from_slice(bytes);
+    out
+}
+
+/// A protobuf varint at the start of `b`, and the rest.
+fn varint(b: &[u8]) -> Option<(u64, &[u8])> {
+    let mut v = 0u64;
+    for (i, &byte) in b.iter().enumerate().take(10) {
+        v |= u64::from(byte & 0x7f) << (7 * i);
+        if byte & 0x80 == 0 {
+            return Some((v, &b[i + 1..]));
+        }
+    }
+    None
+}
+
+/// (label, type, type_name) of the FieldDescriptorProto whose name field ended where `tail`
+/// starts; None when the bytes are not one (the name was found elsewhere in the binary).
+fn field_descriptor(tail: &[u8]) -> Option<(u64, u64, String)> {
+    let rest = tail.strip_prefix(&[3 << 3])?;
+    let (_number, rest) = varint(rest)?;
+    let (label, rest) = varint(rest.strip_prefix(&[4 << 3])?)?;
+    let (ty, rest) = varint(rest.strip_prefix(&[5 << 3])?)?;
+    let type_name = match rest.strip_prefix(&[6 << 3 | 2]).and_then(varint) {
+        Some((n, rest)) => String::from_utf8(rest.get(..n as usize)?.to_vec()).ok()?,
+        None => String::new(),
+    };
+    ((1..=3).contains(&label) && (1..=18).contains(&ty)).then_some((label, ty, type_name))
+}
+
+/// The value names of the EnumDescriptorProto whose name field ended where `tail` starts: its
+/// `value` fields (2), each an EnumValueDescriptorProto with a name (1).
+fn enum_values(mut tail: &[u8]) -> Vec<String> {
+    let mut names = vec![];
+    while let Some(rest) = tail.strip_prefix(&[2 << 3 | 2]) {
+        let Some((len, rest)) = varint(rest) else { break };
+        let Some(value) = rest.get(..len as usize) else { break };
+        let name = value.strip_prefix(&[1 << 3 | 2]).and_then(varint).and_then(|(n, r)| r.get(..n as usize));
+        match name.and_then(|n| String::from_utf8(n.to_vec()).ok()) {
+            Some(n) => names.push(n),
+            None => break,
+        }
+        tail = &rest[len as usize..];
+    }
     names
+}
+
+/// For each pattern, the `len` bytes after each of its occurrences in the file (fewer at its
+/// end), in one streaming read.
+fn after_patterns(path: &Path, patterns: &[Vec<u8>], len: usize) -> Result<Vec<Vec<Vec<u8>>>> {
+    let longest = patterns.iter().map(Vec::len).max().unwrap_or(0);
+    let keep = longest + len;
+    let mut out = vec![vec![]; patterns.len()];
+    let mut starts = [false; 256];
+    for p in patterns.iter().filter(|p| !p.is_empty()) {
+        starts[p[0] as usize] = true;
+    }
+    let mut file = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    let mut buf = vec![0u8; (1 << 20) + keep];
+    let mut filled = 0;
+    loop {
+        let n = file.read(&mut buf[filled..]).with_context(|| format!("cannot read {}", path.display()))?;
+        let end = filled + n;
+        let at_eof = n == 0;
+        // Matches starting in the last `keep` bytes wait for the next read, which has them whole.
+        let scan_to = if at_eof { end } else { end.saturating_sub(keep) };
+        let data = &buf[..end];
+        for i in 0..scan_to {
+            if !starts[data[i] as usize] {
+                continue;
+            }
+            for (k, p) in patterns.iter().enumerate() {
+                if data[i..].starts_with(p) {
+                    let from = i + p.len();
+                    out[k].push(data[from..(from + len).min(end)].to_vec());
+                }
+            }
+        }
+        if at_eof {
+            break;
+        }
+        buf.copy_within(scan_to..end, 0);
+        filled = end - scan_to;
+    }
+    Ok(out)
 }
 
 /// Which of `wanted` occur in the file as whole words: maximal runs of `[A-Za-z0-9_]`, also
@@ -155,11 +460,107 @@ fn words_in(path: &Path, wanted: &HashSet<&[u8]>) -> Result<HashSet<Vec<u8>>> {
 mod tests {
     use super::*;
 
+    fn names(text: &str) -> Vec<String> {
+        parse_flags(text).into_iter().map(|f| f.name).collect()
+    }
+
     #[test]
-    fn names_are_the_dashed_tokens() {
-        let names = flag_names(" --xla_a=1\t-xla_b --xla_dump_to='dumps/a b' value --xla_c=\"x y\" --xla_a=2 --");
-        assert_eq!(names, ["xla_a", "xla_b", "xla_dump_to", "xla_c", "xla_a"]);
-        assert!(flag_names("").is_empty());
+    fn flags_split_as_xla_splits_them() {
+        let flags = parse_flags(" --xla_a=1\t-xla_b --xla_dump_to='dumps/a b' --xla_c=\"x \\\"y\" --xla_a=2 --");
+        let got: Vec<(&str, Option<&str>)> = flags.iter().map(|f| (f.name.as_str(), f.value.as_deref())).collect();
+        assert_eq!(got, [("xla_a", Some("1")), ("xla_b", None), ("xla_dump_to", Some("dumps/a b")), ("xla_c", Some("x \"y")), ("xla_a", Some("2"))]);
+        assert_eq!(flags[2].token, "--xla_dump_to='dumps/a b'");
+        // XLA stops at the first token that is not a flag.
+        assert_eq!(names("--xla_a=1 value --xla_b"), ["xla_a"]);
+        assert_eq!(names("--xla_a:1"), ["xla_a:1"]);
+        assert!(names("").is_empty());
+    }
+
+    #[test]
+    fn values_are_checked_as_xla_parses_them() {
+        let fusion = Kind::Enum { names: vec!["LIBRARY_FUSION_TYPE_INVALID".into(), "LIBRARY_FUSION_TYPE_DOT".into(), "LIBRARY_FUSION_TYPE_ELTWISE".into()], repeated: true };
+        let mode = Kind::Enum { names: vec!["XNN_GRAPH_FUSION_MODE_DISABLED".into(), "XNN_GRAPH_FUSION_MODE_GREEDY".into()], repeated: false };
+        let good: &[(&Kind, Option<&str>)] = &[
+            (&Kind::Bool, None), (&Kind::Bool, Some("TRUE")), (&Kind::Bool, Some("0")),
+            (&Kind::Int(32), Some("-12")), (&Kind::Int(32), Some(" 7")), (&Kind::Int(64), Some("9000000000")),
+            (&Kind::Float, Some("1e-3")), (&Kind::Float, Some("inf")),
+            (&Kind::Text, Some("")), (&fusion, Some("dot,LIBRARY_FUSION_TYPE_ELTWISE")), (&fusion, Some("+dot,-eltwise")), (&fusion, Some("")),
+            (&mode, Some("XNN_GRAPH_FUSION_MODE_GREEDY")), (&mode, Some("greedy")),
+        ];
+        for (kind, v) in good {
+            assert_eq!(kind.check(*v), Ok(()), "{kind:?} {v:?}");
+        }
+        let bad: &[(&Kind, Option<&str>)] = &[
+            (&Kind::Bool, Some("notabool")), (&Kind::Bool, Some("yes")), (&Kind::Bool, Some("")),
+            (&Kind::Int(32), Some("12abc")), (&Kind::Int(32), Some("9000000000")), (&Kind::Int(64), Some("1.5")), (&Kind::Int(32), None),
+            (&Kind::Float, Some("fast")), (&Kind::Text, None),
+            (&fusion, Some("dot,matmul")), (&fusion, Some("+dot,eltwise")), (&mode, Some("fastest")),
+        ];
+        for (kind, v) in bad {
+            assert!(kind.check(*v).is_err(), "{kind:?} {v:?} passed");
+        }
+        assert_eq!(common_prefix(&["A_B_C".into(), "A_B_D".into(), "A_BX".into()]), "A_");
+    }
+
+    /// A file holding descriptors as protoc serialises them, among other bytes.
+    fn fake_plugin(dir: &Path) -> PathBuf {
+        let field = |name: &str, number: u8, label: u8, ty: u8, type_name: Option<&str>| {
+            let mut f = length_delimited(1, name.as_bytes());
+            f.extend([3 << 3, number, 4 << 3, label, 5 << 3, ty]);
+            if let Some(t) = type_name {
+                f.extend(length_delimited(6, t.as_bytes()));
+            }
+            f.extend([9 << 3, 0]);
+            f
+        };
+        let mut bytes = b"\0xla_fast\0 xla_count xla_types xla_name \x0axla_fast".to_vec();
+        bytes.extend(field("xla_fast", 1, 1, 8, None));
+        bytes.extend(vec![b'q'; 3 << 20]); // descriptors across read chunks
+        bytes.extend(field("xla_count", 2, 1, 5, None));
+        bytes.extend(field("xla_types", 3, 3, 14, Some(".xla.DebugOptions.Kinds")));
+        bytes.extend(field("xla_name", 4, 1, 9, None));
+        let mut e = length_delimited(1, b"Kinds");
+        for v in ["KINDS_A", "KINDS_B"] {
+            let mut value = length_delimited(1, v.as_bytes());
+            value.extend([2 << 3, 0]);
+            e.extend(length_delimited(2, &value));
+        }
+        bytes.extend(e);
+        let file = dir.join("plugin.so");
+        std::fs::write(&file, &bytes).unwrap();
+        file
+    }
+
+    #[test]
+    fn field_kinds_come_from_the_descriptors_in_the_binary() {
+        let dir = std::env::temp_dir().join(format!("graphs-xla-kinds-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let plugin = fake_plugin(&dir);
+        let kinds = field_kinds(&plugin, &["xla_fast", "xla_count", "xla_types", "xla_name", "xla_absent"]).unwrap();
+        assert_eq!(kinds["xla_fast"], Kind::Bool);
+        assert_eq!(kinds["xla_count"], Kind::Int(32));
+        assert_eq!(kinds["xla_types"], Kind::Enum { names: vec!["KINDS_A".into(), "KINDS_B".into()], repeated: true });
+        assert_eq!(kinds["xla_name"], Kind::Text);
+        assert!(!kinds.contains_key("xla_absent"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn the_real_plugin_describes_the_flags_this_project_uses() {
+        // The CPU plugins `scripts/setup` unpacks.
+        let plugins = ["lammps-jax-pjrt-cpu/lammps_jax_pjrt_cpu/pjrt_c_api_cpu_plugin.so", "xla-cpu-pjrt/xla_plugins/xla_cpu_pjrt/xla_cpu_pjrt.so"];
+        let Some(plugin) = plugins.iter().map(|p| super::super::client::deps_dir().join(p)).find(|p| p.is_file()) else {
+            eprintln!("no plugin under {}: skipped", super::super::client::deps_dir().display());
+            return;
+        };
+        let kinds = field_kinds(&plugin, &["xla_cpu_enable_fast_math", "xla_cpu_multi_thread_eigen", "xla_force_host_platform_device_count", "xla_cpu_experimental_onednn_fusion_type", "xla_cpu_max_isa"]).unwrap();
+        assert_eq!(kinds["xla_cpu_enable_fast_math"], Kind::Bool);
+        assert_eq!(kinds["xla_cpu_multi_thread_eigen"], Kind::Bool);
+        assert_eq!(kinds["xla_force_host_platform_device_count"], Kind::Int(32));
+        assert_eq!(kinds["xla_cpu_max_isa"], Kind::Text);
+        let Kind::Enum { names, repeated: true } = &kinds["xla_cpu_experimental_onednn_fusion_type"] else { panic!("{kinds:?}") };
+        assert!(names.iter().any(|n| n == "LIBRARY_FUSION_TYPE_DOT"), "{names:?}");
+        assert!(kinds["xla_cpu_experimental_onednn_fusion_type"].check(Some("LIBRARY_FUSION_TYPE_DOT,LIBRARY_FUSION_TYPE_ELTWISE")).is_ok());
     }
 
     #[test]
