@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Fixtures for tests/sb3_parity.rs: a few gradient steps of Stable-Baselines3's DDPG, TD3 and SAC
+"""Fixtures for tests/integration/sb3_parity.rs: a few gradient steps of Stable-Baselines3's DDPG, TD3 and SAC
 and sb3-contrib's TQC, on fixed batches and fixed standard-normal samples, with every parameter,
 Adam moment and loss recorded after each step under moderate's state names.
 

@@ -59,10 +59,10 @@ use crate::config::{Algo, TrainConfig};
 
 mod format;
 mod tensor;
-use format::*;
-pub use tensor::HostTensor;
 /// A safetensors parse error in words, for other readers of safetensors files (`policy.rs`).
 pub(crate) use format::describe as describe_safetensors_error;
+use format::*;
+pub use tensor::HostTensor;
 use tensor::{Data, MappedFile, View};
 
 /// Version of our checkpoint layout (tensor naming and metadata keys); bump on any change

@@ -83,14 +83,14 @@ enum Command {
         #[arg(long)]
         best: bool,
         /// Also record the episodes to this video file (MP4, H.264; MuJoCo's renderer on a
-        /// headless EGL context, Gymnasium's camera, one frame per env step). See the README.
+        /// headless EGL context, Gymnasium's camera, one frame per env step). See docs/cli.md, Videos.
         #[arg(long, value_name = "PATH")]
         video: Option<PathBuf>,
         /// Frame size of --video.
         #[arg(long, value_name = "WxH", default_value = "480x480", value_parser = crate::video::parse_size, requires = "video")]
         video_size: (usize, usize),
     },
-    /// Write one seed's actor alone as safetensors or ONNX (layouts in the README).
+    /// Write one seed's actor alone as safetensors or ONNX (layouts in docs/export.md).
     Export {
         /// A checkpoint file.
         #[arg(long)]
@@ -244,7 +244,8 @@ fn run(cli: Cli) -> Result<()> {
                     (e, Some(v))
                 }
                 (None, Some(c), Some(out)) => {
-                    let (e, v) = crate::video::evaluate_checkpoint_video(c, episodes, agent_seed, env_seed, out, video_size)?;
+                    let (e, v) =
+                        crate::video::evaluate_checkpoint_video(c, episodes, agent_seed, env_seed, out, video_size)?;
                     (e, Some(v))
                 }
                 (Some(p), _, None) => (crate::export::evaluate_policy(p, episodes, env_seed)?, None),
@@ -252,7 +253,11 @@ fn run(cli: Cli) -> Result<()> {
                 (None, None, _) => unreachable!("clap requires --checkpoint without --policy"),
             };
             if let Some(r) = &e.best {
-                writeln!(Stdout, "the best actor of seed {}: from step {} (evaluation mean return {:.3})", r.seed, r.step, r.mean_return)?;
+                writeln!(
+                    Stdout,
+                    "the best actor of seed {}: from step {} (evaluation mean return {:.3})",
+                    r.seed, r.step, r.mean_return
+                )?;
             }
             for (i, (r, reset)) in e.returns.iter().zip(&e.reset_seeds).enumerate() {
                 writeln!(Stdout, "episode {i} (reset seed {reset}): return {r:.3}")?;
@@ -261,7 +266,15 @@ fn run(cli: Cli) -> Result<()> {
                 "returns": e.returns, "agent_seed": e.agent_seed, "env_seed": env_seed, "reset_seeds": e.reset_seeds,
                 "best_step": e.best.as_ref().map(|r| r.step)});
             if let Some(v) = recorded {
-                writeln!(Stdout, "wrote {} ({} frames at {:.4} fps, {}x{})", v.path.display(), v.frames, v.fps, video_size.0, video_size.1)?;
+                writeln!(
+                    Stdout,
+                    "wrote {} ({} frames at {:.4} fps, {}x{})",
+                    v.path.display(),
+                    v.frames,
+                    v.fps,
+                    video_size.0,
+                    video_size.1
+                )?;
                 json["video"] = serde_json::json!({"path": v.path, "frames": v.frames, "fps": v.fps, "steps": v.steps});
             }
             writeln!(Stdout, "{json}")?;
@@ -274,8 +287,14 @@ fn run(cli: Cli) -> Result<()> {
             let (seed, n) = (actor.seed, actor.tensors.len());
             let from = actor.best.as_ref().map_or(String::new(), |r| format!(" (its best, from step {})", r.step));
             match format {
-                crate::export::Format::Safetensors => writeln!(Stdout, "wrote the actor of seed {seed}{from} ({n} tensors) to {}", out.display())?,
-                crate::export::Format::Onnx => writeln!(Stdout, "wrote the deterministic policy of seed {seed}{from} as an ONNX model to {}", out.display())?,
+                crate::export::Format::Safetensors => {
+                    writeln!(Stdout, "wrote the actor of seed {seed}{from} ({n} tensors) to {}", out.display())?
+                }
+                crate::export::Format::Onnx => writeln!(
+                    Stdout,
+                    "wrote the deterministic policy of seed {seed}{from} as an ONNX model to {}",
+                    out.display()
+                )?,
             }
             Ok(())
         }
@@ -286,10 +305,14 @@ fn run(cli: Cli) -> Result<()> {
                 Ok(())
             }
             BenchCommand::SeedGroups { seeds, groups, iters } => {
-                anyhow::ensure!(groups >= 1 && seeds % groups == 0, "--seeds {seeds} must be a positive multiple of --groups {groups}");
+                anyhow::ensure!(
+                    groups >= 1 && seeds % groups == 0,
+                    "--seeds {seeds} must be a positive multiple of --groups {groups}"
+                );
                 let client = graphs::pjrt::Client::cpu()?;
                 let (one, ..) = crate::bench::bench_seed_groups(&client, 1, 1, iters)?;
-                let (batched, grouped, in_one, difference) = crate::bench::bench_seed_groups(&client, seeds, groups, iters)?;
+                let (batched, grouped, in_one, difference) =
+                    crate::bench::bench_seed_groups(&client, seeds, groups, iters)?;
                 writeln!(
                     Stdout,
                     "{}",
@@ -303,20 +326,34 @@ fn run(cli: Cli) -> Result<()> {
                 Ok(())
             }
             BenchCommand::Backends { seeds, iters, only, precisions, in_process } => {
-                if let Some(unknown) = only.iter().flatten().find(|n| !crate::bench::backends::candidates().iter().any(|c| &c.name == *n)) {
+                if let Some(unknown) =
+                    only.iter().flatten().find(|n| !crate::bench::backends::candidates().iter().any(|c| &c.name == *n))
+                {
                     let names: Vec<String> = crate::bench::backends::candidates().into_iter().map(|c| c.name).collect();
                     anyhow::bail!("--only: no backend candidate named {unknown:?} (candidates: {})", names.join(", "));
                 }
                 if !in_process {
-                    writeln!(Stdout, "{}", crate::bench::backends::bench_backends_isolated(&seeds, iters, only.as_deref(), &precisions)?)?;
+                    writeln!(
+                        Stdout,
+                        "{}",
+                        crate::bench::backends::bench_backends_isolated(&seeds, iters, only.as_deref(), &precisions)?
+                    )?;
                     return Ok(());
                 }
                 let client = graphs::pjrt::Client::cpu()?;
-                writeln!(Stdout, "{}", crate::bench::backends::bench_backends(&client, &seeds, iters, only.as_deref(), &precisions)?)?;
+                writeln!(
+                    Stdout,
+                    "{}",
+                    crate::bench::backends::bench_backends(&client, &seeds, iters, only.as_deref(), &precisions)?
+                )?;
                 Ok(())
             }
             BenchCommand::Train(args) => {
-                let json = if args.variants().len() > 1 { crate::bench::bench_train_compare(&args)? } else { crate::bench::bench_train(&args)? };
+                let json = if args.variants().len() > 1 {
+                    crate::bench::bench_train_compare(&args)?
+                } else {
+                    crate::bench::bench_train(&args)?
+                };
                 writeln!(Stdout, "{}", json)?;
                 Ok(())
             }
@@ -351,7 +388,10 @@ fn train(args: TrainArgs) -> Result<()> {
         None => {
             let cfg = resolve(args.config.as_deref(), &args.overrides)?;
             let dir = args.out.clone().unwrap_or_else(|| {
-                let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+                let t = std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map(|d| d.as_secs())
+                    .unwrap_or(0);
                 PathBuf::from("runs").join(format!("{}_{}_{t}", cfg.algo.name(), cfg.env))
             });
             Trainer::new(cfg, &dir)?
@@ -379,13 +419,19 @@ fn train(args: TrainArgs) -> Result<()> {
             updates: summary.updates - updates0,
             peak_rss_mib: crate::train::peak_rss_mib(),
         };
-        let _ = write!(std::io::stderr(), "{}", crate::train::end_of_run(trainer.config(), &summary, &session, trainer.dir()));
+        let _ = write!(
+            std::io::stderr(),
+            "{}",
+            crate::train::end_of_run(trainer.config(), &summary, &session, trainer.dir())
+        );
     }
     // An interrupted run's status (75: resumable) matters more than a closed stdout.
     let printed = writeln!(Stdout, "{}", serde_json::to_string(&summary)?);
     if summary.interrupted {
         let signal = summary.signal.clone().unwrap_or_else(|| "a signal".into());
-        return Err(Interrupted { signal, step: summary.steps, dir: trainer.dir().to_path_buf(), resume_with: None }.into());
+        return Err(
+            Interrupted { signal, step: summary.steps, dir: trainer.dir().to_path_buf(), resume_with: None }.into()
+        );
     }
     printed?;
     Ok(())

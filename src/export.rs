@@ -205,7 +205,9 @@ impl CompiledActor {
         }
         let avals = params.map(|_, b| b.aval().clone());
         // At the run's matmul precision, so that it acts as the run's evaluations did.
-        let exe = graphs::ops::with_matmul_precision(cfg.matmul_precision.into(), || compile_act(&client, agent.as_ref(), &avals, 1, dims.obs, true))?;
+        let exe = graphs::ops::with_matmul_precision(cfg.matmul_precision.into(), || {
+            compile_act(&client, agent.as_ref(), &avals, 1, dims.obs, true)
+        })?;
         Ok(CompiledActor { client, exe, params })
     }
 
@@ -237,7 +239,12 @@ pub struct CheckpointEvaluation {
 /// `env_seed` is given, and otherwise with a seed of its own kind
 /// ([`EpisodeKind::CheckpointEval`]), apart from those of training and of the periodic
 /// evaluations (see [`eval_reset_seeds`]).
-pub fn evaluate_checkpoint(path: &Path, episodes: usize, agent_seed: Option<u64>, env_seed: Option<u64>) -> Result<CheckpointEvaluation> {
+pub fn evaluate_checkpoint(
+    path: &Path,
+    episodes: usize,
+    agent_seed: Option<u64>,
+    env_seed: Option<u64>,
+) -> Result<CheckpointEvaluation> {
     if episodes == 0 {
         bail!("--episodes must be at least 1");
     }
@@ -246,7 +253,8 @@ pub fn evaluate_checkpoint(path: &Path, episodes: usize, agent_seed: Option<u64>
     let env = envs::make(&cfg.env, &envs::parse_options(&cfg.env_options)?)?;
     let space = env.action_space().clone();
     let compiled = CompiledActor::new(&actor, env.observation_space().size(), space.size())?;
-    let mut evaluation = evaluate(env, &space, actor.seed, episodes, env_seed, |obs| obs.iter().map(|o| compiled.act(o)).collect())?;
+    let mut evaluation =
+        evaluate(env, &space, actor.seed, episodes, env_seed, |obs| obs.iter().map(|o| compiled.act(o)).collect())?;
     evaluation.best = actor.best;
     Ok(evaluation)
 }
@@ -273,7 +281,8 @@ pub fn evaluate_policy(path: &Path, episodes: usize, env_seed: Option<u64>) -> R
 /// the policy's sizes and action bounds are the env's.
 pub fn env_of_policy(policy: &Policy) -> Result<Box<dyn Env + Send>> {
     let origin = format!("policy {}", policy.source().display());
-    let options = envs::parse_options(policy.env_options()).with_context(|| format!("{origin}: metadata `env_options`"))?;
+    let options =
+        envs::parse_options(policy.env_options()).with_context(|| format!("{origin}: metadata `env_options`"))?;
     let env = envs::make(policy.env(), &options).with_context(|| format!("{origin}: metadata `env`"))?;
     let space = env.action_space().clone();
     let obs_dim = env.observation_space().size();

@@ -20,19 +20,19 @@
 //! - [`tensorboard`]: TensorBoard event files, one directory per seed, fed the CSVs' rows.
 //! - [`train`]: the one host training loop: programs, run directory, resume, seed groups, bias.
 //! - [`video`]: `moderate eval --video`: episodes rendered offscreen into an H.264 MP4.
-pub mod cli;
-pub mod env_cmd;
-pub mod checkpoint;
-pub mod config;
-pub mod metrics;
-pub mod replay;
-pub mod report;
 pub mod agents;
 pub mod bench;
+pub mod checkpoint;
+pub mod cli;
+pub mod config;
+pub mod env_cmd;
 pub mod eval;
 pub mod export;
+pub mod metrics;
 pub mod onnx;
 pub mod policy;
+pub mod replay;
+pub mod report;
 pub mod sweep;
 pub mod tensorboard;
 pub mod train;

@@ -261,8 +261,7 @@ struct LineLog {
 impl LineLog {
     /// Creates (or empties) `path` and writes `header` (no header for JSONL: pass None).
     fn create(path: PathBuf, header: Option<&str>) -> Result<LineLog> {
-        let mut file =
-            File::create(&path).with_context(|| format!("cannot create {}", path.display()))?;
+        let mut file = File::create(&path).with_context(|| format!("cannot create {}", path.display()))?;
         if let Some(h) = header {
             file.write_all(format!("{h}\n").as_bytes())?;
         }
@@ -279,9 +278,7 @@ impl LineLog {
     ) -> Result<LineLog> {
         let text = match std::fs::read_to_string(&path) {
             Ok(t) => t,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-                return LineLog::create(path, header)
-            }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return LineLog::create(path, header),
             Err(e) => return Err(e).with_context(|| format!("cannot read {}", path.display())),
         };
         // Only newline-terminated lines are complete: a crash may leave a partial last one.
@@ -306,11 +303,7 @@ impl LineLog {
                 continue;
             }
             let s = step_of(line).ok_or_else(|| {
-                anyhow!(
-                    "{} line {}: no step in `{line}`",
-                    path.display(),
-                    n + 1 + header.is_some() as usize
-                )
+                anyhow!("{} line {}: no step in `{line}`", path.display(), n + 1 + header.is_some() as usize)
             })?;
             if s <= step {
                 kept.push_str(line);
@@ -345,10 +338,7 @@ fn csv_step(line: &str) -> Option<u64> {
 }
 
 fn json_step(line: &str) -> Option<u64> {
-    serde_json::from_str::<serde_json::Value>(line)
-        .ok()?
-        .get("step")?
-        .as_u64()
+    serde_json::from_str::<serde_json::Value>(line).ok()?.get("step")?.as_u64()
 }
 
 /// The log files of a run directory.
@@ -386,15 +376,9 @@ impl RunLog {
     pub fn create(dir: &Path) -> Result<RunLog> {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
         Ok(RunLog {
-            metrics_csv: LineLog::create(
-                dir.join(Self::METRICS_CSV),
-                Some(&metric_columns().join(",")),
-            )?,
+            metrics_csv: LineLog::create(dir.join(Self::METRICS_CSV), Some(&metric_columns().join(",")))?,
             metrics_jsonl: LineLog::create(dir.join(Self::METRICS_JSONL), None)?,
-            evaluations: LineLog::create(
-                dir.join(Self::EVALUATIONS_CSV),
-                Some(&EVAL_COLUMNS.join(",")),
-            )?,
+            evaluations: LineLog::create(dir.join(Self::EVALUATIONS_CSV), Some(&EVAL_COLUMNS.join(",")))?,
             bias: LineLog::create(dir.join(Self::BIAS_CSV), Some(&BIAS_COLUMNS.join(",")))?,
             tensorboard: None,
         })
@@ -419,12 +403,7 @@ impl RunLog {
                 csv_step,
             )?,
             // A run directory of a build before bias evaluations has none: it starts fresh.
-            bias: LineLog::resume(
-                dir.join(Self::BIAS_CSV),
-                Some(&BIAS_COLUMNS.join(",")),
-                step,
-                csv_step,
-            )?,
+            bias: LineLog::resume(dir.join(Self::BIAS_CSV), Some(&BIAS_COLUMNS.join(",")), step, csv_step)?,
             tensorboard: None,
         })
     }
@@ -455,7 +434,7 @@ impl RunLog {
     }
 
     /// Writes a row's scalars to the TensorBoard sink, when there is one.
-    fn to_tensorboard(&mut self, seed: u64, step: u64, scalars: impl FnOnce() -> Vec<(String, f64)>) -> Result<()> {
+    fn write_tensorboard(&mut self, seed: u64, step: u64, scalars: impl FnOnce() -> Vec<(String, f64)>) -> Result<()> {
         match &mut self.tensorboard {
             Some(tb) => tb.write(seed, step, &scalars()),
             None => Ok(()),
@@ -465,8 +444,7 @@ impl RunLog {
     /// The rows of `dir`'s `evaluations.csv` (an error names the file and line).
     pub fn read_evaluations(dir: &Path) -> Result<Vec<EvalRow>> {
         let path = dir.join(Self::EVALUATIONS_CSV);
-        let text = std::fs::read_to_string(&path)
-            .with_context(|| format!("cannot read {}", path.display()))?;
+        let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
         let mut rows = vec![];
         for (n, line) in text.lines().enumerate().skip(1) {
             let c: Vec<&str> = line.split(',').collect();
@@ -491,8 +469,7 @@ impl RunLog {
     /// report` and the tests.
     pub fn read_bias(dir: &Path) -> Result<Vec<BiasRow>> {
         let path = dir.join(Self::BIAS_CSV);
-        let text = std::fs::read_to_string(&path)
-            .with_context(|| format!("cannot read {}", path.display()))?;
+        let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
         let mut lines = text.lines().enumerate();
         match lines.next() {
             Some((_, h)) if h == BIAS_COLUMNS.join(",") => {}
@@ -506,9 +483,8 @@ impl RunLog {
         lines
             .map(|(n, line)| {
                 let cells: Vec<&str> = line.split(',').collect();
-                BiasRow::parse(&cells).ok_or_else(|| {
-                    anyhow!("{} line {}: not a bias row: `{line}`", path.display(), n + 1)
-                })
+                BiasRow::parse(&cells)
+                    .ok_or_else(|| anyhow!("{} line {}: not a bias row: `{line}`", path.display(), n + 1))
             })
             .collect()
     }
@@ -522,7 +498,7 @@ impl RunLog {
         }
         csv.push('\n');
         self.bias.append(&csv)?;
-        self.to_tensorboard(row.seed, row.step, || scalars(BIAS_TAG_PREFIX, &BIAS_COLUMNS[2..], row.values()))
+        self.write_tensorboard(row.seed, row.step, || scalars(BIAS_TAG_PREFIX, &BIAS_COLUMNS[2..], row.values()))
     }
 
     /// Appends a training row to `metrics.csv` and `metrics.jsonl`.
@@ -537,11 +513,7 @@ impl RunLog {
             cell(&mut csv, v);
             if let Some(v) = v {
                 // JSON has no NaN or infinity: serde_json writes them as null.
-                let value = if *name == EPISODE_COLUMNS[1] {
-                    (v as u64).into()
-                } else {
-                    v.into()
-                };
+                let value = if *name == EPISODE_COLUMNS[1] { (v as u64).into() } else { v.into() };
                 json.insert((*name).into(), value);
             }
         }
@@ -550,7 +522,7 @@ impl RunLog {
         json.push('\n');
         self.metrics_csv.append(&csv)?;
         self.metrics_jsonl.append(&json)?;
-        self.to_tensorboard(row.seed, row.step, || scalars("", &metric_columns()[2..], values))
+        self.write_tensorboard(row.seed, row.step, || scalars("", &metric_columns()[2..], values))
     }
 
     /// Appends an evaluation row to `evaluations.csv`.
@@ -562,7 +534,7 @@ impl RunLog {
         let _ = writeln!(csv, ",{}", row.episodes);
         self.evaluations.append(&csv)?;
         let values = [Some(row.mean_return), Some(row.std_return), Some(row.episodes as f64)];
-        self.to_tensorboard(row.seed, row.step, || scalars(EVAL_TAG_PREFIX, &EVAL_COLUMNS[2..], values))
+        self.write_tensorboard(row.seed, row.step, || scalars(EVAL_TAG_PREFIX, &EVAL_COLUMNS[2..], values))
     }
 }
 
@@ -617,14 +589,8 @@ mod tests {
             log.log(&episode(step, 0)).unwrap();
             log.log(&losses(step)).unwrap();
             if step % 20 == 0 {
-                log.log_eval(&EvalRow {
-                    step,
-                    seed: 0,
-                    mean_return: step as f64,
-                    std_return: 0.5,
-                    episodes: 5,
-                })
-                .unwrap();
+                log.log_eval(&EvalRow { step, seed: 0, mean_return: step as f64, std_return: 0.5, episodes: 5 })
+                    .unwrap();
                 log.log_bias(&bias(step, 0)).unwrap();
             }
         }
@@ -649,13 +615,8 @@ mod tests {
     }
 
     fn read_all(dir: &Path) -> [String; 4] {
-        [
-            RunLog::METRICS_CSV,
-            RunLog::METRICS_JSONL,
-            RunLog::EVALUATIONS_CSV,
-            RunLog::BIAS_CSV,
-        ]
-        .map(|f| std::fs::read_to_string(dir.join(f)).unwrap())
+        [RunLog::METRICS_CSV, RunLog::METRICS_JSONL, RunLog::EVALUATIONS_CSV, RunLog::BIAS_CSV]
+            .map(|f| std::fs::read_to_string(dir.join(f)).unwrap())
     }
 
     #[test]
@@ -664,14 +625,7 @@ mod tests {
         let mut log = RunLog::create(&dir).unwrap();
         log.log(&episode(1000, 3)).unwrap();
         log.log(&losses(1000)).unwrap();
-        log.log_eval(&EvalRow {
-            step: 1000,
-            seed: 3,
-            mean_return: -12.25,
-            std_return: 1.5,
-            episodes: 5,
-        })
-        .unwrap();
+        log.log_eval(&EvalRow { step: 1000, seed: 3, mean_return: -12.25, std_return: 1.5, episodes: 5 }).unwrap();
         let mut with_min = bias(1000, 3);
         with_min.mean_q_min = Some(-125.0);
         log.log_bias(&with_min).unwrap();
@@ -687,25 +641,14 @@ mod tests {
         let lines: Vec<&str> = csv.lines().collect();
         assert_eq!(lines[0], "step,seed,charts/episodic_return,charts/episodic_length,losses/critic_loss,losses/actor_loss,losses/protester_loss,losses/alpha_loss,train/alpha,train/entropy,train/mean_target_q,train/mean_protester_v,perf/updates_per_s,perf/env_steps_per_s");
         assert_eq!(lines[1], "1000,3,100,1000,,,,,,,,,,");
-        assert_eq!(
-            lines[2],
-            "1000,0,,,0.30000000000000004,-3.5,NaN,,0.0000001,,,,123,"
-        );
-        assert!(lines
-            .iter()
-            .all(|l| l.split(',').count() == metric_columns().len()));
-        let j: Vec<serde_json::Value> = jsonl
-            .lines()
-            .map(|l| serde_json::from_str(l).unwrap())
-            .collect();
+        assert_eq!(lines[2], "1000,0,,,0.30000000000000004,-3.5,NaN,,0.0000001,,,,123,");
+        assert!(lines.iter().all(|l| l.split(',').count() == metric_columns().len()));
+        let j: Vec<serde_json::Value> = jsonl.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
         assert_eq!(j[0]["charts/episodic_length"], 1000);
         assert_eq!(j[1]["losses/critic_loss"].as_f64(), Some(0.1 + 0.2));
         assert!(j[1]["losses/protester_loss"].is_null());
         assert!(j[1].get("losses/alpha_loss").is_none());
-        assert_eq!(
-            eval,
-            "step,seed,mean_return,std_return,episodes\n1000,3,-12.25,1.5,5\n"
-        );
+        assert_eq!(eval, "step,seed,mean_return,std_return,episodes\n1000,3,-12.25,1.5,5\n");
         let back = RunLog::read_evaluations(&dir).unwrap();
         assert_eq!(back.len(), 1);
         assert_eq!((back[0].step, back[0].seed, back[0].mean_return), (1000, 3, -12.25));
@@ -724,18 +667,8 @@ mod tests {
         write_steps(&mut log, 0, 70); // ran past the checkpoint at 50, then died
         drop(log);
         // ... mid-write: partial last lines.
-        for f in [
-            RunLog::METRICS_CSV,
-            RunLog::METRICS_JSONL,
-            RunLog::EVALUATIONS_CSV,
-            RunLog::BIAS_CSV,
-        ] {
-            OpenOptions::new()
-                .append(true)
-                .open(cut.join(f))
-                .unwrap()
-                .write_all(b"80,0,1.")
-                .unwrap();
+        for f in [RunLog::METRICS_CSV, RunLog::METRICS_JSONL, RunLog::EVALUATIONS_CSV, RunLog::BIAS_CSV] {
+            OpenOptions::new().append(true).open(cut.join(f)).unwrap().write_all(b"80,0,1.").unwrap();
         }
         let mut log = RunLog::resume(&cut, 50).unwrap();
         write_steps(&mut log, 51, 100);
@@ -754,15 +687,8 @@ mod tests {
         assert!(read_all(&dir)[0].starts_with("step,seed,"));
         std::fs::write(dir.join(RunLog::METRICS_CSV), "step,seed,return\n1,0,2\n").unwrap();
         let err = RunLog::resume(&dir, 10).err().unwrap().to_string();
-        assert!(
-            err.contains("metrics.csv") && err.contains("step,seed,return"),
-            "{err}"
-        );
-        std::fs::write(
-            dir.join(RunLog::METRICS_CSV),
-            format!("{}\nabc,0\n", metric_columns().join(",")),
-        )
-        .unwrap();
+        assert!(err.contains("metrics.csv") && err.contains("step,seed,return"), "{err}");
+        std::fs::write(dir.join(RunLog::METRICS_CSV), format!("{}\nabc,0\n", metric_columns().join(","))).unwrap();
         let err = RunLog::resume(&dir, 10).err().unwrap().to_string();
         assert!(err.contains("line 2"), "{err}");
         std::fs::remove_dir_all(&dir).unwrap();

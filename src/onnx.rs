@@ -156,19 +156,30 @@ fn initializer(name: &str, dims: &[usize], data: impl Iterator<Item = f64>) -> T
 
 /// A node of the default domain, named after its single output.
 fn node(op_type: &str, inputs: &[&str], output: &str) -> NodeProto {
-    NodeProto { input: inputs.iter().map(|i| i.to_string()).collect(), output: vec![output.into()], name: output.into(), op_type: op_type.into() }
+    NodeProto {
+        input: inputs.iter().map(|i| i.to_string()).collect(),
+        output: vec![output.into()],
+        name: output.into(),
+        op_type: op_type.into(),
+    }
 }
 
 /// A float32 `[batch, width]` tensor, `batch` symbolic.
 fn batch_of(name: &str, width: usize) -> ValueInfoProto {
-    let dim = vec![Dimension { dim_value: None, dim_param: Some("batch".into()) }, Dimension { dim_value: Some(width as i64), dim_param: None }];
+    let dim = vec![
+        Dimension { dim_value: None, dim_param: Some("batch".into()) },
+        Dimension { dim_value: Some(width as i64), dim_param: None },
+    ];
     let tensor_type = TensorTypeProto { elem_type: FLOAT, shape: Some(TensorShapeProto { dim }) };
     ValueInfoProto { name: name.into(), r#type: Some(TypeProto { tensor_type: Some(tensor_type) }) }
 }
 
 /// The ONNX model of `policy`'s deterministic action (layout in the module doc), as bytes.
 pub fn policy_model(policy: &Policy) -> Vec<u8> {
-    let mut graph = GraphProto { name: format!("moderate_{}_{}_seed{}", policy.algo(), policy.env(), policy.seed()), ..Default::default() };
+    let mut graph = GraphProto {
+        name: format!("moderate_{}_{}_seed{}", policy.algo(), policy.env(), policy.seed()),
+        ..Default::default()
+    };
     let (hidden, output) = policy.layers();
     let mut x = "obs".to_string();
     let dense = |graph: &mut GraphProto, layer: &Dense, x: &str| -> String {
@@ -198,10 +209,15 @@ pub fn policy_model(policy: &Policy) -> Vec<u8> {
     graph.output.push(batch_of("action", policy.act_dim()));
 
     let env_options = serde_json::to_string(policy.env_options()).expect("strings serialise");
-    let metadata_props = [("algo", policy.algo().to_string()), ("env", policy.env().to_string()), ("env_options", env_options), ("seed", policy.seed().to_string())]
-        .into_iter()
-        .map(|(key, value)| StringStringEntryProto { key: key.into(), value })
-        .collect();
+    let metadata_props = [
+        ("algo", policy.algo().to_string()),
+        ("env", policy.env().to_string()),
+        ("env_options", env_options),
+        ("seed", policy.seed().to_string()),
+    ]
+    .into_iter()
+    .map(|(key, value)| StringStringEntryProto { key: key.into(), value })
+    .collect();
     let model = ModelProto {
         ir_version: IR_VERSION,
         producer_name: "moderate".into(),

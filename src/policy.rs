@@ -1,5 +1,5 @@
 //! An exported actor as a plain-Rust policy: [`Policy::load`] reads the safetensors file that
-//! `moderate export` writes (layout in `export.rs`'s module doc and the README), checks it, and
+//! `moderate export` writes (layout in `export.rs`'s module doc and docs/export.md), checks it, and
 //! [`Policy::act`] / [`Policy::act_batch`] give the deterministic action in the env's bounds
 //! with `ndarray`: no XLA, no plugin, no agent code.
 //!
@@ -117,8 +117,10 @@ impl Policy {
     /// [`Policy::load`] of bytes already in memory; `source` names them in errors.
     pub fn from_bytes(bytes: &[u8], source: &Path) -> Result<Policy> {
         let origin = format!("policy {}", source.display());
-        let file = SafeTensors::deserialize(bytes).map_err(|e| anyhow!("{origin} {}", describe_safetensors_error(e, bytes)))?;
-        let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| anyhow!("{origin} {}", describe_safetensors_error(e, bytes)))?;
+        let file = SafeTensors::deserialize(bytes)
+            .map_err(|e| anyhow!("{origin} {}", describe_safetensors_error(e, bytes)))?;
+        let (_, header) = SafeTensors::read_metadata(bytes)
+            .map_err(|e| anyhow!("{origin} {}", describe_safetensors_error(e, bytes)))?;
         let metadata = header.metadata().clone().unwrap_or_default();
         let meta = |key: &str| -> Result<&str> {
             metadata.get(key).map(String::as_str).ok_or_else(|| {
@@ -139,15 +141,19 @@ impl Policy {
         if env.is_empty() {
             bail!("{origin}: metadata `env` is empty");
         }
-        let seed: u64 = meta("seed")?.parse().map_err(|_| anyhow!("{origin}: metadata `seed` is `{}`, not an unsigned integer", meta("seed").unwrap_or("")))?;
+        let seed: u64 = meta("seed")?.parse().map_err(|_| {
+            anyhow!("{origin}: metadata `seed` is `{}`, not an unsigned integer", meta("seed").unwrap_or(""))
+        })?;
         // Older exports have no `env_options`: the env's defaults.
         let env_options: Vec<String> = match metadata.get("env_options") {
             None => vec![],
-            Some(s) => serde_json::from_str(s).map_err(|_| anyhow!("{origin}: metadata `env_options` is `{s}`, not a JSON list of strings"))?,
+            Some(s) => serde_json::from_str(s)
+                .map_err(|_| anyhow!("{origin}: metadata `env_options` is `{s}`, not a JSON list of strings"))?,
         };
         let bound = |key: &str| -> Result<Array1<f64>> {
             let s = meta(key)?;
-            let v: Vec<f64> = serde_json::from_str(s).map_err(|_| anyhow!("{origin}: metadata `{key}` is `{s}`, not a JSON list of numbers"))?;
+            let v: Vec<f64> = serde_json::from_str(s)
+                .map_err(|_| anyhow!("{origin}: metadata `{key}` is `{s}`, not a JSON list of numbers"))?;
             if v.iter().any(|x| !x.is_finite()) {
                 bail!("{origin}: metadata `{key}` has a bound that is not finite: {s}");
             }
@@ -160,8 +166,11 @@ impl Policy {
             if view.dtype() != Dtype::F32 {
                 bail!("{origin}: tensor `{name}` is {:?}, an exported actor's tensors are F32", view.dtype());
             }
-            let data: Vec<f64> =
-                view.data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")) as f64).collect();
+            let data: Vec<f64> = view
+                .data()
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")) as f64)
+                .collect();
             if let Some(i) = data.iter().position(|x| !x.is_finite()) {
                 bail!("{origin}: tensor `{name}` has a value that is not finite ({} at index {i})", data[i]);
             }
@@ -176,14 +185,18 @@ impl Policy {
             layers.push(take_dense(&mut tensors, &origin, &format!("{layer_prefix}l{}", layers.len()))?);
         }
         let output = match kind {
-            PolicyKind::Deterministic => {
-                layers.pop().ok_or_else(|| anyhow!("{origin}: tensor `l0.w` is missing (a deterministic actor's layers are l0, l1, ...)"))?
-            }
+            PolicyKind::Deterministic => layers.pop().ok_or_else(|| {
+                anyhow!("{origin}: tensor `l0.w` is missing (a deterministic actor's layers are l0, l1, ...)")
+            })?,
             PolicyKind::SquashedGaussian => {
                 let mu = take_dense(&mut tensors, &origin, "mu")?;
                 let log_std = take_dense(&mut tensors, &origin, "log_std")?;
                 if log_std.w.dim() != mu.w.dim() {
-                    bail!("{origin}: tensor `log_std.w` has shape {:?}, but `mu.w` has {:?}", log_std.w.shape(), mu.w.shape());
+                    bail!(
+                        "{origin}: tensor `log_std.w` has shape {:?}, but `mu.w` has {:?}",
+                        log_std.w.shape(),
+                        mu.w.shape()
+                    );
                 }
                 mu
             }
@@ -206,13 +219,32 @@ impl Policy {
         let act = output.w.ncols();
         for (key, bound) in [("action_low", &action_low), ("action_high", &action_high)] {
             if bound.len() != act {
-                bail!("{origin}: metadata `{key}` has {} bounds, but the actor's output (`{}.w`) has {act} actions", bound.len(), output.name);
+                bail!(
+                    "{origin}: metadata `{key}` has {} bounds, but the actor's output (`{}.w`) has {act} actions",
+                    bound.len(),
+                    output.name
+                );
             }
         }
         if let Some(i) = (0..act).find(|&i| action_low[i] > action_high[i]) {
-            bail!("{origin}: action {i}'s bounds are reversed: action_low {} > action_high {}", action_low[i], action_high[i]);
+            bail!(
+                "{origin}: action {i}'s bounds are reversed: action_low {} > action_high {}",
+                action_low[i],
+                action_high[i]
+            );
         }
-        Ok(Policy { source: source.to_path_buf(), kind, algo, env, env_options, seed, hidden: layers, output, action_low, action_high })
+        Ok(Policy {
+            source: source.to_path_buf(),
+            kind,
+            algo,
+            env,
+            env_options,
+            seed,
+            hidden: layers,
+            output,
+            action_low,
+            action_high,
+        })
     }
 
     /// Observation size (the first layer's inputs).
@@ -287,7 +319,14 @@ impl Policy {
     /// The deterministic actions in [-1, 1], before the map to the env's bounds (what the
     /// episode runner takes): `[batch, obs]` -> `[batch, act]`. Panics on a wrong obs width.
     pub fn normalised_actions(&self, obs: ArrayView2<'_, f64>) -> Array2<f64> {
-        assert_eq!(obs.ncols(), self.obs_dim(), "{}: observations of {} values for a policy of {}", self.source.display(), obs.ncols(), self.obs_dim());
+        assert_eq!(
+            obs.ncols(),
+            self.obs_dim(),
+            "{}: observations of {} values for a policy of {}",
+            self.source.display(),
+            obs.ncols(),
+            self.obs_dim()
+        );
         // The compiled actor sees the observation as f32 (the format says so too).
         let mut h = obs.mapv(|x| x as f32 as f64);
         for layer in &self.hidden {
@@ -401,7 +440,8 @@ mod tests {
             META.iter().map(|&(k, v)| if k == key { (k, value) } else { (k, v) }).collect()
         }
         let without = |key: &str| -> Vec<(&str, &str)> { META.iter().copied().filter(|(k, _)| *k != key).collect() };
-        for (key, needle) in [("kind", "`kind`"), ("seed", "`seed`"), ("action_low", "`action_low`"), ("env", "`env`")] {
+        for (key, needle) in [("kind", "`kind`"), ("seed", "`seed`"), ("action_low", "`action_low`"), ("env", "`env`")]
+        {
             let e = error(&file(&good, &without(key)));
             assert!(e.contains("p.safetensors") && e.contains(needle), "{key}: {e}");
         }
@@ -442,7 +482,10 @@ mod tests {
         let bytes = file(&two_layers(), &META);
         for n in [0, 5, 8, 20, bytes.len() / 2, bytes.len() - 1] {
             let e = error(&bytes[..n]);
-            assert!(e.contains("p.safetensors") && (e.contains("truncated") || e.contains("corrupt")), "{n} bytes: {e}");
+            assert!(
+                e.contains("p.safetensors") && (e.contains("truncated") || e.contains("corrupt")),
+                "{n} bytes: {e}"
+            );
         }
         let mut flipped = bytes.clone();
         flipped[10] = b'\xff';

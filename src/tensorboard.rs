@@ -52,7 +52,7 @@ pub fn seed_dir(tb_dir: &Path, seed: u64) -> PathBuf {
 /// being degenerate).
 pub fn masked_crc32c(bytes: &[u8]) -> u32 {
     let crc = crc32c::crc32c(bytes);
-    ((crc >> 15) | (crc << 17)).wrapping_add(0xa282_ead8)
+    crc.rotate_right(15).wrapping_add(0xa282_ead8)
 }
 
 /// TensorFlow's `Event` (event.proto), the fields TensorBoard's scalars read. `file_version`
@@ -93,8 +93,14 @@ fn version_event(wall_time: f64) -> Vec<u8> {
 
 /// The `Event` of one row: its scalars as `simple_value`s of one `Summary` at `step`.
 fn scalars_event(wall_time: f64, step: u64, scalars: &[(String, f64)]) -> Vec<u8> {
-    let value = scalars.iter().map(|(tag, v)| SummaryValue { tag: tag.clone(), simple_value: Some(*v as f32) }).collect();
-    prost::Message::encode_to_vec(&Event { wall_time, step: step as i64, file_version: None, summary: Some(Summary { value }) })
+    let value =
+        scalars.iter().map(|(tag, v)| SummaryValue { tag: tag.clone(), simple_value: Some(*v as f32) }).collect();
+    prost::Message::encode_to_vec(&Event {
+        wall_time,
+        step: step as i64,
+        file_version: None,
+        summary: Some(Summary { value }),
+    })
 }
 
 /// One framed record holding `data`.
@@ -184,7 +190,9 @@ fn truncate_file(path: &Path, step: u64) -> Result<()> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
     let mut kept = Vec::with_capacity(bytes.len());
     for (n, r) in records(path, &bytes)?.iter().enumerate() {
-        let s = event_step(r.data).ok_or_else(|| anyhow!("{}: record {} is not an Event protobuf (the file is corrupt)", path.display(), n + 1))?;
+        let s = event_step(r.data).ok_or_else(|| {
+            anyhow!("{}: record {} is not an Event protobuf (the file is corrupt)", path.display(), n + 1)
+        })?;
         if s <= step {
             kept.extend_from_slice(r.framed);
         }
@@ -247,8 +255,15 @@ fn hostname() -> String {
     // SAFETY: gethostname writes at most `buf.len()` bytes into `buf`.
     let ok = unsafe { libc::gethostname(buf.as_mut_ptr().cast(), buf.len()) } == 0;
     let end = buf.iter().position(|&b| b == 0).unwrap_or(buf.len());
-    let name: String = String::from_utf8_lossy(&buf[..end]).chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' }).collect();
-    if ok && !name.is_empty() { name } else { "localhost".into() }
+    let name: String = String::from_utf8_lossy(&buf[..end])
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' })
+        .collect();
+    if ok && !name.is_empty() {
+        name
+    } else {
+        "localhost".into()
+    }
 }
 
 /// The event files of one session of a run: one new file per seed.
@@ -286,7 +301,8 @@ impl TensorBoard {
         if scalars.is_empty() {
             return Ok(());
         }
-        let file = self.files.get_mut(&seed).ok_or_else(|| anyhow!("no TensorBoard event file is open for seed {seed}"))?;
+        let file =
+            self.files.get_mut(&seed).ok_or_else(|| anyhow!("no TensorBoard event file is open for seed {seed}"))?;
         file.append(&scalars_event(now(), step, scalars))
     }
 
@@ -312,8 +328,10 @@ mod tests {
         // tag "a", 1.0f32 at step 5 with wall time 0.5; a scalar of 0 is still written.
         let e = scalars_event(0.5, 5, &[("a".into(), 1.0), ("z".into(), 0.0)]);
         let expected = [
-            &[0x09][..], &0.5f64.to_le_bytes(), &[0x10, 0x05], // wall_time, step
-            &[0x2a, 0x14],                                      // summary {
+            &[0x09][..],
+            &0.5f64.to_le_bytes(),
+            &[0x10, 0x05],                                                 // wall_time, step
+            &[0x2a, 0x14],                                                 // summary {
             &[0x0a, 0x08, 0x0a, 0x01, b'a', 0x15, 0x00, 0x00, 0x80, 0x3f], // value { "a", 1.0 }
             &[0x0a, 0x08, 0x0a, 0x01, b'z', 0x15, 0x00, 0x00, 0x00, 0x00], // value { "z", 0.0 } }
         ]

@@ -60,7 +60,7 @@ pub fn parse_size(s: &str) -> std::result::Result<(usize, usize), String> {
 
 /// H.264 in 4:2:0 needs even sides; OpenH264 encodes up to 3840x2160 (level 5.2), either way.
 fn check_size((w, h): (usize, usize)) -> std::result::Result<(), String> {
-    let ok = |s: usize| (16..=3840).contains(&s) && s % 2 == 0;
+    let ok = |s: usize| (16..=3840).contains(&s) && s.is_multiple_of(2);
     if !ok(w) || !ok(h) || w.min(h) > 2160 {
         return Err(format!("video size {w}x{h}: width and height must be even numbers from 16 to 3840, the smaller at most 2160 (H.264 4:2:0, OpenH264's limit)"));
     }
@@ -75,9 +75,14 @@ pub fn check_out(out: &Path) -> Result<PathBuf> {
     match ext.as_deref() {
         Some("mp4") => {}
         Some(e) => {
-            bail!("--video {}: unsupported video format .{e}; the only format is MP4 (H.264): name the file *.mp4", out.display())
+            bail!(
+                "--video {}: unsupported video format .{e}; the only format is MP4 (H.264): name the file *.mp4",
+                out.display()
+            )
         }
-        None => bail!("--video {}: no file extension; the only format is MP4 (H.264): name the file *.mp4", out.display()),
+        None => {
+            bail!("--video {}: no file extension; the only format is MP4 (H.264): name the file *.mp4", out.display())
+        }
     }
     let target = write_target(out)?;
     let dir = match target.parent() {
@@ -163,7 +168,13 @@ pub fn evaluate_checkpoint_video(
 
 /// `moderate eval --policy P --video`: [`evaluate_checkpoint_video`] of an exported actor, run
 /// on the host ([`Policy`]), with the reset seeds of `evaluate_policy`.
-pub fn evaluate_policy_video(path: &Path, episodes: usize, env_seed: Option<u64>, out: &Path, size: (usize, usize)) -> Result<(CheckpointEvaluation, VideoSummary)> {
+pub fn evaluate_policy_video(
+    path: &Path,
+    episodes: usize,
+    env_seed: Option<u64>,
+    out: &Path,
+    size: (usize, usize),
+) -> Result<(CheckpointEvaluation, VideoSummary)> {
     if episodes == 0 {
         bail!("--episodes must be at least 1");
     }
@@ -194,7 +205,14 @@ fn record_evaluation(
 ) -> Result<(CheckpointEvaluation, VideoSummary)> {
     let video = record_episodes(env, &reset_seeds, None, size, out, policy)?;
     let (mean_return, std_return) = mean_std(&video.returns);
-    let evaluation = CheckpointEvaluation { agent_seed, reset_seeds, returns: video.returns.clone(), mean_return, std_return, best: None };
+    let evaluation = CheckpointEvaluation {
+        agent_seed,
+        reset_seeds,
+        returns: video.returns.clone(),
+        mean_return,
+        std_return,
+        best: None,
+    };
     Ok((evaluation, video))
 }
 
@@ -289,7 +307,8 @@ impl H264 {
         };
         let mux = |e: mp4::Error| anyhow!("MP4 muxing failed: {e}");
         let mut w = Mp4Writer::write_start(std::io::Cursor::new(Vec::new()), &config).map_err(mux)?;
-        let avc = AvcConfig { width: self.size.0 as u16, height: self.size.1 as u16, seq_param_set: sps, pic_param_set: pps };
+        let avc =
+            AvcConfig { width: self.size.0 as u16, height: self.size.1 as u16, seq_param_set: sps, pic_param_set: pps };
         w.add_track(&TrackConfig {
             track_type: TrackType::Video,
             timescale: TIMESCALE,

@@ -193,10 +193,7 @@ impl Env for Registered {
         self.task.reset_model(&mut self.rng)
     }
     fn set_state(&mut self, qpos: &[f64], qvel: &[f64]) -> Result<Vec<f64>> {
-        let obs = self
-            .task
-            .set_state(qpos, qvel)
-            .map_err(|e| e.context(self.id))?;
+        let obs = self.task.set_state(qpos, qvel).map_err(|e| e.context(self.id))?;
         self.elapsed = Some(0);
         Ok(obs)
     }
@@ -205,18 +202,11 @@ impl Env for Registered {
     }
     fn step(&mut self, action: &[f64]) -> Result<Step> {
         let Some(elapsed) = self.elapsed else {
-            bail!(
-                "{}: step before reset (call reset or set_state first)",
-                self.id
-            );
+            bail!("{}: step before reset (call reset or set_state first)", self.id);
         };
         let n = self.action_space.size();
         if action.len() != n {
-            bail!(
-                "{}: action has {} values, expected {n}",
-                self.id,
-                action.len()
-            );
+            bail!("{}: action has {} values, expected {n}", self.id, action.len());
         }
         if let Some(i) = action.iter().position(|a| !a.is_finite()) {
             bail!("{}: action[{i}] = {} is not finite", self.id, action[i]);
@@ -225,13 +215,7 @@ impl Env for Registered {
         let elapsed = elapsed + 1;
         self.elapsed = Some(elapsed);
         let truncated = elapsed >= self.max_episode_steps;
-        Ok(Step {
-            obs,
-            reward,
-            terminated,
-            truncated,
-            info,
-        })
+        Ok(Step { obs, reward, terminated, truncated, info })
     }
     fn mujoco_sim(&self) -> Option<&mujoco::Sim> {
         self.task.mujoco_sim()
@@ -246,10 +230,7 @@ pub fn ids() -> &'static [&'static str] {
 /// Build the task `id` with Gymnasium constructor `options` (plus `max_episode_steps`).
 pub fn make(id: &str, options: &Options) -> Result<Box<dyn Env + Send>> {
     let Some(&id) = tasks::IDS.iter().find(|&&known| known == id) else {
-        bail!(
-            "unknown env id {id:?}; known ids: {}",
-            tasks::IDS.join(", ")
-        );
+        bail!("unknown env id {id:?}; known ids: {}", tasks::IDS.join(", "));
     };
     let mut reader = options::OptionReader::new(id, options);
     let default_limit = if id == "Pendulum-v1" { 200.0 } else { 1000.0 };

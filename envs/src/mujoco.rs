@@ -24,9 +24,7 @@ pub fn deps_dir() -> PathBuf {
 
 /// The path of one of Gymnasium's model XMLs inside the unpacked gymnasium wheel.
 pub fn asset_path(xml: &str) -> PathBuf {
-    deps_dir()
-        .join("gymnasium/gymnasium/envs/mujoco/assets")
-        .join(xml)
+    deps_dir().join("gymnasium/gymnasium/envs/mujoco/assets").join(xml)
 }
 
 /// MuJoCo messages (warnings at load or step time) kept for `mujoco_messages`; the oldest are
@@ -42,10 +40,7 @@ static LOG_HANDLER: Once = Once::new();
 /// `MODERATE_MUJOCO_LOG=stderr`, or always for an error (MuJoCo exits the process after one).
 fn log_handler(message: &MjLogMessage) {
     // mujoco-rs enables every topic, so MuJoCo also sends info messages (compile timings).
-    if matches!(
-        message.level(),
-        MjtLogLevel::mjLOG_DEBUG | MjtLogLevel::mjLOG_INFO
-    ) {
+    if matches!(message.level(), MjtLogLevel::mjLOG_DEBUG | MjtLogLevel::mjLOG_INFO) {
         return;
     }
     let text = format!("{:?}: {}", message.level(), message.subject());
@@ -67,10 +62,7 @@ fn log_handler(message: &MjLogMessage) {
 
 /// The MuJoCo log messages seen so far in this process (oldest first, at most 256).
 pub fn mujoco_messages() -> Vec<String> {
-    MESSAGES
-        .lock()
-        .map(|m| m.iter().cloned().collect())
-        .unwrap_or_default()
+    MESSAGES.lock().map(|m| m.iter().cloned().collect()).unwrap_or_default()
 }
 
 fn install_log_handler() {
@@ -119,15 +111,8 @@ pub fn mujoco_version() -> i32 {
 
 /// Names of MuJoCo's warning counters (`mjtWarning`, in order), as reported in step info with
 /// the prefix `mujoco_warning_`.
-pub const WARNING_NAMES: [&str; 7] = [
-    "inertia",
-    "contactfull",
-    "cnstrfull",
-    "badqpos",
-    "badqvel",
-    "badqacc",
-    "badctrl",
-];
+pub const WARNING_NAMES: [&str; 7] =
+    ["inertia", "contactfull", "cnstrfull", "badqpos", "badqvel", "badqacc", "badctrl"];
 
 /// One MuJoCo simulation as Gymnasium's `MujocoEnv` drives it.
 pub struct Sim {
@@ -145,20 +130,12 @@ pub struct Sim {
 impl Sim {
     pub fn new(xml: &'static str, frame_skip: usize) -> Result<Sim> {
         let model = load_model(xml)?;
-        let data = MjData::try_new(model.clone())
-            .with_context(|| format!("could not allocate MuJoCo data for {xml}"))?;
+        let data =
+            MjData::try_new(model.clone()).with_context(|| format!("could not allocate MuJoCo data for {xml}"))?;
         let init_qpos = data.qpos().to_vec();
         let init_qvel = data.qvel().to_vec();
         let warnings_seen = data.warning().iter().map(|w| w.number).collect();
-        Ok(Sim {
-            model,
-            data,
-            frame_skip,
-            init_qpos,
-            init_qvel,
-            warnings_seen,
-            xml,
-        })
+        Ok(Sim { model, data, frame_skip, init_qpos, init_qvel, warnings_seen, xml })
     }
 
     pub fn nq(&self) -> usize {

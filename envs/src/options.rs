@@ -36,9 +36,7 @@ impl OptValue {
             match t.parse::<f64>() {
                 Ok(x) if x.is_nan() => bail!("{t:?} is not a number"),
                 Ok(x) => Ok(x),
-                Err(_) => bail!(
-                    "{t:?} is neither true/false, a number (e.g. 0.5, 1e-3, inf) nor a range low,high"
-                ),
+                Err(_) => bail!("{t:?} is neither true/false, a number (e.g. 0.5, 1e-3, inf) nor a range low,high"),
             }
         };
         match text.trim() {
@@ -98,11 +96,7 @@ pub struct OptionReader<'a> {
 
 impl<'a> OptionReader<'a> {
     pub fn new(id: &'a str, given: &Options) -> Self {
-        OptionReader {
-            id,
-            given: given.clone(),
-            effective: Vec::new(),
-        }
+        OptionReader { id, given: given.clone(), effective: Vec::new() }
     }
 
     fn take(&mut self, name: &str, default: OptValue) -> Result<OptValue> {
@@ -110,14 +104,9 @@ impl<'a> OptionReader<'a> {
         let same_kind = std::mem::discriminant(&value) == std::mem::discriminant(&default);
         // A bare number for a bool option is accepted as Python would (0 false, else true).
         let value = match (value, default) {
-            (OptValue::Num(x), OptValue::Bool(_)) if x == 0.0 || x == 1.0 => {
-                OptValue::Bool(x != 0.0)
-            }
+            (OptValue::Num(x), OptValue::Bool(_)) if x == 0.0 || x == 1.0 => OptValue::Bool(x != 0.0),
             _ if same_kind => value,
-            _ => bail!(
-                "{}: option {name} expects a value like {default}, got {value}",
-                self.id
-            ),
+            _ => bail!("{}: option {name} expects a value like {default}, got {value}", self.id),
         };
         self.effective.push((name.to_string(), value));
         Ok(value)
@@ -138,10 +127,7 @@ impl<'a> OptionReader<'a> {
             bail!("{}: option {name} = {x:?} is not a finite number", self.id);
         }
         if !(lo..=hi).contains(&x) {
-            bail!(
-                "{}: option {name} = {x:?} is outside [{lo:?}, {hi:?}]",
-                self.id
-            );
+            bail!("{}: option {name} = {x:?} is outside [{lo:?}, {hi:?}]", self.id);
         }
         Ok(x)
     }
@@ -170,11 +156,7 @@ impl<'a> OptionReader<'a> {
     pub fn finish(self) -> Result<Vec<(String, OptValue)>> {
         if let Some(name) = self.given.keys().next() {
             let known: Vec<&str> = self.effective.iter().map(|(n, _)| n.as_str()).collect();
-            bail!(
-                "{}: unknown option {name:?}; known options: {}",
-                self.id,
-                known.join(", ")
-            );
+            bail!("{}: unknown option {name:?}; known options: {}", self.id, known.join(", "));
         }
         Ok(self.effective)
     }
@@ -188,14 +170,8 @@ mod tests {
     fn parse_values_and_pairs() {
         assert_eq!(OptValue::parse("true").unwrap(), OptValue::Bool(true));
         assert_eq!(OptValue::parse("1e-3").unwrap(), OptValue::Num(1e-3));
-        assert_eq!(
-            OptValue::parse("0.2,inf").unwrap(),
-            OptValue::Range(0.2, f64::INFINITY)
-        );
-        assert_eq!(
-            OptValue::parse("(-1, 1)").unwrap(),
-            OptValue::Range(-1.0, 1.0)
-        );
+        assert_eq!(OptValue::parse("0.2,inf").unwrap(), OptValue::Range(0.2, f64::INFINITY));
+        assert_eq!(OptValue::parse("(-1, 1)").unwrap(), OptValue::Range(-1.0, 1.0));
         assert!(OptValue::parse("abc").is_err());
         assert!(parse_options(&["x"]).is_err());
         let o = parse_options(&["ctrl_cost_weight=0.5"]).unwrap();
@@ -215,10 +191,7 @@ mod tests {
         let mut r = OptionReader::new("T-v0", &given);
         r.num("a", 1.0).unwrap();
         let err = r.finish().unwrap_err().to_string();
-        assert!(
-            err.contains("nope") && err.contains("known options: a"),
-            "{err}"
-        );
+        assert!(err.contains("nope") && err.contains("known options: a"), "{err}");
 
         let given = parse_options(&["a=0,1"]).unwrap();
         let mut r = OptionReader::new("T-v0", &given);
@@ -228,24 +201,11 @@ mod tests {
     #[test]
     fn duplicate_keys_nan_and_bad_words_are_refused_by_name() {
         let err = parse_options(&["a=1", " a=2"]).unwrap_err().to_string();
-        assert!(
-            err.contains("option a is given twice (1.0 and 2.0)"),
-            "{err}"
-        );
-        let err = parse_options(&["ctrl_cost_weight=NaN"])
-            .unwrap_err()
-            .to_string();
-        assert!(
-            err.contains("ctrl_cost_weight") && err.contains("\"NaN\" is not a number"),
-            "{err}"
-        );
-        let err = parse_options(&["terminate_when_unhealthy=flase"])
-            .unwrap_err()
-            .to_string();
-        assert!(
-            err.contains("terminate_when_unhealthy") && err.contains("true/false"),
-            "{err}"
-        );
+        assert!(err.contains("option a is given twice (1.0 and 2.0)"), "{err}");
+        let err = parse_options(&["ctrl_cost_weight=NaN"]).unwrap_err().to_string();
+        assert!(err.contains("ctrl_cost_weight") && err.contains("\"NaN\" is not a number"), "{err}");
+        let err = parse_options(&["terminate_when_unhealthy=flase"]).unwrap_err().to_string();
+        assert!(err.contains("terminate_when_unhealthy") && err.contains("true/false"), "{err}");
         assert!(parse_options(&["r=(nan,1)"]).is_err());
     }
 
@@ -254,35 +214,15 @@ mod tests {
         let read = |pair: &str| {
             let given = parse_options(&[pair]).unwrap();
             let mut r = OptionReader::new("T-v0", &given);
-            let out = (
-                r.num("a", 1.0),
-                r.num_in("s", 0.1, 0.0, MAX_RESET_NOISE),
-                r.range("z", 0.0, f64::INFINITY),
-            );
-            (
-                out.0.map_err(|e| e.to_string()),
-                out.1.map_err(|e| e.to_string()),
-                out.2.map_err(|e| e.to_string()),
-            )
+            let out = (r.num("a", 1.0), r.num_in("s", 0.1, 0.0, MAX_RESET_NOISE), r.range("z", 0.0, f64::INFINITY));
+            (out.0.map_err(|e| e.to_string()), out.1.map_err(|e| e.to_string()), out.2.map_err(|e| e.to_string()))
         };
-        assert_eq!(
-            read("a=inf").0.unwrap_err(),
-            "T-v0: option a = inf is not a finite number"
-        );
-        assert!(read("a=1e300")
-            .0
-            .unwrap_err()
-            .contains("option a = 1e300 is outside"));
+        assert_eq!(read("a=inf").0.unwrap_err(), "T-v0: option a = inf is not a finite number");
+        assert!(read("a=1e300").0.unwrap_err().contains("option a = 1e300 is outside"));
         assert_eq!(read("a=-1e6").0.unwrap(), -1e6);
-        assert!(read("s=1e300")
-            .1
-            .unwrap_err()
-            .contains("option s = 1e300 is outside [0.0, 1.0]"));
+        assert!(read("s=1e300").1.unwrap_err().contains("option s = 1e300 is outside [0.0, 1.0]"));
         assert!(read("s=-0.1").1.is_err());
         assert_eq!(read("z=0.5,inf").2.unwrap(), (0.5, f64::INFINITY));
-        assert!(read("z=2,1")
-            .2
-            .unwrap_err()
-            .contains("option z = (2.0, 1.0) has low > high"));
+        assert!(read("z=2,1").2.unwrap_err().contains("option z = (2.0, 1.0) has low > high"));
     }
 }

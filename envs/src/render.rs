@@ -122,7 +122,8 @@ fn load_egl() -> std::result::Result<Egl, String> {
     if lib.is_null() {
         // SAFETY: dlerror returns a thread-local C string or null.
         let why = unsafe { libc::dlerror() };
-        let why = if why.is_null() { String::new() } else { unsafe { CStr::from_ptr(why) }.to_string_lossy().into_owned() };
+        let why =
+            if why.is_null() { String::new() } else { unsafe { CStr::from_ptr(why) }.to_string_lossy().into_owned() };
         return Err(format!("no OpenGL for rendering: cannot load libEGL.so.1 ({why}); {GL_PACKAGES}"));
     }
     let sym = |s: &CStr| -> std::result::Result<*mut c_void, String> {
@@ -136,8 +137,11 @@ fn load_egl() -> std::result::Result<Egl, String> {
     };
     // SAFETY (every transmute): each symbol is the EGL 1.4 function of that name, whose C
     // signature is the function pointer type of the field it goes into.
+    // The target of each transmute is the type of the field it initialises.
+    #[allow(clippy::missing_transmute_annotations)]
     unsafe {
-        let get_proc: unsafe extern "C" fn(*const c_char) -> *mut c_void = std::mem::transmute(sym(c"eglGetProcAddress")?);
+        let get_proc: unsafe extern "C" fn(*const c_char) -> *mut c_void =
+            std::mem::transmute(sym(c"eglGetProcAddress")?);
         let ext = get_proc(c"eglGetPlatformDisplayEXT".as_ptr());
         Ok(Egl {
             get_display: std::mem::transmute(sym(c"eglGetDisplay")?),
@@ -168,10 +172,14 @@ impl GlContext {
         // either null where allowed or points to a live, EGL_NONE-terminated array or an out
         // variable.
         unsafe {
-            let err = |what: &str| anyhow::anyhow!("EGL: {what} failed (error 0x{:x}); {GL_PACKAGES}", (egl.get_error)());
+            let err =
+                |what: &str| anyhow::anyhow!("EGL: {what} failed (error 0x{:x}); {GL_PACKAGES}", (egl.get_error)());
             let client_ext = (egl.query_string)(std::ptr::null_mut(), EGL_EXTENSIONS);
             let surfaceless = !client_ext.is_null()
-                && CStr::from_ptr(client_ext).to_string_lossy().split(' ').any(|e| e == "EGL_MESA_platform_surfaceless");
+                && CStr::from_ptr(client_ext)
+                    .to_string_lossy()
+                    .split(' ')
+                    .any(|e| e == "EGL_MESA_platform_surfaceless");
             let mut displays = vec![];
             if let (true, Some(get)) = (surfaceless, egl.get_platform_display_ext) {
                 displays.push(get(EGL_PLATFORM_SURFACELESS_MESA, std::ptr::null_mut(), std::ptr::null()));
@@ -188,8 +196,24 @@ impl GlContext {
             }
             // EGL_SURFACE_TYPE defaults to EGL_WINDOW_BIT, which no surfaceless config has.
             let attribs = [
-                EGL_SURFACE_TYPE, EGL_PBUFFER_BIT, EGL_RED_SIZE, 8, EGL_GREEN_SIZE, 8, EGL_BLUE_SIZE, 8, EGL_ALPHA_SIZE, 8, EGL_DEPTH_SIZE, 24,
-                EGL_STENCIL_SIZE, 8, EGL_COLOR_BUFFER_TYPE, EGL_RGB_BUFFER, EGL_RENDERABLE_TYPE, EGL_OPENGL_BIT,
+                EGL_SURFACE_TYPE,
+                EGL_PBUFFER_BIT,
+                EGL_RED_SIZE,
+                8,
+                EGL_GREEN_SIZE,
+                8,
+                EGL_BLUE_SIZE,
+                8,
+                EGL_ALPHA_SIZE,
+                8,
+                EGL_DEPTH_SIZE,
+                24,
+                EGL_STENCIL_SIZE,
+                8,
+                EGL_COLOR_BUFFER_TYPE,
+                EGL_RGB_BUFFER,
+                EGL_RENDERABLE_TYPE,
+                EGL_OPENGL_BIT,
                 EGL_NONE,
             ];
             let mut config: EglConfig = std::ptr::null_mut();
@@ -210,7 +234,8 @@ impl GlContext {
     fn make_current(&self) -> Result<()> {
         // SAFETY: display and context are live; EGL_NO_SURFACE (null) for both surfaces is
         // allowed with EGL_KHR_surfaceless_context, which Mesa and NVIDIA provide.
-        let ok = unsafe { (self.egl.make_current)(self.display, std::ptr::null_mut(), std::ptr::null_mut(), self.context) };
+        let ok =
+            unsafe { (self.egl.make_current)(self.display, std::ptr::null_mut(), std::ptr::null_mut(), self.context) };
         if ok == 0 {
             let code = unsafe { (self.egl.get_error)() };
             bail!("EGL: eglMakeCurrent without a surface failed (error 0x{code:x}); {GL_PACKAGES}");
@@ -266,7 +291,7 @@ pub struct Renderer {
 /// Gymnasium's `max_geom` for the scene.
 const MAX_GEOM: c_int = 1000;
 
-fn sim_of<'a>(env: &'a dyn Env) -> Result<&'a Sim> {
+fn sim_of(env: &dyn Env) -> Result<&Sim> {
     match env.mujoco_sim() {
         Some(sim) => Ok(sim),
         None => bail!("{} has no MuJoCo renderer (it is not a MuJoCo env)", env.id()),

@@ -36,9 +36,7 @@ impl Rng {
             x = x.wrapping_add(SPLITMIX64_GAMMA);
             splitmix64_mix(x)
         };
-        Rng {
-            s: [next(), next(), next(), next()],
-        }
+        Rng { s: [next(), next(), next(), next()] }
     }
 
     /// An independent stream for (`seed`, `stream`): one seed's consumers (replay sampling,

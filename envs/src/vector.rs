@@ -43,10 +43,7 @@ impl VecEnv {
         if seeds.is_empty() {
             bail!("{id}: a vector env needs at least one seed");
         }
-        let envs = seeds
-            .iter()
-            .map(|_| make(id, options))
-            .collect::<Result<Vec<_>>>()?;
+        let envs = seeds.iter().map(|_| make(id, options)).collect::<Result<Vec<_>>>()?;
         let pool = if threads > 1 {
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(threads)
@@ -57,11 +54,7 @@ impl VecEnv {
         } else {
             None
         };
-        Ok(VecEnv {
-            envs,
-            seeds: seeds.to_vec(),
-            pool,
-        })
+        Ok(VecEnv { envs, seeds: seeds.to_vec(), pool })
     }
 
     pub fn num_envs(&self) -> usize {
@@ -88,17 +81,11 @@ impl VecEnv {
     pub fn step(&mut self, actions: &[Vec<f64>]) -> Result<VecStep> {
         self.check_actions(actions)?;
         let results = self.run(|i, env| -> Result<(Step, Option<Vec<f64>>)> {
-            let step = env
-                .step(&actions[i])
-                .with_context(|| format!("vector env {i}"))?;
+            let step = env.step(&actions[i]).with_context(|| format!("vector env {i}"))?;
             let reset = (step.terminated || step.truncated).then(|| env.reset_unseeded());
             Ok((step, reset))
         });
-        let (steps, reset_obs) = results
-            .into_iter()
-            .collect::<Result<Vec<_>>>()?
-            .into_iter()
-            .unzip();
+        let (steps, reset_obs) = results.into_iter().collect::<Result<Vec<_>>>()?.into_iter().unzip();
         Ok(VecStep { steps, reset_obs })
     }
 
@@ -107,19 +94,12 @@ impl VecEnv {
     /// replayed on resume, where `step` continues the generator's stream).
     pub fn step_each(&mut self, actions: &[Vec<f64>]) -> Result<Vec<Step>> {
         self.check_actions(actions)?;
-        self.run(|i, env| env.step(&actions[i]).with_context(|| format!("vector env {i}")))
-            .into_iter()
-            .collect()
+        self.run(|i, env| env.step(&actions[i]).with_context(|| format!("vector env {i}"))).into_iter().collect()
     }
 
     fn check_actions(&self, actions: &[Vec<f64>]) -> Result<()> {
         if actions.len() != self.envs.len() {
-            bail!(
-                "{}: {} actions for {} envs",
-                self.envs[0].id(),
-                actions.len(),
-                self.envs.len()
-            );
+            bail!("{}: {} actions for {} envs", self.envs[0].id(), actions.len(), self.envs.len());
         }
         Ok(())
     }
@@ -127,20 +107,10 @@ impl VecEnv {
     /// Apply `f(i, env_i)` to every env, on the pool when there is one; results in env order.
     fn run<T: Send>(&mut self, f: impl Fn(usize, &mut Box<dyn Env + Send>) -> T + Sync) -> Vec<T> {
         match &self.pool {
-            None => self
-                .envs
-                .iter_mut()
-                .enumerate()
-                .map(|(i, e)| f(i, e))
-                .collect(),
+            None => self.envs.iter_mut().enumerate().map(|(i, e)| f(i, e)).collect(),
             Some(pool) => {
                 let envs = &mut self.envs;
-                pool.install(|| {
-                    envs.par_iter_mut()
-                        .enumerate()
-                        .map(|(i, e)| f(i, e))
-                        .collect()
-                })
+                pool.install(|| envs.par_iter_mut().enumerate().map(|(i, e)| f(i, e)).collect())
             }
         }
     }

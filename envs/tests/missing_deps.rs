@@ -9,25 +9,13 @@ fn missing_and_corrupt_model_files_name_the_file_and_the_fix() {
     std::fs::create_dir_all(&assets).unwrap();
     std::env::set_var("MODERATE_DEPS_DIR", &dir);
 
-    let err = make("Hopper-v4", &Options::new())
-        .err()
-        .unwrap()
-        .to_string();
-    assert!(
-        err.contains(&assets.join("hopper.xml").display().to_string()),
-        "{err}"
-    );
+    let err = make("Hopper-v4", &Options::new()).err().unwrap().to_string();
+    assert!(err.contains(&assets.join("hopper.xml").display().to_string()), "{err}");
     assert!(err.contains("run scripts/setup"), "{err}");
 
     std::fs::write(assets.join("walker2d.xml"), "<mujoco><worldbody><body").unwrap();
-    let err = make("Walker2d-v4", &Options::new())
-        .err()
-        .unwrap()
-        .to_string();
-    assert!(
-        err.contains("walker2d.xml") && err.contains("corrupt") && err.contains("scripts/setup"),
-        "{err}"
-    );
+    let err = make("Walker2d-v4", &Options::new()).err().unwrap().to_string();
+    assert!(err.contains("walker2d.xml") && err.contains("corrupt") && err.contains("scripts/setup"), "{err}");
 
     // Pendulum needs no files.
     assert!(make("Pendulum-v1", &Options::new()).is_ok());

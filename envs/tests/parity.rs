@@ -12,11 +12,7 @@ fn fixture_dir() -> PathBuf {
 }
 
 fn floats(v: &Value) -> Vec<f64> {
-    v.as_array()
-        .expect("a list")
-        .iter()
-        .map(|x| x.as_f64().expect("a number"))
-        .collect()
+    v.as_array().expect("a list").iter().map(|x| x.as_f64().expect("a number")).collect()
 }
 
 fn options(v: &Value) -> Options {
@@ -53,13 +49,10 @@ fn replay(path: &PathBuf) -> usize {
     let name = path.file_name().unwrap().to_string_lossy().to_string();
     let doc: Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
     let id = doc["id"].as_str().unwrap();
-    let mut env =
-        envs::make(id, &options(&doc["options"])).unwrap_or_else(|e| panic!("{name}: {e:#}"));
+    let mut env = envs::make(id, &options(&doc["options"])).unwrap_or_else(|e| panic!("{name}: {e:#}"));
     let mut checked = 0;
     for (e, episode) in doc["episodes"].as_array().unwrap().iter().enumerate() {
-        let obs = env
-            .set_state(&floats(&episode["qpos"]), &floats(&episode["qvel"]))
-            .unwrap();
+        let obs = env.set_state(&floats(&episode["qpos"]), &floats(&episode["qvel"])).unwrap();
         if let Some(d) = first_diff(&obs, &floats(&episode["obs"])) {
             panic!("{name} episode {e}: reset obs differs at {d}");
         }
@@ -70,22 +63,9 @@ fn replay(path: &PathBuf) -> usize {
                 panic!("{at}: obs differs at {d}");
             }
             let reward = want["reward"].as_f64().unwrap();
-            assert!(
-                same(step.reward, reward),
-                "{at}: reward {:?} != {:?}",
-                step.reward,
-                reward
-            );
-            assert_eq!(
-                step.terminated,
-                want["terminated"].as_bool().unwrap(),
-                "{at}: terminated"
-            );
-            assert_eq!(
-                step.truncated,
-                want["truncated"].as_bool().unwrap(),
-                "{at}: truncated"
-            );
+            assert!(same(step.reward, reward), "{at}: reward {:?} != {:?}", step.reward, reward);
+            assert_eq!(step.terminated, want["terminated"].as_bool().unwrap(), "{at}: terminated");
+            assert_eq!(step.truncated, want["truncated"].as_bool().unwrap(), "{at}: truncated");
             let info = want["info"].as_object().unwrap();
             let got_keys: Vec<&String> = step.info.keys().collect();
             let mut want_keys: Vec<&String> = info.keys().collect();
@@ -111,10 +91,7 @@ fn every_fixture_replays_exactly() {
     paths.sort();
     // Every registered id must have its default-options fixture.
     for id in envs::ids() {
-        assert!(
-            paths.iter().any(|p| p.file_stem().unwrap() == *id),
-            "no fixture for {id}"
-        );
+        assert!(paths.iter().any(|p| p.file_stem().unwrap() == *id), "no fixture for {id}");
     }
     let mut total = 0;
     for path in &paths {

@@ -3,9 +3,7 @@
 use envs::{make, Options, VecEnv};
 
 fn actions(rng: &mut envs::rng::Rng, n_envs: usize, high: &[f64]) -> Vec<Vec<f64>> {
-    (0..n_envs)
-        .map(|_| high.iter().map(|&h| rng.uniform(-h, h)).collect())
-        .collect()
+    (0..n_envs).map(|_| high.iter().map(|&h| rng.uniform(-h, h)).collect()).collect()
 }
 
 fn rollout(id: &str, threads: usize, steps: usize) -> Vec<envs::VecStep> {
@@ -14,9 +12,7 @@ fn rollout(id: &str, threads: usize, steps: usize) -> Vec<envs::VecStep> {
     venv.reset();
     let high = venv.action_space().high.clone();
     let mut rng = envs::rng::Rng::new(99);
-    (0..steps)
-        .map(|_| venv.step(&actions(&mut rng, seeds.len(), &high)).unwrap())
-        .collect()
+    (0..steps).map(|_| venv.step(&actions(&mut rng, seeds.len(), &high)).unwrap()).collect()
 }
 
 #[test]
@@ -33,14 +29,8 @@ fn one_and_two_threads_give_identical_results() {
 #[test]
 fn autoreset_keeps_the_final_observation_and_matches_a_single_env() {
     let steps = rollout("Hopper-v4", 2, 200);
-    let ended: usize = steps
-        .iter()
-        .map(|s| s.reset_obs.iter().flatten().count())
-        .sum();
-    assert!(
-        ended > 0,
-        "random Hopper actions should end some episodes in 200 steps"
-    );
+    let ended: usize = steps.iter().map(|s| s.reset_obs.iter().flatten().count()).sum();
+    assert!(ended > 0, "random Hopper actions should end some episodes in 200 steps");
     // Env 0 of the vector must behave exactly like a lone env with seed 11 that is reset with
     // reset_unseeded after every episode end.
     let mut env = make("Hopper-v4", &Options::new()).unwrap();
@@ -69,14 +59,9 @@ fn wrong_action_count_and_bad_action_are_errors() {
     let mut venv = VecEnv::new("Hopper-v5", &Options::new(), &[1, 2], 2).unwrap();
     venv.reset();
     assert!(venv.step(&[vec![0.0; 3]]).is_err());
-    let err = venv
-        .step(&[vec![0.0; 3], vec![0.0, f64::NAN, 0.0]])
-        .unwrap_err();
+    let err = venv.step(&[vec![0.0; 3], vec![0.0, f64::NAN, 0.0]]).unwrap_err();
     let text = format!("{err:#}");
-    assert!(
-        text.contains("vector env 1") && text.contains("Hopper-v5: action[1]"),
-        "{text}"
-    );
+    assert!(text.contains("vector env 1") && text.contains("Hopper-v5: action[1]"), "{text}");
     assert!(VecEnv::new("Hopper-v5", &Options::new(), &[], 1).is_err());
 }
 

@@ -9,7 +9,13 @@ use graphs::prims::{with_dot_backend, DotBackend};
 use graphs::{value_and_grad, DType, Graph, Tree};
 use std::time::Instant;
 
-fn program(c: &Client, backend: DotBackend, seeds: usize, sizes: &[usize], batch: usize) -> (graphs::pjrt::Executable, Vec<DeviceBuffer>) {
+fn program(
+    c: &Client,
+    backend: DotBackend,
+    seeds: usize,
+    sizes: &[usize],
+    batch: usize,
+) -> (graphs::pjrt::Executable, Vec<DeviceBuffer>) {
     let g = Graph::new();
     let x = g.input(DType::F32, &[seeds, batch, sizes[0]]);
     let mut params = Tree::new();
@@ -37,9 +43,14 @@ fn main() {
     let c = Client::cpu().unwrap();
     c.enable_onednn_dots().unwrap();
     let reps = 200;
-    for (name, sizes) in [("SAC critic 23-256-256-1", vec![23, 256, 256, 1]), ("TD3 critic 23-400-300-1", vec![23, 400, 300, 1]), ("hidden 256x256 only", vec![256, 256, 256])] {
+    for (name, sizes) in [
+        ("SAC critic 23-256-256-1", vec![23, 256, 256, 1]),
+        ("TD3 critic 23-400-300-1", vec![23, 400, 300, 1]),
+        ("hidden 256x256 only", vec![256, 256, 256]),
+    ] {
         for seeds in [1, 5] {
-            let progs: Vec<_> = [DotBackend::Xla, DotBackend::OneDnn].iter().map(|&b| program(&c, b, seeds, &sizes, 256)).collect();
+            let progs: Vec<_> =
+                [DotBackend::Xla, DotBackend::OneDnn].iter().map(|&b| program(&c, b, seeds, &sizes, 256)).collect();
             let mut best = [f64::INFINITY; 2];
             for _ in 0..5 {
                 for (i, (exe, inputs)) in progs.iter().enumerate() {
@@ -52,7 +63,12 @@ fn main() {
                     best[i] = best[i].min(t.elapsed().as_secs_f64() / reps as f64 * 1e6);
                 }
             }
-            println!("{name}, S={seeds}: xla {:.0} us, onednn {:.0} us, ratio xla/onednn {:.2}", best[0], best[1], best[0] / best[1]);
+            println!(
+                "{name}, S={seeds}: xla {:.0} us, onednn {:.0} us, ratio xla/onednn {:.2}",
+                best[0],
+                best[1],
+                best[0] / best[1]
+            );
         }
     }
 }

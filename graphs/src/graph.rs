@@ -163,7 +163,12 @@ impl Graph {
             let want = e.prim.shape(&ins).map_err(|m| format!("eqn {i} ({}): {m}", e.prim.name()))?;
             let o = e.out;
             if d.avals[o.0] != want {
-                return Err(format!("eqn {i} ({}): output %{} recorded as {} but its rule gives {want}", e.prim.name(), o.0, d.avals[o.0]));
+                return Err(format!(
+                    "eqn {i} ({}): output %{} recorded as {} but its rule gives {want}",
+                    e.prim.name(),
+                    o.0,
+                    d.avals[o.0]
+                ));
             }
             defined[o.0] = true;
         }

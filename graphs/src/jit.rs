@@ -6,8 +6,8 @@ use crate::aval::Aval;
 use crate::graph::{Graph, Tensor};
 use crate::lower::lower_module;
 use crate::pjrt::{Arg, Client, DeviceBuffer, Executable};
-use std::collections::HashMap;
 use std::cell::Cell;
+use std::collections::HashMap;
 use std::sync::Arc;
 
 thread_local! {
@@ -22,12 +22,23 @@ pub fn compile_count() -> usize {
 }
 
 /// Lower `outputs` of `graph` and compile them. `aliases` pairs (input, output) for donation.
-pub fn compile(client: &Client, graph: &Graph, outputs: &[Tensor], aliases: &[(usize, usize)]) -> anyhow::Result<Executable> {
+pub fn compile(
+    client: &Client,
+    graph: &Graph,
+    outputs: &[Tensor],
+    aliases: &[(usize, usize)],
+) -> anyhow::Result<Executable> {
     compile_with(client, graph, outputs, aliases, &[])
 }
 
 /// [`compile`] with per-executable boolean XLA options (see `Client::compile_with`).
-pub fn compile_with(client: &Client, graph: &Graph, outputs: &[Tensor], aliases: &[(usize, usize)], bool_options: &[(&str, bool)]) -> anyhow::Result<Executable> {
+pub fn compile_with(
+    client: &Client,
+    graph: &Graph,
+    outputs: &[Tensor],
+    aliases: &[(usize, usize)],
+    bool_options: &[(&str, bool)],
+) -> anyhow::Result<Executable> {
     let mlir = lower_module(graph, outputs, aliases)?;
     let inputs: Vec<Aval> = graph.inputs().iter().map(|v| graph.aval(*v)).collect();
     let outs: Vec<Aval> = outputs.iter().map(|t| t.aval().clone()).collect();
@@ -50,7 +61,11 @@ pub struct Jit {
 
 impl Jit {
     /// Wrap `f`; `aliases` pairs (input, output) donated on every call.
-    pub fn new(name: &str, aliases: Vec<(usize, usize)>, f: impl Fn(&Graph, &[Tensor]) -> Vec<Tensor> + 'static) -> Jit {
+    pub fn new(
+        name: &str,
+        aliases: Vec<(usize, usize)>,
+        f: impl Fn(&Graph, &[Tensor]) -> Vec<Tensor> + 'static,
+    ) -> Jit {
         Jit { name: name.to_string(), f: Box::new(f), aliases, cache: HashMap::new() }
     }
 
@@ -62,7 +77,8 @@ impl Jit {
         let g = Graph::new();
         let ins: Vec<Tensor> = sig.iter().map(|a| g.input_aval(a)).collect();
         let outs = (self.f)(&g, &ins);
-        let exe = compile(client, &g, &outs, &self.aliases).map_err(|e| e.context(format!("compiling `{}`", self.name)))?;
+        let exe =
+            compile(client, &g, &outs, &self.aliases).map_err(|e| e.context(format!("compiling `{}`", self.name)))?;
         let exe = Arc::new(exe);
         self.cache.insert(sig.to_vec(), exe.clone());
         Ok(exe)
@@ -117,12 +133,16 @@ impl StepProgram {
         let ex: Vec<Tensor> = extra.iter().map(|a| g.input_aval(a)).collect();
         let (st2, ex_out) = f(&g, st, ex);
         g.finish()?;
-        let mismatch = st2.len() != state.len()
-            || st2.iter().zip(state.iter()).any(|((n2, t), (n, a))| n2 != n || t.aval() != a);
+        let mismatch =
+            st2.len() != state.len() || st2.iter().zip(state.iter()).any(|((n2, t), (n, a))| n2 != n || t.aval() != a);
         if mismatch {
             let want: Vec<String> = state.iter().map(|(n, a)| format!("{n}:{a}")).collect();
             let got: Vec<String> = st2.iter().map(|(n, t)| format!("{n}:{}", t.aval())).collect();
-            anyhow::bail!("step program: the returned state differs from the input state\n  in:  {}\n  out: {}", want.join(", "), got.join(", "));
+            anyhow::bail!(
+                "step program: the returned state differs from the input state\n  in:  {}\n  out: {}",
+                want.join(", "),
+                got.join(", ")
+            );
         }
         let (names, mut outs) = st2.flatten();
         let n = outs.len();
@@ -134,7 +154,11 @@ impl StepProgram {
     }
 
     /// Run one step: the state is consumed (donated) and the updated state returned.
-    pub fn run(&self, state: crate::tree::Tree<DeviceBuffer>, extra: &[&DeviceBuffer]) -> anyhow::Result<(crate::tree::Tree<DeviceBuffer>, Vec<DeviceBuffer>)> {
+    pub fn run(
+        &self,
+        state: crate::tree::Tree<DeviceBuffer>,
+        extra: &[&DeviceBuffer],
+    ) -> anyhow::Result<(crate::tree::Tree<DeviceBuffer>, Vec<DeviceBuffer>)> {
         let (names, bufs) = state.flatten();
         anyhow::ensure!(names == self.names, "step program: state names differ from those it was compiled for");
         let mut args: Vec<Arg> = bufs.into_iter().map(Arg::Donated).collect();
@@ -147,7 +171,11 @@ impl StepProgram {
 
 /// Trace, compile and run once a program that builds a tree (an init program): inputs are
 /// borrowed, the tree's leaves come back as device buffers under their names.
-pub fn run_tree(client: &Client, inputs: &[&DeviceBuffer], f: impl FnOnce(&Graph, Vec<Tensor>) -> crate::tree::Tree<Tensor>) -> anyhow::Result<crate::tree::Tree<DeviceBuffer>> {
+pub fn run_tree(
+    client: &Client,
+    inputs: &[&DeviceBuffer],
+    f: impl FnOnce(&Graph, Vec<Tensor>) -> crate::tree::Tree<Tensor>,
+) -> anyhow::Result<crate::tree::Tree<DeviceBuffer>> {
     let g = Graph::new();
     let ins: Vec<Tensor> = inputs.iter().map(|b| g.input_aval(b.aval())).collect();
     let (names, outs) = f(&g, ins).flatten();

@@ -12,8 +12,8 @@
 #![deny(missing_docs)]
 
 pub mod aval;
-pub mod graph;
 pub mod grad;
+pub mod graph;
 pub mod jit;
 pub mod lower;
 pub mod nn;
@@ -26,6 +26,6 @@ pub mod random;
 pub mod tree;
 
 pub use aval::{Aval, DType};
-pub use graph::{Graph, Tensor};
 pub use grad::{grad, value_and_grad};
+pub use graph::{Graph, Tensor};
 pub use tree::Tree;

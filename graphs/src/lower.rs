@@ -71,13 +71,12 @@ pub fn lower_module(graph: &Graph, outputs: &[Tensor], aliases: &[(usize, usize)
         }
     }
     for &(i, o) in aliases {
-        let (ia, oa) = (
-            inputs.get(i).map(|v| graph.aval(*v)),
-            outputs.get(o).map(|t| t.aval().clone()),
-        );
+        let (ia, oa) = (inputs.get(i).map(|v| graph.aval(*v)), outputs.get(o).map(|t| t.aval().clone()));
         match (ia, oa) {
             (Some(a), Some(b)) if a == b => {}
-            (a, b) => anyhow::bail!("lower: cannot alias input {i} ({a:?}) to output {o} ({b:?}): avals must exist and match"),
+            (a, b) => {
+                anyhow::bail!("lower: cannot alias input {i} ({a:?}) to output {o} ({b:?}): avals must exist and match")
+            }
         }
     }
     let mut names: HashMap<Var, String> = HashMap::new();

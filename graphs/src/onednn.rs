@@ -56,7 +56,8 @@ struct Dnnl {
     stream_wait: unsafe extern "C" fn(Handle) -> Status,
     memory_desc_create_with_strides: unsafe extern "C" fn(*mut Handle, c_int, *const i64, c_int, *const i64) -> Status,
     memory_desc_destroy: unsafe extern "C" fn(Handle) -> Status,
-    matmul_primitive_desc_create: unsafe extern "C" fn(*mut Handle, Handle, Handle, Handle, Handle, Handle, Handle) -> Status,
+    matmul_primitive_desc_create:
+        unsafe extern "C" fn(*mut Handle, Handle, Handle, Handle, Handle, Handle, Handle) -> Status,
     primitive_desc_query: unsafe extern "C" fn(Handle, c_int, c_int, *mut c_void) -> Status,
     primitive_desc_destroy: unsafe extern "C" fn(Handle) -> Status,
     primitive_create: unsafe extern "C" fn(*mut Handle, Handle) -> Status,
@@ -79,13 +80,18 @@ pub fn library_path() -> PathBuf {
 
 fn load() -> Result<Dnnl, String> {
     let path = library_path();
-    let c = std::ffi::CString::new(path.as_os_str().as_encoded_bytes()).map_err(|_| format!("{} contains a NUL byte", path.display()))?;
+    let c = std::ffi::CString::new(path.as_os_str().as_encoded_bytes())
+        .map_err(|_| format!("{} contains a NUL byte", path.display()))?;
     // SAFETY: dlopen of a path; the library is kept loaded for the process.
     let handle = unsafe { libc::dlopen(c.as_ptr(), libc::RTLD_NOW | libc::RTLD_LOCAL) };
     if handle.is_null() {
         // SAFETY: dlerror returns null or a NUL-terminated thread-local string.
         let why = unsafe { libc::dlerror() };
-        let why = if why.is_null() { "unknown error".into() } else { unsafe { CStr::from_ptr(why) }.to_string_lossy().into_owned() };
+        let why = if why.is_null() {
+            "unknown error".into()
+        } else {
+            unsafe { CStr::from_ptr(why) }.to_string_lossy().into_owned()
+        };
         return Err(format!("oneDNN could not be loaded from {} ({why}); run scripts/setup", path.display()));
     }
     macro_rules! sym {
@@ -123,7 +129,8 @@ fn dnnl() -> Result<&'static Dnnl, String> {
 
 /// Whether this CPU has the AMX bf16 tile units (Linux: the `amx_bf16` cpuinfo flag).
 pub fn cpu_has_amx() -> bool {
-    std::fs::read_to_string("/proc/cpuinfo").is_ok_and(|s| s.lines().any(|l| l.starts_with("flags") && l.split_whitespace().any(|f| f == "amx_bf16")))
+    std::fs::read_to_string("/proc/cpuinfo")
+        .is_ok_and(|s| s.lines().any(|l| l.starts_with("flags") && l.split_whitespace().any(|f| f == "amx_bf16")))
 }
 
 /// Why the backend cannot run here, or `None` when it can (the library loads). Whether it
@@ -198,7 +205,15 @@ fn check(status: Status, what: &str) -> Result<(), String> {
 }
 
 /// The memory descriptor of a [batch,] rows x cols view with the given strides.
-fn memory_desc(d: &Dnnl, p: &Problem, rows: i64, cols: i64, row_stride: i64, col_stride: i64, dtype: c_int) -> Result<Handle, String> {
+fn memory_desc(
+    d: &Dnnl,
+    p: &Problem,
+    rows: i64,
+    cols: i64,
+    row_stride: i64,
+    col_stride: i64,
+    dtype: c_int,
+) -> Result<Handle, String> {
     let (mut dims, mut strides): (Dims, Dims) = ([0; 12], [0; 12]);
     let ndims = if p.batch > 0 {
         (dims[0], dims[1], dims[2]) = (p.batch, rows, cols);
@@ -211,24 +226,44 @@ fn memory_desc(d: &Dnnl, p: &Problem, rows: i64, cols: i64, row_stride: i64, col
     };
     let mut md: Handle = std::ptr::null_mut();
     // SAFETY: dims and strides hold `ndims` valid entries; md is written on success.
-    check(unsafe { (d.memory_desc_create_with_strides)(&mut md, ndims, dims.as_ptr(), dtype, strides.as_ptr()) }, "memory_desc_create")?;
+    check(
+        unsafe { (d.memory_desc_create_with_strides)(&mut md, ndims, dims.as_ptr(), dtype, strides.as_ptr()) },
+        "memory_desc_create",
+    )?;
     Ok(md)
 }
 
 fn create(d: &Dnnl, engine: Handle, p: &Problem) -> Result<Matmul, String> {
     let operand = if p.bf16 { DNNL_BF16 } else { DNNL_F32 };
     // A as m x k: stored m x k (row-major) or k x m (the transpose).
-    let a = if p.transpose_a { memory_desc(d, p, p.m, p.k, 1, p.m, operand)? } else { memory_desc(d, p, p.m, p.k, p.k, 1, operand)? };
-    let b = if p.transpose_b { memory_desc(d, p, p.k, p.n, 1, p.k, operand)? } else { memory_desc(d, p, p.k, p.n, p.n, 1, operand)? };
+    let a = if p.transpose_a {
+        memory_desc(d, p, p.m, p.k, 1, p.m, operand)?
+    } else {
+        memory_desc(d, p, p.m, p.k, p.k, 1, operand)?
+    };
+    let b = if p.transpose_b {
+        memory_desc(d, p, p.k, p.n, 1, p.k, operand)?
+    } else {
+        memory_desc(d, p, p.k, p.n, p.n, 1, operand)?
+    };
     let c = memory_desc(d, p, p.m, p.n, p.n, 1, DNNL_F32)?;
     let mut pd: Handle = std::ptr::null_mut();
     // SAFETY: valid descriptors; no bias; default attributes.
-    let made = check(unsafe { (d.matmul_primitive_desc_create)(&mut pd, engine, a, b, std::ptr::null_mut(), c, std::ptr::null_mut()) }, "matmul_primitive_desc_create");
+    let made = check(
+        unsafe {
+            (d.matmul_primitive_desc_create)(&mut pd, engine, a, b, std::ptr::null_mut(), c, std::ptr::null_mut())
+        },
+        "matmul_primitive_desc_create",
+    );
     let result = made.and_then(|()| {
         let mut info: *const c_char = std::ptr::null();
         // SAFETY: the query writes a pointer to a string owned by the descriptor.
-        check(unsafe { (d.primitive_desc_query)(pd, DNNL_QUERY_IMPL_INFO_STR, 0, &mut info as *mut _ as *mut c_void) }, "primitive_desc_query")?;
-        let implementation = if info.is_null() { String::new() } else { unsafe { CStr::from_ptr(info) }.to_string_lossy().into_owned() };
+        check(
+            unsafe { (d.primitive_desc_query)(pd, DNNL_QUERY_IMPL_INFO_STR, 0, &mut info as *mut _ as *mut c_void) },
+            "primitive_desc_query",
+        )?;
+        let implementation =
+            if info.is_null() { String::new() } else { unsafe { CStr::from_ptr(info) }.to_string_lossy().into_owned() };
         let mut primitive: Handle = std::ptr::null_mut();
         // SAFETY: a valid primitive descriptor.
         check(unsafe { (d.primitive_create)(&mut primitive, pd) }, "primitive_create")?;
@@ -276,7 +311,11 @@ pub unsafe fn run(p: &Problem, a: *mut c_void, b: *mut c_void, c: *mut c_void) -
             check((d.memory_set_data_handle)(m.src, a), "memory_set_data_handle")?;
             check((d.memory_set_data_handle)(m.weights, b), "memory_set_data_handle")?;
             check((d.memory_set_data_handle)(m.dst, c), "memory_set_data_handle")?;
-            let args = [ExecArg { arg: DNNL_ARG_SRC, memory: m.src }, ExecArg { arg: DNNL_ARG_WEIGHTS, memory: m.weights }, ExecArg { arg: DNNL_ARG_DST, memory: m.dst }];
+            let args = [
+                ExecArg { arg: DNNL_ARG_SRC, memory: m.src },
+                ExecArg { arg: DNNL_ARG_WEIGHTS, memory: m.weights },
+                ExecArg { arg: DNNL_ARG_DST, memory: m.dst },
+            ];
             check((d.primitive_execute)(m.primitive, st.stream, 3, args.as_ptr()), "primitive_execute")?;
             check((d.stream_wait)(st.stream), "stream_wait")?;
         }
@@ -375,7 +414,12 @@ struct CallFrame {
 
 fn ffi_error(api: *const FfiApi, code: c_int, message: &str) -> *mut c_void {
     let msg = std::ffi::CString::new(message.replace('\0', " ")).expect("no NUL");
-    let mut args = ErrorCreateArgs { struct_size: std::mem::size_of::<ErrorCreateArgs>(), extension_start: std::ptr::null_mut(), message: msg.as_ptr(), code };
+    let mut args = ErrorCreateArgs {
+        struct_size: std::mem::size_of::<ErrorCreateArgs>(),
+        extension_start: std::ptr::null_mut(),
+        message: msg.as_ptr(),
+        code,
+    };
     // SAFETY: the runtime's API table; it copies the message.
     unsafe { ((*api).error_create)(&mut args) }
 }
@@ -402,23 +446,43 @@ unsafe fn handle(frame: *mut CallFrame, transpose_a: bool, transpose_b: bool) ->
         return std::ptr::null_mut();
     }
     if f.args.size != 2 || f.rets.size != 1 {
-        return ffi_error(f.api, FFI_ERROR_INVALID_ARGUMENT, &format!("onednn matmul: expects 2 operands and 1 result, got {} and {}", f.args.size, f.rets.size));
+        return ffi_error(
+            f.api,
+            FFI_ERROR_INVALID_ARGUMENT,
+            &format!("onednn matmul: expects 2 operands and 1 result, got {} and {}", f.args.size, f.rets.size),
+        );
     }
     let (a, b, c) = (&**f.args.items, &**f.args.items.add(1), &**f.rets.items);
     let dims = |x: &FfiBuffer| std::slice::from_raw_parts(x.dims, x.rank as usize).to_vec();
     let (ad, bd, cd) = (dims(a), dims(b), dims(c));
     let bf16 = a.dtype == FFI_BF16;
     let rank = ad.len();
-    let shapes_ok = (rank == 2 || rank == 3) && bd.len() == rank && cd.len() == rank && a.dtype == b.dtype && (bf16 || a.dtype == FFI_F32) && c.dtype == FFI_F32;
+    let shapes_ok = (rank == 2 || rank == 3)
+        && bd.len() == rank
+        && cd.len() == rank
+        && a.dtype == b.dtype
+        && (bf16 || a.dtype == FFI_F32)
+        && c.dtype == FFI_F32;
     if !shapes_ok {
-        return ffi_error(f.api, FFI_ERROR_INVALID_ARGUMENT, &format!("onednn matmul: unsupported operands {ad:?} x {bd:?} -> {cd:?} (dtypes {} {} {})", a.dtype, b.dtype, c.dtype));
+        return ffi_error(
+            f.api,
+            FFI_ERROR_INVALID_ARGUMENT,
+            &format!(
+                "onednn matmul: unsupported operands {ad:?} x {bd:?} -> {cd:?} (dtypes {} {} {})",
+                a.dtype, b.dtype, c.dtype
+            ),
+        );
     }
     let (r, s) = (rank - 2, rank - 1);
     let (m, k) = if transpose_a { (ad[s], ad[r]) } else { (ad[r], ad[s]) };
     let (kb, n) = if transpose_b { (bd[s], bd[r]) } else { (bd[r], bd[s]) };
     let batch = if rank == 3 { ad[0] } else { 0 };
     if kb != k || cd[r] != m || cd[s] != n || (rank == 3 && (bd[0] != batch || cd[0] != batch)) {
-        return ffi_error(f.api, FFI_ERROR_INVALID_ARGUMENT, &format!("onednn matmul: operands {ad:?} x {bd:?} do not give {cd:?}"));
+        return ffi_error(
+            f.api,
+            FFI_ERROR_INVALID_ARGUMENT,
+            &format!("onednn matmul: operands {ad:?} x {bd:?} do not give {cd:?}"),
+        );
     }
     let p = Problem { batch, m, k, n, transpose_a, transpose_b, bf16 };
     match run(&p, a.data, b.data, c.data) {
@@ -457,7 +521,12 @@ pub fn target_name(transpose_a: bool, transpose_b: bool) -> &'static str {
 
 /// Every (target name, handler) pair to register.
 pub fn handlers() -> [(&'static str, unsafe extern "C" fn(*mut c_void) -> *mut c_void); 4] {
-    [(target_name(false, false), matmul_nn), (target_name(true, false), matmul_tn), (target_name(false, true), matmul_nt), (target_name(true, true), matmul_tt)]
+    [
+        (target_name(false, false), matmul_nn),
+        (target_name(true, false), matmul_tn),
+        (target_name(false, true), matmul_nt),
+        (target_name(true, true), matmul_tt),
+    ]
 }
 
 #[cfg(test)]
@@ -482,8 +551,13 @@ mod tests {
                 let mut b16: Vec<u16> = b.iter().map(|x| (x.to_bits() >> 16) as u16).collect();
                 let (mut a32, mut b32) = (a, b);
                 let mut c = vec![0f32; m * n];
-                let p = Problem { batch: 0, m: m as i64, k: k as i64, n: n as i64, transpose_a: ta, transpose_b: tb, bf16 };
-                let (pa, pb) = if bf16 { (a16.as_mut_ptr() as *mut c_void, b16.as_mut_ptr() as *mut c_void) } else { (a32.as_mut_ptr() as *mut c_void, b32.as_mut_ptr() as *mut c_void) };
+                let p =
+                    Problem { batch: 0, m: m as i64, k: k as i64, n: n as i64, transpose_a: ta, transpose_b: tb, bf16 };
+                let (pa, pb) = if bf16 {
+                    (a16.as_mut_ptr() as *mut c_void, b16.as_mut_ptr() as *mut c_void)
+                } else {
+                    (a32.as_mut_ptr() as *mut c_void, b32.as_mut_ptr() as *mut c_void)
+                };
                 // SAFETY: the buffers have the sizes p implies.
                 unsafe { run(&p, pa, pb, c.as_mut_ptr() as *mut c_void) }.unwrap();
                 for i in 0..m {

@@ -151,65 +151,120 @@ impl Tensor {
     }
 
     /// -self
-    pub fn neg(&self) -> Tensor { self.unary(Prim::Neg) }
+    pub fn neg(&self) -> Tensor {
+        self.unary(Prim::Neg)
+    }
     /// |self|
-    pub fn abs(&self) -> Tensor { self.unary(Prim::Abs) }
+    pub fn abs(&self) -> Tensor {
+        self.unary(Prim::Abs)
+    }
     /// e^self
-    pub fn exp(&self) -> Tensor { self.unary(Prim::Exp) }
+    pub fn exp(&self) -> Tensor {
+        self.unary(Prim::Exp)
+    }
     /// ln self
-    pub fn log(&self) -> Tensor { self.unary(Prim::Log) }
+    pub fn log(&self) -> Tensor {
+        self.unary(Prim::Log)
+    }
     /// ln(1 + self)
-    pub fn log1p(&self) -> Tensor { self.unary(Prim::Log1p) }
+    pub fn log1p(&self) -> Tensor {
+        self.unary(Prim::Log1p)
+    }
     /// tanh self
-    pub fn tanh(&self) -> Tensor { self.unary(Prim::Tanh) }
+    pub fn tanh(&self) -> Tensor {
+        self.unary(Prim::Tanh)
+    }
     /// 1 / (1 + e^-self)
-    pub fn logistic(&self) -> Tensor { self.unary(Prim::Logistic) }
+    pub fn logistic(&self) -> Tensor {
+        self.unary(Prim::Logistic)
+    }
     /// sqrt self
-    pub fn sqrt(&self) -> Tensor { self.unary(Prim::Sqrt) }
+    pub fn sqrt(&self) -> Tensor {
+        self.unary(Prim::Sqrt)
+    }
     /// 1 / sqrt self
-    pub fn rsqrt(&self) -> Tensor { self.unary(Prim::Rsqrt) }
+    pub fn rsqrt(&self) -> Tensor {
+        self.unary(Prim::Rsqrt)
+    }
     /// cos self
-    pub fn cos(&self) -> Tensor { self.unary(Prim::Cos) }
+    pub fn cos(&self) -> Tensor {
+        self.unary(Prim::Cos)
+    }
     /// sin self
-    pub fn sin(&self) -> Tensor { self.unary(Prim::Sin) }
+    pub fn sin(&self) -> Tensor {
+        self.unary(Prim::Sin)
+    }
     /// Logical (bool) or bitwise (int) not.
-    pub fn not(&self) -> Tensor { self.unary(Prim::Not) }
+    pub fn not(&self) -> Tensor {
+        self.unary(Prim::Not)
+    }
     /// Identity whose gradient is zero.
-    pub fn stop_gradient(&self) -> Tensor { self.unary(Prim::StopGradient) }
+    pub fn stop_gradient(&self) -> Tensor {
+        self.unary(Prim::StopGradient)
+    }
 
     /// Elementwise maximum (broadcasting).
-    pub fn maximum(&self, o: &Tensor) -> Tensor { self.binary(Prim::Max, o) }
+    pub fn maximum(&self, o: &Tensor) -> Tensor {
+        self.binary(Prim::Max, o)
+    }
     /// Elementwise minimum (broadcasting).
-    pub fn minimum(&self, o: &Tensor) -> Tensor { self.binary(Prim::Min, o) }
+    pub fn minimum(&self, o: &Tensor) -> Tensor {
+        self.binary(Prim::Min, o)
+    }
     /// self^o (broadcasting).
-    pub fn pow(&self, o: &Tensor) -> Tensor { self.binary(Prim::Pow, o) }
+    pub fn pow(&self, o: &Tensor) -> Tensor {
+        self.binary(Prim::Pow, o)
+    }
     /// Logical / bitwise and (broadcasting).
-    pub fn and(&self, o: &Tensor) -> Tensor { self.binary(Prim::And, o) }
+    pub fn and(&self, o: &Tensor) -> Tensor {
+        self.binary(Prim::And, o)
+    }
     /// Logical / bitwise or (broadcasting).
-    pub fn or(&self, o: &Tensor) -> Tensor { self.binary(Prim::Or, o) }
+    pub fn or(&self, o: &Tensor) -> Tensor {
+        self.binary(Prim::Or, o)
+    }
     /// Bitwise xor (broadcasting).
-    pub fn xor(&self, o: &Tensor) -> Tensor { self.binary(Prim::Xor, o) }
+    pub fn xor(&self, o: &Tensor) -> Tensor {
+        self.binary(Prim::Xor, o)
+    }
     /// self << o (broadcasting).
-    pub fn shift_left(&self, o: &Tensor) -> Tensor { self.binary(Prim::ShiftLeft, o) }
+    pub fn shift_left(&self, o: &Tensor) -> Tensor {
+        self.binary(Prim::ShiftLeft, o)
+    }
     /// self >> o, logical (broadcasting).
-    pub fn shift_right_logical(&self, o: &Tensor) -> Tensor { self.binary(Prim::ShiftRightLogical, o) }
+    pub fn shift_right_logical(&self, o: &Tensor) -> Tensor {
+        self.binary(Prim::ShiftRightLogical, o)
+    }
 
     /// Elementwise comparison (broadcasting) -> bool.
-    pub fn compare(&self, cmp: Cmp, o: &Tensor) -> Tensor { self.binary(Prim::Compare(cmp), o) }
+    pub fn compare(&self, cmp: Cmp, o: &Tensor) -> Tensor {
+        self.binary(Prim::Compare(cmp), o)
+    }
     /// self < o
-    pub fn lt(&self, o: &Tensor) -> Tensor { self.compare(Cmp::Lt, o) }
+    pub fn lt(&self, o: &Tensor) -> Tensor {
+        self.compare(Cmp::Lt, o)
+    }
     /// self <= o
-    pub fn le(&self, o: &Tensor) -> Tensor { self.compare(Cmp::Le, o) }
+    pub fn le(&self, o: &Tensor) -> Tensor {
+        self.compare(Cmp::Le, o)
+    }
     /// self > o
-    pub fn gt(&self, o: &Tensor) -> Tensor { self.compare(Cmp::Gt, o) }
+    pub fn gt(&self, o: &Tensor) -> Tensor {
+        self.compare(Cmp::Gt, o)
+    }
     /// self >= o
-    pub fn ge(&self, o: &Tensor) -> Tensor { self.compare(Cmp::Ge, o) }
+    pub fn ge(&self, o: &Tensor) -> Tensor {
+        self.compare(Cmp::Ge, o)
+    }
     /// self == o
-    pub fn eq(&self, o: &Tensor) -> Tensor { self.compare(Cmp::Eq, o) }
+    pub fn eq(&self, o: &Tensor) -> Tensor {
+        self.compare(Cmp::Eq, o)
+    }
 
     /// `self ? on_true : on_false` with self a bool tensor (all three broadcast together).
     pub fn select(&self, on_true: &Tensor, on_false: &Tensor) -> Tensor {
-        let shape = broadcast_shapes(self.shape(), on_true.shape()).and_then(|s| broadcast_shapes(&s, on_false.shape()));
+        let shape =
+            broadcast_shapes(self.shape(), on_true.shape()).and_then(|s| broadcast_shapes(&s, on_false.shape()));
         match shape {
             Some(s) => {
                 let p = self.broadcast_to(&s);
@@ -298,7 +353,14 @@ impl Tensor {
     }
 
     /// `stablehlo.dot_general`.
-    pub fn dot_general(&self, rhs: &Tensor, lhs_batch: &[usize], rhs_batch: &[usize], lhs_contract: &[usize], rhs_contract: &[usize]) -> Tensor {
+    pub fn dot_general(
+        &self,
+        rhs: &Tensor,
+        lhs_batch: &[usize],
+        rhs_batch: &[usize],
+        lhs_contract: &[usize],
+        rhs_contract: &[usize],
+    ) -> Tensor {
         self.graph.bind(
             Prim::DotGeneral {
                 lhs_batch: lhs_batch.to_vec(),
@@ -322,7 +384,11 @@ impl Tensor {
             (2, 2) => self.dot_general(rhs, &[], &[], &[1], &[0]),
             (3, 3) => self.dot_general(rhs, &[0], &[0], &[2], &[1]),
             _ => {
-                self.graph.fail(format!("matmul: expects rank 2 x 2 or 3 x 3, got {:?} x {:?}", self.shape(), rhs.shape()));
+                self.graph.fail(format!(
+                    "matmul: expects rank 2 x 2 or 3 x 3, got {:?} x {:?}",
+                    self.shape(),
+                    rhs.shape()
+                ));
                 self.clone()
             }
         }
@@ -358,35 +424,51 @@ macro_rules! arith_op {
     ($trait:ident, $method:ident, $prim:expr) => {
         impl ops::$trait<&Tensor> for &Tensor {
             type Output = Tensor;
-            fn $method(self, o: &Tensor) -> Tensor { self.binary($prim, o) }
+            fn $method(self, o: &Tensor) -> Tensor {
+                self.binary($prim, o)
+            }
         }
         impl ops::$trait<Tensor> for Tensor {
             type Output = Tensor;
-            fn $method(self, o: Tensor) -> Tensor { self.binary($prim, &o) }
+            fn $method(self, o: Tensor) -> Tensor {
+                self.binary($prim, &o)
+            }
         }
         impl ops::$trait<&Tensor> for Tensor {
             type Output = Tensor;
-            fn $method(self, o: &Tensor) -> Tensor { self.binary($prim, o) }
+            fn $method(self, o: &Tensor) -> Tensor {
+                self.binary($prim, o)
+            }
         }
         impl ops::$trait<Tensor> for &Tensor {
             type Output = Tensor;
-            fn $method(self, o: Tensor) -> Tensor { self.binary($prim, &o) }
+            fn $method(self, o: Tensor) -> Tensor {
+                self.binary($prim, &o)
+            }
         }
         impl ops::$trait<f64> for &Tensor {
             type Output = Tensor;
-            fn $method(self, o: f64) -> Tensor { self.binary($prim, &self.lit(o)) }
+            fn $method(self, o: f64) -> Tensor {
+                self.binary($prim, &self.lit(o))
+            }
         }
         impl ops::$trait<f64> for Tensor {
             type Output = Tensor;
-            fn $method(self, o: f64) -> Tensor { self.binary($prim, &self.lit(o)) }
+            fn $method(self, o: f64) -> Tensor {
+                self.binary($prim, &self.lit(o))
+            }
         }
         impl ops::$trait<&Tensor> for f64 {
             type Output = Tensor;
-            fn $method(self, o: &Tensor) -> Tensor { o.lit(self).binary($prim, o) }
+            fn $method(self, o: &Tensor) -> Tensor {
+                o.lit(self).binary($prim, o)
+            }
         }
         impl ops::$trait<Tensor> for f64 {
             type Output = Tensor;
-            fn $method(self, o: Tensor) -> Tensor { o.lit(self).binary($prim, &o) }
+            fn $method(self, o: Tensor) -> Tensor {
+                o.lit(self).binary($prim, &o)
+            }
         }
     };
 }
@@ -397,9 +479,13 @@ arith_op!(Div, div, Prim::Div);
 
 impl ops::Neg for &Tensor {
     type Output = Tensor;
-    fn neg(self) -> Tensor { Tensor::neg(self) }
+    fn neg(self) -> Tensor {
+        Tensor::neg(self)
+    }
 }
 impl ops::Neg for Tensor {
     type Output = Tensor;
-    fn neg(self) -> Tensor { Tensor::neg(&self) }
+    fn neg(self) -> Tensor {
+        Tensor::neg(&self)
+    }
 }

@@ -29,7 +29,14 @@ impl Adam {
     /// params, first and second moments and count. The arithmetic follows torch.optim.Adam
     /// (non-fused): m = b1 m + (1-b1) g; v = b2 v + (1-b2) g^2;
     /// p -= (lr / (1 - b1^t)) * m / (sqrt(v) / sqrt(1 - b2^t) + eps).
-    pub fn step(&self, params: &Tree<Tensor>, grads: &Tree<Tensor>, m: &Tree<Tensor>, v: &Tree<Tensor>, t: &Tensor) -> anyhow::Result<AdamStep> {
+    pub fn step(
+        &self,
+        params: &Tree<Tensor>,
+        grads: &Tree<Tensor>,
+        m: &Tree<Tensor>,
+        v: &Tree<Tensor>,
+        t: &Tensor,
+    ) -> anyhow::Result<AdamStep> {
         let t1 = t + 1.0;
         let bc1 = 1.0 - t1.lit(self.beta1).pow(&t1);
         let bc2 = 1.0 - t1.lit(self.beta2).pow(&t1);

@@ -97,7 +97,11 @@ impl<T> Tree<T> {
     {
         let p = format!("{prefix}.");
         Tree {
-            leaves: self.leaves.iter().filter_map(|(k, v)| k.strip_prefix(&p).map(|s| (s.to_string(), v.clone()))).collect(),
+            leaves: self
+                .leaves
+                .iter()
+                .filter_map(|(k, v)| k.strip_prefix(&p).map(|s| (s.to_string(), v.clone())))
+                .collect(),
         }
     }
     /// Move every leaf of `other` into self; an error names a duplicate.

@@ -34,7 +34,13 @@ fn mlp_and_grads(backend: DotBackend, precision: MatmulPrecision, inputs: &[Host
                 params.insert("x", t[0].clone());
                 params.insert("w1", t[1].clone());
                 params.insert("w2", t[2].clone());
-                let loss = params.get("x").unwrap().matmul(params.get("w1").unwrap()).relu().matmul(params.get("w2").unwrap()).sum_all();
+                let loss = params
+                    .get("x")
+                    .unwrap()
+                    .matmul(params.get("w1").unwrap())
+                    .relu()
+                    .matmul(params.get("w2").unwrap())
+                    .sum_all();
                 let (value, grads) = value_and_grad(&loss, &params);
                 let mut out = vec![value];
                 out.extend(grads.values().cloned());
@@ -49,7 +55,11 @@ fn check(seeds: Option<usize>, precision: MatmulPrecision) {
     let mut rng = Rng(7);
     let lead: Vec<usize> = seeds.into_iter().collect();
     let shape = |rest: &[usize]| lead.iter().chain(rest).copied().collect::<Vec<_>>();
-    let inputs = [random(&mut rng, &shape(&[64, 96])), random(&mut rng, &shape(&[96, 128])), random(&mut rng, &shape(&[128, 48]))];
+    let inputs = [
+        random(&mut rng, &shape(&[64, 96])),
+        random(&mut rng, &shape(&[96, 128])),
+        random(&mut rng, &shape(&[128, 48])),
+    ];
     let xla = mlp_and_grads(DotBackend::Xla, precision, &inputs);
     let onednn = mlp_and_grads(DotBackend::OneDnn, precision, &inputs);
     for (i, (o, x)) in onednn.iter().zip(&xla).enumerate() {
@@ -83,7 +93,8 @@ fn the_custom_call_is_in_the_lowered_program() {
     let x = g.input(DType::F32, &[2, 64, 96]);
     let w = g.input(DType::F32, &[2, 96, 128]);
     let y = x.matmul(&w);
-    let text = with_dot_backend(DotBackend::OneDnn, || graphs::lower::lower_module(&g, std::slice::from_ref(&y), &[])).unwrap();
+    let text = with_dot_backend(DotBackend::OneDnn, || graphs::lower::lower_module(&g, std::slice::from_ref(&y), &[]))
+        .unwrap();
     assert!(text.contains("stablehlo.custom_call @moderate_onednn_matmul_nn"), "{text}");
     // A small contracted size stays on XLA's dot.
     let g = graphs::Graph::new();

@@ -199,7 +199,9 @@ fn borrowed_inputs_survive_even_if_the_text_aliases_them() {
 #[test]
 fn wrong_inputs_give_clear_errors() {
     let c = p2();
-    let exe = c.compile(ADD_DOT, &[f32a(&[4, 3]), f32a(&[3, 2]), f32a(&[4, 2])], &[f32a(&[4, 2]), f32a(&[4, 3])], &[]).unwrap();
+    let exe = c
+        .compile(ADD_DOT, &[f32a(&[4, 3]), f32a(&[3, 2]), f32a(&[4, 2])], &[f32a(&[4, 2]), f32a(&[4, 3])], &[])
+        .unwrap();
     let x = c.buffer(&[0f32; 12], &[4, 3]).unwrap();
     let xt = c.buffer(&[0f32; 12], &[3, 4]).unwrap(); // same byte size: the plugin would accept it
     let w = c.buffer(&[0f32; 6], &[3, 2]).unwrap();
@@ -221,7 +223,10 @@ fn wrong_inputs_give_clear_errors() {
     let don = c.compile(&donated_chain_mlir(2), &[f32a(&[4]), f32a(&[4])], &[f32a(&[4]), f32a(&[4])], &[0, 1]).unwrap();
     let a0 = c.buffer(&[1f32; 4], &[4]).unwrap();
     let a1 = c.buffer(&[1f32; 4], &[4]).unwrap();
-    let e = don.execute(vec![Arg::Donated(c.buffer(&[1f32; 4], &[4]).unwrap()), Arg::Borrowed(&a1)]).unwrap_err().to_string();
+    let e = don
+        .execute(vec![Arg::Donated(c.buffer(&[1f32; 4], &[4]).unwrap()), Arg::Borrowed(&a1)])
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("input 1") && e.contains("Arg::Donated"), "{e}");
     let e = don.execute_borrowed(&[&a0, &a1]).unwrap_err().to_string();
     assert!(e.contains("donated"), "{e}");
@@ -238,7 +243,10 @@ fn wrong_inputs_give_clear_errors() {
 #[test]
 fn missing_plugin_and_non_plugin_give_clear_errors() {
     let e = Client::load(std::path::Path::new("/nonexistent/plugin.so")).unwrap_err().to_string();
-    assert!(e.contains("/nonexistent/plugin.so") && e.contains("scripts/setup") && e.contains("MODERATE_PJRT_PLUGIN"), "{e}");
+    assert!(
+        e.contains("/nonexistent/plugin.so") && e.contains("scripts/setup") && e.contains("MODERATE_PJRT_PLUGIN"),
+        "{e}"
+    );
 
     let e = Client::load(std::path::Path::new("/bin/ls")).unwrap_err().to_string();
     assert!(e.contains("/bin/ls") && e.contains("scripts/setup"), "{e}");

@@ -25,7 +25,13 @@ struct Row {
     grad: bool,
 }
 
-fn row(name: &'static str, inputs: Vec<(DType, Vec<usize>, Gen)>, f: fn(&Graph, &[Tensor]) -> Tensor, reference: fn(&[Host]) -> Vec<f64>, grad: bool) -> Row {
+fn row(
+    name: &'static str,
+    inputs: Vec<(DType, Vec<usize>, Gen)>,
+    f: fn(&Graph, &[Tensor]) -> Tensor,
+    reference: fn(&[Host]) -> Vec<f64>,
+    grad: bool,
+) -> Row {
     Row { name, inputs, f, reference, grad }
 }
 
@@ -41,7 +47,11 @@ fn gen_host(rng: &mut Rng, (dtype, shape, gen): &(DType, Vec<usize>, Gen)) -> Ho
             Gen::Pos => rng.uniform(0.3, 3.0),
             Gen::Away0 => {
                 let m = rng.uniform(0.5, 2.0);
-                if rng.next_f64() < 0.5 { -m } else { m }
+                if rng.next_f64() < 0.5 {
+                    -m
+                } else {
+                    m
+                }
             }
             Gen::Int(lo, hi) => (*lo + (rng.next_f64() * (*hi - *lo) as f64) as i64) as f64,
             Gen::Bool => (rng.next_f64() < 0.5) as u8 as f64,
@@ -93,62 +103,298 @@ fn rows() -> Vec<Row> {
         row("log", vec![f64s(&s23(), Gen::Pos)], |_, x| x[0].log(), |h| map1(h, f64::ln), true),
         row("log1p", vec![f64s(&s23(), Gen::Pos)], |_, x| x[0].log1p(), |h| map1(h, f64::ln_1p), true),
         row("tanh", vec![f64s(&s23(), Gen::Normal)], |_, x| x[0].tanh(), |h| map1(h, f64::tanh), true),
-        row("logistic", vec![f64s(&s23(), Gen::Normal)], |_, x| x[0].logistic(), |h| map1(h, |a| 1.0 / (1.0 + (-a).exp())), true),
+        row(
+            "logistic",
+            vec![f64s(&s23(), Gen::Normal)],
+            |_, x| x[0].logistic(),
+            |h| map1(h, |a| 1.0 / (1.0 + (-a).exp())),
+            true,
+        ),
         row("sqrt", vec![f64s(&s23(), Gen::Pos)], |_, x| x[0].sqrt(), |h| map1(h, f64::sqrt), true),
         row("rsqrt", vec![f64s(&s23(), Gen::Pos)], |_, x| x[0].rsqrt(), |h| map1(h, |a| 1.0 / a.sqrt()), true),
         row("cos", vec![f64s(&s23(), Gen::Normal)], |_, x| x[0].cos(), |h| map1(h, f64::cos), true),
         row("sin", vec![f64s(&s23(), Gen::Normal)], |_, x| x[0].sin(), |h| map1(h, f64::sin), true),
         row("not", vec![(DType::Bool, s23(), Gen::Bool)], |_, x| x[0].not(), |h| map1(h, |a| 1.0 - a), false),
-        row("add", vec![f64s(&s23(), Gen::Normal), f64s(&s23(), Gen::Normal)], |_, x| &x[0] + &x[1], |h| map2(h, |a, b| a + b), true),
-        row("sub", vec![f64s(&s23(), Gen::Normal), f64s(&s23(), Gen::Normal)], |_, x| &x[0] - &x[1], |h| map2(h, |a, b| a - b), true),
-        row("mul", vec![f64s(&s23(), Gen::Normal), f64s(&s23(), Gen::Normal)], |_, x| &x[0] * &x[1], |h| map2(h, |a, b| a * b), true),
-        row("div", vec![f64s(&s23(), Gen::Normal), f64s(&s23(), Gen::Away0)], |_, x| &x[0] / &x[1], |h| map2(h, |a, b| a / b), true),
-        row("max", vec![f64s(&s23(), Gen::Normal), f64s(&s23(), Gen::Normal)], |_, x| x[0].maximum(&x[1]), |h| map2(h, f64::max), true),
-        row("min", vec![f64s(&s23(), Gen::Normal), f64s(&s23(), Gen::Normal)], |_, x| x[0].minimum(&x[1]), |h| map2(h, f64::min), true),
-        row("pow", vec![f64s(&s23(), Gen::Pos), f64s(&s23(), Gen::Normal)], |_, x| x[0].pow(&x[1]), |h| map2(h, f64::powf), true),
-        row("and", vec![(DType::Bool, s23(), Gen::Bool), (DType::Bool, s23(), Gen::Bool)], |_, x| x[0].and(&x[1]), |h| map2(h, |a, b| a * b), false),
-        row("or", vec![(DType::Bool, s23(), Gen::Bool), (DType::Bool, s23(), Gen::Bool)], |_, x| x[0].or(&x[1]), |h| map2(h, |a, b| a.max(b)), false),
-        row("xor", vec![(DType::U32, s23(), Gen::Int(0, 1 << 31)), (DType::U32, s23(), Gen::Int(0, 1 << 31))], |_, x| x[0].xor(&x[1]), |h| map2(h, |a, b| (bits(a) ^ bits(b)) as f64), false),
-        row("shift_left", vec![(DType::U32, s23(), Gen::Int(0, 1 << 31)), (DType::U32, s23(), Gen::Int(0, 32))], |_, x| x[0].shift_left(&x[1]), |h| map2(h, |a, b| (bits(a) << bits(b)) as f64), false),
-        row("shift_right_logical", vec![(DType::U32, s23(), Gen::Int(0, 1 << 31)), (DType::U32, s23(), Gen::Int(0, 32))], |_, x| x[0].shift_right_logical(&x[1]), |h| map2(h, |a, b| (bits(a) >> bits(b)) as f64), false),
-        row("compare", vec![f64s(&s23(), Gen::Normal), f64s(&s23(), Gen::Normal)], |_, x| x[0].lt(&x[1]), |h| map2(h, |a, b| (a < b) as u8 as f64), false),
-        row("select", vec![(DType::Bool, s23(), Gen::Bool), f64s(&s23(), Gen::Normal), f64s(&s23(), Gen::Normal)], |_, x| x[0].select(&x[1], &x[2]),
-            |h| h[0].data.iter().zip(&h[1].data).zip(&h[2].data).map(|((&p, &a), &b)| if p != 0.0 { a } else { b }).collect(), true),
-        row("clamp", vec![f64s(&[2, 4], Gen::Normal), f64s(&[2, 4], Gen::Normal), f64s(&[2, 4], Gen::Normal)],
-            |_, x| { let lo = x[0].minimum(&x[2]) - 0.25; let hi = x[0].maximum(&x[2]) + 0.25; x[1].clamp_t(&lo, &hi) },
-            |h| (0..8).map(|i| { let (a, c) = (h[0].data[i], h[2].data[i]); h[1].data[i].clamp(a.min(c) - 0.25, a.max(c) + 0.25) }).collect(), true),
-        row("broadcast_in_dim", vec![f64s(&[3], Gen::Normal)], |_, x| x[0].broadcast_in_dim(&[2, 3], &[1]), |h| build(&[2, 3], |i| h[0].data[i[1]]), true),
-        row("broadcast_in_dim", vec![f64s(&[2, 1], Gen::Normal)], |_, x| x[0].broadcast_in_dim(&[4, 2, 3], &[1, 2]), |h| build(&[4, 2, 3], |i| h[0].data[i[1]]), true),
+        row(
+            "add",
+            vec![f64s(&s23(), Gen::Normal), f64s(&s23(), Gen::Normal)],
+            |_, x| &x[0] + &x[1],
+            |h| map2(h, |a, b| a + b),
+            true,
+        ),
+        row(
+            "sub",
+            vec![f64s(&s23(), Gen::Normal), f64s(&s23(), Gen::Normal)],
+            |_, x| &x[0] - &x[1],
+            |h| map2(h, |a, b| a - b),
+            true,
+        ),
+        row(
+            "mul",
+            vec![f64s(&s23(), Gen::Normal), f64s(&s23(), Gen::Normal)],
+            |_, x| &x[0] * &x[1],
+            |h| map2(h, |a, b| a * b),
+            true,
+        ),
+        row(
+            "div",
+            vec![f64s(&s23(), Gen::Normal), f64s(&s23(), Gen::Away0)],
+            |_, x| &x[0] / &x[1],
+            |h| map2(h, |a, b| a / b),
+            true,
+        ),
+        row(
+            "max",
+            vec![f64s(&s23(), Gen::Normal), f64s(&s23(), Gen::Normal)],
+            |_, x| x[0].maximum(&x[1]),
+            |h| map2(h, f64::max),
+            true,
+        ),
+        row(
+            "min",
+            vec![f64s(&s23(), Gen::Normal), f64s(&s23(), Gen::Normal)],
+            |_, x| x[0].minimum(&x[1]),
+            |h| map2(h, f64::min),
+            true,
+        ),
+        row(
+            "pow",
+            vec![f64s(&s23(), Gen::Pos), f64s(&s23(), Gen::Normal)],
+            |_, x| x[0].pow(&x[1]),
+            |h| map2(h, f64::powf),
+            true,
+        ),
+        row(
+            "and",
+            vec![(DType::Bool, s23(), Gen::Bool), (DType::Bool, s23(), Gen::Bool)],
+            |_, x| x[0].and(&x[1]),
+            |h| map2(h, |a, b| a * b),
+            false,
+        ),
+        row(
+            "or",
+            vec![(DType::Bool, s23(), Gen::Bool), (DType::Bool, s23(), Gen::Bool)],
+            |_, x| x[0].or(&x[1]),
+            |h| map2(h, |a, b| a.max(b)),
+            false,
+        ),
+        row(
+            "xor",
+            vec![(DType::U32, s23(), Gen::Int(0, 1 << 31)), (DType::U32, s23(), Gen::Int(0, 1 << 31))],
+            |_, x| x[0].xor(&x[1]),
+            |h| map2(h, |a, b| (bits(a) ^ bits(b)) as f64),
+            false,
+        ),
+        row(
+            "shift_left",
+            vec![(DType::U32, s23(), Gen::Int(0, 1 << 31)), (DType::U32, s23(), Gen::Int(0, 32))],
+            |_, x| x[0].shift_left(&x[1]),
+            |h| map2(h, |a, b| (bits(a) << bits(b)) as f64),
+            false,
+        ),
+        row(
+            "shift_right_logical",
+            vec![(DType::U32, s23(), Gen::Int(0, 1 << 31)), (DType::U32, s23(), Gen::Int(0, 32))],
+            |_, x| x[0].shift_right_logical(&x[1]),
+            |h| map2(h, |a, b| (bits(a) >> bits(b)) as f64),
+            false,
+        ),
+        row(
+            "compare",
+            vec![f64s(&s23(), Gen::Normal), f64s(&s23(), Gen::Normal)],
+            |_, x| x[0].lt(&x[1]),
+            |h| map2(h, |a, b| (a < b) as u8 as f64),
+            false,
+        ),
+        row(
+            "select",
+            vec![(DType::Bool, s23(), Gen::Bool), f64s(&s23(), Gen::Normal), f64s(&s23(), Gen::Normal)],
+            |_, x| x[0].select(&x[1], &x[2]),
+            |h| {
+                h[0].data
+                    .iter()
+                    .zip(&h[1].data)
+                    .zip(&h[2].data)
+                    .map(|((&p, &a), &b)| if p != 0.0 { a } else { b })
+                    .collect()
+            },
+            true,
+        ),
+        row(
+            "clamp",
+            vec![f64s(&[2, 4], Gen::Normal), f64s(&[2, 4], Gen::Normal), f64s(&[2, 4], Gen::Normal)],
+            |_, x| {
+                let lo = x[0].minimum(&x[2]) - 0.25;
+                let hi = x[0].maximum(&x[2]) + 0.25;
+                x[1].clamp_t(&lo, &hi)
+            },
+            |h| {
+                (0..8)
+                    .map(|i| {
+                        let (a, c) = (h[0].data[i], h[2].data[i]);
+                        h[1].data[i].clamp(a.min(c) - 0.25, a.max(c) + 0.25)
+                    })
+                    .collect()
+            },
+            true,
+        ),
+        row(
+            "broadcast_in_dim",
+            vec![f64s(&[3], Gen::Normal)],
+            |_, x| x[0].broadcast_in_dim(&[2, 3], &[1]),
+            |h| build(&[2, 3], |i| h[0].data[i[1]]),
+            true,
+        ),
+        row(
+            "broadcast_in_dim",
+            vec![f64s(&[2, 1], Gen::Normal)],
+            |_, x| x[0].broadcast_in_dim(&[4, 2, 3], &[1, 2]),
+            |h| build(&[4, 2, 3], |i| h[0].data[i[1]]),
+            true,
+        ),
         row("reshape", vec![f64s(&[2, 3], Gen::Normal)], |_, x| x[0].reshape(&[3, 2]), |h| h[0].data.clone(), true),
-        row("transpose", vec![f64s(&[2, 3, 4], Gen::Normal)], |_, x| x[0].transpose(&[2, 0, 1]), |h| build(&[4, 2, 3], |i| at(&h[0], &[i[1], i[2], i[0]])), true),
-        row("slice", vec![f64s(&[4, 5], Gen::Normal)], |_, x| x[0].slice(&[1, 0], &[4, 5], &[2, 2]), |h| build(&[2, 3], |i| at(&h[0], &[1 + 2 * i[0], 2 * i[1]])), true),
-        row("pad", vec![f64s(&[2, 3], Gen::Normal), f64s(&[], Gen::Normal)],
+        row(
+            "transpose",
+            vec![f64s(&[2, 3, 4], Gen::Normal)],
+            |_, x| x[0].transpose(&[2, 0, 1]),
+            |h| build(&[4, 2, 3], |i| at(&h[0], &[i[1], i[2], i[0]])),
+            true,
+        ),
+        row(
+            "slice",
+            vec![f64s(&[4, 5], Gen::Normal)],
+            |_, x| x[0].slice(&[1, 0], &[4, 5], &[2, 2]),
+            |h| build(&[2, 3], |i| at(&h[0], &[1 + 2 * i[0], 2 * i[1]])),
+            true,
+        ),
+        row(
+            "pad",
+            vec![f64s(&[2, 3], Gen::Normal), f64s(&[], Gen::Normal)],
             |g, x| g.bind(Prim::Pad { low: vec![1, 0], high: vec![0, 2], interior: vec![1, 1] }, &[&x[0], &x[1]]),
-            |h| build(&[4, 7], |i| if i[0] >= 1 && (i[0] - 1) % 2 == 0 && i[1] % 2 == 0 && i[1] / 2 < 3 { at(&h[0], &[(i[0] - 1) / 2, i[1] / 2]) } else { h[1].data[0] }), true),
-        row("concatenate", vec![f64s(&[2, 3], Gen::Normal), f64s(&[1, 3], Gen::Normal)], |g, x| g.concatenate(&[&x[0], &x[1]], 0),
-            |h| { let mut d = h[0].data.clone(); d.extend(&h[1].data); d }, true),
-        row("reduce_sum", vec![f64s(&[2, 3, 4], Gen::Normal)], |_, x| x[0].sum(&[0, 2]),
-            |h| (0..3).map(|j| (0..2).flat_map(|i| (0..4).map(move |k| (i, k))).map(|(i, k)| at(&h[0], &[i, j, k])).sum()).collect(), true),
-        row("reduce_max", vec![f64s(&[3, 4], Gen::Normal)], |_, x| x[0].max_over(&[1]),
-            |h| (0..3).map(|i| (0..4).map(|k| at(&h[0], &[i, k])).fold(f64::MIN, f64::max)).collect(), true),
-        row("reduce_min", vec![f64s(&[3, 4], Gen::Normal)], |_, x| x[0].min_over(&[0]),
-            |h| (0..4).map(|k| (0..3).map(|i| at(&h[0], &[i, k])).fold(f64::MAX, f64::min)).collect(), true),
-        row("dot_general", vec![f64s(&[2, 3, 4], Gen::Normal), f64s(&[2, 4, 5], Gen::Normal)], |_, x| x[0].matmul(&x[1]),
-            |h| build(&[2, 3, 5], |i| (0..4).map(|k| at(&h[0], &[i[0], i[1], k]) * at(&h[1], &[i[0], k, i[2]])).sum()), true),
-        row("dot_general", vec![f64s(&[3, 2, 4], Gen::Normal), f64s(&[4, 5, 2], Gen::Normal)], |_, x| x[0].dot_general(&x[1], &[1], &[2], &[2], &[0]),
-            |h| build(&[2, 3, 5], |i| (0..4).map(|k| at(&h[0], &[i[1], i[0], k]) * at(&h[1], &[k, i[2], i[0]])).sum()), true),
+            |h| {
+                build(&[4, 7], |i| {
+                    if i[0] >= 1 && (i[0] - 1) % 2 == 0 && i[1] % 2 == 0 && i[1] / 2 < 3 {
+                        at(&h[0], &[(i[0] - 1) / 2, i[1] / 2])
+                    } else {
+                        h[1].data[0]
+                    }
+                })
+            },
+            true,
+        ),
+        row(
+            "concatenate",
+            vec![f64s(&[2, 3], Gen::Normal), f64s(&[1, 3], Gen::Normal)],
+            |g, x| g.concatenate(&[&x[0], &x[1]], 0),
+            |h| {
+                let mut d = h[0].data.clone();
+                d.extend(&h[1].data);
+                d
+            },
+            true,
+        ),
+        row(
+            "reduce_sum",
+            vec![f64s(&[2, 3, 4], Gen::Normal)],
+            |_, x| x[0].sum(&[0, 2]),
+            |h| {
+                (0..3)
+                    .map(|j| (0..2).flat_map(|i| (0..4).map(move |k| (i, k))).map(|(i, k)| at(&h[0], &[i, j, k])).sum())
+                    .collect()
+            },
+            true,
+        ),
+        row(
+            "reduce_max",
+            vec![f64s(&[3, 4], Gen::Normal)],
+            |_, x| x[0].max_over(&[1]),
+            |h| (0..3).map(|i| (0..4).map(|k| at(&h[0], &[i, k])).fold(f64::MIN, f64::max)).collect(),
+            true,
+        ),
+        row(
+            "reduce_min",
+            vec![f64s(&[3, 4], Gen::Normal)],
+            |_, x| x[0].min_over(&[0]),
+            |h| (0..4).map(|k| (0..3).map(|i| at(&h[0], &[i, k])).fold(f64::MAX, f64::min)).collect(),
+            true,
+        ),
+        row(
+            "dot_general",
+            vec![f64s(&[2, 3, 4], Gen::Normal), f64s(&[2, 4, 5], Gen::Normal)],
+            |_, x| x[0].matmul(&x[1]),
+            |h| build(&[2, 3, 5], |i| (0..4).map(|k| at(&h[0], &[i[0], i[1], k]) * at(&h[1], &[i[0], k, i[2]])).sum()),
+            true,
+        ),
+        row(
+            "dot_general",
+            vec![f64s(&[3, 2, 4], Gen::Normal), f64s(&[4, 5, 2], Gen::Normal)],
+            |_, x| x[0].dot_general(&x[1], &[1], &[2], &[2], &[0]),
+            |h| build(&[2, 3, 5], |i| (0..4).map(|k| at(&h[0], &[i[1], i[0], k]) * at(&h[1], &[k, i[2], i[0]])).sum()),
+            true,
+        ),
         row("constant", vec![], |g, _| g.scalar(2.5, DType::F64), |_| vec![2.5], false),
         row("iota", vec![], |g, _| g.iota(DType::I32, &[2, 3], 1), |_| build(&[2, 3], |i| i[1] as f64), false),
-        row("convert", vec![(DType::I32, s23(), Gen::Int(-50, 50))], |_, x| x[0].convert(DType::F64), |h| h[0].data.clone(), false),
-        row("convert", vec![f64s(&s23(), Gen::Normal)], |g, x| g.bind(Prim::Convert { dtype: DType::F64 }, &[&x[0]]), |h| h[0].data.clone(), true),
-        row("bitcast_convert", vec![(DType::U32, s23(), Gen::FloatBits)], |_, x| x[0].bitcast(DType::F32), |h| map1(h, |b| f32::from_bits(b as u32) as f64), false),
-        row("sort", vec![f64s(&[3, 5], Gen::Normal)], |_, x| x[0].sort(1),
-            |h| (0..3).flat_map(|i| { let mut r: Vec<f64> = (0..5).map(|k| at(&h[0], &[i, k])).collect(); r.sort_by(f64::total_cmp); r }).collect(), false),
-        row("gather_rows", vec![f64s(&[5, 3], Gen::Normal), (DType::I32, vec![4], Gen::Int(0, 5))], |_, x| x[0].gather_rows(&x[1]),
-            |h| build(&[4, 3], |i| at(&h[0], &[h[1].data[i[0]] as usize, i[1]])), true),
-        row("scatter_add_rows", vec![f64s(&[4, 3], Gen::Normal), (DType::I32, vec![4], Gen::Int(0, 3))], |_, x| x[0].scatter_add_rows(&x[1], 3),
-            |h| build(&[3, 3], |i| (0..4).filter(|&k| h[1].data[k] as usize == i[0]).map(|k| at(&h[0], &[k, i[1]])).sum()), true),
-        row("stop_gradient", vec![f64s(&s23(), Gen::Normal)], |_, x| x[0].stop_gradient(), |h| h[0].data.clone(), false),
+        row(
+            "convert",
+            vec![(DType::I32, s23(), Gen::Int(-50, 50))],
+            |_, x| x[0].convert(DType::F64),
+            |h| h[0].data.clone(),
+            false,
+        ),
+        row(
+            "convert",
+            vec![f64s(&s23(), Gen::Normal)],
+            |g, x| g.bind(Prim::Convert { dtype: DType::F64 }, &[&x[0]]),
+            |h| h[0].data.clone(),
+            true,
+        ),
+        row(
+            "bitcast_convert",
+            vec![(DType::U32, s23(), Gen::FloatBits)],
+            |_, x| x[0].bitcast(DType::F32),
+            |h| map1(h, |b| f32::from_bits(b as u32) as f64),
+            false,
+        ),
+        row(
+            "sort",
+            vec![f64s(&[3, 5], Gen::Normal)],
+            |_, x| x[0].sort(1),
+            |h| {
+                (0..3)
+                    .flat_map(|i| {
+                        let mut r: Vec<f64> = (0..5).map(|k| at(&h[0], &[i, k])).collect();
+                        r.sort_by(f64::total_cmp);
+                        r
+                    })
+                    .collect()
+            },
+            false,
+        ),
+        row(
+            "gather_rows",
+            vec![f64s(&[5, 3], Gen::Normal), (DType::I32, vec![4], Gen::Int(0, 5))],
+            |_, x| x[0].gather_rows(&x[1]),
+            |h| build(&[4, 3], |i| at(&h[0], &[h[1].data[i[0]] as usize, i[1]])),
+            true,
+        ),
+        row(
+            "scatter_add_rows",
+            vec![f64s(&[4, 3], Gen::Normal), (DType::I32, vec![4], Gen::Int(0, 3))],
+            |_, x| x[0].scatter_add_rows(&x[1], 3),
+            |h| {
+                build(&[3, 3], |i| {
+                    (0..4).filter(|&k| h[1].data[k] as usize == i[0]).map(|k| at(&h[0], &[k, i[1]])).sum()
+                })
+            },
+            true,
+        ),
+        row(
+            "stop_gradient",
+            vec![f64s(&s23(), Gen::Normal)],
+            |_, x| x[0].stop_gradient(),
+            |h| h[0].data.clone(),
+            false,
+        ),
     ]
 }
 
@@ -174,7 +420,11 @@ fn forward_matches_reference() {
         let want = (r.reference)(&inputs);
         assert_eq!(out.data.len(), want.len(), "{}: output size", r.name);
         for (i, (a, b)) in out.data.iter().zip(&want).enumerate() {
-            assert!((a - b).abs() <= 1e-12 * b.abs().max(1.0), "{}: element {i}: got {a}, want {b} (inputs {inputs:?})", r.name);
+            assert!(
+                (a - b).abs() <= 1e-12 * b.abs().max(1.0),
+                "{}: element {i}: got {a}, want {b} (inputs {inputs:?})",
+                r.name
+            );
         }
     }
 }
@@ -224,7 +474,11 @@ fn vjp_matches_central_differences() {
                 minus[i].data[e] = x - h;
                 let fd = (loss_at(&plus) - loss_at(&minus)) / (2.0 * h);
                 let an = analytic[1 + k].data[e];
-                assert!((fd - an).abs() <= 1e-6 * an.abs().max(1.0), "{}: d/d input {i} element {e}: analytic {an}, finite differences {fd}", r.name);
+                assert!(
+                    (fd - an).abs() <= 1e-6 * an.abs().max(1.0),
+                    "{}: d/d input {i} element {e}: analytic {an}, finite differences {fd}",
+                    r.name
+                );
             }
         }
     }
@@ -235,7 +489,14 @@ fn every_comparison_direction() {
     let c = client();
     let a = Host::new(DType::F64, &[3], vec![1.0, 2.0, 3.0]);
     let b = Host::new(DType::F64, &[3], vec![2.0, 2.0, 2.0]);
-    let dirs = [(Cmp::Lt, [1., 0., 0.]), (Cmp::Le, [1., 1., 0.]), (Cmp::Gt, [0., 0., 1.]), (Cmp::Ge, [0., 1., 1.]), (Cmp::Eq, [0., 1., 0.]), (Cmp::Ne, [1., 0., 1.])];
+    let dirs = [
+        (Cmp::Lt, [1., 0., 0.]),
+        (Cmp::Le, [1., 1., 0.]),
+        (Cmp::Gt, [0., 0., 1.]),
+        (Cmp::Ge, [0., 1., 1.]),
+        (Cmp::Eq, [0., 1., 0.]),
+        (Cmp::Ne, [1., 0., 1.]),
+    ];
     for (cmp, want) in dirs {
         let out = run(&c, &[a.clone(), b.clone()], move |_, x| vec![x[0].compare(cmp, &x[1])]);
         assert_eq!(out[0].data, want, "{cmp:?}");

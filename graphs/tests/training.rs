@@ -29,7 +29,10 @@ fn uniform_and_normal_have_the_right_moments_and_split_keys_differ() {
     let c = client();
     let n = 100_000;
     let out = run(&c, &[key_host(7)], |_, k| {
-        vec![random::uniform(&random::split_at(&k[0], 2, 0), &[n], DType::F32), random::normal(&random::split_at(&k[0], 2, 1), &[n], DType::F32)]
+        vec![
+            random::uniform(&random::split_at(&k[0], 2, 0), &[n], DType::F32),
+            random::normal(&random::split_at(&k[0], 2, 1), &[n], DType::F32),
+        ]
     });
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     let var = |v: &[f64]| {
@@ -197,10 +200,12 @@ fn seed_axis_runs_independent_networks_in_one_program() {
     let c = client();
     let keys = Host::new(DType::U32, &[3, 2], (0..3u64).flat_map(key_words).map(|w| w as f64).collect());
     let x = Host::new(DType::F64, &[3, 4, 2], (0..24).map(|i| (i as f64 * 0.37).sin()).collect());
-    let batched = run(&c, &[keys, x.clone()], |_, a| vec![mlp(&mlp_init(&a[0], &[2, 8, 1], DType::F64), &a[1])]).remove(0);
+    let batched =
+        run(&c, &[keys, x.clone()], |_, a| vec![mlp(&mlp_init(&a[0], &[2, 8, 1], DType::F64), &a[1])]).remove(0);
     for s in 0..3u64 {
         let xs = Host::new(DType::F64, &[4, 2], x.data[s as usize * 8..(s as usize + 1) * 8].to_vec());
-        let alone = run(&c, &[key_host(s), xs], |_, a| vec![mlp(&mlp_init(&a[0], &[2, 8, 1], DType::F64), &a[1])]).remove(0);
+        let alone =
+            run(&c, &[key_host(s), xs], |_, a| vec![mlp(&mlp_init(&a[0], &[2, 8, 1], DType::F64), &a[1])]).remove(0);
         let got = &batched.data[s as usize * 4..(s as usize + 1) * 4];
         for (a, b) in got.iter().zip(&alone.data) {
             assert!((a - b).abs() < 1e-12, "seed {s}: {a} vs {b}");
@@ -280,7 +285,13 @@ fn composites_match_their_closed_forms_and_value_and_grad_names_leaves() {
         let mut p = Tree::new();
         p.insert("x", x.clone());
         let (_, g) = graphs::value_and_grad(&x.softplus().sum_all(), &p);
-        vec![x.softplus(), graphs::nn::huber(x, 1.0), graphs::nn::logsumexp(&x.reshape(&[1, 7]), 1), x.mean_all(), g.get("x").unwrap().clone()]
+        vec![
+            x.softplus(),
+            graphs::nn::huber(x, 1.0),
+            graphs::nn::logsumexp(&x.reshape(&[1, 7]), 1),
+            x.mean_all(),
+            g.get("x").unwrap().clone(),
+        ]
     });
     for (i, &v) in xs.iter().enumerate() {
         let softplus = if v > 0.0 { v + (-v).exp().ln_1p() } else { v.exp().ln_1p() };
@@ -303,7 +314,9 @@ fn per_executable_xla_options_work_and_an_unknown_one_is_a_clean_error() {
     let x = g.input(DType::F32, &[64, 64]);
     let y = x.matmul(&x).tanh();
     let plain = graphs::jit::compile(&c, &g, std::slice::from_ref(&y), &[]).unwrap();
-    let single = graphs::jit::compile_with(&c, &g, std::slice::from_ref(&y), &[], &[("xla_cpu_multi_thread_eigen", false)]).unwrap();
+    let single =
+        graphs::jit::compile_with(&c, &g, std::slice::from_ref(&y), &[], &[("xla_cpu_multi_thread_eigen", false)])
+            .unwrap();
     let data: Vec<f32> = (0..64 * 64).map(|i| ((i % 13) as f32 - 6.0) * 0.01).collect();
     let b = c.buffer(&data, &[64, 64]).unwrap();
     let a1 = plain.execute_borrowed(&[&b]).unwrap()[0].to_host::<f32>().unwrap();
@@ -322,20 +335,27 @@ fn a_clients_compile_options_reach_every_compile_with_their_types() {
     let y = x.matmul(&x);
     let data: Vec<f32> = (0..32 * 32).map(|i| ((i % 11) as f32 - 5.0) * 0.02).collect();
     let b = c.buffer(&data, &[32, 32]).unwrap();
-    let plain = graphs::jit::compile(&c, &g, std::slice::from_ref(&y), &[]).unwrap().execute_borrowed(&[&b]).unwrap()[0].to_host::<f32>().unwrap();
+    let plain = graphs::jit::compile(&c, &g, std::slice::from_ref(&y), &[]).unwrap().execute_borrowed(&[&b]).unwrap()
+        [0]
+    .to_host::<f32>()
+    .unwrap();
     // A string (a repeated enum in the flag syntax), an int and a bool, all accepted.
     let onednn = c.with_compile_options(vec![
         ("xla_cpu_use_onednn".into(), OptionValue::Bool(true)),
         ("xla_cpu_experimental_onednn_fusion_type".into(), OptionValue::Str("LIBRARY_FUSION_TYPE_DOT".into())),
         ("xla_cpu_prefer_vector_width".into(), OptionValue::Int(256)),
     ]);
-    let out = graphs::jit::compile(&onednn, &g, std::slice::from_ref(&y), &[]).unwrap().execute_borrowed(&[&b]).unwrap()[0].to_host::<f32>().unwrap();
+    let out =
+        graphs::jit::compile(&onednn, &g, std::slice::from_ref(&y), &[]).unwrap().execute_borrowed(&[&b]).unwrap()[0]
+            .to_host::<f32>()
+            .unwrap();
     for (p, q) in plain.iter().zip(&out) {
         assert!((p - q).abs() <= 1e-5 * (1.0 + p.abs()), "{p} vs {q}");
     }
     // The handle's options are sent: a bad value is refused by name, cleanly, and the original
     // handle is unaffected.
-    let bad = c.with_compile_options(vec![("xla_cpu_experimental_xnn_fusion_type".into(), OptionValue::Str("dot".into()))]);
+    let bad =
+        c.with_compile_options(vec![("xla_cpu_experimental_xnn_fusion_type".into(), OptionValue::Str("dot".into()))]);
     let err = format!("{:#}", graphs::jit::compile(&bad, &g, std::slice::from_ref(&y), &[]).unwrap_err());
     assert!(err.contains("xla_cpu_experimental_xnn_fusion_type") && err.contains("not a valid enum value"), "{err}");
     assert!(graphs::jit::compile(&c, &g, &[y], &[]).is_ok());
@@ -363,7 +383,9 @@ fn bf16_matmuls_accumulate_in_f32_and_their_gradients_stay_within_bf16_rounding(
     let (f32s, bf16s) = (program(MatmulPrecision::F32), program(MatmulPrecision::Bf16));
     // bf16 keeps 8 significant bits: each operand is off by up to 2^-9 relative, so a product
     // of k terms by about 2^-8 of the sum of |terms|; the gradients round once more.
-    for (what, a, b, tol) in [("y", &f32s[0], &bf16s[0], 2e-2), ("dx", &f32s[1], &bf16s[1], 3e-2), ("dw", &f32s[2], &bf16s[2], 3e-2)] {
+    for (what, a, b, tol) in
+        [("y", &f32s[0], &bf16s[0], 2e-2), ("dx", &f32s[1], &bf16s[1], 3e-2), ("dw", &f32s[2], &bf16s[2], 3e-2)]
+    {
         let scale = a.data.iter().fold(0f64, |s, v| s.max(v.abs()));
         let worst = a.data.iter().zip(&b.data).fold(0f64, |s, (p, q)| s.max((p - q).abs())) / scale;
         assert!(worst < tol, "{what}: bf16 differs from f32 by {worst} of its scale");

@@ -33,7 +33,8 @@ pub fn deterministic_actor(p: &Tree<Tensor>, obs: &Tensor) -> Tensor {
 /// `mu` and `log_std` on it.
 pub fn gaussian_actor_init(key: &Tensor, obs: usize, hidden: &[usize], act: usize) -> Tree<Tensor> {
     let k = split_keys(key, 3);
-    let mut t = mlp_init(&k[0], &sizes(obs, &hidden[..hidden.len() - 1], hidden[hidden.len() - 1]), DType::F32).prefixed("trunk");
+    let mut t = mlp_init(&k[0], &sizes(obs, &hidden[..hidden.len() - 1], hidden[hidden.len() - 1]), DType::F32)
+        .prefixed("trunk");
     let last = hidden[hidden.len() - 1];
     t.merge(linear_init(&k[1], last, act, DType::F32).prefixed("mu")).expect("distinct");
     t.merge(linear_init(&k[2], last, act, DType::F32).prefixed("log_std")).expect("distinct");
@@ -127,7 +128,9 @@ pub fn new_net(params: Tree<Tensor>) -> Net<Tensor> {
 /// One Adam step of `net` on the gradient of `loss` with respect to its parameters.
 pub fn adam_step(net: &Net<Tensor>, loss: &Tensor, lr: f64) -> Net<Tensor> {
     let grads = graphs::value_and_grad(loss, &net.params).1;
-    let (params, m, v, t) = Adam::new(lr).step(&net.params, &grads, &net.adam.m, &net.adam.v, &net.adam.t).expect("gradients mirror the parameters");
+    let (params, m, v, t) = Adam::new(lr)
+        .step(&net.params, &grads, &net.adam.m, &net.adam.v, &net.adam.t)
+        .expect("gradients mirror the parameters");
     Net { params, adam: AdamState { m, v, t } }
 }
 
@@ -138,7 +141,12 @@ pub fn polyak_toward(target: &Tree<Tensor>, online: &Tree<Tensor>, tau: f64) -> 
 
 /// `n` critics on concat(obs, action) with `outputs` outputs each (1, or the atoms of a
 /// distributional critic), and their target copies equal to them.
-pub fn init_critics(keys: &[Tensor], input: usize, hidden: &[usize], outputs: usize) -> (Vec<Net<Tensor>>, Vec<Tree<Tensor>>) {
+pub fn init_critics(
+    keys: &[Tensor],
+    input: usize,
+    hidden: &[usize],
+    outputs: usize,
+) -> (Vec<Net<Tensor>>, Vec<Tree<Tensor>>) {
     keys.iter()
         .map(|k| {
             let q = mlp_init(k, &sizes(input, hidden, outputs), DType::F32);
@@ -181,7 +189,15 @@ pub fn current_alpha(log_alpha: &Net<Tensor>) -> Tensor {
 /// -(log_alpha * (log pi + target_entropy).detach()).mean(), `logp_pi` (`[S, B]`) the actor's
 /// sample at s. Records the temperature's metrics: its loss, `alpha` (alpha_old, `[S]`) and the
 /// entropy estimate -mean log pi.
-pub fn temperature_update(next: &mut AgentState<Tensor>, metrics: &mut UpdateMetrics<Tensor>, log_alpha: &Net<Tensor>, alpha: Tensor, logp_pi: &Tensor, target_entropy: f64, lr: f64) {
+pub fn temperature_update(
+    next: &mut AgentState<Tensor>,
+    metrics: &mut UpdateMetrics<Tensor>,
+    log_alpha: &Net<Tensor>,
+    alpha: Tensor,
+    logp_pi: &Tensor,
+    target_entropy: f64,
+    lr: f64,
+) {
     let entropy_term = (logp_pi + target_entropy).stop_gradient();
     let loss = seed_mean(&(-(log_alpha_value(log_alpha).expand_dims(1) * &entropy_term)));
     next.log_alpha = Some(adam_step(log_alpha, &loss.sum_all(), lr));
@@ -192,7 +208,8 @@ pub fn temperature_update(next: &mut AgentState<Tensor>, metrics: &mut UpdateMet
 
 /// Polyak-average every critic target in `next` toward its (already updated) critic.
 pub fn polyak_critic_targets(next: &mut AgentState<Tensor>, tau: f64) {
-    next.critic_targets = next.critic_targets.iter().zip(&next.critics).map(|(t, c)| polyak_toward(t, &c.params, tau)).collect();
+    next.critic_targets =
+        next.critic_targets.iter().zip(&next.critics).map(|(t, c)| polyak_toward(t, &c.params, tau)).collect();
 }
 
 fn log_alpha_value(log_alpha: &Net<Tensor>) -> &Tensor {
@@ -204,18 +221,29 @@ pub const LOG_ALPHA_LEAF: &str = "value";
 
 /// The initial state of the stochastic-actor agents (SAC/MAC, TQC/MQC): actor, critics with
 /// targets, log-alpha, the protester when moderate, the update key.
-pub fn init_stochastic(key: &Tensor, dims: Dims, layout: Layout, actor_hidden: &[usize], critic_hidden: &[usize], critic_outputs: usize, initial_alpha: f64) -> AgentState<Tensor> {
+pub fn init_stochastic(
+    key: &Tensor,
+    dims: Dims,
+    layout: Layout,
+    actor_hidden: &[usize],
+    critic_hidden: &[usize],
+    critic_outputs: usize,
+    initial_alpha: f64,
+) -> AgentState<Tensor> {
     let g = key.graph();
     let n_critics = layout.n_critics;
     let k = split_keys(key, n_critics + 3);
-    let (critics, critic_targets) = init_critics(&k[1..1 + n_critics], dims.obs + dims.act, critic_hidden, critic_outputs);
+    let (critics, critic_targets) =
+        init_critics(&k[1..1 + n_critics], dims.obs + dims.act, critic_hidden, critic_outputs);
     let log_alpha = g.full(initial_alpha.ln(), DType::F32, &[dims.seeds]);
     AgentState {
         actor: new_net(gaussian_actor_init(&k[0], dims.obs, actor_hidden, dims.act)),
         actor_target: None,
         critics,
         critic_targets,
-        protester: layout.protester.then(|| super::moderate::init_protester(&k[n_critics + 1], dims.obs, critic_hidden)),
+        protester: layout
+            .protester
+            .then(|| super::moderate::init_protester(&k[n_critics + 1], dims.obs, critic_hidden)),
         log_alpha: Some(new_net(Tree::from_pairs([(LOG_ALPHA_LEAF.to_string(), log_alpha)]))),
         rng: k[n_critics + 2].clone(),
     }

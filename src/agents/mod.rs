@@ -13,7 +13,7 @@
 //! - `act(actor, obs, key, deterministic) -> action` in the normalised space [-1, 1].
 //!
 //! The conventions each family file lists were read from Stable-Baselines3 / sb3-contrib 2.9.2;
-//! `tests/sb3_parity.rs` holds them to it: one compiled update of DDPG, TD3, SAC and TQC from
+//! `tests/integration/sb3_parity.rs` holds them to it: one compiled update of DDPG, TD3, SAC and TQC from
 //! SB3's own initial weights, batches and noise (`Noise::Given`) gives SB3's parameters, Adam
 //! moments and losses after each of three steps. The moderate variants add to these updates
 //! only the protester and the target mix (`moderate.rs`), which the paper defines.
@@ -68,7 +68,13 @@ pub struct Batch<T> {
 impl<T> Batch<T> {
     /// The same fields with `f` applied to each.
     pub fn map<U>(&self, mut f: impl FnMut(&T) -> U) -> Batch<U> {
-        Batch { obs: f(&self.obs), action: f(&self.action), reward: f(&self.reward), next_obs: f(&self.next_obs), terminated: f(&self.terminated) }
+        Batch {
+            obs: f(&self.obs),
+            action: f(&self.action),
+            reward: f(&self.reward),
+            next_obs: f(&self.next_obs),
+            terminated: f(&self.terminated),
+        }
     }
 
     /// Pair the fields of two batches.
@@ -101,7 +107,13 @@ impl Batch<Aval> {
     pub fn avals(d: Dims) -> Batch<Aval> {
         let (s, b) = (d.seeds, d.batch);
         let f32 = |shape: &[usize]| Aval::new(DType::F32, shape);
-        Batch { obs: f32(&[s, b, d.obs]), action: f32(&[s, b, d.act]), reward: f32(&[s, b]), next_obs: f32(&[s, b, d.obs]), terminated: f32(&[s, b]) }
+        Batch {
+            obs: f32(&[s, b, d.obs]),
+            action: f32(&[s, b, d.act]),
+            reward: f32(&[s, b]),
+            next_obs: f32(&[s, b, d.obs]),
+            terminated: f32(&[s, b]),
+        }
     }
 }
 
@@ -160,7 +172,13 @@ pub trait Agent {
     fn init(&self, key: &Tensor) -> AgentState<Tensor>;
     /// One gradient step: the next state and the step's metrics (`[S]` each), its random
     /// samples drawn as `noise` says.
-    fn update(&self, state: &AgentState<Tensor>, batch: &Batch<Tensor>, policy_step: bool, noise: Noise) -> (AgentState<Tensor>, UpdateMetrics<Tensor>);
+    fn update(
+        &self,
+        state: &AgentState<Tensor>,
+        batch: &Batch<Tensor>,
+        policy_step: bool,
+        noise: Noise,
+    ) -> (AgentState<Tensor>, UpdateMetrics<Tensor>);
     /// Actions `[S, act]` in [-1, 1] from the actor's parameters, observations `[S, obs]` and
     /// a key `[S, 2]`.
     fn act(&self, actor: &Tree<Tensor>, obs: &Tensor, key: &Tensor, deterministic: bool) -> Tensor;

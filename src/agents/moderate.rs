@@ -85,7 +85,13 @@ pub fn next_protester_value(state: &AgentState<Tensor>, next_obs: &Tensor) -> Te
 /// One protester step: the expectile loss of V_psi(s) against Q(s, a) (given, `[S, B]`, taken
 /// without gradient) and Adam on the protester of `state`, written into `next`. Returns the
 /// per-seed loss and mean protester value (`[S]`).
-pub fn update_protester(state: &AgentState<Tensor>, next: &mut AgentState<Tensor>, obs: &Tensor, q_sa: &Tensor, m: &Moderate) -> (Tensor, Tensor) {
+pub fn update_protester(
+    state: &AgentState<Tensor>,
+    next: &mut AgentState<Tensor>,
+    obs: &Tensor,
+    q_sa: &Tensor,
+    m: &Moderate,
+) -> (Tensor, Tensor) {
     let protester = protester_of(state);
     let v = protester_value(&protester.params, obs);
     let loss = expectile_loss(&q_sa.stop_gradient(), &v, m.expectile);

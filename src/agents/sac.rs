@@ -79,7 +79,13 @@ impl Agent for Sac {
         gaussian_policy_act(actor, obs, key, deterministic)
     }
 
-    fn update(&self, state: &AgentState<Tensor>, b: &Batch<Tensor>, _policy_step: bool, noise: Noise) -> (AgentState<Tensor>, UpdateMetrics<Tensor>) {
+    fn update(
+        &self,
+        state: &AgentState<Tensor>,
+        b: &Batch<Tensor>,
+        _policy_step: bool,
+        noise: Noise,
+    ) -> (AgentState<Tensor>, UpdateMetrics<Tensor>) {
         let sample_shape = [b.obs.shape()[1], self.dims.act];
         let mut next = state.clone();
         let mut metrics = UpdateMetrics::default();
@@ -90,7 +96,8 @@ impl Agent for Sac {
         let alpha_b = alpha.expand_dims(1); // [S, 1] against [S, B]
 
         // ---- TARGET: a fresh sample a' ~ pi(.|s') from the online actor.
-        let (a_next, logp_next) = gaussian_policy_sample_from(&state.actor.params, &b.next_obs, &noise.at_next_obs(&k[2], &sample_shape));
+        let (a_next, logp_next) =
+            gaussian_policy_sample_from(&state.actor.params, &b.next_obs, &noise.at_next_obs(&k[2], &sample_shape));
         let q_next = moderate::next_q(state, self.moderate.as_ref(), &b.next_obs, &a_next);
         let soft_q_next = &q_next - &(&alpha_b * &logp_next);
         let not_done = 1.0 - &b.terminated;
@@ -106,7 +113,8 @@ impl Agent for Sac {
         next.critics = state.critics.iter().map(|c| adam_step(c, &critic_loss.sum_all(), self.critic_lr)).collect();
 
         // ---- ACTOR LOSS: one sample at s (also the temperature's), the updated critics, alpha_old.
-        let (a_pi, logp_pi) = gaussian_policy_sample_from(&state.actor.params, &b.obs, &noise.at_obs(&k[1], &sample_shape));
+        let (a_pi, logp_pi) =
+            gaussian_policy_sample_from(&state.actor.params, &b.obs, &noise.at_obs(&k[1], &sample_shape));
         let q_pi = min_q_value(next.critics.iter().map(|c| &c.params), &b.obs, &a_pi);
         let actor_loss = seed_mean(&(&(&alpha_b * &logp_pi) - &q_pi));
         next.actor = adam_step(&state.actor, &actor_loss.sum_all(), self.actor_lr);

@@ -160,7 +160,10 @@ impl<T> AgentState<T> {
             Tree::from_pairs(t.iter().map(|(n, x)| (n.to_string(), f(x))))
         }
         fn net<'a, T, U>(n: &'a Net<T>, f: &mut dyn FnMut(&'a T) -> U) -> Net<U> {
-            Net { params: tree(&n.params, f), adam: AdamState { m: tree(&n.adam.m, f), v: tree(&n.adam.v, f), t: f(&n.adam.t) } }
+            Net {
+                params: tree(&n.params, f),
+                adam: AdamState { m: tree(&n.adam.m, f), v: tree(&n.adam.v, f), t: f(&n.adam.t) },
+            }
         }
         AgentState {
             actor: net(&self.actor, &mut f),
@@ -223,13 +226,18 @@ mod tests {
     }
 
     fn net(name: &str) -> Vec<String> {
-        ["l0.w", "l0.b"].iter().flat_map(|l| [format!("{name}.{l}"), format!("opt.{name}.m.{l}"), format!("opt.{name}.v.{l}")]).chain([format!("opt.{name}.t")]).collect()
+        ["l0.w", "l0.b"]
+            .iter()
+            .flat_map(|l| [format!("{name}.{l}"), format!("opt.{name}.m.{l}"), format!("opt.{name}.v.{l}")])
+            .chain([format!("opt.{name}.t")])
+            .collect()
     }
 
     #[test]
     fn names_round_trip_and_mismatches_are_named() {
         let layout = Layout { n_critics: 2, deterministic_actor: true, protester: true };
-        let mut names: Vec<String> = ["actor", "critic.q0", "critic.q1", "protester"].iter().flat_map(|n| net(n)).collect();
+        let mut names: Vec<String> =
+            ["actor", "critic.q0", "critic.q1", "protester"].iter().flat_map(|n| net(n)).collect();
         names.extend(["actor_target.l0.w", "critic_target.q0.l0.w", "critic_target.q1.l0.w", "rng"].map(String::from));
         let refs: Vec<&str> = names.iter().map(String::as_str).collect();
         let tree = leaf_tree(&refs);

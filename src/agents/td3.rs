@@ -97,7 +97,13 @@ impl Agent for Td3 {
         self.policy_delay
     }
 
-    fn update(&self, state: &AgentState<Tensor>, b: &Batch<Tensor>, policy_step: bool, noise: Noise) -> (AgentState<Tensor>, UpdateMetrics<Tensor>) {
+    fn update(
+        &self,
+        state: &AgentState<Tensor>,
+        b: &Batch<Tensor>,
+        policy_step: bool,
+        noise: Noise,
+    ) -> (AgentState<Tensor>, UpdateMetrics<Tensor>) {
         let mut next = state.clone();
         let mut metrics = UpdateMetrics::default();
         let k = split_keys(&state.rng, 2);

@@ -74,7 +74,7 @@ fn atoms<'a>(critics: impl IntoIterator<Item = &'a Tree<Tensor>>, obs: &Tensor, 
 
 /// A mask `[S, B, P]` over pooled atoms `[S, B, P]`: 1 for the kept, 0 for the `dropped`
 /// largest of each row — the set that sb3-contrib's sort-and-slice keeps (its reference form is
-/// in tests/agents_math.rs), found without sorting. The update uses
+/// in tests/integration/agents_math.rs), found without sorting. The update uses
 /// this: XLA:CPU's comparator sort costs about 0.4 ms on [256, 50] (a tenth of an update), and
 /// the loss is a mean over targets, so their order is irrelevant. Each round drops one atom, the
 /// first index among equal maxima, so ties drop exactly as many atoms as the sort would.
@@ -122,7 +122,15 @@ impl Agent for Tqc {
     // protester.
 
     fn init(&self, key: &Tensor) -> AgentState<Tensor> {
-        init_stochastic(key, self.dims, self.layout, &self.actor_hidden, &self.critic_hidden, self.n_quantiles, self.initial_alpha)
+        init_stochastic(
+            key,
+            self.dims,
+            self.layout,
+            &self.actor_hidden,
+            &self.critic_hidden,
+            self.n_quantiles,
+            self.initial_alpha,
+        )
     }
 
     // ---- ACT: as SAC.
@@ -131,7 +139,13 @@ impl Agent for Tqc {
         gaussian_policy_act(actor, obs, key, deterministic)
     }
 
-    fn update(&self, state: &AgentState<Tensor>, b: &Batch<Tensor>, _policy_step: bool, noise: Noise) -> (AgentState<Tensor>, UpdateMetrics<Tensor>) {
+    fn update(
+        &self,
+        state: &AgentState<Tensor>,
+        b: &Batch<Tensor>,
+        _policy_step: bool,
+        noise: Noise,
+    ) -> (AgentState<Tensor>, UpdateMetrics<Tensor>) {
         let sample_shape = [b.obs.shape()[1], self.dims.act];
         let mut next = state.clone();
         let mut metrics = UpdateMetrics::default();
@@ -143,7 +157,8 @@ impl Agent for Tqc {
         let n_critics = self.layout.n_critics;
 
         // ---- TARGET: pooled atoms [S, B, N M] and the mask of the kept k N.
-        let (a_next, logp_next) = gaussian_policy_sample_from(&state.actor.params, &b.next_obs, &noise.at_next_obs(&k[2], &sample_shape));
+        let (a_next, logp_next) =
+            gaussian_policy_sample_from(&state.actor.params, &b.next_obs, &noise.at_next_obs(&k[2], &sample_shape));
         let kept = n_critics * (self.n_quantiles - self.drop_per_net);
         let target_atoms = atoms(&state.critic_targets, &b.next_obs, &a_next).stop_gradient();
         let sh = target_atoms.shape().to_vec();
@@ -151,7 +166,9 @@ impl Agent for Tqc {
         let keep = truncation_mask(&z, n_critics * self.drop_per_net);
         let z = match &self.moderate {
             None => z,
-            Some(m) => moderate::moderate_mix(&z, &moderate::next_protester_value(state, &b.next_obs).expand_dims(2), m.omega),
+            Some(m) => {
+                moderate::moderate_mix(&z, &moderate::next_protester_value(state, &b.next_obs).expand_dims(2), m.omega)
+            }
         };
         let soft = z - &(&alpha_b * &logp_next).expand_dims(2);
         let not_done = (1.0 - &b.terminated).expand_dims(2);
@@ -169,7 +186,8 @@ impl Agent for Tqc {
 
         // ---- ACTOR LOSS: one sample at s (also the temperature's); the mean over all atoms of
         // the updated critics.
-        let (a_pi, logp_pi) = gaussian_policy_sample_from(&state.actor.params, &b.obs, &noise.at_obs(&k[1], &sample_shape));
+        let (a_pi, logp_pi) =
+            gaussian_policy_sample_from(&state.actor.params, &b.obs, &noise.at_obs(&k[1], &sample_shape));
         let q_pi = atoms(next.critics.iter().map(|c| &c.params), &b.obs, &a_pi).mean(&[2, 3]);
         let actor_loss = seed_mean(&(&(&alpha_b * &logp_pi) - &q_pi));
         next.actor = adam_step(&state.actor, &actor_loss.sum_all(), self.actor_lr);

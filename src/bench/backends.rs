@@ -47,15 +47,51 @@ pub fn candidates() -> Vec<Candidate> {
     vec![
         candidate("eigen", &[]),
         candidate("onednn", &[("xla_cpu_use_onednn", Bool(true))]),
-        candidate("onednn_fusion_dot", &[("xla_cpu_use_onednn", Bool(true)), ("xla_cpu_experimental_onednn_fusion_type", s("LIBRARY_FUSION_TYPE_DOT"))]),
-        candidate("onednn_fusion_dot_eltwise", &[("xla_cpu_use_onednn", Bool(true)), ("xla_cpu_experimental_onednn_fusion_type", s("LIBRARY_FUSION_TYPE_DOT,LIBRARY_FUSION_TYPE_ELTWISE"))]),
+        candidate(
+            "onednn_fusion_dot",
+            &[
+                ("xla_cpu_use_onednn", Bool(true)),
+                ("xla_cpu_experimental_onednn_fusion_type", s("LIBRARY_FUSION_TYPE_DOT")),
+            ],
+        ),
+        candidate(
+            "onednn_fusion_dot_eltwise",
+            &[
+                ("xla_cpu_use_onednn", Bool(true)),
+                ("xla_cpu_experimental_onednn_fusion_type", s("LIBRARY_FUSION_TYPE_DOT,LIBRARY_FUSION_TYPE_ELTWISE")),
+            ],
+        ),
         candidate("xnnpack", &[("xla_cpu_use_xnnpack", Bool(true))]),
-        candidate("xnn_fusion_dot", &[("xla_cpu_use_xnnpack", Bool(true)), ("xla_cpu_experimental_xnn_fusion_type", s("LIBRARY_FUSION_TYPE_DOT"))]),
-        candidate("xnn_fusion_individual_dot", &[("xla_cpu_use_xnnpack", Bool(true)), ("xla_cpu_experimental_xnn_fusion_type", s("LIBRARY_FUSION_TYPE_INDIVIDUAL_DOT"))]),
-        candidate("xnn_fusion_dot_eltwise", &[("xla_cpu_use_xnnpack", Bool(true)), ("xla_cpu_experimental_xnn_fusion_type", s("LIBRARY_FUSION_TYPE_DOT,LIBRARY_FUSION_TYPE_ELTWISE"))]),
+        candidate(
+            "xnn_fusion_dot",
+            &[
+                ("xla_cpu_use_xnnpack", Bool(true)),
+                ("xla_cpu_experimental_xnn_fusion_type", s("LIBRARY_FUSION_TYPE_DOT")),
+            ],
+        ),
+        candidate(
+            "xnn_fusion_individual_dot",
+            &[
+                ("xla_cpu_use_xnnpack", Bool(true)),
+                ("xla_cpu_experimental_xnn_fusion_type", s("LIBRARY_FUSION_TYPE_INDIVIDUAL_DOT")),
+            ],
+        ),
+        candidate(
+            "xnn_fusion_dot_eltwise",
+            &[
+                ("xla_cpu_use_xnnpack", Bool(true)),
+                ("xla_cpu_experimental_xnn_fusion_type", s("LIBRARY_FUSION_TYPE_DOT,LIBRARY_FUSION_TYPE_ELTWISE")),
+            ],
+        ),
         candidate("ynn_fusion_dot", &[("xla_cpu_experimental_ynn_fusion_type", s("LIBRARY_FUSION_TYPE_DOT"))]),
-        candidate("ynn_fusion_individual_dot", &[("xla_cpu_experimental_ynn_fusion_type", s("LIBRARY_FUSION_TYPE_INDIVIDUAL_DOT"))]),
-        candidate("ynn_fusion_dot_eltwise", &[("xla_cpu_experimental_ynn_fusion_type", s("LIBRARY_FUSION_TYPE_DOT,LIBRARY_FUSION_TYPE_ELTWISE"))]),
+        candidate(
+            "ynn_fusion_individual_dot",
+            &[("xla_cpu_experimental_ynn_fusion_type", s("LIBRARY_FUSION_TYPE_INDIVIDUAL_DOT"))],
+        ),
+        candidate(
+            "ynn_fusion_dot_eltwise",
+            &[("xla_cpu_experimental_ynn_fusion_type", s("LIBRARY_FUSION_TYPE_DOT,LIBRARY_FUSION_TYPE_ELTWISE"))],
+        ),
         // XLA's own codegen capped below the machine's ISA: 512-bit vectors can lower the clock,
         // so 256-bit code is sometimes faster. (The plugin accepts any string here and only
         // logs "Unknown CPU ISA", so these names were checked against its list by hand.)
@@ -70,7 +106,11 @@ pub fn candidates() -> Vec<Candidate> {
 /// core, so with SMT this overstates the peak by the SMT factor.
 fn f32_peak_gflops_per_s() -> Option<f64> {
     let info = std::fs::read_to_string("/proc/cpuinfo").ok()?;
-    let mhz: Vec<f64> = info.lines().filter(|l| l.starts_with("cpu MHz")).filter_map(|l| l.split(':').nth(1)?.trim().parse().ok()).collect();
+    let mhz: Vec<f64> = info
+        .lines()
+        .filter(|l| l.starts_with("cpu MHz"))
+        .filter_map(|l| l.split(':').nth(1)?.trim().parse().ok())
+        .collect();
     if mhz.is_empty() {
         return None;
     }
@@ -92,7 +132,11 @@ pub(super) type Snapshot = Vec<(String, Vec<f32>)>;
 
 /// Three updates from the initial state: the state to go on timing from, and its f32 leaves
 /// for the correctness check.
-fn three_updates(programs: &Programs, batch: &[DeviceBuffer], state: AgentState<DeviceBuffer>) -> Result<(Option<AgentState<DeviceBuffer>>, Snapshot)> {
+fn three_updates(
+    programs: &Programs,
+    batch: &[DeviceBuffer],
+    state: AgentState<DeviceBuffer>,
+) -> Result<(Option<AgentState<DeviceBuffer>>, Snapshot)> {
     let mut cur = Some(state);
     for _ in 0..3 {
         super::run_update(programs, &mut cur, batch)?;
@@ -112,7 +156,14 @@ pub(super) fn difference(a: &Snapshot, b: &Snapshot) -> (f64, String) {
     let mut worst = (0.0f64, String::new());
     for ((name, x), (_, y)) in a.iter().zip(b) {
         let scale = y.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-3) as f64;
-        let d = x.iter().zip(y).fold(0f64, |m, (p, q)| { let e = ((p - q) as f64).abs(); if e.is_nan() { f64::INFINITY } else { m.max(e) } }) / scale;
+        let d = x.iter().zip(y).fold(0f64, |m, (p, q)| {
+            let e = ((p - q) as f64).abs();
+            if e.is_nan() {
+                f64::INFINITY
+            } else {
+                m.max(e)
+            }
+        }) / scale;
         if d > worst.0 {
             worst = (d, name.clone());
         }
@@ -130,7 +181,12 @@ pub const TOLERANCE: f64 = 1e-2;
 /// the process when an executable is destroyed (a failed `CHECK` in XLA's object pool), and one
 /// candidate's abort must not lose the others' figures. A child that fails is a row with status
 /// `aborted the process` and the tail of its stderr.
-pub fn bench_backends_isolated(seeds: &[usize], iters: usize, only: Option<&[String]>, precisions: &[MatmulPrecision]) -> Result<serde_json::Value> {
+pub fn bench_backends_isolated(
+    seeds: &[usize],
+    iters: usize,
+    only: Option<&[String]>,
+    precisions: &[MatmulPrecision],
+) -> Result<serde_json::Value> {
     let exe = std::env::current_exe()?;
     let mut rows = vec![];
     let mut header = serde_json::Value::Null;
@@ -142,20 +198,41 @@ pub fn bench_backends_isolated(seeds: &[usize], iters: usize, only: Option<&[Str
                     continue;
                 }
                 let out = std::process::Command::new(&exe)
-                    .args(["bench", "backends", "--in-process", "--seeds", &s.to_string(), "--iters", &iters.to_string(), "--precisions", name, "--only", &c.name])
+                    .args([
+                        "bench",
+                        "backends",
+                        "--in-process",
+                        "--seeds",
+                        &s.to_string(),
+                        "--iters",
+                        &iters.to_string(),
+                        "--precisions",
+                        name,
+                        "--only",
+                        &c.name,
+                    ])
                     .stdin(std::process::Stdio::null())
                     .output()?;
-                let parsed: Option<serde_json::Value> = out.status.success().then(|| serde_json::from_slice(&out.stdout).ok()).flatten();
+                let parsed: Option<serde_json::Value> =
+                    out.status.success().then(|| serde_json::from_slice(&out.stdout).ok()).flatten();
                 match parsed {
                     Some(mut j) => {
-                        let mine = j["rows"].as_array().into_iter().flatten().find(|r| r["candidate"] == c.name.as_str()).cloned();
+                        let mine = j["rows"]
+                            .as_array()
+                            .into_iter()
+                            .flatten()
+                            .find(|r| r["candidate"] == c.name.as_str())
+                            .cloned();
                         rows.push(mine.unwrap_or_else(|| serde_json::json!({"seeds": s, "candidate": c.name, "matmul_precision": name, "status": "no row"})));
                         j["rows"] = serde_json::Value::Null;
                         header = j;
                     }
                     None => {
                         let stderr = String::from_utf8_lossy(&out.stderr);
-                        let tail: Vec<&str> = stderr.lines().filter(|l| !l.trim_start().starts_with('@') && !l.starts_with("WARNING: All log")).collect();
+                        let tail: Vec<&str> = stderr
+                            .lines()
+                            .filter(|l| !l.trim_start().starts_with('@') && !l.starts_with("WARNING: All log"))
+                            .collect();
                         let tail = tail[tail.len().saturating_sub(3)..].join("\n");
                         rows.push(serde_json::json!({"seeds": s, "candidate": c.name, "matmul_precision": name,
                             "options": c.options.iter().map(|(n, v)| format!("{n}={v}")).collect::<Vec<_>>(),
@@ -174,10 +251,17 @@ pub fn bench_backends_isolated(seeds: &[usize], iters: usize, only: Option<&[Str
 }
 
 /// Figures of `moderate bench backends` at each of `seeds` and `precisions`, in this process.
-pub fn bench_backends(client: &Client, seeds: &[usize], iters: usize, only: Option<&[String]>, precisions: &[MatmulPrecision]) -> Result<serde_json::Value> {
+pub fn bench_backends(
+    client: &Client,
+    seeds: &[usize],
+    iters: usize,
+    only: Option<&[String]>,
+    precisions: &[MatmulPrecision],
+) -> Result<serde_json::Value> {
     let mut rows = vec![];
     for &s in seeds {
-        let (SacBench { programs: base_programs, state, batch: base_batch, .. }, base_roofline) = build(client, s, MatmulPrecision::F32)?;
+        let (SacBench { programs: base_programs, state, batch: base_batch, .. }, base_roofline) =
+            build(client, s, MatmulPrecision::F32)?;
         let (mut base_state, f32_after) = three_updates(&base_programs, &base_batch, state)?;
         for &precision in precisions {
             let reference = match precision {
@@ -218,7 +302,9 @@ pub fn bench_backends(client: &Client, seeds: &[usize], iters: usize, only: Opti
                 }
                 let (mut t_base, mut t_cand, mut m_base, mut m_cand) = (f64::MAX, f64::MAX, f64::MAX, f64::MAX);
                 for _ in 0..3 {
-                    t_base = t_base.min(time_per_call(3, iters, || super::run_update(&base_programs, &mut base_state, &base_batch))?);
+                    t_base = t_base.min(time_per_call(3, iters, || {
+                        super::run_update(&base_programs, &mut base_state, &base_batch)
+                    })?);
                     t_cand = t_cand.min(time_per_call(3, iters, || super::run_update(&programs, &mut cur, &batch))?);
                     m_base = m_base.min(base_roofline.time(iters)?);
                     m_cand = m_cand.min(roofline.time(iters)?);
@@ -239,9 +325,11 @@ pub fn bench_backends(client: &Client, seeds: &[usize], iters: usize, only: Opti
             }
         }
     }
-    Ok(serde_json::json!({"bench": "backends", "plugin": client.plugin_path().file_name().map(|n| n.to_string_lossy().to_string()),
+    Ok(
+        serde_json::json!({"bench": "backends", "plugin": client.plugin_path().file_name().map(|n| n.to_string_lossy().to_string()),
         "iters": iters, "tolerance": TOLERANCE,
         "f32_peak_gflops_per_s": f32_peak_gflops_per_s().map(|p| round(p, 1)),
         "f32_peak_assumes": "logical CPUs (as cores, no SMT) x 2 FMA units x 16 f32 lanes x 2 FLOPs x the clock in /proc/cpuinfo",
-        "baseline": "eigen at f32 (the default): every row's eigen_* figures and speedup", "rows": rows}))
+        "baseline": "eigen at f32 (the default): every row's eigen_* figures and speedup", "rows": rows}),
+    )
 }

@@ -17,7 +17,8 @@ pub fn bench_donated_chain(client: &Client, n_buffers: usize, calls: usize) -> R
     let outs: Vec<Tensor> = (0..n_buffers).map(|_| g.input(DType::F32, &[4]) * 0.999).collect();
     let aliases: Vec<(usize, usize)> = (0..n_buffers).map(|k| (k, k)).collect();
     let exe = graphs::jit::compile(client, &g, &outs, &aliases)?;
-    let mut bufs: Vec<DeviceBuffer> = (0..n_buffers).map(|_| client.buffer(&[1.0f32; 4], &[4])).collect::<Result<_>>()?;
+    let mut bufs: Vec<DeviceBuffer> =
+        (0..n_buffers).map(|_| client.buffer(&[1.0f32; 4], &[4])).collect::<Result<_>>()?;
     let step = |bufs: Vec<DeviceBuffer>| exe.execute(bufs.into_iter().map(Arg::Donated).collect());
     let warm = (calls / 10).max(10);
     for _ in 0..warm {

@@ -45,7 +45,8 @@ fn sac_programs(client: &Client, s: usize, options: &[(&str, bool)]) -> Result<S
     let dims = Dims { seeds: s, obs: 17, act: 6, batch: cfg.batch_size };
     let agent = make_agent(&cfg, dims);
     let (programs, state) = build_programs(client, agent.as_ref(), dims, &cfg.seeds, true, options)?;
-    let batch = programs.batch_avals.clone().into_vec().iter().map(|a| filled(client, a, 0.1)).collect::<Result<_>>()?;
+    let batch =
+        programs.batch_avals.clone().into_vec().iter().map(|a| filled(client, a, 0.1)).collect::<Result<_>>()?;
     Ok(SacBench { agent, programs, state, batch })
 }
 
@@ -56,7 +57,12 @@ fn run_update(programs: &Programs, state: &mut Option<AgentState<DeviceBuffer>>,
 }
 
 /// One call of an update `program` on `batch`, advancing `state` in place.
-fn run_step(program: &StepProgram, layout: &Layout, state: &mut Option<AgentState<DeviceBuffer>>, batch: &[DeviceBuffer]) -> Result<()> {
+fn run_step(
+    program: &StepProgram,
+    layout: &Layout,
+    state: &mut Option<AgentState<DeviceBuffer>>,
+    batch: &[DeviceBuffer],
+) -> Result<()> {
     let refs: Vec<&DeviceBuffer> = batch.iter().collect();
     let tree = state.take().expect("state present").into_tree();
     let (tree, _) = program.run(tree, &refs)?;
@@ -77,25 +83,41 @@ fn grouped_update(client: &Client, agent: &dyn Agent, programs: &Programs, group
     }
     let bounds: Vec<(usize, usize)> = (0..groups).map(|k| (k * seeds / groups, (k + 1) * seeds / groups)).collect();
     let batch_avals = programs.batch_avals.clone().into_vec();
-    StepProgram::build_with(client, &programs.state_avals, &batch_avals, &[("xla_cpu_multi_thread_eigen", false)], |g, st, bt| {
-        let rows_of = |t: &Tensor, (lo, hi): (usize, usize)| if t.rank() == 0 { t.clone() } else { t.slice_axis(0, lo, hi) };
-        let parts: Vec<(Tree<Tensor>, Tensor)> = bounds
-            .iter()
-            .map(|&b| {
-                let (next, metrics, _) = traced_update(g, agent, st.map(|_, t| rows_of(t, b)), bt.iter().map(|t| rows_of(t, b)).collect(), true);
-                (next, metrics)
-            })
-            .collect();
-        let next = parts[0].0.map(|name, first| {
-            if first.rank() == 0 {
-                return first.clone();
-            }
-            let leaves: Vec<&Tensor> = parts.iter().map(|(tree, _)| tree.get(name).expect("every group returns the same leaves")).collect();
-            g.concatenate(&leaves, 0)
-        });
-        let metrics: Vec<&Tensor> = parts.iter().map(|(_, m)| m).collect();
-        (next, vec![g.concatenate(&metrics, 1)])
-    })
+    StepProgram::build_with(
+        client,
+        &programs.state_avals,
+        &batch_avals,
+        &[("xla_cpu_multi_thread_eigen", false)],
+        |g, st, bt| {
+            let rows_of =
+                |t: &Tensor, (lo, hi): (usize, usize)| if t.rank() == 0 { t.clone() } else { t.slice_axis(0, lo, hi) };
+            let parts: Vec<(Tree<Tensor>, Tensor)> = bounds
+                .iter()
+                .map(|&b| {
+                    let (next, metrics, _) = traced_update(
+                        g,
+                        agent,
+                        st.map(|_, t| rows_of(t, b)),
+                        bt.iter().map(|t| rows_of(t, b)).collect(),
+                        true,
+                    );
+                    (next, metrics)
+                })
+                .collect();
+            let next = parts[0].0.map(|name, first| {
+                if first.rank() == 0 {
+                    return first.clone();
+                }
+                let leaves: Vec<&Tensor> = parts
+                    .iter()
+                    .map(|(tree, _)| tree.get(name).expect("every group returns the same leaves"))
+                    .collect();
+                g.concatenate(&leaves, 0)
+            });
+            let metrics: Vec<&Tensor> = parts.iter().map(|(_, m)| m).collect();
+            (next, vec![g.concatenate(&metrics, 1)])
+        },
+    )
 }
 
 /// The FLOPs of one update of `agent` (averaged over the delay cycle for TD3 / MPG-SD) and its
@@ -151,7 +173,12 @@ pub fn bench_seed_groups(client: &Client, s: usize, groups: usize, iters: usize)
     // A second initial state (the same seeds give the same one) for the grouped program.
     let (mut cur, mut cur_one) = (Some(state), Some(sac_programs(client, s, &[])?.state));
     let snapshot = |st: &Option<AgentState<DeviceBuffer>>| -> Result<backends::Snapshot> {
-        st.as_ref().expect("state present").iter().filter(|(_, b)| b.aval().dtype == DType::F32).map(|(n, b)| Ok((n.to_string(), b.to_host::<f32>()?))).collect()
+        st.as_ref()
+            .expect("state present")
+            .iter()
+            .filter(|(_, b)| b.aval().dtype == DType::F32)
+            .map(|(n, b)| Ok((n.to_string(), b.to_host::<f32>()?)))
+            .collect()
     };
     for _ in 0..3 {
         run_update(&programs, &mut cur, &batch)?;
@@ -170,7 +197,8 @@ pub fn bench_seed_groups(client: &Client, s: usize, groups: usize, iters: usize)
         batched = batched.min(time_per_call(3, iters, || run_update(&programs, &mut cur, &batch))?);
         grouped = grouped.min(time_per_call(3, iters, || {
             std::thread::scope(|sc| -> Result<()> {
-                let handles: Vec<_> = progs.iter_mut().map(|(p, st, batch)| sc.spawn(move || run_update(p, st, batch))).collect();
+                let handles: Vec<_> =
+                    progs.iter_mut().map(|(p, st, batch)| sc.spawn(move || run_update(p, st, batch))).collect();
                 for h in handles {
                     h.join().expect("group thread")?;
                 }
@@ -227,7 +255,9 @@ fn filled(client: &Client, a: &Aval, scale: f32) -> Result<DeviceBuffer> {
         DType::U32 => client.buffer(&(0..n).map(|i| i as u32).collect::<Vec<_>>(), &a.shape),
         // bf16 is the top half of an f32's bits (the pattern's values are exact in bf16).
         DType::BF16 => {
-            let bytes: Vec<u8> = (0..n).flat_map(|i| (((scale * ((i % 7) as f32 - 3.0)).to_bits() >> 16) as u16).to_le_bytes()).collect();
+            let bytes: Vec<u8> = (0..n)
+                .flat_map(|i| (((scale * ((i % 7) as f32 - 3.0)).to_bits() >> 16) as u16).to_le_bytes())
+                .collect();
             client.buffer_from_bytes(a, &bytes)
         }
         _ => anyhow::bail!("bench: no filler for {a}"),
@@ -270,7 +300,10 @@ impl TrainBenchArgs {
 /// A trainer of `moderate bench train`'s config with `seed_groups`, in a scratch directory,
 /// run past its first update (compiles) and a warm-up; with its config, directory, compile
 /// seconds and seconds to the first update.
-fn bench_trainer(args: &TrainBenchArgs, (precision, seed_groups): (crate::config::MatmulPrecision, usize)) -> Result<(crate::train::Trainer, crate::config::TrainConfig, std::path::PathBuf, f64, f64)> {
+fn bench_trainer(
+    args: &TrainBenchArgs,
+    (precision, seed_groups): (crate::config::MatmulPrecision, usize),
+) -> Result<(crate::train::Trainer, crate::config::TrainConfig, std::path::PathBuf, f64, f64)> {
     let mut cfg = default_config(args.algo, &args.env);
     cfg.seeds = args.seeds.clone();
     cfg.matmul_precision = precision;
@@ -314,7 +347,8 @@ pub fn bench_train_compare(args: &TrainBenchArgs) -> Result<serde_json::Value> {
     let chunk = (args.updates / rounds).max(1) as u64;
     let mut runs = vec![];
     for variant in args.variants() {
-        let (trainer, _, dir, compile_s, _) = bench_trainer(&TrainBenchArgs { updates: chunk as usize * rounds, ..args.clone() }, variant)?;
+        let (trainer, _, dir, compile_s, _) =
+            bench_trainer(&TrainBenchArgs { updates: chunk as usize * rounds, ..args.clone() }, variant)?;
         runs.push((trainer, dir, compile_s, vec![]));
     }
     for _ in 0..rounds {
@@ -360,7 +394,9 @@ pub fn bench_train_compare(args: &TrainBenchArgs) -> Result<serde_json::Value> {
 /// matmuls of one update run alone on resident inputs in the same process (the roofline).
 pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
     let [variant] = args.variants()[..] else {
-        anyhow::bail!("bench train: one --seed-groups and one --matmul-precision value, or bench_train_compare for several");
+        anyhow::bail!(
+            "bench train: one --seed-groups and one --matmul-precision value, or bench_train_compare for several"
+        );
     };
     let (mut trainer, cfg, dir, compile_s, first_update_s) = bench_trainer(args, variant)?;
     let wall = loop_steps_s(&mut trainer, args.updates as u64)?;
@@ -376,16 +412,20 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
     // The host work of the state schema on every update: the named tree to `AgentState` and
     // back (here on avals, plus a copy of the tree: an upper bound of the loop's cost).
     let (avals, layout) = (&trainer.programs().state_avals, trainer.programs().layout);
-    let schema_us = time_per_call(10, 1000, || AgentState::from_tree(avals.clone(), &layout).map(|s| drop(s.into_tree())))? * 1e6;
+    let schema_us =
+        time_per_call(10, 1000, || AgentState::from_tree(avals.clone(), &layout).map(|s| drop(s.into_tree())))? * 1e6;
     let bias = bias_cost(&mut trainer, &cfg, 1e3 / updates_per_s)?;
 
     // FLOPs and the matmuls-alone roofline of the same agent's update.
     let env = envs::make(&cfg.env, &envs::parse_options(&cfg.env_options)?)?;
-    let dims = Dims { seeds: s, obs: env.observation_space().size(), act: env.action_space().size(), batch: cfg.batch_size };
+    let dims =
+        Dims { seeds: s, obs: env.observation_space().size(), act: env.action_space().size(), batch: cfg.batch_size };
     let agent = make_agent(&cfg, dims);
     let client = trainer.client();
     // Traced at the run's precision, so a bf16 run is measured against bf16 matmuls.
-    let roofline = graphs::ops::with_matmul_precision(cfg.matmul_precision.into(), || Roofline::of(client, agent.as_ref(), trainer.programs()))?;
+    let roofline = graphs::ops::with_matmul_precision(cfg.matmul_precision.into(), || {
+        Roofline::of(client, agent.as_ref(), trainer.programs())
+    })?;
     let mut tm = f64::MAX;
     for _ in 0..3 {
         tm = tm.min(roofline.time(30)?);
@@ -442,7 +482,11 @@ struct BiasCost {
     full_length_fraction: f64,
 }
 
-fn bias_cost(trainer: &mut crate::train::Trainer, cfg: &crate::config::TrainConfig, loop_step_ms: f64) -> Result<BiasCost> {
+fn bias_cost(
+    trainer: &mut crate::train::Trainer,
+    cfg: &crate::config::TrainConfig,
+    loop_step_ms: f64,
+) -> Result<BiasCost> {
     // The first call compiles the bias programs (as start-up compiles): not timed.
     trainer.evaluate_bias()?;
     let (mut ms, mut env_steps) = (f64::MAX, 0);
@@ -458,7 +502,13 @@ fn bias_cost(trainer: &mut crate::train::Trainer, cfg: &crate::config::TrainConf
     let kept = cfg.bias_pairs_per_episode.min(episode_steps);
     let full_steps = cfg.bias_min_pairs.div_ceil(kept) * episode_steps;
     let full_length_ms = ms / env_steps.max(1) as f64 * full_steps as f64;
-    Ok(BiasCost { ms, env_steps, fraction: ms / between_ms, full_length_ms, full_length_fraction: full_length_ms / between_ms })
+    Ok(BiasCost {
+        ms,
+        env_steps,
+        fraction: ms / between_ms,
+        full_length_ms,
+        full_length_fraction: full_length_ms / between_ms,
+    })
 }
 
 /// A fresh scratch run directory under the system temp dir.

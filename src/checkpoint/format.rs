@@ -205,4 +205,3 @@ pub(crate) fn describe(e: SafeTensorError, bytes: &[u8]) -> anyhow::Error {
         other => anyhow!("is not a valid safetensors file: {other:?}"),
     }
 }
-

@@ -116,11 +116,7 @@ impl Algo {
     }
 
     pub(super) fn known_names() -> String {
-        Algo::ALL
-            .iter()
-            .map(|a| a.name())
-            .collect::<Vec<_>>()
-            .join(", ")
+        Algo::ALL.iter().map(|a| a.name()).collect::<Vec<_>>().join(", ")
     }
 }
 
@@ -180,16 +176,8 @@ pub fn default_config(algo: Algo, env: &str) -> TrainConfig {
     let humanoid = is_humanoid(env);
     let deterministic = algo.is_deterministic();
     // Paper: 1e-3 for the deterministic actors except Humanoid (3e-4); 3e-4 for SAC/TQC.
-    let lr = if deterministic && !humanoid {
-        1e-3
-    } else {
-        3e-4
-    };
-    let hidden = if deterministic {
-        vec![400, 300]
-    } else {
-        vec![256, 256]
-    };
+    let lr = if deterministic && !humanoid { 1e-3 } else { 3e-4 };
+    let hidden = if deterministic { vec![400, 300] } else { vec![256, 256] };
     let smoothing = algo.family() == Family::Td3;
     TrainConfig {
         algo,
@@ -255,10 +243,7 @@ mod tests {
             assert_eq!(a.to_possible_value().unwrap().get_name(), a.name());
         }
         let err = "sac2".parse::<Algo>().unwrap_err().to_string();
-        assert!(
-            err.contains("sac2") && err.contains("ddpg-minq") && err.contains("mqc"),
-            "{err}"
-        );
+        assert!(err.contains("sac2") && err.contains("ddpg-minq") && err.contains("mqc"), "{err}");
     }
 
     #[test]
@@ -276,40 +261,20 @@ mod tests {
         let c = default_config(Algo::Mac, "Hopper-v4");
         assert_eq!((c.omega, c.expectile, c.n_critics), (0.13, 0.01, 1));
         assert_eq!(c.actor_hidden, vec![256, 256]);
-        assert_eq!(
-            (c.actor_lr, c.critic_lr, c.protester_lr),
-            (3e-4, 3e-4, 3e-4)
-        );
-        assert_eq!(
-            (c.batch_size, c.buffer_size, c.learning_starts),
-            (256, 1_000_000, 10_000)
-        );
+        assert_eq!((c.actor_lr, c.critic_lr, c.protester_lr), (3e-4, 3e-4, 3e-4));
+        assert_eq!((c.batch_size, c.buffer_size, c.learning_starts), (256, 1_000_000, 10_000));
         assert_eq!((c.gamma, c.tau, c.steps), (0.99, 0.005, 1_000_000));
 
         let c = default_config(Algo::MpgSd, "Walker2d-v4");
         assert_eq!((c.omega, c.n_critics, c.policy_delay), (0.2, 1, 2));
-        assert_eq!(
-            (c.target_policy_noise, c.target_noise_clip, c.action_noise),
-            (0.2, 0.5, 0.1)
-        );
+        assert_eq!((c.target_policy_noise, c.target_noise_clip, c.action_noise), (0.2, 0.5, 0.1));
         assert_eq!(c.critic_hidden, vec![400, 300]);
         assert_eq!(c.actor_lr, 1e-3);
 
         let c = default_config(Algo::Mqc, "Ant-v4");
-        assert_eq!(
-            (
-                c.omega,
-                c.n_critics,
-                c.n_quantiles,
-                c.top_quantiles_to_drop_per_net
-            ),
-            (0.01, 2, 25, 2)
-        );
+        assert_eq!((c.omega, c.n_critics, c.n_quantiles, c.top_quantiles_to_drop_per_net), (0.01, 2, 25, 2));
         let c = default_config(Algo::DdpgMinQ, "Ant-v4");
-        assert_eq!(
-            (c.n_critics, c.policy_delay, c.target_noise_clip),
-            (2, 1, 0.0)
-        );
+        assert_eq!((c.n_critics, c.policy_delay, c.target_noise_clip), (2, 1, 0.0));
         for a in Algo::ALL {
             default_config(a, "Hopper-v4").validate_within(None).unwrap();
             default_config(a, "Humanoid-v4").validate_within(None).unwrap();

@@ -83,11 +83,7 @@ pub(super) struct Range<T> {
 }
 
 fn range<T>(lo: Option<Bound<T>>, hi: Option<Bound<T>>) -> Range<T> {
-    Range {
-        lo,
-        hi,
-        label: None,
-    }
+    Range { lo, hi, label: None }
 }
 
 /// `[lo, hi]`.
@@ -127,10 +123,7 @@ pub(super) fn finite() -> Range<f64> {
 
 impl<T> Range<T> {
     pub(super) fn labelled(self, label: &'static str) -> Range<T> {
-        Range {
-            label: Some(label),
-            ..self
-        }
+        Range { label: Some(label), ..self }
     }
 }
 
@@ -320,17 +313,11 @@ mod tests {
         assert_eq!(err(closed(0.0, 1.0), 1.5), "x = 1.5 is outside [0, 1]");
         assert_eq!(err(closed_open(0.0, 1.0), 1.0), "x = 1 is outside [0, 1)");
         assert_eq!(err(open(0.0, 1.0), 0.0), "x = 0 is outside (0, 1)");
-        assert_eq!(
-            err(open_closed(0.0, 1.0).labelled("Polyak rate"), 0.0),
-            "x = 0 (Polyak rate) is outside (0, 1]"
-        );
+        assert_eq!(err(open_closed(0.0, 1.0).labelled("Polyak rate"), 0.0), "x = 0 (Polyak rate) is outside (0, 1]");
         assert_eq!(err(above(0.0), 0.0), "x = 0 must be > 0");
         assert_eq!(err(at_least(0.0), -1.0), "x = -1 must be >= 0");
         assert_eq!(err(at_least(1usize), 0), "x = 0 must be >= 1");
-        assert_eq!(
-            err(optional(finite()), Some(f64::INFINITY)),
-            "x = inf is not a finite number"
-        );
+        assert_eq!(err(optional(finite()), Some(f64::INFINITY)), "x = inf is not a finite number");
         assert_eq!(closed(0.0, 1.0).just_outside().len(), 3); // below, above, NaN
         assert!(at_least(0u64).just_outside().is_empty());
     }

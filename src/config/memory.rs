@@ -90,7 +90,15 @@ pub fn estimate(cfg: &TrainConfig, obs: usize, act: usize) -> Estimate {
     let p = parts(cfg, obs, act);
     let total = p.total();
     let field = blame(cfg, obs, act, total).unwrap_or_else(|| largest_part_field(cfg, &p));
-    Estimate { replay: p.replay, batch: p.batch, state: add(p.actor_state, p.critics_state), actor_temporaries: p.actor_temporaries, critic_temporaries: p.critic_temporaries, total, field }
+    Estimate {
+        replay: p.replay,
+        batch: p.batch,
+        state: add(p.actor_state, p.critics_state),
+        actor_temporaries: p.actor_temporaries,
+        critic_temporaries: p.critic_temporaries,
+        total,
+        field,
+    }
 }
 
 /// The parts of the estimate, in bytes for all seeds, with the state split by network.
@@ -106,14 +114,17 @@ struct Parts {
 
 impl Parts {
     fn total(&self) -> Bytes {
-        [self.replay, self.batch, self.actor_state, self.critics_state, self.actor_temporaries, self.critic_temporaries].into_iter().fold(Some(0), add)
+        [self.replay, self.batch, self.actor_state, self.critics_state, self.actor_temporaries, self.critic_temporaries]
+            .into_iter()
+            .fold(Some(0), add)
     }
 }
 
 fn parts(cfg: &TrainConfig, obs: usize, act: usize) -> Parts {
     let seeds = cfg.seeds.len() as u64;
     let batch = cfg.batch_size as u64;
-    let transition = (obs as u64).checked_mul(2).and_then(|o| o.checked_add(act as u64 + 2)).and_then(|n| n.checked_mul(F32));
+    let transition =
+        (obs as u64).checked_mul(2).and_then(|o| o.checked_add(act as u64 + 2)).and_then(|n| n.checked_mul(F32));
     let per_seed = |b: Bytes| mul(b, seeds);
     debug_assert_eq!(transition, Some(bytes_per_transition(obs, act) as u64));
 
@@ -122,7 +133,8 @@ fn parts(cfg: &TrainConfig, obs: usize, act: usize) -> Parts {
     // The Gaussian actor's two heads are one output layer of 2 act values.
     let actor_out = if deterministic { act } else { 2 * act };
     let critic_out = if family == Family::Tqc { cfg.n_quantiles } else { 1 };
-    let (actor_state, actor_tmp) = network(&sizes(obs, &cfg.actor_hidden, actor_out), if deterministic { 4 } else { 3 }, 3, batch);
+    let (actor_state, actor_tmp) =
+        network(&sizes(obs, &cfg.actor_hidden, actor_out), if deterministic { 4 } else { 3 }, 3, batch);
     let (critic_state, critic_tmp) = network(&sizes(obs + act, &cfg.critic_hidden, critic_out), 4, 3, batch);
     let n = cfg.n_critics as u64;
     let (mut critics_state, mut critics_tmp) = (mul(critic_state, n), mul(critic_tmp, n));
@@ -152,7 +164,8 @@ fn key(b: Bytes) -> u128 {
 fn blame(cfg: &TrainConfig, obs: usize, act: usize, total: Bytes) -> Option<(&'static str, String)> {
     let paper = super::default_config(cfg.algo, &cfg.env);
     let widths = |h: &[usize]| format!("{h:?}");
-    let resets: [(&'static str, String, Box<dyn Fn(&mut TrainConfig)>); 7] = [
+    type Reset<'a> = Box<dyn Fn(&mut TrainConfig) + 'a>;
+    let resets: [(&'static str, String, Reset<'_>); 7] = [
         ("buffer_size", cfg.buffer_size.to_string(), Box::new(|c| c.buffer_size = paper.buffer_size)),
         ("batch_size", cfg.batch_size.to_string(), Box::new(|c| c.batch_size = paper.batch_size)),
         ("n_critics", cfg.n_critics.to_string(), Box::new(|c| c.n_critics = paper.n_critics)),
@@ -226,18 +239,28 @@ fn cgroup_room() -> Option<Available> {
             (k == key).then(|| v.trim().parse::<u64>().ok()).flatten()
         })
     };
-    let room = |limit: u64, usage: u64, inactive: Option<u64>| limit.saturating_sub(usage.saturating_sub(inactive.unwrap_or(0)));
+    let room = |limit: u64, usage: u64, inactive: Option<u64>| {
+        limit.saturating_sub(usage.saturating_sub(inactive.unwrap_or(0)))
+    };
     // v2: "max" (no limit) does not parse, which is what it means here.
     if let (Some(limit), Some(usage)) = (num("/sys/fs/cgroup/memory.max"), num("/sys/fs/cgroup/memory.current")) {
         let inactive = stat("/sys/fs/cgroup/memory.stat", "inactive_file");
-        return Some(Available { bytes: room(limit, usage, inactive), source: "the cgroup's memory.max less memory.current" });
+        return Some(Available {
+            bytes: room(limit, usage, inactive),
+            source: "the cgroup's memory.max less memory.current",
+        });
     }
     let v1 = "/sys/fs/cgroup/memory";
-    if let (Some(limit), Some(usage)) = (num(&format!("{v1}/memory.limit_in_bytes")), num(&format!("{v1}/memory.usage_in_bytes"))) {
+    if let (Some(limit), Some(usage)) =
+        (num(&format!("{v1}/memory.limit_in_bytes")), num(&format!("{v1}/memory.usage_in_bytes")))
+    {
         // v1 writes "no limit" as a huge number near i64::MAX.
         if limit < 1 << 60 {
             let inactive = stat(&format!("{v1}/memory.stat"), "total_inactive_file");
-            return Some(Available { bytes: room(limit, usage, inactive), source: "the cgroup's memory.limit_in_bytes less its usage" });
+            return Some(Available {
+                bytes: room(limit, usage, inactive),
+                source: "the cgroup's memory.limit_in_bytes less its usage",
+            });
         }
     }
     None

@@ -34,12 +34,11 @@ use serde::{Deserialize, Serialize};
 
 pub use algo::{default_config, is_humanoid, paper_steps, Algo, Family};
 use check::{
-    above, at_least, closed, closed_open, finite, open, open_closed, optional, AnyValue, Check,
-    NonBlank, Seeds, Widths,
+    above, at_least, closed, closed_open, finite, open, open_closed, optional, AnyValue, Check, NonBlank, Seeds, Widths,
 };
-pub use value::TargetEntropy;
 pub use value::parse_count;
 use value::parse_usize;
+pub use value::TargetEntropy;
 
 // ---------------------------------------------------------------------------------------------
 // The field list: TrainConfig, its flags and its rules from one source
@@ -323,8 +322,7 @@ impl From<MatmulPrecision> for graphs::ops::MatmulPrecision {
 /// Reads a partial config file (any subset of [`TrainConfig`]'s keys). An unknown key or a
 /// value of the wrong type is an error naming the file, the key and its line.
 pub fn read_config_file(path: &Path) -> Result<ConfigOverrides> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read config file {}", path.display()))?;
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read config file {}", path.display()))?;
     toml::from_str(&text).map_err(|e| anyhow!("config file {}: {e}", path.display()))
 }
 
@@ -336,12 +334,10 @@ pub fn resolve(file: Option<&Path>, flags: &ConfigOverrides) -> Result<TrainConf
         Some(path) => read_config_file(path)?,
         None => ConfigOverrides::default(),
     };
-    let algo = flags.algo.or(from_file.algo).ok_or_else(|| {
-        anyhow!(
-            "no algorithm given: pass --algo (one of {})",
-            Algo::known_names()
-        )
-    })?;
+    let algo = flags
+        .algo
+        .or(from_file.algo)
+        .ok_or_else(|| anyhow!("no algorithm given: pass --algo (one of {})", Algo::known_names()))?;
     let env = flags
         .env
         .clone()
@@ -382,11 +378,7 @@ impl TrainConfig {
     fn validate_alone(&self) -> Result<()> {
         self.check_fields()?;
         if self.batch_size > self.buffer_size {
-            bail!(
-                "batch_size = {} is larger than buffer_size = {}",
-                self.batch_size,
-                self.buffer_size
-            );
+            bail!("batch_size = {} is larger than buffer_size = {}", self.batch_size, self.buffer_size);
         }
         // The first update samples from a buffer holding about learning_starts transitions.
         if self.learning_starts < self.batch_size as u64 {
@@ -398,7 +390,11 @@ impl TrainConfig {
             );
         }
         if self.seed_groups > self.seeds.len() {
-            bail!("seed_groups = {} is more than the {} seed(s) of the run: each group holds at least one seed", self.seed_groups, self.seeds.len());
+            bail!(
+                "seed_groups = {} is more than the {} seed(s) of the run: each group holds at least one seed",
+                self.seed_groups,
+                self.seeds.len()
+            );
         }
         if self.top_quantiles_to_drop_per_net >= self.n_quantiles {
             bail!(
@@ -458,8 +454,7 @@ impl TrainConfig {
     /// Writes `config.toml` into `dir`.
     pub fn write_toml(&self, dir: &Path) -> Result<()> {
         let path = dir.join("config.toml");
-        std::fs::write(&path, self.to_toml_string()?)
-            .with_context(|| format!("cannot write {}", path.display()))
+        std::fs::write(&path, self.to_toml_string()?).with_context(|| format!("cannot write {}", path.display()))
     }
 }
 
@@ -485,7 +480,8 @@ mod tests {
     #[test]
     fn validate_names_field_and_value() {
         let base = default_config(Algo::Mpg, "Hopper-v4");
-        let cases: Vec<(Box<dyn Fn(&mut TrainConfig)>, &str)> = vec![
+        type Edit = Box<dyn Fn(&mut TrainConfig)>;
+        let cases: Vec<(Edit, &str)> = vec![
             (Box::new(|c| c.omega = 1.5), "omega = 1.5"),
             (Box::new(|c| c.omega = -0.1), "omega = -0.1"),
             (Box::new(|c| c.expectile = 1.0), "expectile = 1"),
@@ -501,16 +497,10 @@ mod tests {
                 "buffer_size = 100",
             ),
             (Box::new(|c| c.learning_starts = 10), "learning_starts = 10"),
-            (
-                Box::new(|c| c.actor_hidden = vec![64, 0]),
-                "actor_hidden = [64, 0]",
-            ),
+            (Box::new(|c| c.actor_hidden = vec![64, 0]), "actor_hidden = [64, 0]"),
             (Box::new(|c| c.critic_hidden = vec![]), "critic_hidden = []"),
             (Box::new(|c| c.n_quantiles = 0), "n_quantiles = 0"),
-            (
-                Box::new(|c| c.top_quantiles_to_drop_per_net = 25),
-                "top_quantiles_to_drop_per_net = 25",
-            ),
+            (Box::new(|c| c.top_quantiles_to_drop_per_net = 25), "top_quantiles_to_drop_per_net = 25"),
             (Box::new(|c| c.policy_delay = 0), "policy_delay = 0"),
             (Box::new(|c| c.actor_lr = f64::NAN), "actor_lr = NaN"),
             (Box::new(|c| c.seeds = vec![1, 1]), "seed 1 twice"),
@@ -551,9 +541,7 @@ mod tests {
 
     #[test]
     fn toml_unknown_key_is_named() {
-        let mut toml = default_config(Algo::Sac, "Hopper-v4")
-            .to_toml_string()
-            .unwrap();
+        let mut toml = default_config(Algo::Sac, "Hopper-v4").to_toml_string().unwrap();
         toml.push_str("omgea = 0.3\n");
         let err = TrainConfig::from_toml_str(&toml).unwrap_err().to_string();
         assert!(err.contains("omgea"), "{err}");
@@ -570,14 +558,7 @@ mod tests {
              target_entropy = \"auto\"\nactor_hidden = [64, 64]\n",
         )
         .unwrap();
-        let flags = parse_flags(&[
-            "--omega",
-            "0.4",
-            "--learning-starts",
-            "1e4",
-            "--seeds",
-            "0,1,2",
-        ]);
+        let flags = parse_flags(&["--omega", "0.4", "--learning-starts", "1e4", "--seeds", "0,1,2"]);
         let c = resolve(Some(&path), &flags).unwrap();
         assert_eq!(c.algo, Algo::Mac);
         assert_eq!(c.omega, 0.4); // flag beats file
@@ -590,39 +571,20 @@ mod tests {
         // A flag's algo wins over the file's, and re-derives the defaults.
         let flags = parse_flags(&["--algo", "tqc", "--env", "Ant-v4"]);
         let c = resolve(Some(&path), &flags).unwrap();
-        assert_eq!(
-            (c.algo, c.env.as_str(), c.omega),
-            (Algo::Tqc, "Ant-v4", 0.3)
-        );
+        assert_eq!((c.algo, c.env.as_str(), c.omega), (Algo::Tqc, "Ant-v4", 0.3));
 
-        std::fs::write(
-            &path,
-            "algo = \"mac\"\nenv = \"Hopper-v4\"\nbatch_sise = 1\n",
-        )
-        .unwrap();
-        let err = format!(
-            "{:#}",
-            resolve(Some(&path), &ConfigOverrides::default()).unwrap_err()
-        );
-        assert!(
-            err.contains("batch_sise") && err.contains("mac_hopper.toml"),
-            "{err}"
-        );
+        std::fs::write(&path, "algo = \"mac\"\nenv = \"Hopper-v4\"\nbatch_sise = 1\n").unwrap();
+        let err = format!("{:#}", resolve(Some(&path), &ConfigOverrides::default()).unwrap_err());
+        assert!(err.contains("batch_sise") && err.contains("mac_hopper.toml"), "{err}");
 
         std::fs::write(&path, "algo = \"moderate\"\n").unwrap();
-        let err = format!(
-            "{:#}",
-            resolve(Some(&path), &ConfigOverrides::default()).unwrap_err()
-        );
+        let err = format!("{:#}", resolve(Some(&path), &ConfigOverrides::default()).unwrap_err());
         assert!(err.contains("moderate") && err.contains("mpg-sd"), "{err}");
 
         // A config.toml written by a run is itself a valid --config file.
         let full = default_config(Algo::Td3, "Hopper-v4");
         std::fs::write(&path, full.to_toml_string().unwrap()).unwrap();
-        assert_eq!(
-            resolve(Some(&path), &ConfigOverrides::default()).unwrap(),
-            full
-        );
+        assert_eq!(resolve(Some(&path), &ConfigOverrides::default()).unwrap(), full);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
@@ -653,19 +615,14 @@ mod tests {
         assert_eq!((c.actor_lr, c.target_entropy), (3e-4, Some(-3.0)));
 
         let mut v = vec!["test", "--algo", "sac3"];
-        let err = TestCli::try_parse_from(v.clone())
-            .err()
-            .unwrap()
-            .to_string();
+        let err = TestCli::try_parse_from(v.clone()).err().unwrap().to_string();
         assert!(err.contains("ddpg-minq"), "{err}");
         v[2] = "mac";
         v.extend(["--env", "Hopper-v4", "--omega", "2"]);
         let f = TestCli::try_parse_from(v).unwrap().overrides;
         let err = resolve(None, &f).unwrap_err().to_string();
         assert!(err.contains("omega = 2"), "{err}");
-        let err = resolve(None, &ConfigOverrides::default())
-            .unwrap_err()
-            .to_string();
+        let err = resolve(None, &ConfigOverrides::default()).unwrap_err().to_string();
         assert!(err.contains("--algo"), "{err}");
     }
 
@@ -715,7 +672,11 @@ mod tests {
         let c = default_config(Algo::Td3, "Hopper-v4");
         let added = ["env_options", "bias_every", "bias_pairs_per_episode", "bias_min_pairs"];
         let toml = c.to_toml_string().unwrap();
-        let old: String = toml.lines().filter(|l| !added.iter().any(|k| l.starts_with(&format!("{k} =")))).map(|l| format!("{l}\n")).collect();
+        let old: String = toml
+            .lines()
+            .filter(|l| !added.iter().any(|k| l.starts_with(&format!("{k} ="))))
+            .map(|l| format!("{l}\n"))
+            .collect();
         let mut json: serde_json::Map<String, serde_json::Value> = serde_json::from_str(&c.to_json()).unwrap();
         for k in added {
             json.remove(k);

@@ -51,10 +51,7 @@ impl<'de> Deserialize<'de> for TargetEntropy {
             fn visit_u64<E: serde::de::Error>(self, v: u64) -> std::result::Result<Self::Value, E> {
                 Ok(TargetEntropy(Some(v as f64)))
             }
-            fn visit_str<E: serde::de::Error>(
-                self,
-                v: &str,
-            ) -> std::result::Result<Self::Value, E> {
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> std::result::Result<Self::Value, E> {
                 v.parse().map_err(E::custom)
             }
         }

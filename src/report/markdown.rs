@@ -1,8 +1,8 @@
 //! `index.md`: the report's tables as markdown, each figure embedded and linked, the notes on
 //! the data first. Every number here is also in `report.json` (`mod.rs`).
 
-use super::{Report, ReportArgs, ScoreTable};
 use super::stats::Estimate;
+use super::{Report, ReportArgs, ScoreTable};
 use std::fmt::Write as _;
 
 fn num(v: f64) -> String {
@@ -33,7 +33,13 @@ fn score_table_md(md: &mut String, t: &ScoreTable) {
         .iter()
         .enumerate()
         .map(|(k, task)| {
-            let at = t.compared_at[k].map_or("no evaluation yet".into(), |s| format!("compared at step {s}, {} of the paper's {} steps", percent(s, t.paper_steps[k]), t.paper_steps[k]));
+            let at = t.compared_at[k].map_or("no evaluation yet".into(), |s| {
+                format!(
+                    "compared at step {s}, {} of the paper's {} steps",
+                    percent(s, t.paper_steps[k]),
+                    t.paper_steps[k]
+                )
+            });
             format!("{task}: {at} ({} planned), {} seeds", t.planned[k], t.seeds[k])
         })
         .collect();
@@ -58,7 +64,18 @@ fn score_table_md(md: &mut String, t: &ScoreTable) {
                 }
             })
             .collect();
-        let avg = r.average.map_or("-".into(), |(m, s)| format!("{:.2} ± {:.2}{}", m, s, if r.average_tasks < t.tasks.len() { format!(" ({} of {} tasks)", r.average_tasks, t.tasks.len()) } else { String::new() }));
+        let avg = r.average.map_or("-".into(), |(m, s)| {
+            format!(
+                "{:.2} ± {:.2}{}",
+                m,
+                s,
+                if r.average_tasks < t.tasks.len() {
+                    format!(" ({} of {} tasks)", r.average_tasks, t.tasks.len())
+                } else {
+                    String::new()
+                }
+            )
+        });
         let pavg = r.paper_average.map_or(String::new(), |(m, s)| format!("<br>paper {m:.2} ± {s:.2}"));
         let _ = writeln!(md, "| {} | {} | {avg}{pavg} |", r.label, cells.join(" | "));
     }
@@ -92,18 +109,32 @@ pub(super) fn index(r: &Report, args: &ReportArgs) -> String {
         for (t, v) in &iv.references {
             let _ = writeln!(md, "| {t} | {v} |");
         }
-        let _ = writeln!(md, "\n### Raw scores per task\n\n| task | algo | runs | IQM [95% CI] | mean [95% CI] |\n|---|---|---|---|---|");
+        let _ = writeln!(
+            md,
+            "\n### Raw scores per task\n\n| task | algo | runs | IQM [95% CI] | mean [95% CI] |\n|---|---|---|---|---|"
+        );
         for e in &iv.per_task {
             let _ = writeln!(md, "| {} | {} | {} | {} | {} |", e.env, e.algo, e.runs, est(&e.iqm), est(&e.mean));
         }
-        let _ = writeln!(md, "\n### Normalised scores over tasks\n\n| algo | tasks | IQM [95% CI] | mean [95% CI] |\n|---|---|---|---|");
+        let _ = writeln!(
+            md,
+            "\n### Normalised scores over tasks\n\n| algo | tasks | IQM [95% CI] | mean [95% CI] |\n|---|---|---|---|"
+        );
         for a in &iv.aggregate {
             let _ = writeln!(md, "| {} | {} | {} | {} |", a.algo, a.tasks.join(", "), est(&a.iqm), est(&a.mean));
         }
         let _ = writeln!(md, "\n### Probability of improvement\n\n| moderate vs base | tasks | per task | P(moderate > base) [95% CI] |\n|---|---|---|---|");
         for p in &iv.improvement {
             let per: Vec<String> = p.per_task.iter().map(|v| format!("{v:.2}")).collect();
-            let _ = writeln!(md, "| {} vs {} | {} | {} | {} |", p.moderate, p.base, p.tasks.join(", "), per.join(", "), est(&p.probability));
+            let _ = writeln!(
+                md,
+                "| {} vs {} | {} | {} | {} |",
+                p.moderate,
+                p.base,
+                p.tasks.join(", "),
+                per.join(", "),
+                est(&p.probability)
+            );
         }
         if iv.improvement.is_empty() {
             md.push_str("| (no moderate variant with its base on a common task) | | | |\n");
@@ -121,7 +152,21 @@ pub(super) fn index(r: &Report, args: &ReportArgs) -> String {
     let _ = writeln!(md, "Wall time of the training loop (summed over a resumed run's sessions; start-up compilation apart), updates per second (updates / wall time, else the mean of metrics.csv's perf/updates_per_s), peak RSS of the training process (all seeds of a run share one process; CPU memory, where the paper reports GPU memory). The paper's Table 3 is for Ant-v4 on a GPU.\n");
     let _ = writeln!(md, "| algo | task | run | seeds | steps | wall s | compile s | updates/s | peak RSS MB | paper time s | paper GPU MB |\n|---|---|---|---|---|---|---|---|---|---|---|");
     for x in &r.table3 {
-        let _ = writeln!(md, "| {} | {} | `{}` | {} | {} | {} | {} | {} | {} | {} | {} |", x.algo, x.env, x.run, x.seeds, x.steps.map_or("-".into(), |s| s.to_string()), opt(x.wall_s, 0), opt(x.compile_s, 1), opt(x.updates_per_s, 1), opt(x.peak_rss_mb, 0), opt(x.paper_time_s, 0), opt(x.paper_gpu_mb, 1));
+        let _ = writeln!(
+            md,
+            "| {} | {} | `{}` | {} | {} | {} | {} | {} | {} | {} | {} |",
+            x.algo,
+            x.env,
+            x.run,
+            x.seeds,
+            x.steps.map_or("-".into(), |s| s.to_string()),
+            opt(x.wall_s, 0),
+            opt(x.compile_s, 1),
+            opt(x.updates_per_s, 1),
+            opt(x.peak_rss_mb, 0),
+            opt(x.paper_time_s, 0),
+            opt(x.paper_gpu_mb, 1)
+        );
     }
     md.push('\n');
     if let Some(t) = &r.table4 {
@@ -129,13 +174,24 @@ pub(super) fn index(r: &Report, args: &ReportArgs) -> String {
         score_table_md(&mut md, t);
     }
     if !r.omega.is_empty() {
-        let _ = writeln!(md, "## Omega ablation\n\n| task | algo | omega | step | seeds | mean ± std |\n|---|---|---|---|---|---|");
+        let _ = writeln!(
+            md,
+            "## Omega ablation\n\n| task | algo | omega | step | seeds | mean ± std |\n|---|---|---|---|---|---|"
+        );
         for p in &r.omega {
             let v = match (p.mean, p.std) {
                 (Some(m), Some(s)) => format!("{} ± {}", num(m), num(s)),
                 _ => "missing".into(),
             };
-            let _ = writeln!(md, "| {} | {} | {} | {} | {} | {v} |", p.env, p.algo, p.omega, p.step.map_or("-".into(), |s| s.to_string()), p.seeds);
+            let _ = writeln!(
+                md,
+                "| {} | {} | {} | {} | {} | {v} |",
+                p.env,
+                p.algo,
+                p.omega,
+                p.step.map_or("-".into(), |s| s.to_string()),
+                p.seeds
+            );
         }
         md.push('\n');
     }
@@ -144,9 +200,20 @@ pub(super) fn index(r: &Report, args: &ReportArgs) -> String {
         let seeds: Vec<String> = x.seeds.iter().map(|s| s.to_string()).collect();
         let (algo, env) = (x.algo.map_or("?".into(), |a| a.to_string()), x.env.as_deref().unwrap_or("?"));
         let planned = x.steps_planned.map_or("?".into(), |s| s.to_string());
-        let _ = writeln!(md, "| `{}` | {algo} | {env} | {} | {} / {planned} | {} | {} |", x.name, seeds.join(","), x.last_step.map_or("-".into(), |s| s.to_string()), x.cells.join(" "), if x.problems.is_empty() { "-".into() } else { x.problems.join("; ") });
+        let _ = writeln!(
+            md,
+            "| `{}` | {algo} | {env} | {} | {} / {planned} | {} | {} |",
+            x.name,
+            seeds.join(","),
+            x.last_step.map_or("-".into(), |s| s.to_string()),
+            x.cells.join(" "),
+            if x.problems.is_empty() { "-".into() } else { x.problems.join("; ") }
+        );
     }
-    let _ = writeln!(md, "\nMade with `--bootstrap-reps {} --seed {} --smooth {}`.", args.bootstrap_reps, args.seed, args.smooth);
+    let _ = writeln!(
+        md,
+        "\nMade with `--bootstrap-reps {} --seed {} --smooth {}`.",
+        args.bootstrap_reps, args.seed, args.smooth
+    );
     md
 }
-

@@ -59,7 +59,8 @@ pub struct ReportArgs {
 }
 
 /// The moderate variants and the base each is compared with.
-const PAIRS: [(Algo, Algo); 4] = [(Algo::Mpg, Algo::Ddpg), (Algo::MpgSd, Algo::Td3), (Algo::Mac, Algo::Sac), (Algo::Mqc, Algo::Tqc)];
+const PAIRS: [(Algo, Algo); 4] =
+    [(Algo::Mpg, Algo::Ddpg), (Algo::MpgSd, Algo::Td3), (Algo::Mac, Algo::Sac), (Algo::Mqc, Algo::Tqc)];
 
 /// One algorithm (variant) on one task: the seeds of the runs filling that cell.
 #[derive(Clone, Debug)]
@@ -72,7 +73,11 @@ struct Group {
 
 impl Group {
     fn label(&self) -> String {
-        if self.variant.is_empty() { self.algo.name().to_string() } else { format!("{}({})", self.algo.name(), self.variant) }
+        if self.variant.is_empty() {
+            self.algo.name().to_string()
+        } else {
+            format!("{}({})", self.algo.name(), self.variant)
+        }
     }
 
     /// (seed, evaluations of that seed) over the group's runs.
@@ -104,13 +109,18 @@ fn groups(all: &[Run], study: &str) -> Vec<Group> {
             map.entry((c.1.clone(), c.2, c.3.clone())).or_default().push(i);
         }
     }
-    let mut out: Vec<Group> = map.into_iter().map(|((env, algo, variant), runs)| Group { algo, variant, env, runs }).collect();
+    let mut out: Vec<Group> =
+        map.into_iter().map(|((env, algo, variant), runs)| Group { algo, variant, env, runs }).collect();
     sort_groups(&mut out);
     out
 }
 
 fn sort_groups(gs: &mut [Group]) {
-    gs.sort_by(|a, b| (a.algo, variant_key(&a.variant), &a.env).partial_cmp(&(b.algo, variant_key(&b.variant), &b.env)).unwrap_or(std::cmp::Ordering::Equal));
+    gs.sort_by(|a, b| {
+        (a.algo, variant_key(&a.variant), &a.env)
+            .partial_cmp(&(b.algo, variant_key(&b.variant), &b.env))
+            .unwrap_or(std::cmp::Ordering::Equal)
+    });
 }
 
 /// The omega study's groups, plus each moderate algorithm's Table 1 run as the point at its
@@ -137,7 +147,8 @@ fn variant_key(v: &str) -> f64 {
 /// Tasks in the paper's column order, then others by name.
 fn ordered_tasks<'a>(envs: impl Iterator<Item = &'a String>) -> Vec<String> {
     let set: BTreeSet<&String> = envs.collect();
-    let mut out: Vec<String> = paper::TASKS.iter().filter(|t| set.iter().any(|e| e == t)).map(|t| t.to_string()).collect();
+    let mut out: Vec<String> =
+        paper::TASKS.iter().filter(|t| set.iter().any(|e| e == t)).map(|t| t.to_string()).collect();
     out.extend(set.into_iter().filter(|e| !paper::TASKS.contains(&e.as_str())).cloned());
     out
 }
@@ -194,7 +205,9 @@ fn scores_at(g: &Group, all: &[Run], step: u64) -> (Vec<u64>, Vec<f64>) {
     let mut seeds = vec![];
     let mut scores = vec![];
     for (s, rows) in g.seeds(all) {
-        if let Some(r) = rows.iter().filter(|r| r.step <= step).max_by_key(|r| r.step).filter(|r| r.mean_return.is_finite()) {
+        if let Some(r) =
+            rows.iter().filter(|r| r.step <= step).max_by_key(|r| r.step).filter(|r| r.mean_return.is_finite())
+        {
             seeds.push(s);
             scores.push(r.mean_return);
         }
@@ -204,8 +217,12 @@ fn scores_at(g: &Group, all: &[Run], step: u64) -> (Vec<u64>, Vec<f64>) {
 
 fn score_table(all: &[Run], gs: &[Group], paper_of: impl Fn(&Group) -> Option<(f64, f64)>) -> ScoreTable {
     let tasks = ordered_tasks(gs.iter().map(|g| &g.env));
-    let compared_at: Vec<Option<u64>> = tasks.iter().map(|t| gs.iter().filter(|g| &g.env == t).filter_map(|g| g.last_step(all)).min()).collect();
-    let planned = tasks.iter().map(|t| gs.iter().filter(|g| &g.env == t).map(|g| g.planned_steps(all)).max().unwrap_or(0)).collect();
+    let compared_at: Vec<Option<u64>> =
+        tasks.iter().map(|t| gs.iter().filter(|g| &g.env == t).filter_map(|g| g.last_step(all)).min()).collect();
+    let planned = tasks
+        .iter()
+        .map(|t| gs.iter().filter(|g| &g.env == t).map(|g| g.planned_steps(all)).max().unwrap_or(0))
+        .collect();
     let mut labels: Vec<(Algo, String)> = vec![];
     for g in gs {
         if !labels.iter().any(|l| l.0 == g.algo && l.1 == g.variant) {
@@ -227,13 +244,29 @@ fn score_table(all: &[Run], gs: &[Group], paper_of: impl Fn(&Group) -> Option<(f
                     }
                     let p = paper_of(g);
                     let mean = stats::mean(&scores);
-                    Some(Cell { step, seeds, std: stats::std(&scores), mean, scores, best: false, paper_mean: p.map(|p| p.0), paper_std: p.map(|p| p.1), diff: p.map(|p| mean - p.0) })
+                    Some(Cell {
+                        step,
+                        seeds,
+                        std: stats::std(&scores),
+                        mean,
+                        scores,
+                        best: false,
+                        paper_mean: p.map(|p| p.0),
+                        paper_std: p.map(|p| p.1),
+                        diff: p.map(|p| mean - p.0),
+                    })
                 })
                 .collect();
             let present: Vec<(f64, f64)> = cells.iter().flatten().map(|c| (c.mean, c.std)).collect();
             // The paper's average over the same tasks as this row's.
-            let papers: Option<Vec<(f64, f64)>> = cells.iter().flatten().map(|c| Some((c.paper_mean?, c.paper_std?))).collect();
-            let paper = tasks.iter().map(|t| gs.iter().find(|g| &g.env == t && g.algo == *algo && &g.variant == variant).and_then(&paper_of)).collect();
+            let papers: Option<Vec<(f64, f64)>> =
+                cells.iter().flatten().map(|c| Some((c.paper_mean?, c.paper_std?))).collect();
+            let paper = tasks
+                .iter()
+                .map(|t| {
+                    gs.iter().find(|g| &g.env == t && g.algo == *algo && &g.variant == variant).and_then(&paper_of)
+                })
+                .collect();
             Row {
                 paper,
                 label: if variant.is_empty() { algo.name().to_string() } else { format!("{algo}({variant})") },
@@ -253,7 +286,10 @@ fn score_table(all: &[Run], gs: &[Group], paper_of: impl Fn(&Group) -> Option<(f
             }
         }
     }
-    let seeds = tasks.iter().map(|t| gs.iter().filter(|g| &g.env == t).map(|g| g.seeds(all).len()).max().unwrap_or(0)).collect();
+    let seeds = tasks
+        .iter()
+        .map(|t| gs.iter().filter(|g| &g.env == t).map(|g| g.seeds(all).len()).max().unwrap_or(0))
+        .collect();
     let paper_steps = tasks.iter().map(|t| crate::config::paper_steps(t)).collect();
     ScoreTable { tasks, compared_at, planned, paper_steps, seeds, rows }
 }
@@ -329,17 +365,30 @@ fn intervals(t: &ScoreTable, reps: usize, seed: u64) -> Intervals {
         for (k, task) in t.tasks.iter().enumerate() {
             let Some(s) = scores(row, k) else { continue };
             let one = [s.clone()];
-            per_task.push(TaskEstimate { env: task.clone(), algo: row.algo, runs: s.len(), iqm: stats::bootstrap(&one, stats::pooled_iqm, reps, seed), mean: stats::bootstrap(&one, stats::pooled_mean, reps, seed) });
+            per_task.push(TaskEstimate {
+                env: task.clone(),
+                algo: row.algo,
+                runs: s.len(),
+                iqm: stats::bootstrap(&one, stats::pooled_iqm, reps, seed),
+                mean: stats::bootstrap(&one, stats::pooled_mean, reps, seed),
+            });
             matrix.push(s.iter().map(|&x| norm[k](x)).collect::<Vec<_>>());
             tasks.push(task.clone());
         }
         if !matrix.is_empty() {
-            aggregate.push(Aggregate { algo: row.algo, tasks, iqm: stats::bootstrap(&matrix, stats::pooled_iqm, reps, seed), mean: stats::bootstrap(&matrix, stats::pooled_mean, reps, seed) });
+            aggregate.push(Aggregate {
+                algo: row.algo,
+                tasks,
+                iqm: stats::bootstrap(&matrix, stats::pooled_iqm, reps, seed),
+                mean: stats::bootstrap(&matrix, stats::pooled_mean, reps, seed),
+            });
         }
     }
     let mut improvement = vec![];
     for (m, b) in PAIRS {
-        let (Some(rm), Some(rb)) = (t.rows.iter().find(|r| r.algo == m), t.rows.iter().find(|r| r.algo == b)) else { continue };
+        let (Some(rm), Some(rb)) = (t.rows.iter().find(|r| r.algo == m), t.rows.iter().find(|r| r.algo == b)) else {
+            continue;
+        };
         let (mut x, mut y, mut tasks) = (vec![], vec![], vec![]);
         for (k, task) in t.tasks.iter().enumerate() {
             if let (Some(a), Some(c)) = (scores(rm, k), scores(rb, k)) {
@@ -350,7 +399,13 @@ fn intervals(t: &ScoreTable, reps: usize, seed: u64) -> Intervals {
         }
         if !tasks.is_empty() {
             let per_task = x.iter().zip(&y).map(|(a, c)| stats::prob_improvement_task(a, c)).collect();
-            improvement.push(Improvement { moderate: m, base: b, tasks, per_task, probability: stats::bootstrap_pair(&x, &y, reps, seed) });
+            improvement.push(Improvement {
+                moderate: m,
+                base: b,
+                tasks,
+                per_task,
+                probability: stats::bootstrap_pair(&x, &y, reps, seed),
+            });
         }
     }
     Intervals { reps, seed, normalisation: NORMALISATION.to_string(), references, per_task, aggregate, improvement }
@@ -426,7 +481,15 @@ fn omega_points(all: &[Run], gs: &[Group]) -> Vec<OmegaPoint> {
         for g in on {
             let (_, scores) = step.map(|s| scores_at(g, all, s)).unwrap_or_default();
             let some = !scores.is_empty();
-            out.push(OmegaPoint { env: env.clone(), algo: g.algo, omega: variant_key(&g.variant), step, seeds: scores.len(), mean: some.then(|| stats::mean(&scores)), std: some.then(|| stats::std(&scores)) });
+            out.push(OmegaPoint {
+                env: env.clone(),
+                algo: g.algo,
+                omega: variant_key(&g.variant),
+                step,
+                seeds: scores.len(),
+                mean: some.then(|| stats::mean(&scores)),
+                std: some.then(|| stats::std(&scores)),
+            });
         }
     }
     out
@@ -442,7 +505,8 @@ fn band(per_seed: &[Vec<(u64, f64)>]) -> Vec<(f64, f64, f64)> {
     let Some(first) = per_seed.first() else { return vec![] };
     let mut out = vec![];
     for &(step, _) in first {
-        let v: Option<Vec<f64>> = per_seed.iter().map(|s| s.iter().find(|p| p.0 == step).map(|p| p.1).filter(|v| v.is_finite())).collect();
+        let v: Option<Vec<f64>> =
+            per_seed.iter().map(|s| s.iter().find(|p| p.0 == step).map(|p| p.1).filter(|v| v.is_finite())).collect();
         if let Some(v) = v {
             out.push((step as f64, stats::mean(&v), 0.5 * stats::std(&v)));
         }
@@ -458,7 +522,11 @@ fn smooth(points: Vec<(f64, f64, f64)>, window: usize) -> Vec<(f64, f64, f64)> {
     (0..points.len())
         .map(|i| {
             let w = &points[i.saturating_sub(window - 1)..=i];
-            (points[i].0, stats::mean(&w.iter().map(|p| p.1).collect::<Vec<_>>()), stats::mean(&w.iter().map(|p| p.2).collect::<Vec<_>>()))
+            (
+                points[i].0,
+                stats::mean(&w.iter().map(|p| p.1).collect::<Vec<_>>()),
+                stats::mean(&w.iter().map(|p| p.2).collect::<Vec<_>>()),
+            )
         })
         .collect()
 }
@@ -469,7 +537,8 @@ fn color_of(algo: Algo) -> usize {
 
 /// The learning curve of a group: mean evaluation return over seeds.
 fn return_curve(g: &Group, all: &[Run], window: usize) -> Series {
-    let per_seed: Vec<Vec<(u64, f64)>> = g.seeds(all).into_iter().map(|(_, rows)| rows.iter().map(|r| (r.step, r.mean_return)).collect()).collect();
+    let per_seed: Vec<Vec<(u64, f64)>> =
+        g.seeds(all).into_iter().map(|(_, rows)| rows.iter().map(|r| (r.step, r.mean_return)).collect()).collect();
     Series { label: g.label(), color: color_of(g.algo), points: smooth(band(&per_seed), window) }
 }
 
@@ -492,7 +561,14 @@ fn bias_curve(g: &Group, all: &[Run], normalised: bool) -> Series {
     let mut per_seed = vec![];
     for &i in &g.runs {
         for &s in &all[i].seeds {
-            per_seed.push(all[i].bias.iter().filter(|b| b.seed == s).map(|b| (b.step, if normalised { b.mean_normalised_bias } else { b.mean_bias })).collect());
+            per_seed.push(
+                all[i]
+                    .bias
+                    .iter()
+                    .filter(|b| b.seed == s)
+                    .map(|b| (b.step, if normalised { b.mean_normalised_bias } else { b.mean_bias }))
+                    .collect(),
+            );
         }
     }
     Series { label: g.label(), color: color_of(g.algo), points: band(&per_seed) }
@@ -548,7 +624,9 @@ pub fn main(args: ReportArgs) -> Result<()> {
     }
     // Read before anything is written, so a wrong path leaves no half-made report.
     let note = match &args.note {
-        Some(p) => Some(std::fs::read_to_string(p).with_context(|| format!("--note {}: cannot read the note file", p.display()))?),
+        Some(p) => Some(
+            std::fs::read_to_string(p).with_context(|| format!("--note {}: cannot read the note file", p.display()))?,
+        ),
         None => None,
     };
     if let Some(run) = crate::train::rundir::run_dir_containing(&args.out) {
@@ -562,13 +640,22 @@ pub fn main(args: ReportArgs) -> Result<()> {
     if all.is_empty() {
         match unreadable.is_empty() {
             true => anyhow::bail!("{}: the plan has no runs", args.inputs[0].display()),
-            false => anyhow::bail!("no run could be read: {}", unreadable.iter().map(|u| u.problem.as_str()).collect::<Vec<_>>().join("; ")),
+            false => anyhow::bail!(
+                "no run could be read: {}",
+                unreadable.iter().map(|u| u.problem.as_str()).collect::<Vec<_>>().join("; ")
+            ),
         }
     }
     let report = build(&args, &all, &unreadable, note)?;
     let out = &mut crate::cli::Stdout;
     use std::io::Write;
-    writeln!(out, "wrote {} ({} runs, {} figures)", args.out.join("index.md").display(), report.runs.len(), report.figures.len())?;
+    writeln!(
+        out,
+        "wrote {} ({} runs, {} figures)",
+        args.out.join("index.md").display(),
+        report.runs.len(),
+        report.figures.len()
+    )?;
     for n in &report.notes {
         writeln!(out, "note: {n}")?;
     }
@@ -576,13 +663,25 @@ pub fn main(args: ReportArgs) -> Result<()> {
 }
 
 fn build(args: &ReportArgs, all: &[Run], unreadable: &[runs::Unreadable], note: Option<String>) -> Result<Report> {
-    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create the report directory {}", args.out.display()))?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create the report directory {}", args.out.display()))?;
     let mut notes = vec![];
     let t1g = groups(all, "table1");
     let table1 = (!t1g.is_empty()).then(|| score_table(all, &t1g, |g| paper::table1(g.algo, &g.env)));
     let t4g = groups(all, "table4");
-    let table4 = (!t4g.is_empty()).then(|| score_table(all, &t4g, |g| if g.algo == Algo::Tqc { paper::table4_tqc(variant_key(&g.variant) as usize, &g.env) } else { paper::table1(g.algo, &g.env) }));
-    let intervals = table1.as_ref().filter(|t| t.rows.iter().any(|r| r.cells.iter().any(Option::is_some))).map(|t| intervals(t, args.bootstrap_reps, args.seed));
+    let table4 = (!t4g.is_empty()).then(|| {
+        score_table(all, &t4g, |g| {
+            if g.algo == Algo::Tqc {
+                paper::table4_tqc(variant_key(&g.variant) as usize, &g.env)
+            } else {
+                paper::table1(g.algo, &g.env)
+            }
+        })
+    });
+    let intervals = table1
+        .as_ref()
+        .filter(|t| t.rows.iter().any(|r| r.cells.iter().any(Option::is_some)))
+        .map(|t| intervals(t, args.bootstrap_reps, args.seed));
     for t in [&table1, &table4].into_iter().flatten() {
         for (k, task) in t.tasks.iter().enumerate() {
             match t.compared_at[k] {
@@ -611,17 +710,27 @@ fn build(args: &ReportArgs, all: &[Run], unreadable: &[runs::Unreadable], note: 
     };
     // Learning curves: one per task, a grid, and the base-vs-moderate pairs.
     let tasks = ordered_tasks(t1g.iter().map(|g| &g.env));
-    let smooth_note = if args.smooth > 1 { format!(", moving average over {} evaluations", args.smooth) } else { String::new() };
+    let smooth_note =
+        if args.smooth > 1 { format!(", moving average over {} evaluations", args.smooth) } else { String::new() };
     let curve_panel = |task: &String, keep: &dyn Fn(Algo) -> bool, title: String| Panel {
         title,
         x_label: "env steps".into(),
         y_label: "evaluation return".into(),
-        series: t1g.iter().filter(|g| &g.env == task && keep(g.algo)).map(|g| return_curve(g, all, args.smooth)).collect(),
+        series: t1g
+            .iter()
+            .filter(|g| &g.env == task && keep(g.algo))
+            .map(|g| return_curve(g, all, args.smooth))
+            .collect(),
     };
     let mut grid = vec![];
     for task in &tasks {
         let p = curve_panel(task, &|_: Algo| true, task.clone());
-        fig(&format!("curves/{task}"), format!("Learning curves on {task} (mean over seeds, band = half the std over seeds{smooth_note})"), vec![p.clone()], 1)?;
+        fig(
+            &format!("curves/{task}"),
+            format!("Learning curves on {task} (mean over seeds, band = half the std over seeds{smooth_note})"),
+            vec![p.clone()],
+            1,
+        )?;
         grid.push(p);
         for (m, b) in PAIRS {
             if t1g.iter().any(|g| &g.env == task && g.algo == m) && t1g.iter().any(|g| &g.env == task && g.algo == b) {
@@ -635,11 +744,26 @@ fn build(args: &ReportArgs, all: &[Run], unreadable: &[runs::Unreadable], note: 
     }
     // Overestimation: target Q per task (the bias study's runs, else Table 1's).
     let bias_g = groups(all, "bias");
-    let q_groups: Vec<&Group> = if bias_g.iter().any(|g| !g.runs.iter().all(|&i| all[i].target_q.is_empty())) { bias_g.iter().collect() } else { t1g.iter().collect() };
+    let q_groups: Vec<&Group> = if bias_g.iter().any(|g| !g.runs.iter().all(|&i| all[i].target_q.is_empty())) {
+        bias_g.iter().collect()
+    } else {
+        t1g.iter().collect()
+    };
     for task in ordered_tasks(q_groups.iter().map(|g| &g.env)) {
         let series = q_groups.iter().filter(|g| g.env == task).map(|g| target_q_curve(g, all)).collect();
-        fig(&format!("overestimation/target_q_{task}"), format!("Target Q during training on {task}, sign(q) ln(1+|q|) (mean over seeds, band = half the std)"), vec![Panel { title: format!("{task}: log-transformed target Q"), x_label: "env steps".into(), y_label: "sign(Q) ln(1+|Q|)".into(), series }], 1)?;
-        let with_bias: Vec<&&Group> = q_groups.iter().filter(|g| g.env == task && g.runs.iter().any(|&i| !all[i].bias.is_empty())).collect();
+        fig(
+            &format!("overestimation/target_q_{task}"),
+            format!("Target Q during training on {task}, sign(q) ln(1+|q|) (mean over seeds, band = half the std)"),
+            vec![Panel {
+                title: format!("{task}: log-transformed target Q"),
+                x_label: "env steps".into(),
+                y_label: "sign(Q) ln(1+|Q|)".into(),
+                series,
+            }],
+            1,
+        )?;
+        let with_bias: Vec<&&Group> =
+            q_groups.iter().filter(|g| g.env == task && g.runs.iter().any(|&i| !all[i].bias.is_empty())).collect();
         if !with_bias.is_empty() {
             let panel = |normalised: bool| Panel {
                 title: format!("{task}: {}", if normalised { "normalised true bias" } else { "true bias Q - G" }),
@@ -657,17 +781,75 @@ fn build(args: &ReportArgs, all: &[Run], unreadable: &[runs::Unreadable], note: 
             let (Some(m), Some(s)) = (p.mean, p.std) else { continue };
             match series.iter_mut().find(|s| s.label == p.algo.name()) {
                 Some(line) => line.points.push((p.omega, m, 0.5 * s)),
-                None => series.push(Series { label: p.algo.name().into(), color: color_of(p.algo), points: vec![(p.omega, m, 0.5 * s)] }),
+                None => series.push(Series {
+                    label: p.algo.name().into(),
+                    color: color_of(p.algo),
+                    points: vec![(p.omega, m, 0.5 * s)],
+                }),
             }
         }
-        fig(&format!("omega/{task}"), format!("Final return against omega on {task}"), vec![Panel { title: format!("{task}: omega ablation"), x_label: "omega".into(), y_label: "final evaluation return".into(), series }], 1)?;
+        fig(
+            &format!("omega/{task}"),
+            format!("Final return against omega on {task}"),
+            vec![Panel {
+                title: format!("{task}: omega ablation"),
+                x_label: "omega".into(),
+                y_label: "final evaluation return".into(),
+                series,
+            }],
+            1,
+        )?;
     }
     let mut runs: Vec<RunInfo> = all
         .iter()
-        .map(|r| RunInfo { name: r.name.clone(), dir: r.dir.display().to_string(), algo: Some(r.algo), env: Some(r.env.clone()), seeds: r.seeds.clone(), steps_planned: Some(r.steps), last_step: r.last_common_step(), cells: r.cells.iter().map(|c| format!("{}:{}/{}{}", c.0, c.1, c.2, if c.3.is_empty() { String::new() } else { format!("/{}", c.3) })).collect(), problems: r.problems.clone() })
+        .map(|r| RunInfo {
+            name: r.name.clone(),
+            dir: r.dir.display().to_string(),
+            algo: Some(r.algo),
+            env: Some(r.env.clone()),
+            seeds: r.seeds.clone(),
+            steps_planned: Some(r.steps),
+            last_step: r.last_common_step(),
+            cells: r
+                .cells
+                .iter()
+                .map(|c| {
+                    format!(
+                        "{}:{}/{}{}",
+                        c.0,
+                        c.1,
+                        c.2,
+                        if c.3.is_empty() { String::new() } else { format!("/{}", c.3) }
+                    )
+                })
+                .collect(),
+            problems: r.problems.clone(),
+        })
         .collect();
-    runs.extend(unreadable.iter().map(|u| RunInfo { name: u.name.clone(), dir: u.dir.display().to_string(), algo: None, env: None, seeds: vec![], steps_planned: None, last_step: None, cells: vec![], problems: vec![u.problem.clone()] }));
-    let report = Report { inputs: args.inputs.iter().map(|p| p.display().to_string()).collect(), note, paper_source: paper::SOURCE, runs, table1, intervals, table3, table4, omega, figures, notes };
+    runs.extend(unreadable.iter().map(|u| RunInfo {
+        name: u.name.clone(),
+        dir: u.dir.display().to_string(),
+        algo: None,
+        env: None,
+        seeds: vec![],
+        steps_planned: None,
+        last_step: None,
+        cells: vec![],
+        problems: vec![u.problem.clone()],
+    }));
+    let report = Report {
+        inputs: args.inputs.iter().map(|p| p.display().to_string()).collect(),
+        note,
+        paper_source: paper::SOURCE,
+        runs,
+        table1,
+        intervals,
+        table3,
+        table4,
+        omega,
+        figures,
+        notes,
+    };
     let json = serde_json::to_string_pretty(&report).map_err(|e| anyhow!("report.json: {e}"))?;
     write(&args.out.join("report.json"), &json)?;
     write(&args.out.join("index.md"), &markdown::index(&report, args))?;
@@ -675,7 +857,8 @@ fn build(args: &ReportArgs, all: &[Run], unreadable: &[runs::Unreadable], note: 
 }
 
 fn write(path: &Path, text: &str) -> Result<()> {
-    crate::train::rundir::write_atomic(path, text.as_bytes()).with_context(|| format!("cannot write {}", path.display()))
+    crate::train::rundir::write_atomic(path, text.as_bytes())
+        .with_context(|| format!("cannot write {}", path.display()))
 }
 
 #[cfg(test)]
@@ -693,7 +876,10 @@ mod tests {
             seeds: if seeds.is_empty() { vec![0, 1] } else { seeds.into_iter().collect() },
             steps,
             cells: vec![(study.into(), env.into(), algo, variant.into())],
-            evals: evals.iter().map(|&(step, seed, r)| EvalRow { step, seed, mean_return: r, std_return: 0.0, episodes: 1 }).collect(),
+            evals: evals
+                .iter()
+                .map(|&(step, seed, r)| EvalRow { step, seed, mean_return: r, std_return: 0.0, episodes: 1 })
+                .collect(),
             target_q: vec![],
             updates_per_s: vec![],
             bias: vec![],
@@ -706,7 +892,14 @@ mod tests {
     fn tables_compare_at_the_last_step_all_reached_and_mark_missing_cells() {
         let all = vec![
             // MPG reached 200 on both seeds; MAC only 100 (still running); SAC has nothing yet.
-            run(Algo::Mpg, "Hopper-v4", "", "table1", 300, &[(100, 0, 1.0), (100, 1, 3.0), (200, 0, 10.0), (200, 1, 20.0)]),
+            run(
+                Algo::Mpg,
+                "Hopper-v4",
+                "",
+                "table1",
+                300,
+                &[(100, 0, 1.0), (100, 1, 3.0), (200, 0, 10.0), (200, 1, 20.0)],
+            ),
             run(Algo::Mac, "Hopper-v4", "", "table1", 300, &[(100, 0, 5.0), (100, 1, 7.0)]),
             run(Algo::Sac, "Hopper-v4", "", "table1", 300, &[]),
             run(Algo::Mpg, "Ant-v4", "", "table1", 300, &[(300, 0, 2.0), (300, 1, 4.0)]),
@@ -743,7 +936,13 @@ mod tests {
             run(Algo::Tqc, "Ant-v4", "N=1", "table4", 100, &e(1.0)),
             run(Algo::Mqc, "Ant-v4", "N=2", "table4", 100, &e(9.0)),
         ];
-        let t = score_table(&all, &groups(&all, "table4"), |g| if g.algo == Algo::Tqc { paper::table4_tqc(variant_key(&g.variant) as usize, &g.env) } else { paper::table1(g.algo, &g.env) });
+        let t = score_table(&all, &groups(&all, "table4"), |g| {
+            if g.algo == Algo::Tqc {
+                paper::table4_tqc(variant_key(&g.variant) as usize, &g.env)
+            } else {
+                paper::table1(g.algo, &g.env)
+            }
+        });
         let labels: Vec<&str> = t.rows.iter().map(|r| r.label.as_str()).collect();
         assert_eq!(labels, ["tqc(N=1)", "tqc(N=5)", "mqc(N=2)"]);
         assert_eq!(t.rows[1].cells[0].as_ref().unwrap().paper_mean, Some(3645.9));
@@ -758,6 +957,9 @@ mod tests {
         assert_eq!(s, vec![(1.0, 1.0, 0.0), (2.0, 2.0, 1.0), (3.0, 4.0, 1.0)]);
         assert!((sign_log(-(std::f64::consts::E - 1.0)) + 1.0).abs() < 1e-12);
         assert_eq!(variant_key("N=10"), 10.0);
-        assert_eq!(ordered_tasks(["Pendulum-v1".to_string(), "Hopper-v4".into(), "Ant-v4".into()].iter()), ["Ant-v4", "Hopper-v4", "Pendulum-v1"]);
+        assert_eq!(
+            ordered_tasks(["Pendulum-v1".to_string(), "Hopper-v4".into(), "Ant-v4".into()].iter()),
+            ["Ant-v4", "Hopper-v4", "Pendulum-v1"]
+        );
     }
 }

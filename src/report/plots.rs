@@ -46,10 +46,16 @@ fn font() -> Result<()> {
     REGISTERED
         .get_or_init(|| {
             let path = envs::deps_dir().join(FONT);
-            let bytes = std::fs::read(&path).map_err(|e| format!("cannot read the report's font {}: {e}; run scripts/setup (it fetches fontpkg-roboto into .deps/)", path.display()))?;
+            let bytes = std::fs::read(&path).map_err(|e| {
+                format!(
+                    "cannot read the report's font {}: {e}; run scripts/setup (it fetches fontpkg-roboto into .deps/)",
+                    path.display()
+                )
+            })?;
             // plotters keeps fonts for the life of the process.
             let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-            plotters::style::register_font("sans-serif", plotters::style::FontStyle::Normal, bytes).map_err(|_| format!("{} is not a font plotters can read", path.display()))
+            plotters::style::register_font("sans-serif", plotters::style::FontStyle::Normal, bytes)
+                .map_err(|_| format!("{} is not a font plotters can read", path.display()))
         })
         .clone()
         .map_err(|e| anyhow!(e))
@@ -57,14 +63,26 @@ fn font() -> Result<()> {
 
 /// A colour per algorithm (Tableau 10).
 fn color(i: usize) -> RGBColor {
-    const P: [(u8, u8, u8); 10] = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)];
+    const P: [(u8, u8, u8); 10] = [
+        (31, 119, 180),
+        (255, 127, 14),
+        (44, 160, 44),
+        (214, 39, 40),
+        (148, 103, 189),
+        (140, 86, 75),
+        (227, 119, 194),
+        (127, 127, 127),
+        (188, 189, 34),
+        (23, 190, 207),
+    ];
     let (r, g, b) = P[i % P.len()];
     RGBColor(r, g, b)
 }
 
 /// A padded range covering `v` (0..1 when empty, widened when flat).
 fn range(v: impl Iterator<Item = f64>) -> (f64, f64) {
-    let (lo, hi) = v.filter(|x| x.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| (a.min(x), b.max(x)));
+    let (lo, hi) =
+        v.filter(|x| x.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| (a.min(x), b.max(x)));
     if !lo.is_finite() {
         return (0.0, 1.0);
     }
@@ -113,7 +131,13 @@ fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, p: &Panel) -> R
         .draw()
         .map_err(err)?;
     if p.series.iter().all(|s| s.points.is_empty()) {
-        chart.draw_series(std::iter::once(Text::new("no data", ((x0 + x1) / 2.0, (y0 + y1) / 2.0), ("sans-serif", 18).into_font()))).map_err(err)?;
+        chart
+            .draw_series(std::iter::once(Text::new(
+                "no data",
+                ((x0 + x1) / 2.0, (y0 + y1) / 2.0),
+                ("sans-serif", 18).into_font(),
+            )))
+            .map_err(err)?;
         return Ok(());
     }
     for s in &p.series {
@@ -121,7 +145,9 @@ fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, p: &Panel) -> R
         if s.points.iter().any(|q| q.2 > 0.0) {
             let upper = s.points.iter().map(|q| (q.0, q.1 + q.2));
             let lower = s.points.iter().rev().map(|q| (q.0, q.1 - q.2));
-            chart.draw_series(std::iter::once(Polygon::new(upper.chain(lower).collect::<Vec<_>>(), c.mix(0.2).filled()))).map_err(err)?;
+            chart
+                .draw_series(std::iter::once(Polygon::new(upper.chain(lower).collect::<Vec<_>>(), c.mix(0.2).filled())))
+                .map_err(err)?;
         }
         let line = s.points.iter().map(|q| (q.0, q.1));
         let drawn = if s.points.len() == 1 {
@@ -168,7 +194,8 @@ pub fn figure(stem: &Path, panels: &[Panel], cols: usize) -> Result<()> {
         std::fs::create_dir_all(dir).map_err(|e| anyhow!("cannot create {}: {e}", dir.display()))?;
     }
     let svg = stem.with_extension("svg");
-    draw(SVGBackend::new(&svg, (w, h)).into_drawing_area(), panels, cols).map_err(|e| anyhow!("{}: {e:#}", svg.display()))?;
+    draw(SVGBackend::new(&svg, (w, h)).into_drawing_area(), panels, cols)
+        .map_err(|e| anyhow!("{}: {e:#}", svg.display()))?;
     let mut pixels = vec![255u8; (w * h * 3) as usize];
     draw(BitMapBackend::with_buffer(&mut pixels, (w, h)).into_drawing_area(), panels, cols)?;
     let png_path = stem.with_extension("png");
@@ -176,10 +203,12 @@ pub fn figure(stem: &Path, panels: &[Panel], cols: usize) -> Result<()> {
     let mut enc = png::Encoder::new(std::io::BufWriter::new(file), w, h);
     enc.set_color(png::ColorType::Rgb);
     enc.set_depth(png::BitDepth::Eight);
-    enc.write_header().and_then(|mut wr| {
-        wr.write_image_data(&pixels)?;
-        wr.finish()
-    }).map_err(|e| anyhow!("writing {}: {e}", png_path.display()))?;
+    enc.write_header()
+        .and_then(|mut wr| {
+            wr.write_image_data(&pixels)?;
+            wr.finish()
+        })
+        .map_err(|e| anyhow!("writing {}: {e}", png_path.display()))?;
     Ok(())
 }
 
@@ -194,7 +223,10 @@ mod tests {
         let (lo, hi) = range([3.0, 3.0, f64::NAN].into_iter());
         assert!(lo < 3.0 && hi > 3.0);
         assert_eq!(axis_number(250_000.0), "250k");
-        assert_eq!((axis_number(-2.0), axis_number(-2.2), axis_number(0.25)), ("-2".into(), "-2.2".into(), "0.25".into()));
+        assert_eq!(
+            (axis_number(-2.0), axis_number(-2.2), axis_number(0.25)),
+            ("-2".into(), "-2.2".into(), "0.25".into())
+        );
         assert_eq!(size(5, 3), (2400, 1040));
     }
 }

@@ -41,7 +41,12 @@ pub struct Run {
 impl Run {
     /// The last evaluation step every seed of this run reached (None without evaluations).
     pub fn last_common_step(&self) -> Option<u64> {
-        self.seeds.iter().map(|s| self.evals.iter().filter(|r| r.seed == *s).map(|r| r.step).max()).collect::<Option<Vec<u64>>>()?.into_iter().min()
+        self.seeds
+            .iter()
+            .map(|s| self.evals.iter().filter(|r| r.seed == *s).map(|r| r.step).max())
+            .collect::<Option<Vec<u64>>>()?
+            .into_iter()
+            .min()
     }
 }
 
@@ -75,14 +80,20 @@ fn cells_of_config(cfg: &TrainConfig) -> Vec<(String, String, Algo, String)> {
     out
 }
 
+/// What the report reads of `metrics.csv`: (step, seed, episode return) rows and the
+/// `perf/updates_per_s` values.
+type MetricsColumns = (Vec<(u64, u64, f64)>, Vec<f64>);
+
 /// The `metrics.csv` columns the report uses; a partial last line (a run being written) and
 /// rows without them are skipped.
-fn read_metrics(dir: &Path) -> Result<(Vec<(u64, u64, f64)>, Vec<f64>)> {
+fn read_metrics(dir: &Path) -> Result<MetricsColumns> {
     let path = dir.join(RunLog::METRICS_CSV);
     let text = std::fs::read_to_string(&path).map_err(|e| anyhow!("cannot read {}: {e}", path.display()))?;
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
-    let col = |name: &str| header.iter().position(|h| *h == name).ok_or_else(|| anyhow!("{} has no column `{name}`", path.display()));
+    let col = |name: &str| {
+        header.iter().position(|h| *h == name).ok_or_else(|| anyhow!("{} has no column `{name}`", path.display()))
+    };
     let (step, seed, q, ups) = (col("step")?, col("seed")?, col("train/mean_target_q")?, col("perf/updates_per_s")?);
     let (mut target_q, mut updates) = (vec![], vec![]);
     for line in lines {
@@ -109,12 +120,25 @@ fn read_evaluations(dir: &Path) -> Result<Vec<EvalRow>> {
     let mut lines = complete.lines().enumerate();
     match lines.next() {
         Some((_, h)) if h == EVAL_COLUMNS.join(",") => {}
-        other => bail!("{} has the columns `{}`; expected `{}`", path.display(), other.map_or("", |(_, h)| h), EVAL_COLUMNS.join(",")),
+        other => bail!(
+            "{} has the columns `{}`; expected `{}`",
+            path.display(),
+            other.map_or("", |(_, h)| h),
+            EVAL_COLUMNS.join(",")
+        ),
     }
     lines
         .map(|(n, line)| {
             let c: Vec<&str> = line.split(',').collect();
-            let row = (c.len() == EVAL_COLUMNS.len()).then(|| Some(EvalRow { step: c[0].parse().ok()?, seed: c[1].parse().ok()?, mean_return: c[2].parse().ok()?, std_return: c[3].parse().ok()?, episodes: c[4].parse().ok()? }));
+            let row = (c.len() == EVAL_COLUMNS.len()).then(|| {
+                Some(EvalRow {
+                    step: c[0].parse().ok()?,
+                    seed: c[1].parse().ok()?,
+                    mean_return: c[2].parse().ok()?,
+                    std_return: c[3].parse().ok()?,
+                    episodes: c[4].parse().ok()?,
+                })
+            });
             row.flatten().ok_or_else(|| anyhow!("{} line {}: not an evaluation row: `{line}`", path.display(), n + 1))
         })
         .collect()
@@ -122,13 +146,29 @@ fn read_evaluations(dir: &Path) -> Result<Vec<EvalRow>> {
 
 /// Reads what there is of the run in `dir`.
 fn read_run(dir: PathBuf, name: String, cfg: &TrainConfig, cells: Vec<(String, String, Algo, String)>) -> Run {
-    let mut run = Run { dir: dir.clone(), name, algo: cfg.algo, env: cfg.env.clone(), seeds: cfg.seeds.clone(), steps: cfg.steps, cells, evals: vec![], target_q: vec![], updates_per_s: vec![], bias: vec![], summary: None, problems: vec![] };
+    let mut run = Run {
+        dir: dir.clone(),
+        name,
+        algo: cfg.algo,
+        env: cfg.env.clone(),
+        seeds: cfg.seeds.clone(),
+        steps: cfg.steps,
+        cells,
+        evals: vec![],
+        target_q: vec![],
+        updates_per_s: vec![],
+        bias: vec![],
+        summary: None,
+        problems: vec![],
+    };
     if !dir.is_dir() {
         run.problems.push("not started (no run directory)".into());
         return run;
     }
     match read_evaluations(&dir) {
-        _ if !dir.join(RunLog::EVALUATIONS_CSV).exists() => run.problems.push(format!("no evaluations yet (no {})", RunLog::EVALUATIONS_CSV)),
+        _ if !dir.join(RunLog::EVALUATIONS_CSV).exists() => {
+            run.problems.push(format!("no evaluations yet (no {})", RunLog::EVALUATIONS_CSV))
+        }
         Ok(rows) if rows.is_empty() => run.problems.push("no evaluations yet".into()),
         Ok(rows) => run.evals = rows.into_iter().filter(|r| run.seeds.contains(&r.seed)).collect(),
         Err(e) => run.problems.push(format!("{e:#}")),
@@ -187,7 +227,19 @@ fn plan_runs(plan_dir: &Path) -> Result<Vec<Run>> {
     let plan = Plan::read(plan_dir)?;
     let mut runs = vec![];
     for r in &plan.runs {
-        let cells = r.cells.iter().map(|c| parse_cell(c).ok_or_else(|| anyhow!("{}: run {} has a cell `{c}` this build cannot read", plan_dir.join("plan.json").display(), r.name))).collect::<Result<Vec<_>>>()?;
+        let cells = r
+            .cells
+            .iter()
+            .map(|c| {
+                parse_cell(c).ok_or_else(|| {
+                    anyhow!(
+                        "{}: run {} has a cell `{c}` this build cannot read",
+                        plan_dir.join("plan.json").display(),
+                        r.name
+                    )
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
         runs.push(read_run(plan.run_dir(plan_dir, r), r.name.clone(), &r.config, cells));
     }
     Ok(runs)
@@ -242,7 +294,11 @@ pub fn load(inputs: &[PathBuf]) -> Result<(Vec<Run>, Vec<Unreadable>)> {
                 .and_then(|text| TrainConfig::from_toml_str(&text).map_err(|e| anyhow!("{}: {e:#}", path.display())));
             match cfg {
                 Ok(cfg) => runs.push(read_run(dir.clone(), name, &cfg, cells_of_config(&cfg))),
-                Err(e) => unreadable.push(Unreadable { dir: dir.clone(), name, problem: format!("{e:#}: the run is left out of the report") }),
+                Err(e) => unreadable.push(Unreadable {
+                    dir: dir.clone(),
+                    name,
+                    problem: format!("{e:#}: the run is left out of the report"),
+                }),
             }
         }
     }
@@ -252,7 +308,13 @@ pub fn load(inputs: &[PathBuf]) -> Result<(Vec<Run>, Vec<Unreadable>)> {
         for c in r.cells.iter().filter(|c| c.0 != "bias") {
             for &s in &r.seeds {
                 if let Some(other) = seen.insert((c.0.clone(), c.1.clone(), c.2, c.3.clone(), s), r.dir.clone()) {
-                    bail!("seed {s} of {} on {} is in two run directories, {} and {}: give one of them", r.algo, r.env, other.display(), r.dir.display());
+                    bail!(
+                        "seed {s} of {} on {} is in two run directories, {} and {}: give one of them",
+                        r.algo,
+                        r.env,
+                        other.display(),
+                        r.dir.display()
+                    );
                 }
             }
         }
@@ -287,8 +349,14 @@ mod tests {
 
     #[test]
     fn cell_labels_parse() {
-        assert_eq!(parse_cell("table1:Hopper-v4/mac"), Some(("table1".into(), "Hopper-v4".into(), Algo::Mac, String::new())));
-        assert_eq!(parse_cell("table4:Ant-v4/tqc/N=3/seed=2"), Some(("table4".into(), "Ant-v4".into(), Algo::Tqc, "N=3".into())));
+        assert_eq!(
+            parse_cell("table1:Hopper-v4/mac"),
+            Some(("table1".into(), "Hopper-v4".into(), Algo::Mac, String::new()))
+        );
+        assert_eq!(
+            parse_cell("table4:Ant-v4/tqc/N=3/seed=2"),
+            Some(("table4".into(), "Ant-v4".into(), Algo::Tqc, "N=3".into()))
+        );
         assert_eq!(parse_cell("omega:Hopper-v4/mpg/omega=0.05").unwrap().3, "omega=0.05");
         assert_eq!(parse_cell("table1:Hopper-v4/sac3"), None);
     }
@@ -296,7 +364,8 @@ mod tests {
     #[test]
     fn cells_of_a_run_directory_follow_its_config() {
         let mut c = default_config(Algo::Tqc, "Hopper-v4");
-        let studies = |c: &TrainConfig| cells_of_config(c).into_iter().map(|c| format!("{}/{}", c.0, c.3)).collect::<Vec<_>>();
+        let studies =
+            |c: &TrainConfig| cells_of_config(c).into_iter().map(|c| format!("{}/{}", c.0, c.3)).collect::<Vec<_>>();
         assert_eq!(studies(&c), ["table1/", "table4/N=2"]);
         c.n_critics = 5;
         assert_eq!(studies(&c), ["table4/N=5"]);

@@ -37,7 +37,13 @@ pub fn prob_improvement_task(x: &[f64], y: &[f64]) -> f64 {
     let mut u = 0.0;
     for a in x {
         for b in y {
-            u += if a > b { 1.0 } else if a == b { 0.5 } else { 0.0 };
+            u += if a > b {
+                1.0
+            } else if a == b {
+                0.5
+            } else {
+                0.0
+            };
         }
     }
     u / (x.len() * y.len()) as f64
@@ -199,7 +205,12 @@ mod tests {
         let big = bootstrap(&matrix(60), pooled_mean, 2000, 7);
         let small = bootstrap(&matrix(5), pooled_mean, 2000, 7);
         assert!(big.high - big.low < small.high - small.low, "{big:?} vs {small:?}");
-        let p = bootstrap_pair(&m, &matrix(5).iter().map(|t| t.iter().map(|v| v - 1.0).collect()).collect::<Vec<_>>(), 500, 1);
+        let p = bootstrap_pair(
+            &m,
+            &matrix(5).iter().map(|t| t.iter().map(|v| v - 1.0).collect()).collect::<Vec<_>>(),
+            500,
+            1,
+        );
         assert!(p.low <= p.value && p.value <= p.high && p.value > 0.5, "{p:?}");
     }
 

@@ -22,11 +22,11 @@ pub mod studies;
 use crate::config::{default_config, parse_count, Algo, ConfigOverrides, TrainConfig, FIELD_NAMES};
 use crate::train::rundir::write_atomic;
 use anyhow::{anyhow, bail, Context, Result};
+pub use run::{run_plan, status_of, RunState, RunStatus};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
-pub use run::{run_plan, status_of, RunState, RunStatus};
 pub use studies::{parse_studies, Study};
 
 /// The manifest's file name inside a plan directory.
@@ -159,14 +159,25 @@ impl Plan {
     /// Reads `PLAN_DIR/plan.json`; a missing or damaged manifest is an error naming the file.
     pub fn read(plan_dir: &Path) -> Result<Plan> {
         let path = plan_dir.join(PLAN_JSON);
-        let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read the plan {} (write one with `moderate sweep plan STUDY --out {}`)", path.display(), plan_dir.display()))?;
-        let plan: Plan = serde_json::from_str(&text).map_err(|e| anyhow!("{} is not a plan this build can read: {e}", path.display()))?;
+        let text = std::fs::read_to_string(&path).with_context(|| {
+            format!(
+                "cannot read the plan {} (write one with `moderate sweep plan STUDY --out {}`)",
+                path.display(),
+                plan_dir.display()
+            )
+        })?;
+        let plan: Plan = serde_json::from_str(&text)
+            .map_err(|e| anyhow!("{} is not a plan this build can read: {e}", path.display()))?;
         if plan.format != PLAN_FORMAT {
             bail!("{} has plan format {}; this build reads format {PLAN_FORMAT}", path.display(), plan.format);
         }
         for (i, r) in plan.runs.iter().enumerate() {
             if r.index != i {
-                bail!("{}: row {i} has index {} (the rows must be numbered 0, 1, ... in order)", path.display(), r.index);
+                bail!(
+                    "{}: row {i} has index {} (the rows must be numbered 0, 1, ... in order)",
+                    path.display(),
+                    r.index
+                );
             }
         }
         Ok(plan)
@@ -174,7 +185,14 @@ impl Plan {
 
     /// Row `index`, or an error naming the plan's size.
     pub fn row(&self, index: usize, plan_dir: &Path) -> Result<&PlannedRun> {
-        self.runs.get(index).ok_or_else(|| anyhow!("--index {index}: the plan {} has {} runs (indices 0 to {})", plan_dir.display(), self.runs.len(), self.runs.len().saturating_sub(1)))
+        self.runs.get(index).ok_or_else(|| {
+            anyhow!(
+                "--index {index}: the plan {} has {} runs (indices 0 to {})",
+                plan_dir.display(),
+                self.runs.len(),
+                self.runs.len().saturating_sub(1)
+            )
+        })
     }
 }
 
@@ -185,7 +203,8 @@ impl Plan {
 /// One `--set key=value`: the key checked against the config fields, the value parsed as that
 /// field's config-file value.
 fn parse_setting(text: &str, varied: &[(&'static str, Study)]) -> Result<(String, String)> {
-    let (key, value) = text.split_once('=').ok_or_else(|| anyhow!("--set {text}: expected KEY=VALUE, e.g. --set batch_size=128"))?;
+    let (key, value) =
+        text.split_once('=').ok_or_else(|| anyhow!("--set {text}: expected KEY=VALUE, e.g. --set batch_size=128"))?;
     let (key, value) = (key.trim(), value.trim());
     let by_flag = [("algo", "--algos"), ("env", "--envs"), ("seeds", "--seeds"), ("steps", "--steps")];
     if let Some((_, flag)) = by_flag.iter().find(|(k, _)| *k == key) {
@@ -254,12 +273,16 @@ pub fn run_name(cfg: &TrainConfig) -> String {
     let mut keyed = cfg.clone();
     keyed.steps = 0;
     let hash = fnv1a(keyed.to_json().as_bytes());
-    let clean = |s: String| -> String { s.chars().map(|c| if c.is_ascii_alphanumeric() || ".,=+-".contains(c) { c } else { '-' }).collect() };
+    let clean = |s: String| -> String {
+        s.chars().map(|c| if c.is_ascii_alphanumeric() || ".,=+-".contains(c) { c } else { '-' }).collect()
+    };
     let mut readable = format!("{}_{}", cfg.algo.name(), clean(cfg.env.clone()));
     let mut left_out = 0;
     for (field, value) in changes_from_paper(cfg) {
         let shown = match value {
-            serde_json::Value::Array(v) => v.iter().map(|x| x.to_string().trim_matches('"').to_string()).collect::<Vec<_>>().join(","),
+            serde_json::Value::Array(v) => {
+                v.iter().map(|x| x.to_string().trim_matches('"').to_string()).collect::<Vec<_>>().join(",")
+            }
             v => v.to_string().trim_matches('"').to_string(),
         };
         let part = format!("_{field}={}", clean(shown));
@@ -319,7 +342,8 @@ pub fn build_plan(args: &PlanArgs, command: String) -> Result<Plan> {
             };
             for cfg in per_run {
                 let name = run_name(&cfg);
-                let label = if args.split_seeds { format!("{}/seed={}", cell.label, cfg.seeds[0]) } else { cell.label.clone() };
+                let label =
+                    if args.split_seeds { format!("{}/seed={}", cell.label, cfg.seeds[0]) } else { cell.label.clone() };
                 match by_name.get_mut(&name) {
                     Some(run) => {
                         if run.config != cfg {
@@ -331,28 +355,54 @@ pub fn build_plan(args: &PlanArgs, command: String) -> Result<Plan> {
                     None => {
                         let changes = changes_from_paper(&cfg).into_iter().map(|(f, v)| format!("{f} = {v}")).collect();
                         order.push(name.clone());
-                        let run = PlannedRun { index: 0, name: name.clone(), algo: cfg.algo, env: cfg.env.clone(), seeds: cfg.seeds.clone(), steps: cfg.steps, changes, cells: vec![label], config: cfg };
+                        let run = PlannedRun {
+                            index: 0,
+                            name: name.clone(),
+                            algo: cfg.algo,
+                            env: cfg.env.clone(),
+                            seeds: cfg.seeds.clone(),
+                            steps: cfg.steps,
+                            changes,
+                            cells: vec![label],
+                            config: cfg,
+                        };
                         by_name.insert(name, run);
                     }
                 }
             }
         }
     }
-    let runs: Vec<PlannedRun> = order.iter().enumerate().map(|(i, n)| PlannedRun { index: i, ..by_name.remove(n).expect("every name is in the map") }).collect();
+    let runs: Vec<PlannedRun> = order
+        .iter()
+        .enumerate()
+        .map(|(i, n)| PlannedRun { index: i, ..by_name.remove(n).expect("every name is in the map") })
+        .collect();
     let id_text: String = runs.iter().map(|r| format!("{} {}\n", r.name, r.steps)).collect();
     let runs_root = match &args.runs {
         None => PathBuf::from("runs"),
         Some(p) if p.is_absolute() => p.clone(),
         Some(p) => std::env::current_dir().context("the current directory")?.join(p),
     };
-    Ok(Plan { format: PLAN_FORMAT, id: format!("{:016x}", fnv1a(id_text.as_bytes())), studies: studies.iter().map(|s| s.name().to_string()).collect(), command, runs_root, runs })
+    Ok(Plan {
+        format: PLAN_FORMAT,
+        id: format!("{:016x}", fnv1a(id_text.as_bytes())),
+        studies: studies.iter().map(|s| s.name().to_string()).collect(),
+        command,
+        runs_root,
+        runs,
+    })
 }
 
 /// The people's table of `plan`.
 pub fn plan_table(plan: &Plan, plan_dir: &Path) -> String {
     let mut out = String::new();
     let studies: Vec<Study> = plan.studies.iter().filter_map(|s| parse_studies(s).ok()).flatten().collect();
-    out.push_str(&format!("# moderate sweep plan {} ({} runs), written by: {}\n", plan.id, plan.runs.len(), plan.command));
+    out.push_str(&format!(
+        "# moderate sweep plan {} ({} runs), written by: {}\n",
+        plan.id,
+        plan.runs.len(),
+        plan.command
+    ));
     for s in &studies {
         out.push_str(&format!("# {}: {}\n", s.name(), s.about()));
     }
@@ -364,7 +414,16 @@ pub fn plan_table(plan: &Plan, plan_dir: &Path) -> String {
         .iter()
         .map(|r| {
             let changes = if r.changes.is_empty() { "-".to_string() } else { r.changes.join("; ") };
-            [r.index.to_string(), r.algo.name().into(), r.env.clone(), seeds_label(&r.seeds), r.steps.to_string(), changes, r.cells.join(" "), r.name.clone()]
+            [
+                r.index.to_string(),
+                r.algo.name().into(),
+                r.env.clone(),
+                seeds_label(&r.seeds),
+                r.steps.to_string(),
+                changes,
+                r.cells.join(" "),
+                r.name.clone(),
+            ]
         })
         .collect();
     out.push_str(&crate::sweep::text_table(&header, &rows));
@@ -400,11 +459,19 @@ pub fn write_plan(plan: &Plan, plan_dir: &Path, replace: bool) -> Result<()> {
             Ok(old) if !replace => {
                 bail!("{} holds another plan ({}, {} runs; this one is {}, {} runs): choose another --out, or pass --replace (a job array submitted from the old plan then refuses to run)", plan_dir.display(), old.id, old.runs.len(), plan.id, plan.runs.len())
             }
-            Err(e) if !replace => return Err(e.context(format!("{} holds a plan.json that is not readable: pass --replace to overwrite it", plan_dir.display()))),
+            Err(e) if !replace => {
+                return Err(e.context(format!(
+                    "{} holds a plan.json that is not readable: pass --replace to overwrite it",
+                    plan_dir.display()
+                )))
+            }
             _ => {}
         }
     } else if plan_dir.exists() && std::fs::read_dir(plan_dir).map(|mut d| d.next().is_some()).unwrap_or(true) {
-        bail!("{} exists and is not a plan directory (no {PLAN_JSON}): choose an empty or new --out", plan_dir.display());
+        bail!(
+            "{} exists and is not a plan directory (no {PLAN_JSON}): choose an empty or new --out",
+            plan_dir.display()
+        );
     }
     let configs = plan_dir.join("configs");
     std::fs::create_dir_all(&configs).with_context(|| format!("cannot create {}", configs.display()))?;
@@ -483,8 +550,12 @@ mod tests {
             assert_eq!(r.cells, [format!("table1:{}/{}", r.env, r.algo)]);
         }
         // Appendix C, spot checks of the defaults the rows carry.
-        let row = |algo: Algo, env: &str| plan.runs.iter().find(|r| r.algo == algo && r.env == env).unwrap().config.clone();
-        assert_eq!((row(Algo::Mac, "Ant-v4").omega, row(Algo::Mqc, "Ant-v4").omega, row(Algo::Mpg, "Ant-v4").omega), (0.13, 0.01, 0.2));
+        let row =
+            |algo: Algo, env: &str| plan.runs.iter().find(|r| r.algo == algo && r.env == env).unwrap().config.clone();
+        assert_eq!(
+            (row(Algo::Mac, "Ant-v4").omega, row(Algo::Mqc, "Ant-v4").omega, row(Algo::Mpg, "Ant-v4").omega),
+            (0.13, 0.01, 0.2)
+        );
         assert_eq!((row(Algo::Td3, "Hopper-v4").policy_delay, row(Algo::Tqc, "Hopper-v4").n_critics), (2, 2));
         assert_eq!((row(Algo::Ddpg, "Humanoid-v4").actor_lr, row(Algo::Ddpg, "Hopper-v4").actor_lr), (3e-4, 1e-3));
         let names: std::collections::BTreeSet<_> = plan.runs.iter().map(|r| &r.name).collect();
@@ -495,9 +566,14 @@ mod tests {
     fn identical_runs_are_one_run_across_studies() {
         let all = plan_of(&["all"]).unwrap();
         let table1 = plan_of(&["table1"]).unwrap();
-        let mac_ant = all.runs.iter().find(|r| r.algo == Algo::Mac && r.env == "Ant-v4" && r.changes.is_empty()).unwrap();
-        assert_eq!(mac_ant.cells, ["table1:Ant-v4/mac", "table3:Ant-v4/mac", "omega:Ant-v4/mac/omega=0.13", "bias:Ant-v4/mac"]);
-        let tqc2 = all.runs.iter().find(|r| r.algo == Algo::Tqc && r.env == "Hopper-v4" && r.changes.is_empty()).unwrap();
+        let mac_ant =
+            all.runs.iter().find(|r| r.algo == Algo::Mac && r.env == "Ant-v4" && r.changes.is_empty()).unwrap();
+        assert_eq!(
+            mac_ant.cells,
+            ["table1:Ant-v4/mac", "table3:Ant-v4/mac", "omega:Ant-v4/mac/omega=0.13", "bias:Ant-v4/mac"]
+        );
+        let tqc2 =
+            all.runs.iter().find(|r| r.algo == Algo::Tqc && r.env == "Hopper-v4" && r.changes.is_empty()).unwrap();
         assert!(tqc2.cells.contains(&"table4:Hopper-v4/tqc/N=2".to_string()), "{:?}", tqc2.cells);
         // table1 45 + table4's TQC N = 1, 3, 5 (15) + omega's 4 x 6 other weights x 5 tasks.
         assert_eq!(all.runs.len(), 45 + 15 + 4 * 6 * 5);
@@ -522,13 +598,32 @@ mod tests {
 
     #[test]
     fn subsets_seeds_settings_and_split_seeds() {
-        let p = plan_of(&["table1", "--algos", "mac,sac", "--envs", "Hopper-v4", "--seeds", "3,4", "--steps", "5e4", "--set", "batch_size=128", "--set", "critic_hidden=64,64"]).unwrap();
+        let p = plan_of(&[
+            "table1",
+            "--algos",
+            "mac,sac",
+            "--envs",
+            "Hopper-v4",
+            "--seeds",
+            "3,4",
+            "--steps",
+            "5e4",
+            "--set",
+            "batch_size=128",
+            "--set",
+            "critic_hidden=64,64",
+        ])
+        .unwrap();
         assert_eq!(p.runs.iter().map(|r| r.algo).collect::<Vec<_>>(), [Algo::Sac, Algo::Mac]);
         for r in &p.runs {
             assert_eq!((r.config.seeds.as_slice(), r.config.steps, r.config.batch_size), (&[3u64, 4][..], 50_000, 128));
             assert_eq!(r.config.critic_hidden, [64, 64]);
             assert_eq!(r.changes, ["batch_size = 128", "critic_hidden = [64,64]"]);
-            assert!(r.name.starts_with(&format!("{}_Hopper-v4_batch_size=128_critic_hidden=64,64_s3-4_", r.algo)), "{}", r.name);
+            assert!(
+                r.name.starts_with(&format!("{}_Hopper-v4_batch_size=128_critic_hidden=64,64_s3-4_", r.algo)),
+                "{}",
+                r.name
+            );
         }
         // The bias interval follows the evaluation interval unless set.
         let p = plan_of(&["table3", "--set", "eval_every=5000"]).unwrap();
@@ -570,7 +665,10 @@ mod tests {
         // existing plans (a new config field does too: say so in its change).
         assert_eq!(run_name(&c), "mac_Ant-v4_s0-4_e056006e7437");
         // FNV-1a's published 64-bit test vectors.
-        assert_eq!((fnv1a(b""), fnv1a(b"a"), fnv1a(b"foobar")), (0xcbf29ce484222325, 0xaf63dc4c8601ec8c, 0x85944171f73967e8));
+        assert_eq!(
+            (fnv1a(b""), fnv1a(b"a"), fnv1a(b"foobar")),
+            (0xcbf29ce484222325, 0xaf63dc4c8601ec8c, 0x85944171f73967e8)
+        );
         c.seeds = vec![0, 2, 5];
         assert!(run_name(&c).contains("_s0.2.5_"));
         c.steps = 7;

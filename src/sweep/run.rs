@@ -155,10 +155,11 @@ fn hostname() -> String {
 fn record_failure(dir: &Path, error: &str) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
-    let slurm: serde_json::Map<String, serde_json::Value> = ["SLURM_JOB_ID", "SLURM_ARRAY_JOB_ID", "SLURM_ARRAY_TASK_ID", "SLURM_RESTART_COUNT"]
-        .iter()
-        .filter_map(|k| Some((k.to_string(), serde_json::Value::String(std::env::var(k).ok()?))))
-        .collect();
+    let slurm: serde_json::Map<String, serde_json::Value> =
+        ["SLURM_JOB_ID", "SLURM_ARRAY_JOB_ID", "SLURM_ARRAY_TASK_ID", "SLURM_RESTART_COUNT"]
+            .iter()
+            .filter_map(|k| Some((k.to_string(), serde_json::Value::String(std::env::var(k).ok()?))))
+            .collect();
     let record = serde_json::json!({"error": error, "unix_time": now, "host": hostname(), "pid": std::process::id(), "slurm": slurm});
     write_atomic(&dir.join(FAILURE_JSON), serde_json::to_string_pretty(&record)?.as_bytes())
 }
@@ -168,12 +169,17 @@ fn record_failure(dir: &Path, error: &str) -> Result<()> {
 fn train_one(dir: &Path, run: &PlannedRun, quiet: bool) -> Result<Summary> {
     let run_cfg_path = dir.join("config.toml");
     let mut trainer = if run_cfg_path.is_file() {
-        let text = std::fs::read_to_string(&run_cfg_path).with_context(|| format!("cannot read {}", run_cfg_path.display()))?;
+        let text = std::fs::read_to_string(&run_cfg_path)
+            .with_context(|| format!("cannot read {}", run_cfg_path.display()))?;
         let run_cfg = TrainConfig::from_toml_str(&text).with_context(|| format!("{}", run_cfg_path.display()))?;
         let diffs = config_differences(&run_cfg, &run.config, &["steps"]);
         if !diffs.is_empty() {
             let diffs = diffs.join("\n  ").replace("checkpoint ", "run directory ").replace("config.toml ", "plan ");
-            bail!("{} holds another run than row {} of the plan (its config.toml differs):\n  {diffs}", dir.display(), run.index);
+            bail!(
+                "{} holds another run than row {} of the plan (its config.toml differs):\n  {diffs}",
+                dir.display(),
+                run.index
+            );
         }
         Trainer::resume(dir, Some(run.steps))?
     } else {
@@ -205,7 +211,13 @@ pub fn run_plan(plan_dir: &Path, index: Option<usize>, expect_plan: Option<&str>
     let mut failed: Vec<(usize, String)> = Vec::new();
     for run in rows {
         if let Some(signal) = signals::pending() {
-            return Err(Interrupted { signal: signal.into(), step: 0, dir: plan_dir.to_path_buf(), resume_with: Some(resume.clone()) }.into());
+            return Err(Interrupted {
+                signal: signal.into(),
+                step: 0,
+                dir: plan_dir.to_path_buf(),
+                resume_with: Some(resume.clone()),
+            }
+            .into());
         }
         let dir = plan.run_dir(plan_dir, run);
         let status = status_of(&dir, run.steps)?;
@@ -233,14 +245,25 @@ pub fn run_plan(plan_dir: &Path, index: Option<usize>, expect_plan: Option<&str>
                     return Err(ExitCode { code: signals::EXIT_INTERRUPTED, message: format!("{}: still in use by another process; try again later (status 75: the sbatch script requeues the task)", dir.display()) }.into());
                 }
             }
-            RunState::NotStarted => eprintln!("== {head}: starting ({} on {}, seeds {:?}, {} steps) in {}", run.algo, run.env, run.seeds, run.steps, dir.display()),
+            RunState::NotStarted => eprintln!(
+                "== {head}: starting ({} on {}, seeds {:?}, {} steps) in {}",
+                run.algo,
+                run.env,
+                run.seeds,
+                run.steps,
+                dir.display()
+            ),
             _ => eprintln!("== {head}: resuming at step {} of {} in {}", status.step, run.steps, dir.display()),
         }
         let attempt = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| train_one(&dir, run, quiet)));
         let outcome = match attempt {
             Ok(r) => r,
             Err(panic) => {
-                let what = panic.downcast_ref::<String>().cloned().or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string())).unwrap_or_else(|| "a panic".into());
+                let what = panic
+                    .downcast_ref::<String>()
+                    .cloned()
+                    .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+                    .unwrap_or_else(|| "a panic".into());
                 Err(anyhow!("panicked: {what}"))
             }
         };
@@ -252,21 +275,32 @@ pub fn run_plan(plan_dir: &Path, index: Option<usize>, expect_plan: Option<&str>
             }
             Ok(summary) => {
                 let _ = std::fs::remove_file(dir.join(FAILURE_JSON));
-                let evals: Vec<String> = summary.final_eval.iter().map(|(s, m, _)| format!("seed {s}: {m:.1}")).collect();
+                let evals: Vec<String> =
+                    summary.final_eval.iter().map(|(s, m, _)| format!("seed {s}: {m:.1}")).collect();
                 eprintln!("== {head}: done at step {} (final evaluation {})", summary.steps, evals.join(", "));
                 done += 1;
                 ran += 1;
             }
             // Another process took it between the status check and the start (it holds the
             // lock, or already finished it): not a failure of the run.
-            Err(e) if e.downcast_ref::<InUse>().is_some() || matches!(status_of(&dir, run.steps).map(|s| s.state), Ok(RunState::Running | RunState::Done)) => {
+            Err(e)
+                if e.downcast_ref::<InUse>().is_some()
+                    || matches!(
+                        status_of(&dir, run.steps).map(|s| s.state),
+                        Ok(RunState::Running | RunState::Done)
+                    ) =>
+            {
                 if status_of(&dir, run.steps).is_ok_and(|s| s.state == RunState::Done) {
                     eprintln!("== {head}: done by another process");
                     done += 1;
                     continue;
                 }
                 if index.is_some() {
-                    return Err(ExitCode { code: signals::EXIT_INTERRUPTED, message: format!("{e:#}; try again later (status 75: the sbatch script requeues the task)") }.into());
+                    return Err(ExitCode {
+                        code: signals::EXIT_INTERRUPTED,
+                        message: format!("{e:#}; try again later (status 75: the sbatch script requeues the task)"),
+                    }
+                    .into());
                 }
                 eprintln!("== {head}: running in another process, skipped");
                 busy.push(run.index);
@@ -286,7 +320,12 @@ pub fn run_plan(plan_dir: &Path, index: Option<usize>, expect_plan: Option<&str>
         line.push_str(&format!(", {} running elsewhere (rows {busy:?})", busy.len()));
     }
     if !failed.is_empty() {
-        line.push_str(&format!(", {} failed (rows {:?}; `moderate sweep status {}` shows why)", failed.len(), failed.iter().map(|f| f.0).collect::<Vec<_>>(), plan_dir.display()));
+        line.push_str(&format!(
+            ", {} failed (rows {:?}; `moderate sweep status {}` shows why)",
+            failed.len(),
+            failed.iter().map(|f| f.0).collect::<Vec<_>>(),
+            plan_dir.display()
+        ));
     }
     writeln!(crate::cli::Stdout, "{line}")?;
     if failed.is_empty() {
@@ -302,11 +341,20 @@ pub fn run_plan(plan_dir: &Path, index: Option<usize>, expect_plan: Option<&str>
 fn slurm_states(plan_dir: &Path) -> std::collections::BTreeMap<usize, String> {
     let mut out = std::collections::BTreeMap::new();
     let Ok(jobs) = std::fs::read_to_string(plan_dir.join(super::slurm::JOBS_TSV)) else { return out };
-    let ids: Vec<&str> = jobs.lines().filter_map(|l| l.split('\t').next()).filter(|id| !id.is_empty() && id.bytes().all(|b| b.is_ascii_digit())).collect();
+    let ids: Vec<&str> = jobs
+        .lines()
+        .filter_map(|l| l.split('\t').next())
+        .filter(|id| !id.is_empty() && id.bytes().all(|b| b.is_ascii_digit()))
+        .collect();
     if ids.is_empty() {
         return out;
     }
-    let Ok(o) = std::process::Command::new("timeout").args(["10", "sacct", "-n", "-P", "-X", "--format=JobID,State", "-j", &ids.join(",")]).output() else { return out };
+    let Ok(o) = std::process::Command::new("timeout")
+        .args(["10", "sacct", "-n", "-P", "-X", "--format=JobID,State", "-j", &ids.join(",")])
+        .output()
+    else {
+        return out;
+    };
     if !o.status.success() {
         return out;
     }
@@ -335,7 +383,14 @@ pub fn status(plan_dir: &Path) -> Result<()> {
             failures.push(format!("row {}: {e}", run.index));
         }
         let eval = st.last_eval.map_or("-".to_string(), |(s, m)| format!("{m:.1} at {s}"));
-        rows.push([run.index.to_string(), st.state.name().into(), format!("{}/{}", st.step, run.steps), eval, slurm.get(&run.index).cloned().unwrap_or_else(|| "-".into()), run.name.clone()]);
+        rows.push([
+            run.index.to_string(),
+            st.state.name().into(),
+            format!("{}/{}", st.step, run.steps),
+            eval,
+            slurm.get(&run.index).cloned().unwrap_or_else(|| "-".into()),
+            run.name.clone(),
+        ]);
     }
     let mut out = crate::cli::Stdout;
     if slurm.is_empty() {

@@ -80,7 +80,11 @@ struct Measured {
 }
 
 fn measured() -> Result<Vec<Measured>> {
-    include_str!("measured.jsonl").lines().filter(|l| !l.trim().is_empty()).map(|l| serde_json::from_str(l).map_err(|e| anyhow!("measured.jsonl: {e}: {l}"))).collect()
+    include_str!("measured.jsonl")
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| serde_json::from_str(l).map_err(|e| anyhow!("measured.jsonl: {e}: {l}")))
+        .collect()
 }
 
 /// What one run is estimated to need, and the assumption behind it.
@@ -101,7 +105,11 @@ fn request(run: &PlannedRun, table: &[Measured]) -> Result<Request> {
     let (m, proxy) = match exact {
         Some(m) => (m, false),
         None => {
-            let slowest = table.iter().filter(|m| m.algo == cfg.algo).min_by(|a, b| a.updates_per_s.total_cmp(&b.updates_per_s)).ok_or_else(|| anyhow!("no measured figures for {}", cfg.algo))?;
+            let slowest = table
+                .iter()
+                .filter(|m| m.algo == cfg.algo)
+                .min_by(|a, b| a.updates_per_s.total_cmp(&b.updates_per_s))
+                .ok_or_else(|| anyhow!("no measured figures for {}", cfg.algo))?;
             (slowest, true)
         }
     };
@@ -111,13 +119,15 @@ fn request(run: &PlannedRun, table: &[Measured]) -> Result<Request> {
     let updates = (cfg.gradient_steps as f64 / cfg.train_freq as f64).max(1.0);
     let seconds = (cfg.steps as f64 / m.updates_per_s * seeds * critics * updates + m.compile_s) * TIME_HEADROOM;
 
-    let bench = TrainConfig { seeds: (0..m.seeds as u64).collect(), buffer_size: 50_000, ..default_config(cfg.algo, &m.env) };
+    let bench =
+        TrainConfig { seeds: (0..m.seeds as u64).collect(), buffer_size: 50_000, ..default_config(cfg.algo, &m.env) };
     let replay = |c: &TrainConfig, env: &str| -> Result<f64> {
         let e = envs::make(env, &envs::parse_options(&c.env_options)?)?;
         let est = memory::estimate(c, e.observation_space().size(), e.action_space().size());
         Ok(est.replay.unwrap_or(u64::MAX) as f64 / (1024.0 * 1024.0))
     };
-    let mib = ((m.peak_rss_mib - replay(&bench, &m.env)?).max(0.0) * seeds * critics + replay(cfg, &cfg.env)?) * MEMORY_HEADROOM;
+    let mib = ((m.peak_rss_mib - replay(&bench, &m.env)?).max(0.0) * seeds * critics + replay(cfg, &cfg.env)?)
+        * MEMORY_HEADROOM;
     let basis = format!(
         "{}{} on {}: {:.2} steps/s with {} seeds, peak RSS {:.0} MiB ({}){}",
         if proxy { "no figures for this task; the costliest measured: " } else { "" },
@@ -127,7 +137,11 @@ fn request(run: &PlannedRun, table: &[Measured]) -> Result<Request> {
         m.seeds,
         m.peak_rss_mib,
         m.machine,
-        if seeds * critics * updates > 1.0 { format!("; scaled x{:.2} for seeds, critics and updates per step", seeds * critics * updates) } else { String::new() }
+        if seeds * critics * updates > 1.0 {
+            format!("; scaled x{:.2} for seeds, critics and updates per step", seeds * critics * updates)
+        } else {
+            String::new()
+        }
     );
     Ok(Request { seconds, mib, basis })
 }
@@ -181,7 +195,15 @@ fn sh(s: &str) -> String {
 }
 
 /// The sbatch script of one array: `rows` of `plan`, with the requests given or estimated.
-fn script(plan: &Plan, plan_dir: &Path, bin: &Path, env: &str, rows: &[&PlannedRun], args: &SlurmArgs, all_requests: &[Request]) -> Result<String> {
+fn script(
+    plan: &Plan,
+    plan_dir: &Path,
+    bin: &Path,
+    env: &str,
+    rows: &[&PlannedRun],
+    args: &SlurmArgs,
+    all_requests: &[Request],
+) -> Result<String> {
     let requests: Vec<&Request> = rows.iter().map(|r| &all_requests[r.index]).collect();
     let longest = requests.iter().map(|r| r.seconds).fold(0.0, f64::max);
     let largest = requests.iter().map(|r| r.mib).fold(0.0, f64::max);
@@ -194,7 +216,10 @@ fn script(plan: &Plan, plan_dir: &Path, bin: &Path, env: &str, rows: &[&PlannedR
     };
     let limit = parse_slurm_time(&time)?;
     if args.signal_margin >= limit {
-        bail!("--signal-margin {} is not below the time limit {time}: the warning would come before the task starts", args.signal_margin);
+        bail!(
+            "--signal-margin {} is not below the time limit {time}: the warning would come before the task starts",
+            args.signal_margin
+        );
     }
     let mem = args.mem.clone().unwrap_or_else(|| format!("{}M", ((largest / 256.0).ceil() * 256.0).max(256.0) as u64));
     let indices: Vec<usize> = rows.iter().map(|r| r.index).collect();
@@ -208,23 +233,48 @@ fn script(plan: &Plan, plan_dir: &Path, bin: &Path, env: &str, rows: &[&PlannedR
     let logs = plan_dir.join("slurm").join("logs");
     let mut s = String::new();
     s.push_str("#!/bin/bash\n");
-    s.push_str(&format!("# moderate sweep: {} runs on {env} of plan {} ({}), as one Slurm job array.\n", rows.len(), plan.id, plan.studies.join(", ")));
+    s.push_str(&format!(
+        "# moderate sweep: {} runs on {env} of plan {} ({}), as one Slurm job array.\n",
+        rows.len(),
+        plan.id,
+        plan.studies.join(", ")
+    ));
     s.push_str("# Written by `moderate sweep slurm`; array task i runs row i of the plan (`moderate sweep run PLAN --index i`).\n#\n");
     s.push_str("# Requests and the assumption behind them: the estimate of a run is its steps over the measured\n");
     s.push_str(&format!("# env steps/s of its algorithm on its task, plus compile time, times {TIME_HEADROOM} headroom; its memory the\n"));
-    s.push_str(&format!("# measured peak RSS with the run's replay buffers in place of the benchmark's, times {MEMORY_HEADROOM}.\n"));
+    s.push_str(&format!(
+        "# measured peak RSS with the run's replay buffers in place of the benchmark's, times {MEMORY_HEADROOM}.\n"
+    ));
     for (r, q) in rows.iter().zip(&requests) {
-        s.push_str(&format!("#   row {:>3} {:<10} {}: {} and {:.0} MiB (from {})\n", r.index, r.algo.name(), if r.changes.is_empty() { "paper config".to_string() } else { r.changes.join("; ") }, slurm_time(q.seconds), q.mib, q.basis));
+        s.push_str(&format!(
+            "#   row {:>3} {:<10} {}: {} and {:.0} MiB (from {})\n",
+            r.index,
+            r.algo.name(),
+            if r.changes.is_empty() { "paper config".to_string() } else { r.changes.join("; ") },
+            slurm_time(q.seconds),
+            q.mib,
+            q.basis
+        ));
     }
-    s.push_str(&format!("# --time {time}{}; --mem {mem}{}.\n", if args.time.is_some() { " (given)" } else { " (the longest run, plus the signal margin)" }, if args.mem.is_some() { " (given)" } else { " (the largest run)" }));
-    s.push_str(&format!("# A run that outlasts --time gets USR1 {} s before the limit, checkpoints, exits with status 75 and is\n", args.signal_margin));
+    s.push_str(&format!(
+        "# --time {time}{}; --mem {mem}{}.\n",
+        if args.time.is_some() { " (given)" } else { " (the longest run, plus the signal margin)" },
+        if args.mem.is_some() { " (given)" } else { " (the largest run)" }
+    ));
+    s.push_str(&format!(
+        "# A run that outlasts --time gets USR1 {} s before the limit, checkpoints, exits with status 75 and is\n",
+        args.signal_margin
+    ));
     s.push_str("# requeued by this script; preemption (SIGTERM) does the same. Status 0: done; other: failed (see `moderate sweep status`).\n");
     s.push_str(&format!("#SBATCH --job-name=moderate-{}\n", env.to_lowercase()));
     s.push_str(&format!("#SBATCH --array={array}\n"));
     s.push_str("#SBATCH --requeue\n#SBATCH --open-mode=append\n");
     s.push_str(&format!("#SBATCH --output={}/%x_%A_%a.out\n", logs.display()));
     s.push_str(&format!("#SBATCH --signal=B:USR1@{}\n", args.signal_margin));
-    s.push_str(&format!("#SBATCH --time={time}\n#SBATCH --cpus-per-task={}\n#SBATCH --mem={mem}\n", args.cpus_per_task));
+    s.push_str(&format!(
+        "#SBATCH --time={time}\n#SBATCH --cpus-per-task={}\n#SBATCH --mem={mem}\n",
+        args.cpus_per_task
+    ));
     if let Some(p) = &args.partition {
         s.push_str(&format!("#SBATCH --partition={p}\n"));
     }
@@ -265,7 +315,8 @@ exit "$status"
 
 /// `moderate sweep slurm PLAN ...`.
 pub fn main(args: &SlurmArgs) -> Result<()> {
-    let plan_dir = std::fs::canonicalize(&args.plan).with_context(|| format!("cannot find the plan directory {}", args.plan.display()))?;
+    let plan_dir = std::fs::canonicalize(&args.plan)
+        .with_context(|| format!("cannot find the plan directory {}", args.plan.display()))?;
     // `#SBATCH --output=PATH` takes no quoting.
     if plan_dir.to_string_lossy().chars().any(char::is_whitespace) {
         bail!("the plan directory {} has white space in its path, which #SBATCH --output cannot take: move or link the plan elsewhere", plan_dir.display());
@@ -287,14 +338,18 @@ pub fn main(args: &SlurmArgs) -> Result<()> {
         by_env.entry(r.env.as_str()).or_default().push(r);
     }
     let slurm_dir = plan_dir.join("slurm");
-    std::fs::create_dir_all(slurm_dir.join("logs")).with_context(|| format!("cannot create {}", slurm_dir.join("logs").display()))?;
+    std::fs::create_dir_all(slurm_dir.join("logs"))
+        .with_context(|| format!("cannot create {}", slurm_dir.join("logs").display()))?;
     let mut out = crate::cli::Stdout;
     let mut scripts = Vec::new();
     // By row index (the rows are numbered 0, 1, ... in order: `Plan::read` checks).
     let requests: Vec<Request> = plan.runs.iter().map(|r| request(r, &table)).collect::<Result<_>>()?;
     for (env, rows) in &by_env {
         let path = slurm_dir.join(format!("{env}.sbatch"));
-        crate::train::rundir::write_atomic(&path, script(&plan, &plan_dir, &bin, env, rows, args, &requests)?.as_bytes())?;
+        crate::train::rundir::write_atomic(
+            &path,
+            script(&plan, &plan_dir, &bin, env, rows, args, &requests)?.as_bytes(),
+        )?;
         let indices: Vec<usize> = rows.iter().map(|r| r.index).collect();
         writeln!(out, "wrote {} (array {}: {} runs on {env})", path.display(), index_ranges(&indices), rows.len())?;
         scripts.push((path, index_ranges(&indices)));
@@ -306,11 +361,18 @@ pub fn main(args: &SlurmArgs) -> Result<()> {
     let longest = run_seconds.iter().copied().fold(0.0, f64::max);
     writeln!(out, "estimated cost: {hours:.0} run-hours at the measured speeds ({machine}), {:.0} core-hours at --cpus-per-task {}; the largest run {}", hours * args.cpus_per_task as f64, args.cpus_per_task, slurm_time(longest))?;
     if !args.submit {
-        writeln!(out, "submit with `sbatch SCRIPT` for each, or again with --submit; follow with `moderate sweep status {}`", plan_dir.display())?;
+        writeln!(
+            out,
+            "submit with `sbatch SCRIPT` for each, or again with --submit; follow with `moderate sweep status {}`",
+            plan_dir.display()
+        )?;
         return Ok(());
     }
     for (path, indices) in scripts {
-        let o = std::process::Command::new("sbatch").arg("--parsable").arg(&path).output().context("cannot run sbatch (is this a Slurm login node? the scripts are written: submit them by hand)")?;
+        let o =
+            std::process::Command::new("sbatch").arg("--parsable").arg(&path).output().context(
+                "cannot run sbatch (is this a Slurm login node? the scripts are written: submit them by hand)",
+            )?;
         if !o.status.success() {
             bail!("sbatch {} failed ({}): {}", path.display(), o.status, String::from_utf8_lossy(&o.stderr).trim());
         }
@@ -320,7 +382,11 @@ pub fn main(args: &SlurmArgs) -> Result<()> {
             bail!("sbatch {} printed no job id: {stdout}", path.display());
         }
         let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
-        let mut jobs = std::fs::OpenOptions::new().create(true).append(true).open(plan_dir.join(JOBS_TSV)).with_context(|| format!("cannot write {}", plan_dir.join(JOBS_TSV).display()))?;
+        let mut jobs = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(plan_dir.join(JOBS_TSV))
+            .with_context(|| format!("cannot write {}", plan_dir.join(JOBS_TSV).display()))?;
         writeln!(jobs, "{id}\t{}\t{indices}\t{now}", path.display())?;
         writeln!(out, "submitted {} as job {id}", path.display())?;
     }

@@ -91,9 +91,13 @@ impl Study {
     /// algorithm with the paper's hyperparameters.
     fn variants(self, algo: Algo, omegas: &[f64]) -> Vec<(String, Vec<(String, String)>)> {
         match self {
-            Study::Table4 if algo == Algo::Tqc => TQC_CRITICS.iter().map(|n| (format!("N={n}"), vec![("n_critics".to_string(), n.to_string())])).collect(),
+            Study::Table4 if algo == Algo::Tqc => {
+                TQC_CRITICS.iter().map(|n| (format!("N={n}"), vec![("n_critics".to_string(), n.to_string())])).collect()
+            }
             Study::Table4 => vec![("N=2".into(), vec![])],
-            Study::Omega => omegas.iter().map(|w| (format!("omega={w}"), vec![("omega".to_string(), w.to_string())])).collect(),
+            Study::Omega => {
+                omegas.iter().map(|w| (format!("omega={w}"), vec![("omega".to_string(), w.to_string())])).collect()
+            }
             _ => vec![(String::new(), vec![])],
         }
     }
@@ -137,7 +141,12 @@ pub struct Cell {
 /// The cells of `study`: its algorithms (restricted to `algos` when given; an algorithm the
 /// study does not have is an error) times its tasks (replaced by `envs` when given) times its
 /// variants (`omegas` replaces the omega grid).
-pub fn cells(study: Study, algos: Option<&[Algo]>, envs: Option<&[String]>, omegas: Option<&[f64]>) -> Result<Vec<Cell>> {
+pub fn cells(
+    study: Study,
+    algos: Option<&[Algo]>,
+    envs: Option<&[String]>,
+    omegas: Option<&[f64]>,
+) -> Result<Vec<Cell>> {
     let own = study.algos();
     let algos = match algos {
         Some(list) => {

@@ -86,7 +86,8 @@ impl Rates {
     fn get(&self, now: Instant, step: u64, updates: u64) -> Option<(f64, f64)> {
         self.smoothed.or_else(|| {
             let dt = now.duration_since(self.last.0).as_secs_f64();
-            (dt > 0.0 && step > self.last.1).then(|| ((step - self.last.1) as f64 / dt, (updates - self.last.2) as f64 / dt))
+            (dt > 0.0 && step > self.last.1)
+                .then(|| ((step - self.last.1) as f64 / dt, (updates - self.last.2) as f64 / dt))
         })
     }
 }
@@ -106,7 +107,13 @@ pub struct Schedule {
 impl Schedule {
     /// The run's.
     pub fn of(cfg: &crate::config::TrainConfig) -> Schedule {
-        Schedule { total: cfg.steps, learning_starts: cfg.learning_starts, log_every: cfg.log_every, eval_every: cfg.eval_every, bias_every: cfg.bias_every }
+        Schedule {
+            total: cfg.steps,
+            learning_starts: cfg.learning_starts,
+            log_every: cfg.log_every,
+            eval_every: cfg.eval_every,
+            bias_every: cfg.bias_every,
+        }
     }
 }
 
@@ -177,7 +184,8 @@ pub struct Eta {
 impl Eta {
     /// At `step` (where this session starts), at time `now`.
     pub fn new(schedule: Schedule, now: Instant, step: u64) -> Eta {
-        let mut eta = Eta { schedule, warmup: PhaseRate::default(), training: PhaseRate::default(), eval_s: None, bias_s: None };
+        let mut eta =
+            Eta { schedule, warmup: PhaseRate::default(), training: PhaseRate::default(), eval_s: None, bias_s: None };
         match step < schedule.learning_starts {
             true => eta.warmup.start(now, step),
             false => eta.training.start(now, step),
@@ -347,11 +355,14 @@ pub fn fit(s: &Snapshot, width: usize) -> String {
     }
     if let Some((_, r)) = &s.eval {
         let m = mean(r.iter().copied()).map(|m| format!("{m:.1}"));
-        segments.push(Segment { priority: 2, forms: per_seed("eval", r.iter().map(|m| format!("{m:.1}")).collect(), m) });
+        segments
+            .push(Segment { priority: 2, forms: per_seed("eval", r.iter().map(|m| format!("{m:.1}")).collect(), m) });
     }
     if let Some((_, b)) = &s.bias {
         let xs = b.iter().map(|(m, nb)| format!("{m:+.1} ({nb:+.2})")).collect();
-        let m = mean(b.iter().map(|(m, _)| *m)).zip(mean(b.iter().map(|(_, nb)| *nb))).map(|(m, nb)| format!("{m:+.1} ({nb:+.2})"));
+        let m = mean(b.iter().map(|(m, _)| *m))
+            .zip(mean(b.iter().map(|(_, nb)| *nb)))
+            .map(|(m, nb)| format!("{m:+.1} ({nb:+.2})"));
         segments.push(Segment { priority: 4, forms: per_seed("bias Q-G", xs, m) });
     }
     // Choose each segment's form, by priority, within the width left after the steps; the bar
@@ -410,7 +421,17 @@ impl Bar {
         let start = Instant::now();
         let snapshot = Snapshot { step, total, returns: vec![None; seeds], ..Default::default() };
         let eta = Eta::new(schedule, start, step);
-        Bar { mode, bar, log_every: schedule.log_every, start, rates: Rates::new(start, step, updates), eta, snapshot, last_draw: None, last_line: None }
+        Bar {
+            mode,
+            bar,
+            log_every: schedule.log_every,
+            start,
+            rates: Rates::new(start, step, updates),
+            eta,
+            snapshot,
+            last_draw: None,
+            last_line: None,
+        }
     }
 
     /// After every env step (and the updates, evaluations and checkpoint of that step).
@@ -427,13 +448,15 @@ impl Bar {
         let mode = self.mode;
         match mode {
             Mode::Bar if self.last_draw.is_none_or(|t| now.duration_since(t) >= REDRAW) => self.draw(now, updates),
-            Mode::Lines { every_s } if self.log_every > 0 && step.is_multiple_of(self.log_every) => {
-                if self.last_line.is_none_or(|t| now.duration_since(t).as_secs_f64() >= every_s) {
-                    self.update_figures(now, updates);
-                    // Not eprintln!: it panics when stderr is closed.
-                    let _ = writeln!(std::io::stderr(), "{}", line(&self.snapshot));
-                    self.last_line = Some(now);
-                }
+            Mode::Lines { every_s }
+                if self.log_every > 0
+                    && step.is_multiple_of(self.log_every)
+                    && self.last_line.is_none_or(|t| now.duration_since(t).as_secs_f64() >= every_s) =>
+            {
+                self.update_figures(now, updates);
+                // Not eprintln!: it panics when stderr is closed.
+                let _ = writeln!(std::io::stderr(), "{}", line(&self.snapshot));
+                self.last_line = Some(now);
             }
             _ => {}
         }
@@ -496,7 +519,12 @@ pub struct Session {
 /// The human summary `moderate train` prints on stderr at the end of a run, before the JSON
 /// line on stdout: what ran, the final evaluation per seed, wall time, speeds, peak memory and
 /// where the files are.
-pub fn end_of_run(cfg: &crate::config::TrainConfig, summary: &super::Summary, session: &Session, dir: &std::path::Path) -> String {
+pub fn end_of_run(
+    cfg: &crate::config::TrainConfig,
+    summary: &super::Summary,
+    session: &Session,
+    dir: &std::path::Path,
+) -> String {
     use crate::metrics::RunLog;
     let seeds = cfg.seeds.iter().map(u64::to_string).collect::<Vec<_>>().join(",");
     let stopped = match (summary.interrupted, &summary.signal) {
@@ -511,9 +539,14 @@ pub fn end_of_run(cfg: &crate::config::TrainConfig, summary: &super::Summary, se
     if summary.final_eval.is_empty() {
         out += "  final evaluation: none (the run stopped before its end; resuming it evaluates at the end)\n";
     } else {
-        let per_seed: Vec<String> = summary.final_eval.iter().map(|(k, m, sd)| format!("seed {k} {m:.1} ± {sd:.1}")).collect();
+        let per_seed: Vec<String> =
+            summary.final_eval.iter().map(|(k, m, sd)| format!("seed {k} {m:.1} ± {sd:.1}")).collect();
         let n = cfg.eval_episodes;
-        out += &format!("  final evaluation ({n} episode{} per seed): {}\n", if n == 1 { "" } else { "s" }, per_seed.join(", "));
+        out += &format!(
+            "  final evaluation ({n} episode{} per seed): {}\n",
+            if n == 1 { "" } else { "s" },
+            per_seed.join(", ")
+        );
     }
     let per_s = |n: u64| if session.loop_s > 0.0 { rate(n as f64 / session.loop_s) } else { "?".into() };
     out += &format!(
@@ -524,7 +557,14 @@ pub fn end_of_run(cfg: &crate::config::TrainConfig, summary: &super::Summary, se
         per_s(session.steps),
         session.peak_rss_mib.map_or("?".into(), |m| format!("{m:.0} MiB"))
     );
-    let names = ["config.toml", RunLog::METRICS_CSV, RunLog::METRICS_JSONL, RunLog::EVALUATIONS_CSV, RunLog::BIAS_CSV, "summary.json"];
+    let names = [
+        "config.toml",
+        RunLog::METRICS_CSV,
+        RunLog::METRICS_JSONL,
+        RunLog::EVALUATIONS_CSV,
+        RunLog::BIAS_CSV,
+        "summary.json",
+    ];
     let files: Vec<&str> = names.into_iter().filter(|f| dir.join(f).is_file()).collect();
     out += &format!("  files in {}: {}\n", dir.display(), files.join(", "));
     let ck = dir.join("checkpoints").join("latest.safetensors");
@@ -568,7 +608,15 @@ mod tests {
     fn a_wide_terminal_shows_every_figure_of_every_seed() {
         let s = snapshot(2);
         let shown = fit(&s, 200);
-        for part in ["█", "4826/20000 steps", "[12:03<48:10]", "5.53 steps/s 5.40 updates/s", "| return - 1001", "| eval 198.6 199.6", "| bias Q-G +12.3 (+0.05) +13.3 (+0.05)"] {
+        for part in [
+            "█",
+            "4826/20000 steps",
+            "[12:03<48:10]",
+            "5.53 steps/s 5.40 updates/s",
+            "| return - 1001",
+            "| eval 198.6 199.6",
+            "| bias Q-G +12.3 (+0.05) +13.3 (+0.05)",
+        ] {
             assert!(shown.contains(part), "{part:?} missing from {shown:?}");
         }
     }
@@ -611,8 +659,11 @@ mod tests {
 
     /// A run like the issue's: 20000 steps, warm-up to 2000 at 820 steps/s, then 55 steps/s.
     fn hopper_like(evals: u64) -> (Schedule, impl Fn(u64) -> Duration) {
-        let schedule = Schedule { total: 20_000, learning_starts: 2000, log_every: 1000, eval_every: evals, bias_every: 0 };
-        let at = |step: u64| Duration::from_secs_f64(step.min(2000) as f64 / 820.0 + step.saturating_sub(2000) as f64 / 55.0);
+        let schedule =
+            Schedule { total: 20_000, learning_starts: 2000, log_every: 1000, eval_every: evals, bias_every: 0 };
+        let at = |step: u64| {
+            Duration::from_secs_f64(step.min(2000) as f64 / 820.0 + step.saturating_sub(2000) as f64 / 55.0)
+        };
         (schedule, at)
     }
 
@@ -670,7 +721,11 @@ mod tests {
         let mut r = Rates::new(t0, 0, 0);
         assert_eq!(r.get(t0, 0, 0), None);
         r.sample(t0 + Duration::from_millis(500), 50, 0);
-        assert_eq!(r.get(t0 + Duration::from_secs(1), 100, 50), Some((100.0, 50.0)), "before a sample: since the start");
+        assert_eq!(
+            r.get(t0 + Duration::from_secs(1), 100, 50),
+            Some((100.0, 50.0)),
+            "before a sample: since the start"
+        );
         r.sample(t0 + Duration::from_secs(1), 100, 50);
         assert_eq!(r.get(t0 + Duration::from_secs(1), 100, 50), Some((100.0, 50.0)));
         // Ten times faster for a second: part of the way there, no further.

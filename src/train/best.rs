@@ -75,7 +75,13 @@ impl BestActors {
     /// Takes the evaluation `evals` (per seed: mean, std) at `step` of the current `actor`
     /// (`[S, ...]` leaves): the seeds that beat their best get their row of every actor tensor
     /// copied. True when one did (the file is then out of date).
-    pub fn observe(&mut self, seeds: &[u64], step: u64, evals: &[(f64, f64)], actor: &Tree<DeviceBuffer>) -> Result<bool> {
+    pub fn observe(
+        &mut self,
+        seeds: &[u64],
+        step: u64,
+        evals: &[(f64, f64)],
+        actor: &Tree<DeviceBuffer>,
+    ) -> Result<bool> {
         let improved: Vec<usize> = (0..seeds.len())
             .filter(|&k| match &self.records[k] {
                 None => !evals[k].0.is_nan(),
@@ -90,13 +96,15 @@ impl BestActors {
             let a = buf.aval();
             let bytes = buf.to_host_bytes()?;
             let row = bytes.len() / s;
-            let (_, _, kept) = self.tensors.entry(name.to_string()).or_insert_with(|| (a.dtype, a.shape.clone(), bytes.clone()));
+            let (_, _, kept) =
+                self.tensors.entry(name.to_string()).or_insert_with(|| (a.dtype, a.shape.clone(), bytes.clone()));
             for &k in &improved {
                 kept[k * row..(k + 1) * row].copy_from_slice(&bytes[k * row..(k + 1) * row]);
             }
         }
         for &k in &improved {
-            self.records[k] = Some(BestRecord { seed: seeds[k], step, mean_return: evals[k].0, std_return: evals[k].1 });
+            self.records[k] =
+                Some(BestRecord { seed: seeds[k], step, mean_return: evals[k].0, std_return: evals[k].1 });
         }
         Ok(true)
     }
@@ -124,15 +132,22 @@ impl BestActors {
     pub fn from_checkpoint(ck: &Checkpoint<'_>, seeds: &[u64]) -> Result<BestActors> {
         let mut best = BestActors::new(seeds.len());
         let Some(json) = ck.metadata.get(BEST) else { return Ok(best) };
-        let records: Vec<BestRecord> = serde_json::from_str(json).with_context(|| format!("the `{BEST}` metadata of the checkpoint"))?;
+        let records: Vec<BestRecord> =
+            serde_json::from_str(json).with_context(|| format!("the `{BEST}` metadata of the checkpoint"))?;
         for r in records {
-            let k = seeds.iter().position(|&s| s == r.seed).ok_or_else(|| anyhow!("the checkpoint's best actor record names seed {}, which the run does not train", r.seed))?;
+            let k = seeds.iter().position(|&s| s == r.seed).ok_or_else(|| {
+                anyhow!("the checkpoint's best actor record names seed {}, which the run does not train", r.seed)
+            })?;
             best.records[k] = Some(r);
         }
         for (name, t) in &ck.tensors {
             if let Some(rest) = name.strip_prefix(IN_CHECKPOINT) {
                 if t.shape.first() != Some(&seeds.len()) {
-                    bail!("checkpoint tensor {name} has shape {:?}, expected a leading seed axis of {}", t.shape, seeds.len());
+                    bail!(
+                        "checkpoint tensor {name} has shape {:?}, expected a leading seed axis of {}",
+                        t.shape,
+                        seeds.len()
+                    );
                 }
                 best.tensors.insert(rest.to_string(), (t.dtype, t.shape.clone(), t.bytes()?.to_vec()));
             }
@@ -179,7 +194,8 @@ pub fn best_actors_beside(checkpoint: &Path) -> Result<PathBuf> {
     if checkpoint.file_name().is_some_and(|n| n == BEST_ACTORS) {
         let run_cfg = dir.parent().map(|run| run.join("config.toml")).filter(|p| p.is_file());
         if let Some(run_cfg) = run_cfg {
-            let text = std::fs::read_to_string(&run_cfg).with_context(|| format!("--best: cannot read {}", run_cfg.display()))?;
+            let text = std::fs::read_to_string(&run_cfg)
+                .with_context(|| format!("--best: cannot read {}", run_cfg.display()))?;
             let ours = TrainConfig::from_toml_str(&text).with_context(|| format!("--best: {}", run_cfg.display()))?;
             refuse_foreign(checkpoint, &ours, &run_cfg)?;
         }

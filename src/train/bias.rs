@@ -19,7 +19,7 @@
 //! Nothing here draws from a training stream: the env is the bias env, its reset seeds are
 //! [`EpisodeKind::Bias`]'s, the action samples use keys of their own purpose, and the programs
 //! only read the state. A run's training is therefore bitwise the same with this on or off
-//! (tests/bias.rs). Both programs are compiled at start-up. One call of the Q program computes
+//! (tests/integration/bias.rs). Both programs are compiled at start-up. One call of the Q program computes
 //! the estimates of every pair of every seed.
 //!
 //! Here: the returns, the episode runner, the two programs, the statistics and
@@ -171,7 +171,15 @@ pub fn run_bias_episodes<E: Env + ?Sized>(
 
 /// The `bias.csv` row of one seed's evaluation: estimates `q` (and the min over critics
 /// `q_min`) against returns `g`, pair by pair.
-pub fn bias_row(step: u64, seed: u64, episodes: usize, alpha: Option<f64>, q: &[f64], q_min: Option<&[f64]>, g: &[f64]) -> BiasRow {
+pub fn bias_row(
+    step: u64,
+    seed: u64,
+    episodes: usize,
+    alpha: Option<f64>,
+    q: &[f64],
+    q_min: Option<&[f64]>,
+    g: &[f64],
+) -> BiasRow {
     let bias: Vec<f64> = q.iter().zip(g).map(|(q, g)| q - g).collect();
     let normalised: Vec<f64> = bias.iter().zip(g).map(|(b, g)| b / g.abs().max(NORMALISER_FLOOR)).collect();
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
@@ -226,7 +234,12 @@ fn critic_estimates(critics: &[Tree<Tensor>], obs: &Tensor, action: &Tensor) -> 
 /// Compiles the Q program for critics of these parameter avals on `pairs` pairs per seed. For
 /// TQC/MQC the mean over critics of each critic's mean atom is the mean over all their atoms
 /// (every critic has the same number).
-pub fn compile_q_estimates(client: &Client, critic_avals: &[Tree<Aval>], dims: Dims, pairs: usize) -> Result<Executable> {
+pub fn compile_q_estimates(
+    client: &Client,
+    critic_avals: &[Tree<Aval>],
+    dims: Dims,
+    pairs: usize,
+) -> Result<Executable> {
     let g = Graph::new();
     let critics: Vec<Tree<Tensor>> = critic_avals.iter().map(|t| t.map(|_, a| g.input_aval(a))).collect();
     let obs = g.input(DType::F32, &[dims.seeds, pairs, dims.obs]);
@@ -257,10 +270,17 @@ pub fn compile_sample_with_log_prob(client: &Client, actor_avals: &Tree<Aval>, d
 
 impl BiasPrograms {
     /// Compiles the programs for a state of these avals; `stochastic` adds the sample program.
-    pub fn compile(client: &Client, state_avals: &AgentState<Aval>, dims: Dims, pairs: usize, stochastic: bool) -> Result<BiasPrograms> {
+    pub fn compile(
+        client: &Client,
+        state_avals: &AgentState<Aval>,
+        dims: Dims,
+        pairs: usize,
+        stochastic: bool,
+    ) -> Result<BiasPrograms> {
         let critic_avals: Vec<Tree<Aval>> = state_avals.critics.iter().map(|c| c.params.clone()).collect();
         let q = compile_q_estimates(client, &critic_avals, dims, pairs)?;
-        let sample = stochastic.then(|| compile_sample_with_log_prob(client, &state_avals.actor.params, dims)).transpose()?;
+        let sample =
+            stochastic.then(|| compile_sample_with_log_prob(client, &state_avals.actor.params, dims)).transpose()?;
         Ok(BiasPrograms { q, pairs, sample })
     }
 }
@@ -294,7 +314,8 @@ impl Trainer {
     pub(super) fn prepare_bias(&mut self) -> Result<()> {
         if self.bias_envs.is_empty() {
             let options = envs::parse_options(&self.cfg.env_options)?;
-            self.bias_envs = self.cfg.seeds.iter().map(|_| envs::make(&self.cfg.env, &options)).collect::<Result<_>>()?;
+            self.bias_envs =
+                self.cfg.seeds.iter().map(|_| envs::make(&self.cfg.env, &options)).collect::<Result<_>>()?;
         }
         if self.bias.is_none() {
             let (t0, before) = (Instant::now(), graphs::jit::compile_count());
@@ -302,7 +323,9 @@ impl Trainer {
             let pairs = max_pairs(&self.cfg, self.bias_envs[0].max_episode_steps());
             let precision = self.cfg.matmul_precision.into();
             let stochastic = !self.cfg.algo.is_deterministic();
-            let programs = graphs::ops::with_matmul_precision(precision, || BiasPrograms::compile(&self.client, &avals, self.dims, pairs, stochastic))?;
+            let programs = graphs::ops::with_matmul_precision(precision, || {
+                BiasPrograms::compile(&self.client, &avals, self.dims, pairs, stochastic)
+            })?;
             self.bias = Some(programs);
             let compiled = graphs::jit::compile_count() - before;
             self.startup_compiles += compiled;
@@ -319,13 +342,30 @@ impl Trainer {
         let (s, d) = (self.dims.seeds, self.dims);
         let programs = self.bias.as_ref().expect("prepared");
         let p = programs.pairs;
-        ensure!(obs.len() == s && actions.len() == s, "bias Q estimates: {} observation and {} action lists for {s} seeds", obs.len(), actions.len());
+        ensure!(
+            obs.len() == s && actions.len() == s,
+            "bias Q estimates: {} observation and {} action lists for {s} seeds",
+            obs.len(),
+            actions.len()
+        );
         let mut obs_host = vec![0f32; s * p * d.obs];
         let mut action_host = vec![0f32; s * p * d.act];
         for k in 0..s {
-            ensure!(obs[k].len() == actions[k].len() && obs[k].len() <= p, "bias Q estimates: seed {k} has {} observations and {} actions (at most {p} pairs)", obs[k].len(), actions[k].len());
+            ensure!(
+                obs[k].len() == actions[k].len() && obs[k].len() <= p,
+                "bias Q estimates: seed {k} has {} observations and {} actions (at most {p} pairs)",
+                obs[k].len(),
+                actions[k].len()
+            );
             for (i, (o, a)) in obs[k].iter().zip(&actions[k]).enumerate() {
-                ensure!(o.len() == d.obs && a.len() == d.act, "bias Q estimates: pair {i} of seed {k} has sizes ({}, {}), expected ({}, {})", o.len(), a.len(), d.obs, d.act);
+                ensure!(
+                    o.len() == d.obs && a.len() == d.act,
+                    "bias Q estimates: pair {i} of seed {k} has sizes ({}, {}), expected ({}, {})",
+                    o.len(),
+                    a.len(),
+                    d.obs,
+                    d.act
+                );
                 obs_host[(k * p + i) * d.obs..][..d.obs].copy_from_slice(o);
                 action_host[(k * p + i) * d.act..][..d.act].copy_from_slice(a);
             }
@@ -371,15 +411,20 @@ impl Trainer {
             let mut policy = |obs: &[Vec<f64>], call: u64| -> Result<(Vec<Vec<f32>>, Vec<f64>)> {
                 match &bias.sample {
                     None => Ok((act(client, &programs.act_det, actor, obs, &zero_key)?, vec![])),
-                    Some(sample) => sample_with_log_prob(client, sample, actor, obs, &keys(&seeds, PURPOSE_BIAS, base + call)),
+                    Some(sample) => {
+                        sample_with_log_prob(client, sample, actor, obs, &keys(&seeds, PURPOSE_BIAS, base + call))
+                    }
                 }
             };
             let reset_seed = |k: usize, i: u64| episode_seed(seeds[k], EpisodeKind::Bias, base + i);
             let (keep, min_pairs) = (self.cfg.bias_pairs_per_episode, self.cfg.bias_min_pairs);
-            run_bias_episodes(&mut self.bias_envs, &self.space, keep, min_pairs, reset_seed, &mut policy).context("bias evaluation")?
+            run_bias_episodes(&mut self.bias_envs, &self.space, keep, min_pairs, reset_seed, &mut policy)
+                .context("bias evaluation")?
         };
-        let obs: Vec<Vec<Vec<f32>>> = episodes.iter().map(|eps| eps.iter().flat_map(|e| e.obs.iter().cloned()).collect()).collect();
-        let actions: Vec<Vec<Vec<f32>>> = episodes.iter().map(|eps| eps.iter().flat_map(|e| e.actions.iter().cloned()).collect()).collect();
+        let obs: Vec<Vec<Vec<f32>>> =
+            episodes.iter().map(|eps| eps.iter().flat_map(|e| e.obs.iter().cloned()).collect()).collect();
+        let actions: Vec<Vec<Vec<f32>>> =
+            episodes.iter().map(|eps| eps.iter().flat_map(|e| e.actions.iter().cloned()).collect()).collect();
         let (q, q_min) = self.bias_q_estimates(&obs, &actions)?;
         let mut out = vec![];
         for (k, eps) in episodes.into_iter().enumerate() {
@@ -395,7 +440,13 @@ impl Trainer {
 }
 
 /// Runs the sample program on borrowed actor buffers: actions `[S][act]` and log pi `[S]`.
-fn sample_with_log_prob(client: &Client, exe: &Executable, actor: &Tree<DeviceBuffer>, obs: &[Vec<f64>], key: &[u32]) -> Result<(Vec<Vec<f32>>, Vec<f64>)> {
+fn sample_with_log_prob(
+    client: &Client,
+    exe: &Executable,
+    actor: &Tree<DeviceBuffer>,
+    obs: &[Vec<f64>],
+    key: &[u32],
+) -> Result<(Vec<Vec<f32>>, Vec<f64>)> {
     let out = super::programs::run_on_actor(client, exe, actor, obs, key)?;
     let actions = out[0].to_host::<f32>()?;
     let n = actions.len() / obs.len();

@@ -3,11 +3,11 @@
 //! (`xla_cpu_multi_thread_eigen = false`), and a device state of its own; the G updates of a
 //! step run on G threads. The groups never wait for each other's GEMM threads, and they keep
 //! their speed when other work takes a core: 0.97-1.43x the batched loop here at S = 2 to 10
-//! on a loaded machine, 0.90-1.00x on a quiet one (the README has the figures; `moderate bench
+//! on a loaded machine, 0.90-1.00x on a quiet one (docs/benchmarks.md has the figures; `moderate bench
 //! train --seed-groups 1,2`). So the batched program stays the default.
 //!
 //! Each seed's math is the batched program's (its own rows, its own key) up to float
-//! reassociation (1.8e-7 after 3 updates; `tests/train.rs` checks 1e-4 after 100), and a grouped
+//! reassociation (1.8e-7 after 3 updates; `tests/integration/train.rs` checks 1e-4 after 100), and a grouped
 //! run repeats itself bitwise at the same G. The rest of the trainer (evaluation, bias, best
 //! actors, checkpoints) sees the state of all seeds as one tree ([`SeedGroups::assemble`]): the
 //! groups' rows of each leaf concatenated, and the rank-0 leaves (Adam's step counts, equal in
@@ -63,8 +63,20 @@ fn group_rows(seeds: usize, groups: usize) -> Vec<Range<usize>> {
 impl SeedGroups {
     /// Compile the update variants and the act program of each of `count` groups of the run's
     /// seeds (at the calling thread's matmul precision). `state_avals` are the batched state's.
-    pub fn compile(client: &Client, cfg: &TrainConfig, dims: Dims, count: usize, state_avals: &Tree<Aval>, layout: Layout) -> Result<SeedGroups> {
-        ensure!((2..=dims.seeds).contains(&count), "seed_groups = {count}: a run of {} seed(s) has 2 to {} groups", dims.seeds, dims.seeds);
+    pub fn compile(
+        client: &Client,
+        cfg: &TrainConfig,
+        dims: Dims,
+        count: usize,
+        state_avals: &Tree<Aval>,
+        layout: Layout,
+    ) -> Result<SeedGroups> {
+        ensure!(
+            (2..=dims.seeds).contains(&count),
+            "seed_groups = {count}: a run of {} seed(s) has 2 to {} groups",
+            dims.seeds,
+            dims.seeds
+        );
         if let Some((name, a)) = state_avals.iter().find(|(_, a)| a.shape.first().is_some_and(|&d| d != dims.seeds)) {
             anyhow::bail!("seed groups: state leaf {name} ({a}) has no leading seed axis of {}", dims.seeds);
         }
@@ -75,9 +87,11 @@ impl SeedGroups {
             let group_avals = state_avals.map(|_, a| rows_aval(a, &rows));
             let batch_avals = Batch::avals(group_dims);
             let what = || format!("compiling the programs of seed group {rows:?}");
-            let updates = compile_update_variants(client, agent.as_ref(), &group_avals, &batch_avals, SINGLE_THREADED).with_context(what)?;
+            let updates = compile_update_variants(client, agent.as_ref(), &group_avals, &batch_avals, SINGLE_THREADED)
+                .with_context(what)?;
             let actor_avals = group_avals.subtree("actor");
-            let act = compile_act(client, agent.as_ref(), &actor_avals, rows.len(), dims.obs, false).with_context(what)?;
+            let act =
+                compile_act(client, agent.as_ref(), &actor_avals, rows.len(), dims.obs, false).with_context(what)?;
             groups.push(SeedGroup { rows, updates, act, batch_avals, state_avals: group_avals, layout, state: None });
         }
         Ok(SeedGroups { groups, seeds: dims.seeds })
@@ -95,7 +109,8 @@ impl SeedGroups {
 
     /// Gives every group its rows of `state`, the state of all seeds (copied through the host).
     pub fn load(&mut self, client: &Client, state: &AgentState<DeviceBuffer>) -> Result<()> {
-        let leaves: Vec<(String, Vec<u8>)> = state.iter().map(|(n, b)| Ok((n.to_string(), b.to_host_bytes()?))).collect::<Result<_>>()?;
+        let leaves: Vec<(String, Vec<u8>)> =
+            state.iter().map(|(n, b)| Ok((n.to_string(), b.to_host_bytes()?))).collect::<Result<_>>()?;
         for g in &mut self.groups {
             let mut tree = Tree::new();
             for (name, bytes) in &leaves {
@@ -118,7 +133,13 @@ impl SeedGroups {
     pub fn assemble(&self, client: &Client, state_avals: &Tree<Aval>) -> Result<AgentState<DeviceBuffer>> {
         let mut tree = Tree::new();
         for (name, aval) in state_avals.iter() {
-            let parts: Vec<&DeviceBuffer> = self.groups.iter().map(|g| g.state().get(name).with_context(|| format!("seed group {:?} has no state leaf {name}", g.rows))).collect::<Result<_>>()?;
+            let parts: Vec<&DeviceBuffer> = self
+                .groups
+                .iter()
+                .map(|g| {
+                    g.state().get(name).with_context(|| format!("seed group {:?} has no state leaf {name}", g.rows))
+                })
+                .collect::<Result<_>>()?;
             let bytes = if aval.shape.is_empty() {
                 parts[0].to_host_bytes()?
             } else {
@@ -140,7 +161,8 @@ impl SeedGroups {
     pub fn update(&mut self, client: &Client, batch: &Batch<Vec<f32>>, critic_only: bool) -> Result<Vec<f32>> {
         let s = self.seeds;
         let per_group: Vec<Result<Vec<f32>>> = std::thread::scope(|scope| {
-            let handles: Vec<_> = self.groups.iter_mut().map(|g| scope.spawn(move || g.update(client, batch, s, critic_only))).collect();
+            let handles: Vec<_> =
+                self.groups.iter_mut().map(|g| scope.spawn(move || g.update(client, batch, s, critic_only))).collect();
             handles.into_iter().map(|h| h.join().expect("a seed group's update thread panicked")).collect()
         });
         let per_group: Vec<Vec<f32>> = per_group.into_iter().collect::<Result<_>>()?;
@@ -162,7 +184,13 @@ impl SeedGroups {
         let mut actions = Vec::with_capacity(obs.len());
         for g in &self.groups {
             let r = &g.rows;
-            actions.extend(act(client, &g.act, &g.state().actor.params, &obs[r.clone()], &key[2 * r.start..2 * r.end])?);
+            actions.extend(act(
+                client,
+                &g.act,
+                &g.state().actor.params,
+                &obs[r.clone()],
+                &key[2 * r.start..2 * r.end],
+            )?);
         }
         Ok(actions)
     }
@@ -174,7 +202,13 @@ impl SeedGroup {
     }
 
     /// This group's update on its rows of `batch` (of all `seeds`); its packed metrics.
-    fn update(&mut self, client: &Client, batch: &Batch<Vec<f32>>, seeds: usize, critic_only: bool) -> Result<Vec<f32>> {
+    fn update(
+        &mut self,
+        client: &Client,
+        batch: &Batch<Vec<f32>>,
+        seeds: usize,
+        critic_only: bool,
+    ) -> Result<Vec<f32>> {
         let rows = &self.rows;
         let uploads = batch.zip(&self.batch_avals).map(|(host, aval)| {
             let per_seed = host.len() / seeds;

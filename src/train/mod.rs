@@ -52,12 +52,12 @@ mod progress;
 pub mod rundir;
 pub mod signals;
 pub use bar::{end_of_run, Session, PROGRESS_EVERY_S};
-pub use programs::{act, build_programs, compile_act, Programs, UpdateProgram, UpdateVariants};
-pub(crate) use programs::traced_update;
 use best::BestActors;
 use bias::BiasPrograms;
 use groups::SeedGroups;
 use programs::keys;
+pub(crate) use programs::traced_update;
+pub use programs::{act, build_programs, compile_act, Programs, UpdateProgram, UpdateVariants};
 use progress::Progress;
 use rundir::RunDirLock;
 
@@ -158,7 +158,8 @@ pub struct Summary {
 
 /// Wall time and peak RSS recorded by the run's previous sessions (its `summary.json`).
 fn previous_usage(dir: &Path) -> (f64, u64) {
-    let s = std::fs::read_to_string(dir.join("summary.json")).ok().and_then(|t| serde_json::from_str::<Summary>(&t).ok());
+    let s =
+        std::fs::read_to_string(dir.join("summary.json")).ok().and_then(|t| serde_json::from_str::<Summary>(&t).ok());
     s.map_or((0.0, 0), |s| (s.wall_s.unwrap_or(0.0), s.peak_rss_bytes.unwrap_or(0)))
 }
 
@@ -245,7 +246,9 @@ impl Trainer {
         let warmup = self.p.step < self.cfg.learning_starts;
         let deterministic_actor = self.cfg.algo.is_deterministic();
         let mut actions: Vec<Vec<f32>> = if warmup {
-            (0..s).map(|k| (0..self.dims.act).map(|_| self.p.action_rng[k].uniform(-1.0, 1.0) as f32).collect()).collect()
+            (0..s)
+                .map(|k| (0..self.dims.act).map(|_| self.p.action_rng[k].uniform(-1.0, 1.0) as f32).collect())
+                .collect()
         } else {
             let key = keys(&self.cfg.seeds, 0x6163_7400, self.p.step);
             let actions = self.act(&self.obs, &key)?;
@@ -298,7 +301,11 @@ impl Trainer {
                 self.p.episode_return[k] = 0.0;
                 self.p.episode_length[k] = 0;
                 self.p.episode_actions[k].clear();
-                self.obs[k] = self.envs.envs_mut()[k].reset(episode_seed(self.cfg.seeds[k], EpisodeKind::Train, self.p.episode_index[k]));
+                self.obs[k] = self.envs.envs_mut()[k].reset(episode_seed(
+                    self.cfg.seeds[k],
+                    EpisodeKind::Train,
+                    self.p.episode_index[k],
+                ));
             } else {
                 self.obs[k] = st.obs;
             }
@@ -349,10 +356,18 @@ impl Trainer {
                 host
             }
             None => {
-                let uploads = self.batch.zip(&self.programs.batch_avals).map(|(host, aval)| self.client.buffer(host, &aval.shape));
+                let uploads = self
+                    .batch
+                    .zip(&self.programs.batch_avals)
+                    .map(|(host, aval)| self.client.buffer(host, &aval.shape));
                 let bufs: Vec<DeviceBuffer> = uploads.into_vec().into_iter().collect::<Result<_>>()?;
                 let refs: Vec<&DeviceBuffer> = bufs.iter().collect();
-                let prog = self.programs.updates.as_ref().expect("built with the updates when there are no seed groups").pick(critic_only);
+                let prog = self
+                    .programs
+                    .updates
+                    .as_ref()
+                    .expect("built with the updates when there are no seed groups")
+                    .pick(critic_only);
                 let state = self.state.take().expect("state present").into_tree();
                 let (state, mut outs) = prog.program.run(state, &refs)?;
                 self.state = OnceCell::from(AgentState::from_tree(state, &self.programs.layout)?);
@@ -387,7 +402,13 @@ impl Trainer {
             let bad = rows.iter().find_map(|(name, row)| {
                 let v = row[k];
                 let non_finite = if name == "parameters" { v != 1.0 } else { !v.is_finite() };
-                non_finite.then(|| if name == "parameters" { "some updated network parameters are non-finite (the losses were finite)".to_string() } else { format!("{name} = {v}") })
+                non_finite.then(|| {
+                    if name == "parameters" {
+                        "some updated network parameters are non-finite (the losses were finite)".to_string()
+                    } else {
+                        format!("{name} = {v}")
+                    }
+                })
             });
             if let Some(what) = bad {
                 bail!(
@@ -408,7 +429,8 @@ impl Trainer {
         let mut fields: Vec<Vec<Option<f64>>> = vec![vec![None; UpdateMetrics::<f64>::COLUMNS.len()]; s];
         let v = self.update_variants();
         let variants = [Some(&v.update), v.update_critic.as_ref()];
-        let mut ran: Vec<(&LastMetrics, &UpdateProgram)> = self.last_metrics.iter().zip(variants).filter_map(|(m, p)| Some((m.as_ref()?, p?))).collect();
+        let mut ran: Vec<(&LastMetrics, &UpdateProgram)> =
+            self.last_metrics.iter().zip(variants).filter_map(|(m, p)| Some((m.as_ref()?, p?))).collect();
         ran.sort_by_key(|(m, _)| m.update);
         for (m, prog) in ran {
             let host = &m.packed;
@@ -449,7 +471,9 @@ impl Trainer {
         let actor = &state_of(&self.state, &self.groups, &self.client, &self.programs)?.actor.params;
         let zero_key = vec![0u32; 2 * self.dims.seeds];
         let (client, exe) = (&self.client, &self.programs.act_det);
-        let returns = run_episodes(&mut self.eval_envs, &self.space, episodes, reset_seed, |obs| act(client, exe, actor, obs, &zero_key))?;
+        let returns = run_episodes(&mut self.eval_envs, &self.space, episodes, reset_seed, |obs| {
+            act(client, exe, actor, obs, &zero_key)
+        })?;
         let mut out = vec![];
         for (r, &seed) in returns.iter().zip(&self.cfg.seeds) {
             let (m, sd) = mean_std(r);
@@ -533,7 +557,11 @@ impl Trainer {
             if self.cfg.bias_every > 0 && t.is_multiple_of(self.cfg.bias_every) {
                 let started = Instant::now();
                 let r = self.evaluate_bias()?;
-                bar.bias(t, r.iter().map(|e| (e.row.mean_bias, e.row.mean_normalised_bias)).collect(), started.elapsed());
+                bar.bias(
+                    t,
+                    r.iter().map(|e| (e.row.mean_bias, e.row.mean_normalised_bias)).collect(),
+                    started.elapsed(),
+                );
             }
             if self.cfg.checkpoint_every > 0 && t.is_multiple_of(self.cfg.checkpoint_every) && t < total {
                 self.save_checkpoint()?;
@@ -609,10 +637,28 @@ impl Trainer {
             .iter()
             .map(|&seed| {
                 let r = rows.iter().rev().find(|r| r.step == self.p.step && r.seed == seed);
-                r.map(|r| (seed, r.mean_return, r.std_return)).ok_or_else(|| anyhow!("{}: no final evaluation of seed {seed} at step {}", self.dir.join(RunLog::EVALUATIONS_CSV).display(), self.p.step))
+                r.map(|r| (seed, r.mean_return, r.std_return)).ok_or_else(|| {
+                    anyhow!(
+                        "{}: no final evaluation of seed {seed} at step {}",
+                        self.dir.join(RunLog::EVALUATIONS_CSV).display(),
+                        self.p.step
+                    )
+                })
             })
             .collect::<Result<_>>()?;
-        let summary = Summary { steps: self.p.step, updates: self.p.n_updates, final_eval, interrupted: false, signal: None, compiles: 0, startup_compiles: self.startup_compiles, compile_s: self.programs.compile_s, wall_s: None, peak_rss_bytes: peak_rss_bytes(), seed_groups: None };
+        let summary = Summary {
+            steps: self.p.step,
+            updates: self.p.n_updates,
+            final_eval,
+            interrupted: false,
+            signal: None,
+            compiles: 0,
+            startup_compiles: self.startup_compiles,
+            compile_s: self.programs.compile_s,
+            wall_s: None,
+            peak_rss_bytes: peak_rss_bytes(),
+            seed_groups: None,
+        };
         self.write_summary(&summary)?;
         Ok(summary)
     }
@@ -631,7 +677,12 @@ pub(crate) fn updates_due_by(cfg: &TrainConfig, step: u64) -> u64 {
 
 /// The state of all seeds (see [`Trainer::state`]), from the trainer's fields so that a caller
 /// may hold it while it borrows others mutably.
-fn state_of<'a>(state: &'a OnceCell<AgentState<DeviceBuffer>>, groups: &Option<SeedGroups>, client: &Client, programs: &Programs) -> Result<&'a AgentState<DeviceBuffer>> {
+fn state_of<'a>(
+    state: &'a OnceCell<AgentState<DeviceBuffer>>,
+    groups: &Option<SeedGroups>,
+    client: &Client,
+    programs: &Programs,
+) -> Result<&'a AgentState<DeviceBuffer>> {
     if let Some(s) = state.get() {
         return Ok(s);
     }

@@ -31,7 +31,11 @@ impl Trainer {
         // under the lock, against a trainer that started at the same moment.
         let refuse = || -> Result<()> {
             if dir.join("config.toml").exists() {
-                bail!("{} already holds a run (config.toml exists): resume it with --resume {}, or choose another --out", dir.display(), dir.display());
+                bail!(
+                    "{} already holds a run (config.toml exists): resume it with --resume {}, or choose another --out",
+                    dir.display(),
+                    dir.display()
+                );
             }
             if let Some(f) = rundir::existing_output(dir) {
                 bail!("{} holds {f} but no config.toml, so it is not a run directory, and a run would overwrite that file: choose another --out", dir.display());
@@ -43,7 +47,8 @@ impl Trainer {
         let toml = cfg.to_toml_string()?;
         let created = Created::before(dir);
         let started = (|| -> Result<RunDirLock> {
-            std::fs::create_dir_all(dir.join("checkpoints")).with_context(|| format!("cannot create run directory {}", dir.display()))?;
+            std::fs::create_dir_all(dir.join("checkpoints"))
+                .with_context(|| format!("cannot create run directory {}", dir.display()))?;
             let lock = rundir::lock(dir)?;
             refuse()?;
             remove_stale_temp_files(dir)?;
@@ -77,7 +82,8 @@ impl Trainer {
         }
         let lock = rundir::lock(dir)?;
         remove_stale_temp_files(dir)?;
-        let text = std::fs::read_to_string(&run_cfg_path).with_context(|| format!("cannot resume {}: cannot read {}", dir.display(), run_cfg_path.display()))?;
+        let text = std::fs::read_to_string(&run_cfg_path)
+            .with_context(|| format!("cannot resume {}: cannot read {}", dir.display(), run_cfg_path.display()))?;
         let run_cfg = TrainConfig::from_toml_str(&text).with_context(|| format!("{}", run_cfg_path.display()))?;
         let write_run_cfg = |cfg: &TrainConfig| rundir::write_atomic(&run_cfg_path, cfg.to_toml_string()?.as_bytes());
         let path = dir.join("checkpoints").join("latest.safetensors");
@@ -102,7 +108,13 @@ impl Trainer {
         // before the next checkpoint carries it.
         let diffs = rundir::config_differences(&cfg, &run_cfg, &["steps"]);
         if !diffs.is_empty() {
-            bail!("{} does not belong to the run in {}: its config differs from {}:\n  {}", path.display(), dir.display(), run_cfg_path.display(), diffs.join("\n  "));
+            bail!(
+                "{} does not belong to the run in {}: its config differs from {}:\n  {}",
+                path.display(),
+                dir.display(),
+                run_cfg_path.display(),
+                diffs.join("\n  ")
+            );
         }
         let step = ck.step()?;
         // A stop signal inside an update phase checkpoints the step with part of its updates:
@@ -116,7 +128,11 @@ impl Trainer {
                 Some(s) => format!("--steps {s}"),
                 None => format!("steps = {target} in {}", run_cfg_path.display()),
             };
-            bail!("cannot resume {}: {given} is not above the run's current step {step} (its checkpoint {})", dir.display(), path.display());
+            bail!(
+                "cannot resume {}: {given} is not above the run's current step {step} (its checkpoint {})",
+                dir.display(),
+                path.display()
+            );
         }
         cfg.steps = target;
         cfg.validate()?;
@@ -131,7 +147,8 @@ impl Trainer {
         };
         let mut t = Trainer::assemble(cfg, dir, lock, log, Some(&mut ck))?;
         t.restore(&mut ck)?;
-        t.best = BestActors::from_checkpoint(&ck, &t.cfg.seeds).with_context(|| format!("cannot resume {}: {}", dir.display(), path.display()))?;
+        t.best = BestActors::from_checkpoint(&ck, &t.cfg.seeds)
+            .with_context(|| format!("cannot resume {}: {}", dir.display(), path.display()))?;
         if !finished {
             // The file may hold actors of evaluations after this checkpoint, which the resumed
             // run redoes: it is rewritten from the checkpoint's record.
@@ -145,15 +162,27 @@ impl Trainer {
         Ok(t)
     }
 
-    fn assemble(cfg: TrainConfig, dir: &Path, lock: RunDirLock, log: RunLog, ck: Option<&mut Checkpoint<'_>>) -> Result<Trainer> {
+    fn assemble(
+        cfg: TrainConfig,
+        dir: &Path,
+        lock: RunDirLock,
+        log: RunLog,
+        ck: Option<&mut Checkpoint<'_>>,
+    ) -> Result<Trainer> {
         let options = envs::parse_options(&cfg.env_options)?;
         // The S envs step in parallel (each owns its state, so the results do not depend on the
         // schedule), on at most one thread per core.
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         let envs = VecEnv::new(&cfg.env, &options, &cfg.seeds, cfg.seeds.len().min(cores))?;
-        let eval_envs: Vec<Box<dyn Env + Send>> = cfg.seeds.iter().map(|_| envs::make(&cfg.env, &options)).collect::<Result<_>>()?;
+        let eval_envs: Vec<Box<dyn Env + Send>> =
+            cfg.seeds.iter().map(|_| envs::make(&cfg.env, &options)).collect::<Result<_>>()?;
         let space = envs.action_space().clone();
-        let dims = Dims { seeds: cfg.seeds.len(), obs: envs.observation_space().size(), act: space.size(), batch: cfg.batch_size };
+        let dims = Dims {
+            seeds: cfg.seeds.len(),
+            obs: envs.observation_space().size(),
+            act: space.size(),
+            batch: cfg.batch_size,
+        };
         let client = Client::cpu()?;
         let agent = make_agent(&cfg, dims);
         let compiles_before = graphs::jit::compile_count();
@@ -161,11 +190,14 @@ impl Trainer {
         let precision = cfg.matmul_precision.into();
         let group_count = cfg.seed_group_count();
         let (programs, state, groups) = graphs::ops::with_matmul_precision(precision, || -> Result<_> {
-            let (mut programs, state) = build_programs(&client, agent.as_ref(), dims, &cfg.seeds, group_count == 1, &[])?;
+            let (mut programs, state) =
+                build_programs(&client, agent.as_ref(), dims, &cfg.seeds, group_count == 1, &[])?;
             let t0 = std::time::Instant::now();
             // The groups start from the batched init program's state, so that G does not
             // change a run's initialisation.
-            let mut groups = (group_count > 1).then(|| SeedGroups::compile(&client, &cfg, dims, group_count, &programs.state_avals, programs.layout)).transpose()?;
+            let mut groups = (group_count > 1)
+                .then(|| SeedGroups::compile(&client, &cfg, dims, group_count, &programs.state_avals, programs.layout))
+                .transpose()?;
             if let Some(g) = &mut groups {
                 g.load(&client, &state)?;
             }
@@ -214,10 +246,10 @@ impl Trainer {
         }
         t.startup_compiles = graphs::jit::compile_count() - compiles_before;
         t.compiles_at_start = graphs::jit::compile_count();
-        t.obs = (0..s).map(|k| t.envs.envs_mut()[k].reset(episode_seed(t.cfg.seeds[k], EpisodeKind::Train, 0))).collect();
+        t.obs =
+            (0..s).map(|k| t.envs.envs_mut()[k].reset(episode_seed(t.cfg.seeds[k], EpisodeKind::Train, 0))).collect();
         Ok(t)
     }
-
 
     // ---- checkpoints
 
@@ -268,7 +300,8 @@ impl Trainer {
             for a in self.p.episode_actions[k].chunks(self.dims.act) {
                 obs = env.step(&unscale(a, &self.space))?.obs;
             }
-            if !self.p.episode_actions[k].is_empty() && self.replay.buffer(k).last_next_obs() != Some(&to_f32(&obs)[..]) {
+            if !self.p.episode_actions[k].is_empty() && self.replay.buffer(k).last_next_obs() != Some(&to_f32(&obs)[..])
+            {
                 bail!("seed {seed}: replaying the current episode does not reproduce the stored observation (the env or its version differs from the run's)");
             }
             self.obs[k] = obs;
@@ -290,8 +323,14 @@ struct Created {
 
 impl Created {
     fn before(dir: &Path) -> Created {
-        let dirs = dir.ancestors().take_while(|d| !d.as_os_str().is_empty() && !d.exists()).map(Path::to_path_buf).collect();
-        Created { dir: dir.to_path_buf(), dirs, checkpoints: !dir.join("checkpoints").exists(), lock: !dir.join(rundir::LOCK_FILE).exists() }
+        let dirs =
+            dir.ancestors().take_while(|d| !d.as_os_str().is_empty() && !d.exists()).map(Path::to_path_buf).collect();
+        Created {
+            dir: dir.to_path_buf(),
+            dirs,
+            checkpoints: !dir.join("checkpoints").exists(),
+            lock: !dir.join(rundir::LOCK_FILE).exists(),
+        }
     }
 
     /// Best effort: `remove_dir` leaves any directory that holds something else.
@@ -321,7 +360,9 @@ fn remove_stale_temp_files(dir: &Path) -> Result<()> {
 fn remove_best_actors(dir: &Path) -> Result<()> {
     let path = best::best_actors_path(dir);
     match std::fs::remove_file(&path) {
-        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(e).with_context(|| format!("cannot remove {}", path.display())),
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+            Err(e).with_context(|| format!("cannot remove {}", path.display()))
+        }
         _ => Ok(()),
     }
 }

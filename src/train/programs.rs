@@ -87,7 +87,13 @@ pub struct Programs {
 /// One update of `agent` traced on `st` and `bt` (the state's and the batch's tensors): the
 /// next state, the packed metrics `[n + 1, S]` (the fields present, then the finiteness row),
 /// and which [`UpdateMetrics`] fields are rows of it.
-pub(crate) fn traced_update(g: &Graph, agent: &dyn Agent, st: Tree<Tensor>, bt: Vec<Tensor>, policy_step: bool) -> (Tree<Tensor>, Tensor, Vec<bool>) {
+pub(crate) fn traced_update(
+    g: &Graph,
+    agent: &dyn Agent,
+    st: Tree<Tensor>,
+    bt: Vec<Tensor>,
+    policy_step: bool,
+) -> (Tree<Tensor>, Tensor, Vec<bool>) {
     let state = AgentState::from_tree(st, &agent.layout()).expect("the state avals were checked against the layout");
     let batch = Batch::from_vec(bt).expect("five batch inputs");
     let (next, metrics) = agent.update(&state, &batch, policy_step, Noise::FromKey);
@@ -97,35 +103,66 @@ pub(crate) fn traced_update(g: &Graph, agent: &dyn Agent, st: Tree<Tensor>, bt: 
     // Finite losses can still take a step to inf parameters, whose NaN shows only in the
     // next update's losses, after the actor has acted on them. The online networks suffice:
     // targets and Adam moments follow from them.
-    let nets = [Some(&next.actor)].into_iter().chain(next.critics.iter().map(Some)).chain([next.protester.as_ref(), next.log_alpha.as_ref()]);
-    let params_finite = nets.flatten().flat_map(|n| n.params.values()).map(all_finite).reduce(|a, b| a.minimum(&b)).expect("every agent has an actor");
+    let nets = [Some(&next.actor)]
+        .into_iter()
+        .chain(next.critics.iter().map(Some))
+        .chain([next.protester.as_ref(), next.log_alpha.as_ref()]);
+    let params_finite = nets
+        .flatten()
+        .flat_map(|n| n.params.values())
+        .map(all_finite)
+        .reduce(|a, b| a.minimum(&b))
+        .expect("every agent has an actor");
     rows.push(params_finite.expand_dims(0));
     let refs: Vec<&Tensor> = rows.iter().collect();
     (next.into_tree(), g.concatenate(&refs, 0), present)
 }
 
 /// Compile the update variant `policy_step` of `agent` with per-executable XLA `options`.
-fn compile_update(client: &Client, agent: &dyn Agent, state_avals: &Tree<Aval>, batch_avals: &Batch<Aval>, policy_step: bool, options: &[(&str, bool)]) -> Result<UpdateProgram> {
+fn compile_update(
+    client: &Client,
+    agent: &dyn Agent,
+    state_avals: &Tree<Aval>,
+    batch_avals: &Batch<Aval>,
+    policy_step: bool,
+    options: &[(&str, bool)],
+) -> Result<UpdateProgram> {
     let mut present = vec![];
-    let program = StepProgram::build_with(client, state_avals, &batch_avals.clone().into_vec(), options, |g, st, bt| {
-        let (next, metrics, fields) = traced_update(g, agent, st, bt, policy_step);
-        present = fields;
-        (next, vec![metrics])
-    })
-    .with_context(|| format!("compiling the update program (policy_step = {policy_step})"))?;
+    let program =
+        StepProgram::build_with(client, state_avals, &batch_avals.clone().into_vec(), options, |g, st, bt| {
+            let (next, metrics, fields) = traced_update(g, agent, st, bt, policy_step);
+            present = fields;
+            (next, vec![metrics])
+        })
+        .with_context(|| format!("compiling the update program (policy_step = {policy_step})"))?;
     Ok(UpdateProgram { program, present })
 }
 
 /// Compile the update variants of `agent` with per-executable XLA `options`.
-pub(super) fn compile_update_variants(client: &Client, agent: &dyn Agent, state_avals: &Tree<Aval>, batch_avals: &Batch<Aval>, options: &[(&str, bool)]) -> Result<UpdateVariants> {
+pub(super) fn compile_update_variants(
+    client: &Client,
+    agent: &dyn Agent,
+    state_avals: &Tree<Aval>,
+    batch_avals: &Batch<Aval>,
+    options: &[(&str, bool)],
+) -> Result<UpdateVariants> {
     let update = compile_update(client, agent, state_avals, batch_avals, true, options)?;
-    let update_critic = (agent.policy_delay() > 1).then(|| compile_update(client, agent, state_avals, batch_avals, false, options)).transpose()?;
+    let update_critic = (agent.policy_delay() > 1)
+        .then(|| compile_update(client, agent, state_avals, batch_avals, false, options))
+        .transpose()?;
     Ok(UpdateVariants { update, update_critic })
 }
 
 /// Compile an act program of `agent` for `seeds` observations of width `obs`, reading the actor
 /// parameters of these avals: `(actor, obs [S, obs], key [S, 2]) -> action [S, act]`.
-pub fn compile_act(client: &Client, agent: &dyn Agent, actor_avals: &Tree<Aval>, seeds: usize, obs: usize, deterministic: bool) -> Result<Executable> {
+pub fn compile_act(
+    client: &Client,
+    agent: &dyn Agent,
+    actor_avals: &Tree<Aval>,
+    seeds: usize,
+    obs: usize,
+    deterministic: bool,
+) -> Result<Executable> {
     let g = Graph::new();
     let actor = actor_avals.map(|_, a| g.input_aval(a));
     let obs = g.input(DType::F32, &[seeds, obs]);
@@ -136,31 +173,53 @@ pub fn compile_act(client: &Client, agent: &dyn Agent, actor_avals: &Tree<Aval>,
 
 /// Trace and compile the init and act programs, and the update programs with the per-executable
 /// XLA `options` unless `updates` is false; returns them and the initial state.
-pub fn build_programs(client: &Client, agent: &dyn Agent, dims: Dims, seeds: &[u64], updates: bool, options: &[(&str, bool)]) -> Result<(Programs, AgentState<DeviceBuffer>)> {
+pub fn build_programs(
+    client: &Client,
+    agent: &dyn Agent,
+    dims: Dims,
+    seeds: &[u64],
+    updates: bool,
+    options: &[(&str, bool)],
+) -> Result<(Programs, AgentState<DeviceBuffer>)> {
     let t0 = Instant::now();
     let layout = agent.layout();
     let init_key = client.buffer(&keys(seeds, 0x696e_6974, 0), &[dims.seeds, 2])?;
-    let state = run_tree(client, &[&init_key], |_, k| agent.init(&k[0]).into_tree()).context("compiling the init program")?;
+    let state =
+        run_tree(client, &[&init_key], |_, k| agent.init(&k[0]).into_tree()).context("compiling the init program")?;
     let state_avals = state.map(|_, b| b.aval().clone());
     let state = AgentState::from_tree(state, &layout)?;
     let batch_avals = Batch::avals(dims);
-    let updates = updates.then(|| compile_update_variants(client, agent, &state_avals, &batch_avals, options)).transpose()?;
+    let updates =
+        updates.then(|| compile_update_variants(client, agent, &state_avals, &batch_avals, options)).transpose()?;
     let actor_avals = state.actor.params.map(|_, b| b.aval().clone());
     let act = compile_act(client, agent, &actor_avals, dims.seeds, dims.obs, false)?;
     let act_det = compile_act(client, agent, &actor_avals, dims.seeds, dims.obs, true)?;
-    let programs = Programs { updates, act, act_det, layout, state_avals, batch_avals, compile_s: t0.elapsed().as_secs_f64() };
+    let programs =
+        Programs { updates, act, act_det, layout, state_avals, batch_avals, compile_s: t0.elapsed().as_secs_f64() };
     Ok((programs, state))
 }
 
 /// Run an act program on borrowed actor buffers: actions `[S][act]` in [-1, 1].
-pub fn act(client: &Client, exe: &Executable, actor: &Tree<DeviceBuffer>, obs: &[Vec<f64>], key: &[u32]) -> Result<Vec<Vec<f32>>> {
+pub fn act(
+    client: &Client,
+    exe: &Executable,
+    actor: &Tree<DeviceBuffer>,
+    obs: &[Vec<f64>],
+    key: &[u32],
+) -> Result<Vec<Vec<f32>>> {
     let out = run_on_actor(client, exe, actor, obs, key)?.remove(0).to_host::<f32>()?;
     Ok(out.chunks(out.len() / obs.len()).map(|c| c.to_vec()).collect())
 }
 
 /// Runs a program of (actor params..., obs `[S, obs]`, key `[S, 2]`) on borrowed actor buffers;
 /// its outputs.
-pub(crate) fn run_on_actor(client: &Client, exe: &Executable, actor: &Tree<DeviceBuffer>, obs: &[Vec<f64>], key: &[u32]) -> Result<Vec<DeviceBuffer>> {
+pub(crate) fn run_on_actor(
+    client: &Client,
+    exe: &Executable,
+    actor: &Tree<DeviceBuffer>,
+    obs: &[Vec<f64>],
+    key: &[u32],
+) -> Result<Vec<DeviceBuffer>> {
     let s = obs.len();
     let flat: Vec<f32> = obs.iter().flat_map(|o| o.iter().map(|&x| x as f32)).collect();
     let obs_buf = client.buffer(&flat, &[s, obs[0].len()])?;
@@ -170,4 +229,3 @@ pub(crate) fn run_on_actor(client: &Client, exe: &Executable, actor: &Tree<Devic
     args.push(&key_buf);
     exe.execute_borrowed(&args)
 }
-

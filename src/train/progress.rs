@@ -78,12 +78,20 @@ impl Progress {
         let episode_return = take("episode_return")?.to_vec()?;
         let episode_length = take("episode_length")?.to_vec()?;
         let rng: Vec<u64> = take("action_rng")?.to_vec()?;
-        ensure!(episode_index.len() == seeds && rng.len() == 4 * seeds, "checkpoint trainer state is for another number of seeds");
+        ensure!(
+            episode_index.len() == seeds && rng.len() == 4 * seeds,
+            "checkpoint trainer state is for another number of seeds"
+        );
         let action_rng = rng.chunks(4).map(|c| Rng::from_state([c[0], c[1], c[2], c[3]])).collect::<Result<_>>()?;
         let mut episode_actions = vec![];
         for k in 0..seeds {
             let t = take(&format!("episode_actions.{k}"))?;
-            ensure!(t.shape.len() == 2 && t.shape[1] == act, "tensor `{}` has shape {:?}, expected [len, {act}]", key(&format!("episode_actions.{k}")), t.shape);
+            ensure!(
+                t.shape.len() == 2 && t.shape[1] == act,
+                "tensor `{}` has shape {:?}, expected [len, {act}]",
+                key(&format!("episode_actions.{k}")),
+                t.shape
+            );
             episode_actions.push(t.to_vec()?);
         }
         Ok(Progress { step, n_updates, episode_index, episode_return, episode_length, episode_actions, action_rng })

@@ -25,7 +25,15 @@ pub const LOCK_FILE: &str = ".lock";
 
 /// The files a run writes besides `config.toml`; one of them in a directory without a
 /// `config.toml` means the directory is not ours, and starting a run there would clobber it.
-pub const OUTPUTS: [&str; 7] = [RunLog::METRICS_CSV, RunLog::METRICS_JSONL, RunLog::EVALUATIONS_CSV, RunLog::BIAS_CSV, "summary.json", "checkpoints/latest.safetensors", TB_DIR];
+pub const OUTPUTS: [&str; 7] = [
+    RunLog::METRICS_CSV,
+    RunLog::METRICS_JSONL,
+    RunLog::EVALUATIONS_CSV,
+    RunLog::BIAS_CSV,
+    "summary.json",
+    "checkpoints/latest.safetensors",
+    TB_DIR,
+];
 
 /// The error of a directory that another trainer holds (`sweep run` skips such a run rather
 /// than calling it failed).
@@ -50,7 +58,13 @@ pub struct RunDirLock {
 /// directory another process trains is refused, naming that process.
 pub fn lock(dir: &Path) -> Result<RunDirLock> {
     let path = dir.join(LOCK_FILE);
-    let mut file = OpenOptions::new().read(true).write(true).create(true).truncate(false).open(&path).with_context(|| format!("cannot open the lock file {}", path.display()))?;
+    let mut file = OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&path)
+        .with_context(|| format!("cannot open the lock file {}", path.display()))?;
     // `sweep status` tests the lock with a shared lock held for an instant: a trainer starting
     // in that instant tries again for a moment before it calls the directory in use.
     let mut attempt = file.try_lock();
@@ -62,7 +76,10 @@ pub fn lock(dir: &Path) -> Result<RunDirLock> {
     match attempt {
         Ok(()) => {}
         Err(TryLockError::WouldBlock) => {
-            let holder = std::fs::read_to_string(&path).ok().and_then(|s| s.trim().parse::<u32>().ok()).map_or(String::new(), |pid| format!(" (process {pid})"));
+            let holder = std::fs::read_to_string(&path)
+                .ok()
+                .and_then(|s| s.trim().parse::<u32>().ok())
+                .map_or(String::new(), |pid| format!(" (process {pid})"));
             return Err(InUse(format!(
                 "{} is in use by another trainer{holder}: {} is locked; wait for it to finish or stop it (a directory is trained by one process at a time)",
                 dir.display(),
@@ -73,14 +90,17 @@ pub fn lock(dir: &Path) -> Result<RunDirLock> {
         Err(TryLockError::Error(e)) => return Err(e).with_context(|| format!("cannot lock {}", path.display())),
     }
     // The holder's pid, only for the message above; the lock itself is the flock.
-    file.set_len(0).and_then(|_| writeln!(file, "{}", std::process::id())).with_context(|| format!("cannot write {}", path.display()))?;
+    file.set_len(0)
+        .and_then(|_| writeln!(file, "{}", std::process::id()))
+        .with_context(|| format!("cannot write {}", path.display()))?;
     Ok(RunDirLock { _file: file })
 }
 
 /// A temporary file of ours: `.NAME.tmpPID` (checkpoints, `atomic_write`), or the
 /// `NAME.resume.tmp` of builds before that naming.
 fn is_temp_name(name: &str) -> bool {
-    let ours = name.starts_with('.') && name.rsplit_once(".tmp").is_some_and(|(_, pid)| !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit()));
+    let ours = name.starts_with('.')
+        && name.rsplit_once(".tmp").is_some_and(|(_, pid)| !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit()));
     ours || name.ends_with(".resume.tmp")
 }
 
@@ -91,7 +111,11 @@ pub fn remove_stale_temp_files(dir: &Path) -> Result<Vec<PathBuf>> {
     let mut removed = vec![];
     let tb = dir.join(TB_DIR);
     let seed_dirs = match std::fs::read_dir(&tb) {
-        Ok(entries) => entries.filter_map(|e| e.ok()).filter(|e| e.file_type().is_ok_and(|t| t.is_dir())).map(|e| e.path()).collect(),
+        Ok(entries) => entries
+            .filter_map(|e| e.ok())
+            .filter(|e| e.file_type().is_ok_and(|t| t.is_dir()))
+            .map(|e| e.path())
+            .collect(),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => vec![],
         Err(e) => return Err(e).with_context(|| format!("cannot list {}", tb.display())),
     };
@@ -106,7 +130,8 @@ pub fn remove_stale_temp_files(dir: &Path) -> Result<Vec<PathBuf>> {
             let is_file = entry.file_type().is_ok_and(|t| t.is_file());
             if is_file && entry.file_name().to_str().is_some_and(is_temp_name) {
                 let path = entry.path();
-                std::fs::remove_file(&path).with_context(|| format!("cannot remove the stale temporary file {}", path.display()))?;
+                std::fs::remove_file(&path)
+                    .with_context(|| format!("cannot remove the stale temporary file {}", path.display()))?;
                 removed.push(path);
             }
         }
@@ -168,7 +193,10 @@ pub fn run_owning(path: &Path) -> Option<PathBuf> {
     let owned = match first.as_deref() {
         None => true,
         Some("checkpoints") | Some(TB_DIR) => true,
-        Some(name) => inside.components().count() == 1 && (name == "config.toml" || name == LOCK_FILE || OUTPUTS.contains(&name) || is_temp_name(name)),
+        Some(name) => {
+            inside.components().count() == 1
+                && (name == "config.toml" || name == LOCK_FILE || OUTPUTS.contains(&name) || is_temp_name(name))
+        }
     };
     owned.then(|| run.to_path_buf())
 }
@@ -185,7 +213,11 @@ pub fn config_differences(checkpoint: &TrainConfig, run: &TrainConfig, skip: &[&
 }
 
 /// [`config_differences`] of two configs named as given: `field: NAME_A X, NAME_B Y`.
-pub fn named_config_differences((name_a, a): (&str, &TrainConfig), (name_b, b): (&str, &TrainConfig), skip: &[&str]) -> Vec<String> {
+pub fn named_config_differences(
+    (name_a, a): (&str, &TrainConfig),
+    (name_b, b): (&str, &TrainConfig),
+    skip: &[&str],
+) -> Vec<String> {
     let (a, b) = (serde_json::to_value(a), serde_json::to_value(b));
     let (Ok(serde_json::Value::Object(a)), Ok(serde_json::Value::Object(b))) = (a, b) else {
         unreachable!("a TrainConfig serialises to a JSON object")
@@ -234,7 +266,13 @@ mod tests {
         // A config.toml alone is not a run.
         assert_eq!(run_dir_containing(&run.join("report")), None);
         std::fs::write(run.join(LOCK_FILE), "").unwrap();
-        for inside in [run.clone(), run.join("report/a/b"), run.join("checkpoints"), run.join("config.toml"), run.join("checkpoints/../metrics.csv")] {
+        for inside in [
+            run.clone(),
+            run.join("report/a/b"),
+            run.join("checkpoints"),
+            run.join("config.toml"),
+            run.join("checkpoints/../metrics.csv"),
+        ] {
             assert_eq!(run_dir_containing(&inside), Some(run.clone()), "{}", inside.display());
         }
         let link = root.path().join("link");
@@ -243,7 +281,16 @@ mod tests {
         assert_eq!(run_dir_containing(&root.path().join("elsewhere/rep")), None);
         assert_eq!(run_dir_containing(&run.join("../beside")), None);
         // The run's own files, against a new file beside them.
-        for own in ["config.toml", ".lock", "metrics.csv", "summary.json", ".summary.json.tmp12", "checkpoints/x", "tb/seed_0/y", "bias.csv"] {
+        for own in [
+            "config.toml",
+            ".lock",
+            "metrics.csv",
+            "summary.json",
+            ".summary.json.tmp12",
+            "checkpoints/x",
+            "tb/seed_0/y",
+            "bias.csv",
+        ] {
             assert_eq!(run_owning(&link.join(own)), Some(run.clone()), "{own}");
         }
         for beside in ["actor.safetensors", "exports/actor.onnx", "../elsewhere.safetensors"] {

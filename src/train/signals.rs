@@ -83,8 +83,16 @@ pub struct Interrupted {
 impl std::fmt::Display for Interrupted {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match &self.resume_with {
-            Some(command) => write!(f, "interrupted by {} at step {}: continue with `{command}`", self.signal, self.step),
-            None => write!(f, "interrupted by {} at step {}: continue with `moderate train --resume {}`", self.signal, self.step, self.dir.display()),
+            Some(command) => {
+                write!(f, "interrupted by {} at step {}: continue with `{command}`", self.signal, self.step)
+            }
+            None => write!(
+                f,
+                "interrupted by {} at step {}: continue with `moderate train --resume {}`",
+                self.signal,
+                self.step,
+                self.dir.display()
+            ),
         }
     }
 }

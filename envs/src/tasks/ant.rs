@@ -4,9 +4,7 @@
 //! Reward: forward + survive − ctrl cost − contact cost (v4: only with use_contact_forces; v5:
 //! always). Velocity from the torso (v5: main_body) xpos. Healthy: all finite and z in range
 //! *inclusive*. Reset noise: qpos uniform (quaternion not renormalised), qvel normal.
-use super::common::{
-    insert_xy, qpos_qvel_obs, sim_accessors, step_xy, unbounded, MujocoTask, Noise, Survive,
-};
+use super::common::{insert_xy, qpos_qvel_obs, sim_accessors, step_xy, unbounded, MujocoTask, Noise, Survive};
 use super::Version;
 use crate::mujoco::Sim;
 use crate::numpy::{clip, sum_sq};
@@ -34,30 +32,17 @@ pub struct Ant {
 impl Ant {
     pub fn new(v: Version, o: &mut OptionReader) -> Result<Ant> {
         let frame_skip = super::frame_skip(v, o, 5)?;
-        let forward_reward_weight = if v == Version::V5 {
-            o.num("forward_reward_weight", 1.0)?
-        } else {
-            1.0
-        };
+        let forward_reward_weight = if v == Version::V5 { o.num("forward_reward_weight", 1.0)? } else { 1.0 };
         let ctrl_cost_weight = o.num("ctrl_cost_weight", 0.5)?;
-        let use_contact_forces = if v == Version::V4 {
-            o.flag("use_contact_forces", false)?
-        } else {
-            true
-        };
+        let use_contact_forces = if v == Version::V4 { o.flag("use_contact_forces", false)? } else { true };
         let contact_cost_weight = o.num("contact_cost_weight", 5e-4)?;
         let healthy_reward = o.num("healthy_reward", 1.0)?;
-        let main_body = if v == Version::V5 {
-            o.num("main_body", 1.0)?
-        } else {
-            1.0
-        };
+        let main_body = if v == Version::V5 { o.num("main_body", 1.0)? } else { 1.0 };
         let terminate_when_unhealthy = o.flag("terminate_when_unhealthy", true)?;
         let healthy_z_range = o.range("healthy_z_range", 0.2, 1.0)?;
         let contact_force_range = o.range("contact_force_range", -1.0, 1.0)?;
         let reset_noise_scale = o.num_in("reset_noise_scale", 0.1, 0.0, crate::options::MAX_RESET_NOISE)?;
-        let exclude_current_positions =
-            o.flag("exclude_current_positions_from_observation", true)?;
+        let exclude_current_positions = o.flag("exclude_current_positions_from_observation", true)?;
         let include_cfrc_ext = match v {
             Version::V4 => use_contact_forces,
             Version::V5 => o.flag("include_cfrc_ext_in_observation", true)?,
@@ -75,11 +60,7 @@ impl Ant {
             use_contact_forces,
             include_cfrc_ext,
             contact_cost_weight,
-            survive: Survive {
-                v,
-                healthy_reward,
-                terminate_when_unhealthy,
-            },
+            survive: Survive { v, healthy_reward, terminate_when_unhealthy },
             main_body: main_body as usize,
             healthy_z_range,
             contact_force_range,
@@ -91,11 +72,7 @@ impl Ant {
     /// cfrc_ext of bodies `from..`, clipped to contact_force_range, row-major.
     fn contact_forces(&self, from: usize) -> Vec<f64> {
         let (lo, hi) = self.contact_force_range;
-        self.sim.data.cfrc_ext()[from..]
-            .iter()
-            .flatten()
-            .map(|&f| clip(f, lo, hi))
-            .collect()
+        self.sim.data.cfrc_ext()[from..].iter().flatten().map(|&f| clip(f, lo, hi)).collect()
     }
 
     fn is_healthy(&self) -> bool {
@@ -110,15 +87,10 @@ impl MujocoTask for Ant {
     const QVEL_NOISE: Noise = Noise::Normal;
     sim_accessors!();
     fn observation_space(&self) -> Space {
-        let mut n =
-            self.sim.nq() + self.sim.nv() - if self.exclude_current_positions { 2 } else { 0 };
+        let mut n = self.sim.nq() + self.sim.nv() - if self.exclude_current_positions { 2 } else { 0 };
         if self.include_cfrc_ext {
             let nbody = self.sim.data.xpos().len();
-            n += 6 * if self.v == Version::V4 {
-                nbody
-            } else {
-                nbody - 1
-            };
+            n += 6 * if self.v == Version::V4 { nbody } else { nbody - 1 };
         }
         unbounded(n)
     }

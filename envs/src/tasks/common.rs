@@ -77,8 +77,7 @@ impl<T: MujocoTask> Task for T {
             Noise::Uniform => uniform_noise(rng, &sim.init_qvel, s),
             Noise::Normal => normal_noise(rng, &sim.init_qvel, s),
         };
-        self.set_state(&qpos, &qvel)
-            .expect("noise has the model's sizes")
+        self.set_state(&qpos, &qvel).expect("noise has the model's sizes")
     }
     fn set_state(&mut self, qpos: &[f64], qvel: &[f64]) -> Result<Vec<f64>> {
         self.sim_mut().reset_to(qpos, qvel)?;
@@ -100,16 +99,12 @@ impl<T: MujocoTask> Task for T {
 
 /// `init + U(-scale, scale)` per element, in element order (numpy's `uniform(size=n)`).
 fn uniform_noise(rng: &mut Rng, init: &[f64], scale: f64) -> Vec<f64> {
-    init.iter()
-        .map(|&x| x + rng.uniform(-scale, scale))
-        .collect()
+    init.iter().map(|&x| x + rng.uniform(-scale, scale)).collect()
 }
 
 /// `init + scale * N(0, 1)` per element (numpy's `scale * standard_normal(n)`).
 fn normal_noise(rng: &mut Rng, init: &[f64], scale: f64) -> Vec<f64> {
-    init.iter()
-        .map(|&x| x + scale * rng.standard_normal())
-        .collect()
+    init.iter().map(|&x| x + scale * rng.standard_normal()).collect()
 }
 
 pub fn unbounded(n: usize) -> Space {
@@ -120,12 +115,7 @@ pub fn unbounded(n: usize) -> Space {
 pub fn qpos_qvel_obs(sim: &Sim, skip: usize, clip: Option<f64>, obs: &mut Vec<f64>) {
     obs.extend_from_slice(&sim.data.qpos()[skip..]);
     match clip {
-        Some(c) => obs.extend(
-            sim.data
-                .qvel()
-                .iter()
-                .map(|&v| crate::numpy::clip(v, -c, c)),
-        ),
+        Some(c) => obs.extend(sim.data.qvel().iter().map(|&v| crate::numpy::clip(v, -c, c))),
         None => obs.extend_from_slice(sim.data.qvel()),
     }
 }
@@ -146,19 +136,12 @@ pub fn step_x(sim: &mut Sim, action: &[f64]) -> (f64, f64) {
 }
 
 /// Step the physics; returns the point `at(sim)` after and its (x, y) velocity.
-pub fn step_xy(
-    sim: &mut Sim,
-    action: &[f64],
-    at: impl Fn(&Sim) -> (f64, f64),
-) -> ((f64, f64), (f64, f64)) {
+pub fn step_xy(sim: &mut Sim, action: &[f64], at: impl Fn(&Sim) -> (f64, f64)) -> ((f64, f64), (f64, f64)) {
     let before = at(sim);
     sim.do_simulation(action);
     let after = at(sim);
     let dt = sim.dt();
-    (
-        after,
-        ((after.0 - before.0) / dt, (after.1 - before.1) / dt),
-    )
+    (after, ((after.0 - before.0) / dt, (after.1 - before.1) / dt))
 }
 
 /// `x_position`, `y_position` and `distance_from_origin` (`np.linalg.norm`) of a point.

@@ -27,8 +27,7 @@ impl HalfCheetah {
             forward_reward_weight: o.num("forward_reward_weight", 1.0)?,
             ctrl_cost_weight: o.num("ctrl_cost_weight", 0.1)?,
             reset_noise_scale: o.num_in("reset_noise_scale", 0.1, 0.0, crate::options::MAX_RESET_NOISE)?,
-            exclude_current_positions: o
-                .flag("exclude_current_positions_from_observation", true)?,
+            exclude_current_positions: o.flag("exclude_current_positions_from_observation", true)?,
             sim: Sim::new("half_cheetah.xml", frame_skip)?,
         })
     }
@@ -54,11 +53,7 @@ impl MujocoTask for HalfCheetah {
         let mut info = Info::new();
         info.insert("x_position".into(), x_after);
         info.insert("x_velocity".into(), x_velocity);
-        let forward_name = if self.v == Version::V4 {
-            "reward_run"
-        } else {
-            "reward_forward"
-        };
+        let forward_name = if self.v == Version::V4 { "reward_run" } else { "reward_forward" };
         info.insert(forward_name.into(), forward_reward);
         info.insert("reward_ctrl".into(), -ctrl_cost);
         (self.obs(), reward, false, info)

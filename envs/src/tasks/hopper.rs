@@ -2,9 +2,7 @@
 //! Obs: qpos[1:] then qvel clipped to ±10. Reward: forward + survive − ctrl cost (shared with
 //! Walker2d: `common::PlanarReward`). Reset noise: qpos and qvel uniform.
 //! Healthy: qpos[2:] and qvel strictly inside the state range, z and angle strictly in range.
-use super::common::{
-    qpos_qvel_obs, sim_accessors, step_x, unbounded, MujocoTask, Noise, PlanarReward,
-};
+use super::common::{qpos_qvel_obs, sim_accessors, step_x, unbounded, MujocoTask, Noise, PlanarReward};
 use super::Version;
 use crate::mujoco::Sim;
 use crate::options::OptionReader;
@@ -30,8 +28,7 @@ impl Hopper {
             healthy_z_range: o.range("healthy_z_range", 0.7, f64::INFINITY)?,
             healthy_angle_range: o.range("healthy_angle_range", -0.2, 0.2)?,
             reset_noise_scale: o.num_in("reset_noise_scale", 5e-3, 0.0, crate::options::MAX_RESET_NOISE)?,
-            exclude_current_positions: o
-                .flag("exclude_current_positions_from_observation", true)?,
+            exclude_current_positions: o.flag("exclude_current_positions_from_observation", true)?,
             sim: Sim::new("hopper.xml", frame_skip)?,
         })
     }

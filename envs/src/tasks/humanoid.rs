@@ -3,9 +3,7 @@
 //! v4 includes every body's rows and all dofs, v5 drops the world body and the free-joint dofs
 //! and can leave each block out. Velocity: finite difference of the mass-weighted COM.
 //! Reward: 1.25·x_velocity + survive − 0.1·Σctrl² (− v5: min(5e-7·Σcfrc_ext², 10)).
-use super::common::{
-    insert_xy, qpos_qvel_obs, rows, sim_accessors, step_xy, unbounded, MujocoTask, Noise, Survive,
-};
+use super::common::{insert_xy, qpos_qvel_obs, rows, sim_accessors, step_xy, unbounded, MujocoTask, Noise, Survive};
 use super::Version;
 use crate::mujoco::Sim;
 use crate::numpy::{clip, sum, sum_sq};
@@ -35,29 +33,16 @@ impl Humanoid {
         let v5 = v == Version::V5;
         let forward_reward_weight = o.num("forward_reward_weight", 1.25)?;
         let ctrl_cost_weight = o.num("ctrl_cost_weight", 0.1)?;
-        let contact_cost_weight = if v5 {
-            o.num("contact_cost_weight", 5e-7)?
-        } else {
-            0.0
-        };
-        let contact_cost_range = if v5 {
-            o.range("contact_cost_range", f64::NEG_INFINITY, 10.0)?
-        } else {
-            (0.0, 0.0)
-        };
+        let contact_cost_weight = if v5 { o.num("contact_cost_weight", 5e-7)? } else { 0.0 };
+        let contact_cost_range = if v5 { o.range("contact_cost_range", f64::NEG_INFINITY, 10.0)? } else { (0.0, 0.0) };
         let healthy_reward = o.num("healthy_reward", 5.0)?;
         let terminate_when_unhealthy = o.flag("terminate_when_unhealthy", true)?;
         let healthy_z_range = o.range("healthy_z_range", 1.0, 2.0)?;
         let reset_noise_scale = o.num_in("reset_noise_scale", 1e-2, 0.0, crate::options::MAX_RESET_NOISE)?;
-        let exclude_current_positions =
-            o.flag("exclude_current_positions_from_observation", true)?;
+        let exclude_current_positions = o.flag("exclude_current_positions_from_observation", true)?;
         let mut include = [true; 4];
         if v5 {
-            for (flag, name) in
-                include
-                    .iter_mut()
-                    .zip(["cinert", "cvel", "qfrc_actuator", "cfrc_ext"])
-            {
+            for (flag, name) in include.iter_mut().zip(["cinert", "cvel", "qfrc_actuator", "cfrc_ext"]) {
                 *flag = o.flag(&format!("include_{name}_in_observation"), true)?;
             }
         }
@@ -70,11 +55,7 @@ impl Humanoid {
             ctrl_cost_weight,
             contact_cost_weight,
             contact_cost_range,
-            survive: Survive {
-                v,
-                healthy_reward,
-                terminate_when_unhealthy,
-            },
+            survive: Survive { v, healthy_reward, terminate_when_unhealthy },
             healthy_z_range,
             reset_noise_scale,
             exclude_current_positions,
@@ -108,18 +89,9 @@ impl MujocoTask for Humanoid {
         let nbody = self.sim.data.xpos().len();
         let nv = self.sim.nv();
         let mut n = self.sim.nq() + nv - if self.exclude_current_positions { 2 } else { 0 };
-        let (bodies, dofs) = if self.v == Version::V4 {
-            (nbody, nv)
-        } else {
-            (nbody - 1, nv - 6)
-        };
+        let (bodies, dofs) = if self.v == Version::V4 { (nbody, nv) } else { (nbody - 1, nv - 6) };
         let sizes = [10 * bodies, 6 * bodies, dofs, 6 * bodies];
-        n += sizes
-            .iter()
-            .zip(self.include)
-            .filter(|(_, on)| *on)
-            .map(|(s, _)| s)
-            .sum::<usize>();
+        n += sizes.iter().zip(self.include).filter(|(_, on)| *on).map(|(s, _)| s).sum::<usize>();
         unbounded(n)
     }
     fn obs(&self) -> Vec<f64> {
@@ -128,11 +100,7 @@ impl MujocoTask for Humanoid {
         let skip = if self.exclude_current_positions { 2 } else { 0 };
         qpos_qvel_obs(&self.sim, skip, None, &mut obs);
         // v4 keeps the world body (row 0) and the free joint's 6 dofs; v5 drops them.
-        let (body0, dof0) = if self.v == Version::V4 {
-            (0, 0)
-        } else {
-            (1, 6)
-        };
+        let (body0, dof0) = if self.v == Version::V4 { (0, 0) } else { (1, 6) };
         if self.include[0] {
             rows(d.cinert(), body0, &mut obs);
         }
@@ -149,8 +117,7 @@ impl MujocoTask for Humanoid {
     }
     fn step(&mut self, action: &[f64]) -> (Vec<f64>, f64, bool, Info) {
         let total_mass = self.total_mass;
-        let (after, (x_velocity, y_velocity)) =
-            step_xy(&mut self.sim, action, |sim| mass_center(sim, total_mass));
+        let (after, (x_velocity, y_velocity)) = step_xy(&mut self.sim, action, |sim| mass_center(sim, total_mass));
         // Humanoid squares data.ctrl, not the action (the same f64 values here).
         let ctrl_cost = self.ctrl_cost_weight * sum_sq(self.sim.data.ctrl());
         let forward_reward = self.forward_reward_weight * x_velocity;

@@ -31,11 +31,7 @@ pub const IDS: &[&str] = &[
 
 pub fn build(id: &str, o: &mut OptionReader) -> Result<Box<dyn Task>> {
     let (family, version) = id.split_once("-v").expect("ids have a version");
-    let v = if version == "4" {
-        Version::V4
-    } else {
-        Version::V5
-    };
+    let v = if version == "4" { Version::V4 } else { Version::V5 };
     Ok(match family {
         "Hopper" => Box::new(hopper::Hopper::new(v, o)?),
         "Walker2d" => Box::new(walker2d::Walker2d::new(v, o)?),

@@ -48,10 +48,7 @@ impl Pendulum {
     }
 
     fn obs(&self) -> Vec<f64> {
-        [self.th.cos(), self.th.sin(), self.thdot]
-            .iter()
-            .map(|&x| x as f32 as f64)
-            .collect()
+        [self.th.cos(), self.th.sin(), self.thdot].iter().map(|&x| x as f32 as f64).collect()
     }
 }
 

@@ -3,9 +3,7 @@
 //! Obs: qpos[1:] then qvel clipped to ±10. Reward: forward + survive − ctrl cost (shared with
 //! Hopper: `common::PlanarReward`). Reset noise: qpos and qvel uniform.
 //! Healthy: z and angle strictly in range (no state-range check, unlike Hopper).
-use super::common::{
-    qpos_qvel_obs, sim_accessors, step_x, unbounded, MujocoTask, Noise, PlanarReward,
-};
+use super::common::{qpos_qvel_obs, sim_accessors, step_x, unbounded, MujocoTask, Noise, PlanarReward};
 use super::Version;
 use crate::mujoco::Sim;
 use crate::options::OptionReader;
@@ -24,18 +22,13 @@ pub struct Walker2d {
 impl Walker2d {
     pub fn new(v: Version, o: &mut OptionReader) -> Result<Walker2d> {
         let frame_skip = super::frame_skip(v, o, 4)?;
-        let xml = if v == Version::V4 {
-            "walker2d.xml"
-        } else {
-            "walker2d_v5.xml"
-        };
+        let xml = if v == Version::V4 { "walker2d.xml" } else { "walker2d_v5.xml" };
         Ok(Walker2d {
             reward: PlanarReward::read(v, o)?,
             healthy_z_range: o.range("healthy_z_range", 0.8, 2.0)?,
             healthy_angle_range: o.range("healthy_angle_range", -1.0, 1.0)?,
             reset_noise_scale: o.num_in("reset_noise_scale", 5e-3, 0.0, crate::options::MAX_RESET_NOISE)?,
-            exclude_current_positions: o
-                .flag("exclude_current_positions_from_observation", true)?,
+            exclude_current_positions: o.flag("exclude_current_positions_from_observation", true)?,
             sim: Sim::new(xml, frame_skip)?,
         })
     }

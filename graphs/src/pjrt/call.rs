@@ -75,10 +75,7 @@ pub(super) fn take_error(api: &ffi::PJRT_Api, err: *mut ffi::PJRT_Error, func: &
 /// plugin's table is a prefix of ours (append-only, doc §6), so reading past its end is UB.
 pub(super) fn slot(api: &ffi::PJRT_Api, offset: usize, f: Option<ffi::ApiFn>, func: &str) -> Result<ffi::ApiFn> {
     if offset + std::mem::size_of::<usize>() > api.struct_size {
-        bail!(
-            "{func} is not provided by this plugin (PJRT_Api.struct_size {} <= offset {offset})",
-            api.struct_size
-        );
+        bail!("{func} is not provided by this plugin (PJRT_Api.struct_size {} <= offset {offset})", api.struct_size);
     }
     f.ok_or_else(|| anyhow!("{func} is a null pointer in this plugin's PJRT_Api"))
 }

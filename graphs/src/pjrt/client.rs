@@ -204,8 +204,7 @@ impl Client {
         let mut cc = ffi::PJRT_Client_Create_Args::new();
         cc.create_options = opts.as_ptr();
         cc.num_options = opts.len();
-        call!(api, Client_Create, &mut cc)
-            .with_context(|| format!("creating a client from {}", plugin.display()))?;
+        call!(api, Client_Create, &mut cc).with_context(|| format!("creating a client from {}", plugin.display()))?;
         // From here on the client is owned by `inner` and destroyed by its Drop on any error.
         let mut inner = Inner {
             api,
@@ -273,10 +272,18 @@ impl Client {
     /// `XLA_FLAGS`, which aborts the process on one (pjrt-stablehlo.md §3, §7).
     /// The handle's own options ([`Client::with_compile_options`]) come first, so a per-call
     /// option of the same name overrides them.
-    pub fn compile_with(&self, mlir: &str, inputs: &[Aval], outputs: &[Aval], donated: &[usize], bool_options: &[(&str, bool)]) -> Result<Executable> {
+    pub fn compile_with(
+        &self,
+        mlir: &str,
+        inputs: &[Aval],
+        outputs: &[Aval],
+        donated: &[usize],
+        bool_options: &[(&str, bool)],
+    ) -> Result<Executable> {
         let mut options = COMPILE_OPTIONS.to_vec();
         let per_call = bool_options.iter().map(|(n, b)| (*n, OptionValue::Bool(*b)));
-        let all: Vec<(&str, OptionValue)> = self.options.iter().map(|(n, v)| (n.as_str(), v.clone())).chain(per_call).collect();
+        let all: Vec<(&str, OptionValue)> =
+            self.options.iter().map(|(n, v)| (n.as_str(), v.clone())).chain(per_call).collect();
         for (name, value) in &all {
             push_option(&mut options, name, value);
         }

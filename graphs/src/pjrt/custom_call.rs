@@ -69,7 +69,9 @@ pub(super) fn register(api: &ffi::PJRT_Api, name: &'static str, handler: *const 
     if ffi_ext.base.struct_size < std::mem::size_of::<FfiExtension>() {
         bail!("this PJRT plugin's FFI extension is too old ({} bytes) to register handlers", ffi_ext.base.struct_size);
     }
-    let Some(register) = ffi_ext.register_handler else { bail!("this PJRT plugin's FFI extension has no register_handler") };
+    let Some(register) = ffi_ext.register_handler else {
+        bail!("this PJRT plugin's FFI extension has no register_handler")
+    };
     // XLA's handler registry names the CPU platform "Host".
     let platform = "Host";
     let mut args = RegisterHandlerArgs {

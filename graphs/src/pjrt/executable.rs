@@ -90,7 +90,13 @@ impl Drop for ExeGuard<'_> {
 impl Executable {
     /// Takes ownership of a freshly compiled program and checks its outputs. `donated` holds
     /// valid, distinct input indices (`Client::compile_with` checked them).
-    pub(super) fn adopt(inner: &Arc<Inner>, raw: *mut ffi::PJRT_LoadedExecutable, inputs: &[Aval], outputs: &[Aval], donated: &[usize]) -> Result<Executable> {
+    pub(super) fn adopt(
+        inner: &Arc<Inner>,
+        raw: *mut ffi::PJRT_LoadedExecutable,
+        inputs: &[Aval],
+        outputs: &[Aval],
+        donated: &[usize],
+    ) -> Result<Executable> {
         let is_donated: Vec<bool> = (0..inputs.len()).map(|i| donated.contains(&i)).collect();
         let non_donated = (0..inputs.len()).filter(|&i| !is_donated[i]).map(|i| i as i64).collect();
         let exe = Executable {

@@ -439,15 +439,29 @@ pub trait Args: Sized {
 }
 macro_rules! impl_args { ($($t:ty),*) => { $(impl Args for $t {})* } }
 impl_args!(
-    PJRT_Error_Destroy_Args, PJRT_Error_Message_Args,
-    PJRT_Plugin_Initialize_Args, PJRT_Event_Destroy_Args, PJRT_Event_Await_Args, PJRT_NamedValue,
-    PJRT_Client_Create_Args, PJRT_Client_Destroy_Args, PJRT_Client_PlatformName_Args,
-    PJRT_Client_AddressableDevices_Args, PJRT_Program, PJRT_Client_Compile_Args,
-    PJRT_Client_BufferFromHostBuffer_Args, PJRT_LoadedExecutable_Destroy_Args,
-    PJRT_LoadedExecutable_GetExecutable_Args, PJRT_ExecuteOptions,
-    PJRT_LoadedExecutable_Execute_Args, PJRT_Executable_Destroy_Args,
-    PJRT_Executable_NumOutputs_Args, PJRT_Executable_OutputElementTypes_Args,
-    PJRT_Executable_OutputDimensions_Args, PJRT_Buffer_Destroy_Args, PJRT_Buffer_ToHostBuffer_Args
+    PJRT_Error_Destroy_Args,
+    PJRT_Error_Message_Args,
+    PJRT_Plugin_Initialize_Args,
+    PJRT_Event_Destroy_Args,
+    PJRT_Event_Await_Args,
+    PJRT_NamedValue,
+    PJRT_Client_Create_Args,
+    PJRT_Client_Destroy_Args,
+    PJRT_Client_PlatformName_Args,
+    PJRT_Client_AddressableDevices_Args,
+    PJRT_Program,
+    PJRT_Client_Compile_Args,
+    PJRT_Client_BufferFromHostBuffer_Args,
+    PJRT_LoadedExecutable_Destroy_Args,
+    PJRT_LoadedExecutable_GetExecutable_Args,
+    PJRT_ExecuteOptions,
+    PJRT_LoadedExecutable_Execute_Args,
+    PJRT_Executable_Destroy_Args,
+    PJRT_Executable_NumOutputs_Args,
+    PJRT_Executable_OutputElementTypes_Args,
+    PJRT_Executable_OutputDimensions_Args,
+    PJRT_Buffer_Destroy_Args,
+    PJRT_Buffer_ToHostBuffer_Args
 );
 
 impl Args for PJRT_Error_GetCode_Args {

@@ -83,7 +83,8 @@ pub(super) fn check_env(plugin: &Path) -> Result<()> {
             plugin.display()
         );
     }
-    let kinds = field_kinds(plugin, &names).with_context(|| format!("checking XLA_FLAGS against {}", plugin.display()))?;
+    let kinds =
+        field_kinds(plugin, &names).with_context(|| format!("checking XLA_FLAGS against {}", plugin.display()))?;
     for f in &flags {
         if let Some(kind) = kinds.get(&f.name) {
             if let Err(expected) = kind.check(f.value.as_deref()) {
@@ -169,7 +170,10 @@ enum Kind {
     /// A string, bytes or message (map) field: any `=value`.
     Text,
     /// The enum's value names, and whether the field is repeated (a comma list).
-    Enum { names: Vec<String>, repeated: bool },
+    Enum {
+        names: Vec<String>,
+        repeated: bool,
+    },
     /// A repeated scalar: any `=value`.
     List,
 }
@@ -189,7 +193,9 @@ impl Kind {
             Kind::Int(bits) => {
                 let n = v.trim_start_matches(|c: char| c.is_ascii_whitespace());
                 let digits = n.strip_prefix(['+', '-']).unwrap_or(n);
-                !digits.is_empty() && digits.bytes().all(|b| b.is_ascii_digit()) && (*bits == 64 && n.parse::<i64>().is_ok() || n.parse::<i32>().is_ok())
+                !digits.is_empty()
+                    && digits.bytes().all(|b| b.is_ascii_digit())
+                    && (*bits == 64 && n.parse::<i64>().is_ok() || n.parse::<i32>().is_ok())
             }
             Kind::Float => {
                 let n = v.trim_start_matches(|c: char| c.is_ascii_whitespace());
@@ -201,7 +207,8 @@ impl Kind {
             Kind::Enum { names, repeated: true } => {
                 let items: Vec<&str> = v.split(',').map(str::trim).filter(|i| !i.is_empty()).collect();
                 let signed = items.iter().filter(|i| i.starts_with(['+', '-'])).count();
-                (signed == 0 || signed == items.len()) && items.iter().all(|i| enum_value(names, i.trim_start_matches(['+', '-'])))
+                (signed == 0 || signed == items.len())
+                    && items.iter().all(|i| enum_value(names, i.trim_start_matches(['+', '-'])))
             }
         };
         if ok {
@@ -232,7 +239,9 @@ impl Kind {
 fn enum_value(names: &[String], v: &str) -> bool {
     let prefix = common_prefix(names);
     let v = v.to_ascii_uppercase();
-    names.iter().any(|n| n.to_ascii_uppercase() == v || n.to_ascii_uppercase() == format!("{}{v}", prefix.to_ascii_uppercase()))
+    names
+        .iter()
+        .any(|n| n.to_ascii_uppercase() == v || n.to_ascii_uppercase() == format!("{}{v}", prefix.to_ascii_uppercase()))
 }
 
 /// The longest prefix of every name that ends with `_` (`LIBRARY_FUSION_TYPE_`).
@@ -468,7 +477,16 @@ mod tests {
     fn flags_split_as_xla_splits_them() {
         let flags = parse_flags(" --xla_a=1\t-xla_b --xla_dump_to='dumps/a b' --xla_c=\"x \\\"y\" --xla_a=2 --");
         let got: Vec<(&str, Option<&str>)> = flags.iter().map(|f| (f.name.as_str(), f.value.as_deref())).collect();
-        assert_eq!(got, [("xla_a", Some("1")), ("xla_b", None), ("xla_dump_to", Some("dumps/a b")), ("xla_c", Some("x \"y")), ("xla_a", Some("2"))]);
+        assert_eq!(
+            got,
+            [
+                ("xla_a", Some("1")),
+                ("xla_b", None),
+                ("xla_dump_to", Some("dumps/a b")),
+                ("xla_c", Some("x \"y")),
+                ("xla_a", Some("2"))
+            ]
+        );
         assert_eq!(flags[2].token, "--xla_dump_to='dumps/a b'");
         // XLA stops at the first token that is not a flag.
         assert_eq!(names("--xla_a=1 value --xla_b"), ["xla_a"]);
@@ -478,23 +496,50 @@ mod tests {
 
     #[test]
     fn values_are_checked_as_xla_parses_them() {
-        let fusion = Kind::Enum { names: vec!["LIBRARY_FUSION_TYPE_INVALID".into(), "LIBRARY_FUSION_TYPE_DOT".into(), "LIBRARY_FUSION_TYPE_ELTWISE".into()], repeated: true };
-        let mode = Kind::Enum { names: vec!["XNN_GRAPH_FUSION_MODE_DISABLED".into(), "XNN_GRAPH_FUSION_MODE_GREEDY".into()], repeated: false };
+        let fusion = Kind::Enum {
+            names: vec![
+                "LIBRARY_FUSION_TYPE_INVALID".into(),
+                "LIBRARY_FUSION_TYPE_DOT".into(),
+                "LIBRARY_FUSION_TYPE_ELTWISE".into(),
+            ],
+            repeated: true,
+        };
+        let mode = Kind::Enum {
+            names: vec!["XNN_GRAPH_FUSION_MODE_DISABLED".into(), "XNN_GRAPH_FUSION_MODE_GREEDY".into()],
+            repeated: false,
+        };
         let good: &[(&Kind, Option<&str>)] = &[
-            (&Kind::Bool, None), (&Kind::Bool, Some("TRUE")), (&Kind::Bool, Some("0")),
-            (&Kind::Int(32), Some("-12")), (&Kind::Int(32), Some(" 7")), (&Kind::Int(64), Some("9000000000")),
-            (&Kind::Float, Some("1e-3")), (&Kind::Float, Some("inf")),
-            (&Kind::Text, Some("")), (&fusion, Some("dot,LIBRARY_FUSION_TYPE_ELTWISE")), (&fusion, Some("+dot,-eltwise")), (&fusion, Some("")),
-            (&mode, Some("XNN_GRAPH_FUSION_MODE_GREEDY")), (&mode, Some("greedy")),
+            (&Kind::Bool, None),
+            (&Kind::Bool, Some("TRUE")),
+            (&Kind::Bool, Some("0")),
+            (&Kind::Int(32), Some("-12")),
+            (&Kind::Int(32), Some(" 7")),
+            (&Kind::Int(64), Some("9000000000")),
+            (&Kind::Float, Some("1e-3")),
+            (&Kind::Float, Some("inf")),
+            (&Kind::Text, Some("")),
+            (&fusion, Some("dot,LIBRARY_FUSION_TYPE_ELTWISE")),
+            (&fusion, Some("+dot,-eltwise")),
+            (&fusion, Some("")),
+            (&mode, Some("XNN_GRAPH_FUSION_MODE_GREEDY")),
+            (&mode, Some("greedy")),
         ];
         for (kind, v) in good {
             assert_eq!(kind.check(*v), Ok(()), "{kind:?} {v:?}");
         }
         let bad: &[(&Kind, Option<&str>)] = &[
-            (&Kind::Bool, Some("notabool")), (&Kind::Bool, Some("yes")), (&Kind::Bool, Some("")),
-            (&Kind::Int(32), Some("12abc")), (&Kind::Int(32), Some("9000000000")), (&Kind::Int(64), Some("1.5")), (&Kind::Int(32), None),
-            (&Kind::Float, Some("fast")), (&Kind::Text, None),
-            (&fusion, Some("dot,matmul")), (&fusion, Some("+dot,eltwise")), (&mode, Some("fastest")),
+            (&Kind::Bool, Some("notabool")),
+            (&Kind::Bool, Some("yes")),
+            (&Kind::Bool, Some("")),
+            (&Kind::Int(32), Some("12abc")),
+            (&Kind::Int(32), Some("9000000000")),
+            (&Kind::Int(64), Some("1.5")),
+            (&Kind::Int(32), None),
+            (&Kind::Float, Some("fast")),
+            (&Kind::Text, None),
+            (&fusion, Some("dot,matmul")),
+            (&fusion, Some("+dot,eltwise")),
+            (&mode, Some("fastest")),
         ];
         for (kind, v) in bad {
             assert!(kind.check(*v).is_err(), "{kind:?} {v:?} passed");
@@ -548,19 +593,37 @@ mod tests {
     #[test]
     fn the_real_plugin_describes_the_flags_this_project_uses() {
         // The CPU plugins `scripts/setup` unpacks.
-        let plugins = ["lammps-jax-pjrt-cpu/lammps_jax_pjrt_cpu/pjrt_c_api_cpu_plugin.so", "xla-cpu-pjrt/xla_plugins/xla_cpu_pjrt/xla_cpu_pjrt.so"];
-        let Some(plugin) = plugins.iter().map(|p| super::super::client::deps_dir().join(p)).find(|p| p.is_file()) else {
+        let plugins = [
+            "lammps-jax-pjrt-cpu/lammps_jax_pjrt_cpu/pjrt_c_api_cpu_plugin.so",
+            "xla-cpu-pjrt/xla_plugins/xla_cpu_pjrt/xla_cpu_pjrt.so",
+        ];
+        let Some(plugin) = plugins.iter().map(|p| super::super::client::deps_dir().join(p)).find(|p| p.is_file())
+        else {
             eprintln!("no plugin under {}: skipped", super::super::client::deps_dir().display());
             return;
         };
-        let kinds = field_kinds(&plugin, &["xla_cpu_enable_fast_math", "xla_cpu_multi_thread_eigen", "xla_force_host_platform_device_count", "xla_cpu_experimental_onednn_fusion_type", "xla_cpu_max_isa"]).unwrap();
+        let kinds = field_kinds(
+            &plugin,
+            &[
+                "xla_cpu_enable_fast_math",
+                "xla_cpu_multi_thread_eigen",
+                "xla_force_host_platform_device_count",
+                "xla_cpu_experimental_onednn_fusion_type",
+                "xla_cpu_max_isa",
+            ],
+        )
+        .unwrap();
         assert_eq!(kinds["xla_cpu_enable_fast_math"], Kind::Bool);
         assert_eq!(kinds["xla_cpu_multi_thread_eigen"], Kind::Bool);
         assert_eq!(kinds["xla_force_host_platform_device_count"], Kind::Int(32));
         assert_eq!(kinds["xla_cpu_max_isa"], Kind::Text);
-        let Kind::Enum { names, repeated: true } = &kinds["xla_cpu_experimental_onednn_fusion_type"] else { panic!("{kinds:?}") };
+        let Kind::Enum { names, repeated: true } = &kinds["xla_cpu_experimental_onednn_fusion_type"] else {
+            panic!("{kinds:?}")
+        };
         assert!(names.iter().any(|n| n == "LIBRARY_FUSION_TYPE_DOT"), "{names:?}");
-        assert!(kinds["xla_cpu_experimental_onednn_fusion_type"].check(Some("LIBRARY_FUSION_TYPE_DOT,LIBRARY_FUSION_TYPE_ELTWISE")).is_ok());
+        assert!(kinds["xla_cpu_experimental_onednn_fusion_type"]
+            .check(Some("LIBRARY_FUSION_TYPE_DOT,LIBRARY_FUSION_TYPE_ELTWISE"))
+            .is_ok());
     }
 
     #[test]

@@ -45,7 +45,14 @@ pub fn dot_backend() -> DotBackend {
 const ONEDNN_MIN_K: usize = 32;
 
 /// The oneDNN form of a dot, if it has one: (transpose A, transpose B).
-fn onednn_form(in_avals: &[Aval], out_aval: &Aval, lb: &[usize], rb: &[usize], lc: &[usize], rc: &[usize]) -> Option<(bool, bool)> {
+fn onednn_form(
+    in_avals: &[Aval],
+    out_aval: &Aval,
+    lb: &[usize],
+    rb: &[usize],
+    lc: &[usize],
+    rc: &[usize],
+) -> Option<(bool, bool)> {
     let (a, b) = (&in_avals[0], &in_avals[1]);
     let r = a.rank();
     let operands = match a.dtype {
@@ -127,7 +134,14 @@ fn into_layout(t: Tensor, src: &[usize]) -> Tensor {
 
 /// ct_l = ct . r over r's free axes, batched; ct_r = ct . l over l's free axes; each then
 /// transposed into its operand's axis order.
-pub fn dot_general_vjp(ins: &[Tensor], ct: &Tensor, lb: &[usize], rb: &[usize], lc: &[usize], rc: &[usize]) -> Vec<Option<Tensor>> {
+pub fn dot_general_vjp(
+    ins: &[Tensor],
+    ct: &Tensor,
+    lb: &[usize],
+    rb: &[usize],
+    lc: &[usize],
+    rc: &[usize],
+) -> Vec<Option<Tensor>> {
     let (l, r) = (&ins[0], &ins[1]);
     // With bf16 operands the cotangent (f32, as the result) is rounded to bf16 so that both
     // backward products are bf16 x bf16 with f32 accumulation too, and each operand's cotangent
@@ -171,7 +185,17 @@ pub fn dot_general_vjp(ins: &[Tensor], ct: &Tensor, lb: &[usize], rb: &[usize], 
 /// Batch axes of size 1 (a single seed) are dropped around a plain dot_general: XLA:CPU sends
 /// a batched dot through its batch-matmul path, measurably slower than one GEMM.
 #[allow(clippy::too_many_arguments)]
-pub fn dot_general_lower(em: &mut Emitter, ins: &[String], in_avals: &[Aval], out: &str, out_aval: &Aval, lb: &[usize], rb: &[usize], lc: &[usize], rc: &[usize]) {
+pub fn dot_general_lower(
+    em: &mut Emitter,
+    ins: &[String],
+    in_avals: &[Aval],
+    out: &str,
+    out_aval: &Aval,
+    lb: &[usize],
+    rb: &[usize],
+    lc: &[usize],
+    rc: &[usize],
+) {
     if !lb.is_empty() && lb.iter().all(|&a| in_avals[0].shape[a] == 1) {
         let squeeze = |em: &mut Emitter, name: &str, a: &Aval, drop: &[usize]| -> (String, Aval) {
             let shape: Vec<usize> = (0..a.rank()).filter(|i| !drop.contains(i)).map(|i| a.shape[i]).collect();
@@ -180,7 +204,9 @@ pub fn dot_general_lower(em: &mut Emitter, ins: &[String], in_avals: &[Aval], ou
             em.line(&format!("{t} = stablehlo.reshape {name} : ({}) -> {}", a.mlir(), sq.mlir()));
             (t, sq)
         };
-        let shift = |axes: &[usize], drop: &[usize]| -> Vec<usize> { axes.iter().map(|&a| a - drop.iter().filter(|&&d| d < a).count()).collect() };
+        let shift = |axes: &[usize], drop: &[usize]| -> Vec<usize> {
+            axes.iter().map(|&a| a - drop.iter().filter(|&&d| d < a).count()).collect()
+        };
         let (l2, la) = squeeze(em, &ins[0], &in_avals[0], lb);
         let (r2, ra) = squeeze(em, &ins[1], &in_avals[1], rb);
         let flat_shape: Vec<usize> = out_aval.shape[lb.len()..].to_vec();

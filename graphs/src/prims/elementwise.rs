@@ -198,7 +198,12 @@ pub fn compare_lower(em: &mut Emitter, c: Cmp, ins: &[String], in_avals: &[Aval]
         DType::U32 | DType::U64 | DType::Bool => "UNSIGNED",
     };
     let t = in_avals[0].mlir();
-    em.line(&format!("{out} = stablehlo.compare {dir}, {}, {}, {ty} : ({t}, {t}) -> {}", ins[0], ins[1], out_aval.mlir()));
+    em.line(&format!(
+        "{out} = stablehlo.compare {dir}, {}, {}, {ty} : ({t}, {t}) -> {}",
+        ins[0],
+        ins[1],
+        out_aval.mlir()
+    ));
 }
 
 // ---- select
@@ -224,7 +229,13 @@ pub fn select_vjp(ins: &[Tensor], ct: &Tensor) -> Vec<Option<Tensor>> {
 /// `stablehlo.select %p, %a, %b : (Tp, T, T) -> T`
 pub fn select_lower(em: &mut Emitter, ins: &[String], in_avals: &[Aval], out: &str, out_aval: &Aval) {
     let t = out_aval.mlir();
-    em.line(&format!("{out} = stablehlo.select {}, {}, {} : ({}, {t}, {t}) -> {t}", ins[0], ins[1], ins[2], in_avals[0].mlir()));
+    em.line(&format!(
+        "{out} = stablehlo.select {}, {}, {} : ({}, {t}, {t}) -> {t}",
+        ins[0],
+        ins[1],
+        ins[2],
+        in_avals[0].mlir()
+    ));
 }
 
 // ---- clamp

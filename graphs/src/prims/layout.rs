@@ -29,7 +29,10 @@ pub fn broadcast_in_dim_shape(ins: &[Aval], shape: &[usize], dims: &[usize]) -> 
             return Err(format!("dims {dims:?} must be increasing output axes of {shape:?}"));
         }
         if x.shape[i] != 1 && x.shape[i] != shape[d] {
-            return Err(format!("operand axis {i} of size {} cannot broadcast to size {} in {shape:?}", x.shape[i], shape[d]));
+            return Err(format!(
+                "operand axis {i} of size {} cannot broadcast to size {} in {shape:?}",
+                x.shape[i], shape[d]
+            ));
         }
     }
     Ok(Aval::new(x.dtype, shape))
@@ -49,7 +52,14 @@ pub fn broadcast_in_dim_vjp(ins: &[Tensor], ct: &Tensor, dims: &[usize]) -> Vec<
     vec![Some(summed.reshape(x.shape()))]
 }
 /// `stablehlo.broadcast_in_dim %x, dims = [..] : (A) -> B`
-pub fn broadcast_in_dim_lower(em: &mut Emitter, ins: &[String], in_avals: &[Aval], out: &str, out_aval: &Aval, dims: &[usize]) {
+pub fn broadcast_in_dim_lower(
+    em: &mut Emitter,
+    ins: &[String],
+    in_avals: &[Aval],
+    out: &str,
+    out_aval: &Aval,
+    dims: &[usize],
+) {
     em.line(&format!(
         "{out} = stablehlo.broadcast_in_dim {}, dims = [{}] : ({}) -> {}",
         ins[0],
@@ -99,7 +109,14 @@ pub fn transpose_vjp(ct: &Tensor, perm: &[usize]) -> Vec<Option<Tensor>> {
     vec![Some(ct.transpose(&inv))]
 }
 /// `stablehlo.transpose %x, dims = [..] : (A) -> B`
-pub fn transpose_lower(em: &mut Emitter, ins: &[String], in_avals: &[Aval], out: &str, out_aval: &Aval, perm: &[usize]) {
+pub fn transpose_lower(
+    em: &mut Emitter,
+    ins: &[String],
+    in_avals: &[Aval],
+    out: &str,
+    out_aval: &Aval,
+    perm: &[usize],
+) {
     em.line(&format!(
         "{out} = stablehlo.transpose {}, dims = [{}] : ({}) -> {}",
         ins[0],
@@ -120,14 +137,23 @@ pub fn slice_shape(ins: &[Aval], start: &[usize], limit: &[usize], stride: &[usi
     let mut shape = vec![];
     for a in 0..x.rank() {
         if start[a] > limit[a] || limit[a] > x.shape[a] || stride[a] == 0 {
-            return Err(format!("bad slice on axis {a}: [{}:{}:{}] of size {}", start[a], limit[a], stride[a], x.shape[a]));
+            return Err(format!(
+                "bad slice on axis {a}: [{}:{}:{}] of size {}",
+                start[a], limit[a], stride[a], x.shape[a]
+            ));
         }
         shape.push((limit[a] - start[a]).div_ceil(stride[a]));
     }
     Ok(Aval::new(x.dtype, &shape))
 }
 /// Pad ct with zeros back to the operand's shape.
-pub fn slice_vjp(ins: &[Tensor], ct: &Tensor, start: &[usize], _limit: &[usize], stride: &[usize]) -> Vec<Option<Tensor>> {
+pub fn slice_vjp(
+    ins: &[Tensor],
+    ct: &Tensor,
+    start: &[usize],
+    _limit: &[usize],
+    stride: &[usize],
+) -> Vec<Option<Tensor>> {
     let x = &ins[0];
     let n = x.rank();
     let mut low = vec![0; n];
@@ -144,11 +170,32 @@ pub fn slice_vjp(ins: &[Tensor], ct: &Tensor, start: &[usize], _limit: &[usize],
 }
 /// `stablehlo.slice %x [a:b:s, ...] : (A) -> B`
 #[allow(clippy::too_many_arguments)]
-pub fn slice_lower(em: &mut Emitter, ins: &[String], in_avals: &[Aval], out: &str, out_aval: &Aval, start: &[usize], limit: &[usize], stride: &[usize]) {
+pub fn slice_lower(
+    em: &mut Emitter,
+    ins: &[String],
+    in_avals: &[Aval],
+    out: &str,
+    out_aval: &Aval,
+    start: &[usize],
+    limit: &[usize],
+    stride: &[usize],
+) {
     let ranges: Vec<String> = (0..start.len())
-        .map(|a| if stride[a] == 1 { format!("{}:{}", start[a], limit[a]) } else { format!("{}:{}:{}", start[a], limit[a], stride[a]) })
+        .map(|a| {
+            if stride[a] == 1 {
+                format!("{}:{}", start[a], limit[a])
+            } else {
+                format!("{}:{}:{}", start[a], limit[a], stride[a])
+            }
+        })
         .collect();
-    em.line(&format!("{out} = stablehlo.slice {} [{}] : ({}) -> {}", ins[0], ranges.join(", "), in_avals[0].mlir(), out_aval.mlir()));
+    em.line(&format!(
+        "{out} = stablehlo.slice {} [{}] : ({}) -> {}",
+        ins[0],
+        ranges.join(", "),
+        in_avals[0].mlir(),
+        out_aval.mlir()
+    ));
 }
 
 // ---- pad
@@ -165,9 +212,8 @@ pub fn pad_shape(ins: &[Aval], low: &[usize], high: &[usize], interior: &[usize]
     if low.len() != x.rank() || high.len() != x.rank() || interior.len() != x.rank() {
         return Err(format!("low/high/interior need {} entries each", x.rank()));
     }
-    let shape: Vec<usize> = (0..x.rank())
-        .map(|a| low[a] + high[a] + x.shape[a] + x.shape[a].saturating_sub(1) * interior[a])
-        .collect();
+    let shape: Vec<usize> =
+        (0..x.rank()).map(|a| low[a] + high[a] + x.shape[a] + x.shape[a].saturating_sub(1) * interior[a]).collect();
     Ok(Aval::new(x.dtype, &shape))
 }
 /// The operand's cotangent is the strided slice of ct at its positions; the padding value
@@ -177,16 +223,24 @@ pub fn pad_vjp(ins: &[Tensor], ct: &Tensor, low: &[usize], _high: &[usize], inte
     let n = x.rank();
     let start: Vec<usize> = low.to_vec();
     let stride: Vec<usize> = interior.iter().map(|i| i + 1).collect();
-    let limit: Vec<usize> = (0..n)
-        .map(|a| if x.shape()[a] == 0 { low[a] } else { low[a] + (x.shape()[a] - 1) * stride[a] + 1 })
-        .collect();
+    let limit: Vec<usize> =
+        (0..n).map(|a| if x.shape()[a] == 0 { low[a] } else { low[a] + (x.shape()[a] - 1) * stride[a] + 1 }).collect();
     let dx = ct.slice(&start, &limit, &stride);
     let dv = ct.sum_all() - dx.sum_all();
     vec![Some(dx), Some(dv)]
 }
 /// `stablehlo.pad %x, %v, low = [..], high = [..], interior = [..] : (A, S) -> B`
 #[allow(clippy::too_many_arguments)]
-pub fn pad_lower(em: &mut Emitter, ins: &[String], in_avals: &[Aval], out: &str, out_aval: &Aval, low: &[usize], high: &[usize], interior: &[usize]) {
+pub fn pad_lower(
+    em: &mut Emitter,
+    ins: &[String],
+    in_avals: &[Aval],
+    out: &str,
+    out_aval: &Aval,
+    low: &[usize],
+    high: &[usize],
+    interior: &[usize],
+) {
     em.line(&format!(
         "{out} = stablehlo.pad {}, {}, low = [{}], high = [{}], interior = [{}] : ({}, {}) -> {}",
         ins[0],

@@ -14,8 +14,9 @@ pub fn constant_shape(ins: &[Aval], dtype: DType, value: &Scalar) -> Result<Aval
     if !ins.is_empty() {
         return Err("takes no inputs".into());
     }
-    let ok = matches!((dtype, value), (DType::F32 | DType::F64 | DType::BF16, Scalar::F(_)) | (DType::Bool, Scalar::B(_)))
-        || (dtype.is_int() && matches!(value, Scalar::I(_)));
+    let ok =
+        matches!((dtype, value), (DType::F32 | DType::F64 | DType::BF16, Scalar::F(_)) | (DType::Bool, Scalar::B(_)))
+            || (dtype.is_int() && matches!(value, Scalar::I(_)));
     if !ok {
         return Err(format!("value {value:?} does not fit dtype {dtype}"));
     }
@@ -103,10 +104,9 @@ pub fn sort_shape(ins: &[Aval], axis: usize) -> Result<Aval, String> {
 /// Declared not differentiable: TQC sorts only target atoms, which carry no gradient. A
 /// cotangent reaching a sort is a modelling error, reported as such.
 pub fn sort_vjp(ins: &[Tensor], _ct: &Tensor) -> Vec<Option<Tensor>> {
-    ins[0].graph().fail(format!(
-        "sort: not differentiable (input {}); apply stop_gradient before sorting",
-        ins[0].aval()
-    ));
+    ins[0]
+        .graph()
+        .fail(format!("sort: not differentiable (input {}); apply stop_gradient before sorting", ins[0].aval()));
     vec![None]
 }
 /// Generic form only: the pretty `stablehlo.sort` is rejected by the parser (pjrt-stablehlo.md).
@@ -122,7 +122,11 @@ pub fn sort_lower(em: &mut Emitter, ins: &[String], in_avals: &[Aval], out: &str
     em.line(&format!("  ^bb0({x}: {s}, {y}: {s}):"));
     em.line(&format!("    {c} = stablehlo.compare LT, {x}, {y}, {ty} : ({s}, {s}) -> tensor<i1>"));
     em.line(&format!("    stablehlo.return {c} : tensor<i1>"));
-    em.line(&format!("}}) {{dimension = {axis} : i64, is_stable = true}} : ({}) -> {}", in_avals[0].mlir(), out_aval.mlir()));
+    em.line(&format!(
+        "}}) {{dimension = {axis} : i64, is_stable = true}} : ({}) -> {}",
+        in_avals[0].mlir(),
+        out_aval.mlir()
+    ));
 }
 
 // ---- gather_rows / scatter_add_rows

@@ -247,11 +247,19 @@ impl Prim {
         use elementwise as e;
         match self {
             Prim::Neg | Prim::Abs => e::unary_shape(ins, e::Kind::Numeric),
-            Prim::Exp | Prim::Log | Prim::Log1p | Prim::Tanh | Prim::Logistic | Prim::Sqrt | Prim::Rsqrt | Prim::Cos | Prim::Sin => {
-                e::unary_shape(ins, e::Kind::Float)
-            }
+            Prim::Exp
+            | Prim::Log
+            | Prim::Log1p
+            | Prim::Tanh
+            | Prim::Logistic
+            | Prim::Sqrt
+            | Prim::Rsqrt
+            | Prim::Cos
+            | Prim::Sin => e::unary_shape(ins, e::Kind::Float),
             Prim::Not => e::unary_shape(ins, e::Kind::Logical),
-            Prim::Add | Prim::Sub | Prim::Mul | Prim::Div | Prim::Max | Prim::Min => e::binary_shape(ins, e::Kind::Numeric),
+            Prim::Add | Prim::Sub | Prim::Mul | Prim::Div | Prim::Max | Prim::Min => {
+                e::binary_shape(ins, e::Kind::Numeric)
+            }
             Prim::Pow => e::binary_shape(ins, e::Kind::Float),
             Prim::And | Prim::Or | Prim::Xor => e::binary_shape(ins, e::Kind::Logical),
             Prim::ShiftLeft | Prim::ShiftRightLogical => e::binary_shape(ins, e::Kind::Int),
@@ -264,7 +272,9 @@ impl Prim {
             Prim::Slice { start, limit, stride } => layout::slice_shape(ins, start, limit, stride),
             Prim::Pad { low, high, interior } => layout::pad_shape(ins, low, high, interior),
             Prim::Concatenate { axis } => layout::concatenate_shape(ins, *axis),
-            Prim::ReduceSum { axes } | Prim::ReduceMax { axes } | Prim::ReduceMin { axes } => reduce::reduce_shape(ins, axes),
+            Prim::ReduceSum { axes } | Prim::ReduceMax { axes } | Prim::ReduceMin { axes } => {
+                reduce::reduce_shape(ins, axes)
+            }
             Prim::DotGeneral { lhs_batch, rhs_batch, lhs_contract, rhs_contract } => {
                 dot::dot_general_shape(ins, lhs_batch, rhs_batch, lhs_contract, rhs_contract)
             }
@@ -304,7 +314,13 @@ impl Prim {
             Prim::Pow => e::pow_vjp(ins, out, ct),
             Prim::Select => e::select_vjp(ins, ct),
             Prim::Clamp => e::clamp_vjp(ins, ct),
-            Prim::Not | Prim::And | Prim::Or | Prim::Xor | Prim::ShiftLeft | Prim::ShiftRightLogical | Prim::Compare(_) => {
+            Prim::Not
+            | Prim::And
+            | Prim::Or
+            | Prim::Xor
+            | Prim::ShiftLeft
+            | Prim::ShiftRightLogical
+            | Prim::Compare(_) => {
                 vec![None; ins.len()]
             }
             Prim::BroadcastInDim { dims, .. } => layout::broadcast_in_dim_vjp(ins, ct, dims),
@@ -318,7 +334,9 @@ impl Prim {
             Prim::DotGeneral { lhs_batch, rhs_batch, lhs_contract, rhs_contract } => {
                 dot::dot_general_vjp(ins, ct, lhs_batch, rhs_batch, lhs_contract, rhs_contract)
             }
-            Prim::Constant { .. } | Prim::Iota { .. } | Prim::BitcastConvert { .. } | Prim::StopGradient => vec![None; ins.len()],
+            Prim::Constant { .. } | Prim::Iota { .. } | Prim::BitcastConvert { .. } | Prim::StopGradient => {
+                vec![None; ins.len()]
+            }
             Prim::Convert { .. } => misc::convert_vjp(ins, ct),
             Prim::Sort { .. } => misc::sort_vjp(ins, ct),
             Prim::GatherRows => misc::gather_rows_vjp(ins, ct),
@@ -360,15 +378,27 @@ impl Prim {
             Prim::BroadcastInDim { dims, .. } => layout::broadcast_in_dim_lower(em, ins, in_avals, out, out_aval, dims),
             Prim::Reshape { .. } => layout::reshape_lower(em, ins, in_avals, out, out_aval),
             Prim::Transpose { perm } => layout::transpose_lower(em, ins, in_avals, out, out_aval, perm),
-            Prim::Slice { start, limit, stride } => layout::slice_lower(em, ins, in_avals, out, out_aval, start, limit, stride),
-            Prim::Pad { low, high, interior } => layout::pad_lower(em, ins, in_avals, out, out_aval, low, high, interior),
+            Prim::Slice { start, limit, stride } => {
+                layout::slice_lower(em, ins, in_avals, out, out_aval, start, limit, stride)
+            }
+            Prim::Pad { low, high, interior } => {
+                layout::pad_lower(em, ins, in_avals, out, out_aval, low, high, interior)
+            }
             Prim::Concatenate { axis } => layout::concatenate_lower(em, ins, in_avals, out, out_aval, *axis),
             Prim::ReduceSum { axes } => reduce::reduce_lower(em, "add", ins, in_avals, out, out_aval, axes),
             Prim::ReduceMax { axes } => reduce::reduce_lower(em, "maximum", ins, in_avals, out, out_aval, axes),
             Prim::ReduceMin { axes } => reduce::reduce_lower(em, "minimum", ins, in_avals, out, out_aval, axes),
-            Prim::DotGeneral { lhs_batch, rhs_batch, lhs_contract, rhs_contract } => {
-                dot::dot_general_lower(em, ins, in_avals, out, out_aval, lhs_batch, rhs_batch, lhs_contract, rhs_contract)
-            }
+            Prim::DotGeneral { lhs_batch, rhs_batch, lhs_contract, rhs_contract } => dot::dot_general_lower(
+                em,
+                ins,
+                in_avals,
+                out,
+                out_aval,
+                lhs_batch,
+                rhs_batch,
+                lhs_contract,
+                rhs_contract,
+            ),
             Prim::Constant { value, .. } => misc::constant_lower(em, value, out, out_aval),
             Prim::Iota { axis, .. } => misc::iota_lower(em, out, out_aval, *axis),
             Prim::Convert { .. } => misc::convert_lower(em, "convert", ins, in_avals, out, out_aval),

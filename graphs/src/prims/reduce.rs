@@ -44,7 +44,15 @@ pub fn reduce_extremum_vjp(ins: &[Tensor], out: &Tensor, ct: &Tensor, axes: &[us
 }
 
 /// `stablehlo.reduce(%x init: %i) applies stablehlo.<op> across dimensions = [..]`
-pub fn reduce_lower(em: &mut Emitter, op: &str, ins: &[String], in_avals: &[Aval], out: &str, out_aval: &Aval, axes: &[usize]) {
+pub fn reduce_lower(
+    em: &mut Emitter,
+    op: &str,
+    ins: &[String],
+    in_avals: &[Aval],
+    out: &str,
+    out_aval: &Aval,
+    axes: &[usize],
+) {
     let x = &in_avals[0];
     let scalar = Aval::new(x.dtype, &[]);
     let init = em.tmp();

@@ -42,7 +42,12 @@ impl Host {
             DType::U32 => b.to_host::<u32>().unwrap().into_iter().map(f64::from).collect(),
             DType::U64 => b.to_host::<u64>().unwrap().into_iter().map(|x| x as f64).collect(),
             DType::Bool => b.to_host::<bool>().unwrap().into_iter().map(|x| x as u8 as f64).collect(),
-            DType::BF16 => b.to_host_bytes().unwrap().chunks(2).map(|h| f32::from_bits((u16::from_le_bytes([h[0], h[1]]) as u32) << 16) as f64).collect(),
+            DType::BF16 => b
+                .to_host_bytes()
+                .unwrap()
+                .chunks(2)
+                .map(|h| f32::from_bits((u16::from_le_bytes([h[0], h[1]]) as u32) << 16) as f64)
+                .collect(),
         };
         Host { dtype: a.dtype, shape: a.shape, data }
     }

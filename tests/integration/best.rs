@@ -94,7 +94,12 @@ fn the_best_actor_of_each_seed_is_the_one_of_its_highest_evaluation() {
         again.run_until(step).unwrap();
         assert_eq!(again.step(), step);
         let (rows, record) = best_file_row(&full, cfg.seeds[k]);
-        assert_eq!((record.step, record.mean_return), (step, mean), "seed {}: the recorded best is not evaluations.csv's highest", cfg.seeds[k]);
+        assert_eq!(
+            (record.step, record.mean_return),
+            (step, mean),
+            "seed {}: the recorded best is not evaluations.csv's highest",
+            cfg.seeds[k]
+        );
         assert_eq!(rows, actor_row(&again, k), "seed {}: the best actor is not the actor of step {step}", cfg.seeds[k]);
     }
     let records: Vec<BestRecord> = again.best_records().iter().flatten().cloned().collect();
@@ -118,11 +123,19 @@ fn a_resumed_run_keeps_the_checkpoints_best_and_ends_as_an_uninterrupted_one() {
     t.progress_bar = false;
     for seed in &cfg.seeds {
         let (_, record) = best_file_row(&cut, *seed);
-        assert!(record.step <= 700, "seed {seed}: after resume the file still holds the best of step {} from after the checkpoint", record.step);
+        assert!(
+            record.step <= 700,
+            "seed {seed}: after resume the file still holds the best of step {} from after the checkpoint",
+            record.step
+        );
     }
     t.run().unwrap();
     drop(t);
-    assert_eq!(std::fs::read(best_actors_path(&cut)).unwrap(), std::fs::read(best_actors_path(&full)).unwrap(), "the resumed run's best actors differ from the uninterrupted run's");
+    assert_eq!(
+        std::fs::read(best_actors_path(&cut)).unwrap(),
+        std::fs::read(best_actors_path(&full)).unwrap(),
+        "the resumed run's best actors differ from the uninterrupted run's"
+    );
 }
 
 fn moderate(args: &[&str]) -> std::process::Output {
@@ -147,7 +160,8 @@ fn eval_and_export_best_read_the_best_actor_and_say_which_step() {
     let json: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
     assert_eq!(json["best_step"], step);
     let plain = moderate(&["eval", "--checkpoint", latest, "--episodes", "1"]);
-    let json_latest: serde_json::Value = serde_json::from_str(String::from_utf8_lossy(&plain.stdout).lines().last().unwrap()).unwrap();
+    let json_latest: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&plain.stdout).lines().last().unwrap()).unwrap();
     assert!(json_latest["best_step"].is_null());
 
     let out_file = tmp.path().join("best_actor.safetensors");

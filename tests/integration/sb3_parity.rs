@@ -11,7 +11,7 @@
 //! critic-only again); all four cover Adam's bias correction past its first step and the
 //! Polyak update feeding the next step's target.
 
-mod harness;
+use crate::harness;
 
 use graphs::{DType, Tree};
 use harness::*;
@@ -35,14 +35,19 @@ const RTOL: f64 = 2e-5;
 /// A fixture file's tensors by name.
 fn fixture(name: &str) -> BTreeMap<String, Host> {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/sb3").join(name);
-    let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e} (made by scripts/sb3_parity.py)", path.display()));
+    let bytes =
+        std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e} (made by scripts/sb3_parity.py)", path.display()));
     let st = safetensors::SafeTensors::deserialize(&bytes).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     st.tensors()
         .into_iter()
         .map(|(n, v)| {
             let data: Vec<f64> = match v.dtype() {
-                safetensors::Dtype::F32 => v.data().chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap()) as f64).collect(),
-                safetensors::Dtype::U32 => v.data().chunks_exact(4).map(|b| u32::from_le_bytes(b.try_into().unwrap()) as f64).collect(),
+                safetensors::Dtype::F32 => {
+                    v.data().chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap()) as f64).collect()
+                }
+                safetensors::Dtype::U32 => {
+                    v.data().chunks_exact(4).map(|b| u32::from_le_bytes(b.try_into().unwrap()) as f64).collect()
+                }
                 other => panic!("{}: tensor {n} has dtype {other:?}", path.display()),
             };
             let dtype = if v.dtype() == safetensors::Dtype::U32 { DType::U32 } else { DType::F32 };
@@ -99,7 +104,8 @@ fn check_against_sb3(algo: Algo, file: &str) {
             terminated: batch.get("terminated").unwrap().clone(),
         };
         let noise = under(&inputs, &format!("noise{step}"));
-        let noise = UpdateNoise { next_obs: noise.get("next_obs").unwrap().clone(), obs: noise.get("obs").unwrap().clone() };
+        let noise =
+            UpdateNoise { next_obs: noise.get("next_obs").unwrap().clone(), obs: noise.get("obs").unwrap().clone() };
         // SB3 increments its update counter before the delay test: the actor steps on update 2, 4, ...
         let policy_step = step % cfg.policy_delay == 0;
         let (next, metrics) = run_update_with(&c, agent.as_ref(), &state, &b, policy_step, Some(&noise));
@@ -123,11 +129,19 @@ fn check_against_sb3(algo: Algo, file: &str) {
             let got = metric(&metrics, name);
             let err = (got.at(0) - w.at(0)).abs() / w.at(0).abs().max(1e-6);
             if err.is_nan() || err > RTOL {
-                problems.push(format!("step {step} loss {name}: ours {} SB3 {} (relative {err:.2e})", got.at(0), w.at(0)));
+                problems.push(format!(
+                    "step {step} loss {name}: ours {} SB3 {} (relative {err:.2e})",
+                    got.at(0),
+                    w.at(0)
+                ));
             }
         }
         if matches!(algo.family(), Family::Ddpg | Family::Td3) {
-            assert_eq!(losses.get("actor_loss").is_some(), policy_step, "{algo:?} step {step}: SB3 updated the actor exactly on our policy steps");
+            assert_eq!(
+                losses.get("actor_loss").is_some(),
+                policy_step,
+                "{algo:?} step {step}: SB3 updated the actor exactly on our policy steps"
+            );
         }
         state = next;
     }

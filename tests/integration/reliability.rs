@@ -74,9 +74,17 @@ fn snapshot(dir: &Path) -> Vec<(String, Vec<u8>)> {
 fn train(root: &Path, name: &str, set: &[(&str, &str)]) -> PathBuf {
     let out = root.join(name);
     let small = [
-        ("--algo", "td3"), ("--env", "Pendulum-v1"), ("--steps", "300"), ("--learning-starts", "200"), ("--batch-size", "16"),
-        ("--buffer-size", "1000"), ("--actor-hidden", "8"), ("--critic-hidden", "8"), ("--eval-every", "100"),
-        ("--eval-episodes", "1"), ("--bias-every", "0"),
+        ("--algo", "td3"),
+        ("--env", "Pendulum-v1"),
+        ("--steps", "300"),
+        ("--learning-starts", "200"),
+        ("--batch-size", "16"),
+        ("--buffer-size", "1000"),
+        ("--actor-hidden", "8"),
+        ("--critic-hidden", "8"),
+        ("--eval-every", "100"),
+        ("--eval-episodes", "1"),
+        ("--bias-every", "0"),
     ];
     let mut args = vec!["train", "--quiet", "--out", s(&out)];
     for (flag, value) in small.iter().filter(|(f, _)| !set.iter().any(|(g, _)| g == f)).chain(set) {
@@ -212,10 +220,39 @@ fn every_count_has_an_upper_bound_named_in_its_error() {
 fn long_phases(out: &Path, quiet: bool) -> Command {
     let mut c = cmd(
         &[
-            "train", "--algo", "ddpg", "--env", "Pendulum-v1", "--steps", "202", "--learning-starts", "200", "--batch-size", "16",
-            "--buffer-size", "1000", "--actor-hidden", "8", "--critic-hidden", "8", "--gradient-steps", "10000", "--eval-every",
-            "0", "--eval-episodes", "1", "--bias-every", "0", "--checkpoint-every", "0", "--log-every", "1", "--progress-every",
-            "0", "--out", s(out),
+            "train",
+            "--algo",
+            "ddpg",
+            "--env",
+            "Pendulum-v1",
+            "--steps",
+            "202",
+            "--learning-starts",
+            "200",
+            "--batch-size",
+            "16",
+            "--buffer-size",
+            "1000",
+            "--actor-hidden",
+            "8",
+            "--critic-hidden",
+            "8",
+            "--gradient-steps",
+            "10000",
+            "--eval-every",
+            "0",
+            "--eval-episodes",
+            "1",
+            "--bias-every",
+            "0",
+            "--checkpoint-every",
+            "0",
+            "--log-every",
+            "1",
+            "--progress-every",
+            "0",
+            "--out",
+            s(out),
         ],
         out.parent().unwrap(),
     );
@@ -233,10 +270,13 @@ fn tensors(path: &Path) -> Vec<(String, Vec<u8>)> {
 
 /// `metrics.csv` without its two wall-clock columns.
 fn deterministic_metrics(dir: &Path) -> Vec<String> {
-    read(dir.join("metrics.csv")).lines().map(|l| {
-        let cells: Vec<&str> = l.split(',').collect();
-        cells[..cells.len() - 2].join(",")
-    }).collect()
+    read(dir.join("metrics.csv"))
+        .lines()
+        .map(|l| {
+            let cells: Vec<&str> = l.split(',').collect();
+            cells[..cells.len() - 2].join(",")
+        })
+        .collect()
 }
 
 #[test]
@@ -276,15 +316,24 @@ fn sigterm_inside_a_long_update_phase_stops_between_updates_and_the_resume_conti
         "stopped at step {steps} after {updates} updates, {stopped_after:?} after SIGTERM: at the end of an update phase, not inside it"
     );
     let ck = Checkpoint::load(&latest(&cut)).unwrap();
-    assert_eq!((ck.step().unwrap(), ck.get("trainer.n_updates").unwrap().to_scalar::<u64>().unwrap()), (steps, updates));
+    assert_eq!(
+        (ck.step().unwrap(), ck.get("trainer.n_updates").unwrap().to_scalar::<u64>().unwrap()),
+        (steps, updates)
+    );
     drop(ck);
 
     // The resumed run owes the rest of that phase, and ends as the uninterrupted one.
     let o = cmd(&["train", "--quiet", "--resume", s(&cut)], root.path()).output().unwrap();
     ok(&o);
     let done: serde_json::Value = serde_json::from_str(&read(cut.join("summary.json"))).unwrap();
-    assert_eq!((done["steps"].as_u64(), done["updates"].as_u64(), done["interrupted"].as_bool()), (Some(202), Some(20_000), Some(false)));
-    assert!(tensors(&latest(&cut)) == tensors(&latest(&full)), "the resumed run's final checkpoint differs from the uninterrupted run's");
+    assert_eq!(
+        (done["steps"].as_u64(), done["updates"].as_u64(), done["interrupted"].as_bool()),
+        (Some(202), Some(20_000), Some(false))
+    );
+    assert!(
+        tensors(&latest(&cut)) == tensors(&latest(&full)),
+        "the resumed run's final checkpoint differs from the uninterrupted run's"
+    );
     assert_eq!(read(cut.join("evaluations.csv")), read(full.join("evaluations.csv")));
     assert_eq!(deterministic_metrics(&cut), deterministic_metrics(&full));
 }
@@ -304,7 +353,19 @@ fn eval_and_export_best_refuse_another_runs_best_actors() {
     ok(&moderate(&["eval", "--checkpoint", s(&latest(&mine)), "--best", "--episodes", "1"], root.path()));
     std::fs::copy(other.join("checkpoints/best_actors.safetensors"), &best).unwrap();
     let o = moderate(&["eval", "--checkpoint", s(&latest(&mine)), "--best", "--episodes", "1"], root.path());
-    refused(&o, &["--best", "best_actors.safetensors", "does not belong to the run", "actor_hidden", "[16,16]", "[8]", "tau", "0.01"]);
+    refused(
+        &o,
+        &[
+            "--best",
+            "best_actors.safetensors",
+            "does not belong to the run",
+            "actor_hidden",
+            "[16,16]",
+            "[8]",
+            "tau",
+            "0.01",
+        ],
+    );
     assert!(!stderr(&o).contains("gamma"), "{}", stderr(&o));
     let out = root.path().join("best.safetensors");
     let o = moderate(&["export", "--checkpoint", s(&latest(&mine)), "--best", "--out", s(&out)], root.path());
@@ -352,8 +413,20 @@ fn report_names_non_finite_scores_as_problems_and_leaves_them_out_of_the_statist
     let root = tempfile::tempdir().unwrap();
     let runs = root.path().join("runs");
     // DDPG: seed 0 ends in NaN; seed 1 is inf at an earlier step. MPG: finite.
-    hand_made_run(&runs.join("ddpg"), Algo::Ddpg, "Pendulum-v1", &[0, 1], &[(100, 0, -900.0), (100, 1, f64::INFINITY), (300, 0, f64::NAN), (300, 1, -300.0)]);
-    hand_made_run(&runs.join("mpg"), Algo::Mpg, "Pendulum-v1", &[0, 1], &[(100, 0, -800.0), (100, 1, -700.0), (300, 0, -200.0), (300, 1, -250.0)]);
+    hand_made_run(
+        &runs.join("ddpg"),
+        Algo::Ddpg,
+        "Pendulum-v1",
+        &[0, 1],
+        &[(100, 0, -900.0), (100, 1, f64::INFINITY), (300, 0, f64::NAN), (300, 1, -300.0)],
+    );
+    hand_made_run(
+        &runs.join("mpg"),
+        Algo::Mpg,
+        "Pendulum-v1",
+        &[0, 1],
+        &[(100, 0, -800.0), (100, 1, -700.0), (300, 0, -200.0), (300, 1, -250.0)],
+    );
     // SAC on Hopper: every final score is NaN.
     hand_made_run(&runs.join("sac"), Algo::Sac, "Hopper-v4", &[0], &[(300, 0, f64::NAN)]);
     let out = root.path().join("report");
@@ -365,9 +438,13 @@ fn report_names_non_finite_scores_as_problems_and_leaves_them_out_of_the_statist
         assert!(!md.contains(bad), "index.md shows `{bad}`:\n{md}");
     }
     let j = json(&out.join("report.json"));
-    let problems = |name: &str| j["runs"].as_array().unwrap().iter().find(|r| r["name"] == name).unwrap()["problems"].to_string();
+    let problems =
+        |name: &str| j["runs"].as_array().unwrap().iter().find(|r| r["name"] == name).unwrap()["problems"].to_string();
     let ddpg = problems("ddpg");
-    assert!(ddpg.contains("seed 0") && ddpg.contains("step 300 (NaN)") && ddpg.contains("not a finite number"), "{ddpg}");
+    assert!(
+        ddpg.contains("seed 0") && ddpg.contains("step 300 (NaN)") && ddpg.contains("not a finite number"),
+        "{ddpg}"
+    );
     assert!(ddpg.contains("seed 1") && ddpg.contains("step 100 (inf)"), "{ddpg}");
     assert!(problems("sac").contains("step 300 (NaN)"));
     assert_eq!(problems("mpg"), "[]");
@@ -375,13 +452,18 @@ fn report_names_non_finite_scores_as_problems_and_leaves_them_out_of_the_statist
     let rows = j["table1"]["rows"].as_array().unwrap();
     let pendulum = j["table1"]["tasks"].as_array().unwrap().iter().position(|t| t == "Pendulum-v1").unwrap();
     let cell = &rows.iter().find(|r| r["algo"] == "ddpg").unwrap()["cells"][pendulum];
-    assert_eq!((cell["step"].as_u64(), cell["seeds"].to_string(), cell["mean"].as_f64()), (Some(300), "[1]".into(), Some(-300.0)));
+    assert_eq!(
+        (cell["step"].as_u64(), cell["seeds"].to_string(), cell["mean"].as_f64()),
+        (Some(300), "[1]".into(), Some(-300.0))
+    );
     // SAC has no finite score: a missing cell, and a note.
     let hopper = j["table1"]["tasks"].as_array().unwrap().iter().position(|t| t == "Hopper-v4").unwrap();
     assert!(rows.iter().find(|r| r["algo"] == "sac").unwrap()["cells"][hopper].is_null());
     assert!(j["notes"].to_string().contains("not a finite number"), "{}", j["notes"]);
     // Every number of the intervals is finite.
-    for e in j["intervals"]["per_task"].as_array().unwrap().iter().chain(j["intervals"]["aggregate"].as_array().unwrap()) {
+    for e in
+        j["intervals"]["per_task"].as_array().unwrap().iter().chain(j["intervals"]["aggregate"].as_array().unwrap())
+    {
         for k in ["iqm", "mean"] {
             assert!(e[k]["value"].is_f64() && e[k]["low"].is_f64() && e[k]["high"].is_f64(), "{e}");
         }
@@ -406,7 +488,8 @@ fn one_damaged_run_is_a_problem_of_the_report_and_the_others_are_reported() {
     let said = String::from_utf8_lossy(&o.stdout).into_owned();
     assert!(said.contains("broken") && said.contains("config.toml"), "{said}");
     let j = json(&out.join("report.json"));
-    let broken = j["runs"].as_array().unwrap().iter().find(|r| r["name"] == "broken").expect("the damaged run is listed");
+    let broken =
+        j["runs"].as_array().unwrap().iter().find(|r| r["name"] == "broken").expect("the damaged run is listed");
     assert!(broken["problems"].to_string().contains("config.toml") && broken["algo"].is_null(), "{broken}");
     assert_eq!(j["table1"]["rows"].as_array().unwrap().len(), 2);
     assert!(read(out.join("index.md")).contains("| `broken` | ? |"));
@@ -440,16 +523,32 @@ fn xla_flag_values_and_flag_files_are_checked_before_the_plugin_sees_them() {
     let ck = latest(&r.run);
     let eval = ["eval", "--checkpoint", s(&ck), "--episodes", "1"];
     let with = |flags: &str| cmd(&eval, &r.root).env("XLA_FLAGS", flags).output().unwrap();
-    refused(&with("--xla_cpu_enable_fast_math=notabool"), &["XLA_FLAGS", "--xla_cpu_enable_fast_math=notabool", "true or false"]);
-    refused(&with("--xla_force_host_platform_device_count=two"), &["--xla_force_host_platform_device_count=two", "whole number"]);
+    refused(
+        &with("--xla_cpu_enable_fast_math=notabool"),
+        &["XLA_FLAGS", "--xla_cpu_enable_fast_math=notabool", "true or false"],
+    );
+    refused(
+        &with("--xla_force_host_platform_device_count=two"),
+        &["--xla_force_host_platform_device_count=two", "whole number"],
+    );
     refused(&with("--xla_force_host_platform_device_count"), &["--xla_force_host_platform_device_count", "a value"]);
-    refused(&with("--xla_cpu_experimental_onednn_fusion_type=dot,matmul"), &["--xla_cpu_experimental_onednn_fusion_type", "LIBRARY_FUSION_TYPE_DOT"]);
+    refused(
+        &with("--xla_cpu_experimental_onednn_fusion_type=dot,matmul"),
+        &["--xla_cpu_experimental_onednn_fusion_type", "LIBRARY_FUSION_TYPE_DOT"],
+    );
     let file = r.root.join("xla.flags");
     std::fs::write(&file, "--xla_cpu_enable_fast_math=false\n").unwrap();
-    refused(&with(&format!("--flagfile={}", s(&file))), &["--flagfile", "reads no --flagfile", "XLA_FLAGS to the file's path"]);
+    refused(
+        &with(&format!("--flagfile={}", s(&file))),
+        &["--flagfile", "reads no --flagfile", "XLA_FLAGS to the file's path"],
+    );
     refused(&with("/no/such/xla.flags"), &["/no/such/xla.flags", "cannot be read"]);
     // What XLA accepts passes: bools in any case, the bare flag, a file of flags, enum names.
-    for good in ["--xla_cpu_enable_fast_math=FALSE --xla_cpu_multi_thread_eigen", s(&file), "--xla_cpu_experimental_onednn_fusion_type=dot"] {
+    for good in [
+        "--xla_cpu_enable_fast_math=FALSE --xla_cpu_multi_thread_eigen",
+        s(&file),
+        "--xla_cpu_experimental_onednn_fusion_type=dot",
+    ] {
         ok(&with(good));
     }
 }
@@ -460,10 +559,16 @@ fn xla_flag_values_and_flag_files_are_checked_before_the_plugin_sees_them() {
 
 #[test]
 fn errors_name_the_field_at_fault_and_a_refused_run_leaves_nothing() {
-    refused_before_the_directory(&["--steps", "18446744073709551615"], &["steps = 18446744073709551615 is outside [1, 1000000000]"]);
+    refused_before_the_directory(
+        &["--steps", "18446744073709551615"],
+        &["steps = 18446744073709551615 is outside [1, 1000000000]"],
+    );
     let o = {
         let root = tempfile::tempdir().unwrap();
-        moderate(&["train", "--algo", "sac", "--env", "Hopper-v4", "--n-critics", "100000", "--out", "run"], root.path())
+        moderate(
+            &["train", "--algo", "sac", "--env", "Hopper-v4", "--n-critics", "100000", "--out", "run"],
+            root.path(),
+        )
     };
     refused(&o, &["n_critics = 100000"]);
     assert!(!stderr(&o).contains("batch_size"), "{}", stderr(&o));
@@ -471,7 +576,10 @@ fn errors_name_the_field_at_fault_and_a_refused_run_leaves_nothing() {
     let root = tempfile::tempdir().unwrap();
     let empty = root.path().join("empty");
     std::fs::create_dir(&empty).unwrap();
-    let o = moderate(&["train", "--algo", "sac", "--env", "Pendulum-v1", "--steps", "18446744073709551615", "--out", s(&empty)], root.path());
+    let o = moderate(
+        &["train", "--algo", "sac", "--env", "Pendulum-v1", "--steps", "18446744073709551615", "--out", s(&empty)],
+        root.path(),
+    );
     refused(&o, &["steps"]);
     assert_eq!(std::fs::read_dir(&empty).unwrap().count(), 0);
 }
@@ -482,8 +590,10 @@ fn errors_name_the_field_at_fault_and_a_refused_run_leaves_nothing() {
 
 /// The fields each older layout of `config.toml` (and of the checkpoint's config JSON) lacks:
 /// before the bias evaluations (070ab52), and the first layout (dc6890a, before env_options).
-const BEFORE_BIAS: &[&str] = &["bias_every", "bias_pairs_per_episode", "bias_min_pairs", "matmul_precision", "seed_groups"];
-const FIRST_LAYOUT: &[&str] = &["env_options", "bias_every", "bias_pairs_per_episode", "bias_min_pairs", "matmul_precision", "seed_groups"];
+const BEFORE_BIAS: &[&str] =
+    &["bias_every", "bias_pairs_per_episode", "bias_min_pairs", "matmul_precision", "seed_groups"];
+const FIRST_LAYOUT: &[&str] =
+    &["env_options", "bias_every", "bias_pairs_per_episode", "bias_min_pairs", "matmul_precision", "seed_groups"];
 
 fn without_toml_keys(toml: &str, keys: &[&str]) -> String {
     toml.lines().filter(|l| !keys.iter().any(|k| l.starts_with(&format!("{k} =")))).map(|l| format!("{l}\n")).collect()
@@ -503,7 +613,8 @@ fn run_directories_of_older_versions_read_with_the_defaults_of_their_time() {
         for file in ["latest.safetensors", "best_actors.safetensors"] {
             let path = old.join("checkpoints").join(file);
             let mut ck = Checkpoint::load(&path).unwrap();
-            let mut cfg: serde_json::Map<String, serde_json::Value> = serde_json::from_str(&ck.metadata[meta::CONFIG]).unwrap();
+            let mut cfg: serde_json::Map<String, serde_json::Value> =
+                serde_json::from_str(&ck.metadata[meta::CONFIG]).unwrap();
             for k in keys {
                 cfg.remove(*k);
             }
@@ -515,7 +626,10 @@ fn run_directories_of_older_versions_read_with_the_defaults_of_their_time() {
         }
         let cfg = TrainConfig::from_toml_str(&toml).unwrap();
         // Those runs had no bias evaluations, Gymnasium's env defaults, f32 and one program.
-        assert_eq!((cfg.bias_every, cfg.bias_pairs_per_episode, cfg.bias_min_pairs, cfg.seed_groups), (0, 350, 1000, 1));
+        assert_eq!(
+            (cfg.bias_every, cfg.bias_pairs_per_episode, cfg.bias_min_pairs, cfg.seed_groups),
+            (0, 350, 1000, 1)
+        );
         assert!(cfg.env_options.is_empty());
 
         let out = root.path().join(format!("report-{name}"));
@@ -526,6 +640,9 @@ fn run_directories_of_older_versions_read_with_the_defaults_of_their_time() {
         ok(&o);
         let summary: serde_json::Value = serde_json::from_str(&read(old.join("summary.json"))).unwrap();
         assert_eq!(summary["steps"], 400);
-        assert!(!old.join("bias.csv").exists() || read(old.join("bias.csv")).lines().count() <= 1, "a run without bias evaluations got some");
+        assert!(
+            !old.join("bias.csv").exists() || read(old.join("bias.csv")).lines().count() <= 1,
+            "a run without bias evaluations got some"
+        );
     }
 }

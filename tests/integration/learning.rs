@@ -11,7 +11,7 @@
 //! `*_learns_pendulum_bf16`: the same test with bf16 matmul operands (`matmul_precision =
 //! "bf16"`: f32 parameters, Adam state, accumulation and losses), at the same bar, for one
 //! deterministic actor (TD3) and one Gaussian actor (SAC): the precision is a property of the
-//! shared dot lowering, which `tests/agents_math.rs` checks for every family's update math.
+//! shared dot lowering, which `tests/integration/agents_math.rs` checks for every family's update math.
 
 use moderate::config::{default_config, Algo, MatmulPrecision};
 use moderate::train::Trainer;
@@ -44,12 +44,18 @@ fn learns_at(algo: Algo, precision: MatmulPrecision) {
             let (mean, std) = t.evaluate(5).unwrap()[0];
             evaluations.push(format!("{}: {mean:.1}", t.step()));
             if mean >= BAR {
-                println!("LEARNING {algo} ({precision:?} matmuls): mean return {mean:.1} +- {std:.1} at step {}", t.step());
+                println!(
+                    "LEARNING {algo} ({precision:?} matmuls): mean return {mean:.1} +- {std:.1} at step {}",
+                    t.step()
+                );
                 return;
             }
         }
     }
-    panic!("{algo} ({precision:?} matmuls): no evaluation reached {BAR} within {steps} steps (step: mean return: {})", evaluations.join(", "));
+    panic!(
+        "{algo} ({precision:?} matmuls): no evaluation reached {BAR} within {steps} steps (step: mean return: {})",
+        evaluations.join(", ")
+    );
 }
 
 /// The bar: a swung-up, held pendulum in most of the 5 episodes.

@@ -73,7 +73,8 @@ pub fn run(c: &Client, inputs: &[Host], f: impl FnOnce(&Graph, &[Tensor]) -> Vec
 
 /// An init key `[S, 2]` (any fixed words per seed).
 pub fn key_host(seeds: &[u64]) -> Host {
-    let words: Vec<f64> = seeds.iter().flat_map(|&s| threefry2x32_host(key_words(s), [7, 0x696e])).map(f64::from).collect();
+    let words: Vec<f64> =
+        seeds.iter().flat_map(|&s| threefry2x32_host(key_words(s), [7, 0x696e])).map(f64::from).collect();
     Host { dtype: DType::U32, shape: vec![seeds.len(), 2], data: words }
 }
 
@@ -124,13 +125,26 @@ pub fn make_batch(d: Dims, seed: u64) -> HostBatch {
 
 /// Trace `agent.update` over this state and batch (nothing donated), run it once: the next
 /// state and the metrics, on the host.
-pub fn run_update(c: &Client, agent: &dyn Agent, state: &Tree<Host>, b: &HostBatch, policy_step: bool) -> (Tree<Host>, Tree<Host>) {
+pub fn run_update(
+    c: &Client,
+    agent: &dyn Agent,
+    state: &Tree<Host>,
+    b: &HostBatch,
+    policy_step: bool,
+) -> (Tree<Host>, Tree<Host>) {
     run_update_with(c, agent, state, b, policy_step, None)
 }
 
 /// [`run_update`] with its standard-normal samples given (`[S, B, act]` at s' and at s)
 /// instead of drawn from the state's key.
-pub fn run_update_with(c: &Client, agent: &dyn Agent, state: &Tree<Host>, b: &HostBatch, policy_step: bool, noise: Option<&UpdateNoise<Host>>) -> (Tree<Host>, Tree<Host>) {
+pub fn run_update_with(
+    c: &Client,
+    agent: &dyn Agent,
+    state: &Tree<Host>,
+    b: &HostBatch,
+    policy_step: bool,
+    noise: Option<&UpdateNoise<Host>>,
+) -> (Tree<Host>, Tree<Host>) {
     let g = Graph::new();
     let st = state.map(|_, h| g.input_aval(&h.aval()));
     let mut hb = vec![&b.obs, &b.action, &b.reward, &b.next_obs, &b.terminated];
@@ -145,7 +159,10 @@ pub fn run_update_with(c: &Client, agent: &dyn Agent, state: &Tree<Host>, b: &Ho
     g.finish().expect("update traces");
     let (sn, mut outs) = next.into_tree().flatten();
     // Metrics under their column names without the namespace (`losses/critic_loss` -> `critic_loss`).
-    let named = UpdateMetrics::<Tensor>::COLUMNS.iter().map(|c| c.rsplit('/').next().unwrap().to_string()).zip(metrics.into_vec());
+    let named = UpdateMetrics::<Tensor>::COLUMNS
+        .iter()
+        .map(|c| c.rsplit('/').next().unwrap().to_string())
+        .zip(metrics.into_vec());
     let (mn, mo): (Vec<String>, Vec<Tensor>) = named.filter_map(|(n, m)| Some((n, m?))).unzip();
     let n_state = outs.len();
     outs.extend(mo);
@@ -189,7 +206,9 @@ pub fn dense_host(p: &Tree<Host>, prefix: &str, s: usize, x: &[f64]) -> Vec<f64>
     let b = p.get(&format!("{prefix}.b")).unwrap();
     let (n_in, n_out) = (w.shape[1], w.shape[2]);
     assert_eq!(x.len(), n_in, "{prefix}: input size");
-    (0..n_out).map(|j| b.data[s * n_out + j] + (0..n_in).map(|i| x[i] * w.data[(s * n_in + i) * n_out + j]).sum::<f64>()).collect()
+    (0..n_out)
+        .map(|j| b.data[s * n_out + j] + (0..n_in).map(|i| x[i] * w.data[(s * n_in + i) * n_out + j]).sum::<f64>())
+        .collect()
 }
 
 /// SB3 MLP: ReLU after every layer but the last (`{prefix}.l{i}`).
@@ -319,7 +338,10 @@ pub fn at_bf16(body: impl FnOnce()) {
     graphs::ops::with_matmul_precision(graphs::ops::MatmulPrecision::Bf16, body);
     AT_BF16.set(false);
     let worst = BF16_WORST.get();
-    assert!(worst > 1e-5, "under bf16 matmuls every value matched f32's tolerance (worst {worst:e}): bf16 was not in effect");
+    assert!(
+        worst > 1e-5,
+        "under bf16 matmuls every value matched f32's tolerance (worst {worst:e}): bf16 was not in effect"
+    );
     println!("bf16: worst relative difference from the f64 reference {worst:.2e} (tolerance {BF16_RTOL:e})");
 }
 

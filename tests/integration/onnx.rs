@@ -55,7 +55,9 @@ fn load_onnx(path: &Path) -> Arc<TypedRunnableModel> {
 
 #[test]
 fn onnx_and_policy_give_the_compiled_actors_actions() {
-    for (algo, env) in [(Algo::Td3, "Pendulum-v1"), (Algo::Sac, "Pendulum-v1"), (Algo::Ddpg, "Hopper-v4"), (Algo::Mqc, "Hopper-v4")] {
+    for (algo, env) in
+        [(Algo::Td3, "Pendulum-v1"), (Algo::Sac, "Pendulum-v1"), (Algo::Ddpg, "Hopper-v4"), (Algo::Mqc, "Hopper-v4")]
+    {
         let dir = tempfile::tempdir().unwrap();
         let mut t = Trainer::new(tiny(algo, env), dir.path()).unwrap();
         t.progress_bar = false;
@@ -73,7 +75,9 @@ fn onnx_and_policy_give_the_compiled_actors_actions() {
         let compiled: Vec<Vec<f64>> = obs
             .outer_iter()
             .map(|o| {
-                let a = act(t.client(), &t.programs().act_det, &t.state().unwrap().actor.params, &[o.to_vec()], &[0, 0]).unwrap();
+                let a =
+                    act(t.client(), &t.programs().act_det, &t.state().unwrap().actor.params, &[o.to_vec()], &[0, 0])
+                        .unwrap();
                 unscale(&a[0], &space)
             })
             .collect();
@@ -91,7 +95,8 @@ fn onnx_and_policy_give_the_compiled_actors_actions() {
         }
         // The comparison has something to compare: actions that vary and are not at the bounds,
         // so a missing rescale ([-1, 1] for [-2, 2]) or a dropped layer would show.
-        let spread = from_policy.iter().fold(f64::NEG_INFINITY, |m, &x| m.max(x)) - from_policy.iter().fold(f64::INFINITY, |m, &x| m.min(x));
+        let spread = from_policy.iter().fold(f64::NEG_INFINITY, |m, &x| m.max(x))
+            - from_policy.iter().fold(f64::INFINITY, |m, &x| m.min(x));
         assert!(spread > 0.05, "{algo}: actions barely vary ({spread})");
         assert!(from_policy.iter().any(|&x| x.abs() < 0.99 * space.high[0]), "{algo}: every action saturated");
         // One observation, and a batch of another size through the same loaded model.
@@ -100,7 +105,10 @@ fn onnx_and_policy_give_the_compiled_actors_actions() {
         for (a, b) in three.iter().zip(from_onnx.slice(ndarray::s![5..8, ..]).iter()) {
             assert!((a - b).abs() < 1e-6, "{algo}: batch of 3 {a} vs batch of 16 {b}");
         }
-        assert_eq!((policy.obs_dim(), policy.act_dim(), policy.env(), policy.algo(), policy.seed()), (obs.ncols(), space.size(), env, algo, 5));
+        assert_eq!(
+            (policy.obs_dim(), policy.act_dim(), policy.env(), policy.algo(), policy.seed()),
+            (obs.ncols(), space.size(), env, algo, 5)
+        );
     }
 }
 
@@ -143,7 +151,14 @@ fn asymmetric_bounds_map_the_same_in_onnx_and_policy() {
     file.insert("l0.b", HostTensor::from_slice(vec![4], &[0.1f32, -0.2, 0.3, 0.0]));
     file.insert("l1.w", HostTensor::from_slice(vec![4, 2], &w1));
     file.insert("l1.b", HostTensor::from_slice(vec![2], &[0.05f32, -0.1]));
-    for (k, v) in [("kind", "deterministic"), ("algo", "ddpg"), ("env", "Made-up-v0"), ("seed", "2"), ("action_low", "[-1.0, 0.5]"), ("action_high", "[3.0, 0.75]")] {
+    for (k, v) in [
+        ("kind", "deterministic"),
+        ("algo", "ddpg"),
+        ("env", "Made-up-v0"),
+        ("seed", "2"),
+        ("action_low", "[-1.0, 0.5]"),
+        ("action_high", "[3.0, 0.75]"),
+    ] {
         file.metadata.insert(k.into(), v.into());
     }
     let policy = Policy::from_bytes(&file.to_bytes().unwrap(), Path::new("made-up.safetensors")).unwrap();
@@ -154,7 +169,7 @@ fn asymmetric_bounds_map_the_same_in_onnx_and_policy() {
     let (from_policy, from_onnx) = (policy.act_batch(obs.view()), run_onnx(&load_onnx(&path), &obs));
     for ((i, &p), &o) in from_policy.indexed_iter().zip(from_onnx.iter()) {
         assert!((p - o as f64).abs() < 1e-5, "{i:?}: Policy {p} vs ONNX {o}");
-        // In the bounds, and by the README's formula from the normalised action.
+        // In the bounds, and by the formula of docs/export.md from the normalised action.
         let a = policy.normalised_actions(obs.view())[i];
         let (low, high) = ([-1.0, 0.5][i.1], [3.0, 0.75][i.1]);
         assert!((p - (low + (a + 1.0) / 2.0 * (high - low))).abs() < 1e-12 && low <= p && p <= high);

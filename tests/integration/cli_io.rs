@@ -344,7 +344,8 @@ fn eval_of_an_exported_policy_repeats_eval_of_its_checkpoint() {
             assert!((x - y).abs() <= 1e-6 * x.abs().max(1.0), "returns {x} (checkpoint) vs {y} (policy), {env_seed:?}");
         }
         // The per-episode lines name the same episodes.
-        let heads = |o: &Output| stdout(o).lines().map(|l| l.split(':').next().unwrap().to_string()).collect::<Vec<_>>();
+        let heads =
+            |o: &Output| stdout(o).lines().map(|l| l.split(':').next().unwrap().to_string()).collect::<Vec<_>>();
         assert_eq!(heads(&ck), heads(&policy));
         assert!(stdout(&policy).starts_with("episode 0 (reset seed "), "{}", stdout(&policy));
     }

@@ -4,7 +4,7 @@
 //! process where signals, locks and kills are what is tested; tiny DDPG runs on Pendulum-v1 keep
 //! every compile short.
 
-mod tb_reader;
+use crate::tb_reader;
 
 use moderate::checkpoint::Checkpoint;
 use moderate::config::{default_config, Algo, TrainConfig};
@@ -156,7 +156,11 @@ fn wait_for(what: &str, timeout_s: u64, mut done: impl FnMut() -> bool) {
 
 /// Training rows (with a critic loss) in `dir`'s metrics.csv.
 fn training_rows(dir: &Path) -> usize {
-    std::fs::read_to_string(dir.join("metrics.csv")).unwrap_or_default().lines().filter(|l| l.split(',').nth(4).is_some_and(|c| !c.is_empty())).count()
+    std::fs::read_to_string(dir.join("metrics.csv"))
+        .unwrap_or_default()
+        .lines()
+        .filter(|l| l.split(',').nth(4).is_some_and(|c| !c.is_empty()))
+        .count()
 }
 
 // ---- item 4: a run stopped before its first checkpoint
@@ -195,7 +199,8 @@ fn assert_interrupted(dir: &Path, o: &Output, sig: &str) -> u64 {
     let s = summary(dir);
     assert_eq!(s["interrupted"], true, "{s}");
     assert_eq!(s["signal"], sig, "{s}");
-    let last: serde_json::Value = serde_json::from_str(String::from_utf8_lossy(&o.stdout).lines().last().unwrap()).unwrap();
+    let last: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&o.stdout).lines().last().unwrap()).unwrap();
     assert_eq!(last, s, "the last stdout line is the summary");
     s["steps"].as_u64().unwrap()
 }
@@ -311,7 +316,8 @@ fn a_finished_run_resumed_changes_nothing_and_an_extension_is_recorded() {
     let o = output(resume_cmd(&dir, &[]));
     ok(&o);
     assert!(stderr(&o).contains("nothing to do"), "{}", stderr(&o));
-    let last: serde_json::Value = serde_json::from_str(String::from_utf8_lossy(&o.stdout).lines().last().unwrap()).unwrap();
+    let last: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&o.stdout).lines().last().unwrap()).unwrap();
     assert_eq!(last["steps"], 400);
     assert_eq!(last["final_eval"], summary(&dir)["final_eval"]);
     ok(&output(resume_cmd(&dir, &["--steps", "400"])));
@@ -329,7 +335,8 @@ fn a_finished_run_resumed_changes_nothing_and_an_extension_is_recorded() {
     ok(&output(resume_cmd(&dir, &["--steps", "600"])));
     assert!(read(dir.join("config.toml")).contains("steps = 600"), "{}", read(dir.join("config.toml")));
     assert_eq!(summary(&dir)["steps"], 600);
-    let evals: Vec<String> = read(dir.join("evaluations.csv")).lines().skip(1).map(|l| l.split(',').next().unwrap().to_string()).collect();
+    let evals: Vec<String> =
+        read(dir.join("evaluations.csv")).lines().skip(1).map(|l| l.split(',').next().unwrap().to_string()).collect();
     assert_eq!(evals, ["200", "400", "600"], "one evaluation per step");
 }
 
@@ -365,7 +372,8 @@ fn stale_temporary_files_are_removed_at_start() {
     let o = output(resume_cmd(&dir, &[]));
     ok(&o);
     assert!(stderr(&o).contains(".latest.safetensors.tmp4343"), "{}", stderr(&o));
-    let left: Vec<String> = temp_files(&dir).iter().map(|p| p.file_name().unwrap().to_string_lossy().into_owned()).collect();
+    let left: Vec<String> =
+        temp_files(&dir).iter().map(|p| p.file_name().unwrap().to_string_lossy().into_owned()).collect();
     assert_eq!(left, ["notes.txt.tmp"]);
 }
 
@@ -388,7 +396,11 @@ fn learning_starts_at_or_above_steps_warns() {
     let root = tempfile::tempdir().unwrap();
     let o = output(train_cmd(&root.path().join("run"), 300, &[("--learning-starts", "300")]));
     ok(&o);
-    assert!(stderr(&o).contains("warning: learning_starts = 300") && stderr(&o).contains("no gradient updates"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("warning: learning_starts = 300") && stderr(&o).contains("no gradient updates"),
+        "{}",
+        stderr(&o)
+    );
     assert_eq!(summary(&root.path().join("run"))["updates"], 0);
 }
 
@@ -454,7 +466,9 @@ fn sigkill_at_random_moments_loses_and_leaves_nothing() {
                 if kind < 9 {
                     std::thread::sleep(Duration::from_micros(rng.below((1.2e6 * startup_s) as u64)));
                 } else {
-                    wait_for("compilation", 120, || child.try_wait().unwrap().is_some() || read(&log).contains("compiled in"));
+                    wait_for("compilation", 120, || {
+                        child.try_wait().unwrap().is_some() || read(&log).contains("compiled in")
+                    });
                     if kind < 12 {
                         // While a checkpoint is being written: its temporary file exists.
                         let t = Instant::now();
@@ -487,10 +501,24 @@ fn sigkill_at_random_moments_loses_and_leaves_nothing() {
     for dir in &dirs {
         assert_eq!(deterministic_metrics(dir), deterministic_metrics(&reference), "{}: metrics differ", dir.display());
         assert_eq!(read(dir.join("evaluations.csv")), read(reference.join("evaluations.csv")), "{}", dir.display());
-        let (a, b) = (Checkpoint::load(&dir.join("checkpoints/latest.safetensors")).unwrap(), Checkpoint::load(&reference.join("checkpoints/latest.safetensors")).unwrap());
-        let state = |c: &Checkpoint| -> Vec<(String, Vec<u8>)> { c.tensors.iter().filter(|(n, _)| n.starts_with("state.")).map(|(n, t)| (n.clone(), t.bytes().unwrap().to_vec())).collect() };
+        let (a, b) = (
+            Checkpoint::load(&dir.join("checkpoints/latest.safetensors")).unwrap(),
+            Checkpoint::load(&reference.join("checkpoints/latest.safetensors")).unwrap(),
+        );
+        let state = |c: &Checkpoint| -> Vec<(String, Vec<u8>)> {
+            c.tensors
+                .iter()
+                .filter(|(n, _)| n.starts_with("state."))
+                .map(|(n, t)| (n.clone(), t.bytes().unwrap().to_vec()))
+                .collect()
+        };
         assert!(state(&a) == state(&b), "{}: final parameters differ", dir.display());
-        assert_eq!(std::fs::read(dir.join("checkpoints/latest.safetensors")).unwrap(), std::fs::read(reference.join("checkpoints/latest.safetensors")).unwrap(), "{}: checkpoint bytes", dir.display());
+        assert_eq!(
+            std::fs::read(dir.join("checkpoints/latest.safetensors")).unwrap(),
+            std::fs::read(reference.join("checkpoints/latest.safetensors")).unwrap(),
+            "{}: checkpoint bytes",
+            dir.display()
+        );
         let (sa, sb) = (summary(dir), summary(&reference));
         for k in ["steps", "updates", "final_eval"] {
             assert_eq!(sa[k], sb[k], "{}: summary {k}", dir.display());
@@ -499,7 +527,12 @@ fn sigkill_at_random_moments_loses_and_leaves_nothing() {
         // The event files: every record intact, the CSVs' cells, the reference's steps.
         let tb = tb_reader::read_tb(dir, &[0]);
         assert_eq!(tb, tb_reader::read_csvs(dir), "{}: event files against the CSVs", dir.display());
-        assert_eq!(tb_reader::deterministic(&tb), tb_reader::deterministic(&tb_reader::read_tb(&reference, &[0])), "{}: event files", dir.display());
+        assert_eq!(
+            tb_reader::deterministic(&tb),
+            tb_reader::deterministic(&tb_reader::read_tb(&reference, &[0])),
+            "{}: event files",
+            dir.display()
+        );
     }
     eprintln!(
         "{kills} kills over {launches} launches in {} run(s): {cleaned} launches removed stale temporary files, {fresh_from_0} restarted a run without a checkpoint; {:.1} s",

@@ -1,4 +1,4 @@
-//! `moderate sweep slurm` on a REAL one-node Slurm cluster (`tests/slurm/mod.rs` starts it from
+//! `moderate sweep slurm` on a REAL one-node Slurm cluster (`tests/integration/slurm/mod.rs` starts it from
 //! Debian's packages and stops it by PID): the job arrays it writes and submits run the plan's
 //! rows, and a task preempted mid-run (`scontrol requeue`) or warned of its time limit (USR1 to
 //! the batch shell, as `--signal=B:USR1@margin` sends it) checkpoints, requeues, resumes and
@@ -7,8 +7,8 @@
 //! Needs root, and apt-get when the packages are missing (see the harness); without them these
 //! tests fail loudly unless `MODERATE_SKIP_SLURM=1` is set.
 
-mod slurm;
-mod sweep_common;
+use crate::slurm;
+use crate::sweep_common;
 
 use std::path::Path;
 use std::process::Output;
@@ -24,13 +24,24 @@ fn plan(out: &Path, algos: &str, steps: u64) {
 /// job id of its one array (one task: Pendulum-v1).
 fn submit(cluster: &slurm::Cluster, plan: &Path) -> u64 {
     let mut c = cluster.command(env!("CARGO_BIN_EXE_moderate"));
-    c.args(["sweep", "slurm"]).arg(plan).args(["--time", "00:10:00", "--mem", "2G", "--cpus-per-task", "1", "--signal-margin", "60", "--submit"]);
+    c.args(["sweep", "slurm"]).arg(plan).args([
+        "--time",
+        "00:10:00",
+        "--mem",
+        "2G",
+        "--cpus-per-task",
+        "1",
+        "--signal-margin",
+        "60",
+        "--submit",
+    ]);
     let o = c.output().unwrap();
     ok(&o);
     let ids: Vec<u64> = text(&o).lines().filter_map(|l| l.rsplit_once(" as job ")?.1.trim().parse().ok()).collect();
     assert_eq!(ids.len(), 1, "{}", text(&o));
     let script = std::fs::read_to_string(plan.join("slurm/Pendulum-v1.sbatch")).unwrap();
-    for line in ["#SBATCH --requeue", "#SBATCH --open-mode=append", "#SBATCH --signal=B:USR1@60", "#SBATCH --array=0-1"] {
+    for line in ["#SBATCH --requeue", "#SBATCH --open-mode=append", "#SBATCH --signal=B:USR1@60", "#SBATCH --array=0-1"]
+    {
         assert!(script.contains(line), "{line} missing from the script:\n{script}");
     }
     ids[0]
@@ -57,7 +68,12 @@ fn a_two_task_array_of_pendulum_runs_completes_and_status_says_done() {
     plan(&plan_dir, "ddpg,td3", 600);
     let job = submit(&cluster, &plan_dir);
     let states = cluster.wait_done(job, Duration::from_secs(300)).unwrap();
-    assert!(states.len() == 2 && states.iter().all(|(_, s)| s == "COMPLETED"), "{states:?}\n{}\n{}", task_logs(&plan_dir), cluster.log_tail());
+    assert!(
+        states.len() == 2 && states.iter().all(|(_, s)| s == "COMPLETED"),
+        "{states:?}\n{}\n{}",
+        task_logs(&plan_dir),
+        cluster.log_tail()
+    );
     let o = status(&cluster, &plan_dir);
     ok(&o);
     assert!(text(&o).contains("2 runs: 2 done"), "{}", text(&o));
@@ -88,7 +104,10 @@ fn preempted_and_time_warned_tasks_requeue_resume_and_match_the_uninterrupted_ru
     let mut stopped: Vec<Option<u64>> = vec![None, None];
     while stopped.iter().any(Option::is_none) {
         for (i, dir) in dirs.iter().enumerate() {
-            if stopped[i].is_none() && dir.join("checkpoints/latest.safetensors").exists() && last_logged_step(dir) >= 1100 {
+            if stopped[i].is_none()
+                && dir.join("checkpoints/latest.safetensors").exists()
+                && last_logged_step(dir) >= 1100
+            {
                 match i {
                     0 => cluster.requeue(&format!("{job}_0")).unwrap(),
                     _ => cluster.signal(&format!("{job}_1"), "USR1", true).unwrap(),
@@ -96,7 +115,13 @@ fn preempted_and_time_warned_tasks_requeue_resume_and_match_the_uninterrupted_ru
                 stopped[i] = Some(last_logged_step(dir));
             }
         }
-        assert!(t0.elapsed() < Duration::from_secs(240), "the runs did not get past step 1100: {:?}\n{}\n{}", cluster.job_states(job), task_logs(&plan_dir), cluster.log_tail());
+        assert!(
+            t0.elapsed() < Duration::from_secs(240),
+            "the runs did not get past step 1100: {:?}\n{}\n{}",
+            cluster.job_states(job),
+            task_logs(&plan_dir),
+            cluster.log_tail()
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
     let states = cluster.wait_done(job, Duration::from_secs(400)).unwrap();
@@ -106,7 +131,10 @@ fn preempted_and_time_warned_tasks_requeue_resume_and_match_the_uninterrupted_ru
         let info = cluster.job_info(&format!("{job}_{task}")).unwrap();
         // Once each: a task's requeue must not requeue the array's other tasks.
         assert_eq!(info[0].get("Restarts"), "1", "task {task}: {:?}\n{logs}", info[0].fields);
-        assert!(logs.contains(&format!("task {job}_{task} (row {task}, restart 1)")), "task {task}: no second start in the logs:\n{logs}");
+        assert!(
+            logs.contains(&format!("task {job}_{task} (row {task}, restart 1)")),
+            "task {task}: no second start in the logs:\n{logs}"
+        );
         assert!(logs.contains(&format!("[{task}/2]")) && logs.contains("resuming at step"), "{logs}");
     }
     assert!(logs.contains("stopped with its checkpoint saved; requeueing it"), "{logs}");

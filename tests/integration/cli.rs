@@ -35,10 +35,19 @@ fn bad_training_input_is_refused_before_any_work() {
     refused(&["train", "--algo", "mac", "--env", "Hopper-v4", "--omega", "-0.1"], &["omega"]);
     refused(&["train", "--algo", "mac", "--env", "Hopper-v4", "--expectile", "1"], &["expectile"]);
     refused(&["train", "--algo", "mac", "--env", "Hopper-v4", "--expectile", "0"], &["expectile"]);
-    refused(&["train", "--algo", "sac", "--env", "Hopper-v4", "--batch-size", "512", "--learning-starts", "100"], &["batch_size", "learning_starts"]);
-    refused(&["train", "--algo", "sac", "--env", "Hopper-v4", "--batch-size", "512", "--buffer-size", "100"], &["batch_size"]);
+    refused(
+        &["train", "--algo", "sac", "--env", "Hopper-v4", "--batch-size", "512", "--learning-starts", "100"],
+        &["batch_size", "learning_starts"],
+    );
+    refused(
+        &["train", "--algo", "sac", "--env", "Hopper-v4", "--batch-size", "512", "--buffer-size", "100"],
+        &["batch_size"],
+    );
     refused(&["train", "--env", "Hopper-v4"], &["--algo"]);
-    refused(&["train", "--algo", "sac", "--env", "Hopper-v4", "--env-options", "ctrl_cost_weigth=0.1"], &["ctrl_cost_weigth"]);
+    refused(
+        &["train", "--algo", "sac", "--env", "Hopper-v4", "--env-options", "ctrl_cost_weigth=0.1"],
+        &["ctrl_cost_weigth"],
+    );
 }
 
 #[test]
@@ -46,7 +55,10 @@ fn a_config_file_with_an_unknown_key_is_refused() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = dir.path().join("bad.toml");
     std::fs::write(&cfg, "algo = \"mac\"\nenv = \"Hopper-v4\"\nomegaa = 0.3\n").unwrap();
-    let o = moderate(&["train", "--config", cfg.to_str().unwrap(), "--out", dir.path().join("run").to_str().unwrap()], dir.path());
+    let o = moderate(
+        &["train", "--config", cfg.to_str().unwrap(), "--out", dir.path().join("run").to_str().unwrap()],
+        dir.path(),
+    );
     let err = stderr(&o);
     assert!(!o.status.success());
     assert!(err.contains("omegaa") && err.contains("bad.toml"), "{err}");
@@ -58,12 +70,35 @@ fn eval_export_and_checkpoint_refusals_on_a_tiny_run() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
     let run_s = run.to_str().unwrap();
-    let small = ["--steps", "300", "--learning-starts", "200", "--batch-size", "16", "--buffer-size", "1000", "--actor-hidden", "8", "--critic-hidden", "8", "--eval-episodes", "1", "--quiet"];
+    let small = [
+        "--steps",
+        "300",
+        "--learning-starts",
+        "200",
+        "--batch-size",
+        "16",
+        "--buffer-size",
+        "1000",
+        "--actor-hidden",
+        "8",
+        "--critic-hidden",
+        "8",
+        "--eval-episodes",
+        "1",
+        "--quiet",
+    ];
     let mut args = vec!["train", "--algo", "td3", "--env", "Pendulum-v1", "--out", run_s];
     args.extend(small);
     let o = moderate(&args, dir.path());
     assert!(o.status.success(), "{}", stderr(&o));
-    for f in ["config.toml", "metrics.csv", "metrics.jsonl", "evaluations.csv", "summary.json", "checkpoints/latest.safetensors"] {
+    for f in [
+        "config.toml",
+        "metrics.csv",
+        "metrics.jsonl",
+        "evaluations.csv",
+        "summary.json",
+        "checkpoints/latest.safetensors",
+    ] {
         assert!(run.join(f).exists(), "run directory lacks {f}");
     }
     // A second train into the same directory is refused (it would mix two runs).
@@ -116,7 +151,8 @@ fn eval_export_and_checkpoint_refusals_on_a_tiny_run() {
     // Extending a finished run continues it.
     let o = moderate(&["train", "--resume", other.to_str().unwrap(), "--steps", "400", "--quiet"], dir.path());
     assert!(o.status.success(), "{}", stderr(&o));
-    let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(other.join("summary.json")).unwrap()).unwrap();
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(other.join("summary.json")).unwrap()).unwrap();
     assert_eq!(s["steps"], 400);
 }
 
@@ -125,8 +161,31 @@ fn ctrl_c_writes_a_checkpoint_and_the_run_resumes() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
     let child = Command::new(env!("CARGO_BIN_EXE_moderate"))
-        .args(["train", "--algo", "sac", "--env", "Pendulum-v1", "--steps", "1000000", "--learning-starts", "100", "--batch-size", "16"])
-        .args(["--buffer-size", "5000", "--actor-hidden", "8", "--critic-hidden", "8", "--log-every", "50", "--quiet", "--out"])
+        .args([
+            "train",
+            "--algo",
+            "sac",
+            "--env",
+            "Pendulum-v1",
+            "--steps",
+            "1000000",
+            "--learning-starts",
+            "100",
+            "--batch-size",
+            "16",
+        ])
+        .args([
+            "--buffer-size",
+            "5000",
+            "--actor-hidden",
+            "8",
+            "--critic-hidden",
+            "8",
+            "--log-every",
+            "50",
+            "--quiet",
+            "--out",
+        ])
         .arg(&run)
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
@@ -148,13 +207,18 @@ fn ctrl_c_writes_a_checkpoint_and_the_run_resumes() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(75), "exit after Ctrl-C: {err}");
     assert!(err.contains("interrupted by SIGINT at step"), "{err}");
-    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["interrupted"], true);
     let stopped = summary["steps"].as_u64().unwrap();
     assert!(stopped > 100 && stopped < 1_000_000);
-    let o = moderate(&["train", "--resume", run.to_str().unwrap(), "--steps", &(stopped + 50).to_string(), "--quiet"], dir.path());
+    let o = moderate(
+        &["train", "--resume", run.to_str().unwrap(), "--steps", &(stopped + 50).to_string(), "--quiet"],
+        dir.path(),
+    );
     assert!(o.status.success(), "{}", stderr(&o));
-    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["steps"].as_u64().unwrap(), stopped + 50);
     assert_eq!(summary["interrupted"], false);
 }

@@ -127,10 +127,20 @@ pub fn read_events(path: &Path) -> Vec<Event> {
         let at = bytes.len() - rest.len();
         assert!(rest.len() >= 12, "{}: {} stray bytes at {at}", path.display(), rest.len());
         let len = u64::from_le_bytes(rest[..8].try_into().unwrap()) as usize;
-        assert_eq!(masked(&rest[..8]), u32::from_le_bytes(rest[8..12].try_into().unwrap()), "{}: length CRC at {at}", path.display());
+        assert_eq!(
+            masked(&rest[..8]),
+            u32::from_le_bytes(rest[8..12].try_into().unwrap()),
+            "{}: length CRC at {at}",
+            path.display()
+        );
         assert!(rest.len() >= 16 + len, "{}: the record at {at} runs past the end", path.display());
         let data = &rest[12..12 + len];
-        assert_eq!(masked(data), u32::from_le_bytes(rest[12 + len..16 + len].try_into().unwrap()), "{}: data CRC at {at}", path.display());
+        assert_eq!(
+            masked(data),
+            u32::from_le_bytes(rest[12 + len..16 + len].try_into().unwrap()),
+            "{}: data CRC at {at}",
+            path.display()
+        );
         events.push(decode_event(data));
         rest = &rest[16 + len..];
     }
@@ -156,7 +166,8 @@ pub type Scalars = BTreeMap<(u64, String, u64), u32>;
 /// (seed, tag, step) comes twice.
 pub fn read_tb(run: &Path, seeds: &[u64]) -> Scalars {
     let tb = run.join("tb");
-    let dirs: BTreeSet<String> = std::fs::read_dir(&tb).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
+    let dirs: BTreeSet<String> =
+        std::fs::read_dir(&tb).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
     assert_eq!(dirs, seeds.iter().map(|s| format!("seed_{s}")).collect(), "one directory per seed");
     let mut out = Scalars::new();
     for &seed in seeds {

@@ -11,7 +11,18 @@ fn moderate() -> Command {
     Command::new(env!("CARGO_BIN_EXE_moderate"))
 }
 
-const SMALL: [&str; 10] = ["learning_starts=200", "batch_size=32", "buffer_size=3000", "actor_hidden=32,32", "critic_hidden=32,32", "eval_every=200", "eval_episodes=1", "log_every=100", "checkpoint_every=200", "bias_every=300"];
+const SMALL: [&str; 10] = [
+    "learning_starts=200",
+    "batch_size=32",
+    "buffer_size=3000",
+    "actor_hidden=32,32",
+    "critic_hidden=32,32",
+    "eval_every=200",
+    "eval_episodes=1",
+    "log_every=100",
+    "checkpoint_every=200",
+    "bias_every=300",
+];
 
 fn text(o: &Output) -> String {
     format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
@@ -25,7 +36,19 @@ fn ok(o: &Output) {
 fn planned_runs(root: &Path, steps: u64) -> PathBuf {
     let plan = root.join("plan");
     let mut c = moderate();
-    c.args(["sweep", "plan", "table1", "--envs", "Pendulum-v1", "--algos", "ddpg,mpg", "--seeds", "0,1", "--steps", &steps.to_string()]);
+    c.args([
+        "sweep",
+        "plan",
+        "table1",
+        "--envs",
+        "Pendulum-v1",
+        "--algos",
+        "ddpg,mpg",
+        "--seeds",
+        "0,1",
+        "--steps",
+        &steps.to_string(),
+    ]);
     for s in SMALL {
         c.args(["--set", s]);
     }
@@ -62,10 +85,14 @@ fn decode_png(path: &Path) -> (u32, u32, usize) {
 /// `seed -> mean_return` of a run's last evaluation step.
 fn final_evals(run: &Path) -> Vec<(u64, f64)> {
     let text = std::fs::read_to_string(run.join("evaluations.csv")).unwrap();
-    let rows: Vec<(u64, u64, f64)> = text.lines().skip(1).map(|l| {
-        let c: Vec<&str> = l.split(',').collect();
-        (c[0].parse().unwrap(), c[1].parse().unwrap(), c[2].parse().unwrap())
-    }).collect();
+    let rows: Vec<(u64, u64, f64)> = text
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let c: Vec<&str> = l.split(',').collect();
+            (c[0].parse().unwrap(), c[1].parse().unwrap(), c[2].parse().unwrap())
+        })
+        .collect();
     let last = rows.iter().map(|r| r.0).max().unwrap();
     rows.iter().filter(|r| r.0 == last).map(|r| (r.1, r.2)).collect()
 }
@@ -85,10 +112,16 @@ fn a_report_of_real_runs_and_its_bad_inputs() {
     for l in &linked {
         assert!(out.join(l).is_file(), "index.md links {l}, which is missing");
     }
-    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     let figures = json["figures"].as_array().unwrap();
     let stems: Vec<&str> = figures.iter().map(|f| f["png"].as_str().unwrap()).collect();
-    for want in ["curves/Pendulum-v1.png", "pairs/Pendulum-v1_mpg_vs_ddpg.png", "overestimation/target_q_Pendulum-v1.png", "overestimation/true_bias_Pendulum-v1.png"] {
+    for want in [
+        "curves/Pendulum-v1.png",
+        "pairs/Pendulum-v1_mpg_vs_ddpg.png",
+        "overestimation/target_q_Pendulum-v1.png",
+        "overestimation/true_bias_Pendulum-v1.png",
+    ] {
         assert!(stems.contains(&want), "no {want} in {stems:?}");
     }
     for f in figures {
@@ -102,11 +135,16 @@ fn a_report_of_real_runs_and_its_bad_inputs() {
         let svg_text = std::fs::read_to_string(out.join(svg)).unwrap();
         let doc = roxmltree::Document::parse(&svg_text).unwrap_or_else(|e| panic!("{svg}: {e}"));
         assert_eq!(doc.root_element().tag_name().name(), "svg");
-        assert!(doc.descendants().any(|n| n.tag_name().name() == "text" && n.text().is_some_and(|t| t.contains("Pendulum-v1"))), "{svg} has no title text");
+        assert!(
+            doc.descendants()
+                .any(|n| n.tag_name().name() == "text" && n.text().is_some_and(|t| t.contains("Pendulum-v1"))),
+            "{svg} has no title text"
+        );
     }
 
     // Table 1's numbers are the runs' final evaluations.
-    let manifest: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(plan.join("plan.json")).unwrap()).unwrap();
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(plan.join("plan.json")).unwrap()).unwrap();
     let rows = json["table1"]["rows"].as_array().unwrap();
     assert_eq!(rows.len(), 2);
     for run in manifest["runs"].as_array().unwrap() {
@@ -127,35 +165,55 @@ fn a_report_of_real_runs_and_its_bad_inputs() {
     let p = &json["intervals"]["improvement"][0];
     assert_eq!((p["moderate"].as_str(), p["base"].as_str()), (Some("mpg"), Some("ddpg")));
     let pr = &p["probability"];
-    assert!(pr["low"].as_f64().unwrap() <= pr["value"].as_f64().unwrap() && pr["value"].as_f64().unwrap() <= pr["high"].as_f64().unwrap());
+    assert!(
+        pr["low"].as_f64().unwrap() <= pr["value"].as_f64().unwrap()
+            && pr["value"].as_f64().unwrap() <= pr["high"].as_f64().unwrap()
+    );
     let r3 = &json["table3"][0];
     assert!(r3["wall_s"].as_f64().unwrap() > 0.0 && r3["peak_rss_mb"].as_f64().unwrap() > 10.0, "{r3}");
     // The same seed gives the same report.
     let again = root.path().join("again");
     ok(&report(&[&plan], &again));
-    assert_eq!(std::fs::read_to_string(again.join("report.json")).unwrap(), std::fs::read_to_string(out.join("report.json")).unwrap());
+    assert_eq!(
+        std::fs::read_to_string(again.join("report.json")).unwrap(),
+        std::fs::read_to_string(out.join("report.json")).unwrap()
+    );
 
     // Run directories given one by one make the same Table 1.
-    let dirs: Vec<PathBuf> = manifest["runs"].as_array().unwrap().iter().map(|r| plan.join("runs").join(r["name"].as_str().unwrap())).collect();
+    let dirs: Vec<PathBuf> = manifest["runs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| plan.join("runs").join(r["name"].as_str().unwrap()))
+        .collect();
     let by_dir = root.path().join("by-dir");
     ok(&report(&[&dirs[0], &dirs[1]], &by_dir));
-    let j2: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(by_dir.join("report.json")).unwrap()).unwrap();
+    let j2: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(by_dir.join("report.json")).unwrap()).unwrap();
     assert_eq!(j2["table1"], json["table1"]);
 
     // Partial data: a run cut back to its first evaluations is compared at the step both reached.
     let cut = root.path().join("cut");
     copy_dir(&dirs[1], &cut);
     let evals = std::fs::read_to_string(cut.join("evaluations.csv")).unwrap();
-    let kept: Vec<&str> = evals.lines().filter(|l| !l.starts_with(|c: char| c.is_ascii_digit()) || l.split(',').next().unwrap().parse::<u64>().unwrap() <= 400).collect();
+    let kept: Vec<&str> = evals
+        .lines()
+        .filter(|l| {
+            !l.starts_with(|c: char| c.is_ascii_digit()) || l.split(',').next().unwrap().parse::<u64>().unwrap() <= 400
+        })
+        .collect();
     std::fs::write(cut.join("evaluations.csv"), kept.join("\n") + "\n").unwrap();
     std::fs::remove_file(cut.join("summary.json")).unwrap();
     let partial = root.path().join("partial");
     let o = report(&[&dirs[0], &cut], &partial);
     ok(&o);
     assert!(text(&o).contains("compared at step 400"), "{}", text(&o));
-    let j3: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(partial.join("report.json")).unwrap()).unwrap();
+    let j3: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(partial.join("report.json")).unwrap()).unwrap();
     assert_eq!(j3["table1"]["rows"][0]["cells"][0]["step"], 400);
-    assert!(std::fs::read_to_string(partial.join("index.md")).unwrap().contains("compared at step 400, 0.04% of the paper's 1000000 steps"));
+    assert!(std::fs::read_to_string(partial.join("index.md"))
+        .unwrap()
+        .contains("compared at step 400, 0.04% of the paper's 1000000 steps"));
 
     // `--note`: the study's own statement heads index.md and is in report.json; a note file
     // that cannot be read is an error naming it, before anything is written.
@@ -165,11 +223,24 @@ fn a_report_of_real_runs_and_its_bad_inputs() {
     ok(&moderate().arg("report").arg(&dirs[0]).arg("--out").arg(&noted).arg("--note").arg(&note).output().unwrap());
     let md = std::fs::read_to_string(noted.join("index.md")).unwrap();
     assert!(md.contains("## About this study\n\nA reduced study: 400 steps, *not* the paper's budget."), "{md}");
-    let jn: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(noted.join("report.json")).unwrap()).unwrap();
+    let jn: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(noted.join("report.json")).unwrap()).unwrap();
     assert_eq!(jn["note"], "A reduced study: 400 steps, *not* the paper's budget.\n");
     let unwritten = root.path().join("unwritten");
-    let o = moderate().arg("report").arg(&dirs[0]).arg("--out").arg(&unwritten).arg("--note").arg(root.path().join("no-note.md")).output().unwrap();
-    assert!(!o.status.success() && text(&o).contains("no-note.md: cannot read the note file") && !unwritten.exists(), "{}", text(&o));
+    let o = moderate()
+        .arg("report")
+        .arg(&dirs[0])
+        .arg("--out")
+        .arg(&unwritten)
+        .arg("--note")
+        .arg(root.path().join("no-note.md"))
+        .output()
+        .unwrap();
+    assert!(
+        !o.status.success() && text(&o).contains("no-note.md: cannot read the note file") && !unwritten.exists(),
+        "{}",
+        text(&o)
+    );
 
     // A run without evaluations is a marked gap; an empty directory, a missing one and a plan
     // given with a run directory are errors naming them.
@@ -190,16 +261,23 @@ fn a_report_of_real_runs_and_its_bad_inputs() {
     ];
     for (inputs, want) in cases {
         let o = report(&inputs, &root.path().join("bad"));
-        assert!(!o.status.success() && text(&o).contains(&want) && !text(&o).contains("panicked"), "{want}:\n{}", text(&o));
+        assert!(
+            !o.status.success() && text(&o).contains(&want) && !text(&o).contains("panicked"),
+            "{want}:\n{}",
+            text(&o)
+        );
     }
     // Mismatched envs: each task gets its own column and curves, never a mixed cell.
     let other = root.path().join("other-env");
     copy_dir(&dirs[1], &other);
-    let cfg = std::fs::read_to_string(other.join("config.toml")).unwrap().replace("\"Pendulum-v1\"", "\"InvertedPendulum-v4\"");
+    let cfg = std::fs::read_to_string(other.join("config.toml"))
+        .unwrap()
+        .replace("\"Pendulum-v1\"", "\"InvertedPendulum-v4\"");
     std::fs::write(other.join("config.toml"), cfg).unwrap();
     let mixed = root.path().join("mixed");
     ok(&report(&[&dirs[0], &other], &mixed));
-    let j4: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(mixed.join("report.json")).unwrap()).unwrap();
+    let j4: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(mixed.join("report.json")).unwrap()).unwrap();
     assert_eq!(j4["table1"]["tasks"].as_array().unwrap().len(), 2);
     assert!(std::fs::read_to_string(mixed.join("index.md")).unwrap().contains("missing"));
 }
@@ -223,10 +301,17 @@ fn summary_records_wall_time_and_peak_rss_across_a_resume() {
     std::fs::write(&cfg, "algo = \"ddpg\"\nenv = \"Pendulum-v1\"\nseeds = [0]\nlearning_starts = 200\nbatch_size = 32\nbuffer_size = 3000\nactor_hidden = [32, 32]\ncritic_hidden = [32, 32]\neval_every = 0\neval_episodes = 1\nbias_every = 0\n").unwrap();
     let run = root.path().join("run");
     let usage = || {
-        let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+        let s: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
         (s["wall_s"].as_f64().unwrap(), s["peak_rss_bytes"].as_u64().unwrap())
     };
-    ok(&moderate().args(["train", "--quiet", "--steps", "400", "--config"]).arg(&cfg).arg("--out").arg(&run).output().unwrap());
+    ok(&moderate()
+        .args(["train", "--quiet", "--steps", "400", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&run)
+        .output()
+        .unwrap());
     let (wall1, rss1) = usage();
     assert!(wall1 > 0.0 && rss1 > 10 << 20, "{wall1} s, {rss1} bytes");
     ok(&moderate().args(["train", "--quiet", "--steps", "800", "--resume"]).arg(&run).output().unwrap());

@@ -7,7 +7,12 @@ use std::process::{Command, Output};
 use std::sync::OnceLock;
 
 fn moderate(args: &[&str], cwd: &Path) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_moderate")).args(args).current_dir(cwd).env_remove("XLA_FLAGS").output().expect("the binary runs")
+    Command::new(env!("CARGO_BIN_EXE_moderate"))
+        .args(args)
+        .current_dir(cwd)
+        .env_remove("XLA_FLAGS")
+        .output()
+        .expect("the binary runs")
 }
 
 fn text(b: &[u8]) -> String {
@@ -17,9 +22,30 @@ fn text(b: &[u8]) -> String {
 /// A tiny two-seed run: 300 steps, evaluations every 100, bias evaluations every 150, a log
 /// row (and so a progress line, with `--progress-every 0`) every 50.
 const TINY: [&str; 24] = [
-    "--algo", "td3", "--env", "Pendulum-v1", "--seeds", "0,1", "--steps", "300", "--learning-starts", "100", "--batch-size", "16",
-    "--buffer-size", "1000", "--actor-hidden", "8", "--critic-hidden", "8", "--eval-episodes", "1", "--log-every", "50",
-    "--progress-every", "0",
+    "--algo",
+    "td3",
+    "--env",
+    "Pendulum-v1",
+    "--seeds",
+    "0,1",
+    "--steps",
+    "300",
+    "--learning-starts",
+    "100",
+    "--batch-size",
+    "16",
+    "--buffer-size",
+    "1000",
+    "--actor-hidden",
+    "8",
+    "--critic-hidden",
+    "8",
+    "--eval-episodes",
+    "1",
+    "--log-every",
+    "50",
+    "--progress-every",
+    "0",
 ];
 
 struct Run {
@@ -51,7 +77,9 @@ fn run() -> &'static Run {
 /// `key=value` fields of a progress line.
 fn fields(line: &str) -> Vec<(&str, &str)> {
     let rest = line.strip_prefix("progress ").expect("a progress line");
-    rest.split(' ').map(|f| f.split_once('=').unwrap_or_else(|| panic!("field {f:?} of {line:?} is not key=value"))).collect()
+    rest.split(' ')
+        .map(|f| f.split_once('=').unwrap_or_else(|| panic!("field {f:?} of {line:?} is not key=value")))
+        .collect()
 }
 
 fn field<'a>(f: &[(&str, &'a str)], key: &str) -> Option<&'a str> {
@@ -60,7 +88,9 @@ fn field<'a>(f: &[(&str, &'a str)], key: &str) -> Option<&'a str> {
 
 fn is_duration(s: &str) -> bool {
     let parts: Vec<&str> = s.split(':').collect();
-    (2..=3).contains(&parts.len()) && parts.iter().all(|p| !p.is_empty() && p.chars().all(|c| c.is_ascii_digit())) && parts[1..].iter().all(|p| p.len() == 2)
+    (2..=3).contains(&parts.len())
+        && parts.iter().all(|p| !p.is_empty() && p.chars().all(|c| c.is_ascii_digit()))
+        && parts[1..].iter().all(|p| p.len() == 2)
 }
 
 #[test]
@@ -106,7 +136,11 @@ fn progress_lines_come_every_log_every_steps_and_parse() {
         assert_eq!(bias_step, (step >= 150).then(|| step / 150 * 150), "{l}");
         if bias_step.is_some() {
             for k in ["bias", "normalised_bias"] {
-                assert_eq!(field(&f, k).unwrap().split(',').filter(|v| v.parse::<f64>().is_ok()).count(), 2, "{k}: {l}");
+                assert_eq!(
+                    field(&f, k).unwrap().split(',').filter(|v| v.parse::<f64>().is_ok()).count(),
+                    2,
+                    "{k}: {l}"
+                );
             }
         }
     }
@@ -121,11 +155,23 @@ fn the_end_of_run_summary_is_on_stderr_and_stdout_is_the_json_line() {
     let err = text(&r.train.stderr);
     for (k, seed) in [0, 1].into_iter().enumerate() {
         let mean = summary["final_eval"][k][1].as_f64().unwrap();
-        assert!(err.contains(&format!("seed {seed} {mean:.1} ±")), "seed {seed}'s final evaluation {mean:.1} not in:\n{err}");
+        assert!(
+            err.contains(&format!("seed {seed} {mean:.1} ±")),
+            "seed {seed}'s final evaluation {mean:.1} not in:\n{err}"
+        );
     }
-    let head = format!("td3 on Pendulum-v1, seed(s) 0,1: finished at step 300/300 per seed, {} updates", summary["updates"]);
+    let head =
+        format!("td3 on Pendulum-v1, seed(s) 0,1: finished at step 300/300 per seed, {} updates", summary["updates"]);
     assert!(err.contains(&head), "{head:?} not in:\n{err}");
-    for part in ["final evaluation (1 episode per seed)", "wall time ", "updates/s", "peak RSS ", "metrics.csv", "bias.csv", "moderate eval --checkpoint "] {
+    for part in [
+        "final evaluation (1 episode per seed)",
+        "wall time ",
+        "updates/s",
+        "peak RSS ",
+        "metrics.csv",
+        "bias.csv",
+        "moderate eval --checkpoint ",
+    ] {
         assert!(err.contains(part), "{part:?} not in:\n{err}");
     }
 }
@@ -183,7 +229,8 @@ fn env_seed_picks_the_episodes_and_the_same_value_repeats_them() {
     assert_ne!(returns(&jd), returns(&ja));
     // Without it, the seeds are as before it existed: derived from the agent seed.
     let (_, je) = eval(&["--episodes", "2"]);
-    let before: Vec<u64> = (0..2).map(|i| moderate::eval::episode_seed(0, moderate::eval::EpisodeKind::CheckpointEval, i)).collect();
+    let before: Vec<u64> =
+        (0..2).map(|i| moderate::eval::episode_seed(0, moderate::eval::EpisodeKind::CheckpointEval, i)).collect();
     assert_eq!(je["reset_seeds"], serde_json::json!(before));
     assert_eq!(je["env_seed"], serde_json::Value::Null);
 }
@@ -200,6 +247,10 @@ fn agent_seed_picks_the_trained_seed_and_seed_is_its_alias() {
     let r = run();
     for flag in ["--agent-seed", "--seed"] {
         let o = moderate(&["eval", "--checkpoint", &r.ck(), flag, "9"], &r.root);
-        assert!(!o.status.success() && text(&o.stderr).contains("seed 9 was not trained"), "{flag}: {}", text(&o.stderr));
+        assert!(
+            !o.status.success() && text(&o.stderr).contains("seed 9 was not trained"),
+            "{flag}: {}",
+            text(&o.stderr)
+        );
     }
 }

@@ -21,9 +21,9 @@
 //! the graph (`random::normal` on the key the update splits from its state), since the noise
 //! stream is not what is tested here. The harness and the host references are in `harness/`.
 
-mod harness;
-use harness::*;
+use crate::harness;
 use graphs::Tree;
+use harness::*;
 use moderate::agents::common::{gaussian_actor, squashed_sample};
 use moderate::agents::moderate::{expectile_loss, moderate_mix};
 use moderate::agents::tqc::{self, quantile_huber_loss_masked};
@@ -42,7 +42,9 @@ fn expectile_loss_both_branches_per_seed() {
     let y = vec![1.5, -0.5, 0.25, 2.0, 0.5, 1.0, -1.0, 3.0];
     let x = vec![0.5, 1.0, 0.25, 2.75, -0.5, 0.0, -2.0, 4.0];
     for tau in [0.01, 0.3] {
-        let out = run(&c, &[Host::f32(&[2, 4], y.clone()), Host::f32(&[2, 4], x.clone())], |_, i| vec![expectile_loss(&i[0], &i[1], tau)]);
+        let out = run(&c, &[Host::f32(&[2, 4], y.clone()), Host::f32(&[2, 4], x.clone())], |_, i| {
+            vec![expectile_loss(&i[0], &i[1], tau)]
+        });
         assert_eq!(out[0].shape, vec![2]);
         for s in 0..2 {
             // l_tau(y, x) = tau (y - x)^2 if y >= x, else (1 - tau) (y - x)^2, batch mean.
@@ -51,7 +53,9 @@ fn expectile_loss_both_branches_per_seed() {
         }
     }
     // Seed 0 at tau 0.01 written out: (0.01 * 1 + 0.99 * 2.25 + 0 + 0.99 * 0.5625) / 4.
-    let out = run(&c, &[Host::f32(&[2, 4], y.clone()), Host::f32(&[2, 4], x.clone())], |_, i| vec![expectile_loss(&i[0], &i[1], 0.01)]);
+    let out = run(&c, &[Host::f32(&[2, 4], y.clone()), Host::f32(&[2, 4], x.clone())], |_, i| {
+        vec![expectile_loss(&i[0], &i[1], 0.01)]
+    });
     close32("expectile written out", out[0].at(0), (0.01 + 0.99 * 2.25 + 0.99 * 0.5625) / 4.0);
 }
 
@@ -61,7 +65,9 @@ fn moderate_mix_is_convex_combination() {
     let q = vec![1.0, -2.0, 3.5, 0.25];
     let v = vec![0.5, 1.0, -1.5, 0.25];
     for omega in [0.0, 0.13, 0.2, 1.0] {
-        let out = run(&c, &[Host::f32(&[1, 4], q.clone()), Host::f32(&[1, 4], v.clone())], |_, i| vec![moderate_mix(&i[0], &i[1], omega)]);
+        let out = run(&c, &[Host::f32(&[1, 4], q.clone()), Host::f32(&[1, 4], v.clone())], |_, i| {
+            vec![moderate_mix(&i[0], &i[1], omega)]
+        });
         for j in 0..4 {
             // (1 - omega) q + omega v
             close32(&format!("mix omega {omega} [{j}]"), out[0].data[j], (1.0 - omega) * q[j] + omega * v[j]);
@@ -94,7 +100,8 @@ fn mpg_moderate_target_in_update() {
             let a2 = det_actor_host(&state, "actor_target", s, &s2);
             let q_t = critic_host(&state, "critic_target.q0", s, &s2, &a2)[0];
             let v_next = mlp_host(&state, "protester", s, &s2)[0];
-            let y = el(&b.reward, s, i) + cfg.gamma * (1.0 - el(&b.terminated, s, i)) * ((1.0 - cfg.omega) * q_t + cfg.omega * v_next);
+            let y = el(&b.reward, s, i)
+                + cfg.gamma * (1.0 - el(&b.terminated, s, i)) * ((1.0 - cfg.omega) * q_t + cfg.omega * v_next);
             y_sum += y;
             let q = critic_host(&state, "critic.q0", s, &row(&b.obs, s, i), &row(&b.action, s, i))[0];
             mse += (q - y).powi(2);
@@ -106,7 +113,11 @@ fn mpg_moderate_target_in_update() {
         let n = d.batch as f64;
         close32(&format!("MPG mean_target_q seed {s}"), metric(&m, "mean_target_q").at(s), y_sum / n);
         close32(&format!("MPG critic_loss seed {s}"), metric(&m, "critic_loss").at(s), mse / n);
-        close32(&format!("MPG protester_loss seed {s}"), metric(&m, "protester_loss").at(s), expectile_host(&q_sa, &v_s, cfg.expectile));
+        close32(
+            &format!("MPG protester_loss seed {s}"),
+            metric(&m, "protester_loss").at(s),
+            expectile_host(&q_sa, &v_s, cfg.expectile),
+        );
         close32(&format!("MPG mean_protester_v seed {s}"), metric(&m, "mean_protester_v").at(s), v_sum / n);
     }
 }
@@ -114,14 +125,25 @@ fn mpg_moderate_target_in_update() {
 /// The SAC-family target on the host: y_i = r + gamma (1 - d) (Qmix(s', a') - alpha log pi(a'|s')),
 /// a' = tanh(mu(s') + sigma(s') eps') with eps' the update's own noise at s'. `qmix` gets the
 /// target critics' outputs at (s', a') and V_psi(s') (NaN without a protester).
-fn sac_targets_host(state: &Tree<Host>, b: &HostBatch, eps2: &Host, s: usize, cfg: &TrainConfig, alpha: f64, qmix: &dyn Fn(&[f64], f64) -> f64) -> Vec<f64> {
+fn sac_targets_host(
+    state: &Tree<Host>,
+    b: &HostBatch,
+    eps2: &Host,
+    s: usize,
+    cfg: &TrainConfig,
+    alpha: f64,
+    qmix: &dyn Fn(&[f64], f64) -> f64,
+) -> Vec<f64> {
     (0..b.obs.shape[1])
         .map(|i| {
             let s2 = row(&b.next_obs, s, i);
             let (mu, ls) = gauss_actor_host(state, s, &s2);
             let (a2, logp2) = squashed_host(&mu, &ls, &row(eps2, s, i));
-            let qs: Vec<f64> = (0..cfg.n_critics).map(|k| critic_host(state, &format!("critic_target.q{k}"), s, &s2, &a2)[0]).collect();
-            let v = if state.get("protester.l0.w").is_some() { mlp_host(state, "protester", s, &s2)[0] } else { f64::NAN };
+            let qs: Vec<f64> = (0..cfg.n_critics)
+                .map(|k| critic_host(state, &format!("critic_target.q{k}"), s, &s2, &a2)[0])
+                .collect();
+            let v =
+                if state.get("protester.l0.w").is_some() { mlp_host(state, "protester", s, &s2)[0] } else { f64::NAN };
             el(&b.reward, s, i) + cfg.gamma * (1.0 - el(&b.terminated, s, i)) * (qmix(&qs, v) - alpha * logp2)
         })
         .collect()
@@ -145,15 +167,27 @@ fn check_sac_family_target(algo: Algo, omega: Option<f64>) {
     let moderate = algo == Algo::Mac;
     let w = cfg.omega;
     // SAC(min-Q): min_i Q_targ_i; MAC: (1 - omega) Q_targ + omega V_psi(s').
-    let qmix = |qs: &[f64], v: f64| if moderate { (1.0 - w) * qs[0] + w * v } else { qs.iter().copied().fold(f64::INFINITY, f64::min) };
+    let qmix = |qs: &[f64], v: f64| {
+        if moderate {
+            (1.0 - w) * qs[0] + w * v
+        } else {
+            qs.iter().copied().fold(f64::INFINITY, f64::min)
+        }
+    };
     for s in 0..d.seeds {
         let y = sac_targets_host(&state, &b, &eps2, s, &cfg, 0.5, &qmix);
         let n = d.batch as f64;
-        close32(&format!("{algo:?} omega {w} mean_target_q seed {s}"), metric(&m, "mean_target_q").at(s), y.iter().sum::<f64>() / n);
+        close32(
+            &format!("{algo:?} omega {w} mean_target_q seed {s}"),
+            metric(&m, "mean_target_q").at(s),
+            y.iter().sum::<f64>() / n,
+        );
         let mut loss = 0.0;
         let mut q0 = vec![];
         for k in 0..cfg.n_critics {
-            let q: Vec<f64> = (0..d.batch).map(|i| critic_host(&state, &format!("critic.q{k}"), s, &row(&b.obs, s, i), &row(&b.action, s, i))[0]).collect();
+            let q: Vec<f64> = (0..d.batch)
+                .map(|i| critic_host(&state, &format!("critic.q{k}"), s, &row(&b.obs, s, i), &row(&b.action, s, i))[0])
+                .collect();
             loss += q.iter().zip(&y).map(|(q, y)| (q - y).powi(2)).sum::<f64>() / n;
             if k == 0 {
                 q0 = q;
@@ -162,7 +196,11 @@ fn check_sac_family_target(algo: Algo, omega: Option<f64>) {
         close32(&format!("{algo:?} critic_loss seed {s}"), metric(&m, "critic_loss").at(s), 0.5 * loss);
         if moderate {
             let v: Vec<f64> = (0..d.batch).map(|i| mlp_host(&state, "protester", s, &row(&b.obs, s, i))[0]).collect();
-            close32(&format!("MAC protester_loss seed {s}"), metric(&m, "protester_loss").at(s), expectile_host(&q0, &v, cfg.expectile));
+            close32(
+                &format!("MAC protester_loss seed {s}"),
+                metric(&m, "protester_loss").at(s),
+                expectile_host(&q0, &v, cfg.expectile),
+            );
         }
     }
 }
@@ -207,7 +245,8 @@ fn check_tqc_family(algo: Algo) {
         let s2 = row(&b.next_obs, s, i);
         let (mu, ls) = gauss_actor_host(&state, s, &s2);
         let (a2, logp2) = squashed_host(&mu, &ls, &row(&eps2, s, i));
-        let mut pooled: Vec<f64> = (0..cfg.n_critics).flat_map(|k| critic_host(&state, &format!("critic_target.q{k}"), s, &s2, &a2)).collect();
+        let mut pooled: Vec<f64> =
+            (0..cfg.n_critics).flat_map(|k| critic_host(&state, &format!("critic_target.q{k}"), s, &s2, &a2)).collect();
         pooled.sort_by(|a, b| a.partial_cmp(b).unwrap());
         let v_next = if moderate { mlp_host(&state, "protester", s, &s2)[0] } else { 0.0 };
         let y: Vec<f64> = pooled[..kept]
@@ -218,7 +257,9 @@ fn check_tqc_family(algo: Algo) {
             })
             .collect();
         y_sum += y.iter().sum::<f64>();
-        let cur: Vec<Vec<f64>> = (0..cfg.n_critics).map(|k| critic_host(&state, &format!("critic.q{k}"), s, &row(&b.obs, s, i), &row(&b.action, s, i))).collect();
+        let cur: Vec<Vec<f64>> = (0..cfg.n_critics)
+            .map(|k| critic_host(&state, &format!("critic.q{k}"), s, &row(&b.obs, s, i), &row(&b.action, s, i)))
+            .collect();
         loss_sum += qhuber_sum_host(&cur, &y);
         q_min.push(cur.iter().flatten().copied().fold(f64::INFINITY, f64::min));
         if moderate {
@@ -284,7 +325,10 @@ fn truncation_mask_keeps_the_sorted_truncation_set_and_the_masked_loss_equals_it
     let out = run(&c, &[Host::f32(&[2, 3, 2, 5], cur), Host::f32(&[2, 3, 2, 5], tgt)], |_, i| {
         let pooled = i[1].reshape(&[2, 3, 10]);
         let mask = tqc::truncation_mask(&pooled, 3);
-        vec![quantile_huber_loss_masked(&i[0], &pooled, &mask, 7), quantile_huber_loss(&i[0], &truncated_atoms(&i[1], 7))]
+        vec![
+            quantile_huber_loss_masked(&i[0], &pooled, &mask, 7),
+            quantile_huber_loss(&i[0], &truncated_atoms(&i[1], 7)),
+        ]
     });
     for (a, b) in out[0].data.iter().zip(&out[1].data) {
         assert!((a - b).abs() < 1e-5 * b.abs().max(1.0), "masked {a} vs sorted {b}");
@@ -299,17 +343,25 @@ fn quantile_huber_loss_against_hand() {
     // Spread wide enough that both Huber branches and both weight signs occur.
     let cur = uniform_vec(&mut r, s_n * b_n * n_n * m_n, -2.0, 2.0);
     let tgt = uniform_vec(&mut r, s_n * b_n * k_n, -2.0, 2.0);
-    let out = run(&c, &[Host::f32(&[s_n, b_n, n_n, m_n], cur.clone()), Host::f32(&[s_n, b_n, k_n], tgt.clone())], |_, i| vec![quantile_huber_loss(&i[0], &i[1])]);
+    let out =
+        run(&c, &[Host::f32(&[s_n, b_n, n_n, m_n], cur.clone()), Host::f32(&[s_n, b_n, k_n], tgt.clone())], |_, i| {
+            vec![quantile_huber_loss(&i[0], &i[1])]
+        });
     assert_eq!(out[0].shape, vec![s_n]);
     let (mut small, mut large) = (0, 0);
     for s in 0..s_n {
         let mut total = 0.0;
         for bi in 0..b_n {
-            let atoms: Vec<Vec<f64>> = (0..n_n).map(|n| cur[((s * b_n + bi) * n_n + n) * m_n..][..m_n].to_vec()).collect();
+            let atoms: Vec<Vec<f64>> =
+                (0..n_n).map(|n| cur[((s * b_n + bi) * n_n + n) * m_n..][..m_n].to_vec()).collect();
             let t = &tgt[(s * b_n + bi) * k_n..][..k_n];
             for a in atoms.iter().flatten() {
                 for &tk in t {
-                    if (tk - a).abs() > 1.0 { large += 1 } else { small += 1 }
+                    if (tk - a).abs() > 1.0 {
+                        large += 1
+                    } else {
+                        small += 1
+                    }
                 }
             }
             total += qhuber_sum_host(&atoms, t);
@@ -320,7 +372,9 @@ fn quantile_huber_loss_against_hand() {
     assert!(small > 0 && large > 0, "both Huber branches exercised ({small} small, {large} large)");
     // One term written out: M = 1 (tau = 0.5), one target: delta = 3 - 0.5 = 2.5 > 1, huber
     // 2.0, weight 0.5 -> 1.0; delta = 0.2 - 0.5 = -0.3, huber 0.045, weight |0.5 - 1| -> 0.0225.
-    let out = run(&c, &[Host::f32(&[1, 2, 1, 1], vec![0.5, 0.5]), Host::f32(&[1, 2, 1], vec![3.0, 0.2])], |_, i| vec![quantile_huber_loss(&i[0], &i[1])]);
+    let out = run(&c, &[Host::f32(&[1, 2, 1, 1], vec![0.5, 0.5]), Host::f32(&[1, 2, 1], vec![3.0, 0.2])], |_, i| {
+        vec![quantile_huber_loss(&i[0], &i[1])]
+    });
     close32("quantile huber written out", out[0].at(0), (1.0 + 0.0225) / 2.0);
 }
 
@@ -359,10 +413,14 @@ fn squashed_sample_log_prob_closed_form() {
 
 fn squashed_sample_saturated_correction_is_1e_6() {
     let c = client();
-    let out = run(&c, &[Host::f32(&[1, 1, 1], vec![20.0]), Host::f32(&[1, 1, 1], vec![0.0]), Host::f32(&[1, 1, 1], vec![0.0])], |_, i| {
-        let (a, logp) = squashed_sample(&i[0], &i[1], &i[2]);
-        vec![a, logp]
-    });
+    let out = run(
+        &c,
+        &[Host::f32(&[1, 1, 1], vec![20.0]), Host::f32(&[1, 1, 1], vec![0.0]), Host::f32(&[1, 1, 1], vec![0.0])],
+        |_, i| {
+            let (a, logp) = squashed_sample(&i[0], &i[1], &i[2]);
+            vec![a, logp]
+        },
+    );
     assert_eq!(out[0].data, vec![1.0]);
     close("saturated logp", out[1].data[0], -0.5 * (2.0 * std::f64::consts::PI).ln() - 1e-6f32.ln() as f64, 1e-5, 1e-5);
 }
@@ -407,7 +465,8 @@ fn sac_temperature_loss_and_first_step() {
         let (mut cfg, d) = tiny_config(algo, &seeds);
         cfg.initial_alpha = 0.5;
         cfg.n_quantiles = 5;
-        let agent: Box<dyn Agent> = if algo == Algo::Sac { Box::new(Sac::new(&cfg, d)) } else { Box::new(Tqc::new(&cfg, d)) };
+        let agent: Box<dyn Agent> =
+            if algo == Algo::Sac { Box::new(Sac::new(&cfg, d)) } else { Box::new(Tqc::new(&cfg, d)) };
         let state = init_state(&c, agent.as_ref(), &seeds);
         let b = make_batch(d, 3);
         let (next, m) = run_update(&c, agent.as_ref(), &state, &b, true);
@@ -425,7 +484,11 @@ fn sac_temperature_loss_and_first_step() {
             let mean_term = logp.iter().map(|l| l + te).sum::<f64>() / d.batch as f64;
             close32(&format!("{algo:?} alpha seed {s}"), metric(&m, "alpha").at(s), 0.5);
             close32(&format!("{algo:?} alpha_loss seed {s}"), metric(&m, "alpha_loss").at(s), -log_alpha * mean_term);
-            close32(&format!("{algo:?} entropy seed {s}"), metric(&m, "entropy").at(s), -logp.iter().sum::<f64>() / d.batch as f64);
+            close32(
+                &format!("{algo:?} entropy seed {s}"),
+                metric(&m, "entropy").at(s),
+                -logp.iter().sum::<f64>() / d.batch as f64,
+            );
             let g = -mean_term;
             let want = log_alpha - cfg.alpha_lr * g / (g.abs() + 1e-8);
             let got = next.get("log_alpha.value").unwrap().at(s);
@@ -451,9 +514,14 @@ fn polyak_after_actor_step() {
         let seeds = [5, 6];
         let (mut cfg, d) = tiny_config(algo, &seeds);
         cfg.tau = 0.3;
-        let agent: Box<dyn Agent> = if algo == Algo::Sac { Box::new(Sac::new(&cfg, d)) } else { Box::new(Td3::new(&cfg, d)) };
+        let agent: Box<dyn Agent> =
+            if algo == Algo::Sac { Box::new(Sac::new(&cfg, d)) } else { Box::new(Td3::new(&cfg, d)) };
         let mut state = init_state(&c, agent.as_ref(), &seeds);
-        let targets: Vec<String> = state.names().filter(|n| n.starts_with("critic_target.") || n.starts_with("actor_target.")).map(String::from).collect();
+        let targets: Vec<String> = state
+            .names()
+            .filter(|n| n.starts_with("critic_target.") || n.starts_with("actor_target."))
+            .map(String::from)
+            .collect();
         assert_eq!(targets.len(), cfg.n_critics * 4 + if algo == Algo::Sac { 0 } else { 4 }, "{algo:?}: target leaves");
         for t in &targets {
             let online = state.get(&online_name(t)).unwrap().clone();
@@ -463,7 +531,12 @@ fn polyak_after_actor_step() {
         let (next, _) = run_update(&c, agent.as_ref(), &state, &b, true);
         let mut moved = 0.0f64;
         for t in &targets {
-            let (old, new, online_new, online_old) = (state.get(t).unwrap(), next.get(t).unwrap(), next.get(&online_name(t)).unwrap(), state.get(&online_name(t)).unwrap());
+            let (old, new, online_new, online_old) = (
+                state.get(t).unwrap(),
+                next.get(t).unwrap(),
+                next.get(&online_name(t)).unwrap(),
+                state.get(&online_name(t)).unwrap(),
+            );
             for j in 0..old.data.len() {
                 let want = (1.0 - cfg.tau) * old.data[j] + cfg.tau * online_new.data[j];
                 close32(&format!("{algo:?} {t}[{j}]"), new.data[j], want);
@@ -500,12 +573,20 @@ fn td3_critic_only_variant_leaves_actor_and_targets() {
         let b = make_batch(d, 1);
         let (next, m) = run_update(&c, &agent, &state, &b, false);
         assert!(m.get("actor_loss").is_none(), "{algo:?}: no actor loss on a critic-only step");
-        let frozen = |n: &str| n.starts_with("actor.") || n.starts_with("actor_target.") || n.starts_with("critic_target.") || n.starts_with("opt.actor.");
+        let frozen = |n: &str| {
+            n.starts_with("actor.")
+                || n.starts_with("actor_target.")
+                || n.starts_with("critic_target.")
+                || n.starts_with("opt.actor.")
+        };
         for (n, h) in state.iter() {
             let after = next.get(n).unwrap();
             if frozen(n) {
                 assert_eq!(after, h, "{algo:?}: {n} changed on a critic-only step");
-            } else if n.starts_with("critic.") || n == "opt.critic.q0.t" || (algo == Algo::MpgSd && n.starts_with("protester.")) {
+            } else if n.starts_with("critic.")
+                || n == "opt.critic.q0.t"
+                || (algo == Algo::MpgSd && n.starts_with("protester."))
+            {
                 assert_ne!(after, h, "{algo:?}: {n} did not change");
             }
         }

@@ -12,7 +12,7 @@
 //! wrappers over the client commands (sbatch, squeue, scontrol, scancel) that the tests need.
 //! What does not: slurmdbd and sacct (job states come from squeue, which keeps finished jobs
 //! for `MinJobAge` = 600 s), cgroups, anything about `moderate sweep` itself. The smoke tests
-//! of this harness are in `tests/slurm_cluster.rs`.
+//! of this harness are in `tests/integration/slurm_cluster.rs`.
 //!
 //! Deliberate departures from a production cluster, to keep tests short: `cred_expire` is
 //! 10 s ([`CRED_EXPIRE_S`]; Slurm's default 120 s is also how long a requeued job waits before
@@ -280,7 +280,7 @@ impl Cluster {
         let b = self.path.display();
         let node = &self.node;
         format!(
-            "# Written by moderate's Slurm test harness (tests/slurm/mod.rs).\n\
+            "# Written by moderate's Slurm test harness (tests/integration/slurm/mod.rs).\n\
              ClusterName=moderate-test\n\
              SlurmctldHost={node}(127.0.0.1)\n\
              SlurmctldPort={ctld_port}\n\
@@ -322,7 +322,7 @@ impl Cluster {
 
     /// `CPUs=.. Boards=.. SocketsPerBoard=.. CoresPerSocket=.. ThreadsPerCore=..` from `slurmd -C`.
     fn hardware(&self) -> Result<String> {
-        let out = run_checked(&mut Command::new(&self.bin.slurmd).arg("-C"))?;
+        let out = run_checked(Command::new(&self.bin.slurmd).arg("-C"))?;
         let text = String::from_utf8_lossy(&out.stdout);
         let wanted = ["CPUs", "Boards", "SocketsPerBoard", "CoresPerSocket", "ThreadsPerCore"];
         let mut fields = Vec::new();
@@ -452,7 +452,7 @@ impl Cluster {
                 _ => bail!("unexpected squeue line {line:?} for job {job_id}"),
             }
         }
-        rows.sort_by(|a, b| task_order(&a.0).cmp(&task_order(&b.0)));
+        rows.sort_by_key(|r| task_order(&r.0));
         Ok(rows)
     }
 
@@ -474,7 +474,7 @@ impl Cluster {
             };
             records.push(JobRecord { id, fields });
         }
-        records.sort_by(|a, b| task_order(&a.id).cmp(&task_order(&b.id)));
+        records.sort_by_key(|r| task_order(&r.id));
         Ok(records)
     }
 
@@ -870,7 +870,7 @@ fn our_leftovers(conf: &Path) -> Vec<i32> {
         }
         let Ok(environ) = fs::read(format!("/proc/{pid}/environ")) else { continue };
         let vars: Vec<&[u8]> = environ.split(|&b| b == 0).collect();
-        if !vars.iter().any(|v| *v == ours.as_bytes()) {
+        if !vars.contains(&ours.as_bytes()) {
             continue;
         }
         let is_job = vars.iter().any(|v| v.starts_with(b"SLURM_JOB_ID="));

@@ -1,4 +1,4 @@
-//! Smoke tests of the Slurm harness (`tests/slurm/mod.rs`) against a real one-node cluster: a
+//! Smoke tests of the Slurm harness (`tests/integration/slurm/mod.rs`) against a real one-node cluster: a
 //! job array, a requeue from outside, the self-requeues that `moderate sweep`'s batch script
 //! relies on (after a USR1 trap, and on exit status 75 in an array task), signals at a time
 //! limit, and the guard itself (one cluster at a time, stopped also when a test panics).
@@ -6,7 +6,7 @@
 //! Each test checks that Slurm behaves as the sweep assumes, so a change of Slurm version or
 //! of the harness's configuration shows up here first. Needs root (see the harness's docs);
 //! `MODERATE_SKIP_SLURM=1` skips them.
-mod slurm;
+use crate::slurm;
 
 use std::fs;
 use std::path::Path;

@@ -6,9 +6,35 @@ use std::process::Command;
 
 fn train(dir: &Path, extra: &[&str]) -> std::process::Output {
     let mut c = Command::new(env!("CARGO_BIN_EXE_moderate"));
-    c.args(["train", "--algo", "sac", "--env", "Pendulum-v1", "--steps", "400", "--learning-starts", "100", "--batch-size", "32",
-        "--buffer-size", "1000", "--actor-hidden", "32,32", "--critic-hidden", "32,32", "--eval-every", "0", "--eval-episodes", "1",
-        "--log-every", "100", "--quiet", "--tensorboard", "false", "--out"]);
+    c.args([
+        "train",
+        "--algo",
+        "sac",
+        "--env",
+        "Pendulum-v1",
+        "--steps",
+        "400",
+        "--learning-starts",
+        "100",
+        "--batch-size",
+        "32",
+        "--buffer-size",
+        "1000",
+        "--actor-hidden",
+        "32,32",
+        "--critic-hidden",
+        "32,32",
+        "--eval-every",
+        "0",
+        "--eval-episodes",
+        "1",
+        "--log-every",
+        "100",
+        "--quiet",
+        "--tensorboard",
+        "false",
+        "--out",
+    ]);
     c.arg(dir).args(extra);
     c.output().unwrap()
 }
@@ -38,7 +64,12 @@ fn a_bf16_run_trains_records_its_precision_and_differs_from_f32() {
     assert!(b.iter().all(|x| x.is_finite()));
     assert_ne!(a, b, "bf16 operands change the losses");
     // Resume keeps the run's precision (it is part of the config the checkpoint carries).
-    let o = Command::new(env!("CARGO_BIN_EXE_moderate")).args(["train", "--quiet", "--resume"]).arg(&bf16_dir).args(["--steps", "500"]).output().unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_moderate"))
+        .args(["train", "--quiet", "--resume"])
+        .arg(&bf16_dir)
+        .args(["--steps", "500"])
+        .output()
+        .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(std::fs::read_to_string(bf16_dir.join("config.toml")).unwrap().contains("matmul_precision = \"bf16\""));
 }

@@ -55,7 +55,12 @@ fn every_algorithm_trains_on_hopper_and_its_checkpoint_and_export_round_trip() {
         let text = std::fs::read_to_string(dir.path().join("metrics.csv")).unwrap();
         let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
         let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
-        let rows: Vec<Vec<&str>> = text.lines().skip(1).map(|l| l.split(',').collect()).filter(|r: &Vec<&str>| !r[col("losses/critic_loss")].is_empty()).collect();
+        let rows: Vec<Vec<&str>> = text
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').collect())
+            .filter(|r: &Vec<&str>| !r[col("losses/critic_loss")].is_empty())
+            .collect();
         assert!(!rows.is_empty(), "{algo}: no training rows");
         let mut names = vec!["losses/critic_loss", "losses/actor_loss", "train/mean_target_q"];
         if algo.is_moderate() {
@@ -84,7 +89,8 @@ fn every_algorithm_trains_on_hopper_and_its_checkpoint_and_export_round_trip() {
         let reloaded = moderate::checkpoint::Checkpoint::load_any(&out).unwrap();
         assert_eq!(reloaded.tensors.len(), actor.tensors.len());
         let obs: Vec<Vec<f64>> = vec![(0..11).map(|i| (i as f64 * 0.3).sin()).collect()];
-        let compiled = act(t2.client(), &t2.programs().act_det, &t2.state().unwrap().actor.params, &obs, &[0, 0]).unwrap();
+        let compiled =
+            act(t2.client(), &t2.programs().act_det, &t2.state().unwrap().actor.params, &obs, &[0, 0]).unwrap();
         let space = envs::make("Hopper-v4", &Default::default()).unwrap().action_space().clone();
         let policy = Policy::load(&out).unwrap_or_else(|e| panic!("{algo}: {e:#}"));
         let host = policy.act(&obs[0]);
@@ -107,7 +113,11 @@ fn same_seed_twice_gives_identical_runs_and_resume_equals_uninterrupted() {
         let mut tb = Trainer::new(cfg.clone(), b.path()).unwrap();
         tb.run().unwrap();
         assert_eq!(state_bytes(&ta), state_bytes(&tb), "{algo}: same seed, different parameters");
-        assert_eq!(deterministic_metrics(a.path()), deterministic_metrics(b.path()), "{algo}: same seed, different metrics");
+        assert_eq!(
+            deterministic_metrics(a.path()),
+            deterministic_metrics(b.path()),
+            "{algo}: same seed, different metrics"
+        );
 
         // Interrupted mid-episode at step 555, resumed in a fresh process state.
         let mut tc = Trainer::new(cfg.clone(), c.path()).unwrap();
@@ -118,7 +128,11 @@ fn same_seed_twice_gives_identical_runs_and_resume_equals_uninterrupted() {
         assert_eq!(tc.step(), 555);
         tc.run().unwrap();
         assert_eq!(state_bytes(&tc), state_bytes(&ta), "{algo}: resumed run's parameters differ");
-        assert_eq!(deterministic_metrics(c.path()), deterministic_metrics(a.path()), "{algo}: resumed run's metrics differ");
+        assert_eq!(
+            deterministic_metrics(c.path()),
+            deterministic_metrics(a.path()),
+            "{algo}: resumed run's metrics differ"
+        );
         assert_eq!(
             std::fs::read_to_string(c.path().join("evaluations.csv")).unwrap(),
             std::fs::read_to_string(a.path().join("evaluations.csv")).unwrap()
@@ -141,13 +155,21 @@ fn seed_k_of_a_multi_seed_run_follows_the_single_seed_run() {
         // Episode rows (returns, lengths) of seed 7 are identical: same env stream, same actions
         // up to float reassociation in the batched matmuls.
         let rows = |dir: &Path| -> Vec<String> {
-            std::fs::read_to_string(dir.join("metrics.csv")).unwrap().lines().filter(|l| l.split(',').nth(1) == Some("7") && l.split(',').nth(3).is_some_and(|c| !c.is_empty())).map(|l| l.split(',').take(4).collect::<Vec<_>>().join(",")).collect()
+            std::fs::read_to_string(dir.join("metrics.csv"))
+                .unwrap()
+                .lines()
+                .filter(|l| l.split(',').nth(1) == Some("7") && l.split(',').nth(3).is_some_and(|c| !c.is_empty()))
+                .map(|l| l.split(',').take(4).collect::<Vec<_>>().join(","))
+                .collect()
         };
         let (rm, rs) = (rows(dm.path()), rows(ds.path()));
         assert!(!rs.is_empty());
         let close = |a: &str, b: &str| {
             let (x, y): (Vec<&str>, Vec<&str>) = (a.split(',').collect(), b.split(',').collect());
-            x[0] == y[0] && x[3] == y[3] && (x[2].parse::<f64>().unwrap() - y[2].parse::<f64>().unwrap()).abs() < 1e-3 * y[2].parse::<f64>().unwrap().abs().max(1.0)
+            x[0] == y[0]
+                && x[3] == y[3]
+                && (x[2].parse::<f64>().unwrap() - y[2].parse::<f64>().unwrap()).abs()
+                    < 1e-3 * y[2].parse::<f64>().unwrap().abs().max(1.0)
         };
         assert_eq!(rm.len(), rs.len(), "{algo}: episode count of seed 7");
         for (a, b) in rm.iter().zip(&rs) {
@@ -163,7 +185,10 @@ fn seed_k_of_a_multi_seed_run_follows_the_single_seed_run() {
             let vs = bs.to_host::<f32>().unwrap();
             let per = vs.len();
             for (i, (x, y)) in vm[per..2 * per].iter().zip(&vs).enumerate() {
-                assert!((x - y).abs() <= 1e-4 * y.abs().max(1e-2), "{algo}: {name}[{i}]: multi-seed {x} vs single-seed {y}");
+                assert!(
+                    (x - y).abs() <= 1e-4 * y.abs().max(1e-2),
+                    "{algo}: {name}[{i}]: multi-seed {x} vs single-seed {y}"
+                );
             }
         }
     }
@@ -217,7 +242,11 @@ fn seed_groups_follow_the_batched_run_and_resume_bitwise() {
         let mut tr = Trainer::resume(dr.path(), None).unwrap();
         tr.run().unwrap();
         assert_eq!(state_bytes(&tr), state_bytes(&tg), "{algo}: resumed grouped run's parameters differ");
-        assert_eq!(deterministic_metrics(dr.path()), deterministic_metrics(dg.path()), "{algo}: resumed grouped run's metrics differ");
+        assert_eq!(
+            deterministic_metrics(dr.path()),
+            deterministic_metrics(dg.path()),
+            "{algo}: resumed grouped run's metrics differ"
+        );
         for file in ["bias.csv", "evaluations.csv"] {
             let read = |dir: &Path| std::fs::read_to_string(dir.join(file)).unwrap();
             assert_eq!(read(dr.path()), read(dg.path()), "{algo}: resumed grouped run's {file} differs");

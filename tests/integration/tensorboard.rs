@@ -5,7 +5,7 @@
 //! the steps of an uninterrupted one, and `--tensorboard false`. Tiny DDPG runs on Pendulum-v1
 //! keep every compile short.
 
-mod tb_reader;
+use crate::tb_reader;
 
 use moderate::config::{default_config, Algo, TrainConfig};
 use moderate::train::Trainer;
@@ -82,7 +82,8 @@ fn a_resumed_run_has_the_steps_of_an_uninterrupted_one() {
     assert!(t.run_until(500).unwrap().interrupted);
     drop(t);
     std::fs::write(&latest, at_300).unwrap();
-    let first_files: Vec<PathBuf> = cfg.seeds.iter().map(|s| event_files(&cut.path().join(format!("tb/seed_{s}")))[0].clone()).collect();
+    let first_files: Vec<PathBuf> =
+        cfg.seeds.iter().map(|s| event_files(&cut.path().join(format!("tb/seed_{s}")))[0].clone()).collect();
     assert_eq!(read_events(&first_files[0]).last().unwrap().step, Some(500));
     let partial = [&40u64.to_le_bytes()[..], &masked(&40u64.to_le_bytes()).to_le_bytes(), &[1, 2, 3]].concat();
     let mut f = std::fs::OpenOptions::new().append(true).open(&first_files[1]).unwrap();
@@ -113,7 +114,18 @@ fn a_resumed_run_has_the_steps_of_an_uninterrupted_one() {
 fn the_cli_writes_event_files_unless_told_not_to() {
     let run = |dir: &Path, extra: &[&str]| {
         let mut c = Command::new(env!("CARGO_BIN_EXE_moderate"));
-        c.args(["train", "--quiet", "--algo", "ddpg", "--env", "Pendulum-v1", "--steps", "300", "--learning-starts", "200"]);
+        c.args([
+            "train",
+            "--quiet",
+            "--algo",
+            "ddpg",
+            "--env",
+            "Pendulum-v1",
+            "--steps",
+            "300",
+            "--learning-starts",
+            "200",
+        ]);
         c.args(["--batch-size", "32", "--buffer-size", "1000", "--actor-hidden", "16", "--critic-hidden", "16"]);
         c.args(["--eval-every", "0", "--eval-episodes", "1", "--log-every", "100", "--checkpoint-every", "0"]);
         c.arg("--out").arg(dir).args(extra);

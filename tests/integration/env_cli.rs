@@ -37,14 +37,7 @@ fn list_prints_every_gymnasium_id() {
     let o = moderate(&dir, &["env", "list"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let ids: Vec<String> = stdout(&o).lines().map(str::to_string).collect();
-    for id in [
-        "Hopper-v4",
-        "Walker2d-v5",
-        "HalfCheetah-v4",
-        "Ant-v5",
-        "Humanoid-v4",
-        "Pendulum-v1",
-    ] {
+    for id in ["Hopper-v4", "Walker2d-v5", "HalfCheetah-v4", "Ant-v5", "Humanoid-v4", "Pendulum-v1"] {
         assert!(ids.iter().any(|l| l == id), "{id} missing from {ids:?}");
     }
     assert_eq!(ids.len(), 11);
@@ -56,21 +49,13 @@ fn info_shows_spaces_dt_and_defaults_without_littering_the_cwd() {
     let o = moderate(&dir, &["env", "info", "HalfCheetah-v4"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let text = stdout(&o);
-    for want in [
-        "observation: shape [17]",
-        "action: shape [6]",
-        "dt: 0.05",
-        "frame_skip: 5",
-        "ctrl_cost_weight = 0.1",
-    ] {
+    for want in ["observation: shape [17]", "action: shape [6]", "dt: 0.05", "frame_skip: 5", "ctrl_cost_weight = 0.1"]
+    {
         assert_contains(&text, want);
     }
     // half_cheetah.xml's deprecation warning goes through the log handler, not into a file.
     assert!(!dir.join("MUJOCO_LOG.TXT").exists());
-    let o = moderate(
-        &dir,
-        &["env", "info", "Ant-v4", "--opt", "use_contact_forces=true"],
-    );
+    let o = moderate(&dir, &["env", "info", "Ant-v4", "--opt", "use_contact_forces=true"]);
     assert_contains(&stdout(&o), "observation: shape [111]");
 }
 
@@ -88,20 +73,10 @@ fn replay_matches_the_library_and_stops_after_termination() {
     let dir = scratch("replay");
     let qpos = [0.0, 1.25, 0.0, 0.0, 0.0, 0.0];
     let qvel = [0.0, 0.0, 0.0, 0.0, 0.0, 0.1];
-    std::fs::write(
-        dir.join("init.json"),
-        serde_json::json!({"qpos": qpos, "qvel": qvel}).to_string(),
-    )
-    .unwrap();
+    std::fs::write(dir.join("init.json"), serde_json::json!({"qpos": qpos, "qvel": qvel}).to_string()).unwrap();
     // Full-range actions topple the hopper well within 400 steps.
-    let actions: Vec<Vec<f64>> = (0..400)
-        .map(|t| vec![1.0, -1.0, if t % 2 == 0 { 1.0 } else { -0.3 }])
-        .collect();
-    std::fs::write(
-        dir.join("actions.json"),
-        serde_json::to_string(&actions).unwrap(),
-    )
-    .unwrap();
+    let actions: Vec<Vec<f64>> = (0..400).map(|t| vec![1.0, -1.0, if t % 2 == 0 { 1.0 } else { -0.3 }]).collect();
+    std::fs::write(dir.join("actions.json"), serde_json::to_string(&actions).unwrap()).unwrap();
     let o = moderate(
         &dir,
         &[
@@ -130,23 +105,10 @@ fn replay_matches_the_library_and_stops_after_termination() {
     env.set_state(&qpos, &qvel).unwrap();
     for (t, line) in lines.iter().enumerate() {
         let step = env.step(&actions[t]).unwrap();
-        let obs: Vec<f64> = line["obs"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|x| x.as_f64().unwrap())
-            .collect();
+        let obs: Vec<f64> = line["obs"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
         assert_eq!(obs, step.obs, "step {t}");
-        assert_eq!(
-            line["reward"].as_f64().unwrap().to_bits(),
-            step.reward.to_bits(),
-            "step {t}"
-        );
-        assert_eq!(
-            line["info"]["x_velocity"].as_f64().unwrap(),
-            step.info["x_velocity"],
-            "step {t}"
-        );
+        assert_eq!(line["reward"].as_f64().unwrap().to_bits(), step.reward.to_bits(), "step {t}");
+        assert_eq!(line["info"]["x_velocity"].as_f64().unwrap(), step.info["x_velocity"], "step {t}");
         assert_eq!(line["truncated"], false);
     }
 }
@@ -154,18 +116,11 @@ fn replay_matches_the_library_and_stops_after_termination() {
 #[test]
 fn replay_bad_inputs_name_the_problem() {
     let dir = scratch("bad");
-    std::fs::write(
-        dir.join("init.json"),
-        r#"{"qpos": [0, 1.25, 0, 0, 0, 0], "qvel": [0, 0, 0, 0, 0, 0]}"#,
-    )
-    .unwrap();
+    std::fs::write(dir.join("init.json"), r#"{"qpos": [0, 1.25, 0, 0, 0, 0], "qvel": [0, 0, 0, 0, 0, 0]}"#).unwrap();
     std::fs::write(dir.join("short.json"), "[[0.1, 0.2, 0.3], [1.0, 1.0]]").unwrap();
     let replay = |init: &str, actions: &str| {
         let args = ["env", "replay", "--env", "Hopper-v4"];
-        moderate(
-            &dir,
-            &[&args[..], &["--init", init, "--actions", actions]].concat(),
-        )
+        moderate(&dir, &[&args[..], &["--init", init, "--actions", actions]].concat())
     };
     let o = replay("init.json", "short.json");
     assert!(!o.status.success());
@@ -182,14 +137,7 @@ fn replay_bad_inputs_name_the_problem() {
 #[test]
 fn bench_runs_for_one_env() {
     let dir = scratch("bench");
-    let o = moderate(
-        &dir,
-        &["env", "bench", "--env", "Pendulum-v1", "--steps", "200"],
-    );
+    let o = moderate(&dir, &["env", "bench", "--env", "Pendulum-v1", "--steps", "200"]);
     assert!(o.status.success(), "{}", stderr(&o));
-    assert!(
-        stdout(&o).lines().any(|l| l.starts_with("Pendulum-v1")),
-        "{}",
-        stdout(&o)
-    );
+    assert!(stdout(&o).lines().any(|l| l.starts_with("Pendulum-v1")), "{}", stdout(&o));
 }

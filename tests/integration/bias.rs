@@ -37,9 +37,12 @@ fn trainer(cfg: TrainConfig, dir: &Path) -> Trainer {
 
 /// The critics of a checkpoint, read as plain host arrays: per critic, its layers (weights
 /// `[S, in, out]`, biases `[S, out]`).
+/// One dense layer: (in, out, w, b).
+type Layer = (usize, usize, Vec<f32>, Vec<f32>);
+
 struct Critics {
-    /// critic -> layer -> (in, out, w, b)
-    nets: Vec<Vec<(usize, usize, Vec<f32>, Vec<f32>)>>,
+    /// critic -> layer
+    nets: Vec<Vec<Layer>>,
 }
 
 impl Critics {
@@ -71,7 +74,9 @@ impl Critics {
                 let mut h: Vec<f64> = obs.iter().chain(action).map(|&x| x as f64).collect();
                 for (l, (n_in, n_out, w, b)) in layers.iter().enumerate() {
                     let (w, b) = (&w[k * n_in * n_out..][..n_in * n_out], &b[k * n_out..][..*n_out]);
-                    h = (0..*n_out).map(|j| (0..*n_in).fold(b[j] as f64, |acc, i| acc + h[i] * w[i * n_out + j] as f64)).collect();
+                    h = (0..*n_out)
+                        .map(|j| (0..*n_in).fold(b[j] as f64, |acc, i| acc + h[i] * w[i * n_out + j] as f64))
+                        .collect();
                     if l + 1 < layers.len() {
                         h.iter_mut().for_each(|x| *x = x.max(0.0));
                     }
@@ -244,7 +249,11 @@ fn logged_bias_equals_a_recomputation_from_the_evaluations_own_episodes() {
         assert_close(e.row.mean_normalised_bias, mean(&normalised), 1e-5, "mean normalised bias");
         // The rewards are Pendulum's, nonpositive, and the soft return carries the entropy term.
         assert!(e.episodes.iter().all(|ep| ep.rewards.iter().all(|&r| r <= 0.0)));
-        let plain: Vec<f64> = e.episodes.iter().flat_map(|ep| (0..ep.obs.len()).map(|i| return_from(&ep.rewards, &ep.log_probs, 0.0, gamma, i))).collect();
+        let plain: Vec<f64> = e
+            .episodes
+            .iter()
+            .flat_map(|ep| (0..ep.obs.len()).map(|i| return_from(&ep.rewards, &ep.log_probs, 0.0, gamma, i)))
+            .collect();
         assert!((mean(&plain) - mean(&g)).abs() > 1e-6, "the soft return differs from the plain one");
     }
 }

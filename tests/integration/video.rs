@@ -114,7 +114,12 @@ fn a_hopper_episode_is_an_mp4_with_one_frame_per_step() {
     assert_eq!(d.durations.len(), v.frames, "MP4 samples");
     assert_eq!(d.frames.len(), v.frames, "decoded frames");
     // Hopper's dt is 0.008 s: 125 frames per second of the track's clock.
-    assert!(d.durations.iter().all(|&du| du as f64 / d.timescale as f64 == 0.008), "{} {:?}", d.timescale, &d.durations[..3]);
+    assert!(
+        d.durations.iter().all(|&du| du as f64 / d.timescale as f64 == 0.008),
+        "{} {:?}",
+        d.timescale,
+        &d.durations[..3]
+    );
     let (first, last) = (&d.frames[0], &d.frames[v.steps[0]]);
     assert!(mean_abs_diff(first, last) > 1.0, "the first and last frames of episode 0 are alike");
     let mean = first.iter().map(|&x| x as f64).sum::<f64>() / first.len() as f64;
@@ -133,8 +138,30 @@ fn eval_video_records_the_checkpoints_episodes_with_its_returns() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
     let o = moderate(
-        &["train", "--algo", "td3", "--env", "Hopper-v4", "--out", run.to_str().unwrap(), "--steps", "300", "--learning-starts", "200",
-          "--batch-size", "16", "--buffer-size", "1000", "--actor-hidden", "8", "--critic-hidden", "8", "--eval-episodes", "1", "--quiet"],
+        &[
+            "train",
+            "--algo",
+            "td3",
+            "--env",
+            "Hopper-v4",
+            "--out",
+            run.to_str().unwrap(),
+            "--steps",
+            "300",
+            "--learning-starts",
+            "200",
+            "--batch-size",
+            "16",
+            "--buffer-size",
+            "1000",
+            "--actor-hidden",
+            "8",
+            "--critic-hidden",
+            "8",
+            "--eval-episodes",
+            "1",
+            "--quiet",
+        ],
         dir.path(),
     );
     assert!(o.status.success(), "{}", stderr(&o));
@@ -145,7 +172,22 @@ fn eval_video_records_the_checkpoints_episodes_with_its_returns() {
         serde_json::from_str(String::from_utf8_lossy(&o.stdout).lines().last().unwrap()).unwrap()
     };
     let plain = last_json(&moderate(&["eval", "--checkpoint", ck, "--episodes", "2", "--env-seed", "5"], dir.path()));
-    let o = moderate(&["eval", "--checkpoint", ck, "--episodes", "2", "--env-seed", "5", "--video", "ep.mp4", "--video-size", "32x32"], dir.path());
+    let o = moderate(
+        &[
+            "eval",
+            "--checkpoint",
+            ck,
+            "--episodes",
+            "2",
+            "--env-seed",
+            "5",
+            "--video",
+            "ep.mp4",
+            "--video-size",
+            "32x32",
+        ],
+        dir.path(),
+    );
     let video = last_json(&o);
     assert_eq!(video["returns"], plain["returns"], "the recorded episodes are the evaluated ones");
     let steps: Vec<u64> = video["video"]["steps"].as_array().unwrap().iter().map(|s| s.as_u64().unwrap()).collect();
@@ -156,7 +198,22 @@ fn eval_video_records_the_checkpoints_episodes_with_its_returns() {
 
     // The exported actor, run on the host, records the same episodes.
     assert!(moderate(&["export", "--checkpoint", ck, "--out", "actor.safetensors"], dir.path()).status.success());
-    let o = moderate(&["eval", "--policy", "actor.safetensors", "--episodes", "2", "--env-seed", "5", "--video", "policy.mp4", "--video-size", "32x32"], dir.path());
+    let o = moderate(
+        &[
+            "eval",
+            "--policy",
+            "actor.safetensors",
+            "--episodes",
+            "2",
+            "--env-seed",
+            "5",
+            "--video",
+            "policy.mp4",
+            "--video-size",
+            "32x32",
+        ],
+        dir.path(),
+    );
     let from_policy = last_json(&o);
     assert_eq!(from_policy["video"]["steps"], video["video"]["steps"]);
     for (p, c) in from_policy["returns"].as_array().unwrap().iter().zip(plain["returns"].as_array().unwrap()) {
@@ -177,7 +234,10 @@ fn unsupported_formats_sizes_and_envs_are_refused() {
     // Refused before the checkpoint is read (there is none).
     refused(&["eval", "--checkpoint", "none.safetensors", "--video", "out.gif"], "unsupported video format .gif");
     refused(&["eval", "--checkpoint", "none.safetensors", "--video", "out"], "no file extension");
-    refused(&["eval", "--checkpoint", "none.safetensors", "--video", "out.mp4", "--video-size", "63x64"], "must be even");
+    refused(
+        &["eval", "--checkpoint", "none.safetensors", "--video", "out.mp4", "--video-size", "63x64"],
+        "must be even",
+    );
     refused(&["eval", "--checkpoint", "none.safetensors", "--video-size", "64x64"], "--video");
     let left: Vec<_> = std::fs::read_dir(dir.path()).unwrap().collect();
     assert!(left.is_empty(), "{left:?}");

@@ -8,7 +8,7 @@ use std::path::Path;
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-mod sweep_common;
+use crate::sweep_common;
 
 use sweep_common::{last_logged_step, moderate, ok, outcome, plan, run_dirs, text};
 
@@ -54,7 +54,11 @@ fn bad_plans_are_refused_before_anything_is_written() {
     let o = plan(&out, "ddpg,td3", 600);
     assert!(!o.status.success() && text(&o).contains("--replace"), "{}", text(&o));
     // A task submitted with the old plan's id refuses the replaced plan.
-    let old_id = serde_json::from_str::<serde_json::Value>(&std::fs::read_to_string(out.join("plan.json")).unwrap()).unwrap()["id"].as_str().unwrap().to_string();
+    let old_id = serde_json::from_str::<serde_json::Value>(&std::fs::read_to_string(out.join("plan.json")).unwrap())
+        .unwrap()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
     let mut c = moderate();
     c.args(["sweep", "plan", "table1", "--replace", "--envs", "Pendulum-v1", "--algos", "td3", "--out"]).arg(&out);
     ok(&c.output().unwrap());
@@ -109,8 +113,16 @@ fn sweep_tasks_stopped_by_sigterm_or_killed_resume_and_match_the_uninterrupted_r
         let out = root.path().join(sig);
         ok(&plan(&out, "ddpg", steps));
         let dir = run_dirs(&out)[0].clone();
-        let mut child = moderate().args(["sweep", "run", "--quiet", "--index", "0"]).arg(&out).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
-        wait_for("a checkpoint past step 1000", 120, || dir.join("checkpoints/latest.safetensors").exists() && last_logged_step(&dir) >= 1100);
+        let mut child = moderate()
+            .args(["sweep", "run", "--quiet", "--index", "0"])
+            .arg(&out)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        wait_for("a checkpoint past step 1000", 120, || {
+            dir.join("checkpoints/latest.safetensors").exists() && last_logged_step(&dir) >= 1100
+        });
         assert!(Command::new("kill").args([&format!("-{sig}"), &child.id().to_string()]).status().unwrap().success());
         let logged = last_logged_step(&dir);
         let status = child.wait().unwrap();
@@ -121,7 +133,11 @@ fn sweep_tasks_stopped_by_sigterm_or_killed_resume_and_match_the_uninterrupted_r
         }
         let o = sweep(&["run", "--index", "0", "--quiet"], &out);
         ok(&o);
-        let resumed_at: u64 = text(&o).split("resuming at step ").nth(1).and_then(|t| t.split_whitespace().next()?.parse().ok()).unwrap_or_else(|| panic!("{sig}: {}", text(&o)));
+        let resumed_at: u64 = text(&o)
+            .split("resuming at step ")
+            .nth(1)
+            .and_then(|t| t.split_whitespace().next()?.parse().ok())
+            .unwrap_or_else(|| panic!("{sig}: {}", text(&o)));
         // At most one checkpoint interval (500 steps) lost, counted from the last checkpoint
         // step the run had reached (a kill during that checkpoint's write keeps the one
         // before); SIGTERM loses nothing.
@@ -139,7 +155,15 @@ fn two_sweeps_on_one_plan_share_its_runs_without_failures() {
     let root = tempfile::tempdir().unwrap();
     let out = root.path().join("plan");
     ok(&plan(&out, "ddpg,td3,mpg", 600));
-    let spawn = || moderate().args(["sweep", "run", "--quiet"]).arg(&out).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    let spawn = || {
+        moderate()
+            .args(["sweep", "run", "--quiet"])
+            .arg(&out)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
     let (a, b) = (spawn(), spawn());
     let (a, b) = (a.wait_with_output().unwrap(), b.wait_with_output().unwrap());
     ok(&a);
