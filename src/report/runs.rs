@@ -262,21 +262,46 @@ fn find_run_dirs(dir: &Path, depth: usize, out: &mut Vec<PathBuf>) {
     }
 }
 
-/// The runs the report is made of: one plan directory, or run directories (each given, or
-/// found below a given directory), and the run directories whose config could not be read.
-/// Errors name the input that is neither.
+/// The runs of several plan directories in their order, a run shared by plans (plans with one
+/// `--runs` folder share their identical runs) once: a study planned in parts.
+fn plans_runs(plan_dirs: &[PathBuf]) -> Result<Vec<Run>> {
+    let mut runs: Vec<Run> = vec![];
+    for dir in plan_dirs {
+        for run in plan_runs(dir)? {
+            match runs.iter_mut().find(|r| r.dir == run.dir) {
+                Some(shared) => {
+                    for c in run.cells {
+                        if !shared.cells.contains(&c) {
+                            shared.cells.push(c);
+                        }
+                    }
+                }
+                None => runs.push(run),
+            }
+        }
+    }
+    Ok(runs)
+}
+
+/// The runs the report is made of: plan directories (one, or the parts of one study), or run
+/// directories (each given, or found below a given directory), and the run directories whose
+/// config could not be read. Errors name the input that is neither, or a mix of the two kinds.
 pub fn load(inputs: &[PathBuf]) -> Result<(Vec<Run>, Vec<Unreadable>)> {
     if inputs.is_empty() {
-        bail!("no input: give a plan directory (`moderate sweep plan --out`) or run directories");
+        bail!("no input: give plan directories (`moderate sweep plan --out`) or run directories");
     }
-    if inputs.len() == 1 && inputs[0].join(crate::sweep::PLAN_JSON).is_file() {
-        return Ok((plan_runs(&inputs[0])?, vec![]));
+    let is_plan = |p: &PathBuf| p.join(crate::sweep::PLAN_JSON).is_file();
+    if inputs.iter().all(is_plan) {
+        return Ok((plans_runs(inputs)?, vec![]));
     }
     let mut runs = vec![];
     let mut unreadable = vec![];
     for input in inputs {
-        if input.join(crate::sweep::PLAN_JSON).is_file() {
-            bail!("{} is a plan directory: give it alone, not together with other inputs", input.display());
+        if is_plan(input) {
+            bail!(
+                "{} is a plan directory: give plan directories alone, not together with run directories",
+                input.display()
+            );
         }
         if !input.is_dir() {
             bail!("{} is not a directory (give a plan directory or run directories)", input.display());

@@ -257,7 +257,7 @@ fn a_report_of_real_runs_and_its_bad_inputs() {
     let cases: [(Vec<&Path>, String); 3] = [
         (vec![&empty], format!("{} is neither a plan directory", empty.display())),
         (vec![Path::new("no-such-dir")], "no-such-dir is not a directory".into()),
-        (vec![&plan, &dirs[0]], format!("{} is a plan directory", plan.display())),
+        (vec![&plan, &dirs[0]], format!("{} is a plan directory: give plan directories alone", plan.display())),
     ];
     for (inputs, want) in cases {
         let o = report(&inputs, &root.path().join("bad"));
@@ -280,6 +280,39 @@ fn a_report_of_real_runs_and_its_bad_inputs() {
         serde_json::from_str(&std::fs::read_to_string(mixed.join("report.json")).unwrap()).unwrap();
     assert_eq!(j4["table1"]["tasks"].as_array().unwrap().len(), 2);
     assert!(std::fs::read_to_string(mixed.join("index.md")).unwrap().contains("missing"));
+
+    // A study planned in parts: a second plan over the same runs folder, sharing DDPG's run and
+    // adding TD3's, not run yet. Both plans together: each run once, TD3's cell missing.
+    let part = root.path().join("plan-part-2");
+    let mut c = moderate();
+    c.args([
+        "sweep",
+        "plan",
+        "table1",
+        "--envs",
+        "Pendulum-v1",
+        "--algos",
+        "ddpg,td3",
+        "--seeds",
+        "0,1",
+        "--steps",
+        "600",
+    ]);
+    for s in SMALL {
+        c.args(["--set", s]);
+    }
+    ok(&c.arg("--runs").arg(plan.join("runs")).arg("--out").arg(&part).output().unwrap());
+    let parts = root.path().join("parts");
+    ok(&report(&[&plan, &part], &parts));
+    let j5: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(parts.join("report.json")).unwrap()).unwrap();
+    let rows = j5["table1"]["rows"].as_array().unwrap();
+    let algos: Vec<&str> = rows.iter().map(|r| r["algo"].as_str().unwrap()).collect();
+    assert_eq!(algos, ["ddpg", "mpg", "td3"], "{}", j5["table1"]);
+    let ddpg = &rows[0]["cells"][0];
+    assert_eq!(ddpg["scores"].as_array().unwrap().len(), 2, "the shared run counted once: {ddpg}");
+    assert!(rows[2]["cells"][0]["scores"].as_array().is_none_or(|s| s.is_empty()), "{}", rows[2]);
+    assert!(std::fs::read_to_string(parts.join("index.md")).unwrap().contains("missing"));
 }
 
 fn copy_dir(from: &Path, to: &Path) {
