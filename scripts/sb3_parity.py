@@ -5,10 +5,12 @@ Adam moment and loss recorded after each step under moderate's state names.
 
 Run once, by hand, in a scratch virtual environment (never in CI; torch is several GB):
 
-    python3 -m venv /tmp/sb3 && /tmp/sb3/bin/pip install stable-baselines3==2.9.2 \
+    python3 -m venv "$VENV" && "$VENV/bin/pip" install stable-baselines3==2.9.2 \
         sb3-contrib==2.9.2 torch 'gymnasium[mujoco]' safetensors
-    /tmp/sb3/bin/python scripts/sb3_parity.py            # writes tests/fixtures/sb3/
-    /tmp/sb3/bin/python scripts/sb3_parity.py --check    # regenerates in memory, compares bytes
+    "$VENV/bin/python" scripts/sb3_parity.py            # writes tests/fixtures/sb3/
+    "$VENV/bin/python" scripts/sb3_parity.py --check    # regenerates in memory, compares bytes
+
+($VENV: any scratch directory outside the repository.)
 
 What is fixed, so that both sides compute the same step:
 - the transitions: Hopper-v4 with uniform random actions (episodes cut at 40 steps, so the buffer

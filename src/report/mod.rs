@@ -800,11 +800,12 @@ fn build(args: &ReportArgs, all: &[Run], unreadable: &[runs::Unreadable], note: 
             1,
         )?;
     }
+    let cwd = std::env::current_dir().ok();
     let mut runs: Vec<RunInfo> = all
         .iter()
         .map(|r| RunInfo {
             name: r.name.clone(),
-            dir: r.dir.display().to_string(),
+            dir: shown_dir(&r.dir, cwd.as_deref()),
             algo: Some(r.algo),
             env: Some(r.env.clone()),
             seeds: r.seeds.clone(),
@@ -828,7 +829,7 @@ fn build(args: &ReportArgs, all: &[Run], unreadable: &[runs::Unreadable], note: 
         .collect();
     runs.extend(unreadable.iter().map(|u| RunInfo {
         name: u.name.clone(),
-        dir: u.dir.display().to_string(),
+        dir: shown_dir(&u.dir, cwd.as_deref()),
         algo: None,
         env: None,
         seeds: vec![],
@@ -861,8 +862,22 @@ fn write(path: &Path, text: &str) -> Result<()> {
         .with_context(|| format!("cannot write {}", path.display()))
 }
 
+/// A run directory as the report shows it: relative to the working directory when it is below
+/// it, so that a report committed to the repository holds no machine's paths.
+fn shown_dir(dir: &Path, cwd: Option<&Path>) -> String {
+    cwd.and_then(|c| dir.strip_prefix(c).ok()).unwrap_or(dir).display().to_string()
+}
+
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn run_directories_below_the_working_directory_are_shown_relative() {
+        let cwd = Path::new("/home/u/repo");
+        assert_eq!(shown_dir(Path::new("/home/u/repo/runs/a"), Some(cwd)), "runs/a");
+        assert_eq!(shown_dir(Path::new("/data/runs/a"), Some(cwd)), "/data/runs/a");
+        assert_eq!(shown_dir(Path::new("runs/a"), None), "runs/a");
+    }
     use super::*;
     use crate::metrics::EvalRow;
 
