@@ -12,6 +12,7 @@
 #![deny(missing_docs)]
 
 pub mod aval;
+pub mod deps;
 pub mod grad;
 pub mod graph;
 pub mod jit;

@@ -74,7 +74,7 @@ unsafe impl Sync for Dnnl {}
 pub fn library_path() -> PathBuf {
     match std::env::var_os("MODERATE_ONEDNN_LIB") {
         Some(p) if !p.is_empty() => PathBuf::from(p),
-        _ => crate::pjrt::deps_dir().join("onednn-cpu-gomp/onednn_cpu_gomp-2023.2.0.data/data/lib/libdnnl.so.3"),
+        _ => crate::deps::deps_dir().join("onednn-cpu-gomp/onednn_cpu_gomp-2023.2.0.data/data/lib/libdnnl.so.3"),
     }
 }
 

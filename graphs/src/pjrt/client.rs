@@ -17,6 +17,7 @@ use super::executable::Executable;
 use super::ffi::{self, Args};
 use super::plugin::open_plugin;
 use crate::aval::{Aval, DType};
+use crate::deps::deps_dir;
 
 /// `CompileOptionsProto { executable_build_options { num_replicas: 1, num_partitions: 1 } }`.
 /// An empty blob, or one with only `num_replicas`, makes both plugins abort (doc §6).
@@ -123,15 +124,6 @@ impl fmt::Debug for Client {
             .field("api_version", &self.inner.version)
             .field("plugin", &self.inner.path)
             .finish()
-    }
-}
-
-/// `$MODERATE_DEPS_DIR`, else the workspace's `.deps`: where `scripts/setup` unpacks the native
-/// pieces (plugins, oneDNN).
-pub fn deps_dir() -> PathBuf {
-    match std::env::var_os("MODERATE_DEPS_DIR") {
-        Some(d) if !d.is_empty() => PathBuf::from(d),
-        _ => PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../.deps")),
     }
 }
 

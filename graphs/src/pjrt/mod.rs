@@ -27,5 +27,5 @@ mod plugin;
 mod xla_flags;
 
 pub use buffer::{DeviceBuffer, Element};
-pub use client::{deps_dir, Client, OptionValue};
+pub use client::{Client, OptionValue};
 pub use executable::{Arg, Executable};

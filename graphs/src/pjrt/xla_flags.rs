@@ -597,9 +597,8 @@ mod tests {
             "lammps-jax-pjrt-cpu/lammps_jax_pjrt_cpu/pjrt_c_api_cpu_plugin.so",
             "xla-cpu-pjrt/xla_plugins/xla_cpu_pjrt/xla_cpu_pjrt.so",
         ];
-        let Some(plugin) = plugins.iter().map(|p| super::super::client::deps_dir().join(p)).find(|p| p.is_file())
-        else {
-            eprintln!("no plugin under {}: skipped", super::super::client::deps_dir().display());
+        let Some(plugin) = plugins.iter().map(|p| crate::deps::deps_dir().join(p)).find(|p| p.is_file()) else {
+            eprintln!("no plugin under {}: skipped", crate::deps::deps_dir().display());
             return;
         };
         let kinds = field_kinds(
