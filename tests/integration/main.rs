@@ -3,6 +3,7 @@
 //! Shared helpers: `harness` (agents' math), `tb_reader` (TensorBoard files), `slurm` (a real
 //! one-node cluster), `sweep_common` (sweep plans).
 
+mod cli_output;
 mod harness;
 mod slurm;
 mod sweep_common;

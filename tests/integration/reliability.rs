@@ -6,6 +6,7 @@
 //! on Pendulum-v1 keep every compile short; the report cases use hand-made run directories.
 //! (The ETA by phase is tested beside it, in `src/train/bar.rs`.)
 
+use crate::cli_output::{ok, refused, stderr};
 use moderate::checkpoint::{meta, Checkpoint};
 use moderate::config::{default_config, Algo, TrainConfig};
 use std::io::BufRead;
@@ -22,24 +23,6 @@ fn cmd(args: &[&str], cwd: &Path) -> Command {
 
 fn moderate(args: &[&str], cwd: &Path) -> Output {
     cmd(args, cwd).output().expect("the binary runs")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn ok(o: &Output) {
-    assert!(o.status.success(), "exit {:?}:\n{}", o.status, stderr(o));
-}
-
-/// Fails (no panic) with an error that contains every needle.
-fn refused(o: &Output, needles: &[&str]) {
-    let err = stderr(o);
-    assert!(!o.status.success(), "succeeded:\n{err}");
-    assert!(!err.contains("panicked"), "panicked:\n{err}");
-    for n in needles {
-        assert!(err.contains(n), "the error does not mention `{n}`:\n{err}");
-    }
 }
 
 fn s(p: &Path) -> &str {

@@ -4,6 +4,7 @@
 //! process where signals, locks and kills are what is tested; tiny DDPG runs on Pendulum-v1 keep
 //! every compile short.
 
+use crate::cli_output::{ok, refused, stderr};
 use crate::tb_reader;
 
 use moderate::checkpoint::Checkpoint;
@@ -72,23 +73,6 @@ fn resume_cmd(dir: &Path, extra: &[&str]) -> Command {
 
 fn output(mut c: Command) -> Output {
     c.output().expect("the binary runs")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn ok(o: &Output) {
-    assert!(o.status.success(), "exit {:?}:\n{}", o.status, stderr(o));
-}
-
-fn refused(o: &Output, needles: &[&str]) {
-    let err = stderr(o);
-    assert!(!o.status.success(), "succeeded:\n{err}");
-    assert!(!err.contains("panicked"), "{err}");
-    for n in needles {
-        assert!(err.contains(n), "the error does not mention `{n}`:\n{err}");
-    }
 }
 
 fn summary(dir: &Path) -> serde_json::Value {
