@@ -43,7 +43,7 @@
 use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::{BufWriter, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -229,41 +229,22 @@ impl<'a> Checkpoint<'a> {
         Ok(())
     }
 
-    /// Writes the checkpoint to `path` atomically: a temporary file in the same directory,
-    /// fsync, rename over `path`, fsync of the directory. On any error the temporary file is
-    /// removed and an existing `path` is untouched.
+    /// Writes the checkpoint to `path` atomically ([`crate::atomic::write_atomic_with`]): on any
+    /// error an existing `path` is untouched.
     ///
     /// A symlink at `path` is followed: its target is replaced and the link stays. A `path`
     /// that is (or links to) anything but a regular file is refused ([`write_target`]): a rename
     /// would put a regular file in place of a device, fifo or socket.
     pub fn save_atomic(&self, path: &Path) -> Result<()> {
         let path = &write_target(path)?;
-        let dir = match path.parent() {
-            Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-            _ => PathBuf::from("."),
-        };
-        let file_name =
-            path.file_name().ok_or_else(|| anyhow!("checkpoint path {} has no file name", path.display()))?;
-        let tmp = dir.join(format!(".{}.tmp{}", file_name.to_string_lossy(), std::process::id()));
-        let result = (|| -> Result<()> {
-            let file = File::create(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
-            let mut w = BufWriter::with_capacity(1 << 20, file);
-            self.write_to(&mut w)?;
-            let file = w.into_inner().map_err(|e| e.into_error())?;
-            file.sync_all()?;
+        crate::atomic::write_atomic_with(path, |w| {
+            self.write_to(w)?;
             #[cfg(test)]
             if FAIL_BEFORE_RENAME.with(|f| f.get()) {
                 bail!("injected failure before rename");
             }
-            std::fs::rename(&tmp, path)?;
-            // Persist the rename itself (the directory entry).
-            File::open(&dir)?.sync_all()?;
             Ok(())
-        })();
-        if result.is_err() {
-            let _ = std::fs::remove_file(&tmp);
-        }
-        result.with_context(|| format!("cannot write {}", path.display()))
+        })
     }
 
     /// Reads a checkpoint file and checks every tensor. Refuses, naming the file and the

@@ -1,48 +1,16 @@
 //! Command-line interface (clap derive): `moderate train | eval | export | bench | sweep | env`.
 //! Flags of `train` mirror the config fields one to one (`config.rs`); this file only parses,
-//! dispatches and prints. Commands print through [`Stdout`], so a reader that goes away early
+//! dispatches and prints. Commands print through [`Stdout`](crate::output::Stdout), so a reader that goes away early
 //! (`moderate env list | head -1`) ends the process quietly instead of in a panic.
 
 use crate::config::{resolve, ConfigOverrides};
+use crate::output::{stdout_closed, Stdout};
 use crate::train::signals::{self, Interrupted, EXIT_INTERRUPTED};
 use crate::train::Trainer;
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
 use std::io::Write;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
-
-/// Set when a write to stdout found its reader gone; `main` then exits quietly.
-static STDOUT_CLOSED: AtomicBool = AtomicBool::new(false);
-
-/// The process's stdout for the commands' output (`writeln!(Stdout, ..)?`). `println!` panics
-/// when the reader has closed the pipe (Rust ignores SIGPIPE); this returns the error instead
-/// and notes it, so `main` can tell a closed stdout from a failure. The standard stdout's line
-/// buffering is kept, so the error comes at the line that could not be written.
-pub struct Stdout;
-
-impl Stdout {
-    fn note<T>(r: std::io::Result<T>) -> std::io::Result<T> {
-        if let Err(e) = &r {
-            if e.kind() == std::io::ErrorKind::BrokenPipe {
-                STDOUT_CLOSED.store(true, Ordering::Relaxed);
-            }
-        }
-        r
-    }
-}
-
-impl Write for Stdout {
-    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-        Stdout::note(std::io::stdout().write(buf))
-    }
-    fn write_all(&mut self, buf: &[u8]) -> std::io::Result<()> {
-        Stdout::note(std::io::stdout().write_all(buf))
-    }
-    fn flush(&mut self) -> std::io::Result<()> {
-        Stdout::note(std::io::stdout().flush())
-    }
-}
 
 /// moderate: deep-RL actor-critic agents on MuJoCo, every update step compiled by XLA.
 #[derive(Parser)]
@@ -221,7 +189,7 @@ pub fn main() -> std::process::ExitCode {
             }
             std::process::ExitCode::from(exit.code)
         }
-        Err(_) if STDOUT_CLOSED.load(Ordering::Relaxed) => std::process::ExitCode::SUCCESS,
+        Err(_) if stdout_closed() => std::process::ExitCode::SUCCESS,
         Err(e) => {
             // Not eprintln!: it panics if stderr is closed too.
             let _ = writeln!(std::io::stderr(), "error: {e:#}");

@@ -1,7 +1,7 @@
 //! `moderate env ...`: commands for people who debug environments — list the ids, show a task's
 //! spaces and options, replay actions from a given state as exact JSON lines, and benchmark
 //! stepping against Gymnasium. The environments themselves live in the `envs` crate.
-use crate::cli::Stdout;
+use crate::output::Stdout;
 use anyhow::{bail, Context, Result};
 use clap::Subcommand;
 use envs::{Env, Options};

@@ -22,13 +22,14 @@
 //! a non-file.
 
 use crate::agents::{make_agent, Dims};
+use crate::atomic::write_atomic;
 use crate::checkpoint::{is_checkpoint, write_target, Checkpoint, HostTensor};
 use crate::config::TrainConfig;
 use crate::eval::{episode_seed, run_episodes, EpisodeKind};
 use crate::metrics::mean_std;
 use crate::policy::Policy;
 use crate::train::best::{read_record, BestRecord};
-use crate::train::rundir::{run_owning, write_atomic};
+use crate::train::rundir::run_owning;
 use crate::train::{act, compile_act};
 use anyhow::{anyhow, bail, Context, Result};
 use envs::{Env, Space};

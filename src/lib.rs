@@ -10,6 +10,8 @@
 //! - [`metrics`]: the run's logs: `metrics.csv` / `.jsonl`, `evaluations.csv`, `bias.csv`.
 //! - [`replay`]: per-seed host ring buffers and the `[S, B, ...]` batch of all seeds.
 //! - [`report`]: `moderate report`: the paper's tables and figures from runs, with interval estimates.
+//! - [`atomic`]: atomic file replacement, used by every writer of a whole file.
+//! - [`output`]: the commands' standard output, which ends quietly when its reader goes away.
 //! - [`agents`]: the nine algorithms (one file per family), the moderate target, the typed state.
 //! - [`bench`]: `moderate bench`: the array library, the training loop, seed groups, XLA:CPU backends.
 //! - [`eval`]: episodes of a fixed policy: reset seeds, the action map, the shared episode runner.
@@ -21,6 +23,7 @@
 //! - [`train`]: the one host training loop: programs, run directory, resume, seed groups, bias.
 //! - [`video`]: `moderate eval --video`: episodes rendered offscreen into an H.264 MP4.
 pub mod agents;
+pub mod atomic;
 pub mod bench;
 pub mod checkpoint;
 pub mod cli;
@@ -30,6 +33,7 @@ pub mod eval;
 pub mod export;
 pub mod metrics;
 pub mod onnx;
+pub mod output;
 pub mod policy;
 pub mod replay;
 pub mod report;

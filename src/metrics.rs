@@ -310,7 +310,7 @@ impl LineLog {
                 kept.push('\n');
             }
         }
-        crate::train::rundir::write_atomic(&path, kept.as_bytes())?;
+        crate::atomic::write_atomic(&path, kept.as_bytes())?;
         LineLog::append_to(path)
     }
 

@@ -200,7 +200,7 @@ fn truncate_file(path: &Path, step: u64) -> Result<()> {
     if kept.is_empty() {
         std::fs::remove_file(path).with_context(|| format!("cannot remove {}", path.display()))?;
     } else if kept != bytes {
-        crate::train::rundir::write_atomic(path, &kept)?;
+        crate::atomic::write_atomic(path, &kept)?;
     }
     Ok(())
 }

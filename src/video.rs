@@ -133,7 +133,7 @@ pub fn record_episodes(
     }
     let frames = encoder.frames();
     let bytes = encoder.finish()?;
-    crate::train::rundir::write_atomic(&target, &bytes)?;
+    crate::atomic::write_atomic(&target, &bytes)?;
     Ok(VideoSummary { path: out.to_path_buf(), frames, fps: 1.0 / env.dt(), steps, returns })
 }
 

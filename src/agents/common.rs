@@ -219,6 +219,12 @@ fn log_alpha_value(log_alpha: &Net<Tensor>) -> &Tensor {
 /// The leaf of the one-leaf log-alpha network.
 pub const LOG_ALPHA_LEAF: &str = "value";
 
+/// A fresh protester (the moderate variants' V_psi) with its Adam state: an MLP on the state
+/// alone, scalar output.
+pub fn init_protester(key: &Tensor, obs: usize, hidden: &[usize]) -> Net<Tensor> {
+    new_net(mlp_init(key, &sizes(obs, hidden, 1), DType::F32))
+}
+
 /// The initial state of the stochastic-actor agents (SAC/MAC, TQC/MQC): actor, critics with
 /// targets, log-alpha, the protester when moderate, the update key.
 pub fn init_stochastic(
@@ -241,9 +247,7 @@ pub fn init_stochastic(
         actor_target: None,
         critics,
         critic_targets,
-        protester: layout
-            .protester
-            .then(|| super::moderate::init_protester(&k[n_critics + 1], dims.obs, critic_hidden)),
+        protester: layout.protester.then(|| init_protester(&k[n_critics + 1], dims.obs, critic_hidden)),
         log_alpha: Some(new_net(Tree::from_pairs([(LOG_ALPHA_LEAF.to_string(), log_alpha)]))),
         rng: k[n_critics + 2].clone(),
     }

@@ -9,11 +9,11 @@
 //!   this step's critic update (same batch), and V_psi(s') in this step's target is the online
 //!   protester BEFORE its own update of this step, without gradient.
 
-use super::common::{adam_step, min_q_value, new_net, q_value, seed_mean, sizes, squeeze_last};
+use super::common::{adam_step, min_q_value, q_value, seed_mean, squeeze_last};
 use super::state::{AgentState, Net};
 use crate::config::TrainConfig;
-use graphs::nn::{mlp, mlp_init};
-use graphs::{DType, Tensor, Tree};
+use graphs::nn::mlp;
+use graphs::{Tensor, Tree};
 
 /// Settings of the moderate target.
 #[derive(Clone, Copy, Debug)]
@@ -31,11 +31,6 @@ impl Moderate {
     pub fn of(cfg: &TrainConfig) -> Option<Moderate> {
         cfg.algo.is_moderate().then_some(Moderate { omega: cfg.omega, expectile: cfg.expectile, lr: cfg.protester_lr })
     }
-}
-
-/// A fresh protester with its Adam state: an MLP on the state alone, scalar output.
-pub fn init_protester(key: &Tensor, obs: usize, hidden: &[usize]) -> Net<Tensor> {
-    new_net(mlp_init(key, &sizes(obs, hidden, 1), DType::F32))
 }
 
 /// V_psi(s): `[S, B, obs]` -> `[S, B]`.

@@ -81,7 +81,7 @@ impl Agent for Td3 {
             actor: new_net(actor),
             critics,
             critic_targets,
-            protester: self.moderate.map(|_| moderate::init_protester(&k[n + 1], d.obs, &self.critic_hidden)),
+            protester: self.moderate.map(|_| init_protester(&k[n + 1], d.obs, &self.critic_hidden)),
             log_alpha: None,
             rng: k[n + 2].clone(),
         }

@@ -276,8 +276,8 @@ mod tests {
         let c = default_config(Algo::DdpgMinQ, "Ant-v4");
         assert_eq!((c.n_critics, c.policy_delay, c.target_noise_clip), (2, 1, 0.0));
         for a in Algo::ALL {
-            default_config(a, "Hopper-v4").validate_within(None).unwrap();
-            default_config(a, "Humanoid-v4").validate_within(None).unwrap();
+            default_config(a, "Hopper-v4").validate().unwrap();
+            default_config(a, "Humanoid-v4").validate().unwrap();
         }
     }
 

@@ -24,7 +24,6 @@
 
 mod algo;
 mod check;
-pub mod memory;
 mod value;
 
 use std::path::Path;
@@ -44,7 +43,7 @@ pub use value::TargetEntropy;
 // The field list: TrainConfig, its flags and its rules from one source
 // ---------------------------------------------------------------------------------------------
 
-// Upper bounds of the counts whose cost is time (the memory estimate, `memory.rs`, bounds those
+// Upper bounds of the counts whose cost is time (the memory estimate, `train/memory.rs`, bounds those
 // whose cost is memory: buffer_size, batch_size, the widths). Each is far above any published
 // setting, and low enough that a typo (an extra 000, a u64::MAX) is an error naming the field
 // instead of a run that never ends or a number config.toml cannot hold (TOML integers are i64).
@@ -357,24 +356,21 @@ pub fn resolve(file: Option<&Path>, flags: &ConfigOverrides) -> Result<TrainConf
 
 impl TrainConfig {
     /// Checks every field against the rule its entry in the field list declares, then the
-    /// relations between fields, then the environment (its id and options, by building it
-    /// once: that gives the observation and action sizes) and the memory the run needs against
-    /// what this machine has ([`memory`]); the error names the field and its value. Called
-    /// before any run directory, env or compile work.
+    /// relations between fields, then that the environment id is a registered one and its
+    /// options are `key=value` pairs; the error names the field and its value. It reads nothing
+    /// but the config, so a config is valid or not on every machine alike: what depends on the
+    /// task's model (the options' values, the spaces) and on this machine (its memory) is the
+    /// trainer's preflight (`train::preflight`), before any run directory exists.
     pub fn validate(&self) -> Result<()> {
-        self.validate_within(memory::available())
-    }
-
-    /// [`TrainConfig::validate`] with `available` bytes of memory (`None`: no limit).
-    pub fn validate_within(&self, available: Option<memory::Available>) -> Result<()> {
         self.validate_alone()?;
-        let options = envs::parse_options(&self.env_options).context("env_options")?;
-        let env = envs::make(&self.env, &options)?;
-        let (obs, act) = (env.observation_space().size(), env.action_space().size());
-        memory::check(self, obs, act, available)
+        if !envs::ids().contains(&self.env.as_str()) {
+            bail!("env = {:?}: unknown env id; known ids: {}", self.env, envs::ids().join(", "));
+        }
+        envs::parse_options(&self.env_options).context("env_options")?;
+        Ok(())
     }
 
-    /// The checks that need no environment: each field, then the relations between fields.
+    /// Each field, then the relations between fields.
     fn validate_alone(&self) -> Result<()> {
         self.check_fields()?;
         if self.batch_size > self.buffer_size {

@@ -647,7 +647,7 @@ pub fn main(args: ReportArgs) -> Result<()> {
         }
     }
     let report = build(&args, &all, &unreadable, note)?;
-    let out = &mut crate::cli::Stdout;
+    let out = &mut crate::output::Stdout;
     use std::io::Write;
     writeln!(
         out,
@@ -858,8 +858,7 @@ fn build(args: &ReportArgs, all: &[Run], unreadable: &[runs::Unreadable], note: 
 }
 
 fn write(path: &Path, text: &str) -> Result<()> {
-    crate::train::rundir::write_atomic(path, text.as_bytes())
-        .with_context(|| format!("cannot write {}", path.display()))
+    crate::atomic::write_atomic(path, text.as_bytes()).with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// A run directory as the report shows it: relative to the working directory when it is below

@@ -19,8 +19,8 @@ mod run;
 mod slurm;
 pub mod studies;
 
+use crate::atomic::write_atomic;
 use crate::config::{default_config, parse_count, Algo, ConfigOverrides, TrainConfig, FIELD_NAMES};
-use crate::train::rundir::write_atomic;
 use anyhow::{anyhow, bail, Context, Result};
 pub use run::{run_plan, status_of, RunState, RunStatus};
 use serde::{Deserialize, Serialize};
@@ -334,7 +334,7 @@ pub fn build_plan(args: &PlanArgs, command: String) -> Result<Plan> {
                 cfg.steps = steps;
             }
             cfg.follow_eval_interval(cell.settings.iter().chain(&settings).any(|(k, _)| k == "bias_every"));
-            cfg.validate_within(None).with_context(|| format!("{}: config", cell.label))?;
+            crate::train::preflight_within(&cfg, None).with_context(|| format!("{}: config", cell.label))?;
             let per_run: Vec<TrainConfig> = if args.split_seeds {
                 seeds.iter().map(|&s| TrainConfig { seeds: vec![s], ..cfg.clone() }).collect()
             } else {
@@ -500,7 +500,7 @@ impl std::error::Error for ExitCode {}
 
 /// Runs one `moderate sweep` subcommand.
 pub fn main(command: SweepCommand) -> Result<()> {
-    let out = &mut crate::cli::Stdout;
+    let out = &mut crate::output::Stdout;
     match command {
         SweepCommand::Plan(args) => {
             let words: Vec<String> = std::env::args().skip(1).collect();

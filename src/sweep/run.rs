@@ -14,10 +14,11 @@
 //! Not here: how a run trains, resumes and saves (`train/`). Next to read: `slurm.rs`.
 
 use super::{text_table, ExitCode, Plan, PlannedRun};
+use crate::atomic::write_atomic;
 use crate::checkpoint::Checkpoint;
 use crate::config::TrainConfig;
 use crate::metrics::RunLog;
-use crate::train::rundir::{config_differences, write_atomic, InUse, LOCK_FILE};
+use crate::train::rundir::{config_differences, InUse, LOCK_FILE};
 use crate::train::signals::{self, Interrupted};
 use crate::train::{Summary, Trainer};
 use anyhow::{anyhow, bail, Context, Result};
@@ -327,7 +328,7 @@ pub fn run_plan(plan_dir: &Path, index: Option<usize>, expect_plan: Option<&str>
             plan_dir.display()
         ));
     }
-    writeln!(crate::cli::Stdout, "{line}")?;
+    writeln!(crate::output::Stdout, "{line}")?;
     if failed.is_empty() {
         Ok(())
     } else {
@@ -392,7 +393,7 @@ pub fn status(plan_dir: &Path) -> Result<()> {
             run.name.clone(),
         ]);
     }
-    let mut out = crate::cli::Stdout;
+    let mut out = crate::output::Stdout;
     if slurm.is_empty() {
         let rows: Vec<[String; 5]> = rows.into_iter().map(|[a, b, c, d, _, f]| [a, b, c, d, f]).collect();
         write!(out, "{}", text_table(&["index", "state", "steps", "last eval (mean return)", "run"], &rows))?;

@@ -16,7 +16,8 @@
 //! Not here: what a task does (`run.rs`). Next to read: `../train/signals.rs`.
 
 use super::{Plan, PlannedRun, PLAN_JSON};
-use crate::config::{default_config, memory, Algo, TrainConfig};
+use crate::config::{default_config, Algo, TrainConfig};
+use crate::train::memory;
 use anyhow::{anyhow, bail, Context, Result};
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -340,16 +341,13 @@ pub fn main(args: &SlurmArgs) -> Result<()> {
     let slurm_dir = plan_dir.join("slurm");
     std::fs::create_dir_all(slurm_dir.join("logs"))
         .with_context(|| format!("cannot create {}", slurm_dir.join("logs").display()))?;
-    let mut out = crate::cli::Stdout;
+    let mut out = crate::output::Stdout;
     let mut scripts = Vec::new();
     // By row index (the rows are numbered 0, 1, ... in order: `Plan::read` checks).
     let requests: Vec<Request> = plan.runs.iter().map(|r| request(r, &table)).collect::<Result<_>>()?;
     for (env, rows) in &by_env {
         let path = slurm_dir.join(format!("{env}.sbatch"));
-        crate::train::rundir::write_atomic(
-            &path,
-            script(&plan, &plan_dir, &bin, env, rows, args, &requests)?.as_bytes(),
-        )?;
+        crate::atomic::write_atomic(&path, script(&plan, &plan_dir, &bin, env, rows, args, &requests)?.as_bytes())?;
         let indices: Vec<usize> = rows.iter().map(|r| r.index).collect();
         writeln!(out, "wrote {} (array {}: {} runs on {env})", path.display(), index_ranges(&indices), rows.len())?;
         scripts.push((path, index_ranges(&indices)));

@@ -46,7 +46,9 @@ mod bar;
 pub mod best;
 pub mod bias;
 mod groups;
+pub mod memory;
 mod open;
+mod preflight;
 mod programs;
 mod progress;
 pub mod rundir;
@@ -55,6 +57,7 @@ pub use bar::{end_of_run, Session, PROGRESS_EVERY_S};
 use best::BestActors;
 use bias::BiasPrograms;
 use groups::SeedGroups;
+pub use preflight::{preflight, preflight_within};
 use programs::keys;
 pub(crate) use programs::traced_update;
 pub use programs::{act, build_programs, compile_act, Programs, UpdateProgram, UpdateVariants};
@@ -618,7 +621,7 @@ impl Trainer {
     }
 
     fn write_summary(&self, summary: &Summary) -> Result<()> {
-        rundir::write_atomic(&self.dir.join("summary.json"), serde_json::to_string_pretty(summary)?.as_bytes())
+        crate::atomic::write_atomic(&self.dir.join("summary.json"), serde_json::to_string_pretty(summary)?.as_bytes())
     }
 
     /// The summary of a finished run: its `summary.json`, or, when a kill came between the

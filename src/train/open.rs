@@ -25,8 +25,7 @@ impl Trainer {
     /// A new run in `dir` (created if missing). Refused when `dir` holds a run already (a
     /// `config.toml`), holds files a run would overwrite, or is locked by another trainer.
     pub fn new(cfg: TrainConfig, dir: &Path) -> Result<Trainer> {
-        // Validation also builds the env once (its options and spaces).
-        cfg.validate()?;
+        super::preflight(&cfg)?;
         // Checked before creating anything, so a refused directory is left as it was, and again
         // under the lock, against a trainer that started at the same moment.
         let refuse = || -> Result<()> {
@@ -52,7 +51,7 @@ impl Trainer {
             let lock = rundir::lock(dir)?;
             refuse()?;
             remove_stale_temp_files(dir)?;
-            rundir::write_atomic(&dir.join("config.toml"), toml.as_bytes())?;
+            crate::atomic::write_atomic(&dir.join("config.toml"), toml.as_bytes())?;
             Ok(lock)
         })();
         let lock = match started {
@@ -85,14 +84,15 @@ impl Trainer {
         let text = std::fs::read_to_string(&run_cfg_path)
             .with_context(|| format!("cannot resume {}: cannot read {}", dir.display(), run_cfg_path.display()))?;
         let run_cfg = TrainConfig::from_toml_str(&text).with_context(|| format!("{}", run_cfg_path.display()))?;
-        let write_run_cfg = |cfg: &TrainConfig| rundir::write_atomic(&run_cfg_path, cfg.to_toml_string()?.as_bytes());
+        let write_run_cfg =
+            |cfg: &TrainConfig| crate::atomic::write_atomic(&run_cfg_path, cfg.to_toml_string()?.as_bytes());
         let path = dir.join("checkpoints").join("latest.safetensors");
         if !path.exists() {
             let mut cfg = run_cfg.clone();
             if let Some(s) = steps {
                 cfg.steps = s;
             }
-            cfg.validate().with_context(|| format!("{}", run_cfg_path.display()))?;
+            super::preflight(&cfg).with_context(|| format!("{}", run_cfg_path.display()))?;
             eprintln!("{} has no checkpoint yet (it stopped before its first one): starting its run from step 0 with its config.toml", dir.display());
             warn_if_no_updates(&cfg);
             if cfg != run_cfg {
@@ -135,7 +135,7 @@ impl Trainer {
             );
         }
         cfg.steps = target;
-        cfg.validate()?;
+        super::preflight(&cfg)?;
         let log = if finished {
             RunLog::append(dir)?
         } else {

@@ -15,7 +15,7 @@
 use crate::config::{TrainConfig, FIELD_NAMES};
 use crate::metrics::RunLog;
 use crate::tensorboard::TB_DIR;
-use anyhow::{anyhow, Context, Result};
+use anyhow::{Context, Result};
 use std::fs::{File, OpenOptions, TryLockError};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -137,29 +137,6 @@ pub fn remove_stale_temp_files(dir: &Path) -> Result<Vec<PathBuf>> {
         }
     }
     Ok(removed)
-}
-
-/// Replaces `path` by `bytes` atomically: a temporary file beside it, fsync, rename, fsync of the
-/// directory. A crash leaves the old file or the new one, and at worst a temporary file that
-/// [`remove_stale_temp_files`] removes.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    let name = path.file_name().ok_or_else(|| anyhow!("{} has no file name", path.display()))?;
-    let tmp = dir.join(format!(".{}.tmp{}", name.to_string_lossy(), std::process::id()));
-    let result = (|| -> std::io::Result<()> {
-        let mut f = File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)?;
-        File::open(dir)?.sync_all()
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result.with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// Whether `dir` is a run directory: it holds `config.toml` and the lock file or an output

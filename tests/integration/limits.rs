@@ -1,11 +1,11 @@
 //! Inputs at the limits: configurations too large for the machine are refused up front (by the
 //! estimate, never by allocating what is refused), env options that could only make NaN are
-//! refused by validation, and a diverging run stops at the update that diverged, naming the
+//! refused by the preflight, and a diverging run stops at the update that diverged, naming the
 //! algorithm, seed, step and metric, with its last good checkpoint intact and resumable.
 
-use moderate::config::memory::Available;
 use moderate::config::{default_config, Algo, TrainConfig};
-use moderate::train::Trainer;
+use moderate::train::memory::Available;
+use moderate::train::{preflight, preflight_within, Trainer};
 use std::process::Command;
 
 fn pendulum(algo: Algo) -> TrainConfig {
@@ -42,31 +42,31 @@ fn a_replay_larger_than_memory_is_refused_before_the_run_directory_exists() {
 }
 
 #[test]
-fn huge_networks_are_refused_by_validation_naming_the_field() {
-    // Validation only: nothing is allocated, also on a build without the check.
+fn huge_networks_are_refused_by_the_preflight_naming_the_field() {
+    // The preflight only: nothing is allocated, also on a build without the check.
     let mut c = default_config(Algo::Sac, "Hopper-v4");
     c.actor_hidden = vec![1_000_000_000];
-    let err = c.validate().unwrap_err().to_string();
+    let err = preflight(&c).unwrap_err().to_string();
     assert!(err.starts_with("actor_hidden = [1000000000]: this run needs about "), "{err}");
     assert!(err.contains("is available"), "{err}");
 
     // The same with a known budget: the default run fits in 1 GiB, a 10x wider critic does not.
     let gib = Some(Available { bytes: 1 << 30, source: "test" });
     let mut c = default_config(Algo::Td3, "Hopper-v4");
-    c.validate_within(gib).unwrap();
+    preflight_within(&c, gib).unwrap();
     c.critic_hidden = vec![8000, 6000];
-    let err = c.validate_within(gib).unwrap_err().to_string();
+    let err = preflight_within(&c, gib).unwrap_err().to_string();
     assert!(err.starts_with("critic_hidden = [8000, 6000]: "), "{err}");
     assert!(err.contains("1.00 GiB is available (test)"), "{err}");
 
     // Widths whose product overflows 64 bits are refused, not wrapped to a small size.
     c.critic_hidden = vec![usize::MAX, usize::MAX];
-    let err = c.validate_within(Some(Available { bytes: u64::MAX, source: "test" })).unwrap_err().to_string();
+    let err = preflight_within(&c, Some(Available { bytes: u64::MAX, source: "test" })).unwrap_err().to_string();
     assert!(err.contains("more than 16 EiB"), "{err}");
 }
 
 #[test]
-fn env_options_that_can_only_diverge_are_refused_by_validation() {
+fn env_options_that_can_only_diverge_are_refused_before_the_run_starts() {
     let cases: &[(&[&str], &str)] = &[
         (&["ctrl_cost_weight=NaN"], "option ctrl_cost_weight: \"NaN\" is not a number"),
         (&["reset_noise_scale=1e300"], "option reset_noise_scale = 1e300 is outside [0.0, 1.0]"),
@@ -78,7 +78,7 @@ fn env_options_that_can_only_diverge_are_refused_by_validation() {
     for (options, needle) in cases {
         let mut c = default_config(Algo::Sac, "Hopper-v4");
         c.env_options = options.iter().map(|s| s.to_string()).collect();
-        let err = format!("{:#}", c.validate().expect_err(needle));
+        let err = format!("{:#}", preflight(&c).expect_err(needle));
         assert!(err.contains(needle), "expected `{needle}` in `{err}`");
     }
 }

@@ -10,8 +10,8 @@ use std::sync::Arc;
 use anyhow::{bail, Result};
 
 use super::call::{await_event, call};
-use super::client::Inner;
 use super::ffi::{self, Args};
+use super::shared::SharedClient;
 use crate::aval::{Aval, DType};
 
 pub(super) fn buffer_type(dtype: DType) -> ffi::PJRT_Buffer_Type {
@@ -62,12 +62,12 @@ element!(f32 => F32, f64 => F64, i32 => I32, u32 => U32, u64 => U64, bool => Boo
 /// One device buffer, owning one `PJRT_Buffer`, destroyed exactly once on drop. Keeps its client
 /// (and so the plugin) alive.
 pub struct DeviceBuffer {
-    pub(super) inner: Arc<Inner>,
+    pub(super) inner: Arc<SharedClient>,
     pub(super) raw: *mut ffi::PJRT_Buffer,
     pub(super) aval: Aval,
 }
 
-// SAFETY: see `Inner`; a PJRT_Buffer may be read from several threads, and it is only
+// SAFETY: see `SharedClient`; a PJRT_Buffer may be read from several threads, and it is only
 // destroyed through `&mut self` (Drop).
 unsafe impl Send for DeviceBuffer {}
 unsafe impl Sync for DeviceBuffer {}
@@ -92,7 +92,7 @@ impl Drop for DeviceBuffer {
 }
 
 impl DeviceBuffer {
-    pub(super) fn wrap(inner: &Arc<Inner>, raw: *mut ffi::PJRT_Buffer, aval: Aval) -> DeviceBuffer {
+    pub(super) fn wrap(inner: &Arc<SharedClient>, raw: *mut ffi::PJRT_Buffer, aval: Aval) -> DeviceBuffer {
         inner.live.fetch_add(1, Ordering::Relaxed);
         DeviceBuffer { inner: inner.clone(), raw, aval }
     }

@@ -1,5 +1,4 @@
-//! The client: the shared state behind every handle (`Inner`, which destroys the PJRT client
-//! when the last handle goes), plugin discovery, client creation with per-plugin create options,
+//! The client: plugin discovery, client creation with per-plugin create options,
 //! compilation of StableHLO text, and host-to-device copies. Buffers are `buffer.rs`, running a
 //! compiled program is `executable.rs`.
 
@@ -16,6 +15,7 @@ use super::call::{await_event, call};
 use super::executable::Executable;
 use super::ffi::{self, Args};
 use super::plugin::open_plugin;
+use super::shared::SharedClient;
 use crate::aval::{Aval, DType};
 use crate::deps::deps_dir;
 
@@ -30,37 +30,11 @@ const ASYNC_OPTION_MIN_MINOR: i32 = 100;
 /// Plugin path under the deps dir, as `scripts/setup` unpacks it (P2 of the doc).
 const DEFAULT_PLUGIN_REL: &str = "lammps-jax-pjrt-cpu/lammps_jax_pjrt_cpu/pjrt_c_api_cpu_plugin.so";
 
-/// The shared state behind every handle; dropping the last handle destroys the PJRT client.
-pub(super) struct Inner {
-    pub(super) api: &'static ffi::PJRT_Api,
-    client: *mut ffi::PJRT_Client,
-    device: *mut ffi::PJRT_Device,
-    platform: String,
-    version: (i32, i32),
-    pub(super) path: PathBuf,
-    pub(super) live: AtomicUsize,
-}
-
-// SAFETY: PJRT clients, buffers and executables are thread-safe objects (the C API wraps XLA's
-// PjRtClient, whose methods may be called concurrently); the raw pointers are only handles.
-unsafe impl Send for Inner {}
-unsafe impl Sync for Inner {}
-
-impl Drop for Inner {
-    fn drop(&mut self) {
-        let mut d = ffi::PJRT_Client_Destroy_Args::new();
-        d.client = self.client;
-        if let Err(e) = call!(self.api, Client_Destroy, &mut d) {
-            eprintln!("graphs::pjrt: {e:#}");
-        }
-    }
-}
-
 /// A PJRT client on device 0 of one plugin. Cheap to clone (an `Arc` inside); the client is
 /// destroyed when the last clone, buffer and executable are gone.
 #[derive(Clone)]
 pub struct Client {
-    inner: Arc<Inner>,
+    inner: Arc<SharedClient>,
     /// XLA debug options that every executable compiled through this handle carries
     /// ([`Client::with_compile_options`]).
     options: Arc<Vec<(String, OptionValue)>>,
@@ -198,7 +172,7 @@ impl Client {
         cc.num_options = opts.len();
         call!(api, Client_Create, &mut cc).with_context(|| format!("creating a client from {}", plugin.display()))?;
         // From here on the client is owned by `inner` and destroyed by its Drop on any error.
-        let mut inner = Inner {
+        let mut inner = SharedClient {
             api,
             client: cc.client,
             device: std::ptr::null_mut(),

@@ -11,8 +11,8 @@ use anyhow::{bail, Result};
 
 use super::buffer::{dtype_of, DeviceBuffer};
 use super::call::{await_event, call, plugin_slice};
-use super::client::Inner;
 use super::ffi::{self, Args};
+use super::shared::SharedClient;
 use crate::aval::Aval;
 
 /// One argument of [`Executable::execute`].
@@ -35,7 +35,7 @@ impl Arg<'_> {
 
 /// A compiled program on device 0, with the input and output avals it was compiled for.
 pub struct Executable {
-    inner: Arc<Inner>,
+    inner: Arc<SharedClient>,
     raw: *mut ffi::PJRT_LoadedExecutable,
     inputs: Vec<Aval>,
     outputs: Vec<Aval>,
@@ -49,7 +49,7 @@ pub struct Executable {
     non_donated: Vec<i64>,
 }
 
-// SAFETY: see `Inner`; PjRtLoadedExecutable::Execute may be called concurrently.
+// SAFETY: see `SharedClient`; PjRtLoadedExecutable::Execute may be called concurrently.
 unsafe impl Send for Executable {}
 unsafe impl Sync for Executable {}
 
@@ -91,7 +91,7 @@ impl Executable {
     /// Takes ownership of a freshly compiled program and checks its outputs. `donated` holds
     /// valid, distinct input indices (`Client::compile_with` checked them).
     pub(super) fn adopt(
-        inner: &Arc<Inner>,
+        inner: &Arc<SharedClient>,
         raw: *mut ffi::PJRT_LoadedExecutable,
         inputs: &[Aval],
         outputs: &[Aval],

@@ -24,6 +24,7 @@ mod custom_call;
 mod executable;
 mod ffi;
 mod plugin;
+mod shared;
 mod xla_flags;
 
 pub use buffer::{DeviceBuffer, Element};

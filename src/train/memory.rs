@@ -1,5 +1,5 @@
-//! The up-front memory estimate of a run, checked by `TrainConfig::validate` before any run
-//! directory, replay or compiled program exists, so that a configuration that cannot fit is an
+//! The up-front memory estimate of a run, checked by the trainer's [`preflight`](super::preflight)
+//! before any run directory, replay or compiled program exists, so that a configuration that cannot fit is an
 //! error naming its field instead of an allocation abort or the kernel's OOM killer.
 //!
 //! The estimate, in bytes, with `S` seeds, f32 = 4 B, `P(net)` a network's parameter count
@@ -27,7 +27,7 @@
 
 use anyhow::{bail, Result};
 
-use super::{Family, TrainConfig};
+use crate::config::{Family, TrainConfig};
 use crate::replay::bytes_per_transition;
 
 /// Bytes, or `None` when the count does not fit in 64 bits.
@@ -162,7 +162,7 @@ fn key(b: Bytes) -> u128 {
 /// the total most, as `(name, value as written)`: the field to change. None when no field is
 /// off its default in a way that costs memory.
 fn blame(cfg: &TrainConfig, obs: usize, act: usize, total: Bytes) -> Option<(&'static str, String)> {
-    let paper = super::default_config(cfg.algo, &cfg.env);
+    let paper = crate::config::default_config(cfg.algo, &cfg.env);
     let widths = |h: &[usize]| format!("{h:?}");
     type Reset<'a> = Box<dyn Fn(&mut TrainConfig) + 'a>;
     let resets: [(&'static str, String, Reset<'_>); 7] = [

@@ -1,0 +1,25 @@
+//! What a run is checked against before anything of it is created, beyond its config's own
+//! validation: its task built once (the env options' values, the observation and action sizes)
+//! and the memory it needs against what this machine has ([`memory`](super::memory)). Apart
+//! from `TrainConfig::validate` because these answers depend on the task's model and on the
+//! machine, not on the config alone.
+
+use anyhow::{Context, Result};
+
+use super::memory::{self, Available};
+use crate::config::TrainConfig;
+
+/// Validates `cfg`, builds its task once, and checks the run's memory against this machine's;
+/// the error names the field (or option) at fault.
+pub fn preflight(cfg: &TrainConfig) -> Result<()> {
+    preflight_within(cfg, memory::available())
+}
+
+/// [`preflight`] with `available` bytes of memory (`None`: no limit, as for a plan made on one
+/// machine for another).
+pub fn preflight_within(cfg: &TrainConfig, available: Option<Available>) -> Result<()> {
+    cfg.validate()?;
+    let options = envs::parse_options(&cfg.env_options).context("env_options")?;
+    let env = envs::make(&cfg.env, &options)?;
+    memory::check(cfg, env.observation_space().size(), env.action_space().size(), available)
+}
