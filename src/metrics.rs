@@ -1,6 +1,8 @@
 //! Run-directory logs: `metrics.csv` + `metrics.jsonl` (training rows), `evaluations.csv`
 //! (evaluation rows) and `bias.csv` (bias evaluations, `train/bias.rs`), with fixed, named
-//! columns.
+//! columns. A row of `evaluations.csv` or `bias.csv` is a serde struct ([`EvalRow`],
+//! [`BiasRow`]) whose fields, in order, are the file's columns: the csv crate writes its header
+//! and rows and [`read_rows`] reads them back, all from that one definition.
 //!
 //! Every row is written with one `write` call straight to the file (no user-space buffer), so
 //! what a crash leaves is at most one partial last line, which [`RunLog::resume`] drops.
@@ -29,6 +31,8 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::{anyhow, bail, Context, Result};
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize, Serializer};
 
 use crate::tensorboard::TensorBoard;
 
@@ -103,30 +107,11 @@ pub fn metric_columns() -> Vec<&'static str> {
     c
 }
 
-/// The columns of `evaluations.csv`, in order.
-pub const EVAL_COLUMNS: [&str; 5] = ["step", "seed", "mean_return", "std_return", "episodes"];
-
-/// The columns of `bias.csv`, in order (the fields of [`BiasRow`]).
-pub const BIAS_COLUMNS: [&str; 13] = [
-    "step",
-    "seed",
-    "episodes",
-    "pairs",
-    "alpha",
-    "mean_q",
-    "mean_q_min",
-    "mean_return",
-    "mean_bias",
-    "std_bias",
-    "mean_abs_bias",
-    "mean_normalised_bias",
-    "std_normalised_bias",
-];
-
 /// One row of `bias.csv`: one seed's bias evaluation (`train/bias.rs` says how each is made).
 /// Over the evaluation's (s_t, a_t) pairs, with G_t their discounted (soft) Monte-Carlo return
 /// and Q_t the critics' estimate: bias_t = Q_t - G_t, normalised bias_t = bias_t / max(|G_t|, 10).
-#[derive(Clone, Debug, PartialEq)]
+/// The fields, in order, are the columns of `bias.csv`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct BiasRow {
     /// Env steps of this seed when evaluated.
     pub step: u64,
@@ -138,67 +123,33 @@ pub struct BiasRow {
     pub pairs: usize,
     /// The temperature of the soft return (SAC/TQC families); `None` for the deterministic
     /// actors, whose return has no entropy term.
+    #[serde(serialize_with = "display_option")]
     pub alpha: Option<f64>,
     /// Mean Q_t: the mean over the online critics (over all atoms of all critics for TQC/MQC).
+    #[serde(serialize_with = "display")]
     pub mean_q: f64,
     /// Mean of the min over critics of Q(s_t, a_t) (each critic's mean atom for TQC/MQC);
     /// `None` with one critic.
+    #[serde(serialize_with = "display_option")]
     pub mean_q_min: Option<f64>,
     /// Mean G_t.
+    #[serde(serialize_with = "display")]
     pub mean_return: f64,
     /// Mean of bias_t.
+    #[serde(serialize_with = "display")]
     pub mean_bias: f64,
     /// Population standard deviation of bias_t.
+    #[serde(serialize_with = "display")]
     pub std_bias: f64,
     /// Mean |bias_t|.
+    #[serde(serialize_with = "display")]
     pub mean_abs_bias: f64,
     /// Mean of the normalised bias_t.
+    #[serde(serialize_with = "display")]
     pub mean_normalised_bias: f64,
     /// Population standard deviation of the normalised bias_t.
+    #[serde(serialize_with = "display")]
     pub std_normalised_bias: f64,
-}
-
-impl BiasRow {
-    /// The cells after `step` and `seed`, in [`BIAS_COLUMNS`] order.
-    fn values(&self) -> [Option<f64>; 11] {
-        [
-            Some(self.episodes as f64),
-            Some(self.pairs as f64),
-            self.alpha,
-            Some(self.mean_q),
-            self.mean_q_min,
-            Some(self.mean_return),
-            Some(self.mean_bias),
-            Some(self.std_bias),
-            Some(self.mean_abs_bias),
-            Some(self.mean_normalised_bias),
-            Some(self.std_normalised_bias),
-        ]
-    }
-
-    /// The row of one `bias.csv` line (split into cells), or None if it is not one.
-    fn parse(c: &[&str]) -> Option<BiasRow> {
-        if c.len() != BIAS_COLUMNS.len() {
-            return None;
-        }
-        let num = |i: usize| c[i].parse::<f64>().ok();
-        let maybe = |i: usize| if c[i].is_empty() { Some(None) } else { num(i).map(Some) };
-        Some(BiasRow {
-            step: c[0].parse().ok()?,
-            seed: c[1].parse().ok()?,
-            episodes: c[2].parse().ok()?,
-            pairs: c[3].parse().ok()?,
-            alpha: maybe(4)?,
-            mean_q: num(5)?,
-            mean_q_min: maybe(6)?,
-            mean_return: num(7)?,
-            mean_bias: num(8)?,
-            std_bias: num(9)?,
-            mean_abs_bias: num(10)?,
-            mean_normalised_bias: num(11)?,
-            std_normalised_bias: num(12)?,
-        })
-    }
 }
 
 /// One row of `metrics.csv`: `step` and `seed` always, the rest where measured.
@@ -230,16 +181,18 @@ impl MetricsRow {
     }
 }
 
-/// One row of `evaluations.csv`.
-#[derive(Clone, Debug, PartialEq)]
+/// One row of `evaluations.csv`; the fields, in order, are its columns.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct EvalRow {
     /// Env steps of this seed when evaluated.
     pub step: u64,
     /// The seed.
     pub seed: u64,
     /// Mean undiscounted return over the episodes (deterministic policy).
+    #[serde(serialize_with = "display")]
     pub mean_return: f64,
     /// Population standard deviation of those returns.
+    #[serde(serialize_with = "display")]
     pub std_return: f64,
     /// Number of episodes.
     pub episodes: usize,
@@ -250,6 +203,76 @@ fn cell(out: &mut String, v: Option<f64>) {
     if let Some(v) = v {
         let _ = write!(out, "{v}");
     }
+}
+
+/// A float cell as [`cell`] writes it (`1`, `0.0000001`, `NaN`), so that every CSV file writes
+/// its numbers alike and as the files always had them: the csv crate's own would be `1.0`, `1e-7`.
+fn display<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+    s.collect_str(v)
+}
+
+/// [`display`] for a cell that may be unmeasured: `None` is an empty cell.
+fn display_option<S: Serializer>(v: &Option<f64>, s: S) -> Result<S::Ok, S::Error> {
+    match v {
+        Some(v) => s.collect_str(v),
+        None => s.serialize_none(),
+    }
+}
+
+/// `row`'s CSV line as the csv crate writes it, after the header line when `with_header`.
+fn csv_text<T: Serialize>(row: &T, with_header: bool) -> Result<String> {
+    let mut writer = csv::WriterBuilder::new().has_headers(with_header).from_writer(vec![]);
+    writer.serialize(row)?;
+    Ok(String::from_utf8(writer.into_inner()?)?)
+}
+
+/// The header line (without its newline) of a CSV file of `T` rows: `T`'s field names, in order.
+fn csv_header<T: Serialize + Default>() -> Result<String> {
+    // The csv crate writes the header before the first row only, so it is cut from a row's text.
+    let text = csv_text(&T::default(), true)?;
+    Ok(text.lines().next().unwrap_or_default().to_string())
+}
+
+/// The rows of `path`, a CSV file of `T` rows, whose header must be `T`'s; an error names the
+/// file and the line. With `skip_unterminated`, a last line without its newline (a run being
+/// written, or killed while writing it, which its resume drops) is skipped instead of read.
+pub fn read_rows<T: Serialize + DeserializeOwned + Default>(path: &Path, skip_unterminated: bool) -> Result<Vec<T>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let text = match text.rfind('\n') {
+        Some(i) if skip_unterminated => &text[..=i],
+        None if skip_unterminated => "",
+        _ => &text,
+    };
+    let expected = csv_header::<T>()?;
+    // Flexible, so that a row with a wrong number of cells is named here with its text.
+    let mut reader = csv::ReaderBuilder::new().flexible(true).from_reader(text.as_bytes());
+    let columns = reader.headers()?.clone();
+    let header = columns.iter().collect::<Vec<_>>().join(",");
+    if header != expected {
+        bail!("{} has the columns `{header}`; expected `{expected}`", path.display());
+    }
+    reader
+        .records()
+        .map(|record| {
+            let record = record.with_context(|| format!("cannot read {}", path.display()))?;
+            let line = record.position().map_or(0, |p| p.line());
+            let bad = |why: String| {
+                let cells = record.iter().collect::<Vec<_>>().join(",");
+                anyhow!("{} line {line}: `{cells}` is not a row of its columns ({why})", path.display())
+            };
+            if record.len() != columns.len() {
+                return Err(bad(format!("{} cells, not {}", record.len(), columns.len())));
+            }
+            // The header is checked: the cells are the fields in order.
+            record.deserialize(None).map_err(|e| match e.kind() {
+                csv::ErrorKind::Deserialize { err, .. } => {
+                    let column = err.field().and_then(|i| columns.get(i as usize)).unwrap_or("?");
+                    bad(format!("{column}: {}", err.kind()))
+                }
+                _ => bad(e.to_string()),
+            })
+        })
+        .collect()
 }
 
 /// An append-only line file whose lines each start with a step.
@@ -333,6 +356,7 @@ impl LineLog {
     }
 }
 
+/// The `step` of a CSV line: all these files' first column.
 fn csv_step(line: &str) -> Option<u64> {
     line.split(',').next()?.parse().ok()
 }
@@ -361,6 +385,13 @@ fn scalars(prefix: &str, columns: &[&str], values: impl IntoIterator<Item = Opti
     columns.iter().zip(values).filter_map(|(c, v)| Some((format!("{prefix}{c}"), v?))).collect()
 }
 
+/// [`scalars`] of a CSV row from its header and line, the cells after `step` and `seed`. Split
+/// on commas: the cells are numbers, never quoted.
+fn csv_scalars(prefix: &str, header: &str, line: &str) -> Vec<(String, f64)> {
+    let columns: Vec<&str> = header.split(',').skip(2).collect();
+    scalars(prefix, &columns, line.trim_end().split(',').skip(2).map(|cell| cell.parse().ok()))
+}
+
 impl RunLog {
     /// File names inside the run directory.
     pub const METRICS_CSV: &'static str = "metrics.csv";
@@ -378,8 +409,8 @@ impl RunLog {
         Ok(RunLog {
             metrics_csv: LineLog::create(dir.join(Self::METRICS_CSV), Some(&metric_columns().join(",")))?,
             metrics_jsonl: LineLog::create(dir.join(Self::METRICS_JSONL), None)?,
-            evaluations: LineLog::create(dir.join(Self::EVALUATIONS_CSV), Some(&EVAL_COLUMNS.join(",")))?,
-            bias: LineLog::create(dir.join(Self::BIAS_CSV), Some(&BIAS_COLUMNS.join(",")))?,
+            evaluations: LineLog::create(dir.join(Self::EVALUATIONS_CSV), Some(&csv_header::<EvalRow>()?))?,
+            bias: LineLog::create(dir.join(Self::BIAS_CSV), Some(&csv_header::<BiasRow>()?))?,
             tensorboard: None,
         })
     }
@@ -398,12 +429,12 @@ impl RunLog {
             metrics_jsonl: LineLog::resume(dir.join(Self::METRICS_JSONL), None, step, json_step)?,
             evaluations: LineLog::resume(
                 dir.join(Self::EVALUATIONS_CSV),
-                Some(&EVAL_COLUMNS.join(",")),
+                Some(&csv_header::<EvalRow>()?),
                 step,
                 csv_step,
             )?,
             // A run directory of a build before bias evaluations has none: it starts fresh.
-            bias: LineLog::resume(dir.join(Self::BIAS_CSV), Some(&BIAS_COLUMNS.join(",")), step, csv_step)?,
+            bias: LineLog::resume(dir.join(Self::BIAS_CSV), Some(&csv_header::<BiasRow>()?), step, csv_step)?,
             tensorboard: None,
         })
     }
@@ -417,7 +448,7 @@ impl RunLog {
             evaluations: LineLog::append_to(dir.join(Self::EVALUATIONS_CSV))?,
             bias: match dir.join(Self::BIAS_CSV) {
                 path if path.exists() => LineLog::append_to(path)?,
-                path => LineLog::create(path, Some(&BIAS_COLUMNS.join(",")))?,
+                path => LineLog::create(path, Some(&csv_header::<BiasRow>()?))?,
             },
             tensorboard: None,
         })
@@ -443,62 +474,21 @@ impl RunLog {
 
     /// The rows of `dir`'s `evaluations.csv` (an error names the file and line).
     pub fn read_evaluations(dir: &Path) -> Result<Vec<EvalRow>> {
-        let path = dir.join(Self::EVALUATIONS_CSV);
-        let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
-        let mut rows = vec![];
-        for (n, line) in text.lines().enumerate().skip(1) {
-            let c: Vec<&str> = line.split(',').collect();
-            let row = (c.len() == EVAL_COLUMNS.len())
-                .then(|| {
-                    Some(EvalRow {
-                        step: c[0].parse().ok()?,
-                        seed: c[1].parse().ok()?,
-                        mean_return: c[2].parse().ok()?,
-                        std_return: c[3].parse().ok()?,
-                        episodes: c[4].parse().ok()?,
-                    })
-                })
-                .flatten()
-                .ok_or_else(|| anyhow!("{} line {}: not an evaluation row: `{line}`", path.display(), n + 1))?;
-            rows.push(row);
-        }
-        Ok(rows)
+        read_rows(&dir.join(Self::EVALUATIONS_CSV), false)
     }
 
     /// The rows of `dir`'s `bias.csv` (an error names the file and line). For `moderate
     /// report` and the tests.
     pub fn read_bias(dir: &Path) -> Result<Vec<BiasRow>> {
-        let path = dir.join(Self::BIAS_CSV);
-        let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
-        let mut lines = text.lines().enumerate();
-        match lines.next() {
-            Some((_, h)) if h == BIAS_COLUMNS.join(",") => {}
-            other => bail!(
-                "{} has the columns `{}`; expected `{}`",
-                path.display(),
-                other.map_or("", |(_, h)| h),
-                BIAS_COLUMNS.join(",")
-            ),
-        }
-        lines
-            .map(|(n, line)| {
-                let cells: Vec<&str> = line.split(',').collect();
-                BiasRow::parse(&cells)
-                    .ok_or_else(|| anyhow!("{} line {}: not a bias row: `{line}`", path.display(), n + 1))
-            })
-            .collect()
+        read_rows(&dir.join(Self::BIAS_CSV), false)
     }
 
     /// Appends a bias row to `bias.csv`.
     pub fn log_bias(&mut self, row: &BiasRow) -> Result<()> {
-        let mut csv = format!("{},{}", row.step, row.seed);
-        for v in row.values() {
-            csv.push(',');
-            cell(&mut csv, v);
-        }
-        csv.push('\n');
-        self.bias.append(&csv)?;
-        self.write_tensorboard(row.seed, row.step, || scalars(BIAS_TAG_PREFIX, &BIAS_COLUMNS[2..], row.values()))
+        let line = csv_text(row, false)?;
+        self.bias.append(&line)?;
+        let header = csv_header::<BiasRow>()?;
+        self.write_tensorboard(row.seed, row.step, || csv_scalars(BIAS_TAG_PREFIX, &header, &line))
     }
 
     /// Appends a training row to `metrics.csv` and `metrics.jsonl`.
@@ -527,14 +517,10 @@ impl RunLog {
 
     /// Appends an evaluation row to `evaluations.csv`.
     pub fn log_eval(&mut self, row: &EvalRow) -> Result<()> {
-        let mut csv = format!("{},{},", row.step, row.seed);
-        cell(&mut csv, Some(row.mean_return));
-        csv.push(',');
-        cell(&mut csv, Some(row.std_return));
-        let _ = writeln!(csv, ",{}", row.episodes);
-        self.evaluations.append(&csv)?;
-        let values = [Some(row.mean_return), Some(row.std_return), Some(row.episodes as f64)];
-        self.write_tensorboard(row.seed, row.step, || scalars(EVAL_TAG_PREFIX, &EVAL_COLUMNS[2..], values))
+        let line = csv_text(row, false)?;
+        self.evaluations.append(&line)?;
+        let header = csv_header::<EvalRow>()?;
+        self.write_tensorboard(row.seed, row.step, || csv_scalars(EVAL_TAG_PREFIX, &header, &line))
     }
 }
 
@@ -656,6 +642,38 @@ mod tests {
     }
 
     #[test]
+    fn csv_rows_write_floats_as_display_and_none_as_an_empty_cell() {
+        let eval = EvalRow { step: 5000, seed: 2, mean_return: f64::NAN, std_return: 1e-7, episodes: 10 };
+        let eval_text = csv_text(&eval, true).unwrap();
+        assert_eq!(eval_text, "step,seed,mean_return,std_return,episodes\n5000,2,NaN,0.0000001,10\n");
+        let row = BiasRow {
+            alpha: None,
+            mean_q: 3.0,
+            mean_q_min: Some(f64::NEG_INFINITY),
+            mean_return: f64::INFINITY,
+            ..bias(5000, 2)
+        };
+        let line = csv_text(&row, false).unwrap();
+        assert_eq!(line, "5000,2,3,1050,,3,-inf,inf,9.75,2,10,0.075,0.001\n");
+        let tags = csv_scalars(BIAS_TAG_PREFIX, &csv_header::<BiasRow>().unwrap(), &line);
+        assert_eq!(
+            tags[..3],
+            [("bias/episodes".into(), 3.0), ("bias/pairs".into(), 1050.0), ("bias/mean_q".into(), 3.0)]
+        );
+
+        let dir = tmpdir("csv-bytes");
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join(RunLog::BIAS_CSV);
+        std::fs::write(&path, format!("{}\n{line}", csv_header::<BiasRow>().unwrap())).unwrap();
+        assert_eq!(read_rows::<BiasRow>(&path, false).unwrap(), [row]);
+        let path = dir.join(RunLog::EVALUATIONS_CSV);
+        std::fs::write(&path, &eval_text).unwrap();
+        let back = read_rows::<EvalRow>(&path, false).unwrap();
+        assert!(back[0].mean_return.is_nan() && back[0].std_return == 1e-7 && back[0].episodes == 10);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
     fn resume_reproduces_an_uninterrupted_run() {
         let full = tmpdir("full");
         let mut log = RunLog::create(&full).unwrap();
@@ -703,7 +721,7 @@ mod tests {
         std::fs::write(dir.join(RunLog::BIAS_CSV), "step,seed,bias\n").unwrap();
         let err = RunLog::read_bias(&dir).unwrap_err().to_string();
         assert!(err.contains("step,seed,bias"), "{err}");
-        let header = BIAS_COLUMNS.join(",");
+        let header = csv_header::<BiasRow>().unwrap();
         std::fs::write(dir.join(RunLog::BIAS_CSV), format!("{header}\n1,0,2,3\n")).unwrap();
         let err = RunLog::read_bias(&dir).unwrap_err().to_string();
         assert!(err.contains("line 2") && err.contains("1,0,2,3"), "{err}");

@@ -8,7 +8,7 @@
 //! Not here: what the report computes from them (`mod.rs`). Next to read: `mod.rs`.
 
 use crate::config::{default_config, Algo, TrainConfig};
-use crate::metrics::{BiasRow, EvalRow, RunLog, EVAL_COLUMNS};
+use crate::metrics::{read_rows, BiasRow, EvalRow, RunLog};
 use crate::sweep::Plan;
 use crate::train::Summary;
 use anyhow::{anyhow, bail, Result};
@@ -89,15 +89,16 @@ type MetricsColumns = (Vec<(u64, u64, f64)>, Vec<f64>);
 fn read_metrics(dir: &Path) -> Result<MetricsColumns> {
     let path = dir.join(RunLog::METRICS_CSV);
     let text = std::fs::read_to_string(&path).map_err(|e| anyhow!("cannot read {}: {e}", path.display()))?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+    // Flexible: a row with another number of cells is skipped here, not an error.
+    let mut reader = csv::ReaderBuilder::new().flexible(true).from_reader(text.as_bytes());
+    let header = reader.headers()?.clone();
     let col = |name: &str| {
-        header.iter().position(|h| *h == name).ok_or_else(|| anyhow!("{} has no column `{name}`", path.display()))
+        header.iter().position(|h| h == name).ok_or_else(|| anyhow!("{} has no column `{name}`", path.display()))
     };
     let (step, seed, q, ups) = (col("step")?, col("seed")?, col("train/mean_target_q")?, col("perf/updates_per_s")?);
     let (mut target_q, mut updates) = (vec![], vec![]);
-    for line in lines {
-        let c: Vec<&str> = line.split(',').collect();
+    for record in reader.records() {
+        let c = record.map_err(|e| anyhow!("{}: {e}", path.display()))?;
         if c.len() != header.len() {
             continue;
         }
@@ -109,39 +110,6 @@ fn read_metrics(dir: &Path) -> Result<MetricsColumns> {
         }
     }
     Ok((target_q, updates))
-}
-
-/// `evaluations.csv`'s rows, but for an unterminated last line (a run killed while writing it,
-/// which its resume drops): skipped here too.
-fn read_evaluations(dir: &Path) -> Result<Vec<EvalRow>> {
-    let path = dir.join(RunLog::EVALUATIONS_CSV);
-    let text = std::fs::read_to_string(&path).map_err(|e| anyhow!("cannot read {}: {e}", path.display()))?;
-    let complete = &text[..text.rfind('\n').map_or(0, |i| i + 1)];
-    let mut lines = complete.lines().enumerate();
-    match lines.next() {
-        Some((_, h)) if h == EVAL_COLUMNS.join(",") => {}
-        other => bail!(
-            "{} has the columns `{}`; expected `{}`",
-            path.display(),
-            other.map_or("", |(_, h)| h),
-            EVAL_COLUMNS.join(",")
-        ),
-    }
-    lines
-        .map(|(n, line)| {
-            let c: Vec<&str> = line.split(',').collect();
-            let row = (c.len() == EVAL_COLUMNS.len()).then(|| {
-                Some(EvalRow {
-                    step: c[0].parse().ok()?,
-                    seed: c[1].parse().ok()?,
-                    mean_return: c[2].parse().ok()?,
-                    std_return: c[3].parse().ok()?,
-                    episodes: c[4].parse().ok()?,
-                })
-            });
-            row.flatten().ok_or_else(|| anyhow!("{} line {}: not an evaluation row: `{line}`", path.display(), n + 1))
-        })
-        .collect()
 }
 
 /// Reads what there is of the run in `dir`.
@@ -165,7 +133,9 @@ fn read_run(dir: PathBuf, name: String, cfg: &TrainConfig, cells: Vec<(String, S
         run.problems.push("not started (no run directory)".into());
         return run;
     }
-    match read_evaluations(&dir) {
+    // An unterminated last line is a run killed while writing it (which its resume drops) or
+    // one being written: skipped.
+    match read_rows::<EvalRow>(&dir.join(RunLog::EVALUATIONS_CSV), true) {
         _ if !dir.join(RunLog::EVALUATIONS_CSV).exists() => {
             run.problems.push(format!("no evaluations yet (no {})", RunLog::EVALUATIONS_CSV))
         }
@@ -356,10 +326,10 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join(RunLog::EVALUATIONS_CSV);
         std::fs::write(&path, "step,seed,mean_return,std_return,episodes\n100,0,1.5,0,1\n200,0,2.").unwrap();
-        let rows = read_evaluations(dir.path()).unwrap();
+        let rows = read_rows::<EvalRow>(&path, true).unwrap();
         assert_eq!(rows.iter().map(|r| (r.step, r.mean_return)).collect::<Vec<_>>(), [(100, 1.5)]);
         std::fs::write(&path, "step,seed,mean_return,std_return,episodes\n100,0,x,0,1\n").unwrap();
-        let err = read_evaluations(dir.path()).unwrap_err().to_string();
+        let err = read_rows::<EvalRow>(&path, true).unwrap_err().to_string();
         assert!(err.contains("line 2") && err.contains("100,0,x,0,1"), "{err}");
     }
 
