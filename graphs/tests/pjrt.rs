@@ -310,3 +310,44 @@ fn handles_are_send_and_sync_and_usable_across_threads() {
         assert_eq!(t.join().unwrap(), vec![2.0 * 0.999; 4]);
     }
 }
+
+#[test]
+fn the_compile_cache_loads_what_it_compiled_and_recompiles_what_it_cannot_load() {
+    let dir = std::env::temp_dir().join(format!("graphs-compile-cache-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    // A client of its own: the hit counter is per client, and the shared one may have a cache
+    // from GRAPHS_COMPILE_CACHE.
+    let c = Client::cpu().unwrap().with_compile_cache(Some(dir.clone()));
+    let entries = || -> Vec<PathBuf> {
+        let mut v: Vec<PathBuf> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).collect();
+        v.sort();
+        v
+    };
+
+    assert_eq!(run_add_dot(&c), expected_add_dot(), "a miss compiles");
+    assert_eq!((c.compile_cache_hits(), entries().len()), (0, 1), "and writes one entry");
+    let written = std::fs::read(&entries()[0]).unwrap();
+
+    assert_eq!(run_add_dot(&c), expected_add_dot(), "a hit runs the same program");
+    assert_eq!((c.compile_cache_hits(), entries().len()), (1, 1));
+
+    // An entry the plugin cannot load (its executable part damaged) is a miss: the program is
+    // compiled, runs right, and its entry is written again.
+    let mut damaged = written.clone();
+    let n = damaged.len();
+    damaged[n - 4096..].fill(0xAB);
+    std::fs::write(&entries()[0], &damaged).unwrap();
+    assert_eq!(run_add_dot(&c), expected_add_dot());
+    assert_eq!(c.compile_cache_hits(), 1);
+    assert_eq!(run_add_dot(&c), expected_add_dot());
+    assert_eq!(c.compile_cache_hits(), 2, "the rewritten entry loads");
+
+    // Other options are another program; no cache is no cache.
+    let other =
+        c.with_compile_options(vec![("xla_cpu_multi_thread_eigen".into(), graphs::pjrt::OptionValue::Bool(false))]);
+    assert_eq!(run_add_dot(&other), expected_add_dot());
+    assert_eq!((c.compile_cache_hits(), entries().len()), (2, 2));
+    assert_eq!(run_add_dot(&c.with_compile_cache(None)), expected_add_dot());
+    assert_eq!((c.compile_cache_hits(), entries().len()), (2, 2));
+    std::fs::remove_dir_all(&dir).unwrap();
+}

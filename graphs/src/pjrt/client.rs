@@ -11,6 +11,7 @@ use std::sync::Arc;
 use anyhow::{bail, Context, Result};
 
 use super::buffer::{buffer_type, DeviceBuffer, Element};
+use super::cache::{cache_dir, Entry};
 use super::call::{await_event, call};
 use super::executable::Executable;
 use super::ffi::{self, Args};
@@ -38,6 +39,9 @@ pub struct Client {
     /// XLA debug options that every executable compiled through this handle carries
     /// ([`Client::with_compile_options`]).
     options: Arc<Vec<(String, OptionValue)>>,
+    /// Where compiled programs are kept across processes ([`Client::with_compile_cache`]);
+    /// `GRAPHS_COMPILE_CACHE` by default, none without it.
+    compile_cache: Option<Arc<PathBuf>>,
 }
 
 /// The value of one XLA debug option set per executable: CompileOptionsProto's
@@ -180,6 +184,7 @@ impl Client {
             version,
             path: plugin.to_path_buf(),
             live: AtomicUsize::new(0),
+            cache_hits: AtomicUsize::new(0),
         };
 
         let mut pn = ffi::PJRT_Client_PlatformName_Args::new();
@@ -199,7 +204,8 @@ impl Client {
         }
         // SAFETY: the array has `num_addressable_devices` (>= 1) entries owned by the client.
         inner.device = unsafe { *ad.addressable_devices };
-        Ok(Client { inner: Arc::new(inner), options: Arc::new(Vec::new()) })
+        let compile_cache = cache_dir().map(Arc::new);
+        Ok(Client { inner: Arc::new(inner), options: Arc::new(Vec::new()), compile_cache })
     }
 
     /// Platform name reported by the plugin: "cpu", "cuda", ...
@@ -262,6 +268,10 @@ impl Client {
         if let Some(&i) = donated_sorted.iter().find(|&&i| i >= inputs.len()) {
             bail!("donated index {i} is out of range: the program has {} inputs", inputs.len());
         }
+        let cache = self.compile_cache.as_ref().map(|dir| Entry::new(dir, &self.inner.path, &options, mlir));
+        if let Some(exe) = cache.as_ref().and_then(|c| self.load_cached(c, inputs, outputs, donated)) {
+            return Ok(exe);
+        }
         let api = self.inner.api;
         let mut prog = ffi::PJRT_Program::new();
         prog.code = mlir.as_ptr() as *mut _;
@@ -275,7 +285,33 @@ impl Client {
         ca.compile_options_size = options.len();
         call!(api, Client_Compile, &mut ca)?;
         // Owned from here, so every error path of `adopt` destroys it.
-        Executable::adopt(&self.inner, ca.executable, inputs, outputs, donated)
+        let exe = Executable::adopt(&self.inner, ca.executable, inputs, outputs, donated)?;
+        if let Some(entry) = &cache {
+            // A plugin that cannot serialize leaves the cache empty: only slower.
+            if let Ok(bytes) = exe.serialize() {
+                entry.store(&bytes);
+            }
+        }
+        Ok(exe)
+    }
+
+    /// The executable of the compile cache's `entry`, if it holds one the plugin loads and whose
+    /// outputs check; any failure is a miss.
+    fn load_cached(&self, entry: &Entry, inputs: &[Aval], outputs: &[Aval], donated: &[usize]) -> Option<Executable> {
+        let bytes = entry.load()?;
+        let mut de = ffi::PJRT_Executable_DeserializeAndLoad_Args::new();
+        de.client = self.inner.client;
+        de.serialized_executable = bytes.as_ptr() as *const _;
+        de.serialized_executable_size = bytes.len();
+        call!(self.inner.api, Executable_DeserializeAndLoad, &mut de).ok()?;
+        let exe = Executable::adopt(&self.inner, de.loaded_executable, inputs, outputs, donated).ok()?;
+        self.inner.cache_hits.fetch_add(1, Ordering::Relaxed);
+        Some(exe)
+    }
+
+    /// How many compiles of this client (all its handles) the compile cache answered.
+    pub fn compile_cache_hits(&self) -> usize {
+        self.inner.cache_hits.load(Ordering::Relaxed)
     }
 
     /// A handle to the same client whose compiles all carry `options` (XLA debug options set per
@@ -283,7 +319,15 @@ impl Client {
     /// and executables are shared between the handles; only compiles differ. An option the
     /// plugin does not know fails the compile with an error naming it (never an abort).
     pub fn with_compile_options(&self, options: Vec<(String, OptionValue)>) -> Client {
-        Client { inner: self.inner.clone(), options: Arc::new(options) }
+        Client { options: Arc::new(options), ..self.clone() }
+    }
+
+    /// A handle to the same client whose compiles go through the persistent compile cache in
+    /// `dir` (`None`: no cache), in place of the one `GRAPHS_COMPILE_CACHE` named when the
+    /// client was created. A program found there is loaded, not compiled; what is compiled is
+    /// written there (`cache.rs` says what a hit requires).
+    pub fn with_compile_cache(&self, dir: Option<PathBuf>) -> Client {
+        Client { compile_cache: dir.map(Arc::new), ..self.clone() }
     }
 
     /// The options of [`Client::with_compile_options`] (empty by default).

@@ -112,6 +112,27 @@ impl Executable {
         Ok(exe)
     }
 
+    /// The plugin's serialization of this program, which [`Client`](super::Client)'s compile
+    /// cache loads back (`PJRT_Executable_DeserializeAndLoad`) on the same plugin and machine.
+    pub(super) fn serialize(&self) -> Result<Vec<u8>> {
+        let api = self.inner.api;
+        let mut ge = ffi::PJRT_LoadedExecutable_GetExecutable_Args::new();
+        ge.loaded_executable = self.raw;
+        call!(api, LoadedExecutable_GetExecutable, &mut ge)?;
+        let guard = ExeGuard(api, ge.executable);
+        let mut se = ffi::PJRT_Executable_Serialize_Args::new();
+        se.executable = guard.1;
+        call!(api, Executable_Serialize, &mut se)?;
+        // SAFETY: the bytes live until the deleter runs on their owner, right after the copy.
+        let bytes =
+            unsafe { std::slice::from_raw_parts(se.serialized_bytes as *const u8, se.serialized_bytes_size) }.to_vec();
+        if let Some(delete) = se.serialized_executable_deleter {
+            // SAFETY: called once, on the object the plugin handed out with it.
+            unsafe { delete(se.serialized_executable) };
+        }
+        Ok(bytes)
+    }
+
     /// Checks `outputs` against what the compiled program returns.
     fn check_outputs(&self) -> Result<()> {
         let api = self.inner.api;

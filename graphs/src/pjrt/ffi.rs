@@ -382,6 +382,27 @@ pub struct PJRT_Executable_Destroy_Args {
     pub executable: *mut PJRT_Executable,
 }
 #[repr(C)]
+pub struct PJRT_Executable_Serialize_Args {
+    pub struct_size: usize,
+    pub extension_start: *mut c_void,
+    pub executable: *const PJRT_Executable,
+    pub serialized_bytes: *const c_char,
+    pub serialized_bytes_size: usize,
+    pub serialized_executable: *mut c_void,
+    pub serialized_executable_deleter: Option<unsafe extern "C" fn(*mut c_void)>,
+}
+#[repr(C)]
+pub struct PJRT_Executable_DeserializeAndLoad_Args {
+    pub struct_size: usize,
+    pub extension_start: *mut c_void,
+    pub client: *mut PJRT_Client,
+    pub serialized_executable: *const c_char,
+    pub serialized_executable_size: usize,
+    pub loaded_executable: *mut PJRT_LoadedExecutable,
+    pub overridden_serialized_compile_options: *const c_char,
+    pub overridden_serialized_compile_options_size: usize,
+}
+#[repr(C)]
 pub struct PJRT_Executable_NumOutputs_Args {
     pub struct_size: usize,
     pub extension_start: *mut c_void,
@@ -457,6 +478,8 @@ impl_args!(
     PJRT_ExecuteOptions,
     PJRT_LoadedExecutable_Execute_Args,
     PJRT_Executable_Destroy_Args,
+    PJRT_Executable_Serialize_Args,
+    PJRT_Executable_DeserializeAndLoad_Args,
     PJRT_Executable_NumOutputs_Args,
     PJRT_Executable_OutputElementTypes_Args,
     PJRT_Executable_OutputDimensions_Args,
@@ -489,6 +512,8 @@ mod tests {
         assert_eq!(size_of::<PJRT_LoadedExecutable_Execute_Args>(), 80);
         assert_eq!(size_of::<PJRT_LoadedExecutable_GetExecutable_Args>(), 32);
         assert_eq!(size_of::<PJRT_Executable_NumOutputs_Args>(), 32);
+        assert_eq!(size_of::<PJRT_Executable_Serialize_Args>(), 56);
+        assert_eq!(size_of::<PJRT_Executable_DeserializeAndLoad_Args>(), 64);
         assert_eq!(size_of::<PJRT_Executable_OutputElementTypes_Args>(), 40);
         assert_eq!(size_of::<PJRT_Executable_OutputDimensions_Args>(), 48);
         assert_eq!(size_of::<PJRT_Buffer_ToHostBuffer_Args>(), 56);

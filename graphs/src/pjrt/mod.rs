@@ -18,6 +18,7 @@
 //!   (`xla_flags.rs`) before loading the plugin.
 
 mod buffer;
+mod cache;
 mod call;
 mod client;
 mod custom_call;
@@ -28,5 +29,6 @@ mod shared;
 mod xla_flags;
 
 pub use buffer::{DeviceBuffer, Element};
+pub use cache::CACHE_ENV;
 pub use client::{Client, OptionValue};
 pub use executable::{Arg, Executable};

@@ -18,6 +18,8 @@ pub(super) struct SharedClient {
     pub(super) version: (i32, i32),
     pub(super) path: PathBuf,
     pub(super) live: AtomicUsize,
+    /// Compiles answered by the compile cache (`cache.rs`).
+    pub(super) cache_hits: AtomicUsize,
 }
 
 // SAFETY: PJRT clients, buffers and executables are thread-safe objects (the C API wraps XLA's
