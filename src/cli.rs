@@ -206,20 +206,13 @@ fn run(cli: Cli) -> Result<()> {
                 (Some(c), true) => Some(crate::train::best::best_actors_beside(&c)?),
                 (c, _) => c,
             };
-            let (e, recorded) = match (&policy, &checkpoint, &video) {
-                (Some(p), _, Some(out)) => {
-                    let (e, v) = crate::video::evaluate_policy_video(p, episodes, env_seed, out, video_size)?;
-                    (e, Some(v))
-                }
-                (None, Some(c), Some(out)) => {
-                    let (e, v) =
-                        crate::video::evaluate_checkpoint_video(c, episodes, agent_seed, env_seed, out, video_size)?;
-                    (e, Some(v))
-                }
-                (Some(p), _, None) => (crate::export::evaluate_policy(p, episodes, env_seed)?, None),
-                (None, Some(c), None) => (crate::export::evaluate_checkpoint(c, episodes, agent_seed, env_seed)?, None),
-                (None, None, _) => unreachable!("clap requires --checkpoint without --policy"),
+            let source = match (&policy, &checkpoint) {
+                (Some(p), _) => crate::eval::Source::Policy(p),
+                (None, Some(c)) => crate::eval::Source::Checkpoint { path: c, agent_seed },
+                (None, None) => unreachable!("clap requires --checkpoint without --policy"),
             };
+            let video = video.as_deref().map(|out| crate::eval::Video { out, size: video_size });
+            let (e, recorded) = crate::eval::evaluate(source, episodes, env_seed, video)?;
             if let Some(r) = &e.best {
                 writeln!(
                     Stdout,

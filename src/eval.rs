@@ -1,71 +1,245 @@
-//! Episodes of a fixed policy: the reset seed of every episode, the normalised-to-env action
-//! map, and the lockstep episode runner shared by the trainer's periodic evaluation and
-//! `moderate eval`.
+//! `moderate eval`: one entry point, [`evaluate`], for every source of a policy (a checkpoint's
+//! seed, a best actor, an exported actor) with or without a video, so that each is evaluated
+//! over the same episodes (reset seeds, [`eval_reset_seeds`]) by the same rules.
 //!
-//! Not here: which policy runs (the act programs, `train.rs`), where results go (`metrics.rs`).
+//! A checkpoint's (or best-actors file's) actor runs compiled by XLA ([`CompiledActor`], at the
+//! run's matmul precision, as its evaluations during training did); an exported one runs on the
+//! host ([`Policy`]). With a video, the episodes are rendered as they run (`video.rs`): the
+//! returns are those of the same evaluation without it.
+//!
+//! Not here: the episode runner and reset-seed streams (`episodes.rs`), reading a checkpoint's
+//! actor (`export.rs`), the recording (`video.rs`).
 
-use crate::replay::Rng;
-use anyhow::Result;
+use crate::agents::{make_agent, Dims};
+use crate::episodes::{episode_seed, run_episodes, unscale, EpisodeKind};
+use crate::export::{load_actor, Actor};
+use crate::metrics::mean_std;
+use crate::policy::Policy;
+use crate::train::best::BestRecord;
+use crate::train::{act, compile_act};
+use crate::video::{check_out, record_episodes, renderable, VideoSummary};
+use anyhow::{bail, Context, Result};
 use envs::{Env, Space};
+use graphs::pjrt::{Client, DeviceBuffer, Executable};
+use graphs::Tree;
+use std::path::Path;
 
-/// What an episode is for: each kind draws its reset seeds from a stream of its own, so training
-/// episodes, periodic evaluations, bias evaluations and `moderate eval` never share a reset.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum EpisodeKind {
-    /// Training episodes of the run.
-    Train = 1,
-    /// The run's periodic (and final) evaluations.
-    Eval = 2,
-    /// `moderate eval` on a checkpoint, without `--env-seed`.
-    CheckpointEval = 3,
-    /// The run's bias evaluations (`train/bias.rs`), on an env of their own.
-    Bias = 4,
+/// Where the policy comes from.
+#[derive(Clone, Copy, Debug)]
+pub enum Source<'a> {
+    /// Trained seed `agent_seed` (default: the run's first) of a checkpoint or best-actors file.
+    Checkpoint { path: &'a Path, agent_seed: Option<u64> },
+    /// An exported actor (`moderate export`), run on the host.
+    Policy(&'a Path),
 }
 
-/// The reset seed of episode `index` of `kind` for `seed`: a draw of its own stream, so episodes
-/// of one seed and of different seeds get unrelated resets.
-pub fn episode_seed(seed: u64, kind: EpisodeKind, index: u64) -> u64 {
-    Rng::from_stream(seed, ((kind as u64) << 56) ^ index).next_u64()
+/// A video of the evaluation's episodes: the MP4 file and its frame size (width, height).
+#[derive(Clone, Copy, Debug)]
+pub struct Video<'a> {
+    /// The `.mp4` file to write.
+    pub out: &'a Path,
+    /// Width and height in pixels.
+    pub size: (usize, usize),
 }
 
-/// Normalised action in [-1, 1] -> the env's bounds (SB3's `unscale_action`).
-pub fn unscale(a: &[f32], space: &Space) -> Vec<f64> {
-    a.iter().enumerate().map(|(i, &x)| space.low[i] + 0.5 * (x as f64 + 1.0) * (space.high[i] - space.low[i])).collect()
-}
-
-/// Run `episodes` episodes on every env in lockstep, one `policy` call per step for all envs
-/// (`[S][obs]` -> `[S][act]` in [-1, 1]); env k's episode i resets with `reset_seed(k, i)`.
-/// Returns each env's undiscounted returns. An env that has finished its episodes waits (its
-/// action is computed and ignored), so one compiled call serves every seed at every step.
-pub fn run_episodes<E: Env + ?Sized>(
-    envs: &mut [Box<E>],
-    space: &Space,
+/// `moderate eval`: the deterministic policy of `source` over `episodes` episodes (reset seeds
+/// of [`eval_reset_seeds`]; an exported actor gets those of its checkpoint's seed, so its
+/// evaluation repeats that one), recorded to `video` when given. Returns the evaluation and
+/// what the video holds.
+pub fn evaluate(
+    source: Source,
     episodes: usize,
-    reset_seed: impl Fn(usize, u64) -> u64,
-    mut policy: impl FnMut(&[Vec<f64>]) -> Result<Vec<Vec<f32>>>,
-) -> Result<Vec<Vec<f64>>> {
-    let s = envs.len();
-    let mut returns: Vec<Vec<f64>> = vec![vec![]; s];
-    let mut current = vec![0.0; s];
-    let mut obs: Vec<Vec<f64>> = envs.iter_mut().enumerate().map(|(k, e)| e.reset(reset_seed(k, 0))).collect();
-    while returns.iter().any(|r| r.len() < episodes) {
-        let actions = policy(&obs)?;
-        for k in 0..s {
-            if returns[k].len() >= episodes {
-                continue;
+    env_seed: Option<u64>,
+    video: Option<Video>,
+) -> Result<(Evaluation, Option<VideoSummary>)> {
+    if episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    if let Some(v) = video {
+        // Before any compile or episode: a video that cannot be written is refused first.
+        check_out(v.out)?;
+    }
+    match source {
+        Source::Checkpoint { path, agent_seed } => {
+            let actor = load_actor(path, agent_seed)?;
+            let cfg = &actor.cfg;
+            let env = envs::make(&cfg.env, &envs::parse_options(&cfg.env_options)?)?;
+            if video.is_some() {
+                renderable(env.as_ref(), &cfg.env)?;
             }
-            let st = envs[k].step(&unscale(&actions[k], space))?;
-            current[k] += st.reward;
-            if st.terminated || st.truncated {
-                returns[k].push(current[k]);
-                current[k] = 0.0;
-                if returns[k].len() < episodes {
-                    obs[k] = envs[k].reset(reset_seed(k, returns[k].len() as u64));
+            let space = env.action_space().clone();
+            let compiled = CompiledActor::new(&actor, env.observation_space().size(), space.size())?;
+            let reset_seeds = eval_reset_seeds(actor.seed, env_seed, episodes);
+            let (mut evaluation, recorded) = match video {
+                None => {
+                    let e = run_evaluation(env, &space, actor.seed, reset_seeds, |obs| {
+                        obs.iter().map(|o| compiled.act(o)).collect()
+                    })?;
+                    (e, None)
                 }
-            } else {
-                obs[k] = st.obs;
+                Some(v) => {
+                    let act = |obs: &[f64]| -> Result<Vec<f64>> { Ok(unscale(&compiled.act(obs)?, &space)) };
+                    let (e, s) = record_evaluation(env, actor.seed, reset_seeds, v, act)?;
+                    (e, Some(s))
+                }
+            };
+            evaluation.best = actor.best;
+            Ok((evaluation, recorded))
+        }
+        Source::Policy(path) => {
+            let policy = Policy::load(path)?;
+            let env = env_of_policy(&policy)?;
+            if video.is_some() {
+                renderable(env.as_ref(), policy.env())?;
+            }
+            let reset_seeds = eval_reset_seeds(policy.seed(), env_seed, episodes);
+            match video {
+                None => {
+                    let space = env.action_space().clone();
+                    let obs_dim = policy.obs_dim();
+                    let e = run_evaluation(env, &space, policy.seed(), reset_seeds, |obs| {
+                        let rows = ndarray::Array2::from_shape_fn((obs.len(), obs_dim), |(i, j)| obs[i][j]);
+                        Ok(policy
+                            .normalised_actions(rows.view())
+                            .outer_iter()
+                            .map(|a| a.iter().map(|&x| x as f32).collect())
+                            .collect())
+                    })?;
+                    Ok((e, None))
+                }
+                Some(v) => {
+                    let act = |obs: &[f64]| -> Result<Vec<f64>> { Ok(policy.act(obs).to_vec()) };
+                    let (e, s) = record_evaluation(env, policy.seed(), reset_seeds, v, act)?;
+                    Ok((e, Some(s)))
+                }
             }
         }
     }
-    Ok(returns)
+}
+
+/// The episodes of `reset_seeds` recorded by [`record_episodes`], with the evaluation's figures.
+fn record_evaluation(
+    mut env: Box<dyn Env + Send>,
+    agent_seed: u64,
+    reset_seeds: Vec<u64>,
+    video: Video,
+    policy: impl FnMut(&[f64]) -> Result<Vec<f64>>,
+) -> Result<(Evaluation, VideoSummary)> {
+    let recorded = record_episodes(env.as_mut(), &reset_seeds, None, video.size, video.out, policy)?;
+    let (mean_return, std_return) = mean_std(&recorded.returns);
+    let evaluation =
+        Evaluation { agent_seed, reset_seeds, returns: recorded.returns.clone(), mean_return, std_return, best: None };
+    Ok((evaluation, recorded))
+}
+
+/// One seed's deterministic actor compiled by XLA (CPU): what `moderate eval --checkpoint`
+/// runs, and the reference the exported forms are tested against.
+pub struct CompiledActor {
+    client: Client,
+    exe: Executable,
+    params: Tree<DeviceBuffer>,
+}
+
+impl CompiledActor {
+    /// Compiles the act program of `actor`'s algorithm for one observation of `obs_dim` values.
+    pub fn new(actor: &Actor, obs_dim: usize, act_dim: usize) -> Result<CompiledActor> {
+        let cfg = &actor.cfg;
+        let dims = Dims { seeds: 1, obs: obs_dim, act: act_dim, batch: cfg.batch_size };
+        let agent = make_agent(cfg, dims);
+        let client = Client::cpu()?;
+        let mut params: Tree<DeviceBuffer> = Tree::new();
+        for (name, (shape, data)) in &actor.tensors {
+            let with_seed_axis: Vec<usize> = std::iter::once(1).chain(shape.iter().copied()).collect();
+            params.insert(name.clone(), client.buffer(data, &with_seed_axis)?);
+        }
+        let avals = params.map(|_, b| b.aval().clone());
+        // At the run's matmul precision, so that it acts as the run's evaluations did.
+        let exe = graphs::ops::with_matmul_precision(cfg.matmul_precision.into(), || {
+            compile_act(&client, agent.as_ref(), &avals, 1, dims.obs, true)
+        })?;
+        Ok(CompiledActor { client, exe, params })
+    }
+
+    /// The deterministic action in [-1, 1] for one raw observation.
+    pub fn act(&self, obs: &[f64]) -> Result<Vec<f32>> {
+        Ok(act(&self.client, &self.exe, &self.params, &[obs.to_vec()], &[0, 0])?.remove(0))
+    }
+}
+
+/// What `moderate eval` found: one seed's deterministic policy over some episodes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Evaluation {
+    /// The trained seed whose actor ran.
+    pub agent_seed: u64,
+    /// Each episode's reset seed.
+    pub reset_seeds: Vec<u64>,
+    /// Each episode's undiscounted return.
+    pub returns: Vec<f64>,
+    /// Mean of the returns.
+    pub mean_return: f64,
+    /// Population standard deviation of the returns.
+    pub std_return: f64,
+    /// The evaluation during training that made this actor its seed's best (a best-actors file).
+    pub best: Option<BestRecord>,
+}
+
+/// The env (with its options) that an exported policy's metadata names, after checking that
+/// the policy's sizes and action bounds are the env's.
+pub fn env_of_policy(policy: &Policy) -> Result<Box<dyn Env + Send>> {
+    let origin = format!("policy {}", policy.source().display());
+    let options =
+        envs::parse_options(policy.env_options()).with_context(|| format!("{origin}: metadata `env_options`"))?;
+    let env = envs::make(policy.env(), &options).with_context(|| format!("{origin}: metadata `env`"))?;
+    let space = env.action_space().clone();
+    let obs_dim = env.observation_space().size();
+    if obs_dim != policy.obs_dim() || space.size() != policy.act_dim() {
+        bail!(
+            "{origin} takes {} observations and gives {} actions, but {} has {obs_dim} and {}",
+            policy.obs_dim(),
+            policy.act_dim(),
+            policy.env(),
+            space.size()
+        );
+    }
+    if policy.action_low().to_vec() != space.low || policy.action_high().to_vec() != space.high {
+        bail!(
+            "{origin}: its action bounds {} .. {} are not {}'s, {:?} .. {:?}",
+            policy.action_low(),
+            policy.action_high(),
+            policy.env(),
+            space.low,
+            space.high
+        );
+    }
+    Ok(env)
+}
+
+/// The episode loop of `moderate eval` without a video: `policy` (`[1][obs]` -> `[1][act]` in
+/// [-1, 1]) on `env` over the episodes of `reset_seeds`.
+fn run_evaluation(
+    env: Box<dyn Env + Send>,
+    space: &Space,
+    agent_seed: u64,
+    reset_seeds: Vec<u64>,
+    policy: impl FnMut(&[Vec<f64>]) -> Result<Vec<Vec<f32>>>,
+) -> Result<Evaluation> {
+    let episodes = reset_seeds.len();
+    let reset_seed = |_, i: u64| reset_seeds[i as usize];
+    let mut envs = [env];
+    let returns = run_episodes(&mut envs, space, episodes, reset_seed, policy)?.remove(0);
+    let (mean_return, std_return) = mean_std(&returns);
+    Ok(Evaluation { agent_seed, reset_seeds, returns, mean_return, std_return, best: None })
+}
+
+/// The reset seeds of `moderate eval`'s `episodes` episodes of trained seed `agent_seed`:
+/// `env_seed, env_seed + 1, ...` (wrapping) when given, so that `--env-seed N` picks the
+/// episodes and episode i of `--env-seed N` is episode 0 of `--env-seed N+i`; otherwise
+/// [`episode_seed`]`(agent_seed, CheckpointEval, i)`, as before `--env-seed` existed.
+pub fn eval_reset_seeds(agent_seed: u64, env_seed: Option<u64>, episodes: usize) -> Vec<u64> {
+    (0..episodes as u64)
+        .map(|i| match env_seed {
+            Some(n) => n.wrapping_add(i),
+            None => episode_seed(agent_seed, EpisodeKind::CheckpointEval, i),
+        })
+        .collect()
 }

@@ -1,5 +1,6 @@
-//! `moderate eval` and `moderate export`: a trained policy out of a checkpoint, and `moderate
-//! eval --policy` of an exported one ([`evaluate_policy`]; both share one episode loop).
+//! `moderate export`: one seed's trained actor out of a checkpoint ([`load_actor`], which
+//! `moderate eval` uses too), written as a file; this module only writes files (evaluating
+//! is `eval.rs`).
 //!
 //! Export writes ONE seed's actor as a plain safetensors file, without the seed axis, under
 //! these names (all f32, weights stored input-major so that a layer is `x @ w + b`):
@@ -21,20 +22,13 @@
 //! ([`check_out`]): an export must never take the place of a checkpoint, of a run's file or of
 //! a non-file.
 
-use crate::agents::{make_agent, Dims};
 use crate::atomic::write_atomic;
 use crate::checkpoint::{is_checkpoint, write_target, Checkpoint, HostTensor};
 use crate::config::TrainConfig;
-use crate::eval::{episode_seed, run_episodes, EpisodeKind};
-use crate::metrics::mean_std;
-use crate::policy::Policy;
+use crate::policy::{ExportMeta, Policy, PolicyKind};
 use crate::train::best::{read_record, BestRecord};
 use crate::train::rundir::run_owning;
-use crate::train::{act, compile_act};
 use anyhow::{anyhow, bail, Context, Result};
-use envs::{Env, Space};
-use graphs::pjrt::{Client, DeviceBuffer, Executable};
-use graphs::Tree;
 use std::collections::BTreeMap;
 use std::os::unix::fs::MetadataExt;
 use std::path::{Path, PathBuf};
@@ -164,178 +158,19 @@ pub fn export_as(actor: &Actor, out: &Path, format: Format) -> Result<()> {
 fn actor_file(actor: &Actor) -> Result<Checkpoint<'static>> {
     let probe = envs::make(&actor.cfg.env, &envs::parse_options(&actor.cfg.env_options)?)?;
     let space = probe.action_space();
+    let meta = ExportMeta {
+        kind: PolicyKind::of(actor.cfg.algo),
+        algo: actor.cfg.algo,
+        env: actor.cfg.env.clone(),
+        env_options: actor.cfg.env_options.clone(),
+        seed: actor.seed,
+        action_low: space.low.clone(),
+        action_high: space.high.clone(),
+    };
     let mut ck = Checkpoint::new(&actor.cfg, 0);
-    ck.metadata.clear();
-    let kind = crate::policy::PolicyKind::of(actor.cfg.algo).name();
-    for (k, v) in [
-        ("kind", kind.to_string()),
-        ("algo", actor.cfg.algo.name().to_string()),
-        ("env", actor.cfg.env.clone()),
-        ("env_options", serde_json::to_string(&actor.cfg.env_options)?),
-        ("seed", actor.seed.to_string()),
-        ("action_low", serde_json::to_string(&space.low)?),
-        ("action_high", serde_json::to_string(&space.high)?),
-    ] {
-        ck.metadata.insert(k.to_string(), v);
-    }
+    ck.metadata = meta.to_metadata();
     for (name, (shape, data)) in &actor.tensors {
         ck.insert(name.clone(), HostTensor::from_slice(shape.clone(), data));
     }
     Ok(ck)
-}
-
-/// One seed's deterministic actor compiled by XLA (CPU): what `moderate eval --checkpoint`
-/// runs, and the reference the exported forms are tested against.
-pub struct CompiledActor {
-    client: Client,
-    exe: Executable,
-    params: Tree<DeviceBuffer>,
-}
-
-impl CompiledActor {
-    /// Compiles the act program of `actor`'s algorithm for one observation of `obs_dim` values.
-    pub fn new(actor: &Actor, obs_dim: usize, act_dim: usize) -> Result<CompiledActor> {
-        let cfg = &actor.cfg;
-        let dims = Dims { seeds: 1, obs: obs_dim, act: act_dim, batch: cfg.batch_size };
-        let agent = make_agent(cfg, dims);
-        let client = Client::cpu()?;
-        let mut params: Tree<DeviceBuffer> = Tree::new();
-        for (name, (shape, data)) in &actor.tensors {
-            let with_seed_axis: Vec<usize> = std::iter::once(1).chain(shape.iter().copied()).collect();
-            params.insert(name.clone(), client.buffer(data, &with_seed_axis)?);
-        }
-        let avals = params.map(|_, b| b.aval().clone());
-        // At the run's matmul precision, so that it acts as the run's evaluations did.
-        let exe = graphs::ops::with_matmul_precision(cfg.matmul_precision.into(), || {
-            compile_act(&client, agent.as_ref(), &avals, 1, dims.obs, true)
-        })?;
-        Ok(CompiledActor { client, exe, params })
-    }
-
-    /// The deterministic action in [-1, 1] for one raw observation.
-    pub fn act(&self, obs: &[f64]) -> Result<Vec<f32>> {
-        Ok(act(&self.client, &self.exe, &self.params, &[obs.to_vec()], &[0, 0])?.remove(0))
-    }
-}
-
-/// What `moderate eval` found: one seed's deterministic policy over some episodes.
-#[derive(Debug, Clone, PartialEq)]
-pub struct CheckpointEvaluation {
-    /// The trained seed whose actor ran.
-    pub agent_seed: u64,
-    /// Each episode's reset seed.
-    pub reset_seeds: Vec<u64>,
-    /// Each episode's undiscounted return.
-    pub returns: Vec<f64>,
-    /// Mean of the returns.
-    pub mean_return: f64,
-    /// Population standard deviation of the returns.
-    pub std_return: f64,
-    /// The evaluation during training that made this actor its seed's best (a best-actors file).
-    pub best: Option<BestRecord>,
-}
-
-/// Evaluate the deterministic policy of trained seed `agent_seed` (default: the run's first)
-/// from a checkpoint over `episodes` episodes. Episode i resets with seed `env_seed + i` when
-/// `env_seed` is given, and otherwise with a seed of its own kind
-/// ([`EpisodeKind::CheckpointEval`]), apart from those of training and of the periodic
-/// evaluations (see [`eval_reset_seeds`]).
-pub fn evaluate_checkpoint(
-    path: &Path,
-    episodes: usize,
-    agent_seed: Option<u64>,
-    env_seed: Option<u64>,
-) -> Result<CheckpointEvaluation> {
-    if episodes == 0 {
-        bail!("--episodes must be at least 1");
-    }
-    let actor = load_actor(path, agent_seed)?;
-    let cfg = &actor.cfg;
-    let env = envs::make(&cfg.env, &envs::parse_options(&cfg.env_options)?)?;
-    let space = env.action_space().clone();
-    let compiled = CompiledActor::new(&actor, env.observation_space().size(), space.size())?;
-    let mut evaluation =
-        evaluate(env, &space, actor.seed, episodes, env_seed, |obs| obs.iter().map(|o| compiled.act(o)).collect())?;
-    evaluation.best = actor.best;
-    Ok(evaluation)
-}
-
-/// [`evaluate_checkpoint`] of an exported actor ([`Policy::load`]): its deterministic policy on
-/// the env (and env options) its metadata names, without XLA. Without `env_seed`, the reset
-/// seeds are those `evaluate_checkpoint` uses for the policy's seed, so the evaluation of an
-/// export repeats that of its checkpoint's seed.
-pub fn evaluate_policy(path: &Path, episodes: usize, env_seed: Option<u64>) -> Result<CheckpointEvaluation> {
-    if episodes == 0 {
-        bail!("--episodes must be at least 1");
-    }
-    let policy = Policy::load(path)?;
-    let env = env_of_policy(&policy)?;
-    let space = env.action_space().clone();
-    let obs_dim = policy.obs_dim();
-    evaluate(env, &space, policy.seed(), episodes, env_seed, |obs| {
-        let rows = ndarray::Array2::from_shape_fn((obs.len(), obs_dim), |(i, j)| obs[i][j]);
-        Ok(policy.normalised_actions(rows.view()).outer_iter().map(|a| a.iter().map(|&x| x as f32).collect()).collect())
-    })
-}
-
-/// The env (with its options) that an exported policy's metadata names, after checking that
-/// the policy's sizes and action bounds are the env's.
-pub fn env_of_policy(policy: &Policy) -> Result<Box<dyn Env + Send>> {
-    let origin = format!("policy {}", policy.source().display());
-    let options =
-        envs::parse_options(policy.env_options()).with_context(|| format!("{origin}: metadata `env_options`"))?;
-    let env = envs::make(policy.env(), &options).with_context(|| format!("{origin}: metadata `env`"))?;
-    let space = env.action_space().clone();
-    let obs_dim = env.observation_space().size();
-    if obs_dim != policy.obs_dim() || space.size() != policy.act_dim() {
-        bail!(
-            "{origin} takes {} observations and gives {} actions, but {} has {obs_dim} and {}",
-            policy.obs_dim(),
-            policy.act_dim(),
-            policy.env(),
-            space.size()
-        );
-    }
-    if policy.action_low().to_vec() != space.low || policy.action_high().to_vec() != space.high {
-        bail!(
-            "{origin}: its action bounds {} .. {} are not {}'s, {:?} .. {:?}",
-            policy.action_low(),
-            policy.action_high(),
-            policy.env(),
-            space.low,
-            space.high
-        );
-    }
-    Ok(env)
-}
-
-/// The episode loop of `moderate eval`: `policy` (`[1][obs]` -> `[1][act]` in [-1, 1]) on `env`
-/// over `episodes` episodes with the reset seeds of [`eval_reset_seeds`].
-fn evaluate(
-    env: Box<dyn Env + Send>,
-    space: &Space,
-    agent_seed: u64,
-    episodes: usize,
-    env_seed: Option<u64>,
-    policy: impl FnMut(&[Vec<f64>]) -> Result<Vec<Vec<f32>>>,
-) -> Result<CheckpointEvaluation> {
-    let reset_seeds = eval_reset_seeds(agent_seed, env_seed, episodes);
-    let reset_seed = |_, i: u64| reset_seeds[i as usize];
-    let mut envs = [env];
-    let returns = run_episodes(&mut envs, space, episodes, reset_seed, policy)?.remove(0);
-    let (mean_return, std_return) = mean_std(&returns);
-    Ok(CheckpointEvaluation { agent_seed, reset_seeds, returns, mean_return, std_return, best: None })
-}
-
-/// The reset seeds of `moderate eval`'s `episodes` episodes of trained seed `agent_seed`:
-/// `env_seed, env_seed + 1, ...` (wrapping) when given, so that `--env-seed N` picks the
-/// episodes and episode i of `--env-seed N` is episode 0 of `--env-seed N+i`; otherwise
-/// [`episode_seed`]`(agent_seed, CheckpointEval, i)`, as before `--env-seed` existed.
-pub fn eval_reset_seeds(agent_seed: u64, env_seed: Option<u64>, episodes: usize) -> Vec<u64> {
-    (0..episodes as u64)
-        .map(|i| match env_seed {
-            Some(n) => n.wrapping_add(i),
-            None => episode_seed(agent_seed, EpisodeKind::CheckpointEval, i),
-        })
-        .collect()
 }

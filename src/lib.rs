@@ -14,8 +14,9 @@
 //! - [`output`]: the commands' standard output, which ends quietly when its reader goes away.
 //! - [`agents`]: the nine algorithms (one file per family), the moderate target, the typed state.
 //! - [`bench`]: `moderate bench`: the array library, the training loop, seed groups, XLA:CPU backends.
-//! - [`eval`]: episodes of a fixed policy: reset seeds, the action map, the shared episode runner.
-//! - [`export`]: `moderate eval` and `moderate export`: a trained actor out of a checkpoint.
+//! - [`episodes`]: episodes of a fixed policy: reset seeds, the action map, the shared episode runner.
+//! - [`eval`]: `moderate eval`: one entry point for a checkpoint, best actor or exported policy, with or without video.
+//! - [`export`]: `moderate export`: a trained actor out of a checkpoint, written as a file.
 //! - [`onnx`]: `moderate export --format onnx`: one seed's deterministic policy as an ONNX model.
 //! - [`policy`]: an exported actor as a plain-Rust policy on the host (`ndarray`, no XLA).
 //! - [`sweep`]: `moderate sweep`: the paper's studies as plans of runs, here or as Slurm job arrays.
@@ -29,6 +30,7 @@ pub mod checkpoint;
 pub mod cli;
 pub mod config;
 pub mod env_cmd;
+pub mod episodes;
 pub mod eval;
 pub mod export;
 pub mod metrics;

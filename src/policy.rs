@@ -7,8 +7,8 @@
 //! f32 first, as the format says, so the forward pass is the file's network evaluated in f64:
 //! it differs from the compiled f32 actor by the latter's rounding (~1e-7 relative), not more.
 //!
-//! Not here: writing the file (`export.rs`), running episodes (`eval.rs`; `moderate eval
-//! --policy` is [`crate::export::evaluate_policy`]), the ONNX form of the same network
+//! Not here: writing the file (`export.rs`), running episodes (`moderate eval --policy` is
+//! [`crate::eval::evaluate`]), the ONNX form of the same network
 //! (`onnx.rs`, built from a [`Policy`] so that both compute one network).
 
 use crate::checkpoint::{describe_safetensors_error, is_checkpoint};
@@ -48,6 +48,88 @@ impl PolicyKind {
     }
 }
 
+/// The metadata of an exported actor file: what `export.rs` writes and [`Policy`] reads, one
+/// definition of its keys and values for both (safetensors metadata is a string map).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ExportMeta {
+    /// Which actor the file holds (`kind`).
+    pub kind: PolicyKind,
+    /// The algorithm that trained it (`algo`).
+    pub algo: Algo,
+    /// The env id it was trained on (`env`).
+    pub env: String,
+    /// The run's env options, `key=value` (`env_options`, a JSON list; absent in exports that
+    /// predate them, which read as none).
+    pub env_options: Vec<String>,
+    /// The trained seed whose actor this is (`seed`).
+    pub seed: u64,
+    /// The env's action bounds (`action_low`, `action_high`, JSON lists).
+    pub action_low: Vec<f64>,
+    /// See [`ExportMeta::action_low`].
+    pub action_high: Vec<f64>,
+}
+
+impl ExportMeta {
+    /// The metadata map of the file.
+    pub fn to_metadata(&self) -> BTreeMap<String, String> {
+        [
+            ("kind", self.kind.name().to_string()),
+            ("algo", self.algo.name().to_string()),
+            ("env", self.env.clone()),
+            ("env_options", serde_json::to_string(&self.env_options).expect("strings serialise")),
+            ("seed", self.seed.to_string()),
+            ("action_low", serde_json::to_string(&self.action_low).expect("numbers serialise")),
+            ("action_high", serde_json::to_string(&self.action_high).expect("numbers serialise")),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect()
+    }
+
+    /// Reads and checks the metadata of the file `origin` names; an error names the key at
+    /// fault (the bounds are checked against the network by [`Policy::from_bytes`]).
+    pub fn from_metadata(metadata: &std::collections::HashMap<String, String>, origin: &str) -> Result<ExportMeta> {
+        let meta = |key: &str| -> Result<&str> {
+            metadata.get(key).map(String::as_str).ok_or_else(|| {
+                anyhow!("{origin} has no `{key}` in its metadata: it is not an actor written by `moderate export`")
+            })
+        };
+        let kind = match meta("kind")? {
+            "deterministic" => PolicyKind::Deterministic,
+            "squashed_gaussian" => PolicyKind::SquashedGaussian,
+            other => bail!("{origin}: metadata `kind` is `{other}`, expected `deterministic` or `squashed_gaussian`"),
+        };
+        let algo: Algo = meta("algo")?.parse().with_context(|| format!("{origin}: metadata `algo`"))?;
+        let expected = PolicyKind::of(algo);
+        if kind != expected {
+            bail!("{origin}: metadata `kind` is `{}`, but {algo}'s actor is `{}`", kind.name(), expected.name());
+        }
+        let env = meta("env")?.to_string();
+        if env.is_empty() {
+            bail!("{origin}: metadata `env` is empty");
+        }
+        let seed: u64 = meta("seed")?.parse().map_err(|_| {
+            anyhow!("{origin}: metadata `seed` is `{}`, not an unsigned integer", meta("seed").unwrap_or(""))
+        })?;
+        let env_options: Vec<String> = match metadata.get("env_options") {
+            None => vec![],
+            Some(s) => serde_json::from_str(s)
+                .map_err(|_| anyhow!("{origin}: metadata `env_options` is `{s}`, not a JSON list of strings"))?,
+        };
+        let bound = |key: &str| -> Result<Vec<f64>> {
+            let s = meta(key)?;
+            let v: Vec<f64> = serde_json::from_str(s)
+                .map_err(|_| anyhow!("{origin}: metadata `{key}` is `{s}`, not a JSON list of numbers"))?;
+            if v.iter().any(|x| !x.is_finite()) {
+                bail!("{origin}: metadata `{key}` has a bound that is not finite: {s}");
+            }
+            Ok(v)
+        };
+        let (action_low, action_high) = (bound("action_low")?, bound("action_high")?);
+        Ok(ExportMeta { kind, algo, env, env_options, seed, action_low, action_high })
+    }
+}
+
 /// One dense layer, `x @ w + b`.
 #[derive(Clone, Debug)]
 pub struct Dense {
@@ -69,15 +151,12 @@ impl Dense {
 #[derive(Clone, Debug)]
 pub struct Policy {
     source: PathBuf,
-    kind: PolicyKind,
-    algo: Algo,
-    env: String,
-    env_options: Vec<String>,
-    seed: u64,
+    meta: ExportMeta,
     /// ReLU after each.
     hidden: Vec<Dense>,
     /// tanh after it: the action in [-1, 1].
     output: Dense,
+    /// `meta`'s bounds, as arrays for the action map.
     action_low: Array1<f64>,
     action_high: Array1<f64>,
 }
@@ -122,44 +201,9 @@ impl Policy {
         let (_, header) = SafeTensors::read_metadata(bytes)
             .map_err(|e| anyhow!("{origin} {}", describe_safetensors_error(e, bytes)))?;
         let metadata = header.metadata().clone().unwrap_or_default();
-        let meta = |key: &str| -> Result<&str> {
-            metadata.get(key).map(String::as_str).ok_or_else(|| {
-                anyhow!("{origin} has no `{key}` in its metadata: it is not an actor written by `moderate export`")
-            })
-        };
-        let kind = match meta("kind")? {
-            "deterministic" => PolicyKind::Deterministic,
-            "squashed_gaussian" => PolicyKind::SquashedGaussian,
-            other => bail!("{origin}: metadata `kind` is `{other}`, expected `deterministic` or `squashed_gaussian`"),
-        };
-        let algo: Algo = meta("algo")?.parse().with_context(|| format!("{origin}: metadata `algo`"))?;
-        let expected = PolicyKind::of(algo);
-        if kind != expected {
-            bail!("{origin}: metadata `kind` is `{}`, but {algo}'s actor is `{}`", kind.name(), expected.name());
-        }
-        let env = meta("env")?.to_string();
-        if env.is_empty() {
-            bail!("{origin}: metadata `env` is empty");
-        }
-        let seed: u64 = meta("seed")?.parse().map_err(|_| {
-            anyhow!("{origin}: metadata `seed` is `{}`, not an unsigned integer", meta("seed").unwrap_or(""))
-        })?;
-        // Older exports have no `env_options`: the env's defaults.
-        let env_options: Vec<String> = match metadata.get("env_options") {
-            None => vec![],
-            Some(s) => serde_json::from_str(s)
-                .map_err(|_| anyhow!("{origin}: metadata `env_options` is `{s}`, not a JSON list of strings"))?,
-        };
-        let bound = |key: &str| -> Result<Array1<f64>> {
-            let s = meta(key)?;
-            let v: Vec<f64> = serde_json::from_str(s)
-                .map_err(|_| anyhow!("{origin}: metadata `{key}` is `{s}`, not a JSON list of numbers"))?;
-            if v.iter().any(|x| !x.is_finite()) {
-                bail!("{origin}: metadata `{key}` has a bound that is not finite: {s}");
-            }
-            Ok(Array1::from(v))
-        };
-        let (action_low, action_high) = (bound("action_low")?, bound("action_high")?);
+        let meta = ExportMeta::from_metadata(&metadata, &origin)?;
+        let kind = meta.kind;
+        let (action_low, action_high) = (Array1::from(meta.action_low.clone()), Array1::from(meta.action_high.clone()));
 
         let mut tensors: BTreeMap<String, (Vec<usize>, Vec<f64>)> = BTreeMap::new();
         for (name, view) in file.tensors() {
@@ -233,18 +277,7 @@ impl Policy {
                 action_high[i]
             );
         }
-        Ok(Policy {
-            source: source.to_path_buf(),
-            kind,
-            algo,
-            env,
-            env_options,
-            seed,
-            hidden: layers,
-            output,
-            action_low,
-            action_high,
-        })
+        Ok(Policy { source: source.to_path_buf(), meta, hidden: layers, output, action_low, action_high })
     }
 
     /// Observation size (the first layer's inputs).
@@ -259,27 +292,32 @@ impl Policy {
 
     /// The env id the actor was trained on.
     pub fn env(&self) -> &str {
-        &self.env
+        &self.meta.env
     }
 
     /// The env options of the run (`key=value`; empty for an export that predates them).
     pub fn env_options(&self) -> &[String] {
-        &self.env_options
+        &self.meta.env_options
     }
 
     /// The algorithm that trained it.
     pub fn algo(&self) -> Algo {
-        self.algo
+        self.meta.algo
     }
 
     /// The trained seed whose actor this is.
     pub fn seed(&self) -> u64 {
-        self.seed
+        self.meta.seed
     }
 
     /// Which actor the file holds.
     pub fn kind(&self) -> PolicyKind {
-        self.kind
+        self.meta.kind
+    }
+
+    /// The file's metadata.
+    pub fn meta(&self) -> &ExportMeta {
+        &self.meta
     }
 
     /// The file it was read from.

@@ -3,9 +3,9 @@
 //! writes them as one H.264 video in an MP4 file.
 //!
 //! * [`record_episodes`] runs episodes of any policy (`obs -> action` in the env's bounds) and
-//!   writes the file; [`evaluate_checkpoint_video`] is `moderate eval --video`: a checkpoint's
-//!   compiled deterministic actor, the same episodes (reset seeds) and returns as
-//!   `moderate eval` without `--video`; [`evaluate_policy_video`] the same for `--policy`.
+//!   writes the file; `moderate eval --video` (`eval.rs`) gives it a checkpoint's compiled
+//!   actor or an exported policy, with the same episodes (reset seeds) and returns as
+//!   `moderate eval` without `--video`.
 //! * Frames: one after each reset and one after each step, as Gymnasium's `RecordVideo` takes
 //!   them, so an episode of T steps gives T + 1 frames. They play at the env's rate, one frame
 //!   per `dt` (Gymnasium's `render_fps` = 1/dt, e.g. Hopper 125 fps, HalfCheetah 20 fps).
@@ -15,13 +15,9 @@
 //!   length-prefixed NAL units). The whole file is built in memory and written atomically.
 //! * The format follows the extension: only `.mp4`; another one is refused before any work.
 //!
-//! Not here: the pixels (`envs/src/render.rs`), the policy (`export.rs`, `train/programs.rs`).
+//! Not here: the pixels (`envs/src/render.rs`), the policy and its episodes (`eval.rs`).
 
 use crate::checkpoint::write_target;
-use crate::eval::unscale;
-use crate::export::{env_of_policy, eval_reset_seeds, load_actor, CheckpointEvaluation, CompiledActor};
-use crate::metrics::mean_std;
-use crate::policy::Policy;
 use anyhow::{anyhow, bail, Result};
 use envs::render::Renderer;
 use envs::Env;
@@ -137,83 +133,12 @@ pub fn record_episodes(
     Ok(VideoSummary { path: out.to_path_buf(), frames, fps: 1.0 / env.dt(), steps, returns })
 }
 
-/// `moderate eval --video`: the deterministic policy of trained seed `agent_seed` from a
-/// checkpoint over `episodes` episodes (reset seeds as in
-/// [`crate::export::evaluate_checkpoint`]), recorded to `out`. Returns the evaluation (the
-/// same returns as without `--video`) and what was written.
-pub fn evaluate_checkpoint_video(
-    path: &Path,
-    episodes: usize,
-    agent_seed: Option<u64>,
-    env_seed: Option<u64>,
-    out: &Path,
-    size: (usize, usize),
-) -> Result<(CheckpointEvaluation, VideoSummary)> {
-    if episodes == 0 {
-        bail!("--episodes must be at least 1");
-    }
-    check_out(out)?;
-    let actor = load_actor(path, agent_seed)?;
-    let cfg = &actor.cfg;
-    let mut env = envs::make(&cfg.env, &envs::parse_options(&cfg.env_options)?)?;
-    renderable(env.as_ref(), &cfg.env)?;
-    let space = env.action_space().clone();
-    let compiled = CompiledActor::new(&actor, env.observation_space().size(), space.size())?;
-    let policy = |obs: &[f64]| -> Result<Vec<f64>> { Ok(unscale(&compiled.act(obs)?, &space)) };
-    let reset_seeds = eval_reset_seeds(actor.seed, env_seed, episodes);
-    let (mut evaluation, video) = record_evaluation(env.as_mut(), actor.seed, reset_seeds, size, out, policy)?;
-    evaluation.best = actor.best;
-    Ok((evaluation, video))
-}
-
-/// `moderate eval --policy P --video`: [`evaluate_checkpoint_video`] of an exported actor, run
-/// on the host ([`Policy`]), with the reset seeds of `evaluate_policy`.
-pub fn evaluate_policy_video(
-    path: &Path,
-    episodes: usize,
-    env_seed: Option<u64>,
-    out: &Path,
-    size: (usize, usize),
-) -> Result<(CheckpointEvaluation, VideoSummary)> {
-    if episodes == 0 {
-        bail!("--episodes must be at least 1");
-    }
-    check_out(out)?;
-    let policy = Policy::load(path)?;
-    let mut env = env_of_policy(&policy)?;
-    renderable(env.as_ref(), policy.env())?;
-    let reset_seeds = eval_reset_seeds(policy.seed(), env_seed, episodes);
-    let act = |obs: &[f64]| -> Result<Vec<f64>> { Ok(policy.act(obs).to_vec()) };
-    record_evaluation(env.as_mut(), policy.seed(), reset_seeds, size, out, act)
-}
-
-fn renderable(env: &dyn Env, id: &str) -> Result<()> {
+/// Refuses an env that cannot be recorded (one without a MuJoCo model), naming it.
+pub fn renderable(env: &dyn Env, id: &str) -> Result<()> {
     if env.mujoco_sim().is_none() {
         bail!("{id} has no MuJoCo renderer (it is not a MuJoCo env): --video needs one");
     }
     Ok(())
-}
-
-/// [`record_episodes`] with the evaluation's figures.
-fn record_evaluation(
-    env: &mut dyn Env,
-    agent_seed: u64,
-    reset_seeds: Vec<u64>,
-    size: (usize, usize),
-    out: &Path,
-    policy: impl FnMut(&[f64]) -> Result<Vec<f64>>,
-) -> Result<(CheckpointEvaluation, VideoSummary)> {
-    let video = record_episodes(env, &reset_seeds, None, size, out, policy)?;
-    let (mean_return, std_return) = mean_std(&video.returns);
-    let evaluation = CheckpointEvaluation {
-        agent_seed,
-        reset_seeds,
-        returns: video.returns.clone(),
-        mean_return,
-        std_return,
-        best: None,
-    };
-    Ok((evaluation, video))
 }
 
 /// An H.264 stream being encoded, and its samples for the MP4 file.

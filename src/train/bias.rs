@@ -31,7 +31,7 @@ use super::{act, to_f32, Trainer};
 use crate::agents::common::{critic, gaussian_policy_sample, squeeze_axis1, LOG_ALPHA_LEAF};
 use crate::agents::{AgentState, Dims};
 use crate::config::TrainConfig;
-use crate::eval::{episode_seed, unscale, EpisodeKind};
+use crate::episodes::{episode_seed, unscale, EpisodeKind};
 use crate::metrics::{mean_std, BiasRow};
 use anyhow::{ensure, Context, Result};
 use envs::{Env, Space};

@@ -31,7 +31,7 @@
 
 use crate::agents::{AgentState, Batch, Dims, UpdateMetrics};
 use crate::config::TrainConfig;
-use crate::eval::{episode_seed, run_episodes, unscale, EpisodeKind};
+use crate::episodes::{episode_seed, run_episodes, unscale, EpisodeKind};
 use crate::metrics::{mean_std, EvalRow, MetricsRow, RunLog};
 use crate::replay::MultiReplay;
 use crate::tensorboard::{TensorBoard, TB_DIR};

@@ -10,7 +10,7 @@ use super::{build_programs, to_f32, Trainer};
 use crate::agents::{make_agent, AgentState, Batch, Dims};
 use crate::checkpoint::{Checkpoint, HostTensor};
 use crate::config::TrainConfig;
-use crate::eval::{episode_seed, unscale, EpisodeKind};
+use crate::episodes::{episode_seed, unscale, EpisodeKind};
 use crate::metrics::RunLog;
 use crate::replay::MultiReplay;
 use anyhow::{bail, Context, Result};

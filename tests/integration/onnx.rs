@@ -6,7 +6,7 @@
 //! `cli_io.rs`.
 
 use moderate::config::{default_config, Algo, TrainConfig};
-use moderate::eval::unscale;
+use moderate::episodes::unscale;
 use moderate::export::{export_as, load_actor, Format};
 use moderate::policy::Policy;
 use moderate::train::{act, Trainer};

@@ -95,7 +95,7 @@ fn every_algorithm_trains_on_hopper_and_its_checkpoint_and_export_round_trip() {
         let policy = Policy::load(&out).unwrap_or_else(|e| panic!("{algo}: {e:#}"));
         let host = policy.act(&obs[0]);
         assert_eq!(host.len(), 3, "{algo}");
-        for (a, b) in moderate::eval::unscale(&compiled[0], &space).iter().zip(&host) {
+        for (a, b) in moderate::episodes::unscale(&compiled[0], &space).iter().zip(&host) {
             assert!((a - b).abs() < 1e-5, "{algo}: compiled {a} vs Policy {b}");
         }
     }

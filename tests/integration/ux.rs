@@ -229,8 +229,9 @@ fn env_seed_picks_the_episodes_and_the_same_value_repeats_them() {
     assert_ne!(returns(&jd), returns(&ja));
     // Without it, the seeds are as before it existed: derived from the agent seed.
     let (_, je) = eval(&["--episodes", "2"]);
-    let before: Vec<u64> =
-        (0..2).map(|i| moderate::eval::episode_seed(0, moderate::eval::EpisodeKind::CheckpointEval, i)).collect();
+    let before: Vec<u64> = (0..2)
+        .map(|i| moderate::episodes::episode_seed(0, moderate::episodes::EpisodeKind::CheckpointEval, i))
+        .collect();
     assert_eq!(je["reset_seeds"], serde_json::json!(before));
     assert_eq!(je["env_seed"], serde_json::Value::Null);
 }
