@@ -17,6 +17,7 @@ use std::collections::hash_map::DefaultHasher;
 use std::hash::Hasher;
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::OnceLock;
 
 /// The environment variable naming the cache directory.
@@ -84,11 +85,15 @@ impl Entry {
 
     /// Stores `executable` (serialized); a cache that cannot be written is only a slower one.
     pub(super) fn store(&self, executable: &[u8]) {
+        // Unique per process and per store: threads of one process (seed groups) may compile the
+        // same program at once.
+        static STORES: AtomicU64 = AtomicU64::new(0);
         let Some(dir) = self.path.parent() else { return };
         let tmp = dir.join(format!(
-            ".{}.tmp{}",
+            ".{}.tmp{}.{}",
             self.path.file_name().map_or_else(String::new, |n| n.to_string_lossy().into_owned()),
-            std::process::id()
+            std::process::id(),
+            STORES.fetch_add(1, Ordering::Relaxed)
         ));
         let written = std::fs::create_dir_all(dir)
             .and_then(|_| std::fs::File::create(&tmp))
