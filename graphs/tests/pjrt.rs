@@ -331,8 +331,8 @@ fn the_compile_cache_loads_what_it_compiled_and_recompiles_what_it_cannot_load()
     assert_eq!(run_add_dot(&c), expected_add_dot(), "a hit runs the same program");
     assert_eq!((c.compile_cache_hits(), entries().len()), (1, 1));
 
-    // An entry the plugin cannot load (its executable part damaged) is a miss: the program is
-    // compiled, runs right, and its entry is written again.
+    // An entry whose executable part is damaged (its digest no longer matches) is a miss: the
+    // program is compiled, runs right, and its entry is written again.
     let mut damaged = written.clone();
     let n = damaged.len();
     damaged[n - 4096..].fill(0xAB);

@@ -112,14 +112,19 @@ impl Executable {
         Ok(exe)
     }
 
+    /// The `PJRT_Executable` behind this loaded one, destroyed when the guard goes.
+    fn executable(&self) -> Result<ExeGuard<'_>> {
+        let mut ge = ffi::PJRT_LoadedExecutable_GetExecutable_Args::new();
+        ge.loaded_executable = self.raw;
+        call!(self.inner.api, LoadedExecutable_GetExecutable, &mut ge)?;
+        Ok(ExeGuard(self.inner.api, ge.executable))
+    }
+
     /// The plugin's serialization of this program, which [`Client`](super::Client)'s compile
     /// cache loads back (`PJRT_Executable_DeserializeAndLoad`) on the same plugin and machine.
     pub(super) fn serialize(&self) -> Result<Vec<u8>> {
         let api = self.inner.api;
-        let mut ge = ffi::PJRT_LoadedExecutable_GetExecutable_Args::new();
-        ge.loaded_executable = self.raw;
-        call!(api, LoadedExecutable_GetExecutable, &mut ge)?;
-        let guard = ExeGuard(api, ge.executable);
+        let guard = self.executable()?;
         let mut se = ffi::PJRT_Executable_Serialize_Args::new();
         se.executable = guard.1;
         call!(api, Executable_Serialize, &mut se)?;
@@ -136,10 +141,7 @@ impl Executable {
     /// Checks `outputs` against what the compiled program returns.
     fn check_outputs(&self) -> Result<()> {
         let api = self.inner.api;
-        let mut ge = ffi::PJRT_LoadedExecutable_GetExecutable_Args::new();
-        ge.loaded_executable = self.raw;
-        call!(api, LoadedExecutable_GetExecutable, &mut ge)?;
-        let guard = ExeGuard(api, ge.executable);
+        let guard = self.executable()?;
         let mut no = ffi::PJRT_Executable_NumOutputs_Args::new();
         no.executable = guard.1;
         call!(api, Executable_NumOutputs, &mut no)?;
