@@ -10,7 +10,7 @@
 //! Not here: the episode runner and reset-seed streams (`episodes.rs`), reading a checkpoint's
 //! actor (`export.rs`), the recording (`video.rs`).
 
-use crate::agents::{make_agent, Dims};
+use crate::agents::{self, make_agent, Dims};
 use crate::episodes::{episode_seed, run_episodes, unscale, EpisodeKind};
 use crate::export::{load_actor, Actor};
 use crate::metrics::mean_std;
@@ -21,7 +21,7 @@ use crate::video::{check_out, record_episodes, renderable, VideoSummary};
 use anyhow::{bail, Context, Result};
 use envs::{Env, Space};
 use graphs::pjrt::{Client, DeviceBuffer, Executable};
-use graphs::Tree;
+use graphs::{Pytree, Tree};
 use std::path::Path;
 
 /// Where the policy comes from.
@@ -137,7 +137,7 @@ fn record_evaluation(
 pub struct CompiledActor {
     client: Client,
     exe: Executable,
-    params: Tree<DeviceBuffer>,
+    params: agents::Actor<DeviceBuffer>,
 }
 
 impl CompiledActor {
@@ -147,12 +147,18 @@ impl CompiledActor {
         let dims = Dims { seeds: 1, obs: obs_dim, act: act_dim, batch: cfg.batch_size };
         let agent = make_agent(cfg, dims);
         let client = Client::cpu()?;
-        let mut params: Tree<DeviceBuffer> = Tree::new();
+        let mut named: Tree<DeviceBuffer> = Tree::new();
         for (name, (shape, data)) in &actor.tensors {
             let with_seed_axis: Vec<usize> = std::iter::once(1).chain(shape.iter().copied()).collect();
-            params.insert(name.clone(), client.buffer(data, &with_seed_axis)?);
+            named.insert(name.clone(), client.buffer(data, &with_seed_axis)?);
         }
-        let avals = params.map(|_, b| b.aval().clone());
+        let deterministic = agents::Layout::of(cfg).deterministic_actor;
+        let origin = || format!("{}: the actor of seed {}", actor.source.display(), actor.seed);
+        let params = agents::Actor::take(&mut named, "", deterministic).with_context(origin)?;
+        if let Some(extra) = named.names().next() {
+            bail!("{}: has a tensor `actor.{extra}` that this algorithm's actor does not use", origin());
+        }
+        let avals = params.map_ref(&mut |b| b.aval().clone());
         // At the run's matmul precision, so that it acts as the run's evaluations did.
         let exe = graphs::ops::with_matmul_precision(cfg.matmul_precision.into(), || {
             compile_act(&client, agent.as_ref(), &avals, 1, dims.obs, true)

@@ -55,10 +55,10 @@ pub fn grad(loss: &Tensor, wrt: &[&Tensor]) -> Vec<Tensor> {
         .collect()
 }
 
-/// The loss and its gradient with respect to every leaf of a parameter tree (same names).
-pub fn value_and_grad(loss: &Tensor, params: &crate::tree::Tree<Tensor>) -> (Tensor, crate::tree::Tree<Tensor>) {
-    let leaves: Vec<&Tensor> = params.values().collect();
+/// The loss and its gradient with respect to every leaf of a parameter structure (the same
+/// structure back).
+pub fn value_and_grad<P: crate::pytree::Pytree<Tensor>>(loss: &Tensor, params: &P) -> (Tensor, P::With<Tensor>) {
+    let leaves = crate::pytree::leaves(params);
     let grads = grad(loss, &leaves);
-    let names: Vec<String> = params.names().map(String::from).collect();
-    (loss.clone(), crate::tree::Tree::unflatten(names, grads).expect("one gradient per leaf"))
+    (loss.clone(), crate::pytree::rebuild(params, grads).expect("one gradient per leaf"))
 }

@@ -6,6 +6,7 @@ use crate::aval::Aval;
 use crate::graph::{Graph, Tensor};
 use crate::lower::lower_module;
 use crate::pjrt::{Arg, Client, DeviceBuffer, Executable};
+use crate::pytree::{self, Pytree};
 use std::cell::Cell;
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -100,85 +101,89 @@ impl Jit {
 
 /// A compiled state-transition program: `(state, extra inputs) -> (state', extra outputs)`.
 /// Every state leaf is donated and aliased to its updated self, so a step updates the state's
-/// device buffers in place and the state never crosses to the host. A trainer's update step
-/// and an init program (no state in, state out: use `Executable` directly) are built on this.
-pub struct StepProgram {
+/// device buffers in place and the state never crosses to the host. The state is any
+/// [`Pytree`]: its leaves are the program's first inputs and outputs, in field order, and come
+/// back in the structure they went in (no names on the way). A trainer's update step is built
+/// on this; an init program (no state in, state out) is [`run_init`].
+pub struct StepProgram<S> {
     exe: Executable,
-    names: Vec<String>,
+    /// The state's avals, whose structure rebuilds the state from the program's outputs.
+    state: S,
     extra_out: usize,
 }
 
-impl StepProgram {
-    /// Trace `f` over a state of the given avals plus `extra` inputs, and compile it. The
-    /// state tree `f` returns must have exactly the input state's names and avals.
+impl<S: Pytree<Aval> + Clone> StepProgram<S> {
+    /// Trace `f` over a state of the given avals plus `extra` inputs, and compile it. The state
+    /// `f` returns must have exactly the input state's leaves and avals.
     pub fn build(
         client: &Client,
-        state: &crate::tree::Tree<Aval>,
+        state: &S,
         extra: &[Aval],
-        f: impl FnOnce(&Graph, crate::tree::Tree<Tensor>, Vec<Tensor>) -> (crate::tree::Tree<Tensor>, Vec<Tensor>),
-    ) -> anyhow::Result<StepProgram> {
+        f: impl FnOnce(&Graph, S::With<Tensor>, Vec<Tensor>) -> (S::With<Tensor>, Vec<Tensor>),
+    ) -> anyhow::Result<StepProgram<S>> {
         StepProgram::build_with(client, state, extra, &[], f)
     }
 
     /// [`StepProgram::build`] with per-executable boolean XLA options.
     pub fn build_with(
         client: &Client,
-        state: &crate::tree::Tree<Aval>,
+        state: &S,
         extra: &[Aval],
         bool_options: &[(&str, bool)],
-        f: impl FnOnce(&Graph, crate::tree::Tree<Tensor>, Vec<Tensor>) -> (crate::tree::Tree<Tensor>, Vec<Tensor>),
-    ) -> anyhow::Result<StepProgram> {
+        f: impl FnOnce(&Graph, S::With<Tensor>, Vec<Tensor>) -> (S::With<Tensor>, Vec<Tensor>),
+    ) -> anyhow::Result<StepProgram<S>> {
         let g = Graph::new();
-        let st = state.map(|_, a| g.input_aval(a));
+        let st = state.map_ref(&mut |a| g.input_aval(a));
         let ex: Vec<Tensor> = extra.iter().map(|a| g.input_aval(a)).collect();
         let (st2, ex_out) = f(&g, st, ex);
         g.finish()?;
-        let mismatch =
-            st2.len() != state.len() || st2.iter().zip(state.iter()).any(|((n2, t), (n, a))| n2 != n || t.aval() != a);
-        if mismatch {
-            let want: Vec<String> = state.iter().map(|(n, a)| format!("{n}:{a}")).collect();
-            let got: Vec<String> = st2.iter().map(|(n, t)| format!("{n}:{}", t.aval())).collect();
+        let want = pytree::leaves(state);
+        let mut outs = pytree::into_leaves(st2);
+        if outs.len() != want.len() || outs.iter().zip(&want).any(|(t, a)| t.aval() != *a) {
+            let names = pytree::names(state);
+            let shown = |avals: Vec<Aval>| -> Vec<String> {
+                avals.iter().enumerate().map(|(i, a)| format!("{}:{a}", names.get(i).map_or("?", |n| n))).collect()
+            };
             anyhow::bail!(
                 "step program: the returned state differs from the input state\n  in:  {}\n  out: {}",
-                want.join(", "),
-                got.join(", ")
+                shown(want.into_iter().cloned().collect()).join(", "),
+                shown(outs.iter().map(|t| t.aval().clone()).collect()).join(", ")
             );
         }
-        let (names, mut outs) = st2.flatten();
         let n = outs.len();
         let extra_out = ex_out.len();
         outs.extend(ex_out);
         let aliases: Vec<(usize, usize)> = (0..n).map(|i| (i, i)).collect();
         let exe = compile_with(client, &g, &outs, &aliases, bool_options)?;
-        Ok(StepProgram { exe, names, extra_out })
+        Ok(StepProgram { exe, state: state.clone(), extra_out })
     }
 
-    /// Run one step: the state is consumed (donated) and the updated state returned.
+    /// Run one step: the state is consumed (donated) and the updated state returned in the
+    /// same structure. The executable checks every leaf's aval against what it was compiled for.
     pub fn run(
         &self,
-        state: crate::tree::Tree<DeviceBuffer>,
+        state: S::With<DeviceBuffer>,
         extra: &[&DeviceBuffer],
-    ) -> anyhow::Result<(crate::tree::Tree<DeviceBuffer>, Vec<DeviceBuffer>)> {
-        let (names, bufs) = state.flatten();
-        anyhow::ensure!(names == self.names, "step program: state names differ from those it was compiled for");
-        let mut args: Vec<Arg> = bufs.into_iter().map(Arg::Donated).collect();
+    ) -> anyhow::Result<(S::With<DeviceBuffer>, Vec<DeviceBuffer>)> {
+        let mut args: Vec<Arg> = pytree::into_leaves(state).into_iter().map(Arg::Donated).collect();
         args.extend(extra.iter().map(|b| Arg::Borrowed(b)));
         let mut outs = self.exe.execute(args)?;
         let extra_outs = outs.split_off(outs.len() - self.extra_out);
-        Ok((crate::tree::Tree::unflatten(self.names.clone(), outs)?, extra_outs))
+        Ok((pytree::rebuild(&self.state, outs)?, extra_outs))
     }
 }
 
-/// Trace, compile and run once a program that builds a tree (an init program): inputs are
-/// borrowed, the tree's leaves come back as device buffers under their names.
-pub fn run_tree(
+/// Trace, compile and run once a program that builds a state (an init program): inputs are
+/// borrowed, the state's leaves come back as device buffers in its structure.
+pub fn run_init<P: Pytree<Tensor>>(
     client: &Client,
     inputs: &[&DeviceBuffer],
-    f: impl FnOnce(&Graph, Vec<Tensor>) -> crate::tree::Tree<Tensor>,
-) -> anyhow::Result<crate::tree::Tree<DeviceBuffer>> {
+    f: impl FnOnce(&Graph, Vec<Tensor>) -> P,
+) -> anyhow::Result<P::With<DeviceBuffer>> {
     let g = Graph::new();
     let ins: Vec<Tensor> = inputs.iter().map(|b| g.input_aval(b.aval())).collect();
-    let (names, outs) = f(&g, ins).flatten();
+    let state = f(&g, ins);
+    let outs: Vec<Tensor> = pytree::leaves(&state).into_iter().cloned().collect();
     let exe = compile(client, &g, &outs, &[])?;
-    crate::tree::Tree::unflatten(names, exe.execute_borrowed(inputs)?)
+    pytree::rebuild(&state, exe.execute_borrowed(inputs)?)
 }

@@ -23,10 +23,12 @@ pub mod ops;
 pub mod optim;
 pub mod pjrt;
 pub mod prims;
+pub mod pytree;
 pub mod random;
 pub mod tree;
 
 pub use aval::{Aval, DType};
 pub use grad::{grad, value_and_grad};
 pub use graph::{Graph, Tensor};
+pub use pytree::Pytree;
 pub use tree::Tree;

@@ -7,6 +7,7 @@
 use crate::aval::DType;
 use crate::graph::Tensor;
 use crate::random;
+use crate::pytree::{join, Pytree};
 use crate::tree::Tree;
 
 impl Tensor {
@@ -62,52 +63,111 @@ pub fn dense(x: &Tensor, w: &Tensor, b: &Tensor) -> Tensor {
     &y + &b.broadcast_in_dim(y.shape(), &dims)
 }
 
-/// Parameters of one `nn.Linear(fan_in, fan_out)` with PyTorch's default init: weight and bias
-/// both U(-1/sqrt(fan_in), 1/sqrt(fan_in)). `key` is `[2]` or `[S, 2]` (one network per seed).
-/// Names: `w` [.., in, out] (stored input-major, so the forward pass is x w) and `b` [.., out].
-pub fn linear_init(key: &Tensor, fan_in: usize, fan_out: usize, dtype: DType) -> Tree<Tensor> {
-    let bound = 1.0 / (fan_in as f64).sqrt();
-    let mut t = Tree::new();
-    t.insert("w", random::uniform_range(&random::split_at(key, 2, 0), &[fan_in, fan_out], dtype, -bound, bound));
-    t.insert("b", random::uniform_range(&random::split_at(key, 2, 1), &[fan_out], dtype, -bound, bound));
-    t
+/// One dense layer's parameters: `w` `[in, out]` (stored input-major, so the forward pass is
+/// x w) and `b` `[out]`, each with a leading seed axis `[S, ..]` when S networks run side by side.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Dense<T> {
+    /// Weights `[.., in, out]`.
+    pub w: T,
+    /// Bias `[.., out]`.
+    pub b: T,
 }
 
-/// An MLP's parameters for layer sizes `[in, h1, ..., out]`: leaves `l{i}.w`, `l{i}.b`.
-pub fn mlp_init(key: &Tensor, sizes: &[usize], dtype: DType) -> Tree<Tensor> {
-    let mut t = Tree::new();
-    let n = sizes.len().saturating_sub(1);
-    for i in 0..n {
-        let k = random::split_at(key, n, i);
-        let layer = linear_init(&k, sizes[i], sizes[i + 1], dtype).prefixed(&format!("l{i}"));
-        t.merge(layer).expect("layer names are distinct");
+impl<T> Pytree<T> for Dense<T> {
+    type With<U> = Dense<U>;
+    fn map_ref<'a, U>(&'a self, f: &mut dyn FnMut(&'a T) -> U) -> Dense<U> {
+        Dense { w: f(&self.w), b: f(&self.b) }
     }
-    t
+    fn map_owned<U>(self, f: &mut dyn FnMut(T) -> U) -> Dense<U> {
+        Dense { w: f(self.w), b: f(self.b) }
+    }
+    fn leaf_names(&self, prefix: &str, out: &mut Vec<String>) {
+        out.extend([join(prefix, "w"), join(prefix, "b")]);
+    }
 }
 
-/// Number of dense layers of an MLP parameter tree.
-fn mlp_depth(params: &Tree<Tensor>) -> usize {
-    (0..).take_while(|i| params.get(&format!("l{i}.w")).is_some()).count()
-}
-
-/// Forward pass: ReLU after every layer but the last (linear output).
-pub fn mlp(params: &Tree<Tensor>, x: &Tensor) -> Tensor {
-    let depth = mlp_depth(params);
-    let mut h = x.clone();
-    for i in 0..depth {
-        let w = params.get(&format!("l{i}.w")).expect("depth counts existing layers");
-        let b = params.req(&format!("l{i}.b"));
-        let b = match b {
-            Ok(b) => b.clone(),
-            Err(e) => {
-                x.graph().fail(format!("mlp: {e}"));
-                return h;
-            }
+impl<T> Dense<T> {
+    /// The layer stored under `prefix` (`prefix.w`, `prefix.b`), moved out of `tree`; an error
+    /// names a missing leaf.
+    pub fn take(tree: &mut Tree<T>, prefix: &str) -> anyhow::Result<Dense<T>> {
+        let mut leaf = |name: &str| {
+            let key = join(prefix, name);
+            tree.remove(&key).ok_or_else(|| anyhow::anyhow!("no leaf `{key}`"))
         };
-        h = dense(&h, w, &b);
-        if i + 1 < depth {
-            h = h.relu();
+        Ok(Dense { w: leaf("w")?, b: leaf("b")? })
+    }
+}
+
+impl Dense<Tensor> {
+    /// One `nn.Linear(fan_in, fan_out)` with PyTorch's default init: weight and bias both
+    /// U(-1/sqrt(fan_in), 1/sqrt(fan_in)). `key` is `[2]` or `[S, 2]` (one layer per seed).
+    pub fn init(key: &Tensor, fan_in: usize, fan_out: usize, dtype: DType) -> Dense<Tensor> {
+        let bound = 1.0 / (fan_in as f64).sqrt();
+        Dense {
+            w: random::uniform_range(&random::split_at(key, 2, 0), &[fan_in, fan_out], dtype, -bound, bound),
+            b: random::uniform_range(&random::split_at(key, 2, 1), &[fan_out], dtype, -bound, bound),
         }
     }
-    h
+
+    /// `x w + b`.
+    pub fn apply(&self, x: &Tensor) -> Tensor {
+        dense(x, &self.w, &self.b)
+    }
+}
+
+/// An MLP: dense layers `l0, l1, ...` with ReLU after every layer but the last (linear output).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Mlp<T> {
+    /// The layers, input first.
+    pub layers: Vec<Dense<T>>,
+}
+
+impl<T> Pytree<T> for Mlp<T> {
+    type With<U> = Mlp<U>;
+    fn map_ref<'a, U>(&'a self, f: &mut dyn FnMut(&'a T) -> U) -> Mlp<U> {
+        Mlp { layers: self.layers.iter().map(|l| l.map_ref(f)).collect() }
+    }
+    fn map_owned<U>(self, f: &mut dyn FnMut(T) -> U) -> Mlp<U> {
+        Mlp { layers: self.layers.into_iter().map(|l| l.map_owned(f)).collect() }
+    }
+    fn leaf_names(&self, prefix: &str, out: &mut Vec<String>) {
+        for (i, l) in self.layers.iter().enumerate() {
+            l.leaf_names(&join(prefix, &format!("l{i}")), out);
+        }
+    }
+}
+
+impl<T> Mlp<T> {
+    /// The MLP stored under `prefix` (`prefix.l0.w`, `prefix.l0.b`, `prefix.l1.w`, ...), moved
+    /// out of `tree`: as many layers as there are weights in a row from `l0`.
+    pub fn take(tree: &mut Tree<T>, prefix: &str) -> anyhow::Result<Mlp<T>> {
+        let mut layers = vec![];
+        while tree.get(&join(prefix, &format!("l{}.w", layers.len()))).is_some() {
+            layers.push(Dense::take(tree, &join(prefix, &format!("l{}", layers.len())))?);
+        }
+        anyhow::ensure!(!layers.is_empty(), "no leaf `{}`", join(prefix, "l0.w"));
+        Ok(Mlp { layers })
+    }
+}
+
+impl Mlp<Tensor> {
+    /// Layers of sizes `[in, h1, ..., out]`, each initialised as [`Dense::init`] from its own
+    /// split of `key`.
+    pub fn init(key: &Tensor, sizes: &[usize], dtype: DType) -> Mlp<Tensor> {
+        let n = sizes.len().saturating_sub(1);
+        let layers = (0..n).map(|i| Dense::init(&random::split_at(key, n, i), sizes[i], sizes[i + 1], dtype)).collect();
+        Mlp { layers }
+    }
+
+    /// The forward pass.
+    pub fn apply(&self, x: &Tensor) -> Tensor {
+        let mut h = x.clone();
+        for (i, layer) in self.layers.iter().enumerate() {
+            h = layer.apply(&h);
+            if i + 1 < self.layers.len() {
+                h = h.relu();
+            }
+        }
+        h
+    }
 }

@@ -4,11 +4,12 @@
 
 mod common;
 use common::{client, run, Host};
-use graphs::nn::{mlp, mlp_init};
+use graphs::nn::Mlp;
+use graphs::pytree::{Leaf, Pytree};
 use graphs::optim::{polyak, Adam};
-use graphs::pjrt::{Arg, DeviceBuffer};
 use graphs::random::{self, key_words, threefry2x32_host};
-use graphs::{grad, DType, Graph, Tensor, Tree};
+use graphs::jit::StepProgram;
+use graphs::{grad, Aval, DType, Graph, Tree};
 
 fn key_host(seed: u64) -> Host {
     let w = key_words(seed);
@@ -61,11 +62,6 @@ fn a_batch_of_keys_draws_what_each_key_draws_alone() {
     }
 }
 
-/// Flatten trees of tensors into one output list, remembering the names.
-fn flat(t: &Tree<Tensor>) -> (Vec<String>, Vec<Tensor>) {
-    t.clone().flatten()
-}
-
 #[test]
 fn adam_and_polyak_match_hand_computation_for_two_steps() {
     let c = client();
@@ -109,67 +105,75 @@ fn adam_and_polyak_match_hand_computation_for_two_steps() {
     assert!((out[0].data[0] - (1.0 - 0.2)).abs() < 0.01);
 }
 
-/// A trainer in miniature: an MLP fitted with Adam, the whole state donated every step.
+/// The state of the trainer in miniature below: an MLP and its Adam state.
+#[derive(Clone)]
+struct Fit<T> {
+    params: Mlp<T>,
+    m: Mlp<T>,
+    v: Mlp<T>,
+    t: Leaf<T>,
+}
+
+impl<T> Pytree<T> for Fit<T> {
+    type With<U> = Fit<U>;
+    fn map_ref<'a, U>(&'a self, f: &mut dyn FnMut(&'a T) -> U) -> Fit<U> {
+        Fit { params: self.params.map_ref(f), m: self.m.map_ref(f), v: self.v.map_ref(f), t: self.t.map_ref(f) }
+    }
+    fn map_owned<U>(self, f: &mut dyn FnMut(T) -> U) -> Fit<U> {
+        Fit { params: self.params.map_owned(f), m: self.m.map_owned(f), v: self.v.map_owned(f), t: self.t.map_owned(f) }
+    }
+    fn leaf_names(&self, prefix: &str, out: &mut Vec<String>) {
+        self.params.leaf_names(&format!("{prefix}params"), out);
+        self.m.leaf_names(&format!("{prefix}m"), out);
+        self.v.leaf_names(&format!("{prefix}v"), out);
+        self.t.leaf_names(&format!("{prefix}t"), out);
+    }
+}
+
+/// A trainer in miniature: an MLP fitted with Adam as a step program over a typed state, the
+/// whole state donated every step.
 #[test]
 fn mlp_with_adam_fits_a_regression_and_donated_state_does_not_leak() {
     let c = client();
     let (n, sizes) = (128usize, [1usize, 32, 32, 1]);
-    // Initial parameters from a compiled init program.
-    let g = Graph::new();
-    let key = g.input(DType::U32, &[2]);
-    let init = mlp_init(&key, &sizes, DType::F32);
-    let (names, init_outs) = flat(&init);
-    let init_exe = graphs::jit::compile(&c, &g, &init_outs, &[]).unwrap();
     let kbuf = key_host(3).to_device(&c);
-    let params: Vec<DeviceBuffer> = init_exe.execute_borrowed(&[&kbuf]).unwrap();
-    let np = params.len();
-
-    // Step program: inputs = params, m, v, t, x, y; outputs = params', m', v', t', loss.
-    let g = Graph::new();
-    let avals: Vec<_> = params.iter().map(|b| b.aval().clone()).collect();
-    let tree = |g: &Graph| Tree::unflatten(names.clone(), avals.iter().map(|a| g.input_aval(a)).collect()).unwrap();
-    let p = tree(&g);
-    let m = tree(&g);
-    let v = tree(&g);
-    let t = g.input(DType::F32, &[]);
-    let x = g.input(DType::F32, &[n, 1]);
-    let y = g.input(DType::F32, &[n, 1]);
-    let loss = (mlp(&p, &x) - &y).square().mean_all();
-    let leaves: Vec<&Tensor> = p.values().collect();
-    let grads = Tree::unflatten(names.clone(), grad(&loss, &leaves)).unwrap();
-    let (p2, m2, v2, t2) = Adam::new(3e-3).step(&p, &grads, &m, &v, &t).unwrap();
-    let mut outs: Vec<Tensor> = vec![];
-    for tr in [&p2, &m2, &v2] {
-        outs.extend(flat(tr).1);
-    }
-    outs.push(t2);
-    outs.push(loss);
-    let n_state = 3 * np + 1;
-    let aliases: Vec<(usize, usize)> = (0..n_state).map(|i| (i, i)).collect();
-    let step = graphs::jit::compile(&c, &g, &outs, &aliases).unwrap();
+    let state = graphs::jit::run_init(&c, &[&kbuf], |g, k| {
+        let params = Mlp::init(&k[0], &sizes, DType::F32);
+        let zeros = params.map_ref(&mut |p| g.zeros(p.dtype(), p.shape()));
+        Fit { m: zeros.clone(), v: zeros, params, t: Leaf(g.scalar(0.0, DType::F32)) }
+    })
+    .unwrap();
+    let avals = state.map_ref(&mut |b| b.aval().clone());
+    assert_eq!(graphs::pytree::names(&avals)[..3], ["params.l0.w", "params.l0.b", "params.l1.w"]);
+    let data = [Aval::new(DType::F32, &[n, 1]), Aval::new(DType::F32, &[n, 1])];
+    let step = StepProgram::build(&c, &avals, &data, |_, s, xy| {
+        let loss = (s.params.apply(&xy[0]) - &xy[1]).square().mean_all();
+        let (_, grads) = graphs::value_and_grad(&loss, &s.params);
+        let (params, m, v, t) = Adam::new(3e-3).step(&s.params, &grads, &s.m, &s.v, &s.t.0).unwrap();
+        (Fit { params, m, v, t: Leaf(t) }, vec![loss])
+    })
+    .unwrap();
+    let wrong = StepProgram::build(&c, &avals, &data, |_, mut s, _| {
+        s.t = Leaf(s.t.0.reshape(&[1]));
+        (s, vec![])
+    });
+    let err = wrong.err().expect("a state of other avals is refused").to_string();
+    assert!(err.contains("t:f32[1]"), "{err}");
 
     let xs: Vec<f32> = (0..n).map(|i| -2.0 + 4.0 * i as f32 / (n - 1) as f32).collect();
     let ys: Vec<f32> = xs.iter().map(|x| x.sin() + 0.3 * x).collect();
     let xb = c.buffer(&xs, &[n, 1]).unwrap();
     let yb = c.buffer(&ys, &[n, 1]).unwrap();
-    let mut state: Vec<DeviceBuffer> = params;
-    for b in state.clone_zeros(&c) {
-        state.push(b);
-    }
-    state.push(c.buffer(&[0.0f32], &[]).unwrap());
-
+    let mut state = state;
     let mut first = None;
     let mut last = 0.0;
     let mut live_after_first = 0;
     for i in 0..1000 {
-        let mut args: Vec<Arg> = state.into_iter().map(Arg::Donated).collect();
-        args.push(Arg::Borrowed(&xb));
-        args.push(Arg::Borrowed(&yb));
-        let mut out = step.execute(args).unwrap();
+        let (next, mut out) = step.run(state, &[&xb, &yb]).unwrap();
         let l = out.pop().unwrap().to_host::<f32>().unwrap()[0];
         first.get_or_insert(l);
         last = l;
-        state = out;
+        state = next;
         if i == 0 {
             live_after_first = c.live_buffers();
         }
@@ -179,33 +183,17 @@ fn mlp_with_adam_fits_a_regression_and_donated_state_does_not_leak() {
     assert!(last < first / 100.0, "loss {first} -> {last}: less than a 100x drop");
 }
 
-/// Zeros like each buffer, twice (Adam's m and v), uploaded from the host.
-trait CloneZeros {
-    fn clone_zeros(&self, c: &graphs::pjrt::Client) -> Vec<DeviceBuffer>;
-}
-impl CloneZeros for Vec<DeviceBuffer> {
-    fn clone_zeros(&self, c: &graphs::pjrt::Client) -> Vec<DeviceBuffer> {
-        let mut out = vec![];
-        for _ in 0..2 {
-            for b in self {
-                out.push(c.buffer(&vec![0.0f32; b.aval().numel()], &b.aval().shape).unwrap());
-            }
-        }
-        out
-    }
-}
-
 #[test]
 fn seed_axis_runs_independent_networks_in_one_program() {
     let c = client();
     let keys = Host::new(DType::U32, &[3, 2], (0..3u64).flat_map(key_words).map(|w| w as f64).collect());
     let x = Host::new(DType::F64, &[3, 4, 2], (0..24).map(|i| (i as f64 * 0.37).sin()).collect());
     let batched =
-        run(&c, &[keys, x.clone()], |_, a| vec![mlp(&mlp_init(&a[0], &[2, 8, 1], DType::F64), &a[1])]).remove(0);
+        run(&c, &[keys, x.clone()], |_, a| vec![Mlp::init(&a[0], &[2, 8, 1], DType::F64).apply(&a[1])]).remove(0);
     for s in 0..3u64 {
         let xs = Host::new(DType::F64, &[4, 2], x.data[s as usize * 8..(s as usize + 1) * 8].to_vec());
         let alone =
-            run(&c, &[key_host(s), xs], |_, a| vec![mlp(&mlp_init(&a[0], &[2, 8, 1], DType::F64), &a[1])]).remove(0);
+            run(&c, &[key_host(s), xs], |_, a| vec![Mlp::init(&a[0], &[2, 8, 1], DType::F64).apply(&a[1])]).remove(0);
         let got = &batched.data[s as usize * 4..(s as usize + 1) * 4];
         for (a, b) in got.iter().zip(&alone.data) {
             assert!((a - b).abs() < 1e-12, "seed {s}: {a} vs {b}");
@@ -217,8 +205,8 @@ fn seed_axis_runs_independent_networks_in_one_program() {
 fn pytorch_default_init_bounds() {
     let c = client();
     let out = run(&c, &[key_host(1)], |_, k| {
-        let p = mlp_init(&k[0], &[16, 64], DType::F32);
-        vec![p.get("l0.w").unwrap().clone(), p.get("l0.b").unwrap().clone()]
+        let p = Mlp::init(&k[0], &[16, 64], DType::F32);
+        vec![p.layers[0].w.clone(), p.layers[0].b.clone()]
     });
     for h in &out {
         let max = h.data.iter().fold(0.0f64, |a, &x| a.max(x.abs()));

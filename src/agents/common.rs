@@ -2,12 +2,12 @@
 //! Gaussian, Adam and Polyak steps on the typed state (`state.rs`), and small shape helpers. Everything
 //! carries the leading seed axis S: weights `[S, in, out]`, activations `[S, B, features]`.
 
-use super::state::{AdamState, AgentState, Layout, Net};
+use super::state::{Actor, AdamState, AgentState, GaussianActor, Layout, LogAlpha, MlpNet, Net};
 use super::{Dims, UpdateMetrics};
-use graphs::nn::{dense, linear_init, mlp, mlp_init};
+use graphs::nn::{dense, Dense, Mlp};
 use graphs::optim::{polyak, Adam};
 use graphs::random;
-use graphs::{DType, Tensor, Tree};
+use graphs::{DType, Pytree, Tensor};
 
 /// `[in, h1, ..., out]`.
 pub fn sizes(input: usize, hidden: &[usize], output: usize) -> Vec<usize> {
@@ -25,35 +25,31 @@ pub fn split_keys(key: &Tensor, n: usize) -> Vec<Tensor> {
 // ---- networks
 
 /// SB3's deterministic actor (TD3Policy's Actor): MLP with ReLU, tanh on the output.
-pub fn deterministic_actor(p: &Tree<Tensor>, obs: &Tensor) -> Tensor {
-    mlp(p, obs).tanh()
+pub fn deterministic_actor(p: &Mlp<Tensor>, obs: &Tensor) -> Tensor {
+    p.apply(obs).tanh()
 }
 
-/// SB3's SAC actor: a ReLU trunk (`trunk.l{i}`, ReLU after every layer) and two linear heads
-/// `mu` and `log_std` on it.
-pub fn gaussian_actor_init(key: &Tensor, obs: usize, hidden: &[usize], act: usize) -> Tree<Tensor> {
+/// SB3's SAC actor (`GaussianActor`): the trunk's layers, then the two heads on its output.
+pub fn gaussian_actor_init(key: &Tensor, obs: usize, hidden: &[usize], act: usize) -> GaussianActor<Tensor> {
     let k = split_keys(key, 3);
-    let mut t = mlp_init(&k[0], &sizes(obs, &hidden[..hidden.len() - 1], hidden[hidden.len() - 1]), DType::F32)
-        .prefixed("trunk");
     let last = hidden[hidden.len() - 1];
-    t.merge(linear_init(&k[1], last, act, DType::F32).prefixed("mu")).expect("distinct");
-    t.merge(linear_init(&k[2], last, act, DType::F32).prefixed("log_std")).expect("distinct");
-    t
+    GaussianActor {
+        trunk: Mlp::init(&k[0], &sizes(obs, &hidden[..hidden.len() - 1], last), DType::F32),
+        mu: Dense::init(&k[1], last, act, DType::F32),
+        log_std: Dense::init(&k[2], last, act, DType::F32),
+    }
 }
 
 /// Mean and log-std (clamped to [-20, 2], SB3's LOG_STD_MIN/MAX) of the pre-squash Gaussian.
-pub fn gaussian_actor(p: &Tree<Tensor>, obs: &Tensor) -> (Tensor, Tensor) {
-    let h = mlp(&p.subtree("trunk"), obs).relu();
+pub fn gaussian_actor(p: &GaussianActor<Tensor>, obs: &Tensor) -> (Tensor, Tensor) {
+    let h = p.trunk.apply(obs).relu();
     // The two heads run as one matmul on their concatenated weights: fewer small GEMMs in the
-    // forward and backward passes; the parameters stay two named layers.
+    // forward and backward passes; the parameters stay two layers.
     let g = obs.graph();
-    // `Layout` checks these heads when the state is assembled, before anything is traced.
-    let leaf = |n: &str| p.get(n).expect("gaussian actor head");
-    let last_w = leaf("mu.w").rank() - 1;
-    let w = g.concatenate(&[leaf("mu.w"), leaf("log_std.w")], last_w);
-    let b = g.concatenate(&[leaf("mu.b"), leaf("log_std.b")], leaf("mu.b").rank() - 1);
+    let w = g.concatenate(&[&p.mu.w, &p.log_std.w], p.mu.w.rank() - 1);
+    let b = g.concatenate(&[&p.mu.b, &p.log_std.b], p.mu.b.rank() - 1);
     let out = dense(&h, &w, &b);
-    let act = leaf("mu.b").shape()[leaf("mu.b").rank() - 1];
+    let act = p.mu.b.shape()[p.mu.b.rank() - 1];
     let last = out.rank() - 1;
     (out.slice_axis(last, 0, act), out.slice_axis(last, act, 2 * act).clamp(-20.0, 2.0))
 }
@@ -73,24 +69,24 @@ pub fn squashed_sample(mu: &Tensor, log_std: &Tensor, eps: &Tensor) -> (Tensor, 
 }
 
 /// A critic on concat(obs, action): `[S, B, obs]`, `[S, B, act]` -> `[S, B, outputs]`.
-pub fn critic(p: &Tree<Tensor>, obs: &Tensor, action: &Tensor) -> Tensor {
+pub fn critic(p: &Mlp<Tensor>, obs: &Tensor, action: &Tensor) -> Tensor {
     let g = obs.graph();
-    mlp(p, &g.concatenate(&[obs, action], 2))
+    p.apply(&g.concatenate(&[obs, action], 2))
 }
 
 /// Q(s, a) of a scalar critic: `[S, B]`.
-pub fn q_value(critic_params: &Tree<Tensor>, obs: &Tensor, action: &Tensor) -> Tensor {
+pub fn q_value(critic_params: &Mlp<Tensor>, obs: &Tensor, action: &Tensor) -> Tensor {
     squeeze_last(&critic(critic_params, obs, action))
 }
 
 /// The min over critics of Q(s, a): `[S, B]` (the min-Q target, TD3 / SAC).
-pub fn min_q_value<'a>(critics: impl IntoIterator<Item = &'a Tree<Tensor>>, obs: &Tensor, action: &Tensor) -> Tensor {
+pub fn min_q_value<'a>(critics: impl IntoIterator<Item = &'a Mlp<Tensor>>, obs: &Tensor, action: &Tensor) -> Tensor {
     critics.into_iter().map(|c| q_value(c, obs, action)).reduce(|q, x| q.minimum(&x)).expect("at least one critic")
 }
 
 /// The critics' Q(s, a) on the batch (`[S, B]` each) and the sum over critics of their
 /// per-seed MSEs to the target y (`[S]`): SB3's TD3 loss as is, SAC's times 0.5.
-pub fn critic_mse_sum(critics: &[Net<Tensor>], obs: &Tensor, action: &Tensor, y: &Tensor) -> (Vec<Tensor>, Tensor) {
+pub fn critic_mse_sum(critics: &[MlpNet<Tensor>], obs: &Tensor, action: &Tensor, y: &Tensor) -> (Vec<Tensor>, Tensor) {
     let qs: Vec<Tensor> = critics.iter().map(|c| q_value(&c.params, obs, action)).collect();
     let loss = qs.iter().map(|q| seed_mean(&(q - y).square())).reduce(|a, b| a + b).expect("at least one critic");
     (qs, loss)
@@ -118,15 +114,15 @@ pub fn squeeze_axis1(x: &Tensor) -> Tensor {
 // ---- training a network: Adam and Polyak on the typed state
 
 /// A network with fresh Adam state (zero moments, count 0).
-pub fn new_net(params: Tree<Tensor>) -> Net<Tensor> {
-    let g = params.values().next().expect("a network has parameters").graph().clone();
-    let zeros = || params.map(|_, p| g.zeros(p.dtype(), p.shape()));
+pub fn new_net<P: Pytree<Tensor, With<Tensor> = P>>(params: P) -> Net<P, Tensor> {
+    let g = graphs::pytree::leaves(&params)[0].graph().clone();
+    let zeros = || params.map_ref(&mut |p| g.zeros(p.dtype(), p.shape()));
     let adam = AdamState { m: zeros(), v: zeros(), t: g.scalar(0.0, DType::F32) };
     Net { params, adam }
 }
 
 /// One Adam step of `net` on the gradient of `loss` with respect to its parameters.
-pub fn adam_step(net: &Net<Tensor>, loss: &Tensor, lr: f64) -> Net<Tensor> {
+pub fn adam_step<P: Pytree<Tensor, With<Tensor> = P>>(net: &Net<P, Tensor>, loss: &Tensor, lr: f64) -> Net<P, Tensor> {
     let grads = graphs::value_and_grad(loss, &net.params).1;
     let (params, m, v, t) = Adam::new(lr)
         .step(&net.params, &grads, &net.adam.m, &net.adam.v, &net.adam.t)
@@ -135,7 +131,7 @@ pub fn adam_step(net: &Net<Tensor>, loss: &Tensor, lr: f64) -> Net<Tensor> {
 }
 
 /// Polyak-average a target copy toward its online network.
-pub fn polyak_toward(target: &Tree<Tensor>, online: &Tree<Tensor>, tau: f64) -> Tree<Tensor> {
+pub fn polyak_toward<P: Pytree<Tensor, With<Tensor> = P>>(target: &P, online: &P, tau: f64) -> P {
     polyak(target, online, tau).expect("a target mirrors its online network")
 }
 
@@ -146,10 +142,10 @@ pub fn init_critics(
     input: usize,
     hidden: &[usize],
     outputs: usize,
-) -> (Vec<Net<Tensor>>, Vec<Tree<Tensor>>) {
+) -> (Vec<MlpNet<Tensor>>, Vec<Mlp<Tensor>>) {
     keys.iter()
         .map(|k| {
-            let q = mlp_init(k, &sizes(input, hidden, outputs), DType::F32);
+            let q = Mlp::init(k, &sizes(input, hidden, outputs), DType::F32);
             (new_net(q.clone()), q)
         })
         .unzip()
@@ -159,21 +155,21 @@ pub fn init_critics(
 
 /// A reparameterised action sample and its log-prob from the Gaussian actor at `obs`
 /// (`[S, B, obs]`), noise from `key` (`[S, 2]`).
-pub fn gaussian_policy_sample(actor: &Tree<Tensor>, obs: &Tensor, key: &Tensor) -> (Tensor, Tensor) {
+pub fn gaussian_policy_sample(actor: &GaussianActor<Tensor>, obs: &Tensor, key: &Tensor) -> (Tensor, Tensor) {
     let (mu, log_std) = gaussian_actor(actor, obs);
     let eps = random::normal(key, &mu.shape()[1..], DType::F32);
     squashed_sample(&mu, &log_std, &eps)
 }
 
 /// The same sample from given standard normals `eps` (`[S, B, act]`).
-pub fn gaussian_policy_sample_from(actor: &Tree<Tensor>, obs: &Tensor, eps: &Tensor) -> (Tensor, Tensor) {
+pub fn gaussian_policy_sample_from(actor: &GaussianActor<Tensor>, obs: &Tensor, eps: &Tensor) -> (Tensor, Tensor) {
     let (mu, log_std) = gaussian_actor(actor, obs);
     squashed_sample(&mu, &log_std, eps)
 }
 
 /// Acting with the Gaussian actor: `[S, obs]` -> `[S, act]`; a sample, or tanh(mu) when
 /// deterministic (SB3's evaluation).
-pub fn gaussian_policy_act(actor: &Tree<Tensor>, obs: &Tensor, key: &Tensor, deterministic: bool) -> Tensor {
+pub fn gaussian_policy_act(actor: &GaussianActor<Tensor>, obs: &Tensor, key: &Tensor, deterministic: bool) -> Tensor {
     let o = obs.expand_dims(1);
     let a = if deterministic { gaussian_actor(actor, &o).0.tanh() } else { gaussian_policy_sample(actor, &o, key).0 };
     squeeze_axis1(&a)
@@ -181,8 +177,8 @@ pub fn gaussian_policy_act(actor: &Tree<Tensor>, obs: &Tensor, key: &Tensor, det
 
 /// alpha_old = exp(log_alpha), without gradient: the temperature every loss of a step uses
 /// (SB3 reads it before stepping log_alpha). `[S]`.
-pub fn current_alpha(log_alpha: &Net<Tensor>) -> Tensor {
-    log_alpha_value(log_alpha).exp().stop_gradient()
+pub fn current_alpha(log_alpha: &Net<LogAlpha<Tensor>, Tensor>) -> Tensor {
+    log_alpha.params.value.exp().stop_gradient()
 }
 
 /// SB3's temperature step, written into `next`: one Adam step of log_alpha on
@@ -192,14 +188,14 @@ pub fn current_alpha(log_alpha: &Net<Tensor>) -> Tensor {
 pub fn temperature_update(
     next: &mut AgentState<Tensor>,
     metrics: &mut UpdateMetrics<Tensor>,
-    log_alpha: &Net<Tensor>,
+    log_alpha: &Net<LogAlpha<Tensor>, Tensor>,
     alpha: Tensor,
     logp_pi: &Tensor,
     target_entropy: f64,
     lr: f64,
 ) {
     let entropy_term = (logp_pi + target_entropy).stop_gradient();
-    let loss = seed_mean(&(-(log_alpha_value(log_alpha).expand_dims(1) * &entropy_term)));
+    let loss = seed_mean(&(-(log_alpha.params.value.expand_dims(1) * &entropy_term)));
     next.log_alpha = Some(adam_step(log_alpha, &loss.sum_all(), lr));
     metrics.alpha_loss = Some(loss);
     metrics.alpha = Some(alpha);
@@ -212,17 +208,10 @@ pub fn polyak_critic_targets(next: &mut AgentState<Tensor>, tau: f64) {
         next.critic_targets.iter().zip(&next.critics).map(|(t, c)| polyak_toward(t, &c.params, tau)).collect();
 }
 
-fn log_alpha_value(log_alpha: &Net<Tensor>) -> &Tensor {
-    log_alpha.params.get(LOG_ALPHA_LEAF).expect("AgentState::from_tree checks log_alpha.value")
-}
-
-/// The leaf of the one-leaf log-alpha network.
-pub const LOG_ALPHA_LEAF: &str = "value";
-
 /// A fresh protester (the moderate variants' V_psi) with its Adam state: an MLP on the state
 /// alone, scalar output.
-pub fn init_protester(key: &Tensor, obs: usize, hidden: &[usize]) -> Net<Tensor> {
-    new_net(mlp_init(key, &sizes(obs, hidden, 1), DType::F32))
+pub fn init_protester(key: &Tensor, obs: usize, hidden: &[usize]) -> MlpNet<Tensor> {
+    new_net(Mlp::init(key, &sizes(obs, hidden, 1), DType::F32))
 }
 
 /// The initial state of the stochastic-actor agents (SAC/MAC, TQC/MQC): actor, critics with
@@ -243,12 +232,12 @@ pub fn init_stochastic(
         init_critics(&k[1..1 + n_critics], dims.obs + dims.act, critic_hidden, critic_outputs);
     let log_alpha = g.full(initial_alpha.ln(), DType::F32, &[dims.seeds]);
     AgentState {
-        actor: new_net(gaussian_actor_init(&k[0], dims.obs, actor_hidden, dims.act)),
+        actor: new_net(Actor::Gaussian(gaussian_actor_init(&k[0], dims.obs, actor_hidden, dims.act))),
         actor_target: None,
         critics,
         critic_targets,
         protester: layout.protester.then(|| init_protester(&k[n_critics + 1], dims.obs, critic_hidden)),
-        log_alpha: Some(new_net(Tree::from_pairs([(LOG_ALPHA_LEAF.to_string(), log_alpha)]))),
+        log_alpha: Some(new_net(LogAlpha { value: log_alpha })),
         rng: k[n_critics + 2].clone(),
     }
 }

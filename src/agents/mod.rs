@@ -32,8 +32,8 @@ pub mod tqc;
 
 use crate::config::{Family, TrainConfig};
 pub use crate::metrics::UpdateMetrics;
-use graphs::{Aval, DType, Tensor, Tree};
-pub use state::{AgentState, Layout};
+use graphs::{Aval, DType, Tensor};
+pub use state::{Actor, AgentState, Layout};
 
 /// Sizes every graph of an agent is traced for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -181,7 +181,7 @@ pub trait Agent {
     ) -> (AgentState<Tensor>, UpdateMetrics<Tensor>);
     /// Actions `[S, act]` in [-1, 1] from the actor's parameters, observations `[S, obs]` and
     /// a key `[S, 2]`.
-    fn act(&self, actor: &Tree<Tensor>, obs: &Tensor, key: &Tensor, deterministic: bool) -> Tensor;
+    fn act(&self, actor: &Actor<Tensor>, obs: &Tensor, key: &Tensor, deterministic: bool) -> Tensor;
     /// Critic updates per actor update (1 but for TD3 and MPG-SD).
     fn policy_delay(&self) -> usize {
         1

@@ -10,10 +10,10 @@
 //!   protester BEFORE its own update of this step, without gradient.
 
 use super::common::{adam_step, min_q_value, q_value, seed_mean, squeeze_last};
-use super::state::{AgentState, Net};
+use super::state::{AgentState, MlpNet};
 use crate::config::TrainConfig;
-use graphs::nn::mlp;
-use graphs::{Tensor, Tree};
+use graphs::nn::Mlp;
+use graphs::Tensor;
 
 /// Settings of the moderate target.
 #[derive(Clone, Copy, Debug)]
@@ -34,13 +34,13 @@ impl Moderate {
 }
 
 /// V_psi(s): `[S, B, obs]` -> `[S, B]`.
-pub fn protester_value(protester: &Tree<Tensor>, obs: &Tensor) -> Tensor {
-    squeeze_last(&mlp(protester, obs))
+pub fn protester_value(protester: &Mlp<Tensor>, obs: &Tensor) -> Tensor {
+    squeeze_last(&protester.apply(obs))
 }
 
 /// The protester of a moderate variant's state: `Layout` puts one in exactly when the config
 /// (and so `Moderate::of`) makes the algorithm moderate.
-fn protester_of(state: &AgentState<Tensor>) -> &Net<Tensor> {
+fn protester_of(state: &AgentState<Tensor>) -> &MlpNet<Tensor> {
     state.protester.as_ref().expect("a moderate variant's layout has a protester")
 }
 

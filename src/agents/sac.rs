@@ -19,10 +19,10 @@
 
 use super::common::*;
 use super::moderate::{self, Moderate};
-use super::state::{AgentState, Layout};
+use super::state::{Actor, AgentState, Layout};
 use super::{Agent, Batch, Dims, Noise, UpdateMetrics};
 use crate::config::TrainConfig;
-use graphs::{Tensor, Tree};
+use graphs::Tensor;
 
 // ---- CONFIG
 
@@ -75,8 +75,8 @@ impl Agent for Sac {
 
     // ---- ACT: obs [S, obs] as a batch of one per seed.
 
-    fn act(&self, actor: &Tree<Tensor>, obs: &Tensor, key: &Tensor, deterministic: bool) -> Tensor {
-        gaussian_policy_act(actor, obs, key, deterministic)
+    fn act(&self, actor: &Actor<Tensor>, obs: &Tensor, key: &Tensor, deterministic: bool) -> Tensor {
+        gaussian_policy_act(actor.gaussian(), obs, key, deterministic)
     }
 
     fn update(
@@ -97,7 +97,7 @@ impl Agent for Sac {
 
         // ---- TARGET: a fresh sample a' ~ pi(.|s') from the online actor.
         let (a_next, logp_next) =
-            gaussian_policy_sample_from(&state.actor.params, &b.next_obs, &noise.at_next_obs(&k[2], &sample_shape));
+            gaussian_policy_sample_from(state.actor.params.gaussian(), &b.next_obs, &noise.at_next_obs(&k[2], &sample_shape));
         let q_next = moderate::next_q(state, self.moderate.as_ref(), &b.next_obs, &a_next);
         let soft_q_next = &q_next - &(&alpha_b * &logp_next);
         let not_done = 1.0 - &b.terminated;
@@ -114,7 +114,7 @@ impl Agent for Sac {
 
         // ---- ACTOR LOSS: one sample at s (also the temperature's), the updated critics, alpha_old.
         let (a_pi, logp_pi) =
-            gaussian_policy_sample_from(&state.actor.params, &b.obs, &noise.at_obs(&k[1], &sample_shape));
+            gaussian_policy_sample_from(state.actor.params.gaussian(), &b.obs, &noise.at_obs(&k[1], &sample_shape));
         let q_pi = min_q_value(next.critics.iter().map(|c| &c.params), &b.obs, &a_pi);
         let actor_loss = seed_mean(&(&(&alpha_b * &logp_pi) - &q_pi));
         next.actor = adam_step(&state.actor, &actor_loss.sum_all(), self.actor_lr);

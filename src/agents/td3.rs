@@ -18,11 +18,11 @@
 
 use super::common::*;
 use super::moderate::{self, Moderate};
-use super::state::{AgentState, Layout};
+use super::state::{Actor, AgentState, Layout};
 use super::{Agent, Batch, Dims, Noise, UpdateMetrics};
 use crate::config::TrainConfig;
-use graphs::nn::mlp_init;
-use graphs::{DType, Tensor, Tree};
+use graphs::nn::Mlp;
+use graphs::{DType, Tensor};
 
 // ---- CONFIG
 
@@ -74,7 +74,7 @@ impl Agent for Td3 {
         let d = self.dims;
         let n = self.layout.n_critics;
         let k = split_keys(key, n + 3);
-        let actor = mlp_init(&k[0], &sizes(d.obs, &self.actor_hidden, d.act), DType::F32);
+        let actor = Actor::Deterministic(Mlp::init(&k[0], &sizes(d.obs, &self.actor_hidden, d.act), DType::F32));
         let (critics, critic_targets) = init_critics(&k[1..1 + n], d.obs + d.act, &self.critic_hidden, 1);
         AgentState {
             actor_target: Some(actor.clone()),
@@ -89,8 +89,8 @@ impl Agent for Td3 {
 
     // ---- ACT: the deterministic action; the loop adds exploration noise on the host.
 
-    fn act(&self, actor: &Tree<Tensor>, obs: &Tensor, _key: &Tensor, _deterministic: bool) -> Tensor {
-        squeeze_axis1(&deterministic_actor(actor, &obs.expand_dims(1)))
+    fn act(&self, actor: &Actor<Tensor>, obs: &Tensor, _key: &Tensor, _deterministic: bool) -> Tensor {
+        squeeze_axis1(&deterministic_actor(actor.deterministic(), &obs.expand_dims(1)))
     }
 
     fn policy_delay(&self) -> usize {
@@ -111,7 +111,7 @@ impl Agent for Td3 {
         let actor_target = state.actor_target.as_ref().expect("a deterministic actor's layout has a target copy");
 
         // ---- TARGET: smoothed target action in the normalised space.
-        let mut a_next = deterministic_actor(actor_target, &b.next_obs);
+        let mut a_next = deterministic_actor(actor_target.deterministic(), &b.next_obs);
         if self.target_policy_noise > 0.0 {
             let smoothing = noise.at_next_obs(&k[1], &a_next.shape()[1..]) * self.target_policy_noise;
             a_next = (a_next + smoothing.clamp(-self.target_noise_clip, self.target_noise_clip)).clamp(-1.0, 1.0);
@@ -130,7 +130,7 @@ impl Agent for Td3 {
 
         // ---- ACTOR LOSS (delayed): critic 1 after this step's update.
         if policy_step {
-            let a_pi = deterministic_actor(&state.actor.params, &b.obs);
+            let a_pi = deterministic_actor(state.actor.params.deterministic(), &b.obs);
             let actor_loss = seed_mean(&(-q_value(&next.critics[0].params, &b.obs, &a_pi)));
             next.actor = adam_step(&state.actor, &actor_loss.sum_all(), self.actor_lr);
             metrics.actor_loss = Some(actor_loss);

@@ -18,10 +18,11 @@
 
 use super::common::*;
 use super::moderate::{self, Moderate};
-use super::state::{AgentState, Layout};
+use super::state::{Actor, AgentState, Layout};
 use super::{Agent, Batch, Dims, Noise, UpdateMetrics};
 use crate::config::TrainConfig;
-use graphs::{DType, Tensor, Tree};
+use graphs::nn::Mlp;
+use graphs::{DType, Tensor};
 
 // ---- CONFIG
 
@@ -66,7 +67,7 @@ impl Tqc {
 }
 
 /// Atoms of every critic: `[S, B, N, M]`.
-fn atoms<'a>(critics: impl IntoIterator<Item = &'a Tree<Tensor>>, obs: &Tensor, action: &Tensor) -> Tensor {
+fn atoms<'a>(critics: impl IntoIterator<Item = &'a Mlp<Tensor>>, obs: &Tensor, action: &Tensor) -> Tensor {
     let per: Vec<Tensor> = critics.into_iter().map(|c| critic(c, obs, action).expand_dims(2)).collect();
     let refs: Vec<&Tensor> = per.iter().collect();
     obs.graph().concatenate(&refs, 2)
@@ -135,8 +136,8 @@ impl Agent for Tqc {
 
     // ---- ACT: as SAC.
 
-    fn act(&self, actor: &Tree<Tensor>, obs: &Tensor, key: &Tensor, deterministic: bool) -> Tensor {
-        gaussian_policy_act(actor, obs, key, deterministic)
+    fn act(&self, actor: &Actor<Tensor>, obs: &Tensor, key: &Tensor, deterministic: bool) -> Tensor {
+        gaussian_policy_act(actor.gaussian(), obs, key, deterministic)
     }
 
     fn update(
@@ -158,7 +159,7 @@ impl Agent for Tqc {
 
         // ---- TARGET: pooled atoms [S, B, N M] and the mask of the kept k N.
         let (a_next, logp_next) =
-            gaussian_policy_sample_from(&state.actor.params, &b.next_obs, &noise.at_next_obs(&k[2], &sample_shape));
+            gaussian_policy_sample_from(state.actor.params.gaussian(), &b.next_obs, &noise.at_next_obs(&k[2], &sample_shape));
         let kept = n_critics * (self.n_quantiles - self.drop_per_net);
         let target_atoms = atoms(&state.critic_targets, &b.next_obs, &a_next).stop_gradient();
         let sh = target_atoms.shape().to_vec();
@@ -187,7 +188,7 @@ impl Agent for Tqc {
         // ---- ACTOR LOSS: one sample at s (also the temperature's); the mean over all atoms of
         // the updated critics.
         let (a_pi, logp_pi) =
-            gaussian_policy_sample_from(&state.actor.params, &b.obs, &noise.at_obs(&k[1], &sample_shape));
+            gaussian_policy_sample_from(state.actor.params.gaussian(), &b.obs, &noise.at_obs(&k[1], &sample_shape));
         let q_pi = atoms(next.critics.iter().map(|c| &c.params), &b.obs, &a_pi).mean(&[2, 3]);
         let actor_loss = seed_mean(&(&(&alpha_b * &logp_pi) - &q_pi));
         next.actor = adam_step(&state.actor, &actor_loss.sum_all(), self.actor_lr);

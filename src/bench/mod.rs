@@ -7,13 +7,14 @@ pub mod backends;
 pub mod cost;
 pub mod donation;
 
-use crate::agents::{make_agent, Agent, AgentState, Dims, Layout, Noise};
+use crate::agents::{make_agent, Agent, AgentState, Dims, Noise};
 use crate::config::{default_config, Algo};
 use crate::train::{build_programs, traced_update, Programs};
 use anyhow::Result;
 use graphs::jit::StepProgram;
 use graphs::pjrt::{Client, DeviceBuffer, Executable};
-use graphs::{Aval, DType, Graph, Tensor, Tree};
+use graphs::pytree::{self, Pytree};
+use graphs::{Aval, DType, Graph, Tensor};
 use std::time::Instant;
 
 /// Mean seconds per call of `f` over `iters` calls after `warmup` calls.
@@ -53,20 +54,18 @@ fn sac_programs(client: &Client, s: usize, options: &[(&str, bool)]) -> Result<S
 /// One update of `programs` on `batch`, advancing `state` in place.
 fn run_update(programs: &Programs, state: &mut Option<AgentState<DeviceBuffer>>, batch: &[DeviceBuffer]) -> Result<()> {
     let updates = programs.updates.as_ref().expect("the benches build the update programs");
-    run_step(&updates.update.program, &programs.layout, state, batch)
+    run_step(&updates.update.program, state, batch)
 }
 
 /// One call of an update `program` on `batch`, advancing `state` in place.
 fn run_step(
-    program: &StepProgram,
-    layout: &Layout,
+    program: &StepProgram<AgentState<Aval>>,
     state: &mut Option<AgentState<DeviceBuffer>>,
     batch: &[DeviceBuffer],
 ) -> Result<()> {
     let refs: Vec<&DeviceBuffer> = batch.iter().collect();
-    let tree = state.take().expect("state present").into_tree();
-    let (tree, _) = program.run(tree, &refs)?;
-    *state = Some(AgentState::from_tree(tree, layout)?);
+    let (next, _) = program.run(state.take().expect("state present"), &refs)?;
+    *state = Some(next);
     Ok(())
 }
 
@@ -76,9 +75,16 @@ fn run_step(
 /// whether XLA:CPU overlaps independent halves of one program as two threads would. Each seed's
 /// math is unchanged (its noise comes from its own key); rank-0 leaves (Adam's step counts) are
 /// the same for every seed and are taken from the first group.
-fn grouped_update(client: &Client, agent: &dyn Agent, programs: &Programs, groups: usize) -> Result<StepProgram> {
+fn grouped_update(
+    client: &Client,
+    agent: &dyn Agent,
+    programs: &Programs,
+    groups: usize,
+) -> Result<StepProgram<AgentState<Aval>>> {
     let seeds = programs.batch_avals.obs.shape[0];
-    if let Some((name, a)) = programs.state_avals.iter().find(|(_, a)| a.shape.first().is_some_and(|&d| d != seeds)) {
+    if let Some((name, a)) =
+        programs.state_avals.iter().find(|(_, a)| a.shape.first().is_some_and(|&d| d != seeds))
+    {
         anyhow::bail!("seed groups: state leaf {name} ({a}) has no leading seed axis of {seeds}");
     }
     let bounds: Vec<(usize, usize)> = (0..groups).map(|k| (k * seeds / groups, (k + 1) * seeds / groups)).collect();
@@ -91,28 +97,29 @@ fn grouped_update(client: &Client, agent: &dyn Agent, programs: &Programs, group
         |g, st, bt| {
             let rows_of =
                 |t: &Tensor, (lo, hi): (usize, usize)| if t.rank() == 0 { t.clone() } else { t.slice_axis(0, lo, hi) };
-            let parts: Vec<(Tree<Tensor>, Tensor)> = bounds
+            let parts: Vec<(AgentState<Tensor>, Tensor)> = bounds
                 .iter()
                 .map(|&b| {
                     let (next, metrics, _) = traced_update(
                         g,
                         agent,
-                        st.map(|_, t| rows_of(t, b)),
+                        st.map_ref(&mut |t| rows_of(t, b)),
                         bt.iter().map(|t| rows_of(t, b)).collect(),
                         true,
                     );
                     (next, metrics)
                 })
                 .collect();
-            let next = parts[0].0.map(|name, first| {
+            let per_group: Vec<Vec<&Tensor>> = parts.iter().map(|(next, _)| pytree::leaves(next)).collect();
+            let mut i = 0;
+            let next = parts[0].0.map_ref(&mut |first| {
+                let leaves: Vec<&Tensor> = per_group.iter().map(|g| g[i]).collect();
+                i += 1;
                 if first.rank() == 0 {
-                    return first.clone();
+                    first.clone()
+                } else {
+                    g.concatenate(&leaves, 0)
                 }
-                let leaves: Vec<&Tensor> = parts
-                    .iter()
-                    .map(|(tree, _)| tree.get(name).expect("every group returns the same leaves"))
-                    .collect();
-                g.concatenate(&leaves, 0)
             });
             let metrics: Vec<&Tensor> = parts.iter().map(|(_, m)| m).collect();
             (next, vec![g.concatenate(&metrics, 1)])
@@ -136,11 +143,11 @@ struct Roofline {
 impl Roofline {
     fn of(client: &Client, agent: &dyn Agent, programs: &Programs) -> Result<Roofline> {
         let g = Graph::new();
-        let state = AgentState::from_tree(programs.state_avals.map(|_, a| g.input_aval(a)), &programs.layout)?;
+        let state = programs.state_avals.map_ref(&mut |a| g.input_aval(a));
         let batch = programs.batch_avals.map(|a| g.input_aval(a));
         let outputs = |policy_step: bool| -> Vec<Tensor> {
             let (next, metrics) = agent.update(&state, &batch, policy_step, Noise::FromKey);
-            next.into_tree().values().cloned().chain(metrics.into_vec().into_iter().flatten()).collect()
+            pytree::into_leaves(next).into_iter().chain(metrics.into_vec().into_iter().flatten()).collect()
         };
         let outs = outputs(true);
         let matmul_flops = cost::dot_flops(&g, &outs);
@@ -182,7 +189,7 @@ pub fn bench_seed_groups(client: &Client, s: usize, groups: usize, iters: usize)
     };
     for _ in 0..3 {
         run_update(&programs, &mut cur, &batch)?;
-        run_step(&in_one, &programs.layout, &mut cur_one, &batch)?;
+        run_step(&in_one, &mut cur_one, &batch)?;
     }
     let difference = backends::difference(&snapshot(&cur_one)?, &snapshot(&cur)?).0;
     let per = s / groups;
@@ -205,7 +212,7 @@ pub fn bench_seed_groups(client: &Client, s: usize, groups: usize, iters: usize)
                 Ok(())
             })
         })?);
-        one = one.min(time_per_call(3, iters, || run_step(&in_one, &programs.layout, &mut cur_one, &batch))?);
+        one = one.min(time_per_call(3, iters, || run_step(&in_one, &mut cur_one, &batch))?);
     }
     Ok((batched * 1e3, grouped * 1e3, one * 1e3, difference))
 }
@@ -409,11 +416,12 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
     let obs = vec![vec![0.1; obs_dim]; s];
     let key = vec![0u32; 2 * s];
     let act_ms = time_per_call(2, n_parts, || trainer.act(&obs, &key).map(|_| ()))? * 1e3;
-    // The host work of the state schema on every update: the named tree to `AgentState` and
-    // back (here on avals, plus a copy of the tree: an upper bound of the loop's cost).
-    let (avals, layout) = (&trainer.programs().state_avals, trainer.programs().layout);
+    // The host work of the state schema on every update: the state's leaves out in field order
+    // and back into the struct (here on avals, plus a copy of them: an upper bound of the loop's
+    // cost).
+    let avals = &trainer.programs().state_avals;
     let schema_us =
-        time_per_call(10, 1000, || AgentState::from_tree(avals.clone(), &layout).map(|s| drop(s.into_tree())))? * 1e6;
+        time_per_call(10, 1000, || pytree::rebuild(avals, pytree::into_leaves(avals.clone())).map(drop))? * 1e6;
     let bias = bias_cost(&mut trainer, &cfg, 1e3 / updates_per_s)?;
 
     // FLOPs and the matmuls-alone roofline of the same agent's update.

@@ -19,7 +19,8 @@ use crate::checkpoint::{Checkpoint, DType, HostTensor};
 use crate::config::TrainConfig;
 use anyhow::{anyhow, bail, Context, Result};
 use graphs::pjrt::DeviceBuffer;
-use graphs::Tree;
+use crate::agents::Actor;
+use graphs::pytree;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -80,7 +81,7 @@ impl BestActors {
         seeds: &[u64],
         step: u64,
         evals: &[(f64, f64)],
-        actor: &Tree<DeviceBuffer>,
+        actor: &Actor<DeviceBuffer>,
     ) -> Result<bool> {
         let improved: Vec<usize> = (0..seeds.len())
             .filter(|&k| match &self.records[k] {
@@ -92,12 +93,12 @@ impl BestActors {
             return Ok(false);
         }
         let s = seeds.len();
-        for (name, buf) in actor.iter() {
+        for (name, buf) in pytree::names(actor).into_iter().zip(pytree::leaves(actor)) {
             let a = buf.aval();
             let bytes = buf.to_host_bytes()?;
             let row = bytes.len() / s;
             let (_, _, kept) =
-                self.tensors.entry(name.to_string()).or_insert_with(|| (a.dtype, a.shape.clone(), bytes.clone()));
+                self.tensors.entry(name).or_insert_with(|| (a.dtype, a.shape.clone(), bytes.clone()));
             for &k in &improved {
                 kept[k * row..(k + 1) * row].copy_from_slice(&bytes[k * row..(k + 1) * row]);
             }

@@ -28,15 +28,18 @@
 
 use super::programs::keys;
 use super::{act, to_f32, Trainer};
-use crate::agents::common::{critic, gaussian_policy_sample, squeeze_axis1, LOG_ALPHA_LEAF};
-use crate::agents::{AgentState, Dims};
+use crate::agents::common::{critic, gaussian_policy_sample, squeeze_axis1};
+use crate::agents::state::GaussianActor;
+use crate::agents::{Actor, AgentState, Dims};
 use crate::config::TrainConfig;
 use crate::episodes::{episode_seed, unscale, EpisodeKind};
 use crate::metrics::{mean_std, BiasRow};
 use anyhow::{ensure, Context, Result};
 use envs::{Env, Space};
 use graphs::pjrt::{Client, DeviceBuffer, Executable};
-use graphs::{Aval, DType, Graph, Tensor, Tree};
+use graphs::nn::Mlp;
+use graphs::pytree::{self, Pytree};
+use graphs::{Aval, DType, Graph, Tensor};
 use std::time::Instant;
 
 /// The key purpose of the bias episodes' action samples ("bias"): no training stream uses it.
@@ -227,7 +230,7 @@ pub fn max_pairs(cfg: &TrainConfig, max_episode_steps: usize) -> usize {
 
 /// Q(s, a) `[S, P]` of each critic on concat(obs, action) (`common::critic`): a distributional
 /// critic's estimate is its mean atom, a scalar critic's its one output.
-fn critic_estimates(critics: &[Tree<Tensor>], obs: &Tensor, action: &Tensor) -> Vec<Tensor> {
+fn critic_estimates(critics: &[Mlp<Tensor>], obs: &Tensor, action: &Tensor) -> Vec<Tensor> {
     critics.iter().map(|c| critic(c, obs, action).mean(&[2])).collect()
 }
 
@@ -236,12 +239,12 @@ fn critic_estimates(critics: &[Tree<Tensor>], obs: &Tensor, action: &Tensor) -> 
 /// (every critic has the same number).
 pub fn compile_q_estimates(
     client: &Client,
-    critic_avals: &[Tree<Aval>],
+    critic_avals: &[Mlp<Aval>],
     dims: Dims,
     pairs: usize,
 ) -> Result<Executable> {
     let g = Graph::new();
-    let critics: Vec<Tree<Tensor>> = critic_avals.iter().map(|t| t.map(|_, a| g.input_aval(a))).collect();
+    let critics: Vec<Mlp<Tensor>> = critic_avals.iter().map(|t| t.map_ref(&mut |a| g.input_aval(a))).collect();
     let obs = g.input(DType::F32, &[dims.seeds, pairs, dims.obs]);
     let action = g.input(DType::F32, &[dims.seeds, pairs, dims.act]);
     let per_critic = critic_estimates(&critics, &obs, &action);
@@ -257,9 +260,9 @@ pub fn compile_q_estimates(
 
 /// Compiles the stochastic actor's sample-with-log-probability program for actor parameters of
 /// these avals.
-pub fn compile_sample_with_log_prob(client: &Client, actor_avals: &Tree<Aval>, dims: Dims) -> Result<Executable> {
+pub fn compile_sample_with_log_prob(client: &Client, actor_avals: &GaussianActor<Aval>, dims: Dims) -> Result<Executable> {
     let g = Graph::new();
-    let actor = actor_avals.map(|_, a| g.input_aval(a));
+    let actor = actor_avals.map_ref(&mut |a| g.input_aval(a));
     let obs = g.input(DType::F32, &[dims.seeds, dims.obs]);
     let key = g.input(DType::U32, &[dims.seeds, 2]);
     let (a, log_prob) = gaussian_policy_sample(&actor, &obs.expand_dims(1), &key); // [S, 1, act], [S, 1]
@@ -277,10 +280,10 @@ impl BiasPrograms {
         pairs: usize,
         stochastic: bool,
     ) -> Result<BiasPrograms> {
-        let critic_avals: Vec<Tree<Aval>> = state_avals.critics.iter().map(|c| c.params.clone()).collect();
+        let critic_avals: Vec<Mlp<Aval>> = state_avals.critics.iter().map(|c| c.params.clone()).collect();
         let q = compile_q_estimates(client, &critic_avals, dims, pairs)?;
         let sample =
-            stochastic.then(|| compile_sample_with_log_prob(client, &state_avals.actor.params, dims)).transpose()?;
+            stochastic.then(|| compile_sample_with_log_prob(client, state_avals.actor.params.gaussian(), dims)).transpose()?;
         Ok(BiasPrograms { q, pairs, sample })
     }
 }
@@ -319,12 +322,12 @@ impl Trainer {
         }
         if self.bias.is_none() {
             let (t0, before) = (Instant::now(), graphs::jit::compile_count());
-            let avals = AgentState::from_tree(self.programs.state_avals.clone(), &self.programs.layout)?;
+            let avals = &self.programs.state_avals;
             let pairs = max_pairs(&self.cfg, self.bias_envs[0].max_episode_steps());
             let precision = self.cfg.matmul_precision.into();
             let stochastic = !self.cfg.algo.is_deterministic();
             let programs = graphs::ops::with_matmul_precision(precision, || {
-                BiasPrograms::compile(&self.client, &avals, self.dims, pairs, stochastic)
+                BiasPrograms::compile(&self.client, avals, self.dims, pairs, stochastic)
             })?;
             self.bias = Some(programs);
             let compiled = graphs::jit::compile_count() - before;
@@ -373,7 +376,7 @@ impl Trainer {
         let obs_buf = self.client.buffer(&obs_host, &[s, p, d.obs])?;
         let action_buf = self.client.buffer(&action_host, &[s, p, d.act])?;
         let state = self.state()?;
-        let mut args: Vec<&DeviceBuffer> = state.critics.iter().flat_map(|c| c.params.values()).collect();
+        let mut args: Vec<&DeviceBuffer> = state.critics.iter().flat_map(|c| pytree::leaves(&c.params)).collect();
         args.push(&obs_buf);
         args.push(&action_buf);
         let outputs = programs.q.execute_borrowed(&args)?;
@@ -389,8 +392,7 @@ impl Trainer {
     /// The temperature of every seed, exp(log_alpha) (SAC/TQC families; `None` otherwise).
     fn current_alphas(&self) -> Result<Option<Vec<f64>>> {
         let Some(log_alpha) = &self.state()?.log_alpha else { return Ok(None) };
-        let leaf = log_alpha.params.get(LOG_ALPHA_LEAF).expect("AgentState::from_tree checks log_alpha.value");
-        Ok(Some(leaf.to_host::<f32>()?.into_iter().map(|x| (x as f64).exp()).collect()))
+        Ok(Some(log_alpha.params.value.to_host::<f32>()?.into_iter().map(|x| (x as f64).exp()).collect()))
     }
 
     /// One bias evaluation of every seed at the current step (module doc), its rows appended to
@@ -443,7 +445,7 @@ impl Trainer {
 fn sample_with_log_prob(
     client: &Client,
     exe: &Executable,
-    actor: &Tree<DeviceBuffer>,
+    actor: &Actor<DeviceBuffer>,
     obs: &[Vec<f64>],
     key: &[u32],
 ) -> Result<(Vec<Vec<f32>>, Vec<f64>)> {

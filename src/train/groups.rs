@@ -16,11 +16,12 @@
 //! G (not bitwise, then).
 
 use super::programs::{act, compile_act, compile_update_variants, UpdateVariants};
-use crate::agents::{make_agent, AgentState, Batch, Dims, Layout};
+use crate::agents::{make_agent, AgentState, Batch, Dims};
 use crate::config::TrainConfig;
 use anyhow::{ensure, Context, Result};
 use graphs::pjrt::{Client, DeviceBuffer, Executable};
-use graphs::{Aval, Tree};
+use graphs::pytree::{self, Pytree};
+use graphs::Aval;
 use std::ops::Range;
 
 /// The per-executable option that makes a group's programs single-threaded.
@@ -34,8 +35,7 @@ struct SeedGroup {
     /// Acting with exploration, for the group's seeds.
     act: Executable,
     batch_avals: Batch<Aval>,
-    state_avals: Tree<Aval>,
-    layout: Layout,
+    state_avals: AgentState<Aval>,
     state: Option<AgentState<DeviceBuffer>>,
 }
 
@@ -68,8 +68,7 @@ impl SeedGroups {
         cfg: &TrainConfig,
         dims: Dims,
         count: usize,
-        state_avals: &Tree<Aval>,
-        layout: Layout,
+        state_avals: &AgentState<Aval>,
     ) -> Result<SeedGroups> {
         ensure!(
             (2..=dims.seeds).contains(&count),
@@ -84,15 +83,15 @@ impl SeedGroups {
         for rows in group_rows(dims.seeds, count) {
             let group_dims = Dims { seeds: rows.len(), ..dims };
             let agent = make_agent(cfg, group_dims);
-            let group_avals = state_avals.map(|_, a| rows_aval(a, &rows));
+            let group_avals = state_avals.map_ref(&mut |a| rows_aval(a, &rows));
             let batch_avals = Batch::avals(group_dims);
             let what = || format!("compiling the programs of seed group {rows:?}");
             let updates = compile_update_variants(client, agent.as_ref(), &group_avals, &batch_avals, SINGLE_THREADED)
                 .with_context(what)?;
-            let actor_avals = group_avals.subtree("actor");
+            let actor_avals = group_avals.actor.params.clone();
             let act =
                 compile_act(client, agent.as_ref(), &actor_avals, rows.len(), dims.obs, false).with_context(what)?;
-            groups.push(SeedGroup { rows, updates, act, batch_avals, state_avals: group_avals, layout, state: None });
+            groups.push(SeedGroup { rows, updates, act, batch_avals, state_avals: group_avals, state: None });
         }
         Ok(SeedGroups { groups, seeds: dims.seeds })
     }
@@ -109,37 +108,30 @@ impl SeedGroups {
 
     /// Gives every group its rows of `state`, the state of all seeds (copied through the host).
     pub fn load(&mut self, client: &Client, state: &AgentState<DeviceBuffer>) -> Result<()> {
-        let leaves: Vec<(String, Vec<u8>)> =
-            state.iter().map(|(n, b)| Ok((n.to_string(), b.to_host_bytes()?))).collect::<Result<_>>()?;
+        let leaves: Vec<Vec<u8>> = pytree::leaves(state).iter().map(|b| b.to_host_bytes()).collect::<Result<_>>()?;
         for g in &mut self.groups {
-            let mut tree = Tree::new();
-            for (name, bytes) in &leaves {
-                let aval = g.state_avals.req(name)?;
+            let mut parts = vec![];
+            for (bytes, aval) in leaves.iter().zip(pytree::leaves(&g.state_avals)) {
                 let part = if aval.shape.is_empty() {
                     &bytes[..]
                 } else {
                     let row = bytes.len() / self.seeds;
                     &bytes[g.rows.start * row..g.rows.end * row]
                 };
-                tree.insert(name.as_str(), client.buffer_from_bytes(aval, part)?);
+                parts.push(client.buffer_from_bytes(aval, part)?);
             }
-            g.state = Some(AgentState::from_tree(tree, &g.layout)?);
+            g.state = Some(pytree::rebuild(&g.state_avals, parts)?);
         }
         Ok(())
     }
 
-    /// The state of all seeds, as one tree of `state_avals` (the batched state's), assembled
-    /// from the groups' states through the host.
-    pub fn assemble(&self, client: &Client, state_avals: &Tree<Aval>) -> Result<AgentState<DeviceBuffer>> {
-        let mut tree = Tree::new();
-        for (name, aval) in state_avals.iter() {
-            let parts: Vec<&DeviceBuffer> = self
-                .groups
-                .iter()
-                .map(|g| {
-                    g.state().get(name).with_context(|| format!("seed group {:?} has no state leaf {name}", g.rows))
-                })
-                .collect::<Result<_>>()?;
+    /// The state of all seeds, of `state_avals` (the batched state's), assembled from the
+    /// groups' states through the host.
+    pub fn assemble(&self, client: &Client, state_avals: &AgentState<Aval>) -> Result<AgentState<DeviceBuffer>> {
+        let per_group: Vec<Vec<&DeviceBuffer>> = self.groups.iter().map(|g| pytree::leaves(g.state())).collect();
+        let mut leaves = vec![];
+        for (i, aval) in pytree::leaves(state_avals).into_iter().enumerate() {
+            let parts: Vec<&DeviceBuffer> = per_group.iter().map(|g| g[i]).collect();
             let bytes = if aval.shape.is_empty() {
                 parts[0].to_host_bytes()?
             } else {
@@ -149,9 +141,9 @@ impl SeedGroups {
                 }
                 all
             };
-            tree.insert(name, client.buffer_from_bytes(aval, &bytes)?);
+            leaves.push(client.buffer_from_bytes(aval, &bytes)?);
         }
-        AgentState::from_tree(tree, &self.groups[0].layout)
+        pytree::rebuild(state_avals, leaves)
     }
 
     /// One update of every group, each on a thread of its own, from the host batch of all
@@ -217,9 +209,9 @@ impl SeedGroup {
         let bufs: Vec<DeviceBuffer> = uploads.into_vec().into_iter().collect::<Result<_>>()?;
         let refs: Vec<&DeviceBuffer> = bufs.iter().collect();
         let prog = self.updates.pick(critic_only);
-        let state = self.state.take().expect("a seed group's state is loaded before its first update").into_tree();
+        let state = self.state.take().expect("a seed group's state is loaded before its first update");
         let (state, mut outs) = prog.program.run(state, &refs)?;
-        self.state = Some(AgentState::from_tree(state, &self.layout)?);
+        self.state = Some(state);
         outs.pop().expect("the update returns its metrics").to_host::<f32>()
     }
 }

@@ -371,9 +371,9 @@ impl Trainer {
                     .as_ref()
                     .expect("built with the updates when there are no seed groups")
                     .pick(critic_only);
-                let state = self.state.take().expect("state present").into_tree();
+                let state = self.state.take().expect("state present");
                 let (state, mut outs) = prog.program.run(state, &refs)?;
-                self.state = OnceCell::from(AgentState::from_tree(state, &self.programs.layout)?);
+                self.state = OnceCell::from(state);
                 outs.pop().expect("the update returns its metrics").to_host::<f32>()?
             }
         };

@@ -7,7 +7,7 @@ use super::groups::SeedGroups;
 use super::progress::Progress;
 use super::rundir::{self, RunDirLock};
 use super::{build_programs, to_f32, Trainer};
-use crate::agents::{make_agent, AgentState, Batch, Dims};
+use crate::agents::{make_agent, Batch, Dims};
 use crate::checkpoint::{Checkpoint, HostTensor};
 use crate::config::TrainConfig;
 use crate::episodes::{episode_seed, unscale, EpisodeKind};
@@ -16,7 +16,7 @@ use crate::replay::MultiReplay;
 use anyhow::{bail, Context, Result};
 use envs::{Env, VecEnv};
 use graphs::pjrt::Client;
-use graphs::Tree;
+use graphs::pytree;
 use std::cell::OnceCell;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -196,7 +196,7 @@ impl Trainer {
             // The groups start from the batched init program's state, so that G does not
             // change a run's initialisation.
             let mut groups = (group_count > 1)
-                .then(|| SeedGroups::compile(&client, &cfg, dims, group_count, &programs.state_avals, programs.layout))
+                .then(|| SeedGroups::compile(&client, &cfg, dims, group_count, &programs.state_avals))
                 .transpose()?;
             if let Some(g) = &mut groups {
                 g.load(&client, &state)?;
@@ -281,12 +281,12 @@ impl Trainer {
         let expected: BTreeMap<String, (crate::checkpoint::DType, Vec<usize>)> =
             self.programs.state_avals.iter().map(|(n, a)| (format!("state.{n}"), (a.dtype, a.shape.clone()))).collect();
         ck.check_compatible(self.cfg.algo, &self.cfg.env, &expected)?;
-        let mut state = Tree::new();
+        let mut leaves = vec![];
         for (name, a) in self.programs.state_avals.iter() {
             let t = ck.take(&format!("state.{name}"))?;
-            state.insert(name, self.client.buffer_from_bytes(a, t.bytes()?)?);
+            leaves.push(self.client.buffer_from_bytes(a, t.bytes()?)?);
         }
-        let state = AgentState::from_tree(state, &self.programs.layout)?;
+        let state = pytree::rebuild(&self.programs.state_avals, leaves)?;
         if let Some(g) = &mut self.groups {
             g.load(&self.client, &state)?;
         }

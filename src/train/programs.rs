@@ -2,12 +2,13 @@
 //! variants with their packed metrics, and the act programs, plus the calls that run them from
 //! the host. Everything is compiled at start-up; nothing here compiles inside the loop.
 
-use crate::agents::{Agent, AgentState, Batch, Dims, Layout, Noise};
+use crate::agents::{Actor, Agent, AgentState, Batch, Dims, Layout, Noise};
 use anyhow::{Context, Result};
-use graphs::jit::{run_tree, StepProgram};
+use graphs::jit::{run_init, StepProgram};
 use graphs::pjrt::{Client, DeviceBuffer, Executable};
 use graphs::random::{key_words, threefry2x32_host};
-use graphs::{Aval, DType, Graph, Tensor, Tree};
+use graphs::pytree::{self, Pytree};
+use graphs::{Aval, DType, Graph, Tensor};
 use std::time::Instant;
 
 /// Key words `[S, 2]` for a device program, one row per seed, from (seed, purpose, counter).
@@ -23,7 +24,7 @@ pub(super) fn keys(seeds: &[u64], purpose: u32, counter: u64) -> Vec<u32> {
 /// updated networks is finite, else 0.
 pub struct UpdateProgram {
     /// `(state, batch) -> (state', metrics [n + 1, S])`.
-    pub program: StepProgram,
+    pub program: StepProgram<AgentState<Aval>>,
     /// `present[j]`: field j of [`UpdateMetrics::into_vec`] is a row of the output.
     pub present: Vec<bool>,
 }
@@ -76,8 +77,8 @@ pub struct Programs {
     pub act_det: Executable,
     /// Which networks the state has.
     pub layout: Layout,
-    /// The state's names and avals (the checkpoint's `state.*` tensors).
-    pub state_avals: Tree<Aval>,
+    /// The state's avals (names: the checkpoint's `state.*` tensors).
+    pub state_avals: AgentState<Aval>,
     /// The batch's avals, host arrays uploaded in this shape.
     pub batch_avals: Batch<Aval>,
     /// Seconds spent tracing and compiling.
@@ -90,11 +91,10 @@ pub struct Programs {
 pub(crate) fn traced_update(
     g: &Graph,
     agent: &dyn Agent,
-    st: Tree<Tensor>,
+    state: AgentState<Tensor>,
     bt: Vec<Tensor>,
     policy_step: bool,
-) -> (Tree<Tensor>, Tensor, Vec<bool>) {
-    let state = AgentState::from_tree(st, &agent.layout()).expect("the state avals were checked against the layout");
+) -> (AgentState<Tensor>, Tensor, Vec<bool>) {
     let batch = Batch::from_vec(bt).expect("five batch inputs");
     let (next, metrics) = agent.update(&state, &batch, policy_step, Noise::FromKey);
     let fields = metrics.into_vec();
@@ -103,26 +103,25 @@ pub(crate) fn traced_update(
     // Finite losses can still take a step to inf parameters, whose NaN shows only in the
     // next update's losses, after the actor has acted on them. The online networks suffice:
     // targets and Adam moments follow from them.
-    let nets = [Some(&next.actor)]
+    let mut params = pytree::leaves(&next.actor.params);
+    params.extend(next.critics.iter().flat_map(|c| pytree::leaves(&c.params)));
+    params.extend(next.protester.iter().flat_map(|p| pytree::leaves(&p.params)));
+    params.extend(next.log_alpha.iter().map(|a| &a.params.value));
+    let params_finite = params
         .into_iter()
-        .chain(next.critics.iter().map(Some))
-        .chain([next.protester.as_ref(), next.log_alpha.as_ref()]);
-    let params_finite = nets
-        .flatten()
-        .flat_map(|n| n.params.values())
         .map(all_finite)
         .reduce(|a, b| a.minimum(&b))
         .expect("every agent has an actor");
     rows.push(params_finite.expand_dims(0));
     let refs: Vec<&Tensor> = rows.iter().collect();
-    (next.into_tree(), g.concatenate(&refs, 0), present)
+    (next, g.concatenate(&refs, 0), present)
 }
 
 /// Compile the update variant `policy_step` of `agent` with per-executable XLA `options`.
 fn compile_update(
     client: &Client,
     agent: &dyn Agent,
-    state_avals: &Tree<Aval>,
+    state_avals: &AgentState<Aval>,
     batch_avals: &Batch<Aval>,
     policy_step: bool,
     options: &[(&str, bool)],
@@ -142,7 +141,7 @@ fn compile_update(
 pub(super) fn compile_update_variants(
     client: &Client,
     agent: &dyn Agent,
-    state_avals: &Tree<Aval>,
+    state_avals: &AgentState<Aval>,
     batch_avals: &Batch<Aval>,
     options: &[(&str, bool)],
 ) -> Result<UpdateVariants> {
@@ -158,13 +157,13 @@ pub(super) fn compile_update_variants(
 pub fn compile_act(
     client: &Client,
     agent: &dyn Agent,
-    actor_avals: &Tree<Aval>,
+    actor_avals: &Actor<Aval>,
     seeds: usize,
     obs: usize,
     deterministic: bool,
 ) -> Result<Executable> {
     let g = Graph::new();
-    let actor = actor_avals.map(|_, a| g.input_aval(a));
+    let actor = actor_avals.map_ref(&mut |a| g.input_aval(a));
     let obs = g.input(DType::F32, &[seeds, obs]);
     let key = g.input(DType::U32, &[seeds, 2]);
     let a = agent.act(&actor, &obs, &key, deterministic);
@@ -184,14 +183,12 @@ pub fn build_programs(
     let t0 = Instant::now();
     let layout = agent.layout();
     let init_key = client.buffer(&keys(seeds, 0x696e_6974, 0), &[dims.seeds, 2])?;
-    let state =
-        run_tree(client, &[&init_key], |_, k| agent.init(&k[0]).into_tree()).context("compiling the init program")?;
-    let state_avals = state.map(|_, b| b.aval().clone());
-    let state = AgentState::from_tree(state, &layout)?;
+    let state = run_init(client, &[&init_key], |_, k| agent.init(&k[0])).context("compiling the init program")?;
+    let state_avals = state.map_ref(&mut |b| b.aval().clone());
     let batch_avals = Batch::avals(dims);
     let updates =
         updates.then(|| compile_update_variants(client, agent, &state_avals, &batch_avals, options)).transpose()?;
-    let actor_avals = state.actor.params.map(|_, b| b.aval().clone());
+    let actor_avals = state_avals.actor.params.clone();
     let act = compile_act(client, agent, &actor_avals, dims.seeds, dims.obs, false)?;
     let act_det = compile_act(client, agent, &actor_avals, dims.seeds, dims.obs, true)?;
     let programs =
@@ -203,7 +200,7 @@ pub fn build_programs(
 pub fn act(
     client: &Client,
     exe: &Executable,
-    actor: &Tree<DeviceBuffer>,
+    actor: &Actor<DeviceBuffer>,
     obs: &[Vec<f64>],
     key: &[u32],
 ) -> Result<Vec<Vec<f32>>> {
@@ -216,7 +213,7 @@ pub fn act(
 pub(crate) fn run_on_actor(
     client: &Client,
     exe: &Executable,
-    actor: &Tree<DeviceBuffer>,
+    actor: &Actor<DeviceBuffer>,
     obs: &[Vec<f64>],
     key: &[u32],
 ) -> Result<Vec<DeviceBuffer>> {
@@ -224,7 +221,7 @@ pub(crate) fn run_on_actor(
     let flat: Vec<f32> = obs.iter().flat_map(|o| o.iter().map(|&x| x as f32)).collect();
     let obs_buf = client.buffer(&flat, &[s, obs[0].len()])?;
     let key_buf = client.buffer(key, &[s, 2])?;
-    let mut args: Vec<&DeviceBuffer> = actor.values().collect();
+    let mut args: Vec<&DeviceBuffer> = pytree::leaves(actor);
     args.push(&obs_buf);
     args.push(&key_buf);
     exe.execute_borrowed(&args)

@@ -443,8 +443,9 @@ fn gaussian_actor_clamps_log_std() {
     inputs.push(Host::f32(&[1, 2, 1], vec![3.0, -3.0]));
     let out = run(&c, &inputs, |_, i| {
         let n = names.len();
-        let params = Tree::unflatten(names.clone(), i[..n].to_vec()).unwrap();
-        let (mu, ls) = gaussian_actor(&params, &i[n]);
+        let mut params = Tree::unflatten(names.clone(), i[..n].to_vec()).unwrap();
+        let actor = moderate::agents::Actor::take(&mut params, "", false).unwrap();
+        let (mu, ls) = gaussian_actor(actor.gaussian(), &i[n]);
         vec![mu, ls]
     });
     close32("mu[0]", out[0].data[0], 1.6);

@@ -54,11 +54,8 @@ fn argmax_evaluations(dir: &Path, seeds: &[u64]) -> Vec<(u64, f64)> {
 /// Seed k's row of every actor tensor of the trainer's current state.
 fn actor_row(t: &Trainer, k: usize) -> Vec<(String, Vec<f32>)> {
     let s = t.config().seeds.len();
-    t.state()
-        .unwrap()
-        .actor
-        .params
-        .iter()
+    graphs::pytree::named(&t.state().unwrap().actor.params)
+        .into_iter()
         .map(|(name, buf)| {
             let all: Vec<f32> = buf.to_host().unwrap();
             let per = all.len() / s;

@@ -83,7 +83,8 @@ pub fn init_state(c: &Client, agent: &dyn Agent, seeds: &[u64]) -> Tree<Host> {
     let key = key_host(seeds);
     let g = Graph::new();
     let k = g.input_aval(&key.aval());
-    let (names, outs) = agent.init(&k).into_tree().flatten();
+    let state = agent.init(&k);
+    let (names, outs): (Vec<String>, Vec<Tensor>) = state.iter().map(|(n, t)| (n, t.clone())).unzip();
     g.finish().expect("init traces");
     let exe = graphs::jit::compile(c, &g, &outs, &[]).expect("init compiles");
     let kb = key.to_device(c);
@@ -154,10 +155,10 @@ pub fn run_update_with(
         hb.extend([&n.next_obs, &n.obs]);
         UpdateNoise { next_obs: g.input_aval(&n.next_obs.aval()), obs: g.input_aval(&n.obs.aval()) }
     });
-    let st = AgentState::from_tree(st, &agent.layout()).unwrap();
+    let st = AgentState::from_named(st, &agent.layout()).unwrap();
     let (next, metrics) = agent.update(&st, &batch, policy_step, given.as_ref().map_or(Noise::FromKey, Noise::Given));
     g.finish().expect("update traces");
-    let (sn, mut outs) = next.into_tree().flatten();
+    let (sn, mut outs): (Vec<String>, Vec<Tensor>) = next.iter().map(|(n, t)| (n, t.clone())).unzip();
     // Metrics under their column names without the namespace (`losses/critic_loss` -> `critic_loss`).
     let named = UpdateMetrics::<Tensor>::COLUMNS
         .iter()
