@@ -1,4 +1,7 @@
-//! Checkpoint files: named host tensors plus string metadata, stored as safetensors.
+//! Checkpoint files: named host tensors plus string metadata, stored as safetensors. This is
+//! the project's one reader and writer of safetensors files: checkpoints, the best actors
+//! (`train/best.rs`), exported actors ([`Checkpoint::plain`], written by `export.rs`, read back
+//! by `policy.rs` through [`Checkpoint::from_bytes_of`]).
 //!
 //! A [`Checkpoint`] maps dotted tree paths (`actor.l0.w`, `opt.critic.m.q1.l2.b`,
 //! `replay.0.obs`, ...) to [`HostTensor`]s and carries provenance in the safetensors
@@ -59,8 +62,6 @@ use crate::config::{Algo, TrainConfig};
 
 mod format;
 mod tensor;
-/// A safetensors parse error in words, for other readers of safetensors files (`policy.rs`).
-pub(crate) use format::describe as describe_safetensors_error;
 use format::*;
 pub use tensor::HostTensor;
 use tensor::{Data, MappedFile, View};
@@ -123,6 +124,12 @@ impl<'a> Checkpoint<'a> {
         metadata.insert(meta::STEP.into(), step.to_string());
         metadata.insert(meta::CRATE_VERSION.into(), env!("CARGO_PKG_VERSION").into());
         metadata.insert(meta::FORMAT_VERSION.into(), FORMAT_VERSION.into());
+        Checkpoint { tensors: BTreeMap::new(), metadata, source: None }
+    }
+
+    /// A file of tensors with `metadata` alone, without a checkpoint's provenance or checksum
+    /// (an exported actor: `export.rs`).
+    pub fn plain(metadata: BTreeMap<String, String>) -> Self {
         Checkpoint { tensors: BTreeMap::new(), metadata, source: None }
     }
 
@@ -324,8 +331,13 @@ impl<'a> Checkpoint<'a> {
     /// Parses and checks safetensors bytes in full, copying the tensors (the in-memory form of
     /// [`Checkpoint::load_any`], for small files and tests).
     pub fn from_bytes(bytes: &[u8]) -> Result<Checkpoint<'static>> {
+        Checkpoint::from_bytes_of(bytes, "checkpoint")
+    }
+
+    /// [`Checkpoint::from_bytes`] of the file that `origin` names in errors (`policy a.safetensors`).
+    pub fn from_bytes_of(bytes: &[u8], origin: &str) -> Result<Checkpoint<'static>> {
         let hash = |e: &Entry| hash_bytes(&bytes[e.range.clone()]);
-        let (entries, metadata) = parse(bytes, false, &|_| false, &hash).map_err(|e| anyhow!("checkpoint {e}"))?;
+        let (entries, metadata) = parse(bytes, false, &|_| false, &hash).map_err(|e| anyhow!("{origin} {e}"))?;
         let tensors = entries
             .into_iter()
             .map(|(name, (e, _))| {

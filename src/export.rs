@@ -167,8 +167,7 @@ fn actor_file(actor: &Actor) -> Result<Checkpoint<'static>> {
         action_low: space.low.clone(),
         action_high: space.high.clone(),
     };
-    let mut ck = Checkpoint::new(&actor.cfg, 0);
-    ck.metadata = meta.to_metadata();
+    let mut ck = Checkpoint::plain(meta.to_metadata());
     for (name, (shape, data)) in &actor.tensors {
         ck.insert(name.clone(), HostTensor::from_slice(shape.clone(), data));
     }

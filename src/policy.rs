@@ -7,15 +7,19 @@
 //! f32 first, as the format says, so the forward pass is the file's network evaluated in f64:
 //! it differs from the compiled f32 actor by the latter's rounding (~1e-7 relative), not more.
 //!
+//! The file is read by the checkpoint module ([`Checkpoint::from_bytes_of`]) and its network by
+//! the training state's own [`Actor`] (`agents/state.rs`), under the same names.
+//!
 //! Not here: writing the file (`export.rs`), running episodes (`moderate eval --policy` is
 //! [`crate::eval::evaluate`]), the ONNX form of the same network
 //! (`onnx.rs`, built from a [`Policy`] so that both compute one network).
 
-use crate::checkpoint::{describe_safetensors_error, is_checkpoint};
+use crate::agents::Actor;
+use crate::checkpoint::{is_checkpoint, Checkpoint, DType};
 use crate::config::Algo;
 use anyhow::{anyhow, bail, Context, Result};
+use graphs::Tree;
 use ndarray::{Array1, Array2, ArrayView1, ArrayView2, Axis};
-use safetensors::{Dtype, SafeTensors};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -88,7 +92,7 @@ impl ExportMeta {
 
     /// Reads and checks the metadata of the file `origin` names; an error names the key at
     /// fault (the bounds are checked against the network by [`Policy::from_bytes`]).
-    pub fn from_metadata(metadata: &std::collections::HashMap<String, String>, origin: &str) -> Result<ExportMeta> {
+    pub fn from_metadata(metadata: &BTreeMap<String, String>, origin: &str) -> Result<ExportMeta> {
         let meta = |key: &str| -> Result<&str> {
             metadata.get(key).map(String::as_str).ok_or_else(|| {
                 anyhow!("{origin} has no `{key}` in its metadata: it is not an actor written by `moderate export`")
@@ -142,6 +146,22 @@ pub struct Dense {
 }
 
 impl Dense {
+    /// Layer `name` of the file `origin` from its `w` [in, out] and `b` [out], checking their
+    /// shapes.
+    fn new(name: String, layer: graphs::nn::Dense<(Vec<usize>, Vec<f64>)>, origin: &str) -> Result<Dense> {
+        let ((ws, w), (bs, b)) = (layer.w, layer.b);
+        for (suffix, shape, rank) in [("w", &ws, 2), ("b", &bs, 1)] {
+            if shape.len() != rank {
+                bail!("{origin}: tensor `{name}.{suffix}` has shape {shape:?}, expected rank {rank}");
+            }
+        }
+        if bs[0] != ws[1] {
+            bail!("{origin}: tensor `{name}.b` has shape {bs:?}, but `{name}.w` {ws:?} has {} outputs", ws[1]);
+        }
+        let w = Array2::from_shape_vec((ws[0], ws[1]), w).expect("the shape was read with the data");
+        Ok(Dense { name, w, b: Array1::from(b) })
+    }
+
     fn forward(&self, x: &Array2<f64>) -> Array2<f64> {
         x.dot(&self.w) + &self.b
     }
@@ -196,45 +216,55 @@ impl Policy {
     /// [`Policy::load`] of bytes already in memory; `source` names them in errors.
     pub fn from_bytes(bytes: &[u8], source: &Path) -> Result<Policy> {
         let origin = format!("policy {}", source.display());
-        let file = SafeTensors::deserialize(bytes)
-            .map_err(|e| anyhow!("{origin} {}", describe_safetensors_error(e, bytes)))?;
-        let (_, header) = SafeTensors::read_metadata(bytes)
-            .map_err(|e| anyhow!("{origin} {}", describe_safetensors_error(e, bytes)))?;
-        let metadata = header.metadata().clone().unwrap_or_default();
-        let meta = ExportMeta::from_metadata(&metadata, &origin)?;
+        let file = Checkpoint::from_bytes_of(bytes, &origin)?;
+        let meta = ExportMeta::from_metadata(&file.metadata, &origin)?;
         let kind = meta.kind;
         let (action_low, action_high) = (Array1::from(meta.action_low.clone()), Array1::from(meta.action_high.clone()));
 
-        let mut tensors: BTreeMap<String, (Vec<usize>, Vec<f64>)> = BTreeMap::new();
-        for (name, view) in file.tensors() {
-            if view.dtype() != Dtype::F32 {
-                bail!("{origin}: tensor `{name}` is {:?}, an exported actor's tensors are F32", view.dtype());
+        let mut tensors: Tree<(Vec<usize>, Vec<f64>)> = Tree::new();
+        for (name, t) in &file.tensors {
+            if t.dtype != DType::F32 {
+                bail!("{origin}: tensor `{name}` is {:?}, an exported actor's tensors are F32", t.dtype);
             }
-            let data: Vec<f64> = view
-                .data()
-                .chunks_exact(4)
-                .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")) as f64)
-                .collect();
+            let data: Vec<f64> = t.to_vec::<f32>()?.into_iter().map(f64::from).collect();
             if let Some(i) = data.iter().position(|x| !x.is_finite()) {
                 bail!("{origin}: tensor `{name}` has a value that is not finite ({} at index {i})", data[i]);
             }
-            tensors.insert(name, (view.shape().to_vec(), data));
+            tensors.insert(name.clone(), (t.shape.clone(), data));
         }
-        let layer_prefix = match kind {
-            PolicyKind::Deterministic => "",
-            PolicyKind::SquashedGaussian => "trunk.",
-        };
-        let mut layers = vec![];
-        while tensors.contains_key(&format!("{layer_prefix}l{}.w", layers.len())) {
-            layers.push(take_dense(&mut tensors, &origin, &format!("{layer_prefix}l{}", layers.len()))?);
+        // The network is the training state's actor (`agents::Actor`), read by the same names.
+        let actor = Actor::take(&mut tensors, "", kind == PolicyKind::Deterministic).map_err(|e| {
+            let hint = match kind {
+                PolicyKind::Deterministic => " (a deterministic actor's layers are l0, l1, ...)",
+                PolicyKind::SquashedGaussian => "",
+            };
+            anyhow!("{origin}: tensor {e}{hint}")
+        })?;
+        if let Some(name) = tensors.names().next() {
+            bail!("{origin}: unexpected tensor `{name}` (layer names must run l0, l1, ... without a gap)");
         }
-        let output = match kind {
-            PolicyKind::Deterministic => layers.pop().ok_or_else(|| {
-                anyhow!("{origin}: tensor `l0.w` is missing (a deterministic actor's layers are l0, l1, ...)")
-            })?,
-            PolicyKind::SquashedGaussian => {
-                let mu = take_dense(&mut tensors, &origin, "mu")?;
-                let log_std = take_dense(&mut tensors, &origin, "log_std")?;
+        let dense = |name: String, layer: graphs::nn::Dense<(Vec<usize>, Vec<f64>)>| Dense::new(name, layer, &origin);
+        let (layers, output) = match actor {
+            Actor::Deterministic(mlp) => {
+                let mut layers: Vec<Dense> = mlp
+                    .layers
+                    .into_iter()
+                    .enumerate()
+                    .map(|(i, l)| dense(format!("l{i}"), l))
+                    .collect::<Result<_>>()?;
+                let output = layers.pop().expect("an MLP has a layer");
+                (layers, output)
+            }
+            Actor::Gaussian(g) => {
+                let layers = g
+                    .trunk
+                    .layers
+                    .into_iter()
+                    .enumerate()
+                    .map(|(i, l)| dense(format!("trunk.l{i}"), l))
+                    .collect::<Result<_>>()?;
+                let mu = dense("mu".into(), g.mu)?;
+                let log_std = dense("log_std".into(), g.log_std)?;
                 if log_std.w.dim() != mu.w.dim() {
                     bail!(
                         "{origin}: tensor `log_std.w` has shape {:?}, but `mu.w` has {:?}",
@@ -242,13 +272,9 @@ impl Policy {
                         mu.w.shape()
                     );
                 }
-                mu
+                (layers, mu)
             }
         };
-        if let Some(name) = tensors.keys().next() {
-            let next = format!("{layer_prefix}l{}.w", layers.len() + usize::from(kind == PolicyKind::Deterministic));
-            bail!("{origin}: unexpected tensor `{name}` (layer names must run l0, l1, ... without a gap; after the last layer found, `{next}` is missing)");
-        }
         let mut inputs = layers.first().unwrap_or(&output).w.nrows();
         for layer in layers.iter().chain([&output]) {
             if layer.w.nrows() != inputs {
@@ -372,25 +398,6 @@ impl Policy {
         }
         self.output.forward(&h).mapv(f64::tanh)
     }
-}
-
-/// Removes layer `name`'s `.w` [in, out] and `.b` [out] from `tensors`, checking their shapes.
-fn take_dense(tensors: &mut BTreeMap<String, (Vec<usize>, Vec<f64>)>, origin: &str, name: &str) -> Result<Dense> {
-    let mut part = |suffix: &str, rank: usize| -> Result<(Vec<usize>, Vec<f64>)> {
-        let key = format!("{name}.{suffix}");
-        let (shape, data) = tensors.remove(&key).ok_or_else(|| anyhow!("{origin}: tensor `{key}` is missing"))?;
-        if shape.len() != rank {
-            bail!("{origin}: tensor `{key}` has shape {shape:?}, expected rank {rank}");
-        }
-        Ok((shape, data))
-    };
-    let (ws, w) = part("w", 2)?;
-    let (bs, b) = part("b", 1)?;
-    if bs[0] != ws[1] {
-        bail!("{origin}: tensor `{name}.b` has shape {bs:?}, but `{name}.w` {ws:?} has {} outputs", ws[1]);
-    }
-    let w = Array2::from_shape_vec((ws[0], ws[1]), w).expect("the shape was read with the data");
-    Ok(Dense { name: name.to_string(), w, b: Array1::from(b) })
 }
 
 #[cfg(test)]

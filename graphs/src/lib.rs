@@ -2,13 +2,15 @@
 //!
 //! The pipeline is a chain of verbs, one module each:
 //! trace (`graph`, `ops`) -> differentiate (`grad`) -> lower (`lower`) -> compile and run
-//! (`jit`, `pjrt`). Parameters are pure trees (`tree`), networks and composites are in `nn`,
-//! Adam and Polyak averaging in `optim`, the functional PRNG in `random`.
+//! (`jit`, `pjrt`). Parameters and states are typed pytrees (`pytree`: leaves in field order),
+//! named only for files (`tree`); networks and composites are in `nn`, Adam and Polyak averaging
+//! in `optim`, the functional PRNG in `random`.
 //!
 //! Glossary (JAX's vocabulary): an *aval* is a tensor's dtype and shape; an *eqn* is one
 //! primitive applied to variables; a *var* names a value of the graph; the *primal* is a value
 //! of the forward pass and its *cotangent* (`ct`) the gradient of the loss with respect to it;
-//! to *lower* is to translate the graph into StableHLO text.
+//! to *lower* is to translate the graph into StableHLO text; a *pytree* is a structure of leaves
+//! that a program takes and returns flat, in a fixed order.
 #![deny(missing_docs)]
 
 pub mod aval;

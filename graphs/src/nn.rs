@@ -6,8 +6,8 @@
 
 use crate::aval::DType;
 use crate::graph::Tensor;
-use crate::random;
 use crate::pytree::{join, Pytree};
+use crate::random;
 use crate::tree::Tree;
 
 impl Tensor {
@@ -88,11 +88,11 @@ impl<T> Pytree<T> for Dense<T> {
 
 impl<T> Dense<T> {
     /// The layer stored under `prefix` (`prefix.w`, `prefix.b`), moved out of `tree`; an error
-    /// names a missing leaf.
+    /// names a missing leaf ("`mu.b` is missing").
     pub fn take(tree: &mut Tree<T>, prefix: &str) -> anyhow::Result<Dense<T>> {
         let mut leaf = |name: &str| {
             let key = join(prefix, name);
-            tree.remove(&key).ok_or_else(|| anyhow::anyhow!("no leaf `{key}`"))
+            tree.remove(&key).ok_or_else(|| anyhow::anyhow!("`{key}` is missing"))
         };
         Ok(Dense { w: leaf("w")?, b: leaf("b")? })
     }
@@ -145,7 +145,7 @@ impl<T> Mlp<T> {
         while tree.get(&join(prefix, &format!("l{}.w", layers.len()))).is_some() {
             layers.push(Dense::take(tree, &join(prefix, &format!("l{}", layers.len())))?);
         }
-        anyhow::ensure!(!layers.is_empty(), "no leaf `{}`", join(prefix, "l0.w"));
+        anyhow::ensure!(!layers.is_empty(), "`{}` is missing", join(prefix, "l0.w"));
         Ok(Mlp { layers })
     }
 }

@@ -4,11 +4,11 @@
 
 mod common;
 use common::{client, run, Host};
-use graphs::nn::Mlp;
-use graphs::pytree::{Leaf, Pytree};
-use graphs::optim::{polyak, Adam};
-use graphs::random::{self, key_words, threefry2x32_host};
 use graphs::jit::StepProgram;
+use graphs::nn::Mlp;
+use graphs::optim::{polyak, Adam};
+use graphs::pytree::{Leaf, Pytree};
+use graphs::random::{self, key_words, threefry2x32_host};
 use graphs::{grad, Aval, DType, Graph, Tree};
 
 fn key_host(seed: u64) -> Host {

@@ -96,8 +96,11 @@ impl Agent for Sac {
         let alpha_b = alpha.expand_dims(1); // [S, 1] against [S, B]
 
         // ---- TARGET: a fresh sample a' ~ pi(.|s') from the online actor.
-        let (a_next, logp_next) =
-            gaussian_policy_sample_from(state.actor.params.gaussian(), &b.next_obs, &noise.at_next_obs(&k[2], &sample_shape));
+        let (a_next, logp_next) = gaussian_policy_sample_from(
+            state.actor.params.gaussian(),
+            &b.next_obs,
+            &noise.at_next_obs(&k[2], &sample_shape),
+        );
         let q_next = moderate::next_q(state, self.moderate.as_ref(), &b.next_obs, &a_next);
         let soft_q_next = &q_next - &(&alpha_b * &logp_next);
         let not_done = 1.0 - &b.terminated;

@@ -156,7 +156,7 @@ impl<T> Pytree<T> for LogAlpha<T> {
 impl<T> LogAlpha<T> {
     fn take(tree: &mut Tree<T>, prefix: &str) -> Result<LogAlpha<T>> {
         let key = join(prefix, "value");
-        Ok(LogAlpha { value: tree.remove(&key).ok_or_else(|| anyhow!("no leaf `{key}`"))? })
+        Ok(LogAlpha { value: tree.remove(&key).ok_or_else(|| anyhow!("`{key}` is missing"))? })
     }
 }
 
@@ -206,7 +206,7 @@ impl<T, P: Pytree<T>> Net<P, T> {
         let m = take(tree, &format!("opt.{name}.m"))?;
         let v = take(tree, &format!("opt.{name}.v"))?;
         let key = format!("opt.{name}.t");
-        let t = tree.remove(&key).ok_or_else(|| anyhow!("no leaf `{key}`"))?;
+        let t = tree.remove(&key).ok_or_else(|| anyhow!("`{key}` is missing"))?;
         Ok(Net { params, adam: AdamState { m, v, t } })
     }
 }
@@ -311,7 +311,7 @@ impl<T> AgentState<T> {
     /// missing or unexpected leaf.
     pub fn from_named(tree: Tree<T>, layout: &Layout) -> Result<AgentState<T>> {
         let mut rest = tree;
-        let state = AgentState::take(&mut rest, layout).map_err(|e| anyhow!("the agent state has {e}"))?;
+        let state = AgentState::take(&mut rest, layout).map_err(|e| anyhow!("the agent state's leaf {e}"))?;
         if let Some(extra) = rest.names().next() {
             bail!("the agent state has a leaf `{extra}` that this algorithm does not use");
         }
@@ -328,7 +328,7 @@ impl<T> AgentState<T> {
             (0..layout.n_critics).map(|i| Mlp::take(rest, &critic_target_name(i))).collect::<Result<Vec<_>>>()?;
         let protester = layout.protester.then(|| Net::take(rest, PROTESTER, Mlp::take)).transpose()?;
         let log_alpha = (!det).then(|| Net::take(rest, LOG_ALPHA, LogAlpha::take)).transpose()?;
-        let rng = rest.remove(RNG).ok_or_else(|| anyhow!("no leaf `{RNG}`"))?;
+        let rng = rest.remove(RNG).ok_or_else(|| anyhow!("`{RNG}` is missing"))?;
         Ok(AgentState { actor, actor_target, critics, critic_targets, protester, log_alpha, rng })
     }
 }
@@ -354,7 +354,10 @@ mod tests {
         let layout = Layout { n_critics: 2, deterministic_actor: true, protester: true };
         let mut names: Vec<String> =
             ["actor", "critic.q0", "critic.q1", "protester"].iter().flat_map(|n| net(n)).collect();
-        names.extend(["actor_target.l0.w", "actor_target.l0.b", "critic_target.q0.l0.w", "critic_target.q0.l0.b"].map(String::from));
+        names.extend(
+            ["actor_target.l0.w", "actor_target.l0.b", "critic_target.q0.l0.w", "critic_target.q0.l0.b"]
+                .map(String::from),
+        );
         names.extend(["critic_target.q1.l0.w", "critic_target.q1.l0.b", "rng"].map(String::from));
         let refs: Vec<&str> = names.iter().map(String::as_str).collect();
         let tree = leaf_tree(&refs);

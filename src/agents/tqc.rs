@@ -158,8 +158,11 @@ impl Agent for Tqc {
         let n_critics = self.layout.n_critics;
 
         // ---- TARGET: pooled atoms [S, B, N M] and the mask of the kept k N.
-        let (a_next, logp_next) =
-            gaussian_policy_sample_from(state.actor.params.gaussian(), &b.next_obs, &noise.at_next_obs(&k[2], &sample_shape));
+        let (a_next, logp_next) = gaussian_policy_sample_from(
+            state.actor.params.gaussian(),
+            &b.next_obs,
+            &noise.at_next_obs(&k[2], &sample_shape),
+        );
         let kept = n_critics * (self.n_quantiles - self.drop_per_net);
         let target_atoms = atoms(&state.critic_targets, &b.next_obs, &a_next).stop_gradient();
         let sh = target_atoms.shape().to_vec();

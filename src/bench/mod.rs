@@ -82,9 +82,7 @@ fn grouped_update(
     groups: usize,
 ) -> Result<StepProgram<AgentState<Aval>>> {
     let seeds = programs.batch_avals.obs.shape[0];
-    if let Some((name, a)) =
-        programs.state_avals.iter().find(|(_, a)| a.shape.first().is_some_and(|&d| d != seeds))
-    {
+    if let Some((name, a)) = programs.state_avals.iter().find(|(_, a)| a.shape.first().is_some_and(|&d| d != seeds)) {
         anyhow::bail!("seed groups: state leaf {name} ({a}) has no leading seed axis of {seeds}");
     }
     let bounds: Vec<(usize, usize)> = (0..groups).map(|k| (k * seeds / groups, (k + 1) * seeds / groups)).collect();

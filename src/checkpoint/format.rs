@@ -182,7 +182,7 @@ pub(super) fn parse_tensor_checksums(json: &str, entries: &BTreeMap<String, Entr
 }
 
 /// A safetensors error in words (after "checkpoint FILE ").
-pub(crate) fn describe(e: SafeTensorError, bytes: &[u8]) -> anyhow::Error {
+pub(super) fn describe(e: SafeTensorError, bytes: &[u8]) -> anyhow::Error {
     let len = bytes.len();
     let declared = bytes.get(..8).map(|b| u64::from_le_bytes(b.try_into().unwrap()));
     match e {

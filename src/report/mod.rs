@@ -56,6 +56,12 @@ pub struct ReportArgs {
     /// report.json): what the study is and what its budget does and does not show.
     #[arg(long)]
     pub note: Option<PathBuf>,
+    /// Leave out the runs that have not reached their planned steps (by their `summary.json`):
+    /// the report of a study in progress, where a run still training would pull its task's
+    /// comparison step back to its last evaluation. Each run left out is named in the notes, and
+    /// its cells show as missing.
+    #[arg(long)]
+    pub finished_only: bool,
 }
 
 /// The moderate variants and the base each is compared with.
@@ -637,6 +643,11 @@ pub fn main(args: ReportArgs) -> Result<()> {
         );
     }
     let (all, unreadable) = runs::load(&args.inputs)?;
+    let mut all = all;
+    let left_out = if args.finished_only { leave_out_unfinished(&mut all) } else { vec![] };
+    if !all.is_empty() && left_out.len() == all.len() {
+        anyhow::bail!("--finished-only: no run has reached its planned steps ({})", left_out.join("; "));
+    }
     if all.is_empty() {
         match unreadable.is_empty() {
             true => anyhow::bail!("{}: the plan has no runs", args.inputs[0].display()),
@@ -646,7 +657,7 @@ pub fn main(args: ReportArgs) -> Result<()> {
             ),
         }
     }
-    let report = build(&args, &all, &unreadable, note)?;
+    let report = build(&args, &all, &unreadable, note, left_out)?;
     let out = &mut crate::output::Stdout;
     use std::io::Write;
     writeln!(
@@ -662,10 +673,35 @@ pub fn main(args: ReportArgs) -> Result<()> {
     Ok(())
 }
 
-fn build(args: &ReportArgs, all: &[Run], unreadable: &[runs::Unreadable], note: Option<String>) -> Result<Report> {
+/// Empties the logs of every run whose `summary.json` does not say it reached its planned
+/// steps, so that its cells are `missing` (the run and its cells stay in the report), and
+/// returns a note naming each with how far it got.
+fn leave_out_unfinished(all: &mut [Run]) -> Vec<String> {
+    let mut left_out = vec![];
+    for r in all.iter_mut().filter(|r| r.summary.as_ref().is_none_or(|s| s.steps < r.steps)) {
+        let reached = match r.last_common_step() {
+            Some(step) => format!("its last evaluation every seed reached is at step {step}"),
+            None => "no evaluation yet".to_string(),
+        };
+        left_out.push(format!(
+            "{} ({} on {}): left out (--finished-only), not at its {} planned steps: {reached}",
+            r.name, r.algo, r.env, r.steps
+        ));
+        (r.evals, r.target_q, r.updates_per_s, r.bias) = (vec![], vec![], vec![], vec![]);
+    }
+    left_out
+}
+
+fn build(
+    args: &ReportArgs,
+    all: &[Run],
+    unreadable: &[runs::Unreadable],
+    note: Option<String>,
+    left_out: Vec<String>,
+) -> Result<Report> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create the report directory {}", args.out.display()))?;
-    let mut notes = vec![];
+    let mut notes = left_out;
     let t1g = groups(all, "table1");
     let table1 = (!t1g.is_empty()).then(|| score_table(all, &t1g, |g| paper::table1(g.algo, &g.env)));
     let t4g = groups(all, "table4");
@@ -940,6 +976,34 @@ mod tests {
         let (ant, hop) = (paper::reference("Ant-v4").unwrap(), paper::reference("Hopper-v4").unwrap());
         let want = stats::mean(&[2.0 / ant, 4.0 / ant, 1.0 / hop, 3.0 / hop]);
         assert!((agg.mean.value - want).abs() < 1e-12);
+    }
+
+    #[test]
+    fn finished_only_keeps_the_runs_at_their_planned_steps_and_names_the_others() {
+        let summary = |steps: u64| -> crate::train::Summary {
+            serde_json::from_value(serde_json::json!({
+                "steps": steps, "updates": 0, "final_eval": [], "interrupted": steps < 300,
+                "compiles": 0, "startup_compiles": 0, "compile_s": 0.0
+            }))
+            .unwrap()
+        };
+        let mut done = run(Algo::Mpg, "Hopper-v4", "", "table1", 300, &[(300, 0, 1.0), (300, 1, 2.0)]);
+        done.summary = Some(summary(300));
+        let mut stopped = run(Algo::Ddpg, "Hopper-v4", "", "table1", 300, &[(100, 0, 1.0), (100, 1, 2.0)]);
+        stopped.summary = Some(summary(150));
+        let running = run(Algo::Mac, "Hopper-v4", "", "table1", 300, &[]);
+        let mut all = vec![done, stopped, running];
+        let notes = leave_out_unfinished(&mut all);
+        assert_eq!(notes.len(), 2, "{notes:?}");
+        assert!(notes[0].contains("ddpg-Hopper-v4") && notes[0].contains("step 100"), "{}", notes[0]);
+        assert!(notes[1].contains("mac-Hopper-v4") && notes[1].contains("no evaluation yet"), "{}", notes[1]);
+        assert_eq!(all.iter().map(|r| r.evals.len()).collect::<Vec<_>>(), [2, 0, 0]);
+        // The table then compares at the finished run's last step, not the stopped one's, and
+        // keeps the rows of the others with their cells missing.
+        let t = score_table(&all, &groups(&all, "table1"), |g| paper::table1(g.algo, &g.env));
+        assert_eq!(t.compared_at, [Some(300)]);
+        let ddpg = t.rows.iter().find(|r| r.algo == Algo::Ddpg).unwrap();
+        assert!(ddpg.cells[0].is_none());
     }
 
     #[test]

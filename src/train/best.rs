@@ -15,11 +15,11 @@
 //! actor from after the checkpoint that the resumed run redoes differently. A checkpoint of a
 //! build before best actors has neither: the resumed run starts its record afresh.
 
+use crate::agents::Actor;
 use crate::checkpoint::{Checkpoint, DType, HostTensor};
 use crate::config::TrainConfig;
 use anyhow::{anyhow, bail, Context, Result};
 use graphs::pjrt::DeviceBuffer;
-use crate::agents::Actor;
 use graphs::pytree;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -97,8 +97,7 @@ impl BestActors {
             let a = buf.aval();
             let bytes = buf.to_host_bytes()?;
             let row = bytes.len() / s;
-            let (_, _, kept) =
-                self.tensors.entry(name).or_insert_with(|| (a.dtype, a.shape.clone(), bytes.clone()));
+            let (_, _, kept) = self.tensors.entry(name).or_insert_with(|| (a.dtype, a.shape.clone(), bytes.clone()));
             for &k in &improved {
                 kept[k * row..(k + 1) * row].copy_from_slice(&bytes[k * row..(k + 1) * row]);
             }

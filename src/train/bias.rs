@@ -36,8 +36,8 @@ use crate::episodes::{episode_seed, unscale, EpisodeKind};
 use crate::metrics::{mean_std, BiasRow};
 use anyhow::{ensure, Context, Result};
 use envs::{Env, Space};
-use graphs::pjrt::{Client, DeviceBuffer, Executable};
 use graphs::nn::Mlp;
+use graphs::pjrt::{Client, DeviceBuffer, Executable};
 use graphs::pytree::{self, Pytree};
 use graphs::{Aval, DType, Graph, Tensor};
 use std::time::Instant;
@@ -260,7 +260,11 @@ pub fn compile_q_estimates(
 
 /// Compiles the stochastic actor's sample-with-log-probability program for actor parameters of
 /// these avals.
-pub fn compile_sample_with_log_prob(client: &Client, actor_avals: &GaussianActor<Aval>, dims: Dims) -> Result<Executable> {
+pub fn compile_sample_with_log_prob(
+    client: &Client,
+    actor_avals: &GaussianActor<Aval>,
+    dims: Dims,
+) -> Result<Executable> {
     let g = Graph::new();
     let actor = actor_avals.map_ref(&mut |a| g.input_aval(a));
     let obs = g.input(DType::F32, &[dims.seeds, dims.obs]);
@@ -282,8 +286,9 @@ impl BiasPrograms {
     ) -> Result<BiasPrograms> {
         let critic_avals: Vec<Mlp<Aval>> = state_avals.critics.iter().map(|c| c.params.clone()).collect();
         let q = compile_q_estimates(client, &critic_avals, dims, pairs)?;
-        let sample =
-            stochastic.then(|| compile_sample_with_log_prob(client, state_avals.actor.params.gaussian(), dims)).transpose()?;
+        let sample = stochastic
+            .then(|| compile_sample_with_log_prob(client, state_avals.actor.params.gaussian(), dims))
+            .transpose()?;
         Ok(BiasPrograms { q, pairs, sample })
     }
 }

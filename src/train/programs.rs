@@ -6,8 +6,8 @@ use crate::agents::{Actor, Agent, AgentState, Batch, Dims, Layout, Noise};
 use anyhow::{Context, Result};
 use graphs::jit::{run_init, StepProgram};
 use graphs::pjrt::{Client, DeviceBuffer, Executable};
-use graphs::random::{key_words, threefry2x32_host};
 use graphs::pytree::{self, Pytree};
+use graphs::random::{key_words, threefry2x32_host};
 use graphs::{Aval, DType, Graph, Tensor};
 use std::time::Instant;
 
@@ -107,11 +107,8 @@ pub(crate) fn traced_update(
     params.extend(next.critics.iter().flat_map(|c| pytree::leaves(&c.params)));
     params.extend(next.protester.iter().flat_map(|p| pytree::leaves(&p.params)));
     params.extend(next.log_alpha.iter().map(|a| &a.params.value));
-    let params_finite = params
-        .into_iter()
-        .map(all_finite)
-        .reduce(|a, b| a.minimum(&b))
-        .expect("every agent has an actor");
+    let params_finite =
+        params.into_iter().map(all_finite).reduce(|a, b| a.minimum(&b)).expect("every agent has an actor");
     rows.push(params_finite.expand_dims(0));
     let refs: Vec<&Tensor> = rows.iter().collect();
     (next, g.concatenate(&refs, 0), present)

@@ -51,17 +51,19 @@ fn argmax_evaluations(dir: &Path, seeds: &[u64]) -> Vec<(u64, f64)> {
         .collect()
 }
 
-/// Seed k's row of every actor tensor of the trainer's current state.
+/// Seed k's row of every actor tensor of the trainer's current state, by name (the file's order).
 fn actor_row(t: &Trainer, k: usize) -> Vec<(String, Vec<f32>)> {
     let s = t.config().seeds.len();
-    graphs::pytree::named(&t.state().unwrap().actor.params)
+    let mut rows: Vec<(String, Vec<f32>)> = graphs::pytree::named(&t.state().unwrap().actor.params)
         .into_iter()
         .map(|(name, buf)| {
             let all: Vec<f32> = buf.to_host().unwrap();
             let per = all.len() / s;
-            (name.to_string(), all[k * per..(k + 1) * per].to_vec())
+            (name, all[k * per..(k + 1) * per].to_vec())
         })
-        .collect()
+        .collect();
+    rows.sort_by(|a, b| a.0.cmp(&b.0));
+    rows
 }
 
 fn best_file_row(dir: &Path, seed: u64) -> (Vec<(String, Vec<f32>)>, BestRecord) {
