@@ -156,7 +156,7 @@ impl CompiledActor {
         let origin = || format!("{}: the actor of seed {}", actor.source.display(), actor.seed);
         let params = agents::Actor::take(&mut named, "", deterministic).with_context(origin)?;
         if let Some(extra) = named.names().next() {
-            bail!("{}: has a tensor `actor.{extra}` that this algorithm's actor does not use", origin());
+            bail!("{} has a tensor `actor.{extra}` that {}'s actor does not use", origin(), cfg.algo);
         }
         let avals = params.map_ref(&mut |b| b.aval().clone());
         // At the run's matmul precision, so that it acts as the run's evaluations did.

@@ -2,7 +2,7 @@
 //! variants with their packed metrics, and the act programs, plus the calls that run them from
 //! the host. Everything is compiled at start-up; nothing here compiles inside the loop.
 
-use crate::agents::{Actor, Agent, AgentState, Batch, Dims, Layout, Noise};
+use crate::agents::{Actor, Agent, AgentState, Batch, Dims, Noise};
 use anyhow::{Context, Result};
 use graphs::jit::{run_init, StepProgram};
 use graphs::pjrt::{Client, DeviceBuffer, Executable};
@@ -75,8 +75,6 @@ pub struct Programs {
     pub act: Executable,
     /// Acting deterministically (evaluation): tanh(mu) or the deterministic actor.
     pub act_det: Executable,
-    /// Which networks the state has.
-    pub layout: Layout,
     /// The state's avals (names: the checkpoint's `state.*` tensors).
     pub state_avals: AgentState<Aval>,
     /// The batch's avals, host arrays uploaded in this shape.
@@ -178,7 +176,6 @@ pub fn build_programs(
     options: &[(&str, bool)],
 ) -> Result<(Programs, AgentState<DeviceBuffer>)> {
     let t0 = Instant::now();
-    let layout = agent.layout();
     let init_key = client.buffer(&keys(seeds, 0x696e_6974, 0), &[dims.seeds, 2])?;
     let state = run_init(client, &[&init_key], |_, k| agent.init(&k[0])).context("compiling the init program")?;
     let state_avals = state.map_ref(&mut |b| b.aval().clone());
@@ -188,8 +185,7 @@ pub fn build_programs(
     let actor_avals = state_avals.actor.params.clone();
     let act = compile_act(client, agent, &actor_avals, dims.seeds, dims.obs, false)?;
     let act_det = compile_act(client, agent, &actor_avals, dims.seeds, dims.obs, true)?;
-    let programs =
-        Programs { updates, act, act_det, layout, state_avals, batch_avals, compile_s: t0.elapsed().as_secs_f64() };
+    let programs = Programs { updates, act, act_det, state_avals, batch_avals, compile_s: t0.elapsed().as_secs_f64() };
     Ok((programs, state))
 }
 
