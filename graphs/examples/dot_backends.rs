@@ -1,10 +1,12 @@
 //! Times one MLP training step's matmuls (forward and VJP, a [256, 256] ReLU MLP on a batch of
-//! 256, as SAC's critic) under XLA's dot and the onednn backend, f32 operands, S = 1 and 5,
-//! interleaved so that load on a shared machine hits both alike. Prints one line per case.
+//! 256, as SAC's critic) under XLA's dot and the onednn backend, each at f32 and bf16 operands
+//! (f32 accumulation), S = 1 and 5, interleaved so that load on a shared machine hits all four
+//! alike. Prints one line per case, each time also as a ratio to XLA's f32 (the default).
 //!
 //!     cargo run --release -p graphs --example dot_backends
 
 use graphs::pjrt::{Client, DeviceBuffer};
+use graphs::ops::{with_matmul_precision, MatmulPrecision};
 use graphs::prims::{with_dot_backend, DotBackend};
 use graphs::{value_and_grad, DType, Graph, Tree};
 use std::time::Instant;
@@ -12,6 +14,7 @@ use std::time::Instant;
 fn program(
     c: &Client,
     backend: DotBackend,
+    precision: MatmulPrecision,
     seeds: usize,
     sizes: &[usize],
     batch: usize,
@@ -25,14 +28,17 @@ fn program(
         let data: Vec<f32> = (0..seeds * w[0] * w[1]).map(|j| ((j % 17) as f32 - 8.0) / (8.0 * w[0] as f32)).collect();
         inputs.push(c.buffer(&data, &[seeds, w[0], w[1]]).unwrap());
     }
-    let mut h = x.clone();
-    for i in 0..sizes.len() - 1 {
-        h = h.matmul(params.get(&format!("w{i}")).unwrap());
-        if i + 2 < sizes.len() {
-            h = h.relu();
+    // The precision applies where dots are traced: the forward pass and its VJP.
+    let (loss, grads) = with_matmul_precision(precision, || {
+        let mut h = x.clone();
+        for i in 0..sizes.len() - 1 {
+            h = h.matmul(params.get(&format!("w{i}")).unwrap());
+            if i + 2 < sizes.len() {
+                h = h.relu();
+            }
         }
-    }
-    let (loss, grads) = value_and_grad(&h.sum_all(), &params);
+        value_and_grad(&h.sum_all(), &params)
+    });
     let mut outs = vec![loss];
     outs.extend(grads.values().cloned());
     let exe = with_dot_backend(backend, || graphs::jit::compile(c, &g, &outs, &[])).unwrap();
@@ -49,9 +55,14 @@ fn main() {
         ("hidden 256x256 only", vec![256, 256, 256]),
     ] {
         for seeds in [1, 5] {
-            let progs: Vec<_> =
-                [DotBackend::Xla, DotBackend::OneDnn].iter().map(|&b| program(&c, b, seeds, &sizes, 256)).collect();
-            let mut best = [f64::INFINITY; 2];
+            let cases = [
+                ("xla f32", DotBackend::Xla, MatmulPrecision::F32),
+                ("onednn f32", DotBackend::OneDnn, MatmulPrecision::F32),
+                ("xla bf16", DotBackend::Xla, MatmulPrecision::Bf16),
+                ("onednn bf16", DotBackend::OneDnn, MatmulPrecision::Bf16),
+            ];
+            let progs: Vec<_> = cases.iter().map(|&(_, b, p)| program(&c, b, p, seeds, &sizes, 256)).collect();
+            let mut best = [f64::INFINITY; 4];
             for _ in 0..5 {
                 for (i, (exe, inputs)) in progs.iter().enumerate() {
                     let refs: Vec<&DeviceBuffer> = inputs.iter().collect();
@@ -63,12 +74,12 @@ fn main() {
                     best[i] = best[i].min(t.elapsed().as_secs_f64() / reps as f64 * 1e6);
                 }
             }
-            println!(
-                "{name}, S={seeds}: xla {:.0} us, onednn {:.0} us, ratio xla/onednn {:.2}",
-                best[0],
-                best[1],
-                best[0] / best[1]
-            );
+            let shown: Vec<String> = cases
+                .iter()
+                .zip(&best)
+                .map(|((label, _, _), us)| format!("{label} {us:.0} us ({:.2}x)", best[0] / us))
+                .collect();
+            println!("{name}, S={seeds}: {}", shown.join(", "));
         }
     }
 }
