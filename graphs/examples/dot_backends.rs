@@ -5,8 +5,8 @@
 //!
 //!     cargo run --release -p graphs --example dot_backends
 
-use graphs::pjrt::{Client, DeviceBuffer};
 use graphs::ops::{with_matmul_precision, MatmulPrecision};
+use graphs::pjrt::{Client, DeviceBuffer};
 use graphs::prims::{with_dot_backend, DotBackend};
 use graphs::{value_and_grad, DType, Graph, Tree};
 use std::time::Instant;
