@@ -6,7 +6,7 @@
 //! updates. Networks are typed too ([`Mlp`], [`GaussianActor`], [`LogAlpha`]): traced code
 //! reaches a layer through a field, never through a string.
 //!
-//! Names exist only where a checkpoint is written or read: [`AgentState::named`] gives each
+//! Names exist only where a checkpoint is written or read: [`AgentState::iter`] gives each
 //! leaf's dotted name (the checkpoint key without `state.`), and [`AgentState::from_named`] takes
 //! a checkpoint's leaves back into the structure of a [`Layout`], refusing a missing or
 //! unexpected leaf by name.
@@ -181,7 +181,9 @@ pub struct Net<P, T> {
 }
 
 /// A network with parameters in the structure `P`, named `name`: its parameters are
-/// `name.*`, their Adam state `opt.name.m.*`, `opt.name.v.*` and `opt.name.t`.
+/// `name.*`, their Adam state `opt.name.m.*`, `opt.name.v.*` and `opt.name.t`. These names do
+/// not nest under one prefix (`opt.` comes first), so a `Net` is not a [`Pytree`] of its own:
+/// [`AgentState`]'s impl visits each one under its name.
 impl<T, P: Pytree<T>> Net<P, T> {
     fn map_ref<'a, U>(&'a self, f: &mut dyn FnMut(&'a T) -> U) -> Net<P::With<U>, U> {
         let params = self.params.map_ref(f);
