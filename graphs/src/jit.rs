@@ -141,13 +141,14 @@ impl<S: Pytree<Aval> + Clone> StepProgram<S> {
         let mut outs = pytree::into_leaves(st2);
         if outs.len() != want.len() || outs.iter().zip(&want).any(|(t, a)| t.aval() != *a) {
             let names = pytree::names(state);
-            let shown = |avals: Vec<Aval>| -> Vec<String> {
-                avals.iter().enumerate().map(|(i, a)| format!("{}:{a}", names.get(i).map_or("?", |n| n))).collect()
+            let shown = |avals: Vec<&Aval>| -> String {
+                let named = avals.iter().enumerate().map(|(i, a)| format!("{}:{a}", names.get(i).map_or("?", |n| n)));
+                named.collect::<Vec<_>>().join(", ")
             };
             anyhow::bail!(
                 "step program: the returned state differs from the input state\n  in:  {}\n  out: {}",
-                shown(want.into_iter().cloned().collect()).join(", "),
-                shown(outs.iter().map(|t| t.aval().clone()).collect()).join(", ")
+                shown(want),
+                shown(outs.iter().map(Tensor::aval).collect())
             );
         }
         let n = outs.len();

@@ -126,23 +126,6 @@ impl<T> Pytree<T> for crate::tree::Tree<T> {
     }
 }
 
-/// One leaf on its own (a temperature's `log_alpha`, say): a pytree of one.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Leaf<T>(pub T);
-
-impl<T> Pytree<T> for Leaf<T> {
-    type With<U> = Leaf<U>;
-    fn map_ref<'a, U>(&'a self, f: &mut dyn FnMut(&'a T) -> U) -> Leaf<U> {
-        Leaf(f(&self.0))
-    }
-    fn map_owned<U>(self, f: &mut dyn FnMut(T) -> U) -> Leaf<U> {
-        Leaf(f(self.0))
-    }
-    fn leaf_names(&self, prefix: &str, out: &mut Vec<String>) {
-        out.push(prefix.to_string());
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -7,7 +7,7 @@ use common::{client, run, Host};
 use graphs::jit::StepProgram;
 use graphs::nn::Mlp;
 use graphs::optim::{polyak, Adam};
-use graphs::pytree::{Leaf, Pytree};
+use graphs::pytree::Pytree;
 use graphs::random::{self, key_words, threefry2x32_host};
 use graphs::{grad, Aval, DType, Graph, Tree};
 
@@ -111,22 +111,23 @@ struct Fit<T> {
     params: Mlp<T>,
     m: Mlp<T>,
     v: Mlp<T>,
-    t: Leaf<T>,
+    /// Adam's step count, a scalar.
+    t: T,
 }
 
 impl<T> Pytree<T> for Fit<T> {
     type With<U> = Fit<U>;
     fn map_ref<'a, U>(&'a self, f: &mut dyn FnMut(&'a T) -> U) -> Fit<U> {
-        Fit { params: self.params.map_ref(f), m: self.m.map_ref(f), v: self.v.map_ref(f), t: self.t.map_ref(f) }
+        Fit { params: self.params.map_ref(f), m: self.m.map_ref(f), v: self.v.map_ref(f), t: f(&self.t) }
     }
     fn map_owned<U>(self, f: &mut dyn FnMut(T) -> U) -> Fit<U> {
-        Fit { params: self.params.map_owned(f), m: self.m.map_owned(f), v: self.v.map_owned(f), t: self.t.map_owned(f) }
+        Fit { params: self.params.map_owned(f), m: self.m.map_owned(f), v: self.v.map_owned(f), t: f(self.t) }
     }
     fn leaf_names(&self, prefix: &str, out: &mut Vec<String>) {
         self.params.leaf_names(&format!("{prefix}params"), out);
         self.m.leaf_names(&format!("{prefix}m"), out);
         self.v.leaf_names(&format!("{prefix}v"), out);
-        self.t.leaf_names(&format!("{prefix}t"), out);
+        out.push(format!("{prefix}t"));
     }
 }
 
@@ -140,7 +141,7 @@ fn mlp_with_adam_fits_a_regression_and_donated_state_does_not_leak() {
     let state = graphs::jit::run_init(&c, &[&kbuf], |g, k| {
         let params = Mlp::init(&k[0], &sizes, DType::F32);
         let zeros = params.map_ref(&mut |p| g.zeros(p.dtype(), p.shape()));
-        Fit { m: zeros.clone(), v: zeros, params, t: Leaf(g.scalar(0.0, DType::F32)) }
+        Fit { m: zeros.clone(), v: zeros, params, t: g.scalar(0.0, DType::F32) }
     })
     .unwrap();
     let avals = state.map_ref(&mut |b| b.aval().clone());
@@ -149,12 +150,12 @@ fn mlp_with_adam_fits_a_regression_and_donated_state_does_not_leak() {
     let step = StepProgram::build(&c, &avals, &data, |_, s, xy| {
         let loss = (s.params.apply(&xy[0]) - &xy[1]).square().mean_all();
         let (_, grads) = graphs::value_and_grad(&loss, &s.params);
-        let (params, m, v, t) = Adam::new(3e-3).step(&s.params, &grads, &s.m, &s.v, &s.t.0).unwrap();
-        (Fit { params, m, v, t: Leaf(t) }, vec![loss])
+        let (params, m, v, t) = Adam::new(3e-3).step(&s.params, &grads, &s.m, &s.v, &s.t).unwrap();
+        (Fit { params, m, v, t }, vec![loss])
     })
     .unwrap();
     let wrong = StepProgram::build(&c, &avals, &data, |_, mut s, _| {
-        s.t = Leaf(s.t.0.reshape(&[1]));
+        s.t = s.t.reshape(&[1]);
         (s, vec![])
     });
     let err = wrong.err().expect("a state of other avals is refused").to_string();

@@ -93,7 +93,7 @@ impl BestActors {
             return Ok(false);
         }
         let s = seeds.len();
-        for (name, buf) in pytree::names(actor).into_iter().zip(pytree::leaves(actor)) {
+        for (name, buf) in pytree::named(actor) {
             let a = buf.aval();
             let bytes = buf.to_host_bytes()?;
             let row = bytes.len() / s;
