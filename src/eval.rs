@@ -159,10 +159,12 @@ impl CompiledActor {
             bail!("{} has a tensor `actor.{extra}` that {}'s actor does not use", origin(), cfg.algo);
         }
         let avals = params.map_ref(&mut |b| b.aval().clone());
-        // At the run's matmul precision, so that it acts as the run's evaluations did.
-        let exe = graphs::ops::with_matmul_precision(cfg.matmul_precision.into(), || {
-            compile_act(&client, agent.as_ref(), &avals, 1, dims.obs, true)
-        })?;
+        // With the run's matmul settings, so that it acts as the run's evaluations did.
+        let matmuls = crate::train::Matmuls::resolve(cfg, &client);
+        if let Some(note) = &matmuls.note {
+            eprintln!("{note}");
+        }
+        let exe = matmuls.apply(|| compile_act(&client, agent.as_ref(), &avals, 1, dims.obs, true))?;
         Ok(CompiledActor { client, exe, params })
     }
 

@@ -17,7 +17,9 @@
 //! `onednn-cpu-gomp` wheel); its C API facts are those of oneDNN 3.2's `dnnl.h`, and the XLA FFI
 //! facts those of jaxlib 0.11.2's `xla/ffi/api/c_api.h`, the XLA the CPU plugin is built from.
 //! Primitives are created once per shape and thread and cached with their memory objects (XLA
-//! may run independent thunks on several threads; a per-thread cache needs no lock).
+//! may run independent thunks on several threads; a per-thread cache needs no lock). Each runs
+//! on one thread, the XLA thread that calls it (see [`run`] for the measurement), unless
+//! `OMP_NUM_THREADS` is set.
 
 use std::cell::RefCell;
 use std::collections::HashMap;
@@ -64,6 +66,9 @@ struct Dnnl {
     primitive_execute: unsafe extern "C" fn(Handle, Handle, c_int, *const ExecArg) -> Status,
     memory_create: unsafe extern "C" fn(*mut Handle, Handle, Handle, *mut c_void) -> Status,
     memory_set_data_handle: unsafe extern "C" fn(Handle, *mut c_void) -> Status,
+    /// libgomp's, a dependency of this oneDNN build: the threads of the calling thread's
+    /// parallel regions.
+    omp_set_num_threads: unsafe extern "C" fn(c_int),
 }
 
 // SAFETY: plain function pointers into a library that is never unloaded.
@@ -118,6 +123,7 @@ fn load() -> Result<Dnnl, String> {
         primitive_execute: sym!("dnnl_primitive_execute": unsafe extern "C" fn(Handle, Handle, c_int, *const ExecArg) -> Status),
         memory_create: sym!("dnnl_memory_create": unsafe extern "C" fn(*mut Handle, Handle, Handle, *mut c_void) -> Status),
         memory_set_data_handle: sym!("dnnl_memory_set_data_handle": unsafe extern "C" fn(Handle, *mut c_void) -> Status),
+        omp_set_num_threads: sym!("omp_set_num_threads": unsafe extern "C" fn(c_int)),
     })
 }
 
@@ -286,6 +292,28 @@ fn create(d: &Dnnl, engine: Handle, p: &Problem) -> Result<Matmul, String> {
     result
 }
 
+static IMPLEMENTATIONS: std::sync::Mutex<std::collections::BTreeSet<String>> =
+    std::sync::Mutex::new(std::collections::BTreeSet::new());
+
+fn record_implementation(name: &str) {
+    IMPLEMENTATIONS.lock().unwrap_or_else(|e| e.into_inner()).insert(name.to_string());
+}
+
+/// The oneDNN implementations this process has created matmul primitives with, in name order
+/// (e.g. `brg:avx512_core_amx`): what a run records as having run its matmuls (the probe of
+/// [`bf16_supported`] is not one of them).
+pub fn implementations_used() -> Vec<String> {
+    IMPLEMENTATIONS.lock().unwrap_or_else(|e| e.into_inner()).iter().cloned().collect()
+}
+
+static CALLS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+/// How many oneDNN matmuls this process has run: tests read it to know the custom call, not
+/// XLA's dot, computed what they check.
+pub fn calls() -> u64 {
+    CALLS.load(std::sync::atomic::Ordering::Relaxed)
+}
+
 /// Run `p` on raw buffers: `a` and `b` of the operand dtype, `c` f32, laid out as `p` says.
 /// Returns the oneDNN implementation that ran (e.g. `brg:avx512_core_amx`).
 ///
@@ -296,6 +324,15 @@ pub unsafe fn run(p: &Problem, a: *mut c_void, b: *mut c_void, c: *mut c_void) -
     STATE.with(|cell| {
         let mut state = cell.borrow_mut();
         if state.is_none() {
+            // One thread per matmul, inside the XLA thread that runs the custom call, unless
+            // OMP_NUM_THREADS says otherwise: XLA already runs independent thunks (the two
+            // critics, the actor) on its own threads, and an OpenMP team of two on two cores
+            // stalls whenever the other core is busy. Measured on SAC Hopper-v4, bf16, 2 cores
+            // (`bench train`, 3 alternating repeats): at S = 5 one thread gave 1.18-1.37x XLA's
+            // dot against 1.01-1.10x with two; at S = 1 the two were within the noise.
+            if std::env::var_os("OMP_NUM_THREADS").is_none() {
+                unsafe { (d.omp_set_num_threads)(1) };
+            }
             let (mut engine, mut stream) = (std::ptr::null_mut(), std::ptr::null_mut());
             check(unsafe { (d.engine_create)(&mut engine, DNNL_CPU, 0) }, "engine_create")?;
             check(unsafe { (d.stream_create)(&mut stream, engine, DNNL_STREAM_IN_ORDER) }, "stream_create")?;
@@ -304,6 +341,7 @@ pub unsafe fn run(p: &Problem, a: *mut c_void, b: *mut c_void, c: *mut c_void) -
         let st = state.as_mut().expect("just set");
         if !st.matmuls.contains_key(p) {
             let m = create(d, st.engine, p)?;
+            record_implementation(&m.implementation);
             st.matmuls.insert(*p, m);
         }
         let m = &st.matmuls[p];
@@ -319,6 +357,7 @@ pub unsafe fn run(p: &Problem, a: *mut c_void, b: *mut c_void, c: *mut c_void) -
             check((d.primitive_execute)(m.primitive, st.stream, 3, args.as_ptr()), "primitive_execute")?;
             check((d.stream_wait)(st.stream), "stream_wait")?;
         }
+        CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         Ok(m.implementation.clone())
     })
 }

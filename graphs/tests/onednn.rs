@@ -1,12 +1,13 @@
 //! The `onednn` dot backend against XLA's own dot: the same traced matmuls and their gradients,
 //! lowered once for each backend, agree to f32 accumulation-order noise, for bf16 and f32
-//! operands, with and without the seed axis, in every transpose form the VJPs produce.
+//! operands, with and without the seed axis, in every transpose form the VJPs produce; and the
+//! gradients through the custom call equal central finite differences of its own forward.
 
 mod common;
 use common::{client, run, Host, Rng};
 use graphs::ops::{with_matmul_precision, MatmulPrecision};
 use graphs::prims::{with_dot_backend, DotBackend};
-use graphs::{value_and_grad, DType, Tree};
+use graphs::{grad, value_and_grad, DType, Graph, Tensor, Tree};
 
 /// The handlers registered; a missing library is a set-up failure, not a skip.
 fn enable() {
@@ -110,4 +111,60 @@ fn the_custom_call_is_in_the_lowered_program() {
     let y = x.matmul(&w);
     let text = with_dot_backend(DotBackend::OneDnn, || graphs::lower::lower_module(&g, &[y], &[])).unwrap();
     assert_eq!(text.contains("custom_call"), graphs::onednn::bf16_supported(), "{text}");
+}
+
+/// loss = sum(ct * (tanh(x w1) w2)): its three dots (the forward NN, the VJP's NT and TN) on
+/// oneDNN at f32, its gradients against central differences of the same compiled loss. f32
+/// rounding of the loss (about 1e-5 here) over 2h = 2e-2 bounds the differences' noise near
+/// 5e-4; a wrong transpose or stride in the custom call errs by O(1).
+#[test]
+fn gradients_through_the_custom_call_match_central_differences() {
+    enable();
+    let c = client();
+    let mut rng = Rng(11);
+    for lead in [vec![], vec![2]] {
+        let shape = |rest: &[usize]| lead.iter().chain(rest).copied().collect::<Vec<_>>();
+        let inputs = [
+            random(&mut rng, &shape(&[8, 40])),
+            random(&mut rng, &shape(&[40, 36])),
+            random(&mut rng, &shape(&[36, 33])),
+            random(&mut rng, &shape(&[8, 33])),
+        ];
+        let loss_of = |t: &[Tensor]| (t[0].matmul(&t[1]).tanh().matmul(&t[2]) * &t[3]).sum_all();
+        with_dot_backend(DotBackend::OneDnn, || {
+            let calls_before = graphs::onednn::calls();
+            let analytic = run(&c, &inputs, |_, t| {
+                let loss = loss_of(t);
+                let mut outs = vec![loss.clone()];
+                outs.extend(grad(&loss, &[&t[0], &t[1], &t[2]]));
+                outs
+            });
+            let g = Graph::new();
+            let xs: Vec<Tensor> = inputs.iter().map(|h| g.input_aval(&h.aval())).collect();
+            let loss_exe = graphs::jit::compile(&c, &g, &[loss_of(&xs)], &[]).unwrap();
+            let loss_at = |hs: &[Host]| {
+                let bufs: Vec<_> = hs.iter().map(|h| h.to_device(&c)).collect();
+                let refs: Vec<_> = bufs.iter().collect();
+                Host::from_device(&loss_exe.execute_borrowed(&refs).unwrap()[0]).data[0]
+            };
+            let h = 1e-2;
+            for (i, name) in ["x", "w1", "w2"].iter().enumerate() {
+                // Every 7th element: 7 is prime to each row length (40, 36, 33), so the sample
+                // meets every row and column of each operand.
+                for e in (0..inputs[i].data.len()).step_by(7) {
+                    let mut moved = inputs.clone();
+                    moved[i].data[e] += h;
+                    let plus = loss_at(&moved);
+                    moved[i].data[e] -= 2.0 * h;
+                    let fd = (plus - loss_at(&moved)) / (2.0 * h);
+                    let an = analytic[1 + i].data[e];
+                    assert!(
+                        (fd - an).abs() <= 5e-3 * an.abs().max(1.0),
+                        "seed axis {lead:?}: d loss / d {name}[{e}]: through oneDNN {an}, finite differences {fd}"
+                    );
+                }
+            }
+            assert!(graphs::onednn::calls() > calls_before, "the dots did not run on oneDNN");
+        });
+    }
 }

@@ -291,14 +291,34 @@ pub struct TrainBenchArgs {
     /// core, at most one per seed.
     #[arg(long, value_delimiter = ',', default_value = "1")]
     pub seed_groups: Vec<usize>,
+    /// The library of the matmuls (the config field `dot_backend`).
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "xla")]
+    pub dot_backend: Vec<crate::config::DotBackend>,
+}
+
+/// One configuration `moderate bench train` times.
+#[derive(Clone, Copy, Debug)]
+pub struct Variant {
+    pub precision: crate::config::MatmulPrecision,
+    pub seed_groups: usize,
+    pub dot_backend: crate::config::DotBackend,
 }
 
 impl TrainBenchArgs {
-    /// Every (matmul precision, seed groups) pair the flags name: several (`--seed-groups 1,2`,
-    /// `--matmul-precision f32,bf16`) make a side-by-side comparison
-    /// ([`bench_train_compare`]).
-    pub fn variants(&self) -> Vec<(crate::config::MatmulPrecision, usize)> {
-        self.matmul_precision.iter().flat_map(|&p| self.seed_groups.iter().map(move |&g| (p, g))).collect()
+    /// Every (dot backend, matmul precision, seed groups) combination the flags name, in that
+    /// nesting: several (`--dot-backend xla,onednn`, `--matmul-precision f32,bf16`,
+    /// `--seed-groups 1,2`) make a side-by-side comparison ([`bench_train_compare`]), whose
+    /// first is the baseline.
+    pub fn variants(&self) -> Vec<Variant> {
+        let mut all = vec![];
+        for &dot_backend in &self.dot_backend {
+            for &precision in &self.matmul_precision {
+                for &seed_groups in &self.seed_groups {
+                    all.push(Variant { precision, seed_groups, dot_backend });
+                }
+            }
+        }
+        all
     }
 }
 
@@ -307,12 +327,13 @@ impl TrainBenchArgs {
 /// seconds and seconds to the first update.
 fn bench_trainer(
     args: &TrainBenchArgs,
-    (precision, seed_groups): (crate::config::MatmulPrecision, usize),
+    variant: Variant,
 ) -> Result<(crate::train::Trainer, crate::config::TrainConfig, std::path::PathBuf, f64, f64)> {
     let mut cfg = default_config(args.algo, &args.env);
     cfg.seeds = args.seeds.clone();
-    cfg.matmul_precision = precision;
-    cfg.seed_groups = seed_groups;
+    cfg.matmul_precision = variant.precision;
+    cfg.seed_groups = variant.seed_groups;
+    cfg.dot_backend = variant.dot_backend;
     cfg.learning_starts = cfg.batch_size as u64;
     cfg.buffer_size = 50_000;
     cfg.eval_every = 0;
@@ -375,6 +396,7 @@ pub fn bench_train_compare(args: &TrainBenchArgs) -> Result<serde_json::Value> {
             serde_json::json!({
                 "matmul_precision": trainer.config().matmul_precision.name(),
                 "seed_groups": trainer.seed_groups(),
+                "matmuls": trainer.matmuls().record(),
                 "updates_per_s_median": round(median(rates), 1),
                 "updates_per_s_rounds": rates.iter().map(|r| round(*r, 1)).collect::<Vec<_>>(),
                 "seed_steps_per_s_median": round(median(rates) * s, 1),
@@ -400,7 +422,7 @@ pub fn bench_train_compare(args: &TrainBenchArgs) -> Result<serde_json::Value> {
 pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
     let [variant] = args.variants()[..] else {
         anyhow::bail!(
-            "bench train: one --seed-groups and one --matmul-precision value, or bench_train_compare for several"
+            "bench train: one --seed-groups, --matmul-precision and --dot-backend value, or bench_train_compare for several"
         );
     };
     let (mut trainer, cfg, dir, compile_s, first_update_s) = bench_trainer(args, variant)?;
@@ -428,10 +450,9 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
         Dims { seeds: s, obs: env.observation_space().size(), act: env.action_space().size(), batch: cfg.batch_size };
     let agent = make_agent(&cfg, dims);
     let client = trainer.client();
-    // Traced at the run's precision, so a bf16 run is measured against bf16 matmuls.
-    let roofline = graphs::ops::with_matmul_precision(cfg.matmul_precision.into(), || {
-        Roofline::of(client, agent.as_ref(), trainer.programs())
-    })?;
+    // With the run's matmul settings, so a bf16 or oneDNN run is measured against its own
+    // matmuls.
+    let roofline = trainer.matmuls().apply(|| Roofline::of(client, agent.as_ref(), trainer.programs()))?;
     let mut tm = f64::MAX;
     for _ in 0..3 {
         tm = tm.min(roofline.time(30)?);
@@ -445,6 +466,7 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
         "algo": cfg.algo.name(),
         "matmul_precision": cfg.matmul_precision.name(),
         "seed_groups": trainer.seed_groups(),
+        "matmuls": trainer.matmuls().record(),
         "env": cfg.env,
         "seeds": s,
         "updates": args.updates,

@@ -11,7 +11,7 @@ use std::str::FromStr;
 use anyhow::{anyhow, Result};
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-use super::{MatmulPrecision, TrainConfig};
+use super::{DotBackend, MatmulPrecision, TrainConfig};
 
 // ---------------------------------------------------------------------------------------------
 // Algorithms
@@ -225,6 +225,7 @@ pub fn default_config(algo: Algo, env: &str) -> TrainConfig {
         checkpoint_every: 100_000,
         log_every: 1_000,
         matmul_precision: MatmulPrecision::F32,
+        dot_backend: DotBackend::Xla,
         seed_groups: 1,
     }
 }

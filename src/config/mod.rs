@@ -251,6 +251,14 @@ train_config! {
     /// ops stay f32). Default f32. Absent from `config.toml` when f32.
     @serde(default, skip_serializing_if = "MatmulPrecision::is_f32")
     matmul_precision: MatmulPrecision => MatmulPrecision [] in AnyValue,
+    /// Which library runs the matmuls: `xla` (XLA's own dot, Eigen on CPU; the default) or
+    /// `onednn` (a oneDNN matmul in a custom call inside the compiled update; with
+    /// `matmul_precision = "bf16"` it reaches the CPU's AMX or AVX-512 BF16 units, which XLA's
+    /// dot never does). Where oneDNN cannot run (no library, or no bf16 kernel for bf16
+    /// operands) the matmuls stay on XLA's dot with a one-line note; `summary.json` records
+    /// what ran. Absent from `config.toml` when xla.
+    @serde(default, skip_serializing_if = "DotBackend::is_xla")
+    dot_backend: DotBackend => DotBackend [] in AnyValue,
     /// Seed groups: 1 = one batched program for all seeds on all cores (the default); G >= 2 =
     /// the seeds split into G contiguous groups, each updated by a single-threaded program on a
     /// thread of its own (`train/groups.rs`), at most one per seed; 0 = one group per core, at
@@ -311,6 +319,32 @@ impl From<MatmulPrecision> for graphs::ops::MatmulPrecision {
             MatmulPrecision::F32 => graphs::ops::MatmulPrecision::F32,
             MatmulPrecision::Bf16 => graphs::ops::MatmulPrecision::Bf16,
         }
+    }
+}
+
+/// [`TrainConfig::dot_backend`]'s values (`graphs::prims::DotBackend` on the config side).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum DotBackend {
+    /// XLA's own dot.
+    #[default]
+    Xla,
+    /// oneDNN's matmul through an XLA FFI custom call.
+    Onednn,
+}
+
+impl DotBackend {
+    /// The name in TOML, JSON and the flag.
+    pub fn name(self) -> &'static str {
+        match self {
+            DotBackend::Xla => "xla",
+            DotBackend::Onednn => "onednn",
+        }
+    }
+
+    /// True for the default, which configs leave out.
+    pub fn is_xla(&self) -> bool {
+        *self == DotBackend::Xla
     }
 }
 
@@ -659,6 +693,21 @@ mod tests {
         assert_eq!(TrainConfig::from_toml_str(&b.to_toml_string().unwrap()).unwrap(), b);
         assert_eq!(parse_flags(&["--matmul-precision", "bf16"]).matmul_precision, Some(MatmulPrecision::Bf16));
         assert!(TestCli::try_parse_from(["test", "--matmul-precision", "f16"]).is_err());
+    }
+
+    #[test]
+    fn dot_backend_is_left_out_at_xla_so_existing_runs_keep_their_names() {
+        let c = default_config(Algo::Sac, "Hopper-v4");
+        let (toml, json) = (c.to_toml_string().unwrap(), c.to_json());
+        assert!(!toml.contains("dot_backend") && !json.contains("dot_backend"), "{json}");
+        assert_eq!(TrainConfig::from_toml_str(&toml).unwrap(), c);
+        let mut b = c.clone();
+        b.dot_backend = DotBackend::Onednn;
+        assert!(b.to_toml_string().unwrap().contains("dot_backend = \"onednn\""));
+        assert_eq!(TrainConfig::from_toml_str(&b.to_toml_string().unwrap()).unwrap(), b);
+        assert_eq!(parse_flags(&["--dot-backend", "onednn"]).dot_backend, Some(DotBackend::Onednn));
+        let err = TestCli::try_parse_from(["test", "--dot-backend", "mkl"]).err().unwrap().to_string();
+        assert!(err.contains("onednn"), "{err}");
     }
 
     #[test]

@@ -329,11 +329,9 @@ impl Trainer {
             let (t0, before) = (Instant::now(), graphs::jit::compile_count());
             let avals = &self.programs.state_avals;
             let pairs = max_pairs(&self.cfg, self.bias_envs[0].max_episode_steps());
-            let precision = self.cfg.matmul_precision.into();
             let stochastic = !self.cfg.algo.is_deterministic();
-            let programs = graphs::ops::with_matmul_precision(precision, || {
-                BiasPrograms::compile(&self.client, avals, self.dims, pairs, stochastic)
-            })?;
+            let programs =
+                self.matmuls.apply(|| BiasPrograms::compile(&self.client, avals, self.dims, pairs, stochastic))?;
             self.bias = Some(programs);
             let compiled = graphs::jit::compile_count() - before;
             self.startup_compiles += compiled;

@@ -46,6 +46,7 @@ mod bar;
 pub mod best;
 pub mod bias;
 mod groups;
+mod matmuls;
 pub mod memory;
 mod open;
 mod preflight;
@@ -57,6 +58,7 @@ pub use bar::{end_of_run, Session, PROGRESS_EVERY_S};
 use best::BestActors;
 use bias::BiasPrograms;
 use groups::SeedGroups;
+pub use matmuls::Matmuls;
 pub use preflight::{preflight, preflight_within};
 use programs::keys;
 pub(crate) use programs::traced_update;
@@ -80,6 +82,8 @@ struct LastMetrics {
 pub struct Trainer {
     cfg: TrainConfig,
     client: Client,
+    /// The matmul settings all of the run's programs compile with.
+    matmuls: Matmuls,
     dims: Dims,
     /// The programs of all seeds as one batch: init, acting for evaluations, and the updates
     /// unless the run has seed groups.
@@ -157,6 +161,11 @@ pub struct Summary {
     /// machine); `None` in summaries of builds before them.
     #[serde(default)]
     pub seed_groups: Option<usize>,
+    /// The library that ran this session's matmuls (`dot_backend` after any fall-back) and,
+    /// for oneDNN, its implementations (`{"backend": "onednn", "onednn_kernels":
+    /// ["brg:avx512_core_amx"]}`); `None` in summaries of builds before it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub matmuls: Option<serde_json::Value>,
 }
 
 /// Wall time and peak RSS recorded by the run's previous sessions (its `summary.json`).
@@ -225,6 +234,11 @@ impl Trainer {
             Some(groups) => groups.act(&self.client, obs, key),
             None => act(&self.client, &self.programs.act, &self.state()?.actor.params, obs, key),
         }
+    }
+
+    /// The matmul settings the run's programs compiled with.
+    pub fn matmuls(&self) -> &Matmuls {
+        &self.matmuls
     }
 
     /// The PJRT client.
@@ -596,6 +610,7 @@ impl Trainer {
             wall_s: Some(wall_before + session_start.elapsed().as_secs_f64()),
             peak_rss_bytes: peak_rss_bytes().map(|b| b.max(rss_before)),
             seed_groups: Some(self.seed_groups()),
+            matmuls: Some(self.matmuls.record()),
         };
         if compiles > 0 {
             eprintln!("warning: {compiles} XLA compilations happened inside the training loop");
@@ -661,6 +676,7 @@ impl Trainer {
             wall_s: None,
             peak_rss_bytes: peak_rss_bytes(),
             seed_groups: None,
+            matmuls: None,
         };
         self.write_summary(&summary)?;
         Ok(summary)

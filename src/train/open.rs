@@ -186,10 +186,13 @@ impl Trainer {
         let client = Client::cpu()?;
         let agent = make_agent(&cfg, dims);
         let compiles_before = graphs::jit::compile_count();
-        // Every program of the run traces its matmuls at the run's precision.
-        let precision = cfg.matmul_precision.into();
+        // Every program of the run traces and lowers its matmuls with the run's settings.
+        let matmuls = super::Matmuls::resolve(&cfg, &client);
+        if let Some(note) = &matmuls.note {
+            eprintln!("{note}");
+        }
         let group_count = cfg.seed_group_count();
-        let (programs, state, groups) = graphs::ops::with_matmul_precision(precision, || -> Result<_> {
+        let (programs, state, groups) = matmuls.apply(|| -> Result<_> {
             let (mut programs, state) =
                 build_programs(&client, agent.as_ref(), dims, &cfg.seeds, group_count == 1, &[])?;
             let t0 = std::time::Instant::now();
@@ -214,6 +217,7 @@ impl Trainer {
         let mut t = Trainer {
             cfg,
             client,
+            matmuls,
             dims,
             programs,
             state: OnceCell::from(state),

@@ -14,7 +14,8 @@
 //! - TD3's delay: the critic-only variant leaves the actor and every target untouched.
 //!
 //! The update checks run again with bf16 matmul operands (`*_bf16`, the agents'
-//! `matmul_precision = "bf16"`) at the bf16 tolerances documented in `harness::BF16_RTOL`.
+//! `matmul_precision = "bf16"`) at the bf16 tolerances documented in `harness::BF16_RTOL`, and
+//! with every matmul in oneDNN custom calls (`*_onednn`, `dot_backend = "onednn"`).
 //!
 //! The expected values never call the agents' graph code: networks are re-run on the host from
 //! the parameters read back from the initial state. Only the Gaussian noise eps is taken from
@@ -632,4 +633,38 @@ fn mqc_moderate_atoms_in_update_bf16() {
 #[test]
 fn sac_temperature_loss_and_first_step_bf16() {
     at_bf16(sac_temperature_loss_and_first_step)
+}
+
+// ---------------------------------------------------------------------------------------------
+// 7. the same updates with their matmuls in oneDNN custom calls (`dot_backend = "onednn"`)
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn mpg_moderate_target_in_update_onednn() {
+    at_onednn(mpg_moderate_target_in_update)
+}
+
+#[test]
+fn sac_min_q_target_in_update_onednn() {
+    at_onednn(sac_min_q_target_in_update)
+}
+
+#[test]
+fn mac_moderate_target_in_update_onednn() {
+    at_onednn(mac_moderate_target_in_update)
+}
+
+#[test]
+fn tqc_truncated_target_in_update_onednn() {
+    at_onednn(tqc_truncated_target_in_update)
+}
+
+#[test]
+fn mqc_moderate_atoms_in_update_onednn() {
+    at_onednn(mqc_moderate_atoms_in_update)
+}
+
+#[test]
+fn sac_temperature_loss_and_first_step_onednn() {
+    at_onednn(sac_temperature_loss_and_first_step)
 }

@@ -15,6 +15,7 @@ mod best;
 mod bias;
 mod cli;
 mod cli_io;
+mod dot_backend;
 mod env_cli;
 mod learning;
 mod limits;

@@ -20,6 +20,21 @@ pub enum DotBackend {
 
 thread_local! {
     static DOT_BACKEND: Cell<DotBackend> = const { Cell::new(DotBackend::Xla) };
+    static ONEDNN_EVERY_DOT: Cell<bool> = const { Cell::new(false) };
+}
+
+/// Run `f` with the `OneDnn` backend taking every dot of a form it supports, whatever its size:
+/// for tests of tiny networks, whose dots the size rule ([`ONEDNN_MIN_K`]) would all leave on
+/// XLA's dot.
+pub fn with_onednn_every_dot<R>(f: impl FnOnce() -> R) -> R {
+    struct Restore(bool);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            ONEDNN_EVERY_DOT.with(|b| b.set(self.0));
+        }
+    }
+    let _restore = Restore(ONEDNN_EVERY_DOT.with(|b| b.replace(true)));
+    f()
 }
 
 /// Run `f` (a lowering or a compile) with dots lowered for `backend`; the previous backend is
@@ -76,7 +91,8 @@ fn onednn_form(
     let (transpose_a, transpose_b) = (lc[0] == r - 2, rc[0] == r - 1);
     let k = a.shape[lc[0]];
     let n = out_aval.shape[r - 1];
-    (k >= ONEDNN_MIN_K && n > 1).then_some((transpose_a, transpose_b))
+    let gains = k >= ONEDNN_MIN_K && n > 1;
+    (gains || ONEDNN_EVERY_DOT.with(|b| b.get())).then_some((transpose_a, transpose_b))
 }
 
 fn free_axes(rank: usize, batch: &[usize], contract: &[usize]) -> Vec<usize> {

@@ -5,7 +5,7 @@
 //! Composites (softplus, mean, huber, ...) are not primitives: they live in `nn.rs`.
 
 mod dot;
-pub use dot::{dot_backend, with_dot_backend, DotBackend};
+pub use dot::{dot_backend, with_dot_backend, with_onednn_every_dot, DotBackend};
 mod elementwise;
 mod layout;
 mod misc;

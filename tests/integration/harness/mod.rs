@@ -346,6 +346,21 @@ pub fn at_bf16(body: impl FnOnce()) {
     println!("bf16: worst relative difference from the f64 reference {worst:.2e} (tolerance {BF16_RTOL:e})");
 }
 
+/// Runs a test body with every dot it lowers in oneDNN custom calls (`dot_backend = "onednn"`,
+/// tiny dots included), at bf16 operands where oneDNN has a bf16 kernel ([`at_bf16`]'s
+/// tolerances) and at f32 otherwise. At least one oneDNN matmul must run, or the test would pass
+/// on XLA's dot.
+pub fn at_onednn(body: impl FnOnce()) {
+    client().enable_onednn_dots().unwrap_or_else(|e| panic!("{e:#}"));
+    let calls_before = graphs::onednn::calls();
+    graphs::prims::with_dot_backend(graphs::prims::DotBackend::OneDnn, || {
+        graphs::prims::with_onednn_every_dot(|| if graphs::onednn::bf16_supported() { at_bf16(body) } else { body() })
+    });
+    let calls = graphs::onednn::calls() - calls_before;
+    assert!(calls > 0, "no matmul ran on oneDNN");
+    println!("onednn: {calls} matmuls, kernels {:?}", graphs::onednn::implementations_used());
+}
+
 pub fn metric<'a>(m: &'a Tree<Host>, name: &str) -> &'a Host {
     m.get(name).unwrap_or_else(|| panic!("metric {name} missing (have: {:?})", m.names().collect::<Vec<_>>()))
 }
