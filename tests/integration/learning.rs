@@ -12,8 +12,12 @@
 //! "bf16"`: f32 parameters, Adam state, accumulation and losses), at the same bar, for one
 //! deterministic actor (TD3) and one Gaussian actor (SAC): the precision is a property of the
 //! shared dot lowering, which `tests/integration/agents_math.rs` checks for every family's update math.
+//!
+//! `*_learns_pendulum_onednn`: all nine on the oneDNN dot backend (`dot_backend = "onednn"`,
+//! bf16 operands where the CPU has a oneDNN bf16 kernel), at the same bar: the backend's
+//! learning parity on the task the suite can afford.
 
-use moderate::config::{default_config, Algo, MatmulPrecision};
+use moderate::config::{default_config, Algo, DotBackend, MatmulPrecision};
 use moderate::train::Trainer;
 
 fn learns(algo: Algo) {
@@ -21,8 +25,21 @@ fn learns(algo: Algo) {
 }
 
 fn learns_at(algo: Algo, precision: MatmulPrecision) {
+    learns_with(algo, precision, DotBackend::Xla)
+}
+
+/// On the oneDNN backend at its numerics contract, bf16 operands (f32 where this CPU has no
+/// oneDNN bf16 kernel: neither AMX nor AVX-512 BF16).
+fn learns_on_onednn(algo: Algo) {
+    assert_eq!(graphs::onednn::unavailable(), None, "the oneDNN library is part of the set-up");
+    let precision = if graphs::onednn::bf16_supported() { MatmulPrecision::Bf16 } else { MatmulPrecision::F32 };
+    learns_with(algo, precision, DotBackend::Onednn)
+}
+
+fn learns_with(algo: Algo, precision: MatmulPrecision, backend: DotBackend) {
     let mut c = default_config(algo, "Pendulum-v1");
     c.matmul_precision = precision;
+    c.dot_backend = backend;
     c.steps = 20_000;
     c.learning_starts = 1_000;
     c.buffer_size = 20_000;
@@ -45,7 +62,7 @@ fn learns_at(algo: Algo, precision: MatmulPrecision) {
             evaluations.push(format!("{}: {mean:.1}", t.step()));
             if mean >= BAR {
                 println!(
-                    "LEARNING {algo} ({precision:?} matmuls): mean return {mean:.1} +- {std:.1} at step {}",
+                    "LEARNING {algo} ({precision:?} matmuls on {backend:?}): mean return {mean:.1} +- {std:.1} at step {}",
                     t.step()
                 );
                 return;
@@ -53,7 +70,7 @@ fn learns_at(algo: Algo, precision: MatmulPrecision) {
         }
     }
     panic!(
-        "{algo} ({precision:?} matmuls): no evaluation reached {BAR} within {steps} steps (step: mean return: {})",
+        "{algo} ({precision:?} matmuls on {backend:?}): no evaluation reached {BAR} within {steps} steps (step: mean return: {})",
         evaluations.join(", ")
     );
 }
@@ -106,4 +123,40 @@ fn td3_learns_pendulum_bf16() {
 #[test]
 fn sac_learns_pendulum_bf16() {
     learns_at(Algo::Sac, MatmulPrecision::Bf16)
+}
+#[test]
+fn ddpg_learns_pendulum_onednn() {
+    learns_on_onednn(Algo::Ddpg)
+}
+#[test]
+fn ddpg_minq_learns_pendulum_onednn() {
+    learns_on_onednn(Algo::DdpgMinQ)
+}
+#[test]
+fn mpg_learns_pendulum_onednn() {
+    learns_on_onednn(Algo::Mpg)
+}
+#[test]
+fn td3_learns_pendulum_onednn() {
+    learns_on_onednn(Algo::Td3)
+}
+#[test]
+fn mpg_sd_learns_pendulum_onednn() {
+    learns_on_onednn(Algo::MpgSd)
+}
+#[test]
+fn sac_learns_pendulum_onednn() {
+    learns_on_onednn(Algo::Sac)
+}
+#[test]
+fn mac_learns_pendulum_onednn() {
+    learns_on_onednn(Algo::Mac)
+}
+#[test]
+fn tqc_learns_pendulum_onednn() {
+    learns_on_onednn(Algo::Tqc)
+}
+#[test]
+fn mqc_learns_pendulum_onednn() {
+    learns_on_onednn(Algo::Mqc)
 }
