@@ -133,8 +133,9 @@ enum BenchCommand {
         #[arg(long, default_value_t = 100)]
         iters: usize,
     },
-    /// XLA:CPU's matmul paths (Eigen, oneDNN, XNNPACK, YNNPACK and their fusion types): each
-    /// checked against the default on the SAC update, then timed beside it, at S = 1 and 5.
+    /// XLA:CPU's matmul paths (Eigen, oneDNN, XNNPACK, YNNPACK and their fusion types) and our
+    /// oneDNN custom call (`onednn_custom_call`, `dot_backend = "onednn"`): each checked against
+    /// the default on the SAC update, then timed beside it, at S = 1 and 5.
     Backends {
         /// Seed counts S to measure.
         #[arg(long, value_delimiter = ',', default_value = "1,5")]

@@ -1,5 +1,7 @@
-//! `moderate bench backends`: XLA:CPU's matmul paths measured on the real SAC update. Every
-//! candidate is a set of per-executable XLA debug options (`Client::with_compile_options`);
+//! `moderate bench backends`: XLA:CPU's matmul paths, and our oneDNN custom call
+//! (`onednn_custom_call`, the trainer's `dot_backend = "onednn"`), measured on the real SAC
+//! update. Every other candidate is a set of per-executable XLA debug options
+//! (`Client::with_compile_options`);
 //! each is compiled, checked against the default (Eigen) path on the same state and batch, and
 //! only then timed, interleaved with the default so that machine noise hits both alike. A
 //! candidate that does not compile or gives other numbers is reported as such, with the reason,
@@ -25,6 +27,7 @@ use crate::train::Programs;
 use anyhow::Result;
 use graphs::ops::with_matmul_precision;
 use graphs::pjrt::{Client, DeviceBuffer, OptionValue};
+use graphs::prims::{with_dot_backend, DotBackend};
 
 /// A named set of XLA options.
 #[derive(Clone, Debug)]
@@ -33,10 +36,17 @@ pub struct Candidate {
     pub name: String,
     /// The options every executable of the candidate is compiled with.
     pub options: Vec<(String, OptionValue)>,
+    /// How its dots are lowered: XLA's `dot_general`, or our oneDNN custom call
+    /// (`dot_backend = "onednn"`).
+    pub dot_backend: DotBackend,
 }
 
 fn candidate(name: &str, options: &[(&str, OptionValue)]) -> Candidate {
-    Candidate { name: name.into(), options: options.iter().map(|(n, v)| (n.to_string(), v.clone())).collect() }
+    Candidate {
+        name: name.into(),
+        options: options.iter().map(|(n, v)| (n.to_string(), v.clone())).collect(),
+        dot_backend: DotBackend::Xla,
+    }
 }
 
 /// The paths the plugin's XLA carries: its default (Eigen GEMMs in XLA's thunks), oneDNN,
@@ -46,6 +56,9 @@ pub fn candidates() -> Vec<Candidate> {
     let s = |v: &str| Str(v.into());
     vec![
         candidate("eigen", &[]),
+        // Ours, not XLA's: the dots as oneDNN matmuls in typed FFI custom calls (graphs'
+        // `onednn.rs`), where XLA's own oneDNN paths never see bf16 operands.
+        Candidate { dot_backend: DotBackend::OneDnn, ..candidate("onednn_custom_call", &[]) },
         candidate("onednn", &[("xla_cpu_use_onednn", Bool(true))]),
         candidate(
             "onednn_fusion_dot",
@@ -118,12 +131,18 @@ fn f32_peak_gflops_per_s() -> Option<f64> {
     Some(cores as f64 * 2.0 * 16.0 * 2.0 * mhz.iter().sum::<f64>() / mhz.len() as f64 / 1e3)
 }
 
-/// A candidate's SAC programs and matmul roofline, traced at `precision`.
-fn build(client: &Client, s: usize, precision: MatmulPrecision) -> Result<(SacBench, Roofline)> {
-    with_matmul_precision(precision.into(), || {
-        let b = sac_programs(client, s, &[])?;
-        let r = Roofline::of(client, b.agent.as_ref(), &b.programs)?;
-        Ok((b, r))
+/// A candidate's SAC programs and matmul roofline, traced at `precision` and lowered for
+/// `backend`.
+fn build(client: &Client, s: usize, precision: MatmulPrecision, backend: DotBackend) -> Result<(SacBench, Roofline)> {
+    if backend == DotBackend::OneDnn {
+        client.enable_onednn_dots()?;
+    }
+    with_dot_backend(backend, || {
+        with_matmul_precision(precision.into(), || {
+            let b = sac_programs(client, s, &[])?;
+            let r = Roofline::of(client, b.agent.as_ref(), &b.programs)?;
+            Ok((b, r))
+        })
     })
 }
 
@@ -261,13 +280,13 @@ pub fn bench_backends(
     let mut rows = vec![];
     for &s in seeds {
         let (SacBench { programs: base_programs, state, batch: base_batch, .. }, base_roofline) =
-            build(client, s, MatmulPrecision::F32)?;
+            build(client, s, MatmulPrecision::F32, DotBackend::Xla)?;
         let (mut base_state, f32_after) = three_updates(&base_programs, &base_batch, state)?;
         for &precision in precisions {
             let reference = match precision {
                 MatmulPrecision::F32 => f32_after.clone(),
                 MatmulPrecision::Bf16 => {
-                    let (b, _) = build(client, s, precision)?;
+                    let (b, _) = build(client, s, precision, DotBackend::Xla)?;
                     three_updates(&b.programs, &b.batch, b.state)?.1
                 }
             };
@@ -279,7 +298,8 @@ pub fn bench_backends(
                 let mut row = serde_json::json!({"seeds": s, "candidate": c.name, "matmul_precision": precision_name,
                     "options": c.options.iter().map(|(n, v)| format!("{n}={v}")).collect::<Vec<_>>()});
                 let cc = client.with_compile_options(c.options.clone());
-                let (SacBench { programs, state, batch, .. }, roofline) = match build(&cc, s, precision) {
+                let (SacBench { programs, state, batch, .. }, roofline) = match build(&cc, s, precision, c.dot_backend)
+                {
                     Ok(x) => x,
                     Err(e) => {
                         row["status"] = "does not compile".into();
@@ -310,6 +330,9 @@ pub fn bench_backends(
                     m_cand = m_cand.min(roofline.time(iters)?);
                 }
                 row["status"] = "ok".into();
+                if c.dot_backend == DotBackend::OneDnn {
+                    row["onednn_kernels"] = graphs::onednn::implementations_used().into();
+                }
                 row["update_ms"] = round(t_cand * 1e3, 3).into();
                 row["eigen_update_ms"] = round(t_base * 1e3, 3).into();
                 row["update_speedup_over_eigen"] = round(t_base / t_cand, 3).into();

@@ -10,8 +10,10 @@ fn moderate() -> Command {
 
 #[test]
 fn backends_measures_each_candidate_at_both_precisions_in_its_own_process() {
-    let o =
-        moderate().args(["bench", "backends", "--seeds", "1", "--iters", "2", "--only", "xnnpack"]).output().unwrap();
+    let o = moderate()
+        .args(["bench", "backends", "--seeds", "1", "--iters", "2", "--only", "xnnpack,onednn_custom_call"])
+        .output()
+        .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(j["isolation"], "each candidate in its own process");
@@ -26,11 +28,17 @@ fn backends_measures_each_candidate_at_both_precisions_in_its_own_process() {
             )
         })
         .collect();
-    let want: Vec<(String, String, String)> =
-        [("eigen", "f32"), ("xnnpack", "f32"), ("eigen", "bf16"), ("xnnpack", "bf16")]
-            .iter()
-            .map(|(c, p)| (c.to_string(), p.to_string(), "ok".to_string()))
-            .collect();
+    let want: Vec<(String, String, String)> = [
+        ("eigen", "f32"),
+        ("onednn_custom_call", "f32"),
+        ("xnnpack", "f32"),
+        ("eigen", "bf16"),
+        ("onednn_custom_call", "bf16"),
+        ("xnnpack", "bf16"),
+    ]
+    .iter()
+    .map(|(c, p)| (c.to_string(), p.to_string(), "ok".to_string()))
+    .collect();
     assert_eq!(got, want);
     for r in rows {
         assert!(r["update_ms"].as_f64().unwrap() > 0.0 && r["matmuls_gflops_per_s"].as_f64().unwrap() > 0.0, "{r}");
@@ -42,7 +50,25 @@ fn backends_measures_each_candidate_at_both_precisions_in_its_own_process() {
     // Eigen at f32 is the reference itself; bf16 operands move the state away from f32's, and
     // the row says by how much.
     assert_eq!(rows[0]["max_relative_difference_after_3_updates"], 0.0);
-    assert!(rows[2]["max_relative_difference_from_f32_eigen"].as_f64().unwrap() > 1e-4, "{}", rows[2]);
+    assert!(rows[3]["max_relative_difference_from_f32_eigen"].as_f64().unwrap() > 1e-4, "{}", rows[3]);
+    // Our custom call names the oneDNN kernels it ran.
+    for r in [&rows[1], &rows[4]] {
+        let kernels = r["onednn_kernels"].as_array().unwrap();
+        assert!(!kernels.is_empty() && kernels.iter().all(|k| k.as_str().is_some_and(|k| !k.is_empty())), "{r}");
+    }
+}
+
+#[test]
+fn train_compares_dot_backends_and_records_what_ran() {
+    let args = ["bench", "train", "--env", "Pendulum-v1", "--updates", "10", "--dot-backend", "xla,onednn"];
+    let o = moderate().args(args).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let runs = j["runs"].as_array().unwrap();
+    let backends: Vec<&str> = runs.iter().map(|r| r["matmuls"]["backend"].as_str().unwrap()).collect();
+    assert_eq!(backends, ["xla", "onednn"], "{j}");
+    assert_eq!(runs[0]["matmuls"]["onednn_kernels"].as_array().unwrap().len(), 0, "{j}");
+    assert!(!runs[1]["matmuls"]["onednn_kernels"].as_array().unwrap().is_empty(), "{j}");
 }
 
 #[test]
