@@ -25,9 +25,10 @@
 //! resumed run and the checkpoint round trip are in `open.rs`, the compiled programs in
 //! `programs.rs`, the host progress in `progress.rs`, the progress bar and lines in `bar.rs`,
 //! the bias evaluations in `bias.rs`, the seed groups (G single-threaded update programs on
-//! threads of their own, `seed_groups` >= 2) in `groups.rs`. Not here: the algorithms (`agents/`), the file formats
-//! (`checkpoint.rs`, `metrics.rs`, `tensorboard.rs`), the replay (`replay.rs`). Next to read:
-//! `agents/mod.rs`.
+//! threads of their own, `seed_groups` >= 2) in `groups.rs`, the matmul settings every
+//! program compiles with (`matmul_precision`, `dot_backend`) in `matmuls.rs`. Not here: the
+//! algorithms (`agents/`), the file formats (`checkpoint.rs`, `metrics.rs`, `tensorboard.rs`),
+//! the replay (`replay.rs`). Next to read: `agents/mod.rs`.
 
 use crate::agents::{AgentState, Batch, Dims, UpdateMetrics};
 use crate::config::TrainConfig;
