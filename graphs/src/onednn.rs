@@ -331,6 +331,7 @@ pub unsafe fn run(p: &Problem, a: *mut c_void, b: *mut c_void, c: *mut c_void) -
             // (`bench train`, 3 alternating repeats): at S = 5 one thread gave 1.18-1.37x XLA's
             // dot against 1.01-1.10x with two; at S = 1 the two were within the noise.
             if std::env::var_os("OMP_NUM_THREADS").is_none() {
+                // SAFETY: libgomp's setter of the calling thread's team size; no pointers.
                 unsafe { (d.omp_set_num_threads)(1) };
             }
             let (mut engine, mut stream) = (std::ptr::null_mut(), std::ptr::null_mut());
