@@ -161,9 +161,6 @@ impl CompiledActor {
         let avals = params.map_ref(&mut |b| b.aval().clone());
         // With the run's matmul settings, so that it acts as the run's evaluations did.
         let matmuls = crate::train::Matmuls::resolve(cfg, &client);
-        if let Some(note) = &matmuls.note {
-            eprintln!("{note}");
-        }
         let exe = matmuls.apply(|| compile_act(&client, agent.as_ref(), &avals, 1, dims.obs, true))?;
         Ok(CompiledActor { client, exe, params })
     }

@@ -27,6 +27,7 @@ pub mod pjrt;
 pub mod prims;
 pub mod pytree;
 pub mod random;
+mod scoped;
 pub mod tree;
 
 pub use aval::{Aval, DType};

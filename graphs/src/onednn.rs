@@ -189,7 +189,6 @@ struct Matmul {
     src: Handle,
     weights: Handle,
     dst: Handle,
-    implementation: String,
 }
 
 struct ThreadState {
@@ -239,7 +238,8 @@ fn memory_desc(
     Ok(md)
 }
 
-fn create(d: &Dnnl, engine: Handle, p: &Problem) -> Result<Matmul, String> {
+/// The primitive of `p` and the name of the oneDNN implementation it picked.
+fn create(d: &Dnnl, engine: Handle, p: &Problem) -> Result<(Matmul, String), String> {
     let operand = if p.bf16 { DNNL_BF16 } else { DNNL_F32 };
     // A as m x k: stored m x k (row-major) or k x m (the transpose).
     let a = if p.transpose_a {
@@ -278,7 +278,7 @@ fn create(d: &Dnnl, engine: Handle, p: &Problem) -> Result<Matmul, String> {
             // SAFETY: a null handle is replaced per call by memory_set_data_handle.
             check(unsafe { (d.memory_create)(m, md, engine, std::ptr::null_mut()) }, "memory_create")?;
         }
-        Ok(Matmul { primitive, src: mems[0], weights: mems[1], dst: mems[2], implementation })
+        Ok((Matmul { primitive, src: mems[0], weights: mems[1], dst: mems[2] }, implementation))
     });
     // SAFETY: descriptors are copied into the primitive and memory objects; ours can go.
     unsafe {
@@ -315,11 +315,10 @@ pub fn calls() -> u64 {
 }
 
 /// Run `p` on raw buffers: `a` and `b` of the operand dtype, `c` f32, laid out as `p` says.
-/// Returns the oneDNN implementation that ran (e.g. `brg:avx512_core_amx`).
 ///
 /// # Safety
 /// The pointers must hold the sizes `p` implies for the duration of the call.
-pub unsafe fn run(p: &Problem, a: *mut c_void, b: *mut c_void, c: *mut c_void) -> Result<String, String> {
+pub unsafe fn run(p: &Problem, a: *mut c_void, b: *mut c_void, c: *mut c_void) -> Result<(), String> {
     let d = dnnl()?;
     STATE.with(|cell| {
         let mut state = cell.borrow_mut();
@@ -341,8 +340,8 @@ pub unsafe fn run(p: &Problem, a: *mut c_void, b: *mut c_void, c: *mut c_void) -
         }
         let st = state.as_mut().expect("just set");
         if !st.matmuls.contains_key(p) {
-            let m = create(d, st.engine, p)?;
-            record_implementation(&m.implementation);
+            let (m, implementation) = create(d, st.engine, p)?;
+            record_implementation(&implementation);
             st.matmuls.insert(*p, m);
         }
         let m = &st.matmuls[p];
@@ -359,7 +358,7 @@ pub unsafe fn run(p: &Problem, a: *mut c_void, b: *mut c_void, c: *mut c_void) -
             check((d.stream_wait)(st.stream), "stream_wait")?;
         }
         CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-        Ok(m.implementation.clone())
+        Ok(())
     })
 }
 

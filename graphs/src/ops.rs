@@ -28,14 +28,7 @@ thread_local! {
 /// Runs `f` (which traces) with `matmul` at `precision` on this thread, restoring the previous
 /// precision afterwards, also when `f` panics.
 pub fn with_matmul_precision<R>(precision: MatmulPrecision, f: impl FnOnce() -> R) -> R {
-    struct Restore(MatmulPrecision);
-    impl Drop for Restore {
-        fn drop(&mut self) {
-            MATMUL_PRECISION.with(|p| p.set(self.0));
-        }
-    }
-    let _restore = Restore(MATMUL_PRECISION.with(|p| p.replace(precision)));
-    f()
+    crate::scoped::with_value(&MATMUL_PRECISION, precision, f)
 }
 
 /// The precision [`Tensor::matmul`] traces with on this thread now.

@@ -7,7 +7,7 @@
 //! oneDNN cannot run: its library does not load (no `scripts/setup`), or the run's bf16
 //! operands have no oneDNN kernel on this CPU (neither AMX nor AVX-512 BF16). A machine with
 //! AVX-512 BF16 but no AMX keeps the oneDNN backend: its bf16 kernels there still beat XLA's f32
-//! dot (docs/graphs.md, "Dot backends"), and the note says which units run them.
+//! dot (docs/benchmarks.md, "The oneDNN custom call"), and the note says which units run them.
 
 use crate::config::{DotBackend, MatmulPrecision, TrainConfig};
 use graphs::pjrt::Client;
@@ -23,9 +23,18 @@ pub struct Matmuls {
 }
 
 impl Matmuls {
-    /// The settings of `cfg` on this machine. For `onednn` this registers its FFI handlers in
-    /// `client`'s plugin (the programs compiled after it call them).
+    /// The settings of `cfg` on this machine, after printing their note (if any) to stderr.
+    /// For `onednn` this registers its FFI handlers in `client`'s plugin (the programs compiled
+    /// after it call them).
     pub fn resolve(cfg: &TrainConfig, client: &Client) -> Matmuls {
+        let m = Matmuls::decide(cfg, client);
+        if let Some(note) = &m.note {
+            eprintln!("{note}");
+        }
+        m
+    }
+
+    fn decide(cfg: &TrainConfig, client: &Client) -> Matmuls {
         let precision = cfg.matmul_precision;
         let keep = |backend, note| Matmuls { precision, backend, note };
         if cfg.dot_backend == DotBackend::Xla {

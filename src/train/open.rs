@@ -188,9 +188,6 @@ impl Trainer {
         let compiles_before = graphs::jit::compile_count();
         // Every program of the run traces and lowers its matmuls with the run's settings.
         let matmuls = super::Matmuls::resolve(&cfg, &client);
-        if let Some(note) = &matmuls.note {
-            eprintln!("{note}");
-        }
         let group_count = cfg.seed_group_count();
         let (programs, state, groups) = matmuls.apply(|| -> Result<_> {
             let (mut programs, state) =

@@ -27,27 +27,13 @@ thread_local! {
 /// for tests of tiny networks, whose dots the size rule ([`ONEDNN_MIN_K`]) would all leave on
 /// XLA's dot.
 pub fn with_onednn_every_dot<R>(f: impl FnOnce() -> R) -> R {
-    struct Restore(bool);
-    impl Drop for Restore {
-        fn drop(&mut self) {
-            ONEDNN_EVERY_DOT.with(|b| b.set(self.0));
-        }
-    }
-    let _restore = Restore(ONEDNN_EVERY_DOT.with(|b| b.replace(true)));
-    f()
+    crate::scoped::with_value(&ONEDNN_EVERY_DOT, true, f)
 }
 
 /// Run `f` (a lowering or a compile) with dots lowered for `backend`; the previous backend is
 /// restored afterwards, also on panic.
 pub fn with_dot_backend<R>(backend: DotBackend, f: impl FnOnce() -> R) -> R {
-    struct Restore(DotBackend);
-    impl Drop for Restore {
-        fn drop(&mut self) {
-            DOT_BACKEND.with(|b| b.set(self.0));
-        }
-    }
-    let _restore = Restore(DOT_BACKEND.with(|b| b.replace(backend)));
-    f()
+    crate::scoped::with_value(&DOT_BACKEND, backend, f)
 }
 
 /// The backend dots are lowered for on this thread.
