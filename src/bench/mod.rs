@@ -219,6 +219,11 @@ pub fn bench_seed_groups(client: &Client, s: usize, groups: usize, iters: usize)
 /// matmuls alone, all in this process.
 pub fn bench_graphs(client: &Client, iters: usize) -> Result<serde_json::Value> {
     let overhead_us = donation::bench_donated_chain(client, 150, 2000)?;
+    // The same chain with fewer buffers: the slope is the plugin's cost per donated buffer,
+    // which only fewer state buffers would cut.
+    let smaller_us = [1, 50].map(|n| donation::bench_donated_chain(client, n, 2000).map(|us| (n, us)));
+    let smaller: serde_json::Map<String, serde_json::Value> =
+        smaller_us.into_iter().map(|r| r.map(|(n, us)| (n.to_string(), round(us, 1).into()))).collect::<Result<_>>()?;
     let t0 = Instant::now();
     let SacBench { agent, programs, state, batch } = sac_programs(client, 1, &[])?;
     let compile_s = t0.elapsed().as_secs_f64();
@@ -236,6 +241,7 @@ pub fn bench_graphs(client: &Client, iters: usize) -> Result<serde_json::Value> 
         "plugin": client.plugin_path().file_name().map(|n| n.to_string_lossy().to_string()),
         "pjrt_api": format!("{}.{}", client.api_version().0, client.api_version().1),
         "donated_chain_150xf32[4]_us_per_call": round(overhead_us, 1),
+        "donated_chain_us_per_call_with_fewer_buffers": smaller,
         "sac_update_ms": round(tu * 1e3, 3),
         "sac_update_matmuls_alone_ms": round(tm * 1e3, 3),
         "update_over_matmuls": round(tu / tm, 3),

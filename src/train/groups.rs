@@ -1,10 +1,11 @@
 //! Seed groups (`seed_groups` >= 2): the S seeds of a run split into G contiguous groups, each
 //! with update and act programs of its own, compiled single-threaded
 //! (`xla_cpu_multi_thread_eigen = false`), and a device state of its own; the G updates of a
-//! step run on G threads. The groups never wait for each other's GEMM threads, and they keep
-//! their speed when other work takes a core: 0.97-1.43x the batched loop here at S = 2 to 10
-//! on a loaded machine, 0.90-1.00x on a quiet one (docs/benchmarks.md has the figures; `moderate bench
-//! train --seed-groups 1,2`). So the batched program stays the default.
+//! step run on G threads. The groups never wait for each other's GEMM threads. On two cores,
+//! two groups make the loop 1.33x faster than the batched program at S = 10 and f32 (1.82x on
+//! the oneDNN backend at bf16), but they are within 7% of it at S = 4 and 6 and up to 26%
+//! slower at S = 5, whose split is uneven (docs/benchmarks.md has the figures; `moderate bench
+//! train --seed-groups 1,2`). So the batched program stays the default, right for 5 seeds.
 //!
 //! Each seed's math is the batched program's (its own rows, its own key) up to float
 //! reassociation (1.8e-7 after 3 updates; `tests/integration/train.rs` checks 1e-4 after 100), and a grouped

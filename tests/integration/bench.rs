@@ -130,3 +130,16 @@ fn train_compares_precisions_and_seed_groups_side_by_side() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("seed_groups = 2 is more than the 1 seed(s)"), "{err}");
 }
+
+#[test]
+fn graphs_reports_the_donation_cost_at_three_buffer_counts() {
+    let o = moderate().args(["bench", "graphs", "--iters", "3"]).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(j["bench"], "graphs");
+    let positive = |v: &serde_json::Value| v.as_f64().is_some_and(|x| x > 0.0);
+    assert!(positive(&j["donated_chain_150xf32[4]_us_per_call"]), "{j}");
+    let fewer = &j["donated_chain_us_per_call_with_fewer_buffers"];
+    assert!(positive(&fewer["1"]) && positive(&fewer["50"]), "{j}");
+    assert!(positive(&j["sac_update_ms"]) && positive(&j["sac_update_matmuls_alone_ms"]), "{j}");
+}
