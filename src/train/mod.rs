@@ -111,6 +111,11 @@ pub struct Trainer {
     dir: PathBuf,
     compiles_at_start: usize,
     startup_compiles: usize,
+    /// Seconds in the training loop before the current [`Trainer::run_until`]: earlier
+    /// sessions' (from the checkpoint resumed, else `summary.json`) and earlier calls'.
+    loop_wall_s: f64,
+    /// When the current [`Trainer::run_until`] started its loop.
+    loop_start: Option<Instant>,
     last_returns: Vec<Option<f64>>,
     /// Every seed's best actor so far (`best.rs`).
     best: BestActors,
@@ -150,8 +155,8 @@ pub struct Summary {
     /// Seconds to trace and compile them.
     pub compile_s: f64,
     /// Wall-clock seconds in the training loop, summed over the sessions of a resumed run (a
-    /// session killed without writing its summary is not counted); start-up compiles are
-    /// `compile_s`. `None` in summaries of builds before it was recorded.
+    /// session killed without writing its summary counts up to its last checkpoint, from
+    /// `checkpoints/loop_usage.json`); start-up compiles are `compile_s`. `None` in summaries of builds before it was recorded.
     #[serde(default)]
     pub wall_s: Option<f64>,
     /// Peak resident set size of the training process in bytes (`getrusage` max RSS), the
@@ -521,7 +526,8 @@ impl Trainer {
         self.open_tensorboard()?;
         let total = self.cfg.steps;
         let start = self.p.step;
-        let (session_start, (wall_before, rss_before)) = (Instant::now(), previous_usage(&self.dir));
+        let rss_before = previous_usage(&self.dir).1;
+        self.loop_start = Some(Instant::now());
         let stop = stop.min(total);
         if self.progress_bar {
             let groups = match self.seed_groups() {
@@ -608,7 +614,7 @@ impl Trainer {
             compiles,
             startup_compiles: self.startup_compiles,
             compile_s: self.programs.compile_s,
-            wall_s: Some(wall_before + session_start.elapsed().as_secs_f64()),
+            wall_s: Some(self.loop_wall()),
             peak_rss_bytes: peak_rss_bytes().map(|b| b.max(rss_before)),
             seed_groups: Some(self.seed_groups()),
             matmuls: Some(self.matmuls.record()),
@@ -616,8 +622,14 @@ impl Trainer {
         if compiles > 0 {
             eprintln!("warning: {compiles} XLA compilations happened inside the training loop");
         }
+        (self.loop_wall_s, self.loop_start) = (self.loop_wall(), None);
         self.write_summary(&summary)?;
         Ok(summary)
+    }
+
+    /// Seconds in the training loop so far, over every session of the run.
+    fn loop_wall(&self) -> f64 {
+        self.loop_wall_s + self.loop_start.map_or(0.0, |t| t.elapsed().as_secs_f64())
     }
 
     /// Opens the event files of this session (once per trainer) when [`Trainer::tensorboard`]

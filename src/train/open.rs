@@ -21,6 +21,10 @@ use std::cell::OnceCell;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+/// Beside each `latest.safetensors`: the loop's wall time up to it (`{"step", "loop_wall_s"}`),
+/// kept out of the checkpoint so that its bytes repeat run to run.
+const LOOP_USAGE: &str = "loop_usage.json";
+
 impl Trainer {
     /// A new run in `dir` (created if missing). Refused when `dir` holds a run already (a
     /// `config.toml`), holds files a run would overwrite, or is locked by another trainer.
@@ -233,6 +237,8 @@ impl Trainer {
             dir: dir.to_path_buf(),
             compiles_at_start: 0,
             startup_compiles: 0,
+            loop_wall_s: super::previous_usage(dir).0,
+            loop_start: None,
             last_returns: vec![None; s],
             best: BestActors::new(s),
             _lock: lock,
@@ -271,11 +277,21 @@ impl Trainer {
         Ok(ck)
     }
 
-    /// Write `checkpoints/latest.safetensors` atomically.
+    /// Write `checkpoints/latest.safetensors` atomically, then its `loop_usage.json`.
     pub fn save_checkpoint(&self) -> Result<PathBuf> {
         let path = self.dir.join("checkpoints").join("latest.safetensors");
         self.checkpoint()?.save_atomic(&path)?;
+        let usage = serde_json::json!({"step": self.p.step, "loop_wall_s": self.loop_wall()});
+        crate::atomic::write_atomic(&self.dir.join("checkpoints").join(LOOP_USAGE), usage.to_string().as_bytes())?;
         Ok(path)
+    }
+
+    /// The loop seconds `checkpoints/loop_usage.json` records for the checkpoint at `step`:
+    /// `None` for a file of another step (a kill between the two writes) or none (older runs).
+    fn loop_wall_at_checkpoint(&self, step: u64) -> Option<f64> {
+        let text = std::fs::read_to_string(self.dir.join("checkpoints").join(LOOP_USAGE)).ok()?;
+        let usage: serde_json::Value = serde_json::from_str(&text).ok()?;
+        (usage["step"].as_u64() == Some(step)).then(|| usage["loop_wall_s"].as_f64()).flatten()
     }
 
     fn restore(&mut self, ck: &mut Checkpoint<'_>) -> Result<()> {
@@ -293,6 +309,11 @@ impl Trainer {
         }
         self.state = OnceCell::from(state);
         self.p = Progress::from_checkpoint(ck, self.dims.seeds, self.dims.act)?;
+        // The loop's time up to this checkpoint, which a session killed after it never wrote
+        // to summary.json; without the file (older runs) summary.json's figure stands.
+        if let Some(wall) = self.loop_wall_at_checkpoint(self.p.step) {
+            self.loop_wall_s = wall;
+        }
         for k in 0..self.dims.seeds {
             // Rebuild the env mid-episode: its seeded reset, then the episode's actions.
             let seed = self.cfg.seeds[k];

@@ -331,7 +331,7 @@ fn copy_dir(from: &Path, to: &Path) {
 fn summary_records_wall_time_and_peak_rss_across_a_resume() {
     let root = tempfile::tempdir().unwrap();
     let cfg = root.path().join("small.toml");
-    std::fs::write(&cfg, "algo = \"ddpg\"\nenv = \"Pendulum-v1\"\nseeds = [0]\nlearning_starts = 200\nbatch_size = 32\nbuffer_size = 3000\nactor_hidden = [32, 32]\ncritic_hidden = [32, 32]\neval_every = 0\neval_episodes = 1\nbias_every = 0\n").unwrap();
+    std::fs::write(&cfg, "algo = \"ddpg\"\nenv = \"Pendulum-v1\"\nseeds = [0]\nlearning_starts = 200\nbatch_size = 32\nbuffer_size = 3000\nactor_hidden = [32, 32]\ncritic_hidden = [32, 32]\neval_every = 0\neval_episodes = 1\nbias_every = 0\ncheckpoint_every = 500\n").unwrap();
     let run = root.path().join("run");
     let usage = || {
         let s: serde_json::Value =
@@ -350,4 +350,36 @@ fn summary_records_wall_time_and_peak_rss_across_a_resume() {
     ok(&moderate().args(["train", "--quiet", "--steps", "800", "--resume"]).arg(&run).output().unwrap());
     let (wall2, rss2) = usage();
     assert!(wall2 > wall1 && rss2 >= rss1, "{wall1} -> {wall2} s, {rss1} -> {rss2} bytes");
+
+    // A session killed (SIGKILL: no summary.json of its own) after a checkpoint still counts up
+    // to that checkpoint: it trains 800 -> 6000+ before the kill, the resume only the rest, so
+    // the run's time grows by more than the whole resuming process took.
+    let mut long = moderate()
+        .args(["train", "--quiet", "--steps", "8000", "--resume"])
+        .arg(&run)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let latest = run.join("checkpoints").join("latest.safetensors");
+    let step = || moderate::checkpoint::Checkpoint::load(&latest).ok().and_then(|c| c.step().ok()).unwrap_or(0);
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(600);
+    // Killed once a checkpoint at 6000+ steps and its loop_usage.json are both written.
+    let usage_step = || {
+        let text = std::fs::read_to_string(run.join("checkpoints").join("loop_usage.json")).unwrap_or_default();
+        serde_json::from_str::<serde_json::Value>(&text).ok().and_then(|u| u["step"].as_u64())
+    };
+    while !(step() >= 6000 && usage_step() == Some(step())) {
+        assert!(long.try_wait().unwrap().is_none(), "the run ended before it could be killed");
+        assert!(std::time::Instant::now() < deadline, "no checkpoint at 6000 steps in 10 minutes");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    long.kill().unwrap();
+    long.wait().unwrap();
+    assert_eq!(usage().0, wall2, "the killed session wrote a summary");
+    let t = std::time::Instant::now();
+    ok(&moderate().args(["train", "--quiet", "--resume"]).arg(&run).output().unwrap());
+    let resume_s = t.elapsed().as_secs_f64();
+    let (wall3, _) = usage();
+    assert!(wall3 - wall2 > resume_s, "{wall2} -> {wall3} s, but the resume alone took {resume_s:.2} s");
 }
