@@ -156,7 +156,8 @@ pub struct Summary {
     pub compile_s: f64,
     /// Wall-clock seconds in the training loop, summed over the sessions of a resumed run (a
     /// session killed without writing its summary counts up to its last checkpoint, from
-    /// `checkpoints/loop_usage.json`); start-up compiles are `compile_s`. `None` in summaries of builds before it was recorded.
+    /// `checkpoints/loop_usage.json`); start-up compiles are `compile_s`. `None` in summaries
+    /// of builds before it was recorded.
     #[serde(default)]
     pub wall_s: Option<f64>,
     /// Peak resident set size of the training process in bytes (`getrusage` max RSS), the
