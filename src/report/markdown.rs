@@ -44,7 +44,7 @@ fn score_table_md(md: &mut String, t: &ScoreTable) {
         })
         .collect();
     let _ = writeln!(md, "Budget run: {}.\n", budget.join("; "));
-    let _ = writeln!(md, "Each cell: mean over seeds +- std over seeds of the final evaluation (this report), then the paper's value and the difference (this - paper). **Bold**: best of the table on the task. `missing`: no run, or no evaluation yet.\n");
+    let _ = writeln!(md, "Each cell: mean over seeds +- std over seeds of the final evaluation (this report), then the paper's value and the difference (this - paper). **Bold**: best of the table on the task. `missing`: a run of the inputs (planned or started) without an evaluation to compare yet. `-`: no run of the inputs is for the cell.\n");
     let _ = writeln!(md, "| | {} | Average |", t.tasks.join(" | "));
     let _ = writeln!(md, "|---|{}---|", "---|".repeat(t.tasks.len()));
     for r in &t.rows {
@@ -52,7 +52,9 @@ fn score_table_md(md: &mut String, t: &ScoreTable) {
             .cells
             .iter()
             .zip(&r.paper)
-            .map(|(c, p)| match c {
+            .zip(&r.has_run)
+            .map(|((c, p), has_run)| match c {
+                None if !has_run => "-".into(),
                 None => p.map_or("missing".into(), |(m, s)| format!("missing<br>paper {} ± {}", num(m), num(s))),
                 Some(c) => {
                     let own = format!("{} ± {}", num(c.mean), num(c.std));

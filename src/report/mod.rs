@@ -185,6 +185,10 @@ struct Row {
     algo: Algo,
     /// One per task of the table; None where the cell has no run or no evaluation yet.
     cells: Vec<Option<Cell>>,
+    /// Per task: whether the inputs hold a run for the cell, so that a `None` cell is told
+    /// apart as missing (a run, planned or started, without an evaluation to compare) or as not
+    /// reported (no run of the inputs is for it, as the cells a study does not plan).
+    has_run: Vec<bool>,
     /// The paper's (mean, std) per task, where it has the cell.
     paper: Vec<Option<(f64, f64)>>,
     /// Mean over its tasks of the means, +- mean of the stds (the paper's Average column).
@@ -273,8 +277,13 @@ fn score_table(all: &[Run], gs: &[Group], paper_of: impl Fn(&Group) -> Option<(f
                     gs.iter().find(|g| &g.env == t && g.algo == *algo && &g.variant == variant).and_then(&paper_of)
                 })
                 .collect();
+            let has_run = tasks
+                .iter()
+                .map(|t| gs.iter().any(|g| &g.env == t && g.algo == *algo && &g.variant == variant))
+                .collect();
             Row {
                 paper,
+                has_run,
                 label: if variant.is_empty() { algo.name().to_string() } else { format!("{algo}({variant})") },
                 algo: *algo,
                 average: (!present.is_empty()).then(|| paper::average(&present)),

@@ -279,7 +279,13 @@ fn a_report_of_real_runs_and_its_bad_inputs() {
     let j4: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(mixed.join("report.json")).unwrap()).unwrap();
     assert_eq!(j4["table1"]["tasks"].as_array().unwrap().len(), 2);
-    assert!(std::fs::read_to_string(mixed.join("index.md")).unwrap().contains("missing"));
+    // No run of the inputs is for the crossed cells: not reported, not missing.
+    let md = std::fs::read_to_string(mixed.join("index.md")).unwrap();
+    let table1: Vec<&str> = md
+        .lines()
+        .filter(|l| (l.starts_with("| ddpg |") || l.starts_with("| mpg |")) && l.contains("of 2 tasks)"))
+        .collect();
+    assert!(!table1.is_empty() && table1.iter().all(|l| l.contains("| - |") && !l.contains("missing")), "{md}");
 
     // A study planned in parts: a second plan over the same runs folder, sharing DDPG's run and
     // adding TD3's, not run yet. Both plans together: each run once, TD3's cell missing.
@@ -312,7 +318,9 @@ fn a_report_of_real_runs_and_its_bad_inputs() {
     let ddpg = &rows[0]["cells"][0];
     assert_eq!(ddpg["scores"].as_array().unwrap().len(), 2, "the shared run counted once: {ddpg}");
     assert!(rows[2]["cells"][0]["scores"].as_array().is_none_or(|s| s.is_empty()), "{}", rows[2]);
-    assert!(std::fs::read_to_string(parts.join("index.md")).unwrap().contains("missing"));
+    // TD3's run is planned, not run: its cell is missing, where a cell no plan holds is not.
+    let md = std::fs::read_to_string(parts.join("index.md")).unwrap();
+    assert!(md.lines().any(|l| l.starts_with("| td3 | missing")), "{md}");
 }
 
 fn copy_dir(from: &Path, to: &Path) {
