@@ -221,9 +221,10 @@ pub fn bench_graphs(client: &Client, iters: usize) -> Result<serde_json::Value> 
     let overhead_us = donation::bench_donated_chain(client, 150, 2000)?;
     // The same chain with fewer buffers: the slope is the plugin's cost per donated buffer,
     // which only fewer state buffers would cut.
-    let smaller_us = [1, 50].map(|n| donation::bench_donated_chain(client, n, 2000).map(|us| (n, us)));
-    let smaller: serde_json::Map<String, serde_json::Value> =
-        smaller_us.into_iter().map(|r| r.map(|(n, us)| (n.to_string(), round(us, 1).into()))).collect::<Result<_>>()?;
+    let mut smaller = serde_json::Map::new();
+    for n in [1, 50] {
+        smaller.insert(n.to_string(), round(donation::bench_donated_chain(client, n, 2000)?, 1).into());
+    }
     let t0 = Instant::now();
     let SacBench { agent, programs, state, batch } = sac_programs(client, 1, &[])?;
     let compile_s = t0.elapsed().as_secs_f64();

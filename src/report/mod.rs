@@ -242,11 +242,16 @@ fn score_table(all: &[Run], gs: &[Group], paper_of: impl Fn(&Group) -> Option<(f
     let mut rows: Vec<Row> = labels
         .iter()
         .map(|(algo, variant)| {
-            let cells: Vec<Option<Cell>> = tasks
+            // The row's run group on each task, if the inputs hold one.
+            let groups: Vec<Option<&Group>> = tasks
+                .iter()
+                .map(|t| gs.iter().find(|g| &g.env == t && g.algo == *algo && &g.variant == variant))
+                .collect();
+            let cells: Vec<Option<Cell>> = groups
                 .iter()
                 .zip(&compared_at)
-                .map(|(t, at)| {
-                    let g = gs.iter().find(|g| &g.env == t && g.algo == *algo && &g.variant == variant)?;
+                .map(|(g, at)| {
+                    let g = (*g)?;
                     let step = (*at)?;
                     let (seeds, scores) = scores_at(g, all, step);
                     if scores.is_empty() {
@@ -271,16 +276,8 @@ fn score_table(all: &[Run], gs: &[Group], paper_of: impl Fn(&Group) -> Option<(f
             // The paper's average over the same tasks as this row's.
             let papers: Option<Vec<(f64, f64)>> =
                 cells.iter().flatten().map(|c| Some((c.paper_mean?, c.paper_std?))).collect();
-            let paper = tasks
-                .iter()
-                .map(|t| {
-                    gs.iter().find(|g| &g.env == t && g.algo == *algo && &g.variant == variant).and_then(&paper_of)
-                })
-                .collect();
-            let has_run = tasks
-                .iter()
-                .map(|t| gs.iter().any(|g| &g.env == t && g.algo == *algo && &g.variant == variant))
-                .collect();
+            let paper = groups.iter().map(|g| g.and_then(&paper_of)).collect();
+            let has_run = groups.iter().map(Option::is_some).collect();
             Row {
                 paper,
                 has_run,
