@@ -4,7 +4,7 @@
 //! Cotangents are `Option<Tensor>` with `None` as the symbolic zero (never materialised).
 
 use crate::graph::{Tensor, Var};
-use crate::prims::Prim;
+use crate::primitive::Prim;
 use std::collections::{HashMap, HashSet};
 
 /// Gradients of the scalar float `loss` with respect to each tensor of `wrt` (same avals).

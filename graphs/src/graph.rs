@@ -3,10 +3,11 @@
 //! first violation is kept in the graph and returned by `Graph::finish`, so user code can chain
 //! operators freely and still get an error (never a panic) that names the op and the shapes.
 //!
-//! Next: `prims/` (the rules of each primitive), `grad.rs` (reverse mode), `lower.rs` (StableHLO).
+//! The primitives are data here (`primitive.rs`); their rules are in `prims/`, above this file.
+//! Next: `grad.rs` (reverse mode), `lower.rs` (StableHLO).
 
 use crate::aval::{Aval, DType};
-use crate::prims::Prim;
+use crate::primitive::Prim;
 use std::cell::RefCell;
 use std::fmt;
 use std::rc::Rc;
@@ -119,18 +120,18 @@ impl Graph {
         }
     }
 
-    /// Apply a primitive: check its shape rule, record the equation, return the output.
-    /// On a rule violation the error is recorded and a placeholder output is returned.
-    pub fn bind(&self, prim: Prim, ins: &[&Tensor]) -> Tensor {
+    /// Record `out = prim(ins)` with the output's abstract value as the primitive's shape rule
+    /// gave it (`Prim::bind`, which callers use). A rule violation or an input of another graph is
+    /// recorded as the graph's error, and the output is then a placeholder.
+    pub(crate) fn record(&self, prim: Prim, ins: &[&Tensor], aval: Result<Aval, String>) -> Tensor {
         if ins.iter().any(|t| !Rc::ptr_eq(&t.graph.data, &self.data)) {
             self.fail(format!("{}: an input belongs to another graph (mixing traces)", prim.name()));
             return self.placeholder(ins);
         }
-        let in_avals: Vec<Aval> = ins.iter().map(|t| t.aval.clone()).collect();
-        let aval = match prim.shape(&in_avals) {
+        let aval = match aval {
             Ok(a) => a,
             Err(msg) => {
-                let shapes: Vec<String> = in_avals.iter().map(|a| a.to_string()).collect();
+                let shapes: Vec<String> = ins.iter().map(|t| t.aval.to_string()).collect();
                 self.fail(format!("{}: {} (inputs: {})", prim.name(), msg, shapes.join(", ")));
                 return self.placeholder(ins);
             }
@@ -145,34 +146,9 @@ impl Graph {
         Tensor { graph: self.clone(), var: self.new_var(aval.clone()), aval }
     }
 
-    /// Structural validation: every equation's inputs are defined before use and its outputs
-    /// match its shape rule. Runs in tests and before lowering in debug builds.
-    pub fn check(&self) -> Result<(), String> {
-        let d = self.data.borrow();
-        let mut defined = vec![false; d.avals.len()];
-        for v in &d.inputs {
-            defined[v.0] = true;
-        }
-        for (i, e) in d.eqns.iter().enumerate() {
-            for v in &e.ins {
-                if !defined[v.0] {
-                    return Err(format!("eqn {i} ({}) uses %{} before its definition", e.prim.name(), v.0));
-                }
-            }
-            let ins: Vec<Aval> = e.ins.iter().map(|v| d.avals[v.0].clone()).collect();
-            let want = e.prim.shape(&ins).map_err(|m| format!("eqn {i} ({}): {m}", e.prim.name()))?;
-            let o = e.out;
-            if d.avals[o.0] != want {
-                return Err(format!(
-                    "eqn {i} ({}): output %{} recorded as {} but its rule gives {want}",
-                    e.prim.name(),
-                    o.0,
-                    d.avals[o.0]
-                ));
-            }
-            defined[o.0] = true;
-        }
-        Ok(())
+    /// Number of variables (inputs and equation outputs) so far.
+    pub fn num_vars(&self) -> usize {
+        self.data.borrow().avals.len()
     }
 }
 

@@ -15,6 +15,7 @@
 
 pub mod aval;
 pub mod deps;
+pub mod emit;
 pub mod grad;
 pub mod graph;
 pub mod jit;
@@ -24,6 +25,7 @@ pub mod onednn;
 pub mod ops;
 pub mod optim;
 pub mod pjrt;
+pub mod primitive;
 pub mod prims;
 pub mod pytree;
 pub mod random;

@@ -3,37 +3,10 @@
 //! `tf.aliasing_output = k`, so XLA writes output k into the input's buffer (no copy).
 
 use crate::aval::Aval;
+use crate::emit::Emitter;
 use crate::graph::{Graph, Tensor, Var};
 use std::collections::{HashMap, HashSet};
 use std::fmt::Write;
-
-/// Collects the body lines of `@main` and hands out fresh SSA names.
-pub struct Emitter {
-    body: String,
-    next_tmp: usize,
-    rename: Option<String>,
-}
-
-impl Emitter {
-    fn new() -> Emitter {
-        Emitter { body: String::new(), next_tmp: 0, rename: None }
-    }
-    /// Append one line of the function body.
-    pub fn line(&mut self, s: &str) {
-        self.body.push_str("    ");
-        self.body.push_str(s);
-        self.body.push('\n');
-    }
-    /// A fresh SSA name for a temporary.
-    pub fn tmp(&mut self) -> String {
-        self.next_tmp += 1;
-        format!("%t{}", self.next_tmp)
-    }
-    /// Make the current equation's output another name for `name` (identity primitives).
-    pub fn alias_output(&mut self, name: &str) {
-        self.rename = Some(name.to_string());
-    }
-}
 
 /// The indices of the equations needed to compute `outputs`, in recording order.
 pub fn live_eqn_indices(graph: &Graph, outputs: &[Tensor]) -> Vec<usize> {
@@ -62,7 +35,7 @@ fn live_eqns(graph: &Graph, outputs: &[Var]) -> Vec<usize> {
 pub fn lower_module(graph: &Graph, outputs: &[Tensor], aliases: &[(usize, usize)]) -> anyhow::Result<String> {
     graph.finish()?;
     #[cfg(debug_assertions)]
-    graph.check().map_err(|e| anyhow::anyhow!("internal IR error: {e}"))?;
+    crate::prims::check(graph).map_err(|e| anyhow::anyhow!("internal IR error: {e}"))?;
     let inputs = graph.inputs();
     let out_vars: Vec<Var> = outputs.iter().map(|t| t.var()).collect();
     for t in outputs {
@@ -98,7 +71,7 @@ pub fn lower_module(graph: &Graph, outputs: &[Tensor], aliases: &[(usize, usize)
         let in_avals: Vec<Aval> = e.ins.iter().map(|v| graph.aval(*v)).collect();
         let out = format!("%v{}", e.out.0);
         e.prim.lower(&mut em, &in_names, &in_avals, &out, &graph.aval(e.out));
-        let name = em.rename.take().unwrap_or(out);
+        let name = em.take_alias().unwrap_or(out);
         names.insert(e.out, name);
     }
     let ret_names: Vec<String> = out_vars.iter().map(|v| names[v].clone()).collect();
@@ -106,7 +79,7 @@ pub fn lower_module(graph: &Graph, outputs: &[Tensor], aliases: &[(usize, usize)
     let mut m = String::new();
     writeln!(m, "module @moderate {{").unwrap();
     writeln!(m, "  func.func public @main({}) -> ({}) {{", args.join(", "), ret_types.join(", ")).unwrap();
-    m.push_str(&em.body);
+    m.push_str(em.body());
     writeln!(m, "    return {} : {}", ret_names.join(", "), ret_types.join(", ")).unwrap();
     writeln!(m, "  }}").unwrap();
     writeln!(m, "}}").unwrap();

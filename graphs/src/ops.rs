@@ -1,9 +1,9 @@
 //! The user-facing op API on symbolic tensors: methods, operators and numpy-style implicit
-//! broadcasting. Everything here records primitives through `Graph::bind`; no rules live here.
+//! broadcasting. Everything here records primitives through `Prim::bind`; no rules live here.
 
 use crate::aval::DType;
 use crate::graph::{Graph, Tensor};
-use crate::prims::{Cmp, Prim, Scalar};
+use crate::primitive::{Cmp, Prim, Scalar};
 use std::cell::Cell;
 use std::ops;
 
@@ -44,12 +44,12 @@ impl Graph {
             DType::Bool => Scalar::B(value != 0.0),
             _ => Scalar::I(value as i64),
         };
-        self.bind(Prim::Constant { dtype, value }, &[])
+        Prim::Constant { dtype, value }.bind(self, &[])
     }
 
     /// A scalar integer constant (exact for all 64-bit values).
     pub fn scalar_int(&self, value: i64, dtype: DType) -> Tensor {
-        self.bind(Prim::Constant { dtype, value: Scalar::I(value) }, &[])
+        Prim::Constant { dtype, value: Scalar::I(value) }.bind(self, &[])
     }
 
     /// A tensor filled with one value.
@@ -64,12 +64,12 @@ impl Graph {
 
     /// 0, 1, 2, ... along `axis` of `shape`.
     pub fn iota(&self, dtype: DType, shape: &[usize], axis: usize) -> Tensor {
-        self.bind(Prim::Iota { dtype, shape: shape.to_vec(), axis }, &[])
+        Prim::Iota { dtype, shape: shape.to_vec(), axis }.bind(self, &[])
     }
 
     /// Join tensors along an axis.
     pub fn concatenate(&self, parts: &[&Tensor], axis: usize) -> Tensor {
-        self.bind(Prim::Concatenate { axis }, parts)
+        Prim::Concatenate { axis }.bind(self, parts)
     }
 }
 
@@ -93,19 +93,19 @@ fn broadcast_shapes(a: &[usize], b: &[usize]) -> Option<Vec<usize>> {
 
 impl Tensor {
     fn unary(&self, prim: Prim) -> Tensor {
-        self.graph.bind(prim, &[self])
+        prim.bind(&self.graph, &[self])
     }
 
     /// Apply a binary primitive after numpy-style broadcasting of both operands.
     fn binary(&self, prim: Prim, other: &Tensor) -> Tensor {
         if self.shape() == other.shape() {
-            return self.graph.bind(prim, &[self, other]);
+            return prim.bind(&self.graph, &[self, other]);
         }
         match broadcast_shapes(self.shape(), other.shape()) {
             Some(shape) => {
                 let a = self.broadcast_to(&shape);
                 let b = other.broadcast_to(&shape);
-                self.graph.bind(prim, &[&a, &b])
+                prim.bind(&self.graph, &[&a, &b])
             }
             None => {
                 self.graph.fail(format!(
@@ -263,7 +263,7 @@ impl Tensor {
                 let p = self.broadcast_to(&s);
                 let a = on_true.broadcast_to(&s);
                 let b = on_false.broadcast_to(&s);
-                self.graph.bind(Prim::Select, &[&p, &a, &b])
+                Prim::Select.bind(&self.graph, &[&p, &a, &b])
             }
             None => {
                 self.graph.fail(format!(
@@ -281,14 +281,14 @@ impl Tensor {
     pub fn clamp(&self, lo: f64, hi: f64) -> Tensor {
         let lo = self.lit(lo).broadcast_to(self.shape());
         let hi = self.lit(hi).broadcast_to(self.shape());
-        self.graph.bind(Prim::Clamp, &[&lo, self, &hi])
+        Prim::Clamp.bind(&self.graph, &[&lo, self, &hi])
     }
 
     /// Clamp into [lo, hi] with tensor bounds (broadcasting to self's shape).
     pub fn clamp_t(&self, lo: &Tensor, hi: &Tensor) -> Tensor {
         let lo = lo.broadcast_to(self.shape());
         let hi = hi.broadcast_to(self.shape());
-        self.graph.bind(Prim::Clamp, &[&lo, self, &hi])
+        Prim::Clamp.bind(&self.graph, &[&lo, self, &hi])
     }
 
     /// Same elements in a new shape (row-major).
@@ -325,7 +325,7 @@ impl Tensor {
     /// Pad with a scalar value.
     pub fn pad(&self, value: f64, low: &[usize], high: &[usize], interior: &[usize]) -> Tensor {
         let v = self.lit(value);
-        self.graph.bind(Prim::Pad { low: low.to_vec(), high: high.to_vec(), interior: interior.to_vec() }, &[self, &v])
+        Prim::Pad { low: low.to_vec(), high: high.to_vec(), interior: interior.to_vec() }.bind(&self.graph, &[self, &v])
     }
 
     /// Sum over axes (removed).
@@ -354,15 +354,13 @@ impl Tensor {
         lhs_contract: &[usize],
         rhs_contract: &[usize],
     ) -> Tensor {
-        self.graph.bind(
-            Prim::DotGeneral {
-                lhs_batch: lhs_batch.to_vec(),
-                rhs_batch: rhs_batch.to_vec(),
-                lhs_contract: lhs_contract.to_vec(),
-                rhs_contract: rhs_contract.to_vec(),
-            },
-            &[self, rhs],
-        )
+        Prim::DotGeneral {
+            lhs_batch: lhs_batch.to_vec(),
+            rhs_batch: rhs_batch.to_vec(),
+            lhs_contract: lhs_contract.to_vec(),
+            rhs_contract: rhs_contract.to_vec(),
+        }
+        .bind(&self.graph, &[self, rhs])
     }
 
     /// Matrix product over the last axis of self and the first non-batch axis of rhs.
@@ -404,11 +402,11 @@ impl Tensor {
     }
     /// Rows at i32 indices: self [N, ...], idx [K] -> [K, ...].
     pub fn gather_rows(&self, idx: &Tensor) -> Tensor {
-        self.graph.bind(Prim::GatherRows, &[self, idx])
+        Prim::GatherRows.bind(&self.graph, &[self, idx])
     }
     /// Scatter-add rows of self ([K, ...]) at idx ([K]) into zeros of [rows, ...].
     pub fn scatter_add_rows(&self, idx: &Tensor, rows: usize) -> Tensor {
-        self.graph.bind(Prim::ScatterAddRows { rows }, &[self, idx])
+        Prim::ScatterAddRows { rows }.bind(&self.graph, &[self, idx])
     }
 }
 

@@ -4,7 +4,7 @@
 
 mod common;
 use common::{client, run, Host, Rng};
-use graphs::prims::{Cmp, Prim};
+use graphs::primitive::{Cmp, Prim};
 use graphs::{grad, DType, Graph, Tensor};
 
 #[derive(Clone, Copy)]
@@ -270,7 +270,7 @@ fn rows() -> Vec<Row> {
         row(
             "pad",
             vec![f64s(&[2, 3], Gen::Normal), f64s(&[], Gen::Normal)],
-            |g, x| g.bind(Prim::Pad { low: vec![1, 0], high: vec![0, 2], interior: vec![1, 1] }, &[&x[0], &x[1]]),
+            |g, x| Prim::Pad { low: vec![1, 0], high: vec![0, 2], interior: vec![1, 1] }.bind(g, &[&x[0], &x[1]]),
             |h| {
                 build(&[4, 7], |i| {
                     if i[0] >= 1 && (i[0] - 1) % 2 == 0 && i[1] % 2 == 0 && i[1] / 2 < 3 {
@@ -344,7 +344,7 @@ fn rows() -> Vec<Row> {
         row(
             "convert",
             vec![f64s(&s23(), Gen::Normal)],
-            |g, x| g.bind(Prim::Convert { dtype: DType::F64 }, &[&x[0]]),
+            |g, x| Prim::Convert { dtype: DType::F64 }.bind(g, &[&x[0]]),
             |h| h[0].data.clone(),
             true,
         ),

@@ -3,7 +3,7 @@
 //! reads the traced graph through `graphs`' public IR (`Graph::eqns`, `lower::live_eqn_indices`).
 
 use graphs::lower::live_eqn_indices;
-use graphs::prims::Prim;
+use graphs::primitive::Prim;
 use graphs::{Graph, Tensor};
 
 /// FLOPs (2 per multiply-add) of every dot_general the outputs depend on.
@@ -38,7 +38,7 @@ pub fn matmuls_only(graph: &Graph, outputs: &[Tensor]) -> (Graph, Vec<Tensor>) {
         if let Prim::DotGeneral { .. } = e.prim {
             let l = g.input_aval(&graph.aval(e.ins[0]));
             let r = g.input_aval(&graph.aval(e.ins[1]));
-            outs.push(g.bind(e.prim.clone(), &[&l, &r]));
+            outs.push(e.prim.clone().bind(&g, &[&l, &r]));
         }
     }
     (g, outs)

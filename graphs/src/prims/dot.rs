@@ -2,8 +2,8 @@
 //! a batch axis). Shape rule, VJP (autodiff-rules.md, "dot_general") and lowering.
 
 use crate::aval::{Aval, DType};
+use crate::emit::Emitter;
 use crate::graph::Tensor;
-use crate::lower::Emitter;
 use std::cell::Cell;
 
 /// Which library runs the dots that qualify: XLA's own dot (Eigen on CPU), or oneDNN through a

@@ -2,10 +2,10 @@
 //! lowering together; the same-shape unary and binary ops share their shape rule and lowering.
 //! Binary primitives see equal shapes: broadcasting is made explicit by `ops.rs`.
 
-use super::Cmp;
 use crate::aval::{Aval, DType};
+use crate::emit::Emitter;
 use crate::graph::Tensor;
-use crate::lower::Emitter;
+use crate::primitive::Cmp;
 
 // ---- shared by the family: dtype classes, and the same-shape unary and binary rules
 

@@ -2,8 +2,8 @@
 //! Shape rules, VJPs (autodiff-rules.md, "Shapes") and lowerings side by side.
 
 use crate::aval::Aval;
+use crate::emit::Emitter;
 use crate::graph::Tensor;
-use crate::lower::Emitter;
 
 fn one(ins: &[Aval]) -> Result<&Aval, String> {
     if ins.len() != 1 {

@@ -2,10 +2,10 @@
 //! conversions, sort, row gather and its transpose scatter-add, stop_gradient. Rules side by
 //! side (stop_gradient's shape rule is elementwise `unary_shape`, and its VJP is no cotangent).
 
-use super::Scalar;
 use crate::aval::{Aval, DType};
+use crate::emit::Emitter;
 use crate::graph::Tensor;
-use crate::lower::Emitter;
+use crate::primitive::Scalar;
 
 // ---- constant
 

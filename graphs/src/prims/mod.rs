@@ -1,8 +1,8 @@
-//! The closed set of primitives. `Prim` is one enum; `shape`, `vjp` and `lower` are exhaustive
-//! matches that forward to the family files, where each primitive's three rules sit side by side
-//! (`<prim>_shape`, `<prim>_vjp`, `<prim>_lower`). A new variant does not compile until it has all
-//! three, and it appears in `Prim::NAMES`, so the test table fails until it has a row there.
-//! Composites (softplus, mean, huber, ...) are not primitives: they live in `nn.rs`.
+//! The rules of every primitive (`crate::primitive::Prim`): `shape`, `vjp` and `lower` are
+//! exhaustive matches that forward to the family files, where each primitive's three rules sit
+//! side by side (`<prim>_shape`, `<prim>_vjp`, `<prim>_lower`). A new variant does not compile
+//! until it has all three, and it appears in `Prim::NAMES`, so the test table fails until it has a
+//! row there. `Prim::bind` applies the shape rule as the graph records an equation.
 
 mod dot;
 pub use dot::{dot_backend, with_dot_backend, with_onednn_every_dot, DotBackend};
@@ -11,236 +11,22 @@ mod layout;
 mod misc;
 mod reduce;
 
-use crate::aval::{Aval, DType};
-use crate::graph::Tensor;
-use crate::lower::Emitter;
-
-/// Comparison direction of `Prim::Compare`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum Cmp {
-    /// a < b
-    Lt,
-    /// a <= b
-    Le,
-    /// a > b
-    Gt,
-    /// a >= b
-    Ge,
-    /// a == b
-    Eq,
-    /// a != b
-    Ne,
-}
-
-/// A scalar literal of a constant.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum Scalar {
-    /// A float (stored exactly as f64; an f32 constant is rounded once, at lowering).
-    F(f64),
-    /// An integer.
-    I(i64),
-    /// A boolean.
-    B(bool),
-}
-
-/// Declares `Prim` and, from the same list, `Prim::name` and `Prim::NAMES`. Writing the names in
-/// the declaration is what lets the test table (`graphs/tests/prims.rs`) see every variant: a
-/// hand-kept list of variants would compile fine with a new one missing from it.
-macro_rules! prims {
-    ($(
-        $(#[$doc:meta])*
-        $variant:ident $(($($tuple:ty),*))? $({ $($(#[$field_doc:meta])* $field:ident: $field_ty:ty),* $(,)? })? => $name:literal,
-    )*) => {
-        /// A primitive with its static parameters.
-        #[derive(Clone, Debug, PartialEq)]
-        pub enum Prim {
-            $($(#[$doc])* $variant $(($($tuple),*))? $({ $($(#[$field_doc])* $field: $field_ty),* })?,)*
-        }
-
-        impl Prim {
-            /// The name of every primitive, in declaration order.
-            pub const NAMES: &'static [&'static str] = &[$($name),*];
-
-            /// The name used in errors and in the IR text.
-            pub fn name(&self) -> &'static str {
-                match self {
-                    $(Prim::$variant { .. } => $name,)*
-                }
-            }
-        }
-    };
-}
-
-prims! {
-    // --- elementwise, unary (elementwise.rs)
-    /// -a
-    Neg => "neg",
-    /// |a|
-    Abs => "abs",
-    /// e^a
-    Exp => "exp",
-    /// ln a
-    Log => "log",
-    /// ln(1 + a), accurate near 0
-    Log1p => "log1p",
-    /// tanh a
-    Tanh => "tanh",
-    /// 1 / (1 + e^-a)
-    Logistic => "logistic",
-    /// sqrt a
-    Sqrt => "sqrt",
-    /// 1 / sqrt a
-    Rsqrt => "rsqrt",
-    /// cos a (Box-Muller normals)
-    Cos => "cos",
-    /// sin a
-    Sin => "sin",
-    /// logical / bitwise not
-    Not => "not",
-    // --- elementwise, binary (equal shapes; broadcasting is explicit)
-    /// a + b
-    Add => "add",
-    /// a - b
-    Sub => "sub",
-    /// a * b
-    Mul => "mul",
-    /// a / b
-    Div => "div",
-    /// max(a, b)
-    Max => "max",
-    /// min(a, b)
-    Min => "min",
-    /// a^b
-    Pow => "pow",
-    /// logical / bitwise and
-    And => "and",
-    /// logical / bitwise or
-    Or => "or",
-    /// bitwise xor (PRNG)
-    Xor => "xor",
-    /// a << b (PRNG)
-    ShiftLeft => "shift_left",
-    /// a >> b, logical (PRNG)
-    ShiftRightLogical => "shift_right_logical",
-    /// a (cmp) b -> bool
-    Compare(Cmp) => "compare",
-    /// pred ? a : b
-    Select => "select",
-    /// min(max(a, lo), hi)
-    Clamp => "clamp",
-    // --- layout (layout.rs)
-    /// Broadcast: operand axis i becomes output axis dims[i].
-    BroadcastInDim {
-        /// Output shape.
-        shape: Vec<usize>,
-        /// Output axis of each operand axis (increasing).
-        dims: Vec<usize>,
-    } => "broadcast_in_dim",
-    /// Same elements, new shape (row-major).
-    Reshape {
-        /// Output shape.
-        shape: Vec<usize>,
-    } => "reshape",
-    /// Output axis i is operand axis perm[i].
-    Transpose {
-        /// The permutation.
-        perm: Vec<usize>,
-    } => "transpose",
-    /// Strided slice [start, limit) with stride, per axis.
-    Slice {
-        /// First index per axis.
-        start: Vec<usize>,
-        /// One past the last index per axis.
-        limit: Vec<usize>,
-        /// Stride per axis (>= 1).
-        stride: Vec<usize>,
-    } => "slice",
-    /// Pad with a scalar value (second input): low/high edges and interior gaps per axis.
-    Pad {
-        /// Elements added before each axis.
-        low: Vec<usize>,
-        /// Elements added after each axis.
-        high: Vec<usize>,
-        /// Elements added between neighbours on each axis.
-        interior: Vec<usize>,
-    } => "pad",
-    /// Join the inputs along an axis.
-    Concatenate {
-        /// The axis.
-        axis: usize,
-    } => "concatenate",
-    // --- reductions (reduce.rs)
-    /// Sum over the given axes (removed).
-    ReduceSum {
-        /// Axes reduced, increasing.
-        axes: Vec<usize>,
-    } => "reduce_sum",
-    /// Max over the given axes (removed).
-    ReduceMax {
-        /// Axes reduced, increasing.
-        axes: Vec<usize>,
-    } => "reduce_max",
-    /// Min over the given axes (removed).
-    ReduceMin {
-        /// Axes reduced, increasing.
-        axes: Vec<usize>,
-    } => "reduce_min",
-    // --- contraction (dot.rs)
-    /// Batched tensor contraction; output axes are batch, lhs-free, rhs-free.
-    DotGeneral {
-        /// Batch axes of the lhs.
-        lhs_batch: Vec<usize>,
-        /// Batch axes of the rhs.
-        rhs_batch: Vec<usize>,
-        /// Contracting axes of the lhs.
-        lhs_contract: Vec<usize>,
-        /// Contracting axes of the rhs.
-        rhs_contract: Vec<usize>,
-    } => "dot_general",
-    // --- everything else (misc.rs)
-    /// A scalar constant.
-    Constant {
-        /// Its dtype.
-        dtype: DType,
-        /// Its value.
-        value: Scalar,
-    } => "constant",
-    /// 0, 1, 2, ... along one axis of the given shape.
-    Iota {
-        /// Its dtype.
-        dtype: DType,
-        /// Output shape.
-        shape: Vec<usize>,
-        /// The counting axis.
-        axis: usize,
-    } => "iota",
-    /// Numeric conversion (float -> int truncates toward zero).
-    Convert {
-        /// Target dtype.
-        dtype: DType,
-    } => "convert",
-    /// Reinterpret the bits as another dtype of the same width (PRNG: u32 -> f32).
-    BitcastConvert {
-        /// Target dtype.
-        dtype: DType,
-    } => "bitcast_convert",
-    /// Ascending sort along one axis (stable, total order). Not differentiable.
-    Sort {
-        /// The axis.
-        axis: usize,
-    } => "sort",
-    /// Rows of x at i32 indices: x [N, ...], idx [K] -> [K, ...].
-    GatherRows => "gather_rows",
-    /// Scatter-add rows into zeros: upd [K, ...], idx [K] -> [rows, ...] (VJP of GatherRows).
-    ScatterAddRows {
-        /// Number of rows of the output.
-        rows: usize,
-    } => "scatter_add_rows",
-    /// Identity whose cotangent is zero.
-    StopGradient => "stop_gradient",
-}
+use crate::aval::Aval;
+use crate::emit::Emitter;
+use crate::graph::{Graph, Tensor};
+use crate::primitive::{Cmp, Prim};
 
 impl Prim {
+    /// Apply this primitive to `ins` on `graph`: check its shape rule, record the equation,
+    /// return the output. On a rule violation the error is recorded in the graph (the first one
+    /// wins) and a placeholder output is returned, so user code can chain ops and still get the
+    /// error at `Graph::finish`.
+    pub fn bind(self, graph: &Graph, ins: &[&Tensor]) -> Tensor {
+        let in_avals: Vec<Aval> = ins.iter().map(|t| t.aval().clone()).collect();
+        let aval = self.shape(&in_avals);
+        graph.record(self, ins, aval)
+    }
+
     /// The shape/dtype rule: the output aval from the input avals, or a message saying what is
     /// wrong.
     pub fn shape(&self, ins: &[Aval]) -> Result<Aval, String> {
@@ -408,5 +194,56 @@ impl Prim {
             Prim::ScatterAddRows { .. } => misc::scatter_add_rows_lower(em, ins, in_avals, out, out_aval),
             Prim::StopGradient => misc::stop_gradient_lower(em, ins),
         }
+    }
+}
+
+/// Structural validation of a recorded graph: every equation's inputs are defined before use and
+/// its output matches its shape rule. Runs in tests and before lowering in debug builds.
+pub fn check(graph: &Graph) -> Result<(), String> {
+    let mut defined = vec![false; graph.num_vars()];
+    for v in graph.inputs() {
+        defined[v.0] = true;
+    }
+    for (i, e) in graph.eqns().iter().enumerate() {
+        for v in &e.ins {
+            if !defined[v.0] {
+                return Err(format!("eqn {i} ({}) uses %{} before its definition", e.prim.name(), v.0));
+            }
+        }
+        let ins: Vec<Aval> = e.ins.iter().map(|v| graph.aval(*v)).collect();
+        let want = e.prim.shape(&ins).map_err(|m| format!("eqn {i} ({}): {m}", e.prim.name()))?;
+        let recorded = graph.aval(e.out);
+        if recorded != want {
+            return Err(format!(
+                "eqn {i} ({}): output %{} recorded as {recorded} but its rule gives {want}",
+                e.prim.name(),
+                e.out.0
+            ));
+        }
+        defined[e.out.0] = true;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::aval::DType;
+
+    #[test]
+    fn check_accepts_a_traced_graph_and_names_an_output_its_rule_disagrees_with() {
+        let g = Graph::new();
+        let x = g.input(DType::F32, &[2, 3]);
+        let y = x.exp().sum(&[1]);
+        assert_eq!(y.shape(), &[2]);
+        check(&g).unwrap();
+
+        // An equation recorded with another output shape than its rule's, as a rule bug would.
+        g.record(Prim::Exp, &[&x], Ok(Aval::new(DType::F32, &[3, 2])));
+        let err = check(&g).unwrap_err();
+        assert!(
+            err.contains("(exp): output") && err.contains("recorded as f32[3, 2] but its rule gives f32[2, 3]"),
+            "{err}"
+        );
     }
 }

@@ -1,8 +1,8 @@
 //! Reductions over axes: sum, max, min. Shape rule, VJP and lowering side by side.
 
 use crate::aval::{Aval, DType};
+use crate::emit::Emitter;
 use crate::graph::Tensor;
-use crate::lower::Emitter;
 
 /// Axes increasing and in range; they are removed from the shape.
 pub fn reduce_shape(ins: &[Aval], axes: &[usize]) -> Result<Aval, String> {
