@@ -157,15 +157,90 @@ fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, p: &Panel) -> R
         };
         drawn.label(&s.label).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(3)));
     }
+    let (plot_w, plot_h) = chart.plotting_area().dim_in_pixel();
+    let corner = legend_corner(&p.series, (x0, x1), (y0, y1), (plot_w as f64, plot_h as f64));
     chart
         .configure_series_labels()
-        .position(SeriesLabelPosition::LowerRight)
+        .position(corner.position())
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK.mix(0.5))
         .label_font(("sans-serif", 13))
         .draw()
         .map_err(err)?;
     Ok(())
+}
+
+/// A corner of the plotting area, where the legend goes.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Corner {
+    LowerRight,
+    UpperLeft,
+    UpperRight,
+    LowerLeft,
+}
+
+impl Corner {
+    /// In the order of preference when corners tie: lower right first (where the learning
+    /// curves of a report usually leave room early in training), then the others.
+    const ALL: [Corner; 4] = [Corner::LowerRight, Corner::UpperLeft, Corner::UpperRight, Corner::LowerLeft];
+
+    fn position(self) -> SeriesLabelPosition {
+        match self {
+            Corner::LowerRight => SeriesLabelPosition::LowerRight,
+            Corner::UpperLeft => SeriesLabelPosition::UpperLeft,
+            Corner::UpperRight => SeriesLabelPosition::UpperRight,
+            Corner::LowerLeft => SeriesLabelPosition::LowerLeft,
+        }
+    }
+}
+
+/// The legend's size in pixels for these labels at the 13-pixel label font: plotters draws one
+/// row per series (its text height plus a margin) after an 18-pixel line sample, inside a
+/// margin. An estimate from the font size, generous rather than tight.
+fn legend_size_px(series: &[Series]) -> (f64, f64) {
+    let widest = series.iter().map(|s| s.label.chars().count()).max().unwrap_or(0) as f64;
+    (40.0 + 7.5 * widest, 20.0 + 21.0 * series.len() as f64)
+}
+
+/// The corner whose legend box would hide the least of the data: like matplotlib's
+/// `loc="best"`, the corner covering the fewest points sampled along each line and along the
+/// edges of its band, so the curves' ends (what a reader looks at first) stay visible.
+/// `plot_px` is the plotting area's size in pixels, to map the legend's box into data units.
+fn legend_corner(series: &[Series], (x0, x1): (f64, f64), (y0, y1): (f64, f64), plot_px: (f64, f64)) -> Corner {
+    // Points along every segment, so a line that crosses a corner counts even where it has no
+    // vertex there; `(x, y)` in fractions of the plotting area, y up.
+    const PER_SEGMENT: usize = 16;
+    let fx = |x: f64| (x - x0) / (x1 - x0);
+    let fy = |y: f64| (y - y0) / (y1 - y0);
+    let mut samples: Vec<(f64, f64)> = vec![];
+    for s in series {
+        for offset in [0.0, 1.0, -1.0] {
+            if offset != 0.0 && s.points.iter().all(|q| q.2 <= 0.0) {
+                continue;
+            }
+            let curve: Vec<(f64, f64)> = s.points.iter().map(|q| (fx(q.0), fy(q.1 + offset * q.2))).collect();
+            samples.extend(curve.first().copied());
+            for w in curve.windows(2) {
+                for i in 1..=PER_SEGMENT {
+                    let t = i as f64 / PER_SEGMENT as f64;
+                    samples.push((w[0].0 + t * (w[1].0 - w[0].0), w[0].1 + t * (w[1].1 - w[0].1)));
+                }
+            }
+        }
+    }
+    let (lw, lh) = legend_size_px(series);
+    let (bw, bh) = ((lw / plot_px.0).min(1.0), (lh / plot_px.1).min(1.0));
+    let hidden = |c: Corner| {
+        let (left, bottom) = match c {
+            Corner::LowerRight => (1.0 - bw, 0.0),
+            Corner::UpperLeft => (0.0, 1.0 - bh),
+            Corner::UpperRight => (1.0 - bw, 1.0 - bh),
+            Corner::LowerLeft => (0.0, 0.0),
+        };
+        samples.iter().filter(|&&(x, y)| x >= left && x <= left + bw && y >= bottom && y <= bottom + bh).count()
+    };
+    // `min_by_key` keeps the first of equal corners, so ties go by `Corner::ALL`'s order.
+    Corner::ALL.into_iter().min_by_key(|&c| hidden(c)).expect("four corners")
 }
 
 fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, panels: &[Panel], cols: usize) -> Result<()> {
@@ -228,5 +303,32 @@ mod tests {
             ("-2".into(), "-2.2".into(), "0.25".into())
         );
         assert_eq!(size(5, 3), (2400, 1040));
+    }
+
+    fn line(label: &str, points: &[(f64, f64)]) -> Series {
+        Series { label: label.into(), color: 0, points: points.iter().map(|&(x, y)| (x, y, 0.0)).collect() }
+    }
+
+    #[test]
+    fn the_legend_goes_to_the_corner_that_hides_the_least_data() {
+        let area = (700.0, 420.0);
+        let xs = (0.0, 10.0);
+        let ys = (0.0, 10.0);
+        // Rising curves end in the upper right and leave the lower right free: the default.
+        let rising = [line("a", &[(0.0, 0.0), (10.0, 10.0)]), line("b", &[(0.0, 1.0), (10.0, 9.0)])];
+        assert_eq!(legend_corner(&rising, xs, ys, area), Corner::LowerRight);
+        // Curves that finish low (a bias falling to 0, a loss) fill the lower right: the legend
+        // moves to the upper right, which they have left.
+        let falling = [line("a", &[(0.0, 10.0), (3.0, 1.0), (10.0, 0.5)]), line("b", &[(0.0, 9.0), (10.0, 0.0)])];
+        assert_eq!(legend_corner(&falling, xs, ys, area), Corner::UpperRight);
+        // A line that only crosses the lower-right box between two far vertices still counts.
+        let crossing = [line("a", &[(0.0, 10.0), (10.0, 0.0)]), line("b", &[(0.0, 10.0), (10.0, 10.0)])];
+        assert_eq!(legend_corner(&crossing, xs, ys, area), Corner::LowerLeft);
+        // A band counts by its edges: one that widens to the whole height at the right end
+        // fills both right corners, so the legend goes left.
+        let band =
+            Series { label: "a".into(), color: 0, points: vec![(0.0, 5.0, 0.5), (5.0, 5.0, 0.5), (10.0, 5.0, 5.0)] };
+        let legend = legend_corner(&[band], xs, ys, area);
+        assert!(matches!(legend, Corner::UpperLeft | Corner::LowerLeft), "{legend:?}");
     }
 }
