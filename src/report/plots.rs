@@ -180,8 +180,8 @@ enum Corner {
 }
 
 impl Corner {
-    /// In the order of preference when corners tie: lower right first (where the learning
-    /// curves of a report usually leave room early in training), then the others.
+    /// In the order of preference when corners tie: lower right first (rising learning curves
+    /// leave it free, and it was the only place before the choice), then upper left.
     const ALL: [Corner; 4] = [Corner::LowerRight, Corner::UpperLeft, Corner::UpperRight, Corner::LowerLeft];
 
     fn position(self) -> SeriesLabelPosition {
