@@ -168,6 +168,79 @@ pub fn paper_steps(env: &str) -> u64 {
 }
 
 // ---------------------------------------------------------------------------------------------
+// Fields only some algorithms read
+// ---------------------------------------------------------------------------------------------
+
+/// Config fields that only some algorithms read; the others ignore them.
+struct ReadBy {
+    fields: &'static [&'static str],
+    /// Whether an algorithm reads them.
+    reads: fn(Algo) -> bool,
+    /// Which algorithms do, in words.
+    who: &'static str,
+    /// What to train instead, for an algorithm that does not read them, where there is one.
+    instead: fn(Algo) -> Option<String>,
+}
+
+const ALGORITHM_FIELDS: [ReadBy; 4] = [
+    ReadBy {
+        fields: &["omega", "expectile", "protester_lr"],
+        reads: Algo::is_moderate,
+        who: "the moderate variants (mpg, mpg-sd, mac, mqc)",
+        instead: |base| {
+            let variant = Algo::ALL.into_iter().find(|m| m.is_moderate() && m.baseline() == base)?;
+            Some(format!("for {base} with the moderate target, train --algo {variant}"))
+        },
+    },
+    ReadBy {
+        fields: &["policy_delay", "target_policy_noise", "target_noise_clip", "action_noise"],
+        reads: Algo::is_deterministic,
+        who: "the deterministic actors (ddpg, ddpg-minq, mpg, td3, mpg-sd)",
+        instead: |_| None,
+    },
+    ReadBy {
+        fields: &["alpha_lr", "initial_alpha", "target_entropy"],
+        reads: Algo::uses_entropy,
+        who: "the entropy-regularised algorithms (sac, mac, tqc, mqc)",
+        instead: |_| None,
+    },
+    ReadBy {
+        fields: &["n_quantiles", "top_quantiles_to_drop_per_net"],
+        reads: Algo::is_distributional,
+        who: "the distributional critics of tqc and mqc",
+        instead: |_| None,
+    },
+];
+
+impl Algo {
+    /// True for TQC and MQC, whose critics output atoms.
+    pub fn is_distributional(self) -> bool {
+        self.family() == Family::Tqc
+    }
+}
+
+/// Refuses a config that sets a field its algorithm does not read ([`ALGORITHM_FIELDS`]) to
+/// anything but that algorithm's default: `--algo td3 --omega 0.2` would otherwise train plain
+/// TD3 under a config that says omega = 0.2. The error names the field, its value and which
+/// algorithms read it, and for the moderate fields on a baseline, the variant to train instead.
+pub fn check_fields_read(cfg: &TrainConfig) -> Result<()> {
+    let set = serde_json::to_value(cfg).expect("a config serialises");
+    let default = serde_json::to_value(default_config(cfg.algo, &cfg.env)).expect("a config serialises");
+    for group in ALGORITHM_FIELDS.iter().filter(|g| !(g.reads)(cfg.algo)) {
+        if let Some(field) = group.fields.iter().find(|f| set[**f] != default[**f]) {
+            let instead = (group.instead)(cfg.algo).map(|hint| format!("; {hint}")).unwrap_or_default();
+            return Err(anyhow!(
+                "{field} = {} has no effect on {}: only {} read it (leave it out{instead})",
+                set[*field],
+                cfg.algo,
+                group.who
+            ));
+        }
+    }
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------------------------
 // Defaults
 // ---------------------------------------------------------------------------------------------
 
@@ -280,6 +353,45 @@ mod tests {
             default_config(a, "Hopper-v4").validate().unwrap();
             default_config(a, "Humanoid-v4").validate().unwrap();
         }
+    }
+
+    #[test]
+    fn a_field_the_algorithm_does_not_read_is_refused_unless_it_keeps_its_default() {
+        let with = |algo: Algo, change: fn(&mut TrainConfig)| {
+            let mut c = default_config(algo, "Hopper-v4");
+            change(&mut c);
+            check_fields_read(&c).map_err(|e| e.to_string())
+        };
+        // Every listed field is a key of the config (a misspelt one would compare two nulls).
+        for name in ALGORITHM_FIELDS.iter().flat_map(|g| g.fields) {
+            assert!(super::super::FIELD_NAMES.contains(name), "{name}");
+        }
+        for a in Algo::ALL {
+            with(a, |_| {}).unwrap();
+        }
+        let err = with(Algo::Td3, |c| c.omega = 0.2).unwrap_err();
+        assert!(err.contains("omega = 0.2 has no effect on td3") && err.contains("train --algo mpg-sd"), "{err}");
+        let err = with(Algo::DdpgMinQ, |c| c.expectile = 0.1).unwrap_err();
+        assert!(err.contains("expectile = 0.1 has no effect on ddpg-minq") && !err.contains("--algo"), "{err}");
+        let err = with(Algo::Sac, |c| c.policy_delay = 2).unwrap_err();
+        assert!(err.contains("policy_delay = 2 has no effect on sac: only the deterministic actors"), "{err}");
+        let err = with(Algo::Sac, |c| c.action_noise = 0.3).unwrap_err();
+        assert!(err.contains("action_noise = 0.3"), "{err}");
+        let err = with(Algo::Ddpg, |c| c.target_entropy = Some(-2.0)).unwrap_err();
+        assert!(err.contains("target_entropy = -2.0 has no effect on ddpg"), "{err}");
+        let err = with(Algo::Mac, |c| c.n_quantiles = 10).unwrap_err();
+        assert!(err.contains("n_quantiles = 10 has no effect on mac"), "{err}");
+        // What an algorithm reads may change; its own defaults restated pass.
+        with(Algo::Mac, |c| (c.omega, c.expectile, c.protester_lr, c.initial_alpha) = (0.5, 0.1, 1e-4, 0.2)).unwrap();
+        with(Algo::Ddpg, |c| (c.policy_delay, c.target_policy_noise, c.action_noise) = (2, 0.2, 0.3)).unwrap();
+        with(Algo::Mqc, |c| (c.n_quantiles, c.top_quantiles_to_drop_per_net) = (10, 1)).unwrap();
+        with(Algo::Td3, |c| c.omega = 0.0).unwrap();
+        // The protester's rate follows the actor's on Humanoid: judged against that default.
+        let mut c = default_config(Algo::Td3, "Humanoid-v4");
+        assert_eq!(c.protester_lr, 3e-4);
+        check_fields_read(&c).unwrap();
+        c.protester_lr = 1e-3;
+        assert!(check_fields_read(&c).unwrap_err().to_string().contains("protester_lr"));
     }
 
     #[test]

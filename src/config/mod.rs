@@ -31,7 +31,7 @@ use std::path::Path;
 use anyhow::{anyhow, bail, Context, Result};
 use serde::{Deserialize, Serialize};
 
-pub use algo::{default_config, is_humanoid, paper_steps, Algo, Family};
+pub use algo::{check_fields_read, default_config, is_humanoid, paper_steps, Algo, Family};
 use check::{
     above, at_least, closed, closed_open, finite, open, open_closed, optional, AnyValue, Check, NonBlank, Seeds, Widths,
 };
@@ -360,8 +360,10 @@ pub fn read_config_file(path: &Path) -> Result<ConfigOverrides> {
 }
 
 /// The effective configuration: `default_config(algo, env)` -> the TOML file -> the flags,
-/// then [`TrainConfig::validate`]. `algo` and `env` come from the flags, else from the file;
-/// missing from both is an error.
+/// then [`TrainConfig::validate`], and a refusal of any field set that the algorithm does not
+/// read (omega on a baseline, ...). `algo` and `env` come from the flags, else from the file;
+/// missing from both is an error. A resumed run's config is not resolved again, so a run
+/// started before that refusal existed still resumes.
 pub fn resolve(file: Option<&Path>, flags: &ConfigOverrides) -> Result<TrainConfig> {
     let from_file = match file {
         Some(path) => read_config_file(path)?,
@@ -381,6 +383,7 @@ pub fn resolve(file: Option<&Path>, flags: &ConfigOverrides) -> Result<TrainConf
     flags.apply(&mut cfg);
     cfg.follow_eval_interval(from_file.bias_every.is_some() || flags.bias_every.is_some());
     cfg.validate()?;
+    check_fields_read(&cfg)?;
     Ok(cfg)
 }
 

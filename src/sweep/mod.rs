@@ -334,7 +334,9 @@ pub fn build_plan(args: &PlanArgs, command: String) -> Result<Plan> {
                 cfg.steps = steps;
             }
             cfg.follow_eval_interval(cell.settings.iter().chain(&settings).any(|(k, _)| k == "bias_every"));
-            crate::train::preflight_within(&cfg, None).with_context(|| format!("{}: config", cell.label))?;
+            crate::train::preflight_within(&cfg, None)
+                .and_then(|()| crate::config::check_fields_read(&cfg))
+                .with_context(|| format!("{}: config", cell.label))?;
             let per_run: Vec<TrainConfig> = if args.split_seeds {
                 seeds.iter().map(|&s| TrainConfig { seeds: vec![s], ..cfg.clone() }).collect()
             } else {

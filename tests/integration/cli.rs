@@ -35,6 +35,11 @@ fn bad_training_input_is_refused_before_any_work() {
     refused(&["train", "--algo", "mac", "--env", "Hopper-v4", "--omega", "-0.1"], &["omega"]);
     refused(&["train", "--algo", "mac", "--env", "Hopper-v4", "--expectile", "1"], &["expectile"]);
     refused(&["train", "--algo", "mac", "--env", "Hopper-v4", "--expectile", "0"], &["expectile"]);
+    // A field the algorithm does not read: it would change the run's config and nothing else.
+    refused(
+        &["train", "--algo", "td3", "--env", "Hopper-v4", "--omega", "0.2"],
+        &["omega = 0.2 has no effect on td3", "--algo mpg-sd"],
+    );
     refused(
         &["train", "--algo", "sac", "--env", "Hopper-v4", "--batch-size", "512", "--learning-starts", "100"],
         &["batch_size", "learning_starts"],

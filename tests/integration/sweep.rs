@@ -30,13 +30,15 @@ fn wait_for(what: &str, timeout_s: u64, mut done: impl FnMut() -> bool) {
 fn bad_plans_are_refused_before_anything_is_written() {
     let root = tempfile::tempdir().unwrap();
     let out = root.path().join("plan");
-    let cases: [(&[&str], &str); 6] = [
+    let cases: [(&[&str], &str); 7] = [
         (&["table2"], "unknown study `table2`"),
         (&["table4", "--algos", "sac"], "the table4 study has no sac"),
         (&["table1", "--algos", "sac3"], "sac3"),
         (&["table1", "--envs", "Hopper-v9"], "Hopper-v9"),
         (&["table1", "--set", "batch_sise=64"], "`batch_sise` is not a config field"),
         (&["table1", "--envs", "Pendulum-v1", "--set", "batch_size=0"], "batch_size = 0"),
+        // A field DDPG does not read, set for every algorithm of table1.
+        (&["table1", "--envs", "Pendulum-v1", "--set", "omega=0.3"], "ddpg: config: omega = 0.3 has no effect on ddpg"),
     ];
     for (args, needle) in cases {
         let o = moderate().args(["sweep", "plan"]).args(args).arg("--out").arg(&out).output().unwrap();
