@@ -602,9 +602,15 @@ mod tests {
         assert_eq!(c.seeds, vec![0, 1, 2]);
 
         // A flag's algo wins over the file's, and re-derives the defaults.
-        let flags = parse_flags(&["--algo", "tqc", "--env", "Ant-v4"]);
+        let flags = parse_flags(&["--algo", "mqc", "--env", "Ant-v4"]);
         let c = resolve(Some(&path), &flags).unwrap();
-        assert_eq!((c.algo, c.env.as_str(), c.omega), (Algo::Tqc, "Ant-v4", 0.3));
+        assert_eq!(
+            (c.algo, c.env.as_str(), c.omega, c.critic_hidden.as_slice()),
+            (Algo::Mqc, "Ant-v4", 0.3, &[256, 256][..])
+        );
+        // The file's omega on an algorithm that does not read it is refused.
+        let err = resolve(Some(&path), &parse_flags(&["--algo", "tqc"])).unwrap_err().to_string();
+        assert!(err.contains("omega = 0.3 has no effect on tqc"), "{err}");
 
         std::fs::write(&path, "algo = \"mac\"\nenv = \"Hopper-v4\"\nbatch_sise = 1\n").unwrap();
         let err = format!("{:#}", resolve(Some(&path), &ConfigOverrides::default()).unwrap_err());
@@ -644,8 +650,16 @@ mod tests {
         assert_eq!(f.target_entropy, Some(TargetEntropy(Some(-3.0))));
         assert_eq!(f.steps, Some(2_000_000));
         assert_eq!(f.critic_hidden, Some(vec![64, 32]));
-        let c = resolve(None, &f).unwrap();
-        assert_eq!((c.actor_lr, c.target_entropy), (3e-4, Some(-3.0)));
+        assert_eq!(f.top_quantiles_to_drop_per_net, Some(5));
+        // DDPG(min-Q) reads neither the temperature's nor the atoms' fields.
+        let err = resolve(None, &f).unwrap_err().to_string();
+        assert!(err.contains("target_entropy = -3.0 has no effect on ddpg-minq"), "{err}");
+        let c =
+            resolve(None, &ConfigOverrides { target_entropy: None, top_quantiles_to_drop_per_net: None, ..f.clone() })
+                .unwrap();
+        assert_eq!((c.actor_lr, c.critic_hidden.as_slice()), (3e-4, &[64, 32][..]));
+        let f = parse_flags(&["--algo", "sac", "--env", "Humanoid-v4", "--target-entropy", "-3"]);
+        assert_eq!(resolve(None, &f).unwrap().target_entropy, Some(-3.0));
 
         let mut v = vec!["test", "--algo", "sac3"];
         let err = TestCli::try_parse_from(v.clone()).err().unwrap().to_string();
