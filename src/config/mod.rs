@@ -95,7 +95,7 @@ macro_rules! train_config {
         /// partial TOML config file: any subset of fields, unknown keys rejected.
         #[derive(Clone, Debug, Default, PartialEq, clap::Args, Deserialize)]
         #[serde(deny_unknown_fields)]
-        #[command(next_help_heading = "Training config (defaults: the paper's, per algorithm)")]
+        #[command(next_help_heading = "Training config (defaults: the paper's, per algorithm; a field the algorithm does not read must keep its default)")]
         pub struct ConfigOverrides {
             $( $(#[doc = $doc])* #[arg(long, $($arg)*)] pub $name: Option<$flag>, )*
         }
