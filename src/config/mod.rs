@@ -63,6 +63,10 @@ pub const MAX_EVAL_EPISODES: usize = 1000;
 /// Seeds trained side by side in one process (paper: 5).
 pub const MAX_SEEDS: usize = 1000;
 
+/// The heading of the config flags in `train --help`.
+const CONFIG_HELP_HEADING: &str =
+    "Training config (defaults: the paper's, per algorithm; a field the algorithm does not read must keep its default)";
+
 /// Expands one field list into [`TrainConfig`] (every field required, serde, deny unknown keys)
 /// and [`ConfigOverrides`] (every field an `Option`, clap flag and partial TOML), sharing the
 /// doc comments, plus `ConfigOverrides::apply` and the per-field half of
@@ -95,7 +99,7 @@ macro_rules! train_config {
         /// partial TOML config file: any subset of fields, unknown keys rejected.
         #[derive(Clone, Debug, Default, PartialEq, clap::Args, Deserialize)]
         #[serde(deny_unknown_fields)]
-        #[command(next_help_heading = "Training config (defaults: the paper's, per algorithm; a field the algorithm does not read must keep its default)")]
+        #[command(next_help_heading = CONFIG_HELP_HEADING)]
         pub struct ConfigOverrides {
             $( $(#[doc = $doc])* #[arg(long, $($arg)*)] pub $name: Option<$flag>, )*
         }
