@@ -8,7 +8,7 @@
 use std::fmt;
 use std::str::FromStr;
 
-use anyhow::{anyhow, Result};
+use anyhow::{anyhow, bail, Result};
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 use super::{DotBackend, MatmulPrecision, TrainConfig};
@@ -237,6 +237,18 @@ pub fn check_fields_read(cfg: &TrainConfig) -> Result<()> {
             ));
         }
     }
+    // MPG, MPG-SD and MAC mix the protester with one target critic (`moderate::next_q`): more
+    // critics would be trained but never enter the target, a variant the paper does not define.
+    let scalar_moderate = cfg.algo.is_moderate() && !cfg.algo.is_distributional();
+    if scalar_moderate && cfg.n_critics != 1 {
+        bail!(
+            "n_critics = {} on {}: its moderate target mixes the protester with the one target critic \
+             the paper gives it, so more critics would be trained but never enter the target (leave \
+             n_critics out; mqc is the moderate variant with several critics)",
+            cfg.n_critics,
+            cfg.algo
+        );
+    }
     Ok(())
 }
 
@@ -386,6 +398,12 @@ mod tests {
         with(Algo::Ddpg, |c| (c.policy_delay, c.target_policy_noise, c.action_noise) = (2, 0.2, 0.3)).unwrap();
         with(Algo::Mqc, |c| (c.n_quantiles, c.top_quantiles_to_drop_per_net) = (10, 1)).unwrap();
         with(Algo::Td3, |c| c.omega = 0.0).unwrap();
+        // The moderate target of the scalar critics reads one critic; MQC's pools several.
+        let err = with(Algo::Mac, |c| c.n_critics = 2).unwrap_err();
+        assert!(err.contains("n_critics = 2 on mac") && err.contains("never enter the target"), "{err}");
+        assert!(with(Algo::MpgSd, |c| c.n_critics = 3).is_err());
+        with(Algo::Mqc, |c| c.n_critics = 3).unwrap();
+        with(Algo::Ddpg, |c| c.n_critics = 2).unwrap();
         // The protester's rate follows the actor's on Humanoid: judged against that default.
         let mut c = default_config(Algo::Td3, "Humanoid-v4");
         assert_eq!(c.protester_lr, 3e-4);
