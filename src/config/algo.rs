@@ -223,6 +223,7 @@ impl Algo {
 /// anything but that algorithm's default: `--algo td3 --omega 0.2` would otherwise train plain
 /// TD3 under a config that says omega = 0.2. The error names the field, its value and which
 /// algorithms read it, and for the moderate fields on a baseline, the variant to train instead.
+/// Also refuses `n_critics` other than 1 on MPG, MPG-SD and MAC, whose target reads one critic.
 pub fn check_fields_read(cfg: &TrainConfig) -> Result<()> {
     let set = serde_json::to_value(cfg).expect("a config serialises");
     let default = serde_json::to_value(default_config(cfg.algo, &cfg.env)).expect("a config serialises");
