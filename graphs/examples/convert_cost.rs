@@ -1,7 +1,9 @@
-//! What XLA:CPU's f32 -> bf16 convert costs at a hidden layer's size, the conversion a bf16
-//! matmul on the onednn backend needs for each operand: 35 converts of f32[256, 256] in one
-//! program (about the SAC update's count), against 35 f32 multiplies (the same memory traffic
-//! plus half again) and against the same rounding done on the host by a plain loop.
+//! What XLA:CPU's f32 -> bf16 convert costs at a hidden layer's size, standing alone: 35
+//! converts of f32[256, 256] in one program, against 35 f32 multiplies (the same memory traffic
+//! plus half again) and against the same rounding done on the host by a plain loop. In SAC's
+//! compiled bf16 update most roundings are not standalone: XLA fuses 47 of its 58 into the
+//! elementwise pass that makes the operand, and only 11 run as converts of their own
+//! (docs/benchmarks.md, "Rounding once").
 //!
 //! Fresh output buffers make glibc map and fault in new pages on every call, which costs more
 //! than the work; run with the allocator told to keep its memory, as the update's own temporary

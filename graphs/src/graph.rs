@@ -147,7 +147,7 @@ impl Graph {
     }
 
     /// Number of variables (inputs and equation outputs) so far.
-    pub fn num_vars(&self) -> usize {
+    pub(crate) fn num_vars(&self) -> usize {
         self.data.borrow().avals.len()
     }
 }
