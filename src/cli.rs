@@ -200,6 +200,8 @@ pub fn main() -> std::process::ExitCode {
 }
 
 fn run(cli: Cli) -> Result<()> {
+    // A cap that names no CPU level is refused before any command acts on it.
+    graphs::cpu::cpu().map_err(anyhow::Error::msg)?;
     match cli.command {
         Command::Train(args) => train(*args),
         Command::Eval { checkpoint, policy, episodes, agent_seed, env_seed, best, video, video_size } => {

@@ -14,6 +14,7 @@
 #![deny(missing_docs)]
 
 pub mod aval;
+pub mod cpu;
 pub mod deps;
 pub mod emit;
 pub mod grad;

@@ -71,6 +71,9 @@ struct Dnnl {
     omp_set_num_threads: unsafe extern "C" fn(c_int),
 }
 
+/// `dnnl_set_max_cpu_isa`: called once, before any primitive exists (later calls fail).
+type SetMaxCpuIsa = unsafe extern "C" fn(c_int) -> Status;
+
 // SAFETY: plain function pointers into a library that is never unloaded.
 unsafe impl Send for Dnnl {}
 unsafe impl Sync for Dnnl {}
@@ -110,6 +113,21 @@ fn load() -> Result<Dnnl, String> {
             unsafe { std::mem::transmute::<*mut c_void, $t>(p) }
         }};
     }
+    // A cap of MODERATE_MAX_CPU_ISA reaches oneDNN's own dispatch before anything else runs,
+    // so the kernels it hides are really absent (the probes below then fail as on such a CPU).
+    let cpu = crate::cpu::cpu()?;
+    if let Some(cap) = cpu.cap {
+        let set_max_cpu_isa = sym!("dnnl_set_max_cpu_isa": SetMaxCpuIsa);
+        // SAFETY: a plain enum argument; no primitive has been created in this process yet.
+        let status = unsafe { set_max_cpu_isa(cap.onednn_max_isa()) };
+        if status != DNNL_SUCCESS {
+            return Err(format!(
+                "oneDNN refused the cap {}={} (dnnl_set_max_cpu_isa returned status {status})",
+                crate::cpu::MAX_ISA_VAR,
+                cap.name()
+            ));
+        }
+    }
     Ok(Dnnl {
         engine_create: sym!("dnnl_engine_create": unsafe extern "C" fn(*mut Handle, c_int, usize) -> Status),
         stream_create: sym!("dnnl_stream_create": unsafe extern "C" fn(*mut Handle, Handle, u32) -> Status),
@@ -133,10 +151,10 @@ fn dnnl() -> Result<&'static Dnnl, String> {
     DNNL.get_or_init(load).as_ref().map_err(|e| e.clone())
 }
 
-/// Whether this CPU has the AMX bf16 tile units (Linux: the `amx_bf16` cpuinfo flag).
+/// Whether this process may use the AMX bf16 tile units ([`crate::cpu::visible`]: the CPU has
+/// them and `MODERATE_MAX_CPU_ISA` does not hide them).
 pub fn cpu_has_amx() -> bool {
-    std::fs::read_to_string("/proc/cpuinfo")
-        .is_ok_and(|s| s.lines().any(|l| l.starts_with("flags") && l.split_whitespace().any(|f| f == "amx_bf16")))
+    crate::cpu::visible().amx
 }
 
 /// Why the backend cannot run here, or `None` when it can (the library loads). Whether it
@@ -145,8 +163,9 @@ pub fn unavailable() -> Option<String> {
     dnnl().err()
 }
 
-/// Whether oneDNN has a bf16 matmul on this CPU (AVX-512 BF16 or AMX): probed once by creating
-/// a small bf16 primitive. Without one (an AVX2-only CPU) bf16 dots stay on XLA's dot.
+/// Whether oneDNN has a bf16 matmul on this CPU (AVX-512 BF16 or AMX, unless
+/// `MODERATE_MAX_CPU_ISA` hides them): probed once by creating a small bf16 primitive. Without
+/// one (an AVX2-only CPU) bf16 dots stay on XLA's dot.
 pub fn bf16_supported() -> bool {
     static SUPPORTED: OnceLock<bool> = OnceLock::new();
     *SUPPORTED.get_or_init(|| {

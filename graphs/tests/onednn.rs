@@ -69,17 +69,29 @@ fn check(seeds: Option<usize>, precision: MatmulPrecision) {
     }
 }
 
+/// Where oneDNN has a bf16 matmul, the custom call runs it and equals XLA's dot; where it has
+/// none (an AVX2-only CPU, or `MODERATE_MAX_CPU_ISA` hiding it), the same programs keep their
+/// bf16 dots on XLA's dot: no custom call runs and the results are XLA's.
 #[test]
 fn bf16_matmuls_and_their_gradients_equal_xla_dot() {
     enable();
-    if !graphs::onednn::bf16_supported() {
-        // The lowering keeps bf16 dots on XLA's dot here (checked below); nothing to compare.
-        eprintln!("skipped: oneDNN has no bf16 matmul on this CPU (no AVX-512 BF16 or AMX)");
-        return;
-    }
+    let kernel = graphs::onednn::bf16_supported();
+    let calls = graphs::onednn::calls();
+    eprintln!(
+        "ran: {} on {}",
+        if kernel { "oneDNN's bf16 kernels" } else { "the fall-back of bf16 dots to XLA's dot" },
+        graphs::cpu::describe()
+    );
     check(Some(3), MatmulPrecision::Bf16);
     check(None, MatmulPrecision::Bf16);
     check(Some(1), MatmulPrecision::Bf16);
+    // Other tests of this binary run oneDNN at f32 meanwhile: the count can only say that the
+    // kernel ran. Where it did not, the lowering test below shows the dots stayed XLA's.
+    if kernel {
+        assert!(graphs::onednn::calls() > calls, "the bf16 dots did not reach oneDNN");
+    } else {
+        assert!(!graphs::cpu::visible().amx, "AMX visible but no bf16 kernel: {}", graphs::cpu::describe());
+    }
 }
 
 #[test]

@@ -7,11 +7,14 @@
 //! - it is updated on every gradient step (also in MPG-SD, whose actor is delayed);
 //! - ORDER within a step: the protester's expectile loss reads Q(s, a) from the critic BEFORE
 //!   this step's critic update (same batch), and V_psi(s') in this step's target is the online
-//!   protester BEFORE its own update of this step, without gradient.
+//!   protester BEFORE its own update of this step, without gradient;
+//! - the a of that Q(s, a) is the buffer's (the paper's loss), or with `protester_actions =
+//!   "policy"` (MAC, MQC) the actor loss's own sample a ~ pi(.|s) (the paper's defining
+//!   equation, an expectile over the policy's actions).
 
 use super::common::{adam_step, min_q_value, q_value, seed_mean, squeeze_last};
 use super::state::{AgentState, MlpNet};
-use crate::config::TrainConfig;
+use crate::config::{ProtesterActions, TrainConfig};
 use graphs::nn::Mlp;
 use graphs::Tensor;
 
@@ -24,12 +27,19 @@ pub struct Moderate {
     pub expectile: f64,
     /// Protester learning rate.
     pub lr: f64,
+    /// The protester's Q(s, a) is at a sample of the current policy, not the buffer's action.
+    pub on_policy: bool,
 }
 
 impl Moderate {
     /// The moderate target's settings for a moderate variant; `None` for a baseline.
     pub fn of(cfg: &TrainConfig) -> Option<Moderate> {
-        cfg.algo.is_moderate().then_some(Moderate { omega: cfg.omega, expectile: cfg.expectile, lr: cfg.protester_lr })
+        cfg.algo.is_moderate().then_some(Moderate {
+            omega: cfg.omega,
+            expectile: cfg.expectile,
+            lr: cfg.protester_lr,
+            on_policy: cfg.protester_actions == ProtesterActions::Policy,
+        })
     }
 }
 

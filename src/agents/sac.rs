@@ -14,7 +14,7 @@
 //! 6. Polyak update of the critic targets every step.
 //!
 //! MAC's protester (moderate.rs) is updated in the same step on Q(s, a) from the critic before
-//! step 4. The actor is SB3's: ReLU trunk, linear mu and log-std heads, log-std clamped to
+//! step 4: at the buffer's a, or (`protester_actions = "policy"`) at step 5's sample a ~ pi(.|s). The actor is SB3's: ReLU trunk, linear mu and log-std heads, log-std clamped to
 //! [-20, 2], tanh squashing with the 1e-6 correction; evaluation acts with tanh(mu).
 
 use super::common::*;
@@ -109,15 +109,21 @@ impl Agent for Sac {
         // ---- CRITIC LOSS: 0.5 * sum of per-critic MSEs (per seed), summed over seeds.
         let (q_data, mse_sum) = critic_mse_sum(&state.critics, &b.obs, &b.action, &y);
         let critic_loss = mse_sum * 0.5;
-        if let Some(m) = &self.moderate {
-            let (loss, mean_v) = moderate::update_protester(state, &mut next, &b.obs, &q_data[0], m);
-            (metrics.protester_loss, metrics.mean_protester_v) = (Some(loss), Some(mean_v));
-        }
         next.critics = state.critics.iter().map(|c| adam_step(c, &critic_loss.sum_all(), self.critic_lr)).collect();
 
-        // ---- ACTOR LOSS: one sample at s (also the temperature's), the updated critics, alpha_old.
+        // ---- ONE SAMPLE at s: the actor loss's, the temperature's, and the protester's where it
+        // reads the policy's actions.
         let (a_pi, logp_pi) =
             gaussian_policy_sample_from(state.actor.params.gaussian(), &b.obs, &noise.at_obs(&k[1], &sample_shape));
+
+        // ---- PROTESTER: Q(s, a) of the critic before this step's update.
+        if let Some(m) = &self.moderate {
+            let q_sa = if m.on_policy { q_value(&state.critics[0].params, &b.obs, &a_pi) } else { q_data[0].clone() };
+            let (loss, mean_v) = moderate::update_protester(state, &mut next, &b.obs, &q_sa, m);
+            (metrics.protester_loss, metrics.mean_protester_v) = (Some(loss), Some(mean_v));
+        }
+
+        // ---- ACTOR LOSS: the updated critics, alpha_old.
         let q_pi = min_q_value(next.critics.iter().map(|c| &c.params), &b.obs, &a_pi);
         let actor_loss = seed_mean(&(&(&alpha_b * &logp_pi) - &q_pi));
         next.actor = adam_step(&state.actor, &actor_loss.sum_all(), self.actor_lr);

@@ -181,17 +181,23 @@ impl Agent for Tqc {
         // ---- CRITIC LOSS
         let current = atoms(state.critics.iter().map(|c| &c.params), &b.obs, &b.action); // [S, B, N, M]
         let critic_loss = quantile_huber_loss_masked(&current, &y, &keep, kept);
+        next.critics = state.critics.iter().map(|c| adam_step(c, &critic_loss.sum_all(), self.critic_lr)).collect();
+
+        // ---- ONE SAMPLE at s: the actor loss's, the temperature's, and the protester's where it
+        // reads the policy's actions.
+        let (a_pi, logp_pi) =
+            gaussian_policy_sample_from(state.actor.params.gaussian(), &b.obs, &noise.at_obs(&k[1], &sample_shape));
+
+        // ---- PROTESTER: Q(s, a) = the min over all atoms of the critics before this step's
+        // update (paper, eq. m_tqc_protester_loss).
         if let Some(m) = &self.moderate {
-            let q_min = current.min_over(&[2, 3]); // [S, B]
+            let at = if m.on_policy { atoms(state.critics.iter().map(|c| &c.params), &b.obs, &a_pi) } else { current };
+            let q_min = at.min_over(&[2, 3]); // [S, B]
             let (loss, mean_v) = moderate::update_protester(state, &mut next, &b.obs, &q_min, m);
             (metrics.protester_loss, metrics.mean_protester_v) = (Some(loss), Some(mean_v));
         }
-        next.critics = state.critics.iter().map(|c| adam_step(c, &critic_loss.sum_all(), self.critic_lr)).collect();
 
-        // ---- ACTOR LOSS: one sample at s (also the temperature's); the mean over all atoms of
-        // the updated critics.
-        let (a_pi, logp_pi) =
-            gaussian_policy_sample_from(state.actor.params.gaussian(), &b.obs, &noise.at_obs(&k[1], &sample_shape));
+        // ---- ACTOR LOSS: the mean over all atoms of the updated critics.
         let q_pi = atoms(next.critics.iter().map(|c| &c.params), &b.obs, &a_pi).mean(&[2, 3]);
         let actor_loss = seed_mean(&(&(&alpha_b * &logp_pi) - &q_pi));
         next.actor = adam_step(&state.actor, &actor_loss.sum_all(), self.actor_lr);

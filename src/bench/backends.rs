@@ -113,10 +113,12 @@ pub fn candidates() -> Vec<Candidate> {
     ]
 }
 
-/// The f32 FMA peak of this machine's cores: CPUs x 2 AVX-512 FMA units x 16 lanes x 2 FLOPs
-/// per cycle at the clock `/proc/cpuinfo` reports (an assumption about the core, stated in the
-/// JSON; Xeons with AMX have two 512-bit FMA units per core). Every logical CPU counts as a
-/// core, so with SMT this overstates the peak by the SMT factor.
+/// The f32 FMA peak of this machine's cores: CPUs x 2 FMA units x the f32 lanes of the widest
+/// vectors this process may use (16 with AVX-512, 8 with AVX2, 4 without: [`graphs::cpu`]) x 2
+/// FLOPs per cycle at the clock `/proc/cpuinfo` reports (an assumption about the core, stated in
+/// the JSON: Xeons with AMX and AMD's Zen cores have two FMA units of that width, Zen 4 splits a
+/// 512-bit one in two halves). Every logical CPU counts as a core, so with SMT this overstates
+/// the peak by the SMT factor; without a clock in `/proc/cpuinfo` there is no peak.
 fn f32_peak_gflops_per_s() -> Option<f64> {
     let info = std::fs::read_to_string("/proc/cpuinfo").ok()?;
     let mhz: Vec<f64> = info
@@ -128,7 +130,19 @@ fn f32_peak_gflops_per_s() -> Option<f64> {
         return None;
     }
     let cores = std::thread::available_parallelism().map_or(mhz.len(), |n| n.get());
-    Some(cores as f64 * 2.0 * 16.0 * 2.0 * mhz.iter().sum::<f64>() / mhz.len() as f64 / 1e3)
+    Some(cores as f64 * 2.0 * f32_lanes() * 2.0 * mhz.iter().sum::<f64>() / mhz.len() as f64 / 1e3)
+}
+
+/// The f32 lanes of the widest FMA this process may use.
+fn f32_lanes() -> f64 {
+    let cpu = graphs::cpu::visible();
+    if cpu.avx512 {
+        16.0
+    } else if cpu.avx2 {
+        8.0
+    } else {
+        4.0
+    }
 }
 
 /// A candidate's SAC programs and matmul roofline, traced at `precision` and lowered for
@@ -189,6 +203,11 @@ pub(super) fn difference(a: &Snapshot, b: &Snapshot) -> (f64, String) {
     }
     worst
 }
+
+/// The note of a bf16 row of `onednn_custom_call` where oneDNN has no bf16 matmul: its dots
+/// stayed on XLA's dot, so the row measures that (the trainer's fall-back, `train/matmuls.rs`).
+pub const ONEDNN_BF16_FALL_BACK: &str =
+    "oneDNN has no bf16 matmul on this CPU (neither AMX nor AVX-512 BF16); the bf16 dots ran on XLA's dot";
 
 /// The relative tolerance of a candidate's state after three updates against the default's:
 /// f32 GEMMs that block and accumulate differently differ by some ulps per dot, which Adam's
@@ -332,6 +351,9 @@ pub fn bench_backends(
                 row["status"] = "ok".into();
                 if c.dot_backend == DotBackend::OneDnn {
                     row["onednn_kernels"] = graphs::onednn::implementations_used().into();
+                    if precision == MatmulPrecision::Bf16 && !graphs::onednn::bf16_supported() {
+                        row["dot_backend_note"] = ONEDNN_BF16_FALL_BACK.into();
+                    }
                 }
                 row["update_ms"] = round(t_cand * 1e3, 3).into();
                 row["eigen_update_ms"] = round(t_base * 1e3, 3).into();
@@ -352,7 +374,8 @@ pub fn bench_backends(
         serde_json::json!({"bench": "backends", "plugin": client.plugin_path().file_name().map(|n| n.to_string_lossy().to_string()),
         "iters": iters, "tolerance": TOLERANCE,
         "f32_peak_gflops_per_s": f32_peak_gflops_per_s().map(|p| round(p, 1)),
-        "f32_peak_assumes": "logical CPUs (as cores, no SMT) x 2 FMA units x 16 f32 lanes x 2 FLOPs x the clock in /proc/cpuinfo",
+        "f32_peak_assumes": format!("logical CPUs (as cores, no SMT) x 2 FMA units x {} f32 lanes x 2 FLOPs x the clock in /proc/cpuinfo", f32_lanes()),
+        "cpu": graphs::cpu::describe(),
         "baseline": "eigen at f32 (the default): every row's eigen_* figures and speedup", "rows": rows}),
     )
 }

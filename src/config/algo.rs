@@ -11,7 +11,7 @@ use std::str::FromStr;
 use anyhow::{anyhow, bail, Result};
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-use super::{DotBackend, MatmulPrecision, TrainConfig};
+use super::{DotBackend, MatmulPrecision, ProtesterActions, TrainConfig};
 
 // ---------------------------------------------------------------------------------------------
 // Algorithms
@@ -182,13 +182,23 @@ struct ReadBy {
     instead: fn(Algo) -> Option<String>,
 }
 
-const ALGORITHM_FIELDS: [ReadBy; 4] = [
+const ALGORITHM_FIELDS: [ReadBy; 5] = [
     ReadBy {
         fields: &["omega", "expectile", "protester_lr"],
         reads: Algo::is_moderate,
         who: "the moderate variants (mpg, mpg-sd, mac, mqc)",
         instead: |base| {
             let variant = Algo::ALL.into_iter().find(|m| m.is_moderate() && m.baseline() == base)?;
+            Some(format!("for {base} with the moderate target, train --algo {variant}"))
+        },
+    },
+    ReadBy {
+        fields: &["protester_actions"],
+        reads: |algo| algo.is_moderate() && algo.uses_entropy(),
+        who: "the moderate variants with a stochastic actor (mac, mqc)",
+        instead: |base| {
+            let variant =
+                Algo::ALL.into_iter().find(|m| m.is_moderate() && m.uses_entropy() && m.baseline() == base)?;
             Some(format!("for {base} with the moderate target, train --algo {variant}"))
         },
     },
@@ -276,6 +286,7 @@ pub fn default_config(algo: Algo, env: &str) -> TrainConfig {
         actor_lr: lr,
         critic_lr: lr,
         protester_lr: lr,
+        protester_actions: ProtesterActions::Buffer,
         alpha_lr: 3e-4,
         batch_size: 256,
         buffer_size: 1_000_000,
@@ -411,6 +422,42 @@ mod tests {
         check_fields_read(&c).unwrap();
         c.protester_lr = 1e-3;
         assert!(check_fields_read(&c).unwrap_err().to_string().contains("protester_lr"));
+    }
+
+    #[test]
+    fn the_policy_actions_protester_is_for_the_stochastic_moderate_actors_only() {
+        let policy = |algo: Algo| {
+            let mut c = default_config(algo, "Hopper-v4");
+            c.protester_actions = ProtesterActions::Policy;
+            c
+        };
+        for algo in [Algo::Mac, Algo::Mqc] {
+            let c = policy(algo);
+            c.validate().unwrap();
+            check_fields_read(&c).unwrap();
+            assert!(c.to_toml_string().unwrap().contains("protester_actions = \"policy\""));
+        }
+        // Why not on a deterministic actor, by name.
+        for algo in [Algo::Mpg, Algo::MpgSd] {
+            let err = policy(algo).validate().unwrap_err().to_string();
+            assert!(err.contains(&format!("{algo}'s deterministic actor")) && err.contains("no lower bound"), "{err}");
+        }
+        // A baseline reads no protester; SAC is pointed to MAC, TD3 to no variant.
+        let err = check_fields_read(&policy(Algo::Sac)).unwrap_err().to_string();
+        assert!(
+            err.contains("protester_actions = \"policy\" has no effect on sac") && err.contains("--algo mac"),
+            "{err}"
+        );
+        let err = check_fields_read(&policy(Algo::Td3)).unwrap_err().to_string();
+        assert!(err.contains("has no effect on td3") && !err.contains("--algo"), "{err}");
+        // The default is left out of config.toml, so configs and run names from before the field
+        // are unchanged, and a config without it reads as the buffer's actions.
+        let c = default_config(Algo::Mac, "Hopper-v4");
+        assert!(!c.to_toml_string().unwrap().contains("protester_actions"));
+        assert_eq!(
+            TrainConfig::from_toml_str(&c.to_toml_string().unwrap()).unwrap().protester_actions,
+            ProtesterActions::Buffer
+        );
     }
 
     #[test]

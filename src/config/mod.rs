@@ -176,6 +176,14 @@ train_config! {
     /// Protester (expectile value net V_psi) Adam learning rate lambda_V; paper: the same rate as
     /// the critic. Used by the moderate variants only.
     protester_lr: f64 => f64 [] in above(0.0),
+    /// Where the protester's expectile loss reads Q(s, a): `buffer`, at the replay buffer's
+    /// actions (the paper's loss, eq. proposed_expectile_value_loss; the default), or `policy`,
+    /// at a fresh sample a ~ pi(.|s) of the current actor (the paper's defining equation,
+    /// eq. lo), the actor loss's own sample. MAC and MQC only: a deterministic actor's pi(.|s)
+    /// is the one action pi(s), which has no lower expectile. Absent from `config.toml` when
+    /// buffer.
+    @serde(default, skip_serializing_if = "ProtesterActions::is_buffer")
+    protester_actions: ProtesterActions => ProtesterActions [] in AnyValue,
     /// Adam learning rate of log(alpha) (SAC/TQC families). SB3 uses the policy's learning rate
     /// for the entropy optimiser: 3e-4. Unused by the deterministic actors.
     alpha_lr: f64 => f64 [] in above(0.0),
@@ -326,6 +334,32 @@ impl From<MatmulPrecision> for graphs::ops::MatmulPrecision {
     }
 }
 
+/// [`TrainConfig::protester_actions`]'s values: which actions the protester's Q(s, a) is at.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum ProtesterActions {
+    /// The replay buffer's actions of the batch (the paper's loss).
+    #[default]
+    Buffer,
+    /// A sample of the current policy at each state of the batch.
+    Policy,
+}
+
+impl ProtesterActions {
+    /// The name in TOML, JSON and the flag.
+    pub fn name(self) -> &'static str {
+        match self {
+            ProtesterActions::Buffer => "buffer",
+            ProtesterActions::Policy => "policy",
+        }
+    }
+
+    /// True for the default, which configs leave out.
+    pub fn is_buffer(&self) -> bool {
+        *self == ProtesterActions::Buffer
+    }
+}
+
 /// [`TrainConfig::dot_backend`]'s values (`graphs::prims::DotBackend` on the config side).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
@@ -431,6 +465,15 @@ impl TrainConfig {
                 "seed_groups = {} is more than the {} seed(s) of the run: each group holds at least one seed",
                 self.seed_groups,
                 self.seeds.len()
+            );
+        }
+        if self.protester_actions == ProtesterActions::Policy && self.algo.is_moderate() && self.algo.is_deterministic()
+        {
+            bail!(
+                "protester_actions = \"policy\" is for the moderate variants with a stochastic actor (mac, mqc): \
+                 {}'s deterministic actor puts all of pi(.|s) on the one action pi(s), so the expectile of \
+                 Q(s, a ~ pi(.|s)) would be Q(s, pi(s)) itself, no lower bound (leave it out, or train --algo mac)",
+                self.algo
             );
         }
         if self.top_quantiles_to_drop_per_net >= self.n_quantiles {
@@ -767,7 +810,7 @@ mod tests {
         assert_eq!(c.seed_group_count(), 1, "one seed is one group");
         assert!(c.to_toml_string().unwrap().contains("seed_groups = 0"));
         c.seeds = vec![0, 1, 2];
-        let cores = std::thread::available_parallelism().unwrap().get();
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         assert_eq!(c.seed_group_count(), cores.min(3));
         c.seed_groups = 3;
         assert_eq!(c.seed_group_count(), 3);

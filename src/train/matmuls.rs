@@ -13,6 +13,26 @@ use crate::config::{DotBackend, MatmulPrecision, TrainConfig};
 use graphs::pjrt::Client;
 use graphs::prims::DotBackend as Lowering;
 
+/// What the machine offers the `onednn` backend.
+#[derive(Clone, Debug)]
+struct Probe {
+    /// The library loaded and its handlers registered, or why not.
+    loaded: Result<(), String>,
+    /// oneDNN created a bf16 matmul here.
+    bf16_kernel: bool,
+    /// The AMX tile units are there and not hidden.
+    amx: bool,
+    /// `MODERATE_MAX_CPU_ISA`, named in the notes of what it hides.
+    cap: Option<graphs::cpu::Isa>,
+}
+
+impl Probe {
+    /// The probe of a run on XLA's dot, which reads none of it.
+    fn unused() -> Probe {
+        Probe { loaded: Ok(()), bf16_kernel: false, amx: false, cap: None }
+    }
+}
+
 /// A run's resolved matmul settings.
 #[derive(Clone, Debug)]
 pub struct Matmuls {
@@ -35,27 +55,42 @@ impl Matmuls {
     }
 
     fn decide(cfg: &TrainConfig, client: &Client) -> Matmuls {
+        if cfg.dot_backend == DotBackend::Xla {
+            return Matmuls::choose(cfg, &Probe::unused());
+        }
+        let loaded = client.enable_onednn_dots().map_err(|e| format!("{e:#}"));
+        let probe = Probe {
+            loaded,
+            bf16_kernel: graphs::onednn::bf16_supported(),
+            amx: graphs::onednn::cpu_has_amx(),
+            cap: graphs::cpu::cpu().ok().and_then(|c| c.cap),
+        };
+        Matmuls::choose(cfg, &probe)
+    }
+
+    /// The settings of `cfg` given what the probe found: the decision alone, so that every
+    /// branch is tested on any CPU.
+    fn choose(cfg: &TrainConfig, probe: &Probe) -> Matmuls {
         let precision = cfg.matmul_precision;
         let keep = |backend, note| Matmuls { precision, backend, note };
         if cfg.dot_backend == DotBackend::Xla {
             return keep(DotBackend::Xla, None);
         }
-        if let Err(e) = client.enable_onednn_dots() {
-            return keep(
-                DotBackend::Xla,
-                Some(format!("dot_backend = \"onednn\": {e:#}; the matmuls run on XLA's dot")),
-            );
+        if let Err(e) = &probe.loaded {
+            return keep(DotBackend::Xla, Some(format!("dot_backend = \"onednn\": {e}; the matmuls run on XLA's dot")));
         }
+        let hidden =
+            probe.cap.map(|c| format!(", hidden by {}={}", graphs::cpu::MAX_ISA_VAR, c.name())).unwrap_or_default();
         let bf16 = precision == MatmulPrecision::Bf16;
-        if bf16 && !graphs::onednn::bf16_supported() {
-            let why = "oneDNN has no bf16 matmul on this CPU (neither AMX nor AVX-512 BF16)";
+        if bf16 && !probe.bf16_kernel {
+            let why = format!("oneDNN has no bf16 matmul on this CPU (neither AMX nor AVX-512 BF16{hidden})");
             return keep(
                 DotBackend::Xla,
                 Some(format!("dot_backend = \"onednn\": {why}; the matmuls run on XLA's dot")),
             );
         }
-        let note = (bf16 && !graphs::onednn::cpu_has_amx()).then(|| {
-            "dot_backend = \"onednn\": this CPU has no AMX; oneDNN runs the bf16 matmuls on AVX-512 BF16".into()
+        let note = (bf16 && !probe.amx).then(|| {
+            format!("dot_backend = \"onednn\": this CPU has no AMX{hidden}; oneDNN runs the bf16 matmuls on its vector units")
         });
         keep(DotBackend::Onednn, note)
     }
@@ -75,15 +110,21 @@ impl Matmuls {
         self.backend
     }
 
-    /// What ran, for `summary.json` and the benches: the backend's name, and for `onednn` the
+    /// What ran, for `summary.json` and the benches: the backend's name, for `onednn` the
     /// oneDNN implementations this process created (e.g. `brg:avx512_core_amx`), which exist
-    /// only once a program has run.
+    /// only once a program has run, the note of a fall-back (or `null`), and the CPU's line
+    /// ([`graphs::cpu::describe`]: what the kernels could use).
     pub fn record(&self) -> serde_json::Value {
         let kernels = match self.backend {
             DotBackend::Xla => vec![],
             DotBackend::Onednn => graphs::onednn::implementations_used(),
         };
-        serde_json::json!({ "backend": self.backend.name(), "onednn_kernels": kernels })
+        serde_json::json!({
+            "backend": self.backend.name(),
+            "onednn_kernels": kernels,
+            "note": self.note,
+            "cpu": graphs::cpu::describe(),
+        })
     }
 }
 
@@ -102,14 +143,71 @@ mod tests {
         cfg.dot_backend = DotBackend::Onednn;
         cfg.matmul_precision = MatmulPrecision::Bf16;
         let m = Matmuls::resolve(&cfg, &client);
-        let expect = if graphs::onednn::unavailable().is_none() && graphs::onednn::bf16_supported() {
-            DotBackend::Onednn
-        } else {
-            DotBackend::Xla
-        };
+        let kernel = graphs::onednn::unavailable().is_none() && graphs::onednn::bf16_supported();
+        let expect = if kernel { DotBackend::Onednn } else { DotBackend::Xla };
+        eprintln!(
+            "ran: {} on {}",
+            if kernel { "oneDNN's bf16 kernel" } else { "the fall-back to XLA's dot" },
+            graphs::cpu::describe()
+        );
         assert_eq!(m.backend(), expect, "{:?}", m.note);
         if expect == DotBackend::Xla {
             assert!(m.note.as_deref().is_some_and(|n| n.contains("XLA's dot")), "{:?}", m.note);
         }
+        assert_eq!(m.record()["cpu"], graphs::cpu::describe());
+    }
+
+    /// Every branch of the decision, whatever this CPU has: the probe's findings are inputs.
+    #[test]
+    fn each_finding_of_the_probe_gives_its_backend_and_one_line_note() {
+        let mut cfg = default_config(Algo::Sac, "Pendulum-v1");
+        cfg.dot_backend = DotBackend::Onednn;
+        let probe = |loaded: bool, bf16_kernel, amx, cap| Probe {
+            loaded: if loaded {
+                Ok(())
+            } else {
+                Err("oneDNN could not be loaded from x (gone); run scripts/setup".into())
+            },
+            bf16_kernel,
+            amx,
+            cap,
+        };
+        let cases: [(MatmulPrecision, Probe, DotBackend, Option<&str>); 6] = [
+            (MatmulPrecision::F32, probe(true, false, false, None), DotBackend::Onednn, None),
+            (MatmulPrecision::Bf16, probe(true, true, true, None), DotBackend::Onednn, None),
+            (
+                MatmulPrecision::Bf16,
+                probe(true, true, false, None),
+                DotBackend::Onednn,
+                Some("this CPU has no AMX; oneDNN runs the bf16 matmuls on its vector units"),
+            ),
+            (
+                MatmulPrecision::Bf16,
+                probe(true, false, false, None),
+                DotBackend::Xla,
+                Some("oneDNN has no bf16 matmul on this CPU (neither AMX nor AVX-512 BF16); the matmuls run on XLA's dot"),
+            ),
+            (
+                MatmulPrecision::Bf16,
+                probe(true, false, false, Some(graphs::cpu::Isa::Avx2)),
+                DotBackend::Xla,
+                Some("(neither AMX nor AVX-512 BF16, hidden by MODERATE_MAX_CPU_ISA=avx2); the matmuls run on XLA's dot"),
+            ),
+            (MatmulPrecision::F32, probe(false, true, true, None), DotBackend::Xla, Some("run scripts/setup; the matmuls run on XLA's dot")),
+        ];
+        for (precision, p, backend, note) in cases {
+            cfg.matmul_precision = precision;
+            let m = Matmuls::choose(&cfg, &p);
+            assert_eq!(m.backend(), backend, "{precision:?} {p:?}");
+            match note {
+                None => assert_eq!(m.note, None, "{precision:?} {p:?}"),
+                Some(n) => {
+                    let got = m.note.unwrap_or_default();
+                    assert!(got.contains(n) && !got.contains('\n'), "{precision:?} {p:?}: {got}");
+                }
+            }
+        }
+        cfg.dot_backend = DotBackend::Xla;
+        assert_eq!(Matmuls::choose(&cfg, &probe(false, false, false, None)).backend(), DotBackend::Xla);
     }
 }

@@ -29,7 +29,7 @@ use moderate::agents::common::{gaussian_actor, squashed_sample};
 use moderate::agents::moderate::{expectile_loss, moderate_mix};
 use moderate::agents::tqc::{self, quantile_huber_loss_masked};
 use moderate::agents::{sac::Sac, td3::Td3, tqc::Tqc, Agent};
-use moderate::config::{Algo, TrainConfig};
+use moderate::config::{Algo, ProtesterActions, TrainConfig};
 
 // ---------------------------------------------------------------------------------------------
 // 1. expectile loss
@@ -218,6 +218,52 @@ fn mac_moderate_target_in_update() {
     check_sac_family_target(Algo::Mac, None);
     check_sac_family_target(Algo::Mac, Some(0.0));
     check_sac_family_target(Algo::Mac, Some(1.0));
+}
+
+/// `protester_actions = "policy"`, checked by hand: the protester's expectile loss is against
+/// Q(s, a_pi) of the critic before the update, a_pi = the actor loss's sample at s (noise key 1),
+/// for MAC its one critic, for MQC the min over all atoms of its critics; and it is not the
+/// buffer-action loss (which the same state and batch give by the same hand computation).
+#[test]
+fn protester_on_the_policys_actions_in_update() {
+    let c = client();
+    let seeds = [3, 4];
+    for algo in [Algo::Mac, Algo::Mqc] {
+        let (mut cfg, d) = tiny_config(algo, &seeds);
+        cfg.protester_actions = ProtesterActions::Policy;
+        cfg.n_quantiles = 5;
+        cfg.top_quantiles_to_drop_per_net = 2;
+        let agent: Box<dyn Agent> =
+            if algo == Algo::Mac { Box::new(Sac::new(&cfg, d)) } else { Box::new(Tqc::new(&cfg, d)) };
+        let state = init_state(&c, agent.as_ref(), &seeds);
+        let b = make_batch(d, 7);
+        let (_, m) = run_update(&c, agent.as_ref(), &state, &b, true);
+        let eps1 = update_noise(&c, &state, d, 1);
+        // Q(s, a) of the critics before the update: the lowest atom (MQC), the one value (MAC).
+        let q_at = |s: usize, obs: &[f64], a: &[f64]| -> f64 {
+            (0..cfg.n_critics)
+                .flat_map(|k| critic_host(&state, &format!("critic.q{k}"), s, obs, a))
+                .fold(f64::INFINITY, f64::min)
+        };
+        for s in 0..d.seeds {
+            let (mut q_policy, mut q_buffer, mut v) = (vec![], vec![], vec![]);
+            for i in 0..d.batch {
+                let obs = row(&b.obs, s, i);
+                let (mu, ls) = gauss_actor_host(&state, s, &obs);
+                let (a_pi, _) = squashed_host(&mu, &ls, &row(&eps1, s, i));
+                q_policy.push(q_at(s, &obs, &a_pi));
+                q_buffer.push(q_at(s, &obs, &row(&b.action, s, i)));
+                v.push(mlp_host(&state, "protester", s, &obs)[0]);
+            }
+            let got = metric(&m, "protester_loss").at(s);
+            let want = expectile_host(&q_policy, &v, cfg.expectile);
+            close32(&format!("{algo:?} protester_loss on the policy's actions, seed {s}"), got, want);
+            let buffer = expectile_host(&q_buffer, &v, cfg.expectile);
+            assert!((buffer - want).abs() > 1e-3 * want.abs().max(1e-3), "{algo:?}: the two losses agree ({buffer})");
+            let mean_v = v.iter().sum::<f64>() / d.batch as f64;
+            close32(&format!("{algo:?} mean_protester_v seed {s}"), metric(&m, "mean_protester_v").at(s), mean_v);
+        }
+    }
 }
 
 /// TQC and MQC: each kept atom y_k = r + gamma (1 - d) (mix(z_(k)) - alpha log pi(a'|s')), z_(k)

@@ -8,17 +8,25 @@ fn moderate() -> Command {
     Command::new(env!("CARGO_BIN_EXE_moderate"))
 }
 
-#[test]
-fn backends_measures_each_candidate_at_both_precisions_in_its_own_process() {
-    let o = moderate()
-        .args(["bench", "backends", "--seeds", "1", "--iters", "2", "--only", "xnnpack,onednn_custom_call"])
-        .output()
-        .unwrap();
+/// `bench backends` of `only` at `precisions`, each candidate in a child process, with
+/// `MODERATE_MAX_CPU_ISA` set to `cap` (or as the suite has it): its JSON.
+fn backends(only: &str, precisions: &str, cap: Option<&str>) -> serde_json::Value {
+    let mut c = moderate();
+    c.args(["bench", "backends", "--seeds", "1", "--iters", "2", "--only", only, "--precisions", precisions]);
+    if let Some(cap) = cap {
+        c.env("MODERATE_MAX_CPU_ISA", cap);
+    }
+    let o = c.output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(j["isolation"], "each candidate in its own process");
-    let rows = j["rows"].as_array().unwrap();
-    let got: Vec<(String, String, String)> = rows
+    j
+}
+
+fn rows_named(j: &serde_json::Value) -> Vec<(String, String, String)> {
+    j["rows"]
+        .as_array()
+        .unwrap()
         .iter()
         .map(|r| {
             (
@@ -27,19 +35,39 @@ fn backends_measures_each_candidate_at_both_precisions_in_its_own_process() {
                 r["status"].as_str().unwrap().into(),
             )
         })
-        .collect();
-    let want: Vec<(String, String, String)> = [
+        .collect()
+}
+
+fn ok_rows(pairs: &[(&str, &str)]) -> Vec<(String, String, String)> {
+    pairs.iter().map(|(c, p)| (c.to_string(), p.to_string(), "ok".to_string())).collect()
+}
+
+/// The bf16 row of our custom call names the oneDNN kernels it ran where oneDNN has a bf16
+/// matmul, and says it fell back to XLA's dot (running none) where it has none.
+fn assert_onednn_bf16_row(r: &serde_json::Value, kernel: bool) {
+    let kernels = r["onednn_kernels"].as_array().unwrap();
+    if kernel {
+        assert!(!kernels.is_empty() && kernels.iter().all(|k| k.as_str().is_some_and(|k| !k.is_empty())), "{r}");
+        assert!(r.get("dot_backend_note").is_none(), "{r}");
+    } else {
+        assert!(kernels.is_empty(), "{r}");
+        assert_eq!(r["dot_backend_note"], moderate::bench::backends::ONEDNN_BF16_FALL_BACK, "{r}");
+    }
+}
+
+#[test]
+fn backends_measures_each_candidate_at_both_precisions_in_its_own_process() {
+    let j = backends("xnnpack,onednn_custom_call", "f32,bf16", None);
+    let want = [
         ("eigen", "f32"),
         ("onednn_custom_call", "f32"),
         ("xnnpack", "f32"),
         ("eigen", "bf16"),
         ("onednn_custom_call", "bf16"),
         ("xnnpack", "bf16"),
-    ]
-    .iter()
-    .map(|(c, p)| (c.to_string(), p.to_string(), "ok".to_string()))
-    .collect();
-    assert_eq!(got, want);
+    ];
+    assert_eq!(rows_named(&j), ok_rows(&want));
+    let rows = j["rows"].as_array().unwrap();
     for r in rows {
         assert!(r["update_ms"].as_f64().unwrap() > 0.0 && r["matmuls_gflops_per_s"].as_f64().unwrap() > 0.0, "{r}");
         assert!(
@@ -51,11 +79,42 @@ fn backends_measures_each_candidate_at_both_precisions_in_its_own_process() {
     // the row says by how much.
     assert_eq!(rows[0]["max_relative_difference_after_3_updates"], 0.0);
     assert!(rows[3]["max_relative_difference_from_f32_eigen"].as_f64().unwrap() > 1e-4, "{}", rows[3]);
-    // Our custom call names the oneDNN kernels it ran.
-    for r in [&rows[1], &rows[4]] {
-        let kernels = r["onednn_kernels"].as_array().unwrap();
-        assert!(!kernels.is_empty() && kernels.iter().all(|k| k.as_str().is_some_and(|k| !k.is_empty())), "{r}");
-    }
+    // oneDNN has an f32 matmul on every x86-64 CPU, and the row names the kernels that ran.
+    let kernels = rows[1]["onednn_kernels"].as_array().unwrap();
+    assert!(!kernels.is_empty() && kernels.iter().all(|k| k.as_str().is_some_and(|k| !k.is_empty())), "{}", rows[1]);
+    // At bf16, what the docs promise for this CPU: the kernel where it has one, the fall-back
+    // and its note where not. The JSON names the CPU, as the line of scripts/test does.
+    let kernel = graphs::onednn::bf16_supported();
+    eprintln!(
+        "bench backends at bf16 ran {} on {}",
+        if kernel { "oneDNN's bf16 kernels" } else { "the fall-back to XLA's dot" },
+        j["cpu"]
+    );
+    assert_eq!(j["cpu"], graphs::cpu::describe());
+    assert_onednn_bf16_row(&rows[4], kernel);
+    // The peak assumes the vector width this CPU has.
+    let cpu = graphs::cpu::visible();
+    let lanes = if cpu.avx512 {
+        16
+    } else if cpu.avx2 {
+        8
+    } else {
+        4
+    };
+    let assumes = j["f32_peak_assumes"].as_str().unwrap();
+    assert!(assumes.contains(&format!(" {lanes} f32 lanes")), "{assumes}");
+
+    // The fall-back on every machine: with AVX-512 BF16 and AMX hidden (the cap of an AVX2-only
+    // CPU), the bf16 row runs XLA's dot and says so, even where the CPU has the kernel. (After
+    // the run above, whose compiled programs this one shares where they are the same.)
+    let j = backends("onednn_custom_call", "bf16", Some("avx2"));
+    assert_eq!(rows_named(&j), ok_rows(&[("eigen", "bf16"), ("onednn_custom_call", "bf16")]));
+    let cpu = j["cpu"].as_str().unwrap();
+    // The features shown come before the ones missing ("... AVX2 (no AVX-512, ...").
+    let shown = cpu.split(" (no ").next().unwrap();
+    assert!(cpu.contains("MODERATE_MAX_CPU_ISA=avx2") && !shown.contains("AVX-512"), "{cpu}");
+    eprintln!("bench backends under MODERATE_MAX_CPU_ISA=avx2 ran the fall-back on {cpu}");
+    assert_onednn_bf16_row(&j["rows"][1], false);
 }
 
 #[test]
@@ -69,6 +128,41 @@ fn train_compares_dot_backends_and_records_what_ran() {
     assert_eq!(backends, ["xla", "onednn"], "{j}");
     assert_eq!(runs[0]["matmuls"]["onednn_kernels"].as_array().unwrap().len(), 0, "{j}");
     assert!(!runs[1]["matmuls"]["onednn_kernels"].as_array().unwrap().is_empty(), "{j}");
+    assert_eq!(runs[1]["matmuls"]["cpu"], graphs::cpu::describe(), "{j}");
+
+    // The cap reaches oneDNN's own dispatch, not only our notes: below AVX2 its f32 kernels use
+    // neither AVX2 nor AVX-512 (the same compiled program as the onednn run above), and a bf16
+    // run under the AVX2 cap falls back to XLA's dot with the one-line note that names the cap.
+    let bench = |cap: &str, precision: &str| {
+        let o = moderate()
+            .args(["bench", "train", "--env", "Pendulum-v1", "--updates", "10", "--dot-backend", "onednn"])
+            .args(["--matmul-precision", precision])
+            .env("MODERATE_MAX_CPU_ISA", cap)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        (j["matmuls"].clone(), String::from_utf8_lossy(&o.stderr).into_owned())
+    };
+    let (m, _) = bench("baseline", "f32");
+    assert_eq!(m["backend"], "onednn", "{m}");
+    let kernels: Vec<&str> = m["onednn_kernels"].as_array().unwrap().iter().map(|k| k.as_str().unwrap()).collect();
+    assert!(!kernels.is_empty() && kernels.iter().all(|k| !k.contains("avx2") && !k.contains("avx512")), "{m}");
+    assert!(m["cpu"].as_str().unwrap().contains("MODERATE_MAX_CPU_ISA=baseline"), "{m}");
+    let (m, stderr) = bench("avx2", "bf16");
+    let note = "oneDNN has no bf16 matmul on this CPU (neither AMX nor AVX-512 BF16, hidden by \
+                MODERATE_MAX_CPU_ISA=avx2); the matmuls run on XLA's dot";
+    assert_eq!(m["backend"], "xla", "{m}");
+    assert_eq!(m["note"].as_str(), Some(&*format!("dot_backend = \"onednn\": {note}")), "{m}");
+    assert_eq!(stderr.matches(note).count(), 1, "{stderr}");
+    // A cap that names no level is an error that names the variable and the levels.
+    let o = moderate()
+        .args(["bench", "train", "--env", "Pendulum-v1", "--updates", "10"])
+        .env("MODERATE_MAX_CPU_ISA", "avx-512")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("MODERATE_MAX_CPU_ISA=\"avx-512\" is not a CPU level"), "{err}");
 }
 
 #[test]

@@ -14,15 +14,17 @@ use ndarray::Array2;
 use std::path::Path;
 use tract_onnx::prelude::*;
 
-/// A tiny run: 100 updates of 16-unit networks, enough to move the actor off its init.
+/// A tiny run: 100 updates of 32-unit networks, enough to move the actor off its init. The
+/// networks and batch are those of `train.rs`'s small runs, whose compiled programs the suite
+/// then compiles once (`GRAPHS_COMPILE_CACHE`).
 fn tiny(algo: Algo, env: &str) -> TrainConfig {
     let mut c = default_config(algo, env);
     c.steps = 300;
     c.learning_starts = 200;
-    c.batch_size = 16;
+    c.batch_size = 32;
     c.buffer_size = 1000;
-    c.actor_hidden = vec![16, 16];
-    c.critic_hidden = vec![16, 16];
+    c.actor_hidden = vec![32, 32];
+    c.critic_hidden = vec![32, 32];
     c.eval_every = 0;
     c.eval_episodes = 1;
     c.checkpoint_every = 0;

@@ -360,8 +360,10 @@ fn summary_records_wall_time_and_peak_rss_across_a_resume() {
     assert!(wall2 > wall1 && rss2 >= rss1, "{wall1} -> {wall2} s, {rss1} -> {rss2} bytes");
 
     // A session killed (SIGKILL: no summary.json of its own) after a checkpoint still counts up
-    // to that checkpoint: it trains 800 -> 6000+ before the kill, the resume only the rest, so
-    // the run's time grows by more than the whole resuming process took.
+    // to that checkpoint: it trains 800 -> 6000+ before the kill, the resume only the rest (under
+    // 2000 steps). Loop times are compared with loop times, never with a process's own clock:
+    // had the resume started again from summary.json's figure, its total would stay below the
+    // killed session's, which trained more than twice the steps.
     let mut long = moderate()
         .args(["train", "--quiet", "--steps", "8000", "--resume"])
         .arg(&run)
@@ -385,9 +387,10 @@ fn summary_records_wall_time_and_peak_rss_across_a_resume() {
     long.kill().unwrap();
     long.wait().unwrap();
     assert_eq!(usage().0, wall2, "the killed session wrote a summary");
-    let t = std::time::Instant::now();
+    let text = std::fs::read_to_string(run.join("checkpoints").join("loop_usage.json")).unwrap();
+    let killed = serde_json::from_str::<serde_json::Value>(&text).unwrap()["loop_wall_s"].as_f64().unwrap();
+    assert!(killed > wall2, "the killed session's loop time {killed} s does not add to the run's {wall2} s");
     ok(&moderate().args(["train", "--quiet", "--resume"]).arg(&run).output().unwrap());
-    let resume_s = t.elapsed().as_secs_f64();
     let (wall3, _) = usage();
-    assert!(wall3 - wall2 > resume_s, "{wall2} -> {wall3} s, but the resume alone took {resume_s:.2} s");
+    assert!(wall3 > killed, "{wall2} -> {wall3} s: the resume dropped the killed session's {killed} s");
 }

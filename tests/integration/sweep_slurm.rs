@@ -28,7 +28,9 @@ fn submit(cluster: &slurm::Cluster, plan: &Path) -> u64 {
         "--time",
         "00:10:00",
         "--mem",
-        "2G",
+        // Two tasks side by side must fit the node's RealMemory (90% of what is free when the
+        // cluster starts): 2G each did not on a small or busy machine. Nothing enforces it here.
+        "256M",
         "--cpus-per-task",
         "1",
         "--signal-margin",

@@ -39,9 +39,10 @@ fn state_bytes(t: &Trainer) -> Vec<(String, Vec<u8>)> {
     t.state().unwrap().iter().map(|(n, b)| (n.to_string(), b.to_host_bytes().unwrap())).collect()
 }
 
-#[test]
-fn every_algorithm_trains_on_hopper_and_its_checkpoint_and_export_round_trip() {
-    for algo in Algo::ALL {
+/// `algo` trains on Hopper, and its checkpoint and export round trip. One test per algorithm
+/// (below), so that the nine compiles and runs spread over the test threads.
+fn trains_on_hopper_and_its_checkpoint_and_export_round_trip(algo: Algo) {
+    {
         let dir = tempfile::tempdir().unwrap();
         let mut c = small(algo, "Hopper-v4", 2000);
         c.learning_starts = 1000;
@@ -99,6 +100,36 @@ fn every_algorithm_trains_on_hopper_and_its_checkpoint_and_export_round_trip() {
             assert!((a - b).abs() < 1e-5, "{algo}: compiled {a} vs Policy {b}");
         }
     }
+}
+
+macro_rules! trains_on_hopper {
+    ($($name:ident: $algo:expr),* $(,)?) => {$(
+        #[test]
+        fn $name() {
+            trains_on_hopper_and_its_checkpoint_and_export_round_trip($algo);
+        }
+    )*};
+}
+
+// Every algorithm (`Algo::ALL`, checked by the last test).
+trains_on_hopper! {
+    ddpg_trains_on_hopper_and_its_checkpoint_and_export_round_trip: Algo::Ddpg,
+    ddpg_minq_trains_on_hopper_and_its_checkpoint_and_export_round_trip: Algo::DdpgMinQ,
+    mpg_trains_on_hopper_and_its_checkpoint_and_export_round_trip: Algo::Mpg,
+    td3_trains_on_hopper_and_its_checkpoint_and_export_round_trip: Algo::Td3,
+    mpg_sd_trains_on_hopper_and_its_checkpoint_and_export_round_trip: Algo::MpgSd,
+    sac_trains_on_hopper_and_its_checkpoint_and_export_round_trip: Algo::Sac,
+    mac_trains_on_hopper_and_its_checkpoint_and_export_round_trip: Algo::Mac,
+    tqc_trains_on_hopper_and_its_checkpoint_and_export_round_trip: Algo::Tqc,
+    mqc_trains_on_hopper_and_its_checkpoint_and_export_round_trip: Algo::Mqc,
+}
+
+#[test]
+fn the_hopper_tests_cover_every_algorithm() {
+    let covered =
+        [Algo::Ddpg, Algo::DdpgMinQ, Algo::Mpg, Algo::Td3, Algo::MpgSd, Algo::Sac, Algo::Mac, Algo::Tqc, Algo::Mqc];
+    assert_eq!(covered.len(), Algo::ALL.len());
+    assert!(Algo::ALL.iter().all(|a| covered.contains(a)));
 }
 
 #[test]
@@ -212,11 +243,20 @@ fn assert_states_close(a: &Trainer, b: &Trainer, rel: f32, what: &str) {
     assert!(compared > 10_000, "{what}: only {compared} values compared");
 }
 
+// Three seeds in two groups (one and two seeds): uneven rows, the critic-only variant (TD3)
+// and the protester and temperature (MAC), each a test of its own.
 #[test]
-fn seed_groups_follow_the_batched_run_and_resume_bitwise() {
-    // Three seeds in two groups (one and two seeds): uneven rows, the critic-only variant
-    // (TD3) and the protester and temperature (MAC).
-    for algo in [Algo::Td3, Algo::Mac] {
+fn td3_seed_groups_follow_the_batched_run_and_resume_bitwise() {
+    seed_groups_follow_the_batched_run_and_resume_bitwise(Algo::Td3);
+}
+
+#[test]
+fn mac_seed_groups_follow_the_batched_run_and_resume_bitwise() {
+    seed_groups_follow_the_batched_run_and_resume_bitwise(Algo::Mac);
+}
+
+fn seed_groups_follow_the_batched_run_and_resume_bitwise(algo: Algo) {
+    {
         let mut grouped = small(algo, "Hopper-v4", 900);
         grouped.seeds = vec![0, 1, 2];
         grouped.seed_groups = 2;
