@@ -1,6 +1,7 @@
 //! `index.md`: the report's tables as markdown, each figure embedded and linked, the notes on
 //! the data first. Every number here is also in `report.json` (`mod.rs`).
 
+use super::bias::BiasTable;
 use super::stats::Estimate;
 use super::{Report, ReportArgs, ScoreTable};
 use std::fmt::Write as _;
@@ -44,7 +45,7 @@ fn score_table_md(md: &mut String, t: &ScoreTable) {
         })
         .collect();
     let _ = writeln!(md, "Budget run: {}.\n", budget.join("; "));
-    let _ = writeln!(md, "Each cell: mean over seeds +- std over seeds of the final evaluation (this report), then the paper's value and the difference (this - paper). **Bold**: best of the table on the task. `missing`: a run of the inputs (planned or started) without an evaluation to compare yet. `-`: no run of the inputs is for the cell.\n");
+    let _ = writeln!(md, "Each cell: mean over seeds +- population std over seeds (divided by n, as the paper's tables) of the final evaluation (this report), then the paper's value and the difference (this - paper). **Bold**: best of the table on the task. `missing`: a run of the inputs (planned or started) without an evaluation to compare yet. `-`: no run of the inputs is for the cell.\n");
     let _ = writeln!(md, "| | {} | Average |", t.tasks.join(" | "));
     let _ = writeln!(md, "|---|{}---|", "---|".repeat(t.tasks.len()));
     for r in &t.rows {
@@ -80,6 +81,47 @@ fn score_table_md(md: &mut String, t: &ScoreTable) {
         });
         let pavg = r.paper_average.map_or(String::new(), |(m, s)| format!("<br>paper {m:.2} ± {s:.2}"));
         let _ = writeln!(md, "| {} | {} | {avg}{pavg} |", r.label, cells.join(" | "));
+    }
+    md.push('\n');
+}
+
+fn bias_table_md(md: &mut String, t: &BiasTable) {
+    let _ = writeln!(md, "## True bias\n");
+    let at: Vec<String> = t
+        .tasks
+        .iter()
+        .zip(&t.compared_at)
+        .map(|(task, s)| format!("{task}: {}", s.map_or("no evaluation yet".into(), |s| format!("step {s}"))))
+        .collect();
+    let _ = writeln!(
+        md,
+        "The critics' Q(s, a) minus the discounted Monte-Carlo return of the same pairs (`bias.csv`), each seed's mean at the last bias evaluation at or before its task's comparison step ({}). Each cell: the mean over seeds ± the {}, its {} in brackets, and each seed's value. (Table 1's ± is the population std, as the paper's tables.)\n",
+        at.join("; "),
+        t.std,
+        t.interval
+    );
+    let _ = writeln!(md, "| | {} |", t.tasks.join(" | "));
+    let _ = writeln!(md, "|---|{}", "---|".repeat(t.tasks.len()));
+    for r in &t.rows {
+        let cells: Vec<String> = r
+            .cells
+            .iter()
+            .map(|c| match c {
+                None => "-".into(),
+                Some(c) => {
+                    let seeds: Vec<String> = c.per_seed.iter().map(|v| num(*v)).collect();
+                    format!(
+                        "{} ± {} [{}, {}]<br>seeds: {}",
+                        num(c.mean.value),
+                        num(c.std),
+                        num(c.mean.low),
+                        num(c.mean.high),
+                        seeds.join(", ")
+                    )
+                }
+            })
+            .collect();
+        let _ = writeln!(md, "| {} | {} |", r.label, cells.join(" | "));
     }
     md.push('\n');
 }
@@ -142,6 +184,9 @@ pub(super) fn index(r: &Report, args: &ReportArgs) -> String {
             md.push_str("| (no moderate variant with its base on a common task) | | | |\n");
         }
         md.push('\n');
+    }
+    if let Some(b) = &r.true_bias {
+        bias_table_md(&mut md, b);
     }
     let _ = writeln!(md, "## Figures\n");
     for f in &r.figures {

@@ -18,7 +18,9 @@
 //! holds the statistics, `paper.rs` the paper's numbers, `plots.rs` the figures, `markdown.rs`
 //! `index.md`.
 
+mod bias;
 mod markdown;
+mod note_check;
 mod paper;
 mod plots;
 mod runs;
@@ -62,6 +64,11 @@ pub struct ReportArgs {
     /// its cells show as missing.
     #[arg(long)]
     pub finished_only: bool,
+    /// Fail unless every number of the --note's prose is one this report printed (in
+    /// report.json, or in index.md outside the note), at the note's precision; the error names
+    /// each number that is not, with its line. Numbers in code spans and link targets are skipped.
+    #[arg(long, requires = "note")]
+    pub check_note: bool,
 }
 
 /// The moderate variants and the base each is compared with.
@@ -622,6 +629,8 @@ struct Report {
     runs: Vec<RunInfo>,
     table1: Option<ScoreTable>,
     intervals: Option<Intervals>,
+    /// The true bias of Table 1's runs at each task's comparison step.
+    true_bias: Option<bias::BiasTable>,
     table3: Vec<Resources>,
     table4: Option<ScoreTable>,
     omega: Vec<OmegaPoint>,
@@ -676,6 +685,21 @@ pub fn main(args: ReportArgs) -> Result<()> {
     for n in &report.notes {
         writeln!(out, "note: {n}")?;
     }
+    if let (true, Some(note)) = (args.check_note, &report.note) {
+        let json = std::fs::read_to_string(args.out.join("report.json"))?;
+        let index = note_check::without_note(&std::fs::read_to_string(args.out.join("index.md"))?);
+        let unbacked = note_check::unbacked(note, &note_check::report_numbers(&json, &index));
+        let note_path = args.note.as_ref().expect("clap requires --note with --check-note").display();
+        if !unbacked.is_empty() {
+            let listed: Vec<String> = unbacked.iter().map(|(line, n)| format!("line {line}: {n}")).collect();
+            anyhow::bail!(
+                "--check-note: {} number(s) of {note_path} are not in this report's report.json or index.md: {}",
+                unbacked.len(),
+                listed.join("; ")
+            );
+        }
+        writeln!(out, "--check-note: every number of {note_path} is one the report printed")?;
+    }
     Ok(())
 }
 
@@ -724,6 +748,7 @@ fn build(
         .as_ref()
         .filter(|t| t.rows.iter().any(|r| r.cells.iter().any(Option::is_some)))
         .map(|t| intervals(t, args.bootstrap_reps, args.seed));
+    let true_bias = table1.as_ref().and_then(|t| bias::bias_table(all, &t1g, t, args.bootstrap_reps, args.seed));
     for t in [&table1, &table4].into_iter().flatten() {
         for (k, task) in t.tasks.iter().enumerate() {
             match t.compared_at[k] {
@@ -887,6 +912,7 @@ fn build(
         runs,
         table1,
         intervals,
+        true_bias,
         table3,
         table4,
         omega,

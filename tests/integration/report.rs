@@ -323,6 +323,53 @@ fn a_report_of_real_runs_and_its_bad_inputs() {
     assert!(md.lines().any(|l| l.starts_with("| td3 | missing")), "{md}");
 }
 
+/// The true-bias table (its mean, sample std and interval recomputed from its per-seed values,
+/// its convention stated), and `--check-note`, which fails on a number of the note that the
+/// report did not print and passes once the note quotes only printed ones.
+#[test]
+fn the_true_bias_table_and_a_note_checked_against_the_report() {
+    let root = tempfile::tempdir().unwrap();
+    let plan = planned_runs(root.path(), 600);
+    let out = root.path().join("report");
+    ok(&report(&[&plan], &out));
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let table = &json["true_bias"];
+    assert_eq!(table["std"], "sample standard deviation over seeds (divided by n - 1)", "{table}");
+    let cell = &table["rows"][0]["cells"][0];
+    let per_seed: Vec<f64> = cell["per_seed"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    assert_eq!(per_seed.len(), 2, "{cell}");
+    let mean = per_seed.iter().sum::<f64>() / 2.0;
+    let std = ((per_seed[0] - mean).powi(2) + (per_seed[1] - mean).powi(2)).sqrt(); // n - 1 = 1
+    let (m, s) = (cell["mean"]["value"].as_f64().unwrap(), cell["std"].as_f64().unwrap());
+    assert!((m - mean).abs() < 1e-9 && (s - std).abs() < 1e-9, "{cell}");
+    let (lo, hi) = (cell["mean"]["low"].as_f64().unwrap(), cell["mean"]["high"].as_f64().unwrap());
+    assert!(lo <= m && m <= hi && lo >= per_seed[0].min(per_seed[1]) - 1e-9, "{cell}");
+    let md = std::fs::read_to_string(out.join("index.md")).unwrap();
+    assert!(md.contains("## True bias") && md.contains("(divided by n - 1)"), "{md}");
+
+    let note = root.path().join("note.md");
+    let checked = |text: &str| {
+        std::fs::write(&note, text).unwrap();
+        moderate()
+            .arg("report")
+            .arg(&plan)
+            .arg("--out")
+            .arg(&out)
+            .arg("--note")
+            .arg(&note)
+            .arg("--check-note")
+            .output()
+            .unwrap()
+    };
+    let o = checked(&format!("The DDPG bias is {m:.1} ± {s:.1}, and 12,345.6 was never printed (`seed 77`)."));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("1 number(s)") && err.contains("line 1: 12345.6"), "{err}");
+    let o = checked(&format!("The DDPG bias is {m:.1} ± {s:.1} (`seed 77`)."));
+    ok(&o);
+    assert!(text(&o).contains("every number of"), "{}", text(&o));
+}
+
 fn copy_dir(from: &Path, to: &Path) {
     std::fs::create_dir_all(to).unwrap();
     for e in std::fs::read_dir(from).unwrap() {

@@ -1,0 +1,133 @@
+//! The true-bias table: per task and Table 1 algorithm, each seed's mean bias Q - G (its
+//! `bias.csv` row's `mean_bias`) at the task's comparison step (the last bias evaluation at or
+//! before the step its returns are compared at), and over the seeds their mean, their sample
+//! standard deviation (divided by n - 1: the spread between seeds that a new seed would show,
+//! where Table 1's ± follows the paper's population std) and a 95% percentile-bootstrap
+//! interval of the mean, the seeds resampled. Whether every seed's bias lies below another
+//! row's lowest is a claim a note makes; the table gives the per-seed values to check it.
+
+use super::runs::Run;
+use super::stats::{self, Estimate};
+use super::{Group, ScoreTable};
+use serde::Serialize;
+
+/// How the table's ± is computed, as index.md and report.json say it.
+pub const STD_CONVENTION: &str = "sample standard deviation over seeds (divided by n - 1)";
+/// What the interval is.
+pub const INTERVAL: &str = "95% percentile bootstrap of the mean over seeds (seeds resampled with replacement)";
+
+/// One algorithm on one task.
+#[derive(Clone, Debug, Serialize)]
+pub struct BiasCell {
+    /// The bias evaluation step the values are from (each seed's latest at or before the
+    /// task's comparison step; the largest of them).
+    pub step: u64,
+    pub seeds: Vec<u64>,
+    /// Each seed's mean bias, in `seeds` order.
+    pub per_seed: Vec<f64>,
+    /// The mean over seeds, its interval.
+    pub mean: Estimate,
+    /// [`STD_CONVENTION`]; NaN for one seed.
+    pub std: f64,
+    /// The mean over seeds of the normalised bias (bias / |mean G|).
+    pub normalised_mean: f64,
+}
+
+/// One algorithm's cells, one per task.
+#[derive(Clone, Debug, Serialize)]
+pub struct BiasRow {
+    pub label: String,
+    pub cells: Vec<Option<BiasCell>>,
+}
+
+/// The table.
+#[derive(Clone, Debug, Serialize)]
+pub struct BiasTable {
+    pub tasks: Vec<String>,
+    /// The comparison step of each task (Table 1's).
+    pub compared_at: Vec<Option<u64>>,
+    pub std: &'static str,
+    pub interval: &'static str,
+    pub rows: Vec<BiasRow>,
+}
+
+/// The sample standard deviation (n - 1); NaN for fewer than two values.
+pub fn sample_std(x: &[f64]) -> f64 {
+    if x.len() < 2 {
+        return f64::NAN;
+    }
+    let m = stats::mean(x);
+    (x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (x.len() - 1) as f64).sqrt()
+}
+
+/// The table over Table 1's groups and comparison steps; `None` where no run measured a bias.
+pub fn bias_table(all: &[Run], gs: &[Group], table1: &ScoreTable, reps: usize, seed: u64) -> Option<BiasTable> {
+    let rows: Vec<BiasRow> = table1
+        .rows
+        .iter()
+        .map(|row| BiasRow {
+            label: row.label.clone(),
+            cells: table1
+                .tasks
+                .iter()
+                .zip(&table1.compared_at)
+                .map(|(task, at)| {
+                    let g = gs.iter().find(|g| &g.env == task && g.label() == row.label)?;
+                    cell(g, all, (*at)?, reps, seed)
+                })
+                .collect(),
+        })
+        .collect();
+    rows.iter().any(|r| r.cells.iter().any(Option::is_some)).then(|| BiasTable {
+        tasks: table1.tasks.clone(),
+        compared_at: table1.compared_at.clone(),
+        std: STD_CONVENTION,
+        interval: INTERVAL,
+        rows,
+    })
+}
+
+fn cell(g: &Group, all: &[Run], at: u64, reps: usize, seed: u64) -> Option<BiasCell> {
+    let (mut seeds, mut per_seed, mut normalised, mut step) = (vec![], vec![], vec![], 0);
+    for &i in &g.runs {
+        for &s in &all[i].seeds {
+            let latest = all[i]
+                .bias
+                .iter()
+                .filter(|b| b.seed == s && b.step <= at && b.mean_bias.is_finite())
+                .max_by_key(|b| b.step);
+            if let Some(b) = latest {
+                seeds.push(s);
+                per_seed.push(b.mean_bias);
+                normalised.push(b.mean_normalised_bias);
+                step = step.max(b.step);
+            }
+        }
+    }
+    if per_seed.is_empty() {
+        return None;
+    }
+    let column: Vec<Vec<f64>> = vec![per_seed.clone()];
+    let mean = stats::bootstrap(&column, |m| stats::mean(&m[0]), reps, seed);
+    Some(BiasCell {
+        step,
+        seeds,
+        std: sample_std(&per_seed),
+        mean,
+        normalised_mean: stats::mean(&normalised),
+        per_seed,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_std_divides_by_n_minus_1_and_one_seed_has_none() {
+        // 1, 2, 3, 4: mean 2.5, squares 2.25 + 0.25 + 0.25 + 2.25 = 5; 5 / 3 against 5 / 4.
+        assert!((sample_std(&[1.0, 2.0, 3.0, 4.0]) - (5.0f64 / 3.0).sqrt()).abs() < 1e-12);
+        assert!((stats::std(&[1.0, 2.0, 3.0, 4.0]) - (5.0f64 / 4.0).sqrt()).abs() < 1e-12);
+        assert!(sample_std(&[7.0]).is_nan());
+    }
+}
