@@ -65,7 +65,12 @@ pub fn numbers(line: &str) -> Vec<Quoted> {
     let mut out = vec![];
     let mut i = 0;
     while i < chars.len() {
-        if !chars[i].is_ascii_digit() || (i > 0 && (joined(chars[i - 1]) || chars[i - 1].is_ascii_digit())) {
+        // A hyphenated word (`AVX-512`) is a name, not a quote.
+        let hyphenated = i > 1 && chars[i - 1] == '-' && joined(chars[i - 2]);
+        if !chars[i].is_ascii_digit()
+            || hyphenated
+            || (i > 0 && (joined(chars[i - 1]) || chars[i - 1].is_ascii_digit()))
+        {
             i += 1;
             continue;
         }
@@ -179,7 +184,7 @@ mod tests {
     #[test]
     fn numbers_are_standalone_tokens_with_signs_groups_and_decimals() {
         let got: Vec<(f64, usize)> =
-            numbers("P = 0.29 [0.12, 0.48] over 40,077 s, bias -126 ± 37, Walker2d v4 50k 1e6 (3)")
+            numbers("P = 0.29 [0.12, 0.48] over 40,077 s, bias -126 ± 37, Walker2d v4 50k 1e6 AVX-512 (3)")
                 .iter()
                 .map(|q| (q.value, q.decimals))
                 .collect();
