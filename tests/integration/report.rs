@@ -441,3 +441,25 @@ fn summary_records_wall_time_and_peak_rss_across_a_resume() {
     let (wall3, _) = usage();
     assert!(wall3 > killed, "{wall2} -> {wall3} s: the resume dropped the killed session's {killed} s");
 }
+
+/// The committed study reports' notes quote only numbers their reports print: each report,
+/// rebuilt from its kept run logs, passes `--check-note`.
+#[test]
+fn the_committed_notes_pass_the_check_against_their_reports() {
+    let root = env!("CARGO_MANIFEST_DIR");
+    for study in ["reduced-50k"] {
+        let out = tempfile::tempdir().unwrap();
+        let o = moderate()
+            .arg("report")
+            .arg(format!("{root}/results/{study}/runs"))
+            .arg("--out")
+            .arg(out.path())
+            .arg("--note")
+            .arg(format!("{root}/results/notes/{study}.md"))
+            .arg("--check-note")
+            .output()
+            .unwrap();
+        ok(&o);
+        assert!(text(&o).contains("every number of"), "{study}: {}", text(&o));
+    }
+}
