@@ -320,7 +320,8 @@ fn score_table(all: &[Run], gs: &[Group], paper_of: impl Fn(&Group) -> Option<(f
 #[derive(Debug, Serialize)]
 struct TaskEstimate {
     env: String,
-    algo: Algo,
+    /// The Table 1 row: the algorithm, with its variant where it has one (`mac(protester=policy)`).
+    algo: String,
     runs: usize,
     iqm: Estimate,
     mean: Estimate,
@@ -328,7 +329,7 @@ struct TaskEstimate {
 
 #[derive(Debug, Serialize)]
 struct Aggregate {
-    algo: Algo,
+    algo: String,
     tasks: Vec<String>,
     iqm: Estimate,
     mean: Estimate,
@@ -336,8 +337,10 @@ struct Aggregate {
 
 #[derive(Debug, Serialize)]
 struct Improvement {
-    moderate: Algo,
-    base: Algo,
+    /// The Table 1 rows compared: a moderate variant (or a variant of any algorithm) and the
+    /// row it is compared with.
+    moderate: String,
+    base: String,
     tasks: Vec<String>,
     per_task: Vec<f64>,
     probability: Estimate,
@@ -386,7 +389,7 @@ fn intervals(t: &ScoreTable, reps: usize, seed: u64) -> Intervals {
             let one = [s.clone()];
             per_task.push(TaskEstimate {
                 env: task.clone(),
-                algo: row.algo,
+                algo: row.label.clone(),
                 runs: s.len(),
                 iqm: stats::bootstrap(&one, stats::pooled_iqm, reps, seed),
                 mean: stats::bootstrap(&one, stats::pooled_mean, reps, seed),
@@ -396,18 +399,27 @@ fn intervals(t: &ScoreTable, reps: usize, seed: u64) -> Intervals {
         }
         if !matrix.is_empty() {
             aggregate.push(Aggregate {
-                algo: row.algo,
+                algo: row.label.clone(),
                 tasks,
                 iqm: stats::bootstrap(&matrix, stats::pooled_iqm, reps, seed),
                 mean: stats::bootstrap(&matrix, stats::pooled_mean, reps, seed),
             });
         }
     }
-    let mut improvement = vec![];
+    // Each moderate row (the paper's and any variant of it) against its base's paper row, and
+    // each variant row (an ablation) against the paper row of its own algorithm.
+    let plain = |algo: Algo| t.rows.iter().find(|r| r.algo == algo && r.label == algo.name());
+    let mut compared: Vec<(&Row, &Row)> = vec![];
     for (m, b) in PAIRS {
-        let (Some(rm), Some(rb)) = (t.rows.iter().find(|r| r.algo == m), t.rows.iter().find(|r| r.algo == b)) else {
-            continue;
-        };
+        for rm in t.rows.iter().filter(|r| r.algo == m) {
+            compared.extend(plain(b).map(|rb| (rm, rb)));
+        }
+    }
+    for rv in t.rows.iter().filter(|r| r.label != r.algo.name()) {
+        compared.extend(plain(rv.algo).map(|rp| (rv, rp)));
+    }
+    let mut improvement = vec![];
+    for (rm, rb) in compared {
         let (mut x, mut y, mut tasks) = (vec![], vec![], vec![]);
         for (k, task) in t.tasks.iter().enumerate() {
             if let (Some(a), Some(c)) = (scores(rm, k), scores(rb, k)) {
@@ -419,8 +431,8 @@ fn intervals(t: &ScoreTable, reps: usize, seed: u64) -> Intervals {
         if !tasks.is_empty() {
             let per_task = x.iter().zip(&y).map(|(a, c)| stats::prob_improvement_task(a, c)).collect();
             improvement.push(Improvement {
-                moderate: m,
-                base: b,
+                moderate: rm.label.clone(),
+                base: rb.label.clone(),
                 tasks,
                 per_task,
                 probability: stats::bootstrap_pair(&x, &y, reps, seed),
@@ -1002,12 +1014,33 @@ mod tests {
         // No base shares a task with its moderate variant (SAC has no score): no probability.
         let iv = intervals(&t, 200, 3);
         assert!(iv.improvement.is_empty());
-        let agg = iv.aggregate.iter().find(|a| a.algo == Algo::Mpg).unwrap();
+        let agg = iv.aggregate.iter().find(|a| a.algo == "mpg").unwrap();
         assert_eq!(agg.tasks, ["Ant-v4", "Hopper-v4"]);
         // Normalised by the paper's per-task means.
         let (ant, hop) = (paper::reference("Ant-v4").unwrap(), paper::reference("Hopper-v4").unwrap());
         let want = stats::mean(&[2.0 / ant, 4.0 / ant, 1.0 / hop, 3.0 / hop]);
         assert!((agg.mean.value - want).abs() < 1e-12);
+    }
+
+    #[test]
+    fn an_ablation_row_is_compared_with_the_base_and_with_its_own_algorithm() {
+        let evals = [(100, 0, 1.0), (100, 1, 2.0)];
+        let all = vec![
+            run(Algo::Sac, "Hopper-v4", "", "table1", 100, &evals),
+            run(Algo::Mac, "Hopper-v4", "", "table1", 100, &evals),
+            run(Algo::Mac, "Hopper-v4", "protester=policy", "table1", 100, &[(100, 0, 3.0), (100, 1, 4.0)]),
+        ];
+        let t = score_table(&all, &groups(&all, "table1"), |g| paper::table1(g.algo, &g.env));
+        let labels: Vec<&str> = t.rows.iter().map(|r| r.label.as_str()).collect();
+        assert_eq!(labels, ["sac", "mac", "mac(protester=policy)"]);
+        let iv = intervals(&t, 200, 3);
+        let pairs: Vec<(&str, &str, f64)> =
+            iv.improvement.iter().map(|p| (p.moderate.as_str(), p.base.as_str(), p.per_task[0])).collect();
+        assert_eq!(
+            pairs,
+            [("mac", "sac", 0.5), ("mac(protester=policy)", "sac", 1.0), ("mac(protester=policy)", "mac", 1.0)]
+        );
+        assert!(iv.per_task.iter().any(|e| e.algo == "mac(protester=policy)"));
     }
 
     #[test]

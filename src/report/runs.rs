@@ -7,7 +7,7 @@
 //!
 //! Not here: what the report computes from them (`mod.rs`). Next to read: `mod.rs`.
 
-use crate::config::{default_config, Algo, TrainConfig};
+use crate::config::{default_config, Algo, ProtesterActions, TrainConfig};
 use crate::metrics::{read_rows, BiasRow, EvalRow, RunLog};
 use crate::sweep::Plan;
 use crate::train::Summary;
@@ -62,13 +62,18 @@ fn parse_cell(label: &str) -> Option<(String, String, Algo, String)> {
 
 /// The cells a run directory outside a plan fills, from its config: the omega study when a
 /// moderate algorithm's omega differs from the paper's, Table 4 for TQC with N != 2 critics,
-/// otherwise Table 1 (and Table 4's N=2 rows for TQC and MQC).
+/// a Table 1 row of its own for the protester ablation (`protester_actions = "policy"`: the
+/// variant `protester=policy`, beside the paper's algorithm), otherwise Table 1 (and Table 4's
+/// N=2 rows for TQC and MQC).
 fn cells_of_config(cfg: &TrainConfig) -> Vec<(String, String, Algo, String)> {
     let (a, env) = (cfg.algo, cfg.env.clone());
     let paper = default_config(a, &env);
     let cell = |study: &str, variant: String| (study.to_string(), env.clone(), a, variant);
     if a.is_moderate() && cfg.omega != paper.omega {
         return vec![cell("omega", format!("omega={}", cfg.omega))];
+    }
+    if cfg.protester_actions == ProtesterActions::Policy {
+        return vec![cell("table1", "protester=policy".into())];
     }
     if a == Algo::Tqc && cfg.n_critics != paper.n_critics {
         return vec![cell("table4", format!("N={}", cfg.n_critics))];
@@ -367,5 +372,8 @@ mod tests {
         let mut m = default_config(Algo::Mac, "Hopper-v4");
         m.omega = 0.05;
         assert_eq!(studies(&m), ["omega/omega=0.05"]);
+        let mut m = default_config(Algo::Mac, "Hopper-v4");
+        m.protester_actions = ProtesterActions::Policy;
+        assert_eq!(studies(&m), ["table1/protester=policy"]);
     }
 }
