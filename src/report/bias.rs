@@ -119,6 +119,90 @@ fn cell(g: &Group, all: &[Run], at: u64, reps: usize, seed: u64) -> Option<BiasC
     })
 }
 
+/// The share of the comparison step the protester table averages over: its last tenth.
+pub const PROTESTER_WINDOW: &str =
+    "the logged rows of each seed in the last tenth of the steps up to the comparison step";
+
+/// One moderate row on one task: how far its protester V_psi(s) sits below the TD targets of
+/// the same batches (`train/mean_target_q`).
+#[derive(Clone, Debug, Serialize)]
+pub struct ProtesterCell {
+    /// The window's steps, (from, to].
+    pub from: u64,
+    pub to: u64,
+    /// Means over the seeds of each seed's window mean of `train/mean_protester_v` and of
+    /// `train/mean_target_q`.
+    pub protester_v: f64,
+    pub target_q: f64,
+    /// protester_v / target_q - 1, in percent.
+    pub gap_percent: f64,
+}
+
+/// The protester table's rows (the moderate rows of Table 1).
+#[derive(Clone, Debug, Serialize)]
+pub struct ProtesterRow {
+    pub label: String,
+    pub cells: Vec<Option<ProtesterCell>>,
+}
+
+/// How far each moderate row's protester sits below its target Q: where the moderate target
+/// (1 - omega) Q + omega V can move Q at all.
+#[derive(Clone, Debug, Serialize)]
+pub struct ProtesterTable {
+    pub tasks: Vec<String>,
+    pub window: &'static str,
+    pub rows: Vec<ProtesterRow>,
+}
+
+/// The table; `None` where no moderate run logged its protester.
+pub fn protester_table(all: &[Run], gs: &[Group], table1: &ScoreTable) -> Option<ProtesterTable> {
+    let rows: Vec<ProtesterRow> = table1
+        .rows
+        .iter()
+        .filter(|r| r.algo.is_moderate())
+        .map(|row| ProtesterRow {
+            label: row.label.clone(),
+            cells: table1
+                .tasks
+                .iter()
+                .zip(&table1.compared_at)
+                .map(|(task, at)| {
+                    let g = gs.iter().find(|g| &g.env == task && g.label() == row.label)?;
+                    protester_cell(g, all, (*at)?)
+                })
+                .collect(),
+        })
+        .collect();
+    rows.iter().any(|r| r.cells.iter().any(Option::is_some)).then(|| ProtesterTable {
+        tasks: table1.tasks.clone(),
+        window: PROTESTER_WINDOW,
+        rows,
+    })
+}
+
+fn protester_cell(g: &Group, all: &[Run], at: u64) -> Option<ProtesterCell> {
+    let from = at - at / 10;
+    let window_mean = |rows: &[(u64, u64, f64)], seed: u64| {
+        let v: Vec<f64> =
+            rows.iter().filter(|r| r.1 == seed && r.0 > from && r.0 <= at && r.2.is_finite()).map(|r| r.2).collect();
+        (!v.is_empty()).then(|| stats::mean(&v))
+    };
+    let (mut vs, mut qs) = (vec![], vec![]);
+    for &i in &g.runs {
+        for &s in &all[i].seeds {
+            if let (Some(v), Some(q)) = (window_mean(&all[i].protester_v, s), window_mean(&all[i].target_q, s)) {
+                vs.push(v);
+                qs.push(q);
+            }
+        }
+    }
+    if vs.is_empty() {
+        return None;
+    }
+    let (protester_v, target_q) = (stats::mean(&vs), stats::mean(&qs));
+    Some(ProtesterCell { from, to: at, protester_v, target_q, gap_percent: 100.0 * (protester_v / target_q - 1.0) })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

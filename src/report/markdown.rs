@@ -1,7 +1,7 @@
 //! `index.md`: the report's tables as markdown, each figure embedded and linked, the notes on
 //! the data first. Every number here is also in `report.json` (`mod.rs`).
 
-use super::bias::BiasTable;
+use super::bias::{BiasTable, ProtesterTable};
 use super::stats::Estimate;
 use super::{Report, ReportArgs, ScoreTable};
 use std::fmt::Write as _;
@@ -126,6 +126,36 @@ fn bias_table_md(md: &mut String, t: &BiasTable) {
     md.push('\n');
 }
 
+fn protester_table_md(md: &mut String, t: &ProtesterTable) {
+    let _ = writeln!(md, "## The protester against the target\n");
+    let _ = writeln!(
+        md,
+        "The moderate rows' mean protester value V_psi(s) at their batches' states and mean TD target y of the same batches (`metrics.csv`: `train/mean_protester_v`, `train/mean_target_q`), each the mean over seeds of a seed's mean over {}; then V / y - 1. A rough scale of how far the protester sits below the values it mixes into the target with weight omega (y also holds the reward and the discount).\n",
+        t.window
+    );
+    let _ = writeln!(md, "| | {} |", t.tasks.join(" | "));
+    let _ = writeln!(md, "|---|{}", "---|".repeat(t.tasks.len()));
+    for r in &t.rows {
+        let cells: Vec<String> = r
+            .cells
+            .iter()
+            .map(|c| match c {
+                None => "-".into(),
+                Some(c) => format!(
+                    "V {} against y {} ({:+.1}%), steps {}-{}",
+                    num(c.protester_v),
+                    num(c.target_q),
+                    c.gap_percent,
+                    c.from,
+                    c.to
+                ),
+            })
+            .collect();
+        let _ = writeln!(md, "| {} | {} |", r.label, cells.join(" | "));
+    }
+    md.push('\n');
+}
+
 pub(super) fn index(r: &Report, args: &ReportArgs) -> String {
     let mut md = String::new();
     let _ = writeln!(md, "# moderate report\n");
@@ -187,6 +217,9 @@ pub(super) fn index(r: &Report, args: &ReportArgs) -> String {
     }
     if let Some(b) = &r.true_bias {
         bias_table_md(&mut md, b);
+    }
+    if let Some(p) = &r.protester {
+        protester_table_md(&mut md, p);
     }
     let _ = writeln!(md, "## Figures\n");
     for f in &r.figures {

@@ -643,6 +643,8 @@ struct Report {
     intervals: Option<Intervals>,
     /// The true bias of Table 1's runs at each task's comparison step.
     true_bias: Option<bias::BiasTable>,
+    /// The moderate rows' protester value against their target Q, before that step.
+    protester: Option<bias::ProtesterTable>,
     table3: Vec<Resources>,
     table4: Option<ScoreTable>,
     omega: Vec<OmegaPoint>,
@@ -730,6 +732,7 @@ fn leave_out_unfinished(all: &mut [Run]) -> Vec<String> {
             r.name, r.algo, r.env, r.steps
         ));
         (r.evals, r.target_q, r.updates_per_s, r.bias) = (vec![], vec![], vec![], vec![]);
+        r.protester_v = vec![];
     }
     left_out
 }
@@ -761,6 +764,7 @@ fn build(
         .filter(|t| t.rows.iter().any(|r| r.cells.iter().any(Option::is_some)))
         .map(|t| intervals(t, args.bootstrap_reps, args.seed));
     let true_bias = table1.as_ref().and_then(|t| bias::bias_table(all, &t1g, t, args.bootstrap_reps, args.seed));
+    let protester = table1.as_ref().and_then(|t| bias::protester_table(all, &t1g, t));
     for t in [&table1, &table4].into_iter().flatten() {
         for (k, task) in t.tasks.iter().enumerate() {
             match t.compared_at[k] {
@@ -925,6 +929,7 @@ fn build(
         table1,
         intervals,
         true_bias,
+        protester,
         table3,
         table4,
         omega,
@@ -975,6 +980,7 @@ mod tests {
                 .map(|&(step, seed, r)| EvalRow { step, seed, mean_return: r, std_return: 0.0, episodes: 1 })
                 .collect(),
             target_q: vec![],
+            protester_v: vec![],
             updates_per_s: vec![],
             bias: vec![],
             summary: None,
@@ -1020,6 +1026,23 @@ mod tests {
         let (ant, hop) = (paper::reference("Ant-v4").unwrap(), paper::reference("Hopper-v4").unwrap());
         let want = stats::mean(&[2.0 / ant, 4.0 / ant, 1.0 / hop, 3.0 / hop]);
         assert!((agg.mean.value - want).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_protester_table_averages_the_last_tenth_of_each_seed_then_the_seeds() {
+        let mut mac = run(Algo::Mac, "Hopper-v4", "", "table1", 100, &[(100, 0, 1.0), (100, 1, 2.0)]);
+        // Seed 0: V 80 and 90 in (90, 100], 10 before the window; seed 1: V 70. Q 100 throughout.
+        mac.protester_v = vec![(80, 0, 10.0), (95, 0, 80.0), (100, 0, 90.0), (100, 1, 70.0)];
+        mac.target_q = vec![(80, 0, 1.0), (95, 0, 100.0), (100, 0, 100.0), (100, 1, 100.0)];
+        let sac = run(Algo::Sac, "Hopper-v4", "", "table1", 100, &[(100, 0, 1.0), (100, 1, 2.0)]);
+        let all = vec![mac, sac];
+        let gs = groups(&all, "table1");
+        let t = score_table(&all, &gs, |g| paper::table1(g.algo, &g.env));
+        let p = bias::protester_table(&all, &gs, &t).unwrap();
+        assert_eq!(p.rows.len(), 1, "only the moderate rows");
+        let c = p.rows[0].cells[0].as_ref().unwrap();
+        assert_eq!((c.from, c.to, c.protester_v, c.target_q), (90, 100, 77.5, 100.0));
+        assert!((c.gap_percent + 22.5).abs() < 1e-12);
     }
 
     #[test]

@@ -30,6 +30,8 @@ pub struct Run {
     pub evals: Vec<EvalRow>,
     /// (step, seed, batch mean target Q) from `metrics.csv`.
     pub target_q: Vec<(u64, u64, f64)>,
+    /// (step, seed, mean protester value V_psi(s)) from metrics.csv, for the moderate variants.
+    pub protester_v: Vec<(u64, u64, f64)>,
     /// `perf/updates_per_s` of `metrics.csv`'s rows.
     pub updates_per_s: Vec<f64>,
     pub bias: Vec<BiasRow>,
@@ -85,9 +87,9 @@ fn cells_of_config(cfg: &TrainConfig) -> Vec<(String, String, Algo, String)> {
     out
 }
 
-/// What the report reads of `metrics.csv`: (step, seed, episode return) rows and the
-/// `perf/updates_per_s` values.
-type MetricsColumns = (Vec<(u64, u64, f64)>, Vec<f64>);
+/// What the report reads of `metrics.csv`: (step, seed, value) rows of the mean target Q and of
+/// the mean protester value (moderate variants), and the `perf/updates_per_s` values.
+type MetricsColumns = (Vec<(u64, u64, f64)>, Vec<(u64, u64, f64)>, Vec<f64>);
 
 /// The `metrics.csv` columns the report uses; a partial last line (a run being written) and
 /// rows without them are skipped.
@@ -101,7 +103,9 @@ fn read_metrics(dir: &Path) -> Result<MetricsColumns> {
         header.iter().position(|h| h == name).ok_or_else(|| anyhow!("{} has no column `{name}`", path.display()))
     };
     let (step, seed, q, ups) = (col("step")?, col("seed")?, col("train/mean_target_q")?, col("perf/updates_per_s")?);
-    let (mut target_q, mut updates) = (vec![], vec![]);
+    // Only the moderate variants log it.
+    let v = col("train/mean_protester_v").ok();
+    let (mut target_q, mut protester_v, mut updates) = (vec![], vec![], vec![]);
     for record in reader.records() {
         let c = record.map_err(|e| anyhow!("{}: {e}", path.display()))?;
         if c.len() != header.len() {
@@ -110,11 +114,16 @@ fn read_metrics(dir: &Path) -> Result<MetricsColumns> {
         if let (Ok(t), Ok(s), Ok(v)) = (c[step].parse::<u64>(), c[seed].parse::<u64>(), c[q].parse::<f64>()) {
             target_q.push((t, s, v));
         }
+        if let (Some(vc), Ok(t), Ok(s)) = (v, c[step].parse::<u64>(), c[seed].parse::<u64>()) {
+            if let Ok(x) = c[vc].parse::<f64>() {
+                protester_v.push((t, s, x));
+            }
+        }
         if let Ok(v) = c[ups].parse::<f64>() {
             updates.push(v);
         }
     }
-    Ok((target_q, updates))
+    Ok((target_q, protester_v, updates))
 }
 
 /// Reads what there is of the run in `dir`.
@@ -129,6 +138,7 @@ fn read_run(dir: PathBuf, name: String, cfg: &TrainConfig, cells: Vec<(String, S
         cells,
         evals: vec![],
         target_q: vec![],
+        protester_v: vec![],
         updates_per_s: vec![],
         bias: vec![],
         summary: None,
@@ -151,7 +161,7 @@ fn read_run(dir: PathBuf, name: String, cfg: &TrainConfig, cells: Vec<(String, S
     run.problems.extend(non_finite_scores(&run.evals));
     // No metrics.csv yet: no target Q curve (the missing evaluations say the rest).
     match read_metrics(&dir) {
-        Ok((q, u)) => (run.target_q, run.updates_per_s) = (q, u),
+        Ok((q, v, u)) => (run.target_q, run.protester_v, run.updates_per_s) = (q, v, u),
         Err(_) if !dir.join(RunLog::METRICS_CSV).exists() => {}
         Err(e) => run.problems.push(format!("{e:#}")),
     }
