@@ -442,12 +442,15 @@ fn summary_records_wall_time_and_peak_rss_across_a_resume() {
     assert!(wall3 > killed, "{wall2} -> {wall3} s: the resume dropped the killed session's {killed} s");
 }
 
+/// The study reports under results/ whose notes are checked, each rebuilt from its `runs/`.
+const COMMITTED_STUDIES: &[&str] = &["reduced-50k"];
+
 /// The committed study reports' notes quote only numbers their reports print: each report,
 /// rebuilt from its kept run logs, passes `--check-note`.
 #[test]
 fn the_committed_notes_pass_the_check_against_their_reports() {
     let root = env!("CARGO_MANIFEST_DIR");
-    for study in ["reduced-50k"] {
+    for study in COMMITTED_STUDIES {
         let out = tempfile::tempdir().unwrap();
         let o = moderate()
             .arg("report")
