@@ -13,9 +13,12 @@
 //! deterministic actor (TD3) and one Gaussian actor (SAC): the precision is a property of the
 //! shared dot lowering, which `tests/integration/agents_math.rs` checks for every family's update math.
 //!
-//! `*_learns_pendulum_onednn`: all nine on the oneDNN dot backend (`dot_backend = "onednn"`,
-//! bf16 operands where the CPU has a oneDNN bf16 kernel), at the same bar: the backend's
-//! learning parity on the task the suite can afford.
+//! `*_learns_pendulum_onednn`: on the oneDNN dot backend (`dot_backend = "onednn"`, bf16
+//! operands where the CPU has a oneDNN bf16 kernel), at the same bar, for the same two actors as
+//! bf16: the backend is a property of the shared dot lowering, like the precision, and
+//! `tests/integration/agents_math.rs` checks every family's update math on it (`*_onednn`:
+//! deterministic, Gaussian and distributional critics, moderate targets included) while
+//! `dot_backend.rs` follows a whole oneDNN run against the XLA one to rounding.
 
 use moderate::config::{default_config, Algo, DotBackend, MatmulPrecision};
 use moderate::train::Trainer;
@@ -125,38 +128,10 @@ fn sac_learns_pendulum_bf16() {
     learns_at(Algo::Sac, MatmulPrecision::Bf16)
 }
 #[test]
-fn ddpg_learns_pendulum_onednn() {
-    learns_on_onednn(Algo::Ddpg)
-}
-#[test]
-fn ddpg_minq_learns_pendulum_onednn() {
-    learns_on_onednn(Algo::DdpgMinQ)
-}
-#[test]
-fn mpg_learns_pendulum_onednn() {
-    learns_on_onednn(Algo::Mpg)
-}
-#[test]
 fn td3_learns_pendulum_onednn() {
     learns_on_onednn(Algo::Td3)
 }
 #[test]
-fn mpg_sd_learns_pendulum_onednn() {
-    learns_on_onednn(Algo::MpgSd)
-}
-#[test]
 fn sac_learns_pendulum_onednn() {
     learns_on_onednn(Algo::Sac)
-}
-#[test]
-fn mac_learns_pendulum_onednn() {
-    learns_on_onednn(Algo::Mac)
-}
-#[test]
-fn tqc_learns_pendulum_onednn() {
-    learns_on_onednn(Algo::Tqc)
-}
-#[test]
-fn mqc_learns_pendulum_onednn() {
-    learns_on_onednn(Algo::Mqc)
 }

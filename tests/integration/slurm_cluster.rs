@@ -3,9 +3,11 @@
 //! relies on (after a USR1 trap, and on exit status 75 in an array task), signals at a time
 //! limit, and the guard itself (one cluster at a time, stopped also when a test panics).
 //!
-//! Each test checks that Slurm behaves as the sweep assumes, so a change of Slurm version or
+//! Each scenario checks that Slurm behaves as the sweep assumes, so a change of Slurm version or
 //! of the harness's configuration shows up here first. Needs root (see the harness's docs);
-//! `MODERATE_SKIP_SLURM=1` skips them.
+//! `MODERATE_SKIP_SLURM=1` skips them. The scenarios, these and `sweep_slurm.rs`'s, run in turn
+//! in one test (`a_slurm_cluster_runs_every_scenario_in_turn` in `main.rs`; [`slurm::in_turn`]
+//! says why), each reported by name.
 use crate::slurm;
 
 use std::fs;
@@ -100,8 +102,7 @@ impl Timeline {
     }
 }
 
-#[test]
-fn array_of_two_tasks_completes() {
+pub(crate) fn array_of_two_tasks_completes() {
     let Some(cluster) = Live::start_or_skip() else { return };
     let out = cluster.dir().join("out");
     fs::create_dir_all(&out).unwrap();
@@ -119,8 +120,7 @@ fn array_of_two_tasks_completes() {
 
 /// `scontrol requeue` of a running job: it is killed, waits PENDING (Reason=BeginTime) for
 /// cred_expire + 1 s, runs again with SLURM_RESTART_COUNT=1, and appends to the same output.
-#[test]
-fn requeue_from_outside_runs_the_job_again() {
+pub(crate) fn requeue_from_outside_runs_the_job_again() {
     let Some(cluster) = Live::start_or_skip() else { return };
     let script = cluster.dir().join("work/requeue.sh");
     write_script(
@@ -166,8 +166,7 @@ fn requeue_from_outside_runs_the_job_again() {
 
 /// The batch shell traps USR1 (sent with `scancel --signal=USR1 --batch`), requeues its own job
 /// and exits 75: the job is neither held nor failed; it waits on BeginTime and runs again.
-#[test]
-fn job_requeues_itself_from_a_usr1_trap() {
+pub(crate) fn job_requeues_itself_from_a_usr1_trap() {
     let Some(cluster) = Live::start_or_skip() else { return };
     let script = cluster.dir().join("work/trap.sh");
     write_script(
@@ -232,8 +231,7 @@ fn job_requeues_itself_from_a_usr1_trap() {
 /// (`scontrol requeue $SLURM_JOB_ID`, the task's own job id); only that task runs again. The
 /// requeue kills the batch shell at once, so the script may not get past that line: its exit
 /// status is never seen, and anything it must do has to come before.
-#[test]
-fn array_task_requeues_itself_on_exit_75() {
+pub(crate) fn array_task_requeues_itself_on_exit_75() {
     let Some(cluster) = Live::start_or_skip() else { return };
     let script = cluster.dir().join("work/exit75.sh");
     write_script(
@@ -278,8 +276,7 @@ fn array_task_requeues_itself_on_exit_75() {
 
 /// `--signal=B:USR1@50 --time=1`: the batch shell gets USR1 once less than 50 s are left, that
 /// is 10 s after the start at the earliest, late by up to slurmctld's time-limit check period.
-#[test]
-fn time_limit_signal_reaches_the_batch_shell() {
+pub(crate) fn time_limit_signal_reaches_the_batch_shell() {
     let Some(cluster) = Live::start_or_skip() else { return };
     let script = cluster.dir().join("work/signal.sh");
     write_script(
@@ -300,10 +297,9 @@ fn time_limit_signal_reaches_the_batch_shell() {
     assert!((10.0..60.0).contains(&after), "USR1 after {after:.1} s:\n{text}");
 }
 
-/// A test that panics with a live cluster: its guard still stops the daemons, and the poisoned
+/// A scenario that panics with a live cluster: its guard still stops the daemons, and the poisoned
 /// mutex does not stop the next cluster from starting.
-#[test]
-fn panicking_test_stops_its_cluster_and_the_next_one_starts() {
+pub(crate) fn a_panicking_scenario_stops_its_cluster_and_the_next_one_starts() {
     if std::env::var("MODERATE_SKIP_SLURM").as_deref() == Ok("1") {
         let _ = Cluster::start_or_skip(); // says that it is skipped
         return;

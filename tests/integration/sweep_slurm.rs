@@ -5,7 +5,8 @@
 //! ends with the same parameters and metrics as the run trained uninterrupted.
 //!
 //! Needs root, and apt-get when the packages are missing (see the harness); without them these
-//! tests fail loudly unless `MODERATE_SKIP_SLURM=1` is set.
+//! scenarios fail loudly unless `MODERATE_SKIP_SLURM=1` is set. They run in turn with the
+//! harness's own, in `a_slurm_cluster_runs_every_scenario_in_turn` (`main.rs`).
 
 use crate::slurm;
 use crate::sweep_common;
@@ -62,8 +63,7 @@ fn task_logs(plan: &Path) -> String {
     out
 }
 
-#[test]
-fn a_two_task_array_of_pendulum_runs_completes_and_status_says_done() {
+pub(crate) fn a_two_task_array_of_pendulum_runs_completes_and_status_says_done() {
     let Some(cluster) = slurm::Cluster::start_or_skip() else { return };
     let root = tempfile::tempdir().unwrap();
     let plan_dir = root.path().join("plan");
@@ -84,8 +84,7 @@ fn a_two_task_array_of_pendulum_runs_completes_and_status_says_done() {
     }
 }
 
-#[test]
-fn preempted_and_time_warned_tasks_requeue_resume_and_match_the_uninterrupted_runs() {
+pub(crate) fn preempted_and_time_warned_tasks_requeue_resume_and_match_the_uninterrupted_runs() {
     let Some(cluster) = slurm::Cluster::start_or_skip() else { return };
     let root = tempfile::tempdir().unwrap();
     let steps = 4000;

@@ -28,6 +28,11 @@
 //! One cluster at a time per test binary: the guard holds a process-wide mutex, so tests that
 //! run on parallel threads take turns. Separate test binaries (or cargo invocations) get
 //! separate dirs, ports and munge keys, so their clusters can coexist on one machine.
+//!
+//! The binary's Slurm scenarios (`slurm_cluster.rs`, `sweep_slurm.rs`) run in turn inside one
+//! test, [`in_turn`]: as tests of their own they took a test thread each while they waited on
+//! the mutex, so that for the two minutes their cluster mostly sleeps (waiting on the daemons)
+//! three of the four test threads did nothing and a core of the two idled.
 #![allow(dead_code)]
 
 use std::collections::BTreeMap;
@@ -103,6 +108,25 @@ impl JobRecord {
 
 /// One cluster at a time per test binary; held by the [`Cluster`] guard.
 static CLUSTER_LOCK: Mutex<()> = Mutex::new(());
+
+/// Runs the `scenarios` one after another on this thread, each to its end even when an earlier
+/// one failed, printing each one's name, outcome and time; then fails naming every one that
+/// failed. A scenario is what a test would be: it starts its own cluster and panics on a
+/// failed check, its guard stopping the cluster.
+pub fn in_turn(scenarios: &[(&str, fn())]) {
+    let mut failed = vec![];
+    for &(name, scenario) in scenarios {
+        let t0 = Instant::now();
+        let outcome = std::panic::catch_unwind(scenario);
+        let took = t0.elapsed().as_secs_f64();
+        let said = if outcome.is_ok() { "ok" } else { "FAILED" };
+        eprintln!("Slurm scenario {name}: {said} ({took:.1} s)");
+        if outcome.is_err() {
+            failed.push(name);
+        }
+    }
+    assert!(failed.is_empty(), "Slurm scenarios failed (their panics are above): {}", failed.join(", "));
+}
 
 // ---------------------------------------------------------------------------------------------
 // The guard
