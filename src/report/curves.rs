@@ -1,0 +1,97 @@
+//! The learning curves' series: per-step bands over the seeds (mean and spread, optionally
+//! smoothed) of the returns, the target Q (sign-log) and the true bias.
+
+use super::groups::Group;
+use super::plots::Series;
+use super::runs::Run;
+use super::stats;
+use crate::config::Algo;
+
+/// Mean over seeds and half the std over seeds at each step every seed has a finite value for
+/// (a non-finite one is a named problem of its run, `runs.rs`).
+pub(super) fn band(per_seed: &[Vec<(u64, f64)>]) -> Vec<(f64, f64, f64)> {
+    let Some(first) = per_seed.first() else { return vec![] };
+    let mut out = vec![];
+    for &(step, _) in first {
+        let v: Option<Vec<f64>> =
+            per_seed.iter().map(|s| s.iter().find(|p| p.0 == step).map(|p| p.1).filter(|v| v.is_finite())).collect();
+        if let Some(v) = v {
+            out.push((step as f64, stats::mean(&v), 0.5 * stats::std(&v)));
+        }
+    }
+    out
+}
+
+/// A trailing moving average of `window` points (of the line and of the band).
+pub(super) fn smooth(points: Vec<(f64, f64, f64)>, window: usize) -> Vec<(f64, f64, f64)> {
+    if window <= 1 {
+        return points;
+    }
+    (0..points.len())
+        .map(|i| {
+            let w = &points[i.saturating_sub(window - 1)..=i];
+            (
+                points[i].0,
+                stats::mean(&w.iter().map(|p| p.1).collect::<Vec<_>>()),
+                stats::mean(&w.iter().map(|p| p.2).collect::<Vec<_>>()),
+            )
+        })
+        .collect()
+}
+
+pub(super) fn color_of(algo: Algo) -> usize {
+    Algo::ALL.iter().position(|a| *a == algo).unwrap_or(0)
+}
+
+/// The learning curve of a group: mean evaluation return over seeds.
+pub(super) fn return_curve(g: &Group, all: &[Run], window: usize) -> Series {
+    let per_seed: Vec<Vec<(u64, f64)>> =
+        g.seeds(all).into_iter().map(|(_, rows)| rows.iter().map(|r| (r.step, r.mean_return)).collect()).collect();
+    Series { label: g.label(), color: color_of(g.algo), points: smooth(band(&per_seed), window) }
+}
+
+/// sign(q) ln(1 + |q|): the paper's log transform of the target Q, defined for negative Q too.
+pub(super) fn sign_log(q: f64) -> f64 {
+    q.signum() * q.abs().ln_1p()
+}
+
+pub(super) fn target_q_curve(g: &Group, all: &[Run]) -> Series {
+    let mut per_seed = vec![];
+    for &i in &g.runs {
+        for &s in &all[i].seeds {
+            per_seed.push(all[i].target_q.iter().filter(|p| p.1 == s).map(|p| (p.0, sign_log(p.2))).collect());
+        }
+    }
+    Series { label: g.label(), color: color_of(g.algo), points: band(&per_seed) }
+}
+
+pub(super) fn bias_curve(g: &Group, all: &[Run], normalised: bool) -> Series {
+    let mut per_seed = vec![];
+    for &i in &g.runs {
+        for &s in &all[i].seeds {
+            per_seed.push(
+                all[i]
+                    .bias
+                    .iter()
+                    .filter(|b| b.seed == s)
+                    .map(|b| (b.step, if normalised { b.mean_normalised_bias } else { b.mean_bias }))
+                    .collect(),
+            );
+        }
+    }
+    Series { label: g.label(), color: color_of(g.algo), points: band(&per_seed) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bands_use_steps_every_seed_reached_and_smoothing_trails() {
+        let b = band(&[vec![(10, 1.0), (20, 3.0)], vec![(10, 3.0)]]);
+        assert_eq!(b, vec![(10.0, 2.0, 0.5)]);
+        let s = smooth(vec![(1.0, 1.0, 0.0), (2.0, 3.0, 2.0), (3.0, 5.0, 0.0)], 2);
+        assert_eq!(s, vec![(1.0, 1.0, 0.0), (2.0, 2.0, 1.0), (3.0, 4.0, 1.0)]);
+        assert!((sign_log(-(std::f64::consts::E - 1.0)) + 1.0).abs() < 1e-12);
+    }
+}
