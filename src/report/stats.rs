@@ -56,8 +56,8 @@ pub fn prob_improvement(x: &[Vec<f64>], y: &[Vec<f64>]) -> f64 {
     mean(&per_task)
 }
 
-/// A small deterministic generator (SplitMix64, Steele et al. 2014): the bootstrap's resampling
-/// depends on the seed alone.
+/// A small deterministic generator, SplitMix64 itself (the increment and mixer of
+/// `envs::rng`): the bootstrap's resampling depends on the seed alone.
 #[derive(Clone, Debug)]
 pub struct Rng(u64);
 
@@ -67,11 +67,8 @@ impl Rng {
     }
 
     pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        self.0 = self.0.wrapping_add(envs::rng::SPLITMIX64_GAMMA);
+        envs::rng::splitmix64_mix(self.0)
     }
 
     /// Uniform in 0..n (n > 0), by rejection so every index is equally likely.
