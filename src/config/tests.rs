@@ -1,0 +1,280 @@
+use super::*;
+use clap::Parser;
+
+#[derive(Parser)]
+struct TestCli {
+    #[arg(long)]
+    config: Option<std::path::PathBuf>,
+    #[command(flatten)]
+    overrides: ConfigOverrides,
+}
+
+fn parse_flags(args: &[&str]) -> ConfigOverrides {
+    let mut v = vec!["test"];
+    v.extend_from_slice(args);
+    TestCli::try_parse_from(v).unwrap().overrides
+}
+
+#[test]
+fn validate_names_field_and_value() {
+    let base = default_config(Algo::Mpg, "Hopper-v4");
+    type Edit = Box<dyn Fn(&mut TrainConfig)>;
+    let cases: Vec<(Edit, &str)> = vec![
+        (Box::new(|c| c.omega = 1.5), "omega = 1.5"),
+        (Box::new(|c| c.omega = -0.1), "omega = -0.1"),
+        (Box::new(|c| c.expectile = 1.0), "expectile = 1"),
+        (Box::new(|c| c.expectile = 0.0), "expectile = 0"),
+        (Box::new(|c| c.gamma = 1.0), "gamma = 1"),
+        (Box::new(|c| c.tau = 0.0), "tau = 0"),
+        (Box::new(|c| c.batch_size = 0), "batch_size = 0"),
+        (
+            Box::new(|c| {
+                c.buffer_size = 100;
+                c.learning_starts = 1000
+            }),
+            "buffer_size = 100",
+        ),
+        (Box::new(|c| c.learning_starts = 10), "learning_starts = 10"),
+        (Box::new(|c| c.actor_hidden = vec![64, 0]), "actor_hidden = [64, 0]"),
+        (Box::new(|c| c.critic_hidden = vec![]), "critic_hidden = []"),
+        (Box::new(|c| c.n_quantiles = 0), "n_quantiles = 0"),
+        (Box::new(|c| c.top_quantiles_to_drop_per_net = 25), "top_quantiles_to_drop_per_net = 25"),
+        (Box::new(|c| c.policy_delay = 0), "policy_delay = 0"),
+        (Box::new(|c| c.actor_lr = f64::NAN), "actor_lr = NaN"),
+        (Box::new(|c| c.seeds = vec![1, 1]), "seed 1 twice"),
+        (Box::new(|c| c.initial_alpha = 0.0), "initial_alpha = 0"),
+    ];
+    for (edit, needle) in cases {
+        let mut c = base.clone();
+        edit(&mut c);
+        let err = c.validate().unwrap_err().to_string();
+        assert!(err.contains(needle), "expected `{needle}` in `{err}`");
+    }
+}
+
+#[test]
+fn every_declared_range_rejects_a_value_just_outside_it() {
+    for algo in Algo::ALL {
+        let cases = default_config(algo, "Hopper-v4").each_field_just_outside();
+        assert!(!cases.is_empty());
+        for (name, c, own) in cases {
+            // The field's own rule must be what refuses it, not a relation to another field.
+            let err = c.validate().expect_err(name).to_string();
+            assert_eq!(err, own, "{name}");
+        }
+    }
+}
+
+#[test]
+fn toml_and_json_round_trip() {
+    for a in Algo::ALL {
+        let mut c = default_config(a, "Hopper-v4");
+        c.target_entropy = if a == Algo::Sac { Some(-2.5) } else { None };
+        c.actor_lr = 0.1 + 0.2; // not exactly representable in short decimal
+        let toml = c.to_toml_string().unwrap();
+        assert_eq!(TrainConfig::from_toml_str(&toml).unwrap(), c, "{toml}");
+        assert_eq!(TrainConfig::from_json(&c.to_json()).unwrap(), c);
+    }
+}
+
+#[test]
+fn toml_unknown_key_is_named() {
+    let mut toml = default_config(Algo::Sac, "Hopper-v4").to_toml_string().unwrap();
+    toml.push_str("omgea = 0.3\n");
+    let err = TrainConfig::from_toml_str(&toml).unwrap_err().to_string();
+    assert!(err.contains("omgea"), "{err}");
+}
+
+#[test]
+fn load_order_defaults_file_flags() {
+    let dir = std::env::temp_dir().join(format!("moderate-config-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("mac_hopper.toml");
+    std::fs::write(
+        &path,
+        "algo = \"mac\"\nenv = \"Hopper-v4\"\nomega = 0.3\nbatch_size = 128\n\
+         target_entropy = \"auto\"\nactor_hidden = [64, 64]\n",
+    )
+    .unwrap();
+    let flags = parse_flags(&["--omega", "0.4", "--learning-starts", "1e4", "--seeds", "0,1,2"]);
+    let c = resolve(Some(&path), &flags).unwrap();
+    assert_eq!(c.algo, Algo::Mac);
+    assert_eq!(c.omega, 0.4); // flag beats file
+    assert_eq!(c.batch_size, 128); // file beats default
+    assert_eq!(c.actor_hidden, vec![64, 64]);
+    assert_eq!(c.critic_hidden, vec![256, 256]); // default
+    assert_eq!(c.learning_starts, 10_000);
+    assert_eq!(c.seeds, vec![0, 1, 2]);
+
+    // A flag's algo wins over the file's, and re-derives the defaults.
+    let flags = parse_flags(&["--algo", "mqc", "--env", "Ant-v4"]);
+    let c = resolve(Some(&path), &flags).unwrap();
+    assert_eq!(
+        (c.algo, c.env.as_str(), c.omega, c.critic_hidden.as_slice()),
+        (Algo::Mqc, "Ant-v4", 0.3, &[256, 256][..])
+    );
+    // The file's omega on an algorithm that does not read it is refused.
+    let err = resolve(Some(&path), &parse_flags(&["--algo", "tqc"])).unwrap_err().to_string();
+    assert!(err.contains("omega = 0.3 has no effect on tqc"), "{err}");
+
+    std::fs::write(&path, "algo = \"mac\"\nenv = \"Hopper-v4\"\nbatch_sise = 1\n").unwrap();
+    let err = format!("{:#}", resolve(Some(&path), &ConfigOverrides::default()).unwrap_err());
+    assert!(err.contains("batch_sise") && err.contains("mac_hopper.toml"), "{err}");
+
+    std::fs::write(&path, "algo = \"moderate\"\n").unwrap();
+    let err = format!("{:#}", resolve(Some(&path), &ConfigOverrides::default()).unwrap_err());
+    assert!(err.contains("moderate") && err.contains("mpg-sd"), "{err}");
+
+    // A config.toml written by a run is itself a valid --config file.
+    let full = default_config(Algo::Td3, "Hopper-v4");
+    std::fs::write(&path, full.to_toml_string().unwrap()).unwrap();
+    assert_eq!(resolve(Some(&path), &ConfigOverrides::default()).unwrap(), full);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn flags_parse() {
+    let f = parse_flags(&[
+        "--algo",
+        "ddpg-minq",
+        "--env",
+        "Humanoid-v4",
+        "--seed",
+        "7",
+        "--target-entropy",
+        "-3",
+        "--steps",
+        "2e6",
+        "--critic-hidden",
+        "64,32",
+        "--top-quantiles-to-drop-per-net",
+        "5",
+    ]);
+    assert_eq!(f.algo, Some(Algo::DdpgMinQ));
+    assert_eq!(f.seeds, Some(vec![7]));
+    assert_eq!(f.target_entropy, Some(TargetEntropy(Some(-3.0))));
+    assert_eq!(f.steps, Some(2_000_000));
+    assert_eq!(f.critic_hidden, Some(vec![64, 32]));
+    assert_eq!(f.top_quantiles_to_drop_per_net, Some(5));
+    // DDPG(min-Q) reads neither the temperature's nor the atoms' fields.
+    let err = resolve(None, &f).unwrap_err().to_string();
+    assert!(err.contains("target_entropy = -3.0 has no effect on ddpg-minq"), "{err}");
+    let c = resolve(None, &ConfigOverrides { target_entropy: None, top_quantiles_to_drop_per_net: None, ..f.clone() })
+        .unwrap();
+    assert_eq!((c.actor_lr, c.critic_hidden.as_slice()), (3e-4, &[64, 32][..]));
+    let f = parse_flags(&["--algo", "sac", "--env", "Humanoid-v4", "--target-entropy", "-3"]);
+    assert_eq!(resolve(None, &f).unwrap().target_entropy, Some(-3.0));
+
+    let mut v = vec!["test", "--algo", "sac3"];
+    let err = TestCli::try_parse_from(v.clone()).err().unwrap().to_string();
+    assert!(err.contains("ddpg-minq"), "{err}");
+    v[2] = "mac";
+    v.extend(["--env", "Hopper-v4", "--omega", "2"]);
+    let f = TestCli::try_parse_from(v).unwrap().overrides;
+    let err = resolve(None, &f).unwrap_err().to_string();
+    assert!(err.contains("omega = 2"), "{err}");
+    let err = resolve(None, &ConfigOverrides::default()).unwrap_err().to_string();
+    assert!(err.contains("--algo"), "{err}");
+}
+
+#[test]
+fn bias_every_follows_eval_every_unless_given() {
+    let base = ["--algo", "sac", "--env", "Hopper-v4"];
+    let with = |extra: &[&str]| resolve(None, &parse_flags(&[&base[..], extra].concat())).unwrap();
+    assert_eq!(with(&[]).bias_every, 25_000);
+    assert_eq!(with(&["--eval-every", "5000"]).bias_every, 5000);
+    assert_eq!(with(&["--eval-every", "5000", "--bias-every", "0"]).bias_every, 0);
+    assert_eq!(with(&["--bias-every", "1e5"]).eval_every, 25_000);
+}
+
+#[test]
+fn every_field_has_a_flag() {
+    use clap::CommandFactory;
+    let cmd = TestCli::command();
+    for name in FIELD_NAMES {
+        let long = name.replace('_', "-");
+        let arg = cmd.get_arguments().find(|a| a.get_long() == Some(&long));
+        let arg = arg.unwrap_or_else(|| panic!("no flag --{long}"));
+        assert!(arg.get_help().is_some(), "--{long} has no help");
+    }
+}
+
+#[test]
+fn matmul_precision_is_left_out_at_f32_so_older_configs_read_and_keep_their_json() {
+    let c = default_config(Algo::Sac, "Hopper-v4");
+    assert_eq!(c.matmul_precision, MatmulPrecision::F32);
+    let (toml, json) = (c.to_toml_string().unwrap(), c.to_json());
+    assert!(!toml.contains("matmul_precision") && !json.contains("matmul_precision"), "{json}");
+    // A config.toml written before the field existed is exactly such a file.
+    assert_eq!(TrainConfig::from_toml_str(&toml).unwrap(), c);
+    let mut b = c.clone();
+    b.matmul_precision = MatmulPrecision::Bf16;
+    assert!(b.to_toml_string().unwrap().contains("matmul_precision = \"bf16\""));
+    assert!(b.to_json().contains("\"matmul_precision\":\"bf16\""));
+    assert_eq!(TrainConfig::from_toml_str(&b.to_toml_string().unwrap()).unwrap(), b);
+    assert_eq!(parse_flags(&["--matmul-precision", "bf16"]).matmul_precision, Some(MatmulPrecision::Bf16));
+    assert!(TestCli::try_parse_from(["test", "--matmul-precision", "f16"]).is_err());
+}
+
+#[test]
+fn dot_backend_is_left_out_at_xla_so_existing_runs_keep_their_names() {
+    let c = default_config(Algo::Sac, "Hopper-v4");
+    let (toml, json) = (c.to_toml_string().unwrap(), c.to_json());
+    assert!(!toml.contains("dot_backend") && !json.contains("dot_backend"), "{json}");
+    assert_eq!(TrainConfig::from_toml_str(&toml).unwrap(), c);
+    let mut b = c.clone();
+    b.dot_backend = DotBackend::Onednn;
+    assert!(b.to_toml_string().unwrap().contains("dot_backend = \"onednn\""));
+    assert_eq!(TrainConfig::from_toml_str(&b.to_toml_string().unwrap()).unwrap(), b);
+    assert_eq!(parse_flags(&["--dot-backend", "onednn"]).dot_backend, Some(DotBackend::Onednn));
+    let err = TestCli::try_parse_from(["test", "--dot-backend", "mkl"]).err().unwrap().to_string();
+    assert!(err.contains("onednn"), "{err}");
+}
+
+#[test]
+fn a_config_of_an_older_layout_reads_with_the_values_its_runs_had() {
+    // config.toml and the checkpoints' JSON before the bias fields (070ab52), and before
+    // env_options (432d09d): those runs had no bias evaluations and Gymnasium's defaults.
+    let c = default_config(Algo::Td3, "Hopper-v4");
+    let added = ["env_options", "bias_every", "bias_pairs_per_episode", "bias_min_pairs"];
+    let toml = c.to_toml_string().unwrap();
+    let old: String = toml
+        .lines()
+        .filter(|l| !added.iter().any(|k| l.starts_with(&format!("{k} ="))))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    let mut json: serde_json::Map<String, serde_json::Value> = serde_json::from_str(&c.to_json()).unwrap();
+    for k in added {
+        json.remove(k);
+    }
+    let mut want = c.clone();
+    want.bias_every = 0;
+    assert_eq!(TrainConfig::from_toml_str(&old).unwrap(), want, "{old}");
+    assert_eq!(TrainConfig::from_json(&serde_json::to_string(&json).unwrap()).unwrap(), want);
+    // A field that was never optional is still required.
+    let err = TrainConfig::from_toml_str(&old.replace("gamma = 0.99\n", "")).unwrap_err().to_string();
+    assert!(err.contains("missing field `gamma`"), "{err}");
+}
+
+#[test]
+fn seed_groups_are_left_out_at_one_and_never_more_than_the_seeds() {
+    let mut c = default_config(Algo::Sac, "Hopper-v4");
+    assert_eq!(c.seed_groups, 1);
+    assert!(!c.to_json().contains("seed_groups"));
+    // A config.toml written before the field existed is exactly such a file.
+    assert_eq!(TrainConfig::from_toml_str(&c.to_toml_string().unwrap()).unwrap(), c);
+    c.seed_groups = 0;
+    assert_eq!(c.seed_group_count(), 1, "one seed is one group");
+    assert!(c.to_toml_string().unwrap().contains("seed_groups = 0"));
+    c.seeds = vec![0, 1, 2];
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    assert_eq!(c.seed_group_count(), cores.min(3));
+    c.seed_groups = 3;
+    assert_eq!(c.seed_group_count(), 3);
+    assert!(c.to_toml_string().unwrap().contains("seed_groups = 3"));
+    c.validate_alone().unwrap();
+    c.seed_groups = 4;
+    let e = c.validate_alone().unwrap_err().to_string();
+    assert!(e.contains("seed_groups = 4") && e.contains("3 seed(s)"), "{e}");
+    assert_eq!(parse_flags(&["--seed-groups", "2"]).seed_groups, Some(2));
+}
