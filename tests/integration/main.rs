@@ -10,6 +10,7 @@ mod sweep_common;
 mod tb_reader;
 
 mod agents_math;
+mod agents_steps;
 mod bench;
 mod best;
 mod bias;
@@ -20,6 +21,7 @@ mod env_cli;
 mod learning;
 mod limits;
 mod matmul_precision;
+mod older_runs;
 mod onnx;
 mod reliability;
 mod report;

@@ -1,14 +1,14 @@
 //! Issue 24: no command writes over a run's files, every count is bounded, a stop signal is
 //! honoured between updates, a foreign best actor is refused, reports name what is wrong
 //! (non-finite scores, a damaged run) instead of printing NaN or ending, `XLA_FLAGS` values are
-//! checked before the plugin sees them, errors name the bad field and leave nothing behind; and
-//! run directories of older versions read with the defaults of their time (issue 22). Tiny runs
+//! checked before the plugin sees them, errors name the bad field and leave nothing behind (run
+//! directories of older versions, issue 22, are `older_runs.rs`, on this file's run). Tiny runs
 //! on Pendulum-v1 keep every compile short; the report cases use hand-made run directories.
 //! (The ETA by phase is tested beside it, in `src/train/bar.rs`.)
 
 use crate::cli_output::{ok, refused, stderr};
-use moderate::checkpoint::{meta, Checkpoint};
-use moderate::config::{default_config, Algo, TrainConfig};
+use moderate::checkpoint::Checkpoint;
+use moderate::config::{default_config, Algo};
 use std::io::BufRead;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
@@ -21,15 +21,15 @@ fn cmd(args: &[&str], cwd: &Path) -> Command {
     c
 }
 
-fn moderate(args: &[&str], cwd: &Path) -> Output {
+pub(crate) fn moderate(args: &[&str], cwd: &Path) -> Output {
     cmd(args, cwd).output().expect("the binary runs")
 }
 
-fn s(p: &Path) -> &str {
+pub(crate) fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
 
-fn read(path: impl AsRef<Path>) -> String {
+pub(crate) fn read(path: impl AsRef<Path>) -> String {
     std::fs::read_to_string(path.as_ref()).unwrap_or_else(|e| panic!("{}: {e}", path.as_ref().display()))
 }
 
@@ -79,13 +79,13 @@ fn train(root: &Path, name: &str, set: &[(&str, &str)]) -> PathBuf {
 }
 
 /// One tiny run shared by the tests that only read it (each copies it before changing it).
-struct Shared {
+pub(crate) struct Shared {
     _dir: tempfile::TempDir,
     root: PathBuf,
-    run: PathBuf,
+    pub(crate) run: PathBuf,
 }
 
-fn shared() -> &'static Shared {
+pub(crate) fn shared() -> &'static Shared {
     static RUN: OnceLock<Shared> = OnceLock::new();
     RUN.get_or_init(|| {
         let dir = tempfile::tempdir().unwrap();
@@ -95,11 +95,11 @@ fn shared() -> &'static Shared {
     })
 }
 
-fn latest(run: &Path) -> PathBuf {
+pub(crate) fn latest(run: &Path) -> PathBuf {
     run.join("checkpoints/latest.safetensors")
 }
 
-fn copy_dir(from: &Path, to: &Path) {
+pub(crate) fn copy_dir(from: &Path, to: &Path) {
     std::fs::create_dir_all(to).unwrap();
     for e in std::fs::read_dir(from).unwrap() {
         let e = e.unwrap();
@@ -379,7 +379,7 @@ fn hand_made_run(dir: &Path, algo: Algo, env: &str, seeds: &[u64], rows: &[(u64,
     std::fs::write(dir.join("evaluations.csv"), csv).unwrap();
 }
 
-fn report(inputs: &[&Path], out: &Path) -> Output {
+pub(crate) fn report(inputs: &[&Path], out: &Path) -> Output {
     let mut args = vec!["report".to_string()];
     args.extend(inputs.iter().map(|p| s(p).to_string()));
     args.extend(["--out".into(), s(out).into(), "--bootstrap-reps".into(), "200".into()]);
@@ -387,7 +387,7 @@ fn report(inputs: &[&Path], out: &Path) -> Output {
     moderate(&args, Path::new("."))
 }
 
-fn json(path: &Path) -> serde_json::Value {
+pub(crate) fn json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&read(path)).unwrap()
 }
 
@@ -565,67 +565,4 @@ fn errors_name_the_field_at_fault_and_a_refused_run_leaves_nothing() {
     );
     refused(&o, &["steps"]);
     assert_eq!(std::fs::read_dir(&empty).unwrap().count(), 0);
-}
-
-// ---------------------------------------------------------------------------------------------
-// Issue 22: run directories of older versions
-// ---------------------------------------------------------------------------------------------
-
-/// The fields each older layout of `config.toml` (and of the checkpoint's config JSON) lacks:
-/// before the bias evaluations (070ab52), and the first layout (dc6890a, before env_options).
-const BEFORE_BIAS: &[&str] =
-    &["bias_every", "bias_pairs_per_episode", "bias_min_pairs", "matmul_precision", "seed_groups"];
-const FIRST_LAYOUT: &[&str] =
-    &["env_options", "bias_every", "bias_pairs_per_episode", "bias_min_pairs", "matmul_precision", "seed_groups"];
-
-fn without_toml_keys(toml: &str, keys: &[&str]) -> String {
-    toml.lines().filter(|l| !keys.iter().any(|k| l.starts_with(&format!("{k} =")))).map(|l| format!("{l}\n")).collect()
-}
-
-#[test]
-fn run_directories_of_older_versions_read_with_the_defaults_of_their_time() {
-    let r = shared();
-    let root = tempfile::tempdir().unwrap();
-    for (name, keys) in [("before-bias", BEFORE_BIAS), ("first", FIRST_LAYOUT)] {
-        let old = root.path().join(name);
-        copy_dir(&r.run, &old);
-        let toml = without_toml_keys(&read(old.join("config.toml")), keys);
-        assert!(!toml.contains("bias_every") && toml.contains("gamma = "), "{toml}");
-        std::fs::write(old.join("config.toml"), &toml).unwrap();
-        // The checkpoints carry the same config as JSON, written by the same old build.
-        for file in ["latest.safetensors", "best_actors.safetensors"] {
-            let path = old.join("checkpoints").join(file);
-            let mut ck = Checkpoint::load(&path).unwrap();
-            let mut cfg: serde_json::Map<String, serde_json::Value> =
-                serde_json::from_str(&ck.metadata[meta::CONFIG]).unwrap();
-            for k in keys {
-                cfg.remove(*k);
-            }
-            ck.metadata.insert(meta::CONFIG.into(), serde_json::to_string(&cfg).unwrap());
-            ck.metadata.remove(meta::CHECKSUM);
-            let bytes = ck.to_bytes().unwrap();
-            drop(ck);
-            std::fs::write(&path, bytes).unwrap();
-        }
-        let cfg = TrainConfig::from_toml_str(&toml).unwrap();
-        // Those runs had no bias evaluations, Gymnasium's env defaults, f32 and one program.
-        assert_eq!(
-            (cfg.bias_every, cfg.bias_pairs_per_episode, cfg.bias_min_pairs, cfg.seed_groups),
-            (0, 350, 1000, 1)
-        );
-        assert!(cfg.env_options.is_empty());
-
-        let out = root.path().join(format!("report-{name}"));
-        ok(&report(&[&old], &out));
-        assert_eq!(json(&out.join("report.json"))["runs"][0]["problems"].to_string(), "[]");
-        ok(&moderate(&["eval", "--checkpoint", s(&latest(&old)), "--best", "--episodes", "1"], root.path()));
-        let o = moderate(&["train", "--quiet", "--resume", s(&old), "--steps", "400"], root.path());
-        ok(&o);
-        let summary: serde_json::Value = serde_json::from_str(&read(old.join("summary.json"))).unwrap();
-        assert_eq!(summary["steps"], 400);
-        assert!(
-            !old.join("bias.csv").exists() || read(old.join("bias.csv")).lines().count() <= 1,
-            "a run without bias evaluations got some"
-        );
-    }
 }

@@ -9,7 +9,8 @@
 //! What lives here: installing the packages when they are missing, the private configuration
 //! under a temp dir (`SLURM_CONF` points there; nothing is written to `/etc/slurm`), a private
 //! munge key and socket, free ports, the daemons' start and their stop by PID, and thin
-//! wrappers over the client commands (sbatch, squeue, scontrol, scancel) that the tests need.
+//! wrappers over the client commands (sbatch, squeue, scontrol, scancel) that the tests need
+//! (`install.rs`: the packages and programs; `clients.rs`: the client commands).
 //! What does not: slurmdbd and sacct (job states come from squeue, which keeps finished jobs
 //! for `MinJobAge` = 600 s), cgroups, anything about `moderate sweep` itself. The smoke tests
 //! of this harness are in `tests/integration/slurm_cluster.rs`.
@@ -49,6 +50,12 @@ use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context, Result};
 
+mod clients;
+mod install;
+
+pub use clients::is_terminal;
+use install::{install_if_missing, prerequisites};
+
 /// The Debian packages the cluster is made of.
 const PACKAGES: &[&str] = &["slurmctld", "slurmd", "slurm-client", "munge"];
 /// The programs those packages must provide.
@@ -71,40 +78,6 @@ pub const CRED_EXPIRE_S: u64 = 10;
 pub const SCHED_INTERVAL_S: u64 = 2;
 /// The name of the one partition.
 pub const PARTITION: &str = "debug";
-
-/// Job states after which a job (or array task) does not run again by itself.
-pub const TERMINAL_STATES: &[&str] = &[
-    "COMPLETED",
-    "FAILED",
-    "CANCELLED",
-    "TIMEOUT",
-    "NODE_FAIL",
-    "PREEMPTED",
-    "OUT_OF_MEMORY",
-    "BOOT_FAIL",
-    "DEADLINE",
-    "REVOKED",
-];
-
-/// Whether a state (as squeue's `%T` prints it) is in [`TERMINAL_STATES`].
-pub fn is_terminal(state: &str) -> bool {
-    TERMINAL_STATES.contains(&state)
-}
-
-/// One job or array task, as `scontrol show job` prints it.
-#[derive(Clone, Debug)]
-pub struct JobRecord {
-    /// `12_0` for an array task (ArrayJobId_ArrayTaskId), else the JobId `12`.
-    pub id: String,
-    pub fields: BTreeMap<String, String>,
-}
-
-impl JobRecord {
-    /// A field's value, or "" when scontrol printed none.
-    pub fn get(&self, key: &str) -> &str {
-        self.fields.get(key).map(String::as_str).unwrap_or("")
-    }
-}
 
 /// One cluster at a time per test binary; held by the [`Cluster`] guard.
 static CLUSTER_LOCK: Mutex<()> = Mutex::new(());
@@ -402,168 +375,6 @@ impl Cluster {
         &self.node
     }
 
-    /// The environment that points a process at this cluster: `SLURM_CONF`, and `PATH` with the
-    /// system dirs where the Slurm programs live. Inherited `SLURM_*` variables (a test run
-    /// inside a real Slurm job) are not removed by this list; [`Cluster::command`] does that.
-    pub fn env(&self) -> Vec<(String, String)> {
-        vec![
-            ("SLURM_CONF".to_string(), self.conf.display().to_string()),
-            ("PATH".to_string(), self.bin.path_var.clone()),
-        ]
-    }
-
-    /// A command for `program` (sbatch, the moderate binary, ...) with [`Cluster::env`], no
-    /// inherited `SLURM_*` variables, and its cwd in `dir()/work` (so stray `slurm-%j.out`
-    /// files land there). No time limit: the caller owns it.
-    pub fn command(&self, program: impl AsRef<OsStr>) -> Command {
-        let mut cmd = Command::new(program);
-        self.configure(&mut cmd);
-        cmd
-    }
-
-    /// Runs a Slurm client under `timeout` with this cluster's env; its stdout, or an error
-    /// that holds its status, stderr and the daemons' log tails.
-    pub fn run<I, S>(&self, program: &str, args: I) -> Result<String>
-    where
-        I: IntoIterator<Item = S>,
-        S: AsRef<OsStr>,
-    {
-        let mut cmd = Command::new(&self.bin.timeout);
-        cmd.arg("--kill-after=5").arg(format!("{}", CLIENT_TIMEOUT.as_secs())).arg(program).args(args);
-        self.configure(&mut cmd);
-        let shown = format!("{cmd:?}");
-        let out = cmd.stdin(Stdio::null()).output().with_context(|| format!("running {shown}"))?;
-        if !out.status.success() {
-            let why = if out.status.code() == Some(124) { " (timed out)" } else { "" };
-            bail!(
-                "{shown} failed with {}{why}\nstdout: {}\nstderr: {}\n{}",
-                out.status,
-                String::from_utf8_lossy(&out.stdout).trim(),
-                String::from_utf8_lossy(&out.stderr).trim(),
-                self.log_tail()
-            );
-        }
-        Ok(String::from_utf8_lossy(&out.stdout).into_owned())
-    }
-
-    /// Submits a batch script (`sbatch --parsable EXTRA... SCRIPT`); the job id (for an array,
-    /// the array's id).
-    pub fn sbatch(&self, script: &Path, extra_args: &[&str]) -> Result<u64> {
-        let mut args: Vec<&OsStr> = vec![OsStr::new("--parsable")];
-        args.extend(extra_args.iter().map(OsStr::new));
-        args.push(script.as_os_str());
-        parse_job_id(&self.run("sbatch", args)?)
-    }
-
-    /// Submits a one-line command (`sbatch --parsable EXTRA... --wrap CMD`); the job id.
-    pub fn sbatch_wrap(&self, wrap: &str, extra_args: &[&str]) -> Result<u64> {
-        let mut args = vec!["--parsable"];
-        args.extend_from_slice(extra_args);
-        args.extend_from_slice(&["--wrap", wrap]);
-        parse_job_id(&self.run("sbatch", args)?)
-    }
-
-    /// The job's tasks and their states, one row per array task (`12_0`, `12_1`; a plain job
-    /// is `12`), from `squeue -t all -r -h -j ID -o '%i %T'`. A finished job stays listed for
-    /// MinJobAge (600 s). Empty when squeue no longer knows the job.
-    pub fn job_states(&self, job_id: u64) -> Result<Vec<(String, String)>> {
-        let out = self.run("squeue", ["-t", "all", "-r", "-h", "-j", &job_id.to_string(), "-o", "%i %T"])?;
-        let mut rows = Vec::new();
-        for line in out.lines().filter(|l| !l.trim().is_empty()) {
-            let mut it = line.split_whitespace();
-            match (it.next(), it.next(), it.next()) {
-                (Some(id), Some(state), None) => rows.push((id.to_string(), state.to_string())),
-                _ => bail!("unexpected squeue line {line:?} for job {job_id}"),
-            }
-        }
-        rows.sort_by_key(|r| task_order(&r.0));
-        Ok(rows)
-    }
-
-    /// `scontrol show job ID`, one record per job or array task, sorted like
-    /// [`Cluster::job_states`]. Its fields (`JobState`, `Reason`, `Restarts`, `ExitCode`,
-    /// `EligibleTime`, `StdOut`, ...) are what `scontrol` prints, values up to the next space.
-    pub fn job_info(&self, job_or_task_id: &str) -> Result<Vec<JobRecord>> {
-        let out = self.run("scontrol", ["show", "job", job_or_task_id])?;
-        let mut records: Vec<JobRecord> = Vec::new();
-        for block in out.split("\n\n").filter(|b| !b.trim().is_empty()) {
-            let fields: BTreeMap<String, String> = block
-                .split_whitespace()
-                .filter_map(|t| t.split_once('='))
-                .map(|(k, v)| (k.to_string(), v.to_string()))
-                .collect();
-            let id = match (fields.get("ArrayJobId"), fields.get("ArrayTaskId")) {
-                (Some(job), Some(task)) => format!("{job}_{task}"),
-                _ => fields.get("JobId").cloned().ok_or_else(|| anyhow!("no JobId in {block:?}"))?,
-            };
-            records.push(JobRecord { id, fields });
-        }
-        records.sort_by_key(|r| task_order(&r.id));
-        Ok(records)
-    }
-
-    /// Polls [`Cluster::job_states`] (every 200 ms) until `done(states)` holds; the states then.
-    /// Errors after `timeout` with the last states and the log tails.
-    pub fn wait_until(
-        &self,
-        job_id: u64,
-        timeout: Duration,
-        mut done: impl FnMut(&[(String, String)]) -> bool,
-    ) -> Result<Vec<(String, String)>> {
-        let t0 = Instant::now();
-        loop {
-            let states = self.job_states(job_id)?;
-            if done(&states) {
-                return Ok(states);
-            }
-            if t0.elapsed() > timeout {
-                bail!(
-                    "job {job_id}: condition not met after {:.0} s; last states {states:?}\n{}",
-                    timeout.as_secs_f64(),
-                    self.log_tail()
-                );
-            }
-            sleep(Duration::from_millis(200));
-        }
-    }
-
-    /// Waits until the job is known and every task is in a terminal state
-    /// ([`TERMINAL_STATES`]); the final states.
-    pub fn wait_done(&self, job_id: u64, timeout: Duration) -> Result<Vec<(String, String)>> {
-        self.wait_until(job_id, timeout, |s| !s.is_empty() && s.iter().all(|(_, st)| is_terminal(st)))
-    }
-
-    /// `scontrol requeue ID` (a job, an array, or one task such as `12_0`).
-    pub fn requeue(&self, job_or_task_id: &str) -> Result<()> {
-        self.run("scontrol", ["requeue", job_or_task_id]).map(drop)
-    }
-
-    /// `scancel --signal=SIG [--batch] ID`. With `batch_only`, only the batch shell gets it
-    /// (not its children). Without, scancel signals the job's steps (srun) but NOT the batch
-    /// shell: a plain batch script with no srun gets nothing (seen on 22.05).
-    pub fn signal(&self, job_or_task_id: &str, signal: &str, batch_only: bool) -> Result<()> {
-        let sig = format!("--signal={signal}");
-        let mut args = vec![sig.as_str()];
-        if batch_only {
-            args.push("--batch");
-        }
-        args.push(job_or_task_id);
-        self.run("scancel", args).map(drop)
-    }
-
-    /// PIDs of processes left by this cluster's jobs: any process whose environment holds our
-    /// `SLURM_CONF` and a `SLURM_JOB_ID`, and any slurmstepd of ours. With
-    /// proctrack/linuxproc, a child that a batch script left behind when it exited (say after a
-    /// trap) is no longer tracked by Slurm and lives on; this finds it.
-    pub fn job_processes(&self) -> Vec<i32> {
-        our_leftovers(&self.conf)
-    }
-
-    /// `scancel ID`.
-    pub fn cancel(&self, job_or_task_id: &str) -> Result<()> {
-        self.run("scancel", [job_or_task_id]).map(drop)
-    }
-
     /// The last lines of slurmctld's, slurmd's and munged's logs, for failure messages.
     pub fn log_tail(&self) -> String {
         let mut s = String::new();
@@ -638,128 +449,6 @@ impl Drop for Cluster {
     fn drop(&mut self) {
         self.stop();
     }
-}
-
-// ---------------------------------------------------------------------------------------------
-// Prerequisites and install
-// ---------------------------------------------------------------------------------------------
-
-/// Root always; apt-get only when a program is missing. The error names what is missing.
-fn prerequisites() -> std::result::Result<(), String> {
-    // SAFETY: geteuid has no preconditions.
-    let euid = unsafe { libc::geteuid() };
-    let mut missing = Vec::new();
-    if euid != 0 {
-        missing.push(format!("root (running as uid {euid}; slurmd must run jobs as root)"));
-    }
-    let absent: Vec<&str> = PROGRAMS.iter().copied().filter(|p| which(p).is_none()).collect();
-    if !absent.is_empty() && which("apt-get").is_none() {
-        missing.push(format!(
-            "apt-get (needed to install {} for the missing {})",
-            PACKAGES.join(" "),
-            absent.join(", ")
-        ));
-    }
-    if which("timeout").is_none() {
-        missing.push("timeout (coreutils)".to_string());
-    }
-    if missing.is_empty() {
-        Ok(())
-    } else {
-        Err(format!("missing {}", missing.join(" and ")))
-    }
-}
-
-/// `apt-get update` + `apt-get install -y --no-install-recommends` the packages when a program
-/// is missing, with a temporary policy-rc.d (`exit 101`) unless one exists already.
-fn install_if_missing() -> Result<()> {
-    let absent: Vec<&str> = PROGRAMS.iter().copied().filter(|p| which(p).is_none()).collect();
-    if absent.is_empty() {
-        return Ok(());
-    }
-    loud(&format!("installing {} (missing: {})", PACKAGES.join(" "), absent.join(", ")));
-    let t0 = Instant::now();
-    let policy = PolicyRcD::install()?;
-    let lock_wait = "DPkg::Lock::Timeout=300";
-    let update =
-        run_checked(Command::new("apt-get").args(["-o", lock_wait, "update"]).env("DEBIAN_FRONTEND", "noninteractive"));
-    let install = update.and_then(|_| {
-        run_checked(
-            Command::new("apt-get")
-                .args(["-o", lock_wait, "install", "-y", "--no-install-recommends"])
-                .args(PACKAGES)
-                .env("DEBIAN_FRONTEND", "noninteractive"),
-        )
-    });
-    drop(policy);
-    install.context("installing the Slurm packages")?;
-    let still: Vec<&str> = PROGRAMS.iter().copied().filter(|p| which(p).is_none()).collect();
-    if !still.is_empty() {
-        bail!("after installing {}, still missing: {}", PACKAGES.join(" "), still.join(", "));
-    }
-    eprintln!("[slurm harness] installed in {:.1} s", t0.elapsed().as_secs_f64());
-    Ok(())
-}
-
-/// A policy-rc.d created by us, removed on drop; nothing when one existed before.
-struct PolicyRcD(Option<PathBuf>);
-
-impl PolicyRcD {
-    fn install() -> Result<PolicyRcD> {
-        let path = PathBuf::from(POLICY_RC_D);
-        match fs::OpenOptions::new().write(true).create_new(true).open(&path) {
-            Ok(mut f) => {
-                f.write_all(
-                    b"#!/bin/sh\n# Temporary, from moderate's Slurm test harness: start no daemons.\nexit 101\n",
-                )?;
-                fs::set_permissions(&path, fs::Permissions::from_mode(0o755))?;
-                Ok(PolicyRcD(Some(path)))
-            }
-            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => Ok(PolicyRcD(None)),
-            Err(e) => Err(anyhow!("creating {}: {e}", path.display())),
-        }
-    }
-}
-
-impl Drop for PolicyRcD {
-    fn drop(&mut self) {
-        if let Some(p) = &self.0 {
-            if let Err(e) = fs::remove_file(p) {
-                eprintln!("[slurm harness] could not remove the temporary {}: {e}", p.display());
-            }
-        }
-    }
-}
-
-impl Bins {
-    fn resolve() -> Result<Bins> {
-        let find = |p: &str| which(p).ok_or_else(|| anyhow!("{p} not found in PATH or the system dirs"));
-        let mut dirs: Vec<String> =
-            std::env::var("PATH").unwrap_or_default().split(':').filter(|d| !d.is_empty()).map(String::from).collect();
-        for d in SYSTEM_DIRS {
-            if !dirs.iter().any(|x| x == d) {
-                dirs.push(d.to_string());
-            }
-        }
-        Ok(Bins {
-            timeout: find("timeout")?,
-            slurmctld: find("slurmctld")?,
-            slurmd: find("slurmd")?,
-            munged: find("munged")?,
-            mungekey: find("mungekey")?,
-            path_var: dirs.join(":"),
-        })
-    }
-}
-
-/// The first executable `name` in `PATH` or the system dirs.
-fn which(name: &str) -> Option<PathBuf> {
-    let path = std::env::var("PATH").unwrap_or_default();
-    path.split(':')
-        .filter(|d| !d.is_empty())
-        .chain(SYSTEM_DIRS.iter().copied())
-        .map(|d| Path::new(d).join(name))
-        .find(|p| fs::metadata(p).map(|m| m.is_file() && m.permissions().mode() & 0o111 != 0).unwrap_or(false))
 }
 
 // ---------------------------------------------------------------------------------------------
