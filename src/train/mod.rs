@@ -36,7 +36,7 @@ use crate::episodes::{episode_seed, run_episodes, unscale, EpisodeKind};
 use crate::metrics::{mean_std, EvalRow, MetricsRow, RunLog};
 use crate::replay::MultiReplay;
 use crate::tensorboard::{TensorBoard, TB_DIR};
-use anyhow::{anyhow, bail, Result};
+use anyhow::{bail, Result};
 use envs::{Env, Space, VecEnv};
 use graphs::pjrt::{Client, DeviceBuffer};
 use std::cell::OnceCell;
@@ -50,33 +50,30 @@ mod groups;
 mod matmuls;
 pub mod memory;
 mod open;
+mod packed;
 mod preflight;
 mod programs;
 mod progress;
 pub mod rundir;
 pub mod signals;
+mod summary;
 pub use bar::{end_of_run, Session, PROGRESS_EVERY_S};
 use best::BestActors;
 use bias::BiasPrograms;
 use groups::SeedGroups;
 pub use matmuls::Matmuls;
+use packed::PackedMetrics;
 pub use preflight::{preflight, preflight_within};
 use programs::keys;
 pub(crate) use programs::traced_update;
 pub use programs::{act, build_programs, compile_act, Programs, UpdateProgram, UpdateVariants};
 use progress::Progress;
 use rundir::RunDirLock;
+use summary::previous_usage;
+pub use summary::{peak_rss_bytes, peak_rss_mib, Summary};
 
 pub(super) fn to_f32(v: &[f64]) -> Vec<f32> {
     v.iter().map(|&x| x as f32).collect()
-}
-
-/// The packed metrics of the last run of an update variant, as copied to the host after it.
-struct LastMetrics {
-    /// The update (1-based count) that produced them.
-    update: u64,
-    /// `[rows, S]`, see [`UpdateProgram`].
-    packed: Vec<f32>,
 }
 
 /// A training session: programs, state, envs, replay and logs of one run directory.
@@ -106,7 +103,7 @@ pub struct Trainer {
     obs: Vec<Vec<f64>>,
     p: Progress,
     /// The packed metrics of the last full update and of the last critic-only one.
-    last_metrics: [Option<LastMetrics>; 2],
+    last_metrics: [Option<PackedMetrics>; 2],
     log: RunLog,
     dir: PathBuf,
     compiles_at_start: usize,
@@ -131,69 +128,6 @@ pub struct Trainer {
     /// next [`Trainer::run_until`] on. A switch of the session, not of the run's config (whose
     /// hash names run directories).
     pub tensorboard: bool,
-}
-
-/// What a finished (or interrupted) run reports.
-#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
-pub struct Summary {
-    /// Env steps per seed done.
-    pub steps: u64,
-    /// Gradient updates done.
-    pub updates: u64,
-    /// The final evaluation per seed: (seed, mean return, std return).
-    pub final_eval: Vec<(u64, f64, f64)>,
-    /// True when stopped before `steps` (a signal, or [`Trainer::run_until`]).
-    pub interrupted: bool,
-    /// The signal that stopped the run (`SIGINT`, `SIGTERM`, `SIGUSR1`), if one did.
-    #[serde(default)]
-    pub signal: Option<String>,
-    /// XLA compilations after start-up, inside the loop: 0 (every program compiles before the
-    /// first step; a non-zero count is a bug).
-    pub compiles: usize,
-    /// Programs compiled at start-up (init, update variants, act variants).
-    pub startup_compiles: usize,
-    /// Seconds to trace and compile them.
-    pub compile_s: f64,
-    /// Wall-clock seconds in the training loop, summed over the sessions of a resumed run (a
-    /// session killed without writing its summary counts up to its last checkpoint, from
-    /// `checkpoints/loop_usage.json`); start-up compiles are `compile_s`. `None` in summaries
-    /// of builds before it was recorded.
-    #[serde(default)]
-    pub wall_s: Option<f64>,
-    /// Peak resident set size of the training process in bytes (`getrusage` max RSS), the
-    /// largest over the sessions of a resumed run; all seeds of a run share one process.
-    #[serde(default)]
-    pub peak_rss_bytes: Option<u64>,
-    /// The seed groups this session's updates ran in (`seed_groups`, resolved on this
-    /// machine); `None` in summaries of builds before them.
-    #[serde(default)]
-    pub seed_groups: Option<usize>,
-    /// The library that ran this session's matmuls (`dot_backend` after any fall-back) and,
-    /// for oneDNN, its implementations (`{"backend": "onednn", "onednn_kernels":
-    /// ["brg:avx512_core_amx"]}`); `None` in summaries of builds before it.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub matmuls: Option<serde_json::Value>,
-}
-
-/// Wall time and peak RSS recorded by the run's previous sessions (its `summary.json`).
-fn previous_usage(dir: &Path) -> (f64, u64) {
-    let s =
-        std::fs::read_to_string(dir.join("summary.json")).ok().and_then(|t| serde_json::from_str::<Summary>(&t).ok());
-    s.map_or((0.0, 0), |s| (s.wall_s.unwrap_or(0.0), s.peak_rss_bytes.unwrap_or(0)))
-}
-
-/// This process's peak resident set size in bytes (Linux reports `ru_maxrss` in KiB): the one
-/// reader of it, for `summary.json`, the end-of-run summary and the benchmarks.
-pub fn peak_rss_bytes() -> Option<u64> {
-    // SAFETY: getrusage only writes the struct it is given.
-    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
-    let ok = unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) } == 0;
-    ok.then(|| u.ru_maxrss.max(0) as u64 * 1024)
-}
-
-/// [`peak_rss_bytes`] in MiB.
-pub fn peak_rss_mib() -> Option<f64> {
-    peak_rss_bytes().map(|b| b as f64 / (1024.0 * 1024.0))
 }
 
 impl Trainer {
@@ -398,8 +332,16 @@ impl Trainer {
                 outs.pop().expect("the update returns its metrics").to_host::<f32>()?
             }
         };
-        self.check_finite(&self.update_variants().pick(critic_only).present, &host)?;
-        self.last_metrics[usize::from(critic_only)] = Some(LastMetrics { update: self.p.n_updates, packed: host });
+        let present = &self.update_variants().pick(critic_only).present;
+        let packed = PackedMetrics::new(self.p.n_updates, present, host, self.dims.seeds);
+        if let Some((k, what)) = packed.first_non_finite() {
+            bail!(
+                "training diverged: {} seed {} at step {} (update {}): {what}. Nothing was checkpointed after this update: \
+                 checkpoints/latest.safetensors, if written, holds the last good state",
+                self.cfg.algo, self.cfg.seeds[k], self.p.step, self.p.n_updates
+            );
+        }
+        self.last_metrics[usize::from(critic_only)] = Some(packed);
         Ok(())
     }
 
@@ -413,57 +355,15 @@ impl Trainer {
         }
     }
 
-    /// An error naming the algorithm, the first seed, the step and the metric when an update's
-    /// packed metrics `host` (`[n + 1, S]`, see [`UpdateProgram`]) hold a non-finite value.
-    fn check_finite(&self, present: &[bool], host: &[f32]) -> Result<()> {
-        let s = self.dims.seeds;
-        let columns = present.iter().enumerate().filter(|(_, p)| **p).map(|(j, _)| j);
-        let names = columns.map(|j| UpdateMetrics::<f64>::COLUMNS[j].rsplit('/').next().expect("a column name"));
-        let mut rows: Vec<(String, &[f32])> = names.map(String::from).zip(host.chunks(s)).collect();
-        let params = host.chunks(s).next_back().expect("the parameters' row");
-        rows.push(("parameters".into(), params));
-        for k in 0..s {
-            let bad = rows.iter().find_map(|(name, row)| {
-                let v = row[k];
-                let non_finite = if name == "parameters" { v != 1.0 } else { !v.is_finite() };
-                non_finite.then(|| {
-                    if name == "parameters" {
-                        "some updated network parameters are non-finite (the losses were finite)".to_string()
-                    } else {
-                        format!("{name} = {v}")
-                    }
-                })
-            });
-            if let Some(what) = bad {
-                bail!(
-                    "training diverged: {} seed {} at step {} (update {}): {what}. Nothing was checkpointed after this update: \
-                     checkpoints/latest.safetensors, if written, holds the last good state",
-                    self.cfg.algo, self.cfg.seeds[k], self.p.step, self.p.n_updates
-                );
-            }
-        }
-        Ok(())
-    }
-
     /// Each seed's metrics of the last update, from the host copies `update` already made: for
     /// TD3 / MPG-SD the actor loss comes from the last full update, and the fields a later
     /// critic-only update computed override the older ones.
     fn last_update_metrics(&self) -> Vec<UpdateMetrics<f64>> {
-        let s = self.dims.seeds;
-        let mut fields: Vec<Vec<Option<f64>>> = vec![vec![None; UpdateMetrics::<f64>::COLUMNS.len()]; s];
-        let v = self.update_variants();
-        let variants = [Some(&v.update), v.update_critic.as_ref()];
-        let mut ran: Vec<(&LastMetrics, &UpdateProgram)> =
-            self.last_metrics.iter().zip(variants).filter_map(|(m, p)| Some((m.as_ref()?, p?))).collect();
-        ran.sort_by_key(|(m, _)| m.update);
-        for (m, prog) in ran {
-            let host = &m.packed;
-            let columns = prog.present.iter().enumerate().filter(|(_, p)| **p).map(|(j, _)| j);
-            for (row, j) in columns.enumerate() {
-                for (k, seed_fields) in fields.iter_mut().enumerate() {
-                    seed_fields[j] = Some(host[row * s + k] as f64);
-                }
-            }
+        let mut fields: Vec<Vec<Option<f64>>> = vec![vec![None; UpdateMetrics::<f64>::COLUMNS.len()]; self.dims.seeds];
+        let mut ran: Vec<&PackedMetrics> = self.last_metrics.iter().flatten().collect();
+        ran.sort_by_key(|m| m.update);
+        for m in ran {
+            m.write_into(&mut fields);
         }
         fields.into_iter().map(UpdateMetrics::from_vec).collect()
     }
@@ -650,50 +550,19 @@ impl Trainer {
     }
 
     fn write_summary(&self, summary: &Summary) -> Result<()> {
-        crate::atomic::write_atomic(&self.dir.join("summary.json"), serde_json::to_string_pretty(summary)?.as_bytes())
+        summary::write(&self.dir, summary)
     }
 
-    /// The summary of a finished run: its `summary.json`, or, when a kill came between the
-    /// final checkpoint and that file, one rebuilt from the checkpoint and `evaluations.csv`.
+    /// The summary of a finished run ([`summary::of_finished_run`]).
     fn finished_summary(&self) -> Result<Summary> {
-        let path = self.dir.join("summary.json");
-        if let Some(s) = std::fs::read_to_string(&path).ok().and_then(|t| serde_json::from_str::<Summary>(&t).ok()) {
-            if s.steps == self.p.step && !s.interrupted {
-                return Ok(s);
-            }
-        }
-        let rows = RunLog::read_evaluations(&self.dir)?;
-        let final_eval = self
-            .cfg
-            .seeds
-            .iter()
-            .map(|&seed| {
-                let r = rows.iter().rev().find(|r| r.step == self.p.step && r.seed == seed);
-                r.map(|r| (seed, r.mean_return, r.std_return)).ok_or_else(|| {
-                    anyhow!(
-                        "{}: no final evaluation of seed {seed} at step {}",
-                        self.dir.join(RunLog::EVALUATIONS_CSV).display(),
-                        self.p.step
-                    )
-                })
-            })
-            .collect::<Result<_>>()?;
-        let summary = Summary {
-            steps: self.p.step,
-            updates: self.p.n_updates,
-            final_eval,
-            interrupted: false,
-            signal: None,
-            compiles: 0,
-            startup_compiles: self.startup_compiles,
-            compile_s: self.programs.compile_s,
-            wall_s: None,
-            peak_rss_bytes: peak_rss_bytes(),
-            seed_groups: None,
-            matmuls: None,
-        };
-        self.write_summary(&summary)?;
-        Ok(summary)
+        summary::of_finished_run(
+            &self.dir,
+            &self.cfg,
+            self.p.step,
+            self.p.n_updates,
+            self.startup_compiles,
+            self.programs.compile_s,
+        )
     }
 }
 

@@ -1,0 +1,89 @@
+//! The metrics an update program returns, copied to the host as `[n + 1, S]`: one row per
+//! metric it computes (in [`UpdateMetrics::COLUMNS`] order; `present` says which columns have
+//! a row), then the parameters' row, 1.0 for a seed whose updated parameters are all finite.
+//! The batched program and the seed groups return the same layout (`programs.rs`,
+//! `groups.rs`); this is its one reader.
+
+use crate::agents::UpdateMetrics;
+
+/// One update's packed metrics.
+pub(super) struct PackedMetrics {
+    /// The update (1-based count) that produced them.
+    pub update: u64,
+    /// `present[j]`: column j of [`UpdateMetrics::COLUMNS`] has a row.
+    present: Vec<bool>,
+    /// The rows, each of the seeds' values side by side.
+    host: Vec<f32>,
+    seeds: usize,
+}
+
+impl PackedMetrics {
+    pub fn new(update: u64, present: &[bool], host: Vec<f32>, seeds: usize) -> PackedMetrics {
+        debug_assert_eq!(host.len(), (present.iter().filter(|p| **p).count() + 1) * seeds);
+        PackedMetrics { update, present: present.to_vec(), host, seeds }
+    }
+
+    /// (column, the seeds' values) of every metric row.
+    fn metric_rows(&self) -> impl Iterator<Item = (usize, &[f32])> {
+        let columns = self.present.iter().enumerate().filter(|(_, p)| **p).map(|(j, _)| j);
+        columns.zip(self.host.chunks(self.seeds))
+    }
+
+    /// The first seed (by index) with a non-finite metric, or whose updated parameters are
+    /// not all finite, and what: `critic_loss = NaN`, or a sentence about the parameters.
+    pub fn first_non_finite(&self) -> Option<(usize, String)> {
+        let params = self.host.chunks(self.seeds).next_back().expect("the parameters' row");
+        (0..self.seeds).find_map(|k| {
+            let metric = self.metric_rows().find(|(_, row)| !row[k].is_finite()).map(|(j, row)| {
+                let name = UpdateMetrics::<f64>::COLUMNS[j].rsplit('/').next().expect("a column name");
+                format!("{name} = {}", row[k])
+            });
+            let what = metric.or_else(|| {
+                (params[k] != 1.0)
+                    .then(|| "some updated network parameters are non-finite (the losses were finite)".to_string())
+            });
+            Some((k, what?))
+        })
+    }
+
+    /// Writes each seed's metrics into `fields[k][column]`, over what an earlier update wrote.
+    pub fn write_into(&self, fields: &mut [Vec<Option<f64>>]) {
+        for (j, row) in self.metric_rows() {
+            for (seed_fields, &v) in fields.iter_mut().zip(row) {
+                seed_fields[j] = Some(v as f64);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rows_are_read_by_column_and_the_first_bad_seed_is_named() {
+        let n = UpdateMetrics::<f64>::COLUMNS.len();
+        let mut present = vec![false; n];
+        present[0] = true;
+        present[2] = true;
+        // Two seeds: column 0, column 2, the parameters' row.
+        let ok = PackedMetrics::new(1, &present, vec![1.0, 2.0, 3.0, 4.0, 1.0, 1.0], 2);
+        assert_eq!(ok.first_non_finite(), None);
+        let mut fields = vec![vec![None; n]; 2];
+        ok.write_into(&mut fields);
+        assert_eq!(
+            (fields[0][0], fields[1][0], fields[0][2], fields[1][2]),
+            (Some(1.0), Some(2.0), Some(3.0), Some(4.0))
+        );
+        assert!(fields[0][1].is_none());
+
+        let nan = PackedMetrics::new(2, &present, vec![1.0, 2.0, 3.0, f32::NAN, 1.0, 1.0], 2);
+        let (k, what) = nan.first_non_finite().unwrap();
+        let name = UpdateMetrics::<f64>::COLUMNS[2].rsplit('/').next().unwrap();
+        assert_eq!((k, what), (1, format!("{name} = NaN")));
+        let params = PackedMetrics::new(3, &present, vec![1.0, 2.0, 3.0, 4.0, 1.0, 0.0], 2);
+        let (k, what) = params.first_non_finite().unwrap();
+        assert_eq!(k, 1);
+        assert!(what.contains("parameters are non-finite"), "{what}");
+    }
+}

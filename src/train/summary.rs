@@ -1,0 +1,126 @@
+//! What a run reports when it ends: `summary.json` (steps, updates, final evaluations, compile
+//! counts, wall time and peak memory over its sessions, the matmul library that ran), the
+//! process's peak RSS, and the summary of a finished run rebuilt when a kill came between its
+//! final checkpoint and that file.
+
+use crate::config::TrainConfig;
+use crate::metrics::RunLog;
+use anyhow::{anyhow, Result};
+use std::path::Path;
+
+/// What a finished (or interrupted) run reports.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct Summary {
+    /// Env steps per seed done.
+    pub steps: u64,
+    /// Gradient updates done.
+    pub updates: u64,
+    /// The final evaluation per seed: (seed, mean return, std return).
+    pub final_eval: Vec<(u64, f64, f64)>,
+    /// True when stopped before `steps` (a signal, or [`Trainer::run_until`]).
+    pub interrupted: bool,
+    /// The signal that stopped the run (`SIGINT`, `SIGTERM`, `SIGUSR1`), if one did.
+    #[serde(default)]
+    pub signal: Option<String>,
+    /// XLA compilations after start-up, inside the loop: 0 (every program compiles before the
+    /// first step; a non-zero count is a bug).
+    pub compiles: usize,
+    /// Programs compiled at start-up (init, update variants, act variants).
+    pub startup_compiles: usize,
+    /// Seconds to trace and compile them.
+    pub compile_s: f64,
+    /// Wall-clock seconds in the training loop, summed over the sessions of a resumed run (a
+    /// session killed without writing its summary counts up to its last checkpoint, from
+    /// `checkpoints/loop_usage.json`); start-up compiles are `compile_s`. `None` in summaries
+    /// of builds before it was recorded.
+    #[serde(default)]
+    pub wall_s: Option<f64>,
+    /// Peak resident set size of the training process in bytes (`getrusage` max RSS), the
+    /// largest over the sessions of a resumed run; all seeds of a run share one process.
+    #[serde(default)]
+    pub peak_rss_bytes: Option<u64>,
+    /// The seed groups this session's updates ran in (`seed_groups`, resolved on this
+    /// machine); `None` in summaries of builds before them.
+    #[serde(default)]
+    pub seed_groups: Option<usize>,
+    /// The library that ran this session's matmuls (`dot_backend` after any fall-back) and,
+    /// for oneDNN, its implementations (`{"backend": "onednn", "onednn_kernels":
+    /// ["brg:avx512_core_amx"]}`); `None` in summaries of builds before it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub matmuls: Option<serde_json::Value>,
+}
+
+/// Wall time and peak RSS recorded by the run's previous sessions (its `summary.json`).
+pub(super) fn previous_usage(dir: &Path) -> (f64, u64) {
+    let s =
+        std::fs::read_to_string(dir.join("summary.json")).ok().and_then(|t| serde_json::from_str::<Summary>(&t).ok());
+    s.map_or((0.0, 0), |s| (s.wall_s.unwrap_or(0.0), s.peak_rss_bytes.unwrap_or(0)))
+}
+
+/// This process's peak resident set size in bytes (Linux reports `ru_maxrss` in KiB): the one
+/// reader of it, for `summary.json`, the end-of-run summary and the benchmarks.
+pub fn peak_rss_bytes() -> Option<u64> {
+    // SAFETY: getrusage only writes the struct it is given.
+    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+    let ok = unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) } == 0;
+    ok.then(|| u.ru_maxrss.max(0) as u64 * 1024)
+}
+
+/// [`peak_rss_bytes`] in MiB.
+pub fn peak_rss_mib() -> Option<f64> {
+    peak_rss_bytes().map(|b| b as f64 / (1024.0 * 1024.0))
+}
+
+/// Writes `summary.json` atomically.
+pub(super) fn write(dir: &Path, summary: &Summary) -> Result<()> {
+    crate::atomic::write_atomic(&dir.join("summary.json"), serde_json::to_string_pretty(summary)?.as_bytes())
+}
+
+/// The summary of a finished run: its `summary.json`, or, when a kill came between the final
+/// checkpoint and that file, one rebuilt from the checkpoint's counts (`step`, `updates`, the
+/// start-up compiles) and `evaluations.csv`, and written.
+pub(super) fn of_finished_run(
+    dir: &Path,
+    cfg: &TrainConfig,
+    step: u64,
+    updates: u64,
+    startup_compiles: usize,
+    compile_s: f64,
+) -> Result<Summary> {
+    let path = dir.join("summary.json");
+    if let Some(s) = std::fs::read_to_string(&path).ok().and_then(|t| serde_json::from_str::<Summary>(&t).ok()) {
+        if s.steps == step && !s.interrupted {
+            return Ok(s);
+        }
+    }
+    let rows = RunLog::read_evaluations(dir)?;
+    let final_eval = cfg
+        .seeds
+        .iter()
+        .map(|&seed| {
+            let r = rows.iter().rev().find(|r| r.step == step && r.seed == seed);
+            r.map(|r| (seed, r.mean_return, r.std_return)).ok_or_else(|| {
+                anyhow!(
+                    "{}: no final evaluation of seed {seed} at step {step}",
+                    dir.join(RunLog::EVALUATIONS_CSV).display()
+                )
+            })
+        })
+        .collect::<Result<_>>()?;
+    let summary = Summary {
+        steps: step,
+        updates,
+        final_eval,
+        interrupted: false,
+        signal: None,
+        compiles: 0,
+        startup_compiles,
+        compile_s,
+        wall_s: None,
+        peak_rss_bytes: peak_rss_bytes(),
+        seed_groups: None,
+        matmuls: None,
+    };
+    write(dir, &summary)?;
+    Ok(summary)
+}
