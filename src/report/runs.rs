@@ -178,10 +178,22 @@ fn read_run(dir: PathBuf, name: String, cfg: &TrainConfig, cells: Vec<(String, S
             Err(e) => run.problems.push(format!("{}: {e}", summary_path.display())),
         }
     }
-    if !run.bias.is_empty() && !run.cells.iter().any(|c| c.0 == "bias") {
-        run.cells.push(("bias".into(), run.env.clone(), run.algo, String::new()));
+    if !run.bias.is_empty() {
+        add_bias_cell(&mut run.cells);
     }
     run
+}
+
+/// A run that measured the true bias is also a cell of the bias figures, unless its plan named
+/// one: the cell of its own variant (its first cell's), so that an ablation's or an omega
+/// variant's bias is not pooled with the paper configuration's runs of the algorithm.
+fn add_bias_cell(cells: &mut Vec<(String, String, Algo, String)>) {
+    if cells.iter().any(|c| c.0 == "bias") {
+        return;
+    }
+    if let Some((_, env, algo, variant)) = cells.first().cloned() {
+        cells.push(("bias".into(), env, algo, variant));
+    }
 }
 
 /// One problem per seed whose evaluations hold a mean return that is not a finite number (a
@@ -385,5 +397,25 @@ mod tests {
         let mut m = default_config(Algo::Mac, "Hopper-v4");
         m.protester_actions = ProtesterActions::Policy;
         assert_eq!(studies(&m), ["table1/protester=policy"]);
+    }
+
+    #[test]
+    fn a_runs_bias_cell_is_its_own_variants() {
+        let cells_with_bias = |c: &TrainConfig| {
+            let mut cells = cells_of_config(c);
+            add_bias_cell(&mut cells);
+            cells.into_iter().map(|c| format!("{}/{}", c.0, c.3)).collect::<Vec<_>>()
+        };
+        let mut m = default_config(Algo::Mac, "Hopper-v4");
+        assert_eq!(cells_with_bias(&m), ["table1/", "bias/"]);
+        m.protester_actions = ProtesterActions::Policy;
+        assert_eq!(cells_with_bias(&m), ["table1/protester=policy", "bias/protester=policy"]);
+        let mut m = default_config(Algo::Mac, "Hopper-v4");
+        m.omega = 0.3;
+        assert_eq!(cells_with_bias(&m), ["omega/omega=0.3", "bias/omega=0.3"]);
+        // A plan's own bias cell stands.
+        let mut cells = vec![("bias".to_string(), "Hopper-v4".to_string(), Algo::Mac, String::new())];
+        add_bias_cell(&mut cells);
+        assert_eq!(cells.len(), 1);
     }
 }
