@@ -1,6 +1,8 @@
 //! Stop requests from outside the process: SIGINT (Ctrl-C), SIGTERM (what schedulers,
-//! `docker stop` and preemption send) and SIGUSR1 (Slurm's `--signal=USR1@SECONDS` warning
-//! before a time limit). The handler only records the first signal; the host loop polls
+//! `docker stop` and preemption send), SIGUSR1 (Slurm's `--signal=USR1@SECONDS` warning
+//! before a time limit) and SIGHUP (the terminal or SSH session of the run went away). A
+//! SIGHUP that the process started ignoring (`nohup`, `setsid`-style launchers) stays ignored:
+//! the run was asked to outlive its terminal. The handler only records the first signal; the host loop polls
 //! [`pending`] before every step and between the updates of an update phase (however many
 //! `gradient_steps` it has), so a signal that arrives during start-up (env creation,
 //! compilation, loading a checkpoint) stops the run before its first step, and one during a
@@ -36,10 +38,13 @@ extern "C" fn on_signal(sig: libc::c_int) {
     }
 }
 
-/// Installs the handler for SIGINT, SIGTERM and SIGUSR1 (replacing their default of killing the
-/// process without a checkpoint).
+/// Installs the handler for SIGINT, SIGTERM, SIGUSR1 and SIGHUP (replacing their default of
+/// killing the process without a checkpoint), but not for SIGHUP where it is ignored already.
 pub fn install() -> std::io::Result<()> {
-    for sig in [libc::SIGINT, libc::SIGTERM, libc::SIGUSR1] {
+    for sig in [libc::SIGINT, libc::SIGTERM, libc::SIGUSR1, libc::SIGHUP] {
+        if sig == libc::SIGHUP && ignored(sig)? {
+            continue;
+        }
         // SAFETY: a zeroed sigaction is valid; the handler only touches an atomic and _exit.
         // SA_RESTART keeps blocking reads and writes elsewhere from failing with EINTR.
         let rc = unsafe {
@@ -56,6 +61,16 @@ pub fn install() -> std::io::Result<()> {
     Ok(())
 }
 
+/// Whether the process ignores `sig` (its disposition is `SIG_IGN`, as `nohup` leaves SIGHUP).
+fn ignored(sig: libc::c_int) -> std::io::Result<bool> {
+    // SAFETY: a null new action only reads the current one into `old`.
+    let mut old: libc::sigaction = unsafe { std::mem::zeroed() };
+    if unsafe { libc::sigaction(sig, std::ptr::null(), &mut old) } != 0 {
+        return Err(std::io::Error::last_os_error());
+    }
+    Ok(old.sa_sigaction == libc::SIG_IGN)
+}
+
 /// The name of the first stop signal received (`SIGTERM`), if any.
 pub fn pending() -> Option<&'static str> {
     match PENDING.load(Ordering::SeqCst) {
@@ -63,6 +78,7 @@ pub fn pending() -> Option<&'static str> {
         libc::SIGINT => Some("SIGINT"),
         libc::SIGTERM => Some("SIGTERM"),
         libc::SIGUSR1 => Some("SIGUSR1"),
+        libc::SIGHUP => Some("SIGHUP"),
         _ => Some("a signal"),
     }
 }

@@ -167,7 +167,7 @@ fn a_run_without_a_checkpoint_resumes_from_step_0_with_its_config() {
     refused(&output(train_cmd(&stuck, 500, &[])), &["already holds a run", "--resume"]);
 }
 
-// ---- item 5: SIGINT, SIGTERM and SIGUSR1
+// ---- item 5: SIGINT, SIGTERM, SIGUSR1 and SIGHUP
 
 /// Starts a long training in `dir`, sends `sig` once `ready` holds, and returns its output.
 fn stop_with(dir: &Path, sig: &str, ready: impl Fn(&Path) -> bool) -> Output {
@@ -190,9 +190,9 @@ fn assert_interrupted(dir: &Path, o: &Output, sig: &str) -> u64 {
 }
 
 #[test]
-fn sigterm_and_sigusr1_checkpoint_write_the_summary_and_exit_75() {
+fn sigterm_sigusr1_and_sighup_checkpoint_write_the_summary_and_exit_75() {
     let root = tempfile::tempdir().unwrap();
-    for sig in ["TERM", "USR1"] {
+    for sig in ["TERM", "USR1", "HUP"] {
         let dir = root.path().join(sig);
         let o = stop_with(&dir, sig, |d| training_rows(d) >= 2);
         let stopped = assert_interrupted(&dir, &o, &format!("SIG{sig}"));
@@ -207,6 +207,31 @@ fn sigterm_and_sigusr1_checkpoint_write_the_summary_and_exit_75() {
     ok(&output(resume_cmd(&dir, &["--steps", &(stopped + 100).to_string()])));
     assert_eq!(summary(&dir)["steps"].as_u64().unwrap(), stopped + 100);
     assert_eq!(summary(&dir)["interrupted"], false);
+}
+
+/// A run started with SIGHUP ignored (`nohup`) keeps ignoring it: it trains on after one, and
+/// stops on the SIGTERM after.
+#[test]
+fn a_run_started_under_nohup_trains_on_through_a_sighup() {
+    use std::os::unix::process::CommandExt;
+    let root = tempfile::tempdir().unwrap();
+    let dir = root.path().join("run");
+    let mut cmd = train_cmd(&dir, 1_000_000, &[]);
+    // SAFETY: only signal(2), async-signal-safe, between fork and exec.
+    unsafe {
+        cmd.pre_exec(|| {
+            libc::signal(libc::SIGHUP, libc::SIG_IGN);
+            Ok(())
+        });
+    }
+    let child = cmd.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    wait_for("the trainer to get ready", 120, || training_rows(&dir) >= 2);
+    signal(&child, "HUP");
+    let rows = training_rows(&dir);
+    wait_for("the trainer to log after the SIGHUP", 120, || training_rows(&dir) > rows);
+    signal(&child, "TERM");
+    let o = child.wait_with_output().unwrap();
+    assert_interrupted(&dir, &o, "SIGTERM");
 }
 
 #[test]
