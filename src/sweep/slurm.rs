@@ -158,21 +158,64 @@ fn slurm_time(seconds: f64) -> String {
     }
 }
 
-/// Seconds of a Slurm time `[D-]HH:MM:SS`, `MM:SS` or `MM`.
+/// Seconds of a `--time` in one of sbatch's forms: `M`, `M:S`, `H:M:S`, `D-H`, `D-H:M` or
+/// `D-H:M:S`, minutes and seconds below 60 after a larger unit, hours below 24 after days. It
+/// is written into the script as given, so anything else (a unit letter, `UNLIMITED`, 99
+/// minutes in an hour, a line break) is refused by name.
 fn parse_slurm_time(text: &str) -> Result<u64> {
-    let bad = || anyhow!("--time {text}: expected HH:MM:SS or D-HH:MM:SS");
-    let (days, rest) = match text.split_once('-') {
-        Some((d, r)) => (d.parse::<u64>().map_err(|_| bad())?, r),
-        None => (0, text),
+    let bad = || {
+        anyhow!("--time {text:?}: expected one of sbatch's forms M, M:S, H:M:S, D-H, D-H:M or D-H:M:S (e.g. 12:00:00, 2-00:00:00), minutes and seconds below 60, hours below 24 after days")
     };
-    let parts: Vec<u64> = rest.split(':').map(|p| p.parse::<u64>().map_err(|_| bad())).collect::<Result<_>>()?;
-    let secs = match parts[..] {
-        [h, m, s] => h * 3600 + m * 60 + s,
-        [m, s] => m * 60 + s,
-        [m] => m * 60,
+    let number = |p: &str| -> Result<u64> {
+        if p.is_empty() || !p.bytes().all(|b| b.is_ascii_digit()) {
+            return Err(bad());
+        }
+        p.parse::<u64>().map_err(|_| bad())
+    };
+    let (days, rest) = match text.split_once('-') {
+        Some((d, r)) => (Some(number(d)?), r),
+        None => (None, text),
+    };
+    let parts: Vec<u64> = rest.split(':').map(number).collect::<Result<_>>()?;
+    let below = |v: u64, limit: u64| if v < limit { Ok(v) } else { Err(bad()) };
+    let secs = match (days, &parts[..]) {
+        (None, [m]) => m * 60,
+        (None, [m, s]) => m * 60 + below(*s, 60)?,
+        (None, [h, m, s]) => h * 3600 + below(*m, 60)? * 60 + below(*s, 60)?,
+        (Some(_), [h]) => below(*h, 24)? * 3600,
+        (Some(_), [h, m]) => below(*h, 24)? * 3600 + below(*m, 60)? * 60,
+        (Some(_), [h, m, s]) => below(*h, 24)? * 3600 + below(*m, 60)? * 60 + below(*s, 60)?,
         _ => return Err(bad()),
     };
-    Ok(days * 86400 + secs)
+    Ok(days.unwrap_or(0) * 86400 + secs)
+}
+
+/// A `--mem` in sbatch's syntax: a whole number with an optional unit K, M, G or T.
+fn check_slurm_mem(text: &str) -> Result<()> {
+    let digits = text.strip_suffix(['K', 'M', 'G', 'T', 'k', 'm', 'g', 't']).unwrap_or(text);
+    if digits.is_empty() || !digits.bytes().all(|b| b.is_ascii_digit()) || digits.bytes().all(|b| b == b'0') {
+        bail!("--mem {text:?}: expected sbatch's memory size, a whole number above 0 with an optional unit K, M, G or T (16G, 12000M)");
+    }
+    Ok(())
+}
+
+/// A `--partition`: a partition name, or a comma-separated list of them (sbatch takes either).
+fn check_slurm_partition(text: &str) -> Result<()> {
+    let name_ok = |n: &str| !n.is_empty() && n.chars().all(|c| c.is_ascii_alphanumeric() || "_-.".contains(c));
+    if !text.split(',').all(name_ok) {
+        bail!("--partition {text:?}: expected a partition name (letters, digits, `_`, `-`, `.`) or a comma-separated list of them");
+    }
+    Ok(())
+}
+
+/// A job name from an env id: what is not a letter, digit, `_`, `-` or `.` becomes `-`, so that
+/// a plan's env (read from its file) cannot break the `#SBATCH` line.
+fn job_name(env: &str) -> String {
+    let safe: String = env
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() || "_-.".contains(c) { c.to_ascii_lowercase() } else { '-' })
+        .collect();
+    format!("moderate-{safe}")
 }
 
 /// `0-8,45,50-52`: Slurm's array index list of sorted `indices`.
@@ -267,7 +310,7 @@ fn script(
         args.signal_margin
     ));
     s.push_str("# requeued by this script; preemption (SIGTERM) does the same. Status 0: done; other: failed (see `moderate sweep status`).\n");
-    s.push_str(&format!("#SBATCH --job-name=moderate-{}\n", env.to_lowercase()));
+    s.push_str(&format!("#SBATCH --job-name={}\n", job_name(env)));
     s.push_str(&format!("#SBATCH --array={array}\n"));
     s.push_str("#SBATCH --requeue\n#SBATCH --open-mode=append\n");
     s.push_str(&format!("#SBATCH --output={}/%x_%A_%a.out\n", logs.display()));
@@ -328,6 +371,16 @@ pub fn main(args: &SlurmArgs) -> Result<()> {
     }
     if args.cpus_per_task == 0 {
         bail!("--cpus-per-task 0: a task needs at least one CPU");
+    }
+    // The values written into the scripts as given, checked before anything is written.
+    if let Some(t) = &args.time {
+        parse_slurm_time(t)?;
+    }
+    if let Some(m) = &args.mem {
+        check_slurm_mem(m)?;
+    }
+    if let Some(p) = &args.partition {
+        check_slurm_partition(p)?;
     }
     let bin = match &args.bin {
         Some(b) => std::fs::canonicalize(b).with_context(|| format!("--bin {}: no such file", b.display()))?,
@@ -401,7 +454,39 @@ mod tests {
         assert_eq!(slurm_time(3600.0 * 30.0 + 1.0), "1-06:01:00");
         assert_eq!(parse_slurm_time("1-06:01:00").unwrap(), 86400 + 6 * 3600 + 60);
         assert_eq!(parse_slurm_time("02:00").unwrap(), 120);
-        assert!(parse_slurm_time("2h").unwrap_err().to_string().contains("--time 2h"));
+        assert_eq!(parse_slurm_time("90").unwrap(), 90 * 60);
+        assert_eq!(parse_slurm_time("1-12").unwrap(), 86400 + 12 * 3600);
+        assert_eq!(parse_slurm_time("1-12:30").unwrap(), 86400 + 12 * 3600 + 30 * 60);
+        for bad in [
+            "2h",
+            "99:99:99",
+            "1:60",
+            "1-24:00:00",
+            "",
+            "-1",
+            "1--2",
+            "UNLIMITED",
+            "1:2:3:4",
+            " 10",
+            "10\n#SBATCH --wrap=rm",
+        ] {
+            let e = parse_slurm_time(bad).unwrap_err().to_string();
+            assert!(e.contains(&format!("--time {bad:?}")), "{bad:?}: {e}");
+        }
+        for good in ["16G", "12000M", "512", "2t"] {
+            check_slurm_mem(good).unwrap();
+        }
+        for bad in ["lots", "16GB", "0", "", "-1G", "1.5G", "16G\n#SBATCH --wrap=rm"] {
+            assert!(check_slurm_mem(bad).unwrap_err().to_string().contains("--mem"), "{bad:?}");
+        }
+        for good in ["debug", "cpu,gpu-a100", "long.q"] {
+            check_slurm_partition(good).unwrap();
+        }
+        for bad in ["cpu\n#SBATCH --wrap=rm", "", "a,,b", "a b", "a;b"] {
+            assert!(check_slurm_partition(bad).unwrap_err().to_string().contains("--partition"), "{bad:?}");
+        }
+        assert_eq!(job_name("Hopper-v4"), "moderate-hopper-v4");
+        assert_eq!(job_name("gym:My Env\n#SBATCH x"), "moderate-gym-my-env--sbatch-x");
         assert_eq!(index_ranges(&[0, 1, 2, 5, 7, 8]), "0-2,5,7-8");
         assert_eq!(sh("a'b"), r"'a'\''b'");
     }

@@ -70,6 +70,34 @@ fn bad_plans_are_refused_before_anything_is_written() {
     assert!(!o.status.success() && text(&o).contains("--index 7: the plan"), "{}", text(&o));
 }
 
+/// The values `sweep slurm` writes into its scripts' `#SBATCH` lines are Slurm's formats or
+/// refused by flag, before the plan's slurm/ folder exists: a line break cannot smuggle in a
+/// directive of its own.
+#[test]
+fn slurm_script_values_are_refused_by_flag_before_anything_is_written() {
+    let root = tempfile::tempdir().unwrap();
+    let p = root.path().join("plan");
+    ok(&plan(&p, "ddpg", 600));
+    for (flag, value) in [
+        ("--partition", "cpu\n#SBATCH --wrap=rm"),
+        ("--time", "99:99:99"),
+        ("--time", "2h"),
+        ("--mem", "lots"),
+        ("--mem", "16G\n#SBATCH --wrap=rm"),
+    ] {
+        let o = sweep(&["slurm", flag, value], &p);
+        assert!(!o.status.success(), "{flag} {value:?} was accepted");
+        assert!(text(&o).contains(flag), "{flag} {value:?}: {}", text(&o));
+        assert!(!p.join("slurm").exists(), "{flag} {value:?}: wrote {}", p.join("slurm").display());
+    }
+    let o = sweep(&["slurm", "--partition", "cpu,gpu", "--time", "1-12", "--mem", "2G"], &p);
+    ok(&o);
+    let script = std::fs::read_to_string(p.join("slurm/Pendulum-v1.sbatch")).unwrap();
+    for line in ["#SBATCH --partition=cpu,gpu\n", "#SBATCH --time=1-12\n", "#SBATCH --mem=2G\n"] {
+        assert!(script.contains(line), "{line:?} not in\n{script}");
+    }
+}
+
 #[test]
 fn a_failed_run_is_reported_and_the_rest_go_on() {
     let root = tempfile::tempdir().unwrap();
