@@ -287,11 +287,15 @@ impl Trainer {
     }
 
     /// The loop seconds `checkpoints/loop_usage.json` records for the checkpoint at `step`:
-    /// `None` for a file of another step (a kill between the two writes) or none (older runs).
+    /// `None` for a file of another step (a kill between the two writes), none (older runs) or a
+    /// figure no loop time can be.
     fn loop_wall_at_checkpoint(&self, step: u64) -> Option<f64> {
         let text = std::fs::read_to_string(self.dir.join("checkpoints").join(LOOP_USAGE)).ok()?;
         let usage: serde_json::Value = serde_json::from_str(&text).ok()?;
-        (usage["step"].as_u64() == Some(step)).then(|| usage["loop_wall_s"].as_f64()).flatten()
+        (usage["step"].as_u64() == Some(step))
+            .then(|| usage["loop_wall_s"].as_f64())
+            .flatten()
+            .and_then(super::summary::plausible_wall_s)
     }
 
     fn restore(&mut self, ck: &mut Checkpoint<'_>) -> Result<()> {

@@ -54,7 +54,15 @@ pub struct Summary {
 pub(super) fn previous_usage(dir: &Path) -> (f64, u64) {
     let s =
         std::fs::read_to_string(dir.join("summary.json")).ok().and_then(|t| serde_json::from_str::<Summary>(&t).ok());
-    s.map_or((0.0, 0), |s| (s.wall_s.unwrap_or(0.0), s.peak_rss_bytes.unwrap_or(0)))
+    s.map_or((0.0, 0), |s| (s.wall_s.and_then(plausible_wall_s).unwrap_or(0.0), s.peak_rss_bytes.unwrap_or(0)))
+}
+
+/// A recorded loop time read back (`summary.json`, `checkpoints/loop_usage.json`), if it can be
+/// one: finite, not negative, and under a century; a damaged or hand-edited figure is not
+/// carried into the next summary.
+pub(super) fn plausible_wall_s(seconds: f64) -> Option<f64> {
+    const CENTURY_S: f64 = 100.0 * 365.25 * 86400.0;
+    (seconds.is_finite() && (0.0..CENTURY_S).contains(&seconds)).then_some(seconds)
 }
 
 /// This process's peak resident set size in bytes (Linux reports `ru_maxrss` in KiB): the one
@@ -123,4 +131,16 @@ pub(super) fn of_finished_run(
     };
     write(dir, &summary)?;
     Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn only_a_plausible_loop_time_is_read_back() {
+        assert_eq!(super::plausible_wall_s(12.5), Some(12.5));
+        assert_eq!(super::plausible_wall_s(0.0), Some(0.0));
+        for bad in [-1.0, 1e308, f64::NAN, f64::INFINITY] {
+            assert_eq!(super::plausible_wall_s(bad), None, "{bad}");
+        }
+    }
 }
