@@ -43,11 +43,21 @@ pub(super) fn color_of(algo: Algo) -> usize {
     Algo::ALL.iter().position(|a| *a == algo).unwrap_or(0)
 }
 
+/// A group's colour: its algorithm's, or for a variant (an ablation, an omega value) the
+/// palette's one colour no algorithm has, so that it stands apart from its algorithm's line.
+fn color_of_group(g: &Group) -> usize {
+    if g.variant.is_empty() {
+        color_of(g.algo)
+    } else {
+        Algo::ALL.len()
+    }
+}
+
 /// The learning curve of a group: mean evaluation return over seeds.
 pub(super) fn return_curve(g: &Group, all: &[Run], window: usize) -> Series {
     let per_seed: Vec<Vec<(u64, f64)>> =
         g.seeds(all).into_iter().map(|(_, rows)| rows.iter().map(|r| (r.step, r.mean_return)).collect()).collect();
-    Series { label: g.label(), color: color_of(g.algo), points: smooth(band(&per_seed), window) }
+    Series { label: g.label(), color: color_of_group(g), points: smooth(band(&per_seed), window) }
 }
 
 /// sign(q) ln(1 + |q|): the paper's log transform of the target Q, defined for negative Q too.
@@ -62,7 +72,7 @@ pub(super) fn target_q_curve(g: &Group, all: &[Run]) -> Series {
             per_seed.push(all[i].target_q.iter().filter(|p| p.1 == s).map(|p| (p.0, sign_log(p.2))).collect());
         }
     }
-    Series { label: g.label(), color: color_of(g.algo), points: band(&per_seed) }
+    Series { label: g.label(), color: color_of_group(g), points: band(&per_seed) }
 }
 
 pub(super) fn bias_curve(g: &Group, all: &[Run], normalised: bool) -> Series {
@@ -79,7 +89,7 @@ pub(super) fn bias_curve(g: &Group, all: &[Run], normalised: bool) -> Series {
             );
         }
     }
-    Series { label: g.label(), color: color_of(g.algo), points: band(&per_seed) }
+    Series { label: g.label(), color: color_of_group(g), points: band(&per_seed) }
 }
 
 #[cfg(test)]

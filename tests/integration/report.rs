@@ -443,18 +443,34 @@ fn summary_records_wall_time_and_peak_rss_across_a_resume() {
 }
 
 /// The study reports under results/ whose notes are checked, each rebuilt from its `runs/`.
-const COMMITTED_STUDIES: &[&str] = &["reduced-50k"];
+/// Each committed study and the inputs of its report, below `results/`: its kept run logs, and
+/// for the protester ablation the reduced-50k cells it sits beside.
+const COMMITTED_STUDIES: &[(&str, &[&str])] = &[
+    ("reduced-50k", &["reduced-50k/runs"]),
+    (
+        "protester-ablation",
+        &[
+            "protester-ablation/runs",
+            "reduced-50k/runs/sac_HalfCheetah-v4_eval_every=5000_bias_every=5000_checkpoint_every=5000_s0-4_c34201312175",
+            "reduced-50k/runs/mac_HalfCheetah-v4_eval_every=5000_bias_every=5000_checkpoint_every=5000_s0-4_5c5d373e752c",
+            "reduced-50k/runs/sac_Hopper-v4_eval_every=5000_bias_every=5000_checkpoint_every=5000_s0-4_fe921d0bce43",
+            "reduced-50k/runs/mac_Hopper-v4_eval_every=5000_bias_every=5000_checkpoint_every=5000_s0-4_be40426b41af",
+        ],
+    ),
+];
 
 /// The committed study reports' notes quote only numbers their reports print: each report,
 /// rebuilt from its kept run logs, passes `--check-note`.
 #[test]
 fn the_committed_notes_pass_the_check_against_their_reports() {
     let root = env!("CARGO_MANIFEST_DIR");
-    for study in COMMITTED_STUDIES {
+    for (study, inputs) in COMMITTED_STUDIES {
         let out = tempfile::tempdir().unwrap();
         let o = moderate()
             .arg("report")
-            .arg(format!("{root}/results/{study}/runs"))
+            .args(inputs.iter().map(|input| format!("{root}/results/{input}")))
+            // A study in progress keeps the logs of its unfinished runs too (decisive-200k).
+            .arg("--finished-only")
             .arg("--out")
             .arg(out.path())
             .arg("--note")
