@@ -41,7 +41,8 @@ fn score_table_md(md: &mut String, t: &ScoreTable) {
                     t.paper_steps[k]
                 )
             });
-            format!("{task}: {at} ({} planned), {} seeds", t.planned[k], t.seeds[k])
+            let seeds = t.seeds[k];
+            format!("{task}: {at} ({} planned), {seeds} seed{}", t.planned[k], if seeds == 1 { "" } else { "s" })
         })
         .collect();
     let _ = writeln!(md, "Budget run: {}.\n", budget.join("; "));
@@ -110,10 +111,11 @@ fn bias_table_md(md: &mut String, t: &BiasTable) {
                 None => "-".into(),
                 Some(c) => {
                     let seeds: Vec<String> = c.per_seed.iter().map(|v| num(*v)).collect();
+                    // One seed has no spread between seeds to show.
+                    let std = if c.std.is_finite() { num(c.std) } else { "- (one seed)".into() };
                     format!(
-                        "{} ± {} [{}, {}]<br>seeds: {}",
+                        "{} ± {std} [{}, {}]<br>seeds: {}",
                         num(c.mean.value),
-                        num(c.std),
                         num(c.mean.low),
                         num(c.mean.high),
                         seeds.join(", ")
@@ -296,4 +298,38 @@ pub(super) fn index(r: &Report, args: &ReportArgs) -> String {
         args.bootstrap_reps, args.seed, args.smooth
     );
     md
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::report::bias::{BiasCell, BiasRow, BiasTable, STD_CONVENTION};
+    use crate::report::stats::Estimate;
+
+    #[test]
+    fn a_bias_cell_of_one_seed_shows_no_spread_instead_of_nan() {
+        let cell = |per_seed: Vec<f64>, std: f64| BiasCell {
+            step: 200000,
+            seeds: (0..per_seed.len() as u64).collect(),
+            mean: Estimate { value: per_seed[0], low: per_seed[0], high: per_seed[0] },
+            per_seed,
+            std,
+            normalised_mean: 0.0,
+        };
+        let t = BiasTable {
+            tasks: vec!["HalfCheetah-v4".into()],
+            compared_at: vec![Some(200000)],
+            std: STD_CONVENTION,
+            interval: "interval",
+            rows: vec![
+                BiasRow { label: "sac".into(), cells: vec![Some(cell(vec![-93.6], f64::NAN))] },
+                BiasRow { label: "mac".into(), cells: vec![Some(cell(vec![-90.0, -80.0], 7.1))] },
+            ],
+        };
+        let mut md = String::new();
+        bias_table_md(&mut md, &t);
+        assert!(md.contains("| sac | -93.6 ± - (one seed) [-93.6, -93.6]"), "{md}");
+        assert!(md.contains("| mac | -90.0 ± 7.1 ["), "{md}");
+        assert!(!md.contains("NaN"), "{md}");
+    }
 }

@@ -447,6 +447,7 @@ fn summary_records_wall_time_and_peak_rss_across_a_resume() {
 /// for the protester ablation the reduced-50k cells it sits beside.
 const COMMITTED_STUDIES: &[(&str, &[&str])] = &[
     ("reduced-50k", &["reduced-50k/runs"]),
+    ("decisive-200k", &["decisive-200k/runs"]),
     (
         "protester-ablation",
         &[
