@@ -19,7 +19,7 @@ pub struct Summary {
     pub final_eval: Vec<(u64, f64, f64)>,
     /// True when stopped before `steps` (a signal, or [`Trainer::run_until`]).
     pub interrupted: bool,
-    /// The signal that stopped the run (`SIGINT`, `SIGTERM`, `SIGUSR1`), if one did.
+    /// The signal that stopped the run (`SIGINT`, `SIGTERM`, `SIGUSR1`, `SIGHUP`), if one did.
     #[serde(default)]
     pub signal: Option<String>,
     /// XLA compilations after start-up, inside the loop: 0 (every program compiles before the
