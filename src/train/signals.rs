@@ -1,8 +1,8 @@
 //! Stop requests from outside the process: SIGINT (Ctrl-C), SIGTERM (what schedulers,
 //! `docker stop` and preemption send), SIGUSR1 (Slurm's `--signal=USR1@SECONDS` warning
 //! before a time limit) and SIGHUP (the terminal or SSH session of the run went away). A
-//! SIGHUP that the process started ignoring (`nohup`, `setsid`-style launchers) stays ignored:
-//! the run was asked to outlive its terminal. The handler only records the first signal; the host loop polls
+//! SIGHUP that the process started ignoring (`nohup`) stays ignored: the run was asked to
+//! outlive its terminal. The handler only records the first signal; the host loop polls
 //! [`pending`] before every step and between the updates of an update phase (however many
 //! `gradient_steps` it has), so a signal that arrives during start-up (env creation,
 //! compilation, loading a checkpoint) stops the run before its first step, and one during a
