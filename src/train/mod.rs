@@ -332,7 +332,7 @@ impl Trainer {
                 outs.pop().expect("the update returns its metrics").to_host::<f32>()?
             }
         };
-        let present = &self.update_variants().pick(critic_only).present;
+        let present = self.update_variants().pick(critic_only).present.clone();
         let packed = PackedMetrics::new(self.p.n_updates, present, host, self.dims.seeds);
         if let Some((k, what)) = packed.first_non_finite() {
             bail!(

@@ -5,22 +5,23 @@
 //! `groups.rs`); this is its one reader.
 
 use crate::agents::UpdateMetrics;
+use std::sync::Arc;
 
 /// One update's packed metrics.
 pub(super) struct PackedMetrics {
     /// The update (1-based count) that produced them.
     pub update: u64,
-    /// `present[j]`: column j of [`UpdateMetrics::COLUMNS`] has a row.
-    present: Vec<bool>,
+    /// `present[j]`: column j of [`UpdateMetrics::COLUMNS`] has a row (the program's own).
+    present: Arc<[bool]>,
     /// The rows, each of the seeds' values side by side.
     host: Vec<f32>,
     seeds: usize,
 }
 
 impl PackedMetrics {
-    pub fn new(update: u64, present: &[bool], host: Vec<f32>, seeds: usize) -> PackedMetrics {
+    pub fn new(update: u64, present: Arc<[bool]>, host: Vec<f32>, seeds: usize) -> PackedMetrics {
         debug_assert_eq!(host.len(), (present.iter().filter(|p| **p).count() + 1) * seeds);
-        PackedMetrics { update, present: present.to_vec(), host, seeds }
+        PackedMetrics { update, present, host, seeds }
     }
 
     /// (column, the seeds' values) of every metric row.
@@ -63,11 +64,12 @@ mod tests {
     #[test]
     fn rows_are_read_by_column_and_the_first_bad_seed_is_named() {
         let n = UpdateMetrics::<f64>::COLUMNS.len();
-        let mut present = vec![false; n];
-        present[0] = true;
-        present[2] = true;
+        let mut columns = vec![false; n];
+        columns[0] = true;
+        columns[2] = true;
+        let present: Arc<[bool]> = columns.into();
         // Two seeds: column 0, column 2, the parameters' row.
-        let ok = PackedMetrics::new(1, &present, vec![1.0, 2.0, 3.0, 4.0, 1.0, 1.0], 2);
+        let ok = PackedMetrics::new(1, present.clone(), vec![1.0, 2.0, 3.0, 4.0, 1.0, 1.0], 2);
         assert_eq!(ok.first_non_finite(), None);
         let mut fields = vec![vec![None; n]; 2];
         ok.write_into(&mut fields);
@@ -77,11 +79,11 @@ mod tests {
         );
         assert!(fields[0][1].is_none());
 
-        let nan = PackedMetrics::new(2, &present, vec![1.0, 2.0, 3.0, f32::NAN, 1.0, 1.0], 2);
+        let nan = PackedMetrics::new(2, present.clone(), vec![1.0, 2.0, 3.0, f32::NAN, 1.0, 1.0], 2);
         let (k, what) = nan.first_non_finite().unwrap();
         let name = UpdateMetrics::<f64>::COLUMNS[2].rsplit('/').next().unwrap();
         assert_eq!((k, what), (1, format!("{name} = NaN")));
-        let params = PackedMetrics::new(3, &present, vec![1.0, 2.0, 3.0, 4.0, 1.0, 0.0], 2);
+        let params = PackedMetrics::new(3, present.clone(), vec![1.0, 2.0, 3.0, 4.0, 1.0, 0.0], 2);
         let (k, what) = params.first_non_finite().unwrap();
         assert_eq!(k, 1);
         assert!(what.contains("parameters are non-finite"), "{what}");

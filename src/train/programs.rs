@@ -9,6 +9,7 @@ use graphs::pjrt::{Client, DeviceBuffer, Executable};
 use graphs::pytree::{self, Pytree};
 use graphs::random::{key_words, threefry2x32_host};
 use graphs::{Aval, DType, Graph, Tensor};
+use std::sync::Arc;
 use std::time::Instant;
 
 /// Key words `[S, 2]` for a device program, one row per seed, from (seed, purpose, counter).
@@ -25,8 +26,9 @@ pub(super) fn keys(seeds: &[u64], purpose: u32, counter: u64) -> Vec<u32> {
 pub struct UpdateProgram {
     /// `(state, batch) -> (state', metrics [n + 1, S])`.
     pub program: StepProgram<AgentState<Aval>>,
-    /// `present[j]`: field j of [`UpdateMetrics::into_vec`] is a row of the output.
-    pub present: Vec<bool>,
+    /// `present[j]`: field j of [`UpdateMetrics::into_vec`] is a row of the output (shared with
+    /// each update's [`PackedMetrics`](super::packed::PackedMetrics), without a copy).
+    pub present: Arc<[bool]>,
 }
 
 /// The update variants of one program set: the full update, and the critic-only one where the
@@ -129,7 +131,7 @@ fn compile_update(
             (next, vec![metrics])
         })
         .with_context(|| format!("compiling the update program (policy_step = {policy_step})"))?;
-    Ok(UpdateProgram { program, present })
+    Ok(UpdateProgram { program, present: present.into() })
 }
 
 /// Compile the update variants of `agent` with per-executable XLA `options`.
