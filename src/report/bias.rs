@@ -33,11 +33,11 @@ pub struct BiasCell {
     pub normalised_mean: f64,
 }
 
-/// One algorithm's cells, one per task.
+/// One Table 1 row's cells of a per-task table, one per task (`None`: no run for it).
 #[derive(Clone, Debug, Serialize)]
-pub struct BiasRow {
+pub struct TaskRow<C> {
     pub label: String,
-    pub cells: Vec<Option<BiasCell>>,
+    pub cells: Vec<Option<C>>,
 }
 
 /// The table.
@@ -48,7 +48,7 @@ pub struct BiasTable {
     pub compared_at: Vec<Option<u64>>,
     pub std: &'static str,
     pub interval: &'static str,
-    pub rows: Vec<BiasRow>,
+    pub rows: Vec<TaskRow<BiasCell>>,
 }
 
 /// The sample standard deviation (n - 1); NaN for fewer than two values.
@@ -62,10 +62,10 @@ pub fn sample_std(x: &[f64]) -> f64 {
 
 /// The table over Table 1's groups and comparison steps; `None` where no run measured a bias.
 pub fn bias_table(all: &[Run], gs: &[Group], table1: &ScoreTable, reps: usize, seed: u64) -> Option<BiasTable> {
-    let rows: Vec<BiasRow> = table1
+    let rows: Vec<TaskRow<BiasCell>> = table1
         .rows
         .iter()
-        .map(|row| BiasRow {
+        .map(|row| TaskRow {
             label: row.label.clone(),
             cells: table1
                 .tasks
@@ -138,29 +138,23 @@ pub struct ProtesterCell {
     pub gap_percent: f64,
 }
 
-/// The protester table's rows (the moderate rows of Table 1).
-#[derive(Clone, Debug, Serialize)]
-pub struct ProtesterRow {
-    pub label: String,
-    pub cells: Vec<Option<ProtesterCell>>,
-}
-
 /// How far each moderate row's protester sits below its target Q: where the moderate target
 /// (1 - omega) Q + omega V can move Q at all.
 #[derive(Clone, Debug, Serialize)]
 pub struct ProtesterTable {
     pub tasks: Vec<String>,
     pub window: &'static str,
-    pub rows: Vec<ProtesterRow>,
+    /// The moderate rows of Table 1.
+    pub rows: Vec<TaskRow<ProtesterCell>>,
 }
 
 /// The table; `None` where no moderate run logged its protester.
 pub fn protester_table(all: &[Run], gs: &[Group], table1: &ScoreTable) -> Option<ProtesterTable> {
-    let rows: Vec<ProtesterRow> = table1
+    let rows: Vec<TaskRow<ProtesterCell>> = table1
         .rows
         .iter()
         .filter(|r| r.algo.is_moderate())
-        .map(|row| ProtesterRow {
+        .map(|row| TaskRow {
             label: row.label.clone(),
             cells: table1
                 .tasks

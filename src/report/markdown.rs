@@ -1,7 +1,7 @@
 //! `index.md`: the report's tables as markdown, each figure embedded and linked, the notes on
 //! the data first. Every number here is also in `report.json` (`mod.rs`).
 
-use super::bias::{BiasTable, ProtesterTable};
+use super::bias::{BiasTable, ProtesterTable, TaskRow};
 use super::stats::Estimate;
 use super::{Report, ReportArgs, ScoreTable};
 use std::fmt::Write as _;
@@ -101,31 +101,18 @@ fn bias_table_md(md: &mut String, t: &BiasTable) {
         t.std,
         t.interval
     );
-    let _ = writeln!(md, "| | {} |", t.tasks.join(" | "));
-    let _ = writeln!(md, "|---|{}", "---|".repeat(t.tasks.len()));
-    for r in &t.rows {
-        let cells: Vec<String> = r
-            .cells
-            .iter()
-            .map(|c| match c {
-                None => "-".into(),
-                Some(c) => {
-                    let seeds: Vec<String> = c.per_seed.iter().map(|v| num(*v)).collect();
-                    // One seed has no spread between seeds to show.
-                    let std = if c.std.is_finite() { num(c.std) } else { "- (one seed)".into() };
-                    format!(
-                        "{} ± {std} [{}, {}]<br>seeds: {}",
-                        num(c.mean.value),
-                        num(c.mean.low),
-                        num(c.mean.high),
-                        seeds.join(", ")
-                    )
-                }
-            })
-            .collect();
-        let _ = writeln!(md, "| {} | {} |", r.label, cells.join(" | "));
-    }
-    md.push('\n');
+    task_table(md, &t.tasks, &t.rows, |c| {
+        let seeds: Vec<String> = c.per_seed.iter().map(|v| num(*v)).collect();
+        // One seed has no spread between seeds to show.
+        let std = if c.std.is_finite() { num(c.std) } else { "- (one seed)".into() };
+        format!(
+            "{} ± {std} [{}, {}]<br>seeds: {}",
+            num(c.mean.value),
+            num(c.mean.low),
+            num(c.mean.high),
+            seeds.join(", ")
+        )
+    });
 }
 
 fn protester_table_md(md: &mut String, t: &ProtesterTable) {
@@ -135,24 +122,25 @@ fn protester_table_md(md: &mut String, t: &ProtesterTable) {
         "The moderate rows' mean protester value V_psi(s) at their batches' states and mean TD target y of the same batches (`metrics.csv`: `train/mean_protester_v`, `train/mean_target_q`), each the mean over seeds of a seed's mean over {}; then V / y - 1. A rough scale of how far the protester sits below the values it mixes into the target with weight omega (y also holds the reward and the discount).\n",
         t.window
     );
-    let _ = writeln!(md, "| | {} |", t.tasks.join(" | "));
-    let _ = writeln!(md, "|---|{}", "---|".repeat(t.tasks.len()));
-    for r in &t.rows {
-        let cells: Vec<String> = r
-            .cells
-            .iter()
-            .map(|c| match c {
-                None => "-".into(),
-                Some(c) => format!(
-                    "V {} against y {} ({:+.1}%), steps {}-{}",
-                    num(c.protester_v),
-                    num(c.target_q),
-                    c.gap_percent,
-                    c.from,
-                    c.to
-                ),
-            })
-            .collect();
+    task_table(md, &t.tasks, &t.rows, |c| {
+        format!(
+            "V {} against y {} ({:+.1}%), steps {}-{}",
+            num(c.protester_v),
+            num(c.target_q),
+            c.gap_percent,
+            c.from,
+            c.to
+        )
+    });
+}
+
+/// A table of one column per task and one row per Table 1 row, `-` where a row has no cell,
+/// then a blank line.
+fn task_table<C>(md: &mut String, tasks: &[String], rows: &[TaskRow<C>], cell: impl Fn(&C) -> String) {
+    let _ = writeln!(md, "| | {} |", tasks.join(" | "));
+    let _ = writeln!(md, "|---|{}", "---|".repeat(tasks.len()));
+    for r in rows {
+        let cells: Vec<String> = r.cells.iter().map(|c| c.as_ref().map_or_else(|| "-".into(), &cell)).collect();
         let _ = writeln!(md, "| {} | {} |", r.label, cells.join(" | "));
     }
     md.push('\n');
@@ -303,7 +291,7 @@ pub(super) fn index(r: &Report, args: &ReportArgs) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::report::bias::{BiasCell, BiasRow, BiasTable, STD_CONVENTION};
+    use crate::report::bias::{BiasCell, STD_CONVENTION};
     use crate::report::stats::Estimate;
 
     #[test]
@@ -322,8 +310,8 @@ mod tests {
             std: STD_CONVENTION,
             interval: "interval",
             rows: vec![
-                BiasRow { label: "sac".into(), cells: vec![Some(cell(vec![-93.6], f64::NAN))] },
-                BiasRow { label: "mac".into(), cells: vec![Some(cell(vec![-90.0, -80.0], 7.1))] },
+                TaskRow { label: "sac".into(), cells: vec![Some(cell(vec![-93.6], f64::NAN))] },
+                TaskRow { label: "mac".into(), cells: vec![Some(cell(vec![-90.0, -80.0], 7.1))] },
             ],
         };
         let mut md = String::new();
