@@ -15,6 +15,7 @@
 //! the paper's studies as cells. `run.rs`: `sweep run` and `sweep status`. `slurm.rs`: the
 //! sbatch scripts and their resource requests.
 
+mod parallel;
 mod run;
 mod slurm;
 pub mod studies;
@@ -44,9 +45,9 @@ pub enum SweepCommand {
     /// Write a plan: one row per run of a study of the paper (table1, table3, table4, omega,
     /// bias, a comma list, or all).
     Plan(PlanArgs),
-    /// Run the plan's unfinished runs in order (or only row --index): finished ones are skipped,
-    /// interrupted ones resume from their checkpoint, a failed one is reported and the rest go
-    /// on. Exit status: 0 all done, 1 a run failed, 75 stopped by a signal (resumable).
+    /// Run the plan's unfinished runs, one per CPU side by side (`--jobs`), or in order (or
+    /// only row --index): finished ones are skipped, interrupted ones resume from their
+    /// checkpoint, a failed one is reported and the rest go on. Exit status: 0 all done, 1 a run failed, 75 stopped by a signal (resumable).
     Run {
         /// The plan directory (`sweep plan --out`).
         plan: PathBuf,
@@ -60,6 +61,20 @@ pub enum SweepCommand {
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
+        /// XLA's threads per run (`PJRT_NPROC` for its client). A run's bits depend on this
+        /// count and on nothing else about where it ran, so every way of running a plan (in
+        /// order, side by side, as Slurm tasks) gives its rows the same bits at the same count.
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=4096))]
+        threads: u64,
+        /// Runs trained side by side, each in a process of its own pinned to `--threads` CPUs
+        /// of this process's (default: as many as fit; 1: one run after another, in this
+        /// process). docs/cli.md, "Runs side by side".
+        #[arg(long, value_parser = clap::value_parser!(u64).range(1..=4096))]
+        jobs: Option<u64>,
+        /// A worker of a side-by-side sweep (started by it, with `--index`): a row another
+        /// process holds is skipped instead of waited for.
+        #[arg(long, hide = true, requires = "index")]
+        worker: bool,
     },
     /// Write sbatch scripts: one job array per task of the plan, each array task running
     /// `sweep run PLAN --index I`, requeued after a time-limit warning or preemption.
@@ -513,7 +528,21 @@ pub fn main(command: SweepCommand) -> Result<()> {
             writeln!(out, "wrote {} ({} runs, {} of them shared by several study cells); run it with `moderate sweep run {}` or `moderate sweep slurm {}`", args.out.join(PLAN_JSON).display(), plan.runs.len(), shared, args.out.display(), args.out.display())?;
             Ok(())
         }
-        SweepCommand::Run { plan, index, expect_plan, quiet } => run_plan(&plan, index, expect_plan.as_deref(), quiet),
+        SweepCommand::Run { plan, index, expect_plan, quiet, threads, jobs, worker } => {
+            let threads = threads as usize;
+            let jobs = match (jobs, index) {
+                (Some(j), Some(i)) if j > 1 => {
+                    bail!("--jobs {j} runs several rows side by side, but --index {i} names one row: drop one of them")
+                }
+                (Some(j), _) => j as usize,
+                (None, Some(_)) => 1,
+                (None, None) => (graphs::pjrt::threads::affinity().len() / threads).max(1),
+            };
+            // Every client this process creates (one per run trained here) reads it, and no
+            // other thread runs yet to read the environment meanwhile.
+            std::env::set_var("PJRT_NPROC", threads.to_string());
+            run_plan(&plan, index, expect_plan.as_deref(), quiet, jobs, threads, worker)
+        }
         SweepCommand::Slurm(args) => slurm::main(&args),
         SweepCommand::Status { plan } => run::status(&plan),
     }

@@ -153,7 +153,7 @@ fn hostname() -> String {
 
 /// Writes `sweep-failure.json` into `dir` (created if missing): the error, the time, the host,
 /// the process and the Slurm task if any.
-fn record_failure(dir: &Path, error: &str) -> Result<()> {
+pub(super) fn record_failure(dir: &Path, error: &str) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
     let slurm: serde_json::Map<String, serde_json::Value> =
@@ -191,13 +191,29 @@ fn train_one(dir: &Path, run: &PlannedRun, quiet: bool) -> Result<Summary> {
 }
 
 /// `moderate sweep run PLAN [--index I]`.
-pub fn run_plan(plan_dir: &Path, index: Option<usize>, expect_plan: Option<&str>, quiet: bool) -> Result<()> {
+///
+/// Its runs' XLA clients have `threads` threads (`PJRT_NPROC`, set by the caller). `jobs` >= 2
+/// (without `--index`) runs the rows side by side in worker processes (`parallel.rs`);
+/// `worker` is such a process: its row, run as the in-order loop runs each row
+/// (a row another process holds is skipped, not waited for).
+pub fn run_plan(
+    plan_dir: &Path,
+    index: Option<usize>,
+    expect_plan: Option<&str>,
+    quiet: bool,
+    jobs: usize,
+    threads: usize,
+    worker: bool,
+) -> Result<()> {
     signals::install().context("cannot install the SIGINT/SIGTERM/SIGUSR1 handlers")?;
     let plan = Plan::read(plan_dir)?;
     if let Some(id) = expect_plan {
         if id != plan.id {
             bail!("{} now holds plan {}, not {id}, the plan this task was submitted with (it was replaced): refusing to run its rows; submit the new plan's scripts instead", plan_dir.display(), plan.id);
         }
+    }
+    if jobs >= 2 && index.is_none() {
+        return super::parallel::run_side_by_side(plan_dir, &plan, jobs, threads, quiet);
     }
     let rows: Vec<&PlannedRun> = match index {
         Some(i) => vec![plan.row(i, plan_dir)?],
@@ -229,7 +245,7 @@ pub fn run_plan(plan_dir: &Path, index: Option<usize>, expect_plan: Option<&str>
                 done += 1;
                 continue;
             }
-            RunState::Running if index.is_none() => {
+            RunState::Running if index.is_none() || worker => {
                 eprintln!("== {head}: running in another process, skipped");
                 busy.push(run.index);
                 continue;
@@ -296,7 +312,7 @@ pub fn run_plan(plan_dir: &Path, index: Option<usize>, expect_plan: Option<&str>
                     done += 1;
                     continue;
                 }
-                if index.is_some() {
+                if index.is_some() && !worker {
                     return Err(ExitCode {
                         code: signals::EXIT_INTERRUPTED,
                         message: format!("{e:#}; try again later (status 75: the sbatch script requeues the task)"),
@@ -316,6 +332,17 @@ pub fn run_plan(plan_dir: &Path, index: Option<usize>, expect_plan: Option<&str>
             }
         }
     }
+    finish(plan_dir, done, ran, &busy, &failed)
+}
+
+/// The sweep's closing line on stdout, and its outcome: an error naming the failed rows.
+pub(super) fn finish(
+    plan_dir: &Path,
+    done: usize,
+    ran: usize,
+    busy: &[usize],
+    failed: &[(usize, String)],
+) -> Result<()> {
     let mut line = format!("sweep {}: {done} done ({ran} trained now)", plan_dir.display());
     if !busy.is_empty() {
         line.push_str(&format!(", {} running elsewhere (rows {busy:?})", busy.len()));

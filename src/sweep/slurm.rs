@@ -44,8 +44,9 @@ pub struct SlurmArgs {
     /// maximum is enough.
     #[arg(long)]
     pub time: Option<String>,
-    /// CPUs per task (the measured figures are from 2 cores).
-    #[arg(long, default_value_t = 2)]
+    /// CPUs per task, and XLA's threads in its run (`sweep run --threads`): a run's bits
+    /// depend on that count, so the default, 1, gives the bits of a local `sweep run`.
+    #[arg(long, default_value_t = 1)]
     pub cpus_per_task: usize,
     /// Memory per task in Slurm's syntax (`16G`, `12000M`); default: the largest estimated
     /// peak RSS of the array's runs.
@@ -332,7 +333,7 @@ plan={plan}
 bin={bin}
 task="${{SLURM_ARRAY_JOB_ID}}_${{SLURM_ARRAY_TASK_ID}}"
 echo "== moderate sweep: task $task (row $SLURM_ARRAY_TASK_ID, restart ${{SLURM_RESTART_COUNT:-0}}) on $(hostname) at $(date -u +%Y-%m-%dT%H:%M:%SZ)"
-"$bin" sweep run "$plan" --index "$SLURM_ARRAY_TASK_ID" --expect-plan {id} --quiet &
+"$bin" sweep run "$plan" --index "$SLURM_ARRAY_TASK_ID" --expect-plan {id} --threads {threads} --quiet &
 child=$!
 # The time-limit warning (USR1, to this shell only) and SIGTERM go on to the trainer, which
 # saves its checkpoint and exits 75. `wait` returns early on a trapped signal: wait again.
@@ -353,6 +354,7 @@ exit "$status"
         plan = sh(&plan_dir.display().to_string()),
         bin = sh(&bin.display().to_string()),
         id = plan.id,
+        threads = args.cpus_per_task,
     ));
     Ok(s)
 }
@@ -369,8 +371,8 @@ pub fn main(args: &SlurmArgs) -> Result<()> {
     if plan.runs.is_empty() {
         bail!("{} has no runs", plan_dir.join(PLAN_JSON).display());
     }
-    if args.cpus_per_task == 0 {
-        bail!("--cpus-per-task 0: a task needs at least one CPU");
+    if args.cpus_per_task == 0 || args.cpus_per_task > 4096 {
+        bail!("--cpus-per-task {}: a task needs 1 to 4096 CPUs (its run's XLA threads)", args.cpus_per_task);
     }
     // The values written into the scripts as given, checked before anything is written.
     if let Some(t) = &args.time {

@@ -112,8 +112,9 @@ impl Matmuls {
 
     /// What ran, for `summary.json` and the benches: the backend's name, for `onednn` the
     /// oneDNN implementations this process created (e.g. `brg:avx512_core_amx`), which exist
-    /// only once a program has run, the note of a fall-back (or `null`), and the CPU's line
-    /// ([`graphs::cpu::describe`]: what the kernels could use).
+    /// only once a program has run, the note of a fall-back (or `null`), the CPU's line
+    /// ([`graphs::cpu::describe`]: what the kernels could use), and XLA's thread count and the
+    /// CPUs the process was allowed (the count is part of a run's bits: `graphs::pjrt::threads`).
     pub fn record(&self) -> serde_json::Value {
         let kernels = match self.backend {
             DotBackend::Xla => vec![],
@@ -124,6 +125,8 @@ impl Matmuls {
             "onednn_kernels": kernels,
             "note": self.note,
             "cpu": graphs::cpu::describe(),
+            "xla_threads": graphs::pjrt::threads::xla_threads().ok(),
+            "cpu_affinity": graphs::pjrt::threads::affinity(),
         })
     }
 }
@@ -155,6 +158,7 @@ mod tests {
             assert!(m.note.as_deref().is_some_and(|n| n.contains("XLA's dot")), "{:?}", m.note);
         }
         assert_eq!(m.record()["cpu"], graphs::cpu::describe());
+        assert_eq!(m.record()["xla_threads"], graphs::pjrt::threads::xla_threads().unwrap());
     }
 
     /// Every branch of the decision, whatever this CPU has: the probe's findings are inputs.

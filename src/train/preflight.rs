@@ -1,17 +1,19 @@
 //! What a run is checked against before anything of it is created, beyond its config's own
-//! validation: its task built once (the env options' values, the observation and action sizes)
-//! and the memory it needs against what this machine has ([`memory`](super::memory)). Apart
-//! from `TrainConfig::validate` because these answers depend on the task's model and on the
-//! machine, not on the config alone.
+//! validation: its task built once (the env options' values, the observation and action sizes),
+//! the memory it needs against what this machine has ([`memory`](super::memory)), and the
+//! thread count this process's environment gives XLA. Apart from `TrainConfig::validate`
+//! because these answers depend on the task's model and on the machine, not on the config alone.
 
 use anyhow::{Context, Result};
 
 use super::memory::{self, Available};
 use crate::config::TrainConfig;
 
-/// Validates `cfg`, builds its task once, and checks the run's memory against this machine's;
-/// the error names the field (or option) at fault.
+/// Validates `cfg`, builds its task once, checks the run's memory against this machine's and
+/// the XLA thread count of this process (`PJRT_NPROC`); the error names the field, option or
+/// variable at fault.
 pub fn preflight(cfg: &TrainConfig) -> Result<()> {
+    graphs::pjrt::threads::xla_threads()?;
     preflight_within(cfg, memory::available())
 }
 

@@ -207,3 +207,85 @@ fn two_sweeps_on_one_plan_share_its_runs_without_failures() {
     }
     ok(&sweep(&["status"], &out));
 }
+
+/// `sweep run` side by side (`--jobs 2`, one pinned single-threaded worker per row) gives every
+/// row the bits the same plan gets run in order (`--jobs 1`); a SIGTERM to the sweep alone stops
+/// every worker with its checkpoint (exit 75), and a second `sweep run` ends the runs as the
+/// uninterrupted ones.
+#[test]
+fn side_by_side_runs_match_runs_in_order_and_resume_from_a_sigterm() {
+    let root = tempfile::tempdir().unwrap();
+    // Two rows of about equal cost (MPG is DDPG with a protester), and steps enough that the
+    // row whose programs were ready first is still training when the other passes step 1100.
+    let steps = 6000;
+    let in_order = root.path().join("in-order");
+    ok(&plan(&in_order, "ddpg,mpg", steps));
+    ok(&sweep(&["run", "--quiet", "--jobs", "1"], &in_order));
+    let reference: Vec<_> = run_dirs(&in_order).iter().map(|d| outcome(d)).collect();
+
+    let side = root.path().join("side");
+    ok(&plan(&side, "ddpg,mpg", steps));
+    let dirs = run_dirs(&side);
+    let child = moderate()
+        .args(["sweep", "run", "--quiet", "--jobs", "2"])
+        .arg(&side)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_for("both runs' checkpoints past step 1000", 180, || {
+        dirs.iter().all(|d| d.join("checkpoints/latest.safetensors").exists() && last_logged_step(d) >= 1100)
+    });
+    assert!(Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap().success());
+    let stopped = child.wait_with_output().unwrap();
+    let said = text(&stopped);
+    assert_eq!(stopped.status.code(), Some(75), "{said}");
+    assert!(said.contains("2 side by side, each on 1 thread(s) pinned to CPUs"), "{said}");
+    assert!(said.contains(&format!("moderate sweep run {}", side.display())), "{said}");
+    let status = text(&sweep(&["status"], &side));
+    assert!(status.contains("2 runs: 2 interrupted"), "{status}");
+    for d in &dirs {
+        assert!(last_logged_step(d) < steps, "{}: finished before the SIGTERM", d.display());
+    }
+
+    let resumed = sweep(&["run", "--quiet", "--jobs", "2"], &side);
+    ok(&resumed);
+    assert!(text(&resumed).contains("2 done (2 trained now)"), "{}", text(&resumed));
+    for (d, want) in dirs.iter().zip(&reference) {
+        assert!(outcome(d) == *want, "{}: side by side differs from the run in order", d.display());
+        let summary: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(d.join("summary.json")).unwrap()).unwrap();
+        assert_eq!(summary["matmuls"]["xla_threads"], 1, "{summary}");
+        assert_eq!(summary["matmuls"]["cpu_affinity"].as_array().map(Vec::len), Some(1), "{summary}");
+    }
+}
+
+/// The side-by-side flags' contradictions and a thread count XLA cannot run are refused by name,
+/// before a run directory exists.
+#[test]
+fn bad_side_by_side_flags_and_thread_counts_are_refused_by_name() {
+    let root = tempfile::tempdir().unwrap();
+    let p = root.path().join("plan");
+    ok(&plan(&p, "ddpg", 600));
+    for (args, needle) in [
+        (&["run", "--jobs", "2", "--index", "0"][..], "--jobs 2 runs several rows side by side, but --index 0"),
+        (&["run", "--jobs", "0"][..], "--jobs"),
+        (&["run", "--threads", "0"][..], "--threads"),
+        (&["run", "--worker"][..], "--index"),
+    ] {
+        let o = sweep(args, &p);
+        assert!(!o.status.success() && text(&o).contains(needle), "{args:?}: {}", text(&o));
+    }
+    assert!(!p.join("runs").exists() || std::fs::read_dir(p.join("runs")).unwrap().next().is_none());
+    let out = root.path().join("run");
+    for value in ["0", "two", "-1"] {
+        let o = moderate()
+            .args(["train", "--env", "Pendulum-v1", "--algo", "ddpg", "--steps", "300", "--out"])
+            .arg(&out)
+            .env("PJRT_NPROC", value)
+            .output()
+            .unwrap();
+        assert!(!o.status.success() && text(&o).contains("PJRT_NPROC"), "PJRT_NPROC={value}: {}", text(&o));
+        assert!(!out.exists(), "PJRT_NPROC={value}: wrote {}", out.display());
+    }
+}

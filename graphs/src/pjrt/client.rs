@@ -143,6 +143,7 @@ impl Client {
             std::env::set_var("TF_CPP_MIN_LOG_LEVEL", "1");
         }
         super::xla_flags::check_env(plugin)?;
+        super::threads::xla_threads()?;
         let api = open_plugin(plugin)?;
         let version = (api.pjrt_api_version.major_version, api.pjrt_api_version.minor_version);
 

@@ -1,0 +1,275 @@
+//! `sweep run --jobs N` (N >= 2, the default on a machine of several cores): the plan's rows run
+//! side by side, each in a worker process of its own (`sweep run PLAN --index I --worker`)
+//! pinned to `--threads` CPUs of its own, with XLA's thread pool of that size (`PJRT_NPROC`).
+//!
+//! Why processes, pinned: one run's loop is a chain of small dependent steps (an env step, a
+//! batch, an update of a few hundred microseconds), so a second core helps it little, while a
+//! second run on that core doubles the work done (docs/benchmarks.md, "Runs side by side"). A
+//! process per run keeps every run's state, signals and lock exactly those of a run trained
+//! alone, and a run's bits depend only on its thread count, never on which CPU it got
+//! (`graphs::pjrt::threads`), so a row's result does not depend on the slot it ran in.
+//!
+//! The workers are the parent's children in its process group: a Ctrl-C reaches them all at
+//! once; a SIGTERM, SIGUSR1 or SIGHUP sent to the parent alone is passed on as SIGTERM (which a
+//! worker already stopping ignores); each saves its checkpoint and the sweep exits 75. A worker
+//! whose parent dies is sent SIGTERM by the kernel. Each takes its row's lock like any trainer,
+//! so a second `sweep run` on the plan takes only the rows nobody holds.
+
+use super::run::{record_failure, status_of, RunState, FAILURE_JSON};
+use super::{Plan, PlannedRun};
+use crate::train::signals::{self, Interrupted};
+use anyhow::{Context, Result};
+use std::io::{BufRead, BufReader, Read, Write};
+use std::os::unix::process::{CommandExt, ExitStatusExt};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+/// The CPUs each of `jobs` side-by-side runs of `threads` threads is pinned to, given the
+/// process's `cpus`: `threads` contiguous CPUs each, taken in turn (so more jobs than fit share
+/// CPUs, round-robin), and never one CPU twice within a run.
+pub fn slots(cpus: &[usize], jobs: usize, threads: usize) -> Vec<Vec<usize>> {
+    let n = cpus.len();
+    (0..jobs)
+        .map(|k| {
+            let mut slot: Vec<usize> = (0..threads.min(n)).map(|i| cpus[(k * threads + i) % n]).collect();
+            slot.sort_unstable();
+            slot
+        })
+        .collect()
+}
+
+/// A running worker: its row, its slot, the process.
+struct Worker {
+    run: usize,
+    slot: usize,
+    child: Child,
+    /// The threads copying its output to ours, joined when it ends.
+    pipes: Vec<std::thread::JoinHandle<()>>,
+}
+
+/// Copies each line of `from` to our stderr whole (one write per line, so the workers' lines
+/// never interleave inside a line); lines not headed by their row (`== [i/n] ...`) get
+/// `[row i] ` in front. A worker's own closing `sweep PLAN: ...` line is dropped: this process
+/// writes the sweep's.
+fn copy_lines(from: impl Read + Send + 'static, row: usize) -> std::thread::JoinHandle<()> {
+    std::thread::spawn(move || {
+        for line in BufReader::new(from).split(b'\n') {
+            let Ok(line) = line else { break };
+            let text = String::from_utf8_lossy(&line);
+            if text.starts_with("sweep ") {
+                continue;
+            }
+            let line = if text.starts_with("== [") { format!("{text}\n") } else { format!("[row {row}] {text}\n") };
+            let _ = std::io::stderr().lock().write_all(line.as_bytes());
+        }
+    })
+}
+
+/// Starts the worker of `run` on `cpus`.
+fn spawn(
+    plan_dir: &Path,
+    plan: &Plan,
+    run: &PlannedRun,
+    cpus: &[usize],
+    threads: usize,
+    quiet: bool,
+) -> Result<(Child, Vec<std::thread::JoinHandle<()>>)> {
+    let exe = std::env::current_exe().context("cannot find this program's own executable to start a worker")?;
+    let mut cmd = Command::new(exe);
+    cmd.args(["sweep", "run"]).arg(plan_dir);
+    cmd.args(["--index", &run.index.to_string(), "--expect-plan", &plan.id, "--worker"]);
+    cmd.args(["--threads", &threads.to_string()]);
+    if quiet {
+        cmd.arg("--quiet");
+    }
+    cmd.stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped());
+    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+    for &c in cpus {
+        // SAFETY: `c` is a CPU of this process's own mask, below CPU_SETSIZE.
+        unsafe { libc::CPU_SET(c, &mut set) };
+    }
+    // SAFETY: between fork and exec the closure calls only async-signal-safe system calls.
+    unsafe {
+        cmd.pre_exec(move || {
+            if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            // A worker outliving this process would train unseen: SIGTERM saves and stops it.
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    let mut child = cmd.spawn().with_context(|| format!("cannot start the worker of row {}", run.index))?;
+    let pipes = vec![
+        copy_lines(child.stdout.take().expect("piped stdout"), run.index),
+        copy_lines(child.stderr.take().expect("piped stderr"), run.index),
+    ];
+    Ok((child, pipes))
+}
+
+/// How one worker ended.
+enum Ended {
+    Done,
+    /// It found the row held by another process, and skipped it.
+    Busy,
+    Stopped,
+    Failed(String),
+}
+
+fn ended(plan: &Plan, plan_dir: &Path, run: &PlannedRun, status: std::process::ExitStatus) -> Ended {
+    let dir = plan.run_dir(plan_dir, run);
+    let state = status_of(&dir, run.steps).map(|s| s.state);
+    match status.code() {
+        Some(0) if matches!(state, Ok(RunState::Done)) => Ended::Done,
+        Some(0) => Ended::Busy,
+        Some(c) if c == signals::EXIT_INTERRUPTED as i32 || c == signals::EXIT_FORCED => Ended::Stopped,
+        _ => {
+            // The worker records its own failures; one that died without a word (a kill, a
+            // crash of the plugin) is recorded here.
+            let recorded = std::fs::read_to_string(dir.join(FAILURE_JSON))
+                .ok()
+                .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+                .and_then(|v| Some(v.get("error")?.as_str()?.to_string()));
+            let why = match (status.code(), status.signal()) {
+                (_, Some(sig)) => format!("its worker process was killed by signal {sig}"),
+                (Some(c), _) => format!("its worker process exited with status {c}"),
+                _ => "its worker process ended".into(),
+            };
+            match recorded {
+                Some(message) if status.code() == Some(1) => Ended::Failed(message),
+                _ => {
+                    if let Err(e) = record_failure(&dir, &why) {
+                        eprintln!("   (and its failure could not be recorded: {e:#})");
+                    }
+                    Ended::Failed(why)
+                }
+            }
+        }
+    }
+}
+
+/// `moderate sweep run PLAN --jobs N` for N >= 2 (module doc).
+pub fn run_side_by_side(plan_dir: &Path, plan: &Plan, jobs: usize, threads: usize, quiet: bool) -> Result<()> {
+    let cpus = graphs::pjrt::threads::affinity();
+    let slots = slots(&cpus, jobs, threads);
+    let total = plan.runs.len();
+    if jobs * threads > cpus.len() {
+        eprintln!("sweep: {jobs} runs of {threads} thread(s) side by side on {} CPUs: some share a CPU", cpus.len());
+    }
+    let (mut done, mut ran, mut busy, mut failed) = (0usize, 0usize, Vec::new(), Vec::<(usize, String)>::new());
+    let mut queue: std::collections::VecDeque<&PlannedRun> = std::collections::VecDeque::new();
+    for run in &plan.runs {
+        let dir = plan.run_dir(plan_dir, run);
+        let status = status_of(&dir, run.steps)?;
+        let head = format!("[{}/{total}] {}", run.index, run.name);
+        match status.state {
+            RunState::Done => {
+                eprintln!("== {head}: done ({} steps), skipped", status.step);
+                done += 1;
+            }
+            RunState::Running => {
+                eprintln!("== {head}: running in another process, skipped");
+                busy.push(run.index);
+            }
+            _ => queue.push_back(run),
+        }
+    }
+    let in_use = slots.len().min(queue.len());
+    if in_use > 0 {
+        let shares: Vec<String> = slots[..in_use].iter().map(|s| format!("{s:?}")).collect();
+        eprintln!(
+            "sweep: {} runs to train, {in_use} side by side, each on {threads} thread(s) pinned to CPUs {}",
+            queue.len(),
+            shares.join(", ")
+        );
+    }
+    let mut free: Vec<usize> = (0..slots.len()).rev().collect();
+    let mut workers: Vec<Worker> = Vec::new();
+    let mut stopping: Option<String> = None;
+    let mut passed_on = false;
+    loop {
+        if stopping.is_none() {
+            stopping = signals::pending().map(String::from);
+        }
+        if stopping.is_some() && !passed_on {
+            passed_on = true;
+            for w in &workers {
+                // SAFETY: kill sends a signal to our own child, which we have not reaped.
+                unsafe { libc::kill(w.child.id() as libc::pid_t, libc::SIGTERM) };
+            }
+        }
+        while stopping.is_none() && !free.is_empty() {
+            let Some(run) = queue.pop_front() else { break };
+            let slot = free.pop().expect("a free slot");
+            match spawn(plan_dir, plan, run, &slots[slot], threads, quiet) {
+                Ok((child, pipes)) => workers.push(Worker { run: run.index, slot, child, pipes }),
+                Err(e) => {
+                    free.push(slot);
+                    eprintln!("== [{}/{total}] {}: FAILED: {e:#}", run.index, run.name);
+                    failed.push((run.index, format!("{e:#}")));
+                }
+            }
+        }
+        if workers.is_empty() {
+            break;
+        }
+        let mut k = 0;
+        while k < workers.len() {
+            match workers[k].child.try_wait().context("waiting for a worker")? {
+                None => k += 1,
+                Some(status) => {
+                    let w = workers.swap_remove(k);
+                    for p in w.pipes {
+                        let _ = p.join();
+                    }
+                    free.push(w.slot);
+                    let run = &plan.runs[w.run];
+                    match ended(plan, plan_dir, run, status) {
+                        Ended::Done => {
+                            done += 1;
+                            ran += 1;
+                        }
+                        Ended::Busy => busy.push(run.index),
+                        Ended::Stopped => {
+                            stopping.get_or_insert_with(|| "a signal".into());
+                        }
+                        Ended::Failed(message) => failed.push((run.index, message)),
+                    }
+                }
+            }
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    if let Some(signal) = stopping {
+        return Err(Interrupted {
+            signal,
+            step: 0,
+            dir: plan_dir.to_path_buf(),
+            resume_with: Some(format!("moderate sweep run {}", plan_dir.display())),
+        }
+        .into());
+    }
+    busy.sort_unstable();
+    failed.sort_unstable_by_key(|f| f.0);
+    super::run::finish(plan_dir, done, ran, &busy, &failed)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::slots;
+
+    #[test]
+    fn every_run_gets_its_threads_worth_of_cpus_shared_in_turn_when_they_run_out() {
+        assert_eq!(slots(&[0, 1], 2, 1), vec![vec![0], vec![1]]);
+        assert_eq!(slots(&[0, 1, 2, 3], 2, 2), vec![vec![0, 1], vec![2, 3]]);
+        // Three CPUs, two runs of one thread: one idles.
+        assert_eq!(slots(&[4, 5, 6], 2, 1), vec![vec![4], vec![5]]);
+        assert_eq!(slots(&[0, 1], 3, 1), vec![vec![0], vec![1], vec![0]]);
+        assert_eq!(slots(&[0, 1, 2], 2, 2), vec![vec![0, 1], vec![0, 2]]);
+        // More threads than CPUs: each run gets them all, once.
+        assert_eq!(slots(&[3, 7], 1, 4), vec![vec![3, 7]]);
+    }
+}
