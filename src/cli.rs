@@ -57,6 +57,10 @@ enum Command {
         /// Frame size of --video.
         #[arg(long, value_name = "WxH", default_value = "480x480", value_parser = crate::video::parse_size, requires = "video")]
         video_size: (usize, usize),
+        /// Let --video replace an existing file that is not an MP4 video (never a run's file
+        /// or a checkpoint).
+        #[arg(long, requires = "video")]
+        overwrite: bool,
     },
     /// Write one seed's actor alone as safetensors or ONNX (layouts in docs/export.md).
     Export {
@@ -78,6 +82,10 @@ enum Command {
         /// (opset 13), observation in, action in the env's bounds out.
         #[arg(long, value_enum, default_value_t = crate::export::Format::Safetensors)]
         format: crate::export::Format,
+        /// Let --out replace an existing file of another kind than --format's (never a run's
+        /// file or a checkpoint).
+        #[arg(long)]
+        overwrite: bool,
     },
     /// Benchmarks that print one JSON line of figures.
     Bench {
@@ -204,7 +212,7 @@ fn run(cli: Cli) -> Result<()> {
     graphs::cpu::cpu().map_err(anyhow::Error::msg)?;
     match cli.command {
         Command::Train(args) => train(*args),
-        Command::Eval { checkpoint, policy, episodes, agent_seed, env_seed, best, video, video_size } => {
+        Command::Eval { checkpoint, policy, episodes, agent_seed, env_seed, best, video, video_size, overwrite } => {
             let checkpoint = match (checkpoint, best) {
                 (Some(c), true) => Some(crate::train::best::best_actors_beside(&c)?),
                 (c, _) => c,
@@ -214,7 +222,7 @@ fn run(cli: Cli) -> Result<()> {
                 (None, Some(c)) => crate::eval::Source::Checkpoint { path: c, agent_seed },
                 (None, None) => unreachable!("clap requires --checkpoint without --policy"),
             };
-            let video = video.as_deref().map(|out| crate::eval::Video { out, size: video_size });
+            let video = video.as_deref().map(|out| crate::eval::Video { out, size: video_size, overwrite });
             let (e, recorded) = crate::eval::evaluate(source, episodes, env_seed, video)?;
             if let Some(r) = &e.best {
                 writeln!(
@@ -244,10 +252,10 @@ fn run(cli: Cli) -> Result<()> {
             writeln!(Stdout, "{json}")?;
             Ok(())
         }
-        Command::Export { checkpoint, out, agent_seed, best, format } => {
+        Command::Export { checkpoint, out, agent_seed, best, format, overwrite } => {
             let checkpoint = if best { crate::train::best::best_actors_beside(&checkpoint)? } else { checkpoint };
             let actor = crate::export::load_actor(&checkpoint, agent_seed)?;
-            crate::export::export_as(&actor, &out, format)?;
+            crate::export::export_to(&actor, &out, format, overwrite)?;
             let (seed, n) = (actor.seed, actor.tensors.len());
             let from = actor.best.as_ref().map_or(String::new(), |r| format!(" (its best, from step {})", r.step));
             match format {

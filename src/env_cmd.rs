@@ -1,6 +1,7 @@
 //! `moderate env ...`: commands for people who debug environments — list the ids, show a task's
 //! spaces and options, replay actions from a given state as exact JSON lines, and benchmark
 //! stepping against Gymnasium. The environments themselves live in the `envs` crate.
+use crate::out_guard::{Kind, Output};
 use crate::output::Stdout;
 use anyhow::{bail, Context, Result};
 use clap::Subcommand;
@@ -34,9 +35,14 @@ pub enum EnvCommand {
         /// JSON file: a list of action lists.
         #[arg(long)]
         actions: PathBuf,
-        /// Write the JSON lines here instead of stdout.
+        /// Write the JSON lines here instead of stdout (refused when it is a run's file, a
+        /// checkpoint, an input, or an existing file that does not hold JSON lines).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Let --out replace an existing file that does not hold JSON lines (never a run's
+        /// file or a checkpoint).
+        #[arg(long, requires = "out")]
+        overwrite: bool,
         /// Constructor option as key=value; repeatable.
         #[arg(long = "opt")]
         opts: Vec<String>,
@@ -66,7 +72,21 @@ pub fn run(cmd: EnvCommand) -> Result<()> {
             Ok(())
         }
         EnvCommand::Info { id, opts } => info(&id, &envs::parse_options(&opts)?),
-        EnvCommand::Replay { env, init, actions, out, opts } => {
+        EnvCommand::Replay { env, init, actions, out, opts, overwrite } => {
+            // Before any work: where the lines go, never over a run's files or the inputs.
+            let out = match &out {
+                Some(path) => Some(
+                    Output {
+                        flag: "--out",
+                        path,
+                        kind: Kind::JsonLines,
+                        inputs: &[("--init", &init), ("--actions", &actions)],
+                        overwrite,
+                    }
+                    .check()?,
+                ),
+                None => None,
+            };
             replay(&env, &envs::parse_options(&opts)?, &init, &actions, out.as_deref())
         }
         EnvCommand::Bench { env, steps, gym_python } => bench(env.as_deref(), steps, gym_python.as_deref()),
@@ -136,10 +156,11 @@ fn replay(id: &str, options: &Options, init: &Path, actions: &Path, out: Option<
         .map(|(t, a)| float_list(a, &format!("{}: action {t}", actions.display())))
         .collect::<Result<_>>()?;
     env.set_state(&qpos, &qvel)?;
+    // Into a file, the lines go whole or not at all (write_atomic): a replay that fails
+    // half-way leaves what was there.
+    let mut lines: Vec<u8> = Vec::new();
     let mut sink: Box<dyn Write> = match out {
-        Some(path) => Box::new(std::io::BufWriter::new(
-            std::fs::File::create(path).with_context(|| format!("could not create {}", path.display()))?,
-        )),
+        Some(_) => Box::new(&mut lines),
         None => Box::new(std::io::BufWriter::new(Stdout)),
     };
     for (t, action) in actions.iter().enumerate() {
@@ -158,6 +179,10 @@ fn replay(id: &str, options: &Options, init: &Path, actions: &Path, out: Option<
         }
     }
     sink.flush()?;
+    drop(sink);
+    if let Some(path) = out {
+        crate::atomic::write_atomic(path, &lines).with_context(|| format!("--out {}", path.display()))?;
+    }
     Ok(())
 }
 

@@ -40,6 +40,8 @@ pub struct Video<'a> {
     pub out: &'a Path,
     /// Width and height in pixels.
     pub size: (usize, usize),
+    /// Replace an existing file that is not an MP4 video (`--overwrite`).
+    pub overwrite: bool,
 }
 
 /// `moderate eval`: the deterministic policy of `source` over `episodes` episodes (reset seeds
@@ -56,8 +58,13 @@ pub fn evaluate(
         bail!("--episodes must be at least 1");
     }
     if let Some(v) = video {
-        // Before any compile or episode: a video that cannot be written is refused first.
-        check_out(v.out)?;
+        // Before any compile or episode: a video that cannot be written is refused first, and
+        // never in place of the file the policy comes from.
+        let input = match source {
+            Source::Checkpoint { path, .. } => ("--checkpoint", path),
+            Source::Policy(path) => ("--policy", path),
+        };
+        check_out(v.out, &[input], v.overwrite)?;
     }
     match source {
         Source::Checkpoint { path, agent_seed } => {

@@ -19,18 +19,17 @@
 //! The file is not a checkpoint: it has no `format_version` and no checksum, on purpose, so
 //! that `eval --checkpoint` and `train --resume` refuse it by name, and so that its metadata is
 //! only what the format above lists for other tools. The output path is checked before writing
-//! ([`check_out`]): an export must never take the place of a checkpoint, of a run's file or of
-//! a non-file.
+//! by [`out_guard`](crate::out_guard): an export never takes the place of its checkpoint, of a
+//! run's file, of a checkpoint or of a non-file.
 
 use crate::atomic::write_atomic;
-use crate::checkpoint::{is_checkpoint, write_target, Checkpoint, HostTensor};
+use crate::checkpoint::{Checkpoint, HostTensor};
 use crate::config::TrainConfig;
+use crate::out_guard::{Kind, Output};
 use crate::policy::{ExportMeta, Policy, PolicyKind};
 use crate::train::best::{read_record, BestRecord};
-use crate::train::rundir::run_owning;
 use anyhow::{anyhow, bail, Context, Result};
 use std::collections::BTreeMap;
-use std::os::unix::fs::MetadataExt;
 use std::path::{Path, PathBuf};
 
 /// One seed's actor from a checkpoint: its config, index among the run's seeds, and the
@@ -84,45 +83,6 @@ pub fn load_actor(path: &Path, seed: Option<u64>) -> Result<Actor> {
     Ok(Actor { cfg, seed, source: path.to_path_buf(), tensors, best })
 }
 
-/// The file that exporting to `out` replaces (a symlink's target), after refusing, with `out`
-/// named: what [`write_target`] refuses (a directory, fifo, device, socket, dangling symlink),
-/// the `checkpoint` itself under any name (hard links, `..`), a run's own files (its
-/// `config.toml`, logs, `summary.json`, anything in `tb/` or `checkpoints/`; a new file beside
-/// them is fine), any path in a `checkpoints/` directory holding a `latest.safetensors`, and an
-/// existing checkpoint of ours anywhere.
-pub fn check_out(checkpoint: &Path, out: &Path) -> Result<PathBuf> {
-    let target = write_target(out)?;
-    let shown = if target != out {
-        format!("--out {} (a symlink to {})", out.display(), target.display())
-    } else {
-        format!("--out {}", out.display())
-    };
-    if let (Ok(a), Ok(b)) = (std::fs::metadata(&target), std::fs::metadata(checkpoint)) {
-        if (a.dev(), a.ino()) == (b.dev(), b.ino()) {
-            bail!("{shown} is the --checkpoint file {}: exporting would overwrite the run's checkpoint; choose another --out", checkpoint.display());
-        }
-    }
-    let parent = match target.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    let parent = std::fs::canonicalize(parent)
-        .with_context(|| format!("{shown}: cannot open its directory {}", parent.display()))?;
-    if let Some(run) = run_owning(&target) {
-        bail!("{shown} is a file of the run in {} (its config.toml, logs, summary.json, tb/ and checkpoints/ are written by training alone); choose another path", run.display());
-    }
-    if parent.file_name().is_some_and(|n| n == "checkpoints") {
-        let run = parent.parent().unwrap_or(Path::new("/"));
-        if run.join("config.toml").exists() || parent.join("latest.safetensors").exists() {
-            bail!("{shown} is inside the checkpoints directory of the run {}, which only training writes; choose a path outside it", run.display());
-        }
-    }
-    if is_checkpoint(&target) {
-        bail!("{shown} is a moderate checkpoint: an export does not replace one (remove it first if it is no longer needed)");
-    }
-    Ok(target)
-}
-
 /// What `moderate export --format` writes.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
 pub enum Format {
@@ -134,16 +94,26 @@ pub enum Format {
 }
 
 /// Write the actor as a standalone safetensors file (layout in this module's doc), to `out`
-/// once [`check_out`] allows it.
+/// once the output guard allows it.
 pub fn export(actor: &Actor, out: &Path) -> Result<()> {
     export_as(actor, out, Format::Safetensors)
 }
 
-/// Write the actor to `out` in `format`, once [`check_out`] allows it. The ONNX model is built
-/// from the safetensors form read back as a [`Policy`], so both formats pass the same checks
-/// and compute the same network.
+/// [`export_to`] without `--overwrite`.
 pub fn export_as(actor: &Actor, out: &Path, format: Format) -> Result<()> {
-    let target = check_out(&actor.source, out)?;
+    export_to(actor, out, format, false)
+}
+
+/// Write the actor to `out` in `format`, once the output guard allows it (`overwrite`: also in
+/// place of a file of another kind). The ONNX model is built from the safetensors form read
+/// back as a [`Policy`], so both formats pass the same checks and compute the same network.
+pub fn export_to(actor: &Actor, out: &Path, format: Format, overwrite: bool) -> Result<()> {
+    let kind = match format {
+        Format::Safetensors => Kind::Safetensors,
+        Format::Onnx => Kind::Onnx,
+    };
+    let target =
+        Output { flag: "--out", path: out, kind, inputs: &[("--checkpoint", &actor.source)], overwrite }.check()?;
     let file = actor_file(actor)?;
     match format {
         Format::Safetensors => file.save_atomic(&target),

@@ -35,6 +35,7 @@ pub mod eval;
 pub mod export;
 pub mod metrics;
 pub mod onnx;
+pub mod out_guard;
 pub mod output;
 pub mod policy;
 pub mod replay;

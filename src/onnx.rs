@@ -20,7 +20,7 @@
 //! - `producer_name` "moderate", `producer_version` the crate's version, `metadata_props`
 //!   `algo`, `env`, `env_options` (a JSON list), `seed`.
 //!
-//! Not here: the checks on the output path (`export::check_out`), the safetensors export.
+//! Not here: the checks on the output path (`out_guard`), the safetensors export.
 
 use crate::policy::{Dense, Policy};
 use ndarray::Array1;

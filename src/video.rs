@@ -18,7 +18,8 @@
 //! Not here: the pixels (`envs/src/render.rs`), the policy and its episodes (`eval.rs`).
 
 use crate::checkpoint::write_target;
-use anyhow::{anyhow, bail, Result};
+use crate::out_guard::{Kind, Output};
+use anyhow::{anyhow, bail, Context, Result};
 use envs::render::Renderer;
 use envs::Env;
 use std::path::{Path, PathBuf};
@@ -64,9 +65,11 @@ fn check_size((w, h): (usize, usize)) -> std::result::Result<(), String> {
 }
 
 /// Refuse what the video cannot be written as or to, before any episode runs: an extension
-/// other than `.mp4`, a directory or other non-file, a missing directory. Returns the file to
-/// replace (a symlink's target).
-pub fn check_out(out: &Path) -> Result<PathBuf> {
+/// other than `.mp4`, a missing directory, and what the output guard refuses
+/// ([`out_guard`](crate::out_guard): a run's files, a checkpoint, one of `inputs`, a non-file,
+/// and unless `overwrite` a file that is not an MP4). Returns the file to replace (a symlink's
+/// target).
+pub fn check_out(out: &Path, inputs: &[(&str, &Path)], overwrite: bool) -> Result<PathBuf> {
     let ext = out.extension().map(|e| e.to_string_lossy().to_lowercase());
     match ext.as_deref() {
         Some("mp4") => {}
@@ -80,7 +83,7 @@ pub fn check_out(out: &Path) -> Result<PathBuf> {
             bail!("--video {}: no file extension; the only format is MP4 (H.264): name the file *.mp4", out.display())
         }
     }
-    let target = write_target(out)?;
+    let target = write_target(out).with_context(|| format!("--video {}", out.display()))?;
     let dir = match target.parent() {
         Some(d) if !d.as_os_str().is_empty() => d,
         _ => Path::new("."),
@@ -88,12 +91,14 @@ pub fn check_out(out: &Path) -> Result<PathBuf> {
     if !dir.is_dir() {
         bail!("--video {}: the directory {} does not exist", out.display(), dir.display());
     }
-    Ok(target)
+    Output { flag: "--video", path: out, kind: Kind::Mp4, inputs, overwrite }.check()
 }
 
 /// Run one episode per reset seed with `policy` (observation -> action within the env's
 /// bounds), each capped at `max_steps` steps if given (else the env's TimeLimit ends it),
-/// rendering `size` (width, height) frames, and write them as an MP4 video to `out`.
+/// rendering `size` (width, height) frames, and write them as an MP4 video to `out`, refused
+/// before any episode as [`check_out`] refuses it, except for the kind of a file already
+/// there (that is the command's to check, which knows `--overwrite`).
 pub fn record_episodes(
     env: &mut dyn Env,
     reset_seeds: &[u64],
@@ -105,7 +110,9 @@ pub fn record_episodes(
     if reset_seeds.is_empty() {
         bail!("a video needs at least one episode");
     }
-    let target = check_out(out)?;
+    // The kind of a file already there is the command's to check (it knows `--overwrite`);
+    // everything else the guard refuses is refused here too.
+    let target = check_out(out, &[], true)?;
     check_size(size).map_err(|e| anyhow!(e))?;
     let mut renderer = Renderer::new(env, size.0, size.1)?;
     let mut encoder = H264::new(size, env.dt())?;
@@ -289,8 +296,11 @@ mod tests {
     #[test]
     fn extensions() {
         let dir = std::env::temp_dir();
-        assert!(check_out(&dir.join("a.gif")).unwrap_err().to_string().contains("unsupported video format .gif"));
-        assert!(check_out(&dir.join("a")).unwrap_err().to_string().contains("no file extension"));
-        assert!(check_out(&dir.join("a.MP4")).is_ok());
+        assert!(check_out(&dir.join("a.gif"), &[], false)
+            .unwrap_err()
+            .to_string()
+            .contains("unsupported video format .gif"));
+        assert!(check_out(&dir.join("a"), &[], false).unwrap_err().to_string().contains("no file extension"));
+        assert!(check_out(&dir.join("a.MP4"), &[], false).is_ok());
     }
 }

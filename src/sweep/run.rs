@@ -287,7 +287,13 @@ pub fn run_plan(
         match outcome {
             Ok(summary) if summary.interrupted => {
                 let signal = summary.signal.clone().unwrap_or_else(|| "a signal".into());
-                eprintln!("== {head}: stopped by {signal} at step {} with its checkpoint saved", summary.steps);
+                // A stop during the start-up (the compile, say) comes before any checkpoint.
+                let saved = if dir.join("checkpoints/latest.safetensors").exists() {
+                    "with its checkpoint saved".to_string()
+                } else {
+                    "before its first checkpoint (it starts again from step 0)".to_string()
+                };
+                eprintln!("== {head}: stopped by {signal} at step {} {saved}", summary.steps);
                 return Err(Interrupted { signal, step: summary.steps, dir, resume_with: Some(resume) }.into());
             }
             Ok(summary) => {

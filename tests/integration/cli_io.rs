@@ -156,10 +156,11 @@ fn export_through_a_symlink_writes_its_target() {
     let r = run();
     let dir = tempfile::tempdir().unwrap();
     let target = dir.path().join("actor.safetensors");
+    // Not an exported actor: replaced only when asked (the output guard).
     std::fs::write(&target, b"old").unwrap();
     let link = dir.path().join("link.safetensors");
     std::os::unix::fs::symlink("actor.safetensors", &link).unwrap();
-    let o = moderate(&["export", "--checkpoint", s(&r.ck()), "--out", s(&link)], dir.path());
+    let o = moderate(&["export", "--checkpoint", s(&r.ck()), "--out", s(&link), "--overwrite"], dir.path());
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(std::fs::symlink_metadata(&link).unwrap().file_type().is_symlink(), "the symlink was replaced");
     let a = moderate::checkpoint::Checkpoint::load_any(&target).unwrap();
