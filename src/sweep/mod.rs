@@ -23,7 +23,7 @@ pub mod studies;
 use crate::atomic::write_atomic;
 use crate::config::{default_config, parse_count, Algo, ConfigOverrides, TrainConfig, FIELD_NAMES};
 use anyhow::{anyhow, bail, Context, Result};
-pub use run::{run_plan, status_of, RunState, RunStatus};
+pub use run::{open_plan, run_plan, status_of, RunState, RunStatus};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -541,7 +541,12 @@ pub fn main(command: SweepCommand) -> Result<()> {
             // Every client this process creates (one per run trained here) reads it, and no
             // other thread runs yet to read the environment meanwhile.
             std::env::set_var("PJRT_NPROC", threads.to_string());
-            run_plan(&plan, index, expect_plan.as_deref(), quiet, jobs, threads, worker)
+            let opened = run::open_plan(&plan, expect_plan.as_deref())?;
+            if jobs >= 2 && index.is_none() {
+                parallel::run_side_by_side(&plan, &opened, jobs, threads, quiet)
+            } else {
+                run_plan(&plan, &opened, index, quiet, worker)
+            }
         }
         SweepCommand::Slurm(args) => slurm::main(&args),
         SweepCommand::Status { plan } => run::status(&plan),

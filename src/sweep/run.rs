@@ -190,21 +190,9 @@ fn train_one(dir: &Path, run: &PlannedRun, quiet: bool) -> Result<Summary> {
     trainer.run()
 }
 
-/// `moderate sweep run PLAN [--index I]`.
-///
-/// Its runs' XLA clients have `threads` threads (`PJRT_NPROC`, set by the caller). `jobs` >= 2
-/// (without `--index`) runs the rows side by side in worker processes (`parallel.rs`);
-/// `worker` is such a process: its row, run as the in-order loop runs each row
-/// (a row another process holds is skipped, not waited for).
-pub fn run_plan(
-    plan_dir: &Path,
-    index: Option<usize>,
-    expect_plan: Option<&str>,
-    quiet: bool,
-    jobs: usize,
-    threads: usize,
-    worker: bool,
-) -> Result<()> {
+/// The plan of `sweep run PLAN_DIR`, once the stop signals are handled: refused when a task
+/// submitted with `expect_plan` finds another plan there.
+pub fn open_plan(plan_dir: &Path, expect_plan: Option<&str>) -> Result<Plan> {
     signals::install().context("cannot install the SIGINT/SIGTERM/SIGUSR1 handlers")?;
     let plan = Plan::read(plan_dir)?;
     if let Some(id) = expect_plan {
@@ -212,9 +200,14 @@ pub fn run_plan(
             bail!("{} now holds plan {}, not {id}, the plan this task was submitted with (it was replaced): refusing to run its rows; submit the new plan's scripts instead", plan_dir.display(), plan.id);
         }
     }
-    if jobs >= 2 && index.is_none() {
-        return super::parallel::run_side_by_side(plan_dir, &plan, jobs, threads, quiet);
-    }
+    Ok(plan)
+}
+
+/// `moderate sweep run PLAN [--index I]`, one row after another in this process (side by side
+/// is `parallel.rs`), the plan opened by [`open_plan`]. `worker`: this process is a worker of a
+/// side-by-side sweep, given its row, which it runs as the in-order loop runs each row (a row
+/// another process holds is skipped, not waited for).
+pub fn run_plan(plan_dir: &Path, plan: &Plan, index: Option<usize>, quiet: bool, worker: bool) -> Result<()> {
     let rows: Vec<&PlannedRun> = match index {
         Some(i) => vec![plan.row(i, plan_dir)?],
         None => plan.runs.iter().collect(),
