@@ -15,7 +15,7 @@
 //! whose parent dies is sent SIGTERM by the kernel. Each takes its row's lock like any trainer,
 //! so a second `sweep run` on the plan takes only the rows nobody holds.
 
-use super::run::{record_failure, status_of, RunState, FAILURE_JSON};
+use super::run::{record_failure, status_of, unless_skipped, RunState, FAILURE_JSON};
 use super::{Plan, PlannedRun};
 use crate::train::signals::{self, Interrupted};
 use anyhow::{Context, Result};
@@ -162,19 +162,8 @@ pub fn run_side_by_side(plan_dir: &Path, plan: &Plan, jobs: usize, threads: usiz
     let (mut done, mut ran, mut busy, mut failed) = (0usize, 0usize, Vec::new(), Vec::<(usize, String)>::new());
     let mut queue: std::collections::VecDeque<&PlannedRun> = std::collections::VecDeque::new();
     for run in &plan.runs {
-        let dir = plan.run_dir(plan_dir, run);
-        let status = status_of(&dir, run.steps)?;
-        let head = format!("[{}/{total}] {}", run.index, run.name);
-        match status.state {
-            RunState::Done => {
-                eprintln!("== {head}: done ({} steps), skipped", status.step);
-                done += 1;
-            }
-            RunState::Running => {
-                eprintln!("== {head}: running in another process, skipped");
-                busy.push(run.index);
-            }
-            _ => queue.push_back(run),
+        if unless_skipped(plan, plan_dir, run, true, &mut done, &mut busy)?.is_some() {
+            queue.push_back(run);
         }
     }
     let in_use = slots.len().min(queue.len());

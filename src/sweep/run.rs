@@ -190,6 +190,34 @@ fn train_one(dir: &Path, run: &PlannedRun, quiet: bool) -> Result<Summary> {
     trainer.run()
 }
 
+/// A row's directory, status and heading, or `None` when it is skipped before it runs: done
+/// (counted in `done`), or, where `skip_running`, held by another process (added to `busy`).
+pub(super) fn unless_skipped(
+    plan: &Plan,
+    plan_dir: &Path,
+    run: &PlannedRun,
+    skip_running: bool,
+    done: &mut usize,
+    busy: &mut Vec<usize>,
+) -> Result<Option<(PathBuf, RunStatus, String)>> {
+    let dir = plan.run_dir(plan_dir, run);
+    let status = status_of(&dir, run.steps)?;
+    let head = format!("[{}/{}] {}", run.index, plan.runs.len(), run.name);
+    match status.state {
+        RunState::Done => {
+            eprintln!("== {head}: done ({} steps), skipped", status.step);
+            *done += 1;
+            Ok(None)
+        }
+        RunState::Running if skip_running => {
+            eprintln!("== {head}: running in another process, skipped");
+            busy.push(run.index);
+            Ok(None)
+        }
+        _ => Ok(Some((dir, status, head))),
+    }
+}
+
 /// The plan of `sweep run PLAN_DIR`, once the stop signals are handled: refused when a task
 /// submitted with `expect_plan` finds another plan there.
 pub fn open_plan(plan_dir: &Path, expect_plan: Option<&str>) -> Result<Plan> {
@@ -212,7 +240,6 @@ pub fn run_plan(plan_dir: &Path, plan: &Plan, index: Option<usize>, quiet: bool,
         Some(i) => vec![plan.row(i, plan_dir)?],
         None => plan.runs.iter().collect(),
     };
-    let total = plan.runs.len();
     let resume = match index {
         Some(i) => format!("moderate sweep run {} --index {i}", plan_dir.display()),
         None => format!("moderate sweep run {}", plan_dir.display()),
@@ -229,20 +256,12 @@ pub fn run_plan(plan_dir: &Path, plan: &Plan, index: Option<usize>, quiet: bool,
             }
             .into());
         }
-        let dir = plan.run_dir(plan_dir, run);
-        let status = status_of(&dir, run.steps)?;
-        let head = format!("[{}/{total}] {}", run.index, run.name);
+        let Some((dir, status, head)) =
+            unless_skipped(plan, plan_dir, run, index.is_none() || worker, &mut done, &mut busy)?
+        else {
+            continue;
+        };
         match status.state {
-            RunState::Done => {
-                eprintln!("== {head}: done ({} steps), skipped", status.step);
-                done += 1;
-                continue;
-            }
-            RunState::Running if index.is_none() || worker => {
-                eprintln!("== {head}: running in another process, skipped");
-                busy.push(run.index);
-                continue;
-            }
             RunState::Running => {
                 // A task restarted while the trainer of its previous allocation still writes its
                 // last checkpoint: wait for it a while, then ask to be tried again later.

@@ -23,6 +23,7 @@ mod limits;
 mod matmul_precision;
 mod older_runs;
 mod onnx;
+mod out_guard;
 mod reliability;
 mod report;
 mod run_dir;
