@@ -264,6 +264,22 @@ fn changes_from_paper(cfg: &TrainConfig) -> Vec<(String, serde_json::Value)> {
         .collect()
 }
 
+/// `cfg` with every -0.0 made 0.0: the two are one value of any field (`--set
+/// action_noise=-0.0` is the default 0.0), so one run, under one name.
+fn with_positive_zeros(cfg: TrainConfig) -> TrainConfig {
+    fn walk(v: &mut serde_json::Value) {
+        match v {
+            serde_json::Value::Number(n) if n.is_f64() && n.as_f64() == Some(0.0) => *v = serde_json::json!(0.0),
+            serde_json::Value::Array(items) => items.iter_mut().for_each(walk),
+            serde_json::Value::Object(fields) => fields.values_mut().for_each(walk),
+            _ => {}
+        }
+    }
+    let mut value = serde_json::to_value(&cfg).expect("a config serialises");
+    walk(&mut value);
+    serde_json::from_value(value).expect("a config reads back what it wrote")
+}
+
 /// 64-bit FNV-1a: a stable hash (Rust's `DefaultHasher` may change between releases, and run
 /// directory names must not).
 fn fnv1a(bytes: &[u8]) -> u64 {
@@ -345,6 +361,7 @@ pub fn build_plan(args: &PlanArgs, command: String) -> Result<Plan> {
             for (key, value) in cell.settings.iter().chain(&settings) {
                 overrides_of(key, value)?.apply(&mut cfg);
             }
+            let mut cfg = with_positive_zeros(cfg);
             if let Some(steps) = args.steps {
                 cfg.steps = steps;
             }

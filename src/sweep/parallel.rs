@@ -121,7 +121,7 @@ enum Ended {
 
 fn ended(plan: &Plan, plan_dir: &Path, run: &PlannedRun, status: std::process::ExitStatus) -> Ended {
     let dir = plan.run_dir(plan_dir, run);
-    let state = status_of(&dir, run.steps).map(|s| s.state);
+    let state = status_of(&dir, run).map(|s| s.state);
     match status.code() {
         Some(0) if matches!(state, Ok(RunState::Done)) => Ended::Done,
         Some(0) => Ended::Busy,

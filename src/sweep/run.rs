@@ -106,8 +106,37 @@ fn read_summary(dir: &Path) -> Option<Summary> {
     serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).ok()?).ok()
 }
 
-/// The state of the run in `dir` planned for `planned` steps, from the directory alone.
-pub fn status_of(dir: &Path, planned: u64) -> Result<RunStatus> {
+/// Why the run in `dir` is not the one `run` plans, if it is not: its `config.toml` cannot be
+/// read, or differs from the row's config other than in `steps` (a directory swapped for
+/// another run's, or the row's run trained with other settings).
+fn not_the_planned_run(dir: &Path, run: &PlannedRun) -> Option<String> {
+    let path = dir.join("config.toml");
+    let run_cfg = std::fs::read_to_string(&path)
+        .map_err(anyhow::Error::from)
+        .and_then(|text| TrainConfig::from_toml_str(&text))
+        .with_context(|| format!("{}", path.display()));
+    let run_cfg = match run_cfg {
+        Ok(c) => c,
+        Err(e) => {
+            return Some(format!("{} cannot be checked against row {} of the plan: {e:#}", dir.display(), run.index))
+        }
+    };
+    let diffs = config_differences(&run_cfg, &run.config, &["steps"]);
+    (!diffs.is_empty()).then(|| {
+        let diffs = diffs.join("\n  ").replace("checkpoint ", "run directory ").replace("config.toml ", "plan ");
+        format!(
+            "{} holds another run than row {} of the plan (its config.toml differs):\n  {diffs}",
+            dir.display(),
+            run.index
+        )
+    })
+}
+
+/// The state of `run`'s directory `dir`, from the directory alone. A directory that holds
+/// another run than the row's (its `config.toml` unreadable or different) is failed, with the
+/// reason, whether or not that run finished.
+pub fn status_of(dir: &Path, run: &PlannedRun) -> Result<RunStatus> {
+    let planned = run.steps;
     let mut status = RunStatus { state: RunState::NotStarted, step: 0, last_eval: None, error: None };
     if !dir.is_dir() {
         return Ok(status);
@@ -122,6 +151,10 @@ pub fn status_of(dir: &Path, planned: u64) -> Result<RunStatus> {
         }
     }
     let summary_done = read_summary(dir).is_some_and(|s| !s.interrupted && s.steps >= planned);
+    let started = checkpoint.is_file() || summary_done || dir.join("config.toml").exists();
+    if status.error.is_none() && started {
+        status.error = not_the_planned_run(dir, run);
+    }
     status.state = if is_locked(dir)? {
         status.step = status.step.max(last_logged_step(dir).unwrap_or(0));
         RunState::Running
@@ -168,19 +201,9 @@ pub(super) fn record_failure(dir: &Path, error: &str) -> Result<()> {
 /// Trains `run` in `dir` to its planned steps: a new run, or a resumed one whose `config.toml`
 /// must be the plan's (except `steps`).
 fn train_one(dir: &Path, run: &PlannedRun, quiet: bool) -> Result<Summary> {
-    let run_cfg_path = dir.join("config.toml");
-    let mut trainer = if run_cfg_path.is_file() {
-        let text = std::fs::read_to_string(&run_cfg_path)
-            .with_context(|| format!("cannot read {}", run_cfg_path.display()))?;
-        let run_cfg = TrainConfig::from_toml_str(&text).with_context(|| format!("{}", run_cfg_path.display()))?;
-        let diffs = config_differences(&run_cfg, &run.config, &["steps"]);
-        if !diffs.is_empty() {
-            let diffs = diffs.join("\n  ").replace("checkpoint ", "run directory ").replace("config.toml ", "plan ");
-            bail!(
-                "{} holds another run than row {} of the plan (its config.toml differs):\n  {diffs}",
-                dir.display(),
-                run.index
-            );
+    let mut trainer = if dir.join("config.toml").is_file() {
+        if let Some(why) = not_the_planned_run(dir, run) {
+            bail!(why);
         }
         Trainer::resume(dir, Some(run.steps))?
     } else {
@@ -201,7 +224,7 @@ pub(super) fn unless_skipped(
     busy: &mut Vec<usize>,
 ) -> Result<Option<(PathBuf, RunStatus, String)>> {
     let dir = plan.run_dir(plan_dir, run);
-    let status = status_of(&dir, run.steps)?;
+    let status = status_of(&dir, run)?;
     let head = format!("[{}/{}] {}", run.index, plan.runs.len(), run.name);
     match status.state {
         RunState::Done => {
@@ -320,12 +343,9 @@ pub fn run_plan(plan_dir: &Path, plan: &Plan, index: Option<usize>, quiet: bool,
             // lock, or already finished it): not a failure of the run.
             Err(e)
                 if e.downcast_ref::<InUse>().is_some()
-                    || matches!(
-                        status_of(&dir, run.steps).map(|s| s.state),
-                        Ok(RunState::Running | RunState::Done)
-                    ) =>
+                    || matches!(status_of(&dir, run).map(|s| s.state), Ok(RunState::Running | RunState::Done)) =>
             {
-                if status_of(&dir, run.steps).is_ok_and(|s| s.state == RunState::Done) {
+                if status_of(&dir, run).is_ok_and(|s| s.state == RunState::Done) {
                     eprintln!("== {head}: done by another process");
                     done += 1;
                     continue;
@@ -423,7 +443,7 @@ pub fn status(plan_dir: &Path) -> Result<()> {
     let mut failures = Vec::new();
     for run in &plan.runs {
         let dir: PathBuf = plan.run_dir(plan_dir, run);
-        let st = status_of(&dir, run.steps)?;
+        let st = status_of(&dir, run)?;
         *counts.entry(st.state.name()).or_default() += 1;
         if let Some(e) = &st.error {
             failures.push(format!("row {}: {e}", run.index));

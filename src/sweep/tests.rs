@@ -101,6 +101,11 @@ fn subsets_seeds_settings_and_split_seeds() {
             r.name
         );
     }
+    // -0.0 is 0.0: the same run, under the same name, as the default.
+    let zero = plan_of(&["table1", "--algos", "sac", "--envs", "Hopper-v4", "--set", "action_noise=-0.0"]).unwrap();
+    let default = plan_of(&["table1", "--algos", "sac", "--envs", "Hopper-v4"]).unwrap();
+    assert_eq!(zero.runs[0].name, default.runs[0].name);
+    assert!(zero.runs[0].changes.is_empty() && zero.runs[0].config.action_noise.is_sign_positive());
     // The bias interval follows the evaluation interval unless set.
     let p = plan_of(&["table3", "--set", "eval_every=5000"]).unwrap();
     assert!(p.runs.iter().all(|r| r.config.bias_every == 5000));

@@ -1,6 +1,8 @@
 //! `moderate bench backends`: every candidate is measured in a child process of its own and
 //! checked against Eigen at its own precision; `bench train` compares variants side by side;
-//! bad flags are clear errors.
+//! bad flags are clear errors. `bench train` runs DDPG here, the smallest update to compile:
+//! what these tests check (the variants, rounds and records of what ran) is the same for every
+//! algorithm.
 
 use std::process::Command;
 
@@ -57,18 +59,15 @@ fn assert_onednn_bf16_row(r: &serde_json::Value, kernel: bool) {
 
 #[test]
 fn backends_measures_each_candidate_at_both_precisions_in_its_own_process() {
-    let j = backends("xnnpack,onednn_custom_call", "f32,bf16", None);
-    let want = [
-        ("eigen", "f32"),
-        ("onednn_custom_call", "f32"),
-        ("xnnpack", "f32"),
-        ("eigen", "bf16"),
-        ("onednn_custom_call", "bf16"),
-        ("xnnpack", "bf16"),
-    ];
+    // Our custom call at both precisions, and one of XLA's own paths (a candidate made of
+    // compile options) at f32, its bf16 program being one more compile that checks nothing new.
+    let j = backends("onednn_custom_call", "f32,bf16", None);
+    let want = [("eigen", "f32"), ("onednn_custom_call", "f32"), ("eigen", "bf16"), ("onednn_custom_call", "bf16")];
     assert_eq!(rows_named(&j), ok_rows(&want));
     let rows = j["rows"].as_array().unwrap();
-    for r in rows {
+    let xla_option = backends("xnnpack", "f32", None);
+    assert_eq!(rows_named(&xla_option), ok_rows(&[("eigen", "f32"), ("xnnpack", "f32")]));
+    for r in rows.iter().chain(xla_option["rows"].as_array().unwrap()) {
         assert!(r["update_ms"].as_f64().unwrap() > 0.0 && r["matmuls_gflops_per_s"].as_f64().unwrap() > 0.0, "{r}");
         assert!(
             r["max_relative_difference_after_3_updates"].as_f64().unwrap() <= j["tolerance"].as_f64().unwrap(),
@@ -78,7 +77,7 @@ fn backends_measures_each_candidate_at_both_precisions_in_its_own_process() {
     // Eigen at f32 is the reference itself; bf16 operands move the state away from f32's, and
     // the row says by how much.
     assert_eq!(rows[0]["max_relative_difference_after_3_updates"], 0.0);
-    assert!(rows[3]["max_relative_difference_from_f32_eigen"].as_f64().unwrap() > 1e-4, "{}", rows[3]);
+    assert!(rows[2]["max_relative_difference_from_f32_eigen"].as_f64().unwrap() > 1e-4, "{}", rows[2]);
     // oneDNN has an f32 matmul on every x86-64 CPU, and the row names the kernels that ran.
     let kernels = rows[1]["onednn_kernels"].as_array().unwrap();
     assert!(!kernels.is_empty() && kernels.iter().all(|k| k.as_str().is_some_and(|k| !k.is_empty())), "{}", rows[1]);
@@ -91,7 +90,7 @@ fn backends_measures_each_candidate_at_both_precisions_in_its_own_process() {
         j["cpu"]
     );
     assert_eq!(j["cpu"], graphs::cpu::describe());
-    assert_onednn_bf16_row(&rows[4], kernel);
+    assert_onednn_bf16_row(&rows[3], kernel);
     // The peak assumes the vector width this CPU has.
     let cpu = graphs::cpu::visible();
     let lanes = if cpu.avx512 {
@@ -119,7 +118,8 @@ fn backends_measures_each_candidate_at_both_precisions_in_its_own_process() {
 
 #[test]
 fn train_compares_dot_backends_and_records_what_ran() {
-    let args = ["bench", "train", "--env", "Pendulum-v1", "--updates", "10", "--dot-backend", "xla,onednn"];
+    let args =
+        ["bench", "train", "--algo", "ddpg", "--env", "Pendulum-v1", "--updates", "10", "--dot-backend", "xla,onednn"];
     let o = moderate().args(args).output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
@@ -135,7 +135,18 @@ fn train_compares_dot_backends_and_records_what_ran() {
     // run under the AVX2 cap falls back to XLA's dot with the one-line note that names the cap.
     let bench = |cap: &str, precision: &str| {
         let o = moderate()
-            .args(["bench", "train", "--env", "Pendulum-v1", "--updates", "10", "--dot-backend", "onednn"])
+            .args([
+                "bench",
+                "train",
+                "--algo",
+                "ddpg",
+                "--env",
+                "Pendulum-v1",
+                "--updates",
+                "10",
+                "--dot-backend",
+                "onednn",
+            ])
             .args(["--matmul-precision", precision])
             .env("MODERATE_MAX_CPU_ISA", cap)
             .output()
@@ -157,7 +168,7 @@ fn train_compares_dot_backends_and_records_what_ran() {
     assert_eq!(stderr.matches(note).count(), 1, "{stderr}");
     // A cap that names no level is an error that names the variable and the levels.
     let o = moderate()
-        .args(["bench", "train", "--env", "Pendulum-v1", "--updates", "10"])
+        .args(["bench", "train", "--algo", "ddpg", "--env", "Pendulum-v1", "--updates", "10"])
         .env("MODERATE_MAX_CPU_ISA", "avx-512")
         .output()
         .unwrap();
@@ -189,6 +200,8 @@ fn train_compares_precisions_and_seed_groups_side_by_side() {
     let args = [
         "bench",
         "train",
+        "--algo",
+        "ddpg",
         "--env",
         "Pendulum-v1",
         "--seeds",
@@ -218,7 +231,7 @@ fn train_compares_precisions_and_seed_groups_side_by_side() {
     }
     // More groups than seeds is refused by the config's rule, by name.
     let o = moderate()
-        .args(["bench", "train", "--env", "Pendulum-v1", "--updates", "10", "--seed-groups", "2"])
+        .args(["bench", "train", "--algo", "ddpg", "--env", "Pendulum-v1", "--updates", "10", "--seed-groups", "2"])
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&o.stderr);

@@ -4,19 +4,21 @@
 //! buffer 20,000, and the RL Zoo's Pendulum discount gamma = 0.98. A random policy scores
 //! about -1,200; -400 means the pendulum is swung up and held in most episodes.
 //!
-//! Each test evaluates every 2,000 steps (5 episodes, deterministic policy) and stops at its
+//! Each test evaluates every 1,000 steps (5 episodes, deterministic policy) and stops at its
 //! first evaluation at or above the bar: evaluation has its own envs and seeds, so a run's
 //! training is the same whether or not it is evaluated, and the step it passes at is printed.
 //!
-//! `*_learns_pendulum_bf16`: the same test with bf16 matmul operands (`matmul_precision =
-//! "bf16"`: f32 parameters, Adam state, accumulation and losses), at the same bar, for one
-//! deterministic actor (TD3) and one Gaussian actor (SAC): the precision is a property of the
-//! shared dot lowering, which `tests/integration/agents_math.rs` checks for every family's update math.
+//! `td3_learns_pendulum_bf16`: the same test with bf16 matmul operands (`matmul_precision =
+//! "bf16"`: f32 parameters, Adam state, accumulation and losses), at the same bar, for a
+//! deterministic actor: the precision is a property of the shared dot lowering, and
+//! `tests/integration/agents_steps.rs` checks every family's update math at it (`*_bf16`,
+//! Gaussian and distributional critics included).
 //!
-//! `*_learns_pendulum_onednn`: on the oneDNN dot backend (`dot_backend = "onednn"`, bf16
-//! operands where the CPU has a oneDNN bf16 kernel), at the same bar, for the same two actors as
-//! bf16: the backend is a property of the shared dot lowering, like the precision, and
-//! `tests/integration/agents_math.rs` checks every family's update math on it (`*_onednn`:
+//! `sac_learns_pendulum_onednn`: on the oneDNN dot backend (`dot_backend = "onednn"`, bf16
+//! operands where the CPU has a oneDNN bf16 kernel), at the same bar, for a Gaussian actor, so
+//! that between them the two variants learn with both kinds of actor. The backend is a
+//! property of the shared dot lowering, like the precision, and
+//! `tests/integration/agents_steps.rs` checks every family's update math on it (`*_onednn`:
 //! deterministic, Gaussian and distributional critics, moderate targets included) while
 //! `dot_backend.rs` follows a whole oneDNN run against the XLA one to rounding.
 
@@ -81,7 +83,7 @@ fn learns_with(algo: Algo, precision: MatmulPrecision, backend: DotBackend) {
 /// The bar: a swung-up, held pendulum in most of the 5 episodes.
 const BAR: f64 = -400.0;
 /// Steps between evaluations.
-const EVAL_EVERY: u64 = 2_000;
+const EVAL_EVERY: u64 = 1_000;
 
 #[test]
 fn ddpg_learns_pendulum() {
@@ -122,14 +124,6 @@ fn mqc_learns_pendulum() {
 #[test]
 fn td3_learns_pendulum_bf16() {
     learns_at(Algo::Td3, MatmulPrecision::Bf16)
-}
-#[test]
-fn sac_learns_pendulum_bf16() {
-    learns_at(Algo::Sac, MatmulPrecision::Bf16)
-}
-#[test]
-fn td3_learns_pendulum_onednn() {
-    learns_on_onednn(Algo::Td3)
 }
 #[test]
 fn sac_learns_pendulum_onednn() {

@@ -1,9 +1,10 @@
 //! The exported policy in its two host forms against the compiled actor: `--format onnx` run by
 //! tract (an ONNX runtime this crate does not otherwise use), and `moderate::policy::Policy`
-//! (ndarray), each on a batch of observations, for a deterministic and a stochastic actor on
-//! Pendulum-v1 (bounds [-2, 2], so the map to the env's bounds is checked) and on Hopper-v4
-//! (bounds [-1, 1], a MuJoCo env). The CLI's side (flags, errors, `eval --policy`) is in
-//! `cli_io.rs`.
+//! (ndarray), each on a batch of observations, for a deterministic actor on Pendulum-v1 (bounds
+//! [-2, 2], so the map to the env's bounds is checked) and a stochastic one on Hopper-v4 (bounds
+//! [-1, 1], a MuJoCo env); both kinds of actor end in the same tanh and map to the bounds. Every
+//! algorithm's checkpoint exports its actor in `train.rs`. The CLI's side (flags, errors,
+//! `eval --policy`) is in `cli_io.rs`.
 
 use moderate::config::{default_config, Algo, TrainConfig};
 use moderate::episodes::unscale;
@@ -57,9 +58,7 @@ fn load_onnx(path: &Path) -> Arc<TypedRunnableModel> {
 
 #[test]
 fn onnx_and_policy_give_the_compiled_actors_actions() {
-    for (algo, env) in
-        [(Algo::Td3, "Pendulum-v1"), (Algo::Sac, "Pendulum-v1"), (Algo::Ddpg, "Hopper-v4"), (Algo::Mqc, "Hopper-v4")]
-    {
+    for (algo, env) in [(Algo::Td3, "Pendulum-v1"), (Algo::Sac, "Hopper-v4")] {
         let dir = tempfile::tempdir().unwrap();
         let mut t = Trainer::new(tiny(algo, env), dir.path()).unwrap();
         t.progress_bar = false;

@@ -515,6 +515,21 @@ fn xla_flag_values_and_flag_files_are_checked_before_the_plugin_sees_them() {
         &["--xla_force_host_platform_device_count=two", "whole number"],
     );
     refused(&with("--xla_force_host_platform_device_count"), &["--xla_force_host_platform_device_count", "a value"]);
+    // XLA knows only `--name`: one dash (here inside a flag file too), three, or no name abort it.
+    let one_dash = r.root.join("one-dash.flags");
+    std::fs::write(&one_dash, "--xla_cpu_enable_fast_math=false\n-xla_cpu_multi_thread_eigen=false\n").unwrap();
+    refused(&with(s(&one_dash)), &["`-xla_cpu_multi_thread_eigen=false`", "two dashes"]);
+    for bad in ["-xla_cpu_enable_fast_math=false", "--", "--=x", "---xla_cpu_enable_fast_math"] {
+        refused(&with(bad), &[&format!("holds `{bad}`, which is no flag of XLA's")]);
+    }
+    // `train` refuses them before its run directory exists.
+    let out = r.root.join("refused-by-xla-flags");
+    let train = ["train", "--algo", "sac", "--env", "Pendulum-v1", "--out", s(&out)];
+    refused(
+        &cmd(&train, &r.root).env("XLA_FLAGS", "-xla_cpu_enable_fast_math=false").output().unwrap(),
+        &["two dashes"],
+    );
+    assert!(!out.exists(), "a run refused for its XLA_FLAGS left {}", out.display());
     refused(
         &with("--xla_cpu_experimental_onednn_fusion_type=dot,matmul"),
         &["--xla_cpu_experimental_onednn_fusion_type", "LIBRARY_FUSION_TYPE_DOT"],

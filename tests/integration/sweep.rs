@@ -206,6 +206,30 @@ fn two_sweeps_on_one_plan_share_its_runs_without_failures() {
         assert!(!dir.join("sweep-failure.json").exists(), "{}: {both}", dir.display());
     }
     ok(&sweep(&["status"], &out));
+
+    // A finished run's directory that holds another run (row 1's config.toml in row 0's) or a
+    // config.toml that does not read is a named failure, not done, for `sweep status` and for
+    // `sweep run`, which trains neither and changes none of their files.
+    let dirs = run_dirs(&out);
+    std::fs::copy(dirs[1].join("config.toml"), dirs[0].join("config.toml")).unwrap();
+    std::fs::write(dirs[2].join("config.toml"), "algo = [\n").unwrap();
+    let checkpoints: Vec<Vec<u8>> =
+        dirs.iter().map(|d| std::fs::read(d.join("checkpoints/latest.safetensors")).unwrap()).collect();
+    let status = sweep(&["status"], &out);
+    let said = text(&status);
+    assert_eq!(status.status.code(), Some(4), "{said}");
+    assert!(said.contains("2 failed") && said.contains("1 done"), "{said}");
+    assert!(
+        said.contains("holds another run than row 0 of the plan")
+            && said.contains("algo: run directory \"mpg\", plan \"ddpg\""),
+        "{said}"
+    );
+    assert!(said.contains("cannot be checked against row 2 of the plan"), "{said}");
+    let again = sweep(&["run", "--quiet"], &out);
+    assert!(!again.status.success() && text(&again).contains("holds another run than row 0"), "{}", text(&again));
+    for (dir, before) in dirs.iter().zip(&checkpoints) {
+        assert_eq!(&std::fs::read(dir.join("checkpoints/latest.safetensors")).unwrap(), before, "{}", dir.display());
+    }
 }
 
 /// `sweep run` side by side (`--jobs 2`, one pinned single-threaded worker per row) gives every

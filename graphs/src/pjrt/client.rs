@@ -109,9 +109,22 @@ impl Client {
     /// The CPU client: the plugin named by `MODERATE_PJRT_PLUGIN` if set, else the CPU plugin
     /// that `scripts/setup` unpacks under `$MODERATE_DEPS_DIR` (default: the workspace's `.deps`).
     pub fn cpu() -> Result<Client> {
+        Client::load(&Client::cpu_plugin_path())
+    }
+
+    /// What [`Client::cpu`] checks of this process's environment before it loads the plugin
+    /// (`XLA_FLAGS` against that plugin, the XLA thread count), without loading it: so that a
+    /// command refuses them before it creates anything.
+    pub fn check_cpu_environment() -> Result<()> {
+        super::xla_flags::check_env(&Client::cpu_plugin_path())?;
+        super::threads::xla_threads().map(|_| ())
+    }
+
+    /// The plugin [`Client::cpu`] loads: `MODERATE_PJRT_PLUGIN`, else the default.
+    fn cpu_plugin_path() -> PathBuf {
         match std::env::var_os("MODERATE_PJRT_PLUGIN") {
-            Some(p) if !p.is_empty() => Client::load(Path::new(&p)),
-            _ => Client::load(&Client::default_plugin_path()),
+            Some(p) if !p.is_empty() => PathBuf::from(p),
+            _ => Client::default_plugin_path(),
         }
     }
 

@@ -38,7 +38,12 @@ pub(super) fn check_env(plugin: &Path) -> Result<()> {
     if !plugin.is_file() {
         return Ok(());
     }
-    let value = value.to_string_lossy().into_owned();
+    check_value(plugin, &value.to_string_lossy())
+}
+
+/// [`check_env`] of an `XLA_FLAGS` of `value`.
+fn check_value(plugin: &Path, value: &str) -> Result<()> {
+    let value = value.to_string();
     let mut checked = CHECKED.lock().unwrap_or_else(|p| p.into_inner());
     if checked.iter().any(|(p, v)| p == plugin && *v == value) {
         return Ok(());
@@ -57,6 +62,16 @@ pub(super) fn check_env(plugin: &Path) -> Result<()> {
         })?
     };
     let flags = parse_flags(&flags);
+    // XLA matches `--` and then a flag's name: a token with one dash or three, or no name after
+    // the dashes, is a flag it does not know.
+    if let Some(f) = flags.iter().find(|f| f.dashes != 2 || f.name.is_empty()) {
+        bail!(
+            "XLA_FLAGS (from the environment) holds `{}`, which is no flag of XLA's: each is `--name` or `--name=value`, \
+             two dashes and then the name, and XLA would abort the process on it. moderate needs no XLA_FLAGS: \
+             `unset XLA_FLAGS`, or write the flag as `--name=value`",
+            f.token
+        );
+    }
     if let Some(f) = flags.iter().find(|f| f.name == "flagfile") {
         bail!(
             "XLA_FLAGS (from the environment) sets {}: XLA reads no --flagfile (it would abort the process on it as an \
@@ -111,14 +126,17 @@ struct Flag {
     token: String,
     /// Without the dashes and the value.
     name: String,
+    /// The dashes it starts with (XLA knows only flags with two).
+    dashes: usize,
     /// After `=`, quotes removed; None for a bare `--name`.
     value: Option<String>,
 }
 
 /// The flags of an XLA_FLAGS value, split as `ParseArgvFromString` (`parse_flags_from_env.cc`)
 /// does: each starts with `-` (XLA stops at the first token that does not), its name runs over
-/// `[-_A-Za-z0-9]`, then `="quoted value"` (backslash escapes inside double quotes) or the rest
-/// up to whitespace.
+/// `[-_A-Za-z0-9]` after the dashes (counted: only two make a flag XLA can know; a name may be
+/// empty, as in `--` or `--=1`), then `="quoted value"` (backslash escapes inside double
+/// quotes) or the rest up to whitespace.
 fn parse_flags(text: &str) -> Vec<Flag> {
     let chars: Vec<char> = text.chars().collect();
     let is_ws = |c: char| WHITESPACE.contains(&c);
@@ -131,6 +149,7 @@ fn parse_flags(text: &str) -> Vec<Flag> {
         }
         let dashed: String = chars[b..e].iter().collect();
         let mut name = dashed.trim_start_matches('-').to_string();
+        let dashes = dashed.len() - name.len();
         let (value, end) = if e + 1 < chars.len() && chars[e] == '=' && (chars[e + 1] == '"' || chars[e + 1] == '\'') {
             let quote = chars[e + 1];
             let (mut value, mut i) = (String::new(), e + 2);
@@ -152,9 +171,7 @@ fn parse_flags(text: &str) -> Vec<Flag> {
             (rest.strip_prefix('=').map(String::from), end)
         };
         let token: String = chars[b..end].iter().collect();
-        if !name.is_empty() {
-            flags.push(Flag { token, name, value });
-        }
+        flags.push(Flag { token, name, dashes, value });
         b = (end..chars.len()).find(|&i| !is_ws(chars[i])).unwrap_or(chars.len());
     }
     flags

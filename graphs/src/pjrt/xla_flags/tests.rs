@@ -6,16 +6,21 @@ fn names(text: &str) -> Vec<String> {
 
 #[test]
 fn flags_split_as_xla_splits_them() {
-    let flags = parse_flags(" --xla_a=1\t-xla_b --xla_dump_to='dumps/a b' --xla_c=\"x \\\"y\" --xla_a=2 --");
-    let got: Vec<(&str, Option<&str>)> = flags.iter().map(|f| (f.name.as_str(), f.value.as_deref())).collect();
+    let flags =
+        parse_flags(" --xla_a=1\t-xla_b --xla_dump_to='dumps/a b' --xla_c=\"x \\\"y\" --xla_a=2 -- --=x ---xla_d");
+    let got: Vec<(&str, usize, Option<&str>)> =
+        flags.iter().map(|f| (f.name.as_str(), f.dashes, f.value.as_deref())).collect();
     assert_eq!(
         got,
         [
-            ("xla_a", Some("1")),
-            ("xla_b", None),
-            ("xla_dump_to", Some("dumps/a b")),
-            ("xla_c", Some("x \"y")),
-            ("xla_a", Some("2"))
+            ("xla_a", 2, Some("1")),
+            ("xla_b", 1, None),
+            ("xla_dump_to", 2, Some("dumps/a b")),
+            ("xla_c", 2, Some("x \"y")),
+            ("xla_a", 2, Some("2")),
+            ("", 2, None),
+            ("", 2, Some("x")),
+            ("xla_d", 3, None)
         ]
     );
     assert_eq!(flags[2].token, "--xla_dump_to='dumps/a b'");
@@ -23,6 +28,27 @@ fn flags_split_as_xla_splits_them() {
     assert_eq!(names("--xla_a=1 value --xla_b"), ["xla_a"]);
     assert_eq!(names("--xla_a:1"), ["xla_a:1"]);
     assert!(names("").is_empty());
+}
+
+/// What XLA would abort on for its dashes: refused by the token, before the plugin's file is
+/// read (the "plugin" here is no plugin, so only that check can answer).
+#[test]
+fn a_flag_without_exactly_two_dashes_or_without_a_name_is_refused_by_its_token() {
+    let file = std::env::temp_dir().join(format!("graphs-xla-flags-dashes-{}", std::process::id()));
+    std::fs::write(&file, b"not a plugin").unwrap();
+    for (flags, token) in [
+        ("-xla_cpu_enable_fast_math=false", "-xla_cpu_enable_fast_math=false"),
+        ("--xla_a=1 --", "--"),
+        ("--=x", "--=x"),
+        ("---xla_cpu_enable_fast_math", "---xla_cpu_enable_fast_math"),
+    ] {
+        let err = check_value(&file, flags).unwrap_err().to_string();
+        assert!(
+            err.contains(&format!("holds `{token}`, which is no flag of XLA's")) && err.contains("two dashes"),
+            "{flags}: {err}"
+        );
+    }
+    std::fs::remove_file(&file).unwrap();
 }
 
 #[test]
