@@ -286,7 +286,7 @@ impl LineLog {
     fn create(path: PathBuf, header: Option<&str>) -> Result<LineLog> {
         let mut file = File::create(&path).with_context(|| format!("cannot create {}", path.display()))?;
         if let Some(h) = header {
-            file.write_all(format!("{h}\n").as_bytes())?;
+            file.write_all(format!("{h}\n").as_bytes()).with_context(|| format!("cannot write {}", path.display()))?;
         }
         Ok(LineLog { path, file })
     }

@@ -186,3 +186,12 @@ fn mean_std_population() {
     assert_eq!(mean_std(&[1.0, 3.0]), (2.0, 1.0));
     assert_eq!(mean_std(&[5.0]), (5.0, 0.0));
 }
+
+/// A full disk names the file it could not write: here the header of a new log, on /dev/full
+/// (every write to it fails with ENOSPC, as on a file system with no space left).
+#[test]
+fn a_full_disk_names_the_file_it_could_not_write() {
+    let err = LineLog::create(PathBuf::from("/dev/full"), Some("step,seed")).err().expect("a write to /dev/full fails");
+    let said = format!("{err:#}");
+    assert!(said.contains("cannot write /dev/full") && said.contains("No space left on device"), "{said}");
+}

@@ -174,7 +174,14 @@ fn read_run(dir: PathBuf, name: String, cfg: &TrainConfig, cells: Vec<(String, S
     let summary_path = dir.join("summary.json");
     if let Ok(text) = std::fs::read_to_string(&summary_path) {
         match serde_json::from_str::<Summary>(&text) {
-            Ok(s) => run.summary = Some(s),
+            Ok(s) => {
+                if let Some(mixed) = crate::train::sessions::mixed(&s.sessions) {
+                    run.problems.push(format!(
+                        "its sessions ran under different settings ({mixed}): not the computation of one session"
+                    ));
+                }
+                run.summary = Some(s);
+            }
             Err(e) => run.problems.push(format!("{}: {e}", summary_path.display())),
         }
     }

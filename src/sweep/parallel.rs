@@ -243,7 +243,7 @@ pub fn run_side_by_side(plan_dir: &Path, plan: &Plan, jobs: usize, threads: usiz
     }
     busy.sort_unstable();
     failed.sort_unstable_by_key(|f| f.0);
-    super::run::finish(plan_dir, done, ran, &busy, &failed)
+    super::run::finish(plan, plan_dir, (done, ran), &busy, true, &failed)
 }
 
 #[cfg(test)]

@@ -18,11 +18,11 @@ use crate::atomic::write_atomic;
 use crate::checkpoint::Checkpoint;
 use crate::config::TrainConfig;
 use crate::metrics::RunLog;
-use crate::train::rundir::{config_differences, InUse, LOCK_FILE};
+use crate::train::rundir::{config_differences, is_locked, InUse};
 use crate::train::signals::{self, Interrupted};
 use crate::train::{Summary, Trainer};
 use anyhow::{anyhow, bail, Context, Result};
-use std::fs::{File, TryLockError};
+use std::fs::File;
 use std::io::{Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 
@@ -66,22 +66,6 @@ pub struct RunStatus {
     pub last_eval: Option<(u64, f64)>,
     /// The failure's message, for a failed run.
     pub error: Option<String>,
-}
-
-/// Whether a trainer holds `dir`'s lock now. A shared lock taken and dropped at once: a
-/// trainer starting in that instant finds the directory in use (and says so).
-fn is_locked(dir: &Path) -> Result<bool> {
-    let path = dir.join(LOCK_FILE);
-    let file = match File::open(&path) {
-        Ok(f) => f,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(false),
-        Err(e) => return Err(e).with_context(|| format!("cannot open {}", path.display())),
-    };
-    match file.try_lock_shared() {
-        Ok(()) => Ok(false),
-        Err(TryLockError::WouldBlock) => Ok(true),
-        Err(TryLockError::Error(e)) => Err(e).with_context(|| format!("cannot test the lock {}", path.display())),
-    }
 }
 
 /// The step of the first column of the last line of `metrics.csv` (read from its tail only).
@@ -370,17 +354,77 @@ pub fn run_plan(plan_dir: &Path, plan: &Plan, index: Option<usize>, quiet: bool,
             }
         }
     }
-    finish(plan_dir, done, ran, &busy, &failed)
+    // A sweep of the whole plan waits for the rows it found running elsewhere; a task of one
+    // row, or a worker of a side-by-side sweep (whose coordinator waits), does not.
+    finish(plan, plan_dir, (done, ran), &busy, index.is_none(), &failed)
 }
 
-/// The sweep's closing line on stdout, and its outcome: an error naming the failed rows.
+/// Waits until no other process holds a row of `busy`, so that a sweep of the whole plan ends
+/// when the plan does (`sweep run P && moderate report P` reports every row): the rows that
+/// ended done, and those that did not, with their state. A stop signal ends the wait (exit 75;
+/// the runs elsewhere go on).
+fn wait_for_rows_elsewhere(plan: &Plan, plan_dir: &Path, busy: &[usize]) -> Result<(usize, Vec<(usize, String)>)> {
+    eprintln!("== waiting for rows {busy:?}, which another process is training, to end");
+    let dirs: Vec<(&PlannedRun, PathBuf)> =
+        busy.iter().map(|&i| (&plan.runs[i], plan.run_dir(plan_dir, &plan.runs[i]))).collect();
+    let mut waiting: Vec<usize> = (0..dirs.len()).collect();
+    let (mut done, mut unfinished) = (0, Vec::new());
+    while !waiting.is_empty() {
+        if let Some(signal) = signals::pending() {
+            return Err(ExitCode {
+                code: signals::EXIT_INTERRUPTED,
+                message: format!("stopped by {signal} while waiting for rows {busy:?} (their trainers go on)"),
+            }
+            .into());
+        }
+        let mut still = Vec::new();
+        for k in waiting {
+            let (run, dir) = &dirs[k];
+            let status = status_of(dir, run)?;
+            match status.state {
+                RunState::Running => still.push(k),
+                RunState::Done => {
+                    eprintln!("== row {}: done by another process", run.index);
+                    done += 1;
+                }
+                other => {
+                    eprintln!(
+                        "== row {}: ended in another process, {} at step {}",
+                        run.index,
+                        other.name(),
+                        status.step
+                    );
+                    unfinished
+                        .push((run.index, format!("{} in another process at step {}", other.name(), status.step)));
+                }
+            }
+        }
+        waiting = still;
+        if !waiting.is_empty() {
+            std::thread::sleep(std::time::Duration::from_millis(500));
+        }
+    }
+    Ok((done, unfinished))
+}
+
+/// The sweep's closing line on stdout, and its outcome: an error naming the rows that failed
+/// or, where the sweep waited for rows other processes held (`wait_for_busy`), ended unfinished.
 pub(super) fn finish(
+    plan: &Plan,
     plan_dir: &Path,
-    done: usize,
-    ran: usize,
+    (mut done, ran): (usize, usize),
     busy: &[usize],
+    wait_for_busy: bool,
     failed: &[(usize, String)],
 ) -> Result<()> {
+    let mut busy = busy;
+    let mut unfinished = Vec::new();
+    if wait_for_busy && !busy.is_empty() {
+        let (ended_done, ended_unfinished) = wait_for_rows_elsewhere(plan, plan_dir, busy)?;
+        done += ended_done;
+        unfinished = ended_unfinished;
+        busy = &[];
+    }
     let mut line = format!("sweep {}: {done} done ({ran} trained now)", plan_dir.display());
     if !busy.is_empty() {
         line.push_str(&format!(", {} running elsewhere (rows {busy:?})", busy.len()));
@@ -393,8 +437,22 @@ pub(super) fn finish(
             plan_dir.display()
         ));
     }
+    if !unfinished.is_empty() {
+        line.push_str(&format!(
+            ", {} ended unfinished in another process (rows {:?})",
+            unfinished.len(),
+            unfinished.iter().map(|f| f.0).collect::<Vec<_>>()
+        ));
+    }
     writeln!(crate::output::Stdout, "{line}")?;
-    if failed.is_empty() {
+    if failed.is_empty() && !unfinished.is_empty() {
+        let detail: Vec<String> = unfinished.iter().map(|(i, m)| format!("row {i}: {m}")).collect();
+        Err(ExitCode {
+            code: 3,
+            message: format!("{} run(s) did not finish:\n  {}", unfinished.len(), detail.join("\n  ")),
+        }
+        .into())
+    } else if failed.is_empty() {
         Ok(())
     } else {
         let detail: Vec<String> = failed.iter().map(|(i, m)| format!("row {i}: {m}")).collect();

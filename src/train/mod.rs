@@ -55,6 +55,7 @@ mod preflight;
 mod programs;
 mod progress;
 pub mod rundir;
+pub mod sessions;
 pub mod signals;
 mod summary;
 pub use bar::{end_of_run, Session, PROGRESS_EVERY_S};
@@ -116,6 +117,8 @@ pub struct Trainer {
     last_returns: Vec<Option<f64>>,
     /// Every seed's best actor so far (`best.rs`).
     best: BestActors,
+    /// What ran in each session of the run, this one's included (`sessions.rs`).
+    sessions: sessions::Sessions,
     /// Held while this trainer exists.
     _lock: RunDirLock,
     /// Resumed from the run's final checkpoint with no larger `steps`: running changes nothing.
@@ -519,6 +522,7 @@ impl Trainer {
             peak_rss_bytes: peak_rss_bytes().map(|b| b.max(rss_before)),
             seed_groups: Some(self.seed_groups()),
             matmuls: Some(self.matmuls.record()),
+            sessions: self.sessions.up_to(self.p.step),
         };
         if compiles > 0 {
             eprintln!("warning: {compiles} XLA compilations happened inside the training loop");
@@ -562,6 +566,7 @@ impl Trainer {
             self.p.n_updates,
             self.startup_compiles,
             self.programs.compile_s,
+            self.sessions.up_to(self.p.step),
         )
     }
 }

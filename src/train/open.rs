@@ -6,6 +6,7 @@ use super::best::{self, BestActors};
 use super::groups::SeedGroups;
 use super::progress::Progress;
 use super::rundir::{self, RunDirLock};
+use super::sessions::{SessionRecord, Sessions};
 use super::{build_programs, to_f32, Trainer};
 use crate::agents::{make_agent, Batch, Dims};
 use crate::checkpoint::{Checkpoint, HostTensor};
@@ -215,6 +216,7 @@ impl Trainer {
         let batch = Batch::zeros(dims);
         let s = dims.seeds;
         let p = Progress::new(&cfg.seeds);
+        let sessions = Sessions::new(SessionRecord::of_this_process(&client, &matmuls, cfg.matmul_precision));
         let mut t = Trainer {
             cfg,
             client,
@@ -241,6 +243,7 @@ impl Trainer {
             loop_start: None,
             last_returns: vec![None; s],
             best: BestActors::new(s),
+            sessions,
             _lock: lock,
             finished: false,
             progress_bar: true,
@@ -281,7 +284,8 @@ impl Trainer {
     pub fn save_checkpoint(&self) -> Result<PathBuf> {
         let path = self.dir.join("checkpoints").join("latest.safetensors");
         self.checkpoint()?.save_atomic(&path)?;
-        let usage = serde_json::json!({"step": self.p.step, "loop_wall_s": self.loop_wall()});
+        let usage = serde_json::json!({"step": self.p.step, "loop_wall_s": self.loop_wall(),
+            "sessions": self.sessions.up_to(self.p.step)});
         crate::atomic::write_atomic(&self.dir.join("checkpoints").join(LOOP_USAGE), usage.to_string().as_bytes())?;
         Ok(path)
     }
@@ -290,12 +294,14 @@ impl Trainer {
     /// `None` for a file of another step (a kill between the two writes), none (older runs) or a
     /// figure no loop time can be.
     fn loop_wall_at_checkpoint(&self, step: u64) -> Option<f64> {
+        self.loop_usage_at(step)?["loop_wall_s"].as_f64().and_then(super::summary::plausible_wall_s)
+    }
+
+    /// `checkpoints/loop_usage.json` if it was written with the checkpoint at `step`.
+    fn loop_usage_at(&self, step: u64) -> Option<serde_json::Value> {
         let text = std::fs::read_to_string(self.dir.join("checkpoints").join(LOOP_USAGE)).ok()?;
         let usage: serde_json::Value = serde_json::from_str(&text).ok()?;
-        (usage["step"].as_u64() == Some(step))
-            .then(|| usage["loop_wall_s"].as_f64())
-            .flatten()
-            .and_then(super::summary::plausible_wall_s)
+        (usage["step"].as_u64() == Some(step)).then_some(usage)
     }
 
     fn restore(&mut self, ck: &mut Checkpoint<'_>) -> Result<()> {
@@ -318,6 +324,8 @@ impl Trainer {
         if let Some(wall) = self.loop_wall_at_checkpoint(self.p.step) {
             self.loop_wall_s = wall;
         }
+        let recorded = self.loop_usage_at(self.p.step).and_then(|u| serde_json::from_value(u["sessions"].clone()).ok());
+        self.sessions.resume_at(&self.dir, self.p.step, recorded);
         for k in 0..self.dims.seeds {
             // Rebuild the env mid-episode: its seeded reset, then the episode's actions.
             let seed = self.cfg.seeds[k];

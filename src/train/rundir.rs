@@ -3,8 +3,12 @@
 //! the small files (`config.toml`, `summary.json`, rewritten logs), and the check that a
 //! checkpoint belongs to the run's `config.toml`.
 //!
-//! The lock is `flock(2)` on `RUN_DIR/.lock` (through `File::try_lock`): the kernel releases it
-//! when the process dies, however it dies, so a stale lock can not outlive its trainer. `eval`
+//! The lock is `flock(2)` on the run directory itself and on `RUN_DIR/.lock` (through
+//! `File::try_lock`): the kernel releases both when the process dies, however it dies, so a
+//! stale lock can not outlive its trainer. The directory's lock is the one a removed or replaced
+//! `.lock` cannot sidestep; the file's is the documented contract for other tools, and the lock
+//! where a filesystem has no locks on directories (NFS emulates flock with POSIX locks, which a
+//! directory opened read-only cannot take). `eval`
 //! and `export` read checkpoints without it (checkpoints are replaced by rename, never rewritten
 //! in place). Every temporary file is named `.NAME.tmpPID` next to its target, so whoever holds
 //! the lock knows that any such file is a leftover.
@@ -52,12 +56,67 @@ impl std::error::Error for InUse {}
 #[derive(Debug)]
 pub struct RunDirLock {
     _file: File,
+    /// The directory, locked too where its filesystem can lock directories.
+    _dir: Option<File>,
+}
+
+/// `try_lock` of `file`, tried again for half a second while another process holds it: `sweep
+/// status` tests the lock with a shared lock held for an instant, and a trainer starting in that
+/// instant must not call the directory in use.
+fn try_lock_for_a_moment(file: &File) -> std::result::Result<(), TryLockError> {
+    let mut attempt = file.try_lock();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_millis(500);
+    while matches!(attempt, Err(TryLockError::WouldBlock)) && std::time::Instant::now() < deadline {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        attempt = file.try_lock();
+    }
+    attempt
+}
+
+/// Whether a trainer holds `dir`: its directory lock, or its `.lock` (a shared lock of each,
+/// taken and dropped at once).
+pub fn is_locked(dir: &Path) -> Result<bool> {
+    let held = |file: &File, what: &Path| match file.try_lock_shared() {
+        Ok(()) => Ok(false),
+        Err(TryLockError::WouldBlock) => Ok(true),
+        Err(TryLockError::Error(e)) => Err(e).with_context(|| format!("cannot test the lock {}", what.display())),
+    };
+    // A filesystem without locks on directories answers with an error: the file's lock decides.
+    if let Ok(d) = File::open(dir) {
+        if let Ok(true) = held(&d, dir) {
+            return Ok(true);
+        }
+    }
+    let path = dir.join(LOCK_FILE);
+    match File::open(&path) {
+        Ok(f) => held(&f, &path),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(false),
+        Err(e) => Err(e).with_context(|| format!("cannot open {}", path.display())),
+    }
 }
 
 /// Takes the exclusive lock of `dir` (which must exist), waiting half a second at most: a
 /// directory another process trains is refused, naming that process.
 pub fn lock(dir: &Path) -> Result<RunDirLock> {
     let path = dir.join(LOCK_FILE);
+    let in_use = || {
+        let holder = std::fs::read_to_string(&path)
+            .ok()
+            .and_then(|s| s.trim().parse::<u32>().ok())
+            .map_or(String::new(), |pid| format!(" (process {pid})"));
+        InUse(format!(
+            "{} is in use by another trainer{holder}: {} is locked; wait for it to finish or stop it (a directory is trained by one process at a time)",
+            dir.display(),
+            path.display()
+        ))
+    };
+    let dir_file = File::open(dir).with_context(|| format!("cannot open the run directory {}", dir.display()))?;
+    let dir_lock = match try_lock_for_a_moment(&dir_file) {
+        Ok(()) => Some(dir_file),
+        Err(TryLockError::WouldBlock) => return Err(in_use().into()),
+        // No locks on directories here (see the module doc): the file's lock alone holds.
+        Err(TryLockError::Error(_)) => None,
+    };
     let mut file = OpenOptions::new()
         .read(true)
         .write(true)
@@ -65,35 +124,16 @@ pub fn lock(dir: &Path) -> Result<RunDirLock> {
         .truncate(false)
         .open(&path)
         .with_context(|| format!("cannot open the lock file {}", path.display()))?;
-    // `sweep status` tests the lock with a shared lock held for an instant: a trainer starting
-    // in that instant tries again for a moment before it calls the directory in use.
-    let mut attempt = file.try_lock();
-    let deadline = std::time::Instant::now() + std::time::Duration::from_millis(500);
-    while matches!(attempt, Err(TryLockError::WouldBlock)) && std::time::Instant::now() < deadline {
-        std::thread::sleep(std::time::Duration::from_millis(20));
-        attempt = file.try_lock();
-    }
-    match attempt {
+    match try_lock_for_a_moment(&file) {
         Ok(()) => {}
-        Err(TryLockError::WouldBlock) => {
-            let holder = std::fs::read_to_string(&path)
-                .ok()
-                .and_then(|s| s.trim().parse::<u32>().ok())
-                .map_or(String::new(), |pid| format!(" (process {pid})"));
-            return Err(InUse(format!(
-                "{} is in use by another trainer{holder}: {} is locked; wait for it to finish or stop it (a directory is trained by one process at a time)",
-                dir.display(),
-                path.display()
-            ))
-            .into());
-        }
+        Err(TryLockError::WouldBlock) => return Err(in_use().into()),
         Err(TryLockError::Error(e)) => return Err(e).with_context(|| format!("cannot lock {}", path.display())),
     }
     // The holder's pid, only for the message above; the lock itself is the flock.
     file.set_len(0)
         .and_then(|_| writeln!(file, "{}", std::process::id()))
         .with_context(|| format!("cannot write {}", path.display()))?;
-    Ok(RunDirLock { _file: file })
+    Ok(RunDirLock { _file: file, _dir: dir_lock })
 }
 
 /// A temporary file of ours: `.NAME.tmpPID` (checkpoints, `atomic_write`), or the

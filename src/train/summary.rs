@@ -48,6 +48,10 @@ pub struct Summary {
     /// ["brg:avx512_core_amx"]}`); `None` in summaries of builds before it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub matmuls: Option<serde_json::Value>,
+    /// What ran in each session of the run (`sessions.rs`); empty in summaries of builds
+    /// before them.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub sessions: Vec<super::sessions::SessionRecord>,
 }
 
 /// Wall time and peak RSS recorded by the run's previous sessions (its `summary.json`).
@@ -94,6 +98,7 @@ pub(super) fn of_finished_run(
     updates: u64,
     startup_compiles: usize,
     compile_s: f64,
+    sessions: Vec<super::sessions::SessionRecord>,
 ) -> Result<Summary> {
     let path = dir.join("summary.json");
     if let Some(s) = std::fs::read_to_string(&path).ok().and_then(|t| serde_json::from_str::<Summary>(&t).ok()) {
@@ -128,6 +133,7 @@ pub(super) fn of_finished_run(
         peak_rss_bytes: peak_rss_bytes(),
         seed_groups: None,
         matmuls: None,
+        sessions,
     };
     write(dir, &summary)?;
     Ok(summary)

@@ -141,4 +141,37 @@ fn a_missing_onednn_library_trains_on_xla_dot_after_a_note_naming_the_file() {
     assert!(notes[0].contains("no-such-libdnnl.so.3") && notes[0].contains("XLA's dot"), "{stderr}");
     assert_eq!(summary(&fallback)["matmuls"]["backend"], "xla");
     assert_eq!(deterministic_metrics(&fallback), deterministic_metrics(&xla), "the fall-back is the xla run");
+
+    // Resumed with the library there, the run goes on on oneDNN: the resume says so in one
+    // line, summary.json records each session, and `report` names the run as mixed.
+    let o = Command::new(env!("CARGO_BIN_EXE_moderate"))
+        .args(["train", "--quiet", "--resume"])
+        .arg(&fallback)
+        .args(["--steps", "400"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    let said: Vec<&str> = err.lines().filter(|l| l.contains("under other settings than its last session")).collect();
+    assert_eq!(said.len(), 1, "{err}");
+    assert!(said[0].contains("matmuls on onednn (steps 0-300: xla)"), "{err}");
+    let sessions = summary(&fallback)["sessions"].clone();
+    let got: Vec<(u64, u64, &str)> = sessions
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| (s["from_step"].as_u64().unwrap(), s["to_step"].as_u64().unwrap(), s["dot_backend"].as_str().unwrap()))
+        .collect();
+    assert_eq!(got, [(0, 300, "xla"), (300, 400, "onednn")], "{sessions}");
+    let out = tmp.path().join("report");
+    let o = Command::new(env!("CARGO_BIN_EXE_moderate"))
+        .arg("report")
+        .arg(&fallback)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report = std::fs::read_to_string(out.join("index.md")).unwrap();
+    assert!(report.contains("its sessions ran under different settings (from step 300: matmuls on onednn"), "{report}");
 }

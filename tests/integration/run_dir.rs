@@ -266,6 +266,11 @@ fn a_locked_run_directory_is_refused_for_train_and_resume() {
     refused(&output(resume_cmd(&dir, &[])), &["in use", &format!("process {}", std::process::id())]);
     let err = Trainer::resume(&dir, None).err().unwrap().to_string();
     assert!(err.contains("in use"), "{err}");
+    // Removing (or replacing) the lock file does not sidestep the lock: the directory itself is
+    // locked too, and `sweep status` still sees the trainer.
+    std::fs::remove_file(dir.join(".lock")).unwrap();
+    refused(&output(resume_cmd(&dir, &[])), &["in use"]);
+    assert!(moderate::train::rundir::is_locked(&dir).unwrap());
     drop(t);
     // Released with the trainer (and by the kernel, however the process ends).
     ok(&output(resume_cmd(&dir, &[])));

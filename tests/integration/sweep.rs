@@ -202,6 +202,10 @@ fn two_sweeps_on_one_plan_share_its_runs_without_failures() {
     // Each run was trained to its end by one of them; the other skipped it while it ran (also
     // after losing the race to start it), or found it done.
     assert_eq!(both.matches(": done at step 600").count(), 3, "{both}");
+    // Neither ends before the plan does: one that skipped a row running elsewhere waited for it.
+    for o in [&a, &b] {
+        assert!(text(o).contains(" 3 done ("), "{}", text(o));
+    }
     for dir in run_dirs(&out) {
         assert!(!dir.join("sweep-failure.json").exists(), "{}: {both}", dir.display());
     }
