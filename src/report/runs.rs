@@ -244,7 +244,17 @@ fn plan_runs(plan_dir: &Path) -> Result<Vec<Run>> {
                 })
             })
             .collect::<Result<Vec<_>>>()?;
-        runs.push(read_run(plan.run_dir(plan_dir, r), r.name.clone(), &r.config, cells));
+        let dir = plan.run_dir(plan_dir, r);
+        let mut run = read_run(dir.clone(), r.name.clone(), &r.config, cells);
+        // A directory that holds another run than the row's is no cell of it: its logs are
+        // left out, and the reason is a note.
+        if dir.is_dir() {
+            if let Some(why) = crate::sweep::not_the_planned_run(&dir, r) {
+                let empty = read_run(PathBuf::new(), run.name, &r.config, run.cells);
+                run = Run { dir: dir.clone(), problems: vec![format!("left out: {why}")], ..empty };
+            }
+        }
+        runs.push(run);
     }
     Ok(runs)
 }

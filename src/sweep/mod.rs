@@ -15,6 +15,7 @@
 //! the paper's studies as cells. `run.rs`: `sweep run` and `sweep status`. `slurm.rs`: the
 //! sbatch scripts and their resource requests.
 
+mod check;
 mod parallel;
 mod run;
 mod slurm;
@@ -23,7 +24,7 @@ pub mod studies;
 use crate::atomic::write_atomic;
 use crate::config::{default_config, parse_count, Algo, ConfigOverrides, TrainConfig, FIELD_NAMES};
 use anyhow::{anyhow, bail, Context, Result};
-pub use run::{open_plan, run_plan, status_of, RunState, RunStatus};
+pub use run::{not_the_planned_run, open_plan, run_plan, status_of, RunState, RunStatus};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -186,15 +187,7 @@ impl Plan {
         if plan.format != PLAN_FORMAT {
             bail!("{} has plan format {}; this build reads format {PLAN_FORMAT}", path.display(), plan.format);
         }
-        for (i, r) in plan.runs.iter().enumerate() {
-            if r.index != i {
-                bail!(
-                    "{}: row {i} has index {} (the rows must be numbered 0, 1, ... in order)",
-                    path.display(),
-                    r.index
-                );
-            }
-        }
+        check::rows_hold_what_they_say(&plan, &path)?;
         Ok(plan)
     }
 
@@ -411,7 +404,6 @@ pub fn build_plan(args: &PlanArgs, command: String) -> Result<Plan> {
         .enumerate()
         .map(|(i, n)| PlannedRun { index: i, ..by_name.remove(n).expect("every name is in the map") })
         .collect();
-    let id_text: String = runs.iter().map(|r| format!("{} {}\n", r.name, r.steps)).collect();
     let runs_root = match &args.runs {
         None => PathBuf::from("runs"),
         Some(p) if p.is_absolute() => p.clone(),
@@ -419,7 +411,7 @@ pub fn build_plan(args: &PlanArgs, command: String) -> Result<Plan> {
     };
     Ok(Plan {
         format: PLAN_FORMAT,
-        id: format!("{:016x}", fnv1a(id_text.as_bytes())),
+        id: check::plan_id(&runs),
         studies: studies.iter().map(|s| s.name().to_string()).collect(),
         command,
         runs_root,

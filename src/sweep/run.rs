@@ -93,7 +93,7 @@ fn read_summary(dir: &Path) -> Option<Summary> {
 /// Why the run in `dir` is not the one `run` plans, if it is not: its `config.toml` cannot be
 /// read, or differs from the row's config other than in `steps` (a directory swapped for
 /// another run's, or the row's run trained with other settings).
-fn not_the_planned_run(dir: &Path, run: &PlannedRun) -> Option<String> {
+pub fn not_the_planned_run(dir: &Path, run: &PlannedRun) -> Option<String> {
     let path = dir.join("config.toml");
     let run_cfg = std::fs::read_to_string(&path)
         .map_err(anyhow::Error::from)

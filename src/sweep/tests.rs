@@ -158,3 +158,32 @@ fn run_names_are_stable_and_readable() {
     assert_ne!(run_name(&c), a);
     assert!(run_name(&c).starts_with("mac_Ant-v4_omega=0.3_s0.2.5_"));
 }
+
+/// A plan read back holds what it says: each edit a hand (or a damaged file) could make to a
+/// row is refused, naming the row and what is wrong.
+#[test]
+fn an_edited_plan_is_refused_naming_the_row() {
+    let plan = plan_of(&["table1", "--algos", "td3,sac", "--envs", "Hopper-v4"]).unwrap();
+    let path = Path::new("plan.json");
+    check::rows_hold_what_they_say(&plan, path).unwrap();
+    let refused = |edit: &dyn Fn(&mut Plan), needle: &str| {
+        let mut p = plan.clone();
+        edit(&mut p);
+        let err = format!("{:#}", check::rows_hold_what_they_say(&p, path).unwrap_err());
+        assert!(err.contains(needle), "{needle}: {err}");
+    };
+    refused(&|p| p.runs[0].config.algo = Algo::Sac, "row 0 says algo td3 but its config trains algo sac");
+    refused(&|p| p.runs[1].config.steps = 1500, "row 1 says steps 1000000 but its config trains steps 1500");
+    for name in ["../../escape", "/abs/run", "", "..", "a\nb"] {
+        refused(&|p| p.runs[0].name = name.into(), "which is no plain directory name");
+    }
+    refused(&|p| p.runs[1].name = p.runs[0].name.clone(), "rows share the run name");
+    // Steps edited in the row and its config alike: the id no longer is the rows'.
+    refused(
+        &|p| {
+            p.runs[1].steps = 500;
+            p.runs[1].config.steps = 500;
+        },
+        "is not the id of its rows",
+    );
+}

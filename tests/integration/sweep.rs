@@ -229,6 +229,13 @@ fn two_sweeps_on_one_plan_share_its_runs_without_failures() {
         "{said}"
     );
     assert!(said.contains("cannot be checked against row 2 of the plan"), "{said}");
+    // `report` of the plan shows neither as a cell: each is left out with the reason.
+    let report = root.path().join("report");
+    let o = moderate().arg("report").arg(&out).arg("--out").arg(&report).output().unwrap();
+    ok(&o);
+    let index = std::fs::read_to_string(report.join("index.md")).unwrap();
+    assert!(index.contains("left out: ") && index.contains("holds another run than row 0 of the plan"), "{index}");
+    assert!(index.contains("cannot be checked against row 2 of the plan"), "{index}");
     let again = sweep(&["run", "--quiet"], &out);
     assert!(!again.status.success() && text(&again).contains("holds another run than row 0"), "{}", text(&again));
     for (dir, before) in dirs.iter().zip(&checkpoints) {
