@@ -75,6 +75,7 @@ pub fn load_actor(path: &Path, seed: Option<u64>) -> Result<Actor> {
         // The latest checkpoint carries the record too, for resume; only the best-actors file's
         // actors are the recorded ones.
         Some(records) if ck.tensors.keys().all(|n| !n.starts_with("best.")) => {
+            crate::train::best::belongs_to_its_run(path)?;
             let r = records.into_iter().find(|r| r.seed == seed);
             Some(r.ok_or_else(|| anyhow!("{}: no best actor of seed {seed} is recorded", path.display()))?)
         }

@@ -192,13 +192,7 @@ pub fn best_actors_beside(checkpoint: &Path) -> Result<PathBuf> {
     };
     let path = dir.join(BEST_ACTORS);
     if checkpoint.file_name().is_some_and(|n| n == BEST_ACTORS) {
-        let run_cfg = dir.parent().map(|run| run.join("config.toml")).filter(|p| p.is_file());
-        if let Some(run_cfg) = run_cfg {
-            let text = std::fs::read_to_string(&run_cfg)
-                .with_context(|| format!("--best: cannot read {}", run_cfg.display()))?;
-            let ours = TrainConfig::from_toml_str(&text).with_context(|| format!("--best: {}", run_cfg.display()))?;
-            refuse_foreign(checkpoint, &ours, &run_cfg)?;
-        }
+        belongs_to_its_run(checkpoint).context("--best")?;
         return Ok(checkpoint.to_path_buf());
     }
     if !path.is_file() {
@@ -209,8 +203,21 @@ pub fn best_actors_beside(checkpoint: &Path) -> Result<PathBuf> {
         );
     }
     let ours = config_of(checkpoint).with_context(|| format!("--checkpoint {}", checkpoint.display()))?;
-    refuse_foreign(&path, &ours, checkpoint)?;
+    refuse_foreign(&path, &ours, checkpoint).context("--best")?;
     Ok(path)
+}
+
+/// Refuses a best-actors file `best` inside a run's `checkpoints/` whose config is not that
+/// run's `config.toml` (another run's file copied there), with or without `--best`: its actors
+/// would be reported as the best of this run. A file outside a run directory passes.
+pub fn belongs_to_its_run(best: &Path) -> Result<()> {
+    let run_cfg = best.parent().and_then(Path::parent).map(|run| run.join("config.toml")).filter(|p| p.is_file());
+    if let Some(run_cfg) = run_cfg {
+        let text = std::fs::read_to_string(&run_cfg).with_context(|| format!("cannot read {}", run_cfg.display()))?;
+        let ours = TrainConfig::from_toml_str(&text).with_context(|| format!("{}", run_cfg.display()))?;
+        refuse_foreign(best, &ours, &run_cfg)?;
+    }
+    Ok(())
 }
 
 /// The config in a checkpoint file's metadata, without checking any tensor.
@@ -221,11 +228,11 @@ fn config_of(path: &Path) -> Result<TrainConfig> {
 /// Refuses the best-actors file `best` unless its config is `ours` (that of `reference`) but for
 /// `steps`.
 fn refuse_foreign(best: &Path, ours: &TrainConfig, reference: &Path) -> Result<()> {
-    let theirs = config_of(best).with_context(|| format!("--best: {}", best.display()))?;
+    let theirs = config_of(best).with_context(|| format!("the best actors {}", best.display()))?;
     let diffs = crate::train::rundir::named_config_differences(("best actors", &theirs), ("run", ours), &["steps"]);
     if !diffs.is_empty() {
         bail!(
-            "--best: {} does not belong to the run of {}: its config differs from the run's:\n  {}\n(another run's file? its best actors would be reported as this run's)",
+            "the best actors {} do not belong to the run of {}: their config differs from the run's:\n  {}\n(another run's file? its best actors would be reported as this run's)",
             best.display(),
             reference.display(),
             diffs.join("\n  ")

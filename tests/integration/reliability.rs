@@ -341,7 +341,7 @@ fn eval_and_export_best_refuse_another_runs_best_actors() {
         &[
             "--best",
             "best_actors.safetensors",
-            "does not belong to the run",
+            "do not belong to the run",
             "actor_hidden",
             "[16,16]",
             "[8]",
@@ -352,11 +352,17 @@ fn eval_and_export_best_refuse_another_runs_best_actors() {
     assert!(!stderr(&o).contains("gamma"), "{}", stderr(&o));
     let out = root.path().join("best.safetensors");
     let o = moderate(&["export", "--checkpoint", s(&latest(&mine)), "--best", "--out", s(&out)], root.path());
-    refused(&o, &["does not belong to the run", "actor_hidden"]);
+    refused(&o, &["do not belong to the run", "actor_hidden"]);
     assert!(!out.exists());
-    // Given directly, the best-actors file is checked against the run's config.toml.
+    // Given directly, the best-actors file is checked against the run's config.toml, with
+    // --best or without it.
     let o = moderate(&["eval", "--checkpoint", s(&best), "--best", "--episodes", "1"], root.path());
-    refused(&o, &["does not belong to the run", "config.toml", "tau"]);
+    refused(&o, &["do not belong to the run", "config.toml", "tau"]);
+    let o = moderate(&["eval", "--checkpoint", s(&best), "--episodes", "1"], root.path());
+    refused(&o, &["do not belong to the run", "config.toml", "tau"]);
+    let o = moderate(&["export", "--checkpoint", s(&best), "--out", s(&out)], root.path());
+    refused(&o, &["do not belong to the run", "config.toml", "tau"]);
+    assert!(!out.exists());
 }
 
 // ---------------------------------------------------------------------------------------------
