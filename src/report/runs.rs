@@ -126,9 +126,9 @@ fn read_metrics(dir: &Path) -> Result<MetricsColumns> {
     Ok((target_q, protester_v, updates))
 }
 
-/// Reads what there is of the run in `dir`.
-fn read_run(dir: PathBuf, name: String, cfg: &TrainConfig, cells: Vec<(String, String, Algo, String)>) -> Run {
-    let mut run = Run {
+/// The run of `cfg` in `dir` with none of its logs read.
+fn unread_run(dir: PathBuf, name: String, cfg: &TrainConfig, cells: Vec<(String, String, Algo, String)>) -> Run {
+    Run {
         dir: dir.clone(),
         name,
         algo: cfg.algo,
@@ -143,7 +143,12 @@ fn read_run(dir: PathBuf, name: String, cfg: &TrainConfig, cells: Vec<(String, S
         bias: vec![],
         summary: None,
         problems: vec![],
-    };
+    }
+}
+
+/// Reads what there is of the run in `dir`.
+fn read_run(dir: PathBuf, name: String, cfg: &TrainConfig, cells: Vec<(String, String, Algo, String)>) -> Run {
+    let mut run = unread_run(dir.clone(), name, cfg, cells);
     if !dir.is_dir() {
         run.problems.push("not started (no run directory)".into());
         return run;
@@ -245,16 +250,15 @@ fn plan_runs(plan_dir: &Path) -> Result<Vec<Run>> {
             })
             .collect::<Result<Vec<_>>>()?;
         let dir = plan.run_dir(plan_dir, r);
-        let mut run = read_run(dir.clone(), r.name.clone(), &r.config, cells);
         // A directory that holds another run than the row's is no cell of it: its logs are
         // left out, and the reason is a note.
-        if dir.is_dir() {
-            if let Some(why) = crate::sweep::not_the_planned_run(&dir, r) {
-                let empty = read_run(PathBuf::new(), run.name, &r.config, run.cells);
-                run = Run { dir: dir.clone(), problems: vec![format!("left out: {why}")], ..empty };
+        let foreign = dir.is_dir().then(|| crate::sweep::not_the_planned_run(&dir, r)).flatten();
+        runs.push(match foreign {
+            Some(why) => {
+                Run { problems: vec![format!("left out: {why}")], ..unread_run(dir, r.name.clone(), &r.config, cells) }
             }
-        }
-        runs.push(run);
+            None => read_run(dir, r.name.clone(), &r.config, cells),
+        });
     }
     Ok(runs)
 }

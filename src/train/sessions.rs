@@ -30,7 +30,7 @@ pub struct SessionRecord {
 }
 
 impl SessionRecord {
-    /// This process's session of a run, starting at `from_step`.
+    /// This process's session of a run, from step 0 until [`Sessions::resume_at`] sets its start.
     pub fn of_this_process(client: &graphs::pjrt::Client, matmuls: &Matmuls, precision: MatmulPrecision) -> Self {
         let (major, minor) = client.api_version();
         let file = client.plugin_path().file_name().map_or_else(String::new, |f| f.to_string_lossy().into_owned());

@@ -10,6 +10,13 @@ fn moderate() -> Command {
     Command::new(env!("CARGO_BIN_EXE_moderate"))
 }
 
+/// `moderate bench train` of DDPG on Pendulum-v1, 10 updates (the module doc says why DDPG).
+fn bench_train() -> Command {
+    let mut c = moderate();
+    c.args(["bench", "train", "--algo", "ddpg", "--env", "Pendulum-v1", "--updates", "10"]);
+    c
+}
+
 /// `bench backends` of `only` at `precisions`, each candidate in a child process, with
 /// `MODERATE_MAX_CPU_ISA` set to `cap` (or as the suite has it): its JSON.
 fn backends(only: &str, precisions: &str, cap: Option<&str>) -> serde_json::Value {
@@ -118,9 +125,7 @@ fn backends_measures_each_candidate_at_both_precisions_in_its_own_process() {
 
 #[test]
 fn train_compares_dot_backends_and_records_what_ran() {
-    let args =
-        ["bench", "train", "--algo", "ddpg", "--env", "Pendulum-v1", "--updates", "10", "--dot-backend", "xla,onednn"];
-    let o = moderate().args(args).output().unwrap();
+    let o = bench_train().args(["--dot-backend", "xla,onednn"]).output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     let runs = j["runs"].as_array().unwrap();
@@ -134,20 +139,8 @@ fn train_compares_dot_backends_and_records_what_ran() {
     // neither AVX2 nor AVX-512 (the same compiled program as the onednn run above), and a bf16
     // run under the AVX2 cap falls back to XLA's dot with the one-line note that names the cap.
     let bench = |cap: &str, precision: &str| {
-        let o = moderate()
-            .args([
-                "bench",
-                "train",
-                "--algo",
-                "ddpg",
-                "--env",
-                "Pendulum-v1",
-                "--updates",
-                "10",
-                "--dot-backend",
-                "onednn",
-            ])
-            .args(["--matmul-precision", precision])
+        let o = bench_train()
+            .args(["--dot-backend", "onednn", "--matmul-precision", precision])
             .env("MODERATE_MAX_CPU_ISA", cap)
             .output()
             .unwrap();
@@ -167,11 +160,7 @@ fn train_compares_dot_backends_and_records_what_ran() {
     assert_eq!(m["note"].as_str(), Some(&*format!("dot_backend = \"onednn\": {note}")), "{m}");
     assert_eq!(stderr.matches(note).count(), 1, "{stderr}");
     // A cap that names no level is an error that names the variable and the levels.
-    let o = moderate()
-        .args(["bench", "train", "--algo", "ddpg", "--env", "Pendulum-v1", "--updates", "10"])
-        .env("MODERATE_MAX_CPU_ISA", "avx-512")
-        .output()
-        .unwrap();
+    let o = bench_train().env("MODERATE_MAX_CPU_ISA", "avx-512").output().unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("MODERATE_MAX_CPU_ISA=\"avx-512\" is not a CPU level"), "{err}");
 }
@@ -197,23 +186,8 @@ fn backends_and_seed_groups_refuse_bad_flags_by_name() {
 
 #[test]
 fn train_compares_precisions_and_seed_groups_side_by_side() {
-    let args = [
-        "bench",
-        "train",
-        "--algo",
-        "ddpg",
-        "--env",
-        "Pendulum-v1",
-        "--seeds",
-        "0,1",
-        "--updates",
-        "10",
-        "--matmul-precision",
-        "f32,bf16",
-        "--seed-groups",
-        "1,2",
-    ];
-    let o = moderate().args(args).output().unwrap();
+    let args = ["--seeds", "0,1", "--matmul-precision", "f32,bf16", "--seed-groups", "1,2"];
+    let o = bench_train().args(args).output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(
@@ -230,10 +204,7 @@ fn train_compares_precisions_and_seed_groups_side_by_side() {
         assert!(r["updates_per_s_median"].as_f64().unwrap() > 0.0, "{r}");
     }
     // More groups than seeds is refused by the config's rule, by name.
-    let o = moderate()
-        .args(["bench", "train", "--algo", "ddpg", "--env", "Pendulum-v1", "--updates", "10", "--seed-groups", "2"])
-        .output()
-        .unwrap();
+    let o = bench_train().args(["--seed-groups", "2"]).output().unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("seed_groups = 2 is more than the 1 seed(s)"), "{err}");
 }

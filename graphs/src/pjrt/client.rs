@@ -116,7 +116,13 @@ impl Client {
     /// (`XLA_FLAGS` against that plugin, the XLA thread count), without loading it: so that a
     /// command refuses them before it creates anything.
     pub fn check_cpu_environment() -> Result<()> {
-        super::xla_flags::check_env(&Client::cpu_plugin_path())?;
+        Client::check_environment(&Client::cpu_plugin_path())
+    }
+
+    /// What this process's environment must hold for `plugin`, checked before it is loaded:
+    /// an `XLA_FLAGS` it would not abort on, and a valid XLA thread count.
+    fn check_environment(plugin: &Path) -> Result<()> {
+        super::xla_flags::check_env(plugin)?;
         super::threads::xla_threads().map(|_| ())
     }
 
@@ -155,8 +161,7 @@ impl Client {
         if std::env::var_os("TF_CPP_MIN_LOG_LEVEL").is_none() {
             std::env::set_var("TF_CPP_MIN_LOG_LEVEL", "1");
         }
-        super::xla_flags::check_env(plugin)?;
-        super::threads::xla_threads()?;
+        Client::check_environment(plugin)?;
         let api = open_plugin(plugin)?;
         let version = (api.pjrt_api_version.major_version, api.pjrt_api_version.minor_version);
 
