@@ -319,7 +319,11 @@ fn the_compile_cache_loads_what_it_compiled_and_recompiles_what_it_cannot_load()
     // from GRAPHS_COMPILE_CACHE.
     let c = Client::cpu().unwrap().with_compile_cache(Some(dir.clone()));
     let entries = || -> Vec<PathBuf> {
-        let mut v: Vec<PathBuf> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).collect();
+        let mut v: Vec<PathBuf> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|x| x == "xla"))
+            .collect();
         v.sort();
         v
     };
@@ -349,5 +353,24 @@ fn the_compile_cache_loads_what_it_compiled_and_recompiles_what_it_cannot_load()
     assert_eq!((c.compile_cache_hits(), entries().len()), (2, 2));
     assert_eq!(run_add_dot(&c.with_compile_cache(None)), expected_add_dot());
     assert_eq!((c.compile_cache_hits(), entries().len()), (2, 2));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_program_compiled_by_two_threads_at_once_is_compiled_once() {
+    let dir = std::env::temp_dir().join(format!("graphs-compile-cache-race-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let c = Client::cpu().unwrap().with_compile_cache(Some(dir.clone()));
+    let start = std::sync::Barrier::new(2);
+    std::thread::scope(|s| {
+        for _ in 0..2 {
+            s.spawn(|| {
+                start.wait();
+                assert_eq!(run_add_dot(&c), expected_add_dot());
+            });
+        }
+    });
+    // Whichever thread came second waited for the first one's compile and loaded its entry.
+    assert_eq!(c.compile_cache_hits(), 1, "one compile, one load");
     std::fs::remove_dir_all(&dir).unwrap();
 }

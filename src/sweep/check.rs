@@ -1,7 +1,7 @@
 //! What a `plan.json` read back must hold (`Plan::read`): a hand-edited or damaged plan is
 //! refused, naming the row and what is wrong, before any of its runs is touched.
 
-use super::{fnv1a, Plan, PlannedRun};
+use super::{fnv1a, listed_changes, run_name, Plan, PlannedRun};
 use anyhow::{bail, Result};
 use std::path::Path;
 
@@ -43,6 +43,16 @@ pub(super) fn rows_hold_what_they_say(plan: &Plan, path: &Path) -> Result<()> {
         ];
         if let Some((field, row, config)) = shown.iter().find(|(_, a, b)| a != b) {
             bail!("{}: row {i} says {field} {row} but its config trains {field} {config}: the plan was edited; write it again with `moderate sweep plan`", path.display());
+        }
+        // The name and the changes it lists are its config's, so that a renamed row cannot
+        // point at another run's directory, nor show changes its config does not make.
+        let derived = run_name(&r.config);
+        if r.name != derived {
+            bail!("{}: row {i} has the run name {:?}, but its config's run name is {derived:?}: the plan was edited; write it again with `moderate sweep plan`", path.display(), r.name);
+        }
+        let changes = listed_changes(&r.config);
+        if r.changes != changes {
+            bail!("{}: row {i} lists the changes {:?}, but its config makes {changes:?}: the plan was edited; write it again with `moderate sweep plan`", path.display(), r.changes);
         }
     }
     let id = plan_id(&plan.runs);

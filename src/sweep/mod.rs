@@ -257,6 +257,11 @@ fn changes_from_paper(cfg: &TrainConfig) -> Vec<(String, serde_json::Value)> {
         .collect()
 }
 
+/// [`changes_from_paper`] as a plan's rows list them, `field = value`.
+fn listed_changes(cfg: &TrainConfig) -> Vec<String> {
+    changes_from_paper(cfg).into_iter().map(|(f, v)| format!("{f} = {v}")).collect()
+}
+
 /// `cfg` with every -0.0 made 0.0: the two are one value of any field (`--set
 /// action_noise=-0.0` is the default 0.0), so one run, under one name.
 fn with_positive_zeros(cfg: TrainConfig) -> TrainConfig {
@@ -380,7 +385,7 @@ pub fn build_plan(args: &PlanArgs, command: String) -> Result<Plan> {
                         run.cells.push(label);
                     }
                     None => {
-                        let changes = changes_from_paper(&cfg).into_iter().map(|(f, v)| format!("{f} = {v}")).collect();
+                        let changes = listed_changes(&cfg);
                         order.push(name.clone());
                         let run = PlannedRun {
                             index: 0,

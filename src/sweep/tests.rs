@@ -178,6 +178,17 @@ fn an_edited_plan_is_refused_naming_the_row() {
         refused(&|p| p.runs[0].name = name.into(), "which is no plain directory name");
     }
     refused(&|p| p.runs[1].name = p.runs[0].name.clone(), "rows share the run name");
+    // A plain name of another run, and a config changed where the row shows nothing: both
+    // name a directory that is not the config's.
+    refused(
+        &|p| p.runs[0].name = "sac_Hopper-v4_s0-4_000000000000".into(),
+        "but its config's run name is \"td3_Hopper-v4",
+    );
+    refused(&|p| p.runs[0].config.tau = 0.01, "has the run name \"td3_Hopper-v4_s0-4_");
+    refused(
+        &|p| p.runs[0].changes = vec!["tau = 0.01".into()],
+        "lists the changes [\"tau = 0.01\"], but its config makes []",
+    );
     // Steps edited in the row and its config alike: the id no longer is the rows'.
     refused(
         &|p| {

@@ -9,9 +9,10 @@
 //! collision is a miss, never a wrong program. The CPU is part of the key because XLA:CPU
 //! compiles for the host's instruction set: a directory shared by different machines must not
 //! hand one machine's code to another. Entries are written atomically (a temporary file and a
-//! rename), so processes may share a directory; anything unreadable or refused by the plugin is
-//! a miss and is compiled (and written) again. Nothing is ever evicted: delete the directory to
-//! empty it.
+//! rename), so processes may share a directory, and a program is compiled by one of them at a
+//! time (a lock file beside its entry), so that the others load it; anything unreadable or
+//! refused by the plugin is a miss and is compiled (and written) again. Nothing is ever
+//! evicted: delete the directory to empty it.
 
 use std::collections::hash_map::DefaultHasher;
 use std::hash::Hasher;
@@ -81,6 +82,25 @@ impl Entry {
         // A damaged executable might still load and then run wrong code: its digest decides.
         let (sum, exe) = rest.split_at_checked(32)?;
         (sum == digest(exe).as_bytes() && !exe.is_empty()).then(|| exe.to_vec())
+    }
+
+    /// Waits until no other compile of this program runs, in this process or in another one
+    /// sharing the directory, and holds the others off until the returned lock drops: the
+    /// first compiles and stores, the others then load its entry instead of compiling the same
+    /// program at the same time (test threads, side-by-side runs of one plan). `None` where no
+    /// lock can be had (a read-only directory): then a program may be compiled twice, no worse.
+    pub(super) fn compiling(&self) -> Option<std::fs::File> {
+        let dir = self.path.parent()?;
+        let name = self.path.file_name()?.to_string_lossy().into_owned();
+        std::fs::create_dir_all(dir).ok()?;
+        let lock = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(dir.join(format!(".{name}.lock")))
+            .ok()?;
+        lock.lock().ok()?;
+        Some(lock)
     }
 
     /// Stores `executable` (serialized); a cache that cannot be written is only a slower one.

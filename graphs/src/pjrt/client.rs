@@ -291,6 +291,14 @@ impl Client {
         if let Some(exe) = cache.as_ref().and_then(|c| self.load_cached(c, inputs, outputs, donated)) {
             return Ok(exe);
         }
+        // Another thread or process may be compiling it right now: wait for it and load its
+        // entry; otherwise compile and store it holding the others off (until this returns).
+        let compiling = cache.as_ref().and_then(Entry::compiling);
+        if let (Some(entry), Some(_)) = (&cache, &compiling) {
+            if let Some(exe) = self.load_cached(entry, inputs, outputs, donated) {
+                return Ok(exe);
+            }
+        }
         let api = self.inner.api;
         let mut prog = ffi::PJRT_Program::new();
         prog.code = mlir.as_ptr() as *mut _;
