@@ -73,18 +73,7 @@ pub struct Dense<T> {
     pub b: T,
 }
 
-impl<T> Pytree<T> for Dense<T> {
-    type With<U> = Dense<U>;
-    fn map_ref<'a, U>(&'a self, f: &mut dyn FnMut(&'a T) -> U) -> Dense<U> {
-        Dense { w: f(&self.w), b: f(&self.b) }
-    }
-    fn map_owned<U>(self, f: &mut dyn FnMut(T) -> U) -> Dense<U> {
-        Dense { w: f(self.w), b: f(self.b) }
-    }
-    fn leaf_names(&self, prefix: &str, out: &mut Vec<String>) {
-        out.extend([join(prefix, "w"), join(prefix, "b")]);
-    }
-}
+crate::pytree_struct!(Dense { leaf w: "w", leaf b: "b" });
 
 impl<T> Dense<T> {
     /// The layer stored under `prefix` (`prefix.w`, `prefix.b`), moved out of `tree`; an error

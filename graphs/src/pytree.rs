@@ -82,6 +82,34 @@ pub fn zip_map<T, U, V, P: Pytree<T>, Q: Pytree<U>>(a: &P, b: &Q, mut f: impl Fn
     out
 }
 
+/// Implements [`Pytree`] for a struct generic over its leaf type, from one list of its fields:
+/// each a `leaf` (of the leaf type) or a `tree` (a pytree of it), with the name it has under the
+/// struct's prefix, in field order:
+/// `pytree_struct!(Dense { leaf w: "w", leaf b: "b" })`.
+#[macro_export]
+macro_rules! pytree_struct {
+    ($name:ident { $($kind:ident $field:ident: $key:literal),+ $(,)? }) => {
+        impl<T> $crate::pytree::Pytree<T> for $name<T> {
+            type With<U> = $name<U>;
+            fn map_ref<'a, U>(&'a self, f: &mut dyn FnMut(&'a T) -> U) -> $name<U> {
+                $name { $($field: $crate::pytree_struct!(@ref $kind self.$field, f)),+ }
+            }
+            fn map_owned<U>(self, f: &mut dyn FnMut(T) -> U) -> $name<U> {
+                $name { $($field: $crate::pytree_struct!(@owned $kind self.$field, f)),+ }
+            }
+            fn leaf_names(&self, prefix: &str, out: &mut Vec<String>) {
+                $($crate::pytree_struct!(@names $kind self.$field, $crate::pytree::join(prefix, $key), out);)+
+            }
+        }
+    };
+    (@ref leaf $x:expr, $f:ident) => { $f(&$x) };
+    (@ref tree $x:expr, $f:ident) => { $crate::pytree::Pytree::map_ref(&$x, $f) };
+    (@owned leaf $x:expr, $f:ident) => { $f($x) };
+    (@owned tree $x:expr, $f:ident) => { $crate::pytree::Pytree::map_owned($x, $f) };
+    (@names leaf $x:expr, $name:expr, $out:ident) => { $out.push($name) };
+    (@names tree $x:expr, $name:expr, $out:ident) => { $crate::pytree::Pytree::leaf_names(&$x, &$name, $out) };
+}
+
 impl<T, P: Pytree<T>> Pytree<T> for Vec<P> {
     type With<U> = Vec<P::With<U>>;
     fn map_ref<'a, U>(&'a self, f: &mut dyn FnMut(&'a T) -> U) -> Vec<P::With<U>> {

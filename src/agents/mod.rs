@@ -29,11 +29,12 @@ pub mod sac;
 pub mod state;
 pub mod td3;
 pub mod tqc;
+mod update_metrics;
 
 use crate::config::{Family, TrainConfig};
-pub use crate::metrics::UpdateMetrics;
 use graphs::{Aval, DType, Tensor};
 pub use state::{Actor, AgentState, Layout};
+pub use update_metrics::UpdateMetrics;
 
 /// Sizes every graph of an agent is traced for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -66,8 +67,8 @@ pub struct Batch<T> {
 }
 
 impl<T> Batch<T> {
-    /// The same fields with `f` applied to each.
-    pub fn map<U>(&self, mut f: impl FnMut(&T) -> U) -> Batch<U> {
+    /// The same fields with `f` applied to each (which may borrow from them).
+    pub fn map<'a, U>(&'a self, mut f: impl FnMut(&'a T) -> U) -> Batch<U> {
         Batch {
             obs: f(&self.obs),
             action: f(&self.action),

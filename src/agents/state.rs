@@ -7,12 +7,11 @@
 //! reaches a layer through a field, never through a string.
 //!
 //! Names exist only where a checkpoint is written or read: [`AgentState::iter`] gives each
-//! leaf's dotted name (the checkpoint key without `state.`), and [`AgentState::from_named`] takes
-//! a checkpoint's leaves back into the structure of a [`Layout`], refusing a missing or
-//! unexpected leaf by name.
+//! leaf's dotted name (the checkpoint key without `state.`); a resume reads a checkpoint's
+//! leaves by the names of the state its programs were compiled for (`train/open.rs`).
 
 use crate::config::{Family, TrainConfig};
-use anyhow::{anyhow, bail, Result};
+use anyhow::Result;
 use graphs::nn::{Dense, Mlp};
 use graphs::pytree::{self, join, Pytree};
 use graphs::Tree;
@@ -54,20 +53,7 @@ pub struct GaussianActor<T> {
     pub log_std: Dense<T>,
 }
 
-impl<T> Pytree<T> for GaussianActor<T> {
-    type With<U> = GaussianActor<U>;
-    fn map_ref<'a, U>(&'a self, f: &mut dyn FnMut(&'a T) -> U) -> GaussianActor<U> {
-        GaussianActor { trunk: self.trunk.map_ref(f), mu: self.mu.map_ref(f), log_std: self.log_std.map_ref(f) }
-    }
-    fn map_owned<U>(self, f: &mut dyn FnMut(T) -> U) -> GaussianActor<U> {
-        GaussianActor { trunk: self.trunk.map_owned(f), mu: self.mu.map_owned(f), log_std: self.log_std.map_owned(f) }
-    }
-    fn leaf_names(&self, prefix: &str, out: &mut Vec<String>) {
-        self.trunk.leaf_names(&join(prefix, "trunk"), out);
-        self.mu.leaf_names(&join(prefix, "mu"), out);
-        self.log_std.leaf_names(&join(prefix, "log_std"), out);
-    }
-}
+graphs::pytree_struct!(GaussianActor { tree trunk: "trunk", tree mu: "mu", tree log_std: "log_std" });
 
 /// An agent's actor: SB3's deterministic one (an MLP with tanh on its output: DDPG / TD3
 /// families) or its squashed Gaussian (SAC / TQC families).
@@ -140,25 +126,7 @@ pub struct LogAlpha<T> {
     pub value: T,
 }
 
-impl<T> Pytree<T> for LogAlpha<T> {
-    type With<U> = LogAlpha<U>;
-    fn map_ref<'a, U>(&'a self, f: &mut dyn FnMut(&'a T) -> U) -> LogAlpha<U> {
-        LogAlpha { value: f(&self.value) }
-    }
-    fn map_owned<U>(self, f: &mut dyn FnMut(T) -> U) -> LogAlpha<U> {
-        LogAlpha { value: f(self.value) }
-    }
-    fn leaf_names(&self, prefix: &str, out: &mut Vec<String>) {
-        out.push(join(prefix, "value"));
-    }
-}
-
-impl<T> LogAlpha<T> {
-    fn take(tree: &mut Tree<T>, prefix: &str) -> Result<LogAlpha<T>> {
-        let key = join(prefix, "value");
-        Ok(LogAlpha { value: tree.remove(&key).ok_or_else(|| anyhow!("`{key}` is missing"))? })
-    }
-}
+graphs::pytree_struct!(LogAlpha { leaf value: "value" });
 
 /// Adam's moments (in the structure of the parameters `P`) and its step count (a scalar leaf).
 #[derive(Clone, Debug, PartialEq)]
@@ -202,14 +170,6 @@ impl<T, P: Pytree<T>> Net<P, T> {
         self.adam.m.leaf_names(&format!("opt.{name}.m"), out);
         self.adam.v.leaf_names(&format!("opt.{name}.v"), out);
         out.push(format!("opt.{name}.t"));
-    }
-    fn take(tree: &mut Tree<T>, name: &str, take: impl Fn(&mut Tree<T>, &str) -> Result<P>) -> Result<Net<P, T>> {
-        let params = take(tree, name)?;
-        let m = take(tree, &format!("opt.{name}.m"))?;
-        let v = take(tree, &format!("opt.{name}.v"))?;
-        let key = format!("opt.{name}.t");
-        let t = tree.remove(&key).ok_or_else(|| anyhow!("`{key}` is missing"))?;
-        Ok(Net { params, adam: AdamState { m, v, t } })
     }
 }
 
@@ -303,94 +263,66 @@ impl<T> AgentState<T> {
     pub fn iter(&self) -> impl Iterator<Item = (String, &T)> {
         pytree::named(self).into_iter()
     }
-
-    /// The leaf named `name` (a checkpoint key without `state.`).
-    pub fn get(&self, name: &str) -> Option<&T> {
-        self.iter().find(|(n, _)| n == name).map(|(_, x)| x)
-    }
-
-    /// The state of `layout` from named leaves (a checkpoint's); an error names the first
-    /// missing or unexpected leaf.
-    pub fn from_named(tree: Tree<T>, layout: &Layout) -> Result<AgentState<T>> {
-        let mut rest = tree;
-        let state = AgentState::take(&mut rest, layout).map_err(|e| anyhow!("the agent state's leaf {e}"))?;
-        if let Some(extra) = rest.names().next() {
-            bail!("the agent state has a leaf `{extra}` that this algorithm does not use");
-        }
-        Ok(state)
-    }
-
-    fn take(rest: &mut Tree<T>, layout: &Layout) -> Result<AgentState<T>> {
-        let det = layout.deterministic_actor;
-        let actor = Net::take(rest, ACTOR, |t, p| Actor::take(t, p, det))?;
-        let actor_target = det.then(|| Actor::take(rest, ACTOR_TARGET, det)).transpose()?;
-        let critics =
-            (0..layout.n_critics).map(|i| Net::take(rest, &critic_name(i), Mlp::take)).collect::<Result<Vec<_>>>()?;
-        let critic_targets =
-            (0..layout.n_critics).map(|i| Mlp::take(rest, &critic_target_name(i))).collect::<Result<Vec<_>>>()?;
-        let protester = layout.protester.then(|| Net::take(rest, PROTESTER, Mlp::take)).transpose()?;
-        let log_alpha = (!det).then(|| Net::take(rest, LOG_ALPHA, LogAlpha::take)).transpose()?;
-        let rng = rest.remove(RNG).ok_or_else(|| anyhow!("`{RNG}` is missing"))?;
-        Ok(AgentState { actor, actor_target, critics, critic_targets, protester, log_alpha, rng })
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    fn leaf_tree(names: &[&str]) -> Tree<u32> {
-        Tree::from_pairs(names.iter().enumerate().map(|(i, n)| (n.to_string(), i as u32)))
+    /// A one-layer network of leaves 0 (the leaves' values do not matter here).
+    fn mlp() -> Mlp<u32> {
+        Mlp { layers: vec![Dense { w: 0, b: 0 }] }
     }
 
-    fn net(name: &str) -> Vec<String> {
-        ["l0.w", "l0.b"]
+    fn net(params: Mlp<u32>) -> MlpNet<u32> {
+        Net { params: params.clone(), adam: AdamState { m: params.clone(), v: params, t: 0 } }
+    }
+
+    /// The checkpoint names of network `name` with one layer: its parameters and Adam state.
+    fn net_names(name: &str) -> Vec<String> {
+        [name.to_string(), format!("opt.{name}.m"), format!("opt.{name}.v")]
             .iter()
-            .flat_map(|l| [format!("{name}.{l}"), format!("opt.{name}.m.{l}"), format!("opt.{name}.v.{l}")])
+            .flat_map(|p| [format!("{p}.l0.w"), format!("{p}.l0.b")])
             .chain([format!("opt.{name}.t")])
             .collect()
     }
 
     #[test]
-    fn names_round_trip_and_mismatches_are_named() {
-        let layout = Layout { n_critics: 2, deterministic_actor: true, protester: true };
-        let mut names: Vec<String> =
-            ["actor", "critic.q0", "critic.q1", "protester"].iter().flat_map(|n| net(n)).collect();
-        names.extend(
-            ["actor_target.l0.w", "actor_target.l0.b", "critic_target.q0.l0.w", "critic_target.q0.l0.b"]
+    fn leaves_are_named_as_checkpoints_name_them_in_field_order() {
+        let actor = |m| Actor::Deterministic(m);
+        let state = AgentState {
+            actor: Net { params: actor(mlp()), adam: AdamState { m: actor(mlp()), v: actor(mlp()), t: 0 } },
+            actor_target: Some(Actor::Deterministic(mlp())),
+            critics: vec![net(mlp()), net(mlp())],
+            critic_targets: vec![mlp(), mlp()],
+            protester: Some(net(mlp())),
+            log_alpha: None,
+            rng: 0,
+        };
+        let mut expected = net_names("actor");
+        expected.extend(["actor_target.l0.w", "actor_target.l0.b"].map(String::from));
+        expected.extend(net_names("critic.q0"));
+        expected.extend(net_names("critic.q1"));
+        expected.extend(
+            ["critic_target.q0.l0.w", "critic_target.q0.l0.b", "critic_target.q1.l0.w", "critic_target.q1.l0.b"]
                 .map(String::from),
         );
-        names.extend(["critic_target.q1.l0.w", "critic_target.q1.l0.b", "rng"].map(String::from));
-        let refs: Vec<&str> = names.iter().map(String::as_str).collect();
-        let tree = leaf_tree(&refs);
-        let state = AgentState::from_named(tree.clone(), &layout).unwrap();
-        assert_eq!(state.critics.len(), 2);
-        assert_eq!(state.get("opt.critic.q1.t"), tree.get("opt.critic.q1.t"));
-        // Field order: the actor's parameters (each layer's weight before its bias), its Adam
-        // state, then the target copy.
-        let order = pytree::names(&state);
-        assert_eq!(order[..4], ["actor.l0.w", "actor.l0.b", "opt.actor.m.l0.w", "opt.actor.m.l0.b"]);
-        let mut sorted = order.clone();
-        sorted.sort();
-        assert_eq!(sorted, tree.names().collect::<Vec<_>>());
-        let again = Tree::from_pairs(state.iter().map(|(n, x)| (n, *x)));
-        assert_eq!(again, tree);
-        let rebuilt = pytree::rebuild(&state, pytree::leaves(&state)).unwrap();
-        assert_eq!(pytree::into_leaves(rebuilt), pytree::leaves(&state));
+        expected.extend(net_names("protester"));
+        expected.push("rng".into());
+        assert_eq!(pytree::names(&state), expected);
+        let numbered = pytree::rebuild(&state, (0..expected.len() as u32).collect()).unwrap();
+        let pairs: Vec<(String, u32)> = numbered.iter().map(|(n, x)| (n, *x)).collect();
+        assert_eq!(pairs, expected.into_iter().zip(0..).collect::<Vec<_>>());
 
-        let mut missing = tree.clone();
-        missing.remove("opt.protester.t");
-        let err = AgentState::from_named(missing, &layout).unwrap_err().to_string();
-        assert!(err.contains("`opt.protester.t`"), "{err}");
-        let mut extra = tree.clone();
-        extra.insert("n_updates", 9);
-        let err = AgentState::from_named(extra, &layout).unwrap_err().to_string();
-        assert!(err.contains("`n_updates`"), "{err}");
-        let no_protester = Layout { protester: false, ..layout };
-        let err = AgentState::from_named(tree.clone(), &no_protester).unwrap_err().to_string();
-        assert!(err.contains("protester"), "{err}");
-        let gaussian = Layout { deterministic_actor: false, ..layout };
-        let err = AgentState::from_named(tree, &gaussian).unwrap_err().to_string();
-        assert!(err.contains("`actor.trunk.l0.w`"), "{err}");
+        let gaussian = GaussianActor { trunk: mlp(), mu: Dense { w: 0, b: 0 }, log_std: Dense { w: 0, b: 0 } };
+        let names = pytree::names(&Actor::Gaussian(gaussian));
+        assert_eq!(names, ["trunk.l0.w", "trunk.l0.b", "mu.w", "mu.b", "log_std.w", "log_std.b"]);
+        let alpha = Net {
+            params: LogAlpha { value: 1 },
+            adam: AdamState { m: LogAlpha { value: 2 }, v: LogAlpha { value: 3 }, t: 4 },
+        };
+        let mut names = vec![];
+        alpha.leaf_names(LOG_ALPHA, &mut names);
+        assert_eq!(names, ["log_alpha.value", "opt.log_alpha.m.value", "opt.log_alpha.v.value", "opt.log_alpha.t"]);
     }
 }

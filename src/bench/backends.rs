@@ -21,12 +21,10 @@
 //! the f32 FMA units did the work.
 
 use super::{round, sac_programs, time_per_call, Roofline, SacBench};
-use crate::agents::AgentState;
 use crate::config::MatmulPrecision;
-use crate::train::Programs;
 use anyhow::Result;
 use graphs::ops::with_matmul_precision;
-use graphs::pjrt::{Client, DeviceBuffer, OptionValue};
+use graphs::pjrt::{Client, OptionValue};
 use graphs::prims::{with_dot_backend, DotBackend};
 
 /// A named set of XLA options.
@@ -153,7 +151,7 @@ fn build(client: &Client, s: usize, precision: MatmulPrecision, backend: DotBack
     }
     with_dot_backend(backend, || {
         with_matmul_precision(precision.into(), || {
-            let b = sac_programs(client, s, &[])?;
+            let b = sac_programs(client, s, 1, &[])?;
             let r = Roofline::of(client, b.agent.as_ref(), &b.programs)?;
             Ok((b, r))
         })
@@ -163,24 +161,13 @@ fn build(client: &Client, s: usize, precision: MatmulPrecision, backend: DotBack
 /// The f32 leaves of a state on the host, by name.
 pub(super) type Snapshot = Vec<(String, Vec<f32>)>;
 
-/// Three updates from the initial state: the state to go on timing from, and its f32 leaves
-/// for the correctness check.
-fn three_updates(
-    programs: &Programs,
-    batch: &[DeviceBuffer],
-    state: AgentState<DeviceBuffer>,
-) -> Result<(Option<AgentState<DeviceBuffer>>, Snapshot)> {
-    let mut cur = Some(state);
+/// Three updates from the initial state (the state to go on timing from): its f32 leaves for
+/// the correctness check.
+fn three_updates(b: &mut SacBench) -> Result<Snapshot> {
     for _ in 0..3 {
-        super::run_update(programs, &mut cur, batch)?;
+        b.update()?;
     }
-    let mut snap = vec![];
-    for (name, buf) in cur.as_ref().expect("state present").iter() {
-        if buf.aval().dtype == graphs::DType::F32 {
-            snap.push((name.to_string(), buf.to_host::<f32>()?));
-        }
-    }
-    Ok((cur, snap))
+    b.snapshot()
 }
 
 /// The largest relative difference between two snapshots (per leaf: max |a - b| / max(|b|,
@@ -298,16 +285,12 @@ pub fn bench_backends(
 ) -> Result<serde_json::Value> {
     let mut rows = vec![];
     for &s in seeds {
-        let (SacBench { programs: base_programs, state, batch: base_batch, .. }, base_roofline) =
-            build(client, s, MatmulPrecision::F32, DotBackend::Xla)?;
-        let (mut base_state, f32_after) = three_updates(&base_programs, &base_batch, state)?;
+        let (mut base, base_roofline) = build(client, s, MatmulPrecision::F32, DotBackend::Xla)?;
+        let f32_after = three_updates(&mut base)?;
         for &precision in precisions {
             let reference = match precision {
                 MatmulPrecision::F32 => f32_after.clone(),
-                MatmulPrecision::Bf16 => {
-                    let (b, _) = build(client, s, precision, DotBackend::Xla)?;
-                    three_updates(&b.programs, &b.batch, b.state)?.1
-                }
+                MatmulPrecision::Bf16 => three_updates(&mut build(client, s, precision, DotBackend::Xla)?.0)?,
             };
             for c in candidates() {
                 if c.name != "eigen" && only.is_some_and(|o| !o.contains(&c.name)) {
@@ -317,8 +300,7 @@ pub fn bench_backends(
                 let mut row = serde_json::json!({"seeds": s, "candidate": c.name, "matmul_precision": precision_name,
                     "options": c.options.iter().map(|(n, v)| format!("{n}={v}")).collect::<Vec<_>>()});
                 let cc = client.with_compile_options(c.options.clone());
-                let (SacBench { programs, state, batch, .. }, roofline) = match build(&cc, s, precision, c.dot_backend)
-                {
+                let (mut cand, roofline) = match build(&cc, s, precision, c.dot_backend) {
                     Ok(x) => x,
                     Err(e) => {
                         row["status"] = "does not compile".into();
@@ -327,7 +309,7 @@ pub fn bench_backends(
                         continue;
                     }
                 };
-                let (mut cur, after) = three_updates(&programs, &batch, state)?;
+                let after = three_updates(&mut cand)?;
                 let (diff, leaf) = difference(&after, &reference);
                 row["max_relative_difference_after_3_updates"] = round(diff, 8).into();
                 if precision == MatmulPrecision::Bf16 {
@@ -341,10 +323,8 @@ pub fn bench_backends(
                 }
                 let (mut t_base, mut t_cand, mut m_base, mut m_cand) = (f64::MAX, f64::MAX, f64::MAX, f64::MAX);
                 for _ in 0..3 {
-                    t_base = t_base.min(time_per_call(3, iters, || {
-                        super::run_update(&base_programs, &mut base_state, &base_batch)
-                    })?);
-                    t_cand = t_cand.min(time_per_call(3, iters, || super::run_update(&programs, &mut cur, &batch))?);
+                    t_base = t_base.min(time_per_call(3, iters, || base.update())?);
+                    t_cand = t_cand.min(time_per_call(3, iters, || cand.update())?);
                     m_base = m_base.min(base_roofline.time(iters)?);
                     m_cand = m_cand.min(roofline.time(iters)?);
                 }

@@ -7,9 +7,11 @@ pub mod backends;
 pub mod cost;
 pub mod donation;
 
-use crate::agents::{make_agent, Agent, AgentState, Dims, Noise};
-use crate::config::{default_config, Algo};
-use crate::train::{build_programs, traced_update, Programs};
+use crate::agents::{make_agent, Agent, AgentState, Batch, Dims, Noise};
+use crate::config::{default_config, Algo, TrainConfig};
+use crate::train::{
+    build_programs, group_rows, init_programs, traced_update, Learner, Programs, UpdateProgram, UpdateVariants, Updater,
+};
 use anyhow::Result;
 use graphs::jit::StepProgram;
 use graphs::pjrt::{Client, DeviceBuffer, Executable};
@@ -29,82 +31,98 @@ pub fn time_per_call(warmup: usize, iters: usize, mut f: impl FnMut() -> Result<
     Ok(t.elapsed().as_secs_f64() / iters as f64)
 }
 
-/// The real SAC agent, its compiled programs, initial state and a filled batch.
+/// The real SAC agent, its compiled programs, its updater (from the initial state) and a filled
+/// host batch, updated as the trainer updates: upload, the compiled update, its metrics back.
 struct SacBench {
+    client: Client,
     agent: Box<dyn Agent>,
     programs: Programs,
-    state: AgentState<DeviceBuffer>,
-    batch: Vec<DeviceBuffer>,
+    updater: Updater,
+    batch: Batch<Vec<f32>>,
+    /// Updates run so far.
+    updates: u64,
 }
 
-/// The real SAC agent (paper defaults: two critics and a tanh-Gaussian actor, hidden
-/// [256, 256], batch 256) at HalfCheetah-v4's sizes (obs 17, act 6) for `s` seeds, the update
-/// compiled with the given XLA options.
-fn sac_programs(client: &Client, s: usize, options: &[(&str, bool)]) -> Result<SacBench> {
+/// The real SAC agent's config (paper defaults: two critics and a tanh-Gaussian actor, hidden
+/// [256, 256], batch 256) at HalfCheetah-v4's sizes (obs 17, act 6) for `s` seeds.
+fn sac_config(s: usize) -> (TrainConfig, Dims) {
     let mut cfg = default_config(Algo::Sac, "HalfCheetah-v4");
     cfg.seeds = (0..s as u64).collect();
     let dims = Dims { seeds: s, obs: 17, act: 6, batch: cfg.batch_size };
+    (cfg, dims)
+}
+
+/// [`SacBench`] for `s` seeds in `groups` seed groups (1: one batched program, its update
+/// compiled with the given XLA options).
+fn sac_programs(client: &Client, s: usize, groups: usize, options: &[(&str, bool)]) -> Result<SacBench> {
+    let (cfg, dims) = sac_config(s);
     let agent = make_agent(&cfg, dims);
-    let (programs, state) = build_programs(client, agent.as_ref(), dims, &cfg.seeds, true, options)?;
-    let batch =
-        programs.batch_avals.clone().into_vec().iter().map(|a| filled(client, a, 0.1)).collect::<Result<_>>()?;
-    Ok(SacBench { agent, programs, state, batch })
+    let (programs, updater) = build_programs(client, &cfg, dims, groups, options)?;
+    let batch = programs.batch_avals.map(|a| pattern(a.numel(), 0.1));
+    Ok(SacBench { client: client.clone(), agent, programs, updater, batch, updates: 0 })
 }
 
-/// One update of `programs` on `batch`, advancing `state` in place.
-fn run_update(programs: &Programs, state: &mut Option<AgentState<DeviceBuffer>>, batch: &[DeviceBuffer]) -> Result<()> {
-    let updates = programs.updates.as_ref().expect("the benches build the update programs");
-    run_step(&updates.update.program, state, batch)
+impl SacBench {
+    /// One update of every seed.
+    fn update(&mut self) -> Result<()> {
+        self.updates += 1;
+        self.updater.update(&self.client, &self.batch, self.updates).map(drop)
+    }
+
+    /// The f32 leaves of the current state on the host, by name.
+    fn snapshot(&self) -> Result<backends::Snapshot> {
+        snapshot(&*self.updater.state(&self.client)?)
+    }
 }
 
-/// One call of an update `program` on `batch`, advancing `state` in place.
-fn run_step(
-    program: &StepProgram<AgentState<Aval>>,
-    state: &mut Option<AgentState<DeviceBuffer>>,
-    batch: &[DeviceBuffer],
-) -> Result<()> {
-    let refs: Vec<&DeviceBuffer> = batch.iter().collect();
-    let (next, _) = program.run(state.take().expect("state present"), &refs)?;
-    *state = Some(next);
-    Ok(())
+/// The f32 leaves of `state` on the host, by name.
+fn snapshot(state: &AgentState<DeviceBuffer>) -> Result<backends::Snapshot> {
+    state
+        .iter()
+        .filter(|(_, b)| b.aval().dtype == DType::F32)
+        .map(|(n, b)| Ok((n.to_string(), b.to_host::<f32>()?)))
+        .collect()
 }
 
 /// The full update of `agent` as `groups` seed groups inside one single-threaded program
 /// (`xla_cpu_multi_thread_eigen = false`): each group's update traced on its seeds' rows of the
-/// state and batch, the results concatenated. An experiment of `bench seed-groups`, to see
+/// state and batch (the seed groups' rows, [`group_rows`]), the results concatenated, the
+/// metrics in the batched program's layout. An experiment of `bench seed-groups`, to see
 /// whether XLA:CPU overlaps independent halves of one program as two threads would. Each seed's
 /// math is unchanged (its noise comes from its own key); rank-0 leaves (Adam's step counts) are
 /// the same for every seed and are taken from the first group.
-fn grouped_update(
-    client: &Client,
-    agent: &dyn Agent,
-    programs: &Programs,
-    groups: usize,
-) -> Result<StepProgram<AgentState<Aval>>> {
+fn grouped_update(client: &Client, agent: &dyn Agent, programs: &Programs, groups: usize) -> Result<UpdateProgram> {
     let seeds = programs.batch_avals.obs.shape[0];
     if let Some((name, a)) = programs.state_avals.iter().find(|(_, a)| a.shape.first().is_some_and(|&d| d != seeds)) {
         anyhow::bail!("seed groups: state leaf {name} ({a}) has no leading seed axis of {seeds}");
     }
-    let bounds: Vec<(usize, usize)> = (0..groups).map(|k| (k * seeds / groups, (k + 1) * seeds / groups)).collect();
+    let bounds = group_rows(seeds, groups);
     let batch_avals = programs.batch_avals.clone().into_vec();
-    StepProgram::build_with(
+    let mut present = vec![];
+    let program = StepProgram::build_with(
         client,
         &programs.state_avals,
         &batch_avals,
-        &[("xla_cpu_multi_thread_eigen", false)],
+        crate::train::SINGLE_THREADED,
         |g, st, bt| {
-            let rows_of =
-                |t: &Tensor, (lo, hi): (usize, usize)| if t.rank() == 0 { t.clone() } else { t.slice_axis(0, lo, hi) };
+            let rows_of = |t: &Tensor, b: &std::ops::Range<usize>| {
+                if t.rank() == 0 {
+                    t.clone()
+                } else {
+                    t.slice_axis(0, b.start, b.end)
+                }
+            };
             let parts: Vec<(AgentState<Tensor>, Tensor)> = bounds
                 .iter()
-                .map(|&b| {
-                    let (next, metrics, _) = traced_update(
+                .map(|b| {
+                    let (next, metrics, fields) = traced_update(
                         g,
                         agent,
                         st.map_ref(&mut |t| rows_of(t, b)),
                         bt.iter().map(|t| rows_of(t, b)).collect(),
                         true,
                     );
+                    present = fields;
                     (next, metrics)
                 })
                 .collect();
@@ -122,7 +140,8 @@ fn grouped_update(
             let metrics: Vec<&Tensor> = parts.iter().map(|(_, m)| m).collect();
             (next, vec![g.concatenate(&metrics, 1)])
         },
-    )
+    )?;
+    Ok(UpdateProgram { program, present: present.into() })
 }
 
 /// The FLOPs of one update of `agent` (averaged over the delay cycle for TD3 / MPG-SD) and its
@@ -168,51 +187,40 @@ impl Roofline {
     }
 }
 
-/// Seeds as one batched program on all cores against seed groups: G single-threaded programs
-/// on threads of their own, and the same G groups inside one program ([`grouped_update`]). Returns (ms per update of `s` seeds batched, ms as `groups` threads, ms as
-/// `groups` groups in one program, and the largest relative difference of that program's f32
-/// state after 3 updates from the batched one's).
+/// Seeds as one batched program on all cores against seed groups: the trainer's G
+/// single-threaded programs on threads of their own, and the same G groups inside one program
+/// ([`grouped_update`]), each updated as the trainer updates. Returns (ms per update of `s`
+/// seeds batched, ms as `groups` threads, ms as `groups` groups in one program, and the largest
+/// relative difference of that program's f32 state after 3 updates from the batched one's).
 pub fn bench_seed_groups(client: &Client, s: usize, groups: usize, iters: usize) -> Result<(f64, f64, f64, f64)> {
-    let SacBench { agent, programs, state, batch } = sac_programs(client, s, &[])?;
-    let in_one = grouped_update(client, agent.as_ref(), &programs, groups)?;
+    let mut batched = sac_programs(client, s, 1, &[])?;
+    let variants = UpdateVariants {
+        update: grouped_update(client, batched.agent.as_ref(), &batched.programs, groups)?,
+        update_critic: None,
+    };
     // A second initial state (the same seeds give the same one) for the grouped program.
-    let (mut cur, mut cur_one) = (Some(state), Some(sac_programs(client, s, &[])?.state));
-    let snapshot = |st: &Option<AgentState<DeviceBuffer>>| -> Result<backends::Snapshot> {
-        st.as_ref()
-            .expect("state present")
-            .iter()
-            .filter(|(_, b)| b.aval().dtype == DType::F32)
-            .map(|(n, b)| Ok((n.to_string(), b.to_host::<f32>()?)))
-            .collect()
+    let (cfg, dims) = sac_config(s);
+    let (_, state) = init_programs(client, batched.agent.as_ref(), dims, &cfg.seeds)?;
+    let mut in_one = Learner::new(variants, dims, state);
+    let (batch, mut one_updates) = (batched.batch.clone(), 0);
+    let mut one = |in_one: &mut Learner| -> Result<()> {
+        one_updates += 1;
+        in_one.update(client, batch.map(|host| &host[..]), one_updates).map(drop)
     };
     for _ in 0..3 {
-        run_update(&programs, &mut cur, &batch)?;
-        run_step(&in_one, &mut cur_one, &batch)?;
+        batched.update()?;
+        one(&mut in_one)?;
     }
-    let difference = backends::difference(&snapshot(&cur_one)?, &snapshot(&cur)?).0;
-    let per = s / groups;
-    let mut progs = vec![];
-    for _ in 0..groups {
-        let b = sac_programs(client, per, &[("xla_cpu_multi_thread_eigen", false)])?;
-        progs.push((b.programs, Some(b.state), b.batch));
-    }
-    let (mut batched, mut grouped, mut one) = (f64::MAX, f64::MAX, f64::MAX);
+    let difference = backends::difference(&snapshot(in_one.state()?)?, &batched.snapshot()?).0;
+    let mut threads = sac_programs(client, s, groups, &[])?;
+    let (mut t_batched, mut t_threads, mut t_one) = (f64::MAX, f64::MAX, f64::MAX);
     // Interleaved rounds, best of each, so that machine noise hits all three alike.
     for _ in 0..3 {
-        batched = batched.min(time_per_call(3, iters, || run_update(&programs, &mut cur, &batch))?);
-        grouped = grouped.min(time_per_call(3, iters, || {
-            std::thread::scope(|sc| -> Result<()> {
-                let handles: Vec<_> =
-                    progs.iter_mut().map(|(p, st, batch)| sc.spawn(move || run_update(p, st, batch))).collect();
-                for h in handles {
-                    h.join().expect("group thread")?;
-                }
-                Ok(())
-            })
-        })?);
-        one = one.min(time_per_call(3, iters, || run_step(&in_one, &mut cur_one, &batch))?);
+        t_batched = t_batched.min(time_per_call(3, iters, || batched.update())?);
+        t_threads = t_threads.min(time_per_call(3, iters, || threads.update())?);
+        t_one = t_one.min(time_per_call(3, iters, || one(&mut in_one))?);
     }
-    Ok((batched * 1e3, grouped * 1e3, one * 1e3, difference))
+    Ok((t_batched * 1e3, t_threads * 1e3, t_one * 1e3, difference))
 }
 
 /// Figures of `moderate bench graphs`: donation overhead, and the real SAC update against its
@@ -226,14 +234,13 @@ pub fn bench_graphs(client: &Client, iters: usize) -> Result<serde_json::Value> 
         smaller.insert(n.to_string(), round(donation::bench_donated_chain(client, n, 2000)?, 1).into());
     }
     let t0 = Instant::now();
-    let SacBench { agent, programs, state, batch } = sac_programs(client, 1, &[])?;
+    let mut sac = sac_programs(client, 1, 1, &[])?;
     let compile_s = t0.elapsed().as_secs_f64();
-    let roofline = Roofline::of(client, agent.as_ref(), &programs)?;
-    let mut cur = Some(state);
+    let roofline = Roofline::of(client, sac.agent.as_ref(), &sac.programs)?;
     // Interleave the two measurements so that machine noise hits both alike.
     let (mut tu, mut tm) = (f64::MAX, f64::MAX);
     for _ in 0..3 {
-        tu = tu.min(time_per_call(5, iters, || run_update(&programs, &mut cur, &batch))?);
+        tu = tu.min(time_per_call(5, iters, || sac.update())?);
         tm = tm.min(roofline.time(iters)?);
     }
     let flops = roofline.flops;
@@ -259,17 +266,21 @@ fn round(x: f64, digits: i32) -> f64 {
     (x * p).round() / p
 }
 
+/// `n` values of a small constant pattern.
+fn pattern(n: usize, scale: f32) -> Vec<f32> {
+    (0..n).map(|i| scale * ((i % 7) as f32 - 3.0)).collect()
+}
+
 /// A device buffer of the given aval filled with a small constant pattern.
 fn filled(client: &Client, a: &Aval, scale: f32) -> Result<DeviceBuffer> {
     let n = a.numel();
     match a.dtype {
-        DType::F32 => client.buffer(&(0..n).map(|i| scale * ((i % 7) as f32 - 3.0)).collect::<Vec<_>>(), &a.shape),
+        DType::F32 => client.buffer(&pattern(n, scale), &a.shape),
         DType::U32 => client.buffer(&(0..n).map(|i| i as u32).collect::<Vec<_>>(), &a.shape),
         // bf16 is the top half of an f32's bits (the pattern's values are exact in bf16).
         DType::BF16 => {
-            let bytes: Vec<u8> = (0..n)
-                .flat_map(|i| (((scale * ((i % 7) as f32 - 3.0)).to_bits() >> 16) as u16).to_le_bytes())
-                .collect();
+            let bytes: Vec<u8> =
+                pattern(n, scale).iter().flat_map(|x| ((x.to_bits() >> 16) as u16).to_le_bytes()).collect();
             client.buffer_from_bytes(a, &bytes)
         }
         _ => anyhow::bail!("bench: no filler for {a}"),

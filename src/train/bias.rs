@@ -345,6 +345,17 @@ impl Trainer {
     /// (at most the Q program's P pairs each), from one call of the compiled Q program.
     pub fn bias_q_estimates(&mut self, obs: &[Vec<Vec<f32>>], actions: &[Vec<Vec<f32>>]) -> Result<QEstimates> {
         self.prepare_bias()?;
+        let state = self.state()?;
+        self.q_estimates(&state, obs, actions)
+    }
+
+    /// [`Trainer::bias_q_estimates`] of the critics of `state` (the bias programs prepared).
+    fn q_estimates(
+        &self,
+        state: &AgentState<DeviceBuffer>,
+        obs: &[Vec<Vec<f32>>],
+        actions: &[Vec<Vec<f32>>],
+    ) -> Result<QEstimates> {
         let (s, d) = (self.dims.seeds, self.dims);
         let programs = self.bias.as_ref().expect("prepared");
         let p = programs.pairs;
@@ -378,7 +389,6 @@ impl Trainer {
         }
         let obs_buf = self.client.buffer(&obs_host, &[s, p, d.obs])?;
         let action_buf = self.client.buffer(&action_host, &[s, p, d.act])?;
-        let state = self.state()?;
         let mut args: Vec<&DeviceBuffer> = state.critics.iter().flat_map(|c| pytree::leaves(&c.params)).collect();
         args.push(&obs_buf);
         args.push(&action_buf);
@@ -392,12 +402,6 @@ impl Trainer {
         Ok((mean, min))
     }
 
-    /// The temperature of every seed, exp(log_alpha) (SAC/TQC families; `None` otherwise).
-    fn current_alphas(&self) -> Result<Option<Vec<f64>>> {
-        let Some(log_alpha) = &self.state()?.log_alpha else { return Ok(None) };
-        Ok(Some(log_alpha.params.value.to_host::<f32>()?.into_iter().map(|x| (x as f64).exp()).collect()))
-    }
-
     /// One bias evaluation of every seed at the current step (module doc), its rows appended to
     /// `bias.csv`. Its episodes follow from the step (reset seeds and action keys), so two
     /// evaluations at one step of one state give the same result.
@@ -406,12 +410,13 @@ impl Trainer {
         let step = self.p.step;
         // Room for 2^24 episodes and policy calls per evaluation.
         let base = step << 24;
-        let alphas = self.current_alphas()?;
+        let state = self.updater.state(&self.client)?;
+        let alphas = alphas(&state)?;
         let seeds = self.cfg.seeds.clone();
         let episodes = {
             let (client, programs) = (&self.client, &self.programs);
             let bias = self.bias.as_ref().expect("prepared");
-            let actor = &super::state_of(&self.state, &self.groups, &self.client, &self.programs)?.actor.params;
+            let actor = &state.actor.params;
             let zero_key = vec![0u32; 2 * seeds.len()];
             let mut policy = |obs: &[Vec<f64>], call: u64| -> Result<(Vec<Vec<f32>>, Vec<f64>)> {
                 match &bias.sample {
@@ -430,7 +435,7 @@ impl Trainer {
             episodes.iter().map(|eps| eps.iter().flat_map(|e| e.obs.iter().cloned()).collect()).collect();
         let actions: Vec<Vec<Vec<f32>>> =
             episodes.iter().map(|eps| eps.iter().flat_map(|e| e.actions.iter().cloned()).collect()).collect();
-        let (q, q_min) = self.bias_q_estimates(&obs, &actions)?;
+        let (q, q_min) = self.q_estimates(&state, &obs, &actions)?;
         let mut out = vec![];
         for (k, eps) in episodes.into_iter().enumerate() {
             let alpha = alphas.as_ref().map(|a| a[k]);
@@ -442,6 +447,13 @@ impl Trainer {
         }
         Ok(out)
     }
+}
+
+/// The temperature of every seed of `state`, exp(log_alpha) (SAC/TQC families; `None`
+/// otherwise).
+fn alphas(state: &AgentState<DeviceBuffer>) -> Result<Option<Vec<f64>>> {
+    let Some(log_alpha) = &state.log_alpha else { return Ok(None) };
+    Ok(Some(log_alpha.params.value.to_host::<f32>()?.into_iter().map(|x| (x as f64).exp()).collect()))
 }
 
 /// Runs the sample program on borrowed actor buffers: actions `[S][act]` and log pi `[S]`.

@@ -10,13 +10,14 @@
 //! Each seed's math is the batched program's (its own rows, its own key) up to float
 //! reassociation (1.8e-7 after 3 updates; `tests/integration/train.rs` checks 1e-4 after 100), and a grouped
 //! run repeats itself bitwise at the same G. The rest of the trainer (evaluation, bias, best
-//! actors, checkpoints) sees the state of all seeds as one tree ([`SeedGroups::assemble`]): the
-//! groups' rows of each leaf concatenated, and the rank-0 leaves (Adam's step counts, equal in
-//! every group) from the first group. A checkpoint therefore does not depend on G: with
+//! actors, checkpoints) sees the state of all seeds as one tree ([`SeedGroups::assemble`], a
+//! copy through the host on each call): the groups' rows of each leaf concatenated, and the
+//! rank-0 leaves (Adam's step counts, equal in every group) from the first group. A checkpoint therefore does not depend on G: with
 //! `seed_groups = 0`, a run resumed on a machine with another core count goes on with another
 //! G (not bitwise, then).
 
-use super::programs::{act, compile_act, compile_update_variants, UpdateVariants};
+use super::packed::PackedMetrics;
+use super::programs::{act, compile_act, Learner};
 use crate::agents::{make_agent, AgentState, Batch, Dims};
 use crate::config::TrainConfig;
 use anyhow::{ensure, Context, Result};
@@ -26,28 +27,26 @@ use graphs::Aval;
 use std::ops::Range;
 
 /// The per-executable option that makes a group's programs single-threaded.
-const SINGLE_THREADED: &[(&str, bool)] = &[("xla_cpu_multi_thread_eigen", false)];
+pub(crate) const SINGLE_THREADED: &[(&str, bool)] = &[("xla_cpu_multi_thread_eigen", false)];
 
-/// One group: its seeds' rows, its programs and its state.
+/// One group: its seeds' rows (of every state leaf, batch field and observation list), its
+/// learner (update programs and state) and its act program.
 struct SeedGroup {
-    /// The group's seeds: rows `rows` of every state leaf, batch input and observation list.
     rows: Range<usize>,
-    updates: UpdateVariants,
+    learner: Learner,
     /// Acting with exploration, for the group's seeds.
     act: Executable,
-    batch_avals: Batch<Aval>,
-    state_avals: AgentState<Aval>,
-    state: Option<AgentState<DeviceBuffer>>,
 }
 
 /// G >= 2 seed groups of one run (module doc). Without them the trainer runs one batched
 /// program set.
-pub(super) struct SeedGroups {
+pub(crate) struct SeedGroups {
     groups: Vec<SeedGroup>,
-    seeds: usize,
+    /// The avals of the state of all seeds (the batched init program's).
+    state_avals: AgentState<Aval>,
 }
 
-/// Rows `lo..hi` of `aval`'s leading (seed) axis; a rank-0 leaf is shared by all rows.
+/// Rows `rows` of `aval`'s leading (seed) axis; a rank-0 leaf is shared by all rows.
 fn rows_aval(aval: &Aval, rows: &Range<usize>) -> Aval {
     let mut shape = aval.shape.clone();
     if let Some(d) = shape.first_mut() {
@@ -57,19 +56,56 @@ fn rows_aval(aval: &Aval, rows: &Range<usize>) -> Aval {
 }
 
 /// The contiguous bounds of `groups` groups of `seeds` seeds, the larger groups last.
-fn group_rows(seeds: usize, groups: usize) -> Vec<Range<usize>> {
+pub(crate) fn group_rows(seeds: usize, groups: usize) -> Vec<Range<usize>> {
     (0..groups).map(|k| k * seeds / groups..(k + 1) * seeds / groups).collect()
+}
+
+/// Rows `rows` of every field of the host batch `batch` of `seeds` seeds (`[S, B, ...]`).
+fn batch_rows<'a>(batch: &'a Batch<Vec<f32>>, rows: &Range<usize>, seeds: usize) -> Batch<&'a [f32]> {
+    batch.map(|host| {
+        let per_seed = host.len() / seeds;
+        &host[rows.start * per_seed..rows.end * per_seed]
+    })
+}
+
+/// Each group's rows of `state`, the state of all seeds of `state_avals` (copied through the
+/// host).
+fn split(
+    client: &Client,
+    state: &AgentState<DeviceBuffer>,
+    state_avals: &AgentState<Aval>,
+    all_rows: &[Range<usize>],
+) -> Result<Vec<AgentState<DeviceBuffer>>> {
+    let seeds = all_rows.last().map_or(0, |r| r.end);
+    let leaves: Vec<Vec<u8>> = pytree::leaves(state).iter().map(|b| b.to_host_bytes()).collect::<Result<_>>()?;
+    let mut states = vec![];
+    for rows in all_rows {
+        let avals = state_avals.map_ref(&mut |a| rows_aval(a, rows));
+        let mut parts = vec![];
+        for (bytes, aval) in leaves.iter().zip(pytree::leaves(&avals)) {
+            let part = if aval.shape.is_empty() {
+                &bytes[..]
+            } else {
+                let row = bytes.len() / seeds;
+                &bytes[rows.start * row..rows.end * row]
+            };
+            parts.push(client.buffer_from_bytes(aval, part)?);
+        }
+        states.push(pytree::rebuild(&avals, parts)?);
+    }
+    Ok(states)
 }
 
 impl SeedGroups {
     /// Compile the update variants and the act program of each of `count` groups of the run's
-    /// seeds (at the calling thread's matmul precision). `state_avals` are the batched state's.
+    /// seeds (at the calling thread's matmul precision), each group starting from its rows of
+    /// `state`, the state of all seeds.
     pub fn compile(
         client: &Client,
         cfg: &TrainConfig,
         dims: Dims,
         count: usize,
-        state_avals: &AgentState<Aval>,
+        state: &AgentState<DeviceBuffer>,
     ) -> Result<SeedGroups> {
         ensure!(
             (2..=dims.seeds).contains(&count),
@@ -77,24 +113,25 @@ impl SeedGroups {
             dims.seeds,
             dims.seeds
         );
+        let state_avals = state.map_ref(&mut |b| b.aval().clone());
         if let Some((name, a)) = state_avals.iter().find(|(_, a)| a.shape.first().is_some_and(|&d| d != dims.seeds)) {
             anyhow::bail!("seed groups: state leaf {name} ({a}) has no leading seed axis of {}", dims.seeds);
         }
+        let all_rows = group_rows(dims.seeds, count);
+        let states = split(client, state, &state_avals, &all_rows)?;
         let mut groups = vec![];
-        for rows in group_rows(dims.seeds, count) {
+        for (rows, state) in all_rows.into_iter().zip(states) {
             let group_dims = Dims { seeds: rows.len(), ..dims };
             let agent = make_agent(cfg, group_dims);
-            let group_avals = state_avals.map_ref(&mut |a| rows_aval(a, &rows));
-            let batch_avals = Batch::avals(group_dims);
             let what = || format!("compiling the programs of seed group {rows:?}");
-            let updates = compile_update_variants(client, agent.as_ref(), &group_avals, &batch_avals, SINGLE_THREADED)
-                .with_context(what)?;
-            let actor_avals = group_avals.actor.params.clone();
+            let actor_avals = state.actor.params.map_ref(&mut |b| b.aval().clone());
             let act =
                 compile_act(client, agent.as_ref(), &actor_avals, rows.len(), dims.obs, false).with_context(what)?;
-            groups.push(SeedGroup { rows, updates, act, batch_avals, state_avals: group_avals, state: None });
+            let learner =
+                Learner::compile(client, agent.as_ref(), group_dims, state, SINGLE_THREADED).with_context(what)?;
+            groups.push(SeedGroup { rows, learner, act });
         }
-        Ok(SeedGroups { groups, seeds: dims.seeds })
+        Ok(SeedGroups { groups, state_avals })
     }
 
     /// The number of groups.
@@ -102,36 +139,25 @@ impl SeedGroups {
         self.groups.len()
     }
 
-    /// The first group's update variants: every group's have the same variants and metric rows.
-    pub fn variants(&self) -> &UpdateVariants {
-        &self.groups[0].updates
+    fn seeds(&self) -> usize {
+        self.groups.last().map_or(0, |g| g.rows.end)
     }
 
     /// Gives every group its rows of `state`, the state of all seeds (copied through the host).
     pub fn load(&mut self, client: &Client, state: &AgentState<DeviceBuffer>) -> Result<()> {
-        let leaves: Vec<Vec<u8>> = pytree::leaves(state).iter().map(|b| b.to_host_bytes()).collect::<Result<_>>()?;
-        for g in &mut self.groups {
-            let mut parts = vec![];
-            for (bytes, aval) in leaves.iter().zip(pytree::leaves(&g.state_avals)) {
-                let part = if aval.shape.is_empty() {
-                    &bytes[..]
-                } else {
-                    let row = bytes.len() / self.seeds;
-                    &bytes[g.rows.start * row..g.rows.end * row]
-                };
-                parts.push(client.buffer_from_bytes(aval, part)?);
-            }
-            g.state = Some(pytree::rebuild(&g.state_avals, parts)?);
+        let all_rows: Vec<Range<usize>> = self.groups.iter().map(|g| g.rows.clone()).collect();
+        for (g, part) in self.groups.iter_mut().zip(split(client, state, &self.state_avals, &all_rows)?) {
+            g.learner.set_state(part);
         }
         Ok(())
     }
 
-    /// The state of all seeds, of `state_avals` (the batched state's), assembled from the
-    /// groups' states through the host.
-    pub fn assemble(&self, client: &Client, state_avals: &AgentState<Aval>) -> Result<AgentState<DeviceBuffer>> {
-        let per_group: Vec<Vec<&DeviceBuffer>> = self.groups.iter().map(|g| pytree::leaves(g.state())).collect();
+    /// The state of all seeds, assembled from the groups' states through the host.
+    pub fn assemble(&self, client: &Client) -> Result<AgentState<DeviceBuffer>> {
+        let per_group: Vec<Vec<&DeviceBuffer>> =
+            self.groups.iter().map(|g| g.learner.state().map(pytree::leaves)).collect::<Result<_>>()?;
         let mut leaves = vec![];
-        for (i, aval) in pytree::leaves(state_avals).into_iter().enumerate() {
+        for (i, aval) in pytree::leaves(&self.state_avals).into_iter().enumerate() {
             let parts: Vec<&DeviceBuffer> = per_group.iter().map(|g| g[i]).collect();
             let bytes = if aval.shape.is_empty() {
                 parts[0].to_host_bytes()?
@@ -144,31 +170,23 @@ impl SeedGroups {
             };
             leaves.push(client.buffer_from_bytes(aval, &bytes)?);
         }
-        pytree::rebuild(state_avals, leaves)
+        pytree::rebuild(&self.state_avals, leaves)
     }
 
-    /// One update of every group, each on a thread of its own, from the host batch of all
-    /// seeds `batch` (`[S, B, ...]` per field): the packed metrics of all seeds, `[n + 1, S]` as
-    /// the batched program's (see [`UpdateProgram`](super::UpdateProgram)). `critic_only` picks
-    /// the critic-only variant (delayed actor updates).
-    pub fn update(&mut self, client: &Client, batch: &Batch<Vec<f32>>, critic_only: bool) -> Result<Vec<f32>> {
-        let s = self.seeds;
-        let per_group: Vec<Result<Vec<f32>>> = std::thread::scope(|scope| {
-            let handles: Vec<_> =
-                self.groups.iter_mut().map(|g| scope.spawn(move || g.update(client, batch, s, critic_only))).collect();
+    /// Update `n` (1-based) of every group, each on a thread of its own, on its rows of the host
+    /// batch of all seeds `batch` (`[S, B, ...]` per field): the packed metrics of all seeds,
+    /// as the batched program's.
+    pub fn update(&mut self, client: &Client, batch: &Batch<Vec<f32>>, n: u64) -> Result<PackedMetrics> {
+        let s = self.seeds();
+        let per_group: Vec<Result<PackedMetrics>> = std::thread::scope(|scope| {
+            let handles: Vec<_> = self
+                .groups
+                .iter_mut()
+                .map(|g| scope.spawn(move || g.learner.update(client, batch_rows(batch, &g.rows, s), n)))
+                .collect();
             handles.into_iter().map(|h| h.join().expect("a seed group's update thread panicked")).collect()
         });
-        let per_group: Vec<Vec<f32>> = per_group.into_iter().collect::<Result<_>>()?;
-        // Row r of the batched layout is row r of every group, side by side.
-        let rows = per_group[0].len() / self.groups[0].rows.len();
-        let mut packed = Vec::with_capacity(rows * s);
-        for r in 0..rows {
-            for (g, host) in self.groups.iter().zip(&per_group) {
-                let n = g.rows.len();
-                packed.extend_from_slice(&host[r * n..(r + 1) * n]);
-            }
-        }
-        Ok(packed)
+        Ok(PackedMetrics::join(per_group.into_iter().collect::<Result<_>>()?))
     }
 
     /// Exploration actions `[S][act]` of all seeds: each group's act program on its rows of
@@ -177,42 +195,9 @@ impl SeedGroups {
         let mut actions = Vec::with_capacity(obs.len());
         for g in &self.groups {
             let r = &g.rows;
-            actions.extend(act(
-                client,
-                &g.act,
-                &g.state().actor.params,
-                &obs[r.clone()],
-                &key[2 * r.start..2 * r.end],
-            )?);
+            let actor = &g.learner.state()?.actor.params;
+            actions.extend(act(client, &g.act, actor, &obs[r.clone()], &key[2 * r.start..2 * r.end])?);
         }
         Ok(actions)
-    }
-}
-
-impl SeedGroup {
-    fn state(&self) -> &AgentState<DeviceBuffer> {
-        self.state.as_ref().expect("a seed group's state is loaded before its first use")
-    }
-
-    /// This group's update on its rows of `batch` (of all `seeds`); its packed metrics.
-    fn update(
-        &mut self,
-        client: &Client,
-        batch: &Batch<Vec<f32>>,
-        seeds: usize,
-        critic_only: bool,
-    ) -> Result<Vec<f32>> {
-        let rows = &self.rows;
-        let uploads = batch.zip(&self.batch_avals).map(|(host, aval)| {
-            let per_seed = host.len() / seeds;
-            client.buffer(&host[rows.start * per_seed..rows.end * per_seed], &aval.shape)
-        });
-        let bufs: Vec<DeviceBuffer> = uploads.into_vec().into_iter().collect::<Result<_>>()?;
-        let refs: Vec<&DeviceBuffer> = bufs.iter().collect();
-        let prog = self.updates.pick(critic_only);
-        let state = self.state.take().expect("a seed group's state is loaded before its first update");
-        let (state, mut outs) = prog.program.run(state, &refs)?;
-        self.state = Some(state);
-        outs.pop().expect("the update returns its metrics").to_host::<f32>()
     }
 }

@@ -22,15 +22,16 @@
 //! schedule, as the uninterrupted run had them.
 //!
 //! Here: the [`Trainer`] and its loop (act, step, update, log, evaluate). Opening a new or
-//! resumed run and the checkpoint round trip are in `open.rs`, the compiled programs in
-//! `programs.rs`, the host progress in `progress.rs`, the progress bar and lines in `bar.rs`,
-//! the bias evaluations in `bias.rs`, the seed groups (G single-threaded update programs on
-//! threads of their own, `seed_groups` >= 2) in `groups.rs`, the matmul settings every
+//! resumed run and the checkpoint round trip are in `open.rs`, the agent's state and the
+//! updates that run on it (one batched program set, or the seed groups: G single-threaded
+//! update programs on threads of their own, `seed_groups` >= 2, `groups.rs`) in `updater.rs`,
+//! the compiled programs in `programs.rs`, the host progress in `progress.rs`, the progress bar
+//! and lines in `bar.rs`, the bias evaluations in `bias.rs`, the matmul settings every
 //! program compiles with (`matmul_precision`, `dot_backend`) in `matmuls.rs`. Not here: the
 //! algorithms (`agents/`), the file formats (`checkpoint.rs`, `metrics.rs`, `tensorboard.rs`),
 //! the replay (`replay.rs`). Next to read: `agents/mod.rs`.
 
-use crate::agents::{AgentState, Batch, Dims, UpdateMetrics};
+use crate::agents::{Batch, Dims, UpdateMetrics};
 use crate::config::TrainConfig;
 use crate::episodes::{episode_seed, run_episodes, unscale, EpisodeKind};
 use crate::metrics::{mean_std, EvalRow, MetricsRow, RunLog};
@@ -38,8 +39,7 @@ use crate::replay::MultiReplay;
 use crate::tensorboard::{TensorBoard, TB_DIR};
 use anyhow::{bail, Result};
 use envs::{Env, Space, VecEnv};
-use graphs::pjrt::{Client, DeviceBuffer};
-use std::cell::OnceCell;
+use graphs::pjrt::Client;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -58,20 +58,23 @@ pub mod rundir;
 pub mod sessions;
 pub mod signals;
 mod summary;
+mod updater;
 pub use bar::{end_of_run, Session, PROGRESS_EVERY_S};
 use best::BestActors;
 use bias::BiasPrograms;
-use groups::SeedGroups;
+pub(crate) use groups::{group_rows, SINGLE_THREADED};
 pub use matmuls::Matmuls;
 use packed::PackedMetrics;
 pub use preflight::{preflight, preflight_within};
 use programs::keys;
-pub(crate) use programs::traced_update;
-pub use programs::{act, build_programs, compile_act, Programs, UpdateProgram, UpdateVariants};
+pub use programs::{act, compile_act, Programs, UpdateProgram, UpdateVariants};
+pub(crate) use programs::{init_programs, traced_update, Learner};
 use progress::Progress;
 use rundir::RunDirLock;
 use summary::previous_usage;
 pub use summary::{peak_rss_bytes, peak_rss_mib, Summary};
+pub use updater::StateView;
+pub(crate) use updater::{build_programs, Updater};
 
 pub(super) fn to_f32(v: &[f64]) -> Vec<f32> {
     v.iter().map(|&x| x as f32).collect()
@@ -84,14 +87,10 @@ pub struct Trainer {
     /// The matmul settings all of the run's programs compile with.
     matmuls: Matmuls,
     dims: Dims,
-    /// The programs of all seeds as one batch: init, acting for evaluations, and the updates
-    /// unless the run has seed groups.
+    /// The programs that read the state of all seeds: acting for evaluations, and its avals.
     programs: Programs,
-    /// The state of all seeds: the one state without seed groups; with them a copy assembled
-    /// from the groups' on first use after an update ([`Trainer::state`]).
-    state: OnceCell<AgentState<DeviceBuffer>>,
-    /// The seed groups (`groups.rs`), when the run has two or more.
-    groups: Option<SeedGroups>,
+    /// The agents' state and the programs that update it and explore with it (`updater.rs`).
+    updater: Updater,
     envs: VecEnv,
     eval_envs: Vec<Box<dyn Env + Send>>,
     /// One env per seed for the bias evaluations (built when they are on, or on first use).
@@ -161,23 +160,20 @@ impl Trainer {
     }
 
     /// The device state of all seeds (evaluation, bias, checkpoints, tests, export); with seed
-    /// groups it is assembled from theirs, once per update.
-    pub fn state(&self) -> Result<&AgentState<DeviceBuffer>> {
-        state_of(&self.state, &self.groups, &self.client, &self.programs)
+    /// groups a copy assembled from theirs on each call.
+    pub fn state(&self) -> Result<StateView<'_>> {
+        self.updater.state(&self.client)
     }
 
     /// The seed groups the updates run in (1: one batched program).
     pub fn seed_groups(&self) -> usize {
-        self.groups.as_ref().map_or(1, SeedGroups::count)
+        self.updater.seed_groups()
     }
 
     /// Exploration actions `[S][act]` in [-1, 1] of the current actors for the observations
     /// `obs` (`[S][obs]`), with the key words `key` (`[S, 2]`).
     pub fn act(&self, obs: &[Vec<f64>], key: &[u32]) -> Result<Vec<Vec<f32>>> {
-        match &self.groups {
-            Some(groups) => groups.act(&self.client, obs, key),
-            None => act(&self.client, &self.programs.act, &self.state()?.actor.params, obs, key),
-        }
+        self.updater.act(&self.client, obs, key)
     }
 
     /// The matmul settings the run's programs compiled with.
@@ -305,38 +301,10 @@ impl Trainer {
     pub fn update(&mut self) -> Result<()> {
         self.replay.sample(&mut self.batch);
         self.p.n_updates += 1;
-        let critic_only = self.update_variants().critic_only(self.p.n_updates, self.cfg.policy_delay);
         // One small copy of the metrics per update: it waits for the update, which the next
         // step's act waits for anyway, so a divergence stops the run at the update that caused
         // it, before any checkpoint or action uses its state.
-        let host = match &mut self.groups {
-            Some(groups) => {
-                let host = groups.update(&self.client, &self.batch, critic_only)?;
-                // The assembled copy is now stale.
-                self.state.take();
-                host
-            }
-            None => {
-                let uploads = self
-                    .batch
-                    .zip(&self.programs.batch_avals)
-                    .map(|(host, aval)| self.client.buffer(host, &aval.shape));
-                let bufs: Vec<DeviceBuffer> = uploads.into_vec().into_iter().collect::<Result<_>>()?;
-                let refs: Vec<&DeviceBuffer> = bufs.iter().collect();
-                let prog = self
-                    .programs
-                    .updates
-                    .as_ref()
-                    .expect("built with the updates when there are no seed groups")
-                    .pick(critic_only);
-                let state = self.state.take().expect("state present");
-                let (state, mut outs) = prog.program.run(state, &refs)?;
-                self.state = OnceCell::from(state);
-                outs.pop().expect("the update returns its metrics").to_host::<f32>()?
-            }
-        };
-        let present = self.update_variants().pick(critic_only).present.clone();
-        let packed = PackedMetrics::new(self.p.n_updates, present, host, self.dims.seeds);
+        let packed = self.updater.update(&self.client, &self.batch, self.p.n_updates)?;
         if let Some((k, what)) = packed.first_non_finite() {
             bail!(
                 "training diverged: {} seed {} at step {} (update {}): {what}. Nothing was checkpointed after this update: \
@@ -344,18 +312,9 @@ impl Trainer {
                 self.cfg.algo, self.cfg.seeds[k], self.p.step, self.p.n_updates
             );
         }
-        self.last_metrics[usize::from(critic_only)] = Some(packed);
+        let variant = usize::from(packed.critic_only);
+        self.last_metrics[variant] = Some(packed);
         Ok(())
-    }
-
-    /// The update variants that run: the batched ones, or the first seed group's (all groups
-    /// have the same variants and metric rows).
-    fn update_variants(&self) -> &UpdateVariants {
-        match (&self.programs.updates, &self.groups) {
-            (_, Some(groups)) => groups.variants(),
-            (Some(batched), None) => batched,
-            (None, None) => unreachable!("a trainer without seed groups builds the batched updates"),
-        }
     }
 
     /// Each seed's metrics of the last update, from the host copies `update` already made: for
@@ -395,7 +354,8 @@ impl Trainer {
         let base = self.p.step * episodes as u64;
         let seeds = &self.cfg.seeds;
         let reset_seed = |k: usize, i: u64| episode_seed(seeds[k], EpisodeKind::Eval, base + i);
-        let actor = &state_of(&self.state, &self.groups, &self.client, &self.programs)?.actor.params;
+        let state = self.updater.state(&self.client)?;
+        let actor = &state.actor.params;
         let zero_key = vec![0u32; 2 * self.dims.seeds];
         let (client, exe) = (&self.client, &self.programs.act_det);
         let returns = run_episodes(&mut self.eval_envs, &self.space, episodes, reset_seed, |obs| {
@@ -580,20 +540,4 @@ pub(crate) fn updates_due_by(cfg: &TrainConfig, step: u64) -> u64 {
     }
     let f = cfg.train_freq as u64;
     (step / f - cfg.learning_starts / f) * cfg.gradient_steps as u64
-}
-
-/// The state of all seeds (see [`Trainer::state`]), from the trainer's fields so that a caller
-/// may hold it while it borrows others mutably.
-fn state_of<'a>(
-    state: &'a OnceCell<AgentState<DeviceBuffer>>,
-    groups: &Option<SeedGroups>,
-    client: &Client,
-    programs: &Programs,
-) -> Result<&'a AgentState<DeviceBuffer>> {
-    if let Some(s) = state.get() {
-        return Ok(s);
-    }
-    let groups = groups.as_ref().expect("without seed groups the state is present between steps");
-    let assembled = groups.assemble(client, &programs.state_avals)?;
-    Ok(state.get_or_init(|| assembled))
 }

@@ -3,12 +3,11 @@
 //! (lock, atomic writes, temporary files) are in `rundir.rs`; the loop itself in `mod.rs`.
 
 use super::best::{self, BestActors};
-use super::groups::SeedGroups;
 use super::progress::Progress;
 use super::rundir::{self, RunDirLock};
 use super::sessions::{SessionRecord, Sessions};
 use super::{build_programs, to_f32, Trainer};
-use crate::agents::{make_agent, Batch, Dims};
+use crate::agents::{Batch, Dims};
 use crate::checkpoint::{Checkpoint, HostTensor};
 use crate::config::TrainConfig;
 use crate::episodes::{episode_seed, unscale, EpisodeKind};
@@ -18,7 +17,6 @@ use anyhow::{bail, Context, Result};
 use envs::{Env, VecEnv};
 use graphs::pjrt::Client;
 use graphs::pytree;
-use std::cell::OnceCell;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -189,26 +187,10 @@ impl Trainer {
             batch: cfg.batch_size,
         };
         let client = Client::cpu()?;
-        let agent = make_agent(&cfg, dims);
         let compiles_before = graphs::jit::compile_count();
         // Every program of the run traces and lowers its matmuls with the run's settings.
         let matmuls = super::Matmuls::resolve(&cfg, &client);
-        let group_count = cfg.seed_group_count();
-        let (programs, state, groups) = matmuls.apply(|| -> Result<_> {
-            let (mut programs, state) =
-                build_programs(&client, agent.as_ref(), dims, &cfg.seeds, group_count == 1, &[])?;
-            let t0 = std::time::Instant::now();
-            // The groups start from the batched init program's state, so that G does not
-            // change a run's initialisation.
-            let mut groups = (group_count > 1)
-                .then(|| SeedGroups::compile(&client, &cfg, dims, group_count, &programs.state_avals))
-                .transpose()?;
-            if let Some(g) = &mut groups {
-                g.load(&client, &state)?;
-            }
-            programs.compile_s += t0.elapsed().as_secs_f64();
-            Ok((programs, state, groups))
-        })?;
+        let (programs, updater) = matmuls.apply(|| build_programs(&client, &cfg, dims, cfg.seed_group_count(), &[]))?;
         let replay = match ck {
             Some(ck) => MultiReplay::from_tensors(ck, dims.seeds, cfg.buffer_size, dims.obs, dims.act)?,
             None => MultiReplay::new(&cfg.seeds, cfg.buffer_size, dims.obs, dims.act),
@@ -223,8 +205,7 @@ impl Trainer {
             matmuls,
             dims,
             programs,
-            state: OnceCell::from(state),
-            groups,
+            updater,
             envs,
             eval_envs,
             bias_envs: vec![],
@@ -314,10 +295,7 @@ impl Trainer {
             leaves.push(self.client.buffer_from_bytes(a, t.bytes()?)?);
         }
         let state = pytree::rebuild(&self.programs.state_avals, leaves)?;
-        if let Some(g) = &mut self.groups {
-            g.load(&self.client, &state)?;
-        }
-        self.state = OnceCell::from(state);
+        self.updater.load(&self.client, state)?;
         self.p = Progress::from_checkpoint(ck, self.dims.seeds, self.dims.act)?;
         // The loop's time up to this checkpoint, which a session killed after it never wrote
         // to summary.json; without the file (older runs) summary.json's figure stands.

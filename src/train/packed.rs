@@ -1,16 +1,19 @@
 //! The metrics an update program returns, copied to the host as `[n + 1, S]`: one row per
 //! metric it computes (in [`UpdateMetrics::COLUMNS`] order; `present` says which columns have
 //! a row), then the parameters' row, 1.0 for a seed whose updated parameters are all finite.
-//! The batched program and the seed groups return the same layout (`programs.rs`,
-//! `groups.rs`); this is its one reader.
+//! The batched program and each seed group return this layout for their seeds (`programs.rs`),
+//! and the groups' join into the one of all seeds ([`PackedMetrics::join`]); this is its one
+//! reader.
 
 use crate::agents::UpdateMetrics;
 use std::sync::Arc;
 
 /// One update's packed metrics.
-pub(super) struct PackedMetrics {
+pub(crate) struct PackedMetrics {
     /// The update (1-based count) that produced them.
     pub update: u64,
+    /// Produced by the critic-only variant (delayed actor updates).
+    pub critic_only: bool,
     /// `present[j]`: column j of [`UpdateMetrics::COLUMNS`] has a row (the program's own).
     present: Arc<[bool]>,
     /// The rows, each of the seeds' values side by side.
@@ -19,9 +22,30 @@ pub(super) struct PackedMetrics {
 }
 
 impl PackedMetrics {
-    pub fn new(update: u64, present: Arc<[bool]>, host: Vec<f32>, seeds: usize) -> PackedMetrics {
+    pub(super) fn new(
+        update: u64,
+        critic_only: bool,
+        present: Arc<[bool]>,
+        host: Vec<f32>,
+        seeds: usize,
+    ) -> PackedMetrics {
         debug_assert_eq!(host.len(), (present.iter().filter(|p| **p).count() + 1) * seeds);
-        PackedMetrics { update, present, host, seeds }
+        PackedMetrics { update, critic_only, present, host, seeds }
+    }
+
+    /// The metrics of consecutive seed groups' update (the same program variant, each of its
+    /// own seeds) as the one of all their seeds: row r is row r of every part, side by side.
+    pub fn join(parts: Vec<PackedMetrics>) -> PackedMetrics {
+        let first = &parts[0];
+        let (update, critic_only, present) = (first.update, first.critic_only, first.present.clone());
+        let seeds = parts.iter().map(|p| p.seeds).sum();
+        let mut host = Vec::with_capacity(parts.iter().map(|p| p.host.len()).sum());
+        for r in 0..first.host.len() / first.seeds {
+            for p in &parts {
+                host.extend_from_slice(&p.host[r * p.seeds..(r + 1) * p.seeds]);
+            }
+        }
+        PackedMetrics::new(update, critic_only, present, host, seeds)
     }
 
     /// (column, the seeds' values) of every metric row.
@@ -69,7 +93,7 @@ mod tests {
         columns[2] = true;
         let present: Arc<[bool]> = columns.into();
         // Two seeds: column 0, column 2, the parameters' row.
-        let ok = PackedMetrics::new(1, present.clone(), vec![1.0, 2.0, 3.0, 4.0, 1.0, 1.0], 2);
+        let ok = PackedMetrics::new(1, false, present.clone(), vec![1.0, 2.0, 3.0, 4.0, 1.0, 1.0], 2);
         assert_eq!(ok.first_non_finite(), None);
         let mut fields = vec![vec![None; n]; 2];
         ok.write_into(&mut fields);
@@ -79,13 +103,26 @@ mod tests {
         );
         assert!(fields[0][1].is_none());
 
-        let nan = PackedMetrics::new(2, present.clone(), vec![1.0, 2.0, 3.0, f32::NAN, 1.0, 1.0], 2);
+        let nan = PackedMetrics::new(2, false, present.clone(), vec![1.0, 2.0, 3.0, f32::NAN, 1.0, 1.0], 2);
         let (k, what) = nan.first_non_finite().unwrap();
         let name = UpdateMetrics::<f64>::COLUMNS[2].rsplit('/').next().unwrap();
         assert_eq!((k, what), (1, format!("{name} = NaN")));
-        let params = PackedMetrics::new(3, present.clone(), vec![1.0, 2.0, 3.0, 4.0, 1.0, 0.0], 2);
+        let params = PackedMetrics::new(3, false, present.clone(), vec![1.0, 2.0, 3.0, 4.0, 1.0, 0.0], 2);
         let (k, what) = params.first_non_finite().unwrap();
         assert_eq!(k, 1);
         assert!(what.contains("parameters are non-finite"), "{what}");
+    }
+
+    #[test]
+    fn seed_groups_join_into_the_layout_of_all_seeds() {
+        let present: Arc<[bool]> =
+            vec![true; 1].into_iter().chain(vec![false; UpdateMetrics::<f64>::COLUMNS.len() - 1]).collect();
+        // Seeds 0 | 1, 2: one metric row, then the parameters' row.
+        let first = PackedMetrics::new(4, true, present.clone(), vec![1.0, 1.0], 1);
+        let second = PackedMetrics::new(4, true, present.clone(), vec![2.0, 3.0, 1.0, 0.0], 2);
+        let all = PackedMetrics::join(vec![first, second]);
+        assert_eq!((all.update, all.critic_only, all.seeds), (4, true, 3));
+        assert_eq!(all.host, [1.0, 2.0, 3.0, 1.0, 1.0, 0.0]);
+        assert_eq!(all.first_non_finite().map(|(k, _)| k), Some(2));
     }
 }

@@ -1,7 +1,10 @@
 //! The compiled programs of one agent: init (run once for the initial state), the update
 //! variants with their packed metrics, and the act programs, plus the calls that run them from
-//! the host. Everything is compiled at start-up; nothing here compiles inside the loop.
+//! the host: a [`Learner`] is one set of update programs with the state they run on (all seeds
+//! of a batched run, or one seed group's). Everything is compiled at start-up;
+//! nothing here compiles inside the loop.
 
+use super::packed::PackedMetrics;
 use crate::agents::{Actor, Agent, AgentState, Batch, Dims, Noise};
 use anyhow::{Context, Result};
 use graphs::jit::{run_init, StepProgram};
@@ -10,7 +13,6 @@ use graphs::pytree::{self, Pytree};
 use graphs::random::{key_words, threefry2x32_host};
 use graphs::{Aval, DType, Graph, Tensor};
 use std::sync::Arc;
-use std::time::Instant;
 
 /// Key words `[S, 2]` for a device program, one row per seed, from (seed, purpose, counter).
 pub(super) fn keys(seeds: &[u64], purpose: u32, counter: u64) -> Vec<u32> {
@@ -36,21 +38,21 @@ pub struct UpdateProgram {
 pub struct UpdateVariants {
     /// The full update (critic, protester, actor, temperature, targets).
     pub update: UpdateProgram,
-    /// The critic-only variant for delayed actor updates.
-    pub update_critic: Option<UpdateProgram>,
+    /// The critic-only variant for delayed actor updates, with the agent's `policy_delay`.
+    pub update_critic: Option<(UpdateProgram, usize)>,
 }
 
 impl UpdateVariants {
     /// Whether update `n` (1-based) runs critic-only: all but every `policy_delay`-th, where
     /// there is a critic-only variant.
-    pub fn critic_only(&self, n: u64, policy_delay: usize) -> bool {
-        self.update_critic.is_some() && !n.is_multiple_of(policy_delay as u64)
+    pub fn critic_only(&self, n: u64) -> bool {
+        self.update_critic.as_ref().is_some_and(|(_, delay)| !n.is_multiple_of(*delay as u64))
     }
 
     /// The variant to run.
     pub fn pick(&self, critic_only: bool) -> &UpdateProgram {
         match (&self.update_critic, critic_only) {
-            (Some(p), true) => p,
+            (Some((p, _)), true) => p,
             _ => &self.update,
         }
     }
@@ -68,13 +70,9 @@ fn all_finite(t: &Tensor) -> Tensor {
     }
 }
 
-/// The compiled programs of one agent.
+/// The compiled programs of one agent that read the state of all seeds (the updates and
+/// exploration are the [`Updater`](super::Updater)'s).
 pub struct Programs {
-    /// The update variants for all seeds as one batch; `None` when built without them, for a
-    /// trainer whose seed groups have their own (`groups.rs`).
-    pub updates: Option<UpdateVariants>,
-    /// Acting with exploration (stochastic policies sample; deterministic ones add host noise).
-    pub act: Executable,
     /// Acting deterministically (evaluation): tanh(mu) or the deterministic actor.
     pub act_det: Executable,
     /// The state's avals (names: the checkpoint's `state.*` tensors).
@@ -143,8 +141,9 @@ pub(super) fn compile_update_variants(
     options: &[(&str, bool)],
 ) -> Result<UpdateVariants> {
     let update = compile_update(client, agent, state_avals, batch_avals, true, options)?;
-    let update_critic = (agent.policy_delay() > 1)
-        .then(|| compile_update(client, agent, state_avals, batch_avals, false, options))
+    let delay = agent.policy_delay();
+    let update_critic = (delay > 1)
+        .then(|| compile_update(client, agent, state_avals, batch_avals, false, options).map(|p| (p, delay)))
         .transpose()?;
     Ok(UpdateVariants { update, update_critic })
 }
@@ -167,28 +166,77 @@ pub fn compile_act(
     graphs::jit::compile(client, &g, &[a], &[]).context("compiling the act program")
 }
 
-/// Trace and compile the init and act programs, and the update programs with the per-executable
-/// XLA `options` unless `updates` is false; returns them and the initial state.
-pub fn build_programs(
+/// Trace and compile the init and deterministic act programs; returns them (`compile_s` is the
+/// caller's to set) and the initial state of all seeds.
+pub(crate) fn init_programs(
     client: &Client,
     agent: &dyn Agent,
     dims: Dims,
     seeds: &[u64],
-    updates: bool,
-    options: &[(&str, bool)],
 ) -> Result<(Programs, AgentState<DeviceBuffer>)> {
-    let t0 = Instant::now();
     let init_key = client.buffer(&keys(seeds, 0x696e_6974, 0), &[dims.seeds, 2])?;
     let state = run_init(client, &[&init_key], |_, k| agent.init(&k[0])).context("compiling the init program")?;
     let state_avals = state.map_ref(&mut |b| b.aval().clone());
     let batch_avals = Batch::avals(dims);
-    let updates =
-        updates.then(|| compile_update_variants(client, agent, &state_avals, &batch_avals, options)).transpose()?;
-    let actor_avals = state_avals.actor.params.clone();
-    let act = compile_act(client, agent, &actor_avals, dims.seeds, dims.obs, false)?;
-    let act_det = compile_act(client, agent, &actor_avals, dims.seeds, dims.obs, true)?;
-    let programs = Programs { updates, act, act_det, state_avals, batch_avals, compile_s: t0.elapsed().as_secs_f64() };
-    Ok((programs, state))
+    let act_det = compile_act(client, agent, &state_avals.actor.params, dims.seeds, dims.obs, true)?;
+    Ok((Programs { act_det, state_avals, batch_avals, compile_s: 0.0 }, state))
+}
+
+/// One set of update programs and the state they run on: all seeds of a batched run, or one
+/// seed group's (`groups.rs`). Its update is the one upload -> run -> read-metrics path.
+pub(crate) struct Learner {
+    variants: UpdateVariants,
+    batch_avals: Batch<Aval>,
+    /// `None` only after an update that failed: its buffers were donated to it.
+    state: Option<AgentState<DeviceBuffer>>,
+}
+
+impl Learner {
+    /// The update `variants` for batches of `dims`, on `state` (of the avals they were compiled
+    /// for).
+    pub fn new(variants: UpdateVariants, dims: Dims, state: AgentState<DeviceBuffer>) -> Learner {
+        Learner { variants, batch_avals: Batch::avals(dims), state: Some(state) }
+    }
+
+    /// Compiles the update variants of `agent` (with the per-executable XLA `options`) for
+    /// `state`, a state of `dims.seeds` seeds, which it then holds.
+    pub fn compile(
+        client: &Client,
+        agent: &dyn Agent,
+        dims: Dims,
+        state: AgentState<DeviceBuffer>,
+        options: &[(&str, bool)],
+    ) -> Result<Learner> {
+        let state_avals = state.map_ref(&mut |b| b.aval().clone());
+        let variants = compile_update_variants(client, agent, &state_avals, &Batch::avals(dims), options)?;
+        Ok(Learner::new(variants, dims, state))
+    }
+
+    /// The state its programs run on.
+    pub fn state(&self) -> Result<&AgentState<DeviceBuffer>> {
+        self.state.as_ref().context("the agent's state was lost in an update that failed")
+    }
+
+    /// Replaces the state (of the same avals: a restored checkpoint's).
+    pub fn set_state(&mut self, state: AgentState<DeviceBuffer>) {
+        self.state = Some(state);
+    }
+
+    /// Update `n` (1-based; it picks the variant) on the host batch `batch` of this learner's
+    /// seeds, uploaded; its packed metrics, copied to the host.
+    pub fn update(&mut self, client: &Client, batch: Batch<&[f32]>, n: u64) -> Result<PackedMetrics> {
+        let uploads = batch.zip(&self.batch_avals).map(|(host, aval)| client.buffer(host, &aval.shape));
+        let bufs: Vec<DeviceBuffer> = uploads.into_vec().into_iter().collect::<Result<_>>()?;
+        let refs: Vec<&DeviceBuffer> = bufs.iter().collect();
+        let critic_only = self.variants.critic_only(n);
+        let prog = self.variants.pick(critic_only);
+        let state = self.state.take().context("the agent's state was lost in an update that failed")?;
+        let (state, outs) = prog.program.run(state, &refs)?;
+        self.state = Some(state);
+        let [metrics] = &outs[..] else { anyhow::bail!("an update returns its metrics only, not {}", outs.len()) };
+        let seeds = self.batch_avals.obs.shape[0];
+        Ok(PackedMetrics::new(n, critic_only, prog.present.clone(), metrics.to_host::<f32>()?, seeds))
+    }
 }
 
 /// Run an act program on borrowed actor buffers: actions `[S][act]` in [-1, 1].

@@ -207,8 +207,9 @@ fn seed_k_of_a_multi_seed_run_follows_the_single_seed_run() {
             assert!(close(a, b), "{algo}: {a} vs {b}");
         }
         // Parameters of seed 7 (row 1 of the multi-seed state) after 100 updates.
-        for (name, bm) in tm.state().unwrap().iter() {
-            let bs = ts.state().unwrap().get(&name).unwrap();
+        let (sm, ss) = (tm.state().unwrap(), ts.state().unwrap());
+        for ((name, bm), (single, bs)) in sm.iter().zip(ss.iter()) {
+            assert_eq!(name, single, "{algo}: the two states' leaves");
             if bm.aval().dtype != graphs::DType::F32 || bm.aval().rank() == 0 {
                 continue;
             }
@@ -229,8 +230,8 @@ fn seed_k_of_a_multi_seed_run_follows_the_single_seed_run() {
 fn assert_states_close(a: &Trainer, b: &Trainer, rel: f32, what: &str) {
     let (sa, sb) = (a.state().unwrap(), b.state().unwrap());
     let mut compared = 0;
-    for (name, ba) in sa.iter() {
-        let bb = sb.get(&name).unwrap();
+    for ((name, ba), (other, bb)) in sa.iter().zip(sb.iter()) {
+        assert_eq!(name, other, "{what}: the two states' leaves");
         assert_eq!(ba.aval(), bb.aval(), "{what}: {name}");
         if ba.aval().dtype != graphs::DType::F32 {
             continue;

@@ -4,6 +4,7 @@
 #![allow(dead_code)]
 
 use graphs::pjrt::{Client, DeviceBuffer};
+use graphs::pytree;
 use graphs::random::{self, key_words, threefry2x32_host};
 use graphs::{Aval, DType, Graph, Tensor, Tree};
 use moderate::agents::common::split_keys;
@@ -136,6 +137,18 @@ pub fn run_update(
     run_update_with(c, agent, state, b, policy_step, None)
 }
 
+/// The leaves of `tree` (a state by its checkpoint names) in the structure of `agent`'s state,
+/// found by the names of that structure, as a resume reads a checkpoint.
+fn structured(agent: &dyn Agent, tree: &Tree<Tensor>) -> AgentState<Tensor> {
+    let scratch = Graph::new();
+    let key = tree.get("rng").expect("the state has its update key").aval();
+    let template = agent.init(&scratch.input_aval(key));
+    let names = pytree::names(&template);
+    assert_eq!(names.len(), tree.names().count(), "the state has the leaves of the agent's layout");
+    let leaves = names.iter().map(|n| tree.get(n).unwrap_or_else(|| panic!("the state has no leaf {n}")).clone());
+    pytree::rebuild(&template, leaves.collect()).unwrap()
+}
+
 /// [`run_update`] with its standard-normal samples given (`[S, B, act]` at s' and at s)
 /// instead of drawn from the state's key.
 pub fn run_update_with(
@@ -155,7 +168,7 @@ pub fn run_update_with(
         hb.extend([&n.next_obs, &n.obs]);
         UpdateNoise { next_obs: g.input_aval(&n.next_obs.aval()), obs: g.input_aval(&n.obs.aval()) }
     });
-    let st = AgentState::from_named(st, &agent.layout()).unwrap();
+    let st = structured(agent, &st);
     let (next, metrics) = agent.update(&st, &batch, policy_step, given.as_ref().map_or(Noise::FromKey, Noise::Given));
     g.finish().expect("update traces");
     let (sn, mut outs): (Vec<String>, Vec<Tensor>) = next.iter().map(|(n, t)| (n, t.clone())).unzip();
