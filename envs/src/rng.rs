@@ -18,6 +18,24 @@ pub fn splitmix64_mix(mut z: u64) -> u64 {
     z ^ (z >> 31)
 }
 
+/// SplitMix64 itself as a stream: it expands a seed into xoshiro256++'s state here, and the
+/// report's bootstrap resamples with it (`moderate`'s `report/stats.rs`).
+#[derive(Clone, Debug)]
+pub struct SplitMix64(u64);
+
+impl SplitMix64 {
+    /// The stream of `seed`.
+    pub fn new(seed: u64) -> SplitMix64 {
+        SplitMix64(seed)
+    }
+
+    /// The next output.
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(SPLITMIX64_GAMMA);
+        splitmix64_mix(self.0)
+    }
+}
+
 /// A small, fast, seedable generator (xoshiro256++, Blackman & Vigna 2019). Its whole state is
 /// four u64s ([`Rng::state`] / [`Rng::from_state`]), so a checkpoint restores the exact stream;
 /// the trainer's replay sampling and exploration use it too.
@@ -31,12 +49,8 @@ impl Rng {
     pub fn new(seed: u64) -> Rng {
         // SplitMix64 expands the seed: recommended by the xoshiro authors so that nearby seeds
         // (0, 1, 2, ...) give unrelated streams.
-        let mut x = seed;
-        let mut next = || {
-            x = x.wrapping_add(SPLITMIX64_GAMMA);
-            splitmix64_mix(x)
-        };
-        Rng { s: [next(), next(), next(), next()] }
+        let mut x = SplitMix64::new(seed);
+        Rng { s: [x.next_u64(), x.next_u64(), x.next_u64(), x.next_u64()] }
     }
 
     /// An independent stream for (`seed`, `stream`): one seed's consumers (replay sampling,

@@ -8,6 +8,8 @@
 //!
 //! Not here: which scores go in (`mod.rs`), normalisation (`mod.rs`). Next to read: `plots.rs`.
 
+use envs::rng::SplitMix64;
+
 /// Mean (NaN for no values).
 pub fn mean(x: &[f64]) -> f64 {
     if x.is_empty() {
@@ -56,19 +58,18 @@ pub fn prob_improvement(x: &[Vec<f64>], y: &[Vec<f64>]) -> f64 {
     mean(&per_task)
 }
 
-/// A small deterministic generator, SplitMix64 itself (the increment and mixer of
-/// `envs::rng`): the bootstrap's resampling depends on the seed alone.
+/// The bootstrap's generator, SplitMix64 (`envs::rng`): its resampling depends on the seed
+/// alone.
 #[derive(Clone, Debug)]
-pub struct Rng(u64);
+pub struct Rng(SplitMix64);
 
 impl Rng {
     pub fn new(seed: u64) -> Rng {
-        Rng(seed)
+        Rng(SplitMix64::new(seed))
     }
 
     pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(envs::rng::SPLITMIX64_GAMMA);
-        envs::rng::splitmix64_mix(self.0)
+        self.0.next_u64()
     }
 
     /// Uniform in 0..n (n > 0), by rejection so every index is equally likely.

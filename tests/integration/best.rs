@@ -3,7 +3,8 @@
 //! at that step has; it survives a resume without keeping actors from after the checkpoint; and
 //! `eval --best` / `export --best` read it. Tiny DDPG runs on Pendulum-v1.
 
-use moderate::config::{default_config, Algo, TrainConfig};
+use crate::small;
+use moderate::config::{Algo, TrainConfig};
 use moderate::export::load_actor;
 use moderate::metrics::RunLog;
 use moderate::train::best::{best_actors_path, BestRecord};
@@ -12,19 +13,10 @@ use std::path::Path;
 use std::process::Command;
 
 fn small() -> TrainConfig {
-    let mut c = default_config(Algo::Ddpg, "Pendulum-v1");
+    let mut c = small::config(Algo::Ddpg, "Pendulum-v1", 1400);
     c.seeds = vec![0, 1];
-    c.steps = 1400;
-    c.learning_starts = 200;
-    c.batch_size = 32;
-    c.buffer_size = 3000;
-    c.actor_hidden = vec![32, 32];
-    c.critic_hidden = vec![32, 32];
     c.eval_every = 200;
-    c.eval_episodes = 1;
     c.bias_every = 0;
-    c.log_every = 100;
-    c.checkpoint_every = 0;
     c
 }
 

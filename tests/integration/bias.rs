@@ -5,26 +5,17 @@
 //! Pendulum-v1 keep every compile short; the returns and statistics by hand are unit tests in
 //! `train/bias.rs`.
 
+use crate::small;
 use moderate::checkpoint::Checkpoint;
-use moderate::config::{default_config, Algo, TrainConfig};
+use moderate::config::{Algo, TrainConfig};
 use moderate::metrics::{BiasRow, RunLog};
 use moderate::train::Trainer;
 use std::path::Path;
 
 fn small(algo: Algo, steps: u64) -> TrainConfig {
-    let mut c = default_config(algo, "Pendulum-v1");
-    c.steps = steps;
-    c.learning_starts = 200;
-    c.batch_size = 32;
-    c.buffer_size = 3000;
-    c.actor_hidden = vec![32, 32];
-    c.critic_hidden = vec![32, 32];
+    let mut c = small::config(algo, "Pendulum-v1", steps);
     c.n_quantiles = 5;
     c.top_quantiles_to_drop_per_net = 1;
-    c.eval_every = 0;
-    c.eval_episodes = 1;
-    c.log_every = 100;
-    c.checkpoint_every = 0;
     c.bias_every = 0;
     c
 }

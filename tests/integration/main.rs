@@ -1,11 +1,13 @@
 //! The integration tests, one module per subject, in one test binary: one link of the crate
 //! and its dependencies instead of one per file, which was most of the suite's build time.
-//! Shared helpers: `harness` (agents' math), `tb_reader` (TensorBoard files), `slurm` (a real
-//! one-node cluster), `sweep_common` (sweep plans).
+//! Shared helpers: `harness` (agents' math), `small` (the small run most tests train),
+//! `tb_reader` (TensorBoard files), `slurm` (a real one-node cluster), `sweep_common` (sweep
+//! plans).
 
 mod cli_output;
 mod harness;
 mod slurm;
+mod small;
 mod sweep_common;
 mod tb_reader;
 

@@ -6,7 +6,8 @@
 //! algorithm's checkpoint exports its actor in `train.rs`. The CLI's side (flags, errors,
 //! `eval --policy`) is in `cli_io.rs`.
 
-use moderate::config::{default_config, Algo, TrainConfig};
+use crate::small;
+use moderate::config::{Algo, TrainConfig};
 use moderate::episodes::unscale;
 use moderate::export::{export_as, load_actor, Format};
 use moderate::policy::Policy;
@@ -19,16 +20,8 @@ use tract_onnx::prelude::*;
 /// networks and batch are those of `train.rs`'s small runs, whose compiled programs the suite
 /// then compiles once (`GRAPHS_COMPILE_CACHE`).
 fn tiny(algo: Algo, env: &str) -> TrainConfig {
-    let mut c = default_config(algo, env);
-    c.steps = 300;
-    c.learning_starts = 200;
-    c.batch_size = 32;
+    let mut c = small::config(algo, env, 300);
     c.buffer_size = 1000;
-    c.actor_hidden = vec![32, 32];
-    c.critic_hidden = vec![32, 32];
-    c.eval_every = 0;
-    c.eval_episodes = 1;
-    c.checkpoint_every = 0;
     c.seeds = vec![5];
     c
 }

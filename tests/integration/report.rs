@@ -4,6 +4,7 @@
 //! equals the runs' evaluations.csv); then the bad inputs, which end in errors naming them or in
 //! marked gaps, never a panic. (The statistics are tested beside them, `src/report/stats.rs`.)
 
+use crate::small;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -11,18 +12,10 @@ fn moderate() -> Command {
     Command::new(env!("CARGO_BIN_EXE_moderate"))
 }
 
-const SMALL: [&str; 10] = [
-    "learning_starts=200",
-    "batch_size=32",
-    "buffer_size=3000",
-    "actor_hidden=32,32",
-    "critic_hidden=32,32",
-    "eval_every=200",
-    "eval_episodes=1",
-    "log_every=100",
-    "checkpoint_every=200",
-    "bias_every=300",
-];
+/// The small run (`small.rs`), evaluated, checkpointed and bias-evaluated.
+fn settings() -> Vec<String> {
+    small::settings(&["eval_every=200", "checkpoint_every=200", "bias_every=300"])
+}
 
 fn text(o: &Output) -> String {
     format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
@@ -49,8 +42,8 @@ fn planned_runs(root: &Path, steps: u64) -> PathBuf {
         "--steps",
         &steps.to_string(),
     ]);
-    for s in SMALL {
-        c.args(["--set", s]);
+    for s in settings() {
+        c.args(["--set", &s]);
     }
     ok(&c.arg("--out").arg(&plan).output().unwrap());
     ok(&moderate().args(["sweep", "run"]).arg(&plan).arg("--quiet").output().unwrap());
@@ -304,8 +297,8 @@ fn a_report_of_real_runs_and_its_bad_inputs() {
         "--steps",
         "600",
     ]);
-    for s in SMALL {
-        c.args(["--set", s]);
+    for s in settings() {
+        c.args(["--set", &s]);
     }
     ok(&c.arg("--runs").arg(plan.join("runs")).arg("--out").arg(&part).output().unwrap());
     let parts = root.path().join("parts");

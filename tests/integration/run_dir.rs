@@ -5,41 +5,19 @@
 //! every compile short.
 
 use crate::cli_output::{ok, refused, stderr};
+use crate::small;
 use crate::tb_reader;
 
 use moderate::checkpoint::Checkpoint;
-use moderate::config::{default_config, Algo, TrainConfig};
+use moderate::config::{Algo, TrainConfig};
 use moderate::train::Trainer;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 /// The config fields of [`small`] as flag-value pairs.
-const SMALL: [(&str, &str); 9] = [
-    ("--learning-starts", "200"),
-    ("--batch-size", "32"),
-    ("--buffer-size", "3000"),
-    ("--actor-hidden", "32,32"),
-    ("--critic-hidden", "32,32"),
-    ("--eval-every", "0"),
-    ("--eval-episodes", "1"),
-    ("--log-every", "100"),
-    ("--checkpoint-every", "0"),
-];
-
 fn small(steps: u64) -> TrainConfig {
-    let mut c = default_config(Algo::Ddpg, "Pendulum-v1");
-    c.steps = steps;
-    c.learning_starts = 200;
-    c.batch_size = 32;
-    c.buffer_size = 3000;
-    c.actor_hidden = vec![32, 32];
-    c.critic_hidden = vec![32, 32];
-    c.eval_every = 0;
-    c.eval_episodes = 1;
-    c.log_every = 100;
-    c.checkpoint_every = 0;
-    c
+    small::config(Algo::Ddpg, "Pendulum-v1", steps)
 }
 
 fn moderate() -> Command {
@@ -58,7 +36,7 @@ fn train_cmd(dir: &Path, steps: u64, set: &[(&str, &str)]) -> Command {
 fn loud_train_cmd(dir: &Path, steps: u64, set: &[(&str, &str)]) -> Command {
     let mut c = moderate();
     c.args(["train", "--algo", "ddpg", "--env", "Pendulum-v1", "--steps", &steps.to_string()]);
-    for (flag, value) in SMALL.iter().filter(|(f, _)| !set.iter().any(|(g, _)| g == f)).chain(set) {
+    for (flag, value) in small::FLAGS.iter().filter(|(f, _)| !set.iter().any(|(g, _)| g == f)).chain(set) {
         c.args([flag, value]);
     }
     c.arg("--out").arg(dir);

@@ -5,9 +5,10 @@
 //! the steps of an uninterrupted one, and `--tensorboard false`. Tiny DDPG runs on Pendulum-v1
 //! keep every compile short.
 
+use crate::small;
 use crate::tb_reader;
 
-use moderate::config::{default_config, Algo, TrainConfig};
+use moderate::config::{Algo, TrainConfig};
 use moderate::train::Trainer;
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -18,21 +19,12 @@ use tb_reader::*;
 /// episodes end every 200, evaluations at 300, 600 and the final 700, bias evaluations at 300
 /// and 600.
 fn small() -> TrainConfig {
-    let mut c = default_config(Algo::Ddpg, "Pendulum-v1");
+    let mut c = small::config(Algo::Ddpg, "Pendulum-v1", 700);
     c.seeds = vec![1, 2];
-    c.steps = 700;
-    c.learning_starts = 200;
-    c.batch_size = 32;
-    c.buffer_size = 3000;
-    c.actor_hidden = vec![32, 32];
-    c.critic_hidden = vec![32, 32];
     c.eval_every = 300;
-    c.eval_episodes = 1;
     c.bias_every = 300;
     c.bias_pairs_per_episode = 50;
     c.bias_min_pairs = 50;
-    c.log_every = 100;
-    c.checkpoint_every = 0;
     c
 }
 
