@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-/// The config fields of [`small`] as flag-value pairs.
+/// DDPG's small run (`small.rs`) of `steps` steps.
 fn small(steps: u64) -> TrainConfig {
     small::config(Algo::Ddpg, "Pendulum-v1", steps)
 }
