@@ -8,13 +8,13 @@
 //! train --seed-groups 1,2`). So the batched program stays the default, right for 5 seeds.
 //!
 //! Each seed's math is the batched program's (its own rows, its own key) up to float
-//! reassociation (1.8e-7 after 3 updates; `tests/integration/train.rs` checks 1e-4 after 100), and a grouped
-//! run repeats itself bitwise at the same G. The rest of the trainer (evaluation, bias, best
-//! actors, checkpoints) sees the state of all seeds as one tree ([`SeedGroups::assemble`], a
-//! copy through the host on each call): the groups' rows of each leaf concatenated, and the
-//! rank-0 leaves (Adam's step counts, equal in every group) from the first group. A checkpoint therefore does not depend on G: with
-//! `seed_groups = 0`, a run resumed on a machine with another core count goes on with another
-//! G (not bitwise, then).
+//! reassociation (1.8e-7 after 3 updates; `tests/integration/train.rs` checks 1e-4 after 100),
+//! and a grouped run repeats itself bitwise at the same G. The rest of the trainer (evaluation,
+//! bias, best actors, checkpoints) sees the state of all seeds as one tree
+//! ([`SeedGroups::assemble`], a copy through the host on each call): the groups' rows of each
+//! leaf concatenated, and the rank-0 leaves (Adam's step counts, equal in every group) from the
+//! first group. A checkpoint therefore does not depend on G: with `seed_groups = 0`, a run
+//! resumed on a machine with another core count goes on with another G (not bitwise, then).
 
 use super::packed::PackedMetrics;
 use super::programs::{act, compile_act, Learner};

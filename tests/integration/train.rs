@@ -3,24 +3,17 @@
 //! multi-seed run against the single-seed run of seed k. Small networks keep it fast; the
 //! algorithms' math is checked in `agents_math.rs`, their learning in `learning.rs`.
 
-use moderate::config::{default_config, Algo, TrainConfig};
+use crate::small;
+use moderate::config::{Algo, TrainConfig};
 use moderate::export::load_actor;
 use moderate::policy::Policy;
 use moderate::train::{act, Trainer};
 use std::path::Path;
 
 fn small(algo: Algo, env: &str, steps: u64) -> TrainConfig {
-    let mut c = default_config(algo, env);
-    c.steps = steps;
+    let mut c = small::config(algo, env, steps);
     c.learning_starts = 300;
-    c.batch_size = 32;
     c.buffer_size = 5000;
-    c.actor_hidden = vec![32, 32];
-    c.critic_hidden = vec![32, 32];
-    c.eval_every = 0;
-    c.eval_episodes = 1;
-    c.log_every = 100;
-    c.checkpoint_every = 0;
     c
 }
 
