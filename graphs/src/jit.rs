@@ -2,9 +2,9 @@
 //! PJRT client, and cache the executable by signature. Compiles are counted per thread so the
 //! training loop can log (and tests can assert) that nothing compiles after start-up.
 
-use crate::aval::Aval;
-use crate::graph::{Graph, Tensor};
-use crate::lower::lower_module;
+use crate::aval::{Aval, DType};
+use crate::graph::{Graph, Tensor, Var};
+use crate::lower::lower_module_at;
 use crate::pjrt::{Arg, Client, DeviceBuffer, Executable};
 use crate::pytree::{self, Pytree};
 use std::cell::Cell;
@@ -40,8 +40,20 @@ pub fn compile_with(
     aliases: &[(usize, usize)],
     bool_options: &[(&str, bool)],
 ) -> anyhow::Result<Executable> {
-    let mlir = lower_module(graph, outputs, aliases)?;
-    let inputs: Vec<Aval> = graph.inputs().iter().map(|v| graph.aval(*v)).collect();
+    compile_at(client, graph, &graph.inputs(), outputs, aliases, bool_options)
+}
+
+/// [`compile_with`] of the program from the variables `inputs` (see `lower::lower_module_at`).
+fn compile_at(
+    client: &Client,
+    graph: &Graph,
+    inputs: &[Var],
+    outputs: &[Tensor],
+    aliases: &[(usize, usize)],
+    bool_options: &[(&str, bool)],
+) -> anyhow::Result<Executable> {
+    let mlir = lower_module_at(graph, inputs, outputs, aliases)?;
+    let inputs: Vec<Aval> = inputs.iter().map(|v| graph.aval(*v)).collect();
     let outs: Vec<Aval> = outputs.iter().map(|t| t.aval().clone()).collect();
     let donated: Vec<usize> = aliases.iter().map(|(i, _)| *i).collect();
     let exe = client.compile_with(&mlir, &inputs, &outs, &donated, bool_options)?;
@@ -175,7 +187,9 @@ impl<S: Pytree<Aval> + Clone> StepProgram<S> {
 }
 
 /// Trace, compile and run once a program that builds a state (an init program): inputs are
-/// borrowed, the state's leaves come back as device buffers in its structure.
+/// borrowed, the state's leaves come back as device buffers in its structure. Its integer part
+/// reachable from u32 inputs (the key derivations and random bits) is evaluated on the host
+/// (`fold.rs`) and only the rest is compiled: the same numbers, for a fraction of the compile.
 pub fn run_init<P: Pytree<Tensor>>(
     client: &Client,
     inputs: &[&DeviceBuffer],
@@ -183,8 +197,27 @@ pub fn run_init<P: Pytree<Tensor>>(
 ) -> anyhow::Result<P::With<DeviceBuffer>> {
     let g = Graph::new();
     let ins: Vec<Tensor> = inputs.iter().map(|b| g.input_aval(b.aval())).collect();
-    let state = f(&g, ins);
+    let state = f(&g, ins.clone());
+    g.finish()?;
     let outs: Vec<Tensor> = pytree::leaves(&state).into_iter().cloned().collect();
-    let exe = compile(client, &g, &outs, &[])?;
-    pytree::rebuild(&state, exe.execute_borrowed(inputs)?)
+    let mut known = vec![];
+    for (t, b) in ins.iter().zip(inputs) {
+        if t.dtype() == DType::U32 {
+            known.push((t.var(), b.to_host::<u32>()?));
+        }
+    }
+    let out_vars: Vec<Var> = outs.iter().map(Tensor::var).collect();
+    let cut = crate::fold::fold(&g, known, &out_vars)?;
+    // The program's parameters: the inputs not read on the host, then the host's values.
+    let (mut params, mut args) = (vec![], vec![]);
+    for (t, b) in ins.iter().zip(inputs).filter(|(t, _)| t.dtype() != DType::U32) {
+        params.push(t.var());
+        args.push(Arg::Borrowed(b));
+    }
+    let uploaded: Vec<DeviceBuffer> =
+        cut.values.iter().map(|(v, x)| client.buffer(x, &g.aval(*v).shape)).collect::<anyhow::Result<_>>()?;
+    params.extend(cut.values.iter().map(|(v, _)| *v));
+    args.extend(uploaded.iter().map(Arg::Borrowed));
+    let exe = compile_at(client, &g, &params, &outs, &[], &[])?;
+    pytree::rebuild(&state, exe.execute(args)?)
 }

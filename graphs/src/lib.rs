@@ -17,6 +17,7 @@ pub mod aval;
 pub mod cpu;
 pub mod deps;
 pub mod emit;
+pub mod fold;
 pub mod grad;
 pub mod graph;
 pub mod jit;
