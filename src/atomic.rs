@@ -1,13 +1,15 @@
 //! Atomic file replacement, for every file the project writes whole (configs, summaries,
 //! checkpoints, plans, reports, exports, cut-back logs): a reader or a crash sees the old file
-//! or the new one, never a mix. A leaf module: it imports nothing of the crate, so any writer
-//! can use it without tying itself to the module that happens to own a format.
+//! or the new one, never a mix; and the file such a write replaces ([`write_target`]: a
+//! symlink's target, never a directory or a device). A leaf module: it imports nothing of the
+//! crate, so any writer can use it without tying itself to the module that happens to own a
+//! format.
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-use anyhow::{anyhow, Context, Result};
+use anyhow::{anyhow, bail, Context, Result};
 
 /// Writes `bytes` to `path` atomically ([`write_atomic_with`]).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
@@ -45,6 +47,60 @@ fn parent_dir(path: &Path) -> PathBuf {
     match path.parent() {
         Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
         _ => PathBuf::from("."),
+    }
+}
+
+
+/// The file that a write meant for `path` replaces: `path` itself when nothing or a regular file
+/// is there, the symlink's final target when `path` is one (so the link survives). Refused,
+/// naming `path`: a directory, fifo, socket or device, directly or through a symlink, and a
+/// symlink to nothing. (What is at `path` can still change between this check and the caller's
+/// rename; the check is against mistakes, not against another process.)
+pub fn write_target(path: &Path) -> Result<PathBuf> {
+    let stat = match std::fs::symlink_metadata(path) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(path.to_path_buf()),
+        Err(e) => return Err(e).with_context(|| format!("cannot stat {}", path.display())),
+        Ok(stat) => stat,
+    };
+    let (target, stat) = if stat.file_type().is_symlink() {
+        let link = std::fs::read_link(path).map(|l| l.display().to_string()).unwrap_or_default();
+        let target = std::fs::canonicalize(path).map_err(|e| match e.kind() {
+            std::io::ErrorKind::NotFound => anyhow!("{} is a symlink to {link}, which does not exist", path.display()),
+            _ => anyhow!("{} is a symlink to {link}, which cannot be resolved: {e}", path.display()),
+        })?;
+        let stat = std::fs::metadata(&target).with_context(|| format!("cannot stat {}", target.display()))?;
+        (target, stat)
+    } else {
+        (path.to_path_buf(), stat)
+    };
+    if !stat.is_file() {
+        let what = file_kind(&stat.file_type());
+        let what =
+            if target != path { format!("a symlink to {}, which is {what}", target.display()) } else { what.into() };
+        bail!("{} is {what}, not a regular file: refusing to replace it", path.display());
+    }
+    Ok(target)
+}
+
+/// What a file that is not a regular file is, in words ("a fifo").
+pub(crate) fn file_kind(t: &std::fs::FileType) -> &'static str {
+    use std::os::unix::fs::FileTypeExt;
+    if t.is_dir() {
+        "a directory"
+    } else if t.is_fifo() {
+        "a fifo"
+    } else if t.is_socket() {
+        "a socket"
+    } else if t.is_char_device() {
+        "a character device"
+    } else if t.is_block_device() {
+        "a block device"
+    } else if t.is_symlink() {
+        "a symlink"
+    } else if t.is_file() {
+        "a regular file"
+    } else {
+        "neither a file nor a directory"
     }
 }
 

@@ -240,10 +240,10 @@ impl<'a> Checkpoint<'a> {
     /// error an existing `path` is untouched.
     ///
     /// A symlink at `path` is followed: its target is replaced and the link stays. A `path`
-    /// that is (or links to) anything but a regular file is refused ([`write_target`]): a rename
+    /// that is (or links to) anything but a regular file is refused ([`write_target`](crate::atomic::write_target)): a rename
     /// would put a regular file in place of a device, fifo or socket.
     pub fn save_atomic(&self, path: &Path) -> Result<()> {
-        let path = &write_target(path)?;
+        let path = &crate::atomic::write_target(path)?;
         crate::atomic::write_atomic_with(path, |w| {
             self.write_to(w)?;
             #[cfg(test)]
@@ -294,7 +294,7 @@ impl<'a> Checkpoint<'a> {
             bail!("{origin} is a directory, not a checkpoint file: {hint}");
         }
         if !stat.is_file() {
-            bail!("{origin} is {}, not a regular file", file_kind(&stat.file_type()));
+            bail!("{origin} is {}, not a regular file", crate::atomic::file_kind(&stat.file_type()));
         }
         let file = File::open(path).with_context(|| format!("cannot open {origin}"))?;
         let len = file.metadata().with_context(|| format!("cannot stat {origin}"))?.len();
@@ -398,37 +398,6 @@ impl<'a> Checkpoint<'a> {
     }
 }
 
-/// The file that a write meant for `path` replaces: `path` itself when nothing or a regular file
-/// is there, the symlink's final target when `path` is one (so the link survives). Refused,
-/// naming `path`: a directory, fifo, socket or device, directly or through a symlink, and a
-/// symlink to nothing. (What is at `path` can still change between this check and the caller's
-/// rename; the check is against mistakes, not against another process.)
-pub fn write_target(path: &Path) -> Result<PathBuf> {
-    let stat = match std::fs::symlink_metadata(path) {
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(path.to_path_buf()),
-        Err(e) => return Err(e).with_context(|| format!("cannot stat {}", path.display())),
-        Ok(stat) => stat,
-    };
-    let (target, stat) = if stat.file_type().is_symlink() {
-        let link = std::fs::read_link(path).map(|l| l.display().to_string()).unwrap_or_default();
-        let target = std::fs::canonicalize(path).map_err(|e| match e.kind() {
-            std::io::ErrorKind::NotFound => anyhow!("{} is a symlink to {link}, which does not exist", path.display()),
-            _ => anyhow!("{} is a symlink to {link}, which cannot be resolved: {e}", path.display()),
-        })?;
-        let stat = std::fs::metadata(&target).with_context(|| format!("cannot stat {}", target.display()))?;
-        (target, stat)
-    } else {
-        (path.to_path_buf(), stat)
-    };
-    if !stat.is_file() {
-        let what = file_kind(&stat.file_type());
-        let what =
-            if target != path { format!("a symlink to {}, which is {what}", target.display()) } else { what.into() };
-        bail!("{} is {what}, not a regular file: refusing to replace it", path.display());
-    }
-    Ok(target)
-}
-
 /// Whether `path` is a regular file whose safetensors header marks it as one of our checkpoints
 /// (`format_version` or `checksum` in its metadata). Reads the header only; anything unreadable
 /// or not safetensors is not a checkpoint.
@@ -455,28 +424,6 @@ pub fn is_checkpoint(path: &Path) -> bool {
         Some(meta.get(meta::FORMAT_VERSION).is_some() || meta.get(meta::CHECKSUM).is_some())
     };
     read().unwrap_or(false)
-}
-
-/// What a file that is not a regular file is, in words ("a fifo").
-fn file_kind(t: &std::fs::FileType) -> &'static str {
-    use std::os::unix::fs::FileTypeExt;
-    if t.is_dir() {
-        "a directory"
-    } else if t.is_fifo() {
-        "a fifo"
-    } else if t.is_socket() {
-        "a socket"
-    } else if t.is_char_device() {
-        "a character device"
-    } else if t.is_block_device() {
-        "a block device"
-    } else if t.is_symlink() {
-        "a symlink"
-    } else if t.is_file() {
-        "a regular file"
-    } else {
-        "neither a file nor a directory"
-    }
 }
 
 #[cfg(test)]

@@ -254,9 +254,9 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Export { checkpoint, out, agent_seed, best, format, overwrite } => {
             let checkpoint = if best { crate::train::best::best_actors_beside(&checkpoint)? } else { checkpoint };
-            let actor = crate::export::load_actor(&checkpoint, agent_seed)?;
+            let actor = crate::trained_actor::load_actor(&checkpoint, agent_seed)?;
             crate::export::export_to(&actor, &out, format, overwrite)?;
-            let (seed, n) = (actor.seed, actor.tensors.len());
+            let (seed, n) = (actor.seed, graphs::pytree::leaves(&actor.actor).len());
             let from = actor.best.as_ref().map_or(String::new(), |r| format!(" (its best, from step {})", r.step));
             match format {
                 crate::export::Format::Safetensors => {

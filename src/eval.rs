@@ -8,20 +8,20 @@
 //! returns are those of the same evaluation without it.
 //!
 //! Not here: the episode runner and reset-seed streams (`episodes.rs`), reading a checkpoint's
-//! actor (`export.rs`), the recording (`video.rs`).
+//! actor (`trained_actor.rs`), the recording (`video.rs`).
 
 use crate::agents::{self, make_agent, Dims};
-use crate::episodes::{episode_seed, run_episodes, unscale, EpisodeKind};
-use crate::export::{load_actor, Actor};
+use crate::episodes::{episode_seed, run_episodes, EpisodeKind};
 use crate::metrics::mean_std;
 use crate::policy::Policy;
 use crate::train::best::BestRecord;
 use crate::train::{act, compile_act};
+use crate::trained_actor::{load_actor, TrainedActor};
 use crate::video::{check_out, record_episodes, renderable, VideoSummary};
 use anyhow::{bail, Context, Result};
 use envs::{Env, Space};
 use graphs::pjrt::{Client, DeviceBuffer, Executable};
-use graphs::{Pytree, Tree};
+use graphs::pytree::{self, Pytree};
 use std::path::Path;
 
 /// Where the policy comes from.
@@ -85,8 +85,7 @@ pub fn evaluate(
                     (e, None)
                 }
                 Some(v) => {
-                    let act = |obs: &[f64]| -> Result<Vec<f64>> { Ok(unscale(&compiled.act(obs)?, &space)) };
-                    let (e, s) = record_evaluation(env, actor.seed, reset_seeds, v, act)?;
+                    let (e, s) = record_evaluation(env, actor.seed, reset_seeds, v, |obs| compiled.act(obs))?;
                     (e, Some(s))
                 }
             };
@@ -115,7 +114,10 @@ pub fn evaluate(
                     Ok((e, None))
                 }
                 Some(v) => {
-                    let act = |obs: &[f64]| -> Result<Vec<f64>> { Ok(policy.act(obs).to_vec()) };
+                    let act = |obs: &[f64]| -> Result<Vec<f32>> {
+                        let row = ndarray::ArrayView2::from_shape((1, obs.len()), obs)?;
+                        Ok(policy.normalised_actions(row).iter().map(|&x| x as f32).collect())
+                    };
                     let (e, s) = record_evaluation(env, policy.seed(), reset_seeds, v, act)?;
                     Ok((e, Some(s)))
                 }
@@ -130,7 +132,7 @@ fn record_evaluation(
     agent_seed: u64,
     reset_seeds: Vec<u64>,
     video: Video,
-    policy: impl FnMut(&[f64]) -> Result<Vec<f64>>,
+    policy: impl FnMut(&[f64]) -> Result<Vec<f32>>,
 ) -> Result<(Evaluation, VideoSummary)> {
     let recorded = record_episodes(env.as_mut(), &reset_seeds, None, video.size, video.out, policy)?;
     let (mean_return, std_return) = mean_std(&recorded.returns);
@@ -149,22 +151,16 @@ pub struct CompiledActor {
 
 impl CompiledActor {
     /// Compiles the act program of `actor`'s algorithm for one observation of `obs_dim` values.
-    pub fn new(actor: &Actor, obs_dim: usize, act_dim: usize) -> Result<CompiledActor> {
+    pub fn new(actor: &TrainedActor, obs_dim: usize, act_dim: usize) -> Result<CompiledActor> {
         let cfg = &actor.cfg;
         let dims = Dims { seeds: 1, obs: obs_dim, act: act_dim, batch: cfg.batch_size };
         let agent = make_agent(cfg, dims);
         let client = Client::cpu()?;
-        let mut named: Tree<DeviceBuffer> = Tree::new();
-        for (name, (shape, data)) in &actor.tensors {
+        let uploaded = pytree::leaves(&actor.actor).into_iter().map(|(shape, data)| {
             let with_seed_axis: Vec<usize> = std::iter::once(1).chain(shape.iter().copied()).collect();
-            named.insert(name.clone(), client.buffer(data, &with_seed_axis)?);
-        }
-        let deterministic = agents::Layout::of(cfg).deterministic_actor;
-        let origin = || format!("{}: the actor of seed {}", actor.source.display(), actor.seed);
-        let params = agents::Actor::take(&mut named, "", deterministic).with_context(origin)?;
-        if let Some(extra) = named.names().next() {
-            bail!("{} has a tensor `actor.{extra}` that {}'s actor does not use", origin(), cfg.algo);
-        }
+            client.buffer(data, &with_seed_axis)
+        });
+        let params = pytree::rebuild(&actor.actor, uploaded.collect::<Result<Vec<_>>>()?)?;
         let avals = params.map_ref(&mut |b| b.aval().clone());
         // With the run's matmul settings, so that it acts as the run's evaluations did.
         let matmuls = crate::train::Matmuls::resolve(cfg, &client);

@@ -43,4 +43,5 @@ pub mod report;
 pub mod sweep;
 pub mod tensorboard;
 pub mod train;
+pub mod trained_actor;
 pub mod video;

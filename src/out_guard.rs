@@ -2,7 +2,7 @@
 //! `env replay --out`), before any work: whatever the path names, through symlinks and `..`, a
 //! run's data is never what gets replaced.
 //!
-//! Refused, naming the flag and the path: what [`write_target`] refuses (a directory, fifo,
+//! Refused, naming the flag and the path: what [`write_target`](crate::atomic::write_target) refuses (a directory, fifo,
 //! device, socket, dangling symlink); a file the command reads (its `--checkpoint`, say) under
 //! any name (hard links too); a run's own files (its `config.toml`, lock, logs, `summary.json`,
 //! anything in `tb/` or `checkpoints/`; a new file beside them is fine); any path in a
@@ -16,7 +16,8 @@
 //! same name, whose old content is replaced, never written into; a write that fails leaves the
 //! old file as it was.
 
-use crate::checkpoint::{is_checkpoint, write_target};
+use crate::atomic::write_target;
+use crate::checkpoint::is_checkpoint;
 use crate::train::rundir::run_owning;
 use anyhow::{bail, Context, Result};
 use std::io::Read;

@@ -219,18 +219,12 @@ impl Policy {
         let file = Checkpoint::from_bytes_of(bytes, &origin)?;
         let meta = ExportMeta::from_metadata(&file.metadata, &origin)?;
         let kind = meta.kind;
-        let (action_low, action_high) = (Array1::from(meta.action_low.clone()), Array1::from(meta.action_high.clone()));
-
         let mut tensors: Tree<(Vec<usize>, Vec<f64>)> = Tree::new();
         for (name, t) in &file.tensors {
             if t.dtype != DType::F32 {
                 bail!("{origin}: tensor `{name}` is {:?}, an exported actor's tensors are F32", t.dtype);
             }
-            let data: Vec<f64> = t.to_vec::<f32>()?.into_iter().map(f64::from).collect();
-            if let Some(i) = data.iter().position(|x| !x.is_finite()) {
-                bail!("{origin}: tensor `{name}` has a value that is not finite ({} at index {i})", data[i]);
-            }
-            tensors.insert(name.clone(), (t.shape.clone(), data));
+            tensors.insert(name.clone(), (t.shape.clone(), t.to_vec::<f32>()?.into_iter().map(f64::from).collect()));
         }
         // The network is the training state's actor (`agents::Actor`), read by the same names.
         let actor = Actor::take(&mut tensors, "", kind == PolicyKind::Deterministic).map_err(|e| {
@@ -243,6 +237,20 @@ impl Policy {
         if let Some(name) = tensors.names().next() {
             bail!("{origin}: unexpected tensor `{name}` (layer names must run l0, l1, ... without a gap)");
         }
+        Policy::from_actor(meta, actor, source)
+    }
+
+    /// The policy of `actor` (f64 values) with `meta`, checked as [`Policy::load`] checks a file:
+    /// finite values, shapes that chain, bounds of the actions' count and in order. `source`
+    /// names it in errors.
+    pub fn from_actor(meta: ExportMeta, actor: Actor<(Vec<usize>, Vec<f64>)>, source: &Path) -> Result<Policy> {
+        let origin = format!("policy {}", source.display());
+        for (name, (_, data)) in graphs::pytree::names(&actor).iter().zip(graphs::pytree::leaves(&actor)) {
+            if let Some(i) = data.iter().position(|x| !x.is_finite()) {
+                bail!("{origin}: tensor `{name}` has a value that is not finite ({} at index {i})", data[i]);
+            }
+        }
+        let (action_low, action_high) = (Array1::from(meta.action_low.clone()), Array1::from(meta.action_high.clone()));
         let dense = |name: String, layer: graphs::nn::Dense<(Vec<usize>, Vec<f64>)>| Dense::new(name, layer, &origin);
         let (layers, output) = match actor {
             Actor::Deterministic(mlp) => {

@@ -2,7 +2,7 @@
 //! offscreen ([`envs::render::Renderer`], MuJoCo's renderer on a headless EGL context) and
 //! writes them as one H.264 video in an MP4 file.
 //!
-//! * [`record_episodes`] runs episodes of any policy (`obs -> action` in the env's bounds) and
+//! * [`record_episodes`] runs episodes of any policy (`obs -> action` in [-1, 1]) and
 //!   writes the file; `moderate eval --video` (`eval.rs`) gives it a checkpoint's compiled
 //!   actor or an exported policy, with the same episodes (reset seeds) and returns as
 //!   `moderate eval` without `--video`.
@@ -17,7 +17,8 @@
 //!
 //! Not here: the pixels (`envs/src/render.rs`), the policy and its episodes (`eval.rs`).
 
-use crate::checkpoint::write_target;
+use crate::atomic::write_target;
+use crate::episodes::{run_lockstep, Event, Then};
 use crate::out_guard::{Kind, Output};
 use anyhow::{anyhow, bail, Context, Result};
 use envs::render::Renderer;
@@ -94,18 +95,18 @@ pub fn check_out(out: &Path, inputs: &[(&str, &Path)], overwrite: bool) -> Resul
     Output { flag: "--video", path: out, kind: Kind::Mp4, inputs, overwrite }.check()
 }
 
-/// Run one episode per reset seed with `policy` (observation -> action within the env's
-/// bounds), each capped at `max_steps` steps if given (else the env's TimeLimit ends it),
-/// rendering `size` (width, height) frames, and write them as an MP4 video to `out`, refused
-/// before any episode as [`check_out`] refuses it, except for the kind of a file already
-/// there (that is the command's to check, which knows `--overwrite`).
+/// Run one episode per reset seed with `policy` (observation -> action in [-1, 1], mapped to
+/// the env's bounds as in every evaluation), each capped at `max_steps` steps if given (else
+/// the env's TimeLimit ends it), rendering `size` (width, height) frames, and write them as an
+/// MP4 video to `out`, refused before any episode as [`check_out`] refuses it, except for the
+/// kind of a file already there (that is the command's to check, which knows `--overwrite`).
 pub fn record_episodes(
     env: &mut dyn Env,
     reset_seeds: &[u64],
     max_steps: Option<usize>,
     size: (usize, usize),
     out: &Path,
-    mut policy: impl FnMut(&[f64]) -> Result<Vec<f64>>,
+    mut policy: impl FnMut(&[f64]) -> Result<Vec<f32>>,
 ) -> Result<VideoSummary> {
     if reset_seeds.is_empty() {
         bail!("a video needs at least one episode");
@@ -116,28 +117,40 @@ pub fn record_episodes(
     check_size(size).map_err(|e| anyhow!(e))?;
     let mut renderer = Renderer::new(env, size.0, size.1)?;
     let mut encoder = H264::new(size, env.dt())?;
-    let (mut steps, mut returns) = (vec![], vec![]);
-    for &seed in reset_seeds {
-        let mut obs = env.reset(seed);
-        encoder.frame(&renderer.render(env)?)?;
-        let (mut t, mut ret) = (0, 0.0);
-        while max_steps.is_none_or(|m| t < m) {
-            let st = env.step(&policy(&obs)?)?;
+    let (mut steps, mut returns) = (vec![0], vec![0.0]);
+    let space = env.action_space().clone();
+    let mut envs = [env];
+    let reset_seed = |_, i: u64| reset_seeds[i as usize];
+    run_lockstep(
+        &mut envs,
+        &space,
+        reset_seed,
+        |obs| Ok((vec![policy(&obs[0])?], ())),
+        |event| {
+            let (env, step) = match event {
+                Event::Reset { env, .. } => (env, None),
+                Event::Step { env, step, .. } => (env, Some(step)),
+            };
             encoder.frame(&renderer.render(env)?)?;
-            t += 1;
-            ret += st.reward;
-            obs = st.obs;
-            if st.terminated || st.truncated {
-                break;
+            let Some(step) = step else { return Ok(Then::Go) };
+            let (t, ret) = (steps.last_mut().expect("one entry per episode"), returns.last_mut().expect("likewise"));
+            *t += 1;
+            *ret += step.reward;
+            if !(step.terminated || step.truncated || max_steps.is_some_and(|m| *t >= m)) {
+                return Ok(Then::Go);
             }
-        }
-        steps.push(t);
-        returns.push(ret);
-    }
+            if steps.len() == reset_seeds.len() {
+                return Ok(Then::Stop);
+            }
+            steps.push(0);
+            returns.push(0.0);
+            Ok(Then::EndEpisode)
+        },
+    )?;
     let frames = encoder.frames();
     let bytes = encoder.finish()?;
     crate::atomic::write_atomic(&target, &bytes)?;
-    Ok(VideoSummary { path: out.to_path_buf(), frames, fps: 1.0 / env.dt(), steps, returns })
+    Ok(VideoSummary { path: out.to_path_buf(), frames, fps: 1.0 / envs[0].dt(), steps, returns })
 }
 
 /// Refuses an env that cannot be recorded (one without a MuJoCo model), naming it.

@@ -32,7 +32,7 @@ use crate::agents::common::{critic, gaussian_policy_sample, squeeze_axis1};
 use crate::agents::state::GaussianActor;
 use crate::agents::{Actor, AgentState, Dims};
 use crate::config::TrainConfig;
-use crate::episodes::{episode_seed, unscale, EpisodeKind};
+use crate::episodes::{episode_seed, run_lockstep, EpisodeKind, Event, Then};
 use crate::metrics::{mean_std, BiasRow};
 use anyhow::{ensure, Context, Result};
 use envs::{Env, Space};
@@ -40,6 +40,7 @@ use graphs::nn::Mlp;
 use graphs::pjrt::{Client, DeviceBuffer, Executable};
 use graphs::pytree::{self, Pytree};
 use graphs::{Aval, DType, Graph, Tensor};
+use std::ops::DerefMut;
 use std::time::Instant;
 
 /// The key purpose of the bias episodes' action samples ("bias"): no training stream uses it.
@@ -118,53 +119,52 @@ impl BiasEpisode {
 /// (`[S]`; empty for a deterministic one).
 pub type BiasPolicy<'a> = dyn FnMut(&[Vec<f64>], u64) -> Result<(Vec<Vec<f32>>, Vec<f64>)> + 'a;
 
-/// Runs bias episodes on every env in lockstep, one `policy` call per step for all envs, until
-/// each env has kept at least `min_pairs` pairs, `keep` from the start of each episode. Env k's
-/// episode i resets with `reset_seed(k, i)`. An env that is done waits (its action is computed
-/// and ignored), so one compiled call serves every seed at every step.
-pub fn run_bias_episodes<E: Env + ?Sized>(
-    envs: &mut [Box<E>],
+/// Runs bias episodes on every env in lockstep ([`run_lockstep`]) until each env has kept at
+/// least `min_pairs` pairs, `keep` from the start of each episode. Env k's episode i resets
+/// with `reset_seed(k, i)`.
+pub fn run_bias_episodes<B, E>(
+    envs: &mut [B],
     space: &Space,
     keep: usize,
     min_pairs: usize,
     reset_seed: impl Fn(usize, u64) -> u64,
     policy: &mut BiasPolicy<'_>,
-) -> Result<Vec<Vec<BiasEpisode>>> {
+) -> Result<Vec<Vec<BiasEpisode>>>
+where
+    B: DerefMut<Target = E>,
+    E: Env + ?Sized,
+{
     let s = envs.len();
     let mut done: Vec<Vec<BiasEpisode>> = vec![vec![]; s];
+    if min_pairs == 0 {
+        return Ok(done);
+    }
     let mut pairs = vec![0usize; s];
     let mut current = vec![BiasEpisode::default(); s];
-    let mut obs: Vec<Vec<f64>> = envs.iter_mut().enumerate().map(|(k, e)| e.reset(reset_seed(k, 0))).collect();
     let mut call = 0;
-    while pairs.iter().any(|&p| p < min_pairs) {
-        let (actions, log_probs) = policy(&obs, call)?;
+    let mut calls = |obs: &[Vec<f64>]| {
         call += 1;
-        for k in 0..s {
-            if pairs[k] >= min_pairs {
-                continue;
-            }
-            let episode = &mut current[k];
-            if episode.rewards.len() < keep {
-                episode.obs.push(to_f32(&obs[k]));
-                episode.actions.push(actions[k].clone());
-            }
-            let st = envs[k].step(&unscale(&actions[k], space))?;
-            episode.rewards.push(st.reward);
-            if let Some(&l) = log_probs.get(k) {
-                episode.log_probs.push(l);
-            }
-            if st.terminated || st.truncated {
-                episode.terminated = st.terminated;
-                pairs[k] += episode.pairs();
-                done[k].push(std::mem::take(episode));
-                if pairs[k] < min_pairs {
-                    obs[k] = envs[k].reset(reset_seed(k, done[k].len() as u64));
-                }
-            } else {
-                obs[k] = st.obs;
-            }
+        policy(obs, call - 1)
+    };
+    run_lockstep(envs, space, reset_seed, &mut calls, |event| {
+        let Event::Step { k, obs, action, extra: log_probs, step, .. } = event else { return Ok(Then::Go) };
+        let episode = &mut current[k];
+        if episode.rewards.len() < keep {
+            episode.obs.push(to_f32(obs));
+            episode.actions.push(action.to_vec());
         }
-    }
+        episode.rewards.push(step.reward);
+        if let Some(&l) = log_probs.get(k) {
+            episode.log_probs.push(l);
+        }
+        if !(step.terminated || step.truncated) {
+            return Ok(Then::Go);
+        }
+        episode.terminated = step.terminated;
+        pairs[k] += episode.pairs();
+        done[k].push(std::mem::take(episode));
+        Ok(if pairs[k] >= min_pairs { Then::Stop } else { Then::Go })
+    })?;
     Ok(done)
 }
 

@@ -3,8 +3,8 @@
 //! the one place that names its tensors (`trainer.*`), both ways.
 
 use crate::checkpoint::{Checkpoint, HostTensor};
-use crate::replay::Rng;
 use anyhow::{ensure, Result};
+use envs::rng::Rng;
 
 /// The stream id of each seed's exploration RNG in [`Rng::from_stream`] ("action").
 const STREAM_ACTIONS: u64 = 0x6163_7469_6f6e;

@@ -5,10 +5,10 @@
 
 use crate::small;
 use moderate::config::{Algo, TrainConfig};
-use moderate::export::load_actor;
 use moderate::metrics::RunLog;
 use moderate::train::best::{best_actors_path, BestRecord};
 use moderate::train::Trainer;
+use moderate::trained_actor::load_actor;
 use std::path::Path;
 use std::process::Command;
 
@@ -60,7 +60,10 @@ fn actor_row(t: &Trainer, k: usize) -> Vec<(String, Vec<f32>)> {
 
 fn best_file_row(dir: &Path, seed: u64) -> (Vec<(String, Vec<f32>)>, BestRecord) {
     let actor = load_actor(&best_actors_path(dir), Some(seed)).unwrap();
-    let rows = actor.tensors.into_iter().map(|(n, (_, d))| (n, d)).collect();
+    let names = graphs::pytree::names(&actor.actor);
+    let mut rows: Vec<_> =
+        names.into_iter().zip(graphs::pytree::into_leaves(actor.actor).into_iter().map(|(_, d)| d)).collect();
+    rows.sort_by(|a, b| a.0.cmp(&b.0));
     (rows, actor.best.expect("a best-actors file names its evaluation"))
 }
 

@@ -94,8 +94,15 @@ fn eval_export_and_checkpoint_refusals_on_a_tiny_run() {
     ];
     let mut args = vec!["train", "--algo", "td3", "--env", "Pendulum-v1", "--out", run_s];
     args.extend(small);
-    let o = moderate(&args, dir.path());
+    // At XLA's default thread count (one per CPU of the affinity mask), which users run and
+    // `scripts/test` sets aside for its other processes (PJRT_NPROC=1 there).
+    let mut default_threads = Command::new(env!("CARGO_BIN_EXE_moderate"));
+    default_threads.args(&args).current_dir(dir.path()).env_remove("PJRT_NPROC").env_remove("NPROC");
+    let o = default_threads.output().unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["matmuls"]["xla_threads"], graphs::pjrt::threads::affinity().len(), "{summary}");
     for f in [
         "config.toml",
         "metrics.csv",

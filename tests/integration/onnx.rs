@@ -9,9 +9,10 @@
 use crate::small;
 use moderate::config::{Algo, TrainConfig};
 use moderate::episodes::unscale;
-use moderate::export::{export_as, load_actor, Format};
+use moderate::export::{export_as, Format};
 use moderate::policy::Policy;
 use moderate::train::{act, Trainer};
+use moderate::trained_actor::load_actor;
 use ndarray::Array2;
 use std::path::Path;
 use tract_onnx::prelude::*;

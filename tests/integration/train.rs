@@ -5,9 +5,9 @@
 
 use crate::small;
 use moderate::config::{Algo, TrainConfig};
-use moderate::export::load_actor;
 use moderate::policy::Policy;
 use moderate::train::{act, Trainer};
+use moderate::trained_actor::load_actor;
 use std::path::Path;
 
 fn small(algo: Algo, env: &str, steps: u64) -> TrainConfig {
@@ -81,7 +81,7 @@ fn trains_on_hopper_and_its_checkpoint_and_export_round_trip(algo: Algo) {
         let out = dir.path().join("actor.safetensors");
         moderate::export::export(&actor, &out).unwrap();
         let reloaded = moderate::checkpoint::Checkpoint::load_any(&out).unwrap();
-        assert_eq!(reloaded.tensors.len(), actor.tensors.len());
+        assert_eq!(reloaded.tensors.len(), graphs::pytree::leaves(&actor.actor).len());
         let obs: Vec<Vec<f64>> = vec![(0..11).map(|i| (i as f64 * 0.3).sin()).collect()];
         let compiled =
             act(t2.client(), &t2.programs().act_det, &t2.state().unwrap().actor.params, &obs, &[0, 0]).unwrap();

@@ -97,12 +97,12 @@ fn a_hopper_episode_is_an_mp4_with_one_frame_per_step() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("hopper.mp4");
     let mut env = envs::make("Hopper-v4", &Default::default()).unwrap();
-    let high = env.action_space().high.clone();
+    let joints = env.action_space().low.len();
     let mut t = 0usize;
-    // A swing of every joint, so that the body moves in the picture.
+    // A swing of every joint over its whole range, so that the body moves in the picture.
     let policy = |_: &[f64]| {
         t += 1;
-        Ok(high.iter().enumerate().map(|(j, h)| h * (0.3 * t as f64 + j as f64).sin()).collect())
+        Ok((0..joints).map(|j| (0.3 * t as f64 + j as f64).sin() as f32).collect())
     };
     let v: VideoSummary = record_episodes(env.as_mut(), &[7, 8], Some(40), (64, 48), &out, policy).unwrap();
     assert_eq!(v.steps.len(), 2);
