@@ -50,7 +50,6 @@ fn parent_dir(path: &Path) -> PathBuf {
     }
 }
 
-
 /// The file that a write meant for `path` replaces: `path` itself when nothing or a regular file
 /// is there, the symlink's final target when `path` is one (so the link survives). Refused,
 /// naming `path`: a directory, fifo, socket or device, directly or through a symlink, and a
