@@ -113,26 +113,28 @@ impl Jit {
 
 /// A compiled state-transition program: `(state, extra inputs) -> (state', extra outputs)`.
 /// Every state leaf is donated and aliased to its updated self, so a step updates the state's
-/// device buffers in place and the state never crosses to the host. The state is any
-/// [`Pytree`]: its leaves are the program's first inputs and outputs, in field order, and come
-/// back in the structure they went in (no names on the way). A trainer's update step is built
-/// on this; an init program (no state in, state out) is [`run_init`].
-pub struct StepProgram<S> {
+/// device buffers in place and the state never crosses to the host. The state `S` and the extra
+/// inputs `X` (a trainer's batch) are any [`Pytree`]s: their leaves are the program's inputs in
+/// field order, state first, and the state comes back in the structure it went in (no names on
+/// the way). A trainer's update step is built on this; an init program (no state in, state out)
+/// is [`run_init`].
+pub struct StepProgram<S, X> {
     exe: Executable,
     /// The state's avals, whose structure rebuilds the state from the program's outputs.
     state: S,
+    extra: std::marker::PhantomData<X>,
     extra_out: usize,
 }
 
-impl<S: Pytree<Aval> + Clone> StepProgram<S> {
-    /// Trace `f` over a state of the given avals plus `extra` inputs, and compile it. The state
+impl<S: Pytree<Aval> + Clone, X: Pytree<Aval>> StepProgram<S, X> {
+    /// Trace `f` over a state and extra inputs of the given avals, and compile it. The state
     /// `f` returns must have exactly the input state's leaves and avals.
     pub fn build(
         client: &Client,
         state: &S,
-        extra: &[Aval],
-        f: impl FnOnce(&Graph, S::With<Tensor>, Vec<Tensor>) -> (S::With<Tensor>, Vec<Tensor>),
-    ) -> anyhow::Result<StepProgram<S>> {
+        extra: &X,
+        f: impl FnOnce(&Graph, S::With<Tensor>, X::With<Tensor>) -> (S::With<Tensor>, Vec<Tensor>),
+    ) -> anyhow::Result<StepProgram<S, X>> {
         StepProgram::build_with(client, state, extra, &[], f)
     }
 
@@ -140,13 +142,13 @@ impl<S: Pytree<Aval> + Clone> StepProgram<S> {
     pub fn build_with(
         client: &Client,
         state: &S,
-        extra: &[Aval],
+        extra: &X,
         bool_options: &[(&str, bool)],
-        f: impl FnOnce(&Graph, S::With<Tensor>, Vec<Tensor>) -> (S::With<Tensor>, Vec<Tensor>),
-    ) -> anyhow::Result<StepProgram<S>> {
+        f: impl FnOnce(&Graph, S::With<Tensor>, X::With<Tensor>) -> (S::With<Tensor>, Vec<Tensor>),
+    ) -> anyhow::Result<StepProgram<S, X>> {
         let g = Graph::new();
         let st = state.map_ref(&mut |a| g.input_aval(a));
-        let ex: Vec<Tensor> = extra.iter().map(|a| g.input_aval(a)).collect();
+        let ex = extra.map_ref(&mut |a| g.input_aval(a));
         let (st2, ex_out) = f(&g, st, ex);
         g.finish()?;
         let want = pytree::leaves(state);
@@ -168,18 +170,19 @@ impl<S: Pytree<Aval> + Clone> StepProgram<S> {
         outs.extend(ex_out);
         let aliases: Vec<(usize, usize)> = (0..n).map(|i| (i, i)).collect();
         let exe = compile_with(client, &g, &outs, &aliases, bool_options)?;
-        Ok(StepProgram { exe, state: state.clone(), extra_out })
+        Ok(StepProgram { exe, state: state.clone(), extra: std::marker::PhantomData, extra_out })
     }
 
     /// Run one step: the state is consumed (donated) and the updated state returned in the
-    /// same structure. The executable checks every leaf's aval against what it was compiled for.
+    /// same structure; the extra inputs are borrowed. The executable checks every leaf's aval
+    /// against what it was compiled for.
     pub fn run(
         &self,
         state: S::With<DeviceBuffer>,
-        extra: &[&DeviceBuffer],
+        extra: &X::With<DeviceBuffer>,
     ) -> anyhow::Result<(S::With<DeviceBuffer>, Vec<DeviceBuffer>)> {
         let mut args: Vec<Arg> = pytree::into_leaves(state).into_iter().map(Arg::Donated).collect();
-        args.extend(extra.iter().map(|b| Arg::Borrowed(b)));
+        args.extend(pytree::leaves(extra).into_iter().map(Arg::Borrowed));
         let mut outs = self.exe.execute(args)?;
         let extra_outs = outs.split_off(outs.len() - self.extra_out);
         Ok((pytree::rebuild(&self.state, outs)?, extra_outs))

@@ -131,6 +131,14 @@ impl<T> Pytree<T> for Fit<T> {
     }
 }
 
+/// The regression's inputs and targets, a step program's extra inputs.
+struct Samples<T> {
+    x: T,
+    y: T,
+}
+
+graphs::pytree_struct!(Samples { leaf x: "x", leaf y: "y" });
+
 /// A trainer in miniature: an MLP fitted with Adam as a step program over a typed state, the
 /// whole state donated every step.
 #[test]
@@ -146,9 +154,9 @@ fn mlp_with_adam_fits_a_regression_and_donated_state_does_not_leak() {
     .unwrap();
     let avals = state.map_ref(&mut |b| b.aval().clone());
     assert_eq!(graphs::pytree::names(&avals)[..3], ["params.l0.w", "params.l0.b", "params.l1.w"]);
-    let data = [Aval::new(DType::F32, &[n, 1]), Aval::new(DType::F32, &[n, 1])];
+    let data = Samples { x: Aval::new(DType::F32, &[n, 1]), y: Aval::new(DType::F32, &[n, 1]) };
     let step = StepProgram::build(&c, &avals, &data, |_, s, xy| {
-        let loss = (s.params.apply(&xy[0]) - &xy[1]).square().mean_all();
+        let loss = (s.params.apply(&xy.x) - &xy.y).square().mean_all();
         let (_, grads) = graphs::value_and_grad(&loss, &s.params);
         let (params, m, v, t) = Adam::new(3e-3).step(&s.params, &grads, &s.m, &s.v, &s.t).unwrap();
         (Fit { params, m, v, t }, vec![loss])
@@ -163,14 +171,13 @@ fn mlp_with_adam_fits_a_regression_and_donated_state_does_not_leak() {
 
     let xs: Vec<f32> = (0..n).map(|i| -2.0 + 4.0 * i as f32 / (n - 1) as f32).collect();
     let ys: Vec<f32> = xs.iter().map(|x| x.sin() + 0.3 * x).collect();
-    let xb = c.buffer(&xs, &[n, 1]).unwrap();
-    let yb = c.buffer(&ys, &[n, 1]).unwrap();
+    let samples = Samples { x: c.buffer(&xs, &[n, 1]).unwrap(), y: c.buffer(&ys, &[n, 1]).unwrap() };
     let mut state = state;
     let mut first = None;
     let mut last = 0.0;
     let mut live_after_first = 0;
     for i in 0..1000 {
-        let (next, mut out) = step.run(state, &[&xb, &yb]).unwrap();
+        let (next, mut out) = step.run(state, &samples).unwrap();
         let l = out.pop().unwrap().to_host::<f32>().unwrap()[0];
         first.get_or_insert(l);
         last = l;

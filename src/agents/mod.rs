@@ -77,31 +77,15 @@ impl<T> Batch<T> {
             terminated: f(&self.terminated),
         }
     }
-
-    /// Pair the fields of two batches.
-    pub fn zip<'a, U>(&'a self, other: &'a Batch<U>) -> Batch<(&'a T, &'a U)> {
-        Batch {
-            obs: (&self.obs, &other.obs),
-            action: (&self.action, &other.action),
-            reward: (&self.reward, &other.reward),
-            next_obs: (&self.next_obs, &other.next_obs),
-            terminated: (&self.terminated, &other.terminated),
-        }
-    }
-
-    /// The fields in declaration order (a compiled update's extra inputs).
-    pub fn into_vec(self) -> Vec<T> {
-        vec![self.obs, self.action, self.reward, self.next_obs, self.terminated]
-    }
-
-    /// The inverse of [`Batch::into_vec`].
-    pub fn from_vec(fields: Vec<T>) -> anyhow::Result<Batch<T>> {
-        let Ok([obs, action, reward, next_obs, terminated]) = <[T; 5]>::try_from(fields) else {
-            anyhow::bail!("a batch has 5 fields");
-        };
-        Ok(Batch { obs, action, reward, next_obs, terminated })
-    }
 }
+
+graphs::pytree_struct!(Batch {
+    leaf obs: "obs",
+    leaf action: "action",
+    leaf reward: "reward",
+    leaf next_obs: "next_obs",
+    leaf terminated: "terminated",
+});
 
 impl Batch<Aval> {
     /// The f32 shapes of a batch of these sizes.

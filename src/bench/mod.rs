@@ -97,12 +97,11 @@ fn grouped_update(client: &Client, agent: &dyn Agent, programs: &Programs, group
         anyhow::bail!("seed groups: state leaf {name} ({a}) has no leading seed axis of {seeds}");
     }
     let bounds = group_rows(seeds, groups);
-    let batch_avals = programs.batch_avals.clone().into_vec();
     let mut present = vec![];
     let program = StepProgram::build_with(
         client,
         &programs.state_avals,
-        &batch_avals,
+        &programs.batch_avals,
         crate::train::SINGLE_THREADED,
         |g, st, bt| {
             let rows_of = |t: &Tensor, b: &std::ops::Range<usize>| {
@@ -119,7 +118,7 @@ fn grouped_update(client: &Client, agent: &dyn Agent, programs: &Programs, group
                         g,
                         agent,
                         st.map_ref(&mut |t| rows_of(t, b)),
-                        bt.iter().map(|t| rows_of(t, b)).collect(),
+                        bt.map_ref(&mut |t| rows_of(t, b)),
                         true,
                     );
                     present = fields;

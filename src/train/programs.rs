@@ -27,7 +27,7 @@ pub(super) fn keys(seeds: &[u64], purpose: u32, counter: u64) -> Vec<u32> {
 /// updated networks is finite, else 0.
 pub struct UpdateProgram {
     /// `(state, batch) -> (state', metrics [n + 1, S])`.
-    pub program: StepProgram<AgentState<Aval>>,
+    pub program: StepProgram<AgentState<Aval>, Batch<Aval>>,
     /// `present[j]`: field j of [`UpdateMetrics::into_vec`] is a row of the output (shared with
     /// each update's [`PackedMetrics`](super::packed::PackedMetrics), without a copy).
     pub present: Arc<[bool]>,
@@ -83,17 +83,16 @@ pub struct Programs {
     pub compile_s: f64,
 }
 
-/// One update of `agent` traced on `st` and `bt` (the state's and the batch's tensors): the
+/// One update of `agent` traced on the state's and the batch's tensors: the
 /// next state, the packed metrics `[n + 1, S]` (the fields present, then the finiteness row),
 /// and which [`UpdateMetrics`] fields are rows of it.
 pub(crate) fn traced_update(
     g: &Graph,
     agent: &dyn Agent,
     state: AgentState<Tensor>,
-    bt: Vec<Tensor>,
+    batch: Batch<Tensor>,
     policy_step: bool,
 ) -> (AgentState<Tensor>, Tensor, Vec<bool>) {
-    let batch = Batch::from_vec(bt).expect("five batch inputs");
     let (next, metrics) = agent.update(&state, &batch, policy_step, Noise::FromKey);
     let fields = metrics.into_vec();
     let present = fields.iter().map(Option::is_some).collect();
@@ -122,13 +121,12 @@ fn compile_update(
     options: &[(&str, bool)],
 ) -> Result<UpdateProgram> {
     let mut present = vec![];
-    let program =
-        StepProgram::build_with(client, state_avals, &batch_avals.clone().into_vec(), options, |g, st, bt| {
-            let (next, metrics, fields) = traced_update(g, agent, st, bt, policy_step);
-            present = fields;
-            (next, vec![metrics])
-        })
-        .with_context(|| format!("compiling the update program (policy_step = {policy_step})"))?;
+    let program = StepProgram::build_with(client, state_avals, batch_avals, options, |g, st, bt| {
+        let (next, metrics, fields) = traced_update(g, agent, st, bt, policy_step);
+        present = fields;
+        (next, vec![metrics])
+    })
+    .with_context(|| format!("compiling the update program (policy_step = {policy_step})"))?;
     Ok(UpdateProgram { program, present: present.into() })
 }
 
@@ -225,13 +223,13 @@ impl Learner {
     /// Update `n` (1-based; it picks the variant) on the host batch `batch` of this learner's
     /// seeds, uploaded; its packed metrics, copied to the host.
     pub fn update(&mut self, client: &Client, batch: Batch<&[f32]>, n: u64) -> Result<PackedMetrics> {
-        let uploads = batch.zip(&self.batch_avals).map(|(host, aval)| client.buffer(host, &aval.shape));
-        let bufs: Vec<DeviceBuffer> = uploads.into_vec().into_iter().collect::<Result<_>>()?;
-        let refs: Vec<&DeviceBuffer> = bufs.iter().collect();
+        let uploads = pytree::leaves(&batch).into_iter().zip(pytree::leaves(&self.batch_avals));
+        let uploaded = uploads.map(|(host, aval)| client.buffer(host, &aval.shape)).collect::<Result<Vec<_>>>()?;
+        let batch = pytree::rebuild(&self.batch_avals, uploaded)?;
         let critic_only = self.variants.critic_only(n);
         let prog = self.variants.pick(critic_only);
         let state = self.state.take().context("the agent's state was lost in an update that failed")?;
-        let (state, outs) = prog.program.run(state, &refs)?;
+        let (state, outs) = prog.program.run(state, &batch)?;
         self.state = Some(state);
         let [metrics] = &outs[..] else { anyhow::bail!("an update returns its metrics only, not {}", outs.len()) };
         let seeds = self.batch_avals.obs.shape[0];

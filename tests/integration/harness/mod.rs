@@ -162,8 +162,14 @@ pub fn run_update_with(
     let g = Graph::new();
     let st = state.map(|_, h| g.input_aval(&h.aval()));
     let mut hb = vec![&b.obs, &b.action, &b.reward, &b.next_obs, &b.terminated];
-    let bt: Vec<Tensor> = hb.iter().map(|h| g.input_aval(&h.aval())).collect();
-    let batch = Batch::from_vec(bt).unwrap();
+    let input = |h: &Host| g.input_aval(&h.aval());
+    let batch = Batch {
+        obs: input(&b.obs),
+        action: input(&b.action),
+        reward: input(&b.reward),
+        next_obs: input(&b.next_obs),
+        terminated: input(&b.terminated),
+    };
     let given = noise.map(|n| {
         hb.extend([&n.next_obs, &n.obs]);
         UpdateNoise { next_obs: g.input_aval(&n.next_obs.aval()), obs: g.input_aval(&n.obs.aval()) }
