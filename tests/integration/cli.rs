@@ -2,6 +2,7 @@
 //! given before any work (no run directory is created), never a panic. Plus eval/export on a
 //! real (tiny) run, and refusals of corrupt or mismatched checkpoints.
 
+use crate::small;
 use std::path::Path;
 use std::process::{Command, Output};
 
@@ -75,25 +76,13 @@ fn eval_export_and_checkpoint_refusals_on_a_tiny_run() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
     let run_s = run.to_str().unwrap();
-    let small = [
-        "--steps",
-        "300",
-        "--learning-starts",
-        "200",
-        "--batch-size",
-        "16",
-        "--buffer-size",
-        "1000",
-        "--actor-hidden",
-        "8",
-        "--critic-hidden",
-        "8",
-        "--eval-episodes",
-        "1",
-        "--quiet",
-    ];
-    let mut args = vec!["train", "--algo", "td3", "--env", "Pendulum-v1", "--out", run_s];
-    args.extend(small);
+    let small = |algo: &str, out: &str| {
+        let mut args = small::train_args(algo, "Pendulum-v1", 300, &[("--out", out)]);
+        args.push("--quiet".into());
+        args
+    };
+    let td3 = small("td3", run_s);
+    let args: Vec<&str> = td3.iter().map(String::as_str).collect();
     // At XLA's default thread count (one per CPU of the affinity mask), which users run and
     // `scripts/test` sets aside for its other processes (PJRT_NPROC=1 there).
     let mut default_threads = Command::new(env!("CARGO_BIN_EXE_moderate"));
@@ -132,7 +121,7 @@ fn eval_export_and_checkpoint_refusals_on_a_tiny_run() {
     let o = moderate(&["export", "--checkpoint", ck_s, "--out", actor.to_str().unwrap()], dir.path());
     assert!(o.status.success(), "{}", stderr(&o));
     let a = moderate::checkpoint::Checkpoint::load_any(&actor).unwrap();
-    assert_eq!(a.tensors["l0.w"].shape, vec![3, 8]);
+    assert_eq!(a.tensors["l0.w"].shape, vec![3, 32]);
     assert_eq!(a.metadata["kind"], "deterministic");
 
     // A corrupt checkpoint is refused by name, for eval and for resume.
@@ -150,9 +139,8 @@ fn eval_export_and_checkpoint_refusals_on_a_tiny_run() {
 
     // A checkpoint of another algorithm placed in this run is refused, naming both.
     let other = dir.path().join("other");
-    let mut args = vec!["train", "--algo", "sac", "--env", "Pendulum-v1", "--out", other.to_str().unwrap()];
-    args.extend(small);
-    assert!(moderate(&args, dir.path()).status.success());
+    let sac = small("sac", other.to_str().unwrap());
+    assert!(moderate(&sac.iter().map(String::as_str).collect::<Vec<_>>(), dir.path()).status.success());
     std::fs::copy(other.join("checkpoints/latest.safetensors"), &ck).unwrap();
     let o = moderate(&["train", "--resume", run_s, "--steps", "400"], dir.path());
     let err = stderr(&o);
@@ -173,31 +161,13 @@ fn ctrl_c_writes_a_checkpoint_and_the_run_resumes() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
     let child = Command::new(env!("CARGO_BIN_EXE_moderate"))
-        .args([
-            "train",
-            "--algo",
+        .args(small::train_args(
             "sac",
-            "--env",
             "Pendulum-v1",
-            "--steps",
-            "1000000",
-            "--learning-starts",
-            "100",
-            "--batch-size",
-            "16",
-        ])
-        .args([
-            "--buffer-size",
-            "5000",
-            "--actor-hidden",
-            "8",
-            "--critic-hidden",
-            "8",
-            "--log-every",
-            "50",
-            "--quiet",
-            "--out",
-        ])
+            1_000_000,
+            &[("--learning-starts", "100"), ("--log-every", "50")],
+        ))
+        .args(["--quiet", "--out"])
         .arg(&run)
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())

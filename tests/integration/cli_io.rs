@@ -86,33 +86,9 @@ fn run() -> &'static Run {
         let dir = tempfile::tempdir().unwrap();
         let root = dir.path().to_path_buf();
         let out = root.join("run");
-        let train = into_closed_pipe(
-            &[
-                "train",
-                "--algo",
-                "td3",
-                "--env",
-                "Pendulum-v1",
-                "--steps",
-                "300",
-                "--learning-starts",
-                "200",
-                "--batch-size",
-                "16",
-                "--buffer-size",
-                "1000",
-                "--actor-hidden",
-                "8",
-                "--critic-hidden",
-                "8",
-                "--eval-episodes",
-                "1",
-                "--quiet",
-                "--out",
-                out.to_str().unwrap(),
-            ],
-            &root,
-        );
+        let mut args = crate::small::train_args("td3", "Pendulum-v1", 300, &[("--out", out.to_str().unwrap())]);
+        args.push("--quiet".into());
+        let train = into_closed_pipe(&args.iter().map(String::as_str).collect::<Vec<_>>(), &root);
         assert!(out.join("checkpoints/latest.safetensors").exists(), "no checkpoint: {}", stderr(&train));
         Run { _dir: dir, root, train }
     })

@@ -201,44 +201,15 @@ fn every_count_has_an_upper_bound_named_in_its_error() {
 
 /// The training command of the long-update-phase runs: two update phases of 10000 updates.
 fn long_phases(out: &Path, quiet: bool) -> Command {
-    let mut c = cmd(
-        &[
-            "train",
-            "--algo",
-            "ddpg",
-            "--env",
-            "Pendulum-v1",
-            "--steps",
-            "202",
-            "--learning-starts",
-            "200",
-            "--batch-size",
-            "16",
-            "--buffer-size",
-            "1000",
-            "--actor-hidden",
-            "8",
-            "--critic-hidden",
-            "8",
-            "--gradient-steps",
-            "10000",
-            "--eval-every",
-            "0",
-            "--eval-episodes",
-            "1",
-            "--bias-every",
-            "0",
-            "--checkpoint-every",
-            "0",
-            "--log-every",
-            "1",
-            "--progress-every",
-            "0",
-            "--out",
-            s(out),
-        ],
-        out.parent().unwrap(),
-    );
+    let over = [
+        ("--gradient-steps", "10000"),
+        ("--bias-every", "0"),
+        ("--log-every", "1"),
+        ("--progress-every", "0"),
+        ("--out", s(out)),
+    ];
+    let args = crate::small::train_args("ddpg", "Pendulum-v1", 202, &over);
+    let mut c = cmd(&args.iter().map(String::as_str).collect::<Vec<_>>(), out.parent().unwrap());
     if quiet {
         c.arg("--quiet");
     }

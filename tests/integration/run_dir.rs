@@ -35,10 +35,7 @@ fn train_cmd(dir: &Path, steps: u64, set: &[(&str, &str)]) -> Command {
 /// [`train_cmd`] without `--quiet`: the trainer says when it has compiled.
 fn loud_train_cmd(dir: &Path, steps: u64, set: &[(&str, &str)]) -> Command {
     let mut c = moderate();
-    c.args(["train", "--algo", "ddpg", "--env", "Pendulum-v1", "--steps", &steps.to_string()]);
-    for (flag, value) in small::FLAGS.iter().filter(|(f, _)| !set.iter().any(|(g, _)| g == f)).chain(set) {
-        c.args([flag, value]);
-    }
+    c.args(small::train_args("ddpg", "Pendulum-v1", steps, set));
     c.arg("--out").arg(dir);
     c
 }

@@ -41,3 +41,14 @@ pub fn settings(over: &[&str]) -> Vec<String> {
     let ours = FLAGS.iter().map(|(flag, value)| format!("{}={value}", flag.trim_start_matches("--").replace('-', "_")));
     ours.filter(|s| !over.iter().any(|o| field(o) == field(s))).chain(over.iter().map(|s| s.to_string())).collect()
 }
+
+/// `moderate train --algo ALGO --env ENV --steps STEPS` with the small run's flags, `over`
+/// replacing or adding flags (`("--log-every", "50")`): what the CLI tests train.
+pub fn train_args(algo: &str, env: &str, steps: u64, over: &[(&str, &str)]) -> Vec<String> {
+    let mut args: Vec<String> = vec!["train".into(), "--algo".into(), algo.into(), "--env".into(), env.into()];
+    args.extend(["--steps".to_string(), steps.to_string()]);
+    for (flag, value) in FLAGS.iter().filter(|(f, _)| !over.iter().any(|(g, _)| g == f)).chain(over) {
+        args.extend([flag.to_string(), value.to_string()]);
+    }
+    args
+}

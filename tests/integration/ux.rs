@@ -19,34 +19,14 @@ fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).to_string()
 }
 
-/// A tiny two-seed run: 300 steps, evaluations every 100, bias evaluations every 150, a log
-/// row (and so a progress line, with `--progress-every 0`) every 50.
-const TINY: [&str; 24] = [
-    "--algo",
-    "td3",
-    "--env",
-    "Pendulum-v1",
-    "--seeds",
-    "0,1",
-    "--steps",
-    "300",
-    "--learning-starts",
-    "100",
-    "--batch-size",
-    "16",
-    "--buffer-size",
-    "1000",
-    "--actor-hidden",
-    "8",
-    "--critic-hidden",
-    "8",
-    "--eval-episodes",
-    "1",
-    "--log-every",
-    "50",
-    "--progress-every",
-    "0",
-];
+/// A tiny two-seed run of the small config: 300 steps, a log row (and so a progress line,
+/// with `--progress-every 0`) every 50, `over` adding flags.
+fn tiny(over: &[(&str, &str)]) -> Vec<String> {
+    let mut flags =
+        vec![("--seeds", "0,1"), ("--learning-starts", "100"), ("--log-every", "50"), ("--progress-every", "0")];
+    flags.extend(over);
+    crate::small::train_args("td3", "Pendulum-v1", 300, &flags)
+}
 
 struct Run {
     _dir: tempfile::TempDir,
@@ -66,9 +46,9 @@ fn run() -> &'static Run {
     RUN.get_or_init(|| {
         let dir = tempfile::tempdir().unwrap();
         let root = dir.path().to_path_buf();
-        let mut args = vec!["train", "--out", "run", "--eval-every", "100", "--bias-every", "150"];
-        args.extend(TINY);
-        let train = moderate(&args, &root);
+        // Evaluations every 100 steps, bias evaluations every 150.
+        let args = tiny(&[("--out", "run"), ("--eval-every", "100"), ("--bias-every", "150")]);
+        let train = moderate(&args.iter().map(String::as_str).collect::<Vec<_>>(), &root);
         assert!(train.status.success(), "{}", text(&train.stderr));
         Run { _dir: dir, root, train }
     })
@@ -179,9 +159,9 @@ fn the_end_of_run_summary_is_on_stderr_and_stdout_is_the_json_line() {
 #[test]
 fn quiet_shows_neither_progress_nor_the_summary() {
     let dir = tempfile::tempdir().unwrap();
-    let mut args = vec!["train", "--out", "run", "--quiet"];
-    args.extend(TINY);
-    let o = moderate(&args, dir.path());
+    let mut args = tiny(&[("--out", "run")]);
+    args.push("--quiet".into());
+    let o = moderate(&args.iter().map(String::as_str).collect::<Vec<_>>(), dir.path());
     assert!(o.status.success(), "{}", text(&o.stderr));
     let err = text(&o.stderr);
     assert!(!err.contains("progress ") && !err.contains("final evaluation") && !err.contains("wall time"), "{err}");

@@ -137,33 +137,9 @@ fn eval_video_records_the_checkpoints_episodes_with_its_returns() {
     }
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
-    let o = moderate(
-        &[
-            "train",
-            "--algo",
-            "td3",
-            "--env",
-            "Hopper-v4",
-            "--out",
-            run.to_str().unwrap(),
-            "--steps",
-            "300",
-            "--learning-starts",
-            "200",
-            "--batch-size",
-            "16",
-            "--buffer-size",
-            "1000",
-            "--actor-hidden",
-            "8",
-            "--critic-hidden",
-            "8",
-            "--eval-episodes",
-            "1",
-            "--quiet",
-        ],
-        dir.path(),
-    );
+    let mut train = crate::small::train_args("td3", "Hopper-v4", 300, &[("--out", run.to_str().unwrap())]);
+    train.push("--quiet".into());
+    let o = moderate(&train.iter().map(String::as_str).collect::<Vec<_>>(), dir.path());
     assert!(o.status.success(), "{}", stderr(&o));
     let ck = run.join("checkpoints/latest.safetensors");
     let ck = ck.to_str().unwrap();
