@@ -1,5 +1,7 @@
-//! The exported policy in its two host forms against the compiled actor: `--format onnx` run by
-//! tract (an ONNX runtime this crate does not otherwise use), and `moderate::policy::Policy`
+//! The exported policy in its two host forms against the compiled actor: `--format onnx` checked
+//! and run by the ONNX reference implementation (the `onnx` package of scripts/deps.lock, through
+//! `onnx_reference.py`: `onnx.checker`'s full check, then `onnx.reference`, code this crate does
+//! not otherwise share), and `moderate::policy::Policy`
 //! (ndarray), each on a batch of observations, for a deterministic actor on Pendulum-v1 (bounds
 //! [-2, 2], so the map to the env's bounds is checked) and a stochastic one on Hopper-v4 (bounds
 //! [-1, 1], a MuJoCo env); both kinds of actor end in the same tanh and map to the bounds. Every
@@ -15,7 +17,7 @@ use moderate::train::{act, Trainer};
 use moderate::trained_actor::load_actor;
 use ndarray::Array2;
 use std::path::Path;
-use tract_onnx::prelude::*;
+use std::process::Command;
 
 /// A tiny run: 100 updates of 32-unit networks, enough to move the actor off its init. The
 /// networks and batch are those of `train.rs`'s small runs, whose compiled programs the suite
@@ -33,21 +35,36 @@ fn observations(n: usize, obs: usize) -> Array2<f64> {
     Array2::from_shape_fn((n, obs), |(i, j)| 3.0 * ((i * obs + j) as f64 * 0.37 + 0.1).sin())
 }
 
-/// The model at `path` run by tract on `obs` (`[batch, obs]` f32): `[batch, act]`.
-fn run_onnx(model: &Arc<TypedRunnableModel>, obs: &Array2<f64>) -> Array2<f32> {
-    let input: Tensor = obs.mapv(|x| x as f32).into();
-    let out = model.run(tvec!(input.into_tvalue())).expect("tract runs the model");
-    let a = out[0].to_plain_array_view::<f32>().expect("f32 output");
-    a.into_dimensionality::<ndarray::Ix2>().expect("[batch, act]").to_owned()
+/// The ONNX reference implementation on the model at `path`, after `onnx.checker`'s full check
+/// (`onnx_reference.py`): what the model declares, and its actions for each batch of `batches`
+/// (`"actions"`: one `[batch][act]` list per batch).
+fn reference(path: &Path, batches: &[Array2<f64>]) -> serde_json::Value {
+    let dir = tempfile::tempdir().unwrap();
+    let mut args = vec![];
+    for (i, obs) in batches.iter().enumerate() {
+        let file = dir.path().join(format!("obs{i}.f32"));
+        let bytes: Vec<u8> = obs.iter().flat_map(|&x| (x as f32).to_le_bytes()).collect();
+        std::fs::write(&file, bytes).unwrap();
+        args.push(format!("{}:{}:{}", file.display(), obs.nrows(), obs.ncols()));
+    }
+    let deps = graphs::deps::deps_dir();
+    let site = ["onnx", "numpy", "protobuf"].map(|p| deps.join(p).display().to_string()).join(":");
+    let o = Command::new("python3")
+        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/integration/onnx_reference.py"))
+        .arg(path)
+        .args(args)
+        .env("PYTHONPATH", site)
+        .output()
+        .expect("python3 runs (scripts/setup needs it too)");
+    assert!(o.status.success(), "onnx_reference.py {}: {}", path.display(), String::from_utf8_lossy(&o.stderr));
+    serde_json::from_slice(&o.stdout).unwrap()
 }
 
-/// Loads the ONNX file without fixing the batch size: `batch` stays symbolic.
-fn load_onnx(path: &Path) -> Arc<TypedRunnableModel> {
-    tract_onnx::onnx()
-        .model_for_path(path)
-        .and_then(|m| m.into_optimized())
-        .and_then(|m| m.into_runnable())
-        .unwrap_or_else(|e| panic!("tract cannot load {}: {e:?}", path.display()))
+/// Batch `i` of [`reference`]'s actions, `[batch, act]`.
+fn actions(declared: &serde_json::Value, i: usize) -> Array2<f64> {
+    let rows: Vec<Vec<f64>> = serde_json::from_value(declared["actions"][i].clone()).unwrap();
+    let (n, m) = (rows.len(), rows.first().map_or(0, Vec::len));
+    Array2::from_shape_vec((n, m), rows.into_iter().flatten().collect()).unwrap()
 }
 
 #[test]
@@ -77,12 +94,13 @@ fn onnx_and_policy_give_the_compiled_actors_actions() {
             })
             .collect();
         let from_policy = policy.act_batch(obs.view());
-        let model = load_onnx(&onnx);
-        let from_onnx = run_onnx(&model, &obs);
+        // One batch of 16 and one of another size through the same model.
+        let declared = reference(&onnx, &[obs.clone(), obs.slice(ndarray::s![5..8, ..]).to_owned()]);
+        let from_onnx = actions(&declared, 0);
         assert_eq!(from_onnx.dim(), (16, space.size()), "{algo}");
         for (i, want) in compiled.iter().enumerate() {
             for (j, &w) in want.iter().enumerate() {
-                let (p, o) = (from_policy[[i, j]], from_onnx[[i, j]] as f64);
+                let (p, o) = (from_policy[[i, j]], from_onnx[[i, j]]);
                 assert!((p - w).abs() < 1e-5, "{algo} {env}: obs {i} action {j}: Policy {p} vs compiled {w}");
                 assert!((o - w).abs() < 1e-5, "{algo} {env}: obs {i} action {j}: ONNX {o} vs compiled {w}");
                 assert!(space.low[j] <= p && p <= space.high[j], "{algo}: {p} outside the bounds");
@@ -94,9 +112,10 @@ fn onnx_and_policy_give_the_compiled_actors_actions() {
             - from_policy.iter().fold(f64::INFINITY, |m, &x| m.min(x));
         assert!(spread > 0.05, "{algo}: actions barely vary ({spread})");
         assert!(from_policy.iter().any(|&x| x.abs() < 0.99 * space.high[0]), "{algo}: every action saturated");
-        // One observation, and a batch of another size through the same loaded model.
+        // One observation, and the batch of 3.
         assert_eq!(policy.act(obs.row(3)), from_policy.row(3));
-        let three = run_onnx(&model, &obs.slice(ndarray::s![5..8, ..]).to_owned());
+        let three = actions(&declared, 1);
+        assert_eq!(three.dim(), (3, space.size()), "{algo}");
         for (a, b) in three.iter().zip(from_onnx.slice(ndarray::s![5..8, ..]).iter()) {
             assert!((a - b).abs() < 1e-6, "{algo}: batch of 3 {a} vs batch of 16 {b}");
         }
@@ -116,22 +135,19 @@ fn the_onnx_model_declares_its_opset_io_and_provenance() {
     let actor = load_actor(&dir.path().join("checkpoints/latest.safetensors"), None).unwrap();
     let path = dir.path().join("actor.onnx");
     export_as(&actor, &path, Format::Onnx).unwrap();
-    let proto = tract_onnx::onnx().proto_model_for_path(&path).unwrap();
-    assert_eq!(proto.ir_version, 7);
-    assert_eq!(proto.producer_name, "moderate");
-    let opsets: Vec<(&str, i64)> = proto.opset_import.iter().map(|o| (o.domain.as_str(), o.version)).collect();
-    assert_eq!(opsets, [("", 13)]);
-    let meta: Vec<(&str, &str)> = proto.metadata_props.iter().map(|p| (p.key.as_str(), p.value.as_str())).collect();
-    assert_eq!(meta, [("algo", "sac"), ("env", "Pendulum-v1"), ("env_options", "[]"), ("seed", "5")]);
-    let graph = proto.graph.as_ref().unwrap();
-    let names = |v: &[tract_onnx::pb::ValueInfoProto]| v.iter().map(|i| i.name.clone()).collect::<Vec<_>>();
-    assert_eq!((names(&graph.input), names(&graph.output)), (vec!["obs".to_string()], vec!["action".to_string()]));
+    let d = reference(&path, &[]);
+    assert_eq!(d["ir_version"], 7);
+    assert_eq!(d["producer_name"], "moderate");
+    assert_eq!(d["opset_import"], serde_json::json!([["", 13]]));
+    let meta = serde_json::json!([["algo", "sac"], ["env", "Pendulum-v1"], ["env_options", "[]"], ["seed", "5"]]);
+    assert_eq!(d["metadata_props"], meta);
+    assert_eq!((&d["inputs"], &d["outputs"]), (&serde_json::json!(["obs"]), &serde_json::json!(["action"])));
     // The stochastic actor's log_std head is not in the deterministic policy.
-    let inits: Vec<&str> = graph.initializer.iter().map(|t| t.name.as_str()).collect();
-    assert!(inits.contains(&"mu.w") && inits.contains(&"trunk.l1.b"), "{inits:?}");
+    let inits: Vec<String> = serde_json::from_value(d["initializers"].clone()).unwrap();
+    assert!(inits.iter().any(|n| n == "mu.w") && inits.iter().any(|n| n == "trunk.l1.b"), "{inits:?}");
     assert!(!inits.iter().any(|n| n.starts_with("log_std")), "{inits:?}");
-    let ops: Vec<&str> = graph.node.iter().map(|n| n.op_type.as_str()).collect();
-    assert_eq!(ops, ["MatMul", "Add", "Relu", "MatMul", "Add", "Relu", "MatMul", "Add", "Tanh", "Mul", "Add"]);
+    let ops = serde_json::json!(["MatMul", "Add", "Relu", "MatMul", "Add", "Relu", "MatMul", "Add", "Tanh", "Mul", "Add"]);
+    assert_eq!(d["ops"], ops);
 }
 
 /// Every env here has bounds symmetric about 0; a made-up actor with bounds [-1, 3] and
@@ -161,9 +177,9 @@ fn asymmetric_bounds_map_the_same_in_onnx_and_policy() {
     let path = dir.path().join("made-up.onnx");
     std::fs::write(&path, moderate::onnx::policy_model(&policy)).unwrap();
     let obs = observations(32, 3);
-    let (from_policy, from_onnx) = (policy.act_batch(obs.view()), run_onnx(&load_onnx(&path), &obs));
+    let (from_policy, from_onnx) = (policy.act_batch(obs.view()), actions(&reference(&path, &[obs.clone()]), 0));
     for ((i, &p), &o) in from_policy.indexed_iter().zip(from_onnx.iter()) {
-        assert!((p - o as f64).abs() < 1e-5, "{i:?}: Policy {p} vs ONNX {o}");
+        assert!((p - o).abs() < 1e-5, "{i:?}: Policy {p} vs ONNX {o}");
         // In the bounds, and by the formula of docs/export.md from the normalised action.
         let a = policy.normalised_actions(obs.view())[i];
         let (low, high) = ([-1.0, 0.5][i.1], [3.0, 0.75][i.1]);
