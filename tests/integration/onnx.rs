@@ -146,7 +146,8 @@ fn the_onnx_model_declares_its_opset_io_and_provenance() {
     let inits: Vec<String> = serde_json::from_value(d["initializers"].clone()).unwrap();
     assert!(inits.iter().any(|n| n == "mu.w") && inits.iter().any(|n| n == "trunk.l1.b"), "{inits:?}");
     assert!(!inits.iter().any(|n| n.starts_with("log_std")), "{inits:?}");
-    let ops = serde_json::json!(["MatMul", "Add", "Relu", "MatMul", "Add", "Relu", "MatMul", "Add", "Tanh", "Mul", "Add"]);
+    let ops =
+        serde_json::json!(["MatMul", "Add", "Relu", "MatMul", "Add", "Relu", "MatMul", "Add", "Tanh", "Mul", "Add"]);
     assert_eq!(d["ops"], ops);
 }
 
