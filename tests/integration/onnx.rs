@@ -178,7 +178,8 @@ fn asymmetric_bounds_map_the_same_in_onnx_and_policy() {
     let path = dir.path().join("made-up.onnx");
     std::fs::write(&path, moderate::onnx::policy_model(&policy)).unwrap();
     let obs = observations(32, 3);
-    let (from_policy, from_onnx) = (policy.act_batch(obs.view()), actions(&reference(&path, &[obs.clone()]), 0));
+    let (from_policy, from_onnx) =
+        (policy.act_batch(obs.view()), actions(&reference(&path, std::slice::from_ref(&obs)), 0));
     for ((i, &p), &o) in from_policy.indexed_iter().zip(from_onnx.iter()) {
         assert!((p - o).abs() < 1e-5, "{i:?}: Policy {p} vs ONNX {o}");
         // In the bounds, and by the formula of docs/export.md from the normalised action.
