@@ -1,7 +1,7 @@
 //! Host evaluation of a graph's integer part, for programs that run once. An init program draws
 //! every parameter from Threefry bits of keys the host already holds: thousands of u32 ops per
-//! parameter leaf, which XLA:CPU compiled for seconds (5-16 s on a 2-core AVX2 machine, over a
-//! quarter of the test suite's compile time) to run them once. [`fold`] evaluates here, in
+//! parameter leaf, which XLA:CPU compiled for seconds to run them once (docs/benchmarks.md: 60
+//! of a cold test run's 279 compiles, 547 s of its 2,051 s of compile time). [`fold`] evaluates here, in
 //! recording order, every equation whose inputs are all known u32 values and whose primitive it
 //! evaluates exactly (wrapping integer arithmetic, bitwise ops, layout), and returns the values
 //! where the rest of the graph reads them: the program XLA compiles then starts at the random
