@@ -49,12 +49,20 @@ impl Group {
     }
 }
 
-/// The groups of one study, by (env, algo, variant), in the paper's algorithm order.
+/// The groups of one study, by (env, algo, variant), in the paper's algorithm order. A run
+/// `--finished-only` left out is in its group only where the group has no other run (which
+/// keeps the row, its cells missing): otherwise the finished seeds alone decide the step the
+/// task is compared at, instead of the left-out one's empty log hiding them.
 pub(super) fn groups(all: &[Run], study: &str) -> Vec<Group> {
     let mut map: BTreeMap<(String, Algo, String), Vec<usize>> = BTreeMap::new();
     for (i, r) in all.iter().enumerate() {
         for c in r.cells.iter().filter(|c| c.0 == study) {
             map.entry((c.1.clone(), c.2, c.3.clone())).or_default().push(i);
+        }
+    }
+    for runs in map.values_mut() {
+        if runs.iter().any(|&i| !all[i].left_out) {
+            runs.retain(|&i| !all[i].left_out);
         }
     }
     let mut out: Vec<Group> =

@@ -205,6 +205,7 @@ fn leave_out_unfinished(all: &mut [Run]) -> Vec<String> {
         ));
         (r.evals, r.target_q, r.updates_per_s, r.bias) = (vec![], vec![], vec![], vec![]);
         r.protester_v = vec![];
+        r.left_out = true;
     }
     left_out
 }
@@ -458,6 +459,7 @@ mod tests {
             bias: vec![],
             summary: None,
             problems: vec![],
+            left_out: false,
         }
     }
 
@@ -565,6 +567,36 @@ mod tests {
         assert_eq!(t.compared_at, [Some(300)]);
         let ddpg = t.rows.iter().find(|r| r.algo == Algo::Ddpg).unwrap();
         assert!(ddpg.cells[0].is_none());
+    }
+
+    #[test]
+    fn finished_only_compares_the_finished_seeds_of_a_group_whose_other_seeds_are_left_out() {
+        // One run per seed, as a study's plans make them: seed 0 of each algorithm finished,
+        // seed 1 of each still running.
+        let summary: crate::train::Summary = serde_json::from_value(serde_json::json!({
+            "steps": 300, "updates": 0, "final_eval": [], "interrupted": false,
+            "compiles": 0, "startup_compiles": 0, "compile_s": 0.0
+        }))
+        .unwrap();
+        let seed_run = |algo, seed: u64, evals: &[(u64, f64)], done: bool| {
+            let rows: Vec<(u64, u64, f64)> = evals.iter().map(|&(step, r)| (step, seed, r)).collect();
+            let mut r = run(algo, "HalfCheetah-v4", "", "table1", 300, &rows);
+            r.seeds = vec![seed];
+            r.summary = done.then(|| summary.clone());
+            r
+        };
+        let mut all = vec![
+            seed_run(Algo::Sac, 0, &[(100, 1.0), (300, 5.0)], true),
+            seed_run(Algo::Sac, 1, &[(100, 2.0)], false),
+            seed_run(Algo::Mac, 0, &[(100, 3.0), (300, 7.0)], true),
+            seed_run(Algo::Mac, 1, &[], false),
+        ];
+        assert_eq!(leave_out_unfinished(&mut all).len(), 2);
+        let t = score_table(&all, &groups(&all, "table1"), |g| paper::table1(g.algo, &g.env));
+        assert_eq!(t.compared_at, [Some(300)]);
+        assert_eq!(t.seeds, [1]);
+        let means: Vec<f64> = t.rows.iter().map(|r| r.cells[0].as_ref().unwrap().mean).collect();
+        assert_eq!(means, [5.0, 7.0]);
     }
 
     #[test]

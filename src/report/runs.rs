@@ -38,6 +38,9 @@ pub struct Run {
     pub summary: Option<Summary>,
     /// What could not be read (missing directory, no evaluations yet, a damaged file).
     pub problems: Vec<String>,
+    /// Left out by `--finished-only`: its logs are emptied and its cells are filled by the
+    /// group's other runs, where it has any.
+    pub left_out: bool,
 }
 
 impl Run {
@@ -143,6 +146,7 @@ fn unread_run(dir: PathBuf, name: String, cfg: &TrainConfig, cells: Vec<(String,
         bias: vec![],
         summary: None,
         problems: vec![],
+        left_out: false,
     }
 }
 
