@@ -191,7 +191,7 @@ fn bench_single(env: &mut Box<dyn Env + Send>, steps: usize) -> Result<f64> {
     let mut rng = envs::rng::Rng::new(0);
     let (low, high) = (env.action_space().low.clone(), env.action_space().high.clone());
     let mut action = vec![0.0; low.len()];
-    env.reset(0);
+    env.reset(0)?;
     let start = Instant::now();
     for _ in 0..steps {
         for (a, (l, h)) in action.iter_mut().zip(low.iter().zip(&high)) {
@@ -199,7 +199,7 @@ fn bench_single(env: &mut Box<dyn Env + Send>, steps: usize) -> Result<f64> {
         }
         let step = env.step(&action)?;
         if step.terminated || step.truncated {
-            env.reset_unseeded();
+            env.reset_unseeded()?;
         }
     }
     Ok(steps as f64 / start.elapsed().as_secs_f64())
@@ -208,7 +208,7 @@ fn bench_single(env: &mut Box<dyn Env + Send>, steps: usize) -> Result<f64> {
 /// Aggregate env steps/s of S=2 envs on 2 threads.
 fn bench_vector(id: &str, steps: usize) -> Result<f64> {
     let mut venv = envs::VecEnv::new(id, &Options::new(), &[0, 1], 2)?;
-    venv.reset();
+    venv.reset()?;
     let mut rng = envs::rng::Rng::new(0);
     let (low, high) = (venv.action_space().low.clone(), venv.action_space().high.clone());
     let start = Instant::now();

@@ -78,7 +78,7 @@ where
     let mut running = vec![true; s];
     let mut obs = Vec::with_capacity(s);
     for (k, env) in envs.iter_mut().enumerate() {
-        let o = env.reset(reset_seed(k, 0));
+        let o = env.reset(reset_seed(k, 0))?;
         running[k] = hook(Event::Reset { k, env: &**env, obs: &o })? != Then::Stop;
         obs.push(o);
     }
@@ -95,7 +95,7 @@ where
                 running[k] = false;
             } else if then == Then::EndEpisode || step.terminated || step.truncated {
                 episode[k] += 1;
-                obs[k] = envs[k].reset(reset_seed(k, episode[k]));
+                obs[k] = envs[k].reset(reset_seed(k, episode[k]))?;
                 running[k] = hook(Event::Reset { k, env: &*envs[k], obs: &obs[k] })? != Then::Stop;
             } else {
                 obs[k] = step.obs;

@@ -53,6 +53,7 @@
 use anyhow::{bail, Result};
 use std::collections::BTreeMap;
 
+pub mod gym;
 pub mod mujoco;
 pub mod numpy;
 pub mod options;
@@ -116,10 +117,11 @@ pub trait Env: Send {
     fn max_episode_steps(&self) -> usize;
     /// The effective constructor options (defaults unless overridden), in Gymnasium's order.
     fn options(&self) -> &[(String, OptValue)];
-    /// Seed the generator and start an episode: `env.reset(seed=seed)`.
-    fn reset(&mut self, seed: u64) -> Vec<f64>;
+    /// Seed the generator and start an episode: `env.reset(seed=seed)`. Fails only where the
+    /// env lives in another process ([`gym`]) that failed.
+    fn reset(&mut self, seed: u64) -> Result<Vec<f64>>;
     /// Start an episode continuing the generator's stream: `env.reset()`.
-    fn reset_unseeded(&mut self) -> Vec<f64>;
+    fn reset_unseeded(&mut self) -> Result<Vec<f64>>;
     /// Start an episode from an exact state; returns its observation.
     fn set_state(&mut self, qpos: &[f64], qvel: &[f64]) -> Result<Vec<f64>>;
     /// The current (qpos, qvel).
@@ -184,13 +186,13 @@ impl Env for Registered {
     fn options(&self) -> &[(String, OptValue)] {
         &self.options
     }
-    fn reset(&mut self, seed: u64) -> Vec<f64> {
+    fn reset(&mut self, seed: u64) -> Result<Vec<f64>> {
         self.rng = rng::Rng::new(seed);
         self.reset_unseeded()
     }
-    fn reset_unseeded(&mut self) -> Vec<f64> {
+    fn reset_unseeded(&mut self) -> Result<Vec<f64>> {
         self.elapsed = Some(0);
-        self.task.reset_model(&mut self.rng)
+        Ok(self.task.reset_model(&mut self.rng))
     }
     fn set_state(&mut self, qpos: &[f64], qvel: &[f64]) -> Result<Vec<f64>> {
         let obs = self.task.set_state(qpos, qvel).map_err(|e| e.context(self.id))?;
@@ -227,10 +229,18 @@ pub fn ids() -> &'static [&'static str] {
     tasks::IDS
 }
 
-/// Build the task `id` with Gymnasium constructor `options` (plus `max_episode_steps`).
+/// Build the task `id` with Gymnasium constructor `options` (plus `max_episode_steps`); an id
+/// `gym:ID` is Gymnasium's own env `ID`, run by the process's Python worker ([`gym`]).
 pub fn make(id: &str, options: &Options) -> Result<Box<dyn Env + Send>> {
+    if gym::is_gym_id(id) {
+        return gym::make(id, options);
+    }
     let Some(&id) = tasks::IDS.iter().find(|&&known| known == id) else {
-        bail!("unknown env id {id:?}; known ids: {}", tasks::IDS.join(", "));
+        bail!(
+            "unknown env id {id:?}; known ids: {} (or any Gymnasium env as {}ID)",
+            tasks::IDS.join(", "),
+            gym::PREFIX
+        );
     };
     let mut reader = options::OptionReader::new(id, options);
     let default_limit = if id == "Pendulum-v1" { 200.0 } else { 1000.0 };

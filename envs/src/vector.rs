@@ -72,9 +72,9 @@ impl VecEnv {
     }
 
     /// Seed env i with `seeds[i]` and reset all; returns the S first observations.
-    pub fn reset(&mut self) -> Vec<Vec<f64>> {
+    pub fn reset(&mut self) -> Result<Vec<Vec<f64>>> {
         let seeds = self.seeds.clone();
-        self.run(|i, env| env.reset(seeds[i]))
+        self.run(|i, env| env.reset(seeds[i])).into_iter().collect()
     }
 
     /// Step every env with its action (`actions[i]` for env i), autoresetting ended episodes.
@@ -82,7 +82,10 @@ impl VecEnv {
         self.check_actions(actions)?;
         let results = self.run(|i, env| -> Result<(Step, Option<Vec<f64>>)> {
             let step = env.step(&actions[i]).with_context(|| format!("vector env {i}"))?;
-            let reset = (step.terminated || step.truncated).then(|| env.reset_unseeded());
+            let reset = match step.terminated || step.truncated {
+                true => Some(env.reset_unseeded().with_context(|| format!("vector env {i}"))?),
+                false => None,
+            };
             Ok((step, reset))
         });
         let (steps, reset_obs) = results.into_iter().collect::<Result<Vec<_>>>()?.into_iter().unzip();

@@ -30,7 +30,7 @@ fn spaces_dt_and_frame_skip_match_gymnasium() {
         assert_eq!(env.action_space().shape, vec![n_act], "{id}");
         assert!((env.dt() - dt).abs() < 1e-12, "{id}: dt {}", env.dt());
         assert_eq!(env.frame_skip(), frame_skip, "{id}");
-        assert_eq!(env.reset(0).len(), n_obs, "{id}");
+        assert_eq!(env.reset(0).unwrap().len(), n_obs, "{id}");
     }
     // Gymnasium's float32 Box: Humanoid's ctrlrange 0.4 is 0.4f32.
     let h = make("Humanoid-v4", &Options::new()).unwrap();
@@ -55,7 +55,7 @@ fn time_limit_truncates_not_terminates() {
     for (id, limit) in [("HalfCheetah-v4", 1000), ("Pendulum-v1", 200)] {
         let mut env = make(id, &Options::new()).unwrap();
         assert_eq!(env.max_episode_steps(), limit);
-        env.reset(3);
+        env.reset(3).unwrap();
         let zero = vec![0.0; env.action_space().size()];
         for t in 1..=limit {
             let s = env.step(&zero).unwrap();
@@ -64,7 +64,7 @@ fn time_limit_truncates_not_terminates() {
         }
     }
     let mut env = make("Hopper-v5", &opts(&["max_episode_steps=5"])).unwrap();
-    env.reset(0);
+    env.reset(0).unwrap();
     let truncated: Vec<bool> = (0..5).map(|_| env.step(&[0.0; 3]).unwrap().truncated).collect();
     assert_eq!(truncated, [false, false, false, false, true]);
     assert!(make("Hopper-v5", &opts(&["max_episode_steps=0"])).is_err());
@@ -74,10 +74,10 @@ fn time_limit_truncates_not_terminates() {
 fn seeded_resets_are_deterministic_and_draw_qpos_then_qvel() {
     let mut a = make("Ant-v5", &Options::new()).unwrap();
     let mut b = make("Ant-v5", &Options::new()).unwrap();
-    assert_eq!(a.reset(42), b.reset(42));
-    assert_ne!(a.reset(42), a.reset(43));
+    assert_eq!(a.reset(42).unwrap(), b.reset(42).unwrap());
+    assert_ne!(a.reset(42).unwrap(), a.reset(43).unwrap());
     // The noise is exactly: qpos0 + U(-0.1, 0.1) for 15 coordinates, then 0.1 * N(0,1) for 14.
-    a.reset(7);
+    a.reset(7).unwrap();
     let (qpos, qvel) = a.state();
     let mut rng = Rng::new(7);
     let qpos0 = [0.0, 0.0, 0.75, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
@@ -86,9 +86,9 @@ fn seeded_resets_are_deterministic_and_draw_qpos_then_qvel() {
     assert_eq!(qpos, want_qpos);
     assert_eq!(qvel, want_qvel);
     // reset_unseeded continues the stream: two episodes differ, and replaying the seed repeats them.
-    let first = (a.reset(9), a.reset_unseeded());
+    let first = (a.reset(9).unwrap(), a.reset_unseeded().unwrap());
     assert_ne!(first.0, first.1);
-    assert_eq!(first, (a.reset(9), a.reset_unseeded()));
+    assert_eq!(first, (a.reset(9).unwrap(), a.reset_unseeded().unwrap()));
 }
 
 /// Mean and standard deviation of qpos/qvel over many seeded resets.
@@ -96,7 +96,7 @@ fn moments(id: &str, n: u64) -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>) {
     let mut env = make(id, &Options::new()).unwrap();
     let states: Vec<(Vec<f64>, Vec<f64>)> = (0..n)
         .map(|s| {
-            env.reset(s);
+            env.reset(s).unwrap();
             env.state()
         })
         .collect();
@@ -146,7 +146,7 @@ fn bad_actions_name_the_env_and_the_index() {
     let mut env = make("Hopper-v4", &Options::new()).unwrap();
     let err = env.step(&[0.0; 3]).unwrap_err().to_string();
     assert!(err.contains("Hopper-v4") && err.contains("before reset"), "{err}");
-    env.reset(0);
+    env.reset(0).unwrap();
     let err = env.step(&[0.0; 2]).unwrap_err().to_string();
     assert!(err.contains("Hopper-v4") && err.contains("2 values, expected 3"), "{err}");
     let err = env.step(&[0.0, f64::NAN, 0.0]).unwrap_err().to_string();
@@ -154,7 +154,7 @@ fn bad_actions_name_the_env_and_the_index() {
     let err = env.step(&[0.0, 0.0, f64::NEG_INFINITY]).unwrap_err().to_string();
     assert!(err.contains("action[2]") && err.contains("inf"), "{err}");
     let mut p = make("Pendulum-v1", &Options::new()).unwrap();
-    p.reset(0);
+    p.reset(0).unwrap();
     assert!(p.step(&[f64::INFINITY]).unwrap_err().to_string().contains("Pendulum-v1: action[0]"));
     // A bad state length is an error too.
     let err = env.set_state(&[0.0; 5], &[0.0; 6]).unwrap_err();
@@ -176,7 +176,7 @@ fn unstable_simulation_is_reported_in_info() {
     // A huge joint velocity makes MuJoCo's accelerations blow up; MuJoCo then resets the data
     // and counts a warning, which must reach the caller instead of passing silently.
     let mut env = make("Hopper-v5", &Options::new()).unwrap();
-    env.reset(0);
+    env.reset(0).unwrap();
     let (qpos, mut qvel) = env.state();
     qvel[3] = 1e160;
     env.set_state(&qpos, &qvel).unwrap();
@@ -184,7 +184,7 @@ fn unstable_simulation_is_reported_in_info() {
     let warned: Vec<&String> = step.info.keys().filter(|k| k.starts_with("mujoco_warning_")).collect();
     assert!(!warned.is_empty(), "info {:?}", step.info);
     // The next, ordinary step reports nothing new.
-    env.reset(0);
+    env.reset(0).unwrap();
     let step = env.step(&[0.0; 3]).unwrap();
     assert!(step.info.keys().all(|k| !k.starts_with("mujoco_warning_")), "{:?}", step.info);
 }

@@ -9,7 +9,7 @@ fn actions(rng: &mut envs::rng::Rng, n_envs: usize, high: &[f64]) -> Vec<Vec<f64
 fn rollout(id: &str, threads: usize, steps: usize) -> Vec<envs::VecStep> {
     let seeds = [11, 12, 13, 14, 15];
     let mut venv = VecEnv::new(id, &Options::new(), &seeds, threads).unwrap();
-    venv.reset();
+    venv.reset().unwrap();
     let high = venv.action_space().high.clone();
     let mut rng = envs::rng::Rng::new(99);
     (0..steps).map(|_| venv.step(&actions(&mut rng, seeds.len(), &high)).unwrap()).collect()
@@ -34,7 +34,7 @@ fn autoreset_keeps_the_final_observation_and_matches_a_single_env() {
     // Env 0 of the vector must behave exactly like a lone env with seed 11 that is reset with
     // reset_unseeded after every episode end.
     let mut env = make("Hopper-v4", &Options::new()).unwrap();
-    let mut obs = env.reset(11);
+    let mut obs = env.reset(11).unwrap();
     let mut rng = envs::rng::Rng::new(99);
     let high = env.action_space().high.clone();
     for (t, vs) in steps.iter().enumerate() {
@@ -43,7 +43,7 @@ fn autoreset_keeps_the_final_observation_and_matches_a_single_env() {
         assert_eq!(step, vs.steps[0], "step {t}");
         assert_ne!(obs, step.obs);
         if step.terminated || step.truncated {
-            obs = env.reset_unseeded();
+            obs = env.reset_unseeded().unwrap();
             assert_eq!(vs.reset_obs[0].as_deref(), Some(&obs[..]), "step {t}");
             assert_eq!(vs.next_obs(0), &obs[..]);
         } else {
@@ -57,7 +57,7 @@ fn autoreset_keeps_the_final_observation_and_matches_a_single_env() {
 #[test]
 fn wrong_action_count_and_bad_action_are_errors() {
     let mut venv = VecEnv::new("Hopper-v5", &Options::new(), &[1, 2], 2).unwrap();
-    venv.reset();
+    venv.reset().unwrap();
     assert!(venv.step(&[vec![0.0; 3]]).is_err());
     let err = venv.step(&[vec![0.0; 3], vec![0.0, f64::NAN, 0.0]]).unwrap_err();
     let text = format!("{err:#}");
@@ -73,7 +73,7 @@ fn step_each_steps_in_parallel_and_leaves_resets_to_the_caller() {
     let mut venv = VecEnv::new("Hopper-v4", &Options::new(), &seeds, 2).unwrap();
     let mut lone: Vec<_> = seeds.iter().map(|_| make("Hopper-v4", &Options::new()).unwrap()).collect();
     for (i, &s) in seeds.iter().enumerate() {
-        assert_eq!(venv.envs_mut()[i].reset(s), lone[i].reset(s));
+        assert_eq!(venv.envs_mut()[i].reset(s).unwrap(), lone[i].reset(s).unwrap());
     }
     let high = venv.action_space().high.clone();
     let mut rng = envs::rng::Rng::new(5);
@@ -86,7 +86,7 @@ fn step_each_steps_in_parallel_and_leaves_resets_to_the_caller() {
             if st.terminated || st.truncated {
                 ended += 1;
                 let seed = 100 + t;
-                assert_eq!(venv.envs_mut()[i].reset(seed), lone[i].reset(seed));
+                assert_eq!(venv.envs_mut()[i].reset(seed).unwrap(), lone[i].reset(seed).unwrap());
             }
         }
     }

@@ -438,8 +438,19 @@ impl TrainConfig {
     /// trainer's preflight (`train::preflight`), before any run directory exists.
     pub fn validate(&self) -> Result<()> {
         self.validate_alone()?;
-        if !envs::ids().contains(&self.env.as_str()) {
-            bail!("env = {:?}: unknown env id; known ids: {}", self.env, envs::ids().join(", "));
+        // A Gymnasium id is checked where its worker makes it (the preflight): what it names
+        // depends on the Python's packages, not on the config.
+        if envs::gym::is_gym_id(&self.env) {
+            if self.env.len() == envs::gym::PREFIX.len() {
+                bail!("env = {:?}: no Gymnasium id after `{}` (e.g. gym:Pendulum-v1)", self.env, envs::gym::PREFIX);
+            }
+        } else if !envs::ids().contains(&self.env.as_str()) {
+            bail!(
+                "env = {:?}: unknown env id; known ids: {} (or any Gymnasium env as {}ID)",
+                self.env,
+                envs::ids().join(", "),
+                envs::gym::PREFIX
+            );
         }
         envs::parse_options(&self.env_options).context("env_options")?;
         Ok(())

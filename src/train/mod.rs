@@ -262,7 +262,7 @@ impl Trainer {
                     self.cfg.seeds[k],
                     EpisodeKind::Train,
                     self.p.episode_index[k],
-                ));
+                ))?;
             } else {
                 self.obs[k] = st.obs;
             }

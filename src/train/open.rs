@@ -237,8 +237,9 @@ impl Trainer {
         }
         t.startup_compiles = graphs::jit::compile_count() - compiles_before;
         t.compiles_at_start = graphs::jit::compile_count();
-        t.obs =
-            (0..s).map(|k| t.envs.envs_mut()[k].reset(episode_seed(t.cfg.seeds[k], EpisodeKind::Train, 0))).collect();
+        t.obs = (0..s)
+            .map(|k| t.envs.envs_mut()[k].reset(episode_seed(t.cfg.seeds[k], EpisodeKind::Train, 0)))
+            .collect::<Result<_>>()?;
         Ok(t)
     }
 
@@ -308,7 +309,7 @@ impl Trainer {
             // Rebuild the env mid-episode: its seeded reset, then the episode's actions.
             let seed = self.cfg.seeds[k];
             let env = &mut self.envs.envs_mut()[k];
-            let mut obs = env.reset(episode_seed(seed, EpisodeKind::Train, self.p.episode_index[k]));
+            let mut obs = env.reset(episode_seed(seed, EpisodeKind::Train, self.p.episode_index[k]))?;
             for a in self.p.episode_actions[k].chunks(self.dims.act) {
                 obs = env.step(&unscale(a, &self.space))?.obs;
             }
