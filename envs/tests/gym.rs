@@ -2,7 +2,7 @@
 //! the built-in tasks, which are Gymnasium's bit for bit from the same state (lib.rs), so any
 //! byte the protocol drops or reorders shows; and what is refused before any step.
 
-use envs::{make, Env, Options};
+use envs::{make, Options};
 
 /// Actions every f32 holds exactly (multiples of 1/16 in [-1, 1]), so that Gymnasium's float32
 /// action space sees the very values the f64 built-in task does.
