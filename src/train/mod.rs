@@ -37,7 +37,7 @@ use crate::episodes::{episode_seed, run_episodes, unscale, EpisodeKind};
 use crate::metrics::{mean_std, EvalRow, MetricsRow, RunLog};
 use crate::replay::MultiReplay;
 use crate::tensorboard::{TensorBoard, TB_DIR};
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use envs::{Env, Space, VecEnv};
 use graphs::pjrt::Client;
 use std::path::{Path, PathBuf};
@@ -237,7 +237,8 @@ impl Trainer {
     fn env_step(&mut self) -> Result<()> {
         let actions = self.select_actions()?;
         let unscaled: Vec<Vec<f64>> = actions.iter().map(|a| unscale(a, &self.space)).collect();
-        let steps = self.envs.step_each(&unscaled)?;
+        let steps =
+            self.envs.step_each(&unscaled).with_context(|| format!("env step {} of the run", self.p.step + 1))?;
         // Everything that touches shared state runs in seed order.
         for (k, st) in steps.into_iter().enumerate() {
             let obs = to_f32(&self.obs[k]);

@@ -20,6 +20,7 @@ mod cli;
 mod cli_io;
 mod dot_backend;
 mod env_cli;
+mod gym;
 mod init;
 mod learning;
 mod limits;

@@ -154,9 +154,7 @@ fn box_space(id: &str, which: &str, facts: &serde_json::Value, bounded: bool) ->
 impl GymEnv {
     fn call(&mut self, op: u8, body: &[u8], what: &str) -> Result<Vec<u8>> {
         let mut w = self.worker.lock().unwrap_or_else(|e| e.into_inner());
-        w.call(op, body).with_context(|| {
-            format!("{} (env {} of the worker): {what} at its step {}", self.id, self.index, self.steps)
-        })
+        w.call(op, body).with_context(|| format!("{}: {what} failed after {} steps of this env", self.id, self.steps))
     }
 
     fn f64s(bytes: &[u8]) -> Vec<f64> {

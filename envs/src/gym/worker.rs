@@ -98,7 +98,7 @@ impl Worker {
             Ok((_, payload)) => bail!("Python raised {}", String::from_utf8_lossy(&payload)),
             Err(e) => {
                 self.broken = true;
-                bail!("the Gymnasium worker died ({}; {e})", self.ended())
+                bail!("the Gymnasium worker died: {} (the pipe said: {e})", self.ended())
             }
         }
     }

@@ -1,0 +1,137 @@
+//! Runs on `gym:` envs, through the Python worker the run owns (envs/src/gym): a run trains,
+//! evaluates and repeats itself bit for bit on Gymnasium's Pendulum-v1; an env class of the
+//! user's (`gym:module:Class`, found on PYTHONPATH) that raises or is killed ends the run with
+//! an error naming the env, the step and the Python's last words, the last checkpoint intact
+//! and resumable; what cannot be trained on is refused before the run directory exists.
+
+use crate::small;
+use std::path::Path;
+use std::process::{Command, Output};
+
+/// A user's own module: `Faulty` fails at its `fail_at`-th step since it was made, by raising
+/// (`mode=1`) or by killing its own process (`mode=2`, the worker dies as under `kill -9`);
+/// `Unbounded` has an action Box without bounds.
+const USER_ENVS: &str = r#"
+import os, signal
+import numpy as np
+import gymnasium as gym
+
+class Faulty(gym.Env):
+    def __init__(self, fail_at=10**9, mode=1):
+        self.observation_space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
+        self.action_space = gym.spaces.Box(-2.0, 2.0, (1,), np.float32)
+        self.fail_at, self.mode, self.t = int(fail_at), int(mode), 0
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        return self.np_random.uniform(-1, 1, 3).astype(np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        if self.t == self.fail_at:
+            if self.mode == 1:
+                raise RuntimeError("the env broke on purpose")
+            os.kill(os.getpid(), signal.SIGKILL)
+        obs = self.np_random.uniform(-1, 1, 3).astype(np.float32)
+        return obs, float(-abs(action[0])), False, False, {}
+
+class Unbounded(Faulty):
+    def __init__(self):
+        super().__init__()
+        self.action_space = gym.spaces.Box(-np.inf, np.inf, (1,), np.float32)
+"#;
+
+fn moderate(python_path: Option<&Path>, args: &[String]) -> Output {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_moderate"));
+    c.args(args);
+    if let Some(p) = python_path {
+        c.env("PYTHONPATH", p);
+    }
+    c.output().unwrap()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+#[test]
+fn a_run_on_gymnasiums_pendulum_trains_evaluates_and_repeats_bit_for_bit() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = |name: &str| {
+        let out = tmp.path().join(name);
+        let over = [("--out", out.to_str().unwrap()), ("--checkpoint-every", "400")];
+        let o = moderate(None, &small::train_args("sac", "gym:Pendulum-v1", 400, &over));
+        assert!(o.status.success(), "{}", stderr(&o));
+        out
+    };
+    let (a, b) = (run("a"), run("b"));
+    // metrics.csv without its last two columns, the timings (perf/updates_per_s, perf/env_steps_per_s).
+    let metrics = |d: &Path| -> Vec<String> {
+        let text = std::fs::read_to_string(d.join("metrics.csv")).unwrap();
+        text.lines().map(|l| l.rsplitn(3, ',').nth(2).unwrap().to_string()).collect()
+    };
+    assert!(metrics(&a).len() > 2 && metrics(&a)[0].ends_with("train/mean_protester_v"), "{:?}", metrics(&a));
+    let config = std::fs::read_to_string(a.join("config.toml")).unwrap();
+    assert!(config.contains("env = \"gym:Pendulum-v1\""), "{config}");
+    // Seeded resets and a deterministic env: the second run is the first.
+    assert_eq!(metrics(&a), metrics(&b));
+    let ckpt = a.join("checkpoints/latest.safetensors");
+    let eval = ["eval", "--checkpoint", ckpt.to_str().unwrap(), "--episodes", "2"].map(String::from);
+    let o = moderate(None, &eval);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_slice(o.stdout.rsplit(|&c| c == b'\n').nth(1).unwrap()).unwrap();
+    assert_eq!(j["episodes"], 2, "{j}");
+    assert!(j["mean_return"].as_f64().unwrap() < 0.0, "{j}");
+}
+
+#[test]
+fn a_worker_that_raises_or_is_killed_ends_the_run_naming_the_env_and_the_step_and_the_resume_goes_on() {
+    let tmp = tempfile::tempdir().unwrap();
+    std::fs::write(tmp.path().join("user_envs.py"), USER_ENVS).unwrap();
+    for (mode, said) in [("1", "RuntimeError: the env broke on purpose"), ("2", "killed by signal 9")] {
+        let out = tmp.path().join(format!("run{mode}"));
+        let mut args = small::train_args(
+            "sac",
+            "gym:user_envs:Faulty",
+            400,
+            &[("--out", out.to_str().unwrap()), ("--checkpoint-every", "200")],
+        );
+        args.extend(["--env-options".to_string(), format!("fail_at=300,mode={mode},max_episode_steps=50")]);
+        let o = moderate(Some(tmp.path()), &args);
+        let e = stderr(&o);
+        assert!(!o.status.success(), "mode {mode}: the run went on");
+        assert!(e.contains("gym:user_envs:Faulty") && e.contains(said) && e.contains("step"), "mode {mode}: {e}");
+        // The checkpoint before the fault is intact, and the run resumes from it on a fresh
+        // worker (whose env fails only at its own 300th step, past the run's end).
+        assert!(out.join("checkpoints/latest.safetensors").is_file(), "mode {mode}");
+        let o = moderate(Some(tmp.path()), &["train".into(), "--resume".into(), out.to_str().unwrap().into()]);
+        assert!(o.status.success(), "mode {mode}: {}", stderr(&o));
+        let summary: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+        assert_eq!(summary["steps"], 400, "mode {mode}: {summary}");
+    }
+}
+
+#[test]
+fn what_cannot_be_trained_on_is_refused_before_the_run_directory_exists() {
+    let tmp = tempfile::tempdir().unwrap();
+    std::fs::write(tmp.path().join("user_envs.py"), USER_ENVS).unwrap();
+    let cases = [
+        ("gym:CartPole-v1", "action space is Discrete(2)"),
+        ("gym:user_envs:Unbounded", "unbounded at index 0"),
+        ("gym:user_envs:Faulty", "no time limit"),
+        ("gym:NoSuchEnv-v0", "NameNotFound"),
+    ];
+    for (env, said) in cases {
+        let out = tmp.path().join("never");
+        let o = moderate(Some(tmp.path()), &small::train_args("sac", env, 400, &[("--out", out.to_str().unwrap())]));
+        let e = stderr(&o);
+        assert!(!o.status.success() && e.contains(env) && e.contains(said), "{env}: {e}");
+        assert!(!out.exists(), "{env}: the run directory was made");
+    }
+    let mut c = Command::new(env!("CARGO_BIN_EXE_moderate"));
+    c.args(small::train_args("sac", "gym:Pendulum-v1", 400, &[("--out", tmp.path().join("never").to_str().unwrap())]));
+    let o = c.env(envs::gym::PYTHON_ENV, tmp.path().join("no-python")).output().unwrap();
+    let e = stderr(&o);
+    assert!(!o.status.success() && e.contains("no-python") && e.contains("does not exist"), "{e}");
+}
