@@ -305,6 +305,7 @@ impl Trainer {
         }
         let recorded = self.loop_usage_at(self.p.step).and_then(|u| serde_json::from_value(u["sessions"].clone()).ok());
         self.sessions.resume_at(&self.dir, self.p.step, recorded);
+        let gym = envs::gym::is_gym_id(&self.cfg.env);
         for k in 0..self.dims.seeds {
             // Rebuild the env mid-episode: its seeded reset, then the episode's actions.
             let seed = self.cfg.seeds[k];
@@ -313,9 +314,25 @@ impl Trainer {
             for a in self.p.episode_actions[k].chunks(self.dims.act) {
                 obs = env.step(&unscale(a, &self.space))?.obs;
             }
-            if !self.p.episode_actions[k].is_empty() && self.replay.buffer(k).last_next_obs() != Some(&to_f32(&obs)[..])
-            {
-                bail!("seed {seed}: replaying the current episode does not reproduce the stored observation (the env or its version differs from the run's)");
+            let reproduced = self.replay.buffer(k).last_next_obs() == Some(&to_f32(&obs)[..]);
+            if !self.p.episode_actions[k].is_empty() && !reproduced {
+                if !gym {
+                    bail!("seed {seed}: replaying the current episode does not reproduce the stored observation (the env or its version differs from the run's)");
+                }
+                // A Gymnasium env's state is not in the checkpoint, and this one does not
+                // replay its episode (it is not deterministic under its seed): a fresh episode.
+                // Its transitions so far stay in the buffer, each one whole.
+                eprintln!(
+                    "note: seed {seed}: {} did not reproduce its interrupted episode {} from its seeded reset \
+                     and {} actions (its state is not checkpointed); the resume starts a fresh episode",
+                    self.cfg.env,
+                    self.p.episode_index[k],
+                    self.p.episode_actions[k].len() / self.dims.act
+                );
+                self.p.episode_index[k] += 1;
+                (self.p.episode_return[k], self.p.episode_length[k]) = (0.0, 0);
+                self.p.episode_actions[k].clear();
+                obs = env.reset(episode_seed(seed, EpisodeKind::Train, self.p.episode_index[k]))?;
             }
             self.obs[k] = obs;
         }

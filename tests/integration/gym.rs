@@ -9,21 +9,26 @@ use std::path::Path;
 use std::process::{Command, Output};
 
 /// A user's own module: `Faulty` fails at its `fail_at`-th step since it was made, by raising
-/// (`mode=1`) or by killing its own process (`mode=2`, the worker dies as under `kill -9`);
-/// `Unbounded` has an action Box without bounds.
+/// (`mode=1`), by killing its own process (`mode=2`, the worker dies as under `kill -9`) or by
+/// hanging (`mode=3`);
+/// with `stochastic=true` its observations ignore the reset's seed. `Unbounded` has an action
+/// Box without bounds.
 const USER_ENVS: &str = r#"
-import os, signal
+import os, signal, time
 import numpy as np
 import gymnasium as gym
 
 class Faulty(gym.Env):
-    def __init__(self, fail_at=10**9, mode=1):
+    def __init__(self, fail_at=10**9, mode=1, stochastic=False):
         self.observation_space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
         self.action_space = gym.spaces.Box(-2.0, 2.0, (1,), np.float32)
         self.fail_at, self.mode, self.t = int(fail_at), int(mode), 0
+        self.stochastic = stochastic
 
     def reset(self, seed=None, options=None):
         super().reset(seed=seed)
+        if self.stochastic:
+            self.np_random = np.random.default_rng()
         return self.np_random.uniform(-1, 1, 3).astype(np.float32), {}
 
     def step(self, action):
@@ -31,6 +36,9 @@ class Faulty(gym.Env):
         if self.t == self.fail_at:
             if self.mode == 1:
                 raise RuntimeError("the env broke on purpose")
+            if self.mode == 3:
+                while True:
+                    time.sleep(1)
             os.kill(os.getpid(), signal.SIGKILL)
         obs = self.np_random.uniform(-1, 1, 3).astype(np.float32)
         return obs, float(-abs(action[0])), False, False, {}
@@ -42,12 +50,16 @@ class Unbounded(Faulty):
 "#;
 
 fn moderate(python_path: Option<&Path>, args: &[String]) -> Output {
+    command(python_path, args).output().unwrap()
+}
+
+fn command(python_path: Option<&Path>, args: &[String]) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_moderate"));
     c.args(args);
     if let Some(p) = python_path {
         c.env("PYTHONPATH", p);
     }
-    c.output().unwrap()
+    c
 }
 
 fn stderr(o: &Output) -> String {
@@ -85,27 +97,39 @@ fn a_run_on_gymnasiums_pendulum_trains_evaluates_and_repeats_bit_for_bit() {
 }
 
 #[test]
-fn a_worker_that_raises_or_is_killed_ends_the_run_naming_the_env_and_the_step_and_the_resume_goes_on() {
+fn a_worker_that_raises_dies_or_hangs_ends_the_run_naming_the_env_and_the_step_and_the_resume_goes_on() {
     let tmp = tempfile::tempdir().unwrap();
     std::fs::write(tmp.path().join("user_envs.py"), USER_ENVS).unwrap();
-    for (mode, said) in [("1", "RuntimeError: the env broke on purpose"), ("2", "killed by signal 9")] {
-        let out = tmp.path().join(format!("run{mode}"));
+    let cases = [
+        ("1", false, "RuntimeError: the env broke on purpose"),
+        ("2", false, "killed by signal 9"),
+        ("1", true, "RuntimeError: the env broke on purpose"),
+        ("3", false, "no reply within 5 s (MODERATE_GYM_TIMEOUT_S); the worker was killed"),
+    ];
+    for (mode, stochastic, said) in cases {
+        let out = tmp.path().join(format!("run{mode}{stochastic}"));
         let mut args = small::train_args(
             "sac",
             "gym:user_envs:Faulty",
             400,
             &[("--out", out.to_str().unwrap()), ("--checkpoint-every", "200")],
         );
-        args.extend(["--env-options".to_string(), format!("fail_at=300,mode={mode},max_episode_steps=50")]);
-        let o = moderate(Some(tmp.path()), &args);
+        // 70-step episodes: the checkpoint at step 200 is 60 steps into the third.
+        let options = format!("fail_at=300,mode={mode},stochastic={stochastic},max_episode_steps=70");
+        args.extend(["--env-options".to_string(), options]);
+        let o = command(Some(tmp.path()), &args).env("MODERATE_GYM_TIMEOUT_S", "5").output().unwrap();
         let e = stderr(&o);
         assert!(!o.status.success(), "mode {mode}: the run went on");
         assert!(e.contains("gym:user_envs:Faulty") && e.contains(said) && e.contains("step"), "mode {mode}: {e}");
         // The checkpoint before the fault is intact, and the run resumes from it on a fresh
-        // worker (whose env fails only at its own 300th step, past the run's end).
+        // worker (whose env fails only at its own 300th step, past the run's end): replaying
+        // the interrupted episode where the env is deterministic, in a fresh one, saying so,
+        // where it is not.
         assert!(out.join("checkpoints/latest.safetensors").is_file(), "mode {mode}");
         let o = moderate(Some(tmp.path()), &["train".into(), "--resume".into(), out.to_str().unwrap().into()]);
         assert!(o.status.success(), "mode {mode}: {}", stderr(&o));
+        let fresh = stderr(&o).contains("did not reproduce its interrupted episode 2");
+        assert_eq!(fresh, stochastic, "mode {mode}, stochastic {stochastic}: {}", stderr(&o));
         let summary: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
         assert_eq!(summary["steps"], 400, "mode {mode}: {summary}");

@@ -21,6 +21,16 @@ const SOURCE: &str = include_str!("worker.py");
 /// How many of the worker's last stderr lines are kept.
 const STDERR_LINES: usize = 40;
 
+/// The environment variable with the seconds a reply may take before the worker counts as hung.
+pub const TIMEOUT_ENV: &str = "MODERATE_GYM_TIMEOUT_S";
+/// Its default: far above any step or reset, above a slow first `make` (imports, model files).
+const DEFAULT_TIMEOUT_S: f64 = 120.0;
+
+fn timeout() -> std::time::Duration {
+    let s = std::env::var(TIMEOUT_ENV).ok().and_then(|v| v.parse::<f64>().ok()).filter(|s| *s > 0.0);
+    std::time::Duration::from_secs_f64(s.unwrap_or(DEFAULT_TIMEOUT_S))
+}
+
 /// The Python to run the worker with: `MODERATE_GYM_PYTHON`, else the virtual environment
 /// `scripts/setup` makes in the deps directory.
 pub(super) fn python() -> PathBuf {
@@ -110,15 +120,51 @@ impl Worker {
         frame.extend_from_slice(fields);
         self.stdin.write_all(&frame)?;
         self.stdin.flush()?;
+        let deadline = std::time::Instant::now() + timeout();
         let mut head = [0u8; 4];
-        self.stdout.read_exact(&mut head)?;
+        self.read_until(&mut head, deadline)?;
         let len = u32::from_le_bytes(head) as usize;
         if len == 0 {
             return Err(std::io::Error::other("an empty frame"));
         }
         let mut body = vec![0u8; len];
-        self.stdout.read_exact(&mut body)?;
+        self.read_until(&mut body, deadline)?;
         Ok((body[0], body.split_off(1)))
+    }
+
+    /// Fills `buf` from the worker's stdout, waiting for each piece at most until `deadline`:
+    /// a worker stuck in its env (an endless loop, a deadlock) is killed instead of hanging
+    /// the run.
+    fn read_until(&mut self, buf: &mut [u8], deadline: std::time::Instant) -> std::io::Result<()> {
+        use std::os::fd::AsRawFd;
+        let mut filled = 0;
+        while filled < buf.len() {
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            let mut fd = libc::pollfd { fd: self.stdout.as_raw_fd(), events: libc::POLLIN, revents: 0 };
+            // SAFETY: one valid pollfd, for the duration of the call.
+            let ready = unsafe { libc::poll(&mut fd, 1, left.as_millis().min(i32::MAX as u128) as i32) };
+            if ready < 0 {
+                let e = std::io::Error::last_os_error();
+                if e.kind() == std::io::ErrorKind::Interrupted {
+                    continue;
+                }
+                return Err(e);
+            }
+            if ready == 0 {
+                let _ = self.child.kill();
+                return Err(std::io::Error::new(
+                    std::io::ErrorKind::TimedOut,
+                    format!("no reply within {:.0} s ({TIMEOUT_ENV}); the worker was killed", timeout().as_secs_f64()),
+                ));
+            }
+            match self.stdout.read(&mut buf[filled..])? {
+                0 => {
+                    return Err(std::io::Error::new(std::io::ErrorKind::UnexpectedEof, "the worker closed its stdout"))
+                }
+                n => filled += n,
+            }
+        }
+        Ok(())
     }
 
     /// How the worker ended and the last line it wrote to stderr.
