@@ -1,6 +1,7 @@
 //! Constructor options of a task (Gymnasium's `gym.make(id, **kwargs)`), parsed and checked.
 //!
-//! An option value is a number, a bool or a range `(low, high)`. Each task reads its options with
+//! An option value is a number, a bool, a range `(low, high)` or a string (for Gymnasium's
+//! own envs, `gym:`: e.g. `xml_file=...`; the built-in tasks read none). Each task reads its options with
 //! the Gymnasium default through an [`OptionReader`], which records every (name, effective value)
 //! pair (so `moderate env info` can print them) and rejects names the task does not know.
 //! Next: `tasks/` (which options each task reads).
@@ -9,11 +10,13 @@ use std::collections::BTreeMap;
 use std::fmt;
 
 /// One option value.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub enum OptValue {
     Num(f64),
     Bool(bool),
     Range(f64, f64),
+    /// Text that is none of the others, or any text in quotes (`'1'` is the string "1").
+    Str(String),
 }
 
 impl fmt::Display for OptValue {
@@ -22,15 +25,34 @@ impl fmt::Display for OptValue {
             OptValue::Num(x) => write!(f, "{x:?}"),
             OptValue::Bool(b) => write!(f, "{b}"),
             OptValue::Range(a, b) => write!(f, "{a:?},{b:?}"),
+            OptValue::Str(t) => write!(f, "{t:?}"),
         }
     }
 }
 
 impl OptValue {
-    /// Parse `true`/`false`, a number (`inf`, `-inf` allowed), or `low,high`. NaN is refused
-    /// here: no option has a meaning for it, and past this point it would only surface as a
-    /// NaN observation or reward.
+    /// Parse `true`/`false`, a number (`inf`, `-inf` allowed), `low,high`, or else a string
+    /// (quotes, single or double, make any text a string). NaN is refused here: no option has
+    /// a meaning for it, and past this point it would only surface as a NaN observation or
+    /// reward.
     pub fn parse(text: &str) -> Result<OptValue> {
+        let t = text.trim();
+        for q in ['"', '\''] {
+            if t.len() >= 2 && t.starts_with(q) && t.ends_with(q) {
+                return Ok(OptValue::Str(t[1..t.len() - 1].to_string()));
+            }
+        }
+        let looks_numeric = |t: &str| {
+            let t = t.trim().trim_start_matches(['+', '-']);
+            t.starts_with(|c: char| c.is_ascii_digit() || c == '.')
+                || t.eq_ignore_ascii_case("inf")
+                || t.eq_ignore_ascii_case("nan")
+        };
+        if !matches!(t, "true" | "True" | "false" | "False")
+            && !t.split(',').all(|p| looks_numeric(p.trim_start_matches('(').trim_end_matches(')')))
+        {
+            return Ok(OptValue::Str(t.to_string()));
+        }
         let num = |t: &str| -> Result<f64> {
             let t = t.trim();
             match t.parse::<f64>() {
@@ -80,7 +102,7 @@ pub fn parse_options<S: AsRef<str>>(pairs: &[S]) -> Result<Options> {
         let key = key.trim();
         let value = OptValue::parse(value).map_err(|e| anyhow::anyhow!("option {key}: {e}"))?;
         // Which of two values would win is an accident of the order; refuse instead.
-        if let Some(first) = options.insert(key.to_string(), value) {
+        if let Some(first) = options.insert(key.to_string(), value.clone()) {
             bail!("option {key} is given twice ({first} and {value})");
         }
     }
@@ -100,15 +122,15 @@ impl<'a> OptionReader<'a> {
     }
 
     fn take(&mut self, name: &str, default: OptValue) -> Result<OptValue> {
-        let value = self.given.remove(name).unwrap_or(default);
+        let value = self.given.remove(name).unwrap_or(default.clone());
         let same_kind = std::mem::discriminant(&value) == std::mem::discriminant(&default);
         // A bare number for a bool option is accepted as Python would (0 false, else true).
-        let value = match (value, default) {
-            (OptValue::Num(x), OptValue::Bool(_)) if x == 0.0 || x == 1.0 => OptValue::Bool(x != 0.0),
+        let value = match (&value, &default) {
+            (OptValue::Num(x), OptValue::Bool(_)) if *x == 0.0 || *x == 1.0 => OptValue::Bool(*x != 0.0),
             _ if same_kind => value,
             _ => bail!("{}: option {name} expects a value like {default}, got {value}", self.id),
         };
-        self.effective.push((name.to_string(), value));
+        self.effective.push((name.to_string(), value.clone()));
         Ok(value)
     }
 
@@ -172,7 +194,9 @@ mod tests {
         assert_eq!(OptValue::parse("1e-3").unwrap(), OptValue::Num(1e-3));
         assert_eq!(OptValue::parse("0.2,inf").unwrap(), OptValue::Range(0.2, f64::INFINITY));
         assert_eq!(OptValue::parse("(-1, 1)").unwrap(), OptValue::Range(-1.0, 1.0));
-        assert!(OptValue::parse("abc").is_err());
+        assert_eq!(OptValue::parse("abc").unwrap(), OptValue::Str("abc".into()));
+        assert_eq!(OptValue::parse("'1'").unwrap(), OptValue::Str("1".into()));
+        assert!(OptValue::parse("1x").is_err() && OptValue::parse("nan").is_err());
         assert!(parse_options(&["x"]).is_err());
         let o = parse_options(&["ctrl_cost_weight=0.5"]).unwrap();
         assert_eq!(o["ctrl_cost_weight"], OptValue::Num(0.5));
@@ -204,9 +228,13 @@ mod tests {
         assert!(err.contains("option a is given twice (1.0 and 2.0)"), "{err}");
         let err = parse_options(&["ctrl_cost_weight=NaN"]).unwrap_err().to_string();
         assert!(err.contains("ctrl_cost_weight") && err.contains("\"NaN\" is not a number"), "{err}");
-        let err = parse_options(&["terminate_when_unhealthy=flase"]).unwrap_err().to_string();
-        assert!(err.contains("terminate_when_unhealthy") && err.contains("true/false"), "{err}");
+        let err = parse_options(&["ctrl_cost_weight=0.1x"]).unwrap_err().to_string();
+        assert!(err.contains("ctrl_cost_weight") && err.contains("true/false"), "{err}");
         assert!(parse_options(&["r=(nan,1)"]).is_err());
+        // A word is a string option, which a built-in task's reader refuses by name.
+        let given = parse_options(&["terminate_when_unhealthy=flase"]).unwrap();
+        let err = OptionReader::new("T-v0", &given).flag("terminate_when_unhealthy", true).unwrap_err().to_string();
+        assert!(err.contains("terminate_when_unhealthy expects a value like true, got \"flase\""), "{err}");
     }
 
     #[test]

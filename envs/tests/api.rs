@@ -192,7 +192,7 @@ fn unstable_simulation_is_reported_in_info() {
 #[test]
 fn options_report_gymnasium_defaults() {
     let env = make("Ant-v4", &Options::new()).unwrap();
-    let get = |name: &str| env.options().iter().find(|(n, _)| n == name).map(|(_, v)| *v);
+    let get = |name: &str| env.options().iter().find(|(n, _)| n == name).map(|(_, v)| v.clone());
     assert_eq!(get("use_contact_forces"), Some(envs::OptValue::Bool(false)));
     assert_eq!(get("healthy_z_range"), Some(envs::OptValue::Range(0.2, 1.0)));
     assert_eq!(get("ctrl_cost_weight"), Some(envs::OptValue::Num(0.5)));

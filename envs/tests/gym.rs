@@ -64,6 +64,7 @@ fn what_cannot_be_trained_on_is_refused_at_make_naming_it() {
     let e = err("gym:Pendulum-v1", &envs::parse_options(&["no_such_keyword=1"]).unwrap());
     assert!(e.contains("gym:Pendulum-v1") && e.contains("no_such_keyword"), "{e}");
     // The keyword arguments reach gymnasium.make, typed.
-    let env = make("gym:Pendulum-v1", &envs::parse_options(&["g=9.0", "max_episode_steps=50"]).unwrap()).unwrap();
+    let typed = ["g=9.0", "max_episode_steps=50", "render_mode=rgb_array"];
+    let env = make("gym:Pendulum-v1", &envs::parse_options(&typed).unwrap()).unwrap();
     assert_eq!(env.max_episode_steps(), 50);
 }

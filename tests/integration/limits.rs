@@ -72,7 +72,11 @@ fn env_options_that_can_only_diverge_are_refused_before_the_run_starts() {
         (&["reset_noise_scale=1e300"], "option reset_noise_scale = 1e300 is outside [0.0, 1.0]"),
         (&["ctrl_cost_weight=inf"], "option ctrl_cost_weight = inf is not a finite number"),
         (&["ctrl_cost_weight=0.1", "ctrl_cost_weight=0.2"], "option ctrl_cost_weight is given twice (0.1 and 0.2)"),
-        (&["terminate_when_unhealthy=flase"], "option terminate_when_unhealthy: \"flase\" is neither true/false"),
+        (
+            &["terminate_when_unhealthy=flase"],
+            "option terminate_when_unhealthy expects a value like true, got \"flase\"",
+        ),
+        (&["ctrl_cost_weight=0.1x"], "option ctrl_cost_weight: \"0.1x\" is neither true/false, a number"),
         (&["healthy_z_range=2,1"], "option healthy_z_range = (2.0, 1.0) has low > high"),
     ];
     for (options, needle) in cases {

@@ -87,6 +87,7 @@ pub fn make(id: &str, options: &Options) -> Result<Box<dyn Env + Send>> {
                 OptValue::Num(x) => serde_json::json!(x),
                 OptValue::Bool(b) => serde_json::json!(b),
                 OptValue::Range(a, b) => serde_json::json!([a, b]),
+                OptValue::Str(ref t) => serde_json::json!(t),
             };
             (k.clone(), v)
         })
@@ -114,7 +115,7 @@ pub fn make(id: &str, options: &Options) -> Result<Box<dyn Env + Send>> {
         action_space,
         max_episode_steps: limit as usize,
         dt: facts["dt"].as_f64().unwrap_or(f64::NAN),
-        options: options.iter().map(|(k, v)| (k.clone(), *v)).collect(),
+        options: options.iter().map(|(k, v)| (k.clone(), v.clone())).collect(),
         steps: 0,
     }))
 }
