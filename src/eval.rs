@@ -70,6 +70,7 @@ pub fn evaluate(
         Source::Checkpoint { path, agent_seed } => {
             let actor = load_actor(path, agent_seed)?;
             let cfg = &actor.cfg;
+            cfg.use_gym_python();
             let env = envs::make(&cfg.env, &envs::parse_options(&cfg.env_options)?)?;
             if video.is_some() {
                 renderable(env.as_ref(), &cfg.env)?;

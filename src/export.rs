@@ -82,6 +82,7 @@ pub fn export_to(actor: &TrainedActor, out: &Path, format: Format, overwrite: bo
 
 /// The exported file's metadata (this module's doc), the action bounds of the run's env.
 fn export_meta(actor: &TrainedActor) -> Result<ExportMeta> {
+    actor.cfg.use_gym_python();
     let probe = envs::make(&actor.cfg.env, &envs::parse_options(&actor.cfg.env_options)?)?;
     let space = probe.action_space();
     Ok(ExportMeta {

@@ -279,6 +279,7 @@ pub fn default_config(algo: Algo, env: &str) -> TrainConfig {
         algo,
         env: env.to_string(),
         env_options: vec![],
+        gym_python: None,
         seeds: vec![0],
         steps: paper_steps(env),
         gamma: 0.99,

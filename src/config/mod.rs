@@ -156,6 +156,11 @@ train_config! {
     /// also for a config written before the field existed.
     @serde(default)
     env_options: Vec<String> => Vec<String> [value_delimiter = ',', action = clap::ArgAction::Set] in AnyValue,
+    /// The Python that runs a `gym:` env's worker (a user's own, with their env packages);
+    /// absent: `MODERATE_GYM_PYTHON`, else the `.deps/gym-python` that `scripts/setup` makes.
+    /// Unused by the built-in tasks. Absent from `config.toml` when not set.
+    @serde(default, skip_serializing_if = "Option::is_none")
+    gym_python: Option<String> => String [] in optional(NonBlank),
     /// Seeds of the independent agents trained side by side in one process (`--seeds 0,1,2` or
     /// `--seed 3`); seed k of a multi-seed run follows the single-seed run with seed k. Default
     /// `[0]`; the paper reports 5 seeds.
@@ -454,6 +459,13 @@ impl TrainConfig {
         }
         envs::parse_options(&self.env_options).context("env_options")?;
         Ok(())
+    }
+
+    /// Makes `gym:` envs of this process run with the config's `gym_python` (where it names
+    /// none: `MODERATE_GYM_PYTHON`, else `.deps/gym-python`). Called before any env is made
+    /// from the config: training, its resume, evaluating and exporting its actors.
+    pub fn use_gym_python(&self) {
+        envs::gym::set_python(self.gym_python.as_ref().map(std::path::PathBuf::from));
     }
 
     /// Each field, then the relations between fields.

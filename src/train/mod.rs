@@ -484,6 +484,7 @@ impl Trainer {
             seed_groups: Some(self.seed_groups()),
             matmuls: Some(self.matmuls.record()),
             sessions: self.sessions.up_to(self.p.step),
+            gym: envs::gym::is_gym_id(&self.cfg.env).then(envs::gym::worker_facts).flatten(),
         };
         if compiles > 0 {
             eprintln!("warning: {compiles} XLA compilations happened inside the training loop");

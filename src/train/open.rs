@@ -176,6 +176,7 @@ impl Trainer {
         // The S envs step in parallel (each owns its state, so the results do not depend on the
         // schedule), on at most one thread per core.
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        cfg.use_gym_python();
         let envs = VecEnv::new(&cfg.env, &options, &cfg.seeds, cfg.seeds.len().min(cores))?;
         let eval_envs: Vec<Box<dyn Env + Send>> =
             cfg.seeds.iter().map(|_| envs::make(&cfg.env, &options)).collect::<Result<_>>()?;

@@ -22,6 +22,7 @@ pub fn preflight(cfg: &TrainConfig) -> Result<()> {
 pub fn preflight_within(cfg: &TrainConfig, available: Option<Available>) -> Result<()> {
     cfg.validate()?;
     let options = envs::parse_options(&cfg.env_options).context("env_options")?;
+    cfg.use_gym_python();
     let env = envs::make(&cfg.env, &options)?;
     memory::check(cfg, env.observation_space().size(), env.action_space().size(), available)
 }

@@ -52,6 +52,10 @@ pub struct Summary {
     /// before them.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub sessions: Vec<super::sessions::SessionRecord>,
+    /// For a `gym:` env: the worker's Python, the versions it reported (Python, gymnasium,
+    /// numpy) and the env's spaces as Gymnasium prints them (`envs::gym::worker_facts`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gym: Option<serde_json::Value>,
 }
 
 /// Wall time and peak RSS recorded by the run's previous sessions (its `summary.json`).
@@ -134,6 +138,7 @@ pub(super) fn of_finished_run(
         seed_groups: None,
         matmuls: None,
         sessions,
+        gym: None,
     };
     write(dir, &summary)?;
     Ok(summary)

@@ -87,6 +87,14 @@ fn a_run_on_gymnasiums_pendulum_trains_evaluates_and_repeats_bit_for_bit() {
     assert!(config.contains("env = \"gym:Pendulum-v1\""), "{config}");
     // Seeded resets and a deterministic env: the second run is the first.
     assert_eq!(metrics(&a), metrics(&b));
+    // The run records what ran its env: the Python, the versions it reported, the spaces.
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(a.join("summary.json")).unwrap()).unwrap();
+    let gym = &summary["gym"];
+    assert!(gym["python"].as_str().unwrap().ends_with("gym-python/bin/python"), "{gym}");
+    assert_eq!(gym["gymnasium"], "1.4.0", "{gym}");
+    assert!(gym["python_version"].as_str().unwrap().starts_with("3."), "{gym}");
+    assert_eq!(gym["spaces"]["gym:Pendulum-v1"]["action"], "Box(-2.0, 2.0, (1,), float32)", "{gym}");
     let ckpt = a.join("checkpoints/latest.safetensors");
     let eval = ["eval", "--checkpoint", ckpt.to_str().unwrap(), "--episodes", "2"].map(String::from);
     let o = moderate(None, &eval);
@@ -153,9 +161,17 @@ fn what_cannot_be_trained_on_is_refused_before_the_run_directory_exists() {
         assert!(!o.status.success() && e.contains(env) && e.contains(said), "{env}: {e}");
         assert!(!out.exists(), "{env}: the run directory was made");
     }
-    let mut c = Command::new(env!("CARGO_BIN_EXE_moderate"));
-    c.args(small::train_args("sac", "gym:Pendulum-v1", 400, &[("--out", tmp.path().join("never").to_str().unwrap())]));
-    let o = c.env(envs::gym::PYTHON_ENV, tmp.path().join("no-python")).output().unwrap();
+    // A missing Python, named by the environment variable or by the config field's flag.
+    let never = tmp.path().join("never");
+    let args = small::train_args("sac", "gym:Pendulum-v1", 400, &[("--out", never.to_str().unwrap())]);
+    let o = command(None, &args).env(envs::gym::PYTHON_ENV, tmp.path().join("no-python")).output().unwrap();
     let e = stderr(&o);
     assert!(!o.status.success() && e.contains("no-python") && e.contains("does not exist"), "{e}");
+    let flag = tmp.path().join("no-python-flag");
+    let mut args = args.clone();
+    args.extend(["--gym-python".to_string(), flag.to_str().unwrap().to_string()]);
+    let o = moderate(None, &args);
+    let e = stderr(&o);
+    assert!(!o.status.success() && e.contains("no-python-flag") && e.contains("does not exist"), "{e}");
+    assert!(!never.exists());
 }

@@ -27,6 +27,7 @@ mod worker;
 use crate::options::{OptValue, Options};
 use crate::{Env, Space, Step};
 use anyhow::{bail, Context, Result};
+use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use worker::Worker;
 
@@ -42,17 +43,43 @@ pub fn is_gym_id(id: &str) -> bool {
     id.starts_with(PREFIX)
 }
 
-/// The process's worker, started by the first `make` (and again after one that died).
+/// The process's worker, started by the first `make` (and again after one that died, or
+/// when the Python to use changed).
 static WORKER: Mutex<Option<Arc<Mutex<Worker>>>> = Mutex::new(None);
+
+/// The Python a run's config names (`gym_python`), which wins over `MODERATE_GYM_PYTHON`.
+static PYTHON: Mutex<Option<PathBuf>> = Mutex::new(None);
+
+/// Sets the Python later workers of this process run with (None: `MODERATE_GYM_PYTHON`, else
+/// `.deps/gym-python`).
+pub fn set_python(python: Option<PathBuf>) {
+    *PYTHON.lock().unwrap_or_else(|e| e.into_inner()) = python;
+}
+
+/// The Python a worker started now would run with.
+pub fn python() -> PathBuf {
+    PYTHON.lock().unwrap_or_else(|e| e.into_inner()).clone().unwrap_or_else(worker::default_python)
+}
+
+/// What the process's worker runs, once one has started: its Python, the versions it reported
+/// and the spaces of the envs it made (`{"python": path, "python_version", "gymnasium",
+/// "numpy", "spaces": {id: {"observation", "action"}}}`), for the run's records.
+pub fn worker_facts() -> Option<serde_json::Value> {
+    let slot = WORKER.lock().unwrap_or_else(|e| e.into_inner());
+    let w = slot.as_ref()?.lock().unwrap_or_else(|e| e.into_inner());
+    Some(w.facts.clone())
+}
 
 fn worker() -> Result<Arc<Mutex<Worker>>> {
     let mut slot = WORKER.lock().unwrap_or_else(|e| e.into_inner());
+    let python = python();
     if let Some(w) = slot.as_ref() {
-        if w.lock().unwrap_or_else(|e| e.into_inner()).is_alive() {
+        let mut running = w.lock().unwrap_or_else(|e| e.into_inner());
+        if running.is_alive() && running.python == python {
             return Ok(w.clone());
         }
     }
-    let w = Arc::new(Mutex::new(Worker::start(&worker::python())?));
+    let w = Arc::new(Mutex::new(Worker::start(&python)?));
     *slot = Some(w.clone());
     Ok(w)
 }
@@ -97,7 +124,11 @@ pub fn make(id: &str, options: &Options) -> Result<Box<dyn Env + Send>> {
         let mut w = worker.lock().unwrap_or_else(|e| e.into_inner());
         let request = serde_json::json!({"id": name, "options": kwargs}).to_string();
         let reply = w.call(worker::MAKE, request.as_bytes()).with_context(|| format!("{id}: gymnasium.make"))?;
-        serde_json::from_slice::<serde_json::Value>(&reply).context("the worker's reply to make")?
+        let facts = serde_json::from_slice::<serde_json::Value>(&reply).context("the worker's reply to make")?;
+        let spaces =
+            serde_json::json!({"observation": facts["observation"]["text"], "action": facts["action"]["text"]});
+        w.facts["spaces"][id] = spaces;
+        facts
     };
     let observation_space = box_space(id, "observation", &facts["observation"], false)?;
     let action_space = box_space(id, "action", &facts["action"], true)?;

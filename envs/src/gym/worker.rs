@@ -31,9 +31,9 @@ fn timeout() -> std::time::Duration {
     std::time::Duration::from_secs_f64(s.unwrap_or(DEFAULT_TIMEOUT_S))
 }
 
-/// The Python to run the worker with: `MODERATE_GYM_PYTHON`, else the virtual environment
-/// `scripts/setup` makes in the deps directory.
-pub(super) fn python() -> PathBuf {
+/// The Python to run the worker with where the run names none: `MODERATE_GYM_PYTHON`, else the
+/// virtual environment `scripts/setup` makes in the deps directory.
+pub(super) fn default_python() -> PathBuf {
     match std::env::var_os(PYTHON_ENV).filter(|v| !v.is_empty()) {
         Some(p) => PathBuf::from(p),
         None => crate::deps_dir().join("gym-python/bin/python"),
@@ -41,6 +41,9 @@ pub(super) fn python() -> PathBuf {
 }
 
 pub(super) struct Worker {
+    /// The Python it runs with, and what it reported at start (for the run's records).
+    pub(super) python: PathBuf,
+    pub(super) facts: serde_json::Value,
     child: Child,
     stdin: ChildStdin,
     stdout: ChildStdout,
@@ -84,11 +87,17 @@ impl Worker {
             .context("could not start the thread reading the Gymnasium worker's stderr")?;
         let stdin = child.stdin.take().expect("piped stdin");
         let stdout = child.stdout.take().expect("piped stdout");
-        let mut w = Worker { child, stdin, stdout, stderr, broken: false };
+        let facts = serde_json::json!({"python": python.display().to_string()});
+        let mut w = Worker { python: python.to_path_buf(), facts, child, stdin, stdout, stderr, broken: false };
         let hello = w.call(HELLO, &[]).with_context(|| format!("the Gymnasium worker of {}", python.display()))?;
         let version = u32::from_le_bytes(hello.get(..4).context("a short hello")?.try_into().expect("4 bytes"));
         if version != PROTOCOL {
             bail!("the Gymnasium worker of {} speaks protocol {version}, this binary {PROTOCOL}", python.display());
+        }
+        if let Ok(serde_json::Value::Object(versions)) = serde_json::from_slice(&hello[4..]) {
+            for (k, v) in versions {
+                w.facts[if k == "python" { "python_version".to_string() } else { k }] = v;
+            }
         }
         Ok(w)
     }
