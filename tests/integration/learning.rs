@@ -14,6 +14,9 @@
 //! `tests/integration/agents_steps.rs` checks every family's update math at it (`*_bf16`,
 //! Gaussian and distributional critics included).
 //!
+//! `mac_learns_gymnasiums_pendulum_through_the_worker`: MAC on `gym:Pendulum-v1`, Gymnasium's
+//! own env in the run's Python worker, at the same bar.
+//!
 //! `sac_learns_pendulum_onednn`: on the oneDNN dot backend (`dot_backend = "onednn"`, bf16
 //! operands where the CPU has a oneDNN bf16 kernel), at the same bar, for a Gaussian actor, so
 //! that between them the two variants learn with both kinds of actor. The backend is a
@@ -42,7 +45,11 @@ fn learns_on_onednn(algo: Algo) {
 }
 
 fn learns_with(algo: Algo, precision: MatmulPrecision, backend: DotBackend) {
-    let mut c = default_config(algo, "Pendulum-v1");
+    learns_on(algo, precision, backend, "Pendulum-v1")
+}
+
+fn learns_on(algo: Algo, precision: MatmulPrecision, backend: DotBackend, env: &str) {
+    let mut c = default_config(algo, env);
     c.matmul_precision = precision;
     c.dot_backend = backend;
     c.steps = 20_000;
@@ -67,7 +74,7 @@ fn learns_with(algo: Algo, precision: MatmulPrecision, backend: DotBackend) {
             evaluations.push(format!("{}: {mean:.1}", t.step()));
             if mean >= BAR {
                 println!(
-                    "LEARNING {algo} ({precision:?} matmuls on {backend:?}): mean return {mean:.1} +- {std:.1} at step {}",
+                    "LEARNING {algo} on {env} ({precision:?} matmuls on {backend:?}): mean return {mean:.1} +- {std:.1} at step {}",
                     t.step()
                 );
                 return;
@@ -75,7 +82,7 @@ fn learns_with(algo: Algo, precision: MatmulPrecision, backend: DotBackend) {
         }
     }
     panic!(
-        "{algo} ({precision:?} matmuls on {backend:?}): no evaluation reached {BAR} within {steps} steps (step: mean return: {})",
+        "{algo} on {env} ({precision:?} matmuls on {backend:?}): no evaluation reached {BAR} within {steps} steps (step: mean return: {})",
         evaluations.join(", ")
     );
 }
@@ -128,4 +135,11 @@ fn td3_learns_pendulum_bf16() {
 #[test]
 fn sac_learns_pendulum_onednn() {
     learns_on_onednn(Algo::Sac)
+}
+/// Gymnasium's own Pendulum-v1 in Python, through the run's worker (envs/src/gym): its resets
+/// draw from numpy's generator, not ours, so the run differs from `mac_learns_pendulum`'s
+/// while the bar is the same.
+#[test]
+fn mac_learns_gymnasiums_pendulum_through_the_worker() {
+    learns_on(Algo::Mac, MatmulPrecision::F32, DotBackend::Xla, "gym:Pendulum-v1")
 }
