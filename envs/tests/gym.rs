@@ -21,7 +21,7 @@ fn same_as_built_in(id: &str, steps: usize) -> usize {
     assert_eq!(gym.observation_space(), native.observation_space(), "{id}");
     assert_eq!(gym.action_space(), native.action_space(), "{id}");
     assert_eq!(gym.max_episode_steps(), native.max_episode_steps(), "{id}");
-    assert_eq!(gym.dt(), native.dt(), "{id}");
+    assert_eq!((gym.dt(), gym.frame_skip()), (native.dt(), native.frame_skip()), "{id}");
     native.reset(5).unwrap();
     gym.reset(5).unwrap();
     let (qpos, qvel) = native.state();

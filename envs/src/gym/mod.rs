@@ -93,6 +93,7 @@ pub struct GymEnv {
     action_space: Space,
     max_episode_steps: usize,
     dt: f64,
+    frame_skip: usize,
     options: Vec<(String, OptValue)>,
     /// Steps since the env was made, for the errors.
     steps: u64,
@@ -146,6 +147,7 @@ pub fn make(id: &str, options: &Options) -> Result<Box<dyn Env + Send>> {
         action_space,
         max_episode_steps: limit as usize,
         dt: facts["dt"].as_f64().unwrap_or(f64::NAN),
+        frame_skip: facts["frame_skip"].as_u64().unwrap_or(1).max(1) as usize,
         options: options.iter().map(|(k, v)| (k.clone(), v.clone())).collect(),
         steps: 0,
     }))
@@ -224,7 +226,7 @@ impl Env for GymEnv {
         self.dt
     }
     fn frame_skip(&self) -> usize {
-        1
+        self.frame_skip
     }
     fn max_episode_steps(&self) -> usize {
         self.max_episode_steps

@@ -72,7 +72,9 @@ def make(request, gym, np):
             break
         wrapper = getattr(wrapper, "env", None)
     dt = getattr(env.unwrapped, "dt", None)
+    frame_skip = getattr(env.unwrapped, "frame_skip", 1)
     facts = {
+        "frame_skip": int(frame_skip) if isinstance(frame_skip, int) else 1,
         "observation": space_facts(env.observation_space, np),
         "action": space_facts(env.action_space, np),
         "max_episode_steps": limit,
