@@ -174,10 +174,13 @@ impl Trainer {
     ) -> Result<Trainer> {
         let options = envs::parse_options(&cfg.env_options)?;
         // The S envs step in parallel (each owns its state, so the results do not depend on the
-        // schedule), on at most one thread per core.
+        // schedule), on at most one thread per core; Gymnasium envs on one, since their one
+        // worker steps them one after another anyway (a pool only adds its hand-offs:
+        // docs/environments.md, the bridge's speed).
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         cfg.use_gym_python();
-        let envs = VecEnv::new(&cfg.env, &options, &cfg.seeds, cfg.seeds.len().min(cores))?;
+        let threads = if envs::gym::is_gym_id(&cfg.env) { 1 } else { cfg.seeds.len().min(cores) };
+        let envs = VecEnv::new(&cfg.env, &options, &cfg.seeds, threads)?;
         let eval_envs: Vec<Box<dyn Env + Send>> =
             cfg.seeds.iter().map(|_| envs::make(&cfg.env, &options)).collect::<Result<_>>()?;
         let space = envs.action_space().clone();

@@ -77,6 +77,19 @@ fn a_run_on_gymnasiums_pendulum_trains_evaluates_and_repeats_bit_for_bit() {
         out
     };
     let (a, b) = (run("a"), run("b"));
+    // Two seeds in one worker: seed 0's first episode (random actions, learning starts at
+    // step 200) is the single-seed run's, seed 1's another.
+    let two = tmp.path().join("two");
+    let over = [("--out", two.to_str().unwrap()), ("--seeds", "0,1")];
+    let o = moderate(None, &small::train_args("sac", "gym:Pendulum-v1", 200, &over));
+    assert!(o.status.success(), "{}", stderr(&o));
+    let first_episode = |d: &Path, seed: &str| -> String {
+        let text = std::fs::read_to_string(d.join("metrics.csv")).unwrap();
+        let row = text.lines().find(|l| l.starts_with(&format!("200,{seed},"))).unwrap_or_else(|| panic!("{text}"));
+        row.split(',').nth(2).unwrap().to_string()
+    };
+    assert_eq!(first_episode(&two, "0"), first_episode(&a, "0"));
+    assert_ne!(first_episode(&two, "1"), first_episode(&a, "0"));
     // metrics.csv without its last two columns, the timings (perf/updates_per_s, perf/env_steps_per_s).
     let metrics = |d: &Path| -> Vec<String> {
         let text = std::fs::read_to_string(d.join("metrics.csv")).unwrap();
