@@ -71,7 +71,11 @@ pub fn evaluate(
             let actor = load_actor(path, agent_seed)?;
             let cfg = &actor.cfg;
             cfg.use_gym_python();
-            let env = envs::make(&cfg.env, &envs::parse_options(&cfg.env_options)?)?;
+            let options = envs::parse_options(&cfg.env_options)?;
+            let env = match video {
+                Some(v) if envs::gym::is_gym_id(&cfg.env) => envs::gym::make_for_video(&cfg.env, &options, v.size)?,
+                _ => envs::make(&cfg.env, &options)?,
+            };
             if video.is_some() {
                 renderable(env.as_ref(), &cfg.env)?;
             }

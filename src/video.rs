@@ -115,7 +115,11 @@ pub fn record_episodes(
     // everything else the guard refuses is refused here too.
     let target = check_out(out, &[], true)?;
     check_size(size).map_err(|e| anyhow!(e))?;
-    let mut renderer = Renderer::new(env, size.0, size.1)?;
+    // The built-in MuJoCo tasks are drawn here; a Gymnasium env made for a video draws its own.
+    let mut renderer = match env.rgb_frame() {
+        None => Some(Renderer::new(env, size.0, size.1)?),
+        Some(_) => None,
+    };
     let mut encoder = H264::new(size, env.dt())?;
     let (mut steps, mut returns) = (vec![0], vec![0.0]);
     let space = env.action_space().clone();
@@ -131,7 +135,10 @@ pub fn record_episodes(
                 Event::Reset { env, .. } => (env, None),
                 Event::Step { env, step, .. } => (env, Some(step)),
             };
-            encoder.frame(&renderer.render(env)?)?;
+            match renderer.as_mut() {
+                Some(r) => encoder.frame(&r.render(env)?)?,
+                None => encoder.frame(&own_frame(env, size)?)?,
+            }
             let Some(step) = step else { return Ok(Then::Go) };
             let (t, ret) = (steps.last_mut().expect("one entry per episode"), returns.last_mut().expect("likewise"));
             *t += 1;
@@ -155,10 +162,26 @@ pub fn record_episodes(
 
 /// Refuses an env that cannot be recorded (one without a MuJoCo model), naming it.
 pub fn renderable(env: &dyn Env, id: &str) -> Result<()> {
-    if env.mujoco_sim().is_none() {
+    if env.mujoco_sim().is_none() && env.rgb_frame().is_none() {
         bail!("{id} has no MuJoCo renderer (it is not a MuJoCo env): --video needs one");
     }
     Ok(())
+}
+
+/// The frame an env draws itself ([`Env::rgb_frame`]), which must have the video's size (a
+/// Gymnasium env that takes no `width` and `height` draws at its own size).
+fn own_frame(env: &dyn Env, size: (usize, usize)) -> Result<Vec<u8>> {
+    let (w, h, rgb) = env.rgb_frame().expect("an env that draws its own frames")?;
+    if (w, h) != size {
+        bail!(
+            "{} draws {w}x{h} frames (its render() takes no width and height), not --video-size {}x{}: \
+             give --video-size {w}x{h}",
+            env.id(),
+            size.0,
+            size.1
+        );
+    }
+    Ok(rgb)
 }
 
 /// An H.264 stream being encoded, and its samples for the MP4 file.

@@ -133,6 +133,12 @@ pub trait Env: Send {
     fn mujoco_sim(&self) -> Option<&mujoco::Sim> {
         None
     }
+    /// The current frame as (width, height, RGB bytes, rows top to bottom), for an env that
+    /// draws its own (a Gymnasium env made for a video, [`gym::make_for_video`]); `None` for
+    /// the others (the built-in MuJoCo tasks are drawn by [`render::Renderer`]).
+    fn rgb_frame(&self) -> Option<Result<(usize, usize, Vec<u8>)>> {
+        None
+    }
 }
 
 /// What a task implements: Gymnasium's unwrapped env (no TimeLimit, no seeding, no checks).

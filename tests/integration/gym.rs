@@ -188,3 +188,31 @@ fn what_cannot_be_trained_on_is_refused_before_the_run_directory_exists() {
     assert!(!o.status.success() && e.contains("no-python-flag") && e.contains("does not exist"), "{e}");
     assert!(!never.exists());
 }
+
+#[test]
+fn a_video_of_gymnasiums_hopper_is_its_renders_of_the_evaluations_own_episodes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("run");
+    let o = moderate(None, &small::train_args("sac", "gym:Hopper-v4", 300, &[("--out", out.to_str().unwrap())]));
+    assert!(o.status.success(), "{}", stderr(&o));
+    let ckpt = out.join("checkpoints/latest.safetensors");
+    let eval = |extra: &[&str]| -> serde_json::Value {
+        let mut args: Vec<String> =
+            ["eval", "--checkpoint", ckpt.to_str().unwrap(), "--episodes", "1"].map(String::from).into();
+        args.extend(extra.iter().map(|s| s.to_string()));
+        let o = moderate(None, &args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        serde_json::from_slice(o.stdout.rsplit(|&c| c == b'\n').nth(1).unwrap()).unwrap()
+    };
+    let plain = eval(&[]);
+    let mp4 = tmp.path().join("hopper.mp4");
+    let filmed = eval(&["--video", mp4.to_str().unwrap(), "--video-size", "96x64"]);
+    // The same episode with and without the video, rendered by Gymnasium in the worker.
+    assert_eq!(filmed["returns"], plain["returns"], "{filmed}");
+    let steps = filmed["video"]["steps"][0].as_u64().unwrap();
+    let d = crate::video::decode(&mp4);
+    assert_eq!((d.size, d.frames.len() as u64), ((96, 64), steps + 1));
+    assert!(d.frames.windows(2).any(|w| w[0] != w[1]), "every frame is the same picture");
+    // At Hopper's rate, one frame per dt = 0.008 s.
+    assert_eq!(filmed["video"]["fps"], 125.0, "{filmed}");
+}

@@ -35,16 +35,16 @@ fn can_render() -> bool {
 
 /// What the MP4 holds: (width, height, track timescale, each sample's duration, decoded RGB
 /// frames).
-struct Decoded {
-    size: (u16, u16),
+pub(crate) struct Decoded {
+    pub(crate) size: (u16, u16),
     timescale: u32,
     durations: Vec<u32>,
-    frames: Vec<Vec<u8>>,
+    pub(crate) frames: Vec<Vec<u8>>,
 }
 
 /// Read the MP4's single video track and decode every sample with OpenH264 (AVCC samples turned
 /// back into Annex B, the SPS/PPS of `avcC` before the first).
-fn decode(path: &Path) -> Decoded {
+pub(crate) fn decode(path: &Path) -> Decoded {
     let bytes = std::fs::read(path).unwrap();
     let size = bytes.len() as u64;
     let mut reader = mp4::Mp4Reader::read_header(std::io::Cursor::new(bytes), size).expect("a readable MP4");

@@ -16,7 +16,8 @@
 //! - MAKE `JSON {id, options}`: payload JSON of the spaces, the TimeLimit and `dt`;
 //! - RESET `u32 env | u8 seeded | u64 seed`: payload the observation, f64s;
 //! - STEP `u32 env | f64 action...`: payload `f64 obs... | f64 reward | u8 terminated | u8 truncated`;
-//! - SET_STATE `u32 env | u32 nq | f64 qpos... | f64 qvel...`: payload the observation.
+//! - SET_STATE `u32 env | u32 nq | f64 qpos... | f64 qvel...`: payload the observation;
+//! - RENDER `u32 env`: payload `u32 width | u32 height | RGB bytes, rows top to bottom`.
 //!
 //! The Python is `.deps/gym-python/bin/python` (made by `scripts/setup` from the pinned wheels
 //! of `scripts/deps.lock`), or the one `MODERATE_GYM_PYTHON` names: a user's own
@@ -94,6 +95,8 @@ pub struct GymEnv {
     max_episode_steps: usize,
     dt: f64,
     frame_skip: usize,
+    /// Made for a video (`render_mode="rgb_array"`).
+    renders: bool,
     options: Vec<(String, OptValue)>,
     /// Steps since the env was made, for the errors.
     steps: u64,
@@ -103,6 +106,16 @@ pub struct GymEnv {
 /// agents cannot train on: spaces other than Box, an action Box with an infinite bound, an
 /// observation that is not numbers, an env without a time limit.
 pub fn make(id: &str, options: &Options) -> Result<Box<dyn Env + Send>> {
+    make_with(id, options, None)
+}
+
+/// [`make`] for a video: the env made with `render_mode="rgb_array"` (and `width`, `height`
+/// of `size` where it takes them), so that [`Env::rgb_frame`] gives its frames.
+pub fn make_for_video(id: &str, options: &Options, size: (usize, usize)) -> Result<Box<dyn Env + Send>> {
+    make_with(id, options, Some(size))
+}
+
+fn make_with(id: &str, options: &Options, render: Option<(usize, usize)>) -> Result<Box<dyn Env + Send>> {
     let name = id.strip_prefix(PREFIX).unwrap_or(id);
     if name.is_empty() {
         bail!("env {id:?}: no Gymnasium id after `{PREFIX}` (e.g. gym:Pendulum-v1)");
@@ -123,7 +136,11 @@ pub fn make(id: &str, options: &Options) -> Result<Box<dyn Env + Send>> {
     let worker = worker()?;
     let facts = {
         let mut w = worker.lock().unwrap_or_else(|e| e.into_inner());
-        let request = serde_json::json!({"id": name, "options": kwargs}).to_string();
+        let mut request = serde_json::json!({"id": name, "options": kwargs});
+        if let Some((w, h)) = render {
+            request["render"] = serde_json::json!([w, h]);
+        }
+        let request = request.to_string();
         let reply = w.call(worker::MAKE, request.as_bytes()).with_context(|| format!("{id}: gymnasium.make"))?;
         let facts = serde_json::from_slice::<serde_json::Value>(&reply).context("the worker's reply to make")?;
         let spaces =
@@ -148,6 +165,7 @@ pub fn make(id: &str, options: &Options) -> Result<Box<dyn Env + Send>> {
         max_episode_steps: limit as usize,
         dt: facts["dt"].as_f64().unwrap_or(f64::NAN),
         frame_skip: facts["frame_skip"].as_u64().unwrap_or(1).max(1) as usize,
+        renders: render.is_some(),
         options: options.iter().map(|(k, v)| (k.clone(), v.clone())).collect(),
         steps: 0,
     }))
@@ -254,6 +272,26 @@ impl Env for GymEnv {
     }
     fn state(&self) -> (Vec<f64>, Vec<f64>) {
         (vec![], vec![])
+    }
+    fn rgb_frame(&self) -> Option<Result<(usize, usize, Vec<u8>)>> {
+        if !self.renders {
+            return None;
+        }
+        let frame = || -> Result<(usize, usize, Vec<u8>)> {
+            let mut w = self.worker.lock().unwrap_or_else(|e| e.into_inner());
+            let reply =
+                w.call(worker::RENDER, &self.index.to_le_bytes()).with_context(|| format!("{}: render", self.id))?;
+            let size = |i: usize| u32::from_le_bytes(reply[i..i + 4].try_into().expect("4 bytes")) as usize;
+            if reply.len() < 8 || reply.len() != 8 + 3 * size(0) * size(4) {
+                bail!(
+                    "{}: the worker's frame has {} bytes, not a width, a height and their RGB pixels",
+                    self.id,
+                    reply.len()
+                );
+            }
+            Ok((size(0), size(4), reply[8..].to_vec()))
+        };
+        Some(frame())
     }
     fn step(&mut self, action: &[f64]) -> Result<Step> {
         let n = self.action_space.size();

@@ -7,7 +7,7 @@ import sys
 import traceback
 
 PROTOCOL = 1
-MAKE, RESET, STEP, HELLO, SET_STATE = 1, 2, 3, 4, 5
+MAKE, RESET, STEP, HELLO, SET_STATE, RENDER = 1, 2, 3, 4, 5, 6
 
 frames_in = sys.stdin.buffer
 frames_out = sys.stdout.buffer
@@ -59,6 +59,14 @@ def make(request, gym, np):
         if limit is not None:
             env = gym.wrappers.TimeLimit(env, max_episode_steps=int(limit))
         env = gym.wrappers.OrderEnforcing(env)
+    elif "render" in request:
+        # For a video: RGB frames of the requested size where the env takes `width` and
+        # `height` (Gymnasium's MuJoCo envs), else of its own size.
+        width, height = request["render"]
+        try:
+            env = gym.make(env_id, render_mode="rgb_array", width=width, height=height, **options)
+        except TypeError:
+            env = gym.make(env_id, render_mode="rgb_array", **options)
     else:
         env = gym.make(env_id, **options)
     spec = env.spec
@@ -133,6 +141,12 @@ def main():
                     raise TypeError(f"{type(unwrapped).__name__} has neither set_state nor state")
                 obs = unwrapped._get_obs()
                 reply(0, np.asarray(obs, dtype=np.float64).tobytes())
+            elif op == RENDER:
+                (index,) = struct.unpack_from("<I", body, 1)
+                frame = np.ascontiguousarray(envs[index][0].render(), dtype=np.uint8)
+                if frame.ndim != 3 or frame.shape[2] != 3:
+                    raise ValueError(f"render() gave an array of shape {frame.shape}, not (height, width, 3)")
+                reply(0, struct.pack("<II", frame.shape[1], frame.shape[0]) + frame.tobytes())
             else:
                 reply(1, f"unknown request {op}".encode())
         except Exception as e:  # the run reports it, naming the env and the step

@@ -14,6 +14,7 @@ pub(super) const RESET: u8 = 2;
 pub(super) const STEP: u8 = 3;
 const HELLO: u8 = 4;
 pub(super) const SET_STATE: u8 = 5;
+pub(super) const RENDER: u8 = 6;
 
 /// The worker's source, run with `python -c`, so a binary needs no file of the repository.
 const SOURCE: &str = include_str!("worker.py");
@@ -64,6 +65,9 @@ impl Worker {
         }
         let mut child = Command::new(python)
             .args(["-u", "-W", "ignore", "-c", SOURCE])
+            // Frames for videos come from MuJoCo's headless EGL context, as the built-in
+            // tasks' do (a user's own setting wins).
+            .env("MUJOCO_GL", std::env::var_os("MUJOCO_GL").unwrap_or_else(|| "egl".into()))
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
