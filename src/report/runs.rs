@@ -131,22 +131,35 @@ fn read_metrics(dir: &Path) -> Result<MetricsColumns> {
 
 /// The run of `cfg` in `dir` with none of its logs read.
 fn unread_run(dir: PathBuf, name: String, cfg: &TrainConfig, cells: Vec<(String, String, Algo, String)>) -> Run {
-    Run {
-        dir: dir.clone(),
-        name,
-        algo: cfg.algo,
-        env: cfg.env.clone(),
-        seeds: cfg.seeds.clone(),
-        steps: cfg.steps,
-        cells,
-        evals: vec![],
-        target_q: vec![],
-        protester_v: vec![],
-        updates_per_s: vec![],
-        bias: vec![],
-        summary: None,
-        problems: vec![],
-        left_out: false,
+    let (algo, env, seeds) = (cfg.algo, cfg.env.clone(), cfg.seeds.clone());
+    Run::unread(dir, name, (algo, env, seeds, cfg.steps), cells)
+}
+
+impl Run {
+    /// A run of (algo, env, seeds, planned steps) filling `cells`, with none of its logs read.
+    pub(super) fn unread(
+        dir: PathBuf,
+        name: String,
+        (algo, env, seeds, steps): (Algo, String, Vec<u64>, u64),
+        cells: Vec<(String, String, Algo, String)>,
+    ) -> Run {
+        Run {
+            dir,
+            name,
+            algo,
+            env,
+            seeds,
+            steps,
+            cells,
+            evals: vec![],
+            target_q: vec![],
+            protester_v: vec![],
+            updates_per_s: vec![],
+            bias: vec![],
+            summary: None,
+            problems: vec![],
+            left_out: false,
+        }
     }
 }
 

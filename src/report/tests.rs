@@ -1,3 +1,7 @@
+use super::*;
+use crate::metrics::EvalRow;
+use std::collections::BTreeSet;
+
 #[test]
 fn run_directories_below_the_working_directory_are_shown_relative() {
     let cwd = Path::new("/home/u/repo");
@@ -5,31 +9,18 @@ fn run_directories_below_the_working_directory_are_shown_relative() {
     assert_eq!(shown_dir(Path::new("/data/runs/a"), Some(cwd)), "/data/runs/a");
     assert_eq!(shown_dir(Path::new("runs/a"), None), "runs/a");
 }
-use super::*;
-use crate::metrics::EvalRow;
-use std::collections::BTreeSet;
 
 fn run(algo: Algo, env: &str, variant: &str, study: &str, steps: u64, evals: &[(u64, u64, f64)]) -> Run {
     let seeds: BTreeSet<u64> = evals.iter().map(|e| e.1).collect();
+    let seeds = if seeds.is_empty() { vec![0, 1] } else { seeds.into_iter().collect() };
+    let cells = vec![(study.into(), env.into(), algo, variant.into())];
+    let name = format!("{algo}-{env}");
     Run {
-        dir: PathBuf::from(format!("{algo}-{env}")),
-        name: format!("{algo}-{env}"),
-        algo,
-        env: env.into(),
-        seeds: if seeds.is_empty() { vec![0, 1] } else { seeds.into_iter().collect() },
-        steps,
-        cells: vec![(study.into(), env.into(), algo, variant.into())],
         evals: evals
             .iter()
             .map(|&(step, seed, r)| EvalRow { step, seed, mean_return: r, std_return: 0.0, episodes: 1 })
             .collect(),
-        target_q: vec![],
-        protester_v: vec![],
-        updates_per_s: vec![],
-        bias: vec![],
-        summary: None,
-        problems: vec![],
-        left_out: false,
+        ..Run::unread(PathBuf::from(&name), name, (algo, env.into(), seeds, steps), cells)
     }
 }
 
