@@ -99,7 +99,7 @@ pub fn evaluate(
         }
         Source::Policy(path) => {
             let policy = Policy::load(path)?;
-            let env = env_of_policy(&policy)?;
+            let env = env_of_policy(&policy, video.as_ref().map(|v| v.size))?;
             if video.is_some() {
                 renderable(env.as_ref(), policy.env())?;
             }
@@ -197,12 +197,17 @@ pub struct Evaluation {
 }
 
 /// The env (with its options) that an exported policy's metadata names, after checking that
-/// the policy's sizes and action bounds are the env's.
-pub fn env_of_policy(policy: &Policy) -> Result<Box<dyn Env + Send>> {
+/// the policy's sizes and action bounds are the env's; a `gym:` env made to draw frames of
+/// `video_size` where it is for a video.
+pub fn env_of_policy(policy: &Policy, video_size: Option<(usize, usize)>) -> Result<Box<dyn Env + Send>> {
     let origin = format!("policy {}", policy.source().display());
     let options =
         envs::parse_options(policy.env_options()).with_context(|| format!("{origin}: metadata `env_options`"))?;
-    let env = envs::make(policy.env(), &options).with_context(|| format!("{origin}: metadata `env`"))?;
+    let env = match video_size {
+        Some(size) if envs::gym::is_gym_id(policy.env()) => envs::gym::make_for_video(policy.env(), &options, size),
+        _ => envs::make(policy.env(), &options),
+    };
+    let env = env.with_context(|| format!("{origin}: metadata `env`"))?;
     let space = env.action_space().clone();
     let obs_dim = env.observation_space().size();
     if obs_dim != policy.obs_dim() || space.size() != policy.act_dim() {

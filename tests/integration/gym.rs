@@ -215,4 +215,21 @@ fn a_video_of_gymnasiums_hopper_is_its_renders_of_the_evaluations_own_episodes()
     assert!(d.frames.windows(2).any(|w| w[0] != w[1]), "every frame is the same picture");
     // At Hopper's rate, one frame per dt = 0.008 s.
     assert_eq!(filmed["video"]["fps"], 125.0, "{filmed}");
+    // The exported policy films the same episode.
+    let onnx = tmp.path().join("hopper.onnx");
+    let o = moderate(
+        None,
+        &["export", "--checkpoint", ckpt.to_str().unwrap(), "--out", onnx.to_str().unwrap()].map(String::from),
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let mp4 = tmp.path().join("policy.mp4");
+    let mut args: Vec<String> =
+        ["eval", "--policy", onnx.to_str().unwrap(), "--episodes", "1"].map(String::from).into();
+    args.extend(["--video", mp4.to_str().unwrap(), "--video-size", "96x64"].map(String::from));
+    let o = moderate(None, &args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let by_policy: serde_json::Value =
+        serde_json::from_slice(o.stdout.rsplit(|&c| c == b'\n').nth(1).unwrap()).unwrap();
+    assert_eq!(by_policy["video"]["steps"], filmed["video"]["steps"], "{by_policy}");
+    assert_eq!(crate::video::decode(&mp4).frames.len() as u64, steps + 1);
 }

@@ -19,9 +19,10 @@
 //! - SET_STATE `u32 env | u32 nq | f64 qpos... | f64 qvel...`: payload the observation;
 //! - RENDER `u32 env`: payload `u32 width | u32 height | RGB bytes, rows top to bottom`.
 //!
-//! The Python is `.deps/gym-python/bin/python` (made by `scripts/setup` from the pinned wheels
-//! of `scripts/deps.lock`), or the one `MODERATE_GYM_PYTHON` names: a user's own
-//! environment, with their own envs installed.
+//! The Python is the one the run's config names ([`set_python`], its `gym_python`), else the
+//! one `MODERATE_GYM_PYTHON` names (a user's own environment, with their own envs installed),
+//! else `.deps/gym-python/bin/python`, made by `scripts/setup` from the pinned wheels of
+//! `scripts/deps.lock`. Whole numbers among the options are passed as Python ints.
 
 mod worker;
 
@@ -135,17 +136,17 @@ fn make_with(id: &str, options: &Options, render: Option<(usize, usize)>) -> Res
         .collect();
     let worker = worker()?;
     let facts = {
-        let mut w = worker.lock().unwrap_or_else(|e| e.into_inner());
+        let mut running = worker.lock().unwrap_or_else(|e| e.into_inner());
         let mut request = serde_json::json!({"id": name, "options": kwargs});
-        if let Some((w, h)) = render {
-            request["render"] = serde_json::json!([w, h]);
+        if let Some((width, height)) = render {
+            request["render"] = serde_json::json!([width, height]);
         }
         let request = request.to_string();
-        let reply = w.call(worker::MAKE, request.as_bytes()).with_context(|| format!("{id}: gymnasium.make"))?;
+        let reply = running.call(worker::MAKE, request.as_bytes()).with_context(|| format!("{id}: gymnasium.make"))?;
         let facts = serde_json::from_slice::<serde_json::Value>(&reply).context("the worker's reply to make")?;
         let spaces =
             serde_json::json!({"observation": facts["observation"]["text"], "action": facts["action"]["text"]});
-        w.facts["spaces"][id] = spaces;
+        running.facts["spaces"][id] = spaces;
         facts
     };
     let observation_space = box_space(id, "observation", &facts["observation"], false)?;
