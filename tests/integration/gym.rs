@@ -33,6 +33,9 @@ class Faulty(gym.Env):
 
     def step(self, action):
         self.t += 1
+        # What an env prints, from Python or from C, must not reach the frames.
+        print("a line on stdout")
+        os.write(1, b"bytes on file descriptor 1\n")
         if self.t == self.fail_at:
             if self.mode == 1:
                 raise RuntimeError("the env broke on purpose")

@@ -2,6 +2,7 @@
 its stdin, replies on its stdout (protocol in envs/src/gym/mod.rs). Stdout carries only
 frames; anything the envs print goes to stderr."""
 import json
+import os
 import struct
 import sys
 import traceback
@@ -9,16 +10,25 @@ import traceback
 PROTOCOL = 1
 MAKE, RESET, STEP, HELLO, SET_STATE, RENDER = 1, 2, 3, 4, 5, 6
 
-frames_in = sys.stdin.buffer
-frames_out = sys.stdout.buffer
-# Whatever the envs or their libraries print must not land between the frames.
+# The frames travel on private copies of the pipes: file descriptor 1 then points at stderr
+# and 0 at /dev/null, so that nothing an env or a C library under it prints (or reads) lands
+# between the frames.
+frames_in = os.fdopen(os.dup(0), "rb", buffering=0)
+frames_out = os.fdopen(os.dup(1), "wb")
+os.dup2(2, 1)
+null = os.open(os.devnull, os.O_RDONLY)
+os.dup2(null, 0)
+os.close(null)
 sys.stdout = sys.stderr
 
 
 def read_exact(n):
-    data = frames_in.read(n)
-    if data is None or len(data) < n:
-        return None
+    data = b""
+    while len(data) < n:
+        part = frames_in.read(n - len(data))
+        if not part:
+            return None
+        data += part
     return data
 
 
