@@ -50,6 +50,11 @@ class Unbounded(Faulty):
     def __init__(self):
         super().__init__()
         self.action_space = gym.spaces.Box(-np.inf, np.inf, (1,), np.float32)
+
+class Keyed(Faulty):
+    def __init__(self):
+        super().__init__()
+        self.observation_space = gym.spaces.Dict({"x": gym.spaces.Box(-1.0, 1.0, (3,), np.float32)})
 "#;
 
 fn moderate(python_path: Option<&Path>, args: &[String]) -> Output {
@@ -168,6 +173,7 @@ fn what_cannot_be_trained_on_is_refused_before_the_run_directory_exists() {
         ("gym:CartPole-v1", "action space is Discrete(2)"),
         ("gym:user_envs:Unbounded", "unbounded at index 0"),
         ("gym:user_envs:Faulty", "no time limit"),
+        ("gym:user_envs:Keyed", "observation space is Dict("),
         ("gym:NoSuchEnv-v0", "NameNotFound"),
     ];
     for (env, said) in cases {
@@ -184,11 +190,18 @@ fn what_cannot_be_trained_on_is_refused_before_the_run_directory_exists() {
     let e = stderr(&o);
     assert!(!o.status.success() && e.contains("no-python") && e.contains("does not exist"), "{e}");
     let flag = tmp.path().join("no-python-flag");
-    let mut args = args.clone();
-    args.extend(["--gym-python".to_string(), flag.to_str().unwrap().to_string()]);
-    let o = moderate(None, &args);
+    let mut with_flag = args.clone();
+    with_flag.extend(["--gym-python".to_string(), flag.to_str().unwrap().to_string()]);
+    let o = moderate(None, &with_flag);
     let e = stderr(&o);
     assert!(!o.status.success() && e.contains("no-python-flag") && e.contains("does not exist"), "{e}");
+    // A program that is not a Python with gymnasium: it dies before its hello.
+    let fake = tmp.path().join("fake-python");
+    std::fs::write(&fake, "#!/bin/sh\necho 'not a python' >&2\nexit 3\n").unwrap();
+    std::fs::set_permissions(&fake, std::os::unix::fs::PermissionsExt::from_mode(0o755)).unwrap();
+    let o = command(None, &args).env(envs::gym::PYTHON_ENV, &fake).output().unwrap();
+    let e = stderr(&o);
+    assert!(!o.status.success() && e.contains("exited with status 3") && e.contains("not a python"), "{e}");
     assert!(!never.exists());
 }
 

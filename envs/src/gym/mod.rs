@@ -101,6 +101,8 @@ pub struct GymEnv {
     options: Vec<(String, OptValue)>,
     /// Steps since the env was made, for the errors.
     steps: u64,
+    /// Reset at least once (Gymnasium refuses a step before the first reset).
+    started: bool,
 }
 
 /// Makes `gym:ID` with `options` in the process's worker, refusing (before any step) what the
@@ -169,6 +171,7 @@ fn make_with(id: &str, options: &Options, render: Option<(usize, usize)>) -> Res
         renders: render.is_some(),
         options: options.iter().map(|(k, v)| (k.clone(), v.clone())).collect(),
         steps: 0,
+        started: false,
     }))
 }
 
@@ -227,6 +230,7 @@ impl GymEnv {
         body.push(seed.is_some() as u8);
         body.extend_from_slice(&seed.unwrap_or(0).to_le_bytes());
         let reply = self.call(worker::RESET, &body, "reset")?;
+        self.started = true;
         self.observation(&reply)
     }
 }
@@ -260,9 +264,13 @@ impl Env for GymEnv {
         self.reset_with(None)
     }
     /// Through the env's own `set_state(qpos, qvel)` (MuJoCo envs) or its `state` attribute
-    /// (classic control: `[θ, θ̇]` for Pendulum), then its observation; the episode's step count
-    /// is the TimeLimit's, not reset here.
+    /// (classic control: `[θ, θ̇]` for Pendulum), then its observation, after a reset where
+    /// there was none yet; the episode's step count is the TimeLimit's, not reset here.
     fn set_state(&mut self, qpos: &[f64], qvel: &[f64]) -> Result<Vec<f64>> {
+        if !self.started {
+            // An episode starts from the given state, as the built-in tasks' set_state does.
+            self.reset_with(None)?;
+        }
         let mut body = self.index.to_le_bytes().to_vec();
         body.extend_from_slice(&(qpos.len() as u32).to_le_bytes());
         for v in qpos.iter().chain(qvel) {
