@@ -123,6 +123,17 @@ fn a_run_on_gymnasiums_pendulum_trains_evaluates_and_repeats_bit_for_bit() {
     let j: serde_json::Value = serde_json::from_slice(o.stdout.rsplit(|&c| c == b'\n').nth(1).unwrap()).unwrap();
     assert_eq!(j["episodes"], 2, "{j}");
     assert!(j["mean_return"].as_f64().unwrap() < 0.0, "{j}");
+    // A classic-control env draws with pygame, at its own size, which the video must take.
+    let mp4 = tmp.path().join("pendulum.mp4");
+    let mut video = eval.to_vec();
+    video.extend(["--video", mp4.to_str().unwrap()].map(String::from));
+    let o = moderate(None, &video);
+    let e = stderr(&o);
+    assert!(!o.status.success() && e.contains("draws 500x500 frames") && e.contains("--video-size 500x500"), "{e}");
+    video.extend(["--video-size", "500x500"].map(String::from));
+    let o = moderate(None, &video);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(crate::video::decode(&mp4).frames.len(), 2 * 201, "two 200-step episodes and their first frames");
 }
 
 #[test]

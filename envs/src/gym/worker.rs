@@ -68,6 +68,9 @@ impl Worker {
             // Frames for videos come from MuJoCo's headless EGL context, as the built-in
             // tasks' do (a user's own setting wins).
             .env("MUJOCO_GL", std::env::var_os("MUJOCO_GL").unwrap_or_else(|| "egl".into()))
+            // pygame (classic-control frames) without a display, and without its greeting.
+            .env("SDL_VIDEODRIVER", std::env::var_os("SDL_VIDEODRIVER").unwrap_or_else(|| "dummy".into()))
+            .env("PYGAME_HIDE_SUPPORT_PROMPT", "1")
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
