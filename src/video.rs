@@ -116,9 +116,9 @@ pub fn record_episodes(
     let target = check_out(out, &[], true)?;
     check_size(size).map_err(|e| anyhow!(e))?;
     // The built-in MuJoCo tasks are drawn here; a Gymnasium env made for a video draws its own.
-    let mut renderer = match env.rgb_frame() {
-        None => Some(Renderer::new(env, size.0, size.1)?),
-        Some(_) => None,
+    let mut renderer = match env.draws_frames() {
+        false => Some(Renderer::new(env, size.0, size.1)?),
+        true => None,
     };
     let mut encoder = H264::new(size, env.dt())?;
     let (mut steps, mut returns) = (vec![0], vec![0.0]);
@@ -162,7 +162,7 @@ pub fn record_episodes(
 
 /// Refuses an env that cannot be recorded (one without a MuJoCo model), naming it.
 pub fn renderable(env: &dyn Env, id: &str) -> Result<()> {
-    if env.mujoco_sim().is_none() && env.rgb_frame().is_none() {
+    if env.mujoco_sim().is_none() && !env.draws_frames() {
         bail!("{id} has no MuJoCo renderer (it is not a MuJoCo env): --video needs one");
     }
     Ok(())

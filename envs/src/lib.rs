@@ -133,9 +133,14 @@ pub trait Env: Send {
     fn mujoco_sim(&self) -> Option<&mujoco::Sim> {
         None
     }
-    /// The current frame as (width, height, RGB bytes, rows top to bottom), for an env that
-    /// draws its own (a Gymnasium env made for a video, [`gym::make_for_video`]); `None` for
-    /// the others (the built-in MuJoCo tasks are drawn by [`render::Renderer`]).
+    /// True for an env that draws its own frames ([`Env::rgb_frame`]): a Gymnasium env made
+    /// for a video ([`gym::make_for_video`]); the built-in MuJoCo tasks are drawn by
+    /// [`render::Renderer`].
+    fn draws_frames(&self) -> bool {
+        false
+    }
+    /// The current frame as (width, height, RGB bytes, rows top to bottom) of an env that
+    /// [`Env::draws_frames`]; `None` for the others.
     fn rgb_frame(&self) -> Option<Result<(usize, usize, Vec<u8>)>> {
         None
     }

@@ -282,6 +282,9 @@ impl Env for GymEnv {
     fn state(&self) -> (Vec<f64>, Vec<f64>) {
         (vec![], vec![])
     }
+    fn draws_frames(&self) -> bool {
+        self.renders
+    }
     fn rgb_frame(&self) -> Option<Result<(usize, usize, Vec<u8>)>> {
         if !self.renders {
             return None;
