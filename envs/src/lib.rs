@@ -217,13 +217,7 @@ impl Env for Registered {
         let Some(elapsed) = self.elapsed else {
             bail!("{}: step before reset (call reset or set_state first)", self.id);
         };
-        let n = self.action_space.size();
-        if action.len() != n {
-            bail!("{}: action has {} values, expected {n}", self.id, action.len());
-        }
-        if let Some(i) = action.iter().position(|a| !a.is_finite()) {
-            bail!("{}: action[{i}] = {} is not finite", self.id, action[i]);
-        }
+        check_action(self.id, &self.action_space, action)?;
         let (obs, reward, terminated, info) = self.task.step(action);
         let elapsed = elapsed + 1;
         self.elapsed = Some(elapsed);
@@ -233,6 +227,19 @@ impl Env for Registered {
     fn mujoco_sim(&self) -> Option<&mujoco::Sim> {
         self.task.mujoco_sim()
     }
+}
+
+/// An action of `space`'s length with every value finite, or the error naming the env and
+/// the index: what every env checks before it steps.
+pub(crate) fn check_action(id: &str, space: &Space, action: &[f64]) -> Result<()> {
+    let n = space.size();
+    if action.len() != n {
+        bail!("{id}: action has {} values, expected {n}", action.len());
+    }
+    if let Some(i) = action.iter().position(|a| !a.is_finite()) {
+        bail!("{id}: action[{i}] = {} is not finite", action[i]);
+    }
+    Ok(())
 }
 
 /// Every registered id, in the order `moderate env list` prints them.

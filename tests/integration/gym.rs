@@ -51,6 +51,8 @@ class Unbounded(Faulty):
         super().__init__()
         self.action_space = gym.spaces.Box(-np.inf, np.inf, (1,), np.float32)
 
+gym.register(id="UserReach-v0", entry_point="user_envs:Faulty", max_episode_steps=20)
+
 class Keyed(Faulty):
     def __init__(self):
         super().__init__()
@@ -68,6 +70,10 @@ fn command(python_path: Option<&Path>, args: &[String]) -> Command {
         c.env("PYTHONPATH", p);
     }
     c
+}
+
+fn text_of(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
 }
 
 fn stderr(o: &Output) -> String {
@@ -183,7 +189,7 @@ fn what_cannot_be_trained_on_is_refused_before_the_run_directory_exists() {
     let cases = [
         ("gym:CartPole-v1", "action space is Discrete(2)"),
         ("gym:user_envs:Unbounded", "unbounded at index 0"),
-        ("gym:user_envs:Faulty", "no time limit"),
+        ("gym:user_envs:Faulty", "no time limit (its spec names no max_episode_steps and no TimeLimit wraps it): give it one with --env-options max_episode_steps=N"),
         ("gym:user_envs:Keyed", "observation space is Dict("),
         ("gym:NoSuchEnv-v0", "NameNotFound"),
     ];
@@ -194,6 +200,9 @@ fn what_cannot_be_trained_on_is_refused_before_the_run_directory_exists() {
         assert!(!o.status.success() && e.contains(env) && e.contains(said), "{env}: {e}");
         assert!(!out.exists(), "{env}: the run directory was made");
     }
+    // An id the user's module registers when imported (`module:Id`), its TimeLimit its own.
+    let o = moderate(Some(tmp.path()), &["env", "info", "gym:user_envs:UserReach-v0"].map(String::from));
+    assert!(o.status.success() && text_of(&o).contains("max_episode_steps: 20"), "{}", stderr(&o));
     // A missing Python, named by the environment variable or by the config field's flag.
     let never = tmp.path().join("never");
     let args = small::train_args("sac", "gym:Pendulum-v1", 400, &[("--out", never.to_str().unwrap())]);

@@ -156,7 +156,7 @@ fn make_with(id: &str, options: &Options, render: Option<(usize, usize)>) -> Res
     let Some(limit) = facts["max_episode_steps"].as_u64().filter(|&n| n > 0) else {
         bail!(
             "{id}: the env has no time limit (its spec names no max_episode_steps and no TimeLimit wraps it): \
-             give it one with --env-option max_episode_steps=N"
+             give it one with --env-options max_episode_steps=N"
         );
     };
     Ok(Box::new(GymEnv {
@@ -279,6 +279,7 @@ impl Env for GymEnv {
         let reply = self.call(worker::SET_STATE, &body, "set_state")?;
         self.observation(&reply)
     }
+    /// Empty: a Gymnasium env's state is not read back (its `set_state` is written to only).
     fn state(&self) -> (Vec<f64>, Vec<f64>) {
         (vec![], vec![])
     }
@@ -306,13 +307,7 @@ impl Env for GymEnv {
         Some(frame())
     }
     fn step(&mut self, action: &[f64]) -> Result<Step> {
-        let n = self.action_space.size();
-        if action.len() != n {
-            bail!("{}: action has {} values, expected {n}", self.id, action.len());
-        }
-        if let Some(i) = action.iter().position(|a| !a.is_finite()) {
-            bail!("{}: action[{i}] = {} is not finite", self.id, action[i]);
-        }
+        crate::check_action(&self.id, &self.action_space, action)?;
         let mut body = self.index.to_le_bytes().to_vec();
         for a in action {
             body.extend_from_slice(&a.to_le_bytes());

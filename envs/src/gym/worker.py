@@ -1,6 +1,7 @@
 """The Gymnasium worker of one moderate run: hosts every env the run makes, on requests over
 its stdin, replies on its stdout (protocol in envs/src/gym/mod.rs). Stdout carries only
 frames; anything the envs print goes to stderr."""
+import importlib
 import json
 import os
 import struct
@@ -54,31 +55,44 @@ def space_facts(space, np):
     return facts
 
 
+def unregistered(cls, gym, kwargs):
+    """`package.module:EnvClass` made as gym.make makes a registered env: its TimeLimit from
+    `max_episode_steps`, then the order checks."""
+    limit = kwargs.pop("max_episode_steps", None)
+    env = cls(**kwargs)
+    if limit is not None:
+        env = gym.wrappers.TimeLimit(env, max_episode_steps=int(limit))
+    return gym.wrappers.OrderEnforcing(env)
+
+
 def make(request, gym, np):
     env_id = request["id"]
     options = request["options"]
-    if ":" in env_id and env_id.split(":", 1)[1] not in gym.registry:
-        # `package.module:EnvClass`: an unregistered class, made as gym.make makes a
-        # registered one (its TimeLimit from `max_episode_steps`, then the order checks).
-        import importlib
+    # `module:Name`: importing the module registers its ids (`my_pkg.envs:Reach-v0`) or holds
+    # a class nobody registered (`my_pkg.envs:Reach`).
+    module, _, name = env_id.rpartition(":")
+    if module:
+        importlib.import_module(module)
+    if module and name not in gym.registry:
+        cls = getattr(sys.modules[module], name)
 
-        module, name = env_id.split(":", 1)
-        cls = getattr(importlib.import_module(module), name)
-        limit = options.pop("max_episode_steps", None)
-        env = cls(**options)
-        if limit is not None:
-            env = gym.wrappers.TimeLimit(env, max_episode_steps=int(limit))
-        env = gym.wrappers.OrderEnforcing(env)
-    elif "render" in request:
+        def construct(**kwargs):
+            return unregistered(cls, gym, kwargs)
+    else:
+
+        def construct(**kwargs):
+            return gym.make(env_id, **kwargs)
+
+    if "render" in request:
         # For a video: RGB frames of the requested size where the env takes `width` and
         # `height` (Gymnasium's MuJoCo envs), else of its own size.
         width, height = request["render"]
         try:
-            env = gym.make(env_id, render_mode="rgb_array", width=width, height=height, **options)
+            env = construct(render_mode="rgb_array", width=width, height=height, **options)
         except TypeError:
-            env = gym.make(env_id, render_mode="rgb_array", **options)
+            env = construct(render_mode="rgb_array", **options)
     else:
-        env = gym.make(env_id, **options)
+        env = construct(**options)
     spec = env.spec
     limit = None
     if spec is not None and spec.max_episode_steps is not None:
