@@ -1,7 +1,9 @@
 //! `DotForms`: a network's forward dots and the VJP's transposed and outer-product dots, written
-//! as broadcast multiplies and canonical (m, k) x (k, n) dots, give XLA's results: the outer
-//! products bit for bit (one product per element, no sum), the canonical dots to f32
-//! accumulation-order noise; and the lowered text has the rewritten forms.
+//! as broadcast multiplies, canonical (m, k) x (k, n) dots or without a transposed lhs (the
+//! default), give the traced dots' results: the outer products bit for bit (one product per
+//! element, no sum), the others to f32 accumulation-order noise; and the lowered text has the
+//! rewritten forms. (That the default's bits do not depend on XLA's thread count is checked on
+//! whole runs, `tests/integration/dot_backend.rs`, as the count is fixed per process.)
 
 mod common;
 use common::{client, run, Host, Rng};
@@ -44,32 +46,53 @@ fn lowered(forms: DotForms) -> String {
     with_dot_forms(forms, || graphs::lower::lower_module(&g, &outs, &[])).unwrap()
 }
 
+const TRACED: DotForms = DotForms::AS_TRACED;
+
 #[test]
-fn rewritten_dots_give_xlas_results() {
-    let outer = DotForms { outer_as_multiply: true, canonical: false };
-    let canonical = DotForms { outer_as_multiply: false, canonical: true };
+fn rewritten_dots_give_the_traced_dots_results() {
+    let outer = DotForms { outer_as_multiply: true, ..TRACED };
+    let canonical = DotForms { canonical: true, ..TRACED };
     for seeds in [None, Some(1), Some(3)] {
-        let plain = outputs(DotForms::default(), seeds);
+        let plain = outputs(TRACED, seeds);
         let as_outer = outputs(outer, seeds);
         for (i, (a, b)) in as_outer.iter().zip(&plain).enumerate() {
             assert_eq!(a.data, b.data, "seeds {seeds:?}: output {i} changed when outer products became multiplies");
         }
-        let as_canonical = outputs(canonical, seeds);
-        for (i, (a, b)) in as_canonical.iter().zip(&plain).enumerate() {
-            let scale = b.data.iter().map(|x| x.abs()).fold(1e-30, f64::max);
-            let err = a.data.iter().zip(&b.data).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max) / scale;
-            assert!(err < 1e-5, "seeds {seeds:?}: output {i} differs by {err:.2e} with canonical dots");
+        for (name, forms) in [("canonical", canonical), ("default", DotForms::default())] {
+            for (i, (a, b)) in outputs(forms, seeds).iter().zip(&plain).enumerate() {
+                let scale = b.data.iter().map(|x| x.abs()).fold(1e-30, f64::max);
+                let err = a.data.iter().zip(&b.data).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max) / scale;
+                assert!(err < 1e-5, "seeds {seeds:?}: output {i} differs by {err:.2e} with {name} dots");
+            }
         }
     }
+}
+
+/// The default lowering has no dot that contracts its lhs's second-last axis (XLA:CPU runs that
+/// form on its own dot, whose bits change with the thread count): the weight gradient x^T dy,
+/// traced as such a dot, is written with its smaller side transposed behind a barrier.
+#[test]
+fn the_default_lowering_has_no_transposed_lhs_dot() {
+    let dots = |text: &str| -> Vec<String> {
+        text.lines().filter(|l| l.contains("stablehlo.dot_general")).map(|l| l.trim().to_string()).collect()
+    };
+    let traced = lowered(TRACED);
+    let default = lowered(DotForms::default());
+    // Seed axis first: the lhs's second-last axis is 1.
+    let lhs_transposed = |line: &String| line.contains("contracting_dims = [1] x");
+    assert!(dots(&traced).iter().any(lhs_transposed), "{traced}");
+    assert_eq!(dots(&default).len(), dots(&traced).len(), "{default}");
+    assert!(!dots(&default).iter().any(lhs_transposed), "{default}");
+    assert!(default.matches("stablehlo.optimization_barrier").count() >= 1, "{default}");
 }
 
 #[test]
 fn the_lowered_text_has_the_rewritten_forms() {
     let count = |text: &str, what: &str| text.matches(what).count();
-    let plain = lowered(DotForms::default());
-    let outer = lowered(DotForms { outer_as_multiply: true, canonical: false });
+    let plain = lowered(TRACED);
+    let outer = lowered(DotForms { outer_as_multiply: true, ..TRACED });
     // With outer products as multiplies too: a canonical rewrite leaves k = 1 alone.
-    let canonical = lowered(DotForms { outer_as_multiply: true, canonical: true });
+    let canonical = lowered(DotForms { outer_as_multiply: true, canonical: true, ..TRACED });
     // d relu-output = d y (k = 1) x w2^T: one dot fewer, one multiply more.
     assert_eq!(count(&outer, "stablehlo.dot_general"), count(&plain, "stablehlo.dot_general") - 1, "{outer}");
     assert_eq!(count(&outer, "stablehlo.multiply"), count(&plain, "stablehlo.multiply") + 1, "{outer}");

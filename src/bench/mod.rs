@@ -269,8 +269,9 @@ pub struct TrainBenchArgs {
     /// The library of the matmuls (the config field `dot_backend`).
     #[arg(long, value_enum, value_delimiter = ',', default_value = "xla")]
     pub dot_backend: Vec<crate::config::DotBackend>,
-    /// How XLA's dots are written (`graphs::prims::DotForms`): as traced, outer products as
-    /// multiplies, transposed operands made canonical, or both.
+    /// How XLA's dots are written (`graphs::prims::DotForms`): plain (the trainer's: no
+    /// transposed-lhs dot, so the bits do not depend on the threads), as traced, outer products
+    /// as multiplies, transposed operands made canonical, or both.
     #[arg(long, value_enum, value_delimiter = ',', default_value = "plain")]
     pub dot_forms: Vec<FormsArg>,
     /// Alternating rounds of a comparison (several variants).
@@ -289,6 +290,7 @@ pub struct TrainBenchArgs {
 #[derive(clap::ValueEnum, Clone, Copy, Debug)]
 pub enum FormsArg {
     Plain,
+    Traced,
     Outer,
     Canonical,
     Both,
@@ -297,12 +299,13 @@ pub enum FormsArg {
 impl FormsArg {
     fn forms(self) -> graphs::prims::DotForms {
         let (outer_as_multiply, canonical) = match self {
+            FormsArg::Traced => return graphs::prims::DotForms::AS_TRACED,
             FormsArg::Plain => (false, false),
             FormsArg::Outer => (true, false),
             FormsArg::Canonical => (false, true),
             FormsArg::Both => (true, true),
         };
-        graphs::prims::DotForms { outer_as_multiply, canonical }
+        graphs::prims::DotForms { outer_as_multiply, canonical, ..Default::default() }
     }
 }
 

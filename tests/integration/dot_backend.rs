@@ -186,17 +186,17 @@ fn checkpoint_tensors(run: &Path) -> Vec<(String, Vec<u8>)> {
     out
 }
 
-/// On oneDNN a run's bits do not depend on XLA's thread count: SAC at the paper's sizes on
-/// Hopper-v4, 100 updates, at 1 and 2 threads, gives the same checkpoint and metrics. (On XLA's
-/// own dot they differ, from dots such as the actor head's weight gradient, [256, 256]^T x
-/// [256, 6]; docs/reproducing.md.)
+/// A run's bits do not depend on XLA's thread count, on either backend: SAC (a Gaussian actor)
+/// and TD3 (a deterministic one) at the paper's sizes on Hopper-v4, 100 updates, give the same
+/// checkpoint and metrics at 1 thread as at 2 and 4. (XLA's dot of the traced weight-gradient
+/// form did not: 85 of SAC's 102 tensors differed at 2 threads; docs/reproducing.md.)
 #[test]
-fn an_onednn_run_has_the_same_bits_at_one_and_two_xla_threads() {
+fn runs_have_the_same_bits_at_any_xla_thread_count() {
     let dir = tempfile::tempdir().unwrap();
-    let train = |backend: &str, threads: &str| {
-        let out = dir.path().join(format!("{backend}-{threads}"));
+    let train = |algo: &str, backend: &str, threads: &str| {
+        let out = dir.path().join(format!("{algo}-{backend}-{threads}"));
         let o = Command::new(env!("CARGO_BIN_EXE_moderate"))
-            .args(["train", "--algo", "sac", "--env", "Hopper-v4", "--steps", "400", "--learning-starts", "300"])
+            .args(["train", "--algo", algo, "--env", "Hopper-v4", "--steps", "400", "--learning-starts", "300"])
             .args(["--dot-backend", backend, "--quiet", "--out"])
             .arg(&out)
             .env("PJRT_NPROC", threads)
@@ -206,10 +206,17 @@ fn an_onednn_run_has_the_same_bits_at_one_and_two_xla_threads() {
         assert_eq!(summary(&out)["matmuls"]["xla_threads"], threads.parse::<u64>().unwrap());
         out
     };
-    let (one, two) = (train("onednn", "1"), train("onednn", "2"));
-    assert_eq!(summary(&one)["matmuls"]["backend"], "onednn");
-    let (a, b) = (checkpoint_tensors(&one), checkpoint_tensors(&two));
-    let differing: Vec<&String> = a.iter().zip(&b).filter(|(x, y)| x != y).map(|(x, _)| &x.0).collect();
-    assert!(a.len() > 50 && differing.is_empty(), "{} of {} tensors differ: {differing:?}", differing.len(), a.len());
-    assert_eq!(deterministic_metrics(&one), deterministic_metrics(&two));
+    for (algo, backend, threads) in [("sac", "xla", "4"), ("td3", "xla", "2"), ("sac", "onednn", "2")] {
+        let (one, more) = (train(algo, backend, "1"), train(algo, backend, threads));
+        assert_eq!(summary(&one)["matmuls"]["backend"], backend);
+        let (a, b) = (checkpoint_tensors(&one), checkpoint_tensors(&more));
+        let differing: Vec<&String> = a.iter().zip(&b).filter(|(x, y)| x != y).map(|(x, _)| &x.0).collect();
+        assert!(
+            a.len() > 30 && differing.is_empty(),
+            "{algo} on {backend} at {threads} threads: {} of {} tensors differ: {differing:?}",
+            differing.len(),
+            a.len()
+        );
+        assert_eq!(deterministic_metrics(&one), deterministic_metrics(&more), "{algo} on {backend}");
+    }
 }

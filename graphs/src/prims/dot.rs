@@ -221,8 +221,10 @@ pub fn dot_general_lower(
         return;
     }
     let f32_operands = in_avals.iter().all(|a| a.dtype == DType::F32);
-    if let Some(form) = matmul_form(in_avals, lb, rb, lc, rc).filter(|_| f32_operands) {
-        if DOT_FORMS.with(|f| f.get()) != DotForms::default() && rewritten_dot(em, ins, in_avals, out, out_aval, form) {
+    let forms = DOT_FORMS.with(|f| f.get());
+    let f32_form = matmul_form(in_avals, lb, rb, lc, rc).filter(|_| f32_operands);
+    if let Some(form) = f32_form {
+        if (forms.outer_as_multiply || forms.canonical) && rewritten_dot(em, ins, in_avals, out, out_aval, form) {
             return;
         }
     }
@@ -240,6 +242,10 @@ pub fn dot_general_lower(
             return;
         }
     }
+    if let Some((true, transpose_b)) = matmul_form(in_avals, lb, rb, lc, rc).filter(|_| forms.thread_invariant) {
+        untransposed_lhs_dot(em, ins, in_avals, out, out_aval, transpose_b);
+        return;
+    }
     let l = |v: &[usize]| v.iter().map(|a| a.to_string()).collect::<Vec<_>>().join(", ");
     let batch = if lb.is_empty() { String::new() } else { format!("batching_dims = [{}] x [{}], ", l(lb), l(rb)) };
     em.line(&format!(
@@ -254,10 +260,11 @@ pub fn dot_general_lower(
     ));
 }
 
-/// How XLA-lowered dots are written: as they are traced, or rewritten into forms XLA:CPU may
-/// run faster (measured by `moderate bench train --dot-forms`). A rewritten dot stays on XLA's
-/// dot under the `OneDnn` backend too.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+/// How XLA-lowered dots are written. The default makes every dot's bits independent of XLA's
+/// thread count (`thread_invariant`, any dtype); the other forms are f32 rewrites XLA:CPU may
+/// run faster (measured by `moderate bench train --dot-forms`), and a dot they rewrite stays on
+/// XLA's dot under the `OneDnn` backend too.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct DotForms {
     /// A dot contracting one axis of size 1 (an outer product) as a broadcast multiply: the same
     /// products, no GEMM call.
@@ -265,10 +272,28 @@ pub struct DotForms {
     /// A dot contracting the lhs's second-last or the rhs's last axis with that operand
     /// transposed first, so XLA's dot sees (.., m, k) x (.., k, n).
     pub canonical: bool,
+    /// No dot on XLA's dot contracts its lhs's second-last axis (the (k, m) x (k, n) form of
+    /// every weight gradient, k the batch): XLA:CPU keeps that form as its own `dot`, whose
+    /// bits change with the thread count at many shapes (as a split of k over threads would;
+    /// not traced into XLA), where it sends the (m, k) forms to YNNPACK fusions, whose bits do
+    /// not. Measured: `graphs/examples/thread_bits`.
+    pub thread_invariant: bool,
+}
+
+impl DotForms {
+    /// Every dot as it was traced.
+    pub const AS_TRACED: DotForms = DotForms { outer_as_multiply: false, canonical: false, thread_invariant: false };
+}
+
+impl Default for DotForms {
+    fn default() -> Self {
+        DotForms { thread_invariant: true, ..DotForms::AS_TRACED }
+    }
 }
 
 thread_local! {
-    static DOT_FORMS: Cell<DotForms> = const { Cell::new(DotForms { outer_as_multiply: false, canonical: false }) };
+    static DOT_FORMS: Cell<DotForms> =
+        const { Cell::new(DotForms { outer_as_multiply: false, canonical: false, thread_invariant: true }) };
 }
 
 /// Run `f` (a lowering or a compile) with dots written in `forms`; restored afterwards.
@@ -317,31 +342,104 @@ fn rewritten_dot(
         return true;
     }
     if forms.canonical && (transpose_a || transpose_b) && k > 1 {
-        // The operand with its last two axes swapped, if `swap`, else as it is.
-        let mut last_two_swapped = |name: &str, x: &Aval, swap: bool| -> (String, Aval) {
-            if !swap {
-                return (name.to_string(), x.clone());
+        let swap_if = |em: &mut Emitter, name: &str, x: &Aval, swap: bool| {
+            if swap {
+                last_two_swapped(em, name, x)
+            } else {
+                (name.to_string(), x.clone())
             }
-            let mut shape = x.shape.clone();
-            shape.swap(r - 2, r - 1);
-            let t = Aval::new(DType::F32, &shape);
-            let perm = if r == 2 { "1, 0" } else { "0, 2, 1" };
-            let out = em.tmp();
-            em.line(&format!("{out} = stablehlo.transpose {name}, dims = [{perm}] : ({}) -> {}", x.mlir(), t.mlir()));
-            (out, t)
         };
-        let (l, la) = last_two_swapped(&ins[0], a, transpose_a);
-        let (rr, ra) = last_two_swapped(&ins[1], b, transpose_b);
-        let batch = if r == 3 { "batching_dims = [0] x [0], " } else { "" };
-        em.line(&format!(
-            "{out} = stablehlo.dot_general {l}, {rr}, {batch}contracting_dims = [{}] x [{}] : ({}, {}) -> {}",
-            r - 1,
-            r - 2,
-            la.mlir(),
-            ra.mlir(),
-            out_aval.mlir()
-        ));
+        let (l, la) = swap_if(em, &ins[0], a, transpose_a);
+        let (rr, ra) = swap_if(em, &ins[1], b, transpose_b);
+        matmul_line(em, out, (&l, &la), (&rr, &ra), out_aval, false);
         return true;
     }
     false
+}
+
+/// A dot of form (k, m) x (k, n), or (k, m) x (n, k), written without that lhs form: with the
+/// lhs transposed first, or, where fewer elements move, as the transpose of B' A (B' = B^T, or
+/// B itself when it is (n, k)), a dot with the (n, k) operand as its lhs. Batch axis, if any:
+/// the first.
+fn untransposed_lhs_dot(
+    em: &mut Emitter,
+    ins: &[String],
+    in_avals: &[Aval],
+    out: &str,
+    out_aval: &Aval,
+    transpose_b: bool,
+) {
+    let (a, b) = (&in_avals[0], &in_avals[1]);
+    let r = a.rank();
+    let (k, m) = (a.shape[r - 2], a.shape[r - 1]);
+    let n = out_aval.shape[r - 1];
+    let rhs_moved = if transpose_b { m * n } else { k * n + m * n };
+    if k * m <= rhs_moved {
+        let (l, la) = last_two_swapped(em, &ins[0], a);
+        matmul_line(em, out, (&l, &la), (&ins[1], b), out_aval, transpose_b);
+        return;
+    }
+    let (lhs, lhs_aval) = if transpose_b { (ins[1].clone(), b.clone()) } else { last_two_swapped(em, &ins[1], b) };
+    let mut swapped_shape = out_aval.shape.clone();
+    swapped_shape.swap(r - 2, r - 1);
+    let swapped = Aval::new(out_aval.dtype, &swapped_shape);
+    let product = em.tmp();
+    matmul_line(em, &product, (&lhs, &lhs_aval), (&ins[0], a), &swapped, false);
+    // The barrier keeps XLA from folding the transpose into the dot as an output layout.
+    let held = em.tmp();
+    em.line(&format!("{held} = stablehlo.optimization_barrier {product} : {}", swapped.mlir()));
+    em.line(&format!(
+        "{out} = stablehlo.transpose {held}, dims = [{}] : ({}) -> {}",
+        swap_perm(r),
+        swapped.mlir(),
+        out_aval.mlir()
+    ));
+}
+
+fn swap_perm(rank: usize) -> &'static str {
+    if rank == 2 {
+        "1, 0"
+    } else {
+        "0, 2, 1"
+    }
+}
+
+/// `x` with its last two axes swapped, behind an optimization barrier: without it XLA folds the
+/// transpose back into the dot that reads it, as the contracted axis.
+fn last_two_swapped(em: &mut Emitter, name: &str, x: &Aval) -> (String, Aval) {
+    let r = x.rank();
+    let mut shape = x.shape.clone();
+    shape.swap(r - 2, r - 1);
+    let t = Aval::new(x.dtype, &shape);
+    let (swapped, held) = (em.tmp(), em.tmp());
+    em.line(&format!(
+        "{swapped} = stablehlo.transpose {name}, dims = [{}] : ({}) -> {}",
+        swap_perm(r),
+        x.mlir(),
+        t.mlir()
+    ));
+    em.line(&format!("{held} = stablehlo.optimization_barrier {swapped} : {}", t.mlir()));
+    (held, t)
+}
+
+/// `out = l r` with the lhs contracted on its last axis and the rhs on its second-last, or on
+/// its last if `transpose_b`; a rank-3 pair batched on its first axis.
+fn matmul_line(
+    em: &mut Emitter,
+    out: &str,
+    (l, la): (&str, &Aval),
+    (rr, ra): (&str, &Aval),
+    out_aval: &Aval,
+    transpose_b: bool,
+) {
+    let r = la.rank();
+    let batch = if r == 3 { "batching_dims = [0] x [0], " } else { "" };
+    let rhs_contract = if transpose_b { r - 1 } else { r - 2 };
+    em.line(&format!(
+        "{out} = stablehlo.dot_general {l}, {rr}, {batch}contracting_dims = [{}] x [{rhs_contract}] : ({}, {}) -> {}",
+        r - 1,
+        la.mlir(),
+        ra.mlir(),
+        out_aval.mlir()
+    ));
 }
