@@ -62,9 +62,9 @@ pub enum SweepCommand {
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
-        /// XLA's threads per run (`PJRT_NPROC` for its client). A run's bits depend on this
-        /// count and on nothing else about where it ran, so every way of running a plan (in
-        /// order, side by side, as Slurm tasks) gives its rows the same bits at the same count.
+        /// XLA's threads per run (`PJRT_NPROC` for its client). A run's bits depend neither on
+        /// this count nor on where it ran, so every way of running a plan (in order, side by
+        /// side, as Slurm tasks) gives its rows the same bits.
         #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=4096))]
         threads: u64,
         /// Runs trained side by side, each in a process of its own pinned to `--threads` CPUs

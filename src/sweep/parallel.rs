@@ -6,7 +6,7 @@
 //! batch, an update of a few hundred microseconds), so a second core helps it little, while a
 //! second run on that core doubles the work done (docs/benchmarks.md, "Runs side by side"). A
 //! process per run keeps every run's state, signals and lock exactly those of a run trained
-//! alone, and a run's bits depend only on its thread count, never on which CPU it got
+//! alone, and a run's bits depend neither on its thread count nor on which CPU it got
 //! (`graphs::pjrt::threads`), so a row's result does not depend on the slot it ran in.
 //!
 //! The workers are the parent's children in its process group: a Ctrl-C reaches them all at

@@ -44,8 +44,8 @@ pub struct SlurmArgs {
     /// maximum is enough.
     #[arg(long)]
     pub time: Option<String>,
-    /// CPUs per task, and XLA's threads in its run (`sweep run --threads`): a run's bits
-    /// depend on that count, so the default, 1, gives the bits of a local `sweep run`.
+    /// CPUs per task, and XLA's threads in its run (`sweep run --threads`); a run's bits do
+    /// not depend on that count.
     #[arg(long, default_value_t = 1)]
     pub cpus_per_task: usize,
     /// Memory per task in Slurm's syntax (`16G`, `12000M`); default: the largest estimated

@@ -114,7 +114,7 @@ impl Matmuls {
     /// oneDNN implementations this process created (e.g. `brg:avx512_core_amx`), which exist
     /// only once a program has run, the note of a fall-back (or `null`), the CPU's line
     /// ([`graphs::cpu::describe`]: what the kernels could use), and XLA's thread count and the
-    /// CPUs the process was allowed (the count is part of a run's bits: `graphs::pjrt::threads`).
+    /// CPUs the process was allowed (`graphs::pjrt::threads`).
     pub fn record(&self) -> serde_json::Value {
         let kernels = match self.backend {
             DotBackend::Xla => vec![],

@@ -1,6 +1,7 @@
 //! What ran in each session of a run: the steps it trained, the PJRT plugin, the matmul
 //! precision, the library that ran the matmuls (after any fall-back), the CPU and XLA's thread
-//! count. A run's bits depend on all of them, so a run resumed under other ones is not the
+//! count. A run's bits depend on the first four (on the thread count too, for builds before
+//! `graphs::prims::DotForms::thread_invariant`), so a run resumed under other ones is not the
 //! computation one uninterrupted session would have been. The records go to `summary.json`
 //! and, with each checkpoint, to `checkpoints/loop_usage.json`, so that a session killed after a
 //! checkpoint is still recorded up to it. A resume under settings other than the previous
@@ -45,7 +46,7 @@ impl SessionRecord {
         }
     }
 
-    /// The settings a run's bits depend on, by name, as written in the notes.
+    /// The settings a run's bits may depend on, by name, as written in the notes.
     fn settings(&self) -> [(&'static str, String); 5] {
         [
             ("plugin", self.plugin.clone()),

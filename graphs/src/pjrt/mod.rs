@@ -16,8 +16,8 @@
 //! * unknown `XLA_FLAGS` abort the process, so this layer never sets or forwards them (doc §7.1),
 //!   and refuses an `XLA_FLAGS` in the environment that names a flag the plugin lacks
 //!   (`xla_flags.rs`) before loading the plugin;
-//! * the CPU plugins size their thread pool from `PJRT_NPROC`, and a run's bits depend on it, so
-//!   the count is checked and readable here (`threads.rs`).
+//! * the CPU plugins size their thread pool from `PJRT_NPROC`, so the count is checked and
+//!   readable here (`threads.rs`).
 
 mod buffer;
 mod cache;

@@ -3,15 +3,12 @@
 //!
 //! The CPU plugins size their intra-op thread pool when the client is created: from
 //! `PJRT_NPROC`, else `NPROC`, when one holds an integer, else from the CPUs of the process's
-//! affinity mask (both plugins carry the two names). The pool's size is part of a run's
-//! numerics, not only of its speed: the same 3,000-step SAC run on Hopper-v4 ends in other bits
-//! with 2 threads than with 1 (also with `--xla_cpu_multi_thread_eigen=false`), while any
-//! pinning at the same count gives the same bits (measured on a 2-core AMD EPYC:
-//! `PJRT_NPROC=1` on both cores equals `taskset -c 0`, and `PJRT_NPROC=2` under `taskset -c 0`
-//! equals the unpinned run). The cause is at run time, in some of the dots XLA keeps as its own
-//! `dot`; `dot_backend = "onednn"` runs have the same bits at any count (docs/reproducing.md).
-//! So the count is checked here before a plugin is loaded (a pool of
-//! 0 threads would not run) and recorded with each run.
+//! affinity mask (both plugins carry the two names). The pool's size sets a run's speed, not its
+//! bits: XLA's own `dot` of the (k, m) x (k, n) form gave other bits at other counts, and the
+//! lowering writes no such dot (`prims::DotForms::thread_invariant`, docs/reproducing.md), so
+//! SAC, TD3, TQC and MAC runs on Hopper-v4 have the same checkpoints at 1, 2 and 4 threads and
+//! under any pinning. The count is checked here before a plugin is loaded (a pool of 0 threads
+//! would not run) and recorded with each run.
 
 use anyhow::{bail, Result};
 
