@@ -57,8 +57,12 @@ fn time_dots(client: &Client, dots: &[Dot], backend: DotBackend) -> Result<Vec<f
                 let (l, r) = (g.input_aval(&d.lhs), g.input_aval(&d.rhs));
                 outs.push(d.prim.clone().bind(&g, &[&l, &r]));
             }
-            let exe = graphs::prims::with_dot_backend(backend, || {
-                graphs::prims::with_onednn_every_dot(|| graphs::jit::compile(client, &g, &outs, &[]))
+            // As traced: the reference is the GEMM alone, without the transposes the trainer's
+            // lowering adds to keep its bits thread-invariant (`DotForms::thread_invariant`).
+            let exe = graphs::prims::with_dot_forms(graphs::prims::DotForms::AS_TRACED, || {
+                graphs::prims::with_dot_backend(backend, || {
+                    graphs::prims::with_onednn_every_dot(|| graphs::jit::compile(client, &g, &outs, &[]))
+                })
             })?;
             let inputs: Vec<DeviceBuffer> =
                 g.inputs().iter().map(|v| filled(client, &g.aval(*v), 0.01)).collect::<Result<_>>()?;
