@@ -186,22 +186,25 @@ fn checkpoint_tensors(run: &Path) -> Vec<(String, Vec<u8>)> {
     out
 }
 
-/// A run's bits do not depend on XLA's thread count, on either backend: SAC (a Gaussian actor)
-/// and TD3 (a deterministic one) at the paper's sizes on Hopper-v4, 100 updates, give the same
-/// checkpoint and metrics at 1 thread as at 2 and 4. (XLA's dot of the traced weight-gradient
-/// form did not: 85 of SAC's 102 tensors differed at 2 threads; docs/reproducing.md.)
+/// A run's bits depend neither on XLA's thread count nor on pinning, on either backend: SAC (a
+/// Gaussian actor) and TD3 (a deterministic one) at the paper's sizes on Hopper-v4, 100
+/// updates, give the same checkpoint and metrics at 1 thread pinned to one CPU as at 2 and 4
+/// unpinned. (XLA's dot of the traced weight-gradient form did not: 85 of SAC's 102 tensors
+/// differed at 2 threads; docs/reproducing.md.)
 #[test]
 fn runs_have_the_same_bits_at_any_xla_thread_count() {
     let dir = tempfile::tempdir().unwrap();
     let train = |algo: &str, backend: &str, threads: &str| {
         let out = dir.path().join(format!("{algo}-{backend}-{threads}"));
-        let o = Command::new(env!("CARGO_BIN_EXE_moderate"))
-            .args(["train", "--algo", algo, "--env", "Hopper-v4", "--steps", "400", "--learning-starts", "300"])
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_moderate"));
+        cmd.args(["train", "--algo", algo, "--env", "Hopper-v4", "--steps", "400", "--learning-starts", "300"])
             .args(["--dot-backend", backend, "--quiet", "--out"])
             .arg(&out)
-            .env("PJRT_NPROC", threads)
-            .output()
-            .unwrap();
+            .env("PJRT_NPROC", threads);
+        if threads == "1" {
+            pin_to_the_last_cpu(&mut cmd);
+        }
+        let o = cmd.output().unwrap();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         assert_eq!(summary(&out)["matmuls"]["xla_threads"], threads.parse::<u64>().unwrap());
         out
@@ -218,5 +221,26 @@ fn runs_have_the_same_bits_at_any_xla_thread_count() {
             a.len()
         );
         assert_eq!(deterministic_metrics(&one), deterministic_metrics(&more), "{algo} on {backend}");
+        assert_eq!(summary(&one)["matmuls"]["cpu_affinity"].as_array().map(Vec::len), Some(1));
+    }
+}
+
+/// `cmd` runs on the last CPU of this process's affinity mask only.
+fn pin_to_the_last_cpu(cmd: &mut Command) {
+    use std::os::unix::process::CommandExt;
+    let size = std::mem::size_of::<libc::cpu_set_t>();
+    // SAFETY: a zeroed cpu_set_t is a valid empty set, filled by the kernel.
+    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+    assert_eq!(unsafe { libc::sched_getaffinity(0, size, &mut set) }, 0);
+    let last = (0..libc::CPU_SETSIZE as usize).filter(|&c| unsafe { libc::CPU_ISSET(c, &set) }).last().unwrap();
+    let mut one: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+    // SAFETY: `last` is below CPU_SETSIZE.
+    unsafe { libc::CPU_SET(last, &mut one) };
+    // SAFETY: between fork and exec the closure makes one async-signal-safe system call.
+    unsafe {
+        cmd.pre_exec(move || match libc::sched_setaffinity(0, size, &one) {
+            0 => Ok(()),
+            _ => Err(std::io::Error::last_os_error()),
+        });
     }
 }
