@@ -232,7 +232,7 @@ fn pin_to_the_last_cpu(cmd: &mut Command) {
     // SAFETY: a zeroed cpu_set_t is a valid empty set, filled by the kernel.
     let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
     assert_eq!(unsafe { libc::sched_getaffinity(0, size, &mut set) }, 0);
-    let last = (0..libc::CPU_SETSIZE as usize).filter(|&c| unsafe { libc::CPU_ISSET(c, &set) }).last().unwrap();
+    let last = (0..libc::CPU_SETSIZE as usize).rev().find(|&c| unsafe { libc::CPU_ISSET(c, &set) }).unwrap();
     let mut one: libc::cpu_set_t = unsafe { std::mem::zeroed() };
     // SAFETY: `last` is below CPU_SETSIZE.
     unsafe { libc::CPU_SET(last, &mut one) };
