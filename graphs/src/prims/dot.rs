@@ -222,8 +222,8 @@ pub fn dot_general_lower(
     }
     let f32_operands = in_avals.iter().all(|a| a.dtype == DType::F32);
     let forms = DOT_FORMS.with(|f| f.get());
-    let f32_form = matmul_form(in_avals, lb, rb, lc, rc).filter(|_| f32_operands);
-    if let Some(form) = f32_form {
+    let form = matmul_form(in_avals, lb, rb, lc, rc);
+    if let Some(form) = form.filter(|_| f32_operands) {
         if (forms.outer_as_multiply || forms.canonical) && rewritten_dot(em, ins, in_avals, out, out_aval, form) {
             return;
         }
@@ -242,7 +242,7 @@ pub fn dot_general_lower(
             return;
         }
     }
-    if let Some((true, transpose_b)) = matmul_form(in_avals, lb, rb, lc, rc).filter(|_| forms.thread_invariant) {
+    if let Some((true, transpose_b)) = form.filter(|_| forms.thread_invariant) {
         untransposed_lhs_dot(em, ins, in_avals, out, out_aval, transpose_b);
         return;
     }
@@ -283,17 +283,17 @@ pub struct DotForms {
 impl DotForms {
     /// Every dot as it was traced.
     pub const AS_TRACED: DotForms = DotForms { outer_as_multiply: false, canonical: false, thread_invariant: false };
+    const DEFAULT: DotForms = DotForms { thread_invariant: true, ..DotForms::AS_TRACED };
 }
 
 impl Default for DotForms {
     fn default() -> Self {
-        DotForms { thread_invariant: true, ..DotForms::AS_TRACED }
+        DotForms::DEFAULT
     }
 }
 
 thread_local! {
-    static DOT_FORMS: Cell<DotForms> =
-        const { Cell::new(DotForms { outer_as_multiply: false, canonical: false, thread_invariant: true }) };
+    static DOT_FORMS: Cell<DotForms> = const { Cell::new(DotForms::DEFAULT) };
 }
 
 /// Run `f` (a lowering or a compile) with dots written in `forms`; restored afterwards.
