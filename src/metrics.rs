@@ -1,29 +1,24 @@
-//! Run-directory logs: `metrics.csv` + `metrics.jsonl` (training rows), `evaluations.csv`
-//! (evaluation rows) and `bias.csv` (bias evaluations, `train/bias.rs`), with fixed, named
-//! columns. A row of `evaluations.csv` or `bias.csv` is a serde struct ([`EvalRow`],
-//! [`BiasRow`]) whose fields, in order, are the file's columns: the csv crate writes its header
-//! and rows and [`read_rows`] reads them back, all from that one definition.
+//! Run-directory logs: `metrics.csv` + `metrics.jsonl` (training rows), `evaluations.csv` and
+//! `bias.csv` (`train/bias.rs`), with fixed, named columns. A row of the last two is a serde
+//! struct ([`EvalRow`], [`BiasRow`]) whose fields, in order, are the columns: the csv crate
+//! writes header and rows and [`read_rows`] reads them back, all from that one definition.
 //!
-//! Every row is written with one `write` call straight to the file (no user-space buffer), so
-//! what a crash leaves is at most one partial last line, which [`RunLog::resume`] drops.
-//! Resuming from a checkpoint taken at step T keeps exactly the rows with `step <= T` (the host
-//! loop logs step T's rows before it checkpoints step T) and appends from there, so an
-//! interrupted-and-resumed run leaves the same files as an uninterrupted one, up to the timing
-//! columns (`updates_per_s`, `env_steps_per_s`), which measure the machine, not the run.
+//! Every row is one `write` call straight to the file (no user-space buffer), so a crash leaves
+//! at most one partial last line, which [`RunLog::resume`] drops. Resuming from a checkpoint at
+//! step T keeps exactly the rows with `step <= T` (the host loop logs step T's rows before it
+//! checkpoints step T) and appends from there, so an interrupted-and-resumed run leaves the same
+//! files as an uninterrupted one, up to the timing columns (`updates_per_s`, `env_steps_per_s`).
 //!
 //! Column names follow CleanRL's namespacing (`charts/` episodes, `losses/`, `train/` other
-//! update metrics, `perf/` speeds), all from one list ([`UpdateMetrics`]); an empty CSV cell
-//! (a key absent from the JSON line) means "not measured in this row": episode rows carry the
-//! episode's return and length, periodic rows the losses and speeds.
+//! update metrics, `perf/` speeds), from one list ([`UpdateMetrics`]); an empty CSV cell (a key
+//! absent from the JSON line) is "not measured in this row": episode rows carry the episode's
+//! return and length, periodic rows the losses and speeds.
 //!
-//! The same rows can also go to TensorBoard event files (`tensorboard.rs`), a sink set with
-//! [`RunLog::set_tensorboard`]: the tags are the column names (`metrics.csv`'s as they are,
-//! `eval/<column>` and `bias/<column>` for the columns after `step` and `seed` of
-//! `evaluations.csv` and `bias.csv`), each row one event of that seed at its step, with the
-//! cells it has.
+//! The rows can also go to TensorBoard (`tensorboard.rs`, [`RunLog::set_tensorboard`]): the tags
+//! are the column names (`eval/<column>` and `bias/<column>` for the columns after `step` and
+//! `seed` of `evaluations.csv` and `bias.csv`), each row one event of its seed at its step.
 //!
-//! Not here: when rows are written (the host loop), the progress bar. Next to read: `config.rs`
-//! (`config.toml` in the same directory).
+//! Not here: when rows are written (the host loop). Next to read: `config.rs`.
 
 use std::fmt::Write as _;
 use std::fs::{File, OpenOptions};
@@ -41,8 +36,7 @@ use crate::tensorboard::TensorBoard;
 const EPISODE_COLUMNS: [&str; 2] = ["charts/episodic_return", "charts/episodic_length"];
 const PERF_COLUMNS: [&str; 2] = ["perf/updates_per_s", "perf/env_steps_per_s"];
 
-/// The columns of `metrics.csv`, in order; also the keys of `metrics.jsonl`. The two wall-clock
-/// columns come last.
+/// The columns of `metrics.csv`, in order; also the keys of `metrics.jsonl`.
 pub fn metric_columns() -> Vec<&'static str> {
     let mut c = vec!["step", "seed"];
     c.extend(EPISODE_COLUMNS);
@@ -51,17 +45,14 @@ pub fn metric_columns() -> Vec<&'static str> {
     c
 }
 
-/// One row of `bias.csv`: one seed's bias evaluation (`train/bias.rs` says how each is made).
-/// Over the evaluation's (s_t, a_t) pairs, with G_t their discounted (soft) Monte-Carlo return
-/// and Q_t the critics' estimate: bias_t = Q_t - G_t, normalised bias_t = bias_t / max(|G_t|, 10).
-/// The fields, in order, are the columns of `bias.csv`.
+/// One row of `bias.csv`: one seed's bias evaluation (`train/bias.rs`). Over the evaluation's
+/// (s_t, a_t) pairs, with G_t their discounted (soft) Monte-Carlo return and Q_t the critics'
+/// estimate: bias_t = Q_t - G_t, normalised bias_t = bias_t / max(|G_t|, 10).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct BiasRow {
     /// Env steps of this seed when evaluated.
     pub step: u64,
-    /// The seed.
     pub seed: u64,
-    /// Episodes run.
     pub episodes: usize,
     /// (s, a) pairs kept from them.
     pub pairs: usize,
@@ -79,19 +70,16 @@ pub struct BiasRow {
     /// Mean G_t.
     #[serde(serialize_with = "display")]
     pub mean_return: f64,
-    /// Mean of bias_t.
+    /// Mean of bias_t (the stds here are population ones).
     #[serde(serialize_with = "display")]
     pub mean_bias: f64,
-    /// Population standard deviation of bias_t.
     #[serde(serialize_with = "display")]
     pub std_bias: f64,
     /// Mean |bias_t|.
     #[serde(serialize_with = "display")]
     pub mean_abs_bias: f64,
-    /// Mean of the normalised bias_t.
     #[serde(serialize_with = "display")]
     pub mean_normalised_bias: f64,
-    /// Population standard deviation of the normalised bias_t.
     #[serde(serialize_with = "display")]
     pub std_normalised_bias: f64,
 }
@@ -103,15 +91,13 @@ pub struct MetricsRow {
     pub step: u64,
     /// The seed (its value, not its index).
     pub seed: u64,
-    /// Undiscounted return of the episode that ended at `step`.
+    /// Undiscounted return and length of the episode that ended at `step`.
     pub episode_return: Option<f64>,
-    /// Length of that episode in env steps.
     pub episode_length: Option<u64>,
     /// The last update's metrics.
     pub update: UpdateMetrics<f64>,
-    /// Gradient updates per wall-clock second since the previous row.
+    /// Gradient updates and env steps (this seed) per wall-clock second since the previous row.
     pub updates_per_s: Option<f64>,
-    /// Env steps (this seed) per wall-clock second since the previous row.
     pub env_steps_per_s: Option<f64>,
 }
 
@@ -125,32 +111,23 @@ impl MetricsRow {
     }
 }
 
-/// One row of `evaluations.csv`; the fields, in order, are its columns.
+/// One row of `evaluations.csv`.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct EvalRow {
     /// Env steps of this seed when evaluated.
     pub step: u64,
-    /// The seed.
     pub seed: u64,
-    /// Mean undiscounted return over the episodes (deterministic policy).
+    /// Mean and population std of the undiscounted returns of the episodes (deterministic policy).
     #[serde(serialize_with = "display")]
     pub mean_return: f64,
-    /// Population standard deviation of those returns.
     #[serde(serialize_with = "display")]
     pub std_return: f64,
-    /// Number of episodes.
     pub episodes: usize,
 }
 
-/// Shortest text that parses back to the same f64 (Rust's `Display`); empty for `None`.
-fn cell(out: &mut String, v: Option<f64>) {
-    if let Some(v) = v {
-        let _ = write!(out, "{v}");
-    }
-}
-
-/// A float cell as [`cell`] writes it (`1`, `0.0000001`, `NaN`), so that every CSV file writes
-/// its numbers alike and as the files always had them: the csv crate's own would be `1.0`, `1e-7`.
+/// A float cell as Rust's `Display` writes it, the shortest text that parses back to the same
+/// f64 (`1`, `0.0000001`, `NaN`), as `metrics.csv` writes its cells, so that every CSV file
+/// writes its numbers alike and as they always had them: the csv crate's own would be `1.0`, `1e-7`.
 fn display<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
     s.collect_str(v)
 }
@@ -182,11 +159,7 @@ fn csv_header<T: Serialize + Default>() -> Result<String> {
 /// written, or killed while writing it, which its resume drops) is skipped instead of read.
 pub fn read_rows<T: Serialize + DeserializeOwned + Default>(path: &Path, skip_unterminated: bool) -> Result<Vec<T>> {
     let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let text = match text.rfind('\n') {
-        Some(i) if skip_unterminated => &text[..=i],
-        None if skip_unterminated => "",
-        _ => &text,
-    };
+    let text = if skip_unterminated { complete_lines(&text) } else { &text };
     let expected = csv_header::<T>()?;
     // Flexible, so that a row with a wrong number of cells is named here with its text.
     let mut reader = csv::ReaderBuilder::new().flexible(true).from_reader(text.as_bytes());
@@ -219,6 +192,11 @@ pub fn read_rows<T: Serialize + DeserializeOwned + Default>(path: &Path, skip_un
         .collect()
 }
 
+/// The newline-terminated lines of `text`: without a partial last line.
+fn complete_lines(text: &str) -> &str {
+    text.rfind('\n').map_or("", |i| &text[..=i])
+}
+
 /// An append-only line file whose lines each start with a step.
 struct LineLog {
     path: PathBuf,
@@ -248,11 +226,8 @@ impl LineLog {
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => return LineLog::create(path, header),
             Err(e) => return Err(e).with_context(|| format!("cannot read {}", path.display())),
         };
-        // Only newline-terminated lines are complete: a crash may leave a partial last one.
-        let complete = match text.rfind('\n') {
-            Some(i) => &text[..=i],
-            None => "",
-        };
+        // A crash may leave a partial last line.
+        let complete = complete_lines(&text);
         let mut lines = complete.lines();
         let mut kept = String::with_capacity(complete.len());
         if let Some(h) = header {
@@ -321,7 +296,6 @@ pub struct RunLog {
 
 /// The TensorBoard tags of `evaluations.csv` and `bias.csv` rows: the prefix, then the column.
 pub const EVAL_TAG_PREFIX: &str = "eval/";
-/// See [`EVAL_TAG_PREFIX`].
 pub const BIAS_TAG_PREFIX: &str = "bias/";
 
 /// The (tag, value) pairs of a row's measured cells (`None`: not measured, no scalar).
@@ -337,64 +311,47 @@ fn csv_scalars(prefix: &str, header: &str, line: &str) -> Vec<(String, f64)> {
 }
 
 impl RunLog {
-    /// File names inside the run directory.
+    /// File names inside the run directory. `bias.csv` is written with a header by every run,
+    /// rows only where `bias_every` is on.
     pub const METRICS_CSV: &'static str = "metrics.csv";
-    /// See [`RunLog::METRICS_CSV`].
     pub const METRICS_JSONL: &'static str = "metrics.jsonl";
-    /// See [`RunLog::METRICS_CSV`].
     pub const EVALUATIONS_CSV: &'static str = "evaluations.csv";
-    /// See [`RunLog::METRICS_CSV`]. Written with a header by every run, rows only where
-    /// `bias_every` is on.
     pub const BIAS_CSV: &'static str = "bias.csv";
+
+    /// The four logs of `dir`, each opened by `open(path, header, step_of)` (`header`: None for JSONL).
+    fn open_each(
+        dir: &Path,
+        open: impl Fn(PathBuf, Option<&str>, fn(&str) -> Option<u64>) -> Result<LineLog>,
+    ) -> Result<RunLog> {
+        Ok(RunLog {
+            metrics_csv: open(dir.join(Self::METRICS_CSV), Some(&metric_columns().join(",")), csv_step)?,
+            metrics_jsonl: open(dir.join(Self::METRICS_JSONL), None, json_step)?,
+            evaluations: open(dir.join(Self::EVALUATIONS_CSV), Some(&csv_header::<EvalRow>()?), csv_step)?,
+            bias: open(dir.join(Self::BIAS_CSV), Some(&csv_header::<BiasRow>()?), csv_step)?,
+            tensorboard: None,
+        })
+    }
 
     /// Starts fresh logs in `dir` (created if needed), replacing any existing ones.
     pub fn create(dir: &Path) -> Result<RunLog> {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-        Ok(RunLog {
-            metrics_csv: LineLog::create(dir.join(Self::METRICS_CSV), Some(&metric_columns().join(",")))?,
-            metrics_jsonl: LineLog::create(dir.join(Self::METRICS_JSONL), None)?,
-            evaluations: LineLog::create(dir.join(Self::EVALUATIONS_CSV), Some(&csv_header::<EvalRow>()?))?,
-            bias: LineLog::create(dir.join(Self::BIAS_CSV), Some(&csv_header::<BiasRow>()?))?,
-            tensorboard: None,
-        })
+        Self::open_each(dir, |path, header, _| LineLog::create(path, header))
     }
 
     /// Reopens the logs of `dir` for a run resumed from a checkpoint at `step`: rows with a
     /// larger step (written after that checkpoint) and any partial last line are removed, and
-    /// new rows are appended. A file with other columns is an error.
+    /// new rows are appended. A file with other columns is an error; a missing one (`bias.csv`
+    /// of a build before bias evaluations) starts fresh.
     pub fn resume(dir: &Path, step: u64) -> Result<RunLog> {
-        Ok(RunLog {
-            metrics_csv: LineLog::resume(
-                dir.join(Self::METRICS_CSV),
-                Some(&metric_columns().join(",")),
-                step,
-                csv_step,
-            )?,
-            metrics_jsonl: LineLog::resume(dir.join(Self::METRICS_JSONL), None, step, json_step)?,
-            evaluations: LineLog::resume(
-                dir.join(Self::EVALUATIONS_CSV),
-                Some(&csv_header::<EvalRow>()?),
-                step,
-                csv_step,
-            )?,
-            // A run directory of a build before bias evaluations has none: it starts fresh.
-            bias: LineLog::resume(dir.join(Self::BIAS_CSV), Some(&csv_header::<BiasRow>()?), step, csv_step)?,
-            tensorboard: None,
-        })
+        Self::open_each(dir, |path, header, step_of| LineLog::resume(path, header, step, step_of))
     }
 
     /// Opens the logs of `dir` for appending without changing them (a finished run resumed
-    /// with nothing to do).
+    /// with nothing to do); a missing `bias.csv` is created with its header.
     pub fn append(dir: &Path) -> Result<RunLog> {
-        Ok(RunLog {
-            metrics_csv: LineLog::append_to(dir.join(Self::METRICS_CSV))?,
-            metrics_jsonl: LineLog::append_to(dir.join(Self::METRICS_JSONL))?,
-            evaluations: LineLog::append_to(dir.join(Self::EVALUATIONS_CSV))?,
-            bias: match dir.join(Self::BIAS_CSV) {
-                path if path.exists() => LineLog::append_to(path)?,
-                path => LineLog::create(path, Some(&csv_header::<BiasRow>()?))?,
-            },
-            tensorboard: None,
+        Self::open_each(dir, |path, header, _| match path.ends_with(Self::BIAS_CSV) && !path.exists() {
+            true => LineLog::create(path, header),
+            false => LineLog::append_to(path),
         })
     }
 
@@ -403,12 +360,10 @@ impl RunLog {
         self.tensorboard = Some(sink);
     }
 
-    /// Whether rows also go to TensorBoard event files.
     pub fn has_tensorboard(&self) -> bool {
         self.tensorboard.is_some()
     }
 
-    /// Writes a row's scalars to the TensorBoard sink, when there is one.
     fn write_tensorboard(&mut self, seed: u64, step: u64, scalars: impl FnOnce() -> Vec<(String, f64)>) -> Result<()> {
         match &mut self.tensorboard {
             Some(tb) => tb.write(seed, step, &scalars()),
@@ -421,18 +376,28 @@ impl RunLog {
         read_rows(&dir.join(Self::EVALUATIONS_CSV), false)
     }
 
-    /// The rows of `dir`'s `bias.csv` (an error names the file and line). For `moderate
-    /// report` and the tests.
+    /// The rows of `dir`'s `bias.csv` (an error names the file and line).
     pub fn read_bias(dir: &Path) -> Result<Vec<BiasRow>> {
         read_rows(&dir.join(Self::BIAS_CSV), false)
     }
 
     /// Appends a bias row to `bias.csv`.
     pub fn log_bias(&mut self, row: &BiasRow) -> Result<()> {
+        self.log_csv_row(row, row.seed, row.step, BIAS_TAG_PREFIX)
+    }
+
+    /// Appends an evaluation row to `evaluations.csv`.
+    pub fn log_eval(&mut self, row: &EvalRow) -> Result<()> {
+        self.log_csv_row(row, row.seed, row.step, EVAL_TAG_PREFIX)
+    }
+
+    /// Appends a row to `bias.csv` (`prefix` [`BIAS_TAG_PREFIX`]) or `evaluations.csv`, and to TensorBoard.
+    fn log_csv_row<T: Serialize + Default>(&mut self, row: &T, seed: u64, step: u64, prefix: &str) -> Result<()> {
         let line = csv_text(row, false)?;
-        self.bias.append(&line)?;
-        let header = csv_header::<BiasRow>()?;
-        self.write_tensorboard(row.seed, row.step, || csv_scalars(BIAS_TAG_PREFIX, &header, &line))
+        let log = if prefix == BIAS_TAG_PREFIX { &mut self.bias } else { &mut self.evaluations };
+        log.append(&line)?;
+        let header = csv_header::<T>()?;
+        self.write_tensorboard(seed, step, || csv_scalars(prefix, &header, &line))
     }
 
     /// Appends a training row to `metrics.csv` and `metrics.jsonl`.
@@ -444,8 +409,8 @@ impl RunLog {
         json.insert("seed".into(), row.seed.into());
         for (name, v) in metric_columns()[2..].iter().zip(values.iter().copied()) {
             csv.push(',');
-            cell(&mut csv, v);
             if let Some(v) = v {
+                let _ = write!(csv, "{v}");
                 // JSON has no NaN or infinity: serde_json writes them as null.
                 let value = if *name == EPISODE_COLUMNS[1] { (v as u64).into() } else { v.into() };
                 json.insert((*name).into(), value);
@@ -457,14 +422,6 @@ impl RunLog {
         self.metrics_csv.append(&csv)?;
         self.metrics_jsonl.append(&json)?;
         self.write_tensorboard(row.seed, row.step, || scalars("", &metric_columns()[2..], values))
-    }
-
-    /// Appends an evaluation row to `evaluations.csv`.
-    pub fn log_eval(&mut self, row: &EvalRow) -> Result<()> {
-        let line = csv_text(row, false)?;
-        self.evaluations.append(&line)?;
-        let header = csv_header::<EvalRow>()?;
-        self.write_tensorboard(row.seed, row.step, || csv_scalars(EVAL_TAG_PREFIX, &header, &line))
     }
 }
 

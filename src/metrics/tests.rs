@@ -1,11 +1,5 @@
 use super::*;
 
-fn tmpdir(tag: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("moderate-metrics-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
-}
-
 fn episode(step: u64, seed: u64) -> MetricsRow {
     MetricsRow { step, seed, episode_return: Some(step as f64 * 0.1), episode_length: Some(step), ..Default::default() }
 }
@@ -63,8 +57,8 @@ fn read_all(dir: &Path) -> [String; 4] {
 
 #[test]
 fn rows_have_fixed_columns() {
-    let dir = tmpdir("rows");
-    let mut log = RunLog::create(&dir).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let mut log = RunLog::create(dir.path()).unwrap();
     log.log(&episode(1000, 3)).unwrap();
     log.log(&losses(1000)).unwrap();
     log.log_eval(&EvalRow { step: 1000, seed: 3, mean_return: -12.25, std_return: 1.5, episodes: 5 }).unwrap();
@@ -72,14 +66,14 @@ fn rows_have_fixed_columns() {
     with_min.mean_q_min = Some(-125.0);
     log.log_bias(&with_min).unwrap();
     log.log_bias(&bias(1000, 0)).unwrap();
-    let [csv, jsonl, eval, bias_csv] = read_all(&dir);
+    let [csv, jsonl, eval, bias_csv] = read_all(dir.path());
     assert_eq!(
         bias_csv,
         "step,seed,episodes,pairs,alpha,mean_q,mean_q_min,mean_return,mean_bias,std_bias,mean_abs_bias,mean_normalised_bias,std_normalised_bias\n\
          1000,3,3,1050,,-120.5,-125,-130.25,9.75,2,10,0.075,0.001\n\
          1000,0,3,1050,0.30000000000000004,-120.5,,-130.25,9.75,2,10,0.075,0.001\n"
     );
-    assert_eq!(RunLog::read_bias(&dir).unwrap(), vec![with_min, bias(1000, 0)]);
+    assert_eq!(RunLog::read_bias(dir.path()).unwrap(), vec![with_min, bias(1000, 0)]);
     let lines: Vec<&str> = csv.lines().collect();
     assert_eq!(lines[0], "step,seed,charts/episodic_return,charts/episodic_length,losses/critic_loss,losses/actor_loss,losses/protester_loss,losses/alpha_loss,train/alpha,train/entropy,train/mean_target_q,train/mean_protester_v,perf/updates_per_s,perf/env_steps_per_s");
     assert_eq!(lines[1], "1000,3,100,1000,,,,,,,,,,");
@@ -91,10 +85,9 @@ fn rows_have_fixed_columns() {
     assert!(j[1]["losses/protester_loss"].is_null());
     assert!(j[1].get("losses/alpha_loss").is_none());
     assert_eq!(eval, "step,seed,mean_return,std_return,episodes\n1000,3,-12.25,1.5,5\n");
-    let back = RunLog::read_evaluations(&dir).unwrap();
+    let back = RunLog::read_evaluations(dir.path()).unwrap();
     assert_eq!(back.len(), 1);
     assert_eq!((back[0].step, back[0].seed, back[0].mean_return), (1000, 3, -12.25));
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -114,71 +107,63 @@ fn csv_rows_write_floats_as_display_and_none_as_an_empty_cell() {
     let tags = csv_scalars(BIAS_TAG_PREFIX, &csv_header::<BiasRow>().unwrap(), &line);
     assert_eq!(tags[..3], [("bias/episodes".into(), 3.0), ("bias/pairs".into(), 1050.0), ("bias/mean_q".into(), 3.0)]);
 
-    let dir = tmpdir("csv-bytes");
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join(RunLog::BIAS_CSV);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join(RunLog::BIAS_CSV);
     std::fs::write(&path, format!("{}\n{line}", csv_header::<BiasRow>().unwrap())).unwrap();
     assert_eq!(read_rows::<BiasRow>(&path, false).unwrap(), [row]);
-    let path = dir.join(RunLog::EVALUATIONS_CSV);
+    let path = dir.path().join(RunLog::EVALUATIONS_CSV);
     std::fs::write(&path, &eval_text).unwrap();
     let back = read_rows::<EvalRow>(&path, false).unwrap();
     assert!(back[0].mean_return.is_nan() && back[0].std_return == 1e-7 && back[0].episodes == 10);
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
 fn resume_reproduces_an_uninterrupted_run() {
-    let full = tmpdir("full");
-    let mut log = RunLog::create(&full).unwrap();
+    let full = tempfile::tempdir().unwrap();
+    let mut log = RunLog::create(full.path()).unwrap();
     write_steps(&mut log, 0, 100);
     drop(log);
 
-    let cut = tmpdir("cut");
-    let mut log = RunLog::create(&cut).unwrap();
+    let cut = tempfile::tempdir().unwrap();
+    let mut log = RunLog::create(cut.path()).unwrap();
     write_steps(&mut log, 0, 70); // ran past the checkpoint at 50, then died
     drop(log);
     // ... mid-write: partial last lines.
     for f in [RunLog::METRICS_CSV, RunLog::METRICS_JSONL, RunLog::EVALUATIONS_CSV, RunLog::BIAS_CSV] {
-        OpenOptions::new().append(true).open(cut.join(f)).unwrap().write_all(b"80,0,1.").unwrap();
+        OpenOptions::new().append(true).open(cut.path().join(f)).unwrap().write_all(b"80,0,1.").unwrap();
     }
-    let mut log = RunLog::resume(&cut, 50).unwrap();
+    let mut log = RunLog::resume(cut.path(), 50).unwrap();
     write_steps(&mut log, 51, 100);
     drop(log);
-    assert_eq!(read_all(&cut), read_all(&full));
-    std::fs::remove_dir_all(&full).unwrap();
-    std::fs::remove_dir_all(&cut).unwrap();
+    assert_eq!(read_all(cut.path()), read_all(full.path()));
 }
 
 #[test]
 fn resume_without_files_starts_fresh_and_wrong_columns_error() {
-    let dir = tmpdir("fresh");
-    std::fs::create_dir_all(&dir).unwrap();
-    let mut log = RunLog::resume(&dir, 10).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let mut log = RunLog::resume(dir.path(), 10).unwrap();
     log.log(&episode(20, 0)).unwrap();
-    assert!(read_all(&dir)[0].starts_with("step,seed,"));
-    std::fs::write(dir.join(RunLog::METRICS_CSV), "step,seed,return\n1,0,2\n").unwrap();
-    let err = RunLog::resume(&dir, 10).err().unwrap().to_string();
+    assert!(read_all(dir.path())[0].starts_with("step,seed,"));
+    std::fs::write(dir.path().join(RunLog::METRICS_CSV), "step,seed,return\n1,0,2\n").unwrap();
+    let err = RunLog::resume(dir.path(), 10).err().unwrap().to_string();
     assert!(err.contains("metrics.csv") && err.contains("step,seed,return"), "{err}");
-    std::fs::write(dir.join(RunLog::METRICS_CSV), format!("{}\nabc,0\n", metric_columns().join(","))).unwrap();
-    let err = RunLog::resume(&dir, 10).err().unwrap().to_string();
+    std::fs::write(dir.path().join(RunLog::METRICS_CSV), format!("{}\nabc,0\n", metric_columns().join(","))).unwrap();
+    let err = RunLog::resume(dir.path(), 10).err().unwrap().to_string();
     assert!(err.contains("line 2"), "{err}");
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
 fn read_bias_names_a_bad_file_and_line() {
-    let dir = tmpdir("bias-bad");
-    std::fs::create_dir_all(&dir).unwrap();
-    let err = RunLog::read_bias(&dir).unwrap_err().to_string();
+    let dir = tempfile::tempdir().unwrap();
+    let err = RunLog::read_bias(dir.path()).unwrap_err().to_string();
     assert!(err.contains("bias.csv"), "{err}");
-    std::fs::write(dir.join(RunLog::BIAS_CSV), "step,seed,bias\n").unwrap();
-    let err = RunLog::read_bias(&dir).unwrap_err().to_string();
+    std::fs::write(dir.path().join(RunLog::BIAS_CSV), "step,seed,bias\n").unwrap();
+    let err = RunLog::read_bias(dir.path()).unwrap_err().to_string();
     assert!(err.contains("step,seed,bias"), "{err}");
     let header = csv_header::<BiasRow>().unwrap();
-    std::fs::write(dir.join(RunLog::BIAS_CSV), format!("{header}\n1,0,2,3\n")).unwrap();
-    let err = RunLog::read_bias(&dir).unwrap_err().to_string();
+    std::fs::write(dir.path().join(RunLog::BIAS_CSV), format!("{header}\n1,0,2,3\n")).unwrap();
+    let err = RunLog::read_bias(dir.path()).unwrap_err().to_string();
     assert!(err.contains("line 2") && err.contains("1,0,2,3"), "{err}");
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]

@@ -81,7 +81,7 @@ pub struct ReportArgs {
 // The report
 // ---------------------------------------------------------------------------------------------
 
-#[derive(Debug, Serialize)]
+#[derive(Debug, Default, Serialize)]
 struct RunInfo {
     name: String,
     dir: String,
@@ -130,12 +130,11 @@ pub fn main(args: ReportArgs) -> Result<()> {
         anyhow::bail!("--bootstrap-reps 0: an interval needs at least one resample (default 2000)");
     }
     // Read before anything is written, so a wrong path leaves no half-made report.
-    let note = match &args.note {
-        Some(p) => Some(
-            std::fs::read_to_string(p).with_context(|| format!("--note {}: cannot read the note file", p.display()))?,
-        ),
-        None => None,
-    };
+    let note = (args.note.as_ref())
+        .map(|p| {
+            std::fs::read_to_string(p).with_context(|| format!("--note {}: cannot read the note file", p.display()))
+        })
+        .transpose()?;
     if let Some(run) = crate::train::rundir::run_dir_containing(&args.out) {
         anyhow::bail!(
             "--out {} is inside the run directory {}, whose files only training writes: write the report to a directory outside any run",
@@ -143,8 +142,7 @@ pub fn main(args: ReportArgs) -> Result<()> {
             run.display()
         );
     }
-    let (all, unreadable) = runs::load(&args.inputs)?;
-    let mut all = all;
+    let (mut all, unreadable) = runs::load(&args.inputs)?;
     let left_out = if args.finished_only { leave_out_unfinished(&mut all) } else { vec![] };
     if !all.is_empty() && left_out.len() == all.len() {
         anyhow::bail!("--finished-only: no run has reached its planned steps ({})", left_out.join("; "));
@@ -223,15 +221,7 @@ fn build(
     let t1g = groups(all, "table1");
     let table1 = (!t1g.is_empty()).then(|| score_table(all, &t1g, |g| paper::table1(g.algo, &g.env)));
     let t4g = groups(all, "table4");
-    let table4 = (!t4g.is_empty()).then(|| {
-        score_table(all, &t4g, |g| {
-            if g.algo == Algo::Tqc {
-                paper::table4_tqc(variant_key(&g.variant) as usize, &g.env)
-            } else {
-                paper::table1(g.algo, &g.env)
-            }
-        })
-    });
+    let table4 = (!t4g.is_empty()).then(|| score_table(all, &t4g, table4_paper));
     let intervals = table1
         .as_ref()
         .filter(|t| t.rows.iter().any(|r| r.cells.iter().any(Option::is_some)))
@@ -268,15 +258,9 @@ fn build(
     let tasks = ordered_tasks(t1g.iter().map(|g| &g.env));
     let smooth_note =
         if args.smooth > 1 { format!(", moving average over {} evaluations", args.smooth) } else { String::new() };
-    let curve_panel = |task: &String, keep: &dyn Fn(Algo) -> bool, title: String| Panel {
-        title,
-        x_label: "env steps".into(),
-        y_label: "evaluation return".into(),
-        series: t1g
-            .iter()
-            .filter(|g| &g.env == task && keep(g.algo))
-            .map(|g| return_curve(g, all, args.smooth))
-            .collect(),
+    let curve_panel = |task: &String, keep: &dyn Fn(Algo) -> bool, title: String| {
+        let series = t1g.iter().filter(|g| &g.env == task && keep(g.algo));
+        panel(title, "env steps", "evaluation return", series.map(|g| return_curve(g, all, args.smooth)).collect())
     };
     let mut grid = vec![];
     for task in &tasks {
@@ -310,24 +294,21 @@ fn build(
         fig(
             &format!("overestimation/target_q_{task}"),
             format!("Target Q during training on {task}, sign(q) ln(1+|q|) (mean over seeds, band = half the std)"),
-            vec![Panel {
-                title: format!("{task}: log-transformed target Q"),
-                x_label: "env steps".into(),
-                y_label: "sign(Q) ln(1+|Q|)".into(),
-                series,
-            }],
+            vec![panel(format!("{task}: log-transformed target Q"), "env steps", "sign(Q) ln(1+|Q|)", series)],
             1,
         )?;
         let with_bias: Vec<&&Group> =
             q_groups.iter().filter(|g| g.env == task && g.runs.iter().any(|&i| !all[i].bias.is_empty())).collect();
         if !with_bias.is_empty() {
-            let panel = |normalised: bool| Panel {
-                title: format!("{task}: {}", if normalised { "normalised true bias" } else { "true bias Q - G" }),
-                x_label: "env steps".into(),
-                y_label: if normalised { "(Q - G) / max(|G|, 10)".into() } else { "Q - G".into() },
-                series: with_bias.iter().map(|g| bias_curve(g, all, normalised)).collect(),
+            let bias_panel = |normalised: bool, what: &str, y_label: &str| {
+                let series = with_bias.iter().map(|g| bias_curve(g, all, normalised)).collect();
+                panel(format!("{task}: {what}"), "env steps", y_label, series)
             };
-            fig(&format!("overestimation/true_bias_{task}"), format!("True bias on {task}: Q estimate minus discounted Monte-Carlo return (mean over seeds, band = half the std over seeds)"), vec![panel(false), panel(true)], 2)?;
+            let panels = vec![
+                bias_panel(false, "true bias Q - G", "Q - G"),
+                bias_panel(true, "normalised true bias", "(Q - G) / max(|G|, 10)"),
+            ];
+            fig(&format!("overestimation/true_bias_{task}"), format!("True bias on {task}: Q estimate minus discounted Monte-Carlo return (mean over seeds, band = half the std over seeds)"), panels, 2)?;
         }
     }
     // The omega ablation: final score against omega.
@@ -347,12 +328,7 @@ fn build(
         fig(
             &format!("omega/{task}"),
             format!("Final return against omega on {task}"),
-            vec![Panel {
-                title: format!("{task}: omega ablation"),
-                x_label: "omega".into(),
-                y_label: "final evaluation return".into(),
-                series,
-            }],
+            vec![panel(format!("{task}: omega ablation"), "omega", "final evaluation return", series)],
             1,
         )?;
     }
@@ -367,17 +343,10 @@ fn build(
             seeds: r.seeds.clone(),
             steps_planned: Some(r.steps),
             last_step: r.last_common_step(),
-            cells: r
-                .cells
-                .iter()
-                .map(|c| {
-                    format!(
-                        "{}:{}/{}{}",
-                        c.0,
-                        c.1,
-                        c.2,
-                        if c.3.is_empty() { String::new() } else { format!("/{}", c.3) }
-                    )
+            cells: (r.cells.iter())
+                .map(|(study, env, algo, v)| match v.is_empty() {
+                    true => format!("{study}:{env}/{algo}"),
+                    false => format!("{study}:{env}/{algo}/{v}"),
                 })
                 .collect(),
             problems: r.problems.clone(),
@@ -386,13 +355,8 @@ fn build(
     runs.extend(unreadable.iter().map(|u| RunInfo {
         name: u.name.clone(),
         dir: shown_dir(&u.dir, cwd.as_deref()),
-        algo: None,
-        env: None,
-        seeds: vec![],
-        steps_planned: None,
-        last_step: None,
-        cells: vec![],
         problems: vec![u.problem.clone()],
+        ..Default::default()
     }));
     let report = Report {
         inputs: args.inputs.iter().map(|p| p.display().to_string()).collect(),
@@ -413,6 +377,19 @@ fn build(
     write(&args.out.join("report.json"), &json)?;
     write(&args.out.join("index.md"), &markdown::index(&report, args))?;
     Ok(report)
+}
+
+/// The paper's cell of a Table 4 group: TQC with its N critics, or MQC (Table 1's).
+fn table4_paper(g: &Group) -> Option<(f64, f64)> {
+    match g.algo {
+        Algo::Tqc => paper::table4_tqc(variant_key(&g.variant) as usize, &g.env),
+        _ => paper::table1(g.algo, &g.env),
+    }
+}
+
+/// A panel of `series` with its title and axis labels.
+fn panel(title: String, x_label: &str, y_label: &str, series: Vec<Series>) -> Panel {
+    Panel { title, x_label: x_label.into(), y_label: y_label.into(), series }
 }
 
 fn write(path: &Path, text: &str) -> Result<()> {

@@ -19,37 +19,28 @@ fn prose_lines(text: &str) -> Vec<String> {
     let mut out = vec![];
     let mut fenced = false;
     for line in text.lines() {
-        if line.trim_start().starts_with("```") {
-            fenced = !fenced;
-            out.push(String::new());
-            continue;
-        }
-        if fenced {
+        let fence = line.trim_start().starts_with("```");
+        fenced ^= fence;
+        if fence || fenced {
             out.push(String::new());
             continue;
         }
         let mut kept = String::new();
-        let mut chars = line.chars().peekable();
+        let mut chars = line.chars();
         let mut previous = ' ';
         while let Some(c) = chars.next() {
-            if c == '`' {
-                // A code span: up to the next backtick.
-                for d in chars.by_ref() {
-                    if d == '`' {
-                        break;
-                    }
+            // A code span up to the next backtick, a link target up to its closing parenthesis.
+            let end = match c {
+                '`' => Some('`'),
+                '(' if previous == ']' => Some(')'),
+                _ => None,
+            };
+            match end {
+                Some(end) => {
+                    chars.by_ref().find(|&d| d == end);
+                    kept.push(' ');
                 }
-                kept.push(' ');
-            } else if c == '(' && previous == ']' {
-                // A link target: up to its closing parenthesis.
-                for d in chars.by_ref() {
-                    if d == ')' {
-                        break;
-                    }
-                }
-                kept.push(' ');
-            } else {
-                kept.push(c);
+                None => kept.push(c),
             }
             previous = c;
         }

@@ -63,19 +63,9 @@ fn font() -> Result<()> {
 
 /// A colour per algorithm (Tableau 10).
 fn color(i: usize) -> RGBColor {
-    const P: [(u8, u8, u8); 10] = [
-        (31, 119, 180),
-        (255, 127, 14),
-        (44, 160, 44),
-        (214, 39, 40),
-        (148, 103, 189),
-        (140, 86, 75),
-        (227, 119, 194),
-        (127, 127, 127),
-        (188, 189, 34),
-        (23, 190, 207),
-    ];
-    let (r, g, b) = P[i % P.len()];
+    const P: [u32; 10] =
+        [0x1f77b4, 0xff7f0e, 0x2ca02c, 0xd62728, 0x9467bd, 0x8c564b, 0xe377c2, 0x7f7f7f, 0xbcbd22, 0x17becf];
+    let [_, r, g, b] = P[i % P.len()].to_be_bytes();
     RGBColor(r, g, b)
 }
 
@@ -161,7 +151,7 @@ fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, p: &Panel) -> R
     let corner = legend_corner(&p.series, (x0, x1), (y0, y1), (plot_w as f64, plot_h as f64));
     chart
         .configure_series_labels()
-        .position(corner.position())
+        .position(corner.position().0)
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK.mix(0.5))
         .label_font(("sans-serif", 13))
@@ -184,12 +174,13 @@ impl Corner {
     /// leave it free, and it was the only place before the choice), then upper left.
     const ALL: [Corner; 4] = [Corner::LowerRight, Corner::UpperLeft, Corner::UpperRight, Corner::LowerLeft];
 
-    fn position(self) -> SeriesLabelPosition {
+    /// plotters' position, and whether the corner is (right, upper).
+    fn position(self) -> (SeriesLabelPosition, bool, bool) {
         match self {
-            Corner::LowerRight => SeriesLabelPosition::LowerRight,
-            Corner::UpperLeft => SeriesLabelPosition::UpperLeft,
-            Corner::UpperRight => SeriesLabelPosition::UpperRight,
-            Corner::LowerLeft => SeriesLabelPosition::LowerLeft,
+            Corner::LowerRight => (SeriesLabelPosition::LowerRight, true, false),
+            Corner::UpperLeft => (SeriesLabelPosition::UpperLeft, false, true),
+            Corner::UpperRight => (SeriesLabelPosition::UpperRight, true, true),
+            Corner::LowerLeft => (SeriesLabelPosition::LowerLeft, false, false),
         }
     }
 }
@@ -231,12 +222,8 @@ fn legend_corner(series: &[Series], (x0, x1): (f64, f64), (y0, y1): (f64, f64), 
     let (lw, lh) = legend_size_px(series);
     let (bw, bh) = ((lw / plot_px.0).min(1.0), (lh / plot_px.1).min(1.0));
     let hidden = |c: Corner| {
-        let (left, bottom) = match c {
-            Corner::LowerRight => (1.0 - bw, 0.0),
-            Corner::UpperLeft => (0.0, 1.0 - bh),
-            Corner::UpperRight => (1.0 - bw, 1.0 - bh),
-            Corner::LowerLeft => (0.0, 0.0),
-        };
+        let (_, right, upper) = c.position();
+        let (left, bottom) = (if right { 1.0 - bw } else { 0.0 }, if upper { 1.0 - bh } else { 0.0 });
         samples.iter().filter(|&&(x, y)| x >= left && x <= left + bw && y >= bottom && y <= bottom + bh).count()
     };
     // `min_by_key` keeps the first of equal corners, so ties go by `Corner::ALL`'s order.

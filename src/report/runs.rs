@@ -114,35 +114,25 @@ fn read_metrics(dir: &Path) -> Result<MetricsColumns> {
         if c.len() != header.len() {
             continue;
         }
-        if let (Ok(t), Ok(s), Ok(v)) = (c[step].parse::<u64>(), c[seed].parse::<u64>(), c[q].parse::<f64>()) {
-            target_q.push((t, s, v));
+        let num = |i: usize| c[i].parse::<f64>().ok();
+        if let (Ok(t), Ok(s)) = (c[step].parse::<u64>(), c[seed].parse::<u64>()) {
+            target_q.extend(num(q).map(|x| (t, s, x)));
+            protester_v.extend(v.and_then(num).map(|x| (t, s, x)));
         }
-        if let (Some(vc), Ok(t), Ok(s)) = (v, c[step].parse::<u64>(), c[seed].parse::<u64>()) {
-            if let Ok(x) = c[vc].parse::<f64>() {
-                protester_v.push((t, s, x));
-            }
-        }
-        if let Ok(v) = c[ups].parse::<f64>() {
-            updates.push(v);
-        }
+        updates.extend(num(ups));
     }
     Ok((target_q, protester_v, updates))
 }
 
-/// The run of `cfg` in `dir` with none of its logs read.
-fn unread_run(dir: PathBuf, name: String, cfg: &TrainConfig, cells: Vec<(String, String, Algo, String)>) -> Run {
-    let (algo, env, seeds) = (cfg.algo, cfg.env.clone(), cfg.seeds.clone());
-    Run::unread(dir, name, (algo, env, seeds, cfg.steps), cells)
-}
-
 impl Run {
-    /// A run of (algo, env, seeds, planned steps) filling `cells`, with none of its logs read.
+    /// A run of `cfg` filling `cells`, with none of its logs read.
     pub(super) fn unread(
         dir: PathBuf,
         name: String,
-        (algo, env, seeds, steps): (Algo, String, Vec<u64>, u64),
+        cfg: &TrainConfig,
         cells: Vec<(String, String, Algo, String)>,
     ) -> Run {
+        let (algo, env, seeds, steps) = (cfg.algo, cfg.env.clone(), cfg.seeds.clone(), cfg.steps);
         Run {
             dir,
             name,
@@ -165,7 +155,7 @@ impl Run {
 
 /// Reads what there is of the run in `dir`.
 fn read_run(dir: PathBuf, name: String, cfg: &TrainConfig, cells: Vec<(String, String, Algo, String)>) -> Run {
-    let mut run = unread_run(dir.clone(), name, cfg, cells);
+    let mut run = Run::unread(dir.clone(), name, cfg, cells);
     if !dir.is_dir() {
         run.problems.push("not started (no run directory)".into());
         return run;
@@ -272,7 +262,7 @@ fn plan_runs(plan_dir: &Path) -> Result<Vec<Run>> {
         let foreign = dir.is_dir().then(|| crate::sweep::not_the_planned_run(&dir, r)).flatten();
         runs.push(match foreign {
             Some(why) => {
-                Run { problems: vec![format!("left out: {why}")], ..unread_run(dir, r.name.clone(), &r.config, cells) }
+                Run { problems: vec![format!("left out: {why}")], ..Run::unread(dir, r.name.clone(), &r.config, cells) }
             }
             None => read_run(dir, r.name.clone(), &r.config, cells),
         });

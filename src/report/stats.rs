@@ -10,11 +10,8 @@
 
 use envs::rng::SplitMix64;
 
-/// Mean (NaN for no values).
+/// Mean (NaN for no values: 0 / 0).
 pub fn mean(x: &[f64]) -> f64 {
-    if x.is_empty() {
-        return f64::NAN;
-    }
     x.iter().sum::<f64>() / x.len() as f64
 }
 
@@ -36,18 +33,9 @@ pub fn iqm(x: &[f64]) -> f64 {
 /// Probability that a run of X scores higher than a run of Y on one task: the Mann-Whitney U of
 /// X over Y divided by n_x n_y, a tie counting one half.
 pub fn prob_improvement_task(x: &[f64], y: &[f64]) -> f64 {
-    let mut u = 0.0;
-    for a in x {
-        for b in y {
-            u += if a > b {
-                1.0
-            } else if a == b {
-                0.5
-            } else {
-                0.0
-            };
-        }
-    }
+    // Half of (a > b) + (a >= b): 1 for a win, 1/2 for a tie.
+    let score = |a: &f64, b: &f64| 0.5 * (u8::from(a > b) + u8::from(a >= b)) as f64;
+    let u: f64 = x.iter().flat_map(|a| y.iter().map(move |b| score(a, b))).sum();
     u / (x.len() * y.len()) as f64
 }
 
@@ -68,16 +56,12 @@ impl Rng {
         Rng(SplitMix64::new(seed))
     }
 
-    pub fn next_u64(&mut self) -> u64 {
-        self.0.next_u64()
-    }
-
     /// Uniform in 0..n (n > 0), by rejection so every index is equally likely.
     pub fn below(&mut self, n: usize) -> usize {
         let n = n as u64;
         let zone = u64::MAX - u64::MAX % n;
         loop {
-            let r = self.next_u64();
+            let r = self.0.next_u64();
             if r < zone {
                 return (r % n) as usize;
             }

@@ -1,4 +1,5 @@
 use super::*;
+use crate::config::TrainConfig;
 use crate::metrics::EvalRow;
 use std::collections::BTreeSet;
 
@@ -10,18 +11,31 @@ fn run_directories_below_the_working_directory_are_shown_relative() {
     assert_eq!(shown_dir(Path::new("runs/a"), None), "runs/a");
 }
 
+fn table1(all: &[Run]) -> ScoreTable {
+    score_table(all, &groups(all, "table1"), |g| paper::table1(g.algo, &g.env))
+}
+
+/// A `summary.json` of a run at `steps`, interrupted unless `done`.
+fn summary(steps: u64, done: bool) -> crate::train::Summary {
+    serde_json::from_value(serde_json::json!({
+        "steps": steps, "updates": 0, "final_eval": [], "interrupted": !done,
+        "compiles": 0, "startup_compiles": 0, "compile_s": 0.0
+    }))
+    .unwrap()
+}
+
 fn run(algo: Algo, env: &str, variant: &str, study: &str, steps: u64, evals: &[(u64, u64, f64)]) -> Run {
     let seeds: BTreeSet<u64> = evals.iter().map(|e| e.1).collect();
     let seeds = if seeds.is_empty() { vec![0, 1] } else { seeds.into_iter().collect() };
     let cells = vec![(study.into(), env.into(), algo, variant.into())];
     let name = format!("{algo}-{env}");
-    Run {
-        evals: evals
-            .iter()
-            .map(|&(step, seed, r)| EvalRow { step, seed, mean_return: r, std_return: 0.0, episodes: 1 })
-            .collect(),
-        ..Run::unread(PathBuf::from(&name), name, (algo, env.into(), seeds, steps), cells)
-    }
+    let cfg = TrainConfig { seeds, steps, ..crate::config::default_config(algo, env) };
+    let mut r = Run::unread(PathBuf::from(&name), name, &cfg, cells);
+    r.evals = evals
+        .iter()
+        .map(|&(step, seed, r)| EvalRow { step, seed, mean_return: r, std_return: 0.0, episodes: 1 })
+        .collect();
+    r
 }
 
 #[test]
@@ -33,7 +47,7 @@ fn tables_compare_at_the_last_step_all_reached_and_mark_missing_cells() {
         run(Algo::Sac, "Hopper-v4", "", "table1", 300, &[]),
         run(Algo::Mpg, "Ant-v4", "", "table1", 300, &[(300, 0, 2.0), (300, 1, 4.0)]),
     ];
-    let t = score_table(&all, &groups(&all, "table1"), |g| paper::table1(g.algo, &g.env));
+    let t = table1(&all);
     assert_eq!(t.tasks, ["Ant-v4", "Hopper-v4"]);
     assert_eq!(t.compared_at, [Some(300), Some(100)]);
     let row = |a: Algo| t.rows.iter().find(|r| r.algo == a).unwrap();
@@ -82,7 +96,7 @@ fn an_ablation_row_is_compared_with_the_base_and_with_its_own_algorithm() {
         run(Algo::Mac, "Hopper-v4", "", "table1", 100, &evals),
         run(Algo::Mac, "Hopper-v4", "protester=policy", "table1", 100, &[(100, 0, 3.0), (100, 1, 4.0)]),
     ];
-    let t = score_table(&all, &groups(&all, "table1"), |g| paper::table1(g.algo, &g.env));
+    let t = table1(&all);
     let labels: Vec<&str> = t.rows.iter().map(|r| r.label.as_str()).collect();
     assert_eq!(labels, ["sac", "mac", "mac(protester=policy)"]);
     let iv = intervals(&t, 200, 3);
@@ -97,17 +111,10 @@ fn an_ablation_row_is_compared_with_the_base_and_with_its_own_algorithm() {
 
 #[test]
 fn finished_only_keeps_the_runs_at_their_planned_steps_and_names_the_others() {
-    let summary = |steps: u64| -> crate::train::Summary {
-        serde_json::from_value(serde_json::json!({
-            "steps": steps, "updates": 0, "final_eval": [], "interrupted": steps < 300,
-            "compiles": 0, "startup_compiles": 0, "compile_s": 0.0
-        }))
-        .unwrap()
-    };
     let mut done = run(Algo::Mpg, "Hopper-v4", "", "table1", 300, &[(300, 0, 1.0), (300, 1, 2.0)]);
-    done.summary = Some(summary(300));
+    done.summary = Some(summary(300, true));
     let mut stopped = run(Algo::Ddpg, "Hopper-v4", "", "table1", 300, &[(100, 0, 1.0), (100, 1, 2.0)]);
-    stopped.summary = Some(summary(150));
+    stopped.summary = Some(summary(150, false));
     let running = run(Algo::Mac, "Hopper-v4", "", "table1", 300, &[]);
     let mut all = vec![done, stopped, running];
     let notes = leave_out_unfinished(&mut all);
@@ -117,7 +124,7 @@ fn finished_only_keeps_the_runs_at_their_planned_steps_and_names_the_others() {
     assert_eq!(all.iter().map(|r| r.evals.len()).collect::<Vec<_>>(), [2, 0, 0]);
     // The table then compares at the finished run's last step, not the stopped one's, and
     // keeps the rows of the others with their cells missing.
-    let t = score_table(&all, &groups(&all, "table1"), |g| paper::table1(g.algo, &g.env));
+    let t = table1(&all);
     assert_eq!(t.compared_at, [Some(300)]);
     let ddpg = t.rows.iter().find(|r| r.algo == Algo::Ddpg).unwrap();
     assert!(ddpg.cells[0].is_none());
@@ -127,16 +134,11 @@ fn finished_only_keeps_the_runs_at_their_planned_steps_and_names_the_others() {
 fn finished_only_compares_the_finished_seeds_of_a_group_whose_other_seeds_are_left_out() {
     // One run per seed, as a study's plans make them: seed 0 of each algorithm finished,
     // seed 1 of each still running.
-    let summary: crate::train::Summary = serde_json::from_value(serde_json::json!({
-        "steps": 300, "updates": 0, "final_eval": [], "interrupted": false,
-        "compiles": 0, "startup_compiles": 0, "compile_s": 0.0
-    }))
-    .unwrap();
     let seed_run = |algo, seed: u64, evals: &[(u64, f64)], done: bool| {
         let rows: Vec<(u64, u64, f64)> = evals.iter().map(|&(step, r)| (step, seed, r)).collect();
         let mut r = run(algo, "HalfCheetah-v4", "", "table1", 300, &rows);
         r.seeds = vec![seed];
-        r.summary = done.then(|| summary.clone());
+        r.summary = done.then(|| summary(300, true));
         r
     };
     let mut all = vec![
@@ -146,7 +148,7 @@ fn finished_only_compares_the_finished_seeds_of_a_group_whose_other_seeds_are_le
         seed_run(Algo::Mac, 1, &[], false),
     ];
     assert_eq!(leave_out_unfinished(&mut all).len(), 2);
-    let t = score_table(&all, &groups(&all, "table1"), |g| paper::table1(g.algo, &g.env));
+    let t = table1(&all);
     assert_eq!(t.compared_at, [Some(300)]);
     assert_eq!(t.seeds, [1]);
     let means: Vec<f64> = t.rows.iter().map(|r| r.cells[0].as_ref().unwrap().mean).collect();
@@ -161,13 +163,7 @@ fn table4_rows_are_ordered_by_critics_and_look_up_the_paper() {
         run(Algo::Tqc, "Ant-v4", "N=1", "table4", 100, &e(1.0)),
         run(Algo::Mqc, "Ant-v4", "N=2", "table4", 100, &e(9.0)),
     ];
-    let t = score_table(&all, &groups(&all, "table4"), |g| {
-        if g.algo == Algo::Tqc {
-            paper::table4_tqc(variant_key(&g.variant) as usize, &g.env)
-        } else {
-            paper::table1(g.algo, &g.env)
-        }
-    });
+    let t = score_table(&all, &groups(&all, "table4"), table4_paper);
     let labels: Vec<&str> = t.rows.iter().map(|r| r.label.as_str()).collect();
     assert_eq!(labels, ["tqc(N=1)", "tqc(N=5)", "mqc(N=2)"]);
     assert_eq!(t.rows[1].cells[0].as_ref().unwrap().paper_mean, Some(3645.9));
