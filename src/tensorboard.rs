@@ -1,29 +1,22 @@
 //! TensorBoard event files: `RUN_DIR/tb/seed_<k>/events.out.tfevents.<unix secs>.<host>.<pid>.<n>`,
-//! one directory per seed so that TensorBoard overlays the seeds of a run as separate runs.
-//!
-//! The sink is fed by [`crate::metrics::RunLog`] with the same rows it writes to the CSVs (the
-//! tags are their column names), so the two can not disagree. Everything is against env steps.
+//! one directory per seed so that TensorBoard overlays the seeds of a run as separate runs. The
+//! sink is fed by [`crate::metrics::RunLog`] with the rows it writes to the CSVs (the tags are
+//! their column names), so the two can not disagree. Everything is against env steps.
 //!
 //! Format (TensorFlow's `TFRecord` of `Event` protobufs): each record is `u64 LE length`,
 //! `u32 LE masked CRC32C of those 8 bytes`, the data, `u32 LE masked CRC32C of the data`, where
-//! mask(crc) = ((crc >> 15) | (crc << 17)) + 0xa282ead8 (CRC32C from the `crc32c` crate). The
-//! data is an `Event` message, encoded by `prost` from the subset of TensorFlow's `event.proto`
-//! and `summary.proto` declared below. The first record of
-//! every file is the `file_version` event ("brain.Event:2"); every later record is one logged row
-//! (all of the row's measured scalars in one `Summary`, at the row's step), written with one
-//! `write` call as the CSV rows are, so a crash leaves at most a partial last record.
+//! mask(crc) = ((crc >> 15) | (crc << 17)) + 0xa282ead8. The data is an `Event`, encoded by
+//! `prost` from the subset of `event.proto` and `summary.proto` declared below. The first record
+//! of every file is the `file_version` event ("brain.Event:2"); every later one is one logged row
+//! (its measured scalars in one `Summary`, at its step), written with one `write` call as the CSV
+//! rows are, so a crash leaves at most a partial last record.
 //!
-//! Resume: a session that starts at step T (the checkpoint's) keeps, in every existing event
-//! file of its seeds, the records with step <= T (and the `file_version` record), rewriting
-//! the file atomically, then writes a new file: the rows written after the checkpoint are redone
-//! by the resumed run, exactly as `RunLog::resume` does for the CSVs. A session starting at step
-//! 0 removes the old event files of its seeds. A partial or corrupt last record is dropped (and a
-//! file left with no record at all, from a kill before its first one was complete, removed); a
-//! corrupt record before it is an error naming the file. A session that writes no event files
+//! Resume: a session that starts at step T (the checkpoint's) keeps, in every existing event file
+//! of its seeds, the records with step <= T, rewriting the file atomically, then writes a new
+//! file, as `RunLog::resume` does for the CSVs; at step 0 it removes the old files of its seeds.
+//! A partial or corrupt last record is dropped (a file left with no record removed); a corrupt
+//! record before it is an error naming the file. A session that writes no event files
 //! (`--tensorboard false`) still cuts an existing `tb/` back the same way ([`TensorBoard::prepare`]).
-//!
-//! Not here: which rows exist and when they are written (`metrics.rs`, the host loop). Next to
-//! read: `metrics.rs`.
 
 use anyhow::{anyhow, bail, Context, Result};
 use std::collections::BTreeMap;
@@ -34,19 +27,13 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 /// The event files' directory inside the run directory.
 pub const TB_DIR: &str = "tb";
-/// The `file_version` of the first record of every event file.
 pub const FILE_VERSION: &str = "brain.Event:2";
 /// The file name prefix TensorBoard looks for.
 pub const FILE_PREFIX: &str = "events.out.tfevents.";
 
-/// The directory of one seed's event files.
 pub fn seed_dir(tb_dir: &Path, seed: u64) -> PathBuf {
     tb_dir.join(format!("seed_{seed}"))
 }
-
-// ---------------------------------------------------------------------------------------------
-// The record framing's checksum and the messages
-// ---------------------------------------------------------------------------------------------
 
 /// The masked CRC32C of TFRecord framing (the mask keeps a CRC of data that holds CRCs from
 /// being degenerate).
@@ -86,7 +73,6 @@ struct SummaryValue {
     simple_value: Option<f32>,
 }
 
-/// The `Event` of the first record: wall time and `file_version`.
 fn version_event(wall_time: f64) -> Vec<u8> {
     prost::Message::encode_to_vec(&Event { wall_time, step: 0, file_version: Some(FILE_VERSION.into()), summary: None })
 }
@@ -114,13 +100,9 @@ fn frame(data: &[u8]) -> Vec<u8> {
     r
 }
 
-fn now() -> f64 {
-    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64())
+fn now() -> std::time::Duration {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default()
 }
-
-// ---------------------------------------------------------------------------------------------
-// Reading back, for resume: records and each Event's step
-// ---------------------------------------------------------------------------------------------
 
 /// One record of a file: its framed bytes and its data.
 struct Record<'a> {
@@ -205,11 +187,6 @@ fn truncate_file(path: &Path, step: u64) -> Result<()> {
     Ok(())
 }
 
-// ---------------------------------------------------------------------------------------------
-// The sink
-// ---------------------------------------------------------------------------------------------
-
-/// One open event file.
 struct EventFile {
     path: PathBuf,
     file: File,
@@ -222,7 +199,7 @@ impl EventFile {
         // other process's file of the same name.
         static CREATED: AtomicU64 = AtomicU64::new(0);
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-        let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+        let secs = now().as_secs();
         let host = hostname();
         loop {
             let n = CREATED.fetch_add(1, Ordering::Relaxed);
@@ -230,7 +207,7 @@ impl EventFile {
             match File::options().write(true).create_new(true).open(&path) {
                 Ok(file) => {
                     let mut f = EventFile { path, file };
-                    f.append(&version_event(now()))?;
+                    f.append(&version_event(now().as_secs_f64()))?;
                     return Ok(f);
                 }
                 Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
@@ -259,11 +236,10 @@ fn hostname() -> String {
         .chars()
         .map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' })
         .collect();
-    if ok && !name.is_empty() {
-        name
-    } else {
-        "localhost".into()
+    if !ok || name.is_empty() {
+        return "localhost".into();
     }
+    name
 }
 
 /// The event files of one session of a run: one new file per seed.
@@ -303,10 +279,9 @@ impl TensorBoard {
         }
         let file =
             self.files.get_mut(&seed).ok_or_else(|| anyhow!("no TensorBoard event file is open for seed {seed}"))?;
-        file.append(&scalars_event(now(), step, scalars))
+        file.append(&scalars_event(now().as_secs_f64(), step, scalars))
     }
 
-    /// The open event file of each seed.
     pub fn paths(&self) -> Vec<(u64, &Path)> {
         self.files.iter().map(|(&s, f)| (s, f.path.as_path())).collect()
     }

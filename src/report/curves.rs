@@ -53,11 +53,16 @@ fn color_of_group(g: &Group) -> usize {
     }
 }
 
+/// The band over `g`'s seeds of the (step, value) series `of(run, seed)`, smoothed over `window`.
+fn curve(g: &Group, all: &[Run], window: usize, of: impl Fn(&Run, u64) -> Vec<(u64, f64)>) -> Series {
+    let of = &of;
+    let per_seed: Vec<_> = g.runs.iter().flat_map(|&i| all[i].seeds.iter().map(move |&s| of(&all[i], s))).collect();
+    Series { label: g.label(), color: color_of_group(g), points: smooth(band(&per_seed), window) }
+}
+
 /// The learning curve of a group: mean evaluation return over seeds.
 pub(super) fn return_curve(g: &Group, all: &[Run], window: usize) -> Series {
-    let per_seed: Vec<Vec<(u64, f64)>> =
-        g.seeds(all).into_iter().map(|(_, rows)| rows.iter().map(|r| (r.step, r.mean_return)).collect()).collect();
-    Series { label: g.label(), color: color_of_group(g), points: smooth(band(&per_seed), window) }
+    curve(g, all, window, |r, s| r.evals.iter().filter(|e| e.seed == s).map(|e| (e.step, e.mean_return)).collect())
 }
 
 /// sign(q) ln(1 + |q|): the paper's log transform of the target Q, defined for negative Q too.
@@ -66,30 +71,12 @@ pub(super) fn sign_log(q: f64) -> f64 {
 }
 
 pub(super) fn target_q_curve(g: &Group, all: &[Run]) -> Series {
-    let mut per_seed = vec![];
-    for &i in &g.runs {
-        for &s in &all[i].seeds {
-            per_seed.push(all[i].target_q.iter().filter(|p| p.1 == s).map(|p| (p.0, sign_log(p.2))).collect());
-        }
-    }
-    Series { label: g.label(), color: color_of_group(g), points: band(&per_seed) }
+    curve(g, all, 1, |r, s| r.target_q.iter().filter(|p| p.1 == s).map(|p| (p.0, sign_log(p.2))).collect())
 }
 
 pub(super) fn bias_curve(g: &Group, all: &[Run], normalised: bool) -> Series {
-    let mut per_seed = vec![];
-    for &i in &g.runs {
-        for &s in &all[i].seeds {
-            per_seed.push(
-                all[i]
-                    .bias
-                    .iter()
-                    .filter(|b| b.seed == s)
-                    .map(|b| (b.step, if normalised { b.mean_normalised_bias } else { b.mean_bias }))
-                    .collect(),
-            );
-        }
-    }
-    Series { label: g.label(), color: color_of_group(g), points: band(&per_seed) }
+    let value = |b: &crate::metrics::BiasRow| if normalised { b.mean_normalised_bias } else { b.mean_bias };
+    curve(g, all, 1, |r, s| r.bias.iter().filter(|b| b.seed == s).map(|b| (b.step, value(b))).collect())
 }
 
 #[cfg(test)]

@@ -412,35 +412,33 @@ mod tests {
     }
 
     #[test]
-    fn cells_of_a_run_directory_follow_its_config() {
-        let mut c = default_config(Algo::Tqc, "Hopper-v4");
-        let studies =
-            |c: &TrainConfig| cells_of_config(c).into_iter().map(|c| format!("{}/{}", c.0, c.3)).collect::<Vec<_>>();
-        assert_eq!(studies(&c), ["table1/", "table4/N=2"]);
-        c.n_critics = 5;
-        assert_eq!(studies(&c), ["table4/N=5"]);
-        let mut m = default_config(Algo::Mac, "Hopper-v4");
-        m.omega = 0.05;
-        assert_eq!(studies(&m), ["omega/omega=0.05"]);
-        let mut m = default_config(Algo::Mac, "Hopper-v4");
-        m.protester_actions = ProtesterActions::Policy;
-        assert_eq!(studies(&m), ["table1/protester=policy"]);
-    }
-
-    #[test]
-    fn a_runs_bias_cell_is_its_own_variants() {
-        let cells_with_bias = |c: &TrainConfig| {
-            let mut cells = cells_of_config(c);
-            add_bias_cell(&mut cells);
-            cells.into_iter().map(|c| format!("{}/{}", c.0, c.3)).collect::<Vec<_>>()
+    fn cells_of_a_run_directory_follow_its_config_and_its_bias_cell_is_its_own_variants() {
+        let cfg = |algo, edit: fn(&mut TrainConfig)| {
+            let mut c = default_config(algo, "Hopper-v4");
+            edit(&mut c);
+            c
         };
-        let mut m = default_config(Algo::Mac, "Hopper-v4");
-        assert_eq!(cells_with_bias(&m), ["table1/", "bias/"]);
-        m.protester_actions = ProtesterActions::Policy;
-        assert_eq!(cells_with_bias(&m), ["table1/protester=policy", "bias/protester=policy"]);
-        let mut m = default_config(Algo::Mac, "Hopper-v4");
-        m.omega = 0.3;
-        assert_eq!(cells_with_bias(&m), ["omega/omega=0.3", "bias/omega=0.3"]);
+        let cases = [
+            (cfg(Algo::Tqc, |_| {}), "table1/ table4/N=2", "bias/"),
+            (cfg(Algo::Tqc, |c| c.n_critics = 5), "table4/N=5", "bias/N=5"),
+            (cfg(Algo::Mac, |_| {}), "table1/", "bias/"),
+            (cfg(Algo::Mac, |c| c.omega = 0.05), "omega/omega=0.05", "bias/omega=0.05"),
+            (cfg(Algo::Mac, |c| c.omega = 0.3), "omega/omega=0.3", "bias/omega=0.3"),
+            (
+                cfg(Algo::Mac, |c| c.protester_actions = ProtesterActions::Policy),
+                "table1/protester=policy",
+                "bias/protester=policy",
+            ),
+        ];
+        let studies = |cells: &[(String, String, Algo, String)]| {
+            cells.iter().map(|c| format!("{}/{}", c.0, c.3)).collect::<Vec<_>>().join(" ")
+        };
+        for (c, cells, bias) in cases {
+            let mut got = cells_of_config(&c);
+            assert_eq!(studies(&got), cells);
+            add_bias_cell(&mut got);
+            assert_eq!(studies(&got), format!("{cells} {bias}"));
+        }
         // A plan's own bias cell stands.
         let mut cells = vec![("bias".to_string(), "Hopper-v4".to_string(), Algo::Mac, String::new())];
         add_bias_cell(&mut cells);

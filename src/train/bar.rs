@@ -1,17 +1,11 @@
-//! What a run shows while it trains: a progress bar on a terminal, plain periodic lines
-//! otherwise (a log file, a Slurm job's output), nothing with `--quiet`. Both go to stderr, so
-//! stdout keeps only the run's JSON summary.
-//!
-//! Both show the same figures (tqdm's `elapsed<remaining, it/s` plus the run's own): steps done
-//! of the total, elapsed time and ETA (by phase: warm-up, updates, evaluations; see [`Eta`]),
-//! env steps/s and updates/s (smoothed, see [`Rates`]),
-//! each seed's last training-episode return, the last evaluation and the last bias evaluation
-//! per seed. The bar fits the terminal's width ([`fit`]): what does not fit is shortened (the
-//! per-seed lists to their mean) or left out, the least useful first. A plain line is written
+//! What a run shows while it trains, on stderr (stdout keeps only the run's JSON summary): a
+//! progress bar on a terminal, plain periodic lines otherwise (a log file, a Slurm job's output),
+//! nothing with `--quiet`. Both show tqdm's `elapsed<remaining, it/s` plus the run's own figures:
+//! steps done of the total, elapsed time and ETA (by phase, [`Eta`]), smoothed env steps/s and
+//! updates/s ([`Rates`]), each seed's last training-episode return, last evaluation and last bias
+//! evaluation. The bar fits the terminal's width ([`fit`]); a plain line ([`line`]) is written
 //! every `log_every` steps, at most one per `every_s` seconds ([`PROGRESS_EVERY_S`] unless
-//! `moderate train --progress-every` says otherwise), as `key=value` fields (see [`line`]).
-//!
-//! Not here: what the loop does (`mod.rs`), the metrics files (`metrics.rs`).
+//! `moderate train --progress-every` says otherwise).
 
 use std::io::{IsTerminal, Write};
 use std::time::{Duration, Instant};
@@ -36,10 +30,11 @@ const BAR_PRIORITY: u8 = 2;
 pub enum Mode {
     /// Nothing (`--quiet`, tests, benchmarks).
     Hidden,
-    /// A redrawn bar on stderr, a terminal.
     Bar,
     /// A plain line every `log_every` steps, at least `every_s` seconds apart.
-    Lines { every_s: f64 },
+    Lines {
+        every_s: f64,
+    },
 }
 
 impl Mode {
@@ -51,6 +46,11 @@ impl Mode {
             (true, false) => Mode::Lines { every_s },
         }
     }
+}
+
+/// `current` folded into the smoothed rate `prev` after `dt` seconds (exponential smoothing).
+fn smooth(prev: Option<f64>, current: f64, dt: f64) -> f64 {
+    prev.map_or(current, |r| r + (1.0 - (-dt / SMOOTHING_S).exp()) * (current - r))
 }
 
 /// Env steps/s and updates/s as shown, exponentially smoothed over about [`SMOOTHING_S`]
@@ -67,28 +67,26 @@ impl Rates {
         Rates { last: (now, step, updates), smoothed: None }
     }
 
-    fn sample(&mut self, now: Instant, step: u64, updates: u64) {
+    /// The seconds since the last sample and the rates over them.
+    fn since_last(&self, now: Instant, step: u64, updates: u64) -> (f64, f64, f64) {
         let dt = now.duration_since(self.last.0).as_secs_f64();
-        if dt < SAMPLE_S {
-            return;
+        (dt, (step - self.last.1) as f64 / dt, (updates - self.last.2) as f64 / dt)
+    }
+
+    fn sample(&mut self, now: Instant, step: u64, updates: u64) {
+        let (dt, s, u) = self.since_last(now, step, updates);
+        if dt >= SAMPLE_S {
+            let prev = self.smoothed;
+            self.smoothed = Some((smooth(prev.map(|p| p.0), s, dt), smooth(prev.map(|p| p.1), u, dt)));
+            self.last = (now, step, updates);
         }
-        let current = ((step - self.last.1) as f64 / dt, (updates - self.last.2) as f64 / dt);
-        let a = 1.0 - (-dt / SMOOTHING_S).exp();
-        self.smoothed = Some(match self.smoothed {
-            None => current,
-            Some((s, u)) => (s + a * (current.0 - s), u + a * (current.1 - u)),
-        });
-        self.last = (now, step, updates);
     }
 
     /// (env steps/s, updates/s): the smoothed ones, or before the first sample the rates since
     /// the start (none before any time has passed).
     fn get(&self, now: Instant, step: u64, updates: u64) -> Option<(f64, f64)> {
-        self.smoothed.or_else(|| {
-            let dt = now.duration_since(self.last.0).as_secs_f64();
-            (dt > 0.0 && step > self.last.1)
-                .then(|| ((step - self.last.1) as f64 / dt, (updates - self.last.2) as f64 / dt))
-        })
+        let (dt, s, u) = self.since_last(now, step, updates);
+        self.smoothed.or((dt > 0.0 && step > self.last.1).then_some((s, u)))
     }
 }
 
@@ -98,14 +96,12 @@ impl Rates {
 pub struct Schedule {
     pub total: u64,
     pub learning_starts: u64,
-    /// Every `log_every` steps a plain line may be written.
     pub log_every: u64,
     pub eval_every: u64,
     pub bias_every: u64,
 }
 
 impl Schedule {
-    /// The run's.
     pub fn of(cfg: &crate::config::TrainConfig) -> Schedule {
         Schedule {
             total: cfg.steps,
@@ -140,9 +136,7 @@ impl PhaseRate {
         };
         let dt = now.duration_since(t0).as_secs_f64();
         if (dt >= SAMPLE_S || last) && dt > 0.0 && step > s0 {
-            let current = (step - s0) as f64 / dt;
-            let a = 1.0 - (-dt / SMOOTHING_S).exp();
-            self.smoothed = Some(self.smoothed.map_or(current, |r| r + a * (current - r)));
+            self.smoothed = Some(smooth(self.smoothed, (step - s0) as f64 / dt, dt));
             self.origin = Some((now, step));
         }
         if last {
@@ -248,9 +242,9 @@ pub struct Snapshot {
     pub updates_per_s: Option<f64>,
     /// Per seed, the last finished training episode's return.
     pub returns: Vec<Option<f64>>,
-    /// The step of the last evaluation and its mean return per seed.
+    /// The step of the last evaluation and its mean return per seed, of the last bias evaluation
+    /// and its (mean bias, mean normalised bias) per seed.
     pub eval: Option<(u64, Vec<f64>)>,
-    /// The step of the last bias evaluation and its (mean bias, mean normalised bias) per seed.
     pub bias: Option<(u64, Vec<(f64, f64)>)>,
 }
 
@@ -267,16 +261,16 @@ pub fn duration(s: f64) -> String {
 
 /// A rate with about three significant digits.
 fn rate(x: f64) -> String {
-    if x >= 100.0 {
-        format!("{x:.0}")
+    let decimals = if x >= 100.0 {
+        0
     } else if x >= 10.0 {
-        format!("{x:.1}")
+        1
     } else {
-        format!("{x:.2}")
-    }
+        2
+    };
+    format!("{x:.decimals$}")
 }
 
-/// Comma-separated.
 fn list(xs: impl Iterator<Item = String>) -> String {
     xs.collect::<Vec<_>>().join(",")
 }
@@ -419,16 +413,14 @@ impl Bar {
         let bar = if mode == Mode::Bar { indicatif::ProgressBar::new(total) } else { indicatif::ProgressBar::hidden() };
         bar.set_style(indicatif::ProgressStyle::with_template("{msg}").expect("a valid template"));
         let start = Instant::now();
-        let snapshot = Snapshot { step, total, returns: vec![None; seeds], ..Default::default() };
-        let eta = Eta::new(schedule, start, step);
         Bar {
             mode,
             bar,
             log_every: schedule.log_every,
             start,
             rates: Rates::new(start, step, updates),
-            eta,
-            snapshot,
+            eta: Eta::new(schedule, start, step),
+            snapshot: Snapshot { step, total, returns: vec![None; seeds], ..Default::default() },
             last_draw: None,
             last_line: None,
         }
@@ -477,7 +469,6 @@ impl Bar {
         self.last_draw = None;
     }
 
-    /// Removes the bar.
     pub fn finish(&self) {
         self.bar.finish_and_clear();
     }
@@ -508,9 +499,8 @@ pub struct Session {
     pub wall_s: f64,
     /// Seconds of the training loop alone (evaluations and checkpoints included).
     pub loop_s: f64,
-    /// Env steps per seed this session ran.
+    /// Env steps per seed and updates this session ran.
     pub steps: u64,
-    /// Updates this session ran.
     pub updates: u64,
     /// The process's peak resident memory, MiB (None where `/proc` is missing).
     pub peak_rss_mib: Option<f64>,
