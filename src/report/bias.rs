@@ -1,10 +1,9 @@
-//! The true-bias table: per task and Table 1 algorithm, each seed's mean bias Q - G (its
-//! `bias.csv` row's `mean_bias`) at the task's comparison step (the last bias evaluation at or
-//! before the step its returns are compared at), and over the seeds their mean, their sample
-//! standard deviation (divided by n - 1: the spread between seeds that a new seed would show,
-//! where Table 1's ± follows the paper's population std) and a 95% percentile-bootstrap
-//! interval of the mean, the seeds resampled. Whether every seed's bias lies below another
-//! row's lowest is a claim a note makes; the table gives the per-seed values to check it.
+//! The true-bias table: per task and Table 1 row, each seed's mean bias Q - G (`bias.csv`'s
+//! `mean_bias`) at its last bias evaluation at or before the task's comparison step, and over
+//! the seeds their mean, sample std (n - 1: the spread a new seed would show, where Table 1's ±
+//! is the paper's population std) and a 95% percentile-bootstrap interval of the mean. The
+//! per-seed values are there to check a note's claims (every seed below another row's lowest).
+//! Also the protester table: how far each moderate row's V_psi(s) sits below its target Q.
 
 use super::runs::Run;
 use super::stats::{self, Estimate};
@@ -12,12 +11,10 @@ use super::{Group, ScoreTable};
 use crate::config::Algo;
 use serde::Serialize;
 
-/// How the table's ± is computed, as index.md and report.json say it.
+/// How the table's ± and interval are computed, as index.md and report.json say it.
 pub const STD_CONVENTION: &str = "sample standard deviation over seeds (divided by n - 1)";
-/// What the interval is.
 pub const INTERVAL: &str = "95% percentile bootstrap of the mean over seeds (seeds resampled with replacement)";
 
-/// One algorithm on one task.
 #[derive(Clone, Debug, Serialize)]
 pub struct BiasCell {
     /// The bias evaluation step the values are from (each seed's latest at or before the
@@ -26,7 +23,6 @@ pub struct BiasCell {
     pub seeds: Vec<u64>,
     /// Each seed's mean bias, in `seeds` order.
     pub per_seed: Vec<f64>,
-    /// The mean over seeds, its interval.
     pub mean: Estimate,
     /// [`STD_CONVENTION`]; NaN for one seed.
     pub std: f64,
@@ -41,7 +37,6 @@ pub struct TaskRow<C> {
     pub cells: Vec<Option<C>>,
 }
 
-/// The table.
 #[derive(Clone, Debug, Serialize)]
 pub struct BiasTable {
     pub tasks: Vec<String>,
@@ -130,7 +125,7 @@ fn cell(g: &Group, all: &[Run], at: u64, reps: usize, seed: u64) -> Option<BiasC
     })
 }
 
-/// The share of the comparison step the protester table averages over: its last tenth.
+/// What the protester table averages over.
 pub const PROTESTER_WINDOW: &str =
     "the logged rows of each seed in the last tenth of the steps up to the comparison step";
 
@@ -149,13 +144,12 @@ pub struct ProtesterCell {
     pub gap_percent: f64,
 }
 
-/// How far each moderate row's protester sits below its target Q: where the moderate target
+/// How far each moderate row's protester sits below its target Q: whether the moderate target
 /// (1 - omega) Q + omega V can move Q at all.
 #[derive(Clone, Debug, Serialize)]
 pub struct ProtesterTable {
     pub tasks: Vec<String>,
     pub window: &'static str,
-    /// The moderate rows of Table 1.
     pub rows: Vec<TaskRow<ProtesterCell>>,
 }
 

@@ -21,11 +21,7 @@ pub(super) struct Group {
 
 impl Group {
     pub(super) fn label(&self) -> String {
-        if self.variant.is_empty() {
-            self.algo.name().to_string()
-        } else {
-            format!("{}({})", self.algo.name(), self.variant)
-        }
+        label(self.algo, &self.variant)
     }
 
     /// (seed, evaluations of that seed) over the group's runs.
@@ -72,11 +68,8 @@ pub(super) fn groups(all: &[Run], study: &str) -> Vec<Group> {
 }
 
 pub(super) fn sort_groups(gs: &mut [Group]) {
-    gs.sort_by(|a, b| {
-        (a.algo, variant_key(&a.variant), &a.env)
-            .partial_cmp(&(b.algo, variant_key(&b.variant), &b.env))
-            .unwrap_or(std::cmp::Ordering::Equal)
-    });
+    let key = |g: &Group| (g.algo, variant_key(&g.variant), g.env.clone());
+    gs.sort_by(|a, b| key(a).partial_cmp(&key(b)).unwrap_or(std::cmp::Ordering::Equal));
 }
 
 /// The omega study's groups, plus each moderate algorithm's Table 1 run as the point at its
@@ -93,6 +86,14 @@ pub(super) fn omega_groups(all: &[Run], t1g: &[Group]) -> Vec<Group> {
     }
     sort_groups(&mut og);
     og
+}
+
+/// A table row's label: the algorithm, with its variant where it has one (`mac(protester=policy)`).
+pub(super) fn label(algo: Algo, variant: &str) -> String {
+    match variant.is_empty() {
+        true => algo.name().to_string(),
+        false => format!("{}({variant})", algo.name()),
+    }
 }
 
 /// Orders variants `N=1 < N=2 < N=10` and `omega=0.05 < omega=0.2` by their number.

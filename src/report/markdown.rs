@@ -68,18 +68,9 @@ fn score_table_md(md: &mut String, t: &ScoreTable) {
                 }
             })
             .collect();
-        let avg = r.average.map_or("-".into(), |(m, s)| {
-            format!(
-                "{:.2} ± {:.2}{}",
-                m,
-                s,
-                if r.average_tasks < t.tasks.len() {
-                    format!(" ({} of {} tasks)", r.average_tasks, t.tasks.len())
-                } else {
-                    String::new()
-                }
-            )
-        });
+        let (n, of) = (t.tasks.len(), r.average_tasks);
+        let part = if of < n { format!(" ({of} of {n} tasks)") } else { String::new() };
+        let avg = r.average.map_or("-".into(), |(m, s)| format!("{m:.2} ± {s:.2}{part}"));
         let pavg = r.paper_average.map_or(String::new(), |(m, s)| format!("<br>paper {m:.2} ± {s:.2}"));
         let _ = writeln!(md, "| {} | {} | {avg}{pavg} |", r.label, cells.join(" | "));
     }
@@ -105,13 +96,8 @@ fn bias_table_md(md: &mut String, t: &BiasTable) {
         let seeds: Vec<String> = c.per_seed.iter().map(|v| num(*v)).collect();
         // One seed has no spread between seeds to show.
         let std = if c.std.is_finite() { num(c.std) } else { "- (one seed)".into() };
-        format!(
-            "{} ± {std} [{}, {}]<br>seeds: {}",
-            num(c.mean.value),
-            num(c.mean.low),
-            num(c.mean.high),
-            seeds.join(", ")
-        )
+        let (mean, low, high, seeds) = (num(c.mean.value), num(c.mean.low), num(c.mean.high), seeds.join(", "));
+        format!("{mean} ± {std} [{low}, {high}]<br>seeds: {seeds}")
     });
 }
 
@@ -123,14 +109,8 @@ fn protester_table_md(md: &mut String, t: &ProtesterTable) {
         t.window
     );
     task_table(md, &t.tasks, &t.rows, |c| {
-        format!(
-            "V {} against y {} ({:+.1}%), steps {}-{}",
-            num(c.protester_v),
-            num(c.target_q),
-            c.gap_percent,
-            c.from,
-            c.to
-        )
+        let (v, y) = (num(c.protester_v), num(c.target_q));
+        format!("V {v} against y {y} ({:+.1}%), steps {}-{}", c.gap_percent, c.from, c.to)
     });
 }
 
@@ -190,15 +170,8 @@ pub(super) fn index(r: &Report, args: &ReportArgs) -> String {
         let _ = writeln!(md, "\n### Probability of improvement\n\n| moderate vs base | tasks | per task | P(moderate > base) [95% CI] |\n|---|---|---|---|");
         for p in &iv.improvement {
             let per: Vec<String> = p.per_task.iter().map(|v| format!("{v:.2}")).collect();
-            let _ = writeln!(
-                md,
-                "| {} vs {} | {} | {} | {} |",
-                p.moderate,
-                p.base,
-                p.tasks.join(", "),
-                per.join(", "),
-                est(&p.probability)
-            );
+            let (tasks, per, probability) = (p.tasks.join(", "), per.join(", "), est(&p.probability));
+            let _ = writeln!(md, "| {} vs {} | {tasks} | {per} | {probability} |", p.moderate, p.base);
         }
         if iv.improvement.is_empty() {
             md.push_str("| (no moderate variant with its base on a common task) | | | |\n");
@@ -222,20 +195,13 @@ pub(super) fn index(r: &Report, args: &ReportArgs) -> String {
     let _ = writeln!(md, "Wall time of the training loop (summed over a resumed run's sessions; start-up compilation apart), updates per second (updates / wall time, else the mean of metrics.csv's perf/updates_per_s), peak RSS of the training process (all seeds of a run share one process; CPU memory, where the paper reports GPU memory). The paper's Table 3 is for Ant-v4 on a GPU.\n");
     let _ = writeln!(md, "| algo | task | run | seeds | steps | wall s | compile s | updates/s | peak RSS MB | paper time s | paper GPU MB |\n|---|---|---|---|---|---|---|---|---|---|---|");
     for x in &r.table3 {
+        let steps = x.steps.map_or("-".into(), |s| s.to_string());
+        let (wall, compile, ups) = (opt(x.wall_s, 0), opt(x.compile_s, 1), opt(x.updates_per_s, 1));
+        let (rss, paper_s, paper_mb) = (opt(x.peak_rss_mb, 0), opt(x.paper_time_s, 0), opt(x.paper_gpu_mb, 1));
+        let (algo, env, run, seeds) = (x.algo, &x.env, &x.run, x.seeds);
         let _ = writeln!(
             md,
-            "| {} | {} | `{}` | {} | {} | {} | {} | {} | {} | {} | {} |",
-            x.algo,
-            x.env,
-            x.run,
-            x.seeds,
-            x.steps.map_or("-".into(), |s| s.to_string()),
-            opt(x.wall_s, 0),
-            opt(x.compile_s, 1),
-            opt(x.updates_per_s, 1),
-            opt(x.peak_rss_mb, 0),
-            opt(x.paper_time_s, 0),
-            opt(x.paper_gpu_mb, 1)
+            "| {algo} | {env} | `{run}` | {seeds} | {steps} | {wall} | {compile} | {ups} | {rss} | {paper_s} | {paper_mb} |"
         );
     }
     md.push('\n');
@@ -253,15 +219,8 @@ pub(super) fn index(r: &Report, args: &ReportArgs) -> String {
                 (Some(m), Some(s)) => format!("{} ± {}", num(m), num(s)),
                 _ => "missing".into(),
             };
-            let _ = writeln!(
-                md,
-                "| {} | {} | {} | {} | {} | {v} |",
-                p.env,
-                p.algo,
-                p.omega,
-                p.step.map_or("-".into(), |s| s.to_string()),
-                p.seeds
-            );
+            let step = p.step.map_or("-".into(), |s| s.to_string());
+            let _ = writeln!(md, "| {} | {} | {} | {step} | {} | {v} |", p.env, p.algo, p.omega, p.seeds);
         }
         md.push('\n');
     }
@@ -270,15 +229,10 @@ pub(super) fn index(r: &Report, args: &ReportArgs) -> String {
         let seeds: Vec<String> = x.seeds.iter().map(|s| s.to_string()).collect();
         let (algo, env) = (x.algo.map_or("?".into(), |a| a.to_string()), x.env.as_deref().unwrap_or("?"));
         let planned = x.steps_planned.map_or("?".into(), |s| s.to_string());
-        let _ = writeln!(
-            md,
-            "| `{}` | {algo} | {env} | {} | {} / {planned} | {} | {} |",
-            x.name,
-            seeds.join(","),
-            x.last_step.map_or("-".into(), |s| s.to_string()),
-            x.cells.join(" "),
-            if x.problems.is_empty() { "-".into() } else { x.problems.join("; ") }
-        );
+        let (seeds, last, cells) =
+            (seeds.join(","), x.last_step.map_or("-".into(), |s| s.to_string()), x.cells.join(" "));
+        let problems = if x.problems.is_empty() { "-".into() } else { x.problems.join("; ") };
+        let _ = writeln!(md, "| `{}` | {algo} | {env} | {seeds} | {last} / {planned} | {cells} | {problems} |", x.name);
     }
     let _ = writeln!(
         md,

@@ -1,24 +1,20 @@
 //! `moderate report`: the paper's tables and figures from run directories, with interval
-//! estimates, side by side with the paper's published numbers. Writes `REPORT_DIR/index.md`
-//! (every table, linking every figure), `report.json` (every number of it) and the figures as
-//! SVG and PNG: learning curves (Fig. 2) per task, as a grid and base-vs-moderate pairs; the
-//! target Q over training, sign-log transformed (Fig. 3); the true bias where runs measured it;
-//! the omega ablation; Tables 1, 3 and 4.
+//! estimates, beside the paper's numbers: `REPORT_DIR/index.md` (every table, linking every
+//! figure), `report.json` (every number of it) and SVG + PNG figures: learning curves (Fig. 2)
+//! per task, as a grid and base-vs-moderate pairs; the sign-log target Q (Fig. 3); the true bias
+//! where runs measured it; the omega ablation; Tables 1, 3 and 4.
 //!
-//! A run's score is one number per seed: that seed's final evaluation (mean return over its
-//! evaluation episodes). Runs of different lengths on one task are compared at the last
-//! evaluation step all of them reached (each seed's latest evaluation at or before it); the
-//! report says where that is short of the plan. Runs with no evaluation yet are shown as
-//! missing. A score that is not a finite number is left out of every statistic and curve, and a
-//! run whose `config.toml` cannot be read is left out of the report; both are named as problems
-//! (the Runs table, `report.json`, the notes). The report is never written inside a run
-//! directory.
+//! A run's score is one number per seed: its final evaluation's mean return. Runs of different
+//! lengths on one task are compared at the last evaluation step all of them reached (each seed's
+//! latest evaluation at or before it), and the report says where that is short of the plan; runs
+//! with no evaluation yet are missing. A non-finite score is left out of every statistic and
+//! curve, and a run whose `config.toml` cannot be read out of the report; both are named as
+//! problems. The report is never written inside a run directory.
 //!
-//! Here: the flags, the report's assembly and `report.json`. `runs.rs` reads the inputs,
-//! `groups.rs` groups them into cells, `tables.rs` computes the tables and intervals,
-//! `curves.rs` the curves' series, `bias.rs` the true-bias and protester tables, `stats.rs` holds
-//! the statistics, `paper.rs` the paper's numbers, `plots.rs` the figures, `markdown.rs`
-//! `index.md`, `note_check.rs` the check of a note against the report.
+//! Here: the flags, the assembly and `report.json`. `runs.rs` reads the inputs, `groups.rs`
+//! groups them into cells, `tables.rs` the tables and intervals, `curves.rs` the curves,
+//! `bias.rs` the true-bias and protester tables, `stats.rs` the statistics, `paper.rs` the
+//! paper's numbers, `plots.rs` the figures, `markdown.rs` `index.md`, `note_check.rs` `--check-note`.
 
 mod bias;
 mod curves;
@@ -77,10 +73,6 @@ pub struct ReportArgs {
     pub check_note: bool,
 }
 
-// ---------------------------------------------------------------------------------------------
-// The report
-// ---------------------------------------------------------------------------------------------
-
 #[derive(Debug, Default, Serialize)]
 struct RunInfo {
     name: String,
@@ -107,7 +99,6 @@ struct Figure {
 #[derive(Debug, Serialize)]
 struct Report {
     inputs: Vec<String>,
-    /// The text of `--note`.
     note: Option<String>,
     paper_source: &'static str,
     runs: Vec<RunInfo>,
@@ -124,7 +115,6 @@ struct Report {
     notes: Vec<String>,
 }
 
-/// `moderate report`.
 pub fn main(args: ReportArgs) -> Result<()> {
     if args.bootstrap_reps == 0 {
         anyhow::bail!("--bootstrap-reps 0: an interval needs at least one resample (default 2000)");
@@ -187,9 +177,8 @@ pub fn main(args: ReportArgs) -> Result<()> {
     Ok(())
 }
 
-/// Empties the logs of every run whose `summary.json` does not say it reached its planned
-/// steps, so that its cells are `missing` (the run and its cells stay in the report), and
-/// returns a note naming each with how far it got.
+/// Empties the logs of every run whose `summary.json` does not say it reached its planned steps
+/// (its cells stay, `missing`); returns a note naming each with how far it got.
 fn leave_out_unfinished(all: &mut [Run]) -> Vec<String> {
     let mut left_out = vec![];
     for r in all.iter_mut().filter(|r| r.summary.as_ref().is_none_or(|s| s.steps < r.steps)) {
@@ -201,8 +190,7 @@ fn leave_out_unfinished(all: &mut [Run]) -> Vec<String> {
             "{} ({} on {}): left out (--finished-only), not at its {} planned steps: {reached}",
             r.name, r.algo, r.env, r.steps
         ));
-        (r.evals, r.target_q, r.updates_per_s, r.bias) = (vec![], vec![], vec![], vec![]);
-        r.protester_v = vec![];
+        (r.evals, r.target_q, r.protester_v, r.updates_per_s, r.bias) = (vec![], vec![], vec![], vec![], vec![]);
         r.left_out = true;
     }
     left_out
@@ -396,8 +384,8 @@ fn write(path: &Path, text: &str) -> Result<()> {
     crate::atomic::write_atomic(path, text.as_bytes()).with_context(|| format!("cannot write {}", path.display()))
 }
 
-/// A run directory as the report shows it: relative to the working directory when it is below
-/// it, so that a report committed to the repository holds no machine's paths.
+/// A run directory as shown: relative to the working directory when below it, so that a
+/// committed report holds no machine's paths.
 fn shown_dir(dir: &Path, cwd: Option<&Path>) -> String {
     cwd.and_then(|c| dir.strip_prefix(c).ok()).unwrap_or(dir).display().to_string()
 }

@@ -1,11 +1,8 @@
-//! The report's input: the runs of a plan directory (`plan.json`, each run filling the study
-//! cells the plan names) or of run directories given one by one (or found below a directory),
-//! each read as far as it got. A run still in progress, or not started, is read as it is: its
-//! missing files, a damaged file and a non-finite score become a `problem` that the report
+//! The report's input: the runs of a plan directory (`plan.json`, each run filling the study cells
+//! the plan names) or of run directories (given, or found below a directory), each read as far
+//! as it got: missing files, a damaged file and a non-finite score are a `problem` the report
 //! shows, never an error; a run directory whose `config.toml` cannot be read is [`Unreadable`].
 //! Configs from older builds read with the values their runs had (`config/mod.rs`).
-//!
-//! Not here: what the report computes from them (`mod.rs`). Next to read: `mod.rs`.
 
 use crate::config::{default_config, Algo, ProtesterActions, TrainConfig};
 use crate::metrics::{read_rows, BiasRow, EvalRow, RunLog};
@@ -28,18 +25,16 @@ pub struct Run {
     /// Study cells it fills: (study, env, algo, variant), e.g. ("table4", "Ant-v4", tqc, "N=3").
     pub cells: Vec<(String, String, Algo, String)>,
     pub evals: Vec<EvalRow>,
-    /// (step, seed, batch mean target Q) from `metrics.csv`.
+    /// From `metrics.csv` ([`MetricsColumns`]).
     pub target_q: Vec<(u64, u64, f64)>,
-    /// (step, seed, mean protester value V_psi(s)) from metrics.csv, for the moderate variants.
     pub protester_v: Vec<(u64, u64, f64)>,
-    /// `perf/updates_per_s` of `metrics.csv`'s rows.
     pub updates_per_s: Vec<f64>,
     pub bias: Vec<BiasRow>,
     pub summary: Option<Summary>,
     /// What could not be read (missing directory, no evaluations yet, a damaged file).
     pub problems: Vec<String>,
-    /// Left out by `--finished-only`: its logs are emptied and its cells are filled by the
-    /// group's other runs, where it has any.
+    /// Left out by `--finished-only`: its logs are emptied, its cells filled by its group's
+    /// other runs where it has any.
     pub left_out: bool,
 }
 
@@ -90,23 +85,21 @@ fn cells_of_config(cfg: &TrainConfig) -> Vec<(String, String, Algo, String)> {
     out
 }
 
-/// What the report reads of `metrics.csv`: (step, seed, value) rows of the mean target Q and of
-/// the mean protester value (moderate variants), and the `perf/updates_per_s` values.
+/// What the report reads of `metrics.csv`: (step, seed, value) rows of the batch mean target Q
+/// and of the mean protester value V_psi(s) (moderate variants), and `perf/updates_per_s`. A
+/// partial last line (a run being written) and rows without them are skipped.
 type MetricsColumns = (Vec<(u64, u64, f64)>, Vec<(u64, u64, f64)>, Vec<f64>);
 
-/// The `metrics.csv` columns the report uses; a partial last line (a run being written) and
-/// rows without them are skipped.
 fn read_metrics(dir: &Path) -> Result<MetricsColumns> {
     let path = dir.join(RunLog::METRICS_CSV);
     let text = std::fs::read_to_string(&path).map_err(|e| anyhow!("cannot read {}: {e}", path.display()))?;
-    // Flexible: a row with another number of cells is skipped here, not an error.
+    // Flexible: a row with another number of cells is skipped, not an error.
     let mut reader = csv::ReaderBuilder::new().flexible(true).from_reader(text.as_bytes());
     let header = reader.headers()?.clone();
     let col = |name: &str| {
         header.iter().position(|h| h == name).ok_or_else(|| anyhow!("{} has no column `{name}`", path.display()))
     };
     let (step, seed, q, ups) = (col("step")?, col("seed")?, col("train/mean_target_q")?, col("perf/updates_per_s")?);
-    // Only the moderate variants log it.
     let v = col("train/mean_protester_v").ok();
     let (mut target_q, mut protester_v, mut updates) = (vec![], vec![], vec![]);
     for record in reader.records() {
@@ -215,9 +208,9 @@ fn add_bias_cell(cells: &mut Vec<(String, String, Algo, String)>) {
     }
 }
 
-/// One problem per seed whose evaluations hold a mean return that is not a finite number (a
-/// diverged evaluation, a hand-edited file): such a score stays in `evals`, so that the steps
-/// each seed reached do not change, and is left out of every statistic and curve (`mod.rs`).
+/// One problem per seed whose evaluations hold a non-finite mean return (a diverged evaluation,
+/// a hand-edited file): it stays in `evals`, so that the steps each seed reached do not change,
+/// and is left out of every statistic and curve.
 fn non_finite_scores(evals: &[EvalRow]) -> Vec<String> {
     let mut by_seed: BTreeMap<u64, Vec<String>> = BTreeMap::new();
     for r in evals.iter().filter(|r| !r.mean_return.is_finite()) {
@@ -229,8 +222,7 @@ fn non_finite_scores(evals: &[EvalRow]) -> Vec<String> {
         .collect()
 }
 
-/// A run directory that could not be read at all (its `config.toml` is damaged or unreadable):
-/// the report names it as a problem and goes on with the others.
+/// A run directory whose `config.toml` is damaged or unreadable: a problem of the report.
 #[derive(Clone, Debug)]
 pub struct Unreadable {
     pub dir: PathBuf,
@@ -287,8 +279,8 @@ fn find_run_dirs(dir: &Path, depth: usize, out: &mut Vec<PathBuf>) {
     }
 }
 
-/// The runs of several plan directories in their order, a run shared by plans (plans with one
-/// `--runs` folder share their identical runs) once: a study planned in parts.
+/// The runs of plan directories (a study planned in parts) in their order, a run shared by plans
+/// (plans with one `--runs` folder share their identical runs) once.
 fn plans_runs(plan_dirs: &[PathBuf]) -> Result<Vec<Run>> {
     let mut runs: Vec<Run> = vec![];
     for dir in plan_dirs {
@@ -308,9 +300,9 @@ fn plans_runs(plan_dirs: &[PathBuf]) -> Result<Vec<Run>> {
     Ok(runs)
 }
 
-/// The runs the report is made of: plan directories (one, or the parts of one study), or run
-/// directories (each given, or found below a given directory), and the run directories whose
-/// config could not be read. Errors name the input that is neither, or a mix of the two kinds.
+/// The runs of plan directories or of run directories (given, or found below a given one), and
+/// the run directories whose config could not be read. Errors name an input that is neither, or
+/// a mix of the two kinds.
 pub fn load(inputs: &[PathBuf]) -> Result<(Vec<Run>, Vec<Unreadable>)> {
     if inputs.is_empty() {
         bail!("no input: give plan directories (`moderate sweep plan --out`) or run directories");

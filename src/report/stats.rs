@@ -1,12 +1,9 @@
-//! The report's statistics, written here and tested against hand computation: mean and
-//! population std, the interquartile mean, stratified-bootstrap percentile intervals and the
-//! probability of improvement, with the definitions of rliable (Agarwal et al. 2021, "Deep
-//! Reinforcement Learning at the Edge of the Statistical Precipice").
-//!
-//! A score matrix is one `Vec<f64>` per task (its runs' scores, one per seed); tasks may have
-//! different run counts. Pooled statistics pool all run x task scores.
-//!
-//! Not here: which scores go in (`mod.rs`), normalisation (`mod.rs`). Next to read: `plots.rs`.
+//! The report's statistics, tested against hand computation: mean and population std, the
+//! interquartile mean, stratified-bootstrap percentile intervals and the probability of
+//! improvement, as rliable defines them (Agarwal et al. 2021, "Deep Reinforcement Learning at the
+//! Edge of the Statistical Precipice"). A score matrix is one `Vec<f64>` per task (its runs'
+//! scores, one per seed; tasks may have different run counts); pooled statistics pool all
+//! run x task scores.
 
 use envs::rng::SplitMix64;
 
@@ -46,8 +43,7 @@ pub fn prob_improvement(x: &[Vec<f64>], y: &[Vec<f64>]) -> f64 {
     mean(&per_task)
 }
 
-/// The bootstrap's generator, SplitMix64 (`envs::rng`): its resampling depends on the seed
-/// alone.
+/// The bootstrap's generator, SplitMix64 (`envs::rng`): the resampling depends on the seed alone.
 #[derive(Clone, Debug)]
 pub struct Rng(SplitMix64);
 
@@ -114,12 +110,10 @@ pub fn bootstrap_pair(x: &[Vec<f64>], y: &[Vec<f64>], reps: usize, seed: u64) ->
     percentile_interval(prob_improvement(x, y), replicates)
 }
 
-/// IQM of all scores of the matrix pooled.
 pub fn pooled_iqm(m: &[Vec<f64>]) -> f64 {
     iqm(&m.concat())
 }
 
-/// Mean of all scores of the matrix pooled.
 pub fn pooled_mean(m: &[Vec<f64>]) -> f64 {
     mean(&m.concat())
 }

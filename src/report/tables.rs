@@ -80,9 +80,9 @@ pub(super) fn score_table(all: &[Run], gs: &[Group], paper_of: impl Fn(&Group) -
         .map(|t| gs.iter().filter(|g| &g.env == t).map(|g| g.planned_steps(all)).max().unwrap_or(0))
         .collect();
     let mut labels: Vec<(Algo, String)> = vec![];
-    for g in gs {
-        if !labels.iter().any(|l| l.0 == g.algo && l.1 == g.variant) {
-            labels.push((g.algo, g.variant.clone()));
+    for l in gs.iter().map(|g| (g.algo, g.variant.clone())) {
+        if !labels.contains(&l) {
+            labels.push(l);
         }
     }
     let mut rows: Vec<Row> = labels
@@ -127,7 +127,7 @@ pub(super) fn score_table(all: &[Run], gs: &[Group], paper_of: impl Fn(&Group) -
             Row {
                 paper,
                 has_run,
-                label: if variant.is_empty() { algo.name().to_string() } else { format!("{algo}({variant})") },
+                label: super::groups::label(*algo, variant),
                 algo: *algo,
                 average: (!present.is_empty()).then(|| paper::average(&present)),
                 average_tasks: present.len(),
@@ -210,11 +210,11 @@ pub(super) fn intervals(t: &ScoreTable, reps: usize, seed: u64) -> Intervals {
         } else {
             let all: Vec<f64> = t.rows.iter().filter_map(|r| scores(r, k)).flatten().collect();
             let (lo, hi) = all.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
-            if all.is_empty() {
-                references.push((task.clone(), "none: no run has a score on it".into()));
-            } else {
-                references.push((task.clone(), format!("min-max of this report: {lo:.2} .. {hi:.2}")));
-            }
+            let reference = match all.is_empty() {
+                true => "none: no run has a score on it".into(),
+                false => format!("min-max of this report: {lo:.2} .. {hi:.2}"),
+            };
+            references.push((task.clone(), reference));
             norm.push(Box::new(move |x| if hi > lo { (x - lo) / (hi - lo) } else { 0.5 }));
         }
     }
