@@ -231,14 +231,13 @@ impl LineLog {
         let mut lines = complete.lines();
         let mut kept = String::with_capacity(complete.len());
         if let Some(h) = header {
-            match lines.next() {
-                Some(first) if first == h => kept.push_str(&format!("{h}\n")),
-                Some(first) => bail!(
+            if let Some(first) = lines.next().filter(|&first| first != h) {
+                bail!(
                     "{} has the columns `{first}`; this build writes `{h}`: resume it with the build that wrote it",
                     path.display()
-                ),
-                None => kept.push_str(&format!("{h}\n")),
+                );
             }
+            kept.push_str(&format!("{h}\n"));
         }
         for (n, line) in lines.enumerate() {
             if line.is_empty() {

@@ -225,14 +225,10 @@ fn build(
             }
         }
     }
-    for r in all {
-        for p in &r.problems {
-            notes.push(format!("{} ({} on {}): {p}", r.name, r.algo, r.env));
-        }
-    }
-    for u in unreadable {
-        notes.push(format!("{}: {}", u.name, u.problem));
-    }
+    notes.extend(
+        all.iter().flat_map(|r| r.problems.iter().map(|p| format!("{} ({} on {}): {p}", r.name, r.algo, r.env))),
+    );
+    notes.extend(unreadable.iter().map(|u| format!("{}: {}", u.name, u.problem)));
     // Table 3 lists every Table 1 run (a plan's table3 cells are its Ant-v4 Table 1 runs).
     let table3 = resources(all, &t1g);
     let omega = omega_points(all, &omega_groups(all, &t1g));

@@ -1,10 +1,9 @@
 //! `moderate report --check-note`: every number a study's note quotes must be one the report
-//! printed. A number of the note is a standalone token of digits (thousands may be grouped by
-//! commas, `40,077`), with an optional sign and decimals; it is found when some number of
-//! `report.json` or of `index.md` outside the note itself rounds to it at the note's precision
-//! (`0.29` matches `0.2904`, `-126` matches `-125.9`). Numbers inside code (`` `...` ``, fenced
-//! blocks) and link targets are not quotes of results and are skipped, as is a token joined to
-//! letters (`v4`, `Walker2d`, `50k`, `1e6`).
+//! printed. A number is a standalone token of digits (thousands may be grouped by commas,
+//! `40,077`), with an optional sign and decimals; it is backed when a number of `report.json` or
+//! of `index.md` outside the note rounds to it at its precision (`0.29` matches `0.2904`, `-126`
+//! matches `-125.9`). Numbers in code (`` `...` ``, fenced blocks) and link targets are skipped,
+//! as is a token joined to letters (`v4`, `Walker2d`, `50k`, `1e6`).
 
 /// A number as written: its value and how many decimals it shows.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -1,20 +1,16 @@
-//! The paper's published numbers, transcribed as data: Table 1 (final evaluation of the nine
-//! algorithms), Table 3 (training time and GPU memory on Ant-v4) and Table 4 (TQC with N = 1, 2,
-//! 3, 5 critics against MQC). Source: "Moderate Actor-Critic Methods: Controlling
-//! Overestimation Bias via Expectile Loss" (the LaTeX source's `table:simulation_performance_result`,
-//! `table:resource_result` and `table:tqc_simulation`). Each cell is the mean +- std the paper
-//! prints; its "Average" column (mean of the five means +- mean of the five stds) is not stored:
-//! [`average`] recomputes it, and equals the printed one to its two decimals (but TQC(N=1),
-//! whose printed std average, 1582.36, repeats TQC(N=2)'s; its five stds give 1318.28).
-//!
-//! Not here: how the report compares with them (`mod.rs`).
+//! The paper's published numbers as data: Table 1 (final evaluation of the nine algorithms),
+//! Table 3 (training time and GPU memory on Ant-v4) and Table 4 (TQC with N = 1, 2, 3, 5 critics
+//! against MQC), from "Moderate Actor-Critic Methods: Controlling Overestimation Bias via
+//! Expectile Loss" (the LaTeX source's tables, named in [`SOURCE`]). Each cell is the mean +- std
+//! the paper prints; its "Average" column is not stored: [`average`] recomputes it, equal to the
+//! printed one to its two decimals (but TQC(N=1), whose printed std average, 1582.36, repeats
+//! TQC(N=2)'s; its five stds give 1318.28).
 
 use crate::config::Algo;
 
 /// The tasks of Tables 1 and 4, in the paper's column order.
 pub const TASKS: [&str; 5] = ["Ant-v4", "Walker2d-v4", "Hopper-v4", "HalfCheetah-v4", "Humanoid-v4"];
 
-/// Where the numbers come from, as the report cites it.
 pub const SOURCE: &str = "the paper's Table 1 (table:simulation_performance_result), Table 3 (table:resource_result) and Table 4 (table:tqc_simulation)";
 
 /// Table 1: (algo, [(mean, std); 5 tasks]).
@@ -68,7 +64,6 @@ pub fn table4_tqc(n: usize, env: &str) -> Option<(f64, f64)> {
     TABLE4_TQC.iter().find(|(k, _)| *k == n).map(|(_, row)| row[t])
 }
 
-/// Table 3's (time s, GPU MB) of `algo`.
 pub fn table3(algo: Algo) -> Option<(f64, f64)> {
     TABLE3.iter().find(|(a, ..)| *a == algo).map(|&(_, s, mb)| (s, mb))
 }

@@ -270,8 +270,7 @@ pub fn figure(stem: &Path, panels: &[Panel], cols: usize) -> Result<()> {
             wr.write_image_data(&pixels)?;
             wr.finish()
         })
-        .map_err(|e| anyhow!("writing {}: {e}", png_path.display()))?;
-    Ok(())
+        .map_err(|e| anyhow!("writing {}: {e}", png_path.display()))
 }
 
 #[cfg(test)]

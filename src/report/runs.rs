@@ -12,6 +12,9 @@ use anyhow::{anyhow, bail, Result};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+/// A study cell a run fills: (study, env, algo, variant), e.g. ("table4", "Ant-v4", tqc, "N=3").
+pub type StudyCell = (String, String, Algo, String);
+
 /// One run directory as read.
 #[derive(Clone, Debug)]
 pub struct Run {
@@ -22,8 +25,7 @@ pub struct Run {
     pub seeds: Vec<u64>,
     /// Env steps per seed planned.
     pub steps: u64,
-    /// Study cells it fills: (study, env, algo, variant), e.g. ("table4", "Ant-v4", tqc, "N=3").
-    pub cells: Vec<(String, String, Algo, String)>,
+    pub cells: Vec<StudyCell>,
     pub evals: Vec<EvalRow>,
     /// From `metrics.csv` ([`MetricsColumns`]).
     pub target_q: Vec<(u64, u64, f64)>,
@@ -51,7 +53,7 @@ impl Run {
 }
 
 /// Parses a plan cell label `study:env/algo[/variant][/seed=K]`.
-fn parse_cell(label: &str) -> Option<(String, String, Algo, String)> {
+fn parse_cell(label: &str) -> Option<StudyCell> {
     let (study, rest) = label.split_once(':')?;
     let mut parts = rest.split('/');
     let env = parts.next()?.to_string();
@@ -65,7 +67,7 @@ fn parse_cell(label: &str) -> Option<(String, String, Algo, String)> {
 /// a Table 1 row of its own for the protester ablation (`protester_actions = "policy"`: the
 /// variant `protester=policy`, beside the paper's algorithm), otherwise Table 1 (and Table 4's
 /// N=2 rows for TQC and MQC).
-fn cells_of_config(cfg: &TrainConfig) -> Vec<(String, String, Algo, String)> {
+fn cells_of_config(cfg: &TrainConfig) -> Vec<StudyCell> {
     let (a, env) = (cfg.algo, cfg.env.clone());
     let paper = default_config(a, &env);
     let cell = |study: &str, variant: String| (study.to_string(), env.clone(), a, variant);
@@ -119,12 +121,7 @@ fn read_metrics(dir: &Path) -> Result<MetricsColumns> {
 
 impl Run {
     /// A run of `cfg` filling `cells`, with none of its logs read.
-    pub(super) fn unread(
-        dir: PathBuf,
-        name: String,
-        cfg: &TrainConfig,
-        cells: Vec<(String, String, Algo, String)>,
-    ) -> Run {
+    pub(super) fn unread(dir: PathBuf, name: String, cfg: &TrainConfig, cells: Vec<StudyCell>) -> Run {
         let (algo, env, seeds, steps) = (cfg.algo, cfg.env.clone(), cfg.seeds.clone(), cfg.steps);
         Run {
             dir,
@@ -147,7 +144,7 @@ impl Run {
 }
 
 /// Reads what there is of the run in `dir`.
-fn read_run(dir: PathBuf, name: String, cfg: &TrainConfig, cells: Vec<(String, String, Algo, String)>) -> Run {
+fn read_run(dir: PathBuf, name: String, cfg: &TrainConfig, cells: Vec<StudyCell>) -> Run {
     let mut run = Run::unread(dir.clone(), name, cfg, cells);
     if !dir.is_dir() {
         run.problems.push("not started (no run directory)".into());
@@ -180,11 +177,10 @@ fn read_run(dir: PathBuf, name: String, cfg: &TrainConfig, cells: Vec<(String, S
     if let Ok(text) = std::fs::read_to_string(&summary_path) {
         match serde_json::from_str::<Summary>(&text) {
             Ok(s) => {
-                if let Some(mixed) = crate::train::sessions::mixed(&s.sessions) {
-                    run.problems.push(format!(
-                        "its sessions ran under different settings ({mixed}): not the computation of one session"
-                    ));
-                }
+                let mixed = crate::train::sessions::mixed(&s.sessions);
+                run.problems.extend(mixed.map(|m| {
+                    format!("its sessions ran under different settings ({m}): not the computation of one session")
+                }));
                 run.summary = Some(s);
             }
             Err(e) => run.problems.push(format!("{}: {e}", summary_path.display())),
@@ -199,7 +195,7 @@ fn read_run(dir: PathBuf, name: String, cfg: &TrainConfig, cells: Vec<(String, S
 /// A run that measured the true bias is also a cell of the bias figures, unless its plan named
 /// one: the cell of its own variant (its first cell's), so that an ablation's or an omega
 /// variant's bias is not pooled with the paper configuration's runs of the algorithm.
-fn add_bias_cell(cells: &mut Vec<(String, String, Algo, String)>) {
+fn add_bias_cell(cells: &mut Vec<StudyCell>) {
     if cells.iter().any(|c| c.0 == "bias") {
         return;
     }
@@ -335,9 +331,9 @@ pub fn load(inputs: &[PathBuf]) -> Result<(Vec<Run>, Vec<Unreadable>)> {
                 .map_err(|e| anyhow!("cannot read {}: {e}", path.display()))
                 .and_then(|text| TrainConfig::from_toml_str(&text).map_err(|e| anyhow!("{}: {e:#}", path.display())));
             match cfg {
-                Ok(cfg) => runs.push(read_run(dir.clone(), name, &cfg, cells_of_config(&cfg))),
+                Ok(cfg) => runs.push(read_run(dir, name, &cfg, cells_of_config(&cfg))),
                 Err(e) => unreadable.push(Unreadable {
-                    dir: dir.clone(),
+                    dir,
                     name,
                     problem: format!("{e:#}: the run is left out of the report"),
                 }),
@@ -345,11 +341,11 @@ pub fn load(inputs: &[PathBuf]) -> Result<(Vec<Run>, Vec<Unreadable>)> {
         }
     }
     // A seed of one cell in two directories would be counted twice.
-    let mut seen: BTreeMap<(String, String, Algo, String, u64), PathBuf> = BTreeMap::new();
+    let mut seen: BTreeMap<(StudyCell, u64), PathBuf> = BTreeMap::new();
     for r in &runs {
         for c in r.cells.iter().filter(|c| c.0 != "bias") {
             for &s in &r.seeds {
-                if let Some(other) = seen.insert((c.0.clone(), c.1.clone(), c.2, c.3.clone(), s), r.dir.clone()) {
+                if let Some(other) = seen.insert((c.clone(), s), r.dir.clone()) {
                     bail!(
                         "seed {s} of {} on {} is in two run directories, {} and {}: give one of them",
                         r.algo,
@@ -422,9 +418,8 @@ mod tests {
                 "bias/protester=policy",
             ),
         ];
-        let studies = |cells: &[(String, String, Algo, String)]| {
-            cells.iter().map(|c| format!("{}/{}", c.0, c.3)).collect::<Vec<_>>().join(" ")
-        };
+        let studies =
+            |cells: &[StudyCell]| cells.iter().map(|c| format!("{}/{}", c.0, c.3)).collect::<Vec<_>>().join(" ");
         for (c, cells, bias) in cases {
             let mut got = cells_of_config(&c);
             assert_eq!(studies(&got), cells);

@@ -7,15 +7,14 @@
 
 use envs::rng::SplitMix64;
 
-/// Mean (NaN for no values: 0 / 0).
+/// Mean (NaN for no values).
 pub fn mean(x: &[f64]) -> f64 {
     x.iter().sum::<f64>() / x.len() as f64
 }
 
 /// Population standard deviation (divides by n, as numpy's default and the paper's tables).
 pub fn std(x: &[f64]) -> f64 {
-    let m = mean(x);
-    (x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / x.len() as f64).sqrt()
+    crate::metrics::mean_std(x).1
 }
 
 /// Interquartile mean: the mean of `x` sorted after dropping floor(n/4) values from each end,

@@ -97,8 +97,7 @@ pub(super) fn score_table(all: &[Run], gs: &[Group], paper_of: impl Fn(&Group) -
                 .iter()
                 .zip(&compared_at)
                 .map(|(g, at)| {
-                    let g = (*g)?;
-                    let step = (*at)?;
+                    let (g, step) = ((*g)?, (*at)?);
                     let (seeds, scores) = scores_at(g, all, step);
                     if scores.is_empty() {
                         return None;

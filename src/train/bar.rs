@@ -325,12 +325,12 @@ struct Segment {
 /// left (up to 30 columns).
 pub fn fit(s: &Snapshot, width: usize) -> String {
     let n = s.returns.len();
-    let per_seed = |name: &str, xs: Vec<String>, mean: Option<String>| {
+    let per_seed = |priority: u8, name: &str, xs: Vec<String>, mean: Option<String>| {
         let mut forms = vec![format!("| {name} {}", xs.join(" "))];
         if n > 1 {
             forms.extend(mean.map(|m| format!("| {name} mean {m}")));
         }
-        forms
+        Segment { priority, forms }
     };
     let steps = format!("{}/{} steps", s.step, s.total);
     let eta = s.eta_s.map_or("?".into(), duration);
@@ -345,19 +345,18 @@ pub fn fit(s: &Snapshot, width: usize) -> String {
     if s.returns.iter().any(Option::is_some) {
         let xs = s.returns.iter().map(|r| r.map_or("-".into(), |r| format!("{r:.0}"))).collect();
         let m = mean(s.returns.iter().flatten().copied()).map(|m| format!("{m:.0}"));
-        segments.push(Segment { priority: 3, forms: per_seed("return", xs, m) });
+        segments.push(per_seed(3, "return", xs, m));
     }
     if let Some((_, r)) = &s.eval {
         let m = mean(r.iter().copied()).map(|m| format!("{m:.1}"));
-        segments
-            .push(Segment { priority: 2, forms: per_seed("eval", r.iter().map(|m| format!("{m:.1}")).collect(), m) });
+        segments.push(per_seed(2, "eval", r.iter().map(|m| format!("{m:.1}")).collect(), m));
     }
     if let Some((_, b)) = &s.bias {
         let xs = b.iter().map(|(m, nb)| format!("{m:+.1} ({nb:+.2})")).collect();
         let m = mean(b.iter().map(|(m, _)| *m))
             .zip(mean(b.iter().map(|(_, nb)| *nb)))
             .map(|(m, nb)| format!("{m:+.1} ({nb:+.2})"));
-        segments.push(Segment { priority: 4, forms: per_seed("bias Q-G", xs, m) });
+        segments.push(per_seed(4, "bias Q-G", xs, m));
     }
     // Choose each segment's form, by priority, within the width left after the steps; the bar
     // graphic's narrowest width is reserved after the time and speeds.

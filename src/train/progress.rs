@@ -9,7 +9,6 @@ use envs::rng::Rng;
 /// The stream id of each seed's exploration RNG in [`Rng::from_stream`] ("action").
 const STREAM_ACTIONS: u64 = 0x6163_7469_6f6e;
 
-/// The host loop's progress.
 pub(super) struct Progress {
     /// Env steps per seed done.
     pub step: u64,
@@ -30,7 +29,6 @@ fn key(field: &str) -> String {
 }
 
 impl Progress {
-    /// The start of a run of these seeds.
     pub fn new(seeds: &[u64]) -> Progress {
         let s = seeds.len();
         Progress {

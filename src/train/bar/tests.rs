@@ -16,10 +16,9 @@ fn snapshot(seeds: usize) -> Snapshot {
 
 #[test]
 fn durations_read_as_tqdm_writes_them() {
-    assert_eq!(duration(0.0), "0:00");
-    assert_eq!(duration(59.6), "1:00");
-    assert_eq!(duration(723.0), "12:03");
-    assert_eq!(duration(3600.0 * 25.0 + 61.0), "25:01:01");
+    for (s, shown) in [(0.0, "0:00"), (59.6, "1:00"), (723.0, "12:03"), (3600.0 * 25.0 + 61.0, "25:01:01")] {
+        assert_eq!(duration(s), shown);
+    }
 }
 
 #[test]
