@@ -85,13 +85,8 @@ fn bias_table_md(md: &mut String, t: &BiasTable) {
         .zip(&t.compared_at)
         .map(|(task, s)| format!("{task}: {}", s.map_or("no evaluation yet".into(), |s| format!("step {s}"))))
         .collect();
-    let _ = writeln!(
-        md,
-        "The critics' Q(s, a) minus the discounted Monte-Carlo return of the same pairs (`bias.csv`), each seed's mean at the last bias evaluation at or before its task's comparison step ({}). Each cell: the mean over seeds ± the {}, its {} in brackets, and each seed's value. (Table 1's ± is the population std, as the paper's tables.)\n",
-        at.join("; "),
-        t.std,
-        t.interval
-    );
+    let (at, std, interval) = (at.join("; "), t.std, t.interval);
+    let _ = writeln!(md, "The critics' Q(s, a) minus the discounted Monte-Carlo return of the same pairs (`bias.csv`), each seed's mean at the last bias evaluation at or before its task's comparison step ({at}). Each cell: the mean over seeds ± the {std}, its {interval} in brackets, and each seed's value. (Table 1's ± is the population std, as the paper's tables.)\n");
     task_table(md, &t.tasks, &t.rows, |c| {
         let seeds: Vec<String> = c.per_seed.iter().map(|v| num(*v)).collect();
         // One seed has no spread between seeds to show.
@@ -103,11 +98,8 @@ fn bias_table_md(md: &mut String, t: &BiasTable) {
 
 fn protester_table_md(md: &mut String, t: &ProtesterTable) {
     let _ = writeln!(md, "## The protester against the target\n");
-    let _ = writeln!(
-        md,
-        "The moderate rows' mean protester value V_psi(s) at their batches' states and mean TD target y of the same batches (`metrics.csv`: `train/mean_protester_v`, `train/mean_target_q`), each the mean over seeds of a seed's mean over {}; then V / y - 1. A rough scale of how far the protester sits below the values it mixes into the target with weight omega (y also holds the reward and the discount).\n",
-        t.window
-    );
+    let window = t.window;
+    let _ = writeln!(md, "The moderate rows' mean protester value V_psi(s) at their batches' states and mean TD target y of the same batches (`metrics.csv`: `train/mean_protester_v`, `train/mean_target_q`), each the mean over seeds of a seed's mean over {window}; then V / y - 1. A rough scale of how far the protester sits below the values it mixes into the target with weight omega (y also holds the reward and the discount).\n");
     task_table(md, &t.tasks, &t.rows, |c| {
         let (v, y) = (num(c.protester_v), num(c.target_q));
         format!("V {v} against y {y} ({:+.1}%), steps {}-{}", c.gap_percent, c.from, c.to)
@@ -153,17 +145,13 @@ pub(super) fn index(r: &Report, args: &ReportArgs) -> String {
         for (t, v) in &iv.references {
             let _ = writeln!(md, "| {t} | {v} |");
         }
-        let _ = writeln!(
-            md,
-            "\n### Raw scores per task\n\n| task | algo | runs | IQM [95% CI] | mean [95% CI] |\n|---|---|---|---|---|"
-        );
+        let _ = writeln!(md, "\n### Raw scores per task\n");
+        let _ = writeln!(md, "| task | algo | runs | IQM [95% CI] | mean [95% CI] |\n|---|---|---|---|---|");
         for e in &iv.per_task {
             let _ = writeln!(md, "| {} | {} | {} | {} | {} |", e.env, e.algo, e.runs, est(&e.iqm), est(&e.mean));
         }
-        let _ = writeln!(
-            md,
-            "\n### Normalised scores over tasks\n\n| algo | tasks | IQM [95% CI] | mean [95% CI] |\n|---|---|---|---|"
-        );
+        let _ = writeln!(md, "\n### Normalised scores over tasks\n");
+        let _ = writeln!(md, "| algo | tasks | IQM [95% CI] | mean [95% CI] |\n|---|---|---|---|");
         for a in &iv.aggregate {
             let _ = writeln!(md, "| {} | {} | {} | {} |", a.algo, a.tasks.join(", "), est(&a.iqm), est(&a.mean));
         }
@@ -210,10 +198,8 @@ pub(super) fn index(r: &Report, args: &ReportArgs) -> String {
         score_table_md(&mut md, t);
     }
     if !r.omega.is_empty() {
-        let _ = writeln!(
-            md,
-            "## Omega ablation\n\n| task | algo | omega | step | seeds | mean ± std |\n|---|---|---|---|---|---|"
-        );
+        let _ = writeln!(md, "## Omega ablation\n");
+        let _ = writeln!(md, "| task | algo | omega | step | seeds | mean ± std |\n|---|---|---|---|---|---|");
         for p in &r.omega {
             let v = match (p.mean, p.std) {
                 (Some(m), Some(s)) => format!("{} ± {}", num(m), num(s)),
@@ -234,11 +220,8 @@ pub(super) fn index(r: &Report, args: &ReportArgs) -> String {
         let problems = if x.problems.is_empty() { "-".into() } else { x.problems.join("; ") };
         let _ = writeln!(md, "| `{}` | {algo} | {env} | {seeds} | {last} / {planned} | {cells} | {problems} |", x.name);
     }
-    let _ = writeln!(
-        md,
-        "\nMade with `--bootstrap-reps {} --seed {} --smooth {}`.",
-        args.bootstrap_reps, args.seed, args.smooth
-    );
+    let (reps, seed, smooth) = (args.bootstrap_reps, args.seed, args.smooth);
+    let _ = writeln!(md, "\nMade with `--bootstrap-reps {reps} --seed {seed} --smooth {smooth}`.");
     md
 }
 
