@@ -1,47 +1,35 @@
-//! Checkpoint files: named host tensors plus string metadata, stored as safetensors. This is
-//! the project's one reader and writer of safetensors files: checkpoints, the best actors
-//! (`train/best.rs`), exported actors ([`Checkpoint::plain`], written by `export.rs`, read back
-//! by `policy.rs` through [`Checkpoint::from_bytes_of`]).
+//! Checkpoint files: named host tensors plus string metadata, as safetensors; the project's one
+//! reader and writer of them (checkpoints, best actors: `train/best.rs`, exported actors:
+//! [`Checkpoint::plain`] by `export.rs`, read by `policy.rs` through [`Checkpoint::from_bytes_of`]).
+//! A [`Checkpoint`] maps dotted tree paths (`actor.l0.w`, `opt.critic.m.q1.l2.b`, `replay.0.obs`)
+//! to [`HostTensor`]s, with provenance in `__metadata__` (the [`meta`] keys). Element types are
+//! `graphs`' ([`DType`], [`Element`]); safetensors' `Dtype` appears only at the header.
 //!
-//! A [`Checkpoint`] maps dotted tree paths (`actor.l0.w`, `opt.critic.m.q1.l2.b`,
-//! `replay.0.obs`, ...) to [`HostTensor`]s and carries provenance in the safetensors
-//! `__metadata__` map: [`meta::ALGO`], [`meta::ENV`], [`meta::CONFIG`] (the full config as JSON),
-//! [`meta::STEP`], [`meta::CRATE_VERSION`], [`meta::FORMAT_VERSION`], [`meta::TENSOR_CHECKSUMS`]
-//! and [`meta::CHECKSUM`]. Element types are `graphs`' ([`DType`], [`Element`]); safetensors'
-//! `Dtype` appears only where a header is written or read.
+//! Writing ([`Checkpoint::save_atomic`]): a temporary file beside the target, fsynced and renamed
+//! over it, so a crash never leaves a half-written checkpoint. We emit the bytes ourselves (checked
+//! against the `safetensors` crate's reader in the tests): the crate's serialiser takes
+//! `__metadata__` from a `HashMap`, so its bytes would change from run to run, while ours are a
+//! pure function of the content and "resume equals uninterrupted" can compare files byte for byte.
+//! Data is written from borrowed slices (a replay buffer of several GB is not copied), laid out as
+//! the crate does (dtype size descending, then name), so every tensor is aligned to its element.
 //!
-//! Writing ([`Checkpoint::save_atomic`]) goes to a temporary file in the target's directory,
-//! is fsynced and then renamed over the target, so a crash or error never leaves a half-written
-//! checkpoint, and the previous one survives until the new one is complete. We emit the
-//! safetensors bytes ourselves (a short writer, checked against the `safetensors` crate's
-//! reader in the tests) because the crate's serialiser stores `__metadata__` from a `HashMap`:
-//! its header order, and so the file's bytes, would change from run to run. Ours are a pure
-//! function of the content, so "resume equals uninterrupted" can compare checkpoint files
-//! byte for byte. Tensor data is written from borrowed slices (a replay buffer of several GB is
-//! not copied) and laid out as the crate does: by dtype size, descending, then name, so every
-//! tensor starts aligned to its element size.
+//! Reading ([`Checkpoint::load`]) memory-maps the file and validates the header with
+//! `SafeTensors::read_metadata`. Tensors stay views of the map, copied only when converted
+//! ([`HostTensor::to_vec`], [`HostTensor::copy_to`]; [`HostTensor::bytes`] borrows); a view hands
+//! its pages back to the kernel once hashed and when dropped, so while resuming the replay buffer
+//! holds the only resident copy. [`Checkpoint::from_bytes`], for bytes in memory, copies.
 //!
-//! Reading ([`Checkpoint::load`]) memory-maps the file and validates its header with
-//! `safetensors::SafeTensors::read_metadata` (header JSON, offsets, sizes). Tensors stay views
-//! of the map: data is copied only when a caller converts a tensor ([`HostTensor::to_vec`],
-//! [`HostTensor::copy_to`]; [`HostTensor::bytes`] borrows), and a view hands its pages back to
-//! the kernel once hashed and again when dropped, so while resuming, the copy in the replay
-//! buffer is the only one resident. ([`Checkpoint::from_bytes`], for bytes in memory, copies.)
+//! The checksum is a 64-bit hash chained over every name, dtype, shape, metadata entry and one hash
+//! per tensor's data; those are stored too (`tensor_checksums`), so the header is checked without
+//! reading data and each tensor on its own. [`Checkpoint::load`] checks every tensor;
+//! [`Checkpoint::load_deferring`] checks the ones a caller names (export: the replay) when first
+//! read. Files from before `tensor_checksums` are checked in full at load. A file without
+//! `format_version` and `checksum` is no checkpoint; [`Checkpoint::load_any`] reads such plain
+//! safetensors with the header checks alone. Every refusal names the file and the problem.
 //!
-//! The checksum is a 64-bit hash chained over every name, dtype, shape, metadata entry and one
-//! hash per tensor's data; those per-tensor hashes are stored too (`tensor_checksums`), so the
-//! header is checked without reading any data and each tensor on its own. [`Checkpoint::load`]
-//! checks every tensor before returning; [`Checkpoint::load_deferring`] leaves the tensors a
-//! caller names (export: the replay) to be checked when first read, so one that never reads
-//! them never touches their pages. Files written before `tensor_checksums` existed carry the
-//! same checksum and are checked in full at load. A file without `format_version` and
-//! `checksum` is refused as a checkpoint; [`Checkpoint::load_any`] reads such plain safetensors
-//! (an exported actor) with the header checks alone. Every refusal names the file and the problem.
-//!
-//! Not here: which tensors a state has (`agents/state.rs`), the replay layout
-//! (`replay.rs`), the run directory (`metrics.rs`). Next to read: `checkpoint/tensor.rs`
-//! (`HostTensor`'s three kinds of storage), `checkpoint/format.rs` (dtypes, hash, header
-//! parsing), then `replay.rs`.
+//! Not here: which tensors a state has (`agents/state.rs`), the replay layout (`replay.rs`). Next
+//! to read: `checkpoint/tensor.rs` (the three kinds of storage), `checkpoint/format.rs` (dtypes,
+//! hash, header parsing).
 
 use std::borrow::Cow;
 use std::collections::BTreeMap;
@@ -66,9 +54,8 @@ use format::*;
 pub use tensor::HostTensor;
 use tensor::{Data, MappedFile, View};
 
-/// Version of our checkpoint layout (tensor naming and metadata keys); bump on any change
-/// that an older reader would misinterpret. (`tensor_checksums` needed no bump: an older
-/// reader checks it as one more metadata entry and verifies the file in full.)
+/// Version of our layout (tensor naming, metadata keys): bump on any change an older reader would
+/// misread (`tensor_checksums` needed none: an older reader hashes it as one more entry).
 pub const FORMAT_VERSION: &str = "1";
 
 /// The metadata keys this crate writes.
@@ -85,10 +72,9 @@ pub mod meta {
     pub const CRATE_VERSION: &str = "crate_version";
     /// `FORMAT_VERSION` of the writer.
     pub const FORMAT_VERSION: &str = "format_version";
-    /// JSON map from each tensor's name to the hex hash of its data, filled in by `save_atomic`
-    /// with the checksum; optional (older files lack it).
+    /// JSON map from each tensor's name to the hex hash of its data (older files lack it).
     pub const TENSOR_CHECKSUMS: &str = "tensor_checksums";
-    /// Hex of the content hash, filled in by `save_atomic`; required when `format_version` is.
+    /// Hex of the content hash; required when `format_version` is.
     pub const CHECKSUM: &str = "checksum";
 }
 
@@ -114,8 +100,7 @@ thread_local! {
 }
 
 impl<'a> Checkpoint<'a> {
-    /// An empty checkpoint with the provenance metadata: algo, env, config JSON, step, crate
-    /// and format version.
+    /// An empty checkpoint with the provenance metadata.
     pub fn new(config: &TrainConfig, step: u64) -> Self {
         let mut metadata = BTreeMap::new();
         metadata.insert(meta::ALGO.into(), config.algo.to_string());
@@ -124,7 +109,7 @@ impl<'a> Checkpoint<'a> {
         metadata.insert(meta::STEP.into(), step.to_string());
         metadata.insert(meta::CRATE_VERSION.into(), env!("CARGO_PKG_VERSION").into());
         metadata.insert(meta::FORMAT_VERSION.into(), FORMAT_VERSION.into());
-        Checkpoint { tensors: BTreeMap::new(), metadata, source: None }
+        Checkpoint::plain(metadata)
     }
 
     /// A file of tensors with `metadata` alone, without a checkpoint's provenance or checksum
@@ -134,10 +119,7 @@ impl<'a> Checkpoint<'a> {
     }
 
     fn origin(&self) -> String {
-        match &self.source {
-            Some(p) => format!("checkpoint {}", p.display()),
-            None => "checkpoint".into(),
-        }
+        self.source.as_ref().map_or("checkpoint".into(), |p| format!("checkpoint {}", p.display()))
     }
 
     /// Adds (or replaces) a tensor, which from now on carries `name` in its errors.
@@ -179,7 +161,7 @@ impl<'a> Checkpoint<'a> {
         TrainConfig::from_json(self.meta(meta::CONFIG)?).with_context(|| self.origin())
     }
 
-    /// Serialises to safetensors bytes in memory, checksum included (small files, tests).
+    /// The safetensors bytes in memory, checksum included (small files, tests).
     pub fn to_bytes(&self) -> Result<Vec<u8>> {
         let mut out = Vec::new();
         self.write_to(&mut out)?;
@@ -205,8 +187,7 @@ impl<'a> Checkpoint<'a> {
                 order.iter().zip(&hashes).map(|((n, _, _), h)| (n.as_str(), format!("{h:016x}"))).collect();
             metadata.insert(meta::TENSOR_CHECKSUMS.into(), serde_json::to_string(&hex)?);
             let tensors = order.iter().zip(&hashes).map(|((n, t, _), h)| (n.as_str(), t.dtype, &t.shape[..], *h));
-            let checksum = content_hash(tensors, &metadata);
-            metadata.insert(meta::CHECKSUM.into(), checksum);
+            metadata.insert(meta::CHECKSUM.into(), content_hash(tensors, &metadata));
         }
         order.sort_by(|(na, a, _), (nb, b, _)| b.dtype.size_bytes().cmp(&a.dtype.size_bytes()).then(na.cmp(nb)));
 
@@ -216,14 +197,10 @@ impl<'a> Checkpoint<'a> {
         }
         let mut offset = 0usize;
         for (name, t, bytes) in &order {
-            header.insert(
-                (*name).clone(),
-                serde_json::json!({
-                    "dtype": to_safetensors(t.dtype),
-                    "shape": t.shape,
-                    "data_offsets": [offset, offset + bytes.len()],
-                }),
-            );
+            let offsets = [offset, offset + bytes.len()];
+            let entry =
+                serde_json::json!({"dtype": to_safetensors(t.dtype), "shape": t.shape, "data_offsets": offsets});
+            header.insert((*name).clone(), entry);
             offset += bytes.len();
         }
         let mut header = serde_json::to_vec(&header)?;
@@ -236,12 +213,10 @@ impl<'a> Checkpoint<'a> {
         Ok(())
     }
 
-    /// Writes the checkpoint to `path` atomically ([`crate::atomic::write_atomic_with`]): on any
-    /// error an existing `path` is untouched.
-    ///
-    /// A symlink at `path` is followed: its target is replaced and the link stays. A `path`
-    /// that is (or links to) anything but a regular file is refused ([`write_target`](crate::atomic::write_target)): a rename
-    /// would put a regular file in place of a device, fifo or socket.
+    /// Writes to `path` atomically ([`crate::atomic::write_atomic_with`]): on any error an existing
+    /// `path` is untouched. A symlink is followed (its target replaced, the link kept); anything
+    /// but a regular file is refused ([`crate::atomic::write_target`]): a rename would replace a
+    /// device, fifo or socket.
     pub fn save_atomic(&self, path: &Path) -> Result<()> {
         let path = &crate::atomic::write_target(path)?;
         crate::atomic::write_atomic_with(path, |w| {
@@ -254,27 +229,23 @@ impl<'a> Checkpoint<'a> {
         })
     }
 
-    /// Reads a checkpoint file and checks every tensor. Refuses, naming the file and the
-    /// problem: a path that is not a regular file, a truncated or over-long file, a malformed
-    /// header, a dtype this crate does not store, a file without `format_version` and `checksum`
-    /// (every checkpoint we write has both, so their absence means another writer or a damaged
-    /// header, and nothing could be checked), a checksum mismatch, a newer format. Tensors are
-    /// views of the mapped file (see the module doc).
+    /// Reads a checkpoint file and checks every tensor. Refuses, naming the file and the problem:
+    /// not a regular file, truncated or over-long, a malformed header, a dtype this crate does not
+    /// store, no `format_version` and `checksum` (ours have both: another writer or a damaged
+    /// header, nothing to check against), a checksum mismatch, a newer format.
     pub fn load(path: &Path) -> Result<Checkpoint<'static>> {
         Checkpoint::open(path, true, |_| false)
     }
 
-    /// [`Checkpoint::load`], except that the tensors `defer` selects are checked when read
-    /// ([`HostTensor::bytes`], `to_vec`, `copy_to`), not now: a caller that reads a few tensors
-    /// of a large file touches only their pages. The header and the other tensors are checked
-    /// now. A file without per-tensor hashes (written before they existed) is checked in full.
+    /// [`Checkpoint::load`], except that the tensors `defer` selects are checked when read, so a
+    /// caller reading a few tensors of a large file touches only their pages. A file without
+    /// per-tensor hashes (from before them) is checked in full.
     pub fn load_deferring(path: &Path, defer: impl Fn(&str) -> bool) -> Result<Checkpoint<'static>> {
         Checkpoint::open(path, true, defer)
     }
 
-    /// Any safetensors file, e.g. an exported actor (which carries no checksum, see
-    /// `export.rs`): checked in full like a checkpoint when it has our `checksum` or
-    /// `format_version`, otherwise only its header and sizes are.
+    /// Any safetensors file (an exported actor has no checksum): checked in full when it has our
+    /// `checksum` or `format_version`, otherwise only its header and sizes.
     pub fn load_any(path: &Path) -> Result<Checkpoint<'static>> {
         Checkpoint::open(path, false, |_| false)
     }
@@ -312,24 +283,12 @@ impl<'a> Checkpoint<'a> {
         };
         let (entries, metadata) =
             parse(&file.map, strict, &defer, &hash).map_err(|e| anyhow!("{} {e}", file.origin))?;
-        let tensors = entries
-            .into_iter()
-            .map(|(name, (e, unchecked))| {
-                let view = View { file: file.clone(), range: e.range, unchecked };
-                let t = HostTensor {
-                    dtype: e.dtype,
-                    shape: e.shape,
-                    data: Data::Mapped(view),
-                    name: Some(name.as_str().into()),
-                };
-                (name, t)
-            })
-            .collect();
+        let tensors =
+            tensors_of(entries, |range, unchecked| Data::Mapped(View { file: file.clone(), range, unchecked }));
         Ok(Checkpoint { tensors, metadata, source: Some(path.to_path_buf()) })
     }
 
-    /// Parses and checks safetensors bytes in full, copying the tensors (the in-memory form of
-    /// [`Checkpoint::load_any`], for small files and tests).
+    /// [`Checkpoint::load_any`] of bytes in memory, copying the tensors (small files, tests).
     pub fn from_bytes(bytes: &[u8]) -> Result<Checkpoint<'static>> {
         Checkpoint::from_bytes_of(bytes, "checkpoint")
     }
@@ -338,22 +297,13 @@ impl<'a> Checkpoint<'a> {
     pub fn from_bytes_of(bytes: &[u8], origin: &str) -> Result<Checkpoint<'static>> {
         let hash = |e: &Entry| hash_bytes(&bytes[e.range.clone()]);
         let (entries, metadata) = parse(bytes, false, &|_| false, &hash).map_err(|e| anyhow!("{origin} {e}"))?;
-        let tensors = entries
-            .into_iter()
-            .map(|(name, (e, _))| {
-                let data = Data::Host(Cow::Owned(bytes[e.range].to_vec()));
-                let t = HostTensor { dtype: e.dtype, shape: e.shape, data, name: Some(name.as_str().into()) };
-                (name, t)
-            })
-            .collect();
+        let tensors = tensors_of(entries, |range, _| Data::Host(Cow::Owned(bytes[range].to_vec())));
         Ok(Checkpoint { tensors, metadata, source: None })
     }
 
-    /// Checks that this checkpoint belongs to a run of `algo` on `env` whose state has exactly
-    /// the tensors in `expected` (name -> dtype, shape). Tensors in the file beyond `expected`
-    /// (replay, RNG states: checked by their own loaders) are allowed. The error lists every
-    /// difference: other algo, other env, each missing tensor, each dtype or shape mismatch
-    /// with both values.
+    /// Checks that this is a checkpoint of `algo` on `env` holding the tensors in `expected` (name
+    /// -> dtype, shape); more tensors (replay, RNG states: their loaders check them) are allowed.
+    /// The error lists every difference, with both values.
     pub fn check_compatible(
         &self,
         algo: Algo,
@@ -361,15 +311,12 @@ impl<'a> Checkpoint<'a> {
         expected: &BTreeMap<String, (DType, Vec<usize>)>,
     ) -> Result<()> {
         let mut diffs = Vec::new();
-        match self.metadata.get(meta::ALGO) {
-            Some(a) if a == algo.name() => {}
-            Some(a) => diffs.push(format!("algo: checkpoint has `{a}`, this run is `{algo}`")),
-            None => diffs.push(format!("algo: checkpoint records none, this run is `{algo}`")),
-        }
-        match self.metadata.get(meta::ENV) {
-            Some(e) if e == env => {}
-            Some(e) => diffs.push(format!("env: checkpoint has `{e}`, this run is `{env}`")),
-            None => diffs.push(format!("env: checkpoint records none, this run is `{env}`")),
+        for (key, ours) in [(meta::ALGO, algo.name()), (meta::ENV, env)] {
+            match self.metadata.get(key) {
+                Some(v) if v == ours => {}
+                Some(v) => diffs.push(format!("{key}: checkpoint has `{v}`, this run is `{ours}`")),
+                None => diffs.push(format!("{key}: checkpoint records none, this run is `{ours}`")),
+            }
         }
         for (name, (dtype, shape)) in expected {
             match self.tensors.get(name) {
@@ -398,25 +345,32 @@ impl<'a> Checkpoint<'a> {
     }
 }
 
+/// The tensors of [`parse`]d `entries`, each holding `data(its byte range, its unchecked hash)`.
+fn tensors_of<'a>(
+    entries: BTreeMap<String, (Entry, Option<u64>)>,
+    data: impl Fn(std::ops::Range<usize>, Option<u64>) -> Data<'a>,
+) -> BTreeMap<String, HostTensor<'a>> {
+    let tensor = |(name, (e, unchecked)): (String, (Entry, Option<u64>))| {
+        let data = data(e.range, unchecked);
+        let t = HostTensor { dtype: e.dtype, shape: e.shape, data, name: Some(name.as_str().into()) };
+        (name, t)
+    };
+    entries.into_iter().map(tensor).collect()
+}
+
 /// Whether `path` is a regular file whose safetensors header marks it as one of our checkpoints
-/// (`format_version` or `checksum` in its metadata). Reads the header only; anything unreadable
-/// or not safetensors is not a checkpoint.
+/// (`format_version` or `checksum` in its metadata); reads the header only.
 pub fn is_checkpoint(path: &Path) -> bool {
     use std::io::Read;
     // Far above any header we write (a few KB per hundred tensors), so a stray file with a huge
     // length field is not read into memory.
     const MAX_HEADER: u64 = 64 << 20;
-    let read = || -> Option<bool> {
-        if !std::fs::metadata(path).ok()?.is_file() {
-            return Some(false);
-        }
+    let read = || {
+        std::fs::metadata(path).ok().filter(|m| m.is_file())?;
         let mut file = File::open(path).ok()?;
         let mut n = [0u8; 8];
         file.read_exact(&mut n).ok()?;
-        let n = u64::from_le_bytes(n);
-        if n > MAX_HEADER {
-            return Some(false);
-        }
+        let n = Some(u64::from_le_bytes(n)).filter(|n| *n <= MAX_HEADER)?;
         let mut header = vec![0u8; n as usize];
         file.read_exact(&mut header).ok()?;
         let header: serde_json::Value = serde_json::from_slice(&header).ok()?;

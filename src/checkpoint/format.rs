@@ -1,6 +1,5 @@
-//! The byte-level side of a checkpoint: dtypes at the safetensors boundary, the content hash,
-//! and parsing a file's header into entries (with safetensors' own errors put in words). The
-//! [`Checkpoint`](super::Checkpoint) type and its reading and writing are in `checkpoint.rs`.
+//! The byte-level side of a checkpoint (`checkpoint.rs`): dtypes at the safetensors boundary, the
+//! content hash, and parsing a header into entries (safetensors' own errors put in words).
 
 use super::*;
 
@@ -8,29 +7,23 @@ use super::*;
 // Dtypes at the safetensors boundary
 // ---------------------------------------------------------------------------------------------
 
+/// Each of our dtypes with its safetensors counterpart.
+const DTYPES: [(DType, Dtype); 7] = [
+    (DType::F32, Dtype::F32),
+    (DType::F64, Dtype::F64),
+    (DType::I32, Dtype::I32),
+    (DType::U32, Dtype::U32),
+    (DType::U64, Dtype::U64),
+    (DType::Bool, Dtype::BOOL),
+    (DType::BF16, Dtype::BF16),
+];
+
 pub(super) fn to_safetensors(d: DType) -> Dtype {
-    match d {
-        DType::F32 => Dtype::F32,
-        DType::F64 => Dtype::F64,
-        DType::I32 => Dtype::I32,
-        DType::U32 => Dtype::U32,
-        DType::U64 => Dtype::U64,
-        DType::Bool => Dtype::BOOL,
-        DType::BF16 => Dtype::BF16,
-    }
+    DTYPES.into_iter().find(|p| p.0 == d).expect("every DType has a safetensors dtype").1
 }
 
 pub(super) fn from_safetensors(d: Dtype) -> Option<DType> {
-    Some(match d {
-        Dtype::F32 => DType::F32,
-        Dtype::F64 => DType::F64,
-        Dtype::I32 => DType::I32,
-        Dtype::U32 => DType::U32,
-        Dtype::U64 => DType::U64,
-        Dtype::BOOL => DType::Bool,
-        Dtype::BF16 => DType::BF16,
-        _ => return None,
-    })
+    DTYPES.into_iter().find(|p| p.1 == d).map(|p| p.0)
 }
 
 /// The header spelling (`F32`, `BOOL`), as safetensors serialises it; the checksum hashes it.
@@ -102,11 +95,10 @@ pub(super) struct Entry {
 }
 
 /// Validates the header of safetensors `bytes` (offsets, sizes, dtypes, format version) without
-/// reading tensor data, then the checksum of a file of ours (one with `format_version` or
-/// `checksum`; with `strict`, both are required). Returns each tensor with the hash still to be
-/// checked when it is read: `None` unless `defer` selects it and the file stores per-tensor
-/// hashes. `hash(entry)` hashes one
-/// tensor's data. Errors are phrased to follow "checkpoint FILE ".
+/// reading data, then the checksum of a file of ours (`format_version` or `checksum`; `strict`
+/// requires both), hashing data with `hash`. Returns each tensor with the hash still to check when
+/// it is read: `None` unless `defer` selects it and the file stores per-tensor hashes. Errors
+/// follow "checkpoint FILE ".
 #[allow(clippy::type_complexity)]
 pub(super) fn parse(
     bytes: &[u8],

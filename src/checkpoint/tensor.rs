@@ -1,8 +1,6 @@
-//! [`HostTensor`]: one tensor's dtype, shape and little-endian bytes, held in one of three
-//! ways: owned, borrowed from the caller (a replay buffer is written without a copy), or a view
-//! of a mapped checkpoint file that is copied only when converted. Conversions to Rust elements
-//! (`graphs`' [`Element`] types) check the dtype, the length and, for a deferred view, the data's
-//! hash. The file format and the checksum are the parent's (`checkpoint.rs`).
+//! [`HostTensor`]: one tensor's dtype, shape and little-endian bytes: owned, borrowed (a replay
+//! buffer is written without a copy) or a view of a mapped checkpoint, copied only when converted.
+//! Conversions to [`Element`]s check the dtype, the length and a deferred view's hash.
 
 use std::borrow::Cow;
 use std::fmt;
@@ -21,24 +19,21 @@ compile_error!("checkpoints store host memory as is, and safetensors data is lit
 
 /// The bytes of a slice of host elements, without a copy.
 fn as_bytes<T: Element>(data: &[T]) -> &[u8] {
-    // SAFETY: `Element` is sealed to f32/f64/i32/u32/u64/bool: no padding, every byte
-    // initialised, u8 needs no alignment; on this little-endian host (see the compile_error above) the
-    // in-memory bytes are exactly the safetensors encoding.
+    // SAFETY: `Element` is sealed to f32/f64/i32/u32/u64/bool: no padding, every byte initialised,
+    // u8 needs no alignment; on a little-endian host (compile_error above) these are the file's bytes.
     unsafe { std::slice::from_raw_parts(data.as_ptr().cast::<u8>(), std::mem::size_of_val(data)) }
 }
 
-/// A tensor in host memory: dtype, shape (outermost first, empty for a scalar) and
-/// little-endian bytes, which are owned, borrowed (`'a`, so large buffers are written without a
-/// copy) or a view of a loaded file.
+/// A tensor in host memory: dtype, shape and little-endian bytes (owned, borrowed for `'a`, or a
+/// view of a loaded file).
 #[derive(Clone)]
 pub struct HostTensor<'a> {
     /// Element type.
     pub dtype: DType,
-    /// Dimensions, outermost first.
+    /// Dimensions, outermost first (empty for a scalar).
     pub shape: Vec<usize>,
     pub(super) data: Data<'a>,
-    /// The name it has in a checkpoint (set by loading and by [`super::Checkpoint::insert`]),
-    /// for errors.
+    /// Its name in a checkpoint (set by loading and [`super::Checkpoint::insert`]), for errors.
     pub(super) name: Option<Arc<str>>,
 }
 
@@ -48,8 +43,7 @@ pub(super) enum Data<'a> {
     Mapped(View),
 }
 
-/// One tensor's bytes inside a mapped file. `unchecked` holds the stored hash while the bytes
-/// have not been compared with it (a deferred tensor).
+/// One tensor's bytes in a mapped file; `unchecked`: the stored hash of a deferred tensor.
 #[derive(Clone)]
 pub(super) struct View {
     pub file: Arc<MappedFile>,
@@ -64,8 +58,7 @@ pub(super) struct MappedFile {
 }
 
 impl MappedFile {
-    /// Drops `range` of the file from this process's resident set; the data stays in the page
-    /// cache and a later read faults it back in.
+    /// Drops `range` from this process's resident set (it stays in the page cache).
     pub fn release(&self, range: Range<usize>) {
         // SAFETY: the map is private and read-only and the file is replaced by rename, never
         // rewritten in place, so after MADV_DONTNEED a read sees the same bytes again (from the
@@ -99,8 +92,7 @@ impl<'a> HostTensor<'a> {
         Ok(HostTensor { dtype, shape, data: Data::Host(bytes), name: None })
     }
 
-    /// A tensor viewing `data` (no copy). Panics when `data.len()` is not the shape's element
-    /// count: that is a bug in the caller.
+    /// A tensor viewing `data` (no copy); panics when `data.len()` is not the shape's (a caller's bug).
     pub fn borrowed<T: Element>(shape: Vec<usize>, data: &'a [T]) -> Self {
         assert_eq!(shape.iter().product::<usize>(), data.len(), "shape {shape:?} vs {} elements", data.len());
         HostTensor { dtype: T::DTYPE, shape, data: Data::Host(Cow::Borrowed(as_bytes(data))), name: None }
@@ -140,9 +132,8 @@ impl<'a> HostTensor<'a> {
         }
     }
 
-    /// The little-endian bytes, row-major, without a copy. A deferred tensor (see
-    /// [`Checkpoint::load_deferring`]) is hashed first, at every call: corrupt data is an error,
-    /// never returned.
+    /// The little-endian bytes, row-major, without a copy; a deferred tensor
+    /// ([`Checkpoint::load_deferring`]) is hashed first, at every call.
     pub fn bytes(&self) -> Result<&[u8]> {
         if let Data::Mapped(v) = &self.data {
             if let Some(want) = v.unchecked {
@@ -154,8 +145,8 @@ impl<'a> HostTensor<'a> {
         Ok(self.raw())
     }
 
-    /// The bytes of `n` elements of `T`, checked: the dtype, the count, the byte length (`shape`
-    /// is public and may have been changed) and, for bool, that every byte is 0 or 1.
+    /// The bytes of `n` elements of `T`, checked: dtype, count, byte length (`shape` is public) and
+    /// bools' bytes 0 or 1.
     fn bytes_as<T: Element>(&self, n: usize) -> Result<&[u8]> {
         if self.dtype != T::DTYPE {
             bail!("{} is {}, not {}", self.what(), self.dtype, T::DTYPE);
@@ -182,8 +173,7 @@ impl<'a> HostTensor<'a> {
         let n = self.numel();
         let bytes = self.bytes_as::<T>(n)?;
         let mut out = Vec::<T>::with_capacity(n);
-        // SAFETY: `bytes_as` returned n * size_of::<T>() bytes, each element's a valid `T`;
-        // they fill the capacity exactly before `set_len`.
+        // SAFETY: `bytes_as` returned n * size_of::<T>() bytes of valid `T`s, the whole capacity.
         unsafe {
             std::ptr::copy_nonoverlapping(bytes.as_ptr(), out.as_mut_ptr().cast::<u8>(), bytes.len());
             out.set_len(n);

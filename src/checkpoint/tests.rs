@@ -8,6 +8,23 @@ fn tmpdir(tag: &str) -> PathBuf {
     d
 }
 
+/// `bytes` as a file at `dir/name`.
+fn file(dir: &Path, name: &str, bytes: &[u8]) -> PathBuf {
+    let path = dir.join(name);
+    std::fs::write(&path, bytes).unwrap();
+    path
+}
+
+/// Safetensors bytes with this JSON header and data.
+fn raw_file(header: &str, data: &[u8]) -> Vec<u8> {
+    let mut header = header.as_bytes().to_vec();
+    header.resize(header.len().div_ceil(8) * 8, b' ');
+    let mut bytes = (header.len() as u64).to_le_bytes().to_vec();
+    bytes.extend(&header);
+    bytes.extend(data);
+    bytes
+}
+
 fn sample() -> Checkpoint<'static> {
     let cfg = default_config(Algo::Mac, "Hopper-v4");
     let mut c = Checkpoint::new(&cfg, 12_345);
@@ -24,7 +41,7 @@ fn sample() -> Checkpoint<'static> {
 }
 
 #[test]
-fn round_trip_file_and_bytes() {
+fn round_trip_file_and_bytes_valid_safetensors_and_borrowed_tensors() {
     let dir = tmpdir("rt");
     let path = dir.join("ckpt.safetensors");
     let c = sample();
@@ -44,11 +61,9 @@ fn round_trip_file_and_bytes() {
     // No temporary file is left behind.
     assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 1);
     std::fs::remove_dir_all(&dir).unwrap();
-}
 
-#[test]
-fn our_bytes_are_valid_safetensors_with_aligned_data() {
-    let bytes = sample().to_bytes().unwrap();
+    // Our bytes are valid safetensors, each tensor's data aligned to its element size.
+    let bytes = c.to_bytes().unwrap();
     let st = SafeTensors::deserialize(&bytes).unwrap();
     let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
     assert_eq!(n % 8, 0);
@@ -57,10 +72,8 @@ fn our_bytes_are_valid_safetensors_with_aligned_data() {
         assert_eq!(offset % view.dtype().size(), 0, "{name} misaligned");
     }
     assert_eq!(st.tensor("key").unwrap().dtype(), Dtype::U32);
-}
 
-#[test]
-fn borrowed_tensors_write_without_copy() {
+    // Borrowed tensors are written without a copy.
     let data: Vec<f32> = (0..1000).map(|i| i as f32).collect();
     let t = HostTensor::borrowed(vec![10, 100], &data);
     assert!(matches!(t.data, Data::Host(Cow::Borrowed(_))));
@@ -71,37 +84,23 @@ fn borrowed_tensors_write_without_copy() {
 }
 
 #[test]
-fn golden_header_parse() {
+fn golden_header_parse_and_golden_bytes_of_our_writer() {
     // A file as PyTorch's safetensors writes it: no format_version, so no checksum needed.
-    let header = br#"{"__metadata__":{"format":"pt"},"w":{"dtype":"F32","shape":[2],"data_offsets":[0,8]},"n":{"dtype":"U64","shape":[],"data_offsets":[8,16]}}"#;
-    let mut header = header.to_vec();
-    header.resize(header.len().div_ceil(8) * 8, b' ');
-    let mut bytes = (header.len() as u64).to_le_bytes().to_vec();
-    bytes.extend(&header);
-    bytes.extend(1.5f32.to_le_bytes());
-    bytes.extend((-2.0f32).to_le_bytes());
-    bytes.extend(42u64.to_le_bytes());
-    let c = Checkpoint::from_bytes(&bytes).unwrap();
+    let header = r#"{"__metadata__":{"format":"pt"},"w":{"dtype":"F32","shape":[2],"data_offsets":[0,8]},"n":{"dtype":"U64","shape":[],"data_offsets":[8,16]}}"#;
+    let data = [&1.5f32.to_le_bytes()[..], &(-2.0f32).to_le_bytes(), &42u64.to_le_bytes()].concat();
+    let c = Checkpoint::from_bytes(&raw_file(header, &data)).unwrap();
     assert_eq!(c.get("w").unwrap().to_vec::<f32>().unwrap(), vec![1.5, -2.0]);
     assert_eq!(c.get("n").unwrap().to_scalar::<u64>().unwrap(), 42);
     assert_eq!(c.metadata["format"], "pt");
-}
 
-#[test]
-fn golden_bytes_of_our_writer() {
+    // Our writer's bytes.
     let mut c = Checkpoint::default();
     c.metadata.insert("a".into(), "b".into());
     c.insert("x", HostTensor::from_slice(vec![2], &[true, false]));
     c.insert("y", HostTensor::scalar(1.0f32));
     let bytes = c.to_bytes().unwrap();
     let golden_header = r#"{"__metadata__":{"a":"b"},"x":{"data_offsets":[4,6],"dtype":"BOOL","shape":[2]},"y":{"data_offsets":[0,4],"dtype":"F32","shape":[]}}"#;
-    let mut want = Vec::new();
-    let padded = golden_header.len().div_ceil(8) * 8;
-    want.extend((padded as u64).to_le_bytes());
-    want.extend(golden_header.as_bytes());
-    want.resize(8 + padded, b' ');
-    want.extend(1.0f32.to_le_bytes());
-    want.extend([1u8, 0]);
+    let want = raw_file(golden_header, &[&1.0f32.to_le_bytes()[..], &[1, 0]].concat());
     assert_eq!(String::from_utf8_lossy(&bytes), String::from_utf8_lossy(&want));
 }
 
@@ -197,37 +196,10 @@ fn failed_write_leaves_old_file_intact() {
 }
 
 #[test]
-fn new_format_version_is_refused() {
-    let mut c = sample();
-    c.metadata.insert(meta::FORMAT_VERSION.into(), "2".into());
-    let err = Checkpoint::from_bytes(&c.to_bytes().unwrap()).unwrap_err().to_string();
-    assert!(err.contains("format_version 2"), "{err}");
-}
-
-/// `bytes` as a file at `dir/name`.
-fn file(dir: &Path, name: &str, bytes: &[u8]) -> PathBuf {
-    let path = dir.join(name);
-    std::fs::write(&path, bytes).unwrap();
-    path
-}
-
-/// Safetensors bytes with this JSON header and data.
-fn raw_file(header: &str, data: &[u8]) -> Vec<u8> {
-    let mut header = header.as_bytes().to_vec();
-    header.resize(header.len().div_ceil(8) * 8, b' ');
-    let mut bytes = (header.len() as u64).to_le_bytes().to_vec();
-    bytes.extend(&header);
-    bytes.extend(data);
-    bytes
-}
-
-#[test]
 fn files_written_before_tensor_checksums_load_and_are_checked_in_full() {
     // Written by this crate before `tensor_checksums` existed (checksum and layout unchanged).
     let header = r#"{"__metadata__":{"checksum":"f646e92f0d13db76","format_version":"1","step":"7"},"n":{"data_offsets":[0,8],"dtype":"U64","shape":[]},"w":{"data_offsets":[8,16],"dtype":"F32","shape":[2]}}"#;
-    let mut data = 42u64.to_le_bytes().to_vec();
-    data.extend(1.5f32.to_le_bytes());
-    data.extend((-2.0f32).to_le_bytes());
+    let data = [&42u64.to_le_bytes()[..], &1.5f32.to_le_bytes(), &(-2.0f32).to_le_bytes()].concat();
     let bytes = raw_file(header, &data);
     let dir = tmpdir("legacy");
     let c = Checkpoint::load(&file(&dir, "old.safetensors", &bytes)).unwrap();
@@ -309,6 +281,10 @@ fn a_file_without_checksum_and_format_version_is_no_checkpoint() {
     let path = file(&dir, "renamed.safetensors", &bytes);
     let err = format!("{:#}", Checkpoint::load(&path).unwrap_err());
     assert!(err.contains("lacks `format_version`") && !err.contains("`checksum`"), "{err}");
+    // A newer format version is refused.
+    c.metadata.insert(meta::FORMAT_VERSION.into(), "2".into());
+    let err = Checkpoint::from_bytes(&c.to_bytes().unwrap()).unwrap_err().to_string();
+    assert!(err.contains("format_version 2"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

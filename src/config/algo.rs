@@ -1,9 +1,6 @@
-//! The nine algorithms of the paper ([`Algo`], by their paper names), the base family each is
-//! built on, and [`default_config`]: the paper's hyperparameters per algorithm and environment.
-//!
-//! Not here: the fields themselves and their ranges (`mod.rs`, the `train_config!` list), which
-//! `default_config` fills in. Next to read: `agents/mod.rs` (picks the agent file by
-//! [`Family`]).
+//! The paper's nine algorithms ([`Algo`]), the base family of each, and [`default_config`]: the
+//! paper's hyperparameters per algorithm and environment. The fields and their ranges are
+//! `mod.rs`'s. Next to read: `agents/mod.rs` (picks the agent file by [`Family`]).
 
 use std::fmt;
 use std::str::FromStr;
@@ -17,8 +14,7 @@ use super::{DotBackend, MatmulPrecision, ProtesterActions, TrainConfig};
 // Algorithms
 // ---------------------------------------------------------------------------------------------
 
-/// Declares [`Algo`] from one list of `Variant = "paper-name"`, so the enum, clap's value
-/// names, [`Algo::ALL`] and [`Algo::name`] cannot disagree.
+/// [`Algo`], clap's value names, [`Algo::ALL`] and [`Algo::name`] from one `Variant = "name"` list.
 macro_rules! algos {
     ($( $(#[doc = $doc:literal])* $variant:ident = $name:literal, )*) => {
         /// The nine algorithms of the paper, under the paper's names (`--algo`).
@@ -104,8 +100,7 @@ impl Algo {
         }
     }
 
-    /// True for the deterministic-actor families (DDPG, TD3): exploration by action noise,
-    /// no temperature.
+    /// True for the deterministic-actor families (DDPG, TD3): action noise, no temperature.
     pub fn is_deterministic(self) -> bool {
         matches!(self.family(), Family::Ddpg | Family::Td3)
     }
@@ -113,6 +108,11 @@ impl Algo {
     /// True for the entropy-regularised families (SAC, TQC): they tune alpha.
     pub fn uses_entropy(self) -> bool {
         !self.is_deterministic()
+    }
+
+    /// True for TQC and MQC, whose critics output atoms.
+    pub fn is_distributional(self) -> bool {
+        self.family() == Family::Tqc
     }
 
     pub(super) fn known_names() -> String {
@@ -171,80 +171,52 @@ pub fn paper_steps(env: &str) -> u64 {
 // Fields only some algorithms read
 // ---------------------------------------------------------------------------------------------
 
-/// Config fields that only some algorithms read; the others ignore them.
-struct ReadBy {
-    fields: &'static [&'static str],
-    /// Whether an algorithm reads them.
-    reads: fn(Algo) -> bool,
-    /// Which algorithms do, in words.
-    who: &'static str,
-    /// What to train instead, for an algorithm that does not read them, where there is one.
-    instead: fn(Algo) -> Option<String>,
-}
+/// Config fields that only some algorithms read, whether an algorithm does, and which do in words.
+type ReadBy = (&'static [&'static str], fn(Algo) -> bool, &'static str);
 
 const ALGORITHM_FIELDS: [ReadBy; 5] = [
-    ReadBy {
-        fields: &["omega", "expectile", "protester_lr"],
-        reads: Algo::is_moderate,
-        who: "the moderate variants (mpg, mpg-sd, mac, mqc)",
-        instead: |base| {
-            let variant = Algo::ALL.into_iter().find(|m| m.is_moderate() && m.baseline() == base)?;
-            Some(format!("for {base} with the moderate target, train --algo {variant}"))
-        },
-    },
-    ReadBy {
-        fields: &["protester_actions"],
-        reads: |algo| algo.is_moderate() && algo.uses_entropy(),
-        who: "the moderate variants with a stochastic actor (mac, mqc)",
-        instead: |base| {
-            let variant =
-                Algo::ALL.into_iter().find(|m| m.is_moderate() && m.uses_entropy() && m.baseline() == base)?;
-            Some(format!("for {base} with the moderate target, train --algo {variant}"))
-        },
-    },
-    ReadBy {
-        fields: &["policy_delay", "target_policy_noise", "target_noise_clip", "action_noise"],
-        reads: Algo::is_deterministic,
-        who: "the deterministic actors (ddpg, ddpg-minq, mpg, td3, mpg-sd)",
-        instead: |_| None,
-    },
-    ReadBy {
-        fields: &["alpha_lr", "initial_alpha", "target_entropy"],
-        reads: Algo::uses_entropy,
-        who: "the entropy-regularised algorithms (sac, mac, tqc, mqc)",
-        instead: |_| None,
-    },
-    ReadBy {
-        fields: &["n_quantiles", "top_quantiles_to_drop_per_net"],
-        reads: Algo::is_distributional,
-        who: "the distributional critics of tqc and mqc",
-        instead: |_| None,
-    },
+    (&["omega", "expectile", "protester_lr"], Algo::is_moderate, "the moderate variants (mpg, mpg-sd, mac, mqc)"),
+    (
+        &["protester_actions"],
+        |algo| algo.is_moderate() && algo.uses_entropy(),
+        "the moderate variants with a stochastic actor (mac, mqc)",
+    ),
+    (
+        &["policy_delay", "target_policy_noise", "target_noise_clip", "action_noise"],
+        Algo::is_deterministic,
+        "the deterministic actors (ddpg, ddpg-minq, mpg, td3, mpg-sd)",
+    ),
+    (
+        &["alpha_lr", "initial_alpha", "target_entropy"],
+        Algo::uses_entropy,
+        "the entropy-regularised algorithms (sac, mac, tqc, mqc)",
+    ),
+    (
+        &["n_quantiles", "top_quantiles_to_drop_per_net"],
+        Algo::is_distributional,
+        "the distributional critics of tqc and mqc",
+    ),
 ];
 
-impl Algo {
-    /// True for TQC and MQC, whose critics output atoms.
-    pub fn is_distributional(self) -> bool {
-        self.family() == Family::Tqc
-    }
-}
-
-/// Refuses a config that sets a field its algorithm does not read ([`ALGORITHM_FIELDS`]) to
-/// anything but that algorithm's default: `--algo td3 --omega 0.2` would otherwise train plain
-/// TD3 under a config that says omega = 0.2. The error names the field, its value and which
-/// algorithms read it, and for the moderate fields on a baseline, the variant to train instead.
-/// Also refuses `n_critics` other than 1 on MPG, MPG-SD and MAC, whose target reads one critic.
+/// Refuses a field its algorithm does not read ([`ALGORITHM_FIELDS`]) set to anything but that
+/// algorithm's default (`--algo td3 --omega 0.2` would train plain TD3 under a config saying
+/// omega = 0.2), naming the field, its value, who reads it and, where there is one, the moderate
+/// variant of this baseline that does. Also refuses `n_critics` != 1 on MPG, MPG-SD and MAC.
 pub fn check_fields_read(cfg: &TrainConfig) -> Result<()> {
     let set = serde_json::to_value(cfg).expect("a config serialises");
     let default = serde_json::to_value(default_config(cfg.algo, &cfg.env)).expect("a config serialises");
-    for group in ALGORITHM_FIELDS.iter().filter(|g| !(g.reads)(cfg.algo)) {
-        if let Some(field) = group.fields.iter().find(|f| set[**f] != default[**f]) {
-            let instead = (group.instead)(cfg.algo).map(|hint| format!("; {hint}")).unwrap_or_default();
+    for (fields, reads, who) in ALGORITHM_FIELDS.iter().filter(|g| !(g.1)(cfg.algo)) {
+        if let Some(field) = fields.iter().find(|f| set[**f] != default[**f]) {
+            // Only a baseline's own moderate variant can read what the baseline does not.
+            let variant = Algo::ALL.into_iter().find(|m| reads(*m) && m.baseline() == cfg.algo);
+            let instead = variant
+                .map(|v| format!("; for {} with the moderate target, train --algo {v}", cfg.algo))
+                .unwrap_or_default();
             return Err(anyhow!(
                 "{field} = {} has no effect on {}: only {} read it (leave it out{instead})",
                 set[*field],
                 cfg.algo,
-                group.who
+                who
             ));
         }
     }
@@ -343,10 +315,6 @@ mod tests {
         }
         let err = "sac2".parse::<Algo>().unwrap_err().to_string();
         assert!(err.contains("sac2") && err.contains("ddpg-minq") && err.contains("mqc"), "{err}");
-    }
-
-    #[test]
-    fn algo_properties() {
         let moderate: Vec<_> = Algo::ALL.into_iter().filter(|a| a.is_moderate()).collect();
         assert_eq!(moderate, [Algo::Mpg, Algo::MpgSd, Algo::Mac, Algo::Mqc]);
         assert_eq!(Algo::MpgSd.family(), Family::Td3);
@@ -378,6 +346,13 @@ mod tests {
             default_config(a, "Hopper-v4").validate().unwrap();
             default_config(a, "Humanoid-v4").validate().unwrap();
         }
+        // Humanoid's budget and the deterministic actors' rates there; not HumanoidStandup's.
+        let c = default_config(Algo::Td3, "Humanoid-v4");
+        assert_eq!((c.steps, c.actor_lr, c.critic_lr), (2_000_000, 3e-4, 3e-4));
+        let c = default_config(Algo::Sac, "Humanoid-v4");
+        assert_eq!((c.steps, c.actor_lr), (2_000_000, 3e-4));
+        let c = default_config(Algo::Td3, "HumanoidStandup-v4");
+        assert_eq!((c.steps, c.actor_lr), (1_000_000, 1e-3));
     }
 
     #[test]
@@ -388,7 +363,7 @@ mod tests {
             check_fields_read(&c).map_err(|e| e.to_string())
         };
         // Every listed field is a key of the config (a misspelt one would compare two nulls).
-        for name in ALGORITHM_FIELDS.iter().flat_map(|g| g.fields) {
+        for name in ALGORITHM_FIELDS.iter().flat_map(|g| g.0) {
             assert!(super::super::FIELD_NAMES.contains(name), "{name}");
         }
         for a in Algo::ALL {
@@ -459,15 +434,5 @@ mod tests {
             TrainConfig::from_toml_str(&c.to_toml_string().unwrap()).unwrap().protester_actions,
             ProtesterActions::Buffer
         );
-    }
-
-    #[test]
-    fn humanoid_rule() {
-        let c = default_config(Algo::Td3, "Humanoid-v4");
-        assert_eq!((c.steps, c.actor_lr, c.critic_lr), (2_000_000, 3e-4, 3e-4));
-        let c = default_config(Algo::Sac, "Humanoid-v4");
-        assert_eq!((c.steps, c.actor_lr), (2_000_000, 3e-4));
-        let c = default_config(Algo::Td3, "HumanoidStandup-v4");
-        assert_eq!((c.steps, c.actor_lr), (1_000_000, 1e-3));
     }
 }

@@ -1,11 +1,8 @@
-//! The rules a single config field's value must satisfy. Each entry of the `train_config!` field
-//! list in `mod.rs` names its rule after `in` (`gamma: f64 => f64 [] in closed_open(0.0, 1.0)`);
-//! `TrainConfig::validate` runs the rules in field order, and the tests build a value just
-//! outside every rule from the same list, so a new field is covered once it declares a rule.
-//!
-//! Every error names the field and its value (`omega = 1.5 is outside [0, 1]`). Not here:
-//! relations between fields (`learning_starts >= batch_size`, ...), which stay hand-written in
-//! `TrainConfig::validate`, and parsing (`value.rs`).
+//! The rules a single config field's value must satisfy, named after `in` in the `train_config!`
+//! field list of `mod.rs` (`gamma: f64 => f64 [] in closed_open(0.0, 1.0)`). `validate` runs them
+//! in field order, and the tests build a value just outside every rule from the same list, so a new
+//! field is covered once it declares a rule. Every error names the field and its value (`omega =
+//! 1.5 is outside [0, 1]`). Relations between fields are hand-written in `TrainConfig::validate`.
 
 use std::fmt;
 
@@ -43,34 +40,38 @@ impl Num for f64 {
     const NON_FINITE: Option<f64> = Some(f64::NAN);
 }
 
-impl Num for u64 {
-    fn is_finite(self) -> bool {
-        true
-    }
-    #[cfg(test)]
-    fn neighbours(self) -> (Option<u64>, Option<u64>) {
-        (self.checked_sub(1), self.checked_add(1))
-    }
-    #[cfg(test)]
-    const NON_FINITE: Option<u64> = None;
+macro_rules! whole_num {
+    ($($t:ty),*) => {$(
+        impl Num for $t {
+            fn is_finite(self) -> bool {
+                true
+            }
+            #[cfg(test)]
+            fn neighbours(self) -> (Option<$t>, Option<$t>) {
+                (self.checked_sub(1), self.checked_add(1))
+            }
+            #[cfg(test)]
+            const NON_FINITE: Option<$t> = None;
+        }
+    )*};
 }
 
-impl Num for usize {
-    fn is_finite(self) -> bool {
-        true
-    }
-    #[cfg(test)]
-    fn neighbours(self) -> (Option<usize>, Option<usize>) {
-        (self.checked_sub(1), self.checked_add(1))
-    }
-    #[cfg(test)]
-    const NON_FINITE: Option<usize> = None;
-}
+whole_num!(u64, usize);
 
 #[derive(Clone, Copy, Debug)]
 enum Bound<T> {
     Incl(T),
     Excl(T),
+}
+
+impl<T> Bound<T> {
+    /// `incl` or `excl` by the kind of bound, with the bound's value.
+    fn pick<'s>(self, incl: &'s str, excl: &'s str) -> (&'s str, T) {
+        match self {
+            Bound::Incl(x) => (incl, x),
+            Bound::Excl(x) => (excl, x),
+        }
+    }
 }
 
 /// A finite number within optional lower and upper bounds.
@@ -82,85 +83,33 @@ pub(super) struct Range<T> {
     label: Option<&'static str>,
 }
 
-fn range<T>(lo: Option<Bound<T>>, hi: Option<Bound<T>>) -> Range<T> {
-    Range { lo, hi, label: None }
+/// The range constructors: `closed(lo, hi)` is `[lo, hi]`, `closed_open` `[lo, hi)`, `open_closed`
+/// `(lo, hi]`, `open` `(lo, hi)`, `above(lo)` `> lo`, `at_least(lo)` `>= lo`.
+macro_rules! ranges {
+    ($($name:ident($($arg:ident),*) = $lo:expr, $hi:expr;)*) => {$(
+        pub(super) fn $name<T>($($arg: T),*) -> Range<T> {
+            Range { lo: $lo, hi: $hi, label: None }
+        }
+    )*};
 }
 
-/// `[lo, hi]`.
-pub(super) fn closed<T>(lo: T, hi: T) -> Range<T> {
-    range(Some(Bound::Incl(lo)), Some(Bound::Incl(hi)))
-}
-
-/// `[lo, hi)`.
-pub(super) fn closed_open<T>(lo: T, hi: T) -> Range<T> {
-    range(Some(Bound::Incl(lo)), Some(Bound::Excl(hi)))
-}
-
-/// `(lo, hi]`.
-pub(super) fn open_closed<T>(lo: T, hi: T) -> Range<T> {
-    range(Some(Bound::Excl(lo)), Some(Bound::Incl(hi)))
-}
-
-/// `(lo, hi)`.
-pub(super) fn open<T>(lo: T, hi: T) -> Range<T> {
-    range(Some(Bound::Excl(lo)), Some(Bound::Excl(hi)))
-}
-
-/// `> lo`.
-pub(super) fn above<T>(lo: T) -> Range<T> {
-    range(Some(Bound::Excl(lo)), None)
-}
-
-/// `>= lo`.
-pub(super) fn at_least<T>(lo: T) -> Range<T> {
-    range(Some(Bound::Incl(lo)), None)
+ranges! {
+    closed(lo, hi) = Some(Bound::Incl(lo)), Some(Bound::Incl(hi));
+    closed_open(lo, hi) = Some(Bound::Incl(lo)), Some(Bound::Excl(hi));
+    open_closed(lo, hi) = Some(Bound::Excl(lo)), Some(Bound::Incl(hi));
+    open(lo, hi) = Some(Bound::Excl(lo)), Some(Bound::Excl(hi));
+    above(lo) = Some(Bound::Excl(lo)), None;
+    at_least(lo) = Some(Bound::Incl(lo)), None;
 }
 
 /// Any finite number.
 pub(super) fn finite() -> Range<f64> {
-    range(None, None)
+    Range { lo: None, hi: None, label: None }
 }
 
 impl<T> Range<T> {
     pub(super) fn labelled(self, label: &'static str) -> Range<T> {
         Range { label: Some(label), ..self }
-    }
-}
-
-impl<T: Num> Range<T> {
-    fn contains(&self, v: T) -> bool {
-        let above_lo = match self.lo {
-            None => true,
-            Some(Bound::Incl(a)) => v >= a,
-            Some(Bound::Excl(a)) => v > a,
-        };
-        let below_hi = match self.hi {
-            None => true,
-            Some(Bound::Incl(b)) => v <= b,
-            Some(Bound::Excl(b)) => v < b,
-        };
-        above_lo && below_hi
-    }
-
-    /// What a value outside the range is told: `is outside [0, 1)`, `must be >= 1`.
-    fn complaint(&self) -> String {
-        let bracket = |b: Bound<T>, incl: char, excl: char| match b {
-            Bound::Incl(x) => (incl, x),
-            Bound::Excl(x) => (excl, x),
-        };
-        let op = |b: Bound<T>, incl: &str, excl: &str| match b {
-            Bound::Incl(x) => format!("must be {incl} {x}"),
-            Bound::Excl(x) => format!("must be {excl} {x}"),
-        };
-        match (self.lo, self.hi) {
-            (Some(lo), Some(hi)) => {
-                let ((open, a), (close, b)) = (bracket(lo, '[', '('), bracket(hi, ']', ')'));
-                format!("is outside {open}{a}, {b}{close}")
-            }
-            (Some(lo), None) => op(lo, ">=", ">"),
-            (None, Some(hi)) => op(hi, "<=", "<"),
-            (None, None) => unreachable!("an unbounded range holds every finite number"),
-        }
     }
 }
 
@@ -170,8 +119,26 @@ impl<T: Num> Check<T> for Range<T> {
         if !v.is_finite() {
             bail!("{name} = {v} is not a finite number");
         }
-        if !self.contains(v) {
-            let complaint = self.complaint();
+        let above_lo = self.lo.is_none_or(|b| match b {
+            Bound::Incl(a) => v >= a,
+            Bound::Excl(a) => v > a,
+        });
+        let below_hi = self.hi.is_none_or(|b| match b {
+            Bound::Incl(b) => v <= b,
+            Bound::Excl(b) => v < b,
+        });
+        if !(above_lo && below_hi) {
+            // `is outside [0, 1)`, `must be >= 1`.
+            let must = |(op, x): (&str, T)| format!("must be {op} {x}");
+            let complaint = match (self.lo, self.hi) {
+                (Some(lo), Some(hi)) => {
+                    let ((open, a), (close, b)) = (lo.pick("[", "("), hi.pick("]", ")"));
+                    format!("is outside {open}{a}, {b}{close}")
+                }
+                (Some(lo), None) => must(lo.pick(">=", ">")),
+                (None, Some(hi)) => must(hi.pick("<=", "<")),
+                (None, None) => unreachable!("an unbounded range holds every finite number"),
+            };
             match self.label {
                 Some(label) => bail!("{name} = {v} ({label}) {complaint}"),
                 None => bail!("{name} = {v} {complaint}"),
@@ -195,11 +162,7 @@ impl<T: Num> Check<T> for Range<T> {
 }
 
 /// `rule` on the value when there is one; absent is valid.
-pub(super) struct Optional<R>(R);
-
-pub(super) fn optional<R>(rule: R) -> Optional<R> {
-    Optional(rule)
-}
+pub(super) struct Optional<R>(pub(super) R);
 
 impl<T, R: Check<T>> Check<Option<T>> for Optional<R> {
     fn check(&self, name: &str, v: &Option<T>) -> Result<()> {
@@ -309,7 +272,7 @@ mod tests {
         closed(0.0, 1.0).check("x", &0.0).unwrap();
         closed(0.0, 1.0).check("x", &1.0).unwrap();
         at_least(1u64).check("x", &1).unwrap();
-        optional(finite()).check("x", &None).unwrap();
+        Optional(finite()).check("x", &None).unwrap();
         assert_eq!(err(closed(0.0, 1.0), 1.5), "x = 1.5 is outside [0, 1]");
         assert_eq!(err(closed_open(0.0, 1.0), 1.0), "x = 1 is outside [0, 1)");
         assert_eq!(err(open(0.0, 1.0), 0.0), "x = 0 is outside (0, 1)");
@@ -317,7 +280,7 @@ mod tests {
         assert_eq!(err(above(0.0), 0.0), "x = 0 must be > 0");
         assert_eq!(err(at_least(0.0), -1.0), "x = -1 must be >= 0");
         assert_eq!(err(at_least(1usize), 0), "x = 0 must be >= 1");
-        assert_eq!(err(optional(finite()), Some(f64::INFINITY)), "x = inf is not a finite number");
+        assert_eq!(err(Optional(finite()), Some(f64::INFINITY)), "x = inf is not a finite number");
         assert_eq!(closed(0.0, 1.0).just_outside().len(), 3); // below, above, NaN
         assert!(at_least(0u64).just_outside().is_empty());
     }

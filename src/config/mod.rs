@@ -2,25 +2,16 @@
 //! paper's default, the TOML / JSON forms written to the run directory and checkpoints, the clap
 //! flags that override single fields, and validation before any env or compile work starts.
 //!
-//! Load order (docs/style.md §7, ripgrep's lowargs -> hiargs): [`default_config`]`(algo, env)` ->
-//! TOML file (`--config FILE`, any subset of fields) -> flags ([`ConfigOverrides`]) ->
-//! [`TrainConfig::validate`]. [`resolve`] does all four.
+//! Load order (docs/style.md §7, ripgrep's lowargs -> hiargs), all done by [`resolve`]:
+//! [`default_config`]`(algo, env)` -> TOML file (`--config FILE`, any subset of fields) -> flags
+//! ([`ConfigOverrides`]) -> [`TrainConfig::validate`]. Defaults: the paper's Appendix C tables and
+//! docs/design.md §4; where the paper is silent, SB3 / sb3-contrib 2.x with the RL Zoo MuJoCo
+//! settings. Each field's doc names its source and is its `--flag`'s help: [`TrainConfig`],
+//! [`ConfigOverrides`] and the per-field checks come from one field list (`train_config!`).
 //!
-//! Defaults: the paper's Appendix C tables ("Hyperparameters") and docs/design.md §4;
-//! where the paper is silent, Stable-Baselines3 / sb3-contrib 2.x with the RL Zoo MuJoCo settings
-//! the paper's experiments ran. Each field's doc comment names its source, and the same comment
-//! is the `--flag`'s help text: [`TrainConfig`], [`ConfigOverrides`] and the per-field checks
-//! of [`TrainConfig::validate`] are generated from one field list by `train_config!`, so they
-//! cannot drift apart.
-//!
-//! Here: the field list (type, flag, doc and range rule of each field), the load order, the
-//! checks that relate two fields and the serialised forms. `algo.rs`: [`Algo`], its family and
-//! [`default_config`]. `check.rs`: the rules the list names (`closed(0.0, 1.0)`, `at_least(1)`,
-//! `Widths`, ...). `value.rs`: how values are written (`1e6`, `auto`).
-//!
-//! Not here: environment ids are checked by the `envs` crate, shapes by the agents; the network
-//! code reads these fields in `agents/`. Next to read: `replay.rs` (uses `buffer_size`,
-//! `batch_size`).
+//! `algo.rs`: [`Algo`], its family, [`default_config`]. `check.rs`: the range rules the list names.
+//! `value.rs`: how values are written (`1e6`, `auto`). Not here: env ids (the `envs` crate),
+//! shapes (the agents). Next to read: `replay.rs`.
 
 mod algo;
 mod check;
@@ -33,7 +24,7 @@ use serde::{Deserialize, Serialize};
 
 pub use algo::{check_fields_read, default_config, is_humanoid, paper_steps, Algo, Family};
 use check::{
-    above, at_least, closed, closed_open, finite, open, open_closed, optional, AnyValue, Check, NonBlank, Seeds, Widths,
+    above, at_least, closed, closed_open, finite, open, open_closed, AnyValue, Check, NonBlank, Optional, Seeds, Widths,
 };
 pub use value::parse_count;
 use value::parse_usize;
@@ -43,10 +34,9 @@ pub use value::TargetEntropy;
 // The field list: TrainConfig, its flags and its rules from one source
 // ---------------------------------------------------------------------------------------------
 
-// Upper bounds of the counts whose cost is time (the memory estimate, `train/memory.rs`, bounds those
-// whose cost is memory: buffer_size, batch_size, the widths). Each is far above any published
-// setting, and low enough that a typo (an extra 000, a u64::MAX) is an error naming the field
-// instead of a run that never ends or a number config.toml cannot hold (TOML integers are i64).
+// Upper bounds of the counts whose cost is time (`train/memory.rs` bounds those whose cost is
+// memory): far above any published setting, low enough that a typo (an extra 000, u64::MAX) is an
+// error naming the field, not a run that never ends or a number TOML (i64) cannot hold.
 
 /// Env steps per seed, and every interval counted in env steps: 1000 times the paper's budget.
 pub const MAX_STEPS: u64 = 1_000_000_000;
@@ -67,17 +57,13 @@ pub const MAX_SEEDS: usize = 1000;
 const CONFIG_HELP_HEADING: &str =
     "Training config (defaults: the paper's, per algorithm; a field the algorithm does not read must keep its default)";
 
-/// Expands one field list into [`TrainConfig`] (every field required, serde, deny unknown keys)
-/// and [`ConfigOverrides`] (every field an `Option`, clap flag and partial TOML), sharing the
-/// doc comments, plus `ConfigOverrides::apply` and the per-field half of
-/// [`TrainConfig::validate`]. Each entry is
-/// `doc; [@serde(attributes)] name: FieldType => FlagType [extra clap arg attributes] in rule`,
-/// the rule one of `check.rs`'s (`closed(0.0, 1.0)`, `at_least(1)`, `Widths`, ..., `AnyValue`).
-/// A field added after run directories exist takes `@serde(default = ..)` with the value that
-/// reproduces what runs before it did (`bias_every`: 0, they had no bias evaluations), so that
-/// older `config.toml`s and checkpoints still read as the runs they were; where that value is
-/// also the new default, `skip_serializing_if` leaves it out of the JSON that names runs
-/// (`sweep::run_name`), so their directories keep their names.
+/// Expands one field list into [`TrainConfig`] (serde, unknown keys denied), [`ConfigOverrides`]
+/// (each field an `Option`: clap flag and partial TOML; same docs), `ConfigOverrides::apply` and
+/// the per-field half of [`TrainConfig::validate`]. Entry: `doc; [@serde(attrs)] name: FieldType
+/// => FlagType [clap attrs] in rule` (a `check.rs` rule). A field added after run directories
+/// exist takes `@serde(default = ..)` with the value that reproduces older runs (`bias_every`: 0),
+/// so old `config.toml`s and checkpoints still read; where that is also the new default,
+/// `skip_serializing_if` keeps it out of the JSON that names runs (`sweep::run_name`).
 macro_rules! train_config {
     ($(
         $(#[doc = $doc:literal])*
@@ -160,7 +146,7 @@ train_config! {
     /// absent: `MODERATE_GYM_PYTHON`, else the `.deps/gym-python` that `scripts/setup` makes.
     /// Unused by the built-in tasks. Absent from `config.toml` when not set.
     @serde(default, skip_serializing_if = "Option::is_none")
-    gym_python: Option<String> => String [] in optional(NonBlank),
+    gym_python: Option<String> => String [] in Optional(NonBlank),
     /// Seeds of the independent agents trained side by side in one process (`--seeds 0,1,2` or
     /// `--seed 3`); seed k of a multi-seed run follows the single-seed run with seed k. Default
     /// `[0]`; the paper reports 5 seeds.
@@ -233,7 +219,7 @@ train_config! {
     critic_hidden: Vec<usize> => Vec<usize> [value_delimiter = ',', action = clap::ArgAction::Set] in Widths,
     /// Target entropy of the temperature loss (SAC/TQC families); absent / `auto` = -dim(A),
     /// SB3's "auto" heuristic. Unused by the deterministic actors.
-    target_entropy: Option<f64> => TargetEntropy [allow_hyphen_values = true] in optional(finite()),
+    target_entropy: Option<f64> => TargetEntropy [allow_hyphen_values = true] in Optional(finite()),
     /// Initial temperature alpha (SAC/TQC families; SB3 "auto_1.0"). Default 1.0.
     initial_alpha: f64 => f64 [] in above(0.0),
     /// Env steps between update phases (SB3 train_freq). RL Zoo MuJoCo: 1.
@@ -303,9 +289,8 @@ fn is_one_seed_group(n: &usize) -> bool {
     *n == 1
 }
 
-/// Declares the enum of a config field's values from one list of `Variant = "name"`, the first
-/// the default: its names in TOML, JSON and the flag ([`name`](MatmulPrecision::name)), and
-/// `is_default`, which leaves the default out of configs (`skip_serializing_if`).
+/// Declares a config field's enum from `Variant = "name"`s, the first the default: `name` (TOML,
+/// JSON, flag) and `is_default`, which keeps the default out of configs (`skip_serializing_if`).
 macro_rules! config_enum {
     (
         $(#[doc = $doc:literal])* $enum:ident {
@@ -384,21 +369,17 @@ config_enum! {
 // Load order
 // ---------------------------------------------------------------------------------------------
 
-/// Reads a partial config file (any subset of [`TrainConfig`]'s keys). An unknown key or a
-/// value of the wrong type is an error naming the file, the key and its line.
-pub fn read_config_file(path: &Path) -> Result<ConfigOverrides> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read config file {}", path.display()))?;
-    toml::from_str(&text).map_err(|e| anyhow!("config file {}: {e}", path.display()))
-}
-
-/// The effective configuration: `default_config(algo, env)` -> the TOML file -> the flags,
-/// then [`TrainConfig::validate`], and a refusal of any field set that the algorithm does not
-/// read (omega on a baseline, ...). `algo` and `env` come from the flags, else from the file;
-/// missing from both is an error. A resumed run's config is not resolved again, so a run
-/// started before that refusal existed still resumes.
+/// The effective configuration: `default_config(algo, env)` -> the TOML file (any subset of the
+/// keys; a bad key or value names the file, key and line) -> the flags, then
+/// [`TrainConfig::validate`] and [`check_fields_read`]. `algo` and `env` come from the flags, else
+/// the file. A resumed run's config is not resolved again, so older runs still resume.
 pub fn resolve(file: Option<&Path>, flags: &ConfigOverrides) -> Result<TrainConfig> {
     let from_file = match file {
-        Some(path) => read_config_file(path)?,
+        Some(path) => {
+            let text =
+                std::fs::read_to_string(path).with_context(|| format!("cannot read config file {}", path.display()))?;
+            toml::from_str(&text).map_err(|e| anyhow!("config file {}: {e}", path.display()))?
+        }
         None => ConfigOverrides::default(),
     };
     let algo = flags
@@ -424,12 +405,10 @@ pub fn resolve(file: Option<&Path>, flags: &ConfigOverrides) -> Result<TrainConf
 // ---------------------------------------------------------------------------------------------
 
 impl TrainConfig {
-    /// Checks every field against the rule its entry in the field list declares, then the
-    /// relations between fields, then that the environment id is a registered one and its
-    /// options are `key=value` pairs; the error names the field and its value. It reads nothing
-    /// but the config, so a config is valid or not on every machine alike: what depends on the
-    /// task's model (the options' values, the spaces) and on this machine (its memory) is the
-    /// trainer's preflight (`train::preflight`), before any run directory exists.
+    /// Each field's rule, the relations between fields, a registered env id and `key=value`
+    /// options; the error names the field and value. It reads only the config, so it holds on
+    /// every machine alike: what depends on the task's model or this machine's memory is
+    /// `train::preflight`'s, before any run directory exists.
     pub fn validate(&self) -> Result<()> {
         self.validate_alone()?;
         // A Gymnasium id is checked where its worker makes it (the preflight): what it names
@@ -450,9 +429,8 @@ impl TrainConfig {
         Ok(())
     }
 
-    /// Makes `gym:` envs of this process run with the config's `gym_python` (where it names
-    /// none: `MODERATE_GYM_PYTHON`, else `.deps/gym-python`). Called before any env is made
-    /// from the config: training, its resume, evaluating and exporting its actors.
+    /// Makes `gym:` envs of this process run with the config's `gym_python` (else
+    /// `MODERATE_GYM_PYTHON`, else `.deps/gym-python`); called before any env is made from it.
     pub fn use_gym_python(&self) {
         envs::gym::set_python(self.gym_python.as_ref().map(std::path::PathBuf::from));
     }
@@ -498,8 +476,7 @@ impl TrainConfig {
         Ok(())
     }
 
-    /// The seed groups the trainer runs: `seed_groups`, or for 0 one per core (this machine's),
-    /// at most one per seed. 1 means one batched program.
+    /// The seed groups the trainer runs: `seed_groups`, or for 0 one per core, at most one per seed.
     pub fn seed_group_count(&self) -> usize {
         match self.seed_groups {
             0 => std::thread::available_parallelism().map_or(1, |n| n.get()).min(self.seeds.len()),
@@ -507,16 +484,14 @@ impl TrainConfig {
         }
     }
 
-    /// `bias_every` defaults to the evaluation interval: unless it was `given`, it follows
-    /// `eval_every` (which the file or flags may have changed).
+    /// Unless `bias_every` was `given`, it follows `eval_every` (which may have been changed).
     pub fn follow_eval_interval(&mut self, given: bool) {
         if !given {
             self.bias_every = self.eval_every;
         }
     }
 
-    /// The target entropy for an action space of `action_dim` dimensions: the configured value,
-    /// or -dim(A) (SB3 "auto").
+    /// The configured target entropy, or -dim(A) (SB3 "auto").
     pub fn target_entropy_for(&self, action_dim: usize) -> f64 {
         self.target_entropy.unwrap_or(-(action_dim as f64))
     }
@@ -526,14 +501,12 @@ impl TrainConfig {
         toml::to_string(self).context("serialising the config to TOML")
     }
 
-    /// Parses a full config (as written by [`TrainConfig::to_toml_string`]); unknown or
-    /// missing keys are errors.
+    /// Parses [`TrainConfig::to_toml_string`]'s output; unknown or missing keys are errors.
     pub fn from_toml_str(text: &str) -> Result<TrainConfig> {
         toml::from_str(text).map_err(|e| anyhow!("config TOML: {e}"))
     }
 
-    /// One-line JSON, for checkpoint metadata. Floats round-trip exactly (serde_json
-    /// float_roundtrip).
+    /// One-line JSON, for checkpoint metadata; floats round-trip exactly (float_roundtrip).
     pub fn to_json(&self) -> String {
         serde_json::to_string(self).expect("a TrainConfig always serialises to JSON")
     }

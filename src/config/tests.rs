@@ -9,40 +9,35 @@ struct TestCli {
     overrides: ConfigOverrides,
 }
 
-fn parse_flags(args: &[&str]) -> ConfigOverrides {
-    let mut v = vec!["test"];
-    v.extend_from_slice(args);
-    TestCli::try_parse_from(v).unwrap().overrides
+/// A change to a config.
+type Edit = fn(&mut TrainConfig);
+
+/// The flags of `args`, words split at spaces.
+fn parse_flags(args: &str) -> ConfigOverrides {
+    TestCli::try_parse_from(["test"].into_iter().chain(args.split_whitespace())).unwrap().overrides
 }
 
 #[test]
 fn validate_names_field_and_value() {
     let base = default_config(Algo::Mpg, "Hopper-v4");
-    type Edit = Box<dyn Fn(&mut TrainConfig)>;
-    let cases: Vec<(Edit, &str)> = vec![
-        (Box::new(|c| c.omega = 1.5), "omega = 1.5"),
-        (Box::new(|c| c.omega = -0.1), "omega = -0.1"),
-        (Box::new(|c| c.expectile = 1.0), "expectile = 1"),
-        (Box::new(|c| c.expectile = 0.0), "expectile = 0"),
-        (Box::new(|c| c.gamma = 1.0), "gamma = 1"),
-        (Box::new(|c| c.tau = 0.0), "tau = 0"),
-        (Box::new(|c| c.batch_size = 0), "batch_size = 0"),
-        (
-            Box::new(|c| {
-                c.buffer_size = 100;
-                c.learning_starts = 1000
-            }),
-            "buffer_size = 100",
-        ),
-        (Box::new(|c| c.learning_starts = 10), "learning_starts = 10"),
-        (Box::new(|c| c.actor_hidden = vec![64, 0]), "actor_hidden = [64, 0]"),
-        (Box::new(|c| c.critic_hidden = vec![]), "critic_hidden = []"),
-        (Box::new(|c| c.n_quantiles = 0), "n_quantiles = 0"),
-        (Box::new(|c| c.top_quantiles_to_drop_per_net = 25), "top_quantiles_to_drop_per_net = 25"),
-        (Box::new(|c| c.policy_delay = 0), "policy_delay = 0"),
-        (Box::new(|c| c.actor_lr = f64::NAN), "actor_lr = NaN"),
-        (Box::new(|c| c.seeds = vec![1, 1]), "seed 1 twice"),
-        (Box::new(|c| c.initial_alpha = 0.0), "initial_alpha = 0"),
+    let cases: [(Edit, &str); 17] = [
+        (|c| c.omega = 1.5, "omega = 1.5"),
+        (|c| c.omega = -0.1, "omega = -0.1"),
+        (|c| c.expectile = 1.0, "expectile = 1"),
+        (|c| c.expectile = 0.0, "expectile = 0"),
+        (|c| c.gamma = 1.0, "gamma = 1"),
+        (|c| c.tau = 0.0, "tau = 0"),
+        (|c| c.batch_size = 0, "batch_size = 0"),
+        (|c| (c.buffer_size, c.learning_starts) = (100, 1000), "buffer_size = 100"),
+        (|c| c.learning_starts = 10, "learning_starts = 10"),
+        (|c| c.actor_hidden = vec![64, 0], "actor_hidden = [64, 0]"),
+        (|c| c.critic_hidden = vec![], "critic_hidden = []"),
+        (|c| c.n_quantiles = 0, "n_quantiles = 0"),
+        (|c| c.top_quantiles_to_drop_per_net = 25, "top_quantiles_to_drop_per_net = 25"),
+        (|c| c.policy_delay = 0, "policy_delay = 0"),
+        (|c| c.actor_lr = f64::NAN, "actor_lr = NaN"),
+        (|c| c.seeds = vec![1, 1], "seed 1 twice"),
+        (|c| c.initial_alpha = 0.0, "initial_alpha = 0"),
     ];
     for (edit, needle) in cases {
         let mut c = base.clone();
@@ -75,12 +70,8 @@ fn toml_and_json_round_trip() {
         assert_eq!(TrainConfig::from_toml_str(&toml).unwrap(), c, "{toml}");
         assert_eq!(TrainConfig::from_json(&c.to_json()).unwrap(), c);
     }
-}
-
-#[test]
-fn toml_unknown_key_is_named() {
-    let mut toml = default_config(Algo::Sac, "Hopper-v4").to_toml_string().unwrap();
-    toml.push_str("omgea = 0.3\n");
+    // An unknown key is named.
+    let toml = default_config(Algo::Sac, "Hopper-v4").to_toml_string().unwrap() + "omgea = 0.3\n";
     let err = TrainConfig::from_toml_str(&toml).unwrap_err().to_string();
     assert!(err.contains("omgea"), "{err}");
 }
@@ -96,7 +87,7 @@ fn load_order_defaults_file_flags() {
          target_entropy = \"auto\"\nactor_hidden = [64, 64]\n",
     )
     .unwrap();
-    let flags = parse_flags(&["--omega", "0.4", "--learning-starts", "1e4", "--seeds", "0,1,2"]);
+    let flags = parse_flags("--omega 0.4 --learning-starts 1e4 --seeds 0,1,2");
     let c = resolve(Some(&path), &flags).unwrap();
     assert_eq!(c.algo, Algo::Mac);
     assert_eq!(c.omega, 0.4); // flag beats file
@@ -107,14 +98,14 @@ fn load_order_defaults_file_flags() {
     assert_eq!(c.seeds, vec![0, 1, 2]);
 
     // A flag's algo wins over the file's, and re-derives the defaults.
-    let flags = parse_flags(&["--algo", "mqc", "--env", "Ant-v4"]);
+    let flags = parse_flags("--algo mqc --env Ant-v4");
     let c = resolve(Some(&path), &flags).unwrap();
     assert_eq!(
         (c.algo, c.env.as_str(), c.omega, c.critic_hidden.as_slice()),
         (Algo::Mqc, "Ant-v4", 0.3, &[256, 256][..])
     );
     // The file's omega on an algorithm that does not read it is refused.
-    let err = resolve(Some(&path), &parse_flags(&["--algo", "tqc"])).unwrap_err().to_string();
+    let err = resolve(Some(&path), &parse_flags("--algo tqc")).unwrap_err().to_string();
     assert!(err.contains("omega = 0.3 has no effect on tqc"), "{err}");
 
     std::fs::write(&path, "algo = \"mac\"\nenv = \"Hopper-v4\"\nbatch_sise = 1\n").unwrap();
@@ -134,22 +125,10 @@ fn load_order_defaults_file_flags() {
 
 #[test]
 fn flags_parse() {
-    let f = parse_flags(&[
-        "--algo",
-        "ddpg-minq",
-        "--env",
-        "Humanoid-v4",
-        "--seed",
-        "7",
-        "--target-entropy",
-        "-3",
-        "--steps",
-        "2e6",
-        "--critic-hidden",
-        "64,32",
-        "--top-quantiles-to-drop-per-net",
-        "5",
-    ]);
+    let f = parse_flags(
+        "--algo ddpg-minq --env Humanoid-v4 --seed 7 --target-entropy -3 --steps 2e6 --critic-hidden 64,32 \
+         --top-quantiles-to-drop-per-net 5",
+    );
     assert_eq!(f.algo, Some(Algo::DdpgMinQ));
     assert_eq!(f.seeds, Some(vec![7]));
     assert_eq!(f.target_entropy, Some(TargetEntropy(Some(-3.0))));
@@ -162,16 +141,12 @@ fn flags_parse() {
     let c = resolve(None, &ConfigOverrides { target_entropy: None, top_quantiles_to_drop_per_net: None, ..f.clone() })
         .unwrap();
     assert_eq!((c.actor_lr, c.critic_hidden.as_slice()), (3e-4, &[64, 32][..]));
-    let f = parse_flags(&["--algo", "sac", "--env", "Humanoid-v4", "--target-entropy", "-3"]);
+    let f = parse_flags("--algo sac --env Humanoid-v4 --target-entropy -3");
     assert_eq!(resolve(None, &f).unwrap().target_entropy, Some(-3.0));
 
-    let mut v = vec!["test", "--algo", "sac3"];
-    let err = TestCli::try_parse_from(v.clone()).err().unwrap().to_string();
+    let err = TestCli::try_parse_from(["test", "--algo", "sac3"]).err().unwrap().to_string();
     assert!(err.contains("ddpg-minq"), "{err}");
-    v[2] = "mac";
-    v.extend(["--env", "Hopper-v4", "--omega", "2"]);
-    let f = TestCli::try_parse_from(v).unwrap().overrides;
-    let err = resolve(None, &f).unwrap_err().to_string();
+    let err = resolve(None, &parse_flags("--algo mac --env Hopper-v4 --omega 2")).unwrap_err().to_string();
     assert!(err.contains("omega = 2"), "{err}");
     let err = resolve(None, &ConfigOverrides::default()).unwrap_err().to_string();
     assert!(err.contains("--algo"), "{err}");
@@ -179,12 +154,11 @@ fn flags_parse() {
 
 #[test]
 fn bias_every_follows_eval_every_unless_given() {
-    let base = ["--algo", "sac", "--env", "Hopper-v4"];
-    let with = |extra: &[&str]| resolve(None, &parse_flags(&[&base[..], extra].concat())).unwrap();
-    assert_eq!(with(&[]).bias_every, 25_000);
-    assert_eq!(with(&["--eval-every", "5000"]).bias_every, 5000);
-    assert_eq!(with(&["--eval-every", "5000", "--bias-every", "0"]).bias_every, 0);
-    assert_eq!(with(&["--bias-every", "1e5"]).eval_every, 25_000);
+    let with = |extra: &str| resolve(None, &parse_flags(&format!("--algo sac --env Hopper-v4 {extra}"))).unwrap();
+    assert_eq!(with("").bias_every, 25_000);
+    assert_eq!(with("--eval-every 5000").bias_every, 5000);
+    assert_eq!(with("--eval-every 5000 --bias-every 0").bias_every, 0);
+    assert_eq!(with("--bias-every 1e5").eval_every, 25_000);
 }
 
 #[test]
@@ -199,36 +173,40 @@ fn every_field_has_a_flag() {
     }
 }
 
+/// The enum fields whose default is left out of config.toml and the JSON, so that older configs
+/// read and existing runs keep their names: (field, its other value, that value's TOML/JSON form,
+/// the flag setting it, a value the flag refuses).
 #[test]
-fn matmul_precision_is_left_out_at_f32_so_older_configs_read_and_keep_their_json() {
+fn enum_fields_are_left_out_at_their_default_so_older_configs_read_and_runs_keep_their_names() {
     let c = default_config(Algo::Sac, "Hopper-v4");
-    assert_eq!(c.matmul_precision, MatmulPrecision::F32);
+    assert_eq!((c.matmul_precision, c.dot_backend), (MatmulPrecision::F32, DotBackend::Xla));
+    let cases: [(&str, Edit, &str, &str, &str); 2] = [
+        (
+            "matmul_precision",
+            |c| c.matmul_precision = MatmulPrecision::Bf16,
+            "\"bf16\"",
+            "--matmul-precision bf16",
+            "f16",
+        ),
+        ("dot_backend", |c| c.dot_backend = DotBackend::Onednn, "\"onednn\"", "--dot-backend onednn", "mkl"),
+    ];
     let (toml, json) = (c.to_toml_string().unwrap(), c.to_json());
-    assert!(!toml.contains("matmul_precision") && !json.contains("matmul_precision"), "{json}");
-    // A config.toml written before the field existed is exactly such a file.
+    // A config.toml written before the fields existed is exactly such a file.
     assert_eq!(TrainConfig::from_toml_str(&toml).unwrap(), c);
-    let mut b = c.clone();
-    b.matmul_precision = MatmulPrecision::Bf16;
-    assert!(b.to_toml_string().unwrap().contains("matmul_precision = \"bf16\""));
-    assert!(b.to_json().contains("\"matmul_precision\":\"bf16\""));
-    assert_eq!(TrainConfig::from_toml_str(&b.to_toml_string().unwrap()).unwrap(), b);
-    assert_eq!(parse_flags(&["--matmul-precision", "bf16"]).matmul_precision, Some(MatmulPrecision::Bf16));
-    assert!(TestCli::try_parse_from(["test", "--matmul-precision", "f16"]).is_err());
-}
-
-#[test]
-fn dot_backend_is_left_out_at_xla_so_existing_runs_keep_their_names() {
-    let c = default_config(Algo::Sac, "Hopper-v4");
-    let (toml, json) = (c.to_toml_string().unwrap(), c.to_json());
-    assert!(!toml.contains("dot_backend") && !json.contains("dot_backend"), "{json}");
-    assert_eq!(TrainConfig::from_toml_str(&toml).unwrap(), c);
-    let mut b = c.clone();
-    b.dot_backend = DotBackend::Onednn;
-    assert!(b.to_toml_string().unwrap().contains("dot_backend = \"onednn\""));
-    assert_eq!(TrainConfig::from_toml_str(&b.to_toml_string().unwrap()).unwrap(), b);
-    assert_eq!(parse_flags(&["--dot-backend", "onednn"]).dot_backend, Some(DotBackend::Onednn));
-    let err = TestCli::try_parse_from(["test", "--dot-backend", "mkl"]).err().unwrap().to_string();
-    assert!(err.contains("onednn"), "{err}");
+    for (field, set, value, flag, bad) in cases {
+        assert!(!toml.contains(field) && !json.contains(field), "{json}");
+        let mut b = c.clone();
+        set(&mut b);
+        assert!(b.to_toml_string().unwrap().contains(&format!("{field} = {value}")));
+        assert!(b.to_json().contains(&format!("\"{field}\":{value}")));
+        assert_eq!(TrainConfig::from_toml_str(&b.to_toml_string().unwrap()).unwrap(), b);
+        let mut flagged = c.clone();
+        parse_flags(flag).apply(&mut flagged);
+        assert_eq!(flagged, b);
+        let long = format!("--{}", field.replace('_', "-"));
+        let err = TestCli::try_parse_from(["test", &long, bad]).err().unwrap().to_string();
+        assert!(err.contains(&value[1..value.len() - 1]), "{err}");
+    }
 }
 
 #[test]
@@ -276,5 +254,5 @@ fn seed_groups_are_left_out_at_one_and_never_more_than_the_seeds() {
     c.seed_groups = 4;
     let e = c.validate_alone().unwrap_err().to_string();
     assert!(e.contains("seed_groups = 4") && e.contains("3 seed(s)"), "{e}");
-    assert_eq!(parse_flags(&["--seed-groups", "2"]).seed_groups, Some(2));
+    assert_eq!(parse_flags("--seed-groups 2").seed_groups, Some(2));
 }

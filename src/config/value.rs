@@ -1,16 +1,13 @@
 //! How people write config values on the command line and in TOML: `--target-entropy auto`
-//! ([`TargetEntropy`]) and counts such as `1e6` or `1_000_000` ([`parse_count`]).
-//!
-//! Not here: whether a value is in range (`check.rs`). Next to read: `mod.rs` (the field list
-//! names these parsers per flag).
+//! ([`TargetEntropy`]) and counts such as `1e6` or `1_000_000` ([`parse_count`]). Ranges are
+//! `check.rs`'s.
 
 use std::fmt;
 use std::str::FromStr;
 
 use serde::{Deserialize, Deserializer};
 
-/// The value of `--target-entropy` / `target_entropy` in a config file: a number, or `auto`
-/// for the SAC heuristic -dim(A).
+/// `--target-entropy` / `target_entropy` in a config file: a number, or `auto` (-dim(A)).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TargetEntropy(pub Option<f64>);
 
@@ -48,9 +45,6 @@ impl<'de> Deserialize<'de> for TargetEntropy {
             fn visit_i64<E: serde::de::Error>(self, v: i64) -> std::result::Result<Self::Value, E> {
                 Ok(TargetEntropy(Some(v as f64)))
             }
-            fn visit_u64<E: serde::de::Error>(self, v: u64) -> std::result::Result<Self::Value, E> {
-                Ok(TargetEntropy(Some(v as f64)))
-            }
             fn visit_str<E: serde::de::Error>(self, v: &str) -> std::result::Result<Self::Value, E> {
                 v.parse().map_err(E::custom)
             }
@@ -59,8 +53,7 @@ impl<'de> Deserialize<'de> for TargetEntropy {
     }
 }
 
-/// Parses a count as written by people: `1000000`, `1_000_000` or `1e6` (must be a whole
-/// number).
+/// Parses a whole count as written by people: `1000000`, `1_000_000` or `1e6`.
 pub fn parse_count(s: &str) -> std::result::Result<u64, String> {
     let t = s.trim().replace('_', "");
     if let Ok(v) = t.parse::<u64>() {

@@ -13,12 +13,9 @@ pub(super) fn rows_hold_what_they_say(plan: &Plan, path: &Path) -> Result<()> {
         if r.index != i {
             bail!("{}: row {i} has index {} (the rows must be numbered 0, 1, ... in order)", path.display(), r.index);
         }
-        // A run's directory is `runs_root/NAME`: a name with a separator, `..` or nothing
-        // would put it elsewhere (or make the root itself a run), two rows of one name
-        // would share one.
-        let plain = !r.name.is_empty()
-            && r.name != "."
-            && r.name != ".."
+        // A run's directory is `runs_root/NAME`: a name with a separator, `..` or nothing would
+        // put it elsewhere (or make the root a run); two rows of one name would share one.
+        let plain = !matches!(r.name.as_str(), "" | "." | "..")
             && !r.name.chars().any(|c| c == '/' || c == '\\' || c.is_control());
         if !plain {
             bail!(

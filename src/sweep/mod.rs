@@ -1,19 +1,16 @@
-//! `moderate sweep`: the paper's studies as plans of training runs, run here one after another
-//! or on a Slurm cluster as job arrays, and surviving preemption and time limits.
+//! `moderate sweep`: the paper's studies as plans of training runs, run here or on a Slurm cluster
+//! as job arrays, surviving preemption and time limits.
 //!
-//! A plan is a directory: `plan.json` (the manifest: one row per run with its full resolved
-//! config and run directory), `plan.txt` (the same as a table for people), `configs/NAME.toml`
-//! (each run's config, a valid `train --config` file) and, by default, the run directories under
-//! `runs/`. A run's directory name is derived from its resolved config: the algorithm, the task,
-//! the fields that differ from the paper's hyperparameters, the seeds and a hash of the whole
-//! config except `steps` (`mac_Ant-v4_s0-4_1f0c2a9e7b3d`). So a requeued task, a re-planned study
-//! and another study that needs the same run all find the same directory and its checkpoint, and
-//! a plan with more `--steps` extends a shorter run instead of starting over (training does not
-//! depend on `steps`: a resumed run is bitwise the run trained in one go).
+//! A plan is a directory: `plan.json` (one row per run with its full resolved config and run
+//! directory), `plan.txt` (the same as a table), `configs/NAME.toml` (valid `train --config` files)
+//! and, by default, the run directories under `runs/`. A run directory's name comes from the
+//! resolved config: algorithm, task, the fields that differ from the paper's, the seeds and a hash
+//! of the config but `steps` (`mac_Ant-v4_s0-4_1f0c2a9e7b3d`). So a requeued task, a re-planned
+//! study and another study needing the same run find the same directory and checkpoint, and more
+//! `--steps` extend a run (a resumed run is bitwise the run trained in one go).
 //!
-//! Here: the plan (building, naming, de-duplicating, writing, reading) and the CLI. `studies.rs`:
-//! the paper's studies as cells. `run.rs`: `sweep run` and `sweep status`. `slurm.rs`: the
-//! sbatch scripts and their resource requests.
+//! Here: the plan and the CLI. `studies.rs`: the studies as cells. `run.rs`: `sweep run` and
+//! `sweep status`. `slurm.rs`: the sbatch scripts.
 
 mod check;
 mod parallel;
@@ -26,7 +23,6 @@ use crate::config::{default_config, parse_count, Algo, ConfigOverrides, TrainCon
 use anyhow::{anyhow, bail, Context, Result};
 pub use run::{not_the_planned_run, open_plan, run_plan, status_of, RunState, RunStatus};
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 pub use studies::{parse_studies, Study};
@@ -208,8 +204,7 @@ impl Plan {
 // Building a plan
 // ---------------------------------------------------------------------------------------------
 
-/// One `--set key=value`: the key checked against the config fields, the value parsed as that
-/// field's config-file value.
+/// One `--set key=value`: a config field's key, its value parsed as in a config file.
 fn parse_setting(text: &str, varied: &[(&'static str, Study)]) -> Result<(String, String)> {
     let (key, value) =
         text.split_once('=').ok_or_else(|| anyhow!("--set {text}: expected KEY=VALUE, e.g. --set batch_size=128"))?;
@@ -228,8 +223,8 @@ fn parse_setting(text: &str, varied: &[(&'static str, Study)]) -> Result<(String
     Ok((key.to_string(), value.to_string()))
 }
 
-/// `key = value` as a partial config file, also taking the flag forms: a list without brackets
-/// (`64,64`) and a bare word as a string (`env_options=...` needs no quotes).
+/// `key = value` as a partial config file, also in the flag forms: a list without brackets
+/// (`64,64`), a bare word as a string (`env_options=...` needs no quotes).
 fn overrides_of(key: &str, value: &str) -> Result<ConfigOverrides> {
     let parse = |v: &str| toml::from_str::<ConfigOverrides>(&format!("{key} = {v}\n"));
     let quoted = |v: &str| toml::Value::String(v.to_string()).to_string();
@@ -245,8 +240,7 @@ fn overrides_of(key: &str, value: &str) -> Result<ConfigOverrides> {
     Err(anyhow!("`{value}` is not a value of `{key}` ({why})"))
 }
 
-/// The fields of `cfg` that differ from the paper's hyperparameters for its algorithm and task,
-/// except seeds and steps, as `(field, value)` in field order.
+/// The fields of `cfg` but seeds and steps that differ from the paper's for its algorithm and task.
 fn changes_from_paper(cfg: &TrainConfig) -> Vec<(String, serde_json::Value)> {
     let paper = serde_json::to_value(default_config(cfg.algo, &cfg.env)).expect("a config serialises");
     let ours = serde_json::to_value(cfg).expect("a config serialises");
@@ -262,8 +256,8 @@ fn listed_changes(cfg: &TrainConfig) -> Vec<String> {
     changes_from_paper(cfg).into_iter().map(|(f, v)| format!("{f} = {v}")).collect()
 }
 
-/// `cfg` with every -0.0 made 0.0: the two are one value of any field (`--set
-/// action_noise=-0.0` is the default 0.0), so one run, under one name.
+/// `cfg` with every -0.0 made 0.0, one value of any field (`--set action_noise=-0.0` is the
+/// default), so one run under one name.
 fn with_positive_zeros(cfg: TrainConfig) -> TrainConfig {
     fn walk(v: &mut serde_json::Value) {
         match v {
@@ -327,8 +321,7 @@ pub fn run_name(cfg: &TrainConfig) -> String {
     format!("{readable}_s{}_{:012x}", seeds_label(&cfg.seeds), hash >> 16)
 }
 
-/// Builds the plan `args` asks for, checking every config (fields and env; memory is checked
-/// on the machine that runs it) before anything is written.
+/// Builds the plan `args` asks for, checking every config (memory is checked where it runs).
 pub fn build_plan(args: &PlanArgs, command: String) -> Result<Plan> {
     let studies = parse_studies(&args.study)?;
     let varied: Vec<(&'static str, Study)> = studies.iter().filter_map(|s| s.varied_field().map(|f| (f, *s))).collect();
@@ -350,8 +343,7 @@ pub fn build_plan(args: &PlanArgs, command: String) -> Result<Plan> {
     }
 
     // Resolve every cell; cells with the same resolved config are one run.
-    let mut by_name: BTreeMap<String, PlannedRun> = BTreeMap::new();
-    let mut order: Vec<String> = Vec::new();
+    let mut runs: Vec<PlannedRun> = Vec::new();
     for &study in &studies {
         for cell in studies::cells(study, args.algos.as_deref(), args.envs.as_deref(), args.omegas.as_deref())? {
             let mut cfg = default_config(cell.algo, &cell.env);
@@ -360,9 +352,7 @@ pub fn build_plan(args: &PlanArgs, command: String) -> Result<Plan> {
                 overrides_of(key, value)?.apply(&mut cfg);
             }
             let mut cfg = with_positive_zeros(cfg);
-            if let Some(steps) = args.steps {
-                cfg.steps = steps;
-            }
+            cfg.steps = args.steps.unwrap_or(cfg.steps);
             cfg.follow_eval_interval(cell.settings.iter().chain(&settings).any(|(k, _)| k == "bias_every"));
             crate::train::preflight_within(&cfg, None)
                 .and_then(|()| crate::config::check_fields_read(&cfg))
@@ -376,7 +366,7 @@ pub fn build_plan(args: &PlanArgs, command: String) -> Result<Plan> {
                 let name = run_name(&cfg);
                 let label =
                     if args.split_seeds { format!("{}/seed={}", cell.label, cfg.seeds[0]) } else { cell.label.clone() };
-                match by_name.get_mut(&name) {
+                match runs.iter_mut().find(|r| r.name == name) {
                     Some(run) => {
                         if run.config != cfg {
                             run.steps = run.steps.max(cfg.steps);
@@ -384,31 +374,21 @@ pub fn build_plan(args: &PlanArgs, command: String) -> Result<Plan> {
                         }
                         run.cells.push(label);
                     }
-                    None => {
-                        let changes = listed_changes(&cfg);
-                        order.push(name.clone());
-                        let run = PlannedRun {
-                            index: 0,
-                            name: name.clone(),
-                            algo: cfg.algo,
-                            env: cfg.env.clone(),
-                            seeds: cfg.seeds.clone(),
-                            steps: cfg.steps,
-                            changes,
-                            cells: vec![label],
-                            config: cfg,
-                        };
-                        by_name.insert(name, run);
-                    }
+                    None => runs.push(PlannedRun {
+                        index: runs.len(),
+                        name,
+                        algo: cfg.algo,
+                        env: cfg.env.clone(),
+                        seeds: cfg.seeds.clone(),
+                        steps: cfg.steps,
+                        changes: listed_changes(&cfg),
+                        cells: vec![label],
+                        config: cfg,
+                    }),
                 }
             }
         }
     }
-    let runs: Vec<PlannedRun> = order
-        .iter()
-        .enumerate()
-        .map(|(i, n)| PlannedRun { index: i, ..by_name.remove(n).expect("every name is in the map") })
-        .collect();
     let runs_root = match &args.runs {
         None => PathBuf::from("runs"),
         Some(p) if p.is_absolute() => p.clone(),
@@ -426,15 +406,9 @@ pub fn build_plan(args: &PlanArgs, command: String) -> Result<Plan> {
 
 /// The people's table of `plan`.
 pub fn plan_table(plan: &Plan, plan_dir: &Path) -> String {
-    let mut out = String::new();
-    let studies: Vec<Study> = plan.studies.iter().filter_map(|s| parse_studies(s).ok()).flatten().collect();
-    out.push_str(&format!(
-        "# moderate sweep plan {} ({} runs), written by: {}\n",
-        plan.id,
-        plan.runs.len(),
-        plan.command
-    ));
-    for s in &studies {
+    let (id, n, command) = (&plan.id, plan.runs.len(), &plan.command);
+    let mut out = format!("# moderate sweep plan {id} ({n} runs), written by: {command}\n");
+    for s in plan.studies.iter().filter_map(|s| parse_studies(s).ok()).flatten() {
         out.push_str(&format!("# {}: {}\n", s.name(), s.about()));
     }
     out.push_str(&format!("# run directories: {}\n", plan_dir.join(&plan.runs_root).display()));
@@ -480,8 +454,8 @@ pub fn text_table<const N: usize>(header: &[&str; N], rows: &[[String; N]]) -> S
     out
 }
 
-/// Writes `plan` into `plan_dir`: `plan.json`, `plan.txt`, `configs/`. A different plan already
-/// there is refused unless `replace`; the same plan again changes nothing.
+/// Writes `plan.json`, `plan.txt` and `configs/` into `plan_dir`; a different plan already there
+/// is refused unless `replace`.
 pub fn write_plan(plan: &Plan, plan_dir: &Path, replace: bool) -> Result<()> {
     let path = plan_dir.join(PLAN_JSON);
     if path.exists() {

@@ -1,21 +1,18 @@
-//! `sweep run --jobs N` (N >= 2, the default on a machine of several cores): the plan's rows run
-//! side by side, each in a worker process of its own (`sweep run PLAN --index I --worker`)
-//! pinned to `--threads` CPUs of its own, with XLA's thread pool of that size (`PJRT_NPROC`).
+//! `sweep run --jobs N` (N >= 2, the default on a machine of several cores): the rows run side by
+//! side, each in a worker process (`sweep run PLAN --index I --worker`) pinned to `--threads` CPUs
+//! of its own, with XLA's thread pool of that size (`PJRT_NPROC`).
 //!
-//! Why processes, pinned: one run's loop is a chain of small dependent steps (an env step, a
-//! batch, an update of a few hundred microseconds), so a second core helps it little, while a
-//! second run on that core doubles the work done (docs/benchmarks.md, "Runs side by side"). A
-//! process per run keeps every run's state, signals and lock exactly those of a run trained
-//! alone, and a run's bits depend neither on its thread count nor on which CPU it got
-//! (`graphs::pjrt::threads`), so a row's result does not depend on the slot it ran in.
+//! Why processes, pinned: a run's loop is a chain of small dependent steps, so a second core helps
+//! it little while a second run on that core doubles the work done (docs/benchmarks.md, "Runs side
+//! by side"). A process per run keeps its state, signals and lock those of a run trained alone, and
+//! a run's bits depend neither on its thread count nor on its CPUs (`graphs::pjrt::threads`).
 //!
-//! The workers are the parent's children in its process group: a Ctrl-C reaches them all at
-//! once; a SIGTERM, SIGUSR1 or SIGHUP sent to the parent alone is passed on as SIGTERM (which a
-//! worker already stopping ignores); each saves its checkpoint and the sweep exits 75. A worker
-//! whose parent dies is sent SIGTERM by the kernel. Each takes its row's lock like any trainer,
-//! so a second `sweep run` on the plan takes only the rows nobody holds.
+//! The workers are in the parent's process group: a Ctrl-C reaches them all; a SIGTERM, SIGUSR1 or
+//! SIGHUP to the parent alone is passed on as SIGTERM; each saves its checkpoint and the sweep
+//! exits 75. A worker whose parent dies gets SIGTERM from the kernel. Each takes its row's lock, so
+//! a second `sweep run` on the plan takes only the rows nobody holds.
 
-use super::run::{record_failure, status_of, unless_skipped, RunState, FAILURE_JSON};
+use super::run::{read_failure, record_failure, status_of, unless_skipped, RunState};
 use super::{Plan, PlannedRun};
 use crate::train::signals::{self, Interrupted};
 use anyhow::{Context, Result};
@@ -25,9 +22,8 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
-/// The CPUs each of `jobs` side-by-side runs of `threads` threads is pinned to, given the
-/// process's `cpus`: `threads` contiguous CPUs each, taken in turn (so more jobs than fit share
-/// CPUs, round-robin), and never one CPU twice within a run.
+/// The CPUs each of `jobs` runs of `threads` threads is pinned to: `threads` contiguous CPUs of
+/// `cpus` each, in turn (more jobs than fit share CPUs round-robin), never one CPU twice in a run.
 pub fn slots(cpus: &[usize], jobs: usize, threads: usize) -> Vec<Vec<usize>> {
     let n = cpus.len();
     (0..jobs)
@@ -48,10 +44,8 @@ struct Worker {
     pipes: Vec<std::thread::JoinHandle<()>>,
 }
 
-/// Copies each line of `from` to our stderr whole (one write per line, so the workers' lines
-/// never interleave inside a line); lines not headed by their row (`== [i/n] ...`) get
-/// `[row i] ` in front. A worker's own closing `sweep PLAN: ...` line is dropped: this process
-/// writes the sweep's.
+/// Copies each line of `from` to our stderr in one write (lines never interleave), `[row i] ` in
+/// front of those not headed `== [i/n]`; a worker's closing `sweep PLAN: ...` line is dropped.
 fn copy_lines(from: impl Read + Send + 'static, row: usize) -> std::thread::JoinHandle<()> {
     std::thread::spawn(move || {
         for line in BufReader::new(from).split(b'\n') {
@@ -129,10 +123,7 @@ fn ended(plan: &Plan, plan_dir: &Path, run: &PlannedRun, status: std::process::E
         _ => {
             // The worker records its own failures; one that died without a word (a kill, a
             // crash of the plugin) is recorded here.
-            let recorded = std::fs::read_to_string(dir.join(FAILURE_JSON))
-                .ok()
-                .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-                .and_then(|v| Some(v.get("error")?.as_str()?.to_string()));
+            let recorded = read_failure(&dir);
             let why = match (status.code(), status.signal()) {
                 (_, Some(sig)) => format!("its worker process was killed by signal {sig}"),
                 (Some(c), _) => format!("its worker process exited with status {c}"),

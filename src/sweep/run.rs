@@ -1,17 +1,10 @@
-//! `sweep run` and `sweep status`: what state each run of a plan is in, read from its run
-//! directory alone (so any node, any process, any time sees the same), and running the ones that
-//! are not done in this process, one after another.
-//!
-//! The states: *done* (its checkpoint or `summary.json` reached the planned steps), *running*
-//! (its directory's lock is held: a trainer has it, here or on another node of a shared file
-//! system), *failed* (the last attempt ended in an error: `sweep-failure.json` says which),
-//! *interrupted* (it has a `config.toml` and maybe a checkpoint, and no trainer), *not started*.
-//!
-//! A run stopped by a signal (SIGTERM, SIGUSR1, Ctrl-C) has saved its checkpoint; `sweep run`
-//! then stops too, with exit status 75, and the next `sweep run` resumes it. A run that fails
-//! (an error, or a panic) is recorded in its directory and the next run starts.
-//!
-//! Not here: how a run trains, resumes and saves (`train/`). Next to read: `slurm.rs`.
+//! `sweep run` and `sweep status`: each run's state, read from its run directory alone (so any
+//! node, process or time sees the same), and running the unfinished ones here, one after another.
+//! The states: *done* (checkpoint or `summary.json` at the planned steps), *running* (its lock is
+//! held, here or on another node), *failed* (the last attempt's error is in `sweep-failure.json`),
+//! *interrupted* (a `config.toml`, maybe a checkpoint, no trainer), *not started*. A run stopped
+//! by a signal has saved its checkpoint and `sweep run` exits 75 (the next one resumes it); a
+//! failed run (error or panic) is recorded and the next run starts. Next to read: `slurm.rs`.
 
 use super::{text_table, ExitCode, Plan, PlannedRun};
 use crate::atomic::write_atomic;
@@ -26,8 +19,7 @@ use std::fs::File;
 use std::io::{Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 
-/// The record of a run's last failed attempt, in its run directory; removed when an attempt
-/// succeeds.
+/// The record of a run's last failed attempt in its directory, removed when one succeeds.
 pub const FAILURE_JSON: &str = "sweep-failure.json";
 
 /// How long `sweep run --index` waits for a run that another process holds.
@@ -90,9 +82,8 @@ fn read_summary(dir: &Path) -> Option<Summary> {
     serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).ok()?).ok()
 }
 
-/// Why the run in `dir` is not the one `run` plans, if it is not: its `config.toml` cannot be
-/// read, or differs from the row's config other than in `steps` (a directory swapped for
-/// another run's, or the row's run trained with other settings).
+/// Why the run in `dir` is not the one `run` plans, if it is not: its `config.toml` is unreadable
+/// or differs from the row's other than in `steps`.
 pub fn not_the_planned_run(dir: &Path, run: &PlannedRun) -> Option<String> {
     let path = dir.join("config.toml");
     let run_cfg = std::fs::read_to_string(&path)
@@ -116,9 +107,7 @@ pub fn not_the_planned_run(dir: &Path, run: &PlannedRun) -> Option<String> {
     })
 }
 
-/// The state of `run`'s directory `dir`, from the directory alone. A directory that holds
-/// another run than the row's (its `config.toml` unreadable or different) is failed, with the
-/// reason, whether or not that run finished.
+/// The state of `run`'s directory `dir`; one holding another run than the row's is failed.
 pub fn status_of(dir: &Path, run: &PlannedRun) -> Result<RunStatus> {
     let planned = run.steps;
     let mut status = RunStatus { state: RunState::NotStarted, step: 0, last_eval: None, error: None };
@@ -158,7 +147,8 @@ pub fn status_of(dir: &Path, run: &PlannedRun) -> Result<RunStatus> {
     Ok(status)
 }
 
-fn read_failure(dir: &Path) -> Option<String> {
+/// The error of the failure recorded in `dir`, if any.
+pub(super) fn read_failure(dir: &Path) -> Option<String> {
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join(FAILURE_JSON)).ok()?).ok()?;
     Some(v.get("error")?.as_str()?.to_string())
 }
@@ -168,8 +158,7 @@ fn hostname() -> String {
     std::fs::read_to_string("/proc/sys/kernel/hostname").map(|s| s.trim().to_string()).unwrap_or_default()
 }
 
-/// Writes `sweep-failure.json` into `dir` (created if missing): the error, the time, the host,
-/// the process and the Slurm task if any.
+/// Writes `sweep-failure.json` into `dir` (created if missing): error, time, host, process, Slurm task.
 pub(super) fn record_failure(dir: &Path, error: &str) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
@@ -182,8 +171,7 @@ pub(super) fn record_failure(dir: &Path, error: &str) -> Result<()> {
     write_atomic(&dir.join(FAILURE_JSON), serde_json::to_string_pretty(&record)?.as_bytes())
 }
 
-/// Trains `run` in `dir` to its planned steps: a new run, or a resumed one whose `config.toml`
-/// must be the plan's (except `steps`).
+/// Trains `run` in `dir` to its planned steps, new or resumed (whose config must be the plan's).
 fn train_one(dir: &Path, run: &PlannedRun, quiet: bool) -> Result<Summary> {
     let mut trainer = if dir.join("config.toml").is_file() {
         if let Some(why) = not_the_planned_run(dir, run) {
@@ -197,8 +185,8 @@ fn train_one(dir: &Path, run: &PlannedRun, quiet: bool) -> Result<Summary> {
     trainer.run()
 }
 
-/// A row's directory, status and heading, or `None` when it is skipped before it runs: done
-/// (counted in `done`), or, where `skip_running`, held by another process (added to `busy`).
+/// A row's directory, status and heading, or `None` when it is skipped: done (counted in `done`)
+/// or, where `skip_running`, held by another process (added to `busy`).
 pub(super) fn unless_skipped(
     plan: &Plan,
     plan_dir: &Path,
@@ -225,8 +213,8 @@ pub(super) fn unless_skipped(
     }
 }
 
-/// The plan of `sweep run PLAN_DIR`, once the stop signals are handled: refused when a task
-/// submitted with `expect_plan` finds another plan there.
+/// The plan of `sweep run PLAN_DIR`, once the stop signals are handled; refused when it is not
+/// `expect_plan`.
 pub fn open_plan(plan_dir: &Path, expect_plan: Option<&str>) -> Result<Plan> {
     signals::install().context("cannot install the SIGINT/SIGTERM/SIGUSR1 handlers")?;
     let plan = Plan::read(plan_dir)?;
@@ -238,10 +226,8 @@ pub fn open_plan(plan_dir: &Path, expect_plan: Option<&str>) -> Result<Plan> {
     Ok(plan)
 }
 
-/// `moderate sweep run PLAN [--index I]`, one row after another in this process (side by side
-/// is `parallel.rs`), the plan opened by [`open_plan`]. `worker`: this process is a worker of a
-/// side-by-side sweep, given its row, which it runs as the in-order loop runs each row (a row
-/// another process holds is skipped, not waited for).
+/// `moderate sweep run PLAN [--index I]`, one row after another in this process (side by side:
+/// `parallel.rs`). A `worker` of a side-by-side sweep skips its row if another process holds it.
 pub fn run_plan(plan_dir: &Path, plan: &Plan, index: Option<usize>, quiet: bool, worker: bool) -> Result<()> {
     let rows: Vec<&PlannedRun> = match index {
         Some(i) => vec![plan.row(i, plan_dir)?],
@@ -359,15 +345,12 @@ pub fn run_plan(plan_dir: &Path, plan: &Plan, index: Option<usize>, quiet: bool,
     finish(plan, plan_dir, (done, ran), &busy, index.is_none(), &failed)
 }
 
-/// Waits until no other process holds a row of `busy`, so that a sweep of the whole plan ends
-/// when the plan does (`sweep run P && moderate report P` reports every row): the rows that
-/// ended done, and those that did not, with their state. A stop signal ends the wait (exit 75;
-/// the runs elsewhere go on).
+/// Waits until no other process holds a row of `busy`, so that a sweep of the whole plan ends when
+/// the plan does (`sweep run P && moderate report P`): the rows that ended done, and the others
+/// with their state. A stop signal ends the wait (exit 75; the runs elsewhere go on).
 fn wait_for_rows_elsewhere(plan: &Plan, plan_dir: &Path, busy: &[usize]) -> Result<(usize, Vec<(usize, String)>)> {
     eprintln!("== waiting for rows {busy:?}, which another process is training, to end");
-    let dirs: Vec<(&PlannedRun, PathBuf)> =
-        busy.iter().map(|&i| (&plan.runs[i], plan.run_dir(plan_dir, &plan.runs[i]))).collect();
-    let mut waiting: Vec<usize> = (0..dirs.len()).collect();
+    let mut waiting: Vec<&PlannedRun> = busy.iter().map(|&i| &plan.runs[i]).collect();
     let (mut done, mut unfinished) = (0, Vec::new());
     while !waiting.is_empty() {
         if let Some(signal) = signals::pending() {
@@ -378,24 +361,23 @@ fn wait_for_rows_elsewhere(plan: &Plan, plan_dir: &Path, busy: &[usize]) -> Resu
             .into());
         }
         let mut still = Vec::new();
-        for k in waiting {
-            let (run, dir) = &dirs[k];
-            let status = status_of(dir, run)?;
+        for run in waiting {
+            let status = status_of(&plan.run_dir(plan_dir, run), run)?;
             match status.state {
-                RunState::Running => still.push(k),
+                RunState::Running => still.push(run),
                 RunState::Done => {
                     eprintln!("== row {}: done by another process", run.index);
                     done += 1;
                 }
                 other => {
+                    let what = format!("{} in another process at step {}", other.name(), status.step);
                     eprintln!(
                         "== row {}: ended in another process, {} at step {}",
                         run.index,
                         other.name(),
                         status.step
                     );
-                    unfinished
-                        .push((run.index, format!("{} in another process at step {}", other.name(), status.step)));
+                    unfinished.push((run.index, what));
                 }
             }
         }
@@ -407,8 +389,8 @@ fn wait_for_rows_elsewhere(plan: &Plan, plan_dir: &Path, busy: &[usize]) -> Resu
     Ok((done, unfinished))
 }
 
-/// The sweep's closing line on stdout, and its outcome: an error naming the rows that failed
-/// or, where the sweep waited for rows other processes held (`wait_for_busy`), ended unfinished.
+/// The sweep's closing line on stdout, and an error naming the rows that failed or, waited for
+/// (`wait_for_busy`), ended unfinished.
 pub(super) fn finish(
     plan: &Plan,
     plan_dir: &Path,
@@ -445,51 +427,39 @@ pub(super) fn finish(
         ));
     }
     writeln!(crate::output::Stdout, "{line}")?;
-    if failed.is_empty() && !unfinished.is_empty() {
-        let detail: Vec<String> = unfinished.iter().map(|(i, m)| format!("row {i}: {m}")).collect();
-        Err(ExitCode {
-            code: 3,
-            message: format!("{} run(s) did not finish:\n  {}", unfinished.len(), detail.join("\n  ")),
-        }
-        .into())
-    } else if failed.is_empty() {
-        Ok(())
-    } else {
-        let detail: Vec<String> = failed.iter().map(|(i, m)| format!("row {i}: {m}")).collect();
-        Err(ExitCode { code: 1, message: format!("{} run(s) failed:\n  {}", failed.len(), detail.join("\n  ")) }.into())
-    }
+    let (code, what, rows) = match (failed, &unfinished[..]) {
+        ([], []) => return Ok(()),
+        ([], unfinished) => (3, "did not finish", unfinished),
+        (failed, _) => (1, "failed", failed),
+    };
+    let detail: Vec<String> = rows.iter().map(|(i, m)| format!("row {i}: {m}")).collect();
+    Err(ExitCode { code, message: format!("{} run(s) {what}:\n  {}", rows.len(), detail.join("\n  ")) }.into())
 }
 
-/// The Slurm states of the plan's submitted array tasks, by row index, from `sacct` when it is
-/// there and answers (no accounting database: no states, and no column).
+/// The Slurm states of the plan's submitted array tasks by row, from `sacct` if it answers.
 fn slurm_states(plan_dir: &Path) -> std::collections::BTreeMap<usize, String> {
-    let mut out = std::collections::BTreeMap::new();
-    let Ok(jobs) = std::fs::read_to_string(plan_dir.join(super::slurm::JOBS_TSV)) else { return out };
-    let ids: Vec<&str> = jobs
-        .lines()
-        .filter_map(|l| l.split('\t').next())
-        .filter(|id| !id.is_empty() && id.bytes().all(|b| b.is_ascii_digit()))
-        .collect();
-    if ids.is_empty() {
-        return out;
-    }
-    let Ok(o) = std::process::Command::new("timeout")
-        .args(["10", "sacct", "-n", "-P", "-X", "--format=JobID,State", "-j", &ids.join(",")])
-        .output()
-    else {
-        return out;
+    let read = || {
+        let jobs = std::fs::read_to_string(plan_dir.join(super::slurm::JOBS_TSV)).ok()?;
+        let ids: Vec<&str> = jobs
+            .lines()
+            .filter_map(|l| l.split('\t').next())
+            .filter(|id| !id.is_empty() && id.bytes().all(|b| b.is_ascii_digit()))
+            .collect();
+        (!ids.is_empty()).then_some(())?;
+        let o = std::process::Command::new("timeout")
+            .args(["10", "sacct", "-n", "-P", "-X", "--format=JobID,State", "-j", &ids.join(",")])
+            .output()
+            .ok()
+            .filter(|o| o.status.success())?;
+        let states = String::from_utf8_lossy(&o.stdout);
+        let task_state = |line: &str| {
+            let (job, state) = line.split_once('|')?;
+            // `12_3` is task 3 of array 12 (= row 3); `12_[4-9%2]` is the pending rest.
+            Some((job.split_once('_')?.1.parse::<usize>().ok()?, state.to_string()))
+        };
+        Some(states.lines().filter_map(task_state).collect())
     };
-    if !o.status.success() {
-        return out;
-    }
-    for line in String::from_utf8_lossy(&o.stdout).lines() {
-        let Some((job, state)) = line.split_once('|') else { continue };
-        // `12_3` is task 3 of array 12 (= row 3); `12_[4-9%2]` is the pending rest.
-        if let Some(task) = job.split_once('_').and_then(|(_, t)| t.parse::<usize>().ok()) {
-            out.insert(task, state.to_string());
-        }
-    }
-    out
+    read().unwrap_or_default()
 }
 
 /// `moderate sweep status PLAN`.
@@ -528,12 +498,8 @@ pub fn status(plan_dir: &Path) -> Result<()> {
     }
     let summary: Vec<String> = counts.iter().map(|(k, n)| format!("{n} {k}")).collect();
     writeln!(out, "{} runs: {}", plan.runs.len(), summary.join(", "))?;
-    let done = counts.get("done").copied().unwrap_or(0);
-    if done == plan.runs.len() {
-        Ok(())
-    } else if counts.contains_key("failed") {
-        Err(ExitCode { code: 4, message: String::new() }.into())
-    } else {
-        Err(ExitCode { code: 3, message: String::new() }.into())
+    if counts.get("done").copied().unwrap_or(0) == plan.runs.len() {
+        return Ok(());
     }
+    Err(ExitCode { code: if counts.contains_key("failed") { 4 } else { 3 }, message: String::new() }.into())
 }

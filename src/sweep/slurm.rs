@@ -1,19 +1,15 @@
-//! `sweep slurm`: a plan as Slurm job arrays, one sbatch script per task (env) of the plan, so
-//! that each array asks for the time and memory its runs need. Array task i runs
-//! `moderate sweep run PLAN --index i` (the array indices are the plan's row indices).
+//! `sweep slurm`: a plan as Slurm job arrays, one sbatch script per task (env) of the plan, each
+//! asking for the time and memory its runs need; array task i runs `moderate sweep run PLAN
+//! --index i` (array indices are row indices).
 //!
-//! Preemption and time limits: the scripts ask for `--signal=B:USR1@MARGIN` (a warning MARGIN
-//! seconds before the time limit, to the batch shell), `--requeue` and `--open-mode=append`.
-//! The batch shell forwards USR1 and TERM (what preemption and `scancel` send) to the trainer,
-//! which writes its checkpoint atomically and exits with status 75; the script then requeues
-//! its own task (`scontrol requeue JOB_TASK`), which resumes from that checkpoint. Any other
-//! status ends the task with it (0 done, 1 failed: `sweep status` shows the error).
+//! Preemption and time limits: the scripts ask for `--signal=B:USR1@MARGIN`, `--requeue` and
+//! `--open-mode=append`. The batch shell forwards USR1 and TERM (preemption, `scancel`) to the
+//! trainer, which checkpoints and exits 75; the script then requeues its own task (`scontrol
+//! requeue JOB_TASK`), which resumes. Any other status ends the task (0 done, 1 failed).
 //!
-//! Requests: `--time` and `--mem` default to figures measured by `scripts/measure-sweep-costs`
-//! (`measured.jsonl`: env steps/s and peak RSS of every algorithm x task with 5 seeds side by
-//! side), scaled to each run as the script's header states.
-//!
-//! Not here: what a task does (`run.rs`). Next to read: `../train/signals.rs`.
+//! Requests: `--time` and `--mem` default to the figures `scripts/measure-sweep-costs` measured
+//! (`measured.jsonl`: steps/s and peak RSS of every algorithm x task, 5 seeds), scaled to each run
+//! as the script's header states. Next to read: `../train/signals.rs`.
 
 use super::{Plan, PlannedRun, PLAN_JSON};
 use crate::config::{default_config, Algo, TrainConfig};
@@ -26,8 +22,7 @@ use std::path::{Path, PathBuf};
 /// The submitted jobs of a plan, one line each: job id, script, array indices, unix time.
 pub const JOBS_TSV: &str = "slurm/jobs.tsv";
 
-/// Headroom on measured figures: the cluster's nodes, the evaluations and the checkpoints are
-/// not what was measured.
+/// Headroom on measured figures: the nodes, evaluations and checkpoints are not what was measured.
 const TIME_HEADROOM: f64 = 1.25;
 const MEMORY_HEADROOM: f64 = 1.25;
 
@@ -97,10 +92,9 @@ pub struct Request {
     pub basis: String,
 }
 
-/// The time and memory of `run`: the measured loop speed of its algorithm on its task (or, for
-/// a task that was not measured, on the costliest measured one), times its steps, scaled by
-/// its seeds beyond the measured 5, its critics beyond the paper's and its updates per env
-/// step; the measured peak RSS with its own replay buffers in place of the benchmark's.
+/// The time and memory of `run`: its steps over the measured speed of its algorithm on its task
+/// (else the costliest measured), scaled by seeds beyond the measured 5, critics beyond the
+/// paper's and updates per env step; the measured peak RSS with its own replay buffers.
 fn request(run: &PlannedRun, table: &[Measured]) -> Result<Request> {
     let cfg = &run.config;
     let exact = table.iter().find(|m| m.algo == cfg.algo && m.env == cfg.env);
@@ -159,10 +153,8 @@ fn slurm_time(seconds: f64) -> String {
     }
 }
 
-/// Seconds of a `--time` in one of sbatch's forms: `M`, `M:S`, `H:M:S`, `D-H`, `D-H:M` or
-/// `D-H:M:S`, minutes and seconds below 60 after a larger unit, hours below 24 after days. It
-/// is written into the script as given, so anything else (a unit letter, `UNLIMITED`, 99
-/// minutes in an hour, a line break) is refused by name.
+/// Seconds of a `--time` in sbatch's forms (`M`, `M:S`, `H:M:S`, `D-H`, `D-H:M`, `D-H:M:S`). It
+/// goes into the script as given, so anything else (`UNLIMITED`, 99 minutes, a line break) is refused.
 fn parse_slurm_time(text: &str) -> Result<u64> {
     let bad = || {
         anyhow!("--time {text:?}: expected one of sbatch's forms M, M:S, H:M:S, D-H, D-H:M or D-H:M:S (e.g. 12:00:00, 2-00:00:00), minutes and seconds below 60, hours below 24 after days")
@@ -209,8 +201,7 @@ fn check_slurm_partition(text: &str) -> Result<()> {
     Ok(())
 }
 
-/// A job name from an env id: what is not a letter, digit, `_`, `-` or `.` becomes `-`, so that
-/// a plan's env (read from its file) cannot break the `#SBATCH` line.
+/// A job name from an env id, other than `[A-Za-z0-9_.-]` made `-` so it cannot break `#SBATCH`.
 fn job_name(env: &str) -> String {
     let safe: String = env
         .chars()
@@ -252,13 +243,7 @@ fn script(
     let requests: Vec<&Request> = rows.iter().map(|r| &all_requests[r.index]).collect();
     let longest = requests.iter().map(|r| r.seconds).fold(0.0, f64::max);
     let largest = requests.iter().map(|r| r.mib).fold(0.0, f64::max);
-    let time = match &args.time {
-        Some(t) => {
-            parse_slurm_time(t)?;
-            t.clone()
-        }
-        None => slurm_time(longest + args.signal_margin as f64),
-    };
+    let time = args.time.clone().unwrap_or_else(|| slurm_time(longest + args.signal_margin as f64));
     let limit = parse_slurm_time(&time)?;
     if args.signal_margin >= limit {
         bail!(
@@ -276,64 +261,53 @@ fn script(
         array = format!("{array}%{k}");
     }
     let logs = plan_dir.join("slurm").join("logs");
-    let mut s = String::new();
-    s.push_str("#!/bin/bash\n");
-    s.push_str(&format!(
-        "# moderate sweep: {} runs on {env} of plan {} ({}), as one Slurm job array.\n",
-        rows.len(),
-        plan.id,
-        plan.studies.join(", ")
-    ));
-    s.push_str("# Written by `moderate sweep slurm`; array task i runs row i of the plan (`moderate sweep run PLAN --index i`).\n#\n");
-    s.push_str("# Requests and the assumption behind them: the estimate of a run is its steps over the measured\n");
-    s.push_str(&format!("# env steps/s of its algorithm on its task, plus compile time, times {TIME_HEADROOM} headroom; its memory the\n"));
-    s.push_str(&format!(
-        "# measured peak RSS with the run's replay buffers in place of the benchmark's, times {MEMORY_HEADROOM}.\n"
-    ));
-    for (r, q) in rows.iter().zip(&requests) {
-        s.push_str(&format!(
-            "#   row {:>3} {:<10} {}: {} and {:.0} MiB (from {})\n",
-            r.index,
-            r.algo.name(),
-            if r.changes.is_empty() { "paper config".to_string() } else { r.changes.join("; ") },
-            slurm_time(q.seconds),
-            q.mib,
-            q.basis
-        ));
-    }
-    s.push_str(&format!(
-        "# --time {time}{}; --mem {mem}{}.\n",
-        if args.time.is_some() { " (given)" } else { " (the longest run, plus the signal margin)" },
-        if args.mem.is_some() { " (given)" } else { " (the largest run)" }
-    ));
-    s.push_str(&format!(
-        "# A run that outlasts --time gets USR1 {} s before the limit, checkpoints, exits with status 75 and is\n",
-        args.signal_margin
-    ));
-    s.push_str("# requeued by this script; preemption (SIGTERM) does the same. Status 0: done; other: failed (see `moderate sweep status`).\n");
-    s.push_str(&format!("#SBATCH --job-name={}\n", job_name(env)));
-    s.push_str(&format!("#SBATCH --array={array}\n"));
-    s.push_str("#SBATCH --requeue\n#SBATCH --open-mode=append\n");
-    s.push_str(&format!("#SBATCH --output={}/%x_%A_%a.out\n", logs.display()));
-    s.push_str(&format!("#SBATCH --signal=B:USR1@{}\n", args.signal_margin));
-    s.push_str(&format!(
-        "#SBATCH --time={time}\n#SBATCH --cpus-per-task={}\n#SBATCH --mem={mem}\n",
-        args.cpus_per_task
-    ));
-    if let Some(p) = &args.partition {
-        s.push_str(&format!("#SBATCH --partition={p}\n"));
-    }
-    if let Some(g) = args.gpus {
-        s.push_str(&format!("#SBATCH --gpus={g}\n"));
-    }
-    s.push_str(&format!(
-        r#"
+    let row_lines: String = rows
+        .iter()
+        .zip(&requests)
+        .map(|(r, q)| {
+            let changes = if r.changes.is_empty() { "paper config".to_string() } else { r.changes.join("; ") };
+            let (algo, time, mib, basis) = (r.algo.name(), slurm_time(q.seconds), q.mib, &q.basis);
+            format!("#   row {:>3} {algo:<10} {changes}: {time} and {mib:.0} MiB (from {basis})\n", r.index)
+        })
+        .collect();
+    let time_why = if args.time.is_some() { " (given)" } else { " (the longest run, plus the signal margin)" };
+    let mem_why = if args.mem.is_some() { " (given)" } else { " (the largest run)" };
+    let optional: String = [
+        args.partition.as_ref().map(|p| format!("#SBATCH --partition={p}\n")),
+        args.gpus.map(|g| format!("#SBATCH --gpus={g}\n")),
+    ]
+    .into_iter()
+    .flatten()
+    .collect();
+    let (n, studies, job, margin, cpus) =
+        (rows.len(), plan.studies.join(", "), job_name(env), args.signal_margin, args.cpus_per_task);
+    Ok(format!(
+        r#"#!/bin/bash
+# moderate sweep: {n} runs on {env} of plan {id} ({studies}), as one Slurm job array.
+# Written by `moderate sweep slurm`; array task i runs row i of the plan (`moderate sweep run PLAN --index i`).
+#
+# Requests and the assumption behind them: the estimate of a run is its steps over the measured
+# env steps/s of its algorithm on its task, plus compile time, times {TIME_HEADROOM} headroom; its memory the
+# measured peak RSS with the run's replay buffers in place of the benchmark's, times {MEMORY_HEADROOM}.
+{row_lines}# --time {time}{time_why}; --mem {mem}{mem_why}.
+# A run that outlasts --time gets USR1 {margin} s before the limit, checkpoints, exits with status 75 and is
+# requeued by this script; preemption (SIGTERM) does the same. Status 0: done; other: failed (see `moderate sweep status`).
+#SBATCH --job-name={job}
+#SBATCH --array={array}
+#SBATCH --requeue
+#SBATCH --open-mode=append
+#SBATCH --output={logs}/%x_%A_%a.out
+#SBATCH --signal=B:USR1@{margin}
+#SBATCH --time={time}
+#SBATCH --cpus-per-task={cpus}
+#SBATCH --mem={mem}
+{optional}
 set -u
 plan={plan}
 bin={bin}
 task="${{SLURM_ARRAY_JOB_ID}}_${{SLURM_ARRAY_TASK_ID}}"
 echo "== moderate sweep: task $task (row $SLURM_ARRAY_TASK_ID, restart ${{SLURM_RESTART_COUNT:-0}}) on $(hostname) at $(date -u +%Y-%m-%dT%H:%M:%SZ)"
-"$bin" sweep run "$plan" --index "$SLURM_ARRAY_TASK_ID" --expect-plan {id} --threads {threads} --quiet &
+"$bin" sweep run "$plan" --index "$SLURM_ARRAY_TASK_ID" --expect-plan {id} --threads {cpus} --quiet &
 child=$!
 # The time-limit warning (USR1, to this shell only) and SIGTERM go on to the trainer, which
 # saves its checkpoint and exits 75. `wait` returns early on a trapped signal: wait again.
@@ -351,12 +325,11 @@ if [ "$status" -eq 75 ]; then
 fi
 exit "$status"
 "#,
+        id = plan.id,
+        logs = logs.display(),
         plan = sh(&plan_dir.display().to_string()),
         bin = sh(&bin.display().to_string()),
-        id = plan.id,
-        threads = args.cpus_per_task,
-    ));
-    Ok(s)
+    ))
 }
 
 /// `moderate sweep slurm PLAN ...`.
@@ -375,15 +348,9 @@ pub fn main(args: &SlurmArgs) -> Result<()> {
         bail!("--cpus-per-task {}: a task needs 1 to 4096 CPUs (its run's XLA threads)", args.cpus_per_task);
     }
     // The values written into the scripts as given, checked before anything is written.
-    if let Some(t) = &args.time {
-        parse_slurm_time(t)?;
-    }
-    if let Some(m) = &args.mem {
-        check_slurm_mem(m)?;
-    }
-    if let Some(p) = &args.partition {
-        check_slurm_partition(p)?;
-    }
+    args.time.as_deref().map(parse_slurm_time).transpose()?;
+    args.mem.as_deref().map(check_slurm_mem).transpose()?;
+    args.partition.as_deref().map(check_slurm_partition).transpose()?;
     let bin = match &args.bin {
         Some(b) => std::fs::canonicalize(b).with_context(|| format!("--bin {}: no such file", b.display()))?,
         None => std::env::current_exe().context("cannot find this binary's path for the scripts (pass --bin)")?,
@@ -403,9 +370,9 @@ pub fn main(args: &SlurmArgs) -> Result<()> {
     for (env, rows) in &by_env {
         let path = slurm_dir.join(format!("{env}.sbatch"));
         crate::atomic::write_atomic(&path, script(&plan, &plan_dir, &bin, env, rows, args, &requests)?.as_bytes())?;
-        let indices: Vec<usize> = rows.iter().map(|r| r.index).collect();
-        writeln!(out, "wrote {} (array {}: {} runs on {env})", path.display(), index_ranges(&indices), rows.len())?;
-        scripts.push((path, index_ranges(&indices)));
+        let indices = index_ranges(&rows.iter().map(|r| r.index).collect::<Vec<_>>());
+        writeln!(out, "wrote {} (array {indices}: {} runs on {env})", path.display(), rows.len())?;
+        scripts.push((path, indices));
     }
     let machine = table.first().map_or("", |m| m.machine.as_str());
     // The estimates without the requests' headroom.
@@ -459,19 +426,8 @@ mod tests {
         assert_eq!(parse_slurm_time("90").unwrap(), 90 * 60);
         assert_eq!(parse_slurm_time("1-12").unwrap(), 86400 + 12 * 3600);
         assert_eq!(parse_slurm_time("1-12:30").unwrap(), 86400 + 12 * 3600 + 30 * 60);
-        for bad in [
-            "2h",
-            "99:99:99",
-            "1:60",
-            "1-24:00:00",
-            "",
-            "-1",
-            "1--2",
-            "UNLIMITED",
-            "1:2:3:4",
-            " 10",
-            "10\n#SBATCH --wrap=rm",
-        ] {
+        let bad = ["2h", "99:99:99", "1:60", "1-24:00:00", "", "-1", "1--2", "UNLIMITED", "1:2:3:4", " 10"];
+        for bad in bad.into_iter().chain(["10\n#SBATCH --wrap=rm"]) {
             let e = parse_slurm_time(bad).unwrap_err().to_string();
             assert!(e.contains(&format!("--time {bad:?}")), "{bad:?}: {e}");
         }

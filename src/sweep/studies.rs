@@ -1,13 +1,8 @@
-//! The paper's studies as lists of cells: which algorithm on which task with which change to the
-//! paper's hyperparameters, and which table or figure each cell fills. A cell carries no config
-//! of its own: [`super::plan`] resolves it through `default_config` (Appendix C) and the same
-//! `key = value` settings `--set` gives, so a study cell and a hand-made run with the same
-//! settings are the same run (one directory).
-//!
-//! Where the paper leaves a choice open (the omega ablation's grid and tasks), the choice is
-//! ours and said so in [`Study::about`].
-//!
-//! Not here: resolving, naming and de-duplicating runs (`mod.rs`). Next to read: `run.rs`.
+//! The paper's studies as cells: an algorithm on a task with changes to the paper's
+//! hyperparameters, and the table or figure it fills. A cell has no config of its own: `mod.rs`
+//! resolves it through `default_config` and the `key = value` settings `--set` gives, so a cell and
+//! a hand-made run with the same settings are one run. Where the paper leaves a choice open (the
+//! omega grid and tasks), [`Study::about`] says it is ours. Next to read: `run.rs`.
 
 use crate::config::Algo;
 use anyhow::{bail, Result};
@@ -18,9 +13,8 @@ pub const PAPER_TASKS: [&str; 5] = ["Ant-v4", "Walker2d-v4", "Hopper-v4", "HalfC
 /// The task of the paper's resource table (Table 3) and overestimation figure (Fig. 3).
 pub const ANT: &str = "Ant-v4";
 
-/// The cautious weights of the omega ablation: each moderate algorithm's chosen value (0.2 MPG
-/// and MPG-SD, 0.13 MAC, 0.01 MQC, paper §5), 0 (no moderation: the protester is trained but
-/// not used), and points between and beyond them. The paper does not list its grid.
+/// The omega ablation's cautious weights: each moderate algorithm's own (0.2 MPG and MPG-SD, 0.13
+/// MAC, 0.01 MQC, paper §5), 0 (the protester trained, not used), and points between and beyond.
 pub const OMEGA_GRID: [f64; 7] = [0.0, 0.01, 0.05, 0.1, 0.13, 0.2, 0.3];
 
 /// TQC's critic counts of the paper's Table 4 (appendix): TQC(N = 1, 2, 3, 5).
@@ -86,9 +80,8 @@ impl Study {
         }
     }
 
-    /// The variants of `algo` this study runs on every task: (label, settings). The label
-    /// names the cell within the study (`N=3`, `omega=0.05`); an empty settings list is the
-    /// algorithm with the paper's hyperparameters.
+    /// The variants of `algo` this study runs on every task: (label within the study, `N=3`,
+    /// `omega=0.05`; settings, none for the paper's hyperparameters).
     fn variants(self, algo: Algo, omegas: &[f64]) -> Vec<(String, Vec<(String, String)>)> {
         match self {
             Study::Table4 if algo == Algo::Tqc => {
@@ -128,8 +121,7 @@ pub fn parse_studies(text: &str) -> Result<Vec<Study>> {
     Ok(out)
 }
 
-/// One cell of a study before resolution: the algorithm, the task, the study-specific
-/// settings and the label `study:task/algo[/variant]` it fills.
+/// One cell of a study before resolution, with the label `study:task/algo[/variant]` it fills.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Cell {
     pub algo: Algo,
@@ -138,9 +130,8 @@ pub struct Cell {
     pub label: String,
 }
 
-/// The cells of `study`: its algorithms (restricted to `algos` when given; an algorithm the
-/// study does not have is an error) times its tasks (replaced by `envs` when given) times its
-/// variants (`omegas` replaces the omega grid).
+/// The cells of `study`: its algorithms (or those of `algos`, which it must have) times its tasks
+/// (or `envs`) times its variants (`omegas` replaces the omega grid).
 pub fn cells(
     study: Study,
     algos: Option<&[Algo]>,
@@ -167,10 +158,8 @@ pub fn cells(
     for env in &tasks {
         for &algo in &algos {
             for (variant, settings) in study.variants(algo, omegas) {
-                let mut label = format!("{study}:{env}/{algo}");
-                if !variant.is_empty() {
-                    label = format!("{label}/{variant}");
-                }
+                let sep = if variant.is_empty() { "" } else { "/" };
+                let label = format!("{study}:{env}/{algo}{sep}{variant}");
                 out.push(Cell { algo, env: env.clone(), settings, label });
             }
         }

@@ -7,16 +7,15 @@ struct TestCli {
     plan: PlanArgs,
 }
 
-fn plan_of(args: &[&str]) -> Result<Plan> {
-    let mut v = vec!["test"];
-    v.extend_from_slice(args);
-    v.extend(["--out", "unused"]);
-    build_plan(&TestCli::try_parse_from(v).unwrap().plan, "test".into())
+/// The plan of `sweep plan ARGS`, words split at spaces.
+fn plan_of(args: &str) -> Result<Plan> {
+    let words = ["test"].into_iter().chain(args.split_whitespace()).chain(["--out", "unused"]);
+    build_plan(&TestCli::try_parse_from(words).unwrap().plan, "test".into())
 }
 
 #[test]
 fn table1_is_45_runs_of_5_seeds_with_the_papers_hyperparameters() {
-    let plan = plan_of(&["table1"]).unwrap();
+    let plan = plan_of("table1").unwrap();
     assert_eq!(plan.runs.len(), 45);
     for (i, r) in plan.runs.iter().enumerate() {
         assert_eq!(r.index, i);
@@ -42,8 +41,8 @@ fn table1_is_45_runs_of_5_seeds_with_the_papers_hyperparameters() {
 
 #[test]
 fn identical_runs_are_one_run_across_studies() {
-    let all = plan_of(&["all"]).unwrap();
-    let table1 = plan_of(&["table1"]).unwrap();
+    let all = plan_of("all").unwrap();
+    let table1 = plan_of("table1").unwrap();
     let mac_ant = all.runs.iter().find(|r| r.algo == Algo::Mac && r.env == "Ant-v4" && r.changes.is_empty()).unwrap();
     assert_eq!(
         mac_ant.cells,
@@ -56,16 +55,16 @@ fn identical_runs_are_one_run_across_studies() {
     // Table 3 and the bias study are table1's Ant-v4 column: the same names, so the same
     // directories under one --runs root.
     for study in ["table3", "bias"] {
-        let p = plan_of(&[study]).unwrap();
+        let p = plan_of(study).unwrap();
         assert_eq!(p.runs.len(), 9);
         for r in &p.runs {
             assert!(table1.runs.iter().any(|t| t.name == r.name && t.config == r.config), "{study}: {}", r.name);
         }
     }
     // A re-plan gives the same names; --steps does not change them (a longer plan extends).
-    let longer = plan_of(&["table3", "--steps", "2e6"]).unwrap();
-    let again = plan_of(&["table3"]).unwrap();
-    assert_eq!(again, plan_of(&["table3"]).unwrap());
+    let longer = plan_of("table3 --steps 2e6").unwrap();
+    let again = plan_of("table3").unwrap();
+    assert_eq!(again, plan_of("table3").unwrap());
     for (a, b) in longer.runs.iter().zip(&again.runs) {
         assert_eq!((a.name.as_str(), a.steps), (b.name.as_str(), 2_000_000));
     }
@@ -74,21 +73,9 @@ fn identical_runs_are_one_run_across_studies() {
 
 #[test]
 fn subsets_seeds_settings_and_split_seeds() {
-    let p = plan_of(&[
-        "table1",
-        "--algos",
-        "mac,sac",
-        "--envs",
-        "Hopper-v4",
-        "--seeds",
-        "3,4",
-        "--steps",
-        "5e4",
-        "--set",
-        "batch_size=128",
-        "--set",
-        "critic_hidden=64,64",
-    ])
+    let p = plan_of(
+        "table1 --algos mac,sac --envs Hopper-v4 --seeds 3,4 --steps 5e4 --set batch_size=128 --set critic_hidden=64,64",
+    )
     .unwrap();
     assert_eq!(p.runs.iter().map(|r| r.algo).collect::<Vec<_>>(), [Algo::Sac, Algo::Mac]);
     for r in &p.runs {
@@ -102,40 +89,40 @@ fn subsets_seeds_settings_and_split_seeds() {
         );
     }
     // -0.0 is 0.0: the same run, under the same name, as the default.
-    let zero = plan_of(&["table1", "--algos", "sac", "--envs", "Hopper-v4", "--set", "action_noise=-0.0"]).unwrap();
-    let default = plan_of(&["table1", "--algos", "sac", "--envs", "Hopper-v4"]).unwrap();
+    let zero = plan_of("table1 --algos sac --envs Hopper-v4 --set action_noise=-0.0").unwrap();
+    let default = plan_of("table1 --algos sac --envs Hopper-v4").unwrap();
     assert_eq!(zero.runs[0].name, default.runs[0].name);
     assert!(zero.runs[0].changes.is_empty() && zero.runs[0].config.action_noise.is_sign_positive());
     // The bias interval follows the evaluation interval unless set.
-    let p = plan_of(&["table3", "--set", "eval_every=5000"]).unwrap();
+    let p = plan_of("table3 --set eval_every=5000").unwrap();
     assert!(p.runs.iter().all(|r| r.config.bias_every == 5000));
-    let p = plan_of(&["table3", "--set", "eval_every=5000", "--set", "bias_every=0"]).unwrap();
+    let p = plan_of("table3 --set eval_every=5000 --set bias_every=0").unwrap();
     assert!(p.runs.iter().all(|r| r.config.bias_every == 0));
-    let split = plan_of(&["table1", "--envs", "Hopper-v4", "--split-seeds"]).unwrap();
+    let split = plan_of("table1 --envs Hopper-v4 --split-seeds").unwrap();
     assert_eq!(split.runs.len(), 9 * 5);
     assert!(split.runs.iter().all(|r| r.seeds.len() == 1));
     assert_eq!(split.runs[2].cells, ["table1:Hopper-v4/ddpg/seed=2"]);
-    let t4 = plan_of(&["table4", "--envs", "Ant-v4"]).unwrap();
+    let t4 = plan_of("table4 --envs Ant-v4").unwrap();
     let critics: Vec<_> = t4.runs.iter().map(|r| (r.algo, r.config.n_critics)).collect();
     assert_eq!(critics, [(Algo::Tqc, 1), (Algo::Tqc, 2), (Algo::Tqc, 3), (Algo::Tqc, 5), (Algo::Mqc, 2)]);
-    let omega = plan_of(&["omega", "--algos", "mpg", "--envs", "Hopper-v4", "--omegas", "0,0.2"]).unwrap();
+    let omega = plan_of("omega --algos mpg --envs Hopper-v4 --omegas 0,0.2").unwrap();
     assert_eq!(omega.runs.iter().map(|r| r.config.omega).collect::<Vec<_>>(), [0.0, 0.2]);
 }
 
 #[test]
 fn bad_input_is_named() {
-    let err = |args: &[&str]| format!("{:#}", plan_of(args).unwrap_err());
-    assert!(err(&["table9"]).contains("unknown study `table9`"));
-    assert!(err(&["table4", "--algos", "ddpg"]).contains("the table4 study has no ddpg"));
-    assert!(err(&["table1", "--envs", "Hopper-v9"]).contains("Hopper-v9"));
-    assert!(err(&["table1", "--set", "omgea=0.1"]).contains("`omgea` is not a config field"));
-    assert!(err(&["table1", "--set", "omega"]).contains("expected KEY=VALUE"));
-    assert!(err(&["table1", "--set", "omega=abc"]).contains("`abc` is not a value of `omega`"));
-    assert!(err(&["table1", "--set", "omega=1.5"]).contains("omega = 1.5"));
-    assert!(err(&["table1", "--set", "seeds=[1]"]).contains("--seeds"));
-    assert!(err(&["table4", "--set", "n_critics=3"]).contains("varies `n_critics`"));
-    assert!(err(&["omega", "--omegas", "1.2"]).contains("1.2"));
-    assert!(err(&["table1", "--omegas", "0.1"]).contains("omega study"));
+    let err = |args: &str| format!("{:#}", plan_of(args).unwrap_err());
+    assert!(err("table9").contains("unknown study `table9`"));
+    assert!(err("table4 --algos ddpg").contains("the table4 study has no ddpg"));
+    assert!(err("table1 --envs Hopper-v9").contains("Hopper-v9"));
+    assert!(err("table1 --set omgea=0.1").contains("`omgea` is not a config field"));
+    assert!(err("table1 --set omega").contains("expected KEY=VALUE"));
+    assert!(err("table1 --set omega=abc").contains("`abc` is not a value of `omega`"));
+    assert!(err("table1 --set omega=1.5").contains("omega = 1.5"));
+    assert!(err("table1 --set seeds=[1]").contains("--seeds"));
+    assert!(err("table4 --set n_critics=3").contains("varies `n_critics`"));
+    assert!(err("omega --omegas 1.2").contains("1.2"));
+    assert!(err("table1 --omegas 0.1").contains("omega study"));
 }
 
 #[test]
@@ -163,7 +150,7 @@ fn run_names_are_stable_and_readable() {
 /// row is refused, naming the row and what is wrong.
 #[test]
 fn an_edited_plan_is_refused_naming_the_row() {
-    let plan = plan_of(&["table1", "--algos", "td3,sac", "--envs", "Hopper-v4"]).unwrap();
+    let plan = plan_of("table1 --algos td3,sac --envs Hopper-v4").unwrap();
     let path = Path::new("plan.json");
     check::rows_hold_what_they_say(&plan, path).unwrap();
     let refused = |edit: &dyn Fn(&mut Plan), needle: &str| {
