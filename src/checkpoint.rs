@@ -78,9 +78,7 @@ pub mod meta {
     pub const CHECKSUM: &str = "checksum";
 }
 
-// ---------------------------------------------------------------------------------------------
-// Checkpoint
-// ---------------------------------------------------------------------------------------------
+// ---- Checkpoint
 
 /// Named tensors plus string metadata: one safetensors file.
 #[derive(Clone, Debug, Default, PartialEq)]

@@ -3,9 +3,7 @@
 
 use super::*;
 
-// ---------------------------------------------------------------------------------------------
-// Dtypes at the safetensors boundary
-// ---------------------------------------------------------------------------------------------
+// ---- Dtypes at the safetensors boundary
 
 /// Each of our dtypes with its safetensors counterpart.
 const DTYPES: [(DType, Dtype); 7] = [
@@ -34,9 +32,7 @@ pub(super) fn header_name(d: DType) -> String {
     }
 }
 
-// ---------------------------------------------------------------------------------------------
-// Checksum
-// ---------------------------------------------------------------------------------------------
+// ---- Checksum
 
 /// A 64-bit hash of one byte string, fast enough for multi-GB replay buffers (four independent
 /// lanes of xor-multiply-rotate over 32-byte chunks, finished with SplitMix64's mixer). Each step

@@ -208,10 +208,7 @@ impl PartialEq for HostTensor<'_> {
 
 impl fmt::Debug for HostTensor<'_> {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        let place = match self.data {
-            Data::Host(_) => "host",
-            Data::Mapped(_) => "mapped",
-        };
+        let place = if matches!(self.data, Data::Host(_)) { "host" } else { "mapped" };
         let name = self.name.as_deref().unwrap_or("");
         write!(f, "HostTensor({name} {} {:?}, {place})", self.dtype, self.shape)
     }

@@ -1,11 +1,11 @@
 use super::*;
 use crate::config::default_config;
 
-fn tmpdir(tag: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("moderate-ckpt-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+/// A fresh directory, removed when the first of the pair is dropped.
+fn tmpdir() -> (tempfile::TempDir, PathBuf) {
+    let d = tempfile::tempdir().unwrap();
+    let path = d.path().to_path_buf();
+    (d, path)
 }
 
 /// `bytes` as a file at `dir/name`.
@@ -42,7 +42,7 @@ fn sample() -> Checkpoint<'static> {
 
 #[test]
 fn round_trip_file_and_bytes_valid_safetensors_and_borrowed_tensors() {
-    let dir = tmpdir("rt");
+    let (_tmp, dir) = tmpdir();
     let path = dir.join("ckpt.safetensors");
     let c = sample();
     c.save_atomic(&path).unwrap();
@@ -60,7 +60,6 @@ fn round_trip_file_and_bytes_valid_safetensors_and_borrowed_tensors() {
     assert_eq!(sample().to_bytes().unwrap(), c.to_bytes().unwrap());
     // No temporary file is left behind.
     assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 1);
-    std::fs::remove_dir_all(&dir).unwrap();
 
     // Our bytes are valid safetensors, each tensor's data aligned to its element size.
     let bytes = c.to_bytes().unwrap();
@@ -106,7 +105,7 @@ fn golden_header_parse_and_golden_bytes_of_our_writer() {
 
 #[test]
 fn truncated_files_are_refused() {
-    let dir = tmpdir("trunc");
+    let (_tmp, dir) = tmpdir();
     let path = dir.join("c.safetensors");
     let bytes = sample().to_bytes().unwrap();
     for cut in [0, 5, 8, 40, bytes.len() - 1] {
@@ -121,7 +120,6 @@ fn truncated_files_are_refused() {
     assert!(err.contains("trailing"), "{err}");
     let err = format!("{:#}", Checkpoint::load(&dir.join("none.safetensors")).unwrap_err());
     assert!(err.contains("none.safetensors"), "{err}");
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -168,7 +166,7 @@ fn mismatch_messages_name_what_differs() {
 
 #[test]
 fn failed_write_leaves_old_file_intact() {
-    let dir = tmpdir("atomic");
+    let (_tmp, dir) = tmpdir();
     let path = dir.join("latest.safetensors");
     let old = sample();
     old.save_atomic(&path).unwrap();
@@ -192,7 +190,6 @@ fn failed_write_leaves_old_file_intact() {
     // A successful write replaces it.
     new.save_atomic(&path).unwrap();
     assert_eq!(Checkpoint::load(&path).unwrap().get("actor.l0.b").unwrap().to_vec::<f32>().unwrap(), vec![9.0; 4]);
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -201,7 +198,7 @@ fn files_written_before_tensor_checksums_load_and_are_checked_in_full() {
     let header = r#"{"__metadata__":{"checksum":"f646e92f0d13db76","format_version":"1","step":"7"},"n":{"data_offsets":[0,8],"dtype":"U64","shape":[]},"w":{"data_offsets":[8,16],"dtype":"F32","shape":[2]}}"#;
     let data = [&42u64.to_le_bytes()[..], &1.5f32.to_le_bytes(), &(-2.0f32).to_le_bytes()].concat();
     let bytes = raw_file(header, &data);
-    let dir = tmpdir("legacy");
+    let (_tmp, dir) = tmpdir();
     let c = Checkpoint::load(&file(&dir, "old.safetensors", &bytes)).unwrap();
     assert_eq!(c.get("w").unwrap().to_vec::<f32>().unwrap(), vec![1.5, -2.0]);
     assert_eq!(c.step().unwrap(), 7);
@@ -214,12 +211,11 @@ fn files_written_before_tensor_checksums_load_and_are_checked_in_full() {
     let again = Checkpoint::from_bytes(&c.to_bytes().unwrap()).unwrap();
     assert!(again.metadata.contains_key(meta::TENSOR_CHECKSUMS));
     assert_eq!(again.tensors, c.tensors);
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
 fn loaded_tensors_are_views_and_deferred_ones_are_checked_when_read() {
-    let dir = tmpdir("lazy");
+    let (_tmp, dir) = tmpdir();
     let mut c = sample();
     let big: Vec<f32> = (0..10_000).map(|i| i as f32).collect();
     c.insert("replay.0.obs", HostTensor::borrowed(vec![100, 100], &big));
@@ -248,7 +244,6 @@ fn loaded_tensors_are_views_and_deferred_ones_are_checked_when_read() {
     // A flip in a tensor that is not deferred is refused at load.
     let err = Checkpoint::load_deferring(&path, |name| name == "actor.l0.w").unwrap_err();
     assert!(format!("{err:#}").contains("`replay.0.obs`"), "{err:#}");
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -265,7 +260,7 @@ fn dtypes_outside_graphs_and_bad_bools_are_refused() {
 
 #[test]
 fn a_file_without_checksum_and_format_version_is_no_checkpoint() {
-    let dir = tmpdir("plain");
+    let (_tmp, dir) = tmpdir();
     let mut c = sample();
     c.metadata.remove(meta::FORMAT_VERSION);
     let path = file(&dir, "plain.safetensors", &c.to_bytes().unwrap());
@@ -285,12 +280,11 @@ fn a_file_without_checksum_and_format_version_is_no_checkpoint() {
     c.metadata.insert(meta::FORMAT_VERSION.into(), "2".into());
     let err = Checkpoint::from_bytes(&c.to_bytes().unwrap()).unwrap_err().to_string();
     assert!(err.contains("format_version 2"), "{err}");
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
 fn conversion_errors_name_the_tensor_and_the_file() {
-    let dir = tmpdir("names");
+    let (_tmp, dir) = tmpdir();
     let mut c = sample();
     c.insert("trainer.step", HostTensor::scalar(3.0f64));
     let path = file(&dir, "c.safetensors", &c.to_bytes().unwrap());
@@ -301,13 +295,12 @@ fn conversion_errors_name_the_tensor_and_the_file() {
     assert!(err.contains("`actor.l0.w`"), "{err}");
     let err = Checkpoint::from_bytes(&c.to_bytes().unwrap()).unwrap().take("mask").unwrap().to_vec::<u32>();
     assert!(err.unwrap_err().to_string().contains("`mask`"));
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
 fn save_atomic_follows_symlinks_and_never_replaces_other_files() {
     use std::os::unix::fs::FileTypeExt;
-    let dir = tmpdir("targets");
+    let (_tmp, dir) = tmpdir();
     let c = sample();
     let real = dir.join("real.safetensors");
     let link = dir.join("link.safetensors");
@@ -330,5 +323,4 @@ fn save_atomic_follows_symlinks_and_never_replaces_other_files() {
     let err = format!("{:#}", c.save_atomic(&dangling).unwrap_err());
     assert!(err.contains("gone/x.safetensors") && err.contains("does not exist"), "{err}");
     assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 5, "a temporary file was left");
-    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -10,9 +10,7 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 use super::{DotBackend, MatmulPrecision, ProtesterActions, TrainConfig};
 
-// ---------------------------------------------------------------------------------------------
-// Algorithms
-// ---------------------------------------------------------------------------------------------
+// ---- Algorithms
 
 /// [`Algo`], clap's value names, [`Algo::ALL`] and [`Algo::name`] from one `Variant = "name"` list.
 macro_rules! algos {
@@ -167,9 +165,7 @@ pub fn paper_steps(env: &str) -> u64 {
     }
 }
 
-// ---------------------------------------------------------------------------------------------
-// Fields only some algorithms read
-// ---------------------------------------------------------------------------------------------
+// ---- Fields only some algorithms read
 
 /// Config fields that only some algorithms read, whether an algorithm does, and which do in words.
 type ReadBy = (&'static [&'static str], fn(Algo) -> bool, &'static str);
@@ -235,9 +231,7 @@ pub fn check_fields_read(cfg: &TrainConfig) -> Result<()> {
     Ok(())
 }
 
-// ---------------------------------------------------------------------------------------------
-// Defaults
-// ---------------------------------------------------------------------------------------------
+// ---- Defaults
 
 /// The paper's configuration of `algo` on `env` (Appendix C, docs/design.md §4).
 pub fn default_config(algo: Algo, env: &str) -> TrainConfig {

@@ -30,9 +30,7 @@ pub use value::parse_count;
 use value::parse_usize;
 pub use value::TargetEntropy;
 
-// ---------------------------------------------------------------------------------------------
-// The field list: TrainConfig, its flags and its rules from one source
-// ---------------------------------------------------------------------------------------------
+// ---- The field list: TrainConfig, its flags and its rules from one source
 
 // Upper bounds of the counts whose cost is time (`train/memory.rs` bounds those whose cost is
 // memory): far above any published setting, low enough that a typo (an extra 000, u64::MAX) is an
@@ -70,10 +68,8 @@ macro_rules! train_config {
         $(@serde($($serde:tt)*))?
         $name:ident : $ty:ty => $flag:ty [$($arg:tt)*] in $rule:expr
     ),* $(,)?) => {
-        /// Every hyperparameter and run setting of one training run. Built by
-        /// [`default_config`], overridden by a TOML file and flags ([`resolve`]), checked by
-        /// [`TrainConfig::validate`], written to `config.toml` in the run directory and as JSON
-        /// into checkpoint metadata. Unknown keys in a TOML or JSON form are errors.
+        /// Every hyperparameter and run setting of one training run ([`resolve`]), written to the
+        /// run's `config.toml` and as JSON into checkpoints. Unknown keys are errors.
         #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
         #[serde(deny_unknown_fields)]
         pub struct TrainConfig {
@@ -365,9 +361,7 @@ config_enum! {
     }
 }
 
-// ---------------------------------------------------------------------------------------------
-// Load order
-// ---------------------------------------------------------------------------------------------
+// ---- Load order
 
 /// The effective configuration: `default_config(algo, env)` -> the TOML file (any subset of the
 /// keys; a bad key or value names the file, key and line) -> the flags, then
@@ -400,9 +394,7 @@ pub fn resolve(file: Option<&Path>, flags: &ConfigOverrides) -> Result<TrainConf
     Ok(cfg)
 }
 
-// ---------------------------------------------------------------------------------------------
-// Validation and serialised forms
-// ---------------------------------------------------------------------------------------------
+// ---- Validation and serialised forms
 
 impl TrainConfig {
     /// Each field's rule, the relations between fields, a registered env id and `key=value`

@@ -78,9 +78,8 @@ fn toml_and_json_round_trip() {
 
 #[test]
 fn load_order_defaults_file_flags() {
-    let dir = std::env::temp_dir().join(format!("moderate-config-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join("mac_hopper.toml");
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("mac_hopper.toml");
     std::fs::write(
         &path,
         "algo = \"mac\"\nenv = \"Hopper-v4\"\nomega = 0.3\nbatch_size = 128\n\
@@ -120,7 +119,6 @@ fn load_order_defaults_file_flags() {
     let full = default_config(Algo::Td3, "Hopper-v4");
     std::fs::write(&path, full.to_toml_string().unwrap()).unwrap();
     assert_eq!(resolve(Some(&path), &ConfigOverrides::default()).unwrap(), full);
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]

@@ -200,9 +200,7 @@ impl Plan {
     }
 }
 
-// ---------------------------------------------------------------------------------------------
-// Building a plan
-// ---------------------------------------------------------------------------------------------
+// ---- Building a plan
 
 /// One `--set key=value`: a config field's key, its value parsed as in a config file.
 fn parse_setting(text: &str, varied: &[(&'static str, Study)]) -> Result<(String, String)> {

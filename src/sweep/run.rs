@@ -153,11 +153,6 @@ pub(super) fn read_failure(dir: &Path) -> Option<String> {
     Some(v.get("error")?.as_str()?.to_string())
 }
 
-/// This host's name, for failure records.
-fn hostname() -> String {
-    std::fs::read_to_string("/proc/sys/kernel/hostname").map(|s| s.trim().to_string()).unwrap_or_default()
-}
-
 /// Writes `sweep-failure.json` into `dir` (created if missing): error, time, host, process, Slurm task.
 pub(super) fn record_failure(dir: &Path, error: &str) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
@@ -167,7 +162,9 @@ pub(super) fn record_failure(dir: &Path, error: &str) -> Result<()> {
             .iter()
             .filter_map(|k| Some((k.to_string(), serde_json::Value::String(std::env::var(k).ok()?))))
             .collect();
-    let record = serde_json::json!({"error": error, "unix_time": now, "host": hostname(), "pid": std::process::id(), "slurm": slurm});
+    let host = std::fs::read_to_string("/proc/sys/kernel/hostname").map(|s| s.trim().to_string()).unwrap_or_default();
+    let record =
+        serde_json::json!({"error": error, "unix_time": now, "host": host, "pid": std::process::id(), "slurm": slurm});
     write_atomic(&dir.join(FAILURE_JSON), serde_json::to_string_pretty(&record)?.as_bytes())
 }
 
@@ -278,17 +275,14 @@ pub fn run_plan(plan_dir: &Path, plan: &Plan, index: Option<usize>, quiet: bool,
             _ => eprintln!("== {head}: resuming at step {} of {} in {}", status.step, run.steps, dir.display()),
         }
         let attempt = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| train_one(&dir, run, quiet)));
-        let outcome = match attempt {
-            Ok(r) => r,
-            Err(panic) => {
-                let what = panic
-                    .downcast_ref::<String>()
-                    .cloned()
-                    .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
-                    .unwrap_or_else(|| "a panic".into());
-                Err(anyhow!("panicked: {what}"))
-            }
-        };
+        let outcome = attempt.unwrap_or_else(|panic| {
+            let what = panic
+                .downcast_ref::<String>()
+                .cloned()
+                .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+                .unwrap_or_else(|| "a panic".into());
+            Err(anyhow!("panicked: {what}"))
+        });
         match outcome {
             Ok(summary) if summary.interrupted => {
                 let signal = summary.signal.clone().unwrap_or_else(|| "a signal".into());

@@ -124,21 +124,16 @@ fn request(run: &PlannedRun, table: &[Measured]) -> Result<Request> {
     };
     let mib = ((m.peak_rss_mib - replay(&bench, &m.env)?).max(0.0) * seeds * critics + replay(cfg, &cfg.env)?)
         * MEMORY_HEADROOM;
-    let basis = format!(
-        "{}{} on {}: {:.2} steps/s with {} seeds, peak RSS {:.0} MiB ({}){}",
-        if proxy { "no figures for this task; the costliest measured: " } else { "" },
-        m.algo,
-        m.env,
-        m.updates_per_s,
-        m.seeds,
-        m.peak_rss_mib,
-        m.machine,
-        if seeds * critics * updates > 1.0 {
-            format!("; scaled x{:.2} for seeds, critics and updates per step", seeds * critics * updates)
-        } else {
-            String::new()
-        }
-    );
+    let proxy = if proxy { "no figures for this task; the costliest measured: " } else { "" };
+    let scale = seeds * critics * updates;
+    let scaled = if scale > 1.0 {
+        format!("; scaled x{scale:.2} for seeds, critics and updates per step")
+    } else {
+        String::new()
+    };
+    let (algo, env, speed, n, rss, machine) = (m.algo, &m.env, m.updates_per_s, m.seeds, m.peak_rss_mib, &m.machine);
+    let basis =
+        format!("{proxy}{algo} on {env}: {speed:.2} steps/s with {n} seeds, peak RSS {rss:.0} MiB ({machine}){scaled}");
     Ok(Request { seconds, mib, basis })
 }
 
@@ -212,17 +207,15 @@ fn job_name(env: &str) -> String {
 
 /// `0-8,45,50-52`: Slurm's array index list of sorted `indices`.
 fn index_ranges(indices: &[usize]) -> String {
-    let mut out: Vec<String> = Vec::new();
-    let mut i = 0;
-    while i < indices.len() {
-        let mut j = i;
-        while j + 1 < indices.len() && indices[j + 1] == indices[j] + 1 {
-            j += 1;
+    let mut spans: Vec<(usize, usize)> = Vec::new();
+    for &i in indices {
+        match spans.last_mut() {
+            Some((_, end)) if *end + 1 == i => *end = i,
+            _ => spans.push((i, i)),
         }
-        out.push(if i == j { indices[i].to_string() } else { format!("{}-{}", indices[i], indices[j]) });
-        i = j + 1;
     }
-    out.join(",")
+    let span = |&(a, b): &(usize, usize)| if a == b { a.to_string() } else { format!("{a}-{b}") };
+    spans.iter().map(span).collect::<Vec<_>>().join(",")
 }
 
 /// Quotes `s` for bash (single quotes).
