@@ -1,35 +1,33 @@
 //! Checkpoint files: named host tensors plus string metadata, as safetensors; the project's one
 //! reader and writer of them (checkpoints, best actors: `train/best.rs`, exported actors:
 //! [`Checkpoint::plain`] by `export.rs`, read by `policy.rs` through [`Checkpoint::from_bytes_of`]).
-//! A [`Checkpoint`] maps dotted tree paths (`actor.l0.w`, `opt.critic.m.q1.l2.b`, `replay.0.obs`)
-//! to [`HostTensor`]s, with provenance in `__metadata__` (the [`meta`] keys). Element types are
-//! `graphs`' ([`DType`], [`Element`]); safetensors' `Dtype` appears only at the header.
+//! Dotted tree paths (`actor.l0.w`, `opt.critic.m.q1.l2.b`, `replay.0.obs`) map to [`HostTensor`]s
+//! of `graphs`' [`DType`]s (safetensors' `Dtype` only at the header), with provenance in
+//! `__metadata__` (the [`meta`] keys).
 //!
 //! Writing ([`Checkpoint::save_atomic`]): a temporary file beside the target, fsynced and renamed
-//! over it, so a crash never leaves a half-written checkpoint. We emit the bytes ourselves (checked
-//! against the `safetensors` crate's reader in the tests): the crate's serialiser takes
-//! `__metadata__` from a `HashMap`, so its bytes would change from run to run, while ours are a
-//! pure function of the content and "resume equals uninterrupted" can compare files byte for byte.
-//! Data is written from borrowed slices (a replay buffer of several GB is not copied), laid out as
-//! the crate does (dtype size descending, then name), so every tensor is aligned to its element.
+//! over it. We emit the bytes ourselves (checked against the `safetensors` reader in the tests):
+//! the crate's serialiser takes `__metadata__` from a `HashMap`, so its bytes vary from run to run;
+//! ours are a pure function of the content, so "resume equals uninterrupted" compares files byte
+//! for byte. Data is written from borrowed slices (a replay buffer of GBs is not copied), ordered
+//! by dtype size descending, then name, as the crate does, so each tensor is aligned to its element.
 //!
-//! Reading ([`Checkpoint::load`]) memory-maps the file and validates the header with
+//! Reading ([`Checkpoint::load`]) maps the file and validates the header with
 //! `SafeTensors::read_metadata`. Tensors stay views of the map, copied only when converted
-//! ([`HostTensor::to_vec`], [`HostTensor::copy_to`]; [`HostTensor::bytes`] borrows); a view hands
-//! its pages back to the kernel once hashed and when dropped, so while resuming the replay buffer
-//! holds the only resident copy. [`Checkpoint::from_bytes`], for bytes in memory, copies.
+//! ([`HostTensor::to_vec`], [`HostTensor::copy_to`]; [`HostTensor::bytes`] borrows); a view
+//! gives its pages back to the kernel once hashed and when dropped, so while resuming the replay
+//! buffer holds the only resident copy. ([`Checkpoint::from_bytes`], for bytes in memory, copies.)
 //!
 //! The checksum is a 64-bit hash chained over every name, dtype, shape, metadata entry and one hash
-//! per tensor's data; those are stored too (`tensor_checksums`), so the header is checked without
-//! reading data and each tensor on its own. [`Checkpoint::load`] checks every tensor;
-//! [`Checkpoint::load_deferring`] checks the ones a caller names (export: the replay) when first
-//! read. Files from before `tensor_checksums` are checked in full at load. A file without
-//! `format_version` and `checksum` is no checkpoint; [`Checkpoint::load_any`] reads such plain
-//! safetensors with the header checks alone. Every refusal names the file and the problem.
+//! per tensor's data, stored too (`tensor_checksums`), so the header is checked without the data
+//! and each tensor on its own: [`Checkpoint::load`] checks all, [`Checkpoint::load_deferring`] the
+//! ones a caller names (export: the replay) when first read. Older files (no `tensor_checksums`)
+//! are checked in full. Without `format_version` and `checksum` a file is no checkpoint;
+//! [`Checkpoint::load_any`] reads such plain safetensors with the header checks alone. Every
+//! refusal names the file and the problem.
 //!
-//! Not here: which tensors a state has (`agents/state.rs`), the replay layout (`replay.rs`). Next
-//! to read: `checkpoint/tensor.rs` (the three kinds of storage), `checkpoint/format.rs` (dtypes,
-//! hash, header parsing).
+//! Not here: a state's tensors (`agents/state.rs`), the replay layout (`replay.rs`). Next to read:
+//! `checkpoint/tensor.rs` (the three kinds of storage), `checkpoint/format.rs` (dtypes, hash, header).
 
 use std::borrow::Cow;
 use std::collections::BTreeMap;
