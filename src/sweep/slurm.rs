@@ -424,15 +424,11 @@ mod tests {
             let e = parse_slurm_time(bad).unwrap_err().to_string();
             assert!(e.contains(&format!("--time {bad:?}")), "{bad:?}: {e}");
         }
-        for good in ["16G", "12000M", "512", "2t"] {
-            check_slurm_mem(good).unwrap();
-        }
+        ["16G", "12000M", "512", "2t"].into_iter().try_for_each(check_slurm_mem).unwrap();
         for bad in ["lots", "16GB", "0", "", "-1G", "1.5G", "16G\n#SBATCH --wrap=rm"] {
             assert!(check_slurm_mem(bad).unwrap_err().to_string().contains("--mem"), "{bad:?}");
         }
-        for good in ["debug", "cpu,gpu-a100", "long.q"] {
-            check_slurm_partition(good).unwrap();
-        }
+        ["debug", "cpu,gpu-a100", "long.q"].into_iter().try_for_each(check_slurm_partition).unwrap();
         for bad in ["cpu\n#SBATCH --wrap=rm", "", "a,,b", "a b", "a;b"] {
             assert!(check_slurm_partition(bad).unwrap_err().to_string().contains("--partition"), "{bad:?}");
         }

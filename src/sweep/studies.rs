@@ -183,11 +183,8 @@ mod tests {
     #[test]
     fn each_study_has_the_papers_cells() {
         let n = |s: Study| cells(s, None, None, None).unwrap().len();
-        assert_eq!(n(Study::Table1), 45);
-        assert_eq!(n(Study::Table3), 9);
-        assert_eq!(n(Study::Bias), 9);
-        assert_eq!(n(Study::Table4), 5 * 5);
-        assert_eq!(n(Study::Omega), 4 * OMEGA_GRID.len() * 5);
+        // Table1, Table3, Table4, Omega, Bias.
+        assert_eq!(Study::ALL.map(n), [45, 9, 5 * 5, 4 * OMEGA_GRID.len() * 5, 9]);
         // Every moderate algorithm's chosen omega, and 0, are on the grid.
         for w in [0.0, 0.2, 0.13, 0.01] {
             assert!(OMEGA_GRID.contains(&w), "{w}");
