@@ -1,11 +1,28 @@
 use super::*;
 use crate::config::default_config;
 
-fn tmpdir(tag: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("moderate-ckpt-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+/// A fresh directory, removed when the first of the pair is dropped.
+fn tmpdir() -> (tempfile::TempDir, PathBuf) {
+    let d = tempfile::tempdir().unwrap();
+    let path = d.path().to_path_buf();
+    (d, path)
+}
+
+/// `bytes` as a file at `dir/name`.
+fn file(dir: &Path, name: &str, bytes: &[u8]) -> PathBuf {
+    let path = dir.join(name);
+    std::fs::write(&path, bytes).unwrap();
+    path
+}
+
+/// Safetensors bytes with this JSON header and data.
+fn raw_file(header: &str, data: &[u8]) -> Vec<u8> {
+    let mut header = header.as_bytes().to_vec();
+    header.resize(header.len().div_ceil(8) * 8, b' ');
+    let mut bytes = (header.len() as u64).to_le_bytes().to_vec();
+    bytes.extend(&header);
+    bytes.extend(data);
+    bytes
 }
 
 fn sample() -> Checkpoint<'static> {
@@ -24,8 +41,8 @@ fn sample() -> Checkpoint<'static> {
 }
 
 #[test]
-fn round_trip_file_and_bytes() {
-    let dir = tmpdir("rt");
+fn round_trip_file_and_bytes_valid_safetensors_and_borrowed_tensors() {
+    let (_tmp, dir) = tmpdir();
     let path = dir.join("ckpt.safetensors");
     let c = sample();
     c.save_atomic(&path).unwrap();
@@ -43,12 +60,9 @@ fn round_trip_file_and_bytes() {
     assert_eq!(sample().to_bytes().unwrap(), c.to_bytes().unwrap());
     // No temporary file is left behind.
     assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 1);
-    std::fs::remove_dir_all(&dir).unwrap();
-}
 
-#[test]
-fn our_bytes_are_valid_safetensors_with_aligned_data() {
-    let bytes = sample().to_bytes().unwrap();
+    // Our bytes are valid safetensors, each tensor's data aligned to its element size.
+    let bytes = c.to_bytes().unwrap();
     let st = SafeTensors::deserialize(&bytes).unwrap();
     let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
     assert_eq!(n % 8, 0);
@@ -57,10 +71,8 @@ fn our_bytes_are_valid_safetensors_with_aligned_data() {
         assert_eq!(offset % view.dtype().size(), 0, "{name} misaligned");
     }
     assert_eq!(st.tensor("key").unwrap().dtype(), Dtype::U32);
-}
 
-#[test]
-fn borrowed_tensors_write_without_copy() {
+    // Borrowed tensors are written without a copy.
     let data: Vec<f32> = (0..1000).map(|i| i as f32).collect();
     let t = HostTensor::borrowed(vec![10, 100], &data);
     assert!(matches!(t.data, Data::Host(Cow::Borrowed(_))));
@@ -71,43 +83,29 @@ fn borrowed_tensors_write_without_copy() {
 }
 
 #[test]
-fn golden_header_parse() {
+fn golden_header_parse_and_golden_bytes_of_our_writer() {
     // A file as PyTorch's safetensors writes it: no format_version, so no checksum needed.
-    let header = br#"{"__metadata__":{"format":"pt"},"w":{"dtype":"F32","shape":[2],"data_offsets":[0,8]},"n":{"dtype":"U64","shape":[],"data_offsets":[8,16]}}"#;
-    let mut header = header.to_vec();
-    header.resize(header.len().div_ceil(8) * 8, b' ');
-    let mut bytes = (header.len() as u64).to_le_bytes().to_vec();
-    bytes.extend(&header);
-    bytes.extend(1.5f32.to_le_bytes());
-    bytes.extend((-2.0f32).to_le_bytes());
-    bytes.extend(42u64.to_le_bytes());
-    let c = Checkpoint::from_bytes(&bytes).unwrap();
+    let header = r#"{"__metadata__":{"format":"pt"},"w":{"dtype":"F32","shape":[2],"data_offsets":[0,8]},"n":{"dtype":"U64","shape":[],"data_offsets":[8,16]}}"#;
+    let data = [&1.5f32.to_le_bytes()[..], &(-2.0f32).to_le_bytes(), &42u64.to_le_bytes()].concat();
+    let c = Checkpoint::from_bytes(&raw_file(header, &data)).unwrap();
     assert_eq!(c.get("w").unwrap().to_vec::<f32>().unwrap(), vec![1.5, -2.0]);
     assert_eq!(c.get("n").unwrap().to_scalar::<u64>().unwrap(), 42);
     assert_eq!(c.metadata["format"], "pt");
-}
 
-#[test]
-fn golden_bytes_of_our_writer() {
+    // Our writer's bytes.
     let mut c = Checkpoint::default();
     c.metadata.insert("a".into(), "b".into());
     c.insert("x", HostTensor::from_slice(vec![2], &[true, false]));
     c.insert("y", HostTensor::scalar(1.0f32));
     let bytes = c.to_bytes().unwrap();
     let golden_header = r#"{"__metadata__":{"a":"b"},"x":{"data_offsets":[4,6],"dtype":"BOOL","shape":[2]},"y":{"data_offsets":[0,4],"dtype":"F32","shape":[]}}"#;
-    let mut want = Vec::new();
-    let padded = golden_header.len().div_ceil(8) * 8;
-    want.extend((padded as u64).to_le_bytes());
-    want.extend(golden_header.as_bytes());
-    want.resize(8 + padded, b' ');
-    want.extend(1.0f32.to_le_bytes());
-    want.extend([1u8, 0]);
+    let want = raw_file(golden_header, &[&1.0f32.to_le_bytes()[..], &[1, 0]].concat());
     assert_eq!(String::from_utf8_lossy(&bytes), String::from_utf8_lossy(&want));
 }
 
 #[test]
 fn truncated_files_are_refused() {
-    let dir = tmpdir("trunc");
+    let (_tmp, dir) = tmpdir();
     let path = dir.join("c.safetensors");
     let bytes = sample().to_bytes().unwrap();
     for cut in [0, 5, 8, 40, bytes.len() - 1] {
@@ -122,7 +120,6 @@ fn truncated_files_are_refused() {
     assert!(err.contains("trailing"), "{err}");
     let err = format!("{:#}", Checkpoint::load(&dir.join("none.safetensors")).unwrap_err());
     assert!(err.contains("none.safetensors"), "{err}");
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -169,7 +166,7 @@ fn mismatch_messages_name_what_differs() {
 
 #[test]
 fn failed_write_leaves_old_file_intact() {
-    let dir = tmpdir("atomic");
+    let (_tmp, dir) = tmpdir();
     let path = dir.join("latest.safetensors");
     let old = sample();
     old.save_atomic(&path).unwrap();
@@ -193,43 +190,15 @@ fn failed_write_leaves_old_file_intact() {
     // A successful write replaces it.
     new.save_atomic(&path).unwrap();
     assert_eq!(Checkpoint::load(&path).unwrap().get("actor.l0.b").unwrap().to_vec::<f32>().unwrap(), vec![9.0; 4]);
-    std::fs::remove_dir_all(&dir).unwrap();
-}
-
-#[test]
-fn new_format_version_is_refused() {
-    let mut c = sample();
-    c.metadata.insert(meta::FORMAT_VERSION.into(), "2".into());
-    let err = Checkpoint::from_bytes(&c.to_bytes().unwrap()).unwrap_err().to_string();
-    assert!(err.contains("format_version 2"), "{err}");
-}
-
-/// `bytes` as a file at `dir/name`.
-fn file(dir: &Path, name: &str, bytes: &[u8]) -> PathBuf {
-    let path = dir.join(name);
-    std::fs::write(&path, bytes).unwrap();
-    path
-}
-
-/// Safetensors bytes with this JSON header and data.
-fn raw_file(header: &str, data: &[u8]) -> Vec<u8> {
-    let mut header = header.as_bytes().to_vec();
-    header.resize(header.len().div_ceil(8) * 8, b' ');
-    let mut bytes = (header.len() as u64).to_le_bytes().to_vec();
-    bytes.extend(&header);
-    bytes.extend(data);
-    bytes
 }
 
 #[test]
 fn files_written_before_tensor_checksums_load_and_are_checked_in_full() {
     // Written by this crate before `tensor_checksums` existed (checksum and layout unchanged).
     let header = r#"{"__metadata__":{"checksum":"f646e92f0d13db76","format_version":"1","step":"7"},"n":{"data_offsets":[0,8],"dtype":"U64","shape":[]},"w":{"data_offsets":[8,16],"dtype":"F32","shape":[2]}}"#;
-    let mut data = 42u64.to_le_bytes().to_vec();
-    data.extend(1.5f32.to_le_bytes());
-    data.extend((-2.0f32).to_le_bytes());
+    let data = [&42u64.to_le_bytes()[..], &1.5f32.to_le_bytes(), &(-2.0f32).to_le_bytes()].concat();
     let bytes = raw_file(header, &data);
-    let dir = tmpdir("legacy");
+    let (_tmp, dir) = tmpdir();
     let c = Checkpoint::load(&file(&dir, "old.safetensors", &bytes)).unwrap();
     assert_eq!(c.get("w").unwrap().to_vec::<f32>().unwrap(), vec![1.5, -2.0]);
     assert_eq!(c.step().unwrap(), 7);
@@ -242,12 +211,11 @@ fn files_written_before_tensor_checksums_load_and_are_checked_in_full() {
     let again = Checkpoint::from_bytes(&c.to_bytes().unwrap()).unwrap();
     assert!(again.metadata.contains_key(meta::TENSOR_CHECKSUMS));
     assert_eq!(again.tensors, c.tensors);
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
 fn loaded_tensors_are_views_and_deferred_ones_are_checked_when_read() {
-    let dir = tmpdir("lazy");
+    let (_tmp, dir) = tmpdir();
     let mut c = sample();
     let big: Vec<f32> = (0..10_000).map(|i| i as f32).collect();
     c.insert("replay.0.obs", HostTensor::borrowed(vec![100, 100], &big));
@@ -276,7 +244,6 @@ fn loaded_tensors_are_views_and_deferred_ones_are_checked_when_read() {
     // A flip in a tensor that is not deferred is refused at load.
     let err = Checkpoint::load_deferring(&path, |name| name == "actor.l0.w").unwrap_err();
     assert!(format!("{err:#}").contains("`replay.0.obs`"), "{err:#}");
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -293,7 +260,7 @@ fn dtypes_outside_graphs_and_bad_bools_are_refused() {
 
 #[test]
 fn a_file_without_checksum_and_format_version_is_no_checkpoint() {
-    let dir = tmpdir("plain");
+    let (_tmp, dir) = tmpdir();
     let mut c = sample();
     c.metadata.remove(meta::FORMAT_VERSION);
     let path = file(&dir, "plain.safetensors", &c.to_bytes().unwrap());
@@ -309,12 +276,15 @@ fn a_file_without_checksum_and_format_version_is_no_checkpoint() {
     let path = file(&dir, "renamed.safetensors", &bytes);
     let err = format!("{:#}", Checkpoint::load(&path).unwrap_err());
     assert!(err.contains("lacks `format_version`") && !err.contains("`checksum`"), "{err}");
-    std::fs::remove_dir_all(&dir).unwrap();
+    // A newer format version is refused.
+    c.metadata.insert(meta::FORMAT_VERSION.into(), "2".into());
+    let err = Checkpoint::from_bytes(&c.to_bytes().unwrap()).unwrap_err().to_string();
+    assert!(err.contains("format_version 2"), "{err}");
 }
 
 #[test]
 fn conversion_errors_name_the_tensor_and_the_file() {
-    let dir = tmpdir("names");
+    let (_tmp, dir) = tmpdir();
     let mut c = sample();
     c.insert("trainer.step", HostTensor::scalar(3.0f64));
     let path = file(&dir, "c.safetensors", &c.to_bytes().unwrap());
@@ -325,13 +295,12 @@ fn conversion_errors_name_the_tensor_and_the_file() {
     assert!(err.contains("`actor.l0.w`"), "{err}");
     let err = Checkpoint::from_bytes(&c.to_bytes().unwrap()).unwrap().take("mask").unwrap().to_vec::<u32>();
     assert!(err.unwrap_err().to_string().contains("`mask`"));
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
 fn save_atomic_follows_symlinks_and_never_replaces_other_files() {
     use std::os::unix::fs::FileTypeExt;
-    let dir = tmpdir("targets");
+    let (_tmp, dir) = tmpdir();
     let c = sample();
     let real = dir.join("real.safetensors");
     let link = dir.join("link.safetensors");
@@ -354,5 +323,4 @@ fn save_atomic_follows_symlinks_and_never_replaces_other_files() {
     let err = format!("{:#}", c.save_atomic(&dangling).unwrap_err());
     assert!(err.contains("gone/x.safetensors") && err.contains("does not exist"), "{err}");
     assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 5, "a temporary file was left");
-    std::fs::remove_dir_all(&dir).unwrap();
 }
