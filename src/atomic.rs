@@ -43,7 +43,7 @@ pub fn write_atomic_with(path: &Path, write: impl FnOnce(&mut BufWriter<File>) -
 }
 
 /// The directory a file at `path` lives in (`.` for a bare file name).
-fn parent_dir(path: &Path) -> PathBuf {
+pub(crate) fn parent_dir(path: &Path) -> PathBuf {
     match path.parent() {
         Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
         _ => PathBuf::from("."),
@@ -83,24 +83,18 @@ pub fn write_target(path: &Path) -> Result<PathBuf> {
 
 /// What a file that is not a regular file is, in words ("a fifo").
 pub(crate) fn file_kind(t: &std::fs::FileType) -> &'static str {
+    use std::fs::FileType;
     use std::os::unix::fs::FileTypeExt;
-    if t.is_dir() {
-        "a directory"
-    } else if t.is_fifo() {
-        "a fifo"
-    } else if t.is_socket() {
-        "a socket"
-    } else if t.is_char_device() {
-        "a character device"
-    } else if t.is_block_device() {
-        "a block device"
-    } else if t.is_symlink() {
-        "a symlink"
-    } else if t.is_file() {
-        "a regular file"
-    } else {
-        "neither a file nor a directory"
-    }
+    let kinds = [
+        (FileType::is_dir as fn(&FileType) -> bool, "a directory"),
+        (FileType::is_fifo, "a fifo"),
+        (FileType::is_socket, "a socket"),
+        (FileType::is_char_device, "a character device"),
+        (FileType::is_block_device, "a block device"),
+        (FileType::is_symlink, "a symlink"),
+        (FileType::is_file, "a regular file"),
+    ];
+    kinds.into_iter().find(|(is, _)| is(t)).map_or("neither a file nor a directory", |(_, name)| name)
 }
 
 #[cfg(test)]

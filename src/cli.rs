@@ -270,66 +270,46 @@ fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
-        Command::Bench { command } => match command {
-            BenchCommand::Graphs { iters } => {
-                let client = graphs::pjrt::Client::cpu()?;
-                writeln!(Stdout, "{}", crate::bench::bench_graphs(&client, iters)?)?;
-                Ok(())
-            }
-            BenchCommand::SeedGroups { seeds, groups, iters } => {
-                anyhow::ensure!(
-                    groups >= 1 && seeds % groups == 0,
-                    "--seeds {seeds} must be a positive multiple of --groups {groups}"
-                );
-                let client = graphs::pjrt::Client::cpu()?;
-                let (one, ..) = crate::bench::bench_seed_groups(&client, 1, 1, iters)?;
-                let (batched, grouped, in_one, difference) =
-                    crate::bench::bench_seed_groups(&client, seeds, groups, iters)?;
-                writeln!(
-                    Stdout,
-                    "{}",
+        Command::Bench { command } => {
+            let json = match command {
+                BenchCommand::Graphs { iters } => crate::bench::bench_graphs(&graphs::pjrt::Client::cpu()?, iters)?,
+                BenchCommand::SeedGroups { seeds, groups, iters } => {
+                    anyhow::ensure!(
+                        groups >= 1 && seeds % groups == 0,
+                        "--seeds {seeds} must be a positive multiple of --groups {groups}"
+                    );
+                    let client = graphs::pjrt::Client::cpu()?;
+                    let (one, ..) = crate::bench::bench_seed_groups(&client, 1, 1, iters)?;
+                    let (batched, grouped, in_one, difference) =
+                        crate::bench::bench_seed_groups(&client, seeds, groups, iters)?;
                     serde_json::json!({"bench": "seed_groups", "seeds": seeds, "groups": groups,
                         "s1_update_ms": one, "batched_update_ms": batched, "grouped_update_ms": grouped, "groups_in_one_program_update_ms": in_one,
                         "groups_in_one_program_max_relative_difference_after_3_updates": difference,
                         "batched_seed_updates_per_s_over_s1": (seeds as f64 / batched) / (1.0 / one),
                         "grouped_seed_updates_per_s_over_s1": (seeds as f64 / grouped) / (1.0 / one),
                         "groups_in_one_program_seed_updates_per_s_over_s1": (seeds as f64 / in_one) / (1.0 / one)})
-                )?;
-                Ok(())
-            }
-            BenchCommand::Backends { seeds, iters, only, precisions, in_process } => {
-                if let Some(unknown) =
-                    only.iter().flatten().find(|n| !crate::bench::backends::candidates().iter().any(|c| &c.name == *n))
-                {
-                    let names: Vec<String> = crate::bench::backends::candidates().into_iter().map(|c| c.name).collect();
-                    anyhow::bail!("--only: no backend candidate named {unknown:?} (candidates: {})", names.join(", "));
                 }
-                if !in_process {
-                    writeln!(
-                        Stdout,
-                        "{}",
-                        crate::bench::backends::bench_backends_isolated(&seeds, iters, only.as_deref(), &precisions)?
-                    )?;
-                    return Ok(());
+                BenchCommand::Backends { seeds, iters, only, precisions, in_process } => {
+                    use crate::bench::backends::{bench_backends, bench_backends_isolated, candidates};
+                    if let Some(unknown) = only.iter().flatten().find(|n| !candidates().iter().any(|c| &c.name == *n)) {
+                        let names: Vec<String> = candidates().into_iter().map(|c| c.name).collect();
+                        anyhow::bail!(
+                            "--only: no backend candidate named {unknown:?} (candidates: {})",
+                            names.join(", ")
+                        );
+                    }
+                    if in_process {
+                        bench_backends(&graphs::pjrt::Client::cpu()?, &seeds, iters, only.as_deref(), &precisions)?
+                    } else {
+                        bench_backends_isolated(&seeds, iters, only.as_deref(), &precisions)?
+                    }
                 }
-                let client = graphs::pjrt::Client::cpu()?;
-                writeln!(
-                    Stdout,
-                    "{}",
-                    crate::bench::backends::bench_backends(&client, &seeds, iters, only.as_deref(), &precisions)?
-                )?;
-                Ok(())
-            }
-            BenchCommand::Train(args) => {
-                let json = if args.variants().len() > 1 {
-                    crate::bench::bench_train_compare(&args)?
-                } else {
-                    crate::bench::bench_train(&args)?
-                };
-                writeln!(Stdout, "{}", json)?;
-                Ok(())
-            }
-        },
+                BenchCommand::Train(args) if args.variants().len() > 1 => crate::bench::bench_train_compare(&args)?,
+                BenchCommand::Train(args) => crate::bench::bench_train(&args)?,
+            };
+            writeln!(Stdout, "{json}")?;
+            Ok(())
+        }
         Command::Env { command } => crate::env_cmd::run(command),
         Command::Sweep { command } => crate::sweep::main(command),
         Command::Report(args) => crate::report::main(args),

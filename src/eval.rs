@@ -19,7 +19,7 @@ use crate::train::{act, compile_act};
 use crate::trained_actor::{load_actor, TrainedActor};
 use crate::video::{check_out, record_episodes, renderable, VideoSummary};
 use anyhow::{bail, Context, Result};
-use envs::{Env, Space};
+use envs::Env;
 use graphs::pjrt::{Client, DeviceBuffer, Executable};
 use graphs::pytree::{self, Pytree};
 use std::path::Path;
@@ -66,84 +66,54 @@ pub fn evaluate(
         };
         check_out(v.out, &[input], v.overwrite)?;
     }
-    match source {
+    let size = video.map(|v| v.size);
+    // Each source gives its env, trained seed, best record and one-observation policy.
+    type Act<'a> = Box<dyn FnMut(&[f64]) -> Result<Vec<f32>> + 'a>;
+    let (mut env, agent_seed, best, mut act): (_, _, _, Act) = match source {
         Source::Checkpoint { path, agent_seed } => {
             let actor = load_actor(path, agent_seed)?;
             let cfg = &actor.cfg;
             cfg.use_gym_python();
             let options = envs::parse_options(&cfg.env_options)?;
-            let env = match video {
-                Some(v) if envs::gym::is_gym_id(&cfg.env) => envs::gym::make_for_video(&cfg.env, &options, v.size)?,
+            let env = match size {
+                Some(size) if envs::gym::is_gym_id(&cfg.env) => envs::gym::make_for_video(&cfg.env, &options, size)?,
                 _ => envs::make(&cfg.env, &options)?,
             };
             if video.is_some() {
                 renderable(env.as_ref(), &cfg.env)?;
             }
-            let space = env.action_space().clone();
-            let compiled = CompiledActor::new(&actor, env.observation_space().size(), space.size())?;
-            let reset_seeds = eval_reset_seeds(actor.seed, env_seed, episodes);
-            let (mut evaluation, recorded) = match video {
-                None => {
-                    let e = run_evaluation(env, &space, actor.seed, reset_seeds, |obs| {
-                        obs.iter().map(|o| compiled.act(o)).collect()
-                    })?;
-                    (e, None)
-                }
-                Some(v) => {
-                    let (e, s) = record_evaluation(env, actor.seed, reset_seeds, v, |obs| compiled.act(obs))?;
-                    (e, Some(s))
-                }
-            };
-            evaluation.best = actor.best;
-            Ok((evaluation, recorded))
+            let compiled = CompiledActor::new(&actor, env.observation_space().size(), env.action_space().size())?;
+            (env, actor.seed, actor.best, Box::new(move |obs| compiled.act(obs)))
         }
         Source::Policy(path) => {
             let policy = Policy::load(path)?;
-            let env = env_of_policy(&policy, video.as_ref().map(|v| v.size))?;
+            let env = env_of_policy(&policy, size)?;
             if video.is_some() {
                 renderable(env.as_ref(), policy.env())?;
             }
-            let reset_seeds = eval_reset_seeds(policy.seed(), env_seed, episodes);
-            match video {
-                None => {
-                    let space = env.action_space().clone();
-                    let obs_dim = policy.obs_dim();
-                    let e = run_evaluation(env, &space, policy.seed(), reset_seeds, |obs| {
-                        let rows = ndarray::Array2::from_shape_fn((obs.len(), obs_dim), |(i, j)| obs[i][j]);
-                        Ok(policy
-                            .normalised_actions(rows.view())
-                            .outer_iter()
-                            .map(|a| a.iter().map(|&x| x as f32).collect())
-                            .collect())
-                    })?;
-                    Ok((e, None))
-                }
-                Some(v) => {
-                    let act = |obs: &[f64]| -> Result<Vec<f32>> {
-                        let row = ndarray::ArrayView2::from_shape((1, obs.len()), obs)?;
-                        Ok(policy.normalised_actions(row).iter().map(|&x| x as f32).collect())
-                    };
-                    let (e, s) = record_evaluation(env, policy.seed(), reset_seeds, v, act)?;
-                    Ok((e, Some(s)))
-                }
-            }
+            let seed = policy.seed();
+            let act = move |obs: &[f64]| -> Result<Vec<f32>> {
+                let row = ndarray::ArrayView2::from_shape((1, obs.len()), obs)?;
+                Ok(policy.normalised_actions(row).iter().map(|&x| x as f32).collect())
+            };
+            (env, seed, None, Box::new(act))
         }
-    }
-}
-
-/// The episodes of `reset_seeds` recorded by [`record_episodes`], with the evaluation's figures.
-fn record_evaluation(
-    mut env: Box<dyn Env + Send>,
-    agent_seed: u64,
-    reset_seeds: Vec<u64>,
-    video: Video,
-    policy: impl FnMut(&[f64]) -> Result<Vec<f32>>,
-) -> Result<(Evaluation, VideoSummary)> {
-    let recorded = record_episodes(env.as_mut(), &reset_seeds, None, video.size, video.out, policy)?;
-    let (mean_return, std_return) = mean_std(&recorded.returns);
-    let evaluation =
-        Evaluation { agent_seed, reset_seeds, returns: recorded.returns.clone(), mean_return, std_return, best: None };
-    Ok((evaluation, recorded))
+    };
+    let reset_seeds = eval_reset_seeds(agent_seed, env_seed, episodes);
+    let (returns, recorded) = match video {
+        None => {
+            let space = env.action_space().clone();
+            let reset_seed = |_, i: u64| reset_seeds[i as usize];
+            let policy = |obs: &[Vec<f64>]| obs.iter().map(|o| act(o)).collect();
+            (run_episodes(&mut [env], &space, episodes, reset_seed, policy)?.remove(0), None)
+        }
+        Some(v) => {
+            let recorded = record_episodes(env.as_mut(), &reset_seeds, None, v.size, v.out, act)?;
+            (recorded.returns.clone(), Some(recorded))
+        }
+    };
+    let (mean_return, std_return) = mean_std(&returns);
+    Ok((Evaluation { agent_seed, reset_seeds, returns, mean_return, std_return, best }, recorded))
 }
 
 /// One seed's deterministic actor compiled by XLA (CPU): what `moderate eval --checkpoint`
@@ -230,23 +200,6 @@ pub fn env_of_policy(policy: &Policy, video_size: Option<(usize, usize)>) -> Res
         );
     }
     Ok(env)
-}
-
-/// The episode loop of `moderate eval` without a video: `policy` (`[1][obs]` -> `[1][act]` in
-/// [-1, 1]) on `env` over the episodes of `reset_seeds`.
-fn run_evaluation(
-    env: Box<dyn Env + Send>,
-    space: &Space,
-    agent_seed: u64,
-    reset_seeds: Vec<u64>,
-    policy: impl FnMut(&[Vec<f64>]) -> Result<Vec<Vec<f32>>>,
-) -> Result<Evaluation> {
-    let episodes = reset_seeds.len();
-    let reset_seed = |_, i: u64| reset_seeds[i as usize];
-    let mut envs = [env];
-    let returns = run_episodes(&mut envs, space, episodes, reset_seed, policy)?.remove(0);
-    let (mean_return, std_return) = mean_std(&returns);
-    Ok(Evaluation { agent_seed, reset_seeds, returns, mean_return, std_return, best: None })
 }
 
 /// The reset seeds of `moderate eval`'s `episodes` episodes of trained seed `agent_seed`:

@@ -1,6 +1,6 @@
 //! `moderate export --format onnx`: one seed's deterministic policy as an ONNX model, for
-//! runtimes outside this crate (onnxruntime, tract, ...). The protobuf is encoded by `prost` from
-//! the subset of ONNX's `onnx.proto` declared below, from a checked [`Policy`], so the model
+//! runtimes outside this crate (onnxruntime, tract, ...). The protobuf is encoded by hand (the
+//! fields of ONNX's `onnx.proto` it writes are named below by number), from a checked [`Policy`], so the model
 //! computes exactly the network [`Policy::act`] does.
 //!
 //! The model (ONNX IR version 7, opset 13 of the default domain `""`; every op used, MatMul, Add,
@@ -31,202 +31,127 @@ pub const IR_VERSION: i64 = 7;
 pub const OPSET: i64 = 13;
 
 /// TensorProto.DataType FLOAT.
-const FLOAT: i32 = 1;
+const FLOAT: i64 = 1;
 
-// The messages of onnx.proto this export writes, with their field numbers there.
+/// A protobuf message written by hand, as `prost` would encode the `onnx.proto` messages used
+/// here: fields in the order of their numbers, a string left out when empty (proto3's default),
+/// repeated int64 packed.
+#[derive(Default)]
+struct Message(Vec<u8>);
 
-#[derive(Clone, PartialEq, prost::Message)]
-struct ModelProto {
-    #[prost(int64, tag = "1")]
-    ir_version: i64,
-    #[prost(string, tag = "2")]
-    producer_name: String,
-    #[prost(string, tag = "3")]
-    producer_version: String,
-    #[prost(message, optional, tag = "7")]
-    graph: Option<GraphProto>,
-    #[prost(message, repeated, tag = "8")]
-    opset_import: Vec<OperatorSetIdProto>,
-    #[prost(message, repeated, tag = "14")]
-    metadata_props: Vec<StringStringEntryProto>,
-}
+impl Message {
+    fn varint(&mut self, mut v: u64) {
+        while v >= 0x80 {
+            self.0.push(v as u8 | 0x80);
+            v >>= 7;
+        }
+        self.0.push(v as u8);
+    }
 
-#[derive(Clone, PartialEq, prost::Message)]
-struct OperatorSetIdProto {
-    #[prost(string, tag = "1")]
-    domain: String,
-    #[prost(int64, tag = "2")]
-    version: i64,
-}
+    /// Field `field` of wire type 0 (a varint).
+    fn int(mut self, field: u64, v: i64) -> Message {
+        self.varint(field << 3);
+        self.varint(v as u64);
+        self
+    }
 
-#[derive(Clone, PartialEq, prost::Message)]
-struct StringStringEntryProto {
-    #[prost(string, tag = "1")]
-    key: String,
-    #[prost(string, tag = "2")]
-    value: String,
-}
+    /// Field `field` of wire type 2 (length-delimited: bytes, a string or a message).
+    fn bytes(mut self, field: u64, bytes: &[u8]) -> Message {
+        self.varint(field << 3 | 2);
+        self.varint(bytes.len() as u64);
+        self.0.extend_from_slice(bytes);
+        self
+    }
 
-#[derive(Clone, PartialEq, prost::Message)]
-struct GraphProto {
-    #[prost(message, repeated, tag = "1")]
-    node: Vec<NodeProto>,
-    #[prost(string, tag = "2")]
-    name: String,
-    #[prost(message, repeated, tag = "5")]
-    initializer: Vec<TensorProto>,
-    #[prost(message, repeated, tag = "11")]
-    input: Vec<ValueInfoProto>,
-    #[prost(message, repeated, tag = "12")]
-    output: Vec<ValueInfoProto>,
-}
+    fn str(self, field: u64, s: &str) -> Message {
+        if s.is_empty() {
+            self
+        } else {
+            self.bytes(field, s.as_bytes())
+        }
+    }
 
-#[derive(Clone, PartialEq, prost::Message)]
-struct NodeProto {
-    #[prost(string, repeated, tag = "1")]
-    input: Vec<String>,
-    #[prost(string, repeated, tag = "2")]
-    output: Vec<String>,
-    #[prost(string, tag = "3")]
-    name: String,
-    #[prost(string, tag = "4")]
-    op_type: String,
-}
-
-#[derive(Clone, PartialEq, prost::Message)]
-struct TensorProto {
-    #[prost(int64, repeated, tag = "1")]
-    dims: Vec<i64>,
-    #[prost(int32, tag = "2")]
-    data_type: i32,
-    #[prost(string, tag = "8")]
-    name: String,
-    #[prost(bytes = "vec", tag = "9")]
-    raw_data: Vec<u8>,
-}
-
-#[derive(Clone, PartialEq, prost::Message)]
-struct ValueInfoProto {
-    #[prost(string, tag = "1")]
-    name: String,
-    #[prost(message, optional, tag = "2")]
-    r#type: Option<TypeProto>,
-}
-
-/// `TypeProto` with its `tensor_type` member (of the `value` oneof).
-#[derive(Clone, PartialEq, prost::Message)]
-struct TypeProto {
-    #[prost(message, optional, tag = "1")]
-    tensor_type: Option<TensorTypeProto>,
-}
-
-/// `TypeProto.Tensor`.
-#[derive(Clone, PartialEq, prost::Message)]
-struct TensorTypeProto {
-    #[prost(int32, tag = "1")]
-    elem_type: i32,
-    #[prost(message, optional, tag = "2")]
-    shape: Option<TensorShapeProto>,
-}
-
-#[derive(Clone, PartialEq, prost::Message)]
-struct TensorShapeProto {
-    #[prost(message, repeated, tag = "1")]
-    dim: Vec<Dimension>,
-}
-
-/// `TensorShapeProto.Dimension`: `dim_value` or `dim_param` (its `value` oneof).
-#[derive(Clone, PartialEq, prost::Message)]
-struct Dimension {
-    #[prost(int64, optional, tag = "1")]
-    dim_value: Option<i64>,
-    #[prost(string, optional, tag = "2")]
-    dim_param: Option<String>,
-}
-
-/// A float32 initializer, data little-endian in `raw_data`.
-fn initializer(name: &str, dims: &[usize], data: impl Iterator<Item = f64>) -> TensorProto {
-    TensorProto {
-        dims: dims.iter().map(|&d| d as i64).collect(),
-        data_type: FLOAT,
-        name: name.into(),
-        raw_data: data.flat_map(|x| (x as f32).to_le_bytes()).collect(),
+    fn msg(self, field: u64, m: Message) -> Message {
+        self.bytes(field, &m.0)
     }
 }
 
-/// A node of the default domain, named after its single output.
-fn node(op_type: &str, inputs: &[&str], output: &str) -> NodeProto {
-    NodeProto {
-        input: inputs.iter().map(|i| i.to_string()).collect(),
-        output: vec![output.into()],
-        name: output.into(),
-        op_type: op_type.into(),
-    }
+/// A float32 initializer (`TensorProto`: dims 1, data_type 2, name 8, raw_data 9), data
+/// little-endian in `raw_data`.
+fn initializer(name: &str, dims: &[usize], data: impl Iterator<Item = f64>) -> Message {
+    let mut packed = Message::default();
+    dims.iter().for_each(|&d| packed.varint(d as u64));
+    let raw: Vec<u8> = data.flat_map(|x| (x as f32).to_le_bytes()).collect();
+    Message::default().bytes(1, &packed.0).int(2, FLOAT).str(8, name).bytes(9, &raw)
 }
 
-/// A float32 `[batch, width]` tensor, `batch` symbolic.
-fn batch_of(name: &str, width: usize) -> ValueInfoProto {
-    let dim = vec![
-        Dimension { dim_value: None, dim_param: Some("batch".into()) },
-        Dimension { dim_value: Some(width as i64), dim_param: None },
-    ];
-    let tensor_type = TensorTypeProto { elem_type: FLOAT, shape: Some(TensorShapeProto { dim }) };
-    ValueInfoProto { name: name.into(), r#type: Some(TypeProto { tensor_type: Some(tensor_type) }) }
+/// A node of the default domain, named after its single output (`NodeProto`: input 1, output
+/// 2, name 3, op_type 4).
+fn node(op_type: &str, inputs: &[&str], output: &str) -> Message {
+    let node = inputs.iter().fold(Message::default(), |m, i| m.str(1, i));
+    node.str(2, output).str(3, output).str(4, op_type)
 }
 
-/// The ONNX model of `policy`'s deterministic action (layout in the module doc), as bytes.
+/// A float32 `[batch, width]` tensor, `batch` symbolic: `ValueInfoProto` (name 1, type 2) of a
+/// `TypeProto` (tensor_type 1: elem_type 1, shape 2) whose `TensorShapeProto` has two `dim` (1):
+/// `dim_param` (2) "batch", `dim_value` (1) width.
+fn batch_of(name: &str, width: usize) -> Message {
+    let shape =
+        Message::default().msg(1, Message::default().str(2, "batch")).msg(1, Message::default().int(1, width as i64));
+    let tensor_type = Message::default().int(1, FLOAT).msg(2, shape);
+    Message::default().str(1, name).msg(2, Message::default().msg(1, tensor_type))
+}
+
+/// The ONNX model of `policy`'s deterministic action (layout in the module doc), as bytes:
+/// `ModelProto` (ir_version 1, producer_name 2, producer_version 3, graph 7, opset_import 8,
+/// metadata_props 14) of a `GraphProto` (node 1, name 2, initializer 5, input 11, output 12).
 pub fn policy_model(policy: &Policy) -> Vec<u8> {
-    let mut graph = GraphProto {
-        name: format!("moderate_{}_{}_seed{}", policy.algo(), policy.env(), policy.seed()),
-        ..Default::default()
-    };
+    let (mut nodes, mut initializers) = (vec![], vec![]);
     let (hidden, output) = policy.layers();
     let mut x = "obs".to_string();
-    let dense = |graph: &mut GraphProto, layer: &Dense, x: &str| -> String {
+    let mut dense = |nodes: &mut Vec<Message>, layer: &Dense, x: &str| -> String {
         let (w, b) = (format!("{}.w", layer.name), format!("{}.b", layer.name));
-        graph.initializer.push(initializer(&w, layer.w.shape(), layer.w.iter().copied()));
-        graph.initializer.push(initializer(&b, layer.b.shape(), layer.b.iter().copied()));
+        initializers.push(initializer(&w, layer.w.shape(), layer.w.iter().copied()));
+        initializers.push(initializer(&b, layer.b.shape(), layer.b.iter().copied()));
         let (matmul, linear) = (format!("{}.matmul", layer.name), format!("{}.linear", layer.name));
-        graph.node.push(node("MatMul", &[x, &w], &matmul));
-        graph.node.push(node("Add", &[&matmul, &b], &linear));
+        nodes.push(node("MatMul", &[x, &w], &matmul));
+        nodes.push(node("Add", &[&matmul, &b], &linear));
         linear
     };
     for layer in hidden {
-        let linear = dense(&mut graph, layer, &x);
+        let linear = dense(&mut nodes, layer, &x);
         x = format!("{}.relu", layer.name);
-        graph.node.push(node("Relu", &[&linear], &x));
+        nodes.push(node("Relu", &[&linear], &x));
     }
-    let linear = dense(&mut graph, output, &x);
-    graph.node.push(node("Tanh", &[&linear], "action_normalised"));
+    let linear = dense(&mut nodes, output, &x);
+    nodes.push(node("Tanh", &[&linear], "action_normalised"));
     let (low, high) = (policy.action_low(), policy.action_high());
     let half_range: Array1<f64> = (&high - &low) * 0.5;
     let mid: Array1<f64> = (&high + &low) * 0.5;
-    graph.initializer.push(initializer("action_half_range", half_range.shape(), half_range.iter().copied()));
-    graph.initializer.push(initializer("action_mid", mid.shape(), mid.iter().copied()));
-    graph.node.push(node("Mul", &["action_normalised", "action_half_range"], "action_scaled"));
-    graph.node.push(node("Add", &["action_scaled", "action_mid"], "action"));
-    graph.input.push(batch_of("obs", policy.obs_dim()));
-    graph.output.push(batch_of("action", policy.act_dim()));
+    initializers.push(initializer("action_half_range", half_range.shape(), half_range.iter().copied()));
+    initializers.push(initializer("action_mid", mid.shape(), mid.iter().copied()));
+    nodes.push(node("Mul", &["action_normalised", "action_half_range"], "action_scaled"));
+    nodes.push(node("Add", &["action_scaled", "action_mid"], "action"));
 
+    let name = format!("moderate_{}_{}_seed{}", policy.algo(), policy.env(), policy.seed());
+    let graph = nodes.into_iter().fold(Message::default(), |g, n| g.msg(1, n)).str(2, &name);
+    let graph = initializers.into_iter().fold(graph, |g, t| g.msg(5, t));
+    let graph = graph.msg(11, batch_of("obs", policy.obs_dim())).msg(12, batch_of("action", policy.act_dim()));
     let env_options = serde_json::to_string(policy.env_options()).expect("strings serialise");
     let metadata_props = [
         ("algo", policy.algo().to_string()),
         ("env", policy.env().to_string()),
         ("env_options", env_options),
         ("seed", policy.seed().to_string()),
-    ]
-    .into_iter()
-    .map(|(key, value)| StringStringEntryProto { key: key.into(), value })
-    .collect();
-    let model = ModelProto {
-        ir_version: IR_VERSION,
-        producer_name: "moderate".into(),
-        producer_version: env!("CARGO_PKG_VERSION").into(),
-        graph: Some(graph),
-        opset_import: vec![OperatorSetIdProto { domain: String::new(), version: OPSET }],
-        metadata_props,
-    };
-    prost::Message::encode_to_vec(&model)
+    ];
+    let model = Message::default()
+        .int(1, IR_VERSION)
+        .str(2, "moderate")
+        .str(3, env!("CARGO_PKG_VERSION"))
+        .msg(7, graph)
+        .msg(8, Message::default().str(1, "").int(2, OPSET));
+    let model = metadata_props.iter().fold(model, |m, (k, v)| m.msg(14, Message::default().str(1, k).str(2, v)));
+    model.0
 }
 
 #[cfg(test)]
@@ -235,7 +160,7 @@ mod tests {
 
     #[test]
     fn an_initializer_is_little_endian_float32_raw_data() {
-        let t = prost::Message::encode_to_vec(&initializer("w", &[1, 2], [1.0, -2.0].into_iter()));
+        let t = initializer("w", &[1, 2], [1.0, -2.0].into_iter()).0;
         let raw: Vec<u8> = [1.0f32.to_le_bytes(), (-2.0f32).to_le_bytes()].concat();
         // dims (packed) = [1, 2], data_type = FLOAT, name = "w", raw_data.
         let want: Vec<u8> = [&[0x0a, 0x02, 0x01, 0x02, 0x10, 0x01, 0x42, 0x01, b'w', 0x4a, 0x08][..], &raw].concat();
@@ -244,7 +169,7 @@ mod tests {
 
     #[test]
     fn a_symbolic_batch_dimension_is_a_dim_param() {
-        let v = prost::Message::encode_to_vec(&batch_of("obs", 11));
+        let v = batch_of("obs", 11).0;
         // name "obs", type { tensor_type { elem_type FLOAT, shape { dim { dim_param "batch" } dim { dim_value 11 } } } }.
         let dims = [&[0x0a, 0x07, 0x12, 0x05][..], b"batch", &[0x0a, 0x02, 0x08, 0x0b]].concat();
         let shape = [&[0x12, dims.len() as u8][..], &dims].concat();

@@ -102,11 +102,8 @@ impl Output<'_> {
                 }
             }
         }
-        let parent = match target.parent() {
-            Some(d) if !d.as_os_str().is_empty() => d,
-            _ => Path::new("."),
-        };
-        let parent = std::fs::canonicalize(parent)
+        let parent = crate::atomic::parent_dir(&target);
+        let parent = std::fs::canonicalize(&parent)
             .with_context(|| format!("{shown}: cannot open its directory {}", parent.display()))?;
         if let Some(run) = run_owning(&target) {
             bail!("{shown} is a file of the run in {} (its config.toml, logs, summary.json, tb/ and checkpoints/ are written by training alone); choose another path", run.display());

@@ -252,25 +252,17 @@ impl Policy {
         }
         let (action_low, action_high) = (Array1::from(meta.action_low.clone()), Array1::from(meta.action_high.clone()));
         let dense = |name: String, layer: graphs::nn::Dense<(Vec<usize>, Vec<f64>)>| Dense::new(name, layer, &origin);
+        let mlp = |prefix: &str, mlp: graphs::nn::Mlp<_>| -> Result<Vec<Dense>> {
+            mlp.layers.into_iter().enumerate().map(|(i, l)| dense(format!("{prefix}l{i}"), l)).collect()
+        };
         let (layers, output) = match actor {
-            Actor::Deterministic(mlp) => {
-                let mut layers: Vec<Dense> = mlp
-                    .layers
-                    .into_iter()
-                    .enumerate()
-                    .map(|(i, l)| dense(format!("l{i}"), l))
-                    .collect::<Result<_>>()?;
+            Actor::Deterministic(m) => {
+                let mut layers = mlp("", m)?;
                 let output = layers.pop().expect("an MLP has a layer");
                 (layers, output)
             }
             Actor::Gaussian(g) => {
-                let layers = g
-                    .trunk
-                    .layers
-                    .into_iter()
-                    .enumerate()
-                    .map(|(i, l)| dense(format!("trunk.l{i}"), l))
-                    .collect::<Result<_>>()?;
+                let layers = mlp("trunk.", g.trunk)?;
                 let mu = dense("mu".into(), g.mu)?;
                 let log_std = dense("log_std".into(), g.log_std)?;
                 if log_std.w.dim() != mu.w.dim() {
@@ -342,16 +334,6 @@ impl Policy {
     /// The trained seed whose actor this is.
     pub fn seed(&self) -> u64 {
         self.meta.seed
-    }
-
-    /// Which actor the file holds.
-    pub fn kind(&self) -> PolicyKind {
-        self.meta.kind
-    }
-
-    /// The file's metadata.
-    pub fn meta(&self) -> &ExportMeta {
-        &self.meta
     }
 
     /// The file it was read from.

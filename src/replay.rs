@@ -23,32 +23,29 @@ use anyhow::{bail, Context, Result};
 use crate::agents::Batch;
 use crate::checkpoint::{Checkpoint, HostTensor};
 
-// ---------------------------------------------------------------------------------------------
-// RNG
-// ---------------------------------------------------------------------------------------------
+// ---- RNG
 
 /// The replay's sampling generator: the envs crate's xoshiro256++ (checkpointable state).
 pub use envs::rng::Rng;
 
-// ---------------------------------------------------------------------------------------------
-// One seed's ring buffer
-// ---------------------------------------------------------------------------------------------
+// ---- One seed's ring buffer
+
+/// The fields of a transition in storage (and checkpoint) order.
+const FIELDS: [&str; 5] = ["obs", "action", "reward", "next_obs", "terminated"];
 
 /// Transitions of one seed: structure of arrays, row i of each field is transition i.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ReplayBuffer {
     capacity: usize,
-    obs_dim: usize,
-    action_dim: usize,
+    /// Each field's row width, [`FIELDS`] order (obs_dim, action_dim, 0, obs_dim, 0); 0 is a
+    /// scalar field (one value a row, rank 1 in a checkpoint).
+    widths: [usize; 5],
     /// Next row to write.
     pos: usize,
     /// Rows holding data: grows to `capacity`, then stays.
     len: usize,
-    obs: Vec<f32>,        // [capacity, obs_dim]
-    action: Vec<f32>,     // [capacity, action_dim]
-    reward: Vec<f32>,     // [capacity]
-    next_obs: Vec<f32>,   // [capacity, obs_dim]
-    terminated: Vec<f32>, // [capacity], 1.0 = true terminal
+    /// `[capacity, width]` each; terminated is 1.0 for a true terminal.
+    data: [Vec<f32>; 5],
 }
 
 /// Bytes one transition takes: (2 obs_dim + action_dim + 2) f32.
@@ -60,32 +57,19 @@ impl ReplayBuffer {
     /// An empty buffer of `capacity` transitions (see the module doc for memory).
     pub fn new(capacity: usize, obs_dim: usize, action_dim: usize) -> ReplayBuffer {
         assert!(capacity > 0, "replay capacity must be > 0");
-        ReplayBuffer {
-            capacity,
-            obs_dim,
-            action_dim,
-            pos: 0,
-            len: 0,
-            obs: vec![0.0; capacity * obs_dim],
-            action: vec![0.0; capacity * action_dim],
-            reward: vec![0.0; capacity],
-            next_obs: vec![0.0; capacity * obs_dim],
-            terminated: vec![0.0; capacity],
-        }
+        let widths = [obs_dim, action_dim, 0, obs_dim, 0];
+        ReplayBuffer { capacity, widths, pos: 0, len: 0, data: widths.map(|w| vec![0.0; capacity * w.max(1)]) }
     }
 
     /// Stores one transition, overwriting the oldest when full. Panics on a wrong slice length
     /// (a caller bug).
     pub fn push(&mut self, obs: &[f32], action: &[f32], reward: f32, next_obs: &[f32], terminated: bool) {
-        let (o, a, i) = (self.obs_dim, self.action_dim, self.pos);
-        assert_eq!(obs.len(), o, "obs length");
-        assert_eq!(action.len(), a, "action length");
-        assert_eq!(next_obs.len(), o, "next_obs length");
-        self.obs[i * o..(i + 1) * o].copy_from_slice(obs);
-        self.action[i * a..(i + 1) * a].copy_from_slice(action);
-        self.reward[i] = reward;
-        self.next_obs[i * o..(i + 1) * o].copy_from_slice(next_obs);
-        self.terminated[i] = if terminated { 1.0 } else { 0.0 };
+        let (i, done) = (self.pos, if terminated { 1.0 } else { 0.0 });
+        for (k, src) in [obs, action, &[reward], next_obs, &[done]].into_iter().enumerate() {
+            let w = self.widths[k].max(1);
+            assert_eq!(src.len(), w, "{} length", FIELDS[k]);
+            self.data[k][i * w..(i + 1) * w].copy_from_slice(src);
+        }
         self.pos = (i + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
     }
@@ -114,47 +98,48 @@ impl ReplayBuffer {
         }
     }
 
-    /// Copies the rows `indices` into the batch slices: obs and next_obs [B, obs_dim], action
-    /// [B, action_dim], reward and terminated [B].
-    pub fn gather(&self, indices: &[usize], out: Batch<&mut [f32]>) {
-        let (o, a, b) = (self.obs_dim, self.action_dim, indices.len());
-        assert!(out.obs.len() == b * o && out.next_obs.len() == b * o, "obs slot size");
-        assert!(out.action.len() == b * a && out.reward.len() == b && out.terminated.len() == b, "slot size");
-        for (j, &i) in indices.iter().enumerate() {
-            debug_assert!(i < self.len);
-            out.obs[j * o..(j + 1) * o].copy_from_slice(&self.obs[i * o..(i + 1) * o]);
-            out.next_obs[j * o..(j + 1) * o].copy_from_slice(&self.next_obs[i * o..(i + 1) * o]);
-            out.action[j * a..(j + 1) * a].copy_from_slice(&self.action[i * a..(i + 1) * a]);
-            out.reward[j] = self.reward[i];
-            out.terminated[j] = self.terminated[i];
+    /// Copies the rows `indices` into the batch slices, [`FIELDS`] order: obs and next_obs
+    /// [B, obs_dim], action [B, action_dim], reward and terminated [B].
+    pub fn gather(&self, indices: &[usize], out: [&mut [f32]; 5]) {
+        for (k, dst) in out.into_iter().enumerate() {
+            let (w, src) = (self.widths[k].max(1), &self.data[k]);
+            assert_eq!(dst.len(), indices.len() * w, "{} slot size", FIELDS[k]);
+            for (j, &i) in indices.iter().enumerate() {
+                debug_assert!(i < self.len);
+                dst[j * w..(j + 1) * w].copy_from_slice(&src[i * w..(i + 1) * w]);
+            }
         }
     }
 
     /// The next observation of the transition stored last, if any.
     pub fn last_next_obs(&self) -> Option<&[f32]> {
-        if self.len == 0 {
-            return None;
+        let (last, o) = ((self.pos + self.capacity - 1) % self.capacity, self.widths[3]);
+        (self.len > 0).then(|| &self.data[3][last * o..(last + 1) * o])
+    }
+
+    /// Each field's shape with `len` rows: `[len, width]`, or `[len]` for a scalar field.
+    fn shape(&self, k: usize, len: usize) -> Vec<usize> {
+        if self.widths[k] == 0 {
+            vec![len]
+        } else {
+            vec![len, self.widths[k]]
         }
-        let last = (self.pos + self.capacity - 1) % self.capacity;
-        Some(&self.next_obs[last * self.obs_dim..(last + 1) * self.obs_dim])
     }
 
     /// The filled part as checkpoint tensors under `prefix` (`{prefix}.obs` [len, obs_dim], ...,
     /// `{prefix}.pos_len_capacity` u64 [3]), borrowing the data: nothing is copied. Rows are in
     /// storage order, so a full buffer is written whole and `pos` says where the ring resumes.
     pub fn to_tensors(&self, prefix: &str) -> Vec<(String, HostTensor<'_>)> {
-        let (n, o, a) = (self.len, self.obs_dim, self.action_dim);
-        vec![
-            (format!("{prefix}.obs"), HostTensor::borrowed(vec![n, o], &self.obs[..n * o])),
-            (format!("{prefix}.action"), HostTensor::borrowed(vec![n, a], &self.action[..n * a])),
-            (format!("{prefix}.reward"), HostTensor::borrowed(vec![n], &self.reward[..n])),
-            (format!("{prefix}.next_obs"), HostTensor::borrowed(vec![n, o], &self.next_obs[..n * o])),
-            (format!("{prefix}.terminated"), HostTensor::borrowed(vec![n], &self.terminated[..n])),
-            (
-                format!("{prefix}.pos_len_capacity"),
-                HostTensor::from_slice(vec![3], &[self.pos as u64, n as u64, self.capacity as u64]),
-            ),
-        ]
+        let n = self.len;
+        let mut out: Vec<_> = (0..5)
+            .map(|k| {
+                let rows = &self.data[k][..n * self.widths[k].max(1)];
+                (format!("{prefix}.{}", FIELDS[k]), HostTensor::borrowed(self.shape(k, n), rows))
+            })
+            .collect();
+        let meta = [self.pos as u64, n as u64, self.capacity as u64];
+        out.push((format!("{prefix}.pos_len_capacity"), HostTensor::from_slice(vec![3], &meta)));
+        out
     }
 
     /// Rebuilds a buffer from [`ReplayBuffer::to_tensors`]'s tensors, taking them out of `ckpt`
@@ -181,45 +166,28 @@ impl ReplayBuffer {
             bail!("replay `{prefix}`: pos {pos}, len {len} are inconsistent with capacity {cap}");
         }
         let mut buf = ReplayBuffer::new(capacity, obs_dim, action_dim);
-        buf.pos = pos;
-        buf.len = len;
-        let fields: [(&str, usize, &mut Vec<f32>); 5] = [
-            ("obs", obs_dim, &mut buf.obs),
-            ("action", action_dim, &mut buf.action),
-            ("reward", 0, &mut buf.reward),
-            ("next_obs", obs_dim, &mut buf.next_obs),
-            ("terminated", 0, &mut buf.terminated),
-        ];
-        for (field, width, dst) in fields {
+        (buf.pos, buf.len) = (pos, len);
+        for (k, field) in FIELDS.iter().enumerate() {
             let name = format!("{prefix}.{field}");
             let t = ckpt.take(&name)?;
-            let want = if width == 0 { vec![len] } else { vec![len, width] };
+            let want = buf.shape(k, len);
             if t.shape != want {
                 bail!("tensor `{name}` has shape {:?}, this run expects {want:?}", t.shape);
             }
-            t.copy_to(&mut dst[..t.numel()]).with_context(|| format!("tensor `{name}`"))?;
+            t.copy_to(&mut buf.data[k][..t.numel()]).with_context(|| format!("tensor `{name}`"))?;
         }
         Ok(buf)
     }
 }
 
-// ---------------------------------------------------------------------------------------------
-// Batches and the multi-seed replay
-// ---------------------------------------------------------------------------------------------
+// ---- Batches and the multi-seed replay
 
 /// Seed `k`'s rows of a host batch `[S, B, ...]` of `seeds` seeds: B rows of each field.
-fn slot(batch: &mut Batch<Vec<f32>>, seeds: usize, k: usize) -> Batch<&mut [f32]> {
-    fn rows(v: &mut [f32], seeds: usize, k: usize) -> &mut [f32] {
+fn slot(batch: &mut Batch<Vec<f32>>, seeds: usize, k: usize) -> [&mut [f32]; 5] {
+    [&mut batch.obs, &mut batch.action, &mut batch.reward, &mut batch.next_obs, &mut batch.terminated].map(|v| {
         let n = v.len() / seeds;
         &mut v[k * n..(k + 1) * n]
-    }
-    Batch {
-        obs: rows(&mut batch.obs, seeds, k),
-        action: rows(&mut batch.action, seeds, k),
-        reward: rows(&mut batch.reward, seeds, k),
-        next_obs: rows(&mut batch.next_obs, seeds, k),
-        terminated: rows(&mut batch.terminated, seeds, k),
-    }
+    })
 }
 
 /// The stream id of replay sampling in [`Rng::from_stream`] ("replay").
@@ -394,7 +362,7 @@ mod tests {
         assert_eq!(batch.terminated, vec![0.0, 0.0, 0.0, 0.0]);
         push(&mut buf, 7); // terminal, goes to row 2
         buf.gather(&[2], slot(&mut host_batch(1, 1), 1, 0));
-        assert_eq!(buf.terminated[2], 1.0);
+        assert_eq!(buf.data[4][2], 1.0);
     }
 
     #[test]
@@ -425,11 +393,9 @@ mod tests {
         for _ in 0..5 {
             multi.sample(&mut bm);
             single.sample(&mut bs);
-            assert_eq!(bm.obs[16 * 3..], bs.obs[..]);
-            assert_eq!(bm.action[16 * 2..], bs.action[..]);
-            assert_eq!(bm.reward[16..], bs.reward[..]);
-            assert_eq!(bm.next_obs[16 * 3..], bs.next_obs[..]);
-            assert_eq!(bm.terminated[16..], bs.terminated[..]);
+            for (m, s) in slot(&mut bm, 2, 1).into_iter().zip(slot(&mut bs, 1, 0)) {
+                assert_eq!(m, s);
+            }
             assert!(bm.reward[..16].iter().all(|&r| r == -1.0));
         }
     }

@@ -71,24 +71,16 @@ fn check_size((w, h): (usize, usize)) -> std::result::Result<(), String> {
 /// and unless `overwrite` a file that is not an MP4). Returns the file to replace (a symlink's
 /// target).
 pub fn check_out(out: &Path, inputs: &[(&str, &Path)], overwrite: bool) -> Result<PathBuf> {
-    let ext = out.extension().map(|e| e.to_string_lossy().to_lowercase());
-    match ext.as_deref() {
-        Some("mp4") => {}
-        Some(e) => {
-            bail!(
-                "--video {}: unsupported video format .{e}; the only format is MP4 (H.264): name the file *.mp4",
-                out.display()
-            )
-        }
-        None => {
-            bail!("--video {}: no file extension; the only format is MP4 (H.264): name the file *.mp4", out.display())
-        }
+    let problem = match out.extension().map(|e| e.to_string_lossy().to_lowercase()) {
+        Some(e) if e == "mp4" => None,
+        Some(e) => Some(format!("unsupported video format .{e}")),
+        None => Some("no file extension".to_string()),
+    };
+    if let Some(p) = problem {
+        bail!("--video {}: {p}; the only format is MP4 (H.264): name the file *.mp4", out.display());
     }
     let target = write_target(out).with_context(|| format!("--video {}", out.display()))?;
-    let dir = match target.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
+    let dir = crate::atomic::parent_dir(&target);
     if !dir.is_dir() {
         bail!("--video {}: the directory {} does not exist", out.display(), dir.display());
     }
@@ -116,10 +108,7 @@ pub fn record_episodes(
     let target = check_out(out, &[], true)?;
     check_size(size).map_err(|e| anyhow!(e))?;
     // The built-in MuJoCo tasks are drawn here; a Gymnasium env made for a video draws its own.
-    let mut renderer = match env.draws_frames() {
-        false => Some(Renderer::new(env, size.0, size.1)?),
-        true => None,
-    };
+    let mut renderer = (!env.draws_frames()).then(|| Renderer::new(env, size.0, size.1)).transpose()?;
     let mut encoder = H264::new(size, env.dt())?;
     let (mut steps, mut returns) = (vec![0], vec![0.0]);
     let space = env.action_space().clone();

@@ -114,6 +114,13 @@ pub fn squeeze_axis1(x: &Tensor) -> Tensor {
 
 // ---- training a network: Adam and Polyak on the typed state
 
+/// The start of every update: the state to overwrite, no metrics yet, and `n` keys split from
+/// the state's, the first of which is the next state's key.
+pub fn begin_update(state: &AgentState<Tensor>, n: usize) -> (AgentState<Tensor>, UpdateMetrics<Tensor>, Vec<Tensor>) {
+    let k = split_keys(&state.rng, n);
+    (AgentState { rng: k[0].clone(), ..state.clone() }, UpdateMetrics::default(), k)
+}
+
 /// A network with fresh Adam state (zero moments, count 0).
 pub fn new_net<P: Pytree<Tensor, With<Tensor> = P>>(params: P) -> Net<P, Tensor> {
     let g = graphs::pytree::leaves(&params)[0].graph().clone();
@@ -176,10 +183,11 @@ pub fn gaussian_policy_act(actor: &GaussianActor<Tensor>, obs: &Tensor, key: &Te
     squeeze_axis1(&a)
 }
 
-/// alpha_old = exp(log_alpha), without gradient: the temperature every loss of a step uses
-/// (SB3 reads it before stepping log_alpha). `[S]`.
-pub fn current_alpha(log_alpha: &Net<LogAlpha<Tensor>, Tensor>) -> Tensor {
-    log_alpha.params.value.exp().stop_gradient()
+/// The state's log_alpha and alpha_old = exp(log_alpha) `[S]`, without gradient: the temperature
+/// every loss of a step uses (SB3 reads it before stepping log_alpha).
+pub fn current_alpha(state: &AgentState<Tensor>) -> (&Net<LogAlpha<Tensor>, Tensor>, Tensor) {
+    let log_alpha = state.log_alpha.as_ref().expect("a stochastic actor's layout has log_alpha");
+    (log_alpha, log_alpha.params.value.exp().stop_gradient())
 }
 
 /// SB3's temperature step, written into `next`: one Adam step of log_alpha on

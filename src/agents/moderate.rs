@@ -14,6 +14,7 @@
 
 use super::common::{adam_step, min_q_value, q_value, seed_mean, squeeze_last};
 use super::state::{AgentState, MlpNet};
+use super::UpdateMetrics;
 use crate::config::{ProtesterActions, TrainConfig};
 use graphs::nn::Mlp;
 use graphs::Tensor;
@@ -88,18 +89,19 @@ pub fn next_protester_value(state: &AgentState<Tensor>, next_obs: &Tensor) -> Te
 }
 
 /// One protester step: the expectile loss of V_psi(s) against Q(s, a) (given, `[S, B]`, taken
-/// without gradient) and Adam on the protester of `state`, written into `next`. Returns the
+/// without gradient) and Adam on the protester of `state`, written into `next`; records the
 /// per-seed loss and mean protester value (`[S]`).
 pub fn update_protester(
     state: &AgentState<Tensor>,
     next: &mut AgentState<Tensor>,
+    metrics: &mut UpdateMetrics<Tensor>,
     obs: &Tensor,
     q_sa: &Tensor,
     m: &Moderate,
-) -> (Tensor, Tensor) {
+) {
     let protester = protester_of(state);
     let v = protester_value(&protester.params, obs);
     let loss = expectile_loss(&q_sa.stop_gradient(), &v, m.expectile);
     next.protester = Some(adam_step(protester, &loss.sum_all(), m.lr));
-    (loss, seed_mean(&v))
+    (metrics.protester_loss, metrics.mean_protester_v) = (Some(loss), Some(seed_mean(&v)));
 }

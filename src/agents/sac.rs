@@ -75,12 +75,8 @@ impl Agent for Sac {
         noise: Noise,
     ) -> (AgentState<Tensor>, UpdateMetrics<Tensor>) {
         let sample_shape = [b.obs.shape()[1], self.dims.act];
-        let mut next = state.clone();
-        let mut metrics = UpdateMetrics::default();
-        let k = split_keys(&state.rng, 3);
-        next.rng = k[0].clone();
-        let log_alpha = state.log_alpha.as_ref().expect("a stochastic actor's layout has log_alpha");
-        let alpha = current_alpha(log_alpha); // alpha_old, [S]
+        let (mut next, mut metrics, k) = begin_update(state, 3);
+        let (log_alpha, alpha) = current_alpha(state); // alpha_old, [S]
         let alpha_b = alpha.expand_dims(1); // [S, 1] against [S, B]
 
         // ---- TARGET: a fresh sample a' ~ pi(.|s') from the online actor.
@@ -107,8 +103,7 @@ impl Agent for Sac {
         // ---- PROTESTER: Q(s, a) of the critic before this step's update.
         if let Some(m) = &self.moderate {
             let q_sa = if m.on_policy { q_value(&state.critics[0].params, &b.obs, &a_pi) } else { q_data[0].clone() };
-            let (loss, mean_v) = moderate::update_protester(state, &mut next, &b.obs, &q_sa, m);
-            (metrics.protester_loss, metrics.mean_protester_v) = (Some(loss), Some(mean_v));
+            moderate::update_protester(state, &mut next, &mut metrics, &b.obs, &q_sa, m);
         }
 
         // ---- ACTOR LOSS: the updated critics, alpha_old.

@@ -84,10 +84,7 @@ impl Agent for Td3 {
         policy_step: bool,
         noise: Noise,
     ) -> (AgentState<Tensor>, UpdateMetrics<Tensor>) {
-        let mut next = state.clone();
-        let mut metrics = UpdateMetrics::default();
-        let k = split_keys(&state.rng, 2);
-        next.rng = k[0].clone();
+        let (mut next, mut metrics, k) = begin_update(state, 2);
         let actor_target = state.actor_target.as_ref().expect("a deterministic actor's layout has a target copy");
 
         // ---- TARGET: smoothed target action in the normalised space.
@@ -104,8 +101,7 @@ impl Agent for Td3 {
         // ---- CRITIC LOSS: sum of per-critic MSEs (per seed), summed over seeds.
         let (q_data, critic_loss) = critic_mse_sum(&state.critics, &b.obs, &b.action, &y);
         if let Some(m) = &self.moderate {
-            let (loss, mean_v) = moderate::update_protester(state, &mut next, &b.obs, &q_data[0], m);
-            (metrics.protester_loss, metrics.mean_protester_v) = (Some(loss), Some(mean_v));
+            moderate::update_protester(state, &mut next, &mut metrics, &b.obs, &q_data[0], m);
         }
         next.critics = state.critics.iter().map(|c| adam_step(c, &critic_loss.sum_all(), self.cfg.critic_lr)).collect();
 

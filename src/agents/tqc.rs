@@ -124,12 +124,8 @@ impl Agent for Tqc {
         noise: Noise,
     ) -> (AgentState<Tensor>, UpdateMetrics<Tensor>) {
         let sample_shape = [b.obs.shape()[1], self.dims.act];
-        let mut next = state.clone();
-        let mut metrics = UpdateMetrics::default();
-        let k = split_keys(&state.rng, 3);
-        next.rng = k[0].clone();
-        let log_alpha = state.log_alpha.as_ref().expect("a stochastic actor's layout has log_alpha");
-        let alpha = current_alpha(log_alpha); // alpha_old, [S]
+        let (mut next, mut metrics, k) = begin_update(state, 3);
+        let (log_alpha, alpha) = current_alpha(state); // alpha_old, [S]
         let alpha_b = alpha.expand_dims(1); // [S, 1] against [S, B]
         let n_critics = self.layout.n_critics;
 
@@ -169,8 +165,7 @@ impl Agent for Tqc {
         if let Some(m) = &self.moderate {
             let at = if m.on_policy { atoms(state.critics.iter().map(|c| &c.params), &b.obs, &a_pi) } else { current };
             let q_min = at.min_over(&[2, 3]); // [S, B]
-            let (loss, mean_v) = moderate::update_protester(state, &mut next, &b.obs, &q_min, m);
-            (metrics.protester_loss, metrics.mean_protester_v) = (Some(loss), Some(mean_v));
+            moderate::update_protester(state, &mut next, &mut metrics, &b.obs, &q_min, m);
         }
 
         // ---- ACTOR LOSS: the mean over all atoms of the updated critics.
