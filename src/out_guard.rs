@@ -168,11 +168,10 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let notes = dir.path().join("notes.mp4");
         std::fs::write(&notes, "my notes").unwrap();
-        let out = |overwrite, inputs: &[(&str, &Path)]| {
-            Output { flag: "--video", path: &notes, kind: Kind::Mp4, inputs, overwrite }
-                .check()
-                .map_err(|e| e.to_string())
+        let check = |flag, path: &Path, overwrite, inputs: &[(&str, &Path)]| {
+            Output { flag, path, kind: Kind::Mp4, inputs, overwrite }.check().map_err(|e| e.to_string())
         };
+        let out = |overwrite, inputs: &[(&str, &Path)]| check("--video", &notes, overwrite, inputs);
         let e = out(false, &[]).unwrap_err();
         assert!(
             e.contains("--video")
@@ -196,13 +195,8 @@ mod tests {
             "{e}"
         );
         // A new file is fine; a missing directory is named.
-        let new = dir.path().join("new.mp4");
-        assert!(Output { flag: "--video", path: &new, kind: Kind::Mp4, inputs: &[], overwrite: false }.check().is_ok());
-        let lost = dir.path().join("gone/new.mp4");
-        let e = Output { flag: "--out", path: &lost, kind: Kind::Mp4, inputs: &[], overwrite: false }
-            .check()
-            .unwrap_err()
-            .to_string();
+        assert!(check("--video", &dir.path().join("new.mp4"), false, &[]).is_ok());
+        let e = check("--out", &dir.path().join("gone/new.mp4"), false, &[]).unwrap_err();
         assert!(e.contains("--out") && e.contains("gone"), "{e}");
     }
 }

@@ -74,21 +74,6 @@ impl ReplayBuffer {
         self.len = (self.len + 1).min(self.capacity);
     }
 
-    /// Transitions stored.
-    pub fn len(&self) -> usize {
-        self.len
-    }
-
-    /// True before the first push.
-    pub fn is_empty(&self) -> bool {
-        self.len == 0
-    }
-
-    /// The row the next push writes.
-    pub fn pos(&self) -> usize {
-        self.pos
-    }
-
     /// Draws `out.len()` indices uniformly from [0, len) with replacement (SB3
     /// `np.random.randint(0, upper_bound, size=batch_size)`). Panics when empty.
     pub fn sample_indices(&self, rng: &mut Rng, out: &mut [usize]) {
@@ -220,11 +205,6 @@ impl MultiReplay {
         }
     }
 
-    /// Number of seeds S.
-    pub fn seeds(&self) -> usize {
-        self.buffers.len()
-    }
-
     /// Seed `k`'s buffer.
     pub fn buffer(&self, k: usize) -> &ReplayBuffer {
         &self.buffers[k]
@@ -343,16 +323,16 @@ mod tests {
     #[test]
     fn ring_wraps_around() {
         let mut buf = ReplayBuffer::new(4, 3, 2);
-        assert!(buf.is_empty());
+        assert_eq!(buf.len, 0);
         for i in 0..3 {
             push(&mut buf, i);
         }
-        assert_eq!((buf.len(), buf.pos()), (3, 3));
+        assert_eq!((buf.len, buf.pos), (3, 3));
         for i in 3..6 {
             push(&mut buf, i);
         }
         // Rows now hold transitions 4, 5, 2, 3.
-        assert_eq!((buf.len(), buf.pos()), (4, 2));
+        assert_eq!((buf.len, buf.pos), (4, 2));
         let mut batch = host_batch(1, 4);
         buf.gather(&[0, 1, 2, 3], slot(&mut batch, 1, 0));
         assert_eq!(batch.reward, vec![40.0, 50.0, 20.0, 30.0]);
@@ -400,6 +380,13 @@ mod tests {
         }
     }
 
+    /// The bytes of a checkpoint holding `replay`'s tensors.
+    fn to_bytes(replay: &MultiReplay) -> Vec<u8> {
+        let mut ckpt = Checkpoint::default();
+        replay.to_tensors().into_iter().for_each(|(name, t)| ckpt.insert(name, t));
+        ckpt.to_bytes().unwrap()
+    }
+
     #[test]
     fn checkpoint_round_trip_continues_identically() {
         for pushes in [0usize, 7, 23] {
@@ -412,11 +399,7 @@ mod tests {
             if pushes > 2 {
                 a.sample(&mut batch); // advance the RNGs
             }
-            let mut ckpt = Checkpoint::default();
-            for (name, t) in a.to_tensors() {
-                ckpt.insert(name, t);
-            }
-            let bytes = ckpt.to_bytes().unwrap();
+            let bytes = to_bytes(&a);
             let mut loaded = Checkpoint::from_bytes(&bytes).unwrap();
             let mut b = MultiReplay::from_tensors(&mut loaded, 2, 10, 3, 2).unwrap();
             assert!(loaded.tensors.is_empty(), "every replay tensor consumed");
@@ -441,11 +424,7 @@ mod tests {
     fn checkpoint_mismatch_is_refused() {
         let mut a = MultiReplay::new(&[0], 10, 3, 2);
         a.push(0, &[1.0; 3], &[1.0; 2], 1.0, &[1.0; 3], false);
-        let bytes = {
-            let mut c = Checkpoint::default();
-            a.to_tensors().into_iter().for_each(|(n, t)| c.insert(n, t));
-            c.to_bytes().unwrap()
-        };
+        let bytes = to_bytes(&a);
         let load = || Checkpoint::from_bytes(&bytes).unwrap();
         let err = MultiReplay::from_tensors(&mut load(), 1, 20, 3, 2).unwrap_err().to_string();
         assert!(err.contains("capacity 10") && err.contains("buffer_size is 20"), "{err}");

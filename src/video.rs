@@ -103,8 +103,6 @@ pub fn record_episodes(
     if reset_seeds.is_empty() {
         bail!("a video needs at least one episode");
     }
-    // The kind of a file already there is the command's to check (it knows `--overwrite`);
-    // everything else the guard refuses is refused here too.
     let target = check_out(out, &[], true)?;
     check_size(size).map_err(|e| anyhow!(e))?;
     // The built-in MuJoCo tasks are drawn here; a Gymnasium env made for a video draws its own.
@@ -228,19 +226,18 @@ impl H264 {
         let mut sample = vec![];
         for nal in openh264::nal_units(&stream.to_vec()) {
             let nal = strip_start_code(nal);
-            match nal.first().map(|h| h & 0x1f) {
+            // NAL unit types 7 and 8 are the SPS and PPS, kept for the `avcC` box.
+            let param_set = match nal.first().map(|h| h & 0x1f) {
                 None => continue,
-                Some(7) => {
-                    self.sps.get_or_insert_with(|| nal.to_vec());
-                }
-                Some(8) => {
-                    self.pps.get_or_insert_with(|| nal.to_vec());
-                }
+                Some(7) => &mut self.sps,
+                Some(8) => &mut self.pps,
                 Some(_) => {
                     sample.extend_from_slice(&(nal.len() as u32).to_be_bytes());
                     sample.extend_from_slice(nal);
+                    continue;
                 }
-            }
+            };
+            param_set.get_or_insert_with(|| nal.to_vec());
         }
         if sample.is_empty() {
             bail!("the H.264 encoder returned no picture for frame {}", self.samples.len());

@@ -1,11 +1,9 @@
 //! What one compiled update reports, declared once ([`UpdateMetrics`]): the agents fill it in
-//! their traced update, the trainer reads it back (`train/packed.rs`) and the logs write its
-//! columns (`metrics.rs`).
+//! their traced update, the trainer packs it into one device vector and reads it back with one
+//! copy (`train/packed.rs`), and the logs write its columns (`metrics.rs`). One definition, so no
+//! metric can be computed and not logged, or logged under two names.
 
-/// Declares [`UpdateMetrics`] from one list: field, column name and doc. The agents fill the
-/// struct in their traced update, the trainer packs it into one device vector and reads it back
-/// with one copy, and the log writes it: one definition, so no metric can be computed and not
-/// logged, or logged under two names.
+/// Declares [`UpdateMetrics`] from one list: field, column name and doc.
 macro_rules! update_metrics {
     ($($(#[doc = $doc:literal])+ $field:ident => $column:literal,)+) => {
         /// What one compiled update reports for every seed: `[S]` vectors while traced, one
