@@ -225,11 +225,8 @@ fn run(cli: Cli) -> Result<()> {
             let video = video.as_deref().map(|out| crate::eval::Video { out, size: video_size, overwrite });
             let (e, recorded) = crate::eval::evaluate(source, episodes, env_seed, video)?;
             if let Some(r) = &e.best {
-                writeln!(
-                    Stdout,
-                    "the best actor of seed {}: from step {} (evaluation mean return {:.3})",
-                    r.seed, r.step, r.mean_return
-                )?;
+                let (seed, step, mean) = (r.seed, r.step, r.mean_return);
+                writeln!(Stdout, "the best actor of seed {seed}: from step {step} (evaluation mean return {mean:.3})")?;
             }
             for (i, (r, reset)) in e.returns.iter().zip(&e.reset_seeds).enumerate() {
                 writeln!(Stdout, "episode {i} (reset seed {reset}): return {r:.3}")?;
@@ -238,15 +235,8 @@ fn run(cli: Cli) -> Result<()> {
                 "returns": e.returns, "agent_seed": e.agent_seed, "env_seed": env_seed, "reset_seeds": e.reset_seeds,
                 "best_step": e.best.as_ref().map(|r| r.step)});
             if let Some(v) = recorded {
-                writeln!(
-                    Stdout,
-                    "wrote {} ({} frames at {:.4} fps, {}x{})",
-                    v.path.display(),
-                    v.frames,
-                    v.fps,
-                    video_size.0,
-                    video_size.1
-                )?;
+                let ((w, h), path) = (video_size, v.path.display());
+                writeln!(Stdout, "wrote {path} ({} frames at {:.4} fps, {w}x{h})", v.frames, v.fps)?;
                 json["video"] = serde_json::json!({"path": v.path, "frames": v.frames, "fps": v.fps, "steps": v.steps});
             }
             writeln!(Stdout, "{json}")?;
@@ -258,16 +248,13 @@ fn run(cli: Cli) -> Result<()> {
             crate::export::export_to(&actor, &out, format, overwrite)?;
             let (seed, n) = (actor.seed, graphs::pytree::leaves(&actor.actor).len());
             let from = actor.best.as_ref().map_or(String::new(), |r| format!(" (its best, from step {})", r.step));
-            match format {
-                crate::export::Format::Safetensors => {
-                    writeln!(Stdout, "wrote the actor of seed {seed}{from} ({n} tensors) to {}", out.display())?
+            let what = match format {
+                crate::export::Format::Safetensors => format!("the actor of seed {seed}{from} ({n} tensors)"),
+                crate::export::Format::Onnx => {
+                    format!("the deterministic policy of seed {seed}{from} as an ONNX model")
                 }
-                crate::export::Format::Onnx => writeln!(
-                    Stdout,
-                    "wrote the deterministic policy of seed {seed}{from} as an ONNX model to {}",
-                    out.display()
-                )?,
-            }
+            };
+            writeln!(Stdout, "wrote {what} to {}", out.display())?;
             Ok(())
         }
         Command::Bench { command } => {
@@ -353,12 +340,9 @@ fn train(args: TrainArgs) -> Result<()> {
     trainer.progress_every_s = args.progress_every;
     trainer.tensorboard = args.tensorboard;
     if trainer.is_finished() {
+        let (dir, step) = (trainer.dir().display(), trainer.step());
         eprintln!(
-            "{} is finished at step {}: nothing to do (extend it with --resume {} --steps N, N > {})",
-            trainer.dir().display(),
-            trainer.step(),
-            trainer.dir().display(),
-            trainer.step()
+            "{dir} is finished at step {step}: nothing to do (extend it with --resume {dir} --steps N, N > {step})"
         );
     }
     let (loop_start, step0, updates0) = (std::time::Instant::now(), trainer.step(), trainer.updates());
@@ -371,11 +355,8 @@ fn train(args: TrainArgs) -> Result<()> {
             updates: summary.updates - updates0,
             peak_rss_mib: crate::train::peak_rss_mib(),
         };
-        let _ = write!(
-            std::io::stderr(),
-            "{}",
-            crate::train::end_of_run(trainer.config(), &summary, &session, trainer.dir())
-        );
+        let report = crate::train::end_of_run(trainer.config(), &summary, &session, trainer.dir());
+        let _ = write!(std::io::stderr(), "{report}");
     }
     // An interrupted run's status (75: resumable) matters more than a closed stdout.
     let printed = writeln!(Stdout, "{}", serde_json::to_string(&summary)?);

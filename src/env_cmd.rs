@@ -74,19 +74,9 @@ pub fn run(cmd: EnvCommand) -> Result<()> {
         EnvCommand::Info { id, opts } => info(&id, &envs::parse_options(&opts)?),
         EnvCommand::Replay { env, init, actions, out, opts, overwrite } => {
             // Before any work: where the lines go, never over a run's files or the inputs.
-            let out = match &out {
-                Some(path) => Some(
-                    Output {
-                        flag: "--out",
-                        path,
-                        kind: Kind::JsonLines,
-                        inputs: &[("--init", &init), ("--actions", &actions)],
-                        overwrite,
-                    }
-                    .check()?,
-                ),
-                None => None,
-            };
+            let inputs: &[(&str, &Path)] = &[("--init", &init), ("--actions", &actions)];
+            let check = |path| Output { flag: "--out", path, kind: Kind::JsonLines, inputs, overwrite }.check();
+            let out = out.as_deref().map(check).transpose()?;
             replay(&env, &envs::parse_options(&opts)?, &init, &actions, out.as_deref())
         }
         EnvCommand::Bench { env, steps, gym_python } => bench(env.as_deref(), steps, gym_python.as_deref()),
@@ -232,12 +222,8 @@ fn bench_gym(python: &Path, ids: &[&str], steps: usize) -> Result<std::collectio
         .output()
         .with_context(|| format!("could not run {} {}", python.display(), script.display()))?;
     if !output.status.success() {
-        bail!(
-            "{} {} failed (does it have gymnasium==1.4.0 and mujoco==3.17.0?):\n{}",
-            python.display(),
-            script.display(),
-            String::from_utf8_lossy(&output.stderr)
-        );
+        let (python, script, stderr) = (python.display(), script.display(), String::from_utf8_lossy(&output.stderr));
+        bail!("{python} {script} failed (does it have gymnasium==1.4.0 and mujoco==3.17.0?):\n{stderr}");
     }
     let mut rates = std::collections::BTreeMap::new();
     for line in String::from_utf8_lossy(&output.stdout).lines() {

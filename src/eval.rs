@@ -178,26 +178,15 @@ pub fn env_of_policy(policy: &Policy, video_size: Option<(usize, usize)>) -> Res
         _ => envs::make(policy.env(), &options),
     };
     let env = env.with_context(|| format!("{origin}: metadata `env`"))?;
-    let space = env.action_space().clone();
-    let obs_dim = env.observation_space().size();
-    if obs_dim != policy.obs_dim() || space.size() != policy.act_dim() {
-        bail!(
-            "{origin} takes {} observations and gives {} actions, but {} has {obs_dim} and {}",
-            policy.obs_dim(),
-            policy.act_dim(),
-            policy.env(),
-            space.size()
-        );
+    let (space, id) = (env.action_space(), policy.env());
+    let (obs, act) = (env.observation_space().size(), space.size());
+    if (obs, act) != (policy.obs_dim(), policy.act_dim()) {
+        let (o, a) = (policy.obs_dim(), policy.act_dim());
+        bail!("{origin} takes {o} observations and gives {a} actions, but {id} has {obs} and {act}");
     }
-    if policy.action_low().to_vec() != space.low || policy.action_high().to_vec() != space.high {
-        bail!(
-            "{origin}: its action bounds {} .. {} are not {}'s, {:?} .. {:?}",
-            policy.action_low(),
-            policy.action_high(),
-            policy.env(),
-            space.low,
-            space.high
-        );
+    let (low, high) = (policy.action_low(), policy.action_high());
+    if low.to_vec() != space.low || high.to_vec() != space.high {
+        bail!("{origin}: its action bounds {low} .. {high} are not {id}'s, {:?} .. {:?}", space.low, space.high);
     }
     Ok(env)
 }

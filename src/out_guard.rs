@@ -123,11 +123,8 @@ impl Output<'_> {
                 .and_then(|f| f.take(FIRST_LINE).read_to_end(&mut head))
                 .with_context(|| format!("{shown}: cannot read the file already there"))?;
             if !self.overwrite && !self.kind.starts(&head) {
-                bail!(
-                    "{shown} holds {} bytes that are not {}, the kind of file this command writes: refusing to replace it (add --overwrite to replace it anyway)",
-                    stat.len(),
-                    self.kind.name()
-                );
+                let (len, kind) = (stat.len(), self.kind.name());
+                bail!("{shown} holds {len} bytes that are not {kind}, the kind of file this command writes: refusing to replace it (add --overwrite to replace it anyway)");
             }
         }
         Ok(target)

@@ -265,12 +265,9 @@ impl Policy {
                 let layers = mlp("trunk.", g.trunk)?;
                 let mu = dense("mu".into(), g.mu)?;
                 let log_std = dense("log_std".into(), g.log_std)?;
-                if log_std.w.dim() != mu.w.dim() {
-                    bail!(
-                        "{origin}: tensor `log_std.w` has shape {:?}, but `mu.w` has {:?}",
-                        log_std.w.shape(),
-                        mu.w.shape()
-                    );
+                let (shape, mu_shape) = (log_std.w.shape(), mu.w.shape());
+                if shape != mu_shape {
+                    bail!("{origin}: tensor `log_std.w` has shape {shape:?}, but `mu.w` has {mu_shape:?}");
                 }
                 (layers, mu)
             }
@@ -297,11 +294,8 @@ impl Policy {
             }
         }
         if let Some(i) = (0..act).find(|&i| action_low[i] > action_high[i]) {
-            bail!(
-                "{origin}: action {i}'s bounds are reversed: action_low {} > action_high {}",
-                action_low[i],
-                action_high[i]
-            );
+            let (low, high) = (action_low[i], action_high[i]);
+            bail!("{origin}: action {i}'s bounds are reversed: action_low {low} > action_high {high}");
         }
         Ok(Policy { source: source.to_path_buf(), meta, hidden: layers, output, action_low, action_high })
     }

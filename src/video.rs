@@ -160,13 +160,8 @@ pub fn renderable(env: &dyn Env, id: &str) -> Result<()> {
 fn own_frame(env: &dyn Env, size: (usize, usize)) -> Result<Vec<u8>> {
     let (w, h, rgb) = env.rgb_frame().expect("an env that draws its own frames")?;
     if (w, h) != size {
-        bail!(
-            "{} draws {w}x{h} frames (its render() takes no width and height), not --video-size {}x{}: \
-             give --video-size {w}x{h}",
-            env.id(),
-            size.0,
-            size.1
-        );
+        let (id, (sw, sh)) = (env.id(), size);
+        bail!("{id} draws {w}x{h} frames (its render() takes no width and height), not --video-size {sw}x{sh}: give --video-size {w}x{h}");
     }
     Ok(rgb)
 }
