@@ -33,12 +33,11 @@ pub enum Source<'a> {
     Policy(&'a Path),
 }
 
-/// A video of the evaluation's episodes: the MP4 file and its frame size (width, height).
+/// A video of the evaluation's episodes: the MP4 file and its frame size (width, height) in
+/// pixels.
 #[derive(Clone, Copy, Debug)]
 pub struct Video<'a> {
-    /// The `.mp4` file to write.
     pub out: &'a Path,
-    /// Width and height in pixels.
     pub size: (usize, usize),
     /// Replace an existing file that is not an MP4 video (`--overwrite`).
     pub overwrite: bool,
@@ -154,11 +153,9 @@ impl CompiledActor {
 pub struct Evaluation {
     /// The trained seed whose actor ran.
     pub agent_seed: u64,
-    /// Each episode's reset seed.
     pub reset_seeds: Vec<u64>,
     /// Each episode's undiscounted return.
     pub returns: Vec<f64>,
-    /// Mean of the returns.
     pub mean_return: f64,
     /// Population standard deviation of the returns.
     pub std_return: f64,

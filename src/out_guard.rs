@@ -74,7 +74,6 @@ const FIRST_LINE: u64 = 1 << 20;
 pub struct Output<'a> {
     /// The flag, as the user typed it (`--out`, `--video`).
     pub flag: &'a str,
-    /// The path given.
     pub path: &'a Path,
     /// What the command writes there.
     pub kind: Kind,

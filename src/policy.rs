@@ -305,7 +305,6 @@ impl Policy {
         self.hidden.first().unwrap_or(&self.output).w.nrows()
     }
 
-    /// Action size.
     pub fn act_dim(&self) -> usize {
         self.output.w.ncols()
     }
@@ -320,7 +319,6 @@ impl Policy {
         &self.meta.env_options
     }
 
-    /// The algorithm that trained it.
     pub fn algo(&self) -> Algo {
         self.meta.algo
     }

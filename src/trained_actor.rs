@@ -15,9 +15,7 @@ pub type HostLeaf = (Vec<usize>, Vec<f32>);
 
 /// One seed's actor from a checkpoint, with the run it came from.
 pub struct TrainedActor {
-    /// The run's configuration.
     pub cfg: TrainConfig,
-    /// The seed whose actor this is.
     pub seed: u64,
     /// The checkpoint file it was read from.
     pub source: PathBuf,

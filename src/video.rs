@@ -35,13 +35,11 @@ const KEY_FRAME_EVERY_S: f64 = 2.0;
 /// What [`record_episodes`] did.
 #[derive(Clone, Debug, PartialEq)]
 pub struct VideoSummary {
-    /// The file written.
     pub path: PathBuf,
     /// Frames in the video (the sum of each episode's steps + 1).
     pub frames: usize,
     /// Frames per second (1 / dt).
     pub fps: f64,
-    /// Steps of each episode.
     pub steps: Vec<usize>,
     /// Each episode's undiscounted return (over the steps run).
     pub returns: Vec<f64>,

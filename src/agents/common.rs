@@ -12,10 +12,7 @@ use graphs::{DType, Pytree, Tensor};
 
 /// `[in, h1, ..., out]`.
 pub fn sizes(input: usize, hidden: &[usize], output: usize) -> Vec<usize> {
-    let mut s = vec![input];
-    s.extend_from_slice(hidden);
-    s.push(output);
-    s
+    [&[input], hidden, &[output]].concat()
 }
 
 /// `n` independent keys `[S, 2]` from one key `[S, 2]`.

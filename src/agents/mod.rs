@@ -41,9 +41,7 @@ pub use update_metrics::UpdateMetrics;
 pub struct Dims {
     /// Independent agents (seeds) trained side by side: the leading axis of every tensor.
     pub seeds: usize,
-    /// Observation size.
     pub obs: usize,
-    /// Action size.
     pub act: usize,
     /// Transitions per seed per update.
     pub batch: usize,
