@@ -41,8 +41,7 @@ pub enum Format {
     Onnx,
 }
 
-/// Write the actor as a standalone safetensors file (layout in this module's doc), to `out`
-/// once the output guard allows it.
+/// [`export_to`] in safetensors (layout in this module's doc), without `--overwrite`.
 pub fn export(actor: &TrainedActor, out: &Path) -> Result<()> {
     export_as(actor, out, Format::Safetensors)
 }

@@ -176,9 +176,6 @@ pub struct Policy {
     hidden: Vec<Dense>,
     /// tanh after it: the action in [-1, 1].
     output: Dense,
-    /// `meta`'s bounds, as arrays for the action map.
-    action_low: Array1<f64>,
-    action_high: Array1<f64>,
 }
 
 impl Policy {
@@ -250,7 +247,7 @@ impl Policy {
                 bail!("{origin}: tensor `{name}` has a value that is not finite ({} at index {i})", data[i]);
             }
         }
-        let (action_low, action_high) = (Array1::from(meta.action_low.clone()), Array1::from(meta.action_high.clone()));
+        let (action_low, action_high) = (&meta.action_low, &meta.action_high);
         let dense = |name: String, layer: graphs::nn::Dense<(Vec<usize>, Vec<f64>)>| Dense::new(name, layer, &origin);
         let mlp = |prefix: &str, mlp: graphs::nn::Mlp<_>| -> Result<Vec<Dense>> {
             mlp.layers.into_iter().enumerate().map(|(i, l)| dense(format!("{prefix}l{i}"), l)).collect()
@@ -284,12 +281,11 @@ impl Policy {
             inputs = layer.w.ncols();
         }
         let act = output.w.ncols();
-        for (key, bound) in [("action_low", &action_low), ("action_high", &action_high)] {
+        for (key, bound) in [("action_low", action_low), ("action_high", action_high)] {
             if bound.len() != act {
+                let (n, name) = (bound.len(), &output.name);
                 bail!(
-                    "{origin}: metadata `{key}` has {} bounds, but the actor's output (`{}.w`) has {act} actions",
-                    bound.len(),
-                    output.name
+                    "{origin}: metadata `{key}` has {n} bounds, but the actor's output (`{name}.w`) has {act} actions"
                 );
             }
         }
@@ -297,7 +293,7 @@ impl Policy {
             let (low, high) = (action_low[i], action_high[i]);
             bail!("{origin}: action {i}'s bounds are reversed: action_low {low} > action_high {high}");
         }
-        Ok(Policy { source: source.to_path_buf(), meta, hidden: layers, output, action_low, action_high })
+        Ok(Policy { source: source.to_path_buf(), meta, hidden: layers, output })
     }
 
     /// Observation size (the first layer's inputs).
@@ -335,12 +331,12 @@ impl Policy {
 
     /// Lower action bounds of the env.
     pub fn action_low(&self) -> ArrayView1<'_, f64> {
-        self.action_low.view()
+        ArrayView1::from(&self.meta.action_low)
     }
 
     /// Upper action bounds of the env.
     pub fn action_high(&self) -> ArrayView1<'_, f64> {
-        self.action_high.view()
+        ArrayView1::from(&self.meta.action_high)
     }
 
     /// The layers with a ReLU after them, in order, then the output layer (tanh after it).
@@ -358,8 +354,8 @@ impl Policy {
     /// [`Policy::act`] of each row: `[batch, obs]` -> `[batch, act]`.
     pub fn act_batch(&self, obs: ArrayView2<'_, f64>) -> Array2<f64> {
         let a = self.normalised_actions(obs);
-        let half_range = (&self.action_high - &self.action_low) * 0.5;
-        (a + 1.0) * &half_range + &self.action_low
+        let half_range = (&self.action_high() - &self.action_low()) * 0.5;
+        (a + 1.0) * &half_range + self.action_low()
     }
 
     /// The deterministic actions in [-1, 1], before the map to the env's bounds (what the
