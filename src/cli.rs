@@ -225,11 +225,8 @@ fn run(cli: Cli) -> Result<()> {
             let video = video.as_deref().map(|out| crate::eval::Video { out, size: video_size, overwrite });
             let (e, recorded) = crate::eval::evaluate(source, episodes, env_seed, video)?;
             if let Some(r) = &e.best {
-                writeln!(
-                    Stdout,
-                    "the best actor of seed {}: from step {} (evaluation mean return {:.3})",
-                    r.seed, r.step, r.mean_return
-                )?;
+                let (seed, step, mean) = (r.seed, r.step, r.mean_return);
+                writeln!(Stdout, "the best actor of seed {seed}: from step {step} (evaluation mean return {mean:.3})")?;
             }
             for (i, (r, reset)) in e.returns.iter().zip(&e.reset_seeds).enumerate() {
                 writeln!(Stdout, "episode {i} (reset seed {reset}): return {r:.3}")?;
@@ -238,15 +235,8 @@ fn run(cli: Cli) -> Result<()> {
                 "returns": e.returns, "agent_seed": e.agent_seed, "env_seed": env_seed, "reset_seeds": e.reset_seeds,
                 "best_step": e.best.as_ref().map(|r| r.step)});
             if let Some(v) = recorded {
-                writeln!(
-                    Stdout,
-                    "wrote {} ({} frames at {:.4} fps, {}x{})",
-                    v.path.display(),
-                    v.frames,
-                    v.fps,
-                    video_size.0,
-                    video_size.1
-                )?;
+                let ((w, h), path) = (video_size, v.path.display());
+                writeln!(Stdout, "wrote {path} ({} frames at {:.4} fps, {w}x{h})", v.frames, v.fps)?;
                 json["video"] = serde_json::json!({"path": v.path, "frames": v.frames, "fps": v.fps, "steps": v.steps});
             }
             writeln!(Stdout, "{json}")?;
@@ -258,78 +248,55 @@ fn run(cli: Cli) -> Result<()> {
             crate::export::export_to(&actor, &out, format, overwrite)?;
             let (seed, n) = (actor.seed, graphs::pytree::leaves(&actor.actor).len());
             let from = actor.best.as_ref().map_or(String::new(), |r| format!(" (its best, from step {})", r.step));
-            match format {
-                crate::export::Format::Safetensors => {
-                    writeln!(Stdout, "wrote the actor of seed {seed}{from} ({n} tensors) to {}", out.display())?
+            let what = match format {
+                crate::export::Format::Safetensors => format!("the actor of seed {seed}{from} ({n} tensors)"),
+                crate::export::Format::Onnx => {
+                    format!("the deterministic policy of seed {seed}{from} as an ONNX model")
                 }
-                crate::export::Format::Onnx => writeln!(
-                    Stdout,
-                    "wrote the deterministic policy of seed {seed}{from} as an ONNX model to {}",
-                    out.display()
-                )?,
-            }
+            };
+            writeln!(Stdout, "wrote {what} to {}", out.display())?;
             Ok(())
         }
-        Command::Bench { command } => match command {
-            BenchCommand::Graphs { iters } => {
-                let client = graphs::pjrt::Client::cpu()?;
-                writeln!(Stdout, "{}", crate::bench::bench_graphs(&client, iters)?)?;
-                Ok(())
-            }
-            BenchCommand::SeedGroups { seeds, groups, iters } => {
-                anyhow::ensure!(
-                    groups >= 1 && seeds % groups == 0,
-                    "--seeds {seeds} must be a positive multiple of --groups {groups}"
-                );
-                let client = graphs::pjrt::Client::cpu()?;
-                let (one, ..) = crate::bench::bench_seed_groups(&client, 1, 1, iters)?;
-                let (batched, grouped, in_one, difference) =
-                    crate::bench::bench_seed_groups(&client, seeds, groups, iters)?;
-                writeln!(
-                    Stdout,
-                    "{}",
+        Command::Bench { command } => {
+            let json = match command {
+                BenchCommand::Graphs { iters } => crate::bench::bench_graphs(&graphs::pjrt::Client::cpu()?, iters)?,
+                BenchCommand::SeedGroups { seeds, groups, iters } => {
+                    anyhow::ensure!(
+                        groups >= 1 && seeds % groups == 0,
+                        "--seeds {seeds} must be a positive multiple of --groups {groups}"
+                    );
+                    let client = graphs::pjrt::Client::cpu()?;
+                    let (one, ..) = crate::bench::bench_seed_groups(&client, 1, 1, iters)?;
+                    let (batched, grouped, in_one, difference) =
+                        crate::bench::bench_seed_groups(&client, seeds, groups, iters)?;
                     serde_json::json!({"bench": "seed_groups", "seeds": seeds, "groups": groups,
                         "s1_update_ms": one, "batched_update_ms": batched, "grouped_update_ms": grouped, "groups_in_one_program_update_ms": in_one,
                         "groups_in_one_program_max_relative_difference_after_3_updates": difference,
                         "batched_seed_updates_per_s_over_s1": (seeds as f64 / batched) / (1.0 / one),
                         "grouped_seed_updates_per_s_over_s1": (seeds as f64 / grouped) / (1.0 / one),
                         "groups_in_one_program_seed_updates_per_s_over_s1": (seeds as f64 / in_one) / (1.0 / one)})
-                )?;
-                Ok(())
-            }
-            BenchCommand::Backends { seeds, iters, only, precisions, in_process } => {
-                if let Some(unknown) =
-                    only.iter().flatten().find(|n| !crate::bench::backends::candidates().iter().any(|c| &c.name == *n))
-                {
-                    let names: Vec<String> = crate::bench::backends::candidates().into_iter().map(|c| c.name).collect();
-                    anyhow::bail!("--only: no backend candidate named {unknown:?} (candidates: {})", names.join(", "));
                 }
-                if !in_process {
-                    writeln!(
-                        Stdout,
-                        "{}",
-                        crate::bench::backends::bench_backends_isolated(&seeds, iters, only.as_deref(), &precisions)?
-                    )?;
-                    return Ok(());
+                BenchCommand::Backends { seeds, iters, only, precisions, in_process } => {
+                    use crate::bench::backends::{bench_backends, bench_backends_isolated, candidates};
+                    if let Some(unknown) = only.iter().flatten().find(|n| !candidates().iter().any(|c| &c.name == *n)) {
+                        let names: Vec<String> = candidates().into_iter().map(|c| c.name).collect();
+                        anyhow::bail!(
+                            "--only: no backend candidate named {unknown:?} (candidates: {})",
+                            names.join(", ")
+                        );
+                    }
+                    if in_process {
+                        bench_backends(&graphs::pjrt::Client::cpu()?, &seeds, iters, only.as_deref(), &precisions)?
+                    } else {
+                        bench_backends_isolated(&seeds, iters, only.as_deref(), &precisions)?
+                    }
                 }
-                let client = graphs::pjrt::Client::cpu()?;
-                writeln!(
-                    Stdout,
-                    "{}",
-                    crate::bench::backends::bench_backends(&client, &seeds, iters, only.as_deref(), &precisions)?
-                )?;
-                Ok(())
-            }
-            BenchCommand::Train(args) => {
-                let json = if args.variants().len() > 1 {
-                    crate::bench::bench_train_compare(&args)?
-                } else {
-                    crate::bench::bench_train(&args)?
-                };
-                writeln!(Stdout, "{}", json)?;
-                Ok(())
-            }
-        },
+                BenchCommand::Train(args) if args.variants().len() > 1 => crate::bench::bench_train_compare(&args)?,
+                BenchCommand::Train(args) => crate::bench::bench_train(&args)?,
+            };
+            writeln!(Stdout, "{json}")?;
+            Ok(())
+        }
         Command::Env { command } => crate::env_cmd::run(command),
         Command::Sweep { command } => crate::sweep::main(command),
         Command::Report(args) => crate::report::main(args),
@@ -373,12 +340,9 @@ fn train(args: TrainArgs) -> Result<()> {
     trainer.progress_every_s = args.progress_every;
     trainer.tensorboard = args.tensorboard;
     if trainer.is_finished() {
+        let (dir, step) = (trainer.dir().display(), trainer.step());
         eprintln!(
-            "{} is finished at step {}: nothing to do (extend it with --resume {} --steps N, N > {})",
-            trainer.dir().display(),
-            trainer.step(),
-            trainer.dir().display(),
-            trainer.step()
+            "{dir} is finished at step {step}: nothing to do (extend it with --resume {dir} --steps N, N > {step})"
         );
     }
     let (loop_start, step0, updates0) = (std::time::Instant::now(), trainer.step(), trainer.updates());
@@ -391,11 +355,8 @@ fn train(args: TrainArgs) -> Result<()> {
             updates: summary.updates - updates0,
             peak_rss_mib: crate::train::peak_rss_mib(),
         };
-        let _ = write!(
-            std::io::stderr(),
-            "{}",
-            crate::train::end_of_run(trainer.config(), &summary, &session, trainer.dir())
-        );
+        let report = crate::train::end_of_run(trainer.config(), &summary, &session, trainer.dir());
+        let _ = write!(std::io::stderr(), "{report}");
     }
     // An interrupted run's status (75: resumable) matters more than a closed stdout.
     let printed = writeln!(Stdout, "{}", serde_json::to_string(&summary)?);

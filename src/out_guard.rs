@@ -74,7 +74,6 @@ const FIRST_LINE: u64 = 1 << 20;
 pub struct Output<'a> {
     /// The flag, as the user typed it (`--out`, `--video`).
     pub flag: &'a str,
-    /// The path given.
     pub path: &'a Path,
     /// What the command writes there.
     pub kind: Kind,
@@ -102,11 +101,8 @@ impl Output<'_> {
                 }
             }
         }
-        let parent = match target.parent() {
-            Some(d) if !d.as_os_str().is_empty() => d,
-            _ => Path::new("."),
-        };
-        let parent = std::fs::canonicalize(parent)
+        let parent = crate::atomic::parent_dir(&target);
+        let parent = std::fs::canonicalize(&parent)
             .with_context(|| format!("{shown}: cannot open its directory {}", parent.display()))?;
         if let Some(run) = run_owning(&target) {
             bail!("{shown} is a file of the run in {} (its config.toml, logs, summary.json, tb/ and checkpoints/ are written by training alone); choose another path", run.display());
@@ -126,11 +122,8 @@ impl Output<'_> {
                 .and_then(|f| f.take(FIRST_LINE).read_to_end(&mut head))
                 .with_context(|| format!("{shown}: cannot read the file already there"))?;
             if !self.overwrite && !self.kind.starts(&head) {
-                bail!(
-                    "{shown} holds {} bytes that are not {}, the kind of file this command writes: refusing to replace it (add --overwrite to replace it anyway)",
-                    stat.len(),
-                    self.kind.name()
-                );
+                let (len, kind) = (stat.len(), self.kind.name());
+                bail!("{shown} holds {len} bytes that are not {kind}, the kind of file this command writes: refusing to replace it (add --overwrite to replace it anyway)");
             }
         }
         Ok(target)
@@ -171,11 +164,10 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let notes = dir.path().join("notes.mp4");
         std::fs::write(&notes, "my notes").unwrap();
-        let out = |overwrite, inputs: &[(&str, &Path)]| {
-            Output { flag: "--video", path: &notes, kind: Kind::Mp4, inputs, overwrite }
-                .check()
-                .map_err(|e| e.to_string())
+        let check = |flag, path: &Path, overwrite, inputs: &[(&str, &Path)]| {
+            Output { flag, path, kind: Kind::Mp4, inputs, overwrite }.check().map_err(|e| e.to_string())
         };
+        let out = |overwrite, inputs: &[(&str, &Path)]| check("--video", &notes, overwrite, inputs);
         let e = out(false, &[]).unwrap_err();
         assert!(
             e.contains("--video")
@@ -199,13 +191,8 @@ mod tests {
             "{e}"
         );
         // A new file is fine; a missing directory is named.
-        let new = dir.path().join("new.mp4");
-        assert!(Output { flag: "--video", path: &new, kind: Kind::Mp4, inputs: &[], overwrite: false }.check().is_ok());
-        let lost = dir.path().join("gone/new.mp4");
-        let e = Output { flag: "--out", path: &lost, kind: Kind::Mp4, inputs: &[], overwrite: false }
-            .check()
-            .unwrap_err()
-            .to_string();
+        assert!(check("--video", &dir.path().join("new.mp4"), false, &[]).is_ok());
+        let e = check("--out", &dir.path().join("gone/new.mp4"), false, &[]).unwrap_err();
         assert!(e.contains("--out") && e.contains("gone"), "{e}");
     }
 }

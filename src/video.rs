@@ -35,13 +35,11 @@ const KEY_FRAME_EVERY_S: f64 = 2.0;
 /// What [`record_episodes`] did.
 #[derive(Clone, Debug, PartialEq)]
 pub struct VideoSummary {
-    /// The file written.
     pub path: PathBuf,
     /// Frames in the video (the sum of each episode's steps + 1).
     pub frames: usize,
     /// Frames per second (1 / dt).
     pub fps: f64,
-    /// Steps of each episode.
     pub steps: Vec<usize>,
     /// Each episode's undiscounted return (over the steps run).
     pub returns: Vec<f64>,
@@ -71,24 +69,16 @@ fn check_size((w, h): (usize, usize)) -> std::result::Result<(), String> {
 /// and unless `overwrite` a file that is not an MP4). Returns the file to replace (a symlink's
 /// target).
 pub fn check_out(out: &Path, inputs: &[(&str, &Path)], overwrite: bool) -> Result<PathBuf> {
-    let ext = out.extension().map(|e| e.to_string_lossy().to_lowercase());
-    match ext.as_deref() {
-        Some("mp4") => {}
-        Some(e) => {
-            bail!(
-                "--video {}: unsupported video format .{e}; the only format is MP4 (H.264): name the file *.mp4",
-                out.display()
-            )
-        }
-        None => {
-            bail!("--video {}: no file extension; the only format is MP4 (H.264): name the file *.mp4", out.display())
-        }
+    let problem = match out.extension().map(|e| e.to_string_lossy().to_lowercase()) {
+        Some(e) if e == "mp4" => None,
+        Some(e) => Some(format!("unsupported video format .{e}")),
+        None => Some("no file extension".to_string()),
+    };
+    if let Some(p) = problem {
+        bail!("--video {}: {p}; the only format is MP4 (H.264): name the file *.mp4", out.display());
     }
     let target = write_target(out).with_context(|| format!("--video {}", out.display()))?;
-    let dir = match target.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
+    let dir = crate::atomic::parent_dir(&target);
     if !dir.is_dir() {
         bail!("--video {}: the directory {} does not exist", out.display(), dir.display());
     }
@@ -111,15 +101,10 @@ pub fn record_episodes(
     if reset_seeds.is_empty() {
         bail!("a video needs at least one episode");
     }
-    // The kind of a file already there is the command's to check (it knows `--overwrite`);
-    // everything else the guard refuses is refused here too.
     let target = check_out(out, &[], true)?;
     check_size(size).map_err(|e| anyhow!(e))?;
     // The built-in MuJoCo tasks are drawn here; a Gymnasium env made for a video draws its own.
-    let mut renderer = match env.draws_frames() {
-        false => Some(Renderer::new(env, size.0, size.1)?),
-        true => None,
-    };
+    let mut renderer = (!env.draws_frames()).then(|| Renderer::new(env, size.0, size.1)).transpose()?;
     let mut encoder = H264::new(size, env.dt())?;
     let (mut steps, mut returns) = (vec![0], vec![0.0]);
     let space = env.action_space().clone();
@@ -173,13 +158,8 @@ pub fn renderable(env: &dyn Env, id: &str) -> Result<()> {
 fn own_frame(env: &dyn Env, size: (usize, usize)) -> Result<Vec<u8>> {
     let (w, h, rgb) = env.rgb_frame().expect("an env that draws its own frames")?;
     if (w, h) != size {
-        bail!(
-            "{} draws {w}x{h} frames (its render() takes no width and height), not --video-size {}x{}: \
-             give --video-size {w}x{h}",
-            env.id(),
-            size.0,
-            size.1
-        );
+        let (id, (sw, sh)) = (env.id(), size);
+        bail!("{id} draws {w}x{h} frames (its render() takes no width and height), not --video-size {sw}x{sh}: give --video-size {w}x{h}");
     }
     Ok(rgb)
 }
@@ -239,19 +219,18 @@ impl H264 {
         let mut sample = vec![];
         for nal in openh264::nal_units(&stream.to_vec()) {
             let nal = strip_start_code(nal);
-            match nal.first().map(|h| h & 0x1f) {
+            // NAL unit types 7 and 8 are the SPS and PPS, kept for the `avcC` box.
+            let param_set = match nal.first().map(|h| h & 0x1f) {
                 None => continue,
-                Some(7) => {
-                    self.sps.get_or_insert_with(|| nal.to_vec());
-                }
-                Some(8) => {
-                    self.pps.get_or_insert_with(|| nal.to_vec());
-                }
+                Some(7) => &mut self.sps,
+                Some(8) => &mut self.pps,
                 Some(_) => {
                     sample.extend_from_slice(&(nal.len() as u32).to_be_bytes());
                     sample.extend_from_slice(nal);
+                    continue;
                 }
-            }
+            };
+            param_set.get_or_insert_with(|| nal.to_vec());
         }
         if sample.is_empty() {
             bail!("the H.264 encoder returned no picture for frame {}", self.samples.len());
