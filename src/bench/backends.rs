@@ -40,76 +40,50 @@ pub struct Candidate {
     pub dot_backend: DotBackend,
 }
 
-fn candidate(name: &str, options: &[(&str, OptionValue)]) -> Candidate {
-    Candidate {
-        name: name.into(),
-        options: options.iter().map(|(n, v)| (n.to_string(), v.clone())).collect(),
-        dot_backend: DotBackend::Xla,
-    }
-}
-
 /// The paths the plugin's XLA carries: its default (Eigen GEMMs in XLA's thunks), oneDNN,
 /// XNNPACK and YNNPACK, each as a whole backend and by fusion type where it has them.
 pub fn candidates() -> Vec<Candidate> {
     use OptionValue::{Bool, Str};
-    let s = |v: &str| Str(v.into());
+    let xla = |name: &str, options| Candidate { name: name.into(), options, dot_backend: DotBackend::Xla };
+    let uses = |library: &str| (format!("xla_cpu_use_{library}"), Bool(true));
+    // The fusion types by their short names: `DOT,ELTWISE` is `LIBRARY_FUSION_TYPE_DOT,LIBRARY_FUSION_TYPE_ELTWISE`.
+    let fusion = |library: &str, types: &str| {
+        let full: Vec<String> = types.split(',').map(|t| format!("LIBRARY_FUSION_TYPE_{t}")).collect();
+        (format!("xla_cpu_experimental_{library}_fusion_type"), Str(full.join(",")))
+    };
+    let max_isa = |isa: &str| vec![("xla_cpu_max_isa".to_string(), Str(isa.into()))];
     vec![
-        candidate("eigen", &[]),
+        xla("eigen", vec![]),
         // Ours, not XLA's: the dots as oneDNN matmuls in typed FFI custom calls (graphs'
         // `onednn.rs`), where XLA's own oneDNN paths never see bf16 operands.
-        Candidate { dot_backend: DotBackend::OneDnn, ..candidate("onednn_custom_call", &[]) },
-        candidate("onednn", &[("xla_cpu_use_onednn", Bool(true))]),
-        candidate(
-            "onednn_fusion_dot",
-            &[
-                ("xla_cpu_use_onednn", Bool(true)),
-                ("xla_cpu_experimental_onednn_fusion_type", s("LIBRARY_FUSION_TYPE_DOT")),
-            ],
-        ),
-        candidate(
-            "onednn_fusion_dot_eltwise",
-            &[
-                ("xla_cpu_use_onednn", Bool(true)),
-                ("xla_cpu_experimental_onednn_fusion_type", s("LIBRARY_FUSION_TYPE_DOT,LIBRARY_FUSION_TYPE_ELTWISE")),
-            ],
-        ),
-        candidate("xnnpack", &[("xla_cpu_use_xnnpack", Bool(true))]),
-        candidate(
-            "xnn_fusion_dot",
-            &[
-                ("xla_cpu_use_xnnpack", Bool(true)),
-                ("xla_cpu_experimental_xnn_fusion_type", s("LIBRARY_FUSION_TYPE_DOT")),
-            ],
-        ),
-        candidate(
-            "xnn_fusion_individual_dot",
-            &[
-                ("xla_cpu_use_xnnpack", Bool(true)),
-                ("xla_cpu_experimental_xnn_fusion_type", s("LIBRARY_FUSION_TYPE_INDIVIDUAL_DOT")),
-            ],
-        ),
-        candidate(
-            "xnn_fusion_dot_eltwise",
-            &[
-                ("xla_cpu_use_xnnpack", Bool(true)),
-                ("xla_cpu_experimental_xnn_fusion_type", s("LIBRARY_FUSION_TYPE_DOT,LIBRARY_FUSION_TYPE_ELTWISE")),
-            ],
-        ),
-        candidate("ynn_fusion_dot", &[("xla_cpu_experimental_ynn_fusion_type", s("LIBRARY_FUSION_TYPE_DOT"))]),
-        candidate(
-            "ynn_fusion_individual_dot",
-            &[("xla_cpu_experimental_ynn_fusion_type", s("LIBRARY_FUSION_TYPE_INDIVIDUAL_DOT"))],
-        ),
-        candidate(
-            "ynn_fusion_dot_eltwise",
-            &[("xla_cpu_experimental_ynn_fusion_type", s("LIBRARY_FUSION_TYPE_DOT,LIBRARY_FUSION_TYPE_ELTWISE"))],
-        ),
+        Candidate { dot_backend: DotBackend::OneDnn, ..xla("onednn_custom_call", vec![]) },
+        xla("onednn", vec![uses("onednn")]),
+        xla("onednn_fusion_dot", vec![uses("onednn"), fusion("onednn", "DOT")]),
+        xla("onednn_fusion_dot_eltwise", vec![uses("onednn"), fusion("onednn", "DOT,ELTWISE")]),
+        xla("xnnpack", vec![uses("xnnpack")]),
+        xla("xnn_fusion_dot", vec![uses("xnnpack"), fusion("xnn", "DOT")]),
+        xla("xnn_fusion_individual_dot", vec![uses("xnnpack"), fusion("xnn", "INDIVIDUAL_DOT")]),
+        xla("xnn_fusion_dot_eltwise", vec![uses("xnnpack"), fusion("xnn", "DOT,ELTWISE")]),
+        xla("ynn_fusion_dot", vec![fusion("ynn", "DOT")]),
+        xla("ynn_fusion_individual_dot", vec![fusion("ynn", "INDIVIDUAL_DOT")]),
+        xla("ynn_fusion_dot_eltwise", vec![fusion("ynn", "DOT,ELTWISE")]),
         // XLA's own codegen capped below the machine's ISA: 512-bit vectors can lower the clock,
         // so 256-bit code is sometimes faster. (The plugin accepts any string here and only
         // logs "Unknown CPU ISA", so these names were checked against its list by hand.)
-        candidate("max_isa_avx2", &[("xla_cpu_max_isa", s("AVX2"))]),
-        candidate("max_isa_avx512", &[("xla_cpu_max_isa", s("AVX512"))]),
+        xla("max_isa_avx2", max_isa("AVX2")),
+        xla("max_isa_avx512", max_isa("AVX512")),
     ]
+}
+
+/// The candidates `only` names (all without it), the default always among them.
+fn chosen(only: Option<&[String]>) -> impl Iterator<Item = Candidate> + '_ {
+    candidates().into_iter().filter(move |c| c.name == "eigen" || only.is_none_or(|o| o.contains(&c.name)))
+}
+
+/// A row's first fields: seeds, candidate, precision and the candidate's options.
+fn row_head(s: usize, c: &Candidate, precision: &str) -> serde_json::Value {
+    serde_json::json!({"seeds": s, "candidate": c.name, "matmul_precision": precision,
+        "options": c.options.iter().map(|(n, v)| format!("{n}={v}")).collect::<Vec<_>>()})
 }
 
 /// The f32 FMA peak of this machine's cores: CPUs x 2 FMA units x the f32 lanes of the widest
@@ -135,13 +109,7 @@ fn f32_peak_gflops_per_s() -> Option<f64> {
 /// The f32 lanes of the widest FMA this process may use.
 fn f32_lanes() -> f64 {
     let cpu = graphs::cpu::visible();
-    if cpu.avx512 {
-        16.0
-    } else if cpu.avx2 {
-        8.0
-    } else {
-        4.0
-    }
+    [(cpu.avx512, 16.0), (cpu.avx2, 8.0)].into_iter().find_map(|(has, lanes)| has.then_some(lanes)).unwrap_or(4.0)
 }
 
 /// A candidate's SAC programs and matmul roofline, traced at `precision` and lowered for
@@ -219,52 +187,36 @@ pub fn bench_backends_isolated(
     for &s in seeds {
         for &precision in precisions {
             let name = precision.name();
-            for c in candidates() {
-                if c.name != "eigen" && only.is_some_and(|o| !o.contains(&c.name)) {
-                    continue;
-                }
+            for c in chosen(only) {
+                let args = format!(
+                    "bench backends --in-process --seeds {s} --iters {iters} --precisions {name} --only {}",
+                    c.name
+                );
                 let out = std::process::Command::new(&exe)
-                    .args([
-                        "bench",
-                        "backends",
-                        "--in-process",
-                        "--seeds",
-                        &s.to_string(),
-                        "--iters",
-                        &iters.to_string(),
-                        "--precisions",
-                        name,
-                        "--only",
-                        &c.name,
-                    ])
+                    .args(args.split(' '))
                     .stdin(std::process::Stdio::null())
                     .output()?;
                 let parsed: Option<serde_json::Value> =
                     out.status.success().then(|| serde_json::from_slice(&out.stdout).ok()).flatten();
-                match parsed {
-                    Some(mut j) => {
-                        let mine = j["rows"]
-                            .as_array()
-                            .into_iter()
-                            .flatten()
-                            .find(|r| r["candidate"] == c.name.as_str())
-                            .cloned();
-                        rows.push(mine.unwrap_or_else(|| serde_json::json!({"seeds": s, "candidate": c.name, "matmul_precision": name, "status": "no row"})));
-                        j["rows"] = serde_json::Value::Null;
-                        header = j;
-                    }
-                    None => {
-                        let stderr = String::from_utf8_lossy(&out.stderr);
-                        let tail: Vec<&str> = stderr
-                            .lines()
-                            .filter(|l| !l.trim_start().starts_with('@') && !l.starts_with("WARNING: All log"))
-                            .collect();
-                        let tail = tail[tail.len().saturating_sub(3)..].join("\n");
-                        rows.push(serde_json::json!({"seeds": s, "candidate": c.name, "matmul_precision": name,
-                            "options": c.options.iter().map(|(n, v)| format!("{n}={v}")).collect::<Vec<_>>(),
-                            "status": "aborted the process", "exit": out.status.to_string(), "error": tail}));
-                    }
-                }
+                let Some(mut j) = parsed else {
+                    let stderr = String::from_utf8_lossy(&out.stderr);
+                    let tail: Vec<&str> = stderr
+                        .lines()
+                        .filter(|l| !l.trim_start().starts_with('@') && !l.starts_with("WARNING: All log"))
+                        .collect();
+                    let mut row = row_head(s, &c, name);
+                    row["status"] = "aborted the process".into();
+                    row["exit"] = out.status.to_string().into();
+                    row["error"] = tail[tail.len().saturating_sub(3)..].join("\n").into();
+                    rows.push(row);
+                    continue;
+                };
+                let mine = j["rows"]
+                    .take()
+                    .as_array()
+                    .and_then(|r| r.iter().find(|r| r["candidate"] == c.name.as_str()).cloned());
+                rows.push(mine.unwrap_or_else(|| serde_json::json!({"seeds": s, "candidate": c.name, "matmul_precision": name, "status": "no row"})));
+                header = j;
             }
         }
     }
@@ -293,13 +245,8 @@ pub fn bench_backends(
                 MatmulPrecision::F32 => f32_after.clone(),
                 MatmulPrecision::Bf16 => three_updates(&mut build(client, s, precision, DotBackend::Xla)?.0)?,
             };
-            for c in candidates() {
-                if c.name != "eigen" && only.is_some_and(|o| !o.contains(&c.name)) {
-                    continue;
-                }
-                let precision_name = precision.name();
-                let mut row = serde_json::json!({"seeds": s, "candidate": c.name, "matmul_precision": precision_name,
-                    "options": c.options.iter().map(|(n, v)| format!("{n}={v}")).collect::<Vec<_>>()});
+            for c in chosen(only) {
+                let mut row = row_head(s, &c, precision.name());
                 let cc = client.with_compile_options(c.options.clone());
                 let (mut cand, roofline) = match build(&cc, s, precision, c.dot_backend) {
                     Ok(x) => x,

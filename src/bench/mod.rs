@@ -94,9 +94,7 @@ fn snapshot(state: &AgentState<DeviceBuffer>) -> Result<backends::Snapshot> {
 /// the same for every seed and are taken from the first group.
 fn grouped_update(client: &Client, agent: &dyn Agent, programs: &Programs, groups: usize) -> Result<UpdateProgram> {
     let seeds = programs.batch_avals.obs.shape[0];
-    if let Some((name, a)) = programs.state_avals.iter().find(|(_, a)| a.shape.first().is_some_and(|&d| d != seeds)) {
-        anyhow::bail!("seed groups: state leaf {name} ({a}) has no leading seed axis of {seeds}");
-    }
+    crate::train::check_seed_axis(&programs.state_avals, seeds)?;
     let bounds = group_rows(seeds, groups);
     let mut present = vec![];
     let program = StepProgram::build_with(
@@ -483,7 +481,7 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
         false => None,
     };
     let _ = std::fs::remove_dir_all(&dir);
-    Ok(serde_json::json!({
+    let mut json = serde_json::json!({
         "bench": "train",
         "algo": cfg.algo.name(),
         "matmul_precision": cfg.matmul_precision.name(),
@@ -499,11 +497,6 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
         "update_ms": round(update_ms, 3),
         "act_ms": round(act_ms, 3),
         "state_schema_round_trip_us": round(schema_us, 1),
-        "bias_eval_ms": round(bias.ms, 1),
-        "bias_eval_env_steps": bias.env_steps,
-        "bias_eval_fraction_at_default_interval": round(bias.fraction, 5),
-        "bias_eval_ms_full_length_episodes_est": round(bias.full_length_ms, 1),
-        "bias_eval_fraction_full_length_est": round(bias.full_length_fraction, 5),
         "compile_s": round(compile_s, 3),
         "seconds_to_first_update": round(first_update_s, 3),
         "peak_rss_mib": crate::train::peak_rss_mib().map(|m| round(m, 1)),
@@ -514,31 +507,22 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
         "reference_gemm": reference.as_ref().map(|r| &r.json),
         "fraction_of_reference_roofline": reference.as_ref().map(|r| round(achieved_gflops / (r.flops / r.best_s / 1e9), 3)),
         "plugin": client.plugin_path().file_name().map(|n| n.to_string_lossy().to_string()),
-    }))
+    });
+    for (key, value) in bias.as_object().expect("an object") {
+        json[key] = value.clone();
+    }
+    Ok(json)
 }
 
-/// The cost of one bias evaluation (`train/bias.rs`) of the trainer's current agent.
-struct BiasCost {
-    /// Best of three timed evaluations, ms.
-    ms: f64,
-    /// Env steps (per seed, the longest) one evaluation ran.
-    env_steps: usize,
-    /// `ms` against the training time between two evaluations at the default `bias_every`:
-    /// bias_every loop steps of `loop_step_ms`.
-    fraction: f64,
-    /// An untrained agent's episodes end early; a trained one's run to the time limit, so an
-    /// evaluation runs ceil(min_pairs / kept per episode) whole episodes. Its cost at this
-    /// evaluation's measured cost per env step (an estimate, not a measurement).
-    full_length_ms: f64,
-    /// `full_length_ms` against the same training time.
-    full_length_fraction: f64,
-}
-
+/// The cost of one bias evaluation (`train/bias.rs`) of the trainer's current agent, as the
+/// `bias_eval_*` fields of `bench train`: the best of three timed evaluations, the env steps (per
+/// seed, the longest) one ran, and that against the training time between two evaluations at the
+/// default `bias_every` (bias_every loop steps of `loop_step_ms`).
 fn bias_cost(
     trainer: &mut crate::train::Trainer,
     cfg: &crate::config::TrainConfig,
     loop_step_ms: f64,
-) -> Result<BiasCost> {
+) -> Result<serde_json::Value> {
     // The first call compiles the bias programs (as start-up compiles): not timed.
     trainer.evaluate_bias()?;
     let (mut ms, mut env_steps) = (f64::MAX, 0);
@@ -550,17 +534,20 @@ fn bias_cost(
     }
     let every = default_config(cfg.algo, &cfg.env).bias_every as f64;
     let between_ms = every * loop_step_ms;
+    // An untrained agent's episodes end early; a trained one's run to the time limit, so an
+    // evaluation runs ceil(min_pairs / kept per episode) whole episodes: their cost at this
+    // evaluation's measured cost per env step (an estimate, not a measurement).
     let episode_steps = envs::make(&cfg.env, &envs::parse_options(&cfg.env_options)?)?.max_episode_steps();
     let kept = cfg.bias_pairs_per_episode.min(episode_steps);
     let full_steps = cfg.bias_min_pairs.div_ceil(kept) * episode_steps;
     let full_length_ms = ms / env_steps.max(1) as f64 * full_steps as f64;
-    Ok(BiasCost {
-        ms,
-        env_steps,
-        fraction: ms / between_ms,
-        full_length_ms,
-        full_length_fraction: full_length_ms / between_ms,
-    })
+    Ok(serde_json::json!({
+        "bias_eval_ms": round(ms, 1),
+        "bias_eval_env_steps": env_steps,
+        "bias_eval_fraction_at_default_interval": round(ms / between_ms, 5),
+        "bias_eval_ms_full_length_episodes_est": round(full_length_ms, 1),
+        "bias_eval_fraction_full_length_est": round(full_length_ms / between_ms, 5),
+    }))
 }
 
 /// A fresh scratch run directory under the system temp dir.

@@ -109,9 +109,14 @@ impl BestActors {
         Ok(true)
     }
 
-    fn record_json(&self) -> Result<String> {
+    /// Puts the actors (their names prefixed with `prefix`) and the record into `ck`.
+    fn fill(&self, ck: &mut Checkpoint<'_>, prefix: &str) -> Result<()> {
+        for (name, (dtype, shape, bytes)) in &self.tensors {
+            ck.insert(format!("{prefix}{name}"), HostTensor::new(*dtype, shape.clone(), bytes.clone())?);
+        }
         let records: Vec<&BestRecord> = self.records.iter().flatten().collect();
-        Ok(serde_json::to_string(&records)?)
+        ck.metadata.insert(BEST.into(), serde_json::to_string(&records)?);
+        Ok(())
     }
 
     /// Adds the record and the actors to the latest checkpoint `ck` (nothing before the first
@@ -120,11 +125,7 @@ impl BestActors {
         if self.tensors.is_empty() {
             return Ok(());
         }
-        for (name, (dtype, shape, bytes)) in &self.tensors {
-            ck.insert(format!("{IN_CHECKPOINT}{name}"), HostTensor::new(*dtype, shape.clone(), bytes.clone())?);
-        }
-        ck.metadata.insert(BEST.into(), self.record_json()?);
-        Ok(())
+        self.fill(ck, IN_CHECKPOINT)
     }
 
     /// The record and actors a checkpoint carries (see [`BestActors::add_to_checkpoint`]), for
@@ -163,10 +164,7 @@ impl BestActors {
     pub fn write(&self, cfg: &TrainConfig, run_dir: &Path) -> Result<()> {
         let step = self.records.iter().flatten().map(|r| r.step).max().unwrap_or(0);
         let mut ck = Checkpoint::new(cfg, step);
-        for (name, (dtype, shape, bytes)) in &self.tensors {
-            ck.insert(format!("{IN_FILE}{name}"), HostTensor::new(*dtype, shape.clone(), bytes.as_slice())?);
-        }
-        ck.metadata.insert(BEST.into(), self.record_json()?);
+        self.fill(&mut ck, IN_FILE)?;
         ck.save_atomic(&best_actors_path(run_dir))
     }
 }

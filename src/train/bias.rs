@@ -18,19 +18,19 @@
 //!
 //! Nothing here draws from a training stream: the env is the bias env, its reset seeds are
 //! [`EpisodeKind::Bias`]'s, the action samples use keys of their own purpose, and the programs
-//! only read the state. A run's training is therefore bitwise the same with this on or off
-//! (tests/integration/bias.rs). Both programs are compiled at start-up. One call of the Q program computes
-//! the estimates of every pair of every seed.
+//! only read the state, so training is bitwise the same with this on or off
+//! (tests/integration/bias.rs). Both programs compile at start-up; one call of the Q program
+//! estimates every pair of every seed.
 //!
 //! Here: the returns, the episode runner, the two programs, the statistics and
-//! [`Trainer::evaluate_bias`]. Not here: `bias.csv` ([`crate::metrics::BiasRow`]), when it
-//! runs (the loop in `mod.rs`).
+//! [`Trainer::evaluate_bias`]. Not here: `bias.csv` ([`crate::metrics::BiasRow`]), when it runs
+//! (the loop in `mod.rs`).
 
-use super::programs::keys;
+use super::programs::{keys, run_on_actor};
 use super::{act, to_f32, Trainer};
 use crate::agents::common::{critic, gaussian_policy_sample, squeeze_axis1};
 use crate::agents::state::GaussianActor;
-use crate::agents::{Actor, AgentState, Dims};
+use crate::agents::{AgentState, Dims};
 use crate::config::TrainConfig;
 use crate::episodes::{episode_seed, run_lockstep, EpisodeKind, Event, Then};
 use crate::metrics::{mean_std, BiasRow};
@@ -50,9 +50,7 @@ const PURPOSE_BIAS: u32 = 0x6269_6173;
 /// otherwise turn small errors into huge ratios.
 const NORMALISER_FLOOR: f64 = 10.0;
 
-// ---------------------------------------------------------------------------------------------
-// Returns
-// ---------------------------------------------------------------------------------------------
+// ---- returns
 
 /// G_t of every step of one episode, computed backwards from its last step:
 /// G_t = r_t + gamma (G_{t+1} - alpha log pi(a_{t+1}|s_{t+1})), with nothing after the last
@@ -78,9 +76,7 @@ pub fn monte_carlo_returns(rewards: &[f64], gamma: f64, entropy: Option<(&[f64],
     returns
 }
 
-// ---------------------------------------------------------------------------------------------
-// Episodes
-// ---------------------------------------------------------------------------------------------
+// ---- episodes
 
 /// One bias episode of one seed, as run.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -168,9 +164,7 @@ where
     Ok(done)
 }
 
-// ---------------------------------------------------------------------------------------------
-// Statistics
-// ---------------------------------------------------------------------------------------------
+// ---- statistics
 
 /// The `bias.csv` row of one seed's evaluation: estimates `q` (and the min over critics
 /// `q_min`) against returns `g`, pair by pair.
@@ -205,9 +199,7 @@ pub fn bias_row(
     }
 }
 
-// ---------------------------------------------------------------------------------------------
-// Programs
-// ---------------------------------------------------------------------------------------------
+// ---- programs
 
 /// The compiled programs of the bias evaluations.
 pub struct BiasPrograms {
@@ -228,43 +220,42 @@ pub fn max_pairs(cfg: &TrainConfig, max_episode_steps: usize) -> usize {
     cfg.bias_min_pairs - 1 + cfg.bias_pairs_per_episode.min(max_episode_steps.max(1))
 }
 
-/// Q(s, a) `[S, P]` of each critic on concat(obs, action) (`common::critic`): a distributional
-/// critic's estimate is its mean atom, a scalar critic's its one output.
-fn critic_estimates(critics: &[Mlp<Tensor>], obs: &Tensor, action: &Tensor) -> Vec<Tensor> {
-    critics.iter().map(|c| critic(c, obs, action).mean(&[2])).collect()
-}
-
-/// Compiles the Q program for critics of these parameter avals on `pairs` pairs per seed. For
-/// TQC/MQC the mean over critics of each critic's mean atom is the mean over all their atoms
-/// (every critic has the same number).
-pub fn compile_q_estimates(
-    client: &Client,
-    critic_avals: &[Mlp<Aval>],
-    dims: Dims,
-    pairs: usize,
-) -> Result<Executable> {
-    let g = Graph::new();
-    let critics: Vec<Mlp<Tensor>> = critic_avals.iter().map(|t| t.map_ref(&mut |a| g.input_aval(a))).collect();
-    let obs = g.input(DType::F32, &[dims.seeds, pairs, dims.obs]);
-    let action = g.input(DType::F32, &[dims.seeds, pairs, dims.act]);
-    let per_critic = critic_estimates(&critics, &obs, &action);
-    let n = per_critic.len();
-    let mean = per_critic.iter().skip(1).fold(per_critic[0].clone(), |acc, q| &acc + q) / n as f64;
-    let mut outputs = vec![mean];
-    if n >= 2 {
-        outputs.push(per_critic.iter().skip(1).fold(per_critic[0].clone(), |acc, q| acc.minimum(q)));
+impl BiasPrograms {
+    /// Compiles the programs for a state of these avals; `stochastic` adds the sample program.
+    pub fn compile(
+        client: &Client,
+        state_avals: &AgentState<Aval>,
+        dims: Dims,
+        pairs: usize,
+        stochastic: bool,
+    ) -> Result<BiasPrograms> {
+        // Q(s, a) `[S, P]` of each critic on concat(obs, action) (`common::critic`): a
+        // distributional critic's estimate is its mean atom, a scalar critic's its one output.
+        // For TQC/MQC the mean over critics of each critic's mean atom is the mean over all
+        // their atoms (every critic has the same number).
+        let g = Graph::new();
+        let critics: Vec<Mlp<Tensor>> =
+            state_avals.critics.iter().map(|c| c.params.map_ref(&mut |a| g.input_aval(a))).collect();
+        let obs = g.input(DType::F32, &[dims.seeds, pairs, dims.obs]);
+        let action = g.input(DType::F32, &[dims.seeds, pairs, dims.act]);
+        let per_critic: Vec<Tensor> = critics.iter().map(|c| critic(c, &obs, &action).mean(&[2])).collect();
+        let n = per_critic.len();
+        let mean = per_critic.iter().skip(1).fold(per_critic[0].clone(), |acc, q| &acc + q) / n as f64;
+        let mut outputs = vec![mean];
+        if n >= 2 {
+            outputs.push(per_critic.iter().skip(1).fold(per_critic[0].clone(), |acc, q| acc.minimum(q)));
+        }
+        g.finish().context("tracing the bias Q program")?;
+        let q = graphs::jit::compile(client, &g, &outputs, &[]).context("compiling the bias Q program")?;
+        let sample =
+            stochastic.then(|| compile_sample_with_log_prob(client, state_avals.actor.params.gaussian(), dims));
+        Ok(BiasPrograms { q, pairs, sample: sample.transpose()? })
     }
-    g.finish().context("tracing the bias Q program")?;
-    graphs::jit::compile(client, &g, &outputs, &[]).context("compiling the bias Q program")
 }
 
 /// Compiles the stochastic actor's sample-with-log-probability program for actor parameters of
 /// these avals.
-pub fn compile_sample_with_log_prob(
-    client: &Client,
-    actor_avals: &GaussianActor<Aval>,
-    dims: Dims,
-) -> Result<Executable> {
+fn compile_sample_with_log_prob(client: &Client, actor_avals: &GaussianActor<Aval>, dims: Dims) -> Result<Executable> {
     let g = Graph::new();
     let actor = actor_avals.map_ref(&mut |a| g.input_aval(a));
     let obs = g.input(DType::F32, &[dims.seeds, dims.obs]);
@@ -275,41 +266,13 @@ pub fn compile_sample_with_log_prob(
     graphs::jit::compile(client, &g, &outputs, &[]).context("compiling the bias sample program")
 }
 
-impl BiasPrograms {
-    /// Compiles the programs for a state of these avals; `stochastic` adds the sample program.
-    pub fn compile(
-        client: &Client,
-        state_avals: &AgentState<Aval>,
-        dims: Dims,
-        pairs: usize,
-        stochastic: bool,
-    ) -> Result<BiasPrograms> {
-        let critic_avals: Vec<Mlp<Aval>> = state_avals.critics.iter().map(|c| c.params.clone()).collect();
-        let q = compile_q_estimates(client, &critic_avals, dims, pairs)?;
-        let sample = stochastic
-            .then(|| compile_sample_with_log_prob(client, state_avals.actor.params.gaussian(), dims))
-            .transpose()?;
-        Ok(BiasPrograms { q, pairs, sample })
-    }
-}
+// ---- the trainer's bias evaluation
 
-// ---------------------------------------------------------------------------------------------
-// The trainer's bias evaluation
-// ---------------------------------------------------------------------------------------------
-
-/// One seed's bias evaluation: its `bias.csv` row and everything it was computed from.
+/// One seed's bias evaluation: its `bias.csv` row and the episodes it ran, with their kept pairs.
 #[derive(Clone, Debug)]
 pub struct BiasEvaluation {
-    /// The row written to `bias.csv`.
     pub row: BiasRow,
-    /// The episodes run, with their kept pairs.
     pub episodes: Vec<BiasEpisode>,
-    /// G_t of the kept pairs, in episode order.
-    pub returns: Vec<f64>,
-    /// Q_t of the kept pairs (mean over critics).
-    pub q: Vec<f64>,
-    /// The min over critics of the kept pairs (two or more critics).
-    pub q_min: Option<Vec<f64>>,
 }
 
 /// Per seed: (mean Q, min Q where computed), each `[pairs of that seed]`.
@@ -421,8 +384,12 @@ impl Trainer {
             let mut policy = |obs: &[Vec<f64>], call: u64| -> Result<(Vec<Vec<f32>>, Vec<f64>)> {
                 match &bias.sample {
                     None => Ok((act(client, &programs.act_det, actor, obs, &zero_key)?, vec![])),
+                    // A sample as the act program draws it, with its log pi `[S]`.
                     Some(sample) => {
-                        sample_with_log_prob(client, sample, actor, obs, &keys(&seeds, PURPOSE_BIAS, base + call))
+                        let out = run_on_actor(client, sample, actor, obs, &keys(&seeds, PURPOSE_BIAS, base + call))?;
+                        let actions = out[0].to_host::<f32>()?;
+                        let log_probs = out[1].to_host::<f32>()?.into_iter().map(f64::from).collect();
+                        Ok((actions.chunks(actions.len() / obs.len()).map(<[f32]>::to_vec).collect(), log_probs))
                     }
                 }
             };
@@ -431,19 +398,18 @@ impl Trainer {
             run_bias_episodes(&mut self.bias_envs, &self.space, keep, min_pairs, reset_seed, &mut policy)
                 .context("bias evaluation")?
         };
-        let obs: Vec<Vec<Vec<f32>>> =
-            episodes.iter().map(|eps| eps.iter().flat_map(|e| e.obs.iter().cloned()).collect()).collect();
-        let actions: Vec<Vec<Vec<f32>>> =
-            episodes.iter().map(|eps| eps.iter().flat_map(|e| e.actions.iter().cloned()).collect()).collect();
-        let (q, q_min) = self.q_estimates(&state, &obs, &actions)?;
+        let pairs = |of: fn(&BiasEpisode) -> &Vec<Vec<f32>>| -> Vec<Vec<Vec<f32>>> {
+            episodes.iter().map(|eps| eps.iter().flat_map(|e| of(e).iter().cloned()).collect()).collect()
+        };
+        let (q, q_min) = self.q_estimates(&state, &pairs(|e| &e.obs), &pairs(|e| &e.actions))?;
         let mut out = vec![];
         for (k, eps) in episodes.into_iter().enumerate() {
             let alpha = alphas.as_ref().map(|a| a[k]);
             let returns: Vec<f64> = eps.iter().flat_map(|e| e.returns(self.cfg.gamma, alpha)).collect();
-            let q_min_k = q_min.as_ref().map(|m| m[k].clone());
-            let row = bias_row(step, seeds[k], eps.len(), alpha, &q[k], q_min_k.as_deref(), &returns);
+            let q_min_k = q_min.as_ref().map(|m| &m[k][..]);
+            let row = bias_row(step, seeds[k], eps.len(), alpha, &q[k], q_min_k, &returns);
             self.log.log_bias(&row)?;
-            out.push(BiasEvaluation { row, episodes: eps, returns, q: q[k].clone(), q_min: q_min_k });
+            out.push(BiasEvaluation { row, episodes: eps });
         }
         Ok(out)
     }
@@ -454,21 +420,6 @@ impl Trainer {
 fn alphas(state: &AgentState<DeviceBuffer>) -> Result<Option<Vec<f64>>> {
     let Some(log_alpha) = &state.log_alpha else { return Ok(None) };
     Ok(Some(log_alpha.params.value.to_host::<f32>()?.into_iter().map(|x| (x as f64).exp()).collect()))
-}
-
-/// Runs the sample program on borrowed actor buffers: actions `[S][act]` and log pi `[S]`.
-fn sample_with_log_prob(
-    client: &Client,
-    exe: &Executable,
-    actor: &Actor<DeviceBuffer>,
-    obs: &[Vec<f64>],
-    key: &[u32],
-) -> Result<(Vec<Vec<f32>>, Vec<f64>)> {
-    let out = super::programs::run_on_actor(client, exe, actor, obs, key)?;
-    let actions = out[0].to_host::<f32>()?;
-    let n = actions.len() / obs.len();
-    let log_probs = out[1].to_host::<f32>()?.into_iter().map(f64::from).collect();
-    Ok((actions.chunks(n).map(|c| c.to_vec()).collect(), log_probs))
 }
 
 #[cfg(test)]

@@ -55,6 +55,14 @@ fn rows_aval(aval: &Aval, rows: &Range<usize>) -> Aval {
     Aval::new(aval.dtype, &shape)
 }
 
+/// Refuses a state with a leaf (but rank 0) whose leading axis is not one of `seeds` seeds.
+pub(crate) fn check_seed_axis(state_avals: &AgentState<Aval>, seeds: usize) -> Result<()> {
+    match state_avals.iter().find(|(_, a)| a.shape.first().is_some_and(|&d| d != seeds)) {
+        Some((name, a)) => anyhow::bail!("seed groups: state leaf {name} ({a}) has no leading seed axis of {seeds}"),
+        None => Ok(()),
+    }
+}
+
 /// The contiguous bounds of `groups` groups of `seeds` seeds, the larger groups last.
 pub(crate) fn group_rows(seeds: usize, groups: usize) -> Vec<Range<usize>> {
     (0..groups).map(|k| k * seeds / groups..(k + 1) * seeds / groups).collect()
@@ -114,9 +122,7 @@ impl SeedGroups {
             dims.seeds
         );
         let state_avals = state.map_ref(&mut |b| b.aval().clone());
-        if let Some((name, a)) = state_avals.iter().find(|(_, a)| a.shape.first().is_some_and(|&d| d != dims.seeds)) {
-            anyhow::bail!("seed groups: state leaf {name} ({a}) has no leading seed axis of {}", dims.seeds);
-        }
+        check_seed_axis(&state_avals, dims.seeds)?;
         let all_rows = group_rows(dims.seeds, count);
         let states = split(client, state, &state_avals, &all_rows)?;
         let mut groups = vec![];

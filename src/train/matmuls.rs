@@ -26,13 +26,6 @@ struct Probe {
     cap: Option<graphs::cpu::Isa>,
 }
 
-impl Probe {
-    /// The probe of a run on XLA's dot, which reads none of it.
-    fn unused() -> Probe {
-        Probe { loaded: Ok(()), bf16_kernel: false, amx: false, cap: None }
-    }
-}
-
 /// A run's resolved matmul settings.
 #[derive(Clone, Debug)]
 pub struct Matmuls {
@@ -47,35 +40,28 @@ impl Matmuls {
     /// For `onednn` this registers its FFI handlers in `client`'s plugin (the programs compiled
     /// after it call them).
     pub fn resolve(cfg: &TrainConfig, client: &Client) -> Matmuls {
-        let m = Matmuls::decide(cfg, client);
+        let m = Matmuls::choose(cfg, || Probe {
+            loaded: client.enable_onednn_dots().map_err(|e| format!("{e:#}")),
+            bf16_kernel: graphs::onednn::bf16_supported(),
+            amx: graphs::onednn::cpu_has_amx(),
+            cap: graphs::cpu::cpu().ok().and_then(|c| c.cap),
+        });
         if let Some(note) = &m.note {
             eprintln!("{note}");
         }
         m
     }
 
-    fn decide(cfg: &TrainConfig, client: &Client) -> Matmuls {
-        if cfg.dot_backend == DotBackend::Xla {
-            return Matmuls::choose(cfg, &Probe::unused());
-        }
-        let loaded = client.enable_onednn_dots().map_err(|e| format!("{e:#}"));
-        let probe = Probe {
-            loaded,
-            bf16_kernel: graphs::onednn::bf16_supported(),
-            amx: graphs::onednn::cpu_has_amx(),
-            cap: graphs::cpu::cpu().ok().and_then(|c| c.cap),
-        };
-        Matmuls::choose(cfg, &probe)
-    }
-
     /// The settings of `cfg` given what the probe found: the decision alone, so that every
     /// branch is tested on any CPU.
-    fn choose(cfg: &TrainConfig, probe: &Probe) -> Matmuls {
+    /// The probe runs only for `onednn`: a run on XLA's dot reads none of it.
+    fn choose(cfg: &TrainConfig, probe: impl FnOnce() -> Probe) -> Matmuls {
         let precision = cfg.matmul_precision;
         let keep = |backend, note| Matmuls { precision, backend, note };
         if cfg.dot_backend == DotBackend::Xla {
             return keep(DotBackend::Xla, None);
         }
+        let probe = probe();
         if let Err(e) = &probe.loaded {
             return keep(DotBackend::Xla, Some(format!("dot_backend = \"onednn\": {e}; the matmuls run on XLA's dot")));
         }
@@ -98,10 +84,7 @@ impl Matmuls {
     /// Run `f` (a trace, a lowering, a compile) with these settings; the previous ones come back
     /// afterwards.
     pub fn apply<R>(&self, f: impl FnOnce() -> R) -> R {
-        let lowering = match self.backend {
-            DotBackend::Xla => Lowering::Xla,
-            DotBackend::Onednn => Lowering::OneDnn,
-        };
+        let lowering = if self.backend == DotBackend::Xla { Lowering::Xla } else { Lowering::OneDnn };
         graphs::prims::with_dot_backend(lowering, || graphs::ops::with_matmul_precision(self.precision.into(), f))
     }
 
@@ -116,10 +99,7 @@ impl Matmuls {
     /// ([`graphs::cpu::describe`]: what the kernels could use), and XLA's thread count and the
     /// CPUs the process was allowed (`graphs::pjrt::threads`).
     pub fn record(&self) -> serde_json::Value {
-        let kernels = match self.backend {
-            DotBackend::Xla => vec![],
-            DotBackend::Onednn => graphs::onednn::implementations_used(),
-        };
+        let kernels = if self.backend == DotBackend::Xla { vec![] } else { graphs::onednn::implementations_used() };
         serde_json::json!({
             "backend": self.backend.name(),
             "onednn_kernels": kernels,
@@ -201,7 +181,7 @@ mod tests {
         ];
         for (precision, p, backend, note) in cases {
             cfg.matmul_precision = precision;
-            let m = Matmuls::choose(&cfg, &p);
+            let m = Matmuls::choose(&cfg, || p.clone());
             assert_eq!(m.backend(), backend, "{precision:?} {p:?}");
             match note {
                 None => assert_eq!(m.note, None, "{precision:?} {p:?}"),
@@ -212,6 +192,6 @@ mod tests {
             }
         }
         cfg.dot_backend = DotBackend::Xla;
-        assert_eq!(Matmuls::choose(&cfg, &probe(false, false, false, None)).backend(), DotBackend::Xla);
+        assert_eq!(Matmuls::choose(&cfg, || probe(false, false, false, None)).backend(), DotBackend::Xla);
     }
 }

@@ -73,8 +73,10 @@ fn network(sizes: &[u64], copies: u64, passes: u64, batch: u64) -> (Bytes, Bytes
 pub struct Estimate {
     pub replay: Bytes,
     pub batch: Bytes,
-    /// Parameters, Adam moments and targets of the actor, critics and protester.
-    pub state: Bytes,
+    /// Parameters, Adam moments and targets of the actor.
+    pub actor_state: Bytes,
+    /// Those of every critic and the protester.
+    pub critics_state: Bytes,
     pub actor_temporaries: Bytes,
     pub critic_temporaries: Bytes,
     /// The whole: the sum of the parts.
@@ -87,40 +89,13 @@ pub struct Estimate {
 
 /// The estimate of `cfg` for an env with observations of `obs` and actions of `act` values.
 pub fn estimate(cfg: &TrainConfig, obs: usize, act: usize) -> Estimate {
-    let p = parts(cfg, obs, act);
-    let total = p.total();
-    let field = blame(cfg, obs, act, total).unwrap_or_else(|| largest_part_field(cfg, &p));
-    Estimate {
-        replay: p.replay,
-        batch: p.batch,
-        state: add(p.actor_state, p.critics_state),
-        actor_temporaries: p.actor_temporaries,
-        critic_temporaries: p.critic_temporaries,
-        total,
-        field,
-    }
+    let mut e = parts(cfg, obs, act);
+    e.field = blame(cfg, obs, act, e.total).unwrap_or_else(|| largest_part_field(cfg, &e));
+    e
 }
 
-/// The parts of the estimate, in bytes for all seeds, with the state split by network.
-struct Parts {
-    replay: Bytes,
-    batch: Bytes,
-    actor_state: Bytes,
-    /// Every critic's and the protester's.
-    critics_state: Bytes,
-    actor_temporaries: Bytes,
-    critic_temporaries: Bytes,
-}
-
-impl Parts {
-    fn total(&self) -> Bytes {
-        [self.replay, self.batch, self.actor_state, self.critics_state, self.actor_temporaries, self.critic_temporaries]
-            .into_iter()
-            .fold(Some(0), add)
-    }
-}
-
-fn parts(cfg: &TrainConfig, obs: usize, act: usize) -> Parts {
+/// The estimate's parts and total (its `field` left empty).
+fn parts(cfg: &TrainConfig, obs: usize, act: usize) -> Estimate {
     let seeds = cfg.seeds.len() as u64;
     let batch = cfg.batch_size as u64;
     let transition =
@@ -143,14 +118,20 @@ fn parts(cfg: &TrainConfig, obs: usize, act: usize) -> Parts {
         critics_state = add(critics_state, s);
         critics_tmp = add(critics_tmp, t);
     }
-    Parts {
+    let mut e = Estimate {
         replay: per_seed(mul(transition, cfg.buffer_size as u64)),
         batch: per_seed(mul(mul(transition, batch), 2)),
         actor_state: per_seed(actor_state),
         critics_state: per_seed(critics_state),
         actor_temporaries: per_seed(actor_tmp),
         critic_temporaries: per_seed(critics_tmp),
-    }
+        total: None,
+        field: ("", String::new()),
+    };
+    e.total = [e.replay, e.batch, e.actor_state, e.critics_state, e.actor_temporaries, e.critic_temporaries]
+        .into_iter()
+        .fold(Some(0), add);
+    e
 }
 
 /// An overflowed size is larger than any that fits.
@@ -163,22 +144,21 @@ fn key(b: Bytes) -> u128 {
 /// off its default in a way that costs memory.
 fn blame(cfg: &TrainConfig, obs: usize, act: usize, total: Bytes) -> Option<(&'static str, String)> {
     let paper = crate::config::default_config(cfg.algo, &cfg.env);
-    let widths = |h: &[usize]| format!("{h:?}");
-    type Reset<'a> = Box<dyn Fn(&mut TrainConfig) + 'a>;
-    let resets: [(&'static str, String, Reset<'_>); 7] = [
-        ("buffer_size", cfg.buffer_size.to_string(), Box::new(|c| c.buffer_size = paper.buffer_size)),
-        ("batch_size", cfg.batch_size.to_string(), Box::new(|c| c.batch_size = paper.batch_size)),
-        ("n_critics", cfg.n_critics.to_string(), Box::new(|c| c.n_critics = paper.n_critics)),
-        ("n_quantiles", cfg.n_quantiles.to_string(), Box::new(|c| c.n_quantiles = paper.n_quantiles)),
-        ("actor_hidden", widths(&cfg.actor_hidden), Box::new(|c| c.actor_hidden = paper.actor_hidden.clone())),
-        ("critic_hidden", widths(&cfg.critic_hidden), Box::new(|c| c.critic_hidden = paper.critic_hidden.clone())),
-        ("seeds", format!("{:?}", cfg.seeds), Box::new(|c| c.seeds.truncate(1))),
+    type Reset = fn(&mut TrainConfig, &TrainConfig);
+    let resets: [(&'static str, String, Reset); 7] = [
+        ("buffer_size", cfg.buffer_size.to_string(), |c, p| c.buffer_size = p.buffer_size),
+        ("batch_size", cfg.batch_size.to_string(), |c, p| c.batch_size = p.batch_size),
+        ("n_critics", cfg.n_critics.to_string(), |c, p| c.n_critics = p.n_critics),
+        ("n_quantiles", cfg.n_quantiles.to_string(), |c, p| c.n_quantiles = p.n_quantiles),
+        ("actor_hidden", format!("{:?}", cfg.actor_hidden), |c, p| c.actor_hidden = p.actor_hidden.clone()),
+        ("critic_hidden", format!("{:?}", cfg.critic_hidden), |c, p| c.critic_hidden = p.critic_hidden.clone()),
+        ("seeds", format!("{:?}", cfg.seeds), |c, _| c.seeds.truncate(1)),
     ];
     let mut best: Option<(u128, &'static str, String)> = None;
     for (name, value, reset) in resets {
         let mut c = cfg.clone();
-        reset(&mut c);
-        let saved = key(total).saturating_sub(key(parts(&c, obs, act).total()));
+        reset(&mut c, &paper);
+        let saved = key(total).saturating_sub(key(parts(&c, obs, act).total));
         if saved > 0 && best.as_ref().is_none_or(|b| saved > b.0) {
             best = Some((saved, name, value));
         }
@@ -188,20 +168,19 @@ fn blame(cfg: &TrainConfig, obs: usize, act: usize, total: Bytes) -> Option<(&'s
 
 /// The field behind the largest part (replay, batch, actor state, critics' state, actor and
 /// critic temporaries, in that order), for a config at its defaults that still does not fit.
-fn largest_part_field(cfg: &TrainConfig, p: &Parts) -> (&'static str, String) {
-    let widths = |h: &[usize]| format!("{h:?}");
+fn largest_part_field(cfg: &TrainConfig, p: &Estimate) -> (&'static str, String) {
     let temporaries_field = |hidden: &'static str, h: &[usize]| {
         if cfg.batch_size >= h.iter().copied().max().unwrap_or(0) {
             ("batch_size", cfg.batch_size.to_string())
         } else {
-            (hidden, widths(h))
+            (hidden, format!("{h:?}"))
         }
     };
     let parts = [
         (key(p.replay), ("buffer_size", cfg.buffer_size.to_string())),
         (key(p.batch), ("batch_size", cfg.batch_size.to_string())),
-        (key(p.actor_state), ("actor_hidden", widths(&cfg.actor_hidden))),
-        (key(p.critics_state), ("critic_hidden", widths(&cfg.critic_hidden))),
+        (key(p.actor_state), ("actor_hidden", format!("{:?}", cfg.actor_hidden))),
+        (key(p.critics_state), ("critic_hidden", format!("{:?}", cfg.critic_hidden))),
         (key(p.actor_temporaries), temporaries_field("actor_hidden", &cfg.actor_hidden)),
         (key(p.critic_temporaries), temporaries_field("critic_hidden", &cfg.critic_hidden)),
     ];
@@ -222,11 +201,7 @@ pub fn available() -> Option<Available> {
         let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
         Some(Available { bytes: kib.saturating_mul(1024), source: "MemAvailable in /proc/meminfo" })
     });
-    let cgroup = cgroup_room();
-    match (meminfo, cgroup) {
-        (Some(m), Some(c)) => Some(if c.bytes < m.bytes { c } else { m }),
-        (m, c) => m.or(c),
-    }
+    [meminfo, cgroup_room()].into_iter().flatten().min_by_key(|a| a.bytes)
 }
 
 /// The cgroup's limit minus its usage not counting inactive file cache (v2, then v1).
@@ -234,36 +209,24 @@ fn cgroup_room() -> Option<Available> {
     let read = |p: &str| std::fs::read_to_string(p).ok();
     let num = |p: &str| read(p)?.trim().parse::<u64>().ok();
     let stat = |p: &str, key: &str| {
-        read(p)?.lines().find_map(|l| {
-            let (k, v) = l.split_once(' ')?;
-            (k == key).then(|| v.trim().parse::<u64>().ok()).flatten()
-        })
+        read(p)?.lines().find_map(|l| l.strip_prefix(key)?.strip_prefix(' ')?.trim().parse::<u64>().ok())
     };
-    let room = |limit: u64, usage: u64, inactive: Option<u64>| {
-        limit.saturating_sub(usage.saturating_sub(inactive.unwrap_or(0)))
+    let room = |limit: u64, usage: u64, inactive: Option<u64>, source| Available {
+        bytes: limit.saturating_sub(usage.saturating_sub(inactive.unwrap_or(0))),
+        source,
     };
     // v2: "max" (no limit) does not parse, which is what it means here.
     if let (Some(limit), Some(usage)) = (num("/sys/fs/cgroup/memory.max"), num("/sys/fs/cgroup/memory.current")) {
         let inactive = stat("/sys/fs/cgroup/memory.stat", "inactive_file");
-        return Some(Available {
-            bytes: room(limit, usage, inactive),
-            source: "the cgroup's memory.max less memory.current",
-        });
+        return Some(room(limit, usage, inactive, "the cgroup's memory.max less memory.current"));
     }
     let v1 = "/sys/fs/cgroup/memory";
-    if let (Some(limit), Some(usage)) =
-        (num(&format!("{v1}/memory.limit_in_bytes")), num(&format!("{v1}/memory.usage_in_bytes")))
-    {
-        // v1 writes "no limit" as a huge number near i64::MAX.
-        if limit < 1 << 60 {
-            let inactive = stat(&format!("{v1}/memory.stat"), "total_inactive_file");
-            return Some(Available {
-                bytes: room(limit, usage, inactive),
-                source: "the cgroup's memory.limit_in_bytes less its usage",
-            });
-        }
-    }
-    None
+    let (limit, usage) = (num(&format!("{v1}/memory.limit_in_bytes"))?, num(&format!("{v1}/memory.usage_in_bytes"))?);
+    // v1 writes "no limit" as a huge number near i64::MAX.
+    (limit < 1 << 60).then(|| {
+        let inactive = stat(&format!("{v1}/memory.stat"), "total_inactive_file");
+        room(limit, usage, inactive, "the cgroup's memory.limit_in_bytes less its usage")
+    })
 }
 
 /// Bytes in binary units, three significant digits: `108 MiB`, `1.50 TiB`.
@@ -305,7 +268,7 @@ pub fn check(cfg: &TrainConfig, obs: usize, act: usize, available: Option<Availa
         cfg.buffer_size,
         bytes_per_transition(obs, act),
         cfg.env,
-        show(e.state),
+        show(add(e.actor_state, e.critics_state)),
         show(add(e.actor_temporaries, e.critic_temporaries)),
         show(e.actor_temporaries),
         show(e.critic_temporaries),
@@ -332,7 +295,7 @@ mod tests {
         assert_eq!(e.replay, Some(1_000_000 * 108));
         let actor = (11 * 256 + 256) + (256 * 256 + 256) + (256 * 6 + 6);
         let critic = (14 * 256 + 256) + (256 * 256 + 256) + (256 + 1);
-        assert_eq!(e.state, Some(4 * (3 * actor + 2 * 4 * critic)));
+        assert_eq!(add(e.actor_state, e.critics_state), Some(4 * (3 * actor + 2 * 4 * critic)));
         let actor_tmp = 4 * actor + 256 * 3 * 2 * 4 * (11 + 256 + 256 + 6);
         assert_eq!(e.actor_temporaries, Some(actor_tmp));
         assert_eq!(e.batch, Some(2 * 256 * 108));

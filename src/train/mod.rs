@@ -5,31 +5,25 @@
 //!
 //! Determinism: every random stream of seed k derives from seed k alone — network init, the
 //! update key, replay sampling, exploration, and the reset seed of every episode (episode i of
-//! seed k resets with `episode_seed(k, i)`, a fresh seeded reset per episode instead of one
-//! seeded stream: the same distributions, and it makes an episode replayable). So seed k of a
-//! multi-seed run follows the single-seed run of seed k up to float reassociation, and a
-//! resumed run continues exactly: the checkpoint holds the device state, the replay, the host
-//! RNG states and the current episode's actions, from which each env's state is rebuilt by
-//! replaying them from the episode's seeded reset (and checked against the stored observation).
+//! seed k resets with `episode_seed(k, i)`: the same distributions as one seeded stream, and an
+//! episode is replayable). So seed k of a multi-seed run follows the single-seed run of seed k
+//! up to float reassociation, and a resumed run continues exactly: the checkpoint holds the
+//! device state, the replay, the host RNG states and the current episode's actions, replayed
+//! from the episode's seeded reset to rebuild each env (checked against the stored observation).
 //!
-//! A run directory is used by one trainer at a time (`rundir.rs`: the lock, stale temporary
-//! files, atomic writes), and a stop signal ends the loop cleanly (`signals.rs`). Resuming
-//! decides between four cases: no checkpoint yet (the run starts from step 0 with its
+//! One trainer at a time uses a run directory (`rundir.rs`), and a stop signal ends the loop
+//! cleanly (`signals.rs`). A resume finds no checkpoint yet (the run starts from step 0 with its
 //! `config.toml`), a checkpoint whose config differs from `config.toml` (refused, listing the
-//! fields), a finished run with no larger `steps` (nothing to do), and the ordinary case, which
-//! may start inside an update phase: a stop signal is honoured between updates, and the resumed
-//! loop first runs the updates that phase still owes (`updates_due_by`), then its step's
-//! schedule, as the uninterrupted run had them.
+//! fields), a finished run with no larger `steps` (nothing to do), or the ordinary case, which may
+//! start inside an update phase (a stop is honoured between updates): the resumed loop first runs
+//! the updates that phase still owes (`updates_due_by`), then its step's schedule.
 //!
-//! Here: the [`Trainer`] and its loop (act, step, update, log, evaluate). Opening a new or
-//! resumed run and the checkpoint round trip are in `open.rs`, the agent's state and the
-//! updates that run on it (one batched program set, or the seed groups: G single-threaded
-//! update programs on threads of their own, `seed_groups` >= 2, `groups.rs`) in `updater.rs`,
-//! the compiled programs in `programs.rs`, the host progress in `progress.rs`, the progress bar
-//! and lines in `bar.rs`, the bias evaluations in `bias.rs`, the matmul settings every
-//! program compiles with (`matmul_precision`, `dot_backend`) in `matmuls.rs`. Not here: the
-//! algorithms (`agents/`), the file formats (`checkpoint.rs`, `metrics.rs`, `tensorboard.rs`),
-//! the replay (`replay.rs`). Next to read: `agents/mod.rs`.
+//! Here: the [`Trainer`] and its loop. Elsewhere: opening a run and the checkpoint round trip
+//! (`open.rs`), the state and its updates, batched or in seed groups (`updater.rs`, `groups.rs`),
+//! the programs (`programs.rs`), host progress (`progress.rs`), the bar (`bar.rs`), bias
+//! evaluations (`bias.rs`), the matmul settings (`matmuls.rs`); the algorithms (`agents/`), the
+//! file formats (`checkpoint.rs`, `metrics.rs`, `tensorboard.rs`), the replay (`replay.rs`).
+//! Next to read: `agents/mod.rs`.
 
 use crate::agents::{Batch, Dims, UpdateMetrics};
 use crate::config::TrainConfig;
@@ -62,7 +56,7 @@ mod updater;
 pub use bar::{end_of_run, Session, PROGRESS_EVERY_S};
 use best::BestActors;
 use bias::BiasPrograms;
-pub(crate) use groups::{group_rows, SINGLE_THREADED};
+pub(crate) use groups::{check_seed_axis, group_rows, SINGLE_THREADED};
 pub use matmuls::Matmuls;
 use packed::PackedMetrics;
 pub use preflight::{preflight, preflight_within};
@@ -84,12 +78,11 @@ pub(super) fn to_f32(v: &[f64]) -> Vec<f32> {
 pub struct Trainer {
     cfg: TrainConfig,
     client: Client,
-    /// The matmul settings all of the run's programs compile with.
     matmuls: Matmuls,
     dims: Dims,
     /// The programs that read the state of all seeds: acting for evaluations, and its avals.
     programs: Programs,
-    /// The agents' state and the programs that update it and explore with it (`updater.rs`).
+    /// The agents' state and the programs that update it and explore with it.
     updater: Updater,
     envs: VecEnv,
     eval_envs: Vec<Box<dyn Env + Send>>,
@@ -114,11 +107,9 @@ pub struct Trainer {
     /// When the current [`Trainer::run_until`] started its loop.
     loop_start: Option<Instant>,
     last_returns: Vec<Option<f64>>,
-    /// Every seed's best actor so far (`best.rs`).
     best: BestActors,
-    /// What ran in each session of the run, this one's included (`sessions.rs`).
+    /// What ran in each session of the run, this one's included.
     sessions: sessions::Sessions,
-    /// Held while this trainer exists.
     _lock: RunDirLock,
     /// Resumed from the run's final checkpoint with no larger `steps`: running changes nothing.
     finished: bool,
@@ -133,7 +124,6 @@ pub struct Trainer {
 }
 
 impl Trainer {
-    /// The resolved configuration.
     pub fn config(&self) -> &TrainConfig {
         &self.cfg
     }
@@ -148,7 +138,6 @@ impl Trainer {
         self.p.n_updates
     }
 
-    /// The run directory.
     pub fn dir(&self) -> &Path {
         &self.dir
     }
@@ -176,17 +165,14 @@ impl Trainer {
         self.updater.act(&self.client, obs, key)
     }
 
-    /// The matmul settings the run's programs compiled with.
     pub fn matmuls(&self) -> &Matmuls {
         &self.matmuls
     }
 
-    /// The PJRT client.
     pub fn client(&self) -> &Client {
         &self.client
     }
 
-    /// The compiled programs.
     pub fn programs(&self) -> &Programs {
         &self.programs
     }
@@ -386,7 +372,7 @@ impl Trainer {
     /// missing `summary.json`, from a kill just after the final checkpoint).
     pub fn run_until(&mut self, stop: u64) -> Result<Summary> {
         if self.finished {
-            return self.finished_summary();
+            return summary::of_finished_run(self);
         }
         self.open_tensorboard()?;
         let total = self.cfg.steps;
@@ -490,7 +476,7 @@ impl Trainer {
             eprintln!("warning: {compiles} XLA compilations happened inside the training loop");
         }
         (self.loop_wall_s, self.loop_start) = (self.loop_wall(), None);
-        self.write_summary(&summary)?;
+        summary::write(&self.dir, &summary)?;
         Ok(summary)
     }
 
@@ -513,23 +499,6 @@ impl Trainer {
             TensorBoard::prepare(&dir, &self.cfg.seeds, self.p.step)?;
         }
         Ok(())
-    }
-
-    fn write_summary(&self, summary: &Summary) -> Result<()> {
-        summary::write(&self.dir, summary)
-    }
-
-    /// The summary of a finished run ([`summary::of_finished_run`]).
-    fn finished_summary(&self) -> Result<Summary> {
-        summary::of_finished_run(
-            &self.dir,
-            &self.cfg,
-            self.p.step,
-            self.p.n_updates,
-            self.startup_compiles,
-            self.programs.compile_s,
-            self.sessions.up_to(self.p.step),
-        )
     }
 }
 

@@ -32,15 +32,12 @@ impl Trainer {
         // Checked before creating anything, so a refused directory is left as it was, and again
         // under the lock, against a trainer that started at the same moment.
         let refuse = || -> Result<()> {
+            let d = dir.display();
             if dir.join("config.toml").exists() {
-                bail!(
-                    "{} already holds a run (config.toml exists): resume it with --resume {}, or choose another --out",
-                    dir.display(),
-                    dir.display()
-                );
+                bail!("{d} already holds a run (config.toml exists): resume it with --resume {d}, or choose another --out");
             }
             if let Some(f) = rundir::existing_output(dir) {
-                bail!("{} holds {f} but no config.toml, so it is not a run directory, and a run would overwrite that file: choose another --out", dir.display());
+                bail!("{d} holds {f} but no config.toml, so it is not a run directory, and a run would overwrite that file: choose another --out");
             }
             Ok(())
         };
@@ -57,17 +54,13 @@ impl Trainer {
             crate::atomic::write_atomic(&dir.join("config.toml"), toml.as_bytes())?;
             Ok(lock)
         })();
-        let lock = match started {
-            Ok(lock) => lock,
-            Err(e) => {
-                // Refused before the run existed (no config.toml): nothing of it is left. But a
-                // directory another trainer holds is that trainer's.
-                if !e.is::<rundir::InUse>() && !dir.join("config.toml").exists() {
-                    created.remove();
-                }
-                return Err(e);
+        let lock = started.inspect_err(|e| {
+            // Refused before the run existed (no config.toml): nothing of it is left. But a
+            // directory another trainer holds is that trainer's.
+            if !e.is::<rundir::InUse>() && !dir.join("config.toml").exists() {
+                created.remove();
             }
-        };
+        })?;
         warn_if_no_updates(&cfg);
         let log = RunLog::create(dir)?;
         Trainer::assemble(cfg, dir, lock, log, None)
@@ -78,25 +71,22 @@ impl Trainer {
     /// one) the run starts from step 0 with its `config.toml`. A finished run with no larger
     /// `steps` gives a trainer whose [`Trainer::run`] changes nothing.
     pub fn resume(dir: &Path, steps: Option<u64>) -> Result<Trainer> {
-        let run_cfg_path = dir.join("config.toml");
+        let (run_cfg_path, path) = (dir.join("config.toml"), dir.join("checkpoints").join("latest.safetensors"));
+        let (d, cfg_path, ck_path) = (dir.display(), run_cfg_path.display(), path.display());
         if !run_cfg_path.is_file() {
-            bail!("cannot resume {}: it holds no run ({} is missing)", dir.display(), run_cfg_path.display());
+            bail!("cannot resume {d}: it holds no run ({cfg_path} is missing)");
         }
         let lock = rundir::lock(dir)?;
         remove_stale_temp_files(dir)?;
         let text = std::fs::read_to_string(&run_cfg_path)
-            .with_context(|| format!("cannot resume {}: cannot read {}", dir.display(), run_cfg_path.display()))?;
-        let run_cfg = TrainConfig::from_toml_str(&text).with_context(|| format!("{}", run_cfg_path.display()))?;
+            .with_context(|| format!("cannot resume {d}: cannot read {cfg_path}"))?;
+        let run_cfg = TrainConfig::from_toml_str(&text).with_context(|| cfg_path.to_string())?;
         let write_run_cfg =
             |cfg: &TrainConfig| crate::atomic::write_atomic(&run_cfg_path, cfg.to_toml_string()?.as_bytes());
-        let path = dir.join("checkpoints").join("latest.safetensors");
         if !path.exists() {
-            let mut cfg = run_cfg.clone();
-            if let Some(s) = steps {
-                cfg.steps = s;
-            }
-            super::preflight(&cfg).with_context(|| format!("{}", run_cfg_path.display()))?;
-            eprintln!("{} has no checkpoint yet (it stopped before its first one): starting its run from step 0 with its config.toml", dir.display());
+            let cfg = TrainConfig { steps: steps.unwrap_or(run_cfg.steps), ..run_cfg.clone() };
+            super::preflight(&cfg).with_context(|| cfg_path.to_string())?;
+            eprintln!("{d} has no checkpoint yet (it stopped before its first one): starting its run from step 0 with its config.toml");
             warn_if_no_updates(&cfg);
             if cfg != run_cfg {
                 write_run_cfg(&cfg)?;
@@ -105,17 +95,14 @@ impl Trainer {
             remove_best_actors(dir)?;
             return Trainer::assemble(cfg, dir, lock, log, None);
         }
-        let mut ck = Checkpoint::load(&path).with_context(|| format!("cannot resume {}", dir.display()))?;
+        let mut ck = Checkpoint::load(&path).with_context(|| format!("cannot resume {d}"))?;
         let mut cfg = ck.config()?;
         // `steps` is the one field a run changes: `--resume --steps N` records N in config.toml
         // before the next checkpoint carries it.
         let diffs = rundir::config_differences(&cfg, &run_cfg, &["steps"]);
         if !diffs.is_empty() {
             bail!(
-                "{} does not belong to the run in {}: its config differs from {}:\n  {}",
-                path.display(),
-                dir.display(),
-                run_cfg_path.display(),
+                "{ck_path} does not belong to the run in {d}: its config differs from {cfg_path}:\n  {}",
                 diffs.join("\n  ")
             );
         }
@@ -129,13 +116,9 @@ impl Trainer {
         if target < step || (target == step && !was_finished && !mid_phase) {
             let given = match steps {
                 Some(s) => format!("--steps {s}"),
-                None => format!("steps = {target} in {}", run_cfg_path.display()),
+                None => format!("steps = {target} in {cfg_path}"),
             };
-            bail!(
-                "cannot resume {}: {given} is not above the run's current step {step} (its checkpoint {})",
-                dir.display(),
-                path.display()
-            );
+            bail!("cannot resume {d}: {given} is not above the run's current step {step} (its checkpoint {ck_path})");
         }
         cfg.steps = target;
         super::preflight(&cfg)?;
@@ -150,8 +133,8 @@ impl Trainer {
         };
         let mut t = Trainer::assemble(cfg, dir, lock, log, Some(&mut ck))?;
         t.restore(&mut ck)?;
-        t.best = BestActors::from_checkpoint(&ck, &t.cfg.seeds)
-            .with_context(|| format!("cannot resume {}: {}", dir.display(), path.display()))?;
+        t.best =
+            BestActors::from_checkpoint(&ck, &t.cfg.seeds).with_context(|| format!("cannot resume {d}: {ck_path}"))?;
         if !finished {
             // The file may hold actors of evaluations after this checkpoint, which the resumed
             // run redoes: it is rewritten from the checkpoint's record.
@@ -249,31 +232,22 @@ impl Trainer {
 
     // ---- checkpoints
 
-    /// The checkpoint of the current state (device state, replay, host progress).
-    pub fn checkpoint(&self) -> Result<Checkpoint<'_>> {
+    /// Write `checkpoints/latest.safetensors` (device state, replay, host progress, best actors)
+    /// atomically, then its `loop_usage.json`.
+    pub fn save_checkpoint(&self) -> Result<()> {
         let mut ck = Checkpoint::new(&self.cfg, self.p.step);
         for (name, buf) in self.state()?.iter() {
             let a = buf.aval();
             ck.insert(format!("state.{name}"), HostTensor::new(a.dtype, a.shape.clone(), buf.to_host_bytes()?)?);
         }
-        for (name, t) in self.replay.to_tensors() {
-            ck.insert(name, t);
-        }
-        for (name, t) in self.p.to_tensors(self.dims.act) {
+        for (name, t) in self.replay.to_tensors().into_iter().chain(self.p.to_tensors(self.dims.act)) {
             ck.insert(name, t);
         }
         self.best.add_to_checkpoint(&mut ck)?;
-        Ok(ck)
-    }
-
-    /// Write `checkpoints/latest.safetensors` atomically, then its `loop_usage.json`.
-    pub fn save_checkpoint(&self) -> Result<PathBuf> {
-        let path = self.dir.join("checkpoints").join("latest.safetensors");
-        self.checkpoint()?.save_atomic(&path)?;
+        ck.save_atomic(&self.dir.join("checkpoints").join("latest.safetensors"))?;
         let usage = serde_json::json!({"step": self.p.step, "loop_wall_s": self.loop_wall(),
             "sessions": self.sessions.up_to(self.p.step)});
-        crate::atomic::write_atomic(&self.dir.join("checkpoints").join(LOOP_USAGE), usage.to_string().as_bytes())?;
-        Ok(path)
+        crate::atomic::write_atomic(&self.dir.join("checkpoints").join(LOOP_USAGE), usage.to_string().as_bytes())
     }
 
     /// The loop seconds `checkpoints/loop_usage.json` records for the checkpoint at `step`:

@@ -1,8 +1,7 @@
 //! The compiled programs of one agent: init (run once for the initial state), the update
-//! variants with their packed metrics, and the act programs, plus the calls that run them from
-//! the host: a [`Learner`] is one set of update programs with the state they run on (all seeds
-//! of a batched run, or one seed group's). Everything is compiled at start-up;
-//! nothing here compiles inside the loop.
+//! variants with their packed metrics, and the act programs, all compiled at start-up, plus the
+//! calls that run them from the host: a [`Learner`] is one set of update programs with the
+//! state they run on (all seeds of a batched run, or one seed group's).
 
 use super::packed::PackedMetrics;
 use crate::agents::{Actor, Agent, AgentState, Batch, Dims, Noise};
@@ -43,17 +42,12 @@ pub struct UpdateVariants {
 }
 
 impl UpdateVariants {
-    /// Whether update `n` (1-based) runs critic-only: all but every `policy_delay`-th, where
-    /// there is a critic-only variant.
-    pub fn critic_only(&self, n: u64) -> bool {
-        self.update_critic.as_ref().is_some_and(|(_, delay)| !n.is_multiple_of(*delay as u64))
-    }
-
-    /// The variant to run.
-    pub fn pick(&self, critic_only: bool) -> &UpdateProgram {
-        match (&self.update_critic, critic_only) {
-            (Some((p, _)), true) => p,
-            _ => &self.update,
+    /// The variant that runs update `n` (1-based), and whether it is the critic-only one: all
+    /// but every `policy_delay`-th update, where there is a critic-only variant.
+    pub fn pick(&self, n: u64) -> (bool, &UpdateProgram) {
+        match &self.update_critic {
+            Some((p, delay)) if !n.is_multiple_of(*delay as u64) => (true, p),
+            _ => (false, &self.update),
         }
     }
 }
@@ -115,8 +109,7 @@ pub(crate) fn traced_update(
 fn compile_update(
     client: &Client,
     agent: &dyn Agent,
-    state_avals: &AgentState<Aval>,
-    batch_avals: &Batch<Aval>,
+    (state_avals, batch_avals): (&AgentState<Aval>, &Batch<Aval>),
     policy_step: bool,
     options: &[(&str, bool)],
 ) -> Result<UpdateProgram> {
@@ -128,22 +121,6 @@ fn compile_update(
     })
     .with_context(|| format!("compiling the update program (policy_step = {policy_step})"))?;
     Ok(UpdateProgram { program, present: present.into() })
-}
-
-/// Compile the update variants of `agent` with per-executable XLA `options`.
-pub(super) fn compile_update_variants(
-    client: &Client,
-    agent: &dyn Agent,
-    state_avals: &AgentState<Aval>,
-    batch_avals: &Batch<Aval>,
-    options: &[(&str, bool)],
-) -> Result<UpdateVariants> {
-    let update = compile_update(client, agent, state_avals, batch_avals, true, options)?;
-    let delay = agent.policy_delay();
-    let update_critic = (delay > 1)
-        .then(|| compile_update(client, agent, state_avals, batch_avals, false, options).map(|p| (p, delay)))
-        .transpose()?;
-    Ok(UpdateVariants { update, update_critic })
 }
 
 /// Compile an act program of `agent` for `seeds` observations of width `obs`, reading the actor
@@ -206,8 +183,13 @@ impl Learner {
         options: &[(&str, bool)],
     ) -> Result<Learner> {
         let state_avals = state.map_ref(&mut |b| b.aval().clone());
-        let variants = compile_update_variants(client, agent, &state_avals, &Batch::avals(dims), options)?;
-        Ok(Learner::new(variants, dims, state))
+        let avals = (&state_avals, &Batch::avals(dims));
+        let update = compile_update(client, agent, avals, true, options)?;
+        let delay = agent.policy_delay();
+        let update_critic = (delay > 1)
+            .then(|| compile_update(client, agent, avals, false, options).map(|p| (p, delay)))
+            .transpose()?;
+        Ok(Learner::new(UpdateVariants { update, update_critic }, dims, state))
     }
 
     /// The state its programs run on.
@@ -226,8 +208,7 @@ impl Learner {
         let uploads = pytree::leaves(&batch).into_iter().zip(pytree::leaves(&self.batch_avals));
         let uploaded = uploads.map(|(host, aval)| client.buffer(host, &aval.shape)).collect::<Result<Vec<_>>>()?;
         let batch = pytree::rebuild(&self.batch_avals, uploaded)?;
-        let critic_only = self.variants.critic_only(n);
-        let prog = self.variants.pick(critic_only);
+        let (critic_only, prog) = self.variants.pick(n);
         let state = self.state.take().context("the agent's state was lost in an update that failed")?;
         let (state, outs) = prog.program.run(state, &batch)?;
         self.state = Some(state);

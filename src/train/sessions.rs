@@ -99,13 +99,8 @@ impl Sessions {
     /// (a later session's steps past the checkpoint are trained again). Prints one line when
     /// this session runs under other settings than the last one.
     pub fn resume_at(&mut self, dir: &Path, step: u64, at_checkpoint: Option<Vec<SessionRecord>>) {
-        let recorded = at_checkpoint.unwrap_or_else(|| {
-            std::fs::read_to_string(dir.join("summary.json"))
-                .ok()
-                .and_then(|t| serde_json::from_str::<super::Summary>(&t).ok())
-                .map(|s| s.sessions)
-                .unwrap_or_default()
-        });
+        let recorded =
+            at_checkpoint.unwrap_or_else(|| super::summary::read(dir).map(|s| s.sessions).unwrap_or_default());
         self.earlier = recorded
             .into_iter()
             .filter(|s| s.from_step < step)

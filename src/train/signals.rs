@@ -98,18 +98,9 @@ pub struct Interrupted {
 
 impl std::fmt::Display for Interrupted {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match &self.resume_with {
-            Some(command) => {
-                write!(f, "interrupted by {} at step {}: continue with `{command}`", self.signal, self.step)
-            }
-            None => write!(
-                f,
-                "interrupted by {} at step {}: continue with `moderate train --resume {}`",
-                self.signal,
-                self.step,
-                self.dir.display()
-            ),
-        }
+        let resume =
+            self.resume_with.clone().unwrap_or_else(|| format!("moderate train --resume {}", self.dir.display()));
+        write!(f, "interrupted by {} at step {}: continue with `{resume}`", self.signal, self.step)
     }
 }
 

@@ -3,13 +3,13 @@
 //! process's peak RSS, and the summary of a finished run rebuilt when a kill came between its
 //! final checkpoint and that file.
 
-use crate::config::TrainConfig;
+use super::Trainer;
 use crate::metrics::RunLog;
 use anyhow::{anyhow, Result};
 use std::path::Path;
 
 /// What a finished (or interrupted) run reports.
-#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 pub struct Summary {
     /// Env steps per seed done.
     pub steps: u64,
@@ -58,11 +58,14 @@ pub struct Summary {
     pub gym: Option<serde_json::Value>,
 }
 
+/// The run's `summary.json`, if it has one that parses.
+pub(super) fn read(dir: &Path) -> Option<Summary> {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).ok()?).ok()
+}
+
 /// Wall time and peak RSS recorded by the run's previous sessions (its `summary.json`).
 pub(super) fn previous_usage(dir: &Path) -> (f64, u64) {
-    let s =
-        std::fs::read_to_string(dir.join("summary.json")).ok().and_then(|t| serde_json::from_str::<Summary>(&t).ok());
-    s.map_or((0.0, 0), |s| (s.wall_s.and_then(plausible_wall_s).unwrap_or(0.0), s.peak_rss_bytes.unwrap_or(0)))
+    read(dir).map_or((0.0, 0), |s| (s.wall_s.and_then(plausible_wall_s).unwrap_or(0.0), s.peak_rss_bytes.unwrap_or(0)))
 }
 
 /// A recorded loop time read back (`summary.json`, `checkpoints/loop_usage.json`), if it can be
@@ -93,25 +96,16 @@ pub(super) fn write(dir: &Path, summary: &Summary) -> Result<()> {
 }
 
 /// The summary of a finished run: its `summary.json`, or, when a kill came between the final
-/// checkpoint and that file, one rebuilt from the checkpoint's counts (`step`, `updates`, the
+/// checkpoint and that file, one rebuilt from the checkpoint's counts (step, updates, the
 /// start-up compiles) and `evaluations.csv`, and written.
-pub(super) fn of_finished_run(
-    dir: &Path,
-    cfg: &TrainConfig,
-    step: u64,
-    updates: u64,
-    startup_compiles: usize,
-    compile_s: f64,
-    sessions: Vec<super::sessions::SessionRecord>,
-) -> Result<Summary> {
-    let path = dir.join("summary.json");
-    if let Some(s) = std::fs::read_to_string(&path).ok().and_then(|t| serde_json::from_str::<Summary>(&t).ok()) {
-        if s.steps == step && !s.interrupted {
-            return Ok(s);
-        }
+pub(super) fn of_finished_run(t: &Trainer) -> Result<Summary> {
+    let (dir, step) = (&t.dir, t.p.step);
+    if let Some(s) = read(dir).filter(|s| s.steps == step && !s.interrupted) {
+        return Ok(s);
     }
     let rows = RunLog::read_evaluations(dir)?;
-    let final_eval = cfg
+    let final_eval = t
+        .cfg
         .seeds
         .iter()
         .map(|&seed| {
@@ -126,19 +120,13 @@ pub(super) fn of_finished_run(
         .collect::<Result<_>>()?;
     let summary = Summary {
         steps: step,
-        updates,
+        updates: t.p.n_updates,
         final_eval,
-        interrupted: false,
-        signal: None,
-        compiles: 0,
-        startup_compiles,
-        compile_s,
-        wall_s: None,
+        startup_compiles: t.startup_compiles,
+        compile_s: t.programs.compile_s,
         peak_rss_bytes: peak_rss_bytes(),
-        seed_groups: None,
-        matmuls: None,
-        sessions,
-        gym: None,
+        sessions: t.sessions.up_to(step),
+        ..Summary::default()
     };
     write(dir, &summary)?;
     Ok(summary)

@@ -1,10 +1,7 @@
 //! The agent's state and the programs that update it: one [`Updater`], either one batched
-//! program set for all seeds or G >= 2 seed groups (`groups.rs`). It owns the state, so there
-//! is no state apart from it that could be stale or missing; it runs every update (upload the
-//! host batch, run the compiled update, copy its packed metrics back: [`Learner::update`]) and
-//! the exploration act program, and gives the state of all seeds to whatever reads it
-//! (evaluation, the bias evaluations, best actors, checkpoints). The trainer and `bench` update
-//! through it.
+//! program set for all seeds or G >= 2 seed groups (`groups.rs`). It owns the state (so none
+//! apart from it can be stale), runs every update ([`Learner::update`]) and the exploration act
+//! program for the trainer and `bench`, and gives the state of all seeds to whatever reads it.
 //!
 //! Not here: the loop and its schedule (`mod.rs`), compiling the programs (`programs.rs`), what
 //! the metrics say (`packed.rs`).
@@ -24,13 +21,9 @@ use std::time::Instant;
 #[allow(clippy::large_enum_variant)]
 pub(crate) enum Updater {
     /// All seeds in one batched program set (`seed_groups = 1`), which XLA spreads over the
-    /// cores.
-    Batched {
-        learner: Learner,
-        /// Acting with exploration (stochastic policies sample; deterministic ones add host
-        /// noise).
-        act: Executable,
-    },
+    /// cores, and its act program with exploration (stochastic policies sample; deterministic
+    /// ones add host noise).
+    Batched { learner: Learner, act: Executable },
     /// G >= 2 seed groups, each single-threaded with a state of its own, updated on threads of
     /// their own.
     Groups(SeedGroups),
@@ -39,7 +32,6 @@ pub(crate) enum Updater {
 /// The state of all seeds, as an [`Updater`] gives it: its own, or assembled from the seed
 /// groups' (a copy, as of the last update).
 pub enum StateView<'a> {
-    /// The batched program set's state.
     Own(&'a AgentState<DeviceBuffer>),
     /// The groups' rows of every leaf, concatenated on the host.
     Assembled(Box<AgentState<DeviceBuffer>>),
@@ -82,7 +74,7 @@ pub(crate) fn build_programs(
 }
 
 impl Updater {
-    /// The seed groups the updates run in (1: one batched program set).
+    /// 1 for the batched program set.
     pub fn seed_groups(&self) -> usize {
         match self {
             Updater::Batched { .. } => 1,
