@@ -1,24 +1,21 @@
 //! `moderate bench backends`: XLA:CPU's matmul paths, and our oneDNN custom call
 //! (`onednn_custom_call`, the trainer's `dot_backend = "onednn"`), measured on the real SAC
 //! update. Every other candidate is a set of per-executable XLA debug options
-//! (`Client::with_compile_options`);
-//! each is compiled, checked against the default (Eigen) path on the same state and batch, and
-//! only then timed, interleaved with the default so that machine noise hits both alike. A
-//! candidate that does not compile or gives other numbers is reported as such, with the reason,
-//! and not timed.
+//! (`Client::with_compile_options`), compiled, checked against the default (Eigen) path on the
+//! same state and batch, and only then timed, interleaved with the default so that machine noise
+//! hits both alike. One that does not compile or gives other numbers is reported so, with the
+//! reason, untimed.
 //!
 //! The fusion-type options are repeated enums in XLA's DebugOptions; as compile options they
 //! take a comma list of the enum's full names (`LIBRARY_FUSION_TYPE_DOT`); the lower-case flag
 //! spelling of `XLA_FLAGS` (`dot`) is refused as "not a valid enum value".
 //!
-//! Each candidate is measured at both matmul precisions: f32, and bf16 operands with f32
-//! accumulation (`--matmul-precision bf16`: a `dot_general` of bf16 operands with an f32
-//! result). A bf16 candidate is checked against Eigen at bf16 with the same tolerance (the
+//! Each candidate runs at f32 and with bf16 operands and f32 accumulation (`--matmul-precision
+//! bf16`). A bf16 candidate is checked against Eigen at bf16 with the same tolerance (the
 //! backends must compute the same bf16 products; how far bf16 moves the state from f32 is
 //! reported, not judged: learning parity is the learning tests' job) and timed against the f32
-//! default, the configuration it would replace. Whether a path reaches
-//! AMX shows in its matmuls' GFLOP/s against the f32 FMA peak: above it, something other than
-//! the f32 FMA units did the work.
+//! default, which it would replace. A path reaches AMX where its matmuls' GFLOP/s beat the f32
+//! FMA peak: something other than the f32 FMA units did the work.
 
 use super::cost::Roofline;
 use super::{round, sac_programs, time_per_call, SacBench};
@@ -136,7 +133,7 @@ fn three_updates(b: &mut SacBench) -> Result<Snapshot> {
     for _ in 0..3 {
         b.update()?;
     }
-    b.snapshot()
+    super::snapshot(&*b.updater.state(&b.client)?)
 }
 
 /// The largest relative difference between two snapshots (per leaf: max |a - b| / max(|b|,

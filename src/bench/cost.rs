@@ -20,18 +20,16 @@ pub fn dot_flops(graph: &Graph, outputs: &[Tensor]) -> f64 {
 /// A new graph holding only the dot_generals of `outputs`' program, each on its own inputs
 /// (so XLA cannot merge them) and each returned, so none is dead code.
 pub fn matmuls_only(graph: &Graph, outputs: &[Tensor]) -> (Graph, Vec<Tensor>) {
-    let live = live_eqn_indices(graph, outputs);
     let eqns = graph.eqns();
     let g = Graph::new();
-    let mut outs = vec![];
-    for &i in &live {
-        let e = &eqns[i];
-        if let Prim::DotGeneral { .. } = e.prim {
-            let l = g.input_aval(&graph.aval(e.ins[0]));
-            let r = g.input_aval(&graph.aval(e.ins[1]));
-            outs.push(e.prim.clone().bind(&g, &[&l, &r]));
-        }
-    }
+    let dots = live_eqn_indices(graph, outputs).into_iter().map(|i| &eqns[i]);
+    let outs = dots
+        .filter(|e| matches!(e.prim, Prim::DotGeneral { .. }))
+        .map(|e| {
+            let (l, r) = (g.input_aval(&graph.aval(e.ins[0])), g.input_aval(&graph.aval(e.ins[1])));
+            e.prim.clone().bind(&g, &[&l, &r])
+        })
+        .collect();
     (g, outs)
 }
 

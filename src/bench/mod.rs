@@ -69,15 +69,10 @@ impl SacBench {
         self.updates += 1;
         self.updater.update(&self.client, &self.batch, self.updates).map(drop)
     }
-
-    /// The f32 leaves of the current state on the host, by name.
-    fn snapshot(&self) -> Result<backends::Snapshot> {
-        snapshot(&*self.updater.state(&self.client)?)
-    }
 }
 
 /// The f32 leaves of `state` on the host, by name.
-fn snapshot(state: &AgentState<DeviceBuffer>) -> Result<backends::Snapshot> {
+pub(super) fn snapshot(state: &AgentState<DeviceBuffer>) -> Result<backends::Snapshot> {
     state
         .iter()
         .filter(|(_, b)| b.aval().dtype == DType::F32)
@@ -166,7 +161,7 @@ pub fn bench_seed_groups(client: &Client, s: usize, groups: usize, iters: usize)
         batched.update()?;
         one(&mut in_one)?;
     }
-    let difference = backends::difference(&snapshot(in_one.state()?)?, &batched.snapshot()?).0;
+    let difference = backends::difference(&snapshot(in_one.state()?)?, &snapshot(&*batched.updater.state(client)?)?).0;
     let mut threads = sac_programs(client, s, groups, &[])?;
     let (mut t_batched, mut t_threads, mut t_one) = (f64::MAX, f64::MAX, f64::MAX);
     // Interleaved rounds, best of each, so that machine noise hits all three alike.

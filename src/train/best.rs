@@ -18,7 +18,7 @@
 use crate::agents::Actor;
 use crate::checkpoint::{Checkpoint, DType, HostTensor};
 use crate::config::TrainConfig;
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{anyhow, bail, ensure, Context, Result};
 use graphs::pjrt::DeviceBuffer;
 use graphs::pytree;
 use std::collections::BTreeMap;
@@ -143,13 +143,12 @@ impl BestActors {
         }
         for (name, t) in &ck.tensors {
             if let Some(rest) = name.strip_prefix(IN_CHECKPOINT) {
-                if t.shape.first() != Some(&seeds.len()) {
-                    bail!(
-                        "checkpoint tensor {name} has shape {:?}, expected a leading seed axis of {}",
-                        t.shape,
-                        seeds.len()
-                    );
-                }
+                let s = seeds.len();
+                ensure!(
+                    t.shape.first() == Some(&s),
+                    "checkpoint tensor {name} has shape {:?}, expected a leading seed axis of {s}",
+                    t.shape
+                );
                 best.tensors.insert(rest.to_string(), (t.dtype, t.shape.clone(), t.bytes()?.to_vec()));
             }
         }
@@ -172,10 +171,8 @@ impl BestActors {
 /// The per-seed record of a checkpoint file written by [`BestActors::write`] (None for another
 /// checkpoint), for `eval --best` and `export --best` to say which step they read.
 pub fn read_record(ck: &Checkpoint<'_>) -> Result<Option<Vec<BestRecord>>> {
-    match ck.metadata.get(BEST) {
-        None => Ok(None),
-        Some(json) => Ok(Some(serde_json::from_str(json).with_context(|| format!("the `{BEST}` metadata"))?)),
-    }
+    let json = ck.metadata.get(BEST);
+    json.map(|json| serde_json::from_str(json).with_context(|| format!("the `{BEST}` metadata"))).transpose()
 }
 
 /// The best-actors file of the run that `checkpoint` (a file in a run's `checkpoints/`) belongs
@@ -184,21 +181,15 @@ pub fn read_record(ck: &Checkpoint<'_>) -> Result<Option<Vec<BestRecord>>> {
 /// anything but `steps` (another run's file copied there) is refused, listing the fields. The
 /// checkpoint given being that file itself, it is checked against the run's `config.toml`.
 pub fn best_actors_beside(checkpoint: &Path) -> Result<PathBuf> {
-    let dir = match checkpoint.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
+    let dir = checkpoint.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
     let path = dir.join(BEST_ACTORS);
     if checkpoint.file_name().is_some_and(|n| n == BEST_ACTORS) {
         belongs_to_its_run(checkpoint).context("--best")?;
         return Ok(checkpoint.to_path_buf());
     }
     if !path.is_file() {
-        bail!(
-            "--best: {} does not exist: the run of --checkpoint {} has had no evaluation yet, or was trained by a build before best actors were kept",
-            path.display(),
-            checkpoint.display()
-        );
+        let (p, c) = (path.display(), checkpoint.display());
+        bail!("--best: {p} does not exist: the run of --checkpoint {c} has had no evaluation yet, or was trained by a build before best actors were kept");
     }
     let ours = config_of(checkpoint).with_context(|| format!("--checkpoint {}", checkpoint.display()))?;
     refuse_foreign(&path, &ours, checkpoint).context("--best")?;
@@ -229,12 +220,8 @@ fn refuse_foreign(best: &Path, ours: &TrainConfig, reference: &Path) -> Result<(
     let theirs = config_of(best).with_context(|| format!("the best actors {}", best.display()))?;
     let diffs = crate::train::rundir::named_config_differences(("best actors", &theirs), ("run", ours), &["steps"]);
     if !diffs.is_empty() {
-        bail!(
-            "the best actors {} do not belong to the run of {}: their config differs from the run's:\n  {}\n(another run's file? its best actors would be reported as this run's)",
-            best.display(),
-            reference.display(),
-            diffs.join("\n  ")
-        );
+        let (b, r, d) = (best.display(), reference.display(), diffs.join("\n  "));
+        bail!("the best actors {b} do not belong to the run of {r}: their config differs from the run's:\n  {d}\n(another run's file? its best actors would be reported as this run's)");
     }
     Ok(())
 }

@@ -322,27 +322,24 @@ impl Trainer {
         let (s, d) = (self.dims.seeds, self.dims);
         let programs = self.bias.as_ref().expect("prepared");
         let p = programs.pairs;
+        let (n_obs, n_actions) = (obs.len(), actions.len());
         ensure!(
-            obs.len() == s && actions.len() == s,
-            "bias Q estimates: {} observation and {} action lists for {s} seeds",
-            obs.len(),
-            actions.len()
+            n_obs == s && n_actions == s,
+            "bias Q estimates: {n_obs} observation and {n_actions} action lists for {s} seeds"
         );
         let mut obs_host = vec![0f32; s * p * d.obs];
         let mut action_host = vec![0f32; s * p * d.act];
         for k in 0..s {
+            let (n_obs, n_actions) = (obs[k].len(), actions[k].len());
             ensure!(
-                obs[k].len() == actions[k].len() && obs[k].len() <= p,
-                "bias Q estimates: seed {k} has {} observations and {} actions (at most {p} pairs)",
-                obs[k].len(),
-                actions[k].len()
+                n_obs == n_actions && n_obs <= p,
+                "bias Q estimates: seed {k} has {n_obs} observations and {n_actions} actions (at most {p} pairs)"
             );
             for (i, (o, a)) in obs[k].iter().zip(&actions[k]).enumerate() {
+                let sizes = (o.len(), a.len());
                 ensure!(
-                    o.len() == d.obs && a.len() == d.act,
-                    "bias Q estimates: pair {i} of seed {k} has sizes ({}, {}), expected ({}, {})",
-                    o.len(),
-                    a.len(),
+                    sizes == (d.obs, d.act),
+                    "bias Q estimates: pair {i} of seed {k} has sizes {sizes:?}, expected ({}, {})",
                     d.obs,
                     d.act
                 );

@@ -115,12 +115,8 @@ impl SeedGroups {
         count: usize,
         state: &AgentState<DeviceBuffer>,
     ) -> Result<SeedGroups> {
-        ensure!(
-            (2..=dims.seeds).contains(&count),
-            "seed_groups = {count}: a run of {} seed(s) has 2 to {} groups",
-            dims.seeds,
-            dims.seeds
-        );
+        let s = dims.seeds;
+        ensure!((2..=s).contains(&count), "seed_groups = {count}: a run of {s} seed(s) has 2 to {s} groups");
         let state_avals = state.map_ref(&mut |b| b.aval().clone());
         check_seed_axis(&state_avals, dims.seeds)?;
         let all_rows = group_rows(dims.seeds, count);
@@ -165,14 +161,9 @@ impl SeedGroups {
         let mut leaves = vec![];
         for (i, aval) in pytree::leaves(&self.state_avals).into_iter().enumerate() {
             let parts: Vec<&DeviceBuffer> = per_group.iter().map(|g| g[i]).collect();
-            let bytes = if aval.shape.is_empty() {
-                parts[0].to_host_bytes()?
-            } else {
-                let mut all = Vec::with_capacity(aval.size_bytes());
-                for p in parts {
-                    all.extend(p.to_host_bytes()?);
-                }
-                all
+            let bytes = match aval.shape.is_empty() {
+                true => parts[0].to_host_bytes()?,
+                false => parts.iter().map(|p| p.to_host_bytes()).collect::<Result<Vec<_>>>()?.concat(),
             };
             leaves.push(client.buffer_from_bytes(aval, &bytes)?);
         }

@@ -1,29 +1,27 @@
 //! The up-front memory estimate of a run, checked by the trainer's [`preflight`](super::preflight)
-//! before any run directory, replay or compiled program exists, so that a configuration that cannot fit is an
-//! error naming its field instead of an allocation abort or the kernel's OOM killer.
+//! before any run directory, replay or compiled program exists, so that a configuration that
+//! cannot fit is an error naming its field, not an allocation abort or the kernel's OOM killer.
 //!
 //! The estimate, in bytes, with `S` seeds, f32 = 4 B, `P(net)` a network's parameter count
 //! (`sum over layers a x b + b` of its sizes `[in, hidden..., out]`) and `W(net)` the sum of its
 //! sizes (the activations of one sample in one forward pass):
 //!
-//! - replay: `S x buffer_size x (2 obs + act + 2) x 4` (`replay::bytes_per_transition`), counted
-//!   in full. The arrays are allocated zeroed and committed page by page as they fill, so a run
-//!   shorter than its buffer touches less; but a run that fills its buffer needs all of it, and
-//!   Linux refuses a single zeroed allocation far beyond RAM + swap anyway.
+//! - replay: `S x buffer_size x (2 obs + act + 2) x 4` (`replay::bytes_per_transition`), in
+//!   full: the zeroed arrays are committed page by page as they fill, but a run that fills its
+//!   buffer needs all of it, and Linux refuses a zeroed allocation far beyond RAM + swap anyway.
 //! - state: `S x 4 x (3 P + targets)`: parameters and both Adam moments of the actor, every
 //!   critic and the protester, plus a target copy of every critic (and of the deterministic
 //!   actor); log(alpha) and the counters are noise.
 //! - update temporaries (XLA's, a rough factor): one gradient per parameter, `S x 4 x P`, plus
 //!   the activations kept for the backward pass and their gradients,
-//!   `S x batch_size x 4 x 2 x passes x W` per network, counting 3 passes for each critic
-//!   (target, loss, actor loss) and for the actor (next action, action, its loss), 2 for the
-//!   protester.
+//!   `S x batch_size x 4 x 2 x passes x W` per network, with 3 passes for each critic (target,
+//!   loss, actor loss) and for the actor (next action, action, its loss), 2 for the protester.
 //! - the batch: `S x batch_size x (2 obs + act + 2) x 4`, twice (the host copy and the device's).
 //!
-//! Available: the kernel's `MemAvailable` (/proc/meminfo), or the cgroup's room if that is less
-//! (its limit minus its usage, the usage less the reclaimable inactive file cache). Where neither
-//! can be read (not Linux) nothing is refused. Every size is computed with checked arithmetic:
-//! an absurd width or capacity is "more than 16 EiB", never a wrapped small number.
+//! Available: the kernel's `MemAvailable` (/proc/meminfo), or the cgroup's room if less (its
+//! limit minus its usage less the reclaimable inactive file cache); where neither can be read
+//! (not Linux) nothing is refused. Sizes use checked arithmetic: an absurd width or capacity is
+//! "more than 16 EiB", never a wrapped small number.
 
 use anyhow::{bail, Result};
 

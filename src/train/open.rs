@@ -378,10 +378,8 @@ fn remove_best_actors(dir: &Path) -> Result<()> {
 /// Updates start once `step > learning_starts`: a run no longer than that only collects.
 fn warn_if_no_updates(cfg: &TrainConfig) {
     if cfg.learning_starts >= cfg.steps {
-        eprintln!(
-            "warning: learning_starts = {} is not below steps = {}: this run makes no gradient updates (its actor stays at its initialisation)",
-            cfg.learning_starts, cfg.steps
-        );
+        let (learning_starts, steps) = (cfg.learning_starts, cfg.steps);
+        eprintln!("warning: learning_starts = {learning_starts} is not below steps = {steps}: this run makes no gradient updates (its actor stays at its initialisation)");
     }
 }
 

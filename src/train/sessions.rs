@@ -108,10 +108,8 @@ impl Sessions {
             .collect();
         self.current.from_step = step;
         if let Some(d) = self.earlier.last().and_then(|last| difference(last, &self.current)) {
-            eprintln!(
-                "note: resuming {} at step {step} under other settings than its last session: {d}",
-                dir.display()
-            );
+            let dir = dir.display();
+            eprintln!("note: resuming {dir} at step {step} under other settings than its last session: {d}");
         }
     }
 
