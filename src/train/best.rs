@@ -18,7 +18,7 @@
 use crate::agents::Actor;
 use crate::checkpoint::{Checkpoint, DType, HostTensor};
 use crate::config::TrainConfig;
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{anyhow, bail, ensure, Context, Result};
 use graphs::pjrt::DeviceBuffer;
 use graphs::pytree;
 use std::collections::BTreeMap;
@@ -109,9 +109,14 @@ impl BestActors {
         Ok(true)
     }
 
-    fn record_json(&self) -> Result<String> {
+    /// Puts the actors (their names prefixed with `prefix`) and the record into `ck`.
+    fn fill(&self, ck: &mut Checkpoint<'_>, prefix: &str) -> Result<()> {
+        for (name, (dtype, shape, bytes)) in &self.tensors {
+            ck.insert(format!("{prefix}{name}"), HostTensor::new(*dtype, shape.clone(), bytes.clone())?);
+        }
         let records: Vec<&BestRecord> = self.records.iter().flatten().collect();
-        Ok(serde_json::to_string(&records)?)
+        ck.metadata.insert(BEST.into(), serde_json::to_string(&records)?);
+        Ok(())
     }
 
     /// Adds the record and the actors to the latest checkpoint `ck` (nothing before the first
@@ -120,11 +125,7 @@ impl BestActors {
         if self.tensors.is_empty() {
             return Ok(());
         }
-        for (name, (dtype, shape, bytes)) in &self.tensors {
-            ck.insert(format!("{IN_CHECKPOINT}{name}"), HostTensor::new(*dtype, shape.clone(), bytes.clone())?);
-        }
-        ck.metadata.insert(BEST.into(), self.record_json()?);
-        Ok(())
+        self.fill(ck, IN_CHECKPOINT)
     }
 
     /// The record and actors a checkpoint carries (see [`BestActors::add_to_checkpoint`]), for
@@ -142,13 +143,12 @@ impl BestActors {
         }
         for (name, t) in &ck.tensors {
             if let Some(rest) = name.strip_prefix(IN_CHECKPOINT) {
-                if t.shape.first() != Some(&seeds.len()) {
-                    bail!(
-                        "checkpoint tensor {name} has shape {:?}, expected a leading seed axis of {}",
-                        t.shape,
-                        seeds.len()
-                    );
-                }
+                let s = seeds.len();
+                ensure!(
+                    t.shape.first() == Some(&s),
+                    "checkpoint tensor {name} has shape {:?}, expected a leading seed axis of {s}",
+                    t.shape
+                );
                 best.tensors.insert(rest.to_string(), (t.dtype, t.shape.clone(), t.bytes()?.to_vec()));
             }
         }
@@ -163,10 +163,7 @@ impl BestActors {
     pub fn write(&self, cfg: &TrainConfig, run_dir: &Path) -> Result<()> {
         let step = self.records.iter().flatten().map(|r| r.step).max().unwrap_or(0);
         let mut ck = Checkpoint::new(cfg, step);
-        for (name, (dtype, shape, bytes)) in &self.tensors {
-            ck.insert(format!("{IN_FILE}{name}"), HostTensor::new(*dtype, shape.clone(), bytes.as_slice())?);
-        }
-        ck.metadata.insert(BEST.into(), self.record_json()?);
+        self.fill(&mut ck, IN_FILE)?;
         ck.save_atomic(&best_actors_path(run_dir))
     }
 }
@@ -174,10 +171,8 @@ impl BestActors {
 /// The per-seed record of a checkpoint file written by [`BestActors::write`] (None for another
 /// checkpoint), for `eval --best` and `export --best` to say which step they read.
 pub fn read_record(ck: &Checkpoint<'_>) -> Result<Option<Vec<BestRecord>>> {
-    match ck.metadata.get(BEST) {
-        None => Ok(None),
-        Some(json) => Ok(Some(serde_json::from_str(json).with_context(|| format!("the `{BEST}` metadata"))?)),
-    }
+    let json = ck.metadata.get(BEST);
+    json.map(|json| serde_json::from_str(json).with_context(|| format!("the `{BEST}` metadata"))).transpose()
 }
 
 /// The best-actors file of the run that `checkpoint` (a file in a run's `checkpoints/`) belongs
@@ -186,21 +181,15 @@ pub fn read_record(ck: &Checkpoint<'_>) -> Result<Option<Vec<BestRecord>>> {
 /// anything but `steps` (another run's file copied there) is refused, listing the fields. The
 /// checkpoint given being that file itself, it is checked against the run's `config.toml`.
 pub fn best_actors_beside(checkpoint: &Path) -> Result<PathBuf> {
-    let dir = match checkpoint.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
+    let dir = checkpoint.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
     let path = dir.join(BEST_ACTORS);
     if checkpoint.file_name().is_some_and(|n| n == BEST_ACTORS) {
         belongs_to_its_run(checkpoint).context("--best")?;
         return Ok(checkpoint.to_path_buf());
     }
     if !path.is_file() {
-        bail!(
-            "--best: {} does not exist: the run of --checkpoint {} has had no evaluation yet, or was trained by a build before best actors were kept",
-            path.display(),
-            checkpoint.display()
-        );
+        let (p, c) = (path.display(), checkpoint.display());
+        bail!("--best: {p} does not exist: the run of --checkpoint {c} has had no evaluation yet, or was trained by a build before best actors were kept");
     }
     let ours = config_of(checkpoint).with_context(|| format!("--checkpoint {}", checkpoint.display()))?;
     refuse_foreign(&path, &ours, checkpoint).context("--best")?;
@@ -231,12 +220,8 @@ fn refuse_foreign(best: &Path, ours: &TrainConfig, reference: &Path) -> Result<(
     let theirs = config_of(best).with_context(|| format!("the best actors {}", best.display()))?;
     let diffs = crate::train::rundir::named_config_differences(("best actors", &theirs), ("run", ours), &["steps"]);
     if !diffs.is_empty() {
-        bail!(
-            "the best actors {} do not belong to the run of {}: their config differs from the run's:\n  {}\n(another run's file? its best actors would be reported as this run's)",
-            best.display(),
-            reference.display(),
-            diffs.join("\n  ")
-        );
+        let (b, r, d) = (best.display(), reference.display(), diffs.join("\n  "));
+        bail!("the best actors {b} do not belong to the run of {r}: their config differs from the run's:\n  {d}\n(another run's file? its best actors would be reported as this run's)");
     }
     Ok(())
 }

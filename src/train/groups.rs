@@ -55,6 +55,14 @@ fn rows_aval(aval: &Aval, rows: &Range<usize>) -> Aval {
     Aval::new(aval.dtype, &shape)
 }
 
+/// Refuses a state with a leaf (but rank 0) whose leading axis is not one of `seeds` seeds.
+pub(crate) fn check_seed_axis(state_avals: &AgentState<Aval>, seeds: usize) -> Result<()> {
+    match state_avals.iter().find(|(_, a)| a.shape.first().is_some_and(|&d| d != seeds)) {
+        Some((name, a)) => anyhow::bail!("seed groups: state leaf {name} ({a}) has no leading seed axis of {seeds}"),
+        None => Ok(()),
+    }
+}
+
 /// The contiguous bounds of `groups` groups of `seeds` seeds, the larger groups last.
 pub(crate) fn group_rows(seeds: usize, groups: usize) -> Vec<Range<usize>> {
     (0..groups).map(|k| k * seeds / groups..(k + 1) * seeds / groups).collect()
@@ -107,16 +115,10 @@ impl SeedGroups {
         count: usize,
         state: &AgentState<DeviceBuffer>,
     ) -> Result<SeedGroups> {
-        ensure!(
-            (2..=dims.seeds).contains(&count),
-            "seed_groups = {count}: a run of {} seed(s) has 2 to {} groups",
-            dims.seeds,
-            dims.seeds
-        );
+        let s = dims.seeds;
+        ensure!((2..=s).contains(&count), "seed_groups = {count}: a run of {s} seed(s) has 2 to {s} groups");
         let state_avals = state.map_ref(&mut |b| b.aval().clone());
-        if let Some((name, a)) = state_avals.iter().find(|(_, a)| a.shape.first().is_some_and(|&d| d != dims.seeds)) {
-            anyhow::bail!("seed groups: state leaf {name} ({a}) has no leading seed axis of {}", dims.seeds);
-        }
+        check_seed_axis(&state_avals, dims.seeds)?;
         let all_rows = group_rows(dims.seeds, count);
         let states = split(client, state, &state_avals, &all_rows)?;
         let mut groups = vec![];
@@ -159,14 +161,9 @@ impl SeedGroups {
         let mut leaves = vec![];
         for (i, aval) in pytree::leaves(&self.state_avals).into_iter().enumerate() {
             let parts: Vec<&DeviceBuffer> = per_group.iter().map(|g| g[i]).collect();
-            let bytes = if aval.shape.is_empty() {
-                parts[0].to_host_bytes()?
-            } else {
-                let mut all = Vec::with_capacity(aval.size_bytes());
-                for p in parts {
-                    all.extend(p.to_host_bytes()?);
-                }
-                all
+            let bytes = match aval.shape.is_empty() {
+                true => parts[0].to_host_bytes()?,
+                false => parts.iter().map(|p| p.to_host_bytes()).collect::<Result<Vec<_>>>()?.concat(),
             };
             leaves.push(client.buffer_from_bytes(aval, &bytes)?);
         }
