@@ -281,7 +281,10 @@ impl Trainer {
         if let Some(wall) = self.loop_wall_at_checkpoint(self.p.step) {
             self.loop_wall_s = wall;
         }
-        let recorded = self.loop_usage_at(self.p.step).and_then(|u| serde_json::from_value(u["sessions"].clone()).ok());
+        let recorded = self
+            .loop_usage_at(self.p.step)
+            .and_then(|u| serde_json::from_value(u["sessions"].clone()).ok())
+            .unwrap_or_else(|| super::summary::read(&self.dir).map(|s| s.sessions).unwrap_or_default());
         self.sessions.resume_at(&self.dir, self.p.step, recorded);
         let gym = envs::gym::is_gym_id(&self.cfg.env);
         for k in 0..self.dims.seeds {

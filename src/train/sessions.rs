@@ -94,13 +94,11 @@ impl Sessions {
         Sessions { earlier: vec![], current }
     }
 
-    /// Resumed at `step` of the run in `dir`: the earlier sessions from `at_checkpoint` (the
-    /// records written with this very checkpoint), else from `summary.json`, each cut at `step`
-    /// (a later session's steps past the checkpoint are trained again). Prints one line when
-    /// this session runs under other settings than the last one.
-    pub fn resume_at(&mut self, dir: &Path, step: u64, at_checkpoint: Option<Vec<SessionRecord>>) {
-        let recorded =
-            at_checkpoint.unwrap_or_else(|| super::summary::read(dir).map(|s| s.sessions).unwrap_or_default());
+    /// Resumed at `step` of the run in `dir`: the `recorded` earlier sessions (those written
+    /// with this very checkpoint, else `summary.json`'s), each cut at `step` (a later session's
+    /// steps past the checkpoint are trained again). Prints one line when this session runs
+    /// under other settings than the last one.
+    pub fn resume_at(&mut self, dir: &Path, step: u64, recorded: Vec<SessionRecord>) {
         self.earlier = recorded
             .into_iter()
             .filter(|s| s.from_step < step)
@@ -144,7 +142,7 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("moderate-sessions-{}", std::process::id()));
         let mut s = Sessions::new(record(0, 0, "xla"));
         // Recorded: 0-1000 on onednn, then 1000-1822 on xla (killed; resumed from 1500).
-        s.resume_at(&dir, 1500, Some(vec![record(0, 1000, "onednn"), record(1000, 1822, "xla")]));
+        s.resume_at(&dir, 1500, vec![record(0, 1000, "onednn"), record(1000, 1822, "xla")]);
         assert_eq!(s.up_to(1500), [record(0, 1000, "onednn"), record(1000, 1500, "xla")]);
         assert_eq!(s.up_to(2000).last(), Some(&record(1500, 2000, "xla")));
         let runs = [record(0, 1000, "onednn"), record(1000, 2000, "xla")];
