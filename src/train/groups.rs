@@ -161,10 +161,12 @@ impl SeedGroups {
         let mut leaves = vec![];
         for (i, aval) in pytree::leaves(&self.state_avals).into_iter().enumerate() {
             let parts: Vec<&DeviceBuffer> = per_group.iter().map(|g| g[i]).collect();
-            let bytes = match aval.shape.is_empty() {
-                true => parts[0].to_host_bytes()?,
-                false => parts.iter().map(|p| p.to_host_bytes()).collect::<Result<Vec<_>>>()?.concat(),
-            };
+            // A rank-0 leaf has no seed axis to join: the first group's is taken.
+            let joined = if aval.shape.is_empty() { &parts[..1] } else { &parts[..] };
+            let mut bytes = Vec::with_capacity(aval.size_bytes());
+            for p in joined {
+                bytes.extend(p.to_host_bytes()?);
+            }
             leaves.push(client.buffer_from_bytes(aval, &bytes)?);
         }
         pytree::rebuild(&self.state_avals, leaves)
