@@ -150,4 +150,36 @@ mod tests {
         assert!(mean.abs() < 0.01, "{mean}");
         assert!((var - 1.0).abs() < 0.02, "{var}");
     }
+
+    #[test]
+    fn reference_values_and_state_round_trip() {
+        // xoshiro256++ from state [1, 2, 3, 4]: first outputs of the reference C code.
+        let mut r = Rng::from_state([1, 2, 3, 4]).unwrap();
+        let first: Vec<u64> = (0..3).map(|_| r.next_u64()).collect();
+        assert_eq!(first, [41943041, 58720359, 3588806011781223]);
+
+        let mut a = Rng::new(42);
+        for _ in 0..10 {
+            a.next_u64();
+        }
+        let mut b = Rng::from_state(a.state()).unwrap();
+        for _ in 0..100 {
+            assert_eq!(a.next_u64(), b.next_u64());
+        }
+        assert!(Rng::from_state([0; 4]).is_err());
+        assert_ne!(Rng::from_stream(1, 2).state(), Rng::from_stream(1, 3).state());
+    }
+
+    #[test]
+    fn below_is_uniform_and_bounded() {
+        let mut r = Rng::new(7);
+        let mut counts = [0usize; 10];
+        for _ in 0..100_000 {
+            counts[r.below(10) as usize] += 1;
+        }
+        for c in counts {
+            assert!((9_500..10_500).contains(&c), "{counts:?}");
+        }
+        assert_eq!(r.below(1), 0);
+    }
 }
