@@ -165,6 +165,9 @@ pub(super) fn index(r: &Report, args: &ReportArgs) -> String {
             md.push_str("| (no moderate variant with its base on a common task) | | | |\n");
         }
         md.push('\n');
+        if !args.improvement_at.is_empty() {
+            improvement_over_steps_md(&mut md, &r.improvement_over_steps);
+        }
     }
     if let Some(b) = &r.true_bias {
         bias_table_md(&mut md, b);
@@ -223,6 +226,32 @@ pub(super) fn index(r: &Report, args: &ReportArgs) -> String {
     let (reps, seed, smooth) = (args.bootstrap_reps, args.seed, args.smooth);
     let _ = writeln!(md, "\nMade with `--bootstrap-reps {reps} --seed {seed} --smooth {smooth}`.");
     md
+}
+
+/// P(moderate > base) per task at the `--improvement-at` steps and the comparison step.
+fn improvement_over_steps_md(md: &mut String, rows: &[super::ImprovementOverSteps]) {
+    let _ = writeln!(md, "### Probability of improvement during training\n\nPer task, P(moderate > base) from each seed's latest evaluation at or before the step (`--improvement-at`), then at the task's comparison step (the table above), each with its 95% percentile bootstrap interval (the seeds of each side resampled with replacement) and the seeds of each side. `-`: a step past the task's comparison step, or a side without a score there.\n");
+    let Some(first) = rows.first() else {
+        md.push_str("(no moderate variant with its base on a common task)\n\n");
+        return;
+    };
+    let asked = &first.at[..first.at.len() - 1];
+    let heads: Vec<String> = asked.iter().map(|a| format!("at {}", a.step)).collect();
+    let _ = writeln!(md, "| moderate vs base | task | {} | at the comparison step |", heads.join(" | "));
+    let _ = writeln!(md, "|---|---|{}---|", "---|".repeat(asked.len()));
+    for row in rows {
+        let cells: Vec<String> = (row.at.iter().enumerate())
+            .map(|(j, a)| {
+                let at_step = if j + 1 == row.at.len() { format!(", step {}", a.step) } else { String::new() };
+                match &a.probability {
+                    Some(p) => format!("{} ({} vs {} seeds{at_step})", est(p), a.seeds.0, a.seeds.1),
+                    None => "-".to_string(),
+                }
+            })
+            .collect();
+        let _ = writeln!(md, "| {} vs {} | {} | {} |", row.moderate, row.base, row.env, cells.join(" | "));
+    }
+    md.push('\n');
 }
 
 #[cfg(test)]

@@ -71,6 +71,11 @@ pub struct ReportArgs {
     /// each number that is not, with its line. Numbers in code spans and link targets are skipped.
     #[arg(long, requires = "note")]
     pub check_note: bool,
+    /// Env steps (`--improvement-at 50000,100000`) at which to give P(moderate > base) per task
+    /// as well, each from every seed's latest evaluation at or before the step, beside its value
+    /// at the task's comparison step: how the comparison moves with the budget.
+    #[arg(long, value_delimiter = ',', value_parser = clap::value_parser!(u64).range(1..))]
+    pub improvement_at: Vec<u64>,
 }
 
 #[derive(Debug, Default, Serialize)]
@@ -104,6 +109,9 @@ struct Report {
     runs: Vec<RunInfo>,
     table1: Option<ScoreTable>,
     intervals: Option<Intervals>,
+    /// P(moderate > base) per task at the `--improvement-at` steps (absent without them).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    improvement_over_steps: Vec<ImprovementOverSteps>,
     /// The true bias of Table 1's runs at each task's comparison step.
     true_bias: Option<bias::BiasTable>,
     /// The moderate rows' protester value against their target Q, before that step.
@@ -214,6 +222,10 @@ fn build(
         .as_ref()
         .filter(|t| t.rows.iter().any(|r| r.cells.iter().any(Option::is_some)))
         .map(|t| intervals(t, args.bootstrap_reps, args.seed));
+    let improvement_over_steps = match (&table1, args.improvement_at.is_empty()) {
+        (Some(t), false) => improvement_over_steps(all, &t1g, t, &args.improvement_at, args.bootstrap_reps, args.seed),
+        _ => vec![],
+    };
     let true_bias = table1.as_ref().and_then(|t| bias::bias_table(all, &t1g, t, args.bootstrap_reps, args.seed));
     let protester = table1.as_ref().and_then(|t| bias::protester_table(all, &t1g, t));
     for t in [&table1, &table4].into_iter().flatten() {
@@ -349,6 +361,7 @@ fn build(
         runs,
         table1,
         intervals,
+        improvement_over_steps,
         true_bias,
         protester,
         table3,

@@ -244,20 +244,8 @@ pub(super) fn intervals(t: &ScoreTable, reps: usize, seed: u64) -> Intervals {
             });
         }
     }
-    // Each moderate row (the paper's and any variant of it) against its base's paper row, and
-    // each variant row (an ablation) against the paper row of its own algorithm.
-    let plain = |algo: Algo| t.rows.iter().find(|r| r.algo == algo && r.label == algo.name());
-    let mut compared: Vec<(&Row, &Row)> = vec![];
-    for (m, b) in PAIRS {
-        for rm in t.rows.iter().filter(|r| r.algo == m) {
-            compared.extend(plain(b).map(|rb| (rm, rb)));
-        }
-    }
-    for rv in t.rows.iter().filter(|r| r.label != r.algo.name()) {
-        compared.extend(plain(rv.algo).map(|rp| (rv, rp)));
-    }
     let mut improvement = vec![];
-    for (rm, rb) in compared {
+    for (rm, rb) in compared_rows(t) {
         let (mut x, mut y, mut tasks) = (vec![], vec![], vec![]);
         for (k, task) in t.tasks.iter().enumerate() {
             if let (Some(a), Some(c)) = (scores(rm, k), scores(rb, k)) {
@@ -278,6 +266,86 @@ pub(super) fn intervals(t: &ScoreTable, reps: usize, seed: u64) -> Intervals {
         }
     }
     Intervals { reps, seed, normalisation: NORMALISATION.to_string(), references, per_task, aggregate, improvement }
+}
+
+/// The rows P(moderate > base) compares: each moderate row (the paper's and any variant of it)
+/// against its base's paper row, and each variant row (an ablation) against the paper row of its
+/// own algorithm.
+fn compared_rows(t: &ScoreTable) -> Vec<(&Row, &Row)> {
+    let plain = |algo: Algo| t.rows.iter().find(|r| r.algo == algo && r.label == algo.name());
+    let mut compared = vec![];
+    for (m, b) in PAIRS {
+        for rm in t.rows.iter().filter(|r| r.algo == m) {
+            compared.extend(plain(b).map(|rb| (rm, rb)));
+        }
+    }
+    for rv in t.rows.iter().filter(|r| r.label != r.algo.name()) {
+        compared.extend(plain(rv.algo).map(|rp| (rv, rp)));
+    }
+    compared
+}
+
+/// P(moderate > base) on one task at one step.
+#[derive(Debug, Serialize)]
+pub(super) struct ImprovementAt {
+    pub(super) step: u64,
+    /// The seeds with a score at `step`: the moderate row's, the base's.
+    pub(super) seeds: (usize, usize),
+    /// None where `step` is past the task's comparison step (not every run reached it) or a
+    /// side has no score at it.
+    pub(super) probability: Option<Estimate>,
+}
+
+/// One compared pair of rows on one task during training (`moderate report --improvement-at`).
+#[derive(Debug, Serialize)]
+pub(super) struct ImprovementOverSteps {
+    pub(super) moderate: String,
+    pub(super) base: String,
+    pub(super) env: String,
+    /// At each asked step (ascending), then at the task's comparison step (Table 1's).
+    pub(super) at: Vec<ImprovementAt>,
+}
+
+/// P(moderate > base) per task at each of `steps` and at the task's comparison step, each from
+/// every seed's latest evaluation at or before the step (Table 1's rule), with a percentile
+/// bootstrap interval over the seeds of each side: how the comparison moves with the budget.
+pub(super) fn improvement_over_steps(
+    all: &[Run],
+    gs: &[Group],
+    t: &ScoreTable,
+    steps: &[u64],
+    reps: usize,
+    seed: u64,
+) -> Vec<ImprovementOverSteps> {
+    let mut steps = steps.to_vec();
+    steps.sort_unstable();
+    steps.dedup();
+    let group =
+        |row: &Row, task: &str| gs.iter().find(|g| g.env == task && g.algo == row.algo && g.label() == row.label);
+    let mut out = vec![];
+    for (rm, rb) in compared_rows(t) {
+        for (k, task) in t.tasks.iter().enumerate() {
+            let (Some(compared_at), Some(gm), Some(gb)) = (t.compared_at[k], group(rm, task), group(rb, task)) else {
+                continue;
+            };
+            let at = (steps.iter().copied().chain([compared_at]))
+                .map(|step| {
+                    let (x, y) = (scores_at(gm, all, step).1, scores_at(gb, all, step).1);
+                    let reached = step <= compared_at && !x.is_empty() && !y.is_empty();
+                    let probability = reached
+                        .then(|| stats::bootstrap_pair(std::slice::from_ref(&x), std::slice::from_ref(&y), reps, seed));
+                    ImprovementAt { step, seeds: (x.len(), y.len()), probability }
+                })
+                .collect();
+            out.push(ImprovementOverSteps {
+                moderate: rm.label.clone(),
+                base: rb.label.clone(),
+                env: task.clone(),
+                at,
+            });
+        }
+    }
+    out
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -169,3 +169,34 @@ fn table4_rows_are_ordered_by_critics_and_look_up_the_paper() {
     assert_eq!(t.rows[1].cells[0].as_ref().unwrap().paper_mean, Some(3645.9));
     assert_eq!(t.rows[2].cells[0].as_ref().unwrap().paper_mean, Some(4861.3));
 }
+
+#[test]
+fn the_probability_of_improvement_is_given_at_each_asked_step_up_to_the_comparison_step() {
+    let all = vec![
+        run(Algo::Mpg, "Ant-v4", "", "table1", 300, &[(100, 0, 1.0), (100, 1, 3.0), (200, 0, 10.0), (200, 1, 20.0)]),
+        run(Algo::Ddpg, "Ant-v4", "", "table1", 300, &[(100, 0, 2.0), (100, 1, 0.0), (200, 0, 5.0), (200, 1, 30.0)]),
+        // No base: no row.
+        run(Algo::Mac, "Ant-v4", "", "table1", 300, &[(100, 0, 1.0), (200, 0, 2.0)]),
+    ];
+    let (gs, t) = (groups(&all, "table1"), table1(&all));
+    assert_eq!(t.compared_at, [Some(200)]);
+    let rows = improvement_over_steps(&all, &gs, &t, &[100, 50, 300, 100], 200, 0);
+    assert_eq!(rows.len(), 1);
+    let r = &rows[0];
+    assert_eq!((r.moderate.as_str(), r.base.as_str(), r.env.as_str()), ("mpg", "ddpg", "Ant-v4"));
+    // Asked steps sorted and once each, then the comparison step.
+    assert_eq!(r.at.iter().map(|a| a.step).collect::<Vec<_>>(), [50, 100, 300, 200]);
+    // Step 50: no evaluation yet; 300: past the step every run reached.
+    assert!(r.at[0].probability.is_none() && r.at[0].seeds == (0, 0));
+    assert!(r.at[2].probability.is_none());
+    // Step 100: MPG (1, 3) against DDPG (2, 0) wins 3 of 4 pairs; step 200: (10, 20) against
+    // (5, 30) wins 2 of 4.
+    for (j, value) in [(1, 0.75), (3, 0.5)] {
+        let p = r.at[j].probability.as_ref().unwrap();
+        assert_eq!((p.value, r.at[j].seeds), (value, (2, 2)));
+        assert!(p.low <= p.value && p.value <= p.high && (0.0..=1.0).contains(&p.low) && p.high <= 1.0, "{p:?}");
+    }
+    // The comparison step's value is the probability of improvement table's.
+    let iv = intervals(&t, 200, 0);
+    assert_eq!(iv.improvement[0].probability.value, r.at[3].probability.as_ref().unwrap().value);
+}

@@ -438,9 +438,10 @@ fn summary_records_wall_time_and_peak_rss_across_a_resume() {
 /// The study reports under results/ whose notes are checked, each rebuilt from its `runs/`.
 /// Each committed study and the inputs of its report, below `results/`: its kept run logs, and
 /// for the protester ablation the reduced-50k cells it sits beside.
-const COMMITTED_STUDIES: &[(&str, &[&str])] = &[
-    ("reduced-50k", &["reduced-50k/runs"]),
-    ("decisive-200k", &["decisive-200k/runs"]),
+/// (study, its inputs under results/, the report's other flags).
+const COMMITTED_STUDIES: &[(&str, &[&str], &[&str])] = &[
+    ("reduced-50k", &["reduced-50k/runs"], &[]),
+    ("decisive-200k", &["decisive-200k/runs"], &["--improvement-at", "50000,100000"]),
     (
         "protester-ablation",
         &[
@@ -450,6 +451,7 @@ const COMMITTED_STUDIES: &[(&str, &[&str])] = &[
             "reduced-50k/runs/sac_Hopper-v4_eval_every=5000_bias_every=5000_checkpoint_every=5000_s0-4_fe921d0bce43",
             "reduced-50k/runs/mac_Hopper-v4_eval_every=5000_bias_every=5000_checkpoint_every=5000_s0-4_be40426b41af",
         ],
+        &[],
     ),
 ];
 
@@ -458,11 +460,12 @@ const COMMITTED_STUDIES: &[(&str, &[&str])] = &[
 #[test]
 fn the_committed_notes_pass_the_check_against_their_reports() {
     let root = env!("CARGO_MANIFEST_DIR");
-    for (study, inputs) in COMMITTED_STUDIES {
+    for (study, inputs, flags) in COMMITTED_STUDIES {
         let out = tempfile::tempdir().unwrap();
         let o = moderate()
             .arg("report")
             .args(inputs.iter().map(|input| format!("{root}/results/{input}")))
+            .args(*flags)
             // A study in progress keeps the logs of its unfinished runs too (decisive-200k).
             .arg("--finished-only")
             .arg("--out")
