@@ -437,8 +437,8 @@ fn summary_records_wall_time_and_peak_rss_across_a_resume() {
 
 /// The study reports under results/ whose notes are checked, each rebuilt from its `runs/`.
 /// Each committed study and the inputs of its report, below `results/`: its kept run logs, and
-/// for the protester ablation the reduced-50k cells it sits beside.
-/// (study, its inputs under results/, the report's other flags).
+/// for the protester ablation the reduced-50k cells it sits beside; then the report's other
+/// flags (decisive-200k's probabilities during training, which its note quotes).
 const COMMITTED_STUDIES: &[(&str, &[&str], &[&str])] = &[
     ("reduced-50k", &["reduced-50k/runs"], &[]),
     ("decisive-200k", &["decisive-200k/runs"], &["--improvement-at", "50000,100000"]),
