@@ -280,11 +280,8 @@ fn build(
     }
     // Overestimation: target Q per task (the bias study's runs, else Table 1's).
     let bias_g = groups(all, "bias");
-    let q_groups: Vec<&Group> = if bias_g.iter().any(|g| !g.runs.iter().all(|&i| all[i].target_q.is_empty())) {
-        bias_g.iter().collect()
-    } else {
-        t1g.iter().collect()
-    };
+    let bias_has_q = bias_g.iter().any(|g| !g.runs.iter().all(|&i| all[i].target_q.is_empty()));
+    let q_groups: Vec<&Group> = if bias_has_q { &bias_g } else { &t1g }.iter().collect();
     for task in ordered_tasks(q_groups.iter().map(|g| &g.env)) {
         let series = q_groups.iter().filter(|g| g.env == task).map(|g| target_q_curve(g, all)).collect();
         fig(
@@ -312,14 +309,11 @@ fn build(
         let mut series: Vec<Series> = vec![];
         for p in omega.iter().filter(|p| p.env == task) {
             let (Some(m), Some(s)) = (p.mean, p.std) else { continue };
-            match series.iter_mut().find(|s| s.label == p.algo.name()) {
-                Some(line) => line.points.push((p.omega, m, 0.5 * s)),
-                None => series.push(Series {
-                    label: p.algo.name().into(),
-                    color: color_of(p.algo),
-                    points: vec![(p.omega, m, 0.5 * s)],
-                }),
-            }
+            let line = series.iter().position(|s| s.label == p.algo.name()).unwrap_or_else(|| {
+                series.push(Series { label: p.algo.name().into(), color: color_of(p.algo), points: vec![] });
+                series.len() - 1
+            });
+            series[line].points.push((p.omega, m, 0.5 * s));
         }
         fig(
             &format!("omega/{task}"),
@@ -340,10 +334,7 @@ fn build(
             steps_planned: Some(r.steps),
             last_step: r.last_common_step(),
             cells: (r.cells.iter())
-                .map(|(study, env, algo, v)| match v.is_empty() {
-                    true => format!("{study}:{env}/{algo}"),
-                    false => format!("{study}:{env}/{algo}/{v}"),
-                })
+                .map(|(study, env, algo, v)| format!("{study}:{env}/{algo}{}{v}", if v.is_empty() { "" } else { "/" }))
                 .collect(),
             problems: r.problems.clone(),
         })

@@ -50,6 +50,27 @@ impl Run {
             .into_iter()
             .min()
     }
+
+    /// A run of `cfg` filling `cells`, with none of its logs read.
+    pub(super) fn unread(dir: PathBuf, name: String, cfg: &TrainConfig, cells: Vec<StudyCell>) -> Run {
+        Run {
+            dir,
+            name,
+            algo: cfg.algo,
+            env: cfg.env.clone(),
+            seeds: cfg.seeds.clone(),
+            steps: cfg.steps,
+            cells,
+            evals: vec![],
+            target_q: vec![],
+            protester_v: vec![],
+            updates_per_s: vec![],
+            bias: vec![],
+            summary: None,
+            problems: vec![],
+            left_out: false,
+        }
+    }
 }
 
 /// Parses a plan cell label `study:env/algo[/variant][/seed=K]`.
@@ -117,30 +138,6 @@ fn read_metrics(dir: &Path) -> Result<MetricsColumns> {
         updates.extend(num(ups));
     }
     Ok((target_q, protester_v, updates))
-}
-
-impl Run {
-    /// A run of `cfg` filling `cells`, with none of its logs read.
-    pub(super) fn unread(dir: PathBuf, name: String, cfg: &TrainConfig, cells: Vec<StudyCell>) -> Run {
-        let (algo, env, seeds, steps) = (cfg.algo, cfg.env.clone(), cfg.seeds.clone(), cfg.steps);
-        Run {
-            dir,
-            name,
-            algo,
-            env,
-            seeds,
-            steps,
-            cells,
-            evals: vec![],
-            target_q: vec![],
-            protester_v: vec![],
-            updates_per_s: vec![],
-            bias: vec![],
-            summary: None,
-            problems: vec![],
-            left_out: false,
-        }
-    }
 }
 
 /// Reads what there is of the run in `dir`.
@@ -228,22 +225,12 @@ pub struct Unreadable {
 
 /// The runs of a plan directory, in its row order.
 fn plan_runs(plan_dir: &Path) -> Result<Vec<Run>> {
-    let plan = Plan::read(plan_dir)?;
+    let (plan, path) = (Plan::read(plan_dir)?, plan_dir.join(crate::sweep::PLAN_JSON));
     let mut runs = vec![];
     for r in &plan.runs {
-        let cells = r
-            .cells
-            .iter()
-            .map(|c| {
-                parse_cell(c).ok_or_else(|| {
-                    anyhow!(
-                        "{}: run {} has a cell `{c}` this build cannot read",
-                        plan_dir.join("plan.json").display(),
-                        r.name
-                    )
-                })
-            })
-            .collect::<Result<Vec<_>>>()?;
+        let unknown =
+            |c: &String| anyhow!("{}: run {} has a cell `{c}` this build cannot read", path.display(), r.name);
+        let cells = r.cells.iter().map(|c| parse_cell(c).ok_or_else(|| unknown(c))).collect::<Result<Vec<_>>>()?;
         let dir = plan.run_dir(plan_dir, r);
         // A directory that holds another run than the row's is no cell of it: its logs are
         // left out, and the reason is a note.

@@ -73,12 +73,13 @@ pub(super) fn scores_at(g: &Group, all: &[Run], step: u64) -> (Vec<u64>, Vec<f64
 
 pub(super) fn score_table(all: &[Run], gs: &[Group], paper_of: impl Fn(&Group) -> Option<(f64, f64)>) -> ScoreTable {
     let tasks = ordered_tasks(gs.iter().map(|g| &g.env));
-    let compared_at: Vec<Option<u64>> =
-        tasks.iter().map(|t| gs.iter().filter(|g| &g.env == t).filter_map(|g| g.last_step(all)).min()).collect();
-    let planned = tasks
-        .iter()
-        .map(|t| gs.iter().filter(|g| &g.env == t).map(|g| g.planned_steps(all)).max().unwrap_or(0))
-        .collect();
+    let (mut compared_at, mut planned, mut seeds) = (vec![], vec![], vec![]);
+    for t in &tasks {
+        let on: Vec<&Group> = gs.iter().filter(|g| &g.env == t).collect();
+        compared_at.push(on.iter().filter_map(|g| g.last_step(all)).min());
+        planned.push(on.iter().map(|g| g.planned_steps(all)).max().unwrap_or(0));
+        seeds.push(on.iter().map(|g| g.seeds(all).len()).max().unwrap_or(0));
+    }
     let mut labels: Vec<(Algo, String)> = vec![];
     for l in gs.iter().map(|g| (g.algo, g.variant.clone())) {
         if !labels.contains(&l) {
@@ -121,11 +122,9 @@ pub(super) fn score_table(all: &[Run], gs: &[Group], paper_of: impl Fn(&Group) -
             // The paper's average over the same tasks as this row's.
             let papers: Option<Vec<(f64, f64)>> =
                 cells.iter().flatten().map(|c| Some((c.paper_mean?, c.paper_std?))).collect();
-            let paper = groups.iter().map(|g| g.and_then(&paper_of)).collect();
-            let has_run = groups.iter().map(Option::is_some).collect();
             Row {
-                paper,
-                has_run,
+                paper: groups.iter().map(|g| g.and_then(&paper_of)).collect(),
+                has_run: groups.iter().map(Option::is_some).collect(),
                 label: super::groups::label(*algo, variant),
                 algo: *algo,
                 average: (!present.is_empty()).then(|| paper::average(&present)),
@@ -143,10 +142,6 @@ pub(super) fn score_table(all: &[Run], gs: &[Group], paper_of: impl Fn(&Group) -
             }
         }
     }
-    let seeds = tasks
-        .iter()
-        .map(|t| gs.iter().filter(|g| &g.env == t).map(|g| g.seeds(all).len()).max().unwrap_or(0))
-        .collect();
     let paper_steps = tasks.iter().map(|t| crate::config::paper_steps(t)).collect();
     ScoreTable { tasks, compared_at, planned, paper_steps, seeds, rows }
 }
@@ -217,11 +212,9 @@ pub(super) fn intervals(t: &ScoreTable, reps: usize, seed: u64) -> Intervals {
             norm.push(Box::new(move |x| if hi > lo { (x - lo) / (hi - lo) } else { 0.5 }));
         }
     }
-    let mut per_task = vec![];
-    let mut aggregate = vec![];
+    let (mut per_task, mut aggregate) = (vec![], vec![]);
     for row in &t.rows {
-        let mut matrix = vec![];
-        let mut tasks = vec![];
+        let (mut matrix, mut tasks) = (vec![], vec![]);
         for (k, task) in t.tasks.iter().enumerate() {
             let Some(s) = scores(row, k) else { continue };
             let one = [s.clone()];
