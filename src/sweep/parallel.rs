@@ -12,9 +12,9 @@
 //! exits 75. A worker whose parent dies gets SIGTERM from the kernel. Each takes its row's lock, so
 //! a second `sweep run` on the plan takes only the rows nobody holds.
 
-use super::run::{read_failure, record_failure, status_of, unless_skipped, RunState};
+use super::run::{read_failure, record_failure, status_of, stopped_before_the_end, unless_skipped, RunState};
 use super::{Plan, PlannedRun};
-use crate::train::signals::{self, Interrupted};
+use crate::train::signals;
 use anyhow::{Context, Result};
 use std::io::{BufRead, BufReader, Read, Write};
 use std::os::unix::process::{CommandExt, ExitStatusExt};
@@ -224,13 +224,7 @@ pub fn run_side_by_side(plan_dir: &Path, plan: &Plan, jobs: usize, threads: usiz
         std::thread::sleep(Duration::from_millis(100));
     }
     if let Some(signal) = stopping {
-        return Err(Interrupted {
-            signal,
-            step: 0,
-            dir: plan_dir.to_path_buf(),
-            resume_with: Some(format!("moderate sweep run {}", plan_dir.display())),
-        }
-        .into());
+        return Err(stopped_before_the_end(signal, plan_dir, format!("moderate sweep run {}", plan_dir.display())));
     }
     busy.sort_unstable();
     failed.sort_unstable_by_key(|f| f.0);

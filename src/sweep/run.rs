@@ -168,6 +168,11 @@ pub(super) fn record_failure(dir: &Path, error: &str) -> Result<()> {
     write_atomic(&dir.join(FAILURE_JSON), serde_json::to_string_pretty(&record)?.as_bytes())
 }
 
+/// The error of a sweep stopped by `signal` between its rows: `resume` goes on with it.
+pub(super) fn stopped_before_the_end(signal: String, plan_dir: &Path, resume: String) -> anyhow::Error {
+    Interrupted { signal, step: 0, dir: plan_dir.to_path_buf(), resume_with: Some(resume) }.into()
+}
+
 /// Trains `run` in `dir` to its planned steps, new or resumed (whose config must be the plan's).
 fn train_one(dir: &Path, run: &PlannedRun, quiet: bool) -> Result<Summary> {
     let mut trainer = if dir.join("config.toml").is_file() {
@@ -226,25 +231,15 @@ pub fn open_plan(plan_dir: &Path, expect_plan: Option<&str>) -> Result<Plan> {
 /// `moderate sweep run PLAN [--index I]`, one row after another in this process (side by side:
 /// `parallel.rs`). A `worker` of a side-by-side sweep skips its row if another process holds it.
 pub fn run_plan(plan_dir: &Path, plan: &Plan, index: Option<usize>, quiet: bool, worker: bool) -> Result<()> {
-    let rows: Vec<&PlannedRun> = match index {
-        Some(i) => vec![plan.row(i, plan_dir)?],
-        None => plan.runs.iter().collect(),
-    };
-    let resume = match index {
-        Some(i) => format!("moderate sweep run {} --index {i}", plan_dir.display()),
-        None => format!("moderate sweep run {}", plan_dir.display()),
+    let (rows, resume) = match index {
+        Some(i) => (vec![plan.row(i, plan_dir)?], format!("moderate sweep run {} --index {i}", plan_dir.display())),
+        None => (plan.runs.iter().collect(), format!("moderate sweep run {}", plan_dir.display())),
     };
     let (mut done, mut ran, mut busy) = (0usize, 0usize, Vec::new());
     let mut failed: Vec<(usize, String)> = Vec::new();
     for run in rows {
         if let Some(signal) = signals::pending() {
-            return Err(Interrupted {
-                signal: signal.into(),
-                step: 0,
-                dir: plan_dir.to_path_buf(),
-                resume_with: Some(resume.clone()),
-            }
-            .into());
+            return Err(stopped_before_the_end(signal.into(), plan_dir, resume));
         }
         let Some((dir, status, head)) =
             unless_skipped(plan, plan_dir, run, index.is_none() || worker, &mut done, &mut busy)?
@@ -276,11 +271,9 @@ pub fn run_plan(plan_dir: &Path, plan: &Plan, index: Option<usize>, quiet: bool,
         }
         let attempt = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| train_one(&dir, run, quiet)));
         let outcome = attempt.unwrap_or_else(|panic| {
-            let what = panic
-                .downcast_ref::<String>()
-                .cloned()
-                .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
-                .unwrap_or_else(|| "a panic".into());
+            let what = (panic.downcast_ref::<String>().map(String::as_str))
+                .or_else(|| panic.downcast_ref::<&str>().copied())
+                .unwrap_or("a panic");
             Err(anyhow!("panicked: {what}"))
         });
         match outcome {
@@ -305,15 +298,14 @@ pub fn run_plan(plan_dir: &Path, plan: &Plan, index: Option<usize>, quiet: bool,
             }
             // Another process took it between the status check and the start (it holds the
             // lock, or already finished it): not a failure of the run.
+            Err(_) if status_of(&dir, run).is_ok_and(|s| s.state == RunState::Done) => {
+                eprintln!("== {head}: done by another process");
+                done += 1;
+            }
             Err(e)
                 if e.downcast_ref::<InUse>().is_some()
-                    || matches!(status_of(&dir, run).map(|s| s.state), Ok(RunState::Running | RunState::Done)) =>
+                    || status_of(&dir, run).is_ok_and(|s| s.state == RunState::Running) =>
             {
-                if status_of(&dir, run).is_ok_and(|s| s.state == RunState::Done) {
-                    eprintln!("== {head}: done by another process");
-                    done += 1;
-                    continue;
-                }
                 if index.is_some() && !worker {
                     return Err(ExitCode {
                         code: signals::EXIT_INTERRUPTED,
@@ -364,14 +356,9 @@ fn wait_for_rows_elsewhere(plan: &Plan, plan_dir: &Path, busy: &[usize]) -> Resu
                     done += 1;
                 }
                 other => {
-                    let what = format!("{} in another process at step {}", other.name(), status.step);
-                    eprintln!(
-                        "== row {}: ended in another process, {} at step {}",
-                        run.index,
-                        other.name(),
-                        status.step
-                    );
-                    unfinished.push((run.index, what));
+                    let (state, step) = (other.name(), status.step);
+                    eprintln!("== row {}: ended in another process, {state} at step {step}", run.index);
+                    unfinished.push((run.index, format!("{state} in another process at step {step}")));
                 }
             }
         }
@@ -393,8 +380,7 @@ pub(super) fn finish(
     wait_for_busy: bool,
     failed: &[(usize, String)],
 ) -> Result<()> {
-    let mut busy = busy;
-    let mut unfinished = Vec::new();
+    let (mut busy, mut unfinished) = (busy, Vec::new());
     if wait_for_busy && !busy.is_empty() {
         let (ended_done, ended_unfinished) = wait_for_rows_elsewhere(plan, plan_dir, busy)?;
         done += ended_done;
@@ -405,20 +391,14 @@ pub(super) fn finish(
     if !busy.is_empty() {
         line.push_str(&format!(", {} running elsewhere (rows {busy:?})", busy.len()));
     }
+    let indices = |rows: &[(usize, String)]| rows.iter().map(|f| f.0).collect::<Vec<_>>();
     if !failed.is_empty() {
-        line.push_str(&format!(
-            ", {} failed (rows {:?}; `moderate sweep status {}` shows why)",
-            failed.len(),
-            failed.iter().map(|f| f.0).collect::<Vec<_>>(),
-            plan_dir.display()
-        ));
+        let (n, rows, dir) = (failed.len(), indices(failed), plan_dir.display());
+        line.push_str(&format!(", {n} failed (rows {rows:?}; `moderate sweep status {dir}` shows why)"));
     }
     if !unfinished.is_empty() {
-        line.push_str(&format!(
-            ", {} ended unfinished in another process (rows {:?})",
-            unfinished.len(),
-            unfinished.iter().map(|f| f.0).collect::<Vec<_>>()
-        ));
+        let (n, rows) = (unfinished.len(), indices(&unfinished));
+        line.push_str(&format!(", {n} ended unfinished in another process (rows {rows:?})"));
     }
     writeln!(crate::output::Stdout, "{line}")?;
     let (code, what, rows) = match (failed, &unfinished[..]) {
