@@ -113,8 +113,7 @@ fn cell(g: &Group, all: &[Run], at: u64, reps: usize, seed: u64) -> Option<BiasC
     if per_seed.is_empty() {
         return None;
     }
-    let column: Vec<Vec<f64>> = vec![per_seed.clone()];
-    let mean = stats::bootstrap(&column, |m| stats::mean(&m[0]), reps, seed);
+    let mean = stats::bootstrap(std::slice::from_ref(&per_seed), |m| stats::mean(&m[0]), reps, seed);
     Some(BiasCell {
         step,
         seeds,

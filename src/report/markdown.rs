@@ -34,12 +34,9 @@ fn score_table_md(md: &mut String, t: &ScoreTable) {
         .iter()
         .enumerate()
         .map(|(k, task)| {
+            let paper = t.paper_steps[k];
             let at = t.compared_at[k].map_or("no evaluation yet".into(), |s| {
-                format!(
-                    "compared at step {s}, {} of the paper's {} steps",
-                    percent(s, t.paper_steps[k]),
-                    t.paper_steps[k]
-                )
+                format!("compared at step {s}, {} of the paper's {paper} steps", percent(s, paper))
             });
             let seeds = t.seeds[k];
             format!("{task}: {at} ({} planned), {seeds} seed{}", t.planned[k], if seeds == 1 { "" } else { "s" })

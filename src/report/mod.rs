@@ -146,12 +146,10 @@ pub fn main(args: ReportArgs) -> Result<()> {
         anyhow::bail!("--finished-only: no run has reached its planned steps ({})", left_out.join("; "));
     }
     if all.is_empty() {
-        match unreadable.is_empty() {
+        let problems: Vec<&str> = unreadable.iter().map(|u| u.problem.as_str()).collect();
+        match problems.is_empty() {
             true => anyhow::bail!("{}: the plan has no runs", args.inputs[0].display()),
-            false => anyhow::bail!(
-                "no run could be read: {}",
-                unreadable.iter().map(|u| u.problem.as_str()).collect::<Vec<_>>().join("; ")
-            ),
+            false => anyhow::bail!("no run could be read: {}", problems.join("; ")),
         }
     }
     let report = build(&args, &all, &unreadable, note, left_out)?;

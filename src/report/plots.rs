@@ -121,12 +121,9 @@ fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, p: &Panel) -> R
         .draw()
         .map_err(err)?;
     if p.series.iter().all(|s| s.points.is_empty()) {
+        let centre = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
         chart
-            .draw_series(std::iter::once(Text::new(
-                "no data",
-                ((x0 + x1) / 2.0, (y0 + y1) / 2.0),
-                ("sans-serif", 18).into_font(),
-            )))
+            .draw_series(std::iter::once(Text::new("no data", centre, ("sans-serif", 18).into_font())))
             .map_err(err)?;
         return Ok(());
     }
@@ -135,15 +132,13 @@ fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, p: &Panel) -> R
         if s.points.iter().any(|q| q.2 > 0.0) {
             let upper = s.points.iter().map(|q| (q.0, q.1 + q.2));
             let lower = s.points.iter().rev().map(|q| (q.0, q.1 - q.2));
-            chart
-                .draw_series(std::iter::once(Polygon::new(upper.chain(lower).collect::<Vec<_>>(), c.mix(0.2).filled())))
-                .map_err(err)?;
+            let band = Polygon::new(upper.chain(lower).collect::<Vec<_>>(), c.mix(0.2).filled());
+            chart.draw_series(std::iter::once(band)).map_err(err)?;
         }
-        let line = s.points.iter().map(|q| (q.0, q.1));
         let drawn = if s.points.len() == 1 {
             chart.draw_series(s.points.iter().map(|q| Circle::new((q.0, q.1), 4, c.filled()))).map_err(err)?
         } else {
-            chart.draw_series(LineSeries::new(line, c.stroke_width(2))).map_err(err)?
+            chart.draw_series(LineSeries::new(s.points.iter().map(|q| (q.0, q.1)), c.stroke_width(2))).map_err(err)?
         };
         drawn.label(&s.label).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(3)));
     }

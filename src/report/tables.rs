@@ -146,9 +146,7 @@ pub(super) fn score_table(all: &[Run], gs: &[Group], paper_of: impl Fn(&Group) -
     ScoreTable { tasks, compared_at, planned, paper_steps, seeds, rows }
 }
 
-// ---------------------------------------------------------------------------------------------
-// Interval estimates
-// ---------------------------------------------------------------------------------------------
+// ---- Interval estimates
 
 #[derive(Debug, Serialize)]
 pub(super) struct TaskEstimate {
@@ -341,9 +339,7 @@ pub(super) fn improvement_over_steps(
     out
 }
 
-// ---------------------------------------------------------------------------------------------
-// Table 3 and the omega ablation
-// ---------------------------------------------------------------------------------------------
+// ---- Table 3 and the omega ablation
 
 #[derive(Debug, Serialize)]
 pub(super) struct Resources {
