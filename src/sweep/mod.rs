@@ -334,10 +334,8 @@ pub fn build_plan(args: &PlanArgs, command: String) -> Result<Plan> {
     if seeds.is_empty() {
         bail!("--seeds: no seeds given");
     }
-    if let Some(envs) = &args.envs {
-        for env in envs {
-            envs::make(env, &Default::default()).with_context(|| format!("--envs {env}"))?;
-        }
+    for env in args.envs.iter().flatten() {
+        envs::make(env, &Default::default()).with_context(|| format!("--envs {env}"))?;
     }
 
     // Resolve every cell; cells with the same resolved config are one run.

@@ -123,13 +123,12 @@ fn ended(plan: &Plan, plan_dir: &Path, run: &PlannedRun, status: std::process::E
         _ => {
             // The worker records its own failures; one that died without a word (a kill, a
             // crash of the plugin) is recorded here.
-            let recorded = read_failure(&dir);
             let why = match (status.code(), status.signal()) {
                 (_, Some(sig)) => format!("its worker process was killed by signal {sig}"),
                 (Some(c), _) => format!("its worker process exited with status {c}"),
                 _ => "its worker process ended".into(),
             };
-            match recorded {
+            match read_failure(&dir) {
                 Some(message) if status.code() == Some(1) => Ended::Failed(message),
                 _ => {
                     if let Err(e) = record_failure(&dir, &why) {

@@ -97,16 +97,12 @@ pub struct Request {
 /// paper's and updates per env step; the measured peak RSS with its own replay buffers.
 fn request(run: &PlannedRun, table: &[Measured]) -> Result<Request> {
     let cfg = &run.config;
-    let exact = table.iter().find(|m| m.algo == cfg.algo && m.env == cfg.env);
-    let (m, proxy) = match exact {
+    let of_algo = table.iter().filter(|m| m.algo == cfg.algo);
+    let (m, proxy) = match table.iter().find(|m| m.algo == cfg.algo && m.env == cfg.env) {
         Some(m) => (m, false),
         None => {
-            let slowest = table
-                .iter()
-                .filter(|m| m.algo == cfg.algo)
-                .min_by(|a, b| a.updates_per_s.total_cmp(&b.updates_per_s))
-                .ok_or_else(|| anyhow!("no measured figures for {}", cfg.algo))?;
-            (slowest, true)
+            let slowest = of_algo.min_by(|a, b| a.updates_per_s.total_cmp(&b.updates_per_s));
+            (slowest.ok_or_else(|| anyhow!("no measured figures for {}", cfg.algo))?, true)
         }
     };
     let paper = default_config(cfg.algo, &m.env);

@@ -149,10 +149,7 @@ pub fn cells(
         }
         None => own,
     };
-    let tasks: Vec<String> = match envs {
-        Some(list) => list.to_vec(),
-        None => study.tasks().into_iter().map(String::from).collect(),
-    };
+    let tasks: Vec<String> = envs.map_or_else(|| study.tasks().into_iter().map(String::from).collect(), <[_]>::to_vec);
     let omegas = omegas.unwrap_or(&OMEGA_GRID);
     let mut out = Vec::new();
     for env in &tasks {
