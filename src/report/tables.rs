@@ -58,12 +58,10 @@ pub(super) struct ScoreTable {
 /// Each seed's score at `step`: its latest evaluation at or before it. A seed whose score there
 /// is not finite is left out (its run names the problem), not given an earlier step's score.
 pub(super) fn scores_at(g: &Group, all: &[Run], step: u64) -> (Vec<u64>, Vec<f64>) {
-    let mut seeds = vec![];
-    let mut scores = vec![];
+    let (mut seeds, mut scores) = (vec![], vec![]);
     for (s, rows) in g.seeds(all) {
-        if let Some(r) =
-            rows.iter().filter(|r| r.step <= step).max_by_key(|r| r.step).filter(|r| r.mean_return.is_finite())
-        {
+        let latest = rows.iter().filter(|r| r.step <= step).max_by_key(|r| r.step);
+        if let Some(r) = latest.filter(|r| r.mean_return.is_finite()) {
             seeds.push(s);
             scores.push(r.mean_return);
         }

@@ -79,8 +79,7 @@ fn the_protester_table_averages_the_last_tenth_of_each_seed_then_the_seeds() {
     mac.target_q = vec![(80, 0, 1.0), (95, 0, 100.0), (100, 0, 100.0), (100, 1, 100.0)];
     let sac = run(Algo::Sac, "Hopper-v4", "", "table1", 100, &[(100, 0, 1.0), (100, 1, 2.0)]);
     let all = vec![mac, sac];
-    let gs = groups(&all, "table1");
-    let t = score_table(&all, &gs, |g| paper::table1(g.algo, &g.env));
+    let (gs, t) = (groups(&all, "table1"), table1(&all));
     let p = bias::protester_table(&all, &gs, &t).unwrap();
     assert_eq!(p.rows.len(), 1, "only the moderate rows");
     let c = p.rows[0].cells[0].as_ref().unwrap();

@@ -378,10 +378,9 @@ pub fn main(args: &SlurmArgs) -> Result<()> {
         return Ok(());
     }
     for (path, indices) in scripts {
-        let o =
-            std::process::Command::new("sbatch").arg("--parsable").arg(&path).output().context(
-                "cannot run sbatch (is this a Slurm login node? the scripts are written: submit them by hand)",
-            )?;
+        let sbatch = std::process::Command::new("sbatch").arg("--parsable").arg(&path).output();
+        let o = sbatch
+            .context("cannot run sbatch (is this a Slurm login node? the scripts are written: submit them by hand)")?;
         if !o.status.success() {
             bail!("sbatch {} failed ({}): {}", path.display(), o.status, String::from_utf8_lossy(&o.stderr).trim());
         }
