@@ -155,13 +155,8 @@ pub fn main(args: ReportArgs) -> Result<()> {
     let report = build(&args, &all, &unreadable, note, left_out)?;
     let out = &mut crate::output::Stdout;
     use std::io::Write;
-    writeln!(
-        out,
-        "wrote {} ({} runs, {} figures)",
-        args.out.join("index.md").display(),
-        report.runs.len(),
-        report.figures.len()
-    )?;
+    let (runs, figures) = (report.runs.len(), report.figures.len());
+    writeln!(out, "wrote {} ({runs} runs, {figures} figures)", args.out.join("index.md").display())?;
     for n in &report.notes {
         writeln!(out, "note: {n}")?;
     }

@@ -189,13 +189,9 @@ impl Plan {
 
     /// Row `index`, or an error naming the plan's size.
     pub fn row(&self, index: usize, plan_dir: &Path) -> Result<&PlannedRun> {
+        let (n, last) = (self.runs.len(), self.runs.len().saturating_sub(1));
         self.runs.get(index).ok_or_else(|| {
-            anyhow!(
-                "--index {index}: the plan {} has {} runs (indices 0 to {})",
-                plan_dir.display(),
-                self.runs.len(),
-                self.runs.len().saturating_sub(1)
-            )
+            anyhow!("--index {index}: the plan {} has {n} runs (indices 0 to {last})", plan_dir.display())
         })
     }
 }

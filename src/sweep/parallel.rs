@@ -73,10 +73,7 @@ fn spawn(
     let mut cmd = Command::new(exe);
     cmd.args(["sweep", "run"]).arg(plan_dir);
     cmd.args(["--index", &run.index.to_string(), "--expect-plan", &plan.id, "--worker"]);
-    cmd.args(["--threads", &threads.to_string()]);
-    if quiet {
-        cmd.arg("--quiet");
-    }
+    cmd.args(["--threads", &threads.to_string()]).args(quiet.then_some("--quiet"));
     cmd.stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped());
     let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
     for &c in cpus {
@@ -159,10 +156,9 @@ pub fn run_side_by_side(plan_dir: &Path, plan: &Plan, jobs: usize, threads: usiz
     let in_use = slots.len().min(queue.len());
     if in_use > 0 {
         let shares: Vec<String> = slots[..in_use].iter().map(|s| format!("{s:?}")).collect();
+        let (n, shares) = (queue.len(), shares.join(", "));
         eprintln!(
-            "sweep: {} runs to train, {in_use} side by side, each on {threads} thread(s) pinned to CPUs {}",
-            queue.len(),
-            shares.join(", ")
+            "sweep: {n} runs to train, {in_use} side by side, each on {threads} thread(s) pinned to CPUs {shares}"
         );
     }
     let mut free: Vec<usize> = (0..slots.len()).rev().collect();

@@ -259,14 +259,10 @@ pub fn run_plan(plan_dir: &Path, plan: &Plan, index: Option<usize>, quiet: bool,
                     return Err(ExitCode { code: signals::EXIT_INTERRUPTED, message: format!("{}: still in use by another process; try again later (status 75: the sbatch script requeues the task)", dir.display()) }.into());
                 }
             }
-            RunState::NotStarted => eprintln!(
-                "== {head}: starting ({} on {}, seeds {:?}, {} steps) in {}",
-                run.algo,
-                run.env,
-                run.seeds,
-                run.steps,
-                dir.display()
-            ),
+            RunState::NotStarted => {
+                let (algo, env, seeds, steps) = (run.algo, &run.env, &run.seeds, run.steps);
+                eprintln!("== {head}: starting ({algo} on {env}, seeds {seeds:?}, {steps} steps) in {}", dir.display())
+            }
             _ => eprintln!("== {head}: resuming at step {} of {} in {}", status.step, run.steps, dir.display()),
         }
         let attempt = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| train_one(&dir, run, quiet)));
