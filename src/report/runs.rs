@@ -333,12 +333,10 @@ pub fn load(inputs: &[PathBuf]) -> Result<(Vec<Run>, Vec<Unreadable>)> {
         for c in r.cells.iter().filter(|c| c.0 != "bias") {
             for &s in &r.seeds {
                 if let Some(other) = seen.insert((c.clone(), s), r.dir.clone()) {
+                    let (algo, env, here) = (r.algo, &r.env, r.dir.display());
                     bail!(
-                        "seed {s} of {} on {} is in two run directories, {} and {}: give one of them",
-                        r.algo,
-                        r.env,
-                        other.display(),
-                        r.dir.display()
+                        "seed {s} of {algo} on {env} is in two run directories, {} and {here}: give one of them",
+                        other.display()
                     );
                 }
             }

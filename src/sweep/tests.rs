@@ -82,11 +82,8 @@ fn subsets_seeds_settings_and_split_seeds() {
         assert_eq!((r.config.seeds.as_slice(), r.config.steps, r.config.batch_size), (&[3u64, 4][..], 50_000, 128));
         assert_eq!(r.config.critic_hidden, [64, 64]);
         assert_eq!(r.changes, ["batch_size = 128", "critic_hidden = [64,64]"]);
-        assert!(
-            r.name.starts_with(&format!("{}_Hopper-v4_batch_size=128_critic_hidden=64,64_s3-4_", r.algo)),
-            "{}",
-            r.name
-        );
+        let prefix = format!("{}_Hopper-v4_batch_size=128_critic_hidden=64,64_s3-4_", r.algo);
+        assert!(r.name.starts_with(&prefix), "{}", r.name);
     }
     // -0.0 is 0.0: the same run, under the same name, as the default.
     let zero = plan_of("table1 --algos sac --envs Hopper-v4 --set action_noise=-0.0").unwrap();
