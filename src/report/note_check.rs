@@ -34,13 +34,10 @@ fn prose_lines(text: &str) -> Vec<String> {
                 '(' if previous == ']' => Some(')'),
                 _ => None,
             };
-            match end {
-                Some(end) => {
-                    chars.by_ref().find(|&d| d == end);
-                    kept.push(' ');
-                }
-                None => kept.push(c),
+            if let Some(end) = end {
+                chars.by_ref().find(|&d| d == end);
             }
+            kept.push(if end.is_some() { ' ' } else { c });
             previous = c;
         }
         out.push(kept);
@@ -96,10 +93,8 @@ pub fn numbers(line: &str) -> Vec<Quoted> {
             }
         }
         let standalone = !chars.get(j).is_some_and(|&c| joined(c) || c.is_ascii_digit());
-        if standalone {
-            if let Ok(v) = digits.parse::<f64>() {
-                out.push(Quoted { value: if negative { -v } else { v }, decimals });
-            }
+        if let (true, Ok(v)) = (standalone, digits.parse::<f64>()) {
+            out.push(Quoted { value: if negative { -v } else { v }, decimals });
         }
         i = j.max(i + 1);
     }

@@ -164,11 +164,10 @@ fn read_run(dir: PathBuf, name: String, cfg: &TrainConfig, cells: Vec<StudyCell>
         Err(_) if !dir.join(RunLog::METRICS_CSV).exists() => {}
         Err(e) => run.problems.push(format!("{e:#}")),
     }
-    if dir.join(RunLog::BIAS_CSV).exists() {
-        match RunLog::read_bias(&dir) {
-            Ok(rows) => run.bias = rows,
-            Err(e) => run.problems.push(format!("{e:#}")),
-        }
+    match RunLog::read_bias(&dir) {
+        Ok(rows) => run.bias = rows,
+        Err(_) if !dir.join(RunLog::BIAS_CSV).exists() => {}
+        Err(e) => run.problems.push(format!("{e:#}")),
     }
     let summary_path = dir.join("summary.json");
     if let Ok(text) = std::fs::read_to_string(&summary_path) {
