@@ -76,16 +76,10 @@ fn task_rows<C>(
     keep: impl Fn(&Algo) -> bool,
     cell: impl Fn(&Group, u64) -> Option<C>,
 ) -> Option<Vec<TaskRow<C>>> {
-    let rows: Vec<TaskRow<C>> = table1
-        .rows
-        .iter()
-        .filter(|r| keep(&r.algo))
+    let rows: Vec<TaskRow<C>> = (table1.rows.iter().filter(|r| keep(&r.algo)))
         .map(|row| TaskRow {
             label: row.label.clone(),
-            cells: table1
-                .tasks
-                .iter()
-                .zip(&table1.compared_at)
+            cells: (table1.tasks.iter().zip(&table1.compared_at))
                 .map(|(task, at)| cell(gs.iter().find(|g| &g.env == task && g.label() == row.label)?, (*at)?))
                 .collect(),
         })
@@ -97,9 +91,7 @@ fn cell(g: &Group, all: &[Run], at: u64, reps: usize, seed: u64) -> Option<BiasC
     let (mut seeds, mut per_seed, mut normalised, mut step) = (vec![], vec![], vec![], 0);
     for &i in &g.runs {
         for &s in &all[i].seeds {
-            let latest = all[i]
-                .bias
-                .iter()
+            let latest = (all[i].bias.iter())
                 .filter(|b| b.seed == s && b.step <= at && b.mean_bias.is_finite())
                 .max_by_key(|b| b.step);
             if let Some(b) = latest {
