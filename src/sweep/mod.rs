@@ -287,20 +287,17 @@ fn seeds_label(seeds: &[u64]) -> String {
 /// `.,=+-` become `-`; changed fields that do not fit in 72 characters are counted (`+3`)
 /// instead of named (the hash keeps names apart).
 pub fn run_name(cfg: &TrainConfig) -> String {
-    let mut keyed = cfg.clone();
-    keyed.steps = 0;
-    let hash = fnv1a(keyed.to_json().as_bytes());
+    let hash = fnv1a(TrainConfig { steps: 0, ..cfg.clone() }.to_json().as_bytes());
     let clean = |s: String| -> String {
         s.chars().map(|c| if c.is_ascii_alphanumeric() || ".,=+-".contains(c) { c } else { '-' }).collect()
     };
     let mut readable = format!("{}_{}", cfg.algo.name(), clean(cfg.env.clone()));
     let mut left_out = 0;
     for (field, value) in changes_from_paper(cfg) {
+        let bare = |v: &serde_json::Value| v.to_string().trim_matches('"').to_string();
         let shown = match value {
-            serde_json::Value::Array(v) => {
-                v.iter().map(|x| x.to_string().trim_matches('"').to_string()).collect::<Vec<_>>().join(",")
-            }
-            v => v.to_string().trim_matches('"').to_string(),
+            serde_json::Value::Array(v) => v.iter().map(bare).collect::<Vec<_>>().join(","),
+            v => bare(&v),
         };
         let part = format!("_{field}={}", clean(shown));
         if left_out == 0 && readable.len() + part.len() <= 72 {

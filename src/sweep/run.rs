@@ -85,25 +85,19 @@ fn read_summary(dir: &Path) -> Option<Summary> {
 /// Why the run in `dir` is not the one `run` plans, if it is not: its `config.toml` is unreadable
 /// or differs from the row's other than in `steps`.
 pub fn not_the_planned_run(dir: &Path, run: &PlannedRun) -> Option<String> {
-    let path = dir.join("config.toml");
+    let (path, row) = (dir.join("config.toml"), run.index);
     let run_cfg = std::fs::read_to_string(&path)
         .map_err(anyhow::Error::from)
         .and_then(|text| TrainConfig::from_toml_str(&text))
         .with_context(|| format!("{}", path.display()));
     let run_cfg = match run_cfg {
         Ok(c) => c,
-        Err(e) => {
-            return Some(format!("{} cannot be checked against row {} of the plan: {e:#}", dir.display(), run.index))
-        }
+        Err(e) => return Some(format!("{} cannot be checked against row {row} of the plan: {e:#}", dir.display())),
     };
     let diffs = config_differences(&run_cfg, &run.config, &["steps"]);
     (!diffs.is_empty()).then(|| {
         let diffs = diffs.join("\n  ").replace("checkpoint ", "run directory ").replace("config.toml ", "plan ");
-        format!(
-            "{} holds another run than row {} of the plan (its config.toml differs):\n  {diffs}",
-            dir.display(),
-            run.index
-        )
+        format!("{} holds another run than row {row} of the plan (its config.toml differs):\n  {diffs}", dir.display())
     })
 }
 
@@ -440,18 +434,16 @@ pub fn status(plan_dir: &Path) -> Result<()> {
     let mut counts = std::collections::BTreeMap::<&str, usize>::new();
     let mut failures = Vec::new();
     for run in &plan.runs {
-        let dir: PathBuf = plan.run_dir(plan_dir, run);
-        let st = status_of(&dir, run)?;
+        let st = status_of(&plan.run_dir(plan_dir, run), run)?;
         *counts.entry(st.state.name()).or_default() += 1;
         if let Some(e) = &st.error {
             failures.push(format!("row {}: {e}", run.index));
         }
-        let eval = st.last_eval.map_or("-".to_string(), |(s, m)| format!("{m:.1} at {s}"));
         rows.push([
             run.index.to_string(),
             st.state.name().into(),
             format!("{}/{}", st.step, run.steps),
-            eval,
+            st.last_eval.map_or("-".to_string(), |(s, m)| format!("{m:.1} at {s}")),
             slurm.get(&run.index).cloned().unwrap_or_else(|| "-".into()),
             run.name.clone(),
         ]);
