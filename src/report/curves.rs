@@ -30,11 +30,8 @@ pub(super) fn smooth(points: Vec<(f64, f64, f64)>, window: usize) -> Vec<(f64, f
     (0..points.len())
         .map(|i| {
             let w = &points[i.saturating_sub(window - 1)..=i];
-            (
-                points[i].0,
-                stats::mean(&w.iter().map(|p| p.1).collect::<Vec<_>>()),
-                stats::mean(&w.iter().map(|p| p.2).collect::<Vec<_>>()),
-            )
+            let mean_of = |part: fn(&(f64, f64, f64)) -> f64| stats::mean(&w.iter().map(part).collect::<Vec<_>>());
+            (points[i].0, mean_of(|p| p.1), mean_of(|p| p.2))
         })
         .collect()
 }

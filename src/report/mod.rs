@@ -167,10 +167,9 @@ pub fn main(args: ReportArgs) -> Result<()> {
         let note_path = args.note.as_ref().expect("clap requires --note with --check-note").display();
         if !unbacked.is_empty() {
             let listed: Vec<String> = unbacked.iter().map(|(line, n)| format!("line {line}: {n}")).collect();
+            let (n, listed) = (unbacked.len(), listed.join("; "));
             anyhow::bail!(
-                "--check-note: {} number(s) of {note_path} are not in this report's report.json or index.md: {}",
-                unbacked.len(),
-                listed.join("; ")
+                "--check-note: {n} number(s) of {note_path} are not in this report's report.json or index.md: {listed}"
             );
         }
         writeln!(out, "--check-note: every number of {note_path} is one the report printed")?;

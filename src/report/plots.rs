@@ -151,8 +151,7 @@ fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, p: &Panel) -> R
         .border_style(BLACK.mix(0.5))
         .label_font(("sans-serif", 13))
         .draw()
-        .map_err(err)?;
-    Ok(())
+        .map_err(err)
 }
 
 /// A corner of the plotting area, where the legend goes.
@@ -227,13 +226,11 @@ fn legend_corner(series: &[Series], (x0, x1): (f64, f64), (y0, y1): (f64, f64), 
 
 fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, panels: &[Panel], cols: usize) -> Result<()> {
     root.fill(&WHITE).map_err(err)?;
-    let rows = panels.len().div_ceil(cols);
-    let areas = root.split_evenly((rows, cols));
+    let areas = root.split_evenly((panels.len().div_ceil(cols), cols));
     for (area, p) in areas.iter().zip(panels) {
         draw_panel(area, p)?;
     }
-    root.present().map_err(err)?;
-    Ok(())
+    root.present().map_err(err)
 }
 
 /// The pixel size of a figure of `panels` panels in `cols` columns.
