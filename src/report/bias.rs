@@ -89,17 +89,14 @@ fn task_rows<C>(
 
 fn cell(g: &Group, all: &[Run], at: u64, reps: usize, seed: u64) -> Option<BiasCell> {
     let (mut seeds, mut per_seed, mut normalised, mut step) = (vec![], vec![], vec![], 0);
-    for &i in &g.runs {
-        for &s in &all[i].seeds {
-            let latest = (all[i].bias.iter())
-                .filter(|b| b.seed == s && b.step <= at && b.mean_bias.is_finite())
-                .max_by_key(|b| b.step);
-            if let Some(b) = latest {
-                seeds.push(s);
-                per_seed.push(b.mean_bias);
-                normalised.push(b.mean_normalised_bias);
-                step = step.max(b.step);
-            }
+    for (run, s) in g.run_seeds(all) {
+        let latest =
+            (run.bias.iter()).filter(|b| b.seed == s && b.step <= at && b.mean_bias.is_finite()).max_by_key(|b| b.step);
+        if let Some(b) = latest {
+            seeds.push(s);
+            per_seed.push(b.mean_bias);
+            normalised.push(b.mean_normalised_bias);
+            step = step.max(b.step);
         }
     }
     if per_seed.is_empty() {
@@ -158,12 +155,10 @@ fn protester_cell(g: &Group, all: &[Run], at: u64) -> Option<ProtesterCell> {
         (!v.is_empty()).then(|| stats::mean(&v))
     };
     let (mut vs, mut qs) = (vec![], vec![]);
-    for &i in &g.runs {
-        for &s in &all[i].seeds {
-            if let (Some(v), Some(q)) = (window_mean(&all[i].protester_v, s), window_mean(&all[i].target_q, s)) {
-                vs.push(v);
-                qs.push(q);
-            }
+    for (run, s) in g.run_seeds(all) {
+        if let (Some(v), Some(q)) = (window_mean(&run.protester_v, s), window_mean(&run.target_q, s)) {
+            vs.push(v);
+            qs.push(q);
         }
     }
     if vs.is_empty() {

@@ -52,8 +52,7 @@ fn color_of_group(g: &Group) -> usize {
 
 /// The band over `g`'s seeds of the (step, value) series `of(run, seed)`, smoothed over `window`.
 fn curve(g: &Group, all: &[Run], window: usize, of: impl Fn(&Run, u64) -> Vec<(u64, f64)>) -> Series {
-    let of = &of;
-    let per_seed: Vec<_> = g.runs.iter().flat_map(|&i| all[i].seeds.iter().map(move |&s| of(&all[i], s))).collect();
+    let per_seed: Vec<_> = g.run_seeds(all).map(|(r, s)| of(r, s)).collect();
     Series { label: g.label(), color: color_of_group(g), points: smooth(band(&per_seed), window) }
 }
 

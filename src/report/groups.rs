@@ -24,15 +24,14 @@ impl Group {
         label(self.algo, &self.variant)
     }
 
+    /// Each seed of the group's runs, with its run, in run order.
+    pub(super) fn run_seeds<'a>(&'a self, all: &'a [Run]) -> impl Iterator<Item = (&'a Run, u64)> + 'a {
+        self.runs.iter().flat_map(move |&i| all[i].seeds.iter().map(move |&s| (&all[i], s)))
+    }
+
     /// (seed, evaluations of that seed) over the group's runs.
-    pub(super) fn seeds<'a>(&self, all: &'a [Run]) -> Vec<(u64, Vec<&'a crate::metrics::EvalRow>)> {
-        let mut out = vec![];
-        for &i in &self.runs {
-            for &s in &all[i].seeds {
-                out.push((s, all[i].evals.iter().filter(|r| r.seed == s).collect()));
-            }
-        }
-        out
+    pub(super) fn seeds<'a>(&'a self, all: &'a [Run]) -> Vec<(u64, Vec<&'a crate::metrics::EvalRow>)> {
+        self.run_seeds(all).map(|(r, s)| (s, r.evals.iter().filter(|e| e.seed == s).collect())).collect()
     }
 
     /// The last step all its seeds reached (None when one has no evaluation).

@@ -354,34 +354,31 @@ pub(super) struct Resources {
 }
 
 pub(super) fn resources(all: &[Run], gs: &[Group]) -> Vec<Resources> {
-    let mut out = vec![];
-    for g in gs {
-        for &i in &g.runs {
-            let r = &all[i];
-            let s = r.summary.as_ref();
-            let wall = s.and_then(|s| s.wall_s);
-            let measured = (!r.updates_per_s.is_empty()).then(|| stats::mean(&r.updates_per_s));
-            let paper = (r.env == "Ant-v4").then(|| paper::table3(r.algo)).flatten();
-            out.push(Resources {
-                algo: r.algo,
-                env: r.env.clone(),
-                run: r.name.clone(),
-                seeds: r.seeds.len(),
-                steps: s.map(|s| s.steps),
-                wall_s: wall,
-                compile_s: s.map(|s| s.compile_s),
-                updates: s.map(|s| s.updates),
-                updates_per_s: match (s, wall) {
-                    (Some(s), Some(w)) if w > 0.0 => Some(s.updates as f64 / w),
-                    _ => measured,
-                },
-                peak_rss_mb: s.and_then(|s| s.peak_rss_bytes).map(|b| b as f64 / (1024.0 * 1024.0)),
-                paper_time_s: paper.map(|p| p.0),
-                paper_gpu_mb: paper.map(|p| p.1),
-            });
+    let runs = gs.iter().flat_map(|g| g.runs.iter().map(|&i| &all[i]));
+    runs.map(|r| {
+        let s = r.summary.as_ref();
+        let wall = s.and_then(|s| s.wall_s);
+        let measured = (!r.updates_per_s.is_empty()).then(|| stats::mean(&r.updates_per_s));
+        let paper = (r.env == "Ant-v4").then(|| paper::table3(r.algo)).flatten();
+        Resources {
+            algo: r.algo,
+            env: r.env.clone(),
+            run: r.name.clone(),
+            seeds: r.seeds.len(),
+            steps: s.map(|s| s.steps),
+            wall_s: wall,
+            compile_s: s.map(|s| s.compile_s),
+            updates: s.map(|s| s.updates),
+            updates_per_s: match (s, wall) {
+                (Some(s), Some(w)) if w > 0.0 => Some(s.updates as f64 / w),
+                _ => measured,
+            },
+            peak_rss_mb: s.and_then(|s| s.peak_rss_bytes).map(|b| b as f64 / (1024.0 * 1024.0)),
+            paper_time_s: paper.map(|p| p.0),
+            paper_gpu_mb: paper.map(|p| p.1),
         }
-    }
-    out
+    })
+    .collect()
 }
 
 #[derive(Debug, Serialize)]
