@@ -434,11 +434,8 @@ pub fn text_table<const N: usize>(header: &[&str; N], rows: &[[String; N]]) -> S
         let s: Vec<String> = cells.iter().zip(widths).map(|(c, w)| format!("{c:<w$}")).collect();
         s.join("  ").trim_end().to_string() + "\n"
     };
-    let mut out = line(header.to_vec());
-    for row in rows {
-        out.push_str(&line(row.iter().map(String::as_str).collect()));
-    }
-    out
+    let body: String = rows.iter().map(|row| line(row.iter().map(String::as_str).collect())).collect();
+    line(header.to_vec()) + &body
 }
 
 /// Writes `plan.json`, `plan.txt` and `configs/` into `plan_dir`; a different plan already there

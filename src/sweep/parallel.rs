@@ -48,8 +48,7 @@ struct Worker {
 /// front of those not headed `== [i/n]`; a worker's closing `sweep PLAN: ...` line is dropped.
 fn copy_lines(from: impl Read + Send + 'static, row: usize) -> std::thread::JoinHandle<()> {
     std::thread::spawn(move || {
-        for line in BufReader::new(from).split(b'\n') {
-            let Ok(line) = line else { break };
+        for line in BufReader::new(from).split(b'\n').map_while(Result::ok) {
             let text = String::from_utf8_lossy(&line);
             if text.starts_with("sweep ") {
                 continue;
