@@ -229,8 +229,7 @@ pub fn run_plan(plan_dir: &Path, plan: &Plan, index: Option<usize>, quiet: bool,
         Some(i) => (vec![plan.row(i, plan_dir)?], format!("moderate sweep run {} --index {i}", plan_dir.display())),
         None => (plan.runs.iter().collect(), format!("moderate sweep run {}", plan_dir.display())),
     };
-    let (mut done, mut ran, mut busy) = (0usize, 0usize, Vec::new());
-    let mut failed: Vec<(usize, String)> = Vec::new();
+    let (mut done, mut ran, mut busy, mut failed) = (0usize, 0usize, Vec::new(), Vec::<(usize, String)>::new());
     for run in rows {
         if let Some(signal) = signals::pending() {
             return Err(stopped_before_the_end(signal.into(), plan_dir, resume));
@@ -430,9 +429,8 @@ fn slurm_states(plan_dir: &Path) -> std::collections::BTreeMap<usize, String> {
 pub fn status(plan_dir: &Path) -> Result<()> {
     let plan = Plan::read(plan_dir)?;
     let slurm = slurm_states(plan_dir);
-    let mut rows = Vec::new();
+    let (mut rows, mut failures) = (Vec::new(), Vec::new());
     let mut counts = std::collections::BTreeMap::<&str, usize>::new();
-    let mut failures = Vec::new();
     for run in &plan.runs {
         let st = status_of(&plan.run_dir(plan_dir, run), run)?;
         *counts.entry(st.state.name()).or_default() += 1;

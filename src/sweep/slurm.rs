@@ -111,8 +111,7 @@ fn request(run: &PlannedRun, table: &[Measured]) -> Result<Request> {
     let updates = (cfg.gradient_steps as f64 / cfg.train_freq as f64).max(1.0);
     let seconds = (cfg.steps as f64 / m.updates_per_s * seeds * critics * updates + m.compile_s) * TIME_HEADROOM;
 
-    let bench =
-        TrainConfig { seeds: (0..m.seeds as u64).collect(), buffer_size: 50_000, ..default_config(cfg.algo, &m.env) };
+    let bench = TrainConfig { seeds: (0..m.seeds as u64).collect(), buffer_size: 50_000, ..paper };
     let replay = |c: &TrainConfig, env: &str| -> Result<f64> {
         let e = envs::make(env, &envs::parse_options(&c.env_options)?)?;
         let est = memory::estimate(c, e.observation_space().size(), e.action_space().size());
