@@ -128,10 +128,8 @@ pub fn status_of(dir: &Path, run: &PlannedRun) -> Result<RunStatus> {
     } else if status.error.is_none() && (status.step >= planned || summary_done) {
         status.step = status.step.max(planned);
         RunState::Done
-    } else if let Some(failure) = read_failure(dir) {
-        status.error = Some(failure);
-        RunState::Failed
-    } else if status.error.is_some() {
+    } else if let Some(error) = read_failure(dir).or_else(|| status.error.take()) {
+        status.error = Some(error);
         RunState::Failed
     } else if dir.join("config.toml").is_file() {
         RunState::Interrupted
@@ -214,10 +212,8 @@ pub(super) fn unless_skipped(
 pub fn open_plan(plan_dir: &Path, expect_plan: Option<&str>) -> Result<Plan> {
     signals::install().context("cannot install the SIGINT/SIGTERM/SIGUSR1 handlers")?;
     let plan = Plan::read(plan_dir)?;
-    if let Some(id) = expect_plan {
-        if id != plan.id {
-            bail!("{} now holds plan {}, not {id}, the plan this task was submitted with (it was replaced): refusing to run its rows; submit the new plan's scripts instead", plan_dir.display(), plan.id);
-        }
+    if let Some(id) = expect_plan.filter(|id| *id != plan.id) {
+        bail!("{} now holds plan {}, not {id}, the plan this task was submitted with (it was replaced): refusing to run its rows; submit the new plan's scripts instead", plan_dir.display(), plan.id);
     }
     Ok(plan)
 }
