@@ -54,17 +54,13 @@ pub fn numbers(line: &str) -> Vec<Quoted> {
     while i < chars.len() {
         // A hyphenated word (`AVX-512`) is a name, not a quote.
         let hyphenated = i > 1 && chars[i - 1] == '-' && joined(chars[i - 2]);
-        if !chars[i].is_ascii_digit()
-            || hyphenated
-            || (i > 0 && (joined(chars[i - 1]) || chars[i - 1].is_ascii_digit()))
-        {
+        let previous = i.checked_sub(1).map(|k| chars[k]);
+        if !chars[i].is_ascii_digit() || hyphenated || previous.is_some_and(|c| joined(c) || c.is_ascii_digit()) {
             i += 1;
             continue;
         }
         // A minus sign, not the dash of a range (`0.12-0.48`).
-        let negative = i > 0
-            && (chars[i - 1] == '-' || chars[i - 1] == '\u{2212}')
-            && !(i > 1 && chars[i - 2].is_ascii_alphanumeric());
+        let negative = matches!(previous, Some('-' | '\u{2212}')) && !(i > 1 && chars[i - 2].is_ascii_alphanumeric());
         let mut digits = String::new();
         let mut j = i;
         loop {
@@ -76,11 +72,10 @@ pub fn numbers(line: &str) -> Vec<Quoted> {
             let group = chars.get(j) == Some(&',')
                 && (1..=3).all(|k| chars.get(j + k).is_some_and(|c| c.is_ascii_digit()))
                 && !chars.get(j + 4).is_some_and(|c| c.is_ascii_digit());
-            if group {
-                j += 1;
-            } else {
+            if !group {
                 break;
             }
+            j += 1;
         }
         let mut decimals = 0;
         if chars.get(j) == Some(&'.') && chars.get(j + 1).is_some_and(|c| c.is_ascii_digit()) {

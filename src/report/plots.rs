@@ -289,9 +289,7 @@ mod tests {
 
     #[test]
     fn the_legend_goes_to_the_corner_that_hides_the_least_data() {
-        let area = (700.0, 420.0);
-        let xs = (0.0, 10.0);
-        let ys = (0.0, 10.0);
+        let (area, xs, ys) = ((700.0, 420.0), (0.0, 10.0), (0.0, 10.0));
         // Rising curves end in the upper right and leave the lower right free: the default.
         let rising = [line("a", &[(0.0, 0.0), (10.0, 10.0)]), line("b", &[(0.0, 1.0), (10.0, 9.0)])];
         assert_eq!(legend_corner(&rising, xs, ys, area), Corner::LowerRight);
