@@ -357,10 +357,8 @@ pub fn build_plan(args: &PlanArgs, command: String) -> Result<Plan> {
                     if args.split_seeds { format!("{}/seed={}", cell.label, cfg.seeds[0]) } else { cell.label.clone() };
                 match runs.iter_mut().find(|r| r.name == name) {
                     Some(run) => {
-                        if run.config != cfg {
-                            run.steps = run.steps.max(cfg.steps);
-                            run.config.steps = run.steps;
-                        }
+                        run.steps = run.steps.max(cfg.steps);
+                        run.config.steps = run.steps;
                         run.cells.push(label);
                     }
                     None => runs.push(PlannedRun {
