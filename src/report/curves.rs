@@ -11,15 +11,11 @@ use crate::config::Algo;
 /// (a non-finite one is a named problem of its run, `runs.rs`).
 pub(super) fn band(per_seed: &[Vec<(u64, f64)>]) -> Vec<(f64, f64, f64)> {
     let Some(first) = per_seed.first() else { return vec![] };
-    let mut out = vec![];
-    for &(step, _) in first {
-        let v: Option<Vec<f64>> =
-            per_seed.iter().map(|s| s.iter().find(|p| p.0 == step).map(|p| p.1).filter(|v| v.is_finite())).collect();
-        if let Some(v) = v {
-            out.push((step as f64, stats::mean(&v), 0.5 * stats::std(&v)));
-        }
-    }
-    out
+    let values_at = |step: u64| -> Option<Vec<f64>> {
+        per_seed.iter().map(|s| s.iter().find(|p| p.0 == step).map(|p| p.1).filter(|v| v.is_finite())).collect()
+    };
+    let point = |&(step, _): &(u64, f64)| values_at(step).map(|v| (step as f64, stats::mean(&v), 0.5 * stats::std(&v)));
+    first.iter().filter_map(point).collect()
 }
 
 /// A trailing moving average of `window` points (of the line and of the band).

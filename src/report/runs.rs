@@ -293,8 +293,7 @@ pub fn load(inputs: &[PathBuf]) -> Result<(Vec<Run>, Vec<Unreadable>)> {
     if inputs.iter().all(is_plan) {
         return Ok((plans_runs(inputs)?, vec![]));
     }
-    let mut runs = vec![];
-    let mut unreadable = vec![];
+    let (mut runs, mut unreadable) = (vec![], vec![]);
     for input in inputs {
         if is_plan(input) {
             bail!(
