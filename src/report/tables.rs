@@ -243,13 +243,9 @@ pub(super) fn intervals(t: &ScoreTable, reps: usize, seed: u64) -> Intervals {
         }
         if !tasks.is_empty() {
             let per_task = x.iter().zip(&y).map(|(a, c)| stats::prob_improvement_task(a, c)).collect();
-            improvement.push(Improvement {
-                moderate: rm.label.clone(),
-                base: rb.label.clone(),
-                tasks,
-                per_task,
-                probability: stats::bootstrap_pair(&x, &y, reps, seed),
-            });
+            let (moderate, base) = (rm.label.clone(), rb.label.clone());
+            let probability = stats::bootstrap_pair(&x, &y, reps, seed);
+            improvement.push(Improvement { moderate, base, tasks, per_task, probability });
         }
     }
     Intervals { reps, seed, normalisation: NORMALISATION.to_string(), references, per_task, aggregate, improvement }
@@ -324,12 +320,8 @@ pub(super) fn improvement_over_steps(
                     ImprovementAt { step, seeds: (x.len(), y.len()), probability }
                 })
                 .collect();
-            out.push(ImprovementOverSteps {
-                moderate: rm.label.clone(),
-                base: rb.label.clone(),
-                env: task.clone(),
-                at,
-            });
+            let (moderate, base, env) = (rm.label.clone(), rb.label.clone(), task.clone());
+            out.push(ImprovementOverSteps { moderate, base, env, at });
         }
     }
     out
