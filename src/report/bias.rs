@@ -59,13 +59,8 @@ pub fn sample_std(x: &[f64]) -> f64 {
 /// The table over Table 1's groups and comparison steps; `None` where no run measured a bias.
 pub fn bias_table(all: &[Run], gs: &[Group], table1: &ScoreTable, reps: usize, seed: u64) -> Option<BiasTable> {
     let rows = task_rows(gs, table1, |_| true, |g, at| cell(g, all, at, reps, seed))?;
-    Some(BiasTable {
-        tasks: table1.tasks.clone(),
-        compared_at: table1.compared_at.clone(),
-        std: STD_CONVENTION,
-        interval: INTERVAL,
-        rows,
-    })
+    let (tasks, compared_at) = (table1.tasks.clone(), table1.compared_at.clone());
+    Some(BiasTable { tasks, compared_at, std: STD_CONVENTION, interval: INTERVAL, rows })
 }
 
 /// One row per Table 1 row that `keep` takes, its cell on each task from that task's group and
@@ -103,14 +98,8 @@ fn cell(g: &Group, all: &[Run], at: u64, reps: usize, seed: u64) -> Option<BiasC
         return None;
     }
     let mean = stats::bootstrap(std::slice::from_ref(&per_seed), |m| stats::mean(&m[0]), reps, seed);
-    Some(BiasCell {
-        step,
-        seeds,
-        std: sample_std(&per_seed),
-        mean,
-        normalised_mean: stats::mean(&normalised),
-        per_seed,
-    })
+    let (std, normalised_mean) = (sample_std(&per_seed), stats::mean(&normalised));
+    Some(BiasCell { step, seeds, per_seed, mean, std, normalised_mean })
 }
 
 /// What the protester table averages over.

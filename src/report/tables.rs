@@ -99,19 +99,9 @@ pub(super) fn score_table(all: &[Run], gs: &[Group], paper_of: impl Fn(&Group) -
                     if scores.is_empty() {
                         return None;
                     }
-                    let p = paper_of(g);
-                    let mean = stats::mean(&scores);
-                    Some(Cell {
-                        step,
-                        seeds,
-                        std: stats::std(&scores),
-                        mean,
-                        scores,
-                        best: false,
-                        paper_mean: p.map(|p| p.0),
-                        paper_std: p.map(|p| p.1),
-                        diff: p.map(|p| mean - p.0),
-                    })
+                    let (p, mean, std) = (paper_of(g), stats::mean(&scores), stats::std(&scores));
+                    let (paper_mean, paper_std, diff) = (p.map(|p| p.0), p.map(|p| p.1), p.map(|p| mean - p.0));
+                    Some(Cell { step, seeds, scores, mean, std, best: false, paper_mean, paper_std, diff })
                 })
                 .collect();
             let present: Vec<(f64, f64)> = cells.iter().flatten().map(|c| (c.mean, c.std)).collect();
