@@ -196,29 +196,22 @@ pub(super) fn intervals(t: &ScoreTable, reps: usize, seed: u64) -> Intervals {
             norm.push(Box::new(move |x| if hi > lo { (x - lo) / (hi - lo) } else { 0.5 }));
         }
     }
+    let iqm_and_mean = |m: &[Vec<f64>]| {
+        (stats::bootstrap(m, stats::pooled_iqm, reps, seed), stats::bootstrap(m, stats::pooled_mean, reps, seed))
+    };
     let (mut per_task, mut aggregate) = (vec![], vec![]);
     for row in &t.rows {
         let (mut matrix, mut tasks) = (vec![], vec![]);
         for (k, task) in t.tasks.iter().enumerate() {
             let Some(s) = scores(row, k) else { continue };
-            let one = [s.clone()];
-            per_task.push(TaskEstimate {
-                env: task.clone(),
-                algo: row.label.clone(),
-                runs: s.len(),
-                iqm: stats::bootstrap(&one, stats::pooled_iqm, reps, seed),
-                mean: stats::bootstrap(&one, stats::pooled_mean, reps, seed),
-            });
+            let (iqm, mean) = iqm_and_mean(std::slice::from_ref(&s));
+            per_task.push(TaskEstimate { env: task.clone(), algo: row.label.clone(), runs: s.len(), iqm, mean });
             matrix.push(s.iter().map(|&x| norm[k](x)).collect::<Vec<_>>());
             tasks.push(task.clone());
         }
         if !matrix.is_empty() {
-            aggregate.push(Aggregate {
-                algo: row.label.clone(),
-                tasks,
-                iqm: stats::bootstrap(&matrix, stats::pooled_iqm, reps, seed),
-                mean: stats::bootstrap(&matrix, stats::pooled_mean, reps, seed),
-            });
+            let (iqm, mean) = iqm_and_mean(&matrix);
+            aggregate.push(Aggregate { algo: row.label.clone(), tasks, iqm, mean });
         }
     }
     let mut improvement = vec![];
