@@ -381,14 +381,8 @@ pub fn build_plan(args: &PlanArgs, command: String) -> Result<Plan> {
         Some(p) if p.is_absolute() => p.clone(),
         Some(p) => std::env::current_dir().context("the current directory")?.join(p),
     };
-    Ok(Plan {
-        format: PLAN_FORMAT,
-        id: check::plan_id(&runs),
-        studies: studies.iter().map(|s| s.name().to_string()).collect(),
-        command,
-        runs_root,
-        runs,
-    })
+    let (id, studies) = (check::plan_id(&runs), studies.iter().map(|s| s.name().to_string()).collect());
+    Ok(Plan { format: PLAN_FORMAT, id, studies, command, runs_root, runs })
 }
 
 /// The people's table of `plan`.

@@ -292,11 +292,8 @@ pub fn run_plan(plan_dir: &Path, plan: &Plan, index: Option<usize>, quiet: bool,
                     || status_of(&dir, run).is_ok_and(|s| s.state == RunState::Running) =>
             {
                 if index.is_some() && !worker {
-                    return Err(ExitCode {
-                        code: signals::EXIT_INTERRUPTED,
-                        message: format!("{e:#}; try again later (status 75: the sbatch script requeues the task)"),
-                    }
-                    .into());
+                    let message = format!("{e:#}; try again later (status 75: the sbatch script requeues the task)");
+                    return Err(ExitCode { code: signals::EXIT_INTERRUPTED, message }.into());
                 }
                 eprintln!("== {head}: running in another process, skipped");
                 busy.push(run.index);
@@ -325,11 +322,8 @@ fn wait_for_rows_elsewhere(plan: &Plan, plan_dir: &Path, busy: &[usize]) -> Resu
     let (mut done, mut unfinished) = (0, Vec::new());
     while !waiting.is_empty() {
         if let Some(signal) = signals::pending() {
-            return Err(ExitCode {
-                code: signals::EXIT_INTERRUPTED,
-                message: format!("stopped by {signal} while waiting for rows {busy:?} (their trainers go on)"),
-            }
-            .into());
+            let message = format!("stopped by {signal} while waiting for rows {busy:?} (their trainers go on)");
+            return Err(ExitCode { code: signals::EXIT_INTERRUPTED, message }.into());
         }
         let mut still = Vec::new();
         for run in waiting {
