@@ -149,11 +149,10 @@ fn parse_slurm_time(text: &str) -> Result<u64> {
     let bad = || {
         anyhow!("--time {text:?}: expected one of sbatch's forms M, M:S, H:M:S, D-H, D-H:M or D-H:M:S (e.g. 12:00:00, 2-00:00:00), minutes and seconds below 60, hours below 24 after days")
     };
-    let number = |p: &str| -> Result<u64> {
-        if p.is_empty() || !p.bytes().all(|b| b.is_ascii_digit()) {
-            return Err(bad());
-        }
-        p.parse::<u64>().map_err(|_| bad())
+    // Digits alone (`parse` also takes a sign); an empty part fails to parse.
+    let number = |p: &str| match p.bytes().all(|b| b.is_ascii_digit()) {
+        true => p.parse::<u64>().map_err(|_| bad()),
+        false => Err(bad()),
     };
     let (days, rest) = match text.split_once('-') {
         Some((d, r)) => (Some(number(d)?), r),
