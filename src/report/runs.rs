@@ -317,11 +317,10 @@ pub fn load(inputs: &[PathBuf]) -> Result<(Vec<Run>, Vec<Unreadable>)> {
                 .and_then(|text| TrainConfig::from_toml_str(&text).map_err(|e| anyhow!("{}: {e:#}", path.display())));
             match cfg {
                 Ok(cfg) => runs.push(read_run(dir, name, &cfg, cells_of_config(&cfg))),
-                Err(e) => unreadable.push(Unreadable {
-                    dir,
-                    name,
-                    problem: format!("{e:#}: the run is left out of the report"),
-                }),
+                Err(e) => {
+                    let problem = format!("{e:#}: the run is left out of the report");
+                    unreadable.push(Unreadable { dir, name, problem })
+                }
             }
         }
     }

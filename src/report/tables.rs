@@ -375,15 +375,9 @@ pub(super) fn omega_points(all: &[Run], gs: &[Group]) -> Vec<OmegaPoint> {
         for g in on {
             let (_, scores) = step.map(|s| scores_at(g, all, s)).unwrap_or_default();
             let some = !scores.is_empty();
-            out.push(OmegaPoint {
-                env: env.clone(),
-                algo: g.algo,
-                omega: variant_key(&g.variant),
-                step,
-                seeds: scores.len(),
-                mean: some.then(|| stats::mean(&scores)),
-                std: some.then(|| stats::std(&scores)),
-            });
+            let (mean, std) = (some.then(|| stats::mean(&scores)), some.then(|| stats::std(&scores)));
+            let (env, algo, omega, seeds) = (env.clone(), g.algo, variant_key(&g.variant), scores.len());
+            out.push(OmegaPoint { env, algo, omega, step, seeds, mean, std });
         }
     }
     out
