@@ -296,10 +296,8 @@ pub fn load(inputs: &[PathBuf]) -> Result<(Vec<Run>, Vec<Unreadable>)> {
     let (mut runs, mut unreadable) = (vec![], vec![]);
     for input in inputs {
         if is_plan(input) {
-            bail!(
-                "{} is a plan directory: give plan directories alone, not together with run directories",
-                input.display()
-            );
+            let dir = input.display();
+            bail!("{dir} is a plan directory: give plan directories alone, not together with run directories");
         }
         if !input.is_dir() {
             bail!("{} is not a directory (give a plan directory or run directories)", input.display());

@@ -171,15 +171,12 @@ impl Plan {
     /// Reads `PLAN_DIR/plan.json`; a missing or damaged manifest is an error naming the file.
     pub fn read(plan_dir: &Path) -> Result<Plan> {
         let path = plan_dir.join(PLAN_JSON);
+        let (file, dir) = (path.display(), plan_dir.display());
         let text = std::fs::read_to_string(&path).with_context(|| {
-            format!(
-                "cannot read the plan {} (write one with `moderate sweep plan STUDY --out {}`)",
-                path.display(),
-                plan_dir.display()
-            )
+            format!("cannot read the plan {file} (write one with `moderate sweep plan STUDY --out {dir}`)")
         })?;
-        let plan: Plan = serde_json::from_str(&text)
-            .map_err(|e| anyhow!("{} is not a plan this build can read: {e}", path.display()))?;
+        let plan: Plan =
+            serde_json::from_str(&text).map_err(|e| anyhow!("{file} is not a plan this build can read: {e}"))?;
         if plan.format != PLAN_FORMAT {
             bail!("{} has plan format {}; this build reads format {PLAN_FORMAT}", path.display(), plan.format);
         }
@@ -449,10 +446,8 @@ pub fn write_plan(plan: &Plan, plan_dir: &Path, replace: bool) -> Result<()> {
             _ => {}
         }
     } else if plan_dir.exists() && std::fs::read_dir(plan_dir).map(|mut d| d.next().is_some()).unwrap_or(true) {
-        bail!(
-            "{} exists and is not a plan directory (no {PLAN_JSON}): choose an empty or new --out",
-            plan_dir.display()
-        );
+        let dir = plan_dir.display();
+        bail!("{dir} exists and is not a plan directory (no {PLAN_JSON}): choose an empty or new --out");
     }
     let configs = plan_dir.join("configs");
     std::fs::create_dir_all(&configs).with_context(|| format!("cannot create {}", configs.display()))?;
