@@ -85,9 +85,8 @@ fn task_rows<C>(
 fn cell(g: &Group, all: &[Run], at: u64, reps: usize, seed: u64) -> Option<BiasCell> {
     let (mut seeds, mut per_seed, mut normalised, mut step) = (vec![], vec![], vec![], 0);
     for (run, s) in g.run_seeds(all) {
-        let latest =
-            (run.bias.iter()).filter(|b| b.seed == s && b.step <= at && b.mean_bias.is_finite()).max_by_key(|b| b.step);
-        if let Some(b) = latest {
+        let usable = run.bias.iter().filter(|b| b.seed == s && b.step <= at && b.mean_bias.is_finite());
+        if let Some(b) = usable.max_by_key(|b| b.step) {
             seeds.push(s);
             per_seed.push(b.mean_bias);
             normalised.push(b.mean_normalised_bias);
