@@ -29,7 +29,10 @@ fn percent(part: u64, whole: u64) -> String {
 }
 
 fn score_table_md(md: &mut String, t: &ScoreTable) {
-    let budget: Vec<String> = (t.tasks.iter().enumerate())
+    let budget: Vec<String> = t
+        .tasks
+        .iter()
+        .enumerate()
         .map(|(k, task)| {
             let paper = t.paper_steps[k];
             let at = t.compared_at[k].map_or("no evaluation yet".into(), |s| {
@@ -44,7 +47,11 @@ fn score_table_md(md: &mut String, t: &ScoreTable) {
     let _ = writeln!(md, "| | {} | Average |", t.tasks.join(" | "));
     let _ = writeln!(md, "|---|{}---|", "---|".repeat(t.tasks.len()));
     for r in &t.rows {
-        let cells: Vec<String> = (r.cells.iter().zip(&r.paper).zip(&r.has_run))
+        let cells: Vec<String> = r
+            .cells
+            .iter()
+            .zip(&r.paper)
+            .zip(&r.has_run)
             .map(|((c, p), has_run)| match c {
                 None if !has_run => "-".into(),
                 None => p.map_or("missing".into(), |(m, s)| format!("missing<br>paper {} ± {}", num(m), num(s))),
@@ -69,7 +76,10 @@ fn score_table_md(md: &mut String, t: &ScoreTable) {
 
 fn bias_table_md(md: &mut String, t: &BiasTable) {
     let _ = writeln!(md, "## True bias\n");
-    let at: Vec<String> = (t.tasks.iter().zip(&t.compared_at))
+    let at: Vec<String> = t
+        .tasks
+        .iter()
+        .zip(&t.compared_at)
         .map(|(task, s)| format!("{task}: {}", s.map_or("no evaluation yet".into(), |s| format!("step {s}"))))
         .collect();
     let (at, std, interval) = (at.join("; "), t.std, t.interval);

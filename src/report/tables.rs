@@ -92,7 +92,9 @@ pub(super) fn score_table(all: &[Run], gs: &[Group], paper_of: impl Fn(&Group) -
                 .iter()
                 .map(|t| gs.iter().find(|g| &g.env == t && g.algo == *algo && &g.variant == variant))
                 .collect();
-            let cells: Vec<Option<Cell>> = (groups.iter().zip(&compared_at))
+            let cells: Vec<Option<Cell>> = groups
+                .iter()
+                .zip(&compared_at)
                 .map(|(g, at)| {
                     let (g, step) = ((*g)?, (*at)?);
                     let (seeds, scores) = scores_at(g, all, step);

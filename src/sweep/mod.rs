@@ -392,7 +392,9 @@ pub fn plan_table(plan: &Plan, plan_dir: &Path) -> String {
     out.push_str(&format!("# run directories: {}\n", plan_dir.join(&plan.runs_root).display()));
     out.push_str("# config of each: configs/NAME.toml (the paper's hyperparameters plus the changes listed)\n");
     let header = ["index", "algo", "env", "seeds", "steps", "changes", "cells", "run"];
-    let rows: Vec<[String; 8]> = (plan.runs.iter())
+    let rows: Vec<[String; 8]> = plan
+        .runs
+        .iter()
         .map(|r| {
             let changes = if r.changes.is_empty() { "-".to_string() } else { r.changes.join("; ") };
             [

@@ -248,7 +248,9 @@ fn script(
         array = format!("{array}%{k}");
     }
     let logs = plan_dir.join("slurm").join("logs");
-    let row_lines: String = (rows.iter().zip(&requests))
+    let row_lines: String = rows
+        .iter()
+        .zip(&requests)
         .map(|(r, q)| {
             let changes = if r.changes.is_empty() { "paper config".to_string() } else { r.changes.join("; ") };
             let (algo, time, mib, basis) = (r.algo.name(), slurm_time(q.seconds), q.mib, &q.basis);
