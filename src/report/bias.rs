@@ -71,10 +71,16 @@ fn task_rows<C>(
     keep: impl Fn(&Algo) -> bool,
     cell: impl Fn(&Group, u64) -> Option<C>,
 ) -> Option<Vec<TaskRow<C>>> {
-    let rows: Vec<TaskRow<C>> = (table1.rows.iter().filter(|r| keep(&r.algo)))
+    let rows: Vec<TaskRow<C>> = table1
+        .rows
+        .iter()
+        .filter(|r| keep(&r.algo))
         .map(|row| TaskRow {
             label: row.label.clone(),
-            cells: (table1.tasks.iter().zip(&table1.compared_at))
+            cells: table1
+                .tasks
+                .iter()
+                .zip(&table1.compared_at)
                 .map(|(task, at)| cell(gs.iter().find(|g| &g.env == task && g.label() == row.label)?, (*at)?))
                 .collect(),
         })
