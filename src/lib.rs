@@ -45,3 +45,12 @@ pub mod tensorboard;
 pub mod train;
 pub mod trained_actor;
 pub mod video;
+
+/// Test helper: panics unless `text` (an error message, say) contains each of `needles`, and shows it.
+#[cfg(test)]
+pub(crate) fn assert_contains(text: impl std::fmt::Display, needles: &[&str]) {
+    let text = text.to_string();
+    for needle in needles {
+        assert!(text.contains(needle), "`{needle}` not in `{text}`");
+    }
+}

@@ -490,8 +490,7 @@ mod tests {
         assert!(error(&file(&no_bias, &META)).contains("`l1.b` is missing"));
         let mut wide = good.clone();
         wide[2] = ("l1.w", vec![2, 1], vec![0.3, -0.7]);
-        let e = error(&file(&wide, &META));
-        assert!(e.contains("`l1.w` has shape [2, 1]") && e.contains("3 wide"), "{e}");
+        crate::assert_contains(error(&file(&wide, &META)), &["`l1.w` has shape [2, 1]", "3 wide"]);
         let mut ck = crate::checkpoint::Checkpoint::default();
         ck.insert("l0.w", crate::checkpoint::HostTensor::from_slice(vec![1, 1], &[1.0f64]));
         ck.metadata = META.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect();

@@ -116,8 +116,7 @@ fn truncated_files_are_refused() {
     let mut longer = bytes.clone();
     longer.push(0);
     std::fs::write(&path, &longer).unwrap();
-    let err = format!("{:#}", Checkpoint::load(&path).unwrap_err());
-    assert!(err.contains("trailing"), "{err}");
+    crate::assert_contains(format!("{:#}", Checkpoint::load(&path).unwrap_err()), &["trailing"]);
     let err = format!("{:#}", Checkpoint::load(&dir.join("none.safetensors")).unwrap_err());
     assert!(err.contains("none.safetensors"), "{err}");
 }
@@ -238,8 +237,7 @@ fn loaded_tensors_are_views_and_deferred_ones_are_checked_when_read() {
     for err in
         [obs.to_vec::<f32>().unwrap_err(), obs.copy_to(&mut vec![0f32; 10_000]).unwrap_err(), obs.bytes().unwrap_err()]
     {
-        let err = format!("{err:#}");
-        assert!(err.contains("bad.safetensors") && err.contains("`replay.0.obs`"), "{err}");
+        crate::assert_contains(format!("{err:#}"), &["bad.safetensors", "`replay.0.obs`"]);
     }
     // A flip in a tensor that is not deferred is refused at load.
     let err = Checkpoint::load_deferring(&path, |name| name == "actor.l0.w").unwrap_err();
@@ -249,12 +247,10 @@ fn loaded_tensors_are_views_and_deferred_ones_are_checked_when_read() {
 #[test]
 fn dtypes_outside_graphs_and_bad_bools_are_refused() {
     let bytes = raw_file(r#"{"x":{"data_offsets":[0,2],"dtype":"U8","shape":[2]}}"#, &[1, 2]);
-    let err = Checkpoint::from_bytes(&bytes).unwrap_err().to_string();
-    assert!(err.contains("`x`") && err.contains("U8"), "{err}");
+    crate::assert_contains(Checkpoint::from_bytes(&bytes).unwrap_err(), &["`x`", "U8"]);
     let bytes = raw_file(r#"{"x":{"data_offsets":[0,2],"dtype":"BOOL","shape":[2]}}"#, &[1, 2]);
     let c = Checkpoint::from_bytes(&bytes).unwrap();
-    let err = c.get("x").unwrap().to_vec::<bool>().unwrap_err().to_string();
-    assert!(err.contains("0 and 1"), "{err}");
+    crate::assert_contains(c.get("x").unwrap().to_vec::<bool>().unwrap_err(), &["0 and 1"]);
     assert_eq!(sample().get("mask").unwrap().to_vec::<bool>().unwrap(), vec![true, false, true]);
 }
 
@@ -265,8 +261,7 @@ fn a_file_without_checksum_and_format_version_is_no_checkpoint() {
     c.metadata.remove(meta::FORMAT_VERSION);
     let path = file(&dir, "plain.safetensors", &c.to_bytes().unwrap());
     for err in [Checkpoint::load(&path).unwrap_err(), Checkpoint::load_deferring(&path, |_| true).unwrap_err()] {
-        let err = format!("{err:#}");
-        assert!(err.contains("plain.safetensors") && err.contains("`format_version` and `checksum`"), "{err}");
+        crate::assert_contains(format!("{err:#}"), &["plain.safetensors", "`format_version` and `checksum`"]);
     }
     assert_eq!(Checkpoint::load_any(&path).unwrap().tensors, c.tensors);
     // The checksum alone is not enough either: the version it was written under is unknown.
@@ -278,8 +273,7 @@ fn a_file_without_checksum_and_format_version_is_no_checkpoint() {
     assert!(err.contains("lacks `format_version`") && !err.contains("`checksum`"), "{err}");
     // A newer format version is refused.
     c.metadata.insert(meta::FORMAT_VERSION.into(), "2".into());
-    let err = Checkpoint::from_bytes(&c.to_bytes().unwrap()).unwrap_err().to_string();
-    assert!(err.contains("format_version 2"), "{err}");
+    crate::assert_contains(Checkpoint::from_bytes(&c.to_bytes().unwrap()).unwrap_err(), &["format_version 2"]);
 }
 
 #[test]
@@ -291,8 +285,7 @@ fn conversion_errors_name_the_tensor_and_the_file() {
     let back = Checkpoint::load(&path).unwrap();
     let err = back.get("trainer.step").unwrap().to_scalar::<u64>().unwrap_err().to_string();
     assert!(err.contains("c.safetensors") && err.contains("`trainer.step` is f64, not u64"), "{err}");
-    let err = c.get("actor.l0.w").unwrap().to_scalar::<f32>().unwrap_err().to_string();
-    assert!(err.contains("`actor.l0.w`"), "{err}");
+    crate::assert_contains(c.get("actor.l0.w").unwrap().to_scalar::<f32>().unwrap_err(), &["`actor.l0.w`"]);
     let err = Checkpoint::from_bytes(&c.to_bytes().unwrap()).unwrap().take("mask").unwrap().to_vec::<u32>();
     assert!(err.unwrap_err().to_string().contains("`mask`"));
 }
@@ -314,8 +307,7 @@ fn save_atomic_follows_symlinks_and_never_replaces_other_files() {
     let to_fifo = dir.join("to_fifo");
     std::os::unix::fs::symlink(&fifo, &to_fifo).unwrap();
     for (path, what) in [(&fifo, "is a fifo"), (&to_fifo, "which is a fifo"), (&dir, "is a directory")] {
-        let err = format!("{:#}", c.save_atomic(path).unwrap_err());
-        assert!(err.contains(&*path.to_string_lossy()) && err.contains(what), "{err}");
+        crate::assert_contains(format!("{:#}", c.save_atomic(path).unwrap_err()), &[&*path.to_string_lossy(), what]);
     }
     assert!(std::fs::symlink_metadata(&fifo).unwrap().file_type().is_fifo());
     let dangling = dir.join("dangling");

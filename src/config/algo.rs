@@ -307,8 +307,7 @@ mod tests {
             use clap::ValueEnum;
             assert_eq!(a.to_possible_value().unwrap().get_name(), a.name());
         }
-        let err = "sac2".parse::<Algo>().unwrap_err().to_string();
-        assert!(err.contains("sac2") && err.contains("ddpg-minq") && err.contains("mqc"), "{err}");
+        crate::assert_contains("sac2".parse::<Algo>().unwrap_err(), &["sac2", "ddpg-minq", "mqc"]);
         let moderate: Vec<_> = Algo::ALL.into_iter().filter(|a| a.is_moderate()).collect();
         assert_eq!(moderate, [Algo::Mpg, Algo::MpgSd, Algo::Mac, Algo::Mqc]);
         assert_eq!(Algo::MpgSd.family(), Family::Td3);
@@ -369,8 +368,7 @@ mod tests {
         assert!(err.contains("expectile = 0.1 has no effect on ddpg-minq") && !err.contains("--algo"), "{err}");
         let err = with(Algo::Sac, |c| c.policy_delay = 2).unwrap_err();
         assert!(err.contains("policy_delay = 2 has no effect on sac: only the deterministic actors"), "{err}");
-        let err = with(Algo::Sac, |c| c.action_noise = 0.3).unwrap_err();
-        assert!(err.contains("action_noise = 0.3"), "{err}");
+        crate::assert_contains(with(Algo::Sac, |c| c.action_noise = 0.3).unwrap_err(), &["action_noise = 0.3"]);
         let err = with(Algo::Ddpg, |c| c.target_entropy = Some(-2.0)).unwrap_err();
         assert!(err.contains("target_entropy = -2.0 has no effect on ddpg"), "{err}");
         let err = with(Algo::Mac, |c| c.n_quantiles = 10).unwrap_err();

@@ -72,8 +72,7 @@ fn toml_and_json_round_trip() {
     }
     // An unknown key is named.
     let toml = default_config(Algo::Sac, "Hopper-v4").to_toml_string().unwrap() + "omgea = 0.3\n";
-    let err = TrainConfig::from_toml_str(&toml).unwrap_err().to_string();
-    assert!(err.contains("omgea"), "{err}");
+    crate::assert_contains(TrainConfig::from_toml_str(&toml).unwrap_err(), &["omgea"]);
 }
 
 #[test]
@@ -134,20 +133,17 @@ fn flags_parse() {
     assert_eq!(f.critic_hidden, Some(vec![64, 32]));
     assert_eq!(f.top_quantiles_to_drop_per_net, Some(5));
     // DDPG(min-Q) reads neither the temperature's nor the atoms' fields.
-    let err = resolve(None, &f).unwrap_err().to_string();
-    assert!(err.contains("target_entropy = -3.0 has no effect on ddpg-minq"), "{err}");
+    crate::assert_contains(resolve(None, &f).unwrap_err(), &["target_entropy = -3.0 has no effect on ddpg-minq"]);
     let c = resolve(None, &ConfigOverrides { target_entropy: None, top_quantiles_to_drop_per_net: None, ..f.clone() })
         .unwrap();
     assert_eq!((c.actor_lr, c.critic_hidden.as_slice()), (3e-4, &[64, 32][..]));
     let f = parse_flags("--algo sac --env Humanoid-v4 --target-entropy -3");
     assert_eq!(resolve(None, &f).unwrap().target_entropy, Some(-3.0));
 
-    let err = TestCli::try_parse_from(["test", "--algo", "sac3"]).err().unwrap().to_string();
-    assert!(err.contains("ddpg-minq"), "{err}");
+    crate::assert_contains(TestCli::try_parse_from(["test", "--algo", "sac3"]).err().unwrap(), &["ddpg-minq"]);
     let err = resolve(None, &parse_flags("--algo mac --env Hopper-v4 --omega 2")).unwrap_err().to_string();
     assert!(err.contains("omega = 2"), "{err}");
-    let err = resolve(None, &ConfigOverrides::default()).unwrap_err().to_string();
-    assert!(err.contains("--algo"), "{err}");
+    crate::assert_contains(resolve(None, &ConfigOverrides::default()).unwrap_err(), &["--algo"]);
 }
 
 #[test]
@@ -250,7 +246,6 @@ fn seed_groups_are_left_out_at_one_and_never_more_than_the_seeds() {
     assert!(c.to_toml_string().unwrap().contains("seed_groups = 3"));
     c.validate_alone().unwrap();
     c.seed_groups = 4;
-    let e = c.validate_alone().unwrap_err().to_string();
-    assert!(e.contains("seed_groups = 4") && e.contains("3 seed(s)"), "{e}");
+    crate::assert_contains(c.validate_alone().unwrap_err(), &["seed_groups = 4", "3 seed(s)"]);
     assert_eq!(parse_flags("--seed-groups 2").seed_groups, Some(2));
 }

@@ -145,25 +145,20 @@ fn resume_without_files_starts_fresh_and_wrong_columns_error() {
     log.log(&episode(20, 0)).unwrap();
     assert!(read_all(dir.path())[0].starts_with("step,seed,"));
     std::fs::write(dir.path().join(RunLog::METRICS_CSV), "step,seed,return\n1,0,2\n").unwrap();
-    let err = RunLog::resume(dir.path(), 10).err().unwrap().to_string();
-    assert!(err.contains("metrics.csv") && err.contains("step,seed,return"), "{err}");
+    crate::assert_contains(RunLog::resume(dir.path(), 10).err().unwrap(), &["metrics.csv", "step,seed,return"]);
     std::fs::write(dir.path().join(RunLog::METRICS_CSV), format!("{}\nabc,0\n", metric_columns().join(","))).unwrap();
-    let err = RunLog::resume(dir.path(), 10).err().unwrap().to_string();
-    assert!(err.contains("line 2"), "{err}");
+    crate::assert_contains(RunLog::resume(dir.path(), 10).err().unwrap(), &["line 2"]);
 }
 
 #[test]
 fn read_bias_names_a_bad_file_and_line() {
     let dir = tempfile::tempdir().unwrap();
-    let err = RunLog::read_bias(dir.path()).unwrap_err().to_string();
-    assert!(err.contains("bias.csv"), "{err}");
+    crate::assert_contains(RunLog::read_bias(dir.path()).unwrap_err(), &["bias.csv"]);
     std::fs::write(dir.path().join(RunLog::BIAS_CSV), "step,seed,bias\n").unwrap();
-    let err = RunLog::read_bias(dir.path()).unwrap_err().to_string();
-    assert!(err.contains("step,seed,bias"), "{err}");
+    crate::assert_contains(RunLog::read_bias(dir.path()).unwrap_err(), &["step,seed,bias"]);
     let header = csv_header::<BiasRow>().unwrap();
     std::fs::write(dir.path().join(RunLog::BIAS_CSV), format!("{header}\n1,0,2,3\n")).unwrap();
-    let err = RunLog::read_bias(dir.path()).unwrap_err().to_string();
-    assert!(err.contains("line 2") && err.contains("1,0,2,3"), "{err}");
+    crate::assert_contains(RunLog::read_bias(dir.path()).unwrap_err(), &["line 2", "1,0,2,3"]);
 }
 
 #[test]
@@ -177,6 +172,5 @@ fn mean_std_population() {
 #[test]
 fn a_full_disk_names_the_file_it_could_not_write() {
     let err = LineLog::create(PathBuf::from("/dev/full"), Some("step,seed")).err().expect("a write to /dev/full fails");
-    let said = format!("{err:#}");
-    assert!(said.contains("cannot write /dev/full") && said.contains("No space left on device"), "{said}");
+    crate::assert_contains(format!("{err:#}"), &["cannot write /dev/full", "No space left on device"]);
 }
