@@ -332,12 +332,11 @@ impl<'a> Checkpoint<'a> {
         }
         const SHOWN: usize = 20;
         let more = diffs.len().saturating_sub(SHOWN);
-        let mut msg =
-            format!("{} does not match this run:\n  {}", self.origin(), diffs[..diffs.len().min(SHOWN)].join("\n  "));
         if more > 0 {
-            msg.push_str(&format!("\n  ... and {more} more"));
+            diffs.truncate(SHOWN);
+            diffs.push(format!("... and {more} more"));
         }
-        Err(anyhow!(msg))
+        bail!("{} does not match this run:\n  {}", self.origin(), diffs.join("\n  "))
     }
 }
 

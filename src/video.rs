@@ -69,12 +69,9 @@ fn check_size((w, h): (usize, usize)) -> std::result::Result<(), String> {
 /// and unless `overwrite` a file that is not an MP4). Returns the file to replace (a symlink's
 /// target).
 pub fn check_out(out: &Path, inputs: &[(&str, &Path)], overwrite: bool) -> Result<PathBuf> {
-    let problem = match out.extension().map(|e| e.to_string_lossy().to_lowercase()) {
-        Some(e) if e == "mp4" => None,
-        Some(e) => Some(format!("unsupported video format .{e}")),
-        None => Some("no file extension".to_string()),
-    };
-    if let Some(p) = problem {
+    let extension = out.extension().map(|e| e.to_string_lossy().to_lowercase());
+    if extension.as_deref() != Some("mp4") {
+        let p = extension.map_or("no file extension".into(), |e| format!("unsupported video format .{e}"));
         bail!("--video {}: {p}; the only format is MP4 (H.264): name the file *.mp4", out.display());
     }
     let target = write_target(out).with_context(|| format!("--video {}", out.display()))?;
@@ -139,7 +136,7 @@ pub fn record_episodes(
             Ok(Then::EndEpisode)
         },
     )?;
-    let frames = encoder.frames();
+    let frames = encoder.samples.len();
     let bytes = encoder.finish()?;
     crate::atomic::write_atomic(&target, &bytes)?;
     Ok(VideoSummary { path: out.to_path_buf(), frames, fps: 1.0 / envs[0].dt(), steps, returns })
@@ -200,10 +197,6 @@ impl H264 {
             .map_err(|e| anyhow!("cannot start the H.264 encoder: {e}"))?;
         let yuv = openh264::formats::YUVBuffer::new(size.0, size.1);
         Ok(H264 { encoder, size, frame_ticks, sps: None, pps: None, samples: vec![], yuv })
-    }
-
-    fn frames(&self) -> usize {
-        self.samples.len()
     }
 
     /// Encode one RGB frame (rows top to bottom).

@@ -166,10 +166,7 @@ pub(super) struct Optional<R>(pub(super) R);
 
 impl<T, R: Check<T>> Check<Option<T>> for Optional<R> {
     fn check(&self, name: &str, v: &Option<T>) -> Result<()> {
-        match v {
-            Some(v) => self.0.check(name, v),
-            None => Ok(()),
-        }
+        v.as_ref().map_or(Ok(()), |v| self.0.check(name, v))
     }
 
     #[cfg(test)]

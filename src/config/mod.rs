@@ -236,10 +236,10 @@ train_config! {
     /// (s, a) pairs kept from the start of each bias episode: later ones would see a
     /// time-limit cut of their return; from the first 350 of a 1000-step episode the lost tail
     /// weighs under gamma^650 (about 0.15% at gamma 0.99). REDQ (Chen et al. 2021): 350.
-    @serde(default = "redq_pairs_per_episode")
+    @serde(default = "usize_of::<350>")
     bias_pairs_per_episode: usize => usize [value_parser = parse_usize] in closed(1, 100_000),
     /// Bias episodes run until at least this many pairs per seed. REDQ (Chen et al. 2021): 1000.
-    @serde(default = "redq_min_pairs")
+    @serde(default = "usize_of::<1000>")
     bias_min_pairs: usize => usize [value_parser = parse_usize] in closed(1, 100_000),
     /// Env steps between checkpoints; 0 = only at the end (and on Ctrl-C). Our default: 100000.
     checkpoint_every: u64 => u64 [value_parser = parse_count] in closed(0, MAX_STEPS),
@@ -263,26 +263,19 @@ train_config! {
     /// thread of its own (`train/groups.rs`), at most one per seed; 0 = one group per core, at
     /// most one per seed. The results agree with the batched program's to float
     /// reassociation; a run repeats bitwise at the same count. Absent from `config.toml` when 1.
-    @serde(default = "one_seed_group", skip_serializing_if = "is_one_seed_group")
+    @serde(default = "usize_of::<1>", skip_serializing_if = "is_usize::<1>")
     seed_groups: usize => usize [value_parser = parse_usize] in AnyValue,
 }
 
-fn one_seed_group() -> usize {
-    1
+// Serde's default `N` of a field added later, and its `skip_serializing_if`. The bias fields'
+// values in a config from before them (070ab52) are REDQ's, as `default_config` has them; with
+// `bias_every` absent, hence 0, they are not used.
+fn usize_of<const N: usize>() -> usize {
+    N
 }
 
-// The bias fields' values in a config from before them (070ab52): REDQ's, as `default_config`
-// has them; with `bias_every` absent, hence 0, they are not used.
-fn redq_pairs_per_episode() -> usize {
-    350
-}
-
-fn redq_min_pairs() -> usize {
-    1000
-}
-
-fn is_one_seed_group(n: &usize) -> bool {
-    *n == 1
+fn is_usize<const N: usize>(n: &usize) -> bool {
+    *n == N
 }
 
 /// Declares a config field's enum from `Variant = "name"`s, the first the default: `name` (TOML,
