@@ -279,11 +279,8 @@ fn run(cli: Cli) -> Result<()> {
                 BenchCommand::Backends { seeds, iters, only, precisions, in_process } => {
                     use crate::bench::backends::{bench_backends, bench_backends_isolated, candidates};
                     if let Some(unknown) = only.iter().flatten().find(|n| !candidates().iter().any(|c| &c.name == *n)) {
-                        let names: Vec<String> = candidates().into_iter().map(|c| c.name).collect();
-                        anyhow::bail!(
-                            "--only: no backend candidate named {unknown:?} (candidates: {})",
-                            names.join(", ")
-                        );
+                        let names = candidates().into_iter().map(|c| c.name).collect::<Vec<_>>().join(", ");
+                        anyhow::bail!("--only: no backend candidate named {unknown:?} (candidates: {names})");
                     }
                     if in_process {
                         bench_backends(&graphs::pjrt::Client::cpu()?, &seeds, iters, only.as_deref(), &precisions)?
@@ -327,10 +324,7 @@ fn train(args: TrainArgs) -> Result<()> {
         None => {
             let cfg = resolve(args.config.as_deref(), &args.overrides)?;
             let dir = args.out.clone().unwrap_or_else(|| {
-                let t = std::time::SystemTime::now()
-                    .duration_since(std::time::UNIX_EPOCH)
-                    .map(|d| d.as_secs())
-                    .unwrap_or(0);
+                let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
                 PathBuf::from("runs").join(format!("{}_{}_{t}", cfg.algo.name(), cfg.env))
             });
             Trainer::new(cfg, &dir)?

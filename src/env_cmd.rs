@@ -246,17 +246,12 @@ fn bench(only: Option<&str>, steps: usize, gym_python: Option<&Path>) -> Result<
     for id in ids {
         // Gymnasium is measured right before Rust, task by task, so both see the same machine
         // load (on a shared machine the rates drift by tens of percent over a minute).
-        let gym = match gym_python {
-            Some(python) => bench_gym(python, &[id], steps)?.get(id).copied(),
-            None => None,
-        };
+        let gym =
+            gym_python.map(|python| bench_gym(python, &[id], steps)).transpose()?.and_then(|r| r.get(id).copied());
         let mut env = envs::make(id, &Options::new())?;
         let single = bench_single(&mut env, steps)?;
         let vector = bench_vector(id, steps)?;
-        let (g, ratio) = match gym {
-            Some(g) => (format!("{g:.0}"), format!("{:.1}x", single / g)),
-            None => ("-".to_string(), "-".to_string()),
-        };
+        let (g, ratio) = gym.map_or(("-".into(), "-".into()), |g| (format!("{g:.0}"), format!("{:.1}x", single / g)));
         writeln!(Stdout, "{id:<16} {single:>14.0} {vector:>14.0} {g:>14} {ratio:>8}")?;
     }
     writeln!(Stdout, "(env steps/s with uniform random actions; S=2 is the aggregate of 2 envs on 2 threads)")?;

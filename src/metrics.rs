@@ -364,10 +364,7 @@ impl RunLog {
     }
 
     fn write_tensorboard(&mut self, seed: u64, step: u64, scalars: impl FnOnce() -> Vec<(String, f64)>) -> Result<()> {
-        match &mut self.tensorboard {
-            Some(tb) => tb.write(seed, step, &scalars()),
-            None => Ok(()),
-        }
+        self.tensorboard.as_mut().map_or(Ok(()), |tb| tb.write(seed, step, &scalars()))
     }
 
     /// The rows of `dir`'s `evaluations.csv` (an error names the file and line).

@@ -15,10 +15,8 @@ pub struct Stdout;
 
 impl Stdout {
     fn note<T>(r: std::io::Result<T>) -> std::io::Result<T> {
-        if let Err(e) = &r {
-            if e.kind() == std::io::ErrorKind::BrokenPipe {
-                STDOUT_CLOSED.store(true, Ordering::Relaxed);
-            }
+        if r.as_ref().is_err_and(|e| e.kind() == std::io::ErrorKind::BrokenPipe) {
+            STDOUT_CLOSED.store(true, Ordering::Relaxed);
         }
         r
     }

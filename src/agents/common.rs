@@ -92,9 +92,7 @@ pub fn critic_mse_sum(critics: &[MlpNet<Tensor>], obs: &Tensor, action: &Tensor,
 
 /// Drop the last axis of size 1: `[S, B, 1]` -> `[S, B]`.
 pub fn squeeze_last(x: &Tensor) -> Tensor {
-    let mut s = x.shape().to_vec();
-    s.pop();
-    x.reshape(&s)
+    x.reshape(&x.shape()[..x.rank() - 1])
 }
 
 /// Per-seed mean over every axis but the first: `[S, ...]` -> `[S]`.
@@ -104,9 +102,7 @@ pub fn seed_mean(x: &Tensor) -> Tensor {
 
 /// `[S, 1, act]` -> `[S, act]`.
 pub fn squeeze_axis1(x: &Tensor) -> Tensor {
-    let mut s = x.shape().to_vec();
-    s.remove(1);
-    x.reshape(&s)
+    x.reshape(&[&x.shape()[..1], &x.shape()[2..]].concat())
 }
 
 // ---- training a network: Adam and Polyak on the typed state

@@ -471,10 +471,8 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
     let flops = roofline.flops;
     let matmul_gflops = roofline.matmul_flops / tm / 1e9;
     let achieved_gflops = flops * updates_per_s / 1e9;
-    let reference = match args.reference {
-        true => Some(gemm::reference(client, &roofline.dots, args.openblas_python.as_deref())?),
-        false => None,
-    };
+    let reference =
+        args.reference.then(|| gemm::reference(client, &roofline.dots, args.openblas_python.as_deref())).transpose()?;
     let _ = std::fs::remove_dir_all(&dir);
     let mut json = serde_json::json!({
         "bench": "train",

@@ -123,10 +123,8 @@ pub(super) fn parse(
             );
         }
     }
-    if let Some(version) = metadata.get(meta::FORMAT_VERSION) {
-        if version != FORMAT_VERSION {
-            bail!("has format_version {version}; this build reads {FORMAT_VERSION}");
-        }
+    if let Some(version) = metadata.get(meta::FORMAT_VERSION).filter(|v| *v != FORMAT_VERSION) {
+        bail!("has format_version {version}; this build reads {FORMAT_VERSION}");
     }
     // Either key marks a file of ours; requiring the checksum on both means a corrupted key
     // name cannot switch verification off.

@@ -151,16 +151,16 @@ fn mismatch_messages_name_what_differs() {
     expected.insert("actor.l0.w".to_string(), (DType::F32, vec![3, 5]));
     expected.insert("key".to_string(), (DType::U64, vec![2]));
     expected.insert("protester.l0.w".to_string(), (DType::F32, vec![11, 256]));
-    let err = c.check_compatible(Algo::Sac, "Walker2d-v4", &expected).unwrap_err().to_string();
-    for needle in [
-        "algo: checkpoint has `mac`, this run is `sac`",
-        "env: checkpoint has `Hopper-v4`, this run is `Walker2d-v4`",
-        "tensor `protester.l0.w` (f32 [11, 256]) is missing",
-        "tensor `actor.l0.w`: shape [3, 4] in checkpoint, expected [3, 5]",
-        "tensor `key`: dtype u32 in checkpoint, expected u64",
-    ] {
-        assert!(err.contains(needle), "`{needle}` not in:\n{err}");
-    }
+    crate::assert_contains(
+        c.check_compatible(Algo::Sac, "Walker2d-v4", &expected).unwrap_err(),
+        &[
+            "algo: checkpoint has `mac`, this run is `sac`",
+            "env: checkpoint has `Hopper-v4`, this run is `Walker2d-v4`",
+            "tensor `protester.l0.w` (f32 [11, 256]) is missing",
+            "tensor `actor.l0.w`: shape [3, 4] in checkpoint, expected [3, 5]",
+            "tensor `key`: dtype u32 in checkpoint, expected u64",
+        ],
+    );
 }
 
 #[test]

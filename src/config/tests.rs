@@ -42,8 +42,7 @@ fn validate_names_field_and_value() {
     for (edit, needle) in cases {
         let mut c = base.clone();
         edit(&mut c);
-        let err = c.validate().unwrap_err().to_string();
-        assert!(err.contains(needle), "expected `{needle}` in `{err}`");
+        crate::assert_contains(c.validate().unwrap_err(), &[needle]);
     }
 }
 
