@@ -4,6 +4,7 @@
 //! (`moderate env list | head -1`) ends the process quietly instead of in a panic.
 
 use crate::config::{resolve, ConfigOverrides};
+use crate::export::Format;
 use crate::output::{stdout_closed, Stdout};
 use crate::train::signals::{self, Interrupted, EXIT_INTERRUPTED};
 use crate::train::Trainer;
@@ -80,8 +81,8 @@ enum Command {
         best: bool,
         /// `safetensors`: the actor's tensors; `onnx`: its deterministic policy as an ONNX model
         /// (opset 13), observation in, action in the env's bounds out.
-        #[arg(long, value_enum, default_value_t = crate::export::Format::Safetensors)]
-        format: crate::export::Format,
+        #[arg(long, value_enum, default_value_t = Format::Safetensors)]
+        format: Format,
         /// Let --out replace an existing file of another kind than --format's (never a run's
         /// file or a checkpoint).
         #[arg(long)]
@@ -249,10 +250,8 @@ fn run(cli: Cli) -> Result<()> {
             let (seed, n) = (actor.seed, graphs::pytree::leaves(&actor.actor).len());
             let from = actor.best.as_ref().map_or(String::new(), |r| format!(" (its best, from step {})", r.step));
             let what = match format {
-                crate::export::Format::Safetensors => format!("the actor of seed {seed}{from} ({n} tensors)"),
-                crate::export::Format::Onnx => {
-                    format!("the deterministic policy of seed {seed}{from} as an ONNX model")
-                }
+                Format::Safetensors => format!("the actor of seed {seed}{from} ({n} tensors)"),
+                Format::Onnx => format!("the deterministic policy of seed {seed}{from} as an ONNX model"),
             };
             writeln!(Stdout, "wrote {what} to {}", out.display())?;
             Ok(())

@@ -193,10 +193,7 @@ pub fn env_of_policy(policy: &Policy, video_size: Option<(usize, usize)>) -> Res
 /// episodes and episode i of `--env-seed N` is episode 0 of `--env-seed N+i`; otherwise
 /// [`episode_seed`]`(agent_seed, CheckpointEval, i)`, as before `--env-seed` existed.
 pub fn eval_reset_seeds(agent_seed: u64, env_seed: Option<u64>, episodes: usize) -> Vec<u64> {
-    (0..episodes as u64)
-        .map(|i| match env_seed {
-            Some(n) => n.wrapping_add(i),
-            None => episode_seed(agent_seed, EpisodeKind::CheckpointEval, i),
-        })
-        .collect()
+    let seed =
+        |i| env_seed.map_or_else(|| episode_seed(agent_seed, EpisodeKind::CheckpointEval, i), |n| n.wrapping_add(i));
+    (0..episodes as u64).map(seed).collect()
 }

@@ -169,13 +169,7 @@ mod tests {
         };
         let out = |overwrite, inputs: &[(&str, &Path)]| check("--video", &notes, overwrite, inputs);
         let e = out(false, &[]).unwrap_err();
-        assert!(
-            e.contains("--video")
-                && e.contains("notes.mp4")
-                && e.contains("not an MP4 video")
-                && e.contains("--overwrite"),
-            "{e}"
-        );
+        crate::assert_contains(e, &["--video", "notes.mp4", "not an MP4 video", "--overwrite"]);
         assert_eq!(out(true, &[]).unwrap(), notes);
         // Its own kind, or an empty file, is replaced without asking.
         std::fs::write(&notes, b"\0\0\0\x20ftypisom").unwrap();
@@ -186,10 +180,7 @@ mod tests {
         let input = dir.path().join("input.mp4");
         std::fs::hard_link(&notes, &input).unwrap();
         let e = out(true, &[("--policy", &input)]).unwrap_err();
-        assert!(
-            e.contains("the --policy file") && e.contains("input.mp4") && e.contains("which this command reads"),
-            "{e}"
-        );
+        crate::assert_contains(e, &["the --policy file", "input.mp4", "which this command reads"]);
         // A new file is fine; a missing directory is named.
         assert!(check("--video", &dir.path().join("new.mp4"), false, &[]).is_ok());
         let e = check("--out", &dir.path().join("gone/new.mp4"), false, &[]).unwrap_err();

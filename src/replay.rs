@@ -367,10 +367,8 @@ mod tests {
             let mut loaded = Checkpoint::from_bytes(&bytes).unwrap();
             let mut b = MultiReplay::from_tensors(&mut loaded, 2, 10, 3, 2).unwrap();
             assert!(loaded.tensors.is_empty(), "every replay tensor consumed");
-            assert_eq!(
-                b.buffers.iter().map(|x| (x.len, x.pos)).collect::<Vec<_>>(),
-                a.buffers.iter().map(|x| (x.len, x.pos)).collect::<Vec<_>>()
-            );
+            let fill = |r: &MultiReplay| r.buffers.iter().map(|x| (x.len, x.pos)).collect::<Vec<_>>();
+            assert_eq!(fill(&b), fill(&a));
             for i in 100..113 {
                 let (o, act, r, n, d) = transition(i);
                 a.push(i % 2, &o, &act, r, &n, d);

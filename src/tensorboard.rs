@@ -92,12 +92,7 @@ fn scalars_event(wall_time: f64, step: u64, scalars: &[(String, f64)]) -> Vec<u8
 /// One framed record holding `data`.
 fn frame(data: &[u8]) -> Vec<u8> {
     let len = (data.len() as u64).to_le_bytes();
-    let mut r = Vec::with_capacity(data.len() + 16);
-    r.extend_from_slice(&len);
-    r.extend_from_slice(&masked_crc32c(&len).to_le_bytes());
-    r.extend_from_slice(data);
-    r.extend_from_slice(&masked_crc32c(data).to_le_bytes());
-    r
+    [&len[..], &masked_crc32c(&len).to_le_bytes(), data, &masked_crc32c(data).to_le_bytes()].concat()
 }
 
 fn now() -> std::time::Duration {

@@ -304,10 +304,8 @@ mod tests {
     #[test]
     fn extensions() {
         let dir = std::env::temp_dir();
-        assert!(check_out(&dir.join("a.gif"), &[], false)
-            .unwrap_err()
-            .to_string()
-            .contains("unsupported video format .gif"));
+        let err = check_out(&dir.join("a.gif"), &[], false).unwrap_err();
+        crate::assert_contains(err, &["unsupported video format .gif"]);
         assert!(check_out(&dir.join("a"), &[], false).unwrap_err().to_string().contains("no file extension"));
         assert!(check_out(&dir.join("a.MP4"), &[], false).is_ok());
     }

@@ -412,10 +412,7 @@ mod tests {
         }
         // A baseline reads no protester; SAC is pointed to MAC, TD3 to no variant.
         let err = check_fields_read(&policy(Algo::Sac)).unwrap_err().to_string();
-        assert!(
-            err.contains("protester_actions = \"policy\" has no effect on sac") && err.contains("--algo mac"),
-            "{err}"
-        );
+        crate::assert_contains(err, &["protester_actions = \"policy\" has no effect on sac", "--algo mac"]);
         let err = check_fields_read(&policy(Algo::Td3)).unwrap_err().to_string();
         assert!(err.contains("has no effect on td3") && !err.contains("--algo"), "{err}");
         // The default is left out of config.toml, so configs and run names from before the field

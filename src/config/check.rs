@@ -139,10 +139,8 @@ impl<T: Num> Check<T> for Range<T> {
                 (None, Some(hi)) => must(hi.pick("<=", "<")),
                 (None, None) => unreachable!("an unbounded range holds every finite number"),
             };
-            match self.label {
-                Some(label) => bail!("{name} = {v} ({label}) {complaint}"),
-                None => bail!("{name} = {v} {complaint}"),
-            }
+            let label = self.label.map_or(String::new(), |label| format!(" ({label})"));
+            bail!("{name} = {v}{label} {complaint}");
         }
         Ok(())
     }
