@@ -24,6 +24,7 @@ use anyhow::Result;
 use graphs::ops::with_matmul_precision;
 use graphs::pjrt::{Client, OptionValue};
 use graphs::prims::{with_dot_backend, DotBackend};
+use std::process::{Command, Stdio};
 
 /// A named set of XLA options.
 #[derive(Clone, Debug)]
@@ -189,10 +190,7 @@ pub fn bench_backends_isolated(
                     "bench backends --in-process --seeds {s} --iters {iters} --precisions {name} --only {}",
                     c.name
                 );
-                let out = std::process::Command::new(&exe)
-                    .args(args.split(' '))
-                    .stdin(std::process::Stdio::null())
-                    .output()?;
+                let out = Command::new(&exe).args(args.split(' ')).stdin(Stdio::null()).output()?;
                 let parsed: Option<serde_json::Value> =
                     out.status.success().then(|| serde_json::from_slice(&out.stdout).ok()).flatten();
                 let Some(mut j) = parsed else {

@@ -141,15 +141,9 @@ pub fn reference(client: &Client, dots: &[Dot], python: Option<&Path>) -> Result
     }
     let total = |secs: &[f64]| dots.iter().zip(secs).map(|(d, s)| d.count as f64 * s).sum::<f64>();
     let best: Vec<(usize, f64)> = (0..dots.len())
-        .map(|i| {
-            libraries
-                .iter()
-                .enumerate()
-                .map(|(l, (_, secs))| (l, secs[i]))
-                .min_by(|a, b| a.1.total_cmp(&b.1))
-                .expect("XLA is always timed")
-        })
-        .collect();
+        .map(|i| (0..libraries.len()).map(|l| (l, libraries[l].1[i])).min_by(|a, b| a.1.total_cmp(&b.1)))
+        .collect::<Option<_>>()
+        .expect("XLA is always timed");
     let best_s: f64 = dots.iter().zip(&best).map(|(d, (_, s))| d.count as f64 * s).sum();
     let flops: f64 = dots.iter().map(|d| d.count as f64 * d.flops).sum();
     let rows: Vec<serde_json::Value> = dots
