@@ -12,9 +12,11 @@ use super::{DotBackend, MatmulPrecision, ProtesterActions, TrainConfig};
 
 // ---- Algorithms
 
-/// [`Algo`], clap's value names, [`Algo::ALL`] and [`Algo::name`] from one `Variant = "name"` list.
+/// [`Algo`], clap's value names, [`Algo::ALL`], [`Algo::name`], [`Algo::family`] and
+/// [`Algo::baseline`] from one `Variant = "name" (family F, baseline B)` list.
 macro_rules! algos {
-    ($( $(#[doc = $doc:literal])* $variant:ident = $name:literal, )*) => {
+    ($( $(#[doc = $doc:literal])* $variant:ident = $name:literal
+        (family $family:ident, baseline $baseline:ident), )*) => {
         /// The nine algorithms of the paper, under the paper's names (`--algo`).
         #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, clap::ValueEnum)]
         pub enum Algo {
@@ -31,29 +33,44 @@ macro_rules! algos {
                     $( Algo::$variant => $name, )*
                 }
             }
+
+            /// The base algorithm family (selects the agent file).
+            pub fn family(self) -> Family {
+                match self {
+                    $( Algo::$variant => Family::$family, )*
+                }
+            }
+
+            /// The baseline a moderate variant is compared against in the paper (MPG -> DDPG,
+            /// MPG-SD -> TD3, MAC -> SAC, MQC -> TQC); a baseline maps to itself.
+            pub fn baseline(self) -> Algo {
+                match self {
+                    $( Algo::$variant => Algo::$baseline, )*
+                }
+            }
         }
     };
 }
 
 algos! {
     /// DDPG: one critic, deterministic actor.
-    Ddpg = "ddpg",
+    Ddpg = "ddpg" (family Ddpg, baseline Ddpg),
     /// DDPG(min-Q): DDPG with two critics and the min of their targets.
-    DdpgMinQ = "ddpg-minq",
+    DdpgMinQ = "ddpg-minq" (family Ddpg, baseline DdpgMinQ),
     /// MPG: DDPG's single critic plus a protester and the moderate target.
-    Mpg = "mpg",
+    Mpg = "mpg" (family Ddpg, baseline Ddpg),
     /// TD3: two critics, target policy smoothing, delayed actor updates.
-    Td3 = "td3",
+    Td3 = "td3" (family Td3, baseline Td3),
     /// MPG-SD: TD3's smoothing and delay with one critic plus a protester.
-    MpgSd = "mpg-sd",
+    MpgSd = "mpg-sd" (family Td3, baseline Td3),
     /// SAC(min-Q): two critics, tanh-Gaussian actor, tuned temperature.
-    Sac = "sac",
+    Sac = "sac" (family Sac, baseline Sac),
     /// MAC: SAC with one critic plus a protester.
-    Mac = "mac",
+    Mac = "mac" (family Sac, baseline Sac),
     /// TQC: two distributional critics, truncated pooled atoms.
-    Tqc = "tqc",
+    Tqc = "tqc" (family Tqc, baseline Tqc),
     /// MQC: TQC plus a protester.
-    Mqc = "mqc",
+    Mqc = "mqc" (family Tqc, baseline Tqc),
 }
 
 /// The base algorithm an [`Algo`] is built on (one agent file each in `agents/`).
@@ -74,28 +91,6 @@ impl Algo {
     /// V_psi and the moderate target to their base algorithm.
     pub fn is_moderate(self) -> bool {
         self.baseline() != self
-    }
-
-    /// The base algorithm family (selects the agent file).
-    pub fn family(self) -> Family {
-        match self {
-            Algo::Ddpg | Algo::DdpgMinQ | Algo::Mpg => Family::Ddpg,
-            Algo::Td3 | Algo::MpgSd => Family::Td3,
-            Algo::Sac | Algo::Mac => Family::Sac,
-            Algo::Tqc | Algo::Mqc => Family::Tqc,
-        }
-    }
-
-    /// The baseline a moderate variant is compared against in the paper (MPG -> DDPG, MPG-SD ->
-    /// TD3, MAC -> SAC, MQC -> TQC); a baseline maps to itself.
-    pub fn baseline(self) -> Algo {
-        match self {
-            Algo::Mpg => Algo::Ddpg,
-            Algo::MpgSd => Algo::Td3,
-            Algo::Mac => Algo::Sac,
-            Algo::Mqc => Algo::Tqc,
-            other => other,
-        }
     }
 
     /// True for the deterministic-actor families (DDPG, TD3): action noise, no temperature.
