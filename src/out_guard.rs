@@ -88,17 +88,15 @@ impl Output<'_> {
     /// The file to write (a symlink's target), after the refusals of the module doc.
     pub fn check(&self) -> Result<PathBuf> {
         let target = write_target(self.path).with_context(|| format!("{} {}", self.flag, self.path.display()))?;
-        let shown = if target != self.path {
-            format!("{} {} (a symlink to {})", self.flag, self.path.display(), target.display())
-        } else {
-            format!("{} {}", self.flag, self.path.display())
-        };
+        let mut shown = format!("{} {}", self.flag, self.path.display());
+        if target != self.path {
+            shown += &format!(" (a symlink to {})", target.display());
+        }
         let stat = std::fs::metadata(&target).ok();
+        let id = stat.as_ref().map(|s| (s.dev(), s.ino()));
         for (input_flag, input) in self.inputs {
-            if let (Some(a), Ok(b)) = (&stat, std::fs::metadata(input)) {
-                if (a.dev(), a.ino()) == (b.dev(), b.ino()) {
-                    bail!("{shown} is the {input_flag} file {}, which this command reads: writing it would destroy its input; choose another path", input.display());
-                }
+            if std::fs::metadata(input).is_ok_and(|b| id == Some((b.dev(), b.ino()))) {
+                bail!("{shown} is the {input_flag} file {}, which this command reads: writing it would destroy its input; choose another path", input.display());
             }
         }
         let parent = crate::atomic::parent_dir(&target);

@@ -160,8 +160,8 @@ fn every_field_has_a_flag() {
     let cmd = TestCli::command();
     for name in FIELD_NAMES {
         let long = name.replace('_', "-");
-        let arg = cmd.get_arguments().find(|a| a.get_long() == Some(&long));
-        let arg = arg.unwrap_or_else(|| panic!("no flag --{long}"));
+        let arg =
+            cmd.get_arguments().find(|a| a.get_long() == Some(&long)).unwrap_or_else(|| panic!("no flag --{long}"));
         assert!(arg.get_help().is_some(), "--{long} has no help");
     }
 }
