@@ -217,18 +217,12 @@ pub fn init_protester(key: &Tensor, obs: usize, hidden: &[usize]) -> MlpNet<Tens
 }
 
 /// The initial state of the stochastic-actor agents (SAC/MAC, TQC/MQC): actor, critics with
-/// targets, log-alpha, the protester when moderate, the update key; the widths and alpha from
-/// `cfg`.
-pub fn init_stochastic(
-    key: &Tensor,
-    dims: Dims,
-    layout: Layout,
-    cfg: &TrainConfig,
-    critic_outputs: usize,
-) -> AgentState<Tensor> {
+/// targets, log-alpha, the protester when moderate, the update key; their counts, the widths
+/// and alpha from `cfg`.
+pub fn init_stochastic(key: &Tensor, dims: Dims, cfg: &TrainConfig, critic_outputs: usize) -> AgentState<Tensor> {
     let (actor_hidden, critic_hidden) = (&cfg.actor_hidden, &cfg.critic_hidden);
     let g = key.graph();
-    let n_critics = layout.n_critics;
+    let n_critics = cfg.n_critics;
     let k = split_keys(key, n_critics + 3);
     let (critics, critic_targets) =
         init_critics(&k[1..1 + n_critics], dims.obs + dims.act, critic_hidden, critic_outputs);
@@ -238,7 +232,7 @@ pub fn init_stochastic(
         actor_target: None,
         critics,
         critic_targets,
-        protester: layout.protester.then(|| init_protester(&k[n_critics + 1], dims.obs, critic_hidden)),
+        protester: Layout::of(cfg).protester.then(|| init_protester(&k[n_critics + 1], dims.obs, critic_hidden)),
         log_alpha: Some(new_net(LogAlpha { value: log_alpha })),
         rng: k[n_critics + 2].clone(),
     }

@@ -31,34 +31,25 @@ pub struct Sac {
     /// The hyperparameters, read where they are used.
     cfg: TrainConfig,
     dims: Dims,
-    layout: Layout,
-    /// The entropy target, resolved for the action size.
-    target_entropy: f64,
     moderate: Option<Moderate>,
 }
 
 impl Sac {
     /// From a validated config.
     pub fn new(cfg: &TrainConfig, dims: Dims) -> Sac {
-        Sac {
-            cfg: cfg.clone(),
-            dims,
-            layout: Layout::of(cfg),
-            target_entropy: cfg.target_entropy_for(dims.act),
-            moderate: Moderate::of(cfg),
-        }
+        Sac { cfg: cfg.clone(), dims, moderate: Moderate::of(cfg) }
     }
 }
 
 impl Agent for Sac {
     fn layout(&self) -> Layout {
-        self.layout
+        Layout::of(&self.cfg)
     }
 
     // ---- NETWORKS: the Gaussian actor and the critics of common.rs, log-alpha, the protester.
 
     fn init(&self, key: &Tensor) -> AgentState<Tensor> {
-        init_stochastic(key, self.dims, self.layout, &self.cfg, 1)
+        init_stochastic(key, self.dims, &self.cfg, 1)
     }
 
     // ---- ACT: obs [S, obs] as a batch of one per seed.
@@ -112,7 +103,8 @@ impl Agent for Sac {
         next.actor = adam_step(&state.actor, &actor_loss.sum_all(), self.cfg.actor_lr);
 
         // ---- TEMPERATURE
-        temperature_update(&mut next, &mut metrics, log_alpha, alpha, &logp_pi, self.target_entropy, self.cfg.alpha_lr);
+        let target_entropy = self.cfg.target_entropy_for(self.dims.act);
+        temperature_update(&mut next, &mut metrics, log_alpha, alpha, &logp_pi, target_entropy, self.cfg.alpha_lr);
 
         // ---- UPDATE: Polyak of the critic targets, every step.
         polyak_critic_targets(&mut next, self.cfg.tau);

@@ -31,20 +31,19 @@ pub struct Td3 {
     /// The hyperparameters, read where they are used.
     cfg: TrainConfig,
     dims: Dims,
-    layout: Layout,
     moderate: Option<Moderate>,
 }
 
 impl Td3 {
     /// From a validated config.
     pub fn new(cfg: &TrainConfig, dims: Dims) -> Td3 {
-        Td3 { cfg: cfg.clone(), dims, layout: Layout::of(cfg), moderate: Moderate::of(cfg) }
+        Td3 { cfg: cfg.clone(), dims, moderate: Moderate::of(cfg) }
     }
 }
 
 impl Agent for Td3 {
     fn layout(&self) -> Layout {
-        self.layout
+        Layout::of(&self.cfg)
     }
 
     // ---- NETWORKS: the deterministic actor and the critics of common.rs, each with a target
@@ -52,7 +51,7 @@ impl Agent for Td3 {
 
     fn init(&self, key: &Tensor) -> AgentState<Tensor> {
         let d = self.dims;
-        let n = self.layout.n_critics;
+        let n = self.cfg.n_critics;
         let k = split_keys(key, n + 3);
         let actor = Actor::Deterministic(Mlp::init(&k[0], &sizes(d.obs, &self.cfg.actor_hidden, d.act), DType::F32));
         let (critics, critic_targets) = init_critics(&k[1..1 + n], d.obs + d.act, &self.cfg.critic_hidden, 1);

@@ -31,22 +31,13 @@ pub struct Tqc {
     /// The hyperparameters, read where they are used.
     cfg: TrainConfig,
     dims: Dims,
-    layout: Layout,
-    /// The entropy target, resolved for the action size.
-    target_entropy: f64,
     moderate: Option<Moderate>,
 }
 
 impl Tqc {
     /// From a validated config.
     pub fn new(cfg: &TrainConfig, dims: Dims) -> Tqc {
-        Tqc {
-            cfg: cfg.clone(),
-            dims,
-            layout: Layout::of(cfg),
-            target_entropy: cfg.target_entropy_for(dims.act),
-            moderate: Moderate::of(cfg),
-        }
+        Tqc { cfg: cfg.clone(), dims, moderate: Moderate::of(cfg) }
     }
 }
 
@@ -100,14 +91,14 @@ pub fn quantile_huber_loss_masked(current: &Tensor, target: &Tensor, mask: &Tens
 
 impl Agent for Tqc {
     fn layout(&self) -> Layout {
-        self.layout
+        Layout::of(&self.cfg)
     }
 
     // ---- NETWORKS: the Gaussian actor of common.rs, N critics of M atoms, log-alpha, the
     // protester.
 
     fn init(&self, key: &Tensor) -> AgentState<Tensor> {
-        init_stochastic(key, self.dims, self.layout, &self.cfg, self.cfg.n_quantiles)
+        init_stochastic(key, self.dims, &self.cfg, self.cfg.n_quantiles)
     }
 
     // ---- ACT: as SAC.
@@ -127,7 +118,7 @@ impl Agent for Tqc {
         let (mut next, mut metrics, k) = begin_update(state, 3);
         let (log_alpha, alpha) = current_alpha(state); // alpha_old, [S]
         let alpha_b = alpha.expand_dims(1); // [S, 1] against [S, B]
-        let n_critics = self.layout.n_critics;
+        let n_critics = self.cfg.n_critics;
 
         // ---- TARGET: pooled atoms [S, B, N M] and the mask of the kept k N.
         let (a_next, logp_next) = gaussian_policy_sample_from(
@@ -174,7 +165,8 @@ impl Agent for Tqc {
         next.actor = adam_step(&state.actor, &actor_loss.sum_all(), self.cfg.actor_lr);
 
         // ---- TEMPERATURE: as SAC (common.rs).
-        temperature_update(&mut next, &mut metrics, log_alpha, alpha, &logp_pi, self.target_entropy, self.cfg.alpha_lr);
+        let target_entropy = self.cfg.target_entropy_for(self.dims.act);
+        temperature_update(&mut next, &mut metrics, log_alpha, alpha, &logp_pi, target_entropy, self.cfg.alpha_lr);
 
         // ---- UPDATE: Polyak of the critic targets, every step.
         polyak_critic_targets(&mut next, self.cfg.tau);
