@@ -331,13 +331,10 @@ impl TrainBenchArgs {
     }
 }
 
-/// A trainer of `moderate bench train`'s config with `seed_groups`, in a scratch directory,
-/// run past its first update (compiles) and a warm-up; with its config, directory, compile
-/// seconds and seconds to the first update.
-fn bench_trainer(
-    args: &TrainBenchArgs,
-    variant: Variant,
-) -> Result<(crate::train::Trainer, crate::config::TrainConfig, std::path::PathBuf, f64, f64)> {
+/// A trainer of `moderate bench train`'s config with `seed_groups`, in a scratch directory (its
+/// `dir()`), run past its first update (compiles) and a warm-up; with its config, compile seconds
+/// and seconds to the first update.
+fn bench_trainer(args: &TrainBenchArgs, variant: Variant) -> Result<(crate::train::Trainer, TrainConfig, f64, f64)> {
     let mut cfg = default_config(args.algo, &args.env);
     cfg.seeds = args.seeds.clone();
     cfg.matmul_precision = variant.precision;
@@ -360,7 +357,7 @@ fn bench_trainer(
     trainer.run_until(cfg.learning_starts + 1)?;
     let first_update_s = t0.elapsed().as_secs_f64();
     trainer.run_until(cfg.learning_starts + warmup)?;
-    Ok((trainer, cfg, dir, compile_s, first_update_s))
+    Ok((trainer, cfg, compile_s, first_update_s))
 }
 
 /// Seconds for `n` loop steps of `trainer` without the loop's schedule: `run_until` would add
@@ -383,12 +380,12 @@ pub fn bench_train_compare(args: &TrainBenchArgs) -> Result<serde_json::Value> {
     let chunk = (args.updates / rounds).max(1) as u64;
     let mut runs = vec![];
     for variant in args.variants() {
-        let (trainer, _, dir, compile_s, _) =
+        let (trainer, _, compile_s, _) =
             bench_trainer(&TrainBenchArgs { updates: chunk as usize * rounds, ..args.clone() }, variant)?;
-        runs.push((trainer, dir, compile_s, vec![], variant.forms));
+        runs.push((trainer, compile_s, vec![], variant.forms));
     }
     for _ in 0..rounds {
-        for (trainer, _, _, rates, _) in runs.iter_mut() {
+        for (trainer, _, rates, _) in runs.iter_mut() {
             rates.push(chunk as f64 / loop_steps_s(trainer, chunk)?);
         }
     }
@@ -398,11 +395,11 @@ pub fn bench_train_compare(args: &TrainBenchArgs) -> Result<serde_json::Value> {
         v.sort_by(f64::total_cmp);
         v[v.len() / 2]
     };
-    let first = median(&runs[0].3);
+    let first = median(&runs[0].2);
     let rows: Vec<serde_json::Value> = runs
         .iter()
-        .map(|(trainer, dir, compile_s, rates, forms)| {
-            let _ = std::fs::remove_dir_all(dir);
+        .map(|(trainer, compile_s, rates, forms)| {
+            let _ = std::fs::remove_dir_all(trainer.dir());
             serde_json::json!({
                 "dot_forms": format!("{forms:?}").to_lowercase(),
                 "matmul_precision": trainer.config().matmul_precision.name(),
@@ -436,7 +433,7 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
             "bench train: one --seed-groups, --matmul-precision and --dot-backend value, or bench_train_compare for several"
         );
     };
-    let (mut trainer, cfg, dir, compile_s, first_update_s) = bench_trainer(args, variant)?;
+    let (mut trainer, cfg, compile_s, first_update_s) = bench_trainer(args, variant)?;
     let wall = loop_steps_s(&mut trainer, args.updates as u64)?;
     let updates_per_s = args.updates as f64 / wall;
     let s = cfg.seeds.len();
@@ -473,7 +470,7 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
     let achieved_gflops = flops * updates_per_s / 1e9;
     let reference =
         args.reference.then(|| gemm::reference(client, &roofline.dots, args.openblas_python.as_deref())).transpose()?;
-    let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_dir_all(trainer.dir());
     let mut json = serde_json::json!({
         "bench": "train",
         "algo": cfg.algo.name(),
