@@ -38,11 +38,7 @@ const PERF_COLUMNS: [&str; 2] = ["perf/updates_per_s", "perf/env_steps_per_s"];
 
 /// The columns of `metrics.csv`, in order; also the keys of `metrics.jsonl`.
 pub fn metric_columns() -> Vec<&'static str> {
-    let mut c = vec!["step", "seed"];
-    c.extend(EPISODE_COLUMNS);
-    c.extend(UpdateMetrics::<f64>::COLUMNS);
-    c.extend(PERF_COLUMNS);
-    c
+    [&["step", "seed"][..], &EPISODE_COLUMNS, UpdateMetrics::<f64>::COLUMNS, &PERF_COLUMNS].concat()
 }
 
 /// One row of `bias.csv`: one seed's bias evaluation (`train/bias.rs`). Over the evaluation's
