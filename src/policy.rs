@@ -389,9 +389,7 @@ mod tests {
         for (name, shape, data) in tensors {
             ck.insert(*name, crate::checkpoint::HostTensor::from_slice(shape.clone(), data));
         }
-        for (k, v) in metadata {
-            ck.metadata.insert(k.to_string(), v.to_string());
-        }
+        ck.metadata = metadata.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect();
         ck.to_bytes().unwrap()
     }
 

@@ -78,9 +78,7 @@ impl ReplayBuffer {
     /// `np.random.randint(0, upper_bound, size=batch_size)`). Panics when empty.
     pub fn sample_indices(&self, rng: &mut Rng, out: &mut [usize]) {
         assert!(self.len > 0, "sampling from an empty replay buffer");
-        for i in out.iter_mut() {
-            *i = rng.below(self.len as u64) as usize;
-        }
+        out.fill_with(|| rng.below(self.len as u64) as usize);
     }
 
     /// Copies the rows `indices` into the batch slices, [`FIELDS`] order: obs and next_obs
@@ -288,13 +286,9 @@ mod tests {
     fn ring_wraps_around() {
         let mut buf = ReplayBuffer::new(4, 3, 2);
         assert_eq!(buf.len, 0);
-        for i in 0..3 {
-            push(&mut buf, i);
-        }
+        (0..3).for_each(|i| push(&mut buf, i));
         assert_eq!((buf.len, buf.pos), (3, 3));
-        for i in 3..6 {
-            push(&mut buf, i);
-        }
+        (3..6).for_each(|i| push(&mut buf, i));
         // Rows now hold transitions 4, 5, 2, 3.
         assert_eq!((buf.len, buf.pos), (4, 2));
         let mut batch = host_batch(1, 4);
@@ -312,9 +306,7 @@ mod tests {
     #[test]
     fn sampling_stays_within_fill() {
         let mut buf = ReplayBuffer::new(1000, 3, 2);
-        for i in 0..10 {
-            push(&mut buf, i);
-        }
+        (0..10).for_each(|i| push(&mut buf, i));
         let mut rng = Rng::new(0);
         let mut idx = vec![0; 5000];
         buf.sample_indices(&mut rng, &mut idx);
@@ -337,9 +329,7 @@ mod tests {
         for _ in 0..5 {
             multi.sample(&mut bm);
             single.sample(&mut bs);
-            for (m, s) in slot(&mut bm, 2, 1).into_iter().zip(slot(&mut bs, 1, 0)) {
-                assert_eq!(m, s);
-            }
+            assert_eq!(slot(&mut bm, 2, 1), slot(&mut bs, 1, 0));
             assert!(bm.reward[..16].iter().all(|&r| r == -1.0));
         }
     }

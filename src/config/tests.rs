@@ -215,9 +215,7 @@ fn a_config_of_an_older_layout_reads_with_the_values_its_runs_had() {
         .map(|l| format!("{l}\n"))
         .collect();
     let mut json: serde_json::Map<String, serde_json::Value> = serde_json::from_str(&c.to_json()).unwrap();
-    for k in added {
-        json.remove(k);
-    }
+    json.retain(|k, _| !added.contains(&k.as_str()));
     let mut want = c.clone();
     want.bias_every = 0;
     assert_eq!(TrainConfig::from_toml_str(&old).unwrap(), want, "{old}");
