@@ -313,9 +313,7 @@ fn train(args: TrainArgs) -> Result<()> {
     signals::install().context("cannot install the SIGINT/SIGTERM/SIGUSR1 handlers")?;
     let mut trainer = match &args.resume {
         Some(dir) => {
-            let mut others = args.overrides.clone();
-            others.steps = None;
-            if others != ConfigOverrides::default() {
+            if (ConfigOverrides { steps: None, ..args.overrides.clone() }) != ConfigOverrides::default() {
                 anyhow::bail!("--resume continues a run with the config it was started with: only --steps may be given with it (remove the other config flags)");
             }
             Trainer::resume(dir, args.overrides.steps)?
@@ -354,10 +352,8 @@ fn train(args: TrainArgs) -> Result<()> {
     // An interrupted run's status (75: resumable) matters more than a closed stdout.
     let printed = writeln!(Stdout, "{}", serde_json::to_string(&summary)?);
     if summary.interrupted {
-        let signal = summary.signal.clone().unwrap_or_else(|| "a signal".into());
-        return Err(
-            Interrupted { signal, step: summary.steps, dir: trainer.dir().to_path_buf(), resume_with: None }.into()
-        );
+        let (signal, dir) = (summary.signal.clone().unwrap_or_else(|| "a signal".into()), trainer.dir().to_path_buf());
+        return Err(Interrupted { signal, step: summary.steps, dir, resume_with: None }.into());
     }
     printed?;
     Ok(())

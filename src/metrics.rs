@@ -396,9 +396,7 @@ impl RunLog {
     pub fn log(&mut self, row: &MetricsRow) -> Result<()> {
         let values = row.values();
         let mut csv = format!("{},{}", row.step, row.seed);
-        let mut json = serde_json::Map::new();
-        json.insert("step".into(), row.step.into());
-        json.insert("seed".into(), row.seed.into());
+        let mut json = serde_json::Map::from_iter([("step".into(), row.step.into()), ("seed".into(), row.seed.into())]);
         for (name, v) in metric_columns()[2..].iter().zip(values.iter().copied()) {
             csv.push(',');
             if let Some(v) = v {

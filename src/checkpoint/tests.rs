@@ -143,9 +143,8 @@ fn flipped_bytes_are_refused() {
 #[test]
 fn mismatch_messages_name_what_differs() {
     let c = sample();
-    let mut expected = BTreeMap::new();
-    expected.insert("actor.l0.w".to_string(), (DType::F32, vec![3, 4]));
-    expected.insert("key".to_string(), (DType::U32, vec![2]));
+    let mut expected =
+        BTreeMap::from([("actor.l0.w".into(), (DType::F32, vec![3, 4])), ("key".into(), (DType::U32, vec![2]))]);
     c.check_compatible(Algo::Mac, "Hopper-v4", &expected).unwrap();
 
     expected.insert("actor.l0.w".to_string(), (DType::F32, vec![3, 5]));
