@@ -193,7 +193,7 @@ mod tests {
         Mlp { layers: vec![Dense { w: 0, b: 0 }] }
     }
 
-    fn net(params: Mlp<u32>) -> MlpNet<u32> {
+    fn net<P: Clone>(params: P) -> Net<P, u32> {
         Net { params: params.clone(), adam: AdamState { m: params.clone(), v: params, t: 0 } }
     }
 
@@ -208,9 +208,8 @@ mod tests {
 
     #[test]
     fn leaves_are_named_as_checkpoints_name_them_in_field_order() {
-        let actor = |m| Actor::Deterministic(m);
         let state = AgentState {
-            actor: Net { params: actor(mlp()), adam: AdamState { m: actor(mlp()), v: actor(mlp()), t: 0 } },
+            actor: net(Actor::Deterministic(mlp())),
             actor_target: Some(Actor::Deterministic(mlp())),
             critics: vec![net(mlp()), net(mlp())],
             critic_targets: vec![mlp(), mlp()],

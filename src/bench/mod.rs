@@ -47,8 +47,7 @@ struct SacBench {
 /// The real SAC agent's config (paper defaults: two critics and a tanh-Gaussian actor, hidden
 /// [256, 256], batch 256) at HalfCheetah-v4's sizes (obs 17, act 6) for `s` seeds.
 fn sac_config(s: usize) -> (TrainConfig, Dims) {
-    let mut cfg = default_config(Algo::Sac, "HalfCheetah-v4");
-    cfg.seeds = (0..s as u64).collect();
+    let cfg = TrainConfig { seeds: (0..s as u64).collect(), ..default_config(Algo::Sac, "HalfCheetah-v4") };
     let dims = Dims { seeds: s, obs: 17, act: 6, batch: cfg.batch_size };
     (cfg, dims)
 }

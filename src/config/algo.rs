@@ -389,11 +389,8 @@ mod tests {
 
     #[test]
     fn the_policy_actions_protester_is_for_the_stochastic_moderate_actors_only() {
-        let policy = |algo: Algo| {
-            let mut c = default_config(algo, "Hopper-v4");
-            c.protester_actions = ProtesterActions::Policy;
-            c
-        };
+        let policy =
+            |algo| TrainConfig { protester_actions: ProtesterActions::Policy, ..default_config(algo, "Hopper-v4") };
         for algo in [Algo::Mac, Algo::Mqc] {
             let c = policy(algo);
             c.validate().unwrap();

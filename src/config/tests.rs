@@ -216,8 +216,7 @@ fn a_config_of_an_older_layout_reads_with_the_values_its_runs_had() {
         .collect();
     let mut json: serde_json::Map<String, serde_json::Value> = serde_json::from_str(&c.to_json()).unwrap();
     json.retain(|k, _| !added.contains(&k.as_str()));
-    let mut want = c.clone();
-    want.bias_every = 0;
+    let want = TrainConfig { bias_every: 0, ..c.clone() };
     assert_eq!(TrainConfig::from_toml_str(&old).unwrap(), want, "{old}");
     assert_eq!(TrainConfig::from_json(&serde_json::to_string(&json).unwrap()).unwrap(), want);
     // A field that was never optional is still required.

@@ -62,8 +62,7 @@ fn rows_have_fixed_columns() {
     log.log(&episode(1000, 3)).unwrap();
     log.log(&losses(1000)).unwrap();
     log.log_eval(&EvalRow { step: 1000, seed: 3, mean_return: -12.25, std_return: 1.5, episodes: 5 }).unwrap();
-    let mut with_min = bias(1000, 3);
-    with_min.mean_q_min = Some(-125.0);
+    let with_min = BiasRow { mean_q_min: Some(-125.0), ..bias(1000, 3) };
     log.log_bias(&with_min).unwrap();
     log.log_bias(&bias(1000, 0)).unwrap();
     let [csv, jsonl, eval, bias_csv] = read_all(dir.path());
