@@ -235,10 +235,7 @@ impl LineLog {
             }
             kept.push_str(&format!("{h}\n"));
         }
-        for (n, line) in lines.enumerate() {
-            if line.is_empty() {
-                continue;
-            }
+        for (n, line) in lines.enumerate().filter(|(_, line)| !line.is_empty()) {
             let s = step_of(line).ok_or_else(|| {
                 anyhow!("{} line {}: no step in `{line}`", path.display(), n + 1 + header.is_some() as usize)
             })?;

@@ -111,11 +111,8 @@ fn records<'a>(path: &Path, bytes: &'a [u8]) -> Result<Vec<Record<'a>>> {
     let u32_at = |b: &[u8], i: usize| u32::from_le_bytes(b[i..i + 4].try_into().expect("4 bytes"));
     let mut out = vec![];
     let mut pos = 0;
-    while pos < bytes.len() {
+    while bytes.len() - pos >= 12 {
         let rest = &bytes[pos..];
-        if rest.len() < 12 {
-            break;
-        }
         if masked_crc32c(&rest[..8]) != u32_at(rest, 8) {
             bail!("{}: the record at byte {pos} has a bad length checksum (the file is corrupt)", path.display());
         }
