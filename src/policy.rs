@@ -192,12 +192,11 @@ impl Policy {
             bail!("{origin} is not a regular file (an exported actor is one file, written by `moderate export`)");
         }
         if is_checkpoint(path) {
+            let p = path.display();
             bail!(
                 "{origin} is a moderate checkpoint, not an exported policy: export one seed's actor with \
-                 `moderate export --checkpoint {} --out actor.safetensors`, or evaluate the checkpoint with \
-                 `moderate eval --checkpoint {}`",
-                path.display(),
-                path.display()
+                 `moderate export --checkpoint {p} --out actor.safetensors`, or evaluate the checkpoint with \
+                 `moderate eval --checkpoint {p}`"
             );
         }
         let bytes = std::fs::read(path).with_context(|| format!("cannot read {origin}"))?;

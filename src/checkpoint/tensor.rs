@@ -135,10 +135,8 @@ impl<'a> HostTensor<'a> {
     /// The little-endian bytes, row-major, without a copy; a deferred tensor
     /// ([`Checkpoint::load_deferring`]) is hashed first, at every call.
     pub fn bytes(&self) -> Result<&[u8]> {
-        if let Data::Mapped(View { unchecked: Some(want), .. }) = &self.data {
-            if hash_bytes(self.raw()) != *want {
-                bail!("{} is corrupt: its data does not match its checksum", self.what());
-            }
+        if matches!(&self.data, Data::Mapped(View { unchecked: Some(want), .. }) if hash_bytes(self.raw()) != *want) {
+            bail!("{} is corrupt: its data does not match its checksum", self.what());
         }
         Ok(self.raw())
     }

@@ -114,9 +114,7 @@ macro_rules! train_config {
                         let own = Check::<$ty>::check(&rule, stringify!($name), &v)
                             .expect_err(concat!(stringify!($name), ": its rule accepts this"))
                             .to_string();
-                        let mut c = self.clone();
-                        c.$name = v;
-                        out.push((stringify!($name), c, own));
+                        out.push((stringify!($name), TrainConfig { $name: v, ..self.clone() }, own));
                     }
                 })*
                 out
