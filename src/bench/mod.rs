@@ -507,11 +507,7 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
 /// `bias_eval_*` fields of `bench train`: the best of three timed evaluations, the env steps (per
 /// seed, the longest) one ran, and that against the training time between two evaluations at the
 /// default `bias_every` (bias_every loop steps of `loop_step_ms`).
-fn bias_cost(
-    trainer: &mut crate::train::Trainer,
-    cfg: &crate::config::TrainConfig,
-    loop_step_ms: f64,
-) -> Result<serde_json::Value> {
+fn bias_cost(trainer: &mut crate::train::Trainer, cfg: &TrainConfig, loop_step_ms: f64) -> Result<serde_json::Value> {
     // The first call compiles the bias programs (as start-up compiles): not timed.
     trainer.evaluate_bias()?;
     let (mut ms, mut env_steps) = (f64::MAX, 0);
