@@ -214,8 +214,7 @@ impl<'a> Checkpoint<'a> {
     /// but a regular file is refused ([`crate::atomic::write_target`]): a rename would replace a
     /// device, fifo or socket.
     pub fn save_atomic(&self, path: &Path) -> Result<()> {
-        let path = &crate::atomic::write_target(path)?;
-        crate::atomic::write_atomic_with(path, |w| {
+        crate::atomic::write_atomic_with(&crate::atomic::write_target(path)?, |w| {
             self.write_to(w)?;
             #[cfg(test)]
             if FAIL_BEFORE_RENAME.with(|f| f.get()) {

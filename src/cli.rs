@@ -185,8 +185,7 @@ enum BenchCommand {
 /// second Ctrl-C. A closed stdout is a success: the reader asked for no more, and every command
 /// prints only after its work.
 pub fn main() -> std::process::ExitCode {
-    let cli = Cli::parse();
-    match run(cli) {
+    match run(Cli::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) if e.is::<Interrupted>() => {
             let _ = writeln!(std::io::stderr(), "{e}");

@@ -146,8 +146,7 @@ fn csv_text<T: Serialize>(row: &T, with_header: bool) -> Result<String> {
 /// The header line (without its newline) of a CSV file of `T` rows: `T`'s field names, in order.
 fn csv_header<T: Serialize + Default>() -> Result<String> {
     // The csv crate writes the header before the first row only, so it is cut from a row's text.
-    let text = csv_text(&T::default(), true)?;
-    Ok(text.lines().next().unwrap_or_default().to_string())
+    Ok(csv_text(&T::default(), true)?.lines().next().unwrap_or_default().to_string())
 }
 
 /// The rows of `path`, a CSV file of `T` rows, whose header must be `T`'s; an error names the
@@ -399,8 +398,7 @@ impl RunLog {
             if let Some(v) = v {
                 let _ = write!(csv, "{v}");
                 // JSON has no NaN or infinity: serde_json writes them as null.
-                let value = if *name == EPISODE_COLUMNS[1] { (v as u64).into() } else { v.into() };
-                json.insert((*name).into(), value);
+                json.insert((*name).into(), if *name == EPISODE_COLUMNS[1] { (v as u64).into() } else { v.into() });
             }
         }
         csv.push('\n');

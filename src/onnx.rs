@@ -88,8 +88,7 @@ fn initializer(name: &str, dims: &[usize], data: impl Iterator<Item = f64>) -> M
 /// A node of the default domain, named after its single output (`NodeProto`: input 1, output
 /// 2, name 3, op_type 4).
 fn node(op_type: &str, inputs: &[&str], output: &str) -> Message {
-    let node = inputs.iter().fold(Message::default(), |m, i| m.str(1, i));
-    node.str(2, output).str(3, output).str(4, op_type)
+    inputs.iter().fold(Message::default(), |m, i| m.str(1, i)).str(2, output).str(3, output).str(4, op_type)
 }
 
 /// A float32 `[batch, width]` tensor, `batch` symbolic: `ValueInfoProto` (name 1, type 2) of a
@@ -150,8 +149,7 @@ pub fn policy_model(policy: &Policy) -> Vec<u8> {
         .str(3, env!("CARGO_PKG_VERSION"))
         .msg(7, graph)
         .msg(8, Message::default().str(1, "").int(2, OPSET));
-    let model = metadata_props.iter().fold(model, |m, (k, v)| m.msg(14, Message::default().str(1, k).str(2, v)));
-    model.0
+    metadata_props.iter().fold(model, |m, (k, v)| m.msg(14, Message::default().str(1, k).str(2, v))).0
 }
 
 #[cfg(test)]
@@ -163,8 +161,7 @@ mod tests {
         let t = initializer("w", &[1, 2], [1.0, -2.0].into_iter()).0;
         let raw: Vec<u8> = [1.0f32.to_le_bytes(), (-2.0f32).to_le_bytes()].concat();
         // dims (packed) = [1, 2], data_type = FLOAT, name = "w", raw_data.
-        let want: Vec<u8> = [&[0x0a, 0x02, 0x01, 0x02, 0x10, 0x01, 0x42, 0x01, b'w', 0x4a, 0x08][..], &raw].concat();
-        assert_eq!(t, want);
+        assert_eq!(t, [&[0x0a, 0x02, 0x01, 0x02, 0x10, 0x01, 0x42, 0x01, b'w', 0x4a, 0x08][..], &raw].concat());
     }
 
     #[test]
@@ -175,7 +172,6 @@ mod tests {
         let shape = [&[0x12, dims.len() as u8][..], &dims].concat();
         let tensor = [&[0x08, 0x01][..], &shape].concat();
         let ty = [&[0x0a, tensor.len() as u8][..], &tensor].concat();
-        let want = [&[0x0a, 0x03][..], b"obs", &[0x12, ty.len() as u8], &ty].concat();
-        assert_eq!(v, want);
+        assert_eq!(v, [&[0x0a, 0x03][..], b"obs", &[0x12, ty.len() as u8], &ty].concat());
     }
 }

@@ -187,8 +187,7 @@ impl Policy {
     /// an unknown tensor, shapes that do not chain, bounds of the wrong length or not finite.
     pub fn load(path: &Path) -> Result<Policy> {
         let origin = format!("policy {}", path.display());
-        let stat = std::fs::metadata(path).with_context(|| format!("cannot open {origin}"))?;
-        if !stat.is_file() {
+        if !std::fs::metadata(path).with_context(|| format!("cannot open {origin}"))?.is_file() {
             bail!("{origin} is not a regular file (an exported actor is one file, written by `moderate export`)");
         }
         if is_checkpoint(path) {
@@ -199,8 +198,7 @@ impl Policy {
                  `moderate eval --checkpoint {p}`"
             );
         }
-        let bytes = std::fs::read(path).with_context(|| format!("cannot read {origin}"))?;
-        Policy::from_bytes(&bytes, path).map_err(|e| {
+        Policy::from_bytes(&std::fs::read(path).with_context(|| format!("cannot read {origin}"))?, path).map_err(|e| {
             if path.extension().is_some_and(|x| x.eq_ignore_ascii_case("onnx")) {
                 anyhow!("{e:#} (an ONNX model is for ONNX runtimes: give the safetensors export, `moderate export` without `--format onnx`)")
             } else {

@@ -353,8 +353,7 @@ mod tests {
             if pushes > 2 {
                 a.sample(&mut batch); // advance the RNGs
             }
-            let bytes = to_bytes(&a);
-            let mut loaded = Checkpoint::from_bytes(&bytes).unwrap();
+            let mut loaded = Checkpoint::from_bytes(&to_bytes(&a)).unwrap();
             let mut b = MultiReplay::from_tensors(&mut loaded, 2, 10, 3, 2).unwrap();
             assert!(loaded.tensors.is_empty(), "every replay tensor consumed");
             let fill = |r: &MultiReplay| r.buffers.iter().map(|x| (x.len, x.pos)).collect::<Vec<_>>();

@@ -38,8 +38,7 @@ pub fn seed_dir(tb_dir: &Path, seed: u64) -> PathBuf {
 /// The masked CRC32C of TFRecord framing (the mask keeps a CRC of data that holds CRCs from
 /// being degenerate).
 pub fn masked_crc32c(bytes: &[u8]) -> u32 {
-    let crc = crc32c::crc32c(bytes);
-    crc.rotate_right(15).wrapping_add(0xa282_ead8)
+    crc32c::crc32c(bytes).rotate_right(15).wrapping_add(0xa282_ead8)
 }
 
 /// TensorFlow's `Event` (event.proto), the fields TensorBoard's scalars read. `file_version`
@@ -314,8 +313,7 @@ mod tests {
     }
 
     fn steps_in(path: &Path) -> Vec<u64> {
-        let bytes = std::fs::read(path).unwrap();
-        records(path, &bytes).unwrap().iter().map(|r| event_step(r.data).unwrap()).collect()
+        records(path, &std::fs::read(path).unwrap()).unwrap().iter().map(|r| event_step(r.data).unwrap()).collect()
     }
 
     #[test]

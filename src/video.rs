@@ -137,8 +137,7 @@ pub fn record_episodes(
         },
     )?;
     let frames = encoder.samples.len();
-    let bytes = encoder.finish()?;
-    crate::atomic::write_atomic(&target, &bytes)?;
+    crate::atomic::write_atomic(&target, &encoder.finish()?)?;
     Ok(VideoSummary { path: out.to_path_buf(), frames, fps: 1.0 / envs[0].dt(), steps, returns })
 }
 

@@ -39,8 +39,7 @@ pub fn bench_donated_chain(client: &Client, n_buffers: usize, calls: usize) -> R
 mod tests {
     #[test]
     fn donated_chain_runs_and_checks_its_result() {
-        let client = graphs::pjrt::Client::cpu().unwrap();
-        let us = super::bench_donated_chain(&client, 8, 50).unwrap();
+        let us = super::bench_donated_chain(&graphs::pjrt::Client::cpu().unwrap(), 8, 50).unwrap();
         assert!(us > 0.0 && us.is_finite());
     }
 }

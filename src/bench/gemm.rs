@@ -182,13 +182,11 @@ mod tests {
             g.input(graphs::DType::F32, &[48, 32]),
             g.input(graphs::DType::F32, &[64, 32]),
         );
-        let outs = [x.matmul(&w), x.matmul(&w).relu(), x.transpose(&[1, 0]).matmul(&v)];
-        let dots = super::distinct_dots(&g, &outs);
+        let dots = super::distinct_dots(&g, &[x.matmul(&w), x.matmul(&w).relu(), x.transpose(&[1, 0]).matmul(&v)]);
         assert_eq!(dots.iter().map(|d| d.count).collect::<Vec<_>>(), [2, 1], "{dots:?}");
         assert_eq!(dots[0].flops, 2.0 * 64.0 * 48.0 * 32.0);
         let client = graphs::pjrt::Client::cpu().unwrap();
-        let python = envs::gym::python();
-        let r = super::reference(&client, &dots, Some(&python)).unwrap();
+        let r = super::reference(&client, &dots, Some(&envs::gym::python())).unwrap();
         let rows = r.json["dots"].as_array().unwrap();
         assert_eq!(rows.len(), 2);
         for row in rows {

@@ -433,14 +433,12 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
         );
     };
     let (mut trainer, cfg, compile_s, first_update_s) = bench_trainer(args, variant)?;
-    let wall = loop_steps_s(&mut trainer, args.updates as u64)?;
-    let updates_per_s = args.updates as f64 / wall;
+    let updates_per_s = args.updates as f64 / loop_steps_s(&mut trainer, args.updates as u64)?;
     let s = cfg.seeds.len();
     // The loop's parts alone: the compiled update (sampling + upload included) and acting.
     let n_parts = (args.updates / 3).max(10);
     let update_ms = time_per_call(2, n_parts, || trainer.update())? * 1e3;
-    let obs_dim = trainer.programs().batch_avals.obs.shape[2];
-    let obs = vec![vec![0.1; obs_dim]; s];
+    let obs = vec![vec![0.1; trainer.programs().batch_avals.obs.shape[2]]; s];
     let key = vec![0u32; 2 * s];
     let act_ms = time_per_call(2, n_parts, || trainer.act(&obs, &key).map(|_| ()))? * 1e3;
     // The host work of the state schema on every update: the state's leaves out in field order
@@ -517,8 +515,7 @@ fn bias_cost(trainer: &mut crate::train::Trainer, cfg: &TrainConfig, loop_step_m
         ms = ms.min(t.elapsed().as_secs_f64() * 1e3);
         env_steps = r.iter().map(|e| e.episodes.iter().map(|ep| ep.rewards.len()).sum()).max().unwrap_or(0);
     }
-    let every = default_config(cfg.algo, &cfg.env).bias_every as f64;
-    let between_ms = every * loop_step_ms;
+    let between_ms = default_config(cfg.algo, &cfg.env).bias_every as f64 * loop_step_ms;
     // An untrained agent's episodes end early; a trained one's run to the time limit, so an
     // evaluation runs ceil(min_pairs / kept per episode) whole episodes: their cost at this
     // evaluation's measured cost per env step (an estimate, not a measurement).

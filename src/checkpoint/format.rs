@@ -108,8 +108,7 @@ pub(super) fn parse(
         let dtype = from_safetensors(info.dtype)
             .ok_or_else(|| anyhow!("has tensor `{name}` of dtype {:?}, which this crate does not store", info.dtype))?;
         let (s, e) = info.data_offsets;
-        let entry = Entry { dtype, shape: info.shape.clone(), range: 8 + n + s..8 + n + e };
-        entries.insert(name, entry);
+        entries.insert(name, Entry { dtype, shape: info.shape.clone(), range: 8 + n + s..8 + n + e });
     }
     let metadata: BTreeMap<String, String> = header.metadata().clone().unwrap_or_default().into_iter().collect();
     if strict {

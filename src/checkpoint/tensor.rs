@@ -101,8 +101,7 @@ impl<'a> HostTensor<'a> {
     /// A tensor owning a copy of `data`. Panics like [`HostTensor::borrowed`].
     pub fn from_slice<T: Element>(shape: Vec<usize>, data: &[T]) -> HostTensor<'static> {
         let HostTensor { dtype, shape, .. } = HostTensor::borrowed(shape, data);
-        let data = Data::Host(Cow::Owned(as_bytes(data).to_vec()));
-        HostTensor { dtype, shape, data, name: None }
+        HostTensor { dtype, shape, data: Data::Host(Cow::Owned(as_bytes(data).to_vec())), name: None }
     }
 
     /// A rank-0 tensor.

@@ -26,8 +26,7 @@ fn raw_file(header: &str, data: &[u8]) -> Vec<u8> {
 }
 
 fn sample() -> Checkpoint<'static> {
-    let cfg = default_config(Algo::Mac, "Hopper-v4");
-    let mut c = Checkpoint::new(&cfg, 12_345);
+    let mut c = Checkpoint::new(&default_config(Algo::Mac, "Hopper-v4"), 12_345);
     let w: Vec<f32> = (0..12).map(|i| i as f32 * 0.5 - 1.0).collect();
     c.insert("actor.l0.w", HostTensor::from_slice(vec![3, 4], &w));
     c.insert("actor.l0.b", HostTensor::from_slice(vec![4], &[0.1f32, -0.2, f32::MIN_POSITIVE, 1e30]));
@@ -166,8 +165,7 @@ fn mismatch_messages_name_what_differs() {
 fn failed_write_leaves_old_file_intact() {
     let (_tmp, dir) = tmpdir();
     let path = dir.join("latest.safetensors");
-    let old = sample();
-    old.save_atomic(&path).unwrap();
+    sample().save_atomic(&path).unwrap();
     let before = std::fs::read(&path).unwrap();
 
     let mut new = sample();
@@ -280,8 +278,7 @@ fn conversion_errors_name_the_tensor_and_the_file() {
     let (_tmp, dir) = tmpdir();
     let mut c = sample();
     c.insert("trainer.step", HostTensor::scalar(3.0f64));
-    let path = file(&dir, "c.safetensors", &c.to_bytes().unwrap());
-    let back = Checkpoint::load(&path).unwrap();
+    let back = Checkpoint::load(&file(&dir, "c.safetensors", &c.to_bytes().unwrap())).unwrap();
     let err = back.get("trainer.step").unwrap().to_scalar::<u64>().unwrap_err().to_string();
     assert!(err.contains("c.safetensors") && err.contains("`trainer.step` is f64, not u64"), "{err}");
     crate::assert_contains(c.get("actor.l0.w").unwrap().to_scalar::<f32>().unwrap_err(), &["`actor.l0.w`"]);

@@ -140,8 +140,7 @@ impl Serialize for Algo {
 
 impl<'de> Deserialize<'de> for Algo {
     fn deserialize<D: Deserializer<'de>>(d: D) -> std::result::Result<Algo, D::Error> {
-        let s = String::deserialize(d)?;
-        s.parse().map_err(serde::de::Error::custom)
+        String::deserialize(d)?.parse().map_err(serde::de::Error::custom)
     }
 }
 

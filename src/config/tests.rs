@@ -53,8 +53,7 @@ fn every_declared_range_rejects_a_value_just_outside_it() {
         assert!(!cases.is_empty());
         for (name, c, own) in cases {
             // The field's own rule must be what refuses it, not a relation to another field.
-            let err = c.validate().expect_err(name).to_string();
-            assert_eq!(err, own, "{name}");
+            assert_eq!(c.validate().expect_err(name).to_string(), own, "{name}");
         }
     }
 }
@@ -84,8 +83,7 @@ fn load_order_defaults_file_flags() {
          target_entropy = \"auto\"\nactor_hidden = [64, 64]\n",
     )
     .unwrap();
-    let flags = parse_flags("--omega 0.4 --learning-starts 1e4 --seeds 0,1,2");
-    let c = resolve(Some(&path), &flags).unwrap();
+    let c = resolve(Some(&path), &parse_flags("--omega 0.4 --learning-starts 1e4 --seeds 0,1,2")).unwrap();
     assert_eq!(c.algo, Algo::Mac);
     assert_eq!(c.omega, 0.4); // flag beats file
     assert_eq!(c.batch_size, 128); // file beats default
@@ -95,8 +93,7 @@ fn load_order_defaults_file_flags() {
     assert_eq!(c.seeds, vec![0, 1, 2]);
 
     // A flag's algo wins over the file's, and re-derives the defaults.
-    let flags = parse_flags("--algo mqc --env Ant-v4");
-    let c = resolve(Some(&path), &flags).unwrap();
+    let c = resolve(Some(&path), &parse_flags("--algo mqc --env Ant-v4")).unwrap();
     assert_eq!(
         (c.algo, c.env.as_str(), c.omega, c.critic_hidden.as_slice()),
         (Algo::Mqc, "Ant-v4", 0.3, &[256, 256][..])
@@ -235,8 +232,7 @@ fn seed_groups_are_left_out_at_one_and_never_more_than_the_seeds() {
     assert_eq!(c.seed_group_count(), 1, "one seed is one group");
     assert!(c.to_toml_string().unwrap().contains("seed_groups = 0"));
     c.seeds = vec![0, 1, 2];
-    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    assert_eq!(c.seed_group_count(), cores.min(3));
+    assert_eq!(c.seed_group_count(), std::thread::available_parallelism().map_or(1, |n| n.get()).min(3));
     c.seed_groups = 3;
     assert_eq!(c.seed_group_count(), 3);
     assert!(c.to_toml_string().unwrap().contains("seed_groups = 3"));
