@@ -102,9 +102,8 @@ pub fn evaluate(
     let (returns, recorded) = match video {
         None => {
             let space = env.action_space().clone();
-            let reset_seed = |_, i: u64| reset_seeds[i as usize];
             let policy = |obs: &[Vec<f64>]| obs.iter().map(|o| act(o)).collect();
-            (run_episodes(&mut [env], &space, episodes, reset_seed, policy)?.remove(0), None)
+            (run_episodes(&mut [env], &space, episodes, |_, i: u64| reset_seeds[i as usize], policy)?.remove(0), None)
         }
         Some(v) => {
             let recorded = record_episodes(env.as_mut(), &reset_seeds, None, v.size, v.out, act)?;

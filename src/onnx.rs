@@ -166,12 +166,11 @@ mod tests {
 
     #[test]
     fn a_symbolic_batch_dimension_is_a_dim_param() {
-        let v = batch_of("obs", 11).0;
         // name "obs", type { tensor_type { elem_type FLOAT, shape { dim { dim_param "batch" } dim { dim_value 11 } } } }.
         let dims = [&[0x0a, 0x07, 0x12, 0x05][..], b"batch", &[0x0a, 0x02, 0x08, 0x0b]].concat();
         let shape = [&[0x12, dims.len() as u8][..], &dims].concat();
         let tensor = [&[0x08, 0x01][..], &shape].concat();
         let ty = [&[0x0a, tensor.len() as u8][..], &tensor].concat();
-        assert_eq!(v, [&[0x0a, 0x03][..], b"obs", &[0x12, ty.len() as u8], &ty].concat());
+        assert_eq!(batch_of("obs", 11).0, [&[0x0a, 0x03][..], b"obs", &[0x12, ty.len() as u8], &ty].concat());
     }
 }

@@ -350,9 +350,8 @@ impl Policy {
 
     /// [`Policy::act`] of each row: `[batch, obs]` -> `[batch, act]`.
     pub fn act_batch(&self, obs: ArrayView2<'_, f64>) -> Array2<f64> {
-        let a = self.normalised_actions(obs);
         let half_range = (&self.action_high() - &self.action_low()) * 0.5;
-        (a + 1.0) * &half_range + self.action_low()
+        (self.normalised_actions(obs) + 1.0) * &half_range + self.action_low()
     }
 
     /// The deterministic actions in [-1, 1], before the map to the env's bounds (what the
@@ -445,10 +444,9 @@ mod tests {
         ];
         let mut m = META;
         (m[0], m[1]) = (("kind", "squashed_gaussian"), ("algo", "sac"));
-        let p = load(&file(&t, &m)).unwrap();
         // h = relu([-2, 2]) = [0, 2]; mu = 4.25; low + (tanh + 1) / 2 * (high - low).
         let want = -1.0 + ((4.25f64).tanh() + 1.0) * 2.0;
-        assert!((p.act(&[-2.0][..])[0] - want).abs() < 1e-12);
+        assert!((load(&file(&t, &m)).unwrap().act(&[-2.0][..])[0] - want).abs() < 1e-12);
     }
 
     #[test]

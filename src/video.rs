@@ -106,11 +106,10 @@ pub fn record_episodes(
     let (mut steps, mut returns) = (vec![0], vec![0.0]);
     let space = env.action_space().clone();
     let mut envs = [env];
-    let reset_seed = |_, i: u64| reset_seeds[i as usize];
     run_lockstep(
         &mut envs,
         &space,
-        reset_seed,
+        |_, i: u64| reset_seeds[i as usize],
         |obs| Ok((vec![policy(&obs[0])?], ())),
         |event| {
             let (env, step) = match event {
@@ -207,7 +206,6 @@ impl H264 {
             .encoder
             .encode_at(&self.yuv, openh264::Timestamp::from_millis(ms))
             .map_err(|e| anyhow!("H.264 encoding of frame {} failed: {e}", self.samples.len()))?;
-        let key = matches!(stream.frame_type(), FrameType::IDR | FrameType::I);
         let mut sample = vec![];
         for nal in openh264::nal_units(&stream.to_vec()) {
             let nal = strip_start_code(nal);
@@ -227,7 +225,7 @@ impl H264 {
         if sample.is_empty() {
             bail!("the H.264 encoder returned no picture for frame {}", self.samples.len());
         }
-        self.samples.push((sample, key));
+        self.samples.push((sample, matches!(stream.frame_type(), FrameType::IDR | FrameType::I)));
         Ok(())
     }
 

@@ -56,10 +56,9 @@ fn sac_config(s: usize) -> (TrainConfig, Dims) {
 /// compiled with the given XLA options).
 fn sac_programs(client: &Client, s: usize, groups: usize, options: &[(&str, bool)]) -> Result<SacBench> {
     let (cfg, dims) = sac_config(s);
-    let agent = make_agent(&cfg, dims);
     let (programs, updater) = build_programs(client, &cfg, dims, groups, options)?;
     let batch = programs.batch_avals.map(|a| pattern(a.numel(), 0.1));
-    Ok(SacBench { client: client.clone(), agent, programs, updater, batch, updates: 0 })
+    Ok(SacBench { client: client.clone(), agent: make_agent(&cfg, dims), programs, updater, batch, updates: 0 })
 }
 
 impl SacBench {

@@ -169,12 +169,11 @@ pub(super) fn parse_tensor_checksums(json: &str, entries: &BTreeMap<String, Entr
 /// A safetensors error in words (after "checkpoint FILE ").
 pub(super) fn describe(e: SafeTensorError, bytes: &[u8]) -> anyhow::Error {
     let len = bytes.len();
-    let declared = bytes.get(..8).map(|b| u64::from_le_bytes(b.try_into().unwrap()));
     match e {
         SafeTensorError::HeaderTooSmall => anyhow!("is truncated: {len} bytes"),
         SafeTensorError::InvalidHeaderLength | SafeTensorError::HeaderTooLarge => anyhow!(
             "is truncated or not a safetensors file: its header length field says {} bytes, the file has {len}",
-            declared.unwrap_or(0)
+            bytes.get(..8).map(|b| u64::from_le_bytes(b.try_into().unwrap())).unwrap_or(0)
         ),
         SafeTensorError::InvalidHeader => anyhow!("is corrupt: its header is not UTF-8"),
         SafeTensorError::InvalidHeaderStart | SafeTensorError::InvalidHeaderDeserialization => {

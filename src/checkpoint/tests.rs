@@ -96,10 +96,9 @@ fn golden_header_parse_and_golden_bytes_of_our_writer() {
     c.metadata.insert("a".into(), "b".into());
     c.insert("x", HostTensor::from_slice(vec![2], &[true, false]));
     c.insert("y", HostTensor::scalar(1.0f32));
-    let bytes = c.to_bytes().unwrap();
     let golden_header = r#"{"__metadata__":{"a":"b"},"x":{"data_offsets":[4,6],"dtype":"BOOL","shape":[2]},"y":{"data_offsets":[0,4],"dtype":"F32","shape":[]}}"#;
     let want = raw_file(golden_header, &[&1.0f32.to_le_bytes()[..], &[1, 0]].concat());
-    assert_eq!(String::from_utf8_lossy(&bytes), String::from_utf8_lossy(&want));
+    assert_eq!(String::from_utf8_lossy(&c.to_bytes().unwrap()), String::from_utf8_lossy(&want));
 }
 
 #[test]

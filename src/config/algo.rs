@@ -229,10 +229,9 @@ pub fn check_fields_read(cfg: &TrainConfig) -> Result<()> {
 
 /// The paper's configuration of `algo` on `env` (Appendix C, docs/design.md §4).
 pub fn default_config(algo: Algo, env: &str) -> TrainConfig {
-    let humanoid = is_humanoid(env);
     let deterministic = algo.is_deterministic();
     // Paper: 1e-3 for the deterministic actors except Humanoid (3e-4); 3e-4 for SAC/TQC.
-    let lr = if deterministic && !humanoid { 1e-3 } else { 3e-4 };
+    let lr = if deterministic && !is_humanoid(env) { 1e-3 } else { 3e-4 };
     let hidden = if deterministic { vec![400, 300] } else { vec![256, 256] };
     let smoothing = algo.family() == Family::Td3;
     TrainConfig {
