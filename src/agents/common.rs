@@ -68,8 +68,7 @@ pub fn squashed_sample(mu: &Tensor, log_std: &Tensor, eps: &Tensor) -> (Tensor, 
 
 /// A critic on concat(obs, action): `[S, B, obs]`, `[S, B, act]` -> `[S, B, outputs]`.
 pub fn critic(p: &Mlp<Tensor>, obs: &Tensor, action: &Tensor) -> Tensor {
-    let g = obs.graph();
-    p.apply(&g.concatenate(&[obs, action], 2))
+    p.apply(&obs.graph().concatenate(&[obs, action], 2))
 }
 
 /// Q(s, a) of a scalar critic: `[S, B]`.
@@ -118,8 +117,7 @@ pub fn begin_update(state: &AgentState<Tensor>, n: usize) -> (AgentState<Tensor>
 pub fn new_net<P: Pytree<Tensor, With<Tensor> = P>>(params: P) -> Net<P, Tensor> {
     let g = graphs::pytree::leaves(&params)[0].graph().clone();
     let zeros = || params.map_ref(&mut |p| g.zeros(p.dtype(), p.shape()));
-    let adam = AdamState { m: zeros(), v: zeros(), t: g.scalar(0.0, DType::F32) };
-    Net { params, adam }
+    Net { adam: AdamState { m: zeros(), v: zeros(), t: g.scalar(0.0, DType::F32) }, params }
 }
 
 /// One Adam step of `net` on the gradient of `loss` with respect to its parameters.
@@ -158,8 +156,7 @@ pub fn init_critics(
 /// (`[S, B, obs]`), noise from `key` (`[S, 2]`).
 pub fn gaussian_policy_sample(actor: &GaussianActor<Tensor>, obs: &Tensor, key: &Tensor) -> (Tensor, Tensor) {
     let (mu, log_std) = gaussian_actor(actor, obs);
-    let eps = random::normal(key, &mu.shape()[1..], DType::F32);
-    squashed_sample(&mu, &log_std, &eps)
+    squashed_sample(&mu, &log_std, &random::normal(key, &mu.shape()[1..], DType::F32))
 }
 
 /// The same sample from given standard normals `eps` (`[S, B, act]`).

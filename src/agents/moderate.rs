@@ -60,8 +60,7 @@ fn protester_of(state: &AgentState<Tensor>) -> &MlpNet<Tensor> {
 /// batch. `y`, `x`: `[S, B]` -> `[S]`.
 pub fn expectile_loss(y: &Tensor, x: &Tensor, expectile: f64) -> Tensor {
     let diff = y - x;
-    let weight = y.ge(x).select(&diff.lit(expectile), &diff.lit(1.0 - expectile));
-    seed_mean(&(weight * diff.square()))
+    seed_mean(&(y.ge(x).select(&diff.lit(expectile), &diff.lit(1.0 - expectile)) * diff.square()))
 }
 
 /// The moderate mix (paper, eq. moderate_target): (1 - omega) q_next + omega v_next. The caller

@@ -44,8 +44,7 @@ impl Tqc {
 /// Atoms of every critic: `[S, B, N, M]`.
 fn atoms<'a>(critics: impl IntoIterator<Item = &'a Mlp<Tensor>>, obs: &Tensor, action: &Tensor) -> Tensor {
     let per: Vec<Tensor> = critics.into_iter().map(|c| critic(c, obs, action).expand_dims(2)).collect();
-    let refs: Vec<&Tensor> = per.iter().collect();
-    obs.graph().concatenate(&refs, 2)
+    obs.graph().concatenate(&per.iter().collect::<Vec<_>>(), 2)
 }
 
 /// A mask `[S, B, P]` over pooled atoms `[S, B, P]`: 1 for the kept, 0 for the `dropped`
@@ -63,8 +62,7 @@ pub fn truncation_mask(pooled: &Tensor, dropped: usize) -> Tensor {
     for _ in 0..dropped {
         let kept = mask.gt(&mask.lit(0.0));
         let live = kept.select(&pooled, &pooled.lit(f64::NEG_INFINITY));
-        let top = live.max_over(&[2]).broadcast_in_dim(&[s, b, p], &[0, 1]);
-        let at_top = live.eq(&top).and(&kept);
+        let at_top = live.eq(&live.max_over(&[2]).broadcast_in_dim(&[s, b, p], &[0, 1])).and(&kept);
         let first = at_top.select(&idx, &idx.lit(p as f64)).min_over(&[2]).broadcast_in_dim(&[s, b, p], &[0, 1]);
         mask = idx.eq(&first).select(&mask.lit(0.0), &mask);
     }
@@ -76,13 +74,11 @@ pub fn truncation_mask(pooled: &Tensor, dropped: usize) -> Tensor {
 /// over B, N, M and the kept targets, per seed: `[S]`.
 pub fn quantile_huber_loss_masked(current: &Tensor, target: &Tensor, mask: &Tensor, kept: usize) -> Tensor {
     let (s, b, n, m) = (current.shape()[0], current.shape()[1], current.shape()[2], current.shape()[3]);
-    let k = target.shape()[2];
-    let full = [s, b, n, m, k];
+    let full = [s, b, n, m, target.shape()[2]];
     let delta = target.broadcast_in_dim(&full, &[0, 1, 4]) - current.broadcast_in_dim(&full, &[0, 1, 2, 3]);
     let abs = delta.abs();
     let huber = abs.gt(&abs.lit(1.0)).select(&(&abs - 0.5), &(delta.square() * 0.5));
-    let g = current.graph();
-    let tau = (g.iota(DType::F32, &[m], 0) + 0.5) / m as f64;
+    let tau = (current.graph().iota(DType::F32, &[m], 0) + 0.5) / m as f64;
     let tau = tau.broadcast_in_dim(&full, &[3]);
     let below = delta.lt(&delta.lit(0.0)).select(&delta.lit(1.0), &delta.lit(0.0)).stop_gradient();
     let weight = mask.broadcast_in_dim(&full, &[0, 1, 4]);
