@@ -214,8 +214,7 @@ impl<'a> Checkpoint<'a> {
     /// but a regular file is refused ([`crate::atomic::write_target`]): a rename would replace a
     /// device, fifo or socket.
     pub fn save_atomic(&self, path: &Path) -> Result<()> {
-        let path = &crate::atomic::write_target(path)?;
-        crate::atomic::write_atomic_with(path, |w| {
+        crate::atomic::write_atomic_with(&crate::atomic::write_target(path)?, |w| {
             self.write_to(w)?;
             #[cfg(test)]
             if FAIL_BEFORE_RENAME.with(|f| f.get()) {
@@ -332,12 +331,11 @@ impl<'a> Checkpoint<'a> {
         }
         const SHOWN: usize = 20;
         let more = diffs.len().saturating_sub(SHOWN);
-        let mut msg =
-            format!("{} does not match this run:\n  {}", self.origin(), diffs[..diffs.len().min(SHOWN)].join("\n  "));
         if more > 0 {
-            msg.push_str(&format!("\n  ... and {more} more"));
+            diffs.truncate(SHOWN);
+            diffs.push(format!("... and {more} more"));
         }
-        Err(anyhow!(msg))
+        bail!("{} does not match this run:\n  {}", self.origin(), diffs.join("\n  "))
     }
 }
 

@@ -4,6 +4,7 @@
 //! (`moderate env list | head -1`) ends the process quietly instead of in a panic.
 
 use crate::config::{resolve, ConfigOverrides};
+use crate::export::Format;
 use crate::output::{stdout_closed, Stdout};
 use crate::train::signals::{self, Interrupted, EXIT_INTERRUPTED};
 use crate::train::Trainer;
@@ -80,8 +81,8 @@ enum Command {
         best: bool,
         /// `safetensors`: the actor's tensors; `onnx`: its deterministic policy as an ONNX model
         /// (opset 13), observation in, action in the env's bounds out.
-        #[arg(long, value_enum, default_value_t = crate::export::Format::Safetensors)]
-        format: crate::export::Format,
+        #[arg(long, value_enum, default_value_t = Format::Safetensors)]
+        format: Format,
         /// Let --out replace an existing file of another kind than --format's (never a run's
         /// file or a checkpoint).
         #[arg(long)]
@@ -184,8 +185,7 @@ enum BenchCommand {
 /// second Ctrl-C. A closed stdout is a success: the reader asked for no more, and every command
 /// prints only after its work.
 pub fn main() -> std::process::ExitCode {
-    let cli = Cli::parse();
-    match run(cli) {
+    match run(Cli::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) if e.is::<Interrupted>() => {
             let _ = writeln!(std::io::stderr(), "{e}");
@@ -249,10 +249,8 @@ fn run(cli: Cli) -> Result<()> {
             let (seed, n) = (actor.seed, graphs::pytree::leaves(&actor.actor).len());
             let from = actor.best.as_ref().map_or(String::new(), |r| format!(" (its best, from step {})", r.step));
             let what = match format {
-                crate::export::Format::Safetensors => format!("the actor of seed {seed}{from} ({n} tensors)"),
-                crate::export::Format::Onnx => {
-                    format!("the deterministic policy of seed {seed}{from} as an ONNX model")
-                }
+                Format::Safetensors => format!("the actor of seed {seed}{from} ({n} tensors)"),
+                Format::Onnx => format!("the deterministic policy of seed {seed}{from} as an ONNX model"),
             };
             writeln!(Stdout, "wrote {what} to {}", out.display())?;
             Ok(())
@@ -279,11 +277,8 @@ fn run(cli: Cli) -> Result<()> {
                 BenchCommand::Backends { seeds, iters, only, precisions, in_process } => {
                     use crate::bench::backends::{bench_backends, bench_backends_isolated, candidates};
                     if let Some(unknown) = only.iter().flatten().find(|n| !candidates().iter().any(|c| &c.name == *n)) {
-                        let names: Vec<String> = candidates().into_iter().map(|c| c.name).collect();
-                        anyhow::bail!(
-                            "--only: no backend candidate named {unknown:?} (candidates: {})",
-                            names.join(", ")
-                        );
+                        let names = candidates().into_iter().map(|c| c.name).collect::<Vec<_>>().join(", ");
+                        anyhow::bail!("--only: no backend candidate named {unknown:?} (candidates: {names})");
                     }
                     if in_process {
                         bench_backends(&graphs::pjrt::Client::cpu()?, &seeds, iters, only.as_deref(), &precisions)?
@@ -317,9 +312,7 @@ fn train(args: TrainArgs) -> Result<()> {
     signals::install().context("cannot install the SIGINT/SIGTERM/SIGUSR1 handlers")?;
     let mut trainer = match &args.resume {
         Some(dir) => {
-            let mut others = args.overrides.clone();
-            others.steps = None;
-            if others != ConfigOverrides::default() {
+            if (ConfigOverrides { steps: None, ..args.overrides.clone() }) != ConfigOverrides::default() {
                 anyhow::bail!("--resume continues a run with the config it was started with: only --steps may be given with it (remove the other config flags)");
             }
             Trainer::resume(dir, args.overrides.steps)?
@@ -327,10 +320,7 @@ fn train(args: TrainArgs) -> Result<()> {
         None => {
             let cfg = resolve(args.config.as_deref(), &args.overrides)?;
             let dir = args.out.clone().unwrap_or_else(|| {
-                let t = std::time::SystemTime::now()
-                    .duration_since(std::time::UNIX_EPOCH)
-                    .map(|d| d.as_secs())
-                    .unwrap_or(0);
+                let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
                 PathBuf::from("runs").join(format!("{}_{}_{t}", cfg.algo.name(), cfg.env))
             });
             Trainer::new(cfg, &dir)?
@@ -361,10 +351,8 @@ fn train(args: TrainArgs) -> Result<()> {
     // An interrupted run's status (75: resumable) matters more than a closed stdout.
     let printed = writeln!(Stdout, "{}", serde_json::to_string(&summary)?);
     if summary.interrupted {
-        let signal = summary.signal.clone().unwrap_or_else(|| "a signal".into());
-        return Err(
-            Interrupted { signal, step: summary.steps, dir: trainer.dir().to_path_buf(), resume_with: None }.into()
-        );
+        let (signal, dir) = (summary.signal.clone().unwrap_or_else(|| "a signal".into()), trainer.dir().to_path_buf());
+        return Err(Interrupted { signal, step: summary.steps, dir, resume_with: None }.into());
     }
     printed?;
     Ok(())

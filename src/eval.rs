@@ -102,9 +102,8 @@ pub fn evaluate(
     let (returns, recorded) = match video {
         None => {
             let space = env.action_space().clone();
-            let reset_seed = |_, i: u64| reset_seeds[i as usize];
             let policy = |obs: &[Vec<f64>]| obs.iter().map(|o| act(o)).collect();
-            (run_episodes(&mut [env], &space, episodes, reset_seed, policy)?.remove(0), None)
+            (run_episodes(&mut [env], &space, episodes, |_, i: u64| reset_seeds[i as usize], policy)?.remove(0), None)
         }
         Some(v) => {
             let recorded = record_episodes(env.as_mut(), &reset_seeds, None, v.size, v.out, act)?;
@@ -193,10 +192,7 @@ pub fn env_of_policy(policy: &Policy, video_size: Option<(usize, usize)>) -> Res
 /// episodes and episode i of `--env-seed N` is episode 0 of `--env-seed N+i`; otherwise
 /// [`episode_seed`]`(agent_seed, CheckpointEval, i)`, as before `--env-seed` existed.
 pub fn eval_reset_seeds(agent_seed: u64, env_seed: Option<u64>, episodes: usize) -> Vec<u64> {
-    (0..episodes as u64)
-        .map(|i| match env_seed {
-            Some(n) => n.wrapping_add(i),
-            None => episode_seed(agent_seed, EpisodeKind::CheckpointEval, i),
-        })
-        .collect()
+    let seed =
+        |i| env_seed.map_or_else(|| episode_seed(agent_seed, EpisodeKind::CheckpointEval, i), |n| n.wrapping_add(i));
+    (0..episodes as u64).map(seed).collect()
 }

@@ -38,11 +38,7 @@ const PERF_COLUMNS: [&str; 2] = ["perf/updates_per_s", "perf/env_steps_per_s"];
 
 /// The columns of `metrics.csv`, in order; also the keys of `metrics.jsonl`.
 pub fn metric_columns() -> Vec<&'static str> {
-    let mut c = vec!["step", "seed"];
-    c.extend(EPISODE_COLUMNS);
-    c.extend(UpdateMetrics::<f64>::COLUMNS);
-    c.extend(PERF_COLUMNS);
-    c
+    [&["step", "seed"][..], &EPISODE_COLUMNS, UpdateMetrics::<f64>::COLUMNS, &PERF_COLUMNS].concat()
 }
 
 /// One row of `bias.csv`: one seed's bias evaluation (`train/bias.rs`). Over the evaluation's
@@ -150,8 +146,7 @@ fn csv_text<T: Serialize>(row: &T, with_header: bool) -> Result<String> {
 /// The header line (without its newline) of a CSV file of `T` rows: `T`'s field names, in order.
 fn csv_header<T: Serialize + Default>() -> Result<String> {
     // The csv crate writes the header before the first row only, so it is cut from a row's text.
-    let text = csv_text(&T::default(), true)?;
-    Ok(text.lines().next().unwrap_or_default().to_string())
+    Ok(csv_text(&T::default(), true)?.lines().next().unwrap_or_default().to_string())
 }
 
 /// The rows of `path`, a CSV file of `T` rows, whose header must be `T`'s; an error names the
@@ -239,10 +234,7 @@ impl LineLog {
             }
             kept.push_str(&format!("{h}\n"));
         }
-        for (n, line) in lines.enumerate() {
-            if line.is_empty() {
-                continue;
-            }
+        for (n, line) in lines.enumerate().filter(|(_, line)| !line.is_empty()) {
             let s = step_of(line).ok_or_else(|| {
                 anyhow!("{} line {}: no step in `{line}`", path.display(), n + 1 + header.is_some() as usize)
             })?;
@@ -364,10 +356,7 @@ impl RunLog {
     }
 
     fn write_tensorboard(&mut self, seed: u64, step: u64, scalars: impl FnOnce() -> Vec<(String, f64)>) -> Result<()> {
-        match &mut self.tensorboard {
-            Some(tb) => tb.write(seed, step, &scalars()),
-            None => Ok(()),
-        }
+        self.tensorboard.as_mut().map_or(Ok(()), |tb| tb.write(seed, step, &scalars()))
     }
 
     /// The rows of `dir`'s `evaluations.csv` (an error names the file and line).
@@ -403,16 +392,13 @@ impl RunLog {
     pub fn log(&mut self, row: &MetricsRow) -> Result<()> {
         let values = row.values();
         let mut csv = format!("{},{}", row.step, row.seed);
-        let mut json = serde_json::Map::new();
-        json.insert("step".into(), row.step.into());
-        json.insert("seed".into(), row.seed.into());
+        let mut json = serde_json::Map::from_iter([("step".into(), row.step.into()), ("seed".into(), row.seed.into())]);
         for (name, v) in metric_columns()[2..].iter().zip(values.iter().copied()) {
             csv.push(',');
             if let Some(v) = v {
                 let _ = write!(csv, "{v}");
                 // JSON has no NaN or infinity: serde_json writes them as null.
-                let value = if *name == EPISODE_COLUMNS[1] { (v as u64).into() } else { v.into() };
-                json.insert((*name).into(), value);
+                json.insert((*name).into(), if *name == EPISODE_COLUMNS[1] { (v as u64).into() } else { v.into() });
             }
         }
         csv.push('\n');

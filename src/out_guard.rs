@@ -88,17 +88,15 @@ impl Output<'_> {
     /// The file to write (a symlink's target), after the refusals of the module doc.
     pub fn check(&self) -> Result<PathBuf> {
         let target = write_target(self.path).with_context(|| format!("{} {}", self.flag, self.path.display()))?;
-        let shown = if target != self.path {
-            format!("{} {} (a symlink to {})", self.flag, self.path.display(), target.display())
-        } else {
-            format!("{} {}", self.flag, self.path.display())
-        };
+        let mut shown = format!("{} {}", self.flag, self.path.display());
+        if target != self.path {
+            shown += &format!(" (a symlink to {})", target.display());
+        }
         let stat = std::fs::metadata(&target).ok();
+        let id = stat.as_ref().map(|s| (s.dev(), s.ino()));
         for (input_flag, input) in self.inputs {
-            if let (Some(a), Ok(b)) = (&stat, std::fs::metadata(input)) {
-                if (a.dev(), a.ino()) == (b.dev(), b.ino()) {
-                    bail!("{shown} is the {input_flag} file {}, which this command reads: writing it would destroy its input; choose another path", input.display());
-                }
+            if std::fs::metadata(input).is_ok_and(|b| id == Some((b.dev(), b.ino()))) {
+                bail!("{shown} is the {input_flag} file {}, which this command reads: writing it would destroy its input; choose another path", input.display());
             }
         }
         let parent = crate::atomic::parent_dir(&target);
@@ -169,13 +167,7 @@ mod tests {
         };
         let out = |overwrite, inputs: &[(&str, &Path)]| check("--video", &notes, overwrite, inputs);
         let e = out(false, &[]).unwrap_err();
-        assert!(
-            e.contains("--video")
-                && e.contains("notes.mp4")
-                && e.contains("not an MP4 video")
-                && e.contains("--overwrite"),
-            "{e}"
-        );
+        crate::assert_contains(e, &["--video", "notes.mp4", "not an MP4 video", "--overwrite"]);
         assert_eq!(out(true, &[]).unwrap(), notes);
         // Its own kind, or an empty file, is replaced without asking.
         std::fs::write(&notes, b"\0\0\0\x20ftypisom").unwrap();
@@ -186,10 +178,7 @@ mod tests {
         let input = dir.path().join("input.mp4");
         std::fs::hard_link(&notes, &input).unwrap();
         let e = out(true, &[("--policy", &input)]).unwrap_err();
-        assert!(
-            e.contains("the --policy file") && e.contains("input.mp4") && e.contains("which this command reads"),
-            "{e}"
-        );
+        crate::assert_contains(e, &["the --policy file", "input.mp4", "which this command reads"]);
         // A new file is fine; a missing directory is named.
         assert!(check("--video", &dir.path().join("new.mp4"), false, &[]).is_ok());
         let e = check("--out", &dir.path().join("gone/new.mp4"), false, &[]).unwrap_err();

@@ -187,21 +187,18 @@ impl Policy {
     /// an unknown tensor, shapes that do not chain, bounds of the wrong length or not finite.
     pub fn load(path: &Path) -> Result<Policy> {
         let origin = format!("policy {}", path.display());
-        let stat = std::fs::metadata(path).with_context(|| format!("cannot open {origin}"))?;
-        if !stat.is_file() {
+        if !std::fs::metadata(path).with_context(|| format!("cannot open {origin}"))?.is_file() {
             bail!("{origin} is not a regular file (an exported actor is one file, written by `moderate export`)");
         }
         if is_checkpoint(path) {
+            let p = path.display();
             bail!(
                 "{origin} is a moderate checkpoint, not an exported policy: export one seed's actor with \
-                 `moderate export --checkpoint {} --out actor.safetensors`, or evaluate the checkpoint with \
-                 `moderate eval --checkpoint {}`",
-                path.display(),
-                path.display()
+                 `moderate export --checkpoint {p} --out actor.safetensors`, or evaluate the checkpoint with \
+                 `moderate eval --checkpoint {p}`"
             );
         }
-        let bytes = std::fs::read(path).with_context(|| format!("cannot read {origin}"))?;
-        Policy::from_bytes(&bytes, path).map_err(|e| {
+        Policy::from_bytes(&std::fs::read(path).with_context(|| format!("cannot read {origin}"))?, path).map_err(|e| {
             if path.extension().is_some_and(|x| x.eq_ignore_ascii_case("onnx")) {
                 anyhow!("{e:#} (an ONNX model is for ONNX runtimes: give the safetensors export, `moderate export` without `--format onnx`)")
             } else {
@@ -353,9 +350,8 @@ impl Policy {
 
     /// [`Policy::act`] of each row: `[batch, obs]` -> `[batch, act]`.
     pub fn act_batch(&self, obs: ArrayView2<'_, f64>) -> Array2<f64> {
-        let a = self.normalised_actions(obs);
         let half_range = (&self.action_high() - &self.action_low()) * 0.5;
-        (a + 1.0) * &half_range + self.action_low()
+        (self.normalised_actions(obs) + 1.0) * &half_range + self.action_low()
     }
 
     /// The deterministic actions in [-1, 1], before the map to the env's bounds (what the
@@ -389,9 +385,7 @@ mod tests {
         for (name, shape, data) in tensors {
             ck.insert(*name, crate::checkpoint::HostTensor::from_slice(shape.clone(), data));
         }
-        for (k, v) in metadata {
-            ck.metadata.insert(k.to_string(), v.to_string());
-        }
+        ck.metadata = metadata.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect();
         ck.to_bytes().unwrap()
     }
 
@@ -450,10 +444,9 @@ mod tests {
         ];
         let mut m = META;
         (m[0], m[1]) = (("kind", "squashed_gaussian"), ("algo", "sac"));
-        let p = load(&file(&t, &m)).unwrap();
         // h = relu([-2, 2]) = [0, 2]; mu = 4.25; low + (tanh + 1) / 2 * (high - low).
         let want = -1.0 + ((4.25f64).tanh() + 1.0) * 2.0;
-        assert!((p.act(&[-2.0][..])[0] - want).abs() < 1e-12);
+        assert!((load(&file(&t, &m)).unwrap().act(&[-2.0][..])[0] - want).abs() < 1e-12);
     }
 
     #[test]
@@ -490,8 +483,7 @@ mod tests {
         assert!(error(&file(&no_bias, &META)).contains("`l1.b` is missing"));
         let mut wide = good.clone();
         wide[2] = ("l1.w", vec![2, 1], vec![0.3, -0.7]);
-        let e = error(&file(&wide, &META));
-        assert!(e.contains("`l1.w` has shape [2, 1]") && e.contains("3 wide"), "{e}");
+        crate::assert_contains(error(&file(&wide, &META)), &["`l1.w` has shape [2, 1]", "3 wide"]);
         let mut ck = crate::checkpoint::Checkpoint::default();
         ck.insert("l0.w", crate::checkpoint::HostTensor::from_slice(vec![1, 1], &[1.0f64]));
         ck.metadata = META.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect();

@@ -38,8 +38,7 @@ pub fn seed_dir(tb_dir: &Path, seed: u64) -> PathBuf {
 /// The masked CRC32C of TFRecord framing (the mask keeps a CRC of data that holds CRCs from
 /// being degenerate).
 pub fn masked_crc32c(bytes: &[u8]) -> u32 {
-    let crc = crc32c::crc32c(bytes);
-    crc.rotate_right(15).wrapping_add(0xa282_ead8)
+    crc32c::crc32c(bytes).rotate_right(15).wrapping_add(0xa282_ead8)
 }
 
 /// TensorFlow's `Event` (event.proto), the fields TensorBoard's scalars read. `file_version`
@@ -92,12 +91,7 @@ fn scalars_event(wall_time: f64, step: u64, scalars: &[(String, f64)]) -> Vec<u8
 /// One framed record holding `data`.
 fn frame(data: &[u8]) -> Vec<u8> {
     let len = (data.len() as u64).to_le_bytes();
-    let mut r = Vec::with_capacity(data.len() + 16);
-    r.extend_from_slice(&len);
-    r.extend_from_slice(&masked_crc32c(&len).to_le_bytes());
-    r.extend_from_slice(data);
-    r.extend_from_slice(&masked_crc32c(data).to_le_bytes());
-    r
+    [&len[..], &masked_crc32c(&len).to_le_bytes(), data, &masked_crc32c(data).to_le_bytes()].concat()
 }
 
 fn now() -> std::time::Duration {
@@ -116,11 +110,8 @@ fn records<'a>(path: &Path, bytes: &'a [u8]) -> Result<Vec<Record<'a>>> {
     let u32_at = |b: &[u8], i: usize| u32::from_le_bytes(b[i..i + 4].try_into().expect("4 bytes"));
     let mut out = vec![];
     let mut pos = 0;
-    while pos < bytes.len() {
+    while bytes.len() - pos >= 12 {
         let rest = &bytes[pos..];
-        if rest.len() < 12 {
-            break;
-        }
         if masked_crc32c(&rest[..8]) != u32_at(rest, 8) {
             bail!("{}: the record at byte {pos} has a bad length checksum (the file is corrupt)", path.display());
         }
@@ -322,8 +313,7 @@ mod tests {
     }
 
     fn steps_in(path: &Path) -> Vec<u64> {
-        let bytes = std::fs::read(path).unwrap();
-        records(path, &bytes).unwrap().iter().map(|r| event_step(r.data).unwrap()).collect()
+        records(path, &std::fs::read(path).unwrap()).unwrap().iter().map(|r| event_step(r.data).unwrap()).collect()
     }
 
     #[test]

@@ -69,12 +69,9 @@ fn check_size((w, h): (usize, usize)) -> std::result::Result<(), String> {
 /// and unless `overwrite` a file that is not an MP4). Returns the file to replace (a symlink's
 /// target).
 pub fn check_out(out: &Path, inputs: &[(&str, &Path)], overwrite: bool) -> Result<PathBuf> {
-    let problem = match out.extension().map(|e| e.to_string_lossy().to_lowercase()) {
-        Some(e) if e == "mp4" => None,
-        Some(e) => Some(format!("unsupported video format .{e}")),
-        None => Some("no file extension".to_string()),
-    };
-    if let Some(p) = problem {
+    let extension = out.extension().map(|e| e.to_string_lossy().to_lowercase());
+    if extension.as_deref() != Some("mp4") {
+        let p = extension.map_or("no file extension".into(), |e| format!("unsupported video format .{e}"));
         bail!("--video {}: {p}; the only format is MP4 (H.264): name the file *.mp4", out.display());
     }
     let target = write_target(out).with_context(|| format!("--video {}", out.display()))?;
@@ -109,11 +106,10 @@ pub fn record_episodes(
     let (mut steps, mut returns) = (vec![0], vec![0.0]);
     let space = env.action_space().clone();
     let mut envs = [env];
-    let reset_seed = |_, i: u64| reset_seeds[i as usize];
     run_lockstep(
         &mut envs,
         &space,
-        reset_seed,
+        |_, i: u64| reset_seeds[i as usize],
         |obs| Ok((vec![policy(&obs[0])?], ())),
         |event| {
             let (env, step) = match event {
@@ -139,9 +135,8 @@ pub fn record_episodes(
             Ok(Then::EndEpisode)
         },
     )?;
-    let frames = encoder.frames();
-    let bytes = encoder.finish()?;
-    crate::atomic::write_atomic(&target, &bytes)?;
+    let frames = encoder.samples.len();
+    crate::atomic::write_atomic(&target, &encoder.finish()?)?;
     Ok(VideoSummary { path: out.to_path_buf(), frames, fps: 1.0 / envs[0].dt(), steps, returns })
 }
 
@@ -202,10 +197,6 @@ impl H264 {
         Ok(H264 { encoder, size, frame_ticks, sps: None, pps: None, samples: vec![], yuv })
     }
 
-    fn frames(&self) -> usize {
-        self.samples.len()
-    }
-
     /// Encode one RGB frame (rows top to bottom).
     fn frame(&mut self, rgb: &[u8]) -> Result<()> {
         use openh264::encoder::FrameType;
@@ -215,7 +206,6 @@ impl H264 {
             .encoder
             .encode_at(&self.yuv, openh264::Timestamp::from_millis(ms))
             .map_err(|e| anyhow!("H.264 encoding of frame {} failed: {e}", self.samples.len()))?;
-        let key = matches!(stream.frame_type(), FrameType::IDR | FrameType::I);
         let mut sample = vec![];
         for nal in openh264::nal_units(&stream.to_vec()) {
             let nal = strip_start_code(nal);
@@ -235,7 +225,7 @@ impl H264 {
         if sample.is_empty() {
             bail!("the H.264 encoder returned no picture for frame {}", self.samples.len());
         }
-        self.samples.push((sample, key));
+        self.samples.push((sample, matches!(stream.frame_type(), FrameType::IDR | FrameType::I)));
         Ok(())
     }
 
@@ -311,10 +301,8 @@ mod tests {
     #[test]
     fn extensions() {
         let dir = std::env::temp_dir();
-        assert!(check_out(&dir.join("a.gif"), &[], false)
-            .unwrap_err()
-            .to_string()
-            .contains("unsupported video format .gif"));
+        let err = check_out(&dir.join("a.gif"), &[], false).unwrap_err();
+        crate::assert_contains(err, &["unsupported video format .gif"]);
         assert!(check_out(&dir.join("a"), &[], false).unwrap_err().to_string().contains("no file extension"));
         assert!(check_out(&dir.join("a.MP4"), &[], false).is_ok());
     }

@@ -68,8 +68,7 @@ pub fn squashed_sample(mu: &Tensor, log_std: &Tensor, eps: &Tensor) -> (Tensor, 
 
 /// A critic on concat(obs, action): `[S, B, obs]`, `[S, B, act]` -> `[S, B, outputs]`.
 pub fn critic(p: &Mlp<Tensor>, obs: &Tensor, action: &Tensor) -> Tensor {
-    let g = obs.graph();
-    p.apply(&g.concatenate(&[obs, action], 2))
+    p.apply(&obs.graph().concatenate(&[obs, action], 2))
 }
 
 /// Q(s, a) of a scalar critic: `[S, B]`.
@@ -92,9 +91,7 @@ pub fn critic_mse_sum(critics: &[MlpNet<Tensor>], obs: &Tensor, action: &Tensor,
 
 /// Drop the last axis of size 1: `[S, B, 1]` -> `[S, B]`.
 pub fn squeeze_last(x: &Tensor) -> Tensor {
-    let mut s = x.shape().to_vec();
-    s.pop();
-    x.reshape(&s)
+    x.reshape(&x.shape()[..x.rank() - 1])
 }
 
 /// Per-seed mean over every axis but the first: `[S, ...]` -> `[S]`.
@@ -104,9 +101,7 @@ pub fn seed_mean(x: &Tensor) -> Tensor {
 
 /// `[S, 1, act]` -> `[S, act]`.
 pub fn squeeze_axis1(x: &Tensor) -> Tensor {
-    let mut s = x.shape().to_vec();
-    s.remove(1);
-    x.reshape(&s)
+    x.reshape(&[&x.shape()[..1], &x.shape()[2..]].concat())
 }
 
 // ---- training a network: Adam and Polyak on the typed state
@@ -122,8 +117,7 @@ pub fn begin_update(state: &AgentState<Tensor>, n: usize) -> (AgentState<Tensor>
 pub fn new_net<P: Pytree<Tensor, With<Tensor> = P>>(params: P) -> Net<P, Tensor> {
     let g = graphs::pytree::leaves(&params)[0].graph().clone();
     let zeros = || params.map_ref(&mut |p| g.zeros(p.dtype(), p.shape()));
-    let adam = AdamState { m: zeros(), v: zeros(), t: g.scalar(0.0, DType::F32) };
-    Net { params, adam }
+    Net { adam: AdamState { m: zeros(), v: zeros(), t: g.scalar(0.0, DType::F32) }, params }
 }
 
 /// One Adam step of `net` on the gradient of `loss` with respect to its parameters.
@@ -162,8 +156,7 @@ pub fn init_critics(
 /// (`[S, B, obs]`), noise from `key` (`[S, 2]`).
 pub fn gaussian_policy_sample(actor: &GaussianActor<Tensor>, obs: &Tensor, key: &Tensor) -> (Tensor, Tensor) {
     let (mu, log_std) = gaussian_actor(actor, obs);
-    let eps = random::normal(key, &mu.shape()[1..], DType::F32);
-    squashed_sample(&mu, &log_std, &eps)
+    squashed_sample(&mu, &log_std, &random::normal(key, &mu.shape()[1..], DType::F32))
 }
 
 /// The same sample from given standard normals `eps` (`[S, B, act]`).
@@ -221,18 +214,12 @@ pub fn init_protester(key: &Tensor, obs: usize, hidden: &[usize]) -> MlpNet<Tens
 }
 
 /// The initial state of the stochastic-actor agents (SAC/MAC, TQC/MQC): actor, critics with
-/// targets, log-alpha, the protester when moderate, the update key; the widths and alpha from
-/// `cfg`.
-pub fn init_stochastic(
-    key: &Tensor,
-    dims: Dims,
-    layout: Layout,
-    cfg: &TrainConfig,
-    critic_outputs: usize,
-) -> AgentState<Tensor> {
+/// targets, log-alpha, the protester when moderate, the update key; their counts, the widths
+/// and alpha from `cfg`.
+pub fn init_stochastic(key: &Tensor, dims: Dims, cfg: &TrainConfig, critic_outputs: usize) -> AgentState<Tensor> {
     let (actor_hidden, critic_hidden) = (&cfg.actor_hidden, &cfg.critic_hidden);
     let g = key.graph();
-    let n_critics = layout.n_critics;
+    let n_critics = cfg.n_critics;
     let k = split_keys(key, n_critics + 3);
     let (critics, critic_targets) =
         init_critics(&k[1..1 + n_critics], dims.obs + dims.act, critic_hidden, critic_outputs);
@@ -242,7 +229,7 @@ pub fn init_stochastic(
         actor_target: None,
         critics,
         critic_targets,
-        protester: layout.protester.then(|| init_protester(&k[n_critics + 1], dims.obs, critic_hidden)),
+        protester: Layout::of(cfg).protester.then(|| init_protester(&k[n_critics + 1], dims.obs, critic_hidden)),
         log_alpha: Some(new_net(LogAlpha { value: log_alpha })),
         rng: k[n_critics + 2].clone(),
     }

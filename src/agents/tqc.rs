@@ -31,30 +31,20 @@ pub struct Tqc {
     /// The hyperparameters, read where they are used.
     cfg: TrainConfig,
     dims: Dims,
-    layout: Layout,
-    /// The entropy target, resolved for the action size.
-    target_entropy: f64,
     moderate: Option<Moderate>,
 }
 
 impl Tqc {
     /// From a validated config.
     pub fn new(cfg: &TrainConfig, dims: Dims) -> Tqc {
-        Tqc {
-            cfg: cfg.clone(),
-            dims,
-            layout: Layout::of(cfg),
-            target_entropy: cfg.target_entropy_for(dims.act),
-            moderate: Moderate::of(cfg),
-        }
+        Tqc { cfg: cfg.clone(), dims, moderate: Moderate::of(cfg) }
     }
 }
 
 /// Atoms of every critic: `[S, B, N, M]`.
 fn atoms<'a>(critics: impl IntoIterator<Item = &'a Mlp<Tensor>>, obs: &Tensor, action: &Tensor) -> Tensor {
     let per: Vec<Tensor> = critics.into_iter().map(|c| critic(c, obs, action).expand_dims(2)).collect();
-    let refs: Vec<&Tensor> = per.iter().collect();
-    obs.graph().concatenate(&refs, 2)
+    obs.graph().concatenate(&per.iter().collect::<Vec<_>>(), 2)
 }
 
 /// A mask `[S, B, P]` over pooled atoms `[S, B, P]`: 1 for the kept, 0 for the `dropped`
@@ -72,8 +62,7 @@ pub fn truncation_mask(pooled: &Tensor, dropped: usize) -> Tensor {
     for _ in 0..dropped {
         let kept = mask.gt(&mask.lit(0.0));
         let live = kept.select(&pooled, &pooled.lit(f64::NEG_INFINITY));
-        let top = live.max_over(&[2]).broadcast_in_dim(&[s, b, p], &[0, 1]);
-        let at_top = live.eq(&top).and(&kept);
+        let at_top = live.eq(&live.max_over(&[2]).broadcast_in_dim(&[s, b, p], &[0, 1])).and(&kept);
         let first = at_top.select(&idx, &idx.lit(p as f64)).min_over(&[2]).broadcast_in_dim(&[s, b, p], &[0, 1]);
         mask = idx.eq(&first).select(&mask.lit(0.0), &mask);
     }
@@ -85,13 +74,11 @@ pub fn truncation_mask(pooled: &Tensor, dropped: usize) -> Tensor {
 /// over B, N, M and the kept targets, per seed: `[S]`.
 pub fn quantile_huber_loss_masked(current: &Tensor, target: &Tensor, mask: &Tensor, kept: usize) -> Tensor {
     let (s, b, n, m) = (current.shape()[0], current.shape()[1], current.shape()[2], current.shape()[3]);
-    let k = target.shape()[2];
-    let full = [s, b, n, m, k];
+    let full = [s, b, n, m, target.shape()[2]];
     let delta = target.broadcast_in_dim(&full, &[0, 1, 4]) - current.broadcast_in_dim(&full, &[0, 1, 2, 3]);
     let abs = delta.abs();
     let huber = abs.gt(&abs.lit(1.0)).select(&(&abs - 0.5), &(delta.square() * 0.5));
-    let g = current.graph();
-    let tau = (g.iota(DType::F32, &[m], 0) + 0.5) / m as f64;
+    let tau = (current.graph().iota(DType::F32, &[m], 0) + 0.5) / m as f64;
     let tau = tau.broadcast_in_dim(&full, &[3]);
     let below = delta.lt(&delta.lit(0.0)).select(&delta.lit(1.0), &delta.lit(0.0)).stop_gradient();
     let weight = mask.broadcast_in_dim(&full, &[0, 1, 4]);
@@ -100,14 +87,14 @@ pub fn quantile_huber_loss_masked(current: &Tensor, target: &Tensor, mask: &Tens
 
 impl Agent for Tqc {
     fn layout(&self) -> Layout {
-        self.layout
+        Layout::of(&self.cfg)
     }
 
     // ---- NETWORKS: the Gaussian actor of common.rs, N critics of M atoms, log-alpha, the
     // protester.
 
     fn init(&self, key: &Tensor) -> AgentState<Tensor> {
-        init_stochastic(key, self.dims, self.layout, &self.cfg, self.cfg.n_quantiles)
+        init_stochastic(key, self.dims, &self.cfg, self.cfg.n_quantiles)
     }
 
     // ---- ACT: as SAC.
@@ -127,7 +114,7 @@ impl Agent for Tqc {
         let (mut next, mut metrics, k) = begin_update(state, 3);
         let (log_alpha, alpha) = current_alpha(state); // alpha_old, [S]
         let alpha_b = alpha.expand_dims(1); // [S, 1] against [S, B]
-        let n_critics = self.layout.n_critics;
+        let n_critics = self.cfg.n_critics;
 
         // ---- TARGET: pooled atoms [S, B, N M] and the mask of the kept k N.
         let (a_next, logp_next) = gaussian_policy_sample_from(
@@ -174,7 +161,8 @@ impl Agent for Tqc {
         next.actor = adam_step(&state.actor, &actor_loss.sum_all(), self.cfg.actor_lr);
 
         // ---- TEMPERATURE: as SAC (common.rs).
-        temperature_update(&mut next, &mut metrics, log_alpha, alpha, &logp_pi, self.target_entropy, self.cfg.alpha_lr);
+        let target_entropy = self.cfg.target_entropy_for(self.dims.act);
+        temperature_update(&mut next, &mut metrics, log_alpha, alpha, &logp_pi, target_entropy, self.cfg.alpha_lr);
 
         // ---- UPDATE: Polyak of the critic targets, every step.
         polyak_critic_targets(&mut next, self.cfg.tau);

@@ -141,15 +141,9 @@ pub fn reference(client: &Client, dots: &[Dot], python: Option<&Path>) -> Result
     }
     let total = |secs: &[f64]| dots.iter().zip(secs).map(|(d, s)| d.count as f64 * s).sum::<f64>();
     let best: Vec<(usize, f64)> = (0..dots.len())
-        .map(|i| {
-            libraries
-                .iter()
-                .enumerate()
-                .map(|(l, (_, secs))| (l, secs[i]))
-                .min_by(|a, b| a.1.total_cmp(&b.1))
-                .expect("XLA is always timed")
-        })
-        .collect();
+        .map(|i| (0..libraries.len()).map(|l| (l, libraries[l].1[i])).min_by(|a, b| a.1.total_cmp(&b.1)))
+        .collect::<Option<_>>()
+        .expect("XLA is always timed");
     let best_s: f64 = dots.iter().zip(&best).map(|(d, (_, s))| d.count as f64 * s).sum();
     let flops: f64 = dots.iter().map(|d| d.count as f64 * d.flops).sum();
     let rows: Vec<serde_json::Value> = dots
@@ -188,13 +182,11 @@ mod tests {
             g.input(graphs::DType::F32, &[48, 32]),
             g.input(graphs::DType::F32, &[64, 32]),
         );
-        let outs = [x.matmul(&w), x.matmul(&w).relu(), x.transpose(&[1, 0]).matmul(&v)];
-        let dots = super::distinct_dots(&g, &outs);
+        let dots = super::distinct_dots(&g, &[x.matmul(&w), x.matmul(&w).relu(), x.transpose(&[1, 0]).matmul(&v)]);
         assert_eq!(dots.iter().map(|d| d.count).collect::<Vec<_>>(), [2, 1], "{dots:?}");
         assert_eq!(dots[0].flops, 2.0 * 64.0 * 48.0 * 32.0);
         let client = graphs::pjrt::Client::cpu().unwrap();
-        let python = envs::gym::python();
-        let r = super::reference(&client, &dots, Some(&python)).unwrap();
+        let r = super::reference(&client, &dots, Some(&envs::gym::python())).unwrap();
         let rows = r.json["dots"].as_array().unwrap();
         assert_eq!(rows.len(), 2);
         for row in rows {

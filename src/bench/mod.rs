@@ -47,8 +47,7 @@ struct SacBench {
 /// The real SAC agent's config (paper defaults: two critics and a tanh-Gaussian actor, hidden
 /// [256, 256], batch 256) at HalfCheetah-v4's sizes (obs 17, act 6) for `s` seeds.
 fn sac_config(s: usize) -> (TrainConfig, Dims) {
-    let mut cfg = default_config(Algo::Sac, "HalfCheetah-v4");
-    cfg.seeds = (0..s as u64).collect();
+    let cfg = TrainConfig { seeds: (0..s as u64).collect(), ..default_config(Algo::Sac, "HalfCheetah-v4") };
     let dims = Dims { seeds: s, obs: 17, act: 6, batch: cfg.batch_size };
     (cfg, dims)
 }
@@ -57,10 +56,9 @@ fn sac_config(s: usize) -> (TrainConfig, Dims) {
 /// compiled with the given XLA options).
 fn sac_programs(client: &Client, s: usize, groups: usize, options: &[(&str, bool)]) -> Result<SacBench> {
     let (cfg, dims) = sac_config(s);
-    let agent = make_agent(&cfg, dims);
     let (programs, updater) = build_programs(client, &cfg, dims, groups, options)?;
     let batch = programs.batch_avals.map(|a| pattern(a.numel(), 0.1));
-    Ok(SacBench { client: client.clone(), agent, programs, updater, batch, updates: 0 })
+    Ok(SacBench { client: client.clone(), agent: make_agent(&cfg, dims), programs, updater, batch, updates: 0 })
 }
 
 impl SacBench {
@@ -331,13 +329,10 @@ impl TrainBenchArgs {
     }
 }
 
-/// A trainer of `moderate bench train`'s config with `seed_groups`, in a scratch directory,
-/// run past its first update (compiles) and a warm-up; with its config, directory, compile
-/// seconds and seconds to the first update.
-fn bench_trainer(
-    args: &TrainBenchArgs,
-    variant: Variant,
-) -> Result<(crate::train::Trainer, crate::config::TrainConfig, std::path::PathBuf, f64, f64)> {
+/// A trainer of `moderate bench train`'s config with `seed_groups`, in a scratch directory (its
+/// `dir()`), run past its first update (compiles) and a warm-up; with its config, compile seconds
+/// and seconds to the first update.
+fn bench_trainer(args: &TrainBenchArgs, variant: Variant) -> Result<(crate::train::Trainer, TrainConfig, f64, f64)> {
     let mut cfg = default_config(args.algo, &args.env);
     cfg.seeds = args.seeds.clone();
     cfg.matmul_precision = variant.precision;
@@ -360,7 +355,7 @@ fn bench_trainer(
     trainer.run_until(cfg.learning_starts + 1)?;
     let first_update_s = t0.elapsed().as_secs_f64();
     trainer.run_until(cfg.learning_starts + warmup)?;
-    Ok((trainer, cfg, dir, compile_s, first_update_s))
+    Ok((trainer, cfg, compile_s, first_update_s))
 }
 
 /// Seconds for `n` loop steps of `trainer` without the loop's schedule: `run_until` would add
@@ -383,12 +378,12 @@ pub fn bench_train_compare(args: &TrainBenchArgs) -> Result<serde_json::Value> {
     let chunk = (args.updates / rounds).max(1) as u64;
     let mut runs = vec![];
     for variant in args.variants() {
-        let (trainer, _, dir, compile_s, _) =
+        let (trainer, _, compile_s, _) =
             bench_trainer(&TrainBenchArgs { updates: chunk as usize * rounds, ..args.clone() }, variant)?;
-        runs.push((trainer, dir, compile_s, vec![], variant.forms));
+        runs.push((trainer, compile_s, vec![], variant.forms));
     }
     for _ in 0..rounds {
-        for (trainer, _, _, rates, _) in runs.iter_mut() {
+        for (trainer, _, rates, _) in runs.iter_mut() {
             rates.push(chunk as f64 / loop_steps_s(trainer, chunk)?);
         }
     }
@@ -398,11 +393,11 @@ pub fn bench_train_compare(args: &TrainBenchArgs) -> Result<serde_json::Value> {
         v.sort_by(f64::total_cmp);
         v[v.len() / 2]
     };
-    let first = median(&runs[0].3);
+    let first = median(&runs[0].2);
     let rows: Vec<serde_json::Value> = runs
         .iter()
-        .map(|(trainer, dir, compile_s, rates, forms)| {
-            let _ = std::fs::remove_dir_all(dir);
+        .map(|(trainer, compile_s, rates, forms)| {
+            let _ = std::fs::remove_dir_all(trainer.dir());
             serde_json::json!({
                 "dot_forms": format!("{forms:?}").to_lowercase(),
                 "matmul_precision": trainer.config().matmul_precision.name(),
@@ -436,15 +431,13 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
             "bench train: one --seed-groups, --matmul-precision and --dot-backend value, or bench_train_compare for several"
         );
     };
-    let (mut trainer, cfg, dir, compile_s, first_update_s) = bench_trainer(args, variant)?;
-    let wall = loop_steps_s(&mut trainer, args.updates as u64)?;
-    let updates_per_s = args.updates as f64 / wall;
+    let (mut trainer, cfg, compile_s, first_update_s) = bench_trainer(args, variant)?;
+    let updates_per_s = args.updates as f64 / loop_steps_s(&mut trainer, args.updates as u64)?;
     let s = cfg.seeds.len();
     // The loop's parts alone: the compiled update (sampling + upload included) and acting.
     let n_parts = (args.updates / 3).max(10);
     let update_ms = time_per_call(2, n_parts, || trainer.update())? * 1e3;
-    let obs_dim = trainer.programs().batch_avals.obs.shape[2];
-    let obs = vec![vec![0.1; obs_dim]; s];
+    let obs = vec![vec![0.1; trainer.programs().batch_avals.obs.shape[2]]; s];
     let key = vec![0u32; 2 * s];
     let act_ms = time_per_call(2, n_parts, || trainer.act(&obs, &key).map(|_| ()))? * 1e3;
     // The host work of the state schema on every update: the state's leaves out in field order
@@ -471,11 +464,9 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
     let flops = roofline.flops;
     let matmul_gflops = roofline.matmul_flops / tm / 1e9;
     let achieved_gflops = flops * updates_per_s / 1e9;
-    let reference = match args.reference {
-        true => Some(gemm::reference(client, &roofline.dots, args.openblas_python.as_deref())?),
-        false => None,
-    };
-    let _ = std::fs::remove_dir_all(&dir);
+    let reference =
+        args.reference.then(|| gemm::reference(client, &roofline.dots, args.openblas_python.as_deref())).transpose()?;
+    let _ = std::fs::remove_dir_all(trainer.dir());
     let mut json = serde_json::json!({
         "bench": "train",
         "algo": cfg.algo.name(),
@@ -513,11 +504,7 @@ pub fn bench_train(args: &TrainBenchArgs) -> Result<serde_json::Value> {
 /// `bias_eval_*` fields of `bench train`: the best of three timed evaluations, the env steps (per
 /// seed, the longest) one ran, and that against the training time between two evaluations at the
 /// default `bias_every` (bias_every loop steps of `loop_step_ms`).
-fn bias_cost(
-    trainer: &mut crate::train::Trainer,
-    cfg: &crate::config::TrainConfig,
-    loop_step_ms: f64,
-) -> Result<serde_json::Value> {
+fn bias_cost(trainer: &mut crate::train::Trainer, cfg: &TrainConfig, loop_step_ms: f64) -> Result<serde_json::Value> {
     // The first call compiles the bias programs (as start-up compiles): not timed.
     trainer.evaluate_bias()?;
     let (mut ms, mut env_steps) = (f64::MAX, 0);
@@ -527,8 +514,7 @@ fn bias_cost(
         ms = ms.min(t.elapsed().as_secs_f64() * 1e3);
         env_steps = r.iter().map(|e| e.episodes.iter().map(|ep| ep.rewards.len()).sum()).max().unwrap_or(0);
     }
-    let every = default_config(cfg.algo, &cfg.env).bias_every as f64;
-    let between_ms = every * loop_step_ms;
+    let between_ms = default_config(cfg.algo, &cfg.env).bias_every as f64 * loop_step_ms;
     // An untrained agent's episodes end early; a trained one's run to the time limit, so an
     // evaluation runs ceil(min_pairs / kept per episode) whole episodes: their cost at this
     // evaluation's measured cost per env step (an estimate, not a measurement).

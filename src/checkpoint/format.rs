@@ -108,8 +108,7 @@ pub(super) fn parse(
         let dtype = from_safetensors(info.dtype)
             .ok_or_else(|| anyhow!("has tensor `{name}` of dtype {:?}, which this crate does not store", info.dtype))?;
         let (s, e) = info.data_offsets;
-        let entry = Entry { dtype, shape: info.shape.clone(), range: 8 + n + s..8 + n + e };
-        entries.insert(name, entry);
+        entries.insert(name, Entry { dtype, shape: info.shape.clone(), range: 8 + n + s..8 + n + e });
     }
     let metadata: BTreeMap<String, String> = header.metadata().clone().unwrap_or_default().into_iter().collect();
     if strict {
@@ -123,10 +122,8 @@ pub(super) fn parse(
             );
         }
     }
-    if let Some(version) = metadata.get(meta::FORMAT_VERSION) {
-        if version != FORMAT_VERSION {
-            bail!("has format_version {version}; this build reads {FORMAT_VERSION}");
-        }
+    if let Some(version) = metadata.get(meta::FORMAT_VERSION).filter(|v| *v != FORMAT_VERSION) {
+        bail!("has format_version {version}; this build reads {FORMAT_VERSION}");
     }
     // Either key marks a file of ours; requiring the checksum on both means a corrupted key
     // name cannot switch verification off.
@@ -172,12 +169,11 @@ pub(super) fn parse_tensor_checksums(json: &str, entries: &BTreeMap<String, Entr
 /// A safetensors error in words (after "checkpoint FILE ").
 pub(super) fn describe(e: SafeTensorError, bytes: &[u8]) -> anyhow::Error {
     let len = bytes.len();
-    let declared = bytes.get(..8).map(|b| u64::from_le_bytes(b.try_into().unwrap()));
     match e {
         SafeTensorError::HeaderTooSmall => anyhow!("is truncated: {len} bytes"),
         SafeTensorError::InvalidHeaderLength | SafeTensorError::HeaderTooLarge => anyhow!(
             "is truncated or not a safetensors file: its header length field says {} bytes, the file has {len}",
-            declared.unwrap_or(0)
+            bytes.get(..8).map(|b| u64::from_le_bytes(b.try_into().unwrap())).unwrap_or(0)
         ),
         SafeTensorError::InvalidHeader => anyhow!("is corrupt: its header is not UTF-8"),
         SafeTensorError::InvalidHeaderStart | SafeTensorError::InvalidHeaderDeserialization => {

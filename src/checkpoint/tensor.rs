@@ -101,8 +101,7 @@ impl<'a> HostTensor<'a> {
     /// A tensor owning a copy of `data`. Panics like [`HostTensor::borrowed`].
     pub fn from_slice<T: Element>(shape: Vec<usize>, data: &[T]) -> HostTensor<'static> {
         let HostTensor { dtype, shape, .. } = HostTensor::borrowed(shape, data);
-        let data = Data::Host(Cow::Owned(as_bytes(data).to_vec()));
-        HostTensor { dtype, shape, data, name: None }
+        HostTensor { dtype, shape, data: Data::Host(Cow::Owned(as_bytes(data).to_vec())), name: None }
     }
 
     /// A rank-0 tensor.
@@ -135,12 +134,8 @@ impl<'a> HostTensor<'a> {
     /// The little-endian bytes, row-major, without a copy; a deferred tensor
     /// ([`Checkpoint::load_deferring`]) is hashed first, at every call.
     pub fn bytes(&self) -> Result<&[u8]> {
-        if let Data::Mapped(v) = &self.data {
-            if let Some(want) = v.unchecked {
-                if hash_bytes(v.raw()) != want {
-                    bail!("{} is corrupt: its data does not match its checksum", self.what());
-                }
-            }
+        if matches!(&self.data, Data::Mapped(View { unchecked: Some(want), .. }) if hash_bytes(self.raw()) != *want) {
+            bail!("{} is corrupt: its data does not match its checksum", self.what());
         }
         Ok(self.raw())
     }

@@ -12,9 +12,11 @@ use super::{DotBackend, MatmulPrecision, ProtesterActions, TrainConfig};
 
 // ---- Algorithms
 
-/// [`Algo`], clap's value names, [`Algo::ALL`] and [`Algo::name`] from one `Variant = "name"` list.
+/// [`Algo`], clap's value names, [`Algo::ALL`], [`Algo::name`], [`Algo::family`] and
+/// [`Algo::baseline`] from one `Variant = "name" (family F, baseline B)` list.
 macro_rules! algos {
-    ($( $(#[doc = $doc:literal])* $variant:ident = $name:literal, )*) => {
+    ($( $(#[doc = $doc:literal])* $variant:ident = $name:literal
+        (family $family:ident, baseline $baseline:ident), )*) => {
         /// The nine algorithms of the paper, under the paper's names (`--algo`).
         #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, clap::ValueEnum)]
         pub enum Algo {
@@ -31,29 +33,44 @@ macro_rules! algos {
                     $( Algo::$variant => $name, )*
                 }
             }
+
+            /// The base algorithm family (selects the agent file).
+            pub fn family(self) -> Family {
+                match self {
+                    $( Algo::$variant => Family::$family, )*
+                }
+            }
+
+            /// The baseline a moderate variant is compared against in the paper (MPG -> DDPG,
+            /// MPG-SD -> TD3, MAC -> SAC, MQC -> TQC); a baseline maps to itself.
+            pub fn baseline(self) -> Algo {
+                match self {
+                    $( Algo::$variant => Algo::$baseline, )*
+                }
+            }
         }
     };
 }
 
 algos! {
     /// DDPG: one critic, deterministic actor.
-    Ddpg = "ddpg",
+    Ddpg = "ddpg" (family Ddpg, baseline Ddpg),
     /// DDPG(min-Q): DDPG with two critics and the min of their targets.
-    DdpgMinQ = "ddpg-minq",
+    DdpgMinQ = "ddpg-minq" (family Ddpg, baseline DdpgMinQ),
     /// MPG: DDPG's single critic plus a protester and the moderate target.
-    Mpg = "mpg",
+    Mpg = "mpg" (family Ddpg, baseline Ddpg),
     /// TD3: two critics, target policy smoothing, delayed actor updates.
-    Td3 = "td3",
+    Td3 = "td3" (family Td3, baseline Td3),
     /// MPG-SD: TD3's smoothing and delay with one critic plus a protester.
-    MpgSd = "mpg-sd",
+    MpgSd = "mpg-sd" (family Td3, baseline Td3),
     /// SAC(min-Q): two critics, tanh-Gaussian actor, tuned temperature.
-    Sac = "sac",
+    Sac = "sac" (family Sac, baseline Sac),
     /// MAC: SAC with one critic plus a protester.
-    Mac = "mac",
+    Mac = "mac" (family Sac, baseline Sac),
     /// TQC: two distributional critics, truncated pooled atoms.
-    Tqc = "tqc",
+    Tqc = "tqc" (family Tqc, baseline Tqc),
     /// MQC: TQC plus a protester.
-    Mqc = "mqc",
+    Mqc = "mqc" (family Tqc, baseline Tqc),
 }
 
 /// The base algorithm an [`Algo`] is built on (one agent file each in `agents/`).
@@ -74,28 +91,6 @@ impl Algo {
     /// V_psi and the moderate target to their base algorithm.
     pub fn is_moderate(self) -> bool {
         self.baseline() != self
-    }
-
-    /// The base algorithm family (selects the agent file).
-    pub fn family(self) -> Family {
-        match self {
-            Algo::Ddpg | Algo::DdpgMinQ | Algo::Mpg => Family::Ddpg,
-            Algo::Td3 | Algo::MpgSd => Family::Td3,
-            Algo::Sac | Algo::Mac => Family::Sac,
-            Algo::Tqc | Algo::Mqc => Family::Tqc,
-        }
-    }
-
-    /// The baseline a moderate variant is compared against in the paper (MPG -> DDPG, MPG-SD ->
-    /// TD3, MAC -> SAC, MQC -> TQC); a baseline maps to itself.
-    pub fn baseline(self) -> Algo {
-        match self {
-            Algo::Mpg => Algo::Ddpg,
-            Algo::MpgSd => Algo::Td3,
-            Algo::Mac => Algo::Sac,
-            Algo::Mqc => Algo::Tqc,
-            other => other,
-        }
     }
 
     /// True for the deterministic-actor families (DDPG, TD3): action noise, no temperature.
@@ -145,8 +140,7 @@ impl Serialize for Algo {
 
 impl<'de> Deserialize<'de> for Algo {
     fn deserialize<D: Deserializer<'de>>(d: D) -> std::result::Result<Algo, D::Error> {
-        let s = String::deserialize(d)?;
-        s.parse().map_err(serde::de::Error::custom)
+        String::deserialize(d)?.parse().map_err(serde::de::Error::custom)
     }
 }
 
@@ -235,10 +229,9 @@ pub fn check_fields_read(cfg: &TrainConfig) -> Result<()> {
 
 /// The paper's configuration of `algo` on `env` (Appendix C, docs/design.md §4).
 pub fn default_config(algo: Algo, env: &str) -> TrainConfig {
-    let humanoid = is_humanoid(env);
     let deterministic = algo.is_deterministic();
     // Paper: 1e-3 for the deterministic actors except Humanoid (3e-4); 3e-4 for SAC/TQC.
-    let lr = if deterministic && !humanoid { 1e-3 } else { 3e-4 };
+    let lr = if deterministic && !is_humanoid(env) { 1e-3 } else { 3e-4 };
     let hidden = if deterministic { vec![400, 300] } else { vec![256, 256] };
     let smoothing = algo.family() == Family::Td3;
     TrainConfig {
@@ -307,8 +300,7 @@ mod tests {
             use clap::ValueEnum;
             assert_eq!(a.to_possible_value().unwrap().get_name(), a.name());
         }
-        let err = "sac2".parse::<Algo>().unwrap_err().to_string();
-        assert!(err.contains("sac2") && err.contains("ddpg-minq") && err.contains("mqc"), "{err}");
+        crate::assert_contains("sac2".parse::<Algo>().unwrap_err(), &["sac2", "ddpg-minq", "mqc"]);
         let moderate: Vec<_> = Algo::ALL.into_iter().filter(|a| a.is_moderate()).collect();
         assert_eq!(moderate, [Algo::Mpg, Algo::MpgSd, Algo::Mac, Algo::Mqc]);
         assert_eq!(Algo::MpgSd.family(), Family::Td3);
@@ -369,8 +361,7 @@ mod tests {
         assert!(err.contains("expectile = 0.1 has no effect on ddpg-minq") && !err.contains("--algo"), "{err}");
         let err = with(Algo::Sac, |c| c.policy_delay = 2).unwrap_err();
         assert!(err.contains("policy_delay = 2 has no effect on sac: only the deterministic actors"), "{err}");
-        let err = with(Algo::Sac, |c| c.action_noise = 0.3).unwrap_err();
-        assert!(err.contains("action_noise = 0.3"), "{err}");
+        crate::assert_contains(with(Algo::Sac, |c| c.action_noise = 0.3).unwrap_err(), &["action_noise = 0.3"]);
         let err = with(Algo::Ddpg, |c| c.target_entropy = Some(-2.0)).unwrap_err();
         assert!(err.contains("target_entropy = -2.0 has no effect on ddpg"), "{err}");
         let err = with(Algo::Mac, |c| c.n_quantiles = 10).unwrap_err();
@@ -396,11 +387,8 @@ mod tests {
 
     #[test]
     fn the_policy_actions_protester_is_for_the_stochastic_moderate_actors_only() {
-        let policy = |algo: Algo| {
-            let mut c = default_config(algo, "Hopper-v4");
-            c.protester_actions = ProtesterActions::Policy;
-            c
-        };
+        let policy =
+            |algo| TrainConfig { protester_actions: ProtesterActions::Policy, ..default_config(algo, "Hopper-v4") };
         for algo in [Algo::Mac, Algo::Mqc] {
             let c = policy(algo);
             c.validate().unwrap();
@@ -414,10 +402,7 @@ mod tests {
         }
         // A baseline reads no protester; SAC is pointed to MAC, TD3 to no variant.
         let err = check_fields_read(&policy(Algo::Sac)).unwrap_err().to_string();
-        assert!(
-            err.contains("protester_actions = \"policy\" has no effect on sac") && err.contains("--algo mac"),
-            "{err}"
-        );
+        crate::assert_contains(err, &["protester_actions = \"policy\" has no effect on sac", "--algo mac"]);
         let err = check_fields_read(&policy(Algo::Td3)).unwrap_err().to_string();
         assert!(err.contains("has no effect on td3") && !err.contains("--algo"), "{err}");
         // The default is left out of config.toml, so configs and run names from before the field

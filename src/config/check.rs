@@ -139,10 +139,8 @@ impl<T: Num> Check<T> for Range<T> {
                 (None, Some(hi)) => must(hi.pick("<=", "<")),
                 (None, None) => unreachable!("an unbounded range holds every finite number"),
             };
-            match self.label {
-                Some(label) => bail!("{name} = {v} ({label}) {complaint}"),
-                None => bail!("{name} = {v} {complaint}"),
-            }
+            let label = self.label.map_or(String::new(), |label| format!(" ({label})"));
+            bail!("{name} = {v}{label} {complaint}");
         }
         Ok(())
     }
@@ -166,10 +164,7 @@ pub(super) struct Optional<R>(pub(super) R);
 
 impl<T, R: Check<T>> Check<Option<T>> for Optional<R> {
     fn check(&self, name: &str, v: &Option<T>) -> Result<()> {
-        match v {
-            Some(v) => self.0.check(name, v),
-            None => Ok(()),
-        }
+        v.as_ref().map_or(Ok(()), |v| self.0.check(name, v))
     }
 
     #[cfg(test)]

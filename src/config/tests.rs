@@ -42,8 +42,7 @@ fn validate_names_field_and_value() {
     for (edit, needle) in cases {
         let mut c = base.clone();
         edit(&mut c);
-        let err = c.validate().unwrap_err().to_string();
-        assert!(err.contains(needle), "expected `{needle}` in `{err}`");
+        crate::assert_contains(c.validate().unwrap_err(), &[needle]);
     }
 }
 
@@ -54,8 +53,7 @@ fn every_declared_range_rejects_a_value_just_outside_it() {
         assert!(!cases.is_empty());
         for (name, c, own) in cases {
             // The field's own rule must be what refuses it, not a relation to another field.
-            let err = c.validate().expect_err(name).to_string();
-            assert_eq!(err, own, "{name}");
+            assert_eq!(c.validate().expect_err(name).to_string(), own, "{name}");
         }
     }
 }
@@ -72,8 +70,7 @@ fn toml_and_json_round_trip() {
     }
     // An unknown key is named.
     let toml = default_config(Algo::Sac, "Hopper-v4").to_toml_string().unwrap() + "omgea = 0.3\n";
-    let err = TrainConfig::from_toml_str(&toml).unwrap_err().to_string();
-    assert!(err.contains("omgea"), "{err}");
+    crate::assert_contains(TrainConfig::from_toml_str(&toml).unwrap_err(), &["omgea"]);
 }
 
 #[test]
@@ -86,8 +83,7 @@ fn load_order_defaults_file_flags() {
          target_entropy = \"auto\"\nactor_hidden = [64, 64]\n",
     )
     .unwrap();
-    let flags = parse_flags("--omega 0.4 --learning-starts 1e4 --seeds 0,1,2");
-    let c = resolve(Some(&path), &flags).unwrap();
+    let c = resolve(Some(&path), &parse_flags("--omega 0.4 --learning-starts 1e4 --seeds 0,1,2")).unwrap();
     assert_eq!(c.algo, Algo::Mac);
     assert_eq!(c.omega, 0.4); // flag beats file
     assert_eq!(c.batch_size, 128); // file beats default
@@ -97,8 +93,7 @@ fn load_order_defaults_file_flags() {
     assert_eq!(c.seeds, vec![0, 1, 2]);
 
     // A flag's algo wins over the file's, and re-derives the defaults.
-    let flags = parse_flags("--algo mqc --env Ant-v4");
-    let c = resolve(Some(&path), &flags).unwrap();
+    let c = resolve(Some(&path), &parse_flags("--algo mqc --env Ant-v4")).unwrap();
     assert_eq!(
         (c.algo, c.env.as_str(), c.omega, c.critic_hidden.as_slice()),
         (Algo::Mqc, "Ant-v4", 0.3, &[256, 256][..])
@@ -134,20 +129,17 @@ fn flags_parse() {
     assert_eq!(f.critic_hidden, Some(vec![64, 32]));
     assert_eq!(f.top_quantiles_to_drop_per_net, Some(5));
     // DDPG(min-Q) reads neither the temperature's nor the atoms' fields.
-    let err = resolve(None, &f).unwrap_err().to_string();
-    assert!(err.contains("target_entropy = -3.0 has no effect on ddpg-minq"), "{err}");
+    crate::assert_contains(resolve(None, &f).unwrap_err(), &["target_entropy = -3.0 has no effect on ddpg-minq"]);
     let c = resolve(None, &ConfigOverrides { target_entropy: None, top_quantiles_to_drop_per_net: None, ..f.clone() })
         .unwrap();
     assert_eq!((c.actor_lr, c.critic_hidden.as_slice()), (3e-4, &[64, 32][..]));
     let f = parse_flags("--algo sac --env Humanoid-v4 --target-entropy -3");
     assert_eq!(resolve(None, &f).unwrap().target_entropy, Some(-3.0));
 
-    let err = TestCli::try_parse_from(["test", "--algo", "sac3"]).err().unwrap().to_string();
-    assert!(err.contains("ddpg-minq"), "{err}");
+    crate::assert_contains(TestCli::try_parse_from(["test", "--algo", "sac3"]).err().unwrap(), &["ddpg-minq"]);
     let err = resolve(None, &parse_flags("--algo mac --env Hopper-v4 --omega 2")).unwrap_err().to_string();
     assert!(err.contains("omega = 2"), "{err}");
-    let err = resolve(None, &ConfigOverrides::default()).unwrap_err().to_string();
-    assert!(err.contains("--algo"), "{err}");
+    crate::assert_contains(resolve(None, &ConfigOverrides::default()).unwrap_err(), &["--algo"]);
 }
 
 #[test]
@@ -165,8 +157,8 @@ fn every_field_has_a_flag() {
     let cmd = TestCli::command();
     for name in FIELD_NAMES {
         let long = name.replace('_', "-");
-        let arg = cmd.get_arguments().find(|a| a.get_long() == Some(&long));
-        let arg = arg.unwrap_or_else(|| panic!("no flag --{long}"));
+        let arg =
+            cmd.get_arguments().find(|a| a.get_long() == Some(&long)).unwrap_or_else(|| panic!("no flag --{long}"));
         assert!(arg.get_help().is_some(), "--{long} has no help");
     }
 }
@@ -220,11 +212,8 @@ fn a_config_of_an_older_layout_reads_with_the_values_its_runs_had() {
         .map(|l| format!("{l}\n"))
         .collect();
     let mut json: serde_json::Map<String, serde_json::Value> = serde_json::from_str(&c.to_json()).unwrap();
-    for k in added {
-        json.remove(k);
-    }
-    let mut want = c.clone();
-    want.bias_every = 0;
+    json.retain(|k, _| !added.contains(&k.as_str()));
+    let want = TrainConfig { bias_every: 0, ..c.clone() };
     assert_eq!(TrainConfig::from_toml_str(&old).unwrap(), want, "{old}");
     assert_eq!(TrainConfig::from_json(&serde_json::to_string(&json).unwrap()).unwrap(), want);
     // A field that was never optional is still required.
@@ -243,14 +232,12 @@ fn seed_groups_are_left_out_at_one_and_never_more_than_the_seeds() {
     assert_eq!(c.seed_group_count(), 1, "one seed is one group");
     assert!(c.to_toml_string().unwrap().contains("seed_groups = 0"));
     c.seeds = vec![0, 1, 2];
-    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    assert_eq!(c.seed_group_count(), cores.min(3));
+    assert_eq!(c.seed_group_count(), std::thread::available_parallelism().map_or(1, |n| n.get()).min(3));
     c.seed_groups = 3;
     assert_eq!(c.seed_group_count(), 3);
     assert!(c.to_toml_string().unwrap().contains("seed_groups = 3"));
     c.validate_alone().unwrap();
     c.seed_groups = 4;
-    let e = c.validate_alone().unwrap_err().to_string();
-    assert!(e.contains("seed_groups = 4") && e.contains("3 seed(s)"), "{e}");
+    crate::assert_contains(c.validate_alone().unwrap_err(), &["seed_groups = 4", "3 seed(s)"]);
     assert_eq!(parse_flags("--seed-groups 2").seed_groups, Some(2));
 }
