@@ -381,10 +381,8 @@ impl Trainer {
         self.loop_start = Some(Instant::now());
         let stop = stop.min(total);
         if self.progress_bar {
-            let groups = match self.seed_groups() {
-                1 => String::new(),
-                g => format!(", updated in {g} seed groups"),
-            };
+            let g = self.seed_groups();
+            let groups = if g == 1 { String::new() } else { format!(", updated in {g} seed groups") };
             eprintln!(
                 "{} on {} ({} seed(s){groups}): {} programs compiled in {:.2} s",
                 self.cfg.algo, self.cfg.env, self.dims.seeds, self.startup_compiles, self.programs.compile_s
@@ -394,27 +392,24 @@ impl Trainer {
         let mut bar = bar::Bar::new(mode, bar::Schedule::of(&self.cfg), self.p.step, self.p.n_updates, self.dims.seeds);
         let updates_at_start = self.p.n_updates;
         let mut last = (Instant::now(), self.p.step, self.p.n_updates);
-        let mut interrupted = false;
         let mut signal = None;
-        loop {
+        let interrupted = loop {
             // A checkpoint written inside an update phase owes the rest of it: that comes
             // first, then the schedule of its step, as the uninterrupted run had them.
             let mid_phase = self.p.n_updates < updates_due_by(&self.cfg, self.p.step);
             if !mid_phase && self.p.step >= total {
-                break;
+                break false;
             }
             signal = signals::pending();
             if signal.is_some() || (!mid_phase && self.p.step >= stop) {
-                interrupted = true;
-                break;
+                break true;
             }
             if !mid_phase {
                 self.env_step()?;
             }
             signal = self.run_owed_updates()?;
             if signal.is_some() {
-                interrupted = true;
-                break;
+                break true;
             }
             let t = self.p.step;
             if self.cfg.log_every > 0 && t.is_multiple_of(self.cfg.log_every) && self.p.n_updates > 0 {
@@ -432,24 +427,17 @@ impl Trainer {
             if self.cfg.bias_every > 0 && t.is_multiple_of(self.cfg.bias_every) {
                 let started = Instant::now();
                 let r = self.evaluate_bias()?;
-                bar.bias(
-                    t,
-                    r.iter().map(|e| (e.row.mean_bias, e.row.mean_normalised_bias)).collect(),
-                    started.elapsed(),
-                );
+                let means = r.iter().map(|e| (e.row.mean_bias, e.row.mean_normalised_bias)).collect();
+                bar.bias(t, means, started.elapsed());
             }
             if self.cfg.checkpoint_every > 0 && t.is_multiple_of(self.cfg.checkpoint_every) && t < total {
                 self.save_checkpoint()?;
             }
             bar.tick(t, self.p.n_updates, &self.last_returns);
-        }
-        bar.finish();
-        let final_eval = if interrupted {
-            vec![]
-        } else {
-            let r = self.evaluate(self.cfg.eval_episodes)?;
-            self.cfg.seeds.iter().zip(r).map(|(&s, (m, sd))| (s, m, sd)).collect()
         };
+        bar.finish();
+        let r = if interrupted { vec![] } else { self.evaluate(self.cfg.eval_episodes)? };
+        let final_eval = self.cfg.seeds.iter().zip(r).map(|(&s, (m, sd))| (s, m, sd)).collect();
         // Stopped before the first step or update of this session: the checkpoint (if any)
         // already holds this state, and a run without one resumes from step 0.
         if !interrupted || self.p.step > start || self.p.n_updates > updates_at_start {
