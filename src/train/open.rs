@@ -182,7 +182,6 @@ impl Trainer {
             Some(ck) => MultiReplay::from_tensors(ck, dims.seeds, cfg.buffer_size, dims.obs, dims.act)?,
             None => MultiReplay::new(&cfg.seeds, cfg.buffer_size, dims.obs, dims.act),
         };
-        let batch = Batch::zeros(dims);
         let s = dims.seeds;
         let p = Progress::new(&cfg.seeds);
         let sessions = Sessions::new(SessionRecord::of_this_process(&client, &matmuls, cfg.matmul_precision));
@@ -199,7 +198,7 @@ impl Trainer {
             bias: None,
             space,
             replay,
-            batch,
+            batch: Batch::zeros(dims),
             obs: vec![],
             p,
             last_metrics: [None, None],
@@ -250,14 +249,8 @@ impl Trainer {
         crate::atomic::write_atomic(&self.dir.join("checkpoints").join(LOOP_USAGE), usage.to_string().as_bytes())
     }
 
-    /// The loop seconds `checkpoints/loop_usage.json` records for the checkpoint at `step`:
-    /// `None` for a file of another step (a kill between the two writes), none (older runs) or a
-    /// figure no loop time can be.
-    fn loop_wall_at_checkpoint(&self, step: u64) -> Option<f64> {
-        self.loop_usage_at(step)?["loop_wall_s"].as_f64().and_then(super::summary::plausible_wall_s)
-    }
-
-    /// `checkpoints/loop_usage.json` if it was written with the checkpoint at `step`.
+    /// `checkpoints/loop_usage.json` if it was written with the checkpoint at `step`: `None` for
+    /// a file of another step (a kill between the two writes) or none (older runs).
     fn loop_usage_at(&self, step: u64) -> Option<serde_json::Value> {
         let text = std::fs::read_to_string(self.dir.join("checkpoints").join(LOOP_USAGE)).ok()?;
         let usage: serde_json::Value = serde_json::from_str(&text).ok()?;
@@ -277,14 +270,14 @@ impl Trainer {
         self.updater.load(&self.client, state)?;
         self.p = Progress::from_checkpoint(ck, self.dims.seeds, self.dims.act)?;
         // The loop's time up to this checkpoint, which a session killed after it never wrote
-        // to summary.json; without the file (older runs) summary.json's figure stands.
-        if let Some(wall) = self.loop_wall_at_checkpoint(self.p.step) {
+        // to summary.json; without the file (older runs), or with a figure no loop time can be,
+        // summary.json's figure stands.
+        let usage = self.loop_usage_at(self.p.step).unwrap_or_default();
+        if let Some(wall) = usage["loop_wall_s"].as_f64().and_then(super::summary::plausible_wall_s) {
             self.loop_wall_s = wall;
         }
-        let recorded = self
-            .loop_usage_at(self.p.step)
-            .and_then(|u| serde_json::from_value(u["sessions"].clone()).ok())
-            .unwrap_or_else(|| super::summary::read(&self.dir).map(|s| s.sessions).unwrap_or_default());
+        let recorded = serde_json::from_value(usage["sessions"].clone())
+            .unwrap_or_else(|_| super::summary::read(&self.dir).map(|s| s.sessions).unwrap_or_default());
         self.sessions.resume_at(&self.dir, self.p.step, recorded);
         let gym = envs::gym::is_gym_id(&self.cfg.env);
         for k in 0..self.dims.seeds {
