@@ -149,22 +149,10 @@ fn is_temp_name(name: &str) -> bool {
 /// removed.
 pub fn remove_stale_temp_files(dir: &Path) -> Result<Vec<PathBuf>> {
     let mut removed = vec![];
-    let tb = dir.join(TB_DIR);
-    let seed_dirs = match std::fs::read_dir(&tb) {
-        Ok(entries) => entries
-            .filter_map(|e| e.ok())
-            .filter(|e| e.file_type().is_ok_and(|t| t.is_dir()))
-            .map(|e| e.path())
-            .collect(),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => vec![],
-        Err(e) => return Err(e).with_context(|| format!("cannot list {}", tb.display())),
-    };
+    let tb = read_dir_if_any(&dir.join(TB_DIR))?.into_iter().flatten().filter_map(|e| e.ok());
+    let seed_dirs: Vec<PathBuf> = tb.filter(|e| e.file_type().is_ok_and(|t| t.is_dir())).map(|e| e.path()).collect();
     for d in [dir.to_path_buf(), dir.join("checkpoints")].into_iter().chain(seed_dirs) {
-        let entries = match std::fs::read_dir(&d) {
-            Ok(e) => e,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => continue,
-            Err(e) => return Err(e).with_context(|| format!("cannot list {}", d.display())),
-        };
+        let Some(entries) = read_dir_if_any(&d)? else { continue };
         for entry in entries {
             let entry = entry.with_context(|| format!("cannot list {}", d.display()))?;
             let is_file = entry.file_type().is_ok_and(|t| t.is_file());
@@ -177,6 +165,15 @@ pub fn remove_stale_temp_files(dir: &Path) -> Result<Vec<PathBuf>> {
         }
     }
     Ok(removed)
+}
+
+/// The entries of the directory `d`, `None` where it does not exist.
+fn read_dir_if_any(d: &Path) -> Result<Option<std::fs::ReadDir>> {
+    match std::fs::read_dir(d) {
+        Ok(entries) => Ok(Some(entries)),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(e) => Err(e).with_context(|| format!("cannot list {}", d.display())),
+    }
 }
 
 /// Whether `dir` is a run directory: it holds `config.toml` and the lock file or an output
