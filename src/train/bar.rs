@@ -180,10 +180,8 @@ impl Eta {
     pub fn new(schedule: Schedule, now: Instant, step: u64) -> Eta {
         let mut eta =
             Eta { schedule, warmup: PhaseRate::default(), training: PhaseRate::default(), eval_s: None, bias_s: None };
-        match step < schedule.learning_starts {
-            true => eta.warmup.start(now, step),
-            false => eta.training.start(now, step),
-        }
+        let phase = if step < schedule.learning_starts { &mut eta.warmup } else { &mut eta.training };
+        phase.start(now, step);
         eta
     }
 
@@ -261,12 +259,10 @@ pub fn duration(s: f64) -> String {
 
 /// A rate with about three significant digits.
 fn rate(x: f64) -> String {
-    let decimals = if x >= 100.0 {
-        0
-    } else if x >= 10.0 {
-        1
-    } else {
-        2
+    let decimals = match x {
+        _ if x >= 100.0 => 0,
+        _ if x >= 10.0 => 1,
+        _ => 2,
     };
     format!("{x:.decimals$}")
 }
@@ -436,8 +432,7 @@ impl Bar {
         let s = &mut self.snapshot;
         s.step = step;
         s.returns.clone_from_slice(returns);
-        let mode = self.mode;
-        match mode {
+        match self.mode {
             Mode::Bar if self.last_draw.is_none_or(|t| now.duration_since(t) >= REDRAW) => self.draw(now, updates),
             Mode::Lines { every_s }
                 if self.log_every > 0
@@ -514,7 +509,7 @@ pub fn end_of_run(
     session: &Session,
     dir: &std::path::Path,
 ) -> String {
-    use crate::metrics::RunLog;
+    use crate::tensorboard::TB_DIR;
     let seeds = cfg.seeds.iter().map(u64::to_string).collect::<Vec<_>>().join(",");
     let stopped = match (summary.interrupted, &summary.signal) {
         (false, _) => "finished".to_string(),
@@ -546,21 +541,17 @@ pub fn end_of_run(
         per_s(session.steps),
         session.peak_rss_mib.map_or("?".into(), |m| format!("{m:.0} MiB"))
     );
-    let names = [
-        "config.toml",
-        RunLog::METRICS_CSV,
-        RunLog::METRICS_JSONL,
-        RunLog::EVALUATIONS_CSV,
-        RunLog::BIAS_CSV,
-        "summary.json",
-    ];
-    let files: Vec<&str> = names.into_iter().filter(|f| dir.join(f).is_file()).collect();
+    // The checkpoint and the event files have lines of their own.
+    let files: Vec<&str> = std::iter::once("config.toml")
+        .chain(super::rundir::OUTPUTS.into_iter().filter(|f| !f.starts_with("checkpoints/") && *f != TB_DIR))
+        .filter(|f| dir.join(f).is_file())
+        .collect();
     out += &format!("  files in {}: {}\n", dir.display(), files.join(", "));
     let ck = dir.join("checkpoints").join("latest.safetensors");
     if ck.is_file() {
         out += &format!("  checkpoint {} (moderate eval --checkpoint {})\n", ck.display(), ck.display());
     }
-    let tb = dir.join(crate::tensorboard::TB_DIR);
+    let tb = dir.join(TB_DIR);
     if tb.is_dir() {
         out += &format!("  TensorBoard event files in {} (tensorboard --logdir {})\n", tb.display(), tb.display());
     }
