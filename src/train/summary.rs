@@ -104,20 +104,13 @@ pub(super) fn of_finished_run(t: &Trainer) -> Result<Summary> {
         return Ok(s);
     }
     let rows = RunLog::read_evaluations(dir)?;
-    let final_eval = t
-        .cfg
-        .seeds
-        .iter()
-        .map(|&seed| {
-            let r = rows.iter().rev().find(|r| r.step == step && r.seed == seed);
-            r.map(|r| (seed, r.mean_return, r.std_return)).ok_or_else(|| {
-                anyhow!(
-                    "{}: no final evaluation of seed {seed} at step {step}",
-                    dir.join(RunLog::EVALUATIONS_CSV).display()
-                )
-            })
-        })
-        .collect::<Result<_>>()?;
+    let csv = dir.join(RunLog::EVALUATIONS_CSV);
+    let mut final_eval = vec![];
+    for &seed in &t.cfg.seeds {
+        let r = rows.iter().rev().find(|r| r.step == step && r.seed == seed);
+        let r = r.ok_or_else(|| anyhow!("{}: no final evaluation of seed {seed} at step {step}", csv.display()))?;
+        final_eval.push((seed, r.mean_return, r.std_return));
+    }
     let summary = Summary {
         steps: step,
         updates: t.p.n_updates,
