@@ -58,22 +58,20 @@ impl Matmuls {
     fn choose(cfg: &TrainConfig, probe: impl FnOnce() -> Probe) -> Matmuls {
         let precision = cfg.matmul_precision;
         let keep = |backend, note| Matmuls { precision, backend, note };
+        let fallback_note = |why: &str| Some(format!("dot_backend = \"onednn\": {why}; the matmuls run on XLA's dot"));
         if cfg.dot_backend == DotBackend::Xla {
             return keep(DotBackend::Xla, None);
         }
         let probe = probe();
         if let Err(e) = &probe.loaded {
-            return keep(DotBackend::Xla, Some(format!("dot_backend = \"onednn\": {e}; the matmuls run on XLA's dot")));
+            return keep(DotBackend::Xla, fallback_note(e));
         }
         let hidden =
             probe.cap.map(|c| format!(", hidden by {}={}", graphs::cpu::MAX_ISA_VAR, c.name())).unwrap_or_default();
         let bf16 = precision == MatmulPrecision::Bf16;
         if bf16 && !probe.bf16_kernel {
             let why = format!("oneDNN has no bf16 matmul on this CPU (neither AMX nor AVX-512 BF16{hidden})");
-            return keep(
-                DotBackend::Xla,
-                Some(format!("dot_backend = \"onednn\": {why}; the matmuls run on XLA's dot")),
-            );
+            return keep(DotBackend::Xla, fallback_note(&why));
         }
         let note = (bf16 && !probe.amx).then(|| {
             format!("dot_backend = \"onednn\": this CPU has no AMX{hidden}; oneDNN runs the bf16 matmuls on its vector units")
@@ -147,11 +145,7 @@ mod tests {
         let mut cfg = default_config(Algo::Sac, "Pendulum-v1");
         cfg.dot_backend = DotBackend::Onednn;
         let probe = |loaded: bool, bf16_kernel, amx, cap| Probe {
-            loaded: if loaded {
-                Ok(())
-            } else {
-                Err("oneDNN could not be loaded from x (gone); run scripts/setup".into())
-            },
+            loaded: loaded.then_some(()).ok_or("oneDNN could not be loaded from x (gone); run scripts/setup".into()),
             bf16_kernel,
             amx,
             cap,
