@@ -350,8 +350,7 @@ impl Trainer {
         let obs_buf = self.client.buffer(&obs_host, &[s, p, d.obs])?;
         let action_buf = self.client.buffer(&action_host, &[s, p, d.act])?;
         let mut args: Vec<&DeviceBuffer> = state.critics.iter().flat_map(|c| pytree::leaves(&c.params)).collect();
-        args.push(&obs_buf);
-        args.push(&action_buf);
+        args.extend([&obs_buf, &action_buf]);
         let outputs = programs.q.execute_borrowed(&args)?;
         let per_seed = |buf: &DeviceBuffer| -> Result<Vec<Vec<f64>>> {
             let host = buf.to_host::<f32>()?;

@@ -91,12 +91,8 @@ fn split(
         let avals = state_avals.map_ref(&mut |a| rows_aval(a, rows));
         let mut parts = vec![];
         for (bytes, aval) in leaves.iter().zip(pytree::leaves(&avals)) {
-            let part = if aval.shape.is_empty() {
-                &bytes[..]
-            } else {
-                let row = bytes.len() / seeds;
-                &bytes[rows.start * row..rows.end * row]
-            };
+            let row = bytes.len() / seeds;
+            let part = if aval.shape.is_empty() { &bytes[..] } else { &bytes[rows.start * row..rows.end * row] };
             parts.push(client.buffer_from_bytes(aval, part)?);
         }
         states.push(pytree::rebuild(&avals, parts)?);

@@ -244,7 +244,6 @@ pub(crate) fn run_on_actor(
     let obs_buf = client.buffer(&flat, &[s, obs[0].len()])?;
     let key_buf = client.buffer(key, &[s, 2])?;
     let mut args: Vec<&DeviceBuffer> = pytree::leaves(actor);
-    args.push(&obs_buf);
-    args.push(&key_buf);
+    args.extend([&obs_buf, &key_buf]);
     exe.execute_borrowed(&args)
 }
