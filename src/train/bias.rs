@@ -50,8 +50,6 @@ const PURPOSE_BIAS: u32 = 0x6269_6173;
 /// otherwise turn small errors into huge ratios.
 const NORMALISER_FLOOR: f64 = 10.0;
 
-// ---- returns
-
 /// G_t of every step of one episode, computed backwards from its last step:
 /// G_t = r_t + gamma (G_{t+1} - alpha log pi(a_{t+1}|s_{t+1})), with nothing after the last
 /// step, i.e. sum_k gamma^k r_{t+k} - alpha sum_{k>=1} gamma^k log pi(a_{t+k}|s_{t+k}).
@@ -75,8 +73,6 @@ pub fn monte_carlo_returns(rewards: &[f64], gamma: f64, entropy: Option<(&[f64],
     }
     returns
 }
-
-// ---- episodes
 
 /// One bias episode of one seed, as run.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -164,8 +160,6 @@ where
     Ok(done)
 }
 
-// ---- statistics
-
 /// The `bias.csv` row of one seed's evaluation: estimates `q` (and the min over critics
 /// `q_min`) against returns `g`, pair by pair.
 pub fn bias_row(
@@ -198,8 +192,6 @@ pub fn bias_row(
         std_normalised_bias,
     }
 }
-
-// ---- programs
 
 /// The compiled programs of the bias evaluations.
 pub struct BiasPrograms {
@@ -265,8 +257,6 @@ fn compile_sample_with_log_prob(client: &Client, actor_avals: &GaussianActor<Ava
     g.finish().context("tracing the bias sample program")?;
     graphs::jit::compile(client, &g, &outputs, &[]).context("compiling the bias sample program")
 }
-
-// ---- the trainer's bias evaluation
 
 /// One seed's bias evaluation: its `bias.csv` row and the episodes it ran, with their kept pairs.
 #[derive(Clone, Debug)]

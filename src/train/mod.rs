@@ -182,14 +182,10 @@ impl Trainer {
         &self.best.records
     }
 
-    // ---- one env step for every seed
-
     fn select_actions(&mut self) -> Result<Vec<Vec<f32>>> {
-        let s = self.dims.seeds;
         let warmup = self.p.step < self.cfg.learning_starts;
-        let deterministic_actor = self.cfg.algo.is_deterministic();
         let mut actions: Vec<Vec<f32>> = if warmup {
-            (0..s)
+            (0..self.dims.seeds)
                 .map(|k| (0..self.dims.act).map(|_| self.p.action_rng[k].uniform(-1.0, 1.0) as f32).collect())
                 .collect()
         } else {
@@ -209,7 +205,7 @@ impl Trainer {
             actions
         };
         // SB3 adds the deterministic actors' exploration noise also to warm-up actions, then clips.
-        if deterministic_actor && self.cfg.action_noise > 0.0 {
+        if self.cfg.algo.is_deterministic() && self.cfg.action_noise > 0.0 {
             for (k, a) in actions.iter_mut().enumerate() {
                 for x in a.iter_mut() {
                     let n = self.p.action_rng[k].standard_normal() * self.cfg.action_noise;
@@ -242,14 +238,10 @@ impl Trainer {
                 })?;
                 self.last_returns[k] = Some(self.p.episode_return[k]);
                 self.p.episode_index[k] += 1;
-                self.p.episode_return[k] = 0.0;
-                self.p.episode_length[k] = 0;
+                (self.p.episode_return[k], self.p.episode_length[k]) = (0.0, 0);
                 self.p.episode_actions[k].clear();
-                self.obs[k] = self.envs.envs_mut()[k].reset(episode_seed(
-                    self.cfg.seeds[k],
-                    EpisodeKind::Train,
-                    self.p.episode_index[k],
-                ))?;
+                let seed = episode_seed(self.cfg.seeds[k], EpisodeKind::Train, self.p.episode_index[k]);
+                self.obs[k] = self.envs.envs_mut()[k].reset(seed)?;
             } else {
                 self.obs[k] = st.obs;
             }

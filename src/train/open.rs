@@ -114,10 +114,7 @@ impl Trainer {
         let target = steps.unwrap_or(run_cfg.steps);
         let finished = was_finished && target == step;
         if target < step || (target == step && !was_finished && !mid_phase) {
-            let given = match steps {
-                Some(s) => format!("--steps {s}"),
-                None => format!("steps = {target} in {cfg_path}"),
-            };
+            let given = steps.map_or_else(|| format!("steps = {target} in {cfg_path}"), |s| format!("--steps {s}"));
             bail!("cannot resume {d}: {given} is not above the run's current step {step} (its checkpoint {ck_path})");
         }
         cfg.steps = target;
@@ -228,8 +225,6 @@ impl Trainer {
             .collect::<Result<_>>()?;
         Ok(t)
     }
-
-    // ---- checkpoints
 
     /// Write `checkpoints/latest.safetensors` (device state, replay, host progress, best actors)
     /// atomically, then its `loop_usage.json`.
