@@ -323,9 +323,7 @@ pub fn fit(s: &Snapshot, width: usize) -> String {
     let n = s.returns.len();
     let per_seed = |priority: u8, name: &str, xs: Vec<String>, mean: Option<String>| {
         let mut forms = vec![format!("| {name} {}", xs.join(" "))];
-        if n > 1 {
-            forms.extend(mean.map(|m| format!("| {name} mean {m}")));
-        }
+        forms.extend(mean.filter(|_| n > 1).map(|m| format!("| {name} mean {m}")));
         Segment { priority, forms }
     };
     let steps = format!("{}/{} steps", s.step, s.total);
@@ -379,12 +377,7 @@ pub fn fit(s: &Snapshot, width: usize) -> String {
         let done = ((s.step.min(s.total) as f64 / s.total as f64) * bar as f64).round() as usize;
         out += &format!("{}{} ", "█".repeat(done), "░".repeat(bar - done));
     }
-    out += &steps;
-    for f in chosen.into_iter().flatten() {
-        out += " ";
-        out += f;
-    }
-    out
+    out + &std::iter::once(steps.as_str()).chain(chosen.into_iter().flatten()).collect::<Vec<_>>().join(" ")
 }
 
 /// What the loop calls: it keeps the figures and shows them in the [`Mode`].

@@ -82,10 +82,8 @@ pub fn is_locked(dir: &Path) -> Result<bool> {
         Err(TryLockError::Error(e)) => Err(e).with_context(|| format!("cannot test the lock {}", what.display())),
     };
     // A filesystem without locks on directories answers with an error: the file's lock decides.
-    if let Ok(d) = File::open(dir) {
-        if let Ok(true) = held(&d, dir) {
-            return Ok(true);
-        }
+    if File::open(dir).is_ok_and(|d| matches!(held(&d, dir), Ok(true))) {
+        return Ok(true);
     }
     let path = dir.join(LOCK_FILE);
     match File::open(&path) {
@@ -205,8 +203,7 @@ pub fn run_owning(path: &Path) -> Option<PathBuf> {
     let inside = path.strip_prefix(run).ok()?;
     let first = inside.components().next().map(|c| c.as_os_str().to_string_lossy().into_owned());
     let owned = match first.as_deref() {
-        None => true,
-        Some("checkpoints") | Some(TB_DIR) => true,
+        None | Some("checkpoints") | Some(TB_DIR) => true,
         Some(name) => {
             inside.components().count() == 1
                 && (name == "config.toml" || name == LOCK_FILE || OUTPUTS.contains(&name) || is_temp_name(name))
