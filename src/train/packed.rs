@@ -88,10 +88,7 @@ mod tests {
     #[test]
     fn rows_are_read_by_column_and_the_first_bad_seed_is_named() {
         let n = UpdateMetrics::<f64>::COLUMNS.len();
-        let mut columns = vec![false; n];
-        columns[0] = true;
-        columns[2] = true;
-        let present: Arc<[bool]> = columns.into();
+        let present: Arc<[bool]> = (0..n).map(|j| j == 0 || j == 2).collect();
         // Two seeds: column 0, column 2, the parameters' row.
         let ok = PackedMetrics::new(1, false, present.clone(), vec![1.0, 2.0, 3.0, 4.0, 1.0, 1.0], 2);
         assert_eq!(ok.first_non_finite(), None);

@@ -83,13 +83,10 @@ impl Progress {
         let action_rng = rng.chunks(4).map(|c| Rng::from_state([c[0], c[1], c[2], c[3]])).collect::<Result<_>>()?;
         let mut episode_actions = vec![];
         for k in 0..seeds {
-            let t = take(&format!("episode_actions.{k}"))?;
-            ensure!(
-                t.shape.len() == 2 && t.shape[1] == act,
-                "tensor `{}` has shape {:?}, expected [len, {act}]",
-                key(&format!("episode_actions.{k}")),
-                t.shape
-            );
+            let name = key(&format!("episode_actions.{k}"));
+            let t = ck.take(&name)?;
+            let shape = &t.shape;
+            ensure!(shape.len() == 2 && shape[1] == act, "tensor `{name}` has shape {shape:?}, expected [len, {act}]");
             episode_actions.push(t.to_vec()?);
         }
         Ok(Progress { step, n_updates, episode_index, episode_return, episode_length, episode_actions, action_rng })

@@ -61,10 +61,8 @@ impl SessionRecord {
 /// How `now` differs from `before` in what ran, in words (`matmuls on xla (steps 0-1200:
 /// onednn)`), or `None` when it does not.
 fn difference(before: &SessionRecord, now: &SessionRecord) -> Option<String> {
-    let changed: Vec<String> = before
-        .settings()
-        .into_iter()
-        .zip(now.settings())
+    let settings = before.settings().into_iter().zip(now.settings());
+    let changed: Vec<String> = settings
         .filter(|((_, a), (_, b))| a != b)
         .map(|((name, a), (_, b))| format!("{name} {b} (steps {}-{}: {a})", before.from_step, before.to_step))
         .collect();
