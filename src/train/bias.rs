@@ -280,12 +280,11 @@ impl Trainer {
         }
         if self.bias.is_none() {
             let (t0, before) = (Instant::now(), graphs::jit::compile_count());
-            let avals = &self.programs.state_avals;
             let pairs = max_pairs(&self.cfg, self.bias_envs[0].max_episode_steps());
             let stochastic = !self.cfg.algo.is_deterministic();
-            let programs =
-                self.matmuls.apply(|| BiasPrograms::compile(&self.client, avals, self.dims, pairs, stochastic))?;
-            self.bias = Some(programs);
+            let compile =
+                || BiasPrograms::compile(&self.client, &self.programs.state_avals, self.dims, pairs, stochastic);
+            self.bias = Some(self.matmuls.apply(compile)?);
             let compiled = graphs::jit::compile_count() - before;
             self.startup_compiles += compiled;
             self.compiles_at_start += compiled;

@@ -96,8 +96,7 @@ pub fn estimate(cfg: &TrainConfig, obs: usize, act: usize) -> Estimate {
 fn parts(cfg: &TrainConfig, obs: usize, act: usize) -> Estimate {
     let seeds = cfg.seeds.len() as u64;
     let batch = cfg.batch_size as u64;
-    let transition =
-        (obs as u64).checked_mul(2).and_then(|o| o.checked_add(act as u64 + 2)).and_then(|n| n.checked_mul(F32));
+    let transition = mul(add(mul(Some(obs as u64), 2), Some(act as u64 + 2)), F32);
     let per_seed = |b: Bytes| mul(b, seeds);
     debug_assert_eq!(transition, Some(bytes_per_transition(obs, act) as u64));
 
@@ -113,8 +112,7 @@ fn parts(cfg: &TrainConfig, obs: usize, act: usize) -> Estimate {
     let (mut critics_state, mut critics_tmp) = (mul(critic_state, n), mul(critic_tmp, n));
     if cfg.algo.is_moderate() {
         let (s, t) = network(&sizes(obs, &cfg.critic_hidden, 1), 3, 2, batch);
-        critics_state = add(critics_state, s);
-        critics_tmp = add(critics_tmp, t);
+        (critics_state, critics_tmp) = (add(critics_state, s), add(critics_tmp, t));
     }
     let mut e = Estimate {
         replay: per_seed(mul(transition, cfg.buffer_size as u64)),
