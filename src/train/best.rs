@@ -83,11 +83,9 @@ impl BestActors {
         evals: &[(f64, f64)],
         actor: &Actor<DeviceBuffer>,
     ) -> Result<bool> {
+        // A seed's first evaluation is its best unless NaN; ties keep the earlier step.
         let improved: Vec<usize> = (0..seeds.len())
-            .filter(|&k| match &self.records[k] {
-                None => !evals[k].0.is_nan(),
-                Some(best) => evals[k].0 > best.mean_return,
-            })
+            .filter(|&k| self.records[k].as_ref().map_or(!evals[k].0.is_nan(), |best| evals[k].0 > best.mean_return))
             .collect();
         if improved.is_empty() {
             return Ok(false);

@@ -340,11 +340,9 @@ impl Trainer {
         let returns = run_episodes(&mut self.eval_envs, &self.space, episodes, reset_seed, |obs| {
             act(client, exe, actor, obs, &zero_key)
         })?;
-        let mut out = vec![];
-        for (r, &seed) in returns.iter().zip(&self.cfg.seeds) {
-            let (m, sd) = mean_std(r);
-            self.log.log_eval(&EvalRow { step: self.p.step, seed, mean_return: m, std_return: sd, episodes })?;
-            out.push((m, sd));
+        let out: Vec<(f64, f64)> = returns.iter().map(|r| mean_std(r)).collect();
+        for (&(mean_return, std_return), &seed) in out.iter().zip(seeds) {
+            self.log.log_eval(&EvalRow { step: self.p.step, seed, mean_return, std_return, episodes })?;
         }
         if self.best.observe(seeds, self.p.step, &out, actor)? {
             self.best.write(&self.cfg, &self.dir)?;
