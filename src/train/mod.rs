@@ -310,12 +310,11 @@ impl Trainer {
     }
 
     fn log_training(&mut self, updates_per_s: f64, steps_per_s: f64) -> Result<()> {
-        let per_seed = self.last_update_metrics();
-        for (k, update) in per_seed.iter().enumerate() {
+        for (k, update) in self.last_update_metrics().into_iter().enumerate() {
             self.log.log(&MetricsRow {
                 step: self.p.step,
                 seed: self.cfg.seeds[k],
-                update: update.clone(),
+                update,
                 updates_per_s: Some(updates_per_s),
                 env_steps_per_s: Some(steps_per_s),
                 ..Default::default()
