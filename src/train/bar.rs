@@ -123,10 +123,6 @@ struct PhaseRate {
 }
 
 impl PhaseRate {
-    fn start(&mut self, now: Instant, step: u64) {
-        self.origin = Some((now, step));
-    }
-
     /// After step `step` of this phase; `last`: the phase ends with it (its partial sample is
     /// kept however short, so a warm-up of a second still has a rate).
     fn observe(&mut self, now: Instant, step: u64, last: bool) {
@@ -181,7 +177,7 @@ impl Eta {
         let mut eta =
             Eta { schedule, warmup: PhaseRate::default(), training: PhaseRate::default(), eval_s: None, bias_s: None };
         let phase = if step < schedule.learning_starts { &mut eta.warmup } else { &mut eta.training };
-        phase.start(now, step);
+        phase.origin = Some((now, step));
         eta
     }
 
@@ -191,7 +187,7 @@ impl Eta {
         if step <= ls {
             self.warmup.observe(now, step, step == ls);
             if step == ls {
-                self.training.start(now, step);
+                self.training.origin = Some((now, step));
             }
         } else {
             self.training.observe(now, step, false);

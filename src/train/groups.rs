@@ -137,10 +137,6 @@ impl SeedGroups {
         self.groups.len()
     }
 
-    fn seeds(&self) -> usize {
-        self.groups.last().map_or(0, |g| g.rows.end)
-    }
-
     /// Gives every group its rows of `state`, the state of all seeds (copied through the host).
     pub fn load(&mut self, client: &Client, state: &AgentState<DeviceBuffer>) -> Result<()> {
         let all_rows: Vec<Range<usize>> = self.groups.iter().map(|g| g.rows.clone()).collect();
@@ -172,12 +168,12 @@ impl SeedGroups {
     /// batch of all seeds `batch` (`[S, B, ...]` per field): the packed metrics of all seeds,
     /// as the batched program's.
     pub fn update(&mut self, client: &Client, batch: &Batch<Vec<f32>>, n: u64) -> Result<PackedMetrics> {
-        let s = self.seeds();
+        let seeds = self.groups.last().map_or(0, |g| g.rows.end);
         let per_group: Vec<Result<PackedMetrics>> = std::thread::scope(|scope| {
             let handles: Vec<_> = self
                 .groups
                 .iter_mut()
-                .map(|g| scope.spawn(move || g.learner.update(client, batch_rows(batch, &g.rows, s), n)))
+                .map(|g| scope.spawn(move || g.learner.update(client, batch_rows(batch, &g.rows, seeds), n)))
                 .collect();
             handles.into_iter().map(|h| h.join().expect("a seed group's update thread panicked")).collect()
         });
