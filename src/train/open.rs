@@ -13,7 +13,7 @@ use crate::config::TrainConfig;
 use crate::episodes::{episode_seed, unscale, EpisodeKind};
 use crate::metrics::RunLog;
 use crate::replay::MultiReplay;
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, ensure, Context, Result};
 use envs::{Env, VecEnv};
 use graphs::pjrt::Client;
 use graphs::pytree;
@@ -73,9 +73,7 @@ impl Trainer {
     pub fn resume(dir: &Path, steps: Option<u64>) -> Result<Trainer> {
         let (run_cfg_path, path) = (dir.join("config.toml"), dir.join("checkpoints").join("latest.safetensors"));
         let (d, cfg_path, ck_path) = (dir.display(), run_cfg_path.display(), path.display());
-        if !run_cfg_path.is_file() {
-            bail!("cannot resume {d}: it holds no run ({cfg_path} is missing)");
-        }
+        ensure!(run_cfg_path.is_file(), "cannot resume {d}: it holds no run ({cfg_path} is missing)");
         let lock = rundir::lock(dir)?;
         remove_stale_temp_files(dir)?;
         let text = std::fs::read_to_string(&run_cfg_path)
