@@ -308,7 +308,7 @@ impl Trainer {
         obs: &[Vec<Vec<f32>>],
         actions: &[Vec<Vec<f32>>],
     ) -> Result<QEstimates> {
-        let (s, d) = (self.dims.seeds, self.dims);
+        let Dims { seeds: s, obs: obs_size, act: act_size, .. } = self.dims;
         let programs = self.bias.as_ref().expect("prepared");
         let p = programs.pairs;
         let (n_obs, n_actions) = (obs.len(), actions.len());
@@ -316,8 +316,8 @@ impl Trainer {
             n_obs == s && n_actions == s,
             "bias Q estimates: {n_obs} observation and {n_actions} action lists for {s} seeds"
         );
-        let mut obs_host = vec![0f32; s * p * d.obs];
-        let mut action_host = vec![0f32; s * p * d.act];
+        let mut obs_host = vec![0f32; s * p * obs_size];
+        let mut action_host = vec![0f32; s * p * act_size];
         for k in 0..s {
             let (n_obs, n_actions) = (obs[k].len(), actions[k].len());
             ensure!(
@@ -327,17 +327,15 @@ impl Trainer {
             for (i, (o, a)) in obs[k].iter().zip(&actions[k]).enumerate() {
                 let sizes = (o.len(), a.len());
                 ensure!(
-                    sizes == (d.obs, d.act),
-                    "bias Q estimates: pair {i} of seed {k} has sizes {sizes:?}, expected ({}, {})",
-                    d.obs,
-                    d.act
+                    sizes == (obs_size, act_size),
+                    "bias Q estimates: pair {i} of seed {k} has sizes {sizes:?}, expected ({obs_size}, {act_size})"
                 );
-                obs_host[(k * p + i) * d.obs..][..d.obs].copy_from_slice(o);
-                action_host[(k * p + i) * d.act..][..d.act].copy_from_slice(a);
+                obs_host[(k * p + i) * obs_size..][..obs_size].copy_from_slice(o);
+                action_host[(k * p + i) * act_size..][..act_size].copy_from_slice(a);
             }
         }
-        let obs_buf = self.client.buffer(&obs_host, &[s, p, d.obs])?;
-        let action_buf = self.client.buffer(&action_host, &[s, p, d.act])?;
+        let obs_buf = self.client.buffer(&obs_host, &[s, p, obs_size])?;
+        let action_buf = self.client.buffer(&action_host, &[s, p, act_size])?;
         let mut args: Vec<&DeviceBuffer> = state.critics.iter().flat_map(|c| pytree::leaves(&c.params)).collect();
         args.extend([&obs_buf, &action_buf]);
         let outputs = programs.q.execute_borrowed(&args)?;
