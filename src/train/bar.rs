@@ -514,11 +514,8 @@ pub fn end_of_run(
         let per_seed: Vec<String> =
             summary.final_eval.iter().map(|(k, m, sd)| format!("seed {k} {m:.1} ± {sd:.1}")).collect();
         let n = cfg.eval_episodes;
-        out += &format!(
-            "  final evaluation ({n} episode{} per seed): {}\n",
-            if n == 1 { "" } else { "s" },
-            per_seed.join(", ")
-        );
+        let plural = if n == 1 { "" } else { "s" };
+        out += &format!("  final evaluation ({n} episode{plural} per seed): {}\n", per_seed.join(", "));
     }
     let per_s = |n: u64| if session.loop_s > 0.0 { rate(n as f64 / session.loop_s) } else { "?".into() };
     out += &format!(

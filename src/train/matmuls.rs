@@ -125,11 +125,8 @@ mod tests {
         let m = Matmuls::resolve(&cfg, &client);
         let kernel = graphs::onednn::unavailable().is_none() && graphs::onednn::bf16_supported();
         let expect = if kernel { DotBackend::Onednn } else { DotBackend::Xla };
-        eprintln!(
-            "ran: {} on {}",
-            if kernel { "oneDNN's bf16 kernel" } else { "the fall-back to XLA's dot" },
-            graphs::cpu::describe()
-        );
+        let ran = if kernel { "oneDNN's bf16 kernel" } else { "the fall-back to XLA's dot" };
+        eprintln!("ran: {ran} on {}", graphs::cpu::describe());
         assert_eq!(m.backend(), expect, "{:?}", m.note);
         if expect == DotBackend::Xla {
             assert!(m.note.as_deref().is_some_and(|n| n.contains("XLA's dot")), "{:?}", m.note);

@@ -99,10 +99,8 @@ impl Trainer {
         // before the next checkpoint carries it.
         let diffs = rundir::config_differences(&cfg, &run_cfg, &["steps"]);
         if !diffs.is_empty() {
-            bail!(
-                "{ck_path} does not belong to the run in {d}: its config differs from {cfg_path}:\n  {}",
-                diffs.join("\n  ")
-            );
+            let diffs = diffs.join("\n  ");
+            bail!("{ck_path} does not belong to the run in {d}: its config differs from {cfg_path}:\n  {diffs}");
         }
         let step = ck.step()?;
         // A stop signal inside an update phase checkpoints the step with part of its updates:
