@@ -66,10 +66,7 @@ pub fn monte_carlo_returns(rewards: &[f64], gamma: f64, entropy: Option<(&[f64],
     let mut from_next = 0.0;
     for t in (0..rewards.len()).rev() {
         returns[t] = rewards[t] + gamma * from_next;
-        from_next = match entropy {
-            Some((log_probs, alpha)) => returns[t] - alpha * log_probs[t],
-            None => returns[t],
-        };
+        from_next = entropy.map_or(returns[t], |(log_probs, alpha)| returns[t] - alpha * log_probs[t]);
     }
     returns
 }
