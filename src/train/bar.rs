@@ -207,11 +207,10 @@ impl Eta {
         let warmup_left = ls.min(total).saturating_sub(step);
         let training_left = total.saturating_sub(step.max(ls));
         let mut s = 0.0;
-        if warmup_left > 0 {
-            s += warmup_left as f64 / self.warmup.get(now, step).filter(|&r| r > 0.0)?;
-        }
-        if training_left > 0 {
-            s += training_left as f64 / self.training.get(now, step).filter(|&r| r > 0.0)?;
+        for (left, phase) in [(warmup_left, &self.warmup), (training_left, &self.training)] {
+            if left > 0 {
+                s += left as f64 / phase.get(now, step).filter(|&r| r > 0.0)?;
+            }
         }
         // Multiples of `every` in (step, last].
         let between = |every: u64, last: u64| if every == 0 || last <= step { 0 } else { last / every - step / every };

@@ -340,9 +340,7 @@ impl Trainer {
             let host = buf.to_host::<f32>()?;
             Ok((0..s).map(|k| host[k * p..k * p + obs[k].len()].iter().map(|&x| x as f64).collect()).collect())
         };
-        let mean = per_seed(&outputs[0])?;
-        let min = outputs.get(1).map(per_seed).transpose()?;
-        Ok((mean, min))
+        Ok((per_seed(&outputs[0])?, outputs.get(1).map(per_seed).transpose()?))
     }
 
     /// One bias evaluation of every seed at the current step (module doc), its rows appended to
