@@ -123,10 +123,6 @@ struct PhaseRate {
 }
 
 impl PhaseRate {
-    fn start(&mut self, now: Instant, step: u64) {
-        self.origin = Some((now, step));
-    }
-
     /// After step `step` of this phase; `last`: the phase ends with it (its partial sample is
     /// kept however short, so a warm-up of a second still has a rate).
     fn observe(&mut self, now: Instant, step: u64, last: bool) {
@@ -180,10 +176,8 @@ impl Eta {
     pub fn new(schedule: Schedule, now: Instant, step: u64) -> Eta {
         let mut eta =
             Eta { schedule, warmup: PhaseRate::default(), training: PhaseRate::default(), eval_s: None, bias_s: None };
-        match step < schedule.learning_starts {
-            true => eta.warmup.start(now, step),
-            false => eta.training.start(now, step),
-        }
+        let phase = if step < schedule.learning_starts { &mut eta.warmup } else { &mut eta.training };
+        phase.origin = Some((now, step));
         eta
     }
 
@@ -193,7 +187,7 @@ impl Eta {
         if step <= ls {
             self.warmup.observe(now, step, step == ls);
             if step == ls {
-                self.training.start(now, step);
+                self.training.origin = Some((now, step));
             }
         } else {
             self.training.observe(now, step, false);
@@ -213,11 +207,10 @@ impl Eta {
         let warmup_left = ls.min(total).saturating_sub(step);
         let training_left = total.saturating_sub(step.max(ls));
         let mut s = 0.0;
-        if warmup_left > 0 {
-            s += warmup_left as f64 / self.warmup.get(now, step).filter(|&r| r > 0.0)?;
-        }
-        if training_left > 0 {
-            s += training_left as f64 / self.training.get(now, step).filter(|&r| r > 0.0)?;
+        for (left, phase) in [(warmup_left, &self.warmup), (training_left, &self.training)] {
+            if left > 0 {
+                s += left as f64 / phase.get(now, step).filter(|&r| r > 0.0)?;
+            }
         }
         // Multiples of `every` in (step, last].
         let between = |every: u64, last: u64| if every == 0 || last <= step { 0 } else { last / every - step / every };
@@ -261,12 +254,10 @@ pub fn duration(s: f64) -> String {
 
 /// A rate with about three significant digits.
 fn rate(x: f64) -> String {
-    let decimals = if x >= 100.0 {
-        0
-    } else if x >= 10.0 {
-        1
-    } else {
-        2
+    let decimals = match x {
+        _ if x >= 100.0 => 0,
+        _ if x >= 10.0 => 1,
+        _ => 2,
     };
     format!("{x:.decimals$}")
 }
@@ -327,9 +318,7 @@ pub fn fit(s: &Snapshot, width: usize) -> String {
     let n = s.returns.len();
     let per_seed = |priority: u8, name: &str, xs: Vec<String>, mean: Option<String>| {
         let mut forms = vec![format!("| {name} {}", xs.join(" "))];
-        if n > 1 {
-            forms.extend(mean.map(|m| format!("| {name} mean {m}")));
-        }
+        forms.extend(mean.filter(|_| n > 1).map(|m| format!("| {name} mean {m}")));
         Segment { priority, forms }
     };
     let steps = format!("{}/{} steps", s.step, s.total);
@@ -383,12 +372,7 @@ pub fn fit(s: &Snapshot, width: usize) -> String {
         let done = ((s.step.min(s.total) as f64 / s.total as f64) * bar as f64).round() as usize;
         out += &format!("{}{} ", "█".repeat(done), "░".repeat(bar - done));
     }
-    out += &steps;
-    for f in chosen.into_iter().flatten() {
-        out += " ";
-        out += f;
-    }
-    out
+    out + &std::iter::once(steps.as_str()).chain(chosen.into_iter().flatten()).collect::<Vec<_>>().join(" ")
 }
 
 /// What the loop calls: it keeps the figures and shows them in the [`Mode`].
@@ -436,8 +420,7 @@ impl Bar {
         let s = &mut self.snapshot;
         s.step = step;
         s.returns.clone_from_slice(returns);
-        let mode = self.mode;
-        match mode {
+        match self.mode {
             Mode::Bar if self.last_draw.is_none_or(|t| now.duration_since(t) >= REDRAW) => self.draw(now, updates),
             Mode::Lines { every_s }
                 if self.log_every > 0
@@ -460,8 +443,7 @@ impl Bar {
         self.last_draw = None;
     }
 
-    /// A bias evaluation at `step` that took `took`: each seed's (mean bias, mean normalised
-    /// bias).
+    /// A bias evaluation at `step` that took `took`: each seed's (mean bias, mean normalised bias).
     pub fn bias(&mut self, step: u64, bias: Vec<(f64, f64)>, took: Duration) {
         self.snapshot.bias = Some((step, bias));
         self.eta.evaluated(took, true);
@@ -514,7 +496,7 @@ pub fn end_of_run(
     session: &Session,
     dir: &std::path::Path,
 ) -> String {
-    use crate::metrics::RunLog;
+    use crate::tensorboard::TB_DIR;
     let seeds = cfg.seeds.iter().map(u64::to_string).collect::<Vec<_>>().join(",");
     let stopped = match (summary.interrupted, &summary.signal) {
         (false, _) => "finished".to_string(),
@@ -531,11 +513,8 @@ pub fn end_of_run(
         let per_seed: Vec<String> =
             summary.final_eval.iter().map(|(k, m, sd)| format!("seed {k} {m:.1} ± {sd:.1}")).collect();
         let n = cfg.eval_episodes;
-        out += &format!(
-            "  final evaluation ({n} episode{} per seed): {}\n",
-            if n == 1 { "" } else { "s" },
-            per_seed.join(", ")
-        );
+        let plural = if n == 1 { "" } else { "s" };
+        out += &format!("  final evaluation ({n} episode{plural} per seed): {}\n", per_seed.join(", "));
     }
     let per_s = |n: u64| if session.loop_s > 0.0 { rate(n as f64 / session.loop_s) } else { "?".into() };
     out += &format!(
@@ -546,21 +525,17 @@ pub fn end_of_run(
         per_s(session.steps),
         session.peak_rss_mib.map_or("?".into(), |m| format!("{m:.0} MiB"))
     );
-    let names = [
-        "config.toml",
-        RunLog::METRICS_CSV,
-        RunLog::METRICS_JSONL,
-        RunLog::EVALUATIONS_CSV,
-        RunLog::BIAS_CSV,
-        "summary.json",
-    ];
-    let files: Vec<&str> = names.into_iter().filter(|f| dir.join(f).is_file()).collect();
+    // The checkpoint and the event files have lines of their own.
+    let files: Vec<&str> = std::iter::once("config.toml")
+        .chain(super::rundir::OUTPUTS.into_iter().filter(|f| !f.starts_with("checkpoints/") && *f != TB_DIR))
+        .filter(|f| dir.join(f).is_file())
+        .collect();
     out += &format!("  files in {}: {}\n", dir.display(), files.join(", "));
     let ck = dir.join("checkpoints").join("latest.safetensors");
     if ck.is_file() {
         out += &format!("  checkpoint {} (moderate eval --checkpoint {})\n", ck.display(), ck.display());
     }
-    let tb = dir.join(crate::tensorboard::TB_DIR);
+    let tb = dir.join(TB_DIR);
     if tb.is_dir() {
         out += &format!("  TensorBoard event files in {} (tensorboard --logdir {})\n", tb.display(), tb.display());
     }

@@ -50,8 +50,6 @@ const PURPOSE_BIAS: u32 = 0x6269_6173;
 /// otherwise turn small errors into huge ratios.
 const NORMALISER_FLOOR: f64 = 10.0;
 
-// ---- returns
-
 /// G_t of every step of one episode, computed backwards from its last step:
 /// G_t = r_t + gamma (G_{t+1} - alpha log pi(a_{t+1}|s_{t+1})), with nothing after the last
 /// step, i.e. sum_k gamma^k r_{t+k} - alpha sum_{k>=1} gamma^k log pi(a_{t+k}|s_{t+k}).
@@ -68,15 +66,10 @@ pub fn monte_carlo_returns(rewards: &[f64], gamma: f64, entropy: Option<(&[f64],
     let mut from_next = 0.0;
     for t in (0..rewards.len()).rev() {
         returns[t] = rewards[t] + gamma * from_next;
-        from_next = match entropy {
-            Some((log_probs, alpha)) => returns[t] - alpha * log_probs[t],
-            None => returns[t],
-        };
+        from_next = entropy.map_or(returns[t], |(log_probs, alpha)| returns[t] - alpha * log_probs[t]);
     }
     returns
 }
-
-// ---- episodes
 
 /// One bias episode of one seed, as run.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -164,8 +157,6 @@ where
     Ok(done)
 }
 
-// ---- statistics
-
 /// The `bias.csv` row of one seed's evaluation: estimates `q` (and the min over critics
 /// `q_min`) against returns `g`, pair by pair.
 pub fn bias_row(
@@ -198,8 +189,6 @@ pub fn bias_row(
         std_normalised_bias,
     }
 }
-
-// ---- programs
 
 /// The compiled programs of the bias evaluations.
 pub struct BiasPrograms {
@@ -266,8 +255,6 @@ fn compile_sample_with_log_prob(client: &Client, actor_avals: &GaussianActor<Ava
     graphs::jit::compile(client, &g, &outputs, &[]).context("compiling the bias sample program")
 }
 
-// ---- the trainer's bias evaluation
-
 /// One seed's bias evaluation: its `bias.csv` row and the episodes it ran, with their kept pairs.
 #[derive(Clone, Debug)]
 pub struct BiasEvaluation {
@@ -290,12 +277,11 @@ impl Trainer {
         }
         if self.bias.is_none() {
             let (t0, before) = (Instant::now(), graphs::jit::compile_count());
-            let avals = &self.programs.state_avals;
             let pairs = max_pairs(&self.cfg, self.bias_envs[0].max_episode_steps());
             let stochastic = !self.cfg.algo.is_deterministic();
-            let programs =
-                self.matmuls.apply(|| BiasPrograms::compile(&self.client, avals, self.dims, pairs, stochastic))?;
-            self.bias = Some(programs);
+            let compile =
+                || BiasPrograms::compile(&self.client, &self.programs.state_avals, self.dims, pairs, stochastic);
+            self.bias = Some(self.matmuls.apply(compile)?);
             let compiled = graphs::jit::compile_count() - before;
             self.startup_compiles += compiled;
             self.compiles_at_start += compiled;
@@ -319,7 +305,7 @@ impl Trainer {
         obs: &[Vec<Vec<f32>>],
         actions: &[Vec<Vec<f32>>],
     ) -> Result<QEstimates> {
-        let (s, d) = (self.dims.seeds, self.dims);
+        let Dims { seeds: s, obs: obs_size, act: act_size, .. } = self.dims;
         let programs = self.bias.as_ref().expect("prepared");
         let p = programs.pairs;
         let (n_obs, n_actions) = (obs.len(), actions.len());
@@ -327,8 +313,8 @@ impl Trainer {
             n_obs == s && n_actions == s,
             "bias Q estimates: {n_obs} observation and {n_actions} action lists for {s} seeds"
         );
-        let mut obs_host = vec![0f32; s * p * d.obs];
-        let mut action_host = vec![0f32; s * p * d.act];
+        let mut obs_host = vec![0f32; s * p * obs_size];
+        let mut action_host = vec![0f32; s * p * act_size];
         for k in 0..s {
             let (n_obs, n_actions) = (obs[k].len(), actions[k].len());
             ensure!(
@@ -338,28 +324,23 @@ impl Trainer {
             for (i, (o, a)) in obs[k].iter().zip(&actions[k]).enumerate() {
                 let sizes = (o.len(), a.len());
                 ensure!(
-                    sizes == (d.obs, d.act),
-                    "bias Q estimates: pair {i} of seed {k} has sizes {sizes:?}, expected ({}, {})",
-                    d.obs,
-                    d.act
+                    sizes == (obs_size, act_size),
+                    "bias Q estimates: pair {i} of seed {k} has sizes {sizes:?}, expected ({obs_size}, {act_size})"
                 );
-                obs_host[(k * p + i) * d.obs..][..d.obs].copy_from_slice(o);
-                action_host[(k * p + i) * d.act..][..d.act].copy_from_slice(a);
+                obs_host[(k * p + i) * obs_size..][..obs_size].copy_from_slice(o);
+                action_host[(k * p + i) * act_size..][..act_size].copy_from_slice(a);
             }
         }
-        let obs_buf = self.client.buffer(&obs_host, &[s, p, d.obs])?;
-        let action_buf = self.client.buffer(&action_host, &[s, p, d.act])?;
+        let obs_buf = self.client.buffer(&obs_host, &[s, p, obs_size])?;
+        let action_buf = self.client.buffer(&action_host, &[s, p, act_size])?;
         let mut args: Vec<&DeviceBuffer> = state.critics.iter().flat_map(|c| pytree::leaves(&c.params)).collect();
-        args.push(&obs_buf);
-        args.push(&action_buf);
+        args.extend([&obs_buf, &action_buf]);
         let outputs = programs.q.execute_borrowed(&args)?;
         let per_seed = |buf: &DeviceBuffer| -> Result<Vec<Vec<f64>>> {
             let host = buf.to_host::<f32>()?;
             Ok((0..s).map(|k| host[k * p..k * p + obs[k].len()].iter().map(|&x| x as f64).collect()).collect())
         };
-        let mean = per_seed(&outputs[0])?;
-        let min = outputs.get(1).map(per_seed).transpose()?;
-        Ok((mean, min))
+        Ok((per_seed(&outputs[0])?, outputs.get(1).map(per_seed).transpose()?))
     }
 
     /// One bias evaluation of every seed at the current step (module doc), its rows appended to
@@ -412,8 +393,7 @@ impl Trainer {
     }
 }
 
-/// The temperature of every seed of `state`, exp(log_alpha) (SAC/TQC families; `None`
-/// otherwise).
+/// The temperature of every seed of `state`, exp(log_alpha) (SAC/TQC families; `None` otherwise).
 fn alphas(state: &AgentState<DeviceBuffer>) -> Result<Option<Vec<f64>>> {
     let Some(log_alpha) = &state.log_alpha else { return Ok(None) };
     Ok(Some(log_alpha.params.value.to_host::<f32>()?.into_iter().map(|x| (x as f64).exp()).collect()))

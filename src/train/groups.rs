@@ -76,8 +76,7 @@ fn batch_rows<'a>(batch: &'a Batch<Vec<f32>>, rows: &Range<usize>, seeds: usize)
     })
 }
 
-/// Each group's rows of `state`, the state of all seeds of `state_avals` (copied through the
-/// host).
+/// Each group's rows of `state`, the state of all seeds of `state_avals` (copied through the host).
 fn split(
     client: &Client,
     state: &AgentState<DeviceBuffer>,
@@ -91,12 +90,8 @@ fn split(
         let avals = state_avals.map_ref(&mut |a| rows_aval(a, rows));
         let mut parts = vec![];
         for (bytes, aval) in leaves.iter().zip(pytree::leaves(&avals)) {
-            let part = if aval.shape.is_empty() {
-                &bytes[..]
-            } else {
-                let row = bytes.len() / seeds;
-                &bytes[rows.start * row..rows.end * row]
-            };
+            let row = bytes.len() / seeds;
+            let part = if aval.shape.is_empty() { &bytes[..] } else { &bytes[rows.start * row..rows.end * row] };
             parts.push(client.buffer_from_bytes(aval, part)?);
         }
         states.push(pytree::rebuild(&avals, parts)?);
@@ -141,10 +136,6 @@ impl SeedGroups {
         self.groups.len()
     }
 
-    fn seeds(&self) -> usize {
-        self.groups.last().map_or(0, |g| g.rows.end)
-    }
-
     /// Gives every group its rows of `state`, the state of all seeds (copied through the host).
     pub fn load(&mut self, client: &Client, state: &AgentState<DeviceBuffer>) -> Result<()> {
         let all_rows: Vec<Range<usize>> = self.groups.iter().map(|g| g.rows.clone()).collect();
@@ -176,12 +167,12 @@ impl SeedGroups {
     /// batch of all seeds `batch` (`[S, B, ...]` per field): the packed metrics of all seeds,
     /// as the batched program's.
     pub fn update(&mut self, client: &Client, batch: &Batch<Vec<f32>>, n: u64) -> Result<PackedMetrics> {
-        let s = self.seeds();
+        let seeds = self.groups.last().map_or(0, |g| g.rows.end);
         let per_group: Vec<Result<PackedMetrics>> = std::thread::scope(|scope| {
             let handles: Vec<_> = self
                 .groups
                 .iter_mut()
-                .map(|g| scope.spawn(move || g.learner.update(client, batch_rows(batch, &g.rows, s), n)))
+                .map(|g| scope.spawn(move || g.learner.update(client, batch_rows(batch, &g.rows, seeds), n)))
                 .collect();
             handles.into_iter().map(|h| h.join().expect("a seed group's update thread panicked")).collect()
         });

@@ -182,14 +182,10 @@ impl Trainer {
         &self.best.records
     }
 
-    // ---- one env step for every seed
-
     fn select_actions(&mut self) -> Result<Vec<Vec<f32>>> {
-        let s = self.dims.seeds;
         let warmup = self.p.step < self.cfg.learning_starts;
-        let deterministic_actor = self.cfg.algo.is_deterministic();
         let mut actions: Vec<Vec<f32>> = if warmup {
-            (0..s)
+            (0..self.dims.seeds)
                 .map(|k| (0..self.dims.act).map(|_| self.p.action_rng[k].uniform(-1.0, 1.0) as f32).collect())
                 .collect()
         } else {
@@ -200,16 +196,14 @@ impl Trainer {
             for (k, a) in actions.iter().enumerate() {
                 if let Some(i) = a.iter().position(|x| !x.is_finite()) {
                     let obs = if self.obs[k].iter().all(|x| x.is_finite()) { "finite" } else { "non-finite" };
-                    bail!(
-                        "training diverged: {} seed {} at step {}: the actor's action[{i}] = {} is not finite (its observation is {obs})",
-                        self.cfg.algo, self.cfg.seeds[k], self.p.step, a[i]
-                    );
+                    let (algo, seed, step, x) = (self.cfg.algo, self.cfg.seeds[k], self.p.step, a[i]);
+                    bail!("training diverged: {algo} seed {seed} at step {step}: the actor's action[{i}] = {x} is not finite (its observation is {obs})");
                 }
             }
             actions
         };
         // SB3 adds the deterministic actors' exploration noise also to warm-up actions, then clips.
-        if deterministic_actor && self.cfg.action_noise > 0.0 {
+        if self.cfg.algo.is_deterministic() && self.cfg.action_noise > 0.0 {
             for (k, a) in actions.iter_mut().enumerate() {
                 for x in a.iter_mut() {
                     let n = self.p.action_rng[k].standard_normal() * self.cfg.action_noise;
@@ -242,14 +236,10 @@ impl Trainer {
                 })?;
                 self.last_returns[k] = Some(self.p.episode_return[k]);
                 self.p.episode_index[k] += 1;
-                self.p.episode_return[k] = 0.0;
-                self.p.episode_length[k] = 0;
+                (self.p.episode_return[k], self.p.episode_length[k]) = (0.0, 0);
                 self.p.episode_actions[k].clear();
-                self.obs[k] = self.envs.envs_mut()[k].reset(episode_seed(
-                    self.cfg.seeds[k],
-                    EpisodeKind::Train,
-                    self.p.episode_index[k],
-                ))?;
+                let seed = episode_seed(self.cfg.seeds[k], EpisodeKind::Train, self.p.episode_index[k]);
+                self.obs[k] = self.envs.envs_mut()[k].reset(seed)?;
             } else {
                 self.obs[k] = st.obs;
             }
@@ -318,12 +308,11 @@ impl Trainer {
     }
 
     fn log_training(&mut self, updates_per_s: f64, steps_per_s: f64) -> Result<()> {
-        let per_seed = self.last_update_metrics();
-        for (k, update) in per_seed.iter().enumerate() {
+        for (k, update) in self.last_update_metrics().into_iter().enumerate() {
             self.log.log(&MetricsRow {
                 step: self.p.step,
                 seed: self.cfg.seeds[k],
-                update: update.clone(),
+                update,
                 updates_per_s: Some(updates_per_s),
                 env_steps_per_s: Some(steps_per_s),
                 ..Default::default()
@@ -348,11 +337,9 @@ impl Trainer {
         let returns = run_episodes(&mut self.eval_envs, &self.space, episodes, reset_seed, |obs| {
             act(client, exe, actor, obs, &zero_key)
         })?;
-        let mut out = vec![];
-        for (r, &seed) in returns.iter().zip(&self.cfg.seeds) {
-            let (m, sd) = mean_std(r);
-            self.log.log_eval(&EvalRow { step: self.p.step, seed, mean_return: m, std_return: sd, episodes })?;
-            out.push((m, sd));
+        let out: Vec<(f64, f64)> = returns.iter().map(|r| mean_std(r)).collect();
+        for (&(mean_return, std_return), &seed) in out.iter().zip(seeds) {
+            self.log.log_eval(&EvalRow { step: self.p.step, seed, mean_return, std_return, episodes })?;
         }
         if self.best.observe(seeds, self.p.step, &out, actor)? {
             self.best.write(&self.cfg, &self.dir)?;
@@ -381,10 +368,8 @@ impl Trainer {
         self.loop_start = Some(Instant::now());
         let stop = stop.min(total);
         if self.progress_bar {
-            let groups = match self.seed_groups() {
-                1 => String::new(),
-                g => format!(", updated in {g} seed groups"),
-            };
+            let g = self.seed_groups();
+            let groups = if g == 1 { String::new() } else { format!(", updated in {g} seed groups") };
             eprintln!(
                 "{} on {} ({} seed(s){groups}): {} programs compiled in {:.2} s",
                 self.cfg.algo, self.cfg.env, self.dims.seeds, self.startup_compiles, self.programs.compile_s
@@ -394,27 +379,24 @@ impl Trainer {
         let mut bar = bar::Bar::new(mode, bar::Schedule::of(&self.cfg), self.p.step, self.p.n_updates, self.dims.seeds);
         let updates_at_start = self.p.n_updates;
         let mut last = (Instant::now(), self.p.step, self.p.n_updates);
-        let mut interrupted = false;
         let mut signal = None;
-        loop {
+        let interrupted = loop {
             // A checkpoint written inside an update phase owes the rest of it: that comes
             // first, then the schedule of its step, as the uninterrupted run had them.
             let mid_phase = self.p.n_updates < updates_due_by(&self.cfg, self.p.step);
             if !mid_phase && self.p.step >= total {
-                break;
+                break false;
             }
             signal = signals::pending();
             if signal.is_some() || (!mid_phase && self.p.step >= stop) {
-                interrupted = true;
-                break;
+                break true;
             }
             if !mid_phase {
                 self.env_step()?;
             }
             signal = self.run_owed_updates()?;
             if signal.is_some() {
-                interrupted = true;
-                break;
+                break true;
             }
             let t = self.p.step;
             if self.cfg.log_every > 0 && t.is_multiple_of(self.cfg.log_every) && self.p.n_updates > 0 {
@@ -432,24 +414,17 @@ impl Trainer {
             if self.cfg.bias_every > 0 && t.is_multiple_of(self.cfg.bias_every) {
                 let started = Instant::now();
                 let r = self.evaluate_bias()?;
-                bar.bias(
-                    t,
-                    r.iter().map(|e| (e.row.mean_bias, e.row.mean_normalised_bias)).collect(),
-                    started.elapsed(),
-                );
+                let means = r.iter().map(|e| (e.row.mean_bias, e.row.mean_normalised_bias)).collect();
+                bar.bias(t, means, started.elapsed());
             }
             if self.cfg.checkpoint_every > 0 && t.is_multiple_of(self.cfg.checkpoint_every) && t < total {
                 self.save_checkpoint()?;
             }
             bar.tick(t, self.p.n_updates, &self.last_returns);
-        }
-        bar.finish();
-        let final_eval = if interrupted {
-            vec![]
-        } else {
-            let r = self.evaluate(self.cfg.eval_episodes)?;
-            self.cfg.seeds.iter().zip(r).map(|(&s, (m, sd))| (s, m, sd)).collect()
         };
+        bar.finish();
+        let r = if interrupted { vec![] } else { self.evaluate(self.cfg.eval_episodes)? };
+        let final_eval = self.cfg.seeds.iter().zip(r).map(|(&s, (m, sd))| (s, m, sd)).collect();
         // Stopped before the first step or update of this session: the checkpoint (if any)
         // already holds this state, and a run without one resumes from step 0.
         if !interrupted || self.p.step > start || self.p.n_updates > updates_at_start {

@@ -13,7 +13,7 @@ use crate::config::TrainConfig;
 use crate::episodes::{episode_seed, unscale, EpisodeKind};
 use crate::metrics::RunLog;
 use crate::replay::MultiReplay;
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, ensure, Context, Result};
 use envs::{Env, VecEnv};
 use graphs::pjrt::Client;
 use graphs::pytree;
@@ -73,9 +73,7 @@ impl Trainer {
     pub fn resume(dir: &Path, steps: Option<u64>) -> Result<Trainer> {
         let (run_cfg_path, path) = (dir.join("config.toml"), dir.join("checkpoints").join("latest.safetensors"));
         let (d, cfg_path, ck_path) = (dir.display(), run_cfg_path.display(), path.display());
-        if !run_cfg_path.is_file() {
-            bail!("cannot resume {d}: it holds no run ({cfg_path} is missing)");
-        }
+        ensure!(run_cfg_path.is_file(), "cannot resume {d}: it holds no run ({cfg_path} is missing)");
         let lock = rundir::lock(dir)?;
         remove_stale_temp_files(dir)?;
         let text = std::fs::read_to_string(&run_cfg_path)
@@ -101,10 +99,8 @@ impl Trainer {
         // before the next checkpoint carries it.
         let diffs = rundir::config_differences(&cfg, &run_cfg, &["steps"]);
         if !diffs.is_empty() {
-            bail!(
-                "{ck_path} does not belong to the run in {d}: its config differs from {cfg_path}:\n  {}",
-                diffs.join("\n  ")
-            );
+            let diffs = diffs.join("\n  ");
+            bail!("{ck_path} does not belong to the run in {d}: its config differs from {cfg_path}:\n  {diffs}");
         }
         let step = ck.step()?;
         // A stop signal inside an update phase checkpoints the step with part of its updates:
@@ -114,10 +110,7 @@ impl Trainer {
         let target = steps.unwrap_or(run_cfg.steps);
         let finished = was_finished && target == step;
         if target < step || (target == step && !was_finished && !mid_phase) {
-            let given = match steps {
-                Some(s) => format!("--steps {s}"),
-                None => format!("steps = {target} in {cfg_path}"),
-            };
+            let given = steps.map_or_else(|| format!("steps = {target} in {cfg_path}"), |s| format!("--steps {s}"));
             bail!("cannot resume {d}: {given} is not above the run's current step {step} (its checkpoint {ck_path})");
         }
         cfg.steps = target;
@@ -182,7 +175,6 @@ impl Trainer {
             Some(ck) => MultiReplay::from_tensors(ck, dims.seeds, cfg.buffer_size, dims.obs, dims.act)?,
             None => MultiReplay::new(&cfg.seeds, cfg.buffer_size, dims.obs, dims.act),
         };
-        let batch = Batch::zeros(dims);
         let s = dims.seeds;
         let p = Progress::new(&cfg.seeds);
         let sessions = Sessions::new(SessionRecord::of_this_process(&client, &matmuls, cfg.matmul_precision));
@@ -199,7 +191,7 @@ impl Trainer {
             bias: None,
             space,
             replay,
-            batch,
+            batch: Batch::zeros(dims),
             obs: vec![],
             p,
             last_metrics: [None, None],
@@ -230,8 +222,6 @@ impl Trainer {
         Ok(t)
     }
 
-    // ---- checkpoints
-
     /// Write `checkpoints/latest.safetensors` (device state, replay, host progress, best actors)
     /// atomically, then its `loop_usage.json`.
     pub fn save_checkpoint(&self) -> Result<()> {
@@ -250,14 +240,8 @@ impl Trainer {
         crate::atomic::write_atomic(&self.dir.join("checkpoints").join(LOOP_USAGE), usage.to_string().as_bytes())
     }
 
-    /// The loop seconds `checkpoints/loop_usage.json` records for the checkpoint at `step`:
-    /// `None` for a file of another step (a kill between the two writes), none (older runs) or a
-    /// figure no loop time can be.
-    fn loop_wall_at_checkpoint(&self, step: u64) -> Option<f64> {
-        self.loop_usage_at(step)?["loop_wall_s"].as_f64().and_then(super::summary::plausible_wall_s)
-    }
-
-    /// `checkpoints/loop_usage.json` if it was written with the checkpoint at `step`.
+    /// `checkpoints/loop_usage.json` if it was written with the checkpoint at `step`: `None` for
+    /// a file of another step (a kill between the two writes) or none (older runs).
     fn loop_usage_at(&self, step: u64) -> Option<serde_json::Value> {
         let text = std::fs::read_to_string(self.dir.join("checkpoints").join(LOOP_USAGE)).ok()?;
         let usage: serde_json::Value = serde_json::from_str(&text).ok()?;
@@ -277,14 +261,14 @@ impl Trainer {
         self.updater.load(&self.client, state)?;
         self.p = Progress::from_checkpoint(ck, self.dims.seeds, self.dims.act)?;
         // The loop's time up to this checkpoint, which a session killed after it never wrote
-        // to summary.json; without the file (older runs) summary.json's figure stands.
-        if let Some(wall) = self.loop_wall_at_checkpoint(self.p.step) {
+        // to summary.json; without the file (older runs), or with a figure no loop time can be,
+        // summary.json's figure stands.
+        let usage = self.loop_usage_at(self.p.step).unwrap_or_default();
+        if let Some(wall) = usage["loop_wall_s"].as_f64().and_then(super::summary::plausible_wall_s) {
             self.loop_wall_s = wall;
         }
-        let recorded = self
-            .loop_usage_at(self.p.step)
-            .and_then(|u| serde_json::from_value(u["sessions"].clone()).ok())
-            .unwrap_or_else(|| super::summary::read(&self.dir).map(|s| s.sessions).unwrap_or_default());
+        let recorded = serde_json::from_value(usage["sessions"].clone())
+            .unwrap_or_else(|_| super::summary::read(&self.dir).map(|s| s.sessions).unwrap_or_default());
         self.sessions.resume_at(&self.dir, self.p.step, recorded);
         let gym = envs::gym::is_gym_id(&self.cfg.env);
         for k in 0..self.dims.seeds {

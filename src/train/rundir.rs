@@ -1,20 +1,19 @@
 //! The run directory as a resource that one trainer owns: an exclusive lock for the whole of a
-//! `train` or `--resume`, removal of the temporary files a killed writer left, atomic writes of
-//! the small files (`config.toml`, `summary.json`, rewritten logs), and the check that a
-//! checkpoint belongs to the run's `config.toml`.
+//! `train` or `--resume`, removal of the temporary files a killed writer left, atomic writes of the
+//! small files (`config.toml`, `summary.json`, rewritten logs), and the check that a checkpoint
+//! belongs to the run's `config.toml`.
 //!
 //! The lock is `flock(2)` on the run directory itself and on `RUN_DIR/.lock` (through
-//! `File::try_lock`): the kernel releases both when the process dies, however it dies, so a
-//! stale lock can not outlive its trainer. The directory's lock is the one a removed or replaced
-//! `.lock` cannot sidestep; the file's is the documented contract for other tools, and the lock
-//! where a filesystem has no locks on directories (NFS emulates flock with POSIX locks, which a
-//! directory opened read-only cannot take). `eval`
-//! and `export` read checkpoints without it (checkpoints are replaced by rename, never rewritten
-//! in place). Every temporary file is named `.NAME.tmpPID` next to its target, so whoever holds
-//! the lock knows that any such file is a leftover.
+//! `File::try_lock`): the kernel releases both when the process dies, however it dies, so a stale
+//! lock can not outlive its trainer. The directory's lock is the one a removed or replaced `.lock`
+//! cannot sidestep; the file's is the documented contract for other tools, and the lock where a
+//! filesystem has no locks on directories (NFS emulates flock with POSIX locks, which a directory
+//! opened read-only cannot take). `eval` and `export` read checkpoints without it (checkpoints are
+//! replaced by rename, never rewritten in place). Every temporary file is named `.NAME.tmpPID` next
+//! to its target, so whoever holds the lock knows that any such file is a leftover.
 //!
-//! Not here: the log formats (`metrics.rs`), the checkpoint format (`checkpoint.rs`). Next to
-//! read: `signals.rs`.
+//! Not here: the log formats (`metrics.rs`), the checkpoint format (`checkpoint.rs`). Next to read:
+//! `signals.rs`.
 
 use crate::config::{TrainConfig, FIELD_NAMES};
 use crate::metrics::RunLog;
@@ -82,10 +81,8 @@ pub fn is_locked(dir: &Path) -> Result<bool> {
         Err(TryLockError::Error(e)) => Err(e).with_context(|| format!("cannot test the lock {}", what.display())),
     };
     // A filesystem without locks on directories answers with an error: the file's lock decides.
-    if let Ok(d) = File::open(dir) {
-        if let Ok(true) = held(&d, dir) {
-            return Ok(true);
-        }
+    if File::open(dir).is_ok_and(|d| matches!(held(&d, dir), Ok(true))) {
+        return Ok(true);
     }
     let path = dir.join(LOCK_FILE);
     match File::open(&path) {
@@ -104,11 +101,8 @@ pub fn lock(dir: &Path) -> Result<RunDirLock> {
             .ok()
             .and_then(|s| s.trim().parse::<u32>().ok())
             .map_or(String::new(), |pid| format!(" (process {pid})"));
-        InUse(format!(
-            "{} is in use by another trainer{holder}: {} is locked; wait for it to finish or stop it (a directory is trained by one process at a time)",
-            dir.display(),
-            path.display()
-        ))
+        let (d, p) = (dir.display(), path.display());
+        InUse(format!("{d} is in use by another trainer{holder}: {p} is locked; wait for it to finish or stop it (a directory is trained by one process at a time)"))
     };
     let dir_file = File::open(dir).with_context(|| format!("cannot open the run directory {}", dir.display()))?;
     let dir_lock = match try_lock_for_a_moment(&dir_file) {
@@ -144,27 +138,14 @@ fn is_temp_name(name: &str) -> bool {
     ours || name.ends_with(".resume.tmp")
 }
 
-/// Removes the temporary files in `dir`, `dir/checkpoints` and the seed directories of
-/// `dir/tb` (call it under the lock: then no writer is alive to own them). Returns what it
-/// removed.
+/// Removes the temporary files in `dir`, `dir/checkpoints` and the seed directories of `dir/tb`
+/// (call it under the lock: then no writer is alive to own them). Returns what it removed.
 pub fn remove_stale_temp_files(dir: &Path) -> Result<Vec<PathBuf>> {
     let mut removed = vec![];
-    let tb = dir.join(TB_DIR);
-    let seed_dirs = match std::fs::read_dir(&tb) {
-        Ok(entries) => entries
-            .filter_map(|e| e.ok())
-            .filter(|e| e.file_type().is_ok_and(|t| t.is_dir()))
-            .map(|e| e.path())
-            .collect(),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => vec![],
-        Err(e) => return Err(e).with_context(|| format!("cannot list {}", tb.display())),
-    };
+    let tb = read_dir_if_any(&dir.join(TB_DIR))?.into_iter().flatten().filter_map(|e| e.ok());
+    let seed_dirs: Vec<PathBuf> = tb.filter(|e| e.file_type().is_ok_and(|t| t.is_dir())).map(|e| e.path()).collect();
     for d in [dir.to_path_buf(), dir.join("checkpoints")].into_iter().chain(seed_dirs) {
-        let entries = match std::fs::read_dir(&d) {
-            Ok(e) => e,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => continue,
-            Err(e) => return Err(e).with_context(|| format!("cannot list {}", d.display())),
-        };
+        let Some(entries) = read_dir_if_any(&d)? else { continue };
         for entry in entries {
             let entry = entry.with_context(|| format!("cannot list {}", d.display()))?;
             let is_file = entry.file_type().is_ok_and(|t| t.is_file());
@@ -177,6 +158,15 @@ pub fn remove_stale_temp_files(dir: &Path) -> Result<Vec<PathBuf>> {
         }
     }
     Ok(removed)
+}
+
+/// The entries of the directory `d`, `None` where it does not exist.
+fn read_dir_if_any(d: &Path) -> Result<Option<std::fs::ReadDir>> {
+    match std::fs::read_dir(d) {
+        Ok(entries) => Ok(Some(entries)),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(e) => Err(e).with_context(|| format!("cannot list {}", d.display())),
+    }
 }
 
 /// Whether `dir` is a run directory: it holds `config.toml` and the lock file or an output
@@ -208,8 +198,7 @@ pub fn run_owning(path: &Path) -> Option<PathBuf> {
     let inside = path.strip_prefix(run).ok()?;
     let first = inside.components().next().map(|c| c.as_os_str().to_string_lossy().into_owned());
     let owned = match first.as_deref() {
-        None => true,
-        Some("checkpoints") | Some(TB_DIR) => true,
+        None | Some("checkpoints") | Some(TB_DIR) => true,
         Some(name) => {
             inside.components().count() == 1
                 && (name == "config.toml" || name == LOCK_FILE || OUTPUTS.contains(&name) || is_temp_name(name))
