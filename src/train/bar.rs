@@ -443,7 +443,8 @@ impl Bar {
         self.last_draw = None;
     }
 
-    /// A bias evaluation at `step` that took `took`: each seed's (mean bias, mean normalised bias).
+    /// A bias evaluation at `step` that took `took`: each seed's (mean bias, mean normalised
+    /// bias).
     pub fn bias(&mut self, step: u64, bias: Vec<(f64, f64)>, took: Duration) {
         self.snapshot.bias = Some((step, bias));
         self.eta.evaluated(took, true);

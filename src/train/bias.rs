@@ -393,7 +393,8 @@ impl Trainer {
     }
 }
 
-/// The temperature of every seed of `state`, exp(log_alpha) (SAC/TQC families; `None` otherwise).
+/// The temperature of every seed of `state`, exp(log_alpha) (SAC/TQC families; `None`
+/// otherwise).
 fn alphas(state: &AgentState<DeviceBuffer>) -> Result<Option<Vec<f64>>> {
     let Some(log_alpha) = &state.log_alpha else { return Ok(None) };
     Ok(Some(log_alpha.params.value.to_host::<f32>()?.into_iter().map(|x| (x as f64).exp()).collect()))

@@ -76,7 +76,8 @@ fn batch_rows<'a>(batch: &'a Batch<Vec<f32>>, rows: &Range<usize>, seeds: usize)
     })
 }
 
-/// Each group's rows of `state`, the state of all seeds of `state_avals` (copied through the host).
+/// Each group's rows of `state`, the state of all seeds of `state_avals` (copied through the
+/// host).
 fn split(
     client: &Client,
     state: &AgentState<DeviceBuffer>,

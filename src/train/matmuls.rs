@@ -52,8 +52,9 @@ impl Matmuls {
         m
     }
 
-    /// The settings of `cfg` given what the probe found: the decision alone, so that every branch
-    /// is tested on any CPU. The probe runs only for `onednn`: a run on XLA's dot reads none of it.
+    /// The settings of `cfg` given what the probe found: the decision alone, so that every
+    /// branch is tested on any CPU.
+    /// The probe runs only for `onednn`: a run on XLA's dot reads none of it.
     fn choose(cfg: &TrainConfig, probe: impl FnOnce() -> Probe) -> Matmuls {
         let precision = cfg.matmul_precision;
         let keep = |backend, note| Matmuls { precision, backend, note };

@@ -1,8 +1,9 @@
-//! The metrics an update program returns, copied to the host as `[n + 1, S]`: one row per metric it
-//! computes (in [`UpdateMetrics::COLUMNS`] order; `present` says which columns have a row), then
-//! the parameters' row, 1.0 for a seed whose updated parameters are all finite. The batched program
-//! and each seed group return this layout for their seeds (`programs.rs`), and the groups' join
-//! into the one of all seeds ([`PackedMetrics::join`]); this is its one reader.
+//! The metrics an update program returns, copied to the host as `[n + 1, S]`: one row per
+//! metric it computes (in [`UpdateMetrics::COLUMNS`] order; `present` says which columns have
+//! a row), then the parameters' row, 1.0 for a seed whose updated parameters are all finite.
+//! The batched program and each seed group return this layout for their seeds (`programs.rs`),
+//! and the groups' join into the one of all seeds ([`PackedMetrics::join`]); this is its one
+//! reader.
 
 use crate::agents::UpdateMetrics;
 use std::sync::Arc;

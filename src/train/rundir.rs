@@ -1,19 +1,20 @@
 //! The run directory as a resource that one trainer owns: an exclusive lock for the whole of a
-//! `train` or `--resume`, removal of the temporary files a killed writer left, atomic writes of the
-//! small files (`config.toml`, `summary.json`, rewritten logs), and the check that a checkpoint
-//! belongs to the run's `config.toml`.
+//! `train` or `--resume`, removal of the temporary files a killed writer left, atomic writes of
+//! the small files (`config.toml`, `summary.json`, rewritten logs), and the check that a
+//! checkpoint belongs to the run's `config.toml`.
 //!
 //! The lock is `flock(2)` on the run directory itself and on `RUN_DIR/.lock` (through
-//! `File::try_lock`): the kernel releases both when the process dies, however it dies, so a stale
-//! lock can not outlive its trainer. The directory's lock is the one a removed or replaced `.lock`
-//! cannot sidestep; the file's is the documented contract for other tools, and the lock where a
-//! filesystem has no locks on directories (NFS emulates flock with POSIX locks, which a directory
-//! opened read-only cannot take). `eval` and `export` read checkpoints without it (checkpoints are
-//! replaced by rename, never rewritten in place). Every temporary file is named `.NAME.tmpPID` next
-//! to its target, so whoever holds the lock knows that any such file is a leftover.
+//! `File::try_lock`): the kernel releases both when the process dies, however it dies, so a
+//! stale lock can not outlive its trainer. The directory's lock is the one a removed or replaced
+//! `.lock` cannot sidestep; the file's is the documented contract for other tools, and the lock
+//! where a filesystem has no locks on directories (NFS emulates flock with POSIX locks, which a
+//! directory opened read-only cannot take). `eval`
+//! and `export` read checkpoints without it (checkpoints are replaced by rename, never rewritten
+//! in place). Every temporary file is named `.NAME.tmpPID` next to its target, so whoever holds
+//! the lock knows that any such file is a leftover.
 //!
-//! Not here: the log formats (`metrics.rs`), the checkpoint format (`checkpoint.rs`). Next to read:
-//! `signals.rs`.
+//! Not here: the log formats (`metrics.rs`), the checkpoint format (`checkpoint.rs`). Next to
+//! read: `signals.rs`.
 
 use crate::config::{TrainConfig, FIELD_NAMES};
 use crate::metrics::RunLog;
@@ -138,8 +139,9 @@ fn is_temp_name(name: &str) -> bool {
     ours || name.ends_with(".resume.tmp")
 }
 
-/// Removes the temporary files in `dir`, `dir/checkpoints` and the seed directories of `dir/tb`
-/// (call it under the lock: then no writer is alive to own them). Returns what it removed.
+/// Removes the temporary files in `dir`, `dir/checkpoints` and the seed directories of
+/// `dir/tb` (call it under the lock: then no writer is alive to own them). Returns what it
+/// removed.
 pub fn remove_stale_temp_files(dir: &Path) -> Result<Vec<PathBuf>> {
     let mut removed = vec![];
     let tb = read_dir_if_any(&dir.join(TB_DIR))?.into_iter().flatten().filter_map(|e| e.ok());

@@ -82,9 +82,10 @@ impl Updater {
         }
     }
 
-    /// Gradient update `n` (1-based: it picks the critic-only variant of delayed actor updates) of
-    /// every seed on the host batch `batch` (`[S, B, ...]` per field); its packed metrics, already
-    /// on the host. The copy waits for the update, which the next act waits for anyway.
+    /// Gradient update `n` (1-based: it picks the critic-only variant of delayed actor updates)
+    /// of every seed on the host batch `batch` (`[S, B, ...]` per field); its packed metrics,
+    /// already on the host. The copy waits for the update, which the next act waits for
+    /// anyway.
     pub fn update(&mut self, client: &Client, batch: &Batch<Vec<f32>>, n: u64) -> Result<PackedMetrics> {
         match self {
             Updater::Batched { learner, .. } => learner.update(client, batch.map(|host| &host[..]), n),
