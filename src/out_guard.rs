@@ -96,7 +96,11 @@ impl Output<'_> {
         let id = stat.as_ref().map(|s| (s.dev(), s.ino()));
         for (input_flag, input) in self.inputs {
             if std::fs::metadata(input).is_ok_and(|b| id == Some((b.dev(), b.ino()))) {
-                bail!("{shown} is the {input_flag} file {}, which this command reads: writing it would destroy its input; choose another path", input.display());
+                bail!(
+                    "{shown} is the {input_flag} file {}, which this command reads: \
+                     writing it would destroy its input; choose another path",
+                    input.display()
+                );
             }
         }
         let parent = crate::atomic::parent_dir(&target);

@@ -213,7 +213,12 @@ pub fn open_plan(plan_dir: &Path, expect_plan: Option<&str>) -> Result<Plan> {
     signals::install().context("cannot install the SIGINT/SIGTERM/SIGUSR1 handlers")?;
     let plan = Plan::read(plan_dir)?;
     if let Some(id) = expect_plan.filter(|id| *id != plan.id) {
-        bail!("{} now holds plan {}, not {id}, the plan this task was submitted with (it was replaced): refusing to run its rows; submit the new plan's scripts instead", plan_dir.display(), plan.id);
+        bail!(
+            "{} now holds plan {}, not {id}, the plan this task was submitted with (it was replaced): \
+             refusing to run its rows; submit the new plan's scripts instead",
+            plan_dir.display(),
+            plan.id
+        );
     }
     Ok(plan)
 }

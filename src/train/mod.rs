@@ -197,7 +197,10 @@ impl Trainer {
                 if let Some(i) = a.iter().position(|x| !x.is_finite()) {
                     let obs = if self.obs[k].iter().all(|x| x.is_finite()) { "finite" } else { "non-finite" };
                     let (algo, seed, step, x) = (self.cfg.algo, self.cfg.seeds[k], self.p.step, a[i]);
-                    bail!("training diverged: {algo} seed {seed} at step {step}: the actor's action[{i}] = {x} is not finite (its observation is {obs})");
+                    bail!(
+                        "training diverged: {algo} seed {seed} at step {step}: \
+                         the actor's action[{i}] = {x} is not finite (its observation is {obs})"
+                    );
                 }
             }
             actions

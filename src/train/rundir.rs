@@ -103,7 +103,10 @@ pub fn lock(dir: &Path) -> Result<RunDirLock> {
             .and_then(|s| s.trim().parse::<u32>().ok())
             .map_or(String::new(), |pid| format!(" (process {pid})"));
         let (d, p) = (dir.display(), path.display());
-        InUse(format!("{d} is in use by another trainer{holder}: {p} is locked; wait for it to finish or stop it (a directory is trained by one process at a time)"))
+        InUse(format!(
+            "{d} is in use by another trainer{holder}: {p} is locked; \
+         wait for it to finish or stop it (a directory is trained by one process at a time)"
+        ))
     };
     let dir_file = File::open(dir).with_context(|| format!("cannot open the run directory {}", dir.display()))?;
     let dir_lock = match try_lock_for_a_moment(&dir_file) {
