@@ -12,6 +12,7 @@
 //! - [`report`]: `moderate report`: the paper's tables and figures from runs, with interval estimates.
 //! - [`atomic`]: atomic file replacement, used by every writer of a whole file.
 //! - [`output`]: the commands' standard output, which ends quietly when its reader goes away.
+//! - [`out_guard`]: the one check of every file a command writes: never a run's file or an input.
 //! - [`agents`]: the nine algorithms (one file per family), the moderate target, the typed state.
 //! - [`bench`]: `moderate bench`: the array library, the training loop, seed groups, XLA:CPU backends.
 //! - [`episodes`]: episodes of a fixed policy: reset seeds, the action map, the shared episode runner.
@@ -19,6 +20,7 @@
 //! - [`export`]: `moderate export`: a trained actor out of a checkpoint, written as a file.
 //! - [`onnx`]: `moderate export --format onnx`: one seed's deterministic policy as an ONNX model.
 //! - [`policy`]: an exported actor as a plain-Rust policy on the host (`ndarray`, no XLA).
+//! - [`trained_actor`]: one seed's actor out of a checkpoint or best-actors file, as its type.
 //! - [`sweep`]: `moderate sweep`: the paper's studies as plans of runs, here or as Slurm job arrays.
 //! - [`tensorboard`]: TensorBoard event files, one directory per seed, fed the CSVs' rows.
 //! - [`train`]: the one host training loop: programs, run directory, resume, seed groups, bias.
