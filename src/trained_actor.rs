@@ -1,8 +1,8 @@
 //! One seed's trained actor out of a checkpoint or a best-actors file, as its type
-//! ([`agents::Actor`] of host tensors without the seed axis): what `moderate eval --checkpoint`
+//! ([`Actor`](crate::agents::Actor) of host tensors without the seed axis): what `moderate eval --checkpoint`
 //! compiles and `moderate export` writes.
 
-use crate::agents::{self, Actor};
+use crate::agents::Actor;
 use crate::checkpoint::Checkpoint;
 use crate::config::TrainConfig;
 use crate::train::best::{read_record, BestRecord};
@@ -52,7 +52,7 @@ pub fn load_actor(path: &Path, seed: Option<u64>) -> Result<TrainedActor> {
         bail!("{}: no actor tensors (state.actor.*) in this checkpoint", path.display());
     }
     let origin = || format!("{}: the actor of seed {seed}", path.display());
-    let actor = Actor::take(&mut tensors, "", agents::Layout::of(&cfg).deterministic_actor).with_context(origin)?;
+    let actor = Actor::take(&mut tensors, "", cfg.algo.is_deterministic()).with_context(origin)?;
     if let Some(extra) = tensors.names().next() {
         bail!("{} has a tensor `actor.{extra}` that {}'s actor does not use", origin(), cfg.algo);
     }

@@ -2,7 +2,7 @@
 //! Gaussian, Adam and Polyak steps on the typed state (`state.rs`), and small shape helpers. Everything
 //! carries the leading seed axis S: weights `[S, in, out]`, activations `[S, B, features]`.
 
-use super::state::{Actor, AdamState, AgentState, GaussianActor, Layout, LogAlpha, MlpNet, Net};
+use super::state::{Actor, AdamState, AgentState, GaussianActor, LogAlpha, MlpNet, Net};
 use super::{Dims, UpdateMetrics};
 use crate::config::TrainConfig;
 use graphs::nn::{dense, Dense, Mlp};
@@ -229,7 +229,7 @@ pub fn init_stochastic(key: &Tensor, dims: Dims, cfg: &TrainConfig, critic_outpu
         actor_target: None,
         critics,
         critic_targets,
-        protester: Layout::of(cfg).protester.then(|| init_protester(&k[n_critics + 1], dims.obs, critic_hidden)),
+        protester: cfg.algo.is_moderate().then(|| init_protester(&k[n_critics + 1], dims.obs, critic_hidden)),
         log_alpha: Some(new_net(LogAlpha { value: log_alpha })),
         rng: k[n_critics + 2].clone(),
     }

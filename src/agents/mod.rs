@@ -33,7 +33,7 @@ mod update_metrics;
 
 use crate::config::{Family, TrainConfig};
 use graphs::{Aval, DType, Tensor};
-pub use state::{Actor, AgentState, Layout};
+pub use state::{Actor, AgentState};
 pub use update_metrics::UpdateMetrics;
 
 /// Sizes every graph of an agent is traced for.
@@ -149,8 +149,6 @@ impl Noise<'_> {
 
 /// The functions an algorithm supplies to the training loop.
 pub trait Agent {
-    /// The parts of this agent's state.
-    fn layout(&self) -> Layout;
     /// The whole initial state from a key `[S, 2]`.
     fn init(&self, key: &Tensor) -> AgentState<Tensor>;
     /// One gradient step: the next state and the step's metrics (`[S]` each), its random

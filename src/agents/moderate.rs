@@ -49,7 +49,7 @@ pub fn protester_value(protester: &Mlp<Tensor>, obs: &Tensor) -> Tensor {
     squeeze_last(&protester.apply(obs))
 }
 
-/// The protester of a moderate variant's state: `Layout` puts one in exactly when the config
+/// The protester of a moderate variant's state: `init` puts one in exactly when the config
 /// (and so `Moderate::of`) makes the algorithm moderate.
 fn protester_of(state: &AgentState<Tensor>) -> &MlpNet<Tensor> {
     state.protester.as_ref().expect("a moderate variant's layout has a protester")

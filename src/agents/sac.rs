@@ -19,7 +19,7 @@
 
 use super::common::*;
 use super::moderate::{self, Moderate};
-use super::state::{Actor, AgentState, Layout};
+use super::state::{Actor, AgentState};
 use super::{Agent, Batch, Dims, Noise, UpdateMetrics};
 use crate::config::TrainConfig;
 use graphs::Tensor;
@@ -42,10 +42,6 @@ impl Sac {
 }
 
 impl Agent for Sac {
-    fn layout(&self) -> Layout {
-        Layout::of(&self.cfg)
-    }
-
     // ---- NETWORKS: the Gaussian actor and the critics of common.rs, log-alpha, the protester.
 
     fn init(&self, key: &Tensor) -> AgentState<Tensor> {

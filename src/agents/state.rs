@@ -10,34 +10,10 @@
 //! leaf's dotted name (the checkpoint key without `state.`); a resume reads a checkpoint's
 //! leaves by the names of the state its programs were compiled for (`train/open.rs`).
 
-use crate::config::{Family, TrainConfig};
 use anyhow::Result;
 use graphs::nn::{Dense, Mlp};
 use graphs::pytree::{self, join, Pytree};
 use graphs::Tree;
-
-/// Which parts an agent's state has.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Layout {
-    /// Online critics (each with a target copy).
-    pub n_critics: usize,
-    /// A deterministic actor with a target copy (DDPG / TD3 families); otherwise the
-    /// tanh-Gaussian actor of SAC / TQC, without a target, plus the temperature.
-    pub deterministic_actor: bool,
-    /// The protester V_psi (the moderate variants).
-    pub protester: bool,
-}
-
-impl Layout {
-    /// The layout of `cfg.algo`.
-    pub fn of(cfg: &TrainConfig) -> Layout {
-        Layout {
-            n_critics: cfg.n_critics,
-            deterministic_actor: matches!(cfg.algo.family(), Family::Ddpg | Family::Td3),
-            protester: cfg.algo.is_moderate(),
-        }
-    }
-}
 
 // ---- networks
 
@@ -68,7 +44,7 @@ pub enum Actor<T> {
 graphs::pytree_enum!(Actor { Deterministic, Gaussian });
 
 impl<T> Actor<T> {
-    /// The deterministic actor's layers. Panics on a Gaussian actor: the [`Layout`] that built
+    /// The deterministic actor's layers. Panics on a Gaussian actor: the algorithm that built
     /// the state fixes the kind, so asking for the other is a bug.
     pub fn deterministic(&self) -> &Mlp<T> {
         match self {

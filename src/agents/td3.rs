@@ -18,7 +18,7 @@
 
 use super::common::*;
 use super::moderate::{self, Moderate};
-use super::state::{Actor, AgentState, Layout};
+use super::state::{Actor, AgentState};
 use super::{Agent, Batch, Dims, Noise, UpdateMetrics};
 use crate::config::TrainConfig;
 use graphs::nn::Mlp;
@@ -42,10 +42,6 @@ impl Td3 {
 }
 
 impl Agent for Td3 {
-    fn layout(&self) -> Layout {
-        Layout::of(&self.cfg)
-    }
-
     // ---- NETWORKS: the deterministic actor and the critics of common.rs, each with a target
     // copy; the protester.
 

@@ -18,7 +18,7 @@
 
 use super::common::*;
 use super::moderate::{self, Moderate};
-use super::state::{Actor, AgentState, Layout};
+use super::state::{Actor, AgentState};
 use super::{Agent, Batch, Dims, Noise, UpdateMetrics};
 use crate::config::TrainConfig;
 use graphs::nn::Mlp;
@@ -86,10 +86,6 @@ pub fn quantile_huber_loss_masked(current: &Tensor, target: &Tensor, mask: &Tens
 }
 
 impl Agent for Tqc {
-    fn layout(&self) -> Layout {
-        Layout::of(&self.cfg)
-    }
-
     // ---- NETWORKS: the Gaussian actor of common.rs, N critics of M atoms, log-alpha, the
     // protester.
 
