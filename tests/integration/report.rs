@@ -435,10 +435,10 @@ fn summary_records_wall_time_and_peak_rss_across_a_resume() {
     assert!(wall3 > killed, "{wall2} -> {wall3} s: the resume dropped the killed session's {killed} s");
 }
 
-/// The study reports under results/ whose notes are checked, each rebuilt from its `runs/`.
-/// Each committed study and the inputs of its report, below `results/`: its kept run logs, and
-/// for the protester ablation the reduced-50k cells it sits beside; then the report's other
-/// flags (decisive-200k's probabilities during training, which its note quotes).
+/// Each committed study whose note is checked, the inputs of its report below `results/` (its
+/// kept run logs, and for the protester ablation the reduced-50k cells it sits beside), then
+/// the report's other flags (decisive-200k's probabilities during training, which its note
+/// quotes).
 const COMMITTED_STUDIES: &[(&str, &[&str], &[&str])] = &[
     ("reduced-50k", &["reduced-50k/runs"], &[]),
     ("decisive-200k", &["decisive-200k/runs"], &["--improvement-at", "50000,100000"]),
@@ -466,7 +466,7 @@ fn the_committed_notes_pass_the_check_against_their_reports() {
             .arg("report")
             .args(inputs.iter().map(|input| format!("{root}/results/{input}")))
             .args(*flags)
-            // A study in progress keeps the logs of its unfinished runs too (decisive-200k).
+            // A study in progress keeps the logs of its unfinished runs too: only finished runs count.
             .arg("--finished-only")
             .arg("--out")
             .arg(out.path())
